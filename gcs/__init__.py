@@ -1,0 +1,1 @@
+"""tilt-gcs: the ground-station side of tiltsitl (fly missions over MAVLink, record, replay, report)."""

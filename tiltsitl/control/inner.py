@@ -1,0 +1,30 @@
+"""Inner loops: the ESO (eqs. 19, 27), the PD law with its reduced dynamics (16/24 with 21/29),
+the compensation (17/20, 25/28), and the baseline PID. The translational and rotational
+loops are the same per-axis mathematics; one set of functions serves both.
+"""
+
+from __future__ import annotations
+
+from ..math3d import jit
+
+
+@jit
+def pd_law(kp, kd, err, ref_dot):
+    """F0 = K_p e + K_d e_dot with e_dot = ref_dot - F0 (the reduced dynamics x_dot = F0 of eqs. 21/29),
+    solved for F0: F0 = (I + K_d)^-1 (K_p e + K_d ref_dot) (the factor of eq. 45). Per axis, 3-tuples."""
+    return ((kp[0] * err[0] + kd[0] * ref_dot[0]) / (1.0 + kd[0]),
+            (kp[1] * err[1] + kd[1] * ref_dot[1]) / (1.0 + kd[1]),
+            (kp[2] * err[2] + kd[2] * ref_dot[2]) / (1.0 + kd[2]))
+
+
+@jit
+def eso_step(z1, z2, y, known_rate, b1, b2, dt):
+    """One forward-Euler step of the linear ESO of eqs. (19)/(27), per axis:
+    z1' = known_rate + z2 + b1 (y - z1),  z2' = b2 (y - z1).
+    ``known_rate`` is the modelled part of y_dot (B_v (m g + F) or B_w M) from the wrench actually applied."""
+    e0, e1, e2 = y[0] - z1[0], y[1] - z1[1], y[2] - z1[2]
+    z1n = (z1[0] + dt * (known_rate[0] + z2[0] + b1 * e0),
+           z1[1] + dt * (known_rate[1] + z2[1] + b1 * e1),
+           z1[2] + dt * (known_rate[2] + z2[2] + b1 * e2))
+    z2n = (z2[0] + dt * b2 * e0, z2[1] + dt * b2 * e1, z2[2] + dt * b2 * e2)
+    return z1n, z2n

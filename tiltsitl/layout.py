@@ -1,0 +1,102 @@
+"""Column layouts of the flat float64 arrays that the compiled simulation core reads and writes.
+
+The core (``tiltsitl.core``) steps many vehicles at once; each vehicle is one row of a few
+plain arrays so that numba can compile the loop. This module is the one place that names
+the columns. Every slice is given as (start, stop); units are SI, frames as DESIGN.md says
+(world NED, body FRD, quaternions scalar first, body to world).
+"""
+
+from __future__ import annotations
+
+import collections
+
+
+class _Layout:
+    """Names -> column slices, built in declaration order.
+
+    ``layout.col`` is a namedtuple of first-column indices (``layout.col.quat``): numba freezes a
+    global namedtuple of ints into compile-time constants, so compiled code indexes by name."""
+
+    def __init__(self, *fields: tuple[str, int]):
+        self.slices: dict[str, slice] = {}
+        start = 0
+        for name, width in fields:
+            self.slices[name] = slice(start, start + width)
+            start += width
+        self.size = start
+        self.col = collections.namedtuple("Columns", list(self.slices))(*(s.start for s in self.slices.values()))
+
+    def __getattr__(self, name: str) -> int:
+        try:
+            return self.__dict__["slices"][name].start
+        except KeyError:
+            raise AttributeError(name) from None
+
+    def __getitem__(self, name: str) -> slice:
+        return self.slices[name]
+
+    def names(self) -> list[str]:
+        return list(self.slices)
+
+
+# --- vehicle state x: what the rigid body and its actuators remember ------------------------
+STATE = _Layout(
+    ("pos_ned_m", 3),        # p, world NED
+    ("vel_ned_m_s", 3),      # v, world NED
+    ("quat", 4),             # q = [w, x, y, z], body FRD -> world NED
+    ("omega_frd_rad_s", 3),  # angular velocity, body FRD
+    ("motor_rad_s", 4),      # actual motor speeds n_1..n_4 (differ from commands with motor lag)
+    ("tilt_rad", 4),         # actual tilt angles alpha_1..alpha_4 (differ with servo lag)
+)
+
+# --- controller state c: the observers and the baseline's integrators -----------------------
+CTRL = _Layout(
+    ("eso_f_z1", 3),   # xi_hat_1: estimated velocity, world, m/s          (eq. 19)
+    ("eso_f_z2", 3),   # xi_hat_2: estimated total disturbance, world, m/s^2 (eq. 19)
+    ("eso_m_z1", 3),   # zeta_hat_1: estimated body rate, rad/s             (eq. 27)
+    ("eso_m_z2", 3),   # zeta_hat_2: estimated total disturbance, rad/s^2   (eq. 27)
+    ("pid_int_v", 3),  # baseline PID: integral of the velocity error, m
+    ("pid_int_w", 3),  # baseline PID: integral of the rate error, rad
+)
+
+# --- one setpoint row: what the vehicle is asked to track at one control step --------------
+# pos_mode: 0 position (+ optional velocity/acceleration feed-forward), 1 velocity, 2 acceleration
+# att_mode: 0 attitude (+ optional body-rate feed-forward), 1 body rates only
+SETPOINT = _Layout(
+    ("pos_ned_m", 3),
+    ("vel_ned_m_s", 3),
+    ("acc_ned_m_s2", 3),
+    ("quat", 4),              # desired attitude q_d
+    ("omega_frd_rad_s", 3),   # desired body rate of the reference frame (feed-forward / rate mode)
+    ("omega_dot_rad_s2", 3),  # its derivative
+    ("pos_mode", 1),
+    ("att_mode", 1),
+)
+POS_MODE_POSITION, POS_MODE_VELOCITY, POS_MODE_ACCELERATION = 0, 1, 2
+ATT_MODE_ATTITUDE, ATT_MODE_RATES = 0, 1
+
+# --- one output (telemetry) row: a snapshot of a control step, what the telemetry sends ------
+OUT = _Layout(
+    ("time_s", 1),
+    ("pos_ned_m", 3),
+    ("vel_ned_m_s", 3),
+    ("acc_ned_m_s2", 3),          # true acceleration (for HIGHRES_IMU), world
+    ("quat", 4),
+    ("omega_frd_rad_s", 3),
+    ("motor_rad_s", 4),           # actual motor speeds
+    ("tilt_rad", 4),              # actual tilt angles
+    ("sp_pos_ned_m", 3),          # position target (NaN where the mode ignores it)
+    ("sp_vel_ned_m_s", 3),        # velocity the position loop asked for, v_d (eq. 15)
+    ("sp_quat", 4),               # attitude target q_d
+    ("sp_omega_frd_rad_s", 3),    # rate the attitude loop asked for, omega_d (eq. 23)
+    ("cmd_force_ned_n", 3),       # F_d requested by the position controller, world (eq. 17)
+    ("cmd_moment_frd_nm", 3),     # M_d requested by the attitude controller, body (eq. 25)
+    ("lost_force_frd_n", 3),      # requested minus applied body force after saturation
+    ("lost_moment_frd_nm", 3),    # requested minus applied moment after saturation
+    ("eso_force_ned_n", 3),       # m * xi_hat_2: the observer's disturbance force, world
+    ("eso_moment_frd_nm", 3),     # J * zeta_hat_2: the observer's disturbance moment, body
+    ("dist_force_ned_n", 3),      # the simulated true disturbance force, world
+    ("dist_moment_frd_nm", 3),    # the simulated true disturbance moment, body
+    ("saturated", 1),             # 1.0 when any actuator command was clipped at this step
+    ("on_ground", 1),             # 1.0 when the ground holds the vehicle
+)
