@@ -1,0 +1,153 @@
+"""Headless runs: ``tiltsitl simulate MISSION.toml --out DIR``.
+
+For each run of a mission: build the vehicle from the airframe and the run's parameters,
+check that its loops are stable at the control rate, sample the reference at every control
+step, simulate, and write ``flight.tlog`` (the telemetry the vehicle would have sent over the
+wire), then read that log back with the same reader the ground station uses for
+``metrics.json`` and the figures. Several runs: ``DIR/<run>/...`` plus overlay figures in DIR.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import airframe as airframe_mod
+from . import core, mission as mission_mod, tlog
+from .control import stability
+from .params import ParamError
+from .tomlfile import FileError
+
+TELEMETRY_HZ = 50.0  # rate of the streamed messages in a headless log (DESIGN.md section 7: >= 50 Hz)
+
+
+@dataclass
+class RunResult:
+    """What one headless run produced."""
+
+    name: str
+    out_dir: Path
+    metrics: dict
+    sim_time_s: float
+    wall_time_s: float           # simulation only (not log writing or plotting)
+    log_time_s: float            # writing the .tlog
+    figures: list[Path] = field(default_factory=list)
+    flight: object = None        # gcs.flightlog.FlightData read back from the log
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else float("inf")
+
+
+def simulate_run(run, af, *, telemetry_hz: float = TELEMETRY_HZ) -> tuple[np.ndarray, float, core.Fleet]:
+    """Simulate one mission run headless; returns (log rows (R, OUT.size), wall seconds, fleet).
+    Raises ValueError when the loops would be unstable at the run's control rate."""
+    fleet = core.Fleet.create(af, run.params, pos_ned_m=run.initial_pos_ned_m, quat=run.initial_quat)
+    stability.check(fleet.row[0])
+    rate = float(fleet.row[0, core.P.CTL_RATE_HZ])
+    t = np.arange(int(round(run.duration_s * rate)) + 1) / rate
+    sp = run.setpoints(t)
+    start = time.perf_counter()
+    log = fleet.advance(run.duration_s, sp, sp_t0=0.0, sp_dt=1.0 / rate, log_hz=telemetry_hz)
+    wall = time.perf_counter() - start
+    return log[0], wall, fleet
+
+
+def execute(mission, out_dir: Path, *, plots: bool = True, only: list[str] | None = None,
+            progress=sys.stderr) -> list[RunResult]:
+    """Run every run of ``mission`` (or those named in ``only``) and write their folders."""
+    from gcs import flightlog, metrics as metrics_mod
+
+    af = airframe_mod.load(mission.airframe_path)
+    runs = [r for r in mission.runs if not only or r.name in only]
+    if only:
+        missing = set(only) - {r.name for r in runs}
+        if missing:
+            raise ValueError(f"{mission.path}: no run named {', '.join(sorted(missing))}; "
+                             f"runs are {', '.join(r.name for r in mission.runs)}")
+    multi = len(mission.runs) > 1
+    results = []
+    for i, run in enumerate(runs, 1):
+        run_dir = out_dir / run.name if multi else out_dir
+        run_dir.mkdir(parents=True, exist_ok=True)
+        print(f"[{i}/{len(runs)}] {mission.name}/{run.name}: simulating {run.duration_s:g} s ...",
+              end="", file=progress, flush=True)
+        rows, wall, _ = simulate_run(run, af)
+        t0 = time.perf_counter()
+        tlog.write_headless(run_dir / "flight.tlog", rows, motor_max_rad_s=af.motor_max_rad_s)
+        log_time = time.perf_counter() - t0
+        flight = flightlog.read_tlog(run_dir / "flight.tlog")
+        m = metrics_mod.compute(flight, run.evaluation)
+        res = RunResult(run.name, run_dir, m, run.duration_s, wall, log_time, flight=flight)
+        info = {"mission": mission.name, "run": run.name, "duration_s": run.duration_s, "params": run.params,
+                "sim_wall_s": wall, "log_write_s": log_time, "realtime_factor": res.realtime_factor}
+        (run_dir / "metrics.json").write_text(json.dumps({**m, "run_info": info}, indent=2) + "\n")
+        if plots:
+            from gcs import plots as plots_mod
+
+            res.figures = plots_mod.plot_run(flight, run_dir, f"{mission.name} / {run.name}")
+        print(f" {res.realtime_factor:,.0f}x real time", file=progress, flush=True)
+        results.append(res)
+    if plots and multi and len(results) > 1:
+        from gcs import plots as plots_mod
+
+        plots_mod.plot_overlay({r.name: r.flight for r in results}, out_dir, mission.name)
+    return results
+
+
+SUMMARY_COLUMNS = (
+    ("position_rms_m", "pos rms m", "{:.4f}"), ("position_max_m", "pos max m", "{:.4f}"),
+    ("attitude_rms_deg", "att rms deg", "{:.3f}"), ("attitude_max_deg", "att max deg", "{:.3f}"),
+    ("settling_time_s", "settle s", "{:.2f}"), ("overshoot_pct", "overshoot %", "{:.1f}"),
+    ("motor_speed_max_rad_s", "n max", "{:.0f}"), ("tilt_max_deg", "tilt max", "{:.1f}"),
+    ("saturated_fraction", "sat frac", "{:.3f}"),
+)
+
+
+def summary_table(rows: list[tuple[str, dict]]) -> str:
+    """A plain-text table of metrics, one line per (label, metrics)."""
+    head = ["run"] + [h for _, h, _ in SUMMARY_COLUMNS]
+    body = []
+    for label, m in rows:
+        cells = [label]
+        for key, _, fmt in SUMMARY_COLUMNS:
+            v = m.get(key)
+            cells.append("-" if v is None else fmt.format(v))
+        body.append(cells)
+    widths = [max(len(r[i]) for r in [head] + body) for i in range(len(head))]
+    line = lambda r: "  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths)))
+    return "\n".join([line(head), line(["-" * w for w in widths])] + [line(r) for r in body])
+
+
+def _simulate(args) -> int:
+    out_root = Path(args.out)
+    table = []
+    for path in args.mission:
+        try:
+            m = mission_mod.load(path)
+            out = out_root / m.name if len(args.mission) > 1 else out_root
+            results = execute(m, out, plots=not args.no_plots, only=args.run)
+        except (FileError, ParamError, ValueError) as e:
+            print(f"tiltsitl simulate: error: {e}", file=sys.stderr)
+            return 2
+        table += [(f"{m.name}/{r.name}", r.metrics) for r in results]
+    print(summary_table(table))
+    print(f"results in {out_root}/")
+    return 0
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser(
+        "simulate", help="run mission files headless and write flight.tlog, metrics.json and figures",
+        description="Run one or more mission files headless. Each run writes flight.tlog, metrics.json "
+                    "and PNG figures; several runs go to DIR/<run>/ with overlay figures in DIR.")
+    p.add_argument("mission", nargs="+", help="mission file(s) (TOML), e.g. mission/case_c.toml")
+    p.add_argument("--out", default="out", help="output folder (default: %(default)s)")
+    p.add_argument("--run", action="append", help="only this run (repeatable)")
+    p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.set_defaults(func=_simulate)
