@@ -71,8 +71,10 @@ PARAMS: tuple[Param, ...] = tuple(
         Param("ESO_F_B2", 30000.0, 0.0, 1e9, "1/s^2", "force observer gain beta_xi,2 (eq. 19, Table 1)"),
         Param("ESO_M_B1", 300.0, 0.0, 1e5, "1/s", "moment observer gain beta_zeta,1 (eq. 27, Table 1)"),
         Param("ESO_M_B2", 30000.0, 0.0, 1e9, "1/s^2", "moment observer gain beta_zeta,2 (eq. 27, Table 1)"),
-        Param("PID_VEL_KI", 1.0, 0.0, 500.0, "1/s", "baseline PID: integral gain of the velocity loop"),
-        Param("PID_RATE_KI", 1.0, 0.0, 500.0, "1/s", "baseline PID: integral gain of the rate loop"),
+        # The paper gives no PID gains. These keep the PID's undisturbed z step clean (2.6 % overshoot, attitude
+        # settled to 0.003 deg); a rate-loop integral much weaker than 20 lets case c's moments tumble the vehicle.
+        Param("PID_VEL_KI", 2.0, 0.0, 500.0, "1/s", "baseline PID: integral gain of the velocity loop"),
+        Param("PID_RATE_KI", 20.0, 0.0, 500.0, "1/s", "baseline PID: integral gain of the rate loop"),
         Param("CTL_TYPE", CTL_ESO_PD, 0, 1, "", "controller: 0 ESO-PD (the paper), 1 baseline cascade PID", True),
         Param("CTL_FF_VEL", 0, 0, 1, "", "1: feed the reference velocity forward into v_d (off in the paper)", True),
         Param("CTL_FF_RATE", 0, 0, 1, "", "1: feed the reference body rate forward into omega_d (off in the paper)", True),

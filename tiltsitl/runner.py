@@ -47,7 +47,7 @@ class RunResult:
 def simulate_run(run, af, *, telemetry_hz: float = TELEMETRY_HZ) -> tuple[np.ndarray, float, core.Fleet]:
     """Simulate one mission run headless; returns (log rows (R, OUT.size), wall seconds, fleet).
     Raises ValueError when the loops would be unstable at the run's control rate."""
-    fleet = core.Fleet.create(af, run.params, pos_ned_m=run.initial_pos_ned_m, quat=run.initial_quat)
+    fleet = core.Fleet.create(af, run.params, pos_ned_m=run.initial.pos_ned_m, quat=run.initial.quat)
     stability.check(fleet.row[0])
     rate = float(fleet.row[0, core.P.CTL_RATE_HZ])
     t = np.arange(int(round(run.duration_s * rate)) + 1) / rate
