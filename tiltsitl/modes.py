@@ -1,0 +1,98 @@
+"""PX4 flight modes as HEARTBEAT ``custom_mode`` values (DESIGN.md section 6).
+
+PX4 packs its mode into the 32-bit ``custom_mode`` as ``main << 16 | sub << 24`` (the low 16 bits
+stay zero); only AUTO has sub-modes. MAVSDK, MAVProxy and QGroundControl decode the number this way
+when the HEARTBEAT says autopilot PX4. Names follow PX4's (QGroundControl shows AUTO.LOITER as
+"Hold"); ``name_of`` and ``parse`` convert between names and numbers.
+"""
+
+from __future__ import annotations
+
+MAIN_SHIFT = 16
+SUB_SHIFT = 24
+_BYTE = 0xFF
+
+# PX4_CUSTOM_MAIN_MODE (px4_custom_mode.h)
+MAIN_MANUAL = 1
+MAIN_ALTCTL = 2
+MAIN_POSCTL = 3
+MAIN_AUTO = 4
+MAIN_ACRO = 5
+MAIN_OFFBOARD = 6
+MAIN_STABILIZED = 7
+
+# PX4_CUSTOM_SUB_MODE_AUTO
+SUB_AUTO_READY = 1
+SUB_AUTO_TAKEOFF = 2
+SUB_AUTO_LOITER = 3
+SUB_AUTO_MISSION = 4
+SUB_AUTO_RTL = 5
+SUB_AUTO_LAND = 6
+
+
+def custom_mode(main: int, sub: int = 0) -> int:
+    """The HEARTBEAT custom_mode of a PX4 main mode and sub-mode."""
+    return (main & _BYTE) << MAIN_SHIFT | (sub & _BYTE) << SUB_SHIFT
+
+
+def split(mode: int) -> tuple[int, int]:
+    """custom_mode -> (main, sub)."""
+    return (mode >> MAIN_SHIFT) & _BYTE, (mode >> SUB_SHIFT) & _BYTE
+
+
+MANUAL = custom_mode(MAIN_MANUAL)
+ALTCTL = custom_mode(MAIN_ALTCTL)
+POSCTL = custom_mode(MAIN_POSCTL)
+ACRO = custom_mode(MAIN_ACRO)
+OFFBOARD = custom_mode(MAIN_OFFBOARD)            # 393216
+STABILIZED = custom_mode(MAIN_STABILIZED)
+AUTO_READY = custom_mode(MAIN_AUTO, SUB_AUTO_READY)
+TAKEOFF = custom_mode(MAIN_AUTO, SUB_AUTO_TAKEOFF)
+HOLD = LOITER = custom_mode(MAIN_AUTO, SUB_AUTO_LOITER)  # 50593792
+MISSION = custom_mode(MAIN_AUTO, SUB_AUTO_MISSION)
+RTL = custom_mode(MAIN_AUTO, SUB_AUTO_RTL)
+LAND = custom_mode(MAIN_AUTO, SUB_AUTO_LAND)
+
+# Canonical name of each mode (what name_of returns).
+_NAMES: dict[int, str] = {
+    MANUAL: "MANUAL",
+    ALTCTL: "ALTCTL",
+    POSCTL: "POSCTL",
+    ACRO: "ACRO",
+    OFFBOARD: "OFFBOARD",
+    STABILIZED: "STABILIZED",
+    AUTO_READY: "READY",
+    TAKEOFF: "TAKEOFF",
+    HOLD: "HOLD",
+    MISSION: "MISSION",
+    RTL: "RTL",
+    LAND: "LAND",
+}
+# Every spelling parse accepts (upper case): the canonical names, PX4's "AUTO.X" forms, and aliases.
+_ALIASES: dict[str, int] = {
+    **{name: mode for mode, name in _NAMES.items()},
+    **{f"AUTO.{name}": mode for mode, name in _NAMES.items() if split(mode)[0] == MAIN_AUTO},
+    "LOITER": HOLD,
+    "AUTO.LOITER": HOLD,
+    "POSITION": POSCTL,
+    "ALTITUDE": ALTCTL,
+    "RETURN": RTL,
+    "AUTO.RETURN": RTL,
+}
+
+
+def name_of(mode: int) -> str:
+    """The PX4 name of a custom_mode ("OFFBOARD", "HOLD", ...); "CUSTOM(<main>.<sub>)" if unknown."""
+    name = _NAMES.get(mode)
+    if name is not None:
+        return name
+    main, sub = split(mode)
+    return f"CUSTOM({main}.{sub})"
+
+
+def parse(name: str) -> int:
+    """A mode name (case-insensitive; "HOLD", "LOITER", "AUTO.LOITER", "OFFBOARD", ...) -> custom_mode."""
+    try:
+        return _ALIASES[name.strip().upper()]
+    except KeyError:
+        raise ValueError(f"unknown flight mode {name!r}; expected one of {', '.join(sorted(_ALIASES))}") from None
