@@ -6,7 +6,8 @@ the geodesic angle 2 acos|w_e| of q^-1 o q_sp (degrees). Samples where a setpoin
 (NaN) do not count. All statistics are over the evaluation window; "final" means at its last sample.
 
 Settling and overshoot follow a step of the reference at ``evaluation.step_time_s``: the step runs
-from the vehicle's state at that time to the reference at the end of the window. The response has
+from the vehicle's state at that time to the reference at the end of the window (from the step on,
+even when the window of the error statistics starts later, as in case c). The response has
 settled once its error stays within ``settle_band`` x the step size. ``settle_on="auto"`` settles on
 whichever of position and attitude steps more, each measured in units of STEP_SCALE (1 m against
 10 degrees, the sizes of the paper's steps per unit of the reference).
@@ -159,7 +160,9 @@ def compute(flight: FlightData, evaluation: Evaluation) -> dict:
         "tilt_max_deg": None if flight.tilt_rad is None else _deg(_max(np.abs(flight.tilt_rad[inside]))),
         "saturated_fraction": None if flight.saturated is None else float(np.mean(flight.saturated[inside])),
     }
-    result.update(_settling(flight, evaluation, idx))
+    # the step response is judged from the step on, even where the window of the statistics starts later
+    upto = np.flatnonzero(flight.time_s <= flight.time_s[idx[-1]])
+    result.update(_settling(flight, evaluation, upto))
     return result
 
 
