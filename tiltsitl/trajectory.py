@@ -9,8 +9,9 @@ rows of ``layout.SETPOINT``:
   reference frame, q_d_dot = 1/2 q_d o (0, omega) (eq. 4), and ``omega_dot_rad_s2`` = d omega/dt;
 - ``pos_mode`` = ``att_mode`` = 0 (track position and attitude).
 
-These feed the outer loops, eq. (15) and eqs. (22)-(23); the derivatives are used only by the
-optional feed-forwards (CTL_FF_VEL, CTL_FF_RATE). Where a reference jumps (a step, the start of
+These feed the outer loops, eq. (15) and eqs. (22)-(23); the derivatives enter the exact derivative
+of the outer loops' outputs (v_d_dot = K (p_d_dot - v), and q_e_dot with the reference's rate) that the
+inner loops' D term needs, and the optional feed-forwards (CTL_FF_VEL, CTL_FF_RATE). Where a reference jumps (a step, the start of
 the circle) the derivatives are those of each piece: zero across the jump itself.
 
 Kinds:
