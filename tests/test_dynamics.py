@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from tiltsitl import airframe, core, dynamics, math3d as m3
-from tiltsitl.layout import OUT, STATE
+from tiltsitl.layout import OUT
 
 AF = airframe.load()
 ZERO = (0.0, 0.0, 0.0)

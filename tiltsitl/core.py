@@ -82,7 +82,6 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
     tilt_cmd = np.zeros(4)
     wrench = np.zeros(6)
     n_sp = sp.shape[0]
-    on_ground = False
     for k in range(n_steps):
         t = t0 + k * dt
         j = int((t - sp_t0) / sp_dt + 1e-6)
@@ -175,7 +174,7 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
             _put(out, O.dist_force_ned_n, dF)
             _put(out, O.dist_moment_frd_nm, dM)
             out[O.saturated] = 1.0 if saturated else 0.0
-            out[O.on_ground] = 1.0 if on_ground else 0.0
+            out[O.on_ground] = 1.0 if ground_contact(p, v, w)[3] else 0.0  # the state this row shows
             if write_log:
                 r = k // log_every
                 if r < log.shape[0]:
@@ -190,7 +189,7 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
             F_b, M_b = rotor_wrench(row, n_act, tilt_act)
             p, v, q, w = rk4_step(p, v, q, w, F_b, M_b, disturbance(row, ts), disturbance(row, ts + 0.5 * h),
                                   disturbance(row, ts + h), m_true, J_true, g, h)
-            p, v, w, on_ground = ground_contact(p, v, w)
+            p, v, w, _ = ground_contact(p, v, w)
 
     _put(x, S.pos_ned_m, p)
     _put(x, S.vel_ned_m_s, v)

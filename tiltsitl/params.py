@@ -101,6 +101,15 @@ PARAMS: tuple[Param, ...] = tuple(
         Param("SIM_MOT_FAIL", 0, 0, 4, "", "failed motor 1..4 (0: none); allocation re-solves without it", True),
         Param("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "s", "offboard setpoint loss timeout before failsafe HOLD",
               in_row=False),
+        # --- the SITL shell (tiltsitl serve); PX4's names where PX4 has the parameter ---
+        Param("MAV_SYS_ID", 1, 1, 254, "", "MAVLink system id of the vehicle", True, in_row=False),
+        Param("MIS_TAKEOFF_ALT", 2.5, 0.1, 100.0, "m", "takeoff altitude above home (AUTO.TAKEOFF)", in_row=False),
+        Param("MPC_TKO_SPEED", 1.5, 0.1, 10.0, "m/s", "climb rate of AUTO.TAKEOFF", in_row=False),
+        Param("MPC_LAND_SPEED", 0.7, 0.1, 10.0, "m/s", "descent rate of AUTO.LAND", in_row=False),
+        # home point, the origin of local NED (default PX4 SITL's, as telemetry.Home); float32 on the wire
+        Param("SIM_HOME_LAT", 47.397742, -90.0, 90.0, "deg", "home latitude (WGS-84)", in_row=False),
+        Param("SIM_HOME_LON", 8.545594, -180.0, 180.0, "deg", "home longitude (WGS-84)", in_row=False),
+        Param("SIM_HOME_ALT", 488.0, -500.0, 9000.0, "m", "home altitude above mean sea level", in_row=False),
     ]
 )
 

@@ -1,0 +1,109 @@
+"""MAVSDK-Python (the native binding, 4.x) flies the real server: connect with its own ``udpin://`` URL,
+arm, offboard to two positions with yaw, hold a tilted attitude while keeping the position, land."""
+
+import asyncio
+import math
+
+import pytest
+from sitl_support import Server, free_udp_port
+
+mavsdk = pytest.importorskip("mavsdk.asyncio")
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
+from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
+from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync, PositionNedYaw  # noqa: E402
+from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync  # noqa: E402
+
+SPEED = "4"
+POLL_S = 0.05
+POSITION_TOL_M = 0.05
+ANGLE_TOL_DEG = 1.0
+
+
+def angle_deg(a, b):
+    return abs((a - b + 180.0) % 360.0 - 180.0)
+
+
+async def until(predicate, timeout_s, what):
+    """Poll the async predicate until true; fail with ``what`` after timeout_s."""
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout_s
+    while loop.time() < deadline:
+        if await predicate():
+            return
+        await asyncio.sleep(POLL_S)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+class Drone:
+    def __init__(self, system):
+        self.action, self.offboard, self.telemetry = ActionAsync(system), OffboardAsync(system), TelemetryAsync(system)
+
+    async def position(self):
+        return (await self.telemetry.position_velocity_ned()).position
+
+    async def euler(self):
+        return await self.telemetry.attitude_euler()
+
+    async def at(self, target: PositionNedYaw) -> bool:
+        p, e = await self.position(), await self.euler()
+        dist = math.dist((p.north_m, p.east_m, p.down_m), (target.north_m, target.east_m, target.down_m))
+        return dist < POSITION_TOL_M and angle_deg(e.yaw_deg, target.yaw_deg) < ANGLE_TOL_DEG
+
+    async def fly_to(self, target: PositionNedYaw):
+        await self.offboard.set_position_ned(target)
+        await until(lambda: self.at(target), 15.0, f"position {target}")
+
+
+async def flight(port: int):
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as sdk:
+        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")  # MAVSDK's spelling, not pymavlink's
+        with Server("--endpoint", f"udpout:127.0.0.1:{port}", "--speed", SPEED) as srv:
+            system = await sdk.first_autopilot(timeout_s=15.0)
+            assert system is not None, srv.console()
+            drone = Drone(system)
+            assert await drone.telemetry.flight_mode() == FlightMode.HOLD
+            await drone.action.arm()
+            await until(drone.telemetry.armed, 5.0, "armed")
+
+            first = PositionNedYaw(3.0, 0.0, -2.5, 90.0)
+            await drone.offboard.set_position_ned(first)
+            await drone.offboard.start()
+            await until(lambda: _is(drone.telemetry.flight_mode, FlightMode.OFFBOARD), 5.0, "OFFBOARD")
+            await drone.fly_to(first)
+            second = PositionNedYaw(0.0, 2.0, -3.0, -45.0)
+            await drone.fly_to(second)
+
+            # a tilted attitude while the position target stays in force (the fully actuated vehicle)
+            await drone.offboard.set_attitude(Attitude(10.0, 15.0, -45.0, 0.5))
+
+            async def tilted():
+                e = await drone.euler()
+                return (angle_deg(e.roll_deg, 10.0) < ANGLE_TOL_DEG and angle_deg(e.pitch_deg, 15.0) < ANGLE_TOL_DEG
+                        and angle_deg(e.yaw_deg, -45.0) < ANGLE_TOL_DEG)
+            await until(tilted, 10.0, "roll 10, pitch 15, yaw -45")
+            await asyncio.sleep(1.0)
+            assert await tilted()
+            p = await drone.position()
+            assert math.dist((p.north_m, p.east_m, p.down_m), (0.0, 2.0, -3.0)) < POSITION_TOL_M
+
+            await drone.action.land()
+            await until(lambda: _is(drone.telemetry.flight_mode, FlightMode.LAND), 5.0, "LAND")
+            await until(lambda: _not(drone.telemetry.armed), 20.0, "disarmed after landing")
+            assert await drone.telemetry.landed_state() == LandedState.ON_GROUND
+            assert abs((await drone.position()).down_m) < 0.01
+            texts = srv.console()
+        assert srv.returncode == 0
+        assert "Landing complete, disarmed" in texts
+
+
+async def _is(getter, value):
+    return await getter() == value
+
+
+async def _not(getter):
+    return not await getter()
+
+
+def test_mavsdk_flies_offboard_positions_a_tilted_attitude_and_lands():
+    asyncio.run(asyncio.wait_for(flight(free_udp_port()), timeout=90))

@@ -1,0 +1,247 @@
+"""``tiltsitl serve``: the imperative shell around the simulation and its MAVLink side.
+
+It owns what the rest does not touch: sockets (``endpoint``), the wall clock (``clock.Pacer``), the
+.tlog file, signals and the console. The loop: read whatever packets are waiting (never blocking),
+advance the core by one or two control periods with the vehicle's SETPOINT row, let the autopilot
+run its logic and queue the telemetry that is due, send it; then wait, listening, until the next
+control period is due in wall time x --speed. A setpoint is thus used within MAX_CHUNK_STEPS control
+periods of its arrival. If the machine cannot keep up, the console and a STATUSTEXT say so with
+the speed achieved.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import select
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from .. import airframe as airframe_mod
+from .. import core
+from ..params import validated
+from ..tlog import TlogError, TlogWriter
+from ..tomlfile import FileError
+from . import streams
+from .autopilot import Autopilot
+from .clock import Pacer
+from .endpoint import Endpoint, EndpointUrl, parse_url
+from .link import Channel
+from .params import ParamStore, stability_check
+
+# PX4 SITL's: telemetry to a GCS (QGroundControl) and to the offboard API (MAVSDK), and a listening port
+DEFAULT_ENDPOINTS = ("udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540", "udpin:127.0.0.1:14580")
+MAX_CHUNK_STEPS = 2       # control periods advanced between two looks at the sockets
+EXIT_OK, EXIT_RUNTIME, EXIT_USAGE = 0, 1, 2
+
+
+@dataclass
+class ServeConfig:
+    endpoints: list[EndpointUrl]
+    speed: float = 1.0
+    airframe_path: str | None = None
+    params: dict[str, float] = field(default_factory=dict)
+    log_path: str | None = None
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser(
+        "serve", help="run the vehicle as a MAVLink SITL (PX4-like: MAVSDK, MAVProxy, QGroundControl)",
+        description="Simulate the vehicle in real time (x --speed) behind MAVLink endpoints. Without --endpoint: "
+                    + ", ".join(DEFAULT_ENDPOINTS) + " (as PX4 SITL).",
+        epilog="Modes (PX4 custom modes): HOLD (AUTO.LOITER, at start), OFFBOARD, AUTO.TAKEOFF, AUTO.LAND. "
+               "In OFFBOARD the vehicle is fully actuated: SET_POSITION_TARGET_LOCAL_NED drives the position "
+               "loop until replaced, SET_ATTITUDE_TARGET the attitude loop while it streams (else level with "
+               "the position target's yaw); the thrust of SET_ATTITUDE_TARGET is ignored, the position loop "
+               "owns the force. No setpoint for COM_OF_LOSS_T seconds: failsafe to HOLD.")
+    p.add_argument("--endpoint", action="append", metavar="URL", default=[],
+                   help="udpin:HOST:PORT (listen, reply to senders) or udpout:HOST:PORT (send to); repeatable; "
+                        "also udpin://HOST:PORT")
+    p.add_argument("--sysid", type=int, metavar="N", help="MAVLink system id (parameter MAV_SYS_ID, default 1)")
+    p.add_argument("--speed", type=float, default=1.0, metavar="X", help="simulation time per wall time (default 1)")
+    p.add_argument("--airframe", metavar="FILE", help="airframe TOML file (default: the paper's vehicle)")
+    p.add_argument("--param", action="append", metavar="NAME=VALUE", default=[],
+                   help="set a parameter at start (repeatable); see the PARAM list for names")
+    p.add_argument("--home", metavar="LAT,LON,ALT", help="home point, degrees and metres above sea level")
+    p.add_argument("--log", metavar="FILE.tlog", help="write everything the vehicle sends to a .tlog")
+    p.set_defaults(func=run)
+
+
+def configure(args: argparse.Namespace) -> ServeConfig:
+    """Command-line arguments -> ServeConfig; ValueError (EndpointError, ParamError) says what is wrong."""
+    if not (math.isfinite(args.speed) and args.speed > 0.0):
+        raise ValueError(f"--speed must be a positive number, got {args.speed}")
+    params = dict(parse_assignment(a) for a in args.param)
+    if args.home is not None:
+        params.update(parse_home(args.home))
+    if args.sysid is not None:
+        params["MAV_SYS_ID"] = args.sysid
+    urls = [parse_url(u) for u in (args.endpoint or DEFAULT_ENDPOINTS)]
+    return ServeConfig(urls, args.speed, args.airframe, validated(params), args.log)
+
+
+def parse_assignment(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    if not sep or not name.strip():
+        raise ValueError(f"--param expects NAME=VALUE, got {text!r}")
+    try:
+        return name.strip(), float(value)
+    except ValueError:
+        raise ValueError(f"--param {name.strip()}: expected a number, got {value!r}") from None
+
+
+def parse_home(text: str) -> dict[str, float]:
+    parts = text.split(",")
+    try:
+        lat, lon, alt = (float(p) for p in parts)
+    except ValueError:
+        raise ValueError(f"--home expects LAT,LON,ALT (degrees, degrees, metres), got {text!r}") from None
+    return {"SIM_HOME_LAT": lat, "SIM_HOME_LON": lon, "SIM_HOME_ALT": alt}
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        cfg = configure(args)
+        af = airframe_mod.load(cfg.airframe_path)
+        fleet = core.Fleet.create(af, cfg.params)
+        check = stability_check()
+        if check is not None:
+            check(fleet.row[0])
+    except (ValueError, FileError) as e:  # ParamError and EndpointError are ValueErrors
+        print(f"tiltsitl serve: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    store = ParamStore(fleet.row[0], cfg.params)
+    endpoints: list[Endpoint] = []
+    try:
+        for url in cfg.endpoints:
+            endpoints.append(Endpoint(url))
+        tlog = TlogWriter(cfg.log_path) if cfg.log_path else None
+    except OSError as e:  # TlogError is an OSError too
+        what = cfg.endpoints[len(endpoints)] if len(endpoints) < len(cfg.endpoints) else cfg.log_path
+        print(f"tiltsitl serve: cannot open {what}: {e}", file=sys.stderr)
+        for ep in endpoints:
+            ep.close()
+        return EXIT_RUNTIME
+    shell = Shell(fleet, store, endpoints, tlog, cfg.speed)
+    shell.print_banner(af.name, cfg.log_path)
+    previous = {s: signal.signal(s, shell.request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        shell.run()
+    except TlogError as e:
+        print(f"tiltsitl serve: {e}", file=sys.stderr)
+        return EXIT_RUNTIME
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+        shell.close()
+        print(shell.summary(), flush=True)
+    return EXIT_OK
+
+
+class Shell:
+    """Sockets, clock and log around one Autopilot; ``run()`` until ``request_stop``."""
+
+    def __init__(self, fleet: core.Fleet, store: ParamStore, endpoints: list[Endpoint], tlog: TlogWriter | None,
+                 speed: float):
+        self.fleet = fleet
+        self.endpoints = endpoints
+        self.tlog = tlog
+        self.speed = speed
+        self.start_unix_s = time.time()
+        sysid = int(store.get("MAV_SYS_ID"))
+        self.channels = [Channel(str(ep.url), streams.link_rates_hz(speed), sysid) for ep in endpoints]
+        self.log_channel = Channel("log", streams.DEFAULT_RATE_HZ, sysid) if tlog is not None else None
+        every = self.channels + ([self.log_channel] if self.log_channel else [])
+        self.autopilot = Autopilot(fleet, store, every, start_unix_s=self.start_unix_s, console=self.console)
+        self._channel_of = dict(zip(self.endpoints, self.channels))
+        self.pacer: Pacer | None = None
+        self.received_packets = 0
+        self._stop = False
+        self._wall_start = time.monotonic()
+        self._rate_col = core.P.CTL_RATE_HZ
+
+    def request_stop(self, *_signal) -> None:
+        self._stop = True
+
+    def console(self, text: str) -> None:
+        print(f"[{self.fleet.t:10.3f}] {text}", flush=True)
+
+    def print_banner(self, airframe_name: str, log_path: str | None) -> None:
+        rate = self.fleet.row[0, self._rate_col]
+        lines = [f"tiltsitl serve: system {self.autopilot.system_id}, "
+                 f"airframe {airframe_name!r}, control {rate:g} Hz, speed x{self.speed:g}"]
+        lines += [f"  {ep.describe()}" for ep in self.endpoints]
+        if log_path:
+            lines.append(f"  logging to {log_path}")
+        lines.append("  Ctrl-C or SIGTERM stops")
+        print("\n".join(lines), flush=True)
+
+    def run(self) -> None:
+        fleet = self.fleet
+        self._step(1)  # the OUT row describes the vehicle from here on
+        self.pacer = pacer = Pacer(self.speed, time.monotonic(), fleet.t)
+        row = fleet.row[0]
+        while not self._stop:
+            now = time.monotonic()
+            note = pacer.check(fleet.t, now)
+            if note:
+                self.autopilot.statustext(mavlink.MAV_SEVERITY_WARNING if pacer.lagging else mavlink.MAV_SEVERITY_INFO,
+                                          note)
+            ahead = pacer.ahead_wall_s(fleet.t, now)
+            if ahead > 0.0:
+                self._receive(ahead)
+                continue
+            self._receive(0.0)
+            behind_steps = int(-ahead * self.speed * row[self._rate_col])
+            self._step(min(MAX_CHUNK_STEPS, 1 + behind_steps))
+
+    def _step(self, n_steps: int) -> None:
+        fleet = self.fleet
+        for ep, ch in zip(self.endpoints, self.channels):
+            ch.active = ep.active
+        setpoint = self.autopilot.vehicle.setpoint_row(fleet.t)
+        fleet.advance(n_steps / fleet.row[0, self._rate_col], setpoint)
+        self.autopilot.after_step()
+        self._send()
+
+    def _receive(self, timeout_s: float) -> None:
+        """Handle what the sockets hold, waiting up to timeout_s for the first datagram."""
+        ready, _, _ = select.select(self.endpoints, [], [], timeout_s)
+        for ep in ready:
+            ch = self._channel_of[ep]
+            for data, peer in ep.receive():
+                msgs = ch.parse(data, peer)
+                if msgs:
+                    ep.add_peer(peer)
+                self.received_packets += len(msgs)
+                for msg in msgs:
+                    self.autopilot.handle(msg, ch)
+        if ready:
+            self._send()
+
+    def _send(self) -> None:
+        for ep, ch in zip(self.endpoints, self.channels):
+            if ch.pending:
+                ep.send(ch.take())
+        if self.log_channel is not None and self.log_channel.pending:
+            time_us = round((self.start_unix_s + self.fleet.t) * 1e6)
+            for packet in self.log_channel.take():
+                self.tlog.write(packet, time_us)
+
+    def close(self) -> None:
+        for ep in self.endpoints:
+            ep.close()
+        if self.tlog is not None:
+            self.tlog.close()
+
+    def summary(self) -> str:
+        wall = time.monotonic() - self._wall_start
+        achieved = self.pacer.achieved(self.fleet.t, time.monotonic()) if self.pacer else 0.0
+        sent = sum(ep.sent_datagrams for ep in self.endpoints)
+        return (f"tiltsitl serve: stopped at t = {self.fleet.t:.3f} s after {wall:.1f} s wall, speed x{achieved:.2f} "
+                f"(asked x{self.speed:g}); {self.received_packets} packets received, "
+                f"{self.autopilot.decode_errors} decode errors, {sent} datagrams sent")

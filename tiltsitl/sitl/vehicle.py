@@ -1,0 +1,238 @@
+"""The vehicle's flight logic: arming, PX4 flight modes, offboard setpoints and their loss failsafe.
+
+Plain Python, no sockets and no clocks: commands and setpoints come in with the simulation time, a
+SETPOINT row goes out to the core (``setpoint_row``), and what a pilot should be told is queued in
+``events`` (the MAVLink side sends them as STATUSTEXT). ``update(t, out)`` hands it the core's
+latest OUT row, from which it reads position, heading and ground contact.
+
+Modes (PX4 custom modes, ``tiltsitl.modes``):
+
+* HOLD (AUTO.LOITER), the mode at start: hold the position and heading it was entered with, level.
+* OFFBOARD: track the offboard targets (``setpoints``: the fully actuated rule); entered only while
+  setpoints stream; if none arrives for COM_OF_LOSS_T, failsafe to HOLD.
+* TAKEOFF (AUTO.TAKEOFF): climb at MPC_TKO_SPEED to the takeoff altitude above home, then HOLD.
+* LAND (AUTO.LAND): descend at MPC_LAND_SPEED; on touchdown disarm and return to HOLD.
+
+Arming needs the vehicle on the ground, disarming too unless forced (PX4's magic 21196).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from .. import modes
+from ..layout import OUT, SETPOINT
+from . import setpoints
+from .setpoints import AttitudeTarget, PositionTarget
+
+SUPPORTED_MODES = (modes.HOLD, modes.OFFBOARD, modes.TAKEOFF, modes.LAND)
+TAKEOFF_ACCEPT_M = 0.1             # takeoff is complete this close to its altitude
+LAND_TARGET_BELOW_GROUND_M = 1.0   # the descent aims below the ground so that it touches down for sure
+
+_O = OUT.col
+_POS = OUT["pos_ned_m"]
+_QUAT = OUT["quat"]
+
+
+@dataclass(frozen=True)
+class Event:
+    """A line for the pilot: MAV_SEVERITY_* and text."""
+
+    severity: int
+    text: str
+
+
+class Vehicle:
+    """Arming, modes and targets of one vehicle. ``params`` has ``get(name) -> float`` (user units)."""
+
+    def __init__(self, params):
+        self._params = params
+        self.armed = False
+        self.mode = modes.HOLD
+        self.position_target: PositionTarget | None = None   # the latest offboard targets
+        self.attitude_target: AttitudeTarget | None = None
+        self.events: list[Event] = []
+        self._out: np.ndarray | None = None
+        self._last_setpoint_s = -math.inf
+        self._anchor = setpoints.hold((0.0, 0.0, 0.0), 0.0, 0.0)  # HOLD point; TAKEOFF/LAND start
+        self._mode_start_s = 0.0
+        self._takeoff_alt_m = 0.0
+        self._row = np.zeros(SETPOINT.size)
+        self._row_key: tuple | None = None
+
+    # --- the state, as the core last reported it ----------------------------------------------
+
+    def update(self, time_s: float, out: np.ndarray) -> None:
+        """Take the core's OUT row of the step that ended at ``time_s``; run failsafe and mode progress."""
+        self._out = out
+        if self.mode == modes.OFFBOARD and not self.streaming(time_s):
+            timeout = self._params.get("COM_OF_LOSS_T")
+            self._event(mavlink.MAV_SEVERITY_WARNING, f"Failsafe: offboard lost {timeout:g} s (COM_OF_LOSS_T): HOLD")
+            self._switch(modes.HOLD, time_s)
+        elif self.armed and self.mode == modes.TAKEOFF:
+            goal = self._takeoff_goal_z_m()
+            _, reached = self._ramp_z(time_s, goal, self._params.get("MPC_TKO_SPEED"))
+            if reached and abs(self.pos_ned_m[2] - goal) < TAKEOFF_ACCEPT_M:
+                x, y, _ = self._anchor.pos_ned_m
+                self._switch(modes.HOLD, time_s, setpoints.hold((x, y, goal), self._anchor.yaw_rad, time_s))
+                self._event(mavlink.MAV_SEVERITY_INFO, f"Takeoff complete at {-goal:.1f} m, holding")
+        elif self.armed and self.mode == modes.LAND and self.landed:
+            self.armed = False
+            self._switch(modes.HOLD, time_s)
+            self._event(mavlink.MAV_SEVERITY_INFO, "Landing complete, disarmed")
+
+    @property
+    def landed(self) -> bool:
+        """The ground holds the vehicle (before the first step: it starts on the ground)."""
+        return self._out is None or self._out[_O.on_ground] != 0.0
+
+    @property
+    def pos_ned_m(self) -> np.ndarray:
+        return np.zeros(3) if self._out is None else self._out[_POS]
+
+    @property
+    def yaw_rad(self) -> float:
+        return 0.0 if self._out is None else setpoints.yaw_of(self._out[_QUAT])
+
+    @property
+    def landed_state(self) -> int:
+        """MAV_LANDED_STATE_* for EXTENDED_SYS_STATE."""
+        if self.armed and self.mode == modes.TAKEOFF:
+            return mavlink.MAV_LANDED_STATE_TAKEOFF
+        if self.landed:
+            return mavlink.MAV_LANDED_STATE_ON_GROUND
+        if self.armed and self.mode == modes.LAND:
+            return mavlink.MAV_LANDED_STATE_LANDING
+        return mavlink.MAV_LANDED_STATE_IN_AIR
+
+    @property
+    def system_status(self) -> int:
+        return mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
+
+    def streaming(self, time_s: float) -> bool:
+        """An offboard setpoint (of either kind) arrived within COM_OF_LOSS_T."""
+        return time_s - self._last_setpoint_s <= self._params.get("COM_OF_LOSS_T")
+
+    # --- commands: each returns a MAV_RESULT, and says why in ``events`` when it refuses ----------
+
+    def arm(self, time_s: float, force: bool = False) -> int:
+        if self.armed:
+            return mavlink.MAV_RESULT_ACCEPTED
+        if not (self.landed or force):
+            return self._refuse(mavlink.MAV_RESULT_DENIED, "Arming denied: not on the ground")
+        self.armed = True
+        self._enter(time_s)
+        self._event(mavlink.MAV_SEVERITY_INFO, f"Armed in {modes.name_of(self.mode)}")
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    def disarm(self, time_s: float, force: bool = False) -> int:
+        if not self.armed:
+            return mavlink.MAV_RESULT_ACCEPTED
+        if not (self.landed or force):
+            return self._refuse(mavlink.MAV_RESULT_DENIED, "Disarm denied: in flight (force: param2 21196)")
+        self.armed = False
+        if self.landed:
+            self._event(mavlink.MAV_SEVERITY_INFO, "Disarmed")
+        else:
+            self._event(mavlink.MAV_SEVERITY_CRITICAL, "Disarmed in flight (forced)")
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    def set_mode(self, time_s: float, mode: int) -> int:
+        if mode not in SUPPORTED_MODES:
+            names = " ".join(modes.name_of(m) for m in SUPPORTED_MODES)
+            return self._refuse(mavlink.MAV_RESULT_UNSUPPORTED, f"Mode {modes.name_of(mode)} unsupported: {names}")
+        if mode == self.mode:
+            return mavlink.MAV_RESULT_ACCEPTED
+        if mode == modes.OFFBOARD and not self.streaming(time_s):
+            return self._refuse(mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
+                                "Offboard rejected: stream setpoints first")
+        if mode == modes.TAKEOFF:
+            self._takeoff_alt_m = self._params.get("MIS_TAKEOFF_ALT")
+        self._switch(mode, time_s)
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    def takeoff(self, time_s: float, altitude_m: float | None = None) -> int:
+        """Climb to ``altitude_m`` above home (None: MIS_TAKEOFF_ALT); starts when armed."""
+        alt = self._params.get("MIS_TAKEOFF_ALT") if altitude_m is None else float(altitude_m)
+        if not alt > 0.0:
+            return self._refuse(mavlink.MAV_RESULT_DENIED, f"Takeoff denied: altitude {alt:g} m is not above home")
+        self._takeoff_alt_m = alt
+        self._switch(modes.TAKEOFF, time_s)
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    def land(self, time_s: float) -> int:
+        if self.mode != modes.LAND:
+            self._switch(modes.LAND, time_s)
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    # --- offboard setpoints (raise setpoints.SetpointError when unusable) --------------------------
+
+    def receive_position_target(self, msg, time_s: float) -> None:
+        yaw_now = self.position_target.yaw_at(time_s) if self.position_target else self.yaw_rad
+        self.position_target = setpoints.decode_position_target(msg, time_s, self.pos_ned_m, self.yaw_rad, yaw_now)
+        self._last_setpoint_s = time_s
+
+    def receive_attitude_target(self, msg, time_s: float) -> None:
+        self.attitude_target = setpoints.decode_attitude_target(msg, time_s)
+        self._last_setpoint_s = time_s
+
+    # --- what the core tracks ---------------------------------------------------------------------
+
+    def setpoint_row(self, time_s: float) -> np.ndarray:
+        """The SETPOINT row for the control steps from ``time_s`` (a buffer reused between calls)."""
+        att = None
+        if self.mode == modes.OFFBOARD:
+            pos = self.position_target or self._anchor
+            a = self.attitude_target
+            if a is not None and time_s - a.time_s <= self._params.get("COM_OF_LOSS_T"):
+                att = a
+        elif self.mode == modes.TAKEOFF:
+            pos = self._ramp(time_s, self._takeoff_goal_z_m(), self._params.get("MPC_TKO_SPEED"))
+        elif self.mode == modes.LAND:
+            pos = self._ramp(time_s, LAND_TARGET_BELOW_GROUND_M, self._params.get("MPC_LAND_SPEED"))
+        else:
+            pos = self._anchor
+        key = (pos, att)
+        if key != self._row_key or pos.yaw_rate_rad_s != 0.0:
+            setpoints.setpoint_row(pos, att, time_s, self._row)
+            self._row_key = key
+        return self._row
+
+    # --- internals --------------------------------------------------------------------------------
+
+    def _switch(self, mode: int, time_s: float, anchor: PositionTarget | None = None) -> None:
+        self.mode = mode
+        self._enter(time_s, anchor)
+
+    def _enter(self, time_s: float, anchor: PositionTarget | None = None) -> None:
+        """(Re)start the current mode from where the vehicle is now (or from ``anchor``)."""
+        self._anchor = anchor or setpoints.hold(self.pos_ned_m, self.yaw_rad, time_s)
+        self._mode_start_s = time_s
+
+    def _takeoff_goal_z_m(self) -> float:
+        return -self._takeoff_alt_m  # home is the origin of local NED, on the ground
+
+    def _ramp(self, time_s: float, goal_z_m: float, speed_m_s: float) -> PositionTarget:
+        """The anchor with its height moving towards goal_z_m at speed_m_s since the mode started."""
+        x, y, _ = self._anchor.pos_ned_m
+        z, _ = self._ramp_z(time_s, goal_z_m, speed_m_s)
+        return setpoints.hold((x, y, z), self._anchor.yaw_rad, self._anchor.time_s)
+
+    def _ramp_z(self, time_s: float, goal_z_m: float, speed_m_s: float) -> tuple[float, bool]:
+        """(height of the ramp from the anchor towards goal_z_m at time_s, whether it got there)."""
+        z0 = self._anchor.pos_ned_m[2]
+        reach = speed_m_s * max(time_s - self._mode_start_s, 0.0)
+        if reach >= abs(goal_z_m - z0):
+            return goal_z_m, True
+        return z0 + math.copysign(reach, goal_z_m - z0), False
+
+    def _refuse(self, result: int, text: str) -> int:
+        self._event(mavlink.MAV_SEVERITY_WARNING, text)
+        return result
+
+    def _event(self, severity: int, text: str) -> None:
+        self.events.append(Event(severity, text))
