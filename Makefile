@@ -3,10 +3,8 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
-PAPER_MISSIONS := mission/gain_k.toml mission/gain_kp.toml mission/gain_kd.toml \
-                  mission/case_a.toml mission/case_b.toml mission/case_c.toml mission/case_d.toml
 
-.PHONY: demo test bench simulate clean
+.PHONY: demo test bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -14,9 +12,8 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/tiltsitl simulate $(PAPER_MISSIONS) --out out/headless
+	$(BIN)/python -m gcs.demo --speed 10 --out out
 
-simulate: demo
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

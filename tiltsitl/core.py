@@ -29,8 +29,10 @@ from .params import CTL_PID, ROW, defaults, validated
 
 S, C, P, O, SP = STATE.col, CTRL.col, ROW.col, OUT.col, SETPOINT.col  # column indices for the kernel
 OUT_SIZE = OUT.size
-ARMED = ROW.size  # one runtime column after the parameters: 1.0 armed, 0.0 disarmed (motors stopped)
-ROW_SIZE = ROW.size + 1
+# Runtime columns after the parameters:
+ARMED = ROW.size        # 1.0 armed, 0.0 disarmed (motors stopped, observers reset)
+DIST_T0 = ROW.size + 1  # s, the simulation time at which the disturbance profile's clock reads zero
+ROW_SIZE = ROW.size + 2
 
 
 @nb.njit(cache=True, nogil=True)
@@ -62,6 +64,7 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
     pinv_k = pinv[failed]
     pid = int(row[P.CTL_TYPE]) == CTL_PID
     armed = row[ARMED] != 0.0
+    td = row[DIST_T0]  # the disturbance profiles run on their own clock, t - td
     ff_vel, ff_rate = row[P.CTL_FF_VEL] != 0.0, row[P.CTL_FF_RATE] != 0.0
     K, k_q = _tup3(row, P.POS_K_X), row[P.ATT_K_Q]
     kvp, kvd = _tup3(row, P.VEL_KP_X), _tup3(row, P.VEL_KD_X)
@@ -145,7 +148,7 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
 
         write_log = log_every > 0 and k % log_every == 0
         if write_log or k == n_steps - 1:
-            dF, dM = disturbance(row, t)
+            dF, dM = disturbance(row, t - td)
             out[O.time_s] = t
             _put(out, O.pos_ned_m, p)
             _put(out, O.vel_ned_m_s, v)
@@ -187,6 +190,7 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
                 n_act[i] = first_order(n_act[i], n_cmd[i], h, tc_m)
                 tilt_act[i] = first_order(tilt_act[i], tilt_cmd[i], h, tc_s)
             F_b, M_b = rotor_wrench(row, n_act, tilt_act)
+            ts -= td
             p, v, q, w = rk4_step(p, v, q, w, F_b, M_b, disturbance(row, ts), disturbance(row, ts + 0.5 * h),
                                   disturbance(row, ts + h), m_true, J_true, g, h)
             p, v, w, _ = ground_contact(p, v, w)
@@ -256,6 +260,7 @@ def parameter_row(airframe: Airframe, params: dict[str, float] | None = None) ->
         if prm.in_row:
             row[ROW[name]] = value * prm.scale
     row[ARMED] = 1.0
+    row[DIST_T0] = 0.0
     return row
 
 

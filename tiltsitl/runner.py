@@ -9,7 +9,6 @@ wire), then read that log back with the same reader the ground station uses for
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from dataclasses import dataclass, field
@@ -61,7 +60,7 @@ def simulate_run(run, af, *, telemetry_hz: float = TELEMETRY_HZ) -> tuple[np.nda
 def execute(mission, out_dir: Path, *, plots: bool = True, only: list[str] | None = None,
             progress=sys.stderr) -> list[RunResult]:
     """Run every run of ``mission`` (or those named in ``only``) and write their folders."""
-    from gcs import flightlog, metrics as metrics_mod
+    from gcs import analysis
 
     af = airframe_mod.load(mission.airframe_path)
     runs = [r for r in mission.runs if not only or r.name in only]
@@ -81,16 +80,13 @@ def execute(mission, out_dir: Path, *, plots: bool = True, only: list[str] | Non
         t0 = time.perf_counter()
         tlog.write_headless(run_dir / "flight.tlog", rows, motor_max_rad_s=af.motor_max_rad_s)
         log_time = time.perf_counter() - t0
-        flight = flightlog.read_tlog(run_dir / "flight.tlog")
-        m = metrics_mod.compute(flight, run.evaluation)
-        res = RunResult(run.name, run_dir, m, run.duration_s, wall, log_time, flight=flight)
         info = {"mission": mission.name, "run": run.name, "duration_s": run.duration_s, "params": run.params,
-                "sim_wall_s": wall, "log_write_s": log_time, "realtime_factor": res.realtime_factor}
-        (run_dir / "metrics.json").write_text(json.dumps({**m, "run_info": info}, indent=2) + "\n")
-        if plots:
-            from gcs import plots as plots_mod
-
-            res.figures = plots_mod.plot_run(flight, run_dir, f"{mission.name} / {run.name}")
+                "sim_wall_s": wall, "log_write_s": log_time,
+                "realtime_factor": run.duration_s / wall if wall > 0 else None}
+        # the same reader, metrics and figures as a flown log (tilt-gcs fly / report)
+        a = analysis.analyse(run_dir / "flight.tlog", run_dir, evaluation=run.evaluation,
+                             title=f"{mission.name} / {run.name}", plots=plots, info=info)
+        res = RunResult(run.name, run_dir, a.metrics, run.duration_s, wall, log_time, a.figures, a.flight)
         print(f" {res.realtime_factor:,.0f}x real time", file=progress, flush=True)
         results.append(res)
     if plots and multi and len(results) > 1:

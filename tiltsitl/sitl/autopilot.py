@@ -15,8 +15,8 @@ from typing import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from .. import core, modes, telemetry
-from ..layout import OUT
+from .. import core, math3d as m3, modes, telemetry
+from ..layout import OUT, STATE
 from . import messages, streams
 from . import params as param_protocol
 from .link import Channel
@@ -27,6 +27,7 @@ AUTOPILOT = mavlink.MAV_COMP_ID_AUTOPILOT1
 BROADCAST = 0
 FORCE_MAGIC = 21196                   # PX4: param2 of COMPONENT_ARM_DISARM that skips the checks
 ARM, DISARM = 1.0, 0.0
+RESET_POSE_COMMAND = mavlink.MAV_CMD_USER_1  # simulator only: put the vehicle at a pose (see _cmd_reset_pose)
 SETPOINT_WARN_PERIOD_S = 5.0          # a bad setpoint stream is reported at most this often (sim s)
 HANDLER_ERRORS_PRINTED = 5            # tracebacks of failing handlers shown on the console
 _O = OUT.col
@@ -82,6 +83,7 @@ class Autopilot:
             mavlink.MAV_CMD_GET_HOME_POSITION: lambda p, msg, ch: self._request(mavlink.MAVLINK_MSG_ID_HOME_POSITION),
             mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
                 lambda p, msg, ch: self._request(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION),
+            RESET_POSE_COMMAND: self._cmd_reset_pose,
         }
         self._builders: dict[str, Callable[[int, int], list]] = {
             "HEARTBEAT": lambda ms, us: [telemetry.heartbeat(self.vehicle.armed, self.vehicle.mode,
@@ -181,7 +183,8 @@ class Autopilot:
     def _command(self, command: int, params: list, msg, ch: Channel) -> None:
         handler = self._commands.get(command)
         result, followups = (mavlink.MAV_RESULT_UNSUPPORTED, []) if handler is None else handler(params, msg, ch)
-        ch.send(messages.command_ack(command, result, msg))
+        extra = round(self.time_s * 1000.0) if command == RESET_POSE_COMMAND else 0
+        ch.send(messages.command_ack(command, result, msg, extra))
         for m in followups:
             ch.send(m)
 
@@ -202,6 +205,27 @@ class Autopilot:
                             "Set mode: only PX4 custom modes (base mode CUSTOM_MODE_ENABLED) are supported")
             return mavlink.MAV_RESULT_UNSUPPORTED, []
         return self.vehicle.set_mode(self.time_s, modes.custom_mode(int(main), int(sub))), []
+
+    def _cmd_reset_pose(self, p: list, msg, ch: Channel) -> Reply:
+        """RESET_POSE_COMMAND: the vehicle at rest at x, y, z (NED, m), roll, pitch, yaw (deg) = params 1-6
+        (NaN: 0), observers and integrators fresh, the disturbance clock at zero: a flown run then starts
+        as its headless twin does (``tilt-gcs fly``). time_boot_ms keeps running; the ACK's result_param2
+        holds the time_boot_ms of the reset. Armed state and mode are kept (HOLD re-anchors at the pose)."""
+        v = [0.0 if math.isnan(x) else float(x) for x in p[:6]]
+        if not all(math.isfinite(x) for x in v) or v[2] > 0.0 or abs(v[4]) > 90.0:
+            self.statustext(mavlink.MAV_SEVERITY_WARNING,
+                            "Reset denied: needs finite x, y, z <= 0 m and pitch within 90 deg")
+            return mavlink.MAV_RESULT_DENIED, []
+        quat = m3.quat_from_euler(*(math.radians(a) for a in v[3:6]))
+        self.fleet.x[0], self.fleet.c[0] = core.initial_state(tuple(v[:3]), quat)
+        self._row[core.DIST_T0] = self.time_s
+        x = self.fleet.x[0]
+        for name in ("pos_ned_m", "vel_ned_m_s", "quat", "omega_frd_rad_s"):  # telemetry shows the new pose at once
+            self._out[OUT[name]] = x[STATE[name]]
+        self.vehicle.reanchor(self.time_s)
+        for channel in self.channels:
+            channel.schedule.restart(self.time_s)
+        return mavlink.MAV_RESULT_ACCEPTED, []
 
     def _cmd_takeoff(self, p: list, msg, ch: Channel) -> Reply:
         alt_amsl_m = p[6]
@@ -314,7 +338,7 @@ class Autopilot:
         return self._builders[name](round(t * 1e3), round(t * 1e6))
 
     def _send_telemetry(self) -> None:
-        t = self.time_s
+        t = float(self._out[_O.time_s])  # the time of the state being sent (the last step's start)
         channels = self.channels
         for ch in channels:
             if t + _EPS_S >= ch.schedule.next_due_s:

@@ -65,9 +65,10 @@ def autopilot_version(system_id: int) -> mavlink.MAVLink_autopilot_version_messa
         CAPABILITIES, flight_sw_version(), 0, 0, 0, no_hash, no_hash, no_hash, 0, 0, system_id, [0] * 18)
 
 
-def command_ack(command: int, result: int, sender) -> mavlink.MAVLink_command_ack_message:
-    """COMMAND_ACK addressed to the sender of the command."""
-    return mavlink.MAVLink_command_ack_message(command, result, 0, 0, sender.get_srcSystem(), sender.get_srcComponent())
+def command_ack(command: int, result: int, sender, result_param2: int = 0) -> mavlink.MAVLink_command_ack_message:
+    """COMMAND_ACK addressed to the sender of the command (``result_param2``: a command's extra answer)."""
+    return mavlink.MAVLink_command_ack_message(command, result, 0, result_param2, sender.get_srcSystem(),
+                                               sender.get_srcComponent())
 
 
 def statustexts(severity: int, text: str, chunk_id: int) -> list[mavlink.MAVLink_statustext_message]:

@@ -83,6 +83,12 @@ class Schedule:
         self._next[name] = now_s
         self._update_next_due()
 
+    def restart(self, now_s: float) -> None:
+        """Every stream due at now_s, its phase starting there (after a reset of the simulated vehicle, so
+        that a flown run is sampled at the instants its headless twin is)."""
+        self._next = {name: now_s for name in NAMES}
+        self._update_next_due()
+
     def reset(self, name: str, now_s: float) -> None:
         """Back to the default interval."""
         self.set_interval(name, self.defaults[name], now_s)

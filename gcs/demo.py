@@ -1,0 +1,185 @@
+"""The demo: every paper mission headless and flown over MAVLink, one HTML report.
+
+``python -m gcs.demo [--speed 10] [--out out]``: simulates the missions headless (the runner of
+``tiltsitl simulate``), starts ``tiltsitl serve`` in the background at ``--speed``, flies the same
+missions with ``tilt-gcs fly``'s Flight, writes ``OUT/report.html`` (every figure, one table:
+ESO-PD against PID, flown against headless) and stops the SITL, also when a step fails or on Ctrl-C.
+Exit code 0 when every mission flew, 1 otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from tiltsitl import mission as mission_mod, runner
+from tiltsitl.tomlfile import FileError
+
+from . import report
+from .fly import Flight, FlyOptions
+from .link import Link, LinkError
+
+PAPER_MISSIONS = ("gain_k", "gain_kp", "gain_kd", "case_a", "case_b", "case_c", "case_d")
+MISSION_DIR = Path(__file__).resolve().parent.parent / "mission"
+DEFAULT_SPEED = 10.0
+STOP_TIMEOUT_S = 5.0
+OFFBOARD_LOSS_WALL_S = 0.5   # the SITL's setpoint-loss failsafe (COM_OF_LOSS_T), in wall seconds at any speed
+HOST = "127.0.0.1"
+
+# Metrics compared in the agreement table: (key, title, format)
+AGREEMENT = (("position_rms_m", "|d pos rms| (m)", "{:.1e}"), ("position_max_m", "|d pos max| (m)", "{:.1e}"),
+             ("attitude_rms_deg", "|d att rms| (deg)", "{:.1e}"), ("attitude_max_deg", "|d att max| (deg)", "{:.1e}"),
+             ("settling_time_s", "|d settling| (s)", "{:.3f}"))
+
+
+def mission_path(name: str) -> Path:
+    """A paper mission's name (``case_c``) or a mission file's path."""
+    return Path(name) if name.endswith(".toml") else MISSION_DIR / f"{name}.toml"
+
+
+def free_udp_port(host: str = HOST) -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def start_sitl(speed: float, port: int, log_path: Path) -> subprocess.Popen:
+    """``tiltsitl serve`` sending to udpin:HOST:port, its console to ``log_path``. Its setpoint-loss
+    failsafe is scaled with the speed (1 s of simulation is 0.1 s of wall clock at x10: a busy machine
+    would trip it)."""
+    log = open(log_path, "w")
+    loss_s = max(1.0, OFFBOARD_LOSS_WALL_S * speed)
+    cmd = [sys.executable, "-m", "tiltsitl.cli", "serve", "--speed", f"{speed:g}", "--endpoint", f"udpout:{HOST}:{port}",
+           "--param", f"COM_OF_LOSS_T={loss_s:g}"]
+    try:
+        return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+    finally:
+        log.close()
+
+
+def stop_sitl(proc: subprocess.Popen) -> int:
+    """SIGTERM (the SITL stops cleanly and prints its summary), SIGKILL if it does not within STOP_TIMEOUT_S."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(STOP_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return proc.returncode
+
+
+def headless(missions: list, out: Path) -> dict[str, report.MissionEntry]:
+    entries = {}
+    for m in missions:
+        mdir = out / "headless" / m.name
+        results = runner.execute(m, mdir)
+        entry = report.MissionEntry(m.name, m.description, [report.RunEntry(m.name, r.name) for r in results])
+        for e, r in zip(entry.runs, results):
+            e.metrics["headless"], e.figures["headless"] = r.metrics, r.figures
+        entry.overlays["headless"] = sorted(mdir.glob("overlay_*.png"))
+        entries[m.name] = entry
+    return entries
+
+
+def flown(missions: list, entries: dict[str, report.MissionEntry], out: Path, url: str,
+          options: FlyOptions) -> bool:
+    ok = True
+    with Link.open(url) as link:
+        for m in missions:
+            mdir = out / "flown" / m.name
+            entry = entries[m.name]
+            try:
+                results = Flight(link, m, mdir, options).fly()
+            except LinkError as e:
+                entry.errors["flown"] = str(e)
+                print(f"\n{m.name}: flight failed: {e}", file=sys.stderr)
+                ok = False
+                continue
+            by_name = {e.run: e for e in entry.runs}
+            for r in results:
+                e = by_name[r.name]
+                e.metrics["flown"], e.figures["flown"] = r.metrics, r.analysis.figures
+                e.info["flown"] = {"start": r.start, "latency_s": r.latency_s, "lead_s": r.lead_s, "wall_s": r.wall_s}
+            entry.overlays["flown"] = sorted(mdir.glob("overlay_*.png"))
+    return ok
+
+
+def agreement_rows(entries: list[report.MissionEntry]) -> list[list[str]]:
+    """Per run flown and headless: |flown - headless| of each AGREEMENT metric, how the run started,
+    the measured latency (ms). The first row holds the titles."""
+    rows = [["run", *(t for _, t, _ in AGREEMENT), "start", "latency (ms)"]]
+    for m in entries:
+        for r in m.runs:
+            h, f = r.metrics.get("headless"), r.metrics.get("flown")
+            if not (h and f):
+                continue
+            cells = ["-" if h.get(key) is None or f.get(key) is None else fmt.format(abs(f[key] - h[key]))
+                     for key, _, fmt in AGREEMENT]
+            info = r.info.get("flown", {})
+            lat = info.get("latency_s")
+            rows.append([f"{m.name}/{r.run}", *cells, info.get("start", ""), "-" if lat is None else f"{lat * 1e3:.0f}"])
+    return rows
+
+
+def agreement_html(rows: list[list[str]]) -> str:
+    head, *body = rows
+    lines = ["<tr>" + "".join(f"<th>{c}</th>" for c in head) + "</tr>"]
+    lines += ["<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in body]
+    return "<table>\n" + "\n".join(lines) + "\n</table>"
+
+
+def agreement_text(rows: list[list[str]]) -> str:
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    return "\n".join("  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m gcs.demo", description=__doc__.split("\n\n")[0])
+    p.add_argument("--speed", type=float, default=DEFAULT_SPEED, help="SITL speed factor (default: %(default)g)")
+    p.add_argument("--out", default="out", help="output folder (default: %(default)s)")
+    p.add_argument("--port", type=int, help="UDP port the SITL sends to (default: a free one)")
+    p.add_argument("--mission", action="append", metavar="NAME|FILE",
+                   help=f"a paper mission's name or a mission file, repeatable (default: {' '.join(PAPER_MISSIONS)})")
+    args = p.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        missions = [mission_mod.load(mission_path(name)) for name in (args.mission or PAPER_MISSIONS)]
+    except (FileError, ValueError) as e:
+        print(f"gcs.demo: error: {e}", file=sys.stderr)
+        return 2
+    wall0 = time.monotonic()
+    print("== headless", file=sys.stderr)
+    entries = headless(missions, out)
+    wall_headless = time.monotonic() - wall0
+    port = args.port or free_udp_port()
+    print(f"== flown: tiltsitl serve --speed {args.speed:g} -> udpin:{HOST}:{port}", file=sys.stderr)
+    proc = start_sitl(args.speed, port, out / "sitl.log")
+    try:
+        ok = flown(missions, entries, out, f"udpin:{HOST}:{port}", FlyOptions())
+    finally:
+        stop_sitl(proc)
+    wall_total = time.monotonic() - wall0
+    agreement = agreement_rows(list(entries.values()))
+    intro = (f"<p>Headless: <code>tiltsitl simulate</code> ({wall_headless:.0f} s). Flown: <code>tilt-gcs fly</code> "
+             f"against <code>tiltsitl serve --speed {args.speed:g}</code> over UDP ({wall_total - wall_headless:.0f} s). "
+             f"Case c compares ESO-PD (eso) with the PID baseline (pid).</p>"
+             f"<h2>Agreement: flown against headless</h2>\n{agreement_html(agreement)}")
+    page = report.write_page(out / "report.html", "tiltsitl demo: the paper's missions, headless and flown", intro,
+                             list(entries.values()))
+    rows = [(f"{m.name}/{r.run} {src}", r.metrics[src]) for m in entries.values() for r in m.runs
+            for src in report.SOURCES if src in r.metrics]
+    print(runner.summary_table(rows))
+    print("\nflown against headless:\n" + agreement_text(agreement))
+    print(f"report: {page} ({wall_total:.0f} s)")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,479 @@
+"""The ground station's MAVLink client: one thin layer over a pymavlink connection.
+
+``Link.open(url)`` connects (any pymavlink URL: ``udpin:127.0.0.1:14550``, ``udpout:...``, ``tcp:...``);
+``wait_vehicle`` waits for the autopilot's HEARTBEAT; ``set_param`` sets a parameter and checks its
+PARAM_VALUE echo; ``command`` sends a COMMAND_LONG and waits for its COMMAND_ACK, repeating it as
+MAVSDK does; ``arm``/``disarm``/``set_mode`` are commands. ``poll`` reads whatever has arrived and
+keeps ``state`` (the vehicle as its messages describe it) up to date.
+
+Every packet received and sent goes to ``log`` (a ``tiltsitl.tlog.TlogWriter``) if one is set, as
+MAVProxy records a link. Timeouts are wall-clock seconds: they concern the link, not the vehicle,
+whose own time (``state.time_boot_ms``) is what missions are scheduled by.
+
+Errors are ``LinkError`` subclasses whose text says what was asked, what came back and what to check.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+from tiltsitl import modes
+
+GCS_SYSTEM_ID = 255                                   # QGroundControl's and MAVProxy's default
+GCS_COMPONENT_ID = mavlink.MAV_COMP_ID_MISSIONPLANNER
+HEARTBEAT_PERIOD_S = 1.0                              # our own HEARTBEAT, wall clock
+LINK_LOST_S = 3.0                                     # no vehicle HEARTBEAT for this long: the link is lost
+COMMAND_TIMEOUT_S = 0.5                               # per attempt (MAVSDK: 0.5 s ...)
+COMMAND_ATTEMPTS = 5                                  # ... and 4 repeats
+PARAM_TIMEOUT_S = 0.5
+PARAM_ATTEMPTS = 3
+POLL_SLICE_S = 0.05                                   # longest single wait inside a blocking call
+STATUSTEXT_KEPT = 50
+MAX_DATAGRAMS_PER_POLL = 64                           # a poll returns after this many (the caller's loop goes on)
+RECEIVE_BUFFER_BYTES = 8 << 20                        # UDP socket buffer: room while we plot between runs
+# Messages the link decodes; every other packet is only logged (the flight's reader decodes it later),
+# which keeps a ground station in Python well ahead of a vehicle at 10x real time.
+DECODED = frozenset({"HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "POSITION_TARGET_LOCAL_NED",
+                     "ATTITUDE_TARGET", "EXTENDED_SYS_STATE", "STATUSTEXT", "PARAM_VALUE", "COMMAND_ACK",
+                     "TIMESYNC"})
+FORCE_DISARM_MAGIC = 21196                            # MAV_CMD_COMPONENT_ARM_DISARM param2: force
+
+RESULT_NAMES = {k: e.name for k, e in mavlink.enums["MAV_RESULT"].items()}
+COMMAND_NAMES = {k: e.name for k, e in mavlink.enums["MAV_CMD"].items()}
+
+
+class LinkError(RuntimeError):
+    """Something the vehicle did not do or did not answer; the text says what."""
+
+
+class NoVehicle(LinkError):
+    """No autopilot HEARTBEAT arrived in time."""
+
+
+class LinkLost(LinkError):
+    """The vehicle's HEARTBEAT stopped for LINK_LOST_S."""
+
+
+class ParamRefused(LinkError):
+    """A PARAM_SET was not echoed with the value asked for."""
+
+    def __init__(self, name: str, value: float, echoed: float | None, reason: str):
+        self.name, self.value, self.echoed, self.reason = name, value, echoed, reason
+        got = "no PARAM_VALUE echo" if echoed is None else f"the vehicle kept {echoed:g}"
+        super().__init__(f"parameter {name} = {value:g} refused ({got}): {reason}")
+
+
+class CommandFailed(LinkError):
+    """A command was not accepted (or never acknowledged)."""
+
+    def __init__(self, command: int, result: int | None, reason: str = ""):
+        self.command, self.result = command, result
+        what = "no COMMAND_ACK" if result is None else RESULT_NAMES.get(result, str(result))
+        super().__init__(f"{command_name(command)} failed: {what}" + (f" ({reason})" if reason else ""))
+
+
+def command_name(command: int) -> str:
+    return COMMAND_NAMES.get(command, f"command {command}")
+
+
+def float32(value: float) -> float:
+    """``value`` as it travels in a MAVLink float field."""
+    return float(np.float32(value))
+
+
+@dataclass
+class VehicleState:
+    """The vehicle as its messages describe it. Times: ``time_boot_ms`` the vehicle's latest clock
+    reading (any message with time_boot_ms, or time_usec since boot); ``heartbeat_wall_s`` the
+    monotonic wall time of its latest HEARTBEAT (None before the first)."""
+
+    system_id: int | None = None
+    component_id: int = mavlink.MAV_COMP_ID_AUTOPILOT1
+    heartbeat_wall_s: float | None = None
+    armed: bool = False
+    custom_mode: int = 0
+    system_status: int = mavlink.MAV_STATE_UNINIT
+    landed_state: int = mavlink.MAV_LANDED_STATE_UNDEFINED
+    time_boot_ms: int | None = None
+    local_position: object = None       # latest LOCAL_POSITION_NED
+    attitude: object = None             # latest ATTITUDE_QUATERNION
+    position_target: object = None      # latest POSITION_TARGET_LOCAL_NED (what the vehicle tracks)
+    attitude_target: object = None      # latest ATTITUDE_TARGET
+    params: dict[str, float] = field(default_factory=dict)
+    statustexts: list[str] = field(default_factory=list)   # the latest STATUSTEXT_KEPT ...
+    statustext_count: int = 0                                # ... of this many so far
+
+    def texts_since(self, count: int) -> list[str]:
+        """The STATUSTEXTs that arrived after the first ``count`` (as many as are kept)."""
+        new = self.statustext_count - count
+        return self.statustexts[-new:] if new > 0 else []
+
+    @property
+    def mode_name(self) -> str:
+        return modes.name_of(self.custom_mode)
+
+
+def _text(value) -> str:
+    if isinstance(value, bytes):
+        value = value.decode("utf-8", "replace")
+    return value.split("\0", 1)[0]
+
+
+def update(state: VehicleState, msg, wall_s: float) -> None:
+    """Fold one message of the vehicle into ``state``."""
+    kind = msg.get_type()
+    if hasattr(msg, "time_boot_ms"):
+        state.time_boot_ms = int(msg.time_boot_ms)
+    if kind == "HEARTBEAT":
+        if msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
+            return
+        state.system_id = msg.get_srcSystem()
+        state.heartbeat_wall_s = wall_s
+        state.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        state.custom_mode = int(msg.custom_mode)
+        state.system_status = int(msg.system_status)
+    elif kind == "LOCAL_POSITION_NED":
+        state.local_position = msg
+    elif kind == "ATTITUDE_QUATERNION":
+        state.attitude = msg
+    elif kind == "POSITION_TARGET_LOCAL_NED":
+        state.position_target = msg
+    elif kind == "ATTITUDE_TARGET":
+        state.attitude_target = msg
+    elif kind == "EXTENDED_SYS_STATE":
+        state.landed_state = int(msg.landed_state)
+    elif kind == "PARAM_VALUE":
+        state.params[_text(msg.param_id)] = float(msg.param_value)
+    elif kind == "STATUSTEXT":
+        state.statustexts = (state.statustexts + [_text(msg.text)])[-STATUSTEXT_KEPT:]
+        state.statustext_count += 1
+
+
+V1_MAGIC, V2_MAGIC = mavlink.PROTOCOL_MARKER_V1, mavlink.PROTOCOL_MARKER_V2
+V2_HEADER, V1_HEADER, CHECKSUM, SIGNATURE = 10, 6, 2, 13
+DECODED_IDS = frozenset(getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in DECODED)
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One MAVLink packet as received: its bytes and the header fields needed to route it."""
+
+    data: bytes
+    msgid: int
+    system_id: int
+    component_id: int
+
+
+def split_frames(buf: bytes) -> tuple[list[Frame], bytes]:
+    """Whole MAVLink 1/2 packets at the front of ``buf`` and the bytes left over (a packet cut short).
+    Bytes that start no packet are skipped. Checksums are not looked at here (``decode`` does)."""
+    frames, i, n = [], 0, len(buf)
+    while i < n:
+        magic = buf[i]
+        if magic == V2_MAGIC:
+            if n - i < V2_HEADER:
+                break
+            size = V2_HEADER + buf[i + 1] + CHECKSUM + (SIGNATURE if buf[i + 2] & mavlink.MAVLINK_IFLAG_SIGNED else 0)
+            if n - i < size:
+                break
+            msgid = buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16
+            frames.append(Frame(bytes(buf[i:i + size]), msgid, buf[i + 5], buf[i + 6]))
+        elif magic == V1_MAGIC:
+            if n - i < V1_HEADER:
+                break
+            size = V1_HEADER + buf[i + 1] + CHECKSUM
+            if n - i < size:
+                break
+            frames.append(Frame(bytes(buf[i:i + size]), buf[i + 5], buf[i + 3], buf[i + 4]))
+        else:
+            i += 1
+            continue
+        i += size
+    return frames, bytes(buf[i:])
+
+
+class _Packer:
+    """MAVLink 2 packets from the ground station, numbered (pymavlink's send() frames, write() keeps)."""
+
+    def __init__(self, system_id: int, component_id: int):
+        self._packet = b""
+        self._mav = mavlink.MAVLink(self, srcSystem=system_id, srcComponent=component_id)
+
+    def write(self, packet: bytes) -> None:
+        self._packet = packet
+
+    def encode(self, msg) -> bytes:
+        self._mav.send(msg)
+        return self._packet
+
+
+class Link:
+    """A connection to one vehicle. Build it with ``Link.open``; ``close`` it (or use ``with``)."""
+
+    def __init__(self, conn, url: str, *, log=None, system_id: int = GCS_SYSTEM_ID,
+                 component_id: int = GCS_COMPONENT_ID, clock=time.monotonic):
+        self.conn = conn
+        self.url = url
+        self.log = log
+        self.state = VehicleState()
+        self.clock = clock
+        self._packer = _Packer(system_id, component_id)
+        self._decoder = mavlink.MAVLink(None)
+        self._leftover = b""
+        self._last_heartbeat_sent_s = -math.inf
+        self._listeners: list = []
+        self.decode_errors = 0
+
+    @classmethod
+    def open(cls, url: str, *, log=None, system_id: int = GCS_SYSTEM_ID,
+             component_id: int = GCS_COMPONENT_ID) -> "Link":
+        try:
+            conn = mavutil.mavlink_connection(url, source_system=system_id, source_component=component_id,
+                                              dialect="common", robust_parsing=True, autoreconnect=False)
+        except OSError as e:
+            raise LinkError(f"cannot open {url}: {e.strerror or e}") from e
+        except Exception as e:  # noqa: BLE001 - pymavlink raises bare Exceptions for bad URLs
+            raise LinkError(f"cannot open {url}: {e}") from e
+        sock = getattr(conn, "port", None)
+        if hasattr(sock, "setsockopt"):
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
+            except OSError:
+                pass  # the system's default then
+        return cls(conn, url, log=log, system_id=system_id, component_id=component_id)
+
+    def close(self) -> None:
+        try:
+            self.conn.close()
+        except OSError:
+            pass
+
+    def __enter__(self) -> "Link":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # --- bytes in and out ---------------------------------------------------------------------
+
+    def send(self, msg) -> None:
+        """Send one message (and log it)."""
+        packet = self._packer.encode(msg)
+        if self.log is not None:
+            self.log.write(packet, time.time_ns() // 1000)
+        self.conn.write(packet)
+
+    def poll(self, timeout_s: float = 0.0) -> list:
+        """Every message that has arrived (waiting up to ``timeout_s`` for the first); each is logged
+        and folded into ``state``. Sends our HEARTBEAT when one is due."""
+        self._heartbeat_if_due()
+        got = self._drain()
+        if not got and timeout_s > 0:
+            self.conn.select(timeout_s)
+            got = self._drain()
+        return got
+
+    def add_listener(self, fn) -> None:
+        """``fn(msg)`` is called for every message received from the vehicle."""
+        self._listeners.append(fn)
+
+    def remove_listener(self, fn) -> None:
+        self._listeners.remove(fn)
+
+    def _drain(self) -> list:
+        """Read up to MAX_DATAGRAMS_PER_POLL reads, log every packet, decode the DECODED ones of the vehicle."""
+        got = []
+        for _ in range(MAX_DATAGRAMS_PER_POLL):
+            try:
+                data = self.conn.recv(mavutil.UDP_MAX_PACKET_LEN)
+            except (ConnectionError, OSError):
+                break
+            if not data:
+                break
+            frames, self._leftover = split_frames(self._leftover + bytes(data))
+            stamp_us = time.time_ns() // 1000
+            for frame in frames:
+                if self.log is not None:
+                    self.log.write(frame.data, stamp_us)
+                msg = self._decode(frame)
+                if msg is not None:
+                    got.append(msg)
+        return got
+
+    def _decode(self, frame: Frame):
+        """The vehicle's message in ``frame`` (folded into ``state``, given to the listeners), or None."""
+        if frame.msgid not in DECODED_IDS:
+            return None
+        if (self.state.system_id is not None and frame.system_id != self.state.system_id) \
+                or frame.component_id != self.state.component_id:
+            return None
+        try:
+            msg = self._decoder.decode(bytearray(frame.data))
+        except Exception:  # noqa: BLE001 - pymavlink raises MAVError and struct errors on bad packets
+            self.decode_errors += 1
+            return None
+        update(self.state, msg, self.clock())
+        for fn in list(self._listeners):
+            fn(msg)
+        return msg
+
+    def _heartbeat_if_due(self) -> None:
+        now = self.clock()
+        if now - self._last_heartbeat_sent_s >= HEARTBEAT_PERIOD_S:
+            self._last_heartbeat_sent_s = now
+            self.send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
+                                                        0, 0, mavlink.MAV_STATE_ACTIVE, 3))
+
+    # --- waiting ----------------------------------------------------------------------------------
+
+    def wait_vehicle(self, timeout_s: float) -> VehicleState:
+        """Block until an autopilot HEARTBEAT arrives; NoVehicle after ``timeout_s``."""
+        deadline = self.clock() + timeout_s
+        while self.state.heartbeat_wall_s is None:
+            if self.clock() >= deadline:
+                raise NoVehicle(f"no vehicle heartbeat on {self.url} within {timeout_s:g} s; is the vehicle "
+                                f"(tiltsitl serve) running and sending to this address?")
+            self.poll(POLL_SLICE_S)
+        return self.state
+
+    def check_alive(self) -> None:
+        """LinkLost when the vehicle's HEARTBEAT is overdue by LINK_LOST_S."""
+        last = self.state.heartbeat_wall_s
+        if last is not None and self.clock() - last > LINK_LOST_S:
+            raise LinkLost(f"link lost: no heartbeat from system {self.state.system_id} on {self.url} "
+                           f"for {self.clock() - last:.1f} s")
+
+    def wait_for(self, predicate, timeout_s: float, what: str, on_poll=None):
+        """Poll until ``predicate(msg)`` holds for a received message (returned) or, with a None
+        message, for the state alone; LinkError naming ``what`` after ``timeout_s``.
+        ``on_poll()`` runs between polls (to keep a setpoint stream alive, say)."""
+        deadline = self.clock() + timeout_s
+        while True:
+            for msg in self.poll(POLL_SLICE_S if on_poll is None else 0.002):
+                if predicate(msg):
+                    return msg
+            if predicate(None):
+                return None
+            self.check_alive()
+            if on_poll is not None:
+                on_poll()
+            if self.clock() >= deadline:
+                raise LinkError(f"timed out after {timeout_s:g} s waiting for {what}")
+
+    # --- commands ---------------------------------------------------------------------------------
+
+    def command(self, command: int, *params: float, attempts: int = COMMAND_ATTEMPTS,
+                timeout_s: float = COMMAND_TIMEOUT_S, on_poll=None):
+        """COMMAND_LONG to the vehicle, repeated (confirmation 0, 1, ...) until a COMMAND_ACK; returns
+        the accepting COMMAND_ACK or raises CommandFailed (with the vehicle's STATUSTEXT as the reason)."""
+        p = (list(params) + [0.0] * 7)[:7]
+        texts_before = self.state.statustext_count
+        for attempt in range(attempts):
+            self.send(mavlink.MAVLink_command_long_message(self._target_system(), self.state.component_id,
+                                                           command, attempt, *p))
+            deadline = self.clock() + timeout_s
+            while self.clock() < deadline:
+                for msg in self.poll(0.002 if on_poll else POLL_SLICE_S / 5):
+                    if msg.get_type() != "COMMAND_ACK" or msg.command != command:
+                        continue
+                    if msg.result == mavlink.MAV_RESULT_IN_PROGRESS:
+                        deadline = self.clock() + timeout_s
+                        continue
+                    if msg.result == mavlink.MAV_RESULT_ACCEPTED:
+                        return msg
+                    raise CommandFailed(command, msg.result, self._texts_since(texts_before))
+                self.check_alive()
+                if on_poll is not None:
+                    on_poll()
+        raise CommandFailed(command, None, f"{attempts} attempts, {timeout_s:g} s each")
+
+    def arm(self, **kw) -> None:
+        self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, **kw)
+
+    def disarm(self, force: bool = False, **kw) -> None:
+        self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, FORCE_DISARM_MAGIC if force else 0, **kw)
+
+    def set_mode(self, custom_mode: int, **kw) -> None:
+        """DO_SET_MODE with a PX4 custom mode (tiltsitl.modes), as MAVSDK sends it."""
+        main, sub = modes.split(custom_mode)
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.state.armed else 0)
+        self.command(mavlink.MAV_CMD_DO_SET_MODE, base, main, sub, **kw)
+
+    def set_message_interval(self, message_id: int, rate_hz: float) -> None:
+        self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, message_id, 1e6 / rate_hz if rate_hz > 0 else -1)
+
+    # --- parameters -------------------------------------------------------------------------------
+
+    def fetch_params(self, timeout_s: float = 5.0, rounds: int = PARAM_ATTEMPTS) -> dict[str, float]:
+        """PARAM_REQUEST_LIST, then PARAM_REQUEST_READ for any index that did not arrive; returns
+        name -> value of every parameter. LinkError when the list stays incomplete."""
+        seen: set[int] = set()
+        count: list[int | None] = [None]
+
+        def note(msg) -> None:
+            if msg.get_type() == "PARAM_VALUE":
+                seen.add(int(msg.param_index))
+                count[0] = int(msg.param_count)
+
+        def complete(msg) -> bool:
+            return count[0] is not None and len(seen) >= count[0]
+
+        self.add_listener(note)
+        try:
+            self.send(mavlink.MAVLink_param_request_list_message(self._target_system(), self.state.component_id))
+            for attempt in range(rounds + 1):
+                try:
+                    self.wait_for(complete, timeout_s if attempt == 0 else PARAM_TIMEOUT_S * 2, "")
+                    return dict(self.state.params)
+                except LinkError:
+                    if count[0] is None:
+                        break
+                for index in sorted(set(range(count[0])) - seen):
+                    self.send(mavlink.MAVLink_param_request_read_message(
+                        self._target_system(), self.state.component_id, b"", index))
+        finally:
+            self.remove_listener(note)
+        got = "none" if count[0] is None else f"{len(seen)} of {count[0]}"
+        raise LinkError(f"the vehicle did not send its parameter list ({got} PARAM_VALUE received)")
+
+    def set_param(self, name: str, value: float, *, attempts: int = PARAM_ATTEMPTS,
+                  timeout_s: float = PARAM_TIMEOUT_S, on_poll=None) -> float:
+        """PARAM_SET and check the PARAM_VALUE echo; returns the echoed value, or raises ParamRefused
+        naming the parameter, the echo and the vehicle's STATUSTEXT (its reason)."""
+        texts_before = self.state.statustext_count
+        echoed = None
+        for _ in range(attempts):
+            self.send(mavlink.MAVLink_param_set_message(self._target_system(), self.state.component_id,
+                                                        name.encode("ascii"), value, mavlink.MAV_PARAM_TYPE_REAL32))
+            deadline = self.clock() + timeout_s
+            while self.clock() < deadline:
+                for msg in self.poll(0.002 if on_poll else POLL_SLICE_S / 5):
+                    if msg.get_type() == "PARAM_VALUE" and _text(msg.param_id) == name:
+                        echoed = float(msg.param_value)
+                        if echoed == float32(value):
+                            return echoed
+                        raise ParamRefused(name, value, echoed, self._refusal(texts_before))
+                    if msg.get_type() == "STATUSTEXT" and name in _text(msg.text):
+                        deadline = min(deadline, self.clock() + timeout_s / 5)  # refused: no echo coming
+                self.check_alive()
+                if on_poll is not None:
+                    on_poll()
+            if self.state.statustext_count > texts_before:
+                break
+        raise ParamRefused(name, value, echoed, self._refusal(texts_before))
+
+    def _refusal(self, texts_before: int) -> str:
+        return self._texts_since(texts_before) or "the vehicle gave no reason"
+
+    def _texts_since(self, count: int) -> str:
+        return "; ".join(self.state.texts_since(count))
+
+    def _target_system(self) -> int:
+        return self.state.system_id if self.state.system_id is not None else 1
