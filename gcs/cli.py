@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
 
 EXIT_OK, EXIT_FLIGHT, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
@@ -34,11 +35,27 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return EXIT_USAGE
+    previous = _on_sigterm(_interrupt)  # SIGTERM ends a flight as Ctrl-C does (land, close the log)
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         print("\ntilt-gcs: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    finally:
+        if previous is not None:
+            _on_sigterm(previous)
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
+def _on_sigterm(handler):
+    """Install ``handler`` for SIGTERM (only the main thread can); returns the previous one."""
+    try:
+        return signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread: leave it
+        return None
 
 
 if __name__ == "__main__":

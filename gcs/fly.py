@@ -581,6 +581,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--timeout", type=float, default=10.0, metavar="S",
                    help="seconds to wait for the vehicle's heartbeat (default: %(default)g)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing with the passphrase in FILE (as `tiltsitl serve --signing-key FILE`)")
     p.set_defaults(func=run_command)
 
 
@@ -588,6 +590,7 @@ def run_command(args) -> int:
     from tiltsitl import mission as mission_mod
     from tiltsitl.params import ParamError
     from tiltsitl.runner import summary_table
+    from tiltsitl.sitl.signing import Signing, SigningError
     from tiltsitl.tomlfile import FileError
 
     from .cli import EXIT_FLIGHT, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
@@ -609,8 +612,9 @@ def run_command(args) -> int:
         return fail(EXIT_USAGE, str(e))
     options = FlyOptions(setpoint_hz=args.setpoint_hz, heartbeat_timeout_s=args.timeout, plots=not args.no_plots)
     try:
-        link = Link.open(args.connect)
-    except LinkError as e:
+        signing = Signing.from_file(args.signing_key, time.time()) if getattr(args, "signing_key", None) else None
+        link = Link.open(args.connect, signing=signing)
+    except (LinkError, SigningError) as e:
         return fail(EXIT_USAGE, str(e))
     flight = Flight(link, mission, Path(args.out), options)
     try:

@@ -7,7 +7,10 @@ MAVSDK does; ``arm``/``disarm``/``set_mode`` are commands. ``poll`` reads whatev
 keeps ``state`` (the vehicle as its messages describe it) up to date.
 
 Every packet received and sent goes to ``log`` (a ``tiltsitl.tlog.TlogWriter``) if one is set, as
-MAVProxy records a link. Timeouts are wall-clock seconds: they concern the link, not the vehicle,
+MAVProxy records a link (flushed twice a second, also while nothing arrives).
+
+With ``signing`` (a ``tiltsitl.sitl.signing.Signing``) every packet sent is signed (MAVLink 2) and
+only correctly signed messages of the vehicle are taken (the others are logged, not decoded). Timeouts are wall-clock seconds: they concern the link, not the vehicle,
 whose own time (``state.time_boot_ms``) is what missions are scheduled by.
 
 Errors are ``LinkError`` subclasses whose text says what was asked, what came back and what to check.
@@ -218,7 +221,7 @@ class Link:
     """A connection to one vehicle. Build it with ``Link.open``; ``close`` it (or use ``with``)."""
 
     def __init__(self, conn, url: str, *, log=None, system_id: int = GCS_SYSTEM_ID,
-                 component_id: int = GCS_COMPONENT_ID, clock=time.monotonic):
+                 component_id: int = GCS_COMPONENT_ID, clock=time.monotonic, signing=None):
         self.conn = conn
         self.url = url
         self.log = log
@@ -230,10 +233,14 @@ class Link:
         self._last_heartbeat_sent_s = -math.inf
         self._listeners: list = []
         self.decode_errors = 0
+        self.signing = signing
+        if signing is not None:
+            signing.attach(self._packer._mav)
+            signing.attach(self._decoder)
 
     @classmethod
     def open(cls, url: str, *, log=None, system_id: int = GCS_SYSTEM_ID,
-             component_id: int = GCS_COMPONENT_ID) -> "Link":
+             component_id: int = GCS_COMPONENT_ID, signing=None) -> "Link":
         try:
             conn = mavutil.mavlink_connection(url, source_system=system_id, source_component=component_id,
                                               dialect="common", robust_parsing=True, autoreconnect=False)
@@ -247,7 +254,7 @@ class Link:
                 sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
             except OSError:
                 pass  # the system's default then
-        return cls(conn, url, log=log, system_id=system_id, component_id=component_id)
+        return cls(conn, url, log=log, system_id=system_id, component_id=component_id, signing=signing)
 
     def close(self) -> None:
         try:
@@ -265,6 +272,8 @@ class Link:
 
     def send(self, msg) -> None:
         """Send one message (and log it)."""
+        if self.signing is not None:
+            self.signing.tick(time.time())
         packet = self._packer.encode(msg)
         if self.log is not None:
             self.log.write(packet, time.time_ns() // 1000)
@@ -274,6 +283,8 @@ class Link:
         """Every message that has arrived (waiting up to ``timeout_s`` for the first); each is logged
         and folded into ``state``. Sends our HEARTBEAT when one is due."""
         self._heartbeat_if_due()
+        if self.log is not None:
+            self.log.flush_if_due()
         got = self._drain()
         if not got and timeout_s > 0:
             self.conn.select(timeout_s)

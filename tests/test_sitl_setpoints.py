@@ -82,7 +82,7 @@ def test_local_offset_frame_is_relative_to_the_vehicle():
     (position_msg(2552 | 512), "FORCE_SET"),
     (position_msg(2552, frame=mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT), "coordinate_frame"),
     (position_msg(2552 | 1), "only some position"),
-    (position_msg(2552, pos=(1.0, NAN, -3.0)), "position is nan"),
+    (position_msg(2552, pos=(1.0, NAN, -3.0)), "y is NaN"),
     (position_msg(2559), "ignores position, velocity and acceleration"),  # only the yaw
 ])
 def test_unusable_position_targets_say_why(msg, why):
@@ -92,7 +92,7 @@ def test_unusable_position_targets_say_why(msg, why):
 
 def test_set_attitude_7_normalises_q_and_ignores_rates_and_thrust():
     q = np.array(quat_from_euler(math.radians(10), math.radians(15), 0.0))
-    t = setpoints.decode_attitude_target(attitude_msg(7, q=2.0 * q), 3.0)
+    t = setpoints.decode_attitude_target(attitude_msg(7, q=1.02 * q), 3.0)  # within MAX_QUAT_NORM_ERROR
     assert t.att_mode == ATT_MODE_ATTITUDE
     np.testing.assert_allclose(t.quat, q, atol=1e-7)  # float32 on the wire
     assert t.omega_frd_rad_s == (0.0, 0.0, 0.0)
@@ -105,8 +105,9 @@ def test_set_attitude_rate_128_with_zero_q_is_rate_mode():
 
 
 @pytest.mark.parametrize("msg, why", [
-    (attitude_msg(7, q=(0.0, 0.0, 0.0, 0.0)), "zero"),
-    (attitude_msg(7, q=(NAN, 0.0, 0.0, 0.0)), "quaternion is nan"),
+    (attitude_msg(7, q=(0.0, 0.0, 0.0, 0.0)), "q is zero"),
+    (attitude_msg(7, q=(NAN, 0.0, 0.0, 0.0)), r"q\[0\] is NaN"),
+    (attitude_msg(7, q=(2.0, 0.0, 0.0, 0.0)), "q has norm 2, not 1"),
     (attitude_msg(128 | 7), "ignores both"),
 ])
 def test_unusable_attitude_targets_say_why(msg, why):
@@ -133,11 +134,12 @@ def test_setpoint_row_holds_the_two_targets_independently():
 
 
 @pytest.mark.parametrize("msg, why", [
-    (position_msg(2552, pos=(2e4, 0.0, -3.0)), "position 20000 is beyond"),
-    (position_msg(2552, frame=mavlink.MAV_FRAME_LOCAL_OFFSET_NED, pos=(9995.0, 0.0, 0.0)), "beyond 10000 m of home"),
-    (position_msg(2503, vel=(0.0, 0.0, 1e3)), "velocity 1000 is beyond"),
-    (position_msg(1479, frame=mavlink.MAV_FRAME_BODY_NED, yaw_rate=1e9), "yaw rate"),
-    (attitude_msg(128, rates=(0.0, 1e6, 0.0)), "body rate"),
+    (position_msg(2552, pos=(2e4, 0.0, -3.0)), "x 20000 m is beyond"),
+    (position_msg(2552, frame=mavlink.MAV_FRAME_LOCAL_OFFSET_NED, pos=(9995.0, 0.0, 0.0)),
+     "x ends at 10005 m, beyond the sanity limit 10000 m of home"),
+    (position_msg(2503, vel=(0.0, 0.0, 1e3)), "vz 1000 m/s is beyond"),
+    (position_msg(1479, frame=mavlink.MAV_FRAME_BODY_NED, yaw_rate=1e9), "yaw_rate"),
+    (attitude_msg(128, rates=(0.0, 1e6, 0.0)), "body_pitch_rate"),
 ])
 def test_targets_outside_the_sanity_envelope_are_refused(msg, why):
     with pytest.raises(SetpointError, match=why):

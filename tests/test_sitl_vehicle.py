@@ -184,13 +184,13 @@ def test_body_rate_targets_with_zero_q_turn_the_vehicle(armed):
     armed.run(2.0, each=rates)
     omega = armed.fleet.out[0][core.O.omega_frd_rad_s:core.O.omega_frd_rad_s + 3]
     np.testing.assert_allclose(omega, (0.0, 0.0, yaw_rate), atol=0.01)
-    assert not any("ignored" in t for t in armed.texts())
+    assert not any("rejected" in t for t in armed.texts())
 
 
 def test_unusable_setpoints_are_reported_not_applied(armed):
     armed.send(attitude_target((0, 0, 0, 0), type_mask=ATTITUDE_ONLY))
     assert armed.vehicle.attitude_target is None
-    assert any("SET_ATTITUDE_TARGET ignored" in t for t in armed.texts())
+    assert any("SET_ATTITUDE_TARGET rejected: q is zero" in t for t in armed.texts())
     assert offboard(armed) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
 
 

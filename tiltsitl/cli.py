@@ -7,7 +7,7 @@ import importlib
 import sys
 
 # Each module has add_parser(subparsers) that registers its subcommand and sets ``func(args) -> int``.
-COMMAND_MODULES = ("tiltsitl.runner", "tiltsitl.sitl.server", "tiltsitl.sweep")
+COMMAND_MODULES = ("tiltsitl.runner", "tiltsitl.sitl.server", "tiltsitl.sweep", "tiltsitl.sitl.signing")
 
 
 def build_parser() -> argparse.ArgumentParser:

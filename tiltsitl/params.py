@@ -101,11 +101,27 @@ PARAMS: tuple[Param, ...] = tuple(
         Param("SIM_MOT_FAIL", 0, 0, 4, "", "failed motor 1..4 (0: none); allocation re-solves without it", True),
         Param("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "s", "offboard setpoint loss timeout before failsafe HOLD",
               in_row=False),
+        # failsafes after PX4's (sitl/vehicle.py): HOLD for COM_FAIL_ACT_T, then the action
+        Param("COM_OBL_RC_ACT", 4, 3, 5, "", "offboard loss action after the hold: 3 Return (lands here), 4 Land, "
+              "5 Hold", True, in_row=False),
+        Param("COM_FAIL_ACT_T", 5.0, 0.0, 25.0, "s", "failsafe HOLD before the action (0: act at once)", in_row=False),
+        Param("COM_DL_LOSS_T", 10.0, 1.0, 300.0, "s", "GCS heartbeat loss timeout (wall-clock seconds of the link)",
+              in_row=False),
+        Param("NAV_DLL_ACT", 0, 0, 3, "", "GCS link loss action: 0 none (PX4's default), 1 Hold, 2 Return (lands here), 3 Land",
+              True, in_row=False),
         # --- the SITL shell (tiltsitl serve); PX4's names where PX4 has the parameter ---
         Param("MAV_SYS_ID", 1, 1, 254, "", "MAVLink system id of the vehicle", True, in_row=False),
         Param("MIS_TAKEOFF_ALT", 2.5, 0.1, 100.0, "m", "takeoff altitude above home (AUTO.TAKEOFF)", in_row=False),
         Param("MPC_TKO_SPEED", 1.5, 0.1, 10.0, "m/s", "climb rate of AUTO.TAKEOFF", in_row=False),
         Param("MPC_LAND_SPEED", 0.7, 0.1, 10.0, "m/s", "descent rate of AUTO.LAND", in_row=False),
+        # geofence around home (sitl/geofence.py), PX4's names and meanings; a limit of 0 disables it. Unlike
+        # PX4 (0: off) the limits are on by default, generous for the paper's flights (within 10 m of home).
+        Param("GF_ACTION", 2, 0, 5, "", "geofence breach action: 0 none, 1 warning, 2 Hold, 3 Return (lands "
+              "here), 4 Terminate (motors off), 5 Land; 0 also accepts setpoints beyond the fence", True,
+              in_row=False),
+        Param("GF_MAX_HOR_DIST", 100.0, 0.0, 10000.0, "m", "geofence: horizontal distance from home (0: none)",
+              in_row=False),
+        Param("GF_MAX_VER_DIST", 50.0, 0.0, 10000.0, "m", "geofence: height above home (0: none)", in_row=False),
         # home point, the origin of local NED (default PX4 SITL's, as telemetry.Home); float32 on the wire
         Param("SIM_HOME_LAT", 47.397742, -90.0, 90.0, "deg", "home latitude (WGS-84)", in_row=False),
         Param("SIM_HOME_LON", 8.545594, -180.0, 180.0, "deg", "home longitude (WGS-84)", in_row=False),

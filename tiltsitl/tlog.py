@@ -26,7 +26,8 @@ TIMESTAMP_BYTES = 8
 HEADER_BYTES = 10            # MAVLink 2: magic, len, incompat, compat, seq, sysid, compid, msgid (3)
 CRC_BYTES = 2
 SEQ_MODULO = 256
-FLUSH_INTERVAL_S = 1.0
+FLUSH_INTERVAL_S = 0.5     # a process killed outright loses at most this much (plus one loop) of its log
+BUFFER_BYTES = 1 << 20     # between flushes the records wait here (the flush interval, not the buffer, bounds the loss)
 _CRC_FIRST = 1               # the CRC covers the header after the magic byte, the payload, then CRC_EXTRA
 _RATE_EPS = 1e-6             # tolerance of "this row is due" against float time stamps
 
@@ -36,14 +37,17 @@ class TlogError(OSError):
 
 
 class TlogWriter:
-    """Append-only .tlog file. ``write(packet, time_us)`` writes one record; the file is flushed at
-    least once a second while writes come in, and on ``flush``/``close``. Usable as a context manager."""
+    """Append-only .tlog file. ``write(packet, time_us)`` writes one record; the file is flushed to the
+    operating system every ``flush_interval_s`` while writes come in (``flush_if_due`` for a writer
+    whose writes may pause), and on ``flush``/``close``, so a process killed outright leaves a log
+    that is whole but for its last half second (a record cut short at the end, which readers skip).
+    Usable as a context manager."""
 
     def __init__(self, path: str | Path, flush_interval_s: float = FLUSH_INTERVAL_S):
         self.path = Path(path)
         self.flush_interval_s = flush_interval_s
         try:
-            self._file = open(self.path, "wb")
+            self._file = open(self.path, "wb", buffering=BUFFER_BYTES)
         except OSError as e:
             raise TlogError(e.errno, f"cannot create tlog {self.path}: {e.strerror}") from e
         self._last_flush = time.monotonic()
@@ -55,6 +59,10 @@ class TlogWriter:
     def write_records(self, data: bytes) -> None:
         """Bytes that already hold whole records (timestamp + packet, as ``encode_headless`` makes)."""
         self._io(self._file.write, data)
+        self.flush_if_due()
+
+    def flush_if_due(self) -> None:
+        """Flush if the last flush is ``flush_interval_s`` old."""
         if time.monotonic() - self._last_flush >= self.flush_interval_s:
             self.flush()
 

@@ -10,6 +10,7 @@ No sockets and no clocks: the shell (``server``) moves the channels' packets and
 from __future__ import annotations
 
 import math
+import struct
 import traceback
 from typing import Callable
 
@@ -17,8 +18,9 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from .. import core, math3d as m3, modes, telemetry
 from ..layout import OUT, STATE
-from . import messages, streams
+from . import geofence, guard, messages, streams
 from . import params as param_protocol
+from .failsafe import ActuatorMonitor
 from .link import Channel
 from .setpoints import SetpointError
 from .vehicle import Vehicle
@@ -29,7 +31,9 @@ FORCE_MAGIC = 21196                   # PX4: param2 of COMPONENT_ARM_DISARM that
 ARM, DISARM = 1.0, 0.0
 RESET_POSE_COMMAND = mavlink.MAV_CMD_USER_1  # simulator only: put the vehicle at a pose (see _cmd_reset_pose)
 SETPOINT_WARN_PERIOD_S = 5.0          # a bad setpoint stream is reported at most this often (sim s)
+SETPOINT_TYPES = ("SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET")
 HANDLER_ERRORS_PRINTED = 5            # tracebacks of failing handlers shown on the console
+TEXT_REPEAT_S, TEXT_BURST = 1.0, 10   # STATUSTEXT below CRITICAL: a text once, and 10 texts in all, per 1 sim s
 _O = OUT.col
 _EPS_S = 1e-9
 
@@ -53,11 +57,21 @@ class Autopilot:
         self._row = fleet.row[0]
         self._out = fleet.out[0]
         self._statustext_id = 0
-        self._setpoint_warned: dict[str, float] = {}
+        # hostile input: refused setpoints (reported per message and field, throttled), link health, fence
+        self.rejected_setpoints = 0
+        self._rejections = guard.Throttle(SETPOINT_WARN_PERIOD_S)
+        self._texts = guard.Throttle(TEXT_REPEAT_S, TEXT_BURST)
+        self.texts_held = 0
+        self.link_health = guard.LinkHealth()
+        self._fence = geofence.Monitor()
+        self.actuators = ActuatorMonitor()   # saturation and a failed motor, told (failsafe.py)
+        self.signing = None                  # a signing.Signing when the links are signed (the shell's)
         self._motor_max_rad_s = fleet.airframe.motor_max_rad_s
         self._gravity_m_s2 = fleet.airframe.gravity_m_s2
         self._handlers = {
             "COMMAND_LONG": self._on_command_long,
+            "HEARTBEAT": self._on_heartbeat,
+            "SETUP_SIGNING": self._on_setup_signing,
             "COMMAND_INT": self._on_command_int,
             "SET_POSITION_TARGET_LOCAL_NED": self._on_position_target,
             "SET_ATTITUDE_TARGET": self._on_attitude_target,
@@ -99,7 +113,9 @@ class Autopilot:
             "ACTUATOR_OUTPUT_STATUS": lambda ms, us: [telemetry.actuator_output_status(self._out, us)],
             "SERVO_OUTPUT_RAW": lambda ms, us: [telemetry.servo_output_raw(self._out, us, self._motor_max_rad_s)],
             "DEBUG_VECT": lambda ms, us: telemetry.debug_vects(self._out, us),
-            "SYS_STATUS": lambda ms, us: [messages.sys_status(self.decode_errors)],
+            "SYS_STATUS": lambda ms, us: [messages.sys_status(
+                self.decode_errors, self.link_health.drop_rate_comm, motor_outputs_healthy=self.actuators.healthy,
+                signing_dropped=self.signing.total_dropped if self.signing else 0)],
             "EXTENDED_SYS_STATE": lambda ms, us: [messages.extended_sys_state(self.vehicle.landed_state)],
             "SYSTEM_TIME": lambda ms, us: [messages.system_time(round(self.start_unix_s * 1e6) + us, ms)],
         }
@@ -134,6 +150,8 @@ class Autopilot:
         input is counted (SYS_STATUS.errors_comm) and shown on the console, never raised."""
         handler = self._handlers.get(msg.get_type())
         if handler is None or not self._for_us(msg):
+            if handler is not None and msg.get_type() in SETPOINT_TYPES:
+                self._misaddressed_setpoint(msg)
             return
         try:
             handler(msg, channel)
@@ -146,11 +164,19 @@ class Autopilot:
     def after_step(self) -> None:
         """After each advance of the core: vehicle logic, then the telemetry due on each channel."""
         self.vehicle.update(self.time_s, self._out)
+        self._watch_actuators_and_signing()
+        self._check_fence()
         self._sync()
+        self._check_link_health()
         self._send_telemetry()
 
     def statustext(self, severity: int, text: str) -> None:
-        """Tell every channel and the console."""
+        """Tell every channel and the console. Less severe than CRITICAL, a text said within TEXT_REPEAT_S
+        before, or beyond TEXT_BURST texts in TEXT_REPEAT_S, is held back and counted (``texts_held``):
+        a flood of bad commands must not become a flood of STATUSTEXTs."""
+        if severity > mavlink.MAV_SEVERITY_CRITICAL and self._texts.allow(text, self.time_s) is None:
+            self.texts_held += 1
+            return
         self._statustext_id = self._statustext_id % messages.UINT16_MAX + 1
         for msg in messages.statustexts(severity, text, self._statustext_id):
             self._broadcast(msg)
@@ -170,6 +196,23 @@ class Autopilot:
             for e in events:
                 self.statustext(e.severity, e.text)
 
+    # --- failsafes, actuators, signing (vehicle.py, failsafe.py, signing.py) ------------------------------
+
+    def _on_heartbeat(self, msg, ch: Channel) -> None:
+        if msg.type == mavlink.MAV_TYPE_GCS:
+            self.vehicle.gcs_heartbeat(self.time_s)
+
+    def _on_setup_signing(self, msg, ch: Channel) -> None:
+        self.statustext(mavlink.MAV_SEVERITY_WARNING,
+                        "SETUP_SIGNING ignored: the vehicle's key is set by tiltsitl serve --signing-key FILE")
+
+    def _watch_actuators_and_signing(self) -> None:
+        for e in self.actuators.update(self.time_s, self._out, int(self.params.get("SIM_MOT_FAIL"))):
+            self.statustext(e.severity, e.text)
+        text = self.signing.report(self.time_s) if self.signing is not None else None
+        if text:
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, text)
+
     # --- commands -----------------------------------------------------------------------------------
 
     def _on_command_long(self, msg, ch: Channel) -> None:
@@ -186,7 +229,10 @@ class Autopilot:
         extra = round(self.time_s * 1000.0) if command == RESET_POSE_COMMAND else 0
         ch.send(messages.command_ack(command, result, msg, extra))
         for m in followups:
-            ch.send(m)
+            try:
+                ch.send(m)
+            except (struct.error, ValueError, OverflowError):  # a state no message can carry (NaN, far away)
+                self._telemetry_failed(m.get_type())
 
     def _cmd_arm_disarm(self, p: list, msg, ch: Channel) -> Reply:
         force = p[1] == FORCE_MAGIC
@@ -216,6 +262,10 @@ class Autopilot:
             self.statustext(mavlink.MAV_SEVERITY_WARNING,
                             "Reset denied: needs finite x, y, z <= 0 m and pitch within 90 deg")
             return mavlink.MAV_RESULT_DENIED, []
+        refusal = geofence.position_refusal(v[:3], self.params)
+        if refusal is not None:
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Reset denied: {refusal}")
+            return mavlink.MAV_RESULT_DENIED, []
         quat = m3.quat_from_euler(*(math.radians(a) for a in v[3:6]))
         self.fleet.x[0], self.fleet.c[0] = core.initial_state(tuple(v[:3]), quat)
         self._row[core.DIST_T0] = self.time_s
@@ -230,6 +280,11 @@ class Autopilot:
     def _cmd_takeoff(self, p: list, msg, ch: Channel) -> Reply:
         alt_amsl_m = p[6]
         altitude_m = None if math.isnan(alt_amsl_m) else alt_amsl_m - self.home.alt_m
+        refusal = geofence.takeoff_refusal(self.params.get("MIS_TAKEOFF_ALT") if altitude_m is None else altitude_m,
+                                           self.params)
+        if refusal is not None:
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, refusal)
+            return mavlink.MAV_RESULT_DENIED, []
         return self.vehicle.takeoff(self.time_s, altitude_m), []
 
     def _cmd_request_message(self, p: list, msg, ch: Channel) -> Reply:
@@ -297,10 +352,52 @@ class Autopilot:
         try:
             receive(msg, self.time_s)
         except SetpointError as e:
-            text = f"{msg.get_type()} ignored: {e}"
-            if self.time_s - self._setpoint_warned.get(text, -math.inf) >= SETPOINT_WARN_PERIOD_S:
-                self._setpoint_warned[text] = self.time_s
-                self.statustext(mavlink.MAV_SEVERITY_WARNING, text)
+            self._reject(msg, e)
+
+    def _misaddressed_setpoint(self, msg) -> None:
+        """A setpoint for another system: refused aloud (the operator meant to move something); one for
+        another component of ours, or our own coming back, is not ours and passes silently."""
+        target = msg.target_system
+        if target not in (BROADCAST, self.system_id) and msg.get_srcSystem() != self.system_id:
+            self._reject(msg, SetpointError(f"target_system {target} is not this vehicle ({self.system_id})",
+                                            "target_system"))
+
+    def _reject(self, msg, e: SetpointError) -> None:
+        """A refused setpoint: the last good one stays in force; a STATUSTEXT names the field, at most
+        one per message and field every SETPOINT_WARN_PERIOD_S (saying how many were held back)."""
+        self.rejected_setpoints += 1
+        held = self._rejections.allow((msg.get_type(), e.field), self.time_s)
+        if held is not None:
+            more = f" (+{held} like it)" if held else ""
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, f"{msg.get_type()} rejected: {e}{more}")
+
+    # --- geofence and link health -------------------------------------------------------------------
+
+    def _check_fence(self) -> None:
+        """The vehicle itself beyond the geofence: GF_ACTION, said once per breach."""
+        v = self.vehicle
+        breach = self._fence.update(v.pos_ned_m, self.params, flying=v.armed and not v.landed)
+        if breach is not None:
+            action, text = breach
+            self.statustext(geofence.SEVERITY, text)
+            geofence.act(action, v, self.time_s)
+
+    def _check_link_health(self) -> None:
+        """Sample the bad-packet totals (SYS_STATUS drop_rate_comm); a console summary now and then."""
+        t = self.time_s
+        if not self.link_health.due(t):
+            return
+        good = sum(ch.good_packets for ch in self.channels)
+        by_kind: dict[str, int] = {}
+        for ch in self.channels:
+            for kind, n in ch.errors_by_kind.items():
+                by_kind[kind] = by_kind.get(kind, 0) + n
+        if self.handler_errors:
+            by_kind[guard.HANDLER_ERROR] = self.handler_errors
+        summary = self.link_health.sample(t, good, self.decode_errors, by_kind, self.rejected_setpoints,
+                                          self.texts_held)
+        if summary:
+            self.console(summary)
 
     # --- parameters -----------------------------------------------------------------------------------
 

@@ -8,6 +8,8 @@
   UNREACHABLE_BACKOFF_S before it tries again, and the simulation builds no telemetry for it meanwhile.
 
 Both spellings are accepted: pymavlink's ``udpin:HOST:PORT`` and MAVSDK's ``udpin://HOST:PORT``.
+HOST defaults to 127.0.0.1: only this machine can reach the vehicle unless another host is named
+(``exposure_warning`` says what that lays open without signing).
 Packets are sent batched, several to a datagram (as PX4 does), never a datagram above MAX_DATAGRAM_BYTES.
 """
 
@@ -60,6 +62,15 @@ def parse_url(text: str) -> EndpointUrl:
     return EndpointUrl(mode.lower(), host, int(port_text))
 
 
+def exposure_warning(url: EndpointUrl) -> str | None:
+    """What an unsigned endpoint that reaches beyond this machine lays open; None for a loopback one."""
+    if ipaddress.ip_address(url.host).is_loopback:
+        return None
+    if url.mode == UDPIN:
+        return f"{url} listens beyond this machine unsigned: whoever reaches it can command the vehicle"
+    return f"{url} talks to another machine unsigned: whatever comes back from there commands the vehicle"
+
+
 class Endpoint:
     """One UDP socket. ``receive()`` -> [(datagram, peer)]; ``send(packets)`` to every peer."""
 
@@ -102,13 +113,16 @@ class Endpoint:
         return bool(self.peers) and time.monotonic() >= self._quiet_until
 
     def add_peer(self, peer: tuple[str, int]) -> None:
-        """A peer that sent a MAVLink packet (udpin: replies go to it from now on)."""
+        """A peer that sent a MAVLink packet (udpin: replies go to it from now on). Beyond MAX_PEERS the
+        one silent longest is forgotten, so a flood from many ports cannot push out a GCS that talks."""
         self._quiet_until = 0.0
         if self.url.mode != UDPIN:
             return
-        if peer in self.peers:
+        if self.peers and self.peers[-1] == peer:
             return
-        self.peers.append(peer)
+        if peer in self.peers:
+            self.peers.remove(peer)
+        self.peers.append(peer)   # most recently heard last
         if len(self.peers) > MAX_PEERS:
             self.peers.pop(0)
 

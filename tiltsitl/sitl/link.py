@@ -3,13 +3,29 @@
 A ``Channel`` is one link as the vehicle sees it (an endpoint, or the .tlog): its own sequence
 numbers (MAVLink counts them per link, so a client that is sent a subset of the telemetry does not
 see false packet loss), its own telemetry schedule, one parser per peer, and the packets waiting to go.
+
+Parsing is hostile-input safe: MAVLink 1 and 2 packets are taken, whatever else is dropped and counted
+by kind (``guard.KINDS``): junk bytes, bad CRCs, unknown message ids (pymavlink passes them through
+undecoded), payloads longer than their message or MAVLink 1 payloads shorter than it (pymavlink would
+silently cut or zero-pad them), bad flags, and packets cut short by the end of their datagram. Over
+UDP a datagram holds whole packets, so what is left at its end is dropped there and never glued to the
+next datagram.
 """
 
 from __future__ import annotations
 
+import functools
+import inspect
+import re
+import struct
+from collections.abc import Iterator
+
 from pymavlink.dialects.v20 import common as mavlink
 
+from . import guard
 from .streams import Schedule
+
+MAGIC_V1 = mavlink.PROTOCOL_MARKER_V1
 
 MAX_PEER_PARSERS = 32   # parsers kept per channel; the longest silent peer's is dropped beyond this
 
@@ -39,22 +55,87 @@ class Packer:
 
 
 class Parser:
-    """Bytes -> messages; a packet that fails its checksum or does not decode is counted, not raised."""
+    """Datagrams -> messages. Bad packets are counted, never raised: ``errors`` counts them (a bad
+    stretch between two good packets once, see ``guard``), ``by_kind`` by kind, ``good`` the packets
+    taken. ``mav`` is the pymavlink state (its signing setup applies to what is parsed)."""
 
     def __init__(self):
-        self._mav = mavlink.MAVLink(None)
-        self._mav.robust_parsing = True
+        self.mav = mavlink.MAVLink(None)
+        self.mav.robust_parsing = True
         self.errors = 0
+        self.good = 0
+        self.by_kind: dict[str, int] = {}
 
     def parse(self, data: bytes) -> list:
-        try:
-            msgs = self._mav.parse_buffer(data) or []
-        except Exception:  # noqa: BLE001 - pymavlink raises many kinds on hostile input
-            self.errors += 1
-            return []
-        good = [m for m in msgs if not isinstance(m, (mavlink.MAVLink_bad_data, mavlink.MAVLink_unknown))]
-        self.errors += sum(isinstance(m, mavlink.MAVLink_bad_data) for m in msgs)
-        return good
+        """The good messages of one datagram, in order."""
+        return list(self.messages(data))
+
+    def messages(self, data: bytes) -> Iterator:
+        """The good messages of one datagram, decoded one at a time as they are taken (so that a
+        datagram packed with packets can be handled a few at a time). Take them all before the next
+        datagram of this parser."""
+        mav = self.mav
+        in_bad = False   # within a bad stretch (it is counted once)
+        chunk = data
+        while True:
+            try:
+                msg = mav.parse_char(chunk)
+            except Exception:  # noqa: BLE001 - pymavlink raises many kinds on hostile input
+                kind, msg = guard.MALFORMED, None
+                self._drop_rest()
+            else:
+                kind = None if msg is None else _bad_kind(msg)
+            chunk = b""
+            if kind is not None:
+                if not in_bad:
+                    self._count(kind)
+                in_bad = True
+            if msg is None:
+                break
+            if kind is None:
+                in_bad = False
+                self.good += 1
+                yield msg
+        if mav.buf_len() > 0:  # the datagram ended inside a packet
+            if not in_bad:
+                self._count(guard.TRUNCATED)
+            self._drop_rest()
+
+    def _count(self, kind: str) -> None:
+        self.errors += 1
+        self.by_kind[kind] = self.by_kind.get(kind, 0) + 1
+
+    def _drop_rest(self) -> None:
+        mav = self.mav
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+
+
+def _bad_kind(msg) -> str | None:
+    """None for a usable message, else the kind of bad packet it is."""
+    if isinstance(msg, mavlink.MAVLink_bad_data):
+        return guard.kind_of(str(msg.reason))
+    if isinstance(msg, mavlink.MAVLink_unknown):
+        return guard.UNKNOWN_ID
+    shortest, longest = payload_lengths(type(msg))
+    length = msg.get_header().mlen
+    if length > longest or length < (shortest if msg.get_msgbuf()[0] == MAGIC_V1 else 1):
+        return guard.BAD_LENGTH
+    return None
+
+
+@functools.lru_cache(maxsize=None)
+def payload_lengths(msgtype) -> tuple[int, int]:
+    """(bytes of the fields before the extensions, bytes of all fields) of a pymavlink message class.
+    A MAVLink 1 payload holds at least the first; a MAVLink 2 payload (trailing zeros cut) at least
+    one byte; none more than the second."""
+    params = list(inspect.signature(msgtype.__init__).parameters.values())[1:]
+    n_base = sum(1 for p in params if p.default is inspect.Parameter.empty)   # extensions have defaults
+    fmt = msgtype.unpacker.format
+    fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
+    fields = re.findall(r"(\d*)([a-zA-Z?])", fmt.lstrip("<"))    # one per field, in wire order
+    return sum(struct.calcsize("<" + n + c) for n, c in fields[:n_base]), msgtype.unpacker.size
 
 
 class Channel:
@@ -69,7 +150,15 @@ class Channel:
         self.pending: list[bytes] = []
         self.active = True
         self._parsers: dict[object, Parser] = {}
-        self._dropped_errors = 0
+        self._dropped = Parser()   # the totals of parsers dropped (peers long silent)
+        self.signing = None        # a signing.Signing (``use_signing``), or None: nothing signed
+
+    def use_signing(self, signing) -> None:
+        """Sign every packet sent on this channel and parse only correctly signed ones (``signing.Signing``)."""
+        self.signing = signing
+        signing.attach(self.packer._mav)
+        for parser in self._parsers.values():
+            signing.attach(parser.mav)
 
     def send(self, msg) -> None:
         self.pending.append(self.packer.encode(msg))
@@ -79,13 +168,49 @@ class Channel:
         return out
 
     def parse(self, data: bytes, peer) -> list:
-        parser = self._parsers.pop(peer, None) or Parser()
+        """The good messages of one datagram from ``peer``."""
+        return list(self.messages(data, peer))
+
+    def messages(self, data: bytes, peer) -> Iterator:
+        """The good messages of one datagram from ``peer``, decoded as they are taken (``Parser.messages``)."""
+        parser = self._parsers.pop(peer, None)
+        if parser is None:
+            parser = Parser()
+            if self.signing is not None:
+                self.signing.attach(parser.mav)
+        if self.signing is not None:
+            self.signing.peer = peer
         self._parsers[peer] = parser  # most recently heard last
         if len(self._parsers) > MAX_PEER_PARSERS:
-            oldest = next(iter(self._parsers))
-            self._dropped_errors += self._parsers.pop(oldest).errors
-        return parser.parse(data)
+            old = self._parsers.pop(next(iter(self._parsers)))
+            self._dropped.errors += old.errors
+            self._dropped.good += old.good
+            for kind, n in old.by_kind.items():
+                self._dropped.by_kind[kind] = self._dropped.by_kind.get(kind, 0) + n
+        return self._peer_messages(parser.messages(data), peer)
+
+    def _peer_messages(self, messages: Iterator, peer) -> Iterator:
+        # the signing check runs as each packet is decoded, maybe after another datagram's: tell it the sender
+        if self.signing is not None:
+            self.signing.peer = peer
+        for msg in messages:
+            yield msg
+            if self.signing is not None:
+                self.signing.peer = peer
 
     @property
     def decode_errors(self) -> int:
-        return self._dropped_errors + sum(p.errors for p in self._parsers.values())
+        """Bad packets received on this channel (SYS_STATUS errors_comm counts them)."""
+        return self._dropped.errors + sum(p.errors for p in self._parsers.values())
+
+    @property
+    def good_packets(self) -> int:
+        return self._dropped.good + sum(p.good for p in self._parsers.values())
+
+    @property
+    def errors_by_kind(self) -> dict[str, int]:
+        out = dict(self._dropped.by_kind)
+        for p in self._parsers.values():
+            for kind, n in p.by_kind.items():
+                out[kind] = out.get(kind, 0) + n
+        return out

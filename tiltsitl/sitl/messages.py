@@ -10,6 +10,7 @@ import re
 from pymavlink.dialects.v20 import common as mavlink
 
 from .. import __version__
+from . import guard
 
 STATUSTEXT_CHUNK = 50                  # characters of STATUSTEXT.text
 UINT16_MAX = 0xFFFF
@@ -44,11 +45,16 @@ def flight_sw_version(version: str = __version__) -> int:
     return major << 24 | minor << 16 | patch << 8 | FIRMWARE_TYPE_DEV
 
 
-def sys_status(decode_errors: int) -> mavlink.MAVLink_sys_status_message:
-    """Every sensor present, enabled, healthy; no battery model (voltage and charge unknown);
-    errors_comm = packets that failed to decode."""
+def sys_status(decode_errors: int, drop_rate_comm: int = 0, *, motor_outputs_healthy: bool = True,
+               signing_dropped: int = 0) -> mavlink.MAVLink_sys_status_message:
+    """Every sensor present, enabled, healthy (MOTOR_OUTPUTS unhealthy while the actuators saturate or a
+    motor has failed); no battery model (voltage and charge unknown); errors_comm = packets that failed
+    to decode, drop_rate_comm = their recent share (0.01 %); errors_count1 = packets dropped because
+    they were not correctly signed (``signing``; they are among errors_comm too)."""
+    health = SENSORS if motor_outputs_healthy else SENSORS & ~mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
     return mavlink.MAVLink_sys_status_message(
-        SENSORS, SENSORS, SENSORS, 0, UINT16_MAX, -1, -1, 0, min(decode_errors, UINT16_MAX), 0, 0, 0, 0)
+        SENSORS, SENSORS, health, 0, UINT16_MAX, -1, -1, min(drop_rate_comm, guard.CENTI_PERCENT),
+        min(decode_errors, UINT16_MAX), min(signing_dropped, UINT16_MAX), 0, 0, 0)
 
 
 def extended_sys_state(landed_state: int) -> mavlink.MAVLink_extended_sys_state_message:

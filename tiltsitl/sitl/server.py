@@ -17,6 +17,7 @@ import select
 import signal
 import sys
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -29,13 +30,16 @@ from ..tomlfile import FileError
 from . import streams
 from .autopilot import Autopilot
 from .clock import Pacer
-from .endpoint import Endpoint, EndpointUrl, parse_url
+from .endpoint import Endpoint, EndpointUrl, exposure_warning, parse_url
 from .link import Channel
 from .params import ParamStore, stability_check
+from .signing import Signing
 
 # PX4 SITL's: telemetry to a GCS (QGroundControl) and to the offboard API (MAVSDK), and a listening port
 DEFAULT_ENDPOINTS = ("udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540", "udpin:127.0.0.1:14580")
 MAX_CHUNK_STEPS = 2       # control periods advanced between two looks at the sockets
+INPUT_SHARE = 0.5         # behind schedule, a look at the sockets takes at most this share of a chunk's wall time
+PACKETS_PER_TURN = 8      # packets handled from one socket before the next one's turn
 EXIT_OK, EXIT_RUNTIME, EXIT_USAGE = 0, 1, 2
 
 
@@ -46,6 +50,7 @@ class ServeConfig:
     airframe_path: str | None = None
     params: dict[str, float] = field(default_factory=dict)
     log_path: str | None = None
+    signing_key_path: str | None = None
 
 
 def add_parser(subparsers) -> None:
@@ -57,7 +62,14 @@ def add_parser(subparsers) -> None:
                "In OFFBOARD the vehicle is fully actuated: SET_POSITION_TARGET_LOCAL_NED drives the position "
                "loop until replaced, SET_ATTITUDE_TARGET the attitude loop while it streams (else level with "
                "the position target's yaw); the thrust of SET_ATTITUDE_TARGET is ignored, the position loop "
-               "owns the force. No setpoint for COM_OF_LOSS_T seconds: failsafe to HOLD.")
+               "owns the force. Failsafes: no setpoint for COM_OF_LOSS_T seconds in OFFBOARD, or no GCS "
+               "heartbeat for COM_DL_LOSS_T while armed: HOLD, then after COM_FAIL_ACT_T the action "
+               "COM_OBL_RC_ACT (default LAND) or NAV_DLL_ACT (default off, as in PX4). With --signing-key every packet sent is signed "
+               "and only correctly signed packets are taken (make a key with `tiltsitl signing-key FILE`). "
+               "Geofence around home: GF_MAX_HOR_DIST, GF_MAX_VER_DIST (100 m, 50 m; 0: off); setpoints, takeoffs "
+               "and resets beyond it are refused, a vehicle that leaves it gets GF_ACTION (2 HOLD; 0: no fence). "
+               "Bad packets are dropped and counted (SYS_STATUS errors_comm, drop_rate_comm, a console summary); "
+               "bad setpoints are refused with a STATUSTEXT naming the field, the last good one kept.")
     p.add_argument("--endpoint", action="append", metavar="URL", default=[],
                    help="udpin:HOST:PORT (listen, reply to senders) or udpout:HOST:PORT (send to); repeatable; "
                         "also udpin://HOST:PORT")
@@ -67,7 +79,12 @@ def add_parser(subparsers) -> None:
     p.add_argument("--param", action="append", metavar="NAME=VALUE", default=[],
                    help="set a parameter at start (repeatable); see the PARAM list for names")
     p.add_argument("--home", metavar="LAT,LON,ALT", help="home point, degrees and metres above sea level")
-    p.add_argument("--log", metavar="FILE.tlog", help="write everything the vehicle sends to a .tlog")
+    p.add_argument("--log", metavar="FILE.tlog",
+                   help="write everything the vehicle sends to a .tlog (flushed twice a second; if it cannot be "
+                        "written the vehicle flies on without it and says so)")
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing: the key file's passphrase (`tiltsitl signing-key FILE` makes one); "
+                        "sign everything, drop what is not correctly signed")
     p.set_defaults(func=run)
 
 
@@ -81,7 +98,8 @@ def configure(args: argparse.Namespace) -> ServeConfig:
     if args.sysid is not None:
         params["MAV_SYS_ID"] = args.sysid
     urls = [parse_url(u) for u in (args.endpoint or DEFAULT_ENDPOINTS)]
-    return ServeConfig(urls, args.speed, args.airframe, validated(params), args.log)
+    return ServeConfig(urls, args.speed, args.airframe, validated(params), args.log,
+                       getattr(args, "signing_key", None))
 
 
 def parse_assignment(text: str) -> tuple[str, float]:
@@ -111,29 +129,37 @@ def run(args: argparse.Namespace) -> int:
         check = stability_check()
         if check is not None:
             check(fleet.row[0])
-    except (ValueError, FileError) as e:  # ParamError and EndpointError are ValueErrors
+        signing = Signing.from_file(cfg.signing_key_path, time.time()) if cfg.signing_key_path else None
+    except (ValueError, FileError) as e:  # ParamError, EndpointError and SigningError are ValueErrors
         print(f"tiltsitl serve: {e}", file=sys.stderr)
         return EXIT_USAGE
+    if signing is None:
+        for url in cfg.endpoints:
+            warning = exposure_warning(url)
+            if warning:
+                print(f"tiltsitl serve: warning: {warning}; sign the link with --signing-key FILE", file=sys.stderr)
     store = ParamStore(fleet.row[0], cfg.params)
     endpoints: list[Endpoint] = []
     try:
         for url in cfg.endpoints:
             endpoints.append(Endpoint(url))
-        tlog = TlogWriter(cfg.log_path) if cfg.log_path else None
-    except OSError as e:  # TlogError is an OSError too
-        what = cfg.endpoints[len(endpoints)] if len(endpoints) < len(cfg.endpoints) else cfg.log_path
-        print(f"tiltsitl serve: cannot open {what}: {e}", file=sys.stderr)
+    except OSError as e:
+        print(f"tiltsitl serve: cannot open {cfg.endpoints[len(endpoints)]}: {e}", file=sys.stderr)
         for ep in endpoints:
             ep.close()
         return EXIT_RUNTIME
-    shell = Shell(fleet, store, endpoints, tlog, cfg.speed)
-    shell.print_banner(af.name, cfg.log_path)
+    tlog, log_error = None, None
+    if cfg.log_path:
+        try:
+            tlog = TlogWriter(cfg.log_path)
+        except TlogError as e:  # the simulation is worth more than its log: fly on, and say so
+            log_error = str(e)
+            print(f"tiltsitl serve: error: {log_error}; flying without a log", file=sys.stderr)
+    shell = Shell(fleet, store, endpoints, tlog, cfg.speed, signing=signing, log_error=log_error)
+    shell.print_banner(af.name, cfg.log_path if tlog else None)
     previous = {s: signal.signal(s, shell.request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         shell.run()
-    except TlogError as e:
-        print(f"tiltsitl serve: {e}", file=sys.stderr)
-        return EXIT_RUNTIME
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
@@ -146,7 +172,7 @@ class Shell:
     """Sockets, clock and log around one Autopilot; ``run()`` until ``request_stop``."""
 
     def __init__(self, fleet: core.Fleet, store: ParamStore, endpoints: list[Endpoint], tlog: TlogWriter | None,
-                 speed: float):
+                 speed: float, *, signing: Signing | None = None, log_error: str | None = None):
         self.fleet = fleet
         self.endpoints = endpoints
         self.tlog = tlog
@@ -157,9 +183,18 @@ class Shell:
         self.log_channel = Channel("log", streams.DEFAULT_RATE_HZ, sysid) if tlog is not None else None
         every = self.channels + ([self.log_channel] if self.log_channel else [])
         self.autopilot = Autopilot(fleet, store, every, start_unix_s=self.start_unix_s, console=self.console)
+        # signing: every network link (the .tlog is not a link, and stays unsigned)
+        self.signing = signing
+        self.autopilot.signing = signing
+        if signing is not None:
+            for ch in self.channels:
+                ch.use_signing(signing)
+        self.autopilot.vehicle.link_time_scale = max(1.0, speed)  # GCS heartbeats come once a wall second
+        self.log_error = log_error   # why the .tlog stopped (or never started), told once
         self._channel_of = dict(zip(self.endpoints, self.channels))
         self.pacer: Pacer | None = None
         self.received_packets = 0
+        self._unfinished: dict[Endpoint, Iterator] = {}   # a datagram's packets not yet handled, per endpoint
         self._stop = False
         self._wall_start = time.monotonic()
         self._rate_col = core.P.CTL_RATE_HZ
@@ -177,12 +212,16 @@ class Shell:
         lines += [f"  {ep.describe()}" for ep in self.endpoints]
         if log_path:
             lines.append(f"  logging to {log_path}")
+        if self.signing is not None:
+            lines.append("  MAVLink 2 signing: everything sent is signed; packets not correctly signed are dropped")
         lines.append("  Ctrl-C or SIGTERM stops")
         print("\n".join(lines), flush=True)
 
     def run(self) -> None:
         fleet = self.fleet
         self._step(1)  # the OUT row describes the vehicle from here on
+        if self.log_error:
+            self._log_failed(self.log_error)
         self.pacer = pacer = Pacer(self.speed, time.monotonic(), fleet.t)
         row = fleet.row[0]
         while not self._stop:
@@ -209,34 +248,87 @@ class Shell:
         self._send()
 
     def _receive(self, timeout_s: float) -> None:
-        """Handle what the sockets hold, waiting up to timeout_s for the first datagram."""
-        ready, _, _ = select.select(self.endpoints, [], [], timeout_s)
-        for ep in ready:
-            ch = self._channel_of[ep]
-            for data, peer in ep.receive():
-                msgs = ch.parse(data, peer)
-                if msgs:
-                    ep.add_peer(peer)
-                self.received_packets += len(msgs)
-                for msg in msgs:
-                    self.autopilot.handle(msg, ch)
-        if ready:
+        """Handle what the sockets hold, waiting up to timeout_s for the first datagram. Handling goes
+        on, packet by packet, until timeout_s is over or, behind schedule, for INPUT_SHARE of a chunk's
+        wall time: a flood never stalls the loop (the rest of a datagram waits for the next look, the
+        socket holds what comes after, and beyond the socket's buffer the kernel drops it, as UDP
+        does), and the sockets take turns, so one flooded link does not starve another."""
+        start = time.monotonic()
+        busy = [ep for ep in self.endpoints if ep in self._unfinished]
+        ready, _, _ = select.select(self.endpoints, [], [], 0.0 if busy else timeout_s)
+        budget_s = INPUT_SHARE * MAX_CHUNK_STEPS / (self.fleet.row[0, self._rate_col] * self.speed)
+        deadline = max(start + timeout_s, time.monotonic() + budget_s)
+        waiting = list(dict.fromkeys(busy + ready))
+        while waiting and time.monotonic() < deadline:
+            waiting = [ep for ep in waiting if self._take_turn(ep, deadline)]
+        if busy or ready:
             self._send()
 
+    def _take_turn(self, ep: Endpoint, deadline: float) -> bool:
+        """Handle up to PACKETS_PER_TURN packets from ``ep`` (before ``deadline``); False once its
+        socket is empty."""
+        ch = self._channel_of[ep]
+        for _ in range(PACKETS_PER_TURN):
+            packets = self._unfinished.get(ep)
+            if packets is None:
+                got = ep.receive(1)
+                if not got:
+                    return False
+                packets = self._unfinished[ep] = self._packets(ep, ch, *got[0])
+            msg = next(packets, None)
+            if msg is None:
+                del self._unfinished[ep]
+            else:
+                self.autopilot.handle(msg, ch)
+            if time.monotonic() >= deadline:
+                break
+        return True
+
+    def _packets(self, ep: Endpoint, ch: Channel, data: bytes, peer) -> Iterator:
+        """The good packets of one datagram; a peer that sends one is answered from then on."""
+        for k, msg in enumerate(ch.messages(data, peer)):
+            if k == 0:
+                ep.add_peer(peer)
+            self.received_packets += 1
+            yield msg
+
     def _send(self) -> None:
+        if self.signing is not None:
+            self.signing.tick(time.time())
         for ep, ch in zip(self.endpoints, self.channels):
             if ch.pending:
                 ep.send(ch.take())
         if self.log_channel is not None and self.log_channel.pending:
             time_us = round((self.start_unix_s + self.fleet.t) * 1e6)
-            for packet in self.log_channel.take():
-                self.tlog.write(packet, time_us)
+            try:
+                for packet in self.log_channel.take():
+                    self.tlog.write(packet, time_us)
+            except TlogError as e:
+                self._log_failed(str(e))
+
+    def _log_failed(self, error: str) -> None:
+        """The .tlog cannot be written (a full disk, a path that cannot be created): stop logging, fly on,
+        and say so once (console and STATUSTEXT)."""
+        self.log_error = error
+        if self.log_channel in self.autopilot.channels:
+            self.autopilot.channels.remove(self.log_channel)
+        self.log_channel = None
+        tlog, self.tlog = self.tlog, None
+        if tlog is not None:
+            try:
+                tlog.close()
+            except TlogError:
+                pass  # the data it still held is what could not be written
+        self.autopilot.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"Logging stopped: {error}; flying on without a log")
 
     def close(self) -> None:
         for ep in self.endpoints:
             ep.close()
         if self.tlog is not None:
-            self.tlog.close()
+            try:
+                self.tlog.close()
+            except TlogError as e:
+                print(f"tiltsitl serve: error: {e}; the log ends before it", file=sys.stderr)
 
     def summary(self) -> str:
         wall = time.monotonic() - self._wall_start
@@ -244,4 +336,7 @@ class Shell:
         sent = sum(ep.sent_datagrams for ep in self.endpoints)
         return (f"tiltsitl serve: stopped at t = {self.fleet.t:.3f} s after {wall:.1f} s wall, speed x{achieved:.2f} "
                 f"(asked x{self.speed:g}); {self.received_packets} packets received, "
-                f"{self.autopilot.decode_errors} decode errors, {sent} datagrams sent")
+                f"{self.autopilot.decode_errors} decode errors, {sent} datagrams sent"
+                + (f"; signing dropped {self.signing.total_dropped} packets ({self.signing.describe()})"
+                   if self.signing else "")
+                + (f"; log stopped: {self.log_error}" if self.log_error else ""))

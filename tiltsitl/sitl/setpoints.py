@@ -8,6 +8,12 @@ level with the position target's yaw. ``setpoint_row`` writes the pair as one ro
 The thrust of SET_ATTITUDE_TARGET is ignored: the position loop owns the force (there is always a
 position target in force in OFFBOARD, the hold point of the mode's entry if no other).
 
+A message that names no usable target raises ``SetpointError`` naming the field at fault (``field``)
+and nothing is changed: a NaN or infinite value the type_mask does not ignore, a value beyond the
+sanity envelope below, an attitude quaternion that is zero or not of unit length (MAX_QUAT_NORM_ERROR;
+in rate mode, type_mask ATTITUDE_IGNORE, q is not looked at: MAVSDK sends [0, 0, 0, 0]), a frame or
+type_mask combination that is not supported. (The geofence is checked by ``geofence``.)
+
 Everything here is pure: messages and the vehicle's state in, frozen dataclasses and arrays out.
 """
 
@@ -28,7 +34,8 @@ Quat = tuple[float, float, float, float]
 ZERO3: Vec3 = (0.0, 0.0, 0.0)
 NAN3: Vec3 = (math.nan, math.nan, math.nan)
 IDENTITY: Quat = (1.0, 0.0, 0.0, 0.0)
-MIN_QUAT_NORM = 1e-6   # a quaternion shorter than this names no attitude
+MIN_QUAT_NORM = 1e-6         # a quaternion shorter than this names no attitude
+MAX_QUAT_NORM_ERROR = 0.05   # |norm(q) - 1| beyond this is not an attitude but a mistake (refused)
 # Sanity envelope of a target: beyond it a number is a mistake, not a setpoint (it is refused).
 MAX_DISTANCE_M = 1e4
 MAX_SPEED_M_S = 100.0
@@ -56,7 +63,12 @@ _FRAMES: dict[int, tuple[bool, bool]] = {
 
 
 class SetpointError(ValueError):
-    """A setpoint message that names no usable target; the text says why."""
+    """A setpoint message that names no usable target; the text says why, ``field`` names the
+    message field at fault (e.g. "x", "q", "type_mask")."""
+
+    def __init__(self, text: str, field: str = ""):
+        super().__init__(text)
+        self.field = field
 
 
 @dataclass(frozen=True)
@@ -106,21 +118,23 @@ def decode_position_target(msg, time_s: float, pos_ned_m, heading_rad: float, ya
     else velocity given: velocity mode; else acceleration mode. Raises SetpointError."""
     mask = int(msg.type_mask)
     if mask & mavlink.POSITION_TARGET_TYPEMASK_FORCE_SET:
-        raise SetpointError("force setpoints (type_mask FORCE_SET) are not supported")
+        raise SetpointError("force setpoints (type_mask FORCE_SET) are not supported", "type_mask")
     frame = _FRAMES.get(int(msg.coordinate_frame))
     if frame is None:
         raise SetpointError(f"coordinate_frame {msg.coordinate_frame} is not supported "
-                            "(LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED, BODY_OFFSET_NED are)")
+                            "(LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED, BODY_OFFSET_NED are)", "coordinate_frame")
     relative, heading_frame = frame
-    pos = _group(mask, _POS_IGNORE, (msg.x, msg.y, msg.z), "position", MAX_DISTANCE_M)
-    vel = _group(mask, _VEL_IGNORE, (msg.vx, msg.vy, msg.vz), "velocity", MAX_SPEED_M_S)
-    acc = _group(mask, _ACC_IGNORE, (msg.afx, msg.afy, msg.afz), "acceleration", MAX_ACCELERATION_M_S2)
+    pos = _group(msg, mask, _POS_IGNORE, ("x", "y", "z"), "position", MAX_DISTANCE_M, "m")
+    vel = _group(msg, mask, _VEL_IGNORE, ("vx", "vy", "vz"), "velocity", MAX_SPEED_M_S, "m/s")
+    acc = _group(msg, mask, _ACC_IGNORE, ("afx", "afy", "afz"), "acceleration", MAX_ACCELERATION_M_S2, "m/s^2")
     if heading_frame:
         pos, vel, acc = (None if v is None else rotate_yaw(v, heading_rad) for v in (pos, vel, acc))
     if pos is not None and relative:
         pos = tuple(p + q for p, q in zip(pos, _vec3(pos_ned_m)))
-        if any(abs(v) > MAX_DISTANCE_M for v in pos):
-            raise SetpointError(f"position beyond {MAX_DISTANCE_M:g} m of home")
+        for name, v in zip("xyz", pos):
+            if abs(v) > MAX_DISTANCE_M:
+                raise SetpointError(f"{name} ends at {v:g} m, beyond the sanity limit {MAX_DISTANCE_M:g} m of home",
+                                    name)
     yaw, yaw_rate = _heading(mask, msg.yaw, msg.yaw_rate, yaw_now_rad)
     if pos is not None:
         mode = POS_MODE_POSITION
@@ -129,7 +143,7 @@ def decode_position_target(msg, time_s: float, pos_ned_m, heading_rad: float, ya
     elif acc is not None:
         mode, pos = POS_MODE_ACCELERATION, NAN3
     else:
-        raise SetpointError(f"type_mask {mask} ignores position, velocity and acceleration")
+        raise SetpointError(f"type_mask {mask} ignores position, velocity and acceleration", "type_mask")
     return PositionTarget(mode, pos, vel or ZERO3, acc or ZERO3, yaw, yaw_rate, time_s)
 
 
@@ -138,16 +152,18 @@ def decode_attitude_target(msg, time_s: float) -> AttitudeTarget:
     at (MAVSDK sends [0, 0, 0, 0]); else q (normalised) with the rates not ignored as feed-forward.
     The thrust is not used. Raises SetpointError."""
     mask = int(msg.type_mask)
-    rates = tuple(0.0 if mask & bit else _bounded(v, "body rate", MAX_RATE_RAD_S) for bit, v in
-                  zip(_RATE_IGNORE, (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate)))
+    rates = tuple(0.0 if mask & bit else _bounded(getattr(msg, name), name, MAX_RATE_RAD_S, "rad/s")
+                  for bit, name in zip(_RATE_IGNORE, ("body_roll_rate", "body_pitch_rate", "body_yaw_rate")))
     if mask & mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
         if all(mask & bit for bit in _RATE_IGNORE):
-            raise SetpointError(f"type_mask {mask} ignores both the attitude and the body rates")
+            raise SetpointError(f"type_mask {mask} ignores both the attitude and the body rates", "type_mask")
         return AttitudeTarget(ATT_MODE_RATES, IDENTITY, rates, time_s)
-    q = [_finite(v, "quaternion") for v in msg.q]
+    q = [_finite(v, f"q[{i}]", "q") for i, v in enumerate(msg.q)]
     norm = math.sqrt(sum(v * v for v in q))
     if norm < MIN_QUAT_NORM:
-        raise SetpointError("the attitude quaternion is zero (set ATTITUDE_IGNORE to command rates)")
+        raise SetpointError("q is zero (set ATTITUDE_IGNORE in type_mask to command body rates)", "q")
+    if abs(norm - 1.0) > MAX_QUAT_NORM_ERROR:
+        raise SetpointError(f"q has norm {norm:.4g}, not 1 (within {MAX_QUAT_NORM_ERROR:g})", "q")
     return AttitudeTarget(ATT_MODE_ATTITUDE, tuple(v / norm for v in q), rates, time_s)
 
 
@@ -184,32 +200,35 @@ def _heading(mask: int, yaw, yaw_rate, yaw_now_rad: float) -> tuple[float, float
     """(yaw, yaw rate) of a position target; the yaw wrapped into [-pi, pi]."""
     use_yaw = not mask & mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
     use_rate = not mask & mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
-    rate = _bounded(yaw_rate, "yaw rate", MAX_RATE_RAD_S) if use_rate else 0.0
+    rate = _bounded(yaw_rate, "yaw_rate", MAX_RATE_RAD_S, "rad/s") if use_rate else 0.0
     yaw = _finite(yaw, "yaw") if use_yaw else float(yaw_now_rad)
     return math.remainder(yaw, math.tau), rate
 
 
-def _group(mask: int, bits: int, values, what: str, limit: float) -> Vec3 | None:
-    """The three components of one field group, or None when the mask ignores them all."""
+def _group(msg, mask: int, bits: int, names: tuple[str, str, str], what: str, limit: float,
+           unit: str) -> Vec3 | None:
+    """The three fields ``names`` of one group of ``msg``, or None when the mask ignores them all."""
     ignored = mask & bits
     if ignored == bits:
         return None
     if ignored:
-        raise SetpointError(f"type_mask {mask} ignores only some {what} components (all or none are supported)")
-    return tuple(_bounded(v, what, limit) for v in values)
+        raise SetpointError(f"type_mask {mask} ignores only some {what} components (all or none are supported)",
+                            "type_mask")
+    return tuple(_bounded(getattr(msg, name), name, limit, unit) for name in names)
 
 
-def _bounded(value, what: str, limit: float) -> float:
-    v = _finite(value, what)
+def _bounded(value, name: str, limit: float, unit: str) -> float:
+    v = _finite(value, name)
     if abs(v) > limit:
-        raise SetpointError(f"{what} {v:g} is beyond the sanity limit {limit:g}")
+        raise SetpointError(f"{name} {v:g} {unit} is beyond the sanity limit {limit:g} {unit}", name)
     return v
 
 
-def _finite(value, what: str) -> float:
+def _finite(value, name: str, field: str | None = None) -> float:
+    """``value`` as a float; SetpointError "x is NaN" when it is not finite (the type_mask uses it)."""
     v = float(value)
     if not math.isfinite(v):
-        raise SetpointError(f"{what} is {v} but not ignored by the type_mask")
+        raise SetpointError(f"{name} is {'NaN' if math.isnan(v) else v}", field or name)
     return v
 
 
