@@ -36,7 +36,7 @@ from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
-from sitl_support import Bench, Gcs, Server, free_udp_port, joined_statustexts
+from sitl_support import Bench, Gcs, Server, free_udp_port
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -578,7 +578,7 @@ def fuzz_server(seed: int, seconds: float, speed: float = 4.0, rate_hz: float = 
         result["mutations_speed"] = hover.speed_between(w0, w1)
     result["errors_comm_end"] = hover.status[-1][1].errors_comm if hover.status else None
     result["drop_rate_comm_max"] = max((s.drop_rate_comm for _, s in hover.status), default=None)
-    result["statustexts"] = len(joined_statustexts(gcs._statustexts))
+    result["statustexts"] = len(gcs.texts)
     result["console_summaries"] = [line.strip() for line in console.splitlines() if "link: " in line]
     result["console_tracebacks"] = console.count("error handling")
     if "Cannot keep up" in console:
