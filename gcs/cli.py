@@ -7,40 +7,28 @@ Exit codes: 0 ok, 1 failure during a flight (no vehicle, link lost, a step the v
 from __future__ import annotations
 
 import argparse
-import importlib
 import signal
 import sys
 
-EXIT_OK, EXIT_FLIGHT, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+from tiltsitl.cli import EXIT_INTERRUPTED, EXIT_USAGE, command_parser, dispatch
+
+EXIT_OK, EXIT_FLIGHT = 0, 1
+__all__ = ["EXIT_OK", "EXIT_FLIGHT", "EXIT_USAGE", "EXIT_INTERRUPTED", "main"]
 
 # Each module has add_parser(subparsers) that registers its subcommand and sets ``func(args) -> int``.
 COMMAND_MODULES = ("gcs.fly", "gcs.report", "gcs.replay")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from tiltsitl import __version__
-
-    parser = argparse.ArgumentParser(prog="tilt-gcs",
-                     description="Ground station of tiltsitl: fly mission files over MAVLink, judge and replay logs.")
-    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMAND_MODULES:
-        importlib.import_module(name).add_parser(sub)
-    return parser
+    return command_parser("tilt-gcs",
+                          "Ground station of tiltsitl: fly mission files over MAVLink, judge and replay logs.",
+                          COMMAND_MODULES)
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if not getattr(args, "func", None):
-        parser.print_help()
-        return EXIT_USAGE
     previous = _on_sigterm(_interrupt)  # SIGTERM ends a flight as Ctrl-C does (land, close the log)
     try:
-        return int(args.func(args) or 0)
-    except KeyboardInterrupt:
-        print("\ntilt-gcs: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return dispatch(build_parser(), argv)
     finally:
         if previous is not None:
             _on_sigterm(previous)

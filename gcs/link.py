@@ -28,6 +28,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl import modes
+from tiltsitl.sitl.link import Packer
 
 GCS_SYSTEM_ID = 255                                   # QGroundControl's and MAVProxy's default
 GCS_COMPONENT_ID = mavlink.MAV_COMP_ID_MISSIONPLANNER
@@ -202,21 +203,6 @@ def split_frames(buf: bytes) -> tuple[list[Frame], bytes]:
     return frames, bytes(buf[i:])
 
 
-class _Packer:
-    """MAVLink 2 packets from the ground station, numbered (pymavlink's send() frames, write() keeps)."""
-
-    def __init__(self, system_id: int, component_id: int):
-        self._packet = b""
-        self._mav = mavlink.MAVLink(self, srcSystem=system_id, srcComponent=component_id)
-
-    def write(self, packet: bytes) -> None:
-        self._packet = packet
-
-    def encode(self, msg) -> bytes:
-        self._mav.send(msg)
-        return self._packet
-
-
 class Link:
     """A connection to one vehicle. Build it with ``Link.open``; ``close`` it (or use ``with``)."""
 
@@ -227,7 +213,7 @@ class Link:
         self.log = log
         self.state = VehicleState()
         self.clock = clock
-        self._packer = _Packer(system_id, component_id)
+        self._packer = Packer(system_id, component_id)
         self._decoder = mavlink.MAVLink(None)
         self._leftover = b""
         self._last_heartbeat_sent_s = -math.inf
@@ -235,7 +221,7 @@ class Link:
         self.decode_errors = 0
         self.signing = signing
         if signing is not None:
-            signing.attach(self._packer._mav)
+            signing.attach(self._packer.mav)
             signing.attach(self._decoder)
 
     @classmethod

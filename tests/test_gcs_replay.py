@@ -14,7 +14,7 @@ import pytest
 from sitl_support import free_udp_port
 
 from gcs import fly, replay
-from gcs.link import _Packer
+from tiltsitl.sitl.link import Packer
 from tiltsitl import airframe, mission, runner, tlog
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -32,7 +32,7 @@ def recorded(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("replay") / "flight.tlog"
     tlog.write_headless(path, rows, start_time_us=1_700_000_000_000_000)
     with open(path, "ab") as f:  # a ground-station packet after the vehicle's
-        f.write((1_700_000_001_000_000).to_bytes(8, "big") + _Packer(255, 190).encode(fly.marker("x", 1)))
+        f.write((1_700_000_001_000_000).to_bytes(8, "big") + Packer(255, 190).encode(fly.marker("x", 1)))
     return path
 
 

@@ -1,4 +1,8 @@
-"""``tiltsitl`` command line: one subcommand per module, each module registering its own parser."""
+"""``tiltsitl`` command line: one subcommand per module, each module registering its own parser.
+
+``command_parser`` and ``dispatch`` serve ``tilt-gcs`` (gcs/cli.py) as well. Exit codes: 0 ok,
+1 failure while running, 2 usage or input error, 130 interrupted (Ctrl-C).
+"""
 
 from __future__ import annotations
 
@@ -6,40 +10,46 @@ import argparse
 import importlib
 import sys
 
+EXIT_USAGE, EXIT_INTERRUPTED = 2, 130
+
 # Each module has add_parser(subparsers) that registers its subcommand and sets ``func(args) -> int``.
 COMMAND_MODULES = ("tiltsitl.runner", "tiltsitl.sitl.server", "tiltsitl.sweep", "tiltsitl.sitl.signing")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def command_parser(prog: str, description: str, modules: tuple[str, ...]) -> argparse.ArgumentParser:
+    """A parser with --version and one subcommand from each of ``modules``."""
     from . import __version__
 
-    parser = argparse.ArgumentParser(
-        prog="tiltsitl",
-        description="Simulator of an omnidirectional quadrotor with tiltable rotors, flown by the paper's ESO-PD controller.",
-    )
+    parser = argparse.ArgumentParser(prog=prog, description=description)
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMAND_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as e:
-            if e.name != name:
-                raise
-            continue
-        module.add_parser(sub)
+    for name in modules:
+        importlib.import_module(name).add_parser(sub)
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+def dispatch(parser: argparse.ArgumentParser, argv: list[str] | None) -> int:
+    """Parse ``argv`` and run the chosen subcommand; help and exit 2 without one, 130 on Ctrl-C."""
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
-        return 2
+        return EXIT_USAGE
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
-        return 130
+        print(f"\n{parser.prog}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+def build_parser() -> argparse.ArgumentParser:
+    return command_parser(
+        "tiltsitl",
+        "Simulator of an omnidirectional quadrotor with tiltable rotors, flown by the paper's ESO-PD controller.",
+        COMMAND_MODULES)
+
+
+def main(argv: list[str] | None = None) -> int:
+    return dispatch(build_parser(), argv)
 
 
 if __name__ == "__main__":

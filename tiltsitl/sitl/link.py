@@ -46,6 +46,11 @@ class Packer:
         return self._packet
 
     @property
+    def mav(self):
+        """The pymavlink MAVLink object that numbers (and, with a key, signs) the packets."""
+        return self._mav
+
+    @property
     def system_id(self) -> int:
         return self._mav.srcSystem
 
