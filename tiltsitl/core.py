@@ -72,6 +72,7 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
     fb1, fb2, mb1, mb2 = row[P.ESO_F_B1], row[P.ESO_F_B2], row[P.ESO_M_B1], row[P.ESO_M_B2]
     ki_v, ki_w = row[P.PID_VEL_KI], row[P.PID_RATE_KI]
     tc_m, tc_s = row[P.SIM_MOT_TC], row[P.SIM_SRV_TC]
+    ideal = tc_m <= 0.0 and tc_s <= 0.0  # actuators follow their commands at once
 
     p, v, w = _tup3(x, S.pos_ned_m), _tup3(x, S.vel_ned_m_s), _tup3(x, S.omega_frd_rad_s)
     q = (x[S.quat], x[S.quat + 1], x[S.quat + 2], x[S.quat + 3])
@@ -85,6 +86,7 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
     tilt_cmd = np.zeros(4)
     wrench = np.zeros(6)
     n_sp = sp.shape[0]
+    d_start = disturbance(row, t0 - td)  # the disturbance at the start of the next RK4 step
     for k in range(n_steps):
         t = t0 + k * dt
         j = int((t - sp_t0) / sp_dt + 1e-6)
@@ -189,10 +191,15 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
             for i in range(4):
                 n_act[i] = first_order(n_act[i], n_cmd[i], h, tc_m)
                 tilt_act[i] = first_order(tilt_act[i], tilt_cmd[i], h, tc_s)
-            F_b, M_b = rotor_wrench(row, n_act, tilt_act)
+            if ideal:  # n_act, tilt_act == n_cmd, tilt_cmd: the wrench is the applied one
+                F_b, M_b = F_app_frd, M_app
+            else:
+                F_b, M_b = rotor_wrench(row, n_act, tilt_act)
             ts -= td
-            p, v, q, w = rk4_step(p, v, q, w, F_b, M_b, disturbance(row, ts), disturbance(row, ts + 0.5 * h),
-                                  disturbance(row, ts + h), m_true, J_true, g, h)
+            d_end = disturbance(row, ts + h)
+            p, v, q, w = rk4_step(p, v, q, w, F_b, M_b, d_start, disturbance(row, ts + 0.5 * h),
+                                  d_end, m_true, J_true, g, h)
+            d_start = d_end  # the next RK4 step starts where this one ends
             p, v, w, _ = ground_contact(p, v, w)
 
     _put(x, S.pos_ned_m, p)

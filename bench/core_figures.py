@@ -1,0 +1,152 @@
+"""Figures of the compiled core: one vehicle, batches, memory per vehicle, compile and cache start-up.
+
+Workload: the paper's airframe flying case c's manoeuvre (from rest to 3 m with roll 10, pitch 15,
+yaw 20 degrees) under the paper's disturbances (eqs. 55-56, evaluated at every RK4 stage), ESO-PD at
+1 kHz with one RK4 physics step per control step: the heaviest per-step path of the paper's cases.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from report import AT_LEAST, AT_MOST, Measurement, timed_median
+
+from tiltsitl import airframe
+from tiltsitl.core import ROW_SIZE, Fleet, hold_setpoint
+from tiltsitl.layout import CTRL, OUT, STATE
+from tiltsitl.math3d import quat_from_euler
+from tiltsitl.params import DIST_PAPER
+
+CONTROL_HZ = 1000.0
+PARAMS = {"CTL_RATE_HZ": CONTROL_HZ, "SIM_PHYS_MULT": 1, "SIM_DIST_TYPE": DIST_PAPER}
+TARGET_SINGLE_STEPS_S = 1_000_000
+TARGET_BATCH_STEPS_S = 5_000_000
+TARGET_BATCH_N = 16384
+TARGET_BYTES_PER_VEHICLE = 1024
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _setpoint() -> np.ndarray:
+    return hold_setpoint((0.0, 0.0, -3.0), quat_from_euler(*np.radians([10.0, 15.0, 20.0])))
+
+
+def _fleet(n: int, params: dict) -> Fleet:
+    fleet = Fleet.create(airframe.load(), params, n=n)
+    fleet.advance(1.0 / CONTROL_HZ, _setpoint())  # compiled (or loaded from the cache) before timing
+    return fleet
+
+
+def _steps_per_s(n: int, sim_s: float, params: dict = PARAMS) -> float:
+    """Vehicle-steps per wall second of one advance call of ``n`` vehicles over ``sim_s``."""
+    fleet = _fleet(n, params)
+    sp = _setpoint()
+    t0 = time.perf_counter()
+    fleet.advance(sim_s, sp)
+    return n * sim_s * CONTROL_HZ / (time.perf_counter() - t0)
+
+
+def single_vehicle(sim_s: float, reps: int) -> list[Measurement]:
+    med, samples = timed_median(lambda: _steps_per_s(1, sim_s), reps)
+    rtf = [s / CONTROL_HZ for s in samples]
+    return [
+        Measurement("single_steps_per_s", "single vehicle, control steps/s (1 kHz, RK4)", med, "steps/s",
+                    samples, TARGET_SINGLE_STEPS_S, AT_LEAST, f"{sim_s:g} s simulated per repetition"),
+        Measurement("single_realtime_factor", "single vehicle, real-time factor", med / CONTROL_HZ, "x",
+                    rtf, TARGET_SINGLE_STEPS_S / CONTROL_HZ, AT_LEAST),
+    ]
+
+
+def batch(sizes: list[int], vehicle_steps: float, reps: int, undisturbed: bool = False) -> list[Measurement]:
+    """Vehicle-steps/s for each N, each repetition simulating about ``vehicle_steps`` vehicle-steps;
+    ``undisturbed``: the same manoeuvre without the disturbance model (SIM_DIST_TYPE 0)."""
+    params, key, what = (({**PARAMS, "SIM_DIST_TYPE": 0}, "_nodist", ", no disturbance") if undisturbed
+                         else (PARAMS, "", ""))
+    out = []
+    for n in sizes:
+        sim_s = max(vehicle_steps / n / CONTROL_HZ, 0.01)
+        med, samples = timed_median(lambda: _steps_per_s(n, sim_s, params), reps)
+        target = TARGET_BATCH_STEPS_S if n == TARGET_BATCH_N else None
+        out.append(Measurement(f"batch_steps_per_s_n{n}{key}", f"batch N={n}{what}, vehicle-steps/s", med,
+                               "steps/s", samples, target, AT_LEAST, f"{sim_s:g} s simulated per repetition"))
+    return out
+
+
+def memory_per_vehicle() -> list[Measurement]:
+    """Bytes per vehicle of what the core reads and writes: state x, controller c, parameter row;
+    and with the optional last-output row (Fleet.out) that the SITL and the runner keep."""
+    core_bytes = 8 * (STATE.size + CTRL.size + ROW_SIZE)
+    fleet = Fleet.create(airframe.load(), PARAMS, n=64)
+    measured = (fleet.x.nbytes + fleet.c.nbytes + fleet.row.nbytes) / fleet.n
+    assert measured == core_bytes, (measured, core_bytes)
+    layout = f"state {STATE.size} + controller {CTRL.size} + parameter row {ROW_SIZE} float64"
+    return [
+        Measurement("bytes_per_vehicle", "memory per vehicle (state + controller + params)", core_bytes, "B",
+                    [core_bytes], TARGET_BYTES_PER_VEHICLE, AT_MOST, layout),
+        Measurement("bytes_per_vehicle_with_out", "memory per vehicle with its output row", core_bytes + 8 * OUT.size,
+                    "B", [core_bytes + 8 * OUT.size], None, AT_MOST,
+                    f"+ output row {OUT.size} float64 (advance(keep_out=False) drops it)"),
+    ]
+
+
+_START_SCRIPT = """
+import json, time
+t0 = time.perf_counter()
+from tiltsitl import airframe
+from tiltsitl.core import Fleet, hold_setpoint
+t1 = time.perf_counter()
+Fleet.create(airframe.load(), {}, n=1).advance(0.001, hold_setpoint())
+t2 = time.perf_counter()
+Fleet.create(airframe.load(), {}, n=8).advance(0.001, hold_setpoint())
+t3 = time.perf_counter()
+print(json.dumps({"import_s": t1 - t0, "first_single_s": t2 - t1, "first_batch_s": t3 - t2}))
+"""
+
+
+def _start_up(cache_dir: str | None) -> dict:
+    env = dict(os.environ)
+    if cache_dir is not None:
+        env["NUMBA_CACHE_DIR"] = cache_dir
+    res = subprocess.run([sys.executable, "-c", _START_SCRIPT], env=env, cwd=REPO, capture_output=True,
+                         text=True, check=True)
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def _start_up_pairs(reps: int) -> tuple[list[dict], list[dict]]:
+    """(cold, warm): each repetition starts once with a fresh, empty NUMBA_CACHE_DIR (everything
+    compiles and is written to it), then once more with that directory (everything loads)."""
+    cold, warm = [], []
+    for _ in range(reps):
+        with tempfile.TemporaryDirectory(prefix="tiltsitl-numba-") as d:
+            cold.append(_start_up(d))
+            warm.append(_start_up(d))
+    return cold, warm
+
+
+def start_up(reps: int, cold: bool) -> list[Measurement]:
+    """Process start to the first single-vehicle step and the first batch step, in a subprocess each.
+    Without ``cold``, only warm starts against the cache this process already uses."""
+    if cold:
+        cold_runs, warm_runs = _start_up_pairs(reps)
+    else:
+        cold_runs, warm_runs = [], [_start_up(None) for _ in range(reps)]
+    out = []
+    for name, runs in (("cold", cold_runs), ("warm", warm_runs)):
+        if not runs:
+            continue
+        total = [r["import_s"] + r["first_single_s"] + r["first_batch_s"] for r in runs]
+        compile_s = [r["first_single_s"] + r["first_batch_s"] for r in runs]
+        out.append(Measurement(f"start_{name}_total_s", f"start-up, {name} cache: import + first steps",
+                               float(np.median(total)), "s", total, None, AT_MOST,
+                               "import, then a first single-vehicle and a first batch step"))
+        out.append(Measurement(f"start_{name}_compile_s", f"start-up, {name} cache: compile or load of the core",
+                               float(np.median(compile_s)), "s", compile_s, None, AT_MOST,
+                               "first single-vehicle call + first parallel-batch call"))
+    return out
