@@ -43,14 +43,18 @@ class RunResult:
         return self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else float("inf")
 
 
+def reference_table(run, rate_hz: float) -> np.ndarray:
+    """The run's reference sampled at every control step: row j at t = j / rate_hz."""
+    return run.setpoints(np.arange(int(round(run.duration_s * rate_hz)) + 1) / rate_hz)
+
+
 def simulate_run(run, af, *, telemetry_hz: float = TELEMETRY_HZ) -> tuple[np.ndarray, float, core.Fleet]:
     """Simulate one mission run headless; returns (log rows (R, OUT.size), wall seconds, fleet).
     Raises ValueError when the loops would be unstable at the run's control rate."""
     fleet = core.Fleet.create(af, run.params, pos_ned_m=run.initial.pos_ned_m, quat=run.initial.quat)
     stability.check(fleet.row[0])
     rate = float(fleet.row[0, core.P.CTL_RATE_HZ])
-    t = np.arange(int(round(run.duration_s * rate)) + 1) / rate
-    sp = run.setpoints(t)
+    sp = reference_table(run, rate)
     start = time.perf_counter()
     log = fleet.advance(run.duration_s, sp, sp_t0=0.0, sp_dt=1.0 / rate, log_hz=telemetry_hz)
     wall = time.perf_counter() - start

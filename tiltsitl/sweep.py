@@ -40,6 +40,7 @@ import numpy as np
 from . import airframe as airframe_mod
 from . import core
 from . import mission as mission_mod
+from . import runner
 from .control import stability
 from .layout import OUT, STATE
 from .params import ParamError, lookup
@@ -193,11 +194,6 @@ def batches(vehicles: list[Vehicle], max_log_bytes: float) -> list[list[Vehicle]
     return out
 
 
-def setpoint_table(run: mission_mod.Run, rate_hz: float) -> np.ndarray:
-    """The run's reference sampled at every control step (row j at t = j / rate_hz), as the runner does."""
-    return run.setpoints(np.arange(int(round(run.duration_s * rate_hz)) + 1) / rate_hz)
-
-
 def slices(n_steps: int, rate_hz: float) -> list[float]:
     """Durations (s) of the core calls for ``n_steps`` control steps: about PROGRESS_SLICE_S each, a whole
     number of log periods, so that the pieces log exactly what one call would."""
@@ -212,7 +208,7 @@ def simulate(af, batch: list[Vehicle], progress: "Progress") -> tuple[core.Fleet
     run, rate = batch[0].run, batch[0].control_rate_hz
     fleet = core.Fleet.create(af, [v.params for v in batch], pos_ned_m=run.initial.pos_ned_m,
                               quat=run.initial.quat)
-    sp = setpoint_table(run, rate)
+    sp = runner.reference_table(run, rate)
     logs = []
     for duration in slices(int(round(run.duration_s * rate)), rate):
         logs.append(fleet.advance(duration, sp, sp_t0=0.0, sp_dt=1.0 / rate, log_hz=LOG_HZ, keep_out=False))
