@@ -16,6 +16,7 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
+from tiltsitl.jsonsafe import jsonable
 
 AT_LEAST, AT_MOST = "at_least", "at_most"
 
@@ -113,15 +114,4 @@ def load_average() -> float:
 def write_json(path: Path, measurements: list[Measurement], quick: bool, loads: dict[str, float]) -> None:
     doc = {"quick": quick, "machine": {**machine(), "load_average_1min": loads},
            "measurements": {m.key: m.as_dict() for m in measurements}}
-    path.write_text(json.dumps(_finite(doc), indent=2, allow_nan=False) + "\n")
-
-
-def _finite(o):
-    """NaN and infinities become null: bench.json stays strict JSON."""
-    if isinstance(o, float):
-        return o if math.isfinite(o) else None
-    if isinstance(o, dict):
-        return {k: _finite(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_finite(v) for v in o]
-    return o
+    path.write_text(json.dumps(jsonable(doc), indent=2, allow_nan=False) + "\n")

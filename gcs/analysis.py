@@ -15,11 +15,11 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 
 from tiltsitl.evaluation import Evaluation
 
 from . import flightlog, metrics as metrics_mod
+from tiltsitl.jsonsafe import jsonable
 
 END_TOLERANCE_S = 1e-6   # a sample at exactly the run's duration belongs to it
 
@@ -90,7 +90,7 @@ def analyse(tlog_path: str | Path, out_dir: str | Path, *, evaluation: Evaluatio
     flight = mission_flight(flightlog.read_tlog(tlog_path, system_id=system_id), start_s, duration_s)
     result = Analysis(flight, metrics_mod.compute(flight, evaluation))
     run_info = {"tlog": str(tlog_path), "mission_start_s": start_s, **(info or {})}
-    (out / "metrics.json").write_text(json.dumps({**result.metrics, "run_info": _jsonable(run_info)}, indent=2) + "\n")
+    (out / "metrics.json").write_text(json.dumps(jsonable({**result.metrics, "run_info": run_info}), indent=2) + "\n")
     if plots:
         from . import plots as plots_mod
 
@@ -103,15 +103,3 @@ def overlay(analyses: dict[str, Analysis], out_dir: str | Path, title: str) -> l
     from . import plots as plots_mod
 
     return plots_mod.plot_overlay({name: a.flight for name, a in analyses.items()}, out_dir, title)
-
-
-def _jsonable(value):
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, (np.floating, np.integer)):
-        return value.item()
-    if isinstance(value, Path):
-        return str(value)
-    return value

@@ -45,6 +45,7 @@ from .control import stability
 from .layout import OUT, STATE
 from .params import ParamError, lookup
 from .tomlfile import FileError
+from .jsonsafe import jsonable
 
 LOG_HZ = 50.0                 # sampling of the logs the metrics are computed from (the telemetry rate)
 DIVERGED_POS_M = 1e3          # |p| beyond this (m), or any NaN, marks a vehicle unstable
@@ -429,20 +430,10 @@ def _sweep(args) -> int:
         from . import sweep_plots
 
         doc["figures"] = [p.name for p in sweep_plots.plot_all(result.rows, variations, doc["runs"], out)]
-    (out / SUMMARY_NAME).write_text(json.dumps(_json_safe(doc), indent=2) + "\n")
+    (out / SUMMARY_NAME).write_text(json.dumps(jsonable(doc), indent=2) + "\n")
     print(f"{len(vehicles)} vehicles, {doc['unstable']} unstable, {result.wall_s:.1f} s "
           f"({result.vehicle_steps / max(result.wall_s, 1e-9):,.0f} vehicle-steps/s); results in {out}/")
     return 0
-
-
-def _json_safe(o):
-    if isinstance(o, float):
-        return o if math.isfinite(o) else None
-    if isinstance(o, dict):
-        return {k: _json_safe(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_json_safe(v) for v in o]
-    return o
 
 
 def add_parser(subparsers) -> None:
