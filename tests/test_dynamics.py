@@ -99,3 +99,29 @@ def test_actuator_lag_is_first_order():
     for _ in range(50):
         n = dynamics.first_order(n, 100.0, 1e-3, tau)
     assert n == pytest.approx(100.0 * (1 - math.exp(-1.0)), rel=1e-9)
+
+
+@pytest.mark.parametrize("kind", [1, 2, 3])
+def test_rk4_disturbance_points_equal_direct_evaluation(kind):
+    """The angle-addition shortcut of one RK4 step equals eqs. (55)-(56) evaluated at t, t + h/2, t + h."""
+    from tiltsitl import disturbance as dist
+
+    row = core.parameter_row(AF, {"SIM_DIST_TYPE": kind, "SIM_GUST_AMP": 5.0, "SIM_DIST_FX": 1.0})
+    h = 1e-3
+    rot = dist.rk4_rotations(h)
+    for t in (0.0, 1.234, 57.5, 1e4 + 0.3):
+        got = dist.disturbance_rk4(row, t, h, rot)
+        for d, tt in zip(got, (t, t + 0.5 * h, t + h)):
+            F, M = dist.disturbance(row, tt)
+            np.testing.assert_allclose(d[0], F, rtol=0, atol=1e-11)
+            np.testing.assert_allclose(d[1], M, rtol=0, atol=1e-11)
+
+
+def test_paper_disturbance_closed_form():
+    """Eqs. (55)-(56) at t = pi / 2: F / m = [3, 2, 3], M = [0.3 sin(pi/4) + 0.6, 0.3 cos(pi/4) + 0.6, 0.9]."""
+    from tiltsitl import disturbance as dist
+
+    F, M = dist.disturbance(core.parameter_row(AF, {"SIM_DIST_TYPE": 1}), math.pi / 2)
+    np.testing.assert_allclose(np.array(F) / AF.mass_kg, [3.0, 2.0, 3.0], atol=1e-12)
+    s = math.sqrt(0.5)
+    np.testing.assert_allclose(M, [0.3 * s + 0.6, 0.3 * s + 0.6, 0.9], atol=1e-12)

@@ -22,7 +22,7 @@ from .airframe import Airframe
 from .allocation import allocate, pseudo_inverses
 from .control.inner import eso_step, pd_law
 from .control.outer import attitude_loop, position_loop
-from .disturbance import disturbance
+from .disturbance import disturbance, disturbance_rk4, rk4_rotations
 from .dynamics import first_order, ground_contact, rk4_step, rotor_wrench
 from .layout import CTRL, OUT, SETPOINT, STATE
 from .params import CTL_PID, ROW, defaults, validated
@@ -86,7 +86,7 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
     tilt_cmd = np.zeros(4)
     wrench = np.zeros(6)
     n_sp = sp.shape[0]
-    d_start = disturbance(row, t0 - td)  # the disturbance at the start of the next RK4 step
+    rot = rk4_rotations(h)
     for k in range(n_steps):
         t = t0 + k * dt
         j = int((t - sp_t0) / sp_dt + 1e-6)
@@ -196,10 +196,8 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
             else:
                 F_b, M_b = rotor_wrench(row, n_act, tilt_act)
             ts -= td
-            d_end = disturbance(row, ts + h)
-            p, v, q, w = rk4_step(p, v, q, w, F_b, M_b, d_start, disturbance(row, ts + 0.5 * h),
-                                  d_end, m_true, J_true, g, h)
-            d_start = d_end  # the next RK4 step starts where this one ends
+            d0, d_half, d1 = disturbance_rk4(row, ts, h, rot)
+            p, v, q, w = rk4_step(p, v, q, w, F_b, M_b, d0, d_half, d1, m_true, J_true, g, h)
             p, v, w, _ = ground_contact(p, v, w)
 
     _put(x, S.pos_ned_m, p)

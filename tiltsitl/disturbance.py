@@ -32,17 +32,51 @@ def gust_shape(t, period, length):
 
 
 @jit
+def paper(row, sin_t, cos_t, sin_half_t, cos_half_t):
+    """Case c's disturbance, eqs. (55)-(56), from the sines and cosines of t and t / 2."""
+    s = row[_SCALE]
+    m = row[_MASS] * row[_MSCALE]
+    F = (s * m * (sin_t + 2.0), s * m * (cos_t + 2.0), s * m * (sin_t + 2.0))                    # eq. (55)
+    M = (s * (0.3 * sin_half_t + 0.6), s * (0.3 * cos_half_t + 0.6), s * (0.3 * sin_t + 0.6))  # eq. (56)
+    return F, M
+
+
+@jit
+def rk4_rotations(h):
+    """(cos, sin) of the angles by which t and t / 2 advance over half and a whole RK4 step of h seconds."""
+    return ((math.cos(0.5 * h), math.sin(0.5 * h)), (math.cos(h), math.sin(h)),
+            (math.cos(0.25 * h), math.sin(0.25 * h)), (math.cos(0.5 * h), math.sin(0.5 * h)))
+
+
+@jit
+def _advance_angle(s, c, rot):
+    """sin and cos of (x + a) from those of x and of a: the angle-addition formulas."""
+    return s * rot[0] + c * rot[1], c * rot[0] - s * rot[1]
+
+
+@jit
+def disturbance_rk4(row, t, h, rot):
+    """The disturbance at t, t + h/2 and t + h of one RK4 step (``rot`` = rk4_rotations(h)). The paper's
+    profile takes its sines once, at t, and advances them by the angle-addition formulas: equal to
+    evaluating at each point up to rounding, at half the cost of the sines."""
+    if int(row[_TYPE]) != DIST_PAPER:
+        return disturbance(row, t), disturbance(row, t + 0.5 * h), disturbance(row, t + h)
+    s1, c1 = math.sin(t), math.cos(t)
+    s5, c5 = math.sin(0.5 * t), math.cos(0.5 * t)
+    s1m, c1m = _advance_angle(s1, c1, rot[0])
+    s1e, c1e = _advance_angle(s1, c1, rot[1])
+    s5m, c5m = _advance_angle(s5, c5, rot[2])
+    s5e, c5e = _advance_angle(s5, c5, rot[3])
+    return (paper(row, s1, c1, s5, c5), paper(row, s1m, c1m, s5m, c5m), paper(row, s1e, c1e, s5e, c5e))
+
+
+@jit
 def disturbance(row, t):
     """(F_delta world N, M_delta body N m) as two 3-tuples."""
     kind = int(row[_TYPE])
     s = row[_SCALE]
     if kind == DIST_PAPER:
-        m = row[_MASS] * row[_MSCALE]
-        st = math.sin(t)
-        F = (s * m * (st + 2.0), s * m * (math.cos(t) + 2.0), s * m * (st + 2.0))          # eq. (55)
-        M = (s * (0.3 * math.sin(0.5 * t) + 0.6), s * (0.3 * math.cos(0.5 * t) + 0.6),
-             s * (0.3 * st + 0.6))                                                        # eq. (56)
-        return F, M
+        return paper(row, math.sin(t), math.cos(t), math.sin(0.5 * t), math.cos(0.5 * t))
     if kind == DIST_CONSTANT or kind == DIST_GUST:
         F = (s * row[_FX], s * row[_FX + 1], s * row[_FX + 2])
         M = (s * row[_MX], s * row[_MX + 1], s * row[_MX + 2])
