@@ -24,8 +24,9 @@ from .control.inner import eso_step, pd_law
 from .control.outer import attitude_loop, position_loop
 from .disturbance import disturbance, disturbance_rk4, rk4_rotations
 from .dynamics import first_order, ground_contact, rk4_step, rotor_wrench
-from .layout import CTRL, OUT, SETPOINT, STATE
-from .params import CTL_PID, ROW, defaults, validated
+from .layout import (ATT_MODE_ATTITUDE, CTRL, OUT, POS_MODE_ACCELERATION, POS_MODE_POSITION, SETPOINT,
+                     STATE)
+from .params import AIRFRAME_COLUMNS, BY_NAME, CTL_PID, ROW, defaults, validated
 
 S, C, P, O, SP = STATE.col, CTRL.col, ROW.col, OUT.col, SETPOINT.col  # column indices for the kernel
 OUT_SIZE = OUT.size
@@ -99,18 +100,18 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
         q_d = (s[SP.quat], s[SP.quat + 1], s[SP.quat + 2], s[SP.quat + 3])
 
         # --- outer loops (eqs. 15, 22-23) ---
-        if pos_mode == 0:
+        if pos_mode == POS_MODE_POSITION:
             v_d, v_d_dot = position_loop(K, p_d, v_ref, a_ref, p, v, ff_vel)
         else:
             v_d, v_d_dot = v_ref, a_ref
-        if att_mode == 0:
+        if att_mode == ATT_MODE_ATTITUDE:
             w_d, w_d_dot = attitude_loop(k_q, q_d, w_ref, w_ref_dot, q, w, ff_rate)
         else:
             w_d, w_d_dot = w_ref, w_ref_dot
         v_e, w_e = m3.sub(v_d, v), m3.sub(w_d, w)
 
         # --- inner loops (eqs. 16-17, 20, 24-25, 28) ---
-        F0 = a_ref if pos_mode == 2 else pd_law(kvp, kvd, v_e, v_d_dot)
+        F0 = a_ref if pos_mode == POS_MODE_ACCELERATION else pd_law(kvp, kvd, v_e, v_d_dot)
         M0 = pd_law(kwp, kwd, w_e, w_d_dot)
         if pid:
             F_d = (m_nom * (F0[0] + ki_v * iv[0]), m_nom * (F0[1] + ki_v * iv[1]),
@@ -160,12 +161,12 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
             _put(out, O.omega_frd_rad_s, w)
             _put(out, O.motor_rad_s, n_act)
             _put(out, O.tilt_rad, tilt_act)
-            if pos_mode == 0:
+            if pos_mode == POS_MODE_POSITION:
                 _put(out, O.sp_pos_ned_m, p_d)
             else:
                 _put(out, O.sp_pos_ned_m, (math.nan, math.nan, math.nan))
             _put(out, O.sp_vel_ned_m_s, v_d)
-            if att_mode == 0:
+            if att_mode == ATT_MODE_ATTITUDE:
                 _put(out, O.sp_quat, q_d)
             else:
                 _put(out, O.sp_quat, (math.nan, math.nan, math.nan, math.nan))
@@ -187,7 +188,7 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
 
         # --- actuators and physics, held commands over ``mult`` RK4 steps ---
         for sub in range(mult):
-            ts = t + sub * h
+            ts = t + sub * h - td  # on the disturbance clock
             for i in range(4):
                 n_act[i] = first_order(n_act[i], n_cmd[i], h, tc_m)
                 tilt_act[i] = first_order(tilt_act[i], tilt_cmd[i], h, tc_s)
@@ -195,7 +196,6 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
                 F_b, M_b = F_app_frd, M_app
             else:
                 F_b, M_b = rotor_wrench(row, n_act, tilt_act)
-            ts -= td
             d0, d_half, d1 = disturbance_rk4(row, ts, h, rot)
             p, v, q, w = rk4_step(p, v, q, w, F_b, M_b, d0, d_half, d1, m_true, J_true, g, h)
             p, v, w, _ = ground_contact(p, v, w)
@@ -248,17 +248,8 @@ def parameter_row(airframe: Airframe, params: dict[str, float] | None = None) ->
     values["SIM_SRV_TC"] = airframe.servo_time_constant_s
     values.update(validated(params or {}))
     row = np.empty(ROW_SIZE)
-    row[ROW["mass_kg"]] = airframe.mass_kg
-    row[ROW["inertia_kg_m2"]] = airframe.inertia_kg_m2
-    row[ROW["arm_m"]] = airframe.arm_m
-    row[ROW["kf_n_s2"]] = airframe.kf_n_s2
-    row[ROW["cd_m"]] = airframe.cd_m
-    row[ROW["gravity_m_s2"]] = airframe.gravity_m_s2
-    row[ROW["motor_min_rad_s"]] = airframe.motor_min_rad_s
-    row[ROW["motor_max_rad_s"]] = airframe.motor_max_rad_s
-    row[ROW["tilt_min_rad"]] = airframe.tilt_min_rad
-    row[ROW["tilt_max_rad"]] = airframe.tilt_max_rad
-    from .params import BY_NAME
+    for name, _ in AIRFRAME_COLUMNS:  # named as the Airframe's fields
+        row[ROW[name]] = getattr(airframe, name)
 
     for name, value in values.items():
         prm = BY_NAME[name]
