@@ -98,8 +98,8 @@ def analyse(tlog_path: str | Path, out_dir: str | Path, *, evaluation: Evaluatio
     return result
 
 
-def overlay(analyses: dict[str, Analysis], out_dir: str | Path, title: str) -> list[Path]:
-    """The overlay figures of several runs (as the headless runner draws them)."""
+def overlay(analyses: dict, out_dir: str | Path, title: str) -> list[Path]:
+    """The overlay figures of several runs (anything with a ``flight``: Analysis, runner.RunResult)."""
     from . import plots as plots_mod
 
     return plots_mod.plot_overlay({name: a.flight for name, a in analyses.items()}, out_dir, title)

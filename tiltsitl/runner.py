@@ -94,9 +94,7 @@ def execute(mission, out_dir: Path, *, plots: bool = True, only: list[str] | Non
         print(f" {res.realtime_factor:,.0f}x real time", file=progress, flush=True)
         results.append(res)
     if plots and multi and len(results) > 1:
-        from gcs import plots as plots_mod
-
-        plots_mod.plot_overlay({r.name: r.flight for r in results}, out_dir, mission.name)
+        analysis.overlay({r.name: r for r in results}, out_dir, mission.name)
     return results
 
 
