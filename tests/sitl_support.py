@@ -15,7 +15,7 @@ os.environ.setdefault("MAVLINK20", "1")  # pymavlink's mavutil speaks MAVLink 2 
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from tiltsitl import airframe, core  # noqa: E402
+from tiltsitl import airframe, core, modes  # noqa: E402
 from tiltsitl.sitl import streams  # noqa: E402
 from tiltsitl.sitl.autopilot import Autopilot  # noqa: E402
 from tiltsitl.sitl.link import Channel, Packer, Parser  # noqa: E402
@@ -198,3 +198,31 @@ class Gcs:
         p = list(params) + [float("nan")] * (7 - len(params))
         self.mav.command_long_send(1, component, command, 0, *p)
         return self.wait("COMMAND_ACK", lambda m: m.command == command, each=each)
+
+
+POSITION_YAW_MASK = 2552  # MAVSDK's set_position_ned: position and yaw valid
+VELOCITY_MASK = 2503      # MAVSDK's set_velocity_ned: velocity valid
+
+
+def position_target(x: float = 0.0, y: float = 0.0, z: float = -2.0, yaw: float = 0.0, target: int = 1):
+    """SET_POSITION_TARGET_LOCAL_NED to system ``target``: hold (x, y, z) NED with ``yaw``, as MAVSDK sends it."""
+    return mavlink.MAVLink_set_position_target_local_ned_message(
+        0, target, 1, mavlink.MAV_FRAME_LOCAL_NED, POSITION_YAW_MASK, x, y, z, 0, 0, 0, 0, 0, 0, yaw, 0)
+
+
+def velocity_target(vx: float, vy: float, vz: float):
+    """SET_POSITION_TARGET_LOCAL_NED with only the velocity valid (NED, m/s)."""
+    nan = float("nan")
+    return mavlink.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, VELOCITY_MASK, nan, nan, nan, vx, vy, vz, 0, 0, 0, 0, 0)
+
+
+def offboard_hover(settle_s: float, z: float = -1.0, **params) -> Bench:
+    """A Bench vehicle armed in OFFBOARD, streaming a hold at [0, 0, z] for ``settle_s`` simulated seconds."""
+    b = Bench(**params)
+    b.send(position_target(0.0, 0.0, z))
+    assert b.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0].result == mavlink.MAV_RESULT_ACCEPTED
+    assert b.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                     modes.MAIN_OFFBOARD)[0].result == mavlink.MAV_RESULT_ACCEPTED
+    b.run(settle_s, each=lambda: b.send(position_target(0.0, 0.0, z)))
+    return b

@@ -48,13 +48,13 @@ def test_bench_json_holds_every_figure_with_its_target(bench):
 
 
 def test_memory_per_vehicle_is_the_layouts(bench):
-    """An independent count: 8 bytes per column of state, controller and parameter row."""
-    from tiltsitl.core import ROW_SIZE
-    from tiltsitl.layout import CTRL, OUT, STATE
+    """An independent count: the bytes of one vehicle's rows in a real fleet (state, controller, parameters)."""
+    from tiltsitl import airframe, core
 
+    f = core.Fleet.create(airframe.load(), {}, n=3)
     m = bench[0]["measurements"]
-    assert m["bytes_per_vehicle"]["value"] == 8 * (STATE.size + CTRL.size + ROW_SIZE)
-    assert m["bytes_per_vehicle_with_out"]["value"] == 8 * (STATE.size + CTRL.size + ROW_SIZE + OUT.size)
+    assert m["bytes_per_vehicle"]["value"] == (f.x.nbytes + f.c.nbytes + f.row.nbytes) // 3
+    assert m["bytes_per_vehicle_with_out"]["value"] == (f.x.nbytes + f.c.nbytes + f.row.nbytes + f.out.nbytes) // 3
 
 
 def test_the_table_names_every_figure_and_its_ratio(bench):

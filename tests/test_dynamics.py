@@ -40,6 +40,18 @@ def test_rotation_matrix_matches_eq3():
     np.testing.assert_allclose(m3.rotate_inv(q, m3.rotate(q, v)), v, atol=1e-14)
 
 
+@pytest.mark.parametrize("euler_deg, body, world", [
+    ((0, 0, 90), (1, 0, 0), (0, 1, 0)),    # yaw 90: the nose points east
+    ((90, 0, 0), (0, 1, 0), (0, 0, 1)),    # roll 90: the right wing points down
+    ((0, 90, 0), (1, 0, 0), (0, 0, -1)),   # pitch 90: the nose points up
+])
+def test_rotation_of_axes_by_hand(euler_deg, body, world):
+    """Body to world (FRD -> NED) for quarter turns, written out by hand."""
+    q = m3.quat_from_euler(*np.radians(euler_deg))
+    np.testing.assert_allclose(m3.rotate(q, tuple(map(float, body))), world, atol=1e-15)
+    np.testing.assert_allclose(m3.rotation_matrix(q) @ body, world, atol=1e-15)
+
+
 def test_torque_free_body_conserves_energy_and_world_momentum():
     """An asymmetric body tumbling freely: kinetic energy and R(q) J w are constant (checks the Coriolis term)."""
     J = (0.021, 0.035, 0.05)
@@ -59,8 +71,11 @@ def test_gyroscopic_term_present():
     """With no moment applied, an asymmetric spinning body still accelerates: -w x J w (eq. 8)."""
     J = (0.021, 0.035, 0.05)
     w = np.array([3.0, 0.5, -2.0])
-    wdot_true = dynamics.derivative(ZERO, (1.0, 0, 0, 0), tuple(w), ZERO, ZERO, ZERO, ZERO, 1.0, J, 0.0)[3]
-    assert np.linalg.norm(wdot_true) > 1.0
+    wdot = dynamics.derivative(ZERO, (1.0, 0, 0, 0), tuple(w), ZERO, ZERO, ZERO, ZERO, 1.0, J, 0.0)[3]
+    # Euler's equations written out: J_x w_x' = (J_y - J_z) w_y w_z, and cyclically
+    Jx, Jy, Jz = J
+    expected = [(Jy - Jz) * w[1] * w[2] / Jx, (Jz - Jx) * w[2] * w[0] / Jy, (Jx - Jy) * w[0] * w[1] / Jz]
+    np.testing.assert_allclose(wdot, expected, rtol=1e-13)
 
 
 def test_free_fall_closed_form():

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_support import Bench
+from sitl_support import Bench, offboard_hover, position_target, velocity_target
 
 from tiltsitl import modes
 from tiltsitl.layout import POS_MODE_POSITION, POS_MODE_VELOCITY, STATE
@@ -100,29 +100,8 @@ def test_the_monitor_acts_once_per_breach_and_only_in_flight():
 
 # --- on the vehicle ---------------------------------------------------------------------------------
 
-def position_target(x, y, z):
-    return mavlink.MAVLink_set_position_target_local_ned_message(0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 2552,
-                                                                 x, y, z, 0, 0, 0, 0, 0, 0, 0, 0)
-
-
-def velocity_target(vx, vy, vz):
-    return mavlink.MAVLink_set_position_target_local_ned_message(0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 2503,
-                                                                 NAN, NAN, NAN, vx, vy, vz, 0, 0, 0, 0, 0)
-
-
-def flying(**params):
-    """A vehicle hovering 1 m up in OFFBOARD, with the fence of ``params``."""
-    b = Bench(**params)
-    b.send(position_target(0.0, 0.0, -1.0))
-    assert b.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0].result == ACCEPTED
-    assert b.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                     modes.MAIN_OFFBOARD)[0].result == ACCEPTED
-    b.run(2.0, each=lambda: b.send(position_target(0.0, 0.0, -1.0)))
-    return b
-
-
 def test_a_setpoint_beyond_the_fence_is_refused_on_the_vehicle_and_accepted_with_the_fence_off():
-    b = flying(GF_MAX_HOR_DIST=3.0)
+    b = offboard_hover(2.0, GF_MAX_HOR_DIST=3.0)
     before = b.vehicle.position_target
     b.send(position_target(4.0, 0.0, -1.0))
     assert b.vehicle.position_target is before
@@ -141,7 +120,7 @@ def test_a_setpoint_beyond_the_fence_is_refused_on_the_vehicle_and_accepted_with
     (geofence.LAND, modes.LAND, True),
 ])
 def test_a_vehicle_flown_out_by_velocity_gets_gf_action_once(action, mode, armed):
-    b = flying(GF_MAX_HOR_DIST=3.0, GF_ACTION=action)
+    b = offboard_hover(2.0, GF_MAX_HOR_DIST=3.0, GF_ACTION=action)
     b.read()
 
     def out():

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from fuzz_sitl import frame, harmless, packet, payload_of, refused_commands, refused_setpoints
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_support import Bench, free_udp_port
+from sitl_support import Bench, free_udp_port, offboard_hover, position_target
 
 from tiltsitl import core, modes
 from tiltsitl.layout import SETPOINT
@@ -157,21 +157,6 @@ def test_a_throttle_allows_one_per_key_and_period_and_a_burst_in_all_and_counts_
 
 # --- the vehicle: bad setpoints ---------------------------------------------------------------------
 
-def hovering_bench(**params):
-    b = Bench(**params)
-    b.send(position_target(0.0, 0.0, -1.0))
-    assert b.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0].result == ACCEPTED
-    assert b.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                     modes.MAIN_OFFBOARD)[0].result == ACCEPTED
-    b.run(0.5, each=lambda: b.send(position_target(0.0, 0.0, -1.0)))
-    return b
-
-
-def position_target(x, y, z, target=1):
-    return mavlink.MAVLink_set_position_target_local_ned_message(0, target, 1, mavlink.MAV_FRAME_LOCAL_NED, 2552,
-                                                                 x, y, z, 0, 0, 0, 0, 0, 0, 0, 0)
-
-
 REFUSED = refused_setpoints()
 NAMED = {"x is NaN": "rejected: x is NaN", "z is inf": "rejected: z is inf", "y is -inf": "rejected: y is -inf",
          "yaw is NaN": "rejected: yaw is NaN", "vx is NaN (velocity mode)": "rejected: vx is NaN",
@@ -187,7 +172,7 @@ NAMED = {"x is NaN": "rejected: x is NaN", "z is inf": "rejected: z is inf", "y 
 @pytest.fixture(scope="module")
 def hovering():
     """One vehicle for many cases: a slower control rate and a long loss timeout make its time cheap."""
-    return hovering_bench(CTL_RATE_HZ=250.0, COM_OF_LOSS_T=60.0)
+    return offboard_hover(0.5, CTL_RATE_HZ=250.0, COM_OF_LOSS_T=60.0)
 
 
 def hold_stream(b):
@@ -214,7 +199,7 @@ def test_a_bad_setpoint_is_refused_naming_the_field_and_the_last_good_one_is_kep
 
 
 def test_the_good_target_is_still_tracked_through_a_stream_of_nan_setpoints():
-    b = hovering_bench()
+    b = offboard_hover(0.5)
     nan = refused_setpoints()[0][1]
 
     def stream():
@@ -228,13 +213,13 @@ def test_the_good_target_is_still_tracked_through_a_stream_of_nan_setpoints():
 
 
 def test_only_bad_setpoints_are_no_stream_the_loss_failsafe_holds():
-    b = hovering_bench()
+    b = offboard_hover(0.5)
     b.run(2.0, each=lambda: b.send(refused_setpoints()[0][1]))
     assert b.vehicle.mode == modes.HOLD and any("Failsafe" in t for t in b.texts())
 
 
 def test_setpoints_for_another_component_or_coming_back_from_ourselves_pass_silently():
-    b = hovering_bench()
+    b = offboard_hover(0.5)
     target = b.vehicle.position_target
     b.read()
     other_component = mavlink.MAVLink_set_position_target_local_ned_message(
@@ -321,7 +306,7 @@ def test_sys_status_counts_bad_packets_and_their_recent_share_and_the_console_su
 
 
 def test_harmless_fuzz_messages_are_harmless():
-    b = hovering_bench()
+    b = offboard_hover(0.5)
     rng = random.Random(2)
     for _ in range(50):
         b.send(harmless(rng))

@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_support import Bench, Gcs, Server, free_udp_port
+from sitl_support import Bench, Gcs, Server, free_udp_port, position_target
 
 from tiltsitl import modes
 from tiltsitl.layout import OUT
@@ -18,7 +18,6 @@ from tiltsitl.params import PARAMS
 from tiltsitl.sitl import vehicle as vehicle_mod
 from tiltsitl.sitl.vehicle import Vehicle
 
-POSITION_YAW = 2552
 DT = 0.01
 MOTOR_OUTPUTS = mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
 
@@ -36,11 +35,6 @@ def airborne_row(z=-2.0):
     row[OUT["quat"]] = (1.0, 0.0, 0.0, 0.0)
     row[OUT["pos_ned_m"]] = (0.0, 0.0, z)
     return row
-
-
-def position_target(x=0.0, y=0.0, z=-2.0):
-    return mavlink.MAVLink_set_position_target_local_ned_message(
-        0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, POSITION_YAW, x, y, z, 0, 0, 0, 0, 0, 0, 0, 0)
 
 
 class Clock:

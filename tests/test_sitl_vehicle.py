@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_support import Bench
+from sitl_support import Bench, position_target
 
 from tiltsitl import core, modes
 from tiltsitl.math3d import attitude_error_rad, quat_from_euler
@@ -15,13 +15,7 @@ ACCEPTED, DENIED = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED
 ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 SET_MODE = mavlink.MAV_CMD_DO_SET_MODE
 CUSTOM = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-POSITION_YAW = 2552  # MAVSDK set_position_ned
 ATTITUDE_ONLY = 7    # MAVSDK set_attitude
-
-
-def position_target(x, y, z, yaw=0.0):
-    return mavlink.MAVLink_set_position_target_local_ned_message(
-        0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, POSITION_YAW, x, y, z, 0, 0, 0, 0, 0, 0, yaw, 0)
 
 
 def attitude_target(q, type_mask=ATTITUDE_ONLY, rates=(0.0, 0.0, 0.0)):

@@ -112,6 +112,14 @@ def test_servo_output_raw_pwm_mapping(row):
     assert m.servo9_raw == 0
 
 
+def test_highres_imu_specific_force_rolled_90_degrees(row):
+    """At rest rolled 90 deg right, the accelerometer reads gravity along body -y: (0, -g, 0), by hand."""
+    row[OUT["acc_ned_m_s2"]] = 0.0
+    row[OUT["quat"]] = [math.sqrt(0.5), math.sqrt(0.5), 0.0, 0.0]
+    m = wire(T.highres_imu(row, 1, G))
+    np.testing.assert_allclose([m.xacc, m.yacc, m.zacc], [0.0, -G, 0.0], atol=1e-5)
+
+
 def test_highres_imu_specific_force_of_a_hovering_vehicle(row):
     row[OUT["acc_ned_m_s2"]] = 0.0
     row[OUT["quat"]] = [1.0, 0.0, 0.0, 0.0]
@@ -125,7 +133,7 @@ def test_highres_imu_specific_force_of_a_hovering_vehicle(row):
 
 def test_specific_force_of_tilted_hover_and_free_fall():
     q = np.array(math3d.quat_from_euler(math.radians(30), math.radians(-20), math.radians(70)))
-    expected = math3d.rotation_matrix(q).T @ np.array([0.0, 0.0, -G])  # eq. (3) written out
+    expected = math3d.rotation_matrix(q).T @ np.array([0.0, 0.0, -G])  # math3d.rotation_matrix: eq. (3) as a matrix
     np.testing.assert_allclose(T.specific_force_frd(q, [0.0, 0.0, 0.0], G), expected, atol=1e-12)
     np.testing.assert_allclose(T.specific_force_frd(q, [0.0, 0.0, G], G), 0.0, atol=1e-12)
 
