@@ -86,10 +86,9 @@ def test_mavutil_reads_every_message_back(rows, tmp_path):
     path = tmp_path / "flight.tlog"
     size = tlog.write_headless(path, rows, start_time_us=START_US, motor_max_rad_s=MOTOR_MAX)
     assert size == path.stat().st_size
-    streams = tlog.headless_streams(rows, motor_max_rad_s=MOTOR_MAX)
-    expected = {}
-    for s in streams:
-        expected[s.cls.msgname] = expected.get(s.cls.msgname, 0) + len(s.rows)
+    # each stream every LOG_HZ / rate rows from row 0; the DEBUG_VECTs are one message per vector
+    expected = {name: math.ceil(len(rows) / round(LOG_HZ / T.DEFAULT_RATE_HZ[name])) * (8 if name == "DEBUG_VECT" else 1)
+                for name in T.STREAMED}
     conn = mavutil.mavlink_connection(str(path))
     counts, last_seq, bad = {}, None, 0
     while (m := conn.recv_msg()) is not None:
