@@ -55,13 +55,13 @@ def mission_starts(tlog_path: str | Path) -> list[tuple[float, str, bool]]:
     from pymavlink import mavutil
 
     from .fly import read_marker
+    from .link import statustext_text
 
     found = []
     conn = mavutil.mavlink_connection(str(tlog_path), robust_parsing=True)
     try:
         while (msg := conn.recv_match(type="STATUSTEXT")) is not None:
-            text = msg.text.decode("utf-8", "replace") if isinstance(msg.text, bytes) else msg.text
-            mark = read_marker(text.split("\0", 1)[0])
+            mark = read_marker(statustext_text(msg.text))
             if mark is not None:
                 found.append((mark[0] / 1000.0, mark[1], mark[2]))
     finally:

@@ -23,7 +23,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.layout import OUT
 from tiltsitl.math3d import quat_from_euler
-from tiltsitl.telemetry import DEBUG_VECTS
+from tiltsitl.telemetry import DEBUG_VECTS, POS_IGNORE, RATE_IGNORE, VEL_IGNORE
 
 MAX_HOLD_S = 1.0              # a held sample older than this is a gap (NaN)
 SATURATION_REL_TOL = 1e-6     # saturated: the lost wrench exceeds this fraction of the requested one ...
@@ -32,13 +32,6 @@ _US_PER_MS, _US_PER_S = 1000, 1e6
 
 # DEBUG_VECT name -> FlightData field: the FlightData fields carry the names of the OUT columns
 _VECTOR_FIELDS = DEBUG_VECTS
-_POS_IGNORE = (mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE, mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE,
-               mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE)
-_VEL_IGNORE = (mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE, mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE,
-               mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE)
-_RATE_IGNORE = (mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE,
-                mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE,
-                mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
 _MOTORS, _TILTS = slice(0, 4), slice(4, 8)
 
 
@@ -172,7 +165,7 @@ def _position_target(msgs: list) -> np.ndarray:
     """(S, 6): position and velocity targets, NaN where the type_mask ignores them or the frame is not LOCAL_NED."""
     v = np.array([[m.x, m.y, m.z, m.vx, m.vy, m.vz] for m in msgs], dtype=float)
     mask = np.array([m.type_mask for m in msgs])
-    ignored = np.hstack([_ignored(mask, _POS_IGNORE), _ignored(mask, _VEL_IGNORE)])
+    ignored = np.hstack([_ignored(mask, POS_IGNORE), _ignored(mask, VEL_IGNORE)])
     ignored |= np.array([m.coordinate_frame != mavlink.MAV_FRAME_LOCAL_NED for m in msgs])[:, None]
     v[ignored] = np.nan
     return v
@@ -184,7 +177,7 @@ def _attitude_target(msgs: list) -> np.ndarray:
     mask = np.array([m.type_mask for m in msgs])
     att_ignored = _ignored(mask, [mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE])
     v[:, :4][np.repeat(att_ignored, 4, axis=1)] = np.nan
-    v[:, 4:][_ignored(mask, _RATE_IGNORE)] = np.nan
+    v[:, 4:][_ignored(mask, RATE_IGNORE)] = np.nan
     return v
 
 

@@ -327,7 +327,7 @@ class Flight:
         print(text, file=self.progress, flush=True)
 
     def fly(self, only: list[str] | None = None) -> list[FlownRun]:
-        runs = [r for r in self.mission.runs if not only or r.name in only]
+        runs = self.mission.select(only)
         self.link.wait_vehicle(self.options.heartbeat_timeout_s)
         self.say(f"vehicle: system {self.link.state.system_id} on {self.link.url}, {self.link.state.mode_name}, "
                  f"{'armed' if self.link.state.armed else 'disarmed'}")
@@ -602,10 +602,7 @@ def run_command(args) -> int:
 
     try:
         mission = mission_mod.load(args.mission)
-        unknown = set(args.run or ()) - {r.name for r in mission.runs}
-        if unknown:
-            raise ValueError(f"{mission.path}: no run named {', '.join(sorted(unknown))}; "
-                             f"runs are {', '.join(r.name for r in mission.runs)}")
+        mission.select(args.run)   # unknown run names: a usage error before any link is opened
         if not args.setpoint_hz > 0:
             raise ValueError(f"--setpoint-hz must be positive, got {args.setpoint_hz:g}")
     except (FileError, ParamError, ValueError, OSError) as e:

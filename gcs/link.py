@@ -47,7 +47,6 @@ RECEIVE_BUFFER_BYTES = 8 << 20                        # UDP socket buffer: room 
 DECODED = frozenset({"HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "POSITION_TARGET_LOCAL_NED",
                      "ATTITUDE_TARGET", "EXTENDED_SYS_STATE", "STATUSTEXT", "PARAM_VALUE", "COMMAND_ACK",
                      "TIMESYNC"})
-FORCE_DISARM_MAGIC = 21196                            # MAV_CMD_COMPONENT_ARM_DISARM param2: force
 
 RESULT_NAMES = {k: e.name for k, e in mavlink.enums["MAV_RESULT"].items()}
 COMMAND_NAMES = {k: e.name for k, e in mavlink.enums["MAV_CMD"].items()}
@@ -124,7 +123,8 @@ class VehicleState:
         return modes.name_of(self.custom_mode)
 
 
-def _text(value) -> str:
+def statustext_text(value) -> str:
+    """A MAVLink char[] field as text: bytes decoded as UTF-8 ('replace'), cut at the first NUL."""
     if isinstance(value, bytes):
         value = value.decode("utf-8", "replace")
     return value.split("\0", 1)[0]
@@ -154,9 +154,9 @@ def update(state: VehicleState, msg, wall_s: float) -> None:
     elif kind == "EXTENDED_SYS_STATE":
         state.landed_state = int(msg.landed_state)
     elif kind == "PARAM_VALUE":
-        state.params[_text(msg.param_id)] = float(msg.param_value)
+        state.params[statustext_text(msg.param_id)] = float(msg.param_value)
     elif kind == "STATUSTEXT":
-        state.statustexts = (state.statustexts + [_text(msg.text)])[-STATUSTEXT_KEPT:]
+        state.statustexts = (state.statustexts + [statustext_text(msg.text)])[-STATUSTEXT_KEPT:]
         state.statustext_count += 1
 
 
@@ -394,17 +394,14 @@ class Link:
     def arm(self, **kw) -> None:
         self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, **kw)
 
-    def disarm(self, force: bool = False, **kw) -> None:
-        self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, FORCE_DISARM_MAGIC if force else 0, **kw)
+    def disarm(self, **kw) -> None:
+        self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, **kw)
 
     def set_mode(self, custom_mode: int, **kw) -> None:
         """DO_SET_MODE with a PX4 custom mode (tiltsitl.modes), as MAVSDK sends it."""
         main, sub = modes.split(custom_mode)
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.state.armed else 0)
         self.command(mavlink.MAV_CMD_DO_SET_MODE, base, main, sub, **kw)
-
-    def set_message_interval(self, message_id: int, rate_hz: float) -> None:
-        self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, message_id, 1e6 / rate_hz if rate_hz > 0 else -1)
 
     # --- parameters -------------------------------------------------------------------------------
 
@@ -452,12 +449,12 @@ class Link:
             deadline = self.clock() + timeout_s
             while self.clock() < deadline:
                 for msg in self.poll(0.002 if on_poll else POLL_SLICE_S / 5):
-                    if msg.get_type() == "PARAM_VALUE" and _text(msg.param_id) == name:
+                    if msg.get_type() == "PARAM_VALUE" and statustext_text(msg.param_id) == name:
                         echoed = float(msg.param_value)
                         if echoed == float32(value):
                             return echoed
                         raise ParamRefused(name, value, echoed, self._refusal(texts_before))
-                    if msg.get_type() == "STATUSTEXT" and name in _text(msg.text):
+                    if msg.get_type() == "STATUSTEXT" and name in statustext_text(msg.text):
                         deadline = min(deadline, self.clock() + timeout_s / 5)  # refused: no echo coming
                 self.check_alive()
                 if on_poll is not None:

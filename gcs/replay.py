@@ -28,34 +28,28 @@ class Record:
     component_id: int
 
 
-def read_records(path: str | Path) -> list[Record]:
-    """Every decodable packet of a .tlog with its record timestamp, in file order."""
+def read_records(path: str | Path) -> tuple[list[Record], int | None]:
+    """Every decodable packet of a .tlog with its record timestamp, in file order, and the vehicle's
+    system id: that of the first autopilot (non-GCS) HEARTBEAT in the log (None if there is none)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no such tlog: {path}")
     conn = mavutil.mavlink_connection(str(path), robust_parsing=True)
     out = []
+    vehicle_id = None
     try:
         while (msg := conn.recv_msg()) is not None:
-            if msg.get_type() == "BAD_DATA":
+            kind = msg.get_type()
+            if kind == "BAD_DATA":
                 continue
+            if (vehicle_id is None and kind == "HEARTBEAT" and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID
+                    and msg.type != mavlink.MAV_TYPE_GCS):
+                vehicle_id = msg.get_srcSystem()
             out.append(Record(float(msg._timestamp), bytes(msg.get_msgbuf()), msg.get_srcSystem(),
                               msg.get_srcComponent()))
     finally:
         conn.close()
-    return out
-
-
-def vehicle_system_id(path: str | Path) -> int | None:
-    """The system id of the first autopilot HEARTBEAT in a log (None if there is none)."""
-    conn = mavutil.mavlink_connection(str(path), robust_parsing=True)
-    try:
-        while (msg := conn.recv_match(type="HEARTBEAT")) is not None:
-            if msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID and msg.type != mavlink.MAV_TYPE_GCS:
-                return msg.get_srcSystem()
-    finally:
-        conn.close()
-    return None
+    return out, vehicle_id
 
 
 def schedule(records: list[Record], system_id: int | None, start_s: float = 0.0,
@@ -99,8 +93,8 @@ def run_command(args) -> int:
         print("tilt-gcs replay: error: --speed must be positive and --start not negative", file=sys.stderr)
         return EXIT_USAGE
     try:
-        records = read_records(args.tlog)
-        plan = schedule(records, vehicle_system_id(args.tlog), args.start, args.speed)
+        records, vehicle_id = read_records(args.tlog)
+        plan = schedule(records, vehicle_id, args.start, args.speed)
     except OSError as e:
         print(f"tilt-gcs replay: error: {e}", file=sys.stderr)
         return EXIT_USAGE

@@ -137,10 +137,7 @@ def _pick_run(mission, name: str | None):
         if len(mission.runs) != 1:
             raise ValueError(f"{mission.path} has runs {', '.join(r.name for r in mission.runs)}: say which with --run")
         return mission.runs[0]
-    for r in mission.runs:
-        if r.name == name:
-            return r
-    raise ValueError(f"{mission.path}: no run named {name}; runs are {', '.join(r.name for r in mission.runs)}")
+    return mission.select([name])[0]
 
 
 def run_command(args) -> int:

@@ -65,7 +65,7 @@ def _replay(path: Path, port: int, *args: str) -> tuple[list[tuple[float, bytes]
 
 
 def test_replay_sends_every_vehicle_packet_in_order_paced_at_speed(recorded):
-    records = replay.read_records(recorded)
+    records, _ = replay.read_records(recorded)
     vehicle = [r for r in records if r.system_id == 1]
     assert len(vehicle) < len(records)
     got, done = _replay(recorded, free_udp_port(), "--speed", f"{SPEED:g}")
@@ -78,7 +78,7 @@ def test_replay_sends_every_vehicle_packet_in_order_paced_at_speed(recorded):
 
 
 def test_replay_from_a_start_offset(recorded):
-    vehicle = [r for r in replay.read_records(recorded) if r.system_id == 1]
+    vehicle = [r for r in replay.read_records(recorded)[0] if r.system_id == 1]
     got, done = _replay(recorded, free_udp_port(), "--speed", "20", "--start", "1.5")
     assert done.returncode == 0, done.stderr
     later = [r.packet for r in vehicle if r.time_s >= vehicle[0].time_s + 1.5]

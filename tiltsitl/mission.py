@@ -96,6 +96,15 @@ class Mission:
     airframe_path: Path | None   # None: the paper's airframe
     runs: list[Run]
 
+    def select(self, names: list[str] | None) -> list[Run]:
+        """The runs named in ``names``, in mission order (every run when None or empty); a name that
+        no run carries is a ValueError."""
+        unknown = set(names or ()) - {r.name for r in self.runs}
+        if unknown:
+            raise ValueError(f"{self.path}: no run named {', '.join(sorted(unknown))}; "
+                             f"runs are {', '.join(r.name for r in self.runs)}")
+        return [r for r in self.runs if not names or r.name in names]
+
 
 def load(path: str | Path) -> Mission:
     """Read and validate a mission file (schema in this module's docstring)."""

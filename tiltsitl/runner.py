@@ -67,12 +67,7 @@ def execute(mission, out_dir: Path, *, plots: bool = True, only: list[str] | Non
     from gcs import analysis
 
     af = airframe_mod.load(mission.airframe_path)
-    runs = [r for r in mission.runs if not only or r.name in only]
-    if only:
-        missing = set(only) - {r.name for r in runs}
-        if missing:
-            raise ValueError(f"{mission.path}: no run named {', '.join(sorted(missing))}; "
-                             f"runs are {', '.join(r.name for r in mission.runs)}")
+    runs = mission.select(only)
     multi = len(mission.runs) > 1
     results = []
     for i, run in enumerate(runs, 1):
