@@ -35,7 +35,6 @@ SETPOINT_TYPES = ("SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET")
 HANDLER_ERRORS_PRINTED = 5            # tracebacks of failing handlers shown on the console
 TEXT_REPEAT_S, TEXT_BURST = 1.0, 10   # STATUSTEXT below CRITICAL: a text once, and 10 texts in all, per 1 sim s
 _O = OUT.col
-_EPS_S = 1e-9
 
 Reply = tuple[int, list]              # (MAV_RESULT, messages to send after the COMMAND_ACK)
 
@@ -148,9 +147,10 @@ class Autopilot:
     def handle(self, msg, channel: Channel) -> None:
         """Answer one decoded message that arrived on ``channel``. A handler that fails on hostile
         input is counted (SYS_STATUS.errors_comm) and shown on the console, never raised."""
-        handler = self._handlers.get(msg.get_type())
+        msg_type = msg.get_type()
+        handler = self._handlers.get(msg_type)
         if handler is None or not self._for_us(msg):
-            if handler is not None and msg.get_type() in SETPOINT_TYPES:
+            if handler is not None and msg_type in SETPOINT_TYPES:
                 self._misaddressed_setpoint(msg)
             return
         try:
@@ -158,7 +158,7 @@ class Autopilot:
         except Exception:  # noqa: BLE001 - malformed input must not stop the vehicle
             self.handler_errors += 1
             if self.handler_errors <= HANDLER_ERRORS_PRINTED:
-                self.console(f"error handling {msg.get_type()}: {traceback.format_exc(limit=3)}")
+                self.console(f"error handling {msg_type}: {traceback.format_exc(limit=3)}")
         self._sync()
 
     def after_step(self) -> None:
@@ -183,9 +183,10 @@ class Autopilot:
         self.console(text)
 
     def _for_us(self, msg) -> bool:
-        if msg.get_srcSystem() == self.system_id and msg.get_srcComponent() == AUTOPILOT:
+        system_id = self.system_id
+        if msg.get_srcSystem() == system_id and msg.get_srcComponent() == AUTOPILOT:
             return False  # our own packets coming back
-        return (getattr(msg, "target_system", BROADCAST) in (BROADCAST, self.system_id)
+        return (getattr(msg, "target_system", BROADCAST) in (BROADCAST, system_id)
                 and getattr(msg, "target_component", BROADCAST) in (BROADCAST, AUTOPILOT))
 
     def _sync(self) -> None:
@@ -436,17 +437,12 @@ class Autopilot:
 
     def _send_telemetry(self) -> None:
         t = float(self._out[_O.time_s])  # the time of the state being sent (the last step's start)
-        channels = self.channels
-        for ch in channels:
-            if t + _EPS_S >= ch.schedule.next_due_s:
-                break
-        else:
-            return
         built: dict[str, list] = {}
-        for ch in channels:
-            for name in ch.schedule.due(t):
-                if not ch.active:
-                    continue
+        for ch in self.channels:
+            names = ch.schedule.due(t)
+            if not ch.active:
+                continue
+            for name in names:
                 try:
                     msgs = built.get(name)
                     if msgs is None:

@@ -95,7 +95,8 @@ class ActuatorMonitor:
         events: list[Event] = []
         self._motor(time_s, failed_motor, events)
         saturated = out[_O.saturated] != 0.0
-        lost_f, lost_m = lost_wrench(out)
+        if saturated or self._watch is not None:
+            lost_f, lost_m = lost_wrench(out)
         if self._watch is not None:
             self._observe(time_s, out, saturated, lost_f, lost_m, events)
         ep = self._episode

@@ -183,8 +183,6 @@ class Channel:
             parser = Parser()
             if self.signing is not None:
                 self.signing.attach(parser.mav)
-        if self.signing is not None:
-            self.signing.peer = peer
         self._parsers[peer] = parser  # most recently heard last
         if len(self._parsers) > MAX_PEER_PARSERS:
             old = self._parsers.pop(next(iter(self._parsers)))

@@ -193,11 +193,15 @@ class Shell:
         self.log_error = log_error   # why the .tlog stopped (or never started), told once
         self._channel_of = dict(zip(self.endpoints, self.channels))
         self.pacer: Pacer | None = None
-        self.received_packets = 0
         self._unfinished: dict[Endpoint, Iterator] = {}   # a datagram's packets not yet handled, per endpoint
         self._stop = False
         self._wall_start = time.monotonic()
         self._rate_col = core.P.CTL_RATE_HZ
+
+    @property
+    def received_packets(self) -> int:
+        """Good packets received on the links (each channel counts them, dropped parsers' included)."""
+        return sum(ch.good_packets for ch in self.channels)
 
     def request_stop(self, *_signal) -> None:
         self._stop = True
@@ -289,7 +293,6 @@ class Shell:
         for k, msg in enumerate(ch.messages(data, peer)):
             if k == 0:
                 ep.add_peer(peer)
-            self.received_packets += 1
             yield msg
 
     def _send(self) -> None:
