@@ -16,14 +16,13 @@ import time
 from pathlib import Path
 
 import numpy as np
-
 from report import AT_LEAST, AT_MOST, Measurement, timed_median
 
-from tiltsitl import airframe
+from tiltsitl.base import airframe
+from tiltsitl.base.layout import CTRL, OUT, STATE
+from tiltsitl.base.math3d import quat_from_euler
+from tiltsitl.base.params import DIST_PAPER
 from tiltsitl.core import ROW_SIZE, Fleet, hold_setpoint
-from tiltsitl.layout import CTRL, OUT, STATE
-from tiltsitl.math3d import quat_from_euler
-from tiltsitl.params import DIST_PAPER
 
 CONTROL_HZ = 1000.0
 PARAMS = {"CTL_RATE_HZ": CONTROL_HZ, "SIM_PHYS_MULT": 1, "SIM_DIST_TYPE": DIST_PAPER}
@@ -99,7 +98,7 @@ def memory_per_vehicle() -> list[Measurement]:
 _START_SCRIPT = """
 import json, time
 t0 = time.perf_counter()
-from tiltsitl import airframe
+from tiltsitl.base import airframe
 from tiltsitl.core import Fleet, hold_setpoint
 t1 = time.perf_counter()
 Fleet.create(airframe.load(), {}, n=1).advance(0.001, hold_setpoint())

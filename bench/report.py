@@ -16,7 +16,8 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
-from tiltsitl.jsonsafe import jsonable
+
+from tiltsitl.base.jsonsafe import jsonable
 
 AT_LEAST, AT_MOST = "at_least", "at_most"
 

@@ -18,7 +18,10 @@ from pathlib import Path
 
 from report import AT_LEAST, Measurement
 
-from tiltsitl import airframe, mission, runner, tlog
+from tiltsitl import runner
+from tiltsitl.base import airframe
+from tiltsitl.reference import mission
+from tiltsitl.telemetry import tlog
 
 MISSION = Path(__file__).resolve().parent.parent / "mission" / "case_c.toml"
 RUN = "eso"

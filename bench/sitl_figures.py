@@ -24,13 +24,21 @@ import random
 import statistics
 import time
 
-from report import AT_LEAST, AT_MOST, Measurement
-from sitl_client import (LOCAL_POSITION_NED, POSITION_TARGET_LOCAL_NED, Link, Server, connect, frames,
-                         start_offboard, target_x, time_boot_ms)
-
 from pymavlink.dialects.v20 import common as mavlink
+from report import AT_LEAST, AT_MOST, Measurement
+from sitl_client import (
+    LOCAL_POSITION_NED,
+    POSITION_TARGET_LOCAL_NED,
+    Link,
+    Server,
+    connect,
+    frames,
+    start_offboard,
+    target_x,
+    time_boot_ms,
+)
 
-from tiltsitl.params import lookup
+from tiltsitl.base.params import lookup
 
 TELEMETRY_HZ = 50.0
 CONTROL_HZ = lookup("CTL_RATE_HZ").default

@@ -10,10 +10,10 @@ import argparse
 import signal
 import sys
 
-from tiltsitl.cli import EXIT_INTERRUPTED, EXIT_USAGE, command_parser, dispatch
+from tiltsitl.base.exitcodes import EXIT_INTERRUPTED, EXIT_USAGE
+from tiltsitl.cli import command_parser, dispatch
 
-EXIT_OK, EXIT_FLIGHT = 0, 1
-__all__ = ["EXIT_OK", "EXIT_FLIGHT", "EXIT_USAGE", "EXIT_INTERRUPTED", "main"]
+__all__ = ["main"]
 
 # Each module has add_parser(subparsers) that registers its subcommand and sets ``func(args) -> int``.
 COMMAND_MODULES = ("gcs.fly", "gcs.report", "gcs.replay")

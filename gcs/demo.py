@@ -17,12 +17,12 @@ import sys
 import time
 from pathlib import Path
 
-from tiltsitl import mission as mission_mod, runner
-from tiltsitl.tomlfile import FileError
-
-from . import report
-from .fly import Flight, FlyOptions
-from .link import Link, LinkError
+from gcs import report
+from gcs.fly import Flight, FlyOptions
+from gcs.link import Link, LinkError
+from tiltsitl import runner
+from tiltsitl.base.tomlfile import FileError
+from tiltsitl.reference import mission as mission_mod
 
 PAPER_MISSIONS = ("gain_k", "gain_kp", "gain_kd", "case_a", "case_b", "case_c", "case_d")
 MISSION_DIR = Path(__file__).resolve().parent.parent / "mission"

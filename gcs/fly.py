@@ -28,14 +28,22 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from tiltsitl import core, modes, params as registry
-from tiltsitl.layout import SETPOINT
-from tiltsitl.math3d import attitude_error_rad, euler_from_quat
-from tiltsitl.tlog import TlogWriter
-from tiltsitl.trajectory import Pose
-
-from . import analysis
-from .link import CommandFailed, Link, LinkError
+from gcs.link import CommandFailed, Link, LinkError, NoVehicle, ParamRefused
+from tiltsitl import core
+from tiltsitl.analysis import results as analysis
+from tiltsitl.base import params as registry
+from tiltsitl.base.exitcodes import EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
+from tiltsitl.base.layout import SETPOINT
+from tiltsitl.base.math3d import attitude_error_rad, euler_from_quat
+from tiltsitl.base.params import ParamError
+from tiltsitl.base.tomlfile import FileError
+from tiltsitl.mavlink import modes
+from tiltsitl.mavlink.signing import Signing, SigningError
+from tiltsitl.mavlink.wire import marker
+from tiltsitl.reference import mission as mission_mod
+from tiltsitl.reference.trajectory import Pose
+from tiltsitl.runner import summary_table
+from tiltsitl.telemetry.tlog import TlogWriter
 
 SETPOINT_HZ = 50.0            # setpoint stream rate, on the vehicle's clock (DESIGN: 20 Hz or more)
 PROGRESS_PERIOD_S = 0.1       # wall seconds between progress lines
@@ -187,23 +195,6 @@ def format_pose(pose: Pose) -> str:
     x, y, z = pose.pos_ned_m
     r, p, yw = euler_deg(pose.quat)
     return f"[{x:g}, {y:g}, {z:g}] m, roll/pitch/yaw {r:.1f}/{p:.1f}/{yw:.1f} deg"
-
-
-MARKER_PATTERN = re.compile(r"tilt-gcs t0 (\d+) ms run (\S*)$")
-STATUSTEXT_CHARS = 50
-
-
-def marker(run_name: str, t0_ms: int):
-    """A STATUSTEXT from the ground station that records in its log when the run's reference started
-    (the vehicle ignores it; ``report`` reads it back with ``read_marker``)."""
-    text = f"tilt-gcs t0 {int(t0_ms)} ms run {run_name}"[:STATUSTEXT_CHARS]
-    return mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_INFO, text.encode(), 0, 0)
-
-
-def read_marker(text: str) -> tuple[int, str, bool] | None:
-    """(t0_ms, run name, whether the name was cut short) of a ``marker`` text, else None."""
-    m = MARKER_PATTERN.match(text)
-    return (int(m.group(1)), m.group(2), len(text) >= STATUSTEXT_CHARS) if m else None
 
 
 def euler_deg(quat) -> tuple[float, float, float]:
@@ -587,15 +578,6 @@ def add_parser(subparsers) -> None:
 
 
 def run_command(args) -> int:
-    from tiltsitl import mission as mission_mod
-    from tiltsitl.params import ParamError
-    from tiltsitl.runner import summary_table
-    from tiltsitl.sitl.signing import Signing, SigningError
-    from tiltsitl.tomlfile import FileError
-
-    from .cli import EXIT_FLIGHT, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
-    from .link import NoVehicle, ParamRefused
-
     def fail(code: int, text: str) -> int:
         print(f"\ntilt-gcs fly: error: {text}", file=sys.stderr)
         return code
@@ -619,11 +601,11 @@ def run_command(args) -> int:
     except ParamRefused as e:
         return fail(EXIT_USAGE, str(e))
     except NoVehicle as e:
-        return fail(EXIT_FLIGHT, str(e))
+        return fail(EXIT_FAILURE, str(e))
     except LinkError as e:
-        return fail(EXIT_FLIGHT, f"{e} (the log so far is kept)")
+        return fail(EXIT_FAILURE, f"{e} (the log so far is kept)")
     except (ValueError, OSError) as e:  # the log could not be written or judged
-        return fail(EXIT_FLIGHT, str(e))
+        return fail(EXIT_FAILURE, str(e))
     except KeyboardInterrupt:
         print("\ntilt-gcs fly: interrupted (the log so far is kept)", file=sys.stderr)
         return EXIT_INTERRUPTED

@@ -6,10 +6,10 @@ PARAM_VALUE echo; ``command`` sends a COMMAND_LONG and waits for its COMMAND_ACK
 MAVSDK does; ``arm``/``disarm``/``set_mode`` are commands. ``poll`` reads whatever has arrived and
 keeps ``state`` (the vehicle as its messages describe it) up to date.
 
-Every packet received and sent goes to ``log`` (a ``tiltsitl.tlog.TlogWriter``) if one is set, as
+Every packet received and sent goes to ``log`` (a ``tiltsitl.telemetry.tlog.TlogWriter``) if one is set, as
 MAVProxy records a link (flushed twice a second, also while nothing arrives).
 
-With ``signing`` (a ``tiltsitl.sitl.signing.Signing``) every packet sent is signed (MAVLink 2) and
+With ``signing`` (a ``tiltsitl.mavlink.signing.Signing``) every packet sent is signed (MAVLink 2) and
 only correctly signed messages of the vehicle are taken (the others are logged, not decoded). Timeouts are wall-clock seconds: they concern the link, not the vehicle,
 whose own time (``state.time_boot_ms``) is what missions are scheduled by.
 
@@ -27,8 +27,9 @@ import numpy as np
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from tiltsitl import modes
-from tiltsitl.sitl.link import Packer
+from tiltsitl.mavlink import modes
+from tiltsitl.mavlink.framing import Packer
+from tiltsitl.mavlink.wire import statustext_text
 
 GCS_SYSTEM_ID = 255                                   # QGroundControl's and MAVProxy's default
 GCS_COMPONENT_ID = mavlink.MAV_COMP_ID_MISSIONPLANNER
@@ -121,13 +122,6 @@ class VehicleState:
     @property
     def mode_name(self) -> str:
         return modes.name_of(self.custom_mode)
-
-
-def statustext_text(value) -> str:
-    """A MAVLink char[] field as text: bytes decoded as UTF-8 ('replace'), cut at the first NUL."""
-    if isinstance(value, bytes):
-        value = value.decode("utf-8", "replace")
-    return value.split("\0", 1)[0]
 
 
 def update(state: VehicleState, msg, wall_s: float) -> None:
@@ -398,7 +392,7 @@ class Link:
         self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, **kw)
 
     def set_mode(self, custom_mode: int, **kw) -> None:
-        """DO_SET_MODE with a PX4 custom mode (tiltsitl.modes), as MAVSDK sends it."""
+        """DO_SET_MODE with a PX4 custom mode (tiltsitl.mavlink.modes), as MAVSDK sends it."""
         main, sub = modes.split(custom_mode)
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.state.armed else 0)
         self.command(mavlink.MAV_CMD_DO_SET_MODE, base, main, sub, **kw)

@@ -17,6 +17,8 @@ from pathlib import Path
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
+from tiltsitl.base.exitcodes import EXIT_FAILURE, EXIT_OK, EXIT_USAGE
+
 SLEEP_MAX_S = 0.05       # longest sleep between packets (keeps Ctrl-C responsive)
 
 
@@ -87,8 +89,6 @@ def add_parser(subparsers) -> None:
 
 
 def run_command(args) -> int:
-    from .cli import EXIT_FLIGHT, EXIT_OK, EXIT_USAGE
-
     if not args.speed > 0 or not args.start >= 0:
         print("tilt-gcs replay: error: --speed must be positive and --start not negative", file=sys.stderr)
         return EXIT_USAGE
@@ -115,7 +115,7 @@ def run_command(args) -> int:
                 break
     except OSError as e:
         print(f"tilt-gcs replay: error: {e}", file=sys.stderr)
-        return EXIT_FLIGHT
+        return EXIT_FAILURE
     finally:
         conn.close()
     return EXIT_OK

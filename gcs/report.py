@@ -13,7 +13,13 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from . import analysis
+from tiltsitl.analysis import results as analysis
+from tiltsitl.base.exitcodes import EXIT_OK, EXIT_USAGE
+from tiltsitl.base.params import ParamError
+from tiltsitl.base.tomlfile import FileError
+from tiltsitl.reference import mission as mission_mod
+from tiltsitl.reference.evaluation import Evaluation
+from tiltsitl.runner import summary_table
 
 # (metrics key, column title, format): the columns of the comparison table
 COLUMNS = (
@@ -141,14 +147,6 @@ def _pick_run(mission, name: str | None):
 
 
 def run_command(args) -> int:
-    from tiltsitl import mission as mission_mod
-    from tiltsitl.evaluation import Evaluation
-    from tiltsitl.params import ParamError
-    from tiltsitl.runner import summary_table
-    from tiltsitl.tomlfile import FileError
-
-    from .cli import EXIT_OK, EXIT_USAGE
-
     tlog, out = Path(args.tlog), Path(args.out)
     try:
         if args.run and not args.mission:

@@ -36,11 +36,10 @@ from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Bench, Gcs, Server, free_udp_port
 
-from pymavlink.dialects.v20 import common as mavlink
-
-from tiltsitl import modes
+from tiltsitl.mavlink import modes
 
 FUZZ_SYSTEM, FUZZ_COMPONENT = 200, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 VEHICLE = 1

@@ -15,11 +15,14 @@ os.environ.setdefault("MAVLINK20", "1")  # pymavlink's mavutil speaks MAVLink 2 
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from tiltsitl import airframe, core, modes  # noqa: E402
-from tiltsitl.sitl import streams  # noqa: E402
-from tiltsitl.sitl.autopilot import Autopilot  # noqa: E402
-from tiltsitl.sitl.link import Channel, Packer, Parser  # noqa: E402
-from tiltsitl.sitl.params import ParamStore  # noqa: E402
+from tiltsitl import core
+from tiltsitl.base import airframe
+from tiltsitl.mavlink import modes  # noqa: E402
+from tiltsitl.mavlink.framing import Packer, Parser  # noqa: E402
+from tiltsitl.sitl.protocol import streams  # noqa: E402
+from tiltsitl.sitl.protocol.autopilot import Autopilot  # noqa: E402
+from tiltsitl.sitl.protocol.channel import Channel  # noqa: E402
+from tiltsitl.sitl.protocol.params import ParamStore  # noqa: E402
 
 GCS_SYSTEM, GCS_COMPONENT = 255, mavlink.MAV_COMP_ID_MISSIONPLANNER
 READY_LINE = "Ctrl-C or SIGTERM stops"
@@ -226,3 +229,44 @@ def offboard_hover(settle_s: float, z: float = -1.0, **params) -> Bench:
                      modes.MAIN_OFFBOARD)[0].result == mavlink.MAV_RESULT_ACCEPTED
     b.run(settle_s, each=lambda: b.send(position_target(0.0, 0.0, z)))
     return b
+
+
+class MavProxy:
+    """``mavproxy.py --master udpin:...`` with stdin and stdout piped."""
+
+    def __init__(self, port: int):
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=udpin:127.0.0.1:{port}", "--no-state"],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1)
+        self.output: list[str] = []
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self):
+        for line in self.proc.stdout:
+            self.output.append(line)
+
+    def text(self) -> str:
+        return "".join(self.output)
+
+    def send(self, line: str) -> None:
+        self.proc.stdin.write(line + "\n")
+        self.proc.stdin.flush()
+
+    def expect(self, fragment: str, timeout_s: float = 15.0, after: int = 0) -> int:
+        """Wait until ``fragment`` appears in the output (past character ``after``); its position."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            i = self.text().find(fragment, after)
+            if i >= 0:
+                return i + len(fragment)
+            time.sleep(0.05)
+        raise AssertionError(f"MAVProxy never said {fragment!r}:\n{self.text()}")
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            try:
+                self.send("exit")
+                self.proc.wait(timeout=5)
+            except (OSError, subprocess.TimeoutExpired):
+                self.proc.kill()
+                self.proc.wait()

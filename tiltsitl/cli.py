@@ -1,7 +1,6 @@
 """``tiltsitl`` command line: one subcommand per module, each module registering its own parser.
 
-``command_parser`` and ``dispatch`` serve ``tilt-gcs`` (gcs/cli.py) as well. Exit codes: 0 ok,
-1 failure while running, 2 usage or input error, 130 interrupted (Ctrl-C).
+``command_parser`` and ``dispatch`` serve ``tilt-gcs`` (gcs/cli.py) as well. Exit codes: ``base.exitcodes``.
 """
 
 from __future__ import annotations
@@ -10,16 +9,15 @@ import argparse
 import importlib
 import sys
 
-EXIT_USAGE, EXIT_INTERRUPTED = 2, 130
+from tiltsitl import __version__
+from tiltsitl.base.exitcodes import EXIT_INTERRUPTED, EXIT_USAGE
 
 # Each module has add_parser(subparsers) that registers its subcommand and sets ``func(args) -> int``.
-COMMAND_MODULES = ("tiltsitl.runner", "tiltsitl.sitl.server", "tiltsitl.sweep", "tiltsitl.sitl.signing")
+COMMAND_MODULES = ("tiltsitl.runner", "tiltsitl.sitl.server", "tiltsitl.sweep.batch", "tiltsitl.mavlink.signing")
 
 
 def command_parser(prog: str, description: str, modules: tuple[str, ...]) -> argparse.ArgumentParser:
     """A parser with --version and one subcommand from each of ``modules``."""
-    from . import __version__
-
     parser = argparse.ArgumentParser(prog=prog, description=description)
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")

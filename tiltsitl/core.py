@@ -17,16 +17,15 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from . import math3d as m3
-from .airframe import Airframe
-from .allocation import allocate, pseudo_inverses
-from .control.inner import eso_step, pd_law
-from .control.outer import attitude_loop, position_loop
-from .disturbance import disturbance, disturbance_rk4, rk4_rotations
-from .dynamics import first_order, ground_contact, rk4_step, rotor_wrench
-from .layout import (ATT_MODE_ATTITUDE, CTRL, OUT, POS_MODE_ACCELERATION, POS_MODE_POSITION, SETPOINT,
-                     STATE)
-from .params import AIRFRAME_COLUMNS, BY_NAME, CTL_PID, ROW, defaults, validated
+from tiltsitl.allocation.linear import allocate, pseudo_inverses
+from tiltsitl.base import math3d as m3
+from tiltsitl.base.airframe import Airframe
+from tiltsitl.base.layout import ATT_MODE_ATTITUDE, CTRL, OUT, POS_MODE_ACCELERATION, POS_MODE_POSITION, SETPOINT, STATE
+from tiltsitl.base.params import AIRFRAME_COLUMNS, BY_NAME, CTL_PID, ROW, defaults, validated
+from tiltsitl.control.inner import eso_step, pd_law
+from tiltsitl.control.outer import attitude_loop, position_loop
+from tiltsitl.plant.disturbance import disturbance, disturbance_rk4, rk4_rotations
+from tiltsitl.plant.dynamics import first_order, ground_contact, rk4_step, rotor_wrench
 
 S, C, P, O, SP = STATE.col, CTRL.col, ROW.col, OUT.col, SETPOINT.col  # column indices for the kernel
 OUT_SIZE = OUT.size

@@ -16,11 +16,15 @@ from pathlib import Path
 
 import numpy as np
 
-from . import airframe as airframe_mod
-from . import core, mission as mission_mod, tlog
-from .control import stability
-from .params import ParamError
-from .tomlfile import FileError
+from tiltsitl import core
+from tiltsitl.analysis import results as analysis
+from tiltsitl.analysis.flightlog import FlightData
+from tiltsitl.base import airframe as airframe_mod
+from tiltsitl.base.params import ParamError
+from tiltsitl.base.tomlfile import FileError
+from tiltsitl.control import stability
+from tiltsitl.reference import mission as mission_mod
+from tiltsitl.telemetry import tlog
 
 TELEMETRY_HZ = 50.0  # rate of the streamed messages in a headless log (DESIGN.md section 7: >= 50 Hz)
 
@@ -36,7 +40,7 @@ class RunResult:
     wall_time_s: float           # simulation only (not log writing or plotting)
     log_time_s: float            # writing the .tlog
     figures: list[Path] = field(default_factory=list)
-    flight: object = None        # gcs.flightlog.FlightData read back from the log
+    flight: FlightData | None = None   # read back from the log
 
     @property
     def realtime_factor(self) -> float:
@@ -64,8 +68,6 @@ def simulate_run(run, af, *, telemetry_hz: float = TELEMETRY_HZ) -> tuple[np.nda
 def execute(mission, out_dir: Path, *, plots: bool = True, only: list[str] | None = None,
             progress=sys.stderr) -> list[RunResult]:
     """Run every run of ``mission`` (or those named in ``only``) and write their folders."""
-    from gcs import analysis
-
     af = airframe_mod.load(mission.airframe_path)
     runs = mission.select(only)
     multi = len(mission.runs) > 1

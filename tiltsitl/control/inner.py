@@ -5,7 +5,7 @@ loops are the same per-axis mathematics; one set of functions serves both.
 
 from __future__ import annotations
 
-from ..math3d import jit
+from tiltsitl.base.math3d import jit
 
 
 @jit

@@ -7,8 +7,8 @@ term needs it (DESIGN.md section 4).
 
 from __future__ import annotations
 
-from .. import math3d as m3
-from ..math3d import jit
+from tiltsitl.base import math3d as m3
+from tiltsitl.base.math3d import jit
 
 
 @jit

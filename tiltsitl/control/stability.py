@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..params import CTL_PID, ROW
+from tiltsitl.base.params import CTL_PID, ROW
 
 
 @dataclass(frozen=True)

@@ -1,17 +1,13 @@
 """The SITL: the simulation core behind a MAVLink endpoint (``tiltsitl serve``).
 
-Data flow, one module each:
+Three layers, lowest first (the wire itself, shared with the ground station, is ``tiltsitl.mavlink``):
 
-* ``endpoint``  -- MAVLink URLs and one UDP socket per endpoint (peers, batching, reachability)
-* ``link``      -- MAVLink 2 packing (one sequence per link) and tolerant parsing
-* ``setpoints`` -- SET_POSITION_TARGET_LOCAL_NED / SET_ATTITUDE_TARGET -> targets -> SETPOINT rows
-* ``vehicle``   -- arming, flight modes, failsafes: a state machine without sockets or clocks
-* ``failsafe``  -- actuator saturation and a failed motor, told to the pilot
-* ``signing``   -- MAVLink 2 signing (pymavlink's), the key file, ``tiltsitl signing-key``
-* ``params``    -- the PARAM protocol over the parameter registry
-* ``streams``   -- which telemetry message is due when (SET_MESSAGE_INTERVAL, REQUEST_DATA_STREAM)
-* ``messages``  -- status and reply messages that are not built from an OUT row
-* ``autopilot`` -- the MAVLink side of the vehicle: decoded message in, messages out
-* ``clock``     -- pacing the simulation against the wall clock, and saying when it cannot keep up
-* ``server``    -- the imperative shell: sockets, clock, the loop, the ``serve`` command
+* ``flight/``   -- the vehicle's flight logic, without sockets or clocks: arming and modes (``vehicle``),
+  offboard setpoints (``setpoints``), the geofence (``geofence``), what the actuators can no longer do
+  (``actuators``)
+* ``protocol/`` -- the vehicle's MAVLink side: one link's state (``channel``), telemetry schedules
+  (``streams``), the PARAM protocol (``params``), replies that are not built from an OUT row (``replies``),
+  and the dispatcher of decoded messages (``autopilot``)
+* ``clock``, ``server`` -- the imperative shell: pacing against the wall clock, sockets, the loop, the
+  ``serve`` command
 """

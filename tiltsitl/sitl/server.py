@@ -22,25 +22,25 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from .. import airframe as airframe_mod
-from .. import core
-from ..params import validated
-from ..tlog import TlogError, TlogWriter
-from ..tomlfile import FileError
-from . import streams
-from .autopilot import Autopilot
-from .clock import Pacer
-from .endpoint import Endpoint, EndpointUrl, exposure_warning, parse_url
-from .link import Channel
-from .params import ParamStore, stability_check
-from .signing import Signing
+from tiltsitl import core
+from tiltsitl.base import airframe as airframe_mod
+from tiltsitl.base.exitcodes import EXIT_FAILURE, EXIT_OK, EXIT_USAGE
+from tiltsitl.base.params import validated
+from tiltsitl.base.tomlfile import FileError
+from tiltsitl.mavlink.endpoint import Endpoint, EndpointUrl, exposure_warning, parse_url
+from tiltsitl.mavlink.signing import Signing
+from tiltsitl.sitl.clock import Pacer
+from tiltsitl.sitl.protocol import streams
+from tiltsitl.sitl.protocol.autopilot import Autopilot
+from tiltsitl.sitl.protocol.channel import Channel
+from tiltsitl.sitl.protocol.params import ParamStore, stability_check
+from tiltsitl.telemetry.tlog import TlogError, TlogWriter
 
 # PX4 SITL's: telemetry to a GCS (QGroundControl) and to the offboard API (MAVSDK), and a listening port
 DEFAULT_ENDPOINTS = ("udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540", "udpin:127.0.0.1:14580")
 MAX_CHUNK_STEPS = 2       # control periods advanced between two looks at the sockets
 INPUT_SHARE = 0.5         # behind schedule, a look at the sockets takes at most this share of a chunk's wall time
 PACKETS_PER_TURN = 8      # packets handled from one socket before the next one's turn
-EXIT_OK, EXIT_RUNTIME, EXIT_USAGE = 0, 1, 2
 
 
 @dataclass
@@ -147,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"tiltsitl serve: cannot open {cfg.endpoints[len(endpoints)]}: {e}", file=sys.stderr)
         for ep in endpoints:
             ep.close()
-        return EXIT_RUNTIME
+        return EXIT_FAILURE
     tlog, log_error = None, None
     if cfg.log_path:
         try:

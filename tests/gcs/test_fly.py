@@ -1,0 +1,188 @@
+"""tilt-gcs against the real ``tiltsitl serve`` over UDP on 127.0.0.1 (free ports per test): a flown
+case c and its metrics, a pymavlink-recorded log judged the same, and the failures: no vehicle, a
+refused parameter, the link lost mid-flight, Ctrl-C."""
+
+import json
+import math
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from sitl_support import Server, free_udp_port
+
+from tiltsitl.analysis import flightlog, metrics
+from tiltsitl.analysis import results as analysis
+
+SPEED = "10"
+SITL_OPTIONS = ("--speed", SPEED, "--param", "COM_OF_LOSS_T=5")  # 0.5 s of wall clock before a failsafe
+CASE_C, CASE_A = "mission/case_c.toml", "mission/case_a.toml"
+ROOT = Path(__file__).resolve().parents[2]
+SETTLED_S = 5.0
+
+# A passive pymavlink logger writing mavutil's .tlog records (what ``setup_logfile`` makes mavfile.recv_msg
+# write; mavutil's UDP class overrides recv_msg without that step, so the two lines are spelt out here).
+LOGGER = """
+import signal, socket, struct, sys, time
+from pymavlink import mavutil
+c = mavutil.mavlink_connection(sys.argv[1])
+c.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+log = open(sys.argv[2], "wb")
+def stop(*_):
+    log.close()
+    sys.exit(0)
+signal.signal(signal.SIGTERM, stop)
+print("ready", flush=True)
+while True:
+    m = c.recv_msg()
+    if m is None:
+        c.select(0.05)
+    elif m.get_type() != "BAD_DATA":
+        log.write(struct.pack(">Q", int(time.time() * 1.0e6) & ~3) + m.get_msgbuf())
+"""
+
+
+def gcs(*args: str, **kw) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "gcs.cli", *args], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, **kw)
+
+
+def finish(proc: subprocess.Popen, timeout_s: float = 120.0) -> tuple[int, str, str]:
+    out, err = proc.communicate(timeout=timeout_s)
+    return proc.returncode, out, err
+
+
+def flown_run(run_dir: Path):
+    """(mission-time flight, metrics.json) of one flown run folder."""
+    m = json.loads((run_dir / "metrics.json").read_text())
+    info = m["run_info"]
+    flight = analysis.mission_flight(flightlog.read_tlog(run_dir / "flight.tlog"), info["mission_start_s"],
+                                     info["duration_s"])
+    return flight, m
+
+
+def max_errors_after(flight, t_s: float) -> tuple[float, float]:
+    after = flight.time_s >= t_s
+    return (float(np.nanmax(metrics.position_error_m(flight)[after])),
+            math.degrees(float(np.nanmax(metrics.attitude_error(flight)[after]))))
+
+
+def numbers(m: dict) -> dict:
+    return {k: v for k, v in m.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+
+
+def test_case_c_flown_meets_the_papers_claims_and_a_pymavlink_log_gives_the_same_metrics(tmp_path):
+    gcs_port, log_port = free_udp_port(), free_udp_port()
+    foreign = tmp_path / "pymavlink.tlog"
+    logger = subprocess.Popen([sys.executable, "-c", LOGGER, f"udpin:127.0.0.1:{log_port}", str(foreign)],
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert logger.stdout.readline().strip() == "ready"
+        with Server("--endpoint", f"udpout:127.0.0.1:{gcs_port}", "--endpoint", f"udpout:127.0.0.1:{log_port}",
+                    *SITL_OPTIONS) as srv:
+            rc, out, err = finish(gcs("fly", CASE_C, "--connect", f"udpin:127.0.0.1:{gcs_port}",
+                                      "--out", str(tmp_path / "flown"), "--no-plots"))
+            assert rc == 0, err + srv.console()
+    finally:
+        logger.terminate()
+        logger.wait(10)
+    assert "case_c/eso" in out and "case_c/pid" in out
+
+    eso, eso_metrics = flown_run(tmp_path / "flown" / "eso")
+    pid, _ = flown_run(tmp_path / "flown" / "pid")
+    # the reset restarts the telemetry at mission time 0; a SITL that is behind advances 2 steps at once
+    assert 0.0 <= eso.time_s[0] <= 0.0025 and eso.time_s[-1] == pytest.approx(20.0, abs=0.021)
+    eso_pos, eso_att = max_errors_after(eso, SETTLED_S)
+    pid_pos, pid_att = max_errors_after(pid, SETTLED_S)
+    assert eso_pos < 0.01 and eso_att < 1.0, (eso_pos, eso_att)
+    assert pid_pos > 5 * eso_pos and pid_att > 5 * eso_att, (pid_pos, pid_att, eso_pos, eso_att)
+
+    # the same run judged from the log a plain pymavlink logger recorded on another endpoint
+    start = eso_metrics["run_info"]["mission_start_s"]
+    rc, _, err = finish(gcs("report", str(foreign), "--out", str(tmp_path / "foreign"), "--mission", CASE_C,
+                            "--run", "eso", "--start", f"{start!r}", "--no-plots"))
+    assert rc == 0, err
+    theirs = json.loads((tmp_path / "foreign" / "metrics.json").read_text())
+    assert numbers(theirs) == pytest.approx(numbers(eso_metrics), rel=1e-9, abs=1e-12)
+    # and our own log without --start: the start is the marker tilt-gcs fly recorded in it
+    rc, _, err = finish(gcs("report", str(tmp_path / "flown" / "eso" / "flight.tlog"), "--out", str(tmp_path / "own"),
+                            "--mission", CASE_C, "--run", "eso", "--no-plots"))
+    assert rc == 0, err
+    ours = json.loads((tmp_path / "own" / "metrics.json").read_text())
+    assert numbers(ours) == pytest.approx(numbers(eso_metrics), rel=1e-12)
+
+
+def test_without_a_vehicle_fly_times_out_with_a_clear_message(tmp_path):
+    port = free_udp_port()
+    t0 = time.monotonic()
+    rc, _, err = finish(gcs("fly", CASE_C, "--connect", f"udpin:127.0.0.1:{port}", "--timeout", "1",
+                            "--out", str(tmp_path)))
+    assert rc == 1
+    assert f"no vehicle heartbeat on udpin:127.0.0.1:{port} within 1 s" in err
+    assert time.monotonic() - t0 < 20
+
+
+def test_a_refused_parameter_is_named_with_the_vehicles_reason_and_exits_2(tmp_path):
+    bad = tmp_path / "slow.toml"   # in range for the registry, but the observer is unstable at 50 Hz
+    bad.write_text('name = "slow"\nduration_s = 2.0\n[params]\nCTL_RATE_HZ = 50\n'
+                   '[trajectory]\nkind = "step"\nposition_ned_m = [0.0, 0.0, -1.0]\n')
+    port = free_udp_port()
+    with Server("--endpoint", f"udpout:127.0.0.1:{port}", *SITL_OPTIONS):
+        rc, _, err = finish(gcs("fly", str(bad), "--connect", f"udpin:127.0.0.1:{port}", "--out", str(tmp_path / "o")))
+    assert rc == 2, err
+    assert "parameter CTL_RATE_HZ = 50 refused" in err and "param set refused" in err, err
+
+
+def _fly_until_airborne(port: int, out: Path) -> subprocess.Popen:
+    """tilt-gcs flying case a's first run; returns once its progress line shows mission time past 1 s."""
+    proc = gcs("fly", CASE_A, "--run", "paper", "--connect", f"udpin:127.0.0.1:{port}", "--out", str(out),
+               "--no-plots")
+    seen = []
+    reader = threading.Thread(target=lambda: seen.extend(iter(lambda: proc.stderr.read(1), "")), daemon=True)
+    reader.start()
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        text = "".join(seen)
+        if "paper: t =   1." in text or "paper: t =   2." in text:
+            proc.stderr_seen = seen
+            return proc
+        assert proc.poll() is None, text
+        time.sleep(0.02)
+    raise AssertionError("".join(seen))
+
+
+def _stderr(proc) -> str:
+    time.sleep(0.2)
+    return "".join(proc.stderr_seen)
+
+
+def test_a_link_lost_mid_flight_aborts_keeps_a_readable_log_and_exits_1(tmp_path):
+    port = free_udp_port()
+    with Server("--endpoint", f"udpout:127.0.0.1:{port}", *SITL_OPTIONS) as srv:
+        proc = _fly_until_airborne(port, tmp_path)
+        srv.proc.kill()
+        t_kill = time.monotonic()
+        proc.wait(20)
+        waited = time.monotonic() - t_kill
+    assert proc.returncode == 1, _stderr(proc)
+    assert "link lost: no heartbeat" in _stderr(proc)
+    assert 2.5 < waited < 10, waited
+    flight = flightlog.read_tlog(tmp_path / "paper" / "flight.tlog")
+    assert len(flight) > 50 and flight.pos_ned_m[-1, 2] < -0.5   # it was flying when the link went
+
+
+def test_ctrl_c_lands_closes_the_log_and_exits_130(tmp_path):
+    port = free_udp_port()
+    with Server("--endpoint", f"udpout:127.0.0.1:{port}", *SITL_OPTIONS) as srv:
+        proc = _fly_until_airborne(port, tmp_path)
+        proc.send_signal(signal.SIGINT)
+        proc.wait(30)
+        assert proc.returncode == 130, _stderr(proc)
+        assert "Landing complete, disarmed" in srv.console()
+    assert "interrupted" in _stderr(proc)
+    flight = flightlog.read_tlog(tmp_path / "paper" / "flight.tlog")
+    assert flight.pos_ned_m[:, 2].min() < -0.5 and flight.pos_ned_m[-1, 2] == pytest.approx(0.0, abs=0.01)

@@ -1,0 +1,233 @@
+"""Mission files: the shipped ones load and say what DESIGN.md section 5 asks; bad files fail clearly."""
+
+from __future__ import annotations
+
+import math
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tiltsitl.base import math3d as m3
+from tiltsitl.base.layout import SETPOINT
+from tiltsitl.base.tomlfile import FileError
+from tiltsitl.reference import mission, trajectory
+
+MISSION_DIR = Path(__file__).resolve().parents[2] / "mission"
+SHIPPED = sorted(MISSION_DIR.glob("*.toml"))
+
+MINIMAL = """\
+name = "demo"
+duration_s = 5.0
+[trajectory]
+kind = "step"
+position_ned_m = [0.0, 0.0, -3.0]
+"""
+
+
+def write(tmp_path: Path, text: str, name: str = "m.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def fails(tmp_path: Path, text: str, *fragments: str) -> str:
+    """Load ``text``; it must fail with a FileError naming the file and every fragment."""
+    path = write(tmp_path, text)
+    with pytest.raises(FileError) as info:
+        mission.load(path)
+    message = str(info.value)
+    assert message.startswith(f"{path}: "), message
+    for fragment in fragments:
+        assert fragment in message, message
+    return message
+
+
+# --- the shipped missions ---------------------------------------------------------------------
+
+def test_the_missions_of_design_section_5_are_shipped():
+    assert {p.stem for p in SHIPPED} >= {"gain_k", "gain_kp", "gain_kd", "case_a", "case_b", "case_c", "case_d"}
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
+def test_every_shipped_mission_loads_and_samples(path):
+    m = mission.load(path)
+    assert m.name == path.stem and m.description and m.runs
+    assert len({r.name for r in m.runs}) == len(m.runs)
+    for run in m.runs:
+        assert re.fullmatch(r"[a-z0-9_-]+", run.name)
+        rows = run.setpoints(np.linspace(0.0, run.duration_s, 101))
+        assert rows.shape == (101, SETPOINT.size) and np.all(np.isfinite(rows))
+        start, end = run.evaluation.window_s
+        assert 0.0 <= start < (end if end is not None else run.duration_s) <= run.duration_s
+
+
+def sweep(name: str, key: str) -> list[float]:
+    return [r.params[key] for r in mission.load(MISSION_DIR / f"{name}.toml").runs]
+
+
+@pytest.mark.parametrize("name, key", [("gain_k", "POS_K_Z"), ("gain_kp", "VEL_KP_Z"), ("gain_kd", "VEL_KD_Z")])
+def test_gain_missions_step_z_to_3_m_from_the_ground_over_increasing_gains(name, key):
+    values = sweep(name, key)
+    assert len(values) >= 3 and values == sorted(values)
+    for run in mission.load(MISSION_DIR / f"{name}.toml").runs:
+        assert run.initial == trajectory.REST
+        assert run.trajectory == trajectory.Step((0.0, 0.0, -3.0), (0.0, 0.0, 0.0), 0.0)
+        assert run.evaluation.settle_on == "position"
+
+
+def test_case_a_is_the_circle_of_eq_54_with_and_without_feedforward():
+    m = mission.load(MISSION_DIR / "case_a.toml")
+    assert {r.name: r.params["CTL_FF_VEL"] for r in m.runs} == {"paper": 0.0, "feedforward": 1.0}
+    run = m.runs[0]
+    assert run.trajectory == trajectory.Circle((0.0, 0.0, -3.0), 5.0, 20.0, 5.0, (0.0, 0.0, 0.0))
+    assert run.duration_s == 45.0 and run.evaluation.window_s == (25.0, 45.0)
+
+
+def test_case_c_steps_to_the_papers_pose_under_the_papers_disturbances():
+    m = mission.load(MISSION_DIR / "case_c.toml")
+    assert {r.name: r.params["CTL_TYPE"] for r in m.runs} == {"eso": 0.0, "pid": 1.0}
+    for run in m.runs:
+        assert run.params["SIM_DIST_TYPE"] == 1.0 and run.initial == trajectory.REST
+        rows = run.setpoints(np.array([0.0]))
+        np.testing.assert_allclose(rows[0, SETPOINT["pos_ned_m"]], [0.0, 0.0, -3.0])
+        np.testing.assert_allclose(np.degrees(m3.euler_from_quat(rows[0, SETPOINT["quat"]])), [10.0, 15.0, 20.0])
+        assert run.duration_s == 20.0 and run.evaluation.window_s == (5.0, 20.0)
+
+
+def test_case_d_rolls_10_degrees_in_hover_at_three_inertias():
+    m = mission.load(MISSION_DIR / "case_d.toml")
+    assert {r.name: r.params["SIM_J_SCALE"] for r in m.runs} == {"j050": 0.5, "j100": 1.0, "j150": 1.5}
+    run = m.runs[0]
+    assert run.initial.pos_ned_m == (0.0, 0.0, -3.0)
+    rows = run.setpoints(np.array([0.9, 1.0]))
+    np.testing.assert_allclose(np.degrees(m3.euler_from_quat(rows[:, SETPOINT["quat"]])), [[0, 0, 0], [10, 0, 0]],
+                               atol=1e-12)
+    assert run.evaluation.settle_on == "attitude" and run.evaluation.step_time_s == 1.0
+
+
+# --- errors name the file, the key and what was expected ---------------------------------------
+
+def test_a_typo_in_a_key_names_the_file_the_key_and_the_right_name(tmp_path):
+    text = (MISSION_DIR / "case_c.toml").read_text().replace("duration_s = 20.0", "duraton_s = 20.0")
+    fails(tmp_path, text, "duraton_s: unknown key; did you mean 'duration_s'?")
+
+
+def test_an_unknown_parameter_names_the_run_and_the_close_name(tmp_path):
+    text = (MISSION_DIR / "case_c.toml").read_text().replace("params = { CTL_TYPE = 1 }", "params = { VEL_KP_Q = 1 }")
+    fails(tmp_path, text, "run[1].params.VEL_KP_Q: unknown parameter 'VEL_KP_Q'; did you mean ", "VEL_KP_X")
+
+
+def test_a_parameter_out_of_range_names_the_key_and_the_range(tmp_path):
+    fails(tmp_path, MINIMAL + "[params]\nVEL_KP_Z = 1e6\n", "params.VEL_KP_Z: ", "out of range [0, 500]")
+
+
+@pytest.mark.parametrize("edit, fragments", [
+    (('duration_s = 5.0', 'duration_s = "long"'), ("duration_s: expected a number",)),
+    (('duration_s = 5.0', 'duration_s = 0'), ("duration_s: expected a number > 0",)),
+    (('[0.0, 0.0, -3.0]', '[0.0, -3.0]'), ("trajectory.position_ned_m: expected a list of 3 numbers",)),
+    (('kind = "step"', 'kind = "spiral"'), ("trajectory.kind: expected one of hold, step, circle, attitude-sweep",)),
+    (('kind = "step"', 'kind = "circle"\nradius_m = 1\nperiod_s = 9'), ("trajectory.position_ned_m: unknown key",)),
+    (('name = "demo"', 'name = 7'), ("name: expected a string",)),
+])
+def test_wrong_types_and_values_fail_with_the_key(tmp_path, edit, fragments):
+    fails(tmp_path, MINIMAL.replace(*edit), *fragments)
+
+
+@pytest.mark.parametrize("extra, fragments", [
+    ('[params]\nCTL_TYPE = "pid"\n', ("params.CTL_TYPE: expected a number",)),
+    ('[evaluation]\nsettle_on = "speed"\n', ("evaluation.settle_on: expected one of position, attitude, none, auto",)),
+    ('[evaluation]\nwindow_s = [2, 9]\n', ("evaluation.window_s: expected [start, end]", "<= duration_s = 5")),
+    ('[initial]\nposition_ned_m = [0, 0, 1]\n', ("initial.position_ned_m: expected z <= 0",)),
+    ('[initial]\nattitude_deg = [0, 95, 0]\n', ("initial.attitude_deg: expected pitch in [-90, 90]",)),
+    ('airframe = "nowhere.toml"\n', ("airframe: expected an airframe file",)),
+])
+def test_bad_values_in_optional_tables_fail_with_the_key(tmp_path, extra, fragments):
+    text = extra + MINIMAL if not extra.startswith("[") else MINIMAL + extra
+    fails(tmp_path, text, *fragments)
+
+
+@pytest.mark.parametrize("name", ["Paper", "a/b", "run one", "", "x" * 65])
+def test_run_names_are_validated_as_folder_names(tmp_path, name):
+    fails(tmp_path, MINIMAL + f'[[run]]\nname = "{name}"\n', "run[0].name: expected 1 to 64 characters of [a-z0-9_-]")
+
+
+def test_run_names_are_unique(tmp_path):
+    fails(tmp_path, MINIMAL + '[[run]]\nname = "a"\n[[run]]\nname = "a"\n', "run[1].name: run name 'a' used twice")
+
+
+def test_duration_is_required_somewhere(tmp_path):
+    text = MINIMAL.replace("duration_s = 5.0\n", "") + '[[run]]\nname = "a"\nduration_s = 3\n[[run]]\nname = "b"\n'
+    fails(tmp_path, text, "run[1].duration_s: missing")
+
+
+def test_an_unknown_key_in_a_run_is_an_error(tmp_path):
+    fails(tmp_path, MINIMAL + '[[run]]\nname = "a"\nparam = { CTL_TYPE = 1 }\n', "run[0].param: unknown key; did you mean 'params'?")
+
+
+# --- merging ----------------------------------------------------------------------------------
+
+def test_a_mission_without_runs_has_one_run_named_after_it(tmp_path):
+    m = mission.load(write(tmp_path, MINIMAL))
+    assert [r.name for r in m.runs] == ["demo"]
+    run = m.runs[0]
+    assert run.params == {} and run.duration_s == 5.0 and run.initial == trajectory.REST
+    assert run.trajectory == trajectory.Step((0.0, 0.0, -3.0), (0.0, 0.0, 0.0), 0.0)
+    assert m.airframe_path is None and m.path == tmp_path / "m.toml"
+
+
+def test_run_params_merge_over_the_shared_ones(tmp_path):
+    text = MINIMAL + """\
+[params]
+POS_K_Z = 4.0
+SIM_DIST_TYPE = 1
+[[run]]
+name = "a"
+[[run]]
+name = "b"
+params = { POS_K_Z = 1.0, ctl_type = 1 }
+"""
+    a, b = mission.load(write(tmp_path, text)).runs
+    assert a.params == {"POS_K_Z": 4.0, "SIM_DIST_TYPE": 1.0}
+    assert b.params == {"POS_K_Z": 1.0, "SIM_DIST_TYPE": 1.0, "CTL_TYPE": 1.0}   # canonical names
+
+
+def test_run_tables_merge_key_by_key_and_a_new_kind_replaces(tmp_path):
+    text = MINIMAL.replace('kind = "step"', 'kind = "step"\nattitude_deg = [10, 0, 0]\nstep_time_s = 1.0') + """\
+[evaluation]
+window_s = [1, 5]
+[[run]]
+name = "later"
+duration_s = 8.0
+trajectory = { step_time_s = 2.0 }
+evaluation = { settle_on = "attitude" }
+[[run]]
+name = "circle"
+trajectory = { kind = "circle", radius_m = 2.0, period_s = 10.0, start_ned_m = [0, 0, -2] }
+[[run]]
+name = "aloft"
+initial = { position_ned_m = [0, 0, -3] }
+trajectory = { kind = "hold" }
+"""
+    later, circle, aloft = mission.load(write(tmp_path, text)).runs
+    assert later.trajectory == trajectory.Step((0.0, 0.0, -3.0), (math.radians(10), 0.0, 0.0), 2.0)
+    assert later.duration_s == 8.0 and later.evaluation.window_s == (1.0, 5.0)
+    assert later.evaluation.settle_on == "attitude" and later.evaluation.step_time_s == 2.0  # from the step
+    assert circle.trajectory == trajectory.Circle((0.0, 0.0, -2.0), 2.0, 10.0, 0.0, (0.0, 0.0, 0.0))
+    assert aloft.initial.pos_ned_m == (0.0, 0.0, -3.0)
+    assert aloft.trajectory == trajectory.Hold((0.0, 0.0, -3.0), (0.0, 0.0, 0.0))  # omitted: the initial pose
+
+
+def test_errors_in_a_run_override_name_the_run(tmp_path):
+    fails(tmp_path, MINIMAL + '[[run]]\nname = "a"\ntrajectory = { step_tme_s = 2 }\n',
+          "run[0].trajectory.step_tme_s: unknown key; did you mean 'step_time_s'?")
+
+
+def test_the_airframe_path_is_relative_to_the_mission_file(tmp_path):
+    (tmp_path / "frames").mkdir()
+    shutil.copy(Path(mission.__file__).parents[1] / "data" / "paper_airframe.toml", tmp_path / "frames" / "f.toml")
+    (tmp_path / "missions").mkdir()
+    m = mission.load(write(tmp_path, 'airframe = "../frames/f.toml"\n' + MINIMAL, "missions/m.toml"))
+    assert m.airframe_path == (tmp_path / "frames" / "f.toml").resolve()

@@ -1,0 +1,265 @@
+"""The MAVLink side without sockets: command acknowledgement, the requests clients make on connect,
+telemetry rates, the PARAM protocol and hostile input."""
+
+import math
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+from sitl_support import Bench
+
+from tiltsitl import core
+from tiltsitl.base.layout import STATE
+from tiltsitl.base.params import PARAMS, ROW
+from tiltsitl.mavlink.framing import Parser
+from tiltsitl.sitl.protocol import replies as messages
+from tiltsitl.telemetry import messages as telemetry
+
+NAN = math.nan
+ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
+UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
+AUTOPILOT = mavlink.MAV_COMP_ID_AUTOPILOT1
+
+
+def types(msgs):
+    return [m.get_type() for m in msgs]
+
+
+def count(bench, name, seconds):
+    bench.read()
+    bench.run(seconds)
+    return types(bench.read()).count(name)
+
+
+def test_every_command_is_acked_from_the_autopilot_component_and_unknown_ones_unsupported():
+    b = Bench()
+    for component in (0, AUTOPILOT):  # MAVProxy's disarm addresses component 0
+        ack, _ = b.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, component=component)
+        assert ack.result == ACCEPTED
+        assert (ack.get_srcSystem(), ack.get_srcComponent()) == (1, AUTOPILOT)
+        assert (ack.target_system, ack.target_component) == (255, mavlink.MAV_COMP_ID_MISSIONPLANNER)
+    ack, _ = b.command(mavlink.MAV_CMD_DO_REPOSITION)
+    assert ack.result == UNSUPPORTED
+
+
+def test_commands_for_another_component_or_system_are_not_ours():
+    b = Bench()
+    assert b.send(mavlink.MAVLink_command_long_message(1, 100, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                                       1, 0, 0, 0, 0, 0, 0)) == []
+    assert b.send(mavlink.MAVLink_command_long_message(7, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                                       1, 0, 0, 0, 0, 0, 0)) == []
+    assert not b.vehicle.armed
+
+
+def test_command_int_is_handled_like_command_long():
+    b = Bench()
+    replies = b.send(mavlink.MAVLink_command_int_message(1, 1, 0, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0,
+                                                         1, 0, 0, 0, 0, 0, 0))
+    assert [m.result for m in replies if m.get_type() == "COMMAND_ACK"] == [ACCEPTED]
+    assert b.vehicle.armed
+
+
+def test_arm_with_nan_param1_is_denied_not_an_error():
+    b = Bench()
+    ack, _ = b.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM)
+    assert ack.result == mavlink.MAV_RESULT_DENIED and b.autopilot.handler_errors == 0
+
+
+def test_autopilot_version_by_request_message_and_by_capabilities_request():
+    b = Bench()
+    for cmd, params in ((mavlink.MAV_CMD_REQUEST_MESSAGE, (mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,)),
+                        (mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, (1,))):
+        ack, others = b.command(cmd, *params)
+        assert ack.result == ACCEPTED
+        (version,) = others
+        assert version.get_type() == "AUTOPILOT_VERSION"
+        assert version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        assert version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+
+
+@pytest.mark.parametrize("cmd, params", [(mavlink.MAV_CMD_REQUEST_MESSAGE, (mavlink.MAVLINK_MSG_ID_HOME_POSITION,)),
+                                         (mavlink.MAV_CMD_GET_HOME_POSITION, ())])
+def test_home_position_on_request_from_the_configured_home(cmd, params):
+    b = Bench(SIM_HOME_LAT=-35.3632621, SIM_HOME_LON=149.1652374, SIM_HOME_ALT=584.0)
+    ack, (home,) = b.command(cmd, *params)
+    assert ack.result == ACCEPTED and home.get_type() == "HOME_POSITION"
+    assert (home.latitude, home.longitude, home.altitude) == (-353632621, 1491652374, 584000)
+
+
+def test_request_message_of_unknown_message_is_unsupported():
+    ack, others = Bench().command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_CAMERA_INFORMATION)
+    assert ack.result == UNSUPPORTED and others == []
+
+
+def test_default_rates_and_set_message_interval():
+    b = Bench()
+    assert count(b, "LOCAL_POSITION_NED", 1.0) == pytest.approx(telemetry.FAST_RATE_HZ, abs=1)
+    assert count(b, "HEARTBEAT", 2.0) == pytest.approx(2, abs=1)
+    ack, _ = b.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 100_000)
+    assert ack.result == ACCEPTED
+    assert count(b, "LOCAL_POSITION_NED", 1.0) == pytest.approx(10, abs=1)
+    b.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, -1)
+    assert count(b, "LOCAL_POSITION_NED", 1.0) == 0
+    b.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 0)
+    assert count(b, "LOCAL_POSITION_NED", 1.0) == pytest.approx(telemetry.FAST_RATE_HZ, abs=1)
+    ack, (interval,) = b.command(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+    assert interval.interval_us == round(1e6 / telemetry.FAST_RATE_HZ)
+    ack, _ = b.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_CAMERA_INFORMATION, 1000)
+    assert ack.result == UNSUPPORTED
+
+
+def test_request_data_stream_sets_a_group():
+    b = Bench()
+    b.send(mavlink.MAVLink_request_data_stream_message(1, 1, mavlink.MAV_DATA_STREAM_EXTRA1, 5, 1))
+    assert count(b, "ATTITUDE_QUATERNION", 2.0) == pytest.approx(10, abs=1)
+    b.send(mavlink.MAVLink_request_data_stream_message(1, 1, mavlink.MAV_DATA_STREAM_ALL, 0, 0))
+    assert set(types(b.read()) + types((b.run(1.0), b.read())[1])) <= {"HEARTBEAT"}
+
+
+def test_status_messages_tell_the_truth():
+    b = Bench()
+    b.run(1.0)
+    msgs = b.read()
+    status = [m for m in msgs if m.get_type() == "SYS_STATUS"][-1]
+    fence = mavlink.MAV_SYS_STATUS_GEOFENCE
+    assert status.onboard_control_sensors_present & fence and status.onboard_control_sensors_health & fence
+    landed = [m for m in msgs if m.get_type() == "EXTENDED_SYS_STATE"][-1]
+    assert landed.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+    hb = [m for m in msgs if m.get_type() == "HEARTBEAT"][-1]
+    assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED == 0 and hb.system_status == mavlink.MAV_STATE_STANDBY
+    b.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    b.run(1.0)
+    hb = [m for m in b.read() if m.get_type() == "HEARTBEAT"][-1]
+    assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED and hb.system_status == mavlink.MAV_STATE_ACTIVE
+    times = [m.time_boot_ms for m in b.inbox if m.get_type() == "LOCAL_POSITION_NED"]
+    assert times[-1] == pytest.approx(b.fleet.t * 1e3, abs=25)  # time_boot_ms is simulation time
+
+
+def test_ping_and_timesync_are_answered():
+    b = Bench()
+    (pong,) = b.send(mavlink.MAVLink_ping_message(123456, 7, 0, 0))
+    assert (pong.time_usec, pong.seq, pong.target_system) == (123456, 7, 255)
+    assert b.send(mavlink.MAVLink_ping_message(1, 1, 255, 190)) == []  # an answer to someone's ping
+    (ts,) = b.send(mavlink.MAVLink_timesync_message(0, 42))
+    assert ts.ts1 == 42 and ts.tc1 == pytest.approx(b.fleet.t * 1e9, rel=1e-6)
+
+
+def test_mavftp_requests_get_a_nak():
+    b = Bench()
+    request = bytearray(messages.FTP_PAYLOAD_BYTES)
+    request[0:2] = (5).to_bytes(2, "little")
+    request[messages.FTP_OPCODE] = 4  # OpenFileRO
+    (nak,) = b.send(mavlink.MAVLink_file_transfer_protocol_message(0, 1, 1, list(request)))
+    payload = bytes(nak.payload)
+    assert payload[messages.FTP_OPCODE] == messages.FTP_OPCODE_NAK and payload[messages.FTP_REQ_OPCODE] == 4
+    assert int.from_bytes(payload[0:2], "little") == 6 and payload[messages.FTP_DATA] == 7  # UnknownCommand
+
+
+def test_empty_mission_list():
+    (count_msg,) = Bench().send(mavlink.MAVLink_mission_request_list_message(1, 1, mavlink.MAV_MISSION_TYPE_FENCE))
+    assert count_msg.count == 0 and count_msg.mission_type == mavlink.MAV_MISSION_TYPE_FENCE
+
+
+# --- parameters --------------------------------------------------------------------------------------
+
+def param_set(bench, name, value):
+    return bench.send(mavlink.MAVLink_param_set_message(1, 1, name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32))
+
+
+def test_param_list_has_every_registry_parameter_with_index_and_count():
+    values = Bench().send(mavlink.MAVLink_param_request_list_message(1, 1))
+    assert [v.param_id for v in values] == [p.name for p in PARAMS]
+    assert [v.param_index for v in values] == list(range(len(PARAMS)))
+    assert {v.param_count for v in values} == {len(PARAMS)}
+    assert {v.param_type for v in values} == {mavlink.MAV_PARAM_TYPE_REAL32}
+    by_name = {v.param_id: v.param_value for v in values}
+    assert by_name["VEL_KD_X"] == pytest.approx(0.8) and by_name["COM_OF_LOSS_T"] == 1.0
+
+
+def test_param_read_by_name_and_by_index():
+    b = Bench()
+    (v,) = b.send(mavlink.MAVLink_param_request_read_message(1, 1, b"ATT_K_Q", -1))
+    assert (v.param_id, v.param_value) == ("ATT_K_Q", pytest.approx(3.8))
+    (w,) = b.send(mavlink.MAVLink_param_request_read_message(1, 1, b"", v.param_index))
+    assert w.param_id == "ATT_K_Q"
+
+
+def test_param_set_writes_the_core_row_and_answers_param_value():
+    b = Bench()
+    (v,) = param_set(b, "VEL_KP_Z", 12.5)
+    assert (v.param_id, v.param_value) == ("VEL_KP_Z", 12.5)
+    assert b.fleet.row[0, ROW["VEL_KP_Z"].start] == 12.5
+    (d,) = param_set(b, "SIM_GUST_DIR", 90.0)  # user unit degrees, radians in the row
+    assert d.param_value == 90.0 and b.fleet.row[0, ROW["SIM_GUST_DIR"].start] == pytest.approx(math.pi / 2)
+
+
+@pytest.mark.parametrize("name, value, why", [
+    ("POS_K_X", 99.0, "out of range"),
+    ("SIM_PHYS_MULT", 2.5, "whole number"),
+    ("CTL_RATE_HZ", 50.0, "unstable"),
+])
+def test_param_set_refusals_keep_the_value_and_say_why(name, value, why):
+    b = Bench()
+    before = b.store.get(name)
+    replies = b.send(mavlink.MAVLink_param_set_message(1, 1, name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32))
+    (v,) = [m for m in replies if m.get_type() == "PARAM_VALUE"]
+    assert v.param_value == pytest.approx(before) and b.store.get(name) == before
+    assert any(why in t for t in b.texts()), b.texts()
+
+
+def test_unknown_parameter_is_refused_with_a_hint():
+    b = Bench()
+    replies = param_set(b, "POS_KX", 1.0)
+    assert "PARAM_VALUE" not in types(replies)
+    assert any("unknown parameter" in t and "POS_K_X" in t for t in b.texts())
+    b.send(mavlink.MAVLink_param_request_read_message(1, 1, b"NOPE", -1))
+    assert any("unknown parameter 'NOPE'" in t for t in b.texts())
+
+
+def test_a_gain_change_takes_effect_at_the_next_step():
+    """v_d = K p_e (eq. 15), echoed in POSITION_TARGET_LOCAL_NED's velocity."""
+    b = Bench()
+    b.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    b.command(mavlink.MAV_CMD_NAV_TAKEOFF)
+    b.run(0.5)
+    param_set(b, "POS_K_Z", 0.5)
+    b.step()
+    out = b.fleet.out[0]
+    p_e = out[core.O.sp_pos_ned_m + 2] - out[core.O.pos_ned_m + 2]
+    assert out[core.O.sp_vel_ned_m_s + 2] == pytest.approx(0.5 * p_e, rel=1e-9)
+
+
+def test_mav_sys_id_changes_the_source_of_what_is_sent():
+    b = Bench()
+    (v,) = param_set(b, "MAV_SYS_ID", 3)
+    assert v.get_srcSystem() == 3
+    b.run(1.0)
+    assert {m.get_srcSystem() for m in b.read()} == {3}
+
+
+def test_hostile_input_is_counted_not_raised():
+    b = Bench()
+    parser = Parser()
+    packet = b._gcs.encode(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
+    corrupt = packet[:-1] + bytes([packet[-1] ^ 0xFF])
+    parser.parse(corrupt + b"\xfd\x09garbage" + bytes(range(256)))
+    assert parser.errors >= 1
+    # messages that decode but make no sense
+    for msg in (mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, NAN, NAN, NAN, 0, 0, 0, 0),
+                mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 1e30, -5, 0, 0,
+                                                     0, 0, 0),
+                mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, -1e9),
+                mavlink.MAVLink_request_data_stream_message(1, 1, 200, 0, 1),
+                mavlink.MAVLink_file_transfer_protocol_message(0, 1, 1, [0] * 251),
+                mavlink.MAVLink_set_position_target_local_ned_message(0, 1, 1, 99, 0, *[NAN] * 11)):
+        b.send(msg)
+    b.run(0.1)
+    assert b.autopilot.handler_errors == 0 and not b.vehicle.armed
+
+
+def test_a_state_no_message_can_carry_is_counted_and_the_rest_still_flows():
+    b = Bench()
+    b.fleet.x[0, STATE["pos_ned_m"]] = (1e12, 0.0, -1.0)  # latitude far beyond what int32 degE7 holds
+    b.run(1.0)
+    sent = types(b.read())
+    assert b.autopilot.telemetry_errors.get("GLOBAL_POSITION_INT", 0) >= 1
+    assert "GLOBAL_POSITION_INT" not in sent and "LOCAL_POSITION_NED" in sent and "HEARTBEAT" in sent

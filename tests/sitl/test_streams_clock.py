@@ -1,0 +1,98 @@
+"""Telemetry schedules in simulation time, and pacing against the wall clock."""
+
+import pytest
+
+from tiltsitl.base import params
+from tiltsitl.sitl import clock
+from tiltsitl.sitl.clock import Pacer
+from tiltsitl.sitl.protocol import streams
+from tiltsitl.telemetry import messages as telemetry
+
+
+def counts(schedule, seconds, step_s=0.002):
+    n = {}
+    for k in range(round(seconds / step_s)):
+        for name in schedule.due(k * step_s):
+            n[name] = n.get(name, 0) + 1
+    return n
+
+
+def test_default_link_rates_send_position_and_attitude_at_50_hz():
+    n = counts(streams.Schedule(streams.link_rates_hz(1.0)), 2.0)
+    for name in ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "ATTITUDE", "ATTITUDE_QUATERNION",
+                 "POSITION_TARGET_LOCAL_NED", "ATTITUDE_TARGET", "ACTUATOR_OUTPUT_STATUS", "DEBUG_VECT"):
+        assert n[name] == 100, name
+    assert n["HEARTBEAT"] == 2 and n["SYS_STATUS"] == 2 and n["EXTENDED_SYS_STATE"] == 2
+
+
+def test_the_log_keeps_the_headless_rates():
+    assert streams.DEFAULT_RATE_HZ.items() >= telemetry.DEFAULT_RATE_HZ.items()
+
+
+def test_a_slowed_down_simulation_still_sends_a_heartbeat_every_wall_second():
+    assert streams.link_rates_hz(0.25)["HEARTBEAT"] == pytest.approx(4.0)
+    assert streams.link_rates_hz(20.0)["HEARTBEAT"] == 1.0
+
+
+def test_set_interval_starts_at_once_and_none_stops():
+    s = streams.Schedule(streams.DEFAULT_RATE_HZ)
+    s.due(0.0)
+    s.set_interval("HEARTBEAT", 0.5, 0.1)
+    assert "HEARTBEAT" in s.due(0.1) and "HEARTBEAT" not in s.due(0.5) and "HEARTBEAT" in s.due(0.6)
+    s.set_interval("HEARTBEAT", None, 0.6)
+    assert all("HEARTBEAT" not in s.due(t / 10) for t in range(6, 40))
+    s.reset("HEARTBEAT", 4.0)
+    assert s.interval_s["HEARTBEAT"] == 1.0
+
+
+def test_a_late_schedule_skips_instead_of_bursting():
+    s = streams.Schedule({"LOCAL_POSITION_NED": 50.0})
+    assert s.due(0.0) == ["LOCAL_POSITION_NED"]
+    assert s.due(1.0) == ["LOCAL_POSITION_NED"] and s.due(1.001) == []
+    assert s.next_due_s == pytest.approx(1.02)
+
+
+def test_every_data_stream_group_names_known_streams():
+    for group in streams.DATA_STREAMS.values():
+        assert set(group) <= set(streams.NAMES)
+
+
+def test_home_defaults_agree_with_telemetry():
+    home = telemetry.Home()
+    assert (params.BY_NAME["SIM_HOME_LAT"].default, params.BY_NAME["SIM_HOME_LON"].default,
+            params.BY_NAME["SIM_HOME_ALT"].default) == (home.lat_deg, home.lon_deg, home.alt_m)
+
+
+def test_pacer_waits_when_ahead_and_steps_when_behind():
+    p = Pacer(speed=4.0, wall_s=100.0, sim_s=0.0)
+    assert p.ahead_wall_s(sim_s=2.0, wall_s=100.0) == pytest.approx(0.5)   # 2 s of sim are 0.5 s of wall
+    assert p.ahead_wall_s(sim_s=2.0, wall_s=101.0) == pytest.approx(-0.5)
+
+
+def test_pacer_reports_the_speed_it_achieves_when_it_cannot_keep_up_and_when_it_recovers():
+    p = Pacer(speed=10.0, wall_s=0.0, sim_s=0.0)
+    notes = []
+    sim = 0.0
+    for k in range(1, 501):  # 5 s of wall at x5: behind
+        sim += 0.05
+        notes.append(p.check(sim, k * 0.01))
+    said = [n for n in notes if n]
+    assert len(said) == 1 and "Cannot keep up with speed x10: running at x5.0" in said[0]
+    assert p.lagging
+    for k in range(501, 1001):  # then at x10
+        sim += 0.1
+        notes.append(p.check(sim, k * 0.01))
+    assert [n for n in notes[500:] if n] == ["Keeping up with speed x10 again"]
+    assert not p.lagging
+    assert p.achieved(sim, 10.0) == pytest.approx(7.5)
+
+
+def test_pacer_repeats_the_report_while_it_stays_behind():
+    p = Pacer(speed=10.0, wall_s=0.0, sim_s=0.0)
+    said = [n for k in range(1, 2501) if (n := p.check(k * 0.01, k * 0.01))]  # x1 for 25 s
+    assert len(said) == 1 + int((25.0 - clock.WINDOW_WALL_S) // clock.REPEAT_WALL_S)
+
+
+def test_pacer_rejects_a_speed_that_is_not_positive():
+    with pytest.raises(ValueError, match="speed"):
+        Pacer(0.0, 0.0, 0.0)

@@ -1,0 +1,252 @@
+"""``tiltsitl sweep``: what varies, what it writes, and that its numbers are those of single runs."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tiltsitl import cli, runner
+from tiltsitl.analysis import flightlog, metrics
+from tiltsitl.base import airframe
+from tiltsitl.control import stability
+from tiltsitl.core import Fleet
+from tiltsitl.reference import mission
+from tiltsitl.sweep import batch as sweep
+
+# A short roll-and-climb step from hover: long enough for the metrics to mean something, short enough
+# for a test: case d's roll step with a climb of 0.5 m, 3 s.
+MISSION = """\
+name = "mini"
+duration_s = 3.0
+[initial]
+position_ned_m = [0.0, 0.0, -3.0]
+[trajectory]
+kind = "step"
+position_ned_m = [0.0, 0.0, -3.5]
+attitude_deg = [10.0, 0.0, 0.0]
+step_time_s = 0.2
+[evaluation]
+window_s = [0.2, 3.0]
+settle_on = "attitude"
+[[run]]
+name = "eso"
+[[run]]
+name = "pid"
+params = { CTL_TYPE = 1, SIM_DIST_TYPE = 1, SIM_DIST_SCALE = 0.1 }
+"""
+
+
+@pytest.fixture
+def mission_file(tmp_path: Path) -> Path:
+    path = tmp_path / "mini.toml"
+    path.write_text(MISSION)
+    return path
+
+
+def read_csv(path: Path) -> list[dict]:
+    with path.open() as f:
+        return list(csv.DictReader(f))
+
+
+def number(cell: str) -> float:
+    return math.nan if cell == "" else float(cell)
+
+
+def single_run_metrics(mission_path: Path, run_name: str, varied: dict[str, float]) -> dict:
+    """The runner's own single-vehicle simulation of that run with those values, judged by tiltsitl.analysis.metrics."""
+    m = mission.load(mission_path)
+    run = next(r for r in m.runs if r.name == run_name)
+    run = dataclasses.replace(run, params={**run.params, **varied})
+    rows, _, _ = runner.simulate_run(run, airframe.load())
+    return metrics.compute(flightlog.FlightData.from_out_rows(rows), run.evaluation)
+
+
+# --- the command line, end to end --------------------------------------------------------------
+
+def test_a_grid_sweep_writes_the_table_summary_and_figures_and_equals_single_runs(mission_file, tmp_path, capsys):
+    out = tmp_path / "out"
+    code = cli.main(["sweep", str(mission_file), "--vary", "SIM_J_SCALE=0.5:1.5:3", "--vary", "CTL_RATE_HZ=500:1000:2",
+                     "--out", str(out)])
+    assert code == 0
+    assert "sweep [" in capsys.readouterr().err  # the progress bar
+    rows = read_csv(out / "results.csv")
+    assert len(rows) == 2 * 3 * 2  # runs x grid
+    assert [(r["run"], float(r["SIM_J_SCALE"]), float(r["CTL_RATE_HZ"])) for r in rows[:3]] == [
+        ("eso", 0.5, 500.0), ("eso", 0.5, 1000.0), ("eso", 1.0, 500.0)]
+    assert all(r["outcome"] == "ok" and r["stable"] == "1" for r in rows)
+    for r in rows:
+        varied = {"SIM_J_SCALE": float(r["SIM_J_SCALE"]), "CTL_RATE_HZ": float(r["CTL_RATE_HZ"])}
+        want = single_run_metrics(mission_file, r["run"], varied)
+        for key in ("position_rms_m", "attitude_rms_deg", "final_position_error_m", "settling_time_s",
+                    "motor_speed_max_rad_s", "saturated_fraction"):
+            expected = math.nan if want[key] is None else want[key]  # None: does not exist (never settled)
+            assert number(r[key]) == pytest.approx(expected, rel=1e-9, abs=1e-12, nan_ok=True), (r["run"], varied, key)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["vehicles"] == 12 and summary["unstable"] == 0 and summary["mode"] == "grid"
+    assert [v["name"] for v in summary["variations"]] == ["SIM_J_SCALE", "CTL_RATE_HZ"]
+    for name in summary["figures"]:
+        assert (out / name).stat().st_size > 1000
+    assert set(summary["figures"]) == {"metrics_vs_SIM_J_SCALE.png", "metrics_vs_CTL_RATE_HZ.png",
+                                       "stability_SIM_J_SCALE_CTL_RATE_HZ.png"}
+
+
+def test_chunking_does_not_change_the_numbers(mission_file, tmp_path):
+    """One vehicle per chunk (a tiny log budget) gives the table of one batch."""
+    args = ["sweep", str(mission_file), "--run", "eso", "--vary", "SIM_MASS_SCALE=0.8:1.2:3", "--no-plots"]
+    assert cli.main(args + ["--out", str(tmp_path / "a")]) == 0
+    assert cli.main(args + ["--out", str(tmp_path / "b"), "--max-log-mb", "0.01"]) == 0
+    assert read_csv(tmp_path / "a" / "results.csv") == read_csv(tmp_path / "b" / "results.csv")
+    assert not list((tmp_path / "a").glob("*.png"))
+
+
+def test_diverging_and_crashing_vehicles_are_results_not_errors(mission_file, tmp_path):
+    """At 100 Hz the moment observer with beta1 = 600 is unstable (forward Euler, 1 - beta1 dt = -5):
+    the state blows up. With beta1 = 50 at 100 Hz the loop is unstable too, slower: the vehicle falls."""
+    path = tmp_path / "long.toml"
+    path.write_text(mission_file.read_text().replace("duration_s = 3.0", "duration_s = 6.0")
+                    .replace("window_s = [0.2, 3.0]", "window_s = [0.2, 6.0]"))
+    out = tmp_path / "out"
+    code = cli.main(["sweep", str(path), "--run", "eso", "--vary", "ESO_M_B1=50:600:2",
+                     "--vary", "CTL_RATE_HZ=100:1000:2", "--out", str(out)])
+    assert code == 0
+    rows = {(float(r["ESO_M_B1"]), float(r["CTL_RATE_HZ"])): r for r in read_csv(out / "results.csv")}
+    assert rows[(600.0, 100.0)]["outcome"] == "diverged"
+    assert rows[(600.0, 100.0)]["position_rms_m"] == ""  # no metrics of a diverged flight
+    assert rows[(50.0, 100.0)]["outcome"] == "crashed"
+    assert rows[(50.0, 100.0)]["stable"] == "0"
+    assert rows[(50.0, 1000.0)]["outcome"] == rows[(600.0, 1000.0)]["outcome"] == "ok"
+    # the linear prediction agrees where it is clear-cut
+    for r in rows.values():
+        rho = float(r["predicted_spectral_radius"])
+        assert (rho < 1.0) == (r["stable"] == "1"), r
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["unstable"] == 2
+    assert "stability_ESO_M_B1_CTL_RATE_HZ.png" in summary["figures"]
+
+
+def test_monte_carlo_is_seeded_and_stays_in_range(mission_file, tmp_path):
+    def table(seed: int, name: str) -> list[dict]:
+        out = tmp_path / name
+        assert cli.main(["sweep", str(mission_file), "--run", "eso", "--vary", "SIM_J_SCALE=0.5:2",
+                         "--vary", "SIM_MOT_FAIL=0:0:1", "--samples", "4", "--seed", str(seed),
+                         "--out", str(out), "--no-plots"]) == 0
+        return read_csv(out / "results.csv")
+
+    a, b, c = table(7, "a"), table(7, "b"), table(8, "c")
+    assert a == b
+    assert [r["SIM_J_SCALE"] for r in a] != [r["SIM_J_SCALE"] for r in c]
+    assert all(0.5 <= float(r["SIM_J_SCALE"]) <= 2.0 for r in a + c)
+    assert json.loads((tmp_path / "a" / "summary.json").read_text())["mode"] == "monte-carlo"
+
+
+# --- bad requests: exit code 2 and a message that names the parameter --------------------------
+
+@pytest.mark.parametrize("vary, fragments", [
+    (["SIM_J_SCLAE=0.5:2:3"], ["SIM_J_SCLAE", "SIM_J_SCALE"]),
+    (["SIM_J_SCALE=0.01:2:3"], ["SIM_J_SCALE", "out of range"]),
+    (["SIM_J_SCALE=0.5:2"], ["SIM_J_SCALE", "START:STOP:COUNT"]),
+    (["SIM_J_SCALE=0.5:2:x"], ["SIM_J_SCALE", "COUNT"]),
+    (["SIM_J_SCALE=0.5:2:0"], ["SIM_J_SCALE", "at least 1"]),
+    (["SIM_J_SCALE=a:2:3"], ["SIM_J_SCALE", "numbers"]),
+    (["CTL_TYPE=0:1:3"], ["CTL_TYPE", "whole numbers"]),
+    (["COM_OF_LOSS_T=1:2:2"], ["COM_OF_LOSS_T", "not a parameter of the simulation core"]),
+    (["SIM_J_SCALE=1:2:2", "sim_j_scale=1:2:2"], ["SIM_J_SCALE", "twice"]),
+    (["SIM_J_SCALE"], ["NAME=START:STOP:COUNT"]),
+])
+def test_bad_variations_fail_naming_the_parameter(mission_file, tmp_path, capsys, vary, fragments):
+    args = ["sweep", str(mission_file), "--out", str(tmp_path / "out")]
+    for v in vary:
+        args += ["--vary", v]
+    assert cli.main(args) == 2
+    err = capsys.readouterr().err
+    for fragment in fragments:
+        assert fragment in err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("extra, fragment", [
+    (["--run", "nope"], "no run named nope"),
+    (["--seed", "3"], "--seed only applies with --samples"),
+    (["--samples", "0"], "--samples must be at least 1"),
+    (["--max-log-mb", "0"], "--max-log-mb"),
+])
+def test_bad_options_fail_clearly(mission_file, tmp_path, capsys, extra, fragment):
+    args = ["sweep", str(mission_file), "--vary", "SIM_J_SCALE=1:2:2", "--out", str(tmp_path / "out")] + extra
+    assert cli.main(args) == 2
+    assert fragment in capsys.readouterr().err
+
+
+def test_nothing_to_vary_and_a_missing_mission_fail_clearly(tmp_path, capsys):
+    assert cli.main(["sweep", str(tmp_path / "none.toml"), "--vary", "SIM_J_SCALE=1:2:2", "--out", str(tmp_path)]) == 2
+    assert "none.toml" in capsys.readouterr().err
+    (tmp_path / "m.toml").write_text(MISSION)
+    assert cli.main(["sweep", str(tmp_path / "m.toml"), "--out", str(tmp_path)]) == 2
+    assert "--vary" in capsys.readouterr().err
+
+
+# --- the pieces --------------------------------------------------------------------------------
+
+def test_a_grid_is_the_cartesian_product_of_linspaces():
+    a, b = sweep.parse_variation("SIM_J_SCALE=0.5:1.5:3"), sweep.parse_variation("ctl_type=0:1:2")
+    assert b.name == "CTL_TYPE"
+    assert sweep.grid([a, b]) == [{"SIM_J_SCALE": j, "CTL_TYPE": c} for j in (0.5, 1.0, 1.5) for c in (0.0, 1.0)]
+
+
+def test_monte_carlo_draws_whole_numbers_for_integer_parameters():
+    v = [sweep.parse_variation("SIM_MOT_FAIL=0:4", monte_carlo=True),
+         sweep.parse_variation("SIM_DIST_SCALE=5:0:9", monte_carlo=True)]  # COUNT ignored, order free
+    points = sweep.monte_carlo(v, 200, seed=1)
+    fails = {p["SIM_MOT_FAIL"] for p in points}
+    assert fails == {0.0, 1.0, 2.0, 3.0, 4.0}
+    assert all(0.0 <= p["SIM_DIST_SCALE"] <= 5.0 for p in points)
+    assert points == sweep.monte_carlo(v, 200, seed=1)
+
+
+@pytest.mark.parametrize("rate_hz", [1000.0, 500.0, 333.0, 20000.0])
+def test_progress_slices_cover_the_run_in_whole_log_periods(rate_hz):
+    n_steps = int(round(3.3 * rate_hz))
+    pieces = [round(d * rate_hz) for d in sweep.slices(n_steps, rate_hz)]
+    log_every = round(rate_hz / sweep.LOG_HZ)
+    assert sum(pieces) == n_steps
+    assert all(p % log_every == 0 for p in pieces[:-1])
+    assert all(abs(d * rate_hz - round(d * rate_hz)) < 1e-9 for d in sweep.slices(n_steps, rate_hz))
+
+
+def test_the_prediction_is_the_stability_modules_worst_loop():
+    """DESIGN.md section 8: with the true inertia at half the nominal, the observers need over 200 Hz."""
+    for rate_hz, unstable in ((150.0, True), (1000.0, False)):
+        fleet = Fleet.create(airframe.load(), {"CTL_RATE_HZ": rate_hz, "SIM_J_SCALE": 0.5})
+        rho = sweep.predicted_spectral_radius(fleet.row[0])
+        assert rho == max(stability.spectral_radius(a, rate_hz) for a in stability.axis_loops(fleet.row[0]).values())
+        assert (rho >= 1.0) == unstable
+
+
+def test_divergence_is_nan_or_far_and_a_crash_is_ground_under_an_airborne_reference():
+    from tiltsitl.base.layout import OUT, STATE
+
+    x = np.zeros((4, STATE.size))
+    log = np.zeros((4, 3, OUT.size))
+    log[:, :, OUT.sp_pos_ned_m + 2] = -3.0
+    x[1, 0] = np.nan
+    log[2, 1, OUT.pos_ned_m] = 2 * sweep.DIVERGED_POS_M
+    log[3, -1, OUT.on_ground] = 1.0
+    assert sweep.outcomes(x, log) == [sweep.OK, sweep.DIVERGED, sweep.DIVERGED, sweep.CRASHED]
+
+
+def test_the_shipped_sweep_missions_load_as_described():
+    root = Path(__file__).resolve().parents[2] / "mission"
+    inertia = mission.load(root / "sweep_inertia.toml")
+    (run,) = inertia.runs
+    assert run.initial.pos_ned_m == (0.0, 0.0, -3.0) and run.evaluation.settle_on == "attitude"
+    assert "--vary SIM_J_SCALE=0.3:3:" in (root / "sweep_inertia.toml").read_text()
+    dist = mission.load(root / "sweep_disturbance.toml")
+    assert [r.name for r in dist.runs] == ["eso", "pid"]
+    assert [r.params["CTL_TYPE"] for r in dist.runs] == [0.0, 1.0]
+    assert all(r.params["SIM_DIST_TYPE"] == 1.0 for r in dist.runs)
+    assert "--vary SIM_DIST_SCALE=0:5:" in (root / "sweep_disturbance.toml").read_text()

@@ -1,0 +1,1 @@
+"""From the wanted wrench to rotor commands: the effectiveness map and the allocators."""

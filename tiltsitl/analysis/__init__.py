@@ -1,0 +1,1 @@
+"""A flight in, judgement out: the .tlog reader, metrics, figures and the summary table."""

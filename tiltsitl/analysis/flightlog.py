@@ -1,0 +1,223 @@
+"""A flight as aligned arrays, read from a .tlog (ours, MAVProxy's or QGroundControl's) or built
+straight from the simulation core's output rows.
+
+``FlightData`` holds every channel on one time base: the ``time_boot_ms`` of LOCAL_POSITION_NED.
+The other streams are sampled onto it by holding their latest value (zero-order hold, at most
+``MAX_HOLD_S`` old; NaN before the first and after a gap). A channel that a log lacks altogether
+(a foreign vehicle sends no DEBUG_VECT named ESO_F, say) is None. Setpoint components that the
+vehicle does not track (ignore bits of POSITION_TARGET_LOCAL_NED / ATTITUDE_TARGET) are NaN.
+
+Conventions as DESIGN.md section 1: world NED, body FRD, quaternions scalar first (body to world).
+``ACTUATOR_OUTPUT_STATUS`` is read as tiltsitl sends it: actuator[0..3] motor speeds (rad/s),
+actuator[4..7] tilt angles (rad).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+from tiltsitl.base.layout import OUT
+from tiltsitl.base.math3d import quat_from_euler
+from tiltsitl.telemetry.messages import DEBUG_VECTS, POS_IGNORE, RATE_IGNORE, VEL_IGNORE
+
+MAX_HOLD_S = 1.0              # a held sample older than this is a gap (NaN)
+SATURATION_REL_TOL = 1e-6     # saturated: the lost wrench exceeds this fraction of the requested one ...
+SATURATION_FLOOR = 1.0        # ... or of this (N, N m), whichever is larger (round-off is ~1e-14)
+_US_PER_MS, _US_PER_S = 1000, 1e6
+
+# DEBUG_VECT name -> FlightData field: the FlightData fields carry the names of the OUT columns
+_VECTOR_FIELDS = DEBUG_VECTS
+_MOTORS, _TILTS = slice(0, 4), slice(4, 8)
+
+
+@dataclass
+class FlightData:
+    """One flight, every array (N, ...) on the samples of ``time_s``; None: not in the source."""
+
+    time_s: np.ndarray                              # (N,) vehicle time since boot
+    pos_ned_m: np.ndarray                           # (N, 3)
+    quat: np.ndarray                                # (N, 4) body FRD -> world NED
+    vel_ned_m_s: np.ndarray | None = None           # (N, 3)
+    omega_frd_rad_s: np.ndarray | None = None       # (N, 3)
+    pos_sp_ned_m: np.ndarray | None = None          # (N, 3) position target, NaN where not tracked
+    vel_sp_ned_m_s: np.ndarray | None = None        # (N, 3) velocity the position loop asked for (v_d)
+    quat_sp: np.ndarray | None = None               # (N, 4) attitude target, NaN in rate mode
+    omega_sp_frd_rad_s: np.ndarray | None = None    # (N, 3) rate the attitude loop asked for (omega_d)
+    motor_rad_s: np.ndarray | None = None           # (N, 4)
+    tilt_rad: np.ndarray | None = None              # (N, 4)
+    eso_force_ned_n: np.ndarray | None = None       # (N, 3) observer's disturbance force, world
+    eso_moment_frd_nm: np.ndarray | None = None     # (N, 3) observer's disturbance moment, body
+    dist_force_ned_n: np.ndarray | None = None      # (N, 3) true disturbance force, world
+    dist_moment_frd_nm: np.ndarray | None = None    # (N, 3) true disturbance moment, body
+    cmd_force_ned_n: np.ndarray | None = None       # (N, 3) F_d, world
+    cmd_moment_frd_nm: np.ndarray | None = None     # (N, 3) M_d, body
+    lost_force_frd_n: np.ndarray | None = None      # (N, 3) wrench lost to saturation, body
+    lost_moment_frd_nm: np.ndarray | None = None    # (N, 3)
+    saturated: np.ndarray | None = None             # (N,) bool, see saturated_from_lost
+
+    def __post_init__(self):
+        self.saturated = self.saturated if self.saturated is not None else saturated_from_lost(self)
+
+    def __len__(self) -> int:
+        return len(self.time_s)
+
+    def channels(self) -> dict[str, np.ndarray | None]:
+        """Field name -> array (or None), in declaration order."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @classmethod
+    def from_out_rows(cls, rows: np.ndarray) -> "FlightData":
+        """The flight in the core's log rows (R, OUT.size) directly, at the log's full rate."""
+        rows = np.asarray(rows, dtype=float)
+        if rows.ndim != 2 or rows.shape[1] != OUT.size:
+            raise ValueError(f"out rows must be (R, {OUT.size}), got shape {rows.shape}")
+        col = lambda name: rows[:, OUT[name]].copy()  # noqa: E731
+        return cls(
+            time_s=rows[:, OUT.time_s].copy(), pos_ned_m=col("pos_ned_m"), quat=col("quat"),
+            vel_ned_m_s=col("vel_ned_m_s"), omega_frd_rad_s=col("omega_frd_rad_s"),
+            pos_sp_ned_m=col("sp_pos_ned_m"), vel_sp_ned_m_s=col("sp_vel_ned_m_s"), quat_sp=col("sp_quat"),
+            omega_sp_frd_rad_s=col("sp_omega_frd_rad_s"), motor_rad_s=col("motor_rad_s"), tilt_rad=col("tilt_rad"),
+            **{column: col(column) for column in _VECTOR_FIELDS.values()},
+        )
+
+
+def saturated_from_lost(flight: FlightData) -> np.ndarray | None:
+    """Samples at which allocation saturated: the wrench lost to the actuator limits is more than
+    SATURATION_REL_TOL of the requested one (force or moment). None without the LOST_* channels."""
+    pairs = [(flight.lost_force_frd_n, flight.cmd_force_ned_n), (flight.lost_moment_frd_nm, flight.cmd_moment_frd_nm)]
+    if any(lost is None for lost, _ in pairs):
+        return None
+    result = np.zeros(len(flight.time_s), dtype=bool)
+    for lost, cmd in pairs:
+        requested = np.linalg.norm(cmd, axis=1) if cmd is not None else 0.0
+        result |= np.linalg.norm(lost, axis=1) > SATURATION_REL_TOL * np.maximum(requested, SATURATION_FLOOR)
+    return result
+
+
+# --- reading a .tlog -------------------------------------------------------------------------------
+
+@dataclass
+class _Series:
+    """One stream of a log: sample times (us since boot) and values (S, k)."""
+
+    time_us: np.ndarray
+    values: np.ndarray
+
+
+def _collect(path: Path, system_id: int, component_id: int) -> dict[str, list]:
+    """Message type (DEBUG_VECT: "DEBUG_VECT:<name>") -> the messages of the vehicle, in log order."""
+    wanted = {"LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "ATTITUDE", "POSITION_TARGET_LOCAL_NED",
+              "ATTITUDE_TARGET", "ACTUATOR_OUTPUT_STATUS", "DEBUG_VECT"}
+    found: dict[str, list] = {}
+    conn = mavutil.mavlink_connection(str(path), robust_parsing=True)
+    try:
+        while (msg := conn.recv_msg()) is not None:
+            kind = msg.get_type()
+            if kind not in wanted or msg.get_srcSystem() != system_id or msg.get_srcComponent() != component_id:
+                continue
+            if kind == "DEBUG_VECT":
+                kind = f"DEBUG_VECT:{msg.name}"
+            found.setdefault(kind, []).append(msg)
+    finally:
+        conn.close()
+    return found
+
+
+def _stream(found: dict[str, list], kind: str, time_field: str, us_per_unit: float, values_of) -> _Series | None:
+    """The messages ``kind`` as a time-sorted series; ``values_of(messages) -> (S, k)``. None if absent."""
+    msgs = found.get(kind)
+    if not msgs:
+        return None
+    t = np.array([getattr(m, time_field) for m in msgs], dtype=float) * us_per_unit
+    v = np.asarray(values_of(msgs), dtype=float).reshape(len(msgs), -1)
+    order = np.argsort(t, kind="stable")
+    return _Series(t[order], v[order])
+
+
+def _attrs(*names: str):
+    """values_of for plain fields: messages -> (S, len(names))."""
+    return lambda msgs: [[getattr(m, name) for name in names] for m in msgs]
+
+
+def _hold(series: _Series | None, base_us: np.ndarray) -> np.ndarray | None:
+    """The series sampled at base_us by its latest value at or before each time (NaN if none within MAX_HOLD_S)."""
+    if series is None:
+        return None
+    i = np.searchsorted(series.time_us, base_us, side="right") - 1
+    ok = i >= 0
+    ok[ok] = base_us[ok] - series.time_us[i[ok]] <= MAX_HOLD_S * _US_PER_S
+    out = np.full((len(base_us), series.values.shape[1]), np.nan)
+    out[ok] = series.values[i[ok]]
+    return out
+
+
+def _ignored(mask: np.ndarray, bits) -> np.ndarray:
+    """(S, len(bits)) bool: which bits are set in each type_mask."""
+    return (mask[:, None].astype(np.int64) & np.asarray(bits, dtype=np.int64)) != 0
+
+
+def _position_target(msgs: list) -> np.ndarray:
+    """(S, 6): position and velocity targets, NaN where the type_mask ignores them or the frame is not LOCAL_NED."""
+    v = np.array([[m.x, m.y, m.z, m.vx, m.vy, m.vz] for m in msgs], dtype=float)
+    mask = np.array([m.type_mask for m in msgs])
+    ignored = np.hstack([_ignored(mask, POS_IGNORE), _ignored(mask, VEL_IGNORE)])
+    ignored |= np.array([m.coordinate_frame != mavlink.MAV_FRAME_LOCAL_NED for m in msgs])[:, None]
+    v[ignored] = np.nan
+    return v
+
+
+def _attitude_target(msgs: list) -> np.ndarray:
+    """(S, 7): q and body rates, NaN where the type_mask ignores them."""
+    v = np.array([list(m.q) + [m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate] for m in msgs], dtype=float)
+    mask = np.array([m.type_mask for m in msgs])
+    att_ignored = _ignored(mask, [mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE])
+    v[:, :4][np.repeat(att_ignored, 4, axis=1)] = np.nan
+    v[:, 4:][_ignored(mask, RATE_IGNORE)] = np.nan
+    return v
+
+
+def _attitude_from_euler(msgs: list) -> np.ndarray:
+    """(S, 7) quaternion and rates from ATTITUDE (for logs without ATTITUDE_QUATERNION)."""
+    return np.array([[*quat_from_euler(m.roll, m.pitch, m.yaw), m.rollspeed, m.pitchspeed, m.yawspeed] for m in msgs])
+
+
+def read_tlog(path: str | Path, system_id: int = 1,
+              component_id: int = mavlink.MAV_COMP_ID_AUTOPILOT1) -> FlightData:
+    """The flight of vehicle ``system_id``/``component_id`` in a .tlog, on the time base of its
+    LOCAL_POSITION_NED. The attitude comes from ATTITUDE_QUATERNION, or ATTITUDE when a log has none."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no such tlog: {path}")
+    found = _collect(path, system_id, component_id)
+    who = f"from system {system_id} component {component_id}"
+    ms, us = float(_US_PER_MS), 1.0
+    local = _stream(found, "LOCAL_POSITION_NED", "time_boot_ms", ms, _attrs("x", "y", "z", "vx", "vy", "vz"))
+    if local is None:
+        raise ValueError(f"{path}: no LOCAL_POSITION_NED {who}")
+    att = (_stream(found, "ATTITUDE_QUATERNION", "time_boot_ms", ms,
+                   _attrs("q1", "q2", "q3", "q4", "rollspeed", "pitchspeed", "yawspeed"))
+           or _stream(found, "ATTITUDE", "time_boot_ms", ms, _attitude_from_euler))
+    if att is None:
+        raise ValueError(f"{path}: no ATTITUDE_QUATERNION or ATTITUDE {who}")
+    base = local.time_us
+    attitude = _hold(att, base)
+    pos_target = _hold(_stream(found, "POSITION_TARGET_LOCAL_NED", "time_boot_ms", ms, _position_target), base)
+    att_target = _hold(_stream(found, "ATTITUDE_TARGET", "time_boot_ms", ms, _attitude_target), base)
+    actuators = _hold(_stream(found, "ACTUATOR_OUTPUT_STATUS", "time_usec", us,
+                              lambda msgs: [m.actuator[:_TILTS.stop] for m in msgs]), base)
+    vectors = {column: _hold(_stream(found, f"DEBUG_VECT:{name}", "time_usec", us, _attrs("x", "y", "z")), base)
+               for name, column in _VECTOR_FIELDS.items()}
+    part = lambda a, s: None if a is None else a[:, s]  # noqa: E731
+    return FlightData(
+        time_s=base / _US_PER_S, pos_ned_m=local.values[:, :3], vel_ned_m_s=local.values[:, 3:],
+        quat=attitude[:, :4], omega_frd_rad_s=attitude[:, 4:],
+        pos_sp_ned_m=part(pos_target, slice(0, 3)), vel_sp_ned_m_s=part(pos_target, slice(3, 6)),
+        quat_sp=part(att_target, slice(0, 4)), omega_sp_frd_rad_s=part(att_target, slice(4, 7)),
+        motor_rad_s=part(actuators, _MOTORS), tilt_rad=part(actuators, _TILTS),
+        **vectors,
+    )

@@ -1,0 +1,102 @@
+"""One log in, ``metrics.json`` and figures out: what ``tilt-gcs fly`` and ``tilt-gcs report`` share
+with the headless runner (the same reader, metrics and plots: ``flightlog.read_tlog``,
+``metrics.compute``, ``plots.plot_run``).
+
+A flown log holds more than the run: the vehicle's time since boot, the setup before the reference
+starts and the landing after it. ``mission_flight`` cuts a flight to mission time: ``t = 0`` where
+the run's reference starts (``start_s`` on the vehicle's clock), up to the run's duration, so that
+a flown run and its headless twin are judged on the same window.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pymavlink import mavutil
+
+from tiltsitl.analysis import flightlog
+from tiltsitl.analysis import metrics as metrics_mod
+from tiltsitl.base.jsonsafe import jsonable
+from tiltsitl.mavlink.wire import read_marker, statustext_text
+from tiltsitl.reference.evaluation import Evaluation
+
+END_TOLERANCE_S = 1e-6   # a sample at exactly the run's duration belongs to it
+
+
+@dataclass
+class Analysis:
+    """What one log produced: the flight on mission time, its metrics, the figures written."""
+
+    flight: flightlog.FlightData
+    metrics: dict
+    figures: list[Path] = field(default_factory=list)
+
+
+def mission_flight(flight: flightlog.FlightData, start_s: float = 0.0,
+                   duration_s: float | None = None) -> flightlog.FlightData:
+    """``flight`` on mission time: time_s - start_s, the samples from 0 up to duration_s (all from 0
+    when None). Every channel is cut alike; a flight without samples there is a ValueError."""
+    t = flight.time_s - start_s
+    keep = t >= -END_TOLERANCE_S
+    if duration_s is not None:
+        keep &= t <= duration_s + END_TOLERANCE_S
+    if not keep.any():
+        raise ValueError(f"no sample between mission time 0 and {duration_s} s (the log covers "
+                         f"{flight.time_s[0] - start_s:.3f} to {flight.time_s[-1] - start_s:.3f} s of it)")
+    cut = {name: (None if value is None else value[keep]) for name, value in flight.channels().items()}
+    cut["time_s"] = t[keep]
+    return dataclasses.replace(flight, **cut)
+
+
+def mission_starts(tlog_path: str | Path) -> list[tuple[float, str, bool]]:
+    """(vehicle time s, run name, name cut short) of every mission start recorded in a log by ``tilt-gcs fly`` (its
+    STATUSTEXT marker, see ``fly.marker``), in log order; empty for a log without any."""
+    found = []
+    conn = mavutil.mavlink_connection(str(tlog_path), robust_parsing=True)
+    try:
+        while (msg := conn.recv_match(type="STATUSTEXT")) is not None:
+            mark = read_marker(statustext_text(msg.text))
+            if mark is not None:
+                found.append((mark[0] / 1000.0, mark[1], mark[2]))
+    finally:
+        conn.close()
+    return found
+
+
+def mission_start_s(tlog_path: str | Path, run_name: str | None = None) -> float | None:
+    """The vehicle time at which ``run_name``'s reference started (the last marked start when None or
+    when no marker names it); None without markers."""
+    starts = mission_starts(tlog_path)
+    named = [t for t, name, cut in starts
+             if run_name is not None and (name == run_name or (cut and name and run_name.startswith(name)))]
+    if named:
+        return named[-1]
+    return starts[-1][0] if starts else None
+
+
+def analyse(tlog_path: str | Path, out_dir: str | Path, *, evaluation: Evaluation = Evaluation(),
+            title: str = "", start_s: float = 0.0, duration_s: float | None = None, plots: bool = True,
+            info: dict | None = None, system_id: int = 1) -> Analysis:
+    """Read ``tlog_path``, cut it to mission time (``mission_flight``), write ``metrics.json`` (with
+    ``run_info`` = ``info``) and, unless ``plots`` is false, the figures into ``out_dir``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    flight = mission_flight(flightlog.read_tlog(tlog_path, system_id=system_id), start_s, duration_s)
+    result = Analysis(flight, metrics_mod.compute(flight, evaluation))
+    run_info = {"tlog": str(tlog_path), "mission_start_s": start_s, **(info or {})}
+    (out / "metrics.json").write_text(json.dumps(jsonable({**result.metrics, "run_info": run_info}), indent=2) + "\n")
+    if plots:
+        from tiltsitl.analysis import plots as plots_mod  # matplotlib loads only when figures are drawn
+
+        result.figures = plots_mod.plot_run(flight, out, title or Path(tlog_path).stem)
+    return result
+
+
+def overlay(analyses: dict, out_dir: str | Path, title: str) -> list[Path]:
+    """The overlay figures of several runs (anything with a ``flight``: Analysis, runner.RunResult)."""
+    from tiltsitl.analysis import plots as plots_mod  # matplotlib loads only when figures are drawn
+
+    return plots_mod.plot_overlay({name: a.flight for name, a in analyses.items()}, out_dir, title)

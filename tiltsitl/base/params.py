@@ -1,0 +1,166 @@
+"""The parameter registry: every tunable number of the controller and of the simulated world.
+
+One table serves the PARAM protocol (``tiltsitl serve``), mission files (``[params]``), and
+sweeps (``--vary NAME=...``), so a name means the same thing everywhere. Names follow PX4
+and ArduPilot habits (at most 16 characters, ``SIM_`` for the simulated world). Values are
+floats on the wire; ``scale`` converts the user's unit (degrees, say) into the SI value the
+core uses. Defaults are the paper's (Tables 1 and 2) unless noted.
+
+A parameter with ``column`` set lives in the per-vehicle parameter row that the compiled
+core reads (see ``ROW``); the others belong to the imperative shell (the SITL's failsafes).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from tiltsitl.base.layout import _Layout
+
+
+class ParamError(ValueError):
+    """An unknown parameter name or a value outside its range."""
+
+
+@dataclass(frozen=True)
+class Param:
+    name: str
+    default: float
+    minimum: float
+    maximum: float
+    unit: str
+    description: str
+    integer: bool = False
+    scale: float = 1.0          # internal SI value = user value * scale
+    in_row: bool = True         # lives in the core's parameter row
+
+    def check(self, value: float) -> float:
+        """Return ``value`` as float, or raise ParamError saying what was expected."""
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            raise ParamError(f"{self.name}: expected a number, got {value!r}") from None
+        if not math.isfinite(v):
+            raise ParamError(f"{self.name}: value must be finite, got {v}")
+        if not (self.minimum <= v <= self.maximum):
+            raise ParamError(
+                f"{self.name}: {v:g} is out of range [{self.minimum:g}, {self.maximum:g}] {self.unit}".rstrip()
+            )
+        if self.integer and v != round(v):
+            raise ParamError(f"{self.name}: expected a whole number, got {v:g}")
+        return v
+
+
+def _axes(prefix: str, default: float, lo: float, hi: float, unit: str, what: str) -> list[Param]:
+    return [Param(f"{prefix}_{a}", default, lo, hi, unit, f"{what}, {a.lower()} axis") for a in "XYZ"]
+
+
+# Disturbance profiles of SIM_DIST_TYPE
+DIST_NONE, DIST_PAPER, DIST_CONSTANT, DIST_GUST = 0, 1, 2, 3
+CTL_ESO_PD, CTL_PID = 0, 1
+
+PARAMS: tuple[Param, ...] = tuple(
+    _axes("POS_K", 2.0, 0.0, 50.0, "1/s", "position loop gain k (eq. 15)")
+    + [Param("ATT_K_Q", 3.8, 0.0, 50.0, "rad/s", "attitude loop gain k_q (eq. 23)")]
+    + _axes("VEL_KP", 8.0, 0.0, 500.0, "1/s", "velocity loop proportional gain K_v,p (eq. 16)")
+    + _axes("VEL_KD", 0.8, 0.0, 50.0, "", "velocity loop derivative gain K_v,d (eq. 16)")
+    + _axes("RATE_KP", 8.0, 0.0, 500.0, "1/s", "rate loop proportional gain K_w,p (eq. 24)")
+    + _axes("RATE_KD", 0.8, 0.0, 50.0, "", "rate loop derivative gain K_w,d (eq. 24)")
+    + [
+        Param("ESO_F_B1", 300.0, 0.0, 1e5, "1/s", "force observer gain beta_xi,1 (eq. 19, Table 1)"),
+        Param("ESO_F_B2", 30000.0, 0.0, 1e9, "1/s^2", "force observer gain beta_xi,2 (eq. 19, Table 1)"),
+        Param("ESO_M_B1", 300.0, 0.0, 1e5, "1/s", "moment observer gain beta_zeta,1 (eq. 27, Table 1)"),
+        Param("ESO_M_B2", 30000.0, 0.0, 1e9, "1/s^2", "moment observer gain beta_zeta,2 (eq. 27, Table 1)"),
+        # The paper gives no PID gains. These keep the PID's undisturbed z step clean (2.6 % overshoot, attitude
+        # settled to 0.003 deg); a rate-loop integral much weaker than 20 lets case c's moments tumble the vehicle.
+        Param("PID_VEL_KI", 2.0, 0.0, 500.0, "1/s", "baseline PID: integral gain of the velocity loop"),
+        Param("PID_RATE_KI", 20.0, 0.0, 500.0, "1/s", "baseline PID: integral gain of the rate loop"),
+        Param("CTL_TYPE", CTL_ESO_PD, 0, 1, "", "controller: 0 ESO-PD (the paper), 1 baseline cascade PID", True),
+        Param("CTL_FF_VEL", 0, 0, 1, "", "1: feed the reference velocity forward into v_d (off in the paper)", True),
+        Param("CTL_FF_RATE", 0, 0, 1, "", "1: feed the reference body rate forward into omega_d (off in the paper)", True),
+        Param("CTL_RATE_HZ", 1000.0, 20.0, 20000.0, "Hz", "controller and observer rate"),
+        Param("SIM_PHYS_MULT", 1, 1, 50, "", "RK4 physics steps per control step", True),
+        Param("SIM_MASS_SCALE", 1.0, 0.2, 5.0, "", "true mass / the controller's nominal mass"),
+        Param("SIM_J_SCALE", 1.0, 0.1, 10.0, "", "true inertia / the controller's nominal inertia (case d)"),
+        Param("SIM_DIST_TYPE", DIST_NONE, 0, 3, "",
+              "disturbance: 0 none, 1 paper case c (eqs. 55-56), 2 constant SIM_DIST_F*/M*, 3 1-cos gusts", True),
+        Param("SIM_DIST_SCALE", 1.0, 0.0, 100.0, "", "multiplies the whole disturbance"),
+        Param("SIM_DIST_FX", 0.0, -1e3, 1e3, "N", "constant disturbance force, north (world)"),
+        Param("SIM_DIST_FY", 0.0, -1e3, 1e3, "N", "constant disturbance force, east (world)"),
+        Param("SIM_DIST_FZ", 0.0, -1e3, 1e3, "N", "constant disturbance force, down (world)"),
+        Param("SIM_DIST_MX", 0.0, -1e2, 1e2, "N m", "constant disturbance moment, body x"),
+        Param("SIM_DIST_MY", 0.0, -1e2, 1e2, "N m", "constant disturbance moment, body y"),
+        Param("SIM_DIST_MZ", 0.0, -1e2, 1e2, "N m", "constant disturbance moment, body z"),
+        Param("SIM_GUST_AMP", 0.0, 0.0, 1e3, "N", "gust peak force (SIM_DIST_TYPE 3)"),
+        Param("SIM_GUST_PER", 10.0, 0.1, 1e4, "s", "time from one gust start to the next"),
+        Param("SIM_GUST_LEN", 2.0, 0.01, 1e3, "s", "duration of one 1-cos gust"),
+        Param("SIM_GUST_DIR", 0.0, -360.0, 360.0, "deg", "direction the gust blows towards, from north",
+              scale=math.pi / 180.0),
+        Param("SIM_MOT_TC", 0.0, 0.0, 1.0, "s", "motor first-order time constant (0: ideal)"),
+        Param("SIM_SRV_TC", 0.0, 0.0, 1.0, "s", "tilt servo first-order time constant (0: ideal)"),
+        Param("SIM_MOT_FAIL", 0, 0, 4, "", "failed motor 1..4 (0: none); allocation re-solves without it", True),
+        Param("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "s", "offboard setpoint loss timeout before failsafe HOLD",
+              in_row=False),
+        # failsafes after PX4's (sitl/vehicle.py): HOLD for COM_FAIL_ACT_T, then the action
+        Param("COM_OBL_RC_ACT", 4, 3, 5, "", "offboard loss action after the hold: 3 Return (lands here), 4 Land, "
+              "5 Hold", True, in_row=False),
+        Param("COM_FAIL_ACT_T", 5.0, 0.0, 25.0, "s", "failsafe HOLD before the action (0: act at once)", in_row=False),
+        Param("COM_DL_LOSS_T", 10.0, 1.0, 300.0, "s", "GCS heartbeat loss timeout (wall-clock seconds of the link)",
+              in_row=False),
+        Param("NAV_DLL_ACT", 0, 0, 3, "", "GCS link loss action: 0 none (PX4's default), 1 Hold, 2 Return (lands here), 3 Land",
+              True, in_row=False),
+        # --- the SITL shell (tiltsitl serve); PX4's names where PX4 has the parameter ---
+        Param("MAV_SYS_ID", 1, 1, 254, "", "MAVLink system id of the vehicle", True, in_row=False),
+        Param("MIS_TAKEOFF_ALT", 2.5, 0.1, 100.0, "m", "takeoff altitude above home (AUTO.TAKEOFF)", in_row=False),
+        Param("MPC_TKO_SPEED", 1.5, 0.1, 10.0, "m/s", "climb rate of AUTO.TAKEOFF", in_row=False),
+        Param("MPC_LAND_SPEED", 0.7, 0.1, 10.0, "m/s", "descent rate of AUTO.LAND", in_row=False),
+        # geofence around home (sitl/geofence.py), PX4's names and meanings; a limit of 0 disables it. Unlike
+        # PX4 (0: off) the limits are on by default, generous for the paper's flights (within 10 m of home).
+        Param("GF_ACTION", 2, 0, 5, "", "geofence breach action: 0 none, 1 warning, 2 Hold, 3 Return (lands "
+              "here), 4 Terminate (motors off), 5 Land; 0 also accepts setpoints beyond the fence", True,
+              in_row=False),
+        Param("GF_MAX_HOR_DIST", 100.0, 0.0, 10000.0, "m", "geofence: horizontal distance from home (0: none)",
+              in_row=False),
+        Param("GF_MAX_VER_DIST", 50.0, 0.0, 10000.0, "m", "geofence: height above home (0: none)", in_row=False),
+        # home point, the origin of local NED (default PX4 SITL's, as telemetry.Home); float32 on the wire
+        Param("SIM_HOME_LAT", 47.397742, -90.0, 90.0, "deg", "home latitude (WGS-84)", in_row=False),
+        Param("SIM_HOME_LON", 8.545594, -180.0, 180.0, "deg", "home longitude (WGS-84)", in_row=False),
+        Param("SIM_HOME_ALT", 488.0, -500.0, 9000.0, "m", "home altitude above mean sea level", in_row=False),
+    ]
+)
+
+BY_NAME: dict[str, Param] = {p.name: p for p in PARAMS}
+
+# Airframe columns: filled from the airframe file, not settable over the wire.
+AIRFRAME_COLUMNS = (
+    ("mass_kg", 1), ("inertia_kg_m2", 3), ("arm_m", 1), ("kf_n_s2", 1), ("cd_m", 1), ("gravity_m_s2", 1),
+    ("motor_min_rad_s", 1), ("motor_max_rad_s", 1), ("tilt_min_rad", 1), ("tilt_max_rad", 1),
+)
+
+ROW = _Layout(*AIRFRAME_COLUMNS, *((p.name, 1) for p in PARAMS if p.in_row))
+
+
+def lookup(name: str) -> Param:
+    """The Param called ``name`` (case-insensitive), or ParamError listing near names."""
+    p = BY_NAME.get(name.upper())
+    if p is None:
+        import difflib
+
+        near = difflib.get_close_matches(name.upper(), BY_NAME, n=3)
+        hint = f"; did you mean {', '.join(near)}?" if near else ""
+        raise ParamError(f"unknown parameter {name!r}{hint}")
+    return p
+
+
+def defaults() -> dict[str, float]:
+    """User-unit default of every parameter."""
+    return {p.name: float(p.default) for p in PARAMS}
+
+
+def validated(values: dict[str, float]) -> dict[str, float]:
+    """Check names and ranges of ``values``; return them with canonical (upper-case) names."""
+    out = {}
+    for k, v in values.items():
+        p = lookup(k)
+        out[p.name] = p.check(v)
+    return out

@@ -1,0 +1,1 @@
+"""The simulated world: rigid-body dynamics, rotors, ground and disturbances."""

@@ -1,0 +1,88 @@
+"""Disturbance models: the external force (world NED, N) and moment (body FRD, N m) at time t.
+
+Profiles (SIM_DIST_TYPE): 0 none; 1 the paper's case c, eqs. (55)-(56), with
+F_delta = m [sin t + 2, cos t + 2, sin t + 2] (m the true mass) and
+M_delta = [0.3 sin(0.5 t) + 0.6, 0.3 cos(0.5 t) + 0.6, 0.3 sin t + 0.6]; 2 constant
+(SIM_DIST_FX..MZ); 3 gusts: a horizontal "1-cos" gust (the discrete gust shape of
+MIL-F-8785C) of peak SIM_GUST_AMP newtons towards SIM_GUST_DIR, lasting SIM_GUST_LEN seconds
+and repeating every SIM_GUST_PER seconds, on top of the constant part. All are scaled by
+SIM_DIST_SCALE. Pure functions of time and the parameter row.
+"""
+
+from __future__ import annotations
+
+import math
+
+from tiltsitl.base.math3d import jit
+from tiltsitl.base.params import DIST_CONSTANT, DIST_GUST, DIST_PAPER, ROW
+
+_TYPE, _SCALE = ROW.col.SIM_DIST_TYPE, ROW.col.SIM_DIST_SCALE
+_FX, _MX = ROW.col.SIM_DIST_FX, ROW.col.SIM_DIST_MX
+_GA, _GP, _GL, _GD = ROW.col.SIM_GUST_AMP, ROW.col.SIM_GUST_PER, ROW.col.SIM_GUST_LEN, ROW.col.SIM_GUST_DIR
+_MASS, _MSCALE = ROW.col.mass_kg, ROW.col.SIM_MASS_SCALE
+
+
+@jit
+def gust_shape(t, period, length):
+    """1-cos gust: 0 .. 1 .. 0 over ``length`` seconds, starting every ``period`` seconds."""
+    tau = t % period
+    if tau >= length:
+        return 0.0
+    return 0.5 * (1.0 - math.cos(2.0 * math.pi * tau / length))
+
+
+@jit
+def paper(row, sin_t, cos_t, sin_half_t, cos_half_t):
+    """Case c's disturbance, eqs. (55)-(56), from the sines and cosines of t and t / 2."""
+    s = row[_SCALE]
+    m = row[_MASS] * row[_MSCALE]
+    F = (s * m * (sin_t + 2.0), s * m * (cos_t + 2.0), s * m * (sin_t + 2.0))                    # eq. (55)
+    M = (s * (0.3 * sin_half_t + 0.6), s * (0.3 * cos_half_t + 0.6), s * (0.3 * sin_t + 0.6))  # eq. (56)
+    return F, M
+
+
+@jit
+def rk4_rotations(h):
+    """(cos, sin) of the angles by which t and t / 2 advance over half and a whole RK4 step of h seconds."""
+    return ((math.cos(0.5 * h), math.sin(0.5 * h)), (math.cos(h), math.sin(h)),
+            (math.cos(0.25 * h), math.sin(0.25 * h)), (math.cos(0.5 * h), math.sin(0.5 * h)))
+
+
+@jit
+def _advance_angle(s, c, rot):
+    """sin and cos of (x + a) from those of x and of a: the angle-addition formulas."""
+    return s * rot[0] + c * rot[1], c * rot[0] - s * rot[1]
+
+
+@jit
+def disturbance_rk4(row, t, h, rot):
+    """The disturbance at t, t + h/2 and t + h of one RK4 step (``rot`` = rk4_rotations(h)). The paper's
+    profile takes its sines once, at t, and advances them by the angle-addition formulas: equal to
+    evaluating at each point up to rounding, at half the cost of the sines."""
+    if int(row[_TYPE]) != DIST_PAPER:
+        return disturbance(row, t), disturbance(row, t + 0.5 * h), disturbance(row, t + h)
+    s1, c1 = math.sin(t), math.cos(t)
+    s5, c5 = math.sin(0.5 * t), math.cos(0.5 * t)
+    s1m, c1m = _advance_angle(s1, c1, rot[0])
+    s1e, c1e = _advance_angle(s1, c1, rot[1])
+    s5m, c5m = _advance_angle(s5, c5, rot[2])
+    s5e, c5e = _advance_angle(s5, c5, rot[3])
+    return (paper(row, s1, c1, s5, c5), paper(row, s1m, c1m, s5m, c5m), paper(row, s1e, c1e, s5e, c5e))
+
+
+@jit
+def disturbance(row, t):
+    """(F_delta world N, M_delta body N m) as two 3-tuples."""
+    kind = int(row[_TYPE])
+    s = row[_SCALE]
+    if kind == DIST_PAPER:
+        return paper(row, math.sin(t), math.cos(t), math.sin(0.5 * t), math.cos(0.5 * t))
+    if kind == DIST_CONSTANT or kind == DIST_GUST:
+        F = (s * row[_FX], s * row[_FX + 1], s * row[_FX + 2])
+        M = (s * row[_MX], s * row[_MX + 1], s * row[_MX + 2])
+        if kind == DIST_GUST:
+            g = s * row[_GA] * gust_shape(t, row[_GP], row[_GL])
+            d = row[_GD]  # radians inside (the parameter is in degrees, converted when the row is built)
+            F = (F[0] + g * math.cos(d), F[1] + g * math.sin(d), F[2])
+        return F, M
+    return (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)

@@ -1,0 +1,1 @@
+"""What to fly: mission files, reference trajectories, and how a run is judged."""

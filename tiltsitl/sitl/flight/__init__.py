@@ -1,0 +1,1 @@
+"""The vehicle's flight logic: arming, modes, setpoints, failsafes, geofence."""

@@ -1,0 +1,469 @@
+"""The MAVLink side of the vehicle: decoded messages in, messages out on its channels.
+
+``handle(msg, channel)`` answers one incoming message (commands, setpoints, parameters, the
+requests MAVSDK and MAVProxy make on connect); ``after_step()`` runs after every advance of the
+core: the vehicle's failsafe and mode logic, then the telemetry that is due on each channel.
+Replies go to the channel the request came on, events (STATUSTEXT, parameter changes) to all.
+No sockets and no clocks: the shell (``server``) moves the channels' packets and paces the steps.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import traceback
+from typing import Callable
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from tiltsitl import core
+from tiltsitl.base import math3d as m3
+from tiltsitl.base.layout import OUT, STATE
+from tiltsitl.mavlink import guard, modes
+from tiltsitl.sitl.flight import geofence
+from tiltsitl.sitl.flight.actuators import ActuatorMonitor
+from tiltsitl.sitl.flight.setpoints import SetpointError
+from tiltsitl.sitl.flight.vehicle import Vehicle
+from tiltsitl.sitl.protocol import params as param_protocol
+from tiltsitl.sitl.protocol import replies as messages
+from tiltsitl.sitl.protocol import streams
+from tiltsitl.sitl.protocol.channel import Channel
+from tiltsitl.telemetry import messages as telemetry
+
+AUTOPILOT = mavlink.MAV_COMP_ID_AUTOPILOT1
+BROADCAST = 0
+FORCE_MAGIC = 21196                   # PX4: param2 of COMPONENT_ARM_DISARM that skips the checks
+ARM, DISARM = 1.0, 0.0
+RESET_POSE_COMMAND = mavlink.MAV_CMD_USER_1  # simulator only: put the vehicle at a pose (see _cmd_reset_pose)
+SETPOINT_WARN_PERIOD_S = 5.0          # a bad setpoint stream is reported at most this often (sim s)
+SETPOINT_TYPES = ("SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET")
+HANDLER_ERRORS_PRINTED = 5            # tracebacks of failing handlers shown on the console
+TEXT_REPEAT_S, TEXT_BURST = 1.0, 10   # STATUSTEXT below CRITICAL: a text once, and 10 texts in all, per 1 sim s
+_O = OUT.col
+
+Reply = tuple[int, list]              # (MAV_RESULT, messages to send after the COMMAND_ACK)
+
+
+class Autopilot:
+    """One simulated vehicle behind MAVLink. ``channels``: every link (the endpoints and the log);
+    ``console(text)`` shows the vehicle's STATUSTEXT to whoever runs the server."""
+
+    def __init__(self, fleet: core.Fleet, store: param_protocol.ParamStore, channels: list[Channel], *,
+                 start_unix_s: float, console: Callable[[str], None] = lambda text: None):
+        self.fleet = fleet
+        self.params = store
+        self.vehicle = Vehicle(store)
+        self.channels = channels
+        self.console = console
+        self.start_unix_s = start_unix_s
+        self.handler_errors = 0
+        self.telemetry_errors: dict[str, int] = {}
+        self._row = fleet.row[0]
+        self._out = fleet.out[0]
+        self._statustext_id = 0
+        # hostile input: refused setpoints (reported per message and field, throttled), link health, fence
+        self.rejected_setpoints = 0
+        self._rejections = guard.Throttle(SETPOINT_WARN_PERIOD_S)
+        self._texts = guard.Throttle(TEXT_REPEAT_S, TEXT_BURST)
+        self.texts_held = 0
+        self.link_health = guard.LinkHealth()
+        self._fence = geofence.Monitor()
+        self.actuators = ActuatorMonitor()   # saturation and a failed motor, told (failsafe.py)
+        self.signing = None                  # a signing.Signing when the links are signed (the shell's)
+        self._motor_max_rad_s = fleet.airframe.motor_max_rad_s
+        self._gravity_m_s2 = fleet.airframe.gravity_m_s2
+        self._handlers = {
+            "COMMAND_LONG": self._on_command_long,
+            "HEARTBEAT": self._on_heartbeat,
+            "SETUP_SIGNING": self._on_setup_signing,
+            "COMMAND_INT": self._on_command_int,
+            "SET_POSITION_TARGET_LOCAL_NED": self._on_position_target,
+            "SET_ATTITUDE_TARGET": self._on_attitude_target,
+            "SET_MODE": self._on_set_mode,
+            "PARAM_REQUEST_LIST": self._on_param_request_list,
+            "PARAM_REQUEST_READ": self._on_param_request_read,
+            "PARAM_SET": self._on_param_set,
+            "REQUEST_DATA_STREAM": self._on_request_data_stream,
+            "PING": self._on_ping,
+            "TIMESYNC": self._on_timesync,
+            "FILE_TRANSFER_PROTOCOL": self._on_ftp,
+            "MISSION_REQUEST_LIST": lambda msg, ch: ch.send(messages.mission_count_empty(msg)),
+            "MISSION_COUNT": lambda msg, ch: ch.send(messages.mission_unsupported(msg)),
+        }
+        self._commands: dict[int, Callable[[list, object, Channel], Reply]] = {
+            mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
+            mavlink.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
+            mavlink.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,
+            mavlink.MAV_CMD_NAV_LAND: lambda p, msg, ch: (self.vehicle.land(self.time_s), []),
+            mavlink.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
+            mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_set_message_interval,
+            mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_message_interval,
+            mavlink.MAV_CMD_GET_HOME_POSITION: lambda p, msg, ch: self._request(mavlink.MAVLINK_MSG_ID_HOME_POSITION),
+            mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+                lambda p, msg, ch: self._request(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION),
+            RESET_POSE_COMMAND: self._cmd_reset_pose,
+        }
+        self._builders: dict[str, Callable[[int, int], list]] = {
+            "HEARTBEAT": lambda ms, us: [telemetry.heartbeat(self.vehicle.armed, self.vehicle.mode,
+                                                             self.vehicle.system_status)],
+            "HOME_POSITION": lambda ms, us: [telemetry.home_position(self.home, us)],
+            "LOCAL_POSITION_NED": lambda ms, us: [telemetry.local_position_ned(self._out, ms)],
+            "GLOBAL_POSITION_INT": lambda ms, us: [telemetry.global_position_int(self._out, ms, self.home)],
+            "ATTITUDE": lambda ms, us: [telemetry.attitude(self._out, ms)],
+            "ATTITUDE_QUATERNION": lambda ms, us: [telemetry.attitude_quaternion(self._out, ms)],
+            "POSITION_TARGET_LOCAL_NED": lambda ms, us: [telemetry.position_target_local_ned(self._out, ms)],
+            "ATTITUDE_TARGET": lambda ms, us: [telemetry.attitude_target(self._out, ms)],
+            "HIGHRES_IMU": lambda ms, us: [telemetry.highres_imu(self._out, us, self._gravity_m_s2)],
+            "ACTUATOR_OUTPUT_STATUS": lambda ms, us: [telemetry.actuator_output_status(self._out, us)],
+            "SERVO_OUTPUT_RAW": lambda ms, us: [telemetry.servo_output_raw(self._out, us, self._motor_max_rad_s)],
+            "DEBUG_VECT": lambda ms, us: telemetry.debug_vects(self._out, us),
+            "SYS_STATUS": lambda ms, us: [messages.sys_status(
+                self.decode_errors, self.link_health.drop_rate_comm, motor_outputs_healthy=self.actuators.healthy,
+                signing_dropped=self.signing.total_dropped if self.signing else 0)],
+            "EXTENDED_SYS_STATE": lambda ms, us: [messages.extended_sys_state(self.vehicle.landed_state)],
+            "SYSTEM_TIME": lambda ms, us: [messages.system_time(round(self.start_unix_s * 1e6) + us, ms)],
+        }
+        missing = set(streams.NAMES) - set(self._builders)
+        if missing:
+            raise RuntimeError(f"no builder for the streams {sorted(missing)}")
+        self._sync()
+
+    # --- state ------------------------------------------------------------------------------------
+
+    @property
+    def time_s(self) -> float:
+        return self.fleet.t
+
+    @property
+    def system_id(self) -> int:
+        return int(self.params.get("MAV_SYS_ID"))
+
+    @property
+    def home(self) -> telemetry.Home:
+        get = self.params.get
+        return telemetry.Home(get("SIM_HOME_LAT"), get("SIM_HOME_LON"), get("SIM_HOME_ALT"))
+
+    @property
+    def decode_errors(self) -> int:
+        return self.handler_errors + sum(ch.decode_errors for ch in self.channels)
+
+    # --- incoming ---------------------------------------------------------------------------------
+
+    def handle(self, msg, channel: Channel) -> None:
+        """Answer one decoded message that arrived on ``channel``. A handler that fails on hostile
+        input is counted (SYS_STATUS.errors_comm) and shown on the console, never raised."""
+        msg_type = msg.get_type()
+        handler = self._handlers.get(msg_type)
+        if handler is None or not self._for_us(msg):
+            if handler is not None and msg_type in SETPOINT_TYPES:
+                self._misaddressed_setpoint(msg)
+            return
+        try:
+            handler(msg, channel)
+        except Exception:  # noqa: BLE001 - malformed input must not stop the vehicle
+            self.handler_errors += 1
+            if self.handler_errors <= HANDLER_ERRORS_PRINTED:
+                self.console(f"error handling {msg_type}: {traceback.format_exc(limit=3)}")
+        self._sync()
+
+    def after_step(self) -> None:
+        """After each advance of the core: vehicle logic, then the telemetry due on each channel."""
+        self.vehicle.update(self.time_s, self._out)
+        self._watch_actuators_and_signing()
+        self._check_fence()
+        self._sync()
+        self._check_link_health()
+        self._send_telemetry()
+
+    def statustext(self, severity: int, text: str) -> None:
+        """Tell every channel and the console. Less severe than CRITICAL, a text said within TEXT_REPEAT_S
+        before, or beyond TEXT_BURST texts in TEXT_REPEAT_S, is held back and counted (``texts_held``):
+        a flood of bad commands must not become a flood of STATUSTEXTs."""
+        if severity > mavlink.MAV_SEVERITY_CRITICAL and self._texts.allow(text, self.time_s) is None:
+            self.texts_held += 1
+            return
+        self._statustext_id = self._statustext_id % messages.UINT16_MAX + 1
+        for msg in messages.statustexts(severity, text, self._statustext_id):
+            self._broadcast(msg)
+        self.console(text)
+
+    def _for_us(self, msg) -> bool:
+        system_id = self.system_id
+        if msg.get_srcSystem() == system_id and msg.get_srcComponent() == AUTOPILOT:
+            return False  # our own packets coming back
+        return (getattr(msg, "target_system", BROADCAST) in (BROADCAST, system_id)
+                and getattr(msg, "target_component", BROADCAST) in (BROADCAST, AUTOPILOT))
+
+    def _sync(self) -> None:
+        """Mirror the vehicle into the core (armed flag) and its events onto the channels."""
+        self._row[core.ARMED] = 1.0 if self.vehicle.armed else 0.0
+        if self.vehicle.events:
+            events, self.vehicle.events = self.vehicle.events, []
+            for e in events:
+                self.statustext(e.severity, e.text)
+
+    # --- failsafes, actuators, signing (vehicle.py, failsafe.py, signing.py) ------------------------------
+
+    def _on_heartbeat(self, msg, ch: Channel) -> None:
+        if msg.type == mavlink.MAV_TYPE_GCS:
+            self.vehicle.gcs_heartbeat(self.time_s)
+
+    def _on_setup_signing(self, msg, ch: Channel) -> None:
+        self.statustext(mavlink.MAV_SEVERITY_WARNING,
+                        "SETUP_SIGNING ignored: the vehicle's key is set by tiltsitl serve --signing-key FILE")
+
+    def _watch_actuators_and_signing(self) -> None:
+        for e in self.actuators.update(self.time_s, self._out, int(self.params.get("SIM_MOT_FAIL"))):
+            self.statustext(e.severity, e.text)
+        text = self.signing.report(self.time_s) if self.signing is not None else None
+        if text:
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, text)
+
+    # --- commands -----------------------------------------------------------------------------------
+
+    def _on_command_long(self, msg, ch: Channel) -> None:
+        self._command(msg.command, [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
+                                    msg.param7], msg, ch)
+
+    def _on_command_int(self, msg, ch: Channel) -> None:
+        self._command(msg.command, [msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y),
+                                    msg.z], msg, ch)
+
+    def _command(self, command: int, params: list, msg, ch: Channel) -> None:
+        handler = self._commands.get(command)
+        result, followups = (mavlink.MAV_RESULT_UNSUPPORTED, []) if handler is None else handler(params, msg, ch)
+        extra = round(self.time_s * 1000.0) if command == RESET_POSE_COMMAND else 0
+        ch.send(messages.command_ack(command, result, msg, extra))
+        for m in followups:
+            try:
+                ch.send(m)
+            except (struct.error, ValueError, OverflowError):  # a state no message can carry (NaN, far away)
+                self._telemetry_failed(m.get_type())
+
+    def _cmd_arm_disarm(self, p: list, msg, ch: Channel) -> Reply:
+        force = p[1] == FORCE_MAGIC
+        if p[0] == ARM:
+            return self.vehicle.arm(self.time_s, force), []
+        if p[0] == DISARM:
+            return self.vehicle.disarm(self.time_s, force), []
+        self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Arm/disarm: param1 must be 1 or 0, not {p[0]}")
+        return mavlink.MAV_RESULT_DENIED, []
+
+    def _cmd_set_mode(self, p: list, msg, ch: Channel) -> Reply:
+        base, main, sub = p[0], p[1], (0.0 if math.isnan(p[2]) else p[2])
+        if not (_whole(base) and int(base) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and _whole(main)
+                and _whole(sub)):
+            self.statustext(mavlink.MAV_SEVERITY_WARNING,
+                            "Set mode: only PX4 custom modes (base mode CUSTOM_MODE_ENABLED) are supported")
+            return mavlink.MAV_RESULT_UNSUPPORTED, []
+        return self.vehicle.set_mode(self.time_s, modes.custom_mode(int(main), int(sub))), []
+
+    def _cmd_reset_pose(self, p: list, msg, ch: Channel) -> Reply:
+        """RESET_POSE_COMMAND: the vehicle at rest at x, y, z (NED, m), roll, pitch, yaw (deg) = params 1-6
+        (NaN: 0), observers and integrators fresh, the disturbance clock at zero: a flown run then starts
+        as its headless twin does (``tilt-gcs fly``). time_boot_ms keeps running; the ACK's result_param2
+        holds the time_boot_ms of the reset. Armed state and mode are kept (HOLD re-anchors at the pose)."""
+        v = [0.0 if math.isnan(x) else float(x) for x in p[:6]]
+        if not all(math.isfinite(x) for x in v) or v[2] > 0.0 or abs(v[4]) > 90.0:
+            self.statustext(mavlink.MAV_SEVERITY_WARNING,
+                            "Reset denied: needs finite x, y, z <= 0 m and pitch within 90 deg")
+            return mavlink.MAV_RESULT_DENIED, []
+        refusal = geofence.position_refusal(v[:3], self.params)
+        if refusal is not None:
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Reset denied: {refusal}")
+            return mavlink.MAV_RESULT_DENIED, []
+        quat = m3.quat_from_euler(*(math.radians(a) for a in v[3:6]))
+        self.fleet.x[0], self.fleet.c[0] = core.initial_state(tuple(v[:3]), quat)
+        self._row[core.DIST_T0] = self.time_s
+        x = self.fleet.x[0]
+        for name in ("pos_ned_m", "vel_ned_m_s", "quat", "omega_frd_rad_s"):  # telemetry shows the new pose at once
+            self._out[OUT[name]] = x[STATE[name]]
+        self.vehicle.reanchor(self.time_s)
+        for channel in self.channels:
+            channel.schedule.restart(self.time_s)
+        return mavlink.MAV_RESULT_ACCEPTED, []
+
+    def _cmd_takeoff(self, p: list, msg, ch: Channel) -> Reply:
+        alt_amsl_m = p[6]
+        altitude_m = None if math.isnan(alt_amsl_m) else alt_amsl_m - self.home.alt_m
+        refusal = geofence.takeoff_refusal(self.params.get("MIS_TAKEOFF_ALT") if altitude_m is None else altitude_m,
+                                           self.params)
+        if refusal is not None:
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, refusal)
+            return mavlink.MAV_RESULT_DENIED, []
+        return self.vehicle.takeoff(self.time_s, altitude_m), []
+
+    def _cmd_request_message(self, p: list, msg, ch: Channel) -> Reply:
+        return self._request(int(p[0]) if _whole(p[0]) else -1)
+
+    def _request(self, message_id: int) -> Reply:
+        if message_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return mavlink.MAV_RESULT_ACCEPTED, [messages.autopilot_version(self.system_id)]
+        name = streams.NAME_OF.get(message_id)
+        if name is None:
+            return mavlink.MAV_RESULT_UNSUPPORTED, []
+        return mavlink.MAV_RESULT_ACCEPTED, self._build(name)
+
+    def _cmd_set_message_interval(self, p: list, msg, ch: Channel) -> Reply:
+        name = streams.NAME_OF.get(int(p[0])) if _whole(p[0]) else None
+        interval_us = p[1]
+        if name is None or not _whole(interval_us) or interval_us < -1:
+            return mavlink.MAV_RESULT_UNSUPPORTED if name is None else mavlink.MAV_RESULT_DENIED, []
+        if interval_us == 0:
+            ch.schedule.reset(name, self.time_s)
+        else:
+            ch.schedule.set_interval(name, None if interval_us == -1 else interval_us * 1e-6, self.time_s)
+        return mavlink.MAV_RESULT_ACCEPTED, []
+
+    def _cmd_get_message_interval(self, p: list, msg, ch: Channel) -> Reply:
+        name = streams.NAME_OF.get(int(p[0])) if _whole(p[0]) else None
+        if name is None:
+            return mavlink.MAV_RESULT_UNSUPPORTED, []
+        return mavlink.MAV_RESULT_ACCEPTED, [messages.message_interval(int(p[0]), ch.schedule.interval_s[name])]
+
+    # --- other requests -----------------------------------------------------------------------------
+
+    def _on_set_mode(self, msg, ch: Channel) -> None:
+        if msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            self.vehicle.set_mode(self.time_s, msg.custom_mode)
+
+    def _on_request_data_stream(self, msg, ch: Channel) -> None:
+        names = streams.DATA_STREAMS.get(msg.req_stream_id, ())
+        interval_s = 1.0 / msg.req_message_rate if msg.start_stop and msg.req_message_rate > 0 else None
+        for name in names:
+            ch.schedule.set_interval(name, interval_s, self.time_s)
+
+    def _on_ping(self, msg, ch: Channel) -> None:
+        if msg.target_system == BROADCAST and msg.target_component == BROADCAST:  # a request, not an answer
+            ch.send(messages.pong(msg))
+
+    def _on_timesync(self, msg, ch: Channel) -> None:
+        if msg.tc1 == 0:  # a request
+            ch.send(messages.timesync_reply(msg, round(self.time_s * 1e9)))
+
+    def _on_ftp(self, msg, ch: Channel) -> None:
+        nak = messages.ftp_nak(msg)
+        if nak is not None:
+            ch.send(nak)
+
+    # --- setpoints ------------------------------------------------------------------------------------
+
+    def _on_position_target(self, msg, ch: Channel) -> None:
+        self._setpoint(self.vehicle.receive_position_target, msg)
+
+    def _on_attitude_target(self, msg, ch: Channel) -> None:
+        self._setpoint(self.vehicle.receive_attitude_target, msg)
+
+    def _setpoint(self, receive, msg) -> None:
+        try:
+            receive(msg, self.time_s)
+        except SetpointError as e:
+            self._reject(msg, e)
+
+    def _misaddressed_setpoint(self, msg) -> None:
+        """A setpoint for another system: refused aloud (the operator meant to move something); one for
+        another component of ours, or our own coming back, is not ours and passes silently."""
+        target = msg.target_system
+        if target not in (BROADCAST, self.system_id) and msg.get_srcSystem() != self.system_id:
+            self._reject(msg, SetpointError(f"target_system {target} is not this vehicle ({self.system_id})",
+                                            "target_system"))
+
+    def _reject(self, msg, e: SetpointError) -> None:
+        """A refused setpoint: the last good one stays in force; a STATUSTEXT names the field, at most
+        one per message and field every SETPOINT_WARN_PERIOD_S (saying how many were held back)."""
+        self.rejected_setpoints += 1
+        held = self._rejections.allow((msg.get_type(), e.field), self.time_s)
+        if held is not None:
+            more = f" (+{held} like it)" if held else ""
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, f"{msg.get_type()} rejected: {e}{more}")
+
+    # --- geofence and link health -------------------------------------------------------------------
+
+    def _check_fence(self) -> None:
+        """The vehicle itself beyond the geofence: GF_ACTION, said once per breach."""
+        v = self.vehicle
+        breach = self._fence.update(v.pos_ned_m, self.params, flying=v.armed and not v.landed)
+        if breach is not None:
+            action, text = breach
+            self.statustext(geofence.SEVERITY, text)
+            geofence.act(action, v, self.time_s)
+
+    def _check_link_health(self) -> None:
+        """Sample the bad-packet totals (SYS_STATUS drop_rate_comm); a console summary now and then."""
+        t = self.time_s
+        if not self.link_health.due(t):
+            return
+        good = sum(ch.good_packets for ch in self.channels)
+        by_kind: dict[str, int] = {}
+        for ch in self.channels:
+            for kind, n in ch.errors_by_kind.items():
+                by_kind[kind] = by_kind.get(kind, 0) + n
+        if self.handler_errors:
+            by_kind[guard.HANDLER_ERROR] = self.handler_errors
+        summary = self.link_health.sample(t, good, self.decode_errors, by_kind, self.rejected_setpoints,
+                                          self.texts_held)
+        if summary:
+            self.console(summary)
+
+    # --- parameters -----------------------------------------------------------------------------------
+
+    def _on_param_request_list(self, msg, ch: Channel) -> None:
+        for m in param_protocol.param_list(self.params):
+            ch.send(m)
+
+    def _on_param_request_read(self, msg, ch: Channel) -> None:
+        try:
+            name = param_protocol.requested_name(self.params, msg)
+        except param_protocol.ParamError as e:
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, f"param read refused: {e}")
+            return
+        ch.send(param_protocol.param_value(self.params, name))
+
+    def _on_param_set(self, msg, ch: Channel) -> None:
+        name, refusal = param_protocol.apply_set(self.params, msg)
+        if refusal is not None:
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, refusal)
+            if name is not None:
+                ch.send(param_protocol.param_value(self.params, name))
+            return
+        for c in self.channels:
+            c.packer.system_id = self.system_id
+        self._broadcast(param_protocol.param_value(self.params, name))
+
+    # --- telemetry ------------------------------------------------------------------------------------
+
+    def _broadcast(self, msg) -> None:
+        for ch in self.channels:
+            ch.send(msg)
+
+    def _build(self, name: str) -> list:
+        t = float(self._out[_O.time_s])
+        return self._builders[name](round(t * 1e3), round(t * 1e6))
+
+    def _send_telemetry(self) -> None:
+        t = float(self._out[_O.time_s])  # the time of the state being sent (the last step's start)
+        built: dict[str, list] = {}
+        for ch in self.channels:
+            names = ch.schedule.due(t)
+            if not ch.active:
+                continue
+            for name in names:
+                try:
+                    msgs = built.get(name)
+                    if msgs is None:
+                        msgs = built[name] = self._build(name)
+                    for m in msgs:
+                        ch.send(m)
+                except Exception:  # noqa: BLE001 - a state no message can carry (NaN, far away)
+                    built[name] = []
+                    self._telemetry_failed(name)
+
+    def _telemetry_failed(self, name: str) -> None:
+        """A telemetry message could not be built or packed: count it, say so once per message."""
+        self.telemetry_errors[name] = self.telemetry_errors.get(name, 0) + 1
+        if self.telemetry_errors[name] == 1:
+            self.console(f"cannot send {name}: {traceback.format_exc(limit=2).strip().splitlines()[-1]}")
+
+
+def _whole(x: float) -> bool:
+    return math.isfinite(x) and x == round(x)

@@ -1,0 +1,102 @@
+"""Which telemetry message is due when, per link, in simulation time.
+
+Default rates: telemetry.DEFAULT_RATE_HZ (what a headless run logs: the fast streams at 50 Hz,
+HEARTBEAT 1 Hz) plus the vehicle status messages at 1 Hz; a network link also gets the position and
+attitude that ground stations read (GLOBAL_POSITION_INT, ATTITUDE) at the fast rate, as PX4 streams
+them to an offboard link. SET_MESSAGE_INTERVAL changes one message, REQUEST_DATA_STREAM a group
+(``DATA_STREAMS``, after ArduPilot's grouping, which is what MAVProxy asks for), on the link that asked.
+"""
+
+from __future__ import annotations
+
+import math
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from tiltsitl.telemetry import messages as telemetry
+
+STATUS_RATE_HZ = 1.0
+HEARTBEAT_PERIOD_WALL_S = 1.0   # clients drop a link after ~3 s without one, in their (wall) time
+DEFAULT_RATE_HZ: dict[str, float] = {
+    **telemetry.DEFAULT_RATE_HZ,
+    "SYS_STATUS": STATUS_RATE_HZ,
+    "EXTENDED_SYS_STATE": STATUS_RATE_HZ,
+    "SYSTEM_TIME": STATUS_RATE_HZ,
+}
+LINK_FAST = ("GLOBAL_POSITION_INT", "ATTITUDE")
+NAMES: tuple[str, ...] = tuple(DEFAULT_RATE_HZ)
+ID_OF: dict[str, int] = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in NAMES}
+NAME_OF: dict[int, str] = {i: name for name, i in ID_OF.items()}
+
+DATA_STREAMS: dict[int, tuple[str, ...]] = {
+    mavlink.MAV_DATA_STREAM_RAW_SENSORS: ("HIGHRES_IMU",),
+    mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS", "EXTENDED_SYS_STATE", "POSITION_TARGET_LOCAL_NED",
+                                              "ATTITUDE_TARGET"),
+    mavlink.MAV_DATA_STREAM_RC_CHANNELS: ("SERVO_OUTPUT_RAW",),
+    mavlink.MAV_DATA_STREAM_RAW_CONTROLLER: ("ACTUATOR_OUTPUT_STATUS",),
+    mavlink.MAV_DATA_STREAM_POSITION: ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"),
+    mavlink.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE", "ATTITUDE_QUATERNION"),
+    mavlink.MAV_DATA_STREAM_EXTRA3: ("SYSTEM_TIME", "DEBUG_VECT", "HOME_POSITION"),
+}
+DATA_STREAMS[mavlink.MAV_DATA_STREAM_ALL] = tuple(n for group in DATA_STREAMS.values() for n in group)
+
+_EPS_S = 1e-9  # float tolerance of "due now"
+
+
+def link_rates_hz(speed: float) -> dict[str, float]:
+    """Default rates of a network link at simulation speed ``speed``: DEFAULT_RATE_HZ with LINK_FAST at
+    the fast rate and the HEARTBEAT at least once a wall-clock second (a slowed-down simulation must
+    not lose its link)."""
+    rates = {**DEFAULT_RATE_HZ, **{name: telemetry.FAST_RATE_HZ for name in LINK_FAST}}
+    rates["HEARTBEAT"] = max(rates["HEARTBEAT"], 1.0 / (HEARTBEAT_PERIOD_WALL_S * speed))
+    return rates
+
+
+class Schedule:
+    """Next due time of each message on one link. Intervals in simulation seconds; None = off.
+    ``due(t)`` returns the names due at t (in NAMES order) and moves each to its next slot; a link
+    that fell behind skips the missed slots instead of bursting."""
+
+    def __init__(self, rates_hz: dict[str, float]):
+        self.defaults = {name: _interval(rates_hz.get(name, 0.0)) for name in NAMES}
+        self.interval_s: dict[str, float | None] = dict(self.defaults)
+        self._next: dict[str, float] = {name: 0.0 for name in NAMES}
+        self.next_due_s = 0.0
+
+    def due(self, t: float) -> list[str]:
+        if t + _EPS_S < self.next_due_s:
+            return []
+        names = []
+        for name in NAMES:
+            iv = self.interval_s[name]
+            if iv is None or t + _EPS_S < self._next[name]:
+                continue
+            names.append(name)
+            nxt = self._next[name] + iv
+            self._next[name] = nxt if nxt > t + _EPS_S else t + iv
+        self._update_next_due()
+        return names
+
+    def set_interval(self, name: str, interval_s: float | None, now_s: float) -> None:
+        """Stream ``name`` every interval_s (None: stop), the first one at once."""
+        self.interval_s[name] = interval_s
+        self._next[name] = now_s
+        self._update_next_due()
+
+    def restart(self, now_s: float) -> None:
+        """Every stream due at now_s, its phase starting there (after a reset of the simulated vehicle, so
+        that a flown run is sampled at the instants its headless twin is)."""
+        self._next = {name: now_s for name in NAMES}
+        self._update_next_due()
+
+    def reset(self, name: str, now_s: float) -> None:
+        """Back to the default interval."""
+        self.set_interval(name, self.defaults[name], now_s)
+
+    def _update_next_due(self) -> None:
+        times = [self._next[n] for n in NAMES if self.interval_s[n] is not None]
+        self.next_due_s = min(times) if times else math.inf
+
+
+def _interval(rate_hz: float) -> float | None:
+    return 1.0 / rate_hz if rate_hz > 0.0 else None

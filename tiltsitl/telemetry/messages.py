@@ -1,0 +1,380 @@
+"""Telemetry: MAVLink 2 (common dialect) messages built from the core's output rows (``layout.OUT``).
+
+Two forms of every message, computed by the same code:
+
+* ``*_fields(rows, ...)``: vectorised, rows (R, OUT.size) -> {field name: array (R,) or (R, k)}, the
+  values in the units and types the message carries. ``tiltsitl.telemetry.tlog`` encodes whole runs from these.
+* ``local_position_ned(out, time_boot_ms)`` etc.: ONE row (OUT.size,) -> a pymavlink message object,
+  for the SITL server to send.
+
+Conventions (DESIGN.md sections 1 and 6): world NED, body FRD, quaternions scalar first (as MAVLink's
+``q``), SI units (MAVLink's own where it fixes them: degE7, mm, cm/s, cdeg, PWM microseconds).
+Setpoint columns that are NaN (not tracked in the current mode) are sent as NaN with the matching
+"ignore" bits set in the message's type_mask.
+
+The streams a headless run records are ``STREAMED`` at ``DEFAULT_RATE_HZ``; DEBUG_VECT stands for the
+named vectors of ``DEBUG_VECTS`` (one message each per sample).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from tiltsitl.base.layout import OUT
+from tiltsitl.base.math3d import euler_from_quat
+
+GRAVITY_M_S2 = 9.81            # default g of the specific force (DESIGN.md section 2)
+EARTH_RADIUS_M = 6378137.0     # WGS-84 equatorial radius, for the flat-earth geodetic approximation
+MAVLINK_VERSION = 3            # HEARTBEAT.mavlink_version (always 3 for MAVLink 1/2)
+ACTUATOR_COUNT = 8             # motors 1-4, then tilt servos 1-4
+PWM_MIN_US, PWM_MAX_US = 1000, 2000
+UINT32_WRAP = 1 << 32
+
+# DEBUG_VECT name -> the OUT column it carries. Frames: *_F of ESO/DIST/CMD are world NED, LOST_F is
+# body FRD; every *_M is body FRD.
+DEBUG_VECTS: dict[str, str] = {
+    "ESO_F": "eso_force_ned_n",       # the observer's disturbance force estimate m xi_hat_2 (eq. 19)
+    "ESO_M": "eso_moment_frd_nm",     # the observer's disturbance moment estimate J zeta_hat_2 (eq. 27)
+    "DIST_F": "dist_force_ned_n",     # the simulated true disturbance force
+    "DIST_M": "dist_moment_frd_nm",   # the simulated true disturbance moment
+    "CMD_F": "cmd_force_ned_n",       # F_d of the position controller (eq. 17)
+    "CMD_M": "cmd_moment_frd_nm",     # M_d of the attitude controller (eq. 25)
+    "LOST_F": "lost_force_frd_n",     # requested minus applied force after saturation
+    "LOST_M": "lost_moment_frd_nm",   # requested minus applied moment after saturation
+}
+
+STREAMED: tuple[str, ...] = (
+    "HEARTBEAT",
+    "HOME_POSITION",
+    "LOCAL_POSITION_NED",
+    "GLOBAL_POSITION_INT",
+    "ATTITUDE",
+    "ATTITUDE_QUATERNION",
+    "POSITION_TARGET_LOCAL_NED",
+    "ATTITUDE_TARGET",
+    "HIGHRES_IMU",
+    "ACTUATOR_OUTPUT_STATUS",
+    "SERVO_OUTPUT_RAW",
+    "DEBUG_VECT",
+)
+FAST_RATE_HZ = 50.0   # what plots and metrics read (DESIGN.md section 7: 50 Hz or more)
+SLOW_RATE_HZ = 10.0   # views for ground stations that duplicate the fast streams (as PX4 streams them)
+DEFAULT_RATE_HZ: dict[str, float] = {
+    **{name: FAST_RATE_HZ for name in STREAMED},
+    "HEARTBEAT": 1.0,
+    "HOME_POSITION": 1.0,
+    "GLOBAL_POSITION_INT": SLOW_RATE_HZ,
+    "ATTITUDE": SLOW_RATE_HZ,
+    "HIGHRES_IMU": SLOW_RATE_HZ,
+    "SERVO_OUTPUT_RAW": SLOW_RATE_HZ,
+}
+
+POS_IGNORE = (mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE, mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE,
+              mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE)
+VEL_IGNORE = (mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE, mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE,
+              mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE)
+# OUT carries no acceleration, yaw or yaw-rate target (the attitude target is ATTITUDE_TARGET's).
+_POS_TARGET_ALWAYS_IGNORED = (mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
+                              | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+                              | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+RATE_IGNORE = (mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE,
+               mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE,
+               mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
+IMU_FIELDS_UPDATED = (mavlink.HIGHRES_IMU_UPDATED_XACC | mavlink.HIGHRES_IMU_UPDATED_YACC
+                      | mavlink.HIGHRES_IMU_UPDATED_ZACC | mavlink.HIGHRES_IMU_UPDATED_XGYRO
+                      | mavlink.HIGHRES_IMU_UPDATED_YGYRO | mavlink.HIGHRES_IMU_UPDATED_ZGYRO)
+
+
+@dataclass(frozen=True)
+class Home:
+    """The home point: origin of the local NED frame, on the ground. Altitude above mean sea level."""
+
+    lat_deg: float = 47.397742   # PX4 SITL's default home (Zurich)
+    lon_deg: float = 8.545594
+    alt_m: float = 488.0
+
+
+# --- conversions ------------------------------------------------------------------------------
+
+def boot_ms_of(time_s) -> np.ndarray:
+    """Simulation time (s) -> time_boot_ms, rounded to the nearest millisecond (int64)."""
+    return np.rint(np.asarray(time_s, dtype=float) * 1e3).astype(np.int64)
+
+
+def usec_of(time_s) -> np.ndarray:
+    """Simulation time (s) -> microseconds since boot, rounded (int64)."""
+    return np.rint(np.asarray(time_s, dtype=float) * 1e6).astype(np.int64)
+
+
+def ned_to_geodetic(pos_ned_m, home: Home) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Local NED (..., 3) -> (lat_deg, lon_deg, alt_m above MSL).
+
+    Flat-earth (equirectangular) approximation about the home point on a sphere of radius
+    EARTH_RADIUS_M: lat = lat0 + north / R, lon = lon0 + east / (R cos lat0), alt = alt0 - down.
+    Distances along a meridian or the home parallel come out right to a millimetre within
+    kilometres; off both, the point is misplaced by about |north| |east| tan(lat0) / R (2 cm at
+    300 m north, 400 m east of home at 47 degrees): far below what a ground station displays, and
+    meaningless near the poles."""
+    p = np.asarray(pos_ned_m, dtype=float)
+    lat = home.lat_deg + np.degrees(p[..., 0] / EARTH_RADIUS_M)
+    lon = home.lon_deg + np.degrees(p[..., 1] / (EARTH_RADIUS_M * math.cos(math.radians(home.lat_deg))))
+    return lat, lon, home.alt_m - p[..., 2]
+
+
+def world_to_body(quat, v_ned) -> np.ndarray:
+    """R(q)^T v for arrays (..., 4), (..., 3): world NED vectors in the body FRD frame."""
+    q = np.asarray(quat, dtype=float)
+    v = np.asarray(v_ned, dtype=float)
+    w, u = q[..., :1], -q[..., 1:]  # the conjugate rotates world -> body
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+def specific_force_frd(quat, acc_ned_m_s2, gravity_m_s2: float = GRAVITY_M_S2) -> np.ndarray:
+    """What an accelerometer reads: R(q)^T (a - [0, 0, g]), body FRD (hover: [0, 0, -g])."""
+    a = np.asarray(acc_ned_m_s2, dtype=float)
+    return world_to_body(quat, a - np.array([0.0, 0.0, gravity_m_s2]))
+
+
+def pwm_of(value, lo: float, hi: float) -> np.ndarray:
+    """Linear map of [lo, hi] onto PWM [1000, 2000] us, rounded, clipped; NaN -> 0 (no output)."""
+    v = np.asarray(value, dtype=float)
+    pwm = PWM_MIN_US + (PWM_MAX_US - PWM_MIN_US) * (v - lo) / (hi - lo)
+    pwm = np.clip(np.rint(np.nan_to_num(pwm, nan=0.0)), PWM_MIN_US, PWM_MAX_US)
+    return np.where(np.isnan(v), 0, pwm).astype(np.int64)
+
+
+def array_length(cls, field: str) -> int:
+    """The length of an array field of a pymavlink message class (0 for a scalar)."""
+    return dict(zip(cls.ordered_fieldnames, cls.array_lengths))[field]
+
+
+def _bits(masks, flags) -> np.ndarray:
+    """OR of flags[k] where masks[..., k] is true."""
+    return np.sum(np.asarray(masks, dtype=np.int64) * np.asarray(flags, dtype=np.int64), axis=-1)
+
+
+def _col(rows: np.ndarray, name: str) -> np.ndarray:
+    return rows[:, OUT[name]]
+
+
+def _n(rows) -> int:
+    return rows.shape[0]
+
+
+def _full(rows, value) -> np.ndarray:
+    return np.full(_n(rows), value)
+
+
+# --- vectorised field builders: rows (R, OUT.size) -> {field: array} ------------------------------
+
+def heartbeat_fields(n: int, armed, custom_mode, system_status) -> dict[str, np.ndarray]:
+    """HEARTBEAT of a PX4 quadrotor; armed, custom_mode, system_status scalars or arrays (n,)."""
+    base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | np.where(
+        np.asarray(armed, dtype=bool), mavlink.MAV_MODE_FLAG_SAFETY_ARMED, 0)
+    return {
+        "type": np.full(n, mavlink.MAV_TYPE_QUADROTOR),
+        "autopilot": np.full(n, mavlink.MAV_AUTOPILOT_PX4),
+        "base_mode": np.broadcast_to(base, (n,)),
+        "custom_mode": np.broadcast_to(np.asarray(custom_mode, dtype=np.int64), (n,)),
+        "system_status": np.broadcast_to(np.asarray(system_status, dtype=np.int64), (n,)),
+        "mavlink_version": np.full(n, MAVLINK_VERSION),
+    }
+
+
+def local_position_ned_fields(rows, time_boot_ms) -> dict[str, np.ndarray]:
+    p, v = _col(rows, "pos_ned_m"), _col(rows, "vel_ned_m_s")
+    return {"time_boot_ms": np.broadcast_to(time_boot_ms, (_n(rows),)),
+            "x": p[:, 0], "y": p[:, 1], "z": p[:, 2], "vx": v[:, 0], "vy": v[:, 1], "vz": v[:, 2]}
+
+
+def attitude_fields(rows, time_boot_ms) -> dict[str, np.ndarray]:
+    e, w = euler_from_quat(_col(rows, "quat")), _col(rows, "omega_frd_rad_s")
+    return {"time_boot_ms": np.broadcast_to(time_boot_ms, (_n(rows),)),
+            "roll": e[:, 0], "pitch": e[:, 1], "yaw": e[:, 2],
+            "rollspeed": w[:, 0], "pitchspeed": w[:, 1], "yawspeed": w[:, 2]}
+
+
+def attitude_quaternion_fields(rows, time_boot_ms) -> dict[str, np.ndarray]:
+    q, w = _col(rows, "quat"), _col(rows, "omega_frd_rad_s")
+    return {"time_boot_ms": np.broadcast_to(time_boot_ms, (_n(rows),)),
+            "q1": q[:, 0], "q2": q[:, 1], "q3": q[:, 2], "q4": q[:, 3],
+            "rollspeed": w[:, 0], "pitchspeed": w[:, 1], "yawspeed": w[:, 2],
+            "repr_offset_q": np.zeros((_n(rows), 4))}
+
+
+def position_target_local_ned_fields(rows, time_boot_ms) -> dict[str, np.ndarray]:
+    p, v = _col(rows, "sp_pos_ned_m"), _col(rows, "sp_vel_ned_m_s")
+    mask = _bits(np.isnan(p), POS_IGNORE) | _bits(np.isnan(v), VEL_IGNORE) | _POS_TARGET_ALWAYS_IGNORED
+    nan = _full(rows, np.nan)
+    return {"time_boot_ms": np.broadcast_to(time_boot_ms, (_n(rows),)),
+            "coordinate_frame": _full(rows, mavlink.MAV_FRAME_LOCAL_NED), "type_mask": mask,
+            "x": p[:, 0], "y": p[:, 1], "z": p[:, 2], "vx": v[:, 0], "vy": v[:, 1], "vz": v[:, 2],
+            "afx": nan, "afy": nan, "afz": nan, "yaw": nan, "yaw_rate": nan}
+
+
+def attitude_target_fields(rows, time_boot_ms) -> dict[str, np.ndarray]:
+    q, w = _col(rows, "sp_quat"), _col(rows, "sp_omega_frd_rad_s")
+    mask = (np.where(np.isnan(q).any(axis=1), mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE, 0)
+            | _bits(np.isnan(w), RATE_IGNORE) | mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE)
+    return {"time_boot_ms": np.broadcast_to(time_boot_ms, (_n(rows),)), "type_mask": mask, "q": q,
+            "body_roll_rate": w[:, 0], "body_pitch_rate": w[:, 1], "body_yaw_rate": w[:, 2],
+            "thrust": _full(rows, 0.0)}
+
+
+def actuator_output_status_fields(rows, time_usec) -> dict[str, np.ndarray]:
+    act = np.zeros((_n(rows), array_length(mavlink.MAVLink_actuator_output_status_message, "actuator")))
+    act[:, :4] = _col(rows, "motor_rad_s")
+    act[:, 4:ACTUATOR_COUNT] = _col(rows, "tilt_rad")
+    return {"time_usec": np.broadcast_to(time_usec, (_n(rows),)), "active": _full(rows, ACTUATOR_COUNT),
+            "actuator": act}
+
+
+def servo_output_raw_fields(rows, time_usec, motor_max_rad_s: float) -> dict[str, np.ndarray]:
+    """Channels 1-4: motor k as PWM 1000 + 1000 n_k / n_max (0 rad/s -> 1000 us, n_max -> 2000 us);
+    channels 5-8: tilt k as PWM 1500 + 500 alpha_k / pi (-pi -> 1000 us, 0 -> 1500 us, +pi -> 2000 us).
+    Rounded to whole microseconds and clipped to [1000, 2000]; time_usec wraps at 2^32 (uint32)."""
+    motors = pwm_of(_col(rows, "motor_rad_s"), 0.0, motor_max_rad_s)
+    tilts = pwm_of(_col(rows, "tilt_rad"), -math.pi, math.pi)
+    f = {"time_usec": np.broadcast_to(np.asarray(time_usec, dtype=np.int64) % UINT32_WRAP, (_n(rows),)),
+         "port": _full(rows, 0)}
+    for k in range(4):
+        f[f"servo{k + 1}_raw"] = motors[:, k]
+        f[f"servo{k + 5}_raw"] = tilts[:, k]
+    for k in range(9, 17):
+        f[f"servo{k}_raw"] = _full(rows, 0)
+    return f
+
+
+def highres_imu_fields(rows, time_usec, gravity_m_s2: float = GRAVITY_M_S2) -> dict[str, np.ndarray]:
+    """Ideal IMU: accelerometer = specific force in FRD (specific_force_frd), gyro = omega; no
+    magnetometer, barometer or temperature (fields_updated says so, their values are 0)."""
+    a = specific_force_frd(_col(rows, "quat"), _col(rows, "acc_ned_m_s2"), gravity_m_s2)
+    w = _col(rows, "omega_frd_rad_s")
+    zero = _full(rows, 0.0)
+    return {"time_usec": np.broadcast_to(time_usec, (_n(rows),)),
+            "xacc": a[:, 0], "yacc": a[:, 1], "zacc": a[:, 2], "xgyro": w[:, 0], "ygyro": w[:, 1], "zgyro": w[:, 2],
+            "xmag": zero, "ymag": zero, "zmag": zero, "abs_pressure": zero, "diff_pressure": zero,
+            "pressure_alt": zero, "temperature": zero, "fields_updated": _full(rows, IMU_FIELDS_UPDATED),
+            "id": _full(rows, 0)}
+
+
+def debug_vects_fields(rows, time_usec) -> dict[str, np.ndarray]:
+    """Every DEBUG_VECT of DEBUG_VECTS for every row: R * len(DEBUG_VECTS) messages, row by row, in
+    the order of DEBUG_VECTS within a row."""
+    names = list(DEBUG_VECTS)
+    v = np.stack([_col(rows, DEBUG_VECTS[name]) for name in names], axis=1).reshape(-1, 3)
+    return {"name": np.tile(np.array([name.encode() for name in names], dtype="S10"), _n(rows)),
+            "time_usec": np.repeat(np.broadcast_to(time_usec, (_n(rows),)), len(names)),
+            "x": v[:, 0], "y": v[:, 1], "z": v[:, 2]}
+
+
+def global_position_int_fields(rows, time_boot_ms, home: Home) -> dict[str, np.ndarray]:
+    """lat/lon degE7, alt mm above MSL, relative_alt mm above home, velocity cm/s (NED), heading cdeg."""
+    p, v = _col(rows, "pos_ned_m"), _col(rows, "vel_ned_m_s")
+    lat, lon, alt = ned_to_geodetic(p, home)
+    v_cm = np.clip(np.rint(v * 100.0), np.iinfo(np.int16).min, np.iinfo(np.int16).max).astype(np.int64)
+    yaw_deg = np.degrees(euler_from_quat(_col(rows, "quat"))[:, 2])
+    hdg = np.rint(np.mod(yaw_deg, 360.0) * 100.0).astype(np.int64) % 36000
+    return {"time_boot_ms": np.broadcast_to(time_boot_ms, (_n(rows),)),
+            "lat": np.rint(lat * 1e7).astype(np.int64), "lon": np.rint(lon * 1e7).astype(np.int64),
+            "alt": np.rint(alt * 1e3).astype(np.int64), "relative_alt": np.rint(-p[:, 2] * 1e3).astype(np.int64),
+            "vx": v_cm[:, 0], "vy": v_cm[:, 1], "vz": v_cm[:, 2], "hdg": hdg}
+
+
+def home_position_fields(n: int, home: Home, time_usec) -> dict[str, np.ndarray]:
+    """The home point at the local origin, level, no approach vector."""
+    zero = np.zeros(n)
+    return {"latitude": np.full(n, round(home.lat_deg * 1e7)), "longitude": np.full(n, round(home.lon_deg * 1e7)),
+            "altitude": np.full(n, round(home.alt_m * 1e3)), "x": zero, "y": zero, "z": zero,
+            "q": np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)), "approach_x": zero, "approach_y": zero, "approach_z": zero,
+            "time_usec": np.broadcast_to(time_usec, (n,))}
+
+
+# --- one row -> pymavlink message -------------------------------------------------------------------
+
+def message_from_fields(cls, fields: dict[str, np.ndarray], i: int = 0):
+    """The pymavlink message ``cls`` built from element i of every field array."""
+    kwargs = {}
+    for name in cls.fieldnames:
+        value = np.asarray(fields[name])[i]
+        kwargs[name] = value.tolist() if value.dtype.kind != "S" else bytes(value)
+    return cls(**kwargs)
+
+
+def _row(out) -> np.ndarray:
+    row = np.asarray(out, dtype=float)
+    if row.shape != (OUT.size,):
+        raise ValueError(f"expected one OUT row of {OUT.size} values, got shape {row.shape}")
+    return row[None, :]
+
+
+def heartbeat(armed: bool, custom_mode: int, system_status: int) -> mavlink.MAVLink_heartbeat_message:
+    """HEARTBEAT: quadrotor, PX4 autopilot, base_mode CUSTOM_MODE_ENABLED (| SAFETY_ARMED when armed)."""
+    return message_from_fields(mavlink.MAVLink_heartbeat_message, heartbeat_fields(1, armed, custom_mode, system_status))
+
+
+def local_position_ned(out, time_boot_ms: int) -> mavlink.MAVLink_local_position_ned_message:
+    return message_from_fields(mavlink.MAVLink_local_position_ned_message,
+                               local_position_ned_fields(_row(out), time_boot_ms))
+
+
+def attitude(out, time_boot_ms: int) -> mavlink.MAVLink_attitude_message:
+    """ZYX roll, pitch, yaw (rad) and body rates (rad/s)."""
+    return message_from_fields(mavlink.MAVLink_attitude_message, attitude_fields(_row(out), time_boot_ms))
+
+
+def attitude_quaternion(out, time_boot_ms: int) -> mavlink.MAVLink_attitude_quaternion_message:
+    return message_from_fields(mavlink.MAVLink_attitude_quaternion_message,
+                               attitude_quaternion_fields(_row(out), time_boot_ms))
+
+
+def position_target_local_ned(out, time_boot_ms: int) -> mavlink.MAVLink_position_target_local_ned_message:
+    """The position target and the velocity v_d the position loop asked for (eq. 15), LOCAL_NED;
+    NaN components carry their ignore bit; acceleration, yaw and yaw rate are always ignored."""
+    return message_from_fields(mavlink.MAVLink_position_target_local_ned_message,
+                               position_target_local_ned_fields(_row(out), time_boot_ms))
+
+
+def attitude_target(out, time_boot_ms: int) -> mavlink.MAVLink_attitude_target_message:
+    """q = the attitude target q_d (ATTITUDE_IGNORE when NaN: rate mode), body rates = omega_d the
+    attitude loop asked for (eq. 23); thrust 0 and ignored (the position loop owns the force)."""
+    return message_from_fields(mavlink.MAVLink_attitude_target_message, attitude_target_fields(_row(out), time_boot_ms))
+
+
+def actuator_output_status(out, time_usec: int) -> mavlink.MAVLink_actuator_output_status_message:
+    """actuator[0..3] = motor speeds n_1..n_4 (rad/s), actuator[4..7] = tilt angles alpha_1..4 (rad)."""
+    return message_from_fields(mavlink.MAVLink_actuator_output_status_message,
+                               actuator_output_status_fields(_row(out), time_usec))
+
+
+def servo_output_raw(out, time_usec: int, motor_max_rad_s: float) -> mavlink.MAVLink_servo_output_raw_message:
+    """Channels 1-4 motors as PWM 1000 + 1000 n / n_max, channels 5-8 tilts as PWM 1500 + 500 alpha / pi
+    (microseconds, rounded, clipped to [1000, 2000]); see servo_output_raw_fields."""
+    return message_from_fields(mavlink.MAVLink_servo_output_raw_message,
+                               servo_output_raw_fields(_row(out), time_usec, motor_max_rad_s))
+
+
+def highres_imu(out, time_usec: int, gravity_m_s2: float = GRAVITY_M_S2) -> mavlink.MAVLink_highres_imu_message:
+    """Accelerometer = specific force R(q)^T (a - [0, 0, g]) in FRD, gyro = omega (FRD)."""
+    return message_from_fields(mavlink.MAVLink_highres_imu_message, highres_imu_fields(_row(out), time_usec, gravity_m_s2))
+
+
+def debug_vects(out, time_usec: int) -> list[mavlink.MAVLink_debug_vect_message]:
+    """One DEBUG_VECT per entry of DEBUG_VECTS (ESO_F, ESO_M, DIST_F, DIST_M, CMD_F, CMD_M, LOST_F, LOST_M)."""
+    fields = debug_vects_fields(_row(out), time_usec)
+    return [message_from_fields(mavlink.MAVLink_debug_vect_message, fields, i) for i in range(len(DEBUG_VECTS))]
+
+
+def global_position_int(out, time_boot_ms: int, home: Home) -> mavlink.MAVLink_global_position_int_message:
+    """Position from the flat-earth ned_to_geodetic about ``home``; heading from the yaw."""
+    return message_from_fields(mavlink.MAVLink_global_position_int_message,
+                               global_position_int_fields(_row(out), time_boot_ms, home))
+
+
+def home_position(home: Home, time_usec: int) -> mavlink.MAVLink_home_position_message:
+    return message_from_fields(mavlink.MAVLink_home_position_message, home_position_fields(1, home, time_usec))

@@ -1,0 +1,357 @@
+"""Telemetry logs in the standard ``.tlog`` format: per packet an 8-byte big-endian timestamp
+(microseconds since the Unix epoch), then the raw MAVLink 2 packet. MAVProxy, QGroundControl and
+pymavlink's ``mavutil.mavlink_connection`` / ``mavlogdump.py`` read it.
+
+* ``TlogWriter``: append packets as they are sent (the SITL's wire log).
+* ``encode_headless`` / ``write_headless``: the telemetry a vehicle would have sent over the wire
+  during a whole headless run, encoded for all rows at once with numpy (the byte stream equals
+  pymavlink's own packing, packet for packet, sequence numbers included).
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from tiltsitl.base.layout import OUT
+from tiltsitl.mavlink import modes
+from tiltsitl.telemetry import messages as telemetry
+
+TIMESTAMP_BYTES = 8
+HEADER_BYTES = 10            # MAVLink 2: magic, len, incompat, compat, seq, sysid, compid, msgid (3)
+CRC_BYTES = 2
+SEQ_MODULO = 256
+FLUSH_INTERVAL_S = 0.5     # a process killed outright loses at most this much (plus one loop) of its log
+BUFFER_BYTES = 1 << 20     # between flushes the records wait here (the flush interval, not the buffer, bounds the loss)
+_CRC_FIRST = 1               # the CRC covers the header after the magic byte, the payload, then CRC_EXTRA
+_RATE_EPS = 1e-6             # tolerance of "this row is due" against float time stamps
+
+
+class TlogError(OSError):
+    """A .tlog could not be opened or written (the message names the file and the cause)."""
+
+
+class TlogWriter:
+    """Append-only .tlog file. ``write(packet, time_us)`` writes one record; the file is flushed to the
+    operating system every ``flush_interval_s`` while writes come in (``flush_if_due`` for a writer
+    whose writes may pause), and on ``flush``/``close``, so a process killed outright leaves a log
+    that is whole but for its last half second (a record cut short at the end, which readers skip).
+    Usable as a context manager."""
+
+    def __init__(self, path: str | Path, flush_interval_s: float = FLUSH_INTERVAL_S):
+        self.path = Path(path)
+        self.flush_interval_s = flush_interval_s
+        try:
+            self._file = open(self.path, "wb", buffering=BUFFER_BYTES)
+        except OSError as e:
+            raise TlogError(e.errno, f"cannot create tlog {self.path}: {e.strerror}") from e
+        self._last_flush = time.monotonic()
+
+    def write(self, packet: bytes, time_us: int) -> None:
+        """One record: the timestamp (us since the epoch) and one raw MAVLink packet."""
+        self.write_records(int(time_us).to_bytes(TIMESTAMP_BYTES, "big") + bytes(packet))
+
+    def write_records(self, data: bytes) -> None:
+        """Bytes that already hold whole records (timestamp + packet, as ``encode_headless`` makes)."""
+        self._io(self._file.write, data)
+        self.flush_if_due()
+
+    def flush_if_due(self) -> None:
+        """Flush if the last flush is ``flush_interval_s`` old."""
+        if time.monotonic() - self._last_flush >= self.flush_interval_s:
+            self.flush()
+
+    def flush(self) -> None:
+        self._io(self._file.flush)
+        self._last_flush = time.monotonic()
+
+    def close(self) -> None:
+        if self._file.closed:
+            return
+        try:
+            self.flush()
+        finally:
+            try:
+                self._file.close()
+            except OSError:
+                pass  # the flush above already reported the failure
+
+    def _io(self, fn, *args):
+        if self._file.closed:
+            raise TlogError(f"tlog {self.path} is closed")
+        try:
+            return fn(*args)
+        except OSError as e:
+            raise TlogError(e.errno, f"cannot write tlog {self.path}: {e.strerror}") from e
+
+    def __enter__(self) -> "TlogWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+# --- payloads of many messages at once ---------------------------------------------------------
+
+_NUMPY_TYPE = {"B": "u1", "b": "i1", "H": "<u2", "h": "<i2", "I": "<u4", "i": "<i4", "Q": "<u8", "q": "<i8",
+               "f": "<f4", "d": "<f8", "c": "S1"}
+
+
+def payload_dtype(cls) -> np.dtype:
+    """The packed little-endian wire layout of a pymavlink message class as a numpy structured dtype."""
+    tokens = re.findall(r"(\d*)([a-zA-Z])", cls.unpacker.format.lstrip("<"))
+    if len(tokens) != len(cls.ordered_fieldnames):
+        raise ValueError(f"cannot map the format {cls.unpacker.format!r} of {cls.msgname} onto its fields")
+    fields = []
+    for (count, code), name, array_length in zip(tokens, cls.ordered_fieldnames, cls.array_lengths):
+        if code == "s":
+            fields.append((name, f"S{count}"))
+        elif array_length:
+            fields.append((name, _NUMPY_TYPE[code], (array_length,)))
+        else:
+            fields.append((name, _NUMPY_TYPE[code]))
+    dtype = np.dtype(fields)
+    if dtype.itemsize != cls.unpacker.size:
+        raise ValueError(f"{cls.msgname}: numpy layout {dtype.itemsize} bytes, pymavlink {cls.unpacker.size}")
+    return dtype
+
+
+def encode_payloads(cls, fields: dict[str, np.ndarray], n: int) -> np.ndarray:
+    """(n, payload length) uint8: the untruncated payloads of n messages of type ``cls``."""
+    arr = np.zeros(n, dtype=payload_dtype(cls))
+    for name in cls.fieldnames:
+        arr[name] = fields[name]
+    return arr.view(np.uint8).reshape(n, arr.dtype.itemsize)
+
+
+def truncated_lengths(payloads: np.ndarray) -> np.ndarray:
+    """MAVLink 2 payload lengths after stripping trailing zero bytes (at least 1 byte stays): the
+    largest 1-based position of a non-zero byte in each row (payloads are at most 255 bytes)."""
+    position = np.arange(1, payloads.shape[1] + 1, dtype=np.uint8)
+    return np.maximum(np.max((payloads != 0) * position, axis=1), 1).astype(np.int64)
+
+
+# --- CRC-16/MCRF4XX (MAVLink's X.25 checksum), column by column over many packets ---------------
+
+CRC_INIT = 0xFFFF
+
+
+def crc_step(crc, byte):
+    """One byte of MAVLink's reference checksum update (checksum.h), on ints or numpy arrays."""
+    tmp = (byte ^ crc) & 0xFF
+    tmp = (tmp ^ (tmp << 4)) & 0xFF
+    return ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+
+
+def _crc_tables() -> tuple[np.ndarray, np.ndarray]:
+    """Lookup tables: one byte, crc' = (crc >> 8) ^ T8[(crc ^ b) & 0xFF]; two bytes (a 16-bit CRC's
+    register is replaced whole), crc'' = T16[crc ^ (b0 | b1 << 8)]."""
+    x = np.arange(1 << 16, dtype=np.uint32)
+    t8 = crc_step(np.arange(256, dtype=np.uint32), 0).astype(np.uint16)
+    t16 = crc_step(crc_step(x, 0), 0).astype(np.uint16)
+    return t8, t16
+
+
+_CRC_T8, _CRC_T16 = _crc_tables()
+
+
+def crc_many(data: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """The checksum of data[i, :lengths[i]] for every row i of a uint8 matrix, vectorised over rows.
+
+    Rows are visited longest first, so the rows still running at any column form a prefix; two
+    bytes are taken per step (T16), a last odd byte by the one-byte table."""
+    lengths = np.asarray(lengths, dtype=np.int64)
+    n = len(lengths)
+    crc = np.full(n, CRC_INIT, dtype=np.uint16)
+    if n == 0:
+        return crc
+    order = np.argsort(-lengths, kind="stable")
+    longest_first = lengths[order]
+    n_words = (int(longest_first[0]) + 1) // 2
+    cols = np.zeros((n, 2 * n_words), dtype=np.uint8)
+    cols[:, : min(2 * n_words, data.shape[1])] = data[order, : 2 * n_words]
+    words = np.ascontiguousarray(cols.view("<u2").T)      # words[j] = byte 2j | byte 2j+1 << 8
+    rank = -longest_first
+    both = np.searchsorted(rank, -2 * np.arange(1, n_words + 1) + 1, side="left")   # length >= 2j + 2
+    first = np.searchsorted(rank, -2 * np.arange(n_words), side="left")             # length >= 2j + 1
+    for j in range(n_words):
+        k2, k1 = both[j], first[j]
+        crc[:k2] = _CRC_T16[crc[:k2] ^ words[j, :k2]]
+        if k1 > k2:
+            c = crc[k2:k1]
+            crc[k2:k1] = (c >> 8) ^ _CRC_T8[(c ^ words[j, k2:k1]) & 0xFF]  # byte 2j alone
+    out = np.empty_like(crc)
+    out[order] = crc
+    return out
+
+
+# --- a whole headless run ---------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Stream:
+    """Messages of one type sent at some rows of a log: ``fields`` hold one value per sent message."""
+
+    cls: type
+    rows: np.ndarray               # per message: the log row at which it is sent (non-decreasing)
+    slot: np.ndarray               # per message: its place among all messages sent at that row
+    fields: dict[str, np.ndarray]
+
+
+def due_rows(time_s: np.ndarray, rate_hz: float) -> np.ndarray:
+    """Indices of the rows at which a message streamed at ``rate_hz`` goes out: the first row at or
+    after each multiple of the period (every row when the rate is at or above the log's)."""
+    t = np.asarray(time_s, dtype=float)
+    if rate_hz <= 0 or len(t) == 0:
+        return np.zeros(0, dtype=np.int64)
+    tick = np.floor(t * rate_hz + _RATE_EPS)
+    return np.flatnonzero(np.concatenate([[True], np.diff(tick) > 0]))
+
+
+# (rows, time_boot_ms, time_usec) -> (message class, fields, messages per row); fields hold the messages of
+# a row next to each other.
+Builder = Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[type, dict[str, np.ndarray], int]]
+
+
+def _builders(*, home: telemetry.Home, motor_max_rad_s: float | None, gravity_m_s2: float, armed: bool,
+              custom_mode: int, system_status: int) -> dict[str, Builder]:
+    """Stream name -> its Builder, for the options of one run."""
+    T, M = telemetry, mavlink
+    b: dict[str, Builder] = {
+        "HEARTBEAT": lambda r, ms, us: (M.MAVLink_heartbeat_message,
+                                        T.heartbeat_fields(len(r), armed, custom_mode, system_status), 1),
+        "HOME_POSITION": lambda r, ms, us: (M.MAVLink_home_position_message, T.home_position_fields(len(r), home, us), 1),
+        "LOCAL_POSITION_NED": lambda r, ms, us: (M.MAVLink_local_position_ned_message,
+                                                 T.local_position_ned_fields(r, ms), 1),
+        "GLOBAL_POSITION_INT": lambda r, ms, us: (M.MAVLink_global_position_int_message,
+                                                  T.global_position_int_fields(r, ms, home), 1),
+        "ATTITUDE": lambda r, ms, us: (M.MAVLink_attitude_message, T.attitude_fields(r, ms), 1),
+        "ATTITUDE_QUATERNION": lambda r, ms, us: (M.MAVLink_attitude_quaternion_message,
+                                                  T.attitude_quaternion_fields(r, ms), 1),
+        "POSITION_TARGET_LOCAL_NED": lambda r, ms, us: (M.MAVLink_position_target_local_ned_message,
+                                                        T.position_target_local_ned_fields(r, ms), 1),
+        "ATTITUDE_TARGET": lambda r, ms, us: (M.MAVLink_attitude_target_message, T.attitude_target_fields(r, ms), 1),
+        "HIGHRES_IMU": lambda r, ms, us: (M.MAVLink_highres_imu_message, T.highres_imu_fields(r, us, gravity_m_s2), 1),
+        "ACTUATOR_OUTPUT_STATUS": lambda r, ms, us: (M.MAVLink_actuator_output_status_message,
+                                                     T.actuator_output_status_fields(r, us), 1),
+        "DEBUG_VECT": lambda r, ms, us: (M.MAVLink_debug_vect_message, T.debug_vects_fields(r, us),
+                                         len(T.DEBUG_VECTS)),
+    }
+    if motor_max_rad_s is not None:
+        b["SERVO_OUTPUT_RAW"] = lambda r, ms, us: (M.MAVLink_servo_output_raw_message,
+                                                   T.servo_output_raw_fields(r, us, motor_max_rad_s), 1)
+    return b
+
+
+def headless_streams(log_rows: np.ndarray, *, rates_hz: dict[str, float] | None = None,
+                     home: telemetry.Home = telemetry.Home(), motor_max_rad_s: float | None = None,
+                     gravity_m_s2: float = telemetry.GRAVITY_M_S2, armed: bool = True,
+                     custom_mode: int = modes.OFFBOARD,
+                     system_status: int = mavlink.MAV_STATE_ACTIVE) -> list[Stream]:
+    """The streams of telemetry.STREAMED (in that order; DEBUG_VECT: one of each DEBUG_VECTS) that a
+    vehicle sends during the run ``log_rows``, at ``rates_hz`` (defaults telemetry.DEFAULT_RATE_HZ;
+    a rate of 0 drops the stream). SERVO_OUTPUT_RAW needs ``motor_max_rad_s`` and is left out without."""
+    rows = np.asarray(log_rows, dtype=float)
+    if rows.ndim != 2 or rows.shape[1] != OUT.size:
+        raise ValueError(f"log rows must be (R, {OUT.size}), got shape {rows.shape}")
+    rates = {**telemetry.DEFAULT_RATE_HZ, **(rates_hz or {})}
+    unknown = set(rates) - set(telemetry.STREAMED)
+    if unknown:
+        raise ValueError(f"unknown telemetry streams {sorted(unknown)}; known: {', '.join(telemetry.STREAMED)}")
+    builders = _builders(home=home, motor_max_rad_s=motor_max_rad_s, gravity_m_s2=gravity_m_s2, armed=armed,
+                         custom_mode=custom_mode, system_status=system_status)
+    time_s = rows[:, OUT.time_s]
+    sampled: dict[float, tuple] = {}  # rate -> (row indices, rows, time_boot_ms, time_usec), shared by streams
+    streams, slot = [], 0
+    for name in telemetry.STREAMED:
+        if name not in builders:
+            continue
+        rate = rates[name]
+        if rate not in sampled:
+            idx = due_rows(time_s, rate)
+            sampled[rate] = (idx, rows[idx], telemetry.boot_ms_of(time_s[idx]), telemetry.usec_of(time_s[idx]))
+        idx, sub, ms, us = sampled[rate]
+        cls, fields, per_row = builders[name](sub, ms, us)
+        streams.append(Stream(cls, np.repeat(idx, per_row), np.tile(np.arange(slot, slot + per_row), len(idx)), fields))
+        slot += per_row
+    return streams
+
+
+def encode_streams(streams: list[Stream], record_time_us: np.ndarray, *, system_id: int = 1,
+                   component_id: int = mavlink.MAV_COMP_ID_AUTOPILOT1, first_seq: int = 0) -> bytes:
+    """.tlog records of every message of ``streams``, ordered by row, then by slot; sequence numbers
+    run over all of them from ``first_seq``. ``record_time_us`` (per log row) stamps the records.
+
+    All records are laid out as rows of one byte matrix (stream by stream), checksummed together,
+    then put in sending order and cut to their lengths."""
+    streams = [s for s in streams if len(s.rows)]
+    if not streams:
+        return b""
+    stamps = np.asarray(record_time_us, dtype=np.int64)
+    payloads = [encode_payloads(s.cls, s.fields, len(s.rows)) for s in streams]
+    lengths = [truncated_lengths(p) for p in payloads]
+    plen = np.concatenate(lengths)
+    n = len(plen)
+    body = TIMESTAMP_BYTES + HEADER_BYTES
+    frames = np.zeros((n, body + int(plen.max()) + CRC_BYTES), dtype=np.uint8)
+    start = 0
+    for s, payload, L in zip(streams, payloads, lengths):
+        rows = slice(start, start + len(L))
+        frames[rows, :TIMESTAMP_BYTES] = stamps[s.rows].astype(">u8").view(np.uint8).reshape(-1, TIMESTAMP_BYTES)
+        frames[rows, TIMESTAMP_BYTES + 7:body] = np.frombuffer(int(s.cls.id).to_bytes(3, "little"), dtype=np.uint8)
+        frames[rows, body:body + int(L.max())] = payload[:, :int(L.max())]
+        frames[np.arange(rows.start, rows.stop), body + L] = s.cls.crc_extra  # where the CRC goes
+        start += len(L)
+    n_slots = 1 + max(int(s.slot.max()) for s in streams)
+    keys = np.concatenate([s.rows.astype(np.int64) * n_slots + s.slot for s in streams])
+    send_order = np.argsort(keys, kind="stable")
+    seq = np.empty(n, dtype=np.int64)
+    seq[send_order] = (first_seq + np.arange(n)) % SEQ_MODULO
+    header = frames[:, TIMESTAMP_BYTES:body]
+    header[:, 0] = mavlink.PROTOCOL_MARKER_V2
+    header[:, 1] = plen
+    header[:, 4] = seq
+    header[:, 5] = system_id
+    header[:, 6] = component_id
+    crc = crc_many(frames[:, TIMESTAMP_BYTES + _CRC_FIRST:], HEADER_BYTES - _CRC_FIRST + plen + 1)
+    every = np.arange(n)
+    frames[every, body + plen] = crc & 0xFF
+    frames[every, body + plen + 1] = crc >> 8
+    frames = frames[send_order]
+    ends = (body + CRC_BYTES + plen[send_order]).astype(np.uint16)
+    return frames[np.arange(frames.shape[1], dtype=np.uint16) < ends[:, None]].tobytes()
+
+
+def encode_headless(log_rows: np.ndarray, *, system_id: int = 1, component_id: int = mavlink.MAV_COMP_ID_AUTOPILOT1,
+                    start_time_us: int = 0, **stream_options) -> bytes:
+    """The .tlog bytes of a headless run: ``headless_streams(log_rows, **stream_options)`` stamped
+    ``start_time_us`` + sim time, with time_boot_ms = sim time."""
+    rows = np.asarray(log_rows, dtype=float)
+    streams = headless_streams(rows, **stream_options)  # checks the shape of rows
+    stamps = start_time_us + telemetry.usec_of(rows[:, OUT.time_s])
+    return encode_streams(streams, stamps, system_id=system_id, component_id=component_id)
+
+
+def write_headless(path: str | Path, log_rows: np.ndarray, *, system_id: int = 1,
+                   component_id: int = mavlink.MAV_COMP_ID_AUTOPILOT1, start_time_us: int | None = None,
+                   rates_hz: dict[str, float] | None = None, home: telemetry.Home = telemetry.Home(),
+                   motor_max_rad_s: float | None = None, gravity_m_s2: float = telemetry.GRAVITY_M_S2,
+                   armed: bool = True, custom_mode: int = modes.OFFBOARD,
+                   system_status: int = mavlink.MAV_STATE_ACTIVE) -> int:
+    """Write the telemetry of a whole headless run (rows (R, OUT.size) of the core's log) to the .tlog
+    ``path``: the streams of telemetry.STREAMED at ``rates_hz`` (see headless_streams), from system
+    ``system_id`` component ``component_id``, time_boot_ms = sim time, record timestamps
+    ``start_time_us`` (default: now) + sim time. Returns the number of bytes written."""
+    if start_time_us is None:
+        start_time_us = time.time_ns() // 1000
+    data = encode_headless(log_rows, system_id=system_id, component_id=component_id, start_time_us=start_time_us,
+                           rates_hz=rates_hz, home=home, motor_max_rad_s=motor_max_rad_s, gravity_m_s2=gravity_m_s2,
+                           armed=armed, custom_mode=custom_mode, system_status=system_status)
+    with TlogWriter(path) as w:
+        w.write_records(data)
+    return len(data)
