@@ -45,7 +45,7 @@ from tiltsitl.reference.trajectory import Pose
 from tiltsitl.runner import summary_table
 from tiltsitl.telemetry.tlog import TlogWriter
 
-SETPOINT_HZ = 50.0            # setpoint stream rate, on the vehicle's clock (DESIGN: 20 Hz or more)
+SETPOINT_HZ = 50.0            # setpoint stream rate, on the vehicle's clock (20 Hz or more: docs/mavlink.md)
 PROGRESS_PERIOD_S = 0.1       # wall seconds between progress lines
 LAND_TIMEOUT_S = 60.0         # wall seconds for the landing to complete
 ABORT_LAND_TIMEOUT_S = 10.0   # ... after Ctrl-C
@@ -64,7 +64,7 @@ LATENCY_TIMEOUT_S = 3.0
 START_MARGIN_PERIODS = 2      # mission time 0 lies this many setpoint periods (plus the lead) ahead
 
 # The setpoints: position, velocity and acceleration valid, yaw and yaw rate ignored (the attitude
-# comes from SET_ATTITUDE_TARGET: DESIGN.md section 6, "the fully actuated rule").
+# comes from SET_ATTITUDE_TARGET: docs/mavlink.md, "The fully actuated rule").
 POSITION_TYPE_MASK = mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 ATTITUDE_TYPE_MASK = mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE  # attitude and body rates valid
 

@@ -26,7 +26,7 @@ from tiltsitl.control import stability
 from tiltsitl.reference import mission as mission_mod
 from tiltsitl.telemetry import tlog
 
-TELEMETRY_HZ = 50.0  # rate of the streamed messages in a headless log (DESIGN.md section 7: >= 50 Hz)
+TELEMETRY_HZ = 50.0  # rate of the streamed messages in a headless log (docs/files.md: >= 50 Hz)
 
 
 @dataclass

@@ -1,4 +1,4 @@
-"""The rotor geometry against matrices written out by hand (eqs. 13-14, 33, as corrected in DESIGN.md)."""
+"""The rotor geometry against matrices written out by hand (eqs. 13-14, 33 as docs/paper-corrections.md corrects them)."""
 
 import math
 

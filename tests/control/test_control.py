@@ -79,7 +79,7 @@ def test_inner_loop_eigenvalues_match_eq45():
 
 @pytest.mark.parametrize("j_scale, expect", [(1.0, 100.0), (0.5, 200.0)])
 def test_minimum_control_rate(j_scale, expect):
-    """DESIGN.md section 8: the observer needs more than beta2/beta1 = 100 Hz, over 200 Hz with J = 0.5 nominal."""
+    """docs/control.md: the observer needs more than beta2/beta1 = 100 Hz, over 200 Hz with J = 0.5 nominal."""
     row = core.parameter_row(AF, {"SIM_J_SCALE": j_scale})
     need = max(stability.minimum_stable_rate_hz(a) for a in stability.axis_loops(row).values())
     assert expect <= need < 1.05 * expect

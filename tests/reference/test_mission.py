@@ -1,4 +1,4 @@
-"""Mission files: the shipped ones load and say what DESIGN.md section 5 asks; bad files fail clearly."""
+"""Mission files: the shipped ones load and say what docs/cases.md describes; bad files fail clearly."""
 
 from __future__ import annotations
 

@@ -219,7 +219,7 @@ def test_progress_slices_cover_the_run_in_whole_log_periods(rate_hz):
 
 
 def test_the_prediction_is_the_stability_modules_worst_loop():
-    """DESIGN.md section 8: with the true inertia at half the nominal, the observers need over 200 Hz."""
+    """docs/control.md: with the true inertia at half the nominal, the observers need over 200 Hz."""
     for rate_hz, unstable in ((150.0, True), (1000.0, False)):
         fleet = Fleet.create(airframe.load(), {"CTL_RATE_HZ": rate_hz, "SIM_J_SCALE": 0.5})
         rho = sweep.predicted_spectral_radius(fleet.row[0])

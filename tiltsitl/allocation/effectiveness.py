@@ -5,7 +5,7 @@ Rotor k sits at r_k = l [cos theta_k, sin theta_k, 0] and tilts by alpha_k about
 R_k [0, 0, -1] = [-sin theta_k sin alpha_k, cos theta_k sin alpha_k, -cos alpha_k] (FRD),
 and it adds the drag moment sigma_k c_d times that force (eq. 11). With the lateral and
 vertical components N_l = f sin alpha, N_v = f cos alpha (eqs. 30-31) the body wrench is
-linear in N: [F; M] = A N with the constant 6x8 matrix of eq. (33) as corrected in DESIGN.md.
+linear in N: [F; M] = A N with the constant 6x8 matrix of eq. (33) as corrected in docs/paper-corrections.md.
 
 ``allocation_matrix`` builds A from geometry, as PX4's ActuatorEffectiveness does
 (moment = r x axis + km axis); ``exact_effectiveness`` is A(alpha) of eqs. (13)-(14).

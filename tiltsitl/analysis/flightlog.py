@@ -7,7 +7,7 @@ The other streams are sampled onto it by holding their latest value (zero-order 
 (a foreign vehicle sends no DEBUG_VECT named ESO_F, say) is None. Setpoint components that the
 vehicle does not track (ignore bits of POSITION_TARGET_LOCAL_NED / ATTITUDE_TARGET) are NaN.
 
-Conventions as DESIGN.md section 1: world NED, body FRD, quaternions scalar first (body to world).
+Conventions as docs/frames.md: world NED, body FRD, quaternions scalar first (body to world).
 ``ACTUATOR_OUTPUT_STATUS`` is read as tiltsitl sends it: actuator[0..3] motor speeds (rad/s),
 actuator[4..7] tilt angles (rad).
 """

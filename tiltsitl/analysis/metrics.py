@@ -1,4 +1,4 @@
-"""What a run is judged on (DESIGN.md section 7): tracking errors, settling, overshoot, actuator use.
+"""What a run is judged on (docs/files.md): tracking errors, settling, overshoot, actuator use.
 
 ``compute(flight, evaluation)`` -> a JSON-ready dict (floats, None where a value does not exist).
 Errors are against the setpoint the vehicle tracked at each sample: position |p - p_sp| (m), attitude
@@ -136,7 +136,7 @@ def _deg(value: float | None) -> float | None:
 
 
 def compute(flight: FlightData, evaluation: Evaluation) -> dict:
-    """The metrics of DESIGN.md section 7 for ``flight`` over ``evaluation``'s window (JSON-serialisable)."""
+    """The metrics of docs/files.md for ``flight`` over ``evaluation``'s window (JSON-serialisable)."""
     inside = window_mask(flight.time_s, evaluation)
     if not inside.any():
         raise ValueError(f"evaluation window {evaluation.window_s} s holds no sample of the flight "

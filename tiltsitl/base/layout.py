@@ -2,7 +2,7 @@
 
 The core (``tiltsitl.core``) steps many vehicles at once; each vehicle is one row of a few
 plain arrays so that numba can compile the loop. This module is the one place that names
-the columns. Every slice is given as (start, stop); units are SI, frames as DESIGN.md says
+the columns. Every slice is given as (start, stop); units are SI, frames as docs/frames.md says
 (world NED, body FRD, quaternions scalar first, body to world).
 """
 

@@ -1,6 +1,6 @@
 """Vectors and quaternions as tuples, compiled with numba so the core can inline them.
 
-Conventions (DESIGN.md section 1): quaternions scalar first ``(w, x, y, z)``, Hamilton
+Conventions (docs/frames.md): quaternions scalar first ``(w, x, y, z)``, Hamilton
 product, ``R(q)`` maps body FRD to world NED (eq. 3). All functions are pure and work
 from plain Python too (numba compiles them on first call).
 """
@@ -133,7 +133,7 @@ def euler_from_quat(q) -> np.ndarray:
 
 
 def attitude_error_rad(q, q_d) -> np.ndarray:
-    """Geodesic angle between attitudes, 2 acos(|w_e|) of q^-1 o q_d (DESIGN.md section 1); arrays (..., 4)."""
+    """Geodesic angle between attitudes, 2 acos(|w_e|) of q^-1 o q_d (docs/frames.md); arrays (..., 4)."""
     q, q_d = np.asarray(q, dtype=float), np.asarray(q_d, dtype=float)
     w_e = np.abs(np.sum(q * q_d, axis=-1))  # scalar part of q^-1 o q_d for unit quaternions
     return 2.0 * np.arccos(np.clip(w_e, 0.0, 1.0))

@@ -2,7 +2,7 @@
 
 Each returns the desired value and its exact time derivative, computed from the measured
 state and the reference (never by differencing measurements): the inner loops' derivative
-term needs it (DESIGN.md section 4).
+term needs it (docs/control.md).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ def position_loop(k, p_d, v_ref, a_ref, p, v, feed_forward):
 @jit
 def attitude_loop(k_q, q_d, w_ref, w_ref_dot, q, w, feed_forward):
     """omega_d = + k_q sign(q_0e) q_ve with q_e = q^-1 o q_d (eqs. 22-23, sign as corrected in
-    DESIGN.md) [+ R(q_e) w_ref]; returns (omega_d, omega_d_dot), body FRD.
+    docs/paper-corrections.md) [+ R(q_e) w_ref]; returns (omega_d, omega_d_dot), body FRD.
 
     The reference turns at body rate w_ref (q_d_dot = 1/2 q_d o w_ref), so
     q_e_dot = 1/2 q_e o w_ref - 1/2 w o q_e (eq. 48 with the reference's motion kept)."""

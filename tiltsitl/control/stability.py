@@ -4,7 +4,7 @@ The ESOs (eqs. 19, 27) are integrated by forward Euler at the control rate, so g
 stable in continuous time (eqs. 39-45) can be unstable in discrete time: with Table 1's
 beta1 = 300, beta2 = 30000 the observer poles sit at |s| = 173 rad/s and need a rate well
 above beta2 / beta1 = 100 Hz; a plant that reacts more strongly than the controller
-assumes (true inertia below the nominal one) needs more (DESIGN.md section 8).
+assumes (true inertia below the nominal one) needs more (docs/control.md).
 
 Per axis, the loop is linear once the reduced dynamics hold: a double integrator
 (position, velocity) or its rotational twin (small-angle attitude, rate) with input gain b

@@ -1,7 +1,7 @@
 """Mission files: what to fly, with which parameters, and how to judge it, as data (TOML).
 
 ``load(path) -> Mission``. A mission names its reference trajectory by kind with parameters,
-never as code (DESIGN.md section 7). Every error is a ``tomlfile.FileError`` that names the
+never as code (docs/files.md). Every error is a ``tomlfile.FileError`` that names the
 file, the key and what was expected. Degrees appear here only: the file's ``*_deg`` values
 become radians in the trajectory specs.
 

@@ -7,7 +7,7 @@ Two forms of every message, computed by the same code:
 * ``local_position_ned(out, time_boot_ms)`` etc.: ONE row (OUT.size,) -> a pymavlink message object,
   for the SITL server to send.
 
-Conventions (DESIGN.md sections 1 and 6): world NED, body FRD, quaternions scalar first (as MAVLink's
+Conventions (docs/frames.md, docs/mavlink.md): world NED, body FRD, quaternions scalar first (as MAVLink's
 ``q``), SI units (MAVLink's own where it fixes them: degE7, mm, cm/s, cdeg, PWM microseconds).
 Setpoint columns that are NaN (not tracked in the current mode) are sent as NaN with the matching
 "ignore" bits set in the message's type_mask.
@@ -27,7 +27,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from tiltsitl.base.layout import OUT
 from tiltsitl.base.math3d import euler_from_quat
 
-GRAVITY_M_S2 = 9.81            # default g of the specific force (DESIGN.md section 2)
+GRAVITY_M_S2 = 9.81            # default g of the specific force (docs/frames.md)
 EARTH_RADIUS_M = 6378137.0     # WGS-84 equatorial radius, for the flat-earth geodetic approximation
 MAVLINK_VERSION = 3            # HEARTBEAT.mavlink_version (always 3 for MAVLink 1/2)
 ACTUATOR_COUNT = 8             # motors 1-4, then tilt servos 1-4
@@ -61,7 +61,7 @@ STREAMED: tuple[str, ...] = (
     "SERVO_OUTPUT_RAW",
     "DEBUG_VECT",
 )
-FAST_RATE_HZ = 50.0   # what plots and metrics read (DESIGN.md section 7: 50 Hz or more)
+FAST_RATE_HZ = 50.0   # what plots and metrics read (docs/files.md: 50 Hz or more)
 SLOW_RATE_HZ = 10.0   # views for ground stations that duplicate the fast streams (as PX4 streams them)
 DEFAULT_RATE_HZ: dict[str, float] = {
     **{name: FAST_RATE_HZ for name in STREAMED},

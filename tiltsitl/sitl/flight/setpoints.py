@@ -1,6 +1,6 @@
 """Offboard setpoints: SET_POSITION_TARGET_LOCAL_NED and SET_ATTITUDE_TARGET -> targets -> SETPOINT rows.
 
-The vehicle is fully actuated, so the two messages are held independently (DESIGN.md section 6, "the
+The vehicle is fully actuated, so the two messages are held independently (docs/mavlink.md, "the
 fully actuated rule"): a ``PositionTarget`` drives the position loop until the next one replaces it,
 an ``AttitudeTarget`` drives the attitude loop while its stream is alive; without one the attitude is
 level with the position target's yaw. ``setpoint_row`` writes the pair as one row of ``layout.SETPOINT``.
