@@ -9,24 +9,11 @@ rotations, for both numberings, and checked against eq. (33) as printed (one ent
 import math
 
 import numpy as np
+from test_effectiveness import A33, AF, CD, L, S2  # eq. (33) written out by hand, beside this file
 
 from tiltsitl.allocation import effectiveness
-from tiltsitl.base import airframe
 
-AF = airframe.load()
-S2 = math.sqrt(2.0) / 2.0
-L, CD = AF.arm_m, AF.cd_m
 SPIN = (-1.0, 1.0, -1.0, 1.0)   # sign of each rotor's drag moment along its thrust, as the printed columns imply
-
-# Eq. (33) as printed, row 5 (M_y), column 6 (N_v3) corrected to -sqrt(2)/2 l.
-A33 = np.array([
-    [-S2, 0, -S2, 0, S2, 0, S2, 0],
-    [S2, 0, -S2, 0, -S2, 0, S2, 0],
-    [0, -1, 0, -1, 0, -1, 0, -1],
-    [S2 * CD, -S2 * L, -S2 * CD, -S2 * L, -S2 * CD, S2 * L, S2 * CD, S2 * L],
-    [-S2 * CD, S2 * L, -S2 * CD, -S2 * L, S2 * CD, -S2 * L, S2 * CD, S2 * L],
-    [L, CD, L, -CD, L, CD, L, -CD],
-])
 
 
 def rz(angle):
