@@ -47,7 +47,7 @@ def fails(tmp_path: Path, text: str, *fragments: str) -> str:
 
 # --- the shipped missions ---------------------------------------------------------------------
 
-def test_the_missions_of_design_section_5_are_shipped():
+def test_the_papers_cases_are_shipped():
     assert {p.stem for p in SHIPPED} >= {"gain_k", "gain_kp", "gain_kd", "case_a", "case_b", "case_c", "case_d"}
 
 

@@ -192,7 +192,7 @@ def test_heartbeat_is_a_px4_quadrotor_with_truthful_flags():
     assert disarmed.base_mode == mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 
 
-def test_streamed_holds_what_design_requires():
+def test_streamed_holds_what_the_logs_need_at_50_hz():
     required = {"HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "POSITION_TARGET_LOCAL_NED",
                 "ATTITUDE_TARGET", "ACTUATOR_OUTPUT_STATUS", "DEBUG_VECT"}
     assert required <= set(T.STREAMED)
@@ -207,7 +207,7 @@ def test_one_row_is_required():
 
 # --- modes -----------------------------------------------------------------------------------------
 
-def test_mode_numbers_of_design():
+def test_mode_numbers_are_px4s():
     assert modes.OFFBOARD == 393216
     assert modes.HOLD == modes.LOITER == 50593792
     assert modes.split(modes.LAND) == (modes.MAIN_AUTO, modes.SUB_AUTO_LAND)
