@@ -4,7 +4,9 @@
 ``tiltsitl simulate``), starts ``tiltsitl serve`` in the background at ``--speed``, flies the same
 missions with ``tilt-gcs fly``'s Flight, writes ``OUT/report.html`` (every figure, one table:
 ESO-PD against PID, flown against headless) and stops the SITL, also when a step fails or on Ctrl-C.
-Exit code 0 when every mission flew, 1 otherwise.
+``--headless-only`` stops after the first stage (no SITL, no flights). The missions are the shipped
+ones, by name, so the demo runs from any folder once the package is installed.
+Exit code 0 when every mission flew, 1 otherwise; 2 for a mission that cannot be read.
 """
 
 from __future__ import annotations
@@ -24,8 +26,7 @@ from tiltsitl import runner
 from tiltsitl.base.tomlfile import FileError
 from tiltsitl.reference import mission as mission_mod
 
-PAPER_MISSIONS = ("gain_k", "gain_kp", "gain_kd", "case_a", "case_b", "case_c", "case_d")
-MISSION_DIR = Path(__file__).resolve().parent.parent / "mission"
+PAPER_MISSIONS = ("gain_k", "gain_kp", "gain_kd", "case_a", "case_b", "case_c", "case_d")   # shipped, by name
 DEFAULT_SPEED = 10.0
 STOP_TIMEOUT_S = 5.0
 OFFBOARD_LOSS_WALL_S = 0.5   # the SITL's setpoint-loss failsafe (COM_OF_LOSS_T), in wall seconds at any speed
@@ -35,11 +36,6 @@ HOST = "127.0.0.1"
 AGREEMENT = (("position_rms_m", "|d pos rms| (m)", "{:.1e}"), ("position_max_m", "|d pos max| (m)", "{:.1e}"),
              ("attitude_rms_deg", "|d att rms| (deg)", "{:.1e}"), ("attitude_max_deg", "|d att max| (deg)", "{:.1e}"),
              ("settling_time_s", "|d settling| (s)", "{:.3f}"))
-
-
-def mission_path(name: str) -> Path:
-    """A paper mission's name (``case_c``) or a mission file's path."""
-    return Path(name) if name.endswith(".toml") else MISSION_DIR / f"{name}.toml"
 
 
 def free_udp_port(host: str = HOST) -> int:
@@ -145,12 +141,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default="out", help="output folder (default: %(default)s)")
     p.add_argument("--port", type=int, help="UDP port the SITL sends to (default: a free one)")
     p.add_argument("--mission", action="append", metavar="NAME|FILE",
-                   help=f"a paper mission's name or a mission file, repeatable (default: {' '.join(PAPER_MISSIONS)})")
+                   help=f"a shipped mission's name or a mission file, repeatable (default: {' '.join(PAPER_MISSIONS)})")
+    p.add_argument("--headless-only", action="store_true",
+                   help="only the first stage: the headless runs and their report, no SITL and no flights")
     args = p.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     try:
-        missions = [mission_mod.load(mission_path(name)) for name in (args.mission or PAPER_MISSIONS)]
+        missions = [mission_mod.load(mission_mod.resolve(name)) for name in (args.mission or PAPER_MISSIONS)]
     except (FileError, ValueError) as e:
         print(f"gcs.demo: error: {e}", file=sys.stderr)
         return 2
@@ -158,25 +156,30 @@ def main(argv: list[str] | None = None) -> int:
     print("== headless", file=sys.stderr)
     entries = headless(missions, out)
     wall_headless = time.monotonic() - wall0
-    port = args.port or free_udp_port()
-    print(f"== flown: tiltsitl serve --speed {args.speed:g} -> udpin:{HOST}:{port}", file=sys.stderr)
-    proc = start_sitl(args.speed, port, out / "sitl.log")
-    try:
-        ok = flown(missions, entries, out, f"udpin:{HOST}:{port}", FlyOptions())
-    finally:
-        stop_sitl(proc)
+    ok = True
+    if not args.headless_only:
+        port = args.port or free_udp_port()
+        print(f"== flown: tiltsitl serve --speed {args.speed:g} -> udpin:{HOST}:{port}", file=sys.stderr)
+        proc = start_sitl(args.speed, port, out / "sitl.log")
+        try:
+            ok = flown(missions, entries, out, f"udpin:{HOST}:{port}", FlyOptions())
+        finally:
+            stop_sitl(proc)
     wall_total = time.monotonic() - wall0
     agreement = agreement_rows(list(entries.values()))
-    intro = (f"<p>Headless: <code>tiltsitl simulate</code> ({wall_headless:.0f} s). Flown: <code>tilt-gcs fly</code> "
-             f"against <code>tiltsitl serve --speed {args.speed:g}</code> over UDP ({wall_total - wall_headless:.0f} s). "
+    flown_text = ("" if args.headless_only else
+                  f" Flown: <code>tilt-gcs fly</code> against <code>tiltsitl serve --speed {args.speed:g}</code> over "
+                  f"UDP ({wall_total - wall_headless:.0f} s).")
+    intro = (f"<p>Headless: <code>tiltsitl simulate</code> ({wall_headless:.0f} s).{flown_text} "
              f"Case c compares ESO-PD (eso) with the PID baseline (pid).</p>"
-             f"<h2>Agreement: flown against headless</h2>\n{agreement_html(agreement)}")
+             + ("" if args.headless_only else f"<h2>Agreement: flown against headless</h2>\n{agreement_html(agreement)}"))
     page = report.write_page(out / "report.html", "tiltsitl demo: the paper's missions, headless and flown", intro,
                              list(entries.values()))
     rows = [(f"{m.name}/{r.run} {src}", r.metrics[src]) for m in entries.values() for r in m.runs
             for src in report.SOURCES if src in r.metrics]
     print(runner.summary_table(rows))
-    print("\nflown against headless:\n" + agreement_text(agreement))
+    if not args.headless_only:
+        print("\nflown against headless:\n" + agreement_text(agreement))
     print(f"report: {page} ({wall_total:.0f} s)")
     return 0 if ok else 1
 

@@ -562,7 +562,7 @@ def add_parser(subparsers) -> None:
                     "Each run writes flight.tlog, metrics.json and figures (several runs: DIR/<run>/, overlays "
                     "in DIR). Exit codes: 0 ok, 1 failure during the flight, 2 usage, mission or parameter "
                     "error, 130 interrupted.")
-    p.add_argument("mission", help="mission file (TOML), e.g. mission/case_c.toml")
+    p.add_argument("mission", help="mission file (TOML) or a shipped mission's name, e.g. case_c")
     p.add_argument("--connect", default=DEFAULT_URL, metavar="URL",
                    help="MAVLink URL of the vehicle (default: %(default)s, where `tiltsitl serve` sends)")
     p.add_argument("--out", default="out/flown", metavar="DIR", help="output folder (default: %(default)s)")
@@ -583,7 +583,7 @@ def run_command(args) -> int:
         return code
 
     try:
-        mission = mission_mod.load(args.mission)
+        mission = mission_mod.load(mission_mod.resolve(args.mission))
         mission.select(args.run)   # unknown run names: a usage error before any link is opened
         if not args.setpoint_hz > 0:
             raise ValueError(f"--setpoint-hz must be positive, got {args.setpoint_hz:g}")

@@ -1,4 +1,4 @@
-"""Headless runs: ``tiltsitl simulate MISSION.toml --out DIR``.
+"""Headless runs: ``tiltsitl simulate MISSION --out DIR`` (a mission file or a shipped mission's name).
 
 For each run of a mission: build the vehicle from the airframe and the run's parameters,
 check that its loops are stable at the control rate, sample the reference at every control
@@ -19,7 +19,6 @@ import numpy as np
 from tiltsitl import core
 from tiltsitl.analysis import results as analysis
 from tiltsitl.analysis.flightlog import FlightData
-from tiltsitl.base import airframe as airframe_mod
 from tiltsitl.base.params import ParamError
 from tiltsitl.base.tomlfile import FileError
 from tiltsitl.control import stability
@@ -68,7 +67,7 @@ def simulate_run(run, af, *, telemetry_hz: float = TELEMETRY_HZ) -> tuple[np.nda
 def execute(mission, out_dir: Path, *, plots: bool = True, only: list[str] | None = None,
             progress=sys.stderr) -> list[RunResult]:
     """Run every run of ``mission`` (or those named in ``only``) and write their folders."""
-    af = airframe_mod.load(mission.airframe_path)
+    af = mission.airframe
     runs = mission.select(only)
     multi = len(mission.runs) > 1
     results = []
@@ -124,7 +123,7 @@ def _simulate(args) -> int:
     table = []
     for path in args.mission:
         try:
-            m = mission_mod.load(path)
+            m = mission_mod.load(mission_mod.resolve(path))
             out = out_root / m.name if len(args.mission) > 1 else out_root
             results = execute(m, out, plots=not args.no_plots, only=args.run)
         except (FileError, ParamError, ValueError) as e:
@@ -141,7 +140,8 @@ def add_parser(subparsers) -> None:
         "simulate", help="run mission files headless and write flight.tlog, metrics.json and figures",
         description="Run one or more mission files headless. Each run writes flight.tlog, metrics.json "
                     "and PNG figures; several runs go to DIR/<run>/ with overlay figures in DIR.")
-    p.add_argument("mission", nargs="+", help="mission file(s) (TOML), e.g. mission/case_c.toml")
+    p.add_argument("mission", nargs="+", metavar="MISSION",
+                   help="mission file(s) (TOML) or shipped missions by name, e.g. case_c or mission/case_c.toml")
     p.add_argument("--out", default="out", help="output folder (default: %(default)s)")
     p.add_argument("--run", action="append", help="only this run (repeatable)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")

@@ -1,15 +1,21 @@
 """Mission files: what to fly, with which parameters, and how to judge it, as data (TOML).
 
-``load(path) -> Mission``. A mission names its reference trajectory by kind with parameters,
-never as code (DESIGN.md section 7). Every error is a ``tomlfile.FileError`` that names the
-file, the key and what was expected. Degrees appear here only: the file's ``*_deg`` values
-become radians in the trajectory specs.
+``load(resolve(name_or_path)) -> Mission``. A mission names its reference trajectory by kind with
+parameters, never as code. Every error is a ``tomlfile.FileError`` that names the file, the key and
+what was expected. Degrees appear here only: the file's ``*_deg`` values become radians in the
+trajectory specs.
+
+The paper's missions (the ``mission/`` folder of the source tree) are installed with the package as
+``tiltsitl/missions``; ``resolve`` is the one rule every command uses for its mission argument: a file
+that exists, else a shipped mission by name (``case_c``), else an error listing the shipped names.
 
 Schema (mission/README.md has the same with examples)::
 
     name = "case_c"                 # [a-z0-9_-]+; also the run name when there is no [[run]]
     description = "..."             # optional
     airframe = "../my_frame.toml"   # optional, relative to this file; default: the paper's vehicle
+    [airframe.limits]               # ... or a table over the paper's vehicle: any section and key of
+    motor_max_rad_s = 600.0         # data/paper_airframe.toml (a vehicle that cannot hover is refused)
     duration_s = 20.0               # > 0 (required here or in every run)
 
     [params]                        # parameter registry names (params.py) -> values, for every run
@@ -50,13 +56,16 @@ table is then read under ``run[i].<table>``.
 
 from __future__ import annotations
 
+import difflib
 import math
 import re
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
+from tiltsitl.base import airframe as airframe_mod
 from tiltsitl.base import params as registry
 from tiltsitl.base import tomlfile
 from tiltsitl.base.math3d import quat_from_euler
@@ -65,12 +74,13 @@ from tiltsitl.reference import trajectory
 from tiltsitl.reference.evaluation import Evaluation
 from tiltsitl.reference.trajectory import Pose
 
-__all__ = ["FileError", "Mission", "Run", "load"]
+__all__ = ["FileError", "Mission", "Run", "load", "resolve", "shipped"]
 
 NAME_PATTERN = re.compile(r"[a-z0-9_-]{1,64}")
 SETTLE_ON = ("position", "attitude", "none", "auto")
 EULER_LIMITS_DEG = ((-360.0, 360.0), (-90.0, 90.0), (-360.0, 360.0))  # roll, pitch, yaw (ZYX)
 OVERRIDABLE = ("initial", "trajectory", "evaluation")
+SHIPPED_DIR = resources.files("tiltsitl") / "missions"   # the source tree's mission/, installed with the package
 
 
 @dataclass(frozen=True)
@@ -94,7 +104,8 @@ class Mission:
     name: str
     description: str
     path: Path
-    airframe_path: Path | None   # None: the paper's airframe
+    airframe_path: Path | None   # the airframe file; None: the paper's airframe (maybe with overrides)
+    airframe: airframe_mod.Airframe   # what every run flies: the file's, or the paper's with the overrides
     runs: list[Run]
 
     def select(self, names: list[str] | None) -> list[Run]:
@@ -107,13 +118,37 @@ class Mission:
         return [r for r in self.runs if not names or r.name in names]
 
 
+def shipped() -> dict[str, Path]:
+    """The missions installed with the package: name (the file's stem) -> file, sorted by name."""
+    files = sorted(Path(str(p)).resolve() for p in SHIPPED_DIR.iterdir() if p.name.endswith(".toml"))
+    return {p.stem: p for p in files}
+
+
+def resolve(spec: str | Path) -> Path:
+    """The mission file a command's argument means: ``spec`` when it is a file, else the shipped mission
+    of that name (a bare name, with or without ``.toml``), else a FileError listing the shipped names and
+    the close matches (also for a path that does not exist, so ``mission/case_c.toml`` outside the
+    source tree points at ``case_c``)."""
+    path = Path(spec)
+    if path.is_file():
+        return path
+    found = shipped()
+    name = path.name.removesuffix(".toml")
+    if path.parent == Path(".") and name in found:
+        return found[name]
+    what = "a folder, not a mission file" if path.is_dir() else "no such mission file, nor a shipped mission"
+    near = difflib.get_close_matches(name, found, n=3)
+    hint = f"; did you mean {', '.join(near)}?" if near else ""
+    raise FileError(f"{spec}: {what}{hint} (shipped missions: {', '.join(found)})")
+
+
 def load(path: str | Path) -> Mission:
     """Read and validate a mission file (schema in this module's docstring)."""
     path = Path(path)
     top = tomlfile.load(path)
     name = _name(top, "name")
     description = top.string("description", "")
-    airframe_path = _airframe(top, path)
+    airframe_path, af = _airframe(top, path)
     shared = {key: top.table(key) if _present(top, key) else None for key in OVERRIDABLE}
     shared_params = _params(top.table("params", {}))
     shared_duration = _positive(top, "duration_s") if _present(top, "duration_s") else None
@@ -125,7 +160,9 @@ def load(path: str | Path) -> Mission:
         _check_unique(run_tables, runs)
     else:  # the mission itself is the one run: an empty run table at the top level
         runs = [_run(name, Table({}, top.file, ""), shared, shared_params, shared_duration)]
-    return Mission(name, description, path, airframe_path, runs)
+    for run in runs:
+        _check_hover(top, af, run)
+    return Mission(name, description, path, airframe_path, af, runs)
 
 
 # --- one run ----------------------------------------------------------------------------------
@@ -286,13 +323,30 @@ def _name(t: Table, key: str) -> str:
     return v
 
 
-def _airframe(t: Table, mission_path: Path) -> Path | None:
-    if not _present(t, "airframe"):
-        return None
-    p = (mission_path.parent / t.string("airframe")).resolve()
+def _airframe(t: Table, mission_path: Path) -> tuple[Path | None, airframe_mod.Airframe]:
+    """(file or None, airframe) of ``airframe``: absent, a file name, or a table of overrides."""
+    value = t.raw("airframe", None)
+    if value is None:
+        return None, airframe_mod.load()
+    if isinstance(value, dict):  # errors name this file and airframe.<section>.<key>
+        return None, airframe_mod.with_overrides(t.table("airframe"))
+    if not isinstance(value, str):
+        raise t.error("airframe", f"expected an airframe file name or a table of overrides, got {value!r}")
+    p = (mission_path.parent / value).resolve()
     if not p.is_file():
         raise t.error("airframe", f"expected an airframe file (relative to the mission file), no such file {p}")
-    return p
+    return p, airframe_mod.load(p)
+
+
+def _check_hover(t: Table, af: airframe_mod.Airframe, run: Run) -> None:
+    """Refuse, before any run, a vehicle whose rotors cannot lift its true weight: three rotors with a
+    failed motor (SIM_MOT_FAIL), the weight scaled by SIM_MASS_SCALE."""
+    p = {**registry.defaults(), **run.params}
+    rotors = airframe_mod.ROTORS - (p["SIM_MOT_FAIL"] != 0)
+    try:
+        airframe_mod.check_hover(af, rotors, p["SIM_MASS_SCALE"])
+    except ValueError as e:
+        raise t.error("airframe", f"run {run.name!r}: {e}") from None
 
 
 def _position(t: Table, initial: _Initial) -> tuple[float, float, float]:

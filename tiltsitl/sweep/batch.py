@@ -39,7 +39,6 @@ import numpy as np
 
 from tiltsitl import core, runner
 from tiltsitl.analysis import flightlog, metrics
-from tiltsitl.base import airframe as airframe_mod
 from tiltsitl.base.jsonsafe import jsonable
 from tiltsitl.base.layout import OUT, STATE
 from tiltsitl.base.params import ParamError, lookup
@@ -407,10 +406,10 @@ def _sweep(args) -> int:
         if args.max_log_mb <= 0:
             raise SweepError(f"--max-log-mb must be > 0, got {args.max_log_mb:g}")
         variations, points = _points(args)
-        mission = mission_mod.load(args.mission)
+        mission = mission_mod.load(mission_mod.resolve(args.mission))
         runs = _selected_runs(mission, args.run)
         vehicles = plan(runs, points)
-        af = airframe_mod.load(mission.airframe_path)
+        af = mission.airframe
     except (SweepError, FileError, ParamError) as e:
         print(f"tiltsitl sweep: error: {e}", file=sys.stderr)
         return 2
@@ -440,7 +439,7 @@ def add_parser(subparsers) -> None:
         description="Fly a mission with many vehicles at once, varying registry parameters over a grid "
                     "(the cartesian product of every --vary) or by seeded uniform Monte-Carlo sampling "
                     "(--samples). Writes results.csv, summary.json and figures.")
-    p.add_argument("mission", help="mission file (TOML), e.g. mission/sweep_inertia.toml")
+    p.add_argument("mission", help="mission file (TOML) or a shipped mission's name, e.g. sweep_inertia")
     p.add_argument("--run", action="append", help="fly only this run of the mission (repeatable; default all)")
     p.add_argument("--vary", action="append", metavar="NAME=START:STOP:COUNT",
                    help="a registry parameter and its range in user units (repeatable); with --samples COUNT "
