@@ -2,15 +2,21 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from tiltsitl import runner
+from tiltsitl.base import airframe
 from tiltsitl.base import math3d as m3
+from tiltsitl.base.exitcodes import EXIT_USAGE
 from tiltsitl.base.layout import SETPOINT
 from tiltsitl.base.tomlfile import FileError
 from tiltsitl.reference import mission, trajectory
@@ -231,3 +237,176 @@ def test_the_airframe_path_is_relative_to_the_mission_file(tmp_path):
     (tmp_path / "missions").mkdir()
     m = mission.load(write(tmp_path, 'airframe = "../frames/f.toml"\n' + MINIMAL, "missions/m.toml"))
     assert m.airframe_path == (tmp_path / "frames" / "f.toml").resolve()
+
+
+# --- missions by name: the shipped ones, one resolver ---------------------------------------------
+
+def test_the_shipped_missions_are_the_files_of_the_mission_folder():
+    """What the package ships (tiltsitl/missions, found through importlib.resources) is mission/ itself."""
+    found = mission.shipped()
+    assert list(found) == sorted(p.stem for p in SHIPPED)
+    for p in SHIPPED:
+        assert found[p.stem].read_bytes() == p.read_bytes()
+
+
+def test_an_editable_install_finds_them_from_any_folder(tmp_path):
+    """This suite's venv is an editable install (make): from an empty folder outside the checkout the
+    names resolve, to the files of mission/."""
+    code = "from tiltsitl.reference import mission; print(mission.resolve('case_c'))"
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120,
+                         check=True).stdout
+    assert Path(out.strip()).samefile(MISSION_DIR / "case_c.toml")
+
+
+def test_a_bare_name_is_a_shipped_mission_with_or_without_toml(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    for spec in ("case_c", "case_c.toml"):
+        assert mission.resolve(spec).samefile(MISSION_DIR / "case_c.toml")
+    assert mission.load(mission.resolve("sweep_inertia")).name == "sweep_inertia"
+
+
+def test_a_file_that_exists_wins_over_the_shipped_name(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    write(tmp_path, MINIMAL, "case_c.toml")
+    assert mission.resolve("case_c.toml") == Path("case_c.toml")
+    assert mission.load(mission.resolve("case_c.toml")).name == "demo"
+    assert mission.resolve(tmp_path / "case_c.toml") == tmp_path / "case_c.toml"
+
+
+@pytest.mark.parametrize("spec, what, near", [
+    ("case_q", "no such mission file, nor a shipped mission", "did you mean case_"),
+    ("mission/case_c.toml", "no such mission file, nor a shipped mission", "did you mean case_c"),
+    ("elsewhere", "no such mission file, nor a shipped mission", None),
+    (".", "a folder, not a mission file", None),
+])
+def test_an_unknown_mission_lists_the_shipped_names_and_the_close_ones(tmp_path, monkeypatch, spec, what, near):
+    monkeypatch.chdir(tmp_path)  # outside the checkout: mission/case_c.toml is no file here
+    with pytest.raises(FileError) as info:
+        mission.resolve(spec)
+    message = str(info.value)
+    assert message.startswith(f"{spec}: {what}"), message
+    assert f"(shipped missions: {', '.join(sorted(p.stem for p in SHIPPED))})" in message
+    assert (near in message) if near else ("did you mean" not in message), message
+
+
+def run_cli(main, argv, capsys) -> tuple[int, str]:
+    code = main(argv)
+    return code, capsys.readouterr().err
+
+
+@pytest.mark.parametrize("command", ["simulate", "sweep", "fly", "demo"])
+def test_every_command_resolves_its_mission_argument(tmp_path, monkeypatch, capsys, command):
+    """A misspelt name: exit 2 with the close shipped names; a shipped name: it is read (the unknown run is
+    the next error, before anything is simulated or any link opened)."""
+    monkeypatch.chdir(tmp_path)
+    from gcs import cli as gcs_cli, demo  # the commands of the ground station (tests may import any layer)
+    from tiltsitl import cli
+
+    def argv(name: str, run: str) -> tuple:
+        vary = ["--vary", "SIM_J_SCALE=1:2:2"]
+        return {"simulate": (cli.main, ["simulate", name, "--run", run, "--out", "o"]),
+                "sweep": (cli.main, ["sweep", name, "--run", run, *vary, "--out", "o"]),
+                "fly": (gcs_cli.main, ["fly", name, "--run", run, "--connect", "udpin:127.0.0.1:0"]),
+                "demo": (demo.main, ["--mission", name, "--out", "o"])}[command]
+
+    code, err = run_cli(*argv("case_cc", "eso"), capsys)
+    assert code == EXIT_USAGE and "case_cc: no such mission file" in err and "did you mean case_c" in err, err
+    if command != "demo":  # the demo has no --run: it flies every run
+        code, err = run_cli(*argv("case_c", "nope"), capsys)
+        assert code == EXIT_USAGE and "no run named nope; runs are eso, pid" in err, err
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+
+
+# --- the airframe: a file or a table over the paper's vehicle -------------------------------------
+
+PAPER = airframe.load()
+
+
+def with_airframe(table: str, runs: str = "") -> str:
+    return MINIMAL + table + runs
+
+
+def test_an_airframe_table_overrides_the_papers_vehicle_key_by_key(tmp_path):
+    text = with_airframe("[airframe]\nname = \"light\"\n[airframe.limits]\nmotor_max_rad_s = 600.0\n"
+                         "[airframe.body]\nmass_kg = 2.0\n")
+    m = mission.load(write(tmp_path, text))
+    assert m.airframe == dataclasses.replace(PAPER, name="light", motor_max_rad_s=600.0, mass_kg=2.0)
+    assert m.airframe_path is None
+
+
+def test_no_airframe_is_the_papers_and_a_file_is_read(tmp_path):
+    assert mission.load(write(tmp_path, MINIMAL)).airframe == PAPER
+    frame = (airframe.PAPER.read_text()).replace("motor_max_rad_s = 1300.0", "motor_max_rad_s = 900.0")
+    write(tmp_path, frame, "f.toml")
+    assert mission.load(write(tmp_path, 'airframe = "f.toml"\n' + MINIMAL)).airframe == \
+        dataclasses.replace(PAPER, motor_max_rad_s=900.0)
+
+
+@pytest.mark.parametrize("table, fragments", [
+    ("[airframe.limits]\nmotor_max_rdd_s = 600.0\n",
+     ("airframe.limits.motor_max_rdd_s: unknown key; did you mean 'motor_max_rad_s'?",)),
+    ("[airframe.limit]\nmotor_max_rad_s = 600.0\n", ("airframe.limit: unknown key; did you mean 'limits'?",)),
+    ("[airframe]\nmass = 2.0\n", ("airframe.mass: unknown key",)),
+    ("[airframe.limits]\nmotor_max_rad_s = -5.0\n", ("airframe.limits.motor_max_rad_s: expected a finite number in [0, inf]",)),
+    ("[airframe.body]\ninertia_kg_m2 = [0.02, 0.02]\n", ("airframe.body.inertia_kg_m2: expected a list of 3 numbers",)),
+    ("[airframe]\nlimits = 5\n", ("airframe.limits: expected a table, got 5",)),
+    ("[airframe.limits]\ntilt_min_deg = 30.0\ntilt_max_deg = 10.0\n",
+     ("airframe.limits.tilt_max_deg: must exceed tilt_min_deg = 30, got 10",)),
+    ("[airframe.limits]\nmotor_min_rad_s = 1400.0\n", ("airframe.limits.motor_max_rad_s: must exceed motor_min_rad_s = 1400",)),
+])
+def test_a_bad_airframe_override_names_the_mission_file_and_the_key(tmp_path, table, fragments):
+    fails(tmp_path, with_airframe(table), *fragments)
+
+
+def test_an_airframe_that_is_neither_a_name_nor_a_table_is_an_error(tmp_path):
+    fails(tmp_path, "airframe = 3\n" + MINIMAL, "airframe: expected an airframe file name or a table of overrides, got 3")
+
+
+def test_the_override_is_what_the_run_flies(tmp_path):
+    """The step to 3 m needs well over hover thrust at first (n max 551 rad/s with the paper's 1300 limit,
+    case c): capped at 470 rad/s by the override, the motors stay at the cap, not above."""
+    text = with_airframe("[airframe.limits]\nmotor_max_rad_s = 470.0\n").replace("duration_s = 5.0", "duration_s = 1.0")
+    (result,) = runner.execute(mission.load(write(tmp_path, text)), tmp_path / "o", plots=False, progress=None)
+    assert result.metrics["motor_speed_max_rad_s"] == pytest.approx(470.0, abs=0.5)
+    assert result.metrics["saturated_fraction"] > 0.0
+
+
+# --- a vehicle that cannot hover is refused before any run ----------------------------------------
+
+# Closed form, the paper's vehicle: m g = 2.274 x 9.81 = 22.31 N; four rotors need kf n^2 = m g / 4, so
+# n = sqrt(m g / (4 kf)) = 424.29 rad/s; three rotors (a failed motor) sqrt(4/3) times that, 489.92 rad/s;
+# twice the mass sqrt(2) times, 600.03 rad/s.
+HOVER_4_RAD_S, HOVER_3_RAD_S, HOVER_4_2M_RAD_S = 424.29, 489.92, 600.03
+
+
+def test_the_hover_speed_is_the_closed_form():
+    assert PAPER.hover_speed_rad_s(4) == pytest.approx(HOVER_4_RAD_S, abs=0.005)
+    assert PAPER.hover_motor_rad_s == PAPER.hover_speed_rad_s(4)
+    assert PAPER.hover_speed_rad_s(3) == pytest.approx(HOVER_3_RAD_S, abs=0.005)
+    assert PAPER.hover_speed_rad_s(4, mass_scale=2.0) == pytest.approx(HOVER_4_2M_RAD_S, abs=0.005)
+
+
+@pytest.mark.parametrize("params, need, rotors", [
+    ("", HOVER_4_RAD_S, 4),
+    ("params = { SIM_MOT_FAIL = 2 }\n", HOVER_3_RAD_S, 3),
+    ("params = { SIM_MASS_SCALE = 2.0 }\n", HOVER_4_2M_RAD_S, 4),
+])
+def test_an_override_too_weak_to_hover_is_refused_with_the_thrust_it_needs(tmp_path, params, need, rotors):
+    def mission_text(n_max: float) -> str:
+        return with_airframe(f"[airframe.limits]\nmotor_max_rad_s = {n_max}\n", f'[[run]]\nname = "a"\n{params}')
+
+    weight = (2.0 if "MASS" in params else 1.0) * 2.274 * 9.81
+    message = fails(tmp_path, mission_text(round(need - 0.02, 2)), "airframe: run 'a'", f"cannot hover on {rotors} rotors",
+                    f"the weight is ", f"= {weight:.2f} N", f"hover needs {weight / rotors:.2f} N per rotor",
+                    f"n_max >= {need:.2f} rad/s")
+    assert ("motor 2 failed" in message) == (rotors == 3)
+    assert mission.load(write(tmp_path, mission_text(round(need + 0.02, 2)))).airframe.motor_max_rad_s == \
+        pytest.approx(need + 0.02)
+
+
+def test_the_papers_vehicle_hovers_on_three_rotors_at_five_times_its_mass():
+    """The registry's extremes (SIM_MASS_SCALE <= 5, one failed motor) never refuse the paper's vehicle:
+    3 x 3.098e-5 x 1300^2 = 157.1 N >= 5 x 22.31 N = 111.5 N."""
+    airframe.check_hover(PAPER, 3, 5.0)
+    with pytest.raises(ValueError, match="cannot hover on 3 rotors"):
+        airframe.check_hover(dataclasses.replace(PAPER, motor_max_rad_s=0.5 * 1300.0), 3, 5.0)

@@ -83,7 +83,7 @@ def check_hover(af: Airframe, rotors: int = ROTORS, mass_scale: float = 1.0) -> 
     if lift_n < weight_n:
         scale = f"{mass_scale:g} x " if mass_scale != 1.0 else ""
         raise ValueError(
-            f"airframe {af.name!r} cannot hover on {rotors} rotors: they lift at most {rotors} kf n_max^2 = "
+            f"cannot hover on {rotors} rotors: they lift at most {rotors} kf n_max^2 = "
             f"{rotors} x {af.kf_n_s2:g} x {af.motor_max_rad_s:g}^2 = {lift_n:.2f} N, the weight is "
             f"{scale}m g = {weight_n:.2f} N (hover needs {weight_n / rotors:.2f} N per rotor, "
             f"n_max >= {af.hover_speed_rad_s(rotors, mass_scale):.2f} rad/s)")

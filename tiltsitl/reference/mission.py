@@ -342,11 +342,12 @@ def _check_hover(t: Table, af: airframe_mod.Airframe, run: Run) -> None:
     """Refuse, before any run, a vehicle whose rotors cannot lift its true weight: three rotors with a
     failed motor (SIM_MOT_FAIL), the weight scaled by SIM_MASS_SCALE."""
     p = {**registry.defaults(), **run.params}
-    rotors = airframe_mod.ROTORS - (p["SIM_MOT_FAIL"] != 0)
+    failed = p["SIM_MOT_FAIL"]
     try:
-        airframe_mod.check_hover(af, rotors, p["SIM_MASS_SCALE"])
+        airframe_mod.check_hover(af, airframe_mod.ROTORS - (failed != 0), p["SIM_MASS_SCALE"])
     except ValueError as e:
-        raise t.error("airframe", f"run {run.name!r}: {e}") from None
+        why = f" (motor {failed:g} failed: SIM_MOT_FAIL)" if failed else ""
+        raise t.error("airframe", f"run {run.name!r}{why}: the vehicle {e}") from None
 
 
 def _position(t: Table, initial: _Initial) -> tuple[float, float, float]:
