@@ -1,4 +1,4 @@
-"""``tilt-gcs fly MISSION.toml``: fly a mission file over MAVLink, record it, judge it as the headless
+"""``tilt-gcs fly MISSION``: fly a mission (a file or a shipped name) over MAVLink, record it, judge it as the headless
 runner does.
 
 Per run: wait until the vehicle is on the ground and disarmed; set every parameter the run needs

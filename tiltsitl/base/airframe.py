@@ -1,9 +1,7 @@
 """The airframe as data: mass, inertia, rotor geometry and coefficients, actuator limits and lags.
 
-Loaded from a TOML file (the paper's vehicle ships as ``data/paper_airframe.toml``), or as the
-paper's vehicle with some of its values replaced (``with_overrides``: a mission's ``[airframe]``
-table); every value is validated and errors name the file and key. Geometry: rotor k at azimuth
-45 + 90 (k - 1) degrees in FRD (docs in ``data/paper_airframe.toml``).
+Loaded from a TOML file (the paper's vehicle ships as ``data/paper_airframe.toml``); every value
+is validated and errors name the file and key. Geometry follows docs/frames.md.
 """
 
 from __future__ import annotations
@@ -18,11 +16,10 @@ import numpy as np
 from tiltsitl.base import tomlfile
 from tiltsitl.base.tomlfile import Table
 
-# Rotor k = 1..4 at azimuth 45, 135, 225, 315 degrees in FRD (the paper's pi/2 i + pi/4 with i = 1..4
-# shifts every rotor by one place: a roll command would come out as pitch).
+# Rotor k = 1..4 at azimuth 45, 135, 225, 315 degrees in FRD (docs/paper-corrections.md: the paper's
+# pi/2 i + pi/4 with i = 1..4 shifts every rotor by one place).
 ROTOR_AZIMUTH_RAD = np.deg2rad([45.0, 135.0, 225.0, 315.0])
-# Spin directions: the sign of each rotor's drag moment along its thrust (eq. 11; the signs the printed
-# columns of eq. (33) imply).
+# Spin directions: the sign of each rotor's drag moment along its thrust (eq. 11, docs/paper-corrections.md).
 ROTOR_SPIN = np.array([-1.0, 1.0, -1.0, 1.0])
 ROTORS = len(ROTOR_SPIN)
 PAPER = resources.files("tiltsitl") / "data" / "paper_airframe.toml"   # the paper's vehicle

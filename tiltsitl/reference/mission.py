@@ -1,13 +1,14 @@
 """Mission files: what to fly, with which parameters, and how to judge it, as data (TOML).
 
-``load(resolve(name_or_path)) -> Mission``. A mission names its reference trajectory by kind with
-parameters, never as code. Every error is a ``tomlfile.FileError`` that names the file, the key and
-what was expected. Degrees appear here only: the file's ``*_deg`` values become radians in the
-trajectory specs.
+``load(path) -> Mission``. A mission names its reference trajectory by kind with parameters,
+never as code (docs/files.md). Every error is a ``tomlfile.FileError`` that names the
+file, the key and what was expected. Degrees appear here only: the file's ``*_deg`` values
+become radians in the trajectory specs.
 
-The paper's missions (the ``mission/`` folder of the source tree) are installed with the package as
-``tiltsitl/missions``; ``resolve`` is the one rule every command uses for its mission argument: a file
-that exists, else a shipped mission by name (``case_c``), else an error listing the shipped names.
+By name: the paper's missions (the ``mission/`` folder of the source tree) are installed with the
+package as ``tiltsitl/missions``; ``load(resolve(name_or_path))`` is the one rule every command uses
+for its mission argument: a file that exists, else a shipped mission by name (``case_c``), else an
+error listing the shipped names and the close ones.
 
 Schema (mission/README.md has the same with examples)::
 
