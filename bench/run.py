@@ -20,6 +20,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # the repositor
 import core_figures  # noqa: E402
 import report  # noqa: E402
 
+from tiltsitl.base.exitcodes import EXIT_OK  # noqa: E402
+
 SECTIONS = ("core", "runner", "sitl")
 BUSY_LOAD = 0.5  # 1-minute load average above which the machine is not idle
 
@@ -76,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     print(report.table(measurements))
     report.write_json(Path(args.out), measurements, args.quick, loads)
     print(f"wrote {args.out}")
-    return 0
+    return EXIT_OK
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ from gcs import report
 from gcs.fly import Flight, FlyOptions
 from gcs.link import Link, LinkError
 from tiltsitl import runner
+from tiltsitl.base.exitcodes import EXIT_FAILURE, EXIT_OK, EXIT_USAGE
 from tiltsitl.base.tomlfile import FileError
 from tiltsitl.reference import mission as mission_mod
 
@@ -153,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
         missions = [mission_mod.load(mission_path(name)) for name in (args.mission or PAPER_MISSIONS)]
     except (FileError, ValueError) as e:
         print(f"gcs.demo: error: {e}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     wall0 = time.monotonic()
     print("== headless", file=sys.stderr)
     entries = headless(missions, out)
@@ -178,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
     print(runner.summary_table(rows))
     print("\nflown against headless:\n" + agreement_text(agreement))
     print(f"report: {page} ({wall_total:.0f} s)")
-    return 0 if ok else 1
+    return EXIT_OK if ok else EXIT_FAILURE
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ from tiltsitl import core
 from tiltsitl.analysis import results as analysis
 from tiltsitl.analysis.flightlog import FlightData
 from tiltsitl.base import airframe as airframe_mod
+from tiltsitl.base.exitcodes import EXIT_OK, EXIT_USAGE
 from tiltsitl.base.params import ParamError
 from tiltsitl.base.tomlfile import FileError
 from tiltsitl.control import stability
@@ -129,11 +130,11 @@ def _simulate(args) -> int:
             results = execute(m, out, plots=not args.no_plots, only=args.run)
         except (FileError, ParamError, ValueError) as e:
             print(f"tiltsitl simulate: error: {e}", file=sys.stderr)
-            return 2
+            return EXIT_USAGE
         table += [(f"{m.name}/{r.name}", r.metrics) for r in results]
     print(summary_table(table))
     print(f"results in {out_root}/")
-    return 0
+    return EXIT_OK
 
 
 def add_parser(subparsers) -> None:

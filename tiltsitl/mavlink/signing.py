@@ -36,6 +36,8 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from tiltsitl.base.exitcodes import EXIT_FAILURE, EXIT_OK, EXIT_USAGE
+
 UNSIGNED, BAD_SIGNATURE, REPLAYED = "unsigned", "bad signature", "replayed"
 REASONS = (UNSIGNED, BAD_SIGNATURE, REPLAYED)
 EPOCH_2015_UNIX_S = 1420070400      # signing timestamps count from 2015-01-01 ...
@@ -192,15 +194,15 @@ def run(args) -> int:
         write_key_file(args.file, passphrase, overwrite=args.force)
     except SigningError as e:
         print(f"tiltsitl signing-key: {e}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     except FileExistsError:
         print(f"tiltsitl signing-key: {args.file} exists (--force overwrites it)", file=sys.stderr)
-        return 1
+        return EXIT_FAILURE
     except OSError as e:
         print(f"tiltsitl signing-key: cannot write {args.file}: {e.strerror}", file=sys.stderr)
-        return 1
+        return EXIT_FAILURE
     print(sharing_instructions(args.file, passphrase))
-    return 0
+    return EXIT_OK
 
 
 def sharing_instructions(path: str, passphrase: str) -> str:

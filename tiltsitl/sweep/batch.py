@@ -40,6 +40,7 @@ import numpy as np
 from tiltsitl import core, runner
 from tiltsitl.analysis import flightlog, metrics
 from tiltsitl.base import airframe as airframe_mod
+from tiltsitl.base.exitcodes import EXIT_OK, EXIT_USAGE
 from tiltsitl.base.jsonsafe import jsonable
 from tiltsitl.base.layout import OUT, STATE
 from tiltsitl.base.params import ParamError, lookup
@@ -413,7 +414,7 @@ def _sweep(args) -> int:
         af = airframe_mod.load(mission.airframe_path)
     except (SweepError, FileError, ParamError) as e:
         print(f"tiltsitl sweep: error: {e}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     for note in _overrides(runs, variations):
         print(f"tiltsitl sweep: note: {note}", file=sys.stderr)
     out = Path(args.out)
@@ -431,7 +432,7 @@ def _sweep(args) -> int:
     (out / SUMMARY_NAME).write_text(json.dumps(jsonable(doc), indent=2) + "\n")
     print(f"{len(vehicles)} vehicles, {doc['unstable']} unstable, {result.wall_s:.1f} s "
           f"({result.vehicle_steps / max(result.wall_s, 1e-9):,.0f} vehicle-steps/s); results in {out}/")
-    return 0
+    return EXIT_OK
 
 
 def add_parser(subparsers) -> None:
