@@ -5,7 +5,7 @@ Per run: wait until the vehicle is on the ground and disarmed; set every paramet
 (``run_params``: each parameter of the simulated vehicle at the value a headless run would use) and
 check each echo; arm while streaming setpoints; measure how late the vehicle acts on what we send
 (``LatencyProbe``, TIMESYNC); enter OFFBOARD; bring the vehicle to the run's initial pose: a reset if
-the vehicle offers one (``RESET_COMMAND``), else it is there already (on the ground where the last
+the vehicle offers one (``wire.RESET_POSE_COMMAND``), else it is there already (on the ground where the last
 run landed), else it flies there (``approach``); then stream the reference on the vehicle's clock
 (``SetpointStream``) for the run's duration; land; disarm. Everything received and sent goes to
 ``DIR[/<run>]/flight.tlog``; ``analysis.analyse`` then writes ``metrics.json`` and the figures from
@@ -37,7 +37,7 @@ from tiltsitl.base.layout import SETPOINT
 from tiltsitl.base.math3d import attitude_error_rad, euler_from_quat
 from tiltsitl.base.params import ParamError
 from tiltsitl.base.tomlfile import FileError
-from tiltsitl.mavlink import modes
+from tiltsitl.mavlink import modes, wire
 from tiltsitl.mavlink.signing import Signing, SigningError
 from tiltsitl.mavlink.wire import marker
 from tiltsitl.reference import mission as mission_mod
@@ -64,14 +64,9 @@ LATENCY_TIMEOUT_S = 3.0
 START_MARGIN_PERIODS = 2      # mission time 0 lies this many setpoint periods (plus the lead) ahead
 
 # The setpoints: position, velocity and acceleration valid, yaw and yaw rate ignored (the attitude
-# comes from SET_ATTITUDE_TARGET: DESIGN.md section 6, "the fully actuated rule").
-POSITION_TYPE_MASK = mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
-ATTITUDE_TYPE_MASK = mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE  # attitude and body rates valid
-
-# Putting the vehicle at a run's initial pose, if it knows how: COMMAND_LONG with x, y, z (NED, m) and
-# roll, pitch, yaw (deg) in params 1-6: the vehicle at rest there, its controller's state cleared, the
-# disturbance clock at 0; the COMMAND_ACK's result_param2 the time_boot_ms of the reset. See reset_to.
-RESET_COMMAND = mavlink.MAV_CMD_USER_1
+# comes from SET_ATTITUDE_TARGET: the fully actuated rule); the attitude and body rates valid.
+POSITION_TYPE_MASK = wire.HEADING_IGNORE
+ATTITUDE_TYPE_MASK = mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
 
 
 class FlightAborted(LinkError):
@@ -187,7 +182,7 @@ def approach_row(pose: Pose) -> np.ndarray:
 
 
 def reset_params(pose: Pose) -> tuple[float, ...]:
-    """RESET_COMMAND's params 1-7: x, y, z (NED, m), roll, pitch, yaw (deg), 0."""
+    """wire.RESET_POSE_COMMAND's params 1-7: x, y, z (NED, m), roll, pitch, yaw (deg), 0."""
     return (*map(float, pose.pos_ned_m), *euler_deg(pose.quat), 0.0)
 
 
@@ -427,15 +422,15 @@ class Flight:
         return probe.latency_s
 
     def probe_reset(self) -> bool:
-        """Does the vehicle offer RESET_COMMAND? Asked once, on the ground and disarmed, with the pose it
-        is at (so that the answer changes nothing)."""
+        """Does the vehicle offer wire.RESET_POSE_COMMAND? Asked once, on the ground and disarmed, with
+        the pose it is at (so that the answer changes nothing)."""
         s = self.link.state
         if s.armed or s.local_position is None or s.attitude is None:
             return False
         lp, a = s.local_position, s.attitude
         pose = Pose((lp.x, lp.y, lp.z), (a.q1, a.q2, a.q3, a.q4))
         try:
-            self.link.command(RESET_COMMAND, *reset_params(pose), attempts=1)
+            self.link.command(wire.RESET_POSE_COMMAND, *reset_params(pose), attempts=1)
         except CommandFailed as e:
             if e.result in (mavlink.MAV_RESULT_UNSUPPORTED, None):
                 return False
@@ -443,19 +438,19 @@ class Flight:
         return True
 
     def reset_to(self, pose: Pose, keep) -> int:
-        """Put the vehicle at ``pose`` (RESET_COMMAND); returns the vehicle time of the reset in ms:
+        """Put the vehicle at ``pose`` (wire.RESET_POSE_COMMAND); returns the vehicle time of the reset in ms:
         the ACK's result_param2, else the first LOCAL_POSITION_NED after the ACK."""
         after = []
 
         def first_sample(msg) -> None:
-            if msg.get_type() == "COMMAND_ACK" and msg.command == RESET_COMMAND:
+            if msg.get_type() == "COMMAND_ACK" and msg.command == wire.RESET_POSE_COMMAND:
                 after.append(None)
             elif after == [None] and msg.get_type() == "LOCAL_POSITION_NED":
                 after.append(int(msg.time_boot_ms))
 
         self.link.add_listener(first_sample)
         try:
-            ack = self.link.command(RESET_COMMAND, *reset_params(pose), on_poll=keep)
+            ack = self.link.command(wire.RESET_POSE_COMMAND, *reset_params(pose), on_poll=keep)
             if getattr(ack, "result_param2", 0) > 0:
                 return int(ack.result_param2)
             self.link.wait_for(lambda m: len(after) > 1, 5.0, "LOCAL_POSITION_NED", on_poll=keep)

@@ -11,10 +11,10 @@ from sitl_support import Bench, offboard_hover, position_target, velocity_target
 from tiltsitl.base.layout import POS_MODE_POSITION, POS_MODE_VELOCITY, STATE
 from tiltsitl.base.params import BY_NAME, ParamError
 from tiltsitl.mavlink import modes
+from tiltsitl.mavlink.wire import RESET_POSE_COMMAND
 from tiltsitl.sitl.flight import geofence
 from tiltsitl.sitl.flight.geofence import Fence
 from tiltsitl.sitl.flight.setpoints import PositionTarget, SetpointError
-from tiltsitl.sitl.protocol.autopilot import RESET_POSE_COMMAND
 
 NAN = math.nan
 ACCEPTED, DENIED = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED

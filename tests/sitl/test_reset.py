@@ -9,7 +9,7 @@ from sitl_support import Bench
 from tiltsitl import core
 from tiltsitl.base import math3d as m3
 from tiltsitl.base.layout import CTRL
-from tiltsitl.sitl.protocol.autopilot import RESET_POSE_COMMAND
+from tiltsitl.mavlink.wire import RESET_POSE_COMMAND
 
 
 def test_reset_puts_the_vehicle_at_rest_at_the_pose_and_restarts_the_disturbance_clock():

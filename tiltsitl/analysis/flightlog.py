@@ -23,7 +23,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.base.layout import OUT
 from tiltsitl.base.math3d import quat_from_euler
-from tiltsitl.telemetry.messages import DEBUG_VECTS, POS_IGNORE, RATE_IGNORE, VEL_IGNORE
+from tiltsitl.mavlink.wire import POS_IGNORE, RATE_IGNORE, VEL_IGNORE
+from tiltsitl.telemetry.messages import DEBUG_VECTS
 
 MAX_HOLD_S = 1.0              # a held sample older than this is a gap (NaN)
 SATURATION_REL_TOL = 1e-6     # saturated: the lost wrench exceeds this fraction of the requested one ...

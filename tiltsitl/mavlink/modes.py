@@ -1,33 +1,36 @@
-"""PX4 flight modes as HEARTBEAT ``custom_mode`` values (DESIGN.md section 6).
+"""PX4 flight modes as HEARTBEAT ``custom_mode`` values.
 
 PX4 packs its mode into the 32-bit ``custom_mode`` as ``main << 16 | sub << 24`` (the low 16 bits
 stay zero); only AUTO has sub-modes. MAVSDK, MAVProxy and QGroundControl decode the number this way
 when the HEARTBEAT says autopilot PX4. Names follow PX4's (QGroundControl shows AUTO.LOITER as
-"Hold"); ``name_of`` and ``parse`` convert between names and numbers.
+"Hold"); ``name_of`` and ``parse`` convert between names and numbers. The main and sub-mode numbers
+are pymavlink's (``mavutil.PX4_CUSTOM_*``); the packing and the names are this module's.
 """
 
 from __future__ import annotations
+
+from pymavlink import mavutil
 
 MAIN_SHIFT = 16
 SUB_SHIFT = 24
 _BYTE = 0xFF
 
-# PX4_CUSTOM_MAIN_MODE (px4_custom_mode.h)
-MAIN_MANUAL = 1
-MAIN_ALTCTL = 2
-MAIN_POSCTL = 3
-MAIN_AUTO = 4
-MAIN_ACRO = 5
-MAIN_OFFBOARD = 6
-MAIN_STABILIZED = 7
+# PX4_CUSTOM_MAIN_MODE (px4_custom_mode.h), as pymavlink's mavutil names them
+MAIN_MANUAL = mavutil.PX4_CUSTOM_MAIN_MODE_MANUAL
+MAIN_ALTCTL = mavutil.PX4_CUSTOM_MAIN_MODE_ALTCTL
+MAIN_POSCTL = mavutil.PX4_CUSTOM_MAIN_MODE_POSCTL
+MAIN_AUTO = mavutil.PX4_CUSTOM_MAIN_MODE_AUTO
+MAIN_ACRO = mavutil.PX4_CUSTOM_MAIN_MODE_ACRO
+MAIN_OFFBOARD = mavutil.PX4_CUSTOM_MAIN_MODE_OFFBOARD
+MAIN_STABILIZED = mavutil.PX4_CUSTOM_MAIN_MODE_STABILIZED
 
 # PX4_CUSTOM_SUB_MODE_AUTO
-SUB_AUTO_READY = 1
-SUB_AUTO_TAKEOFF = 2
-SUB_AUTO_LOITER = 3
-SUB_AUTO_MISSION = 4
-SUB_AUTO_RTL = 5
-SUB_AUTO_LAND = 6
+SUB_AUTO_READY = mavutil.PX4_CUSTOM_SUB_MODE_AUTO_READY
+SUB_AUTO_TAKEOFF = mavutil.PX4_CUSTOM_SUB_MODE_AUTO_TAKEOFF
+SUB_AUTO_LOITER = mavutil.PX4_CUSTOM_SUB_MODE_AUTO_LOITER
+SUB_AUTO_MISSION = mavutil.PX4_CUSTOM_SUB_MODE_AUTO_MISSION
+SUB_AUTO_RTL = mavutil.PX4_CUSTOM_SUB_MODE_AUTO_RTL
+SUB_AUTO_LAND = mavutil.PX4_CUSTOM_SUB_MODE_AUTO_LAND
 
 
 def custom_mode(main: int, sub: int = 0) -> int:

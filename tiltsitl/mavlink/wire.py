@@ -2,7 +2,7 @@
 
 Where pymavlink's ``mavutil`` or its dialect already has a fact (message ids, enum values, PX4 mode
 numbers), that is the source and this module names it; what is ours (the run marker, the reset
-command) is defined here.
+command, the grouping of the type_mask bits) is defined here.
 """
 
 from __future__ import annotations
@@ -12,6 +12,23 @@ import re
 from pymavlink.dialects.v20 import common as mavlink
 
 STATUSTEXT_CHARS = 50   # STATUSTEXT.text is char[50]; longer texts go out as chunks (id, chunk_seq)
+
+# Simulator only, the SITL's and ``tilt-gcs fly``'s: put the vehicle at rest at a pose (params 1-6: x, y,
+# z NED m, roll, pitch, yaw deg); the COMMAND_ACK's result_param2 is the time_boot_ms of the reset.
+RESET_POSE_COMMAND = mavlink.MAV_CMD_USER_1
+
+# type_mask "ignore" bits of (SET_)POSITION_TARGET_LOCAL_NED and (SET_)ATTITUDE_TARGET, per component
+# (x, y, z; roll, pitch, yaw), in field order: what a sender sets for NaN, a receiver reads.
+POS_IGNORE = (mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE, mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE,
+              mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE)
+VEL_IGNORE = (mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE, mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE,
+              mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE)
+ACC_IGNORE = (mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE, mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE,
+              mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE)
+HEADING_IGNORE = mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+RATE_IGNORE = (mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE,
+               mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE,
+               mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
 
 # tilt-gcs marks in its log when a run's reference started: a STATUSTEXT of its own, ignored by the vehicle
 MARKER_PATTERN = re.compile(r"tilt-gcs t0 (\d+) ms run (\S*)$")
@@ -35,3 +52,11 @@ def read_marker(text: str) -> tuple[int, str, bool] | None:
     """(t0_ms, run name, whether the name was cut short) of a ``marker`` text, else None."""
     m = MARKER_PATTERN.match(text)
     return (int(m.group(1)), m.group(2), len(text) >= STATUSTEXT_CHARS) if m else None
+
+
+def mask_of(bits) -> int:
+    """The type_mask with every bit of ``bits`` set (``mask_of(POS_IGNORE)``: the position ignored)."""
+    mask = 0
+    for bit in bits:
+        mask |= bit
+    return mask

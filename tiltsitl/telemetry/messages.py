@@ -26,6 +26,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.base.layout import OUT
 from tiltsitl.base.math3d import euler_from_quat
+from tiltsitl.mavlink import wire
 
 GRAVITY_M_S2 = 9.81            # default g of the specific force (DESIGN.md section 2)
 EARTH_RADIUS_M = 6378137.0     # WGS-84 equatorial radius, for the flat-earth geodetic approximation
@@ -73,17 +74,8 @@ DEFAULT_RATE_HZ: dict[str, float] = {
     "SERVO_OUTPUT_RAW": SLOW_RATE_HZ,
 }
 
-POS_IGNORE = (mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE, mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE,
-              mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE)
-VEL_IGNORE = (mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE, mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE,
-              mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE)
 # OUT carries no acceleration, yaw or yaw-rate target (the attitude target is ATTITUDE_TARGET's).
-_POS_TARGET_ALWAYS_IGNORED = (mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
-                              | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
-                              | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
-RATE_IGNORE = (mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE,
-               mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE,
-               mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
+_POS_TARGET_ALWAYS_IGNORED = wire.mask_of(wire.ACC_IGNORE) | wire.HEADING_IGNORE
 IMU_FIELDS_UPDATED = (mavlink.HIGHRES_IMU_UPDATED_XACC | mavlink.HIGHRES_IMU_UPDATED_YACC
                       | mavlink.HIGHRES_IMU_UPDATED_ZACC | mavlink.HIGHRES_IMU_UPDATED_XGYRO
                       | mavlink.HIGHRES_IMU_UPDATED_YGYRO | mavlink.HIGHRES_IMU_UPDATED_ZGYRO)
@@ -209,7 +201,7 @@ def attitude_quaternion_fields(rows, time_boot_ms) -> dict[str, np.ndarray]:
 
 def position_target_local_ned_fields(rows, time_boot_ms) -> dict[str, np.ndarray]:
     p, v = _col(rows, "sp_pos_ned_m"), _col(rows, "sp_vel_ned_m_s")
-    mask = _bits(np.isnan(p), POS_IGNORE) | _bits(np.isnan(v), VEL_IGNORE) | _POS_TARGET_ALWAYS_IGNORED
+    mask = _bits(np.isnan(p), wire.POS_IGNORE) | _bits(np.isnan(v), wire.VEL_IGNORE) | _POS_TARGET_ALWAYS_IGNORED
     nan = _full(rows, np.nan)
     return {"time_boot_ms": np.broadcast_to(time_boot_ms, (_n(rows),)),
             "coordinate_frame": _full(rows, mavlink.MAV_FRAME_LOCAL_NED), "type_mask": mask,
@@ -220,7 +212,7 @@ def position_target_local_ned_fields(rows, time_boot_ms) -> dict[str, np.ndarray
 def attitude_target_fields(rows, time_boot_ms) -> dict[str, np.ndarray]:
     q, w = _col(rows, "sp_quat"), _col(rows, "sp_omega_frd_rad_s")
     mask = (np.where(np.isnan(q).any(axis=1), mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE, 0)
-            | _bits(np.isnan(w), RATE_IGNORE) | mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE)
+            | _bits(np.isnan(w), wire.RATE_IGNORE) | mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE)
     return {"time_boot_ms": np.broadcast_to(time_boot_ms, (_n(rows),)), "type_mask": mask, "q": q,
             "body_roll_rate": w[:, 0], "body_pitch_rate": w[:, 1], "body_yaw_rate": w[:, 2],
             "thrust": _full(rows, 0.0)}

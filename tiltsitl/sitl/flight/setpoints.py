@@ -34,6 +34,7 @@ from tiltsitl.base.layout import (
     SETPOINT,
 )
 from tiltsitl.base.math3d import quat_from_euler
+from tiltsitl.mavlink import wire
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
@@ -48,15 +49,9 @@ MAX_SPEED_M_S = 100.0
 MAX_ACCELERATION_M_S2 = 100.0
 MAX_RATE_RAD_S = 100.0
 
-_POS_IGNORE = (mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
-               | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE)
-_VEL_IGNORE = (mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
-               | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE)
-_ACC_IGNORE = (mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
-               | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE)
-_RATE_IGNORE = (mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE,
-                mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE,
-                mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
+_POS_IGNORE = wire.mask_of(wire.POS_IGNORE)
+_VEL_IGNORE = wire.mask_of(wire.VEL_IGNORE)
+_ACC_IGNORE = wire.mask_of(wire.ACC_IGNORE)
 
 # Frames of SET_POSITION_TARGET_LOCAL_NED: is the position relative to the vehicle, and are the
 # vectors turned by the vehicle's heading (PX4's reading of the body NED frames)?
@@ -159,9 +154,9 @@ def decode_attitude_target(msg, time_s: float) -> AttitudeTarget:
     The thrust is not used. Raises SetpointError."""
     mask = int(msg.type_mask)
     rates = tuple(0.0 if mask & bit else _bounded(getattr(msg, name), name, MAX_RATE_RAD_S, "rad/s")
-                  for bit, name in zip(_RATE_IGNORE, ("body_roll_rate", "body_pitch_rate", "body_yaw_rate")))
+                  for bit, name in zip(wire.RATE_IGNORE, ("body_roll_rate", "body_pitch_rate", "body_yaw_rate")))
     if mask & mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
-        if all(mask & bit for bit in _RATE_IGNORE):
+        if all(mask & bit for bit in wire.RATE_IGNORE):
             raise SetpointError(f"type_mask {mask} ignores both the attitude and the body rates", "type_mask")
         return AttitudeTarget(ATT_MODE_RATES, IDENTITY, rates, time_s)
     q = [_finite(v, f"q[{i}]", "q") for i, v in enumerate(msg.q)]

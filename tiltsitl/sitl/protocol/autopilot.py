@@ -20,6 +20,7 @@ from tiltsitl import core
 from tiltsitl.base import math3d as m3
 from tiltsitl.base.layout import OUT, STATE
 from tiltsitl.mavlink import guard, modes
+from tiltsitl.mavlink.wire import RESET_POSE_COMMAND
 from tiltsitl.sitl.flight import geofence
 from tiltsitl.sitl.flight.actuators import ActuatorMonitor
 from tiltsitl.sitl.flight.setpoints import SetpointError
@@ -34,7 +35,6 @@ AUTOPILOT = mavlink.MAV_COMP_ID_AUTOPILOT1
 BROADCAST = 0
 FORCE_MAGIC = 21196                   # PX4: param2 of COMPONENT_ARM_DISARM that skips the checks
 ARM, DISARM = 1.0, 0.0
-RESET_POSE_COMMAND = mavlink.MAV_CMD_USER_1  # simulator only: put the vehicle at a pose (see _cmd_reset_pose)
 SETPOINT_WARN_PERIOD_S = 5.0          # a bad setpoint stream is reported at most this often (sim s)
 SETPOINT_TYPES = ("SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET")
 HANDLER_ERRORS_PRINTED = 5            # tracebacks of failing handlers shown on the console

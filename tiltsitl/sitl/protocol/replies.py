@@ -11,8 +11,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl import __version__
 from tiltsitl.mavlink import guard
+from tiltsitl.mavlink.wire import STATUSTEXT_CHARS
 
-STATUSTEXT_CHUNK = 50                  # characters of STATUSTEXT.text
 UINT16_MAX = 0xFFFF
 FIRMWARE_TYPE_DEV = mavlink.FIRMWARE_VERSION_TYPE_DEV
 
@@ -80,9 +80,9 @@ def command_ack(command: int, result: int, sender, result_param2: int = 0) -> ma
 def statustexts(severity: int, text: str, chunk_id: int) -> list[mavlink.MAVLink_statustext_message]:
     """STATUSTEXT(s) carrying ``text``: one message when it fits, else chunks sharing ``chunk_id`` (1..65535)."""
     data = text.encode("utf-8", "replace")
-    if len(data) <= STATUSTEXT_CHUNK:
+    if len(data) <= STATUSTEXT_CHARS:
         return [mavlink.MAVLink_statustext_message(severity, data, 0, 0)]
-    chunks = [data[i:i + STATUSTEXT_CHUNK] for i in range(0, len(data), STATUSTEXT_CHUNK)]
+    chunks = [data[i:i + STATUSTEXT_CHARS] for i in range(0, len(data), STATUSTEXT_CHARS)]
     return [mavlink.MAVLink_statustext_message(severity, c, chunk_id, k) for k, c in enumerate(chunks)]
 
 

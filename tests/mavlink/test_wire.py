@@ -1,0 +1,98 @@
+"""Every wire fact the project names once, checked against a source outside the project: the fields of
+pymavlink's message classes, the common dialect's enums, the numbers of the MAVLink and PX4 specs
+written out by hand, and the conventions of the shell."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import subprocess
+
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+from tiltsitl.base import exitcodes
+from tiltsitl.mavlink import modes, wire
+from tiltsitl.sitl.protocol import replies
+
+
+# --- STATUSTEXT ---------------------------------------------------------------------------------------
+
+def test_statustext_chars_is_the_length_of_the_text_field():
+    cls = mavlink.MAVLink_statustext_message
+    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
+    types = dict(zip(cls.fieldnames, cls.fieldtypes))
+    assert types["text"] == "char" and lengths["text"] == wire.STATUSTEXT_CHARS == 50
+
+
+def test_a_text_of_statustext_chars_is_one_message_and_one_more_is_two_chunks():
+    """What the field holds survives a pack/unpack whole; the vehicle's STATUSTEXTs cut at that length."""
+    text = "".join(chr(ord("a") + i % 26) for i in range(wire.STATUSTEXT_CHARS))
+    sender = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    packet = mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_INFO, text.encode(), 0, 0).pack(sender)
+    decoded = mavlink.MAVLink(None).decode(bytearray(packet))
+    assert wire.statustext_text(decoded.text) == text
+    assert len(replies.statustexts(mavlink.MAV_SEVERITY_INFO, text, 1)) == 1
+    chunks = replies.statustexts(mavlink.MAV_SEVERITY_INFO, text + "!", 7)
+    assert [(c.id, c.chunk_seq) for c in chunks] == [(7, 0), (7, 1)]
+    assert [len(c.text) for c in chunks] == [wire.STATUSTEXT_CHARS, 1]
+
+
+# --- commands and type_mask bits -----------------------------------------------------------------------
+
+def test_the_reset_command_is_mav_cmd_user_1():
+    assert wire.RESET_POSE_COMMAND == 31010   # MAVLink common.xml: MAV_CMD_USER_1
+    assert mavlink.enums["MAV_CMD"][wire.RESET_POSE_COMMAND].name == "MAV_CMD_USER_1"
+
+
+@pytest.mark.parametrize("group, enum, names, values", [
+    (wire.POS_IGNORE, "POSITION_TARGET_TYPEMASK", ("X", "Y", "Z"), (1, 2, 4)),
+    (wire.VEL_IGNORE, "POSITION_TARGET_TYPEMASK", ("VX", "VY", "VZ"), (8, 16, 32)),
+    (wire.ACC_IGNORE, "POSITION_TARGET_TYPEMASK", ("AX", "AY", "AZ"), (64, 128, 256)),
+    (wire.RATE_IGNORE, "ATTITUDE_TARGET_TYPEMASK", ("BODY_ROLL_RATE", "BODY_PITCH_RATE", "BODY_YAW_RATE"), (1, 2, 4)),
+])
+def test_type_mask_groups_are_the_dialects_bits_in_field_order(group, enum, names, values):
+    """The bits of common.xml (written out), each the enum entry of its component, x before y before z."""
+    assert group == values
+    assert [mavlink.enums[enum][bit].name for bit in group] == [f"{enum}_{n}_IGNORE" for n in names]
+    assert wire.mask_of(group) == sum(values)
+
+
+def test_heading_ignore_is_yaw_and_yaw_rate():
+    entries = mavlink.enums["POSITION_TARGET_TYPEMASK"]
+    assert wire.HEADING_IGNORE == 1024 | 2048
+    assert {entries[1024].name, entries[2048].name} == {"POSITION_TARGET_TYPEMASK_YAW_IGNORE",
+                                                         "POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE"}
+    assert wire.mask_of(()) == 0
+
+
+# --- PX4 modes -----------------------------------------------------------------------------------------
+
+def test_px4_main_and_sub_mode_numbers_are_px4s():
+    """px4_custom_mode.h (PX4-Autopilot src/modules/commander), written out."""
+    assert (modes.MAIN_MANUAL, modes.MAIN_ALTCTL, modes.MAIN_POSCTL, modes.MAIN_AUTO, modes.MAIN_ACRO,
+            modes.MAIN_OFFBOARD, modes.MAIN_STABILIZED) == (1, 2, 3, 4, 5, 6, 7)
+    assert (modes.SUB_AUTO_READY, modes.SUB_AUTO_TAKEOFF, modes.SUB_AUTO_LOITER, modes.SUB_AUTO_MISSION,
+            modes.SUB_AUTO_RTL, modes.SUB_AUTO_LAND) == (1, 2, 3, 4, 5, 6)
+
+
+@pytest.mark.parametrize("mode, name", [
+    (modes.MANUAL, "MANUAL"), (modes.ALTCTL, "ALTCTL"), (modes.POSCTL, "POSCTL"), (modes.ACRO, "ACRO"),
+    (modes.OFFBOARD, "OFFBOARD"), (modes.STABILIZED, "STABILIZED"), (modes.TAKEOFF, "TAKEOFF"),
+    (modes.HOLD, "LOITER"), (modes.MISSION, "MISSION"), (modes.RTL, "RTL"), (modes.LAND, "LAND"),
+])
+def test_pymavlinks_px4_decoder_reads_every_mode(mode, name):
+    """mavutil.interpret_px4_mode unpacks custom_mode by its own masks, not by ours."""
+    assert mavutil.interpret_px4_mode(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode) == name
+
+
+# --- exit codes ----------------------------------------------------------------------------------------
+
+def test_exit_codes_follow_the_shell():
+    assert exitcodes.EXIT_INTERRUPTED == 128 + signal.SIGINT
+    assert subprocess.run(["true"]).returncode == exitcodes.EXIT_OK
+    assert subprocess.run(["false"]).returncode == exitcodes.EXIT_FAILURE
+    with pytest.raises(SystemExit) as usage:
+        argparse.ArgumentParser(prog="t").parse_args(["--no-such-option"])
+    assert usage.value.code == exitcodes.EXIT_USAGE
