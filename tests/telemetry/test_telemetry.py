@@ -200,6 +200,19 @@ def test_streamed_holds_what_design_requires():
     assert all(T.DEFAULT_RATE_HZ[name] >= 50.0 for name in required - {"HEARTBEAT"})
 
 
+
+def test_each_stream_builds_the_message_it_is_named_for(row):
+    """The one table of streams: each name is its class's MAVLink name, and one row makes per_row
+    messages of it that pymavlink packs (DEBUG_VECT: one per named vector)."""
+    ctx = T.StreamContext(T.Home(), MOTOR_MAX, T.GRAVITY_M_S2, True, modes.OFFBOARD, mavlink.MAV_STATE_ACTIVE)
+    for name, spec in T.STREAMS.items():
+        msgs = T.stream_messages(name, row, 1234, 1_234_000, ctx)
+        assert spec.cls.msgname == name and [m.get_type() for m in msgs] == [name] * spec.per_row
+        assert all(wire(m).get_type() == name for m in msgs)
+    assert T.STREAMS["DEBUG_VECT"].per_row == len(T.DEBUG_VECTS)
+    headless = T.StreamContext(T.Home(), None, T.GRAVITY_M_S2, True, modes.OFFBOARD, mavlink.MAV_STATE_ACTIVE)
+    assert [n for n, s in T.STREAMS.items() if not s.available(headless)] == ["SERVO_OUTPUT_RAW"]
+
 def test_one_row_is_required():
     with pytest.raises(ValueError, match="one OUT row"):
         T.local_position_ned(np.zeros((2, OUT.size)), 0)

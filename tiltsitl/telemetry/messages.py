@@ -12,14 +12,17 @@ Conventions (DESIGN.md sections 1 and 6): world NED, body FRD, quaternions scala
 Setpoint columns that are NaN (not tracked in the current mode) are sent as NaN with the matching
 "ignore" bits set in the message's type_mask.
 
-The streams a headless run records are ``STREAMED`` at ``DEFAULT_RATE_HZ``; DEBUG_VECT stands for the
-named vectors of ``DEBUG_VECTS`` (one message each per sample).
+The streams built from OUT rows are ``STREAMS`` (name -> message class and fields), one table for the
+headless log (``tlog``) and the SITL (``stream_messages``); a headless run records them at
+``DEFAULT_RATE_HZ``. DEBUG_VECT stands for the named vectors of ``DEBUG_VECTS`` (one message each per
+sample).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -46,32 +49,6 @@ DEBUG_VECTS: dict[str, str] = {
     "CMD_M": "cmd_moment_frd_nm",     # M_d of the attitude controller (eq. 25)
     "LOST_F": "lost_force_frd_n",     # requested minus applied force after saturation
     "LOST_M": "lost_moment_frd_nm",   # requested minus applied moment after saturation
-}
-
-STREAMED: tuple[str, ...] = (
-    "HEARTBEAT",
-    "HOME_POSITION",
-    "LOCAL_POSITION_NED",
-    "GLOBAL_POSITION_INT",
-    "ATTITUDE",
-    "ATTITUDE_QUATERNION",
-    "POSITION_TARGET_LOCAL_NED",
-    "ATTITUDE_TARGET",
-    "HIGHRES_IMU",
-    "ACTUATOR_OUTPUT_STATUS",
-    "SERVO_OUTPUT_RAW",
-    "DEBUG_VECT",
-)
-FAST_RATE_HZ = 50.0   # what plots and metrics read (DESIGN.md section 7: 50 Hz or more)
-SLOW_RATE_HZ = 10.0   # views for ground stations that duplicate the fast streams (as PX4 streams them)
-DEFAULT_RATE_HZ: dict[str, float] = {
-    **{name: FAST_RATE_HZ for name in STREAMED},
-    "HEARTBEAT": 1.0,
-    "HOME_POSITION": 1.0,
-    "GLOBAL_POSITION_INT": SLOW_RATE_HZ,
-    "ATTITUDE": SLOW_RATE_HZ,
-    "HIGHRES_IMU": SLOW_RATE_HZ,
-    "SERVO_OUTPUT_RAW": SLOW_RATE_HZ,
 }
 
 # OUT carries no acceleration, yaw or yaw-rate target (the attitude target is ATTITUDE_TARGET's).
@@ -285,6 +262,84 @@ def home_position_fields(n: int, home: Home, time_usec) -> dict[str, np.ndarray]
             "altitude": np.full(n, round(home.alt_m * 1e3)), "x": zero, "y": zero, "z": zero,
             "q": np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)), "approach_x": zero, "approach_y": zero, "approach_z": zero,
             "time_usec": np.broadcast_to(time_usec, (n,))}
+
+
+# --- the streams: one table for the headless log (tlog) and the SITL --------------------------------
+
+@dataclass(frozen=True)
+class StreamContext:
+    """What a stream needs besides the OUT rows: the home point, the airframe's top motor speed (None:
+    SERVO_OUTPUT_RAW cannot be built), g of the specific force, and the vehicle state the HEARTBEAT
+    shows (armed, PX4 custom_mode, MAV_STATE)."""
+
+    home: Home
+    motor_max_rad_s: float | None
+    gravity_m_s2: float
+    armed: bool
+    custom_mode: int
+    system_status: int
+
+
+@dataclass(frozen=True)
+class StreamSpec:
+    """One telemetry stream: its message class, its fields of (rows, time_boot_ms, time_usec, context),
+    and how many messages one row makes (DEBUG_VECT: one per DEBUG_VECTS entry, next to each other)."""
+
+    cls: type
+    fields: Callable[[np.ndarray, np.ndarray, np.ndarray, StreamContext], dict[str, np.ndarray]]
+    per_row: int = 1
+    needs_motor_max: bool = False
+
+    def available(self, ctx: StreamContext) -> bool:
+        return not self.needs_motor_max or ctx.motor_max_rad_s is not None
+
+
+# In the order a vehicle sends the streams due at one instant.
+STREAMS: dict[str, StreamSpec] = {
+    "HEARTBEAT": StreamSpec(mavlink.MAVLink_heartbeat_message, lambda r, ms, us, c: heartbeat_fields(
+        _n(r), c.armed, c.custom_mode, c.system_status)),
+    "HOME_POSITION": StreamSpec(mavlink.MAVLink_home_position_message,
+                                lambda r, ms, us, c: home_position_fields(_n(r), c.home, us)),
+    "LOCAL_POSITION_NED": StreamSpec(mavlink.MAVLink_local_position_ned_message,
+                                     lambda r, ms, us, c: local_position_ned_fields(r, ms)),
+    "GLOBAL_POSITION_INT": StreamSpec(mavlink.MAVLink_global_position_int_message,
+                                      lambda r, ms, us, c: global_position_int_fields(r, ms, c.home)),
+    "ATTITUDE": StreamSpec(mavlink.MAVLink_attitude_message, lambda r, ms, us, c: attitude_fields(r, ms)),
+    "ATTITUDE_QUATERNION": StreamSpec(mavlink.MAVLink_attitude_quaternion_message,
+                                      lambda r, ms, us, c: attitude_quaternion_fields(r, ms)),
+    "POSITION_TARGET_LOCAL_NED": StreamSpec(mavlink.MAVLink_position_target_local_ned_message,
+                                            lambda r, ms, us, c: position_target_local_ned_fields(r, ms)),
+    "ATTITUDE_TARGET": StreamSpec(mavlink.MAVLink_attitude_target_message,
+                                  lambda r, ms, us, c: attitude_target_fields(r, ms)),
+    "HIGHRES_IMU": StreamSpec(mavlink.MAVLink_highres_imu_message,
+                              lambda r, ms, us, c: highres_imu_fields(r, us, c.gravity_m_s2)),
+    "ACTUATOR_OUTPUT_STATUS": StreamSpec(mavlink.MAVLink_actuator_output_status_message,
+                                         lambda r, ms, us, c: actuator_output_status_fields(r, us)),
+    "SERVO_OUTPUT_RAW": StreamSpec(mavlink.MAVLink_servo_output_raw_message,
+                                   lambda r, ms, us, c: servo_output_raw_fields(r, us, c.motor_max_rad_s),
+                                   needs_motor_max=True),
+    "DEBUG_VECT": StreamSpec(mavlink.MAVLink_debug_vect_message, lambda r, ms, us, c: debug_vects_fields(r, us),
+                             per_row=len(DEBUG_VECTS)),
+}
+STREAMED: tuple[str, ...] = tuple(STREAMS)
+FAST_RATE_HZ = 50.0   # what plots and metrics read (DESIGN.md section 7: 50 Hz or more)
+SLOW_RATE_HZ = 10.0   # views for ground stations that duplicate the fast streams (as PX4 streams them)
+DEFAULT_RATE_HZ: dict[str, float] = {
+    **{name: FAST_RATE_HZ for name in STREAMED},
+    "HEARTBEAT": 1.0,
+    "HOME_POSITION": 1.0,
+    "GLOBAL_POSITION_INT": SLOW_RATE_HZ,
+    "ATTITUDE": SLOW_RATE_HZ,
+    "HIGHRES_IMU": SLOW_RATE_HZ,
+    "SERVO_OUTPUT_RAW": SLOW_RATE_HZ,
+}
+
+
+def stream_messages(name: str, out, time_boot_ms: int, time_usec: int, ctx: StreamContext) -> list:
+    """The messages of stream ``name`` (one of STREAMED) for ONE OUT row: what the SITL sends."""
+    spec = STREAMS[name]
+    fields = spec.fields(_row(out), time_boot_ms, time_usec, ctx)
+    return [message_from_fields(spec.cls, fields, i) for i in range(spec.per_row)]
 
 
 # --- one row -> pymavlink message -------------------------------------------------------------------

@@ -14,7 +14,6 @@ import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -213,41 +212,6 @@ def due_rows(time_s: np.ndarray, rate_hz: float) -> np.ndarray:
     return np.flatnonzero(np.concatenate([[True], np.diff(tick) > 0]))
 
 
-# (rows, time_boot_ms, time_usec) -> (message class, fields, messages per row); fields hold the messages of
-# a row next to each other.
-Builder = Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[type, dict[str, np.ndarray], int]]
-
-
-def _builders(*, home: telemetry.Home, motor_max_rad_s: float | None, gravity_m_s2: float, armed: bool,
-              custom_mode: int, system_status: int) -> dict[str, Builder]:
-    """Stream name -> its Builder, for the options of one run."""
-    T, M = telemetry, mavlink
-    b: dict[str, Builder] = {
-        "HEARTBEAT": lambda r, ms, us: (M.MAVLink_heartbeat_message,
-                                        T.heartbeat_fields(len(r), armed, custom_mode, system_status), 1),
-        "HOME_POSITION": lambda r, ms, us: (M.MAVLink_home_position_message, T.home_position_fields(len(r), home, us), 1),
-        "LOCAL_POSITION_NED": lambda r, ms, us: (M.MAVLink_local_position_ned_message,
-                                                 T.local_position_ned_fields(r, ms), 1),
-        "GLOBAL_POSITION_INT": lambda r, ms, us: (M.MAVLink_global_position_int_message,
-                                                  T.global_position_int_fields(r, ms, home), 1),
-        "ATTITUDE": lambda r, ms, us: (M.MAVLink_attitude_message, T.attitude_fields(r, ms), 1),
-        "ATTITUDE_QUATERNION": lambda r, ms, us: (M.MAVLink_attitude_quaternion_message,
-                                                  T.attitude_quaternion_fields(r, ms), 1),
-        "POSITION_TARGET_LOCAL_NED": lambda r, ms, us: (M.MAVLink_position_target_local_ned_message,
-                                                        T.position_target_local_ned_fields(r, ms), 1),
-        "ATTITUDE_TARGET": lambda r, ms, us: (M.MAVLink_attitude_target_message, T.attitude_target_fields(r, ms), 1),
-        "HIGHRES_IMU": lambda r, ms, us: (M.MAVLink_highres_imu_message, T.highres_imu_fields(r, us, gravity_m_s2), 1),
-        "ACTUATOR_OUTPUT_STATUS": lambda r, ms, us: (M.MAVLink_actuator_output_status_message,
-                                                     T.actuator_output_status_fields(r, us), 1),
-        "DEBUG_VECT": lambda r, ms, us: (M.MAVLink_debug_vect_message, T.debug_vects_fields(r, us),
-                                         len(T.DEBUG_VECTS)),
-    }
-    if motor_max_rad_s is not None:
-        b["SERVO_OUTPUT_RAW"] = lambda r, ms, us: (M.MAVLink_servo_output_raw_message,
-                                                   T.servo_output_raw_fields(r, us, motor_max_rad_s), 1)
-    return b
-
-
 def headless_streams(log_rows: np.ndarray, *, rates_hz: dict[str, float] | None = None,
                      home: telemetry.Home = telemetry.Home(), motor_max_rad_s: float | None = None,
                      gravity_m_s2: float = telemetry.GRAVITY_M_S2, armed: bool = True,
@@ -263,21 +227,21 @@ def headless_streams(log_rows: np.ndarray, *, rates_hz: dict[str, float] | None 
     unknown = set(rates) - set(telemetry.STREAMED)
     if unknown:
         raise ValueError(f"unknown telemetry streams {sorted(unknown)}; known: {', '.join(telemetry.STREAMED)}")
-    builders = _builders(home=home, motor_max_rad_s=motor_max_rad_s, gravity_m_s2=gravity_m_s2, armed=armed,
-                         custom_mode=custom_mode, system_status=system_status)
+    ctx = telemetry.StreamContext(home, motor_max_rad_s, gravity_m_s2, armed, custom_mode, system_status)
     time_s = rows[:, OUT.time_s]
     sampled: dict[float, tuple] = {}  # rate -> (row indices, rows, time_boot_ms, time_usec), shared by streams
     streams, slot = [], 0
-    for name in telemetry.STREAMED:
-        if name not in builders:
+    for name, spec in telemetry.STREAMS.items():
+        if not spec.available(ctx):
             continue
         rate = rates[name]
         if rate not in sampled:
             idx = due_rows(time_s, rate)
             sampled[rate] = (idx, rows[idx], telemetry.boot_ms_of(time_s[idx]), telemetry.usec_of(time_s[idx]))
         idx, sub, ms, us = sampled[rate]
-        cls, fields, per_row = builders[name](sub, ms, us)
-        streams.append(Stream(cls, np.repeat(idx, per_row), np.tile(np.arange(slot, slot + per_row), len(idx)), fields))
+        per_row = spec.per_row
+        streams.append(Stream(spec.cls, np.repeat(idx, per_row), np.tile(np.arange(slot, slot + per_row), len(idx)),
+                              spec.fields(sub, ms, us, ctx)))
         slot += per_row
     return streams
 

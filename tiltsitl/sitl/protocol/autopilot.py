@@ -103,27 +103,15 @@ class Autopilot:
                 lambda p, msg, ch: self._request(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION),
             RESET_POSE_COMMAND: self._cmd_reset_pose,
         }
-        self._builders: dict[str, Callable[[int, int], list]] = {
-            "HEARTBEAT": lambda ms, us: [telemetry.heartbeat(self.vehicle.armed, self.vehicle.mode,
-                                                             self.vehicle.system_status)],
-            "HOME_POSITION": lambda ms, us: [telemetry.home_position(self.home, us)],
-            "LOCAL_POSITION_NED": lambda ms, us: [telemetry.local_position_ned(self._out, ms)],
-            "GLOBAL_POSITION_INT": lambda ms, us: [telemetry.global_position_int(self._out, ms, self.home)],
-            "ATTITUDE": lambda ms, us: [telemetry.attitude(self._out, ms)],
-            "ATTITUDE_QUATERNION": lambda ms, us: [telemetry.attitude_quaternion(self._out, ms)],
-            "POSITION_TARGET_LOCAL_NED": lambda ms, us: [telemetry.position_target_local_ned(self._out, ms)],
-            "ATTITUDE_TARGET": lambda ms, us: [telemetry.attitude_target(self._out, ms)],
-            "HIGHRES_IMU": lambda ms, us: [telemetry.highres_imu(self._out, us, self._gravity_m_s2)],
-            "ACTUATOR_OUTPUT_STATUS": lambda ms, us: [telemetry.actuator_output_status(self._out, us)],
-            "SERVO_OUTPUT_RAW": lambda ms, us: [telemetry.servo_output_raw(self._out, us, self._motor_max_rad_s)],
-            "DEBUG_VECT": lambda ms, us: telemetry.debug_vects(self._out, us),
+        # the vehicle's status streams (the OUT-row streams are telemetry.STREAMS, shared with the headless log)
+        self._status_builders: dict[str, Callable[[int, int], list]] = {
             "SYS_STATUS": lambda ms, us: [messages.sys_status(
                 self.decode_errors, self.link_health.drop_rate_comm, motor_outputs_healthy=self.actuators.healthy,
                 signing_dropped=self.signing.total_dropped if self.signing else 0)],
             "EXTENDED_SYS_STATE": lambda ms, us: [messages.extended_sys_state(self.vehicle.landed_state)],
             "SYSTEM_TIME": lambda ms, us: [messages.system_time(round(self.start_unix_s * 1e6) + us, ms)],
         }
-        missing = set(streams.NAMES) - set(self._builders)
+        missing = set(streams.NAMES) - set(telemetry.STREAMS) - set(self._status_builders)
         if missing:
             raise RuntimeError(f"no builder for the streams {sorted(missing)}")
         self._sync()
@@ -436,13 +424,22 @@ class Autopilot:
         for ch in self.channels:
             ch.send(msg)
 
-    def _build(self, name: str) -> list:
+    def _stream_context(self) -> telemetry.StreamContext:
+        v = self.vehicle
+        return telemetry.StreamContext(self.home, self._motor_max_rad_s, self._gravity_m_s2, v.armed, v.mode,
+                                       v.system_status)
+
+    def _build(self, name: str, ctx: telemetry.StreamContext | None = None) -> list:
         t = float(self._out[_O.time_s])
-        return self._builders[name](round(t * 1e3), round(t * 1e6))
+        ms, us = round(t * 1e3), round(t * 1e6)
+        if name in telemetry.STREAMS:
+            return telemetry.stream_messages(name, self._out, ms, us, ctx or self._stream_context())
+        return self._status_builders[name](ms, us)
 
     def _send_telemetry(self) -> None:
         t = float(self._out[_O.time_s])  # the time of the state being sent (the last step's start)
         built: dict[str, list] = {}
+        ctx = None
         for ch in self.channels:
             names = ch.schedule.due(t)
             if not ch.active:
@@ -451,7 +448,8 @@ class Autopilot:
                 try:
                     msgs = built.get(name)
                     if msgs is None:
-                        msgs = built[name] = self._build(name)
+                        ctx = ctx or self._stream_context()
+                        msgs = built[name] = self._build(name, ctx)
                     for m in msgs:
                         ch.send(m)
                 except Exception:  # noqa: BLE001 - a state no message can carry (NaN, far away)
