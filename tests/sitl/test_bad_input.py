@@ -1,6 +1,6 @@
-"""Bad input, without sockets: the parser drops and counts each kind of bad packet once, the link
-health numbers and throttles, and the vehicle refuses bad setpoints and commands (naming the field,
-keeping the last good setpoint, telling the pilot without flooding)."""
+"""Bad input, without sockets: the parser drops and counts each kind of bad packet once, and the vehicle
+refuses bad setpoints and commands (naming the field, keeping the last good setpoint, telling the pilot
+without flooding). The link health numbers and the throttles alone: test_health, test_throttle."""
 
 import math
 import random
@@ -14,10 +14,10 @@ from sitl_support import Bench, free_udp_port, offboard_hover, position_target
 from tiltsitl import core
 from tiltsitl.base.layout import SETPOINT
 from tiltsitl.mavlink import framing as link
-from tiltsitl.mavlink import guard, modes
+from tiltsitl.mavlink import checks, modes
 from tiltsitl.mavlink.endpoint import MAX_PEERS, UDPIN, Endpoint, EndpointUrl
 from tiltsitl.mavlink.framing import Parser
-from tiltsitl.sitl.protocol import autopilot
+from tiltsitl.sitl.protocol import autopilot, health
 from tiltsitl.sitl.protocol.channel import MAX_PEER_PARSERS, Channel
 
 NAN, INF = math.nan, math.inf
@@ -34,21 +34,21 @@ def flipped(data: bytes, index: int) -> bytes:
 
 
 BAD = {
-    guard.JUNK: b"\x01\x02garbage\x00",
-    guard.BAD_CRC: flipped(GOOD, len(GOOD) - 1),
-    guard.TRUNCATED: GOOD[:9],
-    guard.BAD_LENGTH: frame(ACK.id, payload_of(ACK) + b"\x07\x07", ACK.crc_extra),          # v2, too long
+    checks.JUNK: b"\x01\x02garbage\x00",
+    checks.BAD_CRC: flipped(GOOD, len(GOOD) - 1),
+    checks.TRUNCATED: GOOD[:9],
+    checks.BAD_LENGTH: frame(ACK.id, payload_of(ACK) + b"\x07\x07", ACK.crc_extra),          # v2, too long
     "bad length (MAVLink 1 short)": frame(ACK.id, payload_of(ACK)[:2], ACK.crc_extra, v1=True),
     "bad length (MAVLink 2 empty)": frame(ACK.id, b"", ACK.crc_extra),
-    guard.UNKNOWN_ID: frame(0xABCDE, b"\x01\x02\x03", 0),
-    guard.BAD_FLAGS: frame(HEARTBEAT.id, payload_of(HEARTBEAT), HEARTBEAT.crc_extra, incompat=0x02),
+    checks.UNKNOWN_ID: frame(0xABCDE, b"\x01\x02\x03", 0),
+    checks.BAD_FLAGS: frame(HEARTBEAT.id, payload_of(HEARTBEAT), HEARTBEAT.crc_extra, incompat=0x02),
 }
 
 
 @pytest.mark.parametrize("kind", list(BAD))
 def test_each_kind_of_bad_packet_is_dropped_and_counted_once_between_good_ones(kind):
     p = Parser()
-    last = b"" if kind == guard.TRUNCATED else GOOD   # a truncated packet is the datagram's last
+    last = b"" if kind == checks.TRUNCATED else GOOD   # a truncated packet is the datagram's last
     msgs = p.parse(GOOD + BAD[kind] + last)
     assert [m.get_type() for m in msgs] == ["HEARTBEAT"] * (1 + bool(last))
     assert p.errors == 1 and p.by_kind == {kind.split(" (")[0]: 1} and p.good == len(msgs)
@@ -66,7 +66,7 @@ def test_a_packet_cut_by_its_datagram_end_does_not_swallow_the_next_datagram():
     p = Parser()
     assert p.parse(GOOD[:7]) == []
     assert [m.get_type() for m in p.parse(GOOD)] == ["HEARTBEAT"]
-    assert p.by_kind == {guard.TRUNCATED: 1}
+    assert p.by_kind == {checks.TRUNCATED: 1}
 
 
 def test_mavlink_1_and_2_mixed_and_trimmed_or_full_payloads_are_good():
@@ -80,7 +80,7 @@ def test_mavlink_1_and_2_mixed_and_trimmed_or_full_payloads_are_good():
 
 def test_unknown_ids_are_not_handed_on():
     p = Parser()
-    assert p.parse(frame(60000, bytes(20), 0)) == [] and p.by_kind == {guard.UNKNOWN_ID: 1}
+    assert p.parse(frame(60000, bytes(20), 0)) == [] and p.by_kind == {checks.UNKNOWN_ID: 1}
 
 
 def test_an_exception_inside_pymavlink_is_counted_not_raised(monkeypatch):
@@ -89,7 +89,7 @@ def test_an_exception_inside_pymavlink_is_counted_not_raised(monkeypatch):
     def boom(data):
         raise RuntimeError("pymavlink bug")
     monkeypatch.setattr(p.mav, "parse_char", boom)
-    assert p.parse(GOOD) == [] and p.by_kind == {guard.MALFORMED: 1}
+    assert p.parse(GOOD) == [] and p.by_kind == {checks.MALFORMED: 1}
     monkeypatch.undo()
     assert len(p.parse(GOOD)) == 1   # and the parser works on
 
@@ -105,9 +105,9 @@ def test_payload_lengths_are_the_mavlink_min_and_max_lengths(msgtype, lengths):
 def test_a_channel_keeps_the_counts_of_peers_it_forgets():
     ch = Channel("test", {}, 1)
     for port in range(MAX_PEER_PARSERS + 8):
-        ch.parse(GOOD + BAD[guard.BAD_CRC], ("127.0.0.1", port))
+        ch.parse(GOOD + BAD[checks.BAD_CRC], ("127.0.0.1", port))
     assert ch.decode_errors == MAX_PEER_PARSERS + 8 == ch.good_packets
-    assert ch.errors_by_kind == {guard.BAD_CRC: MAX_PEER_PARSERS + 8}
+    assert ch.errors_by_kind == {checks.BAD_CRC: MAX_PEER_PARSERS + 8}
 
 
 def test_a_flood_from_many_ports_does_not_push_out_a_peer_that_keeps_talking():
@@ -121,41 +121,6 @@ def test_a_flood_from_many_ports_does_not_push_out_a_peer_that_keeps_talking():
         assert gcs in ep.peers and len(ep.peers) == MAX_PEERS
     finally:
         ep.close()
-
-
-# --- guard: link health and throttles --------------------------------------------------------------
-
-def test_drop_rate_is_the_share_of_bad_packets_over_the_recent_window():
-    h = guard.LinkHealth()
-    h.sample(0.0, 0, 0, {})
-    h.sample(1.0, 300, 100, {guard.BAD_CRC: 100})
-    assert h.drop_rate_comm == 2500                       # 25 % in 0.01 %
-    h.sample(2.0, 300, 100, {guard.BAD_CRC: 100})
-    h.sample(1.0 + guard.DROP_WINDOW_S + 0.1, 300, 100, {guard.BAD_CRC: 100})
-    assert h.drop_rate_comm == 0                           # nothing bad lately
-
-
-def test_the_console_summary_comes_at_most_once_per_period_and_only_when_something_was_bad():
-    h = guard.LinkHealth()
-    t, bad, texts = 0.0, 0, []
-    while t < 20.0:
-        bad += 7
-        if h.due(t):
-            texts.append(h.sample(t, 10 * bad, bad, {guard.JUNK: bad}, refused=3))
-        t += 0.002
-    said = [s for s in texts if s]
-    assert len(said) == pytest.approx(20.0 / guard.SUMMARY_PERIOD_S, abs=1)
-    assert "dropped" in said[0] and "junk" in said[0] and "rejected" not in said[0]
-    assert h.sample(30.0, 10 * bad, bad, {guard.JUNK: bad}, refused=3)               # what came since the last
-    assert h.sample(40.0, 10 * bad, bad, {guard.JUNK: bad}, refused=3) is None       # nothing new
-
-
-def test_a_throttle_allows_one_per_key_and_period_and_a_burst_in_all_and_counts_the_rest():
-    th = guard.Throttle(5.0, burst=2)
-    assert th.allow("a", 0.0) == 0 and th.allow("a", 1.0) is None and th.allow("a", 2.0) is None
-    assert th.allow("b", 2.0) == 0 and th.allow("c", 2.0) is None       # the burst is spent
-    assert th.allow("a", 5.0) == 2                                      # and says how many were held back
-    assert th.allow("c", 5.5) is None and th.allow("c", 7.5) == 2
 
 
 # --- the vehicle: bad setpoints ---------------------------------------------------------------------
@@ -301,10 +266,10 @@ def test_sys_status_counts_bad_packets_and_their_recent_share_and_the_console_su
     status = [m for m in b.read() if m.get_type() == "SYS_STATUS"][-1]
     assert status.errors_comm == 200
     assert status.drop_rate_comm == pytest.approx(10000 * 200 / (200 + 400), abs=400)
-    b.run(guard.SUMMARY_PERIOD_S)
+    b.run(health.SUMMARY_PERIOD_S)
     summaries = [line for line in lines if line.startswith("link: dropped 200 bad packets")]
     assert len(summaries) == 1 and "bad CRC" in summaries[0] and "unknown id" in summaries[0]
-    b.run(guard.DROP_WINDOW_S + 1.0)
+    b.run(health.DROP_WINDOW_S + 1.0)
     assert [m for m in b.read() if m.get_type() == "SYS_STATUS"][-1].drop_rate_comm == 0
 
 

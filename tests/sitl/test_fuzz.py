@@ -13,8 +13,8 @@ from fuzz_sitl import Hover, blast, dense_flood, malformed_mix
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Gcs, Server, free_udp_port
 
-from tiltsitl.mavlink import guard, modes
-from tiltsitl.sitl.protocol import autopilot
+from tiltsitl.mavlink import checks, modes
+from tiltsitl.sitl.protocol import autopilot, health
 
 SEED = 6
 SPEED = 4.0
@@ -91,5 +91,5 @@ def test_a_hovering_vehicle_keeps_flying_through_a_seeded_blast_and_counts_it():
 
     # the console: a summary at most once per SUMMARY_PERIOD_S of simulation time, with the kinds
     summaries = [line for line in console.splitlines() if "link: dropped" in line]
-    assert 1 <= len(summaries) <= sim_s / guard.SUMMARY_PERIOD_S + 1
-    assert all(k in console for k in (guard.BAD_CRC, guard.TRUNCATED, guard.UNKNOWN_ID, guard.BAD_LENGTH))
+    assert 1 <= len(summaries) <= sim_s / health.SUMMARY_PERIOD_S + 1
+    assert all(k in console for k in (checks.BAD_CRC, checks.TRUNCATED, checks.UNKNOWN_ID, checks.BAD_LENGTH))

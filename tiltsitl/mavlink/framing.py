@@ -3,7 +3,7 @@
 The vehicle's per-link state over these (``Channel``) is the SITL's: ``tiltsitl.sitl.protocol.channel``.
 
 Parsing is hostile-input safe: MAVLink 1 and 2 packets are taken, whatever else is dropped and counted
-by kind (``guard.KINDS``): junk bytes, bad CRCs, unknown message ids (pymavlink passes them through
+by kind (``checks.KINDS``): junk bytes, bad CRCs, unknown message ids (pymavlink passes them through
 undecoded), payloads longer than their message or MAVLink 1 payloads shorter than it (pymavlink would
 silently cut or zero-pad them), bad flags, and packets cut short by the end of their datagram. Over
 UDP a datagram holds whole packets, so what is left at its end is dropped there and never glued to the
@@ -20,7 +20,7 @@ from collections.abc import Iterator
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from tiltsitl.mavlink import guard
+from tiltsitl.mavlink import checks
 
 MAGIC_V1 = mavlink.PROTOCOL_MARKER_V1
 
@@ -56,7 +56,7 @@ class Packer:
 
 class Parser:
     """Datagrams -> messages. Bad packets are counted, never raised: ``errors`` counts them (a bad
-    stretch between two good packets once, see ``guard``), ``by_kind`` by kind, ``good`` the packets
+    stretch between two good packets once, see ``checks``), ``by_kind`` by kind, ``good`` the packets
     taken. ``mav`` is the pymavlink state (its signing setup applies to what is parsed)."""
 
     def __init__(self):
@@ -81,7 +81,7 @@ class Parser:
             try:
                 msg = mav.parse_char(chunk)
             except Exception:  # noqa: BLE001 - pymavlink raises many kinds on hostile input
-                kind, msg = guard.MALFORMED, None
+                kind, msg = checks.MALFORMED, None
                 self._drop_rest()
             else:
                 kind = None if msg is None else _bad_kind(msg)
@@ -98,7 +98,7 @@ class Parser:
                 yield msg
         if mav.buf_len() > 0:  # the datagram ended inside a packet
             if not in_bad:
-                self._count(guard.TRUNCATED)
+                self._count(checks.TRUNCATED)
             self._drop_rest()
 
     def _count(self, kind: str) -> None:
@@ -115,13 +115,13 @@ class Parser:
 def _bad_kind(msg) -> str | None:
     """None for a usable message, else the kind of bad packet it is."""
     if isinstance(msg, mavlink.MAVLink_bad_data):
-        return guard.kind_of(str(msg.reason))
+        return checks.kind_of(str(msg.reason))
     if isinstance(msg, mavlink.MAVLink_unknown):
-        return guard.UNKNOWN_ID
+        return checks.UNKNOWN_ID
     shortest, longest = payload_lengths(type(msg))
     length = msg.get_header().mlen
     if length > longest or length < (shortest if msg.get_msgbuf()[0] == MAGIC_V1 else 1):
-        return guard.BAD_LENGTH
+        return checks.BAD_LENGTH
     return None
 
 

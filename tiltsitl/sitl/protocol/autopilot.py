@@ -19,7 +19,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from tiltsitl import core
 from tiltsitl.base import math3d as m3
 from tiltsitl.base.layout import OUT, STATE
-from tiltsitl.mavlink import guard, modes
+from tiltsitl.mavlink import checks, modes
 from tiltsitl.mavlink.wire import RESET_POSE_COMMAND
 from tiltsitl.sitl.flight import geofence
 from tiltsitl.sitl.flight.actuators import ActuatorMonitor
@@ -29,6 +29,8 @@ from tiltsitl.sitl.protocol import params as param_protocol
 from tiltsitl.sitl.protocol import replies as messages
 from tiltsitl.sitl.protocol import streams
 from tiltsitl.sitl.protocol.channel import Channel
+from tiltsitl.sitl.protocol.health import LinkHealth
+from tiltsitl.sitl.protocol.throttle import Throttle
 from tiltsitl.telemetry import messages as telemetry
 
 AUTOPILOT = mavlink.MAV_COMP_ID_AUTOPILOT1
@@ -63,10 +65,10 @@ class Autopilot:
         self._statustext_id = 0
         # hostile input: refused setpoints (reported per message and field, throttled), link health, fence
         self.rejected_setpoints = 0
-        self._rejections = guard.Throttle(SETPOINT_WARN_PERIOD_S)
-        self._texts = guard.Throttle(TEXT_REPEAT_S, TEXT_BURST)
+        self._rejections = Throttle(SETPOINT_WARN_PERIOD_S)
+        self._texts = Throttle(TEXT_REPEAT_S, TEXT_BURST)
         self.texts_held = 0
-        self.link_health = guard.LinkHealth()
+        self.link_health = LinkHealth()
         self._fence = geofence.Monitor()
         self.actuators = ActuatorMonitor()   # saturation and a failed motor, told (failsafe.py)
         self.signing = None                  # a signing.Signing when the links are signed (the shell's)
@@ -387,7 +389,7 @@ class Autopilot:
             for kind, n in ch.errors_by_kind.items():
                 by_kind[kind] = by_kind.get(kind, 0) + n
         if self.handler_errors:
-            by_kind[guard.HANDLER_ERROR] = self.handler_errors
+            by_kind[checks.HANDLER_ERROR] = self.handler_errors
         summary = self.link_health.sample(t, good, self.decode_errors, by_kind, self.rejected_setpoints,
                                           self.texts_held)
         if summary:

@@ -10,8 +10,8 @@ import re
 from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl import __version__
-from tiltsitl.mavlink import guard
 from tiltsitl.mavlink.wire import STATUSTEXT_CHARS
+from tiltsitl.sitl.protocol.health import CENTI_PERCENT
 
 UINT16_MAX = 0xFFFF
 FIRMWARE_TYPE_DEV = mavlink.FIRMWARE_VERSION_TYPE_DEV
@@ -53,7 +53,7 @@ def sys_status(decode_errors: int, drop_rate_comm: int = 0, *, motor_outputs_hea
     they were not correctly signed (``signing``; they are among errors_comm too)."""
     health = SENSORS if motor_outputs_healthy else SENSORS & ~mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
     return mavlink.MAVLink_sys_status_message(
-        SENSORS, SENSORS, health, 0, UINT16_MAX, -1, -1, min(drop_rate_comm, guard.CENTI_PERCENT),
+        SENSORS, SENSORS, health, 0, UINT16_MAX, -1, -1, min(drop_rate_comm, CENTI_PERCENT),
         min(decode_errors, UINT16_MAX), min(signing_dropped, UINT16_MAX), 0, 0, 0)
 
 
