@@ -101,7 +101,7 @@ PARAMS: tuple[Param, ...] = tuple(
         Param("SIM_MOT_FAIL", 0, 0, 4, "", "failed motor 1..4 (0: none); allocation re-solves without it", True),
         Param("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "s", "offboard setpoint loss timeout before failsafe HOLD",
               in_row=False),
-        # failsafes after PX4's (sitl/vehicle.py): HOLD for COM_FAIL_ACT_T, then the action
+        # failsafes after PX4's (sitl/flight/failsafes.py): HOLD for COM_FAIL_ACT_T, then the action
         Param("COM_OBL_RC_ACT", 4, 3, 5, "", "offboard loss action after the hold: 3 Return (lands here), 4 Land, "
               "5 Hold", True, in_row=False),
         Param("COM_FAIL_ACT_T", 5.0, 0.0, 25.0, "s", "failsafe HOLD before the action (0: act at once)", in_row=False),

@@ -189,7 +189,7 @@ class Shell:
         if signing is not None:
             for ch in self.channels:
                 ch.use_signing(signing)
-        self.autopilot.vehicle.link_time_scale = max(1.0, speed)  # GCS heartbeats come once a wall second
+        self.autopilot.vehicle.failsafes.link_time_scale = max(1.0, speed)  # GCS heartbeats come once a wall second
         self.log_error = log_error   # why the .tlog stopped (or never started), told once
         self._channel_of = dict(zip(self.endpoints, self.channels))
         self.pacer: Pacer | None = None

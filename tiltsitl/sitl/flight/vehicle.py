@@ -1,4 +1,4 @@
-"""The vehicle's flight logic: arming, PX4 flight modes, offboard setpoints, the failsafes.
+"""The vehicle's flight logic: arming, PX4 flight modes, offboard setpoints.
 
 Plain Python, no sockets and no clocks: commands and setpoints come in with the simulation time, a
 SETPOINT row goes out to the core (``setpoint_row``), and what a pilot should be told is queued in
@@ -15,19 +15,7 @@ Modes (PX4 custom modes, ``tiltsitl.mavlink.modes``):
 
 Arming needs the vehicle on the ground, disarming too unless forced (PX4's magic 21196).
 
-Failsafes (PX4's parameters; each says what happened in a STATUSTEXT, and the heartbeat shows
-MAV_STATE_CRITICAL while one is in force):
-
-* Offboard loss: in OFFBOARD, no setpoint of either kind for COM_OF_LOSS_T -> HOLD; after a further
-  COM_FAIL_ACT_T in that HOLD, the action COM_OBL_RC_ACT (4 Land, 3 Return, 5 Hold: stay).
-* GCS link loss: armed, a GCS has been heard (a HEARTBEAT of MAV_TYPE_GCS, ``gcs_heartbeat``) and
-  none for COM_DL_LOSS_T -> HOLD, then after COM_FAIL_ACT_T the action NAV_DLL_ACT (3 Land, 2 Return,
-  1 Hold: stay, 0 no failsafe). COM_DL_LOSS_T counts seconds of the link, which beats once a wall
-  second: the vehicle waits ``link_time_scale`` (the shell's --speed, when above 1) times longer in
-  its own time. A heartbeat again cancels the pending action (the vehicle stays in HOLD).
-* Return: the vehicle has no RTL mode; Return lands where it is (and says so).
-* A failsafe already landing goes on landing. The pending action is dropped when the pilot commands a
-  mode (set mode, takeoff, land) or disarms, or when the vehicle is no longer in the failsafe's HOLD.
+The failsafes (offboard loss, GCS link loss) are ``failsafes.Failsafes``, run from ``update``.
 """
 
 from __future__ import annotations
@@ -41,14 +29,11 @@ from pymavlink.dialects.v20 import common as mavlink
 from tiltsitl.base.layout import OUT, SETPOINT
 from tiltsitl.mavlink import modes
 from tiltsitl.sitl.flight import geofence, setpoints
+from tiltsitl.sitl.flight.failsafes import Failsafes
 from tiltsitl.sitl.flight.setpoints import AttitudeTarget, PositionTarget
 
 SUPPORTED_MODES = (modes.HOLD, modes.OFFBOARD, modes.TAKEOFF, modes.LAND)
 TAKEOFF_ACCEPT_M = 0.1             # takeoff is complete this close to its altitude
-# Failsafe actions: PX4's values of COM_OBL_RC_ACT and NAV_DLL_ACT (those this vehicle has)
-OBL_RETURN, OBL_LAND, OBL_HOLD = 3, 4, 5
-DLL_NONE, DLL_HOLD, DLL_RETURN, DLL_LAND = 0, 1, 2, 3
-OFFBOARD_LOSS, LINK_LOSS = "offboard loss", "GCS link loss"   # the failsafes, as ``Vehicle.failsafe`` names them
 LAND_TARGET_BELOW_GROUND_M = 1.0   # the descent aims below the ground so that it touches down for sure
 
 _O = OUT.col
@@ -61,15 +46,6 @@ class Event:
     """A line for the pilot: MAV_SEVERITY_* and text."""
 
     severity: int
-    text: str
-
-
-@dataclass(frozen=True)
-class PendingAction:
-    """A failsafe's LAND, due at ``due_s`` unless cancelled; ``text`` is said when it happens."""
-
-    cause: str
-    due_s: float
     text: str
 
 
@@ -90,35 +66,31 @@ class Vehicle:
         self._takeoff_alt_m = 0.0
         self._row = np.zeros(SETPOINT.size)
         self._row_key: tuple | None = None
-        # failsafes
-        self.failsafe: str | None = None          # OFFBOARD_LOSS or LINK_LOSS while one is in force
-        self.pending: PendingAction | None = None
-        self.link_lost = False
-        self.link_time_scale = 1.0                # simulation seconds per wall second of the link (>= 1)
-        self._last_gcs_s: float | None = None     # the latest GCS HEARTBEAT (None: no GCS heard yet)
+        self.failsafes = Failsafes(params, self)
 
     # --- the state, as the core last reported it ----------------------------------------------
 
     def update(self, time_s: float, out: np.ndarray) -> None:
         """Take the core's OUT row of the step that ended at ``time_s``; run failsafe and mode progress."""
         self._out = out
-        self._check_link(time_s)
-        if self.mode == modes.OFFBOARD and not self.streaming(time_s):
-            timeout = self._params.get("COM_OF_LOSS_T")
-            self._fail_safe(time_s, OFFBOARD_LOSS, f"no offboard setpoint for {timeout:g} s (COM_OF_LOSS_T)",
-                            _OBL_LANDS.get(int(self._params.get("COM_OBL_RC_ACT"))), "COM_OBL_RC_ACT")
-        elif self.armed and self.mode == modes.TAKEOFF:
+        self.failsafes.check_link(time_s)
+        if not self.failsafes.check_offboard(time_s):  # when it acts, the mode makes no progress this step
+            self._progress(time_s)
+        self.failsafes.run_pending(time_s)
+
+    def _progress(self, time_s: float) -> None:
+        """TAKEOFF reaching its altitude (then HOLD), LAND touching down (then disarmed, HOLD)."""
+        if self.armed and self.mode == modes.TAKEOFF:
             goal = self._takeoff_goal_z_m()
             _, reached = self._ramp_z(time_s, goal, self._params.get("MPC_TKO_SPEED"))
             if reached and abs(self.pos_ned_m[2] - goal) < TAKEOFF_ACCEPT_M:
                 x, y, _ = self._anchor.pos_ned_m
-                self._switch(modes.HOLD, time_s, setpoints.hold((x, y, goal), self._anchor.yaw_rad, time_s))
-                self._event(mavlink.MAV_SEVERITY_INFO, f"Takeoff complete at {-goal:.1f} m, holding")
+                self.switch(modes.HOLD, time_s, setpoints.hold((x, y, goal), self._anchor.yaw_rad, time_s))
+                self.tell(mavlink.MAV_SEVERITY_INFO, f"Takeoff complete at {-goal:.1f} m, holding")
         elif self.armed and self.mode == modes.LAND and self.landed:
             self._disarmed()
-            self._switch(modes.HOLD, time_s)
-            self._event(mavlink.MAV_SEVERITY_INFO, "Landing complete, disarmed")
-        self._run_pending(time_s)
+            self.switch(modes.HOLD, time_s)
+            self.tell(mavlink.MAV_SEVERITY_INFO, "Landing complete, disarmed")
 
     @property
     def landed(self) -> bool:
@@ -148,7 +120,7 @@ class Vehicle:
     def system_status(self) -> int:
         if not self.armed:
             return mavlink.MAV_STATE_STANDBY
-        return mavlink.MAV_STATE_CRITICAL if self.failsafe else mavlink.MAV_STATE_ACTIVE
+        return mavlink.MAV_STATE_CRITICAL if self.failsafes.in_force else mavlink.MAV_STATE_ACTIVE
 
     def streaming(self, time_s: float) -> bool:
         """An offboard setpoint (of either kind) arrived within COM_OF_LOSS_T."""
@@ -163,7 +135,7 @@ class Vehicle:
             return self._refuse(mavlink.MAV_RESULT_DENIED, "Arming denied: not on the ground")
         self.armed = True
         self._enter(time_s)
-        self._event(mavlink.MAV_SEVERITY_INFO, f"Armed in {modes.name_of(self.mode)}")
+        self.tell(mavlink.MAV_SEVERITY_INFO, f"Armed in {modes.name_of(self.mode)}")
         return mavlink.MAV_RESULT_ACCEPTED
 
     def disarm(self, time_s: float, force: bool = False) -> int:
@@ -173,9 +145,9 @@ class Vehicle:
             return self._refuse(mavlink.MAV_RESULT_DENIED, "Disarm denied: in flight (force: param2 21196)")
         self._disarmed()
         if self.landed:
-            self._event(mavlink.MAV_SEVERITY_INFO, "Disarmed")
+            self.tell(mavlink.MAV_SEVERITY_INFO, "Disarmed")
         else:
-            self._event(mavlink.MAV_SEVERITY_CRITICAL, "Disarmed in flight (forced)")
+            self.tell(mavlink.MAV_SEVERITY_CRITICAL, "Disarmed in flight (forced)")
         return mavlink.MAV_RESULT_ACCEPTED
 
     def set_mode(self, time_s: float, mode: int) -> int:
@@ -185,12 +157,12 @@ class Vehicle:
         if mode == modes.OFFBOARD and not self.streaming(time_s):
             return self._refuse(mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
                                 "Offboard rejected: stream setpoints first")
-        self._pilot_took_over(mode)
+        self.failsafes.pilot_took_over(mode)
         if mode == self.mode:
             return mavlink.MAV_RESULT_ACCEPTED
         if mode == modes.TAKEOFF:
             self._takeoff_alt_m = self._params.get("MIS_TAKEOFF_ALT")
-        self._switch(mode, time_s)
+        self.switch(mode, time_s)
         return mavlink.MAV_RESULT_ACCEPTED
 
     def takeoff(self, time_s: float, altitude_m: float | None = None) -> int:
@@ -199,8 +171,8 @@ class Vehicle:
         if not alt > 0.0:
             return self._refuse(mavlink.MAV_RESULT_DENIED, f"Takeoff denied: altitude {alt:g} m is not above home")
         self._takeoff_alt_m = alt
-        self._pilot_took_over(modes.TAKEOFF)
-        self._switch(modes.TAKEOFF, time_s)
+        self.failsafes.pilot_took_over(modes.TAKEOFF)
+        self.switch(modes.TAKEOFF, time_s)
         return mavlink.MAV_RESULT_ACCEPTED
 
     def reanchor(self, time_s: float) -> None:
@@ -208,26 +180,10 @@ class Vehicle:
         self._enter(time_s)
 
     def land(self, time_s: float) -> int:
-        self._pilot_took_over(modes.LAND)
+        self.failsafes.pilot_took_over(modes.LAND)
         if self.mode != modes.LAND:
-            self._switch(modes.LAND, time_s)
+            self.switch(modes.LAND, time_s)
         return mavlink.MAV_RESULT_ACCEPTED
-
-    # --- the GCS link ---------------------------------------------------------------------------
-
-    def gcs_heartbeat(self, time_s: float) -> None:
-        """A ground station's HEARTBEAT arrived (the link to the pilot is alive)."""
-        self._last_gcs_s = time_s
-        if not self.link_lost:
-            return
-        self.link_lost = False
-        text = "GCS link regained"
-        if self.pending is not None and self.pending.cause == LINK_LOSS:
-            self.pending = None
-            text += f", failsafe action cancelled: {modes.name_of(self.mode)}"
-        if self.failsafe == LINK_LOSS:
-            self.failsafe = self.pending.cause if self.pending is not None else None
-        self._event(mavlink.MAV_SEVERITY_INFO, text)
 
     # --- offboard setpoints (raise setpoints.SetpointError when unusable) --------------------------
 
@@ -264,11 +220,18 @@ class Vehicle:
             self._row_key = key
         return self._row
 
-    # --- internals --------------------------------------------------------------------------------
+    # --- what the failsafes (and the vehicle itself) do ------------------------------------------------
 
-    def _switch(self, mode: int, time_s: float, anchor: PositionTarget | None = None) -> None:
+    def switch(self, mode: int, time_s: float, anchor: PositionTarget | None = None) -> None:
+        """Into ``mode`` now, from where the vehicle is (or from ``anchor``); no checks, nothing said."""
         self.mode = mode
         self._enter(time_s, anchor)
+
+    def tell(self, severity: int, text: str) -> None:
+        """Queue a line for the pilot (``events``)."""
+        self.events.append(Event(severity, text))
+
+    # --- internals --------------------------------------------------------------------------------
 
     def _enter(self, time_s: float, anchor: PositionTarget | None = None) -> None:
         """(Re)start the current mode from where the vehicle is now (or from ``anchor``)."""
@@ -292,74 +255,11 @@ class Vehicle:
             return goal_z_m, True
         return z0 + math.copysign(reach, goal_z_m - z0), False
 
-    def _check_link(self, time_s: float) -> None:
-        """GCS link loss: armed, a GCS heard once, silent for COM_DL_LOSS_T (seconds of the link)."""
-        if not self.armed or self.link_lost or self._last_gcs_s is None:
-            return
-        action = int(self._params.get("NAV_DLL_ACT"))
-        timeout = self._params.get("COM_DL_LOSS_T")
-        if action == DLL_NONE or time_s - self._last_gcs_s <= timeout * max(1.0, self.link_time_scale):
-            return
-        self.link_lost = True
-        self._fail_safe(time_s, LINK_LOSS, f"no GCS heartbeat for {timeout:g} s (COM_DL_LOSS_T)",
-                        _DLL_LANDS.get(action), "NAV_DLL_ACT")
-
-    def _fail_safe(self, time_s: float, cause: str, what: str, lands: str | None, param: str) -> None:
-        """HOLD now, and LAND after COM_FAIL_ACT_T when ``lands`` (None: hold; "return": a Return that
-        lands here; "land"). A vehicle that is landing goes on landing."""
-        self.failsafe = cause
-        severity = mavlink.MAV_SEVERITY_CRITICAL
-        lands = lands if self.armed else None  # disarmed: nothing to land
-        if self.mode == modes.LAND:
-            self._event(severity, f"Failsafe: {what}: landing goes on")
-            return
-        action = "LAND" if lands == "land" else "Return (no RTL: LAND here)"
-        delay_s = self._params.get("COM_FAIL_ACT_T")
-        if lands is not None and delay_s <= 0.0:
-            self._switch(modes.LAND, time_s)
-            self._event(severity, f"Failsafe: {what}: {action} ({param})")
-            return
-        if self.mode != modes.HOLD:
-            self._switch(modes.HOLD, time_s)
-        if lands is None:
-            self._event(severity, f"Failsafe: {what}: HOLD ({param})")
-            return
-        if self.pending is not None:  # an earlier failsafe's action comes first
-            self._event(severity, f"Failsafe: {what}: HOLD ({self.pending.cause} action pending)")
-            return
-        self.pending = PendingAction(cause, time_s + delay_s, f"Failsafe: {action} after {delay_s:g} s of HOLD "
-                                                              f"(COM_FAIL_ACT_T, {param})")
-        self._event(severity, f"Failsafe: {what}: HOLD, {action} in {delay_s:g} s ({param})")
-
-    def _run_pending(self, time_s: float) -> None:
-        p = self.pending
-        if p is None or time_s < p.due_s:
-            return
-        self.pending = None
-        if self.armed and self.mode == modes.HOLD:
-            self._switch(modes.LAND, time_s)
-            self._event(mavlink.MAV_SEVERITY_CRITICAL, p.text)
-
-    def _pilot_took_over(self, mode: int) -> None:
-        """An accepted mode command ends the failsafe in force (not the link watch) and its action."""
-        if self.pending is not None:
-            self._event(mavlink.MAV_SEVERITY_INFO, f"Failsafe action cancelled: {modes.name_of(mode)} commanded")
-        self.pending = None
-        self.failsafe = LINK_LOSS if self.link_lost and self.failsafe == LINK_LOSS else None
-
     def _disarmed(self) -> None:
         self.armed = False
-        self.pending = None
-        self.failsafe = None
-        self.link_lost = False
+        self.failsafes.disarmed()
 
     def _refuse(self, result: int, text: str) -> int:
-        self._event(mavlink.MAV_SEVERITY_WARNING, text)
+        self.tell(mavlink.MAV_SEVERITY_WARNING, text)
         return result
 
-    def _event(self, severity: int, text: str) -> None:
-        self.events.append(Event(severity, text))
-
-
-_OBL_LANDS = {OBL_RETURN: "return", OBL_LAND: "land", OBL_HOLD: None}
-_DLL_LANDS = {DLL_HOLD: None, DLL_RETURN: "return", DLL_LAND: "land"}

@@ -70,7 +70,7 @@ class Autopilot:
         self.texts_held = 0
         self.link_health = LinkHealth()
         self._fence = geofence.Monitor()
-        self.actuators = ActuatorMonitor()   # saturation and a failed motor, told (failsafe.py)
+        self.actuators = ActuatorMonitor()   # saturation and a failed motor, told
         self.signing = None                  # a signing.Signing when the links are signed (the shell's)
         self._motor_max_rad_s = fleet.airframe.motor_max_rad_s
         self._gravity_m_s2 = fleet.airframe.gravity_m_s2
@@ -192,11 +192,11 @@ class Autopilot:
             for e in events:
                 self.statustext(e.severity, e.text)
 
-    # --- failsafes, actuators, signing (vehicle.py, failsafe.py, signing.py) ------------------------------
+    # --- failsafes, actuators, signing (flight/failsafes.py, flight/actuators.py, mavlink/signing.py) ------
 
     def _on_heartbeat(self, msg, ch: Channel) -> None:
         if msg.type == mavlink.MAV_TYPE_GCS:
-            self.vehicle.gcs_heartbeat(self.time_s)
+            self.vehicle.failsafes.gcs_heartbeat(self.time_s)
 
     def _on_setup_signing(self, msg, ch: Channel) -> None:
         self.statustext(mavlink.MAV_SEVERITY_WARNING,

@@ -1,6 +1,6 @@
-"""Failsafes and actuator reports: setpoint loss (HOLD, then COM_OBL_RC_ACT after COM_FAIL_ACT_T), GCS
-link loss (COM_DL_LOSS_T, NAV_DLL_ACT), saturation told in STATUSTEXT and SYS_STATUS (a failed motor:
-test_motor_failure.py).
+"""Failsafes (``flight.failsafes``) and actuator reports (``flight.actuators``): setpoint loss (HOLD, then
+COM_OBL_RC_ACT after COM_FAIL_ACT_T), GCS link loss (COM_DL_LOSS_T, NAV_DLL_ACT), saturation told in
+STATUSTEXT and SYS_STATUS (a failed motor: tests/core/test_motor_failure.py).
 
 The timing is tested on the vehicle logic alone (OUT rows made by hand, simulation time passed in);
 the whole chains on the real core (``Bench``) and, for the link loss, on the real server."""
@@ -15,7 +15,7 @@ from sitl_support import Bench, Gcs, Server, free_udp_port, position_target
 from tiltsitl.base.layout import OUT
 from tiltsitl.base.params import PARAMS
 from tiltsitl.mavlink import modes
-from tiltsitl.sitl.flight import vehicle as vehicle_mod
+from tiltsitl.sitl.flight import failsafes
 from tiltsitl.sitl.flight.vehicle import Vehicle
 
 DT = 0.01
@@ -74,7 +74,7 @@ def test_setpoint_loss_holds_then_lands_after_com_fail_act_t():
     c.run(0.98)
     assert c.v.mode == modes.OFFBOARD
     c.run(0.05)
-    assert c.v.mode == modes.HOLD and c.v.failsafe == vehicle_mod.OFFBOARD_LOSS
+    assert c.v.mode == modes.HOLD and c.v.failsafes.in_force == failsafes.OFFBOARD_LOSS
     assert c.v.system_status == mavlink.MAV_STATE_CRITICAL
     assert any("no offboard setpoint" in t and "LAND in 5 s" in t and "COM_OBL_RC_ACT" in t for t in c.texts)
     c.run(4.9)
@@ -105,37 +105,37 @@ def test_a_mode_command_during_the_hold_cancels_the_landing():
     c = Clock(COM_FAIL_ACT_T=2.0)
     c.offboard()
     c.run(1.5)
-    assert c.v.pending is not None
+    assert c.v.failsafes.pending is not None
     assert c.v.set_mode(c.t, modes.HOLD) == mavlink.MAV_RESULT_ACCEPTED   # the pilot acknowledges: stay
     c.run(5.0)
-    assert c.v.mode == modes.HOLD and c.v.failsafe is None
+    assert c.v.mode == modes.HOLD and c.v.failsafes.in_force is None
     assert any("cancelled" in t for t in c.texts)
 
 
 def test_link_loss_needs_a_gcs_heard_first():
     c = Clock(NAV_DLL_ACT=3, COM_DL_LOSS_T=2.0)
     c.run(30.0)
-    assert c.v.mode == modes.HOLD and not c.v.link_lost and not c.texts
+    assert c.v.mode == modes.HOLD and not c.v.failsafes.link_lost and not c.texts
 
 
 def test_link_loss_holds_then_lands_and_a_heartbeat_in_the_hold_cancels():
     c = Clock(NAV_DLL_ACT=3, COM_DL_LOSS_T=2.0, COM_FAIL_ACT_T=3.0)
     c.offboard()
-    c.v.gcs_heartbeat(c.t)
+    c.v.failsafes.gcs_heartbeat(c.t)
     c.run(1.9, each=c.stream)                  # setpoints stream, the GCS heartbeat does not
     assert c.v.mode == modes.OFFBOARD
     c.run(0.2, each=c.stream)
-    assert c.v.mode == modes.HOLD and c.v.link_lost
+    assert c.v.mode == modes.HOLD and c.v.failsafes.link_lost
     assert any("no GCS heartbeat for 2 s (COM_DL_LOSS_T)" in t and "NAV_DLL_ACT" in t for t in c.texts)
     c.run(2.0)
-    c.v.gcs_heartbeat(c.t)                     # back before the action (due 3 s after the loss)
+    c.v.failsafes.gcs_heartbeat(c.t)           # back before the action (due 3 s after the loss)
     c.run(1.5)
-    assert c.v.mode == modes.HOLD and not c.v.link_lost and c.v.failsafe is None
+    assert c.v.mode == modes.HOLD and not c.v.failsafes.link_lost and c.v.failsafes.in_force is None
     assert c.v.system_status == mavlink.MAV_STATE_ACTIVE
     assert any("GCS link regained, failsafe action cancelled" in t for t in c.texts)
 
     c.run(0.6)                                 # lost again, for good this time
-    assert c.v.mode == modes.HOLD and c.v.link_lost
+    assert c.v.mode == modes.HOLD and c.v.failsafes.link_lost
     c.run(2.9)
     assert c.v.mode == modes.HOLD
     c.run(0.2)
@@ -144,36 +144,36 @@ def test_link_loss_holds_then_lands_and_a_heartbeat_in_the_hold_cancels():
 
 def test_link_loss_timeout_counts_wall_seconds_of_the_link():
     c = Clock(NAV_DLL_ACT=3, COM_DL_LOSS_T=2.0)
-    c.v.link_time_scale = 4.0                  # --speed 4: a GCS heartbeat every 4 s of simulation time
-    c.v.gcs_heartbeat(c.t)
+    c.v.failsafes.link_time_scale = 4.0        # --speed 4: a GCS heartbeat every 4 s of simulation time
+    c.v.failsafes.gcs_heartbeat(c.t)
     c.run(7.9)
-    assert not c.v.link_lost
+    assert not c.v.failsafes.link_lost
     c.run(0.2)
-    assert c.v.link_lost
+    assert c.v.failsafes.link_lost
 
 
 def test_nav_dll_act_zero_disables_and_hold_only_holds():
     off = Clock(NAV_DLL_ACT=0, COM_DL_LOSS_T=1.0)
-    off.v.gcs_heartbeat(0.0)
+    off.v.failsafes.gcs_heartbeat(0.0)
     off.run(10.0)
-    assert not off.v.link_lost and off.v.failsafe is None
+    assert not off.v.failsafes.link_lost and off.v.failsafes.in_force is None
     hold = Clock(NAV_DLL_ACT=1, COM_DL_LOSS_T=1.0, COM_FAIL_ACT_T=1.0)
-    hold.v.gcs_heartbeat(0.0)
+    hold.v.failsafes.gcs_heartbeat(0.0)
     hold.run(10.0)
-    assert hold.v.link_lost and hold.v.mode == modes.HOLD and hold.v.pending is None
+    assert hold.v.failsafes.link_lost and hold.v.mode == modes.HOLD and hold.v.failsafes.pending is None
 
 
 def test_a_landing_vehicle_goes_on_landing_and_disarmed_there_is_no_failsafe():
     c = Clock(NAV_DLL_ACT=3, COM_DL_LOSS_T=1.0)
-    c.v.gcs_heartbeat(0.0)
+    c.v.failsafes.gcs_heartbeat(0.0)
     c.v.land(0.0)
     c.run(2.0)
     assert c.v.mode == modes.LAND and any("landing goes on" in t for t in c.texts)
     d = Clock(NAV_DLL_ACT=3, COM_DL_LOSS_T=1.0)
-    d.v.gcs_heartbeat(0.0)
+    d.v.failsafes.gcs_heartbeat(0.0)
     assert d.v.disarm(0.0, force=True) == mavlink.MAV_RESULT_ACCEPTED
     d.run(5.0)
-    assert not d.v.link_lost and d.v.failsafe is None
+    assert not d.v.failsafes.link_lost and d.v.failsafes.in_force is None
 
 
 # --- on the real core -----------------------------------------------------------------------------

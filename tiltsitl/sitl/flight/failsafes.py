@@ -1,0 +1,150 @@
+"""The vehicle's failsafes, after PX4's (its parameters; each says what happened in a STATUSTEXT, and the
+heartbeat shows MAV_STATE_CRITICAL while one is in force):
+
+* Offboard loss: in OFFBOARD, no setpoint of either kind for COM_OF_LOSS_T -> HOLD; after a further
+  COM_FAIL_ACT_T in that HOLD, the action COM_OBL_RC_ACT (4 Land, 3 Return, 5 Hold: stay).
+* GCS link loss: armed, a GCS has been heard (a HEARTBEAT of MAV_TYPE_GCS, ``gcs_heartbeat``) and
+  none for COM_DL_LOSS_T -> HOLD, then after COM_FAIL_ACT_T the action NAV_DLL_ACT (3 Land, 2 Return,
+  1 Hold: stay, 0 no failsafe). COM_DL_LOSS_T counts seconds of the link, which beats once a wall
+  second: the vehicle waits ``link_time_scale`` (the shell's --speed, when above 1) times longer in
+  its own time. A heartbeat again cancels the pending action (the vehicle stays in HOLD).
+* Return: the vehicle has no RTL mode; Return lands where it is (and says so).
+* A failsafe already landing goes on landing. The pending action is dropped when the pilot commands a
+  mode (set mode, takeoff, land) or disarms, or when the vehicle is no longer in the failsafe's HOLD.
+
+``Failsafes`` watches one ``vehicle.Vehicle`` (its mode, arming and setpoint stream), switches its mode
+with ``switch`` and tells the pilot with ``tell``. Plain Python, simulation time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from tiltsitl.mavlink import modes
+
+# Failsafe actions: PX4's values of COM_OBL_RC_ACT and NAV_DLL_ACT (those this vehicle has)
+OBL_RETURN, OBL_LAND, OBL_HOLD = 3, 4, 5
+DLL_NONE, DLL_HOLD, DLL_RETURN, DLL_LAND = 0, 1, 2, 3
+OFFBOARD_LOSS, LINK_LOSS = "offboard loss", "GCS link loss"   # the failsafes, as ``Failsafes.in_force`` names them
+
+
+@dataclass(frozen=True)
+class PendingAction:
+    """A failsafe's LAND, due at ``due_s`` unless cancelled; ``text`` is said when it happens."""
+
+    cause: str
+    due_s: float
+    text: str
+
+
+class Failsafes:
+    """The failsafes of ``vehicle``. ``params`` has ``get(name) -> float`` (user units)."""
+
+    def __init__(self, params, vehicle):
+        self._params = params
+        self._vehicle = vehicle
+        self.in_force: str | None = None          # OFFBOARD_LOSS or LINK_LOSS while one is in force
+        self.pending: PendingAction | None = None
+        self.link_lost = False
+        self.link_time_scale = 1.0                # simulation seconds per wall second of the link (>= 1)
+        self._last_gcs_s: float | None = None     # the latest GCS HEARTBEAT (None: no GCS heard yet)
+
+    # --- watches, run by the vehicle on every update --------------------------------------------
+
+    def check_link(self, time_s: float) -> None:
+        """GCS link loss: armed, a GCS heard once, silent for COM_DL_LOSS_T (seconds of the link)."""
+        if not self._vehicle.armed or self.link_lost or self._last_gcs_s is None:
+            return
+        action = int(self._params.get("NAV_DLL_ACT"))
+        timeout = self._params.get("COM_DL_LOSS_T")
+        if action == DLL_NONE or time_s - self._last_gcs_s <= timeout * max(1.0, self.link_time_scale):
+            return
+        self.link_lost = True
+        self._fail_safe(time_s, LINK_LOSS, f"no GCS heartbeat for {timeout:g} s (COM_DL_LOSS_T)",
+                        _DLL_LANDS.get(action), "NAV_DLL_ACT")
+
+    def check_offboard(self, time_s: float) -> bool:
+        """Offboard loss: in OFFBOARD without a setpoint stream (then True: the failsafe has acted)."""
+        v = self._vehicle
+        if v.mode != modes.OFFBOARD or v.streaming(time_s):
+            return False
+        timeout = self._params.get("COM_OF_LOSS_T")
+        self._fail_safe(time_s, OFFBOARD_LOSS, f"no offboard setpoint for {timeout:g} s (COM_OF_LOSS_T)",
+                        _OBL_LANDS.get(int(self._params.get("COM_OBL_RC_ACT"))), "COM_OBL_RC_ACT")
+        return True
+
+    def run_pending(self, time_s: float) -> None:
+        """The pending action, when it is due and the vehicle is still armed in the failsafe's HOLD."""
+        p = self.pending
+        if p is None or time_s < p.due_s:
+            return
+        self.pending = None
+        v = self._vehicle
+        if v.armed and v.mode == modes.HOLD:
+            v.switch(modes.LAND, time_s)
+            v.tell(mavlink.MAV_SEVERITY_CRITICAL, p.text)
+
+    # --- what the pilot does ------------------------------------------------------------------------
+
+    def gcs_heartbeat(self, time_s: float) -> None:
+        """A ground station's HEARTBEAT arrived (the link to the pilot is alive)."""
+        self._last_gcs_s = time_s
+        if not self.link_lost:
+            return
+        self.link_lost = False
+        text = "GCS link regained"
+        if self.pending is not None and self.pending.cause == LINK_LOSS:
+            self.pending = None
+            text += f", failsafe action cancelled: {modes.name_of(self._vehicle.mode)}"
+        if self.in_force == LINK_LOSS:
+            self.in_force = self.pending.cause if self.pending is not None else None
+        self._vehicle.tell(mavlink.MAV_SEVERITY_INFO, text)
+
+    def pilot_took_over(self, mode: int) -> None:
+        """An accepted mode command ends the failsafe in force (not the link watch) and its action."""
+        if self.pending is not None:
+            self._vehicle.tell(mavlink.MAV_SEVERITY_INFO, f"Failsafe action cancelled: {modes.name_of(mode)} commanded")
+        self.pending = None
+        self.in_force = LINK_LOSS if self.link_lost and self.in_force == LINK_LOSS else None
+
+    def disarmed(self) -> None:
+        """Disarmed: no failsafe, no pending action, the link watch starts afresh."""
+        self.pending = None
+        self.in_force = None
+        self.link_lost = False
+
+    # --- internals ----------------------------------------------------------------------------------
+
+    def _fail_safe(self, time_s: float, cause: str, what: str, lands: str | None, param: str) -> None:
+        """HOLD now, and LAND after COM_FAIL_ACT_T when ``lands`` (None: hold; "return": a Return that
+        lands here; "land"). A vehicle that is landing goes on landing."""
+        v = self._vehicle
+        self.in_force = cause
+        severity = mavlink.MAV_SEVERITY_CRITICAL
+        lands = lands if v.armed else None  # disarmed: nothing to land
+        if v.mode == modes.LAND:
+            v.tell(severity, f"Failsafe: {what}: landing goes on")
+            return
+        action = "LAND" if lands == "land" else "Return (no RTL: LAND here)"
+        delay_s = self._params.get("COM_FAIL_ACT_T")
+        if lands is not None and delay_s <= 0.0:
+            v.switch(modes.LAND, time_s)
+            v.tell(severity, f"Failsafe: {what}: {action} ({param})")
+            return
+        if v.mode != modes.HOLD:
+            v.switch(modes.HOLD, time_s)
+        if lands is None:
+            v.tell(severity, f"Failsafe: {what}: HOLD ({param})")
+            return
+        if self.pending is not None:  # an earlier failsafe's action comes first
+            v.tell(severity, f"Failsafe: {what}: HOLD ({self.pending.cause} action pending)")
+            return
+        self.pending = PendingAction(cause, time_s + delay_s, f"Failsafe: {action} after {delay_s:g} s of HOLD "
+                                                              f"(COM_FAIL_ACT_T, {param})")
+        v.tell(severity, f"Failsafe: {what}: HOLD, {action} in {delay_s:g} s ({param})")
+
+
+_OBL_LANDS = {OBL_RETURN: "return", OBL_LAND: "land", OBL_HOLD: None}
+_DLL_LANDS = {DLL_HOLD: None, DLL_RETURN: "return", DLL_LAND: "land"}
