@@ -23,17 +23,18 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from tiltsitl.mavlink import modes, wire
+
 REPO = Path(__file__).resolve().parent.parent
 HOST = "127.0.0.1"
 GCS_SYSTEM, GCS_COMPONENT = 255, mavlink.MAV_COMP_ID_MISSIONPLANNER
-STX_V2 = 0xFD
-HEADER_BYTES, CRC_BYTES, SIGNATURE_BYTES = 10, 2, 13
-INCOMPAT_SIGNED = 0x01
 START_TIMEOUT_S = 30.0
-LOCAL_POSITION_NED, POSITION_TARGET_LOCAL_NED = 32, 85
-COMMAND_ACK, HEARTBEAT, STATUSTEXT = 77, 0, 253
-OFFBOARD_MAIN_MODE = 6
-POSITION_ONLY_MASK = 2552  # MAVSDK's set_position_ned: position + yaw
+LOCAL_POSITION_NED = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+POSITION_TARGET_LOCAL_NED = mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED
+# MAVSDK's set_position_ned: position and yaw (2552)
+POSITION_ONLY_MASK = (wire.mask_of(wire.VEL_IGNORE + wire.ACC_IGNORE)
+                      | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+ARMED_CUSTOM = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 
 
 def free_udp_port() -> int:
@@ -165,11 +166,12 @@ class Link:
 def frames(data: bytes):
     """(message id, payload bytes) of every MAVLink 2 frame in a datagram (payload zero-truncated)."""
     i, n = 0, len(data)
-    while i + HEADER_BYTES <= n and data[i] == STX_V2:
+    while i + wire.V2_HEADER_BYTES <= n and data[i] == wire.V2_MAGIC:
         length, incompat = data[i + 1], data[i + 2]
         msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
-        yield msgid, data[i + HEADER_BYTES:i + HEADER_BYTES + length]
-        i += HEADER_BYTES + length + CRC_BYTES + (SIGNATURE_BYTES if incompat & INCOMPAT_SIGNED else 0)
+        yield msgid, data[i + wire.V2_HEADER_BYTES:i + wire.V2_HEADER_BYTES + length]
+        signature = wire.SIGNATURE_BYTES if incompat & mavlink.MAVLINK_IFLAG_SIGNED else 0
+        i += wire.V2_HEADER_BYTES + length + wire.CHECKSUM_BYTES + signature
 
 
 def time_boot_ms(payload: bytes) -> int:
@@ -195,6 +197,6 @@ def start_offboard(link: Link, z_m: float = -2.0) -> None:
     if link.ack(link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)) != mavlink.MAV_RESULT_ACCEPTED:
         raise RuntimeError("the SITL refused to arm")
     link.send(link.position_target(0.0, 0.0, z_m))
-    result = link.ack(link.command(mavlink.MAV_CMD_DO_SET_MODE, 1 | 128, OFFBOARD_MAIN_MODE))
+    result = link.ack(link.command(mavlink.MAV_CMD_DO_SET_MODE, ARMED_CUSTOM, modes.MAIN_OFFBOARD))
     if result != mavlink.MAV_RESULT_ACCEPTED:
         raise RuntimeError(f"the SITL refused OFFBOARD (result {result})")

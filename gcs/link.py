@@ -29,7 +29,15 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.mavlink import modes
 from tiltsitl.mavlink.framing import Packer
-from tiltsitl.mavlink.wire import statustext_text
+from tiltsitl.mavlink.wire import (
+    CHECKSUM_BYTES,
+    SIGNATURE_BYTES,
+    V1_HEADER_BYTES,
+    V1_MAGIC,
+    V2_HEADER_BYTES,
+    V2_MAGIC,
+    statustext_text,
+)
 
 GCS_SYSTEM_ID = 255                                   # QGroundControl's and MAVProxy's default
 GCS_COMPONENT_ID = mavlink.MAV_COMP_ID_MISSIONPLANNER
@@ -154,8 +162,6 @@ def update(state: VehicleState, msg, wall_s: float) -> None:
         state.statustext_count += 1
 
 
-V1_MAGIC, V2_MAGIC = mavlink.PROTOCOL_MARKER_V1, mavlink.PROTOCOL_MARKER_V2
-V2_HEADER, V1_HEADER, CHECKSUM, SIGNATURE = 10, 6, 2, 13
 DECODED_IDS = frozenset(getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in DECODED)
 
 
@@ -176,17 +182,18 @@ def split_frames(buf: bytes) -> tuple[list[Frame], bytes]:
     while i < n:
         magic = buf[i]
         if magic == V2_MAGIC:
-            if n - i < V2_HEADER:
+            if n - i < V2_HEADER_BYTES:
                 break
-            size = V2_HEADER + buf[i + 1] + CHECKSUM + (SIGNATURE if buf[i + 2] & mavlink.MAVLINK_IFLAG_SIGNED else 0)
+            size = V2_HEADER_BYTES + buf[i + 1] + CHECKSUM_BYTES + (
+                SIGNATURE_BYTES if buf[i + 2] & mavlink.MAVLINK_IFLAG_SIGNED else 0)
             if n - i < size:
                 break
             msgid = buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16
             frames.append(Frame(bytes(buf[i:i + size]), msgid, buf[i + 5], buf[i + 6]))
         elif magic == V1_MAGIC:
-            if n - i < V1_HEADER:
+            if n - i < V1_HEADER_BYTES:
                 break
-            size = V1_HEADER + buf[i + 1] + CHECKSUM
+            size = V1_HEADER_BYTES + buf[i + 1] + CHECKSUM_BYTES
             if n - i < size:
                 break
             frames.append(Frame(bytes(buf[i:i + size]), buf[i + 5], buf[i + 3], buf[i + 4]))

@@ -96,3 +96,21 @@ def test_exit_codes_follow_the_shell():
     with pytest.raises(SystemExit) as usage:
         argparse.ArgumentParser(prog="t").parse_args(["--no-such-option"])
     assert usage.value.code == exitcodes.EXIT_USAGE
+
+
+# --- the packet layout ---------------------------------------------------------------------------------
+
+def test_packet_layout_is_what_pymavlink_packs():
+    """Lengths of real packets: MAVLink 2 plain and signed, MAVLink 1; the magic bytes of the spec."""
+    msg = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
+    v2 = msg.pack(mavlink.MAVLink(None, srcSystem=1, srcComponent=1))
+    assert v2[0] == wire.V2_MAGIC == 0xFD
+    assert len(v2) == wire.V2_HEADER_BYTES + v2[1] + wire.CHECKSUM_BYTES
+    signer = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    signer.signing.secret_key, signer.signing.sign_outgoing = bytes(32), True
+    signed = msg.pack(signer)
+    assert signed[2] & mavlink.MAVLINK_IFLAG_SIGNED
+    assert len(signed) == wire.V2_HEADER_BYTES + signed[1] + wire.CHECKSUM_BYTES + wire.SIGNATURE_BYTES
+    v1 = msg.pack(mavlink.MAVLink(None, srcSystem=1, srcComponent=1), force_mavlink1=True)
+    assert v1[0] == wire.V1_MAGIC == 0xFE
+    assert len(v1) == wire.V1_HEADER_BYTES + v1[1] + wire.CHECKSUM_BYTES

@@ -14,6 +14,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Gcs, Server, free_udp_port
 
 from gcs.link import Link
+from tiltsitl.mavlink import wire
 from tiltsitl.telemetry import tlog
 from tiltsitl.telemetry.tlog import TlogWriter
 
@@ -41,7 +42,7 @@ def whole_records(path) -> bool:
         if header + 3 > len(data) or data[header] != mavlink.PROTOCOL_MARKER_V2:
             return False
         signed = data[header + 2] & mavlink.MAVLINK_IFLAG_SIGNED
-        i = header + tlog.HEADER_BYTES + data[header + 1] + tlog.CRC_BYTES + (13 if signed else 0)
+        i = header + wire.V2_HEADER_BYTES + data[header + 1] + wire.CHECKSUM_BYTES + (13 if signed else 0)
     return i == len(data)
 
 

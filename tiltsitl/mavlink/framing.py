@@ -21,8 +21,7 @@ from collections.abc import Iterator
 from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.mavlink import checks
-
-MAGIC_V1 = mavlink.PROTOCOL_MARKER_V1
+from tiltsitl.mavlink.wire import V1_MAGIC
 
 
 class Packer:
@@ -120,7 +119,7 @@ def _bad_kind(msg) -> str | None:
         return checks.UNKNOWN_ID
     shortest, longest = payload_lengths(type(msg))
     length = msg.get_header().mlen
-    if length > longest or length < (shortest if msg.get_msgbuf()[0] == MAGIC_V1 else 1):
+    if length > longest or length < (shortest if msg.get_msgbuf()[0] == V1_MAGIC else 1):
         return checks.BAD_LENGTH
     return None
 

@@ -37,6 +37,7 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.base.exitcodes import EXIT_FAILURE, EXIT_OK, EXIT_USAGE
+from tiltsitl.mavlink.wire import SIGNATURE_BYTES
 
 UNSIGNED, BAD_SIGNATURE, REPLAYED = "unsigned", "bad signature", "replayed"
 REASONS = (UNSIGNED, BAD_SIGNATURE, REPLAYED)
@@ -46,7 +47,6 @@ NEW_STREAM_WINDOW_S = 60.0          # pymavlink's (and the MAVLink spec's) accep
 REPORT_PERIOD_S = 5.0               # dropped packets are reported at most this often (simulation time)
 PASSPHRASE_BYTES = 16               # of randomness in a new passphrase (32 hex digits)
 MIN_PASSPHRASE_CHARS = 8
-_SIGNATURE_BLOCK = 13               # link id (1), timestamp (6), signature (6)
 
 
 class SigningError(ValueError):
@@ -135,9 +135,9 @@ class Signing:
     def _check(self, mav, msgbuf, src_system: int, src_component: int) -> bool:
         """pymavlink's check, classified, the replay record kept only for a right signature."""
         records = self.state.stream_timestamps
-        key = (msgbuf[-_SIGNATURE_BLOCK], src_system, src_component)
+        key = (msgbuf[-SIGNATURE_BYTES], src_system, src_component)
         before = records.get(key)
-        timestamp = int.from_bytes(bytes(msgbuf[-_SIGNATURE_BLOCK + 1:-6]), "little")
+        timestamp = int.from_bytes(bytes(msgbuf[-SIGNATURE_BYTES + 1:-6]), "little")
         if type(mav).check_signature(mav, msgbuf, src_system, src_component):
             return True
         if before is None:

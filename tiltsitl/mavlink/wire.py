@@ -11,6 +11,13 @@ import re
 
 from pymavlink.dialects.v20 import common as mavlink
 
+# The MAVLink packet: magic byte and header (the magic included), payload, checksum, then in MAVLink 2
+# the signature when incompat_flags has MAVLINK_IFLAG_SIGNED.
+V1_MAGIC, V2_MAGIC = mavlink.PROTOCOL_MARKER_V1, mavlink.PROTOCOL_MARKER_V2
+V1_HEADER_BYTES, V2_HEADER_BYTES = mavlink.HEADER_LEN_V1, mavlink.HEADER_LEN_V2
+CHECKSUM_BYTES = 2                                    # CRC-16/MCRF4XX, little-endian
+SIGNATURE_BYTES = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN  # link id (1), timestamp (6), signature (6)
+
 STATUSTEXT_CHARS = 50   # STATUSTEXT.text is char[50]; longer texts go out as chunks (id, chunk_seq)
 
 # Simulator only, the SITL's and ``tilt-gcs fly``'s: put the vehicle at rest at a pose (params 1-6: x, y,

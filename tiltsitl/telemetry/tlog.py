@@ -20,11 +20,10 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.base.layout import OUT
 from tiltsitl.mavlink import modes
+from tiltsitl.mavlink.wire import CHECKSUM_BYTES, V2_HEADER_BYTES
 from tiltsitl.telemetry import messages as telemetry
 
 TIMESTAMP_BYTES = 8
-HEADER_BYTES = 10            # MAVLink 2: magic, len, incompat, compat, seq, sysid, compid, msgid (3)
-CRC_BYTES = 2
 SEQ_MODULO = 256
 FLUSH_INTERVAL_S = 0.5     # a process killed outright loses at most this much (plus one loop) of its log
 BUFFER_BYTES = 1 << 20     # between flushes the records wait here (the flush interval, not the buffer, bounds the loss)
@@ -261,8 +260,8 @@ def encode_streams(streams: list[Stream], record_time_us: np.ndarray, *, system_
     lengths = [truncated_lengths(p) for p in payloads]
     plen = np.concatenate(lengths)
     n = len(plen)
-    body = TIMESTAMP_BYTES + HEADER_BYTES
-    frames = np.zeros((n, body + int(plen.max()) + CRC_BYTES), dtype=np.uint8)
+    body = TIMESTAMP_BYTES + V2_HEADER_BYTES  # magic, len, incompat, compat, seq, sysid, compid, msgid (3)
+    frames = np.zeros((n, body + int(plen.max()) + CHECKSUM_BYTES), dtype=np.uint8)
     start = 0
     for s, payload, L in zip(streams, payloads, lengths):
         rows = slice(start, start + len(L))
@@ -282,12 +281,12 @@ def encode_streams(streams: list[Stream], record_time_us: np.ndarray, *, system_
     header[:, 4] = seq
     header[:, 5] = system_id
     header[:, 6] = component_id
-    crc = crc_many(frames[:, TIMESTAMP_BYTES + _CRC_FIRST:], HEADER_BYTES - _CRC_FIRST + plen + 1)
+    crc = crc_many(frames[:, TIMESTAMP_BYTES + _CRC_FIRST:], V2_HEADER_BYTES - _CRC_FIRST + plen + 1)
     every = np.arange(n)
     frames[every, body + plen] = crc & 0xFF
     frames[every, body + plen + 1] = crc >> 8
     frames = frames[send_order]
-    ends = (body + CRC_BYTES + plen[send_order]).astype(np.uint16)
+    ends = (body + CHECKSUM_BYTES + plen[send_order]).astype(np.uint16)
     return frames[np.arange(frames.shape[1], dtype=np.uint16) < ends[:, None]].tobytes()
 
 
