@@ -1,4 +1,4 @@
-"""PX4 flight modes as HEARTBEAT ``custom_mode`` values.
+"""PX4 flight modes as HEARTBEAT ``custom_mode`` values (docs/mavlink.md).
 
 PX4 packs its mode into the 32-bit ``custom_mode`` as ``main << 16 | sub << 24`` (the low 16 bits
 stay zero); only AUTO has sub-modes. MAVSDK, MAVProxy and QGroundControl decode the number this way
