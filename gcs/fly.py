@@ -64,8 +64,8 @@ LATENCY_TIMEOUT_S = 3.0
 START_MARGIN_PERIODS = 2      # mission time 0 lies this many setpoint periods (plus the lead) ahead
 
 # The setpoints: position, velocity and acceleration valid, yaw and yaw rate ignored (the attitude
-# comes from SET_ATTITUDE_TARGET: docs/mavlink.md, "The fully actuated rule").
-POSITION_TYPE_MASK = wire.HEADING_IGNORE
+# comes from SET_ATTITUDE_TARGET: DESIGN.md section 6, "the fully actuated rule").
+POSITION_TYPE_MASK = mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 ATTITUDE_TYPE_MASK = mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE  # attitude and body rates valid
 
 
