@@ -322,7 +322,7 @@ STREAMS: dict[str, StreamSpec] = {
                              per_row=len(DEBUG_VECTS)),
 }
 STREAMED: tuple[str, ...] = tuple(STREAMS)
-FAST_RATE_HZ = 50.0   # what plots and metrics read (DESIGN.md section 7: 50 Hz or more)
+FAST_RATE_HZ = 50.0   # what plots and metrics read (docs/files.md: 50 Hz or more)
 SLOW_RATE_HZ = 10.0   # views for ground stations that duplicate the fast streams (as PX4 streams them)
 DEFAULT_RATE_HZ: dict[str, float] = {
     **{name: FAST_RATE_HZ for name in STREAMED},
