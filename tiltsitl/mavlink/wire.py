@@ -1,8 +1,9 @@
 """Facts of the wire that more than one side relies on, each written once.
 
 Where pymavlink's ``mavutil`` or its dialect already has a fact (message ids, enum values, PX4 mode
-numbers), that is the source and this module names it; what is ours (the run marker, the reset
-command, the grouping of the type_mask bits) is defined here.
+numbers, the packet layout), that is the source and this module names it; what is ours (the run
+marker, the reset command, the grouping of the type_mask bits) is defined here.
+``tests/mavlink/test_wire.py`` checks each against the dialect, pymavlink's packing and the specs.
 """
 
 from __future__ import annotations
