@@ -36,6 +36,9 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from tiltsitl.base.exitcodes import EXIT_FAILURE, EXIT_OK, EXIT_USAGE
+from tiltsitl.mavlink.wire import SIGNATURE_BYTES
+
 UNSIGNED, BAD_SIGNATURE, REPLAYED = "unsigned", "bad signature", "replayed"
 REASONS = (UNSIGNED, BAD_SIGNATURE, REPLAYED)
 EPOCH_2015_UNIX_S = 1420070400      # signing timestamps count from 2015-01-01 ...
@@ -44,7 +47,6 @@ NEW_STREAM_WINDOW_S = 60.0          # pymavlink's (and the MAVLink spec's) accep
 REPORT_PERIOD_S = 5.0               # dropped packets are reported at most this often (simulation time)
 PASSPHRASE_BYTES = 16               # of randomness in a new passphrase (32 hex digits)
 MIN_PASSPHRASE_CHARS = 8
-_SIGNATURE_BLOCK = 13               # link id (1), timestamp (6), signature (6)
 
 
 class SigningError(ValueError):
@@ -133,9 +135,9 @@ class Signing:
     def _check(self, mav, msgbuf, src_system: int, src_component: int) -> bool:
         """pymavlink's check, classified, the replay record kept only for a right signature."""
         records = self.state.stream_timestamps
-        key = (msgbuf[-_SIGNATURE_BLOCK], src_system, src_component)
+        key = (msgbuf[-SIGNATURE_BYTES], src_system, src_component)
         before = records.get(key)
-        timestamp = int.from_bytes(bytes(msgbuf[-_SIGNATURE_BLOCK + 1:-6]), "little")
+        timestamp = int.from_bytes(bytes(msgbuf[-SIGNATURE_BYTES + 1:-6]), "little")
         if type(mav).check_signature(mav, msgbuf, src_system, src_component):
             return True
         if before is None:
@@ -192,15 +194,15 @@ def run(args) -> int:
         write_key_file(args.file, passphrase, overwrite=args.force)
     except SigningError as e:
         print(f"tiltsitl signing-key: {e}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     except FileExistsError:
         print(f"tiltsitl signing-key: {args.file} exists (--force overwrites it)", file=sys.stderr)
-        return 1
+        return EXIT_FAILURE
     except OSError as e:
         print(f"tiltsitl signing-key: cannot write {args.file}: {e.strerror}", file=sys.stderr)
-        return 1
+        return EXIT_FAILURE
     print(sharing_instructions(args.file, passphrase))
-    return 0
+    return EXIT_OK
 
 
 def sharing_instructions(path: str, passphrase: str) -> str:

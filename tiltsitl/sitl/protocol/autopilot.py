@@ -19,7 +19,8 @@ from pymavlink.dialects.v20 import common as mavlink
 from tiltsitl import core
 from tiltsitl.base import math3d as m3
 from tiltsitl.base.layout import OUT, STATE
-from tiltsitl.mavlink import guard, modes
+from tiltsitl.mavlink import checks, modes
+from tiltsitl.mavlink.wire import RESET_POSE_COMMAND
 from tiltsitl.sitl.flight import geofence
 from tiltsitl.sitl.flight.actuators import ActuatorMonitor
 from tiltsitl.sitl.flight.setpoints import SetpointError
@@ -28,13 +29,14 @@ from tiltsitl.sitl.protocol import params as param_protocol
 from tiltsitl.sitl.protocol import replies as messages
 from tiltsitl.sitl.protocol import streams
 from tiltsitl.sitl.protocol.channel import Channel
+from tiltsitl.sitl.protocol.health import LinkHealth
+from tiltsitl.sitl.protocol.throttle import Throttle
 from tiltsitl.telemetry import messages as telemetry
 
 AUTOPILOT = mavlink.MAV_COMP_ID_AUTOPILOT1
 BROADCAST = 0
 FORCE_MAGIC = 21196                   # PX4: param2 of COMPONENT_ARM_DISARM that skips the checks
 ARM, DISARM = 1.0, 0.0
-RESET_POSE_COMMAND = mavlink.MAV_CMD_USER_1  # simulator only: put the vehicle at a pose (see _cmd_reset_pose)
 SETPOINT_WARN_PERIOD_S = 5.0          # a bad setpoint stream is reported at most this often (sim s)
 SETPOINT_TYPES = ("SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET")
 HANDLER_ERRORS_PRINTED = 5            # tracebacks of failing handlers shown on the console
@@ -63,12 +65,12 @@ class Autopilot:
         self._statustext_id = 0
         # hostile input: refused setpoints (reported per message and field, throttled), link health, fence
         self.rejected_setpoints = 0
-        self._rejections = guard.Throttle(SETPOINT_WARN_PERIOD_S)
-        self._texts = guard.Throttle(TEXT_REPEAT_S, TEXT_BURST)
+        self._rejections = Throttle(SETPOINT_WARN_PERIOD_S)
+        self._texts = Throttle(TEXT_REPEAT_S, TEXT_BURST)
         self.texts_held = 0
-        self.link_health = guard.LinkHealth()
+        self.link_health = LinkHealth()
         self._fence = geofence.Monitor()
-        self.actuators = ActuatorMonitor()   # saturation and a failed motor, told (failsafe.py)
+        self.actuators = ActuatorMonitor()   # saturation and a failed motor, told
         self.signing = None                  # a signing.Signing when the links are signed (the shell's)
         self._motor_max_rad_s = fleet.airframe.motor_max_rad_s
         self._gravity_m_s2 = fleet.airframe.gravity_m_s2
@@ -103,27 +105,15 @@ class Autopilot:
                 lambda p, msg, ch: self._request(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION),
             RESET_POSE_COMMAND: self._cmd_reset_pose,
         }
-        self._builders: dict[str, Callable[[int, int], list]] = {
-            "HEARTBEAT": lambda ms, us: [telemetry.heartbeat(self.vehicle.armed, self.vehicle.mode,
-                                                             self.vehicle.system_status)],
-            "HOME_POSITION": lambda ms, us: [telemetry.home_position(self.home, us)],
-            "LOCAL_POSITION_NED": lambda ms, us: [telemetry.local_position_ned(self._out, ms)],
-            "GLOBAL_POSITION_INT": lambda ms, us: [telemetry.global_position_int(self._out, ms, self.home)],
-            "ATTITUDE": lambda ms, us: [telemetry.attitude(self._out, ms)],
-            "ATTITUDE_QUATERNION": lambda ms, us: [telemetry.attitude_quaternion(self._out, ms)],
-            "POSITION_TARGET_LOCAL_NED": lambda ms, us: [telemetry.position_target_local_ned(self._out, ms)],
-            "ATTITUDE_TARGET": lambda ms, us: [telemetry.attitude_target(self._out, ms)],
-            "HIGHRES_IMU": lambda ms, us: [telemetry.highres_imu(self._out, us, self._gravity_m_s2)],
-            "ACTUATOR_OUTPUT_STATUS": lambda ms, us: [telemetry.actuator_output_status(self._out, us)],
-            "SERVO_OUTPUT_RAW": lambda ms, us: [telemetry.servo_output_raw(self._out, us, self._motor_max_rad_s)],
-            "DEBUG_VECT": lambda ms, us: telemetry.debug_vects(self._out, us),
+        # the vehicle's status streams (the OUT-row streams are telemetry.STREAMS, shared with the headless log)
+        self._status_builders: dict[str, Callable[[int, int], list]] = {
             "SYS_STATUS": lambda ms, us: [messages.sys_status(
                 self.decode_errors, self.link_health.drop_rate_comm, motor_outputs_healthy=self.actuators.healthy,
                 signing_dropped=self.signing.total_dropped if self.signing else 0)],
             "EXTENDED_SYS_STATE": lambda ms, us: [messages.extended_sys_state(self.vehicle.landed_state)],
             "SYSTEM_TIME": lambda ms, us: [messages.system_time(round(self.start_unix_s * 1e6) + us, ms)],
         }
-        missing = set(streams.NAMES) - set(self._builders)
+        missing = set(streams.NAMES) - set(telemetry.STREAMS) - set(self._status_builders)
         if missing:
             raise RuntimeError(f"no builder for the streams {sorted(missing)}")
         self._sync()
@@ -202,11 +192,11 @@ class Autopilot:
             for e in events:
                 self.statustext(e.severity, e.text)
 
-    # --- failsafes, actuators, signing (vehicle.py, failsafe.py, signing.py) ------------------------------
+    # --- failsafes, actuators, signing (flight/failsafes.py, flight/actuators.py, mavlink/signing.py) ------
 
     def _on_heartbeat(self, msg, ch: Channel) -> None:
         if msg.type == mavlink.MAV_TYPE_GCS:
-            self.vehicle.gcs_heartbeat(self.time_s)
+            self.vehicle.failsafes.gcs_heartbeat(self.time_s)
 
     def _on_setup_signing(self, msg, ch: Channel) -> None:
         self.statustext(mavlink.MAV_SEVERITY_WARNING,
@@ -399,7 +389,7 @@ class Autopilot:
             for kind, n in ch.errors_by_kind.items():
                 by_kind[kind] = by_kind.get(kind, 0) + n
         if self.handler_errors:
-            by_kind[guard.HANDLER_ERROR] = self.handler_errors
+            by_kind[checks.HANDLER_ERROR] = self.handler_errors
         summary = self.link_health.sample(t, good, self.decode_errors, by_kind, self.rejected_setpoints,
                                           self.texts_held)
         if summary:
@@ -436,13 +426,22 @@ class Autopilot:
         for ch in self.channels:
             ch.send(msg)
 
-    def _build(self, name: str) -> list:
+    def _stream_context(self) -> telemetry.StreamContext:
+        v = self.vehicle
+        return telemetry.StreamContext(self.home, self._motor_max_rad_s, self._gravity_m_s2, v.armed, v.mode,
+                                       v.system_status)
+
+    def _build(self, name: str, ctx: telemetry.StreamContext | None = None) -> list:
         t = float(self._out[_O.time_s])
-        return self._builders[name](round(t * 1e3), round(t * 1e6))
+        ms, us = round(t * 1e3), round(t * 1e6)
+        if name in telemetry.STREAMS:
+            return telemetry.stream_messages(name, self._out, ms, us, ctx or self._stream_context())
+        return self._status_builders[name](ms, us)
 
     def _send_telemetry(self) -> None:
         t = float(self._out[_O.time_s])  # the time of the state being sent (the last step's start)
         built: dict[str, list] = {}
+        ctx = None
         for ch in self.channels:
             names = ch.schedule.due(t)
             if not ch.active:
@@ -451,7 +450,8 @@ class Autopilot:
                 try:
                     msgs = built.get(name)
                     if msgs is None:
-                        msgs = built[name] = self._build(name)
+                        ctx = ctx or self._stream_context()
+                        msgs = built[name] = self._build(name, ctx)
                     for m in msgs:
                         ch.send(m)
                 except Exception:  # noqa: BLE001 - a state no message can carry (NaN, far away)
