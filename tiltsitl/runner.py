@@ -3,8 +3,9 @@
 For each run of a mission: build the vehicle from the airframe and the run's parameters,
 check that its loops are stable at the control rate, sample the reference at every control
 step, simulate, and write ``flight.tlog`` (the telemetry the vehicle would have sent over the
-wire), then read that log back with the same reader the ground station uses for
-``metrics.json`` and the figures. Several runs: ``DIR/<run>/...`` plus overlay figures in DIR.
+wire), then compute ``metrics.json`` and the figures with the ground station's metrics and plots
+from the float64 rows that log was written from (the log's channels without its float32 rounding).
+Several runs: ``DIR/<run>/...`` plus overlay figures in DIR.
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ class RunResult:
     wall_time_s: float           # simulation only (not log writing or plotting)
     log_time_s: float            # writing the .tlog
     figures: list[Path] = field(default_factory=list)
-    flight: FlightData | None = None   # read back from the log
+    flight: FlightData | None = None   # the full-precision flight the metrics came from
 
     @property
     def realtime_factor(self) -> float:
@@ -84,9 +85,11 @@ def execute(mission, out_dir: Path, *, plots: bool = True, only: list[str] | Non
         info = {"mission": mission.name, "run": run.name, "duration_s": run.duration_s, "params": run.params,
                 "sim_wall_s": wall, "log_write_s": log_time,
                 "realtime_factor": run.duration_s / wall if wall > 0 else None}
-        # the same reader, metrics and figures as a flown log (tilt-gcs fly / report)
+        # the same metrics and figures as a flown log (tilt-gcs fly / report), from the float64 rows the
+        # log was written from: the log's float32 quaternions floor the attitude error at ~0.03 deg
         a = analysis.analyse(run_dir / "flight.tlog", run_dir, evaluation=run.evaluation,
-                             title=f"{mission.name} / {run.name}", plots=plots, info=info)
+                             title=f"{mission.name} / {run.name}", plots=plots, info=info,
+                             flight=FlightData.from_out_rows(rows))
         res = RunResult(run.name, run_dir, a.metrics, run.duration_s, wall, log_time, a.figures, a.flight)
         print(f" {res.realtime_factor:,.0f}x real time", file=progress, flush=True)
         results.append(res)

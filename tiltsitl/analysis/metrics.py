@@ -2,7 +2,7 @@
 
 ``compute(flight, evaluation)`` -> a JSON-ready dict (floats, None where a value does not exist).
 Errors are against the setpoint the vehicle tracked at each sample: position |p - p_sp| (m), attitude
-the geodesic angle 2 acos|w_e| of q^-1 o q_sp (degrees). Samples where a setpoint is not tracked
+the geodesic angle 2 atan2(|q_v,e|, |q_0,e|) of q_e = q^-1 o q_sp (degrees). Samples where a setpoint is not tracked
 (NaN) do not count. All statistics are over the evaluation window; "final" means at its last sample.
 
 Settling and overshoot follow a step of the reference at ``evaluation.step_time_s``: the step runs

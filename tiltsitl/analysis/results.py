@@ -79,14 +79,21 @@ def mission_start_s(tlog_path: str | Path, run_name: str | None = None) -> float
 
 def analyse(tlog_path: str | Path, out_dir: str | Path, *, evaluation: Evaluation = Evaluation(),
             title: str = "", start_s: float = 0.0, duration_s: float | None = None, plots: bool = True,
-            info: dict | None = None, system_id: int = 1) -> Analysis:
+            info: dict | None = None, system_id: int = 1,
+            flight: flightlog.FlightData | None = None) -> Analysis:
     """Read ``tlog_path``, cut it to mission time (``mission_flight``), write ``metrics.json`` (with
-    ``run_info`` = ``info``) and, unless ``plots`` is false, the figures into ``out_dir``."""
+    ``run_info`` = ``info``) and, unless ``plots`` is false, the figures into ``out_dir``.
+
+    ``flight``: the same flight at full precision (``FlightData.from_out_rows`` of the core's float64
+    rows, as the headless runner has it) instead of the log's float32 fields; the log is then not read."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    flight = mission_flight(flightlog.read_tlog(tlog_path, system_id=system_id), start_s, duration_s)
+    metrics_source = "tlog" if flight is None else "float64 rows"
+    source = flight if flight is not None else flightlog.read_tlog(tlog_path, system_id=system_id)
+    flight = mission_flight(source, start_s, duration_s)
     result = Analysis(flight, metrics_mod.compute(flight, evaluation))
-    run_info = {"tlog": str(tlog_path), "mission_start_s": start_s, **(info or {})}
+    run_info = {"tlog": str(tlog_path), "mission_start_s": start_s, "metrics_source": metrics_source,
+                **(info or {})}
     (out / "metrics.json").write_text(json.dumps(jsonable({**result.metrics, "run_info": run_info}), indent=2) + "\n")
     if plots:
         from tiltsitl.analysis import plots as plots_mod  # matplotlib loads only when figures are drawn
