@@ -17,8 +17,10 @@ from pathlib import Path
 
 from pymavlink import mavutil
 
+from tiltsitl.analysis import certificate as certificate_mod
 from tiltsitl.analysis import flightlog
 from tiltsitl.analysis import metrics as metrics_mod
+from tiltsitl.base import airframe as airframe_mod
 from tiltsitl.base.jsonsafe import jsonable
 from tiltsitl.mavlink.wire import read_marker, statustext_text
 from tiltsitl.reference.evaluation import Evaluation
@@ -80,18 +82,22 @@ def mission_start_s(tlog_path: str | Path, run_name: str | None = None) -> float
 def analyse(tlog_path: str | Path, out_dir: str | Path, *, evaluation: Evaluation = Evaluation(),
             title: str = "", start_s: float = 0.0, duration_s: float | None = None, plots: bool = True,
             info: dict | None = None, system_id: int = 1,
-            flight: flightlog.FlightData | None = None) -> Analysis:
+            flight: flightlog.FlightData | None = None, airframe: airframe_mod.Airframe | None = None,
+            disturbance_bounds: certificate_mod.DisturbanceBounds = certificate_mod.DisturbanceBounds()) -> Analysis:
     """Read ``tlog_path``, cut it to mission time (``mission_flight``), write ``metrics.json`` (with
     ``run_info`` = ``info``) and, unless ``plots`` is false, the figures into ``out_dir``.
 
     ``flight``: the same flight at full precision (``FlightData.from_out_rows`` of the core's float64
-    rows, as the headless runner has it) instead of the log's float32 fields; the log is then not read."""
+    rows, as the headless runner has it) instead of the log's float32 fields; the log is then not read.
+    The stability certificate (``certificate.certify``) uses the gains of ``info["params"]`` over the
+    registry's defaults, ``airframe`` (default: the paper's) and ``disturbance_bounds``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     metrics_source = "tlog" if flight is None else "float64 rows"
     source = flight if flight is not None else flightlog.read_tlog(tlog_path, system_id=system_id)
     flight = mission_flight(source, start_s, duration_s)
     result = Analysis(flight, metrics_mod.compute(flight, evaluation))
+    result.metrics.update(certificate_of(flight, evaluation, (info or {}).get("params"), airframe, disturbance_bounds))
     run_info = {"tlog": str(tlog_path), "mission_start_s": start_s, "metrics_source": metrics_source,
                 **(info or {})}
     (out / "metrics.json").write_text(json.dumps(jsonable({**result.metrics, "run_info": run_info}), indent=2) + "\n")
@@ -100,6 +106,15 @@ def analyse(tlog_path: str | Path, out_dir: str | Path, *, evaluation: Evaluatio
 
         result.figures = plots_mod.plot_run(flight, out, title or Path(tlog_path).stem)
     return result
+
+
+def certificate_of(flight: flightlog.FlightData, evaluation: Evaluation, params: dict | None = None,
+                   airframe: airframe_mod.Airframe | None = None,
+                   bounds: certificate_mod.DisturbanceBounds = certificate_mod.DisturbanceBounds()) -> dict:
+    """``certificate`` (the bounds of Theorems 1-4 over the evaluation window) and ``certificate_holds``."""
+    cert = certificate_mod.certify(flight, metrics_mod.window_mask(flight.time_s, evaluation),
+                                   airframe or airframe_mod.load(), certificate_mod.Gains.from_params(params), bounds)
+    return {"certificate": cert, "certificate_holds": certificate_mod.holds(cert)}
 
 
 def overlay(analyses: dict, out_dir: str | Path, title: str) -> list[Path]:
