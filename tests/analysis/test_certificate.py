@@ -1,0 +1,241 @@
+"""The stability certificate against independent facts: the Lyapunov equation solved by hand, the
+closed-form error of the linear observer and of the inner loop under a ramp disturbance, the worst case
+over every bounded disturbance rate (the impulse response's L1 norm, by scipy's expm), the exact
+kinematics of a lagging attitude and of a position loop behind a ramp, and a real headless run of
+case c: inside every bound, and outside the one whose assumption is broken."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+from scipy import integrate, linalg
+
+from tiltsitl.analysis import certificate as cert
+from tiltsitl.analysis import results
+from tiltsitl.analysis.flightlog import FlightData
+from tiltsitl.base import airframe as airframe_mod
+from tiltsitl.base import math3d
+from tiltsitl.reference import mission
+from tiltsitl.runner import simulate_run
+from tiltsitl.telemetry import tlog
+
+B1, B2 = 300.0, 30000.0   # Table 1
+AF = airframe_mod.load()
+
+
+def p_by_hand(b1, b2):
+    """(A - LC)^T P + P (A - LC) = -I for A - LC = [[-b1, 1], [-b2, 0]], solved entry by entry:
+    (2,2): 2 p2 = -1; (1,1): -2 b1 p1 - 2 b2 p2 = -1; (1,2): p1 - b1 p2 - b2 p3 = 0."""
+    p2 = -0.5
+    p1 = (1.0 + b2) / (2.0 * b1)
+    p3 = (p1 - b1 * p2) / b2
+    return np.array([[p1, p2], [p2, p3]])
+
+
+@pytest.mark.parametrize("b1, b2", [(B1, B2), (40.0, 400.0), (7.0, 3.0)])
+def test_observer_lyapunov_matrix_is_the_hand_solution(b1, b2):
+    np.testing.assert_allclose(cert.lyapunov(cert.observer_matrix(b1, b2)), p_by_hand(b1, b2), rtol=1e-10)
+    r = cert.observer_radius(b1, b2, 2.0)
+    lam = np.linalg.eigvalsh(p_by_hand(b1, b2))
+    assert r.paper == pytest.approx(2 * 2.0 * lam[-1], rel=1e-10)
+    assert r.rigorous == pytest.approx(r.paper * math.sqrt(lam[-1] / lam[0]), rel=1e-10)
+
+
+def test_unstable_gains_have_no_bound():
+    assert cert.lyapunov(cert.observer_matrix(-1.0, 5.0)) is None
+    assert cert.observer_radius(-1.0, 5.0, 1.0) is None
+    assert cert.inner_loop_radius(-1.0, 0.8, B1, B2, 1.0, 0.0) is None
+
+
+def test_closed_loop_matrix_is_eq_45_written_out():
+    kp, kd = 8.0, 0.8
+    c = 1 / (1 + kd)
+    expected = np.array([[-c * kp, 0.0, c], [0.0, -B1, 1.0], [0.0, -B2, 0.0]])
+    np.testing.assert_array_equal(cert.closed_loop_matrix(kp, kd, B1, B2), expected)
+
+
+def ramp_error(b1, b2, h):
+    """Steady observer error under a disturbance ramp of rate h: e_1 = h / b2, e_2 = b1 h / b2 (from
+    e_1' = -b1 e_1 + e_2, e_2' = -b2 e_1 + h at rest)."""
+    return math.hypot(h / b2, b1 * h / b2)
+
+
+def worst_case_error(a, e_in, t_end, n=40001):
+    """sup over every |h(t)| <= 1 of the error of e' = a e + e_in h: the L1 norm of |exp(a t) e_in|
+    (exp(a t_k) e_in by repeated multiplication with one exp(a dt))."""
+    t = np.linspace(0.0, t_end, n)
+    step = linalg.expm(a * (t[1] - t[0]))
+    x, norms = np.asarray(e_in, dtype=float), np.empty(n)
+    for i in range(n):
+        norms[i] = np.linalg.norm(x)
+        x = step @ x
+    return integrate.trapezoid(norms, t)
+
+
+@pytest.mark.parametrize("h", [0.5, 1.4142, 10.0])
+def test_observer_bound_covers_the_ramp_and_the_worst_disturbance(h):
+    r = cert.observer_radius(B1, B2, h)
+    steady = ramp_error(B1, B2, h)
+    a = cert.observer_matrix(B1, B2)
+    assert np.linalg.norm(np.linalg.solve(a, [0.0, -h])) == pytest.approx(steady, rel=1e-12)
+    worst = h * worst_case_error(a, np.array([0.0, 1.0]), 0.2)
+    assert steady <= worst * (1 + 1e-6)
+    assert worst <= r.paper <= r.rigorous
+    # and the measured lower part: the sinusoid h(t) = h cos(w t) of case c, its steady amplitude of e
+    w = 1.0
+    amplitude = np.linalg.norm(np.linalg.solve(1j * w * np.eye(2) - a, [0.0, h]))
+    assert amplitude <= worst
+
+
+def test_inner_loop_bound_covers_its_steady_state():
+    kp, kd, h, d_dot = np.full(3, 8.0), np.full(3, 0.8), 1.4142, 0.3
+    r = cert.inner_loop_radius(kp, kd, B1, B2, h, d_dot)
+    a = cert.closed_loop_matrix(8.0, 0.8, B1, B2)
+    steady = np.linalg.norm(np.linalg.solve(a, -np.array([d_dot / 1.8, 0.0, h])))
+    worst = (h * worst_case_error(a, np.array([0.0, 0.0, 1.0]), 4.0)
+             + d_dot * worst_case_error(a, np.array([1 / 1.8, 0.0, 0.0]), 4.0))
+    assert steady <= worst * (1 + 1e-6) <= r.paper <= r.rigorous
+    # per-axis gains: the weakest axis decides
+    weaker = cert.inner_loop_radius(np.array([8.0, 8.0, 2.0]), kd, B1, B2, h, d_dot)
+    assert weaker.rigorous > r.rigorous
+
+
+def axis_angle(axis, angle):
+    axis = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+    return np.concatenate([[math.cos(angle / 2)], math.sin(angle / 2) * axis])
+
+
+def lagging_attitude(k_q, w_ref, t_end=20.0, dt=0.01):
+    """The reference turns about z at w_ref; the vehicle turns at omega_d = k_q sin(theta/2) exactly
+    (omega_e = 0), so its lag theta obeys theta' = w_ref - k_q sin(theta / 2) (solved by scipy)."""
+    t = np.arange(0.0, t_end, dt)
+    sol = integrate.solve_ivp(lambda _, th: w_ref - k_q * np.sin(th / 2), (0, t_end), [0.0], t_eval=t,
+                              rtol=1e-11, atol=1e-13)
+    theta = sol.y[0]
+    q_sp = np.array([axis_angle([0, 0, 1], w_ref * s) for s in t])
+    q = np.array([axis_angle([0, 0, 1], w_ref * s - th) for s, th in zip(t, theta)])
+    w = np.zeros((len(t), 3))
+    w[:, 2] = k_q * np.sin(theta / 2)
+    zeros = np.zeros((len(t), 3))
+    flight = FlightData(time_s=t, pos_ned_m=zeros, quat=q, vel_ned_m_s=zeros, omega_frd_rad_s=w,
+                        pos_sp_ned_m=zeros, vel_sp_ned_m_s=zeros, quat_sp=q_sp, omega_sp_frd_rad_s=w.copy())
+    return flight, theta
+
+
+def test_attitude_region_is_the_steady_lag_of_a_turning_reference():
+    k_q, w_ref = 3.8, 0.5
+    flight, theta = lagging_attitude(k_q, w_ref)
+    c = cert.certify(flight, np.ones(len(flight), bool), AF, cert.Gains.from_params({"ATT_K_Q": k_q}))
+    region = c["theorem_3_attitude"]
+    steady_deg = math.degrees(2 * math.asin(w_ref / k_q))     # theta' = 0
+    assert region["bound"] == pytest.approx(steady_deg, rel=1e-9)
+    assert region["measured"] == pytest.approx(math.degrees(theta.max()), rel=1e-9)
+    assert region["holds"] and region["measured"] > 0.99 * region["bound"]
+    assert c["theorem_3_condition"]["holds"]
+
+
+def test_attitude_gain_below_the_reference_rate_fails_the_condition():
+    flight, _ = lagging_attitude(0.4, 0.5, t_end=5.0)
+    c = cert.certify(flight, np.ones(len(flight), bool), AF, cert.Gains.from_params({"ATT_K_Q": 0.4}))
+    assert c["theorem_3_condition"]["holds"] is False
+    assert c["theorem_3_attitude"]["bound"] is None and c["theorem_3_attitude"]["holds"] is None
+    assert cert.holds(c) is False
+
+
+def test_position_ball_is_the_lag_behind_a_ramp():
+    """v = v_d = k p_e exactly (v_e = 0) behind p_d = beta t: p_e(t) = beta / k (1 - exp(-k t))."""
+    k, beta = 2.0, 1.5
+    t = np.arange(0.0, 6.0, 0.02)
+    pe = beta / k * (1 - np.exp(-k * t))
+    p_sp = np.zeros((len(t), 3))
+    p_sp[:, 0] = beta * t
+    p = p_sp.copy()
+    p[:, 0] -= pe
+    v = np.zeros_like(p)
+    v[:, 0] = k * pe
+    level = np.tile([1.0, 0, 0, 0], (len(t), 1))
+    flight = FlightData(time_s=t, pos_ned_m=p, quat=level, vel_ned_m_s=v, omega_frd_rad_s=np.zeros_like(p),
+                        pos_sp_ned_m=p_sp, vel_sp_ned_m_s=v.copy(), quat_sp=level.copy(),
+                        omega_sp_frd_rad_s=np.zeros_like(p))
+    ball = cert.certify(flight, np.ones(len(t), bool), AF, cert.Gains.from_params({}))["theorem_4_position"]
+    assert ball["bound"] == pytest.approx(beta / k, rel=1e-9)
+    assert ball["measured"] == pytest.approx(pe.max(), rel=1e-12)
+    assert ball["holds"]
+
+
+def test_gains_come_from_the_registry_and_the_run():
+    g = cert.Gains.from_params({"ATT_K_Q": 2.0, "ESO_F_B1": 100, "CTL_TYPE": 1, "VEL_KD_Y": 0.5})
+    assert g.k_q == 2.0 and g.eso_f == (100.0, 30000.0) and not g.eso_pd
+    np.testing.assert_array_equal(g.vel_kd, [0.8, 0.5, 0.8])
+    np.testing.assert_array_equal(g.k, [2.0, 2.0, 2.0])
+
+
+def test_reference_rate_of_a_constant_turn():
+    t = np.arange(0.0, 1.0, 0.02)
+    q = np.array([math3d.quat_from_euler(0.3 * s, 0.0, 0.0) for s in t])
+    np.testing.assert_allclose(cert.reference_rate_rad_s(t, q), np.tile([0.3, 0.0, 0.0], (len(t) - 1, 1)),
+                               atol=1e-12)
+
+
+# --- a real run: case c's disturbances, shortened ------------------------------------------------------
+
+SHORT_S = 8.0
+WINDOW_S = (5.0, SHORT_S)
+
+
+@pytest.fixture(scope="module")
+def case_c():
+    m = mission.load("mission/case_c.toml")
+    run = dataclasses.replace(m.select(["eso"])[0], duration_s=SHORT_S,
+                              evaluation=dataclasses.replace(m.runs[0].evaluation, window_s=WINDOW_S))
+    rows, _, _ = simulate_run(run, AF)
+    return run, rows
+
+
+def test_case_c_stays_inside_every_bound(case_c, tmp_path):
+    run, rows = case_c
+    tlog.write_headless(tmp_path / "flight.tlog", rows, motor_max_rad_s=AF.motor_max_rad_s)
+    a = results.analyse(tmp_path / "flight.tlog", tmp_path, evaluation=run.evaluation, plots=False,
+                        info={"params": run.params}, flight=FlightData.from_out_rows(rows))
+    written = json.loads((tmp_path / "metrics.json").read_text())
+    assert written["run_info"]["metrics_source"] == "float64 rows"
+    c = written["certificate"]
+    assert written["certificate_holds"] is True
+    for name in ("theorem_1_force_observer", "theorem_1_moment_observer", "theorem_2_velocity_loop",
+                 "theorem_2_rate_loop", "theorem_3_condition", "theorem_3_attitude", "theorem_4_position"):
+        assert c[name]["holds"] is True, (name, c[name])
+    # the measured disturbance rate is eq. (55)'s: |d/dt F_delta| = m sqrt(2 cos^2 t + sin^2 t)
+    t = np.linspace(*WINDOW_S, 100001)
+    exact = AF.mass_kg * np.sqrt(2 * np.cos(t) ** 2 + np.sin(t) ** 2).max()
+    assert c["theorem_1_force_observer"]["constants"]["h_max"] == pytest.approx(exact / AF.mass_kg, rel=2e-3)
+    # the observer's disturbance error is the ramp error b1 h / b2 of a slowly varying rate: at most that
+    assert c["theorem_1_force_observer"]["measured"] <= 1.05 * ramp_error(B1, B2, exact / AF.mass_kg)
+    # the same from the log (float32) agrees
+    from_log = results.analyse(tmp_path / "flight.tlog", tmp_path / "log", evaluation=run.evaluation, plots=False,
+                               info={"params": run.params})
+    assert from_log.metrics["certificate_holds"] is True
+    assert a.metrics["certificate"]["theorem_4_position"]["measured"] == pytest.approx(
+        from_log.metrics["certificate"]["theorem_4_position"]["measured"], rel=1e-3)
+
+
+def test_a_disturbance_faster_than_assumed_fails_assumption_1(case_c):
+    run, rows = case_c
+    flight = FlightData.from_out_rows(rows)
+    t = np.linspace(*WINDOW_S, 100001)
+    actual = AF.mass_kg * np.sqrt(2 * np.cos(t) ** 2 + np.sin(t) ** 2).max()
+    out = {}
+    for factor in (1.01, 0.5):
+        given = cert.DisturbanceBounds(force_rate_n_s=factor * actual)
+        out[factor] = results.certificate_of(flight, run.evaluation, run.params, AF, given)
+    assert out[1.01]["certificate_holds"] is True
+    broken = out[0.5]["certificate"]
+    assert broken["assumption_1_force_rate"]["holds"] is False
+    assert broken["assumption_1_force_rate"]["measured"] == pytest.approx(actual, rel=2e-3)
+    assert out[0.5]["certificate_holds"] is False
+    failing = [name for name, e in broken.items() if e["holds"] is False]
+    assert failing == ["assumption_1_force_rate"]
+    assert broken["theorem_1_force_observer"]["constants"]["h_max_source"] == "given"
