@@ -29,6 +29,7 @@ COLUMNS = (
     ("motor_speed_max_rad_s", "n max (rad/s)", "{:.0f}"), ("tilt_max_deg", "tilt max (deg)", "{:.1f}"),
 )
 SOURCES = ("headless", "flown")
+HOLDS_TEXT = {True: "holds", False: "FAILS", None: "-"}
 STYLE = """body{font-family:sans-serif;margin:2em;max-width:1400px}table{border-collapse:collapse;font-size:90%}
 td,th{border:1px solid #bbb;padding:3px 6px;text-align:right}td:first-child,th:first-child{text-align:left}
 tr.flown td{background:#f3f7ff}img{max-width:48%;margin:4px;border:1px solid #ddd}
@@ -60,17 +61,35 @@ def _cell(value, fmt: str) -> str:
 
 
 def comparison_table(runs: list[RunEntry], sources=SOURCES) -> str:
-    """One HTML table: per run a row per source with every COLUMNS metric."""
+    """One HTML table: per run a row per source with every COLUMNS metric and whether the stability
+    certificate held."""
     head = "".join(f"<th>{html.escape(title)}</th>" for _, title, _ in COLUMNS)
-    rows = [f"<tr><th>run</th><th>source</th>{head}</tr>"]
+    rows = [f"<tr><th>run</th><th>source</th>{head}<th>certificate</th></tr>"]
     for entry in runs:
         for source in sources:
             m = entry.metrics.get(source)
             if m is None:
                 continue
             cells = "".join(f"<td>{_cell(m.get(key), fmt)}</td>" for key, _, fmt in COLUMNS)
+            cells += f"<td>{HOLDS_TEXT[m.get('certificate_holds')]}</td>"
             rows.append(f'<tr class="{source}"><td>{html.escape(entry.mission)}/{html.escape(entry.run)}</td>'
                         f"<td>{source}</td>{cells}</tr>")
+    return "<table>\n" + "\n".join(rows) + "\n</table>"
+
+
+def certificate_table(metrics: dict) -> str:
+    """The stability certificate of one run (``metrics["certificate"]``): per bound of Theorems 1-4
+    the bound, what the run reached and whether it held; empty without a certificate."""
+    entries = metrics.get("certificate") or {}
+    if not entries:
+        return ""
+    rows = ["<tr><th>bound</th><th>theorem</th><th>what</th><th>bound</th><th>measured</th><th>unit</th>"
+            "<th>holds</th></tr>"]
+    for name, e in entries.items():
+        rows.append(f"<tr><td>{html.escape(name)}</td><td>{html.escape(e['theorem'])}</td>"
+                    f"<td>{html.escape(e['what'])}</td><td>{_cell(e['bound'], '{:.4g}')}</td>"
+                    f"<td>{_cell(e['measured'], '{:.4g}')}</td><td>{html.escape(e['unit'])}</td>"
+                    f"<td>{HOLDS_TEXT[e['holds']]}</td></tr>")
     return "<table>\n" + "\n".join(rows) + "\n</table>"
 
 
@@ -96,6 +115,10 @@ def mission_section(m: MissionEntry, base: Path) -> str:
             parts.append(f"<h3>{source}: overlay</h3>{_images(m.overlays[source], base)}")
     for r in m.runs:
         for source in SOURCES:
+            if r.metrics.get(source, {}).get("certificate"):
+                parts.append(f"<details><summary>{html.escape(m.name)}/{html.escape(r.run)}: {source} stability "
+                             f"certificate ({HOLDS_TEXT[r.metrics[source].get('certificate_holds')]})</summary>"
+                             f"{certificate_table(r.metrics[source])}</details>")
             if r.figures.get(source):
                 parts.append(f"<details><summary>{html.escape(m.name)}/{html.escape(r.run)}: {source} figures"
                              f"</summary>{_images(r.figures[source], base)}</details>")
@@ -168,7 +191,8 @@ def run_command(args) -> int:
              f"window {json.dumps(result.metrics.get('window_s'))} s</p>")
     page = out / "report.html"
     page.write_text(html_page(f"tilt-gcs report: {label}", intro,
-                              comparison_table([entry], ("flown",)) + _images(result.figures, out)))
+                              comparison_table([entry], ("flown",)) + "<h2>Stability certificate</h2>"
+                              + certificate_table(result.metrics) + _images(result.figures, out)))
     print(summary_table([(label, result.metrics)]))
     print(f"results in {out}/ ({page.name})")
     return EXIT_OK

@@ -43,7 +43,8 @@ def no_figures_left_open():
 
 def test_plot_run_writes_every_figure(tmp_path):
     paths = plots.plot_run(full_flight(), tmp_path / "run", "test run")
-    assert [p.name for p in paths] == ["position.png", "attitude.png", "disturbance_force.png",
+    assert [p.name for p in paths] == ["position.png", "attitude.png", "path_xy.png", "attitude_error_euler.png",
+                                       "horizontal_error.png", "disturbance_force.png",
                                        "disturbance_moment.png", "control_inputs.png", "actuators.png"]
     for p in paths:
         assert p.parent == tmp_path / "run"
@@ -82,3 +83,16 @@ def test_figure_closed_when_saving_fails(tmp_path):
     (tmp_path / "position.png").mkdir()  # savefig cannot write over a directory
     with pytest.raises(OSError):
         plots.plot_run(full_flight(), tmp_path, "x")
+
+
+def test_euler_and_horizontal_errors_of_known_offsets():
+    n = 5
+    q_d = np.tile(math3d.quat_from_euler(0.2, -0.1, 1.0), (n, 1))
+    # the vehicle sits at q_d o r^-1 with r = a roll of 0.05 rad: q^-1 o q_d = r
+    r = np.array([np.cos(0.025), np.sin(0.025), 0.0, 0.0])
+    q = np.array([math3d.qmul(qd, math3d.qconj(r)) for qd in q_d])
+    pos = np.zeros((n, 3))
+    pos_sp = np.tile([3.0, -4.0, 7.0], (n, 1))
+    f = FlightData(time_s=np.arange(n, dtype=float), pos_ned_m=pos, quat=-q, pos_sp_ned_m=pos_sp, quat_sp=q_d)
+    np.testing.assert_allclose(plots.euler_error_deg(f), np.tile([np.degrees(0.05), 0.0, 0.0], (n, 1)), atol=1e-12)
+    np.testing.assert_allclose(plots.horizontal_error_m(f), 5.0, rtol=1e-15)

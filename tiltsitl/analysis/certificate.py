@@ -31,7 +31,7 @@ from scipy import linalg
 from tiltsitl.analysis.flightlog import FlightData
 from tiltsitl.base import params as params_mod
 from tiltsitl.base.airframe import Airframe
-from tiltsitl.base.math3d import attitude_error_rad, rotation_matrix
+from tiltsitl.base.math3d import attitude_error_quat, attitude_error_rad, rotation_matrix
 from tiltsitl.base.params import CTL_PID
 
 HOLDS_RTOL = 1e-6    # measured <= bound (1 + HOLDS_RTOL): a bound met with equality (a step from rest) holds
@@ -186,9 +186,8 @@ def rate(time_s: np.ndarray, values: np.ndarray) -> np.ndarray:
 
 def reference_rate_rad_s(time_s: np.ndarray, quat: np.ndarray) -> np.ndarray:
     """(S-1, 3) body rate of an attitude reference: the rotation vector of q_k^-1 o q_k+1 per second."""
-    q0, q1 = quat[:-1], quat[1:]
-    w = np.sum(q0 * q1, axis=-1)
-    v = q0[:, :1] * q1[:, 1:] - q1[:, :1] * q0[:, 1:] - np.cross(q0[:, 1:], q1[:, 1:])
+    step = attitude_error_quat(quat[:-1], quat[1:])
+    w, v = step[:, 0], step[:, 1:]
     s = np.linalg.norm(v, axis=-1)
     angle = 2.0 * np.arctan2(s, np.abs(w))
     axis = v * (np.sign(np.where(w == 0, 1.0, w)) / np.where(s > 0, s, 1.0))[:, None]

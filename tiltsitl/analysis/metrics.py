@@ -20,7 +20,7 @@ import math
 import numpy as np
 
 from tiltsitl.analysis.flightlog import FlightData
-from tiltsitl.base.math3d import attitude_error_rad
+from tiltsitl.base.math3d import attitude_error_quat, attitude_error_rad
 from tiltsitl.reference.evaluation import Evaluation
 
 STEP_SCALE = {"position": 1.0, "attitude": math.radians(10.0)}  # m, rad: what "auto" compares steps in
@@ -58,13 +58,6 @@ def _rotation_vector(q: np.ndarray) -> np.ndarray:
     return q[..., 1:] * scale
 
 
-def _qrel(q0: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """q0^-1 o q for a unit quaternion q0 (4,) and quaternions q (..., 4)."""
-    w0, v0 = q0[0], -q0[1:]
-    w, v = q[..., :1], q[..., 1:]
-    return np.concatenate([w0 * w - v @ v0[:, None], w0 * v + w * v0 + np.cross(v0, v)], axis=-1)
-
-
 def _step(flight: FlightData, quantity: str, i0: int, i_end: int):
     """(progress along the step (S,), step size, error (S,)) for samples i0..i_end of a quantity, or None."""
     sl = slice(i0, i_end + 1)
@@ -78,9 +71,9 @@ def _step(flight: FlightData, quantity: str, i0: int, i_end: int):
     if flight.quat_sp is None or not np.isfinite(flight.quat_sp[i_end]).all():
         return None
     q0 = flight.quat[i0]
-    target = _rotation_vector(_qrel(q0, flight.quat_sp[i_end]))
+    target = _rotation_vector(attitude_error_quat(q0, flight.quat_sp[i_end]))
     size = float(np.linalg.norm(target))
-    progress = _rotation_vector(_qrel(q0, flight.quat[sl])) @ (target / size) if size > 0 else None
+    progress = _rotation_vector(attitude_error_quat(q0, flight.quat[sl])) @ (target / size) if size > 0 else None
     return progress, size, attitude_error(flight)[sl]
 
 

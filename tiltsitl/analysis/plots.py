@@ -1,9 +1,10 @@
 """Figures of a run, after the paper's Figs. 7-19, as PNG files (matplotlib, Agg backend).
 
 ``plot_run`` draws one flight: position and attitude against their references, the attitude error,
-the observers' disturbance estimates against the true disturbances, the control inputs F_d and M_d,
-and the actuators (motor speeds, tilt angles). ``plot_overlay`` overlays several flights (gain sweeps,
-ESO-PD against PID). Angles are in degrees on every axis. Figures are closed once written; a
+the x-y path (Fig. 10), the roll, pitch and yaw errors (Fig. 11), the horizontal error (Fig. 13), the
+observers' disturbance estimates against the true disturbances, the control inputs F_d and M_d, and the
+actuators (motor speeds, tilt angles). ``plot_overlay`` overlays several flights (gain sweeps, ESO-PD
+against PID; its "z" channel is the z-only panel of Figs. 7-9). Angles are in degrees on every axis. Figures are closed once written; a
 channel the flight lacks (None) leaves its figure out.
 """
 
@@ -19,7 +20,7 @@ import numpy as np  # noqa: E402
 
 from tiltsitl.analysis.flightlog import FlightData  # noqa: E402
 from tiltsitl.analysis.metrics import attitude_error  # noqa: E402
-from tiltsitl.base.math3d import euler_from_quat  # noqa: E402
+from tiltsitl.base.math3d import attitude_error_quat, euler_from_quat  # noqa: E402
 
 DPI = 120
 PANEL_SIZE_IN = (8.0, 2.2)     # width, height of one row of panels
@@ -82,6 +83,13 @@ def plot_run(flight: FlightData, out_dir: str | Path, title: str) -> list[Path]:
         pos_series.append(("reference", f.pos_sp_ned_m, REFERENCE_STYLE))
     written.append(_vector_figure(out / "position.png", f"{title}: position", t, pos_series, AXES_XYZ, "m"))
     written.append(_attitude_figure(out / "attitude.png", f"{title}: attitude", flight, ref))
+    if _present(f.pos_sp_ned_m):
+        written.append(_path_figure(out / "path_xy.png", f"{title}: x-y path (Fig. 10)", flight))
+    if _present(f.quat_sp):
+        written.append(_vector_figure(out / "attitude_error_euler.png", f"{title}: roll, pitch, yaw errors (Fig. 11)",
+                                      t, [("error", euler_error_deg(flight), {"color": "tab:red"})], EULER, "deg"))
+    if _present(f.pos_sp_ned_m):
+        written.append(_horizontal_figure(out / "horizontal_error.png", f"{title}: horizontal error (Fig. 13)", flight))
     for name, est, true, labels, unit in (
         ("disturbance_force", f.eso_force_ned_n, f.dist_force_ned_n, AXES_XYZ, "N"),
         ("disturbance_moment", f.eso_moment_frd_nm, f.dist_moment_frd_nm, AXES_BODY, "N m"),
@@ -113,6 +121,51 @@ def _attitude_figure(path: Path, title: str, flight: FlightData, ref_style: dict
     axes[3].plot(t, np.degrees(attitude_error(flight)), color="tab:red")
     axes[3].set_ylabel("error (deg)")
     axes[3].grid(True, alpha=0.3)
+    return _save(fig, path)
+
+
+def euler_error_deg(flight: FlightData) -> np.ndarray:
+    """(N, 3) roll, pitch, yaw (deg) of the error rotation q_e = q^-1 o q_d (body frame, desired minus
+    actual for small errors; NaN where the attitude is not tracked)."""
+    if flight.quat_sp is None:
+        return np.full((len(flight), 3), np.nan)
+    q_e = attitude_error_quat(flight.quat, flight.quat_sp)
+    q_e = np.where(q_e[:, :1] < 0, -q_e, q_e)  # the shorter way round (Remark 2)
+    return np.degrees(euler_from_quat(q_e / np.linalg.norm(q_e, axis=1, keepdims=True)))
+
+
+def horizontal_error_m(flight: FlightData) -> np.ndarray:
+    """(N,) |(p_d - p) projected on the north-east plane| (m)."""
+    if flight.pos_sp_ned_m is None:
+        return np.full(len(flight), np.nan)
+    return np.linalg.norm(flight.pos_sp_ned_m[:, :2] - flight.pos_ned_m[:, :2], axis=1)
+
+
+def _path_figure(path: Path, title: str, flight: FlightData) -> Path:
+    """North against east seen from above (x up the page, as a map), the reference dashed."""
+    fig, ax = plt.subplots(figsize=(PANEL_SIZE_IN[0] * 0.7, PANEL_SIZE_IN[0] * 0.7))
+    fig.suptitle(title)
+    try:
+        ax.plot(flight.pos_ned_m[:, 1], flight.pos_ned_m[:, 0], label="path")
+        ax.plot(flight.pos_sp_ned_m[:, 1], flight.pos_sp_ned_m[:, 0], label="reference", **REFERENCE_STYLE)
+        ax.plot(flight.pos_ned_m[0, 1], flight.pos_ned_m[0, 0], "o", color="tab:green", label="start")
+        ax.set_xlabel("y (east) (m)")
+        ax.set_ylabel("x (north) (m)")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize="small")
+        fig.tight_layout()
+        fig.savefig(path, dpi=DPI)
+    finally:
+        plt.close(fig)
+    return path
+
+
+def _horizontal_figure(path: Path, title: str, flight: FlightData) -> Path:
+    fig, axes = _figure(1, title)
+    axes[0].plot(flight.time_s, horizontal_error_m(flight), color="tab:red")
+    axes[0].set_ylabel("horizontal error (m)")
+    axes[0].grid(True, alpha=0.3)
     return _save(fig, path)
 
 

@@ -26,6 +26,7 @@ from tiltsitl.mavlink.wire import read_marker, statustext_text
 from tiltsitl.reference.evaluation import Evaluation
 
 END_TOLERANCE_S = 1e-6   # a sample at exactly the run's duration belongs to it
+OVERLAY_CHANNELS = ("position", "attitude", "z", "attitude_error")   # "z": the panels of Figs. 7-9
 
 
 @dataclass
@@ -121,4 +122,5 @@ def overlay(analyses: dict, out_dir: str | Path, title: str) -> list[Path]:
     """The overlay figures of several runs (anything with a ``flight``: Analysis, runner.RunResult)."""
     from tiltsitl.analysis import plots as plots_mod  # matplotlib loads only when figures are drawn
 
-    return plots_mod.plot_overlay({name: a.flight for name, a in analyses.items()}, out_dir, title)
+    return plots_mod.plot_overlay({name: a.flight for name, a in analyses.items()}, out_dir, title,
+                                  channels=OVERLAY_CHANNELS)

@@ -132,16 +132,21 @@ def euler_from_quat(q) -> np.ndarray:
     return np.stack([roll, pitch, yaw], axis=-1)
 
 
+def attitude_error_quat(q, q_d) -> np.ndarray:
+    """q_e = q^-1 o q_d (eq. 22) for arrays (..., 4), q^-1 = (w, -v) (q of any norm: scaled by |q|^2)."""
+    q, q_d = np.asarray(q, dtype=float), np.asarray(q_d, dtype=float)
+    w, v = q[..., :1], q[..., 1:]
+    w_d, v_d = q_d[..., :1], q_d[..., 1:]
+    # scalar w w_d + v . v_d, vector w v_d - w_d v - v x v_d
+    return np.concatenate([w * w_d + np.sum(v * v_d, axis=-1, keepdims=True),
+                           w * v_d - w_d * v - np.cross(v, v_d)], axis=-1)
+
+
 def attitude_error_rad(q, q_d) -> np.ndarray:
     """Geodesic angle between attitudes, 2 atan2(|q_v,e|, |q_0,e|) of q_e = q^-1 o q_d; arrays (..., 4).
 
     atan2 rather than 2 acos|q_0,e|: near zero acos loses half the digits (a 1e-8 rad error reads as
     1e-4 rad in float64, and float32 telemetry floors at ~0.03 deg), atan2 keeps full relative precision.
     Quaternions need not be unit: atan2 of the two parts is scale-free."""
-    q, q_d = np.asarray(q, dtype=float), np.asarray(q_d, dtype=float)
-    w, v = q[..., 0], q[..., 1:]
-    w_d, v_d = q_d[..., 0], q_d[..., 1:]
-    # q^-1 o q_d with q^-1 = (w, -v): scalar w w_d + v . v_d, vector w v_d - w_d v - v x v_d
-    q0_e = w * w_d + np.sum(v * v_d, axis=-1)
-    qv_e = w[..., None] * v_d - w_d[..., None] * v - np.cross(v, v_d)
-    return 2.0 * np.arctan2(np.linalg.norm(qv_e, axis=-1), np.abs(q0_e))
+    q_e = attitude_error_quat(q, q_d)
+    return 2.0 * np.arctan2(np.linalg.norm(q_e[..., 1:], axis=-1), np.abs(q_e[..., 0]))
