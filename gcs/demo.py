@@ -2,8 +2,9 @@
 
 ``python -m gcs.demo [--speed 10] [--out out]``: simulates the missions headless (the runner of
 ``tiltsitl simulate``), starts ``tiltsitl serve`` in the background at ``--speed``, flies the same
-missions with ``tilt-gcs fly``'s Flight, writes ``OUT/report.html`` (every figure, one table:
-ESO-PD against PID, flown against headless) and stops the SITL, also when a step fails or on Ctrl-C.
+missions with ``tilt-gcs fly``'s Flight, writes ``OUT/report.html`` (every figure, an animation of
+the vehicle per mission, each run's stability certificate, one table: ESO-PD against PID, flown
+against headless) and stops the SITL, also when a step fails or on Ctrl-C.
 Exit code 0 when every mission flew, 1 otherwise.
 """
 
@@ -21,6 +22,8 @@ from gcs import report
 from gcs.fly import Flight, FlyOptions
 from gcs.link import Link, LinkError
 from tiltsitl import runner
+from tiltsitl.analysis import animation
+from tiltsitl.base import airframe
 from tiltsitl.base.tomlfile import FileError
 from tiltsitl.reference import mission as mission_mod
 
@@ -75,6 +78,8 @@ def stop_sitl(proc: subprocess.Popen) -> int:
 
 
 def headless(missions: list, out: Path) -> dict[str, report.MissionEntry]:
+    """Every mission headless; the first run of each also as an animation of the vehicle (one GIF per
+    mission keeps the demo's time: each takes a few seconds)."""
     entries = {}
     for m in missions:
         mdir = out / "headless" / m.name
@@ -83,6 +88,9 @@ def headless(missions: list, out: Path) -> dict[str, report.MissionEntry]:
         for e, r in zip(entry.runs, results):
             e.metrics["headless"], e.figures["headless"] = r.metrics, r.figures
         entry.overlays["headless"] = sorted(mdir.glob("overlay_*.png"))
+        first = results[0]
+        entry.overlays["headless"].append(animation.animate(first.flight, airframe.load(m.airframe_path),
+                                                            mdir / "vehicle.gif", f"{m.name} / {first.name}"))
         entries[m.name] = entry
     return entries
 

@@ -13,7 +13,9 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from tiltsitl.analysis import certificate
 from tiltsitl.analysis import results as analysis
+from tiltsitl.base import airframe as airframe_mod
 from tiltsitl.base.exitcodes import EXIT_OK, EXIT_USAGE
 from tiltsitl.base.params import ParamError
 from tiltsitl.base.tomlfile import FileError
@@ -158,6 +160,12 @@ def add_parser(subparsers) -> None:
                         "recorded, else 0)")
     p.add_argument("--sysid", type=int, default=1, metavar="N", help="system id of the vehicle (default: 1)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.add_argument("--animate", action="store_true",
+                   help="also write vehicle.gif: the vehicle moving (body, arms, tilted rotors, thrust vectors)")
+    p.add_argument("--force-rate-max", type=float, metavar="N/S",
+                   help="Assumption 1 as a number: |dF_delta/dt| bound of the certificate (default: measured)")
+    p.add_argument("--moment-rate-max", type=float, metavar="NM/S",
+                   help="Assumption 2 as a number: |dM_delta/dt| bound of the certificate (default: measured)")
     p.set_defaults(func=run_command)
 
 
@@ -169,19 +177,34 @@ def _pick_run(mission, name: str | None):
     return mission.select([name])[0]
 
 
+def _non_negative(option: str, value: float | None) -> float | None:
+    if value is not None and not (value >= 0.0 and value != float("inf")):
+        raise ValueError(f"{option} must be a finite number >= 0, got {value:g}")
+    return value
+
+
 def run_command(args) -> int:
     tlog, out = Path(args.tlog), Path(args.out)
     try:
         if args.run and not args.mission:
             raise ValueError("--run needs --mission")
-        run = _pick_run(mission_mod.load(args.mission), args.run) if args.mission else None
+        mission = mission_mod.load(args.mission) if args.mission else None
+        run = _pick_run(mission, args.run) if mission else None
         start = args.start if args.start is not None else analysis.mission_start_s(tlog, run.name if run else None)
         evaluation = run.evaluation if run else Evaluation()
         label = f"{Path(args.mission).stem}/{run.name}" if run else tlog.stem
+        bounds = certificate.DisturbanceBounds(_non_negative("--force-rate-max", args.force_rate_max),
+                                               _non_negative("--moment-rate-max", args.moment_rate_max))
+        af = airframe_mod.load(mission.airframe_path) if mission else None
         result = analysis.analyse(tlog, out, evaluation=evaluation, title=label, start_s=start or 0.0,
                                   duration_s=run.duration_s if run else None, plots=not args.no_plots,
-                                  info={"mission": args.mission, "run": run.name if run else None},
-                                  system_id=args.sysid)
+                                  info={"mission": args.mission, "run": run.name if run else None,
+                                        "params": run.params if run else None},
+                                  system_id=args.sysid, airframe=af, disturbance_bounds=bounds)
+        if args.animate:
+            from tiltsitl.analysis import animation  # matplotlib loads only when asked for the animation
+
+            result.figures.append(animation.animate(result.flight, af or airframe_mod.load(), out / "vehicle.gif", label))
     except (FileError, ParamError, ValueError, OSError) as e:
         print(f"tilt-gcs report: error: {e}", file=sys.stderr)
         return EXIT_USAGE
@@ -194,5 +217,8 @@ def run_command(args) -> int:
                               comparison_table([entry], ("flown",)) + "<h2>Stability certificate</h2>"
                               + certificate_table(result.metrics) + _images(result.figures, out)))
     print(summary_table([(label, result.metrics)]))
+    failing = [name for name, e in result.metrics.get("certificate", {}).items() if e["holds"] is False]
+    print(f"stability certificate: {HOLDS_TEXT[result.metrics.get('certificate_holds')]}"
+          + (f" ({', '.join(failing)})" if failing else ""))
     print(f"results in {out}/ ({page.name})")
     return EXIT_OK

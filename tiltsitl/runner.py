@@ -89,7 +89,7 @@ def execute(mission, out_dir: Path, *, plots: bool = True, only: list[str] | Non
         # log was written from: the log's float32 quaternions floor the attitude error at ~0.03 deg
         a = analysis.analyse(run_dir / "flight.tlog", run_dir, evaluation=run.evaluation,
                              title=f"{mission.name} / {run.name}", plots=plots, info=info,
-                             flight=FlightData.from_out_rows(rows))
+                             flight=FlightData.from_out_rows(rows), airframe=af)
         res = RunResult(run.name, run_dir, a.metrics, run.duration_s, wall, log_time, a.figures, a.flight)
         print(f" {res.realtime_factor:,.0f}x real time", file=progress, flush=True)
         results.append(res)
