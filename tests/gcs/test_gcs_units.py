@@ -121,3 +121,16 @@ def test_comparison_table_has_a_row_per_run_and_source():
     entry = report.RunEntry("case_c", "eso", {"headless": {"position_rms_m": 0.001}, "flown": {"position_rms_m": 0.002}})
     table = report.comparison_table([entry])
     assert table.count("<tr") == 3 and "0.0010" in table and "0.0020" in table and "case_c/eso" in table
+
+
+def test_certificate_table_shows_each_bound_and_the_verdict():
+    cert = {"theorem_4_position": {"theorem": "Theorem 4", "what": "|p_e| <= (eps_v + beta) / k", "unit": "m",
+                                   "bound": 0.816, "measured": 0.7821, "holds": True, "constants": {}},
+            "assumption_1_force_rate": {"theorem": "Assumption 1", "what": "rate", "unit": "N/s", "bound": 1.0,
+                                        "measured": 3.2, "holds": False, "constants": {}}}
+    table = report.certificate_table({"certificate": cert})
+    assert table.count("<tr") == 3 and "0.816" in table and "0.7821" in table
+    assert "holds" in table and "FAILS" in table and "&lt;=" in table
+    assert report.certificate_table({}) == ""
+    row = report.comparison_table([report.RunEntry("c", "eso", {"headless": {"certificate_holds": False}})])
+    assert "FAILS" in row
