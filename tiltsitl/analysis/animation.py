@@ -26,7 +26,7 @@ from tiltsitl.base.airframe import Airframe  # noqa: E402
 from tiltsitl.base.math3d import rotation_matrix  # noqa: E402
 
 FPS = 10                  # frames per second of the GIF
-MAX_FRAMES = 60           # longer flights play faster than real time
+MAX_FRAMES = 48           # longer flights play faster than real time
 FIG_SIZE_IN = 4.0
 DPI = 72
 VIEW_HALF_M = 0.8         # half the edge of the box that follows the vehicle
@@ -100,6 +100,8 @@ def animate(flight: FlightData, af: Airframe, path: str | Path, title: str = "",
     ax.set_ylabel("north (m)")
     ax.set_zlabel("up (m)")
     ax.set_box_aspect((1, 1, 1))
+    ax.locator_params(nbins=3)   # fewer ticks: most of a frame's drawing time is the axes
+    ax.tick_params(labelsize="small")
     arms = [ax.plot([], [], [], color="k", linewidth=2)[0] for _ in range(4)]
     discs = [ax.plot([], [], [], color="tab:gray", linewidth=1)[0] for _ in range(4)]
     thrust = [ax.plot([], [], [], color="tab:red", linewidth=1.5)[0] for _ in range(4)]
