@@ -9,9 +9,12 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
+from PIL import Image
 from scipy import integrate, linalg
 
 from tiltsitl.analysis import certificate as cert
@@ -239,3 +242,26 @@ def test_a_disturbance_faster_than_assumed_fails_assumption_1(case_c):
     failing = [name for name, e in broken.items() if e["holds"] is False]
     assert failing == ["assumption_1_force_rate"]
     assert broken["theorem_1_force_observer"]["constants"]["h_max_source"] == "given"
+
+
+def test_report_command_prints_the_verdict_and_animates(case_c, tmp_path):
+    """The real ``tilt-gcs report`` on a log of the run: the certificate in metrics.json and the page,
+    the GIF with --animate, and the broken assumption named when the given bound is too small."""
+    run, rows = case_c
+    tlog.write_headless(tmp_path / "flight.tlog", rows, motor_max_rad_s=AF.motor_max_rad_s)
+    base = [sys.executable, "-m", "gcs.cli", "report", str(tmp_path / "flight.tlog"), "--no-plots"]
+    ok = subprocess.run(base + ["--out", str(tmp_path / "ok"), "--animate"], capture_output=True, text=True,
+                        timeout=300)
+    assert ok.returncode == 0, ok.stderr
+    assert "stability certificate: holds" in ok.stdout
+    with Image.open(tmp_path / "ok" / "vehicle.gif") as im:
+        assert im.n_frames > 1
+    assert "vehicle.gif" in (tmp_path / "ok" / "report.html").read_text()
+    assert json.loads((tmp_path / "ok" / "metrics.json").read_text())["certificate_holds"] is True
+    bad = subprocess.run(base + ["--out", str(tmp_path / "bad"), "--force-rate-max", "0.1"], capture_output=True,
+                         text=True, timeout=300)
+    assert bad.returncode == 0, bad.stderr
+    assert "stability certificate: FAILS (assumption_1_force_rate)" in bad.stdout
+    wrong = subprocess.run(base + ["--out", str(tmp_path / "x"), "--force-rate-max", "nan"], capture_output=True,
+                           text=True, timeout=300)
+    assert wrong.returncode == 2 and "--force-rate-max must be a finite number >= 0" in wrong.stderr
