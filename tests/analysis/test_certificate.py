@@ -22,6 +22,7 @@ from tiltsitl.analysis import results
 from tiltsitl.analysis.flightlog import FlightData
 from tiltsitl.base import airframe as airframe_mod
 from tiltsitl.base import math3d
+from tiltsitl.plant.dynamics import derivative
 from tiltsitl.reference import mission
 from tiltsitl.runner import simulate_run
 from tiltsitl.telemetry import tlog
@@ -265,3 +266,37 @@ def test_report_command_prints_the_verdict_and_animates(case_c, tmp_path):
     wrong = subprocess.run(base + ["--out", str(tmp_path / "x"), "--force-rate-max", "nan"], capture_output=True,
                            text=True, timeout=300)
     assert wrong.returncode == 2 and "--force-rate-max must be a finite number >= 0" in wrong.stderr
+
+
+def test_total_disturbance_is_what_the_plant_does_beyond_the_nominal_model():
+    """xi_2, zeta_2 against the plant's own derivative (eqs. 5, 8) minus the ESO's model (18), (26),
+    with a wrong mass and inertia, a tilted spinning body and part of the wrench lost to saturation."""
+    rng = np.random.default_rng(3)
+    n = 6
+    gains = cert.Gains.from_params({"SIM_MASS_SCALE": 1.7, "SIM_J_SCALE": 0.6})
+    m, j = AF.mass_kg, np.asarray(AF.inertia_kg_m2)
+    q = np.array([axis_angle(rng.normal(size=3), rng.uniform(0.1, 1.0)) for _ in range(n)])
+    w, f_req, m_req, lost_f, lost_m, d_f, d_m = (rng.normal(size=(n, 3)) for _ in range(7))
+    f_req_ned = np.array([math3d.rotation_matrix(qk) @ f for qk, f in zip(q, f_req)])
+    flight = FlightData(time_s=np.arange(n) * 0.02, pos_ned_m=np.zeros((n, 3)), quat=q, omega_frd_rad_s=w,
+                        cmd_force_ned_n=f_req_ned, cmd_moment_frd_nm=m_req, lost_force_frd_n=lost_f,
+                        lost_moment_frd_nm=lost_m, dist_force_ned_n=d_f, dist_moment_frd_nm=d_m)
+    xi2, zeta2 = cert.total_disturbance(flight, AF, gains)
+    for k in range(n):
+        f_app, m_app = f_req[k] - lost_f[k], m_req[k] - lost_m[k]
+        _, vdot, _, wdot = derivative(np.zeros(3), q[k], w[k], f_app, m_app, d_f[k], d_m[k],
+                                      m * 1.7, tuple(j * 0.6), AF.gravity_m_s2)
+        model_v = math3d.rotation_matrix(q[k]) @ f_app / m + [0.0, 0.0, AF.gravity_m_s2]
+        np.testing.assert_allclose(xi2[k], np.array(vdot) - model_v, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(zeta2[k], np.array(wdot) - m_app / j, rtol=1e-12, atol=1e-12)
+
+
+def test_a_foreign_log_without_the_channels_gets_what_it_can():
+    t = np.arange(0.0, 1.0, 0.02)
+    level = np.tile([1.0, 0.0, 0.0, 0.0], (len(t), 1))
+    bare = FlightData(time_s=t, pos_ned_m=np.zeros((len(t), 3)), quat=level)
+    assert cert.certify(bare, np.ones(len(t), bool), AF, cert.Gains.from_params()) == {}
+    assert cert.holds({}) is None
+    one = np.zeros(len(t), bool)
+    one[3] = True   # a window of one sample: no rate, no crash
+    assert cert.certify(bare, one, AF, cert.Gains.from_params()) == {}
