@@ -300,3 +300,44 @@ def test_a_foreign_log_without_the_channels_gets_what_it_can():
     one = np.zeros(len(t), bool)
     one[3] = True   # a window of one sample: no rate, no crash
     assert cert.certify(bare, one, AF, cert.Gains.from_params()) == {}
+
+
+def test_reference_steps_are_isolated_jumps():
+    dt = 0.02
+    t = np.arange(0.0, 2.0, dt)
+    step = np.where(t >= 1.0, 0.17, 0.0)
+    assert np.flatnonzero(cert.reference_steps(np.abs(np.diff(step)))).tolist() == [49]
+    ramp = np.where(t >= 1.0, 0.5 * (t - 1.0), 0.0)            # the start of a ramp is no step
+    assert not cert.reference_steps(np.abs(np.diff(ramp))).any()
+    smooth = 0.3 * np.sin(2.0 * t)
+    assert not cert.reference_steps(np.abs(np.diff(smooth))).any()
+    stairs = 0.1 * np.floor(t / 0.05)                          # a 20 Hz target held in a 50 Hz log
+    assert cert.reference_steps(np.abs(np.diff(stairs))).sum() == np.count_nonzero(np.diff(stairs))
+    assert not cert.reference_steps(np.zeros(10)).any()
+
+
+def roll_step_flight(roll_of_t):
+    """Reference: level, then a 10 degree roll from t = 1 s (one sample to the next); the vehicle's roll
+    roll_of_t(t) with omega_d logged equal to omega (eps_omega = 0)."""
+    t = np.arange(0.0, 4.0, 0.02)
+    roll_sp = np.where(t >= 1.0, math.radians(10.0), 0.0)
+    roll = roll_of_t(t)
+    q = np.array([axis_angle([1, 0, 0], r) for r in roll])
+    q_sp = np.array([axis_angle([1, 0, 0], r) for r in roll_sp])
+    w = np.zeros((len(t), 3))
+    w[:, 0] = np.gradient(roll, t)
+    zeros = np.zeros((len(t), 3))
+    return FlightData(time_s=t, pos_ned_m=zeros, quat=q, vel_ned_m_s=zeros, omega_frd_rad_s=w, pos_sp_ned_m=zeros,
+                      vel_sp_ned_m_s=zeros, quat_sp=q_sp, omega_sp_frd_rad_s=w.copy())
+
+
+def test_a_step_of_the_reference_restarts_the_attitude_region():
+    window = np.ones(200, bool)
+    settling = roll_step_flight(lambda t: np.where(t >= 1.0, math.radians(10.0) * (1 - np.exp(-3 * (t - 1.0))), 0.0))
+    c = cert.certify(settling, window, AF, cert.Gains.from_params())["theorem_3_attitude"]
+    assert c["constants"]["reference_steps"] == 1 and c["constants"]["omega_ref_max"] == 0.0
+    assert c["bound"] == pytest.approx(10.0, rel=1e-12) and c["holds"]
+    # a log whose attitude runs away after the step while omega follows omega_d: not this controller
+    away = roll_step_flight(lambda t: np.where(t >= 1.0, -math.radians(5.0) * (t - 1.0), 0.0))
+    c = cert.certify(away, window, AF, cert.Gains.from_params())["theorem_3_attitude"]
+    assert c["holds"] is False and c["measured"] > 20.0

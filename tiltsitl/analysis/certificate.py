@@ -36,6 +36,8 @@ from tiltsitl.base.params import CTL_PID
 
 HOLDS_RTOL = 1e-6    # measured <= bound (1 + HOLDS_RTOL): a bound met with equality (a step from rest) holds
 HOLDS_ATOL = 1e-12
+STEP_RATIO = 3.0     # a reference change this many times its neighbours' is a step (see reference_steps)
+STEP_FLOOR = 1e-9    # m or rad: smaller changes are round-off, never steps
 
 
 # --- the linear algebra of Theorems 1 and 2 ------------------------------------------------------------
@@ -298,22 +300,58 @@ def certify(flight: FlightData, inside: np.ndarray, af: Airframe, gains: Gains,
                                                     "lambda_min_P": r.lambda_min})})
 
     if eps.get("rate") is not None and flight.quat_sp is not None and np.isfinite(flight.quat_sp[inside]).any():
-        w_ref = 0.0 if gains.ff_rate else (_max_norm(reference_rate_rad_s(flight.time_s, flight.quat_sp)[pairs]) or 0.0)
+        steps = reference_steps(attitude_error_rad(flight.quat_sp[:-1], flight.quat_sp[1:]))
+        w_ref = 0.0 if gains.ff_rate else (
+            _max_norm(reference_rate_rad_s(flight.time_s, flight.quat_sp)[pairs & ~steps]) or 0.0)
         region = attitude_region(eps["rate"], gains.k_q, w_ref)
-        constants = {"k_q": gains.k_q, "eps_omega": eps["rate"], "omega_ref_max": w_ref}
+        error = attitude_error_rad(flight.quat, flight.quat_sp)
+        bound, start = _from_resets(None if region is None else region, error, inside, steps)
+        constants = {"k_q": gains.k_q, "eps_omega": eps["rate"], "omega_ref_max": w_ref,
+                     "region_deg": _deg(region), "reset_error_deg": _deg(start), "reference_steps": int(steps[pairs].sum())}
         entries["theorem_3_condition"] = Bound("Theorem 3", "k_q > eps_omega + omega_ref_max (the region exists)",
                                                "rad/s", gains.k_q, eps["rate"] + w_ref, constants=constants)
         entries["theorem_3_attitude"] = Bound(
-            "Theorem 3", "attitude error 2 asin((eps_omega + omega_ref_max) / k_q)", "deg",
-            None if region is None else math.degrees(region),
-            _deg(_max_norm(attitude_error_rad(flight.quat, flight.quat_sp)[inside][:, None])), constants=constants)
+            "Theorem 3", "attitude error <= max(2 asin((eps_omega + omega_ref_max) / k_q), error after a reset)",
+            "deg", _deg(bound), _deg(_max_norm(error[inside][:, None])), constants=constants)
     if eps.get("velocity") is not None and flight.pos_sp_ned_m is not None and np.isfinite(flight.pos_sp_ned_m[inside]).any():
-        p_dot = _rate_max(flight, flight.pos_sp_ned_m, pairs) or 0.0
+        steps = reference_steps(np.linalg.norm(np.diff(flight.pos_sp_ned_m, axis=0), axis=1))
+        p_dot = _max_norm(rate(flight.time_s, flight.pos_sp_ned_m)[pairs & ~steps]) or 0.0
+        ball = position_radius(eps["velocity"], p_dot, gains.k)
+        error = np.linalg.norm(flight.pos_sp_ned_m - flight.pos_ned_m, axis=1)
+        bound, start = _from_resets(ball, error, inside, steps)
         entries["theorem_4_position"] = Bound(
-            "Theorem 4", "|p_e| <= (eps_v + beta_p_d_dot) / k", "m", position_radius(eps["velocity"], p_dot, gains.k),
-            _max_norm((flight.pos_sp_ned_m - flight.pos_ned_m)[inside]),
-            constants={"k": gains.k.tolist(), "eps_v": eps["velocity"], "p_d_dot_max": p_dot})
+            "Theorem 4", "|p_e| <= max((eps_v + beta_p_d_dot) / k, |p_e| after a reset)", "m", bound,
+            _max_norm(error[inside][:, None]),
+            constants={"k": gains.k.tolist(), "eps_v": eps["velocity"], "p_d_dot_max": p_dot, "ball_m": ball,
+                       "reset_error_m": start, "reference_steps": int(steps[pairs].sum())})
     return {name: b.as_dict() for name, b in entries.items()}
+
+
+def reference_steps(change: np.ndarray) -> np.ndarray:
+    """(S-1,) bool: the pairs of samples across which a reference jumps (a step, not a rate): its change
+    (m or rad) exceeds STEP_FLOOR and STEP_RATIO times the change across both neighbouring pairs. A ramp's
+    start is no step (its next pair moves as much); a setpoint stream slower than the log (20 Hz targets
+    in a 50 Hz log) is a staircase of steps, which is what the vehicle tracked."""
+    c = np.nan_to_num(np.asarray(change, dtype=float), nan=0.0)
+    before = np.concatenate([[0.0], c[:-1]])
+    after = np.concatenate([c[1:], [0.0]])
+    return (c > STEP_FLOOR) & (c > STEP_RATIO * np.maximum(before, after))
+
+
+def _from_resets(bound: float | None, error: np.ndarray, inside: np.ndarray,
+                 steps: np.ndarray) -> tuple[float | None, float | None]:
+    """Theorems 3 and 4 say the error does not grow while it is outside their region. From a reset (the
+    window's first sample, and each sample right after a step of the reference) the error may start
+    outside: the bound is then the larger of the region and the error at a reset. Returns (that bound,
+    the largest error at a reset); (None, ...) when the region does not exist."""
+    resets = np.concatenate([[False], steps]) & inside
+    resets[np.flatnonzero(inside)[0]] = True
+    at_reset = error[resets]
+    at_reset = at_reset[np.isfinite(at_reset)]
+    start = float(at_reset.max()) if len(at_reset) else None
+    if bound is None:
+        return None, start
+    return (bound if start is None else max(bound, start)), start
 
 
 def _deg(value: float | None) -> float | None:
