@@ -34,8 +34,11 @@ from tiltsitl.base.airframe import Airframe
 from tiltsitl.base.math3d import attitude_error_quat, attitude_error_rad, rotation_matrix
 from tiltsitl.base.params import CTL_PID
 
-HOLDS_RTOL = 1e-6    # measured <= bound (1 + HOLDS_RTOL): a bound met with equality (a step from rest) holds
+HOLDS_RTOL = 1e-6    # measured <= bound (1 + HOLDS_RTOL) + resolution: a bound met with equality (a step from rest) holds
 HOLDS_ATOL = 1e-12
+# what a float32 telemetry field resolves (a quaternion component to ~6e-8, a position of 10 m to ~1e-6 m),
+# with a margin: differences below these are the log's rounding, not the vehicle
+RESOLUTION = {"deg": 1e-4, "m": 1e-5}
 STEP_RATIO = 3.0     # a reference change this many times its neighbours' is a step (see reference_steps)
 STEP_FLOOR = 1e-9    # m or rad: smaller changes are round-off, never steps
 
@@ -166,7 +169,8 @@ class Bound:
 
     def __post_init__(self):
         if self.bound is not None and self.measured is not None:
-            self.holds = bool(self.measured <= self.bound * (1.0 + HOLDS_RTOL) + HOLDS_ATOL)
+            slack = max(HOLDS_ATOL, RESOLUTION.get(self.unit, 0.0))
+            self.holds = bool(self.measured <= self.bound * (1.0 + HOLDS_RTOL) + slack)
 
     def as_dict(self) -> dict:
         return asdict(self)
