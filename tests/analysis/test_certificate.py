@@ -300,6 +300,8 @@ def test_a_foreign_log_without_the_channels_gets_what_it_can():
     one = np.zeros(len(t), bool)
     one[3] = True   # a window of one sample: no rate, no crash
     assert cert.certify(bare, one, AF, cert.Gains.from_params()) == {}
+    flight, _ = lagging_attitude(3.8, 0.5, t_end=1.0)
+    assert cert.certify(flight, np.zeros(len(flight), bool), AF, cert.Gains.from_params()) == {}
 
 
 def test_reference_steps_are_isolated_jumps():

@@ -250,7 +250,9 @@ def _h_max(measured_truth: float | None, measured_estimate: float | None, given:
 def certify(flight: FlightData, inside: np.ndarray, af: Airframe, gains: Gains,
             given: DisturbanceBounds = DisturbanceBounds()) -> dict[str, dict]:
     """The certificate of ``flight`` over the samples ``inside`` (the evaluation window): name ->
-    Bound.as_dict(). Entries whose channels the flight lacks are left out."""
+    Bound.as_dict(). Entries whose channels the flight lacks are left out (all of them for an empty window)."""
+    if not np.any(inside):
+        return {}
     pairs = _window_pairs(inside)
     xi2, zeta2 = total_disturbance(flight, af, gains)
     j_nom = np.asarray(af.inertia_kg_m2)
