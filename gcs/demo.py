@@ -2,9 +2,8 @@
 
 ``python -m gcs.demo [--speed 10] [--out out]``: simulates the missions headless (the runner of
 ``tiltsitl simulate``), starts ``tiltsitl serve`` in the background at ``--speed``, flies the same
-missions with ``tilt-gcs fly``'s Flight, writes ``OUT/report.html`` (every figure, an animation of
-the vehicle per mission, each run's stability certificate, one table: ESO-PD against PID, flown
-against headless) and stops the SITL, also when a step fails or on Ctrl-C.
+missions with ``tilt-gcs fly``'s Flight, writes ``OUT/report.html`` (every figure, one table:
+ESO-PD against PID, flown against headless) and stops the SITL, also when a step fails or on Ctrl-C.
 Exit code 0 when every mission flew, 1 otherwise.
 """
 
@@ -78,8 +77,9 @@ def stop_sitl(proc: subprocess.Popen) -> int:
 
 
 def headless(missions: list, out: Path) -> dict[str, report.MissionEntry]:
-    """Every mission headless; the first run of each also as an animation of the vehicle (one GIF per
-    mission keeps the demo's time: each takes a few seconds)."""
+    """Every mission headless, each run with its stability certificate (in its metrics); the first run of
+    each mission also as an animation of the vehicle (one GIF per mission keeps the demo's time: each
+    takes a few seconds)."""
     entries = {}
     for m in missions:
         mdir = out / "headless" / m.name
