@@ -23,6 +23,7 @@ from gcs import report
 from gcs.fly import Flight, FlyOptions
 from gcs.link import Link, LinkError
 from tiltsitl import runner
+from tiltsitl.analysis import animation
 from tiltsitl.base.exitcodes import EXIT_FAILURE, EXIT_OK, EXIT_USAGE
 from tiltsitl.base.tomlfile import FileError
 from tiltsitl.reference import mission as mission_mod
@@ -72,6 +73,9 @@ def stop_sitl(proc: subprocess.Popen) -> int:
 
 
 def headless(missions: list, out: Path) -> dict[str, report.MissionEntry]:
+    """Every mission headless, each run with its stability certificate (in its metrics); the first run of
+    each mission also as an animation of the vehicle (one GIF per mission keeps the demo's time: each
+    takes a few seconds)."""
     entries = {}
     for m in missions:
         mdir = out / "headless" / m.name
@@ -80,6 +84,9 @@ def headless(missions: list, out: Path) -> dict[str, report.MissionEntry]:
         for e, r in zip(entry.runs, results):
             e.metrics["headless"], e.figures["headless"] = r.metrics, r.figures
         entry.overlays["headless"] = sorted(mdir.glob("overlay_*.png"))
+        first = results[0]
+        entry.overlays["headless"].append(animation.animate(first.flight, m.airframe,
+                                                            mdir / "vehicle.gif", f"{m.name} / {first.name}"))
         entries[m.name] = entry
     return entries
 

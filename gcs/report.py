@@ -13,7 +13,9 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from tiltsitl.analysis import certificate
 from tiltsitl.analysis import results as analysis
+from tiltsitl.base import airframe as airframe_mod
 from tiltsitl.base.exitcodes import EXIT_OK, EXIT_USAGE
 from tiltsitl.base.params import ParamError
 from tiltsitl.base.tomlfile import FileError
@@ -29,6 +31,7 @@ COLUMNS = (
     ("motor_speed_max_rad_s", "n max (rad/s)", "{:.0f}"), ("tilt_max_deg", "tilt max (deg)", "{:.1f}"),
 )
 SOURCES = ("headless", "flown")
+HOLDS_TEXT = {True: "holds", False: "FAILS", None: "-"}
 STYLE = """body{font-family:sans-serif;margin:2em;max-width:1400px}table{border-collapse:collapse;font-size:90%}
 td,th{border:1px solid #bbb;padding:3px 6px;text-align:right}td:first-child,th:first-child{text-align:left}
 tr.flown td{background:#f3f7ff}img{max-width:48%;margin:4px;border:1px solid #ddd}
@@ -60,17 +63,35 @@ def _cell(value, fmt: str) -> str:
 
 
 def comparison_table(runs: list[RunEntry], sources=SOURCES) -> str:
-    """One HTML table: per run a row per source with every COLUMNS metric."""
+    """One HTML table: per run a row per source with every COLUMNS metric and whether the stability
+    certificate held."""
     head = "".join(f"<th>{html.escape(title)}</th>" for _, title, _ in COLUMNS)
-    rows = [f"<tr><th>run</th><th>source</th>{head}</tr>"]
+    rows = [f"<tr><th>run</th><th>source</th>{head}<th>certificate</th></tr>"]
     for entry in runs:
         for source in sources:
             m = entry.metrics.get(source)
             if m is None:
                 continue
             cells = "".join(f"<td>{_cell(m.get(key), fmt)}</td>" for key, _, fmt in COLUMNS)
+            cells += f"<td>{HOLDS_TEXT[m.get('certificate_holds')]}</td>"
             rows.append(f'<tr class="{source}"><td>{html.escape(entry.mission)}/{html.escape(entry.run)}</td>'
                         f"<td>{source}</td>{cells}</tr>")
+    return "<table>\n" + "\n".join(rows) + "\n</table>"
+
+
+def certificate_table(metrics: dict) -> str:
+    """The stability certificate of one run (``metrics["certificate"]``): per bound of Theorems 1-4
+    the bound, what the run reached and whether it held; empty without a certificate."""
+    entries = metrics.get("certificate") or {}
+    if not entries:
+        return ""
+    rows = ["<tr><th>bound</th><th>theorem</th><th>what</th><th>bound</th><th>measured</th><th>unit</th>"
+            "<th>holds</th></tr>"]
+    for name, e in entries.items():
+        rows.append(f"<tr><td>{html.escape(name)}</td><td>{html.escape(e['theorem'])}</td>"
+                    f"<td>{html.escape(e['what'])}</td><td>{_cell(e['bound'], '{:.4g}')}</td>"
+                    f"<td>{_cell(e['measured'], '{:.4g}')}</td><td>{html.escape(e['unit'])}</td>"
+                    f"<td>{HOLDS_TEXT[e['holds']]}</td></tr>")
     return "<table>\n" + "\n".join(rows) + "\n</table>"
 
 
@@ -96,6 +117,10 @@ def mission_section(m: MissionEntry, base: Path) -> str:
             parts.append(f"<h3>{source}: overlay</h3>{_images(m.overlays[source], base)}")
     for r in m.runs:
         for source in SOURCES:
+            if r.metrics.get(source, {}).get("certificate"):
+                parts.append(f"<details><summary>{html.escape(m.name)}/{html.escape(r.run)}: {source} stability "
+                             f"certificate ({HOLDS_TEXT[r.metrics[source].get('certificate_holds')]})</summary>"
+                             f"{certificate_table(r.metrics[source])}</details>")
             if r.figures.get(source):
                 parts.append(f"<details><summary>{html.escape(m.name)}/{html.escape(r.run)}: {source} figures"
                              f"</summary>{_images(r.figures[source], base)}</details>")
@@ -135,6 +160,12 @@ def add_parser(subparsers) -> None:
                         "recorded, else 0)")
     p.add_argument("--sysid", type=int, default=1, metavar="N", help="system id of the vehicle (default: 1)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.add_argument("--animate", action="store_true",
+                   help="also write vehicle.gif: the vehicle moving (body, arms, tilted rotors, thrust vectors)")
+    p.add_argument("--force-rate-max", type=float, metavar="N/S",
+                   help="Assumption 1 as a number: |dF_delta/dt| bound of the certificate (default: measured)")
+    p.add_argument("--moment-rate-max", type=float, metavar="NM/S",
+                   help="Assumption 2 as a number: |dM_delta/dt| bound of the certificate (default: measured)")
     p.set_defaults(func=run_command)
 
 
@@ -146,19 +177,34 @@ def _pick_run(mission, name: str | None):
     return mission.select([name])[0]
 
 
+def _non_negative(option: str, value: float | None) -> float | None:
+    if value is not None and not (value >= 0.0 and value != float("inf")):
+        raise ValueError(f"{option} must be a finite number >= 0, got {value:g}")
+    return value
+
+
 def run_command(args) -> int:
     tlog, out = Path(args.tlog), Path(args.out)
     try:
         if args.run and not args.mission:
             raise ValueError("--run needs --mission")
-        run = _pick_run(mission_mod.load(args.mission), args.run) if args.mission else None
+        mission = mission_mod.load(args.mission) if args.mission else None
+        run = _pick_run(mission, args.run) if mission else None
         start = args.start if args.start is not None else analysis.mission_start_s(tlog, run.name if run else None)
         evaluation = run.evaluation if run else Evaluation()
         label = f"{Path(args.mission).stem}/{run.name}" if run else tlog.stem
+        bounds = certificate.DisturbanceBounds(_non_negative("--force-rate-max", args.force_rate_max),
+                                               _non_negative("--moment-rate-max", args.moment_rate_max))
+        af = airframe_mod.load(mission.airframe_path) if mission else None
         result = analysis.analyse(tlog, out, evaluation=evaluation, title=label, start_s=start or 0.0,
                                   duration_s=run.duration_s if run else None, plots=not args.no_plots,
-                                  info={"mission": args.mission, "run": run.name if run else None},
-                                  system_id=args.sysid)
+                                  info={"mission": args.mission, "run": run.name if run else None,
+                                        "params": run.params if run else None},
+                                  system_id=args.sysid, airframe=af, disturbance_bounds=bounds)
+        if args.animate:
+            from tiltsitl.analysis import animation  # matplotlib loads only when asked for the animation
+
+            result.figures.append(animation.animate(result.flight, af or airframe_mod.load(), out / "vehicle.gif", label))
     except (FileError, ParamError, ValueError, OSError) as e:
         print(f"tilt-gcs report: error: {e}", file=sys.stderr)
         return EXIT_USAGE
@@ -168,7 +214,11 @@ def run_command(args) -> int:
              f"window {json.dumps(result.metrics.get('window_s'))} s</p>")
     page = out / "report.html"
     page.write_text(html_page(f"tilt-gcs report: {label}", intro,
-                              comparison_table([entry], ("flown",)) + _images(result.figures, out)))
+                              comparison_table([entry], ("flown",)) + "<h2>Stability certificate</h2>"
+                              + certificate_table(result.metrics) + _images(result.figures, out)))
     print(summary_table([(label, result.metrics)]))
+    failing = [name for name, e in result.metrics.get("certificate", {}).items() if e["holds"] is False]
+    print(f"stability certificate: {HOLDS_TEXT[result.metrics.get('certificate_holds')]}"
+          + (f" ({', '.join(failing)})" if failing else ""))
     print(f"results in {out}/ ({page.name})")
     return EXIT_OK
