@@ -17,12 +17,13 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from tiltsitl.allocation.linear import allocate, pseudo_inverses
+from tiltsitl.allocation import constrained
+from tiltsitl.allocation.linear import allocate
 from tiltsitl.base import math3d as m3
 from tiltsitl.base.airframe import Airframe
 from tiltsitl.base.layout import ATT_MODE_ATTITUDE, CTRL, OUT, POS_MODE_ACCELERATION, POS_MODE_POSITION, SETPOINT, STATE
-from tiltsitl.base.params import AIRFRAME_COLUMNS, BY_NAME, CTL_PID, ROW, defaults, validated
-from tiltsitl.control.inner import eso_step, pd_law
+from tiltsitl.base.params import ALLOC_CONSTRAINED, AIRFRAME_COLUMNS, BY_NAME, CTL_PID, ROW, defaults, validated
+from tiltsitl.control.inner import eso_step, integrate_unless_lost, pd_law
 from tiltsitl.control.outer import attitude_loop, position_loop
 from tiltsitl.plant.disturbance import disturbance, disturbance_rk4, rk4_rotations
 from tiltsitl.plant.dynamics import first_order, ground_contact, rk4_step, rotor_wrench
@@ -63,6 +64,7 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
     failed = int(row[P.SIM_MOT_FAIL])
     pinv_k = pinv[failed]
     pid = int(row[P.CTL_TYPE]) == CTL_PID
+    alloc_constrained = int(row[P.CTL_ALLOC]) == ALLOC_CONSTRAINED
     armed = row[ARMED] != 0.0
     td = row[DIST_T0]  # the disturbance profiles run on their own clock, t - td
     ff_vel, ff_rate = row[P.CTL_FF_VEL] != 0.0, row[P.CTL_FF_RATE] != 0.0
@@ -117,8 +119,6 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
                    m_nom * (F0[2] + ki_v * iv[2] - g))
             M_d = (J_nom[0] * (M0[0] + ki_w * iw[0]), J_nom[1] * (M0[1] + ki_w * iw[1]),
                    J_nom[2] * (M0[2] + ki_w * iw[2]))
-            iv = m3.add(iv, m3.scale(dt, v_e))
-            iw = m3.add(iw, m3.scale(dt, w_e))
         else:
             F_d = (m_nom * (F0[0] - zf2[0]), m_nom * (F0[1] - zf2[1]), m_nom * (F0[2] - g - zf2[2]))
             M_d = (J_nom[0] * (M0[0] - zm2[0]), J_nom[1] * (M0[1] - zm2[1]), J_nom[2] * (M0[2] - zm2[2]))
@@ -129,14 +129,22 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
         F_d_frd = m3.rotate_inv(q, F_d)
         _put(wrench, 0, F_d_frd)
         _put(wrench, 3, M_d)
-        saturated = allocate(pinv_k, wrench, kf, row[P.motor_min_rad_s], row[P.motor_max_rad_s],
-                             row[P.tilt_min_rad], row[P.tilt_max_rad], failed, n_cmd, tilt_cmd)
+        if alloc_constrained:  # rotor limits as constraints, moment before force
+            saturated = constrained.allocate(pinv_k, wrench, kf, row[P.motor_min_rad_s], row[P.motor_max_rad_s],
+                                             row[P.tilt_min_rad], row[P.tilt_max_rad], failed, row[P.CTL_ALLOC_WF],
+                                             row[P.CTL_ALLOC_WM], n_cmd, tilt_cmd)
+        else:
+            saturated = allocate(pinv_k, wrench, kf, row[P.motor_min_rad_s], row[P.motor_max_rad_s],
+                                 row[P.tilt_min_rad], row[P.tilt_max_rad], failed, n_cmd, tilt_cmd)
         if not armed:
             n_cmd[:] = 0.0
             tilt_cmd[:] = 0.0
             saturated = False
         F_app_frd, M_app = rotor_wrench(row, n_cmd, tilt_cmd)
         F_app = m3.rotate(q, F_app_frd)
+        if pid:  # conditional integration behind the constrained allocation: no wind-up while saturated
+            iv = integrate_unless_lost(iv, v_e, dt, F_d, F_app, alloc_constrained)
+            iw = integrate_unless_lost(iw, w_e, dt, M_d, M_app, alloc_constrained)
 
         # --- observers, fed with the applied wrench so that saturation does not wind them up ---
         if armed:
@@ -294,7 +302,7 @@ class Fleet:
     t: float = 0.0
 
     def __post_init__(self):
-        self.pinv = pseudo_inverses(self.airframe)
+        self.pinv = constrained.allocation_tables(self.airframe)  # A^+ over A^T, per failed motor
         self.out = np.zeros((self.x.shape[0], OUT.size))
 
     @classmethod

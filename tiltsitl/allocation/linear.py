@@ -39,17 +39,13 @@ def split(N_l, N_v, kf):
 
 
 @jit
-def allocate(pinv, wrench, kf, n_min, n_max, tilt_min, tilt_max, failed, n_cmd, tilt_cmd):
-    """Fill n_cmd, tilt_cmd (4,) for the body wrench (6,) via N = A^+ w (eq. 35), clipped to the
-    limits; a failed motor (1..4, 0 none) gets n = 0. Returns True when anything was clipped."""
+def rotor_commands(N, kf, n_min, n_max, tilt_min, tilt_max, failed, n_cmd, tilt_cmd):
+    """Fill n_cmd, tilt_cmd (4,) from N = [N_l1, N_v1, ...] (8,) per rotor (eqs. 36-37), each clipped
+    to the limits on its own; a failed motor (1..4, 0 none) gets n = 0. Returns True when anything
+    was clipped."""
     saturated = False
     for k in range(4):
-        N_l = 0.0
-        N_v = 0.0
-        for j in range(6):
-            N_l += pinv[2 * k, j] * wrench[j]
-            N_v += pinv[2 * k + 1, j] * wrench[j]
-        n, a = split(N_l, N_v, kf)
+        n, a = split(N[2 * k], N[2 * k + 1], kf)
         if failed == k + 1:
             n, a = 0.0, 0.0
         elif n > n_max:
@@ -63,3 +59,16 @@ def allocate(pinv, wrench, kf, n_min, n_max, tilt_min, tilt_max, failed, n_cmd, 
         n_cmd[k] = n
         tilt_cmd[k] = a
     return saturated
+
+
+@jit
+def allocate(pinv, wrench, kf, n_min, n_max, tilt_min, tilt_max, failed, n_cmd, tilt_cmd):
+    """Fill n_cmd, tilt_cmd (4,) for the body wrench (6,) via N = A^+ w (eq. 35), clipped to the
+    limits; a failed motor (1..4, 0 none) gets n = 0. Returns True when anything was clipped."""
+    N = np.empty(8)
+    for i in range(8):
+        s = 0.0
+        for j in range(6):
+            s += pinv[i, j] * wrench[j]
+        N[i] = s
+    return rotor_commands(N, kf, n_min, n_max, tilt_min, tilt_max, failed, n_cmd, tilt_cmd)

@@ -58,6 +58,7 @@ def _axes(prefix: str, default: float, lo: float, hi: float, unit: str, what: st
 # Disturbance profiles of SIM_DIST_TYPE
 DIST_NONE, DIST_PAPER, DIST_CONSTANT, DIST_GUST = 0, 1, 2, 3
 CTL_ESO_PD, CTL_PID = 0, 1
+ALLOC_LINEAR, ALLOC_CONSTRAINED = 0, 1
 
 PARAMS: tuple[Param, ...] = tuple(
     _axes("POS_K", 2.0, 0.0, 50.0, "1/s", "position loop gain k (eq. 15)")
@@ -78,6 +79,12 @@ PARAMS: tuple[Param, ...] = tuple(
         Param("CTL_TYPE", CTL_ESO_PD, 0, 1, "", "controller: 0 ESO-PD (the paper), 1 baseline cascade PID", True),
         Param("CTL_FF_VEL", 0, 0, 1, "", "1: feed the reference velocity forward into v_d (off in the paper)", True),
         Param("CTL_FF_RATE", 0, 0, 1, "", "1: feed the reference body rate forward into omega_d (off in the paper)", True),
+        Param("CTL_ALLOC", ALLOC_LINEAR, 0, 1, "", "allocation: 0 pseudo-inverse with per-rotor clipping (the paper, "
+              "eq. 35), 1 rotor limits as constraints, moment before force (allocation/constrained.py)", True),
+        # Attitude before position: a moment error weighs CTL_ALLOC_WM / CTL_ALLOC_WF times a force error (in
+        # N per N m); 100 keeps the moment error of a saturated step near 1e-4 of the force that gives.
+        Param("CTL_ALLOC_WF", 1.0, 1e-3, 1e3, "1/N", "constrained allocation: weight of the body-force error"),
+        Param("CTL_ALLOC_WM", 100.0, 1e-3, 1e4, "1/(N m)", "constrained allocation: weight of the moment error"),
         Param("CTL_RATE_HZ", 1000.0, 20.0, 20000.0, "Hz", "controller and observer rate"),
         Param("SIM_PHYS_MULT", 1, 1, 50, "", "RK4 physics steps per control step", True),
         Param("SIM_MASS_SCALE", 1.0, 0.2, 5.0, "", "true mass / the controller's nominal mass"),

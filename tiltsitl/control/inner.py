@@ -5,7 +5,13 @@ loops are the same per-axis mathematics; one set of functions serves both.
 
 from __future__ import annotations
 
+from tiltsitl.base import math3d as m3
 from tiltsitl.base.math3d import jit
+
+# |requested - applied| / |requested| above which a force or moment counts as not delivered; the
+# allocation's own rounding (the constant A of eq. 33 against the exact rotor model) is ~1e-15.
+WINDUP_REL = 1e-6
+WINDUP_ABS = 1e-9  # N or N m: below this nothing was asked for, nothing was lost
 
 
 @jit
@@ -28,3 +34,21 @@ def eso_step(z1, z2, y, known_rate, b1, b2, dt):
            z1[2] + dt * (known_rate[2] + z2[2] + b1 * e2))
     z2n = (z2[0] + dt * b2 * e0, z2[1] + dt * b2 * e1, z2[2] + dt * b2 * e2)
     return z1n, z2n
+
+
+@jit
+def integrate_unless_lost(integral, err, dt, requested, applied, hold):
+    """The baseline PID's integrator with conditional integration (anti-windup), per axis:
+    integral + dt err, except on an axis where the allocation delivered less than requested
+    and integrating would ask for still more (lost and err of one sign), so that saturation
+    does not wind it up. 3-tuples; requested and applied in the integral's frame. With hold False
+    it always integrates: behind the linear allocator's per-rotor clipping the lost wrench points
+    anywhere, and holding on it tumbles case c at 600 rad/s (3.1 m, 100 deg against 0.28 m, 14 deg)."""
+    out = m3.add(integral, m3.scale(dt, err))
+    if not hold:
+        return out
+    lost = m3.sub(requested, applied)
+    tol = WINDUP_REL * m3.norm(requested) + WINDUP_ABS
+    return (integral[0] if abs(lost[0]) > tol and lost[0] * err[0] > 0.0 else out[0],
+            integral[1] if abs(lost[1]) > tol and lost[1] * err[1] > 0.0 else out[1],
+            integral[2] if abs(lost[2]) > tol and lost[2] * err[2] > 0.0 else out[2])
