@@ -1,0 +1,191 @@
+"""The constrained allocator against independent facts: the pseudo-inverse where nothing saturates,
+the KKT conditions and scipy's SLSQP where something does, the limits always, and the priority
+of the moment over the force."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+
+from tiltsitl import core
+from tiltsitl.allocation import constrained, effectiveness, linear
+from tiltsitl.base import airframe
+from tiltsitl.plant import dynamics
+
+AF = airframe.load()
+A = effectiveness.allocation_matrix(AF)
+TABLES = constrained.allocation_tables(AF)
+KF = AF.kf_n_s2
+N_MAX = 600.0
+F_MAX = KF * N_MAX ** 2   # 11.15 N per rotor
+W_F, W_M = 1.0, 100.0     # the registry's defaults
+EPS = constrained.EPS_REL * min(W_F, W_M) ** 2
+
+
+def working(failed):
+    keep = np.ones(8, dtype=bool)
+    if failed:
+        keep[2 * (failed - 1): 2 * failed] = False
+    return keep
+
+
+def solve(wrench, failed=0, w_f=W_F, w_m=W_M, eps=EPS, f_max=F_MAX):
+    N, mu = np.empty(8), np.empty(4)
+    it = constrained.solve(TABLES[failed], np.asarray(wrench, dtype=float), f_max, failed, w_f, w_m, eps, N, mu)
+    return N, mu, it
+
+
+def random_wrenches(seed, n, force_sd=15.0, moment_sd=2.0):
+    """Body wrenches around hover (lift 22 N up, -z in FRD) with forces and moments of case c's size."""
+    rng = np.random.default_rng(seed)
+    F = rng.normal(0.0, force_sd, (n, 3)) + [0.0, 0.0, -22.3]
+    return np.hstack([F, rng.normal(0.0, moment_sd, (n, 3))])
+
+
+def magnitudes(N):
+    return np.hypot(N[0::2], N[1::2])
+
+
+@pytest.mark.parametrize("failed", [0, 1, 2, 3, 4])
+def test_unsaturated_is_the_minimum_norm_solution(failed):
+    """Within the discs the optimum is the exact, minimum-norm N (numpy's pseudo-inverse of eq. 33)."""
+    keep = working(failed)
+    P = np.linalg.pinv(A[:, keep])
+    for w in random_wrenches(1, 50, force_sd=1.0, moment_sd=0.1):
+        if magnitudes(P @ w).max() > F_MAX:
+            continue
+        N, mu, it = solve(w, failed)
+        assert it == 0 and not mu.any()
+        np.testing.assert_allclose(N[keep], P @ w, rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(N[~keep], 0.0)
+
+
+def test_unsaturated_commands_equal_the_linear_allocators():
+    n_lin, a_lin, n_con, a_con = (np.empty(4) for _ in range(4))
+    for w in random_wrenches(2, 30, force_sd=1.0, moment_sd=0.1):
+        sat_l = linear.allocate(TABLES[0], w, KF, 0.0, N_MAX, -math.pi, math.pi, 0, n_lin, a_lin)
+        sat_c = constrained.allocate(TABLES[0], w, KF, 0.0, N_MAX, -math.pi, math.pi, 0, W_F, W_M, n_con, a_con)
+        assert not sat_l and not sat_c
+        np.testing.assert_allclose(n_con, n_lin, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(a_con, a_lin, rtol=0, atol=1e-9)
+
+
+def slsqp(w, failed, w_f, w_m, eps):
+    """The same problem handed to scipy: weighted wrench error + eps |N|^2, one disc per working rotor."""
+    keep = working(failed)
+    Ak = A[:, keep]
+    W2 = np.array([w_f ** 2] * 3 + [w_m ** 2] * 3)
+    cons = []
+    for a in range(keep.sum() // 2):
+        def c(x, a=a):
+            return F_MAX ** 2 - x[2 * a] ** 2 - x[2 * a + 1] ** 2
+
+        def jac(x, a=a):
+            j = np.zeros_like(x)
+            j[2 * a], j[2 * a + 1] = -2.0 * x[2 * a], -2.0 * x[2 * a + 1]
+            return j
+        cons.append({"type": "ineq", "fun": c, "jac": jac})
+    res = minimize(lambda x: float(np.sum(W2 * (Ak @ x - w) ** 2) + eps * x @ x), np.zeros(keep.sum()),
+                   jac=lambda x: 2.0 * Ak.T @ (W2 * (Ak @ x - w)) + 2.0 * eps * x,
+                   constraints=cons, method="SLSQP", options={"ftol": 1e-15, "maxiter": 500})
+    return res.x
+
+
+@pytest.mark.parametrize("failed", [0, 1, 3])
+def test_saturated_matches_slsqp(failed):
+    """A well-conditioned weighting (w_M / w_F = 10, eps = 1e-2), on which SLSQP converges reliably."""
+    keep = working(failed)
+    compared = 0
+    for w in random_wrenches(3 + failed, 15):
+        N, mu, it = solve(w, failed, 1.0, 10.0, 1e-2)
+        if it == 0:
+            continue
+        assert it > 0  # converged within MAX_ITER
+        np.testing.assert_allclose(N[keep], slsqp(w, failed, 1.0, 10.0, 1e-2), rtol=0, atol=1e-5)
+        compared += 1
+    assert compared >= 10
+
+
+@pytest.mark.parametrize("failed", [0, 2, 4])
+def test_saturated_satisfies_kkt_at_the_default_weights(failed):
+    """Stationarity H N - g + sum mu_k E_k N = 0, mu >= 0, |N_k| <= f_max, mu_k (f_max - |N_k|) = 0,
+    with H, g written from A and the weights here (not the solver's)."""
+    keep = working(failed)
+    Ak = A.copy()
+    Ak[:, ~keep] = 0.0
+    W2 = np.diag([W_F ** 2] * 3 + [W_M ** 2] * 3)
+    H = Ak.T @ W2 @ Ak + EPS * np.eye(8)
+    active = 0
+    for w in random_wrenches(10 + failed, 200):
+        N, mu, it = solve(w, failed)
+        if it == 0:
+            continue
+        assert 0 < it <= constrained.MAX_ITER
+        g = Ak.T @ W2 @ w
+        stationarity = H @ N - g + np.repeat(mu, 2) * N
+        assert np.abs(stationarity).max() <= 1e-6 * np.abs(g).max()
+        r = magnitudes(N)
+        assert (mu >= 0.0).all() and (r <= F_MAX * (1 + 1e-12)).all()
+        assert np.abs(mu * (F_MAX - r)).max() <= 1e-7 * F_MAX * max(mu.max(), 1.0)
+        assert not N[~keep].any() and (failed == 0 or mu[failed - 1] == 0.0)
+        active += 1
+    assert active >= 100
+
+
+def test_the_limits_hold_for_any_wrench():
+    """Huge, tiny and random wrenches, every failure case: no rotor leaves its disc, no command its range."""
+    rng = np.random.default_rng(5)
+    wrenches = np.vstack([random_wrenches(6, 100, force_sd=100.0, moment_sd=30.0), rng.normal(0, 1e4, (20, 6)),
+                          np.zeros((1, 6)), [[0, 0, -1e6, 0, 0, 0]], [[0, 0, 0, 1e3, -1e3, 1e3]]])
+    n, a = np.empty(4), np.empty(4)
+    for failed in range(5):
+        for w in wrenches:
+            N, _, it = solve(w, failed)
+            assert it >= -1 and (magnitudes(N) <= F_MAX * (1 + 1e-12)).all()
+            constrained.allocate(TABLES[failed], w, KF, 0.0, N_MAX, -math.pi, math.pi, failed, W_F, W_M, n, a)
+            assert (n <= N_MAX * (1 + 1e-12)).all() and (n >= 0).all() and (failed == 0 or n[failed - 1] == 0)
+
+
+def applied(n, tilt):
+    """The wrench the rotors make (the plant's own model, not the allocation matrix)."""
+    row = core.parameter_row(AF)
+    F, M = dynamics.rotor_wrench(row, n, tilt)
+    return np.array(F), np.array(M)
+
+
+def test_attitude_before_position():
+    """Lift beyond what the rotors can give (3x hover) with case c's moments: the constrained allocator
+    meets the moment and lets the force give; per-rotor clipping loses both."""
+    w = np.array([4.0, -3.0, -3 * 22.3, 0.6, 0.8, 0.9])
+    n, a = np.empty(4), np.empty(4)
+    assert constrained.allocate(TABLES[0], w, KF, 0.0, N_MAX, -math.pi, math.pi, 0, W_F, W_M, n, a)
+    F, M = applied(n, a)
+    lost_F, lost_M = np.linalg.norm(w[:3] - F), np.linalg.norm(w[3:] - M)
+    assert lost_F > 20.0              # about 22 N of lift cannot be had
+    assert lost_M < 1e-3 * lost_F     # the moment is kept (weights 100:1 -> ~1e-4)
+    assert lost_M < 0.01 * np.linalg.norm(w[3:])  # under 1 % of the moment asked for
+    linear.allocate(TABLES[0], w, KF, 0.0, N_MAX, -math.pi, math.pi, 0, n, a)
+    _, M_lin = applied(n, a)
+    assert np.linalg.norm(w[3:] - M_lin) > 100 * lost_M
+
+
+def test_equal_weights_trade_moment_for_force():
+    """The weights are what sets the priority: at w_M = w_F the same wrench keeps more force, loses moment."""
+    w = np.array([4.0, -3.0, -3 * 22.3, 0.6, 0.8, 0.9])
+    losses = []
+    for w_m in (100.0, 1.0):
+        N, _, it = solve(w, 0, 1.0, w_m, constrained.EPS_REL)
+        assert it > 0
+        losses.append((np.linalg.norm(A[:3] @ N - w[:3]), np.linalg.norm(A[3:] @ N - w[3:])))
+    (F100, M100), (F1, M1) = losses
+    assert M1 > 10 * M100 and F1 < F100
+
+
+def test_deterministic_and_history_free():
+    """No warm start: the same wrench gives the same bits whatever came before."""
+    w = random_wrenches(7, 3)
+    first = solve(w[0])[0]
+    solve(w[1])
+    solve(w[2])
+    np.testing.assert_array_equal(solve(w[0])[0], first)
