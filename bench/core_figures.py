@@ -1,4 +1,5 @@
-"""Figures of the compiled core: one vehicle, batches, memory per vehicle, compile and cache start-up.
+"""Figures of the compiled core: one vehicle, batches, memory per vehicle, compile and cache start-up,
+and the cost of the constrained allocation (CTL_ALLOC = 1) per control step.
 
 Workload: the paper's airframe flying case c's manoeuvre (from rest to 3 m with roll 10, pitch 15,
 yaw 20 degrees) under the paper's disturbances (eqs. 55-56, evaluated at every RK4 stage), ESO-PD at
@@ -7,6 +8,7 @@ yaw 20 degrees) under the paper's disturbances (eqs. 55-56, evaluated at every R
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -15,9 +17,11 @@ import tempfile
 import time
 from pathlib import Path
 
+import numba as nb
 import numpy as np
 from report import AT_LEAST, AT_MOST, Measurement, timed_median
 
+from tiltsitl.allocation import constrained, linear
 from tiltsitl.base import airframe
 from tiltsitl.base.layout import CTRL, OUT, STATE
 from tiltsitl.base.math3d import quat_from_euler
@@ -30,6 +34,8 @@ TARGET_SINGLE_STEPS_S = 1_000_000
 TARGET_BATCH_STEPS_S = 5_000_000
 TARGET_BATCH_N = 16384
 TARGET_BYTES_PER_VEHICLE = 1024
+ALLOC_BUDGET_NS = 0.1e9 / CONTROL_HZ  # an allocation may take a tenth of the control period
+SATURATED_MOTOR_MAX_RAD_S = 600.0     # mission/case_c_saturated.toml's motors
 REPO = Path(__file__).resolve().parent.parent
 
 
@@ -148,4 +154,76 @@ def start_up(reps: int, cold: bool) -> list[Measurement]:
         out.append(Measurement(f"start_{name}_compile_s", f"start-up, {name} cache: compile or load of the core",
                                float(np.median(compile_s)), "s", compile_s, None, AT_MOST,
                                "first single-vehicle call + first parallel-batch call"))
+    return out
+
+
+@nb.njit(cache=True, nogil=True)
+def _allocate_many(table, wrenches, reps, kf, n_max, use_constrained, w_f, w_m, n, a):
+    for _ in range(reps):
+        for i in range(wrenches.shape[0]):
+            if use_constrained:
+                constrained.allocate(table, wrenches[i], kf, 0.0, n_max, -np.pi, np.pi, 0, w_f, w_m, n, a)
+            else:
+                linear.allocate(table, wrenches[i], kf, 0.0, n_max, -np.pi, np.pi, 0, n, a)
+
+
+def _wrenches(af, n_max: float, count: int, saturated: bool) -> np.ndarray:
+    """Body wrenches around hover of case c's size that fit (or do not fit) motors of n_max."""
+    rng = np.random.default_rng(0)
+    table = constrained.allocation_tables(af)[0]
+    out = []
+    N, mu = np.empty(8), np.empty(4)
+    while len(out) < count:
+        w = np.concatenate([rng.normal(0.0, 15.0, 3) + [0.0, 0.0, -22.3], rng.normal(0.0, 2.0, 3)])
+        it = constrained.solve(table, w, af.kf_n_s2 * n_max ** 2, 0, 1.0, 100.0, 1e-4, N, mu)
+        if (it != 0) == saturated:
+            out.append(w)
+    return np.array(out)
+
+
+def _ns_per_allocation(af, wrenches: np.ndarray, use_constrained: bool, calls: int) -> float:
+    table = constrained.allocation_tables(af)[0]
+    n, a = np.empty(4), np.empty(4)
+    args = (af.kf_n_s2, SATURATED_MOTOR_MAX_RAD_S, use_constrained, 1.0, 100.0, n, a)
+    _allocate_many(table, wrenches[:1], 1, *args)  # compiled before timing
+    reps = max(1, calls // len(wrenches))
+    t0 = time.perf_counter()
+    _allocate_many(table, wrenches, reps, *args)
+    return (time.perf_counter() - t0) / (reps * len(wrenches)) * 1e9
+
+
+def allocation_cost(reps: int, calls: int) -> list[Measurement]:
+    """ns per allocation in a compiled loop (the core's call, without the rest of the step): the linear
+    allocator, the constrained one on wrenches that fit 600 rad/s motors (it returns the pseudo-inverse),
+    on wrenches that do not (the Newton iteration runs), and its slowest single wrench; then the
+    single-vehicle figure again with CTL_ALLOC = 1 on case c at 600 rad/s (the start-up saturates)."""
+    af = airframe.load()
+    fit = _wrenches(af, SATURATED_MOTOR_MAX_RAD_S, 64, False)
+    sat = _wrenches(af, SATURATED_MOTOR_MAX_RAD_S, 64, True)
+    out = []
+    for key, label, w, con in (("alloc_ns_linear", "allocation, linear (eq. 35, clipping)", fit, False),
+                               ("alloc_ns_constrained_fit", "allocation, constrained, wrench fits", fit, True),
+                               ("alloc_ns_constrained_sat", "allocation, constrained, saturated", sat, True)):
+        med, samples = timed_median(lambda: _ns_per_allocation(af, w, con, calls), reps)
+        out.append(Measurement(key, label, med, "ns", samples, ALLOC_BUDGET_NS, AT_MOST,
+                               f"mean over {len(w)} wrenches of case c's size, 600 rad/s motors"))
+    worst = [max(_ns_per_allocation(af, sat[i:i + 1], True, calls // 16) for i in range(len(sat)))
+             for _ in range(reps)]
+    out.append(Measurement("alloc_ns_constrained_worst", "allocation, constrained, slowest saturated wrench",
+                           float(np.median(worst)), "ns", worst, ALLOC_BUDGET_NS, AT_MOST,
+                           "the slowest of the 64 saturated wrenches, each timed on its own"))
+    params = {**PARAMS, "CTL_ALLOC": 1}
+    af600 = dataclasses.replace(af, motor_max_rad_s=SATURATED_MOTOR_MAX_RAD_S)
+
+    def steps() -> float:
+        fleet = Fleet.create(af600, params, n=1)
+        t0 = time.perf_counter()
+        fleet.advance(2.0, _setpoint())  # from rest: the first 1.2 s saturate
+        return 2.0 * CONTROL_HZ / (time.perf_counter() - t0)
+
+    steps()  # compiled before timing
+    med, samples = timed_median(steps, reps)
+    out.append(Measurement("single_steps_per_s_alloc1", "single vehicle, CTL_ALLOC=1, 600 rad/s, steps/s", med,
+                           "steps/s", samples, CONTROL_HZ, AT_LEAST,
+                           "case c's start-up from rest, 2 s per repetition; target: real time (1 ms a step)"))
     return out

@@ -30,11 +30,13 @@ def _core(quick: bool) -> list[report.Measurement]:
                 + core_figures.batch([1, 64, 256], vehicle_steps=2e5, reps=3)
                 + core_figures.batch([64], vehicle_steps=2e5, reps=3, undisturbed=True)
                 + core_figures.memory_per_vehicle()
+                + core_figures.allocation_cost(reps=1, calls=20_000)
                 + core_figures.start_up(reps=1, cold=False))
     return (core_figures.single_vehicle(sim_s=100.0, reps=7)
             + core_figures.batch([1, 64, 1024, 16384], vehicle_steps=1.6e7, reps=5)
             + core_figures.batch([16384], vehicle_steps=1.6e7, reps=5, undisturbed=True)
             + core_figures.memory_per_vehicle()
+            + core_figures.allocation_cost(reps=5, calls=1_000_000)
             + core_figures.start_up(reps=3, cold=True))
 
 

@@ -14,6 +14,8 @@ ROOT = Path(__file__).resolve().parents[2]
 EXPECTED_KEYS = {
     "single_steps_per_s", "single_realtime_factor", "batch_steps_per_s_n1", "batch_steps_per_s_n64",
     "batch_steps_per_s_n64_nodist",
+    "alloc_ns_linear", "alloc_ns_constrained_fit", "alloc_ns_constrained_sat", "alloc_ns_constrained_worst",
+    "single_steps_per_s_alloc1",
     "bytes_per_vehicle", "bytes_per_vehicle_with_out", "start_warm_total_s", "start_warm_compile_s",
     "runner_rtf_no_log", "runner_rtf_with_tlog", "runner_rtf_execute",
     "serve_max_speed", "serve_setpoints_per_s", "serve_latency_median_periods", "serve_latency_p95_periods",
