@@ -11,6 +11,7 @@ from scipy.optimize import minimize
 from tiltsitl import core
 from tiltsitl.allocation import constrained, effectiveness, linear
 from tiltsitl.base import airframe
+from tiltsitl.base.layout import OUT, STATE
 from tiltsitl.plant import dynamics
 
 AF = airframe.load()
@@ -189,3 +190,35 @@ def test_deterministic_and_history_free():
     solve(w[1])
     solve(w[2])
     np.testing.assert_array_equal(solve(w[0])[0], first)
+
+
+def test_three_rotors_leave_no_freedom_and_idle_the_opposite_rotor():
+    """Why the constrained allocation cannot rescue three rotors with servo lag: without rotor 1 the
+    map is square and invertible (six inputs, six wrench components), so the hover wrench has one
+    answer, and in it rotor 3 (opposite the failed one) makes no force at all; its tilt then follows
+    the sign of whatever small force the loops ask of it, faster than a lagging servo turns."""
+    keep = working(1)
+    A3 = A[:, keep]
+    assert A3.shape == (6, 6) and np.linalg.matrix_rank(A3) == 6
+    hover = np.array([0.0, 0.0, -AF.mass_kg * AF.gravity_m_s2, 0.0, 0.0, 0.0])
+    N3 = np.linalg.solve(A3, hover)
+    N, _, it = solve(hover, failed=1, f_max=KF * 1300.0 ** 2)
+    assert it == 0
+    np.testing.assert_allclose(N[keep], N3, atol=1e-9)
+    assert np.hypot(N[4], N[5]) < 1e-9                    # rotor 3: no thrust
+    assert np.hypot(N[2], N[3]) == pytest.approx(np.hypot(N[6], N[7]), rel=1e-9)  # 2 and 4 share the weight
+
+
+@pytest.mark.parametrize("alloc", [0, 1])
+def test_three_rotors_with_20_ms_servo_lag_tumble_with_either_allocator(alloc):
+    """Measured: hovering at 2.5 m on four rotors with SIM_SRV_TC = 20 ms, rotor 1 fails; with either
+    allocator the attitude passes 10 deg within 0.45 s and the vehicle turns over (about 180 deg)."""
+    fleet = core.Fleet.create(AF, {"CTL_ALLOC": alloc, "SIM_SRV_TC": 0.02}, pos_ned_m=(0.0, 0.0, -2.5))
+    sp = core.hold_setpoint((0.0, 0.0, -2.5))
+    fleet.advance(3.0, sp)
+    assert abs(fleet.x[0, STATE["quat"]][0]) > np.cos(np.radians(0.05))  # level on four rotors
+    fleet.row[0, core.ROW["SIM_MOT_FAIL"]] = 1
+    q = fleet.advance(2.0, sp, log_hz=200.0)[0][:, OUT["quat"]]
+    att_deg = np.degrees(2.0 * np.arccos(np.clip(np.abs(q[:, 0]), 0.0, 1.0)))
+    assert att_deg.max() > 90.0
+    assert np.argmax(att_deg > 10.0) / 200.0 < 1.0
