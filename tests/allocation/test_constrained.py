@@ -2,6 +2,7 @@
 the KKT conditions and scipy's SLSQP where something does, the limits always, and the priority
 of the moment over the force."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -12,6 +13,7 @@ from tiltsitl import core
 from tiltsitl.allocation import constrained, effectiveness, linear
 from tiltsitl.base import airframe
 from tiltsitl.base.layout import OUT, STATE
+from tiltsitl.base.math3d import quat_from_euler
 from tiltsitl.plant import dynamics
 
 AF = airframe.load()
@@ -222,3 +224,23 @@ def test_three_rotors_with_20_ms_servo_lag_tumble_with_either_allocator(alloc):
     att_deg = np.degrees(2.0 * np.arccos(np.clip(np.abs(q[:, 0]), 0.0, 1.0)))
     assert att_deg.max() > 90.0
     assert np.argmax(att_deg > 10.0) / 200.0 < 1.0
+
+
+def test_in_flight_the_lost_wrench_is_reported_and_is_force():
+    """Case c's first second at 600 rad/s, every control step logged. Measured: with CTL_ALLOC = 1 the
+    saturated steps lose up to 42 N of force but at most 0.008 N m (0.6 % of the moment asked for);
+    per-rotor clipping loses up to 5.8 N m (185 %). Unsaturated steps lose nothing but rounding."""
+    af600 = dataclasses.replace(AF, motor_max_rad_s=N_MAX)
+    sp = core.hold_setpoint((0.0, 0.0, -3.0), quat_from_euler(*np.radians([10.0, 15.0, 20.0])))
+    lost_moment = {}
+    for alloc in (0, 1):
+        log = core.Fleet.create(af600, {"CTL_ALLOC": alloc, "SIM_DIST_TYPE": 1}).advance(1.0, sp, log_hz=1000.0)[0]
+        sat = log[:, OUT.saturated] == 1.0
+        lost_F = np.linalg.norm(log[:, OUT["lost_force_frd_n"]], axis=1)
+        lost_M = np.linalg.norm(log[:, OUT["lost_moment_frd_nm"]], axis=1)
+        asked_M = np.linalg.norm(log[:, OUT["cmd_moment_frd_nm"]], axis=1)
+        assert sat.sum() > 100 and lost_F[sat].max() > 10.0
+        assert lost_F[~sat].max(initial=0.0) < 1e-9 and lost_M[~sat].max(initial=0.0) < 1e-9
+        lost_moment[alloc] = (lost_M[sat] / asked_M[sat]).max()
+    assert lost_moment[1] < 0.01
+    assert lost_moment[0] > 100 * lost_moment[1]
