@@ -79,12 +79,6 @@ PARAMS: tuple[Param, ...] = tuple(
         Param("CTL_TYPE", CTL_ESO_PD, 0, 1, "", "controller: 0 ESO-PD (the paper), 1 baseline cascade PID", True),
         Param("CTL_FF_VEL", 0, 0, 1, "", "1: feed the reference velocity forward into v_d (off in the paper)", True),
         Param("CTL_FF_RATE", 0, 0, 1, "", "1: feed the reference body rate forward into omega_d (off in the paper)", True),
-        Param("CTL_ALLOC", ALLOC_LINEAR, 0, 1, "", "allocation: 0 pseudo-inverse with per-rotor clipping (the paper, "
-              "eq. 35), 1 rotor limits as constraints, moment before force (allocation/constrained.py)", True),
-        # Attitude before position: a moment error weighs CTL_ALLOC_WM / CTL_ALLOC_WF times a force error (in
-        # N per N m); 100 keeps the moment error of a saturated step near 1e-4 of the force that gives.
-        Param("CTL_ALLOC_WF", 1.0, 1e-3, 1e3, "1/N", "constrained allocation: weight of the body-force error"),
-        Param("CTL_ALLOC_WM", 100.0, 1e-3, 1e4, "1/(N m)", "constrained allocation: weight of the moment error"),
         Param("CTL_RATE_HZ", 1000.0, 20.0, 20000.0, "Hz", "controller and observer rate"),
         Param("SIM_PHYS_MULT", 1, 1, 50, "", "RK4 physics steps per control step", True),
         Param("SIM_MASS_SCALE", 1.0, 0.2, 5.0, "", "true mass / the controller's nominal mass"),
@@ -106,6 +100,14 @@ PARAMS: tuple[Param, ...] = tuple(
         Param("SIM_MOT_TC", 0.0, 0.0, 1.0, "s", "motor first-order time constant (0: ideal)"),
         Param("SIM_SRV_TC", 0.0, 0.0, 1.0, "s", "tilt servo first-order time constant (0: ideal)"),
         Param("SIM_MOT_FAIL", 0, 0, 4, "", "failed motor 1..4 (0: none); allocation re-solves without it", True),
+        # The allocation's parameters come last of the core's: adding them moved no other column of the row
+        # (numba's cache does not see a column move in another module's compiled code).
+        Param("CTL_ALLOC", ALLOC_LINEAR, 0, 1, "", "allocation: 0 pseudo-inverse with per-rotor clipping (the paper, "
+              "eq. 35), 1 rotor limits as constraints, moment before force (allocation/constrained.py)", True),
+        # Attitude before position: a moment error weighs CTL_ALLOC_WM / CTL_ALLOC_WF times a force error (in
+        # N per N m); 100 keeps the moment error of a saturated step under 1 % of the moment asked for.
+        Param("CTL_ALLOC_WF", 1.0, 1e-3, 1e3, "1/N", "constrained allocation: weight of the body-force error"),
+        Param("CTL_ALLOC_WM", 100.0, 1e-3, 1e4, "1/(N m)", "constrained allocation: weight of the moment error"),
         Param("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "s", "offboard setpoint loss timeout before failsafe HOLD",
               in_row=False),
         # failsafes after PX4's (sitl/vehicle.py): HOLD for COM_FAIL_ACT_T, then the action
