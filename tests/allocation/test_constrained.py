@@ -13,6 +13,7 @@ from tiltsitl import core
 from tiltsitl.allocation import constrained, effectiveness, linear
 from tiltsitl.base import airframe
 from tiltsitl.base.layout import OUT, STATE
+from tiltsitl.base import math3d as m3
 from tiltsitl.base.math3d import quat_from_euler
 from tiltsitl.plant import dynamics
 
@@ -213,7 +214,7 @@ def test_three_rotors_leave_no_freedom_and_idle_the_opposite_rotor():
 
 @pytest.mark.parametrize("alloc", [0, 1])
 def test_three_rotors_with_20_ms_servo_lag_tumble_with_either_allocator(alloc):
-    """Measured: hovering at 2.5 m on four rotors with SIM_SRV_TC = 20 ms, rotor 1 fails; with either
+    """Measured: hovering level at 2.5 m on four rotors with SIM_SRV_TC = 20 ms, rotor 1 fails; with either
     allocator the attitude passes 10 deg within 0.45 s and the vehicle turns over (about 180 deg)."""
     fleet = core.Fleet.create(AF, {"CTL_ALLOC": alloc, "SIM_SRV_TC": 0.02}, pos_ned_m=(0.0, 0.0, -2.5))
     sp = core.hold_setpoint((0.0, 0.0, -2.5))
@@ -244,3 +245,41 @@ def test_in_flight_the_lost_wrench_is_reported_and_is_force():
         lost_moment[alloc] = (lost_M[sat] / asked_M[sat]).max()
     assert lost_moment[1] < 0.01
     assert lost_moment[0] > 100 * lost_moment[1]
+
+
+def three_rotor_hover_thrusts(roll_deg, pitch_deg):
+    """Thrust of rotors 2, 3, 4 (N) hovering on three at this attitude: the square map solved for the
+    body-frame weight, R(q)^T [0, 0, -m g] (numpy's solve, not the allocators)."""
+    keep = working(1)
+    q = quat_from_euler(math.radians(roll_deg), math.radians(pitch_deg), 0.0)
+    F = np.array(m3.rotate_inv(q, (0.0, 0.0, -AF.mass_kg * AF.gravity_m_s2)))
+    return magnitudes(np.linalg.solve(A[:, keep], np.concatenate([F, np.zeros(3)])))
+
+
+def test_a_tilted_hover_loads_the_idle_rotor():
+    assert three_rotor_hover_thrusts(0.0, 0.0)[1] < 1e-9
+    assert three_rotor_hover_thrusts(7.0, 7.0)[1] == pytest.approx(4.38, abs=0.01)
+    f = three_rotor_hover_thrusts(14.0, 14.0)                # all three share the weight
+    assert f.max() - f.min() < 0.3 and f.min() > 8.0
+
+
+@pytest.mark.parametrize("alloc", [0, 1])
+@pytest.mark.parametrize("dist", [0, 1])
+def test_three_rotors_with_20_ms_servo_lag_fly_a_tilted_hover(alloc, dist):
+    """Measured: the same failure with the attitude target at roll 7, pitch 7 deg, where rotor 3 carries
+    4.4 N at a steady tilt: the transient stays under 1 mm and 1.3 deg (2.5 mm and 2.2 deg under case c's
+    disturbance, eqs. 55-56), and after 5 s under 0.1 mm and 0.01 deg (1.5 mm and 0.65 deg disturbed)."""
+    qd = quat_from_euler(math.radians(7.0), math.radians(7.0), 0.0)
+    fleet = core.Fleet.create(AF, {"CTL_ALLOC": alloc, "SIM_SRV_TC": 0.02, "SIM_DIST_TYPE": dist},
+                              pos_ned_m=(0.0, 0.0, -2.5), quat=qd)
+    sp = core.hold_setpoint((0.0, 0.0, -2.5), qd)
+    fleet.advance(3.0, sp)
+    fleet.row[0, core.ROW["SIM_MOT_FAIL"]] = 1
+    log = fleet.advance(10.0, sp, log_hz=100.0)[0]
+    pos_m = np.linalg.norm(log[:, OUT["pos_ned_m"]] - [0.0, 0.0, -2.5], axis=1)
+    att_deg = np.degrees(2.0 * np.arccos(np.clip(np.abs(log[:, OUT["quat"]] @ np.array(qd)), 0.0, 1.0)))
+    late = np.arange(len(log)) >= 500
+    assert log[1:, OUT["motor_rad_s"]][:, 0].max() == 0.0               # rotor 1 is out (row 0: before it failed)
+    assert log[late][:, OUT["motor_rad_s"]][:, 2].min() > 300.0         # rotor 3 carries thrust
+    assert pos_m.max() < (0.003 if dist else 0.001) and att_deg.max() < (2.5 if dist else 1.3)
+    assert pos_m[late].max() < (0.002 if dist else 1e-4) and att_deg[late].max() < (0.7 if dist else 0.01)
