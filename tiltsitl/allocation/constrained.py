@@ -12,16 +12,19 @@ is met first and the force gives when not everything fits; eps picks the minimum
 among equally good ones (it is what the pseudo-inverse does when nothing saturates).
 
 Why this solver: when the pseudo-inverse answer is within the discs it *is* the optimum
-(exact wrench, minimum norm), and it is returned unchanged, so an unsaturated step costs what
-the linear allocator costs. Otherwise the problem is solved through its 4-dimensional dual:
-for multipliers mu >= 0 the primal minimiser is N(mu) = (H + blockdiag(mu_k I_2))^-1 g, and
-mu is found by a projected Newton iteration on psi_k(mu) = 1/|N_k(mu)| - 1/f_max (the
-Moré-Sorensen form of the trust-region secular equation, nearly linear in mu, so Newton
-converges in a handful of steps from mu = 0). Each iteration is one 8x8 Cholesky solve;
-the iteration count is capped (``MAX_ITER``), so the cost is bounded, and there is no warm
-start: the answer depends on this step's wrench alone, so a run split into chunks (the SITL)
-and one long call (the runner, the sweeps) give the same numbers bit for bit. A final scaling
-onto the discs makes the limits hold even if the cap was reached.
+(exact wrench, minimum norm), and it is returned unchanged, so an unsaturated step costs little
+more than the linear allocator. Otherwise the problem is solved through its 4-dimensional dual
+(one multiplier per disc, far fewer unknowns than the 8 primal ones, and only simple bounds
+mu >= 0): for given mu the primal minimiser is N(mu) = (H + blockdiag(mu_k I_2))^-1 g, the dual
+d(mu) is smooth and concave with gradient (|N_k|^2 - f_max^2) / 2 and Hessian -G,
+G_jk = N_j . ((H + blockdiag(mu))^-1 E_k N)_j. A projected Newton iteration (Bertsekas) with an
+Armijo line search along the projection arc maximises it; it converges quadratically, where a
+projected-gradient or ADMM scheme would crawl along the near-null directions of H that the
+weights w_M >> w_F make. Each dual evaluation is one 8x8 Cholesky solve; the step count and
+the line search are capped, so the cost is bounded, and there is no warm start: the answer
+depends on this step's wrench alone, so a run split into chunks (the SITL) and one long call
+(the runner, the sweeps) give the same numbers bit for bit. A final scaling onto the discs
+makes the limits hold even if the cap was reached.
 
 The lower motor limit (an annulus, not convex) and the tilt range are applied afterwards by
 the same per-rotor clipping as the linear allocator, and reported as saturation; the core
@@ -39,12 +42,16 @@ from tiltsitl.allocation.linear import pseudo_inverses, rotor_commands
 from tiltsitl.base.airframe import Airframe
 from tiltsitl.base.math3d import jit
 
-MAX_ITER = 30        # Newton steps at most (bounded cost); typical saturated steps need 3-8
+# Bounded cost: at most MAX_ITER Newton steps of at most LINE_SEARCH + 1 dual evaluations (8x8 Cholesky
+# each). Over 500 saturated wrenches of case c's size at 600 rad/s: 6.3 steps on average, 11 at most.
+MAX_ITER = 30        # Newton steps at most
 LINE_SEARCH = 20     # halvings of a Newton step at most
 ARMIJO = 1e-4        # sufficient increase of the dual per unit of predicted increase
 REL_TOL = 1e-8       # |f_k - f_max| / f_max at which an active rotor counts as on its disc
 ROUNDOFF = 1e-13     # relative change of the dual below its rounding: a step that small is accepted
-EPS_REL = 1e-4       # eps = EPS_REL * min(w_F, w_M)^2: minimum-norm tie-break (larger: K ill-conditioned)
+# eps = EPS_REL * min(w_F, w_M)^2, the minimum-norm tie-break. Smaller leaves H + eps I too ill-conditioned
+# at the default weights for REL_TOL (measured: 95 % of saturated cases converged at 1e-6, all at 1e-4).
+EPS_REL = 1e-4
 
 
 def allocation_tables(af: Airframe) -> np.ndarray:
