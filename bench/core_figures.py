@@ -207,7 +207,7 @@ def allocation_cost(reps: int, calls: int) -> list[Measurement]:
         med, samples = timed_median(lambda: _ns_per_allocation(af, w, con, calls), reps)
         out.append(Measurement(key, label, med, "ns", samples, ALLOC_BUDGET_NS, AT_MOST,
                                f"mean over {len(w)} wrenches of case c's size, 600 rad/s motors"))
-    worst = [max(_ns_per_allocation(af, sat[i:i + 1], True, calls // 16) for i in range(len(sat)))
+    worst = [max(_ns_per_allocation(af, sat[i:i + 1], True, calls // len(sat)) for i in range(len(sat)))
              for _ in range(reps)]
     out.append(Measurement("alloc_ns_constrained_worst", "allocation, constrained, slowest saturated wrench",
                            float(np.median(worst)), "ns", worst, ALLOC_BUDGET_NS, AT_MOST,
