@@ -58,6 +58,7 @@ def _axes(prefix: str, default: float, lo: float, hi: float, unit: str, what: st
 # Disturbance profiles of SIM_DIST_TYPE
 DIST_NONE, DIST_PAPER, DIST_CONSTANT, DIST_GUST = 0, 1, 2, 3
 CTL_ESO_PD, CTL_PID = 0, 1
+ALLOC_LINEAR, ALLOC_CONSTRAINED = 0, 1
 
 PARAMS: tuple[Param, ...] = tuple(
     _axes("POS_K", 2.0, 0.0, 50.0, "1/s", "position loop gain k (eq. 15)")
@@ -99,6 +100,14 @@ PARAMS: tuple[Param, ...] = tuple(
         Param("SIM_MOT_TC", 0.0, 0.0, 1.0, "s", "motor first-order time constant (0: ideal)"),
         Param("SIM_SRV_TC", 0.0, 0.0, 1.0, "s", "tilt servo first-order time constant (0: ideal)"),
         Param("SIM_MOT_FAIL", 0, 0, 4, "", "failed motor 1..4 (0: none); allocation re-solves without it", True),
+        # The allocation's parameters come last of the core's: adding them moved no other column of the row
+        # (numba's cache does not see a column move in another module's compiled code).
+        Param("CTL_ALLOC", ALLOC_LINEAR, 0, 1, "", "allocation: 0 pseudo-inverse with per-rotor clipping (the paper, "
+              "eq. 35), 1 rotor limits as constraints, moment before force (allocation/constrained.py)", True),
+        # Attitude before position: a moment error weighs CTL_ALLOC_WM / CTL_ALLOC_WF times a force error (in
+        # N per N m); 100 keeps the moment error of a saturated step under 1 % of the moment asked for.
+        Param("CTL_ALLOC_WF", 1.0, 1e-3, 1e3, "1/N", "constrained allocation: weight of the body-force error"),
+        Param("CTL_ALLOC_WM", 100.0, 1e-3, 1e4, "1/(N m)", "constrained allocation: weight of the moment error"),
         Param("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "s", "offboard setpoint loss timeout before failsafe HOLD",
               in_row=False),
         # failsafes after PX4's (sitl/flight/failsafes.py): HOLD for COM_FAIL_ACT_T, then the action
