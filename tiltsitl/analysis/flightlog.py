@@ -89,13 +89,19 @@ class FlightData:
 def saturated_from_lost(flight: FlightData) -> np.ndarray | None:
     """Samples at which allocation saturated: the wrench lost to the actuator limits is more than
     SATURATION_REL_TOL of the requested one (force or moment). None without the LOST_* channels."""
-    pairs = [(flight.lost_force_frd_n, flight.cmd_force_ned_n), (flight.lost_moment_frd_nm, flight.cmd_moment_frd_nm)]
-    if any(lost is None for lost, _ in pairs):
+    if flight.lost_force_frd_n is None or flight.lost_moment_frd_nm is None:
         return None
-    result = np.zeros(len(flight.time_s), dtype=bool)
-    for lost, cmd in pairs:
-        requested = np.linalg.norm(cmd, axis=1) if cmd is not None else 0.0
-        result |= np.linalg.norm(lost, axis=1) > SATURATION_REL_TOL * np.maximum(requested, SATURATION_FLOOR)
+    return saturated_rows(flight.lost_force_frd_n, flight.cmd_force_ned_n, flight.lost_moment_frd_nm,
+                          flight.cmd_moment_frd_nm)
+
+
+def saturated_rows(lost_force, cmd_force, lost_moment, cmd_moment) -> np.ndarray:
+    """saturated_from_lost on arrays (..., 3) of any leading shape (one flight, or a batch of them);
+    a requested wrench of None counts as zero."""
+    result = np.zeros(lost_force.shape[:-1], dtype=bool)
+    for lost, cmd in ((lost_force, cmd_force), (lost_moment, cmd_moment)):
+        requested = np.linalg.norm(cmd, axis=-1) if cmd is not None else 0.0
+        result |= np.linalg.norm(lost, axis=-1) > SATURATION_REL_TOL * np.maximum(requested, SATURATION_FLOOR)
     return result
 
 

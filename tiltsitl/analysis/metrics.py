@@ -33,7 +33,7 @@ def position_error_m(flight: FlightData) -> np.ndarray:
     """|p - p_sp| per sample (NaN where the position is not tracked)."""
     if flight.pos_sp_ned_m is None:
         return np.full(len(flight), np.nan)
-    return np.linalg.norm(flight.pos_ned_m - flight.pos_sp_ned_m, axis=1)
+    return norm3(flight.pos_ned_m - flight.pos_sp_ned_m)
 
 
 def attitude_error(flight: FlightData) -> np.ndarray:
@@ -49,20 +49,37 @@ def window_mask(time_s: np.ndarray, evaluation: Evaluation) -> np.ndarray:
     return (time_s >= start) & (time_s <= end)
 
 
-def _rotation_vector(q: np.ndarray) -> np.ndarray:
+def rotation_vector(q: np.ndarray) -> np.ndarray:
     """log map of unit quaternions (..., 4) -> rotation vectors (..., 3), shortest rotation."""
     q = np.where(q[..., :1] < 0, -q, q)
-    s = np.linalg.norm(q[..., 1:], axis=-1, keepdims=True)
+    s = norm3(q[..., 1:])[..., None]
     angle = 2.0 * np.arctan2(s, q[..., :1])
     scale = np.where(s > 1e-12, angle / np.where(s > 1e-12, s, 1.0), 2.0)
     return q[..., 1:] * scale
 
 
-def _qrel(q0: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """q0^-1 o q for a unit quaternion q0 (4,) and quaternions q (..., 4)."""
-    w0, v0 = q0[0], -q0[1:]
+def dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Dot products over the last axis of length 3, written out: element by element, so that a batch of
+    vehicles (tiltsitl.sweep.inflight) gets the same floats as one flight (a matmul may round otherwise)."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
+def norm3(a: np.ndarray) -> np.ndarray:
+    """Euclidean norms over the last axis of length 3, element by element like dot3."""
+    return np.sqrt(dot3(a, a))
+
+
+def sum_in_order(values: np.ndarray) -> float:
+    """The sum in sample order (not numpy's pairwise order): a running sum over slices of a flight
+    gives the same float."""
+    return float(np.cumsum(values)[-1]) if len(values) else 0.0
+
+
+def qrel(q0: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """q0^-1 o q for unit quaternions q0 (..., 4) and quaternions q (..., 4), broadcast."""
+    w0, v0 = q0[..., :1], -q0[..., 1:]
     w, v = q[..., :1], q[..., 1:]
-    return np.concatenate([w0 * w - v @ v0[:, None], w0 * v + w * v0 + np.cross(v0, v)], axis=-1)
+    return np.concatenate([w0 * w - dot3(v, v0)[..., None], w0 * v + w * v0 + np.cross(v0, v)], axis=-1)
 
 
 def _step(flight: FlightData, quantity: str, i0: int, i_end: int):
@@ -72,15 +89,15 @@ def _step(flight: FlightData, quantity: str, i0: int, i_end: int):
         if flight.pos_sp_ned_m is None or not np.isfinite(flight.pos_sp_ned_m[i_end]).all():
             return None
         delta = flight.pos_sp_ned_m[i_end] - flight.pos_ned_m[i0]
-        size = float(np.linalg.norm(delta))
-        progress = (flight.pos_ned_m[sl] - flight.pos_ned_m[i0]) @ (delta / size) if size > 0 else None
+        size = float(norm3(delta))
+        progress = dot3(flight.pos_ned_m[sl] - flight.pos_ned_m[i0], delta / size) if size > 0 else None
         return progress, size, position_error_m(flight)[sl]
     if flight.quat_sp is None or not np.isfinite(flight.quat_sp[i_end]).all():
         return None
     q0 = flight.quat[i0]
-    target = _rotation_vector(_qrel(q0, flight.quat_sp[i_end]))
-    size = float(np.linalg.norm(target))
-    progress = _rotation_vector(_qrel(q0, flight.quat[sl])) @ (target / size) if size > 0 else None
+    target = rotation_vector(qrel(q0, flight.quat_sp[i_end]))
+    size = float(norm3(target))
+    progress = dot3(rotation_vector(qrel(q0, flight.quat[sl])), target / size) if size > 0 else None
     return progress, size, attitude_error(flight)[sl]
 
 
@@ -119,7 +136,7 @@ def _stat(values: np.ndarray, fn) -> float | None:
 
 
 def _rms(values: np.ndarray) -> float | None:
-    return _stat(values, lambda v: np.sqrt(np.mean(v * v)))
+    return _stat(values, lambda v: np.sqrt(sum_in_order(v * v) / len(v)))
 
 
 def _max(values: np.ndarray) -> float | None:

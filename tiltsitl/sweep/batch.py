@@ -38,7 +38,6 @@ from pathlib import Path
 import numpy as np
 
 from tiltsitl import core, runner
-from tiltsitl.analysis import flightlog, metrics
 from tiltsitl.base import airframe as airframe_mod
 from tiltsitl.base.jsonsafe import jsonable
 from tiltsitl.base.layout import OUT, STATE
@@ -46,12 +45,14 @@ from tiltsitl.base.params import ParamError, lookup
 from tiltsitl.base.tomlfile import FileError
 from tiltsitl.control import stability
 from tiltsitl.reference import mission as mission_mod
+from tiltsitl.sweep import inflight
+from tiltsitl.sweep.inflight import InFlight
 
 LOG_HZ = 50.0                 # sampling of the logs the metrics are computed from (the telemetry rate)
 DIVERGED_POS_M = 1e3          # |p| beyond this (m), or any NaN, marks a vehicle unstable
 CRASH_CLEARANCE_M = 0.05      # on the ground at the end while the reference is higher than this: crashed
 OK, CRASHED, DIVERGED = "ok", "crashed", "diverged"
-PROGRESS_SLICE_S = 0.5        # simulated seconds per core call between two progress updates
+FLIGHT_SLICE_S = 0.1          # simulated seconds per core call: the log held at once is 5 rows per vehicle
 DEFAULT_MAX_LOG_MB = 256.0    # bound on the 50 Hz logs held at once (one chunk of vehicles)
 CSV_NAME, SUMMARY_NAME = "results.csv", "summary.json"
 
@@ -196,43 +197,70 @@ def batches(vehicles: list[Vehicle], max_log_bytes: float) -> list[list[Vehicle]
 
 
 def slices(n_steps: int, rate_hz: float) -> list[float]:
-    """Durations (s) of the core calls for ``n_steps`` control steps: about PROGRESS_SLICE_S each, a whole
+    """Durations (s) of the core calls for ``n_steps`` control steps: about FLIGHT_SLICE_S each, a whole
     number of log periods, so that the pieces log exactly what one call would."""
     log_every = max(1, int(round(rate_hz / LOG_HZ)))
-    per = log_every * max(1, int(round(PROGRESS_SLICE_S * rate_hz / log_every)))
+    per = log_every * max(1, int(round(FLIGHT_SLICE_S * rate_hz / log_every)))
     steps = [per] * (n_steps // per) + ([n_steps % per] if n_steps % per else [])
     return [k / rate_hz for k in steps]
 
 
-def simulate(af, batch: list[Vehicle], progress: "Progress") -> tuple[core.Fleet, np.ndarray]:
-    """Fly one batch; returns (the fleet at the end, logs (N, R, OUT) with unfilled rows dropped)."""
+def fly(af, batch: list[Vehicle], progress=None, on_slice=None) -> tuple[core.Fleet, list[str], InFlight]:
+    """Fly one batch (one run, one control rate) in slices of about FLIGHT_SLICE_S, folding each slice's
+    log into the in-flight metrics and dropping it; returns (the fleet at the end, outcomes, metrics).
+    ``progress(vehicle_seconds)`` is called after every slice, ``on_slice(log)`` sees every slice."""
     run, rate = batch[0].run, batch[0].control_rate_hz
     fleet = core.Fleet.create(af, [v.params for v in batch], pos_ned_m=run.initial.pos_ned_m,
                               quat=run.initial.quat)
     sp = runner.reference_table(run, rate)
-    logs = []
-    for duration in slices(int(round(run.duration_s * rate)), rate):
-        logs.append(fleet.advance(duration, sp, sp_t0=0.0, sp_dt=1.0 / rate, log_hz=LOG_HZ, keep_out=False))
-        progress.update(len(batch) * duration)
-    # rows past a call's last sample stay NaN when the rate is not a multiple of LOG_HZ: drop them
-    logs = [lg if not np.isnan(lg[0, -1, OUT.time_s]) else lg[:, ~np.isnan(lg[0, :, OUT.time_s])] for lg in logs]
-    return fleet, np.concatenate(logs, axis=1)
+    durations = slices(int(round(run.duration_s * rate)), rate)
+    times = inflight.call_times(durations, rate, LOG_HZ)
+    acc = InFlight(run.evaluation, inflight.Schedule.of(run.evaluation, np.concatenate(times), sp, 1.0 / rate),
+                   fleet.n)
+    bad, last = np.zeros(fleet.n, dtype=bool), None
+    for duration, t in zip(durations, times):
+        log = fleet.advance(duration, sp, sp_t0=0.0, sp_dt=1.0 / rate, log_hz=LOG_HZ, keep_out=False)
+        log = log[:, :len(t)]  # rows past a call's last sample stay NaN when the rate is not a multiple of LOG_HZ
+        bad |= diverged_log(log)
+        acc.fold(log)
+        last = log[:, -1]
+        if on_slice is not None:
+            on_slice(log)
+        if progress is not None:
+            progress(len(batch) * duration)
+    div = bad | diverged_state(fleet.x)
+    cr = crashed_last(last)
+    return fleet, [DIVERGED if d else CRASHED if c else OK for d, c in zip(div, cr)], acc
+
+
+def diverged_log(log: np.ndarray) -> np.ndarray:
+    """(N,) True where any logged position (N, R, OUT) is NaN or farther than DIVERGED_POS_M."""
+    p = log[:, :, OUT["pos_ned_m"]]
+    with np.errstate(invalid="ignore", over="ignore"):
+        return np.any(~np.isfinite(p), axis=(1, 2)) | np.any(np.linalg.norm(p, axis=2) > DIVERGED_POS_M, axis=1)
+
+
+def diverged_state(x: np.ndarray) -> np.ndarray:
+    """(N,) True where a final state is NaN or its position farther than DIVERGED_POS_M."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        far = np.linalg.norm(x[:, STATE["pos_ned_m"]], axis=1) > DIVERGED_POS_M
+    return np.any(~np.isfinite(x), axis=1) | far
 
 
 def diverged(x: np.ndarray, log: np.ndarray) -> np.ndarray:
     """(N,) True where a vehicle's final state or any logged position is NaN or farther than DIVERGED_POS_M."""
-    p = log[:, :, OUT["pos_ned_m"]]
-    with np.errstate(invalid="ignore", over="ignore"):
-        bad_log = np.any(~np.isfinite(p), axis=(1, 2)) | np.any(np.linalg.norm(p, axis=2) > DIVERGED_POS_M, axis=1)
-        far = np.linalg.norm(x[:, STATE["pos_ned_m"]], axis=1) > DIVERGED_POS_M
-    return bad_log | np.any(~np.isfinite(x), axis=1) | far
+    return diverged_log(log) | diverged_state(x)
+
+
+def crashed_last(last: np.ndarray) -> np.ndarray:
+    """(N,) True where the last logged sample (N, OUT) lies on the ground while the position reference is above it."""
+    with np.errstate(invalid="ignore"):
+        return (last[:, OUT.on_ground] == 1.0) & (last[:, OUT.sp_pos_ned_m + 2] < -CRASH_CLEARANCE_M)
 
 
 def crashed(log: np.ndarray) -> np.ndarray:
     """(N,) True where the last logged sample lies on the ground while the position reference is above it."""
-    last = log[:, -1]
-    with np.errstate(invalid="ignore"):
-        return (last[:, OUT.on_ground] == 1.0) & (last[:, OUT.sp_pos_ned_m + 2] < -CRASH_CLEARANCE_M)
+    return crashed_last(log[:, -1])
 
 
 def outcomes(x: np.ndarray, log: np.ndarray) -> list[str]:
@@ -245,11 +273,6 @@ def predicted_spectral_radius(row: np.ndarray) -> float:
     """The largest spectral radius of the vehicle's discrete axis loops (>= 1: predicted unstable)."""
     rate = float(row[core.P.CTL_RATE_HZ])
     return max(stability.spectral_radius(a, rate) for a in stability.axis_loops(row).values())
-
-
-def metrics_of(rows: np.ndarray, run: mission_mod.Run) -> dict:
-    """The ground station's metrics of one logged flight (OUT rows)."""
-    return metrics.compute(flightlog.FlightData.from_out_rows(rows), run.evaluation)
 
 
 # --- the sweep ----------------------------------------------------------------------------------
@@ -272,9 +295,9 @@ def run_sweep(af, vehicles: list[Vehicle], max_log_bytes: float = DEFAULT_MAX_LO
     metric_names: list[str] = []
     t0 = time.perf_counter()
     for batch in batches(vehicles, max_log_bytes):
-        fleet, log = simulate(af, batch, progress)
-        for k, (vehicle, result) in enumerate(zip(batch, outcomes(fleet.x, log))):
-            m = {} if result == DIVERGED else _scalars(metrics_of(log[k], vehicle.run))
+        fleet, results, acc = fly(af, batch, progress.update)
+        for k, (vehicle, result) in enumerate(zip(batch, results)):
+            m = {} if result == DIVERGED else _scalars(acc.metrics_of(k))
             metric_names += [name for name in m if name not in metric_names]
             rows[vehicle.index] = {"vehicle": vehicle.index, "run": vehicle.run.name, **vehicle.varied,
                                    "outcome": result, "stable": int(result == OK),
