@@ -86,7 +86,7 @@ def test_in_flight_metrics_equal_compute_on_the_whole_log_bit_for_bit(tmp_path, 
     for k in range(len(VARIED)):
         want = metrics.compute(flightlog.FlightData.from_out_rows(log[k]), run.evaluation)
         got = acc.metrics_of(k)
-        assert list(got) == list(want)
+        assert list(got) == list(want) == list(inflight.METRIC_KEYS)
         for key in want:
             assert _same(got[key], want[key]), (case, VARIED[k], key, got[key], want[key])
     # the cases reach what they are there for: settling found, never found, and saturation

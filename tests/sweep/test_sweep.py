@@ -100,7 +100,7 @@ def test_chunking_does_not_change_the_numbers(mission_file, tmp_path):
     """One vehicle per chunk (a tiny log budget) gives the table of one batch."""
     args = ["sweep", str(mission_file), "--run", "eso", "--vary", "SIM_MASS_SCALE=0.8:1.2:3", "--no-plots"]
     assert cli.main(args + ["--out", str(tmp_path / "a")]) == 0
-    assert cli.main(args + ["--out", str(tmp_path / "b"), "--max-log-mb", "0.01"]) == 0
+    assert cli.main(args + ["--out", str(tmp_path / "b"), "--chunk", "1", "--max-log-mb", "0.01"]) == 0
     assert read_csv(tmp_path / "a" / "results.csv") == read_csv(tmp_path / "b" / "results.csv")
     assert not list((tmp_path / "a").glob("*.png"))
 

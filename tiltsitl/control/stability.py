@@ -88,6 +88,51 @@ def axis_loops(row: np.ndarray) -> dict[str, AxisLoop]:
     return loops
 
 
+def worst_spectral_radii(rows: np.ndarray) -> np.ndarray:
+    """(N,) for parameter rows (N, ROW): the largest spectral radius of each row's six axis loops,
+    max over axis_loops(row) of spectral_radius, for a batch at once. The matrices are those of
+    closed_loop_matrix, operation for operation (so the same floats); each distinct one is solved once."""
+    rows = np.atleast_2d(rows)
+    col, six = ROW.col, np.ones(6)
+
+    def loops(trans, rot) -> np.ndarray:  # (N, 6) in axis_loops' order: translation x, rotation x, ...
+        return np.stack([v for i in range(3) for v in (trans(i), rot(i))], axis=1)
+
+    k = loops(lambda i: rows[:, col.POS_K_X + i], lambda i: 0.5 * rows[:, col.ATT_K_Q])
+    kp = loops(lambda i: rows[:, col.VEL_KP_X + i], lambda i: rows[:, col.RATE_KP_X + i])
+    kd = loops(lambda i: rows[:, col.VEL_KD_X + i], lambda i: rows[:, col.RATE_KD_X + i])
+    beta1 = loops(lambda i: rows[:, col.ESO_F_B1], lambda i: rows[:, col.ESO_M_B1])
+    beta2 = loops(lambda i: rows[:, col.ESO_F_B2], lambda i: rows[:, col.ESO_M_B2])
+    ki = loops(lambda i: rows[:, col.PID_VEL_KI], lambda i: rows[:, col.PID_RATE_KI])
+    b = loops(lambda i: 1.0 / rows[:, col.SIM_MASS_SCALE], lambda i: 1.0 / rows[:, col.SIM_J_SCALE])
+    dt = (1.0 / rows[:, col.CTL_RATE_HZ])[:, None] * six
+    pid = (rows[:, col.CTL_TYPE].astype(int) == CTL_PID)[:, None] & (six > 0)
+    zero, one = np.zeros_like(k), np.ones_like(k)
+    c = 1.0 / (1.0 + kd)
+    F0 = np.stack([c * (-kp * k), c * (-kp - kd * k), c * zero, c * zero], axis=-1)
+    u = np.where(pid[..., None], F0 + np.stack([zero, zero, zero, ki], axis=-1),
+                 F0 - np.array([0.0, 0.0, 0.0, 1.0]))
+    M = np.empty(k.shape + (4, 4))
+    M[..., 0, :] = np.stack([one, dt, zero, zero], axis=-1) + (0.5 * dt * dt * b)[..., None] * u
+    M[..., 1, :] = np.array([0.0, 1.0, 0.0, 0.0]) + (dt * b)[..., None] * u
+    innov = np.array([0.0, 1.0, -1.0, 0.0])
+    e3 = np.array([0.0, 0.0, 0.0, 1.0])
+    M[..., 2, :] = np.where(pid[..., None], np.array([0.0, 0.0, 1.0, 0.0]),
+                            np.array([0.0, 0.0, 1.0, 0.0]) + dt[..., None] * (u + e3 + beta1[..., None] * innov))
+    M[..., 3, :] = np.where(pid[..., None], e3 + dt[..., None] * np.stack([-k, -one, zero, zero], axis=-1),
+                            e3 + (dt * beta2)[..., None] * innov)
+    rho = np.empty(k.shape)
+    for is_pid, keep in ((False, [0, 1, 2, 3]), (True, [0, 1, 3])):  # the PID does not use z1: drop it
+        sel = pid == is_pid
+        if not sel.any():
+            continue
+        mats = M[sel][:, keep][:, :, keep]
+        distinct, back = np.unique(mats.reshape(len(mats), -1), axis=0, return_inverse=True)
+        radii = np.max(np.abs(np.linalg.eigvals(distinct.reshape(-1, len(keep), len(keep)))), axis=-1)
+        rho[sel] = radii[back.ravel()]
+    return rho.max(axis=1)
+
+
 def minimum_stable_rate_hz(a: AxisLoop, lo: float = 1.0, hi: float = 1e6) -> float | None:
     """Lowest control rate (within 1 %) at which the axis loop is stable, by bisection; None if
     it is not stable even at ``hi`` (the continuous-time loop itself is unstable)."""

@@ -26,34 +26,42 @@ names and bad ranges are errors that name the parameter (exit code 2).
 
 from __future__ import annotations
 
-import csv
+import contextlib
 import itertools
 import json
 import math
+import statistics
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from tiltsitl import core, runner
 from tiltsitl.base import airframe as airframe_mod
+from tiltsitl.base.exitcodes import EXIT_FAILURE, EXIT_OK, EXIT_USAGE
 from tiltsitl.base.jsonsafe import jsonable
 from tiltsitl.base.layout import OUT, STATE
 from tiltsitl.base.params import ParamError, lookup
 from tiltsitl.base.tomlfile import FileError
 from tiltsitl.control import stability
 from tiltsitl.reference import mission as mission_mod
-from tiltsitl.sweep import inflight
+from tiltsitl.sweep import cluster as cluster_mod
+from tiltsitl.sweep import inflight, parts
 from tiltsitl.sweep.inflight import InFlight
 
 LOG_HZ = 50.0                 # sampling of the logs the metrics are computed from (the telemetry rate)
 DIVERGED_POS_M = 1e3          # |p| beyond this (m), or any NaN, marks a vehicle unstable
 CRASH_CLEARANCE_M = 0.05      # on the ground at the end while the reference is higher than this: crashed
-OK, CRASHED, DIVERGED = "ok", "crashed", "diverged"
+OK, CRASHED, DIVERGED, FAILED = "ok", "crashed", "diverged", "failed"  # FAILED: could not be flown
 FLIGHT_SLICE_S = 0.1          # simulated seconds per core call: the log held at once is 5 rows per vehicle
-DEFAULT_MAX_LOG_MB = 256.0    # bound on the 50 Hz logs held at once (one chunk of vehicles)
+DEFAULT_MAX_LOG_MB = 256.0    # bound on the 50 Hz slice logs held at once (one chunk of vehicles)
+LOCAL_CHUNK = 4096            # vehicles per chunk here: the numba threads share it; a part every few seconds
+MAX_VEHICLES = 100_000        # a sweep larger than this needs --yes
+WARM_S = 0.05                 # simulated seconds of the small batch that times a cluster worker
+TIMING_NAME = "timing.json"
 CSV_NAME, SUMMARY_NAME = "results.csv", "summary.json"
 
 
@@ -143,18 +151,26 @@ def grid(variations: list[Variation]) -> list[dict[str, float]]:
     return [{v.name: float(x) for v, x in zip(variations, point)} for point in itertools.product(*axes)]
 
 
-def monte_carlo(variations: list[Variation], samples: int, seed: int) -> list[dict[str, float]]:
-    """``samples`` points, each parameter uniform in [min, max] of its range (integers: each whole
-    number equally likely), from numpy's default generator seeded with ``seed``."""
-    rng = np.random.default_rng(seed)
+def monte_carlo(variations: list[Variation], samples: int, seed: int, start: int = 0) -> list[dict[str, float]]:
+    """Points ``start`` .. ``samples`` - 1, each parameter uniform in [min, max] of its range (integers:
+    each whole number equally likely). Point i's values come from counter block i of a Philox
+    generator keyed with ``seed`` (one block, four 64-bit words, per four parameters): they depend on
+    the seed and i alone, never on how many points there are or how they are chunked."""
+    blocks = max(1, math.ceil(len(variations) / 4))
+    gen = np.random.Philox(key=seed)
+    gen.advance(start * blocks)
+    n = max(samples - start, 0)
+    words = gen.random_raw(size=n * blocks * 4).reshape(n, blocks * 4)
+    u = (words >> np.uint64(11)).astype(float) * 2.0**-53  # 53 random bits: uniform in [0, 1)
     columns = {}
-    for v in variations:
+    for j, v in enumerate(variations):
         lo, hi = min(v.start, v.stop), max(v.start, v.stop)
         if v.integer:
-            columns[v.name] = rng.integers(math.ceil(lo), math.floor(hi) + 1, size=samples).astype(float)
+            first, last = math.ceil(lo), math.floor(hi)
+            columns[v.name] = np.minimum(first + np.floor(u[:, j] * (last - first + 1)), last)
         else:
-            columns[v.name] = rng.uniform(lo, hi, size=samples)
-    return [{name: float(col[i]) for name, col in columns.items()} for i in range(samples)]
+            columns[v.name] = lo + (hi - lo) * u[:, j]
+    return [{name: float(col[i]) for name, col in columns.items()} for i in range(n)]
 
 
 # --- the vehicles and their batches --------------------------------------------------------------
@@ -179,21 +195,35 @@ def plan(runs: list[mission_mod.Run], points: list[dict[str, float]]) -> list[Ve
     return [Vehicle(i, run, point) for i, (run, point) in enumerate(itertools.product(runs, points))]
 
 
-def log_rows(duration_s: float) -> int:
-    return int(math.floor(duration_s * LOG_HZ + 1e-9)) + 1
+@dataclass(frozen=True)
+class Chunk:
+    """Vehicles of one run and one control rate (one batch of the core): the unit of work, of
+    output (one part) and of resumption."""
+
+    id: int
+    vehicles: tuple[Vehicle, ...]
+
+    def describe(self) -> str:
+        first, last = self.vehicles[0].index, self.vehicles[-1].index
+        return f"chunk {self.id} (vehicles {first}..{last}, run {self.vehicles[0].run.name})"
 
 
-def batches(vehicles: list[Vehicle], max_log_bytes: float) -> list[list[Vehicle]]:
-    """Vehicles of one run and one control rate (one setpoint table), in chunks whose logs fit."""
+def chunks(vehicles: list[Vehicle], size: int) -> list[Chunk]:
+    """The vehicles grouped by run and control rate (one setpoint table each), ``size`` at most per
+    chunk, numbered in order."""
     groups: dict[tuple[str, float], list[Vehicle]] = {}
     for v in vehicles:
         groups.setdefault((v.run.name, v.control_rate_hz), []).append(v)
-    out = []
+    out: list[Chunk] = []
     for group in groups.values():
-        per_vehicle = log_rows(group[0].run.duration_s) * OUT.size * 8
-        size = max(1, int(max_log_bytes // per_vehicle))
-        out += [group[i:i + size] for i in range(0, len(group), size)]
+        out += [Chunk(len(out) + k, tuple(group[i:i + size])) for k, i in enumerate(range(0, len(group), size))]
     return out
+
+
+def memory_chunk(max_log_bytes: float) -> int:
+    """The most vehicles whose slice logs (FLIGHT_SLICE_S at LOG_HZ, OUT rows) fit ``max_log_bytes``."""
+    rows = math.ceil(FLIGHT_SLICE_S * LOG_HZ) + 1
+    return max(1, int(max_log_bytes // (rows * OUT.size * 8)))
 
 
 def slices(n_steps: int, rate_hz: float) -> list[float]:
@@ -271,8 +301,76 @@ def outcomes(x: np.ndarray, log: np.ndarray) -> list[str]:
 
 def predicted_spectral_radius(row: np.ndarray) -> float:
     """The largest spectral radius of the vehicle's discrete axis loops (>= 1: predicted unstable)."""
-    rate = float(row[core.P.CTL_RATE_HZ])
-    return max(stability.spectral_radius(a, rate) for a in stability.axis_loops(row).values())
+    return float(stability.worst_spectral_radii(row[None, :])[0])
+
+
+# --- one chunk, wherever it flies ---------------------------------------------------------------
+
+@dataclass
+class ChunkResult:
+    chunk_id: int
+    rows: list[dict]        # one per vehicle of the chunk, in its order
+    failures: list[dict]    # vehicles that could not be flown: their index, run, varied values, error
+    vehicle_steps: int
+    wall_s: float
+
+
+def vehicle_steps(vehicles) -> int:
+    return sum(int(round(v.run.duration_s * v.control_rate_hz)) for v in vehicles)
+
+
+def fly_rows(af, vehicles: list[Vehicle], progress=None) -> list[dict]:
+    """Fly vehicles of one run and rate as one batch: one result row each."""
+    fleet, results, acc = fly(af, vehicles, progress)
+    rho = stability.worst_spectral_radii(fleet.row)
+    return [{"vehicle": v.index, "run": v.run.name, **v.varied, "outcome": result, "stable": int(result == OK),
+             "predicted_spectral_radius": float(rho[k]),
+             **({} if result == DIVERGED else _scalars(acc.metrics_of(k)))}
+            for k, (v, result) in enumerate(zip(vehicles, results))]
+
+
+def fly_chunk(af, chunk: Chunk, progress=None) -> ChunkResult:
+    """Fly a chunk. Should the batch raise, every vehicle flies alone, so that the ones that fail are
+    named (with their parameters) and the others still count."""
+    t0 = time.perf_counter()
+    vehicles = list(chunk.vehicles)
+    try:
+        rows, failures = fly_rows(af, vehicles, progress), []
+    except Exception:  # noqa: BLE001  which vehicle? each alone tells
+        rows, failures = [], []
+        for v in vehicles:
+            try:
+                rows += fly_rows(af, [v])
+            except Exception as e:  # noqa: BLE001  a result of the sweep, reported with the vehicle
+                failures.append({"vehicle": v.index, "run": v.run.name, **v.varied,
+                                 "error": f"{type(e).__name__}: {e}"})
+                rows.append({"vehicle": v.index, "run": v.run.name, **v.varied, "outcome": FAILED, "stable": 0,
+                             "predicted_spectral_radius": math.nan})
+    return ChunkResult(chunk.id, rows, failures, vehicle_steps(vehicles), time.perf_counter() - t0)
+
+
+def fly_chunk_on_worker(af, chunk: Chunk) -> ChunkResult:
+    """fly_chunk on a cluster worker: the core on one thread (the cluster's parallelism is its workers)."""
+    numba.set_num_threads(1)
+    return fly_chunk(af, chunk)
+
+
+def warm_worker(af) -> float:
+    """On a worker: load the compiled core (once per process), then time a small batch; returns
+    vehicle-steps per second."""
+    numba.set_num_threads(1)
+    fleet = core.Fleet.create(af, {}, n=core.PARALLEL_MIN_VEHICLES)
+    sp = core.hold_setpoint((0.0, 0.0, -1.0))
+    fleet.advance(0.01, sp)
+    t0 = time.perf_counter()
+    fleet.advance(WARM_S, sp)
+    return fleet.n * WARM_S * float(fleet.row[0, core.P.CTL_RATE_HZ]) / (time.perf_counter() - t0)
+
+
+def _scalars(m: dict) -> dict:
+    """The metrics that fit a table cell (numbers and flags); lists such as window_s stay in metrics.json."""
+    return {k: (float(v) if v is not None else math.nan) for k, v in m.items()
+            if v is None or isinstance(v, (int, float, np.floating, np.integer))}
 
 
 # --- the sweep ----------------------------------------------------------------------------------
@@ -283,39 +381,47 @@ class SweepResult:
     metric_names: list[str]     # scalar metrics, in the order tiltsitl.analysis.metrics gives them
     wall_s: float
     vehicle_steps: int
+    failures: list[dict]
 
 
-def run_sweep(af, vehicles: list[Vehicle], max_log_bytes: float = DEFAULT_MAX_LOG_MB * 2**20,
-              progress_stream=None) -> SweepResult:
-    """Fly every vehicle (batches of one run and one rate), judge it, and return one row per vehicle;
-    the progress bar goes to ``progress_stream`` (default: sys.stderr at call time)."""
-    total = sum(v.run.duration_s for v in vehicles)
-    progress = Progress(total, "vehicle-s", progress_stream or sys.stderr)
-    rows: dict[int, dict] = {}
-    metric_names: list[str] = []
+def run_sweep(af, chunk_list: list[Chunk], out: Path, client=None, progress_stream=None) -> SweepResult:
+    """Fly the chunks not yet in ``out`` (here, or on the cluster of ``client``), writing each one's
+    part as it arrives, then merge every part; the progress bar goes to ``progress_stream`` (stderr)."""
+    done = parts.finished_chunks(out)
+    todo = [c for c in chunk_list if c.id not in done]
+    stream = progress_stream or sys.stderr
+    progress = Progress(sum(len(c.vehicles) for c in chunk_list), "vehicles", stream,
+                        already=sum(len(c.vehicles) for c in chunk_list if c.id in done))
+    failures: list[dict] = []
     t0 = time.perf_counter()
-    for batch in batches(vehicles, max_log_bytes):
-        fleet, results, acc = fly(af, batch, progress.update)
-        for k, (vehicle, result) in enumerate(zip(batch, results)):
-            m = {} if result == DIVERGED else _scalars(acc.metrics_of(k))
-            metric_names += [name for name in m if name not in metric_names]
-            rows[vehicle.index] = {"vehicle": vehicle.index, "run": vehicle.run.name, **vehicle.varied,
-                                   "outcome": result, "stable": int(result == OK),
-                                   "predicted_spectral_radius": predicted_spectral_radius(fleet.row[k]), **m}
+
+    def finished(result: ChunkResult) -> None:
+        parts.write_part(out, result.chunk_id, result.rows)
+        for f in result.failures:
+            failures.append(f)
+            varied = ", ".join(f"{k}={v:g}" for k, v in f.items() if k not in ("vehicle", "run", "error"))
+            print(f"\ntiltsitl sweep: vehicle {f['vehicle']} (run {f['run']}, {varied}) failed: {f['error']}",
+                  file=stream)
+
+    def lost(chunk: Chunk, error: BaseException) -> None:
+        failures.extend({"vehicle": v.index, "run": v.run.name, **v.varied,
+                         "error": f"{chunk.describe()} lost: {type(error).__name__}: {error}"} for v in chunk.vehicles)
+        print(f"\ntiltsitl sweep: {chunk.describe()} could not be run: {error}; --resume {out} runs it again",
+              file=stream)
+
+    if client is None:
+        for chunk in todo:
+            duration = chunk.vehicles[0].run.duration_s
+            finished(fly_chunk(af, chunk, lambda vehicle_s: progress.update(vehicle_s / duration)))
+    else:
+        cluster_mod.run(client, fly_chunk_on_worker, af, todo,
+                        lambda r: (finished(r), progress.update(len(r.rows))), lost)
     progress.close()
     wall = time.perf_counter() - t0
-    steps = sum(int(round(v.run.duration_s * v.control_rate_hz)) for v in vehicles)
-    ordered = [rows[v.index] for v in vehicles]
-    for r in ordered:
-        for name in metric_names:
-            r.setdefault(name, math.nan)
-    return SweepResult(ordered, metric_names, wall, steps)
-
-
-def _scalars(m: dict) -> dict:
-    """The metrics that fit a table cell (numbers and flags); lists such as window_s stay in metrics.json."""
-    return {k: (float(v) if v is not None else math.nan) for k, v in m.items()
-            if v is None or isinstance(v, (int, float, np.floating, np.integer))}
+    complete = [c.id for c in chunk_list if parts.part_path(out, c.id).is_file()]
+    rows = parts.read_parts(out, complete)
+    names = [k for k in inflight.METRIC_KEYS if any(k in r for r in rows)]
+    return SweepResult(rows, names, wall, vehicle_steps(v for c in todo for v in c.vehicles), failures)
 
 
 # --- output -------------------------------------------------------------------------------------
@@ -323,28 +429,19 @@ def _scalars(m: dict) -> dict:
 def write_csv(path: Path, result: SweepResult, variations: list[Variation]) -> None:
     columns = (["vehicle", "run"] + [v.name for v in variations] + ["outcome", "stable", "predicted_spectral_radius"]
                + result.metric_names)
-    with path.open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(columns)
-        for r in result.rows:
-            w.writerow([_cell(r[c]) for c in columns])
-
-
-def _cell(v) -> str:
-    if isinstance(v, float):
-        return "" if math.isnan(v) else repr(v)
-    return str(v)
+    parts.write_rows(path, columns, result.rows)
 
 
 def summary(mission, runs: list[str], variations: list[Variation], result: SweepResult,
-            samples: int | None, seed: int | None) -> dict:
+            samples: int | None, seed: int | None, steps: int) -> dict:
+    """What the sweep found, from its rows alone (no times: a cluster's summary is the local one's)."""
     per_run = {}
     for name in runs:
         mine = [r for r in result.rows if r["run"] == name]
         stable = [r for r in mine if r["stable"]]
         stats = {}
         for m in result.metric_names:
-            vals = np.array([r[m] for r in stable], dtype=float)
+            vals = np.array([r.get(m, math.nan) for r in stable], dtype=float)
             vals = vals[np.isfinite(vals)]
             if vals.size:
                 stats[m] = {"min": float(vals.min()), "median": float(np.median(vals)), "max": float(vals.max())}
@@ -356,20 +453,21 @@ def summary(mission, runs: list[str], variations: list[Variation], result: Sweep
         "mode": "monte-carlo" if samples else "grid", "samples": samples, "seed": seed,
         "variations": [v.as_dict() for v in variations],
         "vehicles": len(result.rows), "unstable": sum(1 - r["stable"] for r in result.rows),
-        "wall_s": result.wall_s, "vehicle_steps": result.vehicle_steps,
-        "vehicle_steps_per_s": result.vehicle_steps / result.wall_s if result.wall_s > 0 else None,
+        "failed": sum(r["outcome"] == FAILED for r in result.rows),
+        "vehicle_steps": steps,
         "per_run": per_run,
     }
 
 
 class Progress:
-    """A one-line progress bar on a stream (stderr), redrawn at most every ``every_s`` seconds."""
+    """A one-line progress bar on a stream (stderr): done, rate and time left, redrawn at most every
+    ``every_s`` seconds. ``already`` counts as done but not in the rate (a resumed sweep's parts)."""
 
     WIDTH = 30
 
-    def __init__(self, total: float, unit: str, stream, every_s: float = 0.25):
+    def __init__(self, total: float, unit: str, stream, every_s: float = 0.25, already: float = 0.0):
         self.total, self.unit, self.stream, self.every_s = max(total, 1e-12), unit, stream, every_s
-        self.done, self.t0, self.shown = 0.0, time.perf_counter(), -1.0
+        self.done, self.already, self.t0, self.shown = already, already, time.perf_counter(), -1.0
 
     def update(self, amount: float) -> None:
         self.done += amount
@@ -382,9 +480,10 @@ class Progress:
         frac = min(self.done / self.total, 1.0)
         bar = "#" * int(frac * self.WIDTH)
         elapsed = now - self.t0
-        eta = elapsed * (1.0 - frac) / frac if frac > 0 else math.nan
+        rate = (self.done - self.already) / elapsed if elapsed > 0 else 0.0
+        eta = (self.total - self.done) / rate if rate > 0 else math.nan
         print(f"\rsweep [{bar:<{self.WIDTH}}] {100 * frac:5.1f}%  {self.done:,.0f}/{self.total:,.0f} {self.unit}"
-              f"  {elapsed:.1f} s, {eta:.1f} s left", end="", file=self.stream, flush=True)
+              f"  {rate:,.1f}/s  {elapsed:.1f} s, {eta:.1f} s left", end="", file=self.stream, flush=True)
 
     def close(self) -> None:
         if self.shown < 0 or self.done < self.total:
@@ -425,36 +524,104 @@ def _overrides(runs: list, variations: list[Variation]) -> list[str]:
             for r in runs for v in variations if v.name in r.params]
 
 
+PLAN_KEYS = ("mission", "run", "vary", "samples", "seed", "max_log_mb", "chunk")
+
+
+def _plan_args(args) -> None:
+    """--resume DIR: the plan's options in ``args`` (given again on the command line: an error)."""
+    if args.out is not None:
+        raise SweepError("--resume DIR writes to DIR: leave --out out")
+    saved = parts.read_plan(Path(args.resume))
+    given = [k for k in PLAN_KEYS if k != "max_log_mb" and getattr(args, k) not in (None, [])]
+    if given:
+        raise SweepError(f"--resume takes the sweep as planned in {args.resume}/{parts.PLAN_NAME}; "
+                         f"leave out {', '.join('--' + k.replace('_', '-') if k != 'mission' else 'MISSION' for k in given)}")
+    for k in PLAN_KEYS:
+        setattr(args, k, saved[k])
+    args.out = args.resume
+
+
+def _chunk_size(args, client, af, vehicles: list[Vehicle], stream) -> int:
+    cap = memory_chunk(args.max_log_mb * 2**20)
+    if args.chunk is not None:
+        return args.chunk
+    if client is None:
+        return min(LOCAL_CHUNK, cap)
+    threads = cluster_mod.check_workers(client)
+    rates = client.run(warm_worker, af)
+    rate = statistics.median(rates.values())
+    overhead = cluster_mod.task_overhead_s(client)
+    vehicle_s = vehicle_steps(vehicles) / len(vehicles) / rate
+    size = cluster_mod.chunk_size(overhead, vehicle_s, len(vehicles), threads, cap)
+    print(f"cluster {client.scheduler.address}: {len(rates)} worker(s), {threads} thread(s), "
+          f"{rate:,.0f} vehicle-steps/s per thread, {1e3 * overhead:.1f} ms per task: "
+          f"{size} vehicles per chunk", file=stream)
+    return size
+
+
 def _sweep(args) -> int:
+    stream = sys.stderr
     try:
+        if args.resume is not None:
+            _plan_args(args)
+        elif args.out is None:
+            raise SweepError("--out DIR is needed (or --resume DIR)")
+        if args.mission is None:
+            raise SweepError("MISSION is needed: the mission file to fly")
         if args.max_log_mb <= 0:
             raise SweepError(f"--max-log-mb must be > 0, got {args.max_log_mb:g}")
+        if args.chunk is not None and args.chunk < 1:
+            raise SweepError(f"--chunk must be at least 1, got {args.chunk}")
+        if args.cluster is not None:
+            cluster_mod.parse_address(args.cluster)
         variations, points = _points(args)
         mission = mission_mod.load(args.mission)
         runs = _selected_runs(mission, args.run)
         vehicles = plan(runs, points)
+        if len(vehicles) > MAX_VEHICLES and not args.yes and args.resume is None:
+            raise SweepError(f"this sweep makes {len(vehicles):,} vehicles ({len(runs)} run(s) x {len(points):,} "
+                             f"point(s)), more than {MAX_VEHICLES:,}: add --yes to fly them")
         af = airframe_mod.load(mission.airframe_path)
-    except (SweepError, FileError, ParamError) as e:
-        print(f"tiltsitl sweep: error: {e}", file=sys.stderr)
-        return 2
+    except (SweepError, FileError, ParamError, parts.PartsError, ValueError) as e:
+        print(f"tiltsitl sweep: error: {e}", file=stream)
+        return EXIT_USAGE
     for note in _overrides(runs, variations):
-        print(f"tiltsitl sweep: note: {note}", file=sys.stderr)
+        print(f"tiltsitl sweep: note: {note}", file=stream)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     print(f"sweep {mission.name}: {len(vehicles)} vehicles ({len(runs)} run(s) x {len(points)} point(s))",
-          file=sys.stderr)
-    result = run_sweep(af, vehicles, args.max_log_mb * 2**20)
+          file=stream)
+    try:
+        with cluster_mod.connect(args.cluster) if args.cluster else contextlib.nullcontext() as client:
+            if client is not None and args.resume is not None:
+                cluster_mod.check_workers(client)
+            args.chunk = _chunk_size(args, client, af, vehicles, stream)
+            if args.resume is None:
+                parts.clear(out)
+                parts.write_plan(out, {k: (str(Path(args.mission).resolve()) if k == "mission" else getattr(args, k))
+                                       for k in PLAN_KEYS})
+            result = run_sweep(af, chunks(vehicles, args.chunk), out, client, stream)
+    except cluster_mod.ClusterError as e:
+        print(f"tiltsitl sweep: error: {e}", file=stream)
+        return EXIT_USAGE
+    if len(result.rows) < len(vehicles):
+        print(f"tiltsitl sweep: {len(vehicles) - len(result.rows)} of {len(vehicles)} vehicles are missing; "
+              f"--resume {out} flies them", file=stream)
+        return EXIT_FAILURE
     write_csv(out / CSV_NAME, result, variations)
     doc = summary(mission, [r.name for r in runs], variations, result, args.samples,
-                  (0 if args.seed is None else args.seed) if args.samples else None)
+                  (0 if args.seed is None else args.seed) if args.samples else None, vehicle_steps(vehicles))
     if not args.no_plots:
         from tiltsitl.sweep import plots as sweep_plots  # matplotlib loads only when figures are drawn
 
         doc["figures"] = [p.name for p in sweep_plots.plot_all(result.rows, variations, doc["runs"], out)]
     (out / SUMMARY_NAME).write_text(json.dumps(jsonable(doc), indent=2) + "\n")
+    rate = result.vehicle_steps / max(result.wall_s, 1e-9)
+    timing = {"wall_s": result.wall_s, "vehicle_steps": result.vehicle_steps, "vehicle_steps_per_s": rate,
+              "vehicles_per_chunk": args.chunk, "cluster": args.cluster}
+    (out / TIMING_NAME).write_text(json.dumps(jsonable(timing), indent=2) + "\n")
     print(f"{len(vehicles)} vehicles, {doc['unstable']} unstable, {result.wall_s:.1f} s "
-          f"({result.vehicle_steps / max(result.wall_s, 1e-9):,.0f} vehicle-steps/s); results in {out}/")
-    return 0
+          f"({rate:,.0f} vehicle-steps/s); results in {out}/")
+    return EXIT_FAILURE if result.failures else EXIT_OK
 
 
 def add_parser(subparsers) -> None:
@@ -462,16 +629,25 @@ def add_parser(subparsers) -> None:
         "sweep", help="fly a mission with many vehicles whose parameters vary (grid or Monte-Carlo)",
         description="Fly a mission with many vehicles at once, varying registry parameters over a grid "
                     "(the cartesian product of every --vary) or by seeded uniform Monte-Carlo sampling "
-                    "(--samples). Writes results.csv, summary.json and figures.")
-    p.add_argument("mission", help="mission file (TOML), e.g. mission/sweep_inertia.toml")
+                    "(--samples), here or on a dask cluster (--cluster). Writes results.csv, summary.json, "
+                    "timing.json and figures; finished chunks go to DIR/parts as they arrive (--resume).")
+    p.add_argument("mission", nargs="?", help="mission file (TOML), e.g. mission/sweep_inertia.toml")
     p.add_argument("--run", action="append", help="fly only this run of the mission (repeatable; default all)")
     p.add_argument("--vary", action="append", metavar="NAME=START:STOP:COUNT",
                    help="a registry parameter and its range in user units (repeatable); with --samples COUNT "
                         "may be left out and is ignored")
     p.add_argument("--samples", type=int, metavar="K", help="Monte-Carlo: K uniform random points instead of a grid")
     p.add_argument("--seed", type=int, metavar="S", help="seed of the Monte-Carlo sampling (default 0)")
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--out", metavar="DIR", help="output folder")
+    p.add_argument("--resume", metavar="DIR", help="finish the interrupted sweep in DIR (its chunks not yet written)")
+    p.add_argument("--cluster", metavar="ADDRESS",
+                   help="fly on dask.distributed: tcp://HOST:PORT (a running scheduler) or local:W (W worker "
+                        "processes here); needs the cluster extra")
+    p.add_argument("--chunk", type=int, metavar="N",
+                   help="vehicles per chunk (default: here %d; on a cluster sized from the measured task overhead)"
+                        % LOCAL_CHUNK)
+    p.add_argument("--yes", action="store_true", help=f"fly more than {MAX_VEHICLES:,} vehicles")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--max-log-mb", type=float, default=DEFAULT_MAX_LOG_MB, metavar="M",
-                   help="memory for the 50 Hz logs of one chunk of vehicles (default: %(default)g)")
+                   help="memory for the slice logs of one chunk of vehicles (default: %(default)g)")
     p.set_defaults(func=_sweep)

@@ -24,6 +24,10 @@ from tiltsitl.base.layout import ATT_MODE_ATTITUDE, OUT, POS_MODE_POSITION, SETP
 from tiltsitl.base.math3d import attitude_error_rad
 from tiltsitl.reference.evaluation import Evaluation
 
+# the keys of metrics.compute, in its order (the columns of a sweep's table follow it)
+METRIC_KEYS = ("window_s", "position_rms_m", "position_max_m", "attitude_rms_deg", "attitude_max_deg",
+               "final_position_error_m", "final_attitude_error_deg", "settle_on", "settling_time_s", "overshoot_pct",
+               "motor_speed_max_rad_s", "tilt_max_deg", "saturated_fraction")
 _POS, _QUAT = OUT["pos_ned_m"], OUT["quat"]
 _SP_POS, _SP_QUAT = OUT["sp_pos_ned_m"], OUT["sp_quat"]
 
@@ -235,7 +239,7 @@ class InFlight:
             raise RuntimeError(f"{self.seen} of {len(sch.time_s)} samples folded in")
         t_in = sch.time_s[sch.inside]
         deg = lambda v: None if v is None else math.degrees(v)  # noqa: E731  (metrics._deg)
-        result = {
+        values = {
             "window_s": [float(t_in[0]), float(t_in[-1])],
             "position_rms_m": self.pos.rms(k),
             "position_max_m": self.pos.maximum(k),
@@ -250,8 +254,8 @@ class InFlight:
             "tilt_max_deg": deg(float(self.tilt_max[k]) if self.tilt_count[k] else None),
             "saturated_fraction": float(self.saturated[k] / self.window_samples),
         }
-        result.update(self._settling(k))
-        return result
+        values.update(self._settling(k))
+        return {key: values[key] for key in METRIC_KEYS}
 
     def _settling(self, k: int) -> dict:
         """metrics._settling for vehicle k from the running values."""
