@@ -119,7 +119,7 @@ def connect(spec: str, local_env: dict[str, str] | None = None):
     try:
         if address.kind == "local":
             cluster = distributed.LocalCluster(n_workers=address.workers, threads_per_worker=1, processes=True,
-                                               host=LOCAL_HOST, dashboard_address=None, env=local_env or {})
+                                               host=LOCAL_HOST, dashboard_address=":0", env=local_env or {})
             client = distributed.Client(cluster)
         else:
             try:
