@@ -64,16 +64,25 @@ def _wait(predicate, deadline_s: float, what: str):
     raise AssertionError(f"{what}: not within {deadline_s:g} s")
 
 
+def alive(proc: subprocess.Popen, what: str) -> bool:
+    if proc.poll() is not None:
+        raise AssertionError(f"{what} exited with {proc.returncode}")
+    return True
+
+
 class Cluster:
     """A ``dask scheduler`` process and ``dask worker`` processes (no nanny: a killed worker stays dead)."""
 
     def __init__(self, tmp: Path):
         self.tmp, self.procs, self.workers = tmp, [], {}
+        tmp.mkdir(parents=True, exist_ok=True)
         self.file = tmp / "scheduler.json"
-        self.procs.append(subprocess.Popen([str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", "0",
-                                            "--no-dashboard", "--scheduler-file", str(self.file)],
-                                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        _wait(lambda: self.file.is_file() and self.file.stat().st_size > 0, START_DEADLINE_S, "dask scheduler")
+        proc = subprocess.Popen([str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", "0",
+                                 "--no-dashboard", "--scheduler-file", str(self.file)],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        self.procs.append(proc)
+        _wait(lambda: alive(proc, "dask scheduler") and self.file.is_file() and self.file.stat().st_size > 0,
+              START_DEADLINE_S, "dask scheduler")
         self.address = json.loads(self.file.read_text())["address"]
 
     def add_worker(self, name: str, argv_prefix: list[str] | None = None, env: dict | None = None):
@@ -85,7 +94,8 @@ class Cluster:
         self.procs.append(proc)
         self.workers[name] = proc
         with distributed.Client(self.address, timeout=30) as client:
-            _wait(lambda: name in self.names(client), START_DEADLINE_S, f"dask worker {name}")
+            _wait(lambda: alive(proc, f"dask worker {name}") and name in self.names(client), START_DEADLINE_S,
+                  f"dask worker {name}")
         return proc
 
     @staticmethod

@@ -382,6 +382,7 @@ class SweepResult:
     wall_s: float
     vehicle_steps: int
     failures: list[dict]
+    chunks_flown: int = 0
 
 
 def run_sweep(af, chunk_list: list[Chunk], out: Path, client=None, progress_stream=None) -> SweepResult:
@@ -421,7 +422,7 @@ def run_sweep(af, chunk_list: list[Chunk], out: Path, client=None, progress_stre
     complete = [c.id for c in chunk_list if parts.part_path(out, c.id).is_file()]
     rows = parts.read_parts(out, complete)
     names = [k for k in inflight.METRIC_KEYS if any(k in r for r in rows)]
-    return SweepResult(rows, names, wall, vehicle_steps(v for c in todo for v in c.vehicles), failures)
+    return SweepResult(rows, names, wall, vehicle_steps(v for c in todo for v in c.vehicles), failures, len(todo))
 
 
 # --- output -------------------------------------------------------------------------------------
@@ -541,22 +542,29 @@ def _plan_args(args) -> None:
     args.out = args.resume
 
 
-def _chunk_size(args, client, af, vehicles: list[Vehicle], stream) -> int:
+def _cluster_facts(client, af, stream) -> dict:
+    """Check every worker's tiltsitl (ClusterError if one differs), load the compiled core on each
+    (once per worker process), and time the core and an empty task there."""
+    threads = cluster_mod.check_workers(client)
+    rates = client.run(warm_worker, af)
+    facts = {"workers": len(rates), "threads": threads,
+             "vehicle_steps_per_s_per_thread": statistics.median(rates.values()),
+             "task_overhead_s": cluster_mod.task_overhead_s(client)}
+    print(f"cluster {client.scheduler.address}: {len(rates)} worker(s), {threads} thread(s), "
+          f"{facts['vehicle_steps_per_s_per_thread']:,.0f} vehicle-steps/s per thread, "
+          f"{1e3 * facts['task_overhead_s']:.1f} ms per task", file=stream)
+    return facts
+
+
+def _chunk_size(args, facts: dict | None, vehicles: list[Vehicle]) -> int:
+    """--chunk; here LOCAL_CHUNK; on a cluster from its measured overhead; at most what memory allows."""
     cap = memory_chunk(args.max_log_mb * 2**20)
     if args.chunk is not None:
         return args.chunk
-    if client is None:
+    if facts is None:
         return min(LOCAL_CHUNK, cap)
-    threads = cluster_mod.check_workers(client)
-    rates = client.run(warm_worker, af)
-    rate = statistics.median(rates.values())
-    overhead = cluster_mod.task_overhead_s(client)
-    vehicle_s = vehicle_steps(vehicles) / len(vehicles) / rate
-    size = cluster_mod.chunk_size(overhead, vehicle_s, len(vehicles), threads, cap)
-    print(f"cluster {client.scheduler.address}: {len(rates)} worker(s), {threads} thread(s), "
-          f"{rate:,.0f} vehicle-steps/s per thread, {1e3 * overhead:.1f} ms per task: "
-          f"{size} vehicles per chunk", file=stream)
-    return size
+    vehicle_s = vehicle_steps(vehicles) / len(vehicles) / facts["vehicle_steps_per_s_per_thread"]
+    return cluster_mod.chunk_size(facts["task_overhead_s"], vehicle_s, len(vehicles), facts["threads"], cap)
 
 
 def _sweep(args) -> int:
@@ -592,9 +600,9 @@ def _sweep(args) -> int:
           file=stream)
     try:
         with cluster_mod.connect(args.cluster) if args.cluster else contextlib.nullcontext() as client:
-            if client is not None and args.resume is not None:
-                cluster_mod.check_workers(client)
-            args.chunk = _chunk_size(args, client, af, vehicles, stream)
+            facts = _cluster_facts(client, af, stream) if client is not None else None
+            args.chunk = _chunk_size(args, facts, vehicles)
+            print(f"{len(vehicles)} vehicles in chunks of {args.chunk}", file=stream)
             if args.resume is None:
                 parts.clear(out)
                 parts.write_plan(out, {k: (str(Path(args.mission).resolve()) if k == "mission" else getattr(args, k))
@@ -617,7 +625,8 @@ def _sweep(args) -> int:
     (out / SUMMARY_NAME).write_text(json.dumps(jsonable(doc), indent=2) + "\n")
     rate = result.vehicle_steps / max(result.wall_s, 1e-9)
     timing = {"wall_s": result.wall_s, "vehicle_steps": result.vehicle_steps, "vehicle_steps_per_s": rate,
-              "vehicles_per_chunk": args.chunk, "cluster": args.cluster}
+              "vehicles_per_chunk": args.chunk, "chunks": result.chunks_flown, "cluster": args.cluster,
+              **(facts or {})}
     (out / TIMING_NAME).write_text(json.dumps(jsonable(timing), indent=2) + "\n")
     print(f"{len(vehicles)} vehicles, {doc['unstable']} unstable, {result.wall_s:.1f} s "
           f"({rate:,.0f} vehicle-steps/s); results in {out}/")

@@ -110,16 +110,16 @@ def check_workers(client) -> int:
 
 
 @contextmanager
-def connect(spec: str, local_env: dict[str, str] | None = None):
+def connect(spec: str):
     """A Client of the cluster ``spec`` with at least one worker, closed (and a local cluster shut
-    down) on exit. ``local_env``: environment of a local cluster's workers."""
+    down) on exit."""
     address = parse_address(spec)
     distributed = _distributed()
     cluster = None
     try:
         if address.kind == "local":
             cluster = distributed.LocalCluster(n_workers=address.workers, threads_per_worker=1, processes=True,
-                                               host=LOCAL_HOST, dashboard_address=":0", env=local_env or {})
+                                               host=LOCAL_HOST, dashboard_address=":0")
             client = distributed.Client(cluster)
         else:
             try:
