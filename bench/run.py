@@ -4,7 +4,8 @@
 
 Sections: core (single vehicle, batches, memory, compile/cache start-up), runner (headless
 ``tiltsitl simulate``), sitl (``tiltsitl serve``: highest sustained --speed, setpoints absorbed,
-setpoint-to-control latency). Every figure is the median of several repetitions, each measured
+setpoint-to-control latency), sweep (``tiltsitl sweep`` end to end against the core, memory per
+vehicle in flight, 1 against 2 dask workers, 10^5 vehicles, estimates for 10^6 and 10^7). Every figure is the median of several repetitions, each measured
 in this one run. ``--quick`` shrinks every workload (for the test suite; its numbers mean little).
 """
 
@@ -20,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # the repositor
 import core_figures  # noqa: E402
 import report  # noqa: E402
 
-SECTIONS = ("core", "runner", "sitl")
+SECTIONS = ("core", "runner", "sitl", "sweep")
 BUSY_LOAD = 0.5  # 1-minute load average above which the machine is not idle
 
 
@@ -50,7 +51,13 @@ def _sitl(quick: bool) -> list[report.Measurement]:
     return sitl_figures.all_figures(quick=quick)
 
 
-MEASURE = {"core": _core, "runner": _runner, "sitl": _sitl}
+def _sweep(quick: bool) -> list[report.Measurement]:
+    import sweep_figures
+
+    return sweep_figures.all_figures(quick=quick)
+
+
+MEASURE = {"core": _core, "runner": _runner, "sitl": _sitl, "sweep": _sweep}
 
 
 def main(argv: list[str] | None = None) -> int:

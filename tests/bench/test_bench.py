@@ -18,6 +18,8 @@ EXPECTED_KEYS = {
     "runner_rtf_no_log", "runner_rtf_with_tlog", "runner_rtf_execute",
     "serve_max_speed", "serve_setpoints_per_s", "serve_latency_median_periods", "serve_latency_p95_periods",
     "serve_latency_max_periods",
+    "sweep_core_steps_per_s_n64", "sweep_e2e_steps_per_s_n64", "sweep_e2e_over_core_n64", "sweep_rss_mb_n64",
+    "sweep_bytes_in_flight_n64",
 }
 FIELDS = {"key", "label", "value", "unit", "samples", "target", "direction", "note", "best", "ratio", "met"}
 
