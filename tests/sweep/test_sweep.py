@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tiltsitl import cli, runner
+from tiltsitl import cli, core, runner
 from tiltsitl.analysis import flightlog, metrics
 from tiltsitl.base import airframe
 from tiltsitl.control import stability
@@ -74,7 +74,9 @@ def test_a_grid_sweep_writes_the_table_summary_and_figures_and_equals_single_run
     code = cli.main(["sweep", str(mission_file), "--vary", "SIM_J_SCALE=0.5:1.5:3", "--vary", "CTL_RATE_HZ=500:1000:2",
                      "--out", str(out)])
     assert code == 0
-    assert "sweep [" in capsys.readouterr().err  # the progress bar
+    err = capsys.readouterr().err
+    assert "sweep [" in err and "vehicles" in err  # the progress bar
+    assert "failed as one batch" not in err  # every chunk flew as one batch of the core
     rows = read_csv(out / "results.csv")
     assert len(rows) == 2 * 3 * 2  # runs x grid
     assert [(r["run"], float(r["SIM_J_SCALE"]), float(r["CTL_RATE_HZ"])) for r in rows[:3]] == [
@@ -216,6 +218,36 @@ def test_progress_slices_cover_the_run_in_whole_log_periods(rate_hz):
     assert sum(pieces) == n_steps
     assert all(p % log_every == 0 for p in pieces[:-1])
     assert all(abs(d * rate_hz - round(d * rate_hz)) < 1e-9 for d in sweep.slices(n_steps, rate_hz))
+
+
+def test_a_batchs_parameter_rows_are_those_the_core_builds_vehicle_by_vehicle(mission_file):
+    """Columns set at once for the batch, against core.Fleet.create (parameter_row per vehicle), with a
+    parameter in degrees (scaled to radians), the motor lag (whose default the airframe sets) and the
+    run's own parameters (the PID run's disturbance)."""
+    pid = next(r for r in mission.load(mission_file).runs if r.name == "pid")
+    points = sweep.grid([sweep.parse_variation(s) for s in ("SIM_GUST_DIR=-90:45:3", "SIM_MOT_TC=0:0.02:2",
+                                                               "CTL_RATE_HZ=500:1000:2")])
+    vehicles = sweep.plan([pid], points)
+    af = airframe.load()
+    want = Fleet.create(af, [v.params for v in vehicles], pos_ned_m=pid.initial.pos_ned_m, quat=pid.initial.quat)
+    got = sweep.fleet_of(af, vehicles)
+    assert np.array_equal(got.row, want.row) and np.array_equal(got.x, want.x) and np.array_equal(got.c, want.c)
+    assert got.row[1, core.P.SIM_GUST_DIR] == pytest.approx(math.radians(-90.0))
+
+
+def test_the_batch_spectral_radii_are_the_stability_modules_loop_by_loop():
+    """stability.worst_spectral_radii over a mixed batch (ESO and PID, rates, inertia and mass, an observer
+    gain) against spectral_radius of each of axis_loops' loops, to the bit."""
+    rng = np.random.default_rng(3)
+    params = [{"CTL_TYPE": int(i % 3 == 0), "SIM_J_SCALE": float(rng.uniform(0.3, 3.0)),
+               "SIM_MASS_SCALE": float(rng.uniform(0.5, 2.0)), "CTL_RATE_HZ": float(rng.choice([100, 150, 333, 1000])),
+               "ESO_M_B1": float(rng.uniform(50.0, 600.0))} for i in range(60)]
+    rows = Fleet.create(airframe.load(), params).row
+    want = [max(stability.spectral_radius(a, float(r[core.P.CTL_RATE_HZ])) for a in stability.axis_loops(r).values())
+            for r in rows]
+    got = stability.worst_spectral_radii(rows)
+    assert got.tolist() == want
+    assert 0 < sum(w >= 1.0 for w in want) < len(want)  # both sides of the boundary
 
 
 def test_the_prediction_is_the_stability_modules_worst_loop():

@@ -44,7 +44,7 @@ from tiltsitl.base import airframe as airframe_mod
 from tiltsitl.base.exitcodes import EXIT_FAILURE, EXIT_OK, EXIT_USAGE
 from tiltsitl.base.jsonsafe import jsonable
 from tiltsitl.base.layout import OUT, STATE
-from tiltsitl.base.params import ParamError, lookup
+from tiltsitl.base.params import ROW, ParamError, lookup
 from tiltsitl.base.tomlfile import FileError
 from tiltsitl.control import stability
 from tiltsitl.reference import mission as mission_mod
@@ -240,8 +240,7 @@ def fly(af, batch: list[Vehicle], progress=None, on_slice=None) -> tuple[core.Fl
     log into the in-flight metrics and dropping it; returns (the fleet at the end, outcomes, metrics).
     ``progress(vehicle_seconds)`` is called after every slice, ``on_slice(log)`` sees every slice."""
     run, rate = batch[0].run, batch[0].control_rate_hz
-    fleet = core.Fleet.create(af, [v.params for v in batch], pos_ned_m=run.initial.pos_ned_m,
-                              quat=run.initial.quat)
+    fleet = fleet_of(af, batch)
     sp = runner.reference_table(run, rate)
     durations = slices(int(round(run.duration_s * rate)), rate)
     times = inflight.call_times(durations, rate, LOG_HZ)
@@ -261,6 +260,27 @@ def fly(af, batch: list[Vehicle], progress=None, on_slice=None) -> tuple[core.Fl
     div = bad | diverged_state(fleet.x)
     cr = crashed_last(last)
     return fleet, [DIVERGED if d else CRASHED if c else OK for d, c in zip(div, cr)], acc
+
+
+def parameter_rows(af, batch: list[Vehicle]) -> np.ndarray:
+    """(N, ROW) the core's parameter rows of vehicles of one run: core.parameter_row of the run's own
+    parameters, with each varied column set for all at once (a row is every parameter times its scale,
+    so the rows are those of parameter_row per vehicle; the values were checked by parse_variation)."""
+    run = batch[0].run
+    rows = np.tile(core.parameter_row(af, run.params), (len(batch), 1))
+    for name in dict.fromkeys(k for v in batch for k in v.varied):
+        prm = lookup(name)
+        which = [i for i, v in enumerate(batch) if name in v.varied]  # the others keep the run's value
+        rows[which, getattr(ROW, prm.name)] = np.array([batch[i].varied[name] for i in which], dtype=float) * prm.scale
+    return rows
+
+
+def fleet_of(af, batch: list[Vehicle]) -> core.Fleet:
+    """The fleet of vehicles of one run, at the run's initial pose (what core.Fleet.create builds)."""
+    run = batch[0].run
+    x0, c0 = core.initial_state(run.initial.pos_ned_m, run.initial.quat)
+    n = len(batch)
+    return core.Fleet(af, np.tile(x0, (n, 1)), np.tile(c0, (n, 1)), parameter_rows(af, batch))
 
 
 def diverged_log(log: np.ndarray) -> np.ndarray:
@@ -313,6 +333,7 @@ class ChunkResult:
     failures: list[dict]    # vehicles that could not be flown: their index, run, varied values, error
     vehicle_steps: int
     wall_s: float
+    note: str | None = None   # the batch failed and its vehicles flew one by one: why
 
 
 def vehicle_steps(vehicles) -> int:
@@ -335,9 +356,10 @@ def fly_chunk(af, chunk: Chunk, progress=None) -> ChunkResult:
     t0 = time.perf_counter()
     vehicles = list(chunk.vehicles)
     try:
-        rows, failures = fly_rows(af, vehicles, progress), []
-    except Exception:  # noqa: BLE001  which vehicle? each alone tells
+        rows, failures, note = fly_rows(af, vehicles, progress), [], None
+    except Exception as batch_error:  # noqa: BLE001  which vehicle? each alone tells
         rows, failures = [], []
+        note = f"{chunk.describe()} failed as one batch ({type(batch_error).__name__}: {batch_error}); flown vehicle by vehicle"
         for v in vehicles:
             try:
                 rows += fly_rows(af, [v])
@@ -346,7 +368,7 @@ def fly_chunk(af, chunk: Chunk, progress=None) -> ChunkResult:
                                  "error": f"{type(e).__name__}: {e}"})
                 rows.append({"vehicle": v.index, "run": v.run.name, **v.varied, "outcome": FAILED, "stable": 0,
                              "predicted_spectral_radius": math.nan})
-    return ChunkResult(chunk.id, rows, failures, vehicle_steps(vehicles), time.perf_counter() - t0)
+    return ChunkResult(chunk.id, rows, failures, vehicle_steps(vehicles), time.perf_counter() - t0, note)
 
 
 def fly_chunk_on_worker(af, chunk: Chunk) -> ChunkResult:
@@ -398,6 +420,8 @@ def run_sweep(af, chunk_list: list[Chunk], out: Path, client=None, progress_stre
 
     def finished(result: ChunkResult) -> None:
         parts.write_part(out, result.chunk_id, result.rows)
+        if result.note:
+            print(f"\ntiltsitl sweep: warning: {result.note}", file=stream)
         for f in result.failures:
             failures.append(f)
             varied = ", ".join(f"{k}={v:g}" for k, v in f.items() if k not in ("vehicle", "run", "error"))

@@ -144,14 +144,30 @@ class InFlight:
             raise RuntimeError(f"the core logged samples at other times than scheduled (samples {g[0]}..{g[-1]})")
         self.seen += s
         inside = sch.inside[g]
+        on = (g >= sch.i0) & (g <= sch.i_end) if sch.i0 is not None else np.zeros(s, dtype=bool)
+        used = inside | on
+        if not used.any():
+            return
+        cols = np.flatnonzero(used)
+        w = log[:, cols[0]:cols[-1] + 1]  # the errors once for both the window and the step
+        errors = {"position": lambda: metrics.norm3(w[:, :, _POS] - w[:, :, _SP_POS]),
+                  "attitude": lambda: attitude_error_rad(w[:, :, _QUAT], w[:, :, _SP_QUAT])}
+        e = {q: f() for q, f in errors.items()}
+        span = slice(cols[0], cols[-1] + 1)
         if inside.any():
-            self._fold_window(log[:, inside])
+            self._fold_window(w[:, inside[span]], e["position"][:, inside[span]], e["attitude"][:, inside[span]])
         if sch.i0 is not None:
-            self._fold_step(log, g)
+            if g[0] <= sch.i0 <= g[-1]:
+                self._begin_step(log[:, sch.i0 - g[0]])
+            if sch.i_end is not None and g[0] <= sch.i_end <= g[-1]:
+                self._check_target(log[:, sch.i_end - g[0]])
+            if on.any():
+                self._fold_step(w[:, on[span]], g[span][on[span]], e["position"][:, on[span]],
+                                e["attitude"][:, on[span]])
 
-    def _fold_window(self, w: np.ndarray) -> None:
-        self.pos.fold(metrics.norm3(w[:, :, _POS] - w[:, :, _SP_POS]))
-        self.att.fold(attitude_error_rad(w[:, :, _QUAT], w[:, :, _SP_QUAT]))
+    def _fold_window(self, w: np.ndarray, e_pos: np.ndarray, e_att: np.ndarray) -> None:
+        self.pos.fold(e_pos)
+        self.att.fold(e_att)
         for name, attr in (("motor_rad_s", "motor"), ("tilt_rad", "tilt")):
             v = np.abs(w[:, :, OUT[name]]) if name == "tilt_rad" else w[:, :, OUT[name]]
             v = v.reshape(self.n, -1)
@@ -162,33 +178,38 @@ class InFlight:
                                          w[:, :, OUT["cmd_moment_frd_nm"]]).sum(axis=1)
         self.window_samples += w.shape[1]
 
-    def _fold_step(self, log: np.ndarray, g: np.ndarray) -> None:
-        sch = self.schedule
-        if g[0] <= sch.i0 <= g[-1]:
-            self._begin_step(log[:, sch.i0 - g[0]])
-        on = (g >= sch.i0) & (g <= sch.i_end)
-        if not on.any():
-            return
-        st, w = self.step, log[:, on]
-        if sch.i_end <= g[-1]:
-            self._check_target(log[:, sch.i_end - g[0]])
-        e = np.where(st["is_pos"][:, None], metrics.norm3(w[:, :, _POS] - w[:, :, _SP_POS]),
-                     attitude_error_rad(w[:, :, _QUAT], w[:, :, _SP_QUAT]))
-        unit = st["unit"][:, None, :]
-        progress = np.where(st["is_pos"][:, None],
-                            metrics.dot3(w[:, :, _POS] - st["p0"][:, None, :], unit),
-                            metrics.dot3(metrics.rotation_vector(metrics.qrel(st["q0"][:, None, :], w[:, :, _QUAT])),
-                                         unit))
+    def _fold_step(self, w: np.ndarray, g: np.ndarray, e_pos: np.ndarray, e_att: np.ndarray) -> None:
+        """Samples ``g`` (global indices) of the step: its running maximum of progress and the last
+        sample outside the settling band."""
+        st = self.step
+        is_pos, unit = st["is_pos"], st["unit"][:, None, :]
+        progress = np.empty(e_pos.shape)
+        e = np.empty(e_pos.shape)
+        for quantity, which in (("position", is_pos), ("attitude", ~is_pos)):
+            if not which.any():
+                continue
+            allv = bool(which.all())  # one quantity for the whole batch: no copies of subsets
+            sub = w if allv else w[which]
+            u = unit if allv else unit[which]
+            if quantity == "position":
+                p0 = st["p0"][:, None, :] if allv else st["p0"][which][:, None, :]
+                prog = metrics.dot3(sub[:, :, _POS] - p0, u)
+            else:
+                q0 = st["q0"][:, None, :] if allv else st["q0"][which][:, None, :]
+                prog = metrics.dot3(metrics.rotation_vector(metrics.qrel(q0, sub[:, :, _QUAT])), u)
+            err = e_pos if quantity == "position" else e_att
+            if allv:
+                progress, e = prog, err
+            else:
+                progress[which], e[which] = prog, err[which]
         st["max_progress"] = np.fmax(st["max_progress"], np.fmax.reduce(progress, axis=1))
         # the sample after the last one outside the band, when that one closed the previous slice
         pending = st["pending"]
         st["e_next"][pending] = e[pending, 0]
-        st["pending"] = np.zeros(self.n, dtype=bool)
         outside = ~(e <= st["threshold"][:, None])  # NaN counts as outside
         col = _last_where(outside)
         has = col >= 0
-        gi = np.flatnonzero(on)  # columns of the slice that are on the step
-        st["last"][has] = g[gi[col[has]]]
+        st["last"][has] = g[col[has]]
         st["e_last"][has] = e[has, col[has]]
         nxt = has & (col + 1 < e.shape[1])
         st["e_next"][nxt] = e[nxt, col[nxt] + 1]
