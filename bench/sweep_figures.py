@@ -64,10 +64,11 @@ def core_alone_steps_per_s(n: int) -> float:
     return batch.vehicle_steps(vehicles) / (time.perf_counter() - t0)
 
 
-def sweep_process(n: int, *extra: str) -> tuple[float, float, dict]:
+def sweep_process(n: int, *extra: str, mission_path: Path = MISSION) -> tuple[float, float, dict]:
     """(wall s from process start to exit, peak resident bytes, timing.json) of one ``tiltsitl sweep``."""
     with tempfile.TemporaryDirectory(prefix="tiltsitl-bench-sweep-") as d:
-        argv = [str(TILTSITL), "sweep", str(MISSION), "--vary", _vary(n), "--no-plots", "--out", d, "--yes", *extra]
+        argv = [str(TILTSITL), "sweep", str(mission_path), "--vary", _vary(n), "--no-plots", "--out", d, "--yes",
+                *extra]
         t0 = time.perf_counter()
         proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         _, status, usage = os.wait4(proc.pid, 0)
@@ -152,13 +153,19 @@ def estimates(cost: dict, cores_per_node: int) -> list[Measurement]:
     return out
 
 
-def large(n: int) -> list[Measurement]:
-    """One sweep of n vehicles end to end on local:2 (the way a cluster runs it): time and cost per vehicle."""
-    wall, rss, timing = sweep_process(n, "--cluster", "local:2")
+def large(n: int, duration_s: float) -> list[Measurement]:
+    """One sweep of n vehicles end to end on local:2 (the way a cluster runs it), the mission cut to
+    ``duration_s``: time and cost per vehicle."""
+    text = MISSION.read_text().replace("duration_s = 6.0", f"duration_s = {duration_s}").replace(
+        "window_s = [1.0, 6.0]", f"window_s = [1.0, {duration_s}]")
+    with tempfile.TemporaryDirectory(prefix="tiltsitl-bench-mission-") as d:
+        path = Path(d) / "sweep_inertia_short.toml"
+        path.write_text(text)
+        wall, rss, timing = sweep_process(n, "--cluster", "local:2", mission_path=path)
     return [
         Measurement(f"sweep_large_s_n{n}", f"sweep of {n:,} vehicles on local:2, end to end", wall, "s", [wall], None,
-                    AT_MOST, f"{timing['chunks']} chunks of {timing['vehicles_per_chunk']}; "
-                             f"client peak RSS {rss / 2**20:.0f} MB"),
+                    AT_MOST, f"{duration_s:g} s at 1 kHz each; {timing['chunks']} chunks of "
+                             f"{timing['vehicles_per_chunk']}; client peak RSS {rss / 2**20:.0f} MB"),
         Measurement(f"sweep_large_ms_per_vehicle_n{n}", f"sweep of {n:,} vehicles: wall time per vehicle",
                     1e3 * wall / n, "ms", [1e3 * wall / n], None, AT_MOST,
                     f"{timing['vehicle_steps_per_s']:,.0f} vehicle-steps/s over the flight"),
@@ -168,8 +175,8 @@ def large(n: int) -> list[Measurement]:
 def all_figures(quick: bool) -> list[Measurement]:
     if quick:  # the code paths, not the numbers: no cluster (its start alone is seconds)
         return end_to_end(64, reps=1)
-    out = end_to_end(16384, reps=3)
+    out = end_to_end(16384, reps=1)  # minutes each on a shared machine: one repetition
     scaling, cost = cluster_scaling(4096)
     out += scaling + estimates(cost, os.cpu_count() or 1)
-    out += large(100_000)
+    out += large(100_000, duration_s=2.0)
     return out
