@@ -15,42 +15,30 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
+import distributed  # the test extra pulls dask.distributed: the cluster path is always tested
 import pytest
 
+from test_sweep import MISSION as MINI_MISSION
 from tiltsitl import cli
 from tiltsitl.sweep import parts
 
-distributed = pytest.importorskip("distributed")  # the test extra pulls it; without it, nothing to test here
 
 BIN = Path(sys.executable).parent
 START_DEADLINE_S = 90.0   # a scheduler and its workers up (importing dask and numba on a shared machine)
 SWEEP_DEADLINE_S = 300.0
 
-MISSION = """\
-name = "mini"
-duration_s = {duration}
-[initial]
-position_ned_m = [0.0, 0.0, -3.0]
-[trajectory]
-kind = "step"
-position_ned_m = [0.0, 0.0, -3.5]
-attitude_deg = [10.0, 0.0, 0.0]
-step_time_s = 0.2
-[evaluation]
-window_s = [0.2, {duration}]
-settle_on = "attitude"
-[[run]]
-name = "eso"
-[[run]]
-name = "pid"
-params = {{ CTL_TYPE = 1, SIM_DIST_TYPE = 1, SIM_DIST_SCALE = 0.1 }}
-"""
+
+
+def mini(duration_s: float) -> str:
+    """The sweep tests' mini mission (a roll-and-climb step, 3 s) cut to another length."""
+    return (MINI_MISSION.replace("duration_s = 3.0", f"duration_s = {duration_s}")
+            .replace("window_s = [0.2, 3.0]", f"window_s = [0.2, {duration_s}]"))
 
 
 @pytest.fixture(scope="module")
 def mission_file(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("mission") / "mini.toml"
-    path.write_text(MISSION.format(duration=1.0))
+    path.write_text(mini(1.0))
     return path
 
 
@@ -171,7 +159,7 @@ def test_a_worker_killed_mid_sweep_costs_only_its_chunks(tmp_path, two_workers):
     """SIGKILL a worker while it flies a chunk: the scheduler runs that chunk again on the others and the
     table is the local one, byte for byte."""
     path = tmp_path / "long.toml"
-    path.write_text(MISSION.format(duration=3.0))
+    path.write_text(mini(3.0))
     grid = ["--run", "eso", "--vary", "SIM_J_SCALE=0.5:1.5:96", "--chunk", "8"]
     assert sweep(path, tmp_path / "here", *grid) == 0
     victim = two_workers.add_worker(f"victim-{tmp_path.name}")

@@ -1,27 +1,34 @@
-"""``tiltsitl sweep``: one mission flown by many vehicles whose parameters vary, as batches of the core.
+"""``tiltsitl sweep``: one mission flown by many vehicles whose parameters vary, as batches of the core,
+here or on a dask.distributed cluster.
 
     tiltsitl sweep MISSION.toml [--run NAME ...] --vary NAME=START:STOP:COUNT [--vary ...]
-                   [--samples K [--seed S]] --out DIR [--no-plots] [--max-log-mb M]
+                   [--samples K [--seed S]] --out DIR [--cluster tcp://HOST:PORT | local:W] [--chunk N]
+                   [--yes] [--no-plots] [--max-log-mb M]
+    tiltsitl sweep --resume DIR [--cluster ...] [--no-plots]
 
 Each ``--vary`` names a parameter of the registry (``params.py``: the simulated world ``SIM_*`` and
 the controller, e.g. ESO_M_B1, CTL_RATE_HZ), in the registry's user units. Without ``--samples`` the
 vehicles are the cartesian product of the ranges (``numpy.linspace(START, STOP, COUNT)`` each);
 with ``--samples K`` they are K points drawn uniformly from the ranges (whole numbers for integer
-parameters) by a generator seeded with ``--seed``, and COUNT may be left out. Every selected run of
-the mission (all of them by default) is flown at every point, with the varied values over the run's
-own parameters.
+parameters), point i from counter block i of a Philox generator seeded with ``--seed``, and COUNT may
+be left out. Every selected run of the mission (all of them by default) is flown at every point, with
+the varied values over the run's own parameters. More than MAX_VEHICLES vehicles need ``--yes``.
 
-The vehicles of one run and one control rate share a setpoint table and form one batch of the core
-(``core.Fleet``), chunked so that the 50 Hz logs stay under ``--max-log-mb``; the log feeds the
-ground station's metrics (``tiltsitl.analysis.flightlog.FlightData.from_out_rows`` + ``tiltsitl.analysis.metrics.compute``) and is
-then dropped. A vehicle whose state diverges (NaN, or |p| above ``DIVERGED_POS_M``) or that ends
-the run lying on the ground while its reference is in the air (crashed) is marked unstable; a
-diverged one has no metrics. Either is a result, not an error. Beside it, each row carries the
-linear prediction of ``control.stability`` (the largest spectral radius of the discrete loops).
+The vehicles of one run and one control rate share a setpoint table; they fly in chunks (one batch
+of the core each: ``--chunk``, or LOCAL_CHUNK here, or sized from the cluster's measured task
+overhead), each in slices of FLIGHT_SLICE_S whose 50 Hz log rows are folded into the in-flight
+metrics (``inflight.py``: exactly ``tiltsitl.analysis.metrics.compute`` on the whole log) and
+dropped. A vehicle whose state diverges (NaN, or |p| above ``DIVERGED_POS_M``) or that ends the run
+lying on the ground while its reference is in the air (crashed) is marked unstable; a diverged one has
+no metrics. Either is a result, not an error. Beside it, each row carries the linear prediction of
+``control.stability`` (the largest spectral radius of the discrete loops).
 
-Writes ``DIR/results.csv`` (one row per vehicle: run, varied values, stability, metrics),
-``DIR/summary.json`` and, unless ``--no-plots``, figures (``sweep_plots.py``). Unknown parameter
-names and bad ranges are errors that name the parameter (exit code 2).
+Writes ``DIR/sweep.json`` (the plan), ``DIR/parts/`` (a CSV part per chunk, as it finishes: see
+``parts.py``; ``--resume DIR`` flies only the chunks missing there), then ``DIR/results.csv`` (one
+row per vehicle: run, varied values, stability, metrics), ``DIR/summary.json`` (the same bytes
+wherever the chunks flew), ``DIR/timing.json`` and, unless ``--no-plots``, figures (``plots.py``).
+Unknown parameter names, bad ranges and a cluster that cannot take the sweep are errors that name
+what is wrong (exit code 2); vehicles that could not be flown are named and make the exit code 1.
 """
 
 from __future__ import annotations
