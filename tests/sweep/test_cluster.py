@@ -20,6 +20,7 @@ import pytest
 
 from test_sweep import MISSION as MINI_MISSION
 from tiltsitl import cli
+from tiltsitl.sweep import cluster as cluster_mod
 from tiltsitl.sweep import parts
 
 
@@ -272,3 +273,14 @@ def test_resume_needs_a_sweep_folder_and_nothing_else(mission_file, tmp_path, ca
     assert sweep(mission_file, tmp_path / "a", "--run", "eso", "--vary", "SIM_J_SCALE=1:2:2") == 0
     assert cli.main(["sweep", "--resume", str(tmp_path / "a"), "--vary", "SIM_J_SCALE=1:3:2"]) == 2
     assert "leave out --vary" in capsys.readouterr().err
+
+
+def test_chunks_keep_the_task_overhead_small_and_every_worker_busy():
+    # 20 ms per task against 10 ms per vehicle: 100 vehicles make the overhead 2 % of a chunk
+    assert cluster_mod.chunk_size(0.02, 0.01, vehicles=10_000, threads=4, cap=10**6) == 100
+    # 200 vehicles on 4 threads: 4 chunks per thread wins (ceil(200 / 16) = 13)
+    assert cluster_mod.chunk_size(0.02, 0.01, vehicles=200, threads=4, cap=10**6) == 13
+    assert cluster_mod.chunk_size(0.02, 0.01, vehicles=10_000, threads=4, cap=5) == 5  # the memory bound
+    assert cluster_mod.chunk_size(0.0, 0.01, vehicles=3, threads=64, cap=10) == 1
+    assert cluster_mod.parse_address("local:3") == cluster_mod.Address("local", workers=3)
+    assert cluster_mod.parse_address("tcp://10.0.0.1:8786") == cluster_mod.Address("tcp", url="tcp://10.0.0.1:8786")
