@@ -65,7 +65,7 @@ CRASH_CLEARANCE_M = 0.05      # on the ground at the end while the reference is 
 OK, CRASHED, DIVERGED, FAILED = "ok", "crashed", "diverged", "failed"  # FAILED: could not be flown
 FLIGHT_SLICE_S = 0.1          # simulated seconds per core call: the log held at once is 5 rows per vehicle
 DEFAULT_MAX_LOG_MB = 256.0    # bound on the 50 Hz slice logs held at once (one chunk of vehicles)
-LOCAL_CHUNK = 4096            # vehicles per chunk here: the numba threads share it; a part every few seconds
+LOCAL_CHUNK = 16384           # vehicles per chunk here: one batch for the numba threads, a part every ~20 s
 MAX_VEHICLES = 100_000        # a sweep larger than this needs --yes
 WARM_S = 0.05                 # simulated seconds of the small batch that times a cluster worker
 TIMING_NAME = "timing.json"
@@ -259,9 +259,10 @@ def fly(af, batch: list[Vehicle], progress=None, on_slice=None) -> tuple[core.Fl
         log = log[:, :len(t)]  # rows past a call's last sample stay NaN when the rate is not a multiple of LOG_HZ
         bad |= diverged_log(log)
         acc.fold(log)
-        last = log[:, -1]
+        last = log[:, -1].copy()
         if on_slice is not None:
             on_slice(log)
+        del log  # before the next slice's log is allocated: one slice in memory at a time
         if progress is not None:
             progress(len(batch) * duration)
     div = bad | diverged_state(fleet.x)

@@ -82,6 +82,14 @@ class Schedule:
         return cls(time_s, inside, i0, i_end, target_pos, target_quat)
 
 
+def _run_of(mask: np.ndarray) -> slice:
+    """The slice of a boolean mask's True entries, which form one run (a window within a slice)."""
+    idx = np.flatnonzero(mask)
+    if idx[-1] - idx[0] + 1 != len(idx):
+        raise RuntimeError("a window of the evaluation is not one run of samples")
+    return slice(int(idx[0]), int(idx[-1]) + 1)
+
+
 def _finite_max(values: np.ndarray) -> np.ndarray:
     """(N,) largest finite value of each row of (N, S), -inf where none."""
     return np.max(np.where(np.isfinite(values), values, -np.inf), axis=1, initial=-np.inf)
@@ -148,22 +156,22 @@ class InFlight:
         used = inside | on
         if not used.any():
             return
-        cols = np.flatnonzero(used)
-        w = log[:, cols[0]:cols[-1] + 1]  # the errors once for both the window and the step
-        errors = {"position": lambda: metrics.norm3(w[:, :, _POS] - w[:, :, _SP_POS]),
-                  "attitude": lambda: attitude_error_rad(w[:, :, _QUAT], w[:, :, _SP_QUAT])}
-        e = {q: f() for q, f in errors.items()}
-        span = slice(cols[0], cols[-1] + 1)
+        # the window and the step are each one run of samples: slices (views), never copies
+        span = _run_of(used)
+        w = log[:, span]
+        e_pos = metrics.norm3(w[:, :, _POS] - w[:, :, _SP_POS])  # once for both the window and the step
+        e_att = attitude_error_rad(w[:, :, _QUAT], w[:, :, _SP_QUAT])
         if inside.any():
-            self._fold_window(w[:, inside[span]], e["position"][:, inside[span]], e["attitude"][:, inside[span]])
+            win = _run_of(inside[span])
+            self._fold_window(w[:, win], e_pos[:, win], e_att[:, win])
         if sch.i0 is not None:
             if g[0] <= sch.i0 <= g[-1]:
                 self._begin_step(log[:, sch.i0 - g[0]])
-            if sch.i_end is not None and g[0] <= sch.i_end <= g[-1]:
+            if g[0] <= sch.i_end <= g[-1]:
                 self._check_target(log[:, sch.i_end - g[0]])
             if on.any():
-                self._fold_step(w[:, on[span]], g[span][on[span]], e["position"][:, on[span]],
-                                e["attitude"][:, on[span]])
+                st = _run_of(on[span])
+                self._fold_step(w[:, st], g[span][st], e_pos[:, st], e_att[:, st])
 
     def _fold_window(self, w: np.ndarray, e_pos: np.ndarray, e_att: np.ndarray) -> None:
         self.pos.fold(e_pos)
