@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import io
 import json
 import math
 from pathlib import Path
@@ -282,3 +283,26 @@ def test_the_shipped_sweep_missions_load_as_described():
     assert [r.params["CTL_TYPE"] for r in dist.runs] == [0.0, 1.0]
     assert all(r.params["SIM_DIST_TYPE"] == 1.0 for r in dist.runs)
     assert "--vary SIM_DIST_SCALE=0:5:" in (root / "sweep_disturbance.toml").read_text()
+
+
+def test_a_vehicle_that_cannot_fly_is_named_with_its_parameters_and_the_others_complete(mission_file, tmp_path):
+    """A chunk whose batch raises (here a vehicle built through the API with a name the registry does not
+    know, which the command line would have refused) flies again vehicle by vehicle: the bad one is a
+    failure that names it, the others are the rows they would have been alone."""
+    (eso, _) = mission.load(mission_file).runs
+    good = [sweep.Vehicle(0, eso, {"SIM_J_SCALE": 0.8}), sweep.Vehicle(2, eso, {"SIM_J_SCALE": 1.2})]
+    bad = sweep.Vehicle(1, eso, {"SIM_J_SCALE": 1.0, "SIM_NOT_A_PARAM": 2.0})
+    af = airframe.load()
+    result = sweep.fly_chunk(af, sweep.Chunk(5, (good[0], bad, good[1])))
+    assert [f["vehicle"] for f in result.failures] == [1]
+    assert result.failures[0]["SIM_NOT_A_PARAM"] == 2.0 and "SIM_NOT_A_PARAM" in result.failures[0]["error"]
+    assert "chunk 5 (vehicles 0..2, run eso) failed as one batch" in result.note
+    assert [r["outcome"] for r in result.rows] == ["ok", sweep.FAILED, "ok"]
+    alone = [sweep.fly_rows(af, [v])[0] for v in good]
+    assert [result.rows[0], result.rows[2]] == alone
+    out = tmp_path / "out"
+    chunk_list = [sweep.Chunk(0, (good[0], bad, good[1]))]
+    stream = io.StringIO()
+    res = sweep.run_sweep(af, chunk_list, out, progress_stream=stream)
+    assert "vehicle 1 (run eso, SIM_J_SCALE=1, SIM_NOT_A_PARAM=2) failed: ParamError" in stream.getvalue()
+    assert len(res.rows) == 3 and len(res.failures) == 1
