@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import io
 import json
 import math
 from pathlib import Path
@@ -11,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tiltsitl import cli, runner
+from tiltsitl import cli, core, runner
 from tiltsitl.analysis import flightlog, metrics
 from tiltsitl.base import airframe
 from tiltsitl.control import stability
@@ -74,7 +75,9 @@ def test_a_grid_sweep_writes_the_table_summary_and_figures_and_equals_single_run
     code = cli.main(["sweep", str(mission_file), "--vary", "SIM_J_SCALE=0.5:1.5:3", "--vary", "CTL_RATE_HZ=500:1000:2",
                      "--out", str(out)])
     assert code == 0
-    assert "sweep [" in capsys.readouterr().err  # the progress bar
+    err = capsys.readouterr().err
+    assert "sweep [" in err and "vehicles" in err  # the progress bar
+    assert "failed as one batch" not in err  # every chunk flew as one batch of the core
     rows = read_csv(out / "results.csv")
     assert len(rows) == 2 * 3 * 2  # runs x grid
     assert [(r["run"], float(r["SIM_J_SCALE"]), float(r["CTL_RATE_HZ"])) for r in rows[:3]] == [
@@ -100,7 +103,7 @@ def test_chunking_does_not_change_the_numbers(mission_file, tmp_path):
     """One vehicle per chunk (a tiny log budget) gives the table of one batch."""
     args = ["sweep", str(mission_file), "--run", "eso", "--vary", "SIM_MASS_SCALE=0.8:1.2:3", "--no-plots"]
     assert cli.main(args + ["--out", str(tmp_path / "a")]) == 0
-    assert cli.main(args + ["--out", str(tmp_path / "b"), "--max-log-mb", "0.01"]) == 0
+    assert cli.main(args + ["--out", str(tmp_path / "b"), "--chunk", "1", "--max-log-mb", "0.01"]) == 0
     assert read_csv(tmp_path / "a" / "results.csv") == read_csv(tmp_path / "b" / "results.csv")
     assert not list((tmp_path / "a").glob("*.png"))
 
@@ -218,6 +221,36 @@ def test_progress_slices_cover_the_run_in_whole_log_periods(rate_hz):
     assert all(abs(d * rate_hz - round(d * rate_hz)) < 1e-9 for d in sweep.slices(n_steps, rate_hz))
 
 
+def test_a_batchs_parameter_rows_are_those_the_core_builds_vehicle_by_vehicle(mission_file):
+    """Columns set at once for the batch, against core.Fleet.create (parameter_row per vehicle), with a
+    parameter in degrees (scaled to radians), the motor lag (whose default the airframe sets) and the
+    run's own parameters (the PID run's disturbance)."""
+    pid = next(r for r in mission.load(mission_file).runs if r.name == "pid")
+    points = sweep.grid([sweep.parse_variation(s) for s in ("SIM_GUST_DIR=-90:45:3", "SIM_MOT_TC=0:0.02:2",
+                                                               "CTL_RATE_HZ=500:1000:2")])
+    vehicles = sweep.plan([pid], points)
+    af = airframe.load()
+    want = Fleet.create(af, [v.params for v in vehicles], pos_ned_m=pid.initial.pos_ned_m, quat=pid.initial.quat)
+    got = sweep.fleet_of(af, vehicles)
+    assert np.array_equal(got.row, want.row) and np.array_equal(got.x, want.x) and np.array_equal(got.c, want.c)
+    assert got.row[1, core.P.SIM_GUST_DIR] == pytest.approx(math.radians(-90.0))
+
+
+def test_the_batch_spectral_radii_are_the_stability_modules_loop_by_loop():
+    """stability.worst_spectral_radii over a mixed batch (ESO and PID, rates, inertia and mass, an observer
+    gain) against spectral_radius of each of axis_loops' loops, to the bit."""
+    rng = np.random.default_rng(3)
+    params = [{"CTL_TYPE": int(i % 3 == 0), "SIM_J_SCALE": float(rng.uniform(0.3, 3.0)),
+               "SIM_MASS_SCALE": float(rng.uniform(0.5, 2.0)), "CTL_RATE_HZ": float(rng.choice([100, 150, 333, 1000])),
+               "ESO_M_B1": float(rng.uniform(50.0, 600.0))} for i in range(60)]
+    rows = Fleet.create(airframe.load(), params).row
+    want = [max(stability.spectral_radius(a, float(r[core.P.CTL_RATE_HZ])) for a in stability.axis_loops(r).values())
+            for r in rows]
+    got = stability.worst_spectral_radii(rows)
+    assert got.tolist() == want
+    assert 0 < sum(w >= 1.0 for w in want) < len(want)  # both sides of the boundary
+
+
 def test_the_prediction_is_the_stability_modules_worst_loop():
     """docs/control.md: with the true inertia at half the nominal, the observers need over 200 Hz."""
     for rate_hz, unstable in ((150.0, True), (1000.0, False)):
@@ -250,3 +283,26 @@ def test_the_shipped_sweep_missions_load_as_described():
     assert [r.params["CTL_TYPE"] for r in dist.runs] == [0.0, 1.0]
     assert all(r.params["SIM_DIST_TYPE"] == 1.0 for r in dist.runs)
     assert "--vary SIM_DIST_SCALE=0:5:" in (root / "sweep_disturbance.toml").read_text()
+
+
+def test_a_vehicle_that_cannot_fly_is_named_with_its_parameters_and_the_others_complete(mission_file, tmp_path):
+    """A chunk whose batch raises (here a vehicle built through the API with a name the registry does not
+    know, which the command line would have refused) flies again vehicle by vehicle: the bad one is a
+    failure that names it, the others are the rows they would have been alone."""
+    (eso, _) = mission.load(mission_file).runs
+    good = [sweep.Vehicle(0, eso, {"SIM_J_SCALE": 0.8}), sweep.Vehicle(2, eso, {"SIM_J_SCALE": 1.2})]
+    bad = sweep.Vehicle(1, eso, {"SIM_J_SCALE": 1.0, "SIM_NOT_A_PARAM": 2.0})
+    af = airframe.load()
+    result = sweep.fly_chunk(af, sweep.Chunk(5, (good[0], bad, good[1])))
+    assert [f["vehicle"] for f in result.failures] == [1]
+    assert result.failures[0]["SIM_NOT_A_PARAM"] == 2.0 and "SIM_NOT_A_PARAM" in result.failures[0]["error"]
+    assert "chunk 5 (vehicles 0..2, run eso) failed as one batch" in result.note
+    assert [r["outcome"] for r in result.rows] == ["ok", sweep.FAILED, "ok"]
+    alone = [sweep.fly_rows(af, [v])[0] for v in good]
+    assert [result.rows[0], result.rows[2]] == alone
+    out = tmp_path / "out"
+    chunk_list = [sweep.Chunk(0, (good[0], bad, good[1]))]
+    stream = io.StringIO()
+    res = sweep.run_sweep(af, chunk_list, out, progress_stream=stream)
+    assert "vehicle 1 (run eso, SIM_J_SCALE=1, SIM_NOT_A_PARAM=2) failed: ParamError" in stream.getvalue()
+    assert len(res.rows) == 3 and len(res.failures) == 1

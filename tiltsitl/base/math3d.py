@@ -138,7 +138,9 @@ def attitude_error_quat(q, q_d) -> np.ndarray:
     w, v = q[..., :1], q[..., 1:]
     w_d, v_d = q_d[..., :1], q_d[..., 1:]
     # scalar w w_d + v . v_d, vector w v_d - w_d v - v x v_d
-    return np.concatenate([w * w_d + np.sum(v * v_d, axis=-1, keepdims=True),
+    # the dot product written out, so that one flight and a batch of them round alike (tiltsitl.sweep.inflight)
+    dot = v[..., :1] * v_d[..., :1] + v[..., 1:2] * v_d[..., 1:2] + v[..., 2:] * v_d[..., 2:]
+    return np.concatenate([w * w_d + dot,
                            w * v_d - w_d * v - np.cross(v, v_d)], axis=-1)
 
 
