@@ -18,10 +18,10 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
-	$(BIN)/python bench/run.py
+	$(BIN)/python -m bench
 
 fuzz: $(STAMP)
-	$(BIN)/python tests/fuzz_sitl.py --seconds 90 --seed 1
+	$(BIN)/python -m bench.fuzz --seconds 90 --seed 1
 
 clean:
 	rm -rf out bench.json .pytest_cache

@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from report import AT_LEAST, AT_MOST, Measurement, timed_median
+from bench.report import AT_LEAST, AT_MOST, Measurement
 
 from tiltsitl.base import airframe
 from tiltsitl.base.layout import CTRL, OUT, STATE
@@ -43,23 +43,34 @@ def _fleet(n: int, params: dict) -> Fleet:
     return fleet
 
 
-def _steps_per_s(n: int, sim_s: float, params: dict = PARAMS) -> float:
-    """Vehicle-steps per wall second of one advance call of ``n`` vehicles over ``sim_s``."""
+def _timed_advance(n: int, sim_s: float, params: dict = PARAMS) -> dict:
+    """One advance call of ``n`` vehicles over ``sim_s``: the vehicle-steps the core itself ran (from the
+    step times it wrote in each vehicle's output row, not from ``sim_s``) and the wall seconds it took."""
     fleet = _fleet(n, params)
     sp = _setpoint()
+    before = fleet.out[:, OUT.time_s].copy()
     t0 = time.perf_counter()
     fleet.advance(sim_s, sp)
-    return n * sim_s * CONTROL_HZ / (time.perf_counter() - t0)
+    wall_s = time.perf_counter() - t0
+    steps = int(np.rint((fleet.out[:, OUT.time_s] - before) * CONTROL_HZ).sum())
+    return {"vehicles": n, "steps": steps, "wall_s": wall_s}
+
+
+def _steps_per_s(n: int, sim_s: float, reps: int, params: dict = PARAMS) -> tuple[float, list[float], list[dict]]:
+    """(median, samples, trials) of vehicle-steps per wall second over ``reps`` advance calls."""
+    trials = [_timed_advance(n, sim_s, params) for _ in range(reps)]
+    samples = [t["steps"] / t["wall_s"] for t in trials]
+    return float(np.median(samples)), samples, trials
 
 
 def single_vehicle(sim_s: float, reps: int) -> list[Measurement]:
-    med, samples = timed_median(lambda: _steps_per_s(1, sim_s), reps)
+    med, samples, trials = _steps_per_s(1, sim_s, reps)
     rtf = [s / CONTROL_HZ for s in samples]
     return [
         Measurement("single_steps_per_s", "single vehicle, control steps/s (1 kHz, RK4)", med, "steps/s",
-                    samples, TARGET_SINGLE_STEPS_S, AT_LEAST, f"{sim_s:g} s simulated per repetition"),
+                    samples, TARGET_SINGLE_STEPS_S, AT_LEAST, f"{sim_s:g} s simulated per repetition", trials),
         Measurement("single_realtime_factor", "single vehicle, real-time factor", med / CONTROL_HZ, "x",
-                    rtf, TARGET_SINGLE_STEPS_S / CONTROL_HZ, AT_LEAST),
+                    rtf, TARGET_SINGLE_STEPS_S / CONTROL_HZ, AT_LEAST, "", trials),
     ]
 
 
@@ -71,10 +82,11 @@ def batch(sizes: list[int], vehicle_steps: float, reps: int, undisturbed: bool =
     out = []
     for n in sizes:
         sim_s = max(vehicle_steps / n / CONTROL_HZ, 0.01)
-        med, samples = timed_median(lambda: _steps_per_s(n, sim_s, params), reps)
+        med, samples, trials = _steps_per_s(n, sim_s, reps, params)
         target = TARGET_BATCH_STEPS_S if n == TARGET_BATCH_N else None
         out.append(Measurement(f"batch_steps_per_s_n{n}{key}", f"batch N={n}{what}, vehicle-steps/s", med,
-                               "steps/s", samples, target, AT_LEAST, f"{sim_s:g} s simulated per repetition"))
+                               "steps/s", samples, target, AT_LEAST, f"{sim_s:g} s simulated per repetition",
+                               trials))
     return out
 
 

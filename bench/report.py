@@ -1,8 +1,10 @@
 """Benchmark records, the median of repeated timings, the printed table and bench.json.
 
-A ``Measurement`` is one figure: its median value over repetitions, the individual samples, its
-unit, and the target it is held against (``at_least`` or ``at_most``). ``ratio`` is always
-value / target, so ``met`` reads off the direction: >= 1 for an at-least target, <= 1 for at-most.
+A ``Measurement`` is one figure: its value (the median over repetitions, or what a ladder of trials
+found), the individual samples, its unit, the target it is held against (``at_least`` or
+``at_most``), and the raw counts of each trial (steps the core ran, wall seconds, ...) from which the
+value can be checked. ``ratio`` is value / target where both are finite and the target is not 0;
+``met`` compares value and target in the figure's direction.
 """
 
 from __future__ import annotations
@@ -11,11 +13,9 @@ import json
 import math
 import os
 import platform
-import statistics
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable
 
 from tiltsitl.base.jsonsafe import jsonable
 
@@ -32,10 +32,11 @@ class Measurement:
     target: float | None = None
     direction: str = AT_LEAST
     note: str = ""
+    trials: list[dict] = field(default_factory=list)   # raw counts per repetition (steps, wall s, ...)
 
     @property
     def ratio(self) -> float | None:
-        if self.value is None or self.target is None or not math.isfinite(self.value):
+        if self.value is None or not self.target or not math.isfinite(self.value):
             return None
         return self.value / self.target
 
@@ -50,10 +51,10 @@ class Measurement:
 
     @property
     def met(self) -> bool | None:
-        r = self.ratio
-        if r is None:
+        """Against the target directly (an infinite latency, a target of 0 lost packets have no ratio)."""
+        if self.value is None or self.target is None or math.isnan(self.value):
             return None
-        return r >= 1.0 if self.direction == AT_LEAST else r <= 1.0
+        return self.value >= self.target if self.direction == AT_LEAST else self.value <= self.target
 
     def as_dict(self) -> dict:
         return {**asdict(self), "best": self.best, "ratio": self.ratio, "met": self.met}
@@ -62,17 +63,6 @@ class Measurement:
 def skipped(key: str, label: str, unit: str, reason: str, target: float | None = None,
             direction: str = AT_LEAST) -> Measurement:
     return Measurement(key, label, None, unit, target=target, direction=direction, note=f"skipped: {reason}")
-
-
-def timed_median(fn: Callable[[], float | None], reps: int) -> tuple[float, list[float]]:
-    """Run ``fn`` ``reps`` times; each call returns its own figure (or None: use its wall seconds).
-    Returns (median, samples)."""
-    samples = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        v = fn()
-        samples.append(time.perf_counter() - t0 if v is None else float(v))
-    return statistics.median(samples), samples
 
 
 def _fmt(v: float | None) -> str:

@@ -1,11 +1,14 @@
 """``make bench``: the simulator's speed figures against the targets, printed and written to bench.json.
 
-    .venv/bin/python bench/run.py [--quick] [--out bench.json] [--skip SECTION ...]
+    .venv/bin/python -m bench [--quick] [--out bench.json] [--skip SECTION ...]
 
 Sections: core (single vehicle, batches, memory, compile/cache start-up), runner (headless
 ``tiltsitl simulate``), sitl (``tiltsitl serve``: highest sustained --speed, setpoints absorbed,
-setpoint-to-control latency). Every figure is the median of several repetitions, each measured
-in this one run. ``--quick`` shrinks every workload (for the test suite; its numbers mean little).
+setpoint-to-control latency and setpoints lost). The core and runner figures are medians of several
+repetitions, each measured in this one run; the serve figures are ladders, one trial (a fresh server)
+per rung, the figure the highest rung passed. Every figure keeps the raw counts of its trials (steps
+the core ran, wall seconds, the server's own summary) in bench.json. ``--quick`` shrinks every
+workload (for the test suite; its numbers mean little).
 """
 
 from __future__ import annotations
@@ -15,10 +18,7 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # the repository's tiltsitl, run from anywhere
-
-import core_figures  # noqa: E402
-import report  # noqa: E402
+from bench import core_figures, report
 
 SECTIONS = ("core", "runner", "sitl")
 BUSY_LOAD = 0.5  # 1-minute load average above which the machine is not idle
@@ -39,13 +39,13 @@ def _core(quick: bool) -> list[report.Measurement]:
 
 
 def _runner(quick: bool) -> list[report.Measurement]:
-    import runner_figures
+    from bench import runner_figures  # the runner's modules load only when its section runs
 
     return runner_figures.headless(reps=1 if quick else 5, quick=quick)
 
 
 def _sitl(quick: bool) -> list[report.Measurement]:
-    import sitl_figures
+    from bench import sitl_figures  # the SITL client's modules load only when its section runs
 
     return sitl_figures.all_figures(quick=quick)
 

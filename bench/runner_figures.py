@@ -16,10 +16,11 @@ import tempfile
 import time
 from pathlib import Path
 
-from report import AT_LEAST, Measurement
+from bench.report import AT_LEAST, Measurement
 
 from tiltsitl import runner
 from tiltsitl.base import airframe
+from tiltsitl.base.layout import OUT
 from tiltsitl.reference import mission
 from tiltsitl.telemetry import tlog
 
@@ -38,15 +39,17 @@ def _case(quick: bool):
     return dataclasses.replace(m, runs=[run]), run
 
 
-def _stages(m, run, af, out_dir: Path) -> tuple[float, float, float]:
-    """Wall seconds of (simulate, simulate + write the tlog, the whole execute) of one repetition."""
+def _stages(m, run, af, out_dir: Path) -> dict:
+    """Wall seconds of (simulate, simulate + write the tlog, the whole execute) of one repetition, and
+    the simulated time the core's log covers (its last row's time, counted by the core)."""
     t0 = time.perf_counter()
     rows, _, _ = runner.simulate_run(run, af)
     t1 = time.perf_counter()
     tlog.write_headless(out_dir / "flight.tlog", rows, motor_max_rad_s=af.motor_max_rad_s)
     t2 = time.perf_counter()
     runner.execute(m, out_dir / "execute", plots=False, progress=io.StringIO())
-    return t1 - t0, t2 - t0, time.perf_counter() - t2
+    return {"wall_s": [t1 - t0, t2 - t0, time.perf_counter() - t2], "logged_s": float(rows[-1, OUT.time_s]),
+            "rows": len(rows)}
 
 
 def headless(reps: int, quick: bool) -> list[Measurement]:
@@ -54,7 +57,7 @@ def headless(reps: int, quick: bool) -> list[Measurement]:
     af = airframe.load(m.airframe_path)
     with tempfile.TemporaryDirectory(prefix="tiltsitl-bench-") as d:
         runner.simulate_run(run, af)  # compiled (or loaded from the cache) before timing
-        walls = [_stages(m, run, af, Path(d)) for _ in range(reps)]
+        trials = [_stages(m, run, af, Path(d)) for _ in range(reps)]
     what = f"case c '{RUN}', {run.duration_s:g} s simulated at 1 kHz"
     figures = (("runner_rtf_no_log", "headless runner: simulate only, real-time factor", what),
                ("runner_rtf_with_tlog", "headless runner: simulate + write flight.tlog", what),
@@ -62,6 +65,8 @@ def headless(reps: int, quick: bool) -> list[Measurement]:
                 what + ", as `tiltsitl simulate --no-plots`"))
     out = []
     for i, (key, label, note) in enumerate(figures):
-        rtf = [run.duration_s / w[i] for w in walls]
-        out.append(Measurement(key, label, statistics.median(rtf), "x", rtf, None, AT_LEAST, note))
+        rtf = [run.duration_s / t["wall_s"][i] for t in trials]
+        stage = [{"sim_s": run.duration_s, "wall_s": t["wall_s"][i], "logged_s": t["logged_s"], "rows": t["rows"]}
+                 for t in trials]
+        out.append(Measurement(key, label, statistics.median(rtf), "x", rtf, None, AT_LEAST, note, stage))
     return out

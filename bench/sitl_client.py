@@ -1,7 +1,8 @@
 """A bench's side of ``tiltsitl serve``: start the server, talk MAVLink 2 to it over loopback UDP.
 
-``Server`` runs ``tiltsitl serve --endpoint udpin:127.0.0.1:PORT --speed X`` as a subprocess and,
-when it stops, keeps its closing summary (packets received, speed achieved). ``Link`` sends with
+``serve`` runs ``tiltsitl serve --endpoint udpin:127.0.0.1:PORT --speed X`` with the project's launcher
+(``tiltsitl.launch.Sitl``: ready within a deadline, exit code checked, the closing summary parsed:
+packets received, speed achieved). ``Link`` sends with
 pymavlink's encoder and reads the replies with a minimal frame scanner (message id, payload), so
 that the measuring side stays cheap while the server sends tens of thousands of messages a second;
 ``Link.decode`` uses pymavlink's full parser where a message's fields matter (COMMAND_ACK, ...).
@@ -10,78 +11,39 @@ All traffic stays on 127.0.0.1 and every loop here is bounded in time.
 
 from __future__ import annotations
 
-import os
-import re
 import select
-import signal
 import socket
 import struct
-import subprocess
-import sys
 import time
-from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
-REPO = Path(__file__).resolve().parent.parent
-HOST = "127.0.0.1"
+from tiltsitl.launch import HOST, Sitl, free_udp_port
+
 GCS_SYSTEM, GCS_COMPONENT = 255, mavlink.MAV_COMP_ID_MISSIONPLANNER
 STX_V2 = 0xFD
 HEADER_BYTES, CRC_BYTES, SIGNATURE_BYTES = 10, 2, 13
 INCOMPAT_SIGNED = 0x01
-START_TIMEOUT_S = 30.0
+START_TIMEOUT_S = 30.0   # for the first HEARTBEAT after the server says it is ready
 LOCAL_POSITION_NED, POSITION_TARGET_LOCAL_NED = 32, 85
 COMMAND_ACK, HEARTBEAT, STATUSTEXT = 77, 0, 253
 OFFBOARD_MAIN_MODE = 6
 POSITION_ONLY_MASK = 2552  # MAVSDK's set_position_ned: position + yaw
 
 
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind((HOST, 0))
-        return s.getsockname()[1]
-
-
-class Server:
-    """``tiltsitl serve`` on a fresh loopback port, stopped by SIGTERM on exit."""
-
-    def __init__(self, speed: float, *extra: str):
-        self.port = free_udp_port()
-        self.speed = speed
-        self.args = [sys.executable, "-m", "tiltsitl.cli", "serve", "--endpoint", f"udpin:{HOST}:{self.port}",
-                     "--speed", f"{speed:g}", *extra]
-        self.output = ""
-        self.proc: subprocess.Popen | None = None
-
-    def __enter__(self) -> "Server":
-        self.proc = subprocess.Popen(self.args, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                     text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
-        return self
-
-    def __exit__(self, *exc) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-        try:
-            self.output, _ = self.proc.communicate(timeout=10)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.output, _ = self.proc.communicate()
-
-    @property
-    def received_packets(self) -> int | None:
-        """From the summary line the server prints when it stops."""
-        m = re.search(r"(\d+) packets received", self.output)
-        return int(m.group(1)) if m else None
+def serve(speed: float, *extra: str) -> Sitl:
+    """``tiltsitl serve`` listening on a free loopback port (``ports[0]``), at ``speed``; a context
+    manager that stops it by SIGTERM and checks its exit code (``Sitl``)."""
+    return Sitl("--endpoint", f"udpin:{HOST}:{free_udp_port()}", "--speed", f"{speed:g}", *extra)
 
 
 class Link:
     """The ground station's UDP socket towards a Server."""
 
-    def __init__(self, server: Server):
-        self.speed = server.speed
+    def __init__(self, server: Sitl):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
-        self.sock.connect((HOST, server.port))
+        self.sock.connect((HOST, server.ports[0]))
         self.sock.setblocking(False)
         self.mav = mavlink.MAVLink(None, srcSystem=GCS_SYSTEM, srcComponent=GCS_COMPONENT)
         self.parser = mavlink.MAVLink(None)

@@ -20,19 +20,20 @@
 
 from __future__ import annotations
 
+import math
 import random
 import statistics
 import time
 
 from pymavlink.dialects.v20 import common as mavlink
-from report import AT_LEAST, AT_MOST, Measurement
-from sitl_client import (
+from bench.report import AT_LEAST, AT_MOST, Measurement
+from bench.sitl_client import (
     LOCAL_POSITION_NED,
     POSITION_TARGET_LOCAL_NED,
     Link,
-    Server,
     connect,
     frames,
+    serve,
     start_offboard,
     target_x,
     time_boot_ms,
@@ -50,6 +51,7 @@ TARGET_SPEED = 20.0
 TARGET_SETPOINTS_HZ = 2000.0
 TARGET_LATENCY_PERIODS = 2.0
 ECHO_INTERVAL_US = 1000
+ECHO_TIMEOUT_S = 1.0     # a setpoint whose echo has not come by then is lost
 
 
 def _clock_samples(samples: list, data: bytes, wall: float, ids=(LOCAL_POSITION_NED,)) -> None:
@@ -74,12 +76,13 @@ def _sustained(speed: float, achieved: float, telemetry_hz: float) -> bool:
 
 # --- speed ----------------------------------------------------------------------------------------
 
-def speed_trial(speed: float, window_s: float) -> tuple[float, float]:
-    """(achieved speed, LOCAL_POSITION_NED rate in vehicle time) of a server at ``speed``."""
-    with Server(speed) as srv:
+def speed_trial(speed: float, window_s: float) -> tuple[float, float, dict | None]:
+    """(achieved speed, LOCAL_POSITION_NED rate in vehicle time, the server's own closing summary) of a
+    server at ``speed``."""
+    with serve(speed) as srv:
         link = Link(srv)
         if not connect(link):
-            raise RuntimeError(f"tiltsitl serve did not answer: {srv.proc.args}")
+            raise RuntimeError(f"tiltsitl {' '.join(srv.args)} did not answer")
         start, samples, beat = time.monotonic(), [], 0.0
         for wall, data in link.datagrams(WARMUP_WALL_S + window_s):
             if wall >= beat:
@@ -88,7 +91,7 @@ def speed_trial(speed: float, window_s: float) -> tuple[float, float]:
             if wall >= start + WARMUP_WALL_S:
                 _clock_samples(samples, data, wall)
         link.close()
-    return _speed_and_rate(samples)
+    return (*_speed_and_rate(samples), srv.summary())
 
 
 def highest_speed(ladder: list[float], window_s: float, bisections: int) -> tuple[float, list[dict]]:
@@ -96,9 +99,10 @@ def highest_speed(ladder: list[float], window_s: float, bisections: int) -> tupl
     trials = []
 
     def ok(speed: float) -> bool:
-        achieved, rate = speed_trial(speed, window_s)
+        achieved, rate, summary = speed_trial(speed, window_s)
         good = _sustained(speed, achieved, rate)
-        trials.append({"speed": speed, "achieved": achieved, "telemetry_hz": rate, "sustained": good})
+        trials.append({"speed": speed, "achieved": achieved, "telemetry_hz": rate, "sustained": good,
+                       "server": summary})
         return good
 
     best, worst = 0.0, None
@@ -117,7 +121,7 @@ def highest_speed(ladder: list[float], window_s: float, bisections: int) -> tupl
 
 def setpoint_trial(rate_hz: float, window_s: float) -> dict:
     """Offer SET_POSITION_TARGET_LOCAL_NED at ``rate_hz`` (wall) to an OFFBOARD vehicle at speed 1."""
-    with Server(1.0) as srv:
+    with serve(1.0) as srv:
         link = Link(srv)
         if not connect(link):
             raise RuntimeError("tiltsitl serve did not answer")
@@ -136,11 +140,12 @@ def setpoint_trial(rate_hz: float, window_s: float) -> dict:
         time.sleep(0.2)  # let the last datagrams be read before the server stops
         sent = link.sent
         link.close()
-    received = srv.received_packets
+    summary = srv.summary()
+    received = summary["received_packets"] if summary else 0
     achieved, telemetry_hz = _speed_and_rate(samples)
-    loss = 1.0 - (received or 0) / sent
-    return {"offered_hz": rate_hz, "sent_per_s": offered / window_s, "loss": loss, "achieved_speed": achieved,
-            "telemetry_hz": telemetry_hz,
+    loss = 1.0 - received / sent
+    return {"offered_hz": rate_hz, "sent": sent, "received": received, "sent_per_s": offered / window_s,
+            "loss": loss, "achieved_speed": achieved, "telemetry_hz": telemetry_hz, "server": summary,
             "absorbed": loss <= MAX_LOSS and _sustained(1.0, achieved, telemetry_hz)}
 
 
@@ -157,11 +162,14 @@ def highest_setpoint_rate(ladder: list[float], window_s: float) -> tuple[float, 
 
 # --- latency --------------------------------------------------------------------------------------
 
-def latency_periods(samples: int, seed: int = 1) -> list[float]:
-    """Control periods from sending a new position target to the first control step that tracked it."""
+def latency_periods(samples: int, seed: int = 1) -> tuple[list[float], int]:
+    """(control periods from sending a new position target to the first control step that tracked it,
+    for each one whose echo came; how many of the ``samples`` setpoints never had an echo within
+    ECHO_TIMEOUT_S, or went out while no telemetry came to put them on the vehicle's clock). Losses
+    are failures, reported beside the figure: leaving them out would make a lossy server look fast."""
     rng = random.Random(seed)
-    out = []
-    with Server(1.0) as srv:
+    out, lost = [], 0
+    with serve(1.0) as srv:
         link = Link(srv)
         if not connect(link):
             raise RuntimeError("tiltsitl serve did not answer")
@@ -174,17 +182,20 @@ def latency_periods(samples: int, seed: int = 1) -> list[float]:
             for wall, data in link.datagrams(0.03 + 0.02 * rng.random()):
                 _clock_samples(clock, data, wall, ids=(LOCAL_POSITION_NED, POSITION_TARGET_LOCAL_NED))
             if not clock:
+                lost += 1
                 continue
             anchor_wall_s = min(w - tb / 1e3 for w, tb in clock)
             x = round(0.01 * k, 2)
             sent_wall = time.monotonic()
             link.send(link.position_target(x))
-            echo_ms = _first_echo(link, x, timeout_s=1.0)
-            if echo_ms is not None:
+            echo_ms = _first_echo(link, x, timeout_s=ECHO_TIMEOUT_S)
+            if echo_ms is None:
+                lost += 1
+            else:
                 sent_vehicle_ms = (sent_wall - anchor_wall_s) * 1e3
                 out.append((echo_ms - sent_vehicle_ms) * CONTROL_HZ / 1e3)
         link.close()
-    return out
+    return out, lost
 
 
 def _first_echo(link: Link, x: float, timeout_s: float) -> int | None:
@@ -198,30 +209,40 @@ def _first_echo(link: Link, x: float, timeout_s: float) -> int | None:
 # --- all of it ----------------------------------------------------------------------------------------
 
 def all_figures(quick: bool) -> list[Measurement]:
-    if quick:
-        speed_ladder, speed_window, bisections = [TARGET_SPEED], 0.5, 0
-        rate_ladder, rate_window, latency_n = [TARGET_SETPOINTS_HZ], 0.5, 10
+    """Every serve figure. Each rung of a ladder is one trial (a fresh server each), so the maximum speed
+    and the setpoint rate are the highest rung passed, not medians; the trials are kept with the figure."""
+    if quick:   # x1 and 100/s first: a rung that any machine passes, so the ladders are exercised
+        speed_ladder, speed_window, bisections = [1, TARGET_SPEED], 0.5, 0
+        rate_ladder, rate_window, latency_n = [100, TARGET_SETPOINTS_HZ], 0.5, 10
     else:
         speed_ladder, speed_window, bisections = [1, 2, 5, 10, 20, 40, 80, 160, 320], 3.0, 3
         rate_ladder, rate_window, latency_n = [500, 1000, 2000, 4000, 8000, 16000, 32000], 3.0, 200
     speed, speed_trials = highest_speed(speed_ladder, speed_window, bisections)
     rate, rate_trials = highest_setpoint_rate(rate_ladder, rate_window)
-    lat = latency_periods(latency_n)
-    lat_sorted = sorted(lat)
-    p95 = lat_sorted[min(len(lat) - 1, int(0.95 * len(lat)))] if lat else None
+    lat, lost = latency_periods(latency_n)
+    # a lost setpoint counts as an infinite latency: it moves the median and the percentiles up, never down
+    everything = sorted(lat + [math.inf] * lost)
+    p95 = everything[min(len(everything) - 1, int(0.95 * len(everything)))] if everything else None
+    worst = everything[-1] if everything else None
     speed_note = "; ".join(f"x{t['speed']:g}: x{t['achieved']:.2f}, {t['telemetry_hz']:.1f} Hz" for t in speed_trials)
     rate_note = "; ".join(f"{t['offered_hz']:g}/s: loss {100 * t['loss']:.1f} %, x{t['achieved_speed']:.2f}"
                           for t in rate_trials)
+    lost_note = f"{lost} of {latency_n} setpoints lost (no echo within {ECHO_TIMEOUT_S:g} s), counted as infinite"
+    latency_trials = [{"setpoints": latency_n, "echoed": len(lat), "lost": lost}]
     return [
         Measurement("serve_max_speed", "serve: highest --speed sustained (50 Hz telemetry)", speed, "x",
-                    [speed], TARGET_SPEED, AT_LEAST, "trials (asked: achieved, telemetry): " + speed_note),
+                    [speed], TARGET_SPEED, AT_LEAST, "one trial per rung (asked: achieved, telemetry): " + speed_note,
+                    speed_trials),
         Measurement("serve_setpoints_per_s", "serve: SET_POSITION_TARGET_LOCAL_NED absorbed", rate, "msg/s",
-                    [rate], TARGET_SETPOINTS_HZ, AT_LEAST, "offered: " + rate_note),
+                    [rate], TARGET_SETPOINTS_HZ, AT_LEAST, "one trial per rung, offered: " + rate_note, rate_trials),
         Measurement("serve_latency_median_periods", "serve: setpoint to first control step, median",
-                    statistics.median(lat) if lat else None, "periods", lat, None, AT_MOST,
-                    f"{len(lat)} setpoints at x1, control {CONTROL_HZ:g} Hz"),
+                    statistics.median(everything) if everything else None, "periods", lat, None, AT_MOST,
+                    f"{latency_n} setpoints at x1, control {CONTROL_HZ:g} Hz; {lost_note}", latency_trials),
         Measurement("serve_latency_p95_periods", "serve: setpoint to first control step, 95th percentile",
-                    p95, "periods", [], TARGET_LATENCY_PERIODS, AT_MOST, "time_boot_ms resolution: 1 period"),
+                    p95, "periods", [], TARGET_LATENCY_PERIODS, AT_MOST,
+                    f"time_boot_ms resolution: 1 period; {lost_note}", latency_trials),
         Measurement("serve_latency_max_periods", "serve: setpoint to first control step, max",
-                    max(lat) if lat else None, "periods", [], TARGET_LATENCY_PERIODS, AT_MOST),
+                    worst, "periods", [], TARGET_LATENCY_PERIODS, AT_MOST, lost_note, latency_trials),
+        Measurement("serve_latency_lost", "serve: setpoints lost (no echo)", lost, "setpoints", [lost], 0,
+                    AT_MOST, lost_note, latency_trials),
     ]

@@ -10,9 +10,6 @@ Exit code 0 when every mission flew, 1 otherwise.
 from __future__ import annotations
 
 import argparse
-import signal
-import socket
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -23,13 +20,12 @@ from gcs.link import Link, LinkError
 from tiltsitl import runner
 from tiltsitl.base.tomlfile import FileError
 from tiltsitl.reference import mission as mission_mod
+from tiltsitl.launch import HOST, Sitl, SitlError, free_udp_port
 
 PAPER_MISSIONS = ("gain_k", "gain_kp", "gain_kd", "case_a", "case_b", "case_c", "case_d")
 MISSION_DIR = Path(__file__).resolve().parent.parent / "mission"
 DEFAULT_SPEED = 10.0
-STOP_TIMEOUT_S = 5.0
 OFFBOARD_LOSS_WALL_S = 0.5   # the SITL's setpoint-loss failsafe (COM_OF_LOSS_T), in wall seconds at any speed
-HOST = "127.0.0.1"
 
 # Metrics compared in the agreement table: (key, title, format)
 AGREEMENT = (("position_rms_m", "|d pos rms| (m)", "{:.1e}"), ("position_max_m", "|d pos max| (m)", "{:.1e}"),
@@ -42,36 +38,14 @@ def mission_path(name: str) -> Path:
     return Path(name) if name.endswith(".toml") else MISSION_DIR / f"{name}.toml"
 
 
-def free_udp_port(host: str = HOST) -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind((host, 0))
-        return s.getsockname()[1]
-
-
-def start_sitl(speed: float, port: int, log_path: Path) -> subprocess.Popen:
-    """``tiltsitl serve`` sending to udpin:HOST:port, its console to ``log_path``. Its setpoint-loss
-    failsafe is scaled with the speed (1 s of simulation is 0.1 s of wall clock at x10: a busy machine
-    would trip it)."""
-    log = open(log_path, "w")
+def sitl(speed: float, port: int, console_path: Path) -> Sitl:
+    """``tiltsitl serve`` sending to udpin:HOST:port, its console to ``console_path`` (the project's
+    launcher: ready before the flights start, stopped by SIGTERM, its exit code checked). Its
+    setpoint-loss failsafe is scaled with the speed (1 s of simulation is 0.1 s of wall clock at x10: a
+    busy machine would trip it)."""
     loss_s = max(1.0, OFFBOARD_LOSS_WALL_S * speed)
-    cmd = [sys.executable, "-m", "tiltsitl.cli", "serve", "--speed", f"{speed:g}", "--endpoint", f"udpout:{HOST}:{port}",
-           "--param", f"COM_OF_LOSS_T={loss_s:g}"]
-    try:
-        return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
-    finally:
-        log.close()
-
-
-def stop_sitl(proc: subprocess.Popen) -> int:
-    """SIGTERM (the SITL stops cleanly and prints its summary), SIGKILL if it does not within STOP_TIMEOUT_S."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(STOP_TIMEOUT_S)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    return proc.returncode
+    return Sitl("--speed", f"{speed:g}", "--endpoint", f"udpout:{HOST}:{port}", "--param", f"COM_OF_LOSS_T={loss_s:g}",
+                console_path=console_path)
 
 
 def headless(missions: list, out: Path) -> dict[str, report.MissionEntry]:
@@ -160,11 +134,21 @@ def main(argv: list[str] | None = None) -> int:
     wall_headless = time.monotonic() - wall0
     port = args.port or free_udp_port()
     print(f"== flown: tiltsitl serve --speed {args.speed:g} -> udpin:{HOST}:{port}", file=sys.stderr)
-    proc = start_sitl(args.speed, port, out / "sitl.log")
+    server = sitl(args.speed, port, out / "sitl.log")
+    try:
+        server.start()
+    except SitlError as e:
+        print(f"gcs.demo: error: {e}", file=sys.stderr)
+        return 1
     try:
         ok = flown(missions, entries, out, f"udpin:{HOST}:{port}", FlyOptions())
     finally:
-        stop_sitl(proc)
+        server.stop()
+    try:
+        server.check()
+    except SitlError as e:  # the flights may have gone well, but a SITL that crashed on its way out is a failure
+        print(f"gcs.demo: error: {e}", file=sys.stderr)
+        ok = False
     wall_total = time.monotonic() - wall0
     agreement = agreement_rows(list(entries.values()))
     intro = (f"<p>Headless: <code>tiltsitl simulate</code> ({wall_headless:.0f} s). Flown: <code>tilt-gcs fly</code> "

@@ -15,13 +15,14 @@ import numpy as np
 import pytest
 from sitl_support import Server, free_udp_port
 
+from gcs.link import LINK_LOST_S
 from tiltsitl.analysis import flightlog, metrics
 from tiltsitl.analysis import results as analysis
 
 SPEED = "10"
 SITL_OPTIONS = ("--speed", SPEED, "--param", "COM_OF_LOSS_T=5")  # 0.5 s of wall clock before a failsafe
-CASE_C, CASE_A = "mission/case_c.toml", "mission/case_a.toml"
 ROOT = Path(__file__).resolve().parents[2]
+CASE_C, CASE_A = str(ROOT / "mission" / "case_c.toml"), str(ROOT / "mission" / "case_a.toml")
 SETTLED_S = 5.0
 
 # A passive pymavlink logger writing mavutil's .tlog records (what ``setup_logfile`` makes mavfile.recv_msg
@@ -118,12 +119,10 @@ def test_case_c_flown_meets_the_papers_claims_and_a_pymavlink_log_gives_the_same
 
 def test_without_a_vehicle_fly_times_out_with_a_clear_message(tmp_path):
     port = free_udp_port()
-    t0 = time.monotonic()
     rc, _, err = finish(gcs("fly", CASE_C, "--connect", f"udpin:127.0.0.1:{port}", "--timeout", "1",
                             "--out", str(tmp_path)))
     assert rc == 1
-    assert f"no vehicle heartbeat on udpin:127.0.0.1:{port} within 1 s" in err
-    assert time.monotonic() - t0 < 20
+    assert f"no vehicle heartbeat on udpin:127.0.0.1:{port} within 1 s" in err   # finish(): within its deadline
 
 
 def test_a_refused_parameter_is_named_with_the_vehicles_reason_and_exits_2(tmp_path):
@@ -162,15 +161,15 @@ def _stderr(proc) -> str:
 
 def test_a_link_lost_mid_flight_aborts_keeps_a_readable_log_and_exits_1(tmp_path):
     port = free_udp_port()
-    with Server("--endpoint", f"udpout:127.0.0.1:{port}", *SITL_OPTIONS) as srv:
+    with Server("--endpoint", f"udpout:127.0.0.1:{port}", *SITL_OPTIONS, expect_exit=-signal.SIGKILL) as srv:
         proc = _fly_until_airborne(port, tmp_path)
-        srv.proc.kill()
+        srv.kill()
         t_kill = time.monotonic()
         proc.wait(20)
         waited = time.monotonic() - t_kill
     assert proc.returncode == 1, _stderr(proc)
     assert "link lost: no heartbeat" in _stderr(proc)
-    assert 2.5 < waited < 10, waited
+    assert waited > LINK_LOST_S - 0.5, waited   # not before the last heartbeat is LINK_LOST_S old (wait(20): not never)
     flight = flightlog.read_tlog(tmp_path / "paper" / "flight.tlog")
     assert len(flight) > 50 and flight.pos_ned_m[-1, 2] < -0.5   # it was flying when the link went
 

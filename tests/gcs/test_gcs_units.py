@@ -2,6 +2,7 @@
 replay scheduling, the report table."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,7 +17,7 @@ from tiltsitl.base.math3d import quat_from_euler
 from tiltsitl.mavlink import wire
 from tiltsitl.reference import mission
 
-CASE_C = "mission/case_c.toml"
+CASE_C = Path(__file__).resolve().parents[2] / "mission" / "case_c.toml"
 
 
 def _packets(*msgs, system_id=1, component_id=1) -> list[bytes]:

@@ -8,16 +8,20 @@ import socket
 import subprocess
 import sys
 import time
+from pathlib import Path
 
+import MAVProxy  # noqa: F401  a test dependency (pyproject.toml, [test]): missing, this file fails, not skips
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_support import Server, free_udp_port
+from sitl_support import MavProxy, Server, free_udp_port
 
 from gcs.link import CommandFailed, Link
 from tiltsitl.mavlink import modes, signing
 from tiltsitl.mavlink.endpoint import exposure_warning, parse_url
 from tiltsitl.mavlink.framing import Packer
 from tiltsitl.mavlink.signing import Signing, SigningError
+
+ROOT = Path(__file__).resolve().parents[2]
 from tiltsitl.sitl.protocol.channel import Channel
 
 PASSPHRASE = "correct-horse-battery-staple"
@@ -270,15 +274,12 @@ def test_a_ground_station_without_the_key_hears_the_vehicle_but_cannot_command_i
 def test_tilt_gcs_fly_refuses_an_unusable_key_file(tmp_path):
     bad = tmp_path / "key"
     bad.write_text("\n")
-    done = subprocess.run([sys.executable, "-m", "gcs.cli", "fly", "mission/case_a.toml", "--signing-key", str(bad),
+    done = subprocess.run([sys.executable, "-m", "gcs.cli", "fly", str(ROOT / "mission" / "case_a.toml"), "--signing-key", str(bad),
                            "--timeout", "0.1"], capture_output=True, text=True, timeout=60)
     assert done.returncode == 2 and "signing key" in done.stderr and "empty" in done.stderr
 
 
 def test_mavproxy_with_the_passphrase_arms_the_vehicle_and_without_it_cannot(tmp_path):
-    pytest.importorskip("MAVProxy")
-    from sitl_support import MavProxy
-
     key = tmp_path / "key"
     key.write_text(PASSPHRASE + "\n")
     port = free_udp_port()

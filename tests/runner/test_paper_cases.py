@@ -4,6 +4,7 @@ import json
 import math
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -12,13 +13,15 @@ from tiltsitl.analysis import metrics as metrics_mod
 from tiltsitl.reference import mission
 from tiltsitl.reference.evaluation import Evaluation
 
+MISSION_DIR = Path(__file__).resolve().parents[2] / "mission"
+
 
 @pytest.fixture(scope="module")
 def results(tmp_path_factory):
     out = tmp_path_factory.mktemp("paper")
     res = {}
     for name in ("case_a", "case_c", "case_d"):
-        for r in runner.execute(mission.load(f"mission/{name}.toml"), out / name, plots=False, progress=None):
+        for r in runner.execute(mission.load(MISSION_DIR / f"{name}.toml"), out / name, plots=False, progress=None):
             res[f"{name}/{r.name}"] = r
     return res
 
@@ -82,12 +85,12 @@ def test_metrics_json_written(results):
 
 def test_simulate_cli_writes_figures_and_names_a_typo(tmp_path):
     bad = tmp_path / "bad.toml"
-    bad.write_text(open("mission/case_d.toml").read().replace("duration_s = 6.0", "duraton_s = 6.0"))
+    bad.write_text((MISSION_DIR / "case_d.toml").read_text().replace("duration_s = 6.0", "duraton_s = 6.0"))
     p = subprocess.run([sys.executable, "-m", "tiltsitl.cli", "simulate", str(bad), "--out", str(tmp_path / "o")],
                        capture_output=True, text=True)
     assert p.returncode == 2
     assert "bad.toml" in p.stderr and "duraton_s" in p.stderr
-    p = subprocess.run([sys.executable, "-m", "tiltsitl.cli", "simulate", "mission/case_d.toml", "--run", "j100",
+    p = subprocess.run([sys.executable, "-m", "tiltsitl.cli", "simulate", str(MISSION_DIR / "case_d.toml"), "--run", "j100",
                         "--out", str(tmp_path / "d")], capture_output=True, text=True)
     assert p.returncode == 0, p.stderr
     pngs = list((tmp_path / "d" / "j100").glob("*.png"))

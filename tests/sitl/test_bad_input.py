@@ -7,7 +7,7 @@ import random
 
 import numpy as np
 import pytest
-from fuzz_sitl import frame, harmless, packet, payload_of, refused_commands, refused_setpoints
+from bench.hostile import frame, harmless, packet, payload_of, refused_commands, refused_setpoints
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Bench, free_udp_port, offboard_hover, position_target
 

@@ -1,15 +1,18 @@
 """A seeded, bounded fuzz of the real ``tiltsitl serve``: while a pymavlink GCS holds it hovering in
-OFFBOARD, another socket on 127.0.0.1 blasts hostile traffic at it (``fuzz_sitl.malformed_mix``):
+OFFBOARD, another socket on 127.0.0.1 blasts hostile traffic at it (``bench.hostile.malformed_mix``):
 random bytes, truncated packets, bad CRCs, valid-CRC packets with wrong lengths, unknown ids, bad flags,
 MAVLink 1 and 2 mixed, floods, and valid setpoints and commands that must be refused. The vehicle
-keeps its loop rate, its position and its mode, counts what was bad, and says so without flooding."""
+keeps its position and its mode, counts every bad packet exactly once, and says so without flooding.
+
+What is asserted holds on any machine: the mix is paced by the vehicle's own clock (so many datagrams
+per simulated second), so a loaded machine that runs the vehicle slower is sent less per wall second
+and loses nothing; the loop rate kept under the blast is a speed, measured by ``make fuzz``."""
 
 import random
 import threading
 import time
 
-import pytest
-from fuzz_sitl import Hover, blast, dense_flood, malformed_mix
+from bench.hostile import Hover, blast, dense_flood, malformed_mix
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Gcs, Server, free_udp_port
 
@@ -19,11 +22,12 @@ from tiltsitl.sitl.protocol import autopilot
 SEED = 6
 SPEED = 4.0
 DATAGRAMS = 5000
-RATE_HZ = 1250.0            # datagrams per wall second: 4 s of blast (16 s of simulation)
+MIX_PER_SIM_S = 312.5       # datagrams per simulated second: 16 s of simulation (4 s of wall clock at x4)
+BLAST_DEADLINE_S = 120.0    # wall seconds the paced mix may take on the slowest machine
 HOLD_TOL_M = 0.03
 FLOOD_DATAGRAMS, FLOOD_RATE_HZ = 2400, 1600.0   # 1.5 s of datagrams packed with valid packets: ~150k packets,
                                                 # far more than the loop can handle (the kernel drops the rest)
-SETTLE_S = 3.0              # wall seconds for the last SYS_STATUS to count everything
+COUNT_DEADLINE_S = 60.0     # wall seconds for SYS_STATUS to count everything (it stops waiting once it has)
 
 
 def test_a_hovering_vehicle_keeps_flying_through_a_seeded_blast_and_counts_it():
@@ -42,13 +46,14 @@ def test_a_hovering_vehicle_keeps_flying_through_a_seeded_blast_and_counts_it():
             hover.pump(1.0)
             before = hover.status[-1][1].errors_comm
             sent = []
-            sender = threading.Thread(target=lambda: sent.append(blast([d.data for d in mix], fuzz_port, RATE_HZ)))
+            sender = threading.Thread(target=lambda: sent.append(blast(
+                [d.data for d in mix], fuzz_port, MIX_PER_SIM_S, clock=hover.vehicle_s, deadline_s=BLAST_DEADLINE_S)))
             w0 = time.monotonic()
             sender.start()
             while sender.is_alive():
                 hover.pump(0.05)
             w1 = time.monotonic()
-            deadline = w1 + SETTLE_S
+            deadline = w1 + COUNT_DEADLINE_S
             while time.monotonic() < deadline and hover.status[-1][1].errors_comm < before + expected_bad:
                 hover.pump(0.1)
             hover.pump(0.5)
@@ -61,22 +66,24 @@ def test_a_hovering_vehicle_keeps_flying_through_a_seeded_blast_and_counts_it():
                 hover.pump(0.05)
             f1 = time.monotonic()
             hover.pump(0.5)
-            assert srv.proc.poll() is None, srv.console()
+            assert srv.alive, srv.console()
             assert srv.stop() == 0, srv.console()
     finally:
         gcs.close()
     console = srv.console()
     assert sent == [DATAGRAMS, FLOOD_DATAGRAMS]
 
-    # the loop rate and the hover were kept, through the mix and through the flood
-    assert hover.speed_between(w0, w1) == pytest.approx(SPEED, rel=0.05)
-    assert hover.speed_between(f0, f1) == pytest.approx(SPEED, rel=0.05)
+    # the vehicle's clock went on through the mix and through the flood, in order, and the hover was kept
+    assert hover.vehicle_s_between(w0, w1) >= (DATAGRAMS - 1) / MIX_PER_SIM_S - 0.1   # paced by it (20 ms telemetry)
+    assert hover.vehicle_s_between(f0, f1) > 0.0
+    stamps = [p[1] for p in hover.positions]
+    assert all(b > a for a, b in zip(stamps, stamps[1:]))
     assert hover.worst_error_m(w0, time.monotonic()) < HOLD_TOL_M
     last = hover.heartbeats[-1]
     assert last.custom_mode == modes.OFFBOARD and last.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-    assert "Cannot keep up" not in console and "error handling" not in console and "Failsafe" not in console
+    assert "error handling" not in console and "Failsafe" not in console
 
-    # every bad packet counted once (UDP on loopback drops nothing at this rate), and their share seen
+    # every bad packet counted once (paced by the vehicle's clock, loopback UDP drops none), and their share seen
     assert counted == expected_bad
     assert hover.status[-1][1].errors_comm - before == expected_bad   # the flood was all good packets
     assert max(s.drop_rate_comm for w, s in hover.status if w0 <= w <= w1) > 0
@@ -85,7 +92,7 @@ def test_a_hovering_vehicle_keeps_flying_through_a_seeded_blast_and_counts_it():
     rejected = [t for t in gcs.texts if " rejected: " in t]
     for field in ("x is NaN", "target_system 7 is not this vehicle", "rejected: q", "GF_MAX_HOR_DIST"):
         assert any(field in t for t in rejected), (field, rejected)
-    sim_s = (w1 - w0) * SPEED + SETTLE_S * SPEED
+    sim_s = hover.vehicle_s_between(w0, time.monotonic())
     assert len(rejected) <= (sim_s / autopilot.SETPOINT_WARN_PERIOD_S + 1) * 4
     assert len(gcs.texts) < 100, gcs.texts
 

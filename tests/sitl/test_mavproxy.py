@@ -5,12 +5,11 @@ import sys
 import threading
 import time
 
+import MAVProxy  # noqa: F401  a test dependency (pyproject.toml, [test]): missing, these tests fail, not skip
 import pytest
 from sitl_support import MavProxy, Server, free_udp_port
 
 from tiltsitl.base.params import PARAMS
-
-pytest.importorskip("MAVProxy")
 
 SPEED = "2"
 

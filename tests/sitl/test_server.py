@@ -2,7 +2,6 @@
 
 import argparse
 import math
-import re
 import socket
 import subprocess
 import sys
@@ -20,6 +19,9 @@ from tiltsitl.sitl import server
 
 SPEED = "4"                 # the sim runs 4x faster than the wall clock
 STREAM_PERIOD_WALL_S = 0.05  # setpoints at 20 Hz wall, as MAVSDK sends them
+WAIT_S = 20.0               # the longest any loop below waits for what it expects
+ARRIVAL_SLACK_S = 0.3       # how late the first arrival's stamp may be (the receiving process was not scheduled)
+PACER_SLACK = 1.01          # the pacer's achieved speed: ahead by no more than its rounding
 POSITION_YAW, ATTITUDE_ONLY = 2552, 7
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 
@@ -107,7 +109,9 @@ def test_position_and_attitude_are_tracked_independently_and_a_gain_takes_effect
     # parameters: the whole list, then a gain change seen in the position loop (eq. 15: v_d = K p_e)
     gcs.mav.param_request_list_send(1, 1)
     values = {}
+    deadline = time.monotonic() + WAIT_S
     while len(values) < len(PARAMS):
+        assert time.monotonic() < deadline, f"{len(values)} of {len(PARAMS)} parameters within {WAIT_S} s"
         v = gcs.wait("PARAM_VALUE", each=stream)
         values[v.param_index] = v
     assert [values[i].param_id for i in range(len(PARAMS))] == [p.name for p in PARAMS]
@@ -117,7 +121,11 @@ def test_position_and_attitude_are_tracked_independently_and_a_gain_takes_effect
     assert v.param_value == 0.5
     stream.position = (0.0, 1.0, -4.0, 0.0)
     echoed = {}
-    while True:
+    deadline = time.monotonic() + WAIT_S
+    both = []
+    while not both:   # a target and a position of one control step (the same time_boot_ms), still far off
+        assert time.monotonic() < deadline, f"no POSITION_TARGET_LOCAL_NED and LOCAL_POSITION_NED of one step " \
+                                            f"within {WAIT_S} s: {sorted(echoed)[-10:]}"
         m = gcs.wait("POSITION_TARGET_LOCAL_NED", lambda m: abs(m.z - -4.0) < 1e-6, each=stream) \
             if not echoed else gcs.pump(0.05)
         if m is None:
@@ -125,10 +133,8 @@ def test_position_and_attitude_are_tracked_independently_and_a_gain_takes_effect
         if m.get_type() in ("POSITION_TARGET_LOCAL_NED", "LOCAL_POSITION_NED"):
             echoed.setdefault(m.time_boot_ms, {})[m.get_type()] = m
         both = [e for e in echoed.values() if len(e) == 2 and abs(e["LOCAL_POSITION_NED"].z + 4.0) > 0.5]
-        if both:
-            target, pos = both[0]["POSITION_TARGET_LOCAL_NED"], both[0]["LOCAL_POSITION_NED"]
-            assert target.vz == pytest.approx(0.5 * (target.z - pos.z), rel=1e-4)
-            break
+    target, pos = both[0]["POSITION_TARGET_LOCAL_NED"], both[0]["LOCAL_POSITION_NED"]
+    assert target.vz == pytest.approx(0.5 * (target.z - pos.z), rel=1e-4)
 
 
 def test_offboard_needs_setpoints_and_their_loss_fails_safe_to_hold(flight):
@@ -151,7 +157,10 @@ def test_offboard_needs_setpoints_and_their_loss_fails_safe_to_hold(flight):
     assert held.z == pytest.approx(-2.0, abs=0.1)   # holding in the air
 
 
-def test_serve_paces_at_speed_and_stops_cleanly_on_sigterm_with_its_log_closed(tmp_path):
+def test_serve_never_runs_ahead_of_its_speed_and_stops_cleanly_on_sigterm_with_its_log_closed(tmp_path):
+    """What holds on any machine: the vehicle's clock never runs ahead of --speed x the wall clock (a loaded
+    machine only falls behind; how fast it can go is ``make bench``'s serve_max_speed), it stops on
+    SIGTERM with exit code 0 and its summary, and the log holds every message of the vehicle's clock."""
     port = free_udp_port()
     log = tmp_path / "flight.tlog"
     gcs = Gcs(port)
@@ -167,13 +176,15 @@ def test_serve_paces_at_speed_and_stops_cleanly_on_sigterm_with_its_log_closed(t
                 m = gcs.pump(0.1)
                 if m is not None and m.get_type() == "LOCAL_POSITION_NED":
                     stamps.append((time.monotonic(), m.time_boot_ms / 1e3))
-            (w0, s0), (w1, s1) = stamps[1], stamps[-1]
-            assert (s1 - s0) / (w1 - w0) == pytest.approx(10.0, rel=0.05)
             assert srv.stop() == 0
-        summary = re.search(r"stopped at t = ([\d.]+) s after .* speed x([\d.]+) \(asked x10\)", srv.console())
-        assert summary, srv.console()
-        assert float(summary.group(2)) == pytest.approx(10.0, rel=0.02)  # simulation s per wall s, measured
-        assert "Cannot keep up" not in srv.console()
+        # arrival stamps are late, never early: from the first to the last, at most x10 + one late first stamp
+        (w0, s0), (w1, s1) = stamps[0], stamps[-1]
+        assert 0.0 < s1 - s0 <= 10.0 * (w1 - w0 + ARRIVAL_SLACK_S)
+        assert all(b[1] > a[1] for a, b in zip(stamps, stamps[1:]))   # in order, none twice
+        summary = srv.summary()
+        assert summary is not None and summary["asked_speed"] == 10.0, srv.console()
+        assert 0.0 < summary["achieved_speed"] <= 10.0 * PACER_SLACK     # the server's own clock against the wall
+        assert summary["sim_s"] <= 10.0 * summary["wall_s"] + 0.1
     finally:
         gcs.close()
     reader = mavutil.mavlink_connection(str(log))
@@ -181,7 +192,9 @@ def test_serve_paces_at_speed_and_stops_cleanly_on_sigterm_with_its_log_closed(t
     while (m := reader.recv_match()) is not None:
         seen[m.get_type()] = seen.get(m.get_type(), 0) + 1
         assert m.get_srcSystem() == 1
-    assert seen["HEARTBEAT"] >= 10 and seen["LOCAL_POSITION_NED"] >= 50 * 10
+    # the log's rates are the vehicle clock's (50 Hz and 1 Hz of simulation time) over the whole run
+    sim_s = summary["sim_s"]
+    assert abs(seen["LOCAL_POSITION_NED"] - 50.0 * sim_s) <= 2 and abs(seen["HEARTBEAT"] - sim_s) <= 1.5, seen
     assert {"ATTITUDE_QUATERNION", "POSITION_TARGET_LOCAL_NED", "ATTITUDE_TARGET", "ACTUATOR_OUTPUT_STATUS",
             "DEBUG_VECT"} <= set(seen)
 

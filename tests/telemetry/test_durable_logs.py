@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 from pymavlink import mavutil
@@ -18,6 +19,7 @@ from tiltsitl.telemetry import tlog
 from tiltsitl.telemetry.tlog import TlogWriter
 
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
+CASE_A = Path(__file__).resolve().parents[2] / "mission" / "case_a.toml"
 
 
 def read_log(path):
@@ -65,12 +67,11 @@ def gcs():
 
 def test_after_kill_9_the_log_is_a_parseable_prefix_missing_at_most_the_last_second(tmp_path, gcs):
     path = tmp_path / "flight.tlog"
-    with Server("--endpoint", f"udpout:127.0.0.1:{gcs.port}", "--speed", "1", "--log", str(path)) as srv:
+    with Server("--endpoint", f"udpout:127.0.0.1:{gcs.port}", "--speed", "1", "--log", str(path),
+                expect_exit=-signal.SIGKILL) as srv:
         gcs.connect()
         heard_ms = latest_time_ms(gcs, 2.5)
-        srv.proc.kill()                                   # SIGKILL: no handler, no flush, no close
-        srv.proc.wait()
-    assert srv.returncode == -signal.SIGKILL
+        assert srv.kill() == -signal.SIGKILL              # SIGKILL: no handler, no flush, no close
     logged_ms, n = read_log(path)
     assert n > 100
     assert logged_ms >= heard_ms - 1000, (logged_ms, heard_ms)   # speed 1: simulation ms = wall ms
@@ -84,7 +85,7 @@ def test_sigint_and_sigterm_leave_a_whole_log_and_a_clean_exit(tmp_path, gcs, ho
         heard_ms = latest_time_ms(gcs, 1.0)
         srv.proc.send_signal(how)
         assert srv.proc.wait(timeout=10) == 0
-        srv.stop()
+        assert srv.stop() == 0
     assert "stopped at t =" in srv.console()
     assert whole_records(path)
     logged_ms, _ = read_log(path)
@@ -145,10 +146,10 @@ def test_the_ground_station_flushes_its_recording_while_nothing_arrives(tmp_path
 
 def test_tilt_gcs_takes_sigterm_as_ctrl_c(tmp_path):
     port = free_udp_port()
-    proc = subprocess.Popen([sys.executable, "-m", "gcs.cli", "fly", "mission/case_a.toml", "--connect",
+    proc = subprocess.Popen([sys.executable, "-m", "gcs.cli", "fly", str(CASE_A), "--connect",
                              f"udpin:127.0.0.1:{port}", "--timeout", "30", "--out", str(tmp_path)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(1.5)                                        # waiting for a vehicle by now
+    time.sleep(1.5)                                        # waiting for a vehicle by now (or still starting)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=10)
     assert proc.returncode == 130 and "interrupted" in err

@@ -41,6 +41,7 @@ DEFAULT_ENDPOINTS = ("udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540", "udpin:
 MAX_CHUNK_STEPS = 2       # control periods advanced between two looks at the sockets
 INPUT_SHARE = 0.5         # behind schedule, a look at the sockets takes at most this share of a chunk's wall time
 PACKETS_PER_TURN = 8      # packets handled from one socket before the next one's turn
+READY_LINE = "Ctrl-C or SIGTERM stops"   # the banner's last line, printed once every socket is open
 
 
 @dataclass
@@ -218,7 +219,7 @@ class Shell:
             lines.append(f"  logging to {log_path}")
         if self.signing is not None:
             lines.append("  MAVLink 2 signing: everything sent is signed; packets not correctly signed are dropped")
-        lines.append("  Ctrl-C or SIGTERM stops")
+        lines.append(f"  {READY_LINE}")  # the launcher waits for this line
         print("\n".join(lines), flush=True)
 
     def run(self) -> None:
