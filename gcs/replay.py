@@ -18,6 +18,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.base.exitcodes import EXIT_FAILURE, EXIT_OK, EXIT_USAGE
+from tiltsitl.telemetry import tlog
 
 SLEEP_MAX_S = 0.05       # longest sleep between packets (keeps Ctrl-C responsive)
 
@@ -33,24 +34,13 @@ class Record:
 def read_records(path: str | Path) -> tuple[list[Record], int | None]:
     """Every decodable packet of a .tlog with its record timestamp, in file order, and the vehicle's
     system id: that of the first autopilot (non-GCS) HEARTBEAT in the log (None if there is none)."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no such tlog: {path}")
-    conn = mavutil.mavlink_connection(str(path), robust_parsing=True)
     out = []
     vehicle_id = None
-    try:
-        while (msg := conn.recv_msg()) is not None:
-            kind = msg.get_type()
-            if kind == "BAD_DATA":
-                continue
-            if (vehicle_id is None and kind == "HEARTBEAT" and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID
-                    and msg.type != mavlink.MAV_TYPE_GCS):
-                vehicle_id = msg.get_srcSystem()
-            out.append(Record(float(msg._timestamp), bytes(msg.get_msgbuf()), msg.get_srcSystem(),
-                              msg.get_srcComponent()))
-    finally:
-        conn.close()
+    for msg in tlog.read_messages(path):
+        if (vehicle_id is None and msg.get_type() == "HEARTBEAT" and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID
+                and msg.type != mavlink.MAV_TYPE_GCS):
+            vehicle_id = msg.get_srcSystem()
+        out.append(Record(float(msg._timestamp), bytes(msg.get_msgbuf()), msg.get_srcSystem(), msg.get_srcComponent()))
     return out, vehicle_id
 
 
@@ -95,7 +85,7 @@ def run_command(args) -> int:
     try:
         records, vehicle_id = read_records(args.tlog)
         plan = schedule(records, vehicle_id, args.start, args.speed)
-    except OSError as e:
+    except (OSError, ValueError) as e:  # no such file, or not a .tlog
         print(f"tilt-gcs replay: error: {e}", file=sys.stderr)
         return EXIT_USAGE
     if not plan:

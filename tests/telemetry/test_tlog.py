@@ -150,8 +150,15 @@ def test_read_tlog_errors(tmp_path):
         read_tlog(tmp_path / "missing.tlog")
     empty = tmp_path / "empty.tlog"
     empty.write_bytes(b"")
-    with pytest.raises(ValueError, match="no LOCAL_POSITION_NED"):
+    with pytest.raises(ValueError, match="is empty"):
         read_tlog(empty)
+    beats = tmp_path / "beats.tlog"   # a log, but without the vehicle's position
+    vehicle = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    with tlog.TlogWriter(beats) as w:
+        for k in range(3):
+            w.write(vehicle.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0).pack(vehicle), k)
+    with pytest.raises(ValueError, match="no LOCAL_POSITION_NED from system 1"):
+        read_tlog(beats)
 
 
 def test_crc_matches_pymavlink():

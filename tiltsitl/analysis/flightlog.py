@@ -18,11 +18,11 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.base.layout import OUT
 from tiltsitl.base.math3d import quat_from_euler
+from tiltsitl.telemetry import tlog
 from tiltsitl.telemetry.messages import DEBUG_VECTS, POS_IGNORE, RATE_IGNORE, VEL_IGNORE
 
 MAX_HOLD_S = 1.0              # a held sample older than this is a gap (NaN)
@@ -114,17 +114,13 @@ def _collect(path: Path, system_id: int, component_id: int) -> dict[str, list]:
     wanted = {"LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "ATTITUDE", "POSITION_TARGET_LOCAL_NED",
               "ATTITUDE_TARGET", "ACTUATOR_OUTPUT_STATUS", "DEBUG_VECT"}
     found: dict[str, list] = {}
-    conn = mavutil.mavlink_connection(str(path), robust_parsing=True)
-    try:
-        while (msg := conn.recv_msg()) is not None:
-            kind = msg.get_type()
-            if kind not in wanted or msg.get_srcSystem() != system_id or msg.get_srcComponent() != component_id:
-                continue
-            if kind == "DEBUG_VECT":
-                kind = f"DEBUG_VECT:{msg.name}"
-            found.setdefault(kind, []).append(msg)
-    finally:
-        conn.close()
+    for msg in tlog.read_messages(path):
+        kind = msg.get_type()
+        if kind not in wanted or msg.get_srcSystem() != system_id or msg.get_srcComponent() != component_id:
+            continue
+        if kind == "DEBUG_VECT":
+            kind = f"DEBUG_VECT:{msg.name}"
+        found.setdefault(kind, []).append(msg)
     return found
 
 
@@ -191,8 +187,6 @@ def read_tlog(path: str | Path, system_id: int = 1,
     """The flight of vehicle ``system_id``/``component_id`` in a .tlog, on the time base of its
     LOCAL_POSITION_NED. The attitude comes from ATTITUDE_QUATERNION, or ATTITUDE when a log has none."""
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no such tlog: {path}")
     found = _collect(path, system_id, component_id)
     who = f"from system {system_id} component {component_id}"
     ms, us = float(_US_PER_MS), 1.0

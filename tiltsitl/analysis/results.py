@@ -15,13 +15,12 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pymavlink import mavutil
-
 from tiltsitl.analysis import flightlog
 from tiltsitl.analysis import metrics as metrics_mod
 from tiltsitl.base.jsonsafe import jsonable
 from tiltsitl.mavlink.wire import read_marker, statustext_text
 from tiltsitl.reference.evaluation import Evaluation
+from tiltsitl.telemetry import tlog
 
 END_TOLERANCE_S = 1e-6   # a sample at exactly the run's duration belongs to it
 
@@ -55,14 +54,9 @@ def mission_starts(tlog_path: str | Path) -> list[tuple[float, str, bool]]:
     """(vehicle time s, run name, name cut short) of every mission start recorded in a log by ``tilt-gcs fly`` (its
     STATUSTEXT marker, see ``fly.marker``), in log order; empty for a log without any."""
     found = []
-    conn = mavutil.mavlink_connection(str(tlog_path), robust_parsing=True)
-    try:
-        while (msg := conn.recv_match(type="STATUSTEXT")) is not None:
-            mark = read_marker(statustext_text(msg.text))
-            if mark is not None:
-                found.append((mark[0] / 1000.0, mark[1], mark[2]))
-    finally:
-        conn.close()
+    for msg in tlog.read_messages(tlog_path):
+        if msg.get_type() == "STATUSTEXT" and (mark := read_marker(statustext_text(msg.text))) is not None:
+            found.append((mark[0] / 1000.0, mark[1], mark[2]))
     return found
 
 

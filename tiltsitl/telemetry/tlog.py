@@ -6,6 +6,8 @@ pymavlink's ``mavutil.mavlink_connection`` / ``mavlogdump.py`` read it.
 * ``encode_headless`` / ``write_headless``: the telemetry a vehicle would have sent over the wire
   during a whole headless run, encoded for all rows at once with numpy (the byte stream equals
   pymavlink's own packing, packet for packet, sequence numbers included).
+* ``read_messages``: every message of a .tlog (ours, MAVProxy's, QGroundControl's), the one reader of
+  the log's readers (flight data, mission markers, replay), with the errors a person can act on.
 """
 
 from __future__ import annotations
@@ -14,9 +16,10 @@ import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 import numpy as np
+from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.base.layout import OUT
@@ -31,6 +34,8 @@ FLUSH_INTERVAL_S = 0.5     # a process killed outright loses at most this much (
 BUFFER_BYTES = 1 << 20     # between flushes the records wait here (the flush interval, not the buffer, bounds the loss)
 _CRC_FIRST = 1               # the CRC covers the header after the magic byte, the payload, then CRC_EXTRA
 _RATE_EPS = 1e-6             # tolerance of "this row is due" against float time stamps
+MIN_RECORD_SHARE = 0.5       # a file less than half of which decodes as records is not a .tlog (random bytes
+                             # decode a stray packet now and then; a truncated or damaged log is mostly records)
 
 
 class TlogError(OSError):
@@ -355,3 +360,31 @@ def write_headless(path: str | Path, log_rows: np.ndarray, *, system_id: int = 1
     with TlogWriter(path) as w:
         w.write_records(data)
     return len(data)
+
+
+def read_messages(path: str | Path) -> Iterator:
+    """Every decodable MAVLink message of the .tlog at ``path``, in file order (``msg._timestamp``: its
+    record's time, Unix seconds). Damaged records are skipped, so a truncated or partly corrupted log
+    reads up to and around the damage. A missing path is FileNotFoundError (pymavlink would open it as a
+    serial port); a file that is not a .tlog (random bytes, text: less than MIN_RECORD_SHARE of it
+    decodes as records) is ValueError, raised once the file has been read through."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no such tlog: {path}")
+    size = path.stat().st_size
+    # the sequential reader: pymavlink's default for a file (mavmmaplog) indexes the whole file first and
+    # fails with an AttributeError on bytes that are not a log
+    conn = mavutil.mavlogfile(str(path), robust_parsing=True)
+    record_bytes = 0
+    try:
+        while (msg := conn.recv_msg()) is not None:
+            if msg.get_type() == "BAD_DATA":
+                continue
+            record_bytes += TIMESTAMP_BYTES + len(msg.get_msgbuf())
+            yield msg
+    finally:
+        conn.close()
+    if size == 0:
+        raise ValueError(f"{path} is empty: no .tlog records")
+    if record_bytes < MIN_RECORD_SHARE * size:
+        raise ValueError(f"{path} is not a .tlog: {record_bytes} of its {size} bytes are MAVLink records")
