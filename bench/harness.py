@@ -4,6 +4,7 @@ shared by the test suite (``tests/sitl_support.py``) and the fuzz driver (``pyth
 from __future__ import annotations
 
 import os
+import socket
 import time
 
 os.environ.setdefault("MAVLINK20", "1")  # pymavlink's mavutil speaks MAVLink 2 (before it is imported)
@@ -20,6 +21,7 @@ from tiltsitl.sitl.protocol.channel import Channel  # noqa: E402
 from tiltsitl.sitl.protocol.params import ParamStore  # noqa: E402
 
 GCS_SYSTEM, GCS_COMPONENT = 255, mavlink.MAV_COMP_ID_MISSIONPLANNER
+RECEIVE_BUFFER_BYTES = 4 << 20
 
 
 class Bench:
@@ -101,6 +103,8 @@ class Gcs:
         self.port = port
         self.link = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=GCS_SYSTEM,
                                                source_component=GCS_COMPONENT)
+        # room for a second or two of telemetry while this process waits for a core on a loaded machine
+        self.link.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
         self._statustexts: list = []
 
     def close(self) -> None:

@@ -15,7 +15,8 @@ Two generators, both deterministic for a seed:
   knows) with fields set to NaN, infinities and integer extremes, bits flipped, bytes set, payloads cut
   or extended, MAVLink 1 and 2 framing, all re-CRC'd so that they pass framing.
 
-``blast`` sends datagrams from a socket of its own at a paced rate; ``Hover`` is a pymavlink ground
+``blast`` sends datagrams from a socket of its own at a paced rate (optionally in step with the server,
+so that none is lost on any machine); ``Hover`` is a pymavlink ground
 station (``bench.harness.Gcs``) that arms the vehicle and streams a hold in OFFBOARD.
 """
 
@@ -33,10 +34,12 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from bench.sitl_client import frames
 from tiltsitl.mavlink import modes
 
 FUZZ_SYSTEM, FUZZ_COMPONENT = 200, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
-BLAST_POLL_S = 0.001             # how often a paced blast looks at its clock
+CLOCK_POLL_S = 0.002            # a blast paced by a clock of its own looks at it this often, at most
+SYNC_MARK_US = 1 << 50           # time_usec of a blast's sync PINGs (the mix's own PINGs stay below 2**40)
 VEHICLE = 1
 OTHER_SYSTEM = 7                 # a system that is not the vehicle
 FENCE_BEYOND_M = 500.0           # well beyond the default geofence (GF_MAX_HOR_DIST 100 m), within 10 km
@@ -386,14 +389,14 @@ class Hover:
         g.wait("LOCAL_POSITION_NED", lambda m: math.dist((m.x, m.y, m.z), self.target) < tol_m, timeout_s=timeout_s,
                each=self)
 
-    def vehicle_s(self) -> float:
-        """The vehicle's clock: the latest LOCAL_POSITION_NED time_boot_ms heard, in seconds (0 before any)."""
-        return self.positions[-1][1] / 1e3 if self.positions else 0.0
-
     def vehicle_s_between(self, w0: float, w1: float) -> float:
         """Simulation seconds that passed between wall times w0 and w1, by the positions heard then."""
         inside = [p for p in self.positions if w0 <= p[0] <= w1]
         return (inside[-1][1] - inside[0][1]) / 1e3 if inside else 0.0
+
+    def vehicle_s(self) -> float:
+        """The vehicle's clock: the latest LOCAL_POSITION_NED time_boot_ms heard, in seconds (0 before any)."""
+        return self.positions[-1][1] / 1e3 if self.positions else 0.0
 
     def speed_between(self, w0: float, w1: float) -> float:
         """Simulation seconds per wall second over the positions heard between wall times w0 and w1."""
@@ -406,24 +409,53 @@ class Hover:
 
 
 def blast(datagrams: list[bytes], port: int, rate_hz: float, stop: threading.Event | None = None,
-          clock=time.monotonic, deadline_s: float = math.inf) -> int:
+          sync_every: int = 0, sync_timeout_s: float = 30.0, clock=time.monotonic) -> int:
     """Send ``datagrams`` to 127.0.0.1:port at about ``rate_hz`` of ``clock`` (seconds: the wall clock, or
-    ``Hover.vehicle_s`` to pace by the vehicle's clock, so that a slowed-down vehicle is sent no more per
-    simulated second) from a socket of its own; returns how many were sent (all unless ``stop`` is set or
-    ``deadline_s`` wall seconds pass)."""
+    ``Hover.vehicle_s``: so many per simulated second, however fast the machine runs the vehicle) from a
+    socket of its own; returns how many were sent (all unless ``stop`` is set, or a sync is not answered
+    within ``sync_timeout_s``).
+
+    ``sync_every`` > 0: after that many datagrams a PING from the same socket, and its answer awaited
+    before going on. The server handles one socket's packets in order, so by then it has handled all
+    before it: at most ``sync_every`` datagrams wait in the socket's buffer, and none is dropped there
+    however slowly a loaded machine runs the server (without it, what the buffer cannot hold is lost,
+    as UDP does: the way to measure how much a server absorbs, not to count what it saw)."""
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    pinger = mavlink.MAVLink(None, FUZZ_SYSTEM, FUZZ_COMPONENT)
     sent = 0
-    give_up = time.monotonic() + deadline_s
     try:
         t0 = clock()
         for i, d in enumerate(datagrams):
-            due = t0 + i / rate_hz
-            while (ahead := due - clock()) > 0 and time.monotonic() < give_up and not (stop and stop.is_set()):
-                time.sleep(min(ahead, BLAST_POLL_S))
-            if (stop is not None and stop.is_set()) or time.monotonic() >= give_up:
+            if stop is not None and stop.is_set():
+                break
+            stalled = time.monotonic() + sync_timeout_s   # a clock that stops (a dead vehicle) ends the blast
+            while (ahead := t0 + i / rate_hz - clock()) > 0 and time.monotonic() < stalled:
+                time.sleep(min(ahead, CLOCK_POLL_S))
+            if ahead > 0:
                 break
             sock.sendto(d, ("127.0.0.1", port))
             sent += 1
+            if sync_every and sent % sync_every == 0 and not _synced(sock, port, pinger, sent, sync_timeout_s):
+                break
     finally:
         sock.close()
     return sent
+
+
+def _synced(sock: socket.socket, port: int, pinger, n: int, timeout_s: float) -> bool:
+    """PING the server from ``sock`` (time_usec marks it: SYNC_MARK_US + n) and wait for its answer."""
+    mark = SYNC_MARK_US + n
+    sock.sendto(mavlink.MAVLink_ping_message(mark, n, 0, 0).pack(pinger), ("127.0.0.1", port))
+    deadline = time.monotonic() + timeout_s
+    while (left := deadline - time.monotonic()) > 0:
+        sock.settimeout(left)
+        try:
+            data = sock.recv(65536)
+        except socket.timeout:
+            break
+        if any(msgid == mavlink.MAVLINK_MSG_ID_PING and struct.unpack_from("<Q", payload.ljust(8, b"\0"))[0] == mark
+               for msgid, payload in frames(data)):
+            return True
+    return False
+

@@ -5,8 +5,10 @@ MAVLink 1 and 2 mixed, floods, and valid setpoints and commands that must be ref
 keeps its position and its mode, counts every bad packet exactly once, and says so without flooding.
 
 What is asserted holds on any machine: the mix is paced by the vehicle's own clock (so many datagrams
-per simulated second), so a loaded machine that runs the vehicle slower is sent less per wall second
-and loses nothing; the loop rate kept under the blast is a speed, measured by ``make fuzz``."""
+per simulated second, as the throttled STATUSTEXTs count them) and goes in step with the server (a PING
+every SYNC_EVERY datagrams, answered before the next), so a loaded machine that runs the server slower
+is sent less and loses nothing, and every bad packet is counted exactly; the loop rate kept under the
+blast is a speed, measured by ``make fuzz``."""
 
 import random
 import threading
@@ -23,7 +25,9 @@ SEED = 6
 SPEED = 4.0
 DATAGRAMS = 5000
 MIX_PER_SIM_S = 312.5       # datagrams per simulated second: 16 s of simulation (4 s of wall clock at x4)
-BLAST_DEADLINE_S = 120.0    # wall seconds the paced mix may take on the slowest machine
+SYNC_EVERY = 25             # datagrams between two PINGs the mix waits for
+OFFBOARD_LOSS_S = 5.0       # COM_OF_LOSS_T: 1.25 s of wall clock at x4 (the default 1 s is 0.25 s, which a loaded
+                            # machine can leave this process unscheduled for; the failsafe itself is tested elsewhere)
 HOLD_TOL_M = 0.03
 FLOOD_DATAGRAMS, FLOOD_RATE_HZ = 2400, 1600.0   # 1.5 s of datagrams packed with valid packets: ~150k packets,
                                                 # far more than the loop can handle (the kernel drops the rest)
@@ -39,7 +43,7 @@ def test_a_hovering_vehicle_keeps_flying_through_a_seeded_blast_and_counts_it():
     gcs = Gcs(gcs_port)
     try:
         with Server("--endpoint", f"udpout:127.0.0.1:{gcs_port}", "--endpoint", f"udpin:127.0.0.1:{fuzz_port}",
-                    "--speed", f"{SPEED:g}") as srv:
+                    "--speed", f"{SPEED:g}", "--param", f"COM_OF_LOSS_T={OFFBOARD_LOSS_S:g}") as srv:
             gcs.connect()
             hover = Hover(gcs)
             hover.take_off(tol_m=0.01)
@@ -47,7 +51,7 @@ def test_a_hovering_vehicle_keeps_flying_through_a_seeded_blast_and_counts_it():
             before = hover.status[-1][1].errors_comm
             sent = []
             sender = threading.Thread(target=lambda: sent.append(blast(
-                [d.data for d in mix], fuzz_port, MIX_PER_SIM_S, clock=hover.vehicle_s, deadline_s=BLAST_DEADLINE_S)))
+                [d.data for d in mix], fuzz_port, MIX_PER_SIM_S, sync_every=SYNC_EVERY, clock=hover.vehicle_s)))
             w0 = time.monotonic()
             sender.start()
             while sender.is_alive():
@@ -80,18 +84,25 @@ def test_a_hovering_vehicle_keeps_flying_through_a_seeded_blast_and_counts_it():
     assert all(b > a for a, b in zip(stamps, stamps[1:]))
     assert hover.worst_error_m(w0, time.monotonic()) < HOLD_TOL_M
     last = hover.heartbeats[-1]
-    assert last.custom_mode == modes.OFFBOARD and last.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    assert last.custom_mode == modes.OFFBOARD and last.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED, console
     assert "error handling" not in console and "Failsafe" not in console
 
-    # every bad packet counted once (paced by the vehicle's clock, loopback UDP drops none), and their share seen
+    # every bad packet counted once (in step with the server: none waited long enough to be dropped), and seen
     assert counted == expected_bad
     assert hover.status[-1][1].errors_comm - before == expected_bad   # the flood was all good packets
     assert max(s.drop_rate_comm for w, s in hover.status if w0 <= w <= w1) > 0
 
-    # refusals said, naming the field, but throttled: at most a burst per SETPOINT_WARN_PERIOD_S of sim time
+    # refusals said, naming the field, but throttled: one per message and field per SETPOINT_WARN_PERIOD_S,
+    # within a burst limit of all texts per simulated second, so which fields are said first depends on when
+    # each datagram came (every refusal's wording is tested one by one in test_bad_input); the console, which
+    # a pipe carries whole, has them all, the GCS those its socket did not drop while this process waited
+    said = {line.split("] ", 1)[1].split(" (+")[0] for line in console.splitlines() if " rejected: " in line}
+    fields = {text.split(" rejected: ")[1].split(" ")[0] for text in said}
+    assert {t.split(" ")[0] for t in said} == {"SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET"}, said
+    assert len(fields) >= 4 and fields <= {"x", "y", "z", "x,", "yaw", "vx", "yaw_rate", "q", "q[0]",
+                                           "body_roll_rate", "body_pitch_rate", "target_system"}, said
     rejected = [t for t in gcs.texts if " rejected: " in t]
-    for field in ("x is NaN", "target_system 7 is not this vehicle", "rejected: q", "GF_MAX_HOR_DIST"):
-        assert any(field in t for t in rejected), (field, rejected)
+    assert rejected and {t.split(" (+")[0] for t in rejected} <= said   # the link told the same
     sim_s = hover.vehicle_s_between(w0, time.monotonic())
     assert len(rejected) <= (sim_s / autopilot.SETPOINT_WARN_PERIOD_S + 1) * 4
     assert len(gcs.texts) < 100, gcs.texts
