@@ -224,9 +224,10 @@ class Shell:
 
     def run(self) -> None:
         fleet = self.fleet
-        self._step(1)  # the OUT row describes the vehicle from here on
-        if self.log_error:
-            self._log_failed(self.log_error)
+        unopened = self.log_error   # a log that could not be opened: told once the vehicle has a state
+        self._step(1)  # the OUT row describes the vehicle from here on (a log failing on it is told by _send)
+        if unopened:
+            self._log_failed(unopened)
         self.pacer = pacer = Pacer(self.speed, time.monotonic(), fleet.t)
         row = fleet.row[0]
         while not self._stop:
