@@ -87,11 +87,11 @@ def test_simulate_cli_writes_figures_and_names_a_typo(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text((MISSION_DIR / "case_d.toml").read_text().replace("duration_s = 6.0", "duraton_s = 6.0"))
     p = subprocess.run([sys.executable, "-m", "tiltsitl.cli", "simulate", str(bad), "--out", str(tmp_path / "o")],
-                       capture_output=True, text=True)
+                       capture_output=True, text=True, timeout=120)
     assert p.returncode == 2
     assert "bad.toml" in p.stderr and "duraton_s" in p.stderr
     p = subprocess.run([sys.executable, "-m", "tiltsitl.cli", "simulate", str(MISSION_DIR / "case_d.toml"), "--run", "j100",
-                        "--out", str(tmp_path / "d")], capture_output=True, text=True)
+                        "--out", str(tmp_path / "d")], capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
     pngs = list((tmp_path / "d" / "j100").glob("*.png"))
     assert len(pngs) >= 5
