@@ -16,7 +16,6 @@ import argparse
 import math
 import random
 import sys
-import threading
 import time
 from collections import Counter
 
@@ -137,15 +136,9 @@ def fuzz_server(seed: int, seconds: float, speed: float = 4.0, rate_hz: float = 
         hover.take_off()
         phases = {}
         for name, data in (("mix", [d.data for d in mix]), ("mutations", mutated)):
-            done: list[int] = []
-            sender = threading.Thread(target=lambda d=data: done.append(blast(d, fuzz_port, rate_hz)))
-            w0 = time.monotonic()
-            sender.start()
-            while sender.is_alive():
-                hover.pump(0.1)
-            w1 = time.monotonic()
+            w0, w1, sent = hover.alongside(lambda d=data: blast(d, fuzz_port, rate_hz), pump_s=0.1)
             hover.pump(1.5)
-            phases[name] = (w0, w1, done[0])
+            phases[name] = (w0, w1, sent)
             if not srv.alive:
                 problems.append(f"server died during the {name}: {srv.console()[-3000:]}")
                 break

@@ -394,6 +394,17 @@ class Hover:
         inside = [p for p in self.positions if w0 <= p[0] <= w1]
         return (inside[-1][1] - inside[0][1]) / 1e3 if inside else 0.0
 
+    def alongside(self, fn, pump_s: float = 0.05) -> tuple[float, float, object]:
+        """Run ``fn()`` on a thread of its own (a blast) while holding the hover; (wall start, wall end, what
+        ``fn`` returned, None if it raised)."""
+        result = []
+        worker = threading.Thread(target=lambda: result.append(fn()))
+        w0 = time.monotonic()
+        worker.start()
+        while worker.is_alive():
+            self.pump(pump_s)
+        return w0, time.monotonic(), result[0] if result else None
+
     def vehicle_s(self) -> float:
         """The vehicle's clock: the latest LOCAL_POSITION_NED time_boot_ms heard, in seconds (0 before any)."""
         return self.positions[-1][1] / 1e3 if self.positions else 0.0

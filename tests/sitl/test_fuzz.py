@@ -11,7 +11,6 @@ is sent less and loses nothing, and every bad packet is counted exactly; the loo
 blast is a speed, measured by ``make fuzz``."""
 
 import random
-import threading
 import time
 
 from bench.hostile import Hover, blast, dense_flood, malformed_mix
@@ -49,33 +48,22 @@ def test_a_hovering_vehicle_keeps_flying_through_a_seeded_blast_and_counts_it():
             hover.take_off(tol_m=0.01)
             hover.pump(1.0)
             before = hover.status[-1][1].errors_comm
-            sent = []
-            sender = threading.Thread(target=lambda: sent.append(blast(
-                [d.data for d in mix], fuzz_port, MIX_PER_SIM_S, sync_every=SYNC_EVERY, clock=hover.vehicle_s)))
-            w0 = time.monotonic()
-            sender.start()
-            while sender.is_alive():
-                hover.pump(0.05)
-            w1 = time.monotonic()
+            w0, w1, mix_sent = hover.alongside(lambda: blast([d.data for d in mix], fuzz_port, MIX_PER_SIM_S,
+                                                             sync_every=SYNC_EVERY, clock=hover.vehicle_s))
             deadline = w1 + COUNT_DEADLINE_S
             while time.monotonic() < deadline and hover.status[-1][1].errors_comm < before + expected_bad:
                 hover.pump(0.1)
             hover.pump(0.5)
             counted = hover.status[-1][1].errors_comm - before
             flood = dense_flood(random.Random(SEED), FLOOD_DATAGRAMS)
-            sender = threading.Thread(target=lambda: sent.append(blast(flood, fuzz_port, FLOOD_RATE_HZ)))
-            f0 = time.monotonic()
-            sender.start()
-            while sender.is_alive():
-                hover.pump(0.05)
-            f1 = time.monotonic()
+            f0, f1, flood_sent = hover.alongside(lambda: blast(flood, fuzz_port, FLOOD_RATE_HZ))
             hover.pump(0.5)
             assert srv.alive, srv.console()
             assert srv.stop() == 0, srv.console()
     finally:
         gcs.close()
     console = srv.console()
-    assert sent == [DATAGRAMS, FLOOD_DATAGRAMS]
+    assert (mix_sent, flood_sent) == (DATAGRAMS, FLOOD_DATAGRAMS)
 
     # the vehicle's clock went on through the mix and through the flood, in order, and the hover was kept
     assert hover.vehicle_s_between(w0, w1) >= (DATAGRAMS - 1) / MIX_PER_SIM_S - 0.1   # paced by it (20 ms telemetry)

@@ -1,12 +1,6 @@
 """MAVProxy, driven over its stdin, connects to the real server, names the mode, arms and disarms."""
 
-import subprocess
-import sys
-import threading
-import time
-
 import MAVProxy  # noqa: F401  a test dependency (pyproject.toml, [test]): missing, these tests fail, not skip
-import pytest
 from sitl_support import MavProxy, Server, free_udp_port
 
 from tiltsitl.base.params import PARAMS

@@ -4,14 +4,12 @@ arm, offboard to two positions with yaw, hold a tilted attitude while keeping th
 import asyncio
 import math
 
-import pytest
-from sitl_support import Server, free_udp_port
-
-# a test dependency (pyproject.toml, [test]): missing, these tests fail rather than skip
+# MAVSDK is a test dependency (pyproject.toml, [test]): missing, these tests fail rather than skip
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync, PositionNedYaw
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
+from sitl_support import Server, free_udp_port
 
 SPEED = "4"
 POLL_S = 0.05
