@@ -26,6 +26,7 @@ from tiltsitl.base.exitcodes import EXIT_OK
 from tiltsitl.sitl.server import READY_LINE
 START_TIMEOUT_S = 60.0   # the first start compiles the core (numba caches it on disk afterwards)
 STOP_TIMEOUT_S = 10.0    # SIGTERM to exit: one loop turn, closing the log, the summary line
+KILL_TIMEOUT_S = 30.0    # SIGKILL to gone, and the console's last lines read (only a loaded machine takes long)
 POLL_S = 0.02
 HOST = "127.0.0.1"
 _SUMMARY = re.compile(r"stopped at t = ([\d.]+) s after ([\d.]+) s wall, speed x([\d.]+) \(asked x([\d.]+)\); "
@@ -125,8 +126,8 @@ class Sitl:
             except subprocess.TimeoutExpired:
                 self.killed = True
                 self.proc.kill()
-                self.proc.wait(timeout=self.stop_timeout_s)
-        self._reader.join(timeout=self.stop_timeout_s)
+                self.proc.wait(timeout=KILL_TIMEOUT_S)
+        self._reader.join(timeout=KILL_TIMEOUT_S)
         self.returncode = self.proc.returncode
 
     def check(self) -> None:

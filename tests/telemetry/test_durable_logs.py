@@ -58,6 +58,12 @@ def latest_time_ms(gcs, seconds):
     return last
 
 
+def _udp_bound(port: int) -> bool:
+    """Some socket is bound to 127.0.0.1:port (UDP), by Linux's /proc/net/udp."""
+    with open("/proc/net/udp") as table:
+        return any(line.split()[1] == f"0100007F:{port:04X}" for line in list(table)[1:])
+
+
 @pytest.fixture
 def gcs():
     g = Gcs(free_udp_port())
@@ -149,7 +155,12 @@ def test_tilt_gcs_takes_sigterm_as_ctrl_c(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "gcs.cli", "fly", str(CASE_A), "--connect",
                              f"udpin:127.0.0.1:{port}", "--timeout", "30", "--out", str(tmp_path)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(1.5)                                        # waiting for a vehicle by now (or still starting)
+    # waiting for a vehicle once its socket is bound (before that, under load, it may still be importing, where
+    # a SIGTERM is a plain kill), seen from outside in the kernel's table: binding the port to test it would race
+    deadline = time.monotonic() + 60
+    while not _udp_bound(port):
+        assert time.monotonic() < deadline and proc.poll() is None, proc.communicate(timeout=10)
+        time.sleep(0.05)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=10)
     assert proc.returncode == 130 and "interrupted" in err
