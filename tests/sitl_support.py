@@ -9,13 +9,13 @@ import sys
 import threading
 import time
 
+# re-exported for the tests: the harness is shared with the fuzz driver, the launcher with the demo and the bench
 from bench.harness import GCS_COMPONENT, GCS_SYSTEM, Bench, Gcs, joined_statustexts  # noqa: F401
 from pymavlink.dialects.v20 import common as mavlink
 
-from tiltsitl.mavlink import modes
 from tiltsitl.launch import Sitl as Server  # noqa: F401
 from tiltsitl.launch import free_udp_port  # noqa: F401
-
+from tiltsitl.mavlink import modes
 
 POSITION_YAW_MASK = 2552  # MAVSDK's set_position_ned: position and yaw valid
 VELOCITY_MASK = 2503      # MAVSDK's set_velocity_ned: velocity valid
