@@ -1,12 +1,16 @@
 """``make bench``: the simulator's speed figures against the targets, printed and written to bench.json.
 
-    .venv/bin/python bench/run.py [--quick] [--out bench.json] [--skip SECTION ...]
+    .venv/bin/python -m bench [--quick] [--out bench.json] [--skip SECTION ...]
 
 Sections: core (single vehicle, batches, memory, compile/cache start-up), runner (headless
 ``tiltsitl simulate``), sitl (``tiltsitl serve``: highest sustained --speed, setpoints absorbed,
-setpoint-to-control latency), sweep (``tiltsitl sweep`` end to end against the core, memory per
-vehicle in flight, 1 against 2 dask workers, 10^5 vehicles, estimates for 10^6 and 10^7). Every figure is the median of several repetitions, each measured
-in this one run. ``--quick`` shrinks every workload (for the test suite; its numbers mean little).
+setpoint-to-control latency and setpoints lost), sweep (``tiltsitl sweep`` end to end against the core,
+memory per vehicle in flight, 1 against 2 dask workers, 10^5 vehicles, estimates for 10^6 and 10^7). The
+core and runner figures are medians of several
+repetitions, each measured in this one run; the serve figures are ladders, one trial (a fresh server)
+per rung, the figure the highest rung passed. Every figure keeps the raw counts of its trials (steps
+the core ran, wall seconds, the server's own summary) in bench.json. ``--quick`` shrinks every
+workload (for the test suite; its numbers mean little).
 """
 
 from __future__ import annotations
@@ -16,10 +20,7 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # the repository's tiltsitl, run from anywhere
-
-import core_figures  # noqa: E402
-import report  # noqa: E402
+from bench import core_figures, report
 
 from tiltsitl.base.exitcodes import EXIT_OK  # noqa: E402
 
@@ -44,13 +45,13 @@ def _core(quick: bool) -> list[report.Measurement]:
 
 
 def _runner(quick: bool) -> list[report.Measurement]:
-    import runner_figures
+    from bench import runner_figures  # the runner's modules load only when its section runs
 
     return runner_figures.headless(reps=1 if quick else 5, quick=quick)
 
 
 def _sitl(quick: bool) -> list[report.Measurement]:
-    import sitl_figures
+    from bench import sitl_figures  # the SITL client's modules load only when its section runs
 
     return sitl_figures.all_figures(quick=quick)
 
