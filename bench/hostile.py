@@ -31,10 +31,14 @@ import threading
 import time
 from collections import Counter
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from bench.sitl_client import frames
+
+if TYPE_CHECKING:  # only for the annotation: bench.harness imports this module
+    from bench.harness import Gcs
 from tiltsitl.mavlink import modes
 
 FUZZ_SYSTEM, FUZZ_COMPONENT = 200, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER

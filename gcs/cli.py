@@ -10,7 +10,6 @@ import argparse
 import signal
 import sys
 
-from tiltsitl.base.exitcodes import EXIT_INTERRUPTED, EXIT_USAGE
 from tiltsitl.cli import command_parser, dispatch
 
 __all__ = ["main"]

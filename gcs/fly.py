@@ -19,7 +19,6 @@ reset) is recorded in the log as a STATUSTEXT of ours (``marker``) and in metric
 from __future__ import annotations
 
 import math
-import re
 import sys
 import time
 from dataclasses import dataclass

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from sitl_support import free_udp_port
 
-from gcs import fly, replay
+from gcs import replay
 from tiltsitl import runner
 from tiltsitl.base import airframe
 from tiltsitl.mavlink import wire

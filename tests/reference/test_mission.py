@@ -397,7 +397,7 @@ def test_an_override_too_weak_to_hover_is_refused_with_the_thrust_it_needs(tmp_p
 
     weight = (2.0 if "MASS" in params else 1.0) * 2.274 * 9.81
     message = fails(tmp_path, mission_text(round(need - 0.02, 2)), "airframe: run 'a'", f"cannot hover on {rotors} rotors",
-                    f"the weight is ", f"= {weight:.2f} N", f"hover needs {weight / rotors:.2f} N per rotor",
+                    "the weight is ", f"= {weight:.2f} N", f"hover needs {weight / rotors:.2f} N per rotor",
                     f"n_max >= {need:.2f} rad/s")
     assert ("motor 2 failed" in message) == (rotors == 3)
     assert mission.load(write(tmp_path, mission_text(round(need + 0.02, 2)))).airframe.motor_max_rad_s == \

@@ -47,7 +47,6 @@ import numba
 import numpy as np
 
 from tiltsitl import core, runner
-from tiltsitl.analysis import flightlog, metrics
 from tiltsitl.base.exitcodes import EXIT_FAILURE, EXIT_OK, EXIT_USAGE
 from tiltsitl.base.jsonsafe import jsonable
 from tiltsitl.base.layout import OUT, STATE

@@ -105,7 +105,7 @@ def check_workers(client) -> int:
                        f"not {mine['version']} (source {mine['source']}) as here")
     if bad:
         raise ClusterError("workers that cannot fly this sweep (install this tiltsitl on them: "
-                           f"pip install -e . in this checkout, or the same release):\n  " + "\n  ".join(bad))
+                           "pip install -e . in this checkout, or the same release):\n  " + "\n  ".join(bad))
     return sum(client.nthreads().values())
 
 
