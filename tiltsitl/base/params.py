@@ -114,6 +114,30 @@ PARAMS: tuple[Param, ...] = tuple(
         Param("MIS_TAKEOFF_ALT", 2.5, 0.1, 100.0, "m", "takeoff altitude above home (AUTO.TAKEOFF)", in_row=False),
         Param("MPC_TKO_SPEED", 1.5, 0.1, 10.0, "m/s", "climb rate of AUTO.TAKEOFF", in_row=False),
         Param("MPC_LAND_SPEED", 0.7, 0.1, 10.0, "m/s", "descent rate of AUTO.LAND", in_row=False),
+        # missions and the navigator (sitl/flight/navigator.py), PX4's names and meanings
+        Param("MPC_XY_CRUISE", 2.0, 0.1, 20.0, "m/s", "horizontal cruise speed of missions, go-to and RTL",
+              in_row=False),
+        Param("MPC_XY_VEL_MAX", 5.0, 0.1, 20.0, "m/s", "highest horizontal speed a mission may ask for",
+              in_row=False),
+        Param("MPC_Z_V_AUTO_UP", 1.5, 0.1, 10.0, "m/s", "climb speed of missions and RTL", in_row=False),
+        Param("MPC_Z_V_AUTO_DN", 1.0, 0.1, 10.0, "m/s", "descent speed of missions and RTL", in_row=False),
+        Param("MPC_ACC_HOR", 1.5, 0.1, 20.0, "m/s^2", "acceleration limit of mission paths", in_row=False),
+        Param("MPC_JERK_AUTO", 4.0, 0.1, 100.0, "m/s^3", "jerk limit of mission paths", in_row=False),
+        Param("NAV_ACC_RAD", 0.5, 0.05, 100.0, "m", "waypoint acceptance radius (an item's param2 overrides it)",
+              in_row=False),
+        Param("MIS_YAW_ERR", 5.0, 0.5, 90.0, "deg", "heading error within which a yaw goal counts as reached",
+              in_row=False),
+        Param("MIS_TILT_MAX", 30.0, 0.0, 80.0, "deg", "body tilt limit of ROI pointing and attitude-hold items "
+              "(the vehicle is fully actuated: tilting the body does not move it)", in_row=False),
+        # PX4's RTL_RETURN_ALT is 60 m, above GF_MAX_VER_DIST 50 m: here 30 m, well inside the default fence
+        Param("RTL_RETURN_ALT", 30.0, 0.0, 1000.0, "m", "RTL climbs to this height above home before returning",
+              in_row=False),
+        Param("RTL_MIN_DIST", 5.0, 0.0, 1000.0, "m", "RTL within this distance of home returns at the current "
+              "height", in_row=False),
+        Param("COM_DISARM_LAND", 2.0, -1.0, 20.0, "s", "disarm this long after a landing, in any mode (-1: never)",
+              in_row=False),
+        Param("COM_DISARM_PRFLT", 10.0, -1.0, 60.0, "s", "disarm when armed on the ground this long without "
+              "taking off (-1: never)", in_row=False),
         # geofence around home (sitl/geofence.py), PX4's names and meanings; a limit of 0 disables it. Unlike
         # PX4 (0: off) the limits are on by default, generous for the paper's flights (within 10 m of home).
         Param("GF_ACTION", 2, 0, 5, "", "geofence breach action: 0 none, 1 warning, 2 Hold, 3 Return (lands "

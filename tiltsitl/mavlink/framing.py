@@ -20,7 +20,7 @@ from collections.abc import Iterator
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from tiltsitl.mavlink import guard
+from tiltsitl.mavlink import guard, wire
 
 MAGIC_V1 = mavlink.PROTOCOL_MARKER_V1
 
@@ -119,6 +119,7 @@ def _bad_kind(msg) -> str | None:
     if isinstance(msg, mavlink.MAVLink_unknown):
         return guard.UNKNOWN_ID
     shortest, longest = payload_lengths(type(msg))
+    longest += wire.NEWER_EXTENSION_BYTES.get(msg.get_msgId(), 0)   # extensions newer than pymavlink's dialect
     length = msg.get_header().mlen
     if length > longest or length < (shortest if msg.get_msgbuf()[0] == MAGIC_V1 else 1):
         return guard.BAD_LENGTH

@@ -8,6 +8,7 @@ command) is defined here.
 from __future__ import annotations
 
 import re
+import struct
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -35,3 +36,71 @@ def read_marker(text: str) -> tuple[int, str, bool] | None:
     """(t0_ms, run name, whether the name was cut short) of a ``marker`` text, else None."""
     m = MARKER_PATTERN.match(text)
     return (int(m.group(1)), m.group(2), len(text) >= STATUSTEXT_CHARS) if m else None
+
+
+# --- mission microservice extensions that pymavlink 2.4.50's common dialect lacks ------------------
+# MISSION_COUNT.opaque_id, MISSION_ACK.opaque_id (uint32) and MISSION_CURRENT's mission_id, fence_id,
+# rally_points_id (uint32 each) are MAVLink 2 extension fields: appended after the base payload, outside
+# the CRC_EXTRA (which covers only the base fields), so the dialect's own message with the extra bytes
+# packed after it is the extended message. Receivers that know only the base fields ignore them.
+
+EXTENSION_IDS = struct.Struct("<I")
+# Payload bytes that the current common.xml adds to a message beyond pymavlink 2.4.50's dialect: a
+# parser must take them (and the dialect's decoder ignores them): the opaque ids of the mission
+# messages, and SET_ATTITUDE_TARGET's thrust_body (float[3]).
+NEWER_EXTENSION_BYTES = {
+    mavlink.MAVLINK_MSG_ID_MISSION_COUNT: 4,
+    mavlink.MAVLINK_MSG_ID_MISSION_ACK: 4,
+    mavlink.MAVLINK_MSG_ID_MISSION_CURRENT: 12,
+    mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET: 12,
+}
+MAVLINK2_HEADER = 10   # bytes before the payload of a MAVLink 2 packet
+
+
+class MissionCount(mavlink.MAVLink_mission_count_message):
+    """MISSION_COUNT with its ``opaque_id`` extension (the plan's id; 0: none)."""
+
+    def __init__(self, target_system: int, target_component: int, count: int, mission_type: int = 0,
+                 opaque_id: int = 0):
+        super().__init__(target_system, target_component, count, mission_type)
+        self.opaque_id = opaque_id
+
+    def pack(self, mav, force_mavlink1: bool = False) -> bytes:
+        payload = self.unpacker.pack(self.count, self.target_system, self.target_component, self.mission_type)
+        return self._pack(mav, self.crc_extra, payload + EXTENSION_IDS.pack(self.opaque_id), force_mavlink1)
+
+
+class MissionAck(mavlink.MAVLink_mission_ack_message):
+    """MISSION_ACK with its ``opaque_id`` extension (the plan now stored, on an accepted upload)."""
+
+    def __init__(self, target_system: int, target_component: int, type: int, mission_type: int = 0,  # noqa: A002
+                 opaque_id: int = 0):
+        super().__init__(target_system, target_component, type, mission_type)
+        self.opaque_id = opaque_id
+
+    def pack(self, mav, force_mavlink1: bool = False) -> bytes:
+        payload = self.unpacker.pack(self.target_system, self.target_component, self.type, self.mission_type)
+        return self._pack(mav, self.crc_extra, payload + EXTENSION_IDS.pack(self.opaque_id), force_mavlink1)
+
+
+class MissionCurrent(mavlink.MAVLink_mission_current_message):
+    """MISSION_CURRENT with the ids of the plans on board (mission_id, fence_id, rally_points_id)."""
+
+    def __init__(self, seq: int, total: int, mission_state: int, mission_mode: int, mission_id: int = 0,
+                 fence_id: int = 0, rally_points_id: int = 0):
+        super().__init__(seq, total, mission_state, mission_mode)
+        self.mission_id, self.fence_id, self.rally_points_id = mission_id, fence_id, rally_points_id
+
+    def pack(self, mav, force_mavlink1: bool = False) -> bytes:
+        payload = self.unpacker.pack(self.seq, self.total, self.mission_state, self.mission_mode)
+        ids = b"".join(EXTENSION_IDS.pack(i) for i in (self.mission_id, self.fence_id, self.rally_points_id))
+        return self._pack(mav, self.crc_extra, payload + ids, force_mavlink1)
+
+
+def extension_ids(msg, base_size: int, count: int) -> tuple[int, ...]:
+    """The ``count`` uint32 extension fields after a received MAVLink 2 message's ``base_size`` payload
+    bytes, read from its raw packet (``get_msgbuf()``: 10 header bytes, the payload length at byte 1).
+    MAVLink 2 trims trailing zero bytes: what is missing is 0."""
+    buf = bytes(msg.get_msgbuf())
+    payload = buf[MAVLINK2_HEADER:MAVLINK2_HEADER + buf[1]] + bytes(base_size + 4 * count)
+    return tuple(EXTENSION_IDS.unpack_from(payload, base_size + 4 * i)[0] for i in range(count))

@@ -125,6 +125,16 @@ def ned_to_geodetic(pos_ned_m, home: Home) -> tuple[np.ndarray, np.ndarray, np.n
     return lat, lon, home.alt_m - p[..., 2]
 
 
+def geodetic_to_ned(lat_deg, lon_deg, alt_m, home: Home) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(lat_deg, lon_deg, alt_m above MSL) -> local NED (north, east, down), the exact inverse of
+    ``ned_to_geodetic`` (the same flat-earth approximation about ``home``), so that a place read from a
+    mission item and sent back in GLOBAL_POSITION_INT is the same place."""
+    north = np.radians(np.asarray(lat_deg, dtype=float) - home.lat_deg) * EARTH_RADIUS_M
+    east = (np.radians(np.asarray(lon_deg, dtype=float) - home.lon_deg)
+            * (EARTH_RADIUS_M * math.cos(math.radians(home.lat_deg))))
+    return north, east, home.alt_m - np.asarray(alt_m, dtype=float)
+
+
 def world_to_body(quat, v_ned) -> np.ndarray:
     """R(q)^T v for arrays (..., 4), (..., 3): world NED vectors in the body FRD frame."""
     q = np.asarray(quat, dtype=float)

@@ -12,6 +12,9 @@ Modes (PX4 custom modes, ``tiltsitl.mavlink.modes``):
   setpoints stream.
 * TAKEOFF (AUTO.TAKEOFF): climb at MPC_TKO_SPEED to the takeoff altitude above home, then HOLD.
 * LAND (AUTO.LAND): descend at MPC_LAND_SPEED; on touchdown disarm and return to HOLD.
+* MISSION (AUTO.MISSION), RTL (AUTO.RTL): the navigator's targets (``navigator.AutoModes``); MISSION
+  needs a mission on board and may be entered on the ground (it starts when armed: QGroundControl's
+  PX4 flow); RTL needs the vehicle armed. A landing that ends either mode disarms.
 
 Arming needs the vehicle on the ground, disarming too unless forced (PX4's magic 21196).
 
@@ -41,9 +44,11 @@ from pymavlink.dialects.v20 import common as mavlink
 from tiltsitl.base.layout import OUT, SETPOINT
 from tiltsitl.mavlink import modes
 from tiltsitl.sitl.flight import geofence, setpoints
+from tiltsitl.sitl.flight.navigator import AutoModes
 from tiltsitl.sitl.flight.setpoints import AttitudeTarget, PositionTarget
 
-SUPPORTED_MODES = (modes.HOLD, modes.OFFBOARD, modes.TAKEOFF, modes.LAND)
+SUPPORTED_MODES = (modes.HOLD, modes.OFFBOARD, modes.TAKEOFF, modes.LAND, modes.MISSION, modes.RTL)
+AUTO_MODES = (modes.MISSION, modes.RTL)
 TAKEOFF_ACCEPT_M = 0.1             # takeoff is complete this close to its altitude
 # Failsafe actions: PX4's values of COM_OBL_RC_ACT and NAV_DLL_ACT (those this vehicle has)
 OBL_RETURN, OBL_LAND, OBL_HOLD = 3, 4, 5
@@ -96,6 +101,7 @@ class Vehicle:
         self.link_lost = False
         self.link_time_scale = 1.0                # simulation seconds per wall second of the link (>= 1)
         self._last_gcs_s: float | None = None     # the latest GCS HEARTBEAT (None: no GCS heard yet)
+        self.auto = AutoModes(params)             # AUTO.MISSION and AUTO.RTL
 
     # --- the state, as the core last reported it ----------------------------------------------
 
@@ -118,6 +124,11 @@ class Vehicle:
             self._disarmed()
             self._switch(modes.HOLD, time_s)
             self._event(mavlink.MAV_SEVERITY_INFO, "Landing complete, disarmed")
+        elif self.armed and self.mode in AUTO_MODES:
+            done = self.auto.update(self.mode, time_s, self.pos_ned_m, self.yaw_rad, self.landed)
+            if done is not None:
+                self._disarmed()
+                self._event(mavlink.MAV_SEVERITY_INFO, f"{done}, disarmed")
         self._run_pending(time_s)
 
     @property
@@ -185,6 +196,10 @@ class Vehicle:
         if mode == modes.OFFBOARD and not self.streaming(time_s):
             return self._refuse(mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
                                 "Offboard rejected: stream setpoints first")
+        if mode == modes.MISSION and not self.auto.mission.items:
+            return self._refuse(mavlink.MAV_RESULT_DENIED, "Mission rejected: no mission uploaded")
+        if mode == modes.RTL and not self.armed:
+            return self._refuse(mavlink.MAV_RESULT_TEMPORARILY_REJECTED, "Return rejected: not armed")
         self._pilot_took_over(mode)
         if mode == self.mode:
             return mavlink.MAV_RESULT_ACCEPTED
@@ -257,7 +272,8 @@ class Vehicle:
         elif self.mode == modes.LAND:
             pos = self._ramp(time_s, LAND_TARGET_BELOW_GROUND_M, self._params.get("MPC_LAND_SPEED"))
         else:
-            pos = self._anchor
+            auto = self.auto.target(self.mode, time_s) if self.armed else None
+            pos, att = auto if auto is not None else (self._anchor, None)
         key = (pos, att)
         if key != self._row_key or pos.yaw_rate_rad_s != 0.0:
             setpoints.setpoint_row(pos, att, time_s, self._row)
@@ -267,6 +283,8 @@ class Vehicle:
     # --- internals --------------------------------------------------------------------------------
 
     def _switch(self, mode: int, time_s: float, anchor: PositionTarget | None = None) -> None:
+        if mode != self.mode:
+            self.auto.leave(self.mode)
         self.mode = mode
         self._enter(time_s, anchor)
 
@@ -274,6 +292,8 @@ class Vehicle:
         """(Re)start the current mode from where the vehicle is now (or from ``anchor``)."""
         self._anchor = anchor or setpoints.hold(self.pos_ned_m, self.yaw_rad, time_s)
         self._mode_start_s = time_s
+        if self.armed and self.mode in AUTO_MODES:
+            self.auto.enter(self.mode, time_s, self.pos_ned_m, self.yaw_rad, self.landed)
 
     def _takeoff_goal_z_m(self) -> float:
         return -self._takeoff_alt_m  # home is the origin of local NED, on the ground

@@ -27,6 +27,7 @@ from tiltsitl.sitl.flight.vehicle import Vehicle
 from tiltsitl.sitl.protocol import params as param_protocol
 from tiltsitl.sitl.protocol import replies as messages
 from tiltsitl.sitl.protocol import streams
+from tiltsitl.sitl.protocol.missions import MissionService
 from tiltsitl.sitl.protocol.channel import Channel
 from tiltsitl.telemetry import messages as telemetry
 
@@ -87,9 +88,9 @@ class Autopilot:
             "PING": self._on_ping,
             "TIMESYNC": self._on_timesync,
             "FILE_TRANSFER_PROTOCOL": self._on_ftp,
-            "MISSION_REQUEST_LIST": lambda msg, ch: ch.send(messages.mission_count_empty(msg)),
-            "MISSION_COUNT": lambda msg, ch: ch.send(messages.mission_unsupported(msg)),
         }
+        self.missions = MissionService(self)   # missions.py: the mission microservice and commands
+        self._handlers.update(self.missions.handlers)
         self._commands: dict[int, Callable[[list, object, Channel], Reply]] = {
             mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
             mavlink.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
@@ -102,6 +103,7 @@ class Autopilot:
             mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
                 lambda p, msg, ch: self._request(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION),
             RESET_POSE_COMMAND: self._cmd_reset_pose,
+            **self.missions.commands,
         }
         self._builders: dict[str, Callable[[int, int], list]] = {
             "HEARTBEAT": lambda ms, us: [telemetry.heartbeat(self.vehicle.armed, self.vehicle.mode,
@@ -122,6 +124,7 @@ class Autopilot:
                 signing_dropped=self.signing.total_dropped if self.signing else 0)],
             "EXTENDED_SYS_STATE": lambda ms, us: [messages.extended_sys_state(self.vehicle.landed_state)],
             "SYSTEM_TIME": lambda ms, us: [messages.system_time(round(self.start_unix_s * 1e6) + us, ms)],
+            "MISSION_CURRENT": lambda ms, us: self.missions.current_messages(),
         }
         missing = set(streams.NAMES) - set(self._builders)
         if missing:
@@ -169,6 +172,7 @@ class Autopilot:
     def after_step(self) -> None:
         """After each advance of the core: vehicle logic, then the telemetry due on each channel."""
         self.vehicle.update(self.time_s, self._out)
+        self.missions.tick()
         self._watch_actuators_and_signing()
         self._check_fence()
         self._sync()
@@ -184,7 +188,7 @@ class Autopilot:
             return
         self._statustext_id = self._statustext_id % messages.UINT16_MAX + 1
         for msg in messages.statustexts(severity, text, self._statustext_id):
-            self._broadcast(msg)
+            self.broadcast(msg)
         self.console(text)
 
     def _for_us(self, msg) -> bool:
@@ -428,11 +432,11 @@ class Autopilot:
             return
         for c in self.channels:
             c.packer.system_id = self.system_id
-        self._broadcast(param_protocol.param_value(self.params, name))
+        self.broadcast(param_protocol.param_value(self.params, name))
 
     # --- telemetry ------------------------------------------------------------------------------------
 
-    def _broadcast(self, msg) -> None:
+    def broadcast(self, msg) -> None:
         for ch in self.channels:
             ch.send(msg)
 

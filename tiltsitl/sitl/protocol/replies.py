@@ -29,7 +29,10 @@ SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR
 CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
-                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)
+                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+                # QGroundControl speaks the INT mission messages only to a vehicle that says it has them
+                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
 
 # MAVFTP (FILE_TRANSFER_PROTOCOL payload): header fields and the answer to every request
 FTP_SEQ, FTP_SESSION, FTP_OPCODE, FTP_SIZE, FTP_REQ_OPCODE = slice(0, 2), 2, 3, 4, 5
@@ -111,17 +114,6 @@ def ftp_nak(request) -> mavlink.MAVLink_file_transfer_protocol_message | None:
     out[FTP_DATA] = FTP_ERR_UNKNOWN_COMMAND
     return mavlink.MAVLink_file_transfer_protocol_message(0, request.get_srcSystem(), request.get_srcComponent(),
                                                          list(out))
-
-
-def mission_count_empty(request) -> mavlink.MAVLink_mission_count_message:
-    """No mission, fence or rally items are stored."""
-    return mavlink.MAVLink_mission_count_message(request.get_srcSystem(), request.get_srcComponent(), 0,
-                                                 request.mission_type)
-
-
-def mission_unsupported(request) -> mavlink.MAVLink_mission_ack_message:
-    return mavlink.MAVLink_mission_ack_message(request.get_srcSystem(), request.get_srcComponent(),
-                                               mavlink.MAV_MISSION_UNSUPPORTED, request.mission_type)
 
 
 def message_interval(message_id: int, interval_s: float | None) -> mavlink.MAVLink_message_interval_message:

@@ -22,6 +22,7 @@ DEFAULT_RATE_HZ: dict[str, float] = {
     "SYS_STATUS": STATUS_RATE_HZ,
     "EXTENDED_SYS_STATE": STATUS_RATE_HZ,
     "SYSTEM_TIME": STATUS_RATE_HZ,
+    "MISSION_CURRENT": STATUS_RATE_HZ,   # as PX4 streams it (MAVSDK follows the mission by it)
 }
 LINK_FAST = ("GLOBAL_POSITION_INT", "ATTITUDE")
 NAMES: tuple[str, ...] = tuple(DEFAULT_RATE_HZ)
@@ -31,7 +32,7 @@ NAME_OF: dict[int, str] = {i: name for name, i in ID_OF.items()}
 DATA_STREAMS: dict[int, tuple[str, ...]] = {
     mavlink.MAV_DATA_STREAM_RAW_SENSORS: ("HIGHRES_IMU",),
     mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS", "EXTENDED_SYS_STATE", "POSITION_TARGET_LOCAL_NED",
-                                              "ATTITUDE_TARGET"),
+                                              "ATTITUDE_TARGET", "MISSION_CURRENT"),
     mavlink.MAV_DATA_STREAM_RC_CHANNELS: ("SERVO_OUTPUT_RAW",),
     mavlink.MAV_DATA_STREAM_RAW_CONTROLLER: ("ACTUATOR_OUTPUT_STATUS",),
     mavlink.MAV_DATA_STREAM_POSITION: ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"),

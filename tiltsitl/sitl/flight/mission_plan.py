@@ -1,0 +1,252 @@
+"""Mission, fence and rally plans: the items as the wire carries them, what the vehicle can fly, and where.
+
+An ``Item`` keeps the fields of MISSION_ITEM_INT exactly as they arrived (so a download returns what was
+uploaded, bit for bit); a legacy MISSION_ITEM (float x, y) is stored in the same integer form
+(``from_float``). ``item_refusal`` and ``plan_refusal`` say, as a MAV_MISSION_RESULT and a text naming
+the item and the command, why a plan cannot be taken: the vehicle refuses at upload what it cannot
+fly, it never skips an item in flight. ``place_ned`` turns an item's coordinates into local NED
+about home, with the same flat-earth conversion that GLOBAL_POSITION_INT uses the other way.
+
+Frames: GLOBAL and GLOBAL_RELATIVE_ALT (and their _INT forms: the integer fields are the same degE7),
+LOCAL_NED (x, y in MISSION_ITEM_INT are metres x 1e4, as PX4 reads them), MISSION (no position).
+Parameters 1-4 may be NaN ("use the default", as QGroundControl sends an unset yaw); infinities and
+values out of range are refused. PX4's numbering: home is not part of the mission, seq 0 is the first
+item.
+
+Pure: items and parameter values in, results and places out.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from tiltsitl.sitl.flight import geofence
+from tiltsitl.sitl.flight.setpoints import MAX_DISTANCE_M
+from tiltsitl.telemetry.messages import Home, geodetic_to_ned
+
+MISSION_MAX = 500            # items per plan (MISSION_COUNT beyond it: MAV_MISSION_NO_SPACE)
+DEG_E7 = 1e7                 # MISSION_ITEM_INT x, y of a global frame: degrees x 1e7
+LOCAL_E4 = 1e4               # MISSION_ITEM_INT x, y of a local frame: metres x 1e4 (PX4's reading)
+MAX_LOITER_S = 3600.0        # longest hold / loiter time taken (s)
+
+MISSION, FENCE, RALLY = (mavlink.MAV_MISSION_TYPE_MISSION, mavlink.MAV_MISSION_TYPE_FENCE,
+                         mavlink.MAV_MISSION_TYPE_RALLY)
+TYPES = (MISSION, FENCE, RALLY)
+TYPE_NAMES = {MISSION: "mission", FENCE: "fence", RALLY: "rally"}
+
+GLOBAL_FRAMES = {mavlink.MAV_FRAME_GLOBAL: False, mavlink.MAV_FRAME_GLOBAL_INT: False,
+                 mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT: True, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: True}
+LOCAL_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED,)
+POSITION_FRAMES = (*GLOBAL_FRAMES, *LOCAL_FRAMES)
+NO_POSITION_FRAMES = (mavlink.MAV_FRAME_MISSION, *POSITION_FRAMES)   # a DO_ item may come in any of them
+
+C = mavlink
+ATTITUDE_HOLD = mavlink.MAV_CMD_USER_2   # this vehicle's: hold roll, pitch (deg, params 1-2) along the next legs
+# Commands each mission type takes, and whether the item names a place (x, y, z).
+NAV_COMMANDS = {C.MAV_CMD_NAV_WAYPOINT, C.MAV_CMD_NAV_LOITER_UNLIM, C.MAV_CMD_NAV_LOITER_TIME,
+                C.MAV_CMD_NAV_RETURN_TO_LAUNCH, C.MAV_CMD_NAV_LAND, C.MAV_CMD_NAV_TAKEOFF}
+DO_COMMANDS = {C.MAV_CMD_DO_JUMP, C.MAV_CMD_DO_CHANGE_SPEED, C.MAV_CMD_CONDITION_YAW,
+               C.MAV_CMD_DO_SET_ROI_LOCATION, C.MAV_CMD_DO_SET_ROI_NONE, ATTITUDE_HOLD}
+POLYGON_COMMANDS = {C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION: True, C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION: False}
+CIRCLE_COMMANDS = {C.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION: True, C.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION: False}
+COMMANDS = {
+    MISSION: NAV_COMMANDS | DO_COMMANDS,
+    FENCE: {*POLYGON_COMMANDS, *CIRCLE_COMMANDS, C.MAV_CMD_NAV_FENCE_RETURN_POINT},
+    RALLY: {C.MAV_CMD_NAV_RALLY_POINT},
+}
+# Items whose x, y, z are a place that must be given (NaN z or lat/lon out of range refused). A
+# takeoff, land or loiter at lat = lon = 0 means "where the vehicle is" (an INT item has no NaN).
+PLACED = {C.MAV_CMD_NAV_WAYPOINT, C.MAV_CMD_NAV_LOITER_UNLIM, C.MAV_CMD_NAV_LOITER_TIME, C.MAV_CMD_NAV_LAND,
+          C.MAV_CMD_NAV_TAKEOFF, C.MAV_CMD_DO_SET_ROI_LOCATION, *COMMANDS[FENCE], C.MAV_CMD_NAV_RALLY_POINT}
+HERE_ALLOWED = {C.MAV_CMD_NAV_LOITER_UNLIM, C.MAV_CMD_NAV_LOITER_TIME, C.MAV_CMD_NAV_LAND, C.MAV_CMD_NAV_TAKEOFF}
+SPEED_TYPES = (0, 1, 2, 3)   # DO_CHANGE_SPEED param1: airspeed, ground speed, climb, descent (all: the cruise speed)
+
+_PARAM_RESULTS = (C.MAV_MISSION_INVALID_PARAM1, C.MAV_MISSION_INVALID_PARAM2, C.MAV_MISSION_INVALID_PARAM3,
+                  C.MAV_MISSION_INVALID_PARAM4)
+
+
+def command_name(command: int) -> str:
+    """MAV_CMD_NAV_WAYPOINT -> "NAV_WAYPOINT" (the number when unknown)."""
+    if command == ATTITUDE_HOLD:
+        return "USER_2 (attitude hold)"
+    entry = mavlink.enums["MAV_CMD"].get(command)
+    return entry.name.removeprefix("MAV_CMD_") if entry is not None and entry.name else f"command {command}"
+
+
+def frame_name(frame: int) -> str:
+    entry = mavlink.enums["MAV_FRAME"].get(frame)
+    return entry.name.removeprefix("MAV_FRAME_") if entry is not None and entry.name else f"frame {frame}"
+
+
+@dataclass(frozen=True)
+class Item:
+    """One stored item, in MISSION_ITEM_INT's terms (x, y integers; see the module's frames)."""
+
+    frame: int
+    command: int
+    autocontinue: int
+    params: tuple[float, float, float, float]
+    x: int
+    y: int
+    z: float
+
+    @classmethod
+    def from_int(cls, msg) -> Item:
+        """From a MISSION_ITEM_INT."""
+        return cls(int(msg.frame), int(msg.command), int(msg.autocontinue),
+                   (float(msg.param1), float(msg.param2), float(msg.param3), float(msg.param4)),
+                   int(msg.x), int(msg.y), float(msg.z))
+
+    @classmethod
+    def from_float(cls, msg) -> Item:
+        """From a legacy MISSION_ITEM (x, y floats: degrees, or metres in a local frame); ValueError
+        when x or y is not finite (they have no integer form)."""
+        scale = LOCAL_E4 if int(msg.frame) in LOCAL_FRAMES else DEG_E7
+        x, y = float(msg.x), float(msg.y)
+        if not (math.isfinite(x) and math.isfinite(y)) or max(abs(x), abs(y)) * scale >= 2 ** 31:
+            raise ValueError(f"x {x:g}, y {y:g} cannot be stored")
+        return cls(int(msg.frame), int(msg.command), int(msg.autocontinue),
+                   (float(msg.param1), float(msg.param2), float(msg.param3), float(msg.param4)),
+                   round(x * scale), round(y * scale), float(msg.z))
+
+    def to_int(self, seq: int, target: tuple[int, int], mission_type: int, current: int = 0):
+        return mavlink.MAVLink_mission_item_int_message(target[0], target[1], seq, self.frame, self.command, current,
+                                                        self.autocontinue, *self.params, self.x, self.y, self.z,
+                                                        mission_type)
+
+    def to_float(self, seq: int, target: tuple[int, int], mission_type: int, current: int = 0):
+        scale = LOCAL_E4 if self.frame in LOCAL_FRAMES else DEG_E7
+        return mavlink.MAVLink_mission_item_message(target[0], target[1], seq, self.frame, self.command, current,
+                                                    self.autocontinue, *self.params, self.x / scale, self.y / scale,
+                                                    self.z, mission_type)
+
+    @property
+    def here(self) -> bool:
+        """A global item at lat = lon = 0: the vehicle's own position (takeoff, land, loiter)."""
+        return self.frame in GLOBAL_FRAMES and self.x == 0 and self.y == 0
+
+    def param(self, i: int, default: float) -> float:
+        """Parameter i (1-4), ``default`` when NaN."""
+        v = self.params[i - 1]
+        return default if math.isnan(v) else v
+
+
+@dataclass(frozen=True)
+class Refusal:
+    """Why an item or a plan is refused: MAV_MISSION_RESULT and the text for the pilot."""
+
+    result: int
+    text: str
+
+
+def place_ned(item: Item, home: Home) -> tuple[float, float, float]:
+    """The item's place in local NED about ``home`` (m). GLOBAL: z above mean sea level;
+    GLOBAL_RELATIVE_ALT: above home; LOCAL_NED: z down."""
+    if item.frame in LOCAL_FRAMES:
+        return item.x / LOCAL_E4, item.y / LOCAL_E4, float(item.z)
+    relative = GLOBAL_FRAMES[item.frame]
+    alt_amsl = home.alt_m + item.z if relative else item.z
+    n, e, d = geodetic_to_ned(item.x / DEG_E7, item.y / DEG_E7, alt_amsl, home)
+    return float(n), float(e), float(d)
+
+
+def item_refusal(seq: int, item: Item, mission_type: int, params, home: Home) -> Refusal | None:
+    """Why item ``seq`` cannot be part of a plan of ``mission_type`` on this vehicle, or None.
+    ``params``: ``get(name)`` (the geofence and speed limits)."""
+    what = f"{TYPE_NAMES.get(mission_type, 'plan')} item {seq}: {command_name(item.command)}"
+    if item.command not in COMMANDS.get(mission_type, ()):
+        return Refusal(C.MAV_MISSION_UNSUPPORTED, f"{what} ({item.command}) unsupported")
+    placed = item.command in PLACED
+    frames = POSITION_FRAMES if placed else NO_POSITION_FRAMES
+    if item.frame not in frames:
+        return Refusal(C.MAV_MISSION_UNSUPPORTED_FRAME, f"{what}: frame {frame_name(item.frame)} unsupported")
+    for i, v in enumerate(item.params):
+        if math.isinf(v):
+            return Refusal(_PARAM_RESULTS[i], f"{what}: param{i + 1} is {v}")
+    bad = _param_refusal(item, params)
+    if bad is not None:
+        return Refusal(bad[0], f"{what}: {bad[1]}")
+    if not placed or (item.command in HERE_ALLOWED and item.here):
+        return None
+    return _place_refusal(what, item, params, home)
+
+
+def plan_refusal(items: list[Item], mission_type: int) -> Refusal | None:
+    """Whole-plan checks, once every item is in: DO_JUMP targets, fence polygons complete."""
+    if mission_type == MISSION:
+        for seq, it in enumerate(items):
+            if it.command == C.MAV_CMD_DO_JUMP:
+                target = it.param(1, -1.0)
+                if not (0 <= target < len(items)) or target == seq:
+                    return Refusal(C.MAV_MISSION_INVALID_PARAM1, f"mission item {seq}: DO_JUMP to {target:g}, not "
+                                                                 f"another item of 0..{len(items) - 1}")
+    if mission_type == FENCE:
+        seq = 0
+        while seq < len(items):
+            it = items[seq]
+            if it.command in POLYGON_COMMANDS:
+                n = int(it.param(1, 0.0))
+                group = items[seq:seq + n]
+                if n < 3 or len(group) < n or any(g.command != it.command or int(g.param(1, 0.0)) != n for g in group):
+                    return Refusal(C.MAV_MISSION_INVALID_PARAM1, f"fence item {seq}: a polygon needs param1 = its "
+                                                                 f"vertex count (>= 3) on {max(n, 3)} items in a row")
+                seq += n
+            else:
+                seq += 1
+    return None
+
+
+def _param_refusal(item: Item, params) -> tuple[int, str] | None:
+    cmd, p = item.command, item.params
+    nonneg = {C.MAV_CMD_NAV_WAYPOINT: (0, 1), C.MAV_CMD_NAV_LOITER_TIME: (0,), C.MAV_CMD_NAV_LOITER_UNLIM: ()}
+    for i in nonneg.get(cmd, ()):
+        if p[i] < 0.0 or p[i] > (MAX_LOITER_S if i == 0 else MAX_DISTANCE_M):
+            return _PARAM_RESULTS[i], f"param{i + 1} {p[i]:g} out of range"
+    if cmd in CIRCLE_COMMANDS and not p[0] > 0.0:
+        return C.MAV_MISSION_INVALID_PARAM1, f"radius {p[0]:g} m must be positive"
+    if cmd == C.MAV_CMD_DO_JUMP and not (_whole(p[0]) and _whole(p[1]) and p[1] >= -1):
+        return C.MAV_MISSION_INVALID_PARAM2, "needs a whole target (param1) and repeat count >= -1 (param2)"
+    if cmd == C.MAV_CMD_DO_CHANGE_SPEED:
+        limit = params.get("MPC_XY_VEL_MAX")
+        if not math.isnan(p[0]) and p[0] not in SPEED_TYPES:
+            return C.MAV_MISSION_INVALID_PARAM1, f"speed type {p[0]:g} unknown"
+        if not (math.isnan(p[1]) or p[1] == -1.0 or 0.0 < p[1] <= limit):
+            return C.MAV_MISSION_INVALID_PARAM2, f"speed {p[1]:g} m/s not in (0, MPC_XY_VEL_MAX {limit:g}] or -1"
+    if cmd == C.MAV_CMD_CONDITION_YAW:
+        if math.isnan(p[0]):
+            return C.MAV_MISSION_INVALID_PARAM1, "yaw angle is NaN"
+        if not (math.isnan(p[2]) or p[2] in (-1.0, 0.0, 1.0)) or not (math.isnan(p[3]) or p[3] in (0.0, 1.0)):
+            return C.MAV_MISSION_INVALID_PARAM3, "direction must be -1, 0, 1 and relative 0 or 1"
+    if cmd == ATTITUDE_HOLD:
+        for i in (0, 1):
+            if not (math.isnan(p[i]) or abs(p[i]) <= params.get("MIS_TILT_MAX")):
+                return _PARAM_RESULTS[i], f"angle {p[i]:g} deg beyond MIS_TILT_MAX {params.get('MIS_TILT_MAX'):g} deg"
+    return None
+
+
+def _place_refusal(what: str, item: Item, params, home: Home) -> Refusal | None:
+    if not math.isfinite(item.z):
+        return Refusal(C.MAV_MISSION_INVALID_PARAM7, f"{what}: z is {item.z}")
+    if item.frame in GLOBAL_FRAMES:
+        if abs(item.x) > 90 * DEG_E7:
+            return Refusal(C.MAV_MISSION_INVALID_PARAM5_X, f"{what}: latitude {item.x / DEG_E7:g} deg")
+        if abs(item.y) > 180 * DEG_E7:
+            return Refusal(C.MAV_MISSION_INVALID_PARAM6_Y, f"{what}: longitude {item.y / DEG_E7:g} deg")
+    ned = place_ned(item, home)
+    for name, v, result in zip("xyz", ned, (C.MAV_MISSION_INVALID_PARAM5_X, C.MAV_MISSION_INVALID_PARAM6_Y,
+                                            C.MAV_MISSION_INVALID_PARAM7)):
+        if abs(v) > MAX_DISTANCE_M:
+            return Refusal(result, f"{what}: {name} {v:.0f} m from home, beyond {MAX_DISTANCE_M:g} m")
+    if item.command in COMMANDS[MISSION] - {C.MAV_CMD_DO_SET_ROI_LOCATION}:
+        found = geofence.Fence.from_params(params).breach(ned)
+        if found is not None:
+            result = C.MAV_MISSION_INVALID_PARAM7 if found[0] == "z" else C.MAV_MISSION_INVALID_PARAM5_X
+            return Refusal(result, f"{what}: {found[1]}")
+    return None
+
+
+def _whole(x: float) -> bool:
+    return math.isfinite(x) and x == round(x)

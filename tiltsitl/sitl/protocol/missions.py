@@ -1,0 +1,148 @@
+"""The mission side of the autopilot: the transfer state machine on the links, the plans into the
+vehicle's navigator, MISSION_CURRENT and MISSION_ITEM_REACHED out, and the mission commands.
+
+Commands (COMMAND_LONG / COMMAND_INT):
+
+* MAV_CMD_MISSION_START (param1 first item, NaN: the current one): AUTO.MISSION (PX4 ignores the last
+  item, param2, and so does this).
+* MAV_CMD_DO_SET_MISSION_CURRENT (param1 seq, -1: unchanged; param2 1: reset the jump counters) and
+  MISSION_SET_CURRENT: the item to fly next; answered with MISSION_CURRENT. A seq beyond the plan is
+  refused (DENIED / a STATUSTEXT) and nothing changes.
+* MAV_CMD_DO_PAUSE_CONTINUE (param1 0 pause: HOLD where it is; 1 continue: AUTO.MISSION again).
+* MAV_CMD_NAV_RETURN_TO_LAUNCH: AUTO.RTL.
+
+MISSION_CURRENT carries seq, total, mission_state (MISSION_STATE_*), mission_mode (1 in AUTO.MISSION)
+and the opaque ids of the three plans (``wire.MissionCurrent``); it is streamed at 1 Hz and sent at
+once when the current item changes.
+"""
+
+from __future__ import annotations
+
+import math
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from tiltsitl.mavlink import modes, wire
+from tiltsitl.sitl.flight import mission_plan as mp
+from tiltsitl.sitl.protocol.mission_transfer import MissionTransfer, Outcome
+
+C = mavlink
+
+
+class MissionService:
+    """``autopilot``: the Autopilot (its vehicle, params, home, statustext, time and channels)."""
+
+    def __init__(self, autopilot):
+        self.ap = autopilot
+        self.transfer = MissionTransfer(self._check_item, mp.plan_refusal,
+                                        time_scale=lambda: autopilot.vehicle.link_time_scale)
+        self._last_current: tuple | None = None
+        self.handlers = {name: self._on_transfer for name in MissionTransfer.MESSAGES}
+        self.handlers["MISSION_SET_CURRENT"] = self._on_set_current
+        self.commands = {
+            C.MAV_CMD_MISSION_START: self._cmd_mission_start,
+            C.MAV_CMD_DO_SET_MISSION_CURRENT: self._cmd_set_current,
+            C.MAV_CMD_DO_PAUSE_CONTINUE: self._cmd_pause_continue,
+            C.MAV_CMD_NAV_RETURN_TO_LAUNCH: lambda p, msg, ch: (self._set_mode(modes.RTL), []),
+        }
+
+    @property
+    def mission(self):
+        return self.ap.vehicle.auto.mission
+
+    # --- the transfer --------------------------------------------------------------------------------
+
+    def _check_item(self, seq: int, item: mp.Item, mission_type: int):
+        return mp.item_refusal(seq, item, mission_type, self.ap.params, self.ap.home)
+
+    def _on_transfer(self, msg, ch) -> None:
+        self._apply(self.transfer.handle(msg, ch, self.ap.time_s))
+
+    def tick(self) -> None:
+        """After each step: transfer timeouts, items reached, the current item when it changed."""
+        self._apply(self.transfer.tick(self.ap.time_s))
+        m = self.mission
+        if m.reached:
+            reached, m.reached = m.reached, []
+            for seq in reached:
+                self.ap.broadcast(mavlink.MAVLink_mission_item_reached_message(seq))
+        now = (m.current, m.state, self.ap.vehicle.mode == modes.MISSION)
+        if now != self._last_current:
+            self._last_current = now
+            for msg in self.current_messages():
+                self.ap.broadcast(msg)
+
+    def _apply(self, out: Outcome) -> None:
+        for peer, msg in out.replies:
+            peer.send(msg)
+        for severity, text in out.texts:
+            self.ap.statustext(severity, text)
+        for mission_type in out.changed:
+            self._plan_changed(mission_type)
+
+    def _plan_changed(self, mission_type: int) -> None:
+        items = self.transfer.plans[mission_type].items
+        auto = self.ap.vehicle.auto
+        auto.home = self.ap.home
+        if mission_type == mp.MISSION:
+            self.mission.load(items)
+            if self.ap.vehicle.mode == modes.MISSION and self.ap.vehicle.armed:
+                self.ap.vehicle.set_mode(self.ap.time_s, modes.HOLD)   # a new mission is not flown unasked
+        elif mission_type == mp.RALLY:
+            auto.rally_ned = [mp.place_ned(it, self.ap.home) for it in items]
+
+    # --- current item ---------------------------------------------------------------------------------
+
+    def current_messages(self) -> list:
+        m, plans = self.mission, self.transfer.plans
+        in_mission = 1 if self.ap.vehicle.mode == modes.MISSION else 0
+        seq = min(m.current, max(len(m.items) - 1, 0))
+        return [wire.MissionCurrent(seq, len(m.items), m.state, in_mission, plans[mp.MISSION].opaque_id,
+                                    plans[mp.FENCE].opaque_id, plans[mp.RALLY].opaque_id)]
+
+    def _on_set_current(self, msg, ch) -> None:
+        if not self.mission.set_current(int(msg.seq)):
+            self.ap.statustext(C.MAV_SEVERITY_WARNING, f"Set current refused: item {msg.seq} is not in the "
+                                                       f"mission of {len(self.mission.items)} items")
+        self._restart_if_flying()
+        for m in self.current_messages():
+            ch.send(m)
+
+    def _cmd_set_current(self, p: list, msg, ch):
+        seq, reset = p[0], p[1]
+        if reset == 1.0:
+            self.mission.jumps_done = {}
+        if seq == -1.0 or math.isnan(seq):
+            return C.MAV_RESULT_ACCEPTED, self.current_messages()
+        if not (seq == round(seq) and self.mission.set_current(int(seq))):
+            self.ap.statustext(C.MAV_SEVERITY_WARNING, f"Set current refused: item {seq:g} is not in the "
+                                                       f"mission of {len(self.mission.items)} items")
+            return C.MAV_RESULT_DENIED, []
+        self._restart_if_flying()
+        return C.MAV_RESULT_ACCEPTED, self.current_messages()
+
+    def _restart_if_flying(self) -> None:
+        v = self.ap.vehicle
+        if v.mode == modes.MISSION and v.armed:
+            v.reanchor(self.ap.time_s)   # fly to the new current item from here
+
+    # --- commands ---------------------------------------------------------------------------------------
+
+    def _set_mode(self, mode: int) -> int:
+        return self.ap.vehicle.set_mode(self.ap.time_s, mode)
+
+    def _cmd_mission_start(self, p: list, msg, ch):
+        first = p[0]
+        if not math.isnan(first):
+            if not (first == round(first) and self.mission.set_current(int(first))):
+                self.ap.statustext(C.MAV_SEVERITY_WARNING, f"Mission start refused: no item {first:g}")
+                return C.MAV_RESULT_DENIED, []
+        return self._set_mode(modes.MISSION), []
+
+    def _cmd_pause_continue(self, p: list, msg, ch):
+        if p[0] == 0.0:
+            return self._set_mode(modes.HOLD), []
+        if p[0] == 1.0:
+            return self._set_mode(modes.MISSION), []
+        self.ap.statustext(C.MAV_SEVERITY_WARNING, f"Pause/continue: param1 must be 0 or 1, not {p[0]}")
+        return C.MAV_RESULT_DENIED, []
