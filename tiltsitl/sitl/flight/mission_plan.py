@@ -47,7 +47,8 @@ C = mavlink
 ATTITUDE_HOLD = mavlink.MAV_CMD_USER_2   # this vehicle's: hold roll, pitch (deg, params 1-2) along the next legs
 # Commands each mission type takes, and whether the item names a place (x, y, z).
 NAV_COMMANDS = {C.MAV_CMD_NAV_WAYPOINT, C.MAV_CMD_NAV_LOITER_UNLIM, C.MAV_CMD_NAV_LOITER_TIME,
-                C.MAV_CMD_NAV_RETURN_TO_LAUNCH, C.MAV_CMD_NAV_LAND, C.MAV_CMD_NAV_TAKEOFF}
+                C.MAV_CMD_NAV_RETURN_TO_LAUNCH, C.MAV_CMD_NAV_LAND, C.MAV_CMD_NAV_TAKEOFF,
+                C.MAV_CMD_NAV_DELAY}   # NAV_DELAY: what MAVSDK's MissionItem.loiter_time_s becomes
 DO_COMMANDS = {C.MAV_CMD_DO_JUMP, C.MAV_CMD_DO_CHANGE_SPEED, C.MAV_CMD_CONDITION_YAW,
                C.MAV_CMD_DO_SET_ROI_LOCATION, C.MAV_CMD_DO_SET_ROI_NONE, ATTITUDE_HOLD}
 POLYGON_COMMANDS = {C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION: True, C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION: False}
@@ -201,10 +202,11 @@ def plan_refusal(items: list[Item], mission_type: int) -> Refusal | None:
 
 def _param_refusal(item: Item, params) -> tuple[int, str] | None:
     cmd, p = item.command, item.params
-    nonneg = {C.MAV_CMD_NAV_WAYPOINT: (0, 1), C.MAV_CMD_NAV_LOITER_TIME: (0,), C.MAV_CMD_NAV_LOITER_UNLIM: ()}
+    nonneg = {C.MAV_CMD_NAV_WAYPOINT: (0, 1), C.MAV_CMD_NAV_LOITER_TIME: (0,), C.MAV_CMD_NAV_DELAY: (0,)}
     for i in nonneg.get(cmd, ()):
         if p[i] < 0.0 or p[i] > (MAX_LOITER_S if i == 0 else MAX_DISTANCE_M):
-            return _PARAM_RESULTS[i], f"param{i + 1} {p[i]:g} out of range"
+            why = " (a time of day is not supported)" if cmd == C.MAV_CMD_NAV_DELAY else ""
+            return _PARAM_RESULTS[i], f"param{i + 1} {p[i]:g} out of range{why}"
     if cmd in CIRCLE_COMMANDS and not p[0] > 0.0:
         return C.MAV_MISSION_INVALID_PARAM1, f"radius {p[0]:g} m must be positive"
     if cmd == C.MAV_CMD_DO_JUMP and not (_whole(p[0]) and _whole(p[1]) and p[1] >= -1):

@@ -19,7 +19,7 @@ feed-forward) and, when the body attitude is commanded, an AttitudeTarget:
 Items: NAV_WAYPOINT (param1 hold s, param2 acceptance radius m, 0: NAV_ACC_RAD, param4 yaw deg, NaN:
 keep), NAV_TAKEOFF (climb at the place to its altitude; "here" when lat = lon = 0), NAV_LAND (fly
 there at the current height, descend at MPC_LAND_SPEED to the ground), NAV_LOITER_TIME (param1 s),
-NAV_LOITER_UNLIM (hold until the pilot moves on), NAV_RETURN_TO_LAUNCH, DO_CHANGE_SPEED (param2 m/s,
+NAV_LOITER_UNLIM (hold until the pilot moves on), NAV_DELAY (param1 s where it is), NAV_RETURN_TO_LAUNCH, DO_CHANGE_SPEED (param2 m/s,
 -1 back to MPC_XY_CRUISE), DO_JUMP (param1 item, param2 repeats, -1 for ever), CONDITION_YAW (param1
 deg, param4 1 relative; done within MIS_YAW_ERR), DO_SET_ROI_LOCATION / DO_SET_ROI_NONE. A mission
 started on the ground whose first item is not a takeoff climbs to MIS_TAKEOFF_ALT first (as PX4).
@@ -222,6 +222,8 @@ class Mission:
             self._yaw_param(it.params[3])
             x, y = (here[0], here[1]) if it.here else (place[0], place[1])
             self.steps = Steps([(x, y, here[2]), (x, y, LAND_BELOW_GROUND_M)], accept, land=True)
+        elif cmd == C.MAV_CMD_NAV_DELAY:
+            self.steps = Steps([], accept, hold_s=it.param(1, 0.0))
         elif cmd == C.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             air, ground = rtl_places(here, g.params, rally_ned)
             self.steps = Steps(air + [ground], accept, land=True)

@@ -1,0 +1,145 @@
+"""MAVSDK-Python (the native binding, 4.x) and missions on the real server: the Mission plugin uploads,
+downloads, starts (a mode change to AUTO.MISSION), follows the progress and sees the mission finish,
+with RTL after it; MissionRaw imports a QGroundControl .plan (mission, fence, rally points), uploads and
+downloads all three, and the mission flown ends at the rally point."""
+
+import asyncio
+import math
+from pathlib import Path
+
+import pytest
+from sitl_support import Server, free_udp_port
+
+pytest.importorskip("mavsdk.asyncio")
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
+from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
+from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan  # noqa: E402
+from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync  # noqa: E402
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
+
+from tiltsitl.telemetry import messages as telemetry  # noqa: E402
+
+SPEED = "4"
+POLL_S = 0.05
+PLAN = Path(__file__).resolve().parents[1] / "data" / "square.plan"
+HOME = telemetry.Home()
+M_PER_DEG = math.radians(1.0) * telemetry.EARTH_RADIUS_M
+
+
+def lat_lon(north_m, east_m):
+    return (HOME.lat_deg + north_m / M_PER_DEG,
+            HOME.lon_deg + east_m / (M_PER_DEG * math.cos(math.radians(HOME.lat_deg))))
+
+
+async def until(predicate, timeout_s, what):
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout_s
+    while loop.time() < deadline:
+        if await predicate():
+            return
+        await asyncio.sleep(POLL_S)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+async def connected(sdk, port):
+    await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+    system = await sdk.first_autopilot(timeout_s=15.0)
+    assert system is not None
+    return system
+
+
+async def ned(tel):
+    p = (await tel.position_velocity_ned()).position
+    return p.north_m, p.east_m, p.down_m
+
+
+async def not_armed(tel):
+    return not await tel.armed()
+
+
+def waypoint(north_m, east_m, alt_m, **kw):
+    lat, lon = lat_lon(north_m, east_m)
+    return MissionItem(latitude_deg=lat, longitude_deg=lon, relative_altitude_m=alt_m, is_fly_through=False,
+                       speed_m_s=2.0, acceptance_radius_m=0.3, **kw)
+
+
+async def mission_plugin_flight(port):
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as sdk:
+        with Server("--endpoint", f"udpout:127.0.0.1:{port}", "--speed", SPEED,
+                    "--param", "RTL_RETURN_ALT=5") as srv:
+            system = await connected(sdk, port)
+            mission, action, tel = MissionAsync(system), ActionAsync(system), TelemetryAsync(system)
+            plan = [waypoint(4.0, 0.0, 3.0), waypoint(4.0, 4.0, 4.0, loiter_time_s=1.0, yaw_deg=90.0),
+                    waypoint(0.0, 4.0, 3.0)]
+            await mission.set_return_to_launch_after_mission(True)
+            await mission.upload_mission(MissionPlan(plan))
+            back = (await mission.download_mission()).mission_items
+            assert len(back) == len(plan)
+            for got, sent in zip(back, plan):
+                assert abs(got.latitude_deg - sent.latitude_deg) < 1e-7
+                assert abs(got.longitude_deg - sent.longitude_deg) < 1e-7
+                assert abs(got.relative_altitude_m - sent.relative_altitude_m) < 1e-3
+            assert not await mission.is_mission_finished()
+
+            seen = []
+
+            async def follow():
+                async for p in mission.subscribe_mission_progress():
+                    seen.append((p.current, p.total))
+            follower = asyncio.ensure_future(follow())
+            await action.arm()
+            await mission.start_mission()
+            corners = []
+
+            async def at_corner():
+                pos = await ned(tel)
+                for k, c in enumerate([(4.0, 0.0, -3.0), (4.0, 4.0, -4.0), (0.0, 4.0, -3.0)]):
+                    if math.dist(pos, c) < 0.3 and k not in corners:
+                        corners.append(k)
+                return await mission.is_mission_finished()
+            await until(at_corner, 120.0, "the mission to finish")
+            await until(lambda: not_armed(tel), 60.0, "RTL to land and disarm")
+            follower.cancel()
+            end = await ned(tel)
+            texts = srv.console()
+        assert srv.returncode == 0
+    assert corners == [0, 1, 2], corners
+    assert math.hypot(end[0], end[1]) < 0.2 and abs(end[2]) < 0.05, end   # RTL landed at home
+    currents = [c for c, _ in seen]
+    assert currents == sorted(currents) and currents[-1] == len(plan) and {t for _, t in seen} == {len(plan)}
+    assert "Mission complete: landed, disarmed" in texts
+
+
+def test_mavsdk_mission_upload_download_start_progress_finished_and_rtl_after():
+    asyncio.run(asyncio.wait_for(mission_plugin_flight(free_udp_port()), timeout=240))
+
+
+async def mission_raw_flight(port):
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as sdk:
+        with Server("--endpoint", f"udpout:127.0.0.1:{port}", "--speed", SPEED,
+                    "--param", "RTL_RETURN_ALT=5") as srv:
+            system = await connected(sdk, port)
+            raw, action, tel = MissionRawAsync(system), ActionAsync(system), TelemetryAsync(system)
+            imported = await raw.import_qgroundcontrol_mission(str(PLAN))
+            assert [len(imported.mission_items), len(imported.geofence_items), len(imported.rally_items)] == [5, 4, 1]
+            await raw.upload_mission(imported.mission_items)
+            await raw.upload_geofence(imported.geofence_items)
+            await raw.upload_rally_points(imported.rally_items)
+            for sent, download in ((imported.mission_items, raw.download_mission),
+                                   (imported.geofence_items, raw.download_geofence),
+                                   (imported.rally_items, raw.download_rallypoints)):
+                got = await download()
+                assert [(g.command, g.frame, g.x, g.y) for g in got] == [(s.command, s.frame, s.x, s.y) for s in sent]
+            await action.arm()
+            await raw.start_mission()
+            await until(raw.is_mission_finished, 120.0, "the .plan mission to finish")
+            await until(lambda: not_armed(tel), 30.0, "disarmed")
+            end = await ned(tel)
+        assert srv.returncode == 0
+    assert math.dist(end[:2], (3.0, -3.0)) < 0.2, end   # the plan's RTL lands at its rally point
+
+
+def test_mavsdk_mission_raw_imports_a_qgroundcontrol_plan_with_fence_and_rally_and_flies_it():
+    asyncio.run(asyncio.wait_for(mission_raw_flight(free_udp_port()), timeout=240))
