@@ -134,6 +134,12 @@ PARAMS: tuple[Param, ...] = tuple(
               in_row=False),
         Param("RTL_MIN_DIST", 5.0, 0.0, 1000.0, "m", "RTL within this distance of home returns at the current "
               "height", in_row=False),
+        Param("LNDMC_Z_VEL_MAX", 0.25, 0.01, 5.0, "m/s", "land detector: vertical speed below this", in_row=False),
+        Param("LNDMC_XY_VEL_MAX", 1.5, 0.01, 10.0, "m/s", "land detector: horizontal speed below this", in_row=False),
+        Param("LNDMC_THR_FRAC", 0.7, 0.05, 1.0, "", "land detector: upward force asked for below this share of the "
+              "weight", in_row=False),
+        Param("LNDMC_TRIG_TIME", 1.0, 0.1, 10.0, "s", "land detector: how long maybe landed lasts before landed",
+              in_row=False),
         Param("COM_DISARM_LAND", 2.0, -1.0, 20.0, "s", "disarm this long after a landing, in any mode (-1: never)",
               in_row=False),
         Param("COM_DISARM_PRFLT", 10.0, -1.0, 60.0, "s", "disarm when armed on the ground this long without "

@@ -385,6 +385,12 @@ class AutoModes:
             self.rtl.update(time_s, pos_ned)
         return None
 
+    def landing(self, mode: int) -> bool:
+        """The mode is flying its descent to the ground."""
+        if mode == MISSION_MODE:
+            return self.mission.landing
+        return mode == RTL_MODE and self.rtl is not None and self.rtl.landing
+
     def target(self, mode: int, time_s: float) -> tuple[PositionTarget, AttitudeTarget | None] | None:
         """The targets of ``mode`` (None when it is not running: the vehicle holds)."""
         if mode == MISSION_MODE and self.mission.guidance is not None:

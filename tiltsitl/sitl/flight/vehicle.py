@@ -44,6 +44,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from tiltsitl.base.layout import OUT, SETPOINT
 from tiltsitl.mavlink import modes
 from tiltsitl.sitl.flight import geofence, setpoints
+from tiltsitl.sitl.flight.land_detector import LandDetector
 from tiltsitl.sitl.flight.navigator import AutoModes
 from tiltsitl.sitl.flight.setpoints import AttitudeTarget, PositionTarget
 
@@ -102,12 +103,15 @@ class Vehicle:
         self.link_time_scale = 1.0                # simulation seconds per wall second of the link (>= 1)
         self._last_gcs_s: float | None = None     # the latest GCS HEARTBEAT (None: no GCS heard yet)
         self.auto = AutoModes(params)             # AUTO.MISSION and AUTO.RTL
+        self.land_detector = LandDetector(params)
+        self.weight_n = 0.0                       # m g of the airframe (the land detector's scale)
 
     # --- the state, as the core last reported it ----------------------------------------------
 
     def update(self, time_s: float, out: np.ndarray) -> None:
         """Take the core's OUT row of the step that ended at ``time_s``; run failsafe and mode progress."""
         self._out = out
+        self.land_detector.update(time_s, out, self.weight_n, self.armed)
         self._check_link(time_s)
         if self.mode == modes.OFFBOARD and not self.streaming(time_s):
             timeout = self._params.get("COM_OF_LOSS_T")
@@ -129,6 +133,10 @@ class Vehicle:
             if done is not None:
                 self._disarmed()
                 self._event(mavlink.MAV_SEVERITY_INFO, f"{done}, disarmed")
+        reason = self.land_detector.auto_disarm(time_s) if self.armed else None
+        if reason is not None:   # any mode, OFFBOARD included (PX4's COM_DISARM_LAND, COM_DISARM_PRFLT)
+            self._disarmed()
+            self._event(mavlink.MAV_SEVERITY_INFO, reason)
         self._run_pending(time_s)
 
     @property
@@ -149,10 +157,11 @@ class Vehicle:
         """MAV_LANDED_STATE_* for EXTENDED_SYS_STATE."""
         if self.armed and self.mode == modes.TAKEOFF:
             return mavlink.MAV_LANDED_STATE_TAKEOFF
-        if self.landed:
+        detector = self.land_detector
+        if self.landed or detector.landed:
             return mavlink.MAV_LANDED_STATE_ON_GROUND
-        if self.armed and self.mode == modes.LAND:
-            return mavlink.MAV_LANDED_STATE_LANDING
+        if self.armed and (self.mode == modes.LAND or self.auto.landing(self.mode) or detector.maybe_landed):
+            return mavlink.MAV_LANDED_STATE_LANDING   # maybe landed has no state of its own: still landing
         return mavlink.MAV_LANDED_STATE_IN_AIR
 
     @property

@@ -54,6 +54,7 @@ class Autopilot:
         self.fleet = fleet
         self.params = store
         self.vehicle = Vehicle(store)
+        self.vehicle.weight_n = fleet.airframe.mass_kg * fleet.airframe.gravity_m_s2
         self.channels = channels
         self.console = console
         self.start_unix_s = start_unix_s
