@@ -255,7 +255,7 @@ def templates(autopilot) -> list:
             0, VEHICLE, 1, frame_, mask, 1.0, -1.0, -2.0, 0.1, 0.2, -0.1, 0.01, 0.02, 0.03, 0.5, 0.1))
     msgs.append(mavlink.MAVLink_set_attitude_target_message(0, VEHICLE, 1, ATTITUDE_ONLY, [1, 0, 0, 0], 0, 0, 0, .5))
     msgs.append(mavlink.MAVLink_set_attitude_target_message(0, VEHICLE, 1, RATES_ONLY, [0, 0, 0, 0], .1, .2, .3, .5))
-    commands = sorted(autopilot._commands) + [mavlink.MAV_CMD_DO_REPOSITION]
+    commands = sorted(autopilot._commands) + [mavlink.MAV_CMD_DO_PARACHUTE]  # and one it does not know
     for command in commands:
         p = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
         msgs.append(mavlink.MAVLink_command_long_message(VEHICLE, 1, command, 0, *p))

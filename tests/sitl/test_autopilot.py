@@ -37,7 +37,7 @@ def test_every_command_is_acked_from_the_autopilot_component_and_unknown_ones_un
         assert ack.result == ACCEPTED
         assert (ack.get_srcSystem(), ack.get_srcComponent()) == (1, AUTOPILOT)
         assert (ack.target_system, ack.target_component) == (255, mavlink.MAV_COMP_ID_MISSIONPLANNER)
-    ack, _ = b.command(mavlink.MAV_CMD_DO_REPOSITION)
+    ack, _ = b.command(mavlink.MAV_CMD_DO_PARACHUTE)
     assert ack.result == UNSUPPORTED
 
 

@@ -29,6 +29,9 @@ SUB_AUTO_MISSION = 4
 SUB_AUTO_RTL = 5
 SUB_AUTO_LAND = 6
 
+# PX4_CUSTOM_SUB_MODE_POSCTL: the orbit (DO_ORBIT) is a sub-mode of POSCTL
+SUB_POSCTL_ORBIT = 1
+
 
 def custom_mode(main: int, sub: int = 0) -> int:
     """The HEARTBEAT custom_mode of a PX4 main mode and sub-mode."""
@@ -52,6 +55,7 @@ HOLD = LOITER = custom_mode(MAIN_AUTO, SUB_AUTO_LOITER)  # 50593792
 MISSION = custom_mode(MAIN_AUTO, SUB_AUTO_MISSION)
 RTL = custom_mode(MAIN_AUTO, SUB_AUTO_RTL)
 LAND = custom_mode(MAIN_AUTO, SUB_AUTO_LAND)
+ORBIT = custom_mode(MAIN_POSCTL, SUB_POSCTL_ORBIT)
 
 # Canonical name of each mode (what name_of returns).
 _NAMES: dict[int, str] = {
@@ -67,6 +71,7 @@ _NAMES: dict[int, str] = {
     MISSION: "MISSION",
     RTL: "RTL",
     LAND: "LAND",
+    ORBIT: "ORBIT",
 }
 # Every spelling parse accepts (upper case): the canonical names, PX4's "AUTO.X" forms, and aliases.
 _ALIASES: dict[str, int] = {

@@ -311,6 +311,84 @@ class Mission:
                 self.state = C.MISSION_STATE_COMPLETE
 
 
+ORBIT_FACE_CENTER, ORBIT_INITIAL_HEADING, ORBIT_UNCONTROLLED, ORBIT_TANGENT, ORBIT_RC = range(5)  # ORBIT_YAW_BEHAVIOUR
+
+
+@dataclass
+class Orbit:
+    """PX4's orbit (DO_ORBIT): fly to the circle of ``radius_m`` about ``center_ned`` at its nearest point,
+    then round it at ``speed_m_s`` (positive clockwise seen from above), the speed ramped up at
+    MPC_ACC_HOR and limited so that the centripetal acceleration stays within it; ``orbits`` turns
+    (0: for ever). Heading per ORBIT_YAW_BEHAVIOUR: 0 front to the centre, 1 and 2 and 4 the heading it
+    had, 3 along the tangent."""
+
+    guidance: Guidance
+    center_ned: tuple
+    radius_m: float
+    speed_m_s: float
+    yaw_behaviour: int
+    orbits: float
+    theta0: float
+    circling_s: float | None = None
+
+    @classmethod
+    def start(cls, params, home: Home, start_ned, yaw_rad: float, time_s: float, center_ned, radius_m: float,
+              speed_m_s: float, yaw_behaviour: int, orbits: float) -> Orbit:
+        here = tuple(float(v) for v in start_ned)
+        d = (here[0] - center_ned[0], here[1] - center_ned[1])
+        theta0 = math.atan2(d[1], d[0]) if math.hypot(*d) > 1e-6 else 0.0
+        limit = min(params.get("MPC_XY_VEL_MAX"), math.sqrt(params.get("MPC_ACC_HOR") * radius_m))
+        speed = math.copysign(min(abs(speed_m_s), limit), speed_m_s)
+        g = Guidance(params, home, hold_ned=here, yaw_rad=yaw_rad)
+        orbit = cls(g, tuple(center_ned), radius_m, speed, yaw_behaviour, orbits, theta0)
+        g.fly(here, orbit._on_circle(theta0), time_s)
+        return orbit
+
+    def _on_circle(self, theta: float) -> tuple:
+        c = self.center_ned
+        return (c[0] + self.radius_m * math.cos(theta), c[1] + self.radius_m * math.sin(theta), c[2])
+
+    def _arc(self, tau: float) -> tuple[float, float, float]:
+        """(arc length, speed, tangential acceleration) ``tau`` s after the circling began."""
+        v, a = abs(self.speed_m_s), self.guidance.params.get("MPC_ACC_HOR")
+        ramp = v / a
+        if tau < ramp:
+            return a * tau * tau / 2.0, a * tau, a
+        return v * (tau - ramp / 2.0), v, 0.0
+
+    def update(self, time_s: float) -> bool:
+        """True when the orbits asked for are flown."""
+        if self.circling_s is None:
+            if self.guidance.leg.done(time_s):
+                self.circling_s = time_s
+            return False
+        turns = self._arc(time_s - self.circling_s)[0] / (math.tau * self.radius_m)
+        return self.orbits > 0 and turns >= self.orbits
+
+    def target(self, time_s: float) -> tuple[PositionTarget, AttitudeTarget | None]:
+        g = self.guidance
+        if self.circling_s is None:
+            pos = g.position(time_s)
+            return PositionTarget(0, pos.pos_ned_m, pos.vel_ned_m_s, pos.acc_ned_m_s2, self._yaw(self.theta0),
+                                  0.0, time_s), None
+        s, v, a_t = self._arc(time_s - self.circling_s)
+        sign = 1.0 if self.speed_m_s >= 0.0 else -1.0
+        theta = self.theta0 + sign * s / self.radius_m
+        radial, tangent = (math.cos(theta), math.sin(theta)), (-sign * math.sin(theta), sign * math.cos(theta))
+        vel = (v * tangent[0], v * tangent[1], 0.0)
+        a_c = v * v / self.radius_m   # centripetal, towards the centre
+        acc = (a_t * tangent[0] - a_c * radial[0], a_t * tangent[1] - a_c * radial[1], 0.0)
+        rate = sign * v / self.radius_m if self.yaw_behaviour in (ORBIT_FACE_CENTER, ORBIT_TANGENT) else 0.0
+        return PositionTarget(0, self._on_circle(theta), vel, acc, self._yaw(theta), rate, time_s), None
+
+    def _yaw(self, theta: float) -> float:
+        if self.yaw_behaviour == ORBIT_FACE_CENTER:
+            return math.remainder(theta + math.pi, math.tau)
+        if self.yaw_behaviour == ORBIT_TANGENT:
+            return math.remainder(theta + math.copysign(math.pi / 2.0, self.speed_m_s), math.tau)
+        return self.guidance.yaw_rad
+
+
 @dataclass
 class Rtl:
     """AUTO.RTL: the places of ``rtl_places`` in turn, then the descent to the ground."""
@@ -358,10 +436,21 @@ class AutoModes:
         self.rally_ned: list = []
         self.mission = Mission()
         self.rtl: Rtl | None = None
+        self.goto: Guidance | None = None      # DO_REPOSITION: HOLD flying to a new place
+        self.cruise_m_s: float | None = None   # DO_CHANGE_SPEED (None: MPC_XY_CRUISE), for the legs to come
+        self.orbit: Orbit | None = None
+
+    def reposition(self, time_s: float, start_ned, yaw_rad: float, target_ned, speed_m_s: float | None) -> None:
+        """DO_REPOSITION in HOLD: fly from ``start_ned`` (the hold point) to ``target_ned`` and hold there."""
+        self.goto = Guidance(self.params, self.home, hold_ned=tuple(start_ned), yaw_rad=yaw_rad,
+                             cruise_m_s=speed_m_s or self.cruise_m_s)
+        self.goto.fly(start_ned, target_ned, time_s)
 
     def enter(self, mode: int, time_s: float, pos_ned, yaw_rad: float, on_ground: bool) -> None:
+        self.goto = None   # a mode (re)entered holds where it is
         if mode == MISSION_MODE:
             self.mission.start(self.params, self.home, pos_ned, yaw_rad, time_s, on_ground)
+            self.mission.guidance.cruise_m_s = self.cruise_m_s
         elif mode == RTL_MODE:
             self.rtl = Rtl.start(self.params, self.home, pos_ned, yaw_rad, time_s, self.rally_ned)
 
@@ -370,6 +459,8 @@ class AutoModes:
         if mode == MISSION_MODE:
             self.mission.pause()
         self.rtl = None if mode == RTL_MODE else self.rtl
+        self.orbit = None if mode == ORBIT_MODE else self.orbit
+        self.goto = None
 
     def update(self, mode: int, time_s: float, pos_ned, yaw_rad: float, touched_down: bool) -> str | None:
         if mode == MISSION_MODE and self.mission.guidance is not None:
@@ -385,6 +476,9 @@ class AutoModes:
             self.rtl.update(time_s, pos_ned)
         return None
 
+    def orbit_done(self, time_s: float) -> bool:
+        return self.orbit is not None and self.orbit.update(time_s)
+
     def landing(self, mode: int) -> bool:
         """The mode is flying its descent to the ground."""
         if mode == MISSION_MODE:
@@ -397,8 +491,13 @@ class AutoModes:
             return self.mission.target(time_s)
         if mode == RTL_MODE and self.rtl is not None:
             return self.rtl.target(time_s)
+        if mode == ORBIT_MODE and self.orbit is not None:
+            return self.orbit.target(time_s)
+        if mode == modes.HOLD and self.goto is not None:
+            return self.goto.position(time_s), None
         return None
 
 
 MISSION_MODE = modes.MISSION
 RTL_MODE = modes.RTL
+ORBIT_MODE = modes.ORBIT

@@ -45,6 +45,7 @@ from tiltsitl.base.layout import OUT, SETPOINT
 from tiltsitl.mavlink import modes
 from tiltsitl.sitl.flight import geofence, setpoints
 from tiltsitl.sitl.flight.land_detector import LandDetector
+from tiltsitl.sitl.flight import navigator
 from tiltsitl.sitl.flight.navigator import AutoModes
 from tiltsitl.sitl.flight.setpoints import AttitudeTarget, PositionTarget
 
@@ -128,6 +129,9 @@ class Vehicle:
             self._disarmed()
             self._switch(modes.HOLD, time_s)
             self._event(mavlink.MAV_SEVERITY_INFO, "Landing complete, disarmed")
+        elif self.armed and self.mode == modes.ORBIT and self.auto.orbit_done(time_s):
+            self._switch(modes.HOLD, time_s)
+            self._event(mavlink.MAV_SEVERITY_INFO, "Orbit complete, holding")
         elif self.armed and self.mode in AUTO_MODES:
             done = self.auto.update(self.mode, time_s, self.pos_ned_m, self.yaw_rad, self.landed)
             if done is not None:
@@ -227,6 +231,46 @@ class Vehicle:
         self._switch(modes.TAKEOFF, time_s)
         return mavlink.MAV_RESULT_ACCEPTED
 
+    def reposition(self, time_s: float, target_ned, speed_m_s: float | None, yaw_rad: float | None) -> int:
+        """DO_REPOSITION: HOLD, flying from the hold point (or from here) to ``target_ned``."""
+        if not self.armed or self.landed:
+            return self._refuse(mavlink.MAV_RESULT_TEMPORARILY_REJECTED, "Reposition rejected: not flying")
+        if self.mode == modes.HOLD:   # from the point held, or from where an earlier reposition has got to
+            start = self._anchor.pos_ned_m if self.auto.goto is None else self.auto.goto.position(time_s).pos_ned_m
+        else:
+            start = self.pos_ned_m
+        self._pilot_took_over(modes.HOLD)
+        if self.mode != modes.HOLD:
+            self._switch(modes.HOLD, time_s)
+        yaw = self.yaw_rad if yaw_rad is None else yaw_rad
+        self.auto.reposition(time_s, start, yaw, target_ned, speed_m_s)
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    def start_orbit(self, time_s: float, center_ned, radius_m: float, speed_m_s: float, yaw_behaviour: int,
+                    orbits: float) -> int:
+        """DO_ORBIT: the ORBIT mode (POSCTL.ORBIT) round ``center_ned``."""
+        if not self.armed or self.landed:
+            return self._refuse(mavlink.MAV_RESULT_TEMPORARILY_REJECTED, "Orbit rejected: not flying")
+        self._pilot_took_over(modes.ORBIT)
+        self._switch(modes.ORBIT, time_s)
+        self.auto.orbit = navigator.Orbit.start(self._params, self.auto.home, self.pos_ned_m, self.yaw_rad, time_s,
+                                                center_ned, radius_m, speed_m_s, yaw_behaviour, orbits)
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    def set_heading(self, time_s: float, yaw_rad: float) -> int:
+        """CONDITION_YAW as a command: the heading of HOLD (a reposition's too), MISSION or RTL."""
+        auto = self.auto
+        guidance = {modes.MISSION: auto.mission.guidance, modes.RTL: auto.rtl.guidance if auto.rtl else None,
+                    modes.HOLD: auto.goto}.get(self.mode)
+        if not self.armed or self.mode not in (modes.HOLD, modes.MISSION, modes.RTL):
+            return self._refuse(mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
+                                f"Condition yaw rejected in {modes.name_of(self.mode)} (HOLD, MISSION, RTL take it)")
+        if guidance is not None:
+            guidance.yaw_rad = yaw_rad
+        elif self.mode == modes.HOLD:
+            self._anchor = setpoints.hold(self._anchor.pos_ned_m, yaw_rad, time_s)
+        return mavlink.MAV_RESULT_ACCEPTED
+
     def reanchor(self, time_s: float) -> None:
         """The simulator moved the vehicle (a reset): restart the current mode from where it is now."""
         self._enter(time_s)
@@ -303,6 +347,8 @@ class Vehicle:
         self._mode_start_s = time_s
         if self.armed and self.mode in AUTO_MODES:
             self.auto.enter(self.mode, time_s, self.pos_ned_m, self.yaw_rad, self.landed)
+        else:
+            self.auto.goto = None   # a reposition ends where the mode is (re)entered
 
     def _takeoff_goal_z_m(self) -> float:
         return -self._takeoff_alt_m  # home is the origin of local NED, on the ground

@@ -28,6 +28,7 @@ from tiltsitl.sitl.protocol import params as param_protocol
 from tiltsitl.sitl.protocol import replies as messages
 from tiltsitl.sitl.protocol import streams
 from tiltsitl.sitl.protocol.missions import MissionService
+from tiltsitl.sitl.protocol.nav_commands import NavCommands
 from tiltsitl.sitl.protocol.channel import Channel
 from tiltsitl.telemetry import messages as telemetry
 
@@ -105,6 +106,7 @@ class Autopilot:
                 lambda p, msg, ch: self._request(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION),
             RESET_POSE_COMMAND: self._cmd_reset_pose,
             **self.missions.commands,
+            **NavCommands(self).commands,
         }
         self._builders: dict[str, Callable[[int, int], list]] = {
             "HEARTBEAT": lambda ms, us: [telemetry.heartbeat(self.vehicle.armed, self.vehicle.mode,
