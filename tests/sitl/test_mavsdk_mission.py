@@ -143,3 +143,50 @@ async def mission_raw_flight(port):
 
 def test_mavsdk_mission_raw_imports_a_qgroundcontrol_plan_with_fence_and_rally_and_flies_it():
     asyncio.run(asyncio.wait_for(mission_raw_flight(free_udp_port()), timeout=240))
+
+
+async def action_flight(port):
+    from mavsdk.plugins.action import OrbitYawBehavior  # noqa: PLC0415 - the enum of the binding's Action only here
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as sdk:
+        with Server("--endpoint", f"udpout:127.0.0.1:{port}", "--speed", SPEED,
+                    "--param", "RTL_RETURN_ALT=6") as srv:
+            system = await connected(sdk, port)
+            action, tel = ActionAsync(system), TelemetryAsync(system)
+            await action.arm()
+            await action.takeoff()
+            await until(lambda: _height_above(tel, 2.3), 20.0, "takeoff")
+            lat, lon = lat_lon(8.0, -4.0)
+            await action.goto_location(lat, lon, HOME.alt_m + 4.0, 30.0)
+
+            async def there():
+                p = await ned(tel)
+                yaw = (await tel.attitude_euler()).yaw_deg
+                return math.dist(p, (8.0, -4.0, -4.0)) < 0.1 and abs(yaw - 30.0) < 1.0
+            await until(there, 40.0, "goto_location to arrive")
+            lat, lon = lat_lon(8.0, 0.0)
+            await action.do_orbit(4.0, 1.5, OrbitYawBehavior.HOLD_FRONT_TO_CIRCLE_CENTER, lat, lon, HOME.alt_m + 4.0)
+            radii = []
+
+            async def orbiting():
+                p = await ned(tel)
+                radii.append(math.hypot(p[0] - 8.0, p[1]))
+                return len(radii) > 300   # about 15 s of polling
+            await until(orbiting, 60.0, "the orbit")
+            await action.return_to_launch()
+            await until(lambda: not_armed(tel), 90.0, "RTL to land and disarm")
+            end = await ned(tel)
+            texts = srv.console()
+        assert srv.returncode == 0
+    steady = radii[len(radii) // 2:]
+    assert max(abs(r - 4.0) for r in steady) < 0.15, (min(steady), max(steady))
+    assert math.hypot(end[0], end[1]) < 0.2 and abs(end[2]) < 0.05
+    assert "Return complete: landed, disarmed" in texts
+
+
+async def _height_above(tel, h):
+    return -(await ned(tel))[2] > h
+
+
+def test_mavsdk_action_goto_location_do_orbit_and_return_to_launch():
+    asyncio.run(asyncio.wait_for(action_flight(free_udp_port()), timeout=240))

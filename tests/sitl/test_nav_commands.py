@@ -25,8 +25,10 @@ def hovering():
     return b
 
 
-def command_int(b, command, p1, p2, p3, p4, north, east, z, frame=REL_INT):
-    msg = C.MAVLink_command_int_message(1, 1, frame, command, 0, 0, p1, p2, p3, p4, lat_e7(north), lon_e7(east), z)
+def command_int(b, command, p1, p2, p3, p4, north, east, height, frame=REL_INT):
+    """COMMAND_INT at ``height`` above home: z above mean sea level whatever the frame (PX4's reading)."""
+    msg = C.MAVLink_command_int_message(1, 1, frame, command, 0, 0, p1, p2, p3, p4, lat_e7(north), lon_e7(east),
+                                        HOME.alt_m + height)
     (ack,) = [m for m in b.send(msg) if m.get_type() == "COMMAND_ACK"]
     return ack.result
 
@@ -37,7 +39,8 @@ def yaw_deg(row):
 
 def test_reposition_flies_there_at_the_speed_asked_and_holds_with_the_yaw():
     b = hovering()
-    assert command_int(b, C.MAV_CMD_DO_REPOSITION, 1.5, 0, 0, 45.0, 6.0, -3.0, 4.0) == C.MAV_RESULT_ACCEPTED
+    yaw = math.radians(45.0)   # PX4 and MAVSDK: radians in param4
+    assert command_int(b, C.MAV_CMD_DO_REPOSITION, 1.5, 0, 0, yaw, 6.0, -3.0, 4.0) == C.MAV_RESULT_ACCEPTED
     assert b.vehicle.mode == modes.HOLD
     rows = fly(b, 20.0, until=lambda b: b.fleet.t > 18.0)
     assert np.allclose(b.pos_ned_m, [6.0, -3.0, -4.0], atol=0.05)

@@ -1,12 +1,14 @@
 """Navigation commands outside a mission: go to (DO_REPOSITION), orbit (DO_ORBIT), speed (DO_CHANGE_SPEED)
 and heading (CONDITION_YAW), as MAVSDK's Action and QGroundControl's "Go to location" / "Orbit" send them.
 
-Places: COMMAND_LONG params 5-7 are latitude and longitude in degrees and the altitude above mean sea
-level (PX4's reading); COMMAND_INT x, y are degE7 in its frame (GLOBAL / GLOBAL_INT: altitude above
-mean sea level, GLOBAL_RELATIVE_ALT / _INT: above home). NaN (COMMAND_LONG) or INT32_MAX (COMMAND_INT)
-keeps that coordinate of where the vehicle is. A place beyond the geofence is refused (DENIED).
+Places: latitude and longitude (COMMAND_LONG params 5-6 in degrees, COMMAND_INT x, y in degE7) and
+param 7 the altitude above mean sea level, whatever global frame a COMMAND_INT names: PX4 reads them
+so, and MAVSDK's do_orbit sends its absolute altitude in a GLOBAL_RELATIVE_ALT frame (the spec would
+read that as above home; PX4 is followed). NaN (COMMAND_LONG) or INT32_MAX (COMMAND_INT) keeps that
+coordinate of where the vehicle is. A place beyond the geofence is refused (DENIED).
 
-* DO_REPOSITION: param1 speed (m/s, -1 or NaN: MPC_XY_CRUISE), param4 yaw (deg, NaN: keep); the
+* DO_REPOSITION: param1 speed (m/s, -1 or NaN: MPC_XY_CRUISE), param4 yaw (NaN: keep) in radians,
+  as PX4 reads it and MAVSDK's goto_location sends it (the spec says degrees: PX4 is followed); the
   vehicle switches to HOLD and flies there along a jerk-limited leg, then holds (PX4's behaviour).
 * DO_ORBIT: param1 radius (m, needed), param2 speed (m/s, positive clockwise; NaN: MPC_XY_CRUISE),
   param3 ORBIT_YAW_BEHAVIOUR (NaN: 0, front to the centre), param4 orbits (NaN or 0: for ever); the
@@ -27,8 +29,8 @@ from tiltsitl.telemetry.messages import geodetic_to_ned
 
 C = mavlink
 INT32_MAX = 2 ** 31 - 1
-RELATIVE_FRAMES = (C.MAV_FRAME_GLOBAL_RELATIVE_ALT, C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
-AMSL_FRAMES = (C.MAV_FRAME_GLOBAL, C.MAV_FRAME_GLOBAL_INT)
+GLOBAL_FRAMES = (C.MAV_FRAME_GLOBAL, C.MAV_FRAME_GLOBAL_INT, C.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                 C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
 MIN_ORBIT_RADIUS_M = 0.5
 
 
@@ -51,21 +53,19 @@ class NavCommands:
         here = [float(v) for v in self.ap.vehicle.pos_ned_m]
         home = self.ap.home
         if msg.get_type() == "COMMAND_INT":
-            if msg.frame not in AMSL_FRAMES + RELATIVE_FRAMES:
+            if msg.frame not in GLOBAL_FRAMES:
                 return f"frame {msg.frame} unsupported (GLOBAL, GLOBAL_RELATIVE_ALT and their _INT forms are)"
             lat = None if msg.x == INT32_MAX else msg.x / 1e7
             lon = None if msg.y == INT32_MAX else msg.y / 1e7
-            relative = msg.frame in RELATIVE_FRAMES
         else:
-            lat, lon, relative = (None if math.isnan(p[4]) else p[4]), (None if math.isnan(p[5]) else p[5]), False
+            lat, lon = (None if math.isnan(p[4]) else p[4]), (None if math.isnan(p[5]) else p[5])
         alt = p[6]
         if not all(v is None or math.isfinite(v) for v in (lat, lon)) or math.isinf(alt):
             return "latitude, longitude and altitude must be finite"
         if lat is not None and abs(lat) > 90.0 or lon is not None and abs(lon) > 180.0:
             return f"latitude {lat} / longitude {lon} out of range"
         n, e, d = geodetic_to_ned(home.lat_deg if lat is None else lat, home.lon_deg if lon is None else lon,
-                                  home.alt_m + (0.0 if math.isnan(alt) else alt) if relative or math.isnan(alt) else alt,
-                                  home)
+                                  home.alt_m if math.isnan(alt) else alt, home)
         place = (here[0] if lat is None else float(n), here[1] if lon is None else float(e),
                  here[2] if math.isnan(alt) else float(d))
         refusal = geofence.position_refusal(place, self.ap.params)
@@ -87,7 +87,7 @@ class NavCommands:
         speed = self._speed(p[0])
         if isinstance(speed, str):
             return self._refuse(f"Reposition refused: {speed}")
-        yaw = None if math.isnan(p[3]) else math.radians(p[3])
+        yaw = None if math.isnan(p[3]) else math.remainder(p[3], math.tau)   # radians (PX4), see the module
         return self.ap.vehicle.reposition(self.ap.time_s, place, speed, yaw), []
 
     def _cmd_orbit(self, p: list, msg, ch):
