@@ -16,7 +16,7 @@ from tiltsitl.cli import command_parser, dispatch
 __all__ = ["main"]
 
 # Each module has add_parser(subparsers) that registers its subcommand and sets ``func(args) -> int``.
-COMMAND_MODULES = ("gcs.fly", "gcs.report", "gcs.replay")
+COMMAND_MODULES = ("gcs.fly", "gcs.report", "gcs.replay", "gcs.mission")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -47,7 +47,8 @@ RECEIVE_BUFFER_BYTES = 8 << 20                        # UDP socket buffer: room 
 # which keeps a ground station in Python well ahead of a vehicle at 10x real time.
 DECODED = frozenset({"HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "POSITION_TARGET_LOCAL_NED",
                      "ATTITUDE_TARGET", "EXTENDED_SYS_STATE", "STATUSTEXT", "PARAM_VALUE", "COMMAND_ACK",
-                     "TIMESYNC"})
+                     "TIMESYNC", "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "MISSION_COUNT",
+                     "MISSION_ITEM_INT", "MISSION_CURRENT", "MISSION_ITEM_REACHED"})
 
 RESULT_NAMES = {k: e.name for k, e in mavlink.enums["MAV_RESULT"].items()}
 COMMAND_NAMES = {k: e.name for k, e in mavlink.enums["MAV_CMD"].items()}
@@ -462,6 +463,11 @@ class Link:
 
     def _texts_since(self, count: int) -> str:
         return "; ".join(self.state.texts_since(count))
+
+    @property
+    def own_ids(self) -> tuple[int, int]:
+        """(system, component) this ground station sends with (the vehicle addresses its replies to them)."""
+        return self._packer.system_id, self._packer.mav.srcComponent
 
     def _target_system(self) -> int:
         return self.state.system_id if self.state.system_id is not None else 1

@@ -1,0 +1,110 @@
+"""``tilt-gcs mission``: QGroundControl .plan and QGC WPL 110 files read and written (pure), and
+upload / download / clear against the real ``tiltsitl serve`` over UDP on 127.0.0.1."""
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+from sitl_support import Server, free_udp_port
+
+from gcs.mission import FENCE, MISSION, RALLY, Item, Plan, PlanError, read_plan, write_plan
+
+C = mavlink
+ROOT = Path(__file__).resolve().parents[2]
+SQUARE = ROOT / "tests" / "data" / "square.plan"
+
+
+def test_a_qgroundcontrol_plan_reads_as_mission_fence_and_rally_items():
+    plan = read_plan(SQUARE)
+    doc = json.loads(SQUARE.read_text())
+    assert [it.command for it in plan.mission] == [i["command"] for i in doc["mission"]["items"]]
+    first = doc["mission"]["items"][1]["params"]
+    assert (plan.mission[1].x, plan.mission[1].y) == (round(first[4] * 1e7), round(first[5] * 1e7))
+    assert math.isnan(plan.mission[0].params[3])      # QGroundControl's null: NaN
+    assert [it.command for it in plan.fence] == [C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION] * 4
+    assert {it.params[0] for it in plan.fence} == {4.0}
+    assert [it.command for it in plan.rally] == [C.MAV_CMD_NAV_RALLY_POINT]
+
+
+def test_do_jump_targets_are_doJumpIds_in_a_plan_and_seqs_on_the_wire(tmp_path):
+    doc = json.loads(SQUARE.read_text())
+    doc["mission"]["items"][1]["doJumpId"] = 7
+    doc["mission"]["items"].insert(3, {"type": "SimpleItem", "doJumpId": 9, "autoContinue": True, "command": 177,
+                                       "frame": 2, "params": [7, 2, 0, 0, 0, 0, 0]})
+    path = tmp_path / "jump.plan"
+    path.write_text(json.dumps(doc))
+    plan = read_plan(path)
+    assert plan.mission[3].params[:2] == (1.0, 2.0)   # doJumpId 7 is the item at seq 1
+    write_plan(tmp_path / "back.plan", plan)
+    assert json.loads((tmp_path / "back.plan").read_text())["mission"]["items"][3]["params"][0] == 2  # seq 1 + 1
+
+
+def test_plan_and_wpl_files_round_trip(tmp_path):
+    plan = read_plan(SQUARE)
+    write_plan(tmp_path / "a.plan", plan)
+    again = read_plan(tmp_path / "a.plan")
+    for a, b in ((plan.mission, again.mission), (plan.fence, again.fence), (plan.rally, again.rally)):
+        assert [(i.command, i.frame, i.x, i.y, i.z) for i in a] == [(i.command, i.frame, i.x, i.y, i.z) for i in b]
+    write_plan(tmp_path / "a.waypoints", plan)
+    text = (tmp_path / "a.waypoints").read_text()
+    assert text.startswith("QGC WPL 110\n0\t0\t3\t22\t")
+    wpl = read_plan(tmp_path / "a.waypoints")
+    assert wpl.types == (MISSION,)
+    assert [(i.command, i.x, i.y) for i in wpl.mission] == [(i.command, i.x, i.y) for i in plan.mission]
+
+
+@pytest.mark.parametrize("text, words", [
+    ("QGC WPL 110\n0 0 3 16 0 0 0 0 47.1 8.5\n", "expected 12 fields"),
+    ("QGC WPL 110\n0 0 3 16 0 0 0 zero 47.1 8.5 3 1\n", "not a number"),
+    ('{"fileType": "Plan", "mission": {"items": [{"type": "ComplexItem", "complexItemType": "survey"}]}}',
+     "'survey' items are not supported"),
+    ('{"fileType": "Plan", "mission": {"items": [{"type": "SimpleItem", "command": 16, "params": [0, 0]}]}}',
+     "params must be a list of 7"),
+    ('{"fileType": "Plan", "geoFence": {"polygons": [{"polygon": [[1, 2], [3, 4]]}]}}', "at least 3"),
+    ("hello", "neither a QGroundControl .plan"),
+])
+def test_bad_files_are_refused_naming_what_and_where(tmp_path, text, words):
+    path = tmp_path / "bad.plan"
+    path.write_text(text)
+    with pytest.raises(PlanError, match=words.replace("(", r"\(")):
+        read_plan(path)
+
+
+def gcs(*args):
+    return subprocess.run([sys.executable, "-m", "gcs.cli", "mission", *args], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120)
+
+
+def test_upload_download_and_clear_against_the_real_server(tmp_path):
+    port = free_udp_port()
+    with Server("--endpoint", f"udpout:127.0.0.1:{port}", "--speed", "2") as srv:
+        url = f"udpin:127.0.0.1:{port}"
+        up = gcs("upload", str(SQUARE), "--connect", url)
+        assert up.returncode == 0, up.stderr
+        assert "mission: 5 items uploaded" in up.stdout and "fence: 4" in up.stdout and "rally: 1" in up.stdout
+        down = gcs("download", str(tmp_path / "got.plan"), "--connect", url)
+        assert down.returncode == 0, down.stderr
+        got, sent = read_plan(tmp_path / "got.plan"), read_plan(SQUARE)
+        for t in (MISSION, FENCE, RALLY):
+            assert [(i.command, i.x, i.y) for i in got.of_type(t)] == [(i.command, i.x, i.y) for i in sent.of_type(t)]
+        bad = Plan([Item(C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, C.MAV_CMD_NAV_SPLINE_WAYPOINT, (0, 0, 0, 0),
+                         473977420, 85455940, 3.0)], [], [], (MISSION,))
+        write_plan(tmp_path / "bad.waypoints", bad)
+        refused = gcs("upload", str(tmp_path / "bad.waypoints"), "--connect", url)
+        assert refused.returncode == 2 and "MAV_MISSION_UNSUPPORTED" in refused.stderr
+        assert "NAV_SPLINE_WAYPOINT" in refused.stderr
+        cleared = gcs("clear", "--connect", url)
+        assert cleared.returncode == 0, cleared.stderr
+        gcs("download", str(tmp_path / "none.waypoints"), "--connect", url)
+        assert read_plan(tmp_path / "none.waypoints").mission == []
+    assert srv.returncode == 0
+
+
+def test_without_a_vehicle_or_with_a_missing_file():
+    assert gcs("upload", "no/such.plan").returncode == 2
+    quiet = gcs("download", "x.plan", "--connect", f"udpin:127.0.0.1:{free_udp_port()}", "--timeout", "1")
+    assert quiet.returncode == 1 and "no vehicle heartbeat" in quiet.stderr
