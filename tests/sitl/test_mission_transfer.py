@@ -195,7 +195,8 @@ def test_duplicates_are_answered_and_a_lost_ack_is_sent_again():
     assert req.seq == again.seq == 0
     (req,) = gcs.send(plan_a()[0])
     (req_dup,) = gcs.send(plan_a()[0])                                   # a duplicate item
-    assert req.seq == req_dup.seq == 1
+    (late_count,) = gcs.send(C.MAVLink_mission_count_message(1, 1, 2, 0))  # a late duplicate of the count
+    assert req.seq == req_dup.seq == late_count.seq == 1
     (ack,) = gcs.send(plan_a()[1])
     (ack_again,) = gcs.send(plan_a()[1])                                 # the client did not get the ACK
     assert ack.type == ack_again.type == C.MAV_MISSION_ACCEPTED
@@ -206,21 +207,34 @@ def test_a_silent_client_is_asked_again_then_the_upload_is_cancelled_in_simulati
     b = Bench()
     gcs = Client(b)
     gcs.upload(plan_a())
+    t0 = b.fleet.t
     gcs.send(C.MAVLink_mission_count_message(1, 1, 3, 0))
     asked = []
-    end = b.fleet.t + (mission_transfer.MAX_RETRIES + 2) * mission_transfer.ITEM_TIMEOUT_S
-    while b.fleet.t < end:
+    while b.fleet.t < t0 + mission_transfer.GIVE_UP_S + 1.0:
         b.step()
-        asked += [(round(b.fleet.t, 3), m) for m in b.read() if m.get_type() in ("MISSION_REQUEST_INT", "MISSION_ACK")]
-    requests = [m for _, m in asked if m.get_type() == "MISSION_REQUEST_INT"]
-    acks = [m for _, m in asked if m.get_type() == "MISSION_ACK"]
-    assert len(requests) == mission_transfer.MAX_RETRIES and {r.seq for r in requests} == {0}
-    gaps = [t2 - t1 for (t1, _), (t2, _) in zip(asked, asked[1:])]
-    assert all(abs(g - mission_transfer.ITEM_TIMEOUT_S) < 0.01 for g in gaps)
-    assert [a.type for a in acks] == [C.MAV_MISSION_OPERATION_CANCELLED]
+        asked += [(b.fleet.t, m) for m in b.read() if m.get_type() in ("MISSION_REQUEST_INT", "MISSION_ACK")]
+    requests = [t for t, m in asked if m.get_type() == "MISSION_REQUEST_INT"]
+    acks = [(t, m) for t, m in asked if m.get_type() == "MISSION_ACK"]
+    step = mission_transfer.RETRY_S
+    assert len(requests) == round(mission_transfer.GIVE_UP_S / step) - 1       # the first came with the count
+    assert all(abs(t2 - t1 - step) < 0.003 for t1, t2 in zip([t0] + requests, requests))
+    assert [m.type for _, m in acks] == [C.MAV_MISSION_OPERATION_CANCELLED]
+    assert abs(acks[0][0] - t0 - mission_transfer.GIVE_UP_S) < 0.003
     assert "timed out" in b.texts()[-1]
     _, kept = gcs.download()
     assert len(kept) == 3
+
+
+def test_each_item_that_comes_restarts_the_give_up_time():
+    b = Bench()
+    gcs = Client(b)
+    gcs.send(C.MAVLink_mission_count_message(1, 1, 2, 0))
+    b.run(mission_transfer.GIVE_UP_S - 1.0)
+    gcs.send(plan_a()[0])
+    b.run(mission_transfer.GIVE_UP_S - 1.0)                   # 8 s since the count, 4 since the item
+    b.read()                                                  # (the requests for item 1 asked meanwhile)
+    (ack,) = gcs.send(plan_a()[1])
+    assert ack.type == C.MAV_MISSION_ACCEPTED
 
 
 def test_legacy_float_messages_are_answered_in_kind():
@@ -336,3 +350,19 @@ def test_a_malformed_item_never_reaches_the_handler_errors():
     (ack,) = gcs.send(C.MAVLink_mission_item_message(1, 1, 0, REL, 16, 0, 1, 0, 0, 0, 0, NAN, NAN, 3.0, 0))
     assert ack.type == C.MAV_MISSION_INVALID_PARAM5_X
     assert b.autopilot.handler_errors == 0
+
+
+def test_the_accepting_ack_is_repeated_for_a_client_that_lost_it():
+    b = Bench()
+    gcs = Client(b)
+    ack, _ = gcs.upload(plan_a())
+    t0 = b.fleet.t
+    again = []
+    while b.fleet.t < t0 + (mission_transfer.ACK_REPEATS + 2) * mission_transfer.RETRY_S:
+        b.step()
+        again += [(b.fleet.t, m) for m in b.read() if m.get_type() == "MISSION_ACK"]
+    assert len(again) == mission_transfer.ACK_REPEATS
+    assert all(m.type == C.MAV_MISSION_ACCEPTED and wire.extension_ids(m, 4, 1) == wire.extension_ids(ack, 4, 1)
+               for _, m in again)
+    times = [t0] + [t for t, _ in again]
+    assert all(abs(t2 - t1 - mission_transfer.RETRY_S) < 0.003 for t1, t2 in zip(times, times[1:]))

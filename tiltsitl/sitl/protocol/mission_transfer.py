@@ -9,15 +9,22 @@ that they are the spec's in the client's (wall) time when the simulation runs fa
 Upload (MISSION_COUNT -> MISSION_REQUEST_INT seq 0 .. n-1 -> MISSION_ITEM_INT -> MISSION_ACK) is
 atomic: the items collect in a buffer, each checked as it arrives (``check_item``), the whole plan
 checked at the end (``check_plan``); only then does it replace the stored plan and get a new opaque
-id. A refused item, a timeout (ITEM_TIMEOUT_S per request, MAX_RETRIES re-requests), or a count
-beyond MISSION_MAX ends the upload with the MAV_MISSION_RESULT that says why and the old plan intact.
+id. A refused item, a timeout, or a count beyond MISSION_MAX ends the upload with the MAV_MISSION_RESULT
+that says why and the old plan intact. Timeouts are PX4's (mavlink_mission.h): the item asked for is
+asked again every RETRY_S, and the upload is cancelled after GIVE_UP_S without an item (the spec's
+1500 ms x 5 retries would give up on a link that loses a fifth of its packets: a 50-item upload over
+it fails about one time in ten; PX4's outlast it).
 Replies go to the sender's system and component (MAVProxy ignores others). The spec's rules, and
 where PX4's behaviour is followed:
 
 * A count of 0 clears the plan (ACK ACCEPTED). MISSION_CLEAR_ALL clears one type or all (255).
-* A second MISSION_COUNT from the same sender restarts its upload (a client's retry); the same count
-  before any item arrived only repeats the request for item 0 (the first request was lost). From
-  another sender, while an upload runs: MISSION_ACK DENIED to it, and the running upload goes on.
+* A MISSION_COUNT from the same sender with the same type and count while its upload runs is a
+  repeat (a client's retry after a lost request, or a late duplicate on a bad link): the item expected
+  is asked for again, nothing received is lost. Another count from the same sender restarts its
+  upload. From another sender, while an upload runs: MISSION_ACK DENIED to it, and the upload goes on.
+* The MISSION_ACK of an accepted upload is sent again ACK_REPEATS times, RETRY_S apart: MAVSDK does not
+  ask again when it loses it (it times out, though the plan is on board). Extra ACKs are harmless: a
+  client not waiting for one ignores it.
 * An item already received (a duplicate) re-requests the one expected; an item ahead of the one
   requested is refused (INVALID_SEQUENCE); an item with no upload running is answered
   INVALID_SEQUENCE, except the last item of the upload just finished, whose ACK was lost: it is
@@ -41,9 +48,11 @@ from pymavlink.dialects.v20 import common as mavlink
 from tiltsitl.mavlink import wire
 from tiltsitl.sitl.flight.mission_plan import MISSION_MAX, TYPE_NAMES, TYPES, Item, Refusal
 
-ITEM_TIMEOUT_S = 1.5      # the spec's default per step (client time)
-MAX_RETRIES = 5           # re-requests of one item before the upload is cancelled
+RETRY_S = 0.25            # PX4's MAVLINK_MISSION_RETRY_TIMEOUT_DEFAULT: ask again for a missing item (client s)
+GIVE_UP_S = 5.0           # PX4's MAVLINK_MISSION_PROTOCOL_TIMEOUT_DEFAULT: no item for this long cancels
+ACK_REPEATS = 3           # the accepting MISSION_ACK again, RETRY_S apart (all four lost: 0.2 % at 20 % loss)
 ALL_TYPES = mavlink.MAV_MISSION_TYPE_ALL
+EPS_S = 1e-9             # float tolerance of "the time has come"
 WARN = mavlink.MAV_SEVERITY_WARNING
 INFO = mavlink.MAV_SEVERITY_INFO
 
@@ -77,7 +86,7 @@ class _Upload:
     count: int
     items: list = field(default_factory=list)
     asked_s: float = 0.0
-    retries: int = 0
+    progress_s: float = 0.0   # when the upload began or its last item came
     use_int: bool = True
 
     @property
@@ -107,6 +116,7 @@ class MissionTransfer:
         self._time_scale = time_scale
         self._upload: _Upload | None = None
         self._done: _Done | None = None
+        self._repeat: tuple | None = None   # (peer, ack, next due, repeats left) of the last accepted upload
         self._ids = itertools.count(1)
         self._handlers = {
             "MISSION_COUNT": self._on_count,
@@ -130,16 +140,21 @@ class MissionTransfer:
         return self._handlers[msg.get_type()](msg, peer, now_s)
 
     def tick(self, now_s: float) -> Outcome:
-        """Re-request an item the client has not sent within ITEM_TIMEOUT_S; cancel after MAX_RETRIES."""
+        """Ask again for an item the client has not sent within RETRY_S; cancel after GIVE_UP_S; repeat
+        the last accepting ACK."""
         up = self._upload
-        if up is None or now_s - up.asked_s < ITEM_TIMEOUT_S * self._time_scale():
+        scale = self._time_scale()
+        if self._repeat is not None and now_s >= self._repeat[2] - EPS_S:
+            peer, ack, _, left = self._repeat
+            self._repeat = (peer, ack, now_s + RETRY_S * scale, left - 1) if left > 1 else None
+            return Outcome([(peer, ack)])
+        if up is None or now_s - up.asked_s < RETRY_S * scale - EPS_S:
             return Outcome()
-        if up.retries >= MAX_RETRIES:
+        if now_s - up.progress_s >= GIVE_UP_S * scale - EPS_S:
             self._upload = None
             return self._fail(up, mavlink.MAV_MISSION_OPERATION_CANCELLED,
                               f"{TYPE_NAMES[up.mission_type]} upload timed out waiting for item {up.expected} "
-                              f"({MAX_RETRIES} retries): old plan kept")
-        up.retries += 1
+                              f"({GIVE_UP_S:g} s): old plan kept")
         return self._ask(up, now_s)
 
     def clear(self, mission_type: int) -> list[int]:
@@ -161,16 +176,16 @@ class MissionTransfer:
             return self._refuse(sender, peer, mission_type, mavlink.MAV_MISSION_DENIED,
                                 f"upload refused: busy with a {TYPE_NAMES[up.mission_type]} upload from "
                                 f"{up.sender[0]}/{up.sender[1]}")
-        if up is not None and (up.mission_type, up.count, up.expected) == (mission_type, count, 0):
-            return self._ask(up, now_s)  # a repeated count: our first request was lost
+        if up is not None and (up.mission_type, up.count) == (mission_type, count):
+            return self._ask(up, now_s)  # a repeated count: ask again for the item expected
         self._upload = None              # a new count from the same sender: its earlier upload is abandoned
         if count > MISSION_MAX:
             return self._refuse(sender, peer, mission_type, mavlink.MAV_MISSION_NO_SPACE,
                                 f"{TYPE_NAMES[mission_type]} upload refused: {count} items, at most {MISSION_MAX}")
         if count == 0:
-            return self._commit(sender, peer, mission_type, [])
-        self._done = None
-        self._upload = up = _Upload(sender, peer, mission_type, count)
+            return self._commit(sender, peer, mission_type, [], now_s)
+        self._done = self._repeat = None
+        self._upload = up = _Upload(sender, peer, mission_type, count, progress_s=now_s)
         return self._ask(up, now_s)
 
     def _on_item(self, msg, peer, now_s: float) -> Outcome:
@@ -206,25 +221,26 @@ class MissionTransfer:
             return self._fail(up, refusal.result, f"{refusal.text}: upload refused, old plan kept")
         up.items.append(item)
         up.use_int = msg.get_type() == "MISSION_ITEM_INT"
-        up.retries = 0
+        up.progress_s = now_s
         if up.expected < up.count:
             return self._ask(up, now_s)
         self._upload = None
         refusal = self._check_plan(up.items, mission_type)
         if refusal is not None:
             return self._fail(up, refusal.result, f"{refusal.text}: upload refused, old plan kept")
-        return self._commit(sender, peer, mission_type, up.items)
+        return self._commit(sender, peer, mission_type, up.items, now_s)
 
     def _ask(self, up: _Upload, now_s: float) -> Outcome:
         up.asked_s = now_s
         request = mavlink.MAVLink_mission_request_int_message if up.use_int else mavlink.MAVLink_mission_request_message
         return Outcome([(up.peer, request(*up.sender, up.expected, up.mission_type))])
 
-    def _commit(self, sender: Sender, peer, mission_type: int, items: list) -> Outcome:
+    def _commit(self, sender: Sender, peer, mission_type: int, items: list, now_s: float) -> Outcome:
         plan = Plan(tuple(items), next(self._ids))
         self.plans[mission_type] = plan
         self._done = _Done(sender, mission_type, len(items), plan.opaque_id)
         ack = wire.MissionAck(*sender, mavlink.MAV_MISSION_ACCEPTED, mission_type, plan.opaque_id)
+        self._repeat = (peer, ack, now_s + RETRY_S * self._time_scale(), ACK_REPEATS)
         text = (f"{TYPE_NAMES[mission_type]} cleared" if not items
                 else f"{TYPE_NAMES[mission_type]} of {len(items)} items uploaded")
         return Outcome([(peer, ack)], [(INFO, text)], [mission_type])
