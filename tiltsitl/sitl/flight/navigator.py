@@ -41,6 +41,7 @@ from tiltsitl.base.math3d import quat_from_euler
 from tiltsitl.mavlink import modes
 from tiltsitl.sitl.flight import mission_plan as mp
 from tiltsitl.sitl.flight.path import Leg
+from tiltsitl.sitl.flight.plan_fence import Zones
 from tiltsitl.sitl.flight.setpoints import AttitudeTarget, PositionTarget
 from tiltsitl.telemetry.messages import Home
 
@@ -434,6 +435,7 @@ class AutoModes:
         self.params = params
         self.home = Home()
         self.rally_ned: list = []
+        self.zones = Zones()                   # the uploaded fence (plan_fence), joined to GF_*
         self.mission = Mission()
         self.rtl: Rtl | None = None
         self.goto: Guidance | None = None      # DO_REPOSITION: HOLD flying to a new place
@@ -445,6 +447,11 @@ class AutoModes:
         self.goto = Guidance(self.params, self.home, hold_ned=tuple(start_ned), yaw_rad=yaw_rad,
                              cruise_m_s=speed_m_s or self.cruise_m_s)
         self.goto.fly(start_ned, target_ned, time_s)
+
+    def zone_refusal(self, pos_ned) -> str | None:
+        """Why a place is outside the uploaded fence, or None."""
+        found = self.zones.breach(pos_ned) if self.zones else None
+        return None if found is None else f"{found} of the uploaded fence"
 
     def enter(self, mode: int, time_s: float, pos_ned, yaw_rad: float, on_ground: bool) -> None:
         self.goto = None   # a mode (re)entered holds where it is

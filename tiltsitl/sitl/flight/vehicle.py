@@ -303,6 +303,9 @@ class Vehicle:
         yaw_now = self.position_target.yaw_at(time_s) if self.position_target else self.yaw_rad
         target = setpoints.decode_position_target(msg, time_s, self.pos_ned_m, self.yaw_rad, yaw_now)
         geofence.check_target(target, self._params)  # a target beyond the fence is refused like a bad one
+        outside = self.auto.zone_refusal(target.pos_ned_m) if target.pos_mode == 0 else None
+        if outside is not None:
+            raise setpoints.SetpointError(f"x, y {outside}", "x, y")
         self.position_target = target
         self._last_setpoint_s = time_s
 

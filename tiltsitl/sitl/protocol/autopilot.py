@@ -22,6 +22,7 @@ from tiltsitl.base.layout import OUT, STATE
 from tiltsitl.mavlink import guard, modes
 from tiltsitl.sitl.flight import geofence
 from tiltsitl.sitl.flight.actuators import ActuatorMonitor
+from tiltsitl.sitl.flight.plan_fence import ZoneMonitor
 from tiltsitl.sitl.flight.setpoints import SetpointError
 from tiltsitl.sitl.flight.vehicle import Vehicle
 from tiltsitl.sitl.protocol import params as param_protocol
@@ -71,6 +72,7 @@ class Autopilot:
         self.texts_held = 0
         self.link_health = guard.LinkHealth()
         self._fence = geofence.Monitor()
+        self._zones = ZoneMonitor()
         self.actuators = ActuatorMonitor()   # saturation and a failed motor, told (failsafe.py)
         self.signing = None                  # a signing.Signing when the links are signed (the shell's)
         self._motor_max_rad_s = fleet.airframe.motor_max_rad_s
@@ -389,8 +391,13 @@ class Autopilot:
     def _check_fence(self) -> None:
         """The vehicle itself beyond the geofence: GF_ACTION, said once per breach."""
         v = self.vehicle
-        breach = self._fence.update(v.pos_ned_m, self.params, flying=v.armed and not v.landed)
-        if breach is not None:
+        flying = v.armed and not v.landed
+        breach = self._fence.update(v.pos_ned_m, self.params, flying=flying)
+        zone = self._zones.update(v.pos_ned_m, v.auto.zones) if flying else None   # the uploaded fence
+        if breach is None and zone is not None:
+            action = int(self.params.get("GF_ACTION"))
+            breach = action, f"Geofence breached: {zone}: {geofence.ACTION_NAMES[action]}"
+        if breach is not None and breach[0] != geofence.NONE:
             action, text = breach
             self.statustext(geofence.SEVERITY, text)
             geofence.act(action, v, self.time_s)

@@ -24,6 +24,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.mavlink import modes, wire
 from tiltsitl.sitl.flight import mission_plan as mp
+from tiltsitl.sitl.flight.plan_fence import Zones
 from tiltsitl.sitl.protocol.mission_transfer import MissionTransfer, Outcome
 
 C = mavlink
@@ -53,7 +54,14 @@ class MissionService:
     # --- the transfer --------------------------------------------------------------------------------
 
     def _check_item(self, seq: int, item: mp.Item, mission_type: int):
-        return mp.item_refusal(seq, item, mission_type, self.ap.params, self.ap.home)
+        refusal = mp.item_refusal(seq, item, mission_type, self.ap.params, self.ap.home)
+        if refusal is None and mission_type == mp.MISSION and item.command in mp.PLACED - {C.MAV_CMD_DO_SET_ROI_LOCATION} \
+                and not (item.command in mp.HERE_ALLOWED and item.here):
+            outside = self.ap.vehicle.auto.zone_refusal(mp.place_ned(item, self.ap.home))
+            if outside is not None:
+                return mp.Refusal(C.MAV_MISSION_INVALID_PARAM5_X,
+                                  f"mission item {seq}: {mp.command_name(item.command)}: {outside}")
+        return refusal
 
     def _on_transfer(self, msg, ch) -> None:
         self._apply(self.transfer.handle(msg, ch, self.ap.time_s))
@@ -90,6 +98,8 @@ class MissionService:
                 self.ap.vehicle.set_mode(self.ap.time_s, modes.HOLD)   # a new mission is not flown unasked
         elif mission_type == mp.RALLY:
             auto.rally_ned = [mp.place_ned(it, self.ap.home) for it in items]
+        elif mission_type == mp.FENCE:
+            auto.zones = Zones.from_items(items, self.ap.home)
 
     # --- current item ---------------------------------------------------------------------------------
 

@@ -68,7 +68,7 @@ class NavCommands:
                                   home.alt_m if math.isnan(alt) else alt, home)
         place = (here[0] if lat is None else float(n), here[1] if lon is None else float(e),
                  here[2] if math.isnan(alt) else float(d))
-        refusal = geofence.position_refusal(place, self.ap.params)
+        refusal = geofence.position_refusal(place, self.ap.params) or self.ap.vehicle.auto.zone_refusal(place)
         return refusal if refusal is not None else place
 
     def _speed(self, value: float) -> float | None | str:
