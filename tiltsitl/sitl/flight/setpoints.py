@@ -34,6 +34,7 @@ from tiltsitl.base.layout import (
     SETPOINT,
 )
 from tiltsitl.base.math3d import quat_from_euler
+from tiltsitl.telemetry.messages import Home, geodetic_to_ned
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
@@ -66,6 +67,10 @@ _FRAMES: dict[int, tuple[bool, bool]] = {
     mavlink.MAV_FRAME_BODY_NED: (True, True),
     mavlink.MAV_FRAME_BODY_OFFSET_NED: (True, True),
 }
+
+
+GLOBAL_SETPOINT_FRAMES = {mavlink.MAV_FRAME_GLOBAL_INT: False, mavlink.MAV_FRAME_GLOBAL: False,
+                          mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: True, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT: True}
 
 
 class SetpointError(ValueError):
@@ -151,6 +156,43 @@ def decode_position_target(msg, time_s: float, pos_ned_m, heading_rad: float, ya
     else:
         raise SetpointError(f"type_mask {mask} ignores position, velocity and acceleration", "type_mask")
     return PositionTarget(mode, pos, vel or ZERO3, acc or ZERO3, yaw, yaw_rate, time_s)
+
+
+@dataclass(frozen=True)
+class LocalView:
+    """A SET_POSITION_TARGET_GLOBAL_INT read as the SET_POSITION_TARGET_LOCAL_NED it means (the fields
+    ``decode_position_target`` reads), its place turned into local NED."""
+
+    type_mask: int
+    coordinate_frame: int
+    x: float
+    y: float
+    z: float
+    vx: float
+    vy: float
+    vz: float
+    afx: float
+    afy: float
+    afz: float
+    yaw: float
+    yaw_rate: float
+
+
+def global_as_local(msg, home: Home) -> LocalView:
+    """SET_POSITION_TARGET_GLOBAL_INT -> LocalView in LOCAL_NED about ``home``, with the conversion that
+    GLOBAL_POSITION_INT uses the other way. Frames GLOBAL(_INT): alt above mean sea level; GLOBAL_RELATIVE_ALT
+    (_INT): above home. Raises SetpointError for another frame or a latitude/longitude out of range."""
+    relative = GLOBAL_SETPOINT_FRAMES.get(int(msg.coordinate_frame))
+    if relative is None:
+        raise SetpointError(f"coordinate_frame {msg.coordinate_frame} is not supported (GLOBAL_INT, "
+                            "GLOBAL_RELATIVE_ALT_INT are)", "coordinate_frame")
+    lat, lon = msg.lat_int / 1e7, msg.lon_int / 1e7
+    if abs(lat) > 90.0 or abs(lon) > 180.0:
+        raise SetpointError(f"lat_int/lon_int {lat:g}, {lon:g} deg out of range", "lat_int")
+    alt = _finite(msg.alt, "alt") if not int(msg.type_mask) & mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE else 0.0
+    n, e, d = geodetic_to_ned(lat, lon, home.alt_m + alt if relative else alt, home)
+    return LocalView(int(msg.type_mask), mavlink.MAV_FRAME_LOCAL_NED, float(n), float(e), float(d), msg.vx, msg.vy,
+                     msg.vz, msg.afx, msg.afy, msg.afz, msg.yaw, msg.yaw_rate)
 
 
 def decode_attitude_target(msg, time_s: float) -> AttitudeTarget:

@@ -23,7 +23,7 @@ from tiltsitl.mavlink import guard, modes
 from tiltsitl.sitl.flight import geofence
 from tiltsitl.sitl.flight.actuators import ActuatorMonitor
 from tiltsitl.sitl.flight.plan_fence import ZoneMonitor
-from tiltsitl.sitl.flight.setpoints import SetpointError
+from tiltsitl.sitl.flight.setpoints import SetpointError, global_as_local
 from tiltsitl.sitl.flight.vehicle import Vehicle
 from tiltsitl.sitl.protocol import params as param_protocol
 from tiltsitl.sitl.protocol import replies as messages
@@ -39,7 +39,7 @@ FORCE_MAGIC = 21196                   # PX4: param2 of COMPONENT_ARM_DISARM that
 ARM, DISARM = 1.0, 0.0
 RESET_POSE_COMMAND = mavlink.MAV_CMD_USER_1  # simulator only: put the vehicle at a pose (see _cmd_reset_pose)
 SETPOINT_WARN_PERIOD_S = 5.0          # a bad setpoint stream is reported at most this often (sim s)
-SETPOINT_TYPES = ("SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET")
+SETPOINT_TYPES = ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT", "SET_ATTITUDE_TARGET")
 HANDLER_ERRORS_PRINTED = 5            # tracebacks of failing handlers shown on the console
 TEXT_REPEAT_S, TEXT_BURST = 1.0, 10   # STATUSTEXT below CRITICAL: a text once, and 10 texts in all, per 1 sim s
 _O = OUT.col
@@ -83,6 +83,7 @@ class Autopilot:
             "SETUP_SIGNING": self._on_setup_signing,
             "COMMAND_INT": self._on_command_int,
             "SET_POSITION_TARGET_LOCAL_NED": self._on_position_target,
+            "SET_POSITION_TARGET_GLOBAL_INT": self._on_global_position_target,
             "SET_ATTITUDE_TARGET": self._on_attitude_target,
             "SET_MODE": self._on_set_mode,
             "PARAM_REQUEST_LIST": self._on_param_request_list,
@@ -359,6 +360,10 @@ class Autopilot:
 
     def _on_position_target(self, msg, ch: Channel) -> None:
         self._setpoint(self.vehicle.receive_position_target, msg)
+
+    def _on_global_position_target(self, msg, ch: Channel) -> None:
+        """As the LOCAL_NED target it names, its place turned into local NED about home."""
+        self._setpoint(lambda m, t: self.vehicle.receive_position_target(global_as_local(m, self.home), t), msg)
 
     def _on_attitude_target(self, msg, ch: Channel) -> None:
         self._setpoint(self.vehicle.receive_attitude_target, msg)
