@@ -97,6 +97,36 @@ class MissionCurrent(mavlink.MAVLink_mission_current_message):
         return self._pack(mav, self.crc_extra, payload + ids, force_mavlink1)
 
 
+# SET_ATTITUDE_TARGET's thrust_body (float[3], after the 39 bytes of the base payload) and the type_mask
+# bit that says it is to be used (common.xml's ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET)
+SET_ATTITUDE_TARGET_BASE = 39
+THRUST_BODY_SET = 32
+THRUST_BODY = struct.Struct("<3f")
+
+
+class SetAttitudeTarget(mavlink.MAVLink_set_attitude_target_message):
+    """SET_ATTITUDE_TARGET with its ``thrust_body`` extension (PX4's fully actuated setpoint)."""
+
+    def __init__(self, time_boot_ms: int, target_system: int, target_component: int, type_mask: int, q, body_roll_rate,
+                 body_pitch_rate, body_yaw_rate, thrust, thrust_body=(0.0, 0.0, 0.0)):
+        super().__init__(time_boot_ms, target_system, target_component, type_mask, q, body_roll_rate, body_pitch_rate,
+                         body_yaw_rate, thrust)
+        self.thrust_body = tuple(thrust_body)
+
+    def pack(self, mav, force_mavlink1: bool = False) -> bytes:
+        payload = self.unpacker.pack(self.time_boot_ms, *self.q, self.body_roll_rate, self.body_pitch_rate,
+                                     self.body_yaw_rate, self.thrust, self.target_system, self.target_component,
+                                     self.type_mask)
+        return self._pack(mav, self.crc_extra, payload + THRUST_BODY.pack(*self.thrust_body), force_mavlink1)
+
+
+def thrust_body(msg) -> tuple[float, float, float]:
+    """The thrust_body of a received SET_ATTITUDE_TARGET, read from its raw packet (zeros when cut off)."""
+    buf = bytes(msg.get_msgbuf())
+    payload = buf[MAVLINK2_HEADER:MAVLINK2_HEADER + buf[1]] + bytes(SET_ATTITUDE_TARGET_BASE + THRUST_BODY.size)
+    return THRUST_BODY.unpack_from(payload, SET_ATTITUDE_TARGET_BASE)
+
+
 def extension_ids(msg, base_size: int, count: int) -> tuple[int, ...]:
     """The ``count`` uint32 extension fields after a received MAVLink 2 message's ``base_size`` payload
     bytes, read from its raw packet (``get_msgbuf()``: 10 header bytes, the payload length at byte 1).

@@ -6,7 +6,11 @@ an ``AttitudeTarget`` drives the attitude loop while its stream is alive; withou
 level with the position target's yaw. ``setpoint_row`` writes the pair as one row of ``layout.SETPOINT``.
 
 The thrust of SET_ATTITUDE_TARGET is ignored: the position loop owns the force (there is always a
-position target in force in OFFBOARD, the hold point of the mode's entry if no other).
+position target in force in OFFBOARD, the hold point of the mode's entry if no other). Its
+``thrust_body`` extension with THRUST_BODY_SET in the type_mask (PX4's fully actuated setpoint) is the
+exception: a body-frame force held with the attitude, replacing the position target
+(``thrust_body_target``). SET_POSITION_TARGET_GLOBAL_INT is read as the local target it names
+(``global_as_local``).
 
 A message that names no usable target raises ``SetpointError`` naming the field at fault (``field``)
 and nothing is changed: a NaN or infinite value the type_mask does not ignore, a value beyond the
@@ -33,7 +37,8 @@ from tiltsitl.base.layout import (
     POS_MODE_VELOCITY,
     SETPOINT,
 )
-from tiltsitl.base.math3d import quat_from_euler
+from tiltsitl.base.math3d import quat_from_euler, rotate
+from tiltsitl.mavlink import wire
 from tiltsitl.telemetry.messages import Home, geodetic_to_ned
 
 Vec3 = tuple[float, float, float]
@@ -193,6 +198,25 @@ def global_as_local(msg, home: Home) -> LocalView:
     n, e, d = geodetic_to_ned(lat, lon, home.alt_m + alt if relative else alt, home)
     return LocalView(int(msg.type_mask), mavlink.MAV_FRAME_LOCAL_NED, float(n), float(e), float(d), msg.vx, msg.vy,
                      msg.vz, msg.afx, msg.afy, msg.afz, msg.yaw, msg.yaw_rate)
+
+
+def thrust_body_target(msg, attitude: AttitudeTarget, quat_now, time_s: float, mass_kg: float, gravity_m_s2: float,
+                       max_thrust_n: float, yaw_rad: float) -> PositionTarget | None:
+    """SET_ATTITUDE_TARGET with THRUST_BODY_SET in its type_mask: ``thrust_body`` (PX4's normalised body
+    thrust, -1..1 per axis, x ``max_thrust_n``) as a body-frame force while the attitude is held; the
+    world acceleration it makes (F_world / m + g) replaces the position target. The body is the attitude
+    target's (in rate mode, the vehicle's own ``quat_now``). None without the bit."""
+    if not int(msg.type_mask) & wire.THRUST_BODY_SET:
+        return None
+    tb = wire.thrust_body(msg)
+    for i, v in enumerate(tb):
+        if not (math.isfinite(v) and abs(v) <= 1.0):
+            raise SetpointError(f"thrust_body[{i}] {v:g} is not within -1..1", "thrust_body")
+    q = attitude.quat if attitude.att_mode == ATT_MODE_ATTITUDE else tuple(float(c) for c in quat_now)
+    force = rotate(np.asarray(q, dtype=float), np.asarray(tb, dtype=float) * max_thrust_n)
+    acc = (force[0] / mass_kg, force[1] / mass_kg, force[2] / mass_kg + gravity_m_s2)
+    return PositionTarget(POS_MODE_ACCELERATION, NAN3, ZERO3, tuple(float(a) for a in acc), float(yaw_rad), 0.0,
+                          time_s)
 
 
 def decode_attitude_target(msg, time_s: float) -> AttitudeTarget:

@@ -106,6 +106,8 @@ class Vehicle:
         self.auto = AutoModes(params)             # AUTO.MISSION and AUTO.RTL
         self.land_detector = LandDetector(params)
         self.weight_n = 0.0                       # m g of the airframe (the land detector's scale)
+        self.gravity_m_s2 = 9.81                  # the airframe's (set with weight_n by the MAVLink side)
+        self.max_thrust_n = 0.0                   # 4 k_f n_max^2: thrust_body's scale
 
     # --- the state, as the core last reported it ----------------------------------------------
 
@@ -310,7 +312,13 @@ class Vehicle:
         self._last_setpoint_s = time_s
 
     def receive_attitude_target(self, msg, time_s: float) -> None:
-        self.attitude_target = setpoints.decode_attitude_target(msg, time_s)
+        target = setpoints.decode_attitude_target(msg, time_s)
+        quat_now = self._out[_QUAT] if self._out is not None else setpoints.IDENTITY
+        force = setpoints.thrust_body_target(msg, target, quat_now, time_s, self.weight_n / self.gravity_m_s2,
+                                             self.gravity_m_s2, self.max_thrust_n, self.yaw_rad)
+        self.attitude_target = target
+        if force is not None:   # thrust_body: a body force replaces the position target
+            self.position_target = force
         self._last_setpoint_s = time_s
 
     # --- what the core tracks ---------------------------------------------------------------------

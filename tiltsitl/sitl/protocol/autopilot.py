@@ -56,7 +56,9 @@ class Autopilot:
         self.fleet = fleet
         self.params = store
         self.vehicle = Vehicle(store)
-        self.vehicle.weight_n = fleet.airframe.mass_kg * fleet.airframe.gravity_m_s2
+        af = fleet.airframe
+        self.vehicle.weight_n, self.vehicle.gravity_m_s2 = af.mass_kg * af.gravity_m_s2, af.gravity_m_s2
+        self.vehicle.max_thrust_n = 4.0 * af.kf_n_s2 * af.motor_max_rad_s ** 2
         self.channels = channels
         self.console = console
         self.start_unix_s = start_unix_s
