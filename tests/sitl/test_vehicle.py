@@ -191,6 +191,6 @@ def test_unusable_setpoints_are_reported_not_applied(armed):
 
 def test_unsupported_modes_are_refused_and_hold_is_px4_auto_loiter():
     b = Bench()
-    assert b.command(SET_MODE, CUSTOM, modes.MAIN_POSCTL)[0].result == mavlink.MAV_RESULT_UNSUPPORTED
+    assert b.command(SET_MODE, CUSTOM, modes.MAIN_ACRO)[0].result == mavlink.MAV_RESULT_UNSUPPORTED
     assert b.command(SET_MODE, CUSTOM, modes.MAIN_AUTO, modes.SUB_AUTO_LOITER)[0].result == ACCEPTED
     assert b.vehicle.mode == modes.HOLD == 50593792

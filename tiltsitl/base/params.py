@@ -134,6 +134,11 @@ PARAMS: tuple[Param, ...] = tuple(
               in_row=False),
         Param("RTL_MIN_DIST", 5.0, 0.0, 1000.0, "m", "RTL within this distance of home returns at the current "
               "height", in_row=False),
+        Param("MPC_VEL_MANUAL", 3.0, 0.1, 20.0, "m/s", "POSCTL: horizontal speed at full stick", in_row=False),
+        Param("MPC_MAN_Y_MAX", 90.0, 1.0, 400.0, "deg/s", "POSCTL: yaw rate at full stick", in_row=False),
+        Param("MPC_HOLD_DZ", 0.1, 0.0, 0.5, "", "POSCTL: stick deadzone (share of full deflection)", in_row=False),
+        Param("COM_RC_LOSS_T", 0.5, 0.1, 35.0, "s", "POSCTL: MANUAL_CONTROL older than this counts as centred "
+              "sticks (the vehicle holds)", in_row=False),
         Param("LNDMC_Z_VEL_MAX", 0.25, 0.01, 5.0, "m/s", "land detector: vertical speed below this", in_row=False),
         Param("LNDMC_XY_VEL_MAX", 1.5, 0.01, 10.0, "m/s", "land detector: horizontal speed below this", in_row=False),
         Param("LNDMC_THR_FRAC", 0.7, 0.05, 1.0, "", "land detector: upward force asked for below this share of the "

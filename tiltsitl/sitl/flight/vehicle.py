@@ -47,9 +47,10 @@ from tiltsitl.sitl.flight import geofence, setpoints
 from tiltsitl.sitl.flight.land_detector import LandDetector
 from tiltsitl.sitl.flight import navigator
 from tiltsitl.sitl.flight.navigator import AutoModes
+from tiltsitl.sitl.flight.sticks import Sticks
 from tiltsitl.sitl.flight.setpoints import AttitudeTarget, PositionTarget
 
-SUPPORTED_MODES = (modes.HOLD, modes.OFFBOARD, modes.TAKEOFF, modes.LAND, modes.MISSION, modes.RTL)
+SUPPORTED_MODES = (modes.HOLD, modes.OFFBOARD, modes.TAKEOFF, modes.LAND, modes.MISSION, modes.RTL, modes.POSCTL)
 AUTO_MODES = (modes.MISSION, modes.RTL)
 TAKEOFF_ACCEPT_M = 0.1             # takeoff is complete this close to its altitude
 # Failsafe actions: PX4's values of COM_OBL_RC_ACT and NAV_DLL_ACT (those this vehicle has)
@@ -105,6 +106,7 @@ class Vehicle:
         self._last_gcs_s: float | None = None     # the latest GCS HEARTBEAT (None: no GCS heard yet)
         self.auto = AutoModes(params)             # AUTO.MISSION and AUTO.RTL
         self.land_detector = LandDetector(params)
+        self.sticks = Sticks(params)              # MANUAL_CONTROL in POSCTL
         self.weight_n = 0.0                       # m g of the airframe (the land detector's scale)
         self.gravity_m_s2 = 9.81                  # the airframe's (set with weight_n by the MAVLink side)
         self.max_thrust_n = 0.0                   # 4 k_f n_max^2: thrust_body's scale
@@ -139,6 +141,10 @@ class Vehicle:
             if done is not None:
                 self._disarmed()
                 self._event(mavlink.MAV_SEVERITY_INFO, f"{done}, disarmed")
+        if self.mode == modes.POSCTL and self.armed and not self.sticks.fresh(time_s) and not self.sticks.lost_said:
+            self.sticks.lost_said = True
+            timeout = self._params.get("COM_RC_LOSS_T")
+            self._event(mavlink.MAV_SEVERITY_WARNING, f"Manual control lost for {timeout:g} s (COM_RC_LOSS_T): holding")
         reason = self.land_detector.auto_disarm(time_s) if self.armed else None
         if reason is not None:   # any mode, OFFBOARD included (PX4's COM_DISARM_LAND, COM_DISARM_PRFLT)
             self._disarmed()
@@ -213,6 +219,9 @@ class Vehicle:
                                 "Offboard rejected: stream setpoints first")
         if mode == modes.MISSION and not self.auto.mission.items:
             return self._refuse(mavlink.MAV_RESULT_DENIED, "Mission rejected: no mission uploaded")
+        if mode == modes.POSCTL and not self.sticks.fresh(time_s):
+            return self._refuse(mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
+                                "Position mode rejected: no MANUAL_CONTROL (sticks) received")
         if mode == modes.RTL and not self.armed:
             return self._refuse(mavlink.MAV_RESULT_TEMPORARILY_REJECTED, "Return rejected: not armed")
         self._pilot_took_over(mode)
@@ -335,6 +344,8 @@ class Vehicle:
             pos = self._ramp(time_s, self._takeoff_goal_z_m(), self._params.get("MPC_TKO_SPEED"))
         elif self.mode == modes.LAND:
             pos = self._ramp(time_s, LAND_TARGET_BELOW_GROUND_M, self._params.get("MPC_LAND_SPEED"))
+        elif self.mode == modes.POSCTL and self.armed:
+            pos, att = self.sticks.target(time_s)
         else:
             auto = self.auto.target(self.mode, time_s) if self.armed else None
             pos, att = auto if auto is not None else (self._anchor, None)
@@ -356,6 +367,8 @@ class Vehicle:
         """(Re)start the current mode from where the vehicle is now (or from ``anchor``)."""
         self._anchor = anchor or setpoints.hold(self.pos_ned_m, self.yaw_rad, time_s)
         self._mode_start_s = time_s
+        if self.mode == modes.POSCTL:
+            self.sticks.start(self.pos_ned_m, self.yaw_rad, time_s)
         if self.armed and self.mode in AUTO_MODES:
             self.auto.enter(self.mode, time_s, self.pos_ned_m, self.yaw_rad, self.landed)
         else:

@@ -86,6 +86,7 @@ class Autopilot:
             "COMMAND_INT": self._on_command_int,
             "SET_POSITION_TARGET_LOCAL_NED": self._on_position_target,
             "SET_POSITION_TARGET_GLOBAL_INT": self._on_global_position_target,
+            "MANUAL_CONTROL": self._on_manual_control,
             "SET_ATTITUDE_TARGET": self._on_attitude_target,
             "SET_MODE": self._on_set_mode,
             "PARAM_REQUEST_LIST": self._on_param_request_list,
@@ -366,6 +367,10 @@ class Autopilot:
     def _on_global_position_target(self, msg, ch: Channel) -> None:
         """As the LOCAL_NED target it names, its place turned into local NED about home."""
         self._setpoint(lambda m, t: self.vehicle.receive_position_target(global_as_local(m, self.home), t), msg)
+
+    def _on_manual_control(self, msg, ch: Channel) -> None:
+        if msg.target in (BROADCAST, self.system_id):   # its target field is ``target``, not target_system
+            self._setpoint(self.vehicle.sticks.receive, msg)
 
     def _on_attitude_target(self, msg, ch: Channel) -> None:
         self._setpoint(self.vehicle.receive_attitude_target, msg)

@@ -1,0 +1,103 @@
+"""MANUAL_CONTROL in POSCTL (QGroundControl's virtual joystick, gamepads), PX4's stick reading, and the
+extra axes of a fully actuated vehicle.
+
+PX4's mapping: x (pitch stick, forward +1000) and y (roll stick, right +1000) are the horizontal speed in
+the heading frame, up to MPC_VEL_MANUAL; z is the throttle, 0..1000 with 500 in the middle (PX4 reads
+z / 500 - 1), its deflection the climb or descent speed up to MPC_Z_V_AUTO_UP / MPC_Z_V_AUTO_DN; r the
+yaw rate up to MPC_MAN_Y_MAX. Within MPC_HOLD_DZ of the centre an axis is zero; with every axis there,
+the position is held (the held point is where the sticks left it: the point is carried along at the
+commanded speed, so the loop tracks it with the speed as feed-forward and stops where it is let go).
+
+The extra axes (``enabled_extensions`` bit 0: ``s``, the pitch-only axis; bit 1: ``t``, the roll-only
+axis, each -1000..1000) tilt the body to +-MIS_TILT_MAX while the position holds: this vehicle is fully
+actuated, so tilting does not move it. Without them the body is level.
+
+MANUAL_CONTROL older than COM_RC_LOSS_T counts as centred sticks (the vehicle holds, and says so once).
+A value out of its range or a target_system of another vehicle is refused (``SetpointError``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from tiltsitl.base.layout import ATT_MODE_ATTITUDE, POS_MODE_POSITION
+from tiltsitl.base.math3d import quat_from_euler
+from tiltsitl.sitl.flight.setpoints import AttitudeTarget, PositionTarget, SetpointError, rotate_yaw
+
+FULL = 1000.0
+PITCH_AXIS_VALID, ROLL_AXIS_VALID = 1, 2   # enabled_extensions bits of s and t
+
+
+@dataclass(frozen=True)
+class StickInput:
+    """Normalised -1..1: forward, right, up, yaw (clockwise), pitch-only, roll-only; at ``time_s``."""
+
+    forward: float
+    right: float
+    up: float
+    yaw: float
+    pitch: float
+    roll: float
+    time_s: float
+
+
+def decode(msg, time_s: float) -> StickInput:
+    """MANUAL_CONTROL -> StickInput; SetpointError naming the field when a value is out of range."""
+    def axis(name: str, lo: float = -FULL, hi: float = FULL) -> float:
+        v = float(getattr(msg, name))
+        if not lo <= v <= hi:
+            raise SetpointError(f"{name} {v:g} is outside {lo:g}..{hi:g}", name)
+        return v
+    ext = int(getattr(msg, "enabled_extensions", 0))
+    pitch = axis("s") / FULL if ext & PITCH_AXIS_VALID else 0.0
+    roll = axis("t") / FULL if ext & ROLL_AXIS_VALID else 0.0
+    return StickInput(axis("x") / FULL, axis("y") / FULL, axis("z", 0.0, FULL) / (FULL / 2) - 1.0,
+                      axis("r") / FULL, pitch, roll, time_s)
+
+
+class Sticks:
+    """The held point, carried along by the sticks. ``start`` on entering POSCTL; ``target(t)`` each step."""
+
+    def __init__(self, params):
+        self._params = params
+        self.input: StickInput | None = None
+        self.lost_said = False
+        self._pos = (0.0, 0.0, 0.0)
+        self._yaw = 0.0
+        self._t = 0.0
+
+    def start(self, pos_ned, yaw_rad: float, time_s: float) -> None:
+        self._pos, self._yaw, self._t = tuple(float(v) for v in pos_ned), float(yaw_rad), time_s
+
+    def receive(self, msg, time_s: float) -> None:
+        self.input = decode(msg, time_s)
+        self.lost_said = False
+
+    def fresh(self, time_s: float) -> bool:
+        return self.input is not None and time_s - self.input.time_s <= self._params.get("COM_RC_LOSS_T")
+
+    def _deadband(self, v: float) -> float:
+        dz = self._params.get("MPC_HOLD_DZ")
+        return 0.0 if abs(v) <= dz else math.copysign((abs(v) - dz) / (1.0 - dz), v)
+
+    def target(self, time_s: float) -> tuple[PositionTarget, AttitudeTarget | None]:
+        get = self._params.get
+        s = self.input if self.fresh(time_s) else None
+        dt, self._t = max(time_s - self._t, 0.0), time_s
+        if s is None:
+            vel, rate, tilt = (0.0, 0.0, 0.0), 0.0, (0.0, 0.0)
+        else:
+            fwd, right, up, yaw = (self._deadband(v) for v in (s.forward, s.right, s.up, s.yaw))
+            v_xy = get("MPC_VEL_MANUAL")
+            vz = -up * (get("MPC_Z_V_AUTO_UP") if up > 0.0 else get("MPC_Z_V_AUTO_DN"))
+            vel = rotate_yaw((fwd * v_xy, right * v_xy, vz), self._yaw)
+            rate = yaw * math.radians(get("MPC_MAN_Y_MAX"))
+            tilt = (s.roll * math.radians(get("MIS_TILT_MAX")), s.pitch * math.radians(get("MIS_TILT_MAX")))
+        self._pos = tuple(p + v * dt for p, v in zip(self._pos, vel))
+        self._yaw = math.remainder(self._yaw + rate * dt, math.tau)
+        pos = PositionTarget(POS_MODE_POSITION, self._pos, tuple(vel), (0.0, 0.0, 0.0), self._yaw, rate, time_s)
+        if tilt == (0.0, 0.0):
+            return pos, None
+        return pos, AttitudeTarget(ATT_MODE_ATTITUDE, quat_from_euler(tilt[0], tilt[1], self._yaw),
+                                   (0.0, 0.0, rate), time_s)
