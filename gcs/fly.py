@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from gcs import plan_flight
 from gcs.link import CommandFailed, Link, LinkError, NoVehicle, ParamRefused
 from tiltsitl import core
 from tiltsitl.analysis import results as analysis
@@ -552,6 +553,7 @@ class Flight:
 # --- the command -----------------------------------------------------------------------------------
 
 DEFAULT_URL = "udpin:127.0.0.1:14550"   # where `tiltsitl serve` (and PX4 SITL) send telemetry by default
+PLAN_SUFFIXES = (".plan", ".waypoints", ".txt")
 
 
 def add_parser(subparsers) -> None:
@@ -562,7 +564,8 @@ def add_parser(subparsers) -> None:
                     "Each run writes flight.tlog, metrics.json and figures (several runs: DIR/<run>/, overlays "
                     "in DIR). Exit codes: 0 ok, 1 failure during the flight, 2 usage, mission or parameter "
                     "error, 130 interrupted.")
-    p.add_argument("mission", help="mission file (TOML), e.g. mission/case_c.toml")
+    p.add_argument("mission", help="mission file (TOML), e.g. mission/case_c.toml; or a QGroundControl .plan or "
+                                   "QGC WPL 110 file (.waypoints, .txt): uploaded and flown in AUTO.MISSION")
     p.add_argument("--connect", default=DEFAULT_URL, metavar="URL",
                    help="MAVLink URL of the vehicle (default: %(default)s, where `tiltsitl serve` sends)")
     p.add_argument("--out", default="out/flown", metavar="DIR", help="output folder (default: %(default)s)")
@@ -582,6 +585,8 @@ def run_command(args) -> int:
         print(f"\ntilt-gcs fly: error: {text}", file=sys.stderr)
         return code
 
+    if Path(args.mission).suffix in PLAN_SUFFIXES:   # a QGroundControl / MAVProxy plan: AUTO.MISSION flies it
+        return plan_flight.run_command(args)
     try:
         mission = mission_mod.load(args.mission)
         mission.select(args.run)   # unknown run names: a usage error before any link is opened

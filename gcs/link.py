@@ -48,7 +48,7 @@ RECEIVE_BUFFER_BYTES = 8 << 20                        # UDP socket buffer: room 
 DECODED = frozenset({"HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "POSITION_TARGET_LOCAL_NED",
                      "ATTITUDE_TARGET", "EXTENDED_SYS_STATE", "STATUSTEXT", "PARAM_VALUE", "COMMAND_ACK",
                      "TIMESYNC", "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "MISSION_COUNT",
-                     "MISSION_ITEM_INT", "MISSION_CURRENT", "MISSION_ITEM_REACHED"})
+                     "MISSION_ITEM_INT", "MISSION_CURRENT", "MISSION_ITEM_REACHED", "HOME_POSITION"})
 
 RESULT_NAMES = {k: e.name for k, e in mavlink.enums["MAV_RESULT"].items()}
 COMMAND_NAMES = {k: e.name for k, e in mavlink.enums["MAV_CMD"].items()}

@@ -108,3 +108,22 @@ def test_without_a_vehicle_or_with_a_missing_file():
     assert gcs("upload", "no/such.plan").returncode == 2
     quiet = gcs("download", "x.plan", "--connect", f"udpin:127.0.0.1:{free_udp_port()}", "--timeout", "1")
     assert quiet.returncode == 1 and "no vehicle heartbeat" in quiet.stderr
+
+
+def test_fly_a_plan_uploads_it_flies_it_in_auto_mission_and_reports_the_items(tmp_path):
+    port = free_udp_port()
+    out = tmp_path / "flown"
+    with Server("--endpoint", f"udpout:127.0.0.1:{port}", "--speed", "4", "--param", "RTL_RETURN_ALT=5") as srv:
+        run = subprocess.run([sys.executable, "-m", "gcs.cli", "fly", str(SQUARE), "--connect",
+                              f"udpin:127.0.0.1:{port}", "--out", str(out)], cwd=ROOT, capture_output=True,
+                             text=True, timeout=300)
+        console = srv.console()
+    assert run.returncode == 0, run.stderr + console
+    rep = json.loads((out / "plan_report.json").read_text())
+    assert rep["items_reached"] == rep["items_total"] == 5
+    times = [r["reached_s"] for r in rep["items"]]
+    assert times == sorted(times)
+    for r in rep["items"][1:4]:                      # the square's corners: flown through
+        assert r["closest_m"] < 0.15, r
+    assert (out / "flight.tlog").stat().st_size > 0
+    assert "5 of 5 items reached" in run.stdout and "Mission complete: landed, disarmed" in console
