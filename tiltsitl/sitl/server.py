@@ -58,7 +58,10 @@ def add_parser(subparsers) -> None:
         "serve", help="run the vehicle as a MAVLink SITL (PX4-like: MAVSDK, MAVProxy, QGroundControl)",
         description="Simulate the vehicle in real time (x --speed) behind MAVLink endpoints. Without --endpoint: "
                     + ", ".join(DEFAULT_ENDPOINTS) + " (as PX4 SITL).",
-        epilog="Modes (PX4 custom modes): HOLD (AUTO.LOITER, at start), OFFBOARD, AUTO.TAKEOFF, AUTO.LAND. "
+        epilog="Modes (PX4 custom modes): HOLD (AUTO.LOITER, at start), OFFBOARD, AUTO.TAKEOFF, AUTO.LAND, "
+               "AUTO.MISSION (uploaded missions, MISSION_ITEM_INT), AUTO.RTL (RTL_RETURN_ALT, rally points), POSCTL "
+               "(MANUAL_CONTROL; its s and t axes tilt the body), POSCTL.ORBIT (DO_ORBIT); DO_REPOSITION holds at a "
+               "new place. A landing in any mode disarms after COM_DISARM_LAND. "
                "In OFFBOARD the vehicle is fully actuated: SET_POSITION_TARGET_LOCAL_NED drives the position "
                "loop until replaced, SET_ATTITUDE_TARGET the attitude loop while it streams (else level with "
                "the position target's yaw); the thrust of SET_ATTITUDE_TARGET is ignored, the position loop "
