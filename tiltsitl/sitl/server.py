@@ -226,9 +226,9 @@ class Shell:
 
     def run(self) -> None:
         fleet = self.fleet
-        self._step(1)  # the OUT row describes the vehicle from here on
-        if self.log_error:
+        if self.log_error:  # the log could not be opened: said before the first step, whose writes could fail too
             self._log_failed(self.log_error)
+        self._step(1)  # the OUT row describes the vehicle from here on
         self.pacer = pacer = Pacer(self.speed, time.monotonic(), fleet.t)
         row = fleet.row[0]
         while not self._stop:
