@@ -106,3 +106,19 @@ def test_condition_yaw_and_change_speed_commands():
     assert b.command(C.MAV_CMD_DO_CHANGE_SPEED, 1, 50.0, -1, 0)[0].result == C.MAV_RESULT_DENIED
     b.command(C.MAV_CMD_DO_SET_MODE, 1, modes.MAIN_OFFBOARD)
     assert b.command(C.MAV_CMD_CONDITION_YAW, 90.0, 0, 1, 0)[0].result == C.MAV_RESULT_ACCEPTED   # still HOLD
+
+
+def test_orbit_yaw_behaviours_tangent_and_initial_heading_and_counter_clockwise():
+    b = hovering()
+    assert command_int(b, C.MAV_CMD_DO_ORBIT, 3.0, -1.5, 3, 0, 0.0, 0.0, 2.5) == C.MAV_RESULT_ACCEPTED
+    rows = fly(b, 25.0, until=lambda b: b.fleet.t > 24.0)
+    circling = rows[len(rows) // 2:]
+    for x in circling[::100]:   # front along the tangent, flying counter-clockwise (negative speed)
+        direction = math.degrees(math.atan2(x[3][1], x[3][0]))
+        assert abs(math.remainder(yaw_deg(x) - direction, 360.0)) < 3.0
+    bearing = np.unwrap([math.atan2(x[2][1], x[2][0]) for x in circling])
+    assert bearing[-1] < bearing[0]
+    heading = yaw_deg(rows[-1])
+    assert command_int(b, C.MAV_CMD_DO_ORBIT, 3.0, 1.5, 1, 0, 0.0, 0.0, 2.5) == C.MAV_RESULT_ACCEPTED
+    rows = fly(b, 15.0, until=lambda b: b.fleet.t > 38.0)
+    assert max(abs(math.remainder(yaw_deg(x) - heading, 360.0)) for x in rows[len(rows) // 2:]) < 1.0
