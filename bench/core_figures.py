@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numba as nb
 import numpy as np
-from bench.report import AT_LEAST, AT_MOST, Measurement
 
+from bench.report import AT_LEAST, AT_MOST, Measurement
 from tiltsitl.allocation import constrained, linear
 from tiltsitl.base import airframe
 from tiltsitl.base.layout import CTRL, OUT, STATE

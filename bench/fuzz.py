@@ -23,10 +23,10 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from bench.harness import Bench, Gcs
-from bench.hostile import (MAGIC_V2, POSITION_NED, VEHICLE, Hover, Mutator, blast, malformed_mix, packet,
-                           templates)
-from tiltsitl.mavlink import modes
+from bench.hostile import MAGIC_V2, POSITION_NED, VEHICLE, Hover, Mutator, blast, malformed_mix, packet, templates
 from tiltsitl.launch import Sitl, free_udp_port
+from tiltsitl.mavlink import modes
+
 
 def finite_targets(vehicle) -> str | None:
     """What is not finite in the vehicle's targets, or None."""

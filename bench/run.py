@@ -21,7 +21,6 @@ import time
 from pathlib import Path
 
 from bench import core_figures, report
-
 from tiltsitl.base.exitcodes import EXIT_OK  # noqa: E402
 
 SECTIONS = ("core", "runner", "sitl", "sweep")

@@ -17,7 +17,6 @@ import time
 from pathlib import Path
 
 from bench.report import AT_LEAST, Measurement
-
 from tiltsitl import runner
 from tiltsitl.base import airframe
 from tiltsitl.base.layout import OUT

@@ -26,6 +26,7 @@ import statistics
 import time
 
 from pymavlink.dialects.v20 import common as mavlink
+
 from bench.report import AT_LEAST, AT_MOST, Measurement
 from bench.sitl_client import (
     LOCAL_POSITION_NED,
@@ -38,7 +39,6 @@ from bench.sitl_client import (
     target_x,
     time_boot_ms,
 )
-
 from tiltsitl.base.params import lookup
 
 TELEMETRY_HZ = 50.0

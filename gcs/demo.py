@@ -23,8 +23,8 @@ from tiltsitl import runner
 from tiltsitl.analysis import animation
 from tiltsitl.base.exitcodes import EXIT_FAILURE, EXIT_OK, EXIT_USAGE
 from tiltsitl.base.tomlfile import FileError
-from tiltsitl.reference import mission as mission_mod
 from tiltsitl.launch import HOST, Sitl, SitlError, free_udp_port
+from tiltsitl.reference import mission as mission_mod
 
 PAPER_MISSIONS = ("gain_k", "gain_kp", "gain_kd", "case_a", "case_b", "case_c", "case_d")   # shipped, by name
 DEFAULT_SPEED = 10.0

@@ -22,7 +22,7 @@ from tiltsitl.allocation.linear import allocate
 from tiltsitl.base import math3d as m3
 from tiltsitl.base.airframe import Airframe
 from tiltsitl.base.layout import ATT_MODE_ATTITUDE, CTRL, OUT, POS_MODE_ACCELERATION, POS_MODE_POSITION, SETPOINT, STATE
-from tiltsitl.base.params import ALLOC_CONSTRAINED, AIRFRAME_COLUMNS, BY_NAME, CTL_PID, ROW, defaults, validated
+from tiltsitl.base.params import AIRFRAME_COLUMNS, ALLOC_CONSTRAINED, BY_NAME, CTL_PID, ROW, defaults, validated
 from tiltsitl.control.inner import eso_step, integrate_unless_lost, pd_law
 from tiltsitl.control.outer import attitude_loop, position_loop
 from tiltsitl.plant.disturbance import disturbance, disturbance_rk4, rk4_rotations

@@ -12,8 +12,8 @@ from scipy.optimize import minimize
 from tiltsitl import core
 from tiltsitl.allocation import constrained, effectiveness, linear
 from tiltsitl.base import airframe
-from tiltsitl.base.layout import OUT, STATE
 from tiltsitl.base import math3d as m3
+from tiltsitl.base.layout import OUT, STATE
 from tiltsitl.base.math3d import quat_from_euler
 from tiltsitl.plant import dynamics
 

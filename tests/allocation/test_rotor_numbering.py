@@ -9,7 +9,7 @@ rotations, for both numberings, and checked against eq. (33) as printed (one ent
 import math
 
 import numpy as np
-from test_effectiveness import A33, AF, CD, L, S2  # eq. (33) written out by hand, beside this file
+from test_effectiveness import A33, AF, CD, S2, L  # eq. (33) written out by hand, beside this file
 
 from tiltsitl.allocation import effectiveness
 

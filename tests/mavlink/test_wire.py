@@ -16,7 +16,6 @@ from tiltsitl.base import exitcodes
 from tiltsitl.mavlink import modes, wire
 from tiltsitl.sitl.protocol import replies
 
-
 # --- STATUSTEXT ---------------------------------------------------------------------------------------
 
 def test_statustext_chars_is_the_length_of_the_text_field():

@@ -299,7 +299,8 @@ def test_every_command_resolves_its_mission_argument(tmp_path, monkeypatch, caps
     """A misspelt name: exit 2 with the close shipped names; a shipped name: it is read (the unknown run is
     the next error, before anything is simulated or any link opened)."""
     monkeypatch.chdir(tmp_path)
-    from gcs import cli as gcs_cli, demo  # the commands of the ground station (tests may import any layer)
+    from gcs import cli as gcs_cli  # the commands of the ground station (tests may import any layer)
+    from gcs import demo
     from tiltsitl import cli
 
     def argv(name: str, run: str) -> tuple:

@@ -7,14 +7,14 @@ import random
 
 import numpy as np
 import pytest
-from bench.hostile import frame, harmless, packet, payload_of, refused_commands, refused_setpoints
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Bench, free_udp_port, offboard_hover, position_target
 
+from bench.hostile import frame, harmless, packet, payload_of, refused_commands, refused_setpoints
 from tiltsitl import core
 from tiltsitl.base.layout import SETPOINT
-from tiltsitl.mavlink import framing as link
 from tiltsitl.mavlink import checks, modes
+from tiltsitl.mavlink import framing as link
 from tiltsitl.mavlink.endpoint import MAX_PEERS, UDPIN, Endpoint, EndpointUrl
 from tiltsitl.mavlink.framing import Parser
 from tiltsitl.sitl.protocol import autopilot, health

@@ -13,10 +13,10 @@ blast is a speed, measured by ``make fuzz``."""
 import random
 import time
 
-from bench.hostile import Hover, blast, dense_flood, malformed_mix
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Gcs, Server, free_udp_port
 
+from bench.hostile import Hover, blast, dense_flood, malformed_mix
 from tiltsitl.mavlink import checks, modes
 from tiltsitl.sitl.protocol import autopilot, health
 

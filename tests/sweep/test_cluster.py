@@ -17,12 +17,11 @@ from pathlib import Path
 
 import distributed  # the test extra pulls dask.distributed: the cluster path is always tested
 import pytest
-
 from test_sweep import MISSION as MINI_MISSION
+
 from tiltsitl import cli
 from tiltsitl.sweep import cluster as cluster_mod
 from tiltsitl.sweep import parts
-
 
 BIN = Path(sys.executable).parent
 START_DEADLINE_S = 90.0   # a scheduler and its workers up (importing dask and numba on a shared machine)

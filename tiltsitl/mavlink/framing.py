@@ -20,7 +20,7 @@ from collections.abc import Iterator
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from tiltsitl.mavlink import checks
+from tiltsitl.mavlink import checks, wire
 from tiltsitl.mavlink.wire import V1_MAGIC
 
 
@@ -118,6 +118,7 @@ def _bad_kind(msg) -> str | None:
     if isinstance(msg, mavlink.MAVLink_unknown):
         return checks.UNKNOWN_ID
     shortest, longest = payload_lengths(type(msg))
+    longest += wire.NEWER_EXTENSION_BYTES.get(msg.get_msgId(), 0)   # extensions newer than pymavlink's dialect
     length = msg.get_header().mlen
     if length > longest or length < (shortest if msg.get_msgbuf()[0] == V1_MAGIC else 1):
         return checks.BAD_LENGTH

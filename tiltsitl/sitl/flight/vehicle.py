@@ -12,6 +12,10 @@ Modes (PX4 custom modes, ``tiltsitl.mavlink.modes``):
   setpoints stream.
 * TAKEOFF (AUTO.TAKEOFF): climb at MPC_TKO_SPEED to the takeoff altitude above home, then HOLD.
 * LAND (AUTO.LAND): descend at MPC_LAND_SPEED; on touchdown disarm and return to HOLD.
+* MISSION (AUTO.MISSION), RTL (AUTO.RTL): the navigator's targets (``navigator.AutoModes``); MISSION
+  needs a mission on board and may be entered on the ground (it starts when armed: QGroundControl's
+  PX4 flow); RTL needs the vehicle armed. A landing that ends either mode disarms.
+* ORBIT (POSCTL.ORBIT, DO_ORBIT) and POSCTL (MANUAL_CONTROL sticks, ``sticks.Sticks``).
 
 Arming needs the vehicle on the ground, disarming too unless forced (PX4's magic 21196).
 
@@ -28,11 +32,15 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.base.layout import OUT, SETPOINT
 from tiltsitl.mavlink import modes
-from tiltsitl.sitl.flight import geofence, setpoints
+from tiltsitl.sitl.flight import geofence, navigator, setpoints
 from tiltsitl.sitl.flight.failsafes import Failsafes
+from tiltsitl.sitl.flight.land_detector import LandDetector
+from tiltsitl.sitl.flight.navigator import AutoModes
 from tiltsitl.sitl.flight.setpoints import AttitudeTarget, PositionTarget
+from tiltsitl.sitl.flight.sticks import Sticks
 
-SUPPORTED_MODES = (modes.HOLD, modes.OFFBOARD, modes.TAKEOFF, modes.LAND)
+SUPPORTED_MODES = (modes.HOLD, modes.OFFBOARD, modes.TAKEOFF, modes.LAND, modes.MISSION, modes.RTL, modes.POSCTL)
+AUTO_MODES = (modes.MISSION, modes.RTL)
 TAKEOFF_ACCEPT_M = 0.1             # takeoff is complete this close to its altitude
 LAND_TARGET_BELOW_GROUND_M = 1.0   # the descent aims below the ground so that it touches down for sure
 
@@ -66,6 +74,12 @@ class Vehicle:
         self._takeoff_alt_m = 0.0
         self._row = np.zeros(SETPOINT.size)
         self._row_key: tuple | None = None
+        self.auto = AutoModes(params)             # AUTO.MISSION and AUTO.RTL
+        self.land_detector = LandDetector(params)
+        self.sticks = Sticks(params)              # MANUAL_CONTROL in POSCTL
+        self.weight_n = 0.0                       # m g of the airframe (the land detector's scale)
+        self.gravity_m_s2 = 9.81                  # the airframe's (set with weight_n by the MAVLink side)
+        self.max_thrust_n = 0.0                   # 4 k_f n_max^2: thrust_body's scale
         self.failsafes = Failsafes(params, self)
 
     # --- the state, as the core last reported it ----------------------------------------------
@@ -73,13 +87,23 @@ class Vehicle:
     def update(self, time_s: float, out: np.ndarray) -> None:
         """Take the core's OUT row of the step that ended at ``time_s``; run failsafe and mode progress."""
         self._out = out
+        self.land_detector.update(time_s, out, self.weight_n, self.armed)
         self.failsafes.check_link(time_s)
         if not self.failsafes.check_offboard(time_s):  # when it acts, the mode makes no progress this step
             self._progress(time_s)
+        if self.mode == modes.POSCTL and self.armed and not self.sticks.fresh(time_s) and not self.sticks.lost_said:
+            self.sticks.lost_said = True
+            timeout = self._params.get("COM_RC_LOSS_T")
+            self.tell(mavlink.MAV_SEVERITY_WARNING, f"Manual control lost for {timeout:g} s (COM_RC_LOSS_T): holding")
+        reason = self.land_detector.auto_disarm(time_s) if self.armed else None
+        if reason is not None:   # any mode, OFFBOARD included (PX4's COM_DISARM_LAND, COM_DISARM_PRFLT)
+            self._disarmed()
+            self.tell(mavlink.MAV_SEVERITY_INFO, reason)
         self.failsafes.run_pending(time_s)
 
     def _progress(self, time_s: float) -> None:
-        """TAKEOFF reaching its altitude (then HOLD), LAND touching down (then disarmed, HOLD)."""
+        """TAKEOFF reaching its altitude (then HOLD), LAND touching down (then disarmed, HOLD), an orbit
+        done (then HOLD), MISSION and RTL flown by the navigator (a landing that ends them disarms)."""
         if self.armed and self.mode == modes.TAKEOFF:
             goal = self._takeoff_goal_z_m()
             _, reached = self._ramp_z(time_s, goal, self._params.get("MPC_TKO_SPEED"))
@@ -91,6 +115,14 @@ class Vehicle:
             self._disarmed()
             self.switch(modes.HOLD, time_s)
             self.tell(mavlink.MAV_SEVERITY_INFO, "Landing complete, disarmed")
+        elif self.armed and self.mode == modes.ORBIT and self.auto.orbit_done(time_s):
+            self.switch(modes.HOLD, time_s)
+            self.tell(mavlink.MAV_SEVERITY_INFO, "Orbit complete, holding")
+        elif self.armed and self.mode in AUTO_MODES:
+            done = self.auto.update(self.mode, time_s, self.pos_ned_m, self.yaw_rad, self.landed)
+            if done is not None:
+                self._disarmed()
+                self.tell(mavlink.MAV_SEVERITY_INFO, f"{done}, disarmed")
 
     @property
     def landed(self) -> bool:
@@ -110,10 +142,11 @@ class Vehicle:
         """MAV_LANDED_STATE_* for EXTENDED_SYS_STATE."""
         if self.armed and self.mode == modes.TAKEOFF:
             return mavlink.MAV_LANDED_STATE_TAKEOFF
-        if self.landed:
+        detector = self.land_detector
+        if self.landed or detector.landed:
             return mavlink.MAV_LANDED_STATE_ON_GROUND
-        if self.armed and self.mode == modes.LAND:
-            return mavlink.MAV_LANDED_STATE_LANDING
+        if self.armed and (self.mode == modes.LAND or self.auto.landing(self.mode) or detector.maybe_landed):
+            return mavlink.MAV_LANDED_STATE_LANDING   # maybe landed has no state of its own: still landing
         return mavlink.MAV_LANDED_STATE_IN_AIR
 
     @property
@@ -157,6 +190,13 @@ class Vehicle:
         if mode == modes.OFFBOARD and not self.streaming(time_s):
             return self._refuse(mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
                                 "Offboard rejected: stream setpoints first")
+        if mode == modes.MISSION and not self.auto.mission.items:
+            return self._refuse(mavlink.MAV_RESULT_DENIED, "Mission rejected: no mission uploaded")
+        if mode == modes.POSCTL and not self.sticks.fresh(time_s):
+            return self._refuse(mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
+                                "Position mode rejected: no MANUAL_CONTROL (sticks) received")
+        if mode == modes.RTL and not self.armed:
+            return self._refuse(mavlink.MAV_RESULT_TEMPORARILY_REJECTED, "Return rejected: not armed")
         self.failsafes.pilot_took_over(mode)
         if mode == self.mode:
             return mavlink.MAV_RESULT_ACCEPTED
@@ -185,17 +225,66 @@ class Vehicle:
             self.switch(modes.LAND, time_s)
         return mavlink.MAV_RESULT_ACCEPTED
 
+    def reposition(self, time_s: float, target_ned, speed_m_s: float | None, yaw_rad: float | None) -> int:
+        """DO_REPOSITION: HOLD, flying from the hold point (or from here) to ``target_ned``."""
+        if not self.armed or self.landed:
+            return self._refuse(mavlink.MAV_RESULT_TEMPORARILY_REJECTED, "Reposition rejected: not flying")
+        if self.mode == modes.HOLD:   # from the point held, or from where an earlier reposition has got to
+            start = self._anchor.pos_ned_m if self.auto.goto is None else self.auto.goto.position(time_s).pos_ned_m
+        else:
+            start = self.pos_ned_m
+        self.failsafes.pilot_took_over(modes.HOLD)
+        if self.mode != modes.HOLD:
+            self.switch(modes.HOLD, time_s)
+        yaw = self.yaw_rad if yaw_rad is None else yaw_rad
+        self.auto.reposition(time_s, start, yaw, target_ned, speed_m_s)
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    def start_orbit(self, time_s: float, center_ned, radius_m: float, speed_m_s: float, yaw_behaviour: int,
+                    orbits: float) -> int:
+        """DO_ORBIT: the ORBIT mode (POSCTL.ORBIT) round ``center_ned``."""
+        if not self.armed or self.landed:
+            return self._refuse(mavlink.MAV_RESULT_TEMPORARILY_REJECTED, "Orbit rejected: not flying")
+        self.failsafes.pilot_took_over(modes.ORBIT)
+        self.switch(modes.ORBIT, time_s)
+        self.auto.orbit = navigator.Orbit.start(self._params, self.auto.home, self.pos_ned_m, self.yaw_rad, time_s,
+                                                center_ned, radius_m, speed_m_s, yaw_behaviour, orbits)
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    def set_heading(self, time_s: float, yaw_rad: float) -> int:
+        """CONDITION_YAW as a command: the heading of HOLD (a reposition's too), MISSION or RTL."""
+        auto = self.auto
+        guidance = {modes.MISSION: auto.mission.guidance, modes.RTL: auto.rtl.guidance if auto.rtl else None,
+                    modes.HOLD: auto.goto}.get(self.mode)
+        if not self.armed or self.mode not in (modes.HOLD, modes.MISSION, modes.RTL):
+            return self._refuse(mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
+                                f"Condition yaw rejected in {modes.name_of(self.mode)} (HOLD, MISSION, RTL take it)")
+        if guidance is not None:
+            guidance.yaw_rad = yaw_rad
+        elif self.mode == modes.HOLD:
+            self._anchor = setpoints.hold(self._anchor.pos_ned_m, yaw_rad, time_s)
+        return mavlink.MAV_RESULT_ACCEPTED
+
     # --- offboard setpoints (raise setpoints.SetpointError when unusable) --------------------------
 
     def receive_position_target(self, msg, time_s: float) -> None:
         yaw_now = self.position_target.yaw_at(time_s) if self.position_target else self.yaw_rad
         target = setpoints.decode_position_target(msg, time_s, self.pos_ned_m, self.yaw_rad, yaw_now)
         geofence.check_target(target, self._params)  # a target beyond the fence is refused like a bad one
+        outside = self.auto.zone_refusal(target.pos_ned_m) if target.pos_mode == 0 else None
+        if outside is not None:
+            raise setpoints.SetpointError(f"x, y {outside}", "x, y")
         self.position_target = target
         self._last_setpoint_s = time_s
 
     def receive_attitude_target(self, msg, time_s: float) -> None:
-        self.attitude_target = setpoints.decode_attitude_target(msg, time_s)
+        target = setpoints.decode_attitude_target(msg, time_s)
+        quat_now = self._out[_QUAT] if self._out is not None else setpoints.IDENTITY
+        force = setpoints.thrust_body_target(msg, target, quat_now, time_s, self.weight_n / self.gravity_m_s2,
+                                             self.gravity_m_s2, self.max_thrust_n, self.yaw_rad)
+        self.attitude_target = target
+        if force is not None:   # thrust_body: a body force replaces the position target
+            self.position_target = force
         self._last_setpoint_s = time_s
 
     # --- what the core tracks ---------------------------------------------------------------------
@@ -212,8 +301,11 @@ class Vehicle:
             pos = self._ramp(time_s, self._takeoff_goal_z_m(), self._params.get("MPC_TKO_SPEED"))
         elif self.mode == modes.LAND:
             pos = self._ramp(time_s, LAND_TARGET_BELOW_GROUND_M, self._params.get("MPC_LAND_SPEED"))
+        elif self.mode == modes.POSCTL and self.armed:
+            pos, att = self.sticks.target(time_s)
         else:
-            pos = self._anchor
+            auto = self.auto.target(self.mode, time_s) if self.armed else None
+            pos, att = auto if auto is not None else (self._anchor, None)
         key = (pos, att)
         if key != self._row_key or pos.yaw_rate_rad_s != 0.0:
             setpoints.setpoint_row(pos, att, time_s, self._row)
@@ -224,6 +316,8 @@ class Vehicle:
 
     def switch(self, mode: int, time_s: float, anchor: PositionTarget | None = None) -> None:
         """Into ``mode`` now, from where the vehicle is (or from ``anchor``); no checks, nothing said."""
+        if mode != self.mode:
+            self.auto.leave(self.mode)
         self.mode = mode
         self._enter(time_s, anchor)
 
@@ -237,6 +331,12 @@ class Vehicle:
         """(Re)start the current mode from where the vehicle is now (or from ``anchor``)."""
         self._anchor = anchor or setpoints.hold(self.pos_ned_m, self.yaw_rad, time_s)
         self._mode_start_s = time_s
+        if self.mode == modes.POSCTL:
+            self.sticks.start(self.pos_ned_m, self.yaw_rad, time_s)
+        if self.armed and self.mode in AUTO_MODES:
+            self.auto.enter(self.mode, time_s, self.pos_ned_m, self.yaw_rad, self.landed)
+        else:
+            self.auto.goto = None   # a reposition ends where the mode is (re)entered
 
     def _takeoff_goal_z_m(self) -> float:
         return -self._takeoff_alt_m  # home is the origin of local NED, on the ground

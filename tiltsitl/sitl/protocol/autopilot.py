@@ -23,13 +23,16 @@ from tiltsitl.mavlink import checks, modes
 from tiltsitl.mavlink.wire import RESET_POSE_COMMAND
 from tiltsitl.sitl.flight import geofence
 from tiltsitl.sitl.flight.actuators import ActuatorMonitor
-from tiltsitl.sitl.flight.setpoints import SetpointError
+from tiltsitl.sitl.flight.plan_fence import ZoneMonitor
+from tiltsitl.sitl.flight.setpoints import SetpointError, global_as_local
 from tiltsitl.sitl.flight.vehicle import Vehicle
 from tiltsitl.sitl.protocol import params as param_protocol
 from tiltsitl.sitl.protocol import replies as messages
 from tiltsitl.sitl.protocol import streams
 from tiltsitl.sitl.protocol.channel import Channel
 from tiltsitl.sitl.protocol.health import LinkHealth
+from tiltsitl.sitl.protocol.missions import MissionService
+from tiltsitl.sitl.protocol.nav_commands import NavCommands
 from tiltsitl.sitl.protocol.throttle import Throttle
 from tiltsitl.telemetry import messages as telemetry
 
@@ -38,7 +41,7 @@ BROADCAST = 0
 FORCE_MAGIC = 21196                   # PX4: param2 of COMPONENT_ARM_DISARM that skips the checks
 ARM, DISARM = 1.0, 0.0
 SETPOINT_WARN_PERIOD_S = 5.0          # a bad setpoint stream is reported at most this often (sim s)
-SETPOINT_TYPES = ("SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET")
+SETPOINT_TYPES = ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT", "SET_ATTITUDE_TARGET")
 HANDLER_ERRORS_PRINTED = 5            # tracebacks of failing handlers shown on the console
 TEXT_REPEAT_S, TEXT_BURST = 1.0, 10   # STATUSTEXT below CRITICAL: a text once, and 10 texts in all, per 1 sim s
 _O = OUT.col
@@ -55,6 +58,9 @@ class Autopilot:
         self.fleet = fleet
         self.params = store
         self.vehicle = Vehicle(store)
+        af = fleet.airframe
+        self.vehicle.weight_n, self.vehicle.gravity_m_s2 = af.mass_kg * af.gravity_m_s2, af.gravity_m_s2
+        self.vehicle.max_thrust_n = 4.0 * af.kf_n_s2 * af.motor_max_rad_s ** 2
         self.channels = channels
         self.console = console
         self.start_unix_s = start_unix_s
@@ -70,6 +76,7 @@ class Autopilot:
         self.texts_held = 0
         self.link_health = LinkHealth()
         self._fence = geofence.Monitor()
+        self._zones = ZoneMonitor()
         self.actuators = ActuatorMonitor()   # saturation and a failed motor, told
         self.signing = None                  # a signing.Signing when the links are signed (the shell's)
         self._motor_max_rad_s = fleet.airframe.motor_max_rad_s
@@ -80,6 +87,8 @@ class Autopilot:
             "SETUP_SIGNING": self._on_setup_signing,
             "COMMAND_INT": self._on_command_int,
             "SET_POSITION_TARGET_LOCAL_NED": self._on_position_target,
+            "SET_POSITION_TARGET_GLOBAL_INT": self._on_global_position_target,
+            "MANUAL_CONTROL": self._on_manual_control,
             "SET_ATTITUDE_TARGET": self._on_attitude_target,
             "SET_MODE": self._on_set_mode,
             "PARAM_REQUEST_LIST": self._on_param_request_list,
@@ -89,9 +98,9 @@ class Autopilot:
             "PING": self._on_ping,
             "TIMESYNC": self._on_timesync,
             "FILE_TRANSFER_PROTOCOL": self._on_ftp,
-            "MISSION_REQUEST_LIST": lambda msg, ch: ch.send(messages.mission_count_empty(msg)),
-            "MISSION_COUNT": lambda msg, ch: ch.send(messages.mission_unsupported(msg)),
         }
+        self.missions = MissionService(self)   # missions.py: the mission microservice and commands
+        self._handlers.update(self.missions.handlers)
         self._commands: dict[int, Callable[[list, object, Channel], Reply]] = {
             mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
             mavlink.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
@@ -104,6 +113,8 @@ class Autopilot:
             mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
                 lambda p, msg, ch: self._request(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION),
             RESET_POSE_COMMAND: self._cmd_reset_pose,
+            **self.missions.commands,
+            **NavCommands(self).commands,
         }
         # the vehicle's status streams (the OUT-row streams are telemetry.STREAMS, shared with the headless log)
         self._status_builders: dict[str, Callable[[int, int], list]] = {
@@ -112,6 +123,7 @@ class Autopilot:
                 signing_dropped=self.signing.total_dropped if self.signing else 0)],
             "EXTENDED_SYS_STATE": lambda ms, us: [messages.extended_sys_state(self.vehicle.landed_state)],
             "SYSTEM_TIME": lambda ms, us: [messages.system_time(round(self.start_unix_s * 1e6) + us, ms)],
+            "MISSION_CURRENT": lambda ms, us: self.missions.current_messages(),
         }
         missing = set(streams.NAMES) - set(telemetry.STREAMS) - set(self._status_builders)
         if missing:
@@ -159,6 +171,7 @@ class Autopilot:
     def after_step(self) -> None:
         """After each advance of the core: vehicle logic, then the telemetry due on each channel."""
         self.vehicle.update(self.time_s, self._out)
+        self.missions.tick()
         self._watch_actuators_and_signing()
         self._check_fence()
         self._sync()
@@ -174,7 +187,7 @@ class Autopilot:
             return
         self._statustext_id = self._statustext_id % messages.UINT16_MAX + 1
         for msg in messages.statustexts(severity, text, self._statustext_id):
-            self._broadcast(msg)
+            self.broadcast(msg)
         self.console(text)
 
     def _for_us(self, msg) -> bool:
@@ -341,6 +354,14 @@ class Autopilot:
     def _on_position_target(self, msg, ch: Channel) -> None:
         self._setpoint(self.vehicle.receive_position_target, msg)
 
+    def _on_global_position_target(self, msg, ch: Channel) -> None:
+        """As the LOCAL_NED target it names, its place turned into local NED about home."""
+        self._setpoint(lambda m, t: self.vehicle.receive_position_target(global_as_local(m, self.home), t), msg)
+
+    def _on_manual_control(self, msg, ch: Channel) -> None:
+        if msg.target in (BROADCAST, self.system_id):   # its target field is ``target``, not target_system
+            self._setpoint(self.vehicle.sticks.receive, msg)
+
     def _on_attitude_target(self, msg, ch: Channel) -> None:
         self._setpoint(self.vehicle.receive_attitude_target, msg)
 
@@ -372,8 +393,13 @@ class Autopilot:
     def _check_fence(self) -> None:
         """The vehicle itself beyond the geofence: GF_ACTION, said once per breach."""
         v = self.vehicle
-        breach = self._fence.update(v.pos_ned_m, self.params, flying=v.armed and not v.landed)
-        if breach is not None:
+        flying = v.armed and not v.landed
+        breach = self._fence.update(v.pos_ned_m, self.params, flying=flying)
+        zone = self._zones.update(v.pos_ned_m, v.auto.zones) if flying else None   # the uploaded fence
+        if breach is None and zone is not None:
+            action = int(self.params.get("GF_ACTION"))
+            breach = action, f"Geofence breached: {zone}: {geofence.ACTION_NAMES[action]}"
+        if breach is not None and breach[0] != geofence.NONE:
             action, text = breach
             self.statustext(geofence.SEVERITY, text)
             geofence.act(action, v, self.time_s)
@@ -418,11 +444,11 @@ class Autopilot:
             return
         for c in self.channels:
             c.packer.system_id = self.system_id
-        self._broadcast(param_protocol.param_value(self.params, name))
+        self.broadcast(param_protocol.param_value(self.params, name))
 
     # --- telemetry ------------------------------------------------------------------------------------
 
-    def _broadcast(self, msg) -> None:
+    def broadcast(self, msg) -> None:
         for ch in self.channels:
             ch.send(msg)
 
