@@ -20,7 +20,7 @@ from pathlib import Path
 import numba as nb
 import numpy as np
 
-from bench.report import AT_LEAST, AT_MOST, Measurement
+from bench.report import AT_LEAST, AT_MOST, Measurement, median_of
 from tiltsitl.allocation import constrained, linear
 from tiltsitl.base import airframe
 from tiltsitl.base.layout import CTRL, OUT, STATE
@@ -67,12 +67,6 @@ def _steps_per_s(n: int, sim_s: float, reps: int, params: dict = PARAMS) -> tupl
     trials = [_timed_advance(n, sim_s, params) for _ in range(reps)]
     samples = [t["steps"] / t["wall_s"] for t in trials]
     return float(np.median(samples)), samples, trials
-
-
-def _median_of(figure, reps: int) -> tuple[float, list[float]]:
-    """(median, samples) of ``reps`` calls of ``figure``, each returning its own measured value."""
-    samples = [float(figure()) for _ in range(reps)]
-    return float(np.median(samples)), samples
 
 
 def single_vehicle(sim_s: float, reps: int) -> list[Measurement]:
@@ -222,7 +216,7 @@ def allocation_cost(reps: int, calls: int) -> list[Measurement]:
     for key, label, w, con in (("alloc_ns_linear", "allocation, linear (eq. 35, clipping)", fit, False),
                                ("alloc_ns_constrained_fit", "allocation, constrained, wrench fits", fit, True),
                                ("alloc_ns_constrained_sat", "allocation, constrained, saturated", sat, True)):
-        med, samples = _median_of(lambda: _ns_per_allocation(af, w, con, calls), reps)
+        med, samples = median_of(lambda: _ns_per_allocation(af, w, con, calls), reps)
         out.append(Measurement(key, label, med, "ns", samples, ALLOC_BUDGET_NS, AT_MOST,
                                f"mean over {len(w)} wrenches of case c's size, 600 rad/s motors"))
     worst = [max(_ns_per_allocation(af, sat[i:i + 1], True, calls // len(sat)) for i in range(len(sat)))
@@ -240,7 +234,7 @@ def allocation_cost(reps: int, calls: int) -> list[Measurement]:
         return 2.0 * CONTROL_HZ / (time.perf_counter() - t0)
 
     steps()  # compiled before timing
-    med, samples = _median_of(steps, reps)
+    med, samples = median_of(steps, reps)
     out.append(Measurement("single_steps_per_s_alloc1", "single vehicle, CTL_ALLOC=1, 600 rad/s, steps/s", med,
                            "steps/s", samples, CONTROL_HZ, AT_LEAST,
                            "case c's start-up from rest, 2 s per repetition; target: real time (1 ms a step)"))

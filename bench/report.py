@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import statistics
 import platform
 import time
 from dataclasses import asdict, dataclass, field
@@ -106,3 +107,10 @@ def write_json(path: Path, measurements: list[Measurement], quick: bool, loads: 
     doc = {"quick": quick, "machine": {**machine(), "load_average_1min": loads},
            "measurements": {m.key: m.as_dict() for m in measurements}}
     path.write_text(json.dumps(jsonable(doc), indent=2, allow_nan=False) + "\n")
+
+
+def median_of(figure, reps: int) -> tuple[float, list[float]]:
+    """(median, samples) of ``reps`` calls of ``figure``, each returning the value it measured itself
+    (a rate from counted steps and a wall time taken around the work, never the call's own duration)."""
+    samples = [float(figure()) for _ in range(reps)]
+    return statistics.median(samples), samples

@@ -56,7 +56,7 @@ def _sitl(quick: bool) -> list[report.Measurement]:
 
 
 def _sweep(quick: bool) -> list[report.Measurement]:
-    import sweep_figures
+    from bench import sweep_figures  # dask and the sweep's modules load only when its section runs
 
     return sweep_figures.all_figures(quick=quick)
 

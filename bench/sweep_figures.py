@@ -21,15 +21,14 @@ import tempfile
 import time
 from pathlib import Path
 
-from report import AT_LEAST, AT_MOST, Measurement, timed_median
+from bench.report import AT_LEAST, AT_MOST, Measurement, median_of
 
 from tiltsitl import core, runner
 from tiltsitl.base import airframe
 from tiltsitl.reference import mission
 from tiltsitl.sweep import batch
 
-REPO = Path(__file__).resolve().parent.parent
-MISSION = REPO / "mission" / "sweep_inertia.toml"
+MISSION = mission.resolve("sweep_inertia")   # the shipped mission, wherever the package is installed
 TILTSITL = Path(sys.executable).parent / "tiltsitl"
 TARGET_RATIO = 0.8                  # end to end / core alone
 TARGET_BYTES_IN_FLIGHT = 10 * 1024  # per vehicle in flight
@@ -84,7 +83,7 @@ def sweep_process(n: int, *extra: str, mission_path: Path = MISSION) -> tuple[fl
 
 def end_to_end(n: int, reps: int) -> list[Measurement]:
     steps = batch.vehicle_steps(_vehicles(n))
-    core_rate, core_samples = timed_median(lambda: core_alone_steps_per_s(n), reps)
+    core_rate, core_samples = median_of(lambda: core_alone_steps_per_s(n), reps)
     runs = [sweep_process(n) for _ in range(reps)]
     e2e = sorted(steps / w for w, _, _ in runs)
     e2e_rate = e2e[len(e2e) // 2]
