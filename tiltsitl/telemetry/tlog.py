@@ -218,7 +218,7 @@ def due_rows(time_s: np.ndarray, rate_hz: float) -> np.ndarray:
 Builder = Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[type, dict[str, np.ndarray], int]]
 
 
-def _builders(*, home: telemetry.Home, motor_max_rad_s: float | None, gravity_m_s2: float, armed: bool,
+def stream_builders(*, home: telemetry.Home, motor_max_rad_s: float | None, gravity_m_s2: float, armed: bool,
               custom_mode: int, system_status: int) -> dict[str, Builder]:
     """Stream name -> its Builder, for the options of one run."""
     T, M = telemetry, mavlink
@@ -263,7 +263,7 @@ def headless_streams(log_rows: np.ndarray, *, rates_hz: dict[str, float] | None 
     unknown = set(rates) - set(telemetry.STREAMED)
     if unknown:
         raise ValueError(f"unknown telemetry streams {sorted(unknown)}; known: {', '.join(telemetry.STREAMED)}")
-    builders = _builders(home=home, motor_max_rad_s=motor_max_rad_s, gravity_m_s2=gravity_m_s2, armed=armed,
+    builders = stream_builders(home=home, motor_max_rad_s=motor_max_rad_s, gravity_m_s2=gravity_m_s2, armed=armed,
                          custom_mode=custom_mode, system_status=system_status)
     time_s = rows[:, OUT.time_s]
     sampled: dict[float, tuple] = {}  # rate -> (row indices, rows, time_boot_ms, time_usec), shared by streams
@@ -282,49 +282,70 @@ def headless_streams(log_rows: np.ndarray, *, rates_hz: dict[str, float] | None 
     return streams
 
 
+def frame_matrix(groups: list[tuple[type, np.ndarray]], seq: np.ndarray, system_id, component_id, *,
+                 prefix_bytes: int = 0, suffix_bytes: int = 0, incompat_flags: int = 0
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """MAVLink 2 frames of many messages laid out as rows of one byte matrix, checksummed together.
+
+    ``groups``: (message class, untruncated payloads (m, L) uint8) in row order; ``seq``, ``system_id``
+    (scalar or per row) number and address them. Each row holds ``prefix_bytes`` free bytes (a .tlog
+    timestamp), the header, the zero-truncated payload and the CRC (covering ``incompat_flags``),
+    then room for ``suffix_bytes`` (a signature). Returns (frames, end) with end[i] the column just
+    past row i's CRC; the rows are not cut to their lengths."""
+    lengths = [truncated_lengths(payload) for _, payload in groups]
+    plen = np.concatenate(lengths)
+    n = len(plen)
+    body = prefix_bytes + HEADER_BYTES
+    frames = np.zeros((n, body + int(plen.max()) + CRC_BYTES + suffix_bytes), dtype=np.uint8)
+    start = 0
+    for (cls, payload), L in zip(groups, lengths):
+        rows = slice(start, start + len(L))
+        frames[rows, prefix_bytes + 7:body] = np.frombuffer(int(cls.id).to_bytes(3, "little"), dtype=np.uint8)
+        frames[rows, body:body + int(L.max())] = payload[:, :int(L.max())]
+        frames[np.arange(rows.start, rows.stop), body + L] = cls.crc_extra  # where the CRC goes
+        start += len(L)
+    header = frames[:, prefix_bytes:body]
+    header[:, 0] = mavlink.PROTOCOL_MARKER_V2
+    header[:, 1] = plen
+    header[:, 2] = incompat_flags
+    header[:, 4] = np.asarray(seq) % SEQ_MODULO
+    header[:, 5] = system_id
+    header[:, 6] = component_id
+    crc = crc_many(frames[:, prefix_bytes + _CRC_FIRST:], HEADER_BYTES - _CRC_FIRST + plen + 1)
+    every = np.arange(n)
+    frames[every, body + plen] = crc & 0xFF
+    frames[every, body + plen + 1] = crc >> 8
+    return frames, body + plen + CRC_BYTES
+
+
+def cut_rows(frames: np.ndarray, ends: np.ndarray) -> bytes:
+    """The rows of a frame matrix, each cut at its end column, one after the other."""
+    cols = np.arange(frames.shape[1], dtype=np.uint16)
+    return frames[cols < np.asarray(ends, dtype=np.uint16)[:, None]].tobytes()
+
+
 def encode_streams(streams: list[Stream], record_time_us: np.ndarray, *, system_id: int = 1,
                    component_id: int = mavlink.MAV_COMP_ID_AUTOPILOT1, first_seq: int = 0) -> bytes:
     """.tlog records of every message of ``streams``, ordered by row, then by slot; sequence numbers
     run over all of them from ``first_seq``. ``record_time_us`` (per log row) stamps the records.
 
-    All records are laid out as rows of one byte matrix (stream by stream), checksummed together,
-    then put in sending order and cut to their lengths."""
+    All records are laid out as rows of one byte matrix (stream by stream, ``frame_matrix``), then
+    put in sending order and cut to their lengths."""
     streams = [s for s in streams if len(s.rows)]
     if not streams:
         return b""
     stamps = np.asarray(record_time_us, dtype=np.int64)
-    payloads = [encode_payloads(s.cls, s.fields, len(s.rows)) for s in streams]
-    lengths = [truncated_lengths(p) for p in payloads]
-    plen = np.concatenate(lengths)
-    n = len(plen)
-    body = TIMESTAMP_BYTES + HEADER_BYTES
-    frames = np.zeros((n, body + int(plen.max()) + CRC_BYTES), dtype=np.uint8)
-    start = 0
-    for s, payload, L in zip(streams, payloads, lengths):
-        rows = slice(start, start + len(L))
-        frames[rows, :TIMESTAMP_BYTES] = stamps[s.rows].astype(">u8").view(np.uint8).reshape(-1, TIMESTAMP_BYTES)
-        frames[rows, TIMESTAMP_BYTES + 7:body] = np.frombuffer(int(s.cls.id).to_bytes(3, "little"), dtype=np.uint8)
-        frames[rows, body:body + int(L.max())] = payload[:, :int(L.max())]
-        frames[np.arange(rows.start, rows.stop), body + L] = s.cls.crc_extra  # where the CRC goes
-        start += len(L)
+    n = sum(len(s.rows) for s in streams)
     n_slots = 1 + max(int(s.slot.max()) for s in streams)
     keys = np.concatenate([s.rows.astype(np.int64) * n_slots + s.slot for s in streams])
     send_order = np.argsort(keys, kind="stable")
     seq = np.empty(n, dtype=np.int64)
-    seq[send_order] = (first_seq + np.arange(n)) % SEQ_MODULO
-    header = frames[:, TIMESTAMP_BYTES:body]
-    header[:, 0] = mavlink.PROTOCOL_MARKER_V2
-    header[:, 1] = plen
-    header[:, 4] = seq
-    header[:, 5] = system_id
-    header[:, 6] = component_id
-    crc = crc_many(frames[:, TIMESTAMP_BYTES + _CRC_FIRST:], HEADER_BYTES - _CRC_FIRST + plen + 1)
-    every = np.arange(n)
-    frames[every, body + plen] = crc & 0xFF
-    frames[every, body + plen + 1] = crc >> 8
-    frames = frames[send_order]
-    ends = (body + CRC_BYTES + plen[send_order]).astype(np.uint16)
-    return frames[np.arange(frames.shape[1], dtype=np.uint16) < ends[:, None]].tobytes()
+    seq[send_order] = first_seq + np.arange(n)
+    groups = [(s.cls, encode_payloads(s.cls, s.fields, len(s.rows))) for s in streams]
+    frames, ends = frame_matrix(groups, seq, system_id, component_id, prefix_bytes=TIMESTAMP_BYTES)
+    record_rows = np.concatenate([s.rows for s in streams])
+    frames[:, :TIMESTAMP_BYTES] = stamps[record_rows].astype(">u8").view(np.uint8).reshape(-1, TIMESTAMP_BYTES)
+    return cut_rows(frames[send_order], ends[send_order])
 
 
 def encode_headless(log_rows: np.ndarray, *, system_id: int = 1, component_id: int = mavlink.MAV_COMP_ID_AUTOPILOT1,

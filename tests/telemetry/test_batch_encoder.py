@@ -1,0 +1,137 @@
+"""The live links' vectorised packer against pymavlink's own packing, byte for byte, signing included."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from tiltsitl import core
+from tiltsitl.base import airframe, math3d
+from tiltsitl.base.layout import OUT
+from tiltsitl.telemetry import batch_encoder as be
+from tiltsitl.telemetry import messages as T
+
+MOTOR_MAX = 1300.0
+KEY = bytes(range(32))
+
+
+@pytest.fixture(scope="module")
+def rows() -> np.ndarray:
+    """Rows of a real disturbed run; one with a NaN position target, one far beyond any latitude."""
+    q = math3d.quat_from_euler(*np.radians([10.0, 15.0, 20.0]))
+    fleet = core.Fleet.create(airframe.load(), {"SIM_DIST_TYPE": 1})
+    log = fleet.advance(1.0, core.hold_setpoint((0.0, 0.0, -3.0), q), log_hz=50.0)[0].copy()
+    log[3, OUT["sp_pos_ned_m"]] = np.nan
+    log[5, OUT["pos_ned_m"]] = [1e9, 0.0, 0.0]   # GLOBAL_POSITION_INT cannot carry it: lat beyond int32
+    return log
+
+
+def one_by_one(name: str, row: np.ndarray, home: T.Home) -> list:
+    ms, us = round(row[OUT.time_s] * 1e3), round(row[OUT.time_s] * 1e6)
+    return {
+        "LOCAL_POSITION_NED": lambda: [T.local_position_ned(row, ms)],
+        "GLOBAL_POSITION_INT": lambda: [T.global_position_int(row, ms, home)],
+        "ATTITUDE": lambda: [T.attitude(row, ms)],
+        "ATTITUDE_QUATERNION": lambda: [T.attitude_quaternion(row, ms)],
+        "POSITION_TARGET_LOCAL_NED": lambda: [T.position_target_local_ned(row, ms)],
+        "ATTITUDE_TARGET": lambda: [T.attitude_target(row, ms)],
+        "HIGHRES_IMU": lambda: [T.highres_imu(row, us)],
+        "ACTUATOR_OUTPUT_STATUS": lambda: [T.actuator_output_status(row, us)],
+        "SERVO_OUTPUT_RAW": lambda: [T.servo_output_raw(row, us, MOTOR_MAX)],
+        "DEBUG_VECT": lambda: T.debug_vects(row, us),
+    }[name]()
+
+
+def links(signed: bool):
+    """Three links as the SITL has them: two of system 7 (one signed when asked), one of system 3."""
+    out = []
+    for sysid, seq, sign in ((7, 250, signed), (7, 0, False), (3, 17, False)):
+        mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
+        mav.seq = seq
+        if sign:
+            mav.signing.secret_key = KEY
+            mav.signing.sign_outgoing = True
+            mav.signing.link_id = 4
+            mav.signing.timestamp = 123_456_789_000
+        out.append(mav)
+    return out
+
+
+def reference(rows, jobs_spec, mavs, home) -> list[list[bytes]]:
+    """pymavlink: each job's messages packed in STREAMED order; a message struct cannot pack is skipped."""
+    out = []
+    for link, row, names in jobs_spec:
+        mav, packets = mavs[link], []
+        for name in sorted(names, key=T.STREAMED.index):
+            for msg in one_by_one(name, rows[row], home):
+                try:
+                    packets.append(msg.pack(mav))
+                except Exception:  # noqa: BLE001 - struct.error: what no message can carry
+                    continue
+                mav.seq = (mav.seq + 1) % 256
+        out.append(packets)
+    return out
+
+
+@pytest.mark.parametrize("signed", [False, True])
+def test_packets_equal_pymavlink_packing(rows, signed):
+    home = T.Home(47.0, 8.0, 400.0)
+    spec = [(0, 0, be.ROW_STREAMS), (1, 1, ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION")),
+            (0, 3, be.ROW_STREAMS), (2, 5, ("GLOBAL_POSITION_INT", "ATTITUDE")),
+            (0, 5, ("DEBUG_VECT", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED")), (2, 7, be.ROW_STREAMS)]
+    expected = reference(rows, spec, links(signed), home)
+    mavs = links(signed)
+    packed = be.pack(rows, [be.Job(mavs[link], row, tuple(names)) for link, row, names in spec],
+                     be.RowContext(home, MOTOR_MAX))
+    for got, want in zip(packed.packets, expected):
+        assert [p.hex() for p in got] == [p.hex() for p in want]
+    assert packed.failed == {"GLOBAL_POSITION_INT": 2}
+    ref = links(signed)
+    reference(rows, spec, ref, home)
+    assert [m.seq for m in mavs] == [m.seq for m in ref]                       # sequences moved on alike
+    assert [m.signing.timestamp for m in mavs] == [m.signing.timestamp for m in ref]
+    if signed:
+        assert all(p[2] & be.MAVLINK_IFLAG_SIGNED for p in packed.packets[0])
+        assert not any(p[2] & be.MAVLINK_IFLAG_SIGNED for p in packed.packets[1])
+
+
+def test_a_signed_packet_is_verified_by_a_receiver_with_the_key(rows):
+    """An independent check of the signature: pymavlink's parser with the key takes the packets, one
+    with another key refuses them."""
+    mav = links(True)[0]
+    packets = be.pack(rows, [be.Job(mav, 2, be.ROW_STREAMS)], be.RowContext(motor_max_rad_s=MOTOR_MAX)).packets[0]
+    for key, taken in ((KEY, len(packets)), (bytes(32), 0)):
+        rx = mavlink.MAVLink(None)
+        rx.signing.secret_key = key
+        rx.signing.allow_unsigned_callback = lambda *a: False
+        taken_here = 0
+        for packet in packets:
+            try:
+                taken_here += rx.parse_char(packet) is not None
+            except mavlink.MAVError:  # "Invalid signature"
+                pass
+        assert taken_here == taken
+
+
+def test_nothing_asked_nothing_packed(rows):
+    mav = links(False)[0]
+    assert be.pack(rows, [be.Job(mav, 0, ())]).packets == [[]]
+    assert mav.seq == 250
+
+
+def test_a_stream_not_of_rows_is_refused(rows):
+    with pytest.raises(ValueError, match="HEARTBEAT is not a stream of OUT rows"):
+        be.pack(rows, [be.Job(links(False)[0], 0, ("HEARTBEAT",))])
+
+
+def test_carriable_flags_out_of_range_fields():
+    cls = mavlink.MAVLink_global_position_int_message
+    f = {name: np.zeros(3, dtype=np.int64) for name in cls.fieldnames}
+    f["lat"] = np.array([0, 2**31, -2**31])
+    f["hdg"] = np.array([65535, 0, 0])
+    assert be.carriable(cls, f, 3).tolist() == [True, False, True]
+    cls = mavlink.MAVLink_local_position_ned_message
+    f = {name: np.zeros(2) for name in cls.fieldnames}
+    f["x"] = np.array([np.nan, 1e39])   # NaN packs (struct takes it), 1e39 does not fit a float32
+    assert be.carriable(cls, f, 2).tolist() == [True, False]
