@@ -45,17 +45,18 @@ def free_udp_port() -> int:
 class Server:
     """``tiltsitl serve`` on a fresh loopback port, stopped by SIGTERM on exit."""
 
-    def __init__(self, speed: float, *extra: str):
+    def __init__(self, speed: float, *extra: str, env: dict | None = None):
         self.port = free_udp_port()
         self.speed = speed
         self.args = [sys.executable, "-m", "tiltsitl.cli", "serve", "--endpoint", f"udpin:{HOST}:{self.port}",
                      "--speed", f"{speed:g}", *extra]
         self.output = ""
+        self.env = env or {}   # added to the environment (PYTHONPATH: another tree's tiltsitl)
         self.proc: subprocess.Popen | None = None
 
     def __enter__(self) -> "Server":
         self.proc = subprocess.Popen(self.args, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                     text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                                     text=True, env={**os.environ, "PYTHONUNBUFFERED": "1", **self.env})
         return self
 
     def __exit__(self, *exc) -> None:

@@ -20,6 +20,7 @@
 
 from __future__ import annotations
 
+import os
 import random
 import statistics
 import time
@@ -52,6 +53,13 @@ TARGET_LATENCY_PERIODS = 2.0
 ECHO_INTERVAL_US = 1000
 
 
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process so far, from /proc/PID/stat (fields 14 and 15, in ticks)."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rpartition(")")[2].split()  # after the command name, which may hold blanks
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def _clock_samples(samples: list, data: bytes, wall: float, ids=(LOCAL_POSITION_NED,)) -> None:
     """Append (wall, time_boot_ms) of every frame of the given ids in a datagram."""
     for msgid, payload in frames(data):
@@ -74,21 +82,26 @@ def _sustained(speed: float, achieved: float, telemetry_hz: float) -> bool:
 
 # --- speed ----------------------------------------------------------------------------------------
 
-def speed_trial(speed: float, window_s: float) -> tuple[float, float]:
-    """(achieved speed, LOCAL_POSITION_NED rate in vehicle time) of a server at ``speed``."""
-    with Server(speed) as srv:
+def speed_trial(speed: float, window_s: float, *extra: str, env: dict | None = None) -> tuple[float, float, float]:
+    """(achieved speed, LOCAL_POSITION_NED rate in vehicle time, cores used) of a server at ``speed``;
+    the cores are the server's CPU seconds (/proc) per wall second over the measuring window."""
+    with Server(speed, *extra, env=env) as srv:
         link = Link(srv)
         if not connect(link):
             raise RuntimeError(f"tiltsitl serve did not answer: {srv.proc.args}")
-        start, samples, beat = time.monotonic(), [], 0.0
+        start, samples, beat, cpu = time.monotonic(), [], 0.0, None
         for wall, data in link.datagrams(WARMUP_WALL_S + window_s):
             if wall >= beat:
                 link.heartbeat()
                 beat = wall + HEARTBEAT_WALL_S
             if wall >= start + WARMUP_WALL_S:
+                if cpu is None:
+                    cpu = (wall, cpu_seconds(srv.proc.pid))
                 _clock_samples(samples, data, wall)
+        end = (time.monotonic(), cpu_seconds(srv.proc.pid))
         link.close()
-    return _speed_and_rate(samples)
+    cores = (end[1] - cpu[1]) / (end[0] - cpu[0]) if cpu and end[0] > cpu[0] else 0.0
+    return (*_speed_and_rate(samples), cores)
 
 
 def highest_speed(ladder: list[float], window_s: float, bisections: int) -> tuple[float, list[dict]]:
@@ -96,9 +109,9 @@ def highest_speed(ladder: list[float], window_s: float, bisections: int) -> tupl
     trials = []
 
     def ok(speed: float) -> bool:
-        achieved, rate = speed_trial(speed, window_s)
+        achieved, rate, cores = speed_trial(speed, window_s)
         good = _sustained(speed, achieved, rate)
-        trials.append({"speed": speed, "achieved": achieved, "telemetry_hz": rate, "sustained": good})
+        trials.append({"speed": speed, "achieved": achieved, "telemetry_hz": rate, "cores": cores, "sustained": good})
         return good
 
     best, worst = 0.0, None

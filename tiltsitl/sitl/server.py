@@ -5,7 +5,9 @@ It owns what the rest does not touch: sockets (``endpoint``), the wall clock (``
 advance the core by one or two control periods with the vehicle's SETPOINT row, let the autopilot
 run its logic and queue the telemetry that is due, send it; then wait, listening, until the next
 control period is due in wall time x --speed. A setpoint is thus used within MAX_CHUNK_STEPS control
-periods of its arrival. If the machine cannot keep up, the console and a STATUSTEXT say so with
+periods of its arrival (in a fast run, within CHUNK_WALL_S of wall time; see chunk_steps). The OUT-row
+telemetry of all links is framed in one vectorised pass (``telemetry.batch_encoder``); in a fast run
+that pass gathers the rows of several steps. If the machine cannot keep up, the console and a STATUSTEXT say so with
 the speed achieved.
 """
 
@@ -41,6 +43,13 @@ DEFAULT_ENDPOINTS = ("udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540", "udpin:
 MAX_CHUNK_STEPS = 2       # control periods advanced between two looks at the sockets
 INPUT_SHARE = 0.5         # behind schedule, a look at the sockets takes at most this share of a chunk's wall time
 PACKETS_PER_TURN = 8      # packets handled from one socket before the next one's turn
+# Fast runs: a chunk may hold as many control periods as take CHUNK_WALL_S of wall time at --speed (a
+# setpoint waits at most that long, in wall time), and from BATCH_MIN_SPEED on the OUT-row telemetry
+# of the steps of PACK_WALL_S is framed in one pass (it leaves at most that much later). Below, a step
+# is as at x1: MAX_CHUNK_STEPS periods, its telemetry sent at once.
+CHUNK_WALL_S = 2e-4
+BATCH_MIN_SPEED = 20.0
+PACK_WALL_S = 2e-3
 
 
 @dataclass
@@ -168,6 +177,11 @@ def run(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def chunk_steps(speed: float, control_rate_hz: float) -> int:
+    """Control periods a chunk may hold: MAX_CHUNK_STEPS, or those of CHUNK_WALL_S at ``speed``."""
+    return max(MAX_CHUNK_STEPS, int(CHUNK_WALL_S * speed * control_rate_hz))
+
+
 class Shell:
     """Sockets, clock and log around one Autopilot; ``run()`` until ``request_stop``."""
 
@@ -197,6 +211,9 @@ class Shell:
         self._stop = False
         self._wall_start = time.monotonic()
         self._rate_col = core.P.CTL_RATE_HZ
+        self.chunk_steps = chunk_steps(speed, float(fleet.row[0, self._rate_col]))
+        self.autopilot.defer_rows = speed >= BATCH_MIN_SPEED
+        self._rows_flushed = time.monotonic()
 
     @property
     def received_packets(self) -> int:
@@ -240,7 +257,7 @@ class Shell:
                 continue
             self._receive(0.0)
             behind_steps = int(-ahead * self.speed * row[self._rate_col])
-            self._step(min(MAX_CHUNK_STEPS, 1 + behind_steps))
+            self._step(min(self.chunk_steps, 1 + behind_steps))
 
     def _step(self, n_steps: int) -> None:
         fleet = self.fleet
@@ -298,6 +315,9 @@ class Shell:
     def _send(self) -> None:
         if self.signing is not None:
             self.signing.tick(time.time())
+        if self.autopilot.defer_rows and time.monotonic() - self._rows_flushed >= PACK_WALL_S:
+            self.autopilot.flush_rows()
+            self._rows_flushed = time.monotonic()
         for ep, ch in zip(self.endpoints, self.channels):
             if ch.pending:
                 ep.send(ch.take())

@@ -29,6 +29,11 @@ MAVLINK_IFLAG_SIGNED = 0x01
 SIGNATURE_BYTES = 13          # link id (1), timestamp (6, 10 us since 2015), SHA-256 prefix (6)
 _SIG_HASH_BYTES = 6
 _FLOAT32_MAX = float(np.finfo(np.float32).max)
+# Rows whose values all stay below this (NaN allowed) and whose pose is finite make messages that every
+# field can carry (positions within 1000 km of home, times within 11 days): the field by field check
+# (``carriable``) is needed only beyond.
+SAFE_ROW_BOUND = 1e6
+_POSE = np.concatenate([np.arange(OUT.size)[OUT[name]] for name in ("pos_ned_m", "vel_ned_m_s", "quat")])
 # the streams whose content is the OUT row alone (HEARTBEAT and HOME_POSITION carry the vehicle's
 # modes and parameters, and stay with the one-message builders)
 ROW_STREAMS: tuple[str, ...] = tuple(n for n in telemetry.STREAMED if n not in ("HEARTBEAT", "HOME_POSITION"))
@@ -87,6 +92,9 @@ def carriable(cls, fields: dict[str, np.ndarray], n: int) -> np.ndarray:
 def pack(rows: np.ndarray, jobs: list[Job], context: RowContext = RowContext()) -> Packed:
     """Every job's packets, all framed in one pass (see the module's docstring)."""
     rows = np.asarray(rows, dtype=float)
+    used = rows[sorted({job.row for job in jobs})] if jobs else rows[:0]
+    with np.errstate(invalid="ignore"):
+        safe = not (np.abs(used) >= SAFE_ROW_BOUND).any() and bool(np.isfinite(used[:, _POSE]).all())
     builders = tlog.stream_builders(home=context.home, motor_max_rad_s=context.motor_max_rad_s,
                                     gravity_m_s2=context.gravity_m_s2, armed=False, custom_mode=0, system_status=0)
     result = Packed([[] for _ in jobs])
@@ -103,13 +111,13 @@ def pack(rows: np.ndarray, jobs: list[Job], context: RowContext = RowContext()) 
         sub = rows[need]
         t = sub[:, OUT.time_s]
         cls, fields, per_row = builders[name](sub, telemetry.boot_ms_of(t), telemetry.usec_of(t))
-        ok = carriable(cls, fields, len(need) * per_row).reshape(len(need), per_row).all(axis=1)
         payloads = tlog.encode_payloads(cls, fields, len(need) * per_row).reshape(len(need), per_row, -1)
         k = np.searchsorted(need, [jobs[j].row for j in job_ids])
-        good = ok[k]
-        if not good.all():
-            result.failed[name] = int((~good).sum())
-        job_ids, k = job_ids[good], k[good]
+        if not safe:
+            good = carriable(cls, fields, len(need) * per_row).reshape(len(need), per_row).all(axis=1)[k]
+            if not good.all():
+                result.failed[name] = int((~good).sum())
+            job_ids, k = job_ids[good], k[good]
         if not len(k):
             continue
         groups.append((cls, payloads[k].reshape(len(k) * per_row, -1)))

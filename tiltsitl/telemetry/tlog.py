@@ -10,6 +10,7 @@ pymavlink's ``mavutil.mavlink_connection`` / ``mavlogdump.py`` read it.
 
 from __future__ import annotations
 
+import functools
 import re
 import time
 from dataclasses import dataclass
@@ -103,6 +104,7 @@ _NUMPY_TYPE = {"B": "u1", "b": "i1", "H": "<u2", "h": "<i2", "I": "<u4", "i": "<
                "f": "<f4", "d": "<f8", "c": "S1"}
 
 
+@functools.lru_cache(maxsize=None)
 def payload_dtype(cls) -> np.dtype:
     """The packed little-endian wire layout of a pymavlink message class as a numpy structured dtype."""
     tokens = re.findall(r"(\d*)([a-zA-Z])", cls.unpacker.format.lstrip("<"))

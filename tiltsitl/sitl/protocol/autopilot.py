@@ -14,6 +14,7 @@ import struct
 import traceback
 from typing import Callable
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl import core
@@ -28,6 +29,7 @@ from tiltsitl.sitl.protocol import params as param_protocol
 from tiltsitl.sitl.protocol import replies as messages
 from tiltsitl.sitl.protocol import streams
 from tiltsitl.sitl.protocol.channel import Channel
+from tiltsitl.telemetry import batch_encoder
 from tiltsitl.telemetry import messages as telemetry
 
 AUTOPILOT = mavlink.MAV_COMP_ID_AUTOPILOT1
@@ -70,6 +72,10 @@ class Autopilot:
         self._fence = geofence.Monitor()
         self.actuators = ActuatorMonitor()   # saturation and a failed motor, told (failsafe.py)
         self.signing = None                  # a signing.Signing when the links are signed (the shell's)
+        # OUT-row telemetry waits here until ``flush_rows`` when the shell batches it over several steps
+        self.defer_rows = False
+        self._rows: list = []
+        self._row_jobs: list[tuple[Channel, batch_encoder.Job]] = []
         self._motor_max_rad_s = fleet.airframe.motor_max_rad_s
         self._gravity_m_s2 = fleet.airframe.gravity_m_s2
         self._handlers = {
@@ -443,11 +449,18 @@ class Autopilot:
     def _send_telemetry(self) -> None:
         t = float(self._out[_O.time_s])  # the time of the state being sent (the last step's start)
         built: dict[str, list] = {}
+        jobs = self._row_jobs
+        row = len(self._rows)
         for ch in self.channels:
             names = ch.schedule.due(t)
             if not ch.active:
                 continue
+            of_row = tuple(name for name in names if name in batch_encoder.ROW_STREAMS)
+            if of_row:  # framed for every channel at once, after the others (batch_encoder)
+                jobs.append((ch, batch_encoder.Job(ch.packer.mav, row, of_row)))
             for name in names:
+                if name in batch_encoder.ROW_STREAMS:
+                    continue
                 try:
                     msgs = built.get(name)
                     if msgs is None:
@@ -457,6 +470,25 @@ class Autopilot:
                 except Exception:  # noqa: BLE001 - a state no message can carry (NaN, far away)
                     built[name] = []
                     self._telemetry_failed(name)
+        if jobs and jobs[-1][1].row == row:  # a row was asked for at this step
+            self._rows.append(self._out.copy())
+        if not self.defer_rows:
+            self.flush_rows()
+
+    def flush_rows(self) -> None:
+        """The OUT-row streams due since the last flush, framed in one pass onto their channels."""
+        rows, jobs = self._rows, self._row_jobs
+        if not jobs:
+            return
+        self._rows, self._row_jobs = [], []
+        context = batch_encoder.RowContext(self.home, self._motor_max_rad_s, self._gravity_m_s2)
+        packed = batch_encoder.pack(np.stack(rows), [job for _, job in jobs], context)
+        for (ch, _), packets in zip(jobs, packed.packets):
+            ch.pending.extend(packets)
+        for name, n in packed.failed.items():
+            self.telemetry_errors[name] = self.telemetry_errors.get(name, 0) + n
+            if self.telemetry_errors[name] == n:
+                self.console(f"cannot send {name}: a field beyond what the message can carry")
 
     def _telemetry_failed(self, name: str) -> None:
         """A telemetry message could not be built or packed: count it, say so once per message."""
