@@ -294,18 +294,20 @@ def frame_matrix(groups: list[tuple[type, np.ndarray]], seq: np.ndarray, system_
     timestamp), the header, the zero-truncated payload and the CRC (covering ``incompat_flags``),
     then room for ``suffix_bytes`` (a signature). Returns (frames, end) with end[i] the column just
     past row i's CRC; the rows are not cut to their lengths."""
-    lengths = [truncated_lengths(payload) for _, payload in groups]
-    plen = np.concatenate(lengths)
-    n = len(plen)
+    sizes = [len(payload) for _, payload in groups]
+    n = sum(sizes)
     body = prefix_bytes + HEADER_BYTES
-    frames = np.zeros((n, body + int(plen.max()) + CRC_BYTES + suffix_bytes), dtype=np.uint8)
+    widest = max(payload.shape[1] for _, payload in groups)
+    frames = np.zeros((n, body + widest + CRC_BYTES + suffix_bytes), dtype=np.uint8)
     start = 0
-    for (cls, payload), L in zip(groups, lengths):
-        rows = slice(start, start + len(L))
-        frames[rows, prefix_bytes + 7:body] = np.frombuffer(int(cls.id).to_bytes(3, "little"), dtype=np.uint8)
-        frames[rows, body:body + int(L.max())] = payload[:, :int(L.max())]
-        frames[np.arange(rows.start, rows.stop), body + L] = cls.crc_extra  # where the CRC goes
-        start += len(L)
+    for _, payload in groups:
+        frames[start:start + len(payload), body:body + payload.shape[1]] = payload
+        start += len(payload)
+    plen = truncated_lengths(frames[:, body:body + widest])
+    every = np.arange(n)
+    msgid = np.repeat(np.array([int(cls.id) for cls, _ in groups], dtype="<u4"), sizes)
+    frames[:, prefix_bytes + 7:body] = msgid.view(np.uint8).reshape(n, 4)[:, :3]
+    frames[every, body + plen] = np.repeat([cls.crc_extra for cls, _ in groups], sizes)  # where the CRC goes
     header = frames[:, prefix_bytes:body]
     header[:, 0] = mavlink.PROTOCOL_MARKER_V2
     header[:, 1] = plen
@@ -314,7 +316,6 @@ def frame_matrix(groups: list[tuple[type, np.ndarray]], seq: np.ndarray, system_
     header[:, 5] = system_id
     header[:, 6] = component_id
     crc = crc_many(frames[:, prefix_bytes + _CRC_FIRST:], HEADER_BYTES - _CRC_FIRST + plen + 1)
-    every = np.arange(n)
     frames[every, body + plen] = crc & 0xFF
     frames[every, body + plen + 1] = crc >> 8
     return frames, body + plen + CRC_BYTES
