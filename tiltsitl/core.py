@@ -224,6 +224,18 @@ def _advance_parallel(x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, o
 
 
 @nb.njit(cache=True, nogil=True)
+def _advance_each_serial(x, c, row, pinv, sp, t0, duration, out):
+    for i in range(x.shape[0]):
+        _advance_one(i, x, c, row, pinv, sp[i:i + 1], t0, 1.0, t0, duration, 0.0, out, np.empty((0, 0, OUT_SIZE)))
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _advance_each_parallel(x, c, row, pinv, sp, t0, duration, out):
+    for i in nb.prange(x.shape[0]):
+        _advance_one(i, x, c, row, pinv, sp[i:i + 1], t0, 1.0, t0, duration, 0.0, out, np.empty((0, 0, OUT_SIZE)))
+
+
+@nb.njit(cache=True, nogil=True)
 def _advance_one(i, x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log):
     rate = row[i, P.CTL_RATE_HZ]
     n_steps = int(round(duration * rate))
@@ -329,6 +341,16 @@ class Fleet:
            float(self.t), float(duration_s), float(log_hz), out, log)
         self.t += duration_s
         return log if log_hz > 0 else None
+
+    def advance_each(self, duration_s: float, setpoints: np.ndarray) -> None:
+        """Advance every vehicle by ``duration_s``, vehicle i holding its own setpoint row
+        ``setpoints[i]`` ((N, SETPOINT.size): N independent vehicles, as a swarm flies them)."""
+        sp = np.ascontiguousarray(setpoints, dtype=float)
+        if sp.shape != (self.n, SETPOINT.size):
+            raise ValueError(f"setpoints need shape ({self.n}, {SETPOINT.size}), got {sp.shape}")
+        fn = _advance_each_parallel if self.n >= PARALLEL_MIN_VEHICLES else _advance_each_serial
+        fn(self.x, self.c, self.row, self.pinv, sp, float(self.t), float(duration_s), self.out)
+        self.t += duration_s
 
 
 def _ends_on_sample(duration_s: float, log_hz: float) -> bool:
