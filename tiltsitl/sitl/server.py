@@ -31,6 +31,7 @@ from tiltsitl.base.params import validated
 from tiltsitl.base.tomlfile import FileError
 from tiltsitl.mavlink.endpoint import Endpoint, EndpointUrl, exposure_warning, parse_url
 from tiltsitl.mavlink.signing import Signing
+from tiltsitl.sitl import swarm
 from tiltsitl.sitl.clock import Pacer
 from tiltsitl.sitl.protocol import streams
 from tiltsitl.sitl.protocol.autopilot import Autopilot
@@ -94,6 +95,13 @@ def add_parser(subparsers) -> None:
     p.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing: the key file's passphrase (`tiltsitl signing-key FILE` makes one); "
                         "sign everything, drop what is not correctly signed")
+    p.add_argument("--count", type=int, metavar="N",
+                   help="fly N vehicles in this one process (PX4's multi-vehicle ports: system 1+i sends to "
+                        "14540+i, from i = 10 to 14549, and to 14550, and listens on 14580+i)")
+    p.add_argument("--spawn", metavar="grid:SPACING_M|FILE",
+                   help="with --count: where the vehicles start (default grid:3; FILE: TOML [[vehicle]] north_m, east_m)")
+    p.add_argument("--port-offset", type=int, default=0, metavar="K",
+                   help="with --count: add K to every port (several swarms on one machine)")
     p.set_defaults(func=run)
 
 
@@ -131,6 +139,13 @@ def parse_home(text: str) -> dict[str, float]:
 
 
 def run(args: argparse.Namespace) -> int:
+    if getattr(args, "count", None) is not None:
+        try:
+            home = parse_home(args.home) if args.home is not None else {}
+        except ValueError as e:
+            print(f"tiltsitl serve: {e}", file=sys.stderr)
+            return EXIT_USAGE
+        return swarm.run(args, home)
     try:
         cfg = configure(args)
         af = airframe_mod.load(cfg.airframe_path)

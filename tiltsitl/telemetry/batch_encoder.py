@@ -60,7 +60,8 @@ class Packed:
 
 @dataclass(frozen=True)
 class RowContext:
-    """What the row builders need beyond the rows (one vehicle's)."""
+    """What the row builders need beyond the rows. ``home``: one for every row, or a Home of arrays
+    with one value per row of ``rows`` (rows of many vehicles, each about its own home)."""
 
     home: telemetry.Home = telemetry.Home()
     motor_max_rad_s: float | None = None
@@ -95,8 +96,7 @@ def pack(rows: np.ndarray, jobs: list[Job], context: RowContext = RowContext()) 
     used = rows[sorted({job.row for job in jobs})] if jobs else rows[:0]
     with np.errstate(invalid="ignore"):
         safe = not (np.abs(used) >= SAFE_ROW_BOUND).any() and bool(np.isfinite(used[:, _POSE]).all())
-    builders = tlog.stream_builders(home=context.home, motor_max_rad_s=context.motor_max_rad_s,
-                                    gravity_m_s2=context.gravity_m_s2, armed=False, custom_mode=0, system_status=0)
+    per_row_home = np.ndim(context.home.lat_deg) > 0
     result = Packed([[] for _ in jobs])
     wanted: dict[str, list[int]] = {}          # stream -> the jobs that ask for it
     for j, job in enumerate(jobs):
@@ -109,6 +109,11 @@ def pack(rows: np.ndarray, jobs: list[Job], context: RowContext = RowContext()) 
         job_ids = np.asarray(job_ids)
         need = np.unique([jobs[j].row for j in job_ids])
         sub = rows[need]
+        home = context.home
+        if per_row_home:
+            home = telemetry.Home(*(np.asarray(v)[need] for v in (home.lat_deg, home.lon_deg, home.alt_m)))
+        builders = tlog.stream_builders(home=home, motor_max_rad_s=context.motor_max_rad_s,
+                                        gravity_m_s2=context.gravity_m_s2, armed=False, custom_mode=0, system_status=0)
         t = sub[:, OUT.time_s]
         cls, fields, per_row = builders[name](sub, telemetry.boot_ms_of(t), telemetry.usec_of(t))
         payloads = tlog.encode_payloads(cls, fields, len(need) * per_row).reshape(len(need), per_row, -1)

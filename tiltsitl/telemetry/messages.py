@@ -118,10 +118,10 @@ def ned_to_geodetic(pos_ned_m, home: Home) -> tuple[np.ndarray, np.ndarray, np.n
     Distances along a meridian or the home parallel come out right to a millimetre within
     kilometres; off both, the point is misplaced by about |north| |east| tan(lat0) / R (2 cm at
     300 m north, 400 m east of home at 47 degrees): far below what a ground station displays, and
-    meaningless near the poles."""
+    meaningless near the poles. ``home`` may hold arrays (one home per position: a swarm's vehicles)."""
     p = np.asarray(pos_ned_m, dtype=float)
     lat = home.lat_deg + np.degrees(p[..., 0] / EARTH_RADIUS_M)
-    lon = home.lon_deg + np.degrees(p[..., 1] / (EARTH_RADIUS_M * math.cos(math.radians(home.lat_deg))))
+    lon = home.lon_deg + np.degrees(p[..., 1] / (EARTH_RADIUS_M * np.cos(np.radians(home.lat_deg))))
     return lat, lon, home.alt_m - p[..., 2]
 
 

@@ -475,14 +475,26 @@ class Autopilot:
         if not self.defer_rows:
             self.flush_rows()
 
+    def take_rows(self) -> tuple[list, list[tuple[Channel, batch_encoder.Job]]]:
+        """The OUT rows and row jobs due since the last take, handed over (a swarm frames many
+        vehicles' together); ``row_context`` says how."""
+        rows, jobs = self._rows, self._row_jobs
+        self._rows, self._row_jobs = [], []
+        return rows, jobs
+
+    @property
+    def row_context(self) -> batch_encoder.RowContext:
+        return batch_encoder.RowContext(self.home, self._motor_max_rad_s, self._gravity_m_s2)
+
     def flush_rows(self) -> None:
         """The OUT-row streams due since the last flush, framed in one pass onto their channels."""
-        rows, jobs = self._rows, self._row_jobs
+        rows, jobs = self.take_rows()
         if not jobs:
             return
-        self._rows, self._row_jobs = [], []
-        context = batch_encoder.RowContext(self.home, self._motor_max_rad_s, self._gravity_m_s2)
-        packed = batch_encoder.pack(np.stack(rows), [job for _, job in jobs], context)
+        self.rows_sent(batch_encoder.pack(np.stack(rows), [job for _, job in jobs], self.row_context), jobs)
+
+    def rows_sent(self, packed: batch_encoder.Packed, jobs: list[tuple[Channel, batch_encoder.Job]]) -> None:
+        """Put the packets of ``jobs`` (framed as ``packed``) on their channels; count what failed."""
         for (ch, _), packets in zip(jobs, packed.packets):
             ch.pending.extend(packets)
         for name, n in packed.failed.items():

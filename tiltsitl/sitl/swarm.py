@@ -1,0 +1,392 @@
+"""``tiltsitl serve --count N``: N independent vehicles in one process, stepped together by the batch core.
+
+Each vehicle has its own Autopilot (modes, setpoints, parameters, failsafes, its links' sequence
+numbers) over its own view of one ``core.Fleet``; one ``Fleet.advance_each`` call steps them all, each
+on its own setpoint row, and the OUT-row telemetry of all of them is framed in one vectorised pass.
+
+Ports follow PX4's multi-vehicle SITL: vehicle i (0-based) is MAVLink system 1 + i, sends to
+14540 + i for its offboard client (vehicles from index 10 on all to 14549, as PX4 does to keep off
+14550) and listens on 14580 + i; every vehicle also sends to 14550 (QGroundControl), here through one
+shared socket: what comes back there goes to the vehicle it is addressed to (target_system), or to
+all for what is addressed to nobody (a GCS heartbeat). ``--port-offset K`` moves every port by K.
+
+Spawn: ``grid:SPACING_M`` (default 3 m) puts vehicle i at row i // C, column i % C of a grid of
+C = ceil(sqrt(N)) columns, north and east; ``FILE`` (TOML, ``[[vehicle]]`` tables with ``north_m``,
+``east_m``) one pose per vehicle. As in PX4, each vehicle's local frame starts at its spawn point and
+its home (SIM_HOME_LAT/LON) is that point's, so GLOBAL_POSITION_INT puts them all in one world.
+``--param I:NAME=VALUE`` sets a parameter of vehicle I (0-based) only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import select
+import signal
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from tiltsitl import core
+from tiltsitl.base import airframe as airframe_mod
+from tiltsitl.base import tomlfile
+from tiltsitl.base.exitcodes import EXIT_OK, EXIT_USAGE
+from tiltsitl.base.params import lookup, validated
+from tiltsitl.mavlink.endpoint import Endpoint, EndpointUrl, UDPIN, UDPOUT, DEFAULT_HOST
+from tiltsitl.mavlink.signing import Signing
+from tiltsitl.sitl.clock import Pacer
+from tiltsitl.sitl.protocol import streams
+from tiltsitl.sitl.protocol.autopilot import Autopilot
+from tiltsitl.sitl.protocol.channel import Channel
+from tiltsitl.sitl.protocol.params import ParamStore
+from tiltsitl.telemetry import batch_encoder
+from tiltsitl.telemetry import messages as telemetry
+
+MAX_COUNT = 254                  # MAVLink system ids 1..254 (255 is the ground station's)
+OFFBOARD_PORT, GCS_PORT, LISTEN_PORT = 14540, 14550, 14580
+PX4_SHARED_FROM, PX4_SHARED_OFFBOARD_PORT = 10, 14549
+DEFAULT_SPACING_M = 3.0
+CHUNK_WALL_S = 5e-3              # wall time of control periods stepped between two looks at the sockets
+DATAGRAMS_PER_LOOK = 64          # per socket and look
+BROADCAST = 0
+
+
+@dataclass(frozen=True)
+class SwarmConfig:
+    count: int
+    spawn_ned_m: np.ndarray                  # (count, 3): spawn points, world NED about the first home
+    params: list[dict[str, float]]           # per vehicle: its parameters (MAV_SYS_ID and home included)
+    speed: float = 1.0
+    port_offset: int = 0
+    airframe_path: str | None = None
+    signing_key_path: str | None = None
+
+
+def offboard_port(i: int, offset: int = 0) -> int:
+    """Where vehicle i sends its offboard link (PX4: 14540 + i, from instance 10 on 14549)."""
+    return offset + (OFFBOARD_PORT + i if i < PX4_SHARED_FROM else PX4_SHARED_OFFBOARD_PORT)
+
+
+def listen_port(i: int, offset: int = 0) -> int:
+    return offset + LISTEN_PORT + i
+
+
+def grid(count: int, spacing_m: float) -> np.ndarray:
+    """(count, 3) spawn points on a square-ish grid, north and east, on the ground."""
+    cols = math.ceil(math.sqrt(count))
+    i = np.arange(count)
+    return np.stack([(i // cols) * spacing_m, (i % cols) * spacing_m, np.zeros(count)], axis=1)
+
+
+def parse_spawn(text: str | None, count: int) -> np.ndarray:
+    """``grid:SPACING_M`` or a TOML file of [[vehicle]] north_m, east_m (one per vehicle). ValueError."""
+    if text is None:
+        return grid(count, DEFAULT_SPACING_M)
+    if text.startswith("grid"):
+        _, sep, spacing = text.partition(":")
+        try:
+            spacing_m = float(spacing) if sep else DEFAULT_SPACING_M
+        except ValueError:
+            spacing_m = -1.0
+        if not (math.isfinite(spacing_m) and spacing_m > 0.0):
+            raise ValueError(f"--spawn grid:SPACING_M needs a positive spacing in metres, got {text!r}")
+        return grid(count, spacing_m)
+    table = tomlfile.load(text)
+    vehicles = table.tables("vehicle")
+    if len(vehicles) != count:
+        raise ValueError(f"{text}: {len(vehicles)} [[vehicle]] poses for --count {count}")
+    points = []
+    for v in vehicles:
+        points.append((v.number("north_m"), v.number("east_m"), 0.0))
+        v.done()
+    table.done()
+    return np.array(points, dtype=float)
+
+
+def parse_vehicle_param(text: str, count: int) -> tuple[int | None, str, float]:
+    """'NAME=VALUE' (every vehicle: None) or 'I:NAME=VALUE' (vehicle I, 0-based). ValueError."""
+    index, sep, rest = text.partition(":")
+    which = None
+    if sep and "=" not in index:
+        if not index.strip().isdigit() or not 0 <= int(index) < count:
+            raise ValueError(f"--param {text!r}: the vehicle index must be 0..{count - 1}")
+        which, text = int(index), rest
+    name, sep, value = text.partition("=")
+    if not sep or not name.strip():
+        raise ValueError(f"--param expects NAME=VALUE or I:NAME=VALUE, got {text!r}")
+    try:
+        return which, name.strip(), float(value)
+    except ValueError:
+        raise ValueError(f"--param {name.strip()}: expected a number, got {value!r}") from None
+
+
+def configure(args: argparse.Namespace, home_params: dict[str, float]) -> SwarmConfig:
+    """Command-line arguments (and --home, parsed) -> SwarmConfig; ValueError (ParamError, FileError)
+    says what is wrong."""
+    n = args.count
+    if not 1 <= n <= MAX_COUNT:
+        raise ValueError(f"--count must be 1..{MAX_COUNT} (MAVLink system ids), got {n}")
+    if args.endpoint:
+        raise ValueError("--count uses PX4's ports (14540 + i, 14550, 14580 + i; --port-offset moves them), "
+                         "not --endpoint")
+    for flag, given in (("--log", args.log), ("--sysid", args.sysid)):
+        if given is not None:
+            raise ValueError(f"{flag} is not available with --count (vehicle i is system 1 + i)")
+    if not (math.isfinite(args.speed) and args.speed > 0.0):
+        raise ValueError(f"--speed must be a positive number, got {args.speed}")
+    offset = args.port_offset
+    if not 0 <= listen_port(n - 1, offset) <= 65535 or OFFBOARD_PORT + offset < 1:
+        raise ValueError(f"--port-offset {offset} puts the ports outside 1..65535")
+    common: dict[str, float] = {}
+    own: list[dict[str, float]] = [{} for _ in range(n)]
+    for text in args.param:
+        which, name, value = parse_vehicle_param(text, n)
+        (common if which is None else own[which])[name] = value
+    common.update(home_params)
+    spawn = parse_spawn(args.spawn, n)
+    base = validated(dict(common))
+    home0 = telemetry.Home(base.get("SIM_HOME_LAT", _default("SIM_HOME_LAT")),
+                           base.get("SIM_HOME_LON", _default("SIM_HOME_LON")),
+                           base.get("SIM_HOME_ALT", _default("SIM_HOME_ALT")))
+    lat, lon, _ = telemetry.ned_to_geodetic(spawn, home0)
+    params = []
+    for i in range(n):
+        p = {**common, "MAV_SYS_ID": 1 + i, "SIM_HOME_LAT": float(lat[i]), "SIM_HOME_LON": float(lon[i]),
+             "SIM_HOME_ALT": home0.alt_m, **own[i]}
+        params.append(validated(p))
+    return SwarmConfig(n, spawn, params, args.speed, offset, args.airframe, args.signing_key)
+
+
+def _default(name: str) -> float:
+    return float(lookup(name).default)
+
+
+class VehicleView:
+    """Vehicle i of a Fleet as a fleet of one (views into its arrays): what one Autopilot flies."""
+
+    def __init__(self, fleet: core.Fleet, i: int):
+        self._fleet = fleet
+        self.airframe = fleet.airframe
+        self.x, self.c, self.row, self.out = (a[i:i + 1] for a in (fleet.x, fleet.c, fleet.row, fleet.out))
+
+    @property
+    def t(self) -> float:
+        return self._fleet.t
+
+
+@dataclass
+class Link:
+    endpoint: Endpoint
+    channel: Channel
+
+
+class Swarm:
+    """N autopilots over one Fleet, their sockets and the pacing; ``run()`` until ``request_stop``."""
+
+    def __init__(self, cfg: SwarmConfig, fleet: core.Fleet, signing: Signing | None = None):
+        self.cfg = cfg
+        self.fleet = fleet
+        self.signing = signing
+        self.start_unix_s = time.time()
+        rates = streams.link_rates_hz(cfg.speed)
+        self.gcs = Endpoint(EndpointUrl(UDPOUT, DEFAULT_HOST, GCS_PORT + cfg.port_offset))
+        self._gcs_in = Channel("gcs-in", {}, 0)   # parses what comes back on the shared socket
+        self.endpoints = [self.gcs]
+        self.autopilots: list[Autopilot] = []
+        self.links: list[list[Link]] = []           # per vehicle: offboard, listening
+        self.gcs_channels: list[Channel] = []
+        try:
+            for i in range(cfg.count):
+                sysid = 1 + i
+                own = [Link(Endpoint(EndpointUrl(UDPOUT, DEFAULT_HOST, offboard_port(i, cfg.port_offset))),
+                            Channel(f"offboard {sysid}", rates, sysid)),
+                       Link(Endpoint(EndpointUrl(UDPIN, DEFAULT_HOST, listen_port(i, cfg.port_offset))),
+                            Channel(f"listen {sysid}", rates, sysid))]
+                self.endpoints += [link.endpoint for link in own]
+                gcs = Channel(f"gcs {sysid}", rates, sysid)
+                store = ParamStore(fleet.row[i], cfg.params[i])
+                ap = Autopilot(VehicleView(fleet, i), store, [link.channel for link in own] + [gcs],
+                               start_unix_s=self.start_unix_s, console=self._console_of(sysid))
+                ap.defer_rows = True        # all vehicles' rows are framed together (_flush_rows)
+                ap.vehicle.link_time_scale = max(1.0, cfg.speed)
+                ap.signing = signing
+                self.autopilots.append(ap)
+                self.links.append(own)
+                self.gcs_channels.append(gcs)
+        except OSError:
+            self.close()
+            raise
+        if signing is not None:
+            for ch in self._every_channel():
+                ch.use_signing(signing)
+        self._by_sysid = {1 + i: ap for i, ap in enumerate(self.autopilots)}
+        self._channel_of: dict[Endpoint, tuple[Autopilot, Channel]] = {}
+        for ap, own in zip(self.autopilots, self.links):
+            for link in own:
+                self._channel_of[link.endpoint] = (ap, link.channel)
+        self.rate_hz = float(fleet.row[0, core.P.CTL_RATE_HZ])
+        self.chunk_steps = max(2, int(CHUNK_WALL_S * cfg.speed * self.rate_hz))
+        self.pacer: Pacer | None = None
+        self._stop = False
+        self._wall_start = time.monotonic()
+
+    def _every_channel(self):
+        yield self._gcs_in
+        yield from self.gcs_channels
+        for own in self.links:
+            for link in own:
+                yield link.channel
+
+    def _console_of(self, sysid: int):
+        return lambda text: print(f"[{self.fleet.t:10.3f}] vehicle {sysid}: {text}", flush=True)
+
+    def request_stop(self, *_signal) -> None:
+        self._stop = True
+
+    def banner(self, airframe_name: str) -> str:
+        n, off = self.cfg.count, self.cfg.port_offset
+        last = f"..{n}" if n > 1 else ""
+        return "\n".join([
+            f"tiltsitl serve: {n} vehicles (systems 1{last}), airframe {airframe_name!r}, control {self.rate_hz:g} Hz, "
+            f"speed x{self.cfg.speed:g}",
+            f"  every vehicle sends to udpout:{DEFAULT_HOST}:{GCS_PORT + off} (one socket; replies by target system)",
+            f"  vehicle i (0-based) sends to {DEFAULT_HOST}:{OFFBOARD_PORT + off}+i (from i = {PX4_SHARED_FROM}: "
+            f"{PX4_SHARED_OFFBOARD_PORT + off}) and listens on {DEFAULT_HOST}:{LISTEN_PORT + off}+i",
+            "  Ctrl-C or SIGTERM stops"])
+
+    # --- the loop ---------------------------------------------------------------------------------
+
+    def run(self) -> None:
+        self._step(1)
+        self.pacer = pacer = Pacer(self.cfg.speed, time.monotonic(), self.fleet.t)
+        while not self._stop:
+            now = time.monotonic()
+            note = pacer.check(self.fleet.t, now)
+            if note:
+                for ap in self.autopilots:
+                    ap.statustext(mavlink.MAV_SEVERITY_WARNING if pacer.lagging else mavlink.MAV_SEVERITY_INFO, note)
+            ahead = pacer.ahead_wall_s(self.fleet.t, now)
+            self._receive(max(0.0, ahead))
+            if ahead > 0.0:
+                continue
+            behind_steps = int(-ahead * self.cfg.speed * self.rate_hz)
+            self._step(min(self.chunk_steps, 1 + behind_steps))
+
+    def _step(self, n_steps: int) -> None:
+        for own, gcs in zip(self.links, self.gcs_channels):
+            for link in own:
+                link.channel.active = link.endpoint.active
+            gcs.active = self.gcs.active
+        t = self.fleet.t
+        setpoints = np.stack([ap.vehicle.setpoint_row(t) for ap in self.autopilots])
+        self.fleet.advance_each(n_steps / self.rate_hz, setpoints)
+        for ap in self.autopilots:
+            ap.after_step()
+        self._flush_rows()
+        self._send()
+
+    def _flush_rows(self) -> None:
+        """Every vehicle's OUT-row telemetry in one vectorised pass (each about its own home)."""
+        rows, jobs, owners, homes = [], [], [], []
+        for ap in self.autopilots:
+            r, j = ap.take_rows()
+            if not j:
+                continue
+            first = len(rows)
+            rows += r
+            homes += [ap.home] * len(r)
+            jobs += [(ch, batch_encoder.Job(job.mav, first + job.row, job.names)) for ch, job in j]
+            owners.append((ap, len(j)))
+        if not jobs:
+            return
+        context = self.autopilots[0].row_context
+        home = telemetry.Home(*(np.array([getattr(h, k) for h in homes]) for k in ("lat_deg", "lon_deg", "alt_m")))
+        packed = batch_encoder.pack(np.stack(rows), [job for _, job in jobs],
+                                    batch_encoder.RowContext(home, context.motor_max_rad_s, context.gravity_m_s2))
+        start = 0
+        for ap, k in owners:   # each vehicle's share, its failures counted on it
+            part = batch_encoder.Packed(packed.packets[start:start + k])
+            ap.rows_sent(part, jobs[start:start + k])
+            start += k
+        for name, n in packed.failed.items():
+            print(f"[{self.fleet.t:10.3f}] cannot send {name} for {n} rows: beyond what the message can carry",
+                  flush=True)
+
+    def _receive(self, timeout_s: float) -> None:
+        ready, _, _ = select.select(self.endpoints, [], [], timeout_s)
+        for ep in ready:
+            for data, peer in ep.receive(DATAGRAMS_PER_LOOK):
+                if ep is self.gcs:
+                    self._from_gcs(data, peer)
+                    continue
+                ap, ch = self._channel_of[ep]
+                for k, msg in enumerate(ch.messages(data, peer)):
+                    if k == 0:
+                        ep.add_peer(peer)
+                    ap.handle(msg, ch)
+        if ready:
+            self._send()
+
+    def _from_gcs(self, data: bytes, peer) -> None:
+        """What comes back on the shared socket: to the vehicle addressed, or to all (target 0 or none)."""
+        for msg in self._gcs_in.messages(data, peer):
+            target = getattr(msg, "target_system", BROADCAST)
+            if target == BROADCAST:
+                for ap, ch in zip(self.autopilots, self.gcs_channels):
+                    ap.handle(msg, ch)
+            elif target in self._by_sysid:
+                i = target - 1
+                self.autopilots[i].handle(msg, self.gcs_channels[i])
+
+    def _send(self) -> None:
+        if self.signing is not None:
+            self.signing.tick(time.time())
+        for own in self.links:
+            for link in own:
+                if link.channel.pending:
+                    link.endpoint.send(link.channel.take())
+        shared = [p for ch in self.gcs_channels if ch.pending for p in ch.take()]
+        if shared:
+            self.gcs.send(shared)
+
+    def close(self) -> None:
+        for ep in self.endpoints:
+            ep.close()
+
+    def summary(self) -> str:
+        wall = time.monotonic() - self._wall_start
+        achieved = self.pacer.achieved(self.fleet.t, time.monotonic()) if self.pacer else 0.0
+        received = sum(ch.good_packets for ch in self._every_channel())
+        sent = sum(ep.sent_datagrams for ep in self.endpoints)
+        return (f"tiltsitl serve: {self.cfg.count} vehicles stopped at t = {self.fleet.t:.3f} s after {wall:.1f} s wall, "
+                f"speed x{achieved:.2f} (asked x{self.cfg.speed:g}); {received} packets received, {sent} datagrams sent")
+
+
+def run(args: argparse.Namespace, home_params: dict[str, float]) -> int:
+    """``tiltsitl serve --count N``: every check (arguments, spawn file, ports) before anything flies."""
+    try:
+        cfg = configure(args, home_params)
+        af = airframe_mod.load(cfg.airframe_path)
+        fleet = core.Fleet.create(af, cfg.params)
+        signing = Signing.from_file(cfg.signing_key_path, time.time()) if cfg.signing_key_path else None
+    except (ValueError, tomlfile.FileError) as e:
+        print(f"tiltsitl serve: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        swarm = Swarm(cfg, fleet, signing)
+    except OSError as e:
+        print(f"tiltsitl serve: cannot open the ports of {cfg.count} vehicles: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    print(swarm.banner(af.name), flush=True)
+    previous = {s: signal.signal(s, swarm.request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        swarm.run()
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+        swarm.close()
+        print(swarm.summary(), flush=True)
+    return EXIT_OK
