@@ -1,0 +1,203 @@
+"""``tiltsitl serve --count N``: N vehicles in one process, PX4's ports, independent autopilots."""
+
+from __future__ import annotations
+
+import math
+import random
+import socket
+import subprocess
+import sys
+import time
+from argparse import Namespace
+from collections import defaultdict
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+from sitl_support import GCS_COMPONENT, GCS_SYSTEM, Server
+
+from tiltsitl.base.exitcodes import EXIT_USAGE
+from tiltsitl.sitl import swarm
+from tiltsitl.telemetry import messages as T
+
+ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
+
+
+def test_ports_follow_px4():
+    assert [swarm.offboard_port(i) for i in (0, 1, 9)] == [14540, 14541, 14549]
+    assert {swarm.offboard_port(i) for i in range(10, 254)} == {14549}       # PX4 past instance 9
+    assert [swarm.listen_port(i) for i in (0, 9, 253)] == [14580, 14589, 14833]
+    assert swarm.offboard_port(3, 100) == 14643 and swarm.listen_port(3, 100) == 14683
+
+
+def test_grid_spawn_is_square_and_spaced():
+    g = swarm.grid(10, 3.0)
+    assert g.shape == (10, 3) and not g[:, 2].any()
+    assert g[:4].tolist() == [[0, 0, 0], [0, 3, 0], [0, 6, 0], [0, 9, 0]]   # 4 columns for 10 vehicles
+    assert g[9].tolist() == [6.0, 3.0, 0.0]
+    d = np.linalg.norm(g[:, None, :] - g[None, :, :], axis=2) + np.eye(10) * 1e9
+    assert d.min() == pytest.approx(3.0)
+
+
+def args(**kw) -> Namespace:
+    base = dict(count=4, endpoint=[], log=None, sysid=None, speed=1.0, port_offset=0, param=[], spawn=None,
+                airframe=None, signing_key=None, home=None)
+    return Namespace(**{**base, **kw})
+
+
+def test_homes_are_the_spawn_points_so_global_positions_share_one_world():
+    cfg = swarm.configure(args(count=4, spawn="grid:5"), {})
+    lat = np.radians([p["SIM_HOME_LAT"] for p in cfg.params])
+    lon = np.radians([p["SIM_HOME_LON"] for p in cfg.params])
+
+    def haversine_m(i, j):   # an independent distance on the sphere
+        a = math.sin((lat[j] - lat[i]) / 2) ** 2 + math.cos(lat[i]) * math.cos(lat[j]) * math.sin((lon[j] - lon[i]) / 2) ** 2
+        return 2 * T.EARTH_RADIUS_M * math.asin(math.sqrt(a))
+
+    assert haversine_m(0, 1) == pytest.approx(5.0, abs=1e-3)        # east neighbour
+    assert haversine_m(0, 2) == pytest.approx(5.0, abs=1e-3)        # north neighbour
+    assert haversine_m(0, 3) == pytest.approx(5.0 * math.sqrt(2), abs=1e-3)
+    assert lat[2] > lat[0] and lon[1] > lon[0]
+    assert [p["MAV_SYS_ID"] for p in cfg.params] == [1, 2, 3, 4]
+
+
+def test_per_vehicle_parameters():
+    cfg = swarm.configure(args(count=3, param=["2:SIM_MASS_SCALE=1.2", "COM_OF_LOSS_T=2"]), {})
+    assert [p.get("SIM_MASS_SCALE", 1.0) for p in cfg.params] == [1.0, 1.0, 1.2]
+    assert all(p["COM_OF_LOSS_T"] == 2 for p in cfg.params)
+
+
+@pytest.mark.parametrize("kw, error", [
+    (dict(count=0), "--count must be 1..254"),
+    (dict(count=255), "--count must be 1..254"),
+    (dict(endpoint=["udpin:127.0.0.1:1"]), "not --endpoint"),
+    (dict(param=["4:SIM_MASS_SCALE=1"]), "vehicle index must be 0..3"),
+    (dict(param=["1:SIM_MAS_SCALE=1"]), "SIM_MAS_SCALE"),
+    (dict(spawn="grid:-1"), "positive spacing"),
+    (dict(port_offset=60000), "outside 1..65535"),
+])
+def test_bad_arguments_are_refused(kw, error):
+    with pytest.raises(ValueError, match=error):
+        swarm.configure(args(**kw), {})
+
+
+def test_a_spawn_file_with_a_typo_names_the_key(tmp_path):
+    f = tmp_path / "spawn.toml"
+    f.write_text("[[vehicle]]\nnorth_m = 0\neast_m = 0\n[[vehicle]]\nnorth_m = 4\neast = 1\n")
+    with pytest.raises(ValueError, match="east"):
+        swarm.configure(args(count=2, spawn=str(f)), {})
+    f.write_text("[[vehicle]]\nnorth_m = 0\neast_m = 0\n[[vehicle]]\nnorth_m = 4\neast_m = 1\n")
+    assert swarm.configure(args(count=2, spawn=str(f)), {}).spawn_ned_m.tolist() == [[0, 0, 0], [4, 1, 0]]
+    with pytest.raises(ValueError, match="2 \\[\\[vehicle\\]\\] poses for --count 3"):
+        swarm.configure(args(count=3, spawn=str(f)), {})
+
+
+def free_offset(count: int) -> int:
+    """A port offset whose listening ports (and the shared GCS port) are free now."""
+    for _ in range(50):
+        off = random.randrange(1000, 40000, 10)
+        ports = [swarm.GCS_PORT + off] + [swarm.listen_port(i, off) for i in range(count)]
+        socks = []
+        try:
+            for p in ports:
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", p))
+            return off
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free port range")
+
+
+def test_taken_ports_are_a_clear_error_before_anything_starts():
+    off = free_offset(3)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", swarm.listen_port(2, off)))
+        r = subprocess.run([sys.executable, "-m", "tiltsitl.cli", "serve", "--count", "3", "--port-offset", str(off)],
+                           capture_output=True, text=True, timeout=120)
+    assert r.returncode == EXIT_USAGE
+    assert "cannot open the ports of 3 vehicles" in r.stderr and "in use" in r.stderr
+    assert "Ctrl-C" not in r.stdout
+
+
+class Listener:
+    """A QGroundControl stand-in on the shared GCS port: pymavlink parses everything that arrives."""
+
+    def __init__(self, port: int):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 23)
+        self.sock.bind(("127.0.0.1", port))
+        self.sock.settimeout(0.05)
+        self.mav = mavlink.MAVLink(None)
+        self.mav.robust_parsing = True
+
+    def collect(self, seconds: float) -> list:
+        out, end = [], time.monotonic() + seconds
+        while time.monotonic() < end:
+            try:
+                data = self.sock.recv(65536)
+            except socket.timeout:
+                continue
+            out += [m for m in self.mav.parse_buffer(data) or [] if m.get_type() != "BAD_DATA"]
+        return out
+
+
+def test_a_swarm_sends_every_vehicle_on_the_gcs_port_and_flies_one_while_the_others_hold():
+    n = 5
+    off = free_offset(n)
+    gcs = Listener(swarm.GCS_PORT + off)
+    try:
+        with Server("--count", str(n), "--port-offset", str(off), "--param", "3:MIS_TAKEOFF_ALT=1.5") as srv:
+            msgs = gcs.collect(3.0)
+            by = defaultdict(list)
+            for m in msgs:
+                by[m.get_srcSystem()].append(m)
+            assert sorted(by) == list(range(1, n + 1))
+            for sysid, ms in by.items():
+                lpn = [m.time_boot_ms for m in ms if m.get_type() == "LOCAL_POSITION_NED"]
+                span_s = (lpn[-1] - lpn[0]) / 1e3
+                assert span_s > 1.0 and (len(lpn) - 1) / span_s == pytest.approx(50.0, rel=0.05)  # 50 Hz, vehicle time
+                seqs = [m.get_seq() for m in ms]
+                assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:]))             # none lost, own numbering
+                gpi = [m for m in ms if m.get_type() == "GLOBAL_POSITION_INT"][-1]
+                assert gpi.relative_alt == pytest.approx(0, abs=50)
+            # the vehicles stand on a 3 m grid: vehicle 2 (index 1) 3 m east of vehicle 1
+            g1 = [m for m in by[1] if m.get_type() == "GLOBAL_POSITION_INT"][-1]
+            g2 = [m for m in by[2] if m.get_type() == "GLOBAL_POSITION_INT"][-1]
+            east_m = math.radians((g2.lon - g1.lon) / 1e7) * T.EARTH_RADIUS_M * math.cos(math.radians(g1.lat / 1e7))
+            assert east_m == pytest.approx(3.0, abs=0.05) and abs(g2.lat - g1.lat) < 5
+
+            # vehicle index 3 (system 4) through its own listening port: arm, take off; the others stay down
+            link = mavutil.mavlink_connection(f"udpout:127.0.0.1:{swarm.listen_port(3, off)}",
+                                              source_system=GCS_SYSTEM, source_component=GCS_COMPONENT)
+            try:
+                acks = {}
+                deadline = time.monotonic() + 20
+                for cmd in (mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_NAV_TAKEOFF):
+                    p = [1.0 if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM else math.nan] + [math.nan] * 6
+                    link.mav.command_long_send(4, 1, cmd, 0, *p)
+                    while cmd not in acks and time.monotonic() < deadline:
+                        m = link.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5)
+                        if m is not None:
+                            assert m.get_srcSystem() == 4
+                            acks[m.command] = m.result
+                assert list(acks.values()) == [ACCEPTED, ACCEPTED]
+            finally:
+                link.close()
+            gcs.collect(0.2)  # what was on its way before
+            later = gcs.collect(4.0)
+            alt = {s: max((m.relative_alt for m in later if m.get_type() == "GLOBAL_POSITION_INT"
+                           and m.get_srcSystem() == s), default=None) for s in range(1, n + 1)}
+            assert alt[4] > 1000                       # mm: system 4 climbed towards 1.5 m
+            assert all(abs(alt[s]) < 50 for s in (1, 2, 3, 5)), alt
+            armed = {m.get_srcSystem(): bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                     for m in later if m.get_type() == "HEARTBEAT"}
+            assert armed == {1: False, 2: False, 3: False, 4: True, 5: False}
+            assert srv.stop() == 0
+        assert "5 vehicles stopped" in srv.console()
+    finally:
+        gcs.sock.close()
