@@ -23,6 +23,8 @@ from tiltsitl.sitl.protocol import streams  # noqa: E402
 from tiltsitl.sitl.protocol.autopilot import Autopilot  # noqa: E402
 from tiltsitl.sitl.protocol.channel import Channel  # noqa: E402
 from tiltsitl.sitl.protocol.params import ParamStore  # noqa: E402
+from tiltsitl.base.layout import OUT  # noqa: E402
+from tiltsitl.telemetry import messages as T  # noqa: E402
 
 GCS_SYSTEM, GCS_COMPONENT = 255, mavlink.MAV_COMP_ID_MISSIONPLANNER
 READY_LINE = "Ctrl-C or SIGTERM stops"
@@ -270,3 +272,24 @@ class MavProxy:
             except (OSError, subprocess.TimeoutExpired):
                 self.proc.kill()
                 self.proc.wait()
+
+
+def one_row_messages(name: str, row, home, motor_max_rad_s: float, armed=True, custom_mode=modes.OFFBOARD,
+                     system_status=mavlink.MAV_STATE_ACTIVE) -> list:
+    """The pymavlink messages of stream ``name`` for one OUT row, built one by one (the reference the
+    vectorised encoders are compared with)."""
+    ms, us = round(row[OUT.time_s] * 1e3), round(row[OUT.time_s] * 1e6)
+    return {
+        "HEARTBEAT": lambda: [T.heartbeat(armed, custom_mode, system_status)],
+        "HOME_POSITION": lambda: [T.home_position(home, us)],
+        "LOCAL_POSITION_NED": lambda: [T.local_position_ned(row, ms)],
+        "GLOBAL_POSITION_INT": lambda: [T.global_position_int(row, ms, home)],
+        "ATTITUDE": lambda: [T.attitude(row, ms)],
+        "ATTITUDE_QUATERNION": lambda: [T.attitude_quaternion(row, ms)],
+        "POSITION_TARGET_LOCAL_NED": lambda: [T.position_target_local_ned(row, ms)],
+        "ATTITUDE_TARGET": lambda: [T.attitude_target(row, ms)],
+        "HIGHRES_IMU": lambda: [T.highres_imu(row, us)],
+        "ACTUATOR_OUTPUT_STATUS": lambda: [T.actuator_output_status(row, us)],
+        "SERVO_OUTPUT_RAW": lambda: [T.servo_output_raw(row, us, motor_max_rad_s)],
+        "DEBUG_VECT": lambda: T.debug_vects(row, us),
+    }[name]()

@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from sitl_support import one_row_messages
+
 from tiltsitl import core
 from tiltsitl.base import airframe, math3d
 from tiltsitl.base.layout import OUT
@@ -25,22 +27,6 @@ def rows() -> np.ndarray:
     log[3, OUT["sp_pos_ned_m"]] = np.nan
     log[5, OUT["pos_ned_m"]] = [1e9, 0.0, 0.0]   # GLOBAL_POSITION_INT cannot carry it: lat beyond int32
     return log
-
-
-def one_by_one(name: str, row: np.ndarray, home: T.Home) -> list:
-    ms, us = round(row[OUT.time_s] * 1e3), round(row[OUT.time_s] * 1e6)
-    return {
-        "LOCAL_POSITION_NED": lambda: [T.local_position_ned(row, ms)],
-        "GLOBAL_POSITION_INT": lambda: [T.global_position_int(row, ms, home)],
-        "ATTITUDE": lambda: [T.attitude(row, ms)],
-        "ATTITUDE_QUATERNION": lambda: [T.attitude_quaternion(row, ms)],
-        "POSITION_TARGET_LOCAL_NED": lambda: [T.position_target_local_ned(row, ms)],
-        "ATTITUDE_TARGET": lambda: [T.attitude_target(row, ms)],
-        "HIGHRES_IMU": lambda: [T.highres_imu(row, us)],
-        "ACTUATOR_OUTPUT_STATUS": lambda: [T.actuator_output_status(row, us)],
-        "SERVO_OUTPUT_RAW": lambda: [T.servo_output_raw(row, us, MOTOR_MAX)],
-        "DEBUG_VECT": lambda: T.debug_vects(row, us),
-    }[name]()
 
 
 def links(signed: bool):
@@ -64,7 +50,7 @@ def reference(rows, jobs_spec, mavs, home) -> list[list[bytes]]:
     for link, row, names in jobs_spec:
         mav, packets = mavs[link], []
         for name in sorted(names, key=T.STREAMED.index):
-            for msg in one_by_one(name, rows[row], home):
+            for msg in one_row_messages(name, rows[row], home, MOTOR_MAX):
                 try:
                     packets.append(msg.pack(mav))
                 except Exception:  # noqa: BLE001 - struct.error: what no message can carry
@@ -135,3 +121,17 @@ def test_carriable_flags_out_of_range_fields():
     f = {name: np.zeros(2) for name in cls.fieldnames}
     f["x"] = np.array([np.nan, 1e39])   # NaN packs (struct takes it), 1e39 does not fit a float32
     assert be.carriable(cls, f, 2).tolist() == [True, False]
+
+
+def test_rows_of_many_vehicles_each_about_its_own_home(rows):
+    """A Home of arrays (one per row): each row's GLOBAL_POSITION_INT as pymavlink packs it about that home."""
+    homes = [T.Home(47.0 + 0.001 * k, 8.0 - 0.002 * k, 400.0 + k) for k in range(4)]
+    mav = links(False)[2]
+    home = T.Home(*(np.array([getattr(h, f) for h in homes]) for f in ("lat_deg", "lon_deg", "alt_m")))
+    packed = be.pack(rows[:4], [be.Job(mav, k, ("GLOBAL_POSITION_INT",)) for k in range(4)], be.RowContext(home))
+    ref = links(False)[2]
+    for k in range(4):
+        want = one_row_messages("GLOBAL_POSITION_INT", rows[k], homes[k], MOTOR_MAX)[0].pack(ref)
+        ref.seq += 1
+        assert packed.packets[k] == [want]
+    assert len({p[0][14:18] for p in packed.packets}) == 4   # the latitudes differ

@@ -12,6 +12,8 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 from pymavlink.generator.mavcrc import x25crc_slow
 
+from sitl_support import one_row_messages
+
 from tiltsitl import core
 from tiltsitl.analysis.flightlog import FlightData, read_tlog
 from tiltsitl.base import airframe, math3d
@@ -44,24 +46,11 @@ def reference_bytes(rows: np.ndarray) -> bytes:
     home = T.Home()
     out = bytearray()
     for i, row in enumerate(rows):
-        ms, us = round(row[OUT.time_s] * 1e3), round(row[OUT.time_s] * 1e6)
+        us = round(row[OUT.time_s] * 1e6)
         for name in T.STREAMED:
             if i % round(LOG_HZ / T.DEFAULT_RATE_HZ[name]):
                 continue
-            msgs = {
-                "HEARTBEAT": lambda: [T.heartbeat(True, modes.OFFBOARD, mavlink.MAV_STATE_ACTIVE)],
-                "HOME_POSITION": lambda: [T.home_position(home, us)],
-                "LOCAL_POSITION_NED": lambda: [T.local_position_ned(row, ms)],
-                "GLOBAL_POSITION_INT": lambda: [T.global_position_int(row, ms, home)],
-                "ATTITUDE": lambda: [T.attitude(row, ms)],
-                "ATTITUDE_QUATERNION": lambda: [T.attitude_quaternion(row, ms)],
-                "POSITION_TARGET_LOCAL_NED": lambda: [T.position_target_local_ned(row, ms)],
-                "ATTITUDE_TARGET": lambda: [T.attitude_target(row, ms)],
-                "HIGHRES_IMU": lambda: [T.highres_imu(row, us)],
-                "ACTUATOR_OUTPUT_STATUS": lambda: [T.actuator_output_status(row, us)],
-                "SERVO_OUTPUT_RAW": lambda: [T.servo_output_raw(row, us, MOTOR_MAX)],
-                "DEBUG_VECT": lambda: T.debug_vects(row, us),
-            }[name]()
+            msgs = one_row_messages(name, row, home, MOTOR_MAX)
             for msg in msgs:
                 out += (START_US + us).to_bytes(8, "big") + msg.pack(mav)
                 mav.seq = (mav.seq + 1) % 256
