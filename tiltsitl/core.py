@@ -249,6 +249,9 @@ def _advance_one(i, x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out
 # The Python side: building parameter rows and initial states, and a small object around them.
 
 PARALLEL_MIN_VEHICLES = 8  # below this the thread pool's start-up costs more than it saves
+# advance_each steps a swarm a few control periods at a time: the thread pool pays off only above this
+# many vehicle-steps per call (below, its hand-over costs more, and far more on a busy machine)
+PARALLEL_MIN_VEHICLE_STEPS = 20000
 
 
 def parameter_row(airframe: Airframe, params: dict[str, float] | None = None) -> np.ndarray:
@@ -348,7 +351,8 @@ class Fleet:
         sp = np.ascontiguousarray(setpoints, dtype=float)
         if sp.shape != (self.n, SETPOINT.size):
             raise ValueError(f"setpoints need shape ({self.n}, {SETPOINT.size}), got {sp.shape}")
-        fn = _advance_each_parallel if self.n >= PARALLEL_MIN_VEHICLES else _advance_each_serial
+        work = self.n * duration_s * float(np.max(self.row[:, P.CTL_RATE_HZ]))
+        fn = _advance_each_parallel if work >= PARALLEL_MIN_VEHICLE_STEPS else _advance_each_serial
         fn(self.x, self.c, self.row, self.pinv, sp, float(self.t), float(duration_s), self.out)
         self.t += duration_s
 

@@ -118,21 +118,23 @@ def test_advancing_in_pieces_equals_one_call(singles):
         _assert_close(got, want)
 
 
-def test_advance_each_flies_every_vehicle_on_its_own_setpoint_as_alone():
+@pytest.mark.parametrize("duration_s", [0.3, 3.0])   # serial, and beyond PARALLEL_MIN_VEHICLE_STEPS parallel
+def test_advance_each_flies_every_vehicle_on_its_own_setpoint_as_alone(duration_s):
     """N vehicles with N setpoints in one call end exactly where each would alone (a swarm's step)."""
     af = airframe.load()
-    targets = [(0.5 * k, -0.3 * k, -1.0 - 0.2 * k) for k in range(9)]   # 9 >= PARALLEL_MIN_VEHICLES
+    targets = [(0.5 * k, -0.3 * k, -1.0 - 0.2 * k) for k in range(9)]
     sps = np.stack([core.hold_setpoint(p) for p in targets])
     fleet = core.Fleet.create(af, n=len(targets))
     fleet.row[:, core.ARMED] = 1.0
-    fleet.advance_each(0.3, sps)
+    assert (9 * duration_s * 1000 >= core.PARALLEL_MIN_VEHICLE_STEPS) == (duration_s > 1)
+    fleet.advance_each(duration_s, sps)
     for k in (0, 4, 8):
         alone = core.Fleet.create(af)
         alone.row[0, core.ARMED] = 1.0
-        alone.advance(0.3, sps[k])
+        alone.advance(duration_s, sps[k])
         np.testing.assert_array_equal(fleet.x[k], alone.x[0])
         np.testing.assert_array_equal(fleet.out[k], alone.out[0])
-    assert fleet.t == pytest.approx(0.3)
+    assert fleet.t == pytest.approx(duration_s)
     assert not np.allclose(fleet.x[0], fleet.x[8])          # they did fly to different targets
     with pytest.raises(ValueError, match="setpoints need shape"):
         fleet.advance_each(0.1, sps[:3])

@@ -49,7 +49,10 @@ MAX_COUNT = 254                  # MAVLink system ids 1..254 (255 is the ground 
 OFFBOARD_PORT, GCS_PORT, LISTEN_PORT = 14540, 14550, 14580
 PX4_SHARED_FROM, PX4_SHARED_OFFBOARD_PORT = 10, 14549
 DEFAULT_SPACING_M = 3.0
-CHUNK_WALL_S = 5e-3              # wall time of control periods stepped between two looks at the sockets
+# Control periods stepped between two looks at the sockets: those of CHUNK_WALL_S of wall time. Each
+# vehicle's logic (modes, failsafes, telemetry schedule) runs once a chunk, in Python, so the chunk is a
+# telemetry period long: a setpoint waits at most that long (20 control periods at 1 kHz, x1).
+CHUNK_WALL_S = 2e-2
 DATAGRAMS_PER_LOOK = 64          # per socket and look
 BROADCAST = 0
 
