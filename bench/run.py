@@ -4,7 +4,8 @@
 
 Sections: core (single vehicle, batches, memory, compile/cache start-up), runner (headless
 ``tiltsitl simulate``), sitl (``tiltsitl serve``: highest sustained --speed, setpoints absorbed,
-setpoint-to-control latency). Every figure is the median of several repetitions, each measured
+setpoint-to-control latency, cores used), swarm (``serve --count N``, N = 1, 10, 100, 254: speed factor,
+cores, telemetry rate, lost frames). Every figure is the median of several repetitions, each measured
 in this one run. ``--quick`` shrinks every workload (for the test suite; its numbers mean little).
 """
 
@@ -20,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # the repositor
 import core_figures  # noqa: E402
 import report  # noqa: E402
 
-SECTIONS = ("core", "runner", "sitl")
+SECTIONS = ("core", "runner", "sitl", "swarm")
 BUSY_LOAD = 0.5  # 1-minute load average above which the machine is not idle
 
 
@@ -50,7 +51,13 @@ def _sitl(quick: bool) -> list[report.Measurement]:
     return sitl_figures.all_figures(quick=quick)
 
 
-MEASURE = {"core": _core, "runner": _runner, "sitl": _sitl}
+def _swarm(quick: bool) -> list[report.Measurement]:
+    import swarm_figures
+
+    return swarm_figures.all_figures(quick=quick)
+
+
+MEASURE = {"core": _core, "runner": _runner, "sitl": _sitl, "swarm": _swarm}
 
 
 def main(argv: list[str] | None = None) -> int:

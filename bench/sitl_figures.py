@@ -47,7 +47,7 @@ SUSTAIN_FRACTION = 0.95
 MAX_LOSS = 0.01
 WARMUP_WALL_S = 0.5
 HEARTBEAT_WALL_S = 0.5
-TARGET_SPEED = 20.0
+TARGET_SPEED = 100.0   # ArduPilot's autotest runs near 100x
 TARGET_SETPOINTS_HZ = 2000.0
 TARGET_LATENCY_PERIODS = 2.0
 ECHO_INTERVAL_US = 1000
@@ -218,16 +218,25 @@ def all_figures(quick: bool) -> list[Measurement]:
         speed_ladder, speed_window, bisections = [1, 2, 5, 10, 20, 40, 80, 160, 320], 3.0, 3
         rate_ladder, rate_window, latency_n = [500, 1000, 2000, 4000, 8000, 16000, 32000], 3.0, 200
     speed, speed_trials = highest_speed(speed_ladder, speed_window, bisections)
+    x1_speed, _, x1_cores = speed_trial(1.0, speed_window)
+    fastest = max((t for t in speed_trials if t["achieved"] > 0), key=lambda t: t["achieved"], default=None)
+    cpu_per_sim_s = fastest["cores"] / fastest["achieved"] if fastest else None
     rate, rate_trials = highest_setpoint_rate(rate_ladder, rate_window)
     lat = latency_periods(latency_n)
     lat_sorted = sorted(lat)
     p95 = lat_sorted[min(len(lat) - 1, int(0.95 * len(lat)))] if lat else None
-    speed_note = "; ".join(f"x{t['speed']:g}: x{t['achieved']:.2f}, {t['telemetry_hz']:.1f} Hz" for t in speed_trials)
+    speed_note = "; ".join(f"x{t['speed']:g}: x{t['achieved']:.2f}, {t['telemetry_hz']:.1f} Hz, {t['cores']:.2f} cores"
+                           for t in speed_trials)
     rate_note = "; ".join(f"{t['offered_hz']:g}/s: loss {100 * t['loss']:.1f} %, x{t['achieved_speed']:.2f}"
                           for t in rate_trials)
     return [
         Measurement("serve_max_speed", "serve: highest --speed sustained (50 Hz telemetry)", speed, "x",
                     [speed], TARGET_SPEED, AT_LEAST, "trials (asked: achieved, telemetry): " + speed_note),
+        Measurement("serve_cores_x1", "serve: cores used by one vehicle at x1 (CPU time from /proc)", x1_cores,
+                    "cores", [x1_cores], None, AT_MOST, f"achieved x{x1_speed:.3f}"),
+        Measurement("serve_cpu_per_sim_s", "serve: CPU seconds per simulated second, fastest trial", cpu_per_sim_s,
+                    "s/s", [], None, AT_MOST,
+                    f"at x{fastest['achieved']:.1f} (asked x{fastest['speed']:g})" if fastest else ""),
         Measurement("serve_setpoints_per_s", "serve: SET_POSITION_TARGET_LOCAL_NED absorbed", rate, "msg/s",
                     [rate], TARGET_SETPOINTS_HZ, AT_LEAST, "offered: " + rate_note),
         Measurement("serve_latency_median_periods", "serve: setpoint to first control step, median",

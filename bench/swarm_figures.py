@@ -104,7 +104,7 @@ def swarm_trial(count: int, speed: float, window_s: float, warmup_s: float = 1.0
 
 
 def all_figures(quick: bool) -> list[Measurement]:
-    counts, window = ([1, 10], 1.0) if quick else ([1, 10, 100, 254], 5.0)
+    counts, window = ([1], 0.5) if quick else ([1, 10, 100, 254], 5.0)
     out = []
     for n in counts:
         t = swarm_trial(n, 1.0, window)

@@ -17,7 +17,8 @@ EXPECTED_KEYS = {
     "bytes_per_vehicle", "bytes_per_vehicle_with_out", "start_warm_total_s", "start_warm_compile_s",
     "runner_rtf_no_log", "runner_rtf_with_tlog", "runner_rtf_execute",
     "serve_max_speed", "serve_setpoints_per_s", "serve_latency_median_periods", "serve_latency_p95_periods",
-    "serve_latency_max_periods",
+    "serve_latency_max_periods", "serve_cores_x1", "serve_cpu_per_sim_s",
+    "swarm_1_speed", "swarm_1_cores", "swarm_1_telemetry_hz",
 }
 FIELDS = {"key", "label", "value", "unit", "samples", "target", "direction", "note", "best", "ratio", "met"}
 
