@@ -201,3 +201,40 @@ def test_a_swarm_sends_every_vehicle_on_the_gcs_port_and_flies_one_while_the_oth
         assert "5 vehicles stopped" in srv.console()
     finally:
         gcs.sock.close()
+
+
+@pytest.mark.parametrize("action", [0, 1])
+def test_a_collision_is_told_by_both_and_stops_them_if_asked(action):
+    """In-process swarm of 3 (real sockets on a free range): vehicle 2 put next to vehicle 1 in the
+    shared world; both report it once, on every link; with SIM_COL_ACTION 1 both armed ones stop."""
+    from tiltsitl import core
+    from tiltsitl.base import airframe
+    from tiltsitl.base.layout import STATE
+
+    off = free_offset(3)
+    gcs = Listener(swarm.GCS_PORT + off)
+    cfg = swarm.configure(args(count=3, port_offset=off, param=[f"SIM_COL_ACTION={action}"]), {})
+    s = swarm.Swarm(cfg, core.Fleet.create(airframe.load(), cfg.params))
+    try:
+        s._step(1)
+        for ap in s.autopilots:
+            assert ap.vehicle.arm(ap.time_s, force=True) == ACCEPTED
+        s._step(2)
+        # vehicle index 1 spawns 3 m east of index 0: move it 2.6 m west (0.4 m apart; radii 0.5 + 0.5)
+        s.fleet.x[1, STATE["pos_ned_m"]] = [0.0, -2.6, -0.0]
+        s._step(2)
+        s._step(2)
+        texts = defaultdict(list)
+        for m in gcs.collect(0.5):
+            if m.get_type() == "STATUSTEXT":
+                texts[m.get_srcSystem() - 1].append(m.text)
+        assert [t for t in texts[0] if "Collision" in t] == \
+            ["Collision with system 2, 0.40 m apart" + ("; motors off" if action else "")]
+        assert [t for t in texts[1] if "Collision" in t] == \
+            ["Collision with system 1, 0.40 m apart" + ("; motors off" if action else "")]
+        assert not [t for t in texts[2] if "Collision" in t]
+        assert [ap.vehicle.armed for ap in s.autopilots] == [not action, not action, True]
+        assert [s.fleet.row[i, core.ARMED] for i in range(3)] == [float(not action)] * 2 + [1.0]
+    finally:
+        s.close()
+        gcs.sock.close()

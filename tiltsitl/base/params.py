@@ -122,6 +122,12 @@ PARAMS: tuple[Param, ...] = tuple(
         Param("GF_MAX_HOR_DIST", 100.0, 0.0, 10000.0, "m", "geofence: horizontal distance from home (0: none)",
               in_row=False),
         Param("GF_MAX_VER_DIST", 50.0, 0.0, 10000.0, "m", "geofence: height above home (0: none)", in_row=False),
+        # the shared world of a swarm (tiltsitl serve --count N, sitl/world.py): a vehicle is a sphere of this
+        # radius; two touch when their centres are closer than the sum of their radii
+        Param("SIM_COL_RADIUS", 0.5, 0.0, 100.0, "m", "swarm: radius of the vehicle's collision sphere (0: none)",
+              in_row=False),
+        Param("SIM_COL_ACTION", 0, 0, 1, "", "swarm: on a collision 0 report it and fly on, 1 stop (motors off)",
+              True, in_row=False),
         # home point, the origin of local NED (default PX4 SITL's, as telemetry.Home); float32 on the wire
         Param("SIM_HOME_LAT", 47.397742, -90.0, 90.0, "deg", "home latitude (WGS-84)", in_row=False),
         Param("SIM_HOME_LON", 8.545594, -180.0, 180.0, "deg", "home longitude (WGS-84)", in_row=False),

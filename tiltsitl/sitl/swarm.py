@@ -37,6 +37,8 @@ from tiltsitl.base.exitcodes import EXIT_OK, EXIT_USAGE
 from tiltsitl.base.params import lookup, validated
 from tiltsitl.mavlink.endpoint import Endpoint, EndpointUrl, UDPIN, UDPOUT, DEFAULT_HOST
 from tiltsitl.mavlink.signing import Signing
+from tiltsitl.base.layout import STATE
+from tiltsitl.sitl import world
 from tiltsitl.sitl.clock import Pacer
 from tiltsitl.sitl.protocol import streams
 from tiltsitl.sitl.protocol.autopilot import Autopilot
@@ -232,6 +234,7 @@ class Swarm:
                 self._channel_of[link.endpoint] = (ap, link.channel)
         self.rate_hz = float(fleet.row[0, core.P.CTL_RATE_HZ])
         self.chunk_steps = max(2, int(CHUNK_WALL_S * cfg.speed * self.rate_hz))
+        self.collisions = world.Collisions()
         self.pacer: Pacer | None = None
         self._stop = False
         self._wall_start = time.monotonic()
@@ -286,10 +289,27 @@ class Swarm:
         t = self.fleet.t
         setpoints = np.stack([ap.vehicle.setpoint_row(t) for ap in self.autopilots])
         self.fleet.advance_each(n_steps / self.rate_hz, setpoints)
+        self._check_collisions()   # before the vehicles' logic, which passes a stop on to the core
         for ap in self.autopilots:
             ap.after_step()
         self._flush_rows()
         self._send()
+
+    def _check_collisions(self) -> None:
+        """New contacts in the shared world: both vehicles say so (STATUSTEXT, console) and each does
+        its SIM_COL_ACTION (1: motors off)."""
+        t = self.fleet.t
+        radius = np.array([ap.params.get("SIM_COL_RADIUS") for ap in self.autopilots])
+        where = world.world_positions(self.cfg.spawn_ned_m, self.fleet.x[:, STATE["pos_ned_m"]])
+        for c in self.collisions.update(where, radius):
+            for me, other in ((c.a, c.b), (c.b, c.a)):
+                ap = self.autopilots[me]
+                stop = int(ap.params.get("SIM_COL_ACTION")) == 1 and ap.vehicle.armed
+                ap.statustext(mavlink.MAV_SEVERITY_CRITICAL,
+                              f"Collision with system {other + 1}, {c.distance_m:.2f} m apart"
+                              + ("; motors off" if stop else ""))
+                if stop:
+                    ap.vehicle.disarm(t, force=True)
 
     def _flush_rows(self) -> None:
         """Every vehicle's OUT-row telemetry in one vectorised pass (each about its own home)."""
