@@ -152,10 +152,16 @@ def test_a_swarm_sends_every_vehicle_on_the_gcs_port_and_flies_one_while_the_oth
     gcs = Listener(swarm.GCS_PORT + off)
     try:
         with Server("--count", str(n), "--port-offset", str(off), "--param", "3:MIS_TAKEOFF_ALT=1.5") as srv:
-            msgs = gcs.collect(3.0)
             by = defaultdict(list)
-            for m in msgs:
-                by[m.get_srcSystem()].append(m)
+
+            def vehicle_s(ms):   # vehicle time spanned by the LOCAL_POSITION_NED received
+                lpn = [m.time_boot_ms for m in ms if m.get_type() == "LOCAL_POSITION_NED"]
+                return (lpn[-1] - lpn[0]) / 1e3 if len(lpn) > 1 else 0.0
+
+            deadline = time.monotonic() + 60     # however slowly a busy machine runs it
+            while (len(by) < n or min(vehicle_s(ms) for ms in by.values()) < 1.5) and time.monotonic() < deadline:
+                for m in gcs.collect(0.5):
+                    by[m.get_srcSystem()].append(m)
             assert sorted(by) == list(range(1, n + 1))
             for sysid, ms in by.items():
                 lpn = [m.time_boot_ms for m in ms if m.get_type() == "LOCAL_POSITION_NED"]
@@ -189,7 +195,12 @@ def test_a_swarm_sends_every_vehicle_on_the_gcs_port_and_flies_one_while_the_oth
             finally:
                 link.close()
             gcs.collect(0.2)  # what was on its way before
-            later = gcs.collect(4.0)
+            later, deadline = [], time.monotonic() + 60
+            while time.monotonic() < deadline and not any(
+                    m.get_type() == "GLOBAL_POSITION_INT" and m.get_srcSystem() == 4 and m.relative_alt > 1000
+                    for m in later):
+                later += gcs.collect(0.5)
+            later += gcs.collect(1.0)   # the others' latest, after it climbed
             alt = {s: max((m.relative_alt for m in later if m.get_type() == "GLOBAL_POSITION_INT"
                            and m.get_srcSystem() == s), default=None) for s in range(1, n + 1)}
             assert alt[4] > 1000                       # mm: system 4 climbed towards 1.5 m
@@ -237,4 +248,39 @@ def test_a_collision_is_told_by_both_and_stops_them_if_asked(action):
         assert [s.fleet.row[i, core.ARMED] for i in range(3)] == [float(not action)] * 2 + [1.0]
     finally:
         s.close()
+        gcs.sock.close()
+
+
+def test_a_client_of_one_vehicle_sees_the_others_as_adsb_traffic_where_they_are():
+    n = 3
+    off = free_offset(n)
+    gcs = Listener(swarm.GCS_PORT + off)
+    try:
+        with Server("--count", str(n), "--port-offset", str(off), "--spawn", "grid:4", "--param", "SIM_ADSB_RATE=2"):
+            link = mavutil.mavlink_connection(f"udpout:127.0.0.1:{swarm.listen_port(0, off)}",
+                                              source_system=GCS_SYSTEM, source_component=GCS_COMPONENT)
+            try:
+                traffic, deadline = {}, time.monotonic() + 20
+                while len(traffic) < 2 and time.monotonic() < deadline:
+                    link.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                    m = link.recv_match(type="ADSB_VEHICLE", blocking=True, timeout=0.5)
+                    if m is not None:
+                        assert m.get_srcSystem() == 1
+                        traffic[m.ICAO_address] = m
+            finally:
+                link.close()
+            own = {}
+            for m in gcs.collect(1.0):
+                if m.get_type() == "GLOBAL_POSITION_INT":
+                    own[m.get_srcSystem()] = m
+        assert sorted(traffic) == [2, 3]                        # the others, not itself
+        for sysid, a in traffic.items():
+            g = own[sysid]                                      # where the vehicle itself says it is
+            assert abs(a.lat - g.lat) <= 2 and abs(a.lon - g.lon) <= 2     # degE7: within 2 cm
+            assert a.altitude == pytest.approx(g.alt, abs=20)
+            assert a.callsign == f"TILT{sysid:03d}" and a.emitter_type == mavlink.ADSB_EMITTER_TYPE_UAV
+            assert a.flags & mavlink.ADSB_FLAGS_SIMULATED
+        east_m = math.radians((traffic[2].lon - own[1].lon) / 1e7) * T.EARTH_RADIUS_M * math.cos(math.radians(47.4))
+        assert east_m == pytest.approx(4.0, abs=0.05)
+    finally:
         gcs.sock.close()

@@ -13,6 +13,7 @@ from tiltsitl.base import airframe, math3d
 from tiltsitl.base.layout import OUT
 from tiltsitl.telemetry import batch_encoder as be
 from tiltsitl.telemetry import messages as T
+from tiltsitl.telemetry import tlog
 
 MOTOR_MAX = 1300.0
 KEY = bytes(range(32))
@@ -135,3 +136,19 @@ def test_rows_of_many_vehicles_each_about_its_own_home(rows):
         ref.seq += 1
         assert packed.packets[k] == [want]
     assert len({p[0][14:18] for p in packed.packets}) == 4   # the latitudes differ
+
+
+@pytest.mark.parametrize("signed", [False, True])
+def test_pack_payloads_equals_pymavlink(signed):
+    cls = mavlink.MAVLink_adsb_vehicle_message
+    msgs = [cls(1000 + k, 470000000 + k, 80000000 - k, 1, 500000 + k, 9000 + k, 120, -30, f"TILT{k:03d}".encode(),
+                14, 1, 0x1FF, 0) for k in range(5)]
+    fields = {name: np.array([getattr(m, name) for m in msgs]) for name in cls.fieldnames}
+    mav, ref = links(signed)[0], links(signed)[0]
+    got = be.pack_payloads(cls, tlog.encode_payloads(cls, fields, 5), mav)
+    want = []
+    for m in msgs:
+        want.append(m.pack(ref))
+        ref.seq = (ref.seq + 1) % 256
+    assert [p.hex() for p in got] == [p.hex() for p in want]
+    assert mav.seq == ref.seq == (250 + 5) % 256          # numbered across the wrap

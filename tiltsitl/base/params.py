@@ -128,6 +128,8 @@ PARAMS: tuple[Param, ...] = tuple(
               in_row=False),
         Param("SIM_COL_ACTION", 0, 0, 1, "", "swarm: on a collision 0 report it and fly on, 1 stop (motors off)",
               True, in_row=False),
+        Param("SIM_ADSB_RATE", 1.0, 0.0, 50.0, "Hz", "swarm: ADSB_VEHICLE of every other vehicle on this "
+              "vehicle's offboard and listening links (0: none)", in_row=False),
         # home point, the origin of local NED (default PX4 SITL's, as telemetry.Home); float32 on the wire
         Param("SIM_HOME_LAT", 47.397742, -90.0, 90.0, "deg", "home latitude (WGS-84)", in_row=False),
         Param("SIM_HOME_LON", 8.545594, -180.0, 180.0, "deg", "home longitude (WGS-84)", in_row=False),

@@ -38,6 +38,7 @@ from tiltsitl.base.params import lookup, validated
 from tiltsitl.mavlink.endpoint import Endpoint, EndpointUrl, UDPIN, UDPOUT, DEFAULT_HOST
 from tiltsitl.mavlink.signing import Signing
 from tiltsitl.base.layout import STATE
+from tiltsitl.base.math3d import euler_from_quat
 from tiltsitl.sitl import world
 from tiltsitl.sitl.clock import Pacer
 from tiltsitl.sitl.protocol import streams
@@ -46,6 +47,7 @@ from tiltsitl.sitl.protocol.channel import Channel
 from tiltsitl.sitl.protocol.params import ParamStore
 from tiltsitl.telemetry import batch_encoder
 from tiltsitl.telemetry import messages as telemetry
+from tiltsitl.telemetry import tlog
 
 MAX_COUNT = 254                  # MAVLink system ids 1..254 (255 is the ground station's)
 OFFBOARD_PORT, GCS_PORT, LISTEN_PORT = 14540, 14550, 14580
@@ -68,6 +70,7 @@ class SwarmConfig:
     port_offset: int = 0
     airframe_path: str | None = None
     signing_key_path: str | None = None
+    origin: telemetry.Home = telemetry.Home()    # the shared frame's origin (spawn points are about it)
 
 
 def offboard_port(i: int, offset: int = 0) -> int:
@@ -162,7 +165,7 @@ def configure(args: argparse.Namespace, home_params: dict[str, float]) -> SwarmC
         p = {**common, "MAV_SYS_ID": 1 + i, "SIM_HOME_LAT": float(lat[i]), "SIM_HOME_LON": float(lon[i]),
              "SIM_HOME_ALT": home0.alt_m, **own[i]}
         params.append(validated(p))
-    return SwarmConfig(n, spawn, params, args.speed, offset, args.airframe, args.signing_key)
+    return SwarmConfig(n, spawn, params, args.speed, offset, args.airframe, args.signing_key, home0)
 
 
 def _default(name: str) -> float:
@@ -235,6 +238,7 @@ class Swarm:
         self.rate_hz = float(fleet.row[0, core.P.CTL_RATE_HZ])
         self.chunk_steps = max(2, int(CHUNK_WALL_S * cfg.speed * self.rate_hz))
         self.collisions = world.Collisions()
+        self._next_traffic = np.zeros(cfg.count)   # sim time of each vehicle's next ADSB_VEHICLE round
         self.pacer: Pacer | None = None
         self._stop = False
         self._wall_start = time.monotonic()
@@ -293,6 +297,7 @@ class Swarm:
         for ap in self.autopilots:
             ap.after_step()
         self._flush_rows()
+        self._send_traffic()
         self._send()
 
     def _check_collisions(self) -> None:
@@ -310,6 +315,29 @@ class Swarm:
                               + ("; motors off" if stop else ""))
                 if stop:
                     ap.vehicle.disarm(t, force=True)
+
+    def _send_traffic(self) -> None:
+        """Each vehicle whose SIM_ADSB_RATE is due sends every other vehicle as ADSB_VEHICLE on its offboard
+        and listening links (where someone listens), so a client of one vehicle sees the traffic."""
+        t = self.fleet.t
+        due = [i for i, ap in enumerate(self.autopilots) if t + 1e-9 >= self._next_traffic[i]
+               and any(link.channel.active for link in self.links[i])]
+        for i in due:
+            rate = self.autopilots[i].params.get("SIM_ADSB_RATE")
+            self._next_traffic[i] = t + 1.0 / rate if rate > 0 else math.inf
+        if not due or self.cfg.count < 2:
+            return
+        x = self.fleet.x
+        yaw = euler_from_quat(x[:, STATE["quat"]])[:, 2]
+        fields = world.adsb_fields(world.world_positions(self.cfg.spawn_ned_m, x[:, STATE["pos_ned_m"]]),
+                                   x[:, STATE["vel_ned_m_s"]], yaw, self.cfg.origin, np.arange(1, self.cfg.count + 1))
+        cls = mavlink.MAVLink_adsb_vehicle_message
+        payloads = tlog.encode_payloads(cls, fields, self.cfg.count)
+        for i in due:
+            others = np.delete(payloads, i, axis=0)
+            for link in self.links[i]:
+                if link.channel.active:
+                    link.channel.pending += batch_encoder.pack_payloads(cls, others, link.channel.packer.mav)
 
     def _flush_rows(self) -> None:
         """Every vehicle's OUT-row telemetry in one vectorised pass (each about its own home)."""

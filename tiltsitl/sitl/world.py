@@ -12,8 +12,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from tiltsitl.telemetry import messages as telemetry
 
 SEPARATION_FACTOR = 1.5
+ADSB_FLAGS = (mavlink.ADSB_FLAGS_VALID_COORDS | mavlink.ADSB_FLAGS_VALID_ALTITUDE | mavlink.ADSB_FLAGS_VALID_HEADING
+              | mavlink.ADSB_FLAGS_VALID_VELOCITY | mavlink.ADSB_FLAGS_VALID_CALLSIGN | mavlink.ADSB_FLAGS_SIMULATED)
+COURSE_MIN_SPEED_M_S = 0.1   # slower than this, the heading is the vehicle's yaw, not its course
 
 
 @dataclass(frozen=True)
@@ -50,3 +56,27 @@ class Collisions:
         self.touching = {(a, b) for a, b in self.touching if d[a, b] <= SEPARATION_FACTOR * reach[a, b]}
         self.touching |= {(c.a, c.b) for c in new}
         return new
+
+
+def adsb_fields(world_ned_m, vel_ned_m_s, yaw_rad, origin: telemetry.Home, system_ids) -> dict[str, np.ndarray]:
+    """ADSB_VEHICLE of every vehicle (vectorised): ICAO address = its system id, callsign TILTnnn, a UAV;
+    position from the shared frame about ``origin`` (flat earth, as GLOBAL_POSITION_INT), geometric
+    altitude (mm AMSL), heading = course over ground (cdeg; the yaw when slower than
+    COURSE_MIN_SPEED_M_S), horizontal speed (cm/s) and climb rate (cm/s, up)."""
+    p, v = np.asarray(world_ned_m, dtype=float), np.asarray(vel_ned_m_s, dtype=float)
+    n = len(p)
+    lat, lon, alt = telemetry.ned_to_geodetic(p, origin)
+    ground = np.hypot(v[:, 0], v[:, 1])
+    course = np.where(ground >= COURSE_MIN_SPEED_M_S, np.arctan2(v[:, 1], v[:, 0]), np.asarray(yaw_rad, dtype=float))
+    ids = np.asarray(system_ids, dtype=np.int64)
+    return {
+        "ICAO_address": ids, "lat": np.rint(lat * 1e7).astype(np.int64), "lon": np.rint(lon * 1e7).astype(np.int64),
+        "altitude_type": np.full(n, mavlink.ADSB_ALTITUDE_TYPE_GEOMETRIC),
+        "altitude": np.rint(alt * 1e3).astype(np.int64),
+        "heading": np.rint(np.mod(np.degrees(course), 360.0) * 100.0).astype(np.int64) % 36000,
+        "hor_velocity": np.clip(np.rint(ground * 100.0), 0, np.iinfo(np.uint16).max - 1).astype(np.int64),
+        "ver_velocity": np.clip(np.rint(-v[:, 2] * 100.0), -32767, 32767).astype(np.int64),
+        "callsign": np.array([f"TILT{i:03d}".encode() for i in ids], dtype="S9"),
+        "emitter_type": np.full(n, mavlink.ADSB_EMITTER_TYPE_UAV), "tslc": np.zeros(n, dtype=np.int64),
+        "flags": np.full(n, ADSB_FLAGS), "squawk": np.zeros(n, dtype=np.int64),
+    }

@@ -163,6 +163,25 @@ def pack(rows: np.ndarray, jobs: list[Job], context: RowContext = RowContext()) 
     return result
 
 
+def pack_payloads(cls, payloads: np.ndarray, mav) -> list[bytes]:
+    """Packets of messages of type ``cls`` (untruncated payloads (m, L), ``tlog.encode_payloads``) on the
+    link of ``mav``, numbered and (if it signs) signed as pymavlink's ``send`` would, in row order."""
+    n = len(payloads)
+    if n == 0:
+        return []
+    seq = mav.seq + np.arange(n)
+    mav.seq = (mav.seq + n) % tlog.SEQ_MODULO
+    signs = _signs(mav)
+    frames, ends = tlog.frame_matrix([(cls, payloads)], seq, mav.srcSystem, mav.srcComponent,
+                                     suffix_bytes=SIGNATURE_BYTES, incompat_flags=MAVLINK_IFLAG_SIGNED if signs else 0)
+    if signs:
+        for i in range(n):
+            ends[i] = _sign(frames[i], int(ends[i]), mav.signing)
+    blob = tlog.cut_rows(frames, ends)
+    offsets = np.concatenate([[0], np.cumsum(ends)]).tolist()
+    return [blob[offsets[i]:offsets[i + 1]] for i in range(n)]
+
+
 def _signs(mav) -> bool:
     signing = getattr(mav, "signing", None)
     return bool(signing is not None and signing.sign_outgoing and signing.secret_key is not None)
