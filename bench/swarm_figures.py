@@ -9,7 +9,6 @@ the frames lost (gaps in each vehicle's sequence numbers on that link), and the 
 
 from __future__ import annotations
 
-import random
 import socket
 import subprocess
 import sys
@@ -27,26 +26,8 @@ TARGET_CORES_100 = 1.4
 START_TIMEOUT_S = 120.0
 
 
-def _free_offset(count: int) -> int:
-    for _ in range(100):
-        off = random.randrange(1000, 40000, 10)
-        socks = []
-        try:
-            for p in [swarm.GCS_PORT + off] + [swarm.listen_port(i, off) for i in range(count)]:
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind((HOST, p))
-            return off
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port range")
-
-
 def swarm_trial(count: int, speed: float, window_s: float, warmup_s: float = 1.0) -> dict:
-    off = _free_offset(count)
+    off = swarm.free_port_offset(count)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 24)
     sock.bind((HOST, swarm.GCS_PORT + off))

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import random
 import socket
 import subprocess
 import sys
@@ -93,24 +92,7 @@ def test_a_spawn_file_with_a_typo_names_the_key(tmp_path):
         swarm.configure(args(count=3, spawn=str(f)), {})
 
 
-def free_offset(count: int) -> int:
-    """A port offset whose listening ports (and the shared GCS port) are free now."""
-    for _ in range(50):
-        off = random.randrange(1000, 40000, 10)
-        ports = [swarm.GCS_PORT + off] + [swarm.listen_port(i, off) for i in range(count)]
-        socks = []
-        try:
-            for p in ports:
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", p))
-            return off
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port range")
+free_offset = swarm.free_port_offset
 
 
 def test_taken_ports_are_a_clear_error_before_anything_starts():

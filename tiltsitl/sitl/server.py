@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import math
 import select
-import signal
 import sys
 import time
 from collections.abc import Iterator
@@ -32,7 +31,7 @@ from tiltsitl.base.tomlfile import FileError
 from tiltsitl.mavlink.endpoint import Endpoint, EndpointUrl, exposure_warning, parse_url
 from tiltsitl.mavlink.signing import Signing
 from tiltsitl.sitl import swarm
-from tiltsitl.sitl.clock import Pacer
+from tiltsitl.sitl.clock import Pacer, run_until_signal
 from tiltsitl.sitl.protocol import streams
 from tiltsitl.sitl.protocol.autopilot import Autopilot
 from tiltsitl.sitl.protocol.channel import Channel
@@ -181,14 +180,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"tiltsitl serve: error: {log_error}; flying without a log", file=sys.stderr)
     shell = Shell(fleet, store, endpoints, tlog, cfg.speed, signing=signing, log_error=log_error)
     shell.print_banner(af.name, cfg.log_path if tlog else None)
-    previous = {s: signal.signal(s, shell.request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        shell.run()
-    finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
-        shell.close()
-        print(shell.summary(), flush=True)
+    run_until_signal(shell)
     return EXIT_OK
 
 

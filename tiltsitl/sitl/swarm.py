@@ -21,8 +21,9 @@ from __future__ import annotations
 
 import argparse
 import math
+import random
 import select
-import signal
+import socket
 import sys
 import time
 from dataclasses import dataclass
@@ -40,7 +41,7 @@ from tiltsitl.mavlink.signing import Signing
 from tiltsitl.base.layout import STATE
 from tiltsitl.base.math3d import euler_from_quat
 from tiltsitl.sitl import world
-from tiltsitl.sitl.clock import Pacer
+from tiltsitl.sitl.clock import Pacer, run_until_signal
 from tiltsitl.sitl.protocol import streams
 from tiltsitl.sitl.protocol.autopilot import Autopilot
 from tiltsitl.sitl.protocol.channel import Channel
@@ -80,6 +81,27 @@ def offboard_port(i: int, offset: int = 0) -> int:
 
 def listen_port(i: int, offset: int = 0) -> int:
     return offset + LISTEN_PORT + i
+
+
+def free_port_offset(count: int, rng=None) -> int:
+    """A port offset (1000..39990) at which the GCS port and the listening ports of ``count`` vehicles
+    are free now (several swarms on one machine, tests, the bench)."""
+    rng = rng or random.Random()
+    for _ in range(100):
+        off = rng.randrange(1000, 40000, 10)
+        socks = []
+        try:
+            for port in [GCS_PORT + off] + [listen_port(i, off) for i in range(count)]:
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind((DEFAULT_HOST, port))
+            return off
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise OSError(f"no free range of {count + 1} ports found")
 
 
 def grid(count: int, spacing_m: float) -> np.ndarray:
@@ -432,12 +454,5 @@ def run(args: argparse.Namespace, home_params: dict[str, float]) -> int:
         print(f"tiltsitl serve: cannot open the ports of {cfg.count} vehicles: {e}", file=sys.stderr)
         return EXIT_USAGE
     print(swarm.banner(af.name), flush=True)
-    previous = {s: signal.signal(s, swarm.request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        swarm.run()
-    finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
-        swarm.close()
-        print(swarm.summary(), flush=True)
+    run_until_signal(swarm)
     return EXIT_OK
