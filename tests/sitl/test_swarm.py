@@ -266,3 +266,41 @@ def test_a_client_of_one_vehicle_sees_the_others_as_adsb_traffic_where_they_are(
         assert east_m == pytest.approx(4.0, abs=0.05)
     finally:
         gcs.sock.close()
+
+
+def test_bad_input_to_one_vehicle_leaves_the_others_untouched():
+    """Junk and a refused setpoint sent to vehicle 2's port: vehicle 2 counts them (SYS_STATUS), says so;
+    vehicles 1 and 3 count nothing, and all three fly on."""
+    n = 3
+    off = free_offset(n)
+    gcs = Listener(swarm.GCS_PORT + off)
+    try:
+        with Server("--count", str(n), "--port-offset", str(off)) as srv:
+            gcs.collect(0.5)
+            mav = mavlink.MAVLink(None, srcSystem=GCS_SYSTEM, srcComponent=GCS_COMPONENT)
+            nan = float("nan")
+            bad_setpoint = mavlink.MAVLink_set_position_target_local_ned_message(
+                0, 2, 1, mavlink.MAV_FRAME_LOCAL_NED, 0, nan, 0, -1, 0, 0, 0, 0, 0, 0, 0, 0).pack(mav)
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                for k in range(20):
+                    s.sendto(bytes([0xFD, 40, 0, 0, k]) + b"\x01" * 30, ("127.0.0.1", swarm.listen_port(1, off)))
+                    s.sendto(bad_setpoint, ("127.0.0.1", swarm.listen_port(1, off)))
+            errors, texts, clock = {}, defaultdict(list), defaultdict(list)
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline and not (errors.get(2, 0) > 0 and len(errors) == n
+                                                       and min(len(c) for c in clock.values()) > 100):
+                for m in gcs.collect(0.5):
+                    kind = m.get_type()
+                    if kind == "SYS_STATUS":
+                        errors[m.get_srcSystem()] = m.errors_comm
+                    elif kind == "STATUSTEXT":
+                        texts[m.get_srcSystem()].append(m.text)
+                    elif kind == "LOCAL_POSITION_NED":
+                        clock[m.get_srcSystem()].append(m.time_boot_ms)
+            assert srv.proc.poll() is None
+        assert errors[2] > 0 and errors[1] == 0 and errors[3] == 0, errors
+        assert any("rejected" in t for t in texts[2])
+        assert not any("rejected" in t for t in texts[1] + texts[3])
+        assert sorted(clock) == [1, 2, 3] and all(c[-1] > c[0] for c in clock.values())
+    finally:
+        gcs.sock.close()
