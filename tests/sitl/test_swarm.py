@@ -304,3 +304,45 @@ def test_bad_input_to_one_vehicle_leaves_the_others_untouched():
         assert sorted(clock) == [1, 2, 3] and all(c[-1] > c[0] for c in clock.values())
     finally:
         gcs.sock.close()
+
+
+def test_a_signed_swarm_signs_every_vehicles_packets(tmp_path):
+    """--signing-key with --count: what every vehicle sends on the shared port is signed, and a receiver
+    with the key (pymavlink, its own check) takes all of it; one with another key nothing."""
+    from tiltsitl.mavlink import signing
+
+    key_file = tmp_path / "key"
+    signing.write_key_file(key_file, "swarm-passphrase-1")
+    off = free_offset(2)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", swarm.GCS_PORT + off))
+    sock.settimeout(0.1)
+    data = []
+    try:
+        with Server("--count", "2", "--port-offset", str(off), "--signing-key", str(key_file)):
+            deadline = time.monotonic() + 30
+            while len(data) < 40 and time.monotonic() < deadline:
+                try:
+                    data.append(sock.recv(65536))
+                except socket.timeout:
+                    pass
+    finally:
+        sock.close()
+    for passphrase, want_all in (("swarm-passphrase-1", True), ("another-passphrase", False)):
+        rx = mavlink.MAVLink(None)
+        rx.signing.secret_key = signing.passphrase_to_key(passphrase)
+        rx.signing.allow_unsigned_callback = lambda *a: False
+        taken, refused = defaultdict(int), 0
+        for d in data:
+            for i in range(len(d)):
+                try:
+                    m = rx.parse_char(d[i:i + 1])
+                except mavlink.MAVError:
+                    refused += 1
+                    continue
+                if m is not None and m.get_type() != "BAD_DATA":
+                    taken[m.get_srcSystem()] += 1
+        if want_all:
+            assert refused == 0 and sorted(taken) == [1, 2] and min(taken.values()) > 20
+        else:
+            assert not taken and refused > 40
