@@ -36,6 +36,7 @@ from tiltsitl.sitl.protocol import streams
 from tiltsitl.sitl.protocol.autopilot import Autopilot
 from tiltsitl.sitl.protocol.channel import Channel
 from tiltsitl.sitl.protocol.params import ParamStore, stability_check
+from tiltsitl.telemetry import messages as telemetry
 from tiltsitl.telemetry.tlog import TlogError, TlogWriter
 
 # PX4 SITL's: telemetry to a GCS (QGroundControl) and to the offboard API (MAVSDK), and a listening port
@@ -185,8 +186,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def chunk_steps(speed: float, control_rate_hz: float) -> int:
-    """Control periods a chunk may hold: MAX_CHUNK_STEPS, or those of CHUNK_WALL_S at ``speed``."""
-    return max(MAX_CHUNK_STEPS, int(CHUNK_WALL_S * speed * control_rate_hz))
+    """Control periods a chunk may hold: MAX_CHUNK_STEPS, or those of CHUNK_WALL_S at ``speed``, but
+    never more than one period of the fast telemetry (its OUT rows are those at the ends of chunks)."""
+    fast = max(MAX_CHUNK_STEPS, int(control_rate_hz / telemetry.FAST_RATE_HZ))
+    return max(MAX_CHUNK_STEPS, min(int(CHUNK_WALL_S * speed * control_rate_hz), fast))
 
 
 class Shell:

@@ -97,6 +97,7 @@ def pack(rows: np.ndarray, jobs: list[Job], context: RowContext = RowContext()) 
     with np.errstate(invalid="ignore"):
         safe = not (np.abs(used) >= SAFE_ROW_BOUND).any() and bool(np.isfinite(used[:, _POSE]).all())
     per_row_home = np.ndim(context.home.lat_deg) > 0
+    builders = None if per_row_home else _builders(context.home, context)
     result = Packed([[] for _ in jobs])
     wanted: dict[str, list[int]] = {}          # stream -> the jobs that ask for it
     for j, job in enumerate(jobs):
@@ -109,11 +110,10 @@ def pack(rows: np.ndarray, jobs: list[Job], context: RowContext = RowContext()) 
         job_ids = np.asarray(job_ids)
         need = np.unique([jobs[j].row for j in job_ids])
         sub = rows[need]
-        home = context.home
-        if per_row_home:
-            home = telemetry.Home(*(np.asarray(v)[need] for v in (home.lat_deg, home.lon_deg, home.alt_m)))
-        builders = tlog.stream_builders(home=home, motor_max_rad_s=context.motor_max_rad_s,
-                                        gravity_m_s2=context.gravity_m_s2, armed=False, custom_mode=0, system_status=0)
+        if per_row_home:   # the homes of the rows asked
+            h = context.home
+            builders = _builders(telemetry.Home(*(np.asarray(v)[need] for v in (h.lat_deg, h.lon_deg, h.alt_m))),
+                                 context)
         t = sub[:, OUT.time_s]
         cls, fields, per_row = builders[name](sub, telemetry.boot_ms_of(t), telemetry.usec_of(t))
         payloads = tlog.encode_payloads(cls, fields, len(need) * per_row).reshape(len(need), per_row, -1)
@@ -180,6 +180,12 @@ def pack_payloads(cls, payloads: np.ndarray, mav) -> list[bytes]:
     blob = tlog.cut_rows(frames, ends)
     offsets = np.concatenate([[0], np.cumsum(ends)]).tolist()
     return [blob[offsets[i]:offsets[i + 1]] for i in range(n)]
+
+
+def _builders(home: telemetry.Home, context: RowContext) -> dict:
+    """tlog's stream builders about ``home`` (HEARTBEAT's options unused: it is not a row stream)."""
+    return tlog.stream_builders(home=home, motor_max_rad_s=context.motor_max_rad_s, gravity_m_s2=context.gravity_m_s2,
+                                armed=False, custom_mode=0, system_status=0)
 
 
 def _signs(mav) -> bool:
