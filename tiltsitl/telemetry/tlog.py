@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+import numba as nb
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -151,46 +152,32 @@ def crc_step(crc, byte):
     return ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
 
 
-def _crc_tables() -> tuple[np.ndarray, np.ndarray]:
-    """Lookup tables: one byte, crc' = (crc >> 8) ^ T8[(crc ^ b) & 0xFF]; two bytes (a 16-bit CRC's
-    register is replaced whole), crc'' = T16[crc ^ (b0 | b1 << 8)]."""
-    x = np.arange(1 << 16, dtype=np.uint32)
-    t8 = crc_step(np.arange(256, dtype=np.uint32), 0).astype(np.uint16)
-    t16 = crc_step(crc_step(x, 0), 0).astype(np.uint16)
-    return t8, t16
+def _crc_table() -> np.ndarray:
+    """crc' = (crc >> 8) ^ T8[(crc ^ b) & 0xFF]: the reference update, tabulated over one byte."""
+    return crc_step(np.arange(256, dtype=np.uint32), 0).astype(np.uint16)
 
 
-_CRC_T8, _CRC_T16 = _crc_tables()
+_CRC_T8 = _crc_table().astype(np.int64)
+
+
+@nb.njit(cache=True, nogil=True)
+def _crc_rows(data, lengths, table, out):
+    for i in range(data.shape[0]):
+        crc = CRC_INIT
+        for j in range(lengths[i]):
+            crc = (crc >> 8) ^ table[(crc ^ data[i, j]) & 0xFF]
+        out[i] = crc
 
 
 def crc_many(data: np.ndarray, lengths: np.ndarray) -> np.ndarray:
-    """The checksum of data[i, :lengths[i]] for every row i of a uint8 matrix, vectorised over rows.
-
-    Rows are visited longest first, so the rows still running at any column form a prefix; two
-    bytes are taken per step (T16), a last odd byte by the one-byte table."""
-    lengths = np.asarray(lengths, dtype=np.int64)
-    n = len(lengths)
-    crc = np.full(n, CRC_INIT, dtype=np.uint16)
-    if n == 0:
-        return crc
-    order = np.argsort(-lengths, kind="stable")
-    longest_first = lengths[order]
-    n_words = (int(longest_first[0]) + 1) // 2
-    cols = np.zeros((n, 2 * n_words), dtype=np.uint8)
-    cols[:, : min(2 * n_words, data.shape[1])] = data[order, : 2 * n_words]
-    words = np.ascontiguousarray(cols.view("<u2").T)      # words[j] = byte 2j | byte 2j+1 << 8
-    rank = -longest_first
-    both = np.searchsorted(rank, -2 * np.arange(1, n_words + 1) + 1, side="left")   # length >= 2j + 2
-    first = np.searchsorted(rank, -2 * np.arange(n_words), side="left")             # length >= 2j + 1
-    for j in range(n_words):
-        k2, k1 = both[j], first[j]
-        crc[:k2] = _CRC_T16[crc[:k2] ^ words[j, :k2]]
-        if k1 > k2:
-            c = crc[k2:k1]
-            crc[k2:k1] = (c >> 8) ^ _CRC_T8[(c ^ words[j, k2:k1]) & 0xFF]  # byte 2j alone
-    out = np.empty_like(crc)
-    out[order] = crc
-    return out
+    """The checksum of data[i, :lengths[i]] for every row i of a uint8 matrix (compiled: a table
+    lookup per byte, whatever the number of rows)."""
+    lengths = np.ascontiguousarray(lengths, dtype=np.int64)
+    if len(lengths) and int(lengths.max()) > data.shape[1]:
+        raise ValueError(f"a length {int(lengths.max())} beyond the {data.shape[1]} columns")
+    crc = np.empty(len(lengths), dtype=np.uint16)
+    _crc_rows(np.ascontiguousarray(data, dtype=np.uint8), lengths, _CRC_T8, crc)
+    return crc
 
 
 # --- a whole headless run ---------------------------------------------------------------------------
