@@ -346,3 +346,37 @@ def test_a_signed_swarm_signs_every_vehicles_packets(tmp_path):
             assert refused == 0 and sorted(taken) == [1, 2] and min(taken.values()) > 20
         else:
             assert not taken and refused > 40
+
+
+def test_one_log_of_every_vehicle_read_back_vehicle_by_vehicle(tmp_path):
+    """--log with --count: one .tlog; pymavlink reads every system id from it, and read_tlog(path, k)
+    gives vehicle k's flight (vehicle 2 taken off through its port, the others on the ground)."""
+    from tiltsitl.analysis.flightlog import read_tlog
+
+    path = tmp_path / "swarm.tlog"
+    off = free_offset(3)
+    with Server("--count", "3", "--port-offset", str(off), "--log", str(path), "--param", "1:MIS_TAKEOFF_ALT=1") as srv:
+        link = mavutil.mavlink_connection(f"udpout:127.0.0.1:{swarm.listen_port(1, off)}",
+                                          source_system=GCS_SYSTEM, source_component=GCS_COMPONENT)
+        try:
+            deadline, done = time.monotonic() + 60, False
+            for cmd in (mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_NAV_TAKEOFF):
+                link.mav.command_long_send(2, 1, cmd, 0, 1.0 if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM else math.nan,
+                                           *[math.nan] * 6)
+                link.recv_match(type="COMMAND_ACK", blocking=True, timeout=10)
+            while not done and time.monotonic() < deadline:
+                m = link.recv_match(type="STATUSTEXT", blocking=True, timeout=0.5)
+                done = m is not None and "Takeoff complete" in m.text
+            assert done
+        finally:
+            link.close()
+        assert "logging every vehicle to" in srv.console()
+        assert srv.stop() == 0
+    reader = mavutil.mavlink_connection(str(path))
+    systems = set()
+    while (m := reader.recv_match()) is not None:
+        systems.add(m.get_srcSystem())
+    assert systems == {1, 2, 3}
+    flights = {k: read_tlog(path, system_id=k) for k in (1, 2, 3)}
+    assert flights[2].pos_ned_m[:, 2].min() < -0.9            # up 1 m
+    assert np.abs(flights[1].pos_ned_m).max() < 0.01 and np.abs(flights[3].pos_ned_m).max() < 0.01

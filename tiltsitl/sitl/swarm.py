@@ -49,6 +49,7 @@ from tiltsitl.sitl.protocol.params import ParamStore
 from tiltsitl.telemetry import batch_encoder
 from tiltsitl.telemetry import messages as telemetry
 from tiltsitl.telemetry import tlog
+from tiltsitl.telemetry.tlog import TlogError, TlogWriter
 
 MAX_COUNT = 254                  # MAVLink system ids 1..254 (255 is the ground station's)
 OFFBOARD_PORT, GCS_PORT, LISTEN_PORT = 14540, 14550, 14580
@@ -72,6 +73,7 @@ class SwarmConfig:
     airframe_path: str | None = None
     signing_key_path: str | None = None
     origin: telemetry.Home = telemetry.Home()    # the shared frame's origin (spawn points are about it)
+    log_path: str | None = None                   # one .tlog of every vehicle (read_tlog(path, system_id))
 
 
 def offboard_port(i: int, offset: int = 0) -> int:
@@ -162,9 +164,8 @@ def configure(args: argparse.Namespace, home_params: dict[str, float]) -> SwarmC
     if args.endpoint:
         raise ValueError("--count uses PX4's ports (14540 + i, 14550, 14580 + i; --port-offset moves them), "
                          "not --endpoint")
-    for flag, given in (("--log", args.log), ("--sysid", args.sysid)):
-        if given is not None:
-            raise ValueError(f"{flag} is not available with --count (vehicle i is system 1 + i)")
+    if args.sysid is not None:
+        raise ValueError("--sysid is not available with --count (vehicle i is system 1 + i)")
     if not (math.isfinite(args.speed) and args.speed > 0.0):
         raise ValueError(f"--speed must be a positive number, got {args.speed}")
     offset = args.port_offset
@@ -187,7 +188,7 @@ def configure(args: argparse.Namespace, home_params: dict[str, float]) -> SwarmC
         p = {**common, "MAV_SYS_ID": 1 + i, "SIM_HOME_LAT": float(lat[i]), "SIM_HOME_LON": float(lon[i]),
              "SIM_HOME_ALT": home0.alt_m, **own[i]}
         params.append(validated(p))
-    return SwarmConfig(n, spawn, params, args.speed, offset, args.airframe, args.signing_key, home0)
+    return SwarmConfig(n, spawn, params, args.speed, offset, args.airframe, args.signing_key, home0, args.log)
 
 
 def _default(name: str) -> float:
@@ -228,6 +229,14 @@ class Swarm:
         self.autopilots: list[Autopilot] = []
         self.links: list[list[Link]] = []           # per vehicle: offboard, listening
         self.gcs_channels: list[Channel] = []
+        self.log_channels: list[Channel] = []
+        self.tlog, self.log_error = None, None
+        if cfg.log_path:
+            try:
+                self.tlog = TlogWriter(cfg.log_path)
+            except TlogError as e:   # the flight is worth more than its log, as in a single serve
+                self.log_error = str(e)
+                print(f"tiltsitl serve: error: {e}; flying without a log", file=sys.stderr)
         try:
             for i in range(cfg.count):
                 sysid = 1 + i
@@ -237,8 +246,10 @@ class Swarm:
                             Channel(f"listen {sysid}", rates, sysid))]
                 self.endpoints += [link.endpoint for link in own]
                 gcs = Channel(f"gcs {sysid}", rates, sysid)
+                log = [Channel(f"log {sysid}", streams.DEFAULT_RATE_HZ, sysid)] if self.tlog is not None else []
+                self.log_channels += log
                 store = ParamStore(fleet.row[i], cfg.params[i])
-                ap = Autopilot(VehicleView(fleet, i), store, [link.channel for link in own] + [gcs],
+                ap = Autopilot(VehicleView(fleet, i), store, [link.channel for link in own] + [gcs] + log,
                                start_unix_s=self.start_unix_s, console=self._console_of(sysid))
                 ap.defer_rows = True        # all vehicles' rows are framed together (_flush_rows)
                 ap.vehicle.link_time_scale = max(1.0, cfg.speed)
@@ -287,6 +298,7 @@ class Swarm:
             f"  every vehicle sends to udpout:{DEFAULT_HOST}:{GCS_PORT + off} (one socket; replies by target system)",
             f"  vehicle i (0-based) sends to {DEFAULT_HOST}:{OFFBOARD_PORT + off}+i (from i = {PX4_SHARED_FROM}: "
             f"{PX4_SHARED_OFFBOARD_PORT + off}) and listens on {DEFAULT_HOST}:{LISTEN_PORT + off}+i",
+            *([f"  logging every vehicle to {self.cfg.log_path}"] if self.tlog is not None else []),
             "  Ctrl-C or SIGTERM stops"])
 
     # --- the loop ---------------------------------------------------------------------------------
@@ -424,10 +436,37 @@ class Swarm:
         shared = [p for ch in self.gcs_channels if ch.pending for p in ch.take()]
         if shared:
             self.gcs.send(shared)
+        if self.tlog is not None:
+            time_us = round((self.start_unix_s + self.fleet.t) * 1e6)
+            try:
+                for ch in self.log_channels:
+                    for packet in ch.take():
+                        self.tlog.write(packet, time_us)
+            except TlogError as e:
+                self._log_failed(str(e))
+
+    def _log_failed(self, error: str) -> None:
+        """The .tlog cannot be written: stop logging, fly on, say so once (console, every vehicle)."""
+        self.log_error = error
+        for ap in self.autopilots:
+            ap.channels = [ch for ch in ap.channels if ch not in self.log_channels]
+        self.log_channels = []
+        tlog, self.tlog = self.tlog, None
+        try:
+            tlog.close()
+        except TlogError:
+            pass  # what it still held is what could not be written
+        for ap in self.autopilots:
+            ap.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"Logging stopped: {error}; flying on without a log")
 
     def close(self) -> None:
         for ep in self.endpoints:
             ep.close()
+        if self.tlog is not None:
+            try:
+                self.tlog.close()
+            except TlogError as e:
+                print(f"tiltsitl serve: error: {e}; the log ends before it", file=sys.stderr)
 
     def summary(self) -> str:
         wall = time.monotonic() - self._wall_start
@@ -435,7 +474,8 @@ class Swarm:
         received = sum(ch.good_packets for ch in self._every_channel())
         sent = sum(ep.sent_datagrams for ep in self.endpoints)
         return (f"tiltsitl serve: {self.cfg.count} vehicles stopped at t = {self.fleet.t:.3f} s after {wall:.1f} s wall, "
-                f"speed x{achieved:.2f} (asked x{self.cfg.speed:g}); {received} packets received, {sent} datagrams sent")
+                f"speed x{achieved:.2f} (asked x{self.cfg.speed:g}); {received} packets received, {sent} datagrams sent"
+                + (f"; log stopped: {self.log_error}" if self.log_error else ""))
 
 
 def run(args: argparse.Namespace, home_params: dict[str, float]) -> int:
