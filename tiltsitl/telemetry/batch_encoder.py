@@ -107,8 +107,9 @@ def pack(rows: np.ndarray, jobs: list[Job], context: RowContext = RowContext()) 
     for name, job_ids in wanted.items():
         if name not in ROW_STREAMS:
             raise ValueError(f"{name} is not a stream of OUT rows (those are {', '.join(ROW_STREAMS)})")
+        asked = [jobs[j].row for j in job_ids]
         job_ids = np.asarray(job_ids)
-        need = np.unique([jobs[j].row for j in job_ids])
+        need = np.array(sorted(set(asked)))
         sub = rows[need]
         if per_row_home:   # the homes of the rows asked
             h = context.home
@@ -117,7 +118,7 @@ def pack(rows: np.ndarray, jobs: list[Job], context: RowContext = RowContext()) 
         t = sub[:, OUT.time_s]
         cls, fields, per_row = builders[name](sub, telemetry.boot_ms_of(t), telemetry.usec_of(t))
         payloads = tlog.encode_payloads(cls, fields, len(need) * per_row).reshape(len(need), per_row, -1)
-        k = np.searchsorted(need, [jobs[j].row for j in job_ids])
+        k = np.searchsorted(need, asked)
         if not safe:
             good = carriable(cls, fields, len(need) * per_row).reshape(len(need), per_row).all(axis=1)[k]
             if not good.all():
@@ -126,8 +127,8 @@ def pack(rows: np.ndarray, jobs: list[Job], context: RowContext = RowContext()) 
         if not len(k):
             continue
         groups.append((cls, payloads[k].reshape(len(k) * per_row, -1)))
-        sub_index = np.tile(np.arange(per_row), len(k))
-        owner = np.repeat(job_ids, per_row)
+        owner = np.repeat(job_ids, per_row) if per_row > 1 else job_ids
+        sub_index = np.tile(np.arange(per_row), len(k)) if per_row > 1 else 0
         keys.append((owner * len(_RANK) + _RANK[name]) * 64 + sub_index)
         owners.append(owner)
     if not groups:
@@ -137,12 +138,11 @@ def pack(rows: np.ndarray, jobs: list[Job], context: RowContext = RowContext()) 
     n = len(owner)
     seq, sysid, compid, flags = (np.empty(n, dtype=np.int64) for _ in range(4))
     sorted_owner = owner[order]
-    links: dict[int, object] = {}              # id(mav) -> mav, in first-use order
-    for j in range(len(jobs)):
-        links.setdefault(id(jobs[j].mav), jobs[j].mav)
-    link_of_job = np.array([list(links).index(id(job.mav)) for job in jobs])
+    index_of: dict[int, int] = {}              # id(mav) -> its link's index, in first-use order
+    link_of_job = np.array([index_of.setdefault(id(job.mav), len(index_of)) for job in jobs])
+    mavs = {index_of[id(job.mav)]: job.mav for job in jobs}
     link_sorted = link_of_job[sorted_owner]
-    for li, mav in enumerate(links.values()):
+    for li, mav in mavs.items():
         mine = np.flatnonzero(link_sorted == li)
         seq[order[mine]] = mav.seq + np.arange(len(mine))
         mav.seq = (mav.seq + len(mine)) % tlog.SEQ_MODULO
@@ -151,7 +151,7 @@ def pack(rows: np.ndarray, jobs: list[Job], context: RowContext = RowContext()) 
         flags[order[mine]] = MAVLINK_IFLAG_SIGNED if _signs(mav) else 0
     frames, ends = tlog.frame_matrix(groups, seq, sysid, compid, suffix_bytes=SIGNATURE_BYTES, incompat_flags=flags)
     frames, ends = frames[order], ends[order]
-    for li, mav in enumerate(links.values()):
+    for li, mav in mavs.items():
         if _signs(mav):
             for i in np.flatnonzero(link_sorted == li):
                 ends[i] = _sign(frames[i], int(ends[i]), mav.signing)
