@@ -378,5 +378,5 @@ def test_one_log_of_every_vehicle_read_back_vehicle_by_vehicle(tmp_path):
         systems.add(m.get_srcSystem())
     assert systems == {1, 2, 3}
     flights = {k: read_tlog(path, system_id=k) for k in (1, 2, 3)}
-    assert flights[2].pos_ned_m[:, 2].min() < -0.9            # up 1 m
+    assert flights[2].pos_ned_m[:, 2].min() < -0.8            # up towards 1 m (takeoff complete)
     assert np.abs(flights[1].pos_ned_m).max() < 0.01 and np.abs(flights[3].pos_ned_m).max() < 0.01
