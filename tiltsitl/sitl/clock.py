@@ -9,9 +9,7 @@ again every REPEAT_WALL_S while it stays behind, and once it keeps up. Time is p
 
 from __future__ import annotations
 
-import signal
 from dataclasses import dataclass
-from typing import Protocol
 
 LAG_LIMIT_WALL_S = 0.2   # behind schedule by more than this: the machine cannot keep up
 WINDOW_WALL_S = 2.0      # achieved speed is measured over windows of this length
@@ -65,22 +63,3 @@ class Pacer:
         w = since or self._start
         return (sim_s - w.sim_s) / (wall_s - w.wall_s) if wall_s > w.wall_s else 0.0
 
-
-class Loop(Protocol):
-    def run(self) -> None: ...
-    def request_stop(self, *_signal) -> None: ...
-    def close(self) -> None: ...
-    def summary(self) -> str: ...
-
-
-def run_until_signal(loop: Loop) -> None:
-    """``loop.run()`` until SIGINT or SIGTERM asks it to stop (the handlers are put back after), then
-    ``loop.close()`` and its summary on the console, however it ended."""
-    previous = {s: signal.signal(s, loop.request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        loop.run()
-    finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
-        loop.close()
-        print(loop.summary(), flush=True)

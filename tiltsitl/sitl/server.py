@@ -31,7 +31,8 @@ from tiltsitl.base.tomlfile import FileError
 from tiltsitl.mavlink.endpoint import Endpoint, EndpointUrl, exposure_warning, parse_url
 from tiltsitl.mavlink.signing import Signing
 from tiltsitl.sitl import swarm
-from tiltsitl.sitl.clock import Pacer, run_until_signal
+from tiltsitl.sitl.clock import Pacer
+from tiltsitl.sitl.lifecycle import close_links, run_until_signal
 from tiltsitl.sitl.protocol import streams
 from tiltsitl.sitl.protocol.autopilot import Autopilot
 from tiltsitl.sitl.protocol.channel import Channel
@@ -355,13 +356,7 @@ class Shell:
         self.autopilot.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"Logging stopped: {error}; flying on without a log")
 
     def close(self) -> None:
-        for ep in self.endpoints:
-            ep.close()
-        if self.tlog is not None:
-            try:
-                self.tlog.close()
-            except TlogError as e:
-                print(f"tiltsitl serve: error: {e}; the log ends before it", file=sys.stderr)
+        close_links(self.endpoints, self.tlog)
 
     def summary(self) -> str:
         wall = time.monotonic() - self._wall_start

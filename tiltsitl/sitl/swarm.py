@@ -41,7 +41,8 @@ from tiltsitl.mavlink.signing import Signing
 from tiltsitl.base.layout import STATE
 from tiltsitl.base.math3d import euler_from_quat
 from tiltsitl.sitl import world
-from tiltsitl.sitl.clock import Pacer, run_until_signal
+from tiltsitl.sitl.clock import Pacer
+from tiltsitl.sitl.lifecycle import close_links, run_until_signal
 from tiltsitl.sitl.protocol import streams
 from tiltsitl.sitl.protocol.autopilot import Autopilot
 from tiltsitl.sitl.protocol.channel import Channel
@@ -460,13 +461,7 @@ class Swarm:
             ap.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"Logging stopped: {error}; flying on without a log")
 
     def close(self) -> None:
-        for ep in self.endpoints:
-            ep.close()
-        if self.tlog is not None:
-            try:
-                self.tlog.close()
-            except TlogError as e:
-                print(f"tiltsitl serve: error: {e}; the log ends before it", file=sys.stderr)
+        close_links(self.endpoints, self.tlog)
 
     def summary(self) -> str:
         wall = time.monotonic() - self._wall_start
