@@ -4,9 +4,10 @@
 
 Sections: core (single vehicle, batches, memory, compile/cache start-up), runner (headless
 ``tiltsitl simulate``), sitl (``tiltsitl serve``: highest sustained --speed, setpoints absorbed,
-setpoint-to-control latency and setpoints lost), sweep (``tiltsitl sweep`` end to end against the core,
-memory per vehicle in flight, 1 against 2 dask workers, 10^5 vehicles, estimates for 10^6 and 10^7). The
-core and runner figures are medians of several
+setpoint-to-control latency, setpoints lost, cores used), sweep (``tiltsitl sweep`` end to end against
+the core, memory per vehicle in flight, 1 against 2 dask workers, 10^5 vehicles, estimates for 10^6 and
+10^7), swarm (``serve --count N``, N = 1, 10, 100, 254: speed factor, cores, telemetry rate, lost
+frames). The core and runner figures are medians of several
 repetitions, each measured in this one run; the serve figures are ladders, one trial (a fresh server)
 per rung, the figure the highest rung passed. Every figure keeps the raw counts of its trials (steps
 the core ran, wall seconds, the server's own summary) in bench.json. ``--quick`` shrinks every
@@ -23,7 +24,7 @@ from pathlib import Path
 from bench import core_figures, report
 from tiltsitl.base.exitcodes import EXIT_OK  # noqa: E402
 
-SECTIONS = ("core", "runner", "sitl", "sweep")
+SECTIONS = ("core", "runner", "sitl", "sweep", "swarm")
 BUSY_LOAD = 0.5  # 1-minute load average above which the machine is not idle
 
 
@@ -61,7 +62,13 @@ def _sweep(quick: bool) -> list[report.Measurement]:
     return sweep_figures.all_figures(quick=quick)
 
 
-MEASURE = {"core": _core, "runner": _runner, "sitl": _sitl, "sweep": _sweep}
+def _swarm(quick: bool) -> list[report.Measurement]:
+    from bench import swarm_figures  # the swarm's modules load only when its section runs
+
+    return swarm_figures.all_figures(quick=quick)
+
+
+MEASURE = {"core": _core, "runner": _runner, "sitl": _sitl, "sweep": _sweep, "swarm": _swarm}
 
 
 def main(argv: list[str] | None = None) -> int:

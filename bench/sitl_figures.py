@@ -21,6 +21,7 @@
 from __future__ import annotations
 
 import math
+import os
 import random
 import statistics
 import time
@@ -47,11 +48,18 @@ SUSTAIN_FRACTION = 0.95
 MAX_LOSS = 0.01
 WARMUP_WALL_S = 0.5
 HEARTBEAT_WALL_S = 0.5
-TARGET_SPEED = 20.0
+TARGET_SPEED = 100.0   # ArduPilot's autotest runs near 100x
 TARGET_SETPOINTS_HZ = 2000.0
 TARGET_LATENCY_PERIODS = 2.0
 ECHO_INTERVAL_US = 1000
 ECHO_TIMEOUT_S = 1.0     # a setpoint whose echo has not come by then is lost
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process so far, from /proc/PID/stat (fields 14 and 15, in ticks)."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rpartition(")")[2].split()  # after the command name, which may hold blanks
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _clock_samples(samples: list, data: bytes, wall: float, ids=(LOCAL_POSITION_NED,)) -> None:
@@ -76,22 +84,27 @@ def _sustained(speed: float, achieved: float, telemetry_hz: float) -> bool:
 
 # --- speed ----------------------------------------------------------------------------------------
 
-def speed_trial(speed: float, window_s: float) -> tuple[float, float, dict | None]:
-    """(achieved speed, LOCAL_POSITION_NED rate in vehicle time, the server's own closing summary) of a
-    server at ``speed``."""
+def speed_trial(speed: float, window_s: float) -> tuple[float, float, float, dict | None]:
+    """(achieved speed, LOCAL_POSITION_NED rate in vehicle time, cores used, the server's own closing
+    summary) of a server at ``speed``; the cores are the server's CPU seconds (/proc) per wall second
+    over the measuring window."""
     with serve(speed) as srv:
         link = Link(srv)
         if not connect(link):
             raise RuntimeError(f"tiltsitl {' '.join(srv.args)} did not answer")
-        start, samples, beat = time.monotonic(), [], 0.0
+        start, samples, beat, cpu = time.monotonic(), [], 0.0, None
         for wall, data in link.datagrams(WARMUP_WALL_S + window_s):
             if wall >= beat:
                 link.heartbeat()
                 beat = wall + HEARTBEAT_WALL_S
             if wall >= start + WARMUP_WALL_S:
+                if cpu is None:
+                    cpu = (wall, cpu_seconds(srv.proc.pid))
                 _clock_samples(samples, data, wall)
+        end = (time.monotonic(), cpu_seconds(srv.proc.pid))
         link.close()
-    return (*_speed_and_rate(samples), srv.summary())
+    cores = (end[1] - cpu[1]) / (end[0] - cpu[0]) if cpu and end[0] > cpu[0] else 0.0
+    return (*_speed_and_rate(samples), cores, srv.summary())
 
 
 def highest_speed(ladder: list[float], window_s: float, bisections: int) -> tuple[float, list[dict]]:
@@ -99,9 +112,9 @@ def highest_speed(ladder: list[float], window_s: float, bisections: int) -> tupl
     trials = []
 
     def ok(speed: float) -> bool:
-        achieved, rate, summary = speed_trial(speed, window_s)
+        achieved, rate, cores, summary = speed_trial(speed, window_s)
         good = _sustained(speed, achieved, rate)
-        trials.append({"speed": speed, "achieved": achieved, "telemetry_hz": rate, "sustained": good,
+        trials.append({"speed": speed, "achieved": achieved, "telemetry_hz": rate, "cores": cores, "sustained": good,
                        "server": summary})
         return good
 
@@ -218,13 +231,18 @@ def all_figures(quick: bool) -> list[Measurement]:
         speed_ladder, speed_window, bisections = [1, 2, 5, 10, 20, 40, 80, 160, 320], 3.0, 3
         rate_ladder, rate_window, latency_n = [500, 1000, 2000, 4000, 8000, 16000, 32000], 3.0, 200
     speed, speed_trials = highest_speed(speed_ladder, speed_window, bisections)
+    x1_speed, x1_rate, x1_cores, x1_summary = speed_trial(1.0, speed_window)
+    x1_trial = {"speed": 1.0, "achieved": x1_speed, "telemetry_hz": x1_rate, "cores": x1_cores, "server": x1_summary}
+    fastest = max((t for t in speed_trials if t["achieved"] > 0), key=lambda t: t["achieved"], default=None)
+    cpu_per_sim_s = fastest["cores"] / fastest["achieved"] if fastest else None
     rate, rate_trials = highest_setpoint_rate(rate_ladder, rate_window)
     lat, lost = latency_periods(latency_n)
     # a lost setpoint counts as an infinite latency: it moves the median and the percentiles up, never down
     everything = sorted(lat + [math.inf] * lost)
     p95 = everything[min(len(everything) - 1, int(0.95 * len(everything)))] if everything else None
     worst = everything[-1] if everything else None
-    speed_note = "; ".join(f"x{t['speed']:g}: x{t['achieved']:.2f}, {t['telemetry_hz']:.1f} Hz" for t in speed_trials)
+    speed_note = "; ".join(f"x{t['speed']:g}: x{t['achieved']:.2f}, {t['telemetry_hz']:.1f} Hz, {t['cores']:.2f} cores"
+                           for t in speed_trials)
     rate_note = "; ".join(f"{t['offered_hz']:g}/s: loss {100 * t['loss']:.1f} %, x{t['achieved_speed']:.2f}"
                           for t in rate_trials)
     lost_note = f"{lost} of {latency_n} setpoints lost (no echo within {ECHO_TIMEOUT_S:g} s), counted as infinite"
@@ -233,6 +251,12 @@ def all_figures(quick: bool) -> list[Measurement]:
         Measurement("serve_max_speed", "serve: highest --speed sustained (50 Hz telemetry)", speed, "x",
                     [speed], TARGET_SPEED, AT_LEAST, "one trial per rung (asked: achieved, telemetry): " + speed_note,
                     speed_trials),
+        Measurement("serve_cores_x1", "serve: cores used by one vehicle at x1 (CPU time from /proc)", x1_cores,
+                    "cores", [x1_cores], None, AT_MOST, f"achieved x{x1_speed:.3f}", [x1_trial]),
+        Measurement("serve_cpu_per_sim_s", "serve: CPU seconds per simulated second, fastest trial", cpu_per_sim_s,
+                    "s/s", [], None, AT_MOST,
+                    f"at x{fastest['achieved']:.1f} (asked x{fastest['speed']:g})" if fastest else "",
+                    [fastest] if fastest else []),
         Measurement("serve_setpoints_per_s", "serve: SET_POSITION_TARGET_LOCAL_NED absorbed", rate, "msg/s",
                     [rate], TARGET_SETPOINTS_HZ, AT_LEAST, "one trial per rung, offered: " + rate_note, rate_trials),
         Measurement("serve_latency_median_periods", "serve: setpoint to first control step, median",

@@ -62,3 +62,4 @@ class Pacer:
         """Simulation seconds per wall second since ``since`` (default: the start)."""
         w = since or self._start
         return (sim_s - w.sim_s) / (wall_s - w.wall_s) if wall_s > w.wall_s else 0.0
+

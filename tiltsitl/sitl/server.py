@@ -5,7 +5,9 @@ It owns what the rest does not touch: sockets (``endpoint``), the wall clock (``
 advance the core by one or two control periods with the vehicle's SETPOINT row, let the autopilot
 run its logic and queue the telemetry that is due, send it; then wait, listening, until the next
 control period is due in wall time x --speed. A setpoint is thus used within MAX_CHUNK_STEPS control
-periods of its arrival. If the machine cannot keep up, the console and a STATUSTEXT say so with
+periods of its arrival (in a fast run, within CHUNK_WALL_S of wall time; see chunk_steps). The OUT-row
+telemetry of all links is framed in one vectorised pass (``telemetry.batch_encoder``); in a fast run
+that pass gathers the rows of several steps. If the machine cannot keep up, the console and a STATUSTEXT say so with
 the speed achieved.
 """
 
@@ -14,7 +16,6 @@ from __future__ import annotations
 import argparse
 import math
 import select
-import signal
 import sys
 import time
 from collections.abc import Iterator
@@ -29,11 +30,14 @@ from tiltsitl.base.params import validated
 from tiltsitl.base.tomlfile import FileError
 from tiltsitl.mavlink.endpoint import Endpoint, EndpointUrl, exposure_warning, parse_url
 from tiltsitl.mavlink.signing import Signing
+from tiltsitl.sitl import swarm
 from tiltsitl.sitl.clock import Pacer
+from tiltsitl.sitl.lifecycle import READY_LINE, close_links, run_until_signal
 from tiltsitl.sitl.protocol import streams
 from tiltsitl.sitl.protocol.autopilot import Autopilot
 from tiltsitl.sitl.protocol.channel import Channel
 from tiltsitl.sitl.protocol.params import ParamStore, stability_check
+from tiltsitl.telemetry import messages as telemetry
 from tiltsitl.telemetry.tlog import TlogError, TlogWriter
 
 # PX4 SITL's: telemetry to a GCS (QGroundControl) and to the offboard API (MAVSDK), and a listening port
@@ -41,7 +45,13 @@ DEFAULT_ENDPOINTS = ("udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540", "udpin:
 MAX_CHUNK_STEPS = 2       # control periods advanced between two looks at the sockets
 INPUT_SHARE = 0.5         # behind schedule, a look at the sockets takes at most this share of a chunk's wall time
 PACKETS_PER_TURN = 8      # packets handled from one socket before the next one's turn
-READY_LINE = "Ctrl-C or SIGTERM stops"   # the banner's last line, printed once every socket is open
+# Fast runs: a chunk may hold as many control periods as take CHUNK_WALL_S of wall time at --speed (a
+# setpoint waits at most that long, in wall time), and from BATCH_MIN_SPEED on the OUT-row telemetry
+# of the steps of PACK_WALL_S is framed in one pass (it leaves at most that much later). Below, a step
+# is as at x1: MAX_CHUNK_STEPS periods, its telemetry sent at once.
+CHUNK_WALL_S = 2e-4
+BATCH_MIN_SPEED = 20.0
+PACK_WALL_S = 2e-3
 
 
 @dataclass
@@ -89,6 +99,13 @@ def add_parser(subparsers) -> None:
     p.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing: the key file's passphrase (`tiltsitl signing-key FILE` makes one); "
                         "sign everything, drop what is not correctly signed")
+    p.add_argument("--count", type=int, metavar="N",
+                   help="fly N vehicles in this one process (PX4's multi-vehicle ports: system 1+i sends to "
+                        "14540+i, from i = 10 to 14549, and to 14550, and listens on 14580+i)")
+    p.add_argument("--spawn", metavar="grid:SPACING_M|FILE",
+                   help="with --count: where the vehicles start (default grid:3; FILE: TOML [[vehicle]] north_m, east_m)")
+    p.add_argument("--port-offset", type=int, default=0, metavar="K",
+                   help="with --count: add K to every port (several swarms on one machine)")
     p.set_defaults(func=run)
 
 
@@ -126,6 +143,13 @@ def parse_home(text: str) -> dict[str, float]:
 
 
 def run(args: argparse.Namespace) -> int:
+    if getattr(args, "count", None) is not None:
+        try:
+            home = parse_home(args.home) if args.home is not None else {}
+        except ValueError as e:
+            print(f"tiltsitl serve: {e}", file=sys.stderr)
+            return EXIT_USAGE
+        return swarm.run(args, home)
     try:
         cfg = configure(args)
         af = airframe_mod.load(cfg.airframe_path)
@@ -161,15 +185,15 @@ def run(args: argparse.Namespace) -> int:
             print(f"tiltsitl serve: error: {log_error}; flying without a log", file=sys.stderr)
     shell = Shell(fleet, store, endpoints, tlog, cfg.speed, signing=signing, log_error=log_error)
     shell.print_banner(af.name, cfg.log_path if tlog else None)
-    previous = {s: signal.signal(s, shell.request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        shell.run()
-    finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
-        shell.close()
-        print(shell.summary(), flush=True)
+    run_until_signal(shell)
     return EXIT_OK
+
+
+def chunk_steps(speed: float, control_rate_hz: float) -> int:
+    """Control periods a chunk may hold: MAX_CHUNK_STEPS, or those of CHUNK_WALL_S at ``speed``, but
+    never more than one period of the fast telemetry (its OUT rows are those at the ends of chunks)."""
+    fast = max(MAX_CHUNK_STEPS, int(control_rate_hz / telemetry.FAST_RATE_HZ))
+    return max(MAX_CHUNK_STEPS, min(int(CHUNK_WALL_S * speed * control_rate_hz), fast))
 
 
 class Shell:
@@ -201,6 +225,9 @@ class Shell:
         self._stop = False
         self._wall_start = time.monotonic()
         self._rate_col = core.P.CTL_RATE_HZ
+        self.chunk_steps = chunk_steps(speed, float(fleet.row[0, self._rate_col]))
+        self.autopilot.defer_rows = speed >= BATCH_MIN_SPEED
+        self._rows_flushed = time.monotonic()
 
     @property
     def received_packets(self) -> int:
@@ -245,7 +272,7 @@ class Shell:
                 continue
             self._receive(0.0)
             behind_steps = int(-ahead * self.speed * row[self._rate_col])
-            self._step(min(MAX_CHUNK_STEPS, 1 + behind_steps))
+            self._step(min(self.chunk_steps, 1 + behind_steps))
 
     def _step(self, n_steps: int) -> None:
         fleet = self.fleet
@@ -303,6 +330,9 @@ class Shell:
     def _send(self) -> None:
         if self.signing is not None:
             self.signing.tick(time.time())
+        if self.autopilot.defer_rows and time.monotonic() - self._rows_flushed >= PACK_WALL_S:
+            self.autopilot.flush_rows()
+            self._rows_flushed = time.monotonic()
         for ep, ch in zip(self.endpoints, self.channels):
             if ch.pending:
                 ep.send(ch.take())
@@ -330,13 +360,7 @@ class Shell:
         self.autopilot.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"Logging stopped: {error}; flying on without a log")
 
     def close(self) -> None:
-        for ep in self.endpoints:
-            ep.close()
-        if self.tlog is not None:
-            try:
-                self.tlog.close()
-            except TlogError as e:
-                print(f"tiltsitl serve: error: {e}; the log ends before it", file=sys.stderr)
+        close_links(self.endpoints, self.tlog)
 
     def summary(self) -> str:
         wall = time.monotonic() - self._wall_start

@@ -12,12 +12,14 @@ pymavlink's ``mavutil.mavlink_connection`` / ``mavlogdump.py`` read it.
 
 from __future__ import annotations
 
+import functools
 import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
+import numba as nb
 import numpy as np
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
@@ -107,6 +109,7 @@ _NUMPY_TYPE = {"B": "u1", "b": "i1", "H": "<u2", "h": "<i2", "I": "<u4", "i": "<
                "f": "<f4", "d": "<f8", "c": "S1"}
 
 
+@functools.lru_cache(maxsize=None)
 def payload_dtype(cls) -> np.dtype:
     """The packed little-endian wire layout of a pymavlink message class as a numpy structured dtype."""
     tokens = re.findall(r"(\d*)([a-zA-Z])", cls.unpacker.format.lstrip("<"))
@@ -153,46 +156,32 @@ def crc_step(crc, byte):
     return ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
 
 
-def _crc_tables() -> tuple[np.ndarray, np.ndarray]:
-    """Lookup tables: one byte, crc' = (crc >> 8) ^ T8[(crc ^ b) & 0xFF]; two bytes (a 16-bit CRC's
-    register is replaced whole), crc'' = T16[crc ^ (b0 | b1 << 8)]."""
-    x = np.arange(1 << 16, dtype=np.uint32)
-    t8 = crc_step(np.arange(256, dtype=np.uint32), 0).astype(np.uint16)
-    t16 = crc_step(crc_step(x, 0), 0).astype(np.uint16)
-    return t8, t16
+def _crc_table() -> np.ndarray:
+    """crc' = (crc >> 8) ^ T8[(crc ^ b) & 0xFF]: the reference update, tabulated over one byte."""
+    return crc_step(np.arange(256, dtype=np.uint32), 0).astype(np.uint16)
 
 
-_CRC_T8, _CRC_T16 = _crc_tables()
+_CRC_T8 = _crc_table().astype(np.int64)
+
+
+@nb.njit(cache=True, nogil=True)
+def _crc_rows(data, lengths, table, out):
+    for i in range(data.shape[0]):
+        crc = CRC_INIT
+        for j in range(lengths[i]):
+            crc = (crc >> 8) ^ table[(crc ^ data[i, j]) & 0xFF]
+        out[i] = crc
 
 
 def crc_many(data: np.ndarray, lengths: np.ndarray) -> np.ndarray:
-    """The checksum of data[i, :lengths[i]] for every row i of a uint8 matrix, vectorised over rows.
-
-    Rows are visited longest first, so the rows still running at any column form a prefix; two
-    bytes are taken per step (T16), a last odd byte by the one-byte table."""
-    lengths = np.asarray(lengths, dtype=np.int64)
-    n = len(lengths)
-    crc = np.full(n, CRC_INIT, dtype=np.uint16)
-    if n == 0:
-        return crc
-    order = np.argsort(-lengths, kind="stable")
-    longest_first = lengths[order]
-    n_words = (int(longest_first[0]) + 1) // 2
-    cols = np.zeros((n, 2 * n_words), dtype=np.uint8)
-    cols[:, : min(2 * n_words, data.shape[1])] = data[order, : 2 * n_words]
-    words = np.ascontiguousarray(cols.view("<u2").T)      # words[j] = byte 2j | byte 2j+1 << 8
-    rank = -longest_first
-    both = np.searchsorted(rank, -2 * np.arange(1, n_words + 1) + 1, side="left")   # length >= 2j + 2
-    first = np.searchsorted(rank, -2 * np.arange(n_words), side="left")             # length >= 2j + 1
-    for j in range(n_words):
-        k2, k1 = both[j], first[j]
-        crc[:k2] = _CRC_T16[crc[:k2] ^ words[j, :k2]]
-        if k1 > k2:
-            c = crc[k2:k1]
-            crc[k2:k1] = (c >> 8) ^ _CRC_T8[(c ^ words[j, k2:k1]) & 0xFF]  # byte 2j alone
-    out = np.empty_like(crc)
-    out[order] = crc
-    return out
+    """The checksum of data[i, :lengths[i]] for every row i of a uint8 matrix (compiled: a table
+    lookup per byte, whatever the number of rows)."""
+    lengths = np.ascontiguousarray(lengths, dtype=np.int64)
+    if len(lengths) and int(lengths.max()) > data.shape[1]:
+        raise ValueError(f"a length {int(lengths.max())} beyond the {data.shape[1]} columns")
+    crc = np.empty(len(lengths), dtype=np.uint16)
+    _crc_rows(np.ascontiguousarray(data, dtype=np.uint8), lengths, _CRC_T8, crc)
+    return crc
 
 
 # --- a whole headless run ---------------------------------------------------------------------------
@@ -251,49 +240,71 @@ def headless_streams(log_rows: np.ndarray, *, rates_hz: dict[str, float] | None 
     return streams
 
 
+def frame_matrix(groups: list[tuple[type, np.ndarray]], seq: np.ndarray, system_id, component_id, *,
+                 prefix_bytes: int = 0, suffix_bytes: int = 0, incompat_flags: int = 0
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """MAVLink 2 frames of many messages laid out as rows of one byte matrix, checksummed together.
+
+    ``groups``: (message class, untruncated payloads (m, L) uint8) in row order; ``seq``, ``system_id``
+    (scalar or per row) number and address them. Each row holds ``prefix_bytes`` free bytes (a .tlog
+    timestamp), the header, the zero-truncated payload and the CRC (covering ``incompat_flags``),
+    then room for ``suffix_bytes`` (a signature). Returns (frames, end) with end[i] the column just
+    past row i's CRC; the rows are not cut to their lengths."""
+    sizes = [len(payload) for _, payload in groups]
+    n = sum(sizes)
+    body = prefix_bytes + V2_HEADER_BYTES  # magic, len, incompat, compat, seq, sysid, compid, msgid (3)
+    widest = max(payload.shape[1] for _, payload in groups)
+    frames = np.zeros((n, body + widest + CHECKSUM_BYTES + suffix_bytes), dtype=np.uint8)
+    start = 0
+    for _, payload in groups:
+        frames[start:start + len(payload), body:body + payload.shape[1]] = payload
+        start += len(payload)
+    plen = truncated_lengths(frames[:, body:body + widest])
+    every = np.arange(n)
+    msgid = np.repeat(np.array([int(cls.id) for cls, _ in groups], dtype="<u4"), sizes)
+    frames[:, prefix_bytes + 7:body] = msgid.view(np.uint8).reshape(n, 4)[:, :3]
+    frames[every, body + plen] = np.repeat([cls.crc_extra for cls, _ in groups], sizes)  # where the CRC goes
+    header = frames[:, prefix_bytes:body]
+    header[:, 0] = mavlink.PROTOCOL_MARKER_V2
+    header[:, 1] = plen
+    header[:, 2] = incompat_flags
+    header[:, 4] = np.asarray(seq) % SEQ_MODULO
+    header[:, 5] = system_id
+    header[:, 6] = component_id
+    crc = crc_many(frames[:, prefix_bytes + _CRC_FIRST:], V2_HEADER_BYTES - _CRC_FIRST + plen + 1)
+    frames[every, body + plen] = crc & 0xFF
+    frames[every, body + plen + 1] = crc >> 8
+    return frames, body + plen + CHECKSUM_BYTES
+
+
+def cut_rows(frames: np.ndarray, ends: np.ndarray) -> bytes:
+    """The rows of a frame matrix, each cut at its end column, one after the other."""
+    cols = np.arange(frames.shape[1], dtype=np.uint16)
+    return frames[cols < np.asarray(ends, dtype=np.uint16)[:, None]].tobytes()
+
+
 def encode_streams(streams: list[Stream], record_time_us: np.ndarray, *, system_id: int = 1,
                    component_id: int = mavlink.MAV_COMP_ID_AUTOPILOT1, first_seq: int = 0) -> bytes:
     """.tlog records of every message of ``streams``, ordered by row, then by slot; sequence numbers
     run over all of them from ``first_seq``. ``record_time_us`` (per log row) stamps the records.
 
-    All records are laid out as rows of one byte matrix (stream by stream), checksummed together,
-    then put in sending order and cut to their lengths."""
+    All records are laid out as rows of one byte matrix (stream by stream, ``frame_matrix``), then
+    put in sending order and cut to their lengths."""
     streams = [s for s in streams if len(s.rows)]
     if not streams:
         return b""
     stamps = np.asarray(record_time_us, dtype=np.int64)
-    payloads = [encode_payloads(s.cls, s.fields, len(s.rows)) for s in streams]
-    lengths = [truncated_lengths(p) for p in payloads]
-    plen = np.concatenate(lengths)
-    n = len(plen)
-    body = TIMESTAMP_BYTES + V2_HEADER_BYTES  # magic, len, incompat, compat, seq, sysid, compid, msgid (3)
-    frames = np.zeros((n, body + int(plen.max()) + CHECKSUM_BYTES), dtype=np.uint8)
-    start = 0
-    for s, payload, L in zip(streams, payloads, lengths):
-        rows = slice(start, start + len(L))
-        frames[rows, :TIMESTAMP_BYTES] = stamps[s.rows].astype(">u8").view(np.uint8).reshape(-1, TIMESTAMP_BYTES)
-        frames[rows, TIMESTAMP_BYTES + 7:body] = np.frombuffer(int(s.cls.id).to_bytes(3, "little"), dtype=np.uint8)
-        frames[rows, body:body + int(L.max())] = payload[:, :int(L.max())]
-        frames[np.arange(rows.start, rows.stop), body + L] = s.cls.crc_extra  # where the CRC goes
-        start += len(L)
+    n = sum(len(s.rows) for s in streams)
     n_slots = 1 + max(int(s.slot.max()) for s in streams)
     keys = np.concatenate([s.rows.astype(np.int64) * n_slots + s.slot for s in streams])
     send_order = np.argsort(keys, kind="stable")
     seq = np.empty(n, dtype=np.int64)
-    seq[send_order] = (first_seq + np.arange(n)) % SEQ_MODULO
-    header = frames[:, TIMESTAMP_BYTES:body]
-    header[:, 0] = mavlink.PROTOCOL_MARKER_V2
-    header[:, 1] = plen
-    header[:, 4] = seq
-    header[:, 5] = system_id
-    header[:, 6] = component_id
-    crc = crc_many(frames[:, TIMESTAMP_BYTES + _CRC_FIRST:], V2_HEADER_BYTES - _CRC_FIRST + plen + 1)
-    every = np.arange(n)
-    frames[every, body + plen] = crc & 0xFF
-    frames[every, body + plen + 1] = crc >> 8
-    frames = frames[send_order]
-    ends = (body + CHECKSUM_BYTES + plen[send_order]).astype(np.uint16)
-    return frames[np.arange(frames.shape[1], dtype=np.uint16) < ends[:, None]].tobytes()
+    seq[send_order] = first_seq + np.arange(n)
+    groups = [(s.cls, encode_payloads(s.cls, s.fields, len(s.rows))) for s in streams]
+    frames, ends = frame_matrix(groups, seq, system_id, component_id, prefix_bytes=TIMESTAMP_BYTES)
+    record_rows = np.concatenate([s.rows for s in streams])
+    frames[:, :TIMESTAMP_BYTES] = stamps[record_rows].astype(">u8").view(np.uint8).reshape(-1, TIMESTAMP_BYTES)
+    return cut_rows(frames[send_order], ends[send_order])
 
 
 def encode_headless(log_rows: np.ndarray, *, system_id: int = 1, component_id: int = mavlink.MAV_COMP_ID_AUTOPILOT1,
