@@ -253,7 +253,7 @@ class Swarm:
                 ap = Autopilot(VehicleView(fleet, i), store, [link.channel for link in own] + [gcs] + log,
                                start_unix_s=self.start_unix_s, console=self._console_of(sysid))
                 ap.defer_rows = True        # all vehicles' rows are framed together (_flush_rows)
-                ap.vehicle.link_time_scale = max(1.0, cfg.speed)
+                ap.vehicle.failsafes.link_time_scale = max(1.0, cfg.speed)  # GCS heartbeats come once a wall second
                 ap.signing = signing
                 self.autopilots.append(ap)
                 self.links.append(own)
