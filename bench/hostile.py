@@ -38,7 +38,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from bench.sitl_client import frames
 
 if TYPE_CHECKING:  # only for the annotation: bench.harness imports this module
-    from bench.harness import Gcs
+    from bench.harness import Gcs  # only for the annotation (a cycle at run time)
 from tiltsitl.mavlink import modes
 
 FUZZ_SYSTEM, FUZZ_COMPONENT = 200, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
