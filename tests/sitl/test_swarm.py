@@ -380,3 +380,19 @@ def test_one_log_of_every_vehicle_read_back_vehicle_by_vehicle(tmp_path):
     flights = {k: read_tlog(path, system_id=k) for k in (1, 2, 3)}
     assert flights[2].pos_ned_m[:, 2].min() < -0.8            # up towards 1 m (takeoff complete)
     assert np.abs(flights[1].pos_ned_m).max() < 0.01 and np.abs(flights[3].pos_ned_m).max() < 0.01
+
+
+def test_a_fast_swarm_waits_as_many_times_longer_for_heartbeats_and_mission_packets():
+    """At x8 a GCS's once-a-wall-second heartbeats and a mission transfer's retries come 8 simulated
+    seconds apart: every vehicle's link failsafe and mission transfer scale their timeouts by 8."""
+    from tiltsitl import core
+    from tiltsitl.base import airframe
+
+    off = free_offset(2)
+    cfg = swarm.configure(args(count=2, port_offset=off, speed=8.0), {})
+    s = swarm.Swarm(cfg, core.Fleet.create(airframe.load(), cfg.params))
+    try:
+        assert [ap.vehicle.failsafes.link_time_scale for ap in s.autopilots] == [8.0, 8.0]
+        assert [ap.missions.transfer._time_scale() for ap in s.autopilots] == [8.0, 8.0]
+    finally:
+        s.close()
