@@ -36,7 +36,7 @@ class MissionService:
     def __init__(self, autopilot):
         self.ap = autopilot
         self.transfer = MissionTransfer(self._check_item, mp.plan_refusal,
-                                        time_scale=lambda: autopilot.vehicle.link_time_scale)
+                                        time_scale=lambda: autopilot.vehicle.failsafes.link_time_scale)
         self._last_current: tuple | None = None
         self.handlers = {name: self._on_transfer for name in MissionTransfer.MESSAGES}
         self.handlers["MISSION_SET_CURRENT"] = self._on_set_current
