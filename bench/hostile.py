@@ -37,8 +37,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from bench.sitl_client import frames
 
-if TYPE_CHECKING:  # only for the annotation: bench.harness imports this module
-    from bench.harness import Gcs
+if TYPE_CHECKING:
+    from bench.harness import Gcs  # only for the annotation: bench.harness imports this module
 from tiltsitl.mavlink import modes
 
 FUZZ_SYSTEM, FUZZ_COMPONENT = 200, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER

@@ -95,7 +95,8 @@ def test_simulate_case_c_by_name_from_an_empty_folder(installed, tmp_path):
 def test_a_misspelt_name_fails_with_the_shipped_names(installed):
     p = installed.run("tiltsitl", "simulate", "case_cc", "--out", "X", expect=EXIT_USAGE)
     assert "case_cc: no such mission file, nor a shipped mission; did you mean case_c" in p.stderr
-    assert "shipped missions: case_a, case_b, case_c, case_d" in p.stderr
+    shipped = sorted(f.stem for f in (ROOT / "mission").glob("*.toml"))   # what the checkout ships
+    assert f"shipped missions: {', '.join(shipped)})" in p.stderr
 
 
 def test_the_demo_finds_its_missions_by_name_from_an_empty_folder(installed):
