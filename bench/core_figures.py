@@ -21,8 +21,8 @@ from report import AT_LEAST, AT_MOST, Measurement, timed_median
 from tiltsitl.base import airframe
 from tiltsitl.base.layout import CTRL, OUT, STATE
 from tiltsitl.base.math3d import quat_from_euler
-from tiltsitl.base.params import DIST_PAPER
-from tiltsitl.core import ROW_SIZE, Fleet, hold_setpoint
+from tiltsitl.base.params import DIST_PAPER, ROW
+from tiltsitl.core import Fleet, hold_setpoint
 
 CONTROL_HZ = 1000.0
 PARAMS = {"CTL_RATE_HZ": CONTROL_HZ, "SIM_PHYS_MULT": 1, "SIM_DIST_TYPE": DIST_PAPER}
@@ -81,11 +81,11 @@ def batch(sizes: list[int], vehicle_steps: float, reps: int, undisturbed: bool =
 def memory_per_vehicle() -> list[Measurement]:
     """Bytes per vehicle of what the core reads and writes: state x, controller c, parameter row;
     and with the optional last-output row (Fleet.out) that the SITL and the runner keep."""
-    core_bytes = 8 * (STATE.size + CTRL.size + ROW_SIZE)
+    core_bytes = 8 * (STATE.size + CTRL.size + ROW.size)
     fleet = Fleet.create(airframe.load(), PARAMS, n=64)
     measured = (fleet.x.nbytes + fleet.c.nbytes + fleet.row.nbytes) / fleet.n
     assert measured == core_bytes, (measured, core_bytes)
-    layout = f"state {STATE.size} + controller {CTRL.size} + parameter row {ROW_SIZE} float64"
+    layout = f"state {STATE.size} + controller {CTRL.size} + parameter row {ROW.size} float64"
     return [
         Measurement("bytes_per_vehicle", "memory per vehicle (state + controller + params)", core_bytes, "B",
                     [core_bytes], TARGET_BYTES_PER_VEHICLE, AT_MOST, layout),

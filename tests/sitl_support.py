@@ -17,6 +17,8 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from tiltsitl import core
 from tiltsitl.base import airframe
+from tiltsitl.base.layout import OUT
+from tiltsitl.base.params import ROW
 from tiltsitl.mavlink import modes  # noqa: E402
 from tiltsitl.mavlink.framing import Packer, Parser  # noqa: E402
 from tiltsitl.sitl.protocol import streams  # noqa: E402
@@ -61,7 +63,7 @@ class Bench:
 
     def step(self, n_steps: int = 2) -> None:
         f = self.fleet
-        f.advance(n_steps / f.row[0, core.P.CTL_RATE_HZ], self.vehicle.setpoint_row(f.t))
+        f.advance(n_steps / f.row[0, ROW.CTL_RATE_HZ], self.vehicle.setpoint_row(f.t))
         self.autopilot.after_step()
 
     def run(self, seconds: float, each=None) -> None:
@@ -84,7 +86,7 @@ class Bench:
 
     @property
     def pos_ned_m(self):
-        return self.fleet.out[0][core.O.pos_ned_m:core.O.pos_ned_m + 3]
+        return self.fleet.out[0][OUT.pos_ned_m:OUT.pos_ned_m + 3]
 
 
 def joined_statustexts(msgs) -> list[str]:

@@ -11,6 +11,7 @@ The core holds no sockets, clocks or files: arrays in, arrays out (layouts in ``
 
 from __future__ import annotations
 
+import collections
 import math
 from dataclasses import dataclass
 
@@ -27,188 +28,268 @@ from tiltsitl.control.outer import attitude_loop, position_loop
 from tiltsitl.plant.disturbance import disturbance, disturbance_rk4, rk4_rotations
 from tiltsitl.plant.dynamics import first_order, ground_contact, rk4_step, rotor_wrench
 
-S, C, P, O, SP = STATE.col, CTRL.col, ROW.col, OUT.col, SETPOINT.col  # column indices for the kernel
-OUT_SIZE = OUT.size
-# Runtime columns after the parameters:
-ARMED = ROW.size        # 1.0 armed, 0.0 disarmed (motors stopped, observers reset)
-DIST_T0 = ROW.size + 1  # s, the simulation time at which the disturbance profile's clock reads zero
-ROW_SIZE = ROW.size + 2
+# A stage of the step: a small compiled function that numba inlines into ``_advance``, so the loop reads
+# as the pipeline does at no cost per call.
+stage = nb.njit(cache=True, nogil=True, inline="always")
+
+ZERO3 = (0.0, 0.0, 0.0)
+
+# What ``_advance`` reads from a parameter row once per call, named (numba builds these in compiled code).
+Model = collections.namedtuple("Model", [
+    "dt", "mult", "h",            # control period, RK4 steps per period, RK4 step (s)
+    "m_nom", "J_nom", "g",        # the controller's mass (kg), diagonal inertia (kg m^2), gravity (m/s^2)
+    "m_true", "J_true",           # the simulated body's (SIM_MASS_SCALE, SIM_J_SCALE)
+    "failed",                     # failed motor 1..4, 0 none
+    "tc_m", "tc_s", "ideal",      # motor and servo time constants (s); ideal: both follow at once
+])
+Gains = collections.namedtuple("Gains", [
+    "pid", "ff_vel", "ff_rate",   # baseline PID instead of ESO-PD; velocity and rate feed-forward
+    "K", "k_q",                   # outer loops (eqs. 15, 23)
+    "kvp", "kvd", "kwp", "kwd",   # inner PD loops (eqs. 16, 24)
+    "fb1", "fb2", "mb1", "mb2",   # observer gains (eqs. 19, 27)
+    "ki_v", "ki_w",               # the PID's integral gains
+])
 
 
-@nb.njit(cache=True, nogil=True)
+@stage
 def _tup3(a, i):
     return (a[i], a[i + 1], a[i + 2])
 
 
-@nb.njit(cache=True, nogil=True)
+@stage
+def _tup4(a, i):
+    return (a[i], a[i + 1], a[i + 2], a[i + 3])
+
+
+@stage
 def _put(a, i, v):
     for j in range(len(v)):
         a[i + j] = v[j]
+
+
+@stage
+def _model(row):
+    dt = 1.0 / row[ROW.CTL_RATE_HZ]
+    mult = int(row[ROW.SIM_PHYS_MULT])
+    m_nom = row[ROW.mass_kg]
+    J_nom = _tup3(row, ROW.inertia_kg_m2)
+    js = row[ROW.SIM_J_SCALE]
+    tc_m, tc_s = row[ROW.SIM_MOT_TC], row[ROW.SIM_SRV_TC]
+    return Model(dt, mult, dt / mult, m_nom, J_nom, row[ROW.gravity_m_s2], m_nom * row[ROW.SIM_MASS_SCALE],
+                 (J_nom[0] * js, J_nom[1] * js, J_nom[2] * js), int(row[ROW.SIM_MOT_FAIL]),
+                 tc_m, tc_s, tc_m <= 0.0 and tc_s <= 0.0)
+
+
+@stage
+def _gains(row):
+    return Gains(int(row[ROW.CTL_TYPE]) == CTL_PID, row[ROW.CTL_FF_VEL] != 0.0, row[ROW.CTL_FF_RATE] != 0.0,
+                 _tup3(row, ROW.POS_K_X), row[ROW.ATT_K_Q],
+                 _tup3(row, ROW.VEL_KP_X), _tup3(row, ROW.VEL_KD_X), _tup3(row, ROW.RATE_KP_X), _tup3(row, ROW.RATE_KD_X),
+                 row[ROW.ESO_F_B1], row[ROW.ESO_F_B2], row[ROW.ESO_M_B1], row[ROW.ESO_M_B2],
+                 row[ROW.PID_VEL_KI], row[ROW.PID_RATE_KI])
+
+
+@stage
+def _setpoint(sp, t, sp_t0, sp_dt):
+    """The setpoint row in force at t: row j = (t - sp_t0) / sp_dt, held after the last."""
+    j = int((t - sp_t0) / sp_dt + 1e-6)
+    return sp[0 if j < 0 else (sp.shape[0] - 1 if j >= sp.shape[0] else j)]
+
+
+@stage
+def _outer_loops(gains, s, body):
+    """(v_d, v_d_dot, omega_d, omega_d_dot) from the setpoint's modes (eqs. 15, 22-23)."""
+    p, v, q, w = body
+    v_ref, a_ref = _tup3(s, SETPOINT.vel_ned_m_s), _tup3(s, SETPOINT.acc_ned_m_s2)
+    w_ref, w_ref_dot = _tup3(s, SETPOINT.omega_frd_rad_s), _tup3(s, SETPOINT.omega_dot_rad_s2)
+    if int(s[SETPOINT.pos_mode]) == POS_MODE_POSITION:
+        v_d, v_d_dot = position_loop(gains.K, _tup3(s, SETPOINT.pos_ned_m), v_ref, a_ref, p, v, gains.ff_vel)
+    else:
+        v_d, v_d_dot = v_ref, a_ref
+    if int(s[SETPOINT.att_mode]) == ATT_MODE_ATTITUDE:
+        w_d, w_d_dot = attitude_loop(gains.k_q, _tup4(s, SETPOINT.quat), w_ref, w_ref_dot, q, w, gains.ff_rate)
+    else:
+        w_d, w_d_dot = w_ref, w_ref_dot
+    return v_d, v_d_dot, w_d, w_d_dot
+
+
+@stage
+def _inner_loops(gains, model, s, body, ref, ctl, armed):
+    """(F_d world, M_d body, controller state with the PID's integrators advanced): the PD laws
+    (eqs. 16, 24) compensated by the observers' estimates (eqs. 17/20, 25/28) or, for the baseline,
+    by the integrals of the errors. Zero wrench when disarmed."""
+    v, w = body[1], body[3]
+    v_d, v_d_dot, w_d, w_d_dot = ref
+    zf1, zf2, zm1, zm2, iv, iw = ctl
+    m_nom, J_nom, g, dt = model.m_nom, model.J_nom, model.g, model.dt
+    v_e, w_e = m3.sub(v_d, v), m3.sub(w_d, w)
+    if int(s[SETPOINT.pos_mode]) == POS_MODE_ACCELERATION:
+        F0 = _tup3(s, SETPOINT.acc_ned_m_s2)
+    else:
+        F0 = pd_law(gains.kvp, gains.kvd, v_e, v_d_dot)
+    M0 = pd_law(gains.kwp, gains.kwd, w_e, w_d_dot)
+    if gains.pid:
+        ki_v, ki_w = gains.ki_v, gains.ki_w
+        F_d = (m_nom * (F0[0] + ki_v * iv[0]), m_nom * (F0[1] + ki_v * iv[1]),
+               m_nom * (F0[2] + ki_v * iv[2] - g))
+        M_d = (J_nom[0] * (M0[0] + ki_w * iw[0]), J_nom[1] * (M0[1] + ki_w * iw[1]),
+               J_nom[2] * (M0[2] + ki_w * iw[2]))
+        iv = m3.add(iv, m3.scale(dt, v_e))
+        iw = m3.add(iw, m3.scale(dt, w_e))
+    else:
+        F_d = (m_nom * (F0[0] - zf2[0]), m_nom * (F0[1] - zf2[1]), m_nom * (F0[2] - g - zf2[2]))
+        M_d = (J_nom[0] * (M0[0] - zm2[0]), J_nom[1] * (M0[1] - zm2[1]), J_nom[2] * (M0[2] - zm2[2]))
+    if not armed:
+        F_d, M_d = ZERO3, ZERO3
+    return F_d, M_d, (zf1, zf2, zm1, zm2, iv, iw)
+
+
+@stage
+def _allocation(row, model, pinv_k, q, F_d, M_d, armed, wrench, n_cmd, tilt_cmd):
+    """Allocate the wrench (eqs. 35-37) into n_cmd, tilt_cmd; returns (F_d body, saturated, and the
+    wrench those commands make: F body, M body, F world)."""
+    F_d_frd = m3.rotate_inv(q, F_d)
+    _put(wrench, 0, F_d_frd)
+    _put(wrench, 3, M_d)
+    saturated = allocate(pinv_k, wrench, row[ROW.kf_n_s2], row[ROW.motor_min_rad_s], row[ROW.motor_max_rad_s],
+                         row[ROW.tilt_min_rad], row[ROW.tilt_max_rad], model.failed, n_cmd, tilt_cmd)
+    if not armed:
+        n_cmd[:] = 0.0
+        tilt_cmd[:] = 0.0
+        saturated = False
+    F_app_frd, M_app = rotor_wrench(row, n_cmd, tilt_cmd)
+    return F_d_frd, saturated, F_app_frd, M_app, m3.rotate(q, F_app_frd)
+
+
+@stage
+def _observers(gains, model, ctl, body, F_app, M_app, armed):
+    """The ESOs (eqs. 19, 27) fed with the applied wrench, so that saturation does not wind them up.
+    Disarmed: observers track the state with no disturbance, integrators empty."""
+    v, w = body[1], body[3]
+    zf1, zf2, zm1, zm2, iv, iw = ctl
+    if not armed:
+        return v, ZERO3, w, ZERO3, ZERO3, ZERO3
+    m_nom, J_nom, g, dt = model.m_nom, model.J_nom, model.g, model.dt
+    zf1, zf2 = eso_step(zf1, zf2, v, (F_app[0] / m_nom, F_app[1] / m_nom, g + F_app[2] / m_nom),
+                        gains.fb1, gains.fb2, dt)
+    zm1, zm2 = eso_step(zm1, zm2, w, (M_app[0] / J_nom[0], M_app[1] / J_nom[1], M_app[2] / J_nom[2]),
+                        gains.mb1, gains.mb2, dt)
+    return zf1, zf2, zm1, zm2, iv, iw
+
+
+@stage
+def _output_row(out, row, model, t, td, s, body, ref, cmd, ctl, n_act, tilt_act):
+    """The telemetry row of this control step: the state it starts from, what was asked and applied."""
+    p, v, q, w = body
+    F_d, M_d, F_d_frd, saturated, F_app_frd, M_app, F_app = cmd
+    zf2, zm2 = ctl[1], ctl[3]
+    m_true, m_nom, J_nom, g = model.m_true, model.m_nom, model.J_nom, model.g
+    dF, dM = disturbance(row, t - td)
+    out[OUT.time_s] = t
+    _put(out, OUT.pos_ned_m, p)
+    _put(out, OUT.vel_ned_m_s, v)
+    _put(out, OUT.acc_ned_m_s2, ((F_app[0] + dF[0]) / m_true, (F_app[1] + dF[1]) / m_true,
+                                 g + (F_app[2] + dF[2]) / m_true))
+    _put(out, OUT.quat, q)
+    _put(out, OUT.omega_frd_rad_s, w)
+    _put(out, OUT.motor_rad_s, n_act)
+    _put(out, OUT.tilt_rad, tilt_act)
+    if int(s[SETPOINT.pos_mode]) == POS_MODE_POSITION:
+        _put(out, OUT.sp_pos_ned_m, _tup3(s, SETPOINT.pos_ned_m))
+    else:
+        _put(out, OUT.sp_pos_ned_m, (math.nan, math.nan, math.nan))
+    _put(out, OUT.sp_vel_ned_m_s, ref[0])
+    if int(s[SETPOINT.att_mode]) == ATT_MODE_ATTITUDE:
+        _put(out, OUT.sp_quat, _tup4(s, SETPOINT.quat))
+    else:
+        _put(out, OUT.sp_quat, (math.nan, math.nan, math.nan, math.nan))
+    _put(out, OUT.sp_omega_frd_rad_s, ref[2])
+    _put(out, OUT.cmd_force_ned_n, F_d)
+    _put(out, OUT.cmd_moment_frd_nm, M_d)
+    _put(out, OUT.lost_force_frd_n, m3.sub(F_d_frd, F_app_frd))
+    _put(out, OUT.lost_moment_frd_nm, m3.sub(M_d, M_app))
+    _put(out, OUT.eso_force_ned_n, m3.scale(m_nom, zf2))
+    _put(out, OUT.eso_moment_frd_nm, (J_nom[0] * zm2[0], J_nom[1] * zm2[1], J_nom[2] * zm2[2]))
+    _put(out, OUT.dist_force_ned_n, dF)
+    _put(out, OUT.dist_moment_frd_nm, dM)
+    out[OUT.saturated] = 1.0 if saturated else 0.0
+    out[OUT.on_ground] = 1.0 if ground_contact(p, v, w)[3] else 0.0  # the state this row shows
+
+
+@stage
+def _actuators_and_plant(row, model, t, td, body, n_cmd, tilt_cmd, F_app_frd, M_app, n_act, tilt_act, rot):
+    """Hold the commands over ``mult`` RK4 steps: actuator lags, rotor wrench, disturbance, rigid body,
+    ground. Advances n_act, tilt_act in place; returns the body state (p, v, q, w) at t + dt."""
+    p, v, q, w = body
+    h = model.h
+    for sub in range(model.mult):
+        ts = t + sub * h - td  # on the disturbance clock
+        for i in range(4):
+            n_act[i] = first_order(n_act[i], n_cmd[i], h, model.tc_m)
+            tilt_act[i] = first_order(tilt_act[i], tilt_cmd[i], h, model.tc_s)
+        if model.ideal:  # n_act, tilt_act == n_cmd, tilt_cmd: the wrench is the applied one
+            F_b, M_b = F_app_frd, M_app
+        else:
+            F_b, M_b = rotor_wrench(row, n_act, tilt_act)
+        d0, d_half, d1 = disturbance_rk4(row, ts, h, rot)
+        p, v, q, w = rk4_step(p, v, q, w, F_b, M_b, d0, d_half, d1, model.m_true, model.J_true, model.g, h)
+        p, v, w, _ = ground_contact(p, v, w)
+    return p, v, q, w
 
 
 @nb.njit(cache=True, nogil=True)
 def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log):
     """Advance one vehicle (state x, controller c, parameter row) by ``n_steps`` control periods from
     time t0. Setpoint row j = (t - sp_t0) / sp_dt of ``sp`` (held after the last). Writes the output row
-    of the last step into ``out`` and, when log_every > 0, every log_every-th step into ``log``."""
-    dt = 1.0 / row[P.CTL_RATE_HZ]
-    mult = int(row[P.SIM_PHYS_MULT])
-    h = dt / mult
-    m_nom, g = row[P.mass_kg], row[P.gravity_m_s2]
-    J_nom = _tup3(row, P.inertia_kg_m2)
-    m_true = m_nom * row[P.SIM_MASS_SCALE]
-    js = row[P.SIM_J_SCALE]
-    J_true = (J_nom[0] * js, J_nom[1] * js, J_nom[2] * js)
-    kf = row[P.kf_n_s2]
-    failed = int(row[P.SIM_MOT_FAIL])
-    pinv_k = pinv[failed]
-    pid = int(row[P.CTL_TYPE]) == CTL_PID
-    armed = row[ARMED] != 0.0
-    td = row[DIST_T0]  # the disturbance profiles run on their own clock, t - td
-    ff_vel, ff_rate = row[P.CTL_FF_VEL] != 0.0, row[P.CTL_FF_RATE] != 0.0
-    K, k_q = _tup3(row, P.POS_K_X), row[P.ATT_K_Q]
-    kvp, kvd = _tup3(row, P.VEL_KP_X), _tup3(row, P.VEL_KD_X)
-    kwp, kwd = _tup3(row, P.RATE_KP_X), _tup3(row, P.RATE_KD_X)
-    fb1, fb2, mb1, mb2 = row[P.ESO_F_B1], row[P.ESO_F_B2], row[P.ESO_M_B1], row[P.ESO_M_B2]
-    ki_v, ki_w = row[P.PID_VEL_KI], row[P.PID_RATE_KI]
-    tc_m, tc_s = row[P.SIM_MOT_TC], row[P.SIM_SRV_TC]
-    ideal = tc_m <= 0.0 and tc_s <= 0.0  # actuators follow their commands at once
+    of the last step into ``out`` and, when log_every > 0, every log_every-th step into ``log``.
 
-    p, v, w = _tup3(x, S.pos_ned_m), _tup3(x, S.vel_ned_m_s), _tup3(x, S.omega_frd_rad_s)
-    q = (x[S.quat], x[S.quat + 1], x[S.quat + 2], x[S.quat + 3])
-    n_act = x[S.motor_rad_s:S.motor_rad_s + 4]
-    tilt_act = x[S.tilt_rad:S.tilt_rad + 4]
-    zf1, zf2 = _tup3(c, C.eso_f_z1), _tup3(c, C.eso_f_z2)
-    zm1, zm2 = _tup3(c, C.eso_m_z1), _tup3(c, C.eso_m_z2)
-    iv, iw = _tup3(c, C.pid_int_v), _tup3(c, C.pid_int_w)
+    Each step: setpoint -> outer loops -> inner loops -> allocation -> observers -> output row ->
+    actuators and plant."""
+    model, gains = _model(row), _gains(row)
+    pinv_k = pinv[model.failed]
+    armed = row[ROW.armed] != 0.0
+    td = row[ROW.dist_t0_s]  # the disturbance profiles run on their own clock, t - td
+    body = (_tup3(x, STATE.pos_ned_m), _tup3(x, STATE.vel_ned_m_s), _tup4(x, STATE.quat),
+            _tup3(x, STATE.omega_frd_rad_s))
+    ctl = (_tup3(c, CTRL.eso_f_z1), _tup3(c, CTRL.eso_f_z2), _tup3(c, CTRL.eso_m_z1), _tup3(c, CTRL.eso_m_z2),
+           _tup3(c, CTRL.pid_int_v), _tup3(c, CTRL.pid_int_w))
+    n_act = x[STATE.motor_rad_s:STATE.motor_rad_s + 4]
+    tilt_act = x[STATE.tilt_rad:STATE.tilt_rad + 4]
 
     n_cmd = np.zeros(4)
     tilt_cmd = np.zeros(4)
     wrench = np.zeros(6)
-    n_sp = sp.shape[0]
-    rot = rk4_rotations(h)
+    rot = rk4_rotations(model.h)
     for k in range(n_steps):
-        t = t0 + k * dt
-        j = int((t - sp_t0) / sp_dt + 1e-6)
-        j = 0 if j < 0 else (n_sp - 1 if j >= n_sp else j)
-        s = sp[j]
-        pos_mode, att_mode = int(s[SP.pos_mode]), int(s[SP.att_mode])
-        v_ref, a_ref = _tup3(s, SP.vel_ned_m_s), _tup3(s, SP.acc_ned_m_s2)
-        w_ref, w_ref_dot = _tup3(s, SP.omega_frd_rad_s), _tup3(s, SP.omega_dot_rad_s2)
-        p_d = _tup3(s, SP.pos_ned_m)
-        q_d = (s[SP.quat], s[SP.quat + 1], s[SP.quat + 2], s[SP.quat + 3])
-
-        # --- outer loops (eqs. 15, 22-23) ---
-        if pos_mode == POS_MODE_POSITION:
-            v_d, v_d_dot = position_loop(K, p_d, v_ref, a_ref, p, v, ff_vel)
-        else:
-            v_d, v_d_dot = v_ref, a_ref
-        if att_mode == ATT_MODE_ATTITUDE:
-            w_d, w_d_dot = attitude_loop(k_q, q_d, w_ref, w_ref_dot, q, w, ff_rate)
-        else:
-            w_d, w_d_dot = w_ref, w_ref_dot
-        v_e, w_e = m3.sub(v_d, v), m3.sub(w_d, w)
-
-        # --- inner loops (eqs. 16-17, 20, 24-25, 28) ---
-        F0 = a_ref if pos_mode == POS_MODE_ACCELERATION else pd_law(kvp, kvd, v_e, v_d_dot)
-        M0 = pd_law(kwp, kwd, w_e, w_d_dot)
-        if pid:
-            F_d = (m_nom * (F0[0] + ki_v * iv[0]), m_nom * (F0[1] + ki_v * iv[1]),
-                   m_nom * (F0[2] + ki_v * iv[2] - g))
-            M_d = (J_nom[0] * (M0[0] + ki_w * iw[0]), J_nom[1] * (M0[1] + ki_w * iw[1]),
-                   J_nom[2] * (M0[2] + ki_w * iw[2]))
-            iv = m3.add(iv, m3.scale(dt, v_e))
-            iw = m3.add(iw, m3.scale(dt, w_e))
-        else:
-            F_d = (m_nom * (F0[0] - zf2[0]), m_nom * (F0[1] - zf2[1]), m_nom * (F0[2] - g - zf2[2]))
-            M_d = (J_nom[0] * (M0[0] - zm2[0]), J_nom[1] * (M0[1] - zm2[1]), J_nom[2] * (M0[2] - zm2[2]))
-        if not armed:
-            F_d, M_d = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
-
-        # --- allocation (eqs. 35-37) and the wrench actually applied ---
-        F_d_frd = m3.rotate_inv(q, F_d)
-        _put(wrench, 0, F_d_frd)
-        _put(wrench, 3, M_d)
-        saturated = allocate(pinv_k, wrench, kf, row[P.motor_min_rad_s], row[P.motor_max_rad_s],
-                             row[P.tilt_min_rad], row[P.tilt_max_rad], failed, n_cmd, tilt_cmd)
-        if not armed:
-            n_cmd[:] = 0.0
-            tilt_cmd[:] = 0.0
-            saturated = False
-        F_app_frd, M_app = rotor_wrench(row, n_cmd, tilt_cmd)
-        F_app = m3.rotate(q, F_app_frd)
-
-        # --- observers, fed with the applied wrench so that saturation does not wind them up ---
-        if armed:
-            zf1, zf2 = eso_step(zf1, zf2, v, (F_app[0] / m_nom, F_app[1] / m_nom, g + F_app[2] / m_nom),
-                                fb1, fb2, dt)
-            zm1, zm2 = eso_step(zm1, zm2, w, (M_app[0] / J_nom[0], M_app[1] / J_nom[1], M_app[2] / J_nom[2]),
-                                mb1, mb2, dt)
-        else:  # disarmed: observers track the state with no disturbance, integrators empty
-            zf1, zf2, zm1, zm2 = v, (0.0, 0.0, 0.0), w, (0.0, 0.0, 0.0)
-            iv, iw = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
-
+        t = t0 + k * model.dt
+        s = _setpoint(sp, t, sp_t0, sp_dt)
+        ref = _outer_loops(gains, s, body)
+        F_d, M_d, ctl = _inner_loops(gains, model, s, body, ref, ctl, armed)
+        F_d_frd, saturated, F_app_frd, M_app, F_app = _allocation(row, model, pinv_k, body[2], F_d, M_d, armed,
+                                                                  wrench, n_cmd, tilt_cmd)
+        ctl = _observers(gains, model, ctl, body, F_app, M_app, armed)
         write_log = log_every > 0 and k % log_every == 0
         if write_log or k == n_steps - 1:
-            dF, dM = disturbance(row, t - td)
-            out[O.time_s] = t
-            _put(out, O.pos_ned_m, p)
-            _put(out, O.vel_ned_m_s, v)
-            _put(out, O.acc_ned_m_s2, ((F_app[0] + dF[0]) / m_true, (F_app[1] + dF[1]) / m_true,
-                                       g + (F_app[2] + dF[2]) / m_true))
-            _put(out, O.quat, q)
-            _put(out, O.omega_frd_rad_s, w)
-            _put(out, O.motor_rad_s, n_act)
-            _put(out, O.tilt_rad, tilt_act)
-            if pos_mode == POS_MODE_POSITION:
-                _put(out, O.sp_pos_ned_m, p_d)
-            else:
-                _put(out, O.sp_pos_ned_m, (math.nan, math.nan, math.nan))
-            _put(out, O.sp_vel_ned_m_s, v_d)
-            if att_mode == ATT_MODE_ATTITUDE:
-                _put(out, O.sp_quat, q_d)
-            else:
-                _put(out, O.sp_quat, (math.nan, math.nan, math.nan, math.nan))
-            _put(out, O.sp_omega_frd_rad_s, w_d)
-            _put(out, O.cmd_force_ned_n, F_d)
-            _put(out, O.cmd_moment_frd_nm, M_d)
-            _put(out, O.lost_force_frd_n, m3.sub(F_d_frd, F_app_frd))
-            _put(out, O.lost_moment_frd_nm, m3.sub(M_d, M_app))
-            _put(out, O.eso_force_ned_n, m3.scale(m_nom, zf2))
-            _put(out, O.eso_moment_frd_nm, (J_nom[0] * zm2[0], J_nom[1] * zm2[1], J_nom[2] * zm2[2]))
-            _put(out, O.dist_force_ned_n, dF)
-            _put(out, O.dist_moment_frd_nm, dM)
-            out[O.saturated] = 1.0 if saturated else 0.0
-            out[O.on_ground] = 1.0 if ground_contact(p, v, w)[3] else 0.0  # the state this row shows
+            _output_row(out, row, model, t, td, s, body, ref,
+                        (F_d, M_d, F_d_frd, saturated, F_app_frd, M_app, F_app), ctl, n_act, tilt_act)
             if write_log:
                 r = k // log_every
                 if r < log.shape[0]:
                     log[r, :] = out
+        body = _actuators_and_plant(row, model, t, td, body, n_cmd, tilt_cmd, F_app_frd, M_app, n_act, tilt_act, rot)
 
-        # --- actuators and physics, held commands over ``mult`` RK4 steps ---
-        for sub in range(mult):
-            ts = t + sub * h - td  # on the disturbance clock
-            for i in range(4):
-                n_act[i] = first_order(n_act[i], n_cmd[i], h, tc_m)
-                tilt_act[i] = first_order(tilt_act[i], tilt_cmd[i], h, tc_s)
-            if ideal:  # n_act, tilt_act == n_cmd, tilt_cmd: the wrench is the applied one
-                F_b, M_b = F_app_frd, M_app
-            else:
-                F_b, M_b = rotor_wrench(row, n_act, tilt_act)
-            d0, d_half, d1 = disturbance_rk4(row, ts, h, rot)
-            p, v, q, w = rk4_step(p, v, q, w, F_b, M_b, d0, d_half, d1, m_true, J_true, g, h)
-            p, v, w, _ = ground_contact(p, v, w)
-
-    _put(x, S.pos_ned_m, p)
-    _put(x, S.vel_ned_m_s, v)
-    _put(x, S.quat, q)
-    _put(x, S.omega_frd_rad_s, w)
-    _put(c, C.eso_f_z1, zf1)
-    _put(c, C.eso_f_z2, zf2)
-    _put(c, C.eso_m_z1, zm1)
-    _put(c, C.eso_m_z2, zm2)
-    _put(c, C.pid_int_v, iv)
-    _put(c, C.pid_int_w, iw)
+    p, v, q, w = body
+    _put(x, STATE.pos_ned_m, p)
+    _put(x, STATE.vel_ned_m_s, v)
+    _put(x, STATE.quat, q)
+    _put(x, STATE.omega_frd_rad_s, w)
+    zf1, zf2, zm1, zm2, iv, iw = ctl
+    _put(c, CTRL.eso_f_z1, zf1)
+    _put(c, CTRL.eso_f_z2, zf2)
+    _put(c, CTRL.eso_m_z1, zm1)
+    _put(c, CTRL.eso_m_z2, zm2)
+    _put(c, CTRL.pid_int_v, iv)
+    _put(c, CTRL.pid_int_w, iw)
 
 
 @nb.njit(cache=True, nogil=True)
@@ -225,11 +306,11 @@ def _advance_parallel(x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, o
 
 @nb.njit(cache=True, nogil=True)
 def _advance_one(i, x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log):
-    rate = row[i, P.CTL_RATE_HZ]
+    rate = row[i, ROW.CTL_RATE_HZ]
     n_steps = int(round(duration * rate))
     log_every = int(round(rate / log_hz)) if log_hz > 0.0 else 0
-    o = out[i] if out.shape[0] > 0 else np.empty(OUT_SIZE)
-    lg = log[i] if log.shape[0] > 0 else np.empty((0, OUT_SIZE))
+    o = out[i] if out.shape[0] > 0 else np.empty(out.shape[1])
+    lg = log[i] if log.shape[0] > 0 else np.empty((0, log.shape[2]))
     _advance(x[i], c[i], row[i], pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, o, lg)
 
 
@@ -246,7 +327,7 @@ def parameter_row(airframe: Airframe, params: dict[str, float] | None = None) ->
     values["SIM_MOT_TC"] = airframe.motor_time_constant_s
     values["SIM_SRV_TC"] = airframe.servo_time_constant_s
     values.update(validated(params or {}))
-    row = np.empty(ROW_SIZE)
+    row = np.empty(ROW.size)
     for name, _ in AIRFRAME_COLUMNS:  # named as the Airframe's fields
         row[ROW[name]] = getattr(airframe, name)
 
@@ -254,8 +335,8 @@ def parameter_row(airframe: Airframe, params: dict[str, float] | None = None) ->
         prm = BY_NAME[name]
         if prm.in_row:
             row[ROW[name]] = value * prm.scale
-    row[ARMED] = 1.0
-    row[DIST_T0] = 0.0
+    row[ROW.armed] = 1.0
+    row[ROW.dist_t0_s] = 0.0
     return row
 
 
@@ -285,7 +366,7 @@ def hold_setpoint(pos_ned_m=(0.0, 0.0, 0.0), quat=(1.0, 0.0, 0.0, 0.0)) -> np.nd
 @dataclass
 class Fleet:
     """N vehicles of one airframe: state ``x`` (N, STATE), controllers ``c`` (N, CTRL), parameter rows
-    ``row`` (N, ROW_SIZE), and the time ``t`` (s) they have reached. ``advance`` moves them all."""
+    ``row`` (N, ROW.size), and the time ``t`` (s) they have reached. ``advance`` moves them all."""
 
     airframe: Airframe
     x: np.ndarray
@@ -323,7 +404,7 @@ class Fleet:
             log = np.full((self.n, rows, OUT.size), np.nan)
         else:
             log = np.empty((0, 0, OUT.size))
-        out = self.out if keep_out else np.empty((0, OUT.size))
+        out = self.out if keep_out else np.empty((0, log.shape[2]))
         fn = _advance_parallel if self.n >= PARALLEL_MIN_VEHICLES else _advance_serial
         fn(self.x, self.c, self.row, self.pinv, sp, float(self.t if sp_t0 is None else sp_t0), float(sp_dt),
            float(self.t), float(duration_s), float(log_hz), out, log)

@@ -20,7 +20,7 @@ from tiltsitl import core
 from tiltsitl.analysis import results as analysis
 from tiltsitl.analysis.flightlog import FlightData
 from tiltsitl.base import airframe as airframe_mod
-from tiltsitl.base.params import ParamError
+from tiltsitl.base.params import ROW, ParamError
 from tiltsitl.base.tomlfile import FileError
 from tiltsitl.control import stability
 from tiltsitl.reference import mission as mission_mod
@@ -57,7 +57,7 @@ def simulate_run(run, af, *, telemetry_hz: float = TELEMETRY_HZ) -> tuple[np.nda
     Raises ValueError when the loops would be unstable at the run's control rate."""
     fleet = core.Fleet.create(af, run.params, pos_ned_m=run.initial.pos_ned_m, quat=run.initial.quat)
     stability.check(fleet.row[0])
-    rate = float(fleet.row[0, core.P.CTL_RATE_HZ])
+    rate = float(fleet.row[0, ROW.CTL_RATE_HZ])
     sp = reference_table(run, rate)
     start = time.perf_counter()
     log = fleet.advance(run.duration_s, sp, sp_t0=0.0, sp_dt=1.0 / rate, log_hz=telemetry_hz)

@@ -9,6 +9,7 @@ from tiltsitl import core
 from tiltsitl.base import airframe
 from tiltsitl.base import math3d as m3
 from tiltsitl.base.layout import OUT
+from tiltsitl.base.params import ROW
 from tiltsitl.plant import dynamics
 
 AF = airframe.load()
@@ -92,7 +93,7 @@ def test_free_fall_closed_form():
 def test_ground_holds_and_stops_a_falling_vehicle():
     """Disarmed, dropped from 2 m: it lands, never sinks below z = 0, and does not bounce."""
     f = core.Fleet.create(AF, {}, pos_ned_m=(0.0, 0.0, -2.0))
-    f.row[0, core.ARMED] = 0.0
+    f.row[0, ROW.armed] = 0.0
     log = f.advance(2.0, core.hold_setpoint(), log_hz=500.0)[0]
     z = log[:, OUT["pos_ned_m"]][:, 2]
     assert z.max() <= 0.0

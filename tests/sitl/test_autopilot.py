@@ -7,8 +7,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Bench
 
-from tiltsitl import core
-from tiltsitl.base.layout import STATE
+from tiltsitl.base.layout import OUT, STATE
 from tiltsitl.base.params import PARAMS, ROW
 from tiltsitl.mavlink.framing import Parser
 from tiltsitl.sitl.protocol import replies as messages
@@ -224,8 +223,8 @@ def test_a_gain_change_takes_effect_at_the_next_step():
     param_set(b, "POS_K_Z", 0.5)
     b.step()
     out = b.fleet.out[0]
-    p_e = out[core.O.sp_pos_ned_m + 2] - out[core.O.pos_ned_m + 2]
-    assert out[core.O.sp_vel_ned_m_s + 2] == pytest.approx(0.5 * p_e, rel=1e-9)
+    p_e = out[OUT.sp_pos_ned_m + 2] - out[OUT.pos_ned_m + 2]
+    assert out[OUT.sp_vel_ned_m_s + 2] == pytest.approx(0.5 * p_e, rel=1e-9)
 
 
 def test_mav_sys_id_changes_the_source_of_what_is_sent():

@@ -11,8 +11,7 @@ from fuzz_sitl import frame, harmless, packet, payload_of, refused_commands, ref
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Bench, free_udp_port, offboard_hover, position_target
 
-from tiltsitl import core
-from tiltsitl.base.layout import SETPOINT
+from tiltsitl.base.layout import SETPOINT, STATE
 from tiltsitl.mavlink import framing as link
 from tiltsitl.mavlink import guard, modes
 from tiltsitl.mavlink.endpoint import MAX_PEERS, UDPIN, Endpoint, EndpointUrl
@@ -281,7 +280,7 @@ def test_critical_texts_are_never_held_back():
 
 def test_a_requested_message_that_cannot_be_packed_is_counted_not_a_handler_error():
     b = Bench()
-    b.fleet.x[0, core.S.pos_ned_m] = 1e12          # found by the fuzz: a state GLOBAL_POSITION_INT cannot carry
+    b.fleet.x[0, STATE.pos_ned_m] = 1e12          # found by the fuzz: a state GLOBAL_POSITION_INT cannot carry
     b.run(0.1)
     b.read()
     ack, others = b.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT)

@@ -8,8 +8,9 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Bench, position_target
 
-from tiltsitl import core
+from tiltsitl.base.layout import OUT
 from tiltsitl.base.math3d import attitude_error_rad, quat_from_euler
+from tiltsitl.base.params import ROW
 from tiltsitl.mavlink import modes
 
 ACCEPTED, DENIED = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED
@@ -32,7 +33,7 @@ def offboard(bench):
 
 
 def attitude(bench):
-    return bench.fleet.out[0][core.O.quat:core.O.quat + 4]
+    return bench.fleet.out[0][OUT.quat:OUT.quat + 4]
 
 
 @pytest.fixture
@@ -46,14 +47,14 @@ def test_starts_disarmed_on_the_ground_in_hold():
     b = Bench()
     b.run(0.5)
     assert not b.vehicle.armed and b.vehicle.mode == modes.HOLD and b.vehicle.landed
-    assert b.fleet.row[0, core.ARMED] == 0.0
+    assert b.fleet.row[0, ROW.armed] == 0.0
     assert b.vehicle.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
     np.testing.assert_allclose(b.pos_ned_m, 0.0, atol=1e-12)
 
 
 def test_arming_on_the_ground_holds_the_ground_and_disarming_there_is_allowed(armed):
     armed.run(1.0)
-    assert armed.fleet.row[0, core.ARMED] == 1.0
+    assert armed.fleet.row[0, ROW.armed] == 1.0
     assert armed.vehicle.landed and abs(armed.pos_ned_m[2]) < 1e-9
     assert armed.command(ARM, 0)[0].result == ACCEPTED
     assert not armed.vehicle.armed and "Disarmed" in armed.texts()
@@ -104,7 +105,7 @@ def test_no_disarm_in_flight_unless_forced_with_21196(armed):
     assert armed.command(ARM, 0, 21196)[0].result == ACCEPTED
     assert not armed.vehicle.armed
     armed.run(0.3)
-    assert armed.fleet.out[0][core.O.vel_ned_m_s + 2] > 2.0  # motors stopped: it falls
+    assert armed.fleet.out[0][OUT.vel_ned_m_s + 2] > 2.0  # motors stopped: it falls
 
 
 def test_arming_in_the_air_is_denied(armed):
@@ -177,7 +178,7 @@ def test_body_rate_targets_with_zero_q_turn_the_vehicle(armed):
     yaw_rate = 0.5
     rates = lambda: armed.send(attitude_target((0, 0, 0, 0), type_mask=128, rates=(0.0, 0.0, yaw_rate)))  # noqa
     armed.run(2.0, each=rates)
-    omega = armed.fleet.out[0][core.O.omega_frd_rad_s:core.O.omega_frd_rad_s + 3]
+    omega = armed.fleet.out[0][OUT.omega_frd_rad_s:OUT.omega_frd_rad_s + 3]
     np.testing.assert_allclose(omega, (0.0, 0.0, yaw_rate), atol=0.01)
     assert not any("rejected" in t for t in armed.texts())
 

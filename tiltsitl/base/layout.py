@@ -9,38 +9,48 @@ the columns. Every slice is given as (start, stop); units are SI, frames as DESI
 from __future__ import annotations
 
 import collections
+from types import MappingProxyType
 
 
-class _Layout:
-    """Names -> column slices, built in declaration order.
+class Layout(tuple):
+    """The columns of one array layout: ``LAYOUT.name`` is the field's first column (an int),
+    ``LAYOUT["name"]`` the slice of all its columns, ``LAYOUT.size`` the row width.
 
-    ``layout.col`` is a namedtuple of first-column indices (``layout.col.quat``): numba freezes a
-    global namedtuple of ints into compile-time constants, so compiled code indexes by name."""
+    A layout is a namedtuple of first-column indices (built by ``layout``): numba freezes a global
+    namedtuple of ints into compile-time constants, so ``OUT.quat`` names a column the same way in
+    Python and in the compiled core."""
 
-    def __init__(self, *fields: tuple[str, int]):
-        self.slices: dict[str, slice] = {}
-        start = 0
-        for name, width in fields:
-            self.slices[name] = slice(start, start + width)
-            start += width
-        self.size = start
-        self.col = collections.namedtuple("Columns", list(self.slices))(*(s.start for s in self.slices.values()))
+    __slots__ = ()
+    size: int
+    slices: MappingProxyType
 
-    def __getattr__(self, name: str) -> int:
-        try:
-            return self.__dict__["slices"][name].start
-        except KeyError:
-            raise AttributeError(name) from None
-
-    def __getitem__(self, name: str) -> slice:
-        return self.slices[name]
+    def __getitem__(self, key):
+        if isinstance(key, str):
+            return self.slices[key]
+        return tuple.__getitem__(self, key)
 
     def names(self) -> list[str]:
         return list(self.slices)
 
 
+def layout(name: str, *fields: tuple[str, int]) -> Layout:
+    """A Layout of the fields (name, width), in declaration order."""
+    slices: dict[str, slice] = {}
+    start = 0
+    for field, width in fields:
+        slices[field] = slice(start, start + width)
+        start += width
+    clash = set(slices) & (set(dir(Layout)) | set(Layout.__annotations__))
+    if clash:
+        raise ValueError(f"layout {name}: field names {sorted(clash)} clash with the Layout's own attributes")
+    columns = collections.namedtuple(name, list(slices))
+    cls = type(name, (Layout, columns), {"__slots__": (), "size": start, "slices": MappingProxyType(slices),
+                                         "__module__": __name__})
+    return cls(*(s.start for s in slices.values()))
+
+
 # --- vehicle state x: what the rigid body and its actuators remember ------------------------
-STATE = _Layout(
+STATE = layout("STATE",
     ("pos_ned_m", 3),        # p, world NED
     ("vel_ned_m_s", 3),      # v, world NED
     ("quat", 4),             # q = [w, x, y, z], body FRD -> world NED
@@ -50,7 +60,7 @@ STATE = _Layout(
 )
 
 # --- controller state c: the observers and the baseline's integrators -----------------------
-CTRL = _Layout(
+CTRL = layout("CTRL",
     ("eso_f_z1", 3),   # xi_hat_1: estimated velocity, world, m/s          (eq. 19)
     ("eso_f_z2", 3),   # xi_hat_2: estimated total disturbance, world, m/s^2 (eq. 19)
     ("eso_m_z1", 3),   # zeta_hat_1: estimated body rate, rad/s             (eq. 27)
@@ -62,7 +72,7 @@ CTRL = _Layout(
 # --- one setpoint row: what the vehicle is asked to track at one control step --------------
 # pos_mode: 0 position (+ optional velocity/acceleration feed-forward), 1 velocity, 2 acceleration
 # att_mode: 0 attitude (+ optional body-rate feed-forward), 1 body rates only
-SETPOINT = _Layout(
+SETPOINT = layout("SETPOINT",
     ("pos_ned_m", 3),
     ("vel_ned_m_s", 3),
     ("acc_ned_m_s2", 3),
@@ -76,7 +86,7 @@ POS_MODE_POSITION, POS_MODE_VELOCITY, POS_MODE_ACCELERATION = 0, 1, 2
 ATT_MODE_ATTITUDE, ATT_MODE_RATES = 0, 1
 
 # --- one output (telemetry) row: a snapshot of a control step, what the telemetry sends ------
-OUT = _Layout(
+OUT = layout("OUT",
     ("time_s", 1),
     ("pos_ned_m", 3),
     ("vel_ned_m_s", 3),

@@ -7,7 +7,8 @@ floats on the wire; ``scale`` converts the user's unit (degrees, say) into the S
 core uses. Defaults are the paper's (Tables 1 and 2) unless noted.
 
 A parameter with ``column`` set lives in the per-vehicle parameter row that the compiled
-core reads (see ``ROW``); the others belong to the imperative shell (the SITL's failsafes).
+core reads (see ``ROW``, which ends with the runtime columns: armed, disturbance clock); the others
+belong to the imperative shell (the SITL's failsafes).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from tiltsitl.base.layout import _Layout
+from tiltsitl.base.layout import layout
 
 
 class ParamError(ValueError):
@@ -137,7 +138,13 @@ AIRFRAME_COLUMNS = (
     ("motor_min_rad_s", 1), ("motor_max_rad_s", 1), ("tilt_min_rad", 1), ("tilt_max_rad", 1),
 )
 
-ROW = _Layout(*AIRFRAME_COLUMNS, *((p.name, 1) for p in PARAMS if p.in_row))
+# Runtime columns: not parameters but the vehicle's situation, set by whoever drives the core.
+RUNTIME_COLUMNS = (
+    ("armed", 1),      # 1.0 armed, 0.0 disarmed (motors stopped, observers reset)
+    ("dist_t0_s", 1),  # s, the simulation time at which the disturbance profile's clock reads zero
+)
+
+ROW = layout("ROW", *AIRFRAME_COLUMNS, *((p.name, 1) for p in PARAMS if p.in_row), *RUNTIME_COLUMNS)
 
 
 def lookup(name: str) -> Param:

@@ -73,18 +73,18 @@ def spectral_radius(a: AxisLoop, rate_hz: float) -> float:
 
 def axis_loops(row: np.ndarray) -> dict[str, AxisLoop]:
     """The six axis loops of a core parameter row, named like 'translation x'."""
-    pid = int(row[ROW.col.CTL_TYPE]) == CTL_PID
+    pid = int(row[ROW.CTL_TYPE]) == CTL_PID
     loops = {}
     for i, ax in enumerate("xyz"):
         loops[f"translation {ax}"] = AxisLoop(
-            k=row[ROW.col.POS_K_X + i], kp=row[ROW.col.VEL_KP_X + i], kd=row[ROW.col.VEL_KD_X + i],
-            beta1=row[ROW.col.ESO_F_B1], beta2=row[ROW.col.ESO_F_B2], ki=row[ROW.col.PID_VEL_KI],
-            plant_gain_ratio=1.0 / row[ROW.col.SIM_MASS_SCALE], pid=pid)
+            k=row[ROW.POS_K_X + i], kp=row[ROW.VEL_KP_X + i], kd=row[ROW.VEL_KD_X + i],
+            beta1=row[ROW.ESO_F_B1], beta2=row[ROW.ESO_F_B2], ki=row[ROW.PID_VEL_KI],
+            plant_gain_ratio=1.0 / row[ROW.SIM_MASS_SCALE], pid=pid)
         # small angles: q_ve = theta / 2, so omega_d = k_q q_ve acts as an outer gain k_q / 2
         loops[f"rotation {ax}"] = AxisLoop(
-            k=0.5 * row[ROW.col.ATT_K_Q], kp=row[ROW.col.RATE_KP_X + i], kd=row[ROW.col.RATE_KD_X + i],
-            beta1=row[ROW.col.ESO_M_B1], beta2=row[ROW.col.ESO_M_B2], ki=row[ROW.col.PID_RATE_KI],
-            plant_gain_ratio=1.0 / row[ROW.col.SIM_J_SCALE], pid=pid)
+            k=0.5 * row[ROW.ATT_K_Q], kp=row[ROW.RATE_KP_X + i], kd=row[ROW.RATE_KD_X + i],
+            beta1=row[ROW.ESO_M_B1], beta2=row[ROW.ESO_M_B2], ki=row[ROW.PID_RATE_KI],
+            plant_gain_ratio=1.0 / row[ROW.SIM_J_SCALE], pid=pid)
     return loops
 
 
@@ -103,7 +103,7 @@ def minimum_stable_rate_hz(a: AxisLoop, lo: float = 1.0, hi: float = 1e6) -> flo
 
 def check(row: np.ndarray) -> None:
     """Raise ValueError saying which loop is unstable at CTL_RATE_HZ, and what rate it would need."""
-    rate = float(row[ROW.col.CTL_RATE_HZ])
+    rate = float(row[ROW.CTL_RATE_HZ])
     for name, a in axis_loops(row).items():
         rho = spectral_radius(a, rate)
         if rho < 1.0:

@@ -18,7 +18,7 @@ from tiltsitl.base.params import ROW
 _COS = tuple(math.cos(a) for a in ROTOR_AZIMUTH_RAD)
 _SIN = tuple(math.sin(a) for a in ROTOR_AZIMUTH_RAD)
 _SPIN = tuple(float(s) for s in ROTOR_SPIN)
-_ARM, _KF, _CD = ROW.col.arm_m, ROW.col.kf_n_s2, ROW.col.cd_m
+_ARM, _KF, _CD = ROW.arm_m, ROW.kf_n_s2, ROW.cd_m
 
 
 @jit

@@ -25,7 +25,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from tiltsitl import core
 from tiltsitl.base import airframe as airframe_mod
 from tiltsitl.base.exitcodes import EXIT_FAILURE, EXIT_OK, EXIT_USAGE
-from tiltsitl.base.params import validated
+from tiltsitl.base.params import ROW, validated
 from tiltsitl.base.tomlfile import FileError
 from tiltsitl.mavlink.endpoint import Endpoint, EndpointUrl, exposure_warning, parse_url
 from tiltsitl.mavlink.signing import Signing
@@ -196,7 +196,7 @@ class Shell:
         self._unfinished: dict[Endpoint, Iterator] = {}   # a datagram's packets not yet handled, per endpoint
         self._stop = False
         self._wall_start = time.monotonic()
-        self._rate_col = core.P.CTL_RATE_HZ
+        self._rate_col = ROW.CTL_RATE_HZ
 
     @property
     def received_packets(self) -> int:

@@ -42,7 +42,7 @@ from tiltsitl.analysis import flightlog, metrics
 from tiltsitl.base import airframe as airframe_mod
 from tiltsitl.base.jsonsafe import jsonable
 from tiltsitl.base.layout import OUT, STATE
-from tiltsitl.base.params import ParamError, lookup
+from tiltsitl.base.params import ROW, ParamError, lookup
 from tiltsitl.base.tomlfile import FileError
 from tiltsitl.control import stability
 from tiltsitl.reference import mission as mission_mod
@@ -243,7 +243,7 @@ def outcomes(x: np.ndarray, log: np.ndarray) -> list[str]:
 
 def predicted_spectral_radius(row: np.ndarray) -> float:
     """The largest spectral radius of the vehicle's discrete axis loops (>= 1: predicted unstable)."""
-    rate = float(row[core.P.CTL_RATE_HZ])
+    rate = float(row[ROW.CTL_RATE_HZ])
     return max(stability.spectral_radius(a, rate) for a in stability.axis_loops(row).values())
 
 

@@ -32,7 +32,6 @@ SAT_REPEAT_S = 10.0      # the start of an episode is told at most this often
 MOTOR_REPORT_S = 2.0     # after a motor fails, how the other three hold is told after this long
 ROTORS = 4
 
-_O = OUT.col
 _LOST_F = OUT["lost_force_frd_n"]
 _LOST_M = OUT["lost_moment_frd_nm"]
 _POS, _SP_POS = OUT["pos_ned_m"], OUT["sp_pos_ned_m"]
@@ -94,7 +93,7 @@ class ActuatorMonitor:
     def update(self, time_s: float, out: np.ndarray, failed_motor: int) -> list[Event]:
         events: list[Event] = []
         self._motor(time_s, failed_motor, events)
-        saturated = out[_O.saturated] != 0.0
+        saturated = out[OUT.saturated] != 0.0
         if saturated or self._watch is not None:
             lost_f, lost_m = lost_wrench(out)
         if self._watch is not None:

@@ -51,7 +51,6 @@ DLL_NONE, DLL_HOLD, DLL_RETURN, DLL_LAND = 0, 1, 2, 3
 OFFBOARD_LOSS, LINK_LOSS = "offboard loss", "GCS link loss"   # the failsafes, as ``Vehicle.failsafe`` names them
 LAND_TARGET_BELOW_GROUND_M = 1.0   # the descent aims below the ground so that it touches down for sure
 
-_O = OUT.col
 _POS = OUT["pos_ned_m"]
 _QUAT = OUT["quat"]
 
@@ -123,7 +122,7 @@ class Vehicle:
     @property
     def landed(self) -> bool:
         """The ground holds the vehicle (before the first step: it starts on the ground)."""
-        return self._out is None or self._out[_O.on_ground] != 0.0
+        return self._out is None or self._out[OUT.on_ground] != 0.0
 
     @property
     def pos_ned_m(self) -> np.ndarray:

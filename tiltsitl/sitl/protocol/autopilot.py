@@ -19,6 +19,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from tiltsitl import core
 from tiltsitl.base import math3d as m3
 from tiltsitl.base.layout import OUT, STATE
+from tiltsitl.base.params import ROW
 from tiltsitl.mavlink import guard, modes
 from tiltsitl.sitl.flight import geofence
 from tiltsitl.sitl.flight.actuators import ActuatorMonitor
@@ -39,7 +40,6 @@ SETPOINT_WARN_PERIOD_S = 5.0          # a bad setpoint stream is reported at mos
 SETPOINT_TYPES = ("SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET")
 HANDLER_ERRORS_PRINTED = 5            # tracebacks of failing handlers shown on the console
 TEXT_REPEAT_S, TEXT_BURST = 1.0, 10   # STATUSTEXT below CRITICAL: a text once, and 10 texts in all, per 1 sim s
-_O = OUT.col
 
 Reply = tuple[int, list]              # (MAV_RESULT, messages to send after the COMMAND_ACK)
 
@@ -196,7 +196,7 @@ class Autopilot:
 
     def _sync(self) -> None:
         """Mirror the vehicle into the core (armed flag) and its events onto the channels."""
-        self._row[core.ARMED] = 1.0 if self.vehicle.armed else 0.0
+        self._row[ROW.armed] = 1.0 if self.vehicle.armed else 0.0
         if self.vehicle.events:
             events, self.vehicle.events = self.vehicle.events, []
             for e in events:
@@ -274,7 +274,7 @@ class Autopilot:
             return mavlink.MAV_RESULT_DENIED, []
         quat = m3.quat_from_euler(*(math.radians(a) for a in v[3:6]))
         self.fleet.x[0], self.fleet.c[0] = core.initial_state(tuple(v[:3]), quat)
-        self._row[core.DIST_T0] = self.time_s
+        self._row[ROW.dist_t0_s] = self.time_s
         x = self.fleet.x[0]
         for name in ("pos_ned_m", "vel_ned_m_s", "quat", "omega_frd_rad_s"):  # telemetry shows the new pose at once
             self._out[OUT[name]] = x[STATE[name]]
@@ -437,11 +437,11 @@ class Autopilot:
             ch.send(msg)
 
     def _build(self, name: str) -> list:
-        t = float(self._out[_O.time_s])
+        t = float(self._out[OUT.time_s])
         return self._builders[name](round(t * 1e3), round(t * 1e6))
 
     def _send_telemetry(self) -> None:
-        t = float(self._out[_O.time_s])  # the time of the state being sent (the last step's start)
+        t = float(self._out[OUT.time_s])  # the time of the state being sent (the last step's start)
         built: dict[str, list] = {}
         for ch in self.channels:
             names = ch.schedule.due(t)

@@ -45,7 +45,7 @@ class ParamStore:
     def get(self, name: str) -> float:
         p = BY_NAME[name]
         if p.in_row:
-            return float(self.row[ROW[name].start]) / p.scale
+            return float(self.row[getattr(ROW, name)]) / p.scale
         return self.shell[name]
 
     def set(self, name: str, value: float) -> str:
@@ -56,7 +56,7 @@ class ParamStore:
         if not p.in_row:
             self.shell[p.name] = v
             return p.name
-        col = ROW[p.name].start
+        col = getattr(ROW, p.name)
         candidate = self.row.copy()
         candidate[col] = v * p.scale
         check = stability_check()
