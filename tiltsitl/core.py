@@ -18,30 +18,43 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from tiltsitl.allocation.linear import allocate, pseudo_inverses
+from tiltsitl.allocation.linear import pseudo_inverses, rotor_command
 from tiltsitl.base import math3d as m3
 from tiltsitl.base.airframe import Airframe
 from tiltsitl.base.layout import ATT_MODE_ATTITUDE, CTRL, OUT, POS_MODE_ACCELERATION, POS_MODE_POSITION, SETPOINT, STATE
 from tiltsitl.base.params import AIRFRAME_COLUMNS, BY_NAME, CTL_PID, ROW, defaults, validated
 from tiltsitl.control.inner import eso_step, pd_law
 from tiltsitl.control.outer import attitude_loop, position_loop
-from tiltsitl.plant.disturbance import disturbance, disturbance_rk4, rk4_rotations
-from tiltsitl.plant.dynamics import first_order, ground_contact, rk4_step, rotor_wrench
+from tiltsitl.plant.disturbance import disturbance_of, disturbance_rk4, profile, rk4_rotations
+from tiltsitl.plant.dynamics import (first_order, ground_contact, rk4_step, rotor_geometry, rotor_wrench_at,
+                                     rotor_wrench_trig)
 
 # A stage of the step: a small compiled function that numba inlines into ``_advance``, so the loop reads
 # as the pipeline does at no cost per call.
 stage = nb.njit(cache=True, nogil=True, inline="always")
 
 ZERO3 = (0.0, 0.0, 0.0)
+ZERO4, ONE4 = (0.0, 0.0, 0.0, 0.0), (1.0, 1.0, 1.0, 1.0)
 
 # What ``_advance`` reads from a parameter row once per call, named (numba builds these in compiled code).
+# The step then passes tuples, never arrays: an array handed to a function costs a reference-count
+# update (an atomic add on the array's header) on entry and on exit, and the setpoint table, the
+# pseudo-inverses and the output arrays are shared by every thread of a batch.
 Model = collections.namedtuple("Model", [
     "dt", "mult", "h",            # control period, RK4 steps per period, RK4 step (s)
     "m_nom", "J_nom", "g",        # the controller's mass (kg), diagonal inertia (kg m^2), gravity (m/s^2)
     "m_true", "J_true",           # the simulated body's (SIM_MASS_SCALE, SIM_J_SCALE)
     "failed",                     # failed motor 1..4, 0 none
     "tc_m", "tc_s", "ideal",      # motor and servo time constants (s); ideal: both follow at once
+    "geometry",                   # (arm, k_f, c_d) for the rotor wrench
+    "limits",                     # (k_f, n_min, n_max, tilt_min, tilt_max) for the allocation
+    "dist",                       # the disturbance profile's parameters
+    "armed", "td",                # armed flag; the disturbance clock's zero (s)
 ])
+# One setpoint row, read into scalars once per step (indexing ``sp`` in place: an array view per step
+# would cost a reference-count update on the shared setpoint table, from every thread).
+Setpoint = collections.namedtuple("Setpoint", ["pos_mode", "att_mode", "pos_ned_m", "vel_ned_m_s", "acc_ned_m_s2",
+                                               "quat", "omega_frd_rad_s", "omega_dot_rad_s2"])
 Gains = collections.namedtuple("Gains", [
     "pid", "ff_vel", "ff_rate",   # baseline PID instead of ESO-PD; velocity and rate feed-forward
     "K", "k_q",                   # outer loops (eqs. 15, 23)
@@ -68,6 +81,24 @@ def _put(a, i, v):
 
 
 @stage
+def _tup6(a, i, j):
+    return (a[i, j, 0], a[i, j, 1], a[i, j, 2], a[i, j, 3], a[i, j, 4], a[i, j, 5])
+
+
+@stage
+def _pinv_rows(pinv, failed):
+    """A^+ of the airframe (with the failed motor's columns removed) as eight 6-tuples."""
+    return (_tup6(pinv, failed, 0), _tup6(pinv, failed, 1), _tup6(pinv, failed, 2), _tup6(pinv, failed, 3),
+            _tup6(pinv, failed, 4), _tup6(pinv, failed, 5), _tup6(pinv, failed, 6), _tup6(pinv, failed, 7))
+
+
+@stage
+def _lag4(actual, command, h, tau):
+    return (first_order(actual[0], command[0], h, tau), first_order(actual[1], command[1], h, tau),
+            first_order(actual[2], command[2], h, tau), first_order(actual[3], command[3], h, tau))
+
+
+@stage
 def _model(row):
     dt = 1.0 / row[ROW.CTL_RATE_HZ]
     mult = int(row[ROW.SIM_PHYS_MULT])
@@ -77,7 +108,9 @@ def _model(row):
     tc_m, tc_s = row[ROW.SIM_MOT_TC], row[ROW.SIM_SRV_TC]
     return Model(dt, mult, dt / mult, m_nom, J_nom, row[ROW.gravity_m_s2], m_nom * row[ROW.SIM_MASS_SCALE],
                  (J_nom[0] * js, J_nom[1] * js, J_nom[2] * js), int(row[ROW.SIM_MOT_FAIL]),
-                 tc_m, tc_s, tc_m <= 0.0 and tc_s <= 0.0)
+                 tc_m, tc_s, tc_m <= 0.0 and tc_s <= 0.0, rotor_geometry(row),
+                 (row[ROW.kf_n_s2], row[ROW.motor_min_rad_s], row[ROW.motor_max_rad_s], row[ROW.tilt_min_rad],
+                  row[ROW.tilt_max_rad]), profile(row), row[ROW.armed] != 0.0, row[ROW.dist_t0_s])
 
 
 @stage
@@ -93,21 +126,30 @@ def _gains(row):
 def _setpoint(sp, t, sp_t0, sp_dt):
     """The setpoint row in force at t: row j = (t - sp_t0) / sp_dt, held after the last."""
     j = int((t - sp_t0) / sp_dt + 1e-6)
-    return sp[0 if j < 0 else (sp.shape[0] - 1 if j >= sp.shape[0] else j)]
+    j = 0 if j < 0 else (sp.shape[0] - 1 if j >= sp.shape[0] else j)
+    return Setpoint(int(sp[j, SETPOINT.pos_mode]), int(sp[j, SETPOINT.att_mode]),
+                    (sp[j, SETPOINT.pos_ned_m], sp[j, SETPOINT.pos_ned_m + 1], sp[j, SETPOINT.pos_ned_m + 2]),
+                    (sp[j, SETPOINT.vel_ned_m_s], sp[j, SETPOINT.vel_ned_m_s + 1], sp[j, SETPOINT.vel_ned_m_s + 2]),
+                    (sp[j, SETPOINT.acc_ned_m_s2], sp[j, SETPOINT.acc_ned_m_s2 + 1], sp[j, SETPOINT.acc_ned_m_s2 + 2]),
+                    (sp[j, SETPOINT.quat], sp[j, SETPOINT.quat + 1], sp[j, SETPOINT.quat + 2], sp[j, SETPOINT.quat + 3]),
+                    (sp[j, SETPOINT.omega_frd_rad_s], sp[j, SETPOINT.omega_frd_rad_s + 1],
+                     sp[j, SETPOINT.omega_frd_rad_s + 2]),
+                    (sp[j, SETPOINT.omega_dot_rad_s2], sp[j, SETPOINT.omega_dot_rad_s2 + 1],
+                     sp[j, SETPOINT.omega_dot_rad_s2 + 2]))
 
 
 @stage
 def _outer_loops(gains, s, body):
     """(v_d, v_d_dot, omega_d, omega_d_dot) from the setpoint's modes (eqs. 15, 22-23)."""
     p, v, q, w = body
-    v_ref, a_ref = _tup3(s, SETPOINT.vel_ned_m_s), _tup3(s, SETPOINT.acc_ned_m_s2)
-    w_ref, w_ref_dot = _tup3(s, SETPOINT.omega_frd_rad_s), _tup3(s, SETPOINT.omega_dot_rad_s2)
-    if int(s[SETPOINT.pos_mode]) == POS_MODE_POSITION:
-        v_d, v_d_dot = position_loop(gains.K, _tup3(s, SETPOINT.pos_ned_m), v_ref, a_ref, p, v, gains.ff_vel)
+    v_ref, a_ref = s.vel_ned_m_s, s.acc_ned_m_s2
+    w_ref, w_ref_dot = s.omega_frd_rad_s, s.omega_dot_rad_s2
+    if s.pos_mode == POS_MODE_POSITION:
+        v_d, v_d_dot = position_loop(gains.K, s.pos_ned_m, v_ref, a_ref, p, v, gains.ff_vel)
     else:
         v_d, v_d_dot = v_ref, a_ref
-    if int(s[SETPOINT.att_mode]) == ATT_MODE_ATTITUDE:
-        w_d, w_d_dot = attitude_loop(gains.k_q, _tup4(s, SETPOINT.quat), w_ref, w_ref_dot, q, w, gains.ff_rate)
+    if s.att_mode == ATT_MODE_ATTITUDE:
+        w_d, w_d_dot = attitude_loop(gains.k_q, s.quat, w_ref, w_ref_dot, q, w, gains.ff_rate)
     else:
         w_d, w_d_dot = w_ref, w_ref_dot
     return v_d, v_d_dot, w_d, w_d_dot
@@ -123,8 +165,8 @@ def _inner_loops(gains, model, s, body, ref, ctl, armed):
     zf1, zf2, zm1, zm2, iv, iw = ctl
     m_nom, J_nom, g, dt = model.m_nom, model.J_nom, model.g, model.dt
     v_e, w_e = m3.sub(v_d, v), m3.sub(w_d, w)
-    if int(s[SETPOINT.pos_mode]) == POS_MODE_ACCELERATION:
-        F0 = _tup3(s, SETPOINT.acc_ned_m_s2)
+    if s.pos_mode == POS_MODE_ACCELERATION:
+        F0 = s.acc_ned_m_s2
     else:
         F0 = pd_law(gains.kvp, gains.kvd, v_e, v_d_dot)
     M0 = pd_law(gains.kwp, gains.kwd, w_e, w_d_dot)
@@ -145,20 +187,24 @@ def _inner_loops(gains, model, s, body, ref, ctl, armed):
 
 
 @stage
-def _allocation(row, model, pinv_k, q, F_d, M_d, armed, wrench, n_cmd, tilt_cmd):
-    """Allocate the wrench (eqs. 35-37) into n_cmd, tilt_cmd; returns (F_d body, saturated, and the
-    wrench those commands make: F body, M body, F world)."""
+def _allocation(model, pinv, q, F_d, M_d, armed):
+    """Allocate the wrench (eqs. 35-37); returns (F_d body, saturated, the wrench the commands make:
+    F body, M body, F world, and the commands: motor speeds, tilts)."""
     F_d_frd = m3.rotate_inv(q, F_d)
-    _put(wrench, 0, F_d_frd)
-    _put(wrench, 3, M_d)
-    saturated = allocate(pinv_k, wrench, row[ROW.kf_n_s2], row[ROW.motor_min_rad_s], row[ROW.motor_max_rad_s],
-                         row[ROW.tilt_min_rad], row[ROW.tilt_max_rad], model.failed, n_cmd, tilt_cmd)
-    if not armed:
-        n_cmd[:] = 0.0
-        tilt_cmd[:] = 0.0
-        saturated = False
-    F_app_frd, M_app = rotor_wrench(row, n_cmd, tilt_cmd)
-    return F_d_frd, saturated, F_app_frd, M_app, m3.rotate(q, F_app_frd)
+    wrench = F_d_frd + M_d
+    lim, failed = model.limits, model.failed
+    r0 = rotor_command(pinv[0], pinv[1], wrench, lim, failed == 1)
+    r1 = rotor_command(pinv[2], pinv[3], wrench, lim, failed == 2)
+    r2 = rotor_command(pinv[4], pinv[5], wrench, lim, failed == 3)
+    r3 = rotor_command(pinv[6], pinv[7], wrench, lim, failed == 4)
+    if armed:
+        n_cmd, tilt_cmd = (r0[0], r1[0], r2[0], r3[0]), (r0[1], r1[1], r2[1], r3[1])
+        sin_cmd, cos_cmd = (r0[2], r1[2], r2[2], r3[2]), (r0[3], r1[3], r2[3], r3[3])
+        saturated = r0[4] or r1[4] or r2[4] or r3[4]
+    else:
+        n_cmd, tilt_cmd, sin_cmd, cos_cmd, saturated = ZERO4, ZERO4, ZERO4, ONE4, False
+    F_app_frd, M_app = rotor_wrench_trig(model.geometry, n_cmd, sin_cmd, cos_cmd)
+    return F_d_frd, saturated, F_app_frd, M_app, m3.rotate(q, F_app_frd), n_cmd, tilt_cmd
 
 
 @stage
@@ -178,13 +224,14 @@ def _observers(gains, model, ctl, body, F_app, M_app, armed):
 
 
 @stage
-def _output_row(out, row, model, t, td, s, body, ref, cmd, ctl, n_act, tilt_act):
+def _output_row(out, model, t, s, body, ref, cmd, ctl, act):
     """The telemetry row of this control step: the state it starts from, what was asked and applied."""
     p, v, q, w = body
     F_d, M_d, F_d_frd, saturated, F_app_frd, M_app, F_app = cmd
     zf2, zm2 = ctl[1], ctl[3]
     m_true, m_nom, J_nom, g = model.m_true, model.m_nom, model.J_nom, model.g
-    dF, dM = disturbance(row, t - td)
+    n_act, tilt_act = act
+    dF, dM = disturbance_of(model.dist, t - model.td)
     out[OUT.time_s] = t
     _put(out, OUT.pos_ned_m, p)
     _put(out, OUT.vel_ned_m_s, v)
@@ -194,13 +241,13 @@ def _output_row(out, row, model, t, td, s, body, ref, cmd, ctl, n_act, tilt_act)
     _put(out, OUT.omega_frd_rad_s, w)
     _put(out, OUT.motor_rad_s, n_act)
     _put(out, OUT.tilt_rad, tilt_act)
-    if int(s[SETPOINT.pos_mode]) == POS_MODE_POSITION:
-        _put(out, OUT.sp_pos_ned_m, _tup3(s, SETPOINT.pos_ned_m))
+    if s.pos_mode == POS_MODE_POSITION:
+        _put(out, OUT.sp_pos_ned_m, s.pos_ned_m)
     else:
         _put(out, OUT.sp_pos_ned_m, (math.nan, math.nan, math.nan))
     _put(out, OUT.sp_vel_ned_m_s, ref[0])
-    if int(s[SETPOINT.att_mode]) == ATT_MODE_ATTITUDE:
-        _put(out, OUT.sp_quat, _tup4(s, SETPOINT.quat))
+    if s.att_mode == ATT_MODE_ATTITUDE:
+        _put(out, OUT.sp_quat, s.quat)
     else:
         _put(out, OUT.sp_quat, (math.nan, math.nan, math.nan, math.nan))
     _put(out, OUT.sp_omega_frd_rad_s, ref[2])
@@ -217,24 +264,24 @@ def _output_row(out, row, model, t, td, s, body, ref, cmd, ctl, n_act, tilt_act)
 
 
 @stage
-def _actuators_and_plant(row, model, t, td, body, n_cmd, tilt_cmd, F_app_frd, M_app, n_act, tilt_act, rot):
+def _actuators_and_plant(model, t, body, act, n_cmd, tilt_cmd, F_app_frd, M_app, rot):
     """Hold the commands over ``mult`` RK4 steps: actuator lags, rotor wrench, disturbance, rigid body,
-    ground. Advances n_act, tilt_act in place; returns the body state (p, v, q, w) at t + dt."""
+    ground. Returns the body state (p, v, q, w) and the actuators (motor speeds, tilts) at t + dt."""
     p, v, q, w = body
+    n_act, tilt_act = act
     h = model.h
     for sub in range(model.mult):
-        ts = t + sub * h - td  # on the disturbance clock
-        for i in range(4):
-            n_act[i] = first_order(n_act[i], n_cmd[i], h, model.tc_m)
-            tilt_act[i] = first_order(tilt_act[i], tilt_cmd[i], h, model.tc_s)
+        ts = t + sub * h - model.td  # on the disturbance clock
+        n_act = _lag4(n_act, n_cmd, h, model.tc_m)
+        tilt_act = _lag4(tilt_act, tilt_cmd, h, model.tc_s)
         if model.ideal:  # n_act, tilt_act == n_cmd, tilt_cmd: the wrench is the applied one
             F_b, M_b = F_app_frd, M_app
         else:
-            F_b, M_b = rotor_wrench(row, n_act, tilt_act)
-        d0, d_half, d1 = disturbance_rk4(row, ts, h, rot)
+            F_b, M_b = rotor_wrench_at(model.geometry, n_act, tilt_act)
+        d0, d_half, d1 = disturbance_rk4(model.dist, ts, h, rot)
         p, v, q, w = rk4_step(p, v, q, w, F_b, M_b, d0, d_half, d1, model.m_true, model.J_true, model.g, h)
         p, v, w, _ = ground_contact(p, v, w)
-    return p, v, q, w
+    return (p, v, q, w), (n_act, tilt_act)
 
 
 @nb.njit(cache=True, nogil=True)
@@ -246,38 +293,34 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
     Each step: setpoint -> outer loops -> inner loops -> allocation -> observers -> output row ->
     actuators and plant."""
     model, gains = _model(row), _gains(row)
-    pinv_k = pinv[model.failed]
-    armed = row[ROW.armed] != 0.0
-    td = row[ROW.dist_t0_s]  # the disturbance profiles run on their own clock, t - td
+    pinv_k = _pinv_rows(pinv, model.failed)
+    armed = model.armed
     body = (_tup3(x, STATE.pos_ned_m), _tup3(x, STATE.vel_ned_m_s), _tup4(x, STATE.quat),
             _tup3(x, STATE.omega_frd_rad_s))
     ctl = (_tup3(c, CTRL.eso_f_z1), _tup3(c, CTRL.eso_f_z2), _tup3(c, CTRL.eso_m_z1), _tup3(c, CTRL.eso_m_z2),
            _tup3(c, CTRL.pid_int_v), _tup3(c, CTRL.pid_int_w))
-    n_act = x[STATE.motor_rad_s:STATE.motor_rad_s + 4]
-    tilt_act = x[STATE.tilt_rad:STATE.tilt_rad + 4]
-
-    n_cmd = np.zeros(4)
-    tilt_cmd = np.zeros(4)
-    wrench = np.zeros(6)
+    act = (_tup4(x, STATE.motor_rad_s), _tup4(x, STATE.tilt_rad))
     rot = rk4_rotations(model.h)
     for k in range(n_steps):
         t = t0 + k * model.dt
         s = _setpoint(sp, t, sp_t0, sp_dt)
         ref = _outer_loops(gains, s, body)
         F_d, M_d, ctl = _inner_loops(gains, model, s, body, ref, ctl, armed)
-        F_d_frd, saturated, F_app_frd, M_app, F_app = _allocation(row, model, pinv_k, body[2], F_d, M_d, armed,
-                                                                  wrench, n_cmd, tilt_cmd)
+        F_d_frd, saturated, F_app_frd, M_app, F_app, n_cmd, tilt_cmd = _allocation(model, pinv_k, body[2], F_d, M_d,
+                                                                                   armed)
         ctl = _observers(gains, model, ctl, body, F_app, M_app, armed)
         write_log = log_every > 0 and k % log_every == 0
         if write_log or k == n_steps - 1:
-            _output_row(out, row, model, t, td, s, body, ref,
-                        (F_d, M_d, F_d_frd, saturated, F_app_frd, M_app, F_app), ctl, n_act, tilt_act)
+            _output_row(out, model, t, s, body, ref, (F_d, M_d, F_d_frd, saturated, F_app_frd, M_app, F_app), ctl, act)
             if write_log:
                 r = k // log_every
                 if r < log.shape[0]:
-                    log[r, :] = out
-        body = _actuators_and_plant(row, model, t, td, body, n_cmd, tilt_cmd, F_app_frd, M_app, n_act, tilt_act, rot)
+                    for i in range(out.shape[0]):
+                        log[r, i] = out[i]
+        body, act = _actuators_and_plant(model, t, body, act, n_cmd, tilt_cmd, F_app_frd, M_app, rot)
 
+    _put(x, STATE.motor_rad_s, act[0])
+    _put(x, STATE.tilt_rad, act[1])
     p, v, q, w = body
     _put(x, STATE.pos_ned_m, p)
     _put(x, STATE.vel_ned_m_s, v)

@@ -129,7 +129,7 @@ def test_rk4_disturbance_points_equal_direct_evaluation(kind):
     h = 1e-3
     rot = dist.rk4_rotations(h)
     for t in (0.0, 1.234, 57.5, 1e4 + 0.3):
-        got = dist.disturbance_rk4(row, t, h, rot)
+        got = dist.disturbance_rk4(dist.profile(row), t, h, rot)
         for d, tt in zip(got, (t, t + 0.5 * h, t + h)):
             F, M = dist.disturbance(row, tt)
             np.testing.assert_allclose(d[0], F, rtol=0, atol=1e-11)

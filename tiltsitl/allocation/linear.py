@@ -44,22 +44,45 @@ def allocate(pinv, wrench, kf, n_min, n_max, tilt_min, tilt_max, failed, n_cmd, 
     limits; a failed motor (1..4, 0 none) gets n = 0. Returns True when anything was clipped."""
     saturated = False
     for k in range(4):
-        N_l = 0.0
-        N_v = 0.0
-        for j in range(6):
-            N_l += pinv[2 * k, j] * wrench[j]
-            N_v += pinv[2 * k + 1, j] * wrench[j]
-        n, a = split(N_l, N_v, kf)
-        if failed == k + 1:
-            n, a = 0.0, 0.0
-        elif n > n_max:
-            n, saturated = n_max, True
-        elif n < n_min:
-            n, saturated = n_min, True
-        if a > tilt_max:
-            a, saturated = tilt_max, True
-        elif a < tilt_min:
-            a, saturated = tilt_min, True
+        n, a, _, _, clipped = rotor_command(pinv[2 * k], pinv[2 * k + 1], wrench, (kf, n_min, n_max, tilt_min, tilt_max),
+                                            failed == k + 1)
         n_cmd[k] = n
         tilt_cmd[k] = a
+        saturated = saturated or clipped
     return saturated
+
+
+@jit
+def _dot6(a, b):
+    """sum a_j b_j, j = 0..5, added in that order."""
+    return ((((((0.0 + a[0] * b[0]) + a[1] * b[1]) + a[2] * b[2]) + a[3] * b[3]) + a[4] * b[4]) + a[5] * b[5])
+
+
+@jit
+def rotor_command(lateral_row, vertical_row, wrench, limits, failed):
+    """One rotor's share of the wrench (6 body components): N_l, N_v = its two rows of A^+ times the
+    wrench (eq. 35), split by eqs. (36)-(37) and clipped to ``limits`` = (k_f, n_min, n_max, tilt_min,
+    tilt_max); a ``failed`` rotor gets n = 0. Returns (n rad/s, tilt rad, sin tilt, cos tilt, clipped).
+    An unclipped tilt is atan2(N_l, N_v), so its sine and cosine are N_l / T and N_v / T with
+    T = sqrt(N_l^2 + N_v^2) (eqs. 30-31): the rotor wrench then needs no sin or cos (equal to
+    sin(tilt), cos(tilt) within a few units in the last place)."""
+    kf, n_min, n_max, tilt_min, tilt_max = limits
+    N_l = _dot6(lateral_row, wrench)
+    N_v = _dot6(vertical_row, wrench)
+    n, a = split(N_l, N_v, kf)
+    clipped = False
+    exact = True  # the tilt is atan2(N_l, N_v)
+    if failed:
+        n, a, exact = 0.0, 0.0, False
+    elif n > n_max:
+        n, clipped = n_max, True
+    elif n < n_min:
+        n, clipped = n_min, True
+    if a > tilt_max:
+        a, clipped, exact = tilt_max, True, False
+    elif a < tilt_min:
+        a, clipped, exact = tilt_min, True, False
+    T = math.sqrt(N_l * N_l + N_v * N_v)
+    if exact and T > 0.0:
+        return n, a, N_l / T, N_v / T, clipped
+    return n, a, math.sin(a), math.cos(a), clipped

@@ -6,7 +6,7 @@ M_delta = [0.3 sin(0.5 t) + 0.6, 0.3 cos(0.5 t) + 0.6, 0.3 sin t + 0.6]; 2 const
 (SIM_DIST_FX..MZ); 3 gusts: a horizontal "1-cos" gust (the discrete gust shape of
 MIL-F-8785C) of peak SIM_GUST_AMP newtons towards SIM_GUST_DIR, lasting SIM_GUST_LEN seconds
 and repeating every SIM_GUST_PER seconds, on top of the constant part. All are scaled by
-SIM_DIST_SCALE. Pure functions of time and the parameter row.
+SIM_DIST_SCALE. Pure functions of time and the profile's parameters (``profile(row)``).
 """
 
 from __future__ import annotations
@@ -32,10 +32,18 @@ def gust_shape(t, period, length):
 
 
 @jit
-def paper(row, sin_t, cos_t, sin_half_t, cos_half_t):
+def profile(row):
+    """The disturbance's parameters from the row, once: (kind, scale, true mass, constant force,
+    constant moment, (gust amplitude N, period s, length s, direction rad))."""
+    return (int(row[_TYPE]), row[_SCALE], row[_MASS] * row[_MSCALE],
+            (row[_FX], row[_FX + 1], row[_FX + 2]), (row[_MX], row[_MX + 1], row[_MX + 2]),
+            (row[_GA], row[_GP], row[_GL], row[_GD]))
+
+
+@jit
+def paper(prof, sin_t, cos_t, sin_half_t, cos_half_t):
     """Case c's disturbance, eqs. (55)-(56), from the sines and cosines of t and t / 2."""
-    s = row[_SCALE]
-    m = row[_MASS] * row[_MSCALE]
+    s, m = prof[1], prof[2]
     F = (s * m * (sin_t + 2.0), s * m * (cos_t + 2.0), s * m * (sin_t + 2.0))                    # eq. (55)
     M = (s * (0.3 * sin_half_t + 0.6), s * (0.3 * cos_half_t + 0.6), s * (0.3 * sin_t + 0.6))  # eq. (56)
     return F, M
@@ -55,34 +63,40 @@ def _advance_angle(s, c, rot):
 
 
 @jit
-def disturbance_rk4(row, t, h, rot):
+def disturbance_rk4(prof, t, h, rot):
     """The disturbance at t, t + h/2 and t + h of one RK4 step (``rot`` = rk4_rotations(h)). The paper's
     profile takes its sines once, at t, and advances them by the angle-addition formulas: equal to
     evaluating at each point up to rounding, at half the cost of the sines."""
-    if int(row[_TYPE]) != DIST_PAPER:
-        return disturbance(row, t), disturbance(row, t + 0.5 * h), disturbance(row, t + h)
+    if prof[0] != DIST_PAPER:
+        return disturbance_of(prof, t), disturbance_of(prof, t + 0.5 * h), disturbance_of(prof, t + h)
     s1, c1 = math.sin(t), math.cos(t)
     s5, c5 = math.sin(0.5 * t), math.cos(0.5 * t)
     s1m, c1m = _advance_angle(s1, c1, rot[0])
     s1e, c1e = _advance_angle(s1, c1, rot[1])
     s5m, c5m = _advance_angle(s5, c5, rot[2])
     s5e, c5e = _advance_angle(s5, c5, rot[3])
-    return (paper(row, s1, c1, s5, c5), paper(row, s1m, c1m, s5m, c5m), paper(row, s1e, c1e, s5e, c5e))
+    return (paper(prof, s1, c1, s5, c5), paper(prof, s1m, c1m, s5m, c5m), paper(prof, s1e, c1e, s5e, c5e))
 
 
 @jit
 def disturbance(row, t):
     """(F_delta world N, M_delta body N m) as two 3-tuples."""
-    kind = int(row[_TYPE])
-    s = row[_SCALE]
+    return disturbance_of(profile(row), t)
+
+
+@jit
+def disturbance_of(prof, t):
+    """``disturbance`` from the profile's parameters (``profile(row)``)."""
+    kind, s = prof[0], prof[1]
     if kind == DIST_PAPER:
-        return paper(row, math.sin(t), math.cos(t), math.sin(0.5 * t), math.cos(0.5 * t))
+        return paper(prof, math.sin(t), math.cos(t), math.sin(0.5 * t), math.cos(0.5 * t))
     if kind == DIST_CONSTANT or kind == DIST_GUST:
-        F = (s * row[_FX], s * row[_FX + 1], s * row[_FX + 2])
-        M = (s * row[_MX], s * row[_MX + 1], s * row[_MX + 2])
+        Fc, Mc = prof[3], prof[4]
+        F = (s * Fc[0], s * Fc[1], s * Fc[2])
+        M = (s * Mc[0], s * Mc[1], s * Mc[2])
         if kind == DIST_GUST:
-            g = s * row[_GA] * gust_shape(t, row[_GP], row[_GL])
-            d = row[_GD]  # radians inside (the parameter is in degrees, converted when the row is built)
+            amp, period, length, d = prof[5]  # d in radians (the parameter is in degrees, converted in the row)
+            g = s * amp * gust_shape(t, period, length)
             F = (F[0] + g * math.cos(d), F[1] + g * math.sin(d), F[2])
         return F, M
     return (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)

@@ -22,13 +22,34 @@ _ARM, _KF, _CD = ROW.arm_m, ROW.kf_n_s2, ROW.cd_m
 
 
 @jit
+def rotor_geometry(row):
+    """(arm l m, k_f N s^2, c_d m) of the parameter row: what the rotor wrench needs."""
+    return row[_ARM], row[_KF], row[_CD]
+
+
+@jit
 def rotor_wrench(row, motor_rad_s, tilt_rad):
     """Body force and moment (FRD) of the four rotors at the given speeds and tilts (eqs. 6, 10, 11)."""
-    l, kf, cd = row[_ARM], row[_KF], row[_CD]
+    return rotor_wrench_at(rotor_geometry(row), motor_rad_s, tilt_rad)
+
+
+@jit
+def rotor_wrench_at(geometry, motor_rad_s, tilt_rad):
+    """``rotor_wrench`` from ``rotor_geometry``."""
+    return rotor_wrench_trig(geometry, motor_rad_s,
+                             (math.sin(tilt_rad[0]), math.sin(tilt_rad[1]), math.sin(tilt_rad[2]), math.sin(tilt_rad[3])),
+                             (math.cos(tilt_rad[0]), math.cos(tilt_rad[1]), math.cos(tilt_rad[2]), math.cos(tilt_rad[3])))
+
+
+@jit
+def rotor_wrench_trig(geometry, motor_rad_s, sin_tilt, cos_tilt):
+    """``rotor_wrench`` from ``rotor_geometry`` and the sines and cosines of the tilts (the allocation
+    knows them without trigonometry). Speeds, sines and cosines: 4-tuples or arrays."""
+    l, kf, cd = geometry
     Fx = Fy = Fz = Mx = My = Mz = 0.0
     for k in range(4):
         f = kf * motor_rad_s[k] * motor_rad_s[k]
-        sa, ca = math.sin(tilt_rad[k]), math.cos(tilt_rad[k])
+        sa, ca = sin_tilt[k], cos_tilt[k]
         # Rz(theta_k) Rx(alpha_k) [0, 0, -f]: thrust up the tilted rotor axis
         fx, fy, fz = -_SIN[k] * sa * f, _COS[k] * sa * f, -ca * f
         rx, ry = l * _COS[k], l * _SIN[k]
