@@ -46,6 +46,7 @@ Model = collections.namedtuple("Model", [
     "m_true", "J_true",           # the simulated body's (SIM_MASS_SCALE, SIM_J_SCALE)
     "failed",                     # failed motor 1..4, 0 none
     "tc_m", "tc_s", "ideal",      # motor and servo time constants (s); ideal: both follow at once
+    "lazy_tilt",                  # ideal servos and tilt limits that cannot clip: atan2 only when a tilt is shown
     "geometry",                   # (arm, k_f, c_d) for the rotor wrench
     "limits",                     # (k_f, n_min, n_max, tilt_min, tilt_max) for the allocation
     "dist",                       # the disturbance profile's parameters
@@ -108,7 +109,9 @@ def _model(row):
     tc_m, tc_s = row[ROW.SIM_MOT_TC], row[ROW.SIM_SRV_TC]
     return Model(dt, mult, dt / mult, m_nom, J_nom, row[ROW.gravity_m_s2], m_nom * row[ROW.SIM_MASS_SCALE],
                  (J_nom[0] * js, J_nom[1] * js, J_nom[2] * js), int(row[ROW.SIM_MOT_FAIL]),
-                 tc_m, tc_s, tc_m <= 0.0 and tc_s <= 0.0, rotor_geometry(row),
+                 tc_m, tc_s, tc_m <= 0.0 and tc_s <= 0.0,
+                 tc_s <= 0.0 and row[ROW.tilt_min_rad] <= -math.pi and row[ROW.tilt_max_rad] >= math.pi,
+                 rotor_geometry(row),
                  (row[ROW.kf_n_s2], row[ROW.motor_min_rad_s], row[ROW.motor_max_rad_s], row[ROW.tilt_min_rad],
                   row[ROW.tilt_max_rad]), profile(row), row[ROW.armed] != 0.0, row[ROW.dist_t0_s])
 
@@ -189,14 +192,16 @@ def _inner_loops(gains, model, s, body, ref, ctl, armed):
 @stage
 def _allocation(model, pinv, q, F_d, M_d, armed):
     """Allocate the wrench (eqs. 35-37); returns (F_d body, saturated, the wrench the commands make:
-    F body, M body, F world, and the commands: motor speeds, tilts)."""
+    F body, M body, F world, and the commands: motor speeds, tilts). With ``model.lazy_tilt`` a tilt
+    is NaN where it is atan2(N_l, N_v), and the last item holds (N_l, N_v) of the four rotors."""
     F_d_frd = m3.rotate_inv(q, F_d)
     wrench = F_d_frd + M_d
     lim, failed = model.limits, model.failed
-    r0 = rotor_command(pinv[0], pinv[1], wrench, lim, failed == 1)
-    r1 = rotor_command(pinv[2], pinv[3], wrench, lim, failed == 2)
-    r2 = rotor_command(pinv[4], pinv[5], wrench, lim, failed == 3)
-    r3 = rotor_command(pinv[6], pinv[7], wrench, lim, failed == 4)
+    angle = not model.lazy_tilt
+    r0 = rotor_command(pinv[0], pinv[1], wrench, lim, failed == 1, angle)
+    r1 = rotor_command(pinv[2], pinv[3], wrench, lim, failed == 2, angle)
+    r2 = rotor_command(pinv[4], pinv[5], wrench, lim, failed == 3, angle)
+    r3 = rotor_command(pinv[6], pinv[7], wrench, lim, failed == 4, angle)
     if armed:
         n_cmd, tilt_cmd = (r0[0], r1[0], r2[0], r3[0]), (r0[1], r1[1], r2[1], r3[1])
         sin_cmd, cos_cmd = (r0[2], r1[2], r2[2], r3[2]), (r0[3], r1[3], r2[3], r3[3])
@@ -204,7 +209,18 @@ def _allocation(model, pinv, q, F_d, M_d, armed):
     else:
         n_cmd, tilt_cmd, sin_cmd, cos_cmd, saturated = ZERO4, ZERO4, ZERO4, ONE4, False
     F_app_frd, M_app = rotor_wrench_trig(model.geometry, n_cmd, sin_cmd, cos_cmd)
-    return F_d_frd, saturated, F_app_frd, M_app, m3.rotate(q, F_app_frd), n_cmd, tilt_cmd
+    return F_d_frd, saturated, F_app_frd, M_app, m3.rotate(q, F_app_frd), n_cmd, tilt_cmd, (r0[5], r1[5], r2[5], r3[5])
+
+
+@stage
+def _tilt(tilt, N):
+    """A lazily allocated tilt: atan2(N_l, N_v) where ``_allocation`` left it NaN."""
+    return math.atan2(N[0], N[1]) if math.isnan(tilt) else tilt
+
+
+@stage
+def _tilts(tilt, N):
+    return (_tilt(tilt[0], N[0]), _tilt(tilt[1], N[1]), _tilt(tilt[2], N[2]), _tilt(tilt[3], N[3]))
 
 
 @stage
@@ -300,17 +316,19 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
     ctl = (_tup3(c, CTRL.eso_f_z1), _tup3(c, CTRL.eso_f_z2), _tup3(c, CTRL.eso_m_z1), _tup3(c, CTRL.eso_m_z2),
            _tup3(c, CTRL.pid_int_v), _tup3(c, CTRL.pid_int_w))
     act = (_tup4(x, STATE.motor_rad_s), _tup4(x, STATE.tilt_rad))
+    N_act = ((0.0, 1.0), (0.0, 1.0), (0.0, 1.0), (0.0, 1.0))
     rot = rk4_rotations(model.h)
     for k in range(n_steps):
         t = t0 + k * model.dt
         s = _setpoint(sp, t, sp_t0, sp_dt)
         ref = _outer_loops(gains, s, body)
         F_d, M_d, ctl = _inner_loops(gains, model, s, body, ref, ctl, armed)
-        F_d_frd, saturated, F_app_frd, M_app, F_app, n_cmd, tilt_cmd = _allocation(model, pinv_k, body[2], F_d, M_d,
-                                                                                   armed)
+        F_d_frd, saturated, F_app_frd, M_app, F_app, n_cmd, tilt_cmd, N_cmd = _allocation(model, pinv_k, body[2],
+                                                                                          F_d, M_d, armed)
         ctl = _observers(gains, model, ctl, body, F_app, M_app, armed)
         write_log = log_every > 0 and k % log_every == 0
         if write_log or k == n_steps - 1:
+            act = (act[0], _tilts(act[1], N_act))
             _output_row(out, model, t, s, body, ref, (F_d, M_d, F_d_frd, saturated, F_app_frd, M_app, F_app), ctl, act)
             if write_log:
                 r = k // log_every
@@ -318,6 +336,9 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
                     for i in range(out.shape[0]):
                         log[r, i] = out[i]
         body, act = _actuators_and_plant(model, t, body, act, n_cmd, tilt_cmd, F_app_frd, M_app, rot)
+        N_act = N_cmd  # what the tilts now held were allocated from
+
+    act = (act[0], _tilts(act[1], N_act))
 
     _put(x, STATE.motor_rad_s, act[0])
     _put(x, STATE.tilt_rad, act[1])

@@ -35,7 +35,13 @@ def pseudo_inverses(af: Airframe) -> np.ndarray:
 def split(N_l, N_v, kf):
     """One rotor's (N_l, N_v) -> (motor speed rad/s, tilt rad): eq. (37) and eq. (36) corrected,
     n = sqrt(sqrt(N_l^2 + N_v^2) / k_f)."""
-    return math.sqrt(math.sqrt(N_l * N_l + N_v * N_v) / kf), math.atan2(N_l, N_v)
+    return speed(N_l, N_v, kf), math.atan2(N_l, N_v)
+
+
+@jit
+def speed(N_l, N_v, kf):
+    """The motor speed of ``split`` alone (rad/s)."""
+    return math.sqrt(math.sqrt(N_l * N_l + N_v * N_v) / kf)
 
 
 @jit
@@ -44,8 +50,8 @@ def allocate(pinv, wrench, kf, n_min, n_max, tilt_min, tilt_max, failed, n_cmd, 
     limits; a failed motor (1..4, 0 none) gets n = 0. Returns True when anything was clipped."""
     saturated = False
     for k in range(4):
-        n, a, _, _, clipped = rotor_command(pinv[2 * k], pinv[2 * k + 1], wrench, (kf, n_min, n_max, tilt_min, tilt_max),
-                                            failed == k + 1)
+        n, a, _, _, clipped, _ = rotor_command(pinv[2 * k], pinv[2 * k + 1], wrench, (kf, n_min, n_max, tilt_min, tilt_max),
+                                            failed == k + 1, True)
         n_cmd[k] = n
         tilt_cmd[k] = a
         saturated = saturated or clipped
@@ -59,17 +65,23 @@ def _dot6(a, b):
 
 
 @jit
-def rotor_command(lateral_row, vertical_row, wrench, limits, failed):
+def rotor_command(lateral_row, vertical_row, wrench, limits, failed, angle):
     """One rotor's share of the wrench (6 body components): N_l, N_v = its two rows of A^+ times the
     wrench (eq. 35), split by eqs. (36)-(37) and clipped to ``limits`` = (k_f, n_min, n_max, tilt_min,
-    tilt_max); a ``failed`` rotor gets n = 0. Returns (n rad/s, tilt rad, sin tilt, cos tilt, clipped).
+    tilt_max); a ``failed`` rotor gets n = 0. Returns (n rad/s, tilt rad, sin tilt, cos tilt, clipped,
+    (N_l, N_v)).
     An unclipped tilt is atan2(N_l, N_v), so its sine and cosine are N_l / T and N_v / T with
     T = sqrt(N_l^2 + N_v^2) (eqs. 30-31): the rotor wrench then needs no sin or cos (equal to
-    sin(tilt), cos(tilt) within a few units in the last place)."""
+    sin(tilt), cos(tilt) within a few units in the last place). Without ``angle`` the tilt is left
+    out (NaN; no atan2) for a caller that knows the limits cannot clip it and takes atan2(N_l, N_v)
+    itself when it needs the angle."""
     kf, n_min, n_max, tilt_min, tilt_max = limits
     N_l = _dot6(lateral_row, wrench)
     N_v = _dot6(vertical_row, wrench)
-    n, a = split(N_l, N_v, kf)
+    if angle:
+        n, a = split(N_l, N_v, kf)
+    else:
+        n, a = speed(N_l, N_v, kf), math.nan
     clipped = False
     exact = True  # the tilt is atan2(N_l, N_v)
     if failed:
@@ -84,5 +96,5 @@ def rotor_command(lateral_row, vertical_row, wrench, limits, failed):
         a, clipped, exact = tilt_min, True, False
     T = math.sqrt(N_l * N_l + N_v * N_v)
     if exact and T > 0.0:
-        return n, a, N_l / T, N_v / T, clipped
-    return n, a, math.sin(a), math.cos(a), clipped
+        return n, a, N_l / T, N_v / T, clipped, (N_l, N_v)
+    return n, a, math.sin(a), math.cos(a), clipped, (N_l, N_v)
