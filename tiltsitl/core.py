@@ -46,7 +46,7 @@ Model = collections.namedtuple("Model", [
     "m_true", "J_true",           # the simulated body's (SIM_MASS_SCALE, SIM_J_SCALE)
     "failed",                     # failed motor 1..4, 0 none
     "tc_m", "tc_s", "ideal",      # motor and servo time constants (s); ideal: both follow at once
-    "lazy_tilt",                  # ideal servos and tilt limits that cannot clip: atan2 only when a tilt is shown
+    "lazy_tilt",                  # ideal actuators, tilt limits that cannot clip: atan2 only when a tilt is shown
     "geometry",                   # (arm, k_f, c_d) for the rotor wrench
     "limits",                     # (k_f, n_min, n_max, tilt_min, tilt_max) for the allocation
     "dist",                       # the disturbance profile's parameters
@@ -110,7 +110,7 @@ def _model(row):
     return Model(dt, mult, dt / mult, m_nom, J_nom, row[ROW.gravity_m_s2], m_nom * row[ROW.SIM_MASS_SCALE],
                  (J_nom[0] * js, J_nom[1] * js, J_nom[2] * js), int(row[ROW.SIM_MOT_FAIL]),
                  tc_m, tc_s, tc_m <= 0.0 and tc_s <= 0.0,
-                 tc_s <= 0.0 and row[ROW.tilt_min_rad] <= -math.pi and row[ROW.tilt_max_rad] >= math.pi,
+                 tc_m <= 0.0 and tc_s <= 0.0 and row[ROW.tilt_min_rad] <= -math.pi and row[ROW.tilt_max_rad] >= math.pi,
                  rotor_geometry(row),
                  (row[ROW.kf_n_s2], row[ROW.motor_min_rad_s], row[ROW.motor_max_rad_s], row[ROW.tilt_min_rad],
                   row[ROW.tilt_max_rad]), profile(row), row[ROW.armed] != 0.0, row[ROW.dist_t0_s])
