@@ -1,8 +1,9 @@
 """The simulation core: N vehicles, each with its controller, allocation and physics, stepped at once.
 
-One compiled function (``_advance``) advances one vehicle by a number of control periods:
-setpoint -> outer loops -> ESO-PD (or PID) inner loops -> allocation with saturation ->
-actuators -> RK4 rigid-body physics with disturbances and the ground. ``advance`` runs it
+One compiled function (``_advance``) advances one vehicle by a number of control periods, each
+step a chain of small inlined stages: setpoint -> outer loops -> ESO-PD (or PID) inner loops ->
+allocation with saturation -> observers -> output row -> actuators and RK4 rigid-body physics with
+disturbances and the ground. ``advance`` runs it
 over every vehicle (in parallel threads for large batches), so a single vehicle, the SITL,
 the headless runner and a 16384-vehicle sweep share the same arithmetic bit for bit.
 
@@ -26,8 +27,8 @@ from tiltsitl.base.params import AIRFRAME_COLUMNS, BY_NAME, CTL_PID, ROW, defaul
 from tiltsitl.control.inner import eso_step, pd_law
 from tiltsitl.control.outer import attitude_loop, position_loop
 from tiltsitl.plant.disturbance import disturbance_of, disturbance_rk4, profile, rk4_rotations
-from tiltsitl.plant.dynamics import (first_order, ground_contact, rk4_step, rotor_geometry, rotor_wrench_at,
-                                     rotor_wrench_trig)
+from tiltsitl.plant.dynamics import (first_order, first_order_angle, ground_contact, rk4_step, rotor_geometry,
+                                     rotor_wrench_at, rotor_wrench_trig)
 
 # A stage of the step: a small compiled function that numba inlines into ``_advance``, so the loop reads
 # as the pipeline does at no cost per call.
@@ -46,6 +47,7 @@ Model = collections.namedtuple("Model", [
     "m_true", "J_true",           # the simulated body's (SIM_MASS_SCALE, SIM_J_SCALE)
     "failed",                     # failed motor 1..4, 0 none
     "tc_m", "tc_s", "ideal",      # motor and servo time constants (s); ideal: both follow at once
+    "continuous_tilt",            # the tilt limits cover the circle: the servo turns the shorter way round
     "lazy_tilt",                  # ideal actuators, tilt limits that cannot clip: atan2 only when a tilt is shown
     "geometry",                   # (arm, k_f, c_d) for the rotor wrench
     "limits",                     # (k_f, n_min, n_max, tilt_min, tilt_max) for the allocation
@@ -100,6 +102,22 @@ def _lag4(actual, command, h, tau):
 
 
 @stage
+def _lag4_angle(actual, command, h, tau):
+    return (first_order_angle(actual[0], command[0], h, tau), first_order_angle(actual[1], command[1], h, tau),
+            first_order_angle(actual[2], command[2], h, tau), first_order_angle(actual[3], command[3], h, tau))
+
+
+@stage
+def _lag_actuators(model, act, n_cmd, tilt_cmd, h):
+    """The actuators (motor speeds, tilts) after h seconds of first-order lag towards the commands."""
+    n_act, tilt_act = act
+    if model.continuous_tilt:
+        return _lag4(n_act, n_cmd, h, model.tc_m), _lag4_angle(tilt_act, tilt_cmd, h, model.tc_s)
+    # end stops: the servo cannot pass through them, whichever way is shorter
+    return _lag4(n_act, n_cmd, h, model.tc_m), _lag4(tilt_act, tilt_cmd, h, model.tc_s)
+
+
+@stage
 def _model(row):
     dt = 1.0 / row[ROW.CTL_RATE_HZ]
     mult = int(row[ROW.SIM_PHYS_MULT])
@@ -107,11 +125,11 @@ def _model(row):
     J_nom = _tup3(row, ROW.inertia_kg_m2)
     js = row[ROW.SIM_J_SCALE]
     tc_m, tc_s = row[ROW.SIM_MOT_TC], row[ROW.SIM_SRV_TC]
+    ideal = tc_m <= 0.0 and tc_s <= 0.0
+    continuous = row[ROW.tilt_min_rad] <= -math.pi and row[ROW.tilt_max_rad] >= math.pi
     return Model(dt, mult, dt / mult, m_nom, J_nom, row[ROW.gravity_m_s2], m_nom * row[ROW.SIM_MASS_SCALE],
                  (J_nom[0] * js, J_nom[1] * js, J_nom[2] * js), int(row[ROW.SIM_MOT_FAIL]),
-                 tc_m, tc_s, tc_m <= 0.0 and tc_s <= 0.0,
-                 tc_m <= 0.0 and tc_s <= 0.0 and row[ROW.tilt_min_rad] <= -math.pi and row[ROW.tilt_max_rad] >= math.pi,
-                 rotor_geometry(row),
+                 tc_m, tc_s, ideal, continuous, ideal and continuous, rotor_geometry(row),
                  (row[ROW.kf_n_s2], row[ROW.motor_min_rad_s], row[ROW.motor_max_rad_s], row[ROW.tilt_min_rad],
                   row[ROW.tilt_max_rad]), profile(row), row[ROW.armed] != 0.0, row[ROW.dist_t0_s])
 
@@ -288,8 +306,7 @@ def _actuators_and_plant(model, t, body, act, n_cmd, tilt_cmd, F_app_frd, M_app,
     h = model.h
     for sub in range(model.mult):
         ts = t + sub * h - model.td  # on the disturbance clock
-        n_act = _lag4(n_act, n_cmd, h, model.tc_m)
-        tilt_act = _lag4(tilt_act, tilt_cmd, h, model.tc_s)
+        n_act, tilt_act = _lag_actuators(model, (n_act, tilt_act), n_cmd, tilt_cmd, h)
         if model.ideal:  # n_act, tilt_act == n_cmd, tilt_cmd: the wrench is the applied one
             F_b, M_b = F_app_frd, M_app
         else:
@@ -328,8 +345,10 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
         ctl = _observers(gains, model, ctl, body, F_app, M_app, armed)
         write_log = log_every > 0 and k % log_every == 0
         if write_log or k == n_steps - 1:
-            act = (act[0], _tilts(act[1], N_act))
-            _output_row(out, model, t, s, body, ref, (F_d, M_d, F_d_frd, saturated, F_app_frd, M_app, F_app), ctl, act)
+            # the row shows the actuators as held over this step's first RK4 step: those that make its wrench
+            held = _lag_actuators(model, act, n_cmd, tilt_cmd, model.h)
+            held = (held[0], _tilts(held[1], N_cmd))
+            _output_row(out, model, t, s, body, ref, (F_d, M_d, F_d_frd, saturated, F_app_frd, M_app, F_app), ctl, held)
             if write_log:
                 r = k // log_every
                 if r < log.shape[0]:

@@ -5,8 +5,8 @@ MOTOR_OUTPUTS health bit; and how well three rotors hold the pose, measured.
 Measured here (2.5 m hover, 1 kHz control): with ideal actuators (the default) the allocation is square
 (six inputs, six wrench components) and three rotors hold exactly as four do, under the paper's case c
 disturbance too; a motor lag (SIM_MOT_TC 20 ms) costs a transient of about a millimetre and 0.3 deg; a
-tilt-servo lag up to 5 ms a transient of 0.3 deg; a tilt-servo lag of 10 ms or more (SIM_SRV_TC; or 5 ms
-of servo and 5 ms of motor lag together) loses the attitude within 0.4-0.6 s and the vehicle tumbles:
+tilt-servo lag up to 5 ms a transient of 0.3 deg; 10 ms (SIM_SRV_TC) 1 mm and 0.79 deg, the servo turning
+the shorter way across +-180 deg; a tilt-servo lag of 50 ms loses the attitude and the vehicle tumbles:
 at hover the rotor opposite the failed one runs at almost no thrust (the other two carry the vehicle,
 tilted about 29 deg), so the direction of its small force, and with it its tilt, swings faster than
 the servo follows."""
@@ -92,7 +92,7 @@ def test_a_motor_lag_costs_a_millimetre_of_transient():
 
 
 def test_with_servo_lag_three_rotors_cannot_hold_and_say_what_is_lost():
-    b = hovering(SIM_SRV_TC=0.01)
+    b = hovering(SIM_SRV_TC=0.05)
     b.send(param_set("SIM_MOT_FAIL", 1))
     b.run(MOTOR_REPORT_S + 0.5)
     report = [t for t in b.texts() if t.startswith("Motor 1 out")]

@@ -8,7 +8,7 @@ import pytest
 from tiltsitl import core
 from tiltsitl.base import airframe
 from tiltsitl.base import math3d as m3
-from tiltsitl.base.layout import OUT
+from tiltsitl.base.layout import OUT, STATE
 from tiltsitl.base.params import ROW
 from tiltsitl.plant import dynamics
 
@@ -118,6 +118,33 @@ def test_actuator_lag_is_first_order():
     for _ in range(50):
         n = dynamics.first_order(n, 100.0, 1e-3, tau)
     assert n == pytest.approx(100.0 * (1 - math.exp(-1.0)), rel=1e-9)
+
+
+def test_tilt_servo_lag_takes_the_short_way_across_180_degrees():
+    """From 170 deg to -170 deg: the 20 deg error through 180 deg decays as exp(-t / tau); the angle
+    never visits 0 (the long way round), and it stays in [-180, 180)."""
+    tau, dt = 0.05, 1e-3
+    a, start, goal = math.radians(170.0), math.radians(170.0), math.radians(-170.0)
+    for k in range(1, 201):
+        a = dynamics.first_order_angle(a, goal, dt, tau)
+        assert -math.pi <= a < math.pi and abs(a) > math.radians(169.0)
+        travelled = math.radians(20.0) * (1.0 - math.exp(-k * dt / tau))  # along +angle, through 180 deg
+        assert dynamics.wrap_pi(start + travelled) == pytest.approx(a, abs=1e-12)
+    assert dynamics.first_order_angle(start, goal, dt, 0.0) == goal  # ideal servo
+
+
+@pytest.mark.parametrize("limit_deg", [180.0, 170.0])
+def test_the_core_servo_wraps_only_without_end_stops(limit_deg):
+    """Disarmed (tilt command 0) from a tilt of 270 deg: a continuous servo (limits +-180 deg) turns the
+    short way, 270 = -90 -> 0; with end stops at +-170 deg it cannot pass 180 and unwinds 270 -> 0."""
+    tau = 0.05
+    f = core.Fleet.create(AF, {"SIM_SRV_TC": tau})
+    f.row[0, ROW.tilt_min_rad], f.row[0, ROW.tilt_max_rad] = math.radians(-limit_deg), math.radians(limit_deg)
+    f.row[0, ROW.armed] = 0.0
+    f.x[0, STATE["tilt_rad"]] = math.radians(270.0)
+    f.advance(0.2, core.hold_setpoint())
+    start = -math.pi / 2 if limit_deg == 180.0 else 1.5 * math.pi
+    np.testing.assert_allclose(f.x[0, STATE["tilt_rad"]], start * math.exp(-0.2 / tau), rtol=1e-9)
 
 
 @pytest.mark.parametrize("kind", [1, 2, 3])

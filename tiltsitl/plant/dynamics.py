@@ -125,3 +125,20 @@ def first_order(actual, command, dt, tau):
     if tau <= 0.0:
         return command
     return command + (actual - command) * math.exp(-dt / tau)
+
+
+@jit
+def wrap_pi(angle):
+    """The angle in [-pi, pi) (rad)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@jit
+def first_order_angle(actual, command, dt, tau):
+    """``first_order`` for an angle that turns without end stops (a continuous tilt servo): the error
+    decays along the shorter way round, so 170 deg -> -170 deg crosses 180 deg, not 0. Returns the
+    angle in [-pi, pi)."""
+    if tau <= 0.0:
+        return command
+    return wrap_pi(command - wrap_pi(command - actual) * math.exp(-dt / tau))
+
