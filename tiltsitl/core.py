@@ -27,8 +27,8 @@ from tiltsitl.base.params import AIRFRAME_COLUMNS, BY_NAME, CTL_PID, ROW, defaul
 from tiltsitl.control.inner import eso_step, pd_law
 from tiltsitl.control.outer import attitude_loop, position_loop
 from tiltsitl.plant.disturbance import disturbance_of, disturbance_rk4, profile, rk4_rotations
-from tiltsitl.plant.dynamics import (first_order, first_order_angle, ground_contact, rk4_step, rotor_geometry,
-                                     rotor_wrench_at, rotor_wrench_trig)
+from tiltsitl.plant.dynamics import (derivative, first_order, first_order_angle, ground_contact, rk4_step,
+                                     rotor_geometry, rotor_wrench_at, rotor_wrench_trig)
 
 # A stage of the step: a small compiled function that numba inlines into ``_advance``, so the loop reads
 # as the pipeline does at no cost per call.
@@ -295,6 +295,13 @@ def _output_row(out, model, t, s, body, ref, cmd, ctl, act):
     _put(out, OUT.dist_moment_frd_nm, dM)
     out[OUT.saturated] = 1.0 if saturated else 0.0
     out[OUT.on_ground] = 1.0 if ground_contact(p, v, w)[3] else 0.0  # the state this row shows
+    # the true total disturbance: the body's rates of change (eqs. 5, 8) less what the nominal model
+    # explains (the ESOs' known part, eqs. 19, 27)
+    _, v_dot, _, w_dot = derivative(v, q, w, F_app_frd, M_app, dF, dM, m_true, model.J_true, g)
+    _put(out, OUT.total_dist_force_ned_n, (m_nom * v_dot[0] - F_app[0], m_nom * v_dot[1] - F_app[1],
+                                           m_nom * v_dot[2] - F_app[2] - m_nom * g))
+    _put(out, OUT.total_dist_moment_frd_nm, (J_nom[0] * w_dot[0] - M_app[0], J_nom[1] * w_dot[1] - M_app[1],
+                                             J_nom[2] * w_dot[2] - M_app[2]))
 
 
 @stage

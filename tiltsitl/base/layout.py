@@ -109,4 +109,9 @@ OUT = layout("OUT",
     ("dist_moment_frd_nm", 3),    # the simulated true disturbance moment, body
     ("saturated", 1),             # 1.0 when any actuator command was clipped at this step
     ("on_ground", 1),             # 1.0 when the ground holds the vehicle
+    # What the observers estimate (as m * xi_hat_2 and J * zeta_hat_2), the true value: everything in the
+    # body's motion that the nominal model does not explain. Force, world: external + mass mismatch;
+    # moment, body: external + inertia mismatch + the gyroscopic term omega x J omega.
+    ("total_dist_force_ned_n", 3),    # m_nom v_dot - F_applied - m_nom g e_3
+    ("total_dist_moment_frd_nm", 3),  # J_nom omega_dot - M_applied
 )
