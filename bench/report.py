@@ -12,8 +12,8 @@ from __future__ import annotations
 import json
 import math
 import os
-import statistics
 import platform
+import statistics
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path

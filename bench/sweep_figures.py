@@ -22,7 +22,6 @@ import time
 from pathlib import Path
 
 from bench.report import AT_LEAST, AT_MOST, Measurement, median_of
-
 from tiltsitl import core, runner
 from tiltsitl.base import airframe
 from tiltsitl.reference import mission

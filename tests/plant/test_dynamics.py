@@ -8,7 +8,8 @@ import pytest
 from tiltsitl import core
 from tiltsitl.base import airframe
 from tiltsitl.base import math3d as m3
-from tiltsitl.base.layout import OUT
+from tiltsitl.base.layout import OUT, STATE
+from tiltsitl.base.params import ROW
 from tiltsitl.plant import dynamics
 
 AF = airframe.load()
@@ -92,7 +93,7 @@ def test_free_fall_closed_form():
 def test_ground_holds_and_stops_a_falling_vehicle():
     """Disarmed, dropped from 2 m: it lands, never sinks below z = 0, and does not bounce."""
     f = core.Fleet.create(AF, {}, pos_ned_m=(0.0, 0.0, -2.0))
-    f.row[0, core.ARMED] = 0.0
+    f.row[0, ROW.armed] = 0.0
     log = f.advance(2.0, core.hold_setpoint(), log_hz=500.0)[0]
     z = log[:, OUT["pos_ned_m"]][:, 2]
     assert z.max() <= 0.0
@@ -119,6 +120,33 @@ def test_actuator_lag_is_first_order():
     assert n == pytest.approx(100.0 * (1 - math.exp(-1.0)), rel=1e-9)
 
 
+def test_tilt_servo_lag_takes_the_short_way_across_180_degrees():
+    """From 170 deg to -170 deg: the 20 deg error through 180 deg decays as exp(-t / tau); the angle
+    never visits 0 (the long way round), and it stays in [-180, 180)."""
+    tau, dt = 0.05, 1e-3
+    a, start, goal = math.radians(170.0), math.radians(170.0), math.radians(-170.0)
+    for k in range(1, 201):
+        a = dynamics.first_order_angle(a, goal, dt, tau)
+        assert -math.pi <= a < math.pi and abs(a) > math.radians(169.0)
+        travelled = math.radians(20.0) * (1.0 - math.exp(-k * dt / tau))  # along +angle, through 180 deg
+        assert dynamics.wrap_pi(start + travelled) == pytest.approx(a, abs=1e-12)
+    assert dynamics.first_order_angle(start, goal, dt, 0.0) == goal  # ideal servo
+
+
+@pytest.mark.parametrize("limit_deg", [180.0, 170.0])
+def test_the_core_servo_wraps_only_without_end_stops(limit_deg):
+    """Disarmed (tilt command 0) from a tilt of 270 deg: a continuous servo (limits +-180 deg) turns the
+    short way, 270 = -90 -> 0; with end stops at +-170 deg it cannot pass 180 and unwinds 270 -> 0."""
+    tau = 0.05
+    f = core.Fleet.create(AF, {"SIM_SRV_TC": tau})
+    f.row[0, ROW.tilt_min_rad], f.row[0, ROW.tilt_max_rad] = math.radians(-limit_deg), math.radians(limit_deg)
+    f.row[0, ROW.armed] = 0.0
+    f.x[0, STATE["tilt_rad"]] = math.radians(270.0)
+    f.advance(0.2, core.hold_setpoint())
+    start = -math.pi / 2 if limit_deg == 180.0 else 1.5 * math.pi
+    np.testing.assert_allclose(f.x[0, STATE["tilt_rad"]], start * math.exp(-0.2 / tau), rtol=1e-9)
+
+
 @pytest.mark.parametrize("kind", [1, 2, 3])
 def test_rk4_disturbance_points_equal_direct_evaluation(kind):
     """The angle-addition shortcut of one RK4 step equals eqs. (55)-(56) evaluated at t, t + h/2, t + h."""
@@ -128,7 +156,7 @@ def test_rk4_disturbance_points_equal_direct_evaluation(kind):
     h = 1e-3
     rot = dist.rk4_rotations(h)
     for t in (0.0, 1.234, 57.5, 1e4 + 0.3):
-        got = dist.disturbance_rk4(row, t, h, rot)
+        got = dist.disturbance_rk4(dist.profile(row), t, h, rot)
         for d, tt in zip(got, (t, t + 0.5 * h, t + h)):
             F, M = dist.disturbance(row, tt)
             np.testing.assert_allclose(d[0], F, rtol=0, atol=1e-11)

@@ -20,7 +20,7 @@ import math
 
 from tiltsitl.base.layout import OUT
 
-_O = OUT.col
+_O = OUT   # column indices by name
 _VN, _VE, _VD = _O.vel_ned_m_s, _O.vel_ned_m_s + 1, _O.vel_ned_m_s + 2
 _FD = _O.cmd_force_ned_n + 2
 STAGE_SHARE = 1.0 / 3.0   # ground contact and maybe landed each take this share of LNDMC_TRIG_TIME

@@ -44,7 +44,6 @@ AUTO_MODES = (modes.MISSION, modes.RTL)
 TAKEOFF_ACCEPT_M = 0.1             # takeoff is complete this close to its altitude
 LAND_TARGET_BELOW_GROUND_M = 1.0   # the descent aims below the ground so that it touches down for sure
 
-_O = OUT.col
 _POS = OUT["pos_ned_m"]
 _QUAT = OUT["quat"]
 
@@ -127,7 +126,7 @@ class Vehicle:
     @property
     def landed(self) -> bool:
         """The ground holds the vehicle (before the first step: it starts on the ground)."""
-        return self._out is None or self._out[_O.on_ground] != 0.0
+        return self._out is None or self._out[OUT.on_ground] != 0.0
 
     @property
     def pos_ned_m(self) -> np.ndarray:
