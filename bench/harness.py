@@ -14,6 +14,8 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from tiltsitl import core  # noqa: E402
 from tiltsitl.base import airframe  # noqa: E402
+from tiltsitl.base.layout import OUT  # noqa: E402
+from tiltsitl.base.params import ROW  # noqa: E402
 from tiltsitl.mavlink.framing import Packer, Parser  # noqa: E402
 from tiltsitl.sitl.protocol import streams  # noqa: E402
 from tiltsitl.sitl.protocol.autopilot import Autopilot  # noqa: E402
@@ -56,7 +58,7 @@ class Bench:
 
     def step(self, n_steps: int = 2) -> None:
         f = self.fleet
-        f.advance(n_steps / f.row[0, core.P.CTL_RATE_HZ], self.vehicle.setpoint_row(f.t))
+        f.advance(n_steps / f.row[0, ROW.CTL_RATE_HZ], self.vehicle.setpoint_row(f.t))
         self.autopilot.after_step()
 
     def run(self, seconds: float, each=None) -> None:
@@ -79,7 +81,7 @@ class Bench:
 
     @property
     def pos_ned_m(self):
-        return self.fleet.out[0][core.O.pos_ned_m:core.O.pos_ned_m + 3]
+        return self.fleet.out[0][OUT.pos_ned_m:OUT.pos_ned_m + 3]
 
 
 def joined_statustexts(msgs) -> list[str]:

@@ -17,7 +17,7 @@ from tiltsitl import core
 from tiltsitl.base import airframe
 from tiltsitl.base.layout import OUT, SETPOINT, STATE
 from tiltsitl.base.math3d import quat_from_euler
-from tiltsitl.base.params import CTL_PID, DIST_GUST, DIST_PAPER
+from tiltsitl.base.params import CTL_PID, DIST_GUST, DIST_PAPER, ROW
 from tiltsitl.core import Fleet
 
 TOLERANCE = 1e-9
@@ -125,12 +125,12 @@ def test_advance_each_flies_every_vehicle_on_its_own_setpoint_as_alone(duration_
     targets = [(0.5 * k, -0.3 * k, -1.0 - 0.2 * k) for k in range(9)]
     sps = np.stack([core.hold_setpoint(p) for p in targets])
     fleet = core.Fleet.create(af, n=len(targets))
-    fleet.row[:, core.ARMED] = 1.0
+    fleet.row[:, ROW.armed] = 1.0
     assert (9 * duration_s * 1000 >= core.PARALLEL_MIN_VEHICLE_STEPS) == (duration_s > 1)
     fleet.advance_each(duration_s, sps)
     for k in (0, 4, 8):
         alone = core.Fleet.create(af)
-        alone.row[0, core.ARMED] = 1.0
+        alone.row[0, ROW.armed] = 1.0
         alone.advance(duration_s, sps[k])
         np.testing.assert_array_equal(fleet.x[k], alone.x[0])
         np.testing.assert_array_equal(fleet.out[k], alone.out[0])

@@ -9,6 +9,7 @@ from tiltsitl import core
 from tiltsitl.base import airframe
 from tiltsitl.base import math3d as m3
 from tiltsitl.base.layout import STATE
+from tiltsitl.base.params import ROW
 from tiltsitl.plant import dynamics
 
 AF = airframe.load()
@@ -42,7 +43,7 @@ def test_disturbance_force_is_world_and_moment_is_body():
     quat = m3.quat_from_euler(0.0, 0.0, math.pi / 2)
     f = core.Fleet.create(AF, {"SIM_DIST_TYPE": 2, "SIM_DIST_FX": m * 1.0, "SIM_DIST_MX": moment},
                           pos_ned_m=(0.0, 0.0, -100.0), quat=quat)
-    f.row[0, core.ARMED] = 0.0
+    f.row[0, ROW.armed] = 0.0
     f.advance(1.0, core.hold_setpoint((0.0, 0.0, -100.0), quat))
     np.testing.assert_allclose(f.x[0, STATE["vel_ned_m_s"]], [1.0, 0.0, AF.gravity_m_s2], atol=1e-9)
     np.testing.assert_allclose(f.x[0, STATE["omega_frd_rad_s"]], [moment / jx, 0.0, 0.0], atol=1e-9)

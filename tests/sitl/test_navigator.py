@@ -11,8 +11,8 @@ from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Bench
 from test_mission_transfer import Client, item
 
-from tiltsitl import core
 from tiltsitl.base import math3d as m3
+from tiltsitl.base.layout import OUT
 from tiltsitl.mavlink import modes
 
 C = mavlink
@@ -44,7 +44,7 @@ def start(items, **params):
 
 def fly(b, max_s, until=lambda b: not b.vehicle.armed):
     """Step until ``until(b)``; samples of (t, current item, position, velocity, quaternion, saturated)."""
-    o = core.O
+    o = OUT
     rows = []
     end = b.fleet.t + max_s
     while b.fleet.t < end and not until(b):

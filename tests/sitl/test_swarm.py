@@ -17,6 +17,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import GCS_COMPONENT, GCS_SYSTEM, Server
 
 from tiltsitl.base.exitcodes import EXIT_USAGE
+from tiltsitl.base.params import ROW
 from tiltsitl.sitl import swarm
 from tiltsitl.telemetry import messages as T
 
@@ -227,7 +228,7 @@ def test_a_collision_is_told_by_both_and_stops_them_if_asked(action):
             ["Collision with system 1, 0.40 m apart" + ("; motors off" if action else "")]
         assert not [t for t in texts[2] if "Collision" in t]
         assert [ap.vehicle.armed for ap in s.autopilots] == [not action, not action, True]
-        assert [s.fleet.row[i, core.ARMED] for i in range(3)] == [float(not action)] * 2 + [1.0]
+        assert [s.fleet.row[i, ROW.armed] for i in range(3)] == [float(not action)] * 2 + [1.0]
     finally:
         s.close()
         gcs.sock.close()

@@ -12,9 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tiltsitl import cli, core, runner
+from tiltsitl import cli, runner
 from tiltsitl.analysis import flightlog, metrics
 from tiltsitl.base import airframe
+from tiltsitl.base.params import ROW
 from tiltsitl.control import stability
 from tiltsitl.core import Fleet
 from tiltsitl.reference import mission
@@ -233,7 +234,7 @@ def test_a_batchs_parameter_rows_are_those_the_core_builds_vehicle_by_vehicle(mi
     want = Fleet.create(af, [v.params for v in vehicles], pos_ned_m=pid.initial.pos_ned_m, quat=pid.initial.quat)
     got = sweep.fleet_of(af, vehicles)
     assert np.array_equal(got.row, want.row) and np.array_equal(got.x, want.x) and np.array_equal(got.c, want.c)
-    assert got.row[1, core.P.SIM_GUST_DIR] == pytest.approx(math.radians(-90.0))
+    assert got.row[1, ROW.SIM_GUST_DIR] == pytest.approx(math.radians(-90.0))
 
 
 def test_the_batch_spectral_radii_are_the_stability_modules_loop_by_loop():
@@ -244,7 +245,7 @@ def test_the_batch_spectral_radii_are_the_stability_modules_loop_by_loop():
                "SIM_MASS_SCALE": float(rng.uniform(0.5, 2.0)), "CTL_RATE_HZ": float(rng.choice([100, 150, 333, 1000])),
                "ESO_M_B1": float(rng.uniform(50.0, 600.0))} for i in range(60)]
     rows = Fleet.create(airframe.load(), params).row
-    want = [max(stability.spectral_radius(a, float(r[core.P.CTL_RATE_HZ])) for a in stability.axis_loops(r).values())
+    want = [max(stability.spectral_radius(a, float(r[ROW.CTL_RATE_HZ])) for a in stability.axis_loops(r).values())
             for r in rows]
     got = stability.worst_spectral_radii(rows)
     assert got.tolist() == want

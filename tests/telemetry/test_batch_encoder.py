@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
-
 from sitl_support import one_row_messages
 
 from tiltsitl import core

@@ -11,7 +11,6 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 from pymavlink.generator.mavcrc import x25crc_slow
-
 from sitl_support import one_row_messages
 
 from tiltsitl import core

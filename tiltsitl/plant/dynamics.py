@@ -18,17 +18,38 @@ from tiltsitl.base.params import ROW
 _COS = tuple(math.cos(a) for a in ROTOR_AZIMUTH_RAD)
 _SIN = tuple(math.sin(a) for a in ROTOR_AZIMUTH_RAD)
 _SPIN = tuple(float(s) for s in ROTOR_SPIN)
-_ARM, _KF, _CD = ROW.col.arm_m, ROW.col.kf_n_s2, ROW.col.cd_m
+_ARM, _KF, _CD = ROW.arm_m, ROW.kf_n_s2, ROW.cd_m
+
+
+@jit
+def rotor_geometry(row):
+    """(arm l m, k_f N s^2, c_d m) of the parameter row: what the rotor wrench needs."""
+    return row[_ARM], row[_KF], row[_CD]
 
 
 @jit
 def rotor_wrench(row, motor_rad_s, tilt_rad):
     """Body force and moment (FRD) of the four rotors at the given speeds and tilts (eqs. 6, 10, 11)."""
-    l, kf, cd = row[_ARM], row[_KF], row[_CD]
+    return rotor_wrench_at(rotor_geometry(row), motor_rad_s, tilt_rad)
+
+
+@jit
+def rotor_wrench_at(geometry, motor_rad_s, tilt_rad):
+    """``rotor_wrench`` from ``rotor_geometry``."""
+    return rotor_wrench_trig(geometry, motor_rad_s,
+                             (math.sin(tilt_rad[0]), math.sin(tilt_rad[1]), math.sin(tilt_rad[2]), math.sin(tilt_rad[3])),
+                             (math.cos(tilt_rad[0]), math.cos(tilt_rad[1]), math.cos(tilt_rad[2]), math.cos(tilt_rad[3])))
+
+
+@jit
+def rotor_wrench_trig(geometry, motor_rad_s, sin_tilt, cos_tilt):
+    """``rotor_wrench`` from ``rotor_geometry`` and the sines and cosines of the tilts (the allocation
+    knows them without trigonometry). Speeds, sines and cosines: 4-tuples or arrays."""
+    l, kf, cd = geometry
     Fx = Fy = Fz = Mx = My = Mz = 0.0
     for k in range(4):
         f = kf * motor_rad_s[k] * motor_rad_s[k]
-        sa, ca = math.sin(tilt_rad[k]), math.cos(tilt_rad[k])
+        sa, ca = sin_tilt[k], cos_tilt[k]
         # Rz(theta_k) Rx(alpha_k) [0, 0, -f]: thrust up the tilted rotor axis
         fx, fy, fz = -_SIN[k] * sa * f, _COS[k] * sa * f, -ca * f
         rx, ry = l * _COS[k], l * _SIN[k]
@@ -104,3 +125,20 @@ def first_order(actual, command, dt, tau):
     if tau <= 0.0:
         return command
     return command + (actual - command) * math.exp(-dt / tau)
+
+
+@jit
+def wrap_pi(angle):
+    """The angle in [-pi, pi) (rad)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@jit
+def first_order_angle(actual, command, dt, tau):
+    """``first_order`` for an angle that turns without end stops (a continuous tilt servo): the error
+    decays along the shorter way round, so 170 deg -> -170 deg crosses 180 deg, not 0. Returns the
+    angle in [-pi, pi)."""
+    if tau <= 0.0:
+        return command
+    return wrap_pi(command - wrap_pi(command - actual) * math.exp(-dt / tau))
+

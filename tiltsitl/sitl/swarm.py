@@ -35,11 +35,11 @@ from tiltsitl import core
 from tiltsitl.base import airframe as airframe_mod
 from tiltsitl.base import tomlfile
 from tiltsitl.base.exitcodes import EXIT_OK, EXIT_USAGE
-from tiltsitl.base.params import lookup, validated
-from tiltsitl.mavlink.endpoint import Endpoint, EndpointUrl, UDPIN, UDPOUT, DEFAULT_HOST
-from tiltsitl.mavlink.signing import Signing
 from tiltsitl.base.layout import STATE
 from tiltsitl.base.math3d import euler_from_quat
+from tiltsitl.base.params import ROW, lookup, validated
+from tiltsitl.mavlink.endpoint import DEFAULT_HOST, UDPIN, UDPOUT, Endpoint, EndpointUrl
+from tiltsitl.mavlink.signing import Signing
 from tiltsitl.sitl import world
 from tiltsitl.sitl.clock import Pacer
 from tiltsitl.sitl.lifecycle import READY_LINE, close_links, run_until_signal
@@ -47,9 +47,8 @@ from tiltsitl.sitl.protocol import streams
 from tiltsitl.sitl.protocol.autopilot import Autopilot
 from tiltsitl.sitl.protocol.channel import Channel
 from tiltsitl.sitl.protocol.params import ParamStore
-from tiltsitl.telemetry import batch_encoder
+from tiltsitl.telemetry import batch_encoder, tlog
 from tiltsitl.telemetry import messages as telemetry
-from tiltsitl.telemetry import tlog
 from tiltsitl.telemetry.tlog import TlogError, TlogWriter
 
 MAX_COUNT = 254                  # MAVLink system ids 1..254 (255 is the ground station's)
@@ -269,7 +268,7 @@ class Swarm:
         for ap, own in zip(self.autopilots, self.links):
             for link in own:
                 self._channel_of[link.endpoint] = (ap, link.channel)
-        self.rate_hz = float(fleet.row[0, core.P.CTL_RATE_HZ])
+        self.rate_hz = float(fleet.row[0, ROW.CTL_RATE_HZ])
         self.chunk_steps = max(2, int(CHUNK_WALL_S * cfg.speed * self.rate_hz))
         self.collisions = world.Collisions()
         self._next_traffic = np.zeros(cfg.count)   # sim time of each vehicle's next ADSB_VEHICLE round

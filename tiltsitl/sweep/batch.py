@@ -393,7 +393,7 @@ def warm_worker(af) -> float:
     fleet.advance(0.01, sp)
     t0 = time.perf_counter()
     fleet.advance(WARM_S, sp)
-    return fleet.n * WARM_S * float(fleet.row[0, core.P.CTL_RATE_HZ]) / (time.perf_counter() - t0)
+    return fleet.n * WARM_S * float(fleet.row[0, ROW.CTL_RATE_HZ]) / (time.perf_counter() - t0)
 
 
 def _scalars(m: dict) -> dict:
