@@ -576,7 +576,7 @@ class Fleet:
         sp = np.ascontiguousarray(setpoints, dtype=float)
         if sp.shape != (self.n, SETPOINT.size):
             raise ValueError(f"setpoints need shape ({self.n}, {SETPOINT.size}), got {sp.shape}")
-        work = self.n * duration_s * float(np.max(self.row[:, P.CTL_RATE_HZ]))
+        work = self.n * duration_s * float(np.max(self.row[:, ROW.CTL_RATE_HZ]))
         fn = _advance_each_parallel if work >= PARALLEL_MIN_VEHICLE_STEPS else _advance_each_serial
         fn(self.x, self.c, self.row, self.pinv, sp, float(self.t), float(duration_s), self.out)
         self.t += duration_s
