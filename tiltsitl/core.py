@@ -44,6 +44,7 @@ from tiltsitl.plant.dynamics import (
 stage = nb.njit(cache=True, nogil=True, inline="always")
 
 ZERO3 = (0.0, 0.0, 0.0)
+_OUT_WIDTH = OUT.size   # an int for compiled code (a layout's .size is a Python-side attribute)
 ZERO4, ONE4 = (0.0, 0.0, 0.0, 0.0), (1.0, 1.0, 1.0, 1.0)
 
 # What ``_advance`` reads from a parameter row once per call, named (numba builds these in compiled code).
@@ -451,13 +452,13 @@ def _advance_parallel(x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, o
 @nb.njit(cache=True, nogil=True)
 def _advance_each_serial(x, c, row, pinv, sp, t0, duration, out):
     for i in range(x.shape[0]):
-        _advance_one(i, x, c, row, pinv, sp[i:i + 1], t0, 1.0, t0, duration, 0.0, out, np.empty((0, 0, OUT.size)))
+        _advance_one(i, x, c, row, pinv, sp[i:i + 1], t0, 1.0, t0, duration, 0.0, out, np.empty((0, 0, _OUT_WIDTH)))
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
 def _advance_each_parallel(x, c, row, pinv, sp, t0, duration, out):
     for i in nb.prange(x.shape[0]):
-        _advance_one(i, x, c, row, pinv, sp[i:i + 1], t0, 1.0, t0, duration, 0.0, out, np.empty((0, 0, OUT.size)))
+        _advance_one(i, x, c, row, pinv, sp[i:i + 1], t0, 1.0, t0, duration, 0.0, out, np.empty((0, 0, _OUT_WIDTH)))
 
 
 @nb.njit(cache=True, nogil=True)
@@ -562,7 +563,7 @@ class Fleet:
             rows = int(math.floor(duration_s * log_hz + 1e-9)) + (0 if _ends_on_sample(duration_s, log_hz) else 1)
             log = np.full((self.n, rows, OUT.size), np.nan)
         else:
-            log = np.empty((0, 0, OUT.size))
+            log = np.empty((0, 0, _OUT_WIDTH))
         out = self.out if keep_out else np.empty((0, log.shape[2]))
         fn = _advance_parallel if self.n >= PARALLEL_MIN_VEHICLES else _advance_serial
         fn(self.x, self.c, self.row, self.pinv, sp, float(self.t if sp_t0 is None else sp_t0), float(sp_dt),
