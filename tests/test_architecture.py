@@ -117,20 +117,20 @@ def test_the_vehicle_side_never_imports_the_ground_station_or_the_bench():
 def test_every_import_points_down_the_layers():
     bad = [f"{MODULES[mod].relative_to(ROOT)}:{line} ({mod}, layer {layer_of(mod)}) imports {t} (layer {layer_of(t)})"
            for mod, path in MODULES.items() for t, line, _ in imports(mod, path)
-           if layer_of(t) > layer_of(mod) and not mod.startswith(t + ".")]
+           if t in upward(mod, [t])]
     assert bad == [], "\n".join(bad)
 
 
-def test_no_import_cycle_between_the_projects_modules():
-    edges = graph()
+def cycles(edges: dict[str, set[str]]) -> list[str]:
+    """Every import circle found by a depth-first walk of ``edges``, as "a -> b -> a"."""
     state: dict[str, int] = {}
-    cycles = []
+    found = []
 
     def visit(m: str, stack: list[str]) -> None:
         state[m] = 1
-        for t in sorted(edges[m]):
+        for t in sorted(edges.get(m, ())):
             if state.get(t) == 1:
-                cycles.append(" -> ".join(stack[stack.index(t):] + [m, t]) if t in stack else f"{m} -> {t}")
+                found.append(" -> ".join(stack[stack.index(t):] + [m, t]) if t in stack else f"{m} -> {t}")
             elif t not in state:
                 visit(t, stack + [m])
         state[m] = 2
@@ -138,7 +138,17 @@ def test_no_import_cycle_between_the_projects_modules():
     for m in sorted(edges):
         if m not in state:
             visit(m, [])
-    assert cycles == [], "\n".join(cycles)
+    return found
+
+
+def upward(mod: str, targets) -> list[str]:
+    """The imports of ``mod`` that point to a higher layer (a package's own parent excepted)."""
+    return [t for t in targets if layer_of(t) > layer_of(mod) and not mod.startswith(t + ".")]
+
+
+def test_no_import_cycle_between_the_projects_modules():
+    found = cycles(graph())
+    assert found == [], "\n".join(found)
 
 
 def test_every_function_local_import_says_why():
@@ -151,10 +161,10 @@ def test_every_function_local_import_says_why():
     assert missing == [], "function-local imports without a reason beside them:\n" + "\n".join(sorted(set(missing)))
 
 
-def test_the_graph_test_sees_a_planted_cycle_and_an_upward_import(tmp_path):
-    # the checks above find nothing on a good tree; this shows that they would find something on a bad one
-    src = "def f():\n    from gcs import fly\n"
-    tree = ast.parse(src)
-    found = [node for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)]
-    assert found and project_target("gcs.fly") == "gcs.fly" and layer_of("gcs.fly") > layer_of("tiltsitl.core")
+def test_the_checks_find_a_planted_cycle_and_a_planted_upward_import():
+    # the checks above find nothing on the real tree; on these planted ones they must find something
+    assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == ["a -> b -> c -> a"]
+    assert cycles({"a": {"b"}, "b": set()}) == []
+    assert upward("tiltsitl.core", ["gcs.fly", "tiltsitl.base.math3d"]) == ["gcs.fly"]
+    assert upward("tiltsitl.sitl.server", ["tiltsitl.sitl"]) == []
     assert resolve("tiltsitl.sitl.server", False, 2, "base") == "tiltsitl.base"
