@@ -389,7 +389,9 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
     N_act = ((0.0, 1.0), (0.0, 1.0), (0.0, 1.0), (0.0, 1.0))
     rot = rk4_rotations(model.h)
     table = pinv[model.failed]   # A^+ over A^T for the constrained allocation (read only when it is on)
-    wrench, n_buf, tilt_buf = np.empty(6), np.empty(4), np.empty(4)
+    # the constrained allocation's work arrays, empty (never touched) when the linear one runs
+    w, r = (6, 4) if gains.constrained else (0, 0)
+    wrench, n_buf, tilt_buf = np.empty(w), np.empty(r), np.empty(r)
     for k in range(n_steps):
         t = t0 + k * model.dt
         s = _setpoint(sp, t, sp_t0, sp_dt)
