@@ -15,7 +15,7 @@ demo: $(STAMP)
 	$(BIN)/python -m gcs.demo --speed 10 --out out
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --dist loadfile --no-loadscope-reorder
 
 bench: $(STAMP)
 	$(BIN)/python -m bench

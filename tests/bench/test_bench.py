@@ -14,6 +14,8 @@ import time
 
 import pytest
 
+pytestmark = pytest.mark.slow(60)  # about 60 s on an idle machine: started early in a parallel run
+
 EXPECTED_KEYS = {
     "single_steps_per_s", "single_realtime_factor", "batch_steps_per_s_n1", "batch_steps_per_s_n64",
     "batch_steps_per_s_n64_nodist",

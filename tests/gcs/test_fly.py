@@ -19,6 +19,8 @@ from gcs.link import LINK_LOST_S
 from tiltsitl.analysis import flightlog, metrics
 from tiltsitl.analysis import results as analysis
 
+pytestmark = pytest.mark.slow(45)  # about 45 s on an idle machine: started early in a parallel run
+
 SPEED = "10"
 SITL_OPTIONS = ("--speed", SPEED, "--param", "COM_OF_LOSS_T=5")  # 0.5 s of wall clock before a failsafe
 ROOT = Path(__file__).resolve().parents[2]

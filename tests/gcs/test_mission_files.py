@@ -13,6 +13,8 @@ from sitl_support import Server, free_udp_port
 
 from gcs.mission import FENCE, MISSION, RALLY, Item, Plan, PlanError, read_plan, write_plan
 
+pytestmark = pytest.mark.slow(30)  # about 30 s on an idle machine: started early in a parallel run
+
 C = mavlink
 ROOT = Path(__file__).resolve().parents[2]
 SQUARE = ROOT / "tests" / "data" / "square.plan"

@@ -23,6 +23,8 @@ from tiltsitl import runner
 from tiltsitl.base.exitcodes import EXIT_USAGE
 from tiltsitl.reference import mission
 
+pytestmark = pytest.mark.slow(110)  # about 110 s on an idle machine: started early in a parallel run
+
 ROOT = Path(__file__).resolve().parents[2]
 NOT_SOURCE = shutil.ignore_patterns(".git", ".venv", "out", "build", "*.egg-info", "__pycache__", ".pytest_cache",
                                     "*.tlog", "bench.json")

@@ -21,6 +21,8 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
 
 from tiltsitl.telemetry import messages as telemetry  # noqa: E402
 
+pytestmark = pytest.mark.slow(30)  # about 30 s on an idle machine: started early in a parallel run
+
 SPEED = "4"
 PLAN = Path(__file__).resolve().parents[1] / "data" / "square.plan"
 HOME = telemetry.Home()

@@ -23,6 +23,8 @@ from tiltsitl import cli
 from tiltsitl.sweep import cluster as cluster_mod
 from tiltsitl.sweep import parts
 
+pytestmark = pytest.mark.slow(50)  # about 50 s on an idle machine: started early in a parallel run
+
 BIN = Path(sys.executable).parent
 START_DEADLINE_S = 90.0   # a scheduler and its workers up (importing dask and numba on a shared machine)
 SWEEP_DEADLINE_S = 300.0
