@@ -36,6 +36,7 @@ from tiltsitl.mavlink.wire import (
     V1_MAGIC,
     V2_HEADER_BYTES,
     V2_MAGIC,
+    refused_param,
     statustext_text,
 )
 
@@ -45,8 +46,10 @@ HEARTBEAT_PERIOD_S = 1.0                              # our own HEARTBEAT, wall 
 LINK_LOST_S = 3.0                                     # no vehicle HEARTBEAT for this long: the link is lost
 COMMAND_TIMEOUT_S = 0.5                               # per attempt (MAVSDK: 0.5 s ...)
 COMMAND_ATTEMPTS = 5                                  # ... and 4 repeats
-PARAM_TIMEOUT_S = 0.5
-PARAM_ATTEMPTS = 3
+PARAM_TIMEOUT_S = 0.5                                 # PARAM_SET re-sent after this long without its echo ...
+PARAM_DEADLINE_S = 10.0                               # ... until this long in all (a loaded vehicle is slow)
+PARAM_REFUSAL_GRACE_S = 0.1                           # after a refusal: time for the PARAM_VALUE of the kept value
+PARAM_ATTEMPTS = 3                                    # rounds of PARAM_REQUEST_READ for a parameter list
 POLL_SLICE_S = 0.05                                   # longest single wait inside a blocking call
 STATUSTEXT_KEPT = 50
 MAX_DATAGRAMS_PER_POLL = 64                           # a poll returns after this many (the caller's loop goes on)
@@ -439,31 +442,41 @@ class Link:
         got = "none" if count[0] is None else f"{len(seen)} of {count[0]}"
         raise LinkError(f"the vehicle did not send its parameter list ({got} PARAM_VALUE received)")
 
-    def set_param(self, name: str, value: float, *, attempts: int = PARAM_ATTEMPTS,
-                  timeout_s: float = PARAM_TIMEOUT_S, on_poll=None) -> float:
-        """PARAM_SET and check the PARAM_VALUE echo; returns the echoed value, or raises ParamRefused
-        naming the parameter, the echo and the vehicle's STATUSTEXT (its reason)."""
+    def set_param(self, name: str, value: float, *, timeout_s: float = PARAM_TIMEOUT_S,
+                  deadline_s: float = PARAM_DEADLINE_S, on_poll=None) -> float:
+        """PARAM_SET, re-sent every ``timeout_s`` until its PARAM_VALUE echo arrives (the parameter
+        protocol: either message may be lost); returns the echoed value. ParamRefused, naming the
+        parameter, the echo and the vehicle's STATUSTEXTs (its reason), when the echo carries another
+        value (the vehicle kept its own), when a STATUSTEXT is the vehicle's refusal of this parameter
+        (``wire.refused_param``: other texts, "Cannot keep up" say, end nothing), or after ``deadline_s``."""
         texts_before = self.state.statustext_count
-        echoed = None
-        for _ in range(attempts):
+        echoed, refused = None, False
+        end = self.clock() + deadline_s
+        sent = 0
+        while self.clock() < end:
             self.send(mavlink.MAVLink_param_set_message(self._target_system(), self.state.component_id,
                                                         name.encode("ascii"), value, mavlink.MAV_PARAM_TYPE_REAL32))
-            deadline = self.clock() + timeout_s
-            while self.clock() < deadline:
+            sent += 1
+            resend = min(end, self.clock() + timeout_s)
+            while self.clock() < resend:
                 for msg in self.poll(0.002 if on_poll else POLL_SLICE_S / 5):
                     if msg.get_type() == "PARAM_VALUE" and statustext_text(msg.param_id) == name:
                         echoed = float(msg.param_value)
                         if echoed == float32(value):
                             return echoed
                         raise ParamRefused(name, value, echoed, self._refusal(texts_before))
-                    if msg.get_type() == "STATUSTEXT" and name in statustext_text(msg.text):
-                        deadline = min(deadline, self.clock() + timeout_s / 5)  # refused: no echo coming
+                    if msg.get_type() == "STATUSTEXT" and (refused_param(statustext_text(msg.text)) or "").upper() \
+                            == name.upper():
+                        refused = True
+                        end = resend = min(resend, self.clock() + PARAM_REFUSAL_GRACE_S)  # its echo may follow
                 self.check_alive()
                 if on_poll is not None:
                     on_poll()
-            if self.state.statustext_count > texts_before:
-                break
-        raise ParamRefused(name, value, echoed, self._refusal(texts_before))
+        said = self._texts_since(texts_before)
+        if refused:
+            raise ParamRefused(name, value, echoed, said)
+        raise ParamRefused(name, value, echoed, f"no answer to {sent} PARAM_SETs in {deadline_s:g} s"
+                                                + (f" (the vehicle said: {said})" if said else ""))
 
     def _refusal(self, texts_before: int) -> str:
         return self._texts_since(texts_before) or "the vehicle gave no reason"

@@ -95,6 +95,19 @@ def certificate_table(metrics: dict) -> str:
     return "<table>\n" + "\n".join(rows) + "\n</table>"
 
 
+RECONSTRUCTED_NOTE = ("this log has no TDIST_F / TDIST_M vectors (an older log, or another vehicle's): the total "
+                      "disturbance of the disturbance figures and of the certificate is rebuilt from the external "
+                      "disturbance, the mass and inertia mismatch and the gyroscopic term, without ground contact "
+                      "or actuator lag")
+
+
+def disturbance_note(metrics: dict) -> str:
+    """A visible note (HTML) when the total disturbance had to be rebuilt from the log; empty otherwise."""
+    if metrics.get("total_disturbance_source") != certificate.RECONSTRUCTED:
+        return ""
+    return f'<p class="note"><b>Note:</b> {html.escape(RECONSTRUCTED_NOTE)}.</p>'
+
+
 def _images(paths: list[Path], base: Path) -> str:
     return "".join(f'<a href="{html.escape(_rel(p, base))}"><img src="{html.escape(_rel(p, base))}" '
                    f'alt="{html.escape(p.stem)}"></a>' for p in paths)
@@ -117,6 +130,7 @@ def mission_section(m: MissionEntry, base: Path) -> str:
             parts.append(f"<h3>{source}: overlay</h3>{_images(m.overlays[source], base)}")
     for r in m.runs:
         for source in SOURCES:
+            parts.append(disturbance_note(r.metrics.get(source, {})))
             if r.metrics.get(source, {}).get("certificate"):
                 parts.append(f"<details><summary>{html.escape(m.name)}/{html.escape(r.run)}: {source} stability "
                              f"certificate ({HOLDS_TEXT[r.metrics[source].get('certificate_holds')]})</summary>"
@@ -214,11 +228,14 @@ def run_command(args) -> int:
              f"window {json.dumps(result.metrics.get('window_s'))} s</p>")
     page = out / "report.html"
     page.write_text(html_page(f"tilt-gcs report: {label}", intro,
-                              comparison_table([entry], ("flown",)) + "<h2>Stability certificate</h2>"
-                              + certificate_table(result.metrics) + _images(result.figures, out)))
+                              comparison_table([entry], ("flown",)) + disturbance_note(result.metrics)
+                              + "<h2>Stability certificate</h2>" + certificate_table(result.metrics)
+                              + _images(result.figures, out)))
     print(summary_table([(label, result.metrics)]))
     failing = [name for name, e in result.metrics.get("certificate", {}).items() if e["holds"] is False]
     print(f"stability certificate: {HOLDS_TEXT[result.metrics.get('certificate_holds')]}"
           + (f" ({', '.join(failing)})" if failing else ""))
+    if disturbance_note(result.metrics):
+        print(f"note: {RECONSTRUCTED_NOTE}")
     print(f"results in {out}/ ({page.name})")
     return EXIT_OK

@@ -1,9 +1,11 @@
 """Helpers for the SITL tests: the vehicle's MAVLink side without sockets (``Bench``), the real
 ``tiltsitl serve`` process on free loopback ports (``Server``, the project's one launcher) with a
-pymavlink ground station (``Gcs``), setpoint builders and MAVProxy as a process."""
+pymavlink ground station (``Gcs``), setpoint builders, MAVProxy as a process and UDP relays between a
+vehicle and its client (``Relay``, ``LossyRelay``: a bad radio)."""
 
 from __future__ import annotations
 
+import socket
 import subprocess
 import sys
 import threading
@@ -45,6 +47,86 @@ def offboard_hover(settle_s: float, z: float = -1.0, **params) -> Bench:
                      modes.MAIN_OFFBOARD)[0].result == mavlink.MAV_RESULT_ACCEPTED
     b.run(settle_s, each=lambda: b.send(position_target(0.0, 0.0, z)))
     return b
+
+
+LOSSY_DROP, LOSSY_DUPLICATE, LOSSY_HOLD_BACK = 0.20, 0.05, 0.10
+
+
+class Relay:
+    """Vehicle <-> relay <-> client on 127.0.0.1. The vehicle sends to ``vehicle_port``; the relay forwards
+    to ``client_port`` and sends what the client answers back to the vehicle's address. ``_relay`` decides
+    each datagram's fate (here: forward it); subclasses drop, duplicate or hold some back."""
+
+    def __init__(self, client_port: int):
+        self.client = ("127.0.0.1", client_port)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.vehicle_port = self.sock.getsockname()[1]
+        self.vehicle = None
+        self.counts = {"in": 0, "sent": 0}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join(timeout=5)
+        self.sock.close()
+
+    def _run(self):
+        while not self._stop.is_set():
+            try:
+                data, peer = self.sock.recvfrom(65535)
+            except (socket.timeout, OSError):
+                continue
+            if peer == self.client:
+                dest = self.vehicle
+            else:
+                self.vehicle, dest = peer, self.client
+            if dest is None:
+                continue
+            self._relay(data, dest)
+
+    def _relay(self, data: bytes, dest) -> None:
+        self.counts["in"] += 1
+        self._send(data, dest)
+
+    def _send(self, data: bytes, dest) -> None:
+        self.counts["sent"] += 1
+        self.sock.sendto(data, dest)
+
+
+class LossyRelay(Relay):
+    """A bad radio, both ways: drops LOSSY_DROP of the datagrams, duplicates LOSSY_DUPLICATE and holds
+    LOSSY_HOLD_BACK back to send after the next one (reordering). Counts per fate."""
+
+    def __init__(self, client_port: int, rng):
+        super().__init__(client_port)
+        self.rng = rng
+        self.counts = {"in": 0, "dropped": 0, "duplicated": 0, "reordered": 0, "sent": 0}
+        self._held = {}   # per destination: a datagram to send after the next one
+
+    def _relay(self, data: bytes, dest) -> None:
+        c, r = self.counts, self.rng.random()
+        c["in"] += 1
+        if r < LOSSY_DROP:
+            c["dropped"] += 1
+            return
+        if r < LOSSY_DROP + LOSSY_HOLD_BACK and dest not in self._held:
+            c["reordered"] += 1
+            self._held[dest] = data
+            return
+        copies = 2 if self.rng.random() < LOSSY_DUPLICATE else 1
+        c["duplicated"] += copies - 1
+        for _ in range(copies):
+            self._send(data, dest)
+        held = self._held.pop(dest, None)
+        if held is not None:
+            self._send(held, dest)
 
 
 class MavProxy:

@@ -5,11 +5,9 @@ A 50-item mission is uploaded, downloaded back intact and flown to the end."""
 import asyncio
 import math
 import random
-import socket
-import threading
 
 import pytest
-from sitl_support import Server, free_udp_port
+from sitl_support import LossyRelay, Server, free_udp_port
 
 pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
@@ -18,73 +16,9 @@ from mavsdk.asyncio.plugins.mission_raw import MissionItem, MissionRawAsync  # n
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
 from test_mavsdk_mission import lat_lon, until  # noqa: E402
 
-DROP, DUPLICATE, HOLD_BACK = 0.20, 0.05, 0.10
 SEED = 7
 ITEMS = 50
 SPEED = "4"
-
-
-class LossyRelay:
-    """Vehicle <-> relay <-> client. The vehicle sends to ``vehicle_port``; the relay forwards to
-    ``client_port`` and sends what the client answers back to the vehicle's address. Counts per fate."""
-
-    def __init__(self, client_port: int, rng: random.Random):
-        self.client = ("127.0.0.1", client_port)
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.05)
-        self.vehicle_port = self.sock.getsockname()[1]
-        self.vehicle = None
-        self.rng = rng
-        self.counts = {"in": 0, "dropped": 0, "duplicated": 0, "reordered": 0, "sent": 0}
-        self._held = {}   # per destination: a datagram to send after the next one
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def __enter__(self):
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc):
-        self._stop.set()
-        self._thread.join(timeout=5)
-        self.sock.close()
-
-    def _run(self):
-        while not self._stop.is_set():
-            try:
-                data, peer = self.sock.recvfrom(65535)
-            except (socket.timeout, OSError):
-                continue
-            if peer == self.client:
-                dest = self.vehicle
-            else:
-                self.vehicle, dest = peer, self.client
-            if dest is None:
-                continue
-            self._relay(data, dest)
-
-    def _relay(self, data: bytes, dest) -> None:
-        c, r = self.counts, self.rng.random()
-        c["in"] += 1
-        if r < DROP:
-            c["dropped"] += 1
-            return
-        if r < DROP + HOLD_BACK and dest not in self._held:
-            c["reordered"] += 1
-            self._held[dest] = data
-            return
-        copies = 2 if self.rng.random() < DUPLICATE else 1
-        c["duplicated"] += copies - 1
-        for _ in range(copies):
-            self._send(data, dest)
-        held = self._held.pop(dest, None)
-        if held is not None:
-            self._send(held, dest)
-
-    def _send(self, data: bytes, dest) -> None:
-        self.counts["sent"] += 1
-        self.sock.sendto(data, dest)
 
 
 def mission_items():

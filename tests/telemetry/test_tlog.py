@@ -79,7 +79,7 @@ def test_mavutil_reads_every_message_back(rows, tmp_path):
     size = tlog.write_headless(path, rows, start_time_us=START_US, motor_max_rad_s=MOTOR_MAX)
     assert size == path.stat().st_size
     # each stream every LOG_HZ / rate rows from row 0; the DEBUG_VECTs are one message per vector
-    expected = {name: math.ceil(len(rows) / round(LOG_HZ / T.DEFAULT_RATE_HZ[name])) * (8 if name == "DEBUG_VECT" else 1)
+    expected = {name: math.ceil(len(rows) / round(LOG_HZ / T.DEFAULT_RATE_HZ[name])) * (10 if name == "DEBUG_VECT" else 1)
                 for name in T.STREAMED}
     conn = mavutil.mavlink_connection(str(path))
     counts, last_seq, bad = {}, None, 0
@@ -97,7 +97,7 @@ def test_mavutil_reads_every_message_back(rows, tmp_path):
     conn.close()
     assert bad == 0
     assert counts == expected
-    assert expected["DEBUG_VECT"] == 8 * len(rows) and expected["HEARTBEAT"] == math.ceil(len(rows) / LOG_HZ)
+    assert expected["DEBUG_VECT"] == 10 * len(rows) and expected["HEARTBEAT"] == math.ceil(len(rows) / LOG_HZ)
 
 
 def test_read_tlog_equals_from_out_rows(rows, tmp_path):

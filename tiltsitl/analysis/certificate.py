@@ -201,12 +201,42 @@ def reference_rate_rad_s(time_s: np.ndarray, quat: np.ndarray) -> np.ndarray:
     return axis * (angle / np.where(dt > 0, dt, np.nan))[:, None]
 
 
+KERNEL, RECONSTRUCTED = "kernel", "reconstructed"   # where the total disturbance of a flight came from
+
+
+def total_disturbance_source(flight: FlightData) -> str | None:
+    """KERNEL when the flight carries the core's total-disturbance channels (OUT rows, or a log with the
+    TDIST_F/TDIST_M vectors), RECONSTRUCTED when only the parts to rebuild it from are there (an older
+    log), None without either."""
+    if _has(flight.total_dist_force_ned_n) or _has(flight.total_dist_moment_frd_nm):
+        return KERNEL
+    if flight.dist_force_ned_n is not None or flight.dist_moment_frd_nm is not None:
+        return RECONSTRUCTED
+    return None
+
+
+def _has(values: np.ndarray | None) -> bool:
+    return values is not None and bool(np.isfinite(values).any())
+
+
 def total_disturbance(flight: FlightData, af: Airframe, gains: Gains) -> tuple[np.ndarray | None, np.ndarray | None]:
     """xi_2 (m/s^2, world) and zeta_2 (rad/s^2, body): the total disturbances that the observers (19),
-    (27) estimate, from the log: the external disturbance plus the mismatch of the true mass and
-    inertia against the nominal ones the controller uses, with the applied wrench = requested - lost
-    (ideal actuators), and the gyroscopic term -J^-1 (omega x J omega) of the rotation. Ground contact
-    is not in the log: on the ground this misses the reaction force. None without the channels."""
+    (27) estimate. From the core's own columns (m_nom xi_2 and J_nom zeta_2 of the plant's rates of
+    change) when the flight has them, else rebuilt from its parts (``reconstructed_total_disturbance``)."""
+    if total_disturbance_source(flight) != KERNEL:
+        return reconstructed_total_disturbance(flight, af, gains)
+    force, moment = flight.total_dist_force_ned_n, flight.total_dist_moment_frd_nm
+    return (None if force is None else force / af.mass_kg,
+            None if moment is None else moment / np.asarray(af.inertia_kg_m2))
+
+
+def reconstructed_total_disturbance(flight: FlightData, af: Airframe,
+                                    gains: Gains) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """xi_2 and zeta_2 rebuilt from the log, for logs without the core's columns: the external disturbance
+    plus the mismatch of the true mass and inertia against the nominal ones the controller uses, with the
+    applied wrench = requested - lost (ideal actuators), and the gyroscopic term -J^-1 (omega x J omega)
+    of the rotation. Ground contact is not in the log: on the ground this misses the reaction force.
+    None without the channels."""
     m_nom, j_nom = af.mass_kg, np.asarray(af.inertia_kg_m2)
     m_true, j_true = m_nom * gains.mass_scale, j_nom * gains.inertia_scale
     xi2 = zeta2 = None
@@ -225,6 +255,15 @@ def total_disturbance(flight: FlightData, af: Airframe, gains: Gains) -> tuple[n
         if gains.inertia_scale != 1.0 and flight.cmd_moment_frd_nm is not None and flight.lost_moment_frd_nm is not None:
             zeta2 = zeta2 + (flight.cmd_moment_frd_nm - flight.lost_moment_frd_nm) * (1.0 / j_true - 1.0 / j_nom)
     return xi2, zeta2
+
+
+def total_disturbance_wrench(flight: FlightData, af: Airframe,
+                             gains: Gains) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The total disturbances as the observers' estimates are logged, m_nom xi_2 (N, world) and J_nom
+    zeta_2 (N m, body): F_delta and M_delta of Assumptions 1 and 2, and the "true" curves of the figures."""
+    xi2, zeta2 = total_disturbance(flight, af, gains)
+    return (None if xi2 is None else xi2 * af.mass_kg,
+            None if zeta2 is None else zeta2 * np.asarray(af.inertia_kg_m2))
 
 
 # --- the certificate ------------------------------------------------------------------------------
@@ -255,27 +294,31 @@ def certify(flight: FlightData, inside: np.ndarray, af: Airframe, gains: Gains,
         return {}
     pairs = _window_pairs(inside)
     xi2, zeta2 = total_disturbance(flight, af, gains)
+    f_delta, m_delta = total_disturbance_wrench(flight, af, gains)
     j_nom = np.asarray(af.inertia_kg_m2)
     xi2_hat = None if flight.eso_force_ned_n is None else flight.eso_force_ned_n / af.mass_kg
     zeta2_hat = None if flight.eso_moment_frd_nm is None else flight.eso_moment_frd_nm / j_nom
     entries: dict[str, Bound] = {}
 
-    # Assumptions 1, 2: the disturbance rates against the given bounds
-    f_rate = _rate_max(flight, flight.dist_force_ned_n, pairs)
-    m_rate = _rate_max(flight, flight.dist_moment_frd_nm, pairs)
+    # Assumptions 1, 2: the rates of the total disturbances (unmodelled effects and external disturbance,
+    # at the nominal mass and inertia) against the given bounds
+    source = {"total_disturbance_source": total_disturbance_source(flight)}
+    f_rate = _rate_max(flight, f_delta, pairs)
+    m_rate = _rate_max(flight, m_delta, pairs)
     if given.force_rate_n_s is not None:
-        entries["assumption_1_force_rate"] = Bound("Assumption 1", "|dF_delta/dt| of the simulated disturbance",
-                                                   "N/s", given.force_rate_n_s, f_rate)
+        entries["assumption_1_force_rate"] = Bound("Assumption 1", "|dF_delta/dt| of the total disturbance",
+                                                   "N/s", given.force_rate_n_s, f_rate, constants=dict(source))
     if given.moment_rate_nm_s is not None:
-        entries["assumption_2_moment_rate"] = Bound("Assumption 2", "|dM_delta/dt| of the simulated disturbance",
-                                                    "N m/s", given.moment_rate_nm_s, m_rate)
+        entries["assumption_2_moment_rate"] = Bound("Assumption 2", "|dM_delta/dt| of the total disturbance",
+                                                    "N m/s", given.moment_rate_nm_s, m_rate, constants=dict(source))
 
-    m_true, j_true_min = af.mass_kg * gains.mass_scale, float(np.min(j_nom)) * gains.inertia_scale
+    # F_delta, M_delta are at the nominal mass and inertia (xi_2 = F_delta / m, zeta_2 = J^-1 M_delta, eqs. 18, 26)
+    m_nom, j_nom_min = af.mass_kg, float(np.min(j_nom))
     loops = (
         ("force", "velocity", xi2, xi2_hat, gains.eso_f, gains.vel_kp, gains.vel_kd, flight.vel_sp_ned_m_s,
-         flight.vel_ned_m_s, given.force_rate_n_s, m_true, "m/s^2", "m/s"),
+         flight.vel_ned_m_s, given.force_rate_n_s, m_nom, "m/s^2", "m/s"),
         ("moment", "rate", zeta2, zeta2_hat, gains.eso_m, gains.rate_kp, gains.rate_kd, flight.omega_sp_frd_rad_s,
-         flight.omega_frd_rad_s, given.moment_rate_nm_s, j_true_min, "rad/s^2", "rad/s"),
+         flight.omega_frd_rad_s, given.moment_rate_nm_s, j_nom_min, "rad/s^2", "rad/s"),
     )
     eps = {}
     for name, loop, total, estimate, (b1, b2), kp, kd, sp, actual, given_rate, inertia, unit, sp_unit in loops:
@@ -287,7 +330,7 @@ def certify(flight: FlightData, inside: np.ndarray, af: Airframe, gains: Gains,
             entries[f"theorem_1_{name}_observer"] = Bound(
                 "Theorem 1", f"|e_o| of the {name} observer (measured: its disturbance part e_2)", unit,
                 None if r is None else r.rigorous, _max_norm(e2[inside]),
-                constants={"beta1": b1, "beta2": b2, "h_max": h, "h_max_source": h_source,
+                constants={"beta1": b1, "beta2": b2, "h_max": h, "h_max_source": h_source, **source,
                            **({} if r is None else {"paper_bound": r.paper, "lambda_max_P": r.lambda_max,
                                                     "lambda_min_P": r.lambda_min})})
         if sp is None or actual is None:

@@ -55,6 +55,8 @@ class FlightData:
     eso_moment_frd_nm: np.ndarray | None = None     # (N, 3) observer's disturbance moment, body
     dist_force_ned_n: np.ndarray | None = None      # (N, 3) true disturbance force, world
     dist_moment_frd_nm: np.ndarray | None = None    # (N, 3) true disturbance moment, body
+    total_dist_force_ned_n: np.ndarray | None = None    # (N, 3) true total disturbance m_nom xi_2, world
+    total_dist_moment_frd_nm: np.ndarray | None = None  # (N, 3) true total disturbance J_nom zeta_2, body
     cmd_force_ned_n: np.ndarray | None = None       # (N, 3) F_d, world
     cmd_moment_frd_nm: np.ndarray | None = None     # (N, 3) M_d, body
     lost_force_frd_n: np.ndarray | None = None      # (N, 3) wrench lost to saturation, body

@@ -2,7 +2,8 @@
 
 ``plot_run`` draws one flight: position and attitude against their references, the attitude error,
 the x-y path (Fig. 10), the roll, pitch and yaw errors (Fig. 11), the horizontal error (Fig. 13), the
-observers' disturbance estimates against the true disturbances, the control inputs F_d and M_d, and the
+observers' disturbance estimates against the true total disturbances (external + mass and inertia
+mismatch + gyroscopic: what the observers estimate), the control inputs F_d and M_d, and the
 actuators (motor speeds, tilt angles). ``plot_overlay`` overlays several flights (gain sweeps, ESO-PD
 against PID; its "z" channel is the z-only panel of Figs. 7-9). Angles are in degrees on every axis. Figures are closed once written; a
 channel the flight lacks (None) leaves its figure out.
@@ -71,8 +72,25 @@ def _present(*arrays) -> bool:
     return all(a is not None and np.isfinite(a).any() for a in arrays)
 
 
-def plot_run(flight: FlightData, out_dir: str | Path, title: str) -> list[Path]:
-    """The figures of one flight into out_dir; returns the PNG paths written."""
+# legend of the "true" disturbance curve, by where it came from (certificate.total_disturbance_source)
+TRUE_LABELS = {"kernel": "true total", "reconstructed": "true total (rebuilt from the log)",
+               None: "true external only"}
+
+
+def true_disturbance(flight: FlightData) -> tuple[np.ndarray | None, np.ndarray | None, str]:
+    """The "true" curves of the disturbance figures when the caller gives none: the core's total
+    disturbance (what the observers estimate) where the flight has it, else the external disturbance."""
+    if _present(flight.total_dist_force_ned_n) or _present(flight.total_dist_moment_frd_nm):
+        return flight.total_dist_force_ned_n, flight.total_dist_moment_frd_nm, TRUE_LABELS["kernel"]
+    return flight.dist_force_ned_n, flight.dist_moment_frd_nm, TRUE_LABELS[None]
+
+
+def plot_run(flight: FlightData, out_dir: str | Path, title: str,
+             truth: tuple[np.ndarray | None, np.ndarray | None, str] | None = None) -> list[Path]:
+    """The figures of one flight into out_dir; returns the PNG paths written. ``truth``: the "true"
+    disturbance force (N, world), moment (N m, body) and their legend label against which the observers'
+    estimates are drawn (default: ``true_disturbance``)."""
+    true_force, true_moment, true_label = truth if truth is not None else true_disturbance(flight)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t, f = flight.time_s, flight
@@ -91,11 +109,11 @@ def plot_run(flight: FlightData, out_dir: str | Path, title: str) -> list[Path]:
     if _present(f.pos_sp_ned_m):
         written.append(_horizontal_figure(out / "horizontal_error.png", f"{title}: horizontal error (Fig. 13)", flight))
     for name, est, true, labels, unit in (
-        ("disturbance_force", f.eso_force_ned_n, f.dist_force_ned_n, AXES_XYZ, "N"),
-        ("disturbance_moment", f.eso_moment_frd_nm, f.dist_moment_frd_nm, AXES_BODY, "N m"),
+        ("disturbance_force", f.eso_force_ned_n, true_force, AXES_XYZ, "N"),
+        ("disturbance_moment", f.eso_moment_frd_nm, true_moment, AXES_BODY, "N m"),
     ):
         series = [(label, values, style) for label, values, style in
-                  (("ESO estimate", est, {}), ("true", true, REFERENCE_STYLE)) if _present(values)]
+                  (("ESO estimate", est, {}), (true_label, true, REFERENCE_STYLE)) if _present(values)]
         if series:
             written.append(_vector_figure(out / f"{name}.png", f"{title}: {name.replace('_', ' ')}", t, series,
                                           labels, unit))

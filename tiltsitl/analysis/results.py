@@ -92,14 +92,19 @@ def analyse(tlog_path: str | Path, out_dir: str | Path, *, evaluation: Evaluatio
     source = flight if flight is not None else flightlog.read_tlog(tlog_path, system_id=system_id)
     flight = mission_flight(source, start_s, duration_s)
     result = Analysis(flight, metrics_mod.compute(flight, evaluation))
-    result.metrics.update(certificate_of(flight, evaluation, (info or {}).get("params"), airframe, disturbance_bounds))
+    af, gains = airframe or airframe_mod.load(), certificate_mod.Gains.from_params((info or {}).get("params"))
+    result.metrics.update(certificate_of(flight, evaluation, (info or {}).get("params"), af, disturbance_bounds))
+    # "kernel": the core's own total disturbance; "reconstructed": an older log without it (reports say so)
+    dist_source = certificate_mod.total_disturbance_source(flight)
+    result.metrics["total_disturbance_source"] = dist_source
     run_info = {"tlog": str(tlog_path), "mission_start_s": start_s, "metrics_source": metrics_source,
                 **(info or {})}
     (out / "metrics.json").write_text(json.dumps(jsonable({**result.metrics, "run_info": run_info}), indent=2) + "\n")
     if plots:
         from tiltsitl.analysis import plots as plots_mod  # matplotlib loads only when figures are drawn
 
-        result.figures = plots_mod.plot_run(flight, out, title or Path(tlog_path).stem)
+        truth = (*certificate_mod.total_disturbance_wrench(flight, af, gains), plots_mod.TRUE_LABELS[dist_source])
+        result.figures = plots_mod.plot_run(flight, out, title or Path(tlog_path).stem, truth)
     return result
 
 

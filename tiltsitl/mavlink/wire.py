@@ -39,6 +39,25 @@ RATE_IGNORE = (mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE,
                mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE,
                mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
 
+# The SITL refuses a PARAM_SET with a STATUSTEXT "param set refused: NAME: reason" (NAME as the PARAM_SET
+# spelt it, at most 16 characters, so it always lies in the first 50-character chunk), then, for a known
+# name, the PARAM_VALUE of the value it kept. A ground station ends its wait for the echo on that text alone.
+PARAM_SET_REFUSED = "param set refused: "
+_PARAM_REFUSAL = re.compile(re.escape(PARAM_SET_REFUSED) + r"([^:\s]+): ")
+
+
+def param_refusal(name: str, reason: str) -> str:
+    """The STATUSTEXT refusing PARAM_SET ``name``; a reason that starts with the name says it only once."""
+    lead = f"{name}: "
+    return PARAM_SET_REFUSED + lead + (reason[len(lead):] if reason.upper().startswith(lead.upper()) else reason)
+
+
+def refused_param(text: str) -> str | None:
+    """The parameter name (as sent) a STATUSTEXT refuses, or None when the text is no PARAM_SET refusal."""
+    m = _PARAM_REFUSAL.match(text)
+    return m.group(1) if m else None
+
+
 # tilt-gcs marks in its log when a run's reference started: a STATUSTEXT of its own, ignored by the vehicle
 MARKER_PATTERN = re.compile(r"tilt-gcs t0 (\d+) ms run (\S*)$")
 

@@ -38,8 +38,9 @@ ACTUATOR_COUNT = 8             # motors 1-4, then tilt servos 1-4
 PWM_MIN_US, PWM_MAX_US = 1000, 2000
 UINT32_WRAP = 1 << 32
 
-# DEBUG_VECT name -> the OUT column it carries. Frames: *_F of ESO/DIST/CMD are world NED, LOST_F is
-# body FRD; every *_M is body FRD.
+# DEBUG_VECT name -> the OUT column it carries. Frames: *_F of ESO/DIST/TDIST/CMD are world NED, LOST_F
+# is body FRD; every *_M is body FRD. DEBUG_VECT (not DEBUG_FLOAT_ARRAY or NAMED_VALUE_FLOAT): every
+# ground station plots a named x, y, z already, and a vector stays one message with one time stamp.
 DEBUG_VECTS: dict[str, str] = {
     "ESO_F": "eso_force_ned_n",       # the observer's disturbance force estimate m xi_hat_2 (eq. 19)
     "ESO_M": "eso_moment_frd_nm",     # the observer's disturbance moment estimate J zeta_hat_2 (eq. 27)
@@ -49,6 +50,10 @@ DEBUG_VECTS: dict[str, str] = {
     "CMD_M": "cmd_moment_frd_nm",     # M_d of the attitude controller (eq. 25)
     "LOST_F": "lost_force_frd_n",     # requested minus applied force after saturation
     "LOST_M": "lost_moment_frd_nm",   # requested minus applied moment after saturation
+    # the total disturbances the observers estimate (as ESO_F, ESO_M: m_nom xi_2, J_nom zeta_2): external +
+    # mass/inertia mismatch + gyroscopic, from the plant's own rates of change
+    "TDIST_F": "total_dist_force_ned_n",
+    "TDIST_M": "total_dist_moment_frd_nm",
 }
 
 # OUT carries no acceleration, yaw or yaw-rate target (the attitude target is ATTITUDE_TARGET's).
@@ -422,7 +427,8 @@ def highres_imu(out, time_usec: int, gravity_m_s2: float = GRAVITY_M_S2) -> mavl
 
 
 def debug_vects(out, time_usec: int) -> list[mavlink.MAVLink_debug_vect_message]:
-    """One DEBUG_VECT per entry of DEBUG_VECTS (ESO_F, ESO_M, DIST_F, DIST_M, CMD_F, CMD_M, LOST_F, LOST_M)."""
+    """One DEBUG_VECT per entry of DEBUG_VECTS (ESO_F, ESO_M, DIST_F, DIST_M, CMD_F, CMD_M, LOST_F, LOST_M,
+    TDIST_F, TDIST_M)."""
     fields = debug_vects_fields(_row(out), time_usec)
     return [message_from_fields(mavlink.MAVLink_debug_vect_message, fields, i) for i in range(len(DEBUG_VECTS))]
 

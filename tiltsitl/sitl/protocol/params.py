@@ -16,6 +16,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.base.params import BY_NAME, PARAMS, ROW, ParamError, lookup
+from tiltsitl.mavlink.wire import param_refusal
 
 STABILITY_MODULE = "tiltsitl.control.stability"
 
@@ -86,13 +87,14 @@ def requested_name(store: ParamStore, msg) -> str:
 
 
 def apply_set(store: ParamStore, msg) -> tuple[str | None, str | None]:
-    """PARAM_SET -> (name to answer with PARAM_VALUE or None if unknown, refusal reason or None)."""
+    """PARAM_SET -> (name to answer with PARAM_VALUE or None if unknown, refusal text or None); the
+    refusal is worded as ``wire.param_refusal`` says, which ground stations match."""
     name = _param_id(msg)
     try:
         return store.set(name, msg.param_value), None
     except (ParamError, ValueError) as e:
         known = name.upper() if name.upper() in BY_NAME else None
-        return known, f"param set refused: {e}"
+        return known, param_refusal(name, str(e))
 
 
 def _param_id(msg) -> str:
