@@ -341,9 +341,11 @@ def _output_row(out, model, t, s, body, ref, cmd, ctl, act):
     _put(out, OUT.dist_moment_frd_nm, dM)
     out[OUT.saturated] = 1.0 if saturated else 0.0
     out[OUT.on_ground] = 1.0 if ground_contact(p, v, w)[3] else 0.0  # the state this row shows
-    # the true total disturbance: the body's rates of change (eqs. 5, 8) less what the nominal model
-    # explains (the ESOs' known part, eqs. 19, 27)
-    _, v_dot, _, w_dot = derivative(v, q, w, F_app_frd, M_app, dF, dM, m_true, model.J_true, g)
+    # the true total disturbance: the body's rates of change (eqs. 5, 8) under the wrench the rotors
+    # really make (lagging actuators: not the applied command) less what the nominal model explains
+    # with the applied command (the ESOs' known part, eqs. 19, 27)
+    F_b, M_b = (F_app_frd, M_app) if model.ideal else rotor_wrench_at(model.geometry, n_act, tilt_act)
+    _, v_dot, _, w_dot = derivative(v, q, w, F_b, M_b, dF, dM, m_true, model.J_true, g)
     _put(out, OUT.total_dist_force_ned_n, (m_nom * v_dot[0] - F_app[0], m_nom * v_dot[1] - F_app[1],
                                            m_nom * v_dot[2] - F_app[2] - m_nom * g))
     _put(out, OUT.total_dist_moment_frd_nm, (J_nom[0] * w_dot[0] - M_app[0], J_nom[1] * w_dot[1] - M_app[1],

@@ -144,10 +144,12 @@ def test_debug_vects_names_and_values(row):
     msgs = [wire(m) for m in T.debug_vects(row, 42)]
     names = [m.name for m in msgs]
     assert names[:4] == ["ESO_F", "ESO_M", "DIST_F", "DIST_M"]
-    assert set(names) == {"ESO_F", "ESO_M", "DIST_F", "DIST_M", "CMD_F", "CMD_M", "LOST_F", "LOST_M"}
+    assert set(names) == {"ESO_F", "ESO_M", "DIST_F", "DIST_M", "CMD_F", "CMD_M", "LOST_F", "LOST_M",
+                          "TDIST_F", "TDIST_M"}
     by_name = {m.name: m for m in msgs}
     for name, column in (("ESO_F", "eso_force_ned_n"), ("DIST_M", "dist_moment_frd_nm"),
-                         ("CMD_F", "cmd_force_ned_n"), ("LOST_M", "lost_moment_frd_nm")):
+                         ("CMD_F", "cmd_force_ned_n"), ("LOST_M", "lost_moment_frd_nm"),
+                         ("TDIST_F", "total_dist_force_ned_n"), ("TDIST_M", "total_dist_moment_frd_nm")):
         m = by_name[name]
         assert m.time_usec == 42
         assert_f32([m.x, m.y, m.z], row[OUT[column]])
