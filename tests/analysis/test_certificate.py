@@ -343,3 +343,92 @@ def test_a_step_of_the_reference_restarts_the_attitude_region():
     away = roll_step_flight(lambda t: np.where(t >= 1.0, -math.radians(5.0) * (t - 1.0), 0.0))
     c = cert.certify(away, window, AF, cert.Gains.from_params())["theorem_3_attitude"]
     assert c["holds"] is False and c["measured"] > 20.0
+
+
+# --- the total disturbance: the core's columns, and the reconstruction for older logs ------------------
+
+CERT_RTOL, CERT_ATOL = 1e-9, 1e-12   # float64 rows: the two ways agree to round-off (measured: 2e-16 rel, 2e-13 abs)
+
+
+@pytest.fixture(scope="module")
+def case_d_j150():
+    """Case d with 1.5 x the nominal inertia: the total moment disturbance is the inertia mismatch."""
+    m = mission.load("mission/case_d.toml")
+    run = m.select(["j150"])[0]
+    rows, _, _ = simulate_run(run, AF)
+    return run, rows
+
+
+def without_totals(flight: FlightData) -> FlightData:
+    """The flight as an older log gives it: no TDIST_F / TDIST_M channels."""
+    return dataclasses.replace(flight, total_dist_force_ned_n=None, total_dist_moment_frd_nm=None)
+
+
+@pytest.mark.parametrize("which", ["case_c", "case_d_j150"])
+def test_the_cores_total_disturbance_gives_the_reconstructions_certificate(which, request):
+    """Both estimate the same physical quantity (the plant's rates of change beyond the nominal model):
+    on a paper case the certificate from the core's columns equals the one rebuilt from the log."""
+    run, rows = request.getfixturevalue(which)
+    flight = FlightData.from_out_rows(rows)
+    given = cert.DisturbanceBounds(force_rate_n_s=1e3, moment_rate_nm_s=1e3)   # the assumption entries too
+    kernel = results.certificate_of(flight, run.evaluation, run.params, AF, given)["certificate"]
+    rebuilt = results.certificate_of(without_totals(flight), run.evaluation, run.params, AF, given)["certificate"]
+    assert kernel.keys() == rebuilt.keys() and len(kernel) == 9
+    for name in kernel:
+        assert kernel[name]["holds"] == rebuilt[name]["holds"], name
+        for key in ("bound", "measured"):
+            assert kernel[name][key] == pytest.approx(rebuilt[name][key], rel=CERT_RTOL, abs=CERT_ATOL), (name, key)
+    assert kernel["theorem_1_moment_observer"]["constants"]["total_disturbance_source"] == cert.KERNEL
+    assert rebuilt["theorem_1_moment_observer"]["constants"]["total_disturbance_source"] == cert.RECONSTRUCTED
+    gains = cert.Gains.from_params(run.params)
+    _, zeta2 = cert.total_disturbance(flight, AF, gains)
+    if which == "case_d_j150":   # not the external moment alone: the mismatch is most of it
+        external = flight.dist_moment_frd_nm / np.asarray(AF.inertia_kg_m2)
+        assert np.nanmax(np.abs(zeta2 - external)) > 0.5   # rad/s^2 (measured: 0.63)
+
+
+def test_the_columns_are_what_the_certificate_takes_when_they_disagree_with_the_parts(case_c):
+    """The core's columns win over the parts: shifted by a known offset, the measured observer error moves by it."""
+    run, rows = case_c
+    flight = FlightData.from_out_rows(rows)
+    offset = np.array([0.0, 0.0, 0.7])   # N: a constant, so no rate changes
+    shifted = dataclasses.replace(flight, total_dist_force_ned_n=flight.total_dist_force_ned_n + offset)
+    ev = run.evaluation
+    a = results.certificate_of(flight, ev, run.params, AF)["certificate"]["theorem_1_force_observer"]["measured"]
+    b = results.certificate_of(shifted, ev, run.params, AF)["certificate"]["theorem_1_force_observer"]["measured"]
+    assert b == pytest.approx(a + 0.7 / AF.mass_kg, abs=0.02)   # the error e_2 is (0, 0, ~0.07 / m) otherwise
+
+
+def older_log(path, out):
+    """``path`` without its TDIST_F / TDIST_M vectors: a log written before they were sent."""
+    with tlog.TlogWriter(out) as w:
+        for msg in tlog.read_messages(path):
+            if msg.get_type() == "DEBUG_VECT" and msg.name.startswith("TDIST"):
+                continue
+            w.write(msg.get_msgbuf(), round(msg._timestamp * 1e6))
+    return out
+
+
+def test_an_older_log_falls_back_to_the_reconstruction_and_the_report_says_so(case_c, tmp_path):
+    run, rows = case_c
+    new = tmp_path / "new.tlog"
+    tlog.write_headless(new, rows, motor_max_rad_s=AF.motor_max_rad_s)
+    old = older_log(new, tmp_path / "old.tlog")
+    info = {"params": run.params}
+    from_new = results.analyse(new, tmp_path / "n", evaluation=run.evaluation, plots=False, info=info)
+    from_old = results.analyse(old, tmp_path / "o", evaluation=run.evaluation, plots=False, info=info)
+    assert from_new.metrics["total_disturbance_source"] == cert.KERNEL
+    assert from_old.metrics["total_disturbance_source"] == cert.RECONSTRUCTED
+    assert from_old.flight.total_dist_force_ned_n is None
+    for name, e in from_new.metrics["certificate"].items():   # float32 on the wire: the same to its precision
+        assert e["measured"] == pytest.approx(from_old.metrics["certificate"][name]["measured"], rel=1e-3), name
+    report = [sys.executable, "-m", "gcs.cli", "report", "--no-plots"]
+    said = subprocess.run(report + [str(old), "--out", str(tmp_path / "r_old")], capture_output=True, text=True,
+                          timeout=300)
+    assert said.returncode == 0, said.stderr
+    assert "note: this log has no TDIST_F / TDIST_M vectors" in said.stdout
+    assert "<b>Note:</b> this log has no TDIST_F / TDIST_M vectors" in (tmp_path / "r_old" / "report.html").read_text()
+    quiet = subprocess.run(report + [str(new), "--out", str(tmp_path / "r_new")], capture_output=True, text=True,
+                           timeout=300)
+    assert quiet.returncode == 0, quiet.stderr
+    assert "TDIST" not in quiet.stdout and "Note:" not in (tmp_path / "r_new" / "report.html").read_text()
