@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tiltsitl.analysis import plots
+from tiltsitl.analysis import plots, results
 from tiltsitl.analysis.flightlog import FlightData
 from tiltsitl.base import math3d
 
@@ -96,3 +96,55 @@ def test_euler_and_horizontal_errors_of_known_offsets():
     f = FlightData(time_s=np.arange(n, dtype=float), pos_ned_m=pos, quat=-q, pos_sp_ned_m=pos_sp, quat_sp=q_d)
     np.testing.assert_allclose(plots.euler_error_deg(f), np.tile([np.degrees(0.05), 0.0, 0.0], (n, 1)), atol=1e-12)
     np.testing.assert_allclose(plots.horizontal_error_m(f), 5.0, rtol=1e-15)
+
+
+def drawn_lines(monkeypatch) -> dict[str, list]:
+    """Record, per figure file name, the (label, ydata) of every line of its first panel as it is saved."""
+    drawn: dict[str, list] = {}
+    save = plots._save
+
+    def recording(fig, path):
+        drawn[path.name] = [(line.get_label(), np.asarray(line.get_ydata(), dtype=float)) for line in fig.axes[0].lines]
+        return save(fig, path)
+
+    monkeypatch.setattr(plots, "_save", recording)
+    return drawn
+
+
+def test_the_true_disturbance_curve_is_the_total_one(tmp_path, monkeypatch):
+    f = full_flight()
+    rng = np.random.default_rng(9)
+    f.total_dist_force_ned_n = rng.normal(size=(N, 3))
+    f.total_dist_moment_frd_nm = rng.normal(size=(N, 3))
+    drawn = drawn_lines(monkeypatch)
+    paths = plots.plot_run(f, tmp_path, "total")
+    for name, column in (("disturbance_force.png", f.total_dist_force_ned_n),
+                         ("disturbance_moment.png", f.total_dist_moment_frd_nm)):
+        assert tmp_path / name in paths
+        assert_png(tmp_path / name)
+        lines = dict(drawn[name])
+        assert list(lines) == ["ESO estimate", "true total"]
+        np.testing.assert_array_equal(lines["true total"], column[:, 0])   # the core's total, not DIST_F/DIST_M
+    # a flight without the total: the external disturbance, labelled as what it is
+    f.total_dist_force_ned_n = f.total_dist_moment_frd_nm = None
+    plots.plot_run(f, tmp_path / "old", "old")
+    lines = dict(drawn["disturbance_moment.png"])
+    assert list(lines) == ["ESO estimate", "true external only"]
+    np.testing.assert_array_equal(lines["true external only"], f.dist_moment_frd_nm[:, 0])
+
+
+def test_analyse_draws_the_total_and_labels_a_rebuilt_one(tmp_path, monkeypatch):
+    """results.analyse passes the certificate's total disturbance to the figures: the core's columns when
+    the flight has them, else the reconstruction, labelled as rebuilt."""
+    f = full_flight()
+    f.total_dist_force_ned_n = np.random.default_rng(4).normal(size=(N, 3))
+    f.total_dist_moment_frd_nm = np.random.default_rng(5).normal(size=(N, 3))
+    drawn = drawn_lines(monkeypatch)
+    a = results.analyse(tmp_path / "new.tlog", tmp_path / "new", flight=f)
+    assert a.metrics["total_disturbance_source"] == "kernel"
+    np.testing.assert_array_equal(dict(drawn["disturbance_force.png"])["true total"], f.total_dist_force_ned_n[:, 0])
+    f.total_dist_force_ned_n = f.total_dist_moment_frd_nm = None
+    a = results.analyse(tmp_path / "old.tlog", tmp_path / "old", flight=f)
+    assert a.metrics["total_disturbance_source"] == "reconstructed"
+    rebuilt = dict(drawn["disturbance_force.png"])["true total (rebuilt from the log)"]
+    np.testing.assert_allclose(rebuilt, f.dist_force_ned_n[:, 0], rtol=1e-12, atol=1e-15)  # nominal mass: external

@@ -260,8 +260,11 @@ def reconstructed_total_disturbance(flight: FlightData, af: Airframe,
 def total_disturbance_wrench(flight: FlightData, af: Airframe,
                              gains: Gains) -> tuple[np.ndarray | None, np.ndarray | None]:
     """The total disturbances as the observers' estimates are logged, m_nom xi_2 (N, world) and J_nom
-    zeta_2 (N m, body): F_delta and M_delta of Assumptions 1 and 2, and the "true" curves of the figures."""
-    xi2, zeta2 = total_disturbance(flight, af, gains)
+    zeta_2 (N m, body): F_delta and M_delta of Assumptions 1 and 2, and the "true" curves of the figures.
+    The core's columns themselves when the flight has them."""
+    if total_disturbance_source(flight) == KERNEL:
+        return flight.total_dist_force_ned_n, flight.total_dist_moment_frd_nm
+    xi2, zeta2 = reconstructed_total_disturbance(flight, af, gains)
     return (None if xi2 is None else xi2 * af.mass_kg,
             None if zeta2 is None else zeta2 * np.asarray(af.inertia_kg_m2))
 
