@@ -123,8 +123,9 @@ class VehicleState:
     position_target: object = None      # latest POSITION_TARGET_LOCAL_NED (what the vehicle tracks)
     attitude_target: object = None      # latest ATTITUDE_TARGET
     params: dict[str, float] = field(default_factory=dict)
-    statustexts: list[str] = field(default_factory=list)   # the latest STATUSTEXT_KEPT ...
+    statustexts: list[str] = field(default_factory=list)   # the latest STATUSTEXT_KEPT texts (chunks joined) ...
     statustext_count: int = 0                                # ... of this many so far
+    statustext_chunk_id: int = 0                             # id of the latest chunked text (0: none open)
 
     def texts_since(self, count: int) -> list[str]:
         """The STATUSTEXTs that arrived after the first ``count`` (as many as are kept)."""
@@ -162,8 +163,13 @@ def update(state: VehicleState, msg, wall_s: float) -> None:
     elif kind == "PARAM_VALUE":
         state.params[statustext_text(msg.param_id)] = float(msg.param_value)
     elif kind == "STATUSTEXT":
-        state.statustexts = (state.statustexts + [statustext_text(msg.text)])[-STATUSTEXT_KEPT:]
-        state.statustext_count += 1
+        text, chunk_id = statustext_text(msg.text), int(getattr(msg, "id", 0))
+        if chunk_id and chunk_id == state.statustext_chunk_id and state.statustexts:
+            state.statustexts[-1] += text   # the next chunk of the same text (MAVLink 2: one id, chunk_seq 1, 2, ...)
+        else:
+            state.statustexts = (state.statustexts + [text])[-STATUSTEXT_KEPT:]
+            state.statustext_count += 1
+        state.statustext_chunk_id = chunk_id
 
 
 DECODED_IDS = frozenset(getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in DECODED)

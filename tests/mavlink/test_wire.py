@@ -13,6 +13,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.base import exitcodes
+from tiltsitl.base.params import BY_NAME, ParamError, lookup
 from tiltsitl.mavlink import modes, wire
 from tiltsitl.sitl.protocol import replies
 
@@ -113,3 +114,21 @@ def test_packet_layout_is_what_pymavlink_packs():
     v1 = msg.pack(mavlink.MAVLink(None, srcSystem=1, srcComponent=1), force_mavlink1=True)
     assert v1[0] == wire.V1_MAGIC == 0xFE
     assert len(v1) == wire.V1_HEADER_BYTES + v1[1] + wire.CHECKSUM_BYTES
+
+
+def test_a_param_set_refusal_names_its_parameter_in_the_first_chunk():
+    longest = max(BY_NAME, key=len)
+    for name, reason in ((longest, f"{longest}: 1e+06 is out of range [0, 1]"),   # ParamError: name first
+                         ("foo", "unknown parameter 'foo'"),
+                         ("ATT_K_Q", "CTL_RATE_HZ = 50 Hz: the attitude loop is unstable")):
+        text = wire.param_refusal(name, reason)
+        assert text.count(name) == (2 if name == "foo" else 1)   # said once; the unknown name is quoted back
+        assert wire.refused_param(text) == name
+        assert wire.refused_param(text[:wire.STATUSTEXT_CHARS]) == name   # the first chunk alone says whose
+    assert len(wire.PARAM_SET_REFUSED) + len(longest) + 2 <= wire.STATUSTEXT_CHARS
+    with pytest.raises(ParamError) as e:
+        lookup("MPC_LAND_SPEEDXY")
+    assert wire.refused_param(wire.param_refusal("MPC_LAND_SPEEDXY", str(e.value))) == "MPC_LAND_SPEEDXY"
+    for other in ("Cannot keep up with speed x8: running at x0.04", "param set refused", "MPC_LAND_SPEED: 1",
+                  "param read refused: unknown parameter 'X'"):
+        assert wire.refused_param(other) is None
