@@ -4,7 +4,7 @@
   when, over the measuring window, the vehicle's clock (LOCAL_POSITION_NED.time_boot_ms) advances
   at >= SUSTAIN_FRACTION x speed against the wall clock and LOCAL_POSITION_NED still arrives at
   >= SUSTAIN_FRACTION x 50 Hz of vehicle time (the default telemetry: every fast stream at 50 Hz,
-  DEBUG_VECTs included, about 16 messages per 20 ms of vehicle time).
+  DEBUG_VECTs included, about 18 messages per 20 ms of vehicle time).
 - Setpoints absorbed: at --speed 1, armed in OFFBOARD, SET_POSITION_TARGET_LOCAL_NED offered at a
   ladder of rates; absorbed when the server counts >= (1 - MAX_LOSS) of the packets sent (its own
   closing summary) and keeps its speed as above. The figure is the highest rate absorbed.
