@@ -39,17 +39,16 @@ def test_the_row_shows_the_actuators_of_its_own_wrench(params):
     assert change > 1e-3  # the commands move from step to step: a row one step late would be caught
 
 
-def test_total_disturbance_columns_against_a_finite_difference_of_the_logged_state():
-    """m_nom (v_{k+1} - v_k) / dt - F_applied - m_nom g e_3 and J_nom (omega_{k+1} - omega_k) / dt - M_applied,
-    from the log alone, are the rows' total disturbances up to the change over one step; with the mass and
-    inertia mismatched they differ from the external disturbance alone (by 11 N and 0.009 N m here)."""
-    dt = 1e-3
-    fleet = core.Fleet.create(AF, {"SIM_DIST_TYPE": DIST_PAPER, "SIM_MASS_SCALE": 1.3, "SIM_J_SCALE": 1.5})
+def differenced(params: dict, first: int, dt: float = 1e-3):
+    """Case c's attitude step under ``params`` logged every step for 2 s: (log, rows k from ``first`` on,
+    m_nom (v_{k+1} - v_k) / dt - F_applied - m_nom g e_3, J_nom (omega_{k+1} - omega_k) / dt - M_applied),
+    the applied wrench being the logged command minus what saturation lost; k and k + 1 airborne."""
+    fleet = core.Fleet.create(AF, {"SIM_DIST_TYPE": DIST_PAPER, **params})
     sp = core.hold_setpoint((0.0, 0.0, -3.0), m3.quat_from_euler(*np.radians([10.0, 15.0, 20.0])))
     log = fleet.advance(2.0, sp, log_hz=1.0 / dt)[0]
     m, J, g = AF.mass_kg, np.array(AF.inertia_kg_m2), AF.gravity_m_s2
     air = log[:, OUT["on_ground"]] == 0.0
-    k = np.arange(200, log.shape[0] - 1)
+    k = np.arange(first, log.shape[0] - 1)
     assert np.all(air[k]) and np.all(air[k + 1])
     lost_ned = np.array([m3.rotate(q, f) for q, f in zip(log[k][:, OUT["quat"]], log[k][:, OUT["lost_force_frd_n"]])])
     F_app = log[k][:, OUT["cmd_force_ned_n"]] - lost_ned
@@ -57,6 +56,14 @@ def test_total_disturbance_columns_against_a_finite_difference_of_the_logged_sta
     v, w = log[:, OUT["vel_ned_m_s"]], log[:, OUT["omega_frd_rad_s"]]
     F_fd = m * (v[k + 1] - v[k]) / dt - F_app - m * g * np.array([0.0, 0.0, 1.0])
     M_fd = J * (w[k + 1] - w[k]) / dt - M_app
+    return log, k, F_fd, M_fd
+
+
+def test_total_disturbance_columns_against_a_finite_difference_of_the_logged_state():
+    """m_nom (v_{k+1} - v_k) / dt - F_applied - m_nom g e_3 and J_nom (omega_{k+1} - omega_k) / dt - M_applied,
+    from the log alone, are the rows' total disturbances up to the change over one step; with the mass and
+    inertia mismatched they differ from the external disturbance alone (by 11 N and 0.009 N m here)."""
+    log, k, F_fd, M_fd = differenced({"SIM_MASS_SCALE": 1.3, "SIM_J_SCALE": 1.5}, 200)
     F_col, M_col = log[k][:, OUT["total_dist_force_ned_n"]], log[k][:, OUT["total_dist_moment_frd_nm"]]
     np.testing.assert_allclose(F_col, F_fd, rtol=0, atol=0.05)
     np.testing.assert_allclose(M_col, M_fd, rtol=0, atol=1e-3)  # measured: 0.0065 N and 1e-4 N m
@@ -69,19 +76,7 @@ def test_total_disturbance_columns_follow_the_rotors_when_the_actuators_lag():
     observers are fed: the total disturbance holds that difference (0.51 N in the first two seconds here;
     the columns missed it by as much when they took the command for the rotors' wrench)
     and the columns still equal the finite difference of the logged state."""
-    dt = 1e-3
-    fleet = core.Fleet.create(AF, {"SIM_DIST_TYPE": DIST_PAPER, "SIM_MOT_TC": 0.02, "SIM_SRV_TC": 0.02})
-    sp = core.hold_setpoint((0.0, 0.0, -3.0), m3.quat_from_euler(*np.radians([10.0, 15.0, 20.0])))
-    log = fleet.advance(2.0, sp, log_hz=1.0 / dt)[0]
-    m, J, g = AF.mass_kg, np.array(AF.inertia_kg_m2), AF.gravity_m_s2
-    k = np.arange(500, log.shape[0] - 1)
-    assert np.all(log[k][:, OUT["on_ground"]] == 0.0) and np.all(log[k + 1][:, OUT["on_ground"]] == 0.0)
-    lost_ned = np.array([m3.rotate(q, f) for q, f in zip(log[k][:, OUT["quat"]], log[k][:, OUT["lost_force_frd_n"]])])
-    F_app = log[k][:, OUT["cmd_force_ned_n"]] - lost_ned
-    M_app = log[k][:, OUT["cmd_moment_frd_nm"]] - log[k][:, OUT["lost_moment_frd_nm"]]
-    v, w = log[:, OUT["vel_ned_m_s"]], log[:, OUT["omega_frd_rad_s"]]
-    F_fd = m * (v[k + 1] - v[k]) / dt - F_app - m * g * np.array([0.0, 0.0, 1.0])
-    M_fd = J * (w[k + 1] - w[k]) / dt - M_app
+    log, k, F_fd, M_fd = differenced({"SIM_MOT_TC": 0.02, "SIM_SRV_TC": 0.02}, 500)
     np.testing.assert_allclose(log[k][:, OUT["total_dist_force_ned_n"]], F_fd, rtol=0, atol=0.02)
     np.testing.assert_allclose(log[k][:, OUT["total_dist_moment_frd_nm"]], M_fd, rtol=0, atol=1e-3)  # measured: 0.0013 N, 1.3e-4 N m
     assert np.abs(F_fd - log[k][:, OUT["dist_force_ned_n"]]).max() > 0.1   # the lag's part is there to miss
