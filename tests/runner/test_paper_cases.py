@@ -80,6 +80,7 @@ def test_metrics_json_written(results):
                 "final_position_error_m", "final_attitude_error_deg", "settling_time_s", "overshoot_pct",
                 "motor_speed_max_rad_s", "tilt_max_deg", "saturated_fraction", "window_s"):
         assert key in m
+    assert m["total_disturbance_source"] == "kernel"   # the float64 rows carry the core's total disturbance
     assert (results["case_c/eso"].out_dir / "flight.tlog").stat().st_size > 100_000
 
 
