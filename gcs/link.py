@@ -172,6 +172,11 @@ def update(state: VehicleState, msg, wall_s: float) -> None:
         state.statustext_chunk_id = chunk_id
 
 
+def _refuses(statustext, name: str) -> bool:
+    """Whether a STATUSTEXT is the vehicle's refusal of parameter ``name`` (names are case-insensitive)."""
+    return (refused_param(statustext_text(statustext.text)) or "").upper() == name.upper()
+
+
 DECODED_IDS = frozenset(getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in DECODED)
 
 
@@ -471,8 +476,7 @@ class Link:
                         if echoed == float32(value):
                             return echoed
                         raise ParamRefused(name, value, echoed, self._refusal(texts_before))
-                    if msg.get_type() == "STATUSTEXT" and (refused_param(statustext_text(msg.text)) or "").upper() \
-                            == name.upper():
+                    if msg.get_type() == "STATUSTEXT" and _refuses(msg, name):
                         refused = True
                         end = resend = min(resend, self.clock() + PARAM_REFUSAL_GRACE_S)  # its echo may follow
                 self.check_alive()

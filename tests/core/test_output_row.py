@@ -78,5 +78,6 @@ def test_total_disturbance_columns_follow_the_rotors_when_the_actuators_lag():
     and the columns still equal the finite difference of the logged state."""
     log, k, F_fd, M_fd = differenced({"SIM_MOT_TC": 0.02, "SIM_SRV_TC": 0.02}, 500)
     np.testing.assert_allclose(log[k][:, OUT["total_dist_force_ned_n"]], F_fd, rtol=0, atol=0.02)
-    np.testing.assert_allclose(log[k][:, OUT["total_dist_moment_frd_nm"]], M_fd, rtol=0, atol=1e-3)  # measured: 0.0013 N, 1.3e-4 N m
+    # measured: 0.0013 N and 1.3e-4 N m (0.51 N and 0.0097 N m when the columns ignored the lag)
+    np.testing.assert_allclose(log[k][:, OUT["total_dist_moment_frd_nm"]], M_fd, rtol=0, atol=1e-3)
     assert np.abs(F_fd - log[k][:, OUT["dist_force_ned_n"]]).max() > 0.1   # the lag's part is there to miss
