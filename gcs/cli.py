@@ -14,8 +14,9 @@ from tiltsitl.cli import command_parser, dispatch
 
 __all__ = ["main"]
 
-# Each module has add_parser(subparsers) that registers its subcommand and sets ``func(args) -> int``.
-COMMAND_MODULES = ("gcs.fly", "gcs.report", "gcs.replay", "gcs.mission")
+# Each module has add_parser(subparsers) that registers its subcommand and sets ``func(args) -> int``
+# (gcs.fleet registers fly: gcs.fly's parser with the options for several vehicles).
+COMMAND_MODULES = ("gcs.fleet", "gcs.report", "gcs.replay", "gcs.mission")
 
 
 def build_parser() -> argparse.ArgumentParser:

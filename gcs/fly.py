@@ -550,7 +550,8 @@ DEFAULT_URL = "udpin:127.0.0.1:14550"   # where `tiltsitl serve` (and PX4 SITL) 
 PLAN_SUFFIXES = (".plan", ".waypoints", ".txt")
 
 
-def add_parser(subparsers) -> None:
+def add_parser(subparsers):
+    """Register ``fly``; returns its parser (``gcs.fleet`` adds the options for several vehicles)."""
     p = subparsers.add_parser(
         "fly", help="fly a mission file over MAVLink; record flight.tlog, write metrics.json and figures",
         description="Fly every run of a mission file (or those named by --run) on a vehicle over MAVLink: set "
@@ -572,6 +573,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing with the passphrase in FILE (as `tiltsitl serve --signing-key FILE`)")
     p.set_defaults(func=run_command)
+    return p
 
 
 def run_command(args) -> int:

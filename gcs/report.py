@@ -13,10 +13,11 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from tiltsitl.analysis import certificate
+from tiltsitl.analysis import certificate, flightlog
 from tiltsitl.analysis import results as analysis
 from tiltsitl.base import airframe as airframe_mod
 from tiltsitl.base.exitcodes import EXIT_OK, EXIT_USAGE
+from tiltsitl.base.jsonsafe import jsonable
 from tiltsitl.base.params import ParamError
 from tiltsitl.base.tomlfile import FileError
 from tiltsitl.reference import mission as mission_mod
@@ -62,18 +63,26 @@ def _cell(value, fmt: str) -> str:
     return "-" if value is None else fmt.format(value)
 
 
+def _metric_head() -> str:
+    return "".join(f"<th>{html.escape(title)}</th>" for _, title, _ in COLUMNS) + "<th>certificate</th>"
+
+
+def _metric_cells(m: dict) -> str:
+    """The COLUMNS cells of one run's metrics and whether its stability certificate held."""
+    return ("".join(f"<td>{_cell(m.get(key), fmt)}</td>" for key, _, fmt in COLUMNS)
+            + f"<td>{HOLDS_TEXT[m.get('certificate_holds')]}</td>")
+
+
 def comparison_table(runs: list[RunEntry], sources=SOURCES) -> str:
     """One HTML table: per run a row per source with every COLUMNS metric and whether the stability
     certificate held."""
-    head = "".join(f"<th>{html.escape(title)}</th>" for _, title, _ in COLUMNS)
-    rows = [f"<tr><th>run</th><th>source</th>{head}<th>certificate</th></tr>"]
+    rows = [f"<tr><th>run</th><th>source</th>{_metric_head()}</tr>"]
     for entry in runs:
         for source in sources:
             m = entry.metrics.get(source)
             if m is None:
                 continue
-            cells = "".join(f"<td>{_cell(m.get(key), fmt)}</td>" for key, _, fmt in COLUMNS)
-            cells += f"<td>{HOLDS_TEXT[m.get('certificate_holds')]}</td>"
+            cells = _metric_cells(m)
             rows.append(f'<tr class="{source}"><td>{html.escape(entry.mission)}/{html.escape(entry.run)}</td>'
                         f"<td>{source}</td>{cells}</tr>")
     return "<table>\n" + "\n".join(rows) + "\n</table>"
@@ -142,6 +151,101 @@ def write_page(path: Path, title: str, intro: str, missions: list[MissionEntry])
     return path
 
 
+# --- several vehicles of a swarm: one comparison ------------------------------------------------------
+
+FLEET_JSON = "fleet.json"
+FLEET_KEYS = tuple(dict.fromkeys([key for key, _, _ in COLUMNS] + ["final_position_error_m", "final_attitude_error_deg"]))
+FLEET_OVERLAY = ("position", "attitude_error")
+
+
+@dataclass
+class VehicleEntry:
+    """One run of one vehicle of a swarm: its system id, the parameters it flew with, what came of it
+    (an ``analysis.Analysis``: the flight on mission time, its metrics and figures)."""
+
+    system_id: int
+    run: str
+    result: analysis.Analysis
+    params: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def label(self) -> str:
+        return f"vehicle {self.system_id}" + (f"/{self.run}" if self.run else "")
+
+
+def varied_names(entries: list[VehicleEntry]) -> list[str]:
+    """The parameters whose values differ between the vehicles (sorted): what the comparison is over."""
+    names = sorted({n for e in entries for n in e.params})
+    return [n for n in names if len({e.params.get(n) for e in entries}) > 1]
+
+
+def fleet_rows(entries: list[VehicleEntry], varied: list[str]) -> list[dict]:
+    """One row per vehicle and run: system id, run, the varied parameters, the FLEET_KEYS metrics and
+    whether the certificate held (``fleet.json``; the rows of the metric-against-parameter figures,
+    whose ``stable`` is 1: a vehicle that flew its run)."""
+    return [{"system_id": e.system_id, "run": e.run, **{n: e.params.get(n) for n in varied}, "stable": 1,
+             **{k: e.result.metrics.get(k) for k in FLEET_KEYS},
+             "certificate_holds": e.result.metrics.get("certificate_holds")} for e in entries]
+
+
+def fleet_table(entries: list[VehicleEntry], varied: list[str]) -> str:
+    """One HTML table, a row per vehicle and run: the varied parameters, every COLUMNS metric, the certificate."""
+    head = "".join(f"<th>{html.escape(n)}</th>" for n in varied)
+    rows = [f"<tr><th>vehicle</th><th>run</th>{head}{_metric_head()}</tr>"]
+    for e in entries:
+        values = "".join(f"<td>{_cell(e.params.get(n), '{:.6g}')}</td>" for n in varied)
+        rows.append(f"<tr><td>{e.system_id}</td><td>{html.escape(e.run or '-')}</td>{values}"
+                    f"{_metric_cells(e.result.metrics)}</tr>")
+    return "<table>\n" + "\n".join(rows) + "\n</table>"
+
+
+def fleet_figures(entries: list[VehicleEntry], varied: list[str], out: Path, title: str) -> list[Path]:
+    """The vehicles' positions and attitude errors overlaid (each in its own local frame, so the same
+    mission flown from different spawn points lies on one reference), and per varied parameter the
+    metrics against it, as a sweep draws them."""
+    from tiltsitl.analysis import plots as plots_mod  # matplotlib loads only when figures are drawn
+    from tiltsitl.sweep import plots as sweep_plots  # matplotlib, as above
+
+    figures = plots_mod.plot_overlay({e.label: e.result.flight for e in entries}, out, title, channels=FLEET_OVERLAY)
+    rows = fleet_rows(entries, varied)
+    runs = list(dict.fromkeys(e.run for e in entries))
+    for name in varied:
+        others = [o for o in varied if o != name]
+        figures.append(sweep_plots.metrics_vs_parameter(rows, name, others, runs, out / f"metrics_vs_{name}.png"))
+    return figures
+
+
+def write_fleet_report(out: Path, title: str, intro: str, entries: list[VehicleEntry], plots: bool = True) -> Path:
+    """``out/report.html``: the comparison table of every vehicle, the overlay and metric-against-
+    parameter figures, then a section per vehicle (its certificate and figures); ``out/fleet.json``: the
+    table's rows. Returns the page's path."""
+    out.mkdir(parents=True, exist_ok=True)
+    varied = varied_names(entries)
+    figures = fleet_figures(entries, varied, out, title) if plots else []
+    (out / FLEET_JSON).write_text(json.dumps(jsonable({"varied": varied, "vehicles": fleet_rows(entries, varied)}),
+                                             indent=2) + "\n")
+    parts = [f"<h2>Comparison of {len({e.system_id for e in entries})} vehicles</h2>",
+             (f'<p class="note">varied: {html.escape(", ".join(varied))}</p>' if varied else ""),
+             fleet_table(entries, varied), _images(figures, out)]
+    for e in entries:
+        m = e.result.metrics
+        parts.append(f"<h2>{html.escape(e.label)}</h2>")
+        parts.append(comparison_table([RunEntry(f"vehicle {e.system_id}", e.run or "-", {"flown": m})], ("flown",)))
+        if m.get("certificate"):
+            parts.append(f"<details><summary>stability certificate ({HOLDS_TEXT[m.get('certificate_holds')]})"
+                         f"</summary>{certificate_table(m)}</details>")
+        if e.result.figures:
+            parts.append(f"<details><summary>figures</summary>{_images(e.result.figures, out)}</details>")
+    page = out / "report.html"
+    page.write_text(html_page(title, intro, "\n".join(parts)))
+    return page
+
+
+def fleet_summary(entries: list[VehicleEntry]) -> str:
+    """The plain-text table of every vehicle's metrics (what the console shows)."""
+    return summary_table([(e.label, e.result.metrics) for e in entries])
+
+
 # --- tilt-gcs report FILE.tlog ----------------------------------------------------------------------
 
 def add_parser(subparsers) -> None:
@@ -158,7 +262,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--start", type=float, metavar="S",
                    help="vehicle time (s since boot) of mission time 0 (default: the marker tilt-gcs fly "
                         "recorded, else 0)")
-    p.add_argument("--sysid", type=int, default=1, metavar="N", help="system id of the vehicle (default: 1)")
+    p.add_argument("--sysid", type=int, metavar="N",
+                   help="system id of the vehicle (default: every vehicle of the log; a log of several, a swarm's, "
+                        "gets a section per vehicle and a comparison of them)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--animate", action="store_true",
                    help="also write vehicle.gif: the vehicle moving (body, arms, tilted rotors, thrust vectors)")
@@ -191,16 +297,22 @@ def run_command(args) -> int:
         mission = mission_mod.load(args.mission) if args.mission else None
         run = _pick_run(mission, args.run) if mission else None
         start = args.start if args.start is not None else analysis.mission_start_s(tlog, run.name if run else None)
-        evaluation = run.evaluation if run else Evaluation()
         label = f"{Path(args.mission).stem}/{run.name}" if run else tlog.stem
         bounds = certificate.DisturbanceBounds(_non_negative("--force-rate-max", args.force_rate_max),
                                                _non_negative("--moment-rate-max", args.moment_rate_max))
         af = airframe_mod.load(mission.airframe_path) if mission else None
-        result = analysis.analyse(tlog, out, evaluation=evaluation, title=label, start_s=start or 0.0,
-                                  duration_s=run.duration_s if run else None, plots=not args.no_plots,
-                                  info={"mission": args.mission, "run": run.name if run else None,
-                                        "params": run.params if run else None},
-                                  system_id=args.sysid, airframe=af, disturbance_bounds=bounds)
+        judge = dict(evaluation=run.evaluation if run else Evaluation(), start_s=start or 0.0,
+                     duration_s=run.duration_s if run else None, plots=not args.no_plots,
+                     info={"mission": args.mission, "run": run.name if run else None,
+                           "params": run.params if run else None},
+                     airframe=af, disturbance_bounds=bounds)
+        found = flightlog.vehicles(tlog) if args.sysid is None else {args.sysid: {}}
+        if len(found) > 1:   # a swarm's log: a section per vehicle and their comparison
+            if args.animate:
+                raise ValueError(f"--animate draws one vehicle: {tlog} holds systems "
+                                 f"{', '.join(map(str, found))}; pick one with --sysid")
+            return _report_fleet(tlog, out, label, run, start, found, judge)
+        result = analysis.analyse(tlog, out, title=label, system_id=next(iter(found), 1), **judge)
         if args.animate:
             from tiltsitl.analysis import animation  # matplotlib loads only when asked for the animation
 
@@ -221,4 +333,19 @@ def run_command(args) -> int:
     print(f"stability certificate: {HOLDS_TEXT[result.metrics.get('certificate_holds')]}"
           + (f" ({', '.join(failing)})" if failing else ""))
     print(f"results in {out}/ ({page.name})")
+    return EXIT_OK
+
+
+def _report_fleet(tlog: Path, out: Path, label: str, run, start: float | None, found: dict, judge: dict) -> int:
+    """``tilt-gcs report`` of a log of several vehicles: each analysed into ``out/v<system id>/``, then
+    the comparison (``write_fleet_report``); the parameters are those the log last shows per vehicle."""
+    entries = []
+    for sysid, params in found.items():
+        result = analysis.analyse(tlog, out / f"v{sysid}", title=f"{label}: vehicle {sysid}", system_id=sysid, **judge)
+        entries.append(VehicleEntry(sysid, run.name if run else "", result, params))
+    intro = (f"<p>{html.escape(str(tlog))}: systems {', '.join(map(str, found))}; mission time 0 = vehicle time "
+             f"{start or 0.0:.3f} s</p>")
+    page = write_fleet_report(out, f"tilt-gcs report: {label}", intro, entries, judge["plots"])
+    print(fleet_summary(entries))
+    print(f"results in {out}/ ({page.name}, {FLEET_JSON}, v<system id>/)")
     return EXIT_OK

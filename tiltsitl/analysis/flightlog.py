@@ -22,7 +22,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.base.layout import OUT
 from tiltsitl.base.math3d import quat_from_euler
-from tiltsitl.mavlink.wire import POS_IGNORE, RATE_IGNORE, VEL_IGNORE
+from tiltsitl.mavlink.wire import POS_IGNORE, RATE_IGNORE, VEL_IGNORE, statustext_text
 from tiltsitl.telemetry import tlog
 from tiltsitl.telemetry.messages import DEBUG_VECTS
 
@@ -187,6 +187,23 @@ def _attitude_target(msgs: list) -> np.ndarray:
 def _attitude_from_euler(msgs: list) -> np.ndarray:
     """(S, 7) quaternion and rates from ATTITUDE (for logs without ATTITUDE_QUATERNION)."""
     return np.array([[*quat_from_euler(m.roll, m.pitch, m.yaw), m.rollspeed, m.pitchspeed, m.yawspeed] for m in msgs])
+
+
+def vehicles(path: str | Path, component_id: int = mavlink.MAV_COMP_ID_AUTOPILOT1) -> dict[int, dict[str, float]]:
+    """The vehicles of a .tlog (one, or every vehicle of a swarm): system id -> its parameters as the
+    log last shows them (PARAM_VALUE; empty when it holds none), for every system whose component
+    ``component_id`` sent LOCAL_POSITION_NED, sorted by system id."""
+    found: dict[int, dict[str, float]] = {}
+    params: dict[int, dict[str, float]] = {}
+    for msg in tlog.read_messages(path):
+        if msg.get_srcComponent() != component_id:
+            continue
+        kind, sysid = msg.get_type(), msg.get_srcSystem()
+        if kind == "LOCAL_POSITION_NED":
+            found.setdefault(sysid, {})
+        elif kind == "PARAM_VALUE":
+            params.setdefault(sysid, {})[statustext_text(msg.param_id)] = float(msg.param_value)
+    return {k: params.get(k, {}) for k in sorted(found)}
 
 
 def read_tlog(path: str | Path, system_id: int = 1,

@@ -1,0 +1,247 @@
+"""``tilt-gcs fly --vehicles`` and ``tilt-gcs report`` of a swarm: the pure parts (vehicle lists, --vary,
+the comparison table), then the real ``tiltsitl serve --count 3`` over UDP on 127.0.0.1: bad input
+refused with exit 2 before anything arms, three vehicles flying one mission with the mass varied
+over them, the report comparing them, and the swarm's own log of all three split by system id."""
+
+import json
+import math
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+from sitl_support import GCS_COMPONENT, GCS_SYSTEM, Server
+
+from gcs import fleet, report
+from tiltsitl.analysis import flightlog
+from tiltsitl.analysis import results as analysis
+from tiltsitl.analysis.flightlog import FlightData
+from tiltsitl.base.exitcodes import EXIT_OK, EXIT_USAGE
+from tiltsitl.base.math3d import quat_from_euler
+from tiltsitl.mavlink.wire import statustext_text
+from tiltsitl.reference import mission as mission_mod
+from tiltsitl.sitl import swarm
+
+ROOT = Path(__file__).resolve().parents[2]
+MISSION, RUN = "gain_k", "k2"      # a shipped 8 s z step to -3 m from the ground: short, and it hovers at the end
+COUNT, SPEED = 3, "4"
+MASS = (1.0, 1.15, 1.3)            # --vary SIM_MASS_SCALE=1.0:1.3 over three vehicles
+HOVER_TAIL_S = 1.0                 # the last second of the run: hovering at rest at the step's end
+
+
+# --- pure parts ------------------------------------------------------------------------------------
+
+def test_vehicle_lists_take_ranges_and_lists_in_the_order_given():
+    assert fleet.parse_vehicles("1-3,7") == [1, 2, 3, 7]
+    assert fleet.parse_vehicles("5, 2-3") == [5, 2, 3]
+    assert fleet.parse_vehicles("254") == [254]
+
+
+@pytest.mark.parametrize("text, error", [
+    ("1-3,x", "'x' is not a system id or a range"),
+    ("1-", "'1-' is not a system id"),
+    ("1..3", "'1..3' is not a system id"),
+    ("3-1", "runs backwards"),
+    ("0-2", "system ids of a swarm are 1..254"),
+    ("250-255", "system ids of a swarm are 1..254"),
+    ("1-3,2", "vehicle 2 named twice"),
+    ("", "'' is not a system id"),
+])
+def test_a_bad_vehicle_list_names_the_bad_part(text, error):
+    with pytest.raises(fleet.FleetError, match=re.escape(error)):
+        fleet.parse_vehicles(text)
+
+
+def test_vary_spreads_linearly_from_the_first_vehicle_to_the_last():
+    values = fleet.vary_values(["SIM_MASS_SCALE=1.0:1.3", "SIM_J_SCALE=2:1"], 4)
+    # START + (STOP - START) j / (n - 1), written out
+    assert values["SIM_MASS_SCALE"].tolist() == pytest.approx([1.0, 1.1, 1.2, 1.3], abs=1e-15)
+    assert values["SIM_J_SCALE"].tolist() == pytest.approx([2.0, 5 / 3, 4 / 3, 1.0], abs=1e-15)
+    assert fleet.vehicle_params(values, 2) == {"SIM_MASS_SCALE": pytest.approx(1.2), "SIM_J_SCALE": pytest.approx(4 / 3)}
+    assert fleet.vary_values(["SIM_MASS_SCALE=1.2:1.2"], 1)["SIM_MASS_SCALE"].tolist() == [1.2]
+
+
+@pytest.mark.parametrize("specs, count, error", [
+    (["SIM_MAS_SCALE=1:2"], 3, "--vary 'SIM_MAS_SCALE=1:2': unknown parameter 'SIM_MAS_SCALE'; did you mean SIM_MASS_SCALE"),
+    (["SIM_MASS_SCALE=1:2:3"], 3, "expected NAME=START:STOP"),
+    (["SIM_MASS_SCALE"], 3, "expected NAME=START:STOP"),
+    (["SIM_MASS_SCALE=1:x"], 3, "START and STOP must be numbers"),
+    (["SIM_MASS_SCALE=1:99"], 3, "99 is out of range [0.2, 5]"),
+    (["MAV_SYS_ID=1:3"], 3, "not a parameter of the simulation core"),
+    (["SIM_MASS_SCALE=1:2"], 1, "one vehicle takes one value"),
+    (["SIM_MASS_SCALE=1:2", "SIM_MASS_SCALE=1:3"], 3, "given twice"),
+])
+def test_a_bad_vary_is_refused_as_the_sweep_refuses_it(specs, count, error):
+    with pytest.raises(fleet.FleetError, match=re.escape(error)):
+        fleet.vary_values(specs, count)
+
+
+def test_each_vehicle_flies_the_mission_with_its_values_over_the_runs_own():
+    m = mission_mod.load(mission_mod.resolve("case_c"))
+    mine = fleet.vehicle_mission(m, {"SIM_MASS_SCALE": 1.2})
+    assert [r.name for r in mine.runs] == [r.name for r in m.runs]
+    for theirs, ours in zip(m.runs, mine.runs):
+        assert ours.params == {**theirs.params, "SIM_MASS_SCALE": 1.2} and "SIM_MASS_SCALE" not in theirs.params
+        assert ours.initial == theirs.initial and ours.trajectory == theirs.trajectory
+    assert fleet.vehicle_url(3, 100) == f"udpout:127.0.0.1:{14580 + 2 + 100}"
+
+
+def _entry(sysid: int, params: dict, offset_m: float) -> report.VehicleEntry:
+    t = np.linspace(0.0, 1.0, 11)
+    pos = np.zeros((11, 3))
+    pos[:, 0] = offset_m
+    sp = np.zeros((11, 3))
+    q = np.tile(quat_from_euler(0.0, 0.0, 0.0), (11, 1))
+    flight = FlightData(time_s=t, pos_ned_m=pos, quat=q, pos_sp_ned_m=sp, quat_sp=q)
+    return report.VehicleEntry(sysid, "k2", analysis.Analysis(flight, {"position_rms_m": offset_m}), params)
+
+
+def test_the_comparison_table_has_a_row_per_vehicle_and_a_column_per_varied_parameter(tmp_path):
+    entries = [_entry(k, {"SIM_MASS_SCALE": s, "CTL_TYPE": 0.0}, 0.01 * k) for k, s in zip((1, 2, 3), MASS)]
+    assert report.varied_names(entries) == ["SIM_MASS_SCALE"]        # CTL_TYPE is the same for all
+    table = report.fleet_table(entries, ["SIM_MASS_SCALE"])
+    rows = table.split("<tr>")[2:]
+    assert len(rows) == 3 and "<th>SIM_MASS_SCALE</th>" in table
+    assert rows[1].startswith("<td>2</td><td>k2</td><td>1.15</td><td>0.0200</td>")
+    page = report.write_fleet_report(tmp_path, "t", "", entries, plots=True)
+    data = json.loads((tmp_path / report.FLEET_JSON).read_text())
+    assert [r["SIM_MASS_SCALE"] for r in data["vehicles"]] == list(MASS) and data["varied"] == ["SIM_MASS_SCALE"]
+    text = page.read_text()
+    for png in ("overlay_position.png", "overlay_attitude_error.png", "metrics_vs_SIM_MASS_SCALE.png"):
+        assert (tmp_path / png).stat().st_size > 1000 and f'src="{png}"' in text
+    assert text.count("<h2>vehicle ") == 3
+
+
+# --- the real swarm --------------------------------------------------------------------------------
+
+def gcs(*args: str, timeout_s: float = 300.0) -> tuple[int, str, str]:
+    r = subprocess.run([sys.executable, "-m", "gcs.cli", *args], cwd=ROOT, capture_output=True, text=True,
+                       timeout=timeout_s)
+    return r.returncode, r.stdout, r.stderr
+
+
+@pytest.fixture(scope="module")
+def swarm_server(tmp_path_factory):
+    """``tiltsitl serve --count 3`` at x4 logging every vehicle: (server, port offset, its log's path)."""
+    log = tmp_path_factory.mktemp("swarm") / "swarm.tlog"
+    off = swarm.free_port_offset(COUNT)
+    with Server("--count", str(COUNT), "--port-offset", str(off), "--speed", SPEED, "--log", str(log)) as srv:
+        yield srv, off, log
+
+
+def read_param(off: int, sysid: int, name: str, timeout_s: float = 10.0) -> float:
+    """PARAM_REQUEST_READ to vehicle ``sysid`` on its listening port (pymavlink, not our link): its value."""
+    c = mavutil.mavlink_connection(f"udpout:127.0.0.1:{swarm.listen_port(sysid - 1, off)}",
+                                   source_system=GCS_SYSTEM, source_component=GCS_COMPONENT)
+    try:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            c.mav.param_request_read_send(sysid, 1, name.encode(), -1)
+            m = c.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.5)
+            if m is not None and statustext_text(m.param_id) == name and m.get_srcSystem() == sysid:
+                return float(m.param_value)
+        raise AssertionError(f"vehicle {sysid} did not answer PARAM_REQUEST_READ {name}")
+    finally:
+        c.close()
+
+
+def armed_texts(srv, after: int) -> list[str]:
+    """The server's console lines since line ``after`` that say a vehicle armed."""
+    return [line for line in srv.lines[after:] if "Armed in" in line]
+
+
+@pytest.mark.parametrize("args, error", [
+    (("--vehicles", "2-5"), "no heartbeat within 2 s from vehicles 4 (127.0.0.1:{p4}), 5 (127.0.0.1:{p5})"),
+    (("--vehicles", "1-3,x"), "--vehicles '1-3,x': 'x' is not a system id"),
+    (("--vehicles", "1-3", "--vary", "SIM_MAS_SCALE=1:1.3"), "unknown parameter 'SIM_MAS_SCALE'"),
+    (("--vehicles", "1-3", "--vary", "SIM_MASS_SCALE=1:9"), "9 is out of range [0.2, 5]"),
+    (("--vary", "SIM_MASS_SCALE=1:1.3"), "--vary needs --vehicles"),
+])
+def test_bad_input_is_exit_2_before_any_vehicle_arms(swarm_server, tmp_path, args, error):
+    srv, off, _ = swarm_server
+    before = len(srv.lines)
+    rc, _, err = gcs("fly", MISSION, "--run", RUN, "--port-offset", str(off), "--timeout", "2",
+                     "--out", str(tmp_path), *args)
+    ports = {f"p{k}": swarm.listen_port(k - 1, off) for k in (4, 5)}
+    assert rc == EXIT_USAGE and error.format(**ports) in err, err
+    assert not armed_texts(srv, before), srv.lines[before:]
+    assert not any(tmp_path.iterdir())                      # nothing flown, nothing written
+
+
+def test_a_wrong_port_offset_finds_another_system_and_says_so(swarm_server, tmp_path):
+    srv, off, _ = swarm_server
+    # vehicle 3's listening port is vehicle 2's at an offset one lower: system 2 answers where 3 was asked
+    rc, _, err = gcs("fly", MISSION, "--run", RUN, "--vehicles", "3", "--port-offset", str(off - 1),
+                     "--timeout", "5", "--out", str(tmp_path))
+    assert rc == EXIT_USAGE
+    assert f"127.0.0.1:{swarm.listen_port(2, off - 1)} is system 2, not 3" in err, err
+
+
+def hover_motor_rad_s(run_dir: Path, sysid: int) -> float:
+    """Mean rotor speed over the run's last HOVER_TAIL_S (at rest at the step's end), from the vehicle's log."""
+    info = json.loads((run_dir / "metrics.json").read_text())["run_info"]
+    flight = analysis.mission_flight(flightlog.read_tlog(run_dir / "flight.tlog", system_id=sysid),
+                                     info["mission_start_s"], info["duration_s"])
+    tail = flight.time_s >= info["duration_s"] - HOVER_TAIL_S
+    return float(np.mean(flight.motor_rad_s[tail]))
+
+
+def test_three_vehicles_fly_the_mission_with_the_mass_varied_and_one_report_compares_them(swarm_server, tmp_path):
+    srv, off, log = swarm_server
+    out = tmp_path / "fleet"
+    rc, stdout, err = gcs("fly", MISSION, "--run", RUN, "--vehicles", f"1-{COUNT}", "--vary", "SIM_MASS_SCALE=1.0:1.3",
+                          "--port-offset", str(off), "--out", str(out))
+    assert rc == EXIT_OK, err + "\n".join(srv.lines[-30:])
+    assert "SIM_MASS_SCALE = 1, 1.15, 1.3" in err
+    for k in (1, 2, 3):                                     # progress shown per vehicle
+        assert re.search(rf"vehicle +{k}: {RUN}: t = +8\.00 / 8 s", err), err
+
+    # the values as asked, read back from the vehicles themselves (pymavlink, their listening ports)
+    assert [read_param(off, k, "SIM_MASS_SCALE") for k in (1, 2, 3)] == pytest.approx(MASS, abs=1e-6)
+
+    data = json.loads((out / report.FLEET_JSON).read_text())
+    rows = data["vehicles"]
+    assert [r["system_id"] for r in rows] == [1, 2, 3] and data["varied"] == ["SIM_MASS_SCALE"]
+    assert [r["SIM_MASS_SCALE"] for r in rows] == pytest.approx(MASS)
+    page = (out / "report.html").read_text()
+    table = page.split("<table>")[1]
+    assert table.count("<tr>") == 1 + COUNT and "metrics_vs_SIM_MASS_SCALE.png" in page
+    assert all(f"vehicle {k}/{RUN}" in stdout for k in (1, 2, 3))
+    for k, s in zip((1, 2, 3), MASS):                       # each vehicle's own record, with what it flew with
+        m = json.loads((out / f"v{k}" / "metrics.json").read_text())
+        assert m["run_info"]["params"]["SIM_MASS_SCALE"] == pytest.approx(s)
+
+    # physics: in hover the rotors carry m g, thrust ~ n^2, so n scales as sqrt(m) (tilts and wrench shape alike)
+    n = [hover_motor_rad_s(out / f"v{k}", k) for k in (1, 2, 3)]
+    assert [x / n[0] for x in n] == pytest.approx([math.sqrt(s) for s in MASS], rel=2e-3), n
+    # the controller's nominal mass is the first vehicle's: the heavier, the larger the step's transient error
+    e = [r["position_max_m"] for r in rows]
+    assert e[0] < e[1] < e[2], e
+    # each flew from its own spawn point: the swarm's log shows them 3 m apart (grid) at the step's end
+    ends = {k: flightlog.read_tlog(log, system_id=k) for k in (1, 2, 3)}
+    for k, f in ends.items():
+        assert f.pos_ned_m[:, 2].min() < -2.9                # each climbed to the step's -3 m in its own frame
+
+
+def test_report_of_the_swarms_log_splits_by_system_id_and_sysid_picks_one(swarm_server, tmp_path):
+    srv, off, log = swarm_server
+    assert srv.stop() == 0                                  # the log complete and closed
+    rc, stdout, err = gcs("report", str(log), "--out", str(tmp_path / "all"), "--no-plots")
+    assert rc == EXIT_OK, err
+    page = (tmp_path / "all" / "report.html").read_text()
+    assert page.count("<h2>vehicle ") == COUNT and "Comparison of 3 vehicles" in page
+    rows = json.loads((tmp_path / "all" / report.FLEET_JSON).read_text())["vehicles"]
+    assert [r["system_id"] for r in rows] == [1, 2, 3]
+    split = {k: json.loads((tmp_path / "all" / f"v{k}" / "metrics.json").read_text()) for k in (1, 2, 3)}
+    assert all(f"vehicle {k}" in stdout for k in (1, 2, 3))
+    rc, _, err = gcs("report", str(log), "--out", str(tmp_path / "two"), "--sysid", "2", "--no-plots")
+    assert rc == EXIT_OK, err
+    two = json.loads((tmp_path / "two" / "metrics.json").read_text())
+    assert not (tmp_path / "two" / report.FLEET_JSON).exists()
+    numbers = lambda m: {k: v for k, v in m.items() if isinstance(v, float)}  # noqa: E731
+    assert numbers(two) == numbers(split[2]) and numbers(two) != numbers(split[1])
