@@ -163,12 +163,27 @@ class Progress:
         pass
 
 
+class SwarmFlight(Flight):
+    """``Flight`` of one vehicle of the fleet: its --vary values are sent whenever the run's parameters
+    are, also when the vehicle has them already, so every vehicle's echo is checked and in its log."""
+
+    def __init__(self, *args, varied: dict[str, float], **kw):
+        super().__init__(*args, **kw)
+        self.varied = varied
+
+    def set_params(self, wanted: dict[str, float], keep=None) -> None:
+        super().set_params(wanted, keep)
+        for name, value in self.varied.items():
+            if wanted.get(name) == value:   # the run's set (an approach first sets the defaults)
+                self.link.set_param(name, value, on_poll=keep)
+
+
 @dataclass
 class VehicleFlight:
     system_id: int
     params: dict[str, float]
     link: FleetLink
-    flight: Flight
+    flight: SwarmFlight
     results: list[FlownRun] | None = None
     error: BaseException | None = None
     thread: threading.Thread | None = None
@@ -271,8 +286,8 @@ def build(ids: list[int], values: dict[str, np.ndarray], mission, links: dict[in
     vehicles = []
     for j, k in enumerate(ids):
         params = vehicle_params(values, j)
-        flight = Flight(links[k], vehicle_mission(mission, params), out / f"v{k}",
-                        dataclasses.replace(options, plots=False), progress=Progress(k, lines, lock))
+        flight = SwarmFlight(links[k], vehicle_mission(mission, params), out / f"v{k}",
+                             dataclasses.replace(options, plots=False), progress=Progress(k, lines, lock), varied=params)
         vehicles.append(VehicleFlight(k, params, links[k], flight))
     return vehicles
 

@@ -346,7 +346,8 @@ class Flight:
                           "lead_s": flown.lead_s}}
         flown.analysis = analysis.analyse(run_dir / "flight.tlog", run_dir, evaluation=run.evaluation,
                                           title=f"{self.mission.name} / {run.name} (flown)", start_s=flown.start_s,
-                                          duration_s=run.duration_s, plots=self.options.plots, info=info)
+                                          duration_s=run.duration_s, plots=self.options.plots, info=info,
+                                          system_id=self.link.state.system_id or 1)
         return flown
 
     def _fly(self, run, run_dir: Path) -> FlownRun:

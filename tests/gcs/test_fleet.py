@@ -22,10 +22,13 @@ from tiltsitl.analysis import flightlog
 from tiltsitl.analysis import results as analysis
 from tiltsitl.analysis.flightlog import FlightData
 from tiltsitl.base.exitcodes import EXIT_OK, EXIT_USAGE
+from tiltsitl.base import airframe
 from tiltsitl.base.math3d import quat_from_euler
 from tiltsitl.mavlink.wire import statustext_text
 from tiltsitl.reference import mission as mission_mod
 from tiltsitl.sitl import swarm
+from tiltsitl.telemetry import messages as T
+from tiltsitl.telemetry import tlog
 
 ROOT = Path(__file__).resolve().parents[2]
 MISSION, RUN = "gain_k", "k2"      # a shipped 8 s z step to -3 m from the ground: short, and it hovers at the end
@@ -126,12 +129,21 @@ def gcs(*args: str, timeout_s: float = 300.0) -> tuple[int, str, str]:
 
 
 @pytest.fixture(scope="module")
-def swarm_server(tmp_path_factory):
-    """``tiltsitl serve --count 3`` at x4 logging every vehicle: (server, port offset, its log's path)."""
-    log = tmp_path_factory.mktemp("swarm") / "swarm.tlog"
+def swarm_server():
+    """``tiltsitl serve --count 3`` at x4: (server, port offset)."""
     off = swarm.free_port_offset(COUNT)
-    with Server("--count", str(COUNT), "--port-offset", str(off), "--speed", SPEED, "--log", str(log)) as srv:
-        yield srv, off, log
+    with Server("--count", str(COUNT), "--port-offset", str(off), "--speed", SPEED) as srv:
+        yield srv, off
+
+
+@pytest.fixture(scope="module")
+def flown(swarm_server, tmp_path_factory):
+    """``tilt-gcs fly gain_k --run k2 --vehicles 1-3 --vary SIM_MASS_SCALE=1.0:1.3``: (rc, stdout, stderr, out)."""
+    srv, off = swarm_server
+    out = tmp_path_factory.mktemp("fleet")
+    rc, stdout, err = gcs("fly", MISSION, "--run", RUN, "--vehicles", f"1-{COUNT}", "--vary", "SIM_MASS_SCALE=1.0:1.3",
+                          "--port-offset", str(off), "--out", str(out))
+    return rc, stdout, err + "\n".join(srv.lines[-30:]), out
 
 
 def read_param(off: int, sysid: int, name: str, timeout_s: float = 10.0) -> float:
@@ -163,7 +175,7 @@ def armed_texts(srv, after: int) -> list[str]:
     (("--vary", "SIM_MASS_SCALE=1:1.3"), "--vary needs --vehicles"),
 ])
 def test_bad_input_is_exit_2_before_any_vehicle_arms(swarm_server, tmp_path, args, error):
-    srv, off, _ = swarm_server
+    srv, off = swarm_server
     before = len(srv.lines)
     rc, _, err = gcs("fly", MISSION, "--run", RUN, "--port-offset", str(off), "--timeout", "2",
                      "--out", str(tmp_path), *args)
@@ -174,7 +186,7 @@ def test_bad_input_is_exit_2_before_any_vehicle_arms(swarm_server, tmp_path, arg
 
 
 def test_a_wrong_port_offset_finds_another_system_and_says_so(swarm_server, tmp_path):
-    srv, off, _ = swarm_server
+    srv, off = swarm_server
     # vehicle 3's listening port is vehicle 2's at an offset one lower: system 2 answers where 3 was asked
     rc, _, err = gcs("fly", MISSION, "--run", RUN, "--vehicles", "3", "--port-offset", str(off - 1),
                      "--timeout", "5", "--out", str(tmp_path))
@@ -191,12 +203,10 @@ def hover_motor_rad_s(run_dir: Path, sysid: int) -> float:
     return float(np.mean(flight.motor_rad_s[tail]))
 
 
-def test_three_vehicles_fly_the_mission_with_the_mass_varied_and_one_report_compares_them(swarm_server, tmp_path):
-    srv, off, log = swarm_server
-    out = tmp_path / "fleet"
-    rc, stdout, err = gcs("fly", MISSION, "--run", RUN, "--vehicles", f"1-{COUNT}", "--vary", "SIM_MASS_SCALE=1.0:1.3",
-                          "--port-offset", str(off), "--out", str(out))
-    assert rc == EXIT_OK, err + "\n".join(srv.lines[-30:])
+def test_three_vehicles_fly_the_mission_with_the_mass_varied_and_one_report_compares_them(swarm_server, flown):
+    srv, off = swarm_server
+    rc, stdout, err, out = flown
+    assert rc == EXIT_OK, err
     assert "SIM_MASS_SCALE = 1, 1.15, 1.3" in err
     for k in (1, 2, 3):                                     # progress shown per vehicle
         assert re.search(rf"vehicle +{k}: {RUN}: t = +8\.00 / 8 s", err), err
@@ -210,33 +220,64 @@ def test_three_vehicles_fly_the_mission_with_the_mass_varied_and_one_report_comp
     assert [r["SIM_MASS_SCALE"] for r in rows] == pytest.approx(MASS)
     page = (out / "report.html").read_text()
     table = page.split("<table>")[1]
-    assert table.count("<tr>") == 1 + COUNT and "metrics_vs_SIM_MASS_SCALE.png" in page
+    assert table.count("<tr>") == 1 + COUNT and 'src="metrics_vs_SIM_MASS_SCALE.png"' in page
     assert all(f"vehicle {k}/{RUN}" in stdout for k in (1, 2, 3))
     for k, s in zip((1, 2, 3), MASS):                       # each vehicle's own record, with what it flew with
-        m = json.loads((out / f"v{k}" / "metrics.json").read_text())
+        m = json.loads((out / f"v{k}" / RUN / "metrics.json").read_text())
         assert m["run_info"]["params"]["SIM_MASS_SCALE"] == pytest.approx(s)
 
-    # physics: in hover the rotors carry m g, thrust ~ n^2, so n scales as sqrt(m) (tilts and wrench shape alike)
-    n = [hover_motor_rad_s(out / f"v{k}", k) for k in (1, 2, 3)]
-    assert [x / n[0] for x in n] == pytest.approx([math.sqrt(s) for s in MASS], rel=2e-3), n
-    # the controller's nominal mass is the first vehicle's: the heavier, the larger the step's transient error
-    e = [r["position_max_m"] for r in rows]
-    assert e[0] < e[1] < e[2], e
-    # each flew from its own spawn point: the swarm's log shows them 3 m apart (grid) at the step's end
-    ends = {k: flightlog.read_tlog(log, system_id=k) for k in (1, 2, 3)}
-    for k, f in ends.items():
-        assert f.pos_ned_m[:, 2].min() < -2.9                # each climbed to the step's -3 m in its own frame
+    hover = {k: hover_tail(out / f"v{k}" / RUN, k) for k in (1, 2, 3)}
+    # in hover the rotors carry m g and thrust ~ n^2 at unchanged tilts: n scales as sqrt(m)
+    af = airframe.load()
+    n = [float(np.mean(hover[k].motor_rad_s)) for k in (1, 2, 3)]
+    assert [x / n[0] for x in n] == pytest.approx([math.sqrt(s) for s in MASS], rel=1e-3), n
+    # ... level, rotors untilted: four of them carry s m0 g, each kf n^2
+    assert n == pytest.approx([math.sqrt(s * af.mass_kg * af.gravity_m_s2 / (4 * af.kf_n_s2)) for s in MASS], rel=1e-3)
+    # the controller's nominal mass m0 is the first vehicle's: the observer takes up the extra weight
+    # (s - 1) m0 g as a downward (NED +z) disturbance force
+    eso_z = [float(np.mean(hover[k].eso_force_ned_n[:, 2])) for k in (1, 2, 3)]
+    assert eso_z == pytest.approx([(s - 1.0) * af.mass_kg * af.gravity_m_s2 for s in MASS], abs=0.02), eso_z
+    # each climbed to the step's 3 m above its own spawn point: the swarm's 3 m grid, kept in the air
+    places = {k: global_place(out / f"v{k}" / RUN / "flight.tlog", k) for k in (1, 2, 3)}
+    east_m = lambda a, b: math.radians((places[b][1] - places[a][1]) / 1e7) * T.EARTH_RADIUS_M * math.cos(  # noqa: E731
+        math.radians(places[a][0] / 1e7))
+    north_m = lambda a, b: math.radians((places[b][0] - places[a][0]) / 1e7) * T.EARTH_RADIUS_M  # noqa: E731
+    assert east_m(1, 2) == pytest.approx(3.0, abs=0.05) and north_m(1, 2) == pytest.approx(0.0, abs=0.05)
+    assert north_m(1, 3) == pytest.approx(3.0, abs=0.05) and east_m(1, 3) == pytest.approx(0.0, abs=0.05)
+    assert all(p[2] == pytest.approx(3000, abs=20) for p in places.values()), places
 
 
-def test_report_of_the_swarms_log_splits_by_system_id_and_sysid_picks_one(swarm_server, tmp_path):
-    srv, off, log = swarm_server
-    assert srv.stop() == 0                                  # the log complete and closed
+def hover_tail(run_dir: Path, sysid: int) -> FlightData:
+    """The run's last HOVER_TAIL_S (at rest at the step's end) from the vehicle's own log."""
+    info = json.loads((run_dir / "metrics.json").read_text())["run_info"]
+    flight = analysis.mission_flight(flightlog.read_tlog(run_dir / "flight.tlog", system_id=sysid),
+                                     info["mission_start_s"], info["duration_s"])
+    return analysis.mission_flight(flight, info["duration_s"] - HOVER_TAIL_S)
+
+
+def global_place(path: Path, sysid: int) -> tuple[float, float, float]:
+    """(lat, lon in 1e-7 deg, relative altitude in mm): the median of the vehicle's GLOBAL_POSITION_INT
+    while it hovered near 3 m up (above 2.95 m)."""
+    up = np.array([(m.lat, m.lon, m.relative_alt) for m in tlog.read_messages(path)
+                   if m.get_type() == "GLOBAL_POSITION_INT" and m.get_srcSystem() == sysid and m.relative_alt > 2950])
+    return tuple(np.median(up, axis=0))
+
+
+def test_report_of_a_log_of_three_vehicles_splits_by_system_id_and_sysid_picks_one(flown, tmp_path):
+    rc, _, err, out = flown
+    assert rc == EXIT_OK, err
+    # one log of all three: the vehicles' own logs one after the other (a .tlog is a sequence of records)
+    log = tmp_path / "three.tlog"
+    log.write_bytes(b"".join((out / f"v{k}" / RUN / "flight.tlog").read_bytes() for k in (1, 2, 3)))
     rc, stdout, err = gcs("report", str(log), "--out", str(tmp_path / "all"), "--no-plots")
     assert rc == EXIT_OK, err
     page = (tmp_path / "all" / "report.html").read_text()
     assert page.count("<h2>vehicle ") == COUNT and "Comparison of 3 vehicles" in page
-    rows = json.loads((tmp_path / "all" / report.FLEET_JSON).read_text())["vehicles"]
-    assert [r["system_id"] for r in rows] == [1, 2, 3]
+    data = json.loads((tmp_path / "all" / report.FLEET_JSON).read_text())
+    assert [r["system_id"] for r in data["vehicles"]] == [1, 2, 3]
+    # the parameters compared are those the log shows (each link fetched its vehicle's list)
+    assert data["varied"] == ["SIM_MASS_SCALE"]
+    assert [r["SIM_MASS_SCALE"] for r in data["vehicles"]] == pytest.approx(MASS, abs=1e-6)
     split = {k: json.loads((tmp_path / "all" / f"v{k}" / "metrics.json").read_text()) for k in (1, 2, 3)}
     assert all(f"vehicle {k}" in stdout for k in (1, 2, 3))
     rc, _, err = gcs("report", str(log), "--out", str(tmp_path / "two"), "--sysid", "2", "--no-plots")
@@ -245,3 +286,5 @@ def test_report_of_the_swarms_log_splits_by_system_id_and_sysid_picks_one(swarm_
     assert not (tmp_path / "two" / report.FLEET_JSON).exists()
     numbers = lambda m: {k: v for k, v in m.items() if isinstance(v, float)}  # noqa: E731
     assert numbers(two) == numbers(split[2]) and numbers(two) != numbers(split[1])
+    rc, _, err = gcs("report", str(log), "--out", str(tmp_path / "gif"), "--animate")
+    assert rc == EXIT_USAGE and "holds systems 1, 2, 3; pick one with --sysid" in err
