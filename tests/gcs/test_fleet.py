@@ -6,8 +6,10 @@ over them, the report comparing them, and the swarm's own log of all three split
 import json
 import math
 import re
+import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -21,7 +23,7 @@ from gcs import fleet, report
 from tiltsitl.analysis import flightlog
 from tiltsitl.analysis import results as analysis
 from tiltsitl.analysis.flightlog import FlightData
-from tiltsitl.base.exitcodes import EXIT_OK, EXIT_USAGE
+from tiltsitl.base.exitcodes import EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 from tiltsitl.base import airframe
 from tiltsitl.base.math3d import quat_from_euler
 from tiltsitl.mavlink.wire import statustext_text
@@ -288,3 +290,28 @@ def test_report_of_a_log_of_three_vehicles_splits_by_system_id_and_sysid_picks_o
     assert numbers(two) == numbers(split[2]) and numbers(two) != numbers(split[1])
     rc, _, err = gcs("report", str(log), "--out", str(tmp_path / "gif"), "--animate")
     assert rc == EXIT_USAGE and "holds systems 1, 2, 3; pick one with --sysid" in err
+
+
+def test_ctrl_c_lands_every_vehicle_and_exits_130(swarm_server, flown, tmp_path):
+    srv, off = swarm_server
+    proc = subprocess.Popen([sys.executable, "-m", "gcs.cli", "fly", MISSION, "--run", RUN, "--vehicles", f"1-{COUNT}",
+                             "--port-offset", str(off), "--out", str(tmp_path), "--no-plots"],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    seen: list[str] = []
+    reader = threading.Thread(target=lambda: seen.extend(iter(lambda: proc.stderr.read(1), "")), daemon=True)
+    reader.start()
+    airborne = [re.compile(rf"vehicle +{k}: {RUN}: t = +[1-7]\.") for k in (1, 2, 3)]
+    deadline = time.monotonic() + 120
+    while not all(p.search("".join(seen)) for p in airborne):
+        assert proc.poll() is None and time.monotonic() < deadline, "".join(seen)
+        time.sleep(0.05)
+    before = len(srv.lines)
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(60) == EXIT_INTERRUPTED, "".join(seen)
+    reader.join(10)
+    assert "interrupted" in "".join(seen)
+    landed = [line for line in srv.lines[before:] if "Landing complete, disarmed" in line]
+    assert sorted(int(re.search(r"vehicle (\d+):", line).group(1)) for line in landed) == [1, 2, 3], srv.lines[before:]
+    for k in (1, 2, 3):                                     # each vehicle's log kept, readable, up to the landing
+        f = flightlog.read_tlog(tmp_path / f"v{k}" / RUN / "flight.tlog", system_id=k)
+        assert f.pos_ned_m[:, 2].min() < -0.5 and f.pos_ned_m[-1, 2] == pytest.approx(0.0, abs=0.01)
