@@ -344,6 +344,8 @@ def run_command(args) -> int:
 
     out = Path(args.out)
     try:
+        if getattr(args, "signing_key", None):
+            raise FleetError("--signing-key flies one vehicle; with --vehicles the links are not signed yet")
         ids = parse_vehicles(args.vehicles)
         values = vary_values(args.vary or [], len(ids))
         if Path(args.mission).suffix in PLAN_SUFFIXES:

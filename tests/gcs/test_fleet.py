@@ -175,6 +175,8 @@ def armed_texts(srv, after: int) -> list[str]:
     (("--vehicles", "1-3", "--vary", "SIM_MAS_SCALE=1:1.3"), "unknown parameter 'SIM_MAS_SCALE'"),
     (("--vehicles", "1-3", "--vary", "SIM_MASS_SCALE=1:9"), "9 is out of range [0.2, 5]"),
     (("--vary", "SIM_MASS_SCALE=1:1.3"), "--vary needs --vehicles"),
+    (("--vehicles", "1-3", "--signing-key", "key.txt"), "with --vehicles the links are not signed yet"),
+    (("--vehicles", "1-3", "--run", "k9"), "no run named k9"),
 ])
 def test_bad_input_is_exit_2_before_any_vehicle_arms(swarm_server, tmp_path, args, error):
     srv, off = swarm_server
@@ -288,6 +290,8 @@ def test_report_of_a_log_of_three_vehicles_splits_by_system_id_and_sysid_picks_o
     assert not (tmp_path / "two" / report.FLEET_JSON).exists()
     numbers = lambda m: {k: v for k, v in m.items() if isinstance(v, float)}  # noqa: E731
     assert numbers(two) == numbers(split[2]) and numbers(two) != numbers(split[1])
+    rc, _, err = gcs("report", str(log), "--out", str(tmp_path / "seven"), "--sysid", "7", "--no-plots")
+    assert rc == EXIT_USAGE and "no LOCAL_POSITION_NED from system 7 component 1" in err, err
     rc, _, err = gcs("report", str(log), "--out", str(tmp_path / "gif"), "--animate")
     assert rc == EXIT_USAGE and "holds systems 1, 2, 3; pick one with --sysid" in err
 
