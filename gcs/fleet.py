@@ -287,7 +287,8 @@ def build(ids: list[int], values: dict[str, np.ndarray], mission, links: dict[in
     for j, k in enumerate(ids):
         params = vehicle_params(values, j)
         flight = SwarmFlight(links[k], vehicle_mission(mission, params), out / f"v{k}",
-                             dataclasses.replace(options, plots=False), progress=Progress(k, lines, lock), varied=params)
+                             dataclasses.replace(options, plots=False), progress=Progress(k, lines, lock),
+                             varied=params)
         vehicles.append(VehicleFlight(k, params, links[k], flight))
     return vehicles
 

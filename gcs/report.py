@@ -154,7 +154,8 @@ def write_page(path: Path, title: str, intro: str, missions: list[MissionEntry])
 # --- several vehicles of a swarm: one comparison ------------------------------------------------------
 
 FLEET_JSON = "fleet.json"
-FLEET_KEYS = tuple(dict.fromkeys([key for key, _, _ in COLUMNS] + ["final_position_error_m", "final_attitude_error_deg"]))
+FLEET_KEYS = tuple(dict.fromkeys([key for key, _, _ in COLUMNS]
+                                 + ["final_position_error_m", "final_attitude_error_deg"]))
 FLEET_OVERLAY = ("position", "attitude_error")
 
 
@@ -254,8 +255,8 @@ def add_parser(subparsers) -> None:
         description="Read a .tlog, write metrics.json, the figures and report.html into --out. With --mission "
                     "(and --run for a mission of several runs) the metrics use that run's evaluation window on "
                     "mission time: t = 0 where its reference started, as `tilt-gcs fly` marked it in its log, "
-                    "or --start on the vehicle's clock. A log of several vehicles (a swarm's) gets a folder per vehicle "
-                    "(--out/v<system id>/) and report.html comparing them; --sysid picks one.")
+                    "or --start on the vehicle's clock. A log of several vehicles (a swarm's) gets a folder per "
+                    "vehicle (--out/v<system id>/) and report.html comparing them; --sysid picks one.")
     p.add_argument("tlog", help="the log (.tlog)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--mission", metavar="M.toml", help="judge the flight as this mission's run")

@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 from pymavlink import mavutil
-from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import GCS_COMPONENT, GCS_SYSTEM, Server
 
 from gcs import fleet, report
@@ -67,12 +66,14 @@ def test_vary_spreads_linearly_from_the_first_vehicle_to_the_last():
     # START + (STOP - START) j / (n - 1), written out
     assert values["SIM_MASS_SCALE"].tolist() == pytest.approx([1.0, 1.1, 1.2, 1.3], abs=1e-15)
     assert values["SIM_J_SCALE"].tolist() == pytest.approx([2.0, 5 / 3, 4 / 3, 1.0], abs=1e-15)
-    assert fleet.vehicle_params(values, 2) == {"SIM_MASS_SCALE": pytest.approx(1.2), "SIM_J_SCALE": pytest.approx(4 / 3)}
+    assert fleet.vehicle_params(values, 2) == {"SIM_MASS_SCALE": pytest.approx(1.2),
+                                               "SIM_J_SCALE": pytest.approx(4 / 3)}
     assert fleet.vary_values(["SIM_MASS_SCALE=1.2:1.2"], 1)["SIM_MASS_SCALE"].tolist() == [1.2]
 
 
 @pytest.mark.parametrize("specs, count, error", [
-    (["SIM_MAS_SCALE=1:2"], 3, "--vary 'SIM_MAS_SCALE=1:2': unknown parameter 'SIM_MAS_SCALE'; did you mean SIM_MASS_SCALE"),
+    (["SIM_MAS_SCALE=1:2"], 3,
+     "--vary 'SIM_MAS_SCALE=1:2': unknown parameter 'SIM_MAS_SCALE'; did you mean SIM_MASS_SCALE"),
     (["SIM_MASS_SCALE=1:2:3"], 3, "expected NAME=START:STOP"),
     (["SIM_MASS_SCALE"], 3, "expected NAME=START:STOP"),
     (["SIM_MASS_SCALE=1:x"], 3, "START and STOP must be numbers"),
