@@ -346,7 +346,8 @@ class Flight:
                           "lead_s": flown.lead_s}}
         flown.analysis = analysis.analyse(run_dir / "flight.tlog", run_dir, evaluation=run.evaluation,
                                           title=f"{self.mission.name} / {run.name} (flown)", start_s=flown.start_s,
-                                          duration_s=run.duration_s, plots=self.options.plots, info=info)
+                                          duration_s=run.duration_s, plots=self.options.plots, info=info,
+                                          system_id=self.link.state.system_id or 1)
         return flown
 
     def _fly(self, run, run_dir: Path) -> FlownRun:
@@ -550,7 +551,8 @@ DEFAULT_URL = "udpin:127.0.0.1:14550"   # where `tiltsitl serve` (and PX4 SITL) 
 PLAN_SUFFIXES = (".plan", ".waypoints", ".txt")
 
 
-def add_parser(subparsers) -> None:
+def add_parser(subparsers):
+    """Register ``fly``; returns its parser (``gcs.fleet`` adds the options for several vehicles)."""
     p = subparsers.add_parser(
         "fly", help="fly a mission file over MAVLink; record flight.tlog, write metrics.json and figures",
         description="Fly every run of a mission file (or those named by --run) on a vehicle over MAVLink: set "
@@ -572,6 +574,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing with the passphrase in FILE (as `tiltsitl serve --signing-key FILE`)")
     p.set_defaults(func=run_command)
+    return p
 
 
 def run_command(args) -> int:
