@@ -31,6 +31,8 @@ from tiltsitl.sitl import swarm
 from tiltsitl.telemetry import messages as T
 from tiltsitl.telemetry import tlog
 
+pytestmark = pytest.mark.slow(60)  # about 60 s on an idle machine: started early in a parallel run
+
 ROOT = Path(__file__).resolve().parents[2]
 MISSION, RUN = "gain_k", "k2"      # a shipped 8 s z step to -3 m from the ground: short, and it hovers at the end
 COUNT, SPEED = 3, "4"
