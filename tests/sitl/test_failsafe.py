@@ -1,5 +1,5 @@
 """Failsafes (``flight.failsafes``) and actuator reports (``flight.actuators``): setpoint loss (HOLD, then
-COM_OBL_RC_ACT after COM_FAIL_ACT_T), GCS link loss (COM_DL_LOSS_T, NAV_DLL_ACT), saturation told in
+COM_OBL_RC_ACT after COM_FAIL_ACT_T), GCS link loss (COM_DL_LOSS_T, NAV_DLL_ACT), Return as AUTO.RTL, saturation told in
 STATUSTEXT and SYS_STATUS (a failed motor: tests/core/test_motor_failure.py).
 
 The timing is tested on the vehicle logic alone (OUT rows made by hand, simulation time passed in);
@@ -84,14 +84,40 @@ def test_setpoint_loss_holds_then_lands_after_com_fail_act_t():
     assert any("LAND after 5 s of HOLD" in t for t in c.texts)
 
 
-@pytest.mark.parametrize("action, mode, said", [(5, modes.HOLD, "HOLD (COM_OBL_RC_ACT)"),
-                                                (3, modes.LAND, "Return (no RTL: LAND here)")])
-def test_com_obl_rc_act_hold_stays_and_return_lands_here(action, mode, said):
+@pytest.mark.parametrize("action, mode, said", [
+    (5, modes.HOLD, "HOLD (COM_OBL_RC_ACT)"),
+    (4, modes.LAND, "Failsafe: LAND after 1 s of HOLD (COM_FAIL_ACT_T, COM_OBL_RC_ACT)"),
+    (3, modes.RTL, "Failsafe: Return (AUTO.RTL) after 1 s of HOLD (COM_FAIL_ACT_T, COM_OBL_RC_ACT)")])
+def test_com_obl_rc_act_hold_stays_land_lands_and_return_is_rtl(action, mode, said):
     c = Clock(COM_OBL_RC_ACT=action, COM_FAIL_ACT_T=1.0)
     c.offboard()
     c.run(4.0)
     assert c.v.mode == mode
     assert any(said in t for t in c.texts), c.texts
+    if mode == modes.RTL:   # the real RTL: climbing from 2 m to RTL_RETURN_ALT where it is, failsafe in force
+        assert c.v.auto.rtl is not None and c.v.failsafes.in_force == failsafes.OFFBOARD_LOSS
+        pos, _ = c.v.auto.target(modes.RTL, c.t + 60.0)
+        assert pos.pos_ned_m == pytest.approx((0.0, 0.0, 1.0))   # within RTL_MIN_DIST of home: down here
+        far = Clock(COM_OBL_RC_ACT=3, COM_FAIL_ACT_T=0.0)
+        far.row[OUT["pos_ned_m"]] = (20.0, 0.0, -2.0)
+        far.offboard()
+        far.run(1.05)
+        assert far.v.mode == modes.RTL and far.v.auto.rtl.places == [(20.0, 0.0, -30.0), (0.0, 0.0, -30.0),
+                                                                     (0.0, 0.0, 1.0)]
+        assert any("Return (AUTO.RTL) (COM_OBL_RC_ACT)" in t for t in far.texts), far.texts
+
+
+def test_nav_dll_act_2_returns_and_a_return_in_progress_goes_on():
+    c = Clock(NAV_DLL_ACT=2, COM_DL_LOSS_T=1.0, COM_FAIL_ACT_T=1.0)
+    c.v.failsafes.gcs_heartbeat(0.0)
+    c.run(2.5)
+    assert c.v.mode == modes.RTL and c.v.failsafes.in_force == failsafes.LINK_LOSS
+    assert any("Failsafe: Return (AUTO.RTL) after 1 s of HOLD (COM_FAIL_ACT_T, NAV_DLL_ACT)" in t for t in c.texts)
+    d = Clock(NAV_DLL_ACT=2, COM_DL_LOSS_T=1.0)
+    d.v.failsafes.gcs_heartbeat(0.0)
+    assert d.v.set_mode(0.0, modes.RTL) == mavlink.MAV_RESULT_ACCEPTED
+    d.run(2.0)
+    assert d.v.mode == modes.RTL and any("Return goes on" in t for t in d.texts), d.texts
 
 
 def test_com_fail_act_t_zero_lands_at_once():
@@ -193,13 +219,13 @@ def test_setpoint_loss_chain_on_the_core_ends_landed_and_disarmed():
     b.run(2.0, each=lambda: b.send(position_target(0.5, 0.0, -2.5)))
     b.run(2.5)
     assert b.vehicle.mode == modes.LAND
-    b.run(5.0)
+    b.run(9.0)   # 3.6 s down at MPC_LAND_SPEED, landed 5/3 LNDMC_TRIG_TIME later, disarmed COM_DISARM_LAND after
     assert not b.vehicle.armed and b.vehicle.landed
     texts = b.texts()
     assert [t for t in texts if t.startswith("Failsafe")][:2] == [
         "Failsafe: no offboard setpoint for 1 s (COM_OF_LOSS_T): HOLD, LAND in 1 s (COM_OBL_RC_ACT)",
         "Failsafe: LAND after 1 s of HOLD (COM_FAIL_ACT_T, COM_OBL_RC_ACT)"]
-    assert "Landing complete, disarmed" in texts
+    assert "Landing complete, disarmed after 2 s (COM_DISARM_LAND)" in texts
 
 
 def sys_status(b):

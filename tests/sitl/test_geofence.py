@@ -115,7 +115,7 @@ def test_a_setpoint_beyond_the_fence_is_refused_on_the_vehicle_and_accepted_with
 @pytest.mark.parametrize("action, mode, armed", [
     (geofence.WARN, modes.OFFBOARD, True),
     (geofence.HOLD, modes.HOLD, True),
-    (geofence.RETURN, modes.LAND, True),
+    (geofence.RETURN, modes.RTL, True),
     (geofence.TERMINATE, modes.OFFBOARD, False),
     (geofence.LAND, modes.LAND, True),
 ])

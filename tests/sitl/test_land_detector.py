@@ -33,7 +33,7 @@ def test_offboard_touchdown_goes_contact_maybe_landed_landed_then_disarms_after_
     assert maybe - contact >= trig / 3 - 0.01 and landed - maybe >= trig - 0.01
     assert abs(disarmed - landed - b.store.get("COM_DISARM_LAND")) < 0.01
     assert b.vehicle.mode == modes.OFFBOARD
-    assert "Landed: disarmed after 2 s (COM_DISARM_LAND)" in b.texts()
+    assert "Landed, disarmed after 2 s (COM_DISARM_LAND)" in b.texts()
     states = [s for *_, s in trace]
     assert C.MAV_LANDED_STATE_ON_GROUND in states and states[0] == C.MAV_LANDED_STATE_IN_AIR
     assert [m for m in b.read() + b.inbox if m.get_type() == "EXTENDED_SYS_STATE"][-1].landed_state \

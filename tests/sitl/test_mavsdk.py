@@ -92,7 +92,7 @@ async def flight(port: int):
             assert abs((await drone.position()).down_m) < 0.01
             texts = srv.console()
         assert srv.returncode == 0
-        assert "Landing complete, disarmed" in texts
+        assert "Landing complete, disarmed after 2 s (COM_DISARM_LAND)" in texts
 
 
 async def _is(getter, value):

@@ -101,7 +101,7 @@ async def mission_plugin_flight(port):
     assert math.hypot(end[0], end[1]) < 0.2 and abs(end[2]) < 0.05, end   # RTL landed at home
     currents = [c for c, _ in seen]
     assert currents == sorted(currents) and currents[-1] == len(plan) and {t for _, t in seen} == {len(plan)}
-    assert "Mission complete: landed, disarmed" in texts
+    assert "Mission complete: landed, disarmed after 2 s (COM_DISARM_LAND)" in texts
 
 
 def test_mavsdk_mission_upload_download_start_progress_finished_and_rtl_after():
@@ -164,7 +164,7 @@ async def action_flight(port):
     steady = radii[len(radii) // 2:]
     assert max(abs(r - 4.0) for r in steady) < 0.15, (min(steady), max(steady))
     assert math.hypot(end[0], end[1]) < 0.2 and abs(end[2]) < 0.05
-    assert "Return complete: landed, disarmed" in texts
+    assert "Return complete: landed, disarmed after 2 s (COM_DISARM_LAND)" in texts
 
 
 async def _height_above(tel, h):

@@ -80,7 +80,7 @@ def test_takeoff_waypoint_with_hold_and_yaw_then_land_from_the_ground():
                item(2, C.MAV_CMD_NAV_LAND, north=4.0, z=0.0)])
     rows = fly(b, 60.0)
     assert reached(b) == [0, 1, 2]
-    assert "Mission complete: landed, disarmed" in b.texts()
+    assert "Mission complete: landed, disarmed after 2 s (COM_DISARM_LAND)" in b.texts()
     assert np.allclose(rows[-1][2], [4.0, 0.0, 0.0], atol=0.05)
     hold = last_of(rows, 1, 2.0)                         # the 2 s hold at the waypoint
     assert all(np.linalg.norm(r[2] - [4.0, 0.0, -3.0]) < 0.3 for r in hold)
@@ -177,7 +177,7 @@ def test_rtl_climbs_to_the_return_altitude_returns_and_lands_at_home_or_the_near
     assert math.dist(top[2][:2], (12.0, 4.0)) < 0.2      # the climb happens where it was
     dest = (3.0, 3.0) if rally else (0.0, 0.0)
     assert math.dist(b.pos_ned_m[:2], dest) < 0.1 and abs(b.pos_ned_m[2]) < 0.01
-    assert "Return complete: landed, disarmed" in b.texts()
+    assert "Return complete: landed, disarmed after 2 s (COM_DISARM_LAND)" in b.texts()
 
 
 def test_rtl_near_home_returns_at_its_height():

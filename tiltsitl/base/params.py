@@ -112,12 +112,12 @@ PARAMS: tuple[Param, ...] = tuple(
         Param("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "s", "offboard setpoint loss timeout before failsafe HOLD",
               in_row=False),
         # failsafes after PX4's (sitl/flight/failsafes.py): HOLD for COM_FAIL_ACT_T, then the action
-        Param("COM_OBL_RC_ACT", 4, 3, 5, "", "offboard loss action after the hold: 3 Return (lands here), 4 Land, "
+        Param("COM_OBL_RC_ACT", 4, 3, 5, "", "offboard loss action after the hold: 3 Return (AUTO.RTL), 4 Land, "
               "5 Hold", True, in_row=False),
         Param("COM_FAIL_ACT_T", 5.0, 0.0, 25.0, "s", "failsafe HOLD before the action (0: act at once)", in_row=False),
         Param("COM_DL_LOSS_T", 10.0, 1.0, 300.0, "s", "GCS heartbeat loss timeout (wall-clock seconds of the link)",
               in_row=False),
-        Param("NAV_DLL_ACT", 0, 0, 3, "", "GCS link loss action: 0 none (PX4's default), 1 Hold, 2 Return (lands here), 3 Land",
+        Param("NAV_DLL_ACT", 0, 0, 3, "", "GCS link loss action: 0 none (PX4's default), 1 Hold, 2 Return (AUTO.RTL), 3 Land",
               True, in_row=False),
         # --- the SITL shell (tiltsitl serve); PX4's names where PX4 has the parameter ---
         Param("MAV_SYS_ID", 1, 1, 254, "", "MAVLink system id of the vehicle", True, in_row=False),
@@ -155,14 +155,15 @@ PARAMS: tuple[Param, ...] = tuple(
               "weight", in_row=False),
         Param("LNDMC_TRIG_TIME", 1.0, 0.1, 10.0, "s", "land detector: how long maybe landed lasts before landed",
               in_row=False),
-        Param("COM_DISARM_LAND", 2.0, -1.0, 20.0, "s", "disarm this long after a landing, in any mode (-1: never)",
+        Param("COM_DISARM_LAND", 2.0, -1.0, 20.0, "s", "disarm this long after the land detector says landed, "
+              "in every mode (AUTO.LAND, MISSION, RTL, OFFBOARD, POSCTL...); 0 or less: never (PX4)",
               in_row=False),
         Param("COM_DISARM_PRFLT", 10.0, -1.0, 60.0, "s", "disarm when armed on the ground this long without "
               "taking off (-1: never)", in_row=False),
         # geofence around home (sitl/geofence.py), PX4's names and meanings; a limit of 0 disables it. Unlike
         # PX4 (0: off) the limits are on by default, generous for the paper's flights (within 10 m of home).
-        Param("GF_ACTION", 2, 0, 5, "", "geofence breach action: 0 none, 1 warning, 2 Hold, 3 Return (lands "
-              "here), 4 Terminate (motors off), 5 Land; 0 also accepts setpoints beyond the fence", True,
+        Param("GF_ACTION", 2, 0, 5, "", "geofence breach action: 0 none, 1 warning, 2 Hold, 3 Return "
+              "(AUTO.RTL), 4 Terminate (motors off), 5 Land; 0 also accepts setpoints beyond the fence", True,
               in_row=False),
         Param("GF_MAX_HOR_DIST", 100.0, 0.0, 10000.0, "m", "geofence: horizontal distance from home (0: none)",
               in_row=False),

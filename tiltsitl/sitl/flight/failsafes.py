@@ -2,13 +2,16 @@
 heartbeat shows MAV_STATE_CRITICAL while one is in force):
 
 * Offboard loss: in OFFBOARD, no setpoint of either kind for COM_OF_LOSS_T -> HOLD; after a further
-  COM_FAIL_ACT_T in that HOLD, the action COM_OBL_RC_ACT (4 Land, 3 Return, 5 Hold: stay).
+  COM_FAIL_ACT_T in that HOLD, the action COM_OBL_RC_ACT (PX4's values: 3 Return, 4 Land, 5 Hold: stay;
+  its 0-2 fly by RC sticks and 6-7 stop the motors, which this vehicle does not offer as failsafes).
 * GCS link loss: armed, a GCS has been heard (a HEARTBEAT of MAV_TYPE_GCS, ``gcs_heartbeat``) and
-  none for COM_DL_LOSS_T -> HOLD, then after COM_FAIL_ACT_T the action NAV_DLL_ACT (3 Land, 2 Return,
-  1 Hold: stay, 0 no failsafe). COM_DL_LOSS_T counts seconds of the link, which beats once a wall
+  none for COM_DL_LOSS_T -> HOLD, then after COM_FAIL_ACT_T the action NAV_DLL_ACT (PX4's values:
+  3 Land, 2 Return, 1 Hold: stay, 0 no failsafe). COM_DL_LOSS_T counts seconds of the link, which beats once a wall
   second: the vehicle waits ``link_time_scale`` (the shell's --speed, when above 1) times longer in
   its own time. A heartbeat again cancels the pending action (the vehicle stays in HOLD).
-* Return: the vehicle has no RTL mode; Return lands where it is (and says so).
+* Return is AUTO.RTL (``Vehicle.return_to_launch``: climb to RTL_RETURN_ALT, fly to the nearest rally
+  point or home, descend, land; the land detector disarms after COM_DISARM_LAND). Home is always known
+  here (the origin of local NED, SIM_HOME_*), so PX4's fallback to Land for want of a home cannot arise.
 * A failsafe already landing goes on landing. The pending action is dropped when the pilot commands a
   mode (set mode, takeoff, land) or disarms, or when the vehicle is no longer in the failsafe's HOLD.
 
@@ -28,15 +31,19 @@ from tiltsitl.mavlink import modes
 OBL_RETURN, OBL_LAND, OBL_HOLD = 3, 4, 5
 DLL_NONE, DLL_HOLD, DLL_RETURN, DLL_LAND = 0, 1, 2, 3
 OFFBOARD_LOSS, LINK_LOSS = "offboard loss", "GCS link loss"   # the failsafes, as ``Failsafes.in_force`` names them
+LAND, RETURN = "land", "return"                              # the actions, as ``PendingAction.action`` names them
+ACTION_NAMES = {LAND: "LAND", RETURN: "Return (AUTO.RTL)"}
 
 
 @dataclass(frozen=True)
 class PendingAction:
-    """A failsafe's LAND, due at ``due_s`` unless cancelled; ``text`` is said when it happens."""
+    """A failsafe's action (LAND or RETURN), due at ``due_s`` unless cancelled; ``text`` is said when it
+    happens."""
 
     cause: str
     due_s: float
     text: str
+    action: str = LAND
 
 
 class Failsafes:
@@ -83,7 +90,7 @@ class Failsafes:
         self.pending = None
         v = self._vehicle
         if v.armed and v.mode == modes.HOLD:
-            v.switch(modes.LAND, time_s)
+            self._act(p.action, time_s)
             v.tell(mavlink.MAV_SEVERITY_CRITICAL, p.text)
 
     # --- what the pilot does ------------------------------------------------------------------------
@@ -117,20 +124,30 @@ class Failsafes:
 
     # --- internals ----------------------------------------------------------------------------------
 
+    def _act(self, action: str, time_s: float) -> None:
+        """Take a failsafe's action now: LAND here, or RETURN (AUTO.RTL)."""
+        if action == RETURN:
+            self._vehicle.return_to_launch(time_s)
+        else:
+            self._vehicle.switch(modes.LAND, time_s)
+
     def _fail_safe(self, time_s: float, cause: str, what: str, lands: str | None, param: str) -> None:
-        """HOLD now, and LAND after COM_FAIL_ACT_T when ``lands`` (None: hold; "return": a Return that
-        lands here; "land"). A vehicle that is landing goes on landing."""
+        """HOLD now, and the action ``lands`` after COM_FAIL_ACT_T (None: hold; RETURN: AUTO.RTL; LAND).
+        A vehicle that is landing (AUTO.LAND, or the descent of its RTL or mission) goes on landing."""
         v = self._vehicle
         self.in_force = cause
         severity = mavlink.MAV_SEVERITY_CRITICAL
         lands = lands if v.armed else None  # disarmed: nothing to land
-        if v.mode == modes.LAND:
+        if v.mode == modes.LAND or v.auto.landing(v.mode):
             v.tell(severity, f"Failsafe: {what}: landing goes on")
             return
-        action = "LAND" if lands == "land" else "Return (no RTL: LAND here)"
+        if lands == RETURN and v.mode == modes.RTL:
+            v.tell(severity, f"Failsafe: {what}: Return goes on")
+            return
+        action = ACTION_NAMES[lands] if lands is not None else "HOLD"
         delay_s = self._params.get("COM_FAIL_ACT_T")
         if lands is not None and delay_s <= 0.0:
-            v.switch(modes.LAND, time_s)
+            self._act(lands, time_s)
             v.tell(severity, f"Failsafe: {what}: {action} ({param})")
             return
         if v.mode != modes.HOLD:
@@ -142,9 +159,9 @@ class Failsafes:
             v.tell(severity, f"Failsafe: {what}: HOLD ({self.pending.cause} action pending)")
             return
         self.pending = PendingAction(cause, time_s + delay_s, f"Failsafe: {action} after {delay_s:g} s of HOLD "
-                                                              f"(COM_FAIL_ACT_T, {param})")
+                                                              f"(COM_FAIL_ACT_T, {param})", lands)
         v.tell(severity, f"Failsafe: {what}: HOLD, {action} in {delay_s:g} s ({param})")
 
 
-_OBL_LANDS = {OBL_RETURN: "return", OBL_LAND: "land", OBL_HOLD: None}
-_DLL_LANDS = {DLL_HOLD: None, DLL_RETURN: "return", DLL_LAND: "land"}
+_OBL_LANDS = {OBL_RETURN: RETURN, OBL_LAND: LAND, OBL_HOLD: None}
+_DLL_LANDS = {DLL_HOLD: None, DLL_RETURN: RETURN, DLL_LAND: LAND}

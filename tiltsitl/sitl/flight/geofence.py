@@ -10,8 +10,9 @@ switches that side of the fence off, GF_ACTION 0 the whole fence (as in PX4). Tw
 * ``Monitor.update(pos_ned_m, params)``: the vehicle itself left the fence -> the GF_ACTION to take and
   the text to say, once per breach (it re-arms when the vehicle is back inside), and again each time
   the vehicle gets RETRIGGER_M farther out (the pilot may fly it back in, not on out). ``act`` applies it:
-  1 warning only, 2 HOLD where it is, 3 Return (no return mode here: lands where it is, as the
-  failsafes do), 4 Terminate (motors off: it falls), 5 LAND. HOLD never interrupts a landing.
+  1 warning only, 2 HOLD where it is, 3 Return (AUTO.RTL, as PX4: climb to RTL_RETURN_ALT, home or the
+  nearest rally point, land), 4 Terminate (motors off: it falls), 5 LAND. Neither HOLD nor Return
+  interrupts a landing (AUTO.LAND, or the descent of an RTL or a mission).
 
 Pure apart from ``act``, which calls the vehicle's commands.
 """
@@ -28,7 +29,7 @@ from tiltsitl.mavlink import modes
 from tiltsitl.sitl.flight.setpoints import MAX_DISTANCE_M, PositionTarget, SetpointError
 
 NONE, WARN, HOLD, RETURN, TERMINATE, LAND = range(6)   # GF_ACTION values (PX4's)
-ACTION_NAMES = {NONE: "no action", WARN: "warning only", HOLD: "HOLD", RETURN: "LAND (Return: lands here)",
+ACTION_NAMES = {NONE: "no action", WARN: "warning only", HOLD: "HOLD", RETURN: "Return (AUTO.RTL)",
                 TERMINATE: "TERMINATE (motors off)", LAND: "LAND"}
 SEVERITY = mavlink.MAV_SEVERITY_CRITICAL   # of the breach STATUSTEXT
 RETRIGGER_M = 2.0                          # outside, the action again each time it gets this much farther out
@@ -125,9 +126,12 @@ class Monitor:
 
 def act(action: int, vehicle, time_s: float) -> None:
     """Apply a GF_ACTION to a ``vehicle.Vehicle``."""
-    if action == HOLD and vehicle.mode not in (modes.LAND, modes.HOLD):
+    landing = vehicle.mode == modes.LAND or vehicle.auto.landing(vehicle.mode)
+    if action == HOLD and vehicle.mode != modes.HOLD and not landing:
         vehicle.set_mode(time_s, modes.HOLD)
-    elif action in (RETURN, LAND):
+    elif action == RETURN and vehicle.mode != modes.RTL and not landing:
+        vehicle.return_to_launch(time_s)
+    elif action == LAND:
         vehicle.land(time_s)
     elif action == TERMINATE:
         vehicle.disarm(time_s, force=True)

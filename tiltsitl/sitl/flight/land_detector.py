@@ -7,9 +7,12 @@ asks for), not from the simulator's ground flag.
 * maybe landed: ground contact and the horizontal speed below LNDMC_XY_VEL_MAX, for LNDMC_TRIG_TIME / 3;
 * landed: maybe landed for LNDMC_TRIG_TIME.
 
-A disarmed vehicle (motors off) is landed while the ground holds it. What it means for the vehicle:
-``auto_disarm`` says when to disarm: COM_DISARM_LAND s after a landing in any mode, once it has
-flown since arming; COM_DISARM_PRFLT s after arming when it never left the ground (-1: never).
+A disarmed vehicle (motors off) is landed while the ground holds it, and an armed one stays landed
+until it first leaves the ground (PX4's detector starts landed and waits for a takeoff). What it means
+for the vehicle: ``auto_disarm`` says when to disarm, the one path for every mode (AUTO.LAND,
+AUTO.MISSION, AUTO.RTL, OFFBOARD, POSCTL, HOLD): COM_DISARM_LAND s after ``landed`` became true, once
+it has flown since arming (0 or less: never, as PX4); COM_DISARM_PRFLT s after arming when it never
+left the ground (negative: never).
 
 Pure: the OUT row and the time in, states out.
 """
@@ -56,19 +59,20 @@ class LandDetector:
         slow = math.hypot(out[_VN], out[_VE]) < get("LNDMC_XY_VEL_MAX")
         self.maybe_landed = self._held("maybe", self.ground_contact and slow, time_s, trig * STAGE_SHARE)
         was = self.landed
-        self.landed = self._held("landed", self.maybe_landed, time_s, trig)
+        self.landed = self._held("landed", self.maybe_landed, time_s, trig) or not self.flew
         if self.landed and not was:
             self._landed_s = time_s
         elif not self.landed:
             self._landed_s = None
 
-    def auto_disarm(self, time_s: float) -> str | None:
-        """The reason to disarm now (the parameter's name and value), or None."""
+    def auto_disarm(self, time_s: float, what: str = "Landed") -> str | None:
+        """The reason to disarm now (the parameter's name and value; ``what`` names the landing: the
+        mode's own words when a mode landed it), or None."""
         get = self._params.get
         delay = get("COM_DISARM_LAND")
-        if self.flew and self.landed and self._landed_s is not None and delay >= 0.0 \
+        if self.flew and self.landed and self._landed_s is not None and delay > 0.0 \
                 and time_s - self._landed_s >= delay:
-            return f"Landed: disarmed after {delay:g} s (COM_DISARM_LAND)"
+            return f"{what}, disarmed after {delay:g} s (COM_DISARM_LAND)"
         preflight = get("COM_DISARM_PRFLT")
         if not self.flew and self._armed_s is not None and preflight >= 0.0 and time_s - self._armed_s >= preflight:
             return f"Disarmed: no takeoff within {preflight:g} s of arming (COM_DISARM_PRFLT)"

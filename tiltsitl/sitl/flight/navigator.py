@@ -397,6 +397,7 @@ class Rtl:
     guidance: Guidance
     places: list
     landing: bool = False
+    down: bool = False     # the descent touched the ground
 
     @classmethod
     def start(cls, params, home: Home, pos_ned, yaw_rad: float, time_s: float, rally_ned: list) -> Rtl:
@@ -427,8 +428,8 @@ class Rtl:
 
 class AutoModes:
     """AUTO.MISSION and AUTO.RTL for the vehicle: ``enter`` when the vehicle is in one of them and armed,
-    ``update`` every step (returns the text to say when a landing of the mode is complete: the vehicle
-    then disarms), ``target`` what the loops track. ``home`` and ``rally_ned`` are set by the MAVLink
+    ``update`` every step (returns, once, the text that names a landing that ends the mode: the land
+    detector then disarms the vehicle), ``target`` what the loops track. ``home`` and ``rally_ned`` are set by the MAVLink
     side (HOME, the uploaded rally points in NED)."""
 
     def __init__(self, params):
@@ -479,6 +480,9 @@ class AutoModes:
             m.update(time_s, pos_ned, yaw_rad, self.rally_ned)
         elif mode == RTL_MODE and self.rtl is not None:
             if self.rtl.landing and touched_down:
+                if self.rtl.down:
+                    return None
+                self.rtl.down = True   # said once; the land detector disarms
                 return "Return complete: landed"
             self.rtl.update(time_s, pos_ned)
         return None

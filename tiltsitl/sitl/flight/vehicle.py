@@ -11,13 +11,16 @@ Modes (PX4 custom modes, ``tiltsitl.mavlink.modes``):
 * OFFBOARD: track the offboard targets (``setpoints``: the fully actuated rule); entered only while
   setpoints stream.
 * TAKEOFF (AUTO.TAKEOFF): climb at MPC_TKO_SPEED to the takeoff altitude above home, then HOLD.
-* LAND (AUTO.LAND): descend at MPC_LAND_SPEED; on touchdown disarm and return to HOLD.
+* LAND (AUTO.LAND): descend at MPC_LAND_SPEED; landed and disarmed (below), it returns to HOLD.
 * MISSION (AUTO.MISSION), RTL (AUTO.RTL): the navigator's targets (``navigator.AutoModes``); MISSION
   needs a mission on board and may be entered on the ground (it starts when armed: QGroundControl's
-  PX4 flow); RTL needs the vehicle armed. A landing that ends either mode disarms.
+  PX4 flow); RTL needs the vehicle armed (also the failsafes' and the geofence's Return).
 * ORBIT (POSCTL.ORBIT, DO_ORBIT) and POSCTL (MANUAL_CONTROL sticks, ``sticks.Sticks``).
 
-Arming needs the vehicle on the ground, disarming too unless forced (PX4's magic 21196).
+Arming needs the vehicle on the ground, disarming too unless forced (PX4's magic 21196). Disarming
+after a landing has one path for every mode: the land detector's ``auto_disarm``, COM_DISARM_LAND s
+after it says landed (0 or less: it stays armed); a mode that lands (LAND, a mission's landing, RTL)
+only names the landing in the text said then.
 
 The failsafes (offboard loss, GCS link loss) are ``failsafes.Failsafes``, run from ``update``.
 """
@@ -80,6 +83,7 @@ class Vehicle:
         self.gravity_m_s2 = 9.81                  # the airframe's (set with weight_n by the MAVLink side)
         self.max_thrust_n = 0.0                   # 4 k_f n_max^2: thrust_body's scale
         self.failsafes = Failsafes(params, self)
+        self._touchdown: str | None = None        # what a mode's landing says ("Landing complete"), once down
 
     # --- the state, as the core last reported it ----------------------------------------------
 
@@ -94,15 +98,19 @@ class Vehicle:
             self.sticks.lost_said = True
             timeout = self._params.get("COM_RC_LOSS_T")
             self.tell(mavlink.MAV_SEVERITY_WARNING, f"Manual control lost for {timeout:g} s (COM_RC_LOSS_T): holding")
-        reason = self.land_detector.auto_disarm(time_s) if self.armed else None
-        if reason is not None:   # any mode, OFFBOARD included (PX4's COM_DISARM_LAND, COM_DISARM_PRFLT)
+        reason = self.land_detector.auto_disarm(time_s, self._touchdown or "Landed") if self.armed else None
+        if reason is not None:   # every mode, one path (PX4's COM_DISARM_LAND, COM_DISARM_PRFLT)
             self._disarmed()
+            if self.mode == modes.LAND:
+                self.switch(modes.HOLD, time_s)
             self.tell(mavlink.MAV_SEVERITY_INFO, reason)
         self.failsafes.run_pending(time_s)
 
     def _progress(self, time_s: float) -> None:
-        """TAKEOFF reaching its altitude (then HOLD), LAND touching down (then disarmed, HOLD), an orbit
-        done (then HOLD), MISSION and RTL flown by the navigator (a landing that ends them disarms)."""
+        """TAKEOFF reaching its altitude (then HOLD), LAND touching down, an orbit done (then HOLD), MISSION
+        and RTL flown by the navigator (a touchdown that ends them is named in ``_touchdown``)."""
+        if not self.landed:
+            self._touchdown = None
         if self.armed and self.mode == modes.TAKEOFF:
             goal = self._takeoff_goal_z_m()
             _, reached = self._ramp_z(time_s, goal, self._params.get("MPC_TKO_SPEED"))
@@ -111,17 +119,24 @@ class Vehicle:
                 self.switch(modes.HOLD, time_s, setpoints.hold((x, y, goal), self._anchor.yaw_rad, time_s))
                 self.tell(mavlink.MAV_SEVERITY_INFO, f"Takeoff complete at {-goal:.1f} m, holding")
         elif self.armed and self.mode == modes.LAND and self.landed:
-            self._disarmed()
-            self.switch(modes.HOLD, time_s)
-            self.tell(mavlink.MAV_SEVERITY_INFO, "Landing complete, disarmed")
+            if self._touchdown is None:
+                self._touched_down("Landing complete")
         elif self.armed and self.mode == modes.ORBIT and self.auto.orbit_done(time_s):
             self.switch(modes.HOLD, time_s)
             self.tell(mavlink.MAV_SEVERITY_INFO, "Orbit complete, holding")
         elif self.armed and self.mode in AUTO_MODES:
             done = self.auto.update(self.mode, time_s, self.pos_ned_m, self.yaw_rad, self.landed)
             if done is not None:
-                self._disarmed()
-                self.tell(mavlink.MAV_SEVERITY_INFO, f"{done}, disarmed")
+                self._touched_down(done)
+
+    def _touched_down(self, what: str) -> None:
+        """A mode's landing reached the ground: the land detector disarms (``update``), or, with
+        COM_DISARM_LAND 0 or less, the vehicle says it stays armed."""
+        self._touchdown = what
+        delay = self._params.get("COM_DISARM_LAND")
+        if delay <= 0.0:
+            self.tell(mavlink.MAV_SEVERITY_INFO, f"{what}, armed on the ground (COM_DISARM_LAND {delay:g}: "
+                                                 f"no auto-disarm)")
 
     @property
     def landed(self) -> bool:
@@ -142,9 +157,10 @@ class Vehicle:
         if self.armed and self.mode == modes.TAKEOFF:
             return mavlink.MAV_LANDED_STATE_TAKEOFF
         detector = self.land_detector
-        if self.landed or detector.landed:
+        if detector.landed:       # the detector's word, as PX4 reports it (a touchdown is not yet landed)
             return mavlink.MAV_LANDED_STATE_ON_GROUND
-        if self.armed and (self.mode == modes.LAND or self.auto.landing(self.mode) or detector.maybe_landed):
+        if self.armed and (self.mode == modes.LAND or self.auto.landing(self.mode) or detector.maybe_landed
+                           or self._touchdown is not None):
             return mavlink.MAV_LANDED_STATE_LANDING   # maybe landed has no state of its own: still landing
         return mavlink.MAV_LANDED_STATE_IN_AIR
 
@@ -223,6 +239,12 @@ class Vehicle:
         if self.mode != modes.LAND:
             self.switch(modes.LAND, time_s)
         return mavlink.MAV_RESULT_ACCEPTED
+
+    def return_to_launch(self, time_s: float) -> None:
+        """A failsafe's or the geofence's Return: AUTO.RTL from here (armed only; nothing is said, the
+        caller says why). Unlike ``set_mode`` the failsafe in force stays in force."""
+        if self.armed:
+            self.switch(modes.RTL, time_s)
 
     def reposition(self, time_s: float, target_ned, speed_m_s: float | None, yaw_rad: float | None) -> int:
         """DO_REPOSITION: HOLD, flying from the hold point (or from here) to ``target_ned``."""
@@ -356,6 +378,7 @@ class Vehicle:
 
     def _disarmed(self) -> None:
         self.armed = False
+        self._touchdown = None
         self.failsafes.disarmed()
 
     def _refuse(self, result: int, text: str) -> int:
