@@ -5,12 +5,13 @@ STATUSTEXT and SYS_STATUS (a failed motor: tests/core/test_motor_failure.py).
 The timing is tested on the vehicle logic alone (OUT rows made by hand, simulation time passed in);
 the whole chains on the real core (``Bench``) and, for the link loss, on the real server."""
 
+import math
 import time
 
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_support import Bench, Gcs, Server, free_udp_port, position_target
+from sitl_support import Bench, Gcs, Server, free_udp_port, position_target, velocity_target
 
 from tiltsitl.base.layout import OUT
 from tiltsitl.base.params import PARAMS
@@ -280,5 +281,107 @@ def test_gcs_heartbeat_loss_on_the_server_holds_then_lands_and_disarms():
         console = srv.console()
         assert "Failsafe: no GCS heartbeat for 1 s (COM_DL_LOSS_T): HOLD, LAND in 2 s (NAV_DLL_ACT)" in console
         assert "Landing complete, disarmed" in console
+    finally:
+        gcs.close()
+
+
+class Flight:
+    """A pymavlink GCS flying the real server in OFFBOARD: ``stream`` keeps the setpoint stream and the GCS
+    heartbeat going (either can be stopped), ``track`` keeps the latest LOCAL_POSITION_NED and the heights."""
+
+    def __init__(self, gcs):
+        self.gcs, self.target, self.setpoints, self.heartbeats = gcs, position_target(), True, True
+        self._sent = self._beat = 0.0
+        self.pos = None
+        self.heights = []
+
+    def each(self):
+        now = time.monotonic()
+        if self.setpoints and now - self._sent >= 0.05:
+            self._sent = now
+            self.gcs.mav.send(self.target)
+        if self.heartbeats and now - self._beat >= 0.5:
+            self._beat = now
+            self.gcs.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+
+    def wait(self, type_, condition, timeout_s):
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self.each()
+            m = self.gcs.pump(0.02)
+            if m is None:
+                continue
+            if m.get_type() == "LOCAL_POSITION_NED":
+                self.pos = (m.x, m.y, m.z)
+                self.heights.append(-m.z)
+            if m.get_type() == type_ and condition(m):
+                return m
+        raise AssertionError(f"no {type_} within {timeout_s} s; STATUSTEXT seen: {self.gcs.texts}")
+
+    def off_in_offboard(self, x, z):
+        """Armed in OFFBOARD and flown to (x, 0, z)."""
+        self.target = position_target(x, 0.0, z)
+        self.gcs.connect()
+        self.wait("HEARTBEAT", lambda m: True, 5.0)
+        assert self.gcs.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                modes.MAIN_OFFBOARD, each=self.each).result == 0
+        assert self.gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, each=self.each).result == 0
+        self.wait("LOCAL_POSITION_NED", lambda m: math.dist((m.x, m.y, m.z), (x, 0.0, z)) < 0.2, 60.0)
+
+
+def armed(m):
+    return bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+
+
+RETURN_ALT_M, AWAY_M, HOME_TOLERANCE_M = 4.0, 8.0, 0.3
+
+
+@pytest.mark.parametrize("lose, param", [("setpoints", "COM_OBL_RC_ACT=3"), ("heartbeats", "NAV_DLL_ACT=2")])
+def test_on_the_server_a_return_failsafe_flies_auto_rtl_home_lands_and_disarms(lose, param):
+    """Offboard setpoint loss with COM_OBL_RC_ACT 3, GCS link loss with NAV_DLL_ACT 2: HOLD for
+    COM_FAIL_ACT_T, then AUTO.RTL: up to RTL_RETURN_ALT, home, down, landed, disarmed."""
+    port = free_udp_port()
+    gcs = Gcs(port)
+    try:
+        with Server("--endpoint", f"udpout:127.0.0.1:{port}", "--speed", "2", "--param", param,
+                    "--param", "COM_FAIL_ACT_T=1", "--param", "COM_DL_LOSS_T=1",
+                    "--param", f"RTL_RETURN_ALT={RETURN_ALT_M:g}") as srv:
+            f = Flight(gcs)
+            f.off_in_offboard(AWAY_M, -2.0)
+            setattr(f, lose, False)
+            f.wait("HEARTBEAT", lambda m: m.custom_mode == modes.HOLD, 15.0)
+            hb = f.wait("HEARTBEAT", lambda m: m.custom_mode == modes.RTL, 15.0)
+            assert hb.system_status == mavlink.MAV_STATE_CRITICAL   # the failsafe stays in force
+            f.heights.clear()
+            f.wait("HEARTBEAT", lambda m: not armed(m), 90.0)
+            assert abs(max(f.heights) - RETURN_ALT_M) < 0.15                   # climbed to RTL_RETURN_ALT
+            assert math.hypot(f.pos[0], f.pos[1]) < HOME_TOLERANCE_M and abs(f.pos[2]) < 0.05   # home, down
+            assert srv.stop() == 0
+        console = srv.console()
+        assert "Return (AUTO.RTL) after 1 s of HOLD (COM_FAIL_ACT_T, " + param.split("=")[0] + ")" in console
+        assert "Return complete: landed, disarmed after 2 s (COM_DISARM_LAND)" in console
+    finally:
+        gcs.close()
+
+
+def test_on_the_server_a_geofence_breach_with_gf_action_3_returns_home_by_auto_rtl():
+    port = free_udp_port()
+    gcs = Gcs(port)
+    try:
+        with Server("--endpoint", f"udpout:127.0.0.1:{port}", "--speed", "2", "--param", "GF_ACTION=3",
+                    "--param", "GF_MAX_HOR_DIST=5", "--param", f"RTL_RETURN_ALT={RETURN_ALT_M:g}") as srv:
+            f = Flight(gcs)
+            f.off_in_offboard(3.0, -2.0)
+            f.target = velocity_target(1.0, 0.0, 0.0)                          # flown out by velocity
+            f.wait("HEARTBEAT", lambda m: m.custom_mode == modes.RTL, 30.0)
+            assert f.pos[0] > 5.0
+            f.heights.clear()
+            f.wait("HEARTBEAT", lambda m: not armed(m), 90.0)
+            assert abs(max(f.heights) - RETURN_ALT_M) < 0.15
+            assert math.hypot(f.pos[0], f.pos[1]) < HOME_TOLERANCE_M and abs(f.pos[2]) < 0.05
+            assert srv.stop() == 0
+        console = srv.console()
+        assert "beyond GF_MAX_HOR_DIST 5 m: Return (AUTO.RTL)" in console
+        assert "Return complete: landed, disarmed after 2 s (COM_DISARM_LAND)" in console
     finally:
         gcs.close()
