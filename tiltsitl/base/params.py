@@ -133,6 +133,8 @@ PARAMS: tuple[Param, ...] = tuple(
         Param("MPC_Z_V_AUTO_DN", 1.0, 0.1, 10.0, "m/s", "descent speed of missions and RTL", in_row=False),
         Param("MPC_ACC_HOR", 1.5, 0.1, 20.0, "m/s^2", "acceleration limit of mission paths", in_row=False),
         Param("MPC_JERK_AUTO", 4.0, 0.1, 100.0, "m/s^3", "jerk limit of mission paths", in_row=False),
+        Param("MPC_XY_TRAJ_P", 0.5, 0.1, 1.0, "", "share of MPC_ACC_HOR a pass-through waypoint's corner may take "
+              "(its speed: sqrt(MPC_XY_TRAJ_P MPC_ACC_HOR NAV_ACC_RAD tan(alpha / 2)))", in_row=False),
         Param("NAV_ACC_RAD", 0.5, 0.05, 100.0, "m", "waypoint acceptance radius (an item's param2 overrides it)",
               in_row=False),
         Param("MIS_YAW_ERR", 5.0, 0.5, 90.0, "deg", "heading error within which a yaw goal counts as reached",

@@ -40,7 +40,8 @@ from tiltsitl.base.layout import ATT_MODE_ATTITUDE
 from tiltsitl.base.math3d import quat_from_euler
 from tiltsitl.mavlink import modes
 from tiltsitl.sitl.flight import mission_plan as mp
-from tiltsitl.sitl.flight.path import Leg
+from tiltsitl.sitl.flight import path
+from tiltsitl.sitl.flight.path import Blend, Leg
 from tiltsitl.sitl.flight.plan_fence import Zones
 from tiltsitl.sitl.flight.setpoints import AttitudeTarget, PositionTarget
 from tiltsitl.telemetry.messages import Home
@@ -61,6 +62,9 @@ class Steps:
     land: bool = False                 # the last leg goes down to the ground
     yaw_goal_rad: float | None = None  # CONDITION_YAW: done when within MIS_YAW_ERR
     arrived_s: float | None = None
+    pass_through: bool = False         # a waypoint without hold time: the next waypoint's leg may blend in
+    overlap_s: float = 0.0             # how long before this leg ends the next one starts (path.blend_overlap)
+    scale_out: float = 1.0             # the limit scale of the corner this leg ends in
 
 
 @dataclass
@@ -75,18 +79,30 @@ class Guidance:
     roi_ned: tuple | None = None
     attitude_rp_rad: tuple | None = None   # roll, pitch held along the legs (attitude-hold item)
     cruise_m_s: float | None = None        # DO_CHANGE_SPEED; None: MPC_XY_CRUISE
+    previous: Leg | None = None            # a passed-through waypoint's leg, still ending as this one starts
 
-    def fly(self, start, end, time_s: float, down_speed: float | None = None) -> None:
+    def plan(self, start, end, time_s: float, down_speed: float | None = None, scale: float = 1.0) -> Leg:
+        """The leg from ``start`` to ``end``, its acceleration and jerk limits divided by ``scale``."""
         get = self.params.get
-        self.leg = Leg.between(start, end, time_s, self.cruise_m_s or get("MPC_XY_CRUISE"), get("MPC_Z_V_AUTO_UP"),
-                               down_speed or get("MPC_Z_V_AUTO_DN"), get("MPC_ACC_HOR"), get("MPC_JERK_AUTO"))
+        return Leg.between(start, end, time_s, self.cruise_m_s or get("MPC_XY_CRUISE"), get("MPC_Z_V_AUTO_UP"),
+                           down_speed or get("MPC_Z_V_AUTO_DN"), get("MPC_ACC_HOR") / scale,
+                           get("MPC_JERK_AUTO") / scale)
+
+    def fly(self, start, end, time_s: float, down_speed: float | None = None, blend_from: Leg | None = None,
+            scale: float = 1.0) -> None:
+        """Fly to ``end``; ``blend_from``: the leg this one blends out of (its end still runs)."""
+        self.leg = self.plan(start, end, time_s, down_speed, scale)
+        self.previous = blend_from
         self.hold_ned = tuple(end)
 
+    def done(self, time_s: float) -> bool:
+        return self.leg is None or Blend(self.leg, self.previous).done(time_s)
+
     def position(self, time_s: float) -> PositionTarget:
-        if self.leg is None or self.leg.done(time_s):
+        if self.done(time_s):
             pos, vel, acc = self.hold_ned, ZERO3, ZERO3
         else:
-            pos, vel, acc = self.leg.sample(time_s)
+            pos, vel, acc = Blend(self.leg, self.previous).sample(time_s)
         return PositionTarget(0, tuple(pos), tuple(vel), tuple(acc), self.yaw_at(pos), 0.0, time_s)
 
     def yaw_at(self, pos) -> float:
@@ -137,6 +153,8 @@ class Mission:
     guidance: Guidance | None = None
     landing: bool = False          # the item being flown is a descent to the ground (land, RTL)
     extra_takeoff: bool = False    # started on the ground without a takeoff item: MIS_TAKEOFF_ALT first
+    blend_from: Leg | None = None  # the leg of the waypoint just passed through, for the next leg to blend out of
+    scale_in: float = 1.0          # the limit scale of the corner the next leg leaves from (path.limit_scale)
 
     def load(self, items: tuple) -> None:
         self.items, self.current, self.jumps_done = items, 0, {}
@@ -157,6 +175,7 @@ class Mission:
             self.current, self.jumps_done = 0, {}   # PX4 starts a finished mission again from the top
         self.guidance = Guidance(params, home, hold_ned=tuple(float(v) for v in pos_ned), yaw_rad=yaw_rad)
         self.steps = None
+        self.blend_from, self.scale_in = None, 1.0
         self.state = C.MISSION_STATE_ACTIVE if self.items else C.MISSION_STATE_NO_MISSION
         first = self.items[self.current] if self.items else None
         self.extra_takeoff = on_ground and first is not None and first.command != C.MAV_CMD_NAV_TAKEOFF
@@ -209,7 +228,7 @@ class Mission:
         cmd = it.command
         if cmd == C.MAV_CMD_NAV_WAYPOINT:
             self._yaw_param(it.params[3])
-            self.steps = Steps([place], accept, hold_s=it.param(1, 0.0))
+            self.steps = Steps([place], accept, hold_s=it.param(1, 0.0), pass_through=self._passes(self.current))
         elif cmd == C.MAV_CMD_NAV_TAKEOFF:
             self._yaw_param(it.params[3])
             self.steps = Steps([(here[0], here[1], place[2])] + ([] if it.here else [place]), accept)
@@ -267,20 +286,55 @@ class Mission:
         if not math.isnan(yaw_deg):
             self.guidance.yaw_rad = math.remainder(math.radians(yaw_deg), math.tau)
 
+    def _passes(self, idx: int) -> bool:
+        """Item ``idx`` is a waypoint without hold time followed by another waypoint: flown through."""
+        if not 0 <= idx < len(self.items) - 1:
+            return False
+        it, nxt = self.items[idx], self.items[idx + 1]
+        return all(i.command == C.MAV_CMD_NAV_WAYPOINT and not (i.command in mp.HERE_ALLOWED and i.here)
+                   for i in (it, nxt)) and it.param(1, 0.0) == 0.0
+
+    def _corner(self, before, idx: int) -> float | None:
+        """The turn at waypoint ``idx`` flown through from ``before`` (None: it stops there)."""
+        if not self._passes(idx):
+            return None
+        home = self.guidance.home
+        return path.turn_angle(before, mp.place_ned(self.items[idx], home), mp.place_ned(self.items[idx + 1], home))
+
     def _begin(self, time_s: float) -> None:
-        """Fly to the steps' first place."""
-        s = self.steps
+        """Fly to the steps' first place; a waypoint flown through plans when the next leg blends in."""
+        s, g = self.steps, self.guidance
+        blend_from, scale_in = self.blend_from, self.scale_in
+        self.blend_from, self.scale_in = None, 1.0
         if s.places:
             target = s.places[0]
-            down = self.guidance.params.get("MPC_LAND_SPEED") if s.land and len(s.places) == 1 else None
-            self.guidance.fly(self.guidance.hold_ned, target, time_s, down)
+            down = g.params.get("MPC_LAND_SPEED") if s.land and len(s.places) == 1 else None
+            turn = self._corner(g.hold_ned, self.current) if s.pass_through else None
+            scale_out = 1.0 if turn is None else path.limit_scale(turn)
+            g.fly(g.hold_ned, target, time_s, down, blend_from, max(scale_in, scale_out))
             self.landing = s.land and len(s.places) == 1
+            if turn is not None:
+                get = g.params.get
+                nxt = mp.place_ned(self.items[self.current + 1], g.home)
+                far = self._corner(target, self.current + 1)
+                second = g.plan(target, nxt, 0.0, scale=max(scale_out, 1.0 if far is None else path.limit_scale(far)))
+                speed = path.cornering_speed(turn, s.accept_m, get("MPC_ACC_HOR"), get("MPC_XY_TRAJ_P"),
+                                             g.cruise_m_s or get("MPC_XY_CRUISE"))
+                s.overlap_s = path.blend_overlap(g.leg.profile, second.profile, turn, speed, s.accept_m)
+                s.scale_out = scale_out
 
     def _progress(self, time_s: float, pos_ned, yaw_rad: float) -> bool:
         """Advance the current steps; True when the item is complete."""
         s, g = self.steps, self.guidance
+        if s.places and s.overlap_s > 0.0 and len(s.places) == 1:   # flown through: the next leg blends in
+            leg = g.leg
+            if time_s >= leg.t0_s + leg.profile.duration_s - s.overlap_s \
+                    and math.dist(pos_ned, s.places[0]) <= s.accept_m:
+                self.blend_from, self.scale_in = leg, s.scale_out
+                s.places.pop(0)
+                return True
         if s.places:
-            if not g.leg.done(time_s):
+            if not g.done(time_s):
                 return False
             if s.land and len(s.places) == 1:
                 return False          # the vehicle reports the touchdown (``landed``)
@@ -415,7 +469,7 @@ class Rtl:
         self.landing = last
 
     def update(self, time_s: float, pos_ned) -> None:
-        if self.landing or not self.guidance.leg.done(time_s):
+        if self.landing or not self.guidance.done(time_s):
             return
         if math.dist(pos_ned, self.places[0]) <= self.guidance.params.get("NAV_ACC_RAD"):
             self.places.pop(0)

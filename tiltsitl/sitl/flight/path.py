@@ -124,3 +124,98 @@ class Leg:
 
 def _vec(v) -> Vec3:
     return (float(v[0]), float(v[1]), float(v[2]))
+
+
+# --- pass-through waypoints: the next leg blends in before the last one ends ---------------------------
+#
+# PX4 multicopters do not stop at a waypoint without hold time: the speed there follows the angle between
+# the legs (FlightTaskAuto's computeXYSpeedFromWaypoints: computeMaxSpeedInWaypoint, the lateral
+# acceleration MPC_XY_TRAJ_P * MPC_ACC_HOR on a circle tangent to both legs NAV_ACC_RAD from the corner),
+# and the next leg starts inside the acceptance radius. Here the blend is a superposition: the next leg's
+# S-curve (from rest at the corner) starts ``overlap`` s before the last one ends, and the reference is
+# the sum of the two, p = p1(t) + (p2(t) - corner). Both pieces are smooth, so the sum has continuous
+# velocity and acceleration; with the legs at A / k and J / k, k = max(1, 2 sin(turn / 2)), the sum keeps
+# within A and J (|a2 u2 - a1 u1| <= 2 sin(turn / 2) max(a1, a2) while the first decelerates and the
+# second accelerates). The overlap is the longest one that keeps the speed in the middle of the blend
+# within PX4's cornering speed and the path within NAV_ACC_RAD of the two legs.
+
+
+def turn_angle(a, corner, b) -> float:
+    """The angle the path turns through at ``corner`` going a -> corner -> b (0 straight on, pi back)."""
+    u = [c - p for p, c in zip(a, corner)]
+    w = [q - c for c, q in zip(corner, b)]
+    nu, nw = math.sqrt(sum(x * x for x in u)), math.sqrt(sum(x * x for x in w))
+    if nu == 0.0 or nw == 0.0:
+        return math.pi   # no direction: treat as a reversal (stop there)
+    cos = sum(x * y for x, y in zip(u, w)) / (nu * nw)
+    return math.acos(max(-1.0, min(1.0, cos)))
+
+
+def cornering_speed(turn_rad: float, accept_m: float, acc: float, traj_p: float, cruise: float) -> float:
+    """PX4's speed through a waypoint: sqrt(MPC_XY_TRAJ_P * MPC_ACC_HOR * NAV_ACC_RAD * tan(alpha / 2)),
+    alpha = pi - turn the angle between the legs at the corner, within the cruise speed; 0 for a reversal."""
+    alpha = math.pi - turn_rad
+    if alpha <= 1e-9:
+        return 0.0
+    if alpha >= math.pi - 1e-9:
+        return cruise
+    return min(cruise, math.sqrt(traj_p * acc * accept_m * math.tan(alpha / 2.0)))
+
+
+def limit_scale(turn_rad: float) -> float:
+    """k = max(1, 2 sin(turn / 2)): legs meeting at a blended corner plan with A / k and J / k."""
+    return max(1.0, 2.0 * math.sin(turn_rad / 2.0))
+
+
+def _speed_at(profile: Profile, t: float) -> float:
+    return profile.sample(t)[1]
+
+
+def _distance_at(profile: Profile, t: float) -> float:
+    return profile.sample(t)[0]
+
+
+def blend_overlap(first: Profile, second: Profile, turn_rad: float, corner_speed: float, accept_m: float) -> float:
+    """How long before ``first`` ends ``second`` starts (s): the longest overlap, at most the first's
+    deceleration and the second's acceleration, that keeps the speed at the middle of the blend within
+    ``corner_speed`` and the path within ``accept_m`` of the legs. 0 (stop at the corner) for a reversal."""
+    if corner_speed <= 0.0 or first.distance_m <= 0.0 or second.distance_m <= 0.0:
+        return 0.0
+    t1 = first.duration_s
+    longest = min(2.0 * first.tj + first.ta, 2.0 * second.tj + second.ta)
+    cos = math.cos(turn_rad)
+
+    def fits(tau: float) -> bool:
+        v1, v2 = _speed_at(first, t1 - tau / 2.0), _speed_at(second, tau / 2.0)
+        speed = math.sqrt(max(v1 * v1 + v2 * v2 + 2.0 * v1 * v2 * cos, 0.0))
+        reach = first.distance_m - _distance_at(first, t1 - tau) + _distance_at(second, tau)  # r1 + s2 bound
+        cut = reach / 2.0 * math.sin(turn_rad) if turn_rad <= math.pi / 2.0 else reach
+        return speed <= corner_speed * (1.0 + 1e-9) and cut <= accept_m
+
+    if fits(longest):
+        return longest
+    lo, hi = 0.0, longest          # fits(lo); both tests grow with the overlap
+    for _ in range(50):
+        mid = (lo + hi) / 2.0
+        lo, hi = (mid, hi) if fits(mid) else (lo, mid)
+    return lo
+
+
+@dataclass(frozen=True)
+class Blend:
+    """A leg with the end of the one before it still running: the reference is their sum."""
+
+    leg: Leg
+    previous: Leg | None = None
+
+    def sample(self, t_s: float) -> tuple[Vec3, Vec3, Vec3]:
+        pos, vel, acc = self.leg.sample(t_s)
+        if self.previous is None or self.previous.done(t_s):
+            return pos, vel, acc
+        p1, v1, a1 = self.previous.sample(t_s)
+        end = self.previous.end   # the corner, where the new leg starts
+        return (tuple(p + q - e for p, q, e in zip(pos, p1, end)), tuple(x + y for x, y in zip(vel, v1)),
+                tuple(x + y for x, y in zip(acc, a1)))
+
+    def done(self, t_s: float) -> bool:
+        return self.leg.done(t_s) and (self.previous is None or self.previous.done(t_s))
