@@ -74,7 +74,7 @@ def test_takeoff_climbs_to_mis_takeoff_alt_then_holds_and_land_disarms(armed):
     assert armed.command(mavlink.MAV_CMD_NAV_LAND)[0].result == ACCEPTED
     armed.run(1.0)
     assert armed.vehicle.landed_state == mavlink.MAV_LANDED_STATE_LANDING
-    armed.run(5.0)
+    armed.run(9.0)   # down, then landed (5/3 LNDMC_TRIG_TIME) and disarmed COM_DISARM_LAND later
     assert not armed.vehicle.armed and armed.vehicle.landed and armed.vehicle.mode == modes.HOLD
     assert any("Landing complete" in t for t in armed.texts())
 

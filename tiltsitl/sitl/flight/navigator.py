@@ -299,7 +299,10 @@ class Mission:
         if not self._passes(idx):
             return None
         home = self.guidance.home
-        return path.turn_angle(before, mp.place_ned(self.items[idx], home), mp.place_ned(self.items[idx + 1], home))
+        corner, after = mp.place_ned(self.items[idx], home), mp.place_ned(self.items[idx + 1], home)
+        if math.dist(before, corner) < 1e-6 or math.dist(corner, after) < 1e-6:
+            return None   # a leg of no length has no direction to blend along
+        return path.turn_angle(before, corner, after)
 
     def _begin(self, time_s: float) -> None:
         """Fly to the steps' first place; a waypoint flown through plans when the next leg blends in."""
@@ -328,8 +331,10 @@ class Mission:
         s, g = self.steps, self.guidance
         if s.places and s.overlap_s > 0.0 and len(s.places) == 1:   # flown through: the next leg blends in
             leg = g.leg
+            # the vehicle follows its reference within the acceptance radius (the reference itself may
+            # still be the deceleration's length short of the waypoint: a straight line goes on at cruise)
             if time_s >= leg.t0_s + leg.profile.duration_s - s.overlap_s \
-                    and math.dist(pos_ned, s.places[0]) <= s.accept_m:
+                    and math.dist(pos_ned, g.position(time_s).pos_ned_m) <= s.accept_m:
                 self.blend_from, self.scale_in = leg, s.scale_out
                 s.places.pop(0)
                 return True
