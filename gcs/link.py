@@ -221,6 +221,7 @@ class Link:
         self._last_heartbeat_sent_s = -math.inf
         self._listeners: list = []
         self.decode_errors = 0
+        self.link_lost_s = LINK_LOST_S   # a lossy link may be given longer (each heartbeat lost at random)
         self.signing = signing
         if signing is not None:
             signing.attach(self._packer.mav)
@@ -345,7 +346,7 @@ class Link:
     def check_alive(self) -> None:
         """LinkLost when the vehicle's HEARTBEAT is overdue by LINK_LOST_S."""
         last = self.state.heartbeat_wall_s
-        if last is not None and self.clock() - last > LINK_LOST_S:
+        if last is not None and self.clock() - last > self.link_lost_s:
             raise LinkLost(f"link lost: no heartbeat from system {self.state.system_id} on {self.url} "
                            f"for {self.clock() - last:.1f} s")
 

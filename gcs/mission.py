@@ -12,7 +12,10 @@ Files (pure functions, ``read_plan`` / ``write_plan``):
   at home: PX4 keeps home out of the mission). Mission items only.
 
 Errors: ``PlanError`` (a bad file: what and where), ``MissionRefused`` (the vehicle's MAV_MISSION_RESULT
-and its STATUSTEXT). The transfer client retries as the spec says: ITEM_TIMEOUT_S per step, MAX_RETRIES.
+and its STATUSTEXT). The transfer client retries as the spec says: a step (a request and its answer) is
+sent again after ITEM_TIMEOUT_S without an answer, MAX_RETRIES times; or, with a total deadline
+(``Transfer(link, deadline_s=...)``, ``--deadline``), as often as the deadline allows, so that a bad link
+makes a transfer slower, not a failure (the failure chance then falls geometrically with the deadline).
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs.link import Link, LinkError, NoVehicle
+from gcs.link import Link, LinkError, LinkLost, NoVehicle
 from tiltsitl.base.exitcodes import EXIT_FAILURE, EXIT_OK, EXIT_USAGE
 
 C = mavlink
@@ -264,10 +267,18 @@ def _plan_json(plan: Plan) -> dict:
 # --- the transfer client --------------------------------------------------------------------------------
 
 class Transfer:
-    """Upload, download and clear over a ``Link`` whose vehicle has been heard."""
+    """Upload, download and clear over a ``Link`` whose vehicle has been heard. ``step_timeout_s``: how long
+    a step waits for its answer before it is sent again; ``deadline_s``: None, MAX_RETRIES per step (the
+    spec's count), or the total time one transfer (upload, download, clear) may take, retrying until then."""
 
-    def __init__(self, link: Link):
+    def __init__(self, link: Link, step_timeout_s: float = ITEM_TIMEOUT_S, deadline_s: float | None = None):
         self.link = link
+        self.step_timeout_s = step_timeout_s
+        self.deadline_s = deadline_s
+        self._until: float | None = None    # the running transfer's deadline (link clock)
+
+    def _start(self) -> None:
+        self._until = None if self.deadline_s is None else self.link.clock() + self.deadline_s
 
     @property
     def _target(self) -> tuple[int, int]:
@@ -279,16 +290,27 @@ class Transfer:
                 and (getattr(msg, "target_system", 0), getattr(msg, "target_component", 0)) in (self.link.own_ids, (0, 0)))
 
     def _exchange(self, send, mission_type: int, kinds: tuple, what: str):
-        """Send (``send()``), wait ITEM_TIMEOUT_S for a reply of ``kinds``, MAX_RETRIES times."""
-        for _ in range(MAX_RETRIES + 1):
+        """Send (``send()``), wait ``step_timeout_s`` for a reply of ``kinds``; again, MAX_RETRIES times or
+        until the transfer's deadline."""
+        tries = 0
+        while True:
             send()
+            tries += 1
             try:
-                return self.link.wait_for(lambda m: self._addressed(m, mission_type, kinds), ITEM_TIMEOUT_S, what)
+                return self.link.wait_for(lambda m: self._addressed(m, mission_type, kinds), self.step_timeout_s,
+                                          what)
+            except LinkLost:
+                raise
             except LinkError:
                 self.link.check_alive()
-        raise LinkError(f"no {what} after {MAX_RETRIES + 1} tries of {ITEM_TIMEOUT_S:g} s")
+            if self._until is None and tries > MAX_RETRIES:
+                raise LinkError(f"no {what} after {tries} tries of {self.step_timeout_s:g} s")
+            if self._until is not None and self.link.clock() >= self._until:
+                raise LinkError(f"no {what} within the {self.deadline_s:g} s deadline ({tries} tries of "
+                                f"{self.step_timeout_s:g} s)")
 
     def upload(self, items: list, mission_type: int) -> None:
+        self._start()
         link, target = self.link, self._target
         texts_before = link.state.statustext_count
         kinds = ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK")
@@ -305,6 +327,7 @@ class Transfer:
             last = items[msg.seq].message(msg.seq, target, mission_type)
 
     def download(self, mission_type: int) -> list:
+        self._start()
         link, target = self.link, self._target
         count = self._exchange(lambda: link.send(C.MAVLink_mission_request_list_message(*target, mission_type)),
                                mission_type, ("MISSION_COUNT",), f"the {TYPE_NAMES[mission_type]} count")
@@ -315,6 +338,8 @@ class Transfer:
                     lambda: link.send(C.MAVLink_mission_request_int_message(*target, seq, mission_type)),
                     mission_type, ("MISSION_ITEM_INT", "MISSION_ACK"), f"{TYPE_NAMES[mission_type]} item {seq}")
                 if msg.get_type() == "MISSION_ACK":
+                    if msg.type == C.MAV_MISSION_ACCEPTED:
+                        continue   # a repeat of the last upload's ACK (PX4 and tiltsitl send it again): not ours
                     raise MissionRefused(mission_type, msg.type, f"while downloading item {seq}")
                 if msg.seq == seq:
                     break   # an earlier item repeated by a slow link: ask again
@@ -323,6 +348,7 @@ class Transfer:
         return items
 
     def clear(self, mission_type: int) -> None:
+        self._start()
         link, target = self.link, self._target
         ack = self._exchange(lambda: link.send(C.MAVLink_mission_clear_all_message(*target, mission_type)),
                              mission_type, ("MISSION_ACK",), "the clear's acknowledgement")
@@ -342,6 +368,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("file", nargs="?", help="the plan file (upload: read; download: written, .plan or WPL 110)")
     p.add_argument("--connect", default=DEFAULT_URL, metavar="URL", help="MAVLink URL (default: %(default)s)")
     p.add_argument("--timeout", type=float, default=10.0, metavar="S", help="heartbeat wait (default: %(default)g)")
+    p.add_argument("--deadline", type=float, default=None, metavar="S",
+                   help="retry each step as long as one transfer may take S seconds in all (a bad link); "
+                        f"default: the spec's {MAX_RETRIES} retries of {ITEM_TIMEOUT_S:g} s per step")
     p.set_defaults(func=run_command)
 
 
@@ -359,7 +388,7 @@ def run_command(args) -> int:
         return fail(EXIT_USAGE, str(e))
     try:
         link.wait_vehicle(args.timeout)
-        t = Transfer(link)
+        t = Transfer(link, deadline_s=args.deadline)
         start = time.monotonic()
         if args.action == "upload":
             for mission_type in plan.types:   # as QGroundControl, all three of a .plan (an empty one clears)
