@@ -304,6 +304,16 @@ class Mission:
             return None   # a leg of no length has no direction to blend along
         return path.turn_angle(before, corner, after)
 
+    def _chain_scale(self, before, idx: int) -> float:
+        """The limit scale of a run of waypoints flown through from ``idx`` on: the largest of its corners'
+        (path.limit_scale). One scale for the whole run keeps every blend's two legs alike, so that on a
+        straight line the one's deceleration mirrors the other's acceleration and the speed stays."""
+        scale, home = 1.0, self.guidance.home
+        while (turn := self._corner(before, idx)) is not None:
+            scale = max(scale, path.limit_scale(turn))
+            before, idx = mp.place_ned(self.items[idx], home), idx + 1
+        return scale
+
     def _begin(self, time_s: float) -> None:
         """Fly to the steps' first place; a waypoint flown through plans when the next leg blends in."""
         s, g = self.steps, self.guidance
@@ -313,18 +323,16 @@ class Mission:
             target = s.places[0]
             down = g.params.get("MPC_LAND_SPEED") if s.land and len(s.places) == 1 else None
             turn = self._corner(g.hold_ned, self.current) if s.pass_through else None
-            scale_out = 1.0 if turn is None else path.limit_scale(turn)
-            g.fly(g.hold_ned, target, time_s, down, blend_from, max(scale_in, scale_out))
+            scale = max(scale_in, self._chain_scale(g.hold_ned, self.current) if s.pass_through else 1.0)
+            g.fly(g.hold_ned, target, time_s, down, blend_from, scale)
             self.landing = s.land and len(s.places) == 1
             if turn is not None:
                 get = g.params.get
-                nxt = mp.place_ned(self.items[self.current + 1], g.home)
-                far = self._corner(target, self.current + 1)
-                second = g.plan(target, nxt, 0.0, scale=max(scale_out, 1.0 if far is None else path.limit_scale(far)))
+                second = g.plan(target, mp.place_ned(self.items[self.current + 1], g.home), 0.0, scale=scale)
                 speed = path.cornering_speed(turn, s.accept_m, get("MPC_ACC_HOR"), get("MPC_XY_TRAJ_P"),
                                              g.cruise_m_s or get("MPC_XY_CRUISE"))
                 s.overlap_s = path.blend_overlap(g.leg.profile, second.profile, turn, speed, s.accept_m)
-                s.scale_out = scale_out
+                s.scale_out = scale
 
     def _progress(self, time_s: float, pos_ned, yaw_rad: float) -> bool:
         """Advance the current steps; True when the item is complete."""

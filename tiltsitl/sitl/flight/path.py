@@ -134,7 +134,8 @@ def _vec(v) -> Vec3:
 # and the next leg starts inside the acceptance radius. Here the blend is a superposition: the next leg's
 # S-curve (from rest at the corner) starts ``overlap`` s before the last one ends, and the reference is
 # the sum of the two, p = p1(t) + (p2(t) - corner). Both pieces are smooth, so the sum has continuous
-# velocity and acceleration; with the legs at A / k and J / k, k = max(1, 2 sin(turn / 2)), the sum keeps
+# velocity and acceleration; with the legs at A / k and J / k, k = max(1, 2 sin(turn / 2)) (the navigator
+# takes the largest k of a run of waypoints flown through, so that alike legs blend), the sum keeps
 # within A and J (|a2 u2 - a1 u1| <= 2 sin(turn / 2) max(a1, a2) while the first decelerates and the
 # second accelerates). The overlap is the longest one that keeps the speed in the middle of the blend
 # within PX4's cornering speed and the path within NAV_ACC_RAD of the two legs.
