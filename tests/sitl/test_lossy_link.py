@@ -7,8 +7,10 @@ Who does what, and why: the transfers and the commands go through our own client
 and ``gcs.link.Link``), which retries every step for as long as a total deadline allows, so that a lost
 datagram costs time, never the run. MAVSDK is on the same relay for what it does reliably there: finding
 the vehicle and following its streamed telemetry (armed, position), state sent again and again. Its
-mission transfer and its commands give up after a fixed number of retries (the MAVSDK 4.x mission
-download failed about one run in six here: 6 tries of each of ~50 steps at ~44 % loss per try).
+mission transfer gives each step a fixed 6 tries (MavlinkMissionTransferClient: retries = 5) and its
+commands 5: with a try lost with p = 0.36..0.44 here, 0.2..0.7 % of the steps fail, 10..30 % of 51-step
+downloads; the old form of this test, MAVSDK's MissionRaw through the relay, failed about one run in six
+(three runs of it with this branch all passed: the failure is a matter of chance, not of a bug).
 
 The chance that this test fails by the link (the relay's worst case per datagram: a request from a
 client is lost with p <= 0.3, 0.2 dropped and 0.1 held back until that client's next datagram; an answer

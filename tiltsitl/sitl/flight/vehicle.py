@@ -46,6 +46,12 @@ SUPPORTED_MODES = (modes.HOLD, modes.OFFBOARD, modes.TAKEOFF, modes.LAND, modes.
 AUTO_MODES = (modes.MISSION, modes.RTL)
 TAKEOFF_ACCEPT_M = 0.1             # takeoff is complete this close to its altitude
 LAND_TARGET_BELOW_GROUND_M = 1.0   # the descent aims below the ground so that it touches down for sure
+# Down, a landing mode holds where it touched, this far into the ground (the descent itself aims
+# LAND_TARGET_BELOW_GROUND_M down). The observer takes the ground's reaction for a disturbance and winds
+# against it whatever the target; pressing in by 1 m it reaches the rotors' limits at once and loses up to
+# 20 N of commanded force before COM_DISARM_LAND, by 0.02 m only 0.01 N, about 1.7 s after touchdown (PX4
+# lowers its thrust once landed; that needs the kernel to know of the ground contact).
+GROUND_PUSH_M = 0.02
 
 _POS = OUT["pos_ned_m"]
 _QUAT = OUT["quat"]
@@ -84,6 +90,7 @@ class Vehicle:
         self.max_thrust_n = 0.0                   # 4 k_f n_max^2: thrust_body's scale
         self.failsafes = Failsafes(params, self)
         self._touchdown: str | None = None        # what a mode's landing says ("Landing complete"), once down
+        self._ground: PositionTarget | None = None   # then: where it sits, pressed GROUND_PUSH_M into the ground
 
     # --- the state, as the core last reported it ----------------------------------------------
 
@@ -110,7 +117,7 @@ class Vehicle:
         """TAKEOFF reaching its altitude (then HOLD), LAND touching down, an orbit done (then HOLD), MISSION
         and RTL flown by the navigator (a touchdown that ends them is named in ``_touchdown``)."""
         if not self.landed:
-            self._touchdown = None
+            self._touchdown = self._ground = None
         if self.armed and self.mode == modes.TAKEOFF:
             goal = self._takeoff_goal_z_m()
             _, reached = self._ramp_z(time_s, goal, self._params.get("MPC_TKO_SPEED"))
@@ -120,19 +127,21 @@ class Vehicle:
                 self.tell(mavlink.MAV_SEVERITY_INFO, f"Takeoff complete at {-goal:.1f} m, holding")
         elif self.armed and self.mode == modes.LAND and self.landed:
             if self._touchdown is None:
-                self._touched_down("Landing complete")
+                self._touched_down("Landing complete", time_s)
         elif self.armed and self.mode == modes.ORBIT and self.auto.orbit_done(time_s):
             self.switch(modes.HOLD, time_s)
             self.tell(mavlink.MAV_SEVERITY_INFO, "Orbit complete, holding")
         elif self.armed and self.mode in AUTO_MODES:
             done = self.auto.update(self.mode, time_s, self.pos_ned_m, self.yaw_rad, self.landed)
             if done is not None:
-                self._touched_down(done)
+                self._touched_down(done, time_s)
 
-    def _touched_down(self, what: str) -> None:
+    def _touched_down(self, what: str, time_s: float) -> None:
         """A mode's landing reached the ground: the land detector disarms (``update``), or, with
         COM_DISARM_LAND 0 or less, the vehicle says it stays armed."""
         self._touchdown = what
+        x, y, z = (float(v) for v in self.pos_ned_m)
+        self._ground = setpoints.hold((x, y, z + GROUND_PUSH_M), self.yaw_rad, time_s)
         delay = self._params.get("COM_DISARM_LAND")
         if delay <= 0.0:
             self.tell(mavlink.MAV_SEVERITY_INFO, f"{what}, armed on the ground (COM_DISARM_LAND {delay:g}: "
@@ -327,6 +336,8 @@ class Vehicle:
         else:
             auto = self.auto.target(self.mode, time_s) if self.armed else None
             pos, att = auto if auto is not None else (self._anchor, None)
+        if self._ground is not None and self.mode != modes.OFFBOARD:
+            pos, att = self._ground, None
         key = (pos, att)
         if key != self._row_key or pos.yaw_rate_rad_s != 0.0:
             setpoints.setpoint_row(pos, att, time_s, self._row)
@@ -340,6 +351,7 @@ class Vehicle:
         if mode != self.mode:
             self.auto.leave(self.mode)
         self.mode = mode
+        self._touchdown = self._ground = None   # a mode commanded on the ground starts afresh (a takeoff, say)
         self._enter(time_s, anchor)
 
     def tell(self, severity: int, text: str) -> None:
@@ -378,7 +390,7 @@ class Vehicle:
 
     def _disarmed(self) -> None:
         self.armed = False
-        self._touchdown = None
+        self._touchdown = self._ground = None
         self.failsafes.disarmed()
 
     def _refuse(self, result: int, text: str) -> int:
