@@ -286,8 +286,8 @@ def test_gcs_heartbeat_loss_on_the_server_holds_then_lands_and_disarms():
 
 
 class Flight:
-    """A pymavlink GCS flying the real server in OFFBOARD: ``stream`` keeps the setpoint stream and the GCS
-    heartbeat going (either can be stopped), ``track`` keeps the latest LOCAL_POSITION_NED and the heights."""
+    """A pymavlink GCS flying the real server in OFFBOARD: ``each`` keeps the setpoint stream and the GCS
+    heartbeat going (either can be stopped), ``wait`` keeps the latest LOCAL_POSITION_NED and the heights."""
 
     def __init__(self, gcs):
         self.gcs, self.target, self.setpoints, self.heartbeats = gcs, position_target(), True, True
@@ -336,6 +336,17 @@ def armed(m):
 RETURN_ALT_M, AWAY_M, HOME_TOLERANCE_M = 4.0, 8.0, 0.3
 
 
+def returned_home(f):
+    """From the start of AUTO.RTL on: up to RTL_RETURN_ALT, home, down and disarmed."""
+    f.heights.clear()
+    f.wait("HEARTBEAT", lambda m: not armed(m), 90.0)
+    assert abs(max(f.heights) - RETURN_ALT_M) < 0.15                                   # climbed to RTL_RETURN_ALT
+    assert math.hypot(f.pos[0], f.pos[1]) < HOME_TOLERANCE_M and abs(f.pos[2]) < 0.05   # home, on the ground
+
+
+RETURNED = "Return complete: landed, disarmed after 2 s (COM_DISARM_LAND)"
+
+
 @pytest.mark.parametrize("lose, param", [("setpoints", "COM_OBL_RC_ACT=3"), ("heartbeats", "NAV_DLL_ACT=2")])
 def test_on_the_server_a_return_failsafe_flies_auto_rtl_home_lands_and_disarms(lose, param):
     """Offboard setpoint loss with COM_OBL_RC_ACT 3, GCS link loss with NAV_DLL_ACT 2: HOLD for
@@ -352,14 +363,11 @@ def test_on_the_server_a_return_failsafe_flies_auto_rtl_home_lands_and_disarms(l
             f.wait("HEARTBEAT", lambda m: m.custom_mode == modes.HOLD, 15.0)
             hb = f.wait("HEARTBEAT", lambda m: m.custom_mode == modes.RTL, 15.0)
             assert hb.system_status == mavlink.MAV_STATE_CRITICAL   # the failsafe stays in force
-            f.heights.clear()
-            f.wait("HEARTBEAT", lambda m: not armed(m), 90.0)
-            assert abs(max(f.heights) - RETURN_ALT_M) < 0.15                   # climbed to RTL_RETURN_ALT
-            assert math.hypot(f.pos[0], f.pos[1]) < HOME_TOLERANCE_M and abs(f.pos[2]) < 0.05   # home, down
+            returned_home(f)
             assert srv.stop() == 0
         console = srv.console()
         assert "Return (AUTO.RTL) after 1 s of HOLD (COM_FAIL_ACT_T, " + param.split("=")[0] + ")" in console
-        assert "Return complete: landed, disarmed after 2 s (COM_DISARM_LAND)" in console
+        assert RETURNED in console
     finally:
         gcs.close()
 
@@ -375,13 +383,8 @@ def test_on_the_server_a_geofence_breach_with_gf_action_3_returns_home_by_auto_r
             f.target = velocity_target(1.0, 0.0, 0.0)                          # flown out by velocity
             f.wait("HEARTBEAT", lambda m: m.custom_mode == modes.RTL, 30.0)
             assert f.pos[0] > 5.0
-            f.heights.clear()
-            f.wait("HEARTBEAT", lambda m: not armed(m), 90.0)
-            assert abs(max(f.heights) - RETURN_ALT_M) < 0.15
-            assert math.hypot(f.pos[0], f.pos[1]) < HOME_TOLERANCE_M and abs(f.pos[2]) < 0.05
+            returned_home(f)
             assert srv.stop() == 0
-        console = srv.console()
-        assert "beyond GF_MAX_HOR_DIST 5 m: Return (AUTO.RTL)" in console
-        assert "Return complete: landed, disarmed after 2 s (COM_DISARM_LAND)" in console
+        assert "beyond GF_MAX_HOR_DIST 5 m: Return (AUTO.RTL)" in srv.console() and RETURNED in srv.console()
     finally:
         gcs.close()

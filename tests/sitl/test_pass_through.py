@@ -9,6 +9,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as C
 from sitl_support import Server, free_udp_port
 from test_mavsdk_mission import lat_lon
+from test_path import polyline_distance
 
 from gcs.link import Link
 from gcs.mission import MISSION, Item, Transfer
@@ -29,16 +30,6 @@ def items():
         out.append(Item(C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, C.MAV_CMD_NAV_WAYPOINT, (0.0, 0.0, 0.0, math.nan),
                         round(lat * 1e7), round(lon * 1e7), ALT_M))
     return out
-
-
-def polyline_distance(p, points):
-    best = math.inf
-    for a, b in zip(points, points[1:]):
-        a, b = np.asarray(a, float), np.asarray(b, float)
-        u = b - a
-        s = np.clip(np.dot(p - a, u) / np.dot(u, u), 0.0, 1.0)
-        best = min(best, float(np.linalg.norm(p - a - s * u)))
-    return best
 
 
 def test_over_udp_collinear_waypoints_are_flown_through_and_a_corner_is_cut_within_the_acceptance_radius(capsys):
