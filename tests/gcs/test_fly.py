@@ -181,7 +181,8 @@ def test_ctrl_c_lands_closes_the_log_and_exits_130(tmp_path):
         proc.send_signal(signal.SIGINT)
         proc.wait(30)
         assert proc.returncode == 130, _stderr(proc)
-        assert "Landing complete, disarmed" in srv.console()
+        console = srv.console()   # down (the vehicle's touchdown), then disarmed by tilt-gcs once ON_GROUND
+        assert "Landing complete" in console and console.index("Landing complete") < console.index("] Disarmed")
     assert "interrupted" in _stderr(proc)
     flight = flightlog.read_tlog(tmp_path / "paper" / "flight.tlog")
     assert flight.pos_ned_m[:, 2].min() < -0.5 and flight.pos_ned_m[-1, 2] == pytest.approx(0.0, abs=0.01)

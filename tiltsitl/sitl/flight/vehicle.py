@@ -137,7 +137,7 @@ class Vehicle:
                 self._touched_down(done, time_s)
 
     def _touched_down(self, what: str, time_s: float) -> None:
-        """A mode's landing reached the ground: the land detector disarms (``update``), or, with
+        """A mode's landing reached the ground: said now; the land detector disarms (``update``), or, with
         COM_DISARM_LAND 0 or less, the vehicle says it stays armed."""
         self._touchdown = what
         x, y, z = (float(v) for v in self.pos_ned_m)
@@ -146,6 +146,8 @@ class Vehicle:
         if delay <= 0.0:
             self.tell(mavlink.MAV_SEVERITY_INFO, f"{what}, armed on the ground (COM_DISARM_LAND {delay:g}: "
                                                  f"no auto-disarm)")
+        else:
+            self.tell(mavlink.MAV_SEVERITY_INFO, what)
 
     @property
     def landed(self) -> bool:
