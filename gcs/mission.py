@@ -304,9 +304,9 @@ class Transfer:
             except LinkError:
                 self.link.check_alive()
             if self._until is None and tries > MAX_RETRIES:
-                raise LinkError(f"no {what} after {tries} tries of {self.step_timeout_s:g} s")
+                raise LinkError(f"no answer: {what}, after {tries} tries of {self.step_timeout_s:g} s")
             if self._until is not None and self.link.clock() >= self._until:
-                raise LinkError(f"no {what} within the {self.deadline_s:g} s deadline ({tries} tries of "
+                raise LinkError(f"no answer: {what}, within the {self.deadline_s:g} s deadline ({tries} tries of "
                                 f"{self.step_timeout_s:g} s)")
 
     def upload(self, items: list, mission_type: int) -> None:

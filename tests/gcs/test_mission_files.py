@@ -5,6 +5,7 @@ import json
 import math
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -117,6 +118,9 @@ def test_fly_a_plan_uploads_it_flies_it_in_auto_mission_and_reports_the_items(tm
         run = subprocess.run([sys.executable, "-m", "gcs.cli", "fly", str(SQUARE), "--connect",
                               f"udpin:127.0.0.1:{port}", "--out", str(out)], cwd=ROOT, capture_output=True,
                              text=True, timeout=300)
+        deadline = time.monotonic() + 30.0   # fly returns once ON_GROUND; the vehicle disarms COM_DISARM_LAND later
+        while "Mission complete: landed, disarmed" not in srv.console() and time.monotonic() < deadline:
+            time.sleep(0.1)
         console = srv.console()
     assert run.returncode == 0, run.stderr + console
     rep = json.loads((out / "plan_report.json").read_text())

@@ -41,7 +41,7 @@ import numpy as np
 import pytest
 from sitl_support import Server, free_udp_port
 
-from gcs.link import Link
+from gcs.link import Link, LinkError
 from gcs.mission import MISSION, Item, Transfer
 from tiltsitl.mavlink import modes
 
@@ -182,7 +182,7 @@ async def lossy_flight(mavsdk_port: int, link_port: int, relay: LossyRelay):
                 return not await tel.armed()
             await until(disarmed, 60.0, "disarmed after the landing")
             p = (await tel.position_velocity_ned()).position
-            console = srv.console()
+        console = srv.console()   # all of it: the server has stopped
         assert srv.returncode == 0
     return up_s, down_s, (p.north_m, p.east_m, p.down_m), console
 
@@ -199,3 +199,26 @@ def test_a_50_item_mission_goes_up_comes_back_and_is_flown_through_a_lossy_reord
     assert "Mission complete: landed, disarmed after 2 s (COM_DISARM_LAND)" in console
     with capsys.disabled():
         print(f"\nlossy link: {c}; upload {up_s:.1f} s, download {down_s:.1f} s (wall)")
+
+
+def test_a_transfer_with_a_deadline_retries_until_it_and_then_says_so():
+    """Nothing answers (the vehicle heard, then gone): the download tries every STEP_S until its 1 s
+    deadline, no longer, and names the step, the deadline and the tries; without a deadline, the spec's
+    MAX_RETRIES + 1 tries."""
+    port = free_udp_port()
+    with Server("--endpoint", f"udpout:127.0.0.1:{port}", expect_exit=-9) as srv:
+        link = Link.open(f"udpin:127.0.0.1:{port}")
+        try:
+            link.wait_vehicle(30.0)
+            srv.kill()
+            link.link_lost_s = LINK_LOST_S
+            t0 = link.clock()
+            with pytest.raises(LinkError) as e:
+                Transfer(link, step_timeout_s=STEP_S, deadline_s=1.0).download(MISSION)
+            took = link.clock() - t0
+            assert "no answer: the mission count, within the 1 s deadline" in str(e.value) and "tries of 0.25 s" in str(e.value)
+            assert 1.0 <= took < 1.0 + 2 * STEP_S
+            with pytest.raises(LinkError, match=r"after 6 tries of 0.25 s"):
+                Transfer(link, step_timeout_s=STEP_S).download(MISSION)
+        finally:
+            link.close()
