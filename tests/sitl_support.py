@@ -53,12 +53,14 @@ LOSSY_DROP, LOSSY_DUPLICATE, LOSSY_HOLD_BACK = 0.20, 0.05, 0.10
 
 
 class Relay:
-    """Vehicle <-> relay <-> client on 127.0.0.1. The vehicle sends to ``vehicle_port``; the relay forwards
-    to ``client_port`` and sends what the client answers back to the vehicle's address. ``_relay`` decides
-    each datagram's fate (here: forward it); subclasses drop, duplicate or hold some back."""
+    """Vehicle <-> relay <-> clients on 127.0.0.1. The vehicle sends to ``vehicle_port``; the relay forwards
+    each datagram to every one of ``client_ports`` (a port or several; each copy has its own fate) and sends
+    what a client sends back to the vehicle's address. ``_relay`` decides each datagram's fate (here:
+    forward it); subclasses drop, duplicate or hold some back."""
 
-    def __init__(self, client_port: int):
-        self.client = ("127.0.0.1", client_port)
+    def __init__(self, client_ports: int | tuple[int, ...]):
+        ports = (client_ports,) if isinstance(client_ports, int) else tuple(client_ports)
+        self.clients = [("127.0.0.1", p) for p in ports]
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.settimeout(0.05)
@@ -83,13 +85,13 @@ class Relay:
                 data, peer = self.sock.recvfrom(65535)
             except (socket.timeout, OSError):
                 continue
-            if peer == self.client:
-                dest = self.vehicle
-            else:
-                self.vehicle, dest = peer, self.client
-            if dest is None:
+            if peer in self.clients:
+                if self.vehicle is not None:
+                    self._relay(data, self.vehicle)
                 continue
-            self._relay(data, dest)
+            self.vehicle = peer
+            for client in self.clients:
+                self._relay(data, client)
 
     def _relay(self, data: bytes, dest) -> None:
         self.counts["in"] += 1
@@ -104,8 +106,8 @@ class LossyRelay(Relay):
     """A bad radio, both ways: drops LOSSY_DROP of the datagrams, duplicates LOSSY_DUPLICATE and holds
     LOSSY_HOLD_BACK back to send after the next one (reordering). Counts per fate."""
 
-    def __init__(self, client_port: int, rng):
-        super().__init__(client_port)
+    def __init__(self, client_ports: int | tuple[int, ...], rng):
+        super().__init__(client_ports)
         self.rng = rng
         self.counts = {"in": 0, "dropped": 0, "duplicated": 0, "reordered": 0, "sent": 0}
         self._held = {}   # per destination: a datagram to send after the next one

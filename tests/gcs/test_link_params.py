@@ -28,12 +28,12 @@ class LosingParamSets(Relay):
         self._vehicle_side = mavlink.MAVLink(None, srcSystem=1, srcComponent=mavlink.MAV_COMP_ID_AUTOPILOT1)
 
     def _relay(self, data: bytes, dest) -> None:
-        if dest != self.client and any(f.msgid == mavlink.MAVLINK_MSG_ID_PARAM_SET for f in split_frames(data)[0]):
+        if dest == self.vehicle and any(f.msgid == mavlink.MAVLINK_MSG_ID_PARAM_SET for f in split_frames(data)[0]):
             self.param_sets += 1
             if self.dropped < self.drop:
                 self.dropped += 1
                 note = mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_WARNING, CANNOT_KEEP_UP.encode(), 0, 0)
-                self._send(note.pack(self._vehicle_side), self.client)
+                self._send(note.pack(self._vehicle_side), self.clients[0])
                 return
         super()._relay(data, dest)
 
