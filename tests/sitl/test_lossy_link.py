@@ -50,6 +50,8 @@ from pymavlink.dialects.v20 import common as C  # noqa: E402
 from test_mavsdk import until  # noqa: E402
 from test_mavsdk_mission import lat_lon  # noqa: E402
 
+pytestmark = pytest.mark.slow(45)  # about 45 s on an idle machine: started early in a parallel run
+
 SEED = 7
 ITEMS = 50
 SPEED = "4"

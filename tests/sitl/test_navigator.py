@@ -15,6 +15,8 @@ from tiltsitl.base import math3d as m3
 from tiltsitl.base.layout import OUT
 from tiltsitl.mavlink import modes
 
+pytestmark = pytest.mark.slow(40)  # about 40 s on an idle machine: started early in a parallel run
+
 C = mavlink
 MISSION_FRAME = C.MAV_FRAME_MISSION
 ACCEPTED = C.MAV_RESULT_ACCEPTED
