@@ -317,8 +317,12 @@ def test_ctrl_c_lands_every_vehicle_and_exits_130(swarm_server, flown, tmp_path)
     assert proc.wait(60) == EXIT_INTERRUPTED, "".join(seen)
     reader.join(10)
     assert "interrupted" in "".join(seen)
-    landed = [line for line in srv.lines[before:] if "Landing complete, disarmed" in line]
-    assert sorted(int(re.search(r"vehicle (\d+):", line).group(1)) for line in landed) == [1, 2, 3], srv.lines[before:]
+    after = srv.lines[before:]   # each vehicle down (its touchdown), then disarmed (by tilt-gcs once ON_GROUND)
+    for k in (1, 2, 3):
+        said = [i for i, line in enumerate(after) if f"vehicle {k}: " in line]
+        down = [i for i in said if "Landing complete" in after[i]]
+        disarmed = [i for i in said if "Disarmed" in after[i] or "disarmed" in after[i]]
+        assert down and disarmed and down[0] <= disarmed[-1], after
     for k in (1, 2, 3):                                     # each vehicle's log kept, readable, up to the landing
         f = flightlog.read_tlog(tmp_path / f"v{k}" / RUN / "flight.tlog", system_id=k)
         assert f.pos_ned_m[:, 2].min() < -0.5 and f.pos_ned_m[-1, 2] == pytest.approx(0.0, abs=0.01)
