@@ -216,8 +216,9 @@ def test_a_collision_is_told_by_both_and_stops_them_if_asked(action):
         s._step(2)
         # vehicle index 1 spawns 3 m east of index 0: move it 2.6 m west (0.4 m apart; radii 0.5 + 0.5)
         s.fleet.x[1, STATE["pos_ned_m"]] = [0.0, -2.6, -0.0]
-        s._step(2)
-        s._step(2)
+        world_period = round(swarm.LOGIC_PERIOD_S * s.rate_hz)   # the shared world is looked at this often
+        s._step(world_period)
+        s._step(world_period)
         texts = defaultdict(list)
         for m in gcs.collect(0.5):
             if m.get_type() == "STATUSTEXT":

@@ -22,6 +22,13 @@ class _Window:
     sim_s: float
 
 
+def chunk_steps(speed: float, control_rate_hz: float, least: int, longest: int, chunk_wall_s: float) -> int:
+    """Control periods one step of the loop may hold: those of ``chunk_wall_s`` of wall time at ``speed``
+    (a fast run must not look at its sockets thousands of times a simulated second), at least ``least``
+    and at most ``longest`` (one period of the fast telemetry: its OUT rows are those at the ends of chunks)."""
+    return max(least, min(int(chunk_wall_s * speed * control_rate_hz), longest))
+
+
 class Pacer:
     def __init__(self, speed: float, wall_s: float, sim_s: float):
         if not speed > 0.0:

@@ -30,7 +30,7 @@ from tiltsitl.base.params import ROW, validated
 from tiltsitl.base.tomlfile import FileError
 from tiltsitl.mavlink.endpoint import Endpoint, EndpointUrl, exposure_warning, parse_url
 from tiltsitl.mavlink.signing import Signing
-from tiltsitl.sitl import swarm
+from tiltsitl.sitl import clock, swarm
 from tiltsitl.sitl.clock import Pacer
 from tiltsitl.sitl.lifecycle import READY_LINE, close_links, run_until_signal
 from tiltsitl.sitl.protocol import streams
@@ -193,7 +193,7 @@ def chunk_steps(speed: float, control_rate_hz: float) -> int:
     """Control periods a chunk may hold: MAX_CHUNK_STEPS, or those of CHUNK_WALL_S at ``speed``, but
     never more than one period of the fast telemetry (its OUT rows are those at the ends of chunks)."""
     fast = max(MAX_CHUNK_STEPS, int(control_rate_hz / telemetry.FAST_RATE_HZ))
-    return max(MAX_CHUNK_STEPS, min(int(CHUNK_WALL_S * speed * control_rate_hz), fast))
+    return clock.chunk_steps(speed, control_rate_hz, MAX_CHUNK_STEPS, fast, CHUNK_WALL_S)
 
 
 class Shell:

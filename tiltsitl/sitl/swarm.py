@@ -35,12 +35,12 @@ from tiltsitl import core
 from tiltsitl.base import airframe as airframe_mod
 from tiltsitl.base import tomlfile
 from tiltsitl.base.exitcodes import EXIT_OK, EXIT_USAGE
-from tiltsitl.base.layout import STATE
+from tiltsitl.base.layout import SETPOINT, STATE
 from tiltsitl.base.math3d import euler_from_quat
 from tiltsitl.base.params import ROW, lookup, validated
 from tiltsitl.mavlink.endpoint import DEFAULT_HOST, UDPIN, UDPOUT, Endpoint, EndpointUrl
 from tiltsitl.mavlink.signing import Signing
-from tiltsitl.sitl import world
+from tiltsitl.sitl import clock, world
 from tiltsitl.sitl.clock import Pacer
 from tiltsitl.sitl.lifecycle import READY_LINE, close_links, run_until_signal
 from tiltsitl.sitl.protocol import streams
@@ -55,10 +55,14 @@ MAX_COUNT = 254                  # MAVLink system ids 1..254 (255 is the ground 
 OFFBOARD_PORT, GCS_PORT, LISTEN_PORT = 14540, 14550, 14580
 PX4_SHARED_FROM, PX4_SHARED_OFFBOARD_PORT = 10, 14549
 DEFAULT_SPACING_M = 3.0
-# Control periods stepped between two looks at the sockets: those of CHUNK_WALL_S of wall time. Each
-# vehicle's logic (modes, failsafes, telemetry schedule) runs once a chunk, in Python, so the chunk is a
-# telemetry period long: a setpoint waits at most that long (20 control periods at 1 kHz, x1).
-CHUNK_WALL_S = 2e-2
+# The loop is cycles of: every socket looked at, the core advanced. A cycle holds one control period
+# up to x5 at 1 kHz (so a setpoint is used within 2 periods of its arrival: the period being stepped when
+# it came, then its own), more in a fast run: those of CYCLE_WALL_S of wall time, at most one period of
+# the fast telemetry. Each vehicle's Python logic (modes, failsafes, telemetry) runs only when its next
+# telemetry message is due, at the latest every LOGIC_PERIOD_S; the shared world (collisions, ADSB) too.
+CYCLE_WALL_S = 2e-4
+LOGIC_PERIOD_S = 1.0 / telemetry.FAST_RATE_HZ
+TIME_EPS_S = 1e-9                # float tolerance of "due now" (as streams.Schedule)
 DATAGRAMS_PER_LOOK = 64          # per socket and look
 BROADCAST = 0
 
@@ -222,6 +226,7 @@ class Swarm:
         self.fleet = fleet
         self.signing = signing
         self.start_unix_s = time.time()
+        self._poll = select.epoll()       # every socket of the swarm (registered below)
         rates = streams.link_rates_hz(cfg.speed)
         self.gcs = Endpoint(EndpointUrl(UDPOUT, DEFAULT_HOST, GCS_PORT + cfg.port_offset))
         self._gcs_in = Channel("gcs-in", {}, 0)   # parses what comes back on the shared socket
@@ -264,12 +269,20 @@ class Swarm:
             for ch in self._every_channel():
                 ch.use_signing(signing)
         self._by_sysid = {1 + i: ap for i, ap in enumerate(self.autopilots)}
-        self._channel_of: dict[Endpoint, tuple[Autopilot, Channel]] = {}
-        for ap, own in zip(self.autopilots, self.links):
+        self._channel_of: dict[Endpoint, tuple[int, Channel]] = {}
+        for i, own in enumerate(self.links):
             for link in own:
-                self._channel_of[link.endpoint] = (ap, link.channel)
+                self._channel_of[link.endpoint] = (i, link.channel)
+        self._endpoint_of = {ep.fileno(): ep for ep in self.endpoints}
+        for fd in self._endpoint_of:
+            self._poll.register(fd, select.EPOLLIN)
         self.rate_hz = float(fleet.row[0, ROW.CTL_RATE_HZ])
-        self.chunk_steps = max(2, int(CHUNK_WALL_S * cfg.speed * self.rate_hz))
+        self.cycle_steps = clock.chunk_steps(cfg.speed, self.rate_hz, 1,
+                                             max(1, int(self.rate_hz * LOGIC_PERIOD_S)), CYCLE_WALL_S)
+        self._setpoints = np.zeros((cfg.count, SETPOINT.size))
+        self._dirty = np.ones(cfg.count, dtype=bool)      # whose setpoint row must be made again
+        self._next_logic = np.zeros(cfg.count)            # OUT-row time at which each vehicle's logic is due
+        self._next_world = 0.0
         self.collisions = world.Collisions()
         self._next_traffic = np.zeros(cfg.count)   # sim time of each vehicle's next ADSB_VEHICLE round
         self.pacer: Pacer | None = None
@@ -304,6 +317,8 @@ class Swarm:
     # --- the loop ---------------------------------------------------------------------------------
 
     def run(self) -> None:
+        """Cycle after cycle: look at every socket (waiting, while ahead of the wall clock, until the
+        next control period is due or a packet comes), then one cycle of the core (``_cycle``)."""
         self._step(1)
         self.pacer = pacer = Pacer(self.cfg.speed, time.monotonic(), self.fleet.t)
         while not self._stop:
@@ -314,30 +329,62 @@ class Swarm:
                     ap.statustext(mavlink.MAV_SEVERITY_WARNING if pacer.lagging else mavlink.MAV_SEVERITY_INFO, note)
             ahead = pacer.ahead_wall_s(self.fleet.t, now)
             self._receive(max(0.0, ahead))
-            if ahead > 0.0:
-                continue
-            behind_steps = int(-ahead * self.cfg.speed * self.rate_hz)
-            self._step(min(self.chunk_steps, 1 + behind_steps))
+            if ahead <= 0.0:
+                self._cycle()
 
     def _step(self, n_steps: int) -> None:
-        for own, gcs in zip(self.links, self.gcs_channels):
-            for link in own:
-                link.channel.active = link.endpoint.active
-            gcs.active = self.gcs.active
-        t = self.fleet.t
-        setpoints = np.stack([ap.vehicle.setpoint_row(t) for ap in self.autopilots])
-        self.fleet.advance_each(n_steps / self.rate_hz, setpoints)
-        self._check_collisions()   # before the vehicles' logic, which passes a stop on to the core
-        for ap in self.autopilots:
-            ap.after_step()
-        self._flush_rows()
-        self._send_traffic()
-        self._send()
+        """Advance ``n_steps`` control periods, cycle by cycle, each vehicle's logic when it is due."""
+        while n_steps > 0:
+            n_steps -= self._cycle(n_steps)
 
-    def _check_collisions(self) -> None:
+    def _cycle(self, most: int | None = None) -> int:
+        """The core advanced by up to ``cycle_steps`` control periods (not past the first vehicle whose
+        logic is due, nor ``most``), each vehicle on its setpoint row (re-made only for a vehicle whose
+        logic ran or that was sent something); then the shared world (every LOGIC_PERIOD_S) and the
+        logic of the vehicles due. Returns the control periods advanced."""
+        rate, t = self.rate_hz, self.fleet.t
+        # the logic of a vehicle due at time T runs after the step that starts at T (its OUT row's time)
+        until_due = 1 + max(0, math.ceil((float(self._next_logic.min()) - t) * rate - 1e-6))
+        n = min(self.cycle_steps, until_due, most or self.cycle_steps)
+        for i in np.flatnonzero(self._dirty):
+            self._setpoints[i] = self.autopilots[i].vehicle.setpoint_row(t)
+        self._dirty[:] = False
+        self.fleet.advance_each(n / rate, self._setpoints)
+        t_out = self.fleet.t - 1.0 / rate   # the time of the OUT rows: the last step's start
+        due = self._next_logic <= t_out + TIME_EPS_S
+        world_due = t_out + TIME_EPS_S >= self._next_world
+        if world_due:   # before the vehicles' logic, which passes a stop on to the core
+            self._next_world = t_out + LOGIC_PERIOD_S
+            for i in self._check_collisions():
+                due[i] = True
+        due_list = np.flatnonzero(due).tolist()
+        if due_list:
+            self._logic(due_list, t_out)
+        if world_due:
+            due_list = sorted(set(due_list) | set(self._send_traffic()))
+        if due_list:
+            self._send(due_list)
+        return n
+
+    def _logic(self, due: list[int], t_out: float) -> None:
+        """The Python side of the vehicles ``due``: modes, failsafes, the telemetry due on each link; the
+        next time each is due: its next telemetry message, at the latest LOGIC_PERIOD_S on."""
+        gcs_active = self.gcs.active
+        for i in due:
+            for link in self.links[i]:
+                link.channel.active = link.endpoint.active
+            self.gcs_channels[i].active = gcs_active
+            ap = self.autopilots[i]
+            ap.after_step()
+            self._next_logic[i] = min(t_out + LOGIC_PERIOD_S, min(ch.schedule.next_due_s for ch in ap.channels))
+        self._dirty[due] = True
+        self._flush_rows(due)
+
+    def _check_collisions(self) -> list[int]:
         """New contacts in the shared world: both vehicles say so (STATUSTEXT, console) and each does
-        its SIM_COL_ACTION (1: motors off)."""
+        its SIM_COL_ACTION (1: motors off). Returns the vehicles in a new contact (their logic runs now)."""
         t = self.fleet.t
+        touched = []
         radius = np.array([ap.params.get("SIM_COL_RADIUS") for ap in self.autopilots])
         where = world.world_positions(self.cfg.spawn_ned_m, self.fleet.x[:, STATE["pos_ned_m"]])
         for c in self.collisions.update(where, radius):
@@ -349,18 +396,21 @@ class Swarm:
                               + ("; motors off" if stop else ""))
                 if stop:
                     ap.vehicle.disarm(t, force=True)
+                touched.append(me)
+        return touched
 
-    def _send_traffic(self) -> None:
+    def _send_traffic(self) -> list[int]:
         """Each vehicle whose SIM_ADSB_RATE is due sends every other vehicle as ADSB_VEHICLE on its offboard
-        and listening links (where someone listens), so a client of one vehicle sees the traffic."""
+        and listening links (where someone listens), so a client of one vehicle sees the traffic. Returns
+        the vehicles that sent."""
         t = self.fleet.t
-        due = [i for i, ap in enumerate(self.autopilots) if t + 1e-9 >= self._next_traffic[i]
-               and any(link.channel.active for link in self.links[i])]
+        due = [i for i in np.flatnonzero(t + TIME_EPS_S >= self._next_traffic).tolist()
+               if any(link.channel.active for link in self.links[i])]
         for i in due:
             rate = self.autopilots[i].params.get("SIM_ADSB_RATE")
             self._next_traffic[i] = t + 1.0 / rate if rate > 0 else math.inf
         if not due or self.cfg.count < 2:
-            return
+            return []
         x = self.fleet.x
         yaw = euler_from_quat(x[:, STATE["quat"]])[:, 2]
         fields = world.adsb_fields(world.world_positions(self.cfg.spawn_ned_m, x[:, STATE["pos_ned_m"]]),
@@ -372,11 +422,14 @@ class Swarm:
             for link in self.links[i]:
                 if link.channel.active:
                     link.channel.pending += batch_encoder.pack_payloads(cls, others, link.channel.packer.mav)
+        return due
 
-    def _flush_rows(self) -> None:
-        """Every vehicle's OUT-row telemetry in one vectorised pass (each about its own home)."""
+    def _flush_rows(self, vehicles: list[int]) -> None:
+        """The OUT-row telemetry of ``vehicles`` (those whose logic ran) in one vectorised pass (each about
+        its own home)."""
         rows, jobs, owners, homes = [], [], [], []
-        for ap in self.autopilots:
+        for i in vehicles:
+            ap = self.autopilots[i]
             r, j = ap.take_rows()
             if not j:
                 continue
@@ -401,46 +454,69 @@ class Swarm:
                   flush=True)
 
     def _receive(self, timeout_s: float) -> None:
-        ready, _, _ = select.select(self.endpoints, [], [], timeout_s)
-        for ep in ready:
-            for data, peer in ep.receive(DATAGRAMS_PER_LOOK):
-                if ep is self.gcs:
-                    self._from_gcs(data, peer)
-                    continue
-                ap, ch = self._channel_of[ep]
+        """Wait up to ``timeout_s`` for a datagram on any socket (one select on the epoll set, which is
+        readable when any of its sockets is: microsecond timeouts, and no cost per socket), then drain
+        every ready socket (up to DATAGRAMS_PER_LOOK datagrams each, so a flood cannot stall the loop;
+        the rest waits for the next cycle) and hand its packets, parsed by the channel's Parser, to the
+        vehicle it is for. Those vehicles' setpoint rows are re-made before the next control step."""
+        if timeout_s > 0.0:
+            select.select([self._poll], [], [], timeout_s)
+        ready = self._poll.poll(0)
+        if not ready:
+            return
+        touched: set[int] = set()
+        for fd, _ in ready:
+            ep = self._endpoint_of[fd]
+            datagrams = ep.receive(DATAGRAMS_PER_LOOK)
+            if ep is self.gcs:
+                for data, peer in datagrams:
+                    touched |= self._from_gcs(data, peer)
+                continue
+            i, ch = self._channel_of[ep]
+            ap = self.autopilots[i]
+            for data, peer in datagrams:
                 for k, msg in enumerate(ch.messages(data, peer)):
                     if k == 0:
                         ep.add_peer(peer)
                     ap.handle(msg, ch)
-        if ready:
-            self._send()
+            touched.add(i)
+        if touched:
+            self._dirty[list(touched)] = True
+            self._send(sorted(touched))
 
-    def _from_gcs(self, data: bytes, peer) -> None:
-        """What comes back on the shared socket: to the vehicle addressed, or to all (target 0 or none)."""
+    def _from_gcs(self, data: bytes, peer) -> set[int]:
+        """What comes back on the shared socket: to the vehicle addressed, or to all (target 0 or none).
+        Returns the vehicles it went to."""
+        touched: set[int] = set()
         for msg in self._gcs_in.messages(data, peer):
             target = getattr(msg, "target_system", BROADCAST)
             if target == BROADCAST:
                 for ap, ch in zip(self.autopilots, self.gcs_channels):
                     ap.handle(msg, ch)
+                touched.update(range(self.cfg.count))
             elif target in self._by_sysid:
                 i = target - 1
                 self.autopilots[i].handle(msg, self.gcs_channels[i])
+                touched.add(i)
+        return touched
 
-    def _send(self) -> None:
+    def _send(self, vehicles: list[int]) -> None:
+        """What ``vehicles`` have waiting: on their own links, on the shared GCS socket (all of them
+        together), into the .tlog."""
         if self.signing is not None:
             self.signing.tick(time.time())
-        for own in self.links:
-            for link in own:
+        for i in vehicles:
+            for link in self.links[i]:
                 if link.channel.pending:
                     link.endpoint.send(link.channel.take())
-        shared = [p for ch in self.gcs_channels if ch.pending for p in ch.take()]
+        shared = [p for i in vehicles if (ch := self.gcs_channels[i]).pending for p in ch.take()]
         if shared:
             self.gcs.send(shared)
         if self.tlog is not None:
             time_us = round((self.start_unix_s + self.fleet.t) * 1e6)
             try:
-                for ch in self.log_channels:
-                    for packet in ch.take():
+                for i in vehicles:
+                    for packet in self.log_channels[i].take():
                         self.tlog.write(packet, time_us)
             except TlogError as e:
                 self._log_failed(str(e))
@@ -460,6 +536,7 @@ class Swarm:
             ap.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"Logging stopped: {error}; flying on without a log")
 
     def close(self) -> None:
+        self._poll.close()
         close_links(self.endpoints, self.tlog)
 
     def summary(self) -> str:
