@@ -38,12 +38,14 @@ def serve(speed: float, *extra: str) -> Sitl:
 
 
 class Link:
-    """The ground station's UDP socket towards a Server."""
+    """The ground station's UDP socket towards a Server (its first port), or towards ``port`` where
+    vehicle ``system`` listens (one of a swarm)."""
 
-    def __init__(self, server: Sitl):
+    def __init__(self, server: Sitl | None = None, *, port: int | None = None, system: int = 1):
+        self.system = system
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
-        self.sock.connect((HOST, server.ports[0]))
+        self.sock.connect((HOST, server.ports[0] if port is None else port))
         self.sock.setblocking(False)
         self.mav = mavlink.MAVLink(None, srcSystem=GCS_SYSTEM, srcComponent=GCS_COMPONENT)
         self.parser = mavlink.MAVLink(None)
@@ -70,11 +72,11 @@ class Link:
 
     def position_target(self, x: float, y: float = 0.0, z: float = -2.0):
         return mavlink.MAVLink_set_position_target_local_ned_message(
-            0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, POSITION_ONLY_MASK, x, y, z, 0, 0, 0, 0, 0, 0, 0, 0)
+            0, self.system, 1, mavlink.MAV_FRAME_LOCAL_NED, POSITION_ONLY_MASK, x, y, z, 0, 0, 0, 0, 0, 0, 0, 0)
 
     def command(self, command: int, *params: float) -> mavlink.MAVLink_command_long_message:
         p = list(params) + [0.0] * (7 - len(params))
-        return mavlink.MAVLink_command_long_message(1, 1, command, 0, *p)
+        return mavlink.MAVLink_command_long_message(self.system, 1, command, 0, *p)
 
     # --- receiving ------------------------------------------------------------------------------
 
@@ -147,17 +149,19 @@ def target_x(payload: bytes) -> float:
 
 def connect(link: Link, timeout_s: float = START_TIMEOUT_S) -> bool:
     """Heartbeats until the server answers with its own (it starts sending to us only then)."""
-    return link.wait_for(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1, timeout_s) is not None
+    return link.wait_for(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == link.system,
+                         timeout_s) is not None
 
 
-def start_offboard(link: Link, z_m: float = -2.0) -> None:
-    """Stream a position target, arm, and switch to OFFBOARD (PX4's order); raises if refused."""
+def start_offboard(link: Link, z_m: float = -2.0, x_m: float = 0.0, timeout_s: float = 5.0) -> None:
+    """Stream a position target, arm, and switch to OFFBOARD (PX4's order); raises if refused (or
+    unanswered within ``timeout_s`` per command)."""
     for _ in range(10):
-        link.send(link.position_target(0.0, 0.0, z_m))
+        link.send(link.position_target(x_m, 0.0, z_m))
         time.sleep(0.02)
-    if link.ack(link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)) != mavlink.MAV_RESULT_ACCEPTED:
+    if link.ack(link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1), timeout_s) != mavlink.MAV_RESULT_ACCEPTED:
         raise RuntimeError("the SITL refused to arm")
-    link.send(link.position_target(0.0, 0.0, z_m))
-    result = link.ack(link.command(mavlink.MAV_CMD_DO_SET_MODE, ARMED_CUSTOM, modes.MAIN_OFFBOARD))
+    link.send(link.position_target(x_m, 0.0, z_m))
+    result = link.ack(link.command(mavlink.MAV_CMD_DO_SET_MODE, ARMED_CUSTOM, modes.MAIN_OFFBOARD), timeout_s)
     if result != mavlink.MAV_RESULT_ACCEPTED:
         raise RuntimeError(f"the SITL refused OFFBOARD (result {result})")

@@ -4,6 +4,7 @@ pymavlink ground station (``Gcs``), setpoint builders and MAVProxy as a process.
 
 from __future__ import annotations
 
+import socket
 import subprocess
 import sys
 import threading
@@ -107,3 +108,25 @@ def one_row_messages(name: str, row, home, motor_max_rad_s: float, armed=True, c
         "SERVO_OUTPUT_RAW": lambda: [T.servo_output_raw(row, us, motor_max_rad_s)],
         "DEBUG_VECT": lambda: T.debug_vects(row, us),
     }[name]()
+
+
+class Listener:
+    """A QGroundControl stand-in on the shared GCS port: pymavlink parses everything that arrives."""
+
+    def __init__(self, port: int):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 23)
+        self.sock.bind(("127.0.0.1", port))
+        self.sock.settimeout(0.05)
+        self.mav = mavlink.MAVLink(None)
+        self.mav.robust_parsing = True
+
+    def collect(self, seconds: float) -> list:
+        out, end = [], time.monotonic() + seconds
+        while time.monotonic() < end:
+            try:
+                data = self.sock.recv(65536)
+            except socket.timeout:
+                continue
+            out += [m for m in self.mav.parse_buffer(data) or [] if m.get_type() != "BAD_DATA"]
+        return out

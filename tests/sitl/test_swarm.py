@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_support import GCS_COMPONENT, GCS_SYSTEM, Server
+from sitl_support import GCS_COMPONENT, GCS_SYSTEM, Listener, Server
 
 from tiltsitl.base.exitcodes import EXIT_USAGE
 from tiltsitl.base.params import ROW
@@ -105,28 +105,6 @@ def test_taken_ports_are_a_clear_error_before_anything_starts():
     assert r.returncode == EXIT_USAGE
     assert "cannot open the ports of 3 vehicles" in r.stderr and "in use" in r.stderr
     assert "Ctrl-C" not in r.stdout
-
-
-class Listener:
-    """A QGroundControl stand-in on the shared GCS port: pymavlink parses everything that arrives."""
-
-    def __init__(self, port: int):
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 23)
-        self.sock.bind(("127.0.0.1", port))
-        self.sock.settimeout(0.05)
-        self.mav = mavlink.MAVLink(None)
-        self.mav.robust_parsing = True
-
-    def collect(self, seconds: float) -> list:
-        out, end = [], time.monotonic() + seconds
-        while time.monotonic() < end:
-            try:
-                data = self.sock.recv(65536)
-            except socket.timeout:
-                continue
-            out += [m for m in self.mav.parse_buffer(data) or [] if m.get_type() != "BAD_DATA"]
-        return out
 
 
 def test_a_swarm_sends_every_vehicle_on_the_gcs_port_and_flies_one_while_the_others_hold():
