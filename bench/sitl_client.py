@@ -126,15 +126,22 @@ class Link:
         return None if ack is None else ack.result
 
 
-def frames(data: bytes):
-    """(message id, payload bytes) of every MAVLink 2 frame in a datagram (payload zero-truncated)."""
+def headed_frames(data: bytes):
+    """(system id, sequence number, message id, payload bytes) of every MAVLink 2 frame in a datagram
+    (payload zero-truncated): a scan of the headers, cheap enough for a swarm's telemetry."""
     i, n = 0, len(data)
     while i + wire.V2_HEADER_BYTES <= n and data[i] == wire.V2_MAGIC:
         length, incompat = data[i + 1], data[i + 2]
         msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
-        yield msgid, data[i + wire.V2_HEADER_BYTES:i + wire.V2_HEADER_BYTES + length]
+        yield data[i + 5], data[i + 4], msgid, data[i + wire.V2_HEADER_BYTES:i + wire.V2_HEADER_BYTES + length]
         signature = wire.SIGNATURE_BYTES if incompat & mavlink.MAVLINK_IFLAG_SIGNED else 0
         i += wire.V2_HEADER_BYTES + length + wire.CHECKSUM_BYTES + signature
+
+
+def frames(data: bytes):
+    """(message id, payload bytes) of every MAVLink 2 frame in a datagram (payload zero-truncated)."""
+    for _, _, msgid, payload in headed_frames(data):
+        yield msgid, payload
 
 
 def time_boot_ms(payload: bytes) -> int:

@@ -37,6 +37,7 @@ from bench.sitl_client import (
     Link,
     connect,
     frames,
+    headed_frames,
     start_offboard,
     target_x,
     time_boot_ms,
@@ -50,7 +51,6 @@ from bench.sitl_figures import (
     cpu_seconds,
 )
 from tiltsitl.launch import HOST, Sitl
-from tiltsitl.mavlink import wire
 from tiltsitl.sitl import swarm
 
 TARGET_CORES_100 = 1.4
@@ -92,21 +92,14 @@ def swarm_trial(count: int, speed: float, window_s: float, warmup_s: float = 1.0
                 measuring = wall >= start + warmup_s
                 if measuring and cpu0 is None:
                     cpu0 = (wall, cpu_seconds(srv.proc.pid))
-                i = 0
-                while i + wire.V2_HEADER_BYTES <= len(data):   # header fields of each frame
-                    sysid, seq = data[i + 5], data[i + 4]
+                for sysid, seq, msgid, payload in headed_frames(data):
                     if measuring:
                         if sysid in last_seq:
                             lost += (seq - last_seq[sysid] - 1) % 256
                         frames_in += 1
+                        if msgid == LOCAL_POSITION_NED:
+                            clock[sysid].append((wall, time_boot_ms(payload)))
                     last_seq[sysid] = seq
-                    length, incompat = data[i + 1], data[i + 2]
-                    msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
-                    if measuring and msgid == LOCAL_POSITION_NED:
-                        payload = data[i + wire.V2_HEADER_BYTES:i + wire.V2_HEADER_BYTES + length]
-                        clock[sysid].append((wall, time_boot_ms(payload)))
-                    i += (wire.V2_HEADER_BYTES + length + wire.CHECKSUM_BYTES
-                          + (wire.SIGNATURE_BYTES if incompat & mavlink.MAVLINK_IFLAG_SIGNED else 0))
             cpu1 = (time.monotonic(), cpu_seconds(srv.proc.pid))
     finally:
         sock.close()
