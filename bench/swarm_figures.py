@@ -21,6 +21,8 @@ not come LOST_PERIODS after t_seen (vehicle time) is lost, a failure.
 
 from __future__ import annotations
 
+import contextlib
+import math
 import random
 import select
 import socket
@@ -67,52 +69,92 @@ COMMAND_TIMEOUT_S = 30.0  # a swarm on a loaded machine answers slowly
 OFFBOARD_LOSS_S = 60.0
 
 
-def swarm_trial(count: int, speed: float, window_s: float, warmup_s: float = 1.0) -> dict:
-    """One swarm of ``count`` at ``speed``, heard on its GCS port for ``warmup_s`` + ``window_s`` of wall time."""
-    off = swarm.free_port_offset(count)
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 24)
-    sock.bind((HOST, swarm.GCS_PORT + off))
-    sock.settimeout(0.05)
-    clock = defaultdict(list)      # sysid -> [(wall, time_boot_ms)] of LOCAL_POSITION_NED
+def port_offsets(count: int, processes: int, rng=None) -> list[int]:
+    """Port offsets for ``processes`` swarms of ``count`` each whose port ranges do not overlap."""
+    span = swarm.LISTEN_PORT - swarm.OFFBOARD_PORT + count + 10
+    offsets: list[int] = []
+    while len(offsets) < processes:
+        off = swarm.free_port_offset(count, rng)
+        if all(abs(off - o) > span for o in offsets):
+            offsets.append(off)
+    return offsets
+
+
+def swarm_trial(count: int, speed: float, window_s: float, warmup_s: float = 1.0, processes: int = 1,
+                telemetry_hz: float | None = None) -> dict:
+    """``processes`` swarms of ``count`` each at ``speed`` (each on its own port range, as PX4 runs one
+    process per vehicle), heard on their GCS ports for ``warmup_s`` + ``window_s`` of wall time once all
+    have started. ``telemetry_hz``: every stream asked at that rate by one broadcast REQUEST_DATA_STREAM
+    per swarm (MAV_DATA_STREAM_ALL, as a ground station asks), the default rates otherwise. Speed and
+    telemetry rate are the slowest vehicle's; cores: the processes' CPU seconds together per wall second."""
+    offsets = port_offsets(count, processes)
+    socks = []
+    for off in offsets:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 24)
+        sock.bind((HOST, swarm.GCS_PORT + off))
+        sock.setblocking(False)
+        socks.append(sock)
+    clock = defaultdict(list)      # (process, sysid) -> [(wall, time_boot_ms)] of LOCAL_POSITION_NED
     last_seq, lost, frames_in = {}, 0, 0
-    srv = Sitl("--count", str(count), "--port-offset", str(off), "--speed", f"{speed:g}",
-               start_timeout_s=START_TIMEOUT_S, stop_timeout_s=STOP_TIMEOUT_S)
+    request = None
+    if telemetry_hz is not None:
+        mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=mavlink.MAV_COMP_ID_MISSIONPLANNER)
+        request = mavlink.MAVLink_request_data_stream_message(
+            0, 0, mavlink.MAV_DATA_STREAM_ALL, round(telemetry_hz), 1).pack(mav)   # target 0: every vehicle
+    servers = [Sitl("--count", str(count), "--port-offset", str(off), "--speed", f"{speed:g}",
+                    start_timeout_s=START_TIMEOUT_S * processes, stop_timeout_s=STOP_TIMEOUT_S) for off in offsets]
     try:
-        with srv:
-            deadline, start, cpu0 = time.monotonic() + START_TIMEOUT_S, None, None
+        with contextlib.ExitStack() as stack:
+            for srv in servers:
+                stack.enter_context(srv)
+            pids = [srv.proc.pid for srv in servers]
+            heard: dict[int, tuple] = {}             # process -> the address its swarm sends from
+            deadline, start, cpu0 = time.monotonic() + START_TIMEOUT_S * processes, None, None
             while time.monotonic() < deadline:
-                try:
-                    data = sock.recv(65536)
-                except socket.timeout:
-                    continue
+                ready, _, _ = select.select(socks, [], [], 0.05)
                 wall = time.monotonic()
-                if start is None:
+                if start is None and len(heard) == processes:
                     start, deadline = wall, wall + warmup_s + window_s
-                measuring = wall >= start + warmup_s
+                measuring = start is not None and wall >= start + warmup_s
                 if measuring and cpu0 is None:
-                    cpu0 = (wall, cpu_seconds(srv.proc.pid))
-                for sysid, seq, msgid, payload in headed_frames(data):
-                    if measuring:
-                        if sysid in last_seq:
-                            lost += (seq - last_seq[sysid] - 1) % 256
-                        frames_in += 1
-                        if msgid == LOCAL_POSITION_NED:
-                            clock[sysid].append((wall, time_boot_ms(payload)))
-                    last_seq[sysid] = seq
-            cpu1 = (time.monotonic(), cpu_seconds(srv.proc.pid))
+                    cpu0 = (wall, sum(cpu_seconds(pid) for pid in pids))
+                for k, sock in enumerate(socks):
+                    if sock not in ready:
+                        continue
+                    while True:
+                        try:
+                            data, peer = sock.recvfrom(65536)
+                        except BlockingIOError:
+                            break
+                        if k not in heard:
+                            heard[k] = peer
+                            if request is not None:
+                                sock.sendto(request, peer)
+                        for sysid, seq, msgid, payload in headed_frames(data):
+                            key = (k, sysid)
+                            if measuring:
+                                if key in last_seq:
+                                    lost += (seq - last_seq[key] - 1) % 256
+                                frames_in += 1
+                                if msgid == LOCAL_POSITION_NED:
+                                    clock[key].append((wall, time_boot_ms(payload)))
+                            last_seq[key] = seq
+            cpu1 = (time.monotonic(), sum(cpu_seconds(pid) for pid in pids))
     finally:
-        sock.close()
+        for sock in socks:
+            sock.close()
     speeds, rates = [], []
     for samples in clock.values():
         (w0, t0), (w1, t1) = samples[0], samples[-1]
         if w1 > w0 and t1 > t0:
             speeds.append((t1 - t0) / 1e3 / (w1 - w0))
             rates.append((len(samples) - 1) / ((t1 - t0) / 1e3))
-    return {"count": count, "speed": speed, "vehicles_seen": len(clock),
+    return {"count": count * processes, "processes": processes, "speed": speed, "vehicles_seen": len(clock),
             "achieved": min(speeds) if speeds else 0.0, "telemetry_hz": min(rates) if rates else 0.0,
+            "asked_telemetry_hz": telemetry_hz or TELEMETRY_HZ,
             "cores": (cpu1[1] - cpu0[1]) / (cpu1[0] - cpu0[0]) if start and cpu0 else 0.0,
-            "frames": frames_in, "lost": lost}
+            "frames": frames_in, "lost": lost, "servers": [srv.summary() for srv in servers]}
 
 
 def _stamped(link: Link, timeout_s: float = 0.0):
@@ -220,19 +262,47 @@ def latency_trial(count: int, vehicles: list[int], samples_each: int, speed: flo
             "max_periods": max(every) if every and not n_lost else None}
 
 
+TARGET_SPEED = 0.98
+FLEET_PROCESSES, FLEET_EACH, FLEET_TELEMETRY_HZ = 4, 250, 10.0   # N = 1000: four processes (system ids are one byte)
+
+
+def _trial_figures(key: str, label: str, t: dict) -> list[Measurement]:
+    n = t["count"]
+    asked = t["asked_telemetry_hz"]
+    note = (f"{t['vehicles_seen']} of {n} seen ({t['processes']} process{'es' if t['processes'] > 1 else ''}), "
+            f"slowest vehicle x{t['achieved']:.3f}, LOCAL_POSITION_NED {t['telemetry_hz']:.1f} Hz "
+            f"(asked {asked:g}), {t['frames']} frames, {t['lost']} lost")
+    return [Measurement(f"{key}_speed", f"{label}: speed factor at x1 (slowest vehicle)", t["achieved"], "x",
+                        [t["achieved"]], TARGET_SPEED, AT_LEAST, note, [t]),
+            Measurement(f"{key}_cores", f"{label}: cores used at x1", t["cores"], "cores", [t["cores"]],
+                        TARGET_CORES_100 if n == 100 else None, AT_MOST, f"{t['cores'] / n:.4f} cores per vehicle", [t]),
+            Measurement(f"{key}_telemetry_hz", f"{label}: LOCAL_POSITION_NED per vehicle", t["telemetry_hz"], "Hz",
+                        [t["telemetry_hz"]], SUSTAIN_FRACTION * asked, AT_LEAST, note, [t]),
+            Measurement(f"{key}_lost", f"{label}: telemetry frames lost (sequence numbers)", t["lost"], "frames",
+                        [t["lost"]], 0, AT_MOST, note, [t])]
+
+
 def all_figures(quick: bool) -> list[Measurement]:
-    counts, window = ([1], 0.5) if quick else ([1, 10, 100, 254], 5.0)
+    """Per swarm size: speed, cores, telemetry rate, frames lost; N = 1000 as FLEET_PROCESSES processes of
+    FLEET_EACH at 10 Hz; the setpoint latency at N = 100 (quick: small stand-ins of each, to exercise them)."""
+    if quick:
+        counts, window, fleet, latency = [1], 0.5, (2, 2), (2, [1], 3)
+    else:
+        counts, window, fleet, latency = [1, 10, 100, 254], 5.0, (FLEET_PROCESSES, FLEET_EACH), (100, [0, 33, 66, 99], 25)
     out = []
     for n in counts:
-        t = swarm_trial(n, 1.0, window)
-        note = (f"{t['vehicles_seen']} of {n} seen, slowest vehicle x{t['achieved']:.3f}, LOCAL_POSITION_NED "
-                f"{t['telemetry_hz']:.1f} Hz, {t['frames']} frames, {t['lost']} lost")
-        out += [Measurement(f"swarm_{n}_speed", f"serve --count {n}: speed factor at x1 (slowest vehicle)",
-                            t["achieved"], "x", [t["achieved"]], 0.98, AT_LEAST, note, [t]),
-                Measurement(f"swarm_{n}_cores", f"serve --count {n}: cores used at x1", t["cores"], "cores",
-                            [t["cores"]], TARGET_CORES_100 if n == 100 else None, AT_MOST,
-                            f"{t['cores'] / n:.4f} cores per vehicle", [t]),
-                Measurement(f"swarm_{n}_telemetry_hz", f"serve --count {n}: LOCAL_POSITION_NED per vehicle",
-                            t["telemetry_hz"], "Hz", [t["telemetry_hz"]], SUSTAIN_FRACTION * TELEMETRY_HZ, AT_LEAST,
-                            note, [t])]
+        out += _trial_figures(f"swarm_{n}", f"serve --count {n}", swarm_trial(n, 1.0, window))
+    processes, each = fleet
+    t = swarm_trial(each, 1.0, window, processes=processes, telemetry_hz=FLEET_TELEMETRY_HZ)
+    out += _trial_figures(f"swarm_{processes * each}", f"{processes} x serve --count {each}, 10 Hz", t)
+    count, vehicles, samples_each = latency
+    lat = latency_trial(count, vehicles, samples_each)
+    note = (f"{len(lat['samples'])} setpoints to vehicles {lat['vehicles']} of {count} at x1, {lat['lost']} lost "
+            f"(a loss is a failure: no max then), {lat['retaken']} sampled again; vehicle clock, control "
+            f"{CONTROL_HZ:g} Hz")
+    worst = lat["max_periods"] if lat["max_periods"] is not None else math.inf   # a loss: an infinite latency
+    out += [Measurement(f"swarm_{count}_latency_max_periods", f"serve --count {count}: setpoint to control, max",
+                        worst, "periods", lat["samples"], TARGET_LATENCY_PERIODS, AT_MOST, note, [lat]),
+            Measurement(f"swarm_{count}_latency_lost", f"serve --count {count}: setpoints lost", lat["lost"],
+                        "setpoints", [lat["lost"]], 0, AT_MOST, note, [lat])]
     return out

@@ -25,7 +25,9 @@ EXPECTED_KEYS = {
     "serve_latency_max_periods", "serve_latency_lost", "serve_cores_x1", "serve_cpu_per_sim_s",
     "sweep_core_steps_per_s_n64", "sweep_e2e_steps_per_s_n64", "sweep_e2e_over_core_n64", "sweep_rss_mb_n64",
     "sweep_bytes_in_flight_n64",
-    "swarm_1_speed", "swarm_1_cores", "swarm_1_telemetry_hz",
+    "swarm_1_speed", "swarm_1_cores", "swarm_1_telemetry_hz", "swarm_1_lost",
+    "swarm_4_speed", "swarm_4_cores", "swarm_4_telemetry_hz", "swarm_4_lost",   # quick: 2 processes of 2
+    "swarm_2_latency_max_periods", "swarm_2_latency_lost",                      # quick: 3 setpoints, a swarm of 2
 }
 FIELDS = {"key", "label", "value", "unit", "samples", "target", "direction", "note", "trials", "best", "ratio", "met"}
 CONTROL_HZ = 1000.0
@@ -150,3 +152,20 @@ def test_the_table_names_every_figure_and_its_ratio(bench):
     for fig in doc["measurements"].values():
         assert fig["label"] in stdout
     assert "ratio" in stdout.splitlines()[0]
+
+
+def test_the_swarm_figures_agree_with_their_trials(bench):
+    """Quick stand-ins: two processes of two at 10 Hz (asked by one broadcast REQUEST_DATA_STREAM each),
+    and three setpoints to vehicle 2 of a swarm of two; a lost setpoint leaves no maximum."""
+    m = bench[0]["measurements"]
+    (fleet,) = m["swarm_4_telemetry_hz"]["trials"]
+    assert fleet["processes"] == 2 and fleet["count"] == 4 and fleet["vehicles_seen"] == 4
+    assert fleet["telemetry_hz"] == pytest.approx(10.0, rel=0.05)     # vehicle time: the rate asked, not the default 50
+    assert m["swarm_4_lost"]["value"] == fleet["lost"]
+    (lat,) = m["swarm_2_latency_max_periods"]["trials"]
+    assert lat["vehicles"] == [2] and len(lat["samples"]) + lat["lost"] == 3
+    assert m["swarm_2_latency_lost"]["value"] == lat["lost"]
+    if lat["lost"]:
+        assert m["swarm_2_latency_max_periods"]["value"] is None and m["swarm_2_latency_max_periods"]["met"] is False
+    else:
+        assert m["swarm_2_latency_max_periods"]["value"] == max(lat["samples"])
