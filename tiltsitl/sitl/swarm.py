@@ -56,7 +56,7 @@ OFFBOARD_PORT, GCS_PORT, LISTEN_PORT = 14540, 14550, 14580
 PX4_SHARED_FROM, PX4_SHARED_OFFBOARD_PORT = 10, 14549
 DEFAULT_SPACING_M = 3.0
 # The loop is cycles of: every socket looked at, the core advanced. A cycle holds one control period
-# up to x5 at 1 kHz (so a setpoint is used within 2 periods of its arrival: the period being stepped when
+# below x10 at 1 kHz (so a setpoint is used within 2 periods of its arrival: the period being stepped when
 # it came, then its own), more in a fast run: those of CYCLE_WALL_S of wall time, at most one period of
 # the fast telemetry. Each vehicle's Python logic (modes, failsafes, telemetry) runs only when its next
 # telemetry message is due, at the latest every LOGIC_PERIOD_S; the shared world (collisions, ADSB) too.
