@@ -3,7 +3,8 @@
 It owns what the rest does not touch: sockets (``endpoint``), the wall clock (``clock.Pacer``), the
 .tlog file, signals and the console. The loop: read whatever packets are waiting (never blocking),
 advance the core by one or two control periods with the vehicle's SETPOINT row, let the autopilot
-run its logic and queue the telemetry that is due, send it; then wait, listening, until the next
+run its logic and queue the telemetry when the next message is due (at the latest every 20 ms of
+simulated time: its logic is not worth running every control period), send what is waiting; then wait, listening, until the next
 control period is due in wall time x --speed. A setpoint is thus used within MAX_CHUNK_STEPS control
 periods of its arrival (in a fast run, within CHUNK_WALL_S of wall time; see chunk_steps). The OUT-row
 telemetry of all links is framed in one vectorised pass (``telemetry.batch_encoder``); in a fast run
@@ -52,6 +53,7 @@ PACKETS_PER_TURN = 8      # packets handled from one socket before the next one'
 CHUNK_WALL_S = 2e-4
 BATCH_MIN_SPEED = 20.0
 PACK_WALL_S = 2e-3
+TIME_EPS_S = 1e-9           # float tolerance of "due now" (as streams.Schedule)
 
 
 @dataclass
@@ -228,6 +230,7 @@ class Shell:
         self.chunk_steps = chunk_steps(speed, float(fleet.row[0, self._rate_col]))
         self.autopilot.defer_rows = speed >= BATCH_MIN_SPEED
         self._rows_flushed = time.monotonic()
+        self._next_logic_s = 0.0        # OUT-row time at which the vehicle's logic runs next
 
     @property
     def received_packets(self) -> int:
@@ -279,8 +282,13 @@ class Shell:
         for ep, ch in zip(self.endpoints, self.channels):
             ch.active = ep.active
         setpoint = self.autopilot.vehicle.setpoint_row(fleet.t)
-        fleet.advance(n_steps / fleet.row[0, self._rate_col], setpoint)
-        self.autopilot.after_step()
+        rate = fleet.row[0, self._rate_col]
+        fleet.advance(n_steps / rate, setpoint)
+        t_out = fleet.t - 1.0 / rate     # the OUT row's time: the last step's start
+        # the logic when due, not every control period (or sooner, when a request moved a message closer)
+        if t_out + TIME_EPS_S >= min(self._next_logic_s, self.autopilot.next_due_s()):
+            self.autopilot.after_step()
+            self._next_logic_s = self.autopilot.next_logic_s(t_out)
         self._send()
 
     def _receive(self, timeout_s: float) -> None:

@@ -61,7 +61,7 @@ DEFAULT_SPACING_M = 3.0
 # the fast telemetry. Each vehicle's Python logic (modes, failsafes, telemetry) runs only when its next
 # telemetry message is due, at the latest every LOGIC_PERIOD_S; the shared world (collisions, ADSB) too.
 CYCLE_WALL_S = 2e-4
-LOGIC_PERIOD_S = 1.0 / telemetry.FAST_RATE_HZ
+LOGIC_PERIOD_S = streams.LOGIC_PERIOD_S
 TIME_EPS_S = 1e-9                # float tolerance of "due now" (as streams.Schedule)
 DATAGRAMS_PER_LOOK = 64          # per socket and look
 BROADCAST = 0
@@ -376,7 +376,7 @@ class Swarm:
             self.gcs_channels[i].active = gcs_active
             ap = self.autopilots[i]
             ap.after_step()
-            self._next_logic[i] = min(t_out + LOGIC_PERIOD_S, min(ch.schedule.next_due_s for ch in ap.channels))
+            self._next_logic[i] = ap.next_logic_s(t_out)
         self._dirty[due] = True
         self._flush_rows(due)
 
@@ -481,8 +481,11 @@ class Swarm:
                     ap.handle(msg, ch)
             touched.add(i)
         if touched:
-            self._dirty[list(touched)] = True
-            self._send(sorted(touched))
+            vehicles = sorted(touched)
+            self._dirty[vehicles] = True
+            for i in vehicles:   # a request (SET_MESSAGE_INTERVAL, ...) may have moved a message closer
+                self._next_logic[i] = min(self._next_logic[i], self.autopilots[i].next_due_s())
+            self._send(vehicles)
 
     def _from_gcs(self, data: bytes, peer) -> set[int]:
         """What comes back on the shared socket: to the vehicle addressed, or to all (target 0 or none).

@@ -184,6 +184,15 @@ class Autopilot:
         self._check_link_health()
         self._send_telemetry()
 
+    def next_due_s(self) -> float:
+        """When the next telemetry message is due on some channel (a request may have moved it closer)."""
+        return min(ch.schedule.next_due_s for ch in self.channels)
+
+    def next_logic_s(self, now_s: float) -> float:
+        """When ``after_step`` must run next, after it ran at ``now_s`` (the OUT row's time): when the
+        next telemetry message is due, at the latest streams.LOGIC_PERIOD_S on."""
+        return min(now_s + streams.LOGIC_PERIOD_S, self.next_due_s())
+
     def statustext(self, severity: int, text: str) -> None:
         """Tell every channel and the console. Less severe than CRITICAL, a text said within TEXT_REPEAT_S
         before, or beyond TEXT_BURST texts in TEXT_REPEAT_S, is held back and counted (``texts_held``):

@@ -42,6 +42,9 @@ DATA_STREAMS: dict[int, tuple[str, ...]] = {
 DATA_STREAMS[mavlink.MAV_DATA_STREAM_ALL] = tuple(n for group in DATA_STREAMS.values() for n in group)
 
 _EPS_S = 1e-9  # float tolerance of "due now"
+# A vehicle's logic (modes, failsafes, missions, the telemetry due) runs when its next message is due on
+# some link, and at the latest this long after the last time (simulated seconds: the fast rate's period)
+LOGIC_PERIOD_S = 1.0 / telemetry.FAST_RATE_HZ
 
 
 def link_rates_hz(speed: float) -> dict[str, float]:

@@ -1,0 +1,74 @@
+"""A vehicle's Python logic runs when its next telemetry message is due, not every control period:
+at the default rates every 20 ms of simulated time (50 Hz), every period for a link that asked for a
+message every period; in one server and in each vehicle of a swarm alike."""
+
+from __future__ import annotations
+
+import socket
+from argparse import Namespace
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from tiltsitl import core
+from tiltsitl.base import airframe
+from tiltsitl.mavlink.endpoint import Endpoint, parse_url
+from tiltsitl.sitl import server, swarm
+from tiltsitl.sitl.protocol.params import ParamStore
+
+STEPS = 1000          # one simulated second at 1 kHz
+
+
+def counted(ap) -> list[float]:
+    """Count ``ap.after_step`` calls (the times, from the OUT row's clock) without changing what it does."""
+    times, inner = [], ap.after_step
+
+    def after_step():
+        times.append(round(ap.fleet.t, 6))
+        inner()
+    ap.after_step = after_step
+    return times
+
+
+def test_one_server_runs_its_logic_at_the_telemetry_rate_and_every_period_for_a_1_khz_stream():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sink:
+        sink.bind(("127.0.0.1", 0))
+        fleet = core.Fleet.create(airframe.load(), [{}])
+        ep = Endpoint(parse_url(f"udpout:127.0.0.1:{sink.getsockname()[1]}"))
+        shell = server.Shell(fleet, ParamStore(fleet.row[0], {}), [ep], None, 1.0)
+        try:
+            times = counted(shell.autopilot)
+            for _ in range(STEPS):
+                shell._step(1)
+            assert len(times) == STEPS // 20                     # 50 Hz of simulated time
+            assert {round(b - a, 6) for a, b in zip(times, times[1:])} == {0.02}
+            shell.channels[0].schedule.set_interval("POSITION_TARGET_LOCAL_NED", 1e-3, fleet.t - 1e-3)
+            times.clear()
+            for _ in range(100):
+                shell._step(1)
+            assert len(times) == 100                              # every period while a link asks for it
+        finally:
+            ep.close()
+
+
+def test_in_a_swarm_only_the_vehicle_asked_for_a_1_khz_stream_runs_its_logic_every_period():
+    off = swarm.free_port_offset(3)
+    cfg = swarm.configure(Namespace(count=3, endpoint=[], log=None, sysid=None, speed=1.0, port_offset=off, param=[],
+                                    spawn=None, airframe=None, signing_key=None, home=None), {})
+    s = swarm.Swarm(cfg, core.Fleet.create(airframe.load(), cfg.params))
+    try:
+        s._step(1)
+        times = [counted(ap) for ap in s.autopilots]
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as gcs:    # to vehicle index 1's listening port
+            gcs.settimeout(10.0)
+            mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=mavlink.MAV_COMP_ID_MISSIONPLANNER)
+            gcs.sendto(mavlink.MAVLink_command_long_message(
+                2, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+                1000, 0, 0, 0, 0, 0).pack(mav), ("127.0.0.1", swarm.listen_port(1, off)))
+            s._receive(10.0)
+            reader = mavlink.MAVLink(None)
+            ack = [m for m in reader.parse_buffer(gcs.recv(65536)) or [] if m.get_type() == "COMMAND_ACK"]
+        assert ack and ack[0].result == mavlink.MAV_RESULT_ACCEPTED and ack[0].get_srcSystem() == 2
+        s._step(STEPS)
+        assert [len(t) for t in times] == [STEPS // 20, STEPS, STEPS // 20]
+    finally:
+        s.close()
