@@ -96,6 +96,21 @@ def test_a_spawn_file_with_a_typo_names_the_key(tmp_path):
 free_offset = swarm.free_port_offset
 
 
+def test_a_free_port_offset_keeps_every_port_below_the_kernels_ephemeral_range():
+    """There an unbound socket's first send (the swarm's own udpout links among them) may take a port
+    before the swarm binds it."""
+    import random
+
+    low = swarm.ephemeral_low()
+    with open("/proc/sys/net/ipv4/ip_local_port_range") as f:
+        assert low == int(f.read().split()[0])
+    rng = random.Random(3)
+    for count in (1, 100, 254):
+        for _ in range(20):
+            off = free_offset(count, rng)
+            assert 1000 <= off and swarm.listen_port(count - 1, off) < low
+
+
 def test_taken_ports_are_a_clear_error_before_anything_starts():
     off = free_offset(3)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:

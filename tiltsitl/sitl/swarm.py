@@ -89,12 +89,23 @@ def listen_port(i: int, offset: int = 0) -> int:
     return offset + LISTEN_PORT + i
 
 
+def ephemeral_low() -> int:
+    """The first port the kernel hands out to unbound sockets (Linux's ip_local_port_range; 32768 else)."""
+    try:
+        with open("/proc/sys/net/ipv4/ip_local_port_range") as f:
+            return int(f.read().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
+
+
 def free_port_offset(count: int, rng=None) -> int:
-    """A port offset (1000..39990) at which the GCS port and the listening ports of ``count`` vehicles
-    are free now (several swarms on one machine, tests, the bench)."""
+    """A port offset (from 1000) at which the GCS port and the listening ports of ``count`` vehicles are
+    free now (several swarms on one machine, tests, the bench), every port below the kernel's ephemeral
+    range: there, any socket's send (the swarm's own udpout links among them) may take one first."""
     rng = rng or random.Random()
+    top = max(1010, ephemeral_low() - LISTEN_PORT - count)
     for _ in range(100):
-        off = rng.randrange(1000, 40000, 10)
+        off = rng.randrange(1000, top, 10)
         socks = []
         try:
             for port in [GCS_PORT + off] + [listen_port(i, off) for i in range(count)]:
