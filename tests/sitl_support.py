@@ -121,6 +121,17 @@ class Listener:
         self.mav = mavlink.MAVLink(None)
         self.mav.robust_parsing = True
 
+    def drain(self) -> None:
+        """Discard what the socket holds (what was sent before now)."""
+        self.sock.setblocking(False)
+        try:
+            while True:
+                self.sock.recv(65536)
+        except BlockingIOError:
+            pass
+        finally:
+            self.sock.settimeout(0.05)
+
     def collect(self, seconds: float) -> list:
         out, end = [], time.monotonic() + seconds
         while time.monotonic() < end:

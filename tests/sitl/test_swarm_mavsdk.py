@@ -46,6 +46,7 @@ def test_two_mavsdk_clients_fly_two_vehicles_while_the_third_holds():
     try:
         with Server("--count", "3", "--port-offset", str(off)) as srv:
             assert asyncio.run(asyncio.wait_for(both(off), timeout=120)) == [0, 2]
+            gcs.drain()   # the flights' telemetry, still waiting: the positions wanted are those of now
             seen, deadline = {}, time.monotonic() + 30
             while len(seen) < 3 and time.monotonic() < deadline:
                 for m in gcs.collect(0.5):
