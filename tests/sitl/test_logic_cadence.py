@@ -7,6 +7,7 @@ from __future__ import annotations
 import socket
 from argparse import Namespace
 
+import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl import core
@@ -70,5 +71,30 @@ def test_in_a_swarm_only_the_vehicle_asked_for_a_1_khz_stream_runs_its_logic_eve
         assert ack and ack[0].result == mavlink.MAV_RESULT_ACCEPTED and ack[0].get_srcSystem() == 2
         s._step(STEPS)
         assert [len(t) for t in times] == [STEPS // 20, STEPS, STEPS // 20]
+    finally:
+        s.close()
+
+
+def make_swarm(count: int, speed: float) -> swarm.Swarm:
+    cfg = swarm.configure(Namespace(count=count, endpoint=[], log=None, sysid=None, speed=speed,
+                                    port_offset=swarm.free_port_offset(count), param=[], spawn=None, airframe=None,
+                                    signing_key=None, home=None), {})
+    return swarm.Swarm(cfg, core.Fleet.create(airframe.load(), cfg.params))
+
+
+@pytest.mark.parametrize("speed, steps", [(1, 1), (5, 1), (9.9, 1), (10, 2), (50, 10), (100, 20), (400, 20)])
+def test_a_swarm_looks_at_its_sockets_every_control_period_below_x10(speed, steps):
+    """Between two looks at the sockets a swarm advances one control period up to x10 (a setpoint is
+    used within 2 of its arrival), those of 0.2 ms of wall time above, never beyond one 50 Hz telemetry
+    period; with no vehicle asking for more than the default rates."""
+    s = make_swarm(2, speed)
+    try:
+        assert s.cycle_steps == steps
+        s._step(1)
+        advanced = []
+        for _ in range(200):
+            t0 = s.fleet.t
+            advanced.append((s._cycle(), round((s.fleet.t - t0) * s.rate_hz, 9)))
+        assert {n for n, _ in advanced} == {steps} and all(n == dt for n, dt in advanced)
     finally:
         s.close()
