@@ -5,96 +5,304 @@ port) with a minimal frame scanner, and over the measuring window takes, per veh
 LOCAL_POSITION_NED rate in vehicle time and the vehicle clock (time_boot_ms) against the wall clock,
 the frames lost (gaps in each vehicle's sequence numbers on that link), and the server's CPU time
 (/proc/PID/stat) per wall second: "cores". Default telemetry (every fast stream at 50 Hz).
+
+Setpoint latency (``latency_trial``), on the vehicle's own clock: a few vehicles of the swarm, each
+in OFFBOARD through its listening port with POSITION_TARGET_LOCAL_NED echoed every control period
+(SET_MESSAGE_INTERVAL 1000 us, the single server's bench echo). For each sample the client drains
+that vehicle's socket (the newest echo is that of the last step the vehicle has finished: its clock
+is then at least that step's end, ``t_seen`` + 1 period), sends a new target at once, and waits for
+the first echo carrying it: the start of the first control step that used it. Latency = that step's
+start - (t_seen + 1 period), in control periods: an upper bound of the wait on the vehicle's clock,
+which a loaded machine cannot make longer (a vehicle that is not run does not advance its clock). A
+echo that reached the client's socket (kernel timestamp) before the target was sent counts as seen even
+if the client read it later, so a held-up client cannot lengthen the figure. A target whose echo has
+not come LOST_PERIODS after t_seen (vehicle time) is lost, a failure.
 """
 
 from __future__ import annotations
 
+import contextlib
+import math
+import random
+import select
 import socket
+import struct
 import time
 from collections import defaultdict
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from bench.report import AT_LEAST, AT_MOST, Measurement
-from bench.sitl_client import LOCAL_POSITION_NED, time_boot_ms
-from bench.sitl_figures import SUSTAIN_FRACTION, TELEMETRY_HZ, cpu_seconds
+from bench.sitl_client import (
+    LOCAL_POSITION_NED,
+    POSITION_TARGET_LOCAL_NED,
+    Link,
+    connect,
+    frames,
+    headed_frames,
+    start_offboard,
+    target_x,
+    time_boot_ms,
+)
+from bench.sitl_figures import (
+    CONTROL_HZ,
+    ECHO_INTERVAL_US,
+    SUSTAIN_FRACTION,
+    TARGET_LATENCY_PERIODS,
+    TELEMETRY_HZ,
+    cpu_seconds,
+)
 from tiltsitl.launch import HOST, Sitl
-from tiltsitl.mavlink import wire
 from tiltsitl.sitl import swarm
 
 TARGET_CORES_100 = 1.4
 START_TIMEOUT_S = 120.0   # a swarm of 254 opens 509 sockets and builds 254 autopilots before it is ready
 STOP_TIMEOUT_S = 20.0
+LOST_PERIODS = 200        # vehicle time after t_seen by which a target's echo must have come
+SAMPLE_WALL_S = 30.0      # however slow the machine, a sample ends by then (lost, if not echoed)
+SEND_NS = 100_000         # a send call held up longer than this leaves the arrival unclear: sample again
+SO_TIMESTAMPNS = 35       # Linux (asm-generic): receive timestamps in ns; the socket module does not name it
+TIMESPEC = struct.Struct("qq")
+COMMAND_TIMEOUT_S = 30.0  # a swarm on a loaded machine answers slowly
+# the measured vehicles are put into OFFBOARD one after the other, each through its own handshake: the
+# first ones must not fail safe to HOLD meanwhile (the figure is the latency, not the failsafe)
+OFFBOARD_LOSS_S = 60.0
 
 
-def swarm_trial(count: int, speed: float, window_s: float, warmup_s: float = 1.0) -> dict:
-    """One swarm of ``count`` at ``speed``, heard on its GCS port for ``warmup_s`` + ``window_s`` of wall time."""
-    off = swarm.free_port_offset(count)
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 24)
-    sock.bind((HOST, swarm.GCS_PORT + off))
-    sock.settimeout(0.05)
-    clock = defaultdict(list)      # sysid -> [(wall, time_boot_ms)] of LOCAL_POSITION_NED
+def port_offsets(count: int, processes: int, rng=None) -> list[int]:
+    """Port offsets for ``processes`` swarms of ``count`` each whose port ranges do not overlap."""
+    span = swarm.LISTEN_PORT - swarm.OFFBOARD_PORT + count + 10
+    offsets: list[int] = []
+    while len(offsets) < processes:
+        off = swarm.free_port_offset(count, rng)
+        if all(abs(off - o) > span for o in offsets):
+            offsets.append(off)
+    return offsets
+
+
+def swarm_trial(count: int, speed: float, window_s: float, warmup_s: float = 1.0, processes: int = 1,
+                telemetry_hz: float | None = None) -> dict:
+    """``processes`` swarms of ``count`` each at ``speed`` (each on its own port range, as PX4 runs one
+    process per vehicle), heard on their GCS ports for ``warmup_s`` + ``window_s`` of wall time once all
+    have started. ``telemetry_hz``: every stream asked at that rate by one broadcast REQUEST_DATA_STREAM
+    per swarm (MAV_DATA_STREAM_ALL, as a ground station asks), the default rates otherwise. Speed and
+    telemetry rate are the slowest vehicle's; cores: the processes' CPU seconds together per wall second."""
+    offsets = port_offsets(count, processes)
+    socks = []
+    for off in offsets:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 24)
+        sock.bind((HOST, swarm.GCS_PORT + off))
+        sock.setblocking(False)
+        socks.append(sock)
+    clock = defaultdict(list)      # (process, sysid) -> [(wall, time_boot_ms)] of LOCAL_POSITION_NED
     last_seq, lost, frames_in = {}, 0, 0
-    srv = Sitl("--count", str(count), "--port-offset", str(off), "--speed", f"{speed:g}",
-               start_timeout_s=START_TIMEOUT_S, stop_timeout_s=STOP_TIMEOUT_S)
+    request = None
+    if telemetry_hz is not None:
+        mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=mavlink.MAV_COMP_ID_MISSIONPLANNER)
+        request = mavlink.MAVLink_request_data_stream_message(
+            0, 0, mavlink.MAV_DATA_STREAM_ALL, round(telemetry_hz), 1).pack(mav)   # target 0: every vehicle
+    servers = [Sitl("--count", str(count), "--port-offset", str(off), "--speed", f"{speed:g}",
+                    start_timeout_s=START_TIMEOUT_S * processes, stop_timeout_s=STOP_TIMEOUT_S) for off in offsets]
     try:
-        with srv:
-            deadline, start, cpu0 = time.monotonic() + START_TIMEOUT_S, None, None
+        with contextlib.ExitStack() as stack:
+            for srv in servers:
+                stack.enter_context(srv)
+            pids = [srv.proc.pid for srv in servers]
+            heard: dict[int, tuple] = {}             # process -> the address its swarm sends from
+            deadline, start, cpu0 = time.monotonic() + START_TIMEOUT_S * processes, None, None
             while time.monotonic() < deadline:
-                try:
-                    data = sock.recv(65536)
-                except socket.timeout:
-                    continue
+                ready, _, _ = select.select(socks, [], [], 0.05)
                 wall = time.monotonic()
-                if start is None:
+                if start is None and len(heard) == processes:
                     start, deadline = wall, wall + warmup_s + window_s
-                measuring = wall >= start + warmup_s
+                measuring = start is not None and wall >= start + warmup_s
                 if measuring and cpu0 is None:
-                    cpu0 = (wall, cpu_seconds(srv.proc.pid))
-                i = 0
-                while i + wire.V2_HEADER_BYTES <= len(data):   # header fields of each frame
-                    sysid, seq = data[i + 5], data[i + 4]
-                    if measuring:
-                        if sysid in last_seq:
-                            lost += (seq - last_seq[sysid] - 1) % 256
-                        frames_in += 1
-                    last_seq[sysid] = seq
-                    length, incompat = data[i + 1], data[i + 2]
-                    msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
-                    if measuring and msgid == LOCAL_POSITION_NED:
-                        payload = data[i + wire.V2_HEADER_BYTES:i + wire.V2_HEADER_BYTES + length]
-                        clock[sysid].append((wall, time_boot_ms(payload)))
-                    i += (wire.V2_HEADER_BYTES + length + wire.CHECKSUM_BYTES
-                          + (wire.SIGNATURE_BYTES if incompat & mavlink.MAVLINK_IFLAG_SIGNED else 0))
-            cpu1 = (time.monotonic(), cpu_seconds(srv.proc.pid))
+                    cpu0 = (wall, sum(cpu_seconds(pid) for pid in pids))
+                for k, sock in enumerate(socks):
+                    if sock not in ready:
+                        continue
+                    while True:
+                        try:
+                            data, peer = sock.recvfrom(65536)
+                        except BlockingIOError:
+                            break
+                        if k not in heard:
+                            heard[k] = peer
+                            if request is not None:
+                                sock.sendto(request, peer)
+                        for sysid, seq, msgid, payload in headed_frames(data):
+                            key = (k, sysid)
+                            if measuring:
+                                if key in last_seq:
+                                    lost += (seq - last_seq[key] - 1) % 256
+                                frames_in += 1
+                                if msgid == LOCAL_POSITION_NED:
+                                    clock[key].append((wall, time_boot_ms(payload)))
+                            last_seq[key] = seq
+            cpu1 = (time.monotonic(), sum(cpu_seconds(pid) for pid in pids))
     finally:
-        sock.close()
+        for sock in socks:
+            sock.close()
     speeds, rates = [], []
     for samples in clock.values():
         (w0, t0), (w1, t1) = samples[0], samples[-1]
         if w1 > w0 and t1 > t0:
             speeds.append((t1 - t0) / 1e3 / (w1 - w0))
             rates.append((len(samples) - 1) / ((t1 - t0) / 1e3))
-    return {"count": count, "speed": speed, "vehicles_seen": len(clock),
+    return {"count": count * processes, "processes": processes, "speed": speed, "vehicles_seen": len(clock),
             "achieved": min(speeds) if speeds else 0.0, "telemetry_hz": min(rates) if rates else 0.0,
+            "asked_telemetry_hz": telemetry_hz or TELEMETRY_HZ,
             "cores": (cpu1[1] - cpu0[1]) / (cpu1[0] - cpu0[0]) if start and cpu0 else 0.0,
-            "frames": frames_in, "lost": lost}
+            "frames": frames_in, "lost": lost, "servers": [srv.summary() for srv in servers]}
+
+
+def _stamped(link: Link, timeout_s: float = 0.0):
+    """(datagram, kernel arrival time in ns of CLOCK_REALTIME) as they come, for at most ``timeout_s``
+    (0: only what is waiting). On loopback the arrival is the vehicle's send, to the microsecond."""
+    end = time.monotonic() + timeout_s
+    while True:
+        try:
+            data, ancillary, _, _ = link.sock.recvmsg(65536, socket.CMSG_SPACE(TIMESPEC.size))
+        except (BlockingIOError, ConnectionRefusedError):
+            left = end - time.monotonic()
+            if left <= 0:
+                return
+            select.select([link.sock], [], [], min(left, 0.01))
+            continue
+        stamp = next((TIMESPEC.unpack(d[:TIMESPEC.size]) for level, kind, d in ancillary
+                      if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS), None)
+        if stamp is None:
+            raise RuntimeError("the kernel gave no receive timestamp (SO_TIMESTAMPNS)")
+        yield data, stamp[0] * 1_000_000_000 + stamp[1]
+
+
+def _echoes(data: bytes):
+    """(time_boot_ms, target x) of every POSITION_TARGET_LOCAL_NED in a datagram."""
+    for msgid, payload in frames(data):
+        if msgid == POSITION_TARGET_LOCAL_NED:
+            yield time_boot_ms(payload), target_x(payload)
+
+
+def latency_sample(link: Link, x: float) -> tuple[float | None, bool]:
+    """One target x sent to the vehicle behind ``link`` (its echo streaming every control period):
+    (control periods from the vehicle's clock at the target's arrival to the start of the first step that
+    used it, an upper bound; or None: lost) and whether it is a measurement at all (False: sample again).
+
+    The vehicle's clock at the arrival is at least t_seen + 1 period, t_seen the newest echo the vehicle
+    had sent before the target left the client (its kernel timestamp earlier than the send): it sent that
+    echo after finishing that step. Echoes that came in while the client was not looking count too, so
+    a client held up anywhere (a loaded machine) does not lengthen the figure, nor does a vehicle that
+    runs slowly or catches up (its clock is what is measured)."""
+    seen_ms = None
+    for data, _ in _stamped(link):
+        for tb, _ in _echoes(data):
+            seen_ms = tb if seen_ms is None else max(seen_ms, tb)
+    before_ns = time.time_ns()
+    link.send(link.position_target(x))
+    after_ns = time.time_ns()
+    lost_ms = None
+    for data, stamp_ns in _stamped(link, SAMPLE_WALL_S):
+        for tb, echoed_x in _echoes(data):
+            if abs(echoed_x - x) < 1e-5:
+                valid = seen_ms is not None and after_ns - before_ns <= SEND_NS
+                return ((tb - seen_ms) * CONTROL_HZ / 1e3 - 1.0 if valid else None), valid
+            if stamp_ns <= before_ns:
+                seen_ms = tb if seen_ms is None else max(seen_ms, tb)
+            if seen_ms is not None:
+                lost_ms = seen_ms + LOST_PERIODS * 1e3 / CONTROL_HZ
+            if lost_ms is not None and tb > lost_ms:
+                return None, seen_ms is not None
+    return None, seen_ms is not None
+
+
+def latency_trial(count: int, vehicles: list[int], samples_each: int, speed: float = 1.0, seed: int = 1) -> dict:
+    """Setpoint-to-control latency (control periods, vehicle clock) of the ``vehicles`` (0-based) of a swarm
+    of ``count`` at ``speed``, ``samples_each`` targets each, sent at a random phase, the vehicles in turn."""
+    rng = random.Random(seed)
+    off = swarm.free_port_offset(count)
+    links = {i: Link(port=swarm.listen_port(i, off), system=1 + i) for i in vehicles}
+    for link in links.values():
+        link.sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+    latencies, lost, retaken = defaultdict(list), defaultdict(int), 0
+    srv = Sitl("--count", str(count), "--port-offset", str(off), "--speed", f"{speed:g}",
+               "--param", f"COM_OF_LOSS_T={OFFBOARD_LOSS_S:g}",
+               start_timeout_s=START_TIMEOUT_S, stop_timeout_s=STOP_TIMEOUT_S)
+    try:
+        with srv:
+            for i, link in links.items():
+                if not connect(link, START_TIMEOUT_S):
+                    raise RuntimeError(f"vehicle {i} of tiltsitl {' '.join(srv.args)} did not answer")
+                if link.ack(link.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, POSITION_TARGET_LOCAL_NED,
+                                         ECHO_INTERVAL_US), COMMAND_TIMEOUT_S) != mavlink.MAV_RESULT_ACCEPTED:
+                    raise RuntimeError(f"vehicle {i} refused SET_MESSAGE_INTERVAL for POSITION_TARGET_LOCAL_NED")
+                start_offboard(link, x_m=0.0, timeout_s=COMMAND_TIMEOUT_S)
+            order = [i for _ in range(samples_each) for i in vehicles]
+            k, sent = 0, 0
+            while k < len(order):
+                i = order[k]
+                time.sleep(0.003 + 0.01 * rng.random())      # a random phase against the vehicle's steps
+                sent += 1
+                periods, valid = latency_sample(links[i], round(0.01 * sent, 2))   # each target its own x
+                if not valid:
+                    retaken += 1
+                    continue
+                if periods is None:
+                    lost[i] += 1
+                else:
+                    latencies[i].append(periods)
+                k += 1
+    finally:
+        for link in links.values():
+            link.close()
+    every = [v for i in vehicles for v in latencies[i]]
+    n_lost = sum(lost.values())
+    return {"count": count, "speed": speed, "vehicles": [1 + i for i in vehicles], "samples": every,
+            "by_vehicle": {1 + i: latencies[i] for i in vehicles}, "lost": n_lost, "retaken": retaken,
+            "max_periods": max(every) if every and not n_lost else None}
+
+
+TARGET_SPEED = 0.98
+FLEET_PROCESSES, FLEET_EACH, FLEET_TELEMETRY_HZ = 4, 250, 10.0   # N = 1000: four processes (system ids are one byte)
+
+
+def _trial_figures(key: str, label: str, t: dict) -> list[Measurement]:
+    n = t["count"]
+    asked = t["asked_telemetry_hz"]
+    note = (f"{t['vehicles_seen']} of {n} seen ({t['processes']} process{'es' if t['processes'] > 1 else ''}), "
+            f"slowest vehicle x{t['achieved']:.3f}, LOCAL_POSITION_NED {t['telemetry_hz']:.1f} Hz "
+            f"(asked {asked:g}), {t['frames']} frames, {t['lost']} lost")
+    return [Measurement(f"{key}_speed", f"{label}: speed factor at x1 (slowest vehicle)", t["achieved"], "x",
+                        [t["achieved"]], TARGET_SPEED, AT_LEAST, note, [t]),
+            Measurement(f"{key}_cores", f"{label}: cores used at x1", t["cores"], "cores", [t["cores"]],
+                        TARGET_CORES_100 if n == 100 else None, AT_MOST, f"{t['cores'] / n:.4f} cores per vehicle", [t]),
+            Measurement(f"{key}_telemetry_hz", f"{label}: LOCAL_POSITION_NED per vehicle", t["telemetry_hz"], "Hz",
+                        [t["telemetry_hz"]], SUSTAIN_FRACTION * asked, AT_LEAST, note, [t]),
+            Measurement(f"{key}_lost", f"{label}: telemetry frames lost (sequence numbers)", t["lost"], "frames",
+                        [t["lost"]], 0, AT_MOST, note, [t])]
 
 
 def all_figures(quick: bool) -> list[Measurement]:
-    counts, window = ([1], 0.5) if quick else ([1, 10, 100, 254], 5.0)
+    """Per swarm size: speed, cores, telemetry rate, frames lost; N = 1000 as FLEET_PROCESSES processes of
+    FLEET_EACH at 10 Hz; the setpoint latency at N = 100 (quick: small stand-ins of each, to exercise them)."""
+    if quick:
+        counts, window, fleet, latency = [1], 0.5, (2, 2), (2, [1], 3)
+    else:
+        counts, window, fleet, latency = [1, 10, 100, 254], 5.0, (FLEET_PROCESSES, FLEET_EACH), (100, [0, 33, 66, 99], 25)
     out = []
     for n in counts:
-        t = swarm_trial(n, 1.0, window)
-        note = (f"{t['vehicles_seen']} of {n} seen, slowest vehicle x{t['achieved']:.3f}, LOCAL_POSITION_NED "
-                f"{t['telemetry_hz']:.1f} Hz, {t['frames']} frames, {t['lost']} lost")
-        out += [Measurement(f"swarm_{n}_speed", f"serve --count {n}: speed factor at x1 (slowest vehicle)",
-                            t["achieved"], "x", [t["achieved"]], 0.98, AT_LEAST, note, [t]),
-                Measurement(f"swarm_{n}_cores", f"serve --count {n}: cores used at x1", t["cores"], "cores",
-                            [t["cores"]], TARGET_CORES_100 if n == 100 else None, AT_MOST,
-                            f"{t['cores'] / n:.4f} cores per vehicle", [t]),
-                Measurement(f"swarm_{n}_telemetry_hz", f"serve --count {n}: LOCAL_POSITION_NED per vehicle",
-                            t["telemetry_hz"], "Hz", [t["telemetry_hz"]], SUSTAIN_FRACTION * TELEMETRY_HZ, AT_LEAST,
-                            note, [t])]
+        out += _trial_figures(f"swarm_{n}", f"serve --count {n}", swarm_trial(n, 1.0, window))
+    processes, each = fleet
+    t = swarm_trial(each, 1.0, window, processes=processes, telemetry_hz=FLEET_TELEMETRY_HZ)
+    out += _trial_figures(f"swarm_{processes * each}", f"{processes} x serve --count {each}, 10 Hz", t)
+    count, vehicles, samples_each = latency
+    lat = latency_trial(count, vehicles, samples_each)
+    note = (f"{len(lat['samples'])} setpoints to vehicles {lat['vehicles']} of {count} at x1, {lat['lost']} lost "
+            f"(a loss is a failure: no max then), {lat['retaken']} sampled again; vehicle clock, control "
+            f"{CONTROL_HZ:g} Hz")
+    worst = lat["max_periods"] if lat["max_periods"] is not None else math.inf   # a loss: an infinite latency
+    out += [Measurement(f"swarm_{count}_latency_max_periods", f"serve --count {count}: setpoint to control, max",
+                        worst, "periods", lat["samples"], TARGET_LATENCY_PERIODS, AT_MOST, note, [lat]),
+            Measurement(f"swarm_{count}_latency_lost", f"serve --count {count}: setpoints lost", lat["lost"],
+                        "setpoints", [lat["lost"]], 0, AT_MOST, note, [lat])]
     return out

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_support import GCS_COMPONENT, GCS_SYSTEM, Server
+from sitl_support import GCS_COMPONENT, GCS_SYSTEM, Listener, Server
 
 from tiltsitl.base.exitcodes import EXIT_USAGE
 from tiltsitl.base.params import ROW
@@ -96,6 +96,21 @@ def test_a_spawn_file_with_a_typo_names_the_key(tmp_path):
 free_offset = swarm.free_port_offset
 
 
+def test_a_free_port_offset_keeps_every_port_below_the_kernels_ephemeral_range():
+    """There an unbound socket's first send (the swarm's own udpout links among them) may take a port
+    before the swarm binds it."""
+    import random
+
+    low = swarm.ephemeral_low()
+    with open("/proc/sys/net/ipv4/ip_local_port_range") as f:
+        assert low == int(f.read().split()[0])
+    rng = random.Random(3)
+    for count in (1, 100, 254):
+        for _ in range(20):
+            off = free_offset(count, rng)
+            assert 1000 <= off and swarm.listen_port(count - 1, off) < low
+
+
 def test_taken_ports_are_a_clear_error_before_anything_starts():
     off = free_offset(3)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
@@ -105,28 +120,6 @@ def test_taken_ports_are_a_clear_error_before_anything_starts():
     assert r.returncode == EXIT_USAGE
     assert "cannot open the ports of 3 vehicles" in r.stderr and "in use" in r.stderr
     assert "Ctrl-C" not in r.stdout
-
-
-class Listener:
-    """A QGroundControl stand-in on the shared GCS port: pymavlink parses everything that arrives."""
-
-    def __init__(self, port: int):
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 23)
-        self.sock.bind(("127.0.0.1", port))
-        self.sock.settimeout(0.05)
-        self.mav = mavlink.MAVLink(None)
-        self.mav.robust_parsing = True
-
-    def collect(self, seconds: float) -> list:
-        out, end = [], time.monotonic() + seconds
-        while time.monotonic() < end:
-            try:
-                data = self.sock.recv(65536)
-            except socket.timeout:
-                continue
-            out += [m for m in self.mav.parse_buffer(data) or [] if m.get_type() != "BAD_DATA"]
-        return out
 
 
 def test_a_swarm_sends_every_vehicle_on_the_gcs_port_and_flies_one_while_the_others_hold():
@@ -216,8 +209,9 @@ def test_a_collision_is_told_by_both_and_stops_them_if_asked(action):
         s._step(2)
         # vehicle index 1 spawns 3 m east of index 0: move it 2.6 m west (0.4 m apart; radii 0.5 + 0.5)
         s.fleet.x[1, STATE["pos_ned_m"]] = [0.0, -2.6, -0.0]
-        s._step(2)
-        s._step(2)
+        world_period = round(swarm.LOGIC_PERIOD_S * s.rate_hz)   # the shared world is looked at this often
+        s._step(world_period)
+        s._step(world_period)
         texts = defaultdict(list)
         for m in gcs.collect(0.5):
             if m.get_type() == "STATUSTEXT":
