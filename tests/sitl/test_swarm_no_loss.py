@@ -16,6 +16,8 @@ from sitl_support import Server
 from bench.sitl_client import LOCAL_POSITION_NED, headed_frames, time_boot_ms
 from tiltsitl.sitl import swarm
 
+pytestmark = pytest.mark.slow(80)  # about 80 s on an idle machine: started early in a parallel run
+
 COUNT = 100
 SIM_S = 60.0
 RATE_HZ = 50.0
