@@ -8,7 +8,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import GCS_COMPONENT, GCS_SYSTEM, Bench
 
-from tiltsitl.mavlink import wire
+from tiltsitl.mavlink import modes, wire
 from tiltsitl.mavlink.framing import Packer, Parser
 from tiltsitl.sitl.flight import mission_plan
 from tiltsitl.sitl.protocol import mission_transfer
@@ -317,6 +317,16 @@ def test_set_current_by_message_and_command_and_refused_beyond_the_plan():
     assert ack.result == mavlink.MAV_RESULT_ACCEPTED and follow[0].seq == 1
     ack, _ = b.command(C.MAV_CMD_DO_SET_MISSION_CURRENT, 3)
     assert ack.result == mavlink.MAV_RESULT_DENIED
+
+
+@pytest.mark.parametrize("index", [math.inf, -math.inf, 2.5, 3e38])
+def test_an_item_index_that_is_no_whole_number_is_refused_not_a_handler_error(index):
+    b = Bench()
+    Client(b).upload(plan_a())
+    for command in (C.MAV_CMD_DO_SET_MISSION_CURRENT, C.MAV_CMD_MISSION_START):
+        ack, _ = b.command(command, index)
+        assert ack.result == mavlink.MAV_RESULT_DENIED, command
+    assert b.autopilot.handler_errors == 0 and b.vehicle.mode != modes.MISSION
 
 
 def test_autopilot_version_advertises_the_int_mission_protocol_with_fence_and_rally():

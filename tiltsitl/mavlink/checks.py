@@ -2,6 +2,7 @@
 
 * ``kind_of(reason)``: the kind (one of KINDS) of a packet pymavlink could not decode, from its reason text.
 * ``describe(by_kind)``: the counts by kind as one line, in KINDS order.
+* ``is_whole(x)``: a float field that must carry an integer (a command's item index, a mode number) does.
 
 Counting rule (``framing.Parser``): a stretch of bytes between two good packets of one datagram that
 does not decode counts once, whatever pymavlink made of it (a corrupted packet whose remains look like
@@ -9,6 +10,8 @@ more junk is one bad packet, not three). Pure: reasons and counts in, kinds and 
 """
 
 from __future__ import annotations
+
+import math
 
 # Kinds of bad packets, as counted and reported
 JUNK = "junk"                  # bytes that start no packet (no MAVLink start marker)
@@ -42,3 +45,9 @@ def kind_of(reason: str) -> str:
 def describe(by_kind: dict[str, int]) -> str:
     """'bad CRC 3, junk 2' in KINDS order, kinds with zero left out."""
     return ", ".join(f"{k} {by_kind[k]}" for k in KINDS if by_kind.get(k))
+
+
+def is_whole(x: float) -> bool:
+    """``x`` is a finite float holding an integer (a command's float param that stands for an index or a
+    number: NaN and infinity are not, and ``round`` of them would raise)."""
+    return math.isfinite(x) and x == round(x)

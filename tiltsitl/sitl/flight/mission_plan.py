@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from tiltsitl.mavlink.checks import is_whole
 from tiltsitl.sitl.flight import geofence
 from tiltsitl.sitl.flight.setpoints import MAX_DISTANCE_M
 from tiltsitl.telemetry.messages import Home, geodetic_to_ned
@@ -209,7 +210,7 @@ def _param_refusal(item: Item, params) -> tuple[int, str] | None:
             return _PARAM_RESULTS[i], f"param{i + 1} {p[i]:g} out of range{why}"
     if cmd in CIRCLE_COMMANDS and not p[0] > 0.0:
         return C.MAV_MISSION_INVALID_PARAM1, f"radius {p[0]:g} m must be positive"
-    if cmd == C.MAV_CMD_DO_JUMP and not (_whole(p[0]) and _whole(p[1]) and p[1] >= -1):
+    if cmd == C.MAV_CMD_DO_JUMP and not (is_whole(p[0]) and is_whole(p[1]) and p[1] >= -1):
         return C.MAV_MISSION_INVALID_PARAM2, "needs a whole target (param1) and repeat count >= -1 (param2)"
     if cmd == C.MAV_CMD_DO_CHANGE_SPEED:
         limit = params.get("MPC_XY_VEL_MAX")
@@ -249,6 +250,3 @@ def _place_refusal(what: str, item: Item, params, home: Home) -> Refusal | None:
             return Refusal(result, f"{what}: {found[1]}")
     return None
 
-
-def _whole(x: float) -> bool:
-    return math.isfinite(x) and x == round(x)

@@ -22,6 +22,7 @@ from tiltsitl.base import math3d as m3
 from tiltsitl.base.layout import OUT, STATE
 from tiltsitl.base.params import ROW
 from tiltsitl.mavlink import checks, modes
+from tiltsitl.mavlink.checks import is_whole
 from tiltsitl.mavlink.wire import RESET_POSE_COMMAND
 from tiltsitl.sitl.flight import geofence
 from tiltsitl.sitl.flight.actuators import ActuatorMonitor
@@ -269,8 +270,8 @@ class Autopilot:
 
     def _cmd_set_mode(self, p: list, msg, ch: Channel) -> Reply:
         base, main, sub = p[0], p[1], (0.0 if math.isnan(p[2]) else p[2])
-        if not (_whole(base) and int(base) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and _whole(main)
-                and _whole(sub)):
+        if not (is_whole(base) and int(base) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and is_whole(main)
+                and is_whole(sub)):
             self.statustext(mavlink.MAV_SEVERITY_WARNING,
                             "Set mode: only PX4 custom modes (base mode CUSTOM_MODE_ENABLED) are supported")
             return mavlink.MAV_RESULT_UNSUPPORTED, []
@@ -312,7 +313,7 @@ class Autopilot:
         return self.vehicle.takeoff(self.time_s, altitude_m), []
 
     def _cmd_request_message(self, p: list, msg, ch: Channel) -> Reply:
-        return self._request(int(p[0]) if _whole(p[0]) else -1)
+        return self._request(int(p[0]) if is_whole(p[0]) else -1)
 
     def _request(self, message_id: int) -> Reply:
         if message_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
@@ -323,9 +324,9 @@ class Autopilot:
         return mavlink.MAV_RESULT_ACCEPTED, self._build(name)
 
     def _cmd_set_message_interval(self, p: list, msg, ch: Channel) -> Reply:
-        name = streams.NAME_OF.get(int(p[0])) if _whole(p[0]) else None
+        name = streams.NAME_OF.get(int(p[0])) if is_whole(p[0]) else None
         interval_us = p[1]
-        if name is None or not _whole(interval_us) or interval_us < -1:
+        if name is None or not is_whole(interval_us) or interval_us < -1:
             return mavlink.MAV_RESULT_UNSUPPORTED if name is None else mavlink.MAV_RESULT_DENIED, []
         if interval_us == 0:
             ch.schedule.reset(name, self.time_s)
@@ -334,7 +335,7 @@ class Autopilot:
         return mavlink.MAV_RESULT_ACCEPTED, []
 
     def _cmd_get_message_interval(self, p: list, msg, ch: Channel) -> Reply:
-        name = streams.NAME_OF.get(int(p[0])) if _whole(p[0]) else None
+        name = streams.NAME_OF.get(int(p[0])) if is_whole(p[0]) else None
         if name is None:
             return mavlink.MAV_RESULT_UNSUPPORTED, []
         return mavlink.MAV_RESULT_ACCEPTED, [messages.message_interval(int(p[0]), ch.schedule.interval_s[name])]
@@ -543,6 +544,3 @@ class Autopilot:
         if self.telemetry_errors[name] == 1:
             self.console(f"cannot send {name}: {traceback.format_exc(limit=2).strip().splitlines()[-1]}")
 
-
-def _whole(x: float) -> bool:
-    return math.isfinite(x) and x == round(x)

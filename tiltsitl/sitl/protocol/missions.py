@@ -23,6 +23,7 @@ import math
 from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.mavlink import modes, wire
+from tiltsitl.mavlink.checks import is_whole
 from tiltsitl.sitl.flight import mission_plan as mp
 from tiltsitl.sitl.flight.plan_fence import Zones
 from tiltsitl.sitl.protocol.mission_transfer import MissionTransfer, Outcome
@@ -124,7 +125,7 @@ class MissionService:
             self.mission.jumps_done = {}
         if seq == -1.0 or math.isnan(seq):
             return C.MAV_RESULT_ACCEPTED, self.current_messages()
-        if not (seq == round(seq) and self.mission.set_current(int(seq))):
+        if not (is_whole(seq) and self.mission.set_current(int(seq))):
             self.ap.statustext(C.MAV_SEVERITY_WARNING, f"Set current refused: item {seq:g} is not in the "
                                                        f"mission of {len(self.mission.items)} items")
             return C.MAV_RESULT_DENIED, []
@@ -144,7 +145,7 @@ class MissionService:
     def _cmd_mission_start(self, p: list, msg, ch):
         first = p[0]
         if not math.isnan(first):
-            if not (first == round(first) and self.mission.set_current(int(first))):
+            if not (is_whole(first) and self.mission.set_current(int(first))):
                 self.ap.statustext(C.MAV_SEVERITY_WARNING, f"Mission start refused: no item {first:g}")
                 return C.MAV_RESULT_DENIED, []
         return self._set_mode(modes.MISSION), []
