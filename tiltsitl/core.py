@@ -32,6 +32,7 @@ from tiltsitl.plant.dynamics import (
     derivative,
     first_order,
     first_order_angle,
+    rate_limited,
     ground_contact,
     rk4_step,
     rotor_geometry,
@@ -57,6 +58,7 @@ Model = collections.namedtuple("Model", [
     "m_true", "J_true",           # the simulated body's (SIM_MASS_SCALE, SIM_J_SCALE)
     "failed",                     # failed motor 1..4, 0 none
     "tc_m", "tc_s", "ideal",      # motor and servo time constants (s); ideal: both follow at once
+    "srv_rate",                   # tilt servo slew-rate limit (rad/s), 0 none
     "continuous_tilt",            # the tilt limits cover the circle: the servo turns the shorter way round
     "lazy_tilt",                  # ideal actuators, tilt limits that cannot clip: atan2 only when a tilt is shown
     "geometry",                   # (arm, k_f, c_d) for the rotor wrench
@@ -121,13 +123,23 @@ def _lag4_angle(actual, command, h, tau):
 
 
 @stage
+def _rate_limit4(before, after, max_step, wrap):
+    return (rate_limited(before[0], after[0], max_step, wrap), rate_limited(before[1], after[1], max_step, wrap),
+            rate_limited(before[2], after[2], max_step, wrap), rate_limited(before[3], after[3], max_step, wrap))
+
+
+@stage
 def _lag_actuators(model, act, n_cmd, tilt_cmd, h):
-    """The actuators (motor speeds, tilts) after h seconds of first-order lag towards the commands."""
+    """The actuators (motor speeds, tilts) after h seconds of first-order lag towards the commands, the
+    tilts then held to the servo's slew rate (SIM_SRV_RATE)."""
     n_act, tilt_act = act
     if model.continuous_tilt:
-        return _lag4(n_act, n_cmd, h, model.tc_m), _lag4_angle(tilt_act, tilt_cmd, h, model.tc_s)
-    # end stops: the servo cannot pass through them, whichever way is shorter
-    return _lag4(n_act, n_cmd, h, model.tc_m), _lag4(tilt_act, tilt_cmd, h, model.tc_s)
+        tilt = _lag4_angle(tilt_act, tilt_cmd, h, model.tc_s)
+    else:  # end stops: the servo cannot pass through them, whichever way is shorter
+        tilt = _lag4(tilt_act, tilt_cmd, h, model.tc_s)
+    if model.srv_rate > 0.0:
+        tilt = _rate_limit4(tilt_act, tilt, model.srv_rate * h, model.continuous_tilt)
+    return _lag4(n_act, n_cmd, h, model.tc_m), tilt
 
 
 @stage
@@ -137,12 +149,12 @@ def _model(row):
     m_nom = row[ROW.mass_kg]
     J_nom = _tup3(row, ROW.inertia_kg_m2)
     js = row[ROW.SIM_J_SCALE]
-    tc_m, tc_s = row[ROW.SIM_MOT_TC], row[ROW.SIM_SRV_TC]
-    ideal = tc_m <= 0.0 and tc_s <= 0.0
+    tc_m, tc_s, srv_rate = row[ROW.SIM_MOT_TC], row[ROW.SIM_SRV_TC], row[ROW.SIM_SRV_RATE]
+    ideal = tc_m <= 0.0 and tc_s <= 0.0 and srv_rate <= 0.0
     continuous = row[ROW.tilt_min_rad] <= -math.pi and row[ROW.tilt_max_rad] >= math.pi
     return Model(dt, mult, dt / mult, m_nom, J_nom, row[ROW.gravity_m_s2], m_nom * row[ROW.SIM_MASS_SCALE],
                  (J_nom[0] * js, J_nom[1] * js, J_nom[2] * js), int(row[ROW.SIM_MOT_FAIL]),
-                 tc_m, tc_s, ideal, continuous, ideal and continuous, rotor_geometry(row),
+                 tc_m, tc_s, ideal, srv_rate, continuous, ideal and continuous, rotor_geometry(row),
                  (row[ROW.kf_n_s2], row[ROW.motor_min_rad_s], row[ROW.motor_max_rad_s], row[ROW.tilt_min_rad],
                   row[ROW.tilt_max_rad]), profile(row), row[ROW.armed] != 0.0, row[ROW.dist_t0_s])
 

@@ -147,6 +147,48 @@ def test_the_core_servo_wraps_only_without_end_stops(limit_deg):
     np.testing.assert_allclose(f.x[0, STATE["tilt_rad"]], start * math.exp(-0.2 / tau), rtol=1e-9)
 
 
+def test_servo_rate_limit_is_a_ramp_the_short_way_across_180_degrees():
+    """An ideal servo limited to 100 deg/s from 170 deg to -170 deg: a ramp of 0.1 deg per ms through 180 deg
+    (never through 0), in [-180, 180), reaching the goal after 0.2 s and holding it."""
+    step = math.radians(100.0) * 1e-3
+    a, start, goal = math.radians(170.0), math.radians(170.0), math.radians(-170.0)
+    for k in range(1, 301):
+        a = dynamics.rate_limited(a, dynamics.first_order_angle(a, goal, 1e-3, 0.0), step, True)
+        assert -math.pi <= a < math.pi
+        expected = dynamics.wrap_pi(start + min(k * step, math.radians(20.0)))
+        assert abs(dynamics.wrap_pi(a - expected)) < 1e-12  # at 180 deg itself either end of the interval
+    assert a == pytest.approx(goal, abs=1e-12)
+    # with end stops the same limit unwinds the long way: 340 deg at 100 deg/s, 2 s later still 140 deg off
+    a = start
+    for _ in range(2000):
+        a = dynamics.rate_limited(a, goal, step, False)
+    assert a == pytest.approx(goal + math.radians(140.0), abs=1e-9)
+
+
+@pytest.mark.parametrize("limit_deg", [180.0, 170.0])
+def test_the_core_servo_rate_limit_on_top_of_the_lag(limit_deg):
+    """Disarmed (tilt command 0) from 270 deg, SIM_SRV_TC 50 ms and SIM_SRV_RATE 90 deg/s: the lag alone
+    would turn at |error| / tau (thousands of deg/s), so the servo ramps at exactly 90 deg/s: after 0.5 s
+    the continuous servo is at -90 + 45 = -45 deg, the one with end stops at 270 - 45 = 225 deg."""
+    f = core.Fleet.create(AF, {"SIM_SRV_TC": 0.05, "SIM_SRV_RATE": 90.0})
+    f.row[0, ROW.tilt_min_rad], f.row[0, ROW.tilt_max_rad] = math.radians(-limit_deg), math.radians(limit_deg)
+    f.row[0, ROW.armed] = 0.0
+    f.x[0, STATE["tilt_rad"]] = math.radians(270.0)
+    f.advance(0.5, core.hold_setpoint())
+    expected = -45.0 if limit_deg == 180.0 else 225.0
+    np.testing.assert_allclose(np.degrees(f.x[0, STATE["tilt_rad"]]), expected, atol=1e-9)
+
+
+def test_the_core_motor_lag_is_the_closed_form_step_response():
+    """Disarmed (motor command 0) from 400 rad/s with SIM_MOT_TC 50 ms: n(t) = 400 exp(-t / tau) at
+    t = 0.2 s, through the compiled core's actuator stage."""
+    f = core.Fleet.create(AF, {"SIM_MOT_TC": 0.05})
+    f.row[0, ROW.armed] = 0.0
+    f.x[0, STATE["motor_rad_s"]] = 400.0
+    f.advance(0.2, core.hold_setpoint((0.0, 0.0, 0.0)))
+    np.testing.assert_allclose(f.x[0, STATE["motor_rad_s"]], 400.0 * math.exp(-0.2 / 0.05), rtol=1e-9)
+
+
 @pytest.mark.parametrize("kind", [1, 2, 3])
 def test_rk4_disturbance_points_equal_direct_evaluation(kind):
     """The angle-addition shortcut of one RK4 step equals eqs. (55)-(56) evaluated at t, t + h/2, t + h."""

@@ -109,6 +109,10 @@ PARAMS: tuple[Param, ...] = tuple(
         # N per N m); 100 keeps the moment error of a saturated step under 1 % of the moment asked for.
         Param("CTL_ALLOC_WF", 1.0, 1e-3, 1e3, "1/N", "constrained allocation: weight of the body-force error"),
         Param("CTL_ALLOC_WM", 100.0, 1e-3, 1e4, "1/(N m)", "constrained allocation: weight of the moment error"),
+        # Actuators and sensors beyond the paper, each off by default (docs/sensors.md). Appended after the allocation's
+        # so that no earlier column of the row moves.
+        Param("SIM_SRV_RATE", 0.0, 0.0, 1e5, "deg/s", "tilt servo slew-rate limit on top of SIM_SRV_TC (0: none)",
+              scale=math.pi / 180.0),
         Param("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "s", "offboard setpoint loss timeout before failsafe HOLD",
               in_row=False),
         # failsafes after PX4's (sitl/flight/failsafes.py): HOLD for COM_FAIL_ACT_T, then the action

@@ -142,3 +142,16 @@ def first_order_angle(actual, command, dt, tau):
         return command
     return wrap_pi(command - wrap_pi(command - actual) * math.exp(-dt / tau))
 
+
+@jit
+def rate_limited(before, after, max_step, wrap):
+    """``after`` moved at most ``max_step`` (rad) from ``before``: a servo's slew-rate limit on top of its
+    lag. With ``wrap`` (no end stops) the step is measured the shorter way round and the result is in
+    [-pi, pi); without, across the plain difference (the servo cannot pass its end stops)."""
+    step = wrap_pi(after - before) if wrap else after - before
+    if step > max_step:
+        step = max_step
+    elif step < -max_step:
+        step = -max_step
+    return wrap_pi(before + step) if wrap else before + step
+
