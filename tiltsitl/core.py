@@ -25,9 +25,12 @@ from tiltsitl.base import math3d as m3
 from tiltsitl.base.airframe import Airframe
 from tiltsitl.base.layout import ATT_MODE_ATTITUDE, CTRL, OUT, POS_MODE_ACCELERATION, POS_MODE_POSITION, SETPOINT, STATE
 from tiltsitl.base.params import AIRFRAME_COLUMNS, ALLOC_CONSTRAINED, BY_NAME, CTL_PID, ROW, defaults, validated
+from tiltsitl.control import estimator
 from tiltsitl.control.inner import eso_step, integrate_unless_lost, pd_law
 from tiltsitl.control.outer import attitude_loop, position_loop
+from tiltsitl.plant import sensors
 from tiltsitl.plant.disturbance import disturbance_of, disturbance_rk4, profile, rk4_rotations
+from tiltsitl.plant.sensors import BUF
 from tiltsitl.plant.dynamics import (
     derivative,
     first_order,
@@ -316,8 +319,9 @@ def _observers(gains, model, ctl, body, F_app, M_app, armed):
 
 
 @stage
-def _output_row(out, model, t, s, body, ref, cmd, ctl, act):
-    """The telemetry row of this control step: the state it starts from, what was asked and applied."""
+def _output_row(out, model, t, s, body, ref, cmd, ctl, act, seen):
+    """The telemetry row of this control step: the state it starts from, what was asked and applied,
+    and the state the controllers saw (``seen``: the estimate, or the truth without sensors)."""
     p, v, q, w = body
     F_d, M_d, F_d_frd, saturated, F_app_frd, M_app, F_app = cmd
     zf2, zm2 = ctl[1], ctl[3]
@@ -360,6 +364,77 @@ def _output_row(out, model, t, s, body, ref, cmd, ctl, act):
                                            m_nom * v_dot[2] - F_app[2] - m_nom * g))
     _put(out, OUT.total_dist_moment_frd_nm, (J_nom[0] * w_dot[0] - M_app[0], J_nom[1] * w_dot[1] - M_app[1],
                                              J_nom[2] * w_dot[2] - M_app[2]))
+    _put(out, OUT.est_pos_ned_m, seen[0])
+    _put(out, OUT.est_vel_ned_m_s, seen[1])
+    _put(out, OUT.est_quat, seen[2])
+    _put(out, OUT.est_omega_frd_rad_s, seen[3])
+
+
+@stage
+def _buf3(buf, r, j):
+    return (buf[r, j], buf[r, j + 1], buf[r, j + 2])
+
+
+@stage
+def _buf4(buf, r, j):
+    return (buf[r, j], buf[r, j + 1], buf[r, j + 2], buf[r, j + 3])
+
+
+@stage
+def _put_buf(buf, r, j, v):
+    for i in range(len(v)):
+        buf[r, j + i] = v[i]
+
+
+@stage
+def _predicted(model, est, buf, r):
+    """``est`` carried one control period on by the IMU increments kept in row ``r`` of the buffer."""
+    return estimator.predict(est[0], est[1], est[2], _buf3(buf, r, BUF.gyro), _buf3(buf, r, BUF.accel),
+                             model.g, model.dt)
+
+
+@stage
+def _corrected(sens, est, z_p, z_q):
+    innov_p, innov_r = estimator.innovations(z_p, z_q, est[0], est[2])
+    return estimator.correct(est[0], est[1], est[2], innov_p, innov_r, sens.k1, sens.k2, sens.k_att)
+
+
+@stage
+def _sense(sens, model, step, body, est, est_step, buf):
+    """Read the sensors at control step ``step`` and estimate the state the controllers see.
+
+    ``est`` is the estimator's prediction for step ``est_step``, before that step's measurement. Without
+    delay est_step is this step: the measurement corrects it at once. With a delay of d steps the estimator
+    runs d steps behind, on the delayed horizon: the measurement of step - d (row ``step % d`` of the ring
+    buffer, with the IMU increments of that step) corrects the prediction for step - d, and the IMU
+    increments of steps step - d .. step - 1 are replayed from there to now (d predictions per step: the
+    delay is compensated exactly, not fed back). Until the first delayed measurement arrives (the first d
+    steps) the prediction is replayed uncorrected. Returns (p, v, q, the gyroscope's rate: what the controllers
+    see; the estimator's prediction and its step after this step's IMU increments are known)."""
+    p, v, q, w = body
+    z_p, z_q = sensors.external(sens, step, p, q)
+    rate = sensors.gyro(sens, step, w)
+    d = sens.delay
+    if d == 0:
+        x = _corrected(sens, est, z_p, z_q)
+        return (x[0], x[1], x[2], rate), x, step
+    first = step - d
+    r = step % d
+    if est_step == first and buf[r, BUF.stamp] == first:
+        base = _corrected(sens, est, _buf3(buf, r, BUF.z_pos), _buf4(buf, r, BUF.z_quat))
+        est = _predicted(model, base, buf, r)
+        est_step = first + 1
+        x = est
+    else:
+        if est_step < first or est_step > step:  # stale (the buffer was made anew): start over from here
+            est_step = step
+        x = est
+    for j in range(est_step, step):   # replay the IMU to now
+        x = _predicted(model, x, buf, j % d)
+    _put_buf(buf, r, BUF.z_pos, z_p)  # row r now holds this step (its IMU increments follow the plant)
+    _put_buf(buf, r, BUF.z_quat, z_q)
+    buf[r, BUF.stamp] = step
+    return (x[0], x[1], x[2], rate), est, est_step
 
 
 @stage
@@ -383,14 +458,19 @@ def _actuators_and_plant(model, t, body, act, n_cmd, tilt_cmd, F_app_frd, M_app,
 
 
 @nb.njit(cache=True, nogil=True)
-def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log):
+def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log, vehicle, buf):
     """Advance one vehicle (state x, controller c, parameter row) by ``n_steps`` control periods from
     time t0. Setpoint row j = (t - sp_t0) / sp_dt of ``sp`` (held after the last). Writes the output row
     of the last step into ``out`` and, when log_every > 0, every log_every-th step into ``log``.
+    ``vehicle`` (its index) keys its sensor noise; ``buf`` is its measurement delay buffer (rows BUF).
 
-    Each step: setpoint -> outer loops -> inner loops -> allocation -> observers -> output row ->
-    actuators and plant."""
+    Each step: (sensors -> estimator) -> setpoint -> outer loops -> inner loops -> allocation -> observers
+    -> output row -> actuators and plant. Without sensors (SIM_SENS_PRESET 0) the controllers see the truth."""
     model, gains = _model(row), _gains(row)
+    sens = sensors.sensors_of(row, vehicle)
+    rate = row[ROW.CTL_RATE_HZ]
+    est = (_tup3(c, CTRL.est_pos_ned_m), _tup3(c, CTRL.est_vel_ned_m_s), _tup4(c, CTRL.est_quat))
+    est_step = int(c[CTRL.est_step])
     pinv_k = _pinv_rows(pinv, model.failed)
     armed = model.armed
     body = (_tup3(x, STATE.pos_ned_m), _tup3(x, STATE.vel_ned_m_s), _tup4(x, STATE.quat),
@@ -406,31 +486,47 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
     wrench, n_buf, tilt_buf = np.empty(w), np.empty(r), np.empty(r)
     for k in range(n_steps):
         t = t0 + k * model.dt
+        if sens.on:
+            step = int(round(t * rate))  # the noise's counter: the same step whatever the calls' lengths
+            seen, est, est_step = _sense(sens, model, step, body, est, est_step, buf)
+        else:
+            seen = body
         s = _setpoint(sp, t, sp_t0, sp_dt)
-        ref = _outer_loops(gains, s, body)
+        ref = _outer_loops(gains, s, seen)
         ctl_before = ctl
-        F_d, M_d, ctl = _inner_loops(gains, model, s, body, ref, ctl, armed)
+        F_d, M_d, ctl = _inner_loops(gains, model, s, seen, ref, ctl, armed)
         if gains.constrained:
             F_d_frd, saturated, F_app_frd, M_app, F_app, n_cmd, tilt_cmd, N_cmd = _allocation_constrained(
-                model, gains, table, body[2], F_d, M_d, armed, wrench, n_buf, tilt_buf)
+                model, gains, table, seen[2], F_d, M_d, armed, wrench, n_buf, tilt_buf)
             if gains.pid:
-                ctl = _integrators_without_windup(model, ctl, ctl_before, body, ref, F_d, M_d, F_app, M_app)
+                ctl = _integrators_without_windup(model, ctl, ctl_before, seen, ref, F_d, M_d, F_app, M_app)
         else:
             F_d_frd, saturated, F_app_frd, M_app, F_app, n_cmd, tilt_cmd, N_cmd = _allocation(
-                model, pinv_k, body[2], F_d, M_d, armed)
-        ctl = _observers(gains, model, ctl, body, F_app, M_app, armed)
+                model, pinv_k, seen[2], F_d, M_d, armed)
+        ctl = _observers(gains, model, ctl, seen, F_app, M_app, armed)
         write_log = log_every > 0 and k % log_every == 0
         if write_log or k == n_steps - 1:
             # the row shows the actuators as held over this step's first RK4 step: those that make its wrench
             held = _lag_actuators(model, act, n_cmd, tilt_cmd, model.h)
             held = (held[0], _tilts(held[1], N_cmd))
-            _output_row(out, model, t, s, body, ref, (F_d, M_d, F_d_frd, saturated, F_app_frd, M_app, F_app), ctl, held)
+            _output_row(out, model, t, s, body, ref, (F_d, M_d, F_d_frd, saturated, F_app_frd, M_app, F_app), ctl, held,
+                        seen)
             if write_log:
                 r = k // log_every
                 if r < log.shape[0]:
                     for i in range(out.shape[0]):
                         log[r, i] = out[i]
+        before = body
         body, act = _actuators_and_plant(model, t, body, act, n_cmd, tilt_cmd, F_app_frd, M_app, rot)
+        if sens.on:  # the IMU's increments over this period carry the estimate to the next step
+            gyro, accel = sensors.imu_increments(sens, step, before, body, model.dt)
+            if sens.delay == 0:
+                est = estimator.predict(est[0], est[1], est[2], gyro, accel, model.g, model.dt)
+                est_step = step + 1
+            else:  # kept for the replays of the next delay steps
+                r = step % sens.delay
+                _put_buf(buf, r, BUF.gyro, gyro)
+                _put_buf(buf, r, BUF.accel, accel)
         N_act = N_cmd  # what the tilts now held were allocated from
 
     act = (act[0], _tilts(act[1], N_act))
@@ -449,40 +545,48 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
     _put(c, CTRL.eso_m_z2, zm2)
     _put(c, CTRL.pid_int_v, iv)
     _put(c, CTRL.pid_int_w, iw)
+    if not sens.on:  # the estimator, when turned on, starts from the state
+        est, est_step = (p, v, q), int(round((t0 + n_steps * model.dt) * rate))
+    c[CTRL.est_step] = est_step
+    _put(c, CTRL.est_pos_ned_m, est[0])
+    _put(c, CTRL.est_vel_ned_m_s, est[1])
+    _put(c, CTRL.est_quat, est[2])
 
 
 @nb.njit(cache=True, nogil=True)
-def _advance_serial(x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log):
+def _advance_serial(x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log, buf):
     for i in range(x.shape[0]):
-        _advance_one(i, x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log)
+        _advance_one(i, x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log, buf)
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _advance_parallel(x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log):
+def _advance_parallel(x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log, buf):
     for i in nb.prange(x.shape[0]):
-        _advance_one(i, x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log)
+        _advance_one(i, x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log, buf)
 
 
 @nb.njit(cache=True, nogil=True)
-def _advance_each_serial(x, c, row, pinv, sp, t0, duration, out):
+def _advance_each_serial(x, c, row, pinv, sp, t0, duration, out, buf):
     for i in range(x.shape[0]):
-        _advance_one(i, x, c, row, pinv, sp[i:i + 1], t0, 1.0, t0, duration, 0.0, out, np.empty((0, 0, _OUT_WIDTH)))
+        _advance_one(i, x, c, row, pinv, sp[i:i + 1], t0, 1.0, t0, duration, 0.0, out, np.empty((0, 0, _OUT_WIDTH)),
+                     buf)
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _advance_each_parallel(x, c, row, pinv, sp, t0, duration, out):
+def _advance_each_parallel(x, c, row, pinv, sp, t0, duration, out, buf):
     for i in nb.prange(x.shape[0]):
-        _advance_one(i, x, c, row, pinv, sp[i:i + 1], t0, 1.0, t0, duration, 0.0, out, np.empty((0, 0, _OUT_WIDTH)))
+        _advance_one(i, x, c, row, pinv, sp[i:i + 1], t0, 1.0, t0, duration, 0.0, out, np.empty((0, 0, _OUT_WIDTH)),
+                     buf)
 
 
 @nb.njit(cache=True, nogil=True)
-def _advance_one(i, x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log):
+def _advance_one(i, x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log, buf):
     rate = row[i, ROW.CTL_RATE_HZ]
     n_steps = int(round(duration * rate))
     log_every = int(round(rate / log_hz)) if log_hz > 0.0 else 0
     o = out[i] if out.shape[0] > 0 else np.empty(out.shape[1])
     lg = log[i] if log.shape[0] > 0 else np.empty((0, log.shape[2]))
-    _advance(x[i], c[i], row[i], pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, o, lg)
+    _advance(x[i], c[i], row[i], pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, o, lg, i, buf[i])
 
 
 # ----------------------------------------------------------------------------------------------
@@ -511,6 +615,7 @@ def parameter_row(airframe: Airframe, params: dict[str, float] | None = None) ->
             row[ROW[name]] = value * prm.scale
     row[ROW.armed] = 1.0
     row[ROW.dist_t0_s] = 0.0
+    sensors.check(row)
     return row
 
 
@@ -526,6 +631,9 @@ def initial_state(pos_ned_m=(0.0, 0.0, 0.0), quat=(1.0, 0.0, 0.0, 0.0), vel_ned_
     c = np.zeros(CTRL.size)
     c[CTRL["eso_f_z1"]] = vel_ned_m_s
     c[CTRL["eso_m_z1"]] = omega_frd_rad_s
+    c[CTRL["est_pos_ned_m"]] = x[STATE["pos_ned_m"]]
+    c[CTRL["est_vel_ned_m_s"]] = x[STATE["vel_ned_m_s"]]
+    c[CTRL["est_quat"]] = x[STATE["quat"]]
     return x, c
 
 
@@ -551,6 +659,16 @@ class Fleet:
     def __post_init__(self):
         self.pinv = constrained.allocation_tables(self.airframe)  # A^+ over A^T, per failed motor
         self.out = np.zeros((self.x.shape[0], OUT.size))
+        self.buf = np.empty((self.x.shape[0], 0, BUF.size))
+
+    def delay_buffer(self) -> np.ndarray:
+        """The vehicles' measurement delay buffers (N, rows, BUF.size): as many rows as the longest delay
+        needs (none without delay, so a large batch pays nothing); made anew, empty, when that changes."""
+        rows = sensors.buffer_rows(self.row)
+        if self.buf.shape[1] != rows:
+            self.buf = np.zeros((self.n, rows, BUF.size))
+            self.buf[:, :, BUF.stamp] = -1.0  # no measurement yet
+        return self.buf
 
     @classmethod
     def create(cls, airframe: Airframe, params: list[dict[str, float]] | dict[str, float] | None = None,
@@ -581,7 +699,7 @@ class Fleet:
         out = self.out if keep_out else np.empty((0, log.shape[2]))
         fn = _advance_parallel if self.n >= PARALLEL_MIN_VEHICLES else _advance_serial
         fn(self.x, self.c, self.row, self.pinv, sp, float(self.t if sp_t0 is None else sp_t0), float(sp_dt),
-           float(self.t), float(duration_s), float(log_hz), out, log)
+           float(self.t), float(duration_s), float(log_hz), out, log, self.delay_buffer())
         self.t += duration_s
         return log if log_hz > 0 else None
 
@@ -593,7 +711,7 @@ class Fleet:
             raise ValueError(f"setpoints need shape ({self.n}, {SETPOINT.size}), got {sp.shape}")
         work = self.n * duration_s * float(np.max(self.row[:, ROW.CTL_RATE_HZ]))
         fn = _advance_each_parallel if work >= PARALLEL_MIN_VEHICLE_STEPS else _advance_each_serial
-        fn(self.x, self.c, self.row, self.pinv, sp, float(self.t), float(duration_s), self.out)
+        fn(self.x, self.c, self.row, self.pinv, sp, float(self.t), float(duration_s), self.out, self.delay_buffer())
         self.t += duration_s
 
 

@@ -67,6 +67,12 @@ CTRL = layout("CTRL",
     ("eso_m_z2", 3),   # zeta_hat_2: estimated total disturbance, rad/s^2   (eq. 27)
     ("pid_int_v", 3),  # baseline PID: integral of the velocity error, m
     ("pid_int_w", 3),  # baseline PID: integral of the rate error, rad
+    # the state estimator's prediction for the next step (control/estimator.py); the truth while
+    # SIM_SENS_PRESET is 0, so that turning the sensors on starts it from the state
+    ("est_pos_ned_m", 3),
+    ("est_vel_ned_m_s", 3),
+    ("est_quat", 4),
+    ("est_step", 1),   # the control step (time x rate) that prediction is for
 )
 
 # --- one setpoint row: what the vehicle is asked to track at one control step --------------
@@ -114,4 +120,9 @@ OUT = layout("OUT",
     # moment, body: external + inertia mismatch + the gyroscopic term omega x J omega.
     ("total_dist_force_ned_n", 3),    # m_nom v_dot - F_applied - m_nom g e_3
     ("total_dist_moment_frd_nm", 3),  # J_nom omega_dot - M_applied
+    # what the controllers saw at this step: the estimator's (SIM_SENS_PRESET 1, 2) or the truth (0)
+    ("est_pos_ned_m", 3),
+    ("est_vel_ned_m_s", 3),
+    ("est_quat", 4),
+    ("est_omega_frd_rad_s", 3),   # the gyroscope's reading
 )

@@ -105,6 +105,27 @@ def qderiv(q, omega):
     return (0.5 * p[0], 0.5 * p[1], 0.5 * p[2], 0.5 * p[3])
 
 
+@jit
+def qexp(rv):
+    """The unit quaternion of the rotation vector ``rv`` (axis times angle, rad)."""
+    angle = norm(rv)
+    if angle < 1e-12:  # sin(a/2)/a -> 1/2: the first-order quaternion, exact to rounding
+        return qnormalize((1.0, 0.5 * rv[0], 0.5 * rv[1], 0.5 * rv[2]))
+    s = math.sin(0.5 * angle) / angle
+    return (math.cos(0.5 * angle), s * rv[0], s * rv[1], s * rv[2])
+
+
+@jit
+def qlog(q):
+    """The rotation vector (axis times angle in [0, pi], rad) of the unit quaternion ``q`` (either sign)."""
+    sign = 1.0 if q[0] >= 0.0 else -1.0
+    v = (sign * q[1], sign * q[2], sign * q[3])
+    n = norm(v)
+    if n < 1e-300:
+        return (0.0, 0.0, 0.0)
+    return scale(2.0 * math.atan2(n, sign * q[0]) / n, v)
+
+
 def rotation_matrix(q) -> np.ndarray:
     """R(q) as a 3x3 array, by eq. (3) written out (independent of ``rotate``; used by tests)."""
     q0, qv = q[0], np.asarray(q[1:], dtype=float)

@@ -34,6 +34,7 @@ class Param:
     integer: bool = False
     scale: float = 1.0          # internal SI value = user value * scale
     in_row: bool = True         # lives in the core's parameter row
+    unset: bool = False         # UNSET (-1) is allowed besides the range: "the preset's value" (SIM_SENS_PRESET)
 
     def check(self, value: float) -> float:
         """Return ``value`` as float, or raise ParamError saying what was expected."""
@@ -43,9 +44,12 @@ class Param:
             raise ParamError(f"{self.name}: expected a number, got {value!r}") from None
         if not math.isfinite(v):
             raise ParamError(f"{self.name}: value must be finite, got {v}")
+        if self.unset and v == UNSET:
+            return v
         if not (self.minimum <= v <= self.maximum):
+            preset = f" (or {UNSET:g}: the SIM_SENS_PRESET value)" if self.unset else ""
             raise ParamError(
-                f"{self.name}: {v:g} is out of range [{self.minimum:g}, {self.maximum:g}] {self.unit}".rstrip()
+                f"{self.name}: {v:g} is out of range [{self.minimum:g}, {self.maximum:g}] {self.unit}".rstrip() + preset
             )
         if self.integer and v != round(v):
             raise ParamError(f"{self.name}: expected a whole number, got {v:g}")
@@ -56,6 +60,12 @@ def _axes(prefix: str, default: float, lo: float, hi: float, unit: str, what: st
     return [Param(f"{prefix}_{a}", default, lo, hi, unit, f"{what}, {a.lower()} axis") for a in "XYZ"]
 
 
+def _sensor(name: str, maximum: float, unit: str, description: str, scale: float = 1.0) -> Param:
+    """A sensor or estimator value: by default (UNSET) the SIM_SENS_PRESET's, else at least 0."""
+    return Param(name, UNSET, 0.0, maximum, unit, description + " (-1: the preset's)", scale=scale, unset=True)
+
+
+UNSET = -1.0  # a sensor parameter left to SIM_SENS_PRESET
 # Disturbance profiles of SIM_DIST_TYPE
 DIST_NONE, DIST_PAPER, DIST_CONSTANT, DIST_GUST = 0, 1, 2, 3
 CTL_ESO_PD, CTL_PID = 0, 1
@@ -113,6 +123,21 @@ PARAMS: tuple[Param, ...] = tuple(
         # so that no earlier column of the row moves.
         Param("SIM_SRV_RATE", 0.0, 0.0, 1e5, "deg/s", "tilt servo slew-rate limit on top of SIM_SRV_TC (0: none)",
               scale=math.pi / 180.0),
+        Param("SIM_SENS_PRESET", 0, 0, 2, "", "sensors and state estimator: 0 none (the controllers see the truth), "
+              "1 motion capture, 2 GNSS (plant/sensors.py)", True),
+        Param("SIM_SENS_SEED", 0, 0, 2**31 - 1, "", "seed of the sensor noise (with the vehicle's index and the "
+              "step)", True),
+        _sensor("SIM_GYR_ND", 10.0, "deg/s/sqrt(Hz)", "gyroscope white-noise density", math.pi / 180.0),
+        _sensor("SIM_GYR_BIAS", 100.0, "deg/s", "gyroscope turn-on bias, standard deviation per axis",
+                math.pi / 180.0),
+        _sensor("SIM_ACC_ND", 10.0, "m/s^2/sqrt(Hz)", "accelerometer white-noise density"),
+        _sensor("SIM_ACC_BIAS", 10.0, "m/s^2", "accelerometer turn-on bias, standard deviation per axis"),
+        _sensor("SIM_POS_ND", 10.0, "m/sqrt(Hz)", "external position measurement white-noise density"),
+        _sensor("SIM_ATT_ND", 10.0, "deg/sqrt(Hz)", "external attitude measurement white-noise density",
+                math.pi / 180.0),
+        _sensor("SIM_POS_DELAY", 0.5, "s", "delay of the external position and attitude measurement"),
+        _sensor("EST_POS_W", 1e4, "rad/s", "estimator: crossover of the position filter (damping 0.707)"),
+        _sensor("EST_ATT_W", 1e4, "rad/s", "estimator: crossover of the attitude filter"),
         Param("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "s", "offboard setpoint loss timeout before failsafe HOLD",
               in_row=False),
         # failsafes after PX4's (sitl/flight/failsafes.py): HOLD for COM_FAIL_ACT_T, then the action

@@ -16,6 +16,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.base.params import BY_NAME, PARAMS, ROW, ParamError, lookup
+from tiltsitl.plant import sensors
 
 STABILITY_MODULE = "tiltsitl.control.stability"
 
@@ -62,6 +63,7 @@ class ParamStore:
         check = stability_check()
         if check is not None:
             check(candidate)
+        sensors.check(candidate)  # a delay the buffer cannot hold, an estimator gain that overshoots
         self.row[col] = candidate[col]
         return p.name
 
