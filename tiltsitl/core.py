@@ -164,10 +164,11 @@ def _model(row):
 
 @stage
 def _gains(row):
+    bw = row[ROW.ESO_BW_SCALE]  # 1.0 by default: the products are the gains themselves, bit for bit
     return Gains(int(row[ROW.CTL_TYPE]) == CTL_PID, row[ROW.CTL_FF_VEL] != 0.0, row[ROW.CTL_FF_RATE] != 0.0,
                  _tup3(row, ROW.POS_K_X), row[ROW.ATT_K_Q],
                  _tup3(row, ROW.VEL_KP_X), _tup3(row, ROW.VEL_KD_X), _tup3(row, ROW.RATE_KP_X), _tup3(row, ROW.RATE_KD_X),
-                 row[ROW.ESO_F_B1], row[ROW.ESO_F_B2], row[ROW.ESO_M_B1], row[ROW.ESO_M_B2],
+                 bw * row[ROW.ESO_F_B1], bw * bw * row[ROW.ESO_F_B2], bw * row[ROW.ESO_M_B1], bw * bw * row[ROW.ESO_M_B2],
                  row[ROW.PID_VEL_KI], row[ROW.PID_RATE_KI],
                  int(row[ROW.CTL_ALLOC]) == ALLOC_CONSTRAINED, row[ROW.CTL_ALLOC_WF], row[ROW.CTL_ALLOC_WM])
 

@@ -139,9 +139,11 @@ class Gains:
         p = {**params_mod.defaults(), **params_mod.validated(values or {})}
         si = {name: v * params_mod.BY_NAME[name].scale for name, v in p.items()}
         axes = lambda prefix: np.array([si[f"{prefix}_{a}"] for a in "XYZ"])  # noqa: E731
+        bw = si["ESO_BW_SCALE"]  # the observers' bandwidth scale, as the core applies it
         return cls(k=axes("POS_K"), k_q=si["ATT_K_Q"], vel_kp=axes("VEL_KP"), vel_kd=axes("VEL_KD"),
                    rate_kp=axes("RATE_KP"), rate_kd=axes("RATE_KD"),
-                   eso_f=(si["ESO_F_B1"], si["ESO_F_B2"]), eso_m=(si["ESO_M_B1"], si["ESO_M_B2"]),
+                   eso_f=(bw * si["ESO_F_B1"], bw * bw * si["ESO_F_B2"]),
+                   eso_m=(bw * si["ESO_M_B1"], bw * bw * si["ESO_M_B2"]),
                    eso_pd=int(si["CTL_TYPE"]) != CTL_PID, ff_vel=si["CTL_FF_VEL"] != 0, ff_rate=si["CTL_FF_RATE"] != 0,
                    mass_scale=si["SIM_MASS_SCALE"], inertia_scale=si["SIM_J_SCALE"])
 

@@ -138,6 +138,9 @@ PARAMS: tuple[Param, ...] = tuple(
         _sensor("SIM_POS_DELAY", 0.5, "s", "delay of the external position and attitude measurement"),
         _sensor("EST_POS_W", 1e4, "rad/s", "estimator: crossover of the position filter (damping 0.707)"),
         _sensor("EST_ATT_W", 1e4, "rad/s", "estimator: crossover of the attitude filter"),
+        # one knob for the observers' bandwidth (the noise tables sweep it): the ESOs' characteristic roots scale
+        # with it, so beta_1 scales as s and beta_2 as s^2 (eqs. 19, 27)
+        Param("ESO_BW_SCALE", 1.0, 0.01, 10.0, "", "scales both observers' bandwidth: beta_1 by s, beta_2 by s^2"),
         Param("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "s", "offboard setpoint loss timeout before failsafe HOLD",
               in_row=False),
         # failsafes after PX4's (sitl/flight/failsafes.py): HOLD for COM_FAIL_ACT_T, then the action

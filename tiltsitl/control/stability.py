@@ -74,16 +74,17 @@ def spectral_radius(a: AxisLoop, rate_hz: float) -> float:
 def axis_loops(row: np.ndarray) -> dict[str, AxisLoop]:
     """The six axis loops of a core parameter row, named like 'translation x'."""
     pid = int(row[ROW.CTL_TYPE]) == CTL_PID
+    bw = row[ROW.ESO_BW_SCALE]  # the observers' bandwidth scale (as the core applies it)
     loops = {}
     for i, ax in enumerate("xyz"):
         loops[f"translation {ax}"] = AxisLoop(
             k=row[ROW.POS_K_X + i], kp=row[ROW.VEL_KP_X + i], kd=row[ROW.VEL_KD_X + i],
-            beta1=row[ROW.ESO_F_B1], beta2=row[ROW.ESO_F_B2], ki=row[ROW.PID_VEL_KI],
+            beta1=bw * row[ROW.ESO_F_B1], beta2=bw * bw * row[ROW.ESO_F_B2], ki=row[ROW.PID_VEL_KI],
             plant_gain_ratio=1.0 / row[ROW.SIM_MASS_SCALE], pid=pid)
         # small angles: q_ve = theta / 2, so omega_d = k_q q_ve acts as an outer gain k_q / 2
         loops[f"rotation {ax}"] = AxisLoop(
             k=0.5 * row[ROW.ATT_K_Q], kp=row[ROW.RATE_KP_X + i], kd=row[ROW.RATE_KD_X + i],
-            beta1=row[ROW.ESO_M_B1], beta2=row[ROW.ESO_M_B2], ki=row[ROW.PID_RATE_KI],
+            beta1=bw * row[ROW.ESO_M_B1], beta2=bw * bw * row[ROW.ESO_M_B2], ki=row[ROW.PID_RATE_KI],
             plant_gain_ratio=1.0 / row[ROW.SIM_J_SCALE], pid=pid)
     return loops
 
@@ -101,8 +102,9 @@ def worst_spectral_radii(rows: np.ndarray) -> np.ndarray:
     k = loops(lambda i: rows[:, col.POS_K_X + i], lambda i: 0.5 * rows[:, col.ATT_K_Q])
     kp = loops(lambda i: rows[:, col.VEL_KP_X + i], lambda i: rows[:, col.RATE_KP_X + i])
     kd = loops(lambda i: rows[:, col.VEL_KD_X + i], lambda i: rows[:, col.RATE_KD_X + i])
-    beta1 = loops(lambda i: rows[:, col.ESO_F_B1], lambda i: rows[:, col.ESO_M_B1])
-    beta2 = loops(lambda i: rows[:, col.ESO_F_B2], lambda i: rows[:, col.ESO_M_B2])
+    bw = rows[:, col.ESO_BW_SCALE]
+    beta1 = loops(lambda i: bw * rows[:, col.ESO_F_B1], lambda i: bw * rows[:, col.ESO_M_B1])
+    beta2 = loops(lambda i: bw * bw * rows[:, col.ESO_F_B2], lambda i: bw * bw * rows[:, col.ESO_M_B2])
     ki = loops(lambda i: rows[:, col.PID_VEL_KI], lambda i: rows[:, col.PID_RATE_KI])
     b = loops(lambda i: 1.0 / rows[:, col.SIM_MASS_SCALE], lambda i: 1.0 / rows[:, col.SIM_J_SCALE])
     dt = (1.0 / rows[:, col.CTL_RATE_HZ])[:, None] * six
