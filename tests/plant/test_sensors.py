@@ -89,3 +89,26 @@ def test_param_set_refuses_a_gain_the_estimator_cannot_take_and_changes_nothing(
     assert store.get("EST_ATT_W") == -1.0
     store.set("EST_ATT_W", 50.0)
     assert store.get("EST_ATT_W") == 50.0
+
+
+def _noisy_fleet_run(pieces: int) -> np.ndarray:
+    """The log of 10 vehicles on the GNSS preset (its 110-step delay too), in ``pieces`` equal calls."""
+    fleet = core.Fleet.create(AF, [{"SIM_SENS_PRESET": 2, "SIM_SENS_SEED": 4, "SIM_DIST_TYPE": 1}] * 10,
+                              pos_ned_m=(0.0, 0.0, -3.0))
+    logs = [fleet.advance(0.6 / pieces, core.hold_setpoint((0.0, 0.0, -3.0)), log_hz=100.0) for _ in range(pieces)]
+    return np.concatenate(logs, axis=1)
+
+
+def test_noise_is_the_same_whatever_the_threads_and_the_calls(monkeypatch):
+    """Vehicle i's noise depends on (seed, i, step) alone: the parallel and serial drivers give the same
+    bits, three calls instead of one (the delay buffer carried across them) the same to 1e-9; vehicles
+    differ."""
+    monkeypatch.setattr(core, "PARALLEL_MIN_VEHICLES", 1)
+    parallel = _noisy_fleet_run(1)
+    monkeypatch.setattr(core, "PARALLEL_MIN_VEHICLES", math.inf)
+    np.testing.assert_array_equal(_noisy_fleet_run(1), parallel)
+    # pieces: the times t0 + k dt round differently (as without sensors, tests/core/test_batch.py); the
+    # noise does not, its counter is round(t * rate)
+    np.testing.assert_allclose(_noisy_fleet_run(3), parallel, rtol=0.0, atol=1e-9)
+    est = parallel[..., OUT["est_pos_ned_m"]]
+    assert not np.array_equal(est[0], est[1])
