@@ -17,6 +17,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.base.params import BY_NAME, PARAMS, ROW, ParamError, lookup
 from tiltsitl.mavlink.wire import param_refusal
+from tiltsitl.plant import sensors
 
 STABILITY_MODULE = "tiltsitl.control.stability"
 
@@ -63,6 +64,7 @@ class ParamStore:
         check = stability_check()
         if check is not None:
             check(candidate)
+        sensors.check(candidate)  # a delay the buffer cannot hold, an estimator gain that overshoots
         self.row[col] = candidate[col]
         return p.name
 
