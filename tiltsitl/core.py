@@ -589,7 +589,8 @@ def _advance_one(i, x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out
     log_every = int(round(rate / log_hz)) if log_hz > 0.0 else 0
     o = out[i] if out.shape[0] > 0 else np.empty(out.shape[1])
     lg = log[i] if log.shape[0] > 0 else np.empty((0, log.shape[2]))
-    _advance(x[i], c[i], row[i], pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, o, lg, i, buf[i])
+    _advance(x[i], c[i], row[i], pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, o, lg, int(row[i, ROW.noise_index]),
+             buf[i])
 
 
 # ----------------------------------------------------------------------------------------------
@@ -618,6 +619,7 @@ def parameter_row(airframe: Airframe, params: dict[str, float] | None = None) ->
             row[ROW[name]] = value * prm.scale
     row[ROW.armed] = 1.0
     row[ROW.dist_t0_s] = 0.0
+    row[ROW.noise_index] = 0.0
     sensors.check(row)
     return row
 
@@ -679,6 +681,7 @@ class Fleet:
         """``params``: one dict for every vehicle (with ``n``), or one dict per vehicle."""
         plist = params if isinstance(params, list) else [params or {}] * (n or 1)
         rows = np.stack([parameter_row(airframe, p) for p in plist])
+        rows[:, ROW.noise_index] = np.arange(len(plist))
         x0, c0 = initial_state(pos_ned_m, quat)
         return cls(airframe, np.tile(x0, (len(plist), 1)), np.tile(c0, (len(plist), 1)), rows)
 

@@ -109,6 +109,21 @@ def test_chunking_does_not_change_the_numbers(mission_file, tmp_path):
     assert not list((tmp_path / "a").glob("*.png"))
 
 
+def test_chunking_does_not_change_the_sensor_noise(tmp_path):
+    """With noisy sensors (the GNSS preset) each vehicle's draws are keyed by its number in the sweep, not
+    by its place in a chunk: three vehicles alike but for their number fly three different noises, and one
+    vehicle per chunk gives the table of one batch."""
+    noisy = tmp_path / "noisy.toml"
+    noisy.write_text(MISSION.replace('name = "eso"\n', 'name = "eso"\nparams = { SIM_SENS_PRESET = 2 }\n', 1))
+    args = ["sweep", str(noisy), "--run", "eso", "--vary", "SIM_MASS_SCALE=1.0:1.0:3", "--no-plots"]
+    assert cli.main(args + ["--out", str(tmp_path / "a")]) == 0
+    assert cli.main(args + ["--out", str(tmp_path / "b"), "--chunk", "1", "--max-log-mb", "0.01"]) == 0
+    table = read_csv(tmp_path / "a" / "results.csv")
+    assert table == read_csv(tmp_path / "b" / "results.csv")
+    errors = {row["position_rms_m"] for row in table}
+    assert len(table) == 3 and len(errors) == 3, table
+
+
 def test_diverging_and_crashing_vehicles_are_results_not_errors(mission_file, tmp_path):
     """At 100 Hz the moment observer with beta1 = 600 is unstable (forward Euler, 1 - beta1 dt = -5):
     the state blows up. With beta1 = 50 at 100 Hz the loop is unstable too, slower: the vehicle falls."""

@@ -229,6 +229,8 @@ AIRFRAME_COLUMNS = (
 RUNTIME_COLUMNS = (
     ("armed", 1),      # 1.0 armed, 0.0 disarmed (motors stopped, observers reset)
     ("dist_t0_s", 1),  # s, the simulation time at which the disturbance profile's clock reads zero
+    ("noise_index", 1),  # the vehicle's number that keys its sensor noise (with SIM_SENS_SEED): its place
+                         # in the fleet, or in the whole sweep, so that chunking never changes a draw
 )
 
 ROW = layout("ROW", *AIRFRAME_COLUMNS, *((p.name, 1) for p in PARAMS if p.in_row), *RUNTIME_COLUMNS)

@@ -279,6 +279,7 @@ def parameter_rows(af, batch: list[Vehicle]) -> np.ndarray:
         prm = lookup(name)
         which = [i for i, v in enumerate(batch) if name in v.varied]  # the others keep the run's value
         rows[which, getattr(ROW, prm.name)] = np.array([batch[i].varied[name] for i in which], dtype=float) * prm.scale
+    rows[:, ROW.noise_index] = [v.index for v in batch]   # its sensor noise, whatever the chunk
     return rows
 
 
