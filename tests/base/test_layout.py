@@ -53,11 +53,13 @@ def test_parameter_row_order_airframe_parameters_runtime():
     assert names[:n_air] == [n for n, _ in AIRFRAME_COLUMNS]
     assert names[n_air:n_air + n_par] == [p.name for p in PARAMS if p.in_row]
     assert names[n_air + n_par:] == [n for n, _ in RUNTIME_COLUMNS]
-    assert names[-2:] == ["armed", "dist_t0_s"]
+    assert names[-3:] == ["armed", "dist_t0_s", "noise_index"]
 
 
 def test_a_new_vehicle_is_armed_on_the_disturbance_clock_of_time_zero():
     row = core.parameter_row(airframe.load(), {"SIM_DIST_SCALE": 2.0})
     assert row.shape == (ROW.size,)
-    assert row[ROW.armed] == 1.0 and row[ROW.dist_t0_s] == 0.0
+    assert row[ROW.armed] == 1.0 and row[ROW.dist_t0_s] == 0.0 and row[ROW.noise_index] == 0.0
+    fleet = core.Fleet.create(airframe.load(), n=3)         # each vehicle its own noise: numbered in its fleet
+    assert list(fleet.row[:, ROW.noise_index]) == [0.0, 1.0, 2.0]
     assert row[ROW.SIM_DIST_SCALE] == 2.0
