@@ -301,13 +301,20 @@ def test_report_of_a_log_of_three_vehicles_splits_by_system_id_and_sysid_picks_o
 
 def test_ctrl_c_lands_every_vehicle_and_exits_130(swarm_server, flown, tmp_path):
     srv, off = swarm_server
-    proc = subprocess.Popen([sys.executable, "-m", "gcs.cli", "fly", MISSION, "--run", RUN, "--vehicles", f"1-{COUNT}",
-                             "--port-offset", str(off), "--out", str(tmp_path), "--no-plots"],
+    # the mission made long (its hover held for 120 s), so that it is surely still flying when interrupted:
+    # the progress is printed every 2 s of wall time, 8 s of the vehicles' at x4
+    long = tmp_path / f"{MISSION}.toml"
+    text = mission_mod.resolve(MISSION).read_text()
+    assert "duration_s = 8.0" in text
+    long.write_text(text.replace("duration_s = 8.0", "duration_s = 120.0", 1))
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "gcs.cli", "fly", str(long), "--run", RUN, "--vehicles",
+                             f"1-{COUNT}", "--port-offset", str(off), "--out", str(out), "--no-plots"],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     seen: list[str] = []
     reader = threading.Thread(target=lambda: seen.extend(iter(lambda: proc.stderr.read(1), "")), daemon=True)
     reader.start()
-    airborne = [re.compile(rf"vehicle +{k}: {RUN}: t = +[1-7]\.") for k in (1, 2, 3)]
+    airborne = [re.compile(rf"vehicle +{k}: {RUN}: t = +[1-9][0-9]*\.[0-9]+ / 120 s") for k in (1, 2, 3)]
     deadline = time.monotonic() + 120
     while not all(p.search("".join(seen)) for p in airborne):
         assert proc.poll() is None and time.monotonic() < deadline, "".join(seen)
@@ -324,5 +331,5 @@ def test_ctrl_c_lands_every_vehicle_and_exits_130(swarm_server, flown, tmp_path)
         disarmed = [i for i in said if "Disarmed" in after[i] or "disarmed" in after[i]]
         assert down and disarmed and down[0] <= disarmed[-1], after
     for k in (1, 2, 3):                                     # each vehicle's log kept, readable, up to the landing
-        f = flightlog.read_tlog(tmp_path / f"v{k}" / RUN / "flight.tlog", system_id=k)
+        f = flightlog.read_tlog(out / f"v{k}" / RUN / "flight.tlog", system_id=k)
         assert f.pos_ned_m[:, 2].min() < -0.5 and f.pos_ned_m[-1, 2] == pytest.approx(0.0, abs=0.01)
