@@ -53,7 +53,7 @@ PACKETS_PER_TURN = 8      # packets handled from one socket before the next one'
 CHUNK_WALL_S = 2e-4
 BATCH_MIN_SPEED = 20.0
 PACK_WALL_S = 2e-3
-TIME_EPS_S = 1e-9           # float tolerance of "due now" (as streams.Schedule)
+TIME_EPS_S = streams.TIME_EPS_S
 
 
 @dataclass

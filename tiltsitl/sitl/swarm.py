@@ -62,7 +62,7 @@ DEFAULT_SPACING_M = 3.0
 # telemetry message is due, at the latest every LOGIC_PERIOD_S; the shared world (collisions, ADSB) too.
 CYCLE_WALL_S = 2e-4
 LOGIC_PERIOD_S = streams.LOGIC_PERIOD_S
-TIME_EPS_S = 1e-9                # float tolerance of "due now" (as streams.Schedule)
+TIME_EPS_S = streams.TIME_EPS_S
 DATAGRAMS_PER_LOOK = 64          # per socket and look
 BROADCAST = 0
 

@@ -41,7 +41,7 @@ DATA_STREAMS: dict[int, tuple[str, ...]] = {
 }
 DATA_STREAMS[mavlink.MAV_DATA_STREAM_ALL] = tuple(n for group in DATA_STREAMS.values() for n in group)
 
-_EPS_S = 1e-9  # float tolerance of "due now"
+TIME_EPS_S = 1e-9  # float tolerance of "due now" (the schedule, the server and the swarm)
 # A vehicle's logic (modes, failsafes, missions, the telemetry due) runs when its next message is due on
 # some link, and at the latest this long after the last time (simulated seconds: the fast rate's period)
 LOGIC_PERIOD_S = 1.0 / telemetry.FAST_RATE_HZ
@@ -68,16 +68,16 @@ class Schedule:
         self.next_due_s = 0.0
 
     def due(self, t: float) -> list[str]:
-        if t + _EPS_S < self.next_due_s:
+        if t + TIME_EPS_S < self.next_due_s:
             return []
         names = []
         for name in NAMES:
             iv = self.interval_s[name]
-            if iv is None or t + _EPS_S < self._next[name]:
+            if iv is None or t + TIME_EPS_S < self._next[name]:
                 continue
             names.append(name)
             nxt = self._next[name] + iv
-            self._next[name] = nxt if nxt > t + _EPS_S else t + iv
+            self._next[name] = nxt if nxt > t + TIME_EPS_S else t + iv
         self._update_next_due()
         return names
 
