@@ -30,8 +30,10 @@ import struct
 import time
 from collections import defaultdict
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from bench.frame_scan import Receiver
 from bench.report import AT_LEAST, AT_MOST, Measurement
 from bench.sitl_client import (
     LOCAL_POSITION_NED,
@@ -39,7 +41,6 @@ from bench.sitl_client import (
     Link,
     connect,
     frames,
-    headed_frames,
     start_offboard,
     target_x,
     time_boot_ms,
@@ -54,6 +55,7 @@ from bench.sitl_figures import (
 )
 from tiltsitl.launch import HOST, Sitl
 from tiltsitl.sitl import swarm
+from tiltsitl.sitl.protocol import streams
 
 TARGET_CORES_100 = 1.4
 START_TIMEOUT_S = 120.0   # a swarm of 254 opens 509 sockets and builds 254 autopilots before it is ready
@@ -80,12 +82,27 @@ def port_offsets(count: int, processes: int, rng=None) -> list[int]:
     return offsets
 
 
+def telemetry_requests(rate_hz: float, every_stream: bool) -> list[bytes]:
+    """What a ground station sends once on a swarm's GCS port (target system 0: every vehicle) to have
+    its telemetry at ``rate_hz``: every stream (REQUEST_DATA_STREAM of MAV_DATA_STREAM_ALL, as MAVProxy's
+    ``set streamrate`` does; the 1 Hz status messages rise to that rate too), or only the streams that
+    run faster by default (one SET_MESSAGE_INTERVAL each; the status messages stay at 1 Hz)."""
+    mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=mavlink.MAV_COMP_ID_MISSIONPLANNER)
+    if every_stream:
+        return [mavlink.MAVLink_request_data_stream_message(0, 0, mavlink.MAV_DATA_STREAM_ALL, round(rate_hz),
+                                                            1).pack(mav)]
+    rates = streams.link_rates_hz(1.0)
+    return [mavlink.MAVLink_command_long_message(0, 0, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, streams.ID_OF[name],
+                                                 1e6 / rate_hz, 0, 0, 0, 0, 0).pack(mav)
+            for name in streams.NAMES if rates.get(name, 0.0) > rate_hz]
+
+
 def swarm_trial(count: int, speed: float, window_s: float, warmup_s: float = 1.0, processes: int = 1,
-                telemetry_hz: float | None = None) -> dict:
+                telemetry_hz: float | None = None, every_stream: bool = True) -> dict:
     """``processes`` swarms of ``count`` each at ``speed`` (each on its own port range, as PX4 runs one
     process per vehicle), heard on their GCS ports for ``warmup_s`` + ``window_s`` of wall time once all
-    have started. ``telemetry_hz``: every stream asked at that rate by one broadcast REQUEST_DATA_STREAM
-    per swarm (MAV_DATA_STREAM_ALL, as a ground station asks), the default rates otherwise. Speed and
+    have started. ``telemetry_hz``: the telemetry asked at that rate on each swarm's GCS port
+    (``telemetry_requests``: every stream, or the fast ones only), the default rates otherwise. Speed and
     telemetry rate are the slowest vehicle's; cores: the processes' CPU seconds together per wall second."""
     offsets = port_offsets(count, processes)
     socks = []
@@ -95,13 +112,10 @@ def swarm_trial(count: int, speed: float, window_s: float, warmup_s: float = 1.0
         sock.bind((HOST, swarm.GCS_PORT + off))
         sock.setblocking(False)
         socks.append(sock)
-    clock = defaultdict(list)      # (process, sysid) -> [(wall, time_boot_ms)] of LOCAL_POSITION_NED
-    last_seq, lost, frames_in = {}, 0, 0
-    request = None
-    if telemetry_hz is not None:
-        mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=mavlink.MAV_COMP_ID_MISSIONPLANNER)
-        request = mavlink.MAVLink_request_data_stream_message(
-            0, 0, mavlink.MAV_DATA_STREAM_ALL, round(telemetry_hz), 1).pack(mav)   # target 0: every vehicle
+    receiver = Receiver(socks, LOCAL_POSITION_NED)   # a compiled scan: the listener must not take a core
+    samples = []                   # per drain while measuring: (process, sysid, time_boot_ms, wall) arrays
+    lost, frames_in = 0, 0
+    requests = telemetry_requests(telemetry_hz, every_stream) if telemetry_hz is not None else []
     servers = [Sitl("--count", str(count), "--port-offset", str(off), "--speed", f"{speed:g}",
                     start_timeout_s=START_TIMEOUT_S * processes, stop_timeout_s=STOP_TIMEOUT_S) for off in offsets]
     try:
@@ -109,48 +123,42 @@ def swarm_trial(count: int, speed: float, window_s: float, warmup_s: float = 1.0
             for srv in servers:
                 stack.enter_context(srv)
             pids = [srv.proc.pid for srv in servers]
-            heard: dict[int, tuple] = {}             # process -> the address its swarm sends from
+            asked: set[int] = set()
             deadline, start, cpu0 = time.monotonic() + START_TIMEOUT_S * processes, None, None
             while time.monotonic() < deadline:
                 ready, _, _ = select.select(socks, [], [], 0.05)
                 wall = time.monotonic()
-                if start is None and len(heard) == processes:
+                if start is None and len(receiver.peers) == processes:
                     start, deadline = wall, wall + warmup_s + window_s
                 measuring = start is not None and wall >= start + warmup_s
                 if measuring and cpu0 is None:
                     cpu0 = (wall, sum(cpu_seconds(pid) for pid in pids))
-                for k, sock in enumerate(socks):
-                    if sock not in ready:
-                        continue
-                    while True:
-                        try:
-                            data, peer = sock.recvfrom(65536)
-                        except BlockingIOError:
-                            break
-                        if k not in heard:
-                            heard[k] = peer
-                            if request is not None:
-                                sock.sendto(request, peer)
-                        for sysid, seq, msgid, payload in headed_frames(data):
-                            key = (k, sysid)
-                            if measuring:
-                                if key in last_seq:
-                                    lost += (seq - last_seq[key] - 1) % 256
-                                frames_in += 1
-                                if msgid == LOCAL_POSITION_NED:
-                                    clock[key].append((wall, time_boot_ms(payload)))
-                            last_seq[key] = seq
+                frames, gaps, source, sysid, boot_ms = receiver.drain(ready)
+                for k, peer in receiver.peers.items():
+                    if k not in asked:
+                        for request in requests:
+                            socks[k].sendto(request, peer)
+                        asked.add(k)
+                if measuring:
+                    lost += gaps
+                    frames_in += frames
+                    samples.append((source, sysid, boot_ms, np.full(len(boot_ms), wall)))
             cpu1 = (time.monotonic(), sum(cpu_seconds(pid) for pid in pids))
     finally:
         for sock in socks:
             sock.close()
     speeds, rates = [], []
-    for samples in clock.values():
-        (w0, t0), (w1, t1) = samples[0], samples[-1]
-        if w1 > w0 and t1 > t0:
-            speeds.append((t1 - t0) / 1e3 / (w1 - w0))
-            rates.append((len(samples) - 1) / ((t1 - t0) / 1e3))
-    return {"count": count * processes, "processes": processes, "speed": speed, "vehicles_seen": len(clock),
+    if samples:
+        source, sysid, boot_ms, walls = (np.concatenate(c) for c in zip(*samples))
+        key = source * 256 + sysid
+        for k in np.unique(key):
+            mine = np.flatnonzero(key == k)          # in arrival order
+            (w0, t0), (w1, t1) = (walls[mine[0]], boot_ms[mine[0]]), (walls[mine[-1]], boot_ms[mine[-1]])
+            if w1 > w0 and t1 > t0:
+                speeds.append((t1 - t0) / 1e3 / (w1 - w0))
+                rates.append((len(mine) - 1) / ((t1 - t0) / 1e3))
+    seen = len(np.unique(key)) if samples else 0
+    return {"count": count * processes, "processes": processes, "speed": speed, "vehicles_seen": seen,
             "achieved": min(speeds) if speeds else 0.0, "telemetry_hz": min(rates) if rates else 0.0,
             "asked_telemetry_hz": telemetry_hz or TELEMETRY_HZ,
             "cores": (cpu1[1] - cpu0[1]) / (cpu1[0] - cpu0[0]) if start and cpu0 else 0.0,

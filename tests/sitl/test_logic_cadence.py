@@ -7,6 +7,7 @@ from __future__ import annotations
 import socket
 from argparse import Namespace
 
+import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -94,7 +95,29 @@ def test_a_swarm_looks_at_its_sockets_every_control_period_below_x10(speed, step
         advanced = []
         for _ in range(200):
             t0 = s.fleet.t
-            advanced.append((s._cycle(), round((s.fleet.t - t0) * s.rate_hz, 9)))
+            advanced.append((s._cycle(s.cycle_steps), round((s.fleet.t - t0) * s.rate_hz, 9)))
         assert {n for n, _ in advanced} == {steps} and all(n == dt for n, dt in advanced)
+    finally:
+        s.close()
+
+
+def test_a_swarm_behind_the_wall_clock_catches_up_in_one_cycle_but_not_past_the_logic():
+    """Asked for the periods it is behind, a cycle holds them in one call of the core, up to the first
+    vehicle whose logic is due: the logic still runs at its own instants (every 50 Hz period here)."""
+    s = make_swarm(2, 1.0)
+    try:
+        s._step(1)
+        period = round(s.rate_hz * swarm.LOGIC_PERIOD_S)
+        held = []
+        for _ in range(60):
+            t0 = s.fleet.t
+            n = s._cycle(7)
+            assert round((s.fleet.t - t0) * s.rate_hz, 9) == n
+            held.append(n)
+            t_out = s.fleet.t - 1.0 / s.rate_hz
+            assert s._next_logic.min() > t_out + swarm.TIME_EPS_S   # every logic due was run
+        assert max(held) == 7 and min(held) >= 1
+        boundaries = np.cumsum([1] + held)   # the steps after which a cycle ended
+        assert all((k * period + 1) in boundaries for k in range(1, int(boundaries[-1]) // period))
     finally:
         s.close()

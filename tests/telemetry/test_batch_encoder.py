@@ -10,12 +10,15 @@ from sitl_support import one_row_messages
 from tiltsitl import core
 from tiltsitl.base import airframe, math3d
 from tiltsitl.base.layout import OUT
+from tiltsitl.mavlink import modes
 from tiltsitl.telemetry import batch_encoder as be
 from tiltsitl.telemetry import messages as T
 from tiltsitl.telemetry import tlog
 
 MOTOR_MAX = 1300.0
 KEY = bytes(range(32))
+# the vehicle state one_row_messages' HEARTBEAT shows by default
+STATE = {"armed": True, "custom_mode": modes.OFFBOARD, "system_status": mavlink.MAV_STATE_ACTIVE}
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +72,7 @@ def test_packets_equal_pymavlink_packing(rows, signed):
     expected = reference(rows, spec, links(signed), home)
     mavs = links(signed)
     packed = be.pack(rows, [be.Job(mavs[link], row, tuple(names)) for link, row, names in spec],
-                     be.RowContext(home, MOTOR_MAX))
+                     be.RowContext(home, MOTOR_MAX, **STATE))
     for got, want in zip(packed.packets, expected):
         assert [p.hex() for p in got] == [p.hex() for p in want]
     assert packed.failed == {"GLOBAL_POSITION_INT": 2}
@@ -86,7 +89,7 @@ def test_a_signed_packet_is_verified_by_a_receiver_with_the_key(rows):
     """An independent check of the signature: pymavlink's parser with the key takes the packets, one
     with another key refuses them."""
     mav = links(True)[0]
-    packets = be.pack(rows, [be.Job(mav, 2, be.ROW_STREAMS)], be.RowContext(motor_max_rad_s=MOTOR_MAX)).packets[0]
+    packets = be.pack(rows, [be.Job(mav, 2, be.ROW_STREAMS)], be.RowContext(motor_max_rad_s=MOTOR_MAX, **STATE)).packets[0]
     for key, taken in ((KEY, len(packets)), (bytes(32), 0)):
         rx = mavlink.MAVLink(None)
         rx.signing.secret_key = key
@@ -106,8 +109,8 @@ def test_nothing_asked_nothing_packed(rows):
     assert mav.seq == 250
 
 
-def test_a_stream_not_of_rows_is_refused(rows):
-    with pytest.raises(ValueError, match="HEARTBEAT is not a stream of OUT rows"):
+def test_a_heartbeat_without_the_vehicle_state_is_refused(rows):
+    with pytest.raises(ValueError, match="HEARTBEAT needs the vehicle.s state"):
         be.pack(rows, [be.Job(links(False)[0], 0, ("HEARTBEAT",))])
 
 
@@ -151,3 +154,24 @@ def test_pack_payloads_equals_pymavlink(signed):
         ref.seq = (ref.seq + 1) % 256
     assert [p.hex() for p in got] == [p.hex() for p in want]
     assert mav.seq == ref.seq == (250 + 5) % 256          # numbered across the wrap
+
+
+def test_heartbeats_of_many_vehicles_each_show_its_own_state(rows):
+    """Per-row armed flag, mode and state (a swarm's rows): each HEARTBEAT and HOME_POSITION as pymavlink
+    packs that vehicle's."""
+    states = [(True, modes.OFFBOARD, mavlink.MAV_STATE_ACTIVE), (False, modes.HOLD, mavlink.MAV_STATE_STANDBY),
+              (True, modes.MISSION, mavlink.MAV_STATE_CRITICAL)]
+    homes = [T.Home(47.0 + 0.01 * k, 8.0, 400.0 - k) for k in range(3)]
+    arr = lambda k: np.array([s[k] for s in states])  # noqa: E731
+    context = be.RowContext(T.Home(*(np.array([getattr(h, f) for h in homes]) for f in ("lat_deg", "lon_deg", "alt_m"))),
+                            MOTOR_MAX, armed=arr(0), custom_mode=arr(1), system_status=arr(2))
+    mav, ref = links(False)[1], links(False)[1]
+    packed = be.pack(rows[:3], [be.Job(mav, k, ("HEARTBEAT", "HOME_POSITION")) for k in range(3)], context)
+    for k, (armed, mode, status) in enumerate(states):
+        want = []
+        for name in ("HEARTBEAT", "HOME_POSITION"):
+            for m in one_row_messages(name, rows[k], homes[k], MOTOR_MAX, armed, mode, status):
+                want.append(m.pack(ref))
+                ref.seq = (ref.seq + 1) % 256
+        assert [p.hex() for p in packed.packets[k]] == [p.hex() for p in want]
+    assert packed.packets[1][0] != packed.packets[0][0]   # the states differ on the wire

@@ -79,6 +79,7 @@ class Endpoint:
         self.sent_datagrams = 0
         self.send_errors = 0
         self._quiet_until = 0.0
+        self.heard = False   # a peer has sent us something (udpout: replies come back)
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self._sock.setblocking(False)
@@ -116,6 +117,7 @@ class Endpoint:
         """A peer that sent a MAVLink packet (udpin: replies go to it from now on). Beyond MAX_PEERS the
         one silent longest is forgotten, so a flood from many ports cannot push out a GCS that talks."""
         self._quiet_until = 0.0
+        self.heard = True
         if self.url.mode != UDPIN:
             return
         if self.peers and self.peers[-1] == peer:

@@ -340,23 +340,23 @@ class Swarm:
                     ap.statustext(mavlink.MAV_SEVERITY_WARNING if pacer.lagging else mavlink.MAV_SEVERITY_INFO, note)
             ahead = pacer.ahead_wall_s(self.fleet.t, now)
             self._receive(max(0.0, ahead))
-            if ahead <= 0.0:
-                self._cycle()
+            if ahead <= 0.0:   # behind the wall clock: catch up in one call (a cycle's cost is mostly per call)
+                self._cycle(max(self.cycle_steps, 1 + int(-ahead * self.cfg.speed * self.rate_hz)))
 
     def _step(self, n_steps: int) -> None:
         """Advance ``n_steps`` control periods, cycle by cycle, each vehicle's logic when it is due."""
         while n_steps > 0:
-            n_steps -= self._cycle(n_steps)
+            n_steps -= self._cycle(min(n_steps, self.cycle_steps))
 
-    def _cycle(self, most: int | None = None) -> int:
-        """The core advanced by up to ``cycle_steps`` control periods (not past the first vehicle whose
-        logic is due, nor ``most``), each vehicle on its setpoint row (re-made only for a vehicle whose
-        logic ran or that was sent something); then the shared world (every LOGIC_PERIOD_S) and the
-        logic of the vehicles due. Returns the control periods advanced."""
+    def _cycle(self, steps: int) -> int:
+        """The core advanced by up to ``steps`` control periods (not past the first vehicle whose logic is
+        due), each vehicle on its setpoint row (re-made only for a vehicle whose logic ran or that was
+        sent something); then the shared world (every LOGIC_PERIOD_S) and the logic of the vehicles due.
+        Returns the control periods advanced."""
         rate, t = self.rate_hz, self.fleet.t
         # the logic of a vehicle due at time T runs after the step that starts at T (its OUT row's time)
         until_due = 1 + max(0, math.ceil((float(self._next_logic.min()) - t) * rate - 1e-6))
-        n = min(self.cycle_steps, until_due, most or self.cycle_steps)
+        n = min(steps, until_due)
         for i in np.flatnonzero(self._dirty):
             self._setpoints[i] = self.autopilots[i].vehicle.setpoint_row(t)
         self._dirty[:] = False
@@ -382,14 +382,18 @@ class Swarm:
         next time each is due: its next telemetry message, at the latest LOGIC_PERIOD_S on."""
         gcs_active = self.gcs.active
         for i in due:
-            for link in self.links[i]:
-                link.channel.active = link.endpoint.active
-            self.gcs_channels[i].active = gcs_active
+            self._mark_listened(i, gcs_active)
             ap = self.autopilots[i]
             ap.after_step()
             self._next_logic[i] = ap.next_logic_s(t_out)
         self._dirty[due] = True
         self._flush_rows(due)
+
+    def _mark_listened(self, i: int, gcs_active: bool) -> None:
+        """Vehicle i's channels are active while someone listens at the other end of their link."""
+        for link in self.links[i]:
+            link.channel.active = link.endpoint.active
+        self.gcs_channels[i].active = gcs_active
 
     def _check_collisions(self) -> list[int]:
         """New contacts in the shared world: both vehicles say so (STATUSTEXT, console) and each does
@@ -412,11 +416,12 @@ class Swarm:
 
     def _send_traffic(self) -> list[int]:
         """Each vehicle whose SIM_ADSB_RATE is due sends every other vehicle as ADSB_VEHICLE on its offboard
-        and listening links (where someone listens), so a client of one vehicle sees the traffic. Returns
-        the vehicles that sent."""
+        and listening links where a client is (it has sent something: a udpout port nobody listens on is
+        not worth N - 1 messages), so a client of one vehicle sees the traffic. Returns the vehicles that
+        sent."""
         t = self.fleet.t
         due = [i for i in np.flatnonzero(t + TIME_EPS_S >= self._next_traffic).tolist()
-               if any(link.channel.active for link in self.links[i])]
+               if any(self._has_client(link) for link in self.links[i])]
         for i in due:
             rate = self.autopilots[i].params.get("SIM_ADSB_RATE")
             self._next_traffic[i] = t + 1.0 / rate if rate > 0 else math.inf
@@ -431,14 +436,18 @@ class Swarm:
         for i in due:
             others = np.delete(payloads, i, axis=0)
             for link in self.links[i]:
-                if link.channel.active:
+                if self._has_client(link):
                     link.channel.pending += batch_encoder.pack_payloads(cls, others, link.channel.packer.mav)
         return due
+
+    @staticmethod
+    def _has_client(link: Link) -> bool:
+        return link.channel.active and link.endpoint.heard
 
     def _flush_rows(self, vehicles: list[int]) -> None:
         """The OUT-row telemetry of ``vehicles`` (those whose logic ran) in one vectorised pass (each about
         its own home)."""
-        rows, jobs, owners, homes = [], [], [], []
+        rows, jobs, owners, contexts = [], [], [], []
         for i in vehicles:
             ap = self.autopilots[i]
             r, j = ap.take_rows()
@@ -446,15 +455,18 @@ class Swarm:
                 continue
             first = len(rows)
             rows += r
-            homes += [ap.home] * len(r)
+            contexts += [ap.row_context] * len(r)
             jobs += [(ch, batch_encoder.Job(job.mav, first + job.row, job.names)) for ch, job in j]
             owners.append((ap, len(j)))
         if not jobs:
             return
-        context = self.autopilots[0].row_context
-        home = telemetry.Home(*(np.array([getattr(h, k) for h in homes]) for k in ("lat_deg", "lon_deg", "alt_m")))
-        packed = batch_encoder.pack(np.stack(rows), [job for _, job in jobs],
-                                    batch_encoder.RowContext(home, context.motor_max_rad_s, context.gravity_m_s2))
+        per_row = (lambda get: np.array([get(c) for c in contexts]))   # each row about its own vehicle
+        home = telemetry.Home(per_row(lambda c: c.home.lat_deg), per_row(lambda c: c.home.lon_deg),
+                              per_row(lambda c: c.home.alt_m))
+        first = contexts[0]
+        packed = batch_encoder.pack(np.stack(rows), [job for _, job in jobs], batch_encoder.RowContext(
+            home, first.motor_max_rad_s, first.gravity_m_s2, per_row(lambda c: c.armed),
+            per_row(lambda c: c.custom_mode), per_row(lambda c: c.system_status)))
         start = 0
         for ap, k in owners:   # each vehicle's share, its failures counted on it
             part = batch_encoder.Packed(packed.packets[start:start + k])
@@ -494,7 +506,9 @@ class Swarm:
         if touched:
             vehicles = sorted(touched)
             self._dirty[vehicles] = True
-            for i in vehicles:   # a request (SET_MESSAGE_INTERVAL, ...) may have moved a message closer
+            gcs_active = self.gcs.active
+            for i in vehicles:   # a new listener, or a request (SET_MESSAGE_INTERVAL, ...), may have moved a message closer
+                self._mark_listened(i, gcs_active)
                 self._next_logic[i] = min(self._next_logic[i], self.autopilots[i].next_due_s())
             self._send(vehicles)
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
+from scipy.spatial import cKDTree
 
 from tiltsitl.telemetry import messages as telemetry
 
@@ -34,10 +35,12 @@ def world_positions(spawn_ned_m: np.ndarray, pos_ned_m: np.ndarray) -> np.ndarra
     return np.asarray(spawn_ned_m, dtype=float) + np.asarray(pos_ned_m, dtype=float)
 
 
-def distances(world_ned_m: np.ndarray) -> np.ndarray:
-    """(N, N) distances between the centres."""
-    p = np.asarray(world_ned_m, dtype=float)
-    return np.linalg.norm(p[:, None, :] - p[None, :, :], axis=2)
+def close_pairs(world_ned_m: np.ndarray, within_m: float) -> np.ndarray:
+    """(K, 2) index pairs a < b whose centres are at most ``within_m`` apart: a k-d tree (scipy), so
+    hundreds of vehicles cost O(N log N) per look, not the N^2 of every pair."""
+    if within_m <= 0.0 or len(world_ned_m) < 2:
+        return np.empty((0, 2), dtype=np.intp)
+    return cKDTree(world_ned_m).query_pairs(within_m, output_type="ndarray")
 
 
 class Collisions:
@@ -47,13 +50,18 @@ class Collisions:
         self.touching: set[tuple[int, int]] = set()
 
     def update(self, world_ned_m: np.ndarray, radius_m: np.ndarray) -> list[Contact]:
+        p = np.asarray(world_ned_m, dtype=float)
         r = np.asarray(radius_m, dtype=float)
-        reach = r[:, None] + r[None, :]
-        d = distances(world_ned_m)
-        close = np.triu((d < reach) & (reach > 0.0), k=1)
-        new = [Contact(int(a), int(b), float(d[a, b])) for a, b in zip(*np.nonzero(close))
-               if (a, b) not in self.touching]
-        self.touching = {(a, b) for a, b in self.touching if d[a, b] <= SEPARATION_FACTOR * reach[a, b]}
+        # every pair that touches, or that may still count as touching, lies within this
+        pairs = close_pairs(p, SEPARATION_FACTOR * 2.0 * float(r.max(initial=0.0)))
+        a, b = pairs[:, 0], pairs[:, 1]
+        d = np.linalg.norm(p[a] - p[b], axis=1)
+        reach = r[a] + r[b]
+        near = {(int(i), int(j)): (float(dij), float(rij)) for i, j, dij, rij in zip(a, b, d, reach)}
+        new = [Contact(ab[0], ab[1], dij) for ab, (dij, rij) in near.items()
+               if dij < rij and rij > 0.0 and ab not in self.touching]
+        new.sort(key=lambda c: (c.a, c.b))
+        self.touching = {ab for ab in self.touching if ab in near and near[ab][0] <= SEPARATION_FACTOR * near[ab][1]}
         self.touching |= {(c.a, c.b) for c in new}
         return new
 

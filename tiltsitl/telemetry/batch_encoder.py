@@ -36,9 +36,9 @@ _FLOAT32_MAX = float(np.finfo(np.float32).max)
 # (``carriable``) is needed only beyond.
 SAFE_ROW_BOUND = 1e6
 _POSE = np.concatenate([np.arange(OUT.size)[OUT[name]] for name in ("pos_ned_m", "vel_ned_m_s", "quat")])
-# the streams whose content is the OUT row alone (HEARTBEAT and HOME_POSITION carry the vehicle's
-# modes and parameters, and stay with the one-message builders)
-ROW_STREAMS: tuple[str, ...] = tuple(n for n in telemetry.STREAMED if n not in ("HEARTBEAT", "HOME_POSITION"))
+# every stream of the table: the OUT row, with the context of its vehicle (home, and for the HEARTBEAT
+# its armed flag, mode and state)
+ROW_STREAMS: tuple[str, ...] = telemetry.STREAMED
 _RANK = {name: k for k, name in enumerate(telemetry.STREAMED)}
 
 
@@ -63,11 +63,24 @@ class Packed:
 @dataclass(frozen=True)
 class RowContext:
     """What the row builders need beyond the rows. ``home``: one for every row, or a Home of arrays
-    with one value per row of ``rows`` (rows of many vehicles, each about its own home)."""
+    with one value per row of ``rows`` (rows of many vehicles, each about its own home); likewise the
+    vehicle state the HEARTBEAT shows (``armed``, PX4 ``custom_mode``, MAV_STATE ``system_status``:
+    scalars, or arrays of one per row; None: no HEARTBEAT can be built)."""
 
     home: telemetry.Home = telemetry.Home()
     motor_max_rad_s: float | None = None
     gravity_m_s2: float = telemetry.GRAVITY_M_S2
+    armed: object = None
+    custom_mode: object = None
+    system_status: object = None
+
+    def of_rows(self, index: np.ndarray) -> "RowContext":
+        """The context of rows ``index`` (its per-row values taken there)."""
+        pick = (lambda v: np.asarray(v)[index] if np.ndim(v) > 0 else v)
+        h = self.home
+        return RowContext(telemetry.Home(pick(h.lat_deg), pick(h.lon_deg), pick(h.alt_m)), self.motor_max_rad_s,
+                          self.gravity_m_s2,
+                          pick(self.armed), pick(self.custom_mode), pick(self.system_status))
 
 
 def carriable(cls, fields: dict[str, np.ndarray], n: int) -> np.ndarray:
@@ -98,8 +111,10 @@ def pack(rows: np.ndarray, jobs: list[Job], context: RowContext = RowContext()) 
     used = rows[sorted({job.row for job in jobs})] if jobs else rows[:0]
     with np.errstate(invalid="ignore"):
         safe = not (np.abs(used) >= SAFE_ROW_BOUND).any() and bool(np.isfinite(used[:, _POSE]).all())
-    per_row_home = np.ndim(context.home.lat_deg) > 0
-    ctx = _stream_context(context.home, context)
+    h = context.home
+    per_row = any(np.ndim(v) > 0 for v in (h.lat_deg, h.lon_deg, h.alt_m, context.armed, context.custom_mode,
+                                           context.system_status))
+    ctx = _stream_context(context)
     result = Packed([[] for _ in jobs])
     wanted: dict[str, list[int]] = {}          # stream -> the jobs that ask for it
     for j, job in enumerate(jobs):
@@ -112,14 +127,14 @@ def pack(rows: np.ndarray, jobs: list[Job], context: RowContext = RowContext()) 
         spec = telemetry.STREAMS[name]
         if not spec.available(ctx):
             raise ValueError(f"{name} needs the airframe's top motor speed (RowContext.motor_max_rad_s)")
+        if spec.needs_vehicle_state and context.armed is None:
+            raise ValueError(f"{name} needs the vehicle's state (RowContext.armed, custom_mode, system_status)")
         asked = [jobs[j].row for j in job_ids]
         job_ids = np.asarray(job_ids)
         need = np.array(sorted(set(asked)))
         sub = rows[need]
-        if per_row_home:   # the homes of the rows asked
-            h = context.home
-            ctx = _stream_context(telemetry.Home(*(np.asarray(v)[need] for v in (h.lat_deg, h.lon_deg, h.alt_m))),
-                                  context)
+        if per_row:   # the homes and states of the rows asked
+            ctx = _stream_context(context.of_rows(need))
         t = sub[:, OUT.time_s]
         cls, per_row = spec.cls, spec.per_row
         fields = spec.fields(sub, telemetry.boot_ms_of(t), telemetry.usec_of(t), ctx)
@@ -142,24 +157,33 @@ def pack(rows: np.ndarray, jobs: list[Job], context: RowContext = RowContext()) 
     owner = np.concatenate(owners)
     order = np.argsort(np.concatenate(keys), kind="stable")   # sending order: job, stream, message
     n = len(owner)
-    seq, sysid, compid, flags = (np.empty(n, dtype=np.int64) for _ in range(4))
     sorted_owner = owner[order]
     index_of: dict[int, int] = {}              # id(mav) -> its link's index, in first-use order
     link_of_job = np.array([index_of.setdefault(id(job.mav), len(index_of)) for job in jobs])
-    mavs = {index_of[id(job.mav)]: job.mav for job in jobs}
-    link_sorted = link_of_job[sorted_owner]
-    for li, mav in mavs.items():
-        mine = np.flatnonzero(link_sorted == li)
-        seq[order[mine]] = mav.seq + np.arange(len(mine))
-        mav.seq = (mav.seq + len(mine)) % tlog.SEQ_MODULO
-        sysid[order[mine]] = mav.srcSystem
-        compid[order[mine]] = mav.srcComponent
-        flags[order[mine]] = MAVLINK_IFLAG_SIGNED if _signs(mav) else 0
+    mavs = [None] * len(index_of)
+    for job in jobs:
+        mavs[index_of[id(job.mav)]] = job.mav
+    link_sorted = link_of_job[sorted_owner]    # each message's link, in sending order
+    # each link's messages numbered on from its sequence, in sending order (one sort for every link)
+    counts = np.bincount(link_sorted, minlength=len(mavs))
+    starts = np.cumsum(counts) - counts
+    by_link = np.argsort(link_sorted, kind="stable")
+    rank = np.empty(n, dtype=np.int64)
+    rank[by_link] = np.arange(n) - np.repeat(starts, counts)
+    base = np.array([mav.seq for mav in mavs], dtype=np.int64)
+    signs = [_signs(mav) for mav in mavs]
+    seq, sysid, compid, flags = (np.empty(n, dtype=np.int64) for _ in range(4))
+    seq[order] = base[link_sorted] + rank
+    sysid[order] = np.array([mav.srcSystem for mav in mavs], dtype=np.int64)[link_sorted]
+    compid[order] = np.array([mav.srcComponent for mav in mavs], dtype=np.int64)[link_sorted]
+    flags[order] = np.where(np.array(signs)[link_sorted], MAVLINK_IFLAG_SIGNED, 0)
+    for li, mav in enumerate(mavs):
+        mav.seq = int(base[li] + counts[li]) % tlog.SEQ_MODULO
     frames, ends = tlog.frame_matrix(groups, seq, sysid, compid, suffix_bytes=SIGNATURE_BYTES, incompat_flags=flags)
     frames, ends = frames[order], ends[order]
-    for li, mav in mavs.items():
-        if _signs(mav):
-            for i in np.flatnonzero(link_sorted == li):
+    for li, mav in enumerate(mavs):
+        if signs[li]:   # in sending order: each signature's timestamp one on from the last
+            for i in by_link[starts[li]:starts[li] + counts[li]].tolist():
                 ends[i] = _sign(frames[i], int(ends[i]), mav.signing)
     blob = tlog.cut_rows(frames, ends)
     offsets = np.concatenate([[0], np.cumsum(ends)]).tolist()
@@ -188,10 +212,12 @@ def pack_payloads(cls, payloads: np.ndarray, mav) -> list[bytes]:
     return [blob[offsets[i]:offsets[i + 1]] for i in range(n)]
 
 
-def _stream_context(home: telemetry.Home, context: RowContext) -> telemetry.StreamContext:
-    """The streams' context about ``home`` (the HEARTBEAT's vehicle state unused: it is not a row stream)."""
-    return telemetry.StreamContext(home, context.motor_max_rad_s, context.gravity_m_s2, armed=False, custom_mode=0,
-                                   system_status=0)
+def _stream_context(context: RowContext) -> telemetry.StreamContext:
+    """The streams' context of ``context``'s rows (a state left None: a HEARTBEAT is refused before)."""
+    return telemetry.StreamContext(context.home, context.motor_max_rad_s, context.gravity_m_s2,
+                                   False if context.armed is None else context.armed,
+                                   0 if context.custom_mode is None else context.custom_mode,
+                                   0 if context.system_status is None else context.system_status)
 
 
 def _signs(mav) -> bool:

@@ -271,10 +271,11 @@ def global_position_int_fields(rows, time_boot_ms, home: Home) -> dict[str, np.n
 
 
 def home_position_fields(n: int, home: Home, time_usec) -> dict[str, np.ndarray]:
-    """The home point at the local origin, level, no approach vector."""
+    """The home point at the local origin, level, no approach vector; ``home`` one, or of arrays (n,)."""
     zero = np.zeros(n)
-    return {"latitude": np.full(n, round(home.lat_deg * 1e7)), "longitude": np.full(n, round(home.lon_deg * 1e7)),
-            "altitude": np.full(n, round(home.alt_m * 1e3)), "x": zero, "y": zero, "z": zero,
+    fixed = lambda v, scale: np.broadcast_to(np.rint(np.asarray(v, dtype=float) * scale).astype(np.int64), (n,))  # noqa: E731
+    return {"latitude": fixed(home.lat_deg, 1e7), "longitude": fixed(home.lon_deg, 1e7),
+            "altitude": fixed(home.alt_m, 1e3), "x": zero, "y": zero, "z": zero,
             "q": np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)), "approach_x": zero, "approach_y": zero, "approach_z": zero,
             "time_usec": np.broadcast_to(time_usec, (n,))}
 
@@ -304,6 +305,7 @@ class StreamSpec:
     fields: Callable[[np.ndarray, np.ndarray, np.ndarray, StreamContext], dict[str, np.ndarray]]
     per_row: int = 1
     needs_motor_max: bool = False
+    needs_vehicle_state: bool = False   # the HEARTBEAT: armed, mode and state, not in the OUT row
 
     def available(self, ctx: StreamContext) -> bool:
         return not self.needs_motor_max or ctx.motor_max_rad_s is not None
@@ -312,7 +314,7 @@ class StreamSpec:
 # In the order a vehicle sends the streams due at one instant.
 STREAMS: dict[str, StreamSpec] = {
     "HEARTBEAT": StreamSpec(mavlink.MAVLink_heartbeat_message, lambda r, ms, us, c: heartbeat_fields(
-        _n(r), c.armed, c.custom_mode, c.system_status)),
+        _n(r), c.armed, c.custom_mode, c.system_status), needs_vehicle_state=True),
     "HOME_POSITION": StreamSpec(mavlink.MAVLink_home_position_message,
                                 lambda r, ms, us, c: home_position_fields(_n(r), c.home, us)),
     "LOCAL_POSITION_NED": StreamSpec(mavlink.MAVLink_local_position_ned_message,

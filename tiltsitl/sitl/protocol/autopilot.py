@@ -186,8 +186,9 @@ class Autopilot:
         self._send_telemetry()
 
     def next_due_s(self) -> float:
-        """When the next telemetry message is due on some channel (a request may have moved it closer)."""
-        return min(ch.schedule.next_due_s for ch in self.channels)
+        """When the next telemetry message is due on some channel that someone listens to (a request may
+        have moved it closer); a link nobody listens to does not wake the logic (its schedule waits)."""
+        return min((ch.schedule.next_due_s for ch in self.channels if ch.active), default=math.inf)
 
     def next_logic_s(self, now_s: float) -> float:
         """When ``after_step`` must run next, after it ran at ``now_s`` (the OUT row's time): when the
@@ -487,9 +488,9 @@ class Autopilot:
         jobs = self._row_jobs
         row = len(self._rows)
         for ch in self.channels:
-            names = ch.schedule.due(t)
-            if not ch.active:
+            if not ch.active:   # nobody there: its schedule waits, and resumes in phase (Schedule.due)
                 continue
+            names = ch.schedule.due(t)
             of_row = tuple(name for name in names if name in batch_encoder.ROW_STREAMS)
             if of_row:  # framed for every channel at once, after the others (batch_encoder)
                 jobs.append((ch, batch_encoder.Job(ch.packer.mav, row, of_row)))
@@ -520,7 +521,11 @@ class Autopilot:
 
     @property
     def row_context(self) -> batch_encoder.RowContext:
-        return batch_encoder.RowContext(self.home, self._motor_max_rad_s, self._gravity_m_s2)
+        """How this vehicle's rows are framed now: its home, and its state for the HEARTBEAT (rows are
+        framed in the logic step that took them, so the state now is theirs)."""
+        v = self.vehicle
+        return batch_encoder.RowContext(self.home, self._motor_max_rad_s, self._gravity_m_s2, v.armed, v.mode,
+                                        v.system_status)
 
     def flush_rows(self) -> None:
         """The OUT-row streams due since the last flush, framed in one pass onto their channels."""

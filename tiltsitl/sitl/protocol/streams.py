@@ -59,26 +59,32 @@ def link_rates_hz(speed: float) -> dict[str, float]:
 class Schedule:
     """Next due time of each message on one link. Intervals in simulation seconds; None = off.
     ``due(t)`` returns the names due at t (in NAMES order) and moves each to its next slot; a link
-    that fell behind skips the missed slots instead of bursting."""
+    that fell behind (or was not looked at while nobody listened) skips the missed slots instead of
+    bursting, and keeps its phase: the next slot is the first of its grid after t."""
 
     def __init__(self, rates_hz: dict[str, float]):
         self.defaults = {name: _interval(rates_hz.get(name, 0.0)) for name in NAMES}
         self.interval_s: dict[str, float | None] = dict(self.defaults)
         self._next: dict[str, float] = {name: 0.0 for name in NAMES}
         self.next_due_s = 0.0
+        self._update_next_due()
 
     def due(self, t: float) -> list[str]:
-        if t + TIME_EPS_S < self.next_due_s:
+        now = t + TIME_EPS_S
+        if now < self.next_due_s:
             return []
         names = []
-        for name in NAMES:
-            iv = self.interval_s[name]
-            if iv is None or t + TIME_EPS_S < self._next[name]:
+        nexts = self._next
+        for name, iv in self._on:
+            nxt = nexts[name]
+            if now < nxt:
                 continue
             names.append(name)
-            nxt = self._next[name] + iv
-            self._next[name] = nxt if nxt > t + TIME_EPS_S else t + iv
-        self._update_next_due()
+            nxt += iv
+            if nxt <= now:   # behind: on to the first slot of the grid after t
+                nxt += (math.floor((now - nxt) / iv) + 1) * iv
+            nexts[name] = nxt
+        self.next_due_s = min(nexts[name] for name, _ in self._on) if self._on else math.inf
         return names
 
     def set_interval(self, name: str, interval_s: float | None, now_s: float) -> None:
@@ -98,8 +104,8 @@ class Schedule:
         self.set_interval(name, self.defaults[name], now_s)
 
     def _update_next_due(self) -> None:
-        times = [self._next[n] for n in NAMES if self.interval_s[n] is not None]
-        self.next_due_s = min(times) if times else math.inf
+        self._on = [(n, iv) for n in NAMES if (iv := self.interval_s[n]) is not None]   # in NAMES order
+        self.next_due_s = min((self._next[n] for n, _ in self._on), default=math.inf)
 
 
 def _interval(rate_hz: float) -> float | None:
