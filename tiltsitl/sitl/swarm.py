@@ -328,20 +328,32 @@ class Swarm:
     # --- the loop ---------------------------------------------------------------------------------
 
     def run(self) -> None:
-        """Cycle after cycle: look at every socket (waiting, while ahead of the wall clock, until the
-        next control period is due or a packet comes), then one cycle of the core (``_cycle``)."""
+        """Event by event: sleep until the wall clock reaches the next vehicle's logic (its step) or a
+        packet comes; advance the core to the wall clock (in as few calls as the vehicles' logic allows:
+        between two logic instants nothing reads the state, and a call's cost is mostly per call); then
+        hand what came to its vehicle, at the time it came (a setpoint is used from the next period on)."""
         self._step(1)
         self.pacer = pacer = Pacer(self.cfg.speed, time.monotonic(), self.fleet.t)
+        rate = self.rate_hz * self.cfg.speed   # control periods per wall second
         while not self._stop:
             now = time.monotonic()
             note = pacer.check(self.fleet.t, now)
             if note:
                 for ap in self.autopilots:
                     ap.statustext(mavlink.MAV_SEVERITY_WARNING if pacer.lagging else mavlink.MAV_SEVERITY_INFO, note)
-            ahead = pacer.ahead_wall_s(self.fleet.t, now)
-            self._receive(max(0.0, ahead))
-            if ahead <= 0.0:   # behind the wall clock: catch up in one call (a cycle's cost is mostly per call)
-                self._cycle(max(self.cycle_steps, 1 + int(-ahead * self.cfg.speed * self.rate_hz)))
+            # the step that starts at the first logic instant, or the next one, whichever comes first
+            wait = pacer.ahead_wall_s(max(self.fleet.t, float(self._next_logic.min())), now)
+            if wait > 0.0:
+                select.select([self._poll], [], [], wait)
+            ahead = pacer.ahead_wall_s(self.fleet.t, time.monotonic())
+            if ahead <= 0.0:   # the periods the wall clock has reached (the one starting now included)
+                self._catch_up(1 + int(-ahead * rate))
+            self._receive(0.0)
+
+    def _catch_up(self, n_steps: int) -> None:
+        """Advance ``n_steps`` control periods in as few cycles as the vehicles' logic instants allow."""
+        while n_steps > 0:
+            n_steps -= self._cycle(n_steps)
 
     def _step(self, n_steps: int) -> None:
         """Advance ``n_steps`` control periods, cycle by cycle, each vehicle's logic when it is due."""

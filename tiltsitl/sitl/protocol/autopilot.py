@@ -188,7 +188,11 @@ class Autopilot:
     def next_due_s(self) -> float:
         """When the next telemetry message is due on some channel that someone listens to (a request may
         have moved it closer); a link nobody listens to does not wake the logic (its schedule waits)."""
-        return min((ch.schedule.next_due_s for ch in self.channels if ch.active), default=math.inf)
+        due = math.inf
+        for ch in self.channels:
+            if ch.active and ch.schedule.next_due_s < due:
+                due = ch.schedule.next_due_s
+        return due
 
     def next_logic_s(self, now_s: float) -> float:
         """When ``after_step`` must run next, after it ran at ``now_s`` (the OUT row's time): when the

@@ -72,10 +72,15 @@ class Outcome:
     changed: list = field(default_factory=list)     # mission types whose plan was replaced
 
     def extend(self, other: Outcome) -> Outcome:
+        if other is NOTHING:
+            return self
         self.replies += other.replies
         self.texts += other.texts
         self.changed += other.changed
         return self
+
+
+NOTHING = Outcome()   # what a step with nothing under way returns (read only: never extended)
 
 
 @dataclass
@@ -143,6 +148,8 @@ class MissionTransfer:
         """Ask again for an item the client has not sent within RETRY_S; cancel after GIVE_UP_S; repeat
         the last accepting ACK."""
         up = self._upload
+        if up is None and self._repeat is None:   # nothing under way (most steps)
+            return NOTHING
         scale = self._time_scale()
         if self._repeat is not None and now_s >= self._repeat[2] - EPS_S:
             peer, ack, _, left = self._repeat

@@ -26,7 +26,7 @@ from tiltsitl.mavlink import modes, wire
 from tiltsitl.mavlink.checks import is_whole
 from tiltsitl.sitl.flight import mission_plan as mp
 from tiltsitl.sitl.flight.plan_fence import Zones
-from tiltsitl.sitl.protocol.mission_transfer import MissionTransfer, Outcome
+from tiltsitl.sitl.protocol.mission_transfer import NOTHING, MissionTransfer, Outcome
 
 C = mavlink
 
@@ -69,7 +69,9 @@ class MissionService:
 
     def tick(self) -> None:
         """After each step: transfer timeouts, items reached, the current item when it changed."""
-        self._apply(self.transfer.tick(self.ap.time_s))
+        out = self.transfer.tick(self.ap.time_s)
+        if out is not NOTHING:
+            self._apply(out)
         m = self.mission
         if m.reached:
             reached, m.reached = m.reached, []
