@@ -4,7 +4,8 @@ thousand vehicles' telemetry on a 2-core machine without taking a core from what
 The listener receives datagrams back to back into one byte buffer (``Receiver``); ``scan`` walks
 every frame of every datagram in one numba call: it counts the frames, the frames lost (gaps in each
 sender's sequence numbers: per listening socket and system id, kept from call to call), and hands back
-the time_boot_ms of every frame of one message id (the vehicles' clocks) with its sender.
+the time_boot_ms of every frame of one message id (the vehicles' clocks) with its sender and one float32
+field of it (LOCAL_POSITION_NED's z: is the vehicle in the air).
 """
 
 from __future__ import annotations
@@ -26,11 +27,11 @@ BUFFER_BYTES = 1 << 24
 
 
 @nb.njit(cache=True)
-def scan(buf, ends, sources, last_seq, clock_msgid, out_source, out_sysid, out_boot_ms):
+def scan(buf, ends, sources, last_seq, clock_msgid, value_offset, out_source, out_sysid, out_boot_ms, out_value):
     """Frames of the datagrams in ``buf`` (datagram d ends at ``ends[d]``, came on socket ``sources[d]``).
     ``last_seq[source, sysid]``: the last sequence number seen (-1: none yet), updated. Writes the
-    (source, sysid, time_boot_ms) of each ``clock_msgid`` frame into the ``out_*`` arrays.
-    Returns (frames, lost, clock frames written)."""
+    (source, sysid, time_boot_ms, the float32 at payload byte ``value_offset``) of each ``clock_msgid``
+    frame into the ``out_*`` arrays. Returns (frames, lost, clock frames written)."""
     frames, lost, clocks = 0, 0, 0
     start = 0
     for d in range(ends.shape[0]):
@@ -49,6 +50,11 @@ def scan(buf, ends, sources, last_seq, clock_msgid, out_source, out_sysid, out_b
                 for b in range(4):   # the leading uint32, its zero bytes maybe truncated
                     if b < length:
                         ms |= np.int64(buf[p + b]) << (8 * b)
+                bits = np.uint32(0)
+                for b in range(4):
+                    if value_offset + b < length:
+                        bits |= np.uint32(buf[p + value_offset + b]) << np.uint32(8 * b)
+                out_value[clocks] = np.array([bits], dtype=np.uint32).view(np.float32)[0]
                 out_source[clocks], out_sysid[clocks], out_boot_ms[clocks] = src, sysid, ms
                 clocks += 1
             i += HEADER + length + TRAILER + (SIGNATURE if incompat & SIGNED else 0)
@@ -59,16 +65,17 @@ def scan(buf, ends, sources, last_seq, clock_msgid, out_source, out_sysid, out_b
 class Receiver:
     """Datagrams of several non-blocking sockets received back to back into one buffer, then scanned."""
 
-    def __init__(self, socks: list[socket.socket], clock_msgid: int):
+    def __init__(self, socks: list[socket.socket], clock_msgid: int, value_offset: int = 0):
         self.socks = socks
         self.clock_msgid = clock_msgid
+        self.value_offset = value_offset
         self.buf = np.empty(BUFFER_BYTES, dtype=np.uint8)
         self._view = memoryview(self.buf)
         self.last_seq = np.full((len(socks), 256), -1, dtype=np.int64)
         self.peers: dict[int, tuple] = {}      # socket index -> the first sender heard there
 
-    def drain(self, ready) -> tuple[int, int, np.ndarray, np.ndarray, np.ndarray]:
-        """Everything waiting on the ``ready`` sockets: (frames, lost, source, sysid, time_boot_ms) of it."""
+    def drain(self, ready) -> tuple[int, int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Everything waiting on the ``ready`` sockets: (frames, lost, source, sysid, time_boot_ms, value)."""
         ends, sources, used = [], [], 0
         for k, sock in enumerate(self.socks):
             if sock not in ready:
@@ -84,9 +91,9 @@ class Receiver:
                 sources.append(k)
         if not ends:
             empty = np.empty(0, dtype=np.int64)
-            return 0, 0, empty, empty, empty
+            return 0, 0, empty, empty, empty, np.empty(0)
         most = used // (HEADER + TRAILER) + 1   # no more frames than that fit
-        out = tuple(np.empty(most, dtype=np.int64) for _ in range(3))
+        out = (*(np.empty(most, dtype=np.int64) for _ in range(3)), np.empty(most))
         frames, lost, clocks = scan(self.buf, np.array(ends, dtype=np.int64), np.array(sources, dtype=np.int64),
-                                    self.last_seq, self.clock_msgid, *out)
-        return frames, lost, out[0][:clocks], out[1][:clocks], out[2][:clocks]
+                                    self.last_seq, self.clock_msgid, self.value_offset, *out)
+        return frames, lost, out[0][:clocks], out[1][:clocks], out[2][:clocks], out[3][:clocks]

@@ -58,6 +58,8 @@ from tiltsitl.sitl import swarm
 from tiltsitl.sitl.protocol import streams
 
 TARGET_CORES_100 = 1.4
+LPN_Z_OFFSET = 12         # LOCAL_POSITION_NED: time_boot_ms, x, y, z (float32 each)
+AIRBORNE_M = 1.0          # a vehicle higher than this at the end of the window is flying
 START_TIMEOUT_S = 120.0   # a swarm of 254 opens 509 sockets and builds 254 autopilots before it is ready
 STOP_TIMEOUT_S = 20.0
 LOST_PERIODS = 200        # vehicle time after t_seen by which a target's echo must have come
@@ -97,12 +99,23 @@ def telemetry_requests(rate_hz: float, every_stream: bool) -> list[bytes]:
             for name in streams.NAMES if rates.get(name, 0.0) > rate_hz]
 
 
+def takeoff_requests() -> list[bytes]:
+    """Arm and take off (to MIS_TAKEOFF_ALT, then hold), sent to every vehicle at once (target system 0)."""
+    mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=mavlink.MAV_COMP_ID_MISSIONPLANNER)
+    nan = math.nan
+    return [mavlink.MAVLink_command_long_message(0, 0, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0,
+                                                 0).pack(mav),
+            mavlink.MAVLink_command_long_message(0, 0, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, nan, nan, nan,
+                                                 nan).pack(mav)]
+
+
 def swarm_trial(count: int, speed: float, window_s: float, warmup_s: float = 1.0, processes: int = 1,
-                telemetry_hz: float | None = None, every_stream: bool = True) -> dict:
+                telemetry_hz: float | None = None, every_stream: bool = True, flying: bool = False) -> dict:
     """``processes`` swarms of ``count`` each at ``speed`` (each on its own port range, as PX4 runs one
     process per vehicle), heard on their GCS ports for ``warmup_s`` + ``window_s`` of wall time once all
     have started. ``telemetry_hz``: the telemetry asked at that rate on each swarm's GCS port
-    (``telemetry_requests``: every stream, or the fast ones only), the default rates otherwise. Speed and
+    (``telemetry_requests``: every stream, or the fast ones only), the default rates otherwise; ``flying``:
+    every vehicle armed and taken off (``takeoff_requests``; warmup_s must cover the climb). Speed and
     telemetry rate are the slowest vehicle's; cores: the processes' CPU seconds together per wall second."""
     offsets = port_offsets(count, processes)
     socks = []
@@ -112,10 +125,12 @@ def swarm_trial(count: int, speed: float, window_s: float, warmup_s: float = 1.0
         sock.bind((HOST, swarm.GCS_PORT + off))
         sock.setblocking(False)
         socks.append(sock)
-    receiver = Receiver(socks, LOCAL_POSITION_NED)   # a compiled scan: the listener must not take a core
-    samples = []                   # per drain while measuring: (process, sysid, time_boot_ms, wall) arrays
+    # a compiled scan (the listener must not take a core), which also reads LOCAL_POSITION_NED's z
+    receiver = Receiver(socks, LOCAL_POSITION_NED, value_offset=LPN_Z_OFFSET)
+    samples = []                   # per drain while measuring: (process, sysid, time_boot_ms, wall, z) arrays
     lost, frames_in = 0, 0
     requests = telemetry_requests(telemetry_hz, every_stream) if telemetry_hz is not None else []
+    requests += takeoff_requests() if flying else []
     servers = [Sitl("--count", str(count), "--port-offset", str(off), "--speed", f"{speed:g}",
                     start_timeout_s=START_TIMEOUT_S * processes, stop_timeout_s=STOP_TIMEOUT_S) for off in offsets]
     try:
@@ -133,7 +148,7 @@ def swarm_trial(count: int, speed: float, window_s: float, warmup_s: float = 1.0
                 measuring = start is not None and wall >= start + warmup_s
                 if measuring and cpu0 is None:
                     cpu0 = (wall, sum(cpu_seconds(pid) for pid in pids))
-                frames, gaps, source, sysid, boot_ms = receiver.drain(ready)
+                frames, gaps, source, sysid, boot_ms, z = receiver.drain(ready)
                 for k, peer in receiver.peers.items():
                     if k not in asked:
                         for request in requests:
@@ -142,14 +157,14 @@ def swarm_trial(count: int, speed: float, window_s: float, warmup_s: float = 1.0
                 if measuring:
                     lost += gaps
                     frames_in += frames
-                    samples.append((source, sysid, boot_ms, np.full(len(boot_ms), wall)))
+                    samples.append((source, sysid, boot_ms, np.full(len(boot_ms), wall), z))
             cpu1 = (time.monotonic(), sum(cpu_seconds(pid) for pid in pids))
     finally:
         for sock in socks:
             sock.close()
-    speeds, rates = [], []
+    speeds, rates, airborne = [], [], 0
     if samples:
-        source, sysid, boot_ms, walls = (np.concatenate(c) for c in zip(*samples))
+        source, sysid, boot_ms, walls, z = (np.concatenate(c) for c in zip(*samples))
         key = source * 256 + sysid
         for k in np.unique(key):
             mine = np.flatnonzero(key == k)          # in arrival order
@@ -157,8 +172,10 @@ def swarm_trial(count: int, speed: float, window_s: float, warmup_s: float = 1.0
             if w1 > w0 and t1 > t0:
                 speeds.append((t1 - t0) / 1e3 / (w1 - w0))
                 rates.append((len(mine) - 1) / ((t1 - t0) / 1e3))
+            airborne += bool(z[mine[-1]] < -AIRBORNE_M)
     seen = len(np.unique(key)) if samples else 0
-    return {"count": count * processes, "processes": processes, "speed": speed, "vehicles_seen": seen,
+    return {"count": count * processes, "processes": processes, "speed": speed, "vehicles_seen": seen, "flying": flying,
+            "airborne": airborne,
             "achieved": min(speeds) if speeds else 0.0, "telemetry_hz": min(rates) if rates else 0.0,
             "asked_telemetry_hz": telemetry_hz or TELEMETRY_HZ,
             "cores": (cpu1[1] - cpu0[1]) / (cpu1[0] - cpu0[0]) if start and cpu0 else 0.0,

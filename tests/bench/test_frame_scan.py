@@ -41,10 +41,11 @@ def test_the_scan_reads_what_pymavlink_parses():
     buf = np.frombuffer(b"".join(dgrams), dtype=np.uint8)
     ends = np.cumsum([len(d) for d in dgrams]).astype(np.int64)
     last = np.full((2, 256), -1, dtype=np.int64)
-    out = tuple(np.empty(64, dtype=np.int64) for _ in range(3))
-    frames, lost, n = scan(buf, ends, np.array([0, 0, 0, 1, 1, 1]), last, LPN, *out)
+    out = (*(np.empty(64, dtype=np.int64) for _ in range(3)), np.empty(64))
+    frames, lost, n = scan(buf, ends, np.array([0, 0, 0, 1, 1, 1]), last, LPN, 12, *out)
     assert frames == 24 and n == 12
     assert sorted(zip(out[1][:n].tolist(), out[2][:n].tolist())) == sorted(want)   # time 0 truncated to nothing too
+    assert sorted(out[3][:n].tolist()) == [0.0] * 2 + [1.0] * 10    # z: 0 where the payload was cut, else 1 m
     assert want[0] == (3, 0) and lost == 2            # socket 1 starts its own count: only the gap is lost
     assert last[1, 3] >= 0 and last[1, 200] >= 0
 
@@ -64,6 +65,7 @@ def test_a_receiver_drains_sockets_into_one_scan():
         for _ in range(50):
             got = rx.drain(socks)
             frames, clocks = frames + got[0], clocks + len(got[4])
+            assert len(got[5]) == len(got[4])
             if frames == 24:
                 break
         assert frames == 24 and clocks == 12 and set(rx.peers) == {0, 1}

@@ -55,10 +55,11 @@ MAX_COUNT = 254                  # MAVLink system ids 1..254 (255 is the ground 
 OFFBOARD_PORT, GCS_PORT, LISTEN_PORT = 14540, 14550, 14580
 PX4_SHARED_FROM, PX4_SHARED_OFFBOARD_PORT = 10, 14549
 DEFAULT_SPACING_M = 3.0
-# The loop is cycles of: every socket looked at, the core advanced. A cycle holds one control period
-# below x10 at 1 kHz (so a setpoint is used within 2 periods of its arrival: the period being stepped when
-# it came, then its own), more in a fast run: those of CYCLE_WALL_S of wall time, at most one period of
-# the fast telemetry. Each vehicle's Python logic (modes, failsafes, telemetry) runs only when its next
+# The loop (``Swarm.run``) sleeps until the next vehicle's logic instant or a packet, advances the core to
+# the wall clock in as few calls as those instants allow, then hands the packets over (a setpoint is used
+# from the next control period). ``_step`` (the first step, tests) goes by cycles of ``cycle_steps``: one
+# control period below x10 at 1 kHz, those of CYCLE_WALL_S of wall time in a fast run, at most one period
+# of the fast telemetry. Each vehicle's Python logic (modes, failsafes, telemetry) runs only when its next
 # telemetry message is due, at the latest every LOGIC_PERIOD_S; the shared world (collisions, ADSB) too.
 CYCLE_WALL_S = 2e-4
 LOGIC_PERIOD_S = streams.LOGIC_PERIOD_S
@@ -351,9 +352,13 @@ class Swarm:
             self._receive(0.0)
 
     def _catch_up(self, n_steps: int) -> None:
-        """Advance ``n_steps`` control periods in as few cycles as the vehicles' logic instants allow."""
+        """Advance ``n_steps`` control periods in as few cycles as the vehicles' logic instants allow,
+        looking at the sockets between two cycles: behind the wall clock (a loaded machine), what comes
+        meanwhile is still used within 2 periods on the vehicle's own clock."""
         while n_steps > 0:
             n_steps -= self._cycle(n_steps)
+            if n_steps > 0:
+                self._receive(0.0)
 
     def _step(self, n_steps: int) -> None:
         """Advance ``n_steps`` control periods, cycle by cycle, each vehicle's logic when it is due."""
