@@ -289,12 +289,14 @@ def latency_trial(count: int, vehicles: list[int], samples_each: int, speed: flo
 
 TARGET_SPEED = 0.98
 FLEET_PROCESSES, FLEET_EACH, FLEET_TELEMETRY_HZ = 4, 250, 10.0   # N = 1000: four processes (system ids are one byte)
+FLYING_WARMUP_S = 6.0     # the climb to MIS_TAKEOFF_ALT (2.5 m) and the hold settled before the window
 
 
 def _trial_figures(key: str, label: str, t: dict) -> list[Measurement]:
     n = t["count"]
     asked = t["asked_telemetry_hz"]
-    note = (f"{t['vehicles_seen']} of {n} seen ({t['processes']} process{'es' if t['processes'] > 1 else ''}), "
+    flying = f", {t['airborne']} airborne" if t.get("flying") else ""
+    note = (f"{t['vehicles_seen']} of {n} seen{flying} ({t['processes']} process{'es' if t['processes'] > 1 else ''}), "
             f"slowest vehicle x{t['achieved']:.3f}, LOCAL_POSITION_NED {t['telemetry_hz']:.1f} Hz "
             f"(asked {asked:g}), {t['frames']} frames, {t['lost']} lost")
     return [Measurement(f"{key}_speed", f"{label}: speed factor at x1 (slowest vehicle)", t["achieved"], "x",
@@ -309,7 +311,9 @@ def _trial_figures(key: str, label: str, t: dict) -> list[Measurement]:
 
 def all_figures(quick: bool) -> list[Measurement]:
     """Per swarm size: speed, cores, telemetry rate, frames lost; N = 1000 as FLEET_PROCESSES processes of
-    FLEET_EACH at 10 Hz; the setpoint latency at N = 100 (quick: small stand-ins of each, to exercise them)."""
+    FLEET_EACH at 10 Hz (the fast streams asked at 10 Hz; every stream at 10 Hz; the first with every vehicle
+    flying); the setpoint latency at N = 100 (quick: small stand-ins, to exercise them; the every-stream ask
+    left out)."""
     if quick:
         counts, window, fleet, latency = [1], 0.5, (2, 2), (2, [1], 3)
     else:
@@ -318,8 +322,14 @@ def all_figures(quick: bool) -> list[Measurement]:
     for n in counts:
         out += _trial_figures(f"swarm_{n}", f"serve --count {n}", swarm_trial(n, 1.0, window))
     processes, each = fleet
-    t = swarm_trial(each, 1.0, window, processes=processes, telemetry_hz=FLEET_TELEMETRY_HZ)
-    out += _trial_figures(f"swarm_{processes * each}", f"{processes} x serve --count {each}, 10 Hz", t)
+    key, label = f"swarm_{processes * each}", f"{processes} x serve --count {each}, 10 Hz"
+    kinds = [("", "fast streams", {"every_stream": False}),
+             ("_all", "every stream", {"every_stream": True}),
+             ("_flying", "fast streams, all flying", {"every_stream": False, "flying": True})]
+    for suffix, what, kwargs in (kinds[::2] if quick else kinds):
+        t = swarm_trial(each, 1.0, window, warmup_s=FLYING_WARMUP_S if kwargs.get("flying") else 1.0,
+                        processes=processes, telemetry_hz=FLEET_TELEMETRY_HZ, **kwargs)
+        out += _trial_figures(key + suffix, f"{label} ({what})", t)
     count, vehicles, samples_each = latency
     lat = latency_trial(count, vehicles, samples_each)
     note = (f"{len(lat['samples'])} setpoints to vehicles {lat['vehicles']} of {count} at x1, {lat['lost']} lost "
