@@ -55,7 +55,7 @@ class Fence:
         """(the fields at fault, what is wrong) when ``pos_ned_m`` is beyond the fence, else None."""
         if not self.enabled:
             return None
-        x, y, z = (float(v) for v in pos_ned_m[:3])
+        x, y, z = float(pos_ned_m[0]), float(pos_ned_m[1]), float(pos_ned_m[2])
         if self.max_hor_m > 0.0:
             d = math.hypot(x, y)
             if d > self.max_hor_m:
@@ -106,12 +106,17 @@ class Monitor:
     def __init__(self):
         self.outside = False
         self._acted_beyond_m = 0.0   # how far out the vehicle was when the action was last taken
+        self._fence: Fence | None = None   # the fence of the parameters last seen (made again when they change)
 
     def update(self, pos_ned_m, params, flying: bool = True) -> tuple[int, str] | None:
         """``flying``: armed and off the ground (else nothing is done and the state kept)."""
         if not flying:
             return None
-        fence = Fence.from_params(params)
+        get = params.get
+        fence = self._fence
+        if fence is None or (fence.action, fence.max_hor_m, fence.max_ver_m) != (
+                int(get("GF_ACTION")), float(get("GF_MAX_HOR_DIST")), float(get("GF_MAX_VER_DIST"))):
+            fence = self._fence = Fence.from_params(params)
         found = fence.breach(pos_ned_m)
         if found is None:
             self.outside = False

@@ -39,16 +39,19 @@ class ParamStore:
         self.names = [p.name for p in PARAMS]
         self.index_of = {name: i for i, name in enumerate(self.names)}
         self.shell = {p.name: float(p.default) for p in PARAMS if not p.in_row}
+        # the row's parameters: name -> (column, scale); ``get`` runs many times a step, in every vehicle
+        self._in_row = {p.name: (getattr(ROW, p.name), p.scale) for p in PARAMS if p.in_row}
         for name, value in (overrides or {}).items():
             p = lookup(name)
             if not p.in_row:
                 self.shell[p.name] = p.check(value)
 
     def get(self, name: str) -> float:
-        p = BY_NAME[name]
-        if p.in_row:
-            return float(self.row[getattr(ROW, name)]) / p.scale
-        return self.shell[name]
+        """The value of ``name`` (canonical spelling; KeyError for an unknown one), in user units."""
+        col = self._in_row.get(name)
+        if col is None:
+            return self.shell[name]
+        return float(self.row[col[0]]) / col[1]
 
     def set(self, name: str, value: float) -> str:
         """Set ``name`` (any case) to ``value``; returns the canonical name. Raises ParamError (unknown
