@@ -54,9 +54,10 @@ class LandDetector:
         if not on_ground:
             self.flew = True
         trig = get("LNDMC_TRIG_TIME")
-        contact = abs(out[_VD]) < get("LNDMC_Z_VEL_MAX") and -out[_FD] < get("LNDMC_THR_FRAC") * weight_n
+        vn, ve, vd, fd = float(out[_VN]), float(out[_VE]), float(out[_VD]), float(out[_FD])   # Python floats: cheaper
+        contact = abs(vd) < get("LNDMC_Z_VEL_MAX") and -fd < get("LNDMC_THR_FRAC") * weight_n
         self.ground_contact = self._held("contact", contact, time_s, trig * STAGE_SHARE)
-        slow = math.hypot(out[_VN], out[_VE]) < get("LNDMC_XY_VEL_MAX")
+        slow = math.hypot(vn, ve) < get("LNDMC_XY_VEL_MAX")
         self.maybe_landed = self._held("maybe", self.ground_contact and slow, time_s, trig * STAGE_SHARE)
         was = self.landed
         self.landed = self._held("landed", self.maybe_landed, time_s, trig) or not self.flew
