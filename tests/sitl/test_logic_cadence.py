@@ -121,3 +121,28 @@ def test_a_swarm_behind_the_wall_clock_catches_up_in_one_cycle_but_not_past_the_
         assert all((k * period + 1) in boundaries for k in range(1, int(boundaries[-1]) // period))
     finally:
         s.close()
+
+
+def test_a_link_nobody_listens_to_does_not_wake_the_logic():
+    """The one listener asks for 5 Hz of everything: the logic runs at the 50 Hz floor, never at the
+    default 50 Hz rates of the links where nobody is (their schedules wait)."""
+    s = make_swarm(1, 1.0)
+    try:
+        ap = s.autopilots[0]
+        s._step(1)
+        gcs_channel = s.gcs_channels[0]
+        for ch in ap.channels:
+            ch.active = ch is gcs_channel
+        t = s.fleet.t
+        for name, interval in gcs_channel.schedule.interval_s.items():
+            if interval is not None:
+                gcs_channel.schedule.set_interval(name, 0.2, t)
+        gcs_channel.schedule.due(t)   # each sent once now
+        # the next message the listener gets is 0.2 s away: the logic floor (20 ms) comes first
+        assert ap.next_due_s() > t + 0.1
+        assert ap.next_logic_s(t) == pytest.approx(t + swarm.LOGIC_PERIOD_S)
+        for ch in ap.channels:
+            ch.active = True          # someone came to every link: their waiting schedules are due at once
+        assert ap.next_due_s() <= t + 1e-9
+    finally:
+        s.close()

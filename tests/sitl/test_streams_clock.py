@@ -105,3 +105,14 @@ def test_a_fast_run_chunks_within_one_telemetry_period():
 
     assert [server.chunk_steps(s, 1000.0) for s in (1, 10, 20, 50, 100, 200, 1000)] == [2, 2, 4, 10, 20, 20, 20]
     assert server.chunk_steps(100, 250.0) == 5
+
+
+def test_a_schedule_not_looked_at_resumes_on_its_own_grid():
+    # a link nobody listened to is not looked at; when someone comes, each stream sends once and goes on
+    # at the instants it would have had (k / rate from its start), not from the moment it came back
+    s = streams.Schedule({"LOCAL_POSITION_NED": 50.0, "HEARTBEAT": 1.0})
+    assert s.due(0.0) == ["HEARTBEAT", "LOCAL_POSITION_NED"]
+    assert s.due(3.7123) == ["HEARTBEAT", "LOCAL_POSITION_NED"]
+    assert s.next_due_s == pytest.approx(3.72)
+    assert s.due(3.719) == [] and s.due(3.72) == ["LOCAL_POSITION_NED"] and s.due(3.74) == ["LOCAL_POSITION_NED"]
+    assert s.due(4.0) == ["HEARTBEAT", "LOCAL_POSITION_NED"]
