@@ -11,6 +11,7 @@ from tiltsitl import core
 from tiltsitl.base import airframe, math3d
 from tiltsitl.base.layout import OUT
 from tiltsitl.mavlink import modes
+from tiltsitl.sitl.protocol import replies
 from tiltsitl.telemetry import batch_encoder as be
 from tiltsitl.telemetry import messages as T
 from tiltsitl.telemetry import tlog
@@ -175,3 +176,38 @@ def test_heartbeats_of_many_vehicles_each_show_its_own_state(rows):
                 ref.seq = (ref.seq + 1) % 256
         assert [p.hex() for p in packed.packets[k]] == [p.hex() for p in want]
     assert packed.packets[1][0] != packed.packets[0][0]   # the states differ on the wire
+
+
+def test_status_streams_of_many_vehicles_equal_pymavlink_built_message_by_message(rows):
+    """SYS_STATUS, EXTENDED_SYS_STATE and SYSTEM_TIME from each row's vehicle values, framed with the
+    rows' streams, against pymavlink's own constructors fed the same values by hand (clipped as the
+    message's fields require), one link per vehicle, one of them signing."""
+    n = 3
+    vals = {"decode_errors": np.array([0, 7, 70000]), "drop_rate_comm": np.array([0, 120, 20000]),
+            "motor_outputs_healthy": np.array([True, False, True]), "signing_dropped": np.array([0, 2, 99999]),
+            "landed_state": np.array([mavlink.MAV_LANDED_STATE_ON_GROUND, mavlink.MAV_LANDED_STATE_IN_AIR,
+                                      mavlink.MAV_LANDED_STATE_LANDING]),
+            "start_unix_us": np.array([1_700_000_000_000_000, 1_700_000_000_500_000, 1_800_000_000_000_000])}
+    mavs, ref = links(True), links(True)
+    names = ("LOCAL_POSITION_NED", "SYS_STATUS", "EXTENDED_SYS_STATE", "SYSTEM_TIME")
+    context = be.RowContext(T.Home(), MOTOR_MAX, armed=True, custom_mode=modes.HOLD,
+                            system_status=mavlink.MAV_STATE_ACTIVE, values=vals)
+    packed = be.pack(rows[:n], [be.Job(mavs[k], k, names) for k in range(n)], context, replies.BATCHED_STREAMS)
+    motors = mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    for k in range(n):
+        ms, us = round(rows[k, OUT.time_s] * 1e3), round(rows[k, OUT.time_s] * 1e6)
+        health = replies.SENSORS if vals["motor_outputs_healthy"][k] else replies.SENSORS & ~motors
+        want_msgs = [
+            one_row_messages("LOCAL_POSITION_NED", rows[k], T.Home(), MOTOR_MAX)[0],
+            mavlink.MAVLink_sys_status_message(replies.SENSORS, replies.SENSORS, health, 0, 65535, -1, -1,
+                                               min(int(vals["drop_rate_comm"][k]), 10000),
+                                               min(int(vals["decode_errors"][k]), 65535),
+                                               min(int(vals["signing_dropped"][k]), 65535), 0, 0, 0),
+            mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, int(vals["landed_state"][k])),
+            mavlink.MAVLink_system_time_message(int(vals["start_unix_us"][k]) + us, ms)]
+        want = []
+        for m in want_msgs:
+            want.append(m.pack(ref[k]))
+            ref[k].seq = (ref[k].seq + 1) % 256
+        assert [p.hex() for p in packed.packets[k]] == [p.hex() for p in want], k
+    assert [m.signing.timestamp for m in mavs] == [m.signing.timestamp for m in ref]

@@ -47,6 +47,7 @@ from tiltsitl.sitl.protocol import streams
 from tiltsitl.sitl.protocol.autopilot import Autopilot
 from tiltsitl.sitl.protocol.channel import Channel
 from tiltsitl.sitl.protocol.params import ParamStore
+from tiltsitl.sitl.protocol.replies import BATCHED_STREAMS
 from tiltsitl.telemetry import batch_encoder, tlog
 from tiltsitl.telemetry import messages as telemetry
 from tiltsitl.telemetry.tlog import TlogError, TlogWriter
@@ -481,9 +482,10 @@ class Swarm:
         home = telemetry.Home(per_row(lambda c: c.home.lat_deg), per_row(lambda c: c.home.lon_deg),
                               per_row(lambda c: c.home.alt_m))
         first = contexts[0]
+        values = {name: per_row(lambda c, name=name: c.values[name]) for name in first.values}
         packed = batch_encoder.pack(np.stack(rows), [job for _, job in jobs], batch_encoder.RowContext(
             home, first.motor_max_rad_s, first.gravity_m_s2, per_row(lambda c: c.armed),
-            per_row(lambda c: c.custom_mode), per_row(lambda c: c.system_status)))
+            per_row(lambda c: c.custom_mode), per_row(lambda c: c.system_status), values), BATCHED_STREAMS)
         start = 0
         for ap, k in owners:   # each vehicle's share, its failures counted on it
             part = batch_encoder.Packed(packed.packets[start:start + k])

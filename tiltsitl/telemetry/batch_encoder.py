@@ -73,14 +73,21 @@ class RowContext:
     armed: object = None
     custom_mode: object = None
     system_status: object = None
+    values: dict = field(default_factory=dict)   # what the streams of ``pack``'s ``specs`` read, by name
+
+    @property
+    def per_row(self) -> bool:
+        h = self.home
+        return any(np.ndim(v) > 0 for v in (h.lat_deg, h.lon_deg, h.alt_m, self.armed, self.custom_mode,
+                                            self.system_status, *self.values.values()))
 
     def of_rows(self, index: np.ndarray) -> "RowContext":
         """The context of rows ``index`` (its per-row values taken there)."""
         pick = (lambda v: np.asarray(v)[index] if np.ndim(v) > 0 else v)
         h = self.home
         return RowContext(telemetry.Home(pick(h.lat_deg), pick(h.lon_deg), pick(h.alt_m)), self.motor_max_rad_s,
-                          self.gravity_m_s2,
-                          pick(self.armed), pick(self.custom_mode), pick(self.system_status))
+                          self.gravity_m_s2, pick(self.armed), pick(self.custom_mode), pick(self.system_status),
+                          {k: pick(v) for k, v in self.values.items()})
 
 
 def carriable(cls, fields: dict[str, np.ndarray], n: int) -> np.ndarray:
@@ -105,15 +112,18 @@ def carriable(cls, fields: dict[str, np.ndarray], n: int) -> np.ndarray:
     return ok
 
 
-def pack(rows: np.ndarray, jobs: list[Job], context: RowContext = RowContext()) -> Packed:
-    """Every job's packets, all framed in one pass (see the module's docstring)."""
+def pack(rows: np.ndarray, jobs: list[Job], context: RowContext = RowContext(),
+         specs: dict[str, telemetry.StreamSpec] | None = None) -> Packed:
+    """Every job's packets, all framed in one pass (see the module's docstring). ``specs``: the streams
+    a job may name, in sending order (default ``messages.STREAMS``; a caller may add streams whose fields
+    read ``context.values``)."""
+    specs = telemetry.STREAMS if specs is None else specs
+    rank = _RANK if specs is telemetry.STREAMS else {name: k for k, name in enumerate(specs)}
     rows = np.asarray(rows, dtype=float)
     used = rows[sorted({job.row for job in jobs})] if jobs else rows[:0]
     with np.errstate(invalid="ignore"):
         safe = not (np.abs(used) >= SAFE_ROW_BOUND).any() and bool(np.isfinite(used[:, _POSE]).all())
-    h = context.home
-    per_row = any(np.ndim(v) > 0 for v in (h.lat_deg, h.lon_deg, h.alt_m, context.armed, context.custom_mode,
-                                           context.system_status))
+    per_row = context.per_row
     ctx = _stream_context(context)
     result = Packed([[] for _ in jobs])
     wanted: dict[str, list[int]] = {}          # stream -> the jobs that ask for it
@@ -122,9 +132,9 @@ def pack(rows: np.ndarray, jobs: list[Job], context: RowContext = RowContext()) 
             wanted.setdefault(name, []).append(j)
     groups, keys, owners = [], [], []          # per stream: (cls, payloads); sort keys; owning job per message
     for name, job_ids in wanted.items():
-        if name not in ROW_STREAMS:
-            raise ValueError(f"{name} is not a stream of OUT rows (those are {', '.join(ROW_STREAMS)})")
-        spec = telemetry.STREAMS[name]
+        if name not in specs:
+            raise ValueError(f"{name} is not a stream of OUT rows (those are {', '.join(specs)})")
+        spec = specs[name]
         if not spec.available(ctx):
             raise ValueError(f"{name} needs the airframe's top motor speed (RowContext.motor_max_rad_s)")
         if spec.needs_vehicle_state and context.armed is None:
@@ -150,7 +160,7 @@ def pack(rows: np.ndarray, jobs: list[Job], context: RowContext = RowContext()) 
         groups.append((cls, payloads[k].reshape(len(k) * per_row, -1)))
         owner = np.repeat(job_ids, per_row) if per_row > 1 else job_ids
         sub_index = np.tile(np.arange(per_row), len(k)) if per_row > 1 else 0
-        keys.append((owner * len(_RANK) + _RANK[name]) * 64 + sub_index)
+        keys.append((owner * len(rank) + rank[name]) * 64 + sub_index)
         owners.append(owner)
     if not groups:
         return result
@@ -217,7 +227,7 @@ def _stream_context(context: RowContext) -> telemetry.StreamContext:
     return telemetry.StreamContext(context.home, context.motor_max_rad_s, context.gravity_m_s2,
                                    False if context.armed is None else context.armed,
                                    0 if context.custom_mode is None else context.custom_mode,
-                                   0 if context.system_status is None else context.system_status)
+                                   0 if context.system_status is None else context.system_status, context.values)
 
 
 def _signs(mav) -> bool:

@@ -21,8 +21,8 @@ sample).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Callable
+from dataclasses import dataclass, field
+from typing import Callable, Mapping
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -294,6 +294,7 @@ class StreamContext:
     armed: bool
     custom_mode: int
     system_status: int
+    values: Mapping[str, object] = field(default_factory=dict)   # what other streams' fields read, by name
 
 
 @dataclass(frozen=True)

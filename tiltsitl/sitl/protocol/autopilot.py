@@ -51,6 +51,8 @@ TEXT_REPEAT_S, TEXT_BURST = 1.0, 10   # STATUSTEXT below CRITICAL: a text once, 
 
 Reply = tuple[int, list]              # (MAV_RESULT, messages to send after the COMMAND_ACK)
 
+BATCHED = messages.BATCHED_STREAMS   # the streams framed in one pass with the OUT rows (batch_encoder)
+
 
 class Autopilot:
     """One simulated vehicle behind MAVLink. ``channels``: every link (the endpoints and the log);
@@ -495,11 +497,11 @@ class Autopilot:
             if not ch.active:   # nobody there: its schedule waits, and resumes in phase (Schedule.due)
                 continue
             names = ch.schedule.due(t)
-            of_row = tuple(name for name in names if name in batch_encoder.ROW_STREAMS)
+            of_row = tuple(name for name in names if name in BATCHED)
             if of_row:  # framed for every channel at once, after the others (batch_encoder)
                 jobs.append((ch, batch_encoder.Job(ch.packer.mav, row, of_row)))
             for name in names:
-                if name in batch_encoder.ROW_STREAMS:
+                if name in BATCHED:
                     continue
                 try:
                     msgs = built.get(name)
@@ -529,14 +531,20 @@ class Autopilot:
         framed in the logic step that took them, so the state now is theirs)."""
         v = self.vehicle
         return batch_encoder.RowContext(self.home, self._motor_max_rad_s, self._gravity_m_s2, v.armed, v.mode,
-                                        v.system_status)
+                                        v.system_status, dict(zip(messages.STATUS_VALUES, self._status_values())))
+
+    def _status_values(self) -> tuple:
+        """What the status streams show now, in ``replies.STATUS_VALUES`` order."""
+        return (self.decode_errors, self.link_health.drop_rate_comm, self.actuators.healthy,
+                self.signing.total_dropped if self.signing else 0, self.vehicle.landed_state,
+                round(self.start_unix_s * 1e6))
 
     def flush_rows(self) -> None:
         """The OUT-row streams due since the last flush, framed in one pass onto their channels."""
         rows, jobs = self.take_rows()
         if not jobs:
             return
-        self.rows_sent(batch_encoder.pack(np.stack(rows), [job for _, job in jobs], self.row_context), jobs)
+        self.rows_sent(batch_encoder.pack(np.stack(rows), [job for _, job in jobs], self.row_context, BATCHED), jobs)
 
     def rows_sent(self, packed: batch_encoder.Packed, jobs: list[tuple[Channel, batch_encoder.Job]]) -> None:
         """Put the packets of ``jobs`` (framed as ``packed``) on their channels; count what failed."""

@@ -1,17 +1,22 @@
 """Messages of the vehicle that are not built from an OUT row: status, replies, acknowledgements.
 
 (The OUT-row telemetry is ``tiltsitl.telemetry.messages``'s.) Pure functions: values in, pymavlink message out.
+The status streams (SYS_STATUS, EXTENDED_SYS_STATE, SYSTEM_TIME) also as vectorised fields
+(``STATUS_STREAMS``): the batch encoder frames them with the OUT-row streams, each row's vehicle values
+in ``RowContext.values`` (``STATUS_VALUES``), so a swarm sends them for every vehicle in one pass.
 """
 
 from __future__ import annotations
 
 import re
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl import __version__
 from tiltsitl.mavlink.wire import STATUSTEXT_CHARS
 from tiltsitl.sitl.protocol.health import CENTI_PERCENT
+from tiltsitl.telemetry import messages as telemetry
 
 UINT16_MAX = 0xFFFF
 FIRMWARE_TYPE_DEV = mavlink.FIRMWARE_VERSION_TYPE_DEV
@@ -48,24 +53,69 @@ def flight_sw_version(version: str = __version__) -> int:
     return major << 24 | minor << 16 | patch << 8 | FIRMWARE_TYPE_DEV
 
 
-def sys_status(decode_errors: int, drop_rate_comm: int = 0, *, motor_outputs_healthy: bool = True,
-               signing_dropped: int = 0) -> mavlink.MAVLink_sys_status_message:
+def sys_status_fields(n: int, decode_errors, drop_rate_comm=0, motor_outputs_healthy=True,
+                      signing_dropped=0) -> dict[str, np.ndarray]:
     """Every sensor present, enabled, healthy (MOTOR_OUTPUTS unhealthy while the actuators saturate or a
     motor has failed); no battery model (voltage and charge unknown); errors_comm = packets that failed
     to decode, drop_rate_comm = their recent share (0.01 %); errors_count1 = packets dropped because
-    they were not correctly signed (``signing``; they are among errors_comm too)."""
-    health = SENSORS if motor_outputs_healthy else SENSORS & ~mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-    return mavlink.MAVLink_sys_status_message(
-        SENSORS, SENSORS, health, 0, UINT16_MAX, -1, -1, min(drop_rate_comm, CENTI_PERCENT),
-        min(decode_errors, UINT16_MAX), min(signing_dropped, UINT16_MAX), 0, 0, 0)
+    they were not correctly signed (``signing``; they are among errors_comm too). Values scalars or (n,)."""
+    each = (lambda v: np.broadcast_to(np.asarray(v, dtype=np.int64), (n,)))   # noqa: E731
+    health = np.where(np.asarray(motor_outputs_healthy, dtype=bool), SENSORS,
+                      SENSORS & ~mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
+    zero = each(0)
+    return {"onboard_control_sensors_present": each(SENSORS), "onboard_control_sensors_enabled": each(SENSORS),
+            "onboard_control_sensors_health": each(health), "load": zero, "voltage_battery": each(UINT16_MAX),
+            "current_battery": each(-1), "battery_remaining": each(-1),
+            "drop_rate_comm": each(np.minimum(drop_rate_comm, CENTI_PERCENT)),
+            "errors_comm": each(np.minimum(decode_errors, UINT16_MAX)),
+            "errors_count1": each(np.minimum(signing_dropped, UINT16_MAX)), "errors_count2": zero,
+            "errors_count3": zero, "errors_count4": zero, "onboard_control_sensors_present_extended": zero,
+            "onboard_control_sensors_enabled_extended": zero, "onboard_control_sensors_health_extended": zero}
+
+
+def extended_sys_state_fields(n: int, landed_state) -> dict[str, np.ndarray]:
+    return {"vtol_state": np.full(n, mavlink.MAV_VTOL_STATE_UNDEFINED),
+            "landed_state": np.broadcast_to(np.asarray(landed_state, dtype=np.int64), (n,))}
+
+
+def system_time_fields(n: int, time_unix_usec, time_boot_ms) -> dict[str, np.ndarray]:
+    return {"time_unix_usec": np.broadcast_to(np.asarray(time_unix_usec, dtype=np.int64), (n,)),
+            "time_boot_ms": np.broadcast_to(np.asarray(time_boot_ms, dtype=np.int64), (n,))}
+
+
+def sys_status(decode_errors: int, drop_rate_comm: int = 0, *, motor_outputs_healthy: bool = True,
+               signing_dropped: int = 0) -> mavlink.MAVLink_sys_status_message:
+    """One SYS_STATUS (``sys_status_fields``)."""
+    return telemetry.message_from_fields(mavlink.MAVLink_sys_status_message, sys_status_fields(
+        1, decode_errors, drop_rate_comm, motor_outputs_healthy, signing_dropped))
 
 
 def extended_sys_state(landed_state: int) -> mavlink.MAVLink_extended_sys_state_message:
-    return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, landed_state)
+    return telemetry.message_from_fields(mavlink.MAVLink_extended_sys_state_message,
+                                         extended_sys_state_fields(1, landed_state))
 
 
 def system_time(time_unix_usec: int, time_boot_ms: int) -> mavlink.MAVLink_system_time_message:
-    return mavlink.MAVLink_system_time_message(time_unix_usec, time_boot_ms)
+    return telemetry.message_from_fields(mavlink.MAVLink_system_time_message,
+                                         system_time_fields(1, time_unix_usec, time_boot_ms))
+
+
+# What the status streams read from ``RowContext.values`` (each row's vehicle: ``Autopilot.row_context``).
+STATUS_VALUES = ("decode_errors", "drop_rate_comm", "motor_outputs_healthy", "signing_dropped", "landed_state",
+                 "start_unix_us")
+# The status streams as the batch encoder frames them, after the OUT-row streams (MISSION_CURRENT, with
+# its extension ids, stays with its one-message builder)
+STATUS_STREAMS: dict[str, telemetry.StreamSpec] = {
+    "SYS_STATUS": telemetry.StreamSpec(mavlink.MAVLink_sys_status_message, lambda r, ms, us, c: sys_status_fields(
+        len(r), c.values["decode_errors"], c.values["drop_rate_comm"], c.values["motor_outputs_healthy"],
+        c.values["signing_dropped"])),
+    "EXTENDED_SYS_STATE": telemetry.StreamSpec(mavlink.MAVLink_extended_sys_state_message,
+                                               lambda r, ms, us, c: extended_sys_state_fields(
+                                                   len(r), c.values["landed_state"])),
+    "SYSTEM_TIME": telemetry.StreamSpec(mavlink.MAVLink_system_time_message, lambda r, ms, us, c: system_time_fields(
+        len(r), np.asarray(c.values["start_unix_us"], dtype=np.int64) + us, ms)),
+}
+BATCHED_STREAMS: dict[str, telemetry.StreamSpec] = {**telemetry.STREAMS, **STATUS_STREAMS}
 
 
 def autopilot_version(system_id: int) -> mavlink.MAVLink_autopilot_version_message:
