@@ -39,16 +39,21 @@ def pytest_sessionstart(session):
 
 def _compile_kernels() -> None:
     """Run every compiled entry point once on a tiny fleet (each with the argument types its callers use),
-    so numba writes its cache before anyone needs it."""
+    so numba writes its cache before anyone needs it: the kernel without sensors and the one with them
+    (``SENSOR_WARMUP``: the runs, sweeps and servers of the suite with SIM_SENS_PRESET)."""
     airframe = airframes.load()
-    for n in (1, core.PARALLEL_MIN_VEHICLES):
-        fleet = core.Fleet.create(airframe, n=n)
-        hold = core.hold_setpoint()
-        fleet.advance(0.01, hold)
-        fleet.advance(0.01, hold, log_hz=100.0)
-        fleet.advance(0.01, hold, keep_out=False)
-        fleet.advance_each(0.002, np.tile(hold, (n, 1)))
-    big = core.Fleet.create(airframe, n=core.PARALLEL_MIN_VEHICLES)
-    steps = core.PARALLEL_MIN_VEHICLE_STEPS / big.n / float(big.row[0, core.ROW.CTL_RATE_HZ])
-    big.advance_each(steps, np.tile(core.hold_setpoint(), (big.n, 1)))   # the threaded path
+    for params in ({}, SENSOR_WARMUP):
+        for n in (1, core.PARALLEL_MIN_VEHICLES):
+            fleet = core.Fleet.create(airframe, params, n=n)
+            hold = core.hold_setpoint()
+            fleet.advance(0.01, hold)
+            fleet.advance(0.01, hold, log_hz=100.0)
+            fleet.advance(0.01, hold, keep_out=False)
+            fleet.advance_each(0.002, np.tile(hold, (n, 1)))
+        big = core.Fleet.create(airframe, params, n=core.PARALLEL_MIN_VEHICLES)
+        steps = core.PARALLEL_MIN_VEHICLE_STEPS / big.n / float(big.row[0, core.ROW.CTL_RATE_HZ])
+        big.advance_each(steps, np.tile(core.hold_setpoint(), (big.n, 1)))   # the threaded path
     tlog.crc_many(np.zeros((1, 8), dtype=np.uint8), np.array([8]))
+
+
+SENSOR_WARMUP = {"SIM_SENS_PRESET": 1}  # any preset: the kernel with sensors is one for all of them

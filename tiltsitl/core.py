@@ -24,7 +24,7 @@ from tiltsitl.allocation.linear import rotor_command
 from tiltsitl.base import math3d as m3
 from tiltsitl.base.airframe import Airframe
 from tiltsitl.base.layout import ATT_MODE_ATTITUDE, CTRL, OUT, POS_MODE_ACCELERATION, POS_MODE_POSITION, SETPOINT, STATE
-from tiltsitl.base.params import AIRFRAME_COLUMNS, ALLOC_CONSTRAINED, BY_NAME, CTL_PID, ROW, defaults, validated
+from tiltsitl.base.params import AIRFRAME_COLUMNS, ALLOC_CONSTRAINED, BY_NAME, CTL_PID, DIST_PAPER, ROW, defaults, validated
 from tiltsitl.control import estimator
 from tiltsitl.control.inner import eso_step, integrate_unless_lost, pd_law
 from tiltsitl.control.outer import attitude_loop, position_loop
@@ -83,6 +83,7 @@ Gains = collections.namedtuple("Gains", [
     "w_f", "w_m",                 # its weights on force and moment errors (CTL_ALLOC_WF, CTL_ALLOC_WM)
 ])
 UNUSED_N = ((0.0, 1.0), (0.0, 1.0), (0.0, 1.0), (0.0, 1.0))   # (N_l, N_v) of tilts that are no NaN
+NO_ROTATIONS = ((1.0, 0.0), (1.0, 0.0), (1.0, 0.0), (1.0, 0.0))  # rk4_rotations where no profile reads them
 
 
 @stage
@@ -332,8 +333,6 @@ def _output_row(out, model, t, s, body, ref, cmd, ctl, act, seen):
     out[OUT.time_s] = t
     _put(out, OUT.pos_ned_m, p)
     _put(out, OUT.vel_ned_m_s, v)
-    _put(out, OUT.acc_ned_m_s2, ((F_app[0] + dF[0]) / m_true, (F_app[1] + dF[1]) / m_true,
-                                 g + (F_app[2] + dF[2]) / m_true))
     _put(out, OUT.quat, q)
     _put(out, OUT.omega_frd_rad_s, w)
     _put(out, OUT.motor_rad_s, n_act)
@@ -358,11 +357,13 @@ def _output_row(out, model, t, s, body, ref, cmd, ctl, act, seen):
     _put(out, OUT.dist_moment_frd_nm, dM)
     out[OUT.saturated] = 1.0 if saturated else 0.0
     out[OUT.on_ground] = 1.0 if ground_contact(p, v, w)[3] else 0.0  # the state this row shows
-    # the true total disturbance: the body's rates of change (eqs. 5, 8) under the wrench the rotors
-    # really make (lagging actuators: not the applied command) less what the nominal model explains
-    # with the applied command (the ESOs' known part, eqs. 19, 27)
+    # the body's rates of change (eqs. 5, 8) under the wrench the rotors really make (lagging actuators:
+    # not the applied command; ideal ones: the applied wrench, bit for bit what the command makes): the
+    # true acceleration, and the true total disturbance, less what the nominal model explains with the
+    # applied command (the ESOs' known part, eqs. 19, 27)
     F_b, M_b = (F_app_frd, M_app) if model.ideal else rotor_wrench_at(model.geometry, n_act, tilt_act)
     _, v_dot, _, w_dot = derivative(v, q, w, F_b, M_b, dF, dM, m_true, model.J_true, g)
+    _put(out, OUT.acc_ned_m_s2, v_dot)
     _put(out, OUT.total_dist_force_ned_n, (m_nom * v_dot[0] - F_app[0], m_nom * v_dot[1] - F_app[1],
                                            m_nom * v_dot[2] - F_app[2] - m_nom * g))
     _put(out, OUT.total_dist_moment_frd_nm, (J_nom[0] * w_dot[0] - M_app[0], J_nom[1] * w_dot[1] - M_app[1],
@@ -465,15 +466,20 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
     """Advance one vehicle (state x, controller c, parameter row) by ``n_steps`` control periods from
     time t0. Setpoint row j = (t - sp_t0) / sp_dt of ``sp`` (held after the last). Writes the output row
     of the last step into ``out`` and, when log_every > 0, every log_every-th step into ``log``.
-    ``vehicle`` (its index) keys its sensor noise; ``buf`` is its measurement delay buffer (rows BUF).
+    ``vehicle`` (its index) keys its sensor noise; ``buf`` is its measurement delay buffer (rows BUF), or
+    None when no vehicle of the call has sensors: numba then prunes every sensor branch (``sensing``)
+    before it compiles, so that kernel is the sensor-free arithmetic alone, and the kernel with sensors
+    is a second specialisation of this one source, compiled only when a vehicle needs it.
 
     Each step: (sensors -> estimator) -> setpoint -> outer loops -> inner loops -> allocation -> observers
     -> output row -> actuators and plant. Without sensors (SIM_SENS_PRESET 0) the controllers see the truth."""
+    sensing = buf is not None  # a compile-time constant: buf's type is None or an array
     model, gains = _model(row), _gains(row)
-    sens = sensors.sensors_of(row, vehicle)
+    if sensing:
+        sens = sensors.sensors_of(row, vehicle)
+        est = (_tup3(c, CTRL.est_pos_ned_m), _tup3(c, CTRL.est_vel_ned_m_s), _tup4(c, CTRL.est_quat))
+        est_step = int(c[CTRL.est_step])
     rate = row[ROW.CTL_RATE_HZ]
-    est = (_tup3(c, CTRL.est_pos_ned_m), _tup3(c, CTRL.est_vel_ned_m_s), _tup4(c, CTRL.est_quat))
-    est_step = int(c[CTRL.est_step])
     pinv_k = _pinv_rows(pinv, model.failed)
     armed = model.armed
     body = (_tup3(x, STATE.pos_ned_m), _tup3(x, STATE.vel_ned_m_s), _tup4(x, STATE.quat),
@@ -482,14 +488,16 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
            _tup3(c, CTRL.pid_int_v), _tup3(c, CTRL.pid_int_w))
     act = (_tup4(x, STATE.motor_rad_s), _tup4(x, STATE.tilt_rad))
     N_act = ((0.0, 1.0), (0.0, 1.0), (0.0, 1.0), (0.0, 1.0))
-    rot = rk4_rotations(model.h)
+    # the paper profile's RK4 rotations (six sines and cosines a call: a swarm's one-step calls feel them)
+    rot = rk4_rotations(model.h) if model.dist[0] == DIST_PAPER else NO_ROTATIONS
     table = pinv[model.failed]   # A^+ over A^T for the constrained allocation (read only when it is on)
-    # the constrained allocation's work arrays, empty (never touched) when the linear one runs
-    w, r = (6, 4) if gains.constrained else (0, 0)
-    wrench, n_buf, tilt_buf = np.empty(w), np.empty(r), np.empty(r)
+    # the constrained allocation's work arrays (wrench 6, speeds 4, tilts 4): views of one allocation,
+    # empty (never touched) when the linear one runs
+    work = np.empty(14 if gains.constrained else 0)
+    wrench, n_buf, tilt_buf = work[0:6], work[6:10], work[10:14]
     for k in range(n_steps):
         t = t0 + k * model.dt
-        if sens.on:
+        if sensing and sens.on:
             step = int(round(t * rate))  # the noise's counter: the same step whatever the calls' lengths
             seen, est, est_step = _sense(sens, model, step, body, est, est_step, buf)
         else:
@@ -521,7 +529,7 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
                         log[r, i] = out[i]
         before = body
         body, act = _actuators_and_plant(model, t, body, act, n_cmd, tilt_cmd, F_app_frd, M_app, rot)
-        if sens.on:  # the IMU's increments over this period carry the estimate to the next step
+        if sensing and sens.on:  # the IMU's increments over this period carry the estimate to the next step
             gyro, accel = sensors.imu_increments(sens, step, before, body, model.dt)
             if sens.delay == 0:
                 est = estimator.predict(est[0], est[1], est[2], gyro, accel, model.g, model.dt)
@@ -548,7 +556,7 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
     _put(c, CTRL.eso_m_z2, zm2)
     _put(c, CTRL.pid_int_v, iv)
     _put(c, CTRL.pid_int_w, iw)
-    if not sens.on:  # the estimator, when turned on, starts from the state
+    if not (sensing and sens.on):  # the estimator, when turned on, starts from the state
         est, est_step = (p, v, q), int(round((t0 + n_steps * model.dt) * rate))
     c[CTRL.est_step] = est_step
     _put(c, CTRL.est_pos_ned_m, est[0])
@@ -570,27 +578,42 @@ def _advance_parallel(x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, o
 
 @nb.njit(cache=True, nogil=True)
 def _advance_each_serial(x, c, row, pinv, sp, t0, duration, out, buf):
+    log = np.empty((x.shape[0], 0, _OUT_WIDTH))  # no log: one empty allocation a call, a view per vehicle
     for i in range(x.shape[0]):
-        _advance_one(i, x, c, row, pinv, sp[i:i + 1], t0, 1.0, t0, duration, 0.0, out, np.empty((0, 0, _OUT_WIDTH)),
-                     buf)
+        _advance_one(i, x, c, row, pinv, sp[i:i + 1], t0, 1.0, t0, duration, 0.0, out, log, buf)
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
 def _advance_each_parallel(x, c, row, pinv, sp, t0, duration, out, buf):
+    log = np.empty((x.shape[0], 0, _OUT_WIDTH))
     for i in nb.prange(x.shape[0]):
-        _advance_one(i, x, c, row, pinv, sp[i:i + 1], t0, 1.0, t0, duration, 0.0, out, np.empty((0, 0, _OUT_WIDTH)),
-                     buf)
+        _advance_one(i, x, c, row, pinv, sp[i:i + 1], t0, 1.0, t0, duration, 0.0, out, log, buf)
 
 
 @nb.njit(cache=True, nogil=True)
 def _advance_one(i, x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log, buf):
+    """Vehicle i of a call: ``log`` has a (possibly empty) page per vehicle, ``out`` a row per vehicle or
+    none (keep_out=False: a scratch row), ``buf`` a delay buffer per vehicle or None (sensors compiled out)."""
     rate = row[i, ROW.CTL_RATE_HZ]
     n_steps = int(round(duration * rate))
     log_every = int(round(rate / log_hz)) if log_hz > 0.0 else 0
     o = out[i] if out.shape[0] > 0 else np.empty(out.shape[1])
-    lg = log[i] if log.shape[0] > 0 else np.empty((0, log.shape[2]))
-    _advance(x[i], c[i], row[i], pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, o, lg, int(row[i, ROW.noise_index]),
-             buf[i])
+    lg = log[i]
+    b = None if buf is None else buf[i]  # pruned at compile time, as in _advance
+    _advance(x[i], c[i], row[i], pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, o, lg, int(row[i, ROW.noise_index]), b)
+
+
+@nb.njit(cache=True, nogil=True)
+def _scan_rows(row):
+    """(highest control rate Hz, delay buffer rows, any vehicle with its sensors on) of a fleet's parameter
+    rows: what a call needs to know of them, in one pass (the rows may change between calls)."""
+    rate, rows, sensing = 0.0, 0, False
+    for i in range(row.shape[0]):
+        rate = max(rate, row[i, ROW.CTL_RATE_HZ])
+        if int(row[i, ROW.SIM_SENS_PRESET]) != sensors.SENS_NONE:
+            sensing = True
+            rows = max(rows, sensors.delay_steps(row[i]))
+    return rate, rows, sensing
 
 
 # ----------------------------------------------------------------------------------------------
@@ -666,10 +689,17 @@ class Fleet:
         self.out = np.zeros((self.x.shape[0], OUT.size))
         self.buf = np.empty((self.x.shape[0], 0, BUF.size))
 
-    def delay_buffer(self) -> np.ndarray:
-        """The vehicles' measurement delay buffers (N, rows, BUF.size): as many rows as the longest delay
-        needs (none without delay, so a large batch pays nothing); made anew, empty, when that changes."""
-        rows = sensors.buffer_rows(self.row)
+    def delay_buffer(self) -> np.ndarray | None:
+        """The vehicles' measurement delay buffers (N, rows, BUF.size), or None when no vehicle has its
+        sensors on (the kernel compiled without sensors runs)."""
+        _, rows, sensing = _scan_rows(self.row)
+        return self._delay_buffer(rows, sensing)
+
+    def _delay_buffer(self, rows: int, sensing: bool) -> np.ndarray | None:
+        """``delay_buffer`` from ``_scan_rows``: as many rows as the longest delay needs (none without
+        delay, so a large batch pays nothing); made anew, empty, when that changes."""
+        if not sensing:
+            return None
         if self.buf.shape[1] != rows:
             self.buf = np.zeros((self.n, rows, BUF.size))
             self.buf[:, :, BUF.stamp] = -1.0  # no measurement yet
@@ -701,7 +731,7 @@ class Fleet:
             rows = int(math.floor(duration_s * log_hz + 1e-9)) + (0 if _ends_on_sample(duration_s, log_hz) else 1)
             log = np.full((self.n, rows, OUT.size), np.nan)
         else:
-            log = np.empty((0, 0, _OUT_WIDTH))
+            log = np.empty((self.n, 0, _OUT_WIDTH))
         out = self.out if keep_out else np.empty((0, log.shape[2]))
         fn = _advance_parallel if self.n >= PARALLEL_MIN_VEHICLES else _advance_serial
         fn(self.x, self.c, self.row, self.pinv, sp, float(self.t if sp_t0 is None else sp_t0), float(sp_dt),
@@ -715,9 +745,11 @@ class Fleet:
         sp = np.ascontiguousarray(setpoints, dtype=float)
         if sp.shape != (self.n, SETPOINT.size):
             raise ValueError(f"setpoints need shape ({self.n}, {SETPOINT.size}), got {sp.shape}")
-        work = self.n * duration_s * float(np.max(self.row[:, ROW.CTL_RATE_HZ]))
+        rate, rows, sensing = _scan_rows(self.row)
+        work = self.n * duration_s * rate
         fn = _advance_each_parallel if work >= PARALLEL_MIN_VEHICLE_STEPS else _advance_each_serial
-        fn(self.x, self.c, self.row, self.pinv, sp, float(self.t), float(duration_s), self.out, self.delay_buffer())
+        fn(self.x, self.c, self.row, self.pinv, sp, float(self.t), float(duration_s), self.out,
+           self._delay_buffer(rows, sensing))
         self.t += duration_s
 
 

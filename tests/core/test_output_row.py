@@ -81,3 +81,35 @@ def test_total_disturbance_columns_follow_the_rotors_when_the_actuators_lag():
     # measured: 0.0013 N and 1.3e-4 N m (0.51 N and 0.0097 N m when the columns ignored the lag)
     np.testing.assert_allclose(log[k][:, OUT["total_dist_moment_frd_nm"]], M_fd, rtol=0, atol=1e-3)
     assert np.abs(F_fd - log[k][:, OUT["dist_force_ned_n"]]).max() > 0.1   # the lag's part is there to miss
+
+
+def test_the_acceleration_column_is_the_bodys_own_when_the_actuators_lag():
+    """With 20 ms motor and servo lags, the row's acceleration is the body's (eq. 5 under the wrench the
+    rotors make at the row's actuators), not the command's: it equals the central difference of the logged
+    velocity, (v_{k+1} - v_{k-1}) / 2 dt, within what the step size leaves. Over step k the rotors hold the
+    row's wrench, so the central difference is the mean of steps k-1 and k: it differs from a_k by half the
+    change between the two, |a_k - a_{k-1}| / 2, and by the drift within a step, below dt times
+    |omega| |a - g e_3 - F_dist / m| (the held body-frame thrust turning with the body) plus |dF_dist/dt| / m
+    (sqrt(3) for case c's force, eq. 55), with a factor 2 to spare. Measured: 0.006 m/s^2 at most; the
+    command's acceleration missed it by 0.23 m/s^2, far outside."""
+    params = {"SIM_DIST_TYPE": DIST_PAPER, "SIM_MOT_TC": 0.02, "SIM_SRV_TC": 0.02}
+    fleet = core.Fleet.create(AF, params)
+    dt = 1.0 / fleet.row[0, core.ROW.CTL_RATE_HZ]
+    assert fleet.row[0, core.ROW.SIM_PHYS_MULT] == 1  # one RK4 step a control step: the wrench held over each
+    sp = core.hold_setpoint((0.0, 0.0, -3.0), m3.quat_from_euler(*np.radians([10.0, 15.0, 20.0])))
+    log = fleet.advance(2.0, sp, log_hz=1.0 / dt)[0]
+    k = np.arange(500, log.shape[0] - 1)   # past the climb from rest: airborne throughout
+    assert np.all(log[k[0] - 1:, OUT["on_ground"]] == 0.0)
+    v, a = log[:, OUT["vel_ned_m_s"]], log[:, OUT["acc_ned_m_s2"]]
+    central = (v[k + 1] - v[k - 1]) / (2.0 * dt)
+    thrust = a[k] - AF.gravity_m_s2 * np.array([0.0, 0.0, 1.0]) - log[k][:, OUT["dist_force_ned_n"]] / AF.mass_kg
+    drift = dt * (np.linalg.norm(log[k][:, OUT["omega_frd_rad_s"]], axis=1) * np.linalg.norm(thrust, axis=1)
+                  + np.sqrt(3.0))
+    bound = 0.5 * np.linalg.norm(a[k] - a[k - 1], axis=1) + 2.0 * drift
+    err = np.linalg.norm(a[k] - central, axis=1)
+    assert np.all(err <= bound), (err.max(), bound[np.argmax(err - bound)])
+    assert bound.max() < 0.05   # a test with teeth: the lag's part (0.23 m/s^2) does not fit in it
+    # the lag matters here: the rotors' wrench is not the command's (the applied acceleration differs by more)
+    lost_ned = np.array([m3.rotate(q, f) for q, f in zip(log[k][:, OUT["quat"]], log[k][:, OUT["lost_force_frd_n"]])])
+    commanded = (log[k][:, OUT["cmd_force_ned_n"]] - lost_ned + log[k][:, OUT["dist_force_ned_n"]]) / AF.mass_kg
+    assert np.abs(commanded[:, 2] + AF.gravity_m_s2 - central[:, 2]).max() > 0.1

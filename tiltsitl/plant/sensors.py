@@ -17,7 +17,6 @@ from __future__ import annotations
 import collections
 import math
 
-import numba as nb
 import numpy as np
 
 from tiltsitl.base import math3d as m3
@@ -156,15 +155,6 @@ def check(row: np.ndarray) -> None:
     if k_att >= 1.0:
         raise ParamError(f"EST_ATT_W: {k_att * rate:g} rad/s corrects {k_att:.3g} of the error per control step "
                          f"at CTL_RATE_HZ {rate:g}; it must stay below 1")
-
-
-@nb.njit(cache=True, nogil=True)
-def buffer_rows(rows):
-    """Rows of the delay buffer a fleet needs: the longest delay of its vehicles (0: no buffer at all)."""
-    d = 0
-    for i in range(rows.shape[0]):
-        d = max(d, delay_steps(rows[i]))
-    return d
 
 
 assert UNSET < 0.0  # resolved() reads a negative column as "the preset's"
