@@ -135,7 +135,10 @@ def _rate_limit4(before, after, max_step, wrap):
 @stage
 def _lag_actuators(model, act, n_cmd, tilt_cmd, h):
     """The actuators (motor speeds, tilts) after h seconds of first-order lag towards the commands, the
-    tilts then held to the servo's slew rate (SIM_SRV_RATE)."""
+    tilts then held to the servo's slew rate (SIM_SRV_RATE). Ideal actuators are the commands (as each lag
+    with a zero time constant returns them), with no test per actuator."""
+    if model.ideal:
+        return n_cmd, tilt_cmd
     n_act, tilt_act = act
     if model.continuous_tilt:
         tilt = _lag4_angle(tilt_act, tilt_cmd, h, model.tc_s)
@@ -176,9 +179,13 @@ def _gains(row):
 
 @stage
 def _setpoint(sp, t, sp_t0, sp_dt):
-    """The setpoint row in force at t: row j = (t - sp_t0) / sp_dt, held after the last."""
-    j = int((t - sp_t0) / sp_dt + 1e-6)
-    j = 0 if j < 0 else (sp.shape[0] - 1 if j >= sp.shape[0] else j)
+    """The setpoint row in force at t: row j = (t - sp_t0) / sp_dt, held after the last (a table of one
+    row, as a hold or a swarm's vehicle has: that row, with no division a step)."""
+    if sp.shape[0] == 1:
+        j = 0
+    else:
+        j = int((t - sp_t0) / sp_dt + 1e-6)
+        j = 0 if j < 0 else (sp.shape[0] - 1 if j >= sp.shape[0] else j)
     return Setpoint(int(sp[j, SETPOINT.pos_mode]), int(sp[j, SETPOINT.att_mode]),
                     (sp[j, SETPOINT.pos_ned_m], sp[j, SETPOINT.pos_ned_m + 1], sp[j, SETPOINT.pos_ned_m + 2]),
                     (sp[j, SETPOINT.vel_ned_m_s], sp[j, SETPOINT.vel_ned_m_s + 1], sp[j, SETPOINT.vel_ned_m_s + 2]),
@@ -540,7 +547,10 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
                 _put_buf(buf, r, BUF.accel, accel)
         N_act = N_cmd  # what the tilts now held were allocated from
 
-    act = (act[0], _tilts(act[1], N_act))
+    if model.lazy_tilt and n_steps > 0:  # the last row shows these very tilts: their atan2 once, not twice
+        act = (act[0], _tup4(out, OUT.tilt_rad))
+    else:
+        act = (act[0], _tilts(act[1], N_act))
 
     _put(x, STATE.motor_rad_s, act[0])
     _put(x, STATE.tilt_rad, act[1])
