@@ -327,7 +327,9 @@ def _observers(gains, model, ctl, body, F_app, M_app, armed):
     return zf1, zf2, zm1, zm2, iv, iw
 
 
-@stage
+# Compiled on its own, not inlined: it runs once a call (or a logged step), so the call costs nothing
+# that shows, and the kernels with and without sensors share one compiled copy (a shorter cold compile).
+@nb.njit(cache=True, nogil=True)
 def _output_row(out, model, t, s, body, ref, cmd, ctl, act, seen):
     """The telemetry row of this control step: the state it starts from, what was asked and applied,
     and the state the controllers saw (``seen``: the estimate, or the truth without sensors)."""
@@ -410,7 +412,9 @@ def _corrected(sens, est, z_p, z_q):
     return estimator.correct(est[0], est[1], est[2], innov_p, innov_r, sens.k1, sens.k2, sens.k_att)
 
 
-@stage
+# The sensor stages are compiled on their own, not inlined: only the kernel with sensors calls them (once
+# a step), and inlining them there would compile the whole step a second time over for that kernel.
+@nb.njit(cache=True, nogil=True)
 def _sense(sens, model, step, body, est, est_step, buf):
     """Read the sensors at control step ``step`` and estimate the state the controllers see.
 
@@ -446,6 +450,20 @@ def _sense(sens, model, step, body, est, est_step, buf):
     _put_buf(buf, r, BUF.z_quat, z_q)
     buf[r, BUF.stamp] = step
     return (x[0], x[1], x[2], rate), est, est_step
+
+
+@nb.njit(cache=True, nogil=True)
+def _imu_step(sens, model, step, before, after, est, est_step, buf):
+    """The IMU's increments over control step ``step`` (state ``before`` -> ``after``) carry the estimate to
+    the next step or, with a delay, wait in row ``step % delay`` of the buffer for the replays of the next
+    delay steps. Returns the estimate and its step."""
+    gyro, accel = sensors.imu_increments(sens, step, before, after, model.dt)
+    if sens.delay == 0:
+        return estimator.predict(est[0], est[1], est[2], gyro, accel, model.g, model.dt), step + 1
+    r = step % sens.delay
+    _put_buf(buf, r, BUF.gyro, gyro)
+    _put_buf(buf, r, BUF.accel, accel)
+    return est, est_step
 
 
 @stage
@@ -537,14 +555,7 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
         before = body
         body, act = _actuators_and_plant(model, t, body, act, n_cmd, tilt_cmd, F_app_frd, M_app, rot)
         if sensing and sens.on:  # the IMU's increments over this period carry the estimate to the next step
-            gyro, accel = sensors.imu_increments(sens, step, before, body, model.dt)
-            if sens.delay == 0:
-                est = estimator.predict(est[0], est[1], est[2], gyro, accel, model.g, model.dt)
-                est_step = step + 1
-            else:  # kept for the replays of the next delay steps
-                r = step % sens.delay
-                _put_buf(buf, r, BUF.gyro, gyro)
-                _put_buf(buf, r, BUF.accel, accel)
+            est, est_step = _imu_step(sens, model, step, before, body, est, est_step, buf)
         N_act = N_cmd  # what the tilts now held were allocated from
 
     if model.lazy_tilt and n_steps > 0:  # the last row shows these very tilts: their atan2 once, not twice

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 
+import numba as nb
 import numpy as np
 
 from tiltsitl.allocation.effectiveness import allocation_matrix
@@ -240,11 +241,15 @@ def solve(table, wrench, f_max, failed, w_f, w_m, eps, N, mu):
     return iters
 
 
-@jit
+@nb.njit(cache=True, nogil=True)
 def allocate(table, wrench, kf, n_min, n_max, tilt_min, tilt_max, failed, w_f, w_m, n_cmd, tilt_cmd):
     """The constrained counterpart of ``linear.allocate``: fill n_cmd, tilt_cmd (4,) for the body
     wrench (6,) with the disc constraints solved (``solve``) and then the lower motor and tilt
-    limits clipped; returns True when any limit was active."""
+    limits clipped; returns True when any limit was active.
+
+    Compiled on its own, not inlined into the core's step: the solve costs far more than the call, and
+    the core's kernels (with and without sensors) then share one compiled solver instead of compiling it
+    into each."""
     N = np.empty(8)
     mu = np.empty(4)
     eps = EPS_REL * min(w_f, w_m) ** 2
