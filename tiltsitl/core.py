@@ -46,6 +46,11 @@ from tiltsitl.plant.dynamics import (
 # A stage of the step: a small compiled function that numba inlines into ``_advance``, so the loop reads
 # as the pipeline does at no cost per call.
 stage = nb.njit(cache=True, nogil=True, inline="always")
+# The compiled functions the stages are inlined into. NumPy's error model: a float division by zero gives
+# inf or NaN instead of raising ZeroDivisionError, so numba tests no divisor (about forty a step, bit for
+# bit the same quotients). The divisors are validated parameters (rate, mass, inertia, k_f), a thrust
+# tested > 0 first, or a quaternion's norm; a state gone to NaN shows as NaN in the row, not as a crash.
+kernel = nb.njit(cache=True, nogil=True, error_model="numpy")
 
 ZERO3 = (0.0, 0.0, 0.0)
 _OUT_WIDTH = OUT.size   # an int for compiled code (a layout's .size is a Python-side attribute)
@@ -329,7 +334,7 @@ def _observers(gains, model, ctl, body, F_app, M_app, armed):
 
 # Compiled on its own, not inlined: it runs once a call (or a logged step), so the call costs nothing
 # that shows, and the kernels with and without sensors share one compiled copy (a shorter cold compile).
-@nb.njit(cache=True, nogil=True)
+@kernel
 def _output_row(out, model, t, s, body, ref, cmd, ctl, act, seen):
     """The telemetry row of this control step: the state it starts from, what was asked and applied,
     and the state the controllers saw (``seen``: the estimate, or the truth without sensors)."""
@@ -414,7 +419,7 @@ def _corrected(sens, est, z_p, z_q):
 
 # The sensor stages are compiled on their own, not inlined: only the kernel with sensors calls them (once
 # a step), and inlining them there would compile the whole step a second time over for that kernel.
-@nb.njit(cache=True, nogil=True)
+@kernel
 def _sense(sens, model, step, body, est, est_step, buf):
     """Read the sensors at control step ``step`` and estimate the state the controllers see.
 
@@ -452,7 +457,7 @@ def _sense(sens, model, step, body, est, est_step, buf):
     return (x[0], x[1], x[2], rate), est, est_step
 
 
-@nb.njit(cache=True, nogil=True)
+@kernel
 def _imu_step(sens, model, step, before, after, est, est_step, buf):
     """The IMU's increments over control step ``step`` (state ``before`` -> ``after``) carry the estimate to
     the next step or, with a delay, wait in row ``step % delay`` of the buffer for the replays of the next
@@ -486,7 +491,7 @@ def _actuators_and_plant(model, t, body, act, n_cmd, tilt_cmd, F_app_frd, M_app,
     return (p, v, q, w), (n_act, tilt_act)
 
 
-@nb.njit(cache=True, nogil=True)
+@kernel
 def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log, vehicle, buf):
     """Advance one vehicle (state x, controller c, parameter row) by ``n_steps`` control periods from
     time t0. Setpoint row j = (t - sp_t0) / sp_dt of ``sp`` (held after the last). Writes the output row
