@@ -3,9 +3,12 @@
 One compiled function (``_advance``) advances one vehicle by a number of control periods, each
 step a chain of small inlined stages: setpoint -> outer loops -> ESO-PD (or PID) inner loops ->
 allocation with saturation -> observers -> output row -> actuators and RK4 rigid-body physics with
-disturbances and the ground. ``advance`` runs it
+disturbances and the ground (the output row, the constrained solver and the sensor stages, off the hot
+path, are compiled on their own and called). ``advance`` runs it
 over every vehicle (in parallel threads for large batches), so a single vehicle, the SITL,
-the headless runner and a 16384-vehicle sweep share the same arithmetic bit for bit.
+the headless runner and a 16384-vehicle sweep share the same arithmetic bit for bit. A call in which no
+vehicle has its sensors on runs ``_advance`` compiled without them (``buf`` None: numba prunes the sensor
+branches), the pre-sensor arithmetic alone; the first call with sensors compiles the other specialisation.
 
 The core holds no sockets, clocks or files: arrays in, arrays out (layouts in ``layout.py``).
 """
