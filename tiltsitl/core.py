@@ -3,9 +3,12 @@
 One compiled function (``_advance``) advances one vehicle by a number of control periods, each
 step a chain of small inlined stages: setpoint -> outer loops -> ESO-PD (or PID) inner loops ->
 allocation with saturation -> observers -> output row -> actuators and RK4 rigid-body physics with
-disturbances and the ground. ``advance`` runs it
+disturbances and the ground (the output row, the constrained solver and the sensor stages, off the hot
+path, are compiled on their own and called). ``advance`` runs it
 over every vehicle (in parallel threads for large batches), so a single vehicle, the SITL,
-the headless runner and a 16384-vehicle sweep share the same arithmetic bit for bit.
+the headless runner and a 16384-vehicle sweep share the same arithmetic bit for bit. A call in which no
+vehicle has its sensors on runs ``_advance`` compiled without them (``buf`` None: numba prunes the sensor
+branches), the pre-sensor arithmetic alone; the first call with sensors compiles the other specialisation.
 
 The core holds no sockets, clocks or files: arrays in, arrays out (layouts in ``layout.py``).
 """
@@ -24,7 +27,7 @@ from tiltsitl.allocation.linear import rotor_command
 from tiltsitl.base import math3d as m3
 from tiltsitl.base.airframe import Airframe
 from tiltsitl.base.layout import ATT_MODE_ATTITUDE, CTRL, OUT, POS_MODE_ACCELERATION, POS_MODE_POSITION, SETPOINT, STATE
-from tiltsitl.base.params import AIRFRAME_COLUMNS, ALLOC_CONSTRAINED, BY_NAME, CTL_PID, ROW, defaults, validated
+from tiltsitl.base.params import AIRFRAME_COLUMNS, ALLOC_CONSTRAINED, BY_NAME, CTL_PID, DIST_PAPER, ROW, defaults, validated
 from tiltsitl.control import estimator
 from tiltsitl.control.inner import eso_step, integrate_unless_lost, pd_law
 from tiltsitl.control.outer import attitude_loop, position_loop
@@ -46,6 +49,11 @@ from tiltsitl.plant.dynamics import (
 # A stage of the step: a small compiled function that numba inlines into ``_advance``, so the loop reads
 # as the pipeline does at no cost per call.
 stage = nb.njit(cache=True, nogil=True, inline="always")
+# The compiled functions the stages are inlined into. NumPy's error model: a float division by zero gives
+# inf or NaN instead of raising ZeroDivisionError, so numba tests no divisor (about forty a step, bit for
+# bit the same quotients). The divisors are validated parameters (rate, mass, inertia, k_f), a thrust
+# tested > 0 first, or a quaternion's norm; a state gone to NaN shows as NaN in the row, not as a crash.
+kernel = nb.njit(cache=True, nogil=True, error_model="numpy")
 
 ZERO3 = (0.0, 0.0, 0.0)
 _OUT_WIDTH = OUT.size   # an int for compiled code (a layout's .size is a Python-side attribute)
@@ -83,6 +91,7 @@ Gains = collections.namedtuple("Gains", [
     "w_f", "w_m",                 # its weights on force and moment errors (CTL_ALLOC_WF, CTL_ALLOC_WM)
 ])
 UNUSED_N = ((0.0, 1.0), (0.0, 1.0), (0.0, 1.0), (0.0, 1.0))   # (N_l, N_v) of tilts that are no NaN
+NO_ROTATIONS = ((1.0, 0.0), (1.0, 0.0), (1.0, 0.0), (1.0, 0.0))  # rk4_rotations where no profile reads them
 
 
 @stage
@@ -134,7 +143,10 @@ def _rate_limit4(before, after, max_step, wrap):
 @stage
 def _lag_actuators(model, act, n_cmd, tilt_cmd, h):
     """The actuators (motor speeds, tilts) after h seconds of first-order lag towards the commands, the
-    tilts then held to the servo's slew rate (SIM_SRV_RATE)."""
+    tilts then held to the servo's slew rate (SIM_SRV_RATE). Ideal actuators are the commands (as each lag
+    with a zero time constant returns them), with no test per actuator."""
+    if model.ideal:
+        return n_cmd, tilt_cmd
     n_act, tilt_act = act
     if model.continuous_tilt:
         tilt = _lag4_angle(tilt_act, tilt_cmd, h, model.tc_s)
@@ -175,9 +187,13 @@ def _gains(row):
 
 @stage
 def _setpoint(sp, t, sp_t0, sp_dt):
-    """The setpoint row in force at t: row j = (t - sp_t0) / sp_dt, held after the last."""
-    j = int((t - sp_t0) / sp_dt + 1e-6)
-    j = 0 if j < 0 else (sp.shape[0] - 1 if j >= sp.shape[0] else j)
+    """The setpoint row in force at t: row j = (t - sp_t0) / sp_dt, held after the last (a table of one
+    row, as a hold or a swarm's vehicle has: that row, with no division a step)."""
+    if sp.shape[0] == 1:
+        j = 0
+    else:
+        j = int((t - sp_t0) / sp_dt + 1e-6)
+        j = 0 if j < 0 else (sp.shape[0] - 1 if j >= sp.shape[0] else j)
     return Setpoint(int(sp[j, SETPOINT.pos_mode]), int(sp[j, SETPOINT.att_mode]),
                     (sp[j, SETPOINT.pos_ned_m], sp[j, SETPOINT.pos_ned_m + 1], sp[j, SETPOINT.pos_ned_m + 2]),
                     (sp[j, SETPOINT.vel_ned_m_s], sp[j, SETPOINT.vel_ned_m_s + 1], sp[j, SETPOINT.vel_ned_m_s + 2]),
@@ -319,7 +335,9 @@ def _observers(gains, model, ctl, body, F_app, M_app, armed):
     return zf1, zf2, zm1, zm2, iv, iw
 
 
-@stage
+# Compiled on its own, not inlined: it runs once a call (or a logged step), so the call costs nothing
+# that shows, and the kernels with and without sensors share one compiled copy (a shorter cold compile).
+@kernel
 def _output_row(out, model, t, s, body, ref, cmd, ctl, act, seen):
     """The telemetry row of this control step: the state it starts from, what was asked and applied,
     and the state the controllers saw (``seen``: the estimate, or the truth without sensors)."""
@@ -332,8 +350,6 @@ def _output_row(out, model, t, s, body, ref, cmd, ctl, act, seen):
     out[OUT.time_s] = t
     _put(out, OUT.pos_ned_m, p)
     _put(out, OUT.vel_ned_m_s, v)
-    _put(out, OUT.acc_ned_m_s2, ((F_app[0] + dF[0]) / m_true, (F_app[1] + dF[1]) / m_true,
-                                 g + (F_app[2] + dF[2]) / m_true))
     _put(out, OUT.quat, q)
     _put(out, OUT.omega_frd_rad_s, w)
     _put(out, OUT.motor_rad_s, n_act)
@@ -358,11 +374,13 @@ def _output_row(out, model, t, s, body, ref, cmd, ctl, act, seen):
     _put(out, OUT.dist_moment_frd_nm, dM)
     out[OUT.saturated] = 1.0 if saturated else 0.0
     out[OUT.on_ground] = 1.0 if ground_contact(p, v, w)[3] else 0.0  # the state this row shows
-    # the true total disturbance: the body's rates of change (eqs. 5, 8) under the wrench the rotors
-    # really make (lagging actuators: not the applied command) less what the nominal model explains
-    # with the applied command (the ESOs' known part, eqs. 19, 27)
+    # the body's rates of change (eqs. 5, 8) under the wrench the rotors really make (lagging actuators:
+    # not the applied command; ideal ones: the applied wrench, bit for bit what the command makes): the
+    # true acceleration, and the true total disturbance, less what the nominal model explains with the
+    # applied command (the ESOs' known part, eqs. 19, 27)
     F_b, M_b = (F_app_frd, M_app) if model.ideal else rotor_wrench_at(model.geometry, n_act, tilt_act)
     _, v_dot, _, w_dot = derivative(v, q, w, F_b, M_b, dF, dM, m_true, model.J_true, g)
+    _put(out, OUT.acc_ned_m_s2, v_dot)
     _put(out, OUT.total_dist_force_ned_n, (m_nom * v_dot[0] - F_app[0], m_nom * v_dot[1] - F_app[1],
                                            m_nom * v_dot[2] - F_app[2] - m_nom * g))
     _put(out, OUT.total_dist_moment_frd_nm, (J_nom[0] * w_dot[0] - M_app[0], J_nom[1] * w_dot[1] - M_app[1],
@@ -402,7 +420,9 @@ def _corrected(sens, est, z_p, z_q):
     return estimator.correct(est[0], est[1], est[2], innov_p, innov_r, sens.k1, sens.k2, sens.k_att)
 
 
-@stage
+# The sensor stages are compiled on their own, not inlined: only the kernel with sensors calls them (once
+# a step), and inlining them there would compile the whole step a second time over for that kernel.
+@kernel
 def _sense(sens, model, step, body, est, est_step, buf):
     """Read the sensors at control step ``step`` and estimate the state the controllers see.
 
@@ -440,6 +460,20 @@ def _sense(sens, model, step, body, est, est_step, buf):
     return (x[0], x[1], x[2], rate), est, est_step
 
 
+@kernel
+def _imu_step(sens, model, step, before, after, est, est_step, buf):
+    """The IMU's increments over control step ``step`` (state ``before`` -> ``after``) carry the estimate to
+    the next step or, with a delay, wait in row ``step % delay`` of the buffer for the replays of the next
+    delay steps. Returns the estimate and its step."""
+    gyro, accel = sensors.imu_increments(sens, step, before, after, model.dt)
+    if sens.delay == 0:
+        return estimator.predict(est[0], est[1], est[2], gyro, accel, model.g, model.dt), step + 1
+    r = step % sens.delay
+    _put_buf(buf, r, BUF.gyro, gyro)
+    _put_buf(buf, r, BUF.accel, accel)
+    return est, est_step
+
+
 @stage
 def _actuators_and_plant(model, t, body, act, n_cmd, tilt_cmd, F_app_frd, M_app, rot):
     """Hold the commands over ``mult`` RK4 steps: actuator lags, rotor wrench, disturbance, rigid body,
@@ -460,20 +494,25 @@ def _actuators_and_plant(model, t, body, act, n_cmd, tilt_cmd, F_app_frd, M_app,
     return (p, v, q, w), (n_act, tilt_act)
 
 
-@nb.njit(cache=True, nogil=True)
+@kernel
 def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log, vehicle, buf):
     """Advance one vehicle (state x, controller c, parameter row) by ``n_steps`` control periods from
     time t0. Setpoint row j = (t - sp_t0) / sp_dt of ``sp`` (held after the last). Writes the output row
     of the last step into ``out`` and, when log_every > 0, every log_every-th step into ``log``.
-    ``vehicle`` (its index) keys its sensor noise; ``buf`` is its measurement delay buffer (rows BUF).
+    ``vehicle`` (its index) keys its sensor noise; ``buf`` is its measurement delay buffer (rows BUF), or
+    None when no vehicle of the call has sensors: numba then prunes every sensor branch (``sensing``)
+    before it compiles, so that kernel is the sensor-free arithmetic alone, and the kernel with sensors
+    is a second specialisation of this one source, compiled only when a vehicle needs it.
 
     Each step: (sensors -> estimator) -> setpoint -> outer loops -> inner loops -> allocation -> observers
     -> output row -> actuators and plant. Without sensors (SIM_SENS_PRESET 0) the controllers see the truth."""
+    sensing = buf is not None  # a compile-time constant: buf's type is None or an array
     model, gains = _model(row), _gains(row)
-    sens = sensors.sensors_of(row, vehicle)
+    if sensing:
+        sens = sensors.sensors_of(row, vehicle)
+        est = (_tup3(c, CTRL.est_pos_ned_m), _tup3(c, CTRL.est_vel_ned_m_s), _tup4(c, CTRL.est_quat))
+        est_step = int(c[CTRL.est_step])
     rate = row[ROW.CTL_RATE_HZ]
-    est = (_tup3(c, CTRL.est_pos_ned_m), _tup3(c, CTRL.est_vel_ned_m_s), _tup4(c, CTRL.est_quat))
-    est_step = int(c[CTRL.est_step])
     pinv_k = _pinv_rows(pinv, model.failed)
     armed = model.armed
     body = (_tup3(x, STATE.pos_ned_m), _tup3(x, STATE.vel_ned_m_s), _tup4(x, STATE.quat),
@@ -482,14 +521,16 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
            _tup3(c, CTRL.pid_int_v), _tup3(c, CTRL.pid_int_w))
     act = (_tup4(x, STATE.motor_rad_s), _tup4(x, STATE.tilt_rad))
     N_act = ((0.0, 1.0), (0.0, 1.0), (0.0, 1.0), (0.0, 1.0))
-    rot = rk4_rotations(model.h)
+    # the paper profile's RK4 rotations (six sines and cosines a call: a swarm's one-step calls feel them)
+    rot = rk4_rotations(model.h) if model.dist[0] == DIST_PAPER else NO_ROTATIONS
     table = pinv[model.failed]   # A^+ over A^T for the constrained allocation (read only when it is on)
-    # the constrained allocation's work arrays, empty (never touched) when the linear one runs
-    w, r = (6, 4) if gains.constrained else (0, 0)
-    wrench, n_buf, tilt_buf = np.empty(w), np.empty(r), np.empty(r)
+    # the constrained allocation's work arrays (wrench 6, speeds 4, tilts 4): views of one allocation,
+    # empty (never touched) when the linear one runs
+    work = np.empty(14 if gains.constrained else 0)
+    wrench, n_buf, tilt_buf = work[0:6], work[6:10], work[10:14]
     for k in range(n_steps):
         t = t0 + k * model.dt
-        if sens.on:
+        if sensing and sens.on:
             step = int(round(t * rate))  # the noise's counter: the same step whatever the calls' lengths
             seen, est, est_step = _sense(sens, model, step, body, est, est_step, buf)
         else:
@@ -521,18 +562,14 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
                         log[r, i] = out[i]
         before = body
         body, act = _actuators_and_plant(model, t, body, act, n_cmd, tilt_cmd, F_app_frd, M_app, rot)
-        if sens.on:  # the IMU's increments over this period carry the estimate to the next step
-            gyro, accel = sensors.imu_increments(sens, step, before, body, model.dt)
-            if sens.delay == 0:
-                est = estimator.predict(est[0], est[1], est[2], gyro, accel, model.g, model.dt)
-                est_step = step + 1
-            else:  # kept for the replays of the next delay steps
-                r = step % sens.delay
-                _put_buf(buf, r, BUF.gyro, gyro)
-                _put_buf(buf, r, BUF.accel, accel)
+        if sensing and sens.on:  # the IMU's increments over this period carry the estimate to the next step
+            est, est_step = _imu_step(sens, model, step, before, body, est, est_step, buf)
         N_act = N_cmd  # what the tilts now held were allocated from
 
-    act = (act[0], _tilts(act[1], N_act))
+    if model.lazy_tilt and n_steps > 0:  # the last row shows these very tilts: their atan2 once, not twice
+        act = (act[0], _tup4(out, OUT.tilt_rad))
+    else:
+        act = (act[0], _tilts(act[1], N_act))
 
     _put(x, STATE.motor_rad_s, act[0])
     _put(x, STATE.tilt_rad, act[1])
@@ -548,7 +585,7 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
     _put(c, CTRL.eso_m_z2, zm2)
     _put(c, CTRL.pid_int_v, iv)
     _put(c, CTRL.pid_int_w, iw)
-    if not sens.on:  # the estimator, when turned on, starts from the state
+    if not (sensing and sens.on):  # the estimator, when turned on, starts from the state
         est, est_step = (p, v, q), int(round((t0 + n_steps * model.dt) * rate))
     c[CTRL.est_step] = est_step
     _put(c, CTRL.est_pos_ned_m, est[0])
@@ -570,27 +607,42 @@ def _advance_parallel(x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, o
 
 @nb.njit(cache=True, nogil=True)
 def _advance_each_serial(x, c, row, pinv, sp, t0, duration, out, buf):
+    log = np.empty((x.shape[0], 0, _OUT_WIDTH))  # no log: one empty allocation a call, a view per vehicle
     for i in range(x.shape[0]):
-        _advance_one(i, x, c, row, pinv, sp[i:i + 1], t0, 1.0, t0, duration, 0.0, out, np.empty((0, 0, _OUT_WIDTH)),
-                     buf)
+        _advance_one(i, x, c, row, pinv, sp[i:i + 1], t0, 1.0, t0, duration, 0.0, out, log, buf)
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
 def _advance_each_parallel(x, c, row, pinv, sp, t0, duration, out, buf):
+    log = np.empty((x.shape[0], 0, _OUT_WIDTH))
     for i in nb.prange(x.shape[0]):
-        _advance_one(i, x, c, row, pinv, sp[i:i + 1], t0, 1.0, t0, duration, 0.0, out, np.empty((0, 0, _OUT_WIDTH)),
-                     buf)
+        _advance_one(i, x, c, row, pinv, sp[i:i + 1], t0, 1.0, t0, duration, 0.0, out, log, buf)
 
 
 @nb.njit(cache=True, nogil=True)
 def _advance_one(i, x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log, buf):
+    """Vehicle i of a call: ``log`` has a (possibly empty) page per vehicle, ``out`` a row per vehicle or
+    none (keep_out=False: a scratch row), ``buf`` a delay buffer per vehicle or None (sensors compiled out)."""
     rate = row[i, ROW.CTL_RATE_HZ]
     n_steps = int(round(duration * rate))
     log_every = int(round(rate / log_hz)) if log_hz > 0.0 else 0
     o = out[i] if out.shape[0] > 0 else np.empty(out.shape[1])
-    lg = log[i] if log.shape[0] > 0 else np.empty((0, log.shape[2]))
-    _advance(x[i], c[i], row[i], pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, o, lg, int(row[i, ROW.noise_index]),
-             buf[i])
+    lg = log[i]
+    b = None if buf is None else buf[i]  # pruned at compile time, as in _advance
+    _advance(x[i], c[i], row[i], pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, o, lg, int(row[i, ROW.noise_index]), b)
+
+
+@nb.njit(cache=True, nogil=True)
+def _scan_rows(row):
+    """(highest control rate Hz, delay buffer rows, any vehicle with its sensors on) of a fleet's parameter
+    rows: what a call needs to know of them, in one pass (the rows may change between calls)."""
+    rate, rows, sensing = 0.0, 0, False
+    for i in range(row.shape[0]):
+        rate = max(rate, row[i, ROW.CTL_RATE_HZ])
+        if int(row[i, ROW.SIM_SENS_PRESET]) != sensors.SENS_NONE:
+            sensing = True
+            rows = max(rows, sensors.delay_steps(row[i]))
+    return rate, rows, sensing
 
 
 # ----------------------------------------------------------------------------------------------
@@ -666,10 +718,17 @@ class Fleet:
         self.out = np.zeros((self.x.shape[0], OUT.size))
         self.buf = np.empty((self.x.shape[0], 0, BUF.size))
 
-    def delay_buffer(self) -> np.ndarray:
-        """The vehicles' measurement delay buffers (N, rows, BUF.size): as many rows as the longest delay
-        needs (none without delay, so a large batch pays nothing); made anew, empty, when that changes."""
-        rows = sensors.buffer_rows(self.row)
+    def delay_buffer(self) -> np.ndarray | None:
+        """The vehicles' measurement delay buffers (N, rows, BUF.size), or None when no vehicle has its
+        sensors on (the kernel compiled without sensors runs)."""
+        _, rows, sensing = _scan_rows(self.row)
+        return self._delay_buffer(rows, sensing)
+
+    def _delay_buffer(self, rows: int, sensing: bool) -> np.ndarray | None:
+        """``delay_buffer`` from ``_scan_rows``: as many rows as the longest delay needs (none without
+        delay, so a large batch pays nothing); made anew, empty, when that changes."""
+        if not sensing:
+            return None
         if self.buf.shape[1] != rows:
             self.buf = np.zeros((self.n, rows, BUF.size))
             self.buf[:, :, BUF.stamp] = -1.0  # no measurement yet
@@ -701,7 +760,7 @@ class Fleet:
             rows = int(math.floor(duration_s * log_hz + 1e-9)) + (0 if _ends_on_sample(duration_s, log_hz) else 1)
             log = np.full((self.n, rows, OUT.size), np.nan)
         else:
-            log = np.empty((0, 0, _OUT_WIDTH))
+            log = np.empty((self.n, 0, _OUT_WIDTH))
         out = self.out if keep_out else np.empty((0, log.shape[2]))
         fn = _advance_parallel if self.n >= PARALLEL_MIN_VEHICLES else _advance_serial
         fn(self.x, self.c, self.row, self.pinv, sp, float(self.t if sp_t0 is None else sp_t0), float(sp_dt),
@@ -715,9 +774,11 @@ class Fleet:
         sp = np.ascontiguousarray(setpoints, dtype=float)
         if sp.shape != (self.n, SETPOINT.size):
             raise ValueError(f"setpoints need shape ({self.n}, {SETPOINT.size}), got {sp.shape}")
-        work = self.n * duration_s * float(np.max(self.row[:, ROW.CTL_RATE_HZ]))
+        rate, rows, sensing = _scan_rows(self.row)
+        work = self.n * duration_s * rate
         fn = _advance_each_parallel if work >= PARALLEL_MIN_VEHICLE_STEPS else _advance_each_serial
-        fn(self.x, self.c, self.row, self.pinv, sp, float(self.t), float(duration_s), self.out, self.delay_buffer())
+        fn(self.x, self.c, self.row, self.pinv, sp, float(self.t), float(duration_s), self.out,
+           self._delay_buffer(rows, sensing))
         self.t += duration_s
 
 
