@@ -176,6 +176,12 @@ def test_heartbeats_of_many_vehicles_each_show_its_own_state(rows):
                 ref.seq = (ref.seq + 1) % 256
         assert [p.hex() for p in packed.packets[k]] == [p.hex() for p in want]
     assert packed.packets[1][0] != packed.packets[0][0]   # the states differ on the wire
+    # the same from the vehicles' own contexts, gathered as a swarm gathers them
+    mav = links(False)[1]
+    again = be.pack(rows[:3], [be.Job(mav, k, ("HEARTBEAT", "HOME_POSITION")) for k in range(3)],
+                    be.RowContext.of_vehicles([be.RowContext(homes[k], MOTOR_MAX, armed=a, custom_mode=m, system_status=st)
+                                                for k, (a, m, st) in enumerate(states)]))
+    assert again.packets == packed.packets
 
 
 def test_status_streams_of_many_vehicles_equal_pymavlink_built_message_by_message(rows):

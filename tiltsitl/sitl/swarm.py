@@ -478,14 +478,8 @@ class Swarm:
             owners.append((ap, len(j)))
         if not jobs:
             return
-        per_row = (lambda get: np.array([get(c) for c in contexts]))   # each row about its own vehicle
-        home = telemetry.Home(per_row(lambda c: c.home.lat_deg), per_row(lambda c: c.home.lon_deg),
-                              per_row(lambda c: c.home.alt_m))
-        first = contexts[0]
-        values = {name: per_row(lambda c, name=name: c.values[name]) for name in first.values}
-        packed = batch_encoder.pack(np.stack(rows), [job for _, job in jobs], batch_encoder.RowContext(
-            home, first.motor_max_rad_s, first.gravity_m_s2, per_row(lambda c: c.armed),
-            per_row(lambda c: c.custom_mode), per_row(lambda c: c.system_status), values), BATCHED_STREAMS)
+        packed = batch_encoder.pack(np.stack(rows), [job for _, job in jobs],
+                                    batch_encoder.RowContext.of_vehicles(contexts), BATCHED_STREAMS)
         start = 0
         for ap, k in owners:   # each vehicle's share, its failures counted on it
             part = batch_encoder.Packed(packed.packets[start:start + k])

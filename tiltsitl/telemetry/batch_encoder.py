@@ -81,6 +81,18 @@ class RowContext:
         return any(np.ndim(v) > 0 for v in (h.lat_deg, h.lon_deg, h.alt_m, self.armed, self.custom_mode,
                                             self.system_status, *self.values.values()))
 
+    @classmethod
+    def of_vehicles(cls, contexts: list["RowContext"]) -> "RowContext":
+        """One context for rows of many vehicles, row k framed with ``contexts[k]`` (each a vehicle's own,
+        of scalars; the top motor speed and gravity the first's: one airframe)."""
+        column = (lambda get: np.array([get(c) for c in contexts]))   # noqa: E731
+        first = contexts[0]
+        home = telemetry.Home(column(lambda c: c.home.lat_deg), column(lambda c: c.home.lon_deg),
+                              column(lambda c: c.home.alt_m))
+        return cls(home, first.motor_max_rad_s, first.gravity_m_s2, column(lambda c: c.armed),
+                   column(lambda c: c.custom_mode), column(lambda c: c.system_status),
+                   {name: column(lambda c, name=name: c.values[name]) for name in first.values})
+
     def of_rows(self, index: np.ndarray) -> "RowContext":
         """The context of rows ``index`` (its per-row values taken there)."""
         pick = (lambda v: np.asarray(v)[index] if np.ndim(v) > 0 else v)
