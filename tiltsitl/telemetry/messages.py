@@ -353,9 +353,11 @@ DEFAULT_RATE_HZ: dict[str, float] = {
 }
 
 
-def stream_messages(name: str, out, time_boot_ms: int, time_usec: int, ctx: StreamContext) -> list:
-    """The messages of stream ``name`` (one of STREAMED) for ONE OUT row: what the SITL sends."""
-    spec = STREAMS[name]
+def stream_messages(name: str, out, time_boot_ms: int, time_usec: int, ctx: StreamContext,
+                    specs: Mapping[str, StreamSpec] = STREAMS) -> list:
+    """The messages of stream ``name`` (one of ``specs``: STREAMED, or a table that adds streams reading
+    ``ctx.values``) for ONE OUT row: what the SITL sends."""
+    spec = specs[name]
     fields = spec.fields(_row(out), time_boot_ms, time_usec, ctx)
     return [message_from_fields(spec.cls, fields, i) for i in range(spec.per_row)]
 

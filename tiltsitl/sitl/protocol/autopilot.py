@@ -126,15 +126,11 @@ class Autopilot:
             **NavCommands(self).commands,
         }
         # the vehicle's status streams (the OUT-row streams are telemetry.STREAMS, shared with the headless log)
+        # the streams that are not in BATCHED (their one-message builders)
         self._status_builders: dict[str, Callable[[int, int], list]] = {
-            "SYS_STATUS": lambda ms, us: [messages.sys_status(
-                self.decode_errors, self.link_health.drop_rate_comm, motor_outputs_healthy=self.actuators.healthy,
-                signing_dropped=self.signing.total_dropped if self.signing else 0)],
-            "EXTENDED_SYS_STATE": lambda ms, us: [messages.extended_sys_state(self.vehicle.landed_state)],
-            "SYSTEM_TIME": lambda ms, us: [messages.system_time(round(self.start_unix_s * 1e6) + us, ms)],
             "MISSION_CURRENT": lambda ms, us: self.missions.current_messages(),
         }
-        missing = set(streams.NAMES) - set(telemetry.STREAMS) - set(self._status_builders)
+        missing = set(streams.NAMES) - set(BATCHED) - set(self._status_builders)
         if missing:
             raise RuntimeError(f"no builder for the streams {sorted(missing)}")
         self._sync()
@@ -478,13 +474,13 @@ class Autopilot:
     def _stream_context(self) -> telemetry.StreamContext:
         v = self.vehicle
         return telemetry.StreamContext(self.home, self._motor_max_rad_s, self._gravity_m_s2, v.armed, v.mode,
-                                       v.system_status)
+                                       v.system_status, self._status_values())
 
     def _build(self, name: str, ctx: telemetry.StreamContext | None = None) -> list:
         t = float(self._out[OUT.time_s])
         ms, us = round(t * 1e3), round(t * 1e6)
-        if name in telemetry.STREAMS:
-            return telemetry.stream_messages(name, self._out, ms, us, ctx or self._stream_context())
+        if name in BATCHED:
+            return telemetry.stream_messages(name, self._out, ms, us, ctx or self._stream_context(), BATCHED)
         return self._status_builders[name](ms, us)
 
     def _send_telemetry(self) -> None:
@@ -531,13 +527,14 @@ class Autopilot:
         framed in the logic step that took them, so the state now is theirs)."""
         v = self.vehicle
         return batch_encoder.RowContext(self.home, self._motor_max_rad_s, self._gravity_m_s2, v.armed, v.mode,
-                                        v.system_status, dict(zip(messages.STATUS_VALUES, self._status_values())))
+                                        v.system_status, self._status_values())
 
-    def _status_values(self) -> tuple:
-        """What the status streams show now, in ``replies.STATUS_VALUES`` order."""
-        return (self.decode_errors, self.link_health.drop_rate_comm, self.actuators.healthy,
-                self.signing.total_dropped if self.signing else 0, self.vehicle.landed_state,
-                round(self.start_unix_s * 1e6))
+    def _status_values(self) -> dict:
+        """What the status streams show now (``replies.STATUS_VALUES``, by name)."""
+        return dict(zip(messages.STATUS_VALUES, (
+            self.decode_errors, self.link_health.drop_rate_comm, self.actuators.healthy,
+            self.signing.total_dropped if self.signing else 0, self.vehicle.landed_state,
+            round(self.start_unix_s * 1e6))))
 
     def flush_rows(self) -> None:
         """The OUT-row streams due since the last flush, framed in one pass onto their channels."""

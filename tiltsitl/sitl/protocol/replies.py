@@ -83,23 +83,6 @@ def system_time_fields(n: int, time_unix_usec, time_boot_ms) -> dict[str, np.nda
             "time_boot_ms": np.broadcast_to(np.asarray(time_boot_ms, dtype=np.int64), (n,))}
 
 
-def sys_status(decode_errors: int, drop_rate_comm: int = 0, *, motor_outputs_healthy: bool = True,
-               signing_dropped: int = 0) -> mavlink.MAVLink_sys_status_message:
-    """One SYS_STATUS (``sys_status_fields``)."""
-    return telemetry.message_from_fields(mavlink.MAVLink_sys_status_message, sys_status_fields(
-        1, decode_errors, drop_rate_comm, motor_outputs_healthy, signing_dropped))
-
-
-def extended_sys_state(landed_state: int) -> mavlink.MAVLink_extended_sys_state_message:
-    return telemetry.message_from_fields(mavlink.MAVLink_extended_sys_state_message,
-                                         extended_sys_state_fields(1, landed_state))
-
-
-def system_time(time_unix_usec: int, time_boot_ms: int) -> mavlink.MAVLink_system_time_message:
-    return telemetry.message_from_fields(mavlink.MAVLink_system_time_message,
-                                         system_time_fields(1, time_unix_usec, time_boot_ms))
-
-
 # What the status streams read from ``RowContext.values`` (each row's vehicle: ``Autopilot.row_context``).
 STATUS_VALUES = ("decode_errors", "drop_rate_comm", "motor_outputs_healthy", "signing_dropped", "landed_state",
                  "start_unix_us")
