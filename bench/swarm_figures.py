@@ -166,14 +166,15 @@ def swarm_trial(count: int, speed: float, window_s: float, warmup_s: float = 1.0
     if samples:
         source, sysid, boot_ms, walls, z = (np.concatenate(c) for c in zip(*samples))
         key = source * 256 + sysid
-        for k in np.unique(key):
+        senders = np.unique(key)
+        for k in senders:
             mine = np.flatnonzero(key == k)          # in arrival order
             (w0, t0), (w1, t1) = (walls[mine[0]], boot_ms[mine[0]]), (walls[mine[-1]], boot_ms[mine[-1]])
             if w1 > w0 and t1 > t0:
                 speeds.append((t1 - t0) / 1e3 / (w1 - w0))
                 rates.append((len(mine) - 1) / ((t1 - t0) / 1e3))
             airborne += bool(z[mine[-1]] < -AIRBORNE_M)
-    seen = len(np.unique(key)) if samples else 0
+    seen = len(senders) if samples else 0
     return {"count": count * processes, "processes": processes, "speed": speed, "vehicles_seen": seen, "flying": flying,
             "airborne": airborne,
             "achieved": min(speeds) if speeds else 0.0, "telemetry_hz": min(rates) if rates else 0.0,

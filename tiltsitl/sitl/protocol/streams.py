@@ -84,7 +84,7 @@ class Schedule:
             if nxt <= now:   # behind: on to the first slot of the grid after t
                 nxt += (math.floor((now - nxt) / iv) + 1) * iv
             nexts[name] = nxt
-        self.next_due_s = min(nexts[name] for name, _ in self._on) if self._on else math.inf
+        self._refresh_next_due()
         return names
 
     def set_interval(self, name: str, interval_s: float | None, now_s: float) -> None:
@@ -104,7 +104,11 @@ class Schedule:
         self.set_interval(name, self.defaults[name], now_s)
 
     def _update_next_due(self) -> None:
-        self._on = [(n, iv) for n in NAMES if (iv := self.interval_s[n]) is not None]   # in NAMES order
+        """After an interval changed: the streams on (in NAMES order), and the next due time."""
+        self._on = [(n, iv) for n in NAMES if (iv := self.interval_s[n]) is not None]
+        self._refresh_next_due()
+
+    def _refresh_next_due(self) -> None:
         self.next_due_s = min((self._next[n] for n, _ in self._on), default=math.inf)
 
 
