@@ -71,7 +71,8 @@ def test_in_a_swarm_only_the_vehicle_asked_for_a_1_khz_stream_runs_its_logic_eve
             ack = [m for m in reader.parse_buffer(gcs.recv(65536)) or [] if m.get_type() == "COMMAND_ACK"]
         assert ack and ack[0].result == mavlink.MAV_RESULT_ACCEPTED and ack[0].get_srcSystem() == 2
         s._step(STEPS)
-        assert [len(t) for t in times] == [STEPS // 20, STEPS, STEPS // 20]
+        # the others, at rest with nobody at their links, look once a second (streams.REST_PERIOD_S)
+        assert [len(t) for t in times] == [1, STEPS, 1]
     finally:
         s.close()
 
@@ -103,10 +104,13 @@ def test_a_swarm_looks_at_its_sockets_every_control_period_below_x10(speed, step
 
 def test_a_swarm_behind_the_wall_clock_catches_up_in_one_cycle_but_not_past_the_logic():
     """Asked for the periods it is behind, a cycle holds them in one call of the core, up to the first
-    vehicle whose logic is due: the logic still runs at its own instants (every 50 Hz period here)."""
+    vehicle whose logic is due: the logic still runs at its own instants (every 50 Hz period here: armed)."""
     s = make_swarm(2, 1.0)
     try:
         s._step(1)
+        for ap in s.autopilots:
+            ap.vehicle.arm(s.fleet.t, force=True)
+        s._next_logic[:] = s.fleet.t   # as a packet that arms it would (Swarm._receive)
         period = round(s.rate_hz * swarm.LOGIC_PERIOD_S)
         held = []
         for _ in range(60):
@@ -121,6 +125,66 @@ def test_a_swarm_behind_the_wall_clock_catches_up_in_one_cycle_but_not_past_the_
         assert all((k * period + 1) in boundaries for k in range(1, int(boundaries[-1]) // period))
     finally:
         s.close()
+
+
+def test_a_vehicle_at_rest_runs_its_logic_only_for_its_telemetry_and_once_after_a_packet():
+    """Every link at 5 Hz: vehicle 1 (disarmed on the ground) runs its logic 5 times a simulated second,
+    vehicle 2 (armed, on the ground: its land detector and COM_DISARM_PRFLT timer run) 50 times; a
+    packet to vehicle 1 is seen at the next 50 Hz instant; armed over the wire it keeps the 50 Hz floor,
+    and its preflight timer disarms it on time (to the floor's 20 ms)."""
+    off = swarm.free_port_offset(2)
+    cfg = swarm.configure(Namespace(count=2, endpoint=[], log=None, sysid=None, speed=1.0, port_offset=off,
+                                    param=["COM_DISARM_PRFLT=1.5"], spawn=None, airframe=None, signing_key=None,
+                                    home=None), {})
+    listener = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)    # a ground station on 14550: the one link
+    listener.bind(("127.0.0.1", swarm.GCS_PORT + off))            # someone listens to
+    s = swarm.Swarm(cfg, core.Fleet.create(airframe.load(), cfg.params))
+    try:
+        s._step(1)
+        t = s.fleet.t
+        for ap in s.autopilots:
+            for ch in ap.channels:
+                for name, interval in ch.schedule.interval_s.items():
+                    if interval is not None:
+                        ch.schedule.set_interval(name, 0.2, t)
+        assert s.autopilots[1].vehicle.arm(t, force=True) == mavlink.MAV_RESULT_ACCEPTED
+        s._next_logic[:] = t
+        times = [counted(ap) for ap in s.autopilots]
+        s._step(STEPS)
+        assert [len(x) for x in times] == [5, STEPS // 20]
+        assert s.autopilots[0].at_rest and not s.autopilots[1].at_rest
+        assert {round(b - a, 6) for a, b in zip(times[0], times[0][1:])} == {0.2}
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as gcs:
+            mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=mavlink.MAV_COMP_ID_MISSIONPLANNER)
+            ping = mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                                                        mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
+            gcs.sendto(ping.pack(mav), ("127.0.0.1", swarm.listen_port(0, off)))
+            s._receive(10.0)
+            arrived = s.fleet.t
+            times[0].clear()
+            s._step(20)
+            assert len(times[0]) == 1 and times[0][0] - arrived <= 0.02 + 1e-9   # seen at the next floor instant
+            s._step(STEPS // 2)
+            assert len(times[0]) <= 1 + 3                                        # then at rest: 5 Hz again
+            arm = mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                                       1, 0, 0, 0, 0, 0, 0)
+            gcs.sendto(arm.pack(mav), ("127.0.0.1", swarm.listen_port(0, off)))
+            s._receive(10.0)
+        armed_at = s.fleet.t
+        assert s.autopilots[0].vehicle.armed
+        times[0].clear()
+        s._step(2 * STEPS)
+        v = s.autopilots[0].vehicle
+        assert not v.armed                                     # COM_DISARM_PRFLT: no takeoff within 1.5 s
+        runs = times[0]
+        gaps = np.diff(runs)
+        last_armed = int(np.argmax(gaps > 0.02 + 1e-6))       # the floor while armed, then at rest again
+        assert (gaps[:last_armed] <= 0.02 + 1e-6).all() and last_armed >= 1.5 * 50 - 2
+        assert 1.5 <= runs[last_armed] - armed_at <= 1.5 + 0.05     # disarmed to the floor's 20 ms
+        assert (gaps[last_armed:] >= 0.1).all()
+    finally:
+        s.close()
+        listener.close()
 
 
 def test_a_link_nobody_listens_to_does_not_wake_the_logic():
@@ -140,6 +204,9 @@ def test_a_link_nobody_listens_to_does_not_wake_the_logic():
         gcs_channel.schedule.due(t)   # each sent once now
         # the next message the listener gets is 0.2 s away: the logic floor (20 ms) comes first
         assert ap.next_due_s() > t + 0.1
+        assert ap.at_rest and ap.next_logic_s(t) == pytest.approx(ap.next_due_s())   # disarmed on the ground
+        assert ap.next_logic_s(t, woken=True) == pytest.approx(t + swarm.LOGIC_PERIOD_S)
+        ap.vehicle.arm(t, force=True)
         assert ap.next_logic_s(t) == pytest.approx(t + swarm.LOGIC_PERIOD_S)
         for ch in ap.channels:
             ch.active = True          # someone came to every link: their waiting schedules are due at once

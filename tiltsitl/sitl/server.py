@@ -305,7 +305,9 @@ class Shell:
         waiting = list(dict.fromkeys(busy + ready))
         while waiting and time.monotonic() < deadline:
             waiting = [ep for ep in waiting if self._take_turn(ep, deadline)]
-        if busy or ready:
+        if busy or ready:   # what came is seen at the next floor instant (Autopilot.next_logic_s)
+            t_out = self.fleet.t - 1.0 / self.fleet.row[0, self._rate_col]
+            self._next_logic_s = min(self._next_logic_s, self.autopilot.next_logic_s(t_out, woken=True))
             self._send()
 
     def _take_turn(self, ep: Endpoint, deadline: float) -> bool:

@@ -61,7 +61,9 @@ DEFAULT_SPACING_M = 3.0
 # from the next control period). ``_step`` (the first step, tests) goes by cycles of ``cycle_steps``: one
 # control period below x10 at 1 kHz, those of CYCLE_WALL_S of wall time in a fast run, at most one period
 # of the fast telemetry. Each vehicle's Python logic (modes, failsafes, telemetry) runs only when its next
-# telemetry message is due, at the latest every LOGIC_PERIOD_S; the shared world (collisions, ADSB) too.
+# telemetry message is due, and at the latest every LOGIC_PERIOD_S (a vehicle at rest, disarmed on the
+# ground, to which nothing came: every streams.REST_PERIOD_S, ``Autopilot.next_logic_s``); the shared
+# world (collisions, ADSB) runs with the logic of any vehicle, at most every LOGIC_PERIOD_S.
 CYCLE_WALL_S = 2e-4
 LOGIC_PERIOD_S = streams.LOGIC_PERIOD_S
 TIME_EPS_S = streams.TIME_EPS_S
@@ -520,9 +522,10 @@ class Swarm:
             vehicles = sorted(touched)
             self._dirty[vehicles] = True
             gcs_active = self.gcs.active
-            for i in vehicles:   # a new listener, or a request (SET_MESSAGE_INTERVAL, ...), may have moved a message closer
-                self._mark_listened(i, gcs_active)
-                self._next_logic[i] = min(self._next_logic[i], self.autopilots[i].next_due_s())
+            t_out = self.fleet.t - 1.0 / self.rate_hz
+            for i in vehicles:   # what came is seen at the next floor instant; a new listener, or a request
+                self._mark_listened(i, gcs_active)   # (SET_MESSAGE_INTERVAL, ...), may move a message closer
+                self._next_logic[i] = min(self._next_logic[i], self.autopilots[i].next_logic_s(t_out, woken=True))
             self._send(vehicles)
 
     def _from_gcs(self, data: bytes, peer) -> set[int]:

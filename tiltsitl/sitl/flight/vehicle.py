@@ -155,6 +155,13 @@ class Vehicle:
         return self._out is None or self._out[OUT.on_ground] != 0.0
 
     @property
+    def at_rest(self) -> bool:
+        """Disarmed and held by the ground, not in OFFBOARD (whose setpoint stream is timed): until a
+        packet comes, nothing of the logic can change (no mode progresses, no failsafe or land-detector
+        timer runs), so it need not run between telemetry messages."""
+        return not self.armed and self.landed and self.mode != modes.OFFBOARD
+
+    @property
     def pos_ned_m(self) -> np.ndarray:
         return np.zeros(3) if self._out is None else self._out[_POS]
 

@@ -192,10 +192,19 @@ class Autopilot:
                 due = ch.schedule.next_due_s
         return due
 
-    def next_logic_s(self, now_s: float) -> float:
-        """When ``after_step`` must run next, after it ran at ``now_s`` (the OUT row's time): when the
-        next telemetry message is due, at the latest streams.LOGIC_PERIOD_S on."""
-        return min(now_s + streams.LOGIC_PERIOD_S, self.next_due_s())
+    @property
+    def at_rest(self) -> bool:
+        """The vehicle at rest (``Vehicle.at_rest``) and no mission transfer to time out."""
+        return self.vehicle.at_rest and self.missions.transfer.idle
+
+    def next_logic_s(self, now_s: float, woken: bool = False) -> float:
+        """When ``after_step`` must run next, after it ran at ``now_s`` (the OUT row's time), or after a
+        packet was handled (``woken``): when the next telemetry message is due, and at the latest
+        streams.LOGIC_PERIOD_S on while anything of the logic moves (timers, modes, the land detector)
+        and once after a packet (what it changed is seen, said and streamed in that period); at rest,
+        streams.REST_PERIOD_S on."""
+        floor_s = streams.LOGIC_PERIOD_S if woken or not self.at_rest else streams.REST_PERIOD_S
+        return min(now_s + floor_s, self.next_due_s())
 
     def statustext(self, severity: int, text: str) -> None:
         """Tell every channel and the console. Less severe than CRITICAL, a text said within TEXT_REPEAT_S

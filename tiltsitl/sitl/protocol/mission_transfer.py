@@ -141,6 +141,11 @@ class MissionTransfer:
     def uploading(self) -> bool:
         return self._upload is not None
 
+    @property
+    def idle(self) -> bool:
+        """No upload under way and no ACK to repeat: ``tick`` has nothing to time."""
+        return self._upload is None and self._repeat is None
+
     def handle(self, msg, peer, now_s: float) -> Outcome:
         return self._handlers[msg.get_type()](msg, peer, now_s)
 

@@ -45,6 +45,9 @@ TIME_EPS_S = 1e-9  # float tolerance of "due now" (the schedule, the server and 
 # A vehicle's logic (modes, failsafes, missions, the telemetry due) runs when its next message is due on
 # some link, and at the latest this long after the last time (simulated seconds: the fast rate's period)
 LOGIC_PERIOD_S = 1.0 / telemetry.FAST_RATE_HZ
+# ... and this long at most for a vehicle at rest (``Autopilot.at_rest``), so that a listener that comes
+# to a link (a udpout port nobody listened on) is found: the HEARTBEAT's period
+REST_PERIOD_S = 1.0
 
 
 def link_rates_hz(speed: float) -> dict[str, float]:
