@@ -217,3 +217,25 @@ def test_status_streams_of_many_vehicles_equal_pymavlink_built_message_by_messag
             ref[k].seq = (ref[k].seq + 1) % 256
         assert [p.hex() for p in packed.packets[k]] == [p.hex() for p in want], k
     assert [m.signing.timestamp for m in mavs] == [m.signing.timestamp for m in ref]
+
+
+def test_a_vehicle_asked_no_status_stream_may_leave_its_values_out_of_the_gathered_context(rows):
+    """Three vehicles' contexts gathered as a swarm gathers them; the second is asked only
+    LOCAL_POSITION_NED and brings no status values: every vehicle's bytes equal those framed with every
+    value given (the gap is never read)."""
+    vals = [{"decode_errors": 3 * k, "drop_rate_comm": 10 * k, "motor_outputs_healthy": k != 2, "signing_dropped": k,
+             "landed_state": mavlink.MAV_LANDED_STATE_ON_GROUND, "start_unix_us": 1_700_000_000_000_000 + k}
+            for k in range(3)]
+    names = [("LOCAL_POSITION_NED", "SYS_STATUS", "SYSTEM_TIME"), ("LOCAL_POSITION_NED",),
+             ("SYS_STATUS", "EXTENDED_SYS_STATE")]
+
+    def framed(give_all: bool):
+        contexts = [be.RowContext(T.Home(), MOTOR_MAX, armed=False, custom_mode=modes.HOLD,
+                                  system_status=mavlink.MAV_STATE_STANDBY,
+                                  values=vals[k] if give_all or k != 1 else {}) for k in range(3)]
+        mavs = links(False)
+        return be.pack(rows[:3], [be.Job(mavs[k], k, names[k]) for k in range(3)],
+                       be.RowContext.of_vehicles(contexts), replies.BATCHED_STREAMS).packets
+
+    assert framed(False) == framed(True)
+    assert [len(p) for p in framed(False)] == [3, 1, 2]

@@ -470,12 +470,12 @@ class Swarm:
         rows, jobs, owners, contexts = [], [], [], []
         for i in vehicles:
             ap = self.autopilots[i]
-            r, j = ap.take_rows()
+            r, j, context = ap.take_rows()
             if not j:
                 continue
             first = len(rows)
             rows += r
-            contexts += [ap.row_context] * len(r)
+            contexts += [context] * len(r)
             jobs += [(ch, batch_encoder.Job(job.mav, first + job.row, job.names)) for ch, job in j]
             owners.append((ap, len(j)))
         if not jobs:

@@ -84,14 +84,16 @@ class RowContext:
     @classmethod
     def of_vehicles(cls, contexts: list["RowContext"]) -> "RowContext":
         """One context for rows of many vehicles, row k framed with ``contexts[k]`` (each a vehicle's own,
-        of scalars; the top motor speed and gravity the first's: one airframe)."""
+        of scalars; the top motor speed and gravity the first's: one airframe). A context may leave out
+        ``values`` when its rows are asked no stream that reads them (their column holds 0 there)."""
         column = (lambda get: np.array([get(c) for c in contexts]))   # noqa: E731
         first = contexts[0]
+        names = dict.fromkeys(name for c in contexts for name in c.values)
         home = telemetry.Home(column(lambda c: c.home.lat_deg), column(lambda c: c.home.lon_deg),
                               column(lambda c: c.home.alt_m))
         return cls(home, first.motor_max_rad_s, first.gravity_m_s2, column(lambda c: c.armed),
                    column(lambda c: c.custom_mode), column(lambda c: c.system_status),
-                   {name: column(lambda c, name=name: c.values[name]) for name in first.values})
+                   {name: column(lambda c, name=name: c.values.get(name, 0)) for name in names})
 
     def of_rows(self, index: np.ndarray) -> "RowContext":
         """The context of rows ``index`` (its per-row values taken there)."""
@@ -209,9 +211,9 @@ def pack(rows: np.ndarray, jobs: list[Job], context: RowContext = RowContext(),
                 ends[i] = _sign(frames[i], int(ends[i]), mav.signing)
     blob = tlog.cut_rows(frames, ends)
     offsets = np.concatenate([[0], np.cumsum(ends)]).tolist()
-    packets = result.packets
-    for i, j in enumerate(sorted_owner.tolist()):
-        packets[j].append(blob[offsets[i]:offsets[i + 1]])
+    cut = [blob[a:b] for a, b in zip(offsets, offsets[1:])]
+    bounds = np.searchsorted(sorted_owner, np.arange(len(jobs) + 1)).tolist()   # sending order is by job
+    result.packets = [cut[bounds[j]:bounds[j + 1]] for j in range(len(jobs))]
     return result
 
 

@@ -52,6 +52,7 @@ TEXT_REPEAT_S, TEXT_BURST = 1.0, 10   # STATUSTEXT below CRITICAL: a text once, 
 Reply = tuple[int, list]              # (MAV_RESULT, messages to send after the COMMAND_ACK)
 
 BATCHED = messages.BATCHED_STREAMS   # the streams framed in one pass with the OUT rows (batch_encoder)
+STATUS_NAMES = frozenset(messages.STATUS_STREAMS)
 
 
 class Autopilot:
@@ -62,6 +63,7 @@ class Autopilot:
                  start_unix_s: float, console: Callable[[str], None] = lambda text: None):
         self.fleet = fleet
         self.params = store
+        self._home: tuple[int, telemetry.Home | None] = (-1, None)   # (store.changes, home) of ``home``
         self.vehicle = Vehicle(store)
         af = fleet.airframe
         self.vehicle.weight_n, self.vehicle.gravity_m_s2 = af.mass_kg * af.gravity_m_s2, af.gravity_m_s2
@@ -147,8 +149,12 @@ class Autopilot:
 
     @property
     def home(self) -> telemetry.Home:
-        get = self.params.get
-        return telemetry.Home(get("SIM_HOME_LAT"), get("SIM_HOME_LON"), get("SIM_HOME_ALT"))
+        """SIM_HOME_* (made again only after a parameter changed: telemetry reads it at every row)."""
+        if self._home[0] != self.params.changes:
+            get = self.params.get
+            self._home = (self.params.changes, telemetry.Home(get("SIM_HOME_LAT"), get("SIM_HOME_LON"),
+                                                              get("SIM_HOME_ALT")))
+        return self._home[1]
 
     @property
     def decode_errors(self) -> int:
@@ -523,20 +529,18 @@ class Autopilot:
         if not self.defer_rows:
             self.flush_rows()
 
-    def take_rows(self) -> tuple[list, list[tuple[Channel, batch_encoder.Job]]]:
+    def take_rows(self) -> tuple[list, list[tuple[Channel, batch_encoder.Job]], batch_encoder.RowContext]:
         """The OUT rows and row jobs due since the last take, handed over (a swarm frames many
-        vehicles' together); ``row_context`` says how."""
+        vehicles' together), and how they are framed: this vehicle's home, and its state for the
+        HEARTBEAT (rows are framed in the logic step that took them, so the state now is theirs); the
+        status streams' values only when a job asks for one of them (they cost more than the rest)."""
         rows, jobs = self._rows, self._row_jobs
         self._rows, self._row_jobs = [], []
-        return rows, jobs
-
-    @property
-    def row_context(self) -> batch_encoder.RowContext:
-        """How this vehicle's rows are framed now: its home, and its state for the HEARTBEAT (rows are
-        framed in the logic step that took them, so the state now is theirs)."""
         v = self.vehicle
-        return batch_encoder.RowContext(self.home, self._motor_max_rad_s, self._gravity_m_s2, v.armed, v.mode,
-                                        v.system_status, self._status_values())
+        asked = any(not STATUS_NAMES.isdisjoint(job.names) for _, job in jobs)
+        context = batch_encoder.RowContext(self.home, self._motor_max_rad_s, self._gravity_m_s2, v.armed, v.mode,
+                                           v.system_status, self._status_values() if asked else {})
+        return rows, jobs, context
 
     def _status_values(self) -> dict:
         """What the status streams show now (``replies.STATUS_VALUES``, by name)."""
@@ -547,10 +551,10 @@ class Autopilot:
 
     def flush_rows(self) -> None:
         """The OUT-row streams due since the last flush, framed in one pass onto their channels."""
-        rows, jobs = self.take_rows()
+        rows, jobs, context = self.take_rows()
         if not jobs:
             return
-        self.rows_sent(batch_encoder.pack(np.stack(rows), [job for _, job in jobs], self.row_context, BATCHED), jobs)
+        self.rows_sent(batch_encoder.pack(np.stack(rows), [job for _, job in jobs], context, BATCHED), jobs)
 
     def rows_sent(self, packed: batch_encoder.Packed, jobs: list[tuple[Channel, batch_encoder.Job]]) -> None:
         """Put the packets of ``jobs`` (framed as ``packed``) on their channels; count what failed."""

@@ -41,6 +41,7 @@ class ParamStore:
         self.shell = {p.name: float(p.default) for p in PARAMS if not p.in_row}
         # the row's parameters: name -> (column, scale); ``get`` runs many times a step, in every vehicle
         self._in_row = {p.name: (getattr(ROW, p.name), p.scale) for p in PARAMS if p.in_row}
+        self.changes = 0   # ``set`` calls that took effect (what is derived from the values is made again)
         for name, value in (overrides or {}).items():
             p = lookup(name)
             if not p.in_row:
@@ -60,6 +61,7 @@ class ParamStore:
         v = p.check(value)
         if not p.in_row:
             self.shell[p.name] = v
+            self.changes += 1
             return p.name
         col = getattr(ROW, p.name)
         candidate = self.row.copy()
@@ -69,6 +71,7 @@ class ParamStore:
             check(candidate)
         sensors.check(candidate)  # a delay the buffer cannot hold, an estimator gain that overshoots
         self.row[col] = candidate[col]
+        self.changes += 1
         return p.name
 
 

@@ -83,7 +83,7 @@ def system_time_fields(n: int, time_unix_usec, time_boot_ms) -> dict[str, np.nda
             "time_boot_ms": np.broadcast_to(np.asarray(time_boot_ms, dtype=np.int64), (n,))}
 
 
-# What the status streams read from ``RowContext.values`` (each row's vehicle: ``Autopilot.row_context``).
+# What the status streams read from ``RowContext.values`` (each row's vehicle: ``Autopilot.take_rows``).
 STATUS_VALUES = ("decode_errors", "drop_rate_comm", "motor_outputs_healthy", "signing_dropped", "landed_state",
                  "start_unix_us")
 # The status streams as the batch encoder frames them, after the OUT-row streams (MISSION_CURRENT, with
