@@ -10,7 +10,7 @@ from sitl_support import one_row_messages
 from tiltsitl import core
 from tiltsitl.base import airframe, math3d
 from tiltsitl.base.layout import OUT
-from tiltsitl.mavlink import modes
+from tiltsitl.mavlink import modes, wire
 from tiltsitl.sitl.protocol import replies
 from tiltsitl.telemetry import batch_encoder as be
 from tiltsitl.telemetry import messages as T
@@ -239,3 +239,22 @@ def test_a_vehicle_asked_no_status_stream_may_leave_its_values_out_of_the_gather
 
     assert framed(False) == framed(True)
     assert [len(p) for p in framed(False)] == [3, 1, 2]
+
+
+def test_mission_current_of_many_vehicles_with_its_extension_ids_equals_the_message_packed_alone(rows):
+    """MISSION_CURRENT (plan ids in its extension fields) of three vehicles framed in one pass: each
+    packet equals the one message packed by itself, and pymavlink's parser reads its base fields back."""
+    values = [{"seq": k, "total": 3 + k, "mission_state": mavlink.MISSION_STATE_ACTIVE, "mission_mode": k % 2,
+               "mission_id": 0x01020304 * k, "fence_id": 7 * k, "rally_points_id": 0} for k in range(3)]
+    assert set(replies.STATUS_VALUES) >= set(values[0])
+    contexts = [be.RowContext(T.Home(), MOTOR_MAX, armed=False, custom_mode=modes.HOLD,
+                              system_status=mavlink.MAV_STATE_STANDBY, values=v) for v in values]
+    mavs, ref = links(True), links(True)
+    packed = be.pack(rows[:3], [be.Job(mavs[k], k, ("MISSION_CURRENT",)) for k in range(3)],
+                     be.RowContext.of_vehicles(contexts), replies.BATCHED_STREAMS)
+    reader = mavlink.MAVLink(None)
+    for k, v in enumerate(values):
+        assert packed.packets[k] == [wire.MissionCurrent(**v).pack(ref[k])]
+        msg = reader.parse_char(packed.packets[k][0])
+        assert (msg.seq, msg.total, msg.mission_state, msg.mission_mode) == (k, 3 + k, v["mission_state"], k % 2)
+        assert wire.extension_ids(msg, 6, 3) == (v["mission_id"], v["fence_id"], 0)

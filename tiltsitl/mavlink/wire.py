@@ -136,7 +136,16 @@ class MissionAck(mavlink.MAVLink_mission_ack_message):
 
 
 class MissionCurrent(mavlink.MAVLink_mission_current_message):
-    """MISSION_CURRENT with the ids of the plans on board (mission_id, fence_id, rally_points_id)."""
+    """MISSION_CURRENT with the ids of the plans on board (mission_id, fence_id, rally_points_id). Its
+    layout (``fieldnames``, ``unpacker``) names the extension fields too, so the batch encoder frames it
+    as it frames any message of the dialect."""
+
+    _BASE = mavlink.MAVLink_mission_current_message
+    IDS = ("mission_id", "fence_id", "rally_points_id")
+    fieldnames = [*_BASE.fieldnames, *IDS]
+    ordered_fieldnames = [*_BASE.ordered_fieldnames, *IDS]
+    array_lengths = [*_BASE.array_lengths, 0, 0, 0]
+    unpacker = struct.Struct(_BASE.unpacker.format + "III")
 
     def __init__(self, seq: int, total: int, mission_state: int, mission_mode: int, mission_id: int = 0,
                  fence_id: int = 0, rally_points_id: int = 0):
@@ -144,9 +153,8 @@ class MissionCurrent(mavlink.MAVLink_mission_current_message):
         self.mission_id, self.fence_id, self.rally_points_id = mission_id, fence_id, rally_points_id
 
     def pack(self, mav, force_mavlink1: bool = False) -> bytes:
-        payload = self.unpacker.pack(self.seq, self.total, self.mission_state, self.mission_mode)
-        ids = b"".join(EXTENSION_IDS.pack(i) for i in (self.mission_id, self.fence_id, self.rally_points_id))
-        return self._pack(mav, self.crc_extra, payload + ids, force_mavlink1)
+        payload = self.unpacker.pack(*(getattr(self, name) for name in self.ordered_fieldnames))
+        return self._pack(mav, self.crc_extra, payload, force_mavlink1)
 
 
 # SET_ATTITUDE_TARGET's thrust_body (float[3], after the 39 bytes of the base payload) and the type_mask

@@ -127,12 +127,7 @@ class Autopilot:
             **self.missions.commands,
             **NavCommands(self).commands,
         }
-        # the vehicle's status streams (the OUT-row streams are telemetry.STREAMS, shared with the headless log)
-        # the streams that are not in BATCHED (their one-message builders)
-        self._status_builders: dict[str, Callable[[int, int], list]] = {
-            "MISSION_CURRENT": lambda ms, us: self.missions.current_messages(),
-        }
-        missing = set(streams.NAMES) - set(BATCHED) - set(self._status_builders)
+        missing = set(streams.NAMES) - set(BATCHED)
         if missing:
             raise RuntimeError(f"no builder for the streams {sorted(missing)}")
         self._sync()
@@ -491,50 +486,36 @@ class Autopilot:
         return telemetry.StreamContext(self.home, self._motor_max_rad_s, self._gravity_m_s2, v.armed, v.mode,
                                        v.system_status, self._status_values())
 
-    def _build(self, name: str, ctx: telemetry.StreamContext | None = None) -> list:
+    def _build(self, name: str) -> list:
+        """Stream ``name``'s messages of the OUT row now (one asked by REQUEST_MESSAGE)."""
         t = float(self._out[OUT.time_s])
-        ms, us = round(t * 1e3), round(t * 1e6)
-        if name in BATCHED:
-            return telemetry.stream_messages(name, self._out, ms, us, ctx or self._stream_context(), BATCHED)
-        return self._status_builders[name](ms, us)
+        return telemetry.stream_messages(name, self._out, round(t * 1e3), round(t * 1e6), self._stream_context(),
+                                         BATCHED)
 
     def _send_telemetry(self) -> None:
         t = float(self._out[OUT.time_s])  # the time of the state being sent (the last step's start)
-        built: dict[str, list] = {}
-        ctx = None
         jobs = self._row_jobs
         row = len(self._rows)
         for ch in self.channels:
             if not ch.active:   # nobody there: its schedule waits, and resumes in phase (Schedule.due)
                 continue
             names = ch.schedule.due(t)
-            of_row = tuple(name for name in names if name in BATCHED)
-            if of_row:  # framed for every channel at once, after the others (batch_encoder)
-                jobs.append((ch, batch_encoder.Job(ch.packer.mav, row, of_row)))
-            for name in names:
-                if name in BATCHED:
-                    continue
-                try:
-                    msgs = built.get(name)
-                    if msgs is None:
-                        ctx = ctx or self._stream_context()
-                        msgs = built[name] = self._build(name, ctx)
-                    for m in msgs:
-                        ch.send(m)
-                except Exception:  # noqa: BLE001 - a state no message can carry (NaN, far away)
-                    built[name] = []
-                    self._telemetry_failed(name)
+            if names:  # framed for every channel at once (batch_encoder)
+                jobs.append((ch, batch_encoder.Job(ch.packer.mav, row, tuple(names))))
         if jobs and jobs[-1][1].row == row:  # a row was asked for at this step
             self._rows.append(self._out.copy())
         if not self.defer_rows:
             self.flush_rows()
 
-    def take_rows(self) -> tuple[list, list[tuple[Channel, batch_encoder.Job]], batch_encoder.RowContext]:
+    def take_rows(self) -> tuple[list, list[tuple[Channel, batch_encoder.Job]], batch_encoder.RowContext | None]:
         """The OUT rows and row jobs due since the last take, handed over (a swarm frames many
-        vehicles' together), and how they are framed: this vehicle's home, and its state for the
-        HEARTBEAT (rows are framed in the logic step that took them, so the state now is theirs); the
-        status streams' values only when a job asks for one of them (they cost more than the rest)."""
+        vehicles' together), and how they are framed (None when there is nothing): this vehicle's home,
+        and its state for the HEARTBEAT (rows are framed in the logic step that took them, so the state
+        now is theirs); the status streams' values only when a job asks for one of them (they cost more
+        than the rest)."""
         rows, jobs = self._rows, self._row_jobs
+        if not jobs:
+            return rows, jobs, None
         self._rows, self._row_jobs = [], []
         v = self.vehicle
         asked = any(not STATUS_NAMES.isdisjoint(job.names) for _, job in jobs)
@@ -544,10 +525,11 @@ class Autopilot:
 
     def _status_values(self) -> dict:
         """What the status streams show now (``replies.STATUS_VALUES``, by name)."""
-        return dict(zip(messages.STATUS_VALUES, (
-            self.decode_errors, self.link_health.drop_rate_comm, self.actuators.healthy,
-            self.signing.total_dropped if self.signing else 0, self.vehicle.landed_state,
-            round(self.start_unix_s * 1e6))))
+        return {"decode_errors": self.decode_errors, "drop_rate_comm": self.link_health.drop_rate_comm,
+                "motor_outputs_healthy": self.actuators.healthy,
+                "signing_dropped": self.signing.total_dropped if self.signing else 0,
+                "landed_state": self.vehicle.landed_state, "start_unix_us": round(self.start_unix_s * 1e6),
+                **self.missions.current_values()}
 
     def flush_rows(self) -> None:
         """The OUT-row streams due since the last flush, framed in one pass onto their channels."""

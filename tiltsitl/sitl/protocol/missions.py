@@ -12,8 +12,8 @@ Commands (COMMAND_LONG / COMMAND_INT):
 * MAV_CMD_NAV_RETURN_TO_LAUNCH: AUTO.RTL.
 
 MISSION_CURRENT carries seq, total, mission_state (MISSION_STATE_*), mission_mode (1 in AUTO.MISSION)
-and the opaque ids of the three plans (``wire.MissionCurrent``); it is streamed at 1 Hz and sent at
-once when the current item changes.
+and the opaque ids of the three plans (``wire.MissionCurrent``); it is streamed at 1 Hz (framed with the
+other status streams, from ``current_values``) and sent at once when the current item changes.
 """
 
 from __future__ import annotations
@@ -106,12 +106,16 @@ class MissionService:
 
     # --- current item ---------------------------------------------------------------------------------
 
-    def current_messages(self) -> list:
+    def current_values(self) -> dict[str, int]:
+        """MISSION_CURRENT's fields now, by name (the stream's values, ``replies.STATUS_STREAMS``)."""
         m, plans = self.mission, self.transfer.plans
-        in_mission = 1 if self.ap.vehicle.mode == modes.MISSION else 0
-        seq = min(m.current, max(len(m.items) - 1, 0))
-        return [wire.MissionCurrent(seq, len(m.items), m.state, in_mission, plans[mp.MISSION].opaque_id,
-                                    plans[mp.FENCE].opaque_id, plans[mp.RALLY].opaque_id)]
+        return {"seq": min(m.current, max(len(m.items) - 1, 0)), "total": len(m.items), "mission_state": m.state,
+                "mission_mode": 1 if self.ap.vehicle.mode == modes.MISSION else 0,
+                "mission_id": plans[mp.MISSION].opaque_id, "fence_id": plans[mp.FENCE].opaque_id,
+                "rally_points_id": plans[mp.RALLY].opaque_id}
+
+    def current_messages(self) -> list:
+        return [wire.MissionCurrent(**self.current_values())]
 
     def _on_set_current(self, msg, ch) -> None:
         if not self.mission.set_current(int(msg.seq)):

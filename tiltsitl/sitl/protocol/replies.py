@@ -14,6 +14,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl import __version__
+from tiltsitl.mavlink import wire
 from tiltsitl.mavlink.wire import STATUSTEXT_CHARS
 from tiltsitl.sitl.protocol.health import CENTI_PERCENT
 from tiltsitl.telemetry import messages as telemetry
@@ -85,9 +86,8 @@ def system_time_fields(n: int, time_unix_usec, time_boot_ms) -> dict[str, np.nda
 
 # What the status streams read from ``RowContext.values`` (each row's vehicle: ``Autopilot.take_rows``).
 STATUS_VALUES = ("decode_errors", "drop_rate_comm", "motor_outputs_healthy", "signing_dropped", "landed_state",
-                 "start_unix_us")
-# The status streams as the batch encoder frames them, after the OUT-row streams (MISSION_CURRENT, with
-# its extension ids, stays with its one-message builder)
+                 "start_unix_us", *wire.MissionCurrent.ordered_fieldnames)   # MISSION_CURRENT's: by its field names
+# The status streams as the batch encoder frames them, after the OUT-row streams
 STATUS_STREAMS: dict[str, telemetry.StreamSpec] = {
     "SYS_STATUS": telemetry.StreamSpec(mavlink.MAVLink_sys_status_message, lambda r, ms, us, c: sys_status_fields(
         len(r), c.values["decode_errors"], c.values["drop_rate_comm"], c.values["motor_outputs_healthy"],
@@ -97,6 +97,9 @@ STATUS_STREAMS: dict[str, telemetry.StreamSpec] = {
                                                    len(r), c.values["landed_state"])),
     "SYSTEM_TIME": telemetry.StreamSpec(mavlink.MAVLink_system_time_message, lambda r, ms, us, c: system_time_fields(
         len(r), np.asarray(c.values["start_unix_us"], dtype=np.int64) + us, ms)),
+    "MISSION_CURRENT": telemetry.StreamSpec(wire.MissionCurrent, lambda r, ms, us, c: {
+        name: np.broadcast_to(np.asarray(c.values[name], dtype=np.int64), (len(r),))
+        for name in wire.MissionCurrent.ordered_fieldnames}),
 }
 BATCHED_STREAMS: dict[str, telemetry.StreamSpec] = {**telemetry.STREAMS, **STATUS_STREAMS}
 
