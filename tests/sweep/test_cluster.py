@@ -28,6 +28,7 @@ pytestmark = pytest.mark.slow(50)  # about 50 s on an idle machine: started earl
 BIN = Path(sys.executable).parent
 START_DEADLINE_S = 90.0   # a scheduler and its workers up (importing dask and numba on a shared machine)
 SWEEP_DEADLINE_S = 300.0
+CHUNK_KEY = "tiltsitl-chunk-"   # the sweep's task keys: tiltsitl-chunk-ID-TOKEN (sweep/cluster.py)
 
 
 
@@ -172,7 +173,8 @@ def test_a_worker_killed_mid_sweep_costs_only_its_chunks(tmp_path, two_workers):
     try:
         with distributed.Client(two_workers.address, timeout=30) as client:
             addr = Cluster.names(client)[f"victim-{tmp_path.name}"]
-            held = _wait(lambda: client.processing(workers=[addr])[addr], SWEEP_DEADLINE_S,
+            held = _wait(lambda: [key for key in client.processing(workers=[addr])[addr]    # (not the sweep's
+                                  if str(key).startswith(CHUNK_KEY)], SWEEP_DEADLINE_S,     # probe of the workers)
                          "the victim holding a chunk")
             victim.send_signal(signal.SIGKILL)
             victim.wait(timeout=20)
@@ -182,7 +184,7 @@ def test_a_worker_killed_mid_sweep_costs_only_its_chunks(tmp_path, two_workers):
             proc.kill()
     assert victim.returncode == -signal.SIGKILL
     assert proc.returncode == 0, stderr
-    held_chunks = {int(key.split("-")[2]) for key in held}
+    held_chunks = {int(str(key)[len(CHUNK_KEY):].split("-")[0]) for key in held}
     assert held_chunks and held_chunks <= parts.finished_chunks(out)  # run again elsewhere
     assert len(parts.finished_chunks(out)) == 96 // 8
     same_bytes(tmp_path / "here", out)
