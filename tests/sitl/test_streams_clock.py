@@ -116,3 +116,20 @@ def test_a_schedule_not_looked_at_resumes_on_its_own_grid():
     assert s.next_due_s == pytest.approx(3.72)
     assert s.due(3.719) == [] and s.due(3.72) == ["LOCAL_POSITION_NED"] and s.due(3.74) == ["LOCAL_POSITION_NED"]
     assert s.due(4.0) == ["HEARTBEAT", "LOCAL_POSITION_NED"]
+
+
+def test_the_next_due_time_is_the_soonest_slot_of_the_streams_on_after_any_look():
+    """Against the streams' own next slots, after looks at random times (some behind, some early) and
+    interval changes: ``next_due_s`` is their minimum, and nothing is due before it."""
+    import random
+    rng = random.Random(7)
+    sched = streams.Schedule(streams.link_rates_hz(1.0))
+    t = 0.0
+    for k in range(300):
+        t += rng.choice([1e-3, 7e-3, 0.02, 0.35, 1.7])
+        if k % 37 == 0:
+            sched.set_interval(rng.choice(streams.NAMES), rng.choice([None, 0.05, 0.3]), t)
+        sched.due(t)
+        on = [sched._next[n] for n in streams.NAMES if sched.interval_s[n] is not None]
+        assert sched.next_due_s == min(on)
+        assert sched.due(sched.next_due_s - 1e-6) == []

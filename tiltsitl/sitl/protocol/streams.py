@@ -78,16 +78,18 @@ class Schedule:
             return []
         names = []
         nexts = self._next
+        soonest = math.inf   # the next due time, found in the same pass (``_refresh_next_due``)
         for name, iv in self._on:
             nxt = nexts[name]
-            if now < nxt:
-                continue
-            names.append(name)
-            nxt += iv
-            if nxt <= now:   # behind: on to the first slot of the grid after t
-                nxt += (math.floor((now - nxt) / iv) + 1) * iv
-            nexts[name] = nxt
-        self._refresh_next_due()
+            if now >= nxt:
+                names.append(name)
+                nxt += iv
+                if nxt <= now:   # behind: on to the first slot of the grid after t
+                    nxt += (math.floor((now - nxt) / iv) + 1) * iv
+                nexts[name] = nxt
+            if nxt < soonest:
+                soonest = nxt
+        self.next_due_s = soonest
         return names
 
     def set_interval(self, name: str, interval_s: float | None, now_s: float) -> None:
