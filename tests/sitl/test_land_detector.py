@@ -126,3 +126,22 @@ def test_com_disarm_land_zero_or_negative_keeps_it_armed_on_the_ground(value):
     assert b.vehicle.landed and b.vehicle.land_detector.landed and b.vehicle.armed
     assert b.vehicle.landed_state == C.MAV_LANDED_STATE_ON_GROUND and b.vehicle.mode == modes.LAND
     assert f"Landing complete, armed on the ground (COM_DISARM_LAND {value:g}: no auto-disarm)" in b.texts()
+
+
+def test_thresholds_read_from_the_store_follow_a_parameter_set_and_a_plain_store_is_read_every_time():
+    """``params.Derived`` (the land detector's thresholds): a ParamStore's value once set is the one read
+    next; a store with no change count (a dict's get) is read again at every look."""
+    import numpy as np
+
+    from tiltsitl.base.params import ROW, Derived
+    from tiltsitl.sitl.protocol.params import ParamStore
+    store = ParamStore(np.zeros(ROW.size))
+    limits = Derived(store, ("LNDMC_TRIG_TIME", "COM_DISARM_LAND"))
+    assert limits.values() == (1.0, 2.0)
+    store.set("lndmc_trig_time", 3.5)
+    assert limits.values() == (3.5, 2.0)
+    plain = {"LNDMC_TRIG_TIME": 1.0, "COM_DISARM_LAND": 2.0}
+    seen = Derived(plain, ("LNDMC_TRIG_TIME", "COM_DISARM_LAND"))
+    assert seen.values() == (1.0, 2.0)
+    plain["COM_DISARM_LAND"] = 4.0
+    assert seen.values() == (1.0, 4.0)

@@ -213,3 +213,23 @@ def test_a_link_nobody_listens_to_does_not_wake_the_logic():
         assert ap.next_due_s() <= t + 1e-9
     finally:
         s.close()
+
+
+def test_a_collision_radius_set_at_run_time_is_used_at_the_next_look_at_the_world():
+    """Two vehicles 1.5 m apart, SIM_COL_RADIUS 0.5 m each: no contact; vehicle 1's radius set to 1.2 m
+    (PARAM_SET's path, ParamStore.set): the next look at the shared world reports the contact to both."""
+    off = swarm.free_port_offset(2)
+    cfg = swarm.configure(Namespace(count=2, endpoint=[], log=None, sysid=None, speed=1.0, port_offset=off, param=[],
+                                    spawn="grid:1.5", airframe=None, signing_key=None, home=None), {})
+    s = swarm.Swarm(cfg, core.Fleet.create(airframe.load(), cfg.params))
+    texts = []
+    try:
+        for ap in s.autopilots:
+            ap.console = texts.append
+        s._step(100)
+        assert not any("Collision" in t for t in texts)
+        s.autopilots[0].params.set("SIM_COL_RADIUS", 1.2)
+        s._step(100)
+        assert sum("Collision with system" in t for t in texts) == 2
+    finally:
+        s.close()

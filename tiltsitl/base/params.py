@@ -260,3 +260,22 @@ def validated(values: dict[str, float]) -> dict[str, float]:
         p = lookup(k)
         out[p.name] = p.check(v)
     return out
+
+
+class Derived:
+    """Values read from a parameter store (``get(name)``), read again only after the store's ``changes``
+    count moved: the flight logic reads its thresholds every 20 ms in every vehicle, and they change
+    only with a PARAM_SET. A store without a change count is read every time."""
+
+    def __init__(self, params, names: tuple[str, ...]):
+        self._params, self._names = params, names
+        self._at: int | None = None
+        self._values: tuple[float, ...] = ()
+
+    def values(self) -> tuple[float, ...]:
+        changes = getattr(self._params, "changes", None)
+        if changes is None or changes != self._at:
+            get = self._params.get
+            self._values = tuple(get(name) for name in self._names)
+            self._at = changes
+        return self._values

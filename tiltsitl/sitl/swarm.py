@@ -299,6 +299,7 @@ class Swarm:
         self._next_logic = np.zeros(cfg.count)            # OUT-row time at which each vehicle's logic is due
         self._next_world = 0.0
         self.collisions = world.Collisions()
+        self._radii: tuple[int, np.ndarray] = (-1, np.zeros(cfg.count))   # (parameter changes, radii)
         self._next_traffic = np.zeros(cfg.count)   # sim time of each vehicle's next ADSB_VEHICLE round
         self.pacer: Pacer | None = None
         self._stop = False
@@ -420,7 +421,7 @@ class Swarm:
         its SIM_COL_ACTION (1: motors off). Returns the vehicles in a new contact (their logic runs now)."""
         t = self.fleet.t
         touched = []
-        radius = np.array([ap.params.get("SIM_COL_RADIUS") for ap in self.autopilots])
+        radius = self._collision_radii()
         where = world.world_positions(self.cfg.spawn_ned_m, self.fleet.x[:, STATE["pos_ned_m"]])
         for c in self.collisions.update(where, radius):
             for me, other in ((c.a, c.b), (c.b, c.a)):
@@ -434,17 +435,25 @@ class Swarm:
                 touched.append(me)
         return touched
 
+    def _collision_radii(self) -> np.ndarray:
+        """Each vehicle's SIM_COL_RADIUS (read again only after a parameter of some vehicle changed)."""
+        changes = sum(ap.params.changes for ap in self.autopilots)
+        if changes != self._radii[0]:
+            self._radii = (changes, np.array([ap.params.get("SIM_COL_RADIUS") for ap in self.autopilots]))
+        return self._radii[1]
+
     def _send_traffic(self) -> list[int]:
         """Each vehicle whose SIM_ADSB_RATE is due sends every other vehicle as ADSB_VEHICLE on its offboard
         and listening links where a client is (it has sent something: a udpout port nobody listens on is
         not worth N - 1 messages), so a client of one vehicle sees the traffic. Returns the vehicles that
         sent."""
         t = self.fleet.t
-        due = [i for i in np.flatnonzero(t + TIME_EPS_S >= self._next_traffic).tolist()
-               if any(self._has_client(link) for link in self.links[i])]
-        for i in due:
-            rate = self.autopilots[i].params.get("SIM_ADSB_RATE")
+        due = []
+        for i in np.flatnonzero(t + TIME_EPS_S >= self._next_traffic).tolist():   # (a round with no client
+            rate = self.autopilots[i].params.get("SIM_ADSB_RATE")                  # there is skipped too)
             self._next_traffic[i] = t + 1.0 / rate if rate > 0 else math.inf
+            if any(self._has_client(link) for link in self.links[i]):
+                due.append(i)
         if not due or self.cfg.count < 2:
             return []
         x = self.fleet.x

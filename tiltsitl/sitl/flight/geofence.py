@@ -107,16 +107,17 @@ class Monitor:
         self.outside = False
         self._acted_beyond_m = 0.0   # how far out the vehicle was when the action was last taken
         self._fence: Fence | None = None   # the fence of the parameters last seen (made again when they change)
+        self._fence_at: int | None = None  # the store's change count then
 
     def update(self, pos_ned_m, params, flying: bool = True) -> tuple[int, str] | None:
         """``flying``: armed and off the ground (else nothing is done and the state kept)."""
         if not flying:
             return None
-        get = params.get
         fence = self._fence
-        if fence is None or (fence.action, fence.max_hor_m, fence.max_ver_m) != (
-                int(get("GF_ACTION")), float(get("GF_MAX_HOR_DIST")), float(get("GF_MAX_VER_DIST"))):
+        changes = getattr(params, "changes", None)   # a store's change count (ParamStore), else read each time
+        if fence is None or changes is None or changes != self._fence_at:
             fence = self._fence = Fence.from_params(params)
+            self._fence_at = changes
         found = fence.breach(pos_ned_m)
         if found is None:
             self.outside = False

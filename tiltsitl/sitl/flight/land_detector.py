@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 
 from tiltsitl.base.layout import OUT
+from tiltsitl.base.params import Derived
 
 _O = OUT   # column indices by name
 _VN, _VE, _VD = _O.vel_ned_m_s, _O.vel_ned_m_s + 1, _O.vel_ned_m_s + 2
@@ -32,6 +33,8 @@ STAGE_SHARE = 1.0 / 3.0   # ground contact and maybe landed each take this share
 class LandDetector:
     def __init__(self, params):
         self._params = params
+        self._limits = Derived(params, ("LNDMC_TRIG_TIME", "LNDMC_Z_VEL_MAX", "LNDMC_THR_FRAC", "LNDMC_XY_VEL_MAX"))
+        self._delays = Derived(params, ("COM_DISARM_LAND", "COM_DISARM_PRFLT"))
         self.ground_contact = False
         self.maybe_landed = False
         self.landed = True            # it starts on the ground
@@ -41,7 +44,6 @@ class LandDetector:
         self._landed_s: float | None = None
 
     def update(self, time_s: float, out, weight_n: float, armed: bool) -> None:
-        get = self._params.get
         on_ground = out[_O.on_ground] != 0.0
         if not armed:
             self.ground_contact = self.maybe_landed = self.landed = on_ground
@@ -53,11 +55,11 @@ class LandDetector:
             self._armed_s = time_s
         if not on_ground:
             self.flew = True
-        trig = get("LNDMC_TRIG_TIME")
+        trig, z_vel_max, thr_frac, xy_vel_max = self._limits.values()
         vn, ve, vd, fd = float(out[_VN]), float(out[_VE]), float(out[_VD]), float(out[_FD])   # Python floats: cheaper
-        contact = abs(vd) < get("LNDMC_Z_VEL_MAX") and -fd < get("LNDMC_THR_FRAC") * weight_n
+        contact = abs(vd) < z_vel_max and -fd < thr_frac * weight_n
         self.ground_contact = self._held("contact", contact, time_s, trig * STAGE_SHARE)
-        slow = math.hypot(vn, ve) < get("LNDMC_XY_VEL_MAX")
+        slow = math.hypot(vn, ve) < xy_vel_max
         self.maybe_landed = self._held("maybe", self.ground_contact and slow, time_s, trig * STAGE_SHARE)
         was = self.landed
         self.landed = self._held("landed", self.maybe_landed, time_s, trig) or not self.flew
@@ -69,12 +71,10 @@ class LandDetector:
     def auto_disarm(self, time_s: float, what: str = "Landed") -> str | None:
         """The reason to disarm now (the parameter's name and value; ``what`` names the landing: the
         mode's own words when a mode landed it), or None."""
-        get = self._params.get
-        delay = get("COM_DISARM_LAND")
+        delay, preflight = self._delays.values()
         if self.flew and self.landed and self._landed_s is not None and delay > 0.0 \
                 and time_s - self._landed_s >= delay:
             return f"{what}, disarmed after {delay:g} s (COM_DISARM_LAND)"
-        preflight = get("COM_DISARM_PRFLT")
         if not self.flew and self._armed_s is not None and preflight >= 0.0 and time_s - self._armed_s >= preflight:
             return f"Disarmed: no takeoff within {preflight:g} s of arming (COM_DISARM_PRFLT)"
         return None
