@@ -268,14 +268,14 @@ class Derived:
     only with a PARAM_SET. A store without a change count is read every time."""
 
     def __init__(self, params, names: tuple[str, ...]):
-        self._params, self._names = params, names
+        self.params, self._names = params, names
         self._at: int | None = None
         self._values: tuple[float, ...] = ()
 
     def values(self) -> tuple[float, ...]:
-        changes = getattr(self._params, "changes", None)
+        changes = getattr(self.params, "changes", None)
         if changes is None or changes != self._at:
-            get = self._params.get
+            get = self.params.get
             self._values = tuple(get(name) for name in self._names)
             self._at = changes
         return self._values

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.base.layout import POS_MODE_POSITION
+from tiltsitl.base.params import Derived
 from tiltsitl.mavlink import modes
 from tiltsitl.sitl.flight.setpoints import MAX_DISTANCE_M, PositionTarget, SetpointError
 
@@ -33,6 +34,7 @@ ACTION_NAMES = {NONE: "no action", WARN: "warning only", HOLD: "HOLD", RETURN: "
                 TERMINATE: "TERMINATE (motors off)", LAND: "LAND"}
 SEVERITY = mavlink.MAV_SEVERITY_CRITICAL   # of the breach STATUSTEXT
 RETRIGGER_M = 2.0                          # outside, the action again each time it gets this much farther out
+FENCE_PARAMS = ("GF_ACTION", "GF_MAX_HOR_DIST", "GF_MAX_VER_DIST")   # what a Fence is made of
 
 
 @dataclass(frozen=True)
@@ -44,8 +46,8 @@ class Fence:
     @classmethod
     def from_params(cls, params) -> Fence:
         """From anything with ``get(name) -> float`` (a ParamStore)."""
-        get = params.get
-        return cls(int(get("GF_ACTION")), float(get("GF_MAX_HOR_DIST")), float(get("GF_MAX_VER_DIST")))
+        action, max_hor_m, max_ver_m = (params.get(name) for name in FENCE_PARAMS)
+        return cls(int(action), float(max_hor_m), float(max_ver_m))
 
     @property
     def enabled(self) -> bool:
@@ -107,17 +109,18 @@ class Monitor:
         self.outside = False
         self._acted_beyond_m = 0.0   # how far out the vehicle was when the action was last taken
         self._fence: Fence | None = None   # the fence of the parameters last seen (made again when they change)
-        self._fence_at: int | None = None  # the store's change count then
+        self._limits: Derived | None = None   # GF_* of the store ``update`` is given
 
     def update(self, pos_ned_m, params, flying: bool = True) -> tuple[int, str] | None:
         """``flying``: armed and off the ground (else nothing is done and the state kept)."""
         if not flying:
             return None
+        if self._limits is None or self._limits.params is not params:
+            self._limits = Derived(params, FENCE_PARAMS)
+        action, max_hor_m, max_ver_m = self._limits.values()
         fence = self._fence
-        changes = getattr(params, "changes", None)   # a store's change count (ParamStore), else read each time
-        if fence is None or changes is None or changes != self._fence_at:
-            fence = self._fence = Fence.from_params(params)
-            self._fence_at = changes
+        if fence is None or (fence.action, fence.max_hor_m, fence.max_ver_m) != (int(action), max_hor_m, max_ver_m):
+            fence = self._fence = Fence(int(action), float(max_hor_m), float(max_ver_m))
         found = fence.breach(pos_ned_m)
         if found is None:
             self.outside = False
