@@ -78,7 +78,7 @@ class Schedule:
             return []
         names = []
         nexts = self._next
-        soonest = math.inf   # the next due time, found in the same pass (``_refresh_next_due``)
+        soonest = math.inf   # the next due time, found in the same pass
         for name, iv in self._on:
             nxt = nexts[name]
             if now >= nxt:
@@ -111,9 +111,6 @@ class Schedule:
     def _update_next_due(self) -> None:
         """After an interval changed: the streams on (in NAMES order), and the next due time."""
         self._on = [(n, iv) for n in NAMES if (iv := self.interval_s[n]) is not None]
-        self._refresh_next_due()
-
-    def _refresh_next_due(self) -> None:
         self.next_due_s = min((self._next[n] for n, _ in self._on), default=math.inf)
 
 
