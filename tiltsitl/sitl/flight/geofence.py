@@ -46,7 +46,12 @@ class Fence:
     @classmethod
     def from_params(cls, params) -> Fence:
         """From anything with ``get(name) -> float`` (a ParamStore)."""
-        action, max_hor_m, max_ver_m = (params.get(name) for name in FENCE_PARAMS)
+        return cls.from_values([params.get(name) for name in FENCE_PARAMS])
+
+    @classmethod
+    def from_values(cls, values) -> Fence:
+        """From the values of FENCE_PARAMS, in that order."""
+        action, max_hor_m, max_ver_m = values
         return cls(int(action), float(max_hor_m), float(max_ver_m))
 
     @property
@@ -110,6 +115,7 @@ class Monitor:
         self._acted_beyond_m = 0.0   # how far out the vehicle was when the action was last taken
         self._fence: Fence | None = None   # the fence of the parameters last seen (made again when they change)
         self._limits: Derived | None = None   # GF_* of the store ``update`` is given
+        self._fence_values: tuple = ()        # those the fence was made of
 
     def update(self, pos_ned_m, params, flying: bool = True) -> tuple[int, str] | None:
         """``flying``: armed and off the ground (else nothing is done and the state kept)."""
@@ -117,10 +123,10 @@ class Monitor:
             return None
         if self._limits is None or self._limits.params is not params:
             self._limits = Derived(params, FENCE_PARAMS)
-        action, max_hor_m, max_ver_m = self._limits.values()
+        values = self._limits.values()
+        if self._fence is None or values != self._fence_values:
+            self._fence, self._fence_values = Fence.from_values(values), values
         fence = self._fence
-        if fence is None or (fence.action, fence.max_hor_m, fence.max_ver_m) != (int(action), max_hor_m, max_ver_m):
-            fence = self._fence = Fence(int(action), float(max_hor_m), float(max_ver_m))
         found = fence.breach(pos_ned_m)
         if found is None:
             self.outside = False

@@ -1,7 +1,7 @@
 """Messages of the vehicle that are not built from an OUT row: status, replies, acknowledgements.
 
 (The OUT-row telemetry is ``tiltsitl.telemetry.messages``'s.) Pure functions: values in, pymavlink message out.
-The status streams (SYS_STATUS, EXTENDED_SYS_STATE, SYSTEM_TIME) also as vectorised fields
+The status streams (SYS_STATUS, EXTENDED_SYS_STATE, SYSTEM_TIME, MISSION_CURRENT) also as vectorised fields
 (``STATUS_STREAMS``): the batch encoder frames them with the OUT-row streams, each row's vehicle values
 in ``RowContext.values`` (``STATUS_VALUES``), so a swarm sends them for every vehicle in one pass.
 """
