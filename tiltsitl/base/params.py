@@ -214,6 +214,16 @@ PARAMS: tuple[Param, ...] = tuple(
         Param("SIM_HOME_LAT", 47.397742, -90.0, 90.0, "deg", "home latitude (WGS-84)", in_row=False),
         Param("SIM_HOME_LON", 8.545594, -180.0, 180.0, "deg", "home longitude (WGS-84)", in_row=False),
         Param("SIM_HOME_ALT", 488.0, -500.0, 9000.0, "m", "home altitude above mean sea level", in_row=False),
+        # --- PX4 parameters of the parameter protocol and QGroundControl (RTL_TYPE, CAL_*, SENS_*, SYS_*...) ---
+        #
+        # --- battery (sitl/flight/battery.py): BAT_*, SIM_BAT_*, COM_LOW_BAT_ACT ---
+        #
+        # --- failure injection (MAV_CMD_INJECT_FAILURE): SYS_FAILURE_EN ---
+        #
+        # --- modes: ALTCTL, AUTO.FOLLOW_TARGET (FLW_TGT_*) ---
+        #
+        # --- actuator functions and payload outputs (PWM_MAIN_FUNCn, DO_SET_ACTUATOR) ---
+        #
     ]
 )
 
