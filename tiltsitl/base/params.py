@@ -218,6 +218,42 @@ PARAMS: tuple[Param, ...] = tuple(
         #
         # --- battery (sitl/flight/battery.py): BAT_*, SIM_BAT_*, COM_LOW_BAT_ACT ---
         #
+        # PX4 src/modules/simulation/battery_simulator/battery_simulator_params.c: SIM_BAT_ENABLE 1,
+        # SIM_BAT_DRAIN 60 s (1..86400), SIM_BAT_MIN_PCT 50 % (0..100). Here SIM_BAT_DRAIN 0 (below PX4's range)
+        # selects the power model and is the default; any value above 0 is PX4's timed drain.
+        Param("SIM_BAT_ENABLE", 1, 0, 1, "", "simulated battery: 1 on, 0 off (no battery: SYS_STATUS and "
+              "BATTERY_STATUS say unknown)", True, in_row=False),
+        Param("SIM_BAT_DRAIN", 0.0, 0.0, 86400.0, "s", "simulated battery: > 0 drains from full to empty in this "
+              "long while armed (PX4 SITL's timed drain); 0 drains with the rotors' electrical power", in_row=False),
+        Param("SIM_BAT_MIN_PCT", 50.0, 0.0, 100.0, "%", "simulated battery: the state of charge never falls below "
+              "this", in_row=False),
+        # tiltsitl's own: the power model's losses (no PX4 counterpart)
+        Param("SIM_BAT_EFF", 0.7, 0.05, 1.0, "", "simulated battery: motor and ESC efficiency (rotor mechanical "
+              "power / electrical power)", in_row=False),
+        Param("SIM_BAT_AVION_W", 5.0, 0.0, 1000.0, "W", "simulated battery: avionics and payload load while on",
+              in_row=False),
+        # PX4 src/lib/battery/module.yaml: BAT1_V_EMPTY 3.6 V, BAT1_V_CHARGED 4.05 V (PX4's defaults); BAT1_N_CELLS
+        # (PX4: 0, unset), BAT1_CAPACITY (PX4: -1 mAh, unknown) and BAT1_R_INTERNAL (PX4: -1, use V_LOAD_DROP) are
+        # set here for this airframe's 2.4 kW hover: a 6S 10 Ah pack of 5 mOhm cells (about 100 A, 6 min).
+        Param("BAT1_N_CELLS", 6, 1, 16, "", "battery 1: cells in series", True, in_row=False),
+        Param("BAT1_V_EMPTY", 3.6, 2.5, 4.5, "V", "battery 1: empty cell voltage", in_row=False),
+        Param("BAT1_V_CHARGED", 4.05, 3.0, 4.5, "V", "battery 1: full cell voltage", in_row=False),
+        Param("BAT1_CAPACITY", 10000.0, -1.0, 100000.0, "mAh", "battery 1: capacity (-1: unknown, the power model "
+              "does not drain)", in_row=False),
+        Param("BAT1_R_INTERNAL", 0.005, -1.0, 0.2, "Ohm", "battery 1: internal resistance per cell (negative: no "
+              "sag)", in_row=False),
+        # PX4 src/lib/battery/battery_params_common.c: BAT_LOW_THR 0.15, BAT_CRIT_THR 0.07, BAT_EMERGEN_THR 0.05
+        # (norm). PX4 advises 0.12-0.4, 0.05-0.1, 0.03-0.07 but takes any value over MAVLink: so does this.
+        Param("BAT_LOW_THR", 0.15, 0.0, 1.0, "norm", "state of charge below which the battery is low", in_row=False),
+        Param("BAT_CRIT_THR", 0.07, 0.0, 1.0, "norm", "state of charge below which the battery is critical (arming "
+              "refused)", in_row=False),
+        Param("BAT_EMERGEN_THR", 0.05, 0.0, 1.0, "norm", "state of charge below which the battery is an emergency",
+              in_row=False),
+        # PX4 src/modules/commander/commander_params.c: COM_LOW_BAT_ACT 0; failsafe/failsafe.cpp
+        # fromBatteryWarningActParam: 0 warn, 1 Return (critical and emergency), 2 Land, 3 Return at critical, Land at
+        # emergency
+        Param("COM_LOW_BAT_ACT", 0, 0, 3, "", "low battery action: 0 warning, 1 Return, 2 Land, 3 Return at critical, "
+              "Land at emergency", True, in_row=False),
         # --- failure injection (MAV_CMD_INJECT_FAILURE): SYS_FAILURE_EN ---
         #
         # --- modes: ALTCTL, AUTO.FOLLOW_TARGET (FLW_TGT_*) ---

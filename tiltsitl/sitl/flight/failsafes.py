@@ -12,6 +12,11 @@ heartbeat shows MAV_STATE_CRITICAL while one is in force):
 * Return is AUTO.RTL (``Vehicle.return_to_launch``: climb to RTL_RETURN_ALT, fly to the nearest rally
   point or home, descend, land; the land detector disarms after COM_DISARM_LAND). Home is always known
   here (the origin of local NED, SIM_HOME_*), so PX4's fallback to Land for want of a home cannot arise.
+* Low battery (``battery``): after PX4's commander (failsafe/failsafe.cpp, fromBatteryWarningActParam) with
+  COM_LOW_BAT_ACT (0 warning, 1 Return, 2 Land, 3 Return at critical and Land at emergency): the low level
+  only warns; critical and emergency take the action (after COM_FAIL_ACT_T of HOLD, as every failsafe here).
+  An emergency Land supersedes a Return under way or pending. The texts are PX4's (its commander's
+  "Low battery level! Return advised", "Critical battery level!, executing RTL", ...).
 * A failsafe already landing goes on landing. The pending action is dropped when the pilot commands a
   mode (set mode, takeoff, land) or disarms, or when the vehicle is no longer in the failsafe's HOLD.
 
@@ -26,11 +31,13 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.mavlink import modes
+from tiltsitl.sitl.flight import battery
 
 # Failsafe actions: PX4's values of COM_OBL_RC_ACT and NAV_DLL_ACT (those this vehicle has)
 OBL_RETURN, OBL_LAND, OBL_HOLD = 3, 4, 5
 DLL_NONE, DLL_HOLD, DLL_RETURN, DLL_LAND = 0, 1, 2, 3
-OFFBOARD_LOSS, LINK_LOSS = "offboard loss", "GCS link loss"   # the failsafes, as ``Failsafes.in_force`` names them
+OFFBOARD_LOSS, LINK_LOSS, BATTERY = "offboard loss", "GCS link loss", "low battery"   # as ``Failsafes.in_force`` names them
+BAT_WARN, BAT_RETURN, BAT_LAND, BAT_RETURN_OR_LAND = 0, 1, 2, 3   # PX4's values of COM_LOW_BAT_ACT
 LAND, RETURN = "land", "return"                              # the actions, as ``PendingAction.action`` names them
 ACTION_NAMES = {LAND: "LAND", RETURN: "Return (AUTO.RTL)"}
 
@@ -57,6 +64,7 @@ class Failsafes:
         self.link_lost = False
         self.link_time_scale = 1.0                # simulation seconds per wall second of the link (>= 1)
         self._last_gcs_s: float | None = None     # the latest GCS HEARTBEAT (None: no GCS heard yet)
+        self.battery_warning = battery.WARNING_NONE   # the battery warning acted on (armed, it only rises)
 
     # --- watches, run by the vehicle on every update --------------------------------------------
 
@@ -81,6 +89,24 @@ class Failsafes:
         self._fail_safe(time_s, OFFBOARD_LOSS, f"no offboard setpoint for {timeout:g} s (COM_OF_LOSS_T)",
                         _OBL_LANDS.get(int(self._params.get("COM_OBL_RC_ACT"))), "COM_OBL_RC_ACT")
         return True
+
+    def check_battery(self, time_s: float, warning: int) -> None:
+        """The battery's warning (``battery.WARNING_*``) rose while armed: say it, and at critical or emergency
+        take COM_LOW_BAT_ACT's action. Disarmed, the level is only noted (a level reached on the ground is
+        not a failsafe in flight: arming below critical is refused, ``Vehicle.arm``)."""
+        if not self._vehicle.armed or warning <= self.battery_warning:
+            self.battery_warning = warning if not self._vehicle.armed else self.battery_warning
+            return
+        self.battery_warning = warning
+        act = int(self._params.get("COM_LOW_BAT_ACT"))
+        text, lands, severity = _BATTERY_TEXTS[warning].get(act, _BATTERY_TEXTS[warning][BAT_WARN])
+        v = self._vehicle
+        v.tell(severity, text)
+        if lands is None:
+            return
+        threshold = _BATTERY_THRESHOLDS[warning]
+        what = f"battery {_BATTERY_LEVELS[warning]} (below {threshold} {self._params.get(threshold):g})"
+        self._fail_safe(time_s, BATTERY, what, lands, "COM_LOW_BAT_ACT", supersede=True)
 
     def run_pending(self, time_s: float) -> None:
         """The pending action, when it is due and the vehicle is still armed in the failsafe's HOLD."""
@@ -131,15 +157,23 @@ class Failsafes:
         else:
             self._vehicle.switch(modes.LAND, time_s)
 
-    def _fail_safe(self, time_s: float, cause: str, what: str, lands: str | None, param: str) -> None:
+    def _fail_safe(self, time_s: float, cause: str, what: str, lands: str | None, param: str,
+                   supersede: bool = False) -> None:
         """HOLD now, and the action ``lands`` after COM_FAIL_ACT_T (None: hold; RETURN: AUTO.RTL; LAND).
-        A vehicle that is landing (AUTO.LAND, or the descent of its RTL or mission) goes on landing."""
+        A vehicle that is landing (AUTO.LAND, or the descent of its RTL or mission) goes on landing.
+        ``supersede``: a LAND replaces a Return flying or pending at once (PX4 ranks Land above Return)."""
         v = self._vehicle
         self.in_force = cause
         severity = mavlink.MAV_SEVERITY_CRITICAL
         lands = lands if v.armed else None  # disarmed: nothing to land
         if v.mode == modes.LAND or v.auto.landing(v.mode):
             v.tell(severity, f"Failsafe: {what}: landing goes on")
+            return
+        returning = v.mode == modes.RTL or (self.pending is not None and self.pending.action == RETURN)
+        if supersede and lands == LAND and returning:
+            self.pending = None
+            self._act(LAND, time_s)
+            v.tell(severity, f"Failsafe: {what}: {ACTION_NAMES[LAND]} ({param})")
             return
         if lands == RETURN and v.mode == modes.RTL:
             v.tell(severity, f"Failsafe: {what}: Return goes on")
@@ -163,5 +197,22 @@ class Failsafes:
         v.tell(severity, f"Failsafe: {what}: HOLD, {action} in {delay_s:g} s ({param})")
 
 
+_BATTERY_LEVELS = {battery.WARNING_LOW: "low", battery.WARNING_CRITICAL: "critical",
+                   battery.WARNING_EMERGENCY: "emergency"}
+_BATTERY_THRESHOLDS = {battery.WARNING_LOW: "BAT_LOW_THR", battery.WARNING_CRITICAL: "BAT_CRIT_THR",
+                       battery.WARNING_EMERGENCY: "BAT_EMERGEN_THR"}
+# warning level -> COM_LOW_BAT_ACT -> (PX4's commander text, the action, severity); BAT_WARN is every level's fallback
+_CRIT, _EMERG = mavlink.MAV_SEVERITY_CRITICAL, mavlink.MAV_SEVERITY_EMERGENCY
+_BATTERY_TEXTS: dict[int, dict[int, tuple[str, str | None, int]]] = {
+    battery.WARNING_LOW: {BAT_WARN: ("Low battery level! Return advised", None, _CRIT)},
+    battery.WARNING_CRITICAL: {BAT_WARN: ("Critical battery level!, landing advised", None, _CRIT),
+                               BAT_RETURN: ("Critical battery level!, executing RTL", RETURN, _CRIT),
+                               BAT_RETURN_OR_LAND: ("Critical battery level!, executing RTL", RETURN, _CRIT),
+                               BAT_LAND: ("Critical battery level!, landing aircraft", LAND, _EMERG)},
+    battery.WARNING_EMERGENCY: {BAT_WARN: ("Dangerous battery level!, please land!", None, _EMERG),
+                                BAT_RETURN: ("Dangerous battery level!, executing RTL", RETURN, _EMERG),
+                                BAT_RETURN_OR_LAND: ("Dangerous battery level!, executing landing", LAND, _EMERG),
+                                BAT_LAND: ("Dangerous battery level!, executing landing", LAND, _EMERG)},
+}
 _OBL_LANDS = {OBL_RETURN: RETURN, OBL_LAND: LAND, OBL_HOLD: None}
 _DLL_LANDS = {DLL_HOLD: None, DLL_RETURN: RETURN, DLL_LAND: LAND}

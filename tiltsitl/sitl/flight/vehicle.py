@@ -22,7 +22,9 @@ after a landing has one path for every mode: the land detector's ``auto_disarm``
 after it says landed (0 or less: it stays armed); a mode that lands (LAND, a mission's landing, RTL)
 only names the landing in the text said then.
 
-The failsafes (offboard loss, GCS link loss) are ``failsafes.Failsafes``, run from ``update``.
+The failsafes (offboard loss, GCS link loss, low battery) are ``failsafes.Failsafes``, run from ``update``;
+the pack they watch is ``battery.Battery``, drained in ``update`` by the OUT row's motor speeds. Arming is
+refused while the battery is critical or worse (PX4's batteryCheck.cpp).
 """
 
 from __future__ import annotations
@@ -35,7 +37,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.base.layout import OUT, SETPOINT
 from tiltsitl.mavlink import modes
-from tiltsitl.sitl.flight import geofence, navigator, setpoints
+from tiltsitl.sitl.flight import battery, geofence, navigator, setpoints
+from tiltsitl.sitl.flight.battery import Battery
 from tiltsitl.sitl.flight.failsafes import Failsafes
 from tiltsitl.sitl.flight.land_detector import LandDetector
 from tiltsitl.sitl.flight.navigator import AutoModes
@@ -54,6 +57,7 @@ LAND_TARGET_BELOW_GROUND_M = 1.0   # the descent aims below the ground so that i
 GROUND_PUSH_M = 0.02
 
 _POS = OUT["pos_ned_m"]
+_MOTORS = OUT["motor_rad_s"]
 _QUAT = OUT["quat"]
 
 
@@ -89,6 +93,7 @@ class Vehicle:
         self.gravity_m_s2 = 9.81                  # the airframe's (set with weight_n by the MAVLink side)
         self.max_thrust_n = 0.0                   # 4 k_f n_max^2: thrust_body's scale
         self.failsafes = Failsafes(params, self)
+        self.battery = Battery(params)            # its kf, cd set with weight_n by the MAVLink side
         self._touchdown: str | None = None        # what a mode's landing says ("Landing complete"), once down
         self._ground: PositionTarget | None = None   # then: where it sits, pressed GROUND_PUSH_M into the ground
 
@@ -98,6 +103,7 @@ class Vehicle:
         """Take the core's OUT row of the step that ended at ``time_s``; run failsafe and mode progress."""
         self._out = out
         self.land_detector.update(time_s, out, self.weight_n, self.armed)
+        self.failsafes.check_battery(time_s, self.battery.update(time_s, out[_MOTORS], self.armed).warning)
         self.failsafes.check_link(time_s)
         if not self.failsafes.check_offboard(time_s):  # when it acts, the mode makes no progress this step
             self._progress(time_s)
@@ -199,6 +205,10 @@ class Vehicle:
             return mavlink.MAV_RESULT_ACCEPTED
         if not (self.landed or force):
             return self._refuse(mavlink.MAV_RESULT_DENIED, "Arming denied: not on the ground")
+        state = self.battery.state
+        if state.enabled and state.warning >= battery.WARNING_CRITICAL and not force:
+            return self._refuse(mavlink.MAV_RESULT_DENIED, f"Arming denied: Low battery level ({state.soc:.0%}, "
+                                                           f"below BAT_CRIT_THR)")
         self.armed = True
         self._enter(time_s)
         self.tell(mavlink.MAV_SEVERITY_INFO, f"Armed in {modes.name_of(self.mode)}")

@@ -68,6 +68,7 @@ class Autopilot:
         af = fleet.airframe
         self.vehicle.weight_n, self.vehicle.gravity_m_s2 = af.mass_kg * af.gravity_m_s2, af.gravity_m_s2
         self.vehicle.max_thrust_n = 4.0 * af.kf_n_s2 * af.motor_max_rad_s ** 2
+        self.vehicle.battery.kf_n_s2, self.vehicle.battery.cd_m = af.kf_n_s2, af.cd_m
         self.channels = channels
         self.console = console
         self.start_unix_s = start_unix_s
@@ -529,7 +530,7 @@ class Autopilot:
                 "motor_outputs_healthy": self.actuators.healthy,
                 "signing_dropped": self.signing.total_dropped if self.signing else 0,
                 "landed_state": self.vehicle.landed_state, "start_unix_us": round(self.start_unix_s * 1e6),
-                **self.missions.current_values()}
+                **self.missions.current_values(), **messages.battery_values(self.vehicle.battery.state)}
 
     def flush_rows(self) -> None:
         """The OUT-row streams due since the last flush, framed in one pass onto their channels."""

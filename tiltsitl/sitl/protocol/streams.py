@@ -16,6 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from tiltsitl.telemetry import messages as telemetry
 
 STATUS_RATE_HZ = 1.0
+BATTERY_RATE_HZ = 0.5   # PX4's BATTERY_STATUS on its normal and onboard links (src/modules/mavlink/mavlink_main.cpp)
 HEARTBEAT_PERIOD_WALL_S = 1.0   # clients drop a link after ~3 s without one, in their (wall) time
 DEFAULT_RATE_HZ: dict[str, float] = {
     **telemetry.DEFAULT_RATE_HZ,
@@ -23,6 +24,7 @@ DEFAULT_RATE_HZ: dict[str, float] = {
     "EXTENDED_SYS_STATE": STATUS_RATE_HZ,
     "SYSTEM_TIME": STATUS_RATE_HZ,
     "MISSION_CURRENT": STATUS_RATE_HZ,   # as PX4 streams it (MAVSDK follows the mission by it)
+    "BATTERY_STATUS": BATTERY_RATE_HZ,
 }
 LINK_FAST = ("GLOBAL_POSITION_INT", "ATTITUDE")
 NAMES: tuple[str, ...] = tuple(DEFAULT_RATE_HZ)
@@ -32,7 +34,7 @@ NAME_OF: dict[int, str] = {i: name for name, i in ID_OF.items()}
 DATA_STREAMS: dict[int, tuple[str, ...]] = {
     mavlink.MAV_DATA_STREAM_RAW_SENSORS: ("HIGHRES_IMU",),
     mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS", "EXTENDED_SYS_STATE", "POSITION_TARGET_LOCAL_NED",
-                                              "ATTITUDE_TARGET", "MISSION_CURRENT"),
+                                              "ATTITUDE_TARGET", "MISSION_CURRENT", "BATTERY_STATUS"),
     mavlink.MAV_DATA_STREAM_RC_CHANNELS: ("SERVO_OUTPUT_RAW",),
     mavlink.MAV_DATA_STREAM_RAW_CONTROLLER: ("ACTUATOR_OUTPUT_STATUS",),
     mavlink.MAV_DATA_STREAM_POSITION: ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"),
