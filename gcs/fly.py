@@ -110,11 +110,17 @@ class FlownRun:
 
 # --- pure parts ----------------------------------------------------------------------------------
 
+# The shell's parameters a flown run sets: the battery off, so that no low-battery failsafe can move a flown
+# paper run away from its headless twin (the battery is on by default, as in PX4 SITL)
+PAPER_RUN_PARAMS = {"SIM_BAT_ENABLE": 0.0}
+
+
 def run_params(run) -> dict[str, float]:
     """What every parameter of the simulated vehicle must be for ``run``: the registry default, or
     the run's value (a headless run builds its vehicle the same way); None: the defaults. The shell's
-    own parameters (system id, home, failsafe timeout, ...) are left alone unless the run names them."""
-    wanted = {p.name: float(p.default) for p in registry.PARAMS if p.in_row}
+    own parameters (system id, home, failsafe timeout, ...) are left alone unless the run names them, but for
+    the simulated battery: off (PAPER_RUN_PARAMS), as a headless run has none, unless the run names it."""
+    wanted = {p.name: float(p.default) for p in registry.PARAMS if p.in_row} | PAPER_RUN_PARAMS
     wanted.update(run.params if run is not None else {})
     return wanted
 

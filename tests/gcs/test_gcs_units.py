@@ -59,6 +59,7 @@ def test_run_params_are_the_defaults_of_the_core_with_the_runs_values_over_them(
     wanted = fly.run_params(pid)
     assert wanted["CTL_TYPE"] == 1 and wanted["SIM_DIST_TYPE"] == 1 and wanted["POS_K_Z"] == 2.0
     assert "COM_OF_LOSS_T" not in wanted and "MAV_SYS_ID" not in wanted
+    assert wanted["SIM_BAT_ENABLE"] == 0.0   # the battery off for the paper's runs (on by default, as in PX4 SITL)
     assert {p.name for p in registry.PARAMS if p.in_row} <= set(wanted)
     current = {**wanted, "CTL_TYPE": 0.0, "POS_K_Z": float(np.float32(2.0))}
     assert fly.params_to_set(wanted, current) == {"CTL_TYPE": 1.0}
