@@ -14,7 +14,7 @@ from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError, ActionResult
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_support import Server, free_udp_port, offboard_hover
+from sitl_support import Bench, Server, free_udp_port, offboard_hover
 
 from tiltsitl.base import airframe
 from tiltsitl.base.layout import OUT
@@ -246,6 +246,16 @@ def test_arming_is_refused_below_the_critical_level_and_allowed_when_sim_bat_min
     params.values["SIM_BAT_MIN_PCT"] = 80.0
     v.update(20.1, row)
     assert v.arm(20.2) == mavlink.MAV_RESULT_ACCEPTED
+
+
+def test_a_threshold_out_of_range_is_refused_aloud_and_changes_nothing():
+    b = Bench()
+    replies = b.send(mavlink.MAVLink_param_set_message(1, 1, b"BAT_CRIT_THR", 2.0, mavlink.MAV_PARAM_TYPE_REAL32))
+    (echo,) = [m for m in replies if m.get_type() == "PARAM_VALUE"]
+    assert echo.param_value == pytest.approx(0.07) and b.store.get("BAT_CRIT_THR") == pytest.approx(0.07)
+    assert any("BAT_CRIT_THR" in t and "out of range" in t for t in b.texts()), b.texts()
+    b.run(2.5)   # still streaming the pack, nothing broken
+    assert [m for m in b.read() + b.inbox if m.get_type() == "BATTERY_STATUS"][-1].battery_remaining == 100
 
 
 # --- over UDP: MAVSDK ---------------------------------------------------------------------------------

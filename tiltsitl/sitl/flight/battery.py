@@ -32,6 +32,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tiltsitl.base.params import Derived
+
 SECONDS_PER_HOUR = 3600.0
 MAH_PER_COULOMB = 1000.0 / SECONDS_PER_HOUR
 # battery_status warning levels, PX4's (msg/BatteryStatus.msg) and MAV_BATTERY_CHARGE_STATE's order
@@ -118,6 +120,7 @@ class Battery:
 
     def __init__(self, params):
         self._params = params
+        self._values = Derived(params, PARAMS)   # read again only after a PARAM_SET (a swarm updates often)
         self.kf_n_s2 = 0.0
         self.cd_m = 0.0
         self._last_s: float | None = None
@@ -133,7 +136,7 @@ class Battery:
         """Integrate from the last update to ``time_s`` with the load of ``motor_rad_s`` (the rectangle
         rule at the interval's end: the logic runs every 20 ms or less while the rotors turn)."""
         (enabled, drain_s, min_pct, eff, avionics_w, n_cells, v_empty, v_charged, capacity_mah, r_cell,
-         low, critical, emergency) = (self._params.get(name) for name in PARAMS)
+         low, critical, emergency) = self._values.values()
         dt = 0.0 if self._last_s is None else max(time_s - self._last_s, 0.0)
         self._last_s = time_s
         n_cells = int(n_cells)
