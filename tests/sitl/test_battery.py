@@ -248,6 +248,20 @@ def test_arming_is_refused_below_the_critical_level_and_allowed_when_sim_bat_min
     assert v.arm(20.2) == mavlink.MAV_RESULT_ACCEPTED
 
 
+def test_an_injected_battery_failure_reads_empty_lands_and_clears():
+    """PX4's FAILURE_UNIT_SYSTEM_BATTERY OFF: the empty cell voltage; the emergency level takes its action."""
+    v = flying_vehicle(COM_LOW_BAT_ACT=2, COM_FAIL_ACT_T=0.0)
+    fly(v, 0.0, 1.0)
+    v.battery.force_empty = True
+    said = fly(v, 1.05, 1.5)
+    get = v._params.get
+    assert v.battery.state.voltage_v == pytest.approx(get("BAT1_N_CELLS") * get("BAT1_V_EMPTY"))
+    assert v.mode == modes.LAND and "Dangerous battery level!, executing landing" in said
+    v.battery.force_empty = False
+    fly(v, 1.55, 2.0)
+    assert v.battery.state.soc > 0.9 and v.battery.state.warning == battery.WARNING_EMERGENCY   # armed: it stays
+
+
 def test_a_threshold_out_of_range_is_refused_aloud_and_changes_nothing():
     b = Bench()
     replies = b.send(mavlink.MAVLink_param_set_message(1, 1, b"BAT_CRIT_THR", 2.0, mavlink.MAV_PARAM_TYPE_REAL32))

@@ -131,6 +131,9 @@ class Battery:
         self.power_w = 0.0             # the electrical power of the last update
         self.state = BatteryState()
         self._warning = WARNING_NONE
+        # PX4's injected battery failure (MAV_CMD_INJECT_FAILURE, FAILURE_UNIT_SYSTEM_BATTERY, OFF): the pack reads
+        # empty (BatterySimulator.cpp: the empty cell voltage), here with its charge at 0, until cleared (OK)
+        self.force_empty = False
 
     def update(self, time_s: float, motor_rad_s, armed: bool) -> BatteryState:
         """Integrate from the last update to ``time_s`` with the load of ``motor_rad_s`` (the rectangle
@@ -166,11 +169,14 @@ class Battery:
             consumed, energy = self.charge_c * MAH_PER_COULOMB, self.energy_j
             # at the present current, the charge left lasts (PX4 averages the current; here the load now)
             remaining = self.soc * capacity_c / current if current > 0.0 and capacity_c > 0.0 else None
-        level = warning_of(self.soc, low, critical, emergency)
+        soc = self.soc
+        if self.force_empty:
+            soc, v = 0.0, open_circuit_v(0.0, n_cells, v_empty, v_charged)
+        level = warning_of(soc, low, critical, emergency)
         # armed, the warning only rises (PX4's batteryCheck.cpp); disarmed it follows the charge
         self._warning = max(self._warning, level) if armed and self._was_armed else level
         self._was_armed = armed
         real = (lambda x: None if x is None else float(x))   # noqa: E731 - plain floats, not numpy scalars
-        self.state = BatteryState(True, float(self.soc), float(v), real(current), real(consumed), real(energy),
+        self.state = BatteryState(True, float(soc), float(v), real(current), real(consumed), real(energy),
                                   real(remaining), self._warning, n_cells)
         return self.state
