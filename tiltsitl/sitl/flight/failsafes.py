@@ -94,8 +94,10 @@ class Failsafes:
         """The battery's warning (``battery.WARNING_*``) rose while armed: say it, and at critical or emergency
         take COM_LOW_BAT_ACT's action. Disarmed, the level is only noted (a level reached on the ground is
         not a failsafe in flight: arming below critical is refused, ``Vehicle.arm``)."""
-        if not self._vehicle.armed or warning <= self.battery_warning:
-            self.battery_warning = warning if not self._vehicle.armed else self.battery_warning
+        if not self._vehicle.armed:
+            self.battery_warning = warning
+            return
+        if warning <= self.battery_warning:
             return
         self.battery_warning = warning
         act = int(self._params.get("COM_LOW_BAT_ACT"))
