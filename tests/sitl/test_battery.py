@@ -69,10 +69,11 @@ def test_the_sag_is_the_current_times_the_internal_resistance_and_v_times_i_the_
     b = pack()
     n = np.array([500.0, 520.0, 480.0, 510.0])
     (s,) = drain(b, 0.02, n)
-    cells = b._params.get("BAT1_N_CELLS")
-    v_oc = cells * b._params.get("BAT1_V_CHARGED")           # full: the charged cell voltage
-    r = cells * b._params.get("BAT1_R_INTERNAL")
-    load_w = AF.cd_m * AF.kf_n_s2 * float(np.sum(n ** 3)) / b._params.get("SIM_BAT_EFF") + b._params.get("SIM_BAT_AVION_W")
+    get = b._params.get
+    cells = get("BAT1_N_CELLS")
+    v_oc = cells * get("BAT1_V_CHARGED")           # full: the charged cell voltage
+    r = cells * get("BAT1_R_INTERNAL")
+    load_w = AF.cd_m * AF.kf_n_s2 * float(np.sum(n ** 3)) / get("SIM_BAT_EFF") + get("SIM_BAT_AVION_W")
     assert v_oc - s.voltage_v == pytest.approx(s.current_a * r, rel=1e-12)
     assert s.voltage_v * s.current_a == pytest.approx(load_w, rel=1e-12)
     assert s.voltage_v < v_oc - 1.0   # a visible sag at this load
@@ -116,7 +117,8 @@ def test_sim_bat_drain_drains_linearly_while_armed_stops_at_sim_bat_min_pct_and_
     V = cells (V_empty + soc (V_charged - V_empty)), no current measured."""
     b = pack(SIM_BAT_DRAIN=20.0, SIM_BAT_MIN_PCT=30.0)
     get = b._params.get
-    volts = (lambda soc: get("BAT1_N_CELLS") * (get("BAT1_V_EMPTY") + soc * (get("BAT1_V_CHARGED") - get("BAT1_V_EMPTY"))))  # noqa: E731
+    empty, charged = get("BAT1_V_EMPTY"), get("BAT1_V_CHARGED")
+    volts = (lambda soc: get("BAT1_N_CELLS") * (empty + soc * (charged - empty)))   # noqa: E731
     s = drain(b, 5.0, [900.0] * 4)[-1]                    # the load does not matter
     assert s.soc == pytest.approx(0.75) and s.voltage_v == pytest.approx(volts(0.75))
     assert s.current_a is None and s.consumed_mah is None and s.energy_j is None
@@ -324,8 +326,8 @@ async def battery_flight(port: int, texts: list[str]):
             await action.takeoff()
             await until(lambda: _above(telemetry, 2.3), 20.0, "takeoff done")
             home = await telemetry.home()
-            await action.goto_location(home.latitude_deg + NORTH_DEG, home.longitude_deg, home.absolute_altitude_m + 2.5,
-                                       0.0)
+            await action.goto_location(home.latitude_deg + NORTH_DEG, home.longitude_deg,
+                                       home.absolute_altitude_m + 2.5, 0.0)
             await until(lambda: _in_mode(telemetry, FlightMode.RETURN_TO_LAUNCH), 40.0, "Return at critical")
             loaded = await asyncio.wait_for(battery_now(telemetry), 10.0)
             # the client's own numbers: V = V_oc(remaining) - I R, within the rounding of remaining (1 %)
@@ -338,6 +340,10 @@ async def battery_flight(port: int, texts: list[str]):
             with pytest.raises(ActionError) as refused:
                 await action.arm()
             assert refused.value.result == ActionResult.COMMAND_DENIED
+
+            async def told():   # the refusal's STATUSTEXT may come after its COMMAND_ACK
+                return any(t.startswith("Arming denied: Low battery level") for t in texts)
+            await until(told, 10.0, "the arming refusal's text")
             collector.cancel()
 
 

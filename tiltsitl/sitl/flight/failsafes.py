@@ -36,7 +36,8 @@ from tiltsitl.sitl.flight import battery
 # Failsafe actions: PX4's values of COM_OBL_RC_ACT and NAV_DLL_ACT (those this vehicle has)
 OBL_RETURN, OBL_LAND, OBL_HOLD = 3, 4, 5
 DLL_NONE, DLL_HOLD, DLL_RETURN, DLL_LAND = 0, 1, 2, 3
-OFFBOARD_LOSS, LINK_LOSS, BATTERY = "offboard loss", "GCS link loss", "low battery"   # as ``Failsafes.in_force`` names them
+# the failsafes, as ``Failsafes.in_force`` names them
+OFFBOARD_LOSS, LINK_LOSS, BATTERY = "offboard loss", "GCS link loss", "low battery"
 BAT_WARN, BAT_RETURN, BAT_LAND, BAT_RETURN_OR_LAND = 0, 1, 2, 3   # PX4's values of COM_LOW_BAT_ACT
 LAND, RETURN = "land", "return"                              # the actions, as ``PendingAction.action`` names them
 ACTION_NAMES = {LAND: "LAND", RETURN: "Return (AUTO.RTL)"}

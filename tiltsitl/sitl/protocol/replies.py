@@ -1,9 +1,9 @@
 """Messages of the vehicle that are not built from an OUT row: status, replies, acknowledgements.
 
 (The OUT-row telemetry is ``tiltsitl.telemetry.messages``'s.) Pure functions: values in, pymavlink message out.
-The status streams (SYS_STATUS, EXTENDED_SYS_STATE, SYSTEM_TIME, MISSION_CURRENT, BATTERY_STATUS) also as vectorised fields
-(``STATUS_STREAMS``): the batch encoder frames them with the OUT-row streams, each row's vehicle values
-in ``RowContext.values`` (``STATUS_VALUES``), so a swarm sends them for every vehicle in one pass.
+The status streams (SYS_STATUS, EXTENDED_SYS_STATE, SYSTEM_TIME, MISSION_CURRENT, BATTERY_STATUS) also as
+vectorised fields (``STATUS_STREAMS``): the batch encoder frames them with the OUT-row streams, each row's vehicle
+values in ``RowContext.values`` (``STATUS_VALUES``), so a swarm sends them for every vehicle in one pass.
 """
 
 from __future__ import annotations
@@ -95,8 +95,9 @@ BATTERY_VALUES = ("battery_on", "battery_v", "battery_a", "battery_mah", "batter
 def battery_values(state) -> dict[str, float]:
     """A ``battery.BatteryState`` as BATTERY_VALUES (unknown: -1)."""
     known = (lambda v: -1.0 if v is None else float(v))   # noqa: E731
-    return {"battery_on": float(state.enabled), "battery_v": float(state.voltage_v), "battery_a": known(state.current_a),
-            "battery_mah": known(state.consumed_mah), "battery_j": known(state.energy_j), "battery_soc": float(state.soc),
+    return {"battery_on": float(state.enabled), "battery_v": float(state.voltage_v),
+            "battery_a": known(state.current_a), "battery_mah": known(state.consumed_mah),
+            "battery_j": known(state.energy_j), "battery_soc": float(state.soc),
             "battery_left_s": known(state.time_remaining_s), "battery_warning": float(state.warning)}
 
 
@@ -104,7 +105,8 @@ def _battery_columns(n: int, values: dict | None) -> dict[str, np.ndarray]:
     """The battery's values in MAVLink's units, (n,) each: on, mV, cA, mAh, hJ, % and s (unknown: -1, 0 s).
     ``values`` without them (or None): the battery off."""
     values = values or {}   # a context without the battery's values: no battery
-    col = (lambda name, unknown=-1.0: np.broadcast_to(np.asarray(values.get(name, unknown), dtype=float), (n,)))  # noqa: E731
+    col = (lambda name, unknown=-1.0:   # noqa: E731
+           np.broadcast_to(np.asarray(values.get(name, unknown), dtype=float), (n,)))
     on = col("battery_on", 0.0) > 0.5
     known = (lambda v, scale: np.where((v >= 0.0) & on, np.rint(v * scale), -1).astype(np.int64))   # noqa: E731
     left = col("battery_left_s")
@@ -113,7 +115,8 @@ def _battery_columns(n: int, values: dict | None) -> dict[str, np.ndarray]:
             "mah": known(col("battery_mah"), 1.0), "hj": known(col("battery_j"), 1e-2),
             "pct": np.where(on, np.rint(col("battery_soc", 0.0) * 100.0), -1).astype(np.int64),
             # PX4: max(int(time_remaining_s), 1) when known, 0 when not
-            "left": np.where(on & (left >= 0.0), np.maximum(np.floor(np.minimum(left, 2**31 - 1)), 1), 0).astype(np.int64),
+            "left": np.where(on & (left >= 0.0), np.maximum(np.floor(np.minimum(left, 2**31 - 1)), 1),
+                             0).astype(np.int64),
             "warning": np.clip(col("battery_warning", 0.0), 0, len(CHARGE_STATES) - 1).astype(np.int64)}
 
 
