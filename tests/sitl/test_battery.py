@@ -264,6 +264,19 @@ def test_an_injected_battery_failure_reads_empty_lands_and_clears():
     assert v.battery.state.soc > 0.9 and v.battery.state.warning == battery.WARNING_EMERGENCY   # armed: it stays
 
 
+def test_battery_status_comes_at_any_rate_set_message_interval_asks_and_on_request():
+    b = Bench()
+    battery_id = mavlink.MAVLINK_MSG_ID_BATTERY_STATUS
+    ack, _ = b.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, battery_id, 100_000)   # 10 Hz
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    b.read()
+    b.run(2.0)
+    sent = [m for m in b.read() if m.get_type() == "BATTERY_STATUS"]
+    assert 19 <= len(sent) <= 21
+    ack, replies = b.command(mavlink.MAV_CMD_REQUEST_MESSAGE, battery_id)
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED and [m.get_type() for m in replies] == ["BATTERY_STATUS"]
+
+
 def test_a_threshold_out_of_range_is_refused_aloud_and_changes_nothing():
     b = Bench()
     replies = b.send(mavlink.MAVLink_param_set_message(1, 1, b"BAT_CRIT_THR", 2.0, mavlink.MAV_PARAM_TYPE_REAL32))
