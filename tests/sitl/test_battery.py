@@ -211,7 +211,7 @@ TIMED = {"SIM_BAT_DRAIN": 100.0, "SIM_BAT_MIN_PCT": 0.0, "COM_FAIL_ACT_T": 0.0}
                                  "Dangerous battery level!, executing landing")),
     (3, modes.RTL, modes.LAND, ("Critical battery level!, executing RTL",
                                 "Dangerous battery level!, executing landing")),
-])
+], ids=["0-warn", "1-return", "2-land", "3-return-then-land"])
 def test_com_low_bat_act_warns_returns_or_lands_at_px4s_levels(action, at_critical, at_emergency, texts):
     v = flying_vehicle(COM_LOW_BAT_ACT=action, **TIMED)
     said = fly(v, 0.0, 84.9)
