@@ -224,6 +224,24 @@ PARAMS: tuple[Param, ...] = tuple(
         #
         # --- actuator functions and payload outputs (PWM_MAIN_FUNCn, DO_SET_ACTUATOR) ---
         #
+        # PX4's output functions (src/lib/mixer_module/output_functions.yaml): 0 disabled, 1 constant min, 2
+        # constant max, 101..112 motors, 201..215 servos, 301..306 Offboard Actuator Set 1..6. Outputs 1-8 are
+        # wired to this airframe's motors (101..104) and tilt servos (201..204): fixed (the compiled core drives
+        # them); outputs 9-16 (PX4's mixer has MAX_ACTUATORS 16, mixer_module.hpp) are free for payloads
+        # (sitl/flight/payload.py), every other function value there is not modelled and the output stays off.
+        *(Param(f"PWM_MAIN_FUNC{k}", f, f, f, "", f"output {k} function: {what} (fixed: this airframe's wiring)",
+                True, in_row=False)
+          for k, f, what in [(k, 100 + k, f"motor {k}") for k in range(1, 5)]
+          + [(k, 196 + k, f"tilt servo {k - 4}") for k in range(5, 9)]),
+        *(Param(f"PWM_MAIN_FUNC{k}", 0, 0, 306, "", f"output {k} function: 0 disabled, 1 constant min, 2 "
+                "constant max, 301..306 Offboard Actuator Set 1..6 (DO_SET_ACTUATOR param1..6)", True,
+                in_row=False)
+          for k in range(9, 17)),
+        # PX4's COM_PREARM_MODE (src/modules/commander/commander_params.c, default 1): 0 disabled, 1 safety
+        # button (SITL has none, so never prearmed), 2 always. Prearmed, the payload outputs follow their
+        # commands while disarmed (mixer_module.cpp: armed or prearmed and allowPrearmControl)
+        Param("COM_PREARM_MODE", 1, 0, 2, "", "payload outputs while disarmed: 0 disabled, 1 safety button "
+              "(none here: off), 2 always (they follow DO_SET_ACTUATOR)", True, in_row=False),
     ]
 )
 

@@ -35,6 +35,8 @@ GRAVITY_M_S2 = 9.81            # default g of the specific force (docs/frames.md
 EARTH_RADIUS_M = 6378137.0     # WGS-84 equatorial radius, for the flat-earth geodetic approximation
 MAVLINK_VERSION = 3            # HEARTBEAT.mavlink_version (always 3 for MAVLink 1/2)
 ACTUATOR_COUNT = 8             # motors 1-4, then tilt servos 1-4
+PAYLOAD_OUTPUTS = range(ACTUATOR_COUNT + 1, 17)   # outputs 9-16: payloads (StreamContext.values, payload_key)
+OUTPUTS_ACTIVE = "outputs_active"                 # StreamContext.values: ACTUATOR_OUTPUT_STATUS.active
 PWM_MIN_US, PWM_MAX_US = 1000, 2000
 UINT32_WRAP = 1 << 32
 
@@ -210,18 +212,39 @@ def attitude_target_fields(rows, time_boot_ms) -> dict[str, np.ndarray]:
             "thrust": _full(rows, 0.0)}
 
 
-def actuator_output_status_fields(rows, time_usec) -> dict[str, np.ndarray]:
+def payload_key(output: int, pwm: bool = False) -> str:
+    """The StreamContext.values name of payload output ``output`` (9..16): its value (-1..1, NaN: none),
+    or with ``pwm`` its PWM (us); ``sitl/flight/payload.py`` computes both, for the outputs with a function
+    (a disabled output has no entry and shows 0)."""
+    return f"output{output}_us" if pwm else f"output{output}"
+
+
+def _payload(rows, values: Mapping, pwm: bool) -> dict[int, np.ndarray]:
+    """The payload outputs ``values`` carries, each an array (R,) (a swarm's rows have one value each)."""
+    return {k: np.broadcast_to(np.asarray(values[payload_key(k, pwm)], dtype=float), (_n(rows),))
+            for k in PAYLOAD_OUTPUTS if payload_key(k, pwm) in values}
+
+
+def actuator_output_status_fields(rows, time_usec, values: Mapping = {}) -> dict[str, np.ndarray]:   # noqa: B006 - read only
+    """actuator[0..3] motor speeds (rad/s), [4..7] tilt angles (rad), [8..15] the payload outputs 9-16
+    (-1..1, NaN: a function but no value; 0 when disabled or absent from ``values``); active: the outputs
+    up to the last with a function (``values``' OUTPUTS_ACTIVE, else 8)."""
     act = np.zeros((_n(rows), array_length(mavlink.MAVLink_actuator_output_status_message, "actuator")))
     act[:, :4] = _col(rows, "motor_rad_s")
     act[:, 4:ACTUATOR_COUNT] = _col(rows, "tilt_rad")
-    return {"time_usec": np.broadcast_to(time_usec, (_n(rows),)), "active": _full(rows, ACTUATOR_COUNT),
-            "actuator": act}
+    payload = _payload(rows, values, False)
+    for k, v in payload.items():
+        act[:, k - 1] = v
+    active = np.broadcast_to(np.asarray(values.get(OUTPUTS_ACTIVE, ACTUATOR_COUNT), dtype=np.int64), (_n(rows),))
+    return {"time_usec": np.broadcast_to(time_usec, (_n(rows),)), "active": active, "actuator": act}
 
 
-def servo_output_raw_fields(rows, time_usec, motor_max_rad_s: float) -> dict[str, np.ndarray]:
+def servo_output_raw_fields(rows, time_usec, motor_max_rad_s: float,
+                            values: Mapping = {}) -> dict[str, np.ndarray]:   # noqa: B006 - read only
     """Channels 1-4: motor k as PWM 1000 + 1000 n_k / n_max (0 rad/s -> 1000 us, n_max -> 2000 us);
     channels 5-8: tilt k as PWM 1500 + 500 alpha_k / pi (-pi -> 1000 us, 0 -> 1500 us, +pi -> 2000 us).
-    Rounded to whole microseconds and clipped to [1000, 2000]; time_usec wraps at 2^32 (uint32)."""
+    Rounded to whole microseconds and clipped to [1000, 2000]; time_usec wraps at 2^32 (uint32).
+    Channels 9-16: the payload outputs' PWM as ``values`` has it (0 when disabled or absent)."""
     motors = pwm_of(_col(rows, "motor_rad_s"), 0.0, motor_max_rad_s)
     tilts = pwm_of(_col(rows, "tilt_rad"), -math.pi, math.pi)
     f = {"time_usec": np.broadcast_to(np.asarray(time_usec, dtype=np.int64) % UINT32_WRAP, (_n(rows),)),
@@ -229,8 +252,9 @@ def servo_output_raw_fields(rows, time_usec, motor_max_rad_s: float) -> dict[str
     for k in range(4):
         f[f"servo{k + 1}_raw"] = motors[:, k]
         f[f"servo{k + 5}_raw"] = tilts[:, k]
-    for k in range(9, 17):
-        f[f"servo{k}_raw"] = _full(rows, 0)
+    payload = _payload(rows, values, True)
+    for k in PAYLOAD_OUTPUTS:
+        f[f"servo{k}_raw"] = payload[k].astype(np.int64) if k in payload else _full(rows, 0)
     return f
 
 
@@ -332,9 +356,10 @@ STREAMS: dict[str, StreamSpec] = {
     "HIGHRES_IMU": StreamSpec(mavlink.MAVLink_highres_imu_message,
                               lambda r, ms, us, c: highres_imu_fields(r, us, c.gravity_m_s2)),
     "ACTUATOR_OUTPUT_STATUS": StreamSpec(mavlink.MAVLink_actuator_output_status_message,
-                                         lambda r, ms, us, c: actuator_output_status_fields(r, us)),
+                                         lambda r, ms, us, c: actuator_output_status_fields(r, us, c.values)),
     "SERVO_OUTPUT_RAW": StreamSpec(mavlink.MAVLink_servo_output_raw_message,
-                                   lambda r, ms, us, c: servo_output_raw_fields(r, us, c.motor_max_rad_s),
+                                   lambda r, ms, us, c: servo_output_raw_fields(r, us, c.motor_max_rad_s,
+                                                                                c.values),
                                    needs_motor_max=True),
     "DEBUG_VECT": StreamSpec(mavlink.MAVLink_debug_vect_message, lambda r, ms, us, c: debug_vects_fields(r, us),
                              per_row=len(DEBUG_VECTS)),

@@ -36,6 +36,7 @@ from tiltsitl.sitl.protocol.channel import Channel
 from tiltsitl.sitl.protocol.health import LinkHealth
 from tiltsitl.sitl.protocol.missions import MissionService
 from tiltsitl.sitl.protocol.nav_commands import NavCommands
+from tiltsitl.sitl.protocol.payload_commands import PayloadCommands
 from tiltsitl.sitl.protocol.throttle import Throttle
 from tiltsitl.telemetry import batch_encoder
 from tiltsitl.telemetry import messages as telemetry
@@ -52,7 +53,8 @@ TEXT_REPEAT_S, TEXT_BURST = 1.0, 10   # STATUSTEXT below CRITICAL: a text once, 
 Reply = tuple[int, list]              # (MAV_RESULT, messages to send after the COMMAND_ACK)
 
 BATCHED = messages.BATCHED_STREAMS   # the streams framed in one pass with the OUT rows (batch_encoder)
-STATUS_NAMES = frozenset(messages.STATUS_STREAMS)
+# the streams that read ``_status_values`` (the status streams, and the payload outputs' two)
+STATUS_NAMES = frozenset(messages.STATUS_STREAMS) | {"ACTUATOR_OUTPUT_STATUS", "SERVO_OUTPUT_RAW"}
 
 
 class Autopilot:
@@ -112,6 +114,7 @@ class Autopilot:
         }
         self.missions = MissionService(self)   # missions.py: the mission microservice and commands
         self._handlers.update(self.missions.handlers)
+        self.payload = PayloadCommands(self)   # payload_commands.py: DO_SET_ACTUATOR, the payload outputs
         self._commands: dict[int, Callable[[list, object, Channel], Reply]] = {
             mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
             mavlink.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
@@ -126,6 +129,7 @@ class Autopilot:
             RESET_POSE_COMMAND: self._cmd_reset_pose,
             **self.missions.commands,
             **NavCommands(self).commands,
+            **self.payload.commands,
         }
         missing = set(streams.NAMES) - set(BATCHED)
         if missing:
@@ -271,6 +275,12 @@ class Autopilot:
                 ch.send(m)
             except (struct.error, ValueError, OverflowError):  # a state no message can carry (NaN, far away)
                 self._telemetry_failed(m.get_type())
+
+    def run_command(self, command: int, params: list) -> int:
+        """A command the vehicle gives itself (a mission item reached, as PX4's navigator publishes one), run
+        as the same command from the wire would be: its MAV_RESULT."""
+        handler = self._commands.get(command)
+        return mavlink.MAV_RESULT_UNSUPPORTED if handler is None else handler(params, None, None)[0]
 
     def _cmd_arm_disarm(self, p: list, msg, ch: Channel) -> Reply:
         force = p[1] == FORCE_MAGIC
@@ -529,7 +539,7 @@ class Autopilot:
                 "motor_outputs_healthy": self.actuators.healthy,
                 "signing_dropped": self.signing.total_dropped if self.signing else 0,
                 "landed_state": self.vehicle.landed_state, "start_unix_us": round(self.start_unix_s * 1e6),
-                **self.missions.current_values()}
+                **self.missions.current_values(), **self.payload.values()}
 
     def flush_rows(self) -> None:
         """The OUT-row streams due since the last flush, framed in one pass onto their channels."""
