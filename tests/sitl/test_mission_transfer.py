@@ -149,8 +149,10 @@ def test_items_it_cannot_fly_are_refused_with_the_right_result_and_the_old_plan_
         (item(1, p=(-1.0, 0, 0, 0)), C.MAV_MISSION_INVALID_PARAM1, ("param1 -1",)),
         (item(1, north=150.0), C.MAV_MISSION_INVALID_PARAM5_X, ("GF_MAX_HOR_DIST",)),
         (item(1, z=80.0), C.MAV_MISSION_INVALID_PARAM7, ("GF_MAX_VER_DIST",)),
-        (item(1, C.MAV_CMD_DO_CHANGE_SPEED, p=(1, 50.0, -1, 0), frame=C.MAV_FRAME_MISSION, x=0, y=0),
-         C.MAV_MISSION_INVALID_PARAM2, ("speed 50",)),
+        # PX4's own refusal (mavlink_mission.cpp): a DO_SET_ROI whose mode is neither a location nor none
+        (item(1, C.MAV_CMD_DO_SET_ROI, p=(7, 0, 0, 0)), C.MAV_MISSION_INVALID_PARAM1, ("ROI mode 7",)),
+        (item(1, C.MAV_CMD_COMPONENT_ARM_DISARM, p=(2, 0, 0, 0), frame=C.MAV_FRAME_MISSION, x=0, y=0),
+         C.MAV_MISSION_INVALID_PARAM1, ("1 arms, 0 disarms",)),
         (item(1, C.MAV_CMD_DO_JUMP, p=(7, 1, 0, 0), frame=C.MAV_FRAME_MISSION, x=0, y=0),
          C.MAV_MISSION_INVALID_PARAM1, ("DO_JUMP to 7",)),
     ]
@@ -295,8 +297,8 @@ def test_fence_and_rally_plans_are_their_own_and_checked():
     short = fence_plan()[:3] + fence_plan()[4:]                  # a polygon that says 4 vertices, has 3
     for i, it in enumerate(short):
         it.seq = i
-    ack, _ = gcs.upload(short, 1)
-    assert ack.type == C.MAV_MISSION_INVALID_PARAM1 and "polygon" in b.texts()[-1]
+    ack, _ = gcs.upload(short, 1)   # PX4 (MavlinkMissionManagerTest.cpp): a circle before the polygon ends
+    assert ack.type == C.MAV_MISSION_INVALID and "inside the polygon" in b.texts()[-1]
     assert len(gcs.download(1)[1]) == 5
     ack, _ = gcs.upload([item(0, mission_type=1)], 1)            # a waypoint is no fence item
     assert ack.type == C.MAV_MISSION_UNSUPPORTED

@@ -57,8 +57,8 @@ def test_reposition_refused_beyond_the_fence_or_on_the_ground():
     b = hovering()
     assert command_int(b, C.MAV_CMD_DO_REPOSITION, -1, 0, 0, NAN, 150.0, 0.0, 3.0) == C.MAV_RESULT_DENIED
     assert "GF_MAX_HOR_DIST" in b.texts()[-1]
-    assert command_int(b, C.MAV_CMD_DO_REPOSITION, 50.0, 0, 0, NAN, 1.0, 0.0, 3.0) == C.MAV_RESULT_DENIED
-    assert "MPC_XY_VEL_MAX" in b.texts()[-1]
+    assert command_int(b, C.MAV_CMD_DO_REPOSITION, math.inf, 0, 0, NAN, 1.0, 0.0, 3.0) == C.MAV_RESULT_DENIED
+    assert "speed inf" in b.texts()[-1]   # a finite one above MPC_XY_VEL_MAX is flown at it (test_px4_checks.py)
     ground = Bench()
     ground.command(C.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     assert command_int(ground, C.MAV_CMD_DO_REPOSITION, -1, 0, 0, NAN, 1.0, 0.0, 3.0) \
@@ -103,7 +103,9 @@ def test_condition_yaw_and_change_speed_commands():
     t0 = b.fleet.t
     rows = fly(b, 14.0, until=lambda b: b.fleet.t > t0 + 13.0)
     assert 0.45 < max(math.hypot(r[3][0], r[3][1]) for r in rows) <= 0.5 * 1.05   # the changed speed
-    assert b.command(C.MAV_CMD_DO_CHANGE_SPEED, 1, 50.0, -1, 0)[0].result == C.MAV_RESULT_DENIED
+    # PX4 takes any speed (its navigator passes it on) and flies it within MPC_XY_VEL_MAX (test_px4_checks.py)
+    assert b.command(C.MAV_CMD_DO_CHANGE_SPEED, 1, 50.0, -1, 0)[0].result == C.MAV_RESULT_ACCEPTED
+    assert b.command(C.MAV_CMD_DO_CHANGE_SPEED, 1, math.inf, -1, 0)[0].result == C.MAV_RESULT_DENIED
     b.command(C.MAV_CMD_DO_SET_MODE, 1, modes.MAIN_OFFBOARD)
     assert b.command(C.MAV_CMD_CONDITION_YAW, 90.0, 0, 1, 0)[0].result == C.MAV_RESULT_ACCEPTED   # still HOLD
 

@@ -23,7 +23,6 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from tiltsitl.mavlink.checks import is_whole
 from tiltsitl.sitl.flight import geofence
 from tiltsitl.sitl.flight.setpoints import MAX_DISTANCE_M
 from tiltsitl.telemetry.messages import Home, geodetic_to_ned
@@ -50,8 +49,11 @@ ATTITUDE_HOLD = mavlink.MAV_CMD_USER_2   # this vehicle's: hold roll, pitch (deg
 NAV_COMMANDS = {C.MAV_CMD_NAV_WAYPOINT, C.MAV_CMD_NAV_LOITER_UNLIM, C.MAV_CMD_NAV_LOITER_TIME,
                 C.MAV_CMD_NAV_RETURN_TO_LAUNCH, C.MAV_CMD_NAV_LAND, C.MAV_CMD_NAV_TAKEOFF,
                 C.MAV_CMD_NAV_DELAY}   # NAV_DELAY: what MAVSDK's MissionItem.loiter_time_s becomes
-DO_COMMANDS = {C.MAV_CMD_DO_JUMP, C.MAV_CMD_DO_CHANGE_SPEED, C.MAV_CMD_CONDITION_YAW,
-               C.MAV_CMD_DO_SET_ROI_LOCATION, C.MAV_CMD_DO_SET_ROI_NONE, ATTITUDE_HOLD}
+# Items the vehicle runs as the command of that name when reached (PX4's MissionBlock::issue_command),
+# judged then as the command would be (a disarm in the air is denied and said)
+ISSUED = {C.MAV_CMD_COMPONENT_ARM_DISARM, C.MAV_CMD_DO_SET_ACTUATOR}
+DO_COMMANDS = {C.MAV_CMD_DO_JUMP, C.MAV_CMD_DO_CHANGE_SPEED, C.MAV_CMD_CONDITION_YAW, C.MAV_CMD_DO_SET_ROI,
+               C.MAV_CMD_DO_SET_ROI_LOCATION, C.MAV_CMD_DO_SET_ROI_NONE, ATTITUDE_HOLD, *ISSUED}
 POLYGON_COMMANDS = {C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION: True, C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION: False}
 CIRCLE_COMMANDS = {C.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION: True, C.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION: False}
 COMMANDS = {
@@ -64,7 +66,7 @@ COMMANDS = {
 PLACED = {C.MAV_CMD_NAV_WAYPOINT, C.MAV_CMD_NAV_LOITER_UNLIM, C.MAV_CMD_NAV_LOITER_TIME, C.MAV_CMD_NAV_LAND,
           C.MAV_CMD_NAV_TAKEOFF, C.MAV_CMD_DO_SET_ROI_LOCATION, *COMMANDS[FENCE], C.MAV_CMD_NAV_RALLY_POINT}
 HERE_ALLOWED = {C.MAV_CMD_NAV_LOITER_UNLIM, C.MAV_CMD_NAV_LOITER_TIME, C.MAV_CMD_NAV_LAND, C.MAV_CMD_NAV_TAKEOFF}
-SPEED_TYPES = (0, 1, 2, 3)   # DO_CHANGE_SPEED param1: airspeed, ground speed, climb, descent (all: the cruise speed)
+ARM, DISARM = 1.0, 0.0       # COMPONENT_ARM_DISARM param1
 
 _PARAM_RESULTS = (C.MAV_MISSION_INVALID_PARAM1, C.MAV_MISSION_INVALID_PARAM2, C.MAV_MISSION_INVALID_PARAM3,
                   C.MAV_MISSION_INVALID_PARAM4)
@@ -144,6 +146,35 @@ class Refusal:
     text: str
 
 
+def vertex_count(item: Item) -> int | None:
+    """A fence polygon vertex's param1 as PX4 reads it, (uint16_t)(param1 + 0.5f) (mavlink_mission.cpp): the
+    nearest whole number, halves up (2.5 -> 3); None when not finite."""
+    v = item.params[0]
+    return math.floor(v + 0.5) if math.isfinite(v) else None
+
+
+def roi_location(item: Item) -> bool:
+    """A DO_SET_ROI with param1 MAV_ROI_LOCATION: an ROI at the item's place (as DO_SET_ROI_LOCATION)."""
+    return item.command == C.MAV_CMD_DO_SET_ROI and item.params[0] == C.MAV_ROI_LOCATION
+
+
+def jump_target(item: Item) -> int:
+    """DO_JUMP's param1 as PX4 stores it (do_jump_mission_index = param1, a C conversion: towards zero);
+    -1 when NaN (no item)."""
+    return math.trunc(item.param(1, -1.0))
+
+
+def jump_repeats(item: Item) -> int:
+    """DO_JUMP's param2 as PX4 stores it (do_jump_repeat_count = param2: towards zero); -1 repeats for ever."""
+    return math.trunc(item.param(2, 0.0))
+
+
+def command_params(item: Item) -> list[float]:
+    """The seven parameters of an item without a place (MAV_FRAME_MISSION): params 1-4, x, y, z, as PX4
+    copies them (mission_item params[0..6], x and y of MISSION_ITEM_INT as the integers they are)."""
+    return [*item.params, float(item.x), float(item.y), float(item.z)]
+
+
 def place_ned(item: Item, home: Home) -> tuple[float, float, float]:
     """The item's place in local NED about ``home`` (m). GLOBAL: z above mean sea level;
     GLOBAL_RELATIVE_ALT: above home; LOCAL_NED: z down."""
@@ -161,7 +192,7 @@ def item_refusal(seq: int, item: Item, mission_type: int, params, home: Home) ->
     what = f"{TYPE_NAMES.get(mission_type, 'plan')} item {seq}: {command_name(item.command)}"
     if item.command not in COMMANDS.get(mission_type, ()):
         return Refusal(C.MAV_MISSION_UNSUPPORTED, f"{what} ({item.command}) unsupported")
-    placed = item.command in PLACED
+    placed = item.command in PLACED or roi_location(item)
     frames = POSITION_FRAMES if placed else NO_POSITION_FRAMES
     if item.frame not in frames:
         return Refusal(C.MAV_MISSION_UNSUPPORTED_FRAME, f"{what}: frame {frame_name(item.frame)} unsupported")
@@ -181,23 +212,40 @@ def plan_refusal(items: list[Item], mission_type: int) -> Refusal | None:
     if mission_type == MISSION:
         for seq, it in enumerate(items):
             if it.command == C.MAV_CMD_DO_JUMP:
-                target = it.param(1, -1.0)
+                target = jump_target(it)
                 if not (0 <= target < len(items)) or target == seq:
-                    return Refusal(C.MAV_MISSION_INVALID_PARAM1, f"mission item {seq}: DO_JUMP to {target:g}, not "
+                    return Refusal(C.MAV_MISSION_INVALID_PARAM1, f"mission item {seq}: DO_JUMP to {target}, not "
                                                                  f"another item of 0..{len(items) - 1}")
     if mission_type == FENCE:
-        seq = 0
-        while seq < len(items):
-            it = items[seq]
-            if it.command in POLYGON_COMMANDS:
-                n = int(it.param(1, 0.0))
-                group = items[seq:seq + n]
-                if n < 3 or len(group) < n or any(g.command != it.command or int(g.param(1, 0.0)) != n for g in group):
-                    return Refusal(C.MAV_MISSION_INVALID_PARAM1, f"fence item {seq}: a polygon needs param1 = its "
-                                                                 f"vertex count (>= 3) on {max(n, 3)} items in a row")
-                seq += n
-            else:
-                seq += 1
+        return _fence_refusal(items)
+    return None
+
+
+def _fence_refusal(items: list[Item]) -> Refusal | None:
+    """PX4's checks of a fence upload (mavlink_mission.cpp, check_fence_item; MavlinkMissionManagerTest.cpp):
+    a polygon's vertex count rounded (vertex_count) must be 3 or more and fit in the rest of the upload
+    (INVALID_PARAM1), its vertices all say the same count (INVALID_PARAM1); a vertex of the other polygon
+    type or a circle before the polygon ends is MAV_MISSION_INVALID."""
+    seq = 0
+    while seq < len(items):
+        it = items[seq]
+        if it.command not in POLYGON_COMMANDS:
+            seq += 1
+            continue
+        n = vertex_count(it)
+        if n is None or n < 3 or seq + n > len(items):
+            return Refusal(C.MAV_MISSION_INVALID_PARAM1, f"fence item {seq}: a polygon of {it.params[0]:g} vertices "
+                                                         f"(rounded: {n}) needs 3 or more, within the "
+                                                         f"{len(items)} items")
+        for k in range(seq + 1, seq + n):
+            g = items[k]
+            if g.command != it.command:
+                return Refusal(C.MAV_MISSION_INVALID, f"fence item {k}: {command_name(g.command)} inside the "
+                                                      f"polygon of items {seq}..{seq + n - 1}")
+            if vertex_count(g) != n:
+                return Refusal(C.MAV_MISSION_INVALID_PARAM1, f"fence item {k}: a vertex count of "
+                                                             f"{g.params[0]:g} in a polygon of {n} vertices")
+        seq += n
     return None
 
 
@@ -208,16 +256,21 @@ def _param_refusal(item: Item, params) -> tuple[int, str] | None:
         if p[i] < 0.0 or p[i] > (MAX_LOITER_S if i == 0 else MAX_DISTANCE_M):
             why = " (a time of day is not supported)" if cmd == C.MAV_CMD_NAV_DELAY else ""
             return _PARAM_RESULTS[i], f"param{i + 1} {p[i]:g} out of range{why}"
-    if cmd in CIRCLE_COMMANDS and not p[0] > 0.0:
-        return C.MAV_MISSION_INVALID_PARAM1, f"radius {p[0]:g} m must be positive"
-    if cmd == C.MAV_CMD_DO_JUMP and not (is_whole(p[0]) and is_whole(p[1]) and p[1] >= -1):
-        return C.MAV_MISSION_INVALID_PARAM2, "needs a whole target (param1) and repeat count >= -1 (param2)"
-    if cmd == C.MAV_CMD_DO_CHANGE_SPEED:
-        limit = params.get("MPC_XY_VEL_MAX")
-        if not math.isnan(p[0]) and p[0] not in SPEED_TYPES:
-            return C.MAV_MISSION_INVALID_PARAM1, f"speed type {p[0]:g} unknown"
-        if not (math.isnan(p[1]) or p[1] == -1.0 or 0.0 < p[1] <= limit):
-            return C.MAV_MISSION_INVALID_PARAM2, f"speed {p[1]:g} m/s not in (0, MPC_XY_VEL_MAX {limit:g}] or -1"
+    # A fence circle of any radius is stored, as PX4 stores it (a radius of 0 contains no place: plan_fence),
+    # and a DO_CHANGE_SPEED of any speed: the legs fly within MPC_XY_VEL_MAX (navigator.Guidance.cruise).
+    if cmd == C.MAV_CMD_DO_JUMP and jump_repeats(item) < -1:
+        return C.MAV_MISSION_INVALID_PARAM2, f"repeat count {p[1]:g} (-1 for ever, or 0 and more)"
+    if cmd == C.MAV_CMD_COMPONENT_ARM_DISARM and p[0] not in (ARM, DISARM):
+        return C.MAV_MISSION_INVALID_PARAM1, f"param1 {p[0]:g}: 1 arms, 0 disarms"
+    if cmd == C.MAV_CMD_DO_SET_ROI:
+        # PX4 (mavlink_mission.cpp): MAV_ROI_LOCATION (with a place) and MAV_ROI_NONE, else INVALID_PARAM1;
+        # MAV_ROI_WPNEXT and WPINDEX PX4 takes, and this vehicle does not model
+        mode = p[0]
+        if mode in (C.MAV_ROI_WPNEXT, C.MAV_ROI_WPINDEX):
+            return C.MAV_MISSION_UNSUPPORTED, f"ROI mode {mode:g} (next waypoint, an item) unsupported"
+        wanted = C.MAV_ROI_LOCATION if item.frame in POSITION_FRAMES else C.MAV_ROI_NONE
+        if mode not in (wanted, C.MAV_ROI_NONE):
+            return C.MAV_MISSION_INVALID_PARAM1, f"ROI mode {mode:g} (3 a location, 0 none)"
     if cmd == C.MAV_CMD_CONDITION_YAW:
         if math.isnan(p[0]):
             return C.MAV_MISSION_INVALID_PARAM1, "yaw angle is NaN"
@@ -243,7 +296,7 @@ def _place_refusal(what: str, item: Item, params, home: Home) -> Refusal | None:
                                             C.MAV_MISSION_INVALID_PARAM7)):
         if abs(v) > MAX_DISTANCE_M:
             return Refusal(result, f"{what}: {name} {v:.0f} m from home, beyond {MAX_DISTANCE_M:g} m")
-    if item.command in COMMANDS[MISSION] - {C.MAV_CMD_DO_SET_ROI_LOCATION}:
+    if item.command in COMMANDS[MISSION] - {C.MAV_CMD_DO_SET_ROI_LOCATION, C.MAV_CMD_DO_SET_ROI}:
         found = geofence.Fence.from_params(params).breach(ned)
         if found is not None:
             result = C.MAV_MISSION_INVALID_PARAM7 if found[0] == "z" else C.MAV_MISSION_INVALID_PARAM5_X

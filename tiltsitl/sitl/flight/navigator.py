@@ -21,7 +21,10 @@ keep), NAV_TAKEOFF (climb at the place to its altitude; "here" when lat = lon = 
 there at the current height, descend at MPC_LAND_SPEED to the ground), NAV_LOITER_TIME (param1 s),
 NAV_LOITER_UNLIM (hold until the pilot moves on), NAV_DELAY (param1 s where it is), NAV_RETURN_TO_LAUNCH, DO_CHANGE_SPEED (param2 m/s,
 -1 back to MPC_XY_CRUISE), DO_JUMP (param1 item, param2 repeats, -1 for ever), CONDITION_YAW (param1
-deg, param4 1 relative; done within MIS_YAW_ERR), DO_SET_ROI_LOCATION / DO_SET_ROI_NONE. A mission
+deg, param4 1 relative; done within MIS_YAW_ERR), DO_SET_ROI_LOCATION / DO_SET_ROI_NONE, and the items the
+vehicle runs as the command of that name when reached (``issued``: COMPONENT_ARM_DISARM, DO_SET_ACTUATOR,
+as PX4's MissionBlock::issue_command publishes them). The legs fly at DO_CHANGE_SPEED's speed (any
+speed is taken at upload, as PX4) within MPC_XY_VEL_MAX. A mission
 started on the ground whose first item is not a takeoff climbs to MIS_TAKEOFF_ALT first (as PX4).
 An item is reached when its leg is flown, the vehicle is within the acceptance radius and its hold
 is over; ``reached`` collects the seq numbers for MISSION_ITEM_REACHED.
@@ -81,10 +84,16 @@ class Guidance:
     cruise_m_s: float | None = None        # DO_CHANGE_SPEED; None: MPC_XY_CRUISE
     previous: Leg | None = None            # a passed-through waypoint's leg, still ending as this one starts
 
+    def cruise(self) -> float:
+        """The horizontal speed of the legs: DO_CHANGE_SPEED's, else MPC_XY_CRUISE, within MPC_XY_VEL_MAX (PX4
+        takes any speed at upload and limits it in flight: FlightTaskAuto's min(cruising speed, MPC_XY_VEL_MAX))."""
+        get = self.params.get
+        return min(self.cruise_m_s or get("MPC_XY_CRUISE"), get("MPC_XY_VEL_MAX"))
+
     def plan(self, start, end, time_s: float, down_speed: float | None = None, scale: float = 1.0) -> Leg:
         """The leg from ``start`` to ``end``, its acceleration and jerk limits divided by ``scale``."""
         get = self.params.get
-        return Leg.between(start, end, time_s, self.cruise_m_s or get("MPC_XY_CRUISE"), get("MPC_Z_V_AUTO_UP"),
+        return Leg.between(start, end, time_s, self.cruise(), get("MPC_Z_V_AUTO_UP"),
                            down_speed or get("MPC_Z_V_AUTO_DN"), get("MPC_ACC_HOR") / scale,
                            get("MPC_JERK_AUTO") / scale)
 
@@ -148,6 +157,7 @@ class Mission:
     current: int = 0
     state: int = C.MISSION_STATE_NO_MISSION
     reached: list = field(default_factory=list)
+    issued: list = field(default_factory=list)   # (seq, item) of the commands items give (mission_plan.ISSUED)
     jumps_done: dict = field(default_factory=dict)
     steps: Steps | None = None
     guidance: Guidance | None = None
@@ -262,7 +272,7 @@ class Mission:
         g = self.guidance
         cmd = it.command
         if cmd == C.MAV_CMD_DO_JUMP:
-            target, repeats = int(it.param(1, 0.0)), int(it.param(2, 0.0))
+            target, repeats = mp.jump_target(it), mp.jump_repeats(it)
             done = self.jumps_done.get(self.current, 0)
             if repeats < 0 or done < repeats:
                 self.jumps_done[self.current] = done + 1
@@ -272,10 +282,12 @@ class Mission:
         elif cmd == C.MAV_CMD_DO_CHANGE_SPEED:
             speed = it.param(2, -1.0)
             g.cruise_m_s = None if speed <= 0.0 else speed
-        elif cmd == C.MAV_CMD_DO_SET_ROI_LOCATION:
+        elif cmd == C.MAV_CMD_DO_SET_ROI_LOCATION or mp.roi_location(it):
             g.roi_ned = mp.place_ned(it, g.home)
-        elif cmd == C.MAV_CMD_DO_SET_ROI_NONE:
+        elif cmd in (C.MAV_CMD_DO_SET_ROI_NONE, C.MAV_CMD_DO_SET_ROI):   # DO_SET_ROI here: MAV_ROI_NONE
             g.roi_ned = None
+        elif cmd in mp.ISSUED:
+            self.issued.append((self.current, it))   # the vehicle runs it as the command (PX4: issue_command)
         elif cmd == mp.ATTITUDE_HOLD:
             rp = (math.radians(it.param(1, 0.0)), math.radians(it.param(2, 0.0)))
             g.attitude_rp_rad = None if rp == (0.0, 0.0) else rp
@@ -329,8 +341,7 @@ class Mission:
             if turn is not None:
                 get = g.params.get
                 second = g.plan(target, mp.place_ned(self.items[self.current + 1], g.home), 0.0, scale=scale)
-                speed = path.cornering_speed(turn, s.accept_m, get("MPC_ACC_HOR"), get("MPC_XY_TRAJ_P"),
-                                             g.cruise_m_s or get("MPC_XY_CRUISE"))
+                speed = path.cornering_speed(turn, s.accept_m, get("MPC_ACC_HOR"), get("MPC_XY_TRAJ_P"), g.cruise())
                 s.overlap_s = path.blend_overlap(g.leg.profile, second.profile, turn, speed, s.accept_m)
                 s.scale_out = scale
 

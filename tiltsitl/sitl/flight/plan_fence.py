@@ -3,8 +3,9 @@ NED about home, joined to the GF_* cylinder of ``geofence``: the vehicle must st
 inclusion zone and outside every exclusion zone (PX4's reading), horizontally (the zones have no
 height; GF_MAX_VER_DIST bounds the height).
 
-``Zones.from_items`` builds them from the plan's items (polygon vertices in runs of param1 items, circles
-with param1 the radius; the return point is kept out, RTL uses rally points), ``breach(pos)`` says which
+``Zones.from_items`` builds them from the plan's items (polygon vertices in runs of param1 items, param1
+rounded as PX4 reads it; circles with param1 the radius, any radius, as PX4 stores it; the return point is
+kept out, RTL uses rally points), ``breach(pos)`` says which
 zone a place violates. ``ZoneMonitor`` reports a breach of the vehicle once, and again once it has been
 back inside. Pure.
 """
@@ -29,7 +30,7 @@ class Zones:
         while k < len(items):
             it = items[k]
             if it.command in mp.POLYGON_COMMANDS:
-                n = int(it.param(1, 0.0))
+                n = mp.vertex_count(it) or 0   # rounded as PX4 reads it (2.5 -> 3); the upload checked it
                 vertices = tuple(mp.place_ned(v, home)[:2] for v in items[k:k + n])
                 polygons.append((mp.POLYGON_COMMANDS[it.command], vertices))
                 k += max(n, 1)
@@ -49,7 +50,9 @@ class Zones:
             if inside_polygon(p, vertices) != inclusion:
                 return f"{'outside inclusion' if inclusion else 'inside exclusion'} polygon {k + 1}"
         for k, (inclusion, center, radius) in enumerate(self.circles):
-            if (math.dist(p, center) <= radius) != inclusion:
+            # strictly inside, as PX4's Geofence::insideCircle (d^2 < r^2): a circle of radius 0 contains no
+            # place (an inclusion one is breached everywhere, an exclusion one forbids nothing)
+            if (math.dist(p, center) ** 2 < radius * radius) != inclusion:
                 return f"{'outside inclusion' if inclusion else 'inside exclusion'} circle {k + 1}"
         return None
 

@@ -73,6 +73,10 @@ class MissionService:
         if out is not NOTHING:
             self._apply(out)
         m = self.mission
+        if m.issued:
+            issued, m.issued = m.issued, []
+            for seq, item in issued:
+                self._issue(seq, item)
         if m.reached:
             reached, m.reached = m.reached, []
             for seq in reached:
@@ -82,6 +86,15 @@ class MissionService:
             self._last_current = now
             for msg in self.current_messages():
                 self.ap.broadcast(msg)
+
+    def _issue(self, seq: int, item: mp.Item) -> None:
+        """Mission item ``seq`` reached: run as its command (mission_plan.ISSUED); a refusal is said, and the
+        mission goes on (PX4 does not wait for the answer of an issued command)."""
+        result = self.ap.run_command(item.command, mp.command_params(item))
+        if result != C.MAV_RESULT_ACCEPTED:
+            name = C.enums["MAV_RESULT"][result].name.removeprefix("MAV_RESULT_")
+            self.ap.statustext(C.MAV_SEVERITY_WARNING,
+                               f"mission item {seq}: {mp.command_name(item.command)} {name}; the mission goes on")
 
     def _apply(self, out: Outcome) -> None:
         for peer, msg in out.replies:

@@ -14,6 +14,8 @@ coordinate of where the vehicle is. A place beyond the geofence is refused (DENI
   param3 ORBIT_YAW_BEHAVIOUR (NaN: 0, front to the centre), param4 orbits (NaN or 0: for ever); the
   centre in params 5-7. Mode POSCTL.ORBIT (PX4's); after the orbits, HOLD.
 * DO_CHANGE_SPEED: param2 m/s (-1: back to MPC_XY_CRUISE) for the legs of the running mode.
+
+Speeds above MPC_XY_VEL_MAX are taken and flown at MPC_XY_VEL_MAX, as PX4 does.
 * CONDITION_YAW: param1 deg, param3 direction (-1, 1), param4 1 relative: the heading held.
 """
 
@@ -72,12 +74,13 @@ class NavCommands:
         return refusal if refusal is not None else place
 
     def _speed(self, value: float) -> float | None | str:
-        """A speed parameter: None for the default (NaN, -1 or 0), else within MPC_XY_VEL_MAX."""
+        """A speed parameter: None for the default (NaN, -1 or 0), else its size. Any speed is taken and
+        flown within MPC_XY_VEL_MAX (navigator.Guidance.cruise, Orbit.start), as PX4's navigator passes it
+        on and FlightTaskAuto / FlightTaskOrbit limit it; only an infinite one is refused."""
         if math.isnan(value) or value in (-1.0, 0.0):
             return None
-        limit = self.ap.params.get("MPC_XY_VEL_MAX")
-        if not 0.0 < abs(value) <= limit:
-            return f"speed {value:g} m/s beyond MPC_XY_VEL_MAX {limit:g} m/s"
+        if math.isinf(value):
+            return f"speed {value:g} m/s"
         return abs(value)
 
     def _cmd_reposition(self, p: list, msg, ch):
