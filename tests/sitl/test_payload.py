@@ -17,6 +17,8 @@ from test_mission_transfer import item
 from tiltsitl.base.layout import OUT
 from tiltsitl.base.params import ParamError
 
+pytestmark = pytest.mark.slow(25)  # about 25 s on an idle machine: started early in a parallel run
+
 C = mavlink
 NAN = math.nan
 ACCEPTED = C.MAV_RESULT_ACCEPTED
