@@ -101,8 +101,9 @@ def raw(seq, command, frame, params=(0.0, 0.0, 0.0, 0.0), north=0.0, east=0.0, z
 
 async def start_fast_leg(sdk_port):
     """MAVSDK's MissionRaw uploads a fence (a "2.5"-vertex triangle, a zero-radius exclusion circle on the
-    path) and a mission whose DO_CHANGE_SPEED asks FAST_M_S; arms and starts it, then leaves (NAV_DLL_ACT 0:
-    the mission goes on without a ground station)."""
+    path) and a mission whose DO_CHANGE_SPEED asks FAST_M_S, with a DO_SET_ACTUATOR and a closing
+    COMPONENT_ARM_DISARM; arms and starts it, then leaves (NAV_DLL_ACT 0: the mission goes on without a
+    ground station)."""
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk   # noqa: PLC0415
     from mavsdk.asyncio.plugins.action import ActionAsync   # noqa: PLC0415
     from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync   # noqa: PLC0415
@@ -120,35 +121,49 @@ async def start_fast_leg(sdk_port):
             raw(0, C.MAV_CMD_NAV_TAKEOFF, rel, (0, 0, 0, NAN), z=3.0),
             raw(1, C.MAV_CMD_NAV_DELAY, mis, (DELAY_S, -1, -1, -1)),                # time to hand over to pymavlink
             raw(2, C.MAV_CMD_DO_CHANGE_SPEED, mis, (1.0, FAST_M_S, -1.0, 0.0)),
-            raw(3, C.MAV_CMD_NAV_WAYPOINT, rel, (0, 0, 0, NAN), north=LEG_M, z=3.0),   # through the r = 0 circle
-            raw(4, C.MAV_CMD_NAV_LOITER_UNLIM, rel, (0, 0, 0, NAN), north=LEG_M, z=3.0)])
+            raw(3, C.MAV_CMD_DO_SET_ACTUATOR, mis, (0.6, NAN, NAN, NAN)),        # output 9 (PWM_MAIN_FUNC9 301)
+            raw(4, C.MAV_CMD_NAV_WAYPOINT, rel, (0, 0, 0, NAN), north=LEG_M, z=3.0),   # through the r = 0 circle
+            raw(5, C.MAV_CMD_NAV_LAND, rel, (0, 0, 0, NAN), north=LEG_M, z=0.0),
+            raw(6, C.MAV_CMD_COMPONENT_ARM_DISARM, mis, (0.0, 0, 0, 0))])             # disarms once down
         await action.arm()
         await mission_raw.start_mission()
 
 
 def leg_samples(gcs, timeout_s):
-    """(time_boot_ms, north, ground speed) of LOCAL_POSITION_NED until the vehicle is at the leg's end."""
-    samples = []
+    """(time_boot_ms, north, ground speed) of LOCAL_POSITION_NED until the vehicle is at the leg's end, and
+    the last output 9 PWM of SERVO_OUTPUT_RAW seen."""
+    samples, servo9 = [], None
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline and not (samples and samples[-1][1] > LEG_M - 0.5):
         m = gcs.pump(0.05)
         if m is not None and m.get_type() == "LOCAL_POSITION_NED":
             samples.append((m.time_boot_ms, m.x, math.hypot(m.vx, m.vy)))
-    return samples
+        elif m is not None and m.get_type() == "SERVO_OUTPUT_RAW":
+            servo9 = m.servo9_raw
+    return samples, servo9
+
+
+def disarmed(m):
+    return m.get_srcComponent() == C.MAV_COMP_ID_AUTOPILOT1 and not m.base_mode & C.MAV_MODE_FLAG_SAFETY_ARMED
 
 
 def test_a_change_speed_above_the_limit_is_taken_and_flown_at_mpc_xy_vel_max():
+    """MAVSDK's MissionRaw uploads PX4-lenient plans (start_fast_leg); pymavlink sees the leg at
+    MPC_XY_VEL_MAX, the DO_SET_ACTUATOR item's output, and the COMPONENT_ARM_DISARM item disarm after landing."""
     sdk_port, gcs_port = free_udp_port(), free_udp_port()
     with Server("--endpoint", f"udpout:127.0.0.1:{sdk_port}", "--endpoint", f"udpout:127.0.0.1:{gcs_port}",
-                "--speed", SPEED) as srv:
+                "--speed", SPEED, "--param", "PWM_MAIN_FUNC9=301") as srv:
         asyncio.run(asyncio.wait_for(start_fast_leg(sdk_port), timeout=90))
         gcs = Gcs(gcs_port)
         try:
             gcs.connect()
-            speeds = leg_samples(gcs, 90.0)
+            speeds, servo9 = leg_samples(gcs, 90.0)
+            gcs.wait("HEARTBEAT", disarmed, timeout_s=60.0)
         finally:
             gcs.close()
         console = srv.console()
+    assert servo9 == 1800, servo9                                   # DO_SET_ACTUATOR 0.6: 1500 + 500 * 0.6 us
+    assert "Disarmed" in console and "COM_DISARM_LAND" not in console, console[-600:]   # by the item, at once
     limit = 5.0   # MPC_XY_VEL_MAX's default here
     assert speeds and speeds[-1][1] > LEG_M - 0.5, console[-600:]
     assert speeds[0][1] < 0.2 * LEG_M, speeds[0]                  # the whole leg was seen
