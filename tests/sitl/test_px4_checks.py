@@ -63,11 +63,15 @@ def test_vertex_counts_px4_refuses_keep_the_old_fence(counts, result, words):
     assert len(gcs.download(1)[1]) == 3
 
 
+def circle(command, north=6.0, radius=0.0):
+    return item(0, command, north, 0.0, 0.0, (radius, 0, 0, 0), C.MAV_FRAME_GLOBAL_INT, 1)
+
+
 def test_zero_radius_circles_are_stored_and_contain_no_place():
     b = Bench()
-    exclusion = [item(0, C.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION, 6.0, 0.0, 0.0, (0.0, 0, 0, 0), C.MAV_FRAME_GLOBAL_INT, 1)]
+    exclusion = [circle(C.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION)]
     assert fence_then_waypoint(b, exclusion, 6.0, 0.0) == ACCEPTED                # its very centre is allowed
-    inclusion = [item(0, C.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, 6.0, 0.0, 0.0, (0.0, 0, 0, 0), C.MAV_FRAME_GLOBAL_INT, 1)]
+    inclusion = [circle(C.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION)]
     assert fence_then_waypoint(b, inclusion, 6.0, 0.0) == C.MAV_MISSION_INVALID_PARAM5_X   # nowhere is inside
     assert "outside inclusion circle 1" in b.texts()[-1]
     _, back = Client(b).download(1)

@@ -225,7 +225,8 @@ def _payload(rows, values: Mapping, pwm: bool) -> dict[int, np.ndarray]:
             for k in PAYLOAD_OUTPUTS if payload_key(k, pwm) in values}
 
 
-def actuator_output_status_fields(rows, time_usec, values: Mapping = {}) -> dict[str, np.ndarray]:   # noqa: B006 - read only
+def actuator_output_status_fields(rows, time_usec,
+                                  values: Mapping = {}) -> dict[str, np.ndarray]:   # noqa: B006 - read only
     """actuator[0..3] motor speeds (rad/s), [4..7] tilt angles (rad), [8..15] the payload outputs 9-16
     (-1..1, NaN: a function but no value; 0 when disabled or absent from ``values``); active: the outputs
     up to the last with a function (``values``' OUTPUTS_ACTIVE, else 8)."""
