@@ -121,6 +121,9 @@ def test_orbit_yaw_behaviours_tangent_and_initial_heading_and_counter_clockwise(
     bearing = np.unwrap([math.atan2(x[2][1], x[2][0]) for x in circling])
     assert bearing[-1] < bearing[0]
     heading = yaw_deg(rows[-1])
-    assert command_int(b, C.MAV_CMD_DO_ORBIT, 3.0, 1.5, 1, 0, 0.0, 0.0, 2.5) == C.MAV_RESULT_ACCEPTED
+    # a negative radius turns the direction, as PX4's FlightTaskOrbit: with a negative speed, clockwise
+    assert command_int(b, C.MAV_CMD_DO_ORBIT, -3.0, -1.5, 1, 0, 0.0, 0.0, 2.5) == C.MAV_RESULT_ACCEPTED
     rows = fly(b, 15.0, until=lambda b: b.fleet.t > 38.0)
     assert max(abs(math.remainder(yaw_deg(x) - heading, 360.0)) for x in rows[len(rows) // 2:]) < 1.0
+    bearing = np.unwrap([math.atan2(x[2][1], x[2][0]) for x in rows[len(rows) // 2:]])
+    assert bearing[-1] > bearing[0]

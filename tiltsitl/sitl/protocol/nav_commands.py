@@ -10,7 +10,8 @@ coordinate of where the vehicle is. A place beyond the geofence is refused (DENI
 * DO_REPOSITION: param1 speed (m/s, -1 or NaN: MPC_XY_CRUISE), param4 yaw (NaN: keep) in radians,
   as PX4 reads it and MAVSDK's goto_location sends it (the spec says degrees: PX4 is followed); the
   vehicle switches to HOLD and flies there along a jerk-limited leg, then holds (PX4's behaviour).
-* DO_ORBIT: param1 radius (m, needed), param2 speed (m/s, positive clockwise; NaN: MPC_XY_CRUISE),
+* DO_ORBIT: param1 radius (m, needed; negative: the other way, as PX4), param2 speed (m/s, positive
+  clockwise; NaN: MPC_XY_CRUISE),
   param3 ORBIT_YAW_BEHAVIOUR (NaN: 0, front to the centre), param4 orbits (NaN or 0: for ever); the
   centre in params 5-7. Mode POSCTL.ORBIT (PX4's); after the orbits, HOLD.
 * DO_CHANGE_SPEED: param2 m/s (-1: back to MPC_XY_CRUISE) for the legs of the running mode.
@@ -95,13 +96,17 @@ class NavCommands:
 
     def _cmd_orbit(self, p: list, msg, ch):
         radius = p[0]
-        if not (math.isfinite(radius) and MIN_ORBIT_RADIUS_M <= radius <= MAX_DISTANCE_M):
+        if not (math.isfinite(radius) and MIN_ORBIT_RADIUS_M <= abs(radius) <= MAX_DISTANCE_M):
             return self._refuse(f"Orbit refused: radius {radius:g} m ({MIN_ORBIT_RADIUS_M:g} m or more)")
         speed = self._speed(p[1])
         if isinstance(speed, str):
             return self._refuse(f"Orbit refused: {speed}")
+        # PX4 (FlightTaskOrbit::applyCommandParameters): the radius' sign is the direction and the speed's
+        # sign turns it once more: clockwise when both have the same sign
+        clockwise = (radius > 0) == (not p[1] < 0)
+        radius = abs(radius)
         speed = math.copysign(speed if speed is not None else self.ap.params.get("MPC_XY_CRUISE"),
-                              -1.0 if p[1] < 0 else 1.0)
+                              1.0 if clockwise else -1.0)
         behaviour = 0 if math.isnan(p[2]) else p[2]
         if behaviour not in (0, 1, 2, 3, 4):
             return self._refuse(f"Orbit refused: yaw behaviour {behaviour:g} unknown (0-4)")
