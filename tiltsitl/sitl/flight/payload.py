@@ -45,6 +45,7 @@ class PayloadOutputs:
     """The six Offboard Actuator Set values (NaN: never set), as DO_SET_ACTUATOR left them."""
 
     sets: list = field(default_factory=lambda: [math.nan] * ACTUATOR_SET_COUNT)
+    version: int = 0   # counts the commands taken (what shows the outputs may be kept until it moves)
 
     def command(self, p: list) -> bool:
         """Apply DO_SET_ACTUATOR params 1-7; False when param7 names a set that does not exist (nothing changes)."""
@@ -53,6 +54,7 @@ class PayloadOutputs:
         for i in range(ACTUATOR_SET_COUNT):
             if math.isfinite(p[i]):
                 self.sets[i] = float(p[i])
+        self.version += 1
         return True
 
     def function_value(self, function: int) -> float:

@@ -53,8 +53,8 @@ TEXT_REPEAT_S, TEXT_BURST = 1.0, 10   # STATUSTEXT below CRITICAL: a text once, 
 Reply = tuple[int, list]              # (MAV_RESULT, messages to send after the COMMAND_ACK)
 
 BATCHED = messages.BATCHED_STREAMS   # the streams framed in one pass with the OUT rows (batch_encoder)
-# the streams that read ``_status_values`` (the status streams, and the payload outputs' two)
-STATUS_NAMES = frozenset(messages.STATUS_STREAMS) | {"ACTUATOR_OUTPUT_STATUS", "SERVO_OUTPUT_RAW"}
+STATUS_NAMES = frozenset(messages.STATUS_STREAMS)
+PAYLOAD_NAMES = frozenset({"ACTUATOR_OUTPUT_STATUS", "SERVO_OUTPUT_RAW"})   # they read payload.values()
 
 
 class Autopilot:
@@ -522,15 +522,17 @@ class Autopilot:
         vehicles' together), and how they are framed (None when there is nothing): this vehicle's home,
         and its state for the HEARTBEAT (rows are framed in the logic step that took them, so the state
         now is theirs); the status streams' values only when a job asks for one of them (they cost more
-        than the rest)."""
+        than the rest), the payload outputs' alone when only ACTUATOR_OUTPUT_STATUS or SERVO_OUTPUT_RAW is."""
         rows, jobs = self._rows, self._row_jobs
         if not jobs:
             return rows, jobs, None
         self._rows, self._row_jobs = [], []
         v = self.vehicle
         asked = any(not STATUS_NAMES.isdisjoint(job.names) for _, job in jobs)
+        payload = any(not PAYLOAD_NAMES.isdisjoint(job.names) for _, job in jobs)
+        values = self._status_values() if asked else self.payload.values() if payload else {}
         context = batch_encoder.RowContext(self.home, self._motor_max_rad_s, self._gravity_m_s2, v.armed, v.mode,
-                                           v.system_status, self._status_values() if asked else {})
+                                           v.system_status, values)
         return rows, jobs, context
 
     def _status_values(self) -> dict:

@@ -26,6 +26,7 @@ class PayloadCommands:
         self.ap = autopilot
         self.outputs = payload.PayloadOutputs()
         self.commands = {C.MAV_CMD_DO_SET_ACTUATOR: self._cmd_set_actuator}
+        self._shown: tuple = (None, {})   # (what they depend on, values): streamed at 50 Hz, they seldom change
 
     def _cmd_set_actuator(self, p: list, msg, ch):
         index = payload.set_index(p[6])
@@ -45,7 +46,16 @@ class PayloadCommands:
         return C.MAV_RESULT_ACCEPTED, []
 
     def values(self) -> dict:
-        """What ACTUATOR_OUTPUT_STATUS and SERVO_OUTPUT_RAW show of the payload outputs (messages.payload_key)."""
+        """What ACTUATOR_OUTPUT_STATUS and SERVO_OUTPUT_RAW show of the payload outputs (messages.payload_key),
+        made again only after a parameter change, an arming or a command (a store without a change count:
+        every time)."""
+        changes = getattr(self.ap.params, "changes", None)
+        key = (changes, self.ap.vehicle.armed, self.outputs.version)
+        if changes is None or key != self._shown[0]:
+            self._shown = (key, self._values())
+        return self._shown[1]
+
+    def _values(self) -> dict:
         outputs = self.outputs.values(self.ap.params, self.ap.vehicle.armed)
         values: dict = {OUTPUTS_ACTIVE: max(outputs, default=ACTUATOR_COUNT)}
         for k, v in outputs.items():
