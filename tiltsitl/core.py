@@ -27,7 +27,8 @@ from tiltsitl.allocation.linear import rotor_command
 from tiltsitl.base import math3d as m3
 from tiltsitl.base.airframe import Airframe
 from tiltsitl.base.layout import ATT_MODE_ATTITUDE, CTRL, OUT, POS_MODE_ACCELERATION, POS_MODE_POSITION, SETPOINT, STATE
-from tiltsitl.base.params import AIRFRAME_COLUMNS, ALLOC_CONSTRAINED, BY_NAME, CTL_PID, DIST_PAPER, ROW, defaults, validated
+from tiltsitl.base.params import (AIRFRAME_COLUMNS, ALLOC_CONSTRAINED, BY_NAME, CTL_PID, DIST_PAPER, NO_HOLD, ROW, defaults,
+                                  validated)
 from tiltsitl.control import estimator
 from tiltsitl.control.inner import eso_step, integrate_unless_lost, pd_law
 from tiltsitl.control.outer import attitude_loop, position_loop
@@ -76,6 +77,8 @@ Model = collections.namedtuple("Model", [
     "limits",                     # (k_f, n_min, n_max, tilt_min, tilt_max) for the allocation
     "dist",                       # the disturbance profile's parameters
     "armed", "td",                # armed flag; the disturbance clock's zero (s)
+    "holding",                    # an injected failure holds a motor or a tilt whatever its command
+    "hold_n", "hold_t",           # the held motor speeds (rad/s) and tilts (rad), NaN where the actuator follows
 ])
 # One setpoint row, read into scalars once per step (indexing ``sp`` in place: an array view per step
 # would cost a reference-count update on the shared setpoint table, from every thread).
@@ -158,6 +161,18 @@ def _lag_actuators(model, act, n_cmd, tilt_cmd, h):
 
 
 @stage
+def _held(cmd, hold):
+    """What an actuator does: its command, or the value a failure holds it at (not NaN)."""
+    return (cmd[0] if math.isnan(hold[0]) else hold[0], cmd[1] if math.isnan(hold[1]) else hold[1],
+            cmd[2] if math.isnan(hold[2]) else hold[2], cmd[3] if math.isnan(hold[3]) else hold[3])
+
+
+@stage
+def _any_held(hold):
+    return not (math.isnan(hold[0]) and math.isnan(hold[1]) and math.isnan(hold[2]) and math.isnan(hold[3]))
+
+
+@stage
 def _model(row):
     dt = 1.0 / row[ROW.CTL_RATE_HZ]
     mult = int(row[ROW.SIM_PHYS_MULT])
@@ -167,11 +182,18 @@ def _model(row):
     tc_m, tc_s, srv_rate = row[ROW.SIM_MOT_TC], row[ROW.SIM_SRV_TC], row[ROW.SIM_SRV_RATE]
     ideal = tc_m <= 0.0 and tc_s <= 0.0 and srv_rate <= 0.0
     continuous = row[ROW.tilt_min_rad] <= -math.pi and row[ROW.tilt_max_rad] >= math.pi
+    hold_n, hold_t = _tup4(row, ROW.motor_hold_rad_s), _tup4(row, ROW.tilt_hold_rad)
+    holding = _any_held(hold_n) or _any_held(hold_t)
+    # the motor the allocation does without: SIM_MOT_FAIL, else the one an injected failure removed
+    failed = int(row[ROW.SIM_MOT_FAIL])
+    if failed == 0:
+        failed = int(row[ROW.motor_removed])
     return Model(dt, mult, dt / mult, m_nom, J_nom, row[ROW.gravity_m_s2], m_nom * row[ROW.SIM_MASS_SCALE],
-                 (J_nom[0] * js, J_nom[1] * js, J_nom[2] * js), int(row[ROW.SIM_MOT_FAIL]),
-                 tc_m, tc_s, ideal, srv_rate, continuous, ideal and continuous, rotor_geometry(row),
+                 (J_nom[0] * js, J_nom[1] * js, J_nom[2] * js), failed,
+                 tc_m, tc_s, ideal, srv_rate, continuous, ideal and continuous and not holding, rotor_geometry(row),
                  (row[ROW.kf_n_s2], row[ROW.motor_min_rad_s], row[ROW.motor_max_rad_s], row[ROW.tilt_min_rad],
-                  row[ROW.tilt_max_rad]), profile(row), row[ROW.armed] != 0.0, row[ROW.dist_t0_s])
+                  row[ROW.tilt_max_rad]), profile(row), row[ROW.armed] != 0.0, row[ROW.dist_t0_s],
+                 holding, hold_n, hold_t)
 
 
 @stage
@@ -378,7 +400,8 @@ def _output_row(out, model, t, s, body, ref, cmd, ctl, act, seen):
     # not the applied command; ideal ones: the applied wrench, bit for bit what the command makes): the
     # true acceleration, and the true total disturbance, less what the nominal model explains with the
     # applied command (the ESOs' known part, eqs. 19, 27)
-    F_b, M_b = (F_app_frd, M_app) if model.ideal else rotor_wrench_at(model.geometry, n_act, tilt_act)
+    F_b, M_b = (F_app_frd, M_app) if model.ideal and not model.holding else rotor_wrench_at(model.geometry, n_act,
+                                                                                              tilt_act)
     _, v_dot, _, w_dot = derivative(v, q, w, F_b, M_b, dF, dM, m_true, model.J_true, g)
     _put(out, OUT.acc_ned_m_s2, v_dot)
     _put(out, OUT.total_dist_force_ned_n, (m_nom * v_dot[0] - F_app[0], m_nom * v_dot[1] - F_app[1],
@@ -416,7 +439,12 @@ def _predicted(model, est, buf, r):
 
 @stage
 def _corrected(sens, est, z_p, z_q):
+    """``est`` corrected by the measurement; a measurement that is off (NaN, plant/sensors.py) corrects nothing."""
     innov_p, innov_r = estimator.innovations(z_p, z_q, est[0], est[2])
+    if math.isnan(z_p[0]):
+        innov_p = ZERO3
+    if math.isnan(z_q[0]):
+        innov_r = ZERO3
     return estimator.correct(est[0], est[1], est[2], innov_p, innov_r, sens.k1, sens.k2, sens.k_att)
 
 
@@ -484,7 +512,7 @@ def _actuators_and_plant(model, t, body, act, n_cmd, tilt_cmd, F_app_frd, M_app,
     for sub in range(model.mult):
         ts = t + sub * h - model.td  # on the disturbance clock
         n_act, tilt_act = _lag_actuators(model, (n_act, tilt_act), n_cmd, tilt_cmd, h)
-        if model.ideal:  # n_act, tilt_act == n_cmd, tilt_cmd: the wrench is the applied one
+        if model.ideal:  # n_act, tilt_act == n_cmd, tilt_cmd: the wrench is the commands' (held ones included)
             F_b, M_b = F_app_frd, M_app
         else:
             F_b, M_b = rotor_wrench_at(model.geometry, n_act, tilt_act)
@@ -548,6 +576,11 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
             F_d_frd, saturated, F_app_frd, M_app, F_app, n_cmd, tilt_cmd, N_cmd = _allocation(
                 model, pinv_k, seen[2], F_d, M_d, armed)
         ctl = _observers(gains, model, ctl, seen, F_app, M_app, armed)
+        if model.holding:   # an injected failure: the held actuators make another wrench than the one applied
+            n_cmd, tilt_cmd = _held(n_cmd, model.hold_n), _held(tilt_cmd, model.hold_t)
+            F_plant, M_plant = rotor_wrench_at(model.geometry, n_cmd, tilt_cmd)
+        else:
+            F_plant, M_plant = F_app_frd, M_app
         write_log = log_every > 0 and k % log_every == 0
         if write_log or k == n_steps - 1:
             # the row shows the actuators as held over this step's first RK4 step: those that make its wrench
@@ -561,7 +594,7 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
                     for i in range(out.shape[0]):
                         log[r, i] = out[i]
         before = body
-        body, act = _actuators_and_plant(model, t, body, act, n_cmd, tilt_cmd, F_app_frd, M_app, rot)
+        body, act = _actuators_and_plant(model, t, body, act, n_cmd, tilt_cmd, F_plant, M_plant, rot)
         if sensing and sens.on:  # the IMU's increments over this period carry the estimate to the next step
             est, est_step = _imu_step(sens, model, step, before, body, est, est_step, buf)
         N_act = N_cmd  # what the tilts now held were allocated from
@@ -672,8 +705,19 @@ def parameter_row(airframe: Airframe, params: dict[str, float] | None = None) ->
     row[ROW.armed] = 1.0
     row[ROW.dist_t0_s] = 0.0
     row[ROW.noise_index] = 0.0
+    clear_failures(row)
     sensors.check(row)
     return row
+
+
+def clear_failures(row: np.ndarray) -> None:
+    """No injected failure in a parameter row: every actuator follows its command, every sensor reads."""
+    row[ROW.motor_removed] = 0.0
+    row[ROW["motor_hold_rad_s"]] = NO_HOLD
+    row[ROW["tilt_hold_rad"]] = NO_HOLD
+    row[ROW["sens_fail"]] = sensors.FAIL_NONE
+    for name in ("held_gyro_rad_s", "held_accel_m_s2", "held_pos_ned_m", "held_quat"):
+        row[ROW[name]] = 0.0
 
 
 def initial_state(pos_ned_m=(0.0, 0.0, 0.0), quat=(1.0, 0.0, 0.0, 0.0), vel_ned_m_s=(0.0, 0.0, 0.0),

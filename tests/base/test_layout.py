@@ -53,7 +53,7 @@ def test_parameter_row_order_airframe_parameters_runtime():
     assert names[:n_air] == [n for n, _ in AIRFRAME_COLUMNS]
     assert names[n_air:n_air + n_par] == [p.name for p in PARAMS if p.in_row]
     assert names[n_air + n_par:] == [n for n, _ in RUNTIME_COLUMNS]
-    assert names[-3:] == ["armed", "dist_t0_s", "noise_index"]
+    assert names[n_air + n_par:n_air + n_par + 3] == ["armed", "dist_t0_s", "noise_index"]
 
 
 def test_a_new_vehicle_is_armed_on_the_disturbance_clock_of_time_zero():

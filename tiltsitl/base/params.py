@@ -220,6 +220,15 @@ PARAMS: tuple[Param, ...] = tuple(
         #
         # --- failure injection (MAV_CMD_INJECT_FAILURE): SYS_FAILURE_EN ---
         #
+        # PX4 src/lib/systemlib/system_params.yaml: SYS_FAILURE_EN boolean, default 0
+        Param("SYS_FAILURE_EN", 0, 0, 1, "", "1: MAV_CMD_INJECT_FAILURE takes effect (sitl/flight/failures.py); "
+              "0: it is denied", True, in_row=False),
+        # PX4 src/modules/control_allocator/module.yaml: CA_FAILURE_MODE enum, default 0
+        Param("CA_FAILURE_MODE", 0, 0, 1, "", "motor failure: 0 ignore (the allocation keeps the failed motor), "
+              "1 remove the first failed motor from the allocation", True, in_row=False),
+        # PX4 src/modules/commander/commander_params.c: COM_ACT_FAIL_ACT enum, default 0
+        Param("COM_ACT_FAIL_ACT", 0, 0, 4, "", "failsafe after a detected motor failure: 0 warning only, 1 Hold, "
+              "2 Land, 3 Return (AUTO.RTL), 4 Terminate (motors off)", True, in_row=False),
         # --- modes: ALTCTL, AUTO.FOLLOW_TARGET (FLW_TGT_*) ---
         #
         # --- actuator functions and payload outputs (PWM_MAIN_FUNCn, DO_SET_ACTUATOR) ---
@@ -241,7 +250,17 @@ RUNTIME_COLUMNS = (
     ("dist_t0_s", 1),  # s, the simulation time at which the disturbance profile's clock reads zero
     ("noise_index", 1),  # the vehicle's number that keys its sensor noise (with SIM_SENS_SEED): its place
                          # in the fleet, or in the whole sweep, so that chunking never changes a draw
+    # injected failures (MAV_CMD_INJECT_FAILURE, sitl/flight/failures.py); appended so that no column moves
+    ("motor_removed", 1),      # motor 1..4 the allocation re-solves without (CA_FAILURE_MODE 1), 0 none
+    ("motor_hold_rad_s", 4),   # rad/s a failed motor turns at whatever it is commanded (off: 0; stuck), NaN: none
+    ("tilt_hold_rad", 4),      # rad a stuck tilt servo holds whatever it is commanded, NaN: none
+    ("sens_fail", 4),          # gyro, accelerometer, external position, external attitude: FAIL_* (plant/sensors.py)
+    ("held_gyro_rad_s", 3),    # the reading a stuck gyroscope keeps giving, body
+    ("held_accel_m_s2", 3),    # the specific force a stuck accelerometer keeps giving, body
+    ("held_pos_ned_m", 3),     # the position a stuck external fix keeps giving, world
+    ("held_quat", 4),          # the attitude a stuck external attitude keeps giving
 )
+NO_HOLD = math.nan  # motor_hold_rad_s, tilt_hold_rad: the actuator follows its command
 
 ROW = layout("ROW", *AIRFRAME_COLUMNS, *((p.name, 1) for p in PARAMS if p.in_row), *RUNTIME_COLUMNS)
 

@@ -25,6 +25,13 @@ from tiltsitl.base.math3d import jit
 from tiltsitl.base.params import ROW, UNSET, ParamError
 
 SENS_NONE, SENS_MOCAP, SENS_GNSS = 0, 1, 2
+# Injected failures of a sensor (the row's ``sens_fail`` columns, sitl/flight/failures.py), as PX4 SITL's simulated
+# sensors have them (src/modules/simulation/failure_injection/failureInjection.cpp): off, no new sample; stuck, the
+# last sample again and again. The IMU drives the loop, so an IMU that is off leaves its consumers with its last
+# sample too (held_*); an external fix that is off gives none (NaN: the estimator runs on the IMU alone).
+FAIL_NONE, FAIL_OFF, FAIL_STUCK = 0, 1, 2
+FAIL_GYRO, FAIL_ACCEL, FAIL_POS, FAIL_ATT = 0, 1, 2, 3   # the columns of ``sens_fail``
+NAN3, NAN4 = (math.nan, math.nan, math.nan), (math.nan, math.nan, math.nan, math.nan)
 
 # The columns a preset fills, in this order (SI: rad, m, s, rad/s)
 PRESET_FIELDS = ("SIM_GYR_ND", "SIM_GYR_BIAS", "SIM_ACC_ND", "SIM_ACC_BIAS", "SIM_POS_ND", "SIM_ATT_ND",
@@ -54,6 +61,8 @@ BUF = collections.namedtuple("BUF", ["z_pos", "z_quat", "gyro", "accel", "stamp"
 Sensors = collections.namedtuple("Sensors", [
     "on", "key", "gyr_sigma", "acc_sigma", "gyr_bias", "acc_bias", "pos_sigma", "att_sigma",
     "delay", "k1", "k2", "k_att", "g",
+    "fail",                                   # (gyro, accelerometer, position, attitude): FAIL_*
+    "held_gyro", "held_accel", "held_pos", "held_quat",   # what a failed one keeps giving
 ])
 
 
@@ -96,19 +105,33 @@ def sensors_of(row, vehicle):
                    noise.normal3(bias_key, 0, resolved(row, ROW.SIM_GYR_BIAS, preset, 1)),
                    noise.normal3(bias_key, 3, resolved(row, ROW.SIM_ACC_BIAS, preset, 3)),
                    resolved(row, ROW.SIM_POS_ND, preset, 4) * root, resolved(row, ROW.SIM_ATT_ND, preset, 5) * root,
-                   delay_steps(row), k1, k2, k_att, row[ROW.gravity_m_s2])
+                   delay_steps(row), k1, k2, k_att, row[ROW.gravity_m_s2],
+                   (int(row[ROW.sens_fail]), int(row[ROW.sens_fail + 1]), int(row[ROW.sens_fail + 2]),
+                    int(row[ROW.sens_fail + 3])),
+                   _row3(row, ROW.held_gyro_rad_s), _row3(row, ROW.held_accel_m_s2), _row3(row, ROW.held_pos_ned_m),
+                   (row[ROW.held_quat], row[ROW.held_quat + 1], row[ROW.held_quat + 2], row[ROW.held_quat + 3]))
+
+
+@jit
+def _row3(row, i):
+    return (row[i], row[i + 1], row[i + 2])
 
 
 @jit
 def gyro(sens, step, omega_frd_rad_s):
     """The gyroscope's reading of the body rate at control step ``step``: truth + turn-on bias + white noise
-    (the same draws for every reading of that step)."""
+    (the same draws for every reading of that step); a failed gyroscope its held reading."""
+    if sens.fail[FAIL_GYRO] != FAIL_NONE:
+        return sens.held_gyro
     return m3.add(m3.add(omega_frd_rad_s, sens.gyr_bias), noise.normal3(sens.key, step * DRAWS_PER_STEP, sens.gyr_sigma))
 
 
 @jit
 def accelerometer(sens, step, specific_force_frd):
-    """The accelerometer's reading of a specific force (m/s^2, body): truth + turn-on bias + white noise."""
+    """The accelerometer's reading of a specific force (m/s^2, body): truth + turn-on bias + white noise; a
+    failed accelerometer its held reading."""
+    if sens.fail[FAIL_ACCEL] != FAIL_NONE:
+        return sens.held_accel
     return m3.add(m3.add(specific_force_frd, sens.acc_bias),
                   noise.normal3(sens.key, step * DRAWS_PER_STEP + 3, sens.acc_sigma))
 
@@ -132,10 +155,16 @@ def imu_increments(sens, step, before, after, dt):
 @jit
 def external(sens, step, pos_ned_m, quat):
     """(position, attitude) of the external measurement at control step ``step``: position + white noise;
-    the attitude turned by a small random rotation vector of white noise (radians per axis, body frame)."""
+    the attitude turned by a small random rotation vector of white noise (radians per axis, body frame). A part
+    that is off gives NaN (no fix), one that is stuck its held value."""
     j = step * DRAWS_PER_STEP
     z_p = m3.add(pos_ned_m, noise.normal3(sens.key, j + 6, sens.pos_sigma))
     z_q = m3.qnormalize(m3.qmul(quat, m3.qexp(noise.normal3(sens.key, j + 9, sens.att_sigma))))
+    fail_p, fail_q = sens.fail[FAIL_POS], sens.fail[FAIL_ATT]
+    if fail_p != FAIL_NONE:
+        z_p = NAN3 if fail_p == FAIL_OFF else sens.held_pos
+    if fail_q != FAIL_NONE:
+        z_q = NAN4 if fail_q == FAIL_OFF else sens.held_quat
     return z_p, z_q
 
 
