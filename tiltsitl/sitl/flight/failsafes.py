@@ -93,6 +93,11 @@ class Failsafes:
             self._act(p.action, time_s)
             v.tell(mavlink.MAV_SEVERITY_CRITICAL, p.text)
 
+    def engage(self, time_s: float, cause: str, what: str, lands: str | None, param: str) -> None:
+        """Another watch's failsafe (a motor failure, ``failures.Failures``): HOLD, then ``lands`` (None: hold;
+        RETURN; LAND) after COM_FAIL_ACT_T, as the failsafes here do; ``param`` names the action's parameter."""
+        self._fail_safe(time_s, cause, what, lands, param)
+
     # --- what the pilot does ------------------------------------------------------------------------
 
     def gcs_heartbeat(self, time_s: float) -> None:

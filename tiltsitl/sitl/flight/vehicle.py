@@ -91,6 +91,7 @@ class Vehicle:
         self.failsafes = Failsafes(params, self)
         self._touchdown: str | None = None        # what a mode's landing says ("Landing complete"), once down
         self._ground: PositionTarget | None = None   # then: where it sits, pressed GROUND_PUSH_M into the ground
+        self._descent: PositionTarget | None = None  # LAND without a position: PX4's Descend (``descend``)
 
     # --- the state, as the core last reported it ----------------------------------------------
 
@@ -258,6 +259,12 @@ class Vehicle:
             self.switch(modes.LAND, time_s)
         return mavlink.MAV_RESULT_ACCEPTED
 
+    def descend(self, time_s: float, target: PositionTarget) -> None:
+        """PX4's Descend (shown as AUTO.LAND): LAND tracking ``target`` (no position: an acceleration down,
+        level), until the land detector disarms or a mode is commanded; nothing is said."""
+        self.switch(modes.LAND, time_s)
+        self._descent = target
+
     def return_to_launch(self, time_s: float) -> None:
         """A failsafe's or the geofence's Return: AUTO.RTL from here (armed only; nothing is said, the
         caller says why). Unlike ``set_mode`` the failsafe in force stays in force."""
@@ -347,6 +354,8 @@ class Vehicle:
             pos, att = auto if auto is not None else (self._anchor, None)
         if self._ground is not None and self.mode != modes.OFFBOARD:
             pos, att = self._ground, None
+        if self._descent is not None and self.mode == modes.LAND:   # no position to hold on the ground either
+            pos, att = self._descent, None
         key = (pos, att)
         if key != self._row_key or pos.yaw_rate_rad_s != 0.0:
             setpoints.setpoint_row(pos, att, time_s, self._row)
@@ -360,7 +369,7 @@ class Vehicle:
         if mode != self.mode:
             self.auto.leave(self.mode)
         self.mode = mode
-        self._touchdown = self._ground = None   # a mode commanded on the ground starts afresh (a takeoff, say)
+        self._touchdown = self._ground = self._descent = None   # a mode commanded on the ground starts afresh
         self._enter(time_s, anchor)
 
     def tell(self, severity: int, text: str) -> None:

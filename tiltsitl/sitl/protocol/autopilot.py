@@ -26,6 +26,7 @@ from tiltsitl.mavlink.checks import is_whole
 from tiltsitl.mavlink.wire import RESET_POSE_COMMAND
 from tiltsitl.sitl.flight import geofence
 from tiltsitl.sitl.flight.actuators import ActuatorMonitor
+from tiltsitl.sitl.flight.failures import Failures
 from tiltsitl.sitl.flight.plan_fence import ZoneMonitor
 from tiltsitl.sitl.flight.setpoints import SetpointError, global_as_local
 from tiltsitl.sitl.flight.vehicle import Vehicle
@@ -85,6 +86,7 @@ class Autopilot:
         self._fence = geofence.Monitor()
         self._zones = ZoneMonitor()
         self.actuators = ActuatorMonitor()   # saturation and a failed motor, told
+        self.failures = Failures(store, fleet.row[0], self.vehicle, af.gravity_m_s2)   # MAV_CMD_INJECT_FAILURE
         self.signing = None                  # a signing.Signing when the links are signed (the shell's)
         # OUT-row telemetry waits here until ``flush_rows`` when the shell batches it over several steps
         self.defer_rows = False
@@ -124,6 +126,7 @@ class Autopilot:
             mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
                 lambda p, msg, ch: self._request(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION),
             RESET_POSE_COMMAND: self._cmd_reset_pose,
+            mavlink.MAV_CMD_INJECT_FAILURE: self._cmd_inject_failure,
             **self.missions.commands,
             **NavCommands(self).commands,
         }
@@ -247,9 +250,16 @@ class Autopilot:
     def _watch_actuators_and_signing(self) -> None:
         for e in self.actuators.update(self.time_s, self._out, int(self.params.get("SIM_MOT_FAIL"))):
             self.statustext(e.severity, e.text)
+        for e in self.failures.update(self.time_s):
+            self.statustext(e.severity, e.text)
         text = self.signing.report(self.time_s) if self.signing is not None else None
         if text:
             self.statustext(mavlink.MAV_SEVERITY_WARNING, text)
+
+    def _cmd_inject_failure(self, p: list, msg, ch: Channel) -> Reply:
+        answer = self.failures.inject(p, self.time_s, self._out)
+        self.statustext(answer.severity, answer.text)
+        return answer.result, []
 
     # --- commands -----------------------------------------------------------------------------------
 
@@ -528,6 +538,7 @@ class Autopilot:
         return {"decode_errors": self.decode_errors, "drop_rate_comm": self.link_health.drop_rate_comm,
                 "motor_outputs_healthy": self.actuators.healthy,
                 "signing_dropped": self.signing.total_dropped if self.signing else 0,
+                "unhealthy": self.failures.unhealthy,
                 "landed_state": self.vehicle.landed_state, "start_unix_us": round(self.start_unix_s * 1e6),
                 **self.missions.current_values()}
 

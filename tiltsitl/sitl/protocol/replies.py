@@ -55,14 +55,16 @@ def flight_sw_version(version: str = __version__) -> int:
 
 
 def sys_status_fields(n: int, decode_errors, drop_rate_comm=0, motor_outputs_healthy=True,
-                      signing_dropped=0) -> dict[str, np.ndarray]:
+                      signing_dropped=0, unhealthy=0) -> dict[str, np.ndarray]:
     """Every sensor present, enabled, healthy (MOTOR_OUTPUTS unhealthy while the actuators saturate or a
     motor has failed); no battery model (voltage and charge unknown); errors_comm = packets that failed
     to decode, drop_rate_comm = their recent share (0.01 %); errors_count1 = packets dropped because
-    they were not correctly signed (``signing``; they are among errors_comm too). Values scalars or (n,)."""
+    they were not correctly signed (``signing``; they are among errors_comm too); ``unhealthy``: the
+    MAV_SYS_STATUS_SENSOR_* bits of injected failures (``failures.Failures.unhealthy``), cleared from the
+    health. Values scalars or (n,)."""
     each = (lambda v: np.broadcast_to(np.asarray(v, dtype=np.int64), (n,)))   # noqa: E731
     health = np.where(np.asarray(motor_outputs_healthy, dtype=bool), SENSORS,
-                      SENSORS & ~mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
+                      SENSORS & ~mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS) & ~np.asarray(unhealthy, dtype=np.int64)
     zero = each(0)
     return {"onboard_control_sensors_present": each(SENSORS), "onboard_control_sensors_enabled": each(SENSORS),
             "onboard_control_sensors_health": each(health), "load": zero, "voltage_battery": each(UINT16_MAX),
@@ -85,13 +87,13 @@ def system_time_fields(n: int, time_unix_usec, time_boot_ms) -> dict[str, np.nda
 
 
 # What the status streams read from ``RowContext.values`` (each row's vehicle: ``Autopilot.take_rows``).
-STATUS_VALUES = ("decode_errors", "drop_rate_comm", "motor_outputs_healthy", "signing_dropped", "landed_state",
+STATUS_VALUES = ("decode_errors", "drop_rate_comm", "motor_outputs_healthy", "signing_dropped", "unhealthy", "landed_state",
                  "start_unix_us", *wire.MissionCurrent.ordered_fieldnames)   # MISSION_CURRENT's: by its field names
 # The status streams as the batch encoder frames them, after the OUT-row streams
 STATUS_STREAMS: dict[str, telemetry.StreamSpec] = {
     "SYS_STATUS": telemetry.StreamSpec(mavlink.MAVLink_sys_status_message, lambda r, ms, us, c: sys_status_fields(
         len(r), c.values["decode_errors"], c.values["drop_rate_comm"], c.values["motor_outputs_healthy"],
-        c.values["signing_dropped"])),
+        c.values["signing_dropped"], c.values["unhealthy"])),
     "EXTENDED_SYS_STATE": telemetry.StreamSpec(mavlink.MAVLink_extended_sys_state_message,
                                                lambda r, ms, us, c: extended_sys_state_fields(
                                                    len(r), c.values["landed_state"])),
