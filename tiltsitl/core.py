@@ -27,8 +27,8 @@ from tiltsitl.allocation.linear import rotor_command
 from tiltsitl.base import math3d as m3
 from tiltsitl.base.airframe import Airframe
 from tiltsitl.base.layout import ATT_MODE_ATTITUDE, CTRL, OUT, POS_MODE_ACCELERATION, POS_MODE_POSITION, SETPOINT, STATE
-from tiltsitl.base.params import (AIRFRAME_COLUMNS, ALLOC_CONSTRAINED, BY_NAME, CTL_PID, DIST_PAPER, NO_HOLD, ROW, defaults,
-                                  validated)
+from tiltsitl.base.params import (AIRFRAME_COLUMNS, ALLOC_CONSTRAINED, BY_NAME, CTL_PID, DIST_PAPER, NO_HOLD, ROW,
+                                  defaults, validated)
 from tiltsitl.control import estimator
 from tiltsitl.control.inner import eso_step, integrate_unless_lost, pd_law
 from tiltsitl.control.outer import attitude_loop, position_loop

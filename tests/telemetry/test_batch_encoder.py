@@ -191,6 +191,7 @@ def test_status_streams_of_many_vehicles_equal_pymavlink_built_message_by_messag
     n = 3
     vals = {"decode_errors": np.array([0, 7, 70000]), "drop_rate_comm": np.array([0, 120, 20000]),
             "motor_outputs_healthy": np.array([True, False, True]), "signing_dropped": np.array([0, 2, 99999]),
+            "unhealthy": np.array([0, 0, mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO]),
             "landed_state": np.array([mavlink.MAV_LANDED_STATE_ON_GROUND, mavlink.MAV_LANDED_STATE_IN_AIR,
                                       mavlink.MAV_LANDED_STATE_LANDING]),
             "start_unix_us": np.array([1_700_000_000_000_000, 1_700_000_000_500_000, 1_800_000_000_000_000])}
@@ -203,6 +204,7 @@ def test_status_streams_of_many_vehicles_equal_pymavlink_built_message_by_messag
     for k in range(n):
         ms, us = round(rows[k, OUT.time_s] * 1e3), round(rows[k, OUT.time_s] * 1e6)
         health = replies.SENSORS if vals["motor_outputs_healthy"][k] else replies.SENSORS & ~motors
+        health &= ~int(vals["unhealthy"][k])   # an injected failure's sensor
         want_msgs = [
             one_row_messages("LOCAL_POSITION_NED", rows[k], T.Home(), MOTOR_MAX)[0],
             mavlink.MAVLink_sys_status_message(replies.SENSORS, replies.SENSORS, health, 0, 65535, -1, -1,
@@ -224,6 +226,7 @@ def test_a_vehicle_asked_no_status_stream_may_leave_its_values_out_of_the_gather
     LOCAL_POSITION_NED and brings no status values: every vehicle's bytes equal those framed with every
     value given (the gap is never read)."""
     vals = [{"decode_errors": 3 * k, "drop_rate_comm": 10 * k, "motor_outputs_healthy": k != 2, "signing_dropped": k,
+             "unhealthy": mavlink.MAV_SYS_STATUS_SENSOR_GPS if k == 0 else 0,
              "landed_state": mavlink.MAV_LANDED_STATE_ON_GROUND, "start_unix_us": 1_700_000_000_000_000 + k}
             for k in range(3)]
     names = [("LOCAL_POSITION_NED", "SYS_STATUS", "SYSTEM_TIME"), ("LOCAL_POSITION_NED",),

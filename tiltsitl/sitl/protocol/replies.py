@@ -87,8 +87,8 @@ def system_time_fields(n: int, time_unix_usec, time_boot_ms) -> dict[str, np.nda
 
 
 # What the status streams read from ``RowContext.values`` (each row's vehicle: ``Autopilot.take_rows``).
-STATUS_VALUES = ("decode_errors", "drop_rate_comm", "motor_outputs_healthy", "signing_dropped", "unhealthy", "landed_state",
-                 "start_unix_us", *wire.MissionCurrent.ordered_fieldnames)   # MISSION_CURRENT's: by its field names
+STATUS_VALUES = ("decode_errors", "drop_rate_comm", "motor_outputs_healthy", "signing_dropped", "unhealthy",
+                 "landed_state", "start_unix_us", *wire.MissionCurrent.ordered_fieldnames)   # MISSION_CURRENT's: by its field names
 # The status streams as the batch encoder frames them, after the OUT-row streams
 STATUS_STREAMS: dict[str, telemetry.StreamSpec] = {
     "SYS_STATUS": telemetry.StreamSpec(mavlink.MAVLink_sys_status_message, lambda r, ms, us, c: sys_status_fields(
