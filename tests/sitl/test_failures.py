@@ -112,6 +112,18 @@ def test_motor_off_detected_removed_from_the_allocation_then_land_as_com_act_fai
     assert b.fleet.row[0, ROW.motor_removed] == 0 and health(b) & mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
 
 
+@pytest.mark.parametrize("action, text, mode, armed", [
+    (1, "Failsafe: motor 2 failed: HOLD (COM_ACT_FAIL_ACT)", modes.HOLD, True),
+    (3, "Failsafe: motor 2 failed: Return (AUTO.RTL) (COM_ACT_FAIL_ACT)", modes.RTL, True),
+    (4, "Failsafe: motor failure: TERMINATE (motors off, COM_ACT_FAIL_ACT 4)", modes.HOLD, False),
+])
+def test_com_act_fail_act_picks_the_reaction_to_a_detected_motor_failure(action, text, mode, armed):
+    b = hovering(**ENABLED, CA_FAILURE_MODE=1, COM_ACT_FAIL_ACT=action, COM_FAIL_ACT_T=0)
+    assert inject(b, MOTOR, OFF, 2) == ACCEPTED
+    b.step()
+    assert text in b.texts() and b.vehicle.mode == mode and b.vehicle.armed == armed
+
+
 def test_motor_off_with_px4_defaults_the_allocation_keeps_four_and_the_observer_carries_the_loss():
     """CA_FAILURE_MODE 0, COM_ACT_FAIL_ACT 0 (PX4's defaults): a warning only; the motor is stopped while the
     allocation still commands it, and the force observer takes the missing thrust for a disturbance."""
