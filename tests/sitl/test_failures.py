@@ -263,3 +263,22 @@ def test_an_external_aid_off_gives_no_fix_and_the_estimate_runs_on_the_imu(prese
     assert not b.fleet.row[0, ROW["sens_fail"]].any()
     if unit == MAG:
         assert health(b) & mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
+
+
+def test_random_injections_are_each_answered_and_never_break_the_vehicle():
+    """Hostile input: 150 seeded injections of units, types and instances valid and not (NaN, inf, fractions,
+    numbers MAVLink lacks), 20 ms apart, in flight with the GNSS preset: each gets one COMMAND_ACK, no handler
+    fails, the state stays finite."""
+    rng = np.random.default_rng(19)
+    b = hovering(**ENABLED, SIM_SENS_PRESET=2, CA_FAILURE_MODE=1)
+    answered = set()
+    for _ in range(150):
+        unit = rng.choice([0, 1, 2, 3, 4, 6, 8, 100, 101, 102, 105, rng.uniform(-1e3, 1e3), math.nan, math.inf])
+        type_ = rng.choice([0, 1, 2, 3, 4, 7, rng.uniform(-20, 20), math.nan])
+        instance = rng.choice([0, 1, 2, 4, 7, -1, 1e12, rng.uniform(-5, 5), math.nan])
+        answered.add(inject(b, float(unit), float(type_), float(instance)))
+        b.run(0.02)
+    assert answered == {ACCEPTED, DENIED, UNSUPPORTED}
+    state = np.concatenate([b.fleet.out[0][OUT[name]] for name in ("pos_ned_m", "vel_ned_m_s", "quat",
+                                                                  "omega_frd_rad_s", "est_pos_ned_m")])
+    assert b.autopilot.handler_errors == 0 and np.isfinite(state).all()
