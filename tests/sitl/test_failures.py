@@ -208,6 +208,16 @@ def test_a_stuck_gyro_gives_its_last_reading_and_its_health_bit_clears():
     assert health(b) & mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
 
 
+def test_a_stuck_accelerometer_holds_the_specific_force_of_the_hover():
+    """In a steady hover (noise-free sensors) the specific force is minus gravity along body z."""
+    b = hovering(**ENABLED, SIM_SENS_PRESET=2, **{name: 0 for name in sensors.PRESET_FIELDS[:6]})
+    assert inject(b, mavlink.FAILURE_UNIT_SENSOR_ACCEL, STUCK, 0) == ACCEPTED
+    np.testing.assert_allclose(b.fleet.row[0, ROW["held_accel_m_s2"]], (0.0, 0.0, -b.fleet.airframe.gravity_m_s2),
+                               atol=0.02)
+    assert b.fleet.row[0, ROW["sens_fail"]][sensors.FAIL_ACCEL] == sensors.FAIL_STUCK
+    assert not health(b) & mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+
+
 def test_gps_off_the_position_is_lost_after_the_no_aiding_time_and_the_vehicle_descends_as_px4():
     """GNSS preset; no fix: the estimator dead-reckons on the IMU for EKF2_NOAID_TOUT, then no mode that needs a
     position can run and the vehicle descends (PX4's Descend without a vertical velocity: 0.3 m/s^2 down, level)
