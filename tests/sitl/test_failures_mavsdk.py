@@ -144,8 +144,12 @@ def test_motor_off_in_hover_is_detected_and_the_vehicle_lands(enabled):
 
 def test_gps_off_with_the_gnss_preset_the_position_failsafe_descends_and_lands(enabled):
     enabled.take_off()
+    assert enabled.telemetry.health().is_global_position_ok
     assert enabled.inject(FailureUnit.SENSOR_GPS, FailureType.OFF, 0) == FailureResult.SUCCESS
+    # MAVSDK's health from SYS_STATUS: the GPS bit present but unhealthy
+    enabled.until(lambda: not enabled.telemetry.health().is_global_position_ok, 5.0, "GPS unhealthy")
     enabled.until(lambda: enabled.said("Local position lost: no position fix for 5 s"), 10.0, "the position lost")
     enabled.until(lambda: enabled.telemetry.flight_mode() == FlightMode.LAND, 5.0, "Descend (AUTO.LAND)")
     enabled.until(lambda: not enabled.telemetry.armed(), 20.0, "landed and disarmed")
     assert enabled.inject(FailureUnit.SENSOR_GPS, FailureType.OK, 0) == FailureResult.SUCCESS
+    enabled.until(lambda: enabled.telemetry.health().is_global_position_ok, 5.0, "GPS healthy again")
