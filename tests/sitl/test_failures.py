@@ -77,7 +77,7 @@ def test_disabled_it_is_denied_aloud_and_changes_nothing():
                                                                   "not simulate its baro"),
     ({}, (MOTOR, mavlink.FAILURE_TYPE_GARBAGE, 1), UNSUPPORTED, "Failure motor garbage unsupported: the motor takes "
                                                                 "off, stuck, wrong, ok"),
-    ({"SIM_SENS_PRESET": 2}, (GPS, WRONG, 0), UNSUPPORTED, "Failure GPS wrong unsupported: the GPS takes off, stuck, ok"),
+    ({"SIM_SENS_PRESET": 1}, (VIO, WRONG, 0), UNSUPPORTED, "Failure vio wrong unsupported: the vio takes off, stuck, ok"),
     ({}, (GPS, OFF, 0), UNSUPPORTED, "Failure GPS off unsupported: no GPS with SIM_SENS_PRESET 0 (no sensor model)"),
     ({"SIM_SENS_PRESET": 1}, (GPS, OFF, 0), UNSUPPORTED, "Failure GPS off unsupported: no GPS with SIM_SENS_PRESET 1 "
                                                          "(motion capture)"),
@@ -247,6 +247,19 @@ def test_gps_off_the_position_is_lost_after_the_no_aiding_time_and_the_vehicle_d
     assert b.texts()[-1] == "Position fix regained: local position valid" and health(b) & mavlink.MAV_SYS_STATUS_SENSOR_GPS
     b.run(0.5)
     assert b.vehicle.mode == modes.LAND
+
+
+def test_a_wrong_gps_fix_is_rejected_as_ekf2_rejects_it_and_the_position_is_lost_as_without_one():
+    """PX4 SITL's GPS WRONG moves the fix by 1 deg and 100 m: EKF2's gate rejects every sample."""
+    b = hovering(**ENABLED, SIM_SENS_PRESET=2)
+    assert inject(b, GPS, WRONG, 1) == ACCEPTED
+    b.step()
+    assert b.texts()[-2:] == ["Failure injected: GPS wrong",
+                              "GPS fix rejected: it jumped 1 deg and 100 m (beyond EKF2's innovation gate)"]
+    assert b.fleet.row[0, ROW["sens_fail"]][sensors.FAIL_POS] == sensors.FAIL_OFF
+    assert not health(b) & mavlink.MAV_SYS_STATUS_SENSOR_GPS
+    run_until(b, lambda: b.vehicle.mode == modes.LAND, NOAID_TIMEOUT_S + 0.1)
+    assert "Local position lost: no position fix for 5 s" in b.texts()
 
 
 @pytest.mark.parametrize("preset, unit", [(2, MAG), (1, VIO)])

@@ -109,7 +109,7 @@ def test_injection_off_is_disabled_for_mavsdk(disabled):
 def test_a_combination_not_modelled_is_unsupported(enabled):
     assert enabled.inject(FailureUnit.SENSOR_BARO, FailureType.OFF, 0) == FailureResult.UNSUPPORTED
     assert enabled.inject(FailureUnit.SENSOR_GPS, FailureType.GARBAGE, 0) == FailureResult.UNSUPPORTED
-    enabled.until(lambda: enabled.said("Failure GPS garbage unsupported: the GPS takes off, stuck, ok"), 5.0, "why")
+    enabled.until(lambda: enabled.said("Failure GPS garbage unsupported: the GPS takes off, stuck, wrong, ok"), 5.0, "why")
 
 
 def test_a_motor_the_vehicle_lacks_is_denied_with_a_statustext(enabled):

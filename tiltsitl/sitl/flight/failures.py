@@ -30,7 +30,10 @@ What takes effect:
   capture (preset 1: FAILURE_UNIT_SENSOR_VIO, position and attitude). OFF and STUCK, as PX4 SITL has them for
   these units (plant/sensors.py FAIL_*): an IMU that is off or stuck leaves the controllers its last sample;
   an external fix that is off gives none (the estimator runs on the IMU alone), one that is stuck its last
-  value. The failed sensor's SYS_STATUS health bit is cleared. Without a position fix for EKF2's no-aiding
+  value. GPS WRONG: PX4 SITL moves the fix by 1 deg in latitude and longitude and 100 m up
+  (failureInjection.cpp handle_gps_failure), a jump far beyond EKF2's innovation gate, which rejects every such
+  sample: the estimator gets none, as with OFF (this estimator has no gate of its own to find that out). The
+  failed sensor's SYS_STATUS health bit is cleared. Without a position fix for EKF2's no-aiding
   time (EKF2_NOAID_TOUT's default, 5 s) the position is lost and, flying, the vehicle falls back as PX4's
   commander does (failsafe.cpp checkModeFallback: no mode needing a position can run, RTL and Land neither):
   Descend, PX4's FlightTaskDescend without a vertical velocity, level at 0.3 m/s^2 down, until the land
@@ -38,8 +41,7 @@ What takes effect:
 
 FAILURE_TYPE_OK restores the unit (instance 0: every one). Not simulated here, UNSUPPORTED: the barometer,
 optical flow, distance sensor, airspeed, battery, avoidance, RC and MAVLink signal units, and GARBAGE, SLOW,
-DELAYED, INTERMITTENT (PX4 SITL simulates none of these) and GPS WRONG (PX4 moves the fix by 1 deg, which EKF2
-rejects; this estimator has no innovation gate to do so).
+DELAYED, INTERMITTENT (PX4 SITL simulates none of these).
 """
 
 from __future__ import annotations
@@ -81,7 +83,7 @@ GPS, VIO = mavlink.FAILURE_UNIT_SENSOR_GPS, mavlink.FAILURE_UNIT_SENSOR_VIO
 ACTUATORS = 4                       # motors and tilt servos, 1..4 each
 # the failure types each modelled unit takes (besides OK)
 TYPES = {MOTOR: (OFF, STUCK, WRONG), SERVO: (STUCK,), GYRO: (OFF, STUCK), ACCEL: (OFF, STUCK), MAG: (OFF, STUCK),
-         GPS: (OFF, STUCK), VIO: (OFF, STUCK)}
+         GPS: (OFF, STUCK, WRONG), VIO: (OFF, STUCK)}
 # the sensor channels (plant/sensors.py FAIL_*) a sensor unit fails, and the preset that has it (None: both)
 CHANNELS = {GYRO: ((sensors.FAIL_GYRO,), None), ACCEL: ((sensors.FAIL_ACCEL,), None),
             GPS: ((sensors.FAIL_POS,), sensors.SENS_GNSS), MAG: ((sensors.FAIL_ATT,), sensors.SENS_GNSS),
@@ -216,6 +218,9 @@ class Failures:
             self.sensors.pop(unit, None)
         else:
             self.sensors[unit] = type_
+        if unit == GPS and type_ == WRONG:
+            self._events.append(Event(mavlink.MAV_SEVERITY_WARNING, "GPS fix rejected: it jumped 1 deg and 100 m "
+                                                                    "(beyond EKF2's innovation gate)"))
         # what a stuck sensor keeps giving: its reading at this step (the gyroscope's is in the row; the
         # others' noise-free value, a sample's worth from the reading)
         r = self._row
@@ -241,8 +246,8 @@ class Failures:
                 r[ROW.tilt_hold_rad + k - 1] = NO_HOLD
         channels = [sensors.FAIL_NONE] * 4
         for unit, type_ in self.sensors.items():
-            for ch in CHANNELS[unit][0]:
-                channels[ch] = sensors.FAIL_OFF if type_ == OFF else sensors.FAIL_STUCK
+            for ch in CHANNELS[unit][0]:   # a wrong fix: rejected by EKF2's gate, as none
+                channels[ch] = sensors.FAIL_STUCK if type_ == STUCK else sensors.FAIL_OFF
         r[ROW["sens_fail"]] = channels
         self._remove_motor()
 
@@ -290,7 +295,7 @@ class Failures:
 
     def _position(self, time_s: float, events: list[Event]) -> None:
         """No position fix for NOAID_TIMEOUT_S: the position is lost; flying, Descend (PX4's mode fallback)."""
-        fix_off = any(self.sensors.get(u) == OFF for u in (GPS, VIO))
+        fix_off = any(self.sensors.get(u) in (OFF, WRONG) for u in (GPS, VIO))
         if not fix_off:
             self._fix_lost_s = None
             if self.position_lost:
