@@ -56,15 +56,14 @@ from tiltsitl.base.layout import OUT, POS_MODE_ACCELERATION
 from tiltsitl.base.math3d import rotate_inv
 from tiltsitl.base.params import NO_HOLD, ROW, Derived
 from tiltsitl.mavlink import modes
-from tiltsitl.mavlink.checks import is_whole
 from tiltsitl.plant import sensors
 from tiltsitl.sitl.flight import geofence
 from tiltsitl.sitl.flight.failsafes import LAND, RETURN
 from tiltsitl.sitl.flight.setpoints import PositionTarget
 from tiltsitl.sitl.flight.vehicle import Event
 
-OK, OFF, STUCK, GARBAGE, WRONG = (mavlink.FAILURE_TYPE_OK, mavlink.FAILURE_TYPE_OFF, mavlink.FAILURE_TYPE_STUCK,
-                                  mavlink.FAILURE_TYPE_GARBAGE, mavlink.FAILURE_TYPE_WRONG)
+OK, OFF, STUCK, WRONG = (mavlink.FAILURE_TYPE_OK, mavlink.FAILURE_TYPE_OFF, mavlink.FAILURE_TYPE_STUCK,
+                         mavlink.FAILURE_TYPE_WRONG)
 TYPE_NAMES = {mavlink.FAILURE_TYPE_OK: "ok", mavlink.FAILURE_TYPE_OFF: "off", mavlink.FAILURE_TYPE_STUCK: "stuck",
               mavlink.FAILURE_TYPE_GARBAGE: "garbage", mavlink.FAILURE_TYPE_WRONG: "wrong",
               mavlink.FAILURE_TYPE_SLOW: "slow", mavlink.FAILURE_TYPE_DELAYED: "delayed",
@@ -144,7 +143,7 @@ class Failures:
 
     # --- the command ----------------------------------------------------------------------------------
 
-    def inject(self, p: list, time_s: float, out: np.ndarray) -> Answer:
+    def inject(self, p: list, out: np.ndarray) -> Answer:
         """Answer MAV_CMD_INJECT_FAILURE with params ``p``; on ACCEPTED the failure is in force at the next step."""
         enabled, _, _, preset = self._derived.values()
         if not enabled:
@@ -182,7 +181,7 @@ class Failures:
         elif unit == SERVO:
             self._servos(type_, which, out)
         else:
-            self._sensor(unit, type_, out, time_s)
+            self._sensor(unit, type_, out)
         self._apply()
         label = f"{name} {instance}" if count > 1 and instance else (f"all {name}s" if count > 1 else name)
         return Answer(mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_SEVERITY_INFO if type_ == OK else SEVERITY,
@@ -213,7 +212,7 @@ class Failures:
                 self.servos.add(k)
                 self._row[ROW.tilt_hold_rad + k - 1] = float(tilts[k - 1])
 
-    def _sensor(self, unit: int, type_: int, out: np.ndarray, time_s: float) -> None:
+    def _sensor(self, unit: int, type_: int, out: np.ndarray) -> None:
         if type_ == OK:
             self.sensors.pop(unit, None)
         else:

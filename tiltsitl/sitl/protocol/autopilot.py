@@ -257,7 +257,7 @@ class Autopilot:
             self.statustext(mavlink.MAV_SEVERITY_WARNING, text)
 
     def _cmd_inject_failure(self, p: list, msg, ch: Channel) -> Reply:
-        answer = self.failures.inject(p, self.time_s, self._out)
+        answer = self.failures.inject(p, self._out)
         self.statustext(answer.severity, answer.text)
         return answer.result, []
 
