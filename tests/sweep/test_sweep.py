@@ -248,7 +248,9 @@ def test_a_batchs_parameter_rows_are_those_the_core_builds_vehicle_by_vehicle(mi
     af = airframe.load()
     want = Fleet.create(af, [v.params for v in vehicles], pos_ned_m=pid.initial.pos_ned_m, quat=pid.initial.quat)
     got = sweep.fleet_of(af, vehicles)
-    assert np.array_equal(got.row, want.row) and np.array_equal(got.x, want.x) and np.array_equal(got.c, want.c)
+    # equal_nan: an actuator no failure holds is NaN in the row (params.NO_HOLD)
+    assert np.array_equal(got.row, want.row, equal_nan=True) and np.array_equal(got.x, want.x)
+    assert np.array_equal(got.c, want.c)
     assert got.row[1, ROW.SIM_GUST_DIR] == pytest.approx(math.radians(-90.0))
 
 
