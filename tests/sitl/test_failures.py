@@ -166,7 +166,7 @@ def test_a_motor_with_a_wrong_esc_report_runs_on_and_is_detected_failed():
     b.run(0.5)
     assert "Motor failure detected: motor 4, the allocation keeps it (CA_FAILURE_MODE 0)" in b.texts()
     assert motor_speeds(b)[3] > 100.0 and math.isnan(b.fleet.row[0, ROW.motor_hold_rad_s + 3])
-    b.send(mavlink.MAVLink_param_set_message(1, 1, b"CA_FAILURE_MODE", 1, mavlink.MAV_PARAM_TYPE_REAL32))
+    b.store.set("CA_FAILURE_MODE", 1)   # (the PARAM protocol's types are tests/sitl/test_autopilot.py's)
     b.run(0.1)   # the healthy motor 4 is now left out: the allocation stops it
     assert b.fleet.row[0, ROW.motor_removed] == 4 and motor_speeds(b)[3] == 0.0
 
@@ -177,7 +177,7 @@ def test_a_stuck_tilt_servo_holds_its_angle_while_the_others_turn_against_a_side
     tilt0 = b.fleet.out[0][OUT["tilt_rad"]].copy()
     here = b.pos_ned_m.copy()
     for name, value in (("SIM_DIST_FY", 3.0), ("SIM_DIST_TYPE", 2)):   # 3 N east: the rotors tilt to meet it
-        b.send(mavlink.MAVLink_param_set_message(1, 1, name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32))
+        b.store.set(name, value)
     peak = 0.0
     for _ in range(1000):   # 2 s
         b.step()
