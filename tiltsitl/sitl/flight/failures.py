@@ -259,6 +259,8 @@ class Failures:
 
     def update(self, time_s: float) -> list[Event]:
         """The failure detector and the position estimate after a step: PX4's reactions, and what to say."""
+        if not (self.motors or self.sensors or self._events or self.position_lost or self._descent):
+            return []   # nothing injected (every vehicle of a swarm runs this at each logic step)
         events, self._events = self._events, []
         v = self._vehicle
         for k in sorted(self.motors):
