@@ -42,8 +42,8 @@ class Spec:
     ``name``: the row's name (``script`` unless one script is run several ways, ``params[set]``).
     ``args``: its command line, with ``{url}`` for the vehicle's URL and ``{dir}`` for the run directory.
     ``flight_s``: its natural run time in wall seconds at ``--speed 1`` (connecting included); the run is
-    stopped after ``flight_s`` times the runner's margin, plus its time to connect. ``runs_forever``: it never exits by itself (a
-    telemetry printer): stopped after ``flight_s`` and judged by what it printed, not by its exit code.
+    stopped after ``flight_s`` times the runner's margin, plus time to connect. ``runs_forever``: it never
+    exits by itself (a telemetry printer): stopped after ``flight_s``, judged by what it printed.
     ``expect``: regular expressions its standard output must match (each anywhere, multi-line).
     ``climb_m``: the vehicle must have risen at least this far above home. ``modes``: PX4 modes the vehicle
     must have been in, named as pymavlink's ``interpret_px4_mode`` names them (a client's naming, not this

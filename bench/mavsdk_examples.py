@@ -149,6 +149,7 @@ class VehicleState:
     modes: list[str] = field(default_factory=list)   # in the order first seen
     time_boot_ms: int = 0             # the vehicle's clock at the last message
     heartbeats: int = 0
+    warnings: list[str] = field(default_factory=list)   # STATUSTEXTs of severity WARNING or worse, the first few
 
 
 def judge(spec: Spec, exit_code: int | None, timed_out: bool, stdout: str, stderr: str,
@@ -263,6 +264,8 @@ def free_tcp_port(host: str = HOST) -> int:
         return s.getsockname()[1]
 
 
+WARNING = 4          # MAV_SEVERITY_WARNING
+MAX_WARNINGS = 20
 SUB_POSCTL_ORBIT = 1   # PX4 src/modules/commander/px4_custom_mode.h: PX4_CUSTOM_SUB_MODE_POSCTL_ORBIT
 
 
@@ -305,6 +308,8 @@ class Listener:
                     s.modes.append(name)
             elif kind == "GLOBAL_POSITION_INT":
                 s.max_climb_m = max(s.max_climb_m, m.relative_alt / 1000.0)
+            elif kind == "STATUSTEXT" and m.severity <= WARNING and len(s.warnings) < MAX_WARNINGS:
+                s.warnings.append(m.text)
 
     def wait_disarmed(self, timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s
@@ -394,6 +399,8 @@ def _fly(spec: Spec, target: Path, python: str, url: str, changes: list[str], li
     elapsed = time.monotonic() - t0
     landed = listener.wait_disarmed(LAND_GRACE_S) if spec.lands else False
     result, why = judge(spec, exit_code, timed_out, stdout, stderr, listener.state, landed)
+    if result == FAIL and listener.state.warnings:   # what the vehicle refused, in its own words
+        why += f" [vehicle: {listener.state.warnings[0]}]"
     return Row(spec.row, True, result, elapsed, why, changes, asdict(listener.state),
                "\n".join(stdout.splitlines()[-15:]))
 
