@@ -124,9 +124,13 @@ def arguments(spec: Spec, url: str, run_dir: Path) -> list[str]:
 _ERROR_WORDS = re.compile(r"(?i)\b(error|failed|failure|denied|unsupported|rejected|timeout|timed out|refused)\b")
 
 
+_ANSI_COLOUR = re.compile(r"\x1b\[[0-9;]*m")   # MAVSDK colours its log lines
+
+
 def first_error(stdout: str, stderr: str) -> str:
     """The line that says what went wrong first: a traceback's exception line, else the first line of
     either stream with an error word in it; '' if none."""
+    stdout, stderr = _ANSI_COLOUR.sub("", stdout), _ANSI_COLOUR.sub("", stderr)
     lines = stderr.splitlines()
     if "Traceback (most recent call last):" in stderr:
         start = lines.index("Traceback (most recent call last):")

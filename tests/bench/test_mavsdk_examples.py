@@ -110,6 +110,8 @@ def test_the_first_error_line_is_the_exception_of_a_traceback_else_the_first_lin
     assert mx.first_error("-- Arming\nStarting offboard mode failed with error code: NO_SETPOINT_SET\n", "") == \
         "Starting offboard mode failed with error code: NO_SETPOINT_SET"
     assert mx.first_error("all fine\n", "") == ""
+    coloured = "\x1b[34m[07:57:53|Info ] \x1b[0mMAVSDK v4.1.0\n\x1b[31m[07:59:00|Error] \x1b[0mWrong type in param set\n"
+    assert mx.first_error("", coloured) == "[07:59:00|Error] Wrong type in param set"
 
 
 @pytest.mark.parametrize("spec, exit_code, timed_out, stdout, stderr, state, landed, result, why", [
