@@ -58,6 +58,11 @@ TIMEOUT_MARGIN = 2.0      # a run may take this many times its natural time (a l
 CONNECT_S = 15.0          # plus this, for MAVSDK to start (mavsdk_server's start) and discover the vehicle
 LAND_GRACE_S = 45.0       # after the script ends, the vehicle has this long to be disarmed (if it should be)
 STOP_GRACE_S = 5.0        # SIGINT to the script's process group, then SIGKILL after this
+HUNG_AFTER_TRACEBACK_S = 5.0   # a script that printed its traceback and is still there this long after is
+                               # stuck on its way out (the gRPC wrapper's threads): stopped, not waited for
+HUNG = -1                 # the exit code given to such a script
+POLL_S = 0.2
+TRACEBACK = "Traceback (most recent call last):"
 PASS, FAIL, NOT_APPLICABLE, NOT_FOUND = "pass", "FAIL", "n/a", "missing"
 
 # --- the rewrite (pure) ---------------------------------------------------------------------------------
@@ -132,8 +137,8 @@ def first_error(stdout: str, stderr: str) -> str:
     either stream with an error word in it; '' if none."""
     stdout, stderr = _ANSI_COLOUR.sub("", stdout), _ANSI_COLOUR.sub("", stderr)
     lines = stderr.splitlines()
-    if "Traceback (most recent call last):" in stderr:
-        start = lines.index("Traceback (most recent call last):")
+    if TRACEBACK in lines:
+        start = lines.index(TRACEBACK)
         for line in lines[start + 1:]:
             if line and not line.startswith((" ", "\t", "Traceback")):
                 return line.strip()
@@ -169,7 +174,7 @@ def judge(spec: Spec, exit_code: int | None, timed_out: bool, stdout: str, stder
             f"; {error}" if error else "")
     elif exit_code != 0:
         return FAIL, error or f"exit code {exit_code}"
-    if "Traceback (most recent call last):" in stderr:
+    if TRACEBACK in stderr:
         return FAIL, error
     missing = [p for p in spec.expect if not re.search(p, stdout)]
     if missing:
@@ -384,6 +389,22 @@ def run_one(spec: Spec, script: Path, examples: Path, python: str, grpc_import: 
         shutil.rmtree(scratch, ignore_errors=True)
 
 
+def _wait(proc: subprocess.Popen, limit_s: float, err: Path) -> tuple[int | None, bool]:
+    """(exit code, timed out) of the example: None and True when still running after ``limit_s``; HUNG when
+    it printed a traceback and did not exit within HUNG_AFTER_TRACEBACK_S of it."""
+    deadline, traceback_at = time.monotonic() + limit_s, None
+    while (code := proc.poll()) is None:
+        now = time.monotonic()
+        if now >= deadline:
+            return None, True
+        if traceback_at is None and TRACEBACK in err.read_text(errors="replace"):
+            traceback_at = now
+        if traceback_at is not None and now - traceback_at > HUNG_AFTER_TRACEBACK_S:
+            return HUNG, False
+        time.sleep(POLL_S)
+    return code, False
+
+
 def _fly(spec: Spec, target: Path, python: str, url: str, changes: list[str], listener: Listener, t0: float) -> Row:
     run_dir = target.parent
     limit_s = spec.flight_s if spec.runs_forever else spec.flight_s * TIMEOUT_MARGIN + CONNECT_S
@@ -394,12 +415,11 @@ def _fly(spec: Spec, target: Path, python: str, url: str, changes: list[str], li
         proc = subprocess.Popen([python, target.name, *arguments(spec, url, run_dir)], cwd=run_dir,
                                 stdin=subprocess.DEVNULL, stdout=fo, stderr=fe, env=env, start_new_session=True)
         try:
-            exit_code, timed_out = proc.wait(timeout=limit_s), False
-        except subprocess.TimeoutExpired:
-            exit_code, timed_out = None, True
-        # what it printed by itself: stopping it below prints a KeyboardInterrupt traceback
-        stdout, stderr = out.read_text(errors="replace"), err.read_text(errors="replace")
-        _stop_group(proc)
+            exit_code, timed_out = _wait(proc, limit_s, err)
+            # what it printed by itself: stopping it below prints a KeyboardInterrupt traceback
+            stdout, stderr = out.read_text(errors="replace"), err.read_text(errors="replace")
+        finally:   # also when the runner itself is interrupted
+            _stop_group(proc)
     elapsed = time.monotonic() - t0
     landed = listener.wait_disarmed(LAND_GRACE_S) if spec.lands else False
     result, why = judge(spec, exit_code, timed_out, stdout, stderr, listener.state, landed)
