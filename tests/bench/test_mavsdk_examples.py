@@ -1,7 +1,8 @@
 """The MAVSDK examples runner itself (``bench/mavsdk_examples.py``), without the network and without
 MAVSDK's scripts: its rewrite of the connection line on tiny example scripts written here (only those
-lines change, and what comes out still compiles), its judging, its table, and its command line on a
-directory and on a git checkout of such scripts (``--list``, exit codes). The full run of MAVSDK's
+lines change, and what comes out still compiles), its judging, its table, its stopping of a script that
+hangs (and of what the script started), and its command line on a directory and on a git checkout of such
+scripts (``--list``, exit codes). The full run of MAVSDK's
 examples against the server is not part of the suite (``python -m bench.mavsdk_examples``)."""
 
 from __future__ import annotations
@@ -9,6 +10,8 @@ from __future__ import annotations
 import difflib
 import json
 import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -217,3 +220,48 @@ def test_bad_usage_exits_2_with_a_message(examples_dir, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         mx.main([])
     assert e.value.code == 2
+
+
+STUCK_SCRIPT = '''\
+import subprocess, sys, threading, time
+child = subprocess.Popen(["sleep", "60"])           # as mavsdk_server is, in the example's process group
+print(child.pid, flush=True)
+threading.Thread(target=time.sleep, args=(60,)).start()   # a thread that keeps the interpreter from exiting
+raise RuntimeError("COMMAND_DENIED")
+'''
+
+
+def running(pid: int) -> bool:
+    """The process is there and not a zombie (a killed orphan waits for init to reap it)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def test_a_script_stuck_after_its_traceback_is_stopped_with_what_it_started(tmp_path, monkeypatch):
+    monkeypatch.setattr(mx, "HUNG_AFTER_TRACEBACK_S", 0.5)
+    (tmp_path / "stuck.py").write_text(STUCK_SCRIPT)
+    out, err = tmp_path / "out.txt", tmp_path / "err.txt"
+    with open(out, "w") as fo, open(err, "w") as fe:
+        proc = subprocess.Popen([sys.executable, "stuck.py"], cwd=tmp_path, stdout=fo, stderr=fe,
+                                start_new_session=True)
+        try:
+            assert mx._wait(proc, 30.0, err) == (mx.HUNG, False)
+        finally:
+            mx._stop_group(proc)
+    child = int(out.read_text().split()[0])
+    assert proc.poll() is not None and not running(child)
+    assert mx.first_error("", err.read_text()).startswith("RuntimeError: COMMAND_DENIED")
+
+
+def test_a_script_that_runs_on_is_timed_out(tmp_path):
+    (tmp_path / "forever.py").write_text("import time\nprint('FlightMode: HOLD', flush=True)\ntime.sleep(60)\n")
+    with open(tmp_path / "err.txt", "w") as fe:
+        proc = subprocess.Popen([sys.executable, "forever.py"], cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=fe,
+                                start_new_session=True)
+        try:
+            assert mx._wait(proc, 1.0, tmp_path / "err.txt") == (None, True)
+        finally:
+            mx._stop_group(proc)
+    assert proc.poll() is not None
