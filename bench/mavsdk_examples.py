@@ -275,6 +275,7 @@ def free_tcp_port(host: str = HOST) -> int:
 
 WARNING = 4          # MAV_SEVERITY_WARNING
 MAX_WARNINGS = 20
+SHOWN_WARNINGS = 3   # in the table's error column
 SUB_POSCTL_ORBIT = 1   # PX4 src/modules/commander/px4_custom_mode.h: PX4_CUSTOM_SUB_MODE_POSCTL_ORBIT
 
 
@@ -291,10 +292,15 @@ class Listener:
     """The vehicle's state from a second endpoint of the server (a pymavlink listener on a thread)."""
 
     def __init__(self, port: int):
-        from pymavlink import mavutil  # the runner's own dependency, loaded when it flies
+        from pymavlink import mavutil  # the runner's own dependencies, loaded when it flies
+
+        from bench.harness import joined_statustexts
+
+        self._joined = joined_statustexts
 
         self.link = mavutil.mavlink_connection(f"udpin:{HOST}:{port}", source_system=254)
         self.state = VehicleState()
+        self._texts: list = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -317,8 +323,9 @@ class Listener:
                     s.modes.append(name)
             elif kind == "GLOBAL_POSITION_INT":
                 s.max_climb_m = max(s.max_climb_m, m.relative_alt / 1000.0)
-            elif kind == "STATUSTEXT" and m.severity <= WARNING and len(s.warnings) < MAX_WARNINGS:
-                s.warnings.append(m.text)
+            elif kind == "STATUSTEXT" and m.severity <= WARNING and len(self._texts) < MAX_WARNINGS * 4:
+                self._texts.append(m)
+                s.warnings = self._joined(self._texts)[:MAX_WARNINGS]   # a long text comes in chunks
 
     def wait_disarmed(self, timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s
@@ -424,7 +431,7 @@ def _fly(spec: Spec, target: Path, python: str, url: str, changes: list[str], li
     landed = listener.wait_disarmed(LAND_GRACE_S) if spec.lands else False
     result, why = judge(spec, exit_code, timed_out, stdout, stderr, listener.state, landed)
     if result == FAIL and listener.state.warnings:   # what the vehicle refused, in its own words
-        why += f" [vehicle: {listener.state.warnings[0]}]"
+        why += f" [vehicle: {' | '.join(dict.fromkeys(listener.state.warnings[:SHOWN_WARNINGS]))}]"
     return Row(spec.row, True, result, elapsed, why, changes, asdict(listener.state),
                "\n".join(stdout.splitlines()[-15:]))
 
