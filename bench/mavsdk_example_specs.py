@@ -99,8 +99,8 @@ GRPC_SPECS: tuple[Spec, ...] = (
     Spec("telemetry_flight_mode", flight_s=10, runs_forever=True, expect=(r"FlightMode: HOLD",)),
     Spec("telemetry_is_armed_is_in_air", flight_s=10, runs_forever=True,
          expect=(r"Is_armed: False", r"Is_in_air: False")),
-    Spec("telemetry", flight_s=12, runs_forever=True,
-         expect=(r"Battery: ", r"GPS info: ", r"In air: False", r"Position\(")),
+    Spec("telemetry", flight_s=12, runs_forever=True,   # a battery with a charge (MAVSDK says -1 for none)
+         expect=(r"Battery: (?!-1\.0)\d", r"GPS info: ", r"In air: False", r"Position\(")),
     Spec("highres_imu", flight_s=10, runs_forever=True,
          # at rest on the ground the accelerometer reads the ground's reaction: -g on z (FRD)
          expect=(r"Z Acceleration \(m/s\^2\): -9\.[6-9]",)),

@@ -130,11 +130,16 @@ _ERROR_WORDS = re.compile(r"(?i)\b(error|failed|failure|denied|unsupported|rejec
 
 
 _ANSI_COLOUR = re.compile(r"\x1b\[[0-9;]*m")   # MAVSDK colours its log lines
+_REPR = re.compile(r"<[\w.]+ object at 0x[0-9a-f]+>")   # a Python object in an error line says nothing
 
 
 def first_error(stdout: str, stderr: str) -> str:
     """The line that says what went wrong first: a traceback's exception line, else the first line of
-    either stream with an error word in it; '' if none."""
+    either stream with an error word in it; '' if none. Object reprs in it are shortened to <...>."""
+    return _REPR.sub("<...>", _first_error(stdout, stderr))
+
+
+def _first_error(stdout: str, stderr: str) -> str:
     stdout, stderr = _ANSI_COLOUR.sub("", stdout), _ANSI_COLOUR.sub("", stderr)
     lines = stderr.splitlines()
     if TRACEBACK in lines:

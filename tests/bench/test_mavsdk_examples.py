@@ -113,6 +113,9 @@ def test_the_first_error_line_is_the_exception_of_a_traceback_else_the_first_lin
     assert mx.first_error("-- Arming\nStarting offboard mode failed with error code: NO_SETPOINT_SET\n", "") == \
         "Starting offboard mode failed with error code: NO_SETPOINT_SET"
     assert mx.first_error("all fine\n", "") == ""
+    assert mx.first_error("", "Traceback (most recent call last):\n  File \"x.py\", line 1\nMissionError: "
+                              "INVALID_ARGUMENT; params: (<mavsdk_grpc.mission.MissionPlan object at 0x7f44074a0650>,)\n") \
+        == "MissionError: INVALID_ARGUMENT; params: (<...>,)"
     coloured = "\x1b[34m[07:57:53|Info ] \x1b[0mMAVSDK v4.1.0\n\x1b[31m[07:59:00|Error] \x1b[0mWrong type in param set\n"
     assert mx.first_error("", coloured) == "[07:59:00|Error] Wrong type in param set"
 
