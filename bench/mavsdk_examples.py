@@ -386,8 +386,8 @@ def run_one(spec: Spec, script: Path, examples: Path, python: str, grpc_import: 
         t0 = time.monotonic()
         try:
             with Sitl("--endpoint", f"udpout:{HOST}:{vehicle_port}", "--endpoint", f"udpout:{HOST}:{listen_port}",
-                      "--speed", f"{speed:g}", console_path=scratch / "server.log"):
-                row = _fly(spec, target, python, url, changes, listener, t0)
+                      "--speed", f"{speed:g}", console_path=scratch / "server.log") as srv:
+                row = _fly(spec, target, python, url, changes, listener, t0, srv)
         except SitlError as e:
             row = Row(spec.row, True, FAIL, time.monotonic() - t0, f"server: {str(e).splitlines()[0]}", changes)
         finally:
@@ -417,7 +417,14 @@ def _wait(proc: subprocess.Popen, limit_s: float, err: Path) -> tuple[int | None
     return code, False
 
 
-def _fly(spec: Spec, target: Path, python: str, url: str, changes: list[str], listener: Listener, t0: float) -> Row:
+def server_events(console: list[str]) -> list[str]:
+    """The server's timestamped console lines ("[  2.024] mission item 2: ... refused"): what it refused
+    in answer to the example, which a STATUSTEXT told only the example, not the listener."""
+    return [line.strip() for line in console if line.lstrip().startswith("[")][:MAX_WARNINGS]
+
+
+def _fly(spec: Spec, target: Path, python: str, url: str, changes: list[str], listener: Listener, t0: float,
+         srv: Sitl) -> Row:
     run_dir = target.parent
     limit_s = spec.flight_s if spec.runs_forever else spec.flight_s * TIMEOUT_MARGIN + CONNECT_S
     out, err = run_dir / "stdout.txt", run_dir / "stderr.txt"
@@ -435,9 +442,11 @@ def _fly(spec: Spec, target: Path, python: str, url: str, changes: list[str], li
     elapsed = time.monotonic() - t0
     landed = listener.wait_disarmed(LAND_GRACE_S) if spec.lands else False
     result, why = judge(spec, exit_code, timed_out, stdout, stderr, listener.state, landed)
-    if result == FAIL and listener.state.warnings:   # what the vehicle refused, in its own words
-        why += f" [vehicle: {' | '.join(dict.fromkeys(listener.state.warnings[:SHOWN_WARNINGS]))}]"
-    return Row(spec.row, True, result, elapsed, why, changes, asdict(listener.state),
+    said = listener.state.warnings or server_events(srv.lines)
+    if result == FAIL and said:   # what the vehicle refused, in its own words
+        why += f" [vehicle: {' | '.join(dict.fromkeys(said[:SHOWN_WARNINGS]))}]"
+    vehicle = asdict(listener.state) | {"server": server_events(srv.lines)}
+    return Row(spec.row, True, result, elapsed, why, changes, vehicle,
                "\n".join(stdout.splitlines()[-15:]))
 
 

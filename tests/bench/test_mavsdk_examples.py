@@ -120,6 +120,14 @@ def test_the_first_error_line_is_the_exception_of_a_traceback_else_the_first_lin
     assert mx.first_error("", coloured) == "[07:59:00|Error] Wrong type in param set"
 
 
+def test_the_server_events_are_its_timestamped_console_lines():
+    console = ["tiltsitl serve: system 1, airframe 'paper'\n", "  Ctrl-C or SIGTERM stops\n",
+               "[     2.024] mission item 2: DO_WINCH (42600) unsupported: upload refused, old plan kept\n",
+               "tiltsitl serve: stopped at t = 2.147 s\n"]
+    assert mx.server_events(console) == ["[     2.024] mission item 2: DO_WINCH (42600) unsupported: upload refused, "
+                                         "old plan kept"]
+
+
 @pytest.mark.parametrize("spec, exit_code, timed_out, stdout, stderr, state, landed, result, why", [
     (Spec("a", expect=(r"Done",)), 0, False, "-- Done\n", "", mx.VehicleState(), False, mx.PASS, ""),
     (Spec("a", expect=(r"Done",)), 0, False, "-- Arming\n", "", mx.VehicleState(), False, mx.FAIL,
