@@ -23,7 +23,6 @@ from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPla
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
 
 Cam = MissionItem.CameraAction
-NAN = float("nan")
 
 
 def payload_item(command: int) -> mp.Item:
