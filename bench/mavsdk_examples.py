@@ -63,7 +63,7 @@ HUNG_AFTER_TRACEBACK_S = 5.0   # a script that printed its traceback and is stil
 HUNG = -1                 # the exit code given to such a script
 POLL_S = 0.2
 TRACEBACK = "Traceback (most recent call last):"
-PASS, FAIL, NOT_APPLICABLE, NOT_FOUND = "pass", "FAIL", "n/a", "missing"
+PASS, FAIL, NOT_APPLICABLE = "pass", "FAIL", "n/a"
 
 # --- the rewrite (pure) ---------------------------------------------------------------------------------
 
