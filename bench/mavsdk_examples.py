@@ -287,7 +287,7 @@ SUB_POSCTL_ORBIT = 1   # PX4 src/modules/commander/px4_custom_mode.h: PX4_CUSTOM
 def mode_name(custom_mode: int) -> str:
     """A PX4 custom_mode named as a client names it (pymavlink's interpret_px4_mode, as MAVProxy shows it),
     with PX4's orbit told apart from POSCTL."""
-    from pymavlink import mavutil
+    from pymavlink import mavutil  # loaded when a run flies, not for --help or --list
 
     name = mavutil.interpret_px4_mode(0, custom_mode)
     return f"{name}.ORBIT" if name == "POSCTL" and custom_mode >> 24 == SUB_POSCTL_ORBIT else name
@@ -299,7 +299,7 @@ class Listener:
     def __init__(self, port: int):
         from pymavlink import mavutil  # the runner's own dependencies, loaded when it flies
 
-        from bench.harness import joined_statustexts
+        from bench.harness import joined_statustexts  # it loads the core: only when a run flies, not for --list
 
         self._joined = joined_statustexts
 
