@@ -78,6 +78,18 @@ def test_zero_radius_circles_are_stored_and_contain_no_place():
     assert back[0].param1 == 0.0 and back[0].command == C.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION
 
 
+def test_a_fence_zone_far_from_home_is_stored_as_px4_stores_it_and_a_waypoint_there_is_still_refused():
+    """MAVSDK's geofence example puts a circle at 0 deg, 0 deg (5000 km from PX4 SITL's home): PX4 checks no
+    distance of a fence item. A mission's place stays within the local frame's reach."""
+    b = Bench()
+    far_north_m = -5.27e6   # about 0 deg latitude from home's 47.4 deg
+    exclusion = [circle(C.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION, north=far_north_m, radius=50.0)]
+    assert fence_then_waypoint(b, exclusion, 6.0, 0.0) == ACCEPTED   # far away: it excludes nothing near home
+    assert Client(b).download(1)[1][0].param1 == 50.0
+    assert Client(b).upload([item(0, north=far_north_m, east=0.0)])[0].type == C.MAV_MISSION_INVALID_PARAM5_X
+    assert "m from home, beyond" in b.texts()[-1]
+
+
 def test_do_jump_counts_are_truncated_as_px4_stores_them():
     """Target 1.7 is item 1, repeats 1.9 is once more (PX4: do_jump_mission_index, do_jump_repeat_count)."""
     b = start([item(0, C.MAV_CMD_NAV_TAKEOFF, z=1.5),

@@ -215,7 +215,7 @@ def item_refusal(seq: int, item: Item, mission_type: int, params, home: Home) ->
         return Refusal(bad[0], f"{what}: {bad[1]}")
     if not placed or (item.command in HERE_ALLOWED and item.here):
         return None
-    return _place_refusal(what, item, params, home)
+    return _place_refusal(what, item, params, home, far_ok=mission_type == FENCE)
 
 
 def plan_refusal(items: list[Item], mission_type: int) -> Refusal | None:
@@ -294,7 +294,10 @@ def _param_refusal(item: Item, params) -> tuple[int, str] | None:
     return None
 
 
-def _place_refusal(what: str, item: Item, params, home: Home) -> Refusal | None:
+def _place_refusal(what: str, item: Item, params, home: Home, far_ok: bool = False) -> Refusal | None:
+    """``far_ok``: a fence zone may lie anywhere on earth, as PX4 stores it (mavlink_mission.cpp checks no
+    distance; MAVSDK's geofence example puts a circle at 0 deg, 0 deg): only the flight's places are held
+    within MAX_DISTANCE_M of home, where the flat-earth local frame is exact enough to fly."""
     if not math.isfinite(item.z):
         return Refusal(C.MAV_MISSION_INVALID_PARAM7, f"{what}: z is {item.z}")
     if item.frame in GLOBAL_FRAMES:
@@ -305,7 +308,7 @@ def _place_refusal(what: str, item: Item, params, home: Home) -> Refusal | None:
     ned = place_ned(item, home)
     for name, v, result in zip("xyz", ned, (C.MAV_MISSION_INVALID_PARAM5_X, C.MAV_MISSION_INVALID_PARAM6_Y,
                                             C.MAV_MISSION_INVALID_PARAM7)):
-        if abs(v) > MAX_DISTANCE_M:
+        if abs(v) > MAX_DISTANCE_M and not far_ok:
             return Refusal(result, f"{what}: {name} {v:.0f} m from home, beyond {MAX_DISTANCE_M:g} m")
     if item.command in COMMANDS[MISSION] - {C.MAV_CMD_DO_SET_ROI_LOCATION, C.MAV_CMD_DO_SET_ROI}:
         found = geofence.Fence.from_params(params).breach(ned)
