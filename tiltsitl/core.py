@@ -26,7 +26,16 @@ from tiltsitl.allocation import constrained
 from tiltsitl.allocation.linear import rotor_command
 from tiltsitl.base import math3d as m3
 from tiltsitl.base.airframe import Airframe
-from tiltsitl.base.layout import ATT_MODE_ATTITUDE, CTRL, OUT, POS_MODE_ACCELERATION, POS_MODE_POSITION, SETPOINT, STATE
+from tiltsitl.base.layout import (
+    ATT_MODE_ATTITUDE,
+    CTRL,
+    OUT,
+    POS_MODE_ACCELERATION,
+    POS_MODE_ALTITUDE,
+    POS_MODE_POSITION,
+    SETPOINT,
+    STATE,
+)
 from tiltsitl.base.params import AIRFRAME_COLUMNS, ALLOC_CONSTRAINED, BY_NAME, CTL_PID, DIST_PAPER, ROW, defaults, validated
 from tiltsitl.control import estimator
 from tiltsitl.control.inner import eso_step, integrate_unless_lost, pd_law
@@ -213,6 +222,10 @@ def _outer_loops(gains, s, body):
     w_ref, w_ref_dot = s.omega_frd_rad_s, s.omega_dot_rad_s2
     if s.pos_mode == POS_MODE_POSITION:
         v_d, v_d_dot = position_loop(gains.K, s.pos_ned_m, v_ref, a_ref, p, v, gains.ff_vel)
+    elif s.pos_mode == POS_MODE_ALTITUDE:
+        # the position loop on z only: horizontally nothing is asked of the velocity (its error is zero)
+        v_z, v_z_dot = position_loop(gains.K, s.pos_ned_m, v_ref, a_ref, p, v, gains.ff_vel)
+        v_d, v_d_dot = (v[0], v[1], v_z[2]), (a_ref[0], a_ref[1], v_z_dot[2])
     else:
         v_d, v_d_dot = v_ref, a_ref
     if s.att_mode == ATT_MODE_ATTITUDE:
@@ -234,6 +247,9 @@ def _inner_loops(gains, model, s, body, ref, ctl, armed):
     v_e, w_e = m3.sub(v_d, v), m3.sub(w_d, w)
     if s.pos_mode == POS_MODE_ACCELERATION:
         F0 = s.acc_ned_m_s2
+    elif s.pos_mode == POS_MODE_ALTITUDE:
+        F0z = pd_law(gains.kvp, gains.kvd, v_e, v_d_dot)
+        F0 = (s.acc_ned_m_s2[0], s.acc_ned_m_s2[1], F0z[2])
     else:
         F0 = pd_law(gains.kvp, gains.kvd, v_e, v_d_dot)
     M0 = pd_law(gains.kwp, gains.kwd, w_e, w_d_dot)

@@ -76,7 +76,9 @@ CTRL = layout("CTRL",
 )
 
 # --- one setpoint row: what the vehicle is asked to track at one control step --------------
-# pos_mode: 0 position (+ optional velocity/acceleration feed-forward), 1 velocity, 2 acceleration
+# pos_mode: 0 position (+ optional velocity/acceleration feed-forward), 1 velocity, 2 acceleration,
+# 3 altitude: the acceleration commanded horizontally (x, y), the position held vertically (z, with its
+# velocity/acceleration feed-forward); PX4's altitude mode (ALTCTL) and nothing holds the vehicle's place
 # att_mode: 0 attitude (+ optional body-rate feed-forward), 1 body rates only
 SETPOINT = layout("SETPOINT",
     ("pos_ned_m", 3),
@@ -88,7 +90,7 @@ SETPOINT = layout("SETPOINT",
     ("pos_mode", 1),
     ("att_mode", 1),
 )
-POS_MODE_POSITION, POS_MODE_VELOCITY, POS_MODE_ACCELERATION = 0, 1, 2
+POS_MODE_POSITION, POS_MODE_VELOCITY, POS_MODE_ACCELERATION, POS_MODE_ALTITUDE = 0, 1, 2, 3
 ATT_MODE_ATTITUDE, ATT_MODE_RATES = 0, 1
 
 # --- one output (telemetry) row: a snapshot of a control step, what the telemetry sends ------
