@@ -222,6 +222,19 @@ PARAMS: tuple[Param, ...] = tuple(
         #
         # --- modes: ALTCTL, AUTO.FOLLOW_TARGET (FLW_TGT_*) ---
         #
+        # ALTCTL (sitl/flight/sticks.py), PX4's src/modules/mc_pos_control/multicopter_position_control_limits_params
+        # .yaml (MPC_Z_VEL_MAX_*), multicopter_stabilized_mode_params.yaml (MPC_MAN_TILT_MAX), and
+        # multicopter_position_mode_params.yaml (MPC_Z_MAN_EXPO)
+        Param("MPC_Z_VEL_MAX_UP", 3.0, 0.5, 8.0, "m/s", "ALTCTL: climb rate at full throttle stick", in_row=False),
+        Param("MPC_Z_VEL_MAX_DN", 1.5, 0.5, 4.0, "m/s", "ALTCTL: descent rate at zero throttle stick", in_row=False),
+        Param("MPC_MAN_TILT_MAX", 35.0, 1.0, 70.0, "deg", "ALTCTL: tilt at full roll/pitch stick (a horizontal "
+              "acceleration of g tan(MPC_MAN_TILT_MAX))", in_row=False),
+        Param("MPC_Z_MAN_EXPO", 0.6, 0.0, 1.0, "", "ALTCTL: throttle stick expo, (1 - e) u + e u^3 past the "
+              "deadzone MPC_HOLD_DZ", in_row=False),
+        # attitude offboard with a scalar thrust (sitl/flight/setpoints.py), PX4's multicopter_position_control_params
+        # .yaml: the normalised collective thrust that carries the weight
+        Param("MPC_THR_HOVER", 0.5, 0.1, 0.8, "", "SET_ATTITUDE_TARGET thrust (0..1) that carries the weight; the "
+              "body-z force is thrust / MPC_THR_HOVER x m g", in_row=False),
         # --- actuator functions and payload outputs (PWM_MAIN_FUNCn, DO_SET_ACTUATOR) ---
         #
     ]

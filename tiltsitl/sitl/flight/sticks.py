@@ -14,6 +14,15 @@ actuated, so tilting does not move it. Without them the body is level.
 
 MANUAL_CONTROL older than COM_RC_LOSS_T counts as centred sticks (the vehicle holds, and says so once).
 A value out of its range or a target_system of another vehicle is refused (``SetpointError``).
+
+ALTCTL (``Sticks.altitude``) reads them as PX4's FlightTaskManualAltitude does (src/modules/flight_mode_manager/
+tasks/ManualAltitude, tasks/Utility/StickTiltXY.cpp): x and y, limited to unit length and without deadzone,
+are a horizontal acceleration of g tan(MPC_MAN_TILT_MAX) at full stick in the heading frame, the body tilted
+as a multicopter's would be to make it (``tilt_for``); nothing holds the place, so the vehicle keeps the speed
+it has and drifts. z past MPC_HOLD_DZ, through PX4's expo (MPC_Z_MAN_EXPO), is the climb rate up to
+MPC_Z_VEL_MAX_UP (descent MPC_Z_VEL_MAX_DN); centred, the altitude is held where it was let go (the held
+height is carried along as in POSCTL, never more than LEAD_M below the vehicle, so that a throttle held
+down on the ground does not wind it into the ground). r is the yaw rate as in POSCTL.
 """
 
 from __future__ import annotations
@@ -21,12 +30,32 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from tiltsitl.base.layout import ATT_MODE_ATTITUDE, POS_MODE_POSITION
+from tiltsitl.base.layout import ATT_MODE_ATTITUDE, POS_MODE_ALTITUDE, POS_MODE_POSITION
 from tiltsitl.base.math3d import quat_from_euler
 from tiltsitl.sitl.flight.setpoints import AttitudeTarget, PositionTarget, SetpointError, rotate_yaw
 
 FULL = 1000.0
+LEAD_M = 1.0   # ALTCTL: the held height stays within this of the vehicle's below it
 PITCH_AXIS_VALID, ROLL_AXIS_VALID = 1, 2   # enabled_extensions bits of s and t
+
+
+def expo(u: float, e: float) -> float:
+    """PX4's math::expo: (1 - e) u + e u^3, u and e clipped to their ranges (-1..1, 0..1)."""
+    u, e = max(-1.0, min(1.0, u)), max(0.0, min(1.0, e))
+    return (1.0 - e) * u + e * u ** 3
+
+
+def deadzone(u: float, dz: float) -> float:
+    """PX4's math::deadzone: 0 within dz of the centre, past it rescaled to reach 1 at full stick."""
+    return 0.0 if abs(u) <= dz else math.copysign((abs(u) - dz) / (1.0 - dz), u)
+
+
+def tilt_for(acc_fwd_m_s2: float, acc_right_m_s2: float, g_m_s2: float) -> tuple[float, float]:
+    """(roll, pitch) in rad of a multicopter whose thrust makes the horizontal acceleration (heading frame)
+    and carries its weight: -z_body along (a_fwd, a_right, -g), so tan(pitch) = -a_fwd / g and
+    sin(roll) = a_right / |(a_fwd, a_right, g)|."""
+    n = math.sqrt(acc_fwd_m_s2 ** 2 + acc_right_m_s2 ** 2 + g_m_s2 ** 2)
+    return math.asin(acc_right_m_s2 / n), math.atan2(-acc_fwd_m_s2, g_m_s2)
 
 
 @dataclass(frozen=True)
@@ -78,8 +107,34 @@ class Sticks:
         return self.input is not None and time_s - self.input.time_s <= self._params.get("COM_RC_LOSS_T")
 
     def _deadband(self, v: float) -> float:
-        dz = self._params.get("MPC_HOLD_DZ")
-        return 0.0 if abs(v) <= dz else math.copysign((abs(v) - dz) / (1.0 - dz), v)
+        return deadzone(v, self._params.get("MPC_HOLD_DZ"))
+
+    def altitude(self, time_s: float, z_now_m: float, g_m_s2: float) -> tuple[PositionTarget, AttitudeTarget]:
+        """ALTCTL's targets at ``time_s`` (see the module) for a vehicle at height ``z_now_m`` (NED)."""
+        get = self._params.get
+        s = self.input if self.fresh(time_s) else None
+        dt, self._t = max(time_s - self._t, 0.0), time_s
+        if s is None:
+            fwd = right = vz = rate = 0.0
+        else:
+            fwd, right = s.forward, s.right
+            length = math.hypot(fwd, right)
+            if length > 1.0:   # PX4's limitStickUnitLengthXY
+                fwd, right = fwd / length, right / length
+            up = expo(deadzone(s.up, get("MPC_HOLD_DZ")), get("MPC_Z_MAN_EXPO"))
+            vz = -up * (get("MPC_Z_VEL_MAX_UP") if up > 0.0 else get("MPC_Z_VEL_MAX_DN"))
+            rate = self._deadband(s.yaw) * math.radians(get("MPC_MAN_Y_MAX"))
+        acc = math.tan(math.radians(get("MPC_MAN_TILT_MAX"))) * g_m_s2
+        acc_fwd, acc_right = fwd * acc, right * acc
+        x, y, z = self._pos
+        self._pos = (x, y, min(z + vz * dt, z_now_m + LEAD_M))
+        self._yaw = math.remainder(self._yaw + rate * dt, math.tau)
+        acc_ned = rotate_yaw((acc_fwd, acc_right, 0.0), self._yaw)
+        pos = PositionTarget(POS_MODE_ALTITUDE, (math.nan, math.nan, self._pos[2]), (0.0, 0.0, vz), acc_ned,
+                             self._yaw, rate, time_s)
+        roll, pitch = tilt_for(acc_fwd, acc_right, g_m_s2)
+        return pos, AttitudeTarget(ATT_MODE_ATTITUDE, quat_from_euler(roll, pitch, self._yaw), (0.0, 0.0, rate),
+                                   time_s)
 
     def target(self, time_s: float) -> tuple[PositionTarget, AttitudeTarget | None]:
         get = self._params.get

@@ -16,6 +16,8 @@ Modes (PX4 custom modes, ``tiltsitl.mavlink.modes``):
   needs a mission on board and may be entered on the ground (it starts when armed: QGroundControl's
   PX4 flow); RTL needs the vehicle armed (also the failsafes' and the geofence's Return).
 * ORBIT (POSCTL.ORBIT, DO_ORBIT) and POSCTL (MANUAL_CONTROL sticks, ``sticks.Sticks``).
+* ALTCTL: the sticks as PX4's altitude mode reads them (``sticks.Sticks.altitude``): the height held, the
+  place not; when the sticks are lost (COM_RC_LOSS_T) it switches to HOLD, which holds the place too.
 
 Arming needs the vehicle on the ground, disarming too unless forced (PX4's magic 21196). Disarming
 after a landing has one path for every mode: the land detector's ``auto_disarm``, COM_DISARM_LAND s
@@ -42,7 +44,9 @@ from tiltsitl.sitl.flight.navigator import AutoModes
 from tiltsitl.sitl.flight.setpoints import AttitudeTarget, PositionTarget
 from tiltsitl.sitl.flight.sticks import Sticks
 
-SUPPORTED_MODES = (modes.HOLD, modes.OFFBOARD, modes.TAKEOFF, modes.LAND, modes.MISSION, modes.RTL, modes.POSCTL)
+SUPPORTED_MODES = (modes.HOLD, modes.OFFBOARD, modes.TAKEOFF, modes.LAND, modes.MISSION, modes.RTL, modes.POSCTL,
+                   modes.ALTCTL)
+STICK_MODES = (modes.POSCTL, modes.ALTCTL)   # flown on MANUAL_CONTROL
 AUTO_MODES = (modes.MISSION, modes.RTL)
 TAKEOFF_ACCEPT_M = 0.1             # takeoff is complete this close to its altitude
 LAND_TARGET_BELOW_GROUND_M = 1.0   # the descent aims below the ground so that it touches down for sure
@@ -101,10 +105,12 @@ class Vehicle:
         self.failsafes.check_link(time_s)
         if not self.failsafes.check_offboard(time_s):  # when it acts, the mode makes no progress this step
             self._progress(time_s)
-        if self.mode == modes.POSCTL and self.armed and not self.sticks.fresh(time_s) and not self.sticks.lost_said:
+        if self.mode in STICK_MODES and self.armed and not self.sticks.fresh(time_s) and not self.sticks.lost_said:
             self.sticks.lost_said = True
             timeout = self._params.get("COM_RC_LOSS_T")
             self.tell(mavlink.MAV_SEVERITY_WARNING, f"Manual control lost for {timeout:g} s (COM_RC_LOSS_T): holding")
+            if self.mode == modes.ALTCTL:   # nothing in ALTCTL holds the place: HOLD does
+                self.switch(modes.HOLD, time_s)
         reason = self.land_detector.auto_disarm(time_s, self._touchdown or "Landed") if self.armed else None
         if reason is not None:   # every mode, one path (PX4's COM_DISARM_LAND, COM_DISARM_PRFLT)
             self._disarmed()
@@ -225,9 +231,10 @@ class Vehicle:
                                 "Offboard rejected: stream setpoints first")
         if mode == modes.MISSION and not self.auto.mission.items:
             return self._refuse(mavlink.MAV_RESULT_DENIED, "Mission rejected: no mission uploaded")
-        if mode == modes.POSCTL and not self.sticks.fresh(time_s):
+        if mode in STICK_MODES and not self.sticks.fresh(time_s):
+            what = "Position" if mode == modes.POSCTL else "Altitude"
             return self._refuse(mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
-                                "Position mode rejected: no MANUAL_CONTROL (sticks) received")
+                                f"{what} mode rejected: no MANUAL_CONTROL (sticks) received")
         if mode == modes.RTL and not self.armed:
             return self._refuse(mavlink.MAV_RESULT_TEMPORARILY_REJECTED, "Return rejected: not armed")
         self.failsafes.pilot_took_over(mode)
@@ -342,6 +349,8 @@ class Vehicle:
             pos = self._ramp(time_s, LAND_TARGET_BELOW_GROUND_M, self._params.get("MPC_LAND_SPEED"))
         elif self.mode == modes.POSCTL and self.armed:
             pos, att = self.sticks.target(time_s)
+        elif self.mode == modes.ALTCTL and self.armed:
+            pos, att = self.sticks.altitude(time_s, float(self.pos_ned_m[2]), self.gravity_m_s2)
         else:
             auto = self.auto.target(self.mode, time_s) if self.armed else None
             pos, att = auto if auto is not None else (self._anchor, None)
@@ -373,7 +382,7 @@ class Vehicle:
         """(Re)start the current mode from where the vehicle is now (or from ``anchor``)."""
         self._anchor = anchor or setpoints.hold(self.pos_ned_m, self.yaw_rad, time_s)
         self._mode_start_s = time_s
-        if self.mode == modes.POSCTL:
+        if self.mode in STICK_MODES:
             self.sticks.start(self.pos_ned_m, self.yaw_rad, time_s)
         if self.armed and self.mode in AUTO_MODES:
             self.auto.enter(self.mode, time_s, self.pos_ned_m, self.yaw_rad, self.landed)

@@ -32,6 +32,7 @@ from tiltsitl.sitl.flight.vehicle import Vehicle
 from tiltsitl.sitl.protocol import params as param_protocol
 from tiltsitl.sitl.protocol import replies as messages
 from tiltsitl.sitl.protocol import streams
+from tiltsitl.sitl.protocol.logs import LogService
 from tiltsitl.sitl.protocol.channel import Channel
 from tiltsitl.sitl.protocol.health import LinkHealth
 from tiltsitl.sitl.protocol.missions import MissionService
@@ -112,6 +113,8 @@ class Autopilot:
         }
         self.missions = MissionService(self)   # missions.py: the mission microservice and commands
         self._handlers.update(self.missions.handlers)
+        self.logs = LogService()               # logs.py: LOG_REQUEST_LIST and LOG_REQUEST_DATA
+        self._handlers.update(self.logs.handlers)
         self._commands: dict[int, Callable[[list, object, Channel], Reply]] = {
             mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
             mavlink.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,

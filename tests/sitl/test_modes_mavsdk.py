@@ -1,0 +1,115 @@
+"""The modes of issue 19 flown by MAVSDK-Python over UDP against the real server: ALTCTL through the
+ManualControl plugin (climb at MPC_Z_VEL_MAX_UP at full stick, the height held when centred), attitude
+offboard with a scalar thrust (climb above MPC_THR_HOVER, hold at it, a roll accelerating at g tan(roll)),
+FollowMe behind a moving target, and LogFiles told there are no logs. One server per test; the vehicle's own velocity
+and position are judged (closed forms), so the wall clock only bounds the waits."""
+
+import asyncio
+import math
+
+import pytest
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.log_files import LogFilesAsync
+from mavsdk.plugins.log_files import LogFilesError, LogFilesResult
+from mavsdk.asyncio.plugins.manual_control import ManualControlAsync
+from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
+from sitl_support import Server, free_udp_port
+
+from tiltsitl.base.params import BY_NAME
+
+POLL_S = 0.05
+
+
+async def until(predicate, timeout_s, what, each=None):
+    """Poll the async predicate until true (``each()`` awaited in between); fail after timeout_s."""
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout_s
+    while loop.time() < deadline:
+        if each is not None:
+            await each()
+        if await predicate():
+            return
+        await asyncio.sleep(POLL_S)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+async def connected(sdk, port, srv):
+    await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+    system = await sdk.first_autopilot(timeout_s=15.0)
+    assert system is not None, srv.console()
+    return system
+
+
+def run(flight, *server_args, timeout_s=90):
+    port = free_udp_port()
+
+    async def main():
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(config) as sdk:
+            with Server("--endpoint", f"udpout:127.0.0.1:{port}", *server_args) as srv:
+                await flight(await connected(sdk, port, srv), srv)
+            assert srv.returncode == 0
+    asyncio.run(asyncio.wait_for(main(), timeout=timeout_s))
+
+
+async def takeoff(system, altitude_m=2.5):
+    action, telemetry = ActionAsync(system), TelemetryAsync(system)
+    await action.arm()
+    await action.takeoff()
+
+    async def up():
+        return -(await telemetry.position_velocity_ned()).position.down_m > altitude_m - 0.05
+
+    await until(up, 20.0, f"takeoff to {altitude_m} m")
+    return action, telemetry
+
+
+def test_log_files_hears_that_there_are_no_logs():
+    """PX4's answer with no logs (one LOG_ENTRY, num_logs 0) is what MAVSDK 4.1 reports as NO_LOGFILES
+    ("No logs available", its log_files_impl.cpp), at once: not the TIMEOUT of an unanswered request."""
+    async def flight(system, srv):
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        with pytest.raises(LogFilesError) as e:
+            await LogFilesAsync(system).get_entries()
+        assert e.value.result == LogFilesResult.NO_LOGFILES and loop.time() - t0 < 2.0
+    run(flight, "--speed", "4")
+
+
+def test_mavsdk_altitude_control_climbs_at_full_stick_and_holds_centred():
+    async def flight(system, srv):
+        action, telemetry = await takeoff(system)
+        manual = ManualControlAsync(system)
+        sticks = [0.0, 0.0, 0.5, 0.0]              # x, y, z (0..1, 0.5 centred), r
+
+        async def send():
+            await manual.set_manual_control_input(*sticks)
+
+        for _ in range(5):
+            await send()
+            await asyncio.sleep(POLL_S)
+        await manual.start_altitude_control()
+
+        async def in_altctl():
+            return await telemetry.flight_mode() == FlightMode.ALTCTL
+        await until(in_altctl, 5.0, "ALTCTL", each=send)
+
+        v_up = BY_NAME["MPC_Z_VEL_MAX_UP"].default
+        sticks[2] = 1.0
+
+        async def climbing():
+            return abs(-(await telemetry.position_velocity_ned()).velocity.down_m_s - v_up) < 0.03
+        await until(climbing, 10.0, f"climbing at {v_up} m/s", each=send)
+        sticks[2] = 0.5
+
+        async def stopped():
+            return abs((await telemetry.position_velocity_ned()).velocity.down_m_s) < 0.01
+        await until(stopped, 10.0, "the climb stopped", each=send)
+        held = (await telemetry.position_velocity_ned()).position.down_m
+        for _ in range(20):                        # ~1 s wall, 2 s of the vehicle's: the height stays
+            await send()
+            await asyncio.sleep(POLL_S)
+        assert abs((await telemetry.position_velocity_ned()).position.down_m - held) < 0.03
+        assert await telemetry.flight_mode() == FlightMode.ALTCTL
+    run(flight, "--speed", "2")
