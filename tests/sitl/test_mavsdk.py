@@ -1,5 +1,5 @@
 """MAVSDK-Python (the native binding, 4.x) flies the real server: connect with its own ``udpin://`` URL,
-arm, offboard to two positions with yaw, hold a tilted attitude while keeping the position, land."""
+arm, offboard to two positions with yaw, a tilted attitude (PX4's attitude offboard: it moves sideways), land."""
 
 import asyncio
 import math
@@ -72,18 +72,22 @@ async def flight(port: int):
             second = PositionNedYaw(0.0, 2.0, -3.0, -45.0)
             await drone.fly_to(second)
 
-            # a tilted attitude while the position target stays in force (the fully actuated vehicle)
-            await drone.offboard.set_attitude(Attitude(10.0, 15.0, -45.0, 0.5))
+            # a tilted attitude alone: as PX4's attitude offboard, the thrust (the weight carried, MPC_THR_HOVER 0.5
+            # over the tilt's cosine) along the tilted body moves the vehicle sideways at its height
+            carried = 0.5 / (math.cos(math.radians(10.0)) * math.cos(math.radians(15.0)))
+            await drone.offboard.set_attitude(Attitude(10.0, 15.0, -45.0, carried))
 
             async def tilted():
                 e = await drone.euler()
                 return (angle_deg(e.roll_deg, 10.0) < ANGLE_TOL_DEG and angle_deg(e.pitch_deg, 15.0) < ANGLE_TOL_DEG
                         and angle_deg(e.yaw_deg, -45.0) < ANGLE_TOL_DEG)
             await until(tilted, 10.0, "roll 10, pitch 15, yaw -45")
-            await asyncio.sleep(1.0)
-            assert await tilted()
-            p = await drone.position()
-            assert math.dist((p.north_m, p.east_m, p.down_m), (0.0, 2.0, -3.0)) < POSITION_TOL_M
+
+            async def moved():
+                p = await drone.position()
+                return math.dist((p.north_m, p.east_m), (0.0, 2.0)) > 1.0
+            await until(moved, 10.0, "moved sideways by the tilted thrust")
+            assert abs((await drone.position()).down_m + 3.0) < 0.1
 
             await drone.action.land()
             await until(lambda: _is(drone.telemetry.flight_mode, FlightMode.LAND), 5.0, "LAND")

@@ -113,3 +113,61 @@ def test_mavsdk_altitude_control_climbs_at_full_stick_and_holds_centred():
         assert abs((await telemetry.position_velocity_ned()).position.down_m - held) < 0.03
         assert await telemetry.flight_mode() == FlightMode.ALTCTL
     run(flight, "--speed", "2")
+
+
+def kinematic_acceleration(s1, s2):
+    """The constant acceleration between two (position, speed) samples of one axis: (v2^2 - v1^2) / 2 dx.
+    Position and speed come from one LOCAL_POSITION_NED each, so no clock is needed."""
+    (x1, v1), (x2, v2) = s1, s2
+    return (v2 * v2 - v1 * v1) / (2.0 * (x2 - x1))
+
+
+def test_mavsdk_attitude_offboard_climbs_hovers_and_a_roll_accelerates_at_g_tan_roll():
+    from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync
+    hover, g = BY_NAME["MPC_THR_HOVER"].default, 9.81
+
+    async def flight(system, srv):
+        action, telemetry, offboard = ActionAsync(system), TelemetryAsync(system), OffboardAsync(system)
+
+        async def up():
+            pv = await telemetry.position_velocity_ned()
+            return -pv.position.down_m, -pv.velocity.down_m_s
+
+        async def east():
+            pv = await telemetry.position_velocity_ned()
+            return pv.position.east_m, pv.velocity.east_m_s
+
+        async def sample_above(height_m):
+            await until(lambda: _above(up, height_m), 20.0, f"above {height_m} m")
+            return await up()
+
+        await action.arm()
+        await offboard.set_attitude(Attitude(0.0, 0.0, 0.0, 0.6))
+        await offboard.start()                       # on the ground, thrust 0.6: it climbs
+        s1, s2 = await sample_above(1.0), await sample_above(3.0)
+        assert abs(kinematic_acceleration(s1, s2) - g * (0.6 / hover - 1.0)) < 0.1
+
+        await offboard.set_attitude(Attitude(0.0, 0.0, 0.0, hover))   # the weight carried: the speed stays
+        await asyncio.sleep(0.3)
+        v1 = (await up())[1]
+        await asyncio.sleep(1.0)
+        assert abs((await up())[1] - v1) < 0.05
+
+        roll = math.radians(10.0)
+        await offboard.set_attitude(Attitude(10.0, 0.0, 0.0, hover / math.cos(roll)))
+        await asyncio.sleep(0.3)
+        e1, v_up = await east(), (await up())[1]
+        await until(lambda: _east_beyond(east, e1[0] + 3.0), 20.0, "3 m east")
+        e2 = await east()
+        assert abs(kinematic_acceleration(e1, e2) - g * math.tan(roll)) < 0.1
+        assert abs((await up())[1] - v_up) < 0.05   # the weight still carried
+        assert (await telemetry.flight_mode()) == FlightMode.OFFBOARD
+    run(flight, "--speed", "2")
+
+
+async def _above(up, height_m):
+    return (await up())[0] > height_m
+
+
+async def _east_beyond(east, east_m):
+    return (await east())[0] > east_m

@@ -5,12 +5,17 @@ fully actuated rule"): a ``PositionTarget`` drives the position loop until the n
 an ``AttitudeTarget`` drives the attitude loop while its stream is alive; without one the attitude is
 level with the position target's yaw. ``setpoint_row`` writes the pair as one row of ``layout.SETPOINT``.
 
-The thrust of SET_ATTITUDE_TARGET is ignored: the position loop owns the force (there is always a
-position target in force in OFFBOARD, the hold point of the mode's entry if no other). Its
-``thrust_body`` extension with THRUST_BODY_SET in the type_mask (PX4's fully actuated setpoint) is the
-exception: a body-frame force held with the attitude, replacing the position target
-(``thrust_body_target``). SET_POSITION_TARGET_GLOBAL_INT is read as the local target it names
-(``global_as_local``).
+The force of a SET_ATTITUDE_TARGET is chosen by what the client streams (docs/mavlink.md, Setpoints):
+
+* ``thrust_body`` with THRUST_BODY_SET in the type_mask (PX4's fully actuated setpoint): a body-frame
+  force held with the attitude, replacing the position target (``thrust_body_target``);
+* else, while SET_POSITION_TARGET_* arrive (within COM_OF_LOSS_T), or with THROTTLE_IGNORE set: the
+  scalar thrust is ignored and the position loop owns the force (the fully actuated rule);
+* else the scalar thrust flies as PX4's multicopter attitude offboard: a collective force along -z of
+  the attitude target's body, thrust / MPC_THR_HOVER times the weight (``scalar_thrust_target``), so the
+  vehicle climbs above MPC_THR_HOVER, holds at it, and a tilt accelerates it sideways.
+
+SET_POSITION_TARGET_GLOBAL_INT is read as the local target it names (``global_as_local``).
 
 A message that names no usable target raises ``SetpointError`` naming the field at fault (``field``)
 and nothing is changed: a NaN or infinite value the type_mask does not ignore, a value beyond the
@@ -213,10 +218,29 @@ def thrust_body_target(msg, attitude: AttitudeTarget, quat_now, time_s: float, m
                           time_s)
 
 
+def scalar_thrust_target(msg, attitude: AttitudeTarget, quat_now, time_s: float, hover_thrust: float,
+                         gravity_m_s2: float, yaw_rad: float) -> PositionTarget | None:
+    """SET_ATTITUDE_TARGET's scalar ``thrust`` (0..1) as PX4's multicopter attitude offboard flies it
+    (mavlink_receiver.cpp fills thrust_body[2] = -thrust): a force along -z of the body, where
+    ``hover_thrust`` (MPC_THR_HOVER) carries the weight m g, linear in the thrust, as the world
+    acceleration it makes, R(q) (0, 0, -g thrust / hover) + g e_3, replacing the position target. The
+    body is the attitude target's (in rate mode, the vehicle's own ``quat_now``). None with THROTTLE_IGNORE
+    (PX4 would fly that with zero thrust; here the position loop keeps the force)."""
+    if int(msg.type_mask) & mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE:
+        return None
+    thrust = _finite(msg.thrust, "thrust")
+    if not 0.0 <= thrust <= 1.0:
+        raise SetpointError(f"thrust {thrust:g} is not within 0..1", "thrust")
+    q = attitude.quat if attitude.att_mode == ATT_MODE_ATTITUDE else tuple(float(c) for c in quat_now)
+    acc = rotate(np.asarray(q, dtype=float), np.array([0.0, 0.0, -gravity_m_s2 * thrust / hover_thrust]))
+    return PositionTarget(POS_MODE_ACCELERATION, NAN3, ZERO3, (float(acc[0]), float(acc[1]),
+                          float(acc[2]) + gravity_m_s2), float(yaw_rad), 0.0, time_s)
+
+
 def decode_attitude_target(msg, time_s: float) -> AttitudeTarget:
     """SET_ATTITUDE_TARGET -> AttitudeTarget. ATTITUDE_IGNORE set: rate mode, and ``q`` is not looked
     at (MAVSDK sends [0, 0, 0, 0]); else q (normalised) with the rates not ignored as feed-forward.
-    The thrust is not used. Raises SetpointError."""
+    The thrust is read apart (``scalar_thrust_target``). Raises SetpointError."""
     mask = int(msg.type_mask)
     rates = tuple(0.0 if mask & bit else _bounded(getattr(msg, name), name, MAX_RATE_RAD_S, "rad/s")
                   for bit, name in zip(wire.RATE_IGNORE, ("body_roll_rate", "body_pitch_rate", "body_yaw_rate")))

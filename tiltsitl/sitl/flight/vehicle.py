@@ -8,8 +8,8 @@ latest OUT row, from which it reads position, heading and ground contact.
 Modes (PX4 custom modes, ``tiltsitl.mavlink.modes``):
 
 * HOLD (AUTO.LOITER), the mode at start: hold the position and heading it was entered with, level.
-* OFFBOARD: track the offboard targets (``setpoints``: the fully actuated rule); entered only while
-  setpoints stream.
+* OFFBOARD: track the offboard targets (``setpoints``: the fully actuated rule while positions stream,
+  else an attitude target's thrust flies as PX4's attitude offboard); entered only while setpoints stream.
 * TAKEOFF (AUTO.TAKEOFF): climb at MPC_TKO_SPEED to the takeoff altitude above home, then HOLD.
 * LAND (AUTO.LAND): descend at MPC_LAND_SPEED; landed and disarmed (below), it returns to HOLD.
 * MISSION (AUTO.MISSION), RTL (AUTO.RTL): the navigator's targets (``navigator.AutoModes``); MISSION
@@ -81,6 +81,7 @@ class Vehicle:
         self.events: list[Event] = []
         self._out: np.ndarray | None = None
         self._last_setpoint_s = -math.inf
+        self._last_position_s = -math.inf       # the last SET_POSITION_TARGET_* (the fully actuated rule's)
         self._anchor = setpoints.hold((0.0, 0.0, 0.0), 0.0, 0.0)  # HOLD point; TAKEOFF/LAND start
         self._mode_start_s = 0.0
         self._takeoff_alt_m = 0.0
@@ -321,15 +322,19 @@ class Vehicle:
         if outside is not None:
             raise setpoints.SetpointError(f"x, y {outside}", "x, y")
         self.position_target = target
-        self._last_setpoint_s = time_s
+        self._last_setpoint_s = self._last_position_s = time_s
 
     def receive_attitude_target(self, msg, time_s: float) -> None:
         target = setpoints.decode_attitude_target(msg, time_s)
         quat_now = self._out[_QUAT] if self._out is not None else setpoints.IDENTITY
         force = setpoints.thrust_body_target(msg, target, quat_now, time_s, self.weight_n / self.gravity_m_s2,
                                              self.gravity_m_s2, self.max_thrust_n, self.yaw_rad)
+        if force is None and time_s - self._last_position_s > self._params.get("COM_OF_LOSS_T"):
+            # no positions streaming: the scalar thrust flies, as PX4's multicopter attitude offboard
+            force = setpoints.scalar_thrust_target(msg, target, quat_now, time_s, self._params.get("MPC_THR_HOVER"),
+                                                   self.gravity_m_s2, self.yaw_rad)
         self.attitude_target = target
-        if force is not None:   # thrust_body: a body force replaces the position target
+        if force is not None:   # thrust_body or the scalar thrust: a force replaces the position target
             self.position_target = force
         self._last_setpoint_s = time_s
 
