@@ -231,6 +231,20 @@ PARAMS: tuple[Param, ...] = tuple(
               "acceleration of g tan(MPC_MAN_TILT_MAX))", in_row=False),
         Param("MPC_Z_MAN_EXPO", 0.6, 0.0, 1.0, "", "ALTCTL: throttle stick expo, (1 - e) u + e u^3 past the "
               "deadzone MPC_HOLD_DZ", in_row=False),
+        # AUTO.FOLLOW_TARGET (sitl/flight/follow_target.py), PX4's src/modules/flight_mode_manager/tasks/
+        # AutoFollowTarget/follow_target_params.yaml
+        Param("FLW_TGT_HT", 8.0, 8.0, 1000.0, "m", "follow target: height above home (or above the target, "
+              "FLW_TGT_ALT_M 2)", in_row=False),
+        Param("FLW_TGT_DST", 8.0, 1.0, 1000.0, "m", "follow target: horizontal distance from the target",
+              in_row=False),
+        Param("FLW_TGT_FA", 180.0, -180.0, 180.0, "deg", "follow target: angle from the target's course, "
+              "clockwise (0 in front, 90 right, 180 behind)", in_row=False),
+        Param("FLW_TGT_ALT_M", 0, 0, 2, "", "follow target: altitude mode, 0 constant above home, 1 above the "
+              "terrain (flat: as 0), 2 track the target's altitude", True, in_row=False),
+        Param("FLW_TGT_MAX_VEL", 5.0, 0.0, 20.0, "m/s", "follow target: tangential speed limit of the orbit "
+              "round the target when the follow angle changes", in_row=False),
+        Param("FLW_TGT_RS", 0.1, 0.0, 1.0, "", "follow target: the estimator's responsiveness (lower: quicker "
+              "to follow a change, less filtering of noise)", in_row=False),
         # attitude offboard with a scalar thrust (sitl/flight/setpoints.py), PX4's multicopter_position_control_params
         # .yaml: the normalised collective thrust that carries the weight
         Param("MPC_THR_HOVER", 0.5, 0.1, 0.8, "", "SET_ATTITUDE_TARGET thrust (0..1) that carries the weight; the "

@@ -31,6 +31,7 @@ SUB_AUTO_LOITER = mavutil.PX4_CUSTOM_SUB_MODE_AUTO_LOITER
 SUB_AUTO_MISSION = mavutil.PX4_CUSTOM_SUB_MODE_AUTO_MISSION
 SUB_AUTO_RTL = mavutil.PX4_CUSTOM_SUB_MODE_AUTO_RTL
 SUB_AUTO_LAND = mavutil.PX4_CUSTOM_SUB_MODE_AUTO_LAND
+SUB_AUTO_FOLLOW_TARGET = mavutil.PX4_CUSTOM_SUB_MODE_AUTO_FOLLOW_TARGET
 
 # PX4_CUSTOM_SUB_MODE_POSCTL: the orbit (DO_ORBIT) is a sub-mode of POSCTL
 SUB_POSCTL_ORBIT = 1
@@ -58,6 +59,7 @@ HOLD = LOITER = custom_mode(MAIN_AUTO, SUB_AUTO_LOITER)  # 50593792
 MISSION = custom_mode(MAIN_AUTO, SUB_AUTO_MISSION)
 RTL = custom_mode(MAIN_AUTO, SUB_AUTO_RTL)
 LAND = custom_mode(MAIN_AUTO, SUB_AUTO_LAND)
+FOLLOW_TARGET = custom_mode(MAIN_AUTO, SUB_AUTO_FOLLOW_TARGET)
 ORBIT = custom_mode(MAIN_POSCTL, SUB_POSCTL_ORBIT)
 
 # Canonical name of each mode (what name_of returns).
@@ -74,6 +76,7 @@ _NAMES: dict[int, str] = {
     MISSION: "MISSION",
     RTL: "RTL",
     LAND: "LAND",
+    FOLLOW_TARGET: "FOLLOW_TARGET",
     ORBIT: "ORBIT",
 }
 # Every spelling parse accepts (upper case): the canonical names, PX4's "AUTO.X" forms, and aliases.
@@ -86,6 +89,7 @@ _ALIASES: dict[str, int] = {
     "ALTITUDE": ALTCTL,
     "RETURN": RTL,
     "AUTO.RETURN": RTL,
+    "FOLLOWME": FOLLOW_TARGET,
 }
 
 

@@ -16,6 +16,8 @@ Modes (PX4 custom modes, ``tiltsitl.mavlink.modes``):
   needs a mission on board and may be entered on the ground (it starts when armed: QGroundControl's
   PX4 flow); RTL needs the vehicle armed (also the failsafes' and the geofence's Return).
 * ORBIT (POSCTL.ORBIT, DO_ORBIT) and POSCTL (MANUAL_CONTROL sticks, ``sticks.Sticks``).
+* FOLLOW_TARGET (AUTO.FOLLOW_TARGET): follow what FOLLOW_TARGET messages report (``follow_target``),
+  from FLW_TGT_DST at FLW_TGT_FA, FLW_TGT_HT up; armed only, as RTL.
 * ALTCTL: the sticks as PX4's altitude mode reads them (``sticks.Sticks.altitude``): the height held, the
   place not; when the sticks are lost (COM_RC_LOSS_T) it switches to HOLD, which holds the place too.
 
@@ -39,13 +41,14 @@ from tiltsitl.base.layout import OUT, SETPOINT
 from tiltsitl.mavlink import modes
 from tiltsitl.sitl.flight import geofence, navigator, setpoints
 from tiltsitl.sitl.flight.failsafes import Failsafes
+from tiltsitl.sitl.flight.follow_target import FollowTarget
 from tiltsitl.sitl.flight.land_detector import LandDetector
 from tiltsitl.sitl.flight.navigator import AutoModes
 from tiltsitl.sitl.flight.setpoints import AttitudeTarget, PositionTarget
 from tiltsitl.sitl.flight.sticks import Sticks
 
 SUPPORTED_MODES = (modes.HOLD, modes.OFFBOARD, modes.TAKEOFF, modes.LAND, modes.MISSION, modes.RTL, modes.POSCTL,
-                   modes.ALTCTL)
+                   modes.ALTCTL, modes.FOLLOW_TARGET)
 STICK_MODES = (modes.POSCTL, modes.ALTCTL)   # flown on MANUAL_CONTROL
 AUTO_MODES = (modes.MISSION, modes.RTL)
 TAKEOFF_ACCEPT_M = 0.1             # takeoff is complete this close to its altitude
@@ -89,7 +92,8 @@ class Vehicle:
         self._row_key: tuple | None = None
         self.auto = AutoModes(params)             # AUTO.MISSION and AUTO.RTL
         self.land_detector = LandDetector(params)
-        self.sticks = Sticks(params)              # MANUAL_CONTROL in POSCTL
+        self.sticks = Sticks(params)              # MANUAL_CONTROL in POSCTL and ALTCTL
+        self.follow = FollowTarget(params)        # FOLLOW_TARGET in, AUTO.FOLLOW_TARGET
         self.weight_n = 0.0                       # m g of the airframe (the land detector's scale)
         self.gravity_m_s2 = 9.81                  # the airframe's (set with weight_n by the MAVLink side)
         self.max_thrust_n = 0.0                   # 4 k_f n_max^2: thrust_body's scale
@@ -238,6 +242,8 @@ class Vehicle:
                                 f"{what} mode rejected: no MANUAL_CONTROL (sticks) received")
         if mode == modes.RTL and not self.armed:
             return self._refuse(mavlink.MAV_RESULT_TEMPORARILY_REJECTED, "Return rejected: not armed")
+        if mode == modes.FOLLOW_TARGET and not self.armed:
+            return self._refuse(mavlink.MAV_RESULT_TEMPORARILY_REJECTED, "Follow target rejected: not armed")
         self.failsafes.pilot_took_over(mode)
         if mode == self.mode:
             return mavlink.MAV_RESULT_ACCEPTED
@@ -354,6 +360,8 @@ class Vehicle:
             pos = self._ramp(time_s, LAND_TARGET_BELOW_GROUND_M, self._params.get("MPC_LAND_SPEED"))
         elif self.mode == modes.POSCTL and self.armed:
             pos, att = self.sticks.target(time_s)
+        elif self.mode == modes.FOLLOW_TARGET and self.armed:
+            pos = self.follow.target(time_s, self.pos_ned_m, self.yaw_rad)
         elif self.mode == modes.ALTCTL and self.armed:
             pos, att = self.sticks.altitude(time_s, float(self.pos_ned_m[2]), self.gravity_m_s2)
         else:
@@ -389,6 +397,8 @@ class Vehicle:
         self._mode_start_s = time_s
         if self.mode in STICK_MODES:
             self.sticks.start(self.pos_ned_m, self.yaw_rad, time_s)
+        if self.mode == modes.FOLLOW_TARGET:
+            self.follow.start(self.pos_ned_m, self.yaw_rad, time_s)
         if self.armed and self.mode in AUTO_MODES:
             self.auto.enter(self.mode, time_s, self.pos_ned_m, self.yaw_rad, self.landed)
         else:

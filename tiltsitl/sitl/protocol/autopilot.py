@@ -102,6 +102,8 @@ class Autopilot:
             "SET_POSITION_TARGET_GLOBAL_INT": self._on_global_position_target,
             "MANUAL_CONTROL": self._on_manual_control,
             "SET_ATTITUDE_TARGET": self._on_attitude_target,
+            "FOLLOW_TARGET": lambda msg, ch: self._setpoint(
+                lambda m, t: self.vehicle.follow.receive(m, self.home, t), msg),   # flight/follow_target.py
             "SET_MODE": self._on_set_mode,
             "PARAM_REQUEST_LIST": self._on_param_request_list,
             "PARAM_REQUEST_READ": self._on_param_request_read,
