@@ -7,6 +7,7 @@ and position are judged (closed forms), so the wall clock only bounds the waits.
 import asyncio
 import math
 
+import numpy as np
 import pytest
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
@@ -171,3 +172,64 @@ async def _above(up, height_m):
 
 async def _east_beyond(east, east_m):
     return (await east())[0] > east_m
+
+
+def test_mavsdk_follow_me_ends_behind_a_moving_target_at_the_height():
+    from mavsdk.asyncio.plugins.follow_me import FollowMeAsync
+    from mavsdk.plugins.follow_me import Config, TargetLocation
+
+    from tiltsitl.telemetry.messages import Home, ned_to_geodetic
+    home, speed, distance, height = Home(), 2.0, 5.0, 8.0
+
+    async def flight(system, srv):
+        action, telemetry = await takeoff(system)
+        follow = FollowMeAsync(system)
+        await follow.set_config(Config(follow_height_m=height, follow_distance_m=distance, responsiveness=0.1,
+                                       altitude_mode=Config.FollowAltitudeMode.CONSTANT,
+                                       max_tangential_vel_m_s=5.0, follow_angle_deg=180.0))
+        north = [10.0]                               # the target walks north at 2 m/s (of the vehicle's clock)
+
+        async def place_target():
+            lat, lon, alt = ned_to_geodetic(np.array([north[0], 0.0, 0.0]), home)
+            await follow.set_target_location(TargetLocation(float(lat), float(lon), float(alt), speed, 0.0, 0.0))
+
+        await follow.start()                         # MAVSDK takes a target only once FollowMe is active
+
+        async def following():
+            return await telemetry.flight_mode() == FlightMode.FOLLOW_ME
+        await until(following, 5.0, "FOLLOW_ME")
+        async def vehicle_s():                       # the vehicle's clock: HIGHRES_IMU's time_usec
+            return (await telemetry.imu()).timestamp_us * 1e-6
+
+        t0, n0 = await vehicle_s(), north[0]
+
+        async def walk():
+            north[0] = n0 + speed * (await vehicle_s() - t0)
+            await place_target()
+
+        lag = speed / BY_NAME["POS_K_X"].default     # the position loop without feed-forward (CTL_FF_VEL 0)
+
+        async def errors():
+            pv = await telemetry.position_velocity_ned()
+            p, v = pv.position, pv.velocity
+            return (math.dist((p.north_m, p.east_m, p.down_m), (north[0] - distance - lag, 0.0, -height)),
+                    math.hypot(v.north_m_s - speed, v.east_m_s))
+
+        async def behind():
+            position_m, velocity_m_s = await errors()
+            return position_m < 0.5 and velocity_m_s < 0.2
+        await until(behind, 40.0, "settled behind the target", each=walk)
+        worst = (0.0, 0.0)
+        for _ in range(20):                          # and it stays there (1 s wall, 2 s of the vehicle's)
+            await walk()
+            worst = tuple(max(a, b) for a, b in zip(worst, await errors()))
+            await asyncio.sleep(POLL_S)
+        # MAVSDK resends the last target once a wall second, so the estimator sees it in steps: bounds of that size
+        assert worst[0] < 1.0 and worst[1] < 0.4, worst
+        assert abs((await telemetry.attitude_euler()).yaw_deg) < 5.0       # facing the target, north
+        await follow.stop()
+
+        async def holding():
+            return await telemetry.flight_mode() == FlightMode.HOLD
+        await until(holding, 5.0, "HOLD after FollowMe stop")
+    run(flight, "--speed", "2")
