@@ -1,17 +1,19 @@
 """ALTCTL (PX4's altitude mode) on MANUAL_CONTROL, on the Bench: the climb and descent rates at full stick
 (MPC_Z_VEL_MAX_UP / _DN), the altitude held with the throttle centred, a roll/pitch stick as the horizontal
 acceleration g tan(MPC_MAN_TILT_MAX) with the body tilted as a multicopter's, the place not held (the speed
-it has it keeps), PX4's stick shaping (deadzone, expo), and the loss of the sticks."""
+it has it keeps), PX4's stick shaping (deadzone, expo), and the loss of the sticks; then over UDP to the real
+server with pymavlink, the climb rate and the hold judged by time_boot_ms."""
 
 import math
 
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_support import Bench
+from sitl_support import Bench, Gcs, Server, free_udp_port
 
 from tiltsitl.base import math3d as m3
 from tiltsitl.base.layout import OUT, STATE
+from tiltsitl.base.params import BY_NAME
 from tiltsitl.mavlink import modes
 from tiltsitl.sitl.flight import sticks as S
 
@@ -111,3 +113,37 @@ def test_the_tilt_points_the_thrust_along_the_force_it_must_make(fwd, right):
     thrust_dir = m3.rotate(np.asarray(m3.quat_from_euler(roll, pitch, 0.0)), np.array([0.0, 0.0, -1.0]))
     force = np.array([fwd, right, -g])                # m (a - g e3) in the heading frame, per kg
     np.testing.assert_allclose(thrust_dir, force / np.linalg.norm(force), atol=1e-12)
+
+
+def test_over_udp_pymavlink_sticks_climb_at_mpc_z_vel_max_up_and_centred_hold_by_the_vehicle_clock():
+    port = free_udp_port()
+    with Server("--endpoint", f"udpout:127.0.0.1:{port}", "--speed", "2") as srv:
+        gcs = Gcs(port)
+        try:
+            gcs.connect()
+            throttle = [500]
+
+            def sticks_now():
+                gcs.mav.manual_control_send(1, 0, 0, throttle[0], 0, 0)
+
+            assert gcs.command(C.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == C.MAV_RESULT_ACCEPTED
+            assert gcs.command(C.MAV_CMD_NAV_TAKEOFF).result == C.MAV_RESULT_ACCEPTED
+            gcs.wait("LOCAL_POSITION_NED", lambda m: m.z < -2.45, timeout_s=20)
+            sticks_now()
+            ack = gcs.command(C.MAV_CMD_DO_SET_MODE, 1, modes.MAIN_ALTCTL, each=sticks_now)
+            assert ack.result == C.MAV_RESULT_ACCEPTED, gcs.texts
+            gcs.wait("HEARTBEAT", lambda m: m.custom_mode == modes.ALTCTL, each=sticks_now)
+            v_up = BY_NAME["MPC_Z_VEL_MAX_UP"].default
+            throttle[0] = 1000
+            first = gcs.wait("LOCAL_POSITION_NED", lambda m: abs(m.vz + v_up) < 0.01, each=sticks_now)
+            later = gcs.wait("LOCAL_POSITION_NED", lambda m: m.time_boot_ms >= first.time_boot_ms + 1000,
+                             each=sticks_now)
+            rate = (first.z - later.z) / ((later.time_boot_ms - first.time_boot_ms) * 1e-3)
+            assert abs(rate - v_up) < 0.02
+            throttle[0] = 500
+            still = gcs.wait("LOCAL_POSITION_NED", lambda m: abs(m.vz) < 0.005, each=sticks_now)
+            after = gcs.wait("LOCAL_POSITION_NED", lambda m: m.time_boot_ms >= still.time_boot_ms + 2000,
+                             each=sticks_now)
+            assert abs(after.z - still.z) < 0.01 and after.z < -4.0, srv.console()
+        finally:
+            gcs.close()
