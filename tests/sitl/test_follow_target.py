@@ -111,3 +111,13 @@ def test_bad_follow_target_is_refused_and_follow_target_needs_arming():
     assert b.vehicle.follow.estimate is None and b.autopilot.handler_errors == 0
     ack, _ = b.command(C.MAV_CMD_DO_SET_MODE, 1, modes.MAIN_AUTO, modes.SUB_AUTO_FOLLOW_TARGET)
     assert ack.result == C.MAV_RESULT_TEMPORARILY_REJECTED
+
+
+def test_a_target_that_goes_silent_is_predicted_for_3_s_then_taken_as_stopped():
+    b = Bench()
+    b.send(follow_target(b.autopilot.home, (0.0, 0.0, 0.0), (2.0, 0.0, 0.0)))
+    t0 = b.fleet.t
+    e = b.vehicle.follow.update(t0 + 1.0)            # the estimator runs in any mode
+    assert math.isclose(e.pos[0], 2.0) and e.vel == (2.0, 0.0, 0.0)
+    e = b.vehicle.follow.update(t0 + 5.0)            # silent since t0: moved for STALE_S, then stopped
+    assert math.isclose(e.pos[0], 2.0 * F.STALE_S) and e.vel == F.ZERO3 and e.acc == F.ZERO3

@@ -205,7 +205,9 @@ class FollowTarget:
         self._task_t = 0.0
 
     def receive(self, msg, home: Home, time_s: float) -> None:
+        """A FOLLOW_TARGET: fused at once, in every mode (PX4's estimator runs apart from the flight task)."""
         self._pending = decode(msg, home, time_s)
+        self.update(time_s)
 
     def start(self, pos_ned, yaw_rad: float, time_s: float) -> None:
         """Entering AUTO.FOLLOW_TARGET: hold here until a target is known; smoothing and orbit afresh."""
@@ -213,12 +215,16 @@ class FollowTarget:
         self._yaw, self._task_t = float(yaw_rad), time_s
         self._smooth = None
 
-    def _estimate(self, time_s: float) -> Estimate | None:
+    def update(self, time_s: float) -> Estimate | None:
         """The target estimator brought to ``time_s``: predicted, then the pending message fused."""
-        dt, self._t = time_s - self._t, time_s
         e = self.estimate
-        if e is not None and dt > 0.0:
-            e = predict(e, dt)
+        if e is not None:   # predicted no further than the target is believed to move (STALE_S after a message)
+            until = min(time_s, self._last_msg_s + STALE_S)
+            if until > self._t:
+                e = predict(e, until - self._t)
+            if time_s >= self._last_msg_s + STALE_S:
+                e = replace(e, vel=ZERO3, acc=ZERO3)     # the target is taken to have stopped
+        self._t = time_s
         m, self._pending = self._pending, None
         if m is not None:
             k = gains(self._params.get("FLW_TGT_RS"))
@@ -235,14 +241,12 @@ class FollowTarget:
                     (m.vel != value or m.time_s - t > 2.0 * VEL_FUSION_MIN_S):
                 e = fuse_velocity(e, m.vel, min(max(m.time_s - t, 1e-3), 20.0), k)
                 self._last_vel = (m.vel, m.time_s)
-        if e is not None and time_s - self._last_msg_s >= STALE_S:
-            e = replace(e, vel=ZERO3, acc=ZERO3)     # the target is taken to have stopped
         self.estimate = e
         return e
 
     def target(self, time_s: float, pos_ned, yaw_rad: float) -> PositionTarget:
         """The position target at ``time_s`` for a vehicle at ``pos_ned`` heading ``yaw_rad``."""
-        e = self._estimate(time_s)
+        e = self.update(time_s)
         dt, self._task_t = max(time_s - self._task_t, 0.0), time_s
         if e is None:
             return self._anchor
