@@ -1,5 +1,5 @@
 """ALTCTL (PX4's altitude mode) on MANUAL_CONTROL, on the Bench: the climb and descent rates at full stick
-(MPC_Z_VEL_MAX_UP / _DN), the altitude held with the throttle centred, a roll/pitch stick as the horizontal
+(MPC_Z_VEL_MAX_UP / _DN; near the ground PX4's slowdown), the altitude held with the throttle centred, a roll/pitch stick as the horizontal
 acceleration g tan(MPC_MAN_TILT_MAX) with the body tilted as a multicopter's, the place not held (the speed
 it has it keeps), PX4's stick shaping (deadzone, expo), and the loss of the sticks; then over UDP to the real
 server with pymavlink, the climb rate and the hold judged by time_boot_ms."""
@@ -36,13 +36,22 @@ def euler_deg(b):
     return np.degrees(m3.euler_from_quat(b.fleet.x[0][STATE["quat"]]))
 
 
-@pytest.fixture(scope="module")
-def flying():
-    """Airborne at 2.5 m in ALTCTL, sticks centred (one Bench for the module: each test goes on from there)."""
+HIGH_M = 12.0   # above MPC_LAND_ALT1: the sticks' full rates, no ground slowdown
+
+
+def airborne(altitude_m):
     b = Bench()
     b.command(C.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    b.command(C.MAV_CMD_NAV_TAKEOFF)
-    b.run(5.0)
+    b.command(C.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 6, b.autopilot.home.alt_m + altitude_m)
+    b.run(altitude_m / b.store.get("MPC_TKO_SPEED") + 2.5)   # the ramp, then the loop's lag dies out
+    assert abs(-b.pos_ned_m[2] - altitude_m) < 0.05
+    return b
+
+
+@pytest.fixture(scope="module")
+def flying():
+    """Airborne at HIGH_M in ALTCTL, sticks centred (one Bench for the module: each test goes on from there)."""
+    b = airborne(HIGH_M)
     b.send(stick())
     assert b.command(C.MAV_CMD_DO_SET_MODE, 1, modes.MAIN_ALTCTL)[0].result == C.MAV_RESULT_ACCEPTED
     assert b.vehicle.mode == modes.ALTCTL
@@ -91,6 +100,30 @@ def test_a_pitch_stick_accelerates_at_g_tan_tilt_and_the_speed_stays_when_let_go
     assert abs(b.pos_ned_m[2] - z0) < 0.05            # the height held all along
 
 
+def test_near_the_ground_the_rates_slow_down_and_zero_throttle_lands_and_disarms():
+    b = airborne(2.5)
+    b.send(stick())
+    assert b.command(C.MAV_CMD_DO_SET_MODE, 1, modes.MAIN_ALTCTL)[0].result == C.MAV_RESULT_ACCEPTED
+    hold_sticks(b, 2.5, z=0)                          # below MPC_LAND_ALT2: down at MPC_LAND_SPEED
+    assert abs(vel(b)[2] - b.store.get("MPC_LAND_SPEED")) < 0.02
+    hold_sticks(b, 6.0, z=0)
+    assert not b.vehicle.armed and b.vehicle.landed
+    texts = b.texts()
+    assert "Landed, disarmed after 2 s (COM_DISARM_LAND)" in texts
+    assert not any("saturated" in t for t in texts)   # held where it sits, not pressed into the ground
+
+
+def test_ground_slowdown_is_px4s_interpolation():
+    b = Bench()
+    get = b.store.get
+    assert S.ground_slowdown(2.0, b.store) == (get("MPC_TKO_SPEED"), get("MPC_LAND_SPEED"))
+    assert S.ground_slowdown(12.0, b.store) == (get("MPC_Z_VEL_MAX_UP"), get("MPC_Z_VEL_MAX_DN"))
+    mid = 0.5 * (get("MPC_LAND_ALT1") + get("MPC_LAND_ALT2"))
+    up, down = S.ground_slowdown(mid, b.store)
+    assert math.isclose(up, 0.5 * (get("MPC_TKO_SPEED") + get("MPC_Z_VEL_MAX_UP")))
+    assert math.isclose(down, 0.5 * (get("MPC_LAND_SPEED") + get("MPC_Z_VEL_MAX_DN")))
+
+
 def test_lost_sticks_switch_to_hold(flying):
     b = flying
     b.run(b.store.get("COM_RC_LOSS_T") + 0.2)
@@ -127,8 +160,9 @@ def test_over_udp_pymavlink_sticks_climb_at_mpc_z_vel_max_up_and_centred_hold_by
                 gcs.mav.manual_control_send(1, 0, 0, throttle[0], 0, 0)
 
             assert gcs.command(C.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == C.MAV_RESULT_ACCEPTED
-            assert gcs.command(C.MAV_CMD_NAV_TAKEOFF).result == C.MAV_RESULT_ACCEPTED
-            gcs.wait("LOCAL_POSITION_NED", lambda m: m.z < -2.45, timeout_s=20)
+            takeoff = gcs.command(C.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 6, BY_NAME["SIM_HOME_ALT"].default + HIGH_M)
+            assert takeoff.result == C.MAV_RESULT_ACCEPTED
+            gcs.wait("LOCAL_POSITION_NED", lambda m: m.z < 0.05 - HIGH_M, timeout_s=30)
             sticks_now()
             ack = gcs.command(C.MAV_CMD_DO_SET_MODE, 1, modes.MAIN_ALTCTL, each=sticks_now)
             assert ack.result == C.MAV_RESULT_ACCEPTED, gcs.texts
@@ -144,6 +178,6 @@ def test_over_udp_pymavlink_sticks_climb_at_mpc_z_vel_max_up_and_centred_hold_by
             still = gcs.wait("LOCAL_POSITION_NED", lambda m: abs(m.vz) < 0.005, each=sticks_now)
             after = gcs.wait("LOCAL_POSITION_NED", lambda m: m.time_boot_ms >= still.time_boot_ms + 2000,
                              each=sticks_now)
-            assert abs(after.z - still.z) < 0.01 and after.z < -4.0, srv.console()
+            assert abs(after.z - still.z) < 0.01 and after.z < -HIGH_M - 1.0, srv.console()
         finally:
             gcs.close()

@@ -56,6 +56,7 @@ def run(flight, *server_args, timeout_s=90):
 
 async def takeoff(system, altitude_m=2.5):
     action, telemetry = ActionAsync(system), TelemetryAsync(system)
+    await action.set_takeoff_altitude(altitude_m)
     await action.arm()
     await action.takeoff()
 
@@ -80,7 +81,7 @@ def test_log_files_hears_that_there_are_no_logs():
 
 def test_mavsdk_altitude_control_climbs_at_full_stick_and_holds_centred():
     async def flight(system, srv):
-        action, telemetry = await takeoff(system)
+        action, telemetry = await takeoff(system, 12.0)   # above MPC_LAND_ALT1: no ground slowdown
         manual = ManualControlAsync(system)
         sticks = [0.0, 0.0, 0.5, 0.0]              # x, y, z (0..1, 0.5 centred), r
 

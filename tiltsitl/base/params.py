@@ -231,6 +231,12 @@ PARAMS: tuple[Param, ...] = tuple(
               "acceleration of g tan(MPC_MAN_TILT_MAX))", in_row=False),
         Param("MPC_Z_MAN_EXPO", 0.6, 0.0, 1.0, "", "ALTCTL: throttle stick expo, (1 - e) u + e u^3 past the "
               "deadzone MPC_HOLD_DZ", in_row=False),
+        # PX4's multicopter_takeoff_land_params.yaml: near the ground the climb and descent rates of ALTCTL are
+        # limited, between MPC_LAND_ALT1 and MPC_LAND_ALT2 interpolated, below it MPC_TKO_SPEED / MPC_LAND_SPEED
+        Param("MPC_LAND_ALT1", 10.0, 0.0, 122.0, "m", "ALTCTL: below this height above home the stick's climb and "
+              "descent rates are limited towards MPC_TKO_SPEED / MPC_LAND_SPEED", in_row=False),
+        Param("MPC_LAND_ALT2", 5.0, 0.0, 122.0, "m", "ALTCTL: below this height the climb rate is at most "
+              "MPC_TKO_SPEED, the descent rate MPC_LAND_SPEED", in_row=False),
         # AUTO.FOLLOW_TARGET (sitl/flight/follow_target.py), PX4's src/modules/flight_mode_manager/tasks/
         # AutoFollowTarget/follow_target_params.yaml
         Param("FLW_TGT_HT", 8.0, 8.0, 1000.0, "m", "follow target: height above home (or above the target, "

@@ -20,9 +20,11 @@ tasks/ManualAltitude, tasks/Utility/StickTiltXY.cpp): x and y, limited to unit l
 are a horizontal acceleration of g tan(MPC_MAN_TILT_MAX) at full stick in the heading frame, the body tilted
 as a multicopter's would be to make it (``tilt_for``); nothing holds the place, so the vehicle keeps the speed
 it has and drifts. z past MPC_HOLD_DZ, through PX4's expo (MPC_Z_MAN_EXPO), is the climb rate up to
-MPC_Z_VEL_MAX_UP (descent MPC_Z_VEL_MAX_DN); centred, the altitude is held where it was let go (the held
-height is carried along as in POSCTL, never more than LEAD_M below the vehicle, so that a throttle held
-down on the ground does not wind it into the ground). r is the yaw rate as in POSCTL.
+MPC_Z_VEL_MAX_UP (descent MPC_Z_VEL_MAX_DN), near the ground limited as PX4's _respectGroundSlowdown does
+(``ground_slowdown``: the height above home is the distance to the ground here); centred, the altitude is held where it was let go (the held
+height is carried along as in POSCTL, never more than ``lead_m`` below the vehicle: LEAD_M in the air, more
+than the loop's lag at full descent, and the caller's ground push on the ground, so that a throttle held down
+there does not wind it into the ground). r is the yaw rate as in POSCTL.
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ from tiltsitl.base.math3d import quat_from_euler
 from tiltsitl.sitl.flight.setpoints import AttitudeTarget, PositionTarget, SetpointError, rotate_yaw
 
 FULL = 1000.0
-LEAD_M = 1.0   # ALTCTL: the held height stays within this of the vehicle's below it
+LEAD_M = 1.0   # ALTCTL in the air: the held height at most this below the vehicle (the lag v / k is 0.75 m)
 PITCH_AXIS_VALID, ROLL_AXIS_VALID = 1, 2   # enabled_extensions bits of s and t
 
 
@@ -48,6 +50,24 @@ def expo(u: float, e: float) -> float:
 def deadzone(u: float, dz: float) -> float:
     """PX4's math::deadzone: 0 within dz of the centre, past it rescaled to reach 1 at full stick."""
     return 0.0 if abs(u) <= dz else math.copysign((abs(u) - dz) / (1.0 - dz), u)
+
+
+def interpolate(x: float, x_low: float, x_high: float, y_low: float, y_high: float) -> float:
+    """PX4's math::interpolate: y_low below x_low, y_high above x_high, linear between."""
+    if x <= x_low:
+        return y_low
+    if x >= x_high:
+        return y_high
+    return y_low + (x - x_low) * (y_high - y_low) / (x_high - x_low)
+
+
+def ground_slowdown(height_m: float, params) -> tuple[float, float]:
+    """(climb, descent) rate limits of ALTCTL at ``height_m`` above the ground, m/s: MPC_TKO_SPEED and
+    MPC_LAND_SPEED below MPC_LAND_ALT2, MPC_Z_VEL_MAX_UP and _DN above MPC_LAND_ALT1, linear between."""
+    get = params.get
+    alt2, alt1 = get("MPC_LAND_ALT2"), get("MPC_LAND_ALT1")
+    return (interpolate(height_m, alt2, alt1, get("MPC_TKO_SPEED"), get("MPC_Z_VEL_MAX_UP")),
+            interpolate(height_m, alt2, alt1, get("MPC_LAND_SPEED"), get("MPC_Z_VEL_MAX_DN")))
 
 
 def tilt_for(acc_fwd_m_s2: float, acc_right_m_s2: float, g_m_s2: float) -> tuple[float, float]:
@@ -109,8 +129,10 @@ class Sticks:
     def _deadband(self, v: float) -> float:
         return deadzone(v, self._params.get("MPC_HOLD_DZ"))
 
-    def altitude(self, time_s: float, z_now_m: float, g_m_s2: float) -> tuple[PositionTarget, AttitudeTarget]:
-        """ALTCTL's targets at ``time_s`` (see the module) for a vehicle at height ``z_now_m`` (NED)."""
+    def altitude(self, time_s: float, z_now_m: float, g_m_s2: float,
+                 lead_m: float = LEAD_M) -> tuple[PositionTarget, AttitudeTarget]:
+        """ALTCTL's targets at ``time_s`` (see the module) for a vehicle at height ``z_now_m`` (NED), the held
+        height at most ``lead_m`` below it."""
         get = self._params.get
         s = self.input if self.fresh(time_s) else None
         dt, self._t = max(time_s - self._t, 0.0), time_s
@@ -123,11 +145,16 @@ class Sticks:
                 fwd, right = fwd / length, right / length
             up = expo(deadzone(s.up, get("MPC_HOLD_DZ")), get("MPC_Z_MAN_EXPO"))
             vz = -up * (get("MPC_Z_VEL_MAX_UP") if up > 0.0 else get("MPC_Z_VEL_MAX_DN"))
+            climb_max, descent_max = ground_slowdown(-z_now_m, self._params)
+            vz = min(max(vz, -climb_max), descent_max)
             rate = self._deadband(s.yaw) * math.radians(get("MPC_MAN_Y_MAX"))
         acc = math.tan(math.radians(get("MPC_MAN_TILT_MAX"))) * g_m_s2
         acc_fwd, acc_right = fwd * acc, right * acc
         x, y, z = self._pos
-        self._pos = (x, y, min(z + vz * dt, z_now_m + LEAD_M))
+        z = z + vz * dt
+        if z > z_now_m + lead_m:   # held against the ground (or the lead): it does not move, nor asks to
+            z, vz = z_now_m + lead_m, 0.0
+        self._pos = (x, y, z)
         self._yaw = math.remainder(self._yaw + rate * dt, math.tau)
         acc_ned = rotate_yaw((acc_fwd, acc_right, 0.0), self._yaw)
         pos = PositionTarget(POS_MODE_ALTITUDE, (math.nan, math.nan, self._pos[2]), (0.0, 0.0, vz), acc_ned,

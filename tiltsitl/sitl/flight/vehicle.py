@@ -39,7 +39,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.base.layout import OUT, SETPOINT
 from tiltsitl.mavlink import modes
-from tiltsitl.sitl.flight import geofence, navigator, setpoints
+from tiltsitl.sitl.flight import geofence, navigator, setpoints, sticks
 from tiltsitl.sitl.flight.failsafes import Failsafes
 from tiltsitl.sitl.flight.follow_target import FollowTarget
 from tiltsitl.sitl.flight.land_detector import LandDetector
@@ -363,7 +363,8 @@ class Vehicle:
         elif self.mode == modes.FOLLOW_TARGET and self.armed:
             pos = self.follow.target(time_s, self.pos_ned_m, self.yaw_rad)
         elif self.mode == modes.ALTCTL and self.armed:
-            pos, att = self.sticks.altitude(time_s, float(self.pos_ned_m[2]), self.gravity_m_s2)
+            lead = 0.0 if self.landed else sticks.LEAD_M   # on the ground: held where it sits, not pressed in
+            pos, att = self.sticks.altitude(time_s, float(self.pos_ned_m[2]), self.gravity_m_s2, lead)
         else:
             auto = self.auto.target(self.mode, time_s) if self.armed else None
             pos, att = auto if auto is not None else (self._anchor, None)
