@@ -1,8 +1,9 @@
 """ALTCTL (PX4's altitude mode) on MANUAL_CONTROL, on the Bench: the climb and descent rates at full stick
-(MPC_Z_VEL_MAX_UP / _DN; near the ground PX4's slowdown), the altitude held with the throttle centred, a roll/pitch stick as the horizontal
-acceleration g tan(MPC_MAN_TILT_MAX) with the body tilted as a multicopter's, the place not held (the speed
-it has it keeps), PX4's stick shaping (deadzone, expo), and the loss of the sticks; then over UDP to the real
-server with pymavlink, the climb rate and the hold judged by time_boot_ms."""
+(MPC_Z_VEL_MAX_UP / _DN; near the ground PX4's slowdown), the altitude held with the throttle centred, a
+roll/pitch stick as the horizontal acceleration g tan(MPC_MAN_TILT_MAX) with the body tilted as a
+multicopter's, the place not held (the speed it has it keeps), PX4's stick shaping (deadzone, expo), a
+landing with zero throttle, and the loss of the sticks; then over UDP to the real server with pymavlink,
+the climb rate and the hold judged by time_boot_ms."""
 
 import math
 

@@ -1,8 +1,8 @@
 """The modes of issue 19 flown by MAVSDK-Python over UDP against the real server: ALTCTL through the
 ManualControl plugin (climb at MPC_Z_VEL_MAX_UP at full stick, the height held when centred), attitude
 offboard with a scalar thrust (climb above MPC_THR_HOVER, hold at it, a roll accelerating at g tan(roll)),
-FollowMe behind a moving target, and LogFiles told there are no logs. One server per test; the vehicle's own velocity
-and position are judged (closed forms), so the wall clock only bounds the waits."""
+FollowMe behind a moving target, and LogFiles told there are no logs. One server per test; the vehicle's own
+velocity and position are judged (closed forms), so the wall clock only bounds the waits."""
 
 import asyncio
 import math
@@ -11,13 +11,17 @@ import numpy as np
 import pytest
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.follow_me import FollowMeAsync
 from mavsdk.asyncio.plugins.log_files import LogFilesAsync
-from mavsdk.plugins.log_files import LogFilesError, LogFilesResult
 from mavsdk.asyncio.plugins.manual_control import ManualControlAsync
+from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
+from mavsdk.plugins.follow_me import Config, TargetLocation
+from mavsdk.plugins.log_files import LogFilesError, LogFilesResult
 from sitl_support import Server, free_udp_port
 
 from tiltsitl.base.params import BY_NAME
+from tiltsitl.telemetry.messages import Home, ned_to_geodetic
 
 POLL_S = 0.05
 
@@ -125,7 +129,6 @@ def kinematic_acceleration(s1, s2):
 
 
 def test_mavsdk_attitude_offboard_climbs_hovers_and_a_roll_accelerates_at_g_tan_roll():
-    from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync
     hover, g = BY_NAME["MPC_THR_HOVER"].default, 9.81
 
     async def flight(system, srv):
@@ -176,10 +179,6 @@ async def _east_beyond(east, east_m):
 
 
 def test_mavsdk_follow_me_ends_behind_a_moving_target_at_the_height():
-    from mavsdk.asyncio.plugins.follow_me import FollowMeAsync
-    from mavsdk.plugins.follow_me import Config, TargetLocation
-
-    from tiltsitl.telemetry.messages import Home, ned_to_geodetic
     home, speed, distance, height = Home(), 2.0, 5.0, 8.0
 
     async def flight(system, srv):

@@ -21,10 +21,11 @@ are a horizontal acceleration of g tan(MPC_MAN_TILT_MAX) at full stick in the he
 as a multicopter's would be to make it (``tilt_for``); nothing holds the place, so the vehicle keeps the speed
 it has and drifts. z past MPC_HOLD_DZ, through PX4's expo (MPC_Z_MAN_EXPO), is the climb rate up to
 MPC_Z_VEL_MAX_UP (descent MPC_Z_VEL_MAX_DN), near the ground limited as PX4's _respectGroundSlowdown does
-(``ground_slowdown``: the height above home is the distance to the ground here); centred, the altitude is held where it was let go (the held
-height is carried along as in POSCTL, never more than ``lead_m`` below the vehicle: LEAD_M in the air, more
-than the loop's lag at full descent, and the caller's ground push on the ground, so that a throttle held down
-there does not wind it into the ground). r is the yaw rate as in POSCTL.
+(``ground_slowdown``: the height above home is the distance to the ground here); centred, the altitude is
+held where it was let go. The held height is carried along as in POSCTL, never more than ``lead_m`` below
+the vehicle: LEAD_M in the air (more than the loop's lag at full descent), nothing on the ground (the caller
+says so), so that a throttle held down there does not press the target into the ground, which the force
+observer would take for a disturbance to wind against. r is the yaw rate as in POSCTL.
 """
 
 from __future__ import annotations
