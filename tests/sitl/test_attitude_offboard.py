@@ -91,3 +91,13 @@ def test_a_thrust_out_of_range_is_refused_and_changes_nothing():
     b.send(attitude(thrust=1.5))
     assert b.vehicle.position_target is before
     assert any("SET_ATTITUDE_TARGET rejected: thrust 1.5 is not within 0..1" in t for t in b.texts())
+
+
+def test_up_then_as_much_down_then_the_hover_thrust_holds_the_height():
+    b = in_attitude_offboard(0.6)
+    hover = b.store.get("MPC_THR_HOVER")
+    stream(b, 2.0, attitude(thrust=0.6))                  # from rest: +g/5 for 2 s ...
+    stream(b, 2.0, attitude(thrust=2 * hover - 0.6))      # ... then -g/5 for 2 s: the climb gone
+    z0 = float(b.pos_ned_m[2])
+    stream(b, 2.0, attitude(thrust=hover))
+    assert abs(b.pos_ned_m[2] - z0) < 0.02 and abs(vel(b)[2]) < 0.01
