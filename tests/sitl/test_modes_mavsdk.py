@@ -85,7 +85,7 @@ def test_log_files_hears_that_there_are_no_logs():
 
 def test_mavsdk_altitude_control_climbs_at_full_stick_and_holds_centred():
     async def flight(system, srv):
-        action, telemetry = await takeoff(system, 12.0)   # above MPC_LAND_ALT1: no ground slowdown
+        action, telemetry = await takeoff(system, 4.5)    # above MPC_LAND_ALT1 (set to 4 m): no ground slowdown
         manual = ManualControlAsync(system)
         sticks = [0.0, 0.0, 0.5, 0.0]              # x, y, z (0..1, 0.5 centred), r
 
@@ -118,7 +118,7 @@ def test_mavsdk_altitude_control_climbs_at_full_stick_and_holds_centred():
             await asyncio.sleep(POLL_S)
         assert abs((await telemetry.position_velocity_ned()).position.down_m - held) < 0.03
         assert await telemetry.flight_mode() == FlightMode.ALTCTL
-    run(flight, "--speed", "2")
+    run(flight, "--speed", "2", "--param", "MPC_LAND_ALT1=4", "--param", "MPC_LAND_ALT2=3")
 
 
 def kinematic_acceleration(s1, s2):
