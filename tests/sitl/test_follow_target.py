@@ -62,6 +62,16 @@ def test_the_orbit_turns_the_short_way_at_most_at_its_rate():
     assert math.isclose(angle, 0.05) and rate == 0.5
     n, e, d = F.follow_point((10.0, 0.0, 0.0), math.radians(180.0), 5.0, 8.0, 0)
     assert math.isclose(n, 5.0) and abs(e) < 1e-12 and d == -8.0
+    n, e, d = F.follow_point((0.0, 0.0, -3.0), math.radians(90.0), 5.0, 8.0, F.ALT_MODE_TRACK_TARGET)
+    assert abs(n) < 1e-12 and math.isclose(e, 5.0) and d == -11.0   # east of it, 8 m above the target
+
+
+def test_the_course_needs_1_m_s_and_the_nose_points_at_the_target_beyond_1_m():
+    assert F.course(0.3, (0.0, 0.9, 0.0), (0.0, 2.0, 0.0)) == 0.3          # smoothed speed below 1 m/s
+    assert F.course(0.3, (0.0, 2.0, 0.0), (0.0, 0.5, 0.0)) == 0.3          # raw speed below 1 m/s
+    assert math.isclose(F.course(0.3, (0.0, 2.0, 0.0), (0.0, 2.0, 0.0)), math.pi / 2)   # moving east
+    assert math.isclose(F.facing((0.0, 0.0, -8.0), (-3.0, -3.0, 0.0), 0.0), math.radians(-135.0))
+    assert F.facing((0.0, 0.0, -8.0), (0.5, 0.5, 0.0), 0.7) == 0.7         # within 1 m: the yaw kept
 
 
 def follow_target(home, ned, vel=(0.0, 0.0, 0.0), caps=3, t_ms=0):
