@@ -131,3 +131,21 @@ def test_a_target_that_goes_silent_is_predicted_for_3_s_then_taken_as_stopped():
     assert math.isclose(e.pos[0], 2.0) and e.vel == (2.0, 0.0, 0.0)
     e = b.vehicle.follow.update(t0 + 5.0)            # silent since t0: moved for STALE_S, then stopped
     assert math.isclose(e.pos[0], 2.0 * F.STALE_S) and e.vel == F.ZERO3 and e.acc == F.ZERO3
+
+
+def test_a_target_that_would_put_it_on_the_ground_gets_px4s_emergency_ascent_instead():
+    b = Bench(FLW_TGT_ALT_M=2)                       # 3D: FLW_TGT_HT above a target 8 m below home
+    home = b.autopilot.home
+    b.command(C.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    b.command(C.MAV_CMD_NAV_TAKEOFF)
+    b.run(3.0)
+    b.command(C.MAV_CMD_DO_SET_MODE, 1, modes.MAIN_AUTO, modes.SUB_AUTO_FOLLOW_TARGET)
+    low = follow_target(home, (0.0, 0.0, b.store.get("FLW_TGT_HT")))
+    heights = []
+
+    def send():
+        b.send(low)
+        heights.append(-float(b.pos_ned_m[2]))
+    b.run(10.0, each=send)
+    assert b.vehicle.armed and b.vehicle.mode == modes.FOLLOW_TARGET
+    assert min(heights[len(heights) // 2:]) > 0.7 and max(heights[len(heights) // 2:]) < 1.5

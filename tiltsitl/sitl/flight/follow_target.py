@@ -14,7 +14,8 @@ rate limit only), and asks for the point FLW_TGT_DST from the target at that ang
 (FLW_TGT_ALT_M 0 and 1: the ground is flat at home here) or above the target (2) (``follow_point``), with
 the target's smoothed velocity plus the orbit's tangential speed as feed-forward, the nose on the target
 (``facing``). Horizontally it moves only once within 3 m of that height (it climbs first, holding its
-place). Before any target is known it holds where the mode began. The orbit angle starts at the bearing
+place); below 1 m above the ground (home's height here) it only climbs, at 0.5 m/s (PX4's emergency
+ascent). Before any target is known it holds where the mode began. The orbit angle starts at the bearing
 the vehicle has from the target, and so does the course (the course + FLW_TGT_FA is that bearing): a target
 that does not move is followed from where the vehicle is, at FLW_TGT_DST.
 
@@ -27,7 +28,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-from tiltsitl.base.layout import POS_MODE_POSITION
+from tiltsitl.base.layout import POS_MODE_POSITION, POS_MODE_VELOCITY
 from tiltsitl.sitl.flight.setpoints import PositionTarget, SetpointError, hold
 from tiltsitl.telemetry.messages import Home, geodetic_to_ned
 
@@ -46,6 +47,8 @@ SMOOTH_DAMPING = 0.7071                # TARGET_POSE_FILTER_DAMPING_RATIO
 COURSE_MIN_SPEED_M_S = 1.0             # TARGET_SPEED_DEADZONE_FOR_ORIENTATION_TRACKING
 ALT_ACCEPTANCE_M = 3.0                 # ALT_ACCEPTANCE_THRESHOLD
 MIN_YAW_DISTANCE_M = 1.0               # MINIMUM_DISTANCE_TO_TARGET_FOR_YAW_CONTROL
+MIN_SAFETY_ALTITUDE_M = 1.0            # MINIMUM_SAFETY_ALTITUDE: below it, climb and nothing else
+EMERGENCY_ASCENT_M_S = 0.5             # EMERGENCY_ASCENT_SPEED
 ALT_MODE_TRACK_TARGET = 2              # FLW_TGT_ALT_M: 2 the target's altitude (3D)
 MAX_TARGET_SPEED_M_S = 100.0           # a FOLLOW_TARGET velocity beyond this is a mistake (refused)
 
@@ -265,6 +268,9 @@ class FollowTarget:
         self._orbit, rate = turn_orbit(self._orbit, goal, get("FLW_TGT_MAX_VEL") / distance, dt)
         point = follow_point(pos_s, self._orbit, distance, get("FLW_TGT_HT"), int(get("FLW_TGT_ALT_M")))
         self._yaw = facing(here, pos_s, self._yaw)
+        if -here[2] < MIN_SAFETY_ALTITUDE_M:   # too close to the ground: up, whatever the target does
+            return PositionTarget(POS_MODE_VELOCITY, (math.nan,) * 3, (0.0, 0.0, -EMERGENCY_ASCENT_M_S), ZERO3,
+                                  self._yaw, 0.0, time_s)
         if abs(point[2] - here[2]) >= ALT_ACCEPTANCE_M:   # the height first, holding the place
             return PositionTarget(POS_MODE_POSITION, (here[0], here[1], point[2]), ZERO3, ZERO3, self._yaw, 0.0,
                                   time_s)
