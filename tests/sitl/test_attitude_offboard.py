@@ -1,8 +1,9 @@
 """SET_ATTITUDE_TARGET with a scalar thrust and no positions streaming flies as PX4's multicopter attitude
 offboard: a collective force along -z of the body, MPC_THR_HOVER carrying the weight. Closed forms on the
-Bench: thrust 0.6 climbs at g (0.6 / 0.5 - 1), the hover thrust keeps the vertical speed, a roll with the
-weight carried accelerates at g tan(roll); positions streaming, or THROTTLE_IGNORE, keep the fully actuated
-rule; a thrust out of 0..1 is refused."""
+Bench: thrust 0.6 (MPC_THR_HOVER + 0.1) climbs at g (0.6 / 0.5 - 1), the hover thrust keeps the vertical
+speed (and holds the height once the climb is taken out), a roll with the weight carried accelerates at
+g tan(roll); positions streaming, or THROTTLE_IGNORE, keep the fully actuated rule; a thrust out of 0..1 is
+refused."""
 
 import math
 
@@ -12,6 +13,7 @@ from sitl_support import Bench, position_target
 
 from tiltsitl.base import math3d as m3
 from tiltsitl.base.layout import OUT, POS_MODE_ACCELERATION, POS_MODE_POSITION
+from tiltsitl.base.params import BY_NAME
 from tiltsitl.mavlink import modes
 
 C = mavlink
@@ -39,6 +41,9 @@ def acceleration(b, seconds, msg):
     return (vel(b) - v0) / (b.fleet.t - t0)
 
 
+CLIMB = BY_NAME["MPC_THR_HOVER"].default + 0.1   # 0.6 with PX4's MPC_THR_HOVER 0.5
+
+
 def in_attitude_offboard(thrust):
     b = Bench()
     b.send(attitude(thrust=thrust))
@@ -48,20 +53,20 @@ def in_attitude_offboard(thrust):
 
 
 def test_thrust_above_hover_climbs_from_the_ground_and_hover_keeps_the_vertical_speed():
-    b = in_attitude_offboard(0.6)
+    b = in_attitude_offboard(CLIMB)
     g, hover = b.fleet.airframe.gravity_m_s2, b.store.get("MPC_THR_HOVER")
-    stream(b, 1.0, attitude(thrust=0.6))                  # lift off
+    stream(b, 1.0, attitude(thrust=CLIMB))                  # lift off
     assert -b.pos_ned_m[2] > 0.3 and b.vehicle.position_target.pos_mode == POS_MODE_ACCELERATION
-    acc = acceleration(b, 1.0, attitude(thrust=0.6))
-    assert abs(-acc[2] - g * (0.6 / hover - 1.0)) < 0.03 and np.abs(acc[:2]).max() < 0.01
+    acc = acceleration(b, 1.0, attitude(thrust=CLIMB))
+    assert abs(-acc[2] - g * (CLIMB / hover - 1.0)) < 0.03 and np.abs(acc[:2]).max() < 0.01
     acc = acceleration(b, 2.0, attitude(thrust=hover))   # the weight carried: the climb goes on, unchanged
     assert np.abs(acc).max() < 0.01 and vel(b)[2] < -1.0
 
 
 def test_a_roll_with_the_weight_carried_accelerates_at_g_tan_roll():
-    b = in_attitude_offboard(0.6)
+    b = in_attitude_offboard(CLIMB)
     g, hover = b.fleet.airframe.gravity_m_s2, b.store.get("MPC_THR_HOVER")
-    stream(b, 1.5, attitude(thrust=0.6))
+    stream(b, 1.5, attitude(thrust=CLIMB))
     roll = 10.0
     carried = attitude(roll, hover / math.cos(math.radians(roll)))
     stream(b, 2.5, carried)                               # the body rolls to 10 deg (the loop's lag)
@@ -94,10 +99,10 @@ def test_a_thrust_out_of_range_is_refused_and_changes_nothing():
 
 
 def test_up_then_as_much_down_then_the_hover_thrust_holds_the_height():
-    b = in_attitude_offboard(0.6)
+    b = in_attitude_offboard(CLIMB)
     hover = b.store.get("MPC_THR_HOVER")
-    stream(b, 2.0, attitude(thrust=0.6))                  # from rest: +g/5 for 2 s ...
-    stream(b, 2.0, attitude(thrust=2 * hover - 0.6))      # ... then -g/5 for 2 s: the climb gone
+    stream(b, 2.0, attitude(thrust=CLIMB))                  # from rest: +g/5 for 2 s ...
+    stream(b, 2.0, attitude(thrust=2 * hover - CLIMB))      # ... then -g/5 for 2 s: the climb gone
     z0 = float(b.pos_ned_m[2])
     stream(b, 2.0, attitude(thrust=hover))
     assert abs(b.pos_ned_m[2] - z0) < 0.02 and abs(vel(b)[2]) < 0.01

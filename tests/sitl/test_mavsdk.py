@@ -11,6 +11,8 @@ from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync, PositionNed
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
 from sitl_support import Server, free_udp_port
 
+from tiltsitl.base.params import BY_NAME
+
 SPEED = "4"
 POLL_S = 0.05
 POSITION_TOL_M = 0.05
@@ -72,9 +74,9 @@ async def flight(port: int):
             second = PositionNedYaw(0.0, 2.0, -3.0, -45.0)
             await drone.fly_to(second)
 
-            # a tilted attitude alone: as PX4's attitude offboard, the thrust (the weight carried, MPC_THR_HOVER 0.5
-            # over the tilt's cosine) along the tilted body moves the vehicle sideways at its height
-            carried = 0.5 / (math.cos(math.radians(10.0)) * math.cos(math.radians(15.0)))
+            # a tilted attitude alone: as PX4's attitude offboard, the thrust (the weight carried, MPC_THR_HOVER
+            # over the tilt's cosines) along the tilted body moves the vehicle sideways at its height
+            carried = BY_NAME["MPC_THR_HOVER"].default / (math.cos(math.radians(10.0)) * math.cos(math.radians(15.0)))
             await drone.offboard.set_attitude(Attitude(10.0, 15.0, -45.0, carried))
 
             async def tilted():

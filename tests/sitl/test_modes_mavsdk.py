@@ -130,6 +130,7 @@ def kinematic_acceleration(s1, s2):
 
 def test_mavsdk_attitude_offboard_climbs_hovers_and_a_roll_accelerates_at_g_tan_roll():
     hover, g = BY_NAME["MPC_THR_HOVER"].default, 9.81
+    climb = hover + 0.1                              # 0.6 with PX4's MPC_THR_HOVER 0.5
 
     async def flight(system, srv):
         action, telemetry, offboard = ActionAsync(system), TelemetryAsync(system), OffboardAsync(system)
@@ -147,10 +148,10 @@ def test_mavsdk_attitude_offboard_climbs_hovers_and_a_roll_accelerates_at_g_tan_
             return await up()
 
         await action.arm()
-        await offboard.set_attitude(Attitude(0.0, 0.0, 0.0, 0.6))
+        await offboard.set_attitude(Attitude(0.0, 0.0, 0.0, climb))
         await offboard.start()                       # on the ground, thrust 0.6: it climbs
         s1, s2 = await sample_above(1.0), await sample_above(3.0)
-        assert abs(kinematic_acceleration(s1, s2) - g * (0.6 / hover - 1.0)) < 0.1
+        assert abs(kinematic_acceleration(s1, s2) - g * (climb / hover - 1.0)) < 0.1
 
         await offboard.set_attitude(Attitude(0.0, 0.0, 0.0, hover))   # the weight carried: the speed stays
         await asyncio.sleep(0.3)
