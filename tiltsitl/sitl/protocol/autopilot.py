@@ -102,8 +102,7 @@ class Autopilot:
             "SET_POSITION_TARGET_GLOBAL_INT": self._on_global_position_target,
             "MANUAL_CONTROL": self._on_manual_control,
             "SET_ATTITUDE_TARGET": self._on_attitude_target,
-            "FOLLOW_TARGET": lambda msg, ch: self._setpoint(
-                lambda m, t: self.vehicle.follow.receive(m, self.home, t), msg),   # flight/follow_target.py
+            "FOLLOW_TARGET": self._on_follow_target,
             "SET_MODE": self._on_set_mode,
             "PARAM_REQUEST_LIST": self._on_param_request_list,
             "PARAM_REQUEST_READ": self._on_param_request_read,
@@ -398,6 +397,10 @@ class Autopilot:
 
     def _on_attitude_target(self, msg, ch: Channel) -> None:
         self._setpoint(self.vehicle.receive_attitude_target, msg)
+
+    def _on_follow_target(self, msg, ch: Channel) -> None:
+        """The target of AUTO.FOLLOW_TARGET (flight/follow_target.py); refused like a bad setpoint."""
+        self._setpoint(lambda m, t: self.vehicle.follow.receive(m, self.home, t), msg)
 
     def _setpoint(self, receive, msg) -> None:
         try:
