@@ -267,6 +267,40 @@ PARAMS: tuple[Param, ...] = tuple(
               "2 Land, 3 Return (AUTO.RTL), 4 Terminate (motors off)", True, in_row=False),
         # --- modes: ALTCTL, AUTO.FOLLOW_TARGET (FLW_TGT_*) ---
         #
+        # ALTCTL (sitl/flight/sticks.py), PX4's src/modules/mc_pos_control/multicopter_position_control_limits_params
+        # .yaml (MPC_Z_VEL_MAX_*), multicopter_stabilized_mode_params.yaml (MPC_MAN_TILT_MAX), and
+        # multicopter_position_mode_params.yaml (MPC_Z_MAN_EXPO)
+        Param("MPC_Z_VEL_MAX_UP", 3.0, 0.5, 8.0, "m/s", "ALTCTL: climb rate at full throttle stick", in_row=False),
+        Param("MPC_Z_VEL_MAX_DN", 1.5, 0.5, 4.0, "m/s", "ALTCTL: descent rate at zero throttle stick", in_row=False),
+        Param("MPC_MAN_TILT_MAX", 35.0, 1.0, 70.0, "deg", "ALTCTL: tilt at full roll/pitch stick (a horizontal "
+              "acceleration of g tan(MPC_MAN_TILT_MAX))", in_row=False),
+        Param("MPC_Z_MAN_EXPO", 0.6, 0.0, 1.0, "", "ALTCTL: throttle stick expo, (1 - e) u + e u^3 past the "
+              "deadzone MPC_HOLD_DZ", in_row=False),
+        # PX4's multicopter_takeoff_land_params.yaml: near the ground the climb and descent rates of ALTCTL are
+        # limited, between MPC_LAND_ALT1 and MPC_LAND_ALT2 interpolated, below it MPC_TKO_SPEED / MPC_LAND_SPEED
+        Param("MPC_LAND_ALT1", 10.0, 0.0, 122.0, "m", "ALTCTL: below this height above home the stick's climb and "
+              "descent rates are limited towards MPC_TKO_SPEED / MPC_LAND_SPEED", in_row=False),
+        Param("MPC_LAND_ALT2", 5.0, 0.0, 122.0, "m", "ALTCTL: below this height the climb rate is at most "
+              "MPC_TKO_SPEED, the descent rate MPC_LAND_SPEED", in_row=False),
+        # AUTO.FOLLOW_TARGET (sitl/flight/follow_target.py), PX4's src/modules/flight_mode_manager/tasks/
+        # AutoFollowTarget/follow_target_params.yaml
+        Param("FLW_TGT_HT", 8.0, 8.0, 1000.0, "m", "follow target: height above home (or above the target, "
+              "FLW_TGT_ALT_M 2)", in_row=False),
+        Param("FLW_TGT_DST", 8.0, 1.0, 1000.0, "m", "follow target: horizontal distance from the target",
+              in_row=False),
+        Param("FLW_TGT_FA", 180.0, -180.0, 180.0, "deg", "follow target: angle from the target's course, "
+              "clockwise (0 in front, 90 right, 180 behind)", in_row=False),
+        Param("FLW_TGT_ALT_M", 0, 0, 2, "", "follow target: altitude mode, 0 constant above home, 1 above the "
+              "terrain (flat: as 0), 2 track the target's altitude", True, in_row=False),
+        Param("FLW_TGT_MAX_VEL", 5.0, 0.0, 20.0, "m/s", "follow target: tangential speed limit of the orbit "
+              "round the target when the follow angle changes", in_row=False),
+        Param("FLW_TGT_RS", 0.1, 0.0, 1.0, "", "follow target: the estimator's responsiveness (lower: quicker "
+              "to follow a change, less filtering of noise)", in_row=False),
+        # attitude offboard with a scalar thrust (sitl/flight/setpoints.py), PX4's multicopter_position_control_params
+        # .yaml: the normalised collective thrust that carries the weight (PX4's default 0.5; PX4 SITL's gz_x500,
+        # ROMFS/px4fmu_common/init.d-posix/airframes/4001_gz_x500, sets 0.60, where its model hovers)
+        Param("MPC_THR_HOVER", 0.5, 0.1, 0.8, "", "SET_ATTITUDE_TARGET thrust (0..1) that carries the weight; the "
+              "body-z force is thrust / MPC_THR_HOVER x m g", in_row=False),
         # --- actuator functions and payload outputs (PWM_MAIN_FUNCn, DO_SET_ACTUATOR) ---
         #
         # PX4's output functions (src/lib/mixer_module/output_functions.yaml): 0 disabled, 1 constant min, 2

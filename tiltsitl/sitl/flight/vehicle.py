@@ -8,14 +8,18 @@ latest OUT row, from which it reads position, heading and ground contact.
 Modes (PX4 custom modes, ``tiltsitl.mavlink.modes``):
 
 * HOLD (AUTO.LOITER), the mode at start: hold the position and heading it was entered with, level.
-* OFFBOARD: track the offboard targets (``setpoints``: the fully actuated rule); entered only while
-  setpoints stream.
+* OFFBOARD: track the offboard targets (``setpoints``: the fully actuated rule while positions stream,
+  else an attitude target's thrust flies as PX4's attitude offboard); entered only while setpoints stream.
 * TAKEOFF (AUTO.TAKEOFF): climb at MPC_TKO_SPEED to the takeoff altitude above home, then HOLD.
 * LAND (AUTO.LAND): descend at MPC_LAND_SPEED; landed and disarmed (below), it returns to HOLD.
 * MISSION (AUTO.MISSION), RTL (AUTO.RTL): the navigator's targets (``navigator.AutoModes``); MISSION
   needs a mission on board and may be entered on the ground (it starts when armed: QGroundControl's
   PX4 flow); RTL needs the vehicle armed (also the failsafes' and the geofence's Return).
 * ORBIT (POSCTL.ORBIT, DO_ORBIT) and POSCTL (MANUAL_CONTROL sticks, ``sticks.Sticks``).
+* FOLLOW_TARGET (AUTO.FOLLOW_TARGET): follow what FOLLOW_TARGET messages report (``follow_target``),
+  from FLW_TGT_DST at FLW_TGT_FA, FLW_TGT_HT up; armed only, as RTL.
+* ALTCTL: the sticks as PX4's altitude mode reads them (``sticks.Sticks.altitude``): the height held, the
+  place not; when the sticks are lost (COM_RC_LOSS_T) it switches to HOLD, which holds the place too.
 
 Arming needs the vehicle on the ground, disarming too unless forced (PX4's magic 21196). Disarming
 after a landing has one path for every mode: the land detector's ``auto_disarm``, COM_DISARM_LAND s
@@ -37,15 +41,18 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.base.layout import OUT, SETPOINT
 from tiltsitl.mavlink import modes
-from tiltsitl.sitl.flight import battery, geofence, navigator, setpoints
+from tiltsitl.sitl.flight import battery, geofence, navigator, setpoints, sticks
 from tiltsitl.sitl.flight.battery import Battery
 from tiltsitl.sitl.flight.failsafes import Failsafes
+from tiltsitl.sitl.flight.follow_target import FollowTarget
 from tiltsitl.sitl.flight.land_detector import LandDetector
 from tiltsitl.sitl.flight.navigator import AutoModes
 from tiltsitl.sitl.flight.setpoints import AttitudeTarget, PositionTarget
 from tiltsitl.sitl.flight.sticks import Sticks
 
-SUPPORTED_MODES = (modes.HOLD, modes.OFFBOARD, modes.TAKEOFF, modes.LAND, modes.MISSION, modes.RTL, modes.POSCTL)
+SUPPORTED_MODES = (modes.HOLD, modes.OFFBOARD, modes.TAKEOFF, modes.LAND, modes.MISSION, modes.RTL, modes.POSCTL,
+                   modes.ALTCTL, modes.FOLLOW_TARGET)
+STICK_MODES = (modes.POSCTL, modes.ALTCTL)   # flown on MANUAL_CONTROL
 AUTO_MODES = (modes.MISSION, modes.RTL)
 TAKEOFF_ACCEPT_M = 0.1             # takeoff is complete this close to its altitude
 LAND_TARGET_BELOW_GROUND_M = 1.0   # the descent aims below the ground so that it touches down for sure
@@ -81,6 +88,7 @@ class Vehicle:
         self.events: list[Event] = []
         self._out: np.ndarray | None = None
         self._last_setpoint_s = -math.inf
+        self._last_position_s = -math.inf       # the last SET_POSITION_TARGET_* (the fully actuated rule's)
         self._anchor = setpoints.hold((0.0, 0.0, 0.0), 0.0, 0.0)  # HOLD point; TAKEOFF/LAND start
         self._mode_start_s = 0.0
         self._takeoff_alt_m = 0.0
@@ -88,7 +96,8 @@ class Vehicle:
         self._row_key: tuple | None = None
         self.auto = AutoModes(params)             # AUTO.MISSION and AUTO.RTL
         self.land_detector = LandDetector(params)
-        self.sticks = Sticks(params)              # MANUAL_CONTROL in POSCTL
+        self.sticks = Sticks(params)              # MANUAL_CONTROL in POSCTL and ALTCTL
+        self.follow = FollowTarget(params)        # FOLLOW_TARGET in, AUTO.FOLLOW_TARGET
         self.weight_n = 0.0                       # m g of the airframe (the land detector's scale)
         self.gravity_m_s2 = 9.81                  # the airframe's (set with weight_n by the MAVLink side)
         self.max_thrust_n = 0.0                   # 4 k_f n_max^2: thrust_body's scale
@@ -108,10 +117,12 @@ class Vehicle:
         self.failsafes.check_link(time_s)
         if not self.failsafes.check_offboard(time_s):  # when it acts, the mode makes no progress this step
             self._progress(time_s)
-        if self.mode == modes.POSCTL and self.armed and not self.sticks.fresh(time_s) and not self.sticks.lost_said:
+        if self.mode in STICK_MODES and self.armed and not self.sticks.fresh(time_s) and not self.sticks.lost_said:
             self.sticks.lost_said = True
             timeout = self._params.get("COM_RC_LOSS_T")
             self.tell(mavlink.MAV_SEVERITY_WARNING, f"Manual control lost for {timeout:g} s (COM_RC_LOSS_T): holding")
+            if self.mode == modes.ALTCTL:   # nothing in ALTCTL holds the place: HOLD does
+                self.switch(modes.HOLD, time_s)
         reason = self.land_detector.auto_disarm(time_s, self._touchdown or "Landed") if self.armed else None
         if reason is not None:   # every mode, one path (PX4's COM_DISARM_LAND, COM_DISARM_PRFLT)
             self._disarmed()
@@ -236,11 +247,14 @@ class Vehicle:
                                 "Offboard rejected: stream setpoints first")
         if mode == modes.MISSION and not self.auto.mission.items:
             return self._refuse(mavlink.MAV_RESULT_DENIED, "Mission rejected: no mission uploaded")
-        if mode == modes.POSCTL and not self.sticks.fresh(time_s):
+        if mode in STICK_MODES and not self.sticks.fresh(time_s):
+            what = "Position" if mode == modes.POSCTL else "Altitude"
             return self._refuse(mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
-                                "Position mode rejected: no MANUAL_CONTROL (sticks) received")
+                                f"{what} mode rejected: no MANUAL_CONTROL (sticks) received")
         if mode == modes.RTL and not self.armed:
             return self._refuse(mavlink.MAV_RESULT_TEMPORARILY_REJECTED, "Return rejected: not armed")
+        if mode == modes.FOLLOW_TARGET and not self.armed:
+            return self._refuse(mavlink.MAV_RESULT_TEMPORARILY_REJECTED, "Follow target rejected: not armed")
         self.failsafes.pilot_took_over(mode)
         if mode == self.mode:
             return mavlink.MAV_RESULT_ACCEPTED
@@ -331,15 +345,19 @@ class Vehicle:
         if outside is not None:
             raise setpoints.SetpointError(f"x, y {outside}", "x, y")
         self.position_target = target
-        self._last_setpoint_s = time_s
+        self._last_setpoint_s = self._last_position_s = time_s
 
     def receive_attitude_target(self, msg, time_s: float) -> None:
         target = setpoints.decode_attitude_target(msg, time_s)
         quat_now = self._out[_QUAT] if self._out is not None else setpoints.IDENTITY
         force = setpoints.thrust_body_target(msg, target, quat_now, time_s, self.weight_n / self.gravity_m_s2,
                                              self.gravity_m_s2, self.max_thrust_n, self.yaw_rad)
+        if force is None and time_s - self._last_position_s > self._params.get("COM_OF_LOSS_T"):
+            # no positions streaming: the scalar thrust flies, as PX4's multicopter attitude offboard
+            force = setpoints.scalar_thrust_target(msg, target, quat_now, time_s, self._params.get("MPC_THR_HOVER"),
+                                                   self.gravity_m_s2, self.yaw_rad)
         self.attitude_target = target
-        if force is not None:   # thrust_body: a body force replaces the position target
+        if force is not None:   # thrust_body or the scalar thrust: a force replaces the position target
             self.position_target = force
         self._last_setpoint_s = time_s
 
@@ -359,6 +377,11 @@ class Vehicle:
             pos = self._ramp(time_s, LAND_TARGET_BELOW_GROUND_M, self._params.get("MPC_LAND_SPEED"))
         elif self.mode == modes.POSCTL and self.armed:
             pos, att = self.sticks.target(time_s)
+        elif self.mode == modes.FOLLOW_TARGET and self.armed:
+            pos = self.follow.target(time_s, self.pos_ned_m, self.yaw_rad)
+        elif self.mode == modes.ALTCTL and self.armed:
+            lead = 0.0 if self.landed else sticks.LEAD_M   # on the ground: held where it sits, not pressed in
+            pos, att = self.sticks.altitude(time_s, float(self.pos_ned_m[2]), self.gravity_m_s2, lead)
         else:
             auto = self.auto.target(self.mode, time_s) if self.armed else None
             pos, att = auto if auto is not None else (self._anchor, None)
@@ -392,8 +415,10 @@ class Vehicle:
         """(Re)start the current mode from where the vehicle is now (or from ``anchor``)."""
         self._anchor = anchor or setpoints.hold(self.pos_ned_m, self.yaw_rad, time_s)
         self._mode_start_s = time_s
-        if self.mode == modes.POSCTL:
+        if self.mode in STICK_MODES:
             self.sticks.start(self.pos_ned_m, self.yaw_rad, time_s)
+        if self.mode == modes.FOLLOW_TARGET:
+            self.follow.start(self.pos_ned_m, self.yaw_rad, time_s)
         if self.armed and self.mode in AUTO_MODES:
             self.auto.enter(self.mode, time_s, self.pos_ned_m, self.yaw_rad, self.landed)
         else:

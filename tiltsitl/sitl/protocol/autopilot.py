@@ -33,6 +33,7 @@ from tiltsitl.sitl.flight.vehicle import Vehicle
 from tiltsitl.sitl.protocol import params as param_protocol
 from tiltsitl.sitl.protocol import replies as messages
 from tiltsitl.sitl.protocol import streams
+from tiltsitl.sitl.protocol.logs import LogService
 from tiltsitl.sitl.protocol.channel import Channel
 from tiltsitl.sitl.protocol.health import LinkHealth
 from tiltsitl.sitl.protocol.missions import MissionService
@@ -106,6 +107,7 @@ class Autopilot:
             "SET_POSITION_TARGET_GLOBAL_INT": self._on_global_position_target,
             "MANUAL_CONTROL": self._on_manual_control,
             "SET_ATTITUDE_TARGET": self._on_attitude_target,
+            "FOLLOW_TARGET": self._on_follow_target,
             "SET_MODE": self._on_set_mode,
             "PARAM_REQUEST_LIST": self._on_param_request_list,
             "PARAM_REQUEST_READ": self._on_param_request_read,
@@ -118,6 +120,8 @@ class Autopilot:
         self.missions = MissionService(self)   # missions.py: the mission microservice and commands
         self._handlers.update(self.missions.handlers)
         self.payload = PayloadCommands(self)   # payload_commands.py: DO_SET_ACTUATOR, the payload outputs
+        self.logs = LogService()               # logs.py: LOG_REQUEST_LIST and LOG_REQUEST_DATA
+        self._handlers.update(self.logs.handlers)
         self._commands: dict[int, Callable[[list, object, Channel], Reply]] = {
             mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
             mavlink.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
@@ -414,6 +418,10 @@ class Autopilot:
 
     def _on_attitude_target(self, msg, ch: Channel) -> None:
         self._setpoint(self.vehicle.receive_attitude_target, msg)
+
+    def _on_follow_target(self, msg, ch: Channel) -> None:
+        """The target of AUTO.FOLLOW_TARGET (flight/follow_target.py); refused like a bad setpoint."""
+        self._setpoint(lambda m, t: self.vehicle.follow.receive(m, self.home, t), msg)
 
     def _setpoint(self, receive, msg) -> None:
         try:
