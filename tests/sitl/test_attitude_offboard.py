@@ -1,6 +1,6 @@
 """SET_ATTITUDE_TARGET with a scalar thrust and no positions streaming flies as PX4's multicopter attitude
 offboard: a collective force along -z of the body, MPC_THR_HOVER carrying the weight. Closed forms on the
-Bench: thrust 0.6 (MPC_THR_HOVER + 0.1) climbs at g (0.6 / 0.5 - 1), the hover thrust keeps the vertical
+Bench: thrust MPC_THR_HOVER + 0.1 climbs at g ((h + 0.1) / h - 1), the hover thrust keeps the vertical
 speed (and holds the height once the climb is taken out), a roll with the weight carried accelerates at
 g tan(roll); positions streaming, or THROTTLE_IGNORE, keep the fully actuated rule; a thrust out of 0..1 is
 refused."""
@@ -41,7 +41,7 @@ def acceleration(b, seconds, msg):
     return (vel(b) - v0) / (b.fleet.t - t0)
 
 
-CLIMB = BY_NAME["MPC_THR_HOVER"].default + 0.1   # 0.6 with PX4's MPC_THR_HOVER 0.5
+CLIMB = BY_NAME["MPC_THR_HOVER"].default + 0.1   # 0.7 with PX4 SITL's MPC_THR_HOVER 0.6
 
 
 def in_attitude_offboard(thrust):

@@ -130,7 +130,7 @@ def kinematic_acceleration(s1, s2):
 
 def test_mavsdk_attitude_offboard_climbs_hovers_and_a_roll_accelerates_at_g_tan_roll():
     hover, g = BY_NAME["MPC_THR_HOVER"].default, 9.81
-    climb = hover + 0.1                              # 0.6 with PX4's MPC_THR_HOVER 0.5
+    climb = hover + 0.1                              # 0.7 with PX4 SITL's MPC_THR_HOVER 0.6
 
     async def flight(system, srv):
         action, telemetry, offboard = ActionAsync(system), TelemetryAsync(system), OffboardAsync(system)

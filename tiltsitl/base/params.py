@@ -297,9 +297,10 @@ PARAMS: tuple[Param, ...] = tuple(
         Param("FLW_TGT_RS", 0.1, 0.0, 1.0, "", "follow target: the estimator's responsiveness (lower: quicker "
               "to follow a change, less filtering of noise)", in_row=False),
         # attitude offboard with a scalar thrust (sitl/flight/setpoints.py), PX4's multicopter_position_control_params
-        # .yaml: the normalised collective thrust that carries the weight (PX4's default 0.5; PX4 SITL's gz_x500,
-        # ROMFS/px4fmu_common/init.d-posix/airframes/4001_gz_x500, sets 0.60, where its model hovers)
-        Param("MPC_THR_HOVER", 0.5, 0.1, 0.8, "", "SET_ATTITUDE_TARGET thrust (0..1) that carries the weight; the "
+        # .yaml: the normalised collective thrust that carries the weight. PX4's module default is 0.5, but PX4 SITL's
+        # default vehicle, gz_x500 (ROMFS/px4fmu_common/init.d-posix/airframes/4001_gz_x500), sets 0.60, where its model
+        # hovers: what a PX4 SITL user's script assumes (MAVSDK's offboard_attitude example: "Hover at 60% thrust")
+        Param("MPC_THR_HOVER", 0.6, 0.1, 0.8, "", "SET_ATTITUDE_TARGET thrust (0..1) that carries the weight; the "
               "body-z force is thrust / MPC_THR_HOVER x m g", in_row=False),
         # --- actuator functions and payload outputs (PWM_MAIN_FUNCn, DO_SET_ACTUATOR) ---
         #
