@@ -190,6 +190,12 @@ def one_row_messages(name: str, row, home, motor_max_rad_s: float, armed=True, c
         "ACTUATOR_OUTPUT_STATUS": lambda: [T.actuator_output_status(row, us)],
         "SERVO_OUTPUT_RAW": lambda: [T.servo_output_raw(row, us, motor_max_rad_s)],
         "DEBUG_VECT": lambda: T.debug_vects(row, us),
+        "HIL_STATE_QUATERNION": lambda: [T.hil_state_quaternion(row, us, home)],
+        "GPS_RAW_INT": lambda: [T.gps_raw_int(row, us, home)],
+        "SCALED_IMU": lambda: [T.scaled_imu(row, ms)],
+        "VFR_HUD": lambda: [T.vfr_hud(row, home, armed, motor_max_rad_s)],
+        "ODOMETRY": lambda: [T.odometry(row, us)],
+        "ALTITUDE": lambda: [T.altitude(row, us, home)],
     }[name]()
 
 

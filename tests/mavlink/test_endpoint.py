@@ -55,8 +55,9 @@ def wait_receive(ep, timeout_s=2.0):
     return []
 
 
-def test_udpin_replies_to_every_peer_that_sent():
-    ep = Endpoint(parse_url(f"udpin:127.0.0.1:{free_udp_port()}"))
+@pytest.mark.parametrize("batch, expected", [(False, [b"a", b"b"]), (True, [b"ab"])])
+def test_udpin_replies_to_every_peer_that_sent_one_packet_per_datagram_unless_batching(batch, expected):
+    ep = Endpoint(parse_url(f"udpin:127.0.0.1:{free_udp_port()}"), batch)
     peers = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2)]
     try:
         assert not ep.active  # nobody to talk to yet
@@ -73,8 +74,8 @@ def test_udpin_replies_to_every_peer_that_sent():
             ep.add_peer(peer)
         assert ep.active
         ep.send([b"a", b"b"])
-        for s in peers:
-            assert s.recv(100) == b"ab"  # batched into one datagram
+        for s in peers:   # as PX4: one packet per datagram; opted in, batched into one
+            assert [s.recv(100) for _ in expected] == expected
     finally:
         ep.close()
         for s in peers:

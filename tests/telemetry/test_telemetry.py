@@ -213,7 +213,7 @@ def test_each_stream_builds_the_message_it_is_named_for(row):
         assert all(wire(m).get_type() == name for m in msgs)
     assert T.STREAMS["DEBUG_VECT"].per_row == len(T.DEBUG_VECTS)
     headless = T.StreamContext(T.Home(), None, T.GRAVITY_M_S2, True, modes.OFFBOARD, mavlink.MAV_STATE_ACTIVE)
-    assert [n for n, s in T.STREAMS.items() if not s.available(headless)] == ["SERVO_OUTPUT_RAW"]
+    assert [n for n, s in T.STREAMS.items() if not s.available(headless)] == ["SERVO_OUTPUT_RAW", "VFR_HUD"]
 
 def test_one_row_is_required():
     with pytest.raises(ValueError, match="one OUT row"):

@@ -47,8 +47,8 @@ def reference_bytes(rows: np.ndarray) -> bytes:
     for i, row in enumerate(rows):
         us = round(row[OUT.time_s] * 1e6)
         for name in T.STREAMED:
-            if i % round(LOG_HZ / T.DEFAULT_RATE_HZ[name]):
-                continue
+            if T.DEFAULT_RATE_HZ[name] == 0.0 or i % round(LOG_HZ / T.DEFAULT_RATE_HZ[name]):
+                continue   # (rate 0: a stream the headless log leaves out)
             msgs = one_row_messages(name, row, home, MOTOR_MAX)
             for msg in msgs:
                 out += (START_US + us).to_bytes(8, "big") + msg.pack(mav)
@@ -80,7 +80,7 @@ def test_mavutil_reads_every_message_back(rows, tmp_path):
     assert size == path.stat().st_size
     # each stream every LOG_HZ / rate rows from row 0; the DEBUG_VECTs are one message per vector
     expected = {name: math.ceil(len(rows) / round(LOG_HZ / T.DEFAULT_RATE_HZ[name])) * (10 if name == "DEBUG_VECT" else 1)
-                for name in T.STREAMED}
+                for name in T.STREAMED if T.DEFAULT_RATE_HZ[name] > 0.0}
     conn = mavutil.mavlink_connection(str(path))
     counts, last_seq, bad = {}, None, 0
     while (m := conn.recv_msg()) is not None:

@@ -10,7 +10,10 @@
 Both spellings are accepted: pymavlink's ``udpin:HOST:PORT`` and MAVSDK's ``udpin://HOST:PORT``.
 HOST defaults to 127.0.0.1: only this machine can reach the vehicle unless another host is named
 (``exposure_warning`` says what that lays open without signing).
-Packets are sent batched, several to a datagram (as PX4 does), never a datagram above MAX_DATAGRAM_BYTES.
+One MAVLink packet per datagram, as PX4 sends them (MAVSDK's MavlinkDirect parser keeps only the last
+280 bytes of a datagram, so a batched datagram loses all its packets but the last there). Batching several
+packets to a datagram, never one above MAX_DATAGRAM_BYTES, is an opt-in (``Endpoint(url, batch=True)``,
+``tiltsitl serve --batch-datagrams``): fewer system calls, for clients that parse a whole datagram.
 """
 
 from __future__ import annotations
@@ -72,10 +75,12 @@ def exposure_warning(url: EndpointUrl) -> str | None:
 
 
 class Endpoint:
-    """One UDP socket. ``receive()`` -> [(datagram, peer)]; ``send(packets)`` to every peer."""
+    """One UDP socket. ``receive()`` -> [(datagram, peer)]; ``send(packets)`` to every peer, one packet
+    per datagram (``batch``: as many as fit in MAX_DATAGRAM_BYTES)."""
 
-    def __init__(self, url: EndpointUrl):
+    def __init__(self, url: EndpointUrl, batch: bool = False):
         self.url = url
+        self.batch = batch
         self.sent_datagrams = 0
         self.send_errors = 0
         self._quiet_until = 0.0
@@ -144,13 +149,17 @@ class Endpoint:
     def send(self, packets: list[bytes]) -> None:
         if not packets or not self.active:
             return
-        for datagram in batches(packets, MAX_DATAGRAM_BYTES):
-            for peer in self.peers:
+        datagrams = batches(packets, MAX_DATAGRAM_BYTES) if self.batch else packets
+        # the socket's methods looked up once: one packet per datagram makes a call of every packet
+        send = self._sock.send if self.url.mode == UDPOUT else None
+        sendto = self._sock.sendto
+        for peer in self.peers:
+            for datagram in datagrams:
                 try:
-                    if self.url.mode == UDPOUT:
-                        self._sock.send(datagram)
+                    if send is not None:
+                        send(datagram)
                     else:
-                        self._sock.sendto(datagram, peer)
+                        sendto(datagram, peer)
                     self.sent_datagrams += 1
                 except OSError as e:
                     self._failed(e)

@@ -64,6 +64,7 @@ class ServeConfig:
     params: dict[str, float] = field(default_factory=dict)
     log_path: str | None = None
     signing_key_path: str | None = None
+    batch_datagrams: bool = False   # several packets to a UDP datagram (default: one, as PX4)
 
 
 def add_parser(subparsers) -> None:
@@ -101,6 +102,10 @@ def add_parser(subparsers) -> None:
     p.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing: the key file's passphrase (`tiltsitl signing-key FILE` makes one); "
                         "sign everything, drop what is not correctly signed")
+    p.add_argument("--batch-datagrams", action="store_true",
+                   help="pack several MAVLink packets into one UDP datagram (up to 1472 bytes; fewer system calls). "
+                        "Default: one packet per datagram, as PX4 sends them (MAVSDK's MavlinkDirect reads only "
+                        "the last 280 bytes of a datagram)")
     p.add_argument("--count", type=int, metavar="N",
                    help="fly N vehicles in this one process (PX4's multi-vehicle ports: system 1+i sends to "
                         "14540+i, from i = 10 to 14549, and to 14550, and listens on 14580+i)")
@@ -122,7 +127,7 @@ def configure(args: argparse.Namespace) -> ServeConfig:
         params["MAV_SYS_ID"] = args.sysid
     urls = [parse_url(u) for u in (args.endpoint or DEFAULT_ENDPOINTS)]
     return ServeConfig(urls, args.speed, args.airframe, validated(params), args.log,
-                       getattr(args, "signing_key", None))
+                       getattr(args, "signing_key", None), getattr(args, "batch_datagrams", False))
 
 
 def parse_assignment(text: str) -> tuple[str, float]:
@@ -172,7 +177,7 @@ def run(args: argparse.Namespace) -> int:
     endpoints: list[Endpoint] = []
     try:
         for url in cfg.endpoints:
-            endpoints.append(Endpoint(url))
+            endpoints.append(Endpoint(url, cfg.batch_datagrams))
     except OSError as e:
         print(f"tiltsitl serve: cannot open {cfg.endpoints[len(endpoints)]}: {e}", file=sys.stderr)
         for ep in endpoints:

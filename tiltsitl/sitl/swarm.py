@@ -82,6 +82,7 @@ class SwarmConfig:
     signing_key_path: str | None = None
     origin: telemetry.Home = telemetry.Home()    # the shared frame's origin (spawn points are about it)
     log_path: str | None = None                   # one .tlog of every vehicle (read_tlog(path, system_id))
+    batch_datagrams: bool = False                 # several packets to a UDP datagram (default: one, as PX4)
 
 
 def offboard_port(i: int, offset: int = 0) -> int:
@@ -207,7 +208,8 @@ def configure(args: argparse.Namespace, home_params: dict[str, float]) -> SwarmC
         p = {**common, "MAV_SYS_ID": 1 + i, "SIM_HOME_LAT": float(lat[i]), "SIM_HOME_LON": float(lon[i]),
              "SIM_HOME_ALT": home0.alt_m, **own[i]}
         params.append(validated(p))
-    return SwarmConfig(n, spawn, params, args.speed, offset, args.airframe, args.signing_key, home0, args.log)
+    return SwarmConfig(n, spawn, params, args.speed, offset, args.airframe, args.signing_key, home0, args.log,
+                       getattr(args, "batch_datagrams", False))
 
 
 def _default(name: str) -> float:
@@ -243,7 +245,8 @@ class Swarm:
         self.start_unix_s = time.time()
         self._poll = select.epoll()       # every socket of the swarm (registered below)
         rates = streams.link_rates_hz(cfg.speed)
-        self.gcs = Endpoint(EndpointUrl(UDPOUT, DEFAULT_HOST, GCS_PORT + cfg.port_offset))
+        batch = cfg.batch_datagrams
+        self.gcs = Endpoint(EndpointUrl(UDPOUT, DEFAULT_HOST, GCS_PORT + cfg.port_offset), batch)
         self._gcs_in = Channel("gcs-in", {}, 0)   # parses what comes back on the shared socket
         self.endpoints = [self.gcs]
         self.autopilots: list[Autopilot] = []
@@ -260,9 +263,9 @@ class Swarm:
         try:
             for i in range(cfg.count):
                 sysid = 1 + i
-                own = [Link(Endpoint(EndpointUrl(UDPOUT, DEFAULT_HOST, offboard_port(i, cfg.port_offset))),
+                own = [Link(Endpoint(EndpointUrl(UDPOUT, DEFAULT_HOST, offboard_port(i, cfg.port_offset)), batch),
                             Channel(f"offboard {sysid}", rates, sysid)),
-                       Link(Endpoint(EndpointUrl(UDPIN, DEFAULT_HOST, listen_port(i, cfg.port_offset))),
+                       Link(Endpoint(EndpointUrl(UDPIN, DEFAULT_HOST, listen_port(i, cfg.port_offset)), batch),
                             Channel(f"listen {sysid}", rates, sysid))]
                 self.endpoints += [link.endpoint for link in own]
                 gcs = Channel(f"gcs {sysid}", rates, sysid)

@@ -27,9 +27,12 @@ from typing import Callable, Mapping
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from tiltsitl.base import noise
 from tiltsitl.base.layout import OUT
 from tiltsitl.base.math3d import euler_from_quat
+from tiltsitl.base.params import ROW
 from tiltsitl.mavlink import wire
+from tiltsitl.plant import sensors
 
 GRAVITY_M_S2 = 9.81            # default g of the specific force (docs/frames.md)
 EARTH_RADIUS_M = 6378137.0     # WGS-84 equatorial radius, for the flat-earth geodetic approximation
@@ -37,6 +40,20 @@ MAVLINK_VERSION = 3            # HEARTBEAT.mavlink_version (always 3 for MAVLink
 ACTUATOR_COUNT = 8             # motors 1-4, then tilt servos 1-4
 PWM_MIN_US, PWM_MAX_US = 1000, 2000
 UINT32_WRAP = 1 << 32
+ONE_G_M_S2 = 9.80665           # PX4's CONSTANTS_ONE_G (src/lib/geo/geo.h): the g of a mG
+INT16_MIN, INT16_MAX = -(1 << 15), (1 << 15) - 1
+# PX4 SITL's simulated GNSS receiver with a fix (src/modules/simulation/sensor_gps_sim/SensorGpsSim.cpp:
+# fix_type 3, eph 0.9 m, epv 1.78 m, hdop 0.7, vdop 1.1, s_variance 0.4 m/s, satellites SIM_GPS_USED,
+# default 10 in its module.yaml), as GPS_RAW_INT.hpp sends it: eph = hdop * 100, epv = vdop * 100,
+# h_acc = eph in mm, v_acc = epv in mm, vel_acc = s_variance in mm/s; no heading (yaw 0)
+GPS_FIX_TYPE = mavlink.GPS_FIX_TYPE_3D_FIX
+GPS_EPH, GPS_EPV = 70, 110
+GPS_H_ACC_MM, GPS_V_ACC_MM, GPS_VEL_ACC_MM_S = 900, 1780, 400
+GPS_SATELLITES = 10
+# What the GNSS stream reads from StreamContext.values (Autopilot's sensor values): the sensor model's
+# position noise per control step (m, 0: the truth), its seed and noise index, the control rate (Hz)
+GNSS_VALUES = ("gnss_sigma_m", "sens_seed", "noise_index", "ctl_rate_hz")
+_GNSS_DRAW = 6   # the external position's first draw within a control step (plant/sensors.py, ``external``)
 
 # DEBUG_VECT name -> the OUT column it carries. Frames: *_F of ESO/DIST/TDIST/CMD are world NED, LOST_F
 # is body FRD; every *_M is body FRD. DEBUG_VECT (not DEBUG_FLOAT_ARRAY or NAMED_VALUE_FLOAT): every
@@ -118,10 +135,38 @@ def world_to_body(quat, v_ned) -> np.ndarray:
     return v + w * t + np.cross(u, t)
 
 
+def held_acceleration_ned(acc_ned_m_s2, on_ground) -> np.ndarray:
+    """The body's acceleration (world NED, m/s^2) with the ground's reaction. The core's
+    ``OUT.acc_ned_m_s2`` is the free body's (rotors, gravity, disturbance: ``dynamics.derivative``), but
+    the ground holds a vehicle that rests on it and is pushed into it (``OUT.on_ground``, a_z >= 0: the
+    contact zeroes its velocity every step, ``dynamics.ground_contact``), so that one does not accelerate
+    at all; one pulled up (a_z < 0) leaves the ground with the free acceleration."""
+    a = np.asarray(acc_ned_m_s2, dtype=float)
+    held = (np.asarray(on_ground, dtype=float) > 0.5) & (a[..., 2] >= 0.0)
+    return np.where(held[..., None], 0.0, a)
+
+
 def specific_force_frd(quat, acc_ned_m_s2, gravity_m_s2: float = GRAVITY_M_S2) -> np.ndarray:
     """What an accelerometer reads: R(q)^T (a - [0, 0, g]), body FRD (hover: [0, 0, -g])."""
     a = np.asarray(acc_ned_m_s2, dtype=float)
     return world_to_body(quat, a - np.array([0.0, 0.0, gravity_m_s2]))
+
+
+def row_specific_force_frd(rows, gravity_m_s2: float = GRAVITY_M_S2) -> np.ndarray:
+    """What the accelerometer of each OUT row reads: the specific force of the held acceleration (the
+    ground's reaction in it: -g on body z at rest, level, on the ground)."""
+    a = held_acceleration_ned(_col(rows, "acc_ned_m_s2"), rows[:, OUT.on_ground])
+    return specific_force_frd(_col(rows, "quat"), a, gravity_m_s2)
+
+
+def fixed(value, scale: float, lo: int, hi: int) -> np.ndarray:
+    """value * scale rounded to the nearest whole number and clipped to [lo, hi] (an integer field)."""
+    return np.clip(np.rint(np.asarray(value, dtype=float) * scale), lo, hi).astype(np.int64)
+
+
+def heading_rad(quat) -> np.ndarray:
+    """The yaw of a body FRD -> NED quaternion (rad, -pi..pi)."""
+    return euler_from_quat(np.asarray(quat, dtype=float))[..., 2]
 
 
 def pwm_of(value, lo: float, hi: float) -> np.ndarray:
@@ -235,9 +280,9 @@ def servo_output_raw_fields(rows, time_usec, motor_max_rad_s: float) -> dict[str
 
 
 def highres_imu_fields(rows, time_usec, gravity_m_s2: float = GRAVITY_M_S2) -> dict[str, np.ndarray]:
-    """Ideal IMU: accelerometer = specific force in FRD (specific_force_frd), gyro = omega; no
-    magnetometer, barometer or temperature (fields_updated says so, their values are 0)."""
-    a = specific_force_frd(_col(rows, "quat"), _col(rows, "acc_ned_m_s2"), gravity_m_s2)
+    """Ideal IMU: accelerometer = specific force in FRD with the ground's reaction (row_specific_force_frd),
+    gyro = omega; no magnetometer, barometer or temperature (fields_updated says so, their values are 0)."""
+    a = row_specific_force_frd(rows, gravity_m_s2)
     w = _col(rows, "omega_frd_rad_s")
     zero = _full(rows, 0.0)
     return {"time_usec": np.broadcast_to(time_usec, (_n(rows),)),
@@ -268,6 +313,137 @@ def global_position_int_fields(rows, time_boot_ms, home: Home) -> dict[str, np.n
             "lat": np.rint(lat * 1e7).astype(np.int64), "lon": np.rint(lon * 1e7).astype(np.int64),
             "alt": np.rint(alt * 1e3).astype(np.int64), "relative_alt": np.rint(-p[:, 2] * 1e3).astype(np.int64),
             "vx": v_cm[:, 0], "vy": v_cm[:, 1], "vz": v_cm[:, 2], "hdg": hdg}
+
+
+# --- the messages PX4 SITL streams or answers on request, each from PX4's source of that value ------------
+# (src/modules/mavlink/streams/*.hpp): the truth (HIL_STATE_QUATERNION: the simulator's groundtruth topics),
+# the GNSS sensor (GPS_RAW_INT: sensor_gps), the IMU (SCALED_IMU: vehicle_imu), the estimator
+# (VFR_HUD, ODOMETRY, ALTITUDE: vehicle_local_position / vehicle_odometry, here the est_* columns)
+
+def hil_state_quaternion_fields(rows, time_usec, home: Home) -> dict[str, np.ndarray]:
+    """The TRUE state (PX4 SITL: vehicle_*_groundtruth), whatever the sensors and the estimator see:
+    attitude and body rates, lat/lon degE7 and alt mm above MSL (flat earth about home), velocity NED
+    cm/s, airspeeds 0 (PX4 sends 0: no airspeed in a multicopter's groundtruth), and the acceleration NED
+    (PX4's lpos.ax, ay, az, with the ground's reaction) in mG, the unit of the MAVLink fields."""
+    p, v = _col(rows, "pos_ned_m"), _col(rows, "vel_ned_m_s")
+    lat, lon, alt = ned_to_geodetic(p, home)
+    a = held_acceleration_ned(_col(rows, "acc_ned_m_s2"), rows[:, OUT.on_ground])
+    w, zero = _col(rows, "omega_frd_rad_s"), _full(rows, 0)
+    a_mg = fixed(a, 1e3 / ONE_G_M_S2, INT16_MIN, INT16_MAX)
+    v_cm = fixed(v, 100.0, INT16_MIN, INT16_MAX)
+    return {"time_usec": np.broadcast_to(time_usec, (_n(rows),)), "attitude_quaternion": _col(rows, "quat"),
+            "rollspeed": w[:, 0], "pitchspeed": w[:, 1], "yawspeed": w[:, 2],
+            "lat": np.rint(lat * 1e7).astype(np.int64), "lon": np.rint(lon * 1e7).astype(np.int64),
+            "alt": np.rint(alt * 1e3).astype(np.int64), "vx": v_cm[:, 0], "vy": v_cm[:, 1], "vz": v_cm[:, 2],
+            "ind_airspeed": zero, "true_airspeed": zero, "xacc": a_mg[:, 0], "yacc": a_mg[:, 1], "zacc": a_mg[:, 2]}
+
+
+def gnss_values(row) -> dict[str, float]:
+    """``GNSS_VALUES`` of a vehicle's parameter row (``ROW``): its sensor model's per-step position noise
+    (``sensors.sensors_of``; 0 with SIM_SENS_PRESET 0: the truth), seed, noise index and control rate."""
+    index = int(row[ROW.noise_index])
+    sens = sensors.sensors_of(row, index)
+    return {"gnss_sigma_m": float(sens.pos_sigma) if sens.on else 0.0, "sens_seed": float(row[ROW.SIM_SENS_SEED]),
+            "noise_index": float(index), "ctl_rate_hz": float(row[ROW.CTL_RATE_HZ])}
+
+
+def gnss_position_ned(rows, values: Mapping[str, object]) -> np.ndarray:
+    """Where the GNSS receiver puts each row's vehicle: the sensor model's external position measurement
+    at the row's control step (``sensors.external``: the truth + the white noise draw of that step, the
+    very draw the estimator is given) when ``values`` gives a noise (``GNSS_VALUES``, per row or one for
+    all; the sensors on), else the truth."""
+    p = _col(rows, "pos_ned_m").copy()
+    if _n(rows) == 0 or not all(k in values for k in GNSS_VALUES):
+        return p
+    each = {k: np.broadcast_to(np.asarray(values[k], dtype=float), (_n(rows),)) for k in GNSS_VALUES}
+    steps = np.rint(rows[:, OUT.time_s] * each["ctl_rate_hz"]).astype(np.int64)
+    for i in np.flatnonzero(each["gnss_sigma_m"] > 0.0):
+        draws = noise.normals(int(each["sens_seed"][i]), int(each["noise_index"][i]),
+                              int(steps[i]) * sensors.DRAWS_PER_STEP + _GNSS_DRAW, 3)
+        p[i] += each["gnss_sigma_m"][i] * draws
+    return p
+
+
+def gps_raw_int_fields(rows, time_usec, home: Home, values: Mapping[str, object]) -> dict[str, np.ndarray]:
+    """GPS_RAW_INT as PX4 sends its SITL receiver's sample (GPS_RAW_INT.hpp, SensorGpsSim.cpp): a 3-D fix,
+    the position of ``gnss_position_ned`` in degE7 and mm above MSL (the ellipsoid's the same, as PX4
+    SITL), the ground speed (cm/s) and the course over ground (cdeg, 0..35999, atan2(v_e, v_n)) of the
+    true velocity (the sensor model measures no velocity), PX4 SITL's eph, epv, accuracies and satellites."""
+    lat, lon, alt = ned_to_geodetic(gnss_position_ned(rows, values), home)
+    v = _col(rows, "vel_ned_m_s")
+    cog_deg = np.degrees(np.mod(np.arctan2(v[:, 1], v[:, 0]), 2.0 * math.pi))
+    alt_mm = np.rint(alt * 1e3).astype(np.int64)
+    n = _n(rows)
+    return {"time_usec": np.broadcast_to(time_usec, (n,)), "fix_type": _full(rows, GPS_FIX_TYPE),
+            "lat": np.rint(lat * 1e7).astype(np.int64), "lon": np.rint(lon * 1e7).astype(np.int64), "alt": alt_mm,
+            "eph": _full(rows, GPS_EPH), "epv": _full(rows, GPS_EPV),
+            "vel": fixed(np.hypot(v[:, 0], v[:, 1]), 100.0, 0, 0xFFFE),
+            "cog": np.rint(cog_deg * 100.0).astype(np.int64) % 36000,
+            "satellites_visible": _full(rows, GPS_SATELLITES), "alt_ellipsoid": alt_mm,
+            "h_acc": _full(rows, GPS_H_ACC_MM), "v_acc": _full(rows, GPS_V_ACC_MM),
+            "vel_acc": _full(rows, GPS_VEL_ACC_MM_S), "hdg_acc": _full(rows, 0), "yaw": _full(rows, 0)}
+
+
+def scaled_imu_fields(rows, time_boot_ms, gravity_m_s2: float = GRAVITY_M_S2) -> dict[str, np.ndarray]:
+    """SCALED_IMU as PX4 sends vehicle_imu (SCALED_IMU.hpp): the accelerometer's specific force in mG
+    (1 g = CONSTANTS_ONE_G), the ground's reaction in it (row_specific_force_frd), and the gyroscope's
+    reading (``est_omega_frd_rad_s``: the sensor model's, the truth with the sensors off) in mrad/s, body
+    FRD; no magnetometer (0) and no temperature (0: unknown)."""
+    f = fixed(row_specific_force_frd(rows, gravity_m_s2), 1e3 / ONE_G_M_S2, INT16_MIN, INT16_MAX)
+    w = fixed(_col(rows, "est_omega_frd_rad_s"), 1e3, INT16_MIN, INT16_MAX)
+    zero = _full(rows, 0)
+    return {"time_boot_ms": np.broadcast_to(time_boot_ms, (_n(rows),)),
+            "xacc": f[:, 0], "yacc": f[:, 1], "zacc": f[:, 2], "xgyro": w[:, 0], "ygyro": w[:, 1], "zgyro": w[:, 2],
+            "xmag": zero, "ymag": zero, "zmag": zero, "temperature": zero}
+
+
+def thrust_share(motor_rad_s, motor_max_rad_s: float) -> np.ndarray:
+    """The rotors' thrust as a share of all they can give, sum k_f n_k^2 / (4 k_f n_max^2), 0..1: this
+    vehicle's normalised thrust (its rotors tilt, so no single axis carries it)."""
+    n = np.asarray(motor_rad_s, dtype=float)
+    return np.sum(n * n, axis=-1) / (n.shape[-1] * motor_max_rad_s ** 2)
+
+
+def vfr_hud_fields(rows, home: Home, armed, motor_max_rad_s: float) -> dict[str, np.ndarray]:
+    """VFR_HUD as PX4 builds it from the estimate (VFR_HUD.hpp, vehicle_local_position): no airspeed
+    sensor (NaN), ground speed |v_NE| and climb -v_D (m/s), heading in whole degrees 0..359, altitude above
+    MSL (m); throttle 100 x the thrust share (%) while armed, else 0."""
+    p, v = _col(rows, "est_pos_ned_m"), _col(rows, "est_vel_ned_m_s")
+    heading = np.rint(np.degrees(np.mod(heading_rad(_col(rows, "est_quat")), 2.0 * math.pi))).astype(np.int64) % 360
+    throttle = np.where(np.asarray(armed, dtype=bool),
+                        np.floor(100.0 * thrust_share(_col(rows, "motor_rad_s"), motor_max_rad_s)), 0.0)
+    return {"airspeed": _full(rows, np.nan), "groundspeed": np.hypot(v[:, 0], v[:, 1]), "heading": heading,
+            "throttle": np.broadcast_to(throttle, (_n(rows),)).astype(np.int64),
+            "alt": np.asarray(home.alt_m, dtype=float) - p[:, 2], "climb": -v[:, 2]}
+
+
+def odometry_fields(rows, time_usec) -> dict[str, np.ndarray]:
+    """ODOMETRY as PX4 sends its estimator's (ODOMETRY.hpp, vehicle_odometry): frame LOCAL_NED, child frame
+    BODY_FRD, the estimated position and attitude, the estimated velocity turned into the body (R(q)^T v),
+    the gyroscope's rates; covariances unknown (NaN first, as MAVLink says), estimator AUTOPILOT."""
+    q = _col(rows, "est_quat")
+    v_frd = world_to_body(q, _col(rows, "est_vel_ned_m_s"))
+    p, w = _col(rows, "est_pos_ned_m"), _col(rows, "est_omega_frd_rad_s")
+    cov = np.zeros((_n(rows), array_length(mavlink.MAVLink_odometry_message, "pose_covariance")))
+    cov[:, 0] = np.nan
+    return {"time_usec": np.broadcast_to(time_usec, (_n(rows),)),
+            "frame_id": _full(rows, mavlink.MAV_FRAME_LOCAL_NED), "child_frame_id": _full(rows, mavlink.MAV_FRAME_BODY_FRD),
+            "x": p[:, 0], "y": p[:, 1], "z": p[:, 2], "q": q, "vx": v_frd[:, 0], "vy": v_frd[:, 1], "vz": v_frd[:, 2],
+            "rollspeed": w[:, 0], "pitchspeed": w[:, 1], "yawspeed": w[:, 2],
+            "pose_covariance": cov, "velocity_covariance": cov, "reset_counter": _full(rows, 0),
+            "estimator_type": _full(rows, mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT), "quality": _full(rows, 0)}
+
+
+def altitude_fields(rows, time_usec, home: Home) -> dict[str, np.ndarray]:
+    """ALTITUDE as PX4 builds it from the estimate (ALTITUDE.hpp): AMSL -z + the home's altitude, local
+    and relative -z (home is the local origin); monotonic (PX4: the barometer's) the estimate's AMSL too,
+    as there is no barometer model; no distance sensor: terrain and bottom clearance NaN (m)."""
+    up = -_col(rows, "est_pos_ned_m")[:, 2]
+    amsl = np.asarray(home.alt_m, dtype=float) + up
+    nan = _full(rows, np.nan)
+    return {"time_usec": np.broadcast_to(time_usec, (_n(rows),)), "altitude_monotonic": amsl,
+            "altitude_amsl": amsl, "altitude_local": up, "altitude_relative": up,
+            "altitude_terrain": nan, "bottom_clearance": nan}
 
 
 def home_position_fields(n: int, home: Home, time_usec) -> dict[str, np.ndarray]:
@@ -338,7 +514,21 @@ STREAMS: dict[str, StreamSpec] = {
                                    needs_motor_max=True),
     "DEBUG_VECT": StreamSpec(mavlink.MAVLink_debug_vect_message, lambda r, ms, us, c: debug_vects_fields(r, us),
                              per_row=len(DEBUG_VECTS)),
+    "HIL_STATE_QUATERNION": StreamSpec(mavlink.MAVLink_hil_state_quaternion_message,
+                                       lambda r, ms, us, c: hil_state_quaternion_fields(r, us, c.home)),
+    "GPS_RAW_INT": StreamSpec(mavlink.MAVLink_gps_raw_int_message,
+                              lambda r, ms, us, c: gps_raw_int_fields(r, us, c.home, c.values)),
+    "SCALED_IMU": StreamSpec(mavlink.MAVLink_scaled_imu_message,
+                             lambda r, ms, us, c: scaled_imu_fields(r, ms, c.gravity_m_s2)),
+    "VFR_HUD": StreamSpec(mavlink.MAVLink_vfr_hud_message,
+                          lambda r, ms, us, c: vfr_hud_fields(r, c.home, c.armed, c.motor_max_rad_s),
+                          needs_motor_max=True),
+    "ODOMETRY": StreamSpec(mavlink.MAVLink_odometry_message, lambda r, ms, us, c: odometry_fields(r, us)),
+    "ALTITUDE": StreamSpec(mavlink.MAVLink_altitude_message, lambda r, ms, us, c: altitude_fields(r, us, c.home)),
 }
+# The streams PX4 SITL sends or answers on request that a headless log leaves out (rate 0 there): the network
+# links stream some of them at PX4's rates (``streams.link_rates_hz``), the rest when a client asks
+PX4_STREAMS = ("HIL_STATE_QUATERNION", "GPS_RAW_INT", "SCALED_IMU", "VFR_HUD", "ODOMETRY", "ALTITUDE")
 STREAMED: tuple[str, ...] = tuple(STREAMS)
 FAST_RATE_HZ = 50.0   # what plots and metrics read (docs/files.md: 50 Hz or more)
 SLOW_RATE_HZ = 10.0   # views for ground stations that duplicate the fast streams (as PX4 streams them)
@@ -350,6 +540,7 @@ DEFAULT_RATE_HZ: dict[str, float] = {
     "ATTITUDE": SLOW_RATE_HZ,
     "HIGHRES_IMU": SLOW_RATE_HZ,
     "SERVO_OUTPUT_RAW": SLOW_RATE_HZ,
+    **{name: 0.0 for name in PX4_STREAMS},
 }
 
 
@@ -446,3 +637,36 @@ def global_position_int(out, time_boot_ms: int, home: Home) -> mavlink.MAVLink_g
 
 def home_position(home: Home, time_usec: int) -> mavlink.MAVLink_home_position_message:
     return message_from_fields(mavlink.MAVLink_home_position_message, home_position_fields(1, home, time_usec))
+
+
+def hil_state_quaternion(out, time_usec: int, home: Home) -> mavlink.MAVLink_hil_state_quaternion_message:
+    """The true state (hil_state_quaternion_fields)."""
+    return message_from_fields(mavlink.MAVLink_hil_state_quaternion_message,
+                               hil_state_quaternion_fields(_row(out), time_usec, home))
+
+
+def gps_raw_int(out, time_usec: int, home: Home, values: Mapping[str, object] | None = None
+                ) -> mavlink.MAVLink_gps_raw_int_message:
+    """The GNSS receiver's sample (gps_raw_int_fields; ``values``: gnss_values, None: the truth)."""
+    return message_from_fields(mavlink.MAVLink_gps_raw_int_message,
+                               gps_raw_int_fields(_row(out), time_usec, home, values or {}))
+
+
+def scaled_imu(out, time_boot_ms: int, gravity_m_s2: float = GRAVITY_M_S2) -> mavlink.MAVLink_scaled_imu_message:
+    """The IMU in mG and mrad/s (scaled_imu_fields)."""
+    return message_from_fields(mavlink.MAVLink_scaled_imu_message, scaled_imu_fields(_row(out), time_boot_ms, gravity_m_s2))
+
+
+def vfr_hud(out, home: Home, armed: bool, motor_max_rad_s: float) -> mavlink.MAVLink_vfr_hud_message:
+    """The estimate as a HUD shows it (vfr_hud_fields)."""
+    return message_from_fields(mavlink.MAVLink_vfr_hud_message, vfr_hud_fields(_row(out), home, armed, motor_max_rad_s))
+
+
+def odometry(out, time_usec: int) -> mavlink.MAVLink_odometry_message:
+    """The estimator's odometry, velocity in the body (odometry_fields)."""
+    return message_from_fields(mavlink.MAVLink_odometry_message, odometry_fields(_row(out), time_usec))
+
+
+def altitude(out, time_usec: int, home: Home) -> mavlink.MAVLink_altitude_message:
+    """The estimate's altitudes (altitude_fields)."""
+    return message_from_fields(mavlink.MAVLink_altitude_message, altitude_fields(_row(out), time_usec, home))

@@ -53,6 +53,7 @@ Reply = tuple[int, list]              # (MAV_RESULT, messages to send after the 
 
 BATCHED = messages.BATCHED_STREAMS   # the streams framed in one pass with the OUT rows (batch_encoder)
 STATUS_NAMES = frozenset(messages.STATUS_STREAMS)
+GNSS_NAMES = frozenset({"GPS_RAW_INT"})   # the streams that read the sensor model (telemetry.gnss_values)
 
 
 class Autopilot:
@@ -64,6 +65,7 @@ class Autopilot:
         self.fleet = fleet
         self.params = store
         self._home: tuple[int, telemetry.Home | None] = (-1, None)   # (store.changes, home) of ``home``
+        self._gnss: tuple[int, dict] = (-1, {})   # (store.changes, telemetry.gnss_values) of ``gnss_values``
         self.vehicle = Vehicle(store)
         af = fleet.airframe
         self.vehicle.weight_n, self.vehicle.gravity_m_s2 = af.mass_kg * af.gravity_m_s2, af.gravity_m_s2
@@ -150,6 +152,12 @@ class Autopilot:
             self._home = (self.params.changes, telemetry.Home(get("SIM_HOME_LAT"), get("SIM_HOME_LON"),
                                                               get("SIM_HOME_ALT")))
         return self._home[1]
+
+    def gnss_values(self) -> dict:
+        """What GPS_RAW_INT reads of the sensor model (made again only after a parameter changed)."""
+        if self._gnss[0] != self.params.changes:
+            self._gnss = (self.params.changes, telemetry.gnss_values(self._row))
+        return self._gnss[1]
 
     @property
     def decode_errors(self) -> int:
@@ -484,7 +492,7 @@ class Autopilot:
     def _stream_context(self) -> telemetry.StreamContext:
         v = self.vehicle
         return telemetry.StreamContext(self.home, self._motor_max_rad_s, self._gravity_m_s2, v.armed, v.mode,
-                                       v.system_status, self._status_values())
+                                       v.system_status, {**self._status_values(), **self.gnss_values()})
 
     def _build(self, name: str) -> list:
         """Stream ``name``'s messages of the OUT row now (one asked by REQUEST_MESSAGE)."""
@@ -519,8 +527,10 @@ class Autopilot:
         self._rows, self._row_jobs = [], []
         v = self.vehicle
         asked = any(not STATUS_NAMES.isdisjoint(job.names) for _, job in jobs)
+        gnss = any(not GNSS_NAMES.isdisjoint(job.names) for _, job in jobs)
+        values = {**(self._status_values() if asked else {}), **(self.gnss_values() if gnss else {})}
         context = batch_encoder.RowContext(self.home, self._motor_max_rad_s, self._gravity_m_s2, v.armed, v.mode,
-                                           v.system_status, self._status_values() if asked else {})
+                                           v.system_status, values)
         return rows, jobs, context
 
     def _status_values(self) -> dict:

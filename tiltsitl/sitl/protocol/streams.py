@@ -25,18 +25,23 @@ DEFAULT_RATE_HZ: dict[str, float] = {
     "MISSION_CURRENT": STATUS_RATE_HZ,   # as PX4 streams it (MAVSDK follows the mission by it)
 }
 LINK_FAST = ("GLOBAL_POSITION_INT", "ATTITUDE")
+# What PX4 streams on a normal link (a ground station's) of the streams a headless log leaves out
+# (src/modules/mavlink/mavlink_main.cpp, configure_streams_to_default, MAVLINK_MODE_NORMAL); the others of
+# messages.PX4_STREAMS (HIL_STATE_QUATERNION, SCALED_IMU, ODOMETRY) when a client asks
+LINK_PX4_HZ = {"ALTITUDE": 1.0, "GPS_RAW_INT": 1.0, "VFR_HUD": 4.0}
 NAMES: tuple[str, ...] = tuple(DEFAULT_RATE_HZ)
 ID_OF: dict[str, int] = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in NAMES}
 NAME_OF: dict[int, str] = {i: name for name, i in ID_OF.items()}
 
 DATA_STREAMS: dict[int, tuple[str, ...]] = {
-    mavlink.MAV_DATA_STREAM_RAW_SENSORS: ("HIGHRES_IMU",),
+    mavlink.MAV_DATA_STREAM_RAW_SENSORS: ("HIGHRES_IMU", "SCALED_IMU"),
     mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS", "EXTENDED_SYS_STATE", "POSITION_TARGET_LOCAL_NED",
-                                              "ATTITUDE_TARGET", "MISSION_CURRENT"),
+                                              "ATTITUDE_TARGET", "MISSION_CURRENT", "GPS_RAW_INT"),
     mavlink.MAV_DATA_STREAM_RC_CHANNELS: ("SERVO_OUTPUT_RAW",),
     mavlink.MAV_DATA_STREAM_RAW_CONTROLLER: ("ACTUATOR_OUTPUT_STATUS",),
     mavlink.MAV_DATA_STREAM_POSITION: ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"),
     mavlink.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE", "ATTITUDE_QUATERNION"),
+    mavlink.MAV_DATA_STREAM_EXTRA2: ("VFR_HUD",),
     mavlink.MAV_DATA_STREAM_EXTRA3: ("SYSTEM_TIME", "DEBUG_VECT", "HOME_POSITION"),
 }
 DATA_STREAMS[mavlink.MAV_DATA_STREAM_ALL] = tuple(n for group in DATA_STREAMS.values() for n in group)
@@ -54,7 +59,7 @@ def link_rates_hz(speed: float) -> dict[str, float]:
     """Default rates of a network link at simulation speed ``speed``: DEFAULT_RATE_HZ with LINK_FAST at
     the fast rate and the HEARTBEAT at least once a wall-clock second (a slowed-down simulation must
     not lose its link)."""
-    rates = {**DEFAULT_RATE_HZ, **{name: telemetry.FAST_RATE_HZ for name in LINK_FAST}}
+    rates = {**DEFAULT_RATE_HZ, **{name: telemetry.FAST_RATE_HZ for name in LINK_FAST}, **LINK_PX4_HZ}
     rates["HEARTBEAT"] = max(rates["HEARTBEAT"], 1.0 / (HEARTBEAT_PERIOD_WALL_S * speed))
     return rates
 
