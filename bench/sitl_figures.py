@@ -53,6 +53,7 @@ TARGET_SETPOINTS_HZ = 2000.0
 TARGET_LATENCY_PERIODS = 2.0
 ECHO_INTERVAL_US = 1000
 ECHO_TIMEOUT_S = 1.0     # a setpoint whose echo has not come by then is lost
+BATCH_FLAG = "--batch-datagrams"   # several packets to a datagram (the default is PX4's one)
 
 
 def cpu_seconds(pid: int) -> float:
@@ -84,11 +85,11 @@ def _sustained(speed: float, achieved: float, telemetry_hz: float) -> bool:
 
 # --- speed ----------------------------------------------------------------------------------------
 
-def speed_trial(speed: float, window_s: float) -> tuple[float, float, float, dict | None]:
+def speed_trial(speed: float, window_s: float, *extra: str) -> tuple[float, float, float, dict | None]:
     """(achieved speed, LOCAL_POSITION_NED rate in vehicle time, cores used, the server's own closing
-    summary) of a server at ``speed``; the cores are the server's CPU seconds (/proc) per wall second
-    over the measuring window."""
-    with serve(speed) as srv:
+    summary) of a server at ``speed`` (``extra``: more ``serve`` arguments, e.g. ``--batch-datagrams``);
+    the cores are the server's CPU seconds (/proc) per wall second over the measuring window."""
+    with serve(speed, *extra) as srv:
         link = Link(srv)
         if not connect(link):
             raise RuntimeError(f"tiltsitl {' '.join(srv.args)} did not answer")
@@ -107,12 +108,12 @@ def speed_trial(speed: float, window_s: float) -> tuple[float, float, float, dic
     return (*_speed_and_rate(samples), cores, srv.summary())
 
 
-def highest_speed(ladder: list[float], window_s: float, bisections: int) -> tuple[float, list[dict]]:
+def highest_speed(ladder: list[float], window_s: float, bisections: int, *extra: str) -> tuple[float, list[dict]]:
     """The highest speed sustained: up the ladder to the first failure, then geometric bisection."""
     trials = []
 
     def ok(speed: float) -> bool:
-        achieved, rate, cores, summary = speed_trial(speed, window_s)
+        achieved, rate, cores, summary = speed_trial(speed, window_s, *extra)
         good = _sustained(speed, achieved, rate)
         trials.append({"speed": speed, "achieved": achieved, "telemetry_hz": rate, "cores": cores, "sustained": good,
                        "server": summary})
@@ -231,6 +232,9 @@ def all_figures(quick: bool) -> list[Measurement]:
         speed_ladder, speed_window, bisections = [1, 2, 5, 10, 20, 40, 80, 160, 320], 3.0, 3
         rate_ladder, rate_window, latency_n = [500, 1000, 2000, 4000, 8000, 16000, 32000], 3.0, 200
     speed, speed_trials = highest_speed(speed_ladder, speed_window, bisections)
+    # PX4's wire (one packet per datagram, the default) beside the opt-in batching it replaced
+    batched, batched_trials = (None, []) if quick else highest_speed(speed_ladder, speed_window, bisections,
+                                                                     BATCH_FLAG)
     x1_speed, x1_rate, x1_cores, x1_summary = speed_trial(1.0, speed_window)
     x1_trial = {"speed": 1.0, "achieved": x1_speed, "telemetry_hz": x1_rate, "cores": x1_cores, "server": x1_summary}
     fastest = max((t for t in speed_trials if t["achieved"] > 0), key=lambda t: t["achieved"], default=None)
@@ -251,6 +255,9 @@ def all_figures(quick: bool) -> list[Measurement]:
         Measurement("serve_max_speed", "serve: highest --speed sustained (50 Hz telemetry)", speed, "x",
                     [speed], TARGET_SPEED, AT_LEAST, "one trial per rung (asked: achieved, telemetry): " + speed_note,
                     speed_trials),
+        *([] if quick else [Measurement(
+            "serve_max_speed_batched", "serve --batch-datagrams: highest --speed sustained", batched, "x",
+            [batched], None, AT_LEAST, "the same ladder, several packets to a datagram", batched_trials)]),
         Measurement("serve_cores_x1", "serve: cores used by one vehicle at x1 (CPU time from /proc)", x1_cores,
                     "cores", [x1_cores], None, AT_MOST, f"achieved x{x1_speed:.3f}", [x1_trial]),
         Measurement("serve_cpu_per_sim_s", "serve: CPU seconds per simulated second, fastest trial", cpu_per_sim_s,

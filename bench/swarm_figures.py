@@ -46,6 +46,7 @@ from bench.sitl_client import (
     time_boot_ms,
 )
 from bench.sitl_figures import (
+    BATCH_FLAG,
     CONTROL_HZ,
     ECHO_INTERVAL_US,
     SUSTAIN_FRACTION,
@@ -110,12 +111,14 @@ def takeoff_requests() -> list[bytes]:
 
 
 def swarm_trial(count: int, speed: float, window_s: float, warmup_s: float = 1.0, processes: int = 1,
-                telemetry_hz: float | None = None, every_stream: bool = True, flying: bool = False) -> dict:
+                telemetry_hz: float | None = None, every_stream: bool = True, flying: bool = False,
+                extra: tuple[str, ...] = ()) -> dict:
     """``processes`` swarms of ``count`` each at ``speed`` (each on its own port range, as PX4 runs one
     process per vehicle), heard on their GCS ports for ``warmup_s`` + ``window_s`` of wall time once all
     have started. ``telemetry_hz``: the telemetry asked at that rate on each swarm's GCS port
     (``telemetry_requests``: every stream, or the fast ones only), the default rates otherwise; ``flying``:
-    every vehicle armed and taken off (``takeoff_requests``; warmup_s must cover the climb). Speed and
+    every vehicle armed and taken off (``takeoff_requests``; warmup_s must cover the climb); ``extra``: more
+    ``serve`` arguments (``--batch-datagrams``). Speed and
     telemetry rate are the slowest vehicle's; cores: the processes' CPU seconds together per wall second."""
     offsets = port_offsets(count, processes)
     socks = []
@@ -131,7 +134,7 @@ def swarm_trial(count: int, speed: float, window_s: float, warmup_s: float = 1.0
     lost, frames_in = 0, 0
     requests = telemetry_requests(telemetry_hz, every_stream) if telemetry_hz is not None else []
     requests += takeoff_requests() if flying else []
-    servers = [Sitl("--count", str(count), "--port-offset", str(off), "--speed", f"{speed:g}",
+    servers = [Sitl("--count", str(count), "--port-offset", str(off), "--speed", f"{speed:g}", *extra,
                     start_timeout_s=START_TIMEOUT_S * processes, stop_timeout_s=STOP_TIMEOUT_S) for off in offsets]
     try:
         with contextlib.ExitStack() as stack:
@@ -322,6 +325,9 @@ def all_figures(quick: bool) -> list[Measurement]:
     out = []
     for n in counts:
         out += _trial_figures(f"swarm_{n}", f"serve --count {n}", swarm_trial(n, 1.0, window))
+    if not quick:   # PX4's wire (one packet per datagram, the default) beside the opt-in batching, N = 100
+        out += _trial_figures("swarm_100_batched", "serve --count 100 --batch-datagrams",
+                              swarm_trial(100, 1.0, window, extra=(BATCH_FLAG,)))
     processes, each = fleet
     key, label = f"swarm_{processes * each}", f"{processes} x serve --count {each}, 10 Hz"
     kinds = [("", "fast streams", {"every_stream": False}),
