@@ -16,6 +16,8 @@ from tiltsitl.base.params import ROW
 from tiltsitl.mavlink import modes
 from tiltsitl.mavlink.wire import RESET_POSE_COMMAND
 from tiltsitl.plant import sensors
+from tiltsitl.sitl.protocol import streams
+from tiltsitl.telemetry import batch_encoder as be
 from tiltsitl.telemetry import messages as T
 
 G = 9.81            # the airframe's g
@@ -208,9 +210,41 @@ def test_set_message_interval_streams_ground_truth_at_the_rate_asked_by_the_vehi
 
 
 def test_the_headless_log_leaves_the_px4_streams_out_and_a_network_link_streams_what_px4_does():
-    from tiltsitl.sitl.protocol import streams
     assert all(T.DEFAULT_RATE_HZ[name] == 0.0 for name in T.PX4_STREAMS)
     link = streams.link_rates_hz(1.0)
     # PX4's MAVLINK_MODE_NORMAL (mavlink_main.cpp): ALTITUDE 1 Hz, GPS_RAW_INT 1 Hz, VFR_HUD 4 Hz
     assert (link["ALTITUDE"], link["GPS_RAW_INT"], link["VFR_HUD"]) == (1.0, 1.0, 4.0)
     assert link["HIL_STATE_QUATERNION"] == link["ODOMETRY"] == link["SCALED_IMU"] == 0.0
+
+
+def test_the_ground_holds_only_a_vehicle_pressed_into_it():
+    a = np.array([[0.3, -0.2, 2.0], [0.3, -0.2, -0.5], [0.3, -0.2, 2.0], [0.0, 0.0, 0.0]])
+    on_ground = np.array([1.0, 1.0, 0.0, 1.0])
+    held = T.held_acceleration_ned(a, on_ground)
+    np.testing.assert_array_equal(held[0], 0.0)    # pressed down: the contact cancels all of it
+    np.testing.assert_array_equal(held[1], a[1])   # pulled up: it lifts off with the free acceleration
+    np.testing.assert_array_equal(held[2], a[2])   # in the air: free
+    np.testing.assert_array_equal(held[3], 0.0)
+
+
+def test_a_swarms_gps_rows_each_carry_their_own_vehicles_sensor_draw():
+    """GPS_RAW_INT of rows of two vehicles framed in one pass (a swarm), each with its own sensor values:
+    each as its one-row message with those values, and the sensor-off vehicle at the truth."""
+    benches = [Bench(SIM_SENS_PRESET=2, SIM_SENS_SEED=3), Bench()]
+    for b in benches:
+        b.run(0.1)
+    rows = np.stack([b.fleet.out[0] for b in benches])
+    values = [b.autopilot.gnss_values() for b in benches]
+    assert values[0]["gnss_sigma_m"] > 0.0 == values[1]["gnss_sigma_m"]
+    context = be.RowContext.of_vehicles([be.RowContext(HOME, armed=False, custom_mode=0, system_status=0, values=v)
+                                         for v in values])
+    link = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    packed = be.pack(rows, [be.Job(link, k, ("GPS_RAW_INT",)) for k in range(2)], context)
+    ref = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    for k in range(2):
+        want = T.gps_raw_int(rows[k], round(rows[k][OUT.time_s] * 1e6), HOME, values[k]).pack(ref)
+        ref.seq += 1
+        assert packed.packets[k] == [want]
+    truth = T.gps_raw_int(rows[1], 0, HOME)
+    (got,) = mavlink.MAVLink(None).parse_buffer(packed.packets[1][0])
+    assert (got.lat, got.lon, got.alt) == (truth.lat, truth.lon, truth.alt)

@@ -342,9 +342,11 @@ def gnss_values(row) -> dict[str, float]:
     """``GNSS_VALUES`` of a vehicle's parameter row (``ROW``): its sensor model's per-step position noise
     (``sensors.sensors_of``; 0 with SIM_SENS_PRESET 0: the truth), seed, noise index and control rate."""
     index = int(row[ROW.noise_index])
-    sens = sensors.sensors_of(row, index)
-    return {"gnss_sigma_m": float(sens.pos_sigma) if sens.on else 0.0, "sens_seed": float(row[ROW.SIM_SENS_SEED]),
-            "noise_index": float(index), "ctl_rate_hz": float(row[ROW.CTL_RATE_HZ])}
+    # (sensors off: not even sensors_of, whose first call from Python compiles it)
+    on = int(row[ROW.SIM_SENS_PRESET]) != sensors.SENS_NONE
+    sigma = float(sensors.sensors_of(row, index).pos_sigma) if on else 0.0
+    return {"gnss_sigma_m": sigma, "sens_seed": float(row[ROW.SIM_SENS_SEED]), "noise_index": float(index),
+            "ctl_rate_hz": float(row[ROW.CTL_RATE_HZ])}
 
 
 def gnss_position_ned(rows, values: Mapping[str, object]) -> np.ndarray:
