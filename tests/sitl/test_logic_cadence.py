@@ -122,7 +122,10 @@ def test_a_swarm_behind_the_wall_clock_catches_up_in_one_cycle_but_not_past_the_
             assert s._next_logic.min() > t_out + swarm.TIME_EPS_S   # every logic due was run
         assert max(held) == 7 and min(held) >= 1
         boundaries = np.cumsum([1] + held)   # the steps after which a cycle ended
-        assert all((k * period + 1) in boundaries for k in range(1, int(boundaries[-1]) // period))
+        # every period, in one phase: the telemetry's grid, or the logic floor's from the arming when
+        # nobody listens (a link refused at once: one packet per datagram tells it within the first send)
+        last = int(boundaries[-1]) // period - 1
+        assert any(all((phase + k * period) in boundaries for k in range(1, last)) for phase in range(period))
     finally:
         s.close()
 

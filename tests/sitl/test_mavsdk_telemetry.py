@@ -85,7 +85,7 @@ async def check(tel: TelemetryAsync):
     assert abs(raw.horizontal_uncertainty_m - 0.9) < 1e-6 and abs(raw.vertical_uncertainty_m - 1.78) < 1e-6
     info = await first(tel.gps_info, lambda i: i.num_satellites > 0, 5.0, "gps_info")
     assert (info.num_satellites, info.fix_type) == (10, FixType.FIX_3D)
-    # VFR_HUD (4 Hz by default): the estimate's heading and altitude, at rest, disarmed
+    # VFR_HUD (5 Hz by default): the estimate's heading and altitude, at rest, disarmed
     hud = await first(tel.fixedwing_metrics, lambda h: h.absolute_altitude_m != 0.0, 5.0, "fixedwing_metrics")
     assert abs(hud.heading_deg - YAW_DEG) <= 1.0 and abs(hud.absolute_altitude_m - HOME.alt_m) < 0.5
     assert hud.throttle_percentage == 0.0 and abs(hud.groundspeed_m_s) < 0.2 and math.isnan(hud.airspeed_m_s)

@@ -212,8 +212,11 @@ def test_set_message_interval_streams_ground_truth_at_the_rate_asked_by_the_vehi
 def test_the_headless_log_leaves_the_px4_streams_out_and_a_network_link_streams_what_px4_does():
     assert all(T.DEFAULT_RATE_HZ[name] == 0.0 for name in T.PX4_STREAMS)
     link = streams.link_rates_hz(1.0)
-    # PX4's MAVLINK_MODE_NORMAL (mavlink_main.cpp): ALTITUDE 1 Hz, GPS_RAW_INT 1 Hz, VFR_HUD 4 Hz
-    assert (link["ALTITUDE"], link["GPS_RAW_INT"], link["VFR_HUD"]) == (1.0, 1.0, 4.0)
+    # PX4's MAVLINK_MODE_NORMAL (mavlink_main.cpp): ALTITUDE 1 Hz, GPS_RAW_INT 1 Hz, VFR_HUD 4 Hz (here 5 Hz:
+    # on the logic's 50 Hz grid, LOGIC_PERIOD_S)
+    assert (link["ALTITUDE"], link["GPS_RAW_INT"], link["VFR_HUD"]) == (1.0, 1.0, 5.0)
+    for name in streams.LINK_PX4_HZ:
+        assert (1.0 / link[name]) / streams.LOGIC_PERIOD_S == pytest.approx(round((1.0 / link[name]) / streams.LOGIC_PERIOD_S))
     assert link["HIL_STATE_QUATERNION"] == link["ODOMETRY"] == link["SCALED_IMU"] == 0.0
 
 

@@ -26,9 +26,11 @@ DEFAULT_RATE_HZ: dict[str, float] = {
 }
 LINK_FAST = ("GLOBAL_POSITION_INT", "ATTITUDE")
 # What PX4 streams on a normal link (a ground station's) of the streams a headless log leaves out
-# (src/modules/mavlink/mavlink_main.cpp, configure_streams_to_default, MAVLINK_MODE_NORMAL); the others of
-# messages.PX4_STREAMS (HIL_STATE_QUATERNION, SCALED_IMU, ODOMETRY) when a client asks
-LINK_PX4_HZ = {"ALTITUDE": 1.0, "GPS_RAW_INT": 1.0, "VFR_HUD": 4.0}
+# (src/modules/mavlink/mavlink_main.cpp, configure_streams_to_default, MAVLINK_MODE_NORMAL: ALTITUDE 1 Hz,
+# GPS_RAW_INT 1 Hz, VFR_HUD 4 Hz); the others of messages.PX4_STREAMS (HIL_STATE_QUATERNION, SCALED_IMU,
+# ODOMETRY) when a client asks. VFR_HUD at 5 Hz, not 4: a 4 Hz slot (0.25 s) falls off the logic's 50 Hz
+# grid, and every message due off it runs the vehicle's logic once more.
+LINK_PX4_HZ = {"ALTITUDE": 1.0, "GPS_RAW_INT": 1.0, "VFR_HUD": 5.0}
 NAMES: tuple[str, ...] = tuple(DEFAULT_RATE_HZ)
 ID_OF: dict[str, int] = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in NAMES}
 NAME_OF: dict[int, str] = {i: name for name, i in ID_OF.items()}
