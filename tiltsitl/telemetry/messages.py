@@ -44,7 +44,7 @@ ONE_G_M_S2 = 9.80665           # PX4's CONSTANTS_ONE_G (src/lib/geo/geo.h): the 
 INT16_MIN, INT16_MAX = -(1 << 15), (1 << 15) - 1
 # PX4 SITL's simulated GNSS receiver with a fix (src/modules/simulation/sensor_gps_sim/SensorGpsSim.cpp:
 # fix_type 3, eph 0.9 m, epv 1.78 m, hdop 0.7, vdop 1.1, s_variance 0.4 m/s, satellites SIM_GPS_USED,
-# default 10 in its module.yaml), as GPS_RAW_INT.hpp sends it: eph = hdop * 100, epv = vdop * 100,
+# default 10 in sensor_gps_sim/parameters.yaml), as src/modules/mavlink/streams/GPS_RAW_INT.hpp sends it: eph = hdop * 100, epv = vdop * 100,
 # h_acc = eph in mm, v_acc = epv in mm, vel_acc = s_variance in mm/s; no heading (yaw 0)
 GPS_FIX_TYPE = mavlink.GPS_FIX_TYPE_3D_FIX
 GPS_EPH, GPS_EPV = 70, 110
