@@ -316,7 +316,7 @@ def test_a_signed_swarm_signs_every_vehicles_packets(tmp_path):
     try:
         with Server("--count", "2", "--port-offset", str(off), "--signing-key", str(key_file)):
             deadline = time.monotonic() + 30
-            while len(data) < 40 and time.monotonic() < deadline:
+            while len(data) < 200 and time.monotonic() < deadline:   # 200 packets: one a datagram
                 try:
                     data.append(sock.recv(65536))
                 except socket.timeout:
