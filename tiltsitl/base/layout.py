@@ -96,7 +96,8 @@ OUT = layout("OUT",
     ("time_s", 1),
     ("pos_ned_m", 3),
     ("vel_ned_m_s", 3),
-    ("acc_ned_m_s2", 3),          # true acceleration (for HIGHRES_IMU), world
+    ("acc_ned_m_s2", 3),          # the free body's acceleration, world (the ground's reaction not in it:
+                                  # telemetry.messages.held_acceleration_ned adds it for the IMU messages)
     ("quat", 4),
     ("omega_frd_rad_s", 3),
     ("motor_rad_s", 4),           # actual motor speeds
