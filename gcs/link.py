@@ -52,7 +52,9 @@ PARAM_REFUSAL_GRACE_S = 0.1                           # after a refusal: time fo
 PARAM_ATTEMPTS = 3                                    # rounds of PARAM_REQUEST_READ for a parameter list
 POLL_SLICE_S = 0.05                                   # longest single wait inside a blocking call
 STATUSTEXT_KEPT = 50
-MAX_DATAGRAMS_PER_POLL = 64                           # a poll returns after this many (the caller's loop goes on)
+# a poll returns after this many (the caller's loop goes on); the vehicle sends one packet per datagram
+# (as PX4), so this is a poll's packets too: 2048 are some 2 simulated seconds of one vehicle's telemetry
+MAX_DATAGRAMS_PER_POLL = 2048
 RECEIVE_BUFFER_BYTES = 8 << 20                        # UDP socket buffer: room while we plot between runs
 # Messages the link decodes; every other packet is only logged (the flight's reader decodes it later),
 # which keeps a ground station in Python well ahead of a vehicle at 10x real time.
