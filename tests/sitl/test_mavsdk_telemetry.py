@@ -1,15 +1,18 @@
 """What MAVSDK's Telemetry plugin reads of the messages PX4 SITL streams or answers on request, from the
 real server: ground truth (``set_rate_ground_truth`` + ``ground_truth``: HIL_STATE_QUATERNION), raw_gps
 and gps_info (GPS_RAW_INT), fixedwing_metrics (VFR_HUD), imu (HIGHRES_IMU), scaled_imu (SCALED_IMU),
-altitude (ALTITUDE), odometry (ODOMETRY), with the sensor model and the estimator on. The vehicle is put
+altitude (ALTITUDE), odometry (ODOMETRY), with the sensor model and the estimator on; and MavlinkDirect
+gets ATTITUDE. The vehicle is put
 at rest 30 m north and 40 m east of home, facing east (the simulator's reset, from pymavlink), so every
 value has an independent fact to meet: the great-circle distance and bearing of that offset, the
 ground's reaction, the heading."""
 
 import asyncio
+import json
 import math
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.telemetry import FixType, TelemetryAsync
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Gcs, Server, free_udp_port
@@ -60,6 +63,7 @@ async def session(mavsdk_port: int, gcs_port: int):
                 system = await sdk.first_autopilot(timeout_s=15.0)
                 assert system is not None, srv.console()
                 await check(TelemetryAsync(system))
+                await attitude_through_mavlink_direct(MavlinkDirectAsync(system))
     finally:
         gcs.close()
 
@@ -107,5 +111,21 @@ async def check(tel: TelemetryAsync):
     assert abs(odo.q.w - math.cos(half)) < 0.02 and abs(odo.q.z - math.sin(half)) < 0.02
 
 
-def test_mavsdk_reads_ground_truth_gps_hud_imu_altitude_and_odometry_of_a_known_place():
+async def attitude_through_mavlink_direct(direct: MavlinkDirectAsync, count: int = 10):
+    """MAVSDK's MavlinkDirect (what ``mavlink_direct_receive`` reads) gets ATTITUDE with the reset's yaw.
+    (The MAVSDK of the issue's examples kept only the last 280 bytes of a datagram and saw none from a
+    batched one; this in-process MAVSDK 4.1 reads batched datagrams too, so here it is a check of the
+    message, and tests/sitl/test_datagrams.py is the check of the wire.)"""
+    got = []
+
+    async def collect():
+        async for m in direct.subscribe_message("ATTITUDE"):
+            got.append(json.loads(m.fields_json))
+            if len(got) == count:
+                return
+    await asyncio.wait_for(collect(), timeout=5.0)
+    assert all(abs(math.degrees(f["yaw"]) - YAW_DEG) < 1.0 for f in got), got[-1]
+
+
+def test_mavsdk_reads_ground_truth_gps_hud_imu_altitude_odometry_of_a_known_place_and_mavlink_direct_attitude():
     asyncio.run(asyncio.wait_for(session(free_udp_port(), free_udp_port()), timeout=60))
