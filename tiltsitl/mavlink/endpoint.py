@@ -10,9 +10,9 @@
 Both spellings are accepted: pymavlink's ``udpin:HOST:PORT`` and MAVSDK's ``udpin://HOST:PORT``.
 HOST defaults to 127.0.0.1: only this machine can reach the vehicle unless another host is named
 (``exposure_warning`` says what that lays open without signing).
-One MAVLink packet per datagram, as PX4 sends them (clients are written for that: the MavlinkDirect
-parser of MAVSDK-Python 3.x's mavsdk_server keeps only the last 280 bytes of a datagram, so a batched
-datagram loses all its packets but the last there). Batching several
+One MAVLink packet per datagram, as PX4 sends them (clients are written for that: MAVSDK releases
+before its LibmavReceiver was fixed, which MavlinkDirect reads through, kept only the last ~280 bytes of
+a datagram, one message, so a batched datagram lost all its packets but the last there). Batching several
 packets to a datagram, never one above MAX_DATAGRAM_BYTES, is an opt-in (``Endpoint(url, batch=True)``,
 ``tiltsitl serve --batch-datagrams``): fewer system calls, for clients that parse a whole datagram.
 """

@@ -104,8 +104,8 @@ def add_parser(subparsers) -> None:
                         "sign everything, drop what is not correctly signed")
     p.add_argument("--batch-datagrams", action="store_true",
                    help="pack several MAVLink packets into one UDP datagram (up to 1472 bytes; fewer system calls). "
-                        "Default: one packet per datagram, as PX4 sends them (MAVSDK-Python 3.x's MavlinkDirect "
-                        "reads only the last 280 bytes of a datagram)")
+                        "Default: one packet per datagram, as PX4 sends them (older MAVSDK releases' MavlinkDirect "
+                        "read only the last 280 bytes of a datagram)")
     p.add_argument("--count", type=int, metavar="N",
                    help="fly N vehicles in this one process (PX4's multi-vehicle ports: system 1+i sends to "
                         "14540+i, from i = 10 to 14549, and to 14550, and listens on 14580+i)")
