@@ -84,10 +84,12 @@ class MissionService:
                 self.ap.broadcast(msg)
 
     def _apply(self, out: Outcome) -> None:
-        for peer, msg in out.replies:
-            peer.send(msg)
+        # the reason before the answer (as PX4 logs a refusal before its MISSION_ACK): a client that stops
+        # reading at the ACK has read why, now that each packet is its own datagram
         for severity, text in out.texts:
             self.ap.statustext(severity, text)
+        for peer, msg in out.replies:
+            peer.send(msg)
         for mission_type in out.changed:
             self._plan_changed(mission_type)
 
