@@ -5,6 +5,7 @@ vehicle and its client (``Relay``, ``LossyRelay``: a bad radio)."""
 
 from __future__ import annotations
 
+import math
 import socket
 import subprocess
 import sys
@@ -197,6 +198,17 @@ def one_row_messages(name: str, row, home, motor_max_rad_s: float, armed=True, c
         "ODOMETRY": lambda: [T.odometry(row, us)],
         "ALTITUDE": lambda: [T.altitude(row, us, home)],
     }[name]()
+
+
+def great_circle(home, lat_deg: float, lon_deg: float) -> tuple[float, float]:
+    """(distance m, initial bearing deg) from ``home`` to a place, on the sphere of the flat-earth conversion
+    (haversine): an independent check of where telemetry puts a known offset."""
+    p1, p2 = math.radians(home.lat_deg), math.radians(lat_deg)
+    dl = math.radians(lon_deg - home.lon_deg)
+    h = math.sin((p2 - p1) / 2) ** 2 + math.cos(p1) * math.cos(p2) * math.sin(dl / 2) ** 2
+    bearing = math.atan2(math.sin(dl) * math.cos(p2),
+                         math.cos(p1) * math.sin(p2) - math.sin(p1) * math.cos(p2) * math.cos(dl))
+    return 2 * T.EARTH_RADIUS_M * math.asin(math.sqrt(h)), math.degrees(bearing)
 
 
 class Listener:

@@ -15,7 +15,7 @@ from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.telemetry import FixType, TelemetryAsync
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_support import Gcs, Server, free_udp_port
+from sitl_support import Gcs, Server, free_udp_port, great_circle
 
 from tiltsitl.mavlink.wire import RESET_POSE_COMMAND
 from tiltsitl.telemetry import messages as T
@@ -27,13 +27,9 @@ NORTH_M, EAST_M, YAW_DEG = 30.0, 40.0, 90.0
 G = 9.81
 
 
-def great_circle(lat_deg: float, lon_deg: float) -> tuple[float, float]:
-    """(distance m, bearing deg) from home on the sphere of the flat-earth conversion (haversine)."""
-    p1, p2 = math.radians(HOME.lat_deg), math.radians(lat_deg)
-    dl = math.radians(lon_deg - HOME.lon_deg)
-    h = math.sin((p2 - p1) / 2) ** 2 + math.cos(p1) * math.cos(p2) * math.sin(dl / 2) ** 2
-    bearing = math.atan2(math.sin(dl) * math.cos(p2), math.cos(p1) * math.sin(p2) - math.sin(p1) * math.cos(p2) * math.cos(dl))
-    return 2 * T.EARTH_RADIUS_M * math.asin(math.sqrt(h)), math.degrees(bearing)
+def known(x: float) -> bool:
+    """A value MAVSDK has had a message for: its defaults are 0 or NaN."""
+    return math.isfinite(x) and x != 0.0
 
 
 async def first(getter, ready, timeout_s: float, what: str):
@@ -69,7 +65,7 @@ async def session(mavsdk_port: int, gcs_port: int):
 
 
 def near_offset(lat_deg: float, lon_deg: float, tol_m: float) -> bool:
-    distance, bearing = great_circle(lat_deg, lon_deg)
+    distance, bearing = great_circle(HOME, lat_deg, lon_deg)
     return abs(distance - math.hypot(NORTH_M, EAST_M)) < tol_m and \
         abs(bearing - math.degrees(math.atan2(EAST_M, NORTH_M))) < math.degrees(tol_m / distance)
 
@@ -77,11 +73,22 @@ def near_offset(lat_deg: float, lon_deg: float, tol_m: float) -> bool:
 async def check(tel: TelemetryAsync):
     # ground truth: PX4 SITL answers the rate (it was UNSUPPORTED), then the TRUE place, exact to the degE7
     await tel.set_rate_ground_truth(10.0)
-    truth = await first(tel.ground_truth, lambda g: g.latitude_deg != 0.0 and near_offset(
+    truth = await first(tel.ground_truth, lambda g: known(g.latitude_deg) and near_offset(
         g.latitude_deg, g.longitude_deg, 0.02), 10.0, "the ground truth at the reset's place")
     assert abs(truth.absolute_altitude_m - HOME.alt_m) < 1e-3
+    # ODOMETRY: the estimate, in the local NED frame, at rest at the reset's place. (On the server it was
+    # once seen still converging there a second or more after the reset, 22 m short, which the Bench does
+    # not show: waited for, within 10 s, not hidden; the other estimate-based checks come after it.)
+    await tel.set_rate_odometry(10.0)
+    def settled(o) -> bool:
+        p, v = o.position_body, o.velocity_body
+        return known(p.x_m) and math.dist((p.x_m, p.y_m, p.z_m), (NORTH_M, EAST_M, 0.0)) < 0.2 and \
+            math.hypot(v.x_m_s, v.y_m_s, v.z_m_s) < 0.1
+    odo = await first(tel.odometry, settled, 10.0, "odometry at rest at the reset's place")
+    half = math.radians(YAW_DEG) / 2
+    assert abs(odo.q.w - math.cos(half)) < 0.02 and abs(odo.q.z - math.sin(half)) < 0.02
     # GPS_RAW_INT (1 Hz by default, as PX4's): the sensor model's GNSS draw, cm from the truth, PX4 SITL's fix
-    raw = await first(tel.raw_gps, lambda r: r.latitude_deg != 0.0, 5.0, "raw_gps")
+    raw = await first(tel.raw_gps, lambda r: known(r.latitude_deg), 5.0, "raw_gps")
     assert near_offset(raw.latitude_deg, raw.longitude_deg, 0.5) and abs(raw.absolute_altitude_m - HOME.alt_m) < 0.5
     assert (raw.latitude_deg, raw.longitude_deg, raw.absolute_altitude_m) != \
         (truth.latitude_deg, truth.longitude_deg, truth.absolute_altitude_m)   # the sensor's, not the truth
@@ -90,25 +97,19 @@ async def check(tel: TelemetryAsync):
     info = await first(tel.gps_info, lambda i: i.num_satellites > 0, 5.0, "gps_info")
     assert (info.num_satellites, info.fix_type) == (10, FixType.FIX_3D)
     # VFR_HUD (5 Hz by default): the estimate's heading and altitude, at rest, disarmed
-    hud = await first(tel.fixedwing_metrics, lambda h: h.absolute_altitude_m != 0.0, 5.0, "fixedwing_metrics")
+    hud = await first(tel.fixedwing_metrics, lambda h: known(h.absolute_altitude_m), 5.0, "fixedwing_metrics")
     assert abs(hud.heading_deg - YAW_DEG) <= 1.0 and abs(hud.absolute_altitude_m - HOME.alt_m) < 0.5
     assert hud.throttle_percentage == 0.0 and abs(hud.groundspeed_m_s) < 0.2 and math.isnan(hud.airspeed_m_s)
     # the accelerometers: the ground's reaction, -g down, in HIGHRES_IMU (m/s^2) and SCALED_IMU (mG)
-    imu = await first(tel.imu, lambda m: m.acceleration_frd.down_m_s2 != 0.0, 5.0, "imu")
+    imu = await first(tel.imu, lambda m: known(m.acceleration_frd.down_m_s2), 5.0, "imu")
     assert abs(imu.acceleration_frd.down_m_s2 + G) < 0.01
     await tel.set_rate_scaled_imu(10.0)
-    scaled = await first(tel.scaled_imu, lambda m: m.acceleration_frd.down_m_s2 != 0.0, 5.0, "scaled_imu")
+    scaled = await first(tel.scaled_imu, lambda m: known(m.acceleration_frd.down_m_s2), 5.0, "scaled_imu")
     assert abs(scaled.acceleration_frd.down_m_s2 + G) < 0.02
     # ALTITUDE: the estimate above sea level and above home
     await tel.set_rate_altitude(5.0)
-    alt = await first(tel.altitude, lambda a: not math.isnan(a.altitude_amsl_m), 5.0, "altitude")
+    alt = await first(tel.altitude, lambda a: known(a.altitude_amsl_m), 5.0, "altitude")
     assert abs(alt.altitude_amsl_m - HOME.alt_m) < 0.5 and abs(alt.altitude_relative_m) < 0.5
-    # ODOMETRY: the estimate, in the local NED frame
-    await tel.set_rate_odometry(10.0)
-    odo = await first(tel.odometry, lambda o: o.position_body.x_m != 0.0, 5.0, "odometry")
-    assert math.dist((odo.position_body.x_m, odo.position_body.y_m, odo.position_body.z_m), (NORTH_M, EAST_M, 0.0)) < 0.5
-    half = math.radians(YAW_DEG) / 2
-    assert abs(odo.q.w - math.cos(half)) < 0.02 and abs(odo.q.z - math.sin(half)) < 0.02
 
 
 async def attitude_through_mavlink_direct(direct: MavlinkDirectAsync, count: int = 10):

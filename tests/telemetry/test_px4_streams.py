@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_support import Bench, offboard_hover, position_target, velocity_target
+from sitl_support import Bench, great_circle, offboard_hover, position_target, velocity_target
 
 from tiltsitl.base.layout import OUT
 from tiltsitl.base.params import ROW
@@ -23,7 +23,6 @@ from tiltsitl.telemetry import messages as T
 G = 9.81            # the airframe's g
 G0 = 9.80665        # the g of a mG (PX4's CONSTANTS_ONE_G)
 HOME = T.Home()
-R_EARTH = T.EARTH_RADIUS_M
 
 
 def ask(b: Bench, name: str, rate_hz: float) -> None:
@@ -119,13 +118,9 @@ def test_ground_truth_gps_and_the_estimate_put_a_known_offset_where_the_geodesy_
     hil, gps, alt, odo, hud = (requested(b, name) for name in
                                ("HIL_STATE_QUATERNION", "GPS_RAW_INT", "ALTITUDE", "ODOMETRY", "VFR_HUD"))
     for m in (hil, gps):
-        lat, lon = m.lat * 1e-7, m.lon * 1e-7
         # the great circle from home (haversine, the same sphere): 50 m at a bearing of atan2(40, 30)
-        p1, p2, dl = math.radians(HOME.lat_deg), math.radians(lat), math.radians(lon - HOME.lon_deg)
-        h = math.sin((p2 - p1) / 2) ** 2 + math.cos(p1) * math.cos(p2) * math.sin(dl / 2) ** 2
-        assert 2 * R_EARTH * math.asin(math.sqrt(h)) == pytest.approx(50.0, abs=0.02)
-        bearing = math.degrees(math.atan2(math.sin(dl) * math.cos(p2),
-                                          math.cos(p1) * math.sin(p2) - math.sin(p1) * math.cos(p2) * math.cos(dl)))
+        distance, bearing = great_circle(HOME, m.lat * 1e-7, m.lon * 1e-7)
+        assert distance == pytest.approx(50.0, abs=0.02)
         assert bearing == pytest.approx(math.degrees(math.atan2(40.0, 30.0)), abs=0.01)
         assert m.alt == round(HOME.alt_m * 1e3)
     # PX4 SITL's receiver: a 3-D fix, its dilutions and accuracies, 10 satellites, at rest no speed
@@ -216,7 +211,8 @@ def test_the_headless_log_leaves_the_px4_streams_out_and_a_network_link_streams_
     # on the logic's 50 Hz grid, LOGIC_PERIOD_S)
     assert (link["ALTITUDE"], link["GPS_RAW_INT"], link["VFR_HUD"]) == (1.0, 1.0, 5.0)
     for name in streams.LINK_PX4_HZ:
-        assert (1.0 / link[name]) / streams.LOGIC_PERIOD_S == pytest.approx(round((1.0 / link[name]) / streams.LOGIC_PERIOD_S))
+        periods = (1.0 / link[name]) / streams.LOGIC_PERIOD_S
+        assert periods == pytest.approx(round(periods))
     assert link["HIL_STATE_QUATERNION"] == link["ODOMETRY"] == link["SCALED_IMU"] == 0.0
 
 
