@@ -15,7 +15,11 @@ Setpoint columns that are NaN (not tracked in the current mode) are sent as NaN 
 The streams built from OUT rows are ``STREAMS`` (name -> message class and fields), one table for the
 headless log (``tlog``) and the SITL (``stream_messages``); a headless run records them at
 ``DEFAULT_RATE_HZ``. DEBUG_VECT stands for the named vectors of ``DEBUG_VECTS`` (one message each per
-sample).
+sample). The messages PX4 SITL streams or answers on request (``PX4_STREAMS``: HIL_STATE_QUATERNION,
+GPS_RAW_INT, SCALED_IMU, VFR_HUD, ODOMETRY, ALTITUDE) are built as PX4's ``mavlink/streams/*.hpp`` build
+them, each from PX4's source of the value (the truth, the sensor model, the IMU, the estimate); a
+headless log leaves them out. The accelerometer's messages take the ground's reaction into the
+acceleration (``held_acceleration_ned``).
 """
 
 from __future__ import annotations
