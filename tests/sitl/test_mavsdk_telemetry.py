@@ -76,9 +76,9 @@ async def check(tel: TelemetryAsync):
     truth = await first(tel.ground_truth, lambda g: known(g.latitude_deg) and near_offset(
         g.latitude_deg, g.longitude_deg, 0.02), 10.0, "the ground truth at the reset's place")
     assert abs(truth.absolute_altitude_m - HOME.alt_m) < 1e-3
-    # ODOMETRY: the estimate, in the local NED frame, at rest at the reset's place. (On the server it was
-    # once seen still converging there a second or more after the reset, 22 m short, which the Bench does
-    # not show: waited for, within 10 s, not hidden; the other estimate-based checks come after it.)
+    # ODOMETRY: the estimate, in the local NED frame, at rest at the reset's place (a reset this soon after
+    # the start once left it 22 m short, by the fixes of before it: tests/sitl/test_reset.py), before the
+    # other checks of the estimate
     await tel.set_rate_odometry(10.0)
     def settled(o) -> bool:
         p, v = o.position_body, o.velocity_body

@@ -8,7 +8,7 @@ from sitl_support import Bench
 
 from tiltsitl import core
 from tiltsitl.base import math3d as m3
-from tiltsitl.base.layout import CTRL
+from tiltsitl.base.layout import CTRL, OUT
 from tiltsitl.mavlink.wire import RESET_POSE_COMMAND
 
 
@@ -36,3 +36,19 @@ def test_reset_refuses_a_pose_underground():
     ack, _ = b.command(RESET_POSE_COMMAND, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
     assert ack.result == mavlink.MAV_RESULT_DENIED
     assert any("Reset denied" in t for t in b.texts())
+
+
+def test_a_reset_soon_after_the_start_keeps_the_estimate_at_the_new_pose_with_delayed_sensors():
+    """With the GNSS preset's 110 ms measurement delay, a reset 20 ms after the start: the fixes taken before
+    it (at the old place, 50 m away) are never used, so the estimate stays at the new pose (it was pulled
+    7.5 m back when the reset left the estimate's step at the start's)."""
+    b = Bench(SIM_SENS_PRESET=2)
+    b.run(0.02)
+    ack, _ = b.command(RESET_POSE_COMMAND, 30.0, 40.0, 0.0, 0.0, 0.0, 90.0)
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    worst = 0.0
+    for _ in range(50):   # 0.5 s: past the delay and its replays
+        b.run(0.01)
+        est = b.fleet.out[0][OUT["est_pos_ned_m"]]
+        worst = max(worst, float(np.linalg.norm(est - [30.0, 40.0, 0.0])))
+    assert worst < 0.05   # the sensor noise's share only

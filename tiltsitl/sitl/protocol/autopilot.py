@@ -19,7 +19,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl import core
 from tiltsitl.base import math3d as m3
-from tiltsitl.base.layout import OUT, STATE
+from tiltsitl.base.layout import CTRL, OUT, STATE
 from tiltsitl.base.params import ROW
 from tiltsitl.mavlink import checks, modes
 from tiltsitl.mavlink.checks import is_whole
@@ -314,6 +314,9 @@ class Autopilot:
             return mavlink.MAV_RESULT_DENIED, []
         quat = m3.quat_from_euler(*(math.radians(a) for a in v[3:6]))
         self.fleet.x[0], self.fleet.c[0] = core.initial_state(tuple(v[:3]), quat)
+        # the estimate is for the step about to run (initial_state's is step 0, the start's): else a reset
+        # within the sensor model's delay of the start is corrected by the fixes taken before it
+        self.fleet.c[0][CTRL.est_step] = round(self.time_s * self._row[ROW.CTL_RATE_HZ])
         self._row[ROW.dist_t0_s] = self.time_s
         x = self.fleet.x[0]
         for name in ("pos_ned_m", "vel_ned_m_s", "quat", "omega_frd_rad_s"):  # telemetry shows the new pose at once
