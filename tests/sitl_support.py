@@ -5,6 +5,7 @@ vehicle and its client (``Relay``, ``LossyRelay``: a bad radio)."""
 
 from __future__ import annotations
 
+import math
 import socket
 import subprocess
 import sys
@@ -190,7 +191,24 @@ def one_row_messages(name: str, row, home, motor_max_rad_s: float, armed=True, c
         "ACTUATOR_OUTPUT_STATUS": lambda: [T.actuator_output_status(row, us)],
         "SERVO_OUTPUT_RAW": lambda: [T.servo_output_raw(row, us, motor_max_rad_s)],
         "DEBUG_VECT": lambda: T.debug_vects(row, us),
+        "HIL_STATE_QUATERNION": lambda: [T.hil_state_quaternion(row, us, home)],
+        "GPS_RAW_INT": lambda: [T.gps_raw_int(row, us, home)],
+        "SCALED_IMU": lambda: [T.scaled_imu(row, ms)],
+        "VFR_HUD": lambda: [T.vfr_hud(row, home, armed, motor_max_rad_s)],
+        "ODOMETRY": lambda: [T.odometry(row, us)],
+        "ALTITUDE": lambda: [T.altitude(row, us, home)],
     }[name]()
+
+
+def great_circle(home, lat_deg: float, lon_deg: float) -> tuple[float, float]:
+    """(distance m, initial bearing deg) from ``home`` to a place, on the sphere of the flat-earth conversion
+    (haversine): an independent check of where telemetry puts a known offset."""
+    p1, p2 = math.radians(home.lat_deg), math.radians(lat_deg)
+    dl = math.radians(lon_deg - home.lon_deg)
+    h = math.sin((p2 - p1) / 2) ** 2 + math.cos(p1) * math.cos(p2) * math.sin(dl / 2) ** 2
+    bearing = math.atan2(math.sin(dl) * math.cos(p2),
+                         math.cos(p1) * math.sin(p2) - math.sin(p1) * math.cos(p2) * math.cos(dl))
+    return 2 * T.EARTH_RADIUS_M * math.asin(math.sqrt(h)), math.degrees(bearing)
 
 
 class Listener:

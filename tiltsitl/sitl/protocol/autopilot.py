@@ -19,7 +19,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl import core
 from tiltsitl.base import math3d as m3
-from tiltsitl.base.layout import OUT, STATE
+from tiltsitl.base.layout import CTRL, OUT, STATE
 from tiltsitl.base.params import ROW
 from tiltsitl.mavlink import checks, modes
 from tiltsitl.mavlink.checks import is_whole
@@ -57,6 +57,7 @@ Reply = tuple[int, list]              # (MAV_RESULT, messages to send after the 
 BATCHED = messages.BATCHED_STREAMS   # the streams framed in one pass with the OUT rows (batch_encoder)
 STATUS_NAMES = frozenset(messages.STATUS_STREAMS)
 PAYLOAD_NAMES = frozenset({"ACTUATOR_OUTPUT_STATUS", "SERVO_OUTPUT_RAW"})   # they read payload.values()
+GNSS_NAMES = frozenset({"GPS_RAW_INT"})   # the streams that read the sensor model (telemetry.gnss_values)
 
 
 class Autopilot:
@@ -68,6 +69,7 @@ class Autopilot:
         self.fleet = fleet
         self.params = store
         self._home: tuple[int, telemetry.Home | None] = (-1, None)   # (store.changes, home) of ``home``
+        self._gnss: tuple[int, dict] = (-1, {})   # (store.changes, telemetry.gnss_values) of ``gnss_values``
         self.vehicle = Vehicle(store)
         af = fleet.airframe
         self.vehicle.weight_n, self.vehicle.gravity_m_s2 = af.mass_kg * af.gravity_m_s2, af.gravity_m_s2
@@ -162,6 +164,12 @@ class Autopilot:
             self._home = (self.params.changes, telemetry.Home(get("SIM_HOME_LAT"), get("SIM_HOME_LON"),
                                                               get("SIM_HOME_ALT")))
         return self._home[1]
+
+    def gnss_values(self) -> dict:
+        """What GPS_RAW_INT reads of the sensor model (made again only after a parameter changed)."""
+        if self._gnss[0] != self.params.changes:
+            self._gnss = (self.params.changes, telemetry.gnss_values(self._row))
+        return self._gnss[1]
 
     @property
     def decode_errors(self) -> int:
@@ -331,6 +339,9 @@ class Autopilot:
             return mavlink.MAV_RESULT_DENIED, []
         quat = m3.quat_from_euler(*(math.radians(a) for a in v[3:6]))
         self.fleet.x[0], self.fleet.c[0] = core.initial_state(tuple(v[:3]), quat)
+        # the estimate is for the step about to run (initial_state's is step 0, the start's): else a reset
+        # within the sensor model's delay of the start is corrected by the fixes taken before it
+        self.fleet.c[0][CTRL.est_step] = round(self.time_s * self._row[ROW.CTL_RATE_HZ])
         self._row[ROW.dist_t0_s] = self.time_s
         x = self.fleet.x[0]
         for name in ("pos_ned_m", "vel_ned_m_s", "quat", "omega_frd_rad_s"):  # telemetry shows the new pose at once
@@ -513,7 +524,7 @@ class Autopilot:
     def _stream_context(self) -> telemetry.StreamContext:
         v = self.vehicle
         return telemetry.StreamContext(self.home, self._motor_max_rad_s, self._gravity_m_s2, v.armed, v.mode,
-                                       v.system_status, self._status_values())
+                                       v.system_status, {**self._status_values(), **self.gnss_values()})
 
     def _build(self, name: str) -> list:
         """Stream ``name``'s messages of the OUT row now (one asked by REQUEST_MESSAGE)."""
@@ -549,7 +560,9 @@ class Autopilot:
         v = self.vehicle
         asked = any(not STATUS_NAMES.isdisjoint(job.names) for _, job in jobs)
         payload = any(not PAYLOAD_NAMES.isdisjoint(job.names) for _, job in jobs)
-        values = self._status_values() if asked else self.payload.values() if payload else {}
+        gnss = any(not GNSS_NAMES.isdisjoint(job.names) for _, job in jobs)
+        values = {**(self._status_values() if asked else self.payload.values() if payload else {}),
+                  **(self.gnss_values() if gnss else {})}
         context = batch_encoder.RowContext(self.home, self._motor_max_rad_s, self._gravity_m_s2, v.armed, v.mode,
                                            v.system_status, values)
         return rows, jobs, context
