@@ -36,6 +36,9 @@ from tiltsitl.mavlink.wire import (
     V1_MAGIC,
     V2_HEADER_BYTES,
     V2_MAGIC,
+    is_parameter,
+    param_set,
+    param_value_of,
     refused_param,
     statustext_text,
 )
@@ -161,7 +164,8 @@ def update(state: VehicleState, msg, wall_s: float) -> None:
     elif kind == "EXTENDED_SYS_STATE":
         state.landed_state = int(msg.landed_state)
     elif kind == "PARAM_VALUE":
-        state.params[statustext_text(msg.param_id)] = float(msg.param_value)
+        if is_parameter(msg):   # not the _HASH_CHECK that starts a list
+            state.params[statustext_text(msg.param_id)] = param_value_of(msg)
     elif kind == "STATUSTEXT":
         text, chunk_id = statustext_text(msg.text), int(getattr(msg, "id", 0))
         if chunk_id and chunk_id == state.statustext_chunk_id and state.statustexts:
@@ -429,7 +433,7 @@ class Link:
         count: list[int | None] = [None]
 
         def note(msg) -> None:
-            if msg.get_type() == "PARAM_VALUE":
+            if msg.get_type() == "PARAM_VALUE" and is_parameter(msg):
                 seen.add(int(msg.param_index))
                 count[0] = int(msg.param_count)
 
@@ -466,14 +470,13 @@ class Link:
         end = self.clock() + deadline_s
         sent = 0
         while self.clock() < end:
-            self.send(mavlink.MAVLink_param_set_message(self._target_system(), self.state.component_id,
-                                                        name.encode("ascii"), value, mavlink.MAV_PARAM_TYPE_REAL32))
+            self.send(param_set(self._target_system(), self.state.component_id, name, value))
             sent += 1
             resend = min(end, self.clock() + timeout_s)
             while self.clock() < resend:
                 for msg in self.poll(0.002 if on_poll else POLL_SLICE_S / 5):
                     if msg.get_type() == "PARAM_VALUE" and statustext_text(msg.param_id) == name:
-                        echoed = float(msg.param_value)
+                        echoed = param_value_of(msg)
                         if echoed == float32(value):
                             return echoed
                         raise ParamRefused(name, value, echoed, self._refusal(texts_before))

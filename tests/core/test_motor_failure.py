@@ -17,14 +17,14 @@ from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Bench
 
 from tiltsitl.base.layout import OUT
-from tiltsitl.mavlink import modes
+from tiltsitl.mavlink import modes, wire
 from tiltsitl.sitl.flight.actuators import MOTOR_REPORT_S, tracking_errors
 
 MOTOR_OUTPUTS = mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
 
 
 def param_set(name, value):
-    return mavlink.MAVLink_param_set_message(1, 1, name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32)
+    return wire.param_set(1, 1, name, value)   # SIM_MOT_FAIL is INT32, bytewise
 
 
 def hovering(**params):

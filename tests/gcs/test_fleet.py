@@ -25,7 +25,7 @@ from tiltsitl.analysis.flightlog import FlightData
 from tiltsitl.base.exitcodes import EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 from tiltsitl.base import airframe
 from tiltsitl.base.math3d import quat_from_euler
-from tiltsitl.mavlink.wire import statustext_text
+from tiltsitl.mavlink.wire import param_value_of, statustext_text
 from tiltsitl.reference import mission as mission_mod
 from tiltsitl.sitl import swarm
 from tiltsitl.telemetry import messages as T
@@ -161,7 +161,7 @@ def read_param(off: int, sysid: int, name: str, timeout_s: float = 10.0) -> floa
             c.mav.param_request_read_send(sysid, 1, name.encode(), -1)
             m = c.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.5)
             if m is not None and statustext_text(m.param_id) == name and m.get_srcSystem() == sysid:
-                return float(m.param_value)
+                return param_value_of(m)
         raise AssertionError(f"vehicle {sysid} did not answer PARAM_REQUEST_READ {name}")
     finally:
         c.close()

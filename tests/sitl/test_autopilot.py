@@ -2,13 +2,15 @@
 telemetry rates, the PARAM protocol and hostile input."""
 
 import math
+import struct
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Bench
 
 from tiltsitl.base.layout import OUT, STATE
-from tiltsitl.base.params import PARAMS, ROW
+from tiltsitl.base.params import BY_NAME, PARAMS, ROW
+from tiltsitl.mavlink import wire
 from tiltsitl.mavlink.framing import Parser
 from tiltsitl.sitl.protocol import replies as messages
 from tiltsitl.telemetry import messages as telemetry
@@ -161,17 +163,81 @@ def test_empty_mission_list():
 # --- parameters --------------------------------------------------------------------------------------
 
 def param_set(bench, name, value):
-    return bench.send(mavlink.MAVLink_param_set_message(1, 1, name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32))
+    return bench.send(wire.param_set(1, 1, name, value))
 
 
-def test_param_list_has_every_registry_parameter_with_index_and_count():
-    values = Bench().send(mavlink.MAVLink_param_request_list_message(1, 1))
+def test_param_list_has_every_registry_parameter_with_index_count_and_px4_type():
+    hash_check, *values = Bench().send(mavlink.MAVLink_param_request_list_message(1, 1))
+    assert (hash_check.param_id, hash_check.param_index) == ("_HASH_CHECK", 0xFFFF)   # first, as PX4; its -1
     assert [v.param_id for v in values] == [p.name for p in PARAMS]
     assert [v.param_index for v in values] == list(range(len(PARAMS)))
     assert {v.param_count for v in values} == {len(PARAMS)}
-    assert {v.param_type for v in values} == {mavlink.MAV_PARAM_TYPE_REAL32}
-    by_name = {v.param_id: v.param_value for v in values}
-    assert by_name["VEL_KD_X"] == pytest.approx(0.8) and by_name["COM_OF_LOSS_T"] == 1.0
+    assert [v.param_type for v in values] == [mavlink.MAV_PARAM_TYPE_INT32 if p.integer else mavlink.MAV_PARAM_TYPE_REAL32
+                                              for p in PARAMS]
+    by_name = {v.param_id: v for v in values}
+    assert by_name["VEL_KD_X"].param_value == pytest.approx(0.8) and by_name["COM_OF_LOSS_T"].param_value == 1.0
+    # an INT32 is its 4 bytes in the float field (PX4: memcpy), not the number converted to a float
+    gf_action = struct.pack("<f", by_name["GF_ACTION"].param_value)
+    assert struct.unpack("<i", gf_action) == (int(BY_NAME["GF_ACTION"].default),)
+    assert struct.unpack("<i", struct.pack("<f", by_name["CAL_ACC0_ID"].param_value)) == (1310988,)
+
+
+def px4_crc32(data: bytes, crc: int) -> int:
+    """PX4's crc32part written out bit by bit (the reflected polynomial 0xEDB88320, no inversions)."""
+    for byte in data:
+        crc ^= byte
+        for _ in range(8):
+            crc = (crc >> 1) ^ (0xEDB88320 if crc & 1 else 0)
+    return crc
+
+
+def test_hash_check_is_px4s_crc_of_every_name_and_value_and_follows_a_change():
+    b = Bench()
+    hash_check, *values = b.send(mavlink.MAVLink_param_request_list_message(1, 1))
+    expected = 0
+    for v in values:   # over the bytes as they travelled
+        expected = px4_crc32(struct.pack("<f", v.param_value), px4_crc32(v.param_id.encode(), expected))
+    assert hash_check.param_type == mavlink.MAV_PARAM_TYPE_UINT32
+    assert struct.unpack("<I", struct.pack("<f", hash_check.param_value)) == (expected,)
+    (read,) = b.send(mavlink.MAVLink_param_request_read_message(1, 1, b"_HASH_CHECK", -1))
+    assert struct.pack("<f", read.param_value) == struct.pack("<f", hash_check.param_value)
+    param_set(b, "MPC_LAND_SPEED", 0.8)
+    (changed,) = b.send(mavlink.MAVLink_param_request_read_message(1, 1, b"_HASH_CHECK", -1))
+    assert struct.pack("<f", changed.param_value) != struct.pack("<f", hash_check.param_value)
+    assert b.send(mavlink.MAVLink_param_set_message(1, 1, b"_HASH_CHECK", 0.0, mavlink.MAV_PARAM_TYPE_UINT32)) == []
+
+
+@pytest.mark.parametrize("value", [3, 1, 0])
+def test_an_int32_param_set_is_read_bytewise_and_echoed_so(value):
+    """MAVSDK's COM_OBL_RC_ACT = 3 arrives as the float 4.2e-45; read bytewise it is 3."""
+    b = Bench()
+    field = struct.unpack("<f", struct.pack("<i", value))[0]
+    replies = b.send(mavlink.MAVLink_param_set_message(1, 1, b"NAV_DLL_ACT", field, mavlink.MAV_PARAM_TYPE_INT32))
+    (v,) = [m for m in replies if m.get_type() == "PARAM_VALUE"]
+    assert v.param_type == mavlink.MAV_PARAM_TYPE_INT32 and struct.pack("<f", v.param_value) == struct.pack("<i", value)
+    assert b.store.get("NAV_DLL_ACT") == value
+
+
+def test_a_param_set_of_the_wrong_type_changes_nothing_and_gets_no_param_value_as_in_px4():
+    b = Bench()
+    as_float = b.send(mavlink.MAVLink_param_set_message(1, 1, b"NAV_DLL_ACT", 2.0, mavlink.MAV_PARAM_TYPE_REAL32))
+    as_int = b.send(mavlink.MAVLink_param_set_message(1, 1, b"MPC_LAND_SPEED", 2.0, mavlink.MAV_PARAM_TYPE_INT32))
+    assert "PARAM_VALUE" not in types(as_float + as_int)
+    assert b.store.get("NAV_DLL_ACT") == 0 and b.store.get("MPC_LAND_SPEED") == pytest.approx(0.7)
+    assert any("NAV_DLL_ACT: type mismatch: sent as REAL32, the parameter is INT32" in t for t in b.texts())
+    assert any("MPC_LAND_SPEED: type mismatch: sent as INT32, the parameter is REAL32" in t for t in b.texts())
+
+
+def test_mpc_xy_p_is_the_horizontal_position_gain():
+    b = Bench()
+    (v,) = param_set(b, "MPC_XY_P", 1.5)
+    assert v.param_value == 1.5
+    assert b.fleet.row[0, ROW["POS_K_X"].start] == 1.5 and b.fleet.row[0, ROW["POS_K_Y"].start] == 1.5
+    assert b.fleet.row[0, ROW["POS_K_Z"].start] == 2.0
+    param_set(b, "POS_K_X", 1.2)
+    (read,) = b.send(mavlink.MAVLink_param_request_read_message(1, 1, b"MPC_XY_P", -1))
+    assert read.param_value == pytest.approx(1.2)
+    assert Bench(MPC_XY_P=0.9).fleet.row[0, ROW["POS_K_Y"].start] == 0.9     # a mission's [params] too
 
 
 def test_param_read_by_name_and_by_index():
@@ -193,15 +259,15 @@ def test_param_set_writes_the_core_row_and_answers_param_value():
 
 @pytest.mark.parametrize("name, value, why", [
     ("POS_K_X", 99.0, "out of range"),
-    ("SIM_PHYS_MULT", 2.5, "whole number"),
+    ("SIM_PHYS_MULT", 60, "out of range"),   # INT32: a fraction cannot be sent
     ("CTL_RATE_HZ", 50.0, "unstable"),
 ])
 def test_param_set_refusals_keep_the_value_and_say_why(name, value, why):
     b = Bench()
     before = b.store.get(name)
-    replies = b.send(mavlink.MAVLink_param_set_message(1, 1, name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32))
+    replies = param_set(b, name, value)
     (v,) = [m for m in replies if m.get_type() == "PARAM_VALUE"]
-    assert v.param_value == pytest.approx(before) and b.store.get(name) == before
+    assert wire.param_value_of(v) == pytest.approx(before) and b.store.get(name) == before
     assert any(why in t for t in b.texts()), b.texts()
 
 
@@ -210,8 +276,15 @@ def test_unknown_parameter_is_refused_with_a_hint():
     replies = param_set(b, "POS_KX", 1.0)
     assert "PARAM_VALUE" not in types(replies)
     assert any("unknown parameter" in t and "POS_K_X" in t for t in b.texts())
-    b.send(mavlink.MAVLink_param_request_read_message(1, 1, b"NOPE", -1))
-    assert any("unknown parameter 'NOPE'" in t for t in b.texts())
+    (error,) = [m for m in replies if m.get_type() == "PARAM_ERROR"]   # PX4's answer (send_error)
+    assert (error.param_id, error.error) == ("POS_KX", mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST)
+    (read_error,) = [m for m in b.send(mavlink.MAVLink_param_request_read_message(1, 1, b"EKF2_GPS_DELAY", -1))
+                     if m.get_type() == "PARAM_ERROR"]   # PX4's internals are not faked
+    assert (read_error.param_id, read_error.error) == ("EKF2_GPS_DELAY", mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST)
+    assert any("unknown parameter 'EKF2_GPS_DELAY'" in t for t in b.texts())
+    (index_error,) = [m for m in b.send(mavlink.MAVLink_param_request_read_message(1, 1, b"", len(PARAMS)))
+                      if m.get_type() == "PARAM_ERROR"]
+    assert (index_error.param_index, index_error.error) == (len(PARAMS), mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST)
 
 
 def test_a_gain_change_takes_effect_at_the_next_step():

@@ -10,7 +10,7 @@ from sitl_support import Bench, offboard_hover, position_target, velocity_target
 
 from tiltsitl.base.layout import POS_MODE_POSITION, POS_MODE_VELOCITY, STATE
 from tiltsitl.base.params import BY_NAME, ParamError
-from tiltsitl.mavlink import modes
+from tiltsitl.mavlink import modes, wire
 from tiltsitl.mavlink.wire import RESET_POSE_COMMAND
 from tiltsitl.sitl.flight import geofence
 from tiltsitl.sitl.flight.geofence import Fence
@@ -107,7 +107,7 @@ def test_a_setpoint_beyond_the_fence_is_refused_on_the_vehicle_and_accepted_with
     assert b.vehicle.position_target is before
     assert any("SET_POSITION_TARGET_LOCAL_NED rejected: x, y 4.0 m from home, beyond GF_MAX_HOR_DIST 3 m" in t
                for t in b.texts())
-    b.send(mavlink.MAVLink_param_set_message(1, 1, b"GF_ACTION", 0, mavlink.MAV_PARAM_TYPE_REAL32))
+    b.send(wire.param_set(1, 1, "GF_ACTION", 0))
     b.send(position_target(4.0, 0.0, -1.0))
     assert b.vehicle.position_target.pos_ned_m == (4.0, 0.0, -1.0)
 

@@ -15,6 +15,7 @@ from sitl_support import Gcs, Server, free_udp_port
 from tiltsitl.base.math3d import attitude_error_rad, quat_from_euler
 from tiltsitl.base.params import PARAMS
 from tiltsitl.mavlink import modes
+from tiltsitl.mavlink.wire import HASH_CHECK, HASH_CHECK_INDEX
 from tiltsitl.sitl import server
 
 SPEED = "4"                 # the sim runs 4x faster than the wall clock
@@ -110,10 +111,11 @@ def test_position_and_attitude_are_tracked_independently_and_a_gain_takes_effect
     gcs.mav.param_request_list_send(1, 1)
     values = {}
     deadline = time.monotonic() + WAIT_S
-    while len(values) < len(PARAMS):
+    while len(values) < len(PARAMS) + 1:   # and the _HASH_CHECK that PX4 sends first
         assert time.monotonic() < deadline, f"{len(values)} of {len(PARAMS)} parameters within {WAIT_S} s"
         v = gcs.wait("PARAM_VALUE", each=stream)
         values[v.param_index] = v
+    assert values.pop(HASH_CHECK_INDEX).param_id == HASH_CHECK
     assert [values[i].param_id for i in range(len(PARAMS))] == [p.name for p in PARAMS]
     assert {v.param_count for v in values.values()} == {len(PARAMS)}
     gcs.mav.param_set_send(1, 1, b"POS_K_Z", 0.5, mavlink.MAV_PARAM_TYPE_REAL32)

@@ -22,7 +22,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.base.layout import OUT
 from tiltsitl.base.math3d import quat_from_euler
-from tiltsitl.mavlink.wire import POS_IGNORE, RATE_IGNORE, VEL_IGNORE, statustext_text
+from tiltsitl.mavlink.wire import POS_IGNORE, RATE_IGNORE, VEL_IGNORE, is_parameter, param_value_of, statustext_text
 from tiltsitl.telemetry import tlog
 from tiltsitl.telemetry.messages import DEBUG_VECTS
 
@@ -203,8 +203,8 @@ def vehicles(path: str | Path, component_id: int = mavlink.MAV_COMP_ID_AUTOPILOT
         kind, sysid = msg.get_type(), msg.get_srcSystem()
         if kind == "LOCAL_POSITION_NED":
             found.setdefault(sysid, {})
-        elif kind == "PARAM_VALUE":
-            params.setdefault(sysid, {})[statustext_text(msg.param_id)] = float(msg.param_value)
+        elif kind == "PARAM_VALUE" and is_parameter(msg):
+            params.setdefault(sysid, {})[statustext_text(msg.param_id)] = param_value_of(msg)
     return {k: params.get(k, {}) for k in sorted(found)}
 
 

@@ -216,6 +216,54 @@ PARAMS: tuple[Param, ...] = tuple(
         Param("SIM_HOME_ALT", 488.0, -500.0, 9000.0, "m", "home altitude above mean sea level", in_row=False),
         # --- PX4 parameters of the parameter protocol and QGroundControl (RTL_TYPE, CAL_*, SENS_*, SYS_*...) ---
         #
+        # PX4's INT32 parameters are integer=True (INT32 on the wire). Defaults, ranges and units are PX4's
+        # (src/modules/navigator/rtl_params.c, commander/commander_params.c, mc_pos_control/
+        # multicopter_position_control_params.c, sensors/sensor_params*.c and module.yaml,
+        # lib/systemlib/system_params.c); the calibration values are those PX4 SITL starts with
+        # (ROMFS/px4fmu_common/init.d-posix/rcS: a calibrated vehicle to QGroundControl).
+        Param("RTL_TYPE", 0, 0, 0, "", "return type: 0 home via the direct path (PX4's default; PX4's 1-3, mission "
+              "landing and rally points, are not modelled here)", True, in_row=False),
+        Param("COM_RCL_EXCEPT", 0, 0, 31, "", "modes in which manual control loss is ignored (bits: 0 Mission, "
+              "1 Auto modes, 2 Offboard, 3 External, 4 Altitude cruise); this vehicle has no manual control loss "
+              "failsafe (COM_RC_LOSS_T only centres the sticks), so every mode behaves as excepted", True,
+              in_row=False),
+        # PX4's horizontal position gain (PX4 default 0.95, 0..2): here the paper's position loop gain k, so
+        # it reads POS_K_X and sets POS_K_X and POS_K_Y (``ALIASES``); its default is theirs (2.0)
+        Param("MPC_XY_P", 2.0, 0.0, 2.0, "1/s", "horizontal position gain: POS_K_X and POS_K_Y (eq. 15)",
+              in_row=False),
+        Param("SENS_BAR_AUTOCAL", 1, 0, 1, "", "barometer auto calibration to the GNSS height (PX4 boolean); the "
+              "sensor model here has no barometer bias to calibrate, so no height step follows either value",
+              True, in_row=False),
+        Param("SYS_PARAM_VER", 1, 0, 2**31 - 1, "", "parameter version (PX4: the compatibility set of the "
+              "parameters; ground stations show it)", True, in_row=False),
+        # QGroundControl's airframe setup is complete when SYS_AUTOSTART is non-zero (src/AutoPilotPlugins/PX4/
+        # AirframeComponent.cc); PX4 has no airframe number for this tilt-rotor: 4001, PX4 SITL's generic
+        # quadcopter (gz_x500), stands for "set up"
+        Param("SYS_AUTOSTART", 4001, 0, 9999999, "", "airframe number (QGroundControl's airframe setup); "
+              "4001 PX4 SITL's generic quadcopter, this simulator's vehicle being none of PX4's", True,
+              in_row=False),
+        # device ids of the simulated sensors as PX4 SITL reports them; QGroundControl's sensor setup is
+        # complete when CAL_GYRO0_ID, CAL_ACC0_ID and CAL_MAG0_ID are non-zero (SensorsComponent.cc)
+        Param("CAL_ACC0_ID", 1310988, -2**31, 2**31 - 1, "", "accelerometer 0 device id (1310988: "
+              "DRV_IMU_DEVTYPE_SIM, bus 1, address 1, simulation)", True, in_row=False),
+        Param("CAL_GYRO0_ID", 1310988, -2**31, 2**31 - 1, "", "gyroscope 0 device id (1310988: "
+              "DRV_IMU_DEVTYPE_SIM, bus 1, address 1, simulation)", True, in_row=False),
+        *(Param(f"CAL_MAG{i}_ID", mag_id, -2**31, 2**31 - 1, "", f"magnetometer {i} device id"
+                + (f" ({mag_id}: DRV_MAG_DEVTYPE_MAGSIM, bus {i + 3}, simulation)" if mag_id else " (0: none)"),
+                True, in_row=False) for i, mag_id in enumerate((197388, 197644, 0, 0))),
+        *(Param(f"CAL_MAG{i}_ROT", -1, -1, 40, "", f"magnetometer {i} rotation (-1: internal, the board's)",
+                True, in_row=False) for i in range(4)),
+        Param("SENS_BOARD_ROT", 0, -1, 40, "", "board rotation (0: none; PX4's table of rotations)", True,
+              in_row=False),
+        # PX4 SITL's 1e-6 deg (not 0) tells QGroundControl the level horizon was calibrated
+        Param("SENS_BOARD_X_OFF", 1e-6, -180.0, 180.0, "deg", "board roll offset (the simulated sensors are "
+              "aligned with the body: no rotation follows)", in_row=False),
+        Param("SENS_BOARD_Y_OFF", 0.0, -180.0, 180.0, "deg", "board pitch offset (as SENS_BOARD_X_OFF)",
+              in_row=False),
+        Param("SENS_BOARD_Z_OFF", 0.0, -180.0, 180.0, "deg", "board yaw offset (as SENS_BOARD_X_OFF)",
+              in_row=False),
+        Param("SENS_DPRES_OFF", 0.001, -1e5, 1e5, "Pa", "differential pressure (airspeed) sensor offset; PX4 "
+              "SITL's 0.001: calibrated (a multicopter without an airspeed sensor)", in_row=False),
         # --- battery (sitl/flight/battery.py): BAT_*, SIM_BAT_*, COM_LOW_BAT_ACT ---
         #
         # --- failure injection (MAV_CMD_INJECT_FAILURE): SYS_FAILURE_EN ---
@@ -228,6 +276,10 @@ PARAMS: tuple[Param, ...] = tuple(
 )
 
 BY_NAME: dict[str, Param] = {p.name: p for p in PARAMS}
+
+# PX4 names that stand for this vehicle's own parameters: reading one gives its first target's value,
+# setting it sets every target (``validated``, the SITL's ParamStore)
+ALIASES: dict[str, tuple[str, ...]] = {"MPC_XY_P": ("POS_K_X", "POS_K_Y")}
 
 # Airframe columns: filled from the airframe file, not settable over the wire.
 AIRFRAME_COLUMNS = (
@@ -265,10 +317,16 @@ def defaults() -> dict[str, float]:
 
 def validated(values: dict[str, float]) -> dict[str, float]:
     """Check names and ranges of ``values``; return them with canonical (upper-case) names."""
-    out = {}
-    for k, v in values.items():
+    out: dict[str, float] = {}
+    for k, v in values.items():   # an alias first, so that a target named on its own wins
         p = lookup(k)
         out[p.name] = p.check(v)
+        for target in ALIASES.get(p.name, ()):
+            out.setdefault(target, BY_NAME[target].check(out[p.name]))
+    for k, v in values.items():
+        p = lookup(k)
+        if p.name not in ALIASES:
+            out[p.name] = p.check(v)
     return out
 
 

@@ -13,6 +13,8 @@ import struct
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from tiltsitl.base.params import BY_NAME
+
 # The MAVLink packet: magic byte and header (the magic included), payload, checksum, then in MAVLink 2
 # the signature when incompat_flags has MAVLINK_IFLAG_SIGNED.
 V1_MAGIC, V2_MAGIC = mavlink.PROTOCOL_MARKER_V1, mavlink.PROTOCOL_MARKER_V2
@@ -56,6 +58,62 @@ def refused_param(text: str) -> str | None:
     """The parameter name (as sent) a STATUSTEXT refuses, or None when the text is no PARAM_SET refusal."""
     m = _PARAM_REFUSAL.match(text)
     return m.group(1) if m else None
+
+
+# PARAM_VALUE / PARAM_SET carry every value in one float field. PX4 declares
+# MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE and does it (src/modules/mavlink/mavlink_parameters.cpp,
+# send_param: memcpy of the int32 into param_value): an INT32 (or the UINT32 of _HASH_CHECK) travels as its
+# 4 little-endian bytes reinterpreted as a float32, a REAL32 as itself.
+_INT_FORMATS = {mavlink.MAV_PARAM_TYPE_INT32: "<i", mavlink.MAV_PARAM_TYPE_UINT32: "<I"}
+
+
+def param_field(value: float, param_type: int) -> float:
+    """The float field of PARAM_VALUE / PARAM_SET that carries ``value`` as ``param_type`` (bytewise)."""
+    fmt = _INT_FORMATS.get(param_type)
+    if fmt is None:
+        return value
+    if value != int(value):
+        raise ValueError(f"{value:g} is no whole number: an integer parameter carries none")
+    return struct.unpack("<f", struct.pack(fmt, int(value)))[0]
+
+
+def param_from_field(field: float, param_type: int) -> float:
+    """The value a PARAM_VALUE / PARAM_SET float field carries as ``param_type`` (bytewise; the inverse of
+    ``param_field``)."""
+    fmt = _INT_FORMATS.get(param_type)
+    if fmt is None:
+        return float(field)
+    return float(struct.unpack(fmt, struct.pack("<f", field))[0])
+
+
+def param_type_of(integer: bool) -> int:
+    """PX4's two parameter types on the wire: INT32 for its integer parameters, REAL32 for the rest."""
+    return mavlink.MAV_PARAM_TYPE_INT32 if integer else mavlink.MAV_PARAM_TYPE_REAL32
+
+
+# PX4 starts a parameter list with this one (mavlink_parameters.cpp, HASH_PARAM): the CRC32 of every
+# name and value, as UINT32, its param_index PX4's -1 in the uint16 field
+HASH_CHECK = "_HASH_CHECK"
+HASH_CHECK_INDEX = 0xFFFF
+
+
+def is_parameter(param_value) -> bool:
+    """A received PARAM_VALUE that carries a parameter (not the _HASH_CHECK of a list)."""
+    return statustext_text(param_value.param_id) != HASH_CHECK
+
+
+def param_value_of(msg) -> float:
+    """The value a received PARAM_VALUE (or PARAM_SET) carries, decoded by its param_type."""
+    return param_from_field(msg.param_value, msg.param_type)
+
+
+def param_set(target_system: int, target_component: int, name: str, value: float) -> mavlink.MAVLink_param_set_message:
+    """PARAM_SET of ``name`` in the registry's type (INT32 for an integer parameter, bytewise; REAL32 for
+    the rest and for a name the registry does not know)."""
+    p = BY_NAME.get(name.upper())
+    kind = param_type_of(p is not None and p.integer)
+    return mavlink.MAVLink_param_set_message(target_system, target_component, name.encode("ascii"),
+                                             param_field(value, kind), kind)
 
 
 # tilt-gcs marks in its log when a run's reference started: a STATUSTEXT of its own, ignored by the vehicle

@@ -20,7 +20,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from tiltsitl import core
 from tiltsitl.base import math3d as m3
 from tiltsitl.base.layout import OUT, STATE
-from tiltsitl.base.params import ROW
+from tiltsitl.base.params import BY_NAME, ROW
 from tiltsitl.mavlink import checks, modes
 from tiltsitl.mavlink.checks import is_whole
 from tiltsitl.mavlink.wire import RESET_POSE_COMMAND
@@ -457,19 +457,27 @@ class Autopilot:
             ch.send(m)
 
     def _on_param_request_read(self, msg, ch: Channel) -> None:
+        if msg.param_index < 0 and param_protocol.is_hash_check(msg):
+            ch.send(param_protocol.hash_check(self.params))
+            return
         try:
             name = param_protocol.requested_name(self.params, msg)
         except param_protocol.ParamError as e:
             self.statustext(mavlink.MAV_SEVERITY_WARNING, f"param read refused: {e}")
+            ch.send(param_protocol.does_not_exist(msg, param_protocol.param_id(msg), msg.param_index))
             return
         ch.send(param_protocol.param_value(self.params, name))
 
     def _on_param_set(self, msg, ch: Channel) -> None:
+        if param_protocol.is_hash_check(msg):   # PX4: QGroundControl's cache is current, stop the list; ours is sent
+            return
         name, refusal = param_protocol.apply_set(self.params, msg)
         if refusal is not None:
             self.statustext(mavlink.MAV_SEVERITY_WARNING, refusal)
             if name is not None:
                 ch.send(param_protocol.param_value(self.params, name))
+            elif param_protocol.param_id(msg).upper() not in BY_NAME:
+                ch.send(param_protocol.does_not_exist(msg, param_protocol.param_id(msg)))
             return
         for c in self.channels:
             c.packer.system_id = self.system_id

@@ -1,23 +1,32 @@
 """The PARAM protocol over the parameter registry (``tiltsitl.base.params``).
 
-Every registry parameter is listed, in registry order (that order is ``param_index``), as a float
-(MAV_PARAM_TYPE_REAL32, whole-number parameters too) in the user's unit. A parameter of the core's
-row is read from and written to that row, so a change takes effect at the next control step; the
-shell's own parameters (failsafe timeout, takeoff, home, system id) live in ``ParamStore.shell``.
-A change is refused, and nothing changes, when the name is unknown, the value out of range, or the
-control loop would be unstable with it (``tiltsitl.control.stability.check``).
+Every registry parameter is listed, in registry order (that order is ``param_index``), in the user's
+unit, as PX4 sends it (src/modules/mavlink/mavlink_parameters.cpp): PX4's integer parameters as
+MAV_PARAM_TYPE_INT32, encoded bytewise (``wire.param_field``), the rest as REAL32. A PARAM_REQUEST_LIST
+starts with ``_HASH_CHECK`` (index -1, UINT32: PX4's CRC32 of every name and value, ``param_hash``), by
+which QGroundControl knows that its cached copy is current. A parameter of the core's row is read from
+and written to that row, so a change takes effect at the next control step; the shell's own parameters
+(failsafe timeout, takeoff, home, system id) live in ``ParamStore.shell``. A change is refused, and
+nothing changes, when the name is unknown (PX4's PARAM_ERROR DOES_NOT_EXIST), the PARAM_SET's type is
+not the parameter's (PX4 then answers nothing), the value is out of range, or the control loop would be
+unstable with it (``tiltsitl.control.stability.check``).
 """
 
 from __future__ import annotations
 
 import importlib
+import struct
+import zlib
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from tiltsitl.base.params import BY_NAME, PARAMS, ROW, ParamError, lookup
-from tiltsitl.mavlink.wire import param_refusal
+from tiltsitl.base.params import ALIASES, BY_NAME, PARAMS, ROW, ParamError, lookup
+from tiltsitl.mavlink.wire import (HASH_CHECK, HASH_CHECK_INDEX, param_field, param_from_field, param_refusal,
+                                   param_type_of)
 from tiltsitl.plant import sensors
+
+CRC32_MASK = 0xFFFFFFFF
 
 STABILITY_MODULE = "tiltsitl.control.stability"
 
@@ -51,7 +60,8 @@ class ParamStore:
         """The value of ``name`` (canonical spelling; KeyError for an unknown one), in user units."""
         col = self._in_row.get(name)
         if col is None:
-            return self.shell[name]
+            targets = ALIASES.get(name)
+            return self.get(targets[0]) if targets else self.shell[name]
         return float(self.row[col[0]]) / col[1]
 
     def set(self, name: str, value: float) -> str:
@@ -59,6 +69,17 @@ class ParamStore:
         name, bad value) or ValueError (the loop would be unstable), changing nothing."""
         p = lookup(name)
         v = p.check(value)
+        targets = ALIASES.get(p.name)
+        if targets:   # every target or none
+            before = [self.get(t) for t in targets]
+            try:
+                for t in targets:
+                    self.set(t, v)
+            except (ParamError, ValueError):
+                for t, old in zip(targets, before):
+                    self.set(t, old)
+                raise
+            return p.name
         if not p.in_row:
             self.shell[p.name] = v
             self.changes += 1
@@ -75,13 +96,57 @@ class ParamStore:
         return p.name
 
 
+def param_type(name: str) -> int:
+    """MAV_PARAM_TYPE of a registry parameter: INT32 for PX4's integer ones, else REAL32."""
+    return param_type_of(BY_NAME[name].integer)
+
+
+def value_bytes(store: ParamStore, name: str) -> bytes:
+    """The parameter's 4 bytes as PX4 stores them (int32 or float32, little-endian)."""
+    return struct.pack("<f", param_field(store.get(name), param_type(name)))
+
+
 def param_value(store: ParamStore, name: str) -> mavlink.MAVLink_param_value_message:
-    return mavlink.MAVLink_param_value_message(name.encode("ascii"), store.get(name), mavlink.MAV_PARAM_TYPE_REAL32,
+    kind = param_type(name)
+    return mavlink.MAVLink_param_value_message(name.encode("ascii"), param_field(store.get(name), kind), kind,
                                                len(store.names), store.index_of[name])
 
 
+def crc32_part(data: bytes, crc: int) -> int:
+    """PX4's crc32part (src/lib/crc: the reflected CRC-32 table, no inversion before or after), which is
+    zlib's CRC-32 with the inversions undone."""
+    return zlib.crc32(data, crc ^ CRC32_MASK) ^ CRC32_MASK
+
+
+def param_hash(store: ParamStore) -> int:
+    """PX4's param_hash_check (src/lib/parameters/parameters.cpp): crc32part over every parameter in
+    index order, its name (no NUL) then its 4 value bytes, from 0."""
+    crc = 0
+    for name in store.names:
+        crc = crc32_part(value_bytes(store, name), crc32_part(name.encode("ascii"), crc))
+    return crc
+
+
+def hash_check(store: ParamStore) -> mavlink.MAVLink_param_value_message:
+    """The ``_HASH_CHECK`` PARAM_VALUE: the hash as UINT32 (bytewise), index PX4's -1 (0xFFFF on the wire),
+    the list's count."""
+    return mavlink.MAVLink_param_value_message(HASH_CHECK.encode("ascii"),
+                                               param_field(param_hash(store), mavlink.MAV_PARAM_TYPE_UINT32),
+                                               mavlink.MAV_PARAM_TYPE_UINT32, len(store.names), HASH_CHECK_INDEX)
+
+
 def param_list(store: ParamStore) -> list[mavlink.MAVLink_param_value_message]:
-    return [param_value(store, name) for name in store.names]
+    """The answer to PARAM_REQUEST_LIST: ``_HASH_CHECK`` first, as PX4 (MavlinkParametersManager::send_one),
+    then every parameter."""
+    return [hash_check(store)] + [param_value(store, name) for name in store.names]
+
+
+def does_not_exist(msg, name: str, index: int = -1) -> mavlink.MAVLink_param_error_message:
+    """PX4's answer to a request or PARAM_SET for an unknown name or index (send_error
+    MAV_PARAM_ERROR_DOES_NOT_EXIST), addressed to the sender."""
+    return mavlink.MAVLink_param_error_message(msg.get_srcSystem(), msg.get_srcComponent(),
+                                               name.encode("ascii", "replace")[:16] if index < 0 else b"", index,
+                                               mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST)
 
 
 def requested_name(store: ParamStore, msg) -> str:
@@ -91,21 +156,33 @@ def requested_name(store: ParamStore, msg) -> str:
         if msg.param_index >= len(store.names):
             raise ParamError(f"parameter index {msg.param_index} out of range (0..{len(store.names) - 1})")
         return store.names[msg.param_index]
-    return lookup(_param_id(msg)).name
+    return lookup(param_id(msg)).name
 
 
 def apply_set(store: ParamStore, msg) -> tuple[str | None, str | None]:
-    """PARAM_SET -> (name to answer with PARAM_VALUE or None if unknown, refusal text or None); the
-    refusal is worded as ``wire.param_refusal`` says, which ground stations match."""
-    name = _param_id(msg)
+    """PARAM_SET -> (name to answer with PARAM_VALUE or None, refusal text or None); the refusal is worded
+    as ``wire.param_refusal`` says, which ground stations match. The value is decoded by the PARAM_SET's
+    type (bytewise). A type that is not the parameter's is refused with no PARAM_VALUE, as PX4 does
+    (mavlink_parameters.cpp: "param types mismatch", nothing sent)."""
+    name = param_id(msg)
+    known = name.upper() if name.upper() in BY_NAME else None
+    if known is not None and msg.param_type != param_type(known):
+        sent = mavlink.enums["MAV_PARAM_TYPE"].get(msg.param_type)
+        sent_name = sent.name.removeprefix("MAV_PARAM_TYPE_") if sent else str(msg.param_type)
+        wanted = mavlink.enums["MAV_PARAM_TYPE"][param_type(known)].name.removeprefix("MAV_PARAM_TYPE_")
+        return None, param_refusal(name, f"type mismatch: sent as {sent_name}, the parameter is {wanted}")
     try:
-        return store.set(name, msg.param_value), None
+        return store.set(name, param_from_field(msg.param_value, msg.param_type)), None
     except (ParamError, ValueError) as e:
-        known = name.upper() if name.upper() in BY_NAME else None
         return known, param_refusal(name, str(e))
 
 
-def _param_id(msg) -> str:
+def is_hash_check(msg) -> bool:
+    """A PARAM_REQUEST_READ or PARAM_SET that names ``_HASH_CHECK`` (PX4 compares it exactly)."""
+    return param_id(msg) == HASH_CHECK
+
+
+def param_id(msg) -> str:
     pid = msg.param_id
     if isinstance(pid, bytes):
         pid = pid.decode("ascii", "replace")
