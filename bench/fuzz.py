@@ -23,7 +23,8 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from bench.harness import Bench, Gcs
-from bench.hostile import MAGIC_V2, POSITION_NED, VEHICLE, Hover, Mutator, blast, malformed_mix, packet, templates
+from bench.hostile import (FENCE_ARGS, MAGIC_V2, POSITION_NED, VEHICLE, Hover, Mutator, blast, malformed_mix, packet,
+                           templates)
 from tiltsitl.launch import Sitl, free_udp_port
 from tiltsitl.mavlink import modes
 
@@ -129,7 +130,7 @@ def fuzz_server(seed: int, seconds: float, speed: float = 4.0, rate_hz: float = 
     gcs = Gcs(gcs_port)
     problems: list[str] = []
     srv = Sitl("--endpoint", f"udpout:127.0.0.1:{gcs_port}", "--endpoint", f"udpin:127.0.0.1:{fuzz_port}",
-               "--speed", f"{speed:g}").start()
+               "--speed", f"{speed:g}", *FENCE_ARGS).start()
     try:   # a server that dies is a finding to report, not an exception: its exit code is checked below
         gcs.connect()
         hover = Hover(gcs)

@@ -46,7 +46,10 @@ CLOCK_POLL_S = 0.002            # a blast paced by a clock of its own looks at i
 SYNC_MARK_US = 1 << 50           # time_usec of a blast's sync PINGs (the mix's own PINGs stay below 2**40)
 VEHICLE = 1
 OTHER_SYSTEM = 7                 # a system that is not the vehicle
-FENCE_BEYOND_M = 500.0           # well beyond the default geofence (GF_MAX_HOR_DIST 100 m), within 10 km
+# the geofence of a vehicle under hostile input (PX4's default has none), and a distance well beyond it, within 10 km
+FENCE = {"GF_MAX_HOR_DIST": 100.0, "GF_MAX_VER_DIST": 50.0}
+FENCE_ARGS = tuple(arg for name, value in FENCE.items() for arg in ("--param", f"{name}={value:g}"))
+FENCE_BEYOND_M = 500.0
 FLOOD_PACKETS = 60               # packets in one flood datagram
 MAGIC_V1, MAGIC_V2 = 0xFE, 0xFD
 UNKNOWN_IDS = (0xABCDE, 0x7FFF, 9999, 60000)   # not in the common dialect

@@ -10,7 +10,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Bench, free_udp_port, offboard_hover, position_target
 
-from bench.hostile import frame, harmless, packet, payload_of, refused_commands, refused_setpoints
+from bench.hostile import FENCE, frame, harmless, packet, payload_of, refused_commands, refused_setpoints
 from tiltsitl.base.layout import SETPOINT, STATE
 from tiltsitl.mavlink import checks, modes
 from tiltsitl.mavlink import framing as link
@@ -139,7 +139,7 @@ NAMED = {"x is NaN": "rejected: x is NaN", "z is inf": "rejected: z is inf", "y 
 @pytest.fixture(scope="module")
 def hovering():
     """One vehicle for many cases: a slower control rate and a long loss timeout make its time cheap."""
-    return offboard_hover(0.5, CTL_RATE_HZ=250.0, COM_OF_LOSS_T=60.0)
+    return offboard_hover(0.5, CTL_RATE_HZ=250.0, COM_OF_LOSS_T=60.0, **FENCE)   # setpoints beyond a fence
 
 
 def hold_stream(b):

@@ -99,7 +99,7 @@ def test_com_obl_rc_act_hold_stays_land_lands_and_return_is_rtl(action, mode, sa
         assert c.v.auto.rtl is not None and c.v.failsafes.in_force == failsafes.OFFBOARD_LOSS
         pos, _ = c.v.auto.target(modes.RTL, c.t + 60.0)
         assert pos.pos_ned_m == pytest.approx((0.0, 0.0, 1.0))   # within RTL_MIN_DIST of home: down here
-        far = Clock(COM_OBL_RC_ACT=3, COM_FAIL_ACT_T=0.0)
+        far = Clock(COM_OBL_RC_ACT=3, COM_FAIL_ACT_T=0.0, RTL_RETURN_ALT=30.0)
         far.row[OUT["pos_ned_m"]] = (20.0, 0.0, -2.0)
         far.offboard()
         far.run(1.05)

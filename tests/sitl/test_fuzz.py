@@ -16,7 +16,7 @@ import time
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Gcs, Server, free_udp_port
 
-from bench.hostile import Hover, blast, dense_flood, malformed_mix
+from bench.hostile import FENCE_ARGS, Hover, blast, dense_flood, malformed_mix
 from tiltsitl.mavlink import checks, modes
 from tiltsitl.sitl.protocol import autopilot, health
 
@@ -42,7 +42,7 @@ def test_a_hovering_vehicle_keeps_flying_through_a_seeded_blast_and_counts_it():
     gcs = Gcs(gcs_port)
     try:
         with Server("--endpoint", f"udpout:127.0.0.1:{gcs_port}", "--endpoint", f"udpin:127.0.0.1:{fuzz_port}",
-                    "--speed", f"{SPEED:g}", "--param", f"COM_OF_LOSS_T={OFFBOARD_LOSS_S:g}") as srv:
+                    "--speed", f"{SPEED:g}", "--param", f"COM_OF_LOSS_T={OFFBOARD_LOSS_S:g}", *FENCE_ARGS) as srv:
             gcs.connect()
             hover = Hover(gcs)
             hover.take_off(tol_m=0.01)

@@ -33,9 +33,9 @@ def target(pos, mode=POS_MODE_POSITION):
     return PositionTarget(mode, pos, (0.0,) * 3, (0.0,) * 3, 0.0, 0.0, 0.0)
 
 
-def test_the_registry_has_px4s_geofence_parameters_on_by_default_and_0_disables():
+def test_the_registry_has_px4s_geofence_parameters_off_by_default_as_in_px4_and_0_disables():
     assert (BY_NAME["GF_ACTION"].default, BY_NAME["GF_MAX_HOR_DIST"].default, BY_NAME["GF_MAX_VER_DIST"].default) \
-        == (geofence.HOLD, 100.0, 50.0)
+        == (geofence.HOLD, 0.0, 0.0)   # PX4 navigator/geofence_params.c
     for name in ("GF_MAX_HOR_DIST", "GF_MAX_VER_DIST", "GF_ACTION"):
         assert BY_NAME[name].check(0) == 0.0 and not BY_NAME[name].in_row
     with pytest.raises(ParamError):
@@ -151,7 +151,7 @@ def test_a_takeoff_climbing_through_the_fence_is_stopped_there():
 
 
 def test_takeoff_and_reset_beyond_the_fence_are_denied():
-    b = Bench(GF_MAX_VER_DIST=2.0)
+    b = Bench(GF_MAX_VER_DIST=2.0, GF_MAX_HOR_DIST=100.0)
     b.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     ack, _ = b.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 488.0 + 3.0)   # AMSL; home at 488 m
     assert ack.result == DENIED and b.vehicle.mode == modes.HOLD

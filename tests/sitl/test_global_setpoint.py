@@ -27,7 +27,7 @@ def test_a_global_target_is_flown_and_read_back_in_the_same_degrees():
 
 
 def test_bad_global_targets_are_refused_and_the_last_good_one_kept():
-    b = offboard_hover(1.0, z=-2.0)
+    b = offboard_hover(1.0, z=-2.0, GF_MAX_HOR_DIST=100.0)   # a fence (PX4's default: none)
     b.send(global_target(1.0, 0.0, 2.0, frame=C.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT))
     assert "SET_POSITION_TARGET_GLOBAL_INT rejected: coordinate_frame 11" in b.texts()[-1]
     b.send(global_target(1.0, 0.0, 2.0, lat=95 * 10 ** 7))

@@ -136,7 +136,7 @@ def refused(b, gcs, items, result, words, mission_type=0):
 
 
 def test_items_it_cannot_fly_are_refused_with_the_right_result_and_the_old_plan_kept():
-    b = Bench()
+    b = Bench(GF_MAX_HOR_DIST=100.0, GF_MAX_VER_DIST=50.0)   # a fence (PX4's default: none)
     gcs = Client(b)
     gcs.upload(plan_a())
     cases = [

@@ -17,8 +17,8 @@ REL_INT = C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
 NAN = math.nan
 
 
-def hovering():
-    b = Bench()
+def hovering(**params):
+    b = Bench(**params)
     b.command(C.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     b.command(C.MAV_CMD_NAV_TAKEOFF)
     fly(b, 10.0, until=lambda b: b.vehicle.mode == modes.HOLD and b.fleet.t > 1.0)
@@ -54,7 +54,7 @@ def test_reposition_flies_there_at_the_speed_asked_and_holds_with_the_yaw():
 
 
 def test_reposition_refused_beyond_the_fence_or_on_the_ground():
-    b = hovering()
+    b = hovering(GF_MAX_HOR_DIST=100.0)   # a fence (PX4's default: none)
     assert command_int(b, C.MAV_CMD_DO_REPOSITION, -1, 0, 0, NAN, 150.0, 0.0, 3.0) == C.MAV_RESULT_DENIED
     assert "GF_MAX_HOR_DIST" in b.texts()[-1]
     assert command_int(b, C.MAV_CMD_DO_REPOSITION, 50.0, 0, 0, NAN, 1.0, 0.0, 3.0) == C.MAV_RESULT_DENIED
@@ -85,7 +85,7 @@ def test_orbit_circles_the_centre_facing_it_for_the_turns_asked_then_holds():
 
 
 def test_orbit_refusals():
-    b = hovering()
+    b = hovering(GF_MAX_HOR_DIST=100.0)
     assert command_int(b, C.MAV_CMD_DO_ORBIT, NAN, 1.0, 0, 0, 0.0, 0.0, 2.5) == C.MAV_RESULT_DENIED
     assert command_int(b, C.MAV_CMD_DO_ORBIT, 3.0, 1.0, 7, 0, 0.0, 0.0, 2.5) == C.MAV_RESULT_DENIED
     assert command_int(b, C.MAV_CMD_DO_ORBIT, 30.0, 1.0, 0, 0, 80.0, 0.0, 2.5) == C.MAV_RESULT_DENIED

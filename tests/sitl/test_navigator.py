@@ -220,9 +220,10 @@ def test_waypoints_without_hold_are_flown_through_and_a_hold_still_stops():
     """Four collinear waypoints 8 m apart (hold 0): the ground speed between the first and the last stays
     above 90 % of MPC_XY_CRUISE; a hold time at the third stops it there (speed under 0.05 m/s).
     NAV_ACC_RAD 2 m (PX4's default is 10 m): the next leg starts once the vehicle is that close to its
-    reference, and at 2 m/s it trails the reference by more than the 0.5 m default."""
+    reference, and at 2 m/s it trails the reference by more than the 0.5 m default. MPC_XY_CRUISE 2 m/s, not
+    PX4's 5: legs of 8 m, long enough to cruise."""
     line = [item(0, C.MAV_CMD_NAV_TAKEOFF, z=3.0)] + [item(i + 1, north=8.0 * i, z=3.0) for i in range(4)]
-    b = start(line, NAV_ACC_RAD=2.0)
+    b = start(line, NAV_ACC_RAD=2.0, MPC_XY_CRUISE=2.0)
     rows = fly(b, 60.0, until=lambda b: b.vehicle.auto.mission.state == C.MISSION_STATE_COMPLETE)
     assert reached(b) == [0, 1, 2, 3, 4]
     cruise = b.store.get("MPC_XY_CRUISE")
@@ -230,7 +231,7 @@ def test_waypoints_without_hold_are_flown_through_and_a_hold_still_stops():
     assert min(between) > 0.9 * cruise and max(between) < 1.05 * cruise
     stop = [item(0, C.MAV_CMD_NAV_TAKEOFF, z=3.0), item(1, north=0.0, z=3.0), item(2, north=8.0, z=3.0),
             item(3, north=16.0, z=3.0, p=(1.0, 0.0, 0.0, math.nan)), item(4, north=24.0, z=3.0)]
-    b = start(stop, NAV_ACC_RAD=2.0)
+    b = start(stop, NAV_ACC_RAD=2.0, MPC_XY_CRUISE=2.0)
     rows = fly(b, 60.0, until=lambda b: b.vehicle.auto.mission.state == C.MISSION_STATE_COMPLETE)
     near_third = [math.hypot(r[3][0], r[3][1]) for r in rows if abs(r[2][0] - 16.0) < 0.5]
     assert min(near_third) < 0.05

@@ -156,10 +156,12 @@ PARAMS: tuple[Param, ...] = tuple(
         Param("MIS_TAKEOFF_ALT", 2.5, 0.1, 100.0, "m", "takeoff altitude above home (AUTO.TAKEOFF)", in_row=False),
         Param("MPC_TKO_SPEED", 1.5, 0.1, 10.0, "m/s", "climb rate of AUTO.TAKEOFF", in_row=False),
         Param("MPC_LAND_SPEED", 0.7, 0.1, 10.0, "m/s", "descent rate of AUTO.LAND", in_row=False),
-        # missions and the navigator (sitl/flight/navigator.py), PX4's names and meanings
-        Param("MPC_XY_CRUISE", 2.0, 0.1, 20.0, "m/s", "horizontal cruise speed of missions, go-to and RTL",
+        # missions and the navigator (sitl/flight/navigator.py), PX4's names and meanings; MPC_XY_CRUISE and
+        # MPC_XY_VEL_MAX PX4's defaults (src/modules/mc_pos_control/multicopter_autonomous_params.c, 5 m/s;
+        # multicopter_position_control_limits_params.c, 12 m/s)
+        Param("MPC_XY_CRUISE", 5.0, 0.1, 20.0, "m/s", "horizontal cruise speed of missions, go-to and RTL",
               in_row=False),
-        Param("MPC_XY_VEL_MAX", 5.0, 0.1, 20.0, "m/s", "highest horizontal speed a mission may ask for",
+        Param("MPC_XY_VEL_MAX", 12.0, 0.1, 20.0, "m/s", "highest horizontal speed a mission may ask for",
               in_row=False),
         Param("MPC_Z_V_AUTO_UP", 1.5, 0.1, 10.0, "m/s", "climb speed of missions and RTL", in_row=False),
         Param("MPC_Z_V_AUTO_DN", 1.0, 0.1, 10.0, "m/s", "descent speed of missions and RTL", in_row=False),
@@ -173,8 +175,8 @@ PARAMS: tuple[Param, ...] = tuple(
               in_row=False),
         Param("MIS_TILT_MAX", 30.0, 0.0, 80.0, "deg", "body tilt limit of ROI pointing and attitude-hold items "
               "(the vehicle is fully actuated: tilting the body does not move it)", in_row=False),
-        # PX4's RTL_RETURN_ALT is 60 m, above GF_MAX_VER_DIST 50 m: here 30 m, well inside the default fence
-        Param("RTL_RETURN_ALT", 30.0, 0.0, 1000.0, "m", "RTL climbs to this height above home before returning",
+        # PX4's 60 m (src/modules/navigator/rtl_params.c); the geofence is off by default as in PX4
+        Param("RTL_RETURN_ALT", 60.0, 0.0, 1000.0, "m", "RTL climbs to this height above home before returning",
               in_row=False),
         Param("RTL_MIN_DIST", 5.0, 0.0, 1000.0, "m", "RTL within this distance of home returns at the current "
               "height", in_row=False),
@@ -194,14 +196,14 @@ PARAMS: tuple[Param, ...] = tuple(
               in_row=False),
         Param("COM_DISARM_PRFLT", 10.0, -1.0, 60.0, "s", "disarm when armed on the ground this long without "
               "taking off (-1: never)", in_row=False),
-        # geofence around home (sitl/geofence.py), PX4's names and meanings; a limit of 0 disables it. Unlike
-        # PX4 (0: off) the limits are on by default, generous for the paper's flights (within 10 m of home).
+        # geofence around home (sitl/geofence.py), PX4's names, meanings and defaults (src/modules/navigator/
+        # geofence_params.c: GF_ACTION 2 Hold, both limits 0: off)
         Param("GF_ACTION", 2, 0, 5, "", "geofence breach action: 0 none, 1 warning, 2 Hold, 3 Return "
               "(AUTO.RTL), 4 Terminate (motors off), 5 Land; 0 also accepts setpoints beyond the fence", True,
               in_row=False),
-        Param("GF_MAX_HOR_DIST", 100.0, 0.0, 10000.0, "m", "geofence: horizontal distance from home (0: none)",
+        Param("GF_MAX_HOR_DIST", 0.0, 0.0, 10000.0, "m", "geofence: horizontal distance from home (0: none)",
               in_row=False),
-        Param("GF_MAX_VER_DIST", 50.0, 0.0, 10000.0, "m", "geofence: height above home (0: none)", in_row=False),
+        Param("GF_MAX_VER_DIST", 0.0, 0.0, 10000.0, "m", "geofence: height above home (0: none)", in_row=False),
         # the shared world of a swarm (tiltsitl serve --count N, sitl/world.py): a vehicle is a sphere of this
         # radius; two touch when their centres are closer than the sum of their radii
         Param("SIM_COL_RADIUS", 0.5, 0.0, 100.0, "m", "swarm: radius of the vehicle's collision sphere (0: none)",
