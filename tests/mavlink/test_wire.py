@@ -6,15 +6,18 @@ from __future__ import annotations
 
 import argparse
 import signal
+import struct
 import subprocess
 
 import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
+from pymavlink.generator.mavcrc import x25crc
 
 from tiltsitl.base import exitcodes
 from tiltsitl.base.params import BY_NAME, ParamError, lookup
 from tiltsitl.mavlink import modes, wire
+from tiltsitl.mavlink.framing import Parser
 from tiltsitl.sitl.protocol import replies
 
 # --- STATUSTEXT ---------------------------------------------------------------------------------------
@@ -132,3 +135,41 @@ def test_a_param_set_refusal_names_its_parameter_in_the_first_chunk():
     for other in ("Cannot keep up with speed x8: running at x0.04", "param set refused", "MPC_LAND_SPEED: 1",
                   "param read refused: unknown parameter 'X'"):
         assert wire.refused_param(other) is None
+
+
+def crc_extra(name: str, fields: list[tuple[str, str, int]]) -> int:
+    """MAVLink's CRC_EXTRA of a message definition (fields in wire order: type, name, array length 0 for a
+    scalar), computed as mavgen does: CRC-16/MCRF4XX over "NAME ", then "type name " per field and the
+    array length byte, the two bytes folded."""
+    crc = x25crc()
+    crc.accumulate_str(name + " ")
+    for kind, field, length in fields:
+        crc.accumulate_str(kind + " ")
+        crc.accumulate_str(field + " ")
+        if length:
+            crc.accumulate([length])
+    return (crc.crc & 0xFF) ^ (crc.crc >> 8)
+
+
+def test_protocol_version_is_minimal_xmls_message_with_its_crc_extra():
+    """minimal.xml: PROTOCOL_VERSION (300), three uint16 then two uint8[8]; 22 payload bytes."""
+    fields = [("uint16_t", "version", 0), ("uint16_t", "min_version", 0), ("uint16_t", "max_version", 0),
+              ("uint8_t", "spec_version_hash", 8), ("uint8_t", "library_version_hash", 8)]
+    assert crc_extra("PROTOCOL_VERSION", fields) == wire.ProtocolVersion.crc_extra == 217
+    assert wire.ProtocolVersion.unpacker.size == 22
+    # the recipe gives the dialect's own value for a message it has
+    ping = [("uint64_t", "time_usec", 0), ("uint32_t", "seq", 0), ("uint8_t", "target_system", 0),
+            ("uint8_t", "target_component", 0)]
+    assert crc_extra("PING", ping) == mavlink.MAVLink_ping_message.crc_extra
+
+
+@pytest.mark.parametrize("value", [0, 3, -1, -5, 1310988, 2**31 - 1, -2**31])
+def test_an_int32_travels_as_its_four_bytes_in_the_float_field(value):
+    field = wire.param_field(value, mavlink.MAV_PARAM_TYPE_INT32)
+    assert struct.pack("<f", field) == struct.pack("<i", value)
+    msg = mavlink.MAVLink_param_value_message(b"X", field, mavlink.MAV_PARAM_TYPE_INT32, 1, 0)
+    (back,) = Parser().parse(msg.pack(mavlink.MAVLink(None, 1, 1)))   # through pymavlink's packing, NaN patterns too
+    assert wire.param_value_of(back) == value
+    assert wire.param_field(2.5, mavlink.MAV_PARAM_TYPE_REAL32) == 2.5
+    with pytest.raises(ValueError):
+        wire.param_field(2.5, mavlink.MAV_PARAM_TYPE_INT32)

@@ -144,17 +144,6 @@ def test_ping_and_timesync_are_answered():
     assert ts.ts1 == 42 and ts.tc1 == pytest.approx(b.fleet.t * 1e9, rel=1e-6)
 
 
-def test_mavftp_requests_get_a_nak():
-    b = Bench()
-    request = bytearray(messages.FTP_PAYLOAD_BYTES)
-    request[0:2] = (5).to_bytes(2, "little")
-    request[messages.FTP_OPCODE] = 4  # OpenFileRO
-    (nak,) = b.send(mavlink.MAVLink_file_transfer_protocol_message(0, 1, 1, list(request)))
-    payload = bytes(nak.payload)
-    assert payload[messages.FTP_OPCODE] == messages.FTP_OPCODE_NAK and payload[messages.FTP_REQ_OPCODE] == 4
-    assert int.from_bytes(payload[0:2], "little") == 6 and payload[messages.FTP_DATA] == 7  # UnknownCommand
-
-
 def test_empty_mission_list():
     (count_msg,) = Bench().send(mavlink.MAVLink_mission_request_list_message(1, 1, mavlink.MAV_MISSION_TYPE_FENCE))
     assert count_msg.count == 0 and count_msg.mission_type == mavlink.MAV_MISSION_TYPE_FENCE

@@ -17,7 +17,7 @@ def test_mavproxy_names_the_mode_arms_and_disarms():
         with Server("--endpoint", f"udpout:127.0.0.1:{port}", "--speed", SPEED) as srv:
             mp.expect("Detected vehicle 1:1")
             mp.expect("Mode LOITER")            # PX4's AUTO.LOITER, which it knows by the autopilot type
-            mp.expect(f"Received {len(PARAMS)} parameters")  # by PARAM_VALUE, once its MAVFTP try got a NAK
+            mp.expect(f"Received {len(PARAMS)} parameters (ftp)")  # @PARAM/param.pck by MAVFTP, as it tries first
             at = mp.expect("LOITER>")
             mp.send("arm throttle")
             at = mp.expect("ARMED", after=at)

@@ -252,3 +252,40 @@ def extension_ids(msg, base_size: int, count: int) -> tuple[int, ...]:
     buf = bytes(msg.get_msgbuf())
     payload = buf[MAVLINK2_HEADER:MAVLINK2_HEADER + buf[1]] + bytes(base_size + 4 * count)
     return tuple(EXTENSION_IDS.unpack_from(payload, base_size + 4 * i)[0] for i in range(count))
+
+
+# PROTOCOL_VERSION (id 300), which pymavlink 2.4.50's common dialect lacks: MAVLink's minimal.xml, its layout
+# and CRC_EXTRA 217 as the C library has them (mavlink_msg_protocol_version.h: 22 bytes)
+class ProtocolVersion(mavlink.MAVLink_message):
+    """PROTOCOL_VERSION: the MAVLink versions the vehicle speaks (version, min_version, max_version as
+    100 x the major version) and the hashes of the definitions and library it was built with."""
+
+    id = 300
+    msgname = "PROTOCOL_VERSION"
+    fieldnames = ["version", "min_version", "max_version", "spec_version_hash", "library_version_hash"]
+    ordered_fieldnames = fieldnames
+    fieldtypes = ["uint16_t", "uint16_t", "uint16_t", "uint8_t", "uint8_t"]
+    fielddisplays_by_name: dict[str, str] = {}
+    fieldenums_by_name: dict[str, str] = {}
+    fieldunits_by_name: dict[str, str] = {}
+    native_format = bytearray(b"<HHHBB")
+    orders = [0, 1, 2, 3, 4]
+    lengths = [1, 1, 1, 8, 8]
+    array_lengths = [0, 0, 0, 8, 8]
+    crc_extra = 217
+    unpacker = struct.Struct("<HHH8B8B")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, version: int, min_version: int, max_version: int, spec_version_hash=(0,) * 8,
+                 library_version_hash=(0,) * 8):
+        mavlink.MAVLink_message.__init__(self, ProtocolVersion.id, ProtocolVersion.msgname)
+        self._fieldnames = ProtocolVersion.fieldnames
+        self._instance_field, self._instance_offset = None, -1
+        self.version, self.min_version, self.max_version = version, min_version, max_version
+        self.spec_version_hash, self.library_version_hash = list(spec_version_hash), list(library_version_hash)
+
+    def pack(self, mav, force_mavlink1: bool = False) -> bytes:
+        payload = self.unpacker.pack(self.version, self.min_version, self.max_version, *self.spec_version_hash,
+                                     *self.library_version_hash)
+        return self._pack(mav, self.crc_extra, payload, force_mavlink1)

@@ -21,7 +21,7 @@ from tiltsitl import core
 from tiltsitl.base import math3d as m3
 from tiltsitl.base.layout import OUT, STATE
 from tiltsitl.base.params import BY_NAME, ROW
-from tiltsitl.mavlink import checks, modes
+from tiltsitl.mavlink import checks, modes, wire
 from tiltsitl.mavlink.checks import is_whole
 from tiltsitl.mavlink.wire import RESET_POSE_COMMAND
 from tiltsitl.sitl.flight import geofence
@@ -33,6 +33,7 @@ from tiltsitl.sitl.protocol import params as param_protocol
 from tiltsitl.sitl.protocol import replies as messages
 from tiltsitl.sitl.protocol import streams
 from tiltsitl.sitl.protocol.channel import Channel
+from tiltsitl.sitl.protocol.ftp import FtpServer
 from tiltsitl.sitl.protocol.health import LinkHealth
 from tiltsitl.sitl.protocol.missions import MissionService
 from tiltsitl.sitl.protocol.nav_commands import NavCommands
@@ -85,6 +86,7 @@ class Autopilot:
         self._fence = geofence.Monitor()
         self._zones = ZoneMonitor()
         self.actuators = ActuatorMonitor()   # saturation and a failed motor, told
+        self._ftp: dict[str, FtpServer] = {}   # MAVFTP servers by channel name
         self.signing = None                  # a signing.Signing when the links are signed (the shell's)
         # OUT-row telemetry waits here until ``flush_rows`` when the shell batches it over several steps
         self.defer_rows = False
@@ -123,6 +125,7 @@ class Autopilot:
             mavlink.MAV_CMD_GET_HOME_POSITION: lambda p, msg, ch: self._request(mavlink.MAVLINK_MSG_ID_HOME_POSITION),
             mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
                 lambda p, msg, ch: self._request(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION),
+            mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION: lambda p, msg, ch: self._request(wire.ProtocolVersion.id),
             RESET_POSE_COMMAND: self._cmd_reset_pose,
             **self.missions.commands,
             **NavCommands(self).commands,
@@ -329,8 +332,12 @@ class Autopilot:
         return self._request(int(p[0]) if is_whole(p[0]) else -1)
 
     def _request(self, message_id: int) -> Reply:
+        """A message by REQUEST_MESSAGE: what is not served (COMPONENT_METADATA 397, COMPONENT_INFORMATION
+        395 among them) is UNSUPPORTED at once, so that QGroundControl does not wait for its timeout."""
         if message_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return mavlink.MAV_RESULT_ACCEPTED, [messages.autopilot_version(self.system_id)]
+        if message_id == wire.ProtocolVersion.id:
+            return mavlink.MAV_RESULT_ACCEPTED, [messages.protocol_version()]
         name = streams.NAME_OF.get(message_id)
         if name is None:
             return mavlink.MAV_RESULT_UNSUPPORTED, []
@@ -374,9 +381,13 @@ class Autopilot:
             ch.send(messages.timesync_reply(msg, round(self.time_s * 1e9)))
 
     def _on_ftp(self, msg, ch: Channel) -> None:
-        nak = messages.ftp_nak(msg)
-        if nak is not None:
-            ch.send(nak)
+        """MAVFTP: one server per link, as PX4 has one per MAVLink instance (``ftp``)."""
+        server = self._ftp.get(ch.name)
+        if server is None:
+            server = self._ftp[ch.name] = FtpServer(lambda with_defaults: param_protocol.packed(self.params,
+                                                                                                with_defaults))
+        for payload in server.handle(bytes(msg.payload)):
+            ch.send(messages.ftp_reply(payload, msg))
 
     # --- setpoints ------------------------------------------------------------------------------------
 

@@ -187,3 +187,42 @@ def param_id(msg) -> str:
     if isinstance(pid, bytes):
         pid = pid.decode("ascii", "replace")
     return pid.split("\0", 1)[0]
+
+
+# @PARAM/param.pck, the packed parameter file served over MAVFTP (``ftp``), in the format QGroundControl's
+# ParameterManager::_parseParamFile and MAVProxy read: a header (magic, count, total: uint16 each), then per
+# parameter a type byte (low nibble: 3 INT32, 4 FLOAT; high nibble: flags, 1 = a default follows), a length
+# byte (high nibble: name length - 1, low nibble: characters shared with the previous name), the rest of the
+# name, the value and, with the flag, the default (4 bytes little-endian each).
+PCK_MAGIC, PCK_MAGIC_WITH_DEFAULTS = 0x671B, 0x671C
+PCK_INT32, PCK_FLOAT = 3, 4
+PCK_HAS_DEFAULT = 0x10
+PCK_NAME_CHARS = 16
+PCK_COMMON_MAX = 15    # the shared prefix must fit its nibble
+
+
+def _common_prefix(a: str, b: str) -> int:
+    n = 0
+    while n < min(len(a), len(b), PCK_COMMON_MAX) and a[n] == b[n]:
+        n += 1
+    return min(n, len(b) - 1)   # at least one character of the name is written
+
+
+def packed(store: ParamStore, with_defaults: bool = False) -> bytes:
+    """Every parameter in the packed format, in index order; ``with_defaults``: the 0x671C variant, where a
+    parameter away from its default carries the default too (MAVProxy asks ``?withdefaults=1``)."""
+    out = bytearray(struct.pack("<HHH", PCK_MAGIC_WITH_DEFAULTS if with_defaults else PCK_MAGIC,
+                                len(store.names), len(store.names)))
+    previous = ""
+    for name in store.names:
+        p = BY_NAME[name]
+        kind = param_type(name)
+        value = value_bytes(store, name)
+        default = struct.pack("<f", param_field(float(p.default), kind))
+        flags = PCK_HAS_DEFAULT if with_defaults and default != value else 0
+        common = _common_prefix(previous, name)
+        rest = name[common:].encode("ascii")
+        out += bytes([(PCK_INT32 if kind == mavlink.MAV_PARAM_TYPE_INT32 else PCK_FLOAT) | flags,
+                      (len(rest) - 1) << 4 | common]) + rest + value + (default if flags else b"")
+        previous = name
+    return bytes(out)

@@ -40,14 +40,6 @@ CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_
                 | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
                 | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
 
-# MAVFTP (FILE_TRANSFER_PROTOCOL payload): header fields and the answer to every request
-FTP_SEQ, FTP_SESSION, FTP_OPCODE, FTP_SIZE, FTP_REQ_OPCODE = slice(0, 2), 2, 3, 4, 5
-FTP_DATA = 12
-FTP_PAYLOAD_BYTES = 251
-FTP_OPCODE_ACK, FTP_OPCODE_NAK = 128, 129
-FTP_ERR_UNKNOWN_COMMAND = 7   # MAVFTP error codes: 7 UnknownCommand
-
-
 def flight_sw_version(version: str = __version__) -> int:
     """PX4's packing of a version into AUTOPILOT_VERSION: major << 24 | minor << 16 | patch << 8 | type."""
     major, minor, patch = ([int(n) for n in re.findall(r"\d+", version.split("+")[0])] + [0, 0, 0])[:3]
@@ -110,6 +102,16 @@ def autopilot_version(system_id: int) -> mavlink.MAVLink_autopilot_version_messa
         CAPABILITIES, flight_sw_version(), 0, 0, 0, no_hash, no_hash, no_hash, 0, 0, system_id, [0] * 18)
 
 
+MAVLINK_VERSIONS = (200, 100, 200)   # PROTOCOL_VERSION's version, min_version, max_version (x 100)
+
+
+def protocol_version() -> wire.ProtocolVersion:
+    """PX4's PROTOCOL_VERSION (src/modules/mavlink/mavlink_main.cpp, send_protocol_version): MAVLink 2 spoken,
+    1 to 2 understood; no git hashes of the definitions or library to give (zeros). QGroundControl falls back
+    to MAVLink 1 without it (InitialConnectStateMachine::_protocolVersionRequestMessageHandler)."""
+    return wire.ProtocolVersion(*MAVLINK_VERSIONS)
+
+
 def command_ack(command: int, result: int, sender, result_param2: int = 0) -> mavlink.MAVLink_command_ack_message:
     """COMMAND_ACK addressed to the sender of the command (``result_param2``: a command's extra answer)."""
     return mavlink.MAVLink_command_ack_message(command, result, 0, result_param2, sender.get_srcSystem(),
@@ -135,21 +137,10 @@ def timesync_reply(request, time_ns: int) -> mavlink.MAVLink_timesync_message:
     return mavlink.MAVLink_timesync_message(time_ns, request.ts1)
 
 
-def ftp_nak(request) -> mavlink.MAVLink_file_transfer_protocol_message | None:
-    """A NAK (unknown command) for a MAVFTP request; None for an ACK/NAK, which needs no answer."""
-    req = bytes(request.payload)
-    if len(req) < FTP_DATA or req[FTP_OPCODE] in (FTP_OPCODE_ACK, FTP_OPCODE_NAK):
-        return None
-    out = bytearray(FTP_PAYLOAD_BYTES)
-    seq = (int.from_bytes(req[FTP_SEQ], "little") + 1) & UINT16_MAX
-    out[FTP_SEQ] = seq.to_bytes(2, "little")
-    out[FTP_SESSION] = req[FTP_SESSION]
-    out[FTP_OPCODE] = FTP_OPCODE_NAK
-    out[FTP_SIZE] = 1
-    out[FTP_REQ_OPCODE] = req[FTP_OPCODE]
-    out[FTP_DATA] = FTP_ERR_UNKNOWN_COMMAND
+def ftp_reply(payload: bytes, request) -> mavlink.MAVLink_file_transfer_protocol_message:
+    """A MAVFTP answer (``ftp.FtpServer``'s payload) addressed to the sender of ``request``."""
     return mavlink.MAVLink_file_transfer_protocol_message(0, request.get_srcSystem(), request.get_srcComponent(),
-                                                         list(out))
+                                                         list(payload))
 
 
 def message_interval(message_id: int, interval_s: float | None) -> mavlink.MAVLink_message_interval_message:
