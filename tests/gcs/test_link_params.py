@@ -56,6 +56,8 @@ def test_a_parameter_is_set_through_lost_param_sets_and_unrelated_statustexts(lo
     assert relay.dropped == 4 and relay.param_sets >= 5       # the fifth went through
     assert link.state.params["MPC_LAND_SPEED"] == pytest.approx(0.8, rel=1e-7)
     assert sum(CANNOT_KEEP_UP in t for t in link.state.statustexts) == 4   # what the old link gave up on
+    # an INT32 parameter goes out in its type, bytewise, and its echo is read so (PX4's encoding)
+    assert link.set_param("NAV_DLL_ACT", 2) == 2 and link.state.params["NAV_DLL_ACT"] == 2
 
 
 def test_a_refusal_ends_the_wait_with_the_vehicles_reason(lossy_vehicle):
