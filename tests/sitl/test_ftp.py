@@ -145,4 +145,8 @@ def test_a_request_sent_again_gets_its_reply_again_and_acks_get_no_answer():
     c.seq = opened.seq - 2                            # the same request (its seq) again: its ACK was lost
     (again,) = c.request(ftp.OPEN_FILE_RO, PARAM_PCK)
     assert again == opened
+    (closed,) = c.request(ftp.TERMINATE_SESSION)
+    c.seq = closed.seq - 2          # that seq again with another opcode: a new request (MAVProxy numbers each
+    (reopened,) = c.request(ftp.OPEN_FILE_RO, PARAM_PCK)   # session from 0), answered afresh
+    assert (reopened.opcode, reopened.req_opcode) == (ftp.ACK, ftp.OPEN_FILE_RO)
     assert c.request(ftp.ACK) == [] and c.request(ftp.NAK) == []

@@ -7,7 +7,7 @@ PX4's rules: one session; a reply's sequence number is the request's + 1; OpenFi
 session is open NAKs NoSessionsAvailable, a missing file FileNotFound; ReadFile and TerminateSession on
 no session or another id NAK InvalidSession, a read at or beyond the end EOF; a request whose size
 exceeds the 239 data bytes NAKs InvalidDataSize; an unknown opcode UnknownCommand; a request sent again
-(its sequence number one below the last reply's) gets that reply again. BurstReadFile streams the file
+(its sequence number one below the last reply's, its session and opcode the same) gets that reply again. BurstReadFile streams the file
 from the offset to its end in ACKs of 239 bytes, the last one with burst_complete. Writes are refused as
 on a read-only file system (FileProtected).
 
@@ -98,14 +98,17 @@ class FtpServer:
     def __init__(self, param_file: Callable[[bool], bytes]):
         self._param_file = param_file
         self._session: Session | None = None
-        self._last: tuple[int, bytes] | None = None   # (the request's seq, the small reply sent)
+        # the last request answered by one small reply (seq, session, opcode) and that reply; PX4 matches the seq
+        # alone, the session and opcode too keep a client that numbers each session from 0 (MAVProxy) apart
+        self._last: tuple[tuple[int, int, int], bytes] | None = None
 
     def handle(self, raw: bytes) -> list[bytes]:
         """The payloads answering one request payload (none for an ACK or NAK sent to us)."""
         req = Payload.decode(raw)
         if req.opcode in (ACK, NAK):
             return []
-        if self._last is not None and self._last[0] == req.seq:   # sent again: its reply was lost
+        key = (req.seq, req.session, req.opcode)
+        if self._last is not None and self._last[0] == key:   # sent again: its reply was lost
             return [self._last[1]]
         try:
             if req.size > DATA_BYTES:
@@ -114,7 +117,7 @@ class FtpServer:
         except FtpError as e:
             answers = [self._reply(req, NAK, bytes([e.code]))]
         if len(answers) == 1 and Payload.decode(answers[0]).size <= SMALL_REPLY_BYTES:
-            self._last = (req.seq, answers[0])
+            self._last = (key, answers[0])
         else:
             self._last = None
         return answers
