@@ -163,15 +163,17 @@ PARAMS: tuple[Param, ...] = tuple(
               in_row=False),
         Param("MPC_XY_VEL_MAX", 12.0, 0.1, 20.0, "m/s", "highest horizontal speed a mission may ask for",
               in_row=False),
-        Param("MPC_Z_V_AUTO_UP", 1.5, 0.1, 10.0, "m/s", "climb speed of missions and RTL", in_row=False),
-        Param("MPC_Z_V_AUTO_DN", 1.0, 0.1, 10.0, "m/s", "descent speed of missions and RTL", in_row=False),
-        Param("MPC_ACC_HOR", 1.5, 0.1, 20.0, "m/s^2", "acceleration limit of mission paths", in_row=False),
+        # PX4's defaults too (multicopter_autonomous_params.c: 3 m/s, 1.5 m/s, 3 m/s^2)
+        Param("MPC_Z_V_AUTO_UP", 3.0, 0.1, 10.0, "m/s", "climb speed of missions and RTL", in_row=False),
+        Param("MPC_Z_V_AUTO_DN", 1.5, 0.1, 10.0, "m/s", "descent speed of missions and RTL", in_row=False),
+        Param("MPC_ACC_HOR", 3.0, 0.1, 20.0, "m/s^2", "acceleration limit of mission paths", in_row=False),
         Param("MPC_JERK_AUTO", 4.0, 0.1, 100.0, "m/s^3", "jerk limit of mission paths", in_row=False),
         Param("MPC_XY_TRAJ_P", 0.5, 0.1, 1.0, "", "share of MPC_ACC_HOR a pass-through waypoint's corner may take "
               "(its speed: sqrt(MPC_XY_TRAJ_P MPC_ACC_HOR NAV_ACC_RAD tan(alpha / 2)))", in_row=False),
         Param("NAV_ACC_RAD", 0.5, 0.05, 100.0, "m", "waypoint acceptance radius (an item's param2 overrides it)",
               in_row=False),
-        Param("MIS_YAW_ERR", 5.0, 0.5, 90.0, "deg", "heading error within which a yaw goal counts as reached",
+        # PX4's (navigator/mission_params.c)
+        Param("MIS_YAW_ERR", 12.0, 0.5, 90.0, "deg", "heading error within which a yaw goal counts as reached",
               in_row=False),
         Param("MIS_TILT_MAX", 30.0, 0.0, 80.0, "deg", "body tilt limit of ROI pointing and attitude-hold items "
               "(the vehicle is fully actuated: tilting the body does not move it)", in_row=False),
@@ -180,8 +182,9 @@ PARAMS: tuple[Param, ...] = tuple(
               in_row=False),
         Param("RTL_MIN_DIST", 5.0, 0.0, 1000.0, "m", "RTL within this distance of home returns at the current "
               "height", in_row=False),
-        Param("MPC_VEL_MANUAL", 3.0, 0.1, 20.0, "m/s", "POSCTL: horizontal speed at full stick", in_row=False),
-        Param("MPC_MAN_Y_MAX", 90.0, 1.0, 400.0, "deg/s", "POSCTL: yaw rate at full stick", in_row=False),
+        # PX4's (mc_pos_control/multicopter_position_control_params.c: 10 m/s, 150 deg/s)
+        Param("MPC_VEL_MANUAL", 10.0, 0.1, 20.0, "m/s", "POSCTL: horizontal speed at full stick", in_row=False),
+        Param("MPC_MAN_Y_MAX", 150.0, 1.0, 400.0, "deg/s", "POSCTL: yaw rate at full stick", in_row=False),
         Param("MPC_HOLD_DZ", 0.1, 0.0, 0.5, "", "POSCTL: stick deadzone (share of full deflection)", in_row=False),
         Param("COM_RC_LOSS_T", 0.5, 0.1, 35.0, "s", "POSCTL: MANUAL_CONTROL older than this counts as centred "
               "sticks (the vehicle holds)", in_row=False),
