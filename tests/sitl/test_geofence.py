@@ -10,7 +10,7 @@ from sitl_support import Bench, offboard_hover, position_target, velocity_target
 
 from tiltsitl.base.layout import POS_MODE_POSITION, POS_MODE_VELOCITY, STATE
 from tiltsitl.base.params import BY_NAME, ParamError
-from tiltsitl.mavlink import modes
+from tiltsitl.mavlink import modes, wire
 from tiltsitl.mavlink.wire import RESET_POSE_COMMAND
 from tiltsitl.sitl.flight import geofence
 from tiltsitl.sitl.flight.geofence import Fence
@@ -33,9 +33,9 @@ def target(pos, mode=POS_MODE_POSITION):
     return PositionTarget(mode, pos, (0.0,) * 3, (0.0,) * 3, 0.0, 0.0, 0.0)
 
 
-def test_the_registry_has_px4s_geofence_parameters_on_by_default_and_0_disables():
+def test_the_registry_has_px4s_geofence_parameters_off_by_default_as_in_px4_and_0_disables():
     assert (BY_NAME["GF_ACTION"].default, BY_NAME["GF_MAX_HOR_DIST"].default, BY_NAME["GF_MAX_VER_DIST"].default) \
-        == (geofence.HOLD, 100.0, 50.0)
+        == (geofence.HOLD, 0.0, 0.0)   # PX4 navigator/geofence_params.c
     for name in ("GF_MAX_HOR_DIST", "GF_MAX_VER_DIST", "GF_ACTION"):
         assert BY_NAME[name].check(0) == 0.0 and not BY_NAME[name].in_row
     with pytest.raises(ParamError):
@@ -107,7 +107,7 @@ def test_a_setpoint_beyond_the_fence_is_refused_on_the_vehicle_and_accepted_with
     assert b.vehicle.position_target is before
     assert any("SET_POSITION_TARGET_LOCAL_NED rejected: x, y 4.0 m from home, beyond GF_MAX_HOR_DIST 3 m" in t
                for t in b.texts())
-    b.send(mavlink.MAVLink_param_set_message(1, 1, b"GF_ACTION", 0, mavlink.MAV_PARAM_TYPE_REAL32))
+    b.send(wire.param_set(1, 1, "GF_ACTION", 0))
     b.send(position_target(4.0, 0.0, -1.0))
     assert b.vehicle.position_target.pos_ned_m == (4.0, 0.0, -1.0)
 
@@ -151,7 +151,7 @@ def test_a_takeoff_climbing_through_the_fence_is_stopped_there():
 
 
 def test_takeoff_and_reset_beyond_the_fence_are_denied():
-    b = Bench(GF_MAX_VER_DIST=2.0)
+    b = Bench(GF_MAX_VER_DIST=2.0, GF_MAX_HOR_DIST=100.0)
     b.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     ack, _ = b.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 488.0 + 3.0)   # AMSL; home at 488 m
     assert ack.result == DENIED and b.vehicle.mode == modes.HOLD

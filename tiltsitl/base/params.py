@@ -156,30 +156,35 @@ PARAMS: tuple[Param, ...] = tuple(
         Param("MIS_TAKEOFF_ALT", 2.5, 0.1, 100.0, "m", "takeoff altitude above home (AUTO.TAKEOFF)", in_row=False),
         Param("MPC_TKO_SPEED", 1.5, 0.1, 10.0, "m/s", "climb rate of AUTO.TAKEOFF", in_row=False),
         Param("MPC_LAND_SPEED", 0.7, 0.1, 10.0, "m/s", "descent rate of AUTO.LAND", in_row=False),
-        # missions and the navigator (sitl/flight/navigator.py), PX4's names and meanings
-        Param("MPC_XY_CRUISE", 2.0, 0.1, 20.0, "m/s", "horizontal cruise speed of missions, go-to and RTL",
+        # missions and the navigator (sitl/flight/navigator.py), PX4's names and meanings; MPC_XY_CRUISE and
+        # MPC_XY_VEL_MAX PX4's defaults (src/modules/mc_pos_control/multicopter_autonomous_params.c, 5 m/s;
+        # multicopter_position_control_limits_params.c, 12 m/s)
+        Param("MPC_XY_CRUISE", 5.0, 0.1, 20.0, "m/s", "horizontal cruise speed of missions, go-to and RTL",
               in_row=False),
-        Param("MPC_XY_VEL_MAX", 5.0, 0.1, 20.0, "m/s", "highest horizontal speed a mission may ask for",
+        Param("MPC_XY_VEL_MAX", 12.0, 0.1, 20.0, "m/s", "highest horizontal speed a mission may ask for",
               in_row=False),
-        Param("MPC_Z_V_AUTO_UP", 1.5, 0.1, 10.0, "m/s", "climb speed of missions and RTL", in_row=False),
-        Param("MPC_Z_V_AUTO_DN", 1.0, 0.1, 10.0, "m/s", "descent speed of missions and RTL", in_row=False),
-        Param("MPC_ACC_HOR", 1.5, 0.1, 20.0, "m/s^2", "acceleration limit of mission paths", in_row=False),
+        # PX4's defaults too (multicopter_autonomous_params.c: 3 m/s, 1.5 m/s, 3 m/s^2)
+        Param("MPC_Z_V_AUTO_UP", 3.0, 0.1, 10.0, "m/s", "climb speed of missions and RTL", in_row=False),
+        Param("MPC_Z_V_AUTO_DN", 1.5, 0.1, 10.0, "m/s", "descent speed of missions and RTL", in_row=False),
+        Param("MPC_ACC_HOR", 3.0, 0.1, 20.0, "m/s^2", "acceleration limit of mission paths", in_row=False),
         Param("MPC_JERK_AUTO", 4.0, 0.1, 100.0, "m/s^3", "jerk limit of mission paths", in_row=False),
         Param("MPC_XY_TRAJ_P", 0.5, 0.1, 1.0, "", "share of MPC_ACC_HOR a pass-through waypoint's corner may take "
               "(its speed: sqrt(MPC_XY_TRAJ_P MPC_ACC_HOR NAV_ACC_RAD tan(alpha / 2)))", in_row=False),
         Param("NAV_ACC_RAD", 0.5, 0.05, 100.0, "m", "waypoint acceptance radius (an item's param2 overrides it)",
               in_row=False),
-        Param("MIS_YAW_ERR", 5.0, 0.5, 90.0, "deg", "heading error within which a yaw goal counts as reached",
+        # PX4's (navigator/mission_params.c)
+        Param("MIS_YAW_ERR", 12.0, 0.5, 90.0, "deg", "heading error within which a yaw goal counts as reached",
               in_row=False),
         Param("MIS_TILT_MAX", 30.0, 0.0, 80.0, "deg", "body tilt limit of ROI pointing and attitude-hold items "
               "(the vehicle is fully actuated: tilting the body does not move it)", in_row=False),
-        # PX4's RTL_RETURN_ALT is 60 m, above GF_MAX_VER_DIST 50 m: here 30 m, well inside the default fence
-        Param("RTL_RETURN_ALT", 30.0, 0.0, 1000.0, "m", "RTL climbs to this height above home before returning",
+        # PX4's 60 m (src/modules/navigator/rtl_params.c); the geofence is off by default as in PX4
+        Param("RTL_RETURN_ALT", 60.0, 0.0, 1000.0, "m", "RTL climbs to this height above home before returning",
               in_row=False),
         Param("RTL_MIN_DIST", 5.0, 0.0, 1000.0, "m", "RTL within this distance of home returns at the current "
               "height", in_row=False),
-        Param("MPC_VEL_MANUAL", 3.0, 0.1, 20.0, "m/s", "POSCTL: horizontal speed at full stick", in_row=False),
-        Param("MPC_MAN_Y_MAX", 90.0, 1.0, 400.0, "deg/s", "POSCTL: yaw rate at full stick", in_row=False),
+        # PX4's (mc_pos_control/multicopter_position_control_params.c: 10 m/s, 150 deg/s)
+        Param("MPC_VEL_MANUAL", 10.0, 0.1, 20.0, "m/s", "POSCTL: horizontal speed at full stick", in_row=False),
+        Param("MPC_MAN_Y_MAX", 150.0, 1.0, 400.0, "deg/s", "POSCTL: yaw rate at full stick", in_row=False),
         Param("MPC_HOLD_DZ", 0.1, 0.0, 0.5, "", "POSCTL: stick deadzone (share of full deflection)", in_row=False),
         Param("COM_RC_LOSS_T", 0.5, 0.1, 35.0, "s", "POSCTL: MANUAL_CONTROL older than this counts as centred "
               "sticks (the vehicle holds)", in_row=False),
@@ -194,14 +199,14 @@ PARAMS: tuple[Param, ...] = tuple(
               in_row=False),
         Param("COM_DISARM_PRFLT", 10.0, -1.0, 60.0, "s", "disarm when armed on the ground this long without "
               "taking off (-1: never)", in_row=False),
-        # geofence around home (sitl/geofence.py), PX4's names and meanings; a limit of 0 disables it. Unlike
-        # PX4 (0: off) the limits are on by default, generous for the paper's flights (within 10 m of home).
+        # geofence around home (sitl/geofence.py), PX4's names, meanings and defaults (src/modules/navigator/
+        # geofence_params.c: GF_ACTION 2 Hold, both limits 0: off)
         Param("GF_ACTION", 2, 0, 5, "", "geofence breach action: 0 none, 1 warning, 2 Hold, 3 Return "
               "(AUTO.RTL), 4 Terminate (motors off), 5 Land; 0 also accepts setpoints beyond the fence", True,
               in_row=False),
-        Param("GF_MAX_HOR_DIST", 100.0, 0.0, 10000.0, "m", "geofence: horizontal distance from home (0: none)",
+        Param("GF_MAX_HOR_DIST", 0.0, 0.0, 10000.0, "m", "geofence: horizontal distance from home (0: none)",
               in_row=False),
-        Param("GF_MAX_VER_DIST", 50.0, 0.0, 10000.0, "m", "geofence: height above home (0: none)", in_row=False),
+        Param("GF_MAX_VER_DIST", 0.0, 0.0, 10000.0, "m", "geofence: height above home (0: none)", in_row=False),
         # the shared world of a swarm (tiltsitl serve --count N, sitl/world.py): a vehicle is a sphere of this
         # radius; two touch when their centres are closer than the sum of their radii
         Param("SIM_COL_RADIUS", 0.5, 0.0, 100.0, "m", "swarm: radius of the vehicle's collision sphere (0: none)",
@@ -216,6 +221,54 @@ PARAMS: tuple[Param, ...] = tuple(
         Param("SIM_HOME_ALT", 488.0, -500.0, 9000.0, "m", "home altitude above mean sea level", in_row=False),
         # --- PX4 parameters of the parameter protocol and QGroundControl (RTL_TYPE, CAL_*, SENS_*, SYS_*...) ---
         #
+        # PX4's INT32 parameters are integer=True (INT32 on the wire). Defaults, ranges and units are PX4's
+        # (src/modules/navigator/rtl_params.c, commander/commander_params.c, mc_pos_control/
+        # multicopter_position_control_params.c, sensors/sensor_params*.c and module.yaml,
+        # lib/systemlib/system_params.c); the calibration values are those PX4 SITL starts with
+        # (ROMFS/px4fmu_common/init.d-posix/rcS: a calibrated vehicle to QGroundControl).
+        Param("RTL_TYPE", 0, 0, 0, "", "return type: 0 home via the direct path (PX4's default; PX4's 1-3, mission "
+              "landing and rally points, are not modelled here)", True, in_row=False),
+        Param("COM_RCL_EXCEPT", 0, 0, 31, "", "modes in which manual control loss is ignored (bits: 0 Mission, "
+              "1 Auto modes, 2 Offboard, 3 External, 4 Altitude cruise); this vehicle has no manual control loss "
+              "failsafe (COM_RC_LOSS_T only centres the sticks), so every mode behaves as excepted", True,
+              in_row=False),
+        # PX4's horizontal position gain (PX4 default 0.95, 0..2): here the paper's position loop gain k, so
+        # it reads POS_K_X and sets POS_K_X and POS_K_Y (``ALIASES``); its default is theirs (2.0)
+        Param("MPC_XY_P", 2.0, 0.0, 2.0, "1/s", "horizontal position gain: POS_K_X and POS_K_Y (eq. 15)",
+              in_row=False),
+        Param("SENS_BAR_AUTOCAL", 1, 0, 1, "", "barometer auto calibration to the GNSS height (PX4 boolean); the "
+              "sensor model here has no barometer bias to calibrate, so no height step follows either value",
+              True, in_row=False),
+        Param("SYS_PARAM_VER", 1, 0, 2**31 - 1, "", "parameter version (PX4: the compatibility set of the "
+              "parameters; ground stations show it)", True, in_row=False),
+        # QGroundControl's airframe setup is complete when SYS_AUTOSTART is non-zero (src/AutoPilotPlugins/PX4/
+        # AirframeComponent.cc); PX4 has no airframe number for this tilt-rotor: 4001, PX4 SITL's generic
+        # quadcopter (gz_x500), stands for "set up"
+        Param("SYS_AUTOSTART", 4001, 0, 9999999, "", "airframe number (QGroundControl's airframe setup); "
+              "4001 PX4 SITL's generic quadcopter, this simulator's vehicle being none of PX4's", True,
+              in_row=False),
+        # device ids of the simulated sensors as PX4 SITL reports them; QGroundControl's sensor setup is
+        # complete when CAL_GYRO0_ID, CAL_ACC0_ID and CAL_MAG0_ID are non-zero (SensorsComponent.cc)
+        Param("CAL_ACC0_ID", 1310988, -2**31, 2**31 - 1, "", "accelerometer 0 device id (1310988: "
+              "DRV_IMU_DEVTYPE_SIM, bus 1, address 1, simulation)", True, in_row=False),
+        Param("CAL_GYRO0_ID", 1310988, -2**31, 2**31 - 1, "", "gyroscope 0 device id (1310988: "
+              "DRV_IMU_DEVTYPE_SIM, bus 1, address 1, simulation)", True, in_row=False),
+        *(Param(f"CAL_MAG{i}_ID", mag_id, -2**31, 2**31 - 1, "", f"magnetometer {i} device id"
+                + (f" ({mag_id}: DRV_MAG_DEVTYPE_MAGSIM, bus {i + 3}, simulation)" if mag_id else " (0: none)"),
+                True, in_row=False) for i, mag_id in enumerate((197388, 197644, 0, 0))),
+        *(Param(f"CAL_MAG{i}_ROT", -1, -1, 40, "", f"magnetometer {i} rotation (-1: internal, the board's)",
+                True, in_row=False) for i in range(4)),
+        Param("SENS_BOARD_ROT", 0, -1, 40, "", "board rotation (0: none; PX4's table of rotations)", True,
+              in_row=False),
+        # PX4 SITL's 1e-6 deg (not 0) tells QGroundControl the level horizon was calibrated
+        Param("SENS_BOARD_X_OFF", 1e-6, -180.0, 180.0, "deg", "board roll offset (the simulated sensors are "
+              "aligned with the body: no rotation follows)", in_row=False),
+        Param("SENS_BOARD_Y_OFF", 0.0, -180.0, 180.0, "deg", "board pitch offset (as SENS_BOARD_X_OFF)",
+              in_row=False),
+        Param("SENS_BOARD_Z_OFF", 0.0, -180.0, 180.0, "deg", "board yaw offset (as SENS_BOARD_X_OFF)",
+              in_row=False),
+        Param("SENS_DPRES_OFF", 0.001, -1e5, 1e5, "Pa", "differential pressure (airspeed) sensor offset; PX4 "
+              "SITL's 0.001: calibrated (a multicopter without an airspeed sensor)", in_row=False),
         # --- battery (sitl/flight/battery.py): BAT_*, SIM_BAT_*, COM_LOW_BAT_ACT ---
         #
         # PX4 src/modules/simulation/battery_simulator/battery_simulator_params.c: SIM_BAT_ENABLE 1,
@@ -327,6 +380,10 @@ PARAMS: tuple[Param, ...] = tuple(
 
 BY_NAME: dict[str, Param] = {p.name: p for p in PARAMS}
 
+# PX4 names that stand for this vehicle's own parameters: reading one gives its first target's value,
+# setting it sets every target (``validated``, the SITL's ParamStore)
+ALIASES: dict[str, tuple[str, ...]] = {"MPC_XY_P": ("POS_K_X", "POS_K_Y")}
+
 # Airframe columns: filled from the airframe file, not settable over the wire.
 AIRFRAME_COLUMNS = (
     ("mass_kg", 1), ("inertia_kg_m2", 3), ("arm_m", 1), ("kf_n_s2", 1), ("cd_m", 1), ("gravity_m_s2", 1),
@@ -373,10 +430,16 @@ def defaults() -> dict[str, float]:
 
 def validated(values: dict[str, float]) -> dict[str, float]:
     """Check names and ranges of ``values``; return them with canonical (upper-case) names."""
-    out = {}
-    for k, v in values.items():
+    out: dict[str, float] = {}
+    for k, v in values.items():   # an alias first, so that a target named on its own wins
         p = lookup(k)
         out[p.name] = p.check(v)
+        for target in ALIASES.get(p.name, ()):
+            out.setdefault(target, BY_NAME[target].check(out[p.name]))
+    for k, v in values.items():
+        p = lookup(k)
+        if p.name not in ALIASES:
+            out[p.name] = p.check(v)
     return out
 
 
