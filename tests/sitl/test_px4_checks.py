@@ -104,7 +104,8 @@ def test_do_jump_counts_are_truncated_as_px4_stores_them():
 
 SPEED = "4"
 LEG_M = 40.0
-FAST_M_S = 10.0   # the issue's DO_CHANGE_SPEED, above MPC_XY_VEL_MAX (5 m/s here; PX4's default is 12)
+FAST_M_S = 10.0   # the issue's DO_CHANGE_SPEED, above MPC_XY_VEL_MAX (set to 5 m/s here; PX4's default is 12)
+VEL_MAX_M_S = 5.0
 DELAY_S = 12.0    # s of simulation: MAVSDK leaves and pymavlink listens before the leg starts
 
 
@@ -168,7 +169,7 @@ def test_a_change_speed_above_the_limit_is_taken_and_flown_at_mpc_xy_vel_max():
     MPC_XY_VEL_MAX, the DO_SET_ACTUATOR item's output, and the COMPONENT_ARM_DISARM item disarm after landing."""
     sdk_port, gcs_port = free_udp_port(), free_udp_port()
     with Server("--endpoint", f"udpout:127.0.0.1:{sdk_port}", "--endpoint", f"udpout:127.0.0.1:{gcs_port}",
-                "--speed", SPEED, "--param", "PWM_MAIN_FUNC9=301") as srv:
+                "--speed", SPEED, "--param", "PWM_MAIN_FUNC9=301", "--param", f"MPC_XY_VEL_MAX={VEL_MAX_M_S}") as srv:
         asyncio.run(asyncio.wait_for(start_fast_leg(sdk_port), timeout=90))
         gcs = Gcs(gcs_port)
         try:
@@ -180,7 +181,7 @@ def test_a_change_speed_above_the_limit_is_taken_and_flown_at_mpc_xy_vel_max():
         console = srv.console()
     assert servo9 == 1800, servo9                                   # DO_SET_ACTUATOR 0.6: 1500 + 500 * 0.6 us
     assert "Disarmed" in console and "COM_DISARM_LAND" not in console, console[-600:]   # by the item, at once
-    limit = 5.0   # MPC_XY_VEL_MAX's default here
+    limit = VEL_MAX_M_S
     assert speeds and speeds[-1][1] > LEG_M - 0.5, console[-600:]
     assert speeds[0][1] < 0.2 * LEG_M, speeds[0]                  # the whole leg was seen
     top = max(s for _, _, s in speeds)

@@ -31,8 +31,8 @@ PLAN_ACK_MS = 1500           # PlanManager.h _ackTimeoutMilliseconds: MISSION_CO
 WALL_BOUND_S = 30.0          # no wait for ever on a loaded machine (the vehicle clock judges)
 AVAILABLE_MODES, COMPONENT_INFORMATION, COMPONENT_METADATA = 435, 395, 397
 # the parameters PX4 makes sure exist for QGroundControl (src/modules/mavlink/mavlink_parameters.cpp,
-# "parameters QGC can't tolerate not finding") that this vehicle has; BAT_*_THR come with the battery
-REQUIRED = ("CAL_ACC0_ID", "CAL_GYRO0_ID", "CAL_MAG0_ID", "CAL_MAG0_ROT", "CAL_MAG1_ID", "CAL_MAG1_ROT",
+# "parameters QGC can't tolerate not finding") that this vehicle has
+REQUIRED = ("BAT_LOW_THR", "BAT_CRIT_THR", "BAT_EMERGEN_THR", "CAL_ACC0_ID", "CAL_GYRO0_ID", "CAL_MAG0_ID", "CAL_MAG0_ROT", "CAL_MAG1_ID", "CAL_MAG1_ROT",
             "CAL_MAG2_ID", "CAL_MAG2_ROT", "CAL_MAG3_ID", "CAL_MAG3_ROT", "SENS_BOARD_ROT", "SENS_BOARD_X_OFF",
             "SENS_BOARD_Y_OFF", "SENS_BOARD_Z_OFF", "SENS_DPRES_OFF", "SYS_PARAM_VER")
 # setup complete for QGroundControl: non-zero (AutoPilotPlugins/PX4/Sensors/SensorsComponent.cc,
