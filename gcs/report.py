@@ -189,9 +189,11 @@ class VehicleEntry:
 
 
 def varied_names(entries: list[VehicleEntry]) -> list[str]:
-    """The parameters whose values differ between the vehicles (sorted): what the comparison is over."""
-    names = sorted({n for e in entries for n in e.params})
-    return [n for n in names if len({e.params.get(n) for e in entries}) > 1]
+    """The parameters whose values differ between the vehicles (sorted): what the comparison is over.
+    Only a parameter every vehicle's log shows can be compared: a log that missed a vehicle's parameter
+    list (a PARAM_VALUE lost on a loaded link, a log opened after the download) says nothing of it."""
+    known = set.intersection(*(set(e.params) for e in entries)) if entries else set()
+    return [n for n in sorted(known) if len({e.params[n] for e in entries}) > 1]
 
 
 def fleet_rows(entries: list[VehicleEntry], varied: list[str]) -> list[dict]:

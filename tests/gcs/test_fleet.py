@@ -112,6 +112,12 @@ def _entry(sysid: int, params: dict, offset_m: float) -> report.VehicleEntry:
 def test_the_comparison_table_has_a_row_per_vehicle_and_a_column_per_varied_parameter(tmp_path):
     entries = [_entry(k, {"SIM_MASS_SCALE": s, "CTL_TYPE": 0.0}, 0.01 * k) for k, s in zip((1, 2, 3), MASS)]
     assert report.varied_names(entries) == ["SIM_MASS_SCALE"]        # CTL_TYPE is the same for all
+    # a parameter one vehicle's log does not show is not compared (nothing says it differs)
+    entries[0].params["COM_OF_LOSS_T"] = 1.0
+    assert report.varied_names(entries) == ["SIM_MASS_SCALE"]
+    entries[1].params["COM_OF_LOSS_T"], entries[2].params["COM_OF_LOSS_T"] = 1.0, 2.0
+    assert report.varied_names(entries) == ["COM_OF_LOSS_T", "SIM_MASS_SCALE"]
+    del entries[0].params["COM_OF_LOSS_T"], entries[1].params["COM_OF_LOSS_T"], entries[2].params["COM_OF_LOSS_T"]
     table = report.fleet_table(entries, ["SIM_MASS_SCALE"])
     rows = table.split("<tr>")[2:]
     assert len(rows) == 3 and "<th>SIM_MASS_SCALE</th>" in table
