@@ -328,14 +328,17 @@ def all_figures(quick: bool) -> list[Measurement]:
     if not quick:   # PX4's wire (one packet per datagram, the default) beside the opt-in batching, N = 100
         out += _trial_figures("swarm_100_batched", "serve --count 100 --batch-datagrams",
                               swarm_trial(100, 1.0, window, extra=(BATCH_FLAG,)))
+    # a thousand vehicles send about 170,000 datagrams a second one packet each (PX4's wire, the default):
+    # at about 10 us of kernel time a datagram that alone takes most of a core, so N = 1000 runs batched,
+    # the documented way to carry it (docs/mavlink.md, Links)
     processes, each = fleet
-    key, label = f"swarm_{processes * each}", f"{processes} x serve --count {each}, 10 Hz"
+    key, label = f"swarm_{processes * each}", f"{processes} x serve --count {each} {BATCH_FLAG}, 10 Hz"
     kinds = [("", "fast streams", {"every_stream": False}),
              ("_all", "every stream", {"every_stream": True}),
              ("_flying", "fast streams, all flying", {"every_stream": False, "flying": True})]
     for suffix, what, kwargs in (kinds[::2] if quick else kinds):
         t = swarm_trial(each, 1.0, window, warmup_s=FLYING_WARMUP_S if kwargs.get("flying") else 1.0,
-                        processes=processes, telemetry_hz=FLEET_TELEMETRY_HZ, **kwargs)
+                        processes=processes, telemetry_hz=FLEET_TELEMETRY_HZ, extra=(BATCH_FLAG,), **kwargs)
         out += _trial_figures(key + suffix, f"{label} ({what})", t)
     count, vehicles, samples_each = latency
     lat = latency_trial(count, vehicles, samples_each)

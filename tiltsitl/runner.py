@@ -53,17 +53,46 @@ def reference_table(run, rate_hz: float) -> np.ndarray:
     return run.setpoints(np.arange(int(round(run.duration_s * rate_hz)) + 1) / rate_hz)
 
 
-def simulate_run(run, af, *, telemetry_hz: float = TELEMETRY_HZ) -> tuple[np.ndarray, float, core.Fleet]:
-    """Simulate one mission run headless; returns (log rows (R, OUT.size), wall seconds, fleet).
-    Raises ValueError when the loops would be unstable at the run's control rate."""
+def simulate_run(run, af, *, telemetry_hz: float = TELEMETRY_HZ,
+                 steps: int | None = None) -> tuple[np.ndarray, float, core.Fleet]:
+    """Simulate one mission run headless (its first ``steps`` control steps only, when given); returns
+    (log rows (R, OUT.size), wall seconds, fleet). Raises ValueError when the loops would be unstable at
+    the run's control rate."""
     fleet = core.Fleet.create(af, run.params, pos_ned_m=run.initial.pos_ned_m, quat=run.initial.quat)
     stability.check(fleet.row[0])
     rate = float(fleet.row[0, ROW.CTL_RATE_HZ])
     sp = reference_table(run, rate)
+    duration_s = run.duration_s if steps is None else steps / rate
     start = time.perf_counter()
-    log = fleet.advance(run.duration_s, sp, sp_t0=0.0, sp_dt=1.0 / rate, log_hz=telemetry_hz)
+    log = fleet.advance(duration_s, sp, sp_t0=0.0, sp_dt=1.0 / rate, log_hz=telemetry_hz)
     wall = time.perf_counter() - start
     return log[0], wall, fleet
+
+
+COMPILE_NOTE = "compiling the simulator core (once per install; 1-3 minutes on 2 cores) ..."
+
+
+def cached_kernels() -> int:
+    """How many compiled variants of the one-vehicle kernel (without sensors, with them) numba's on-disk
+    cache holds for this install; -1 when the cache cannot be read (numba's internals moved)."""
+    try:
+        return len(core._advance_serial._cache._cache_file._load_index())
+    except Exception:   # noqa: BLE001 - a private numba API: without it the run only says nothing
+        return -1
+
+
+def load_kernel(run, af, progress=sys.stderr) -> None:
+    """Load the kernel ``run`` needs, or compile it (the first run of an install), before its simulation is
+    timed, so that the rate a run reports is the simulation's own; says so when it compiles."""
+    sensors = bool(run.params.get("SIM_SENS_PRESET", 0))
+    cached = cached_kernels()
+    cold = 0 <= cached < (2 if sensors else 1)
+    if cold:
+        print(COMPILE_NOTE, end="", file=progress, flush=True)
+    start = time.perf_counter()
+    simulate_run(run, af, steps=1)
+    if cold:
+        print(f" done in {time.perf_counter() - start:.0f} s", file=progress, flush=True)
 
 
 def execute(mission, out_dir: Path, *, plots: bool = True, only: list[str] | None = None,
@@ -76,6 +105,7 @@ def execute(mission, out_dir: Path, *, plots: bool = True, only: list[str] | Non
     for i, run in enumerate(runs, 1):
         run_dir = out_dir / run.name if multi else out_dir
         run_dir.mkdir(parents=True, exist_ok=True)
+        load_kernel(run, af, progress)
         print(f"[{i}/{len(runs)}] {mission.name}/{run.name}: simulating {run.duration_s:g} s ...",
               end="", file=progress, flush=True)
         rows, wall, _ = simulate_run(run, af)
@@ -91,11 +121,18 @@ def execute(mission, out_dir: Path, *, plots: bool = True, only: list[str] | Non
                              title=f"{mission.name} / {run.name}", plots=plots, info=info,
                              flight=FlightData.from_out_rows(rows), airframe=af)
         res = RunResult(run.name, run_dir, a.metrics, run.duration_s, wall, log_time, a.figures, a.flight)
-        print(f" {res.realtime_factor:,.0f}x real time", file=progress, flush=True)
+        print(f" {_rate_text(res.realtime_factor)}", file=progress, flush=True)
         results.append(res)
     if plots and multi and len(results) > 1:
         analysis.overlay({r.name: r for r in results}, out_dir, mission.name)
     return results
+
+
+def _rate_text(factor: float) -> str:
+    """The run's speed as people read it: "340x real time", "0.8x real time" (never "0x")."""
+    if factor == float("inf"):
+        return "done"
+    return f"{factor:,.0f}x real time" if factor >= 10 else f"{factor:.2g}x real time"
 
 
 SUMMARY_COLUMNS = (

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -83,6 +84,9 @@ def test_simulate_case_c_by_name_from_an_empty_folder(installed, tmp_path):
     out = installed.empty / "X"
     p = installed.run("tiltsitl", "simulate", "case_c", "--out", "X")
     assert "results in X/" in p.stdout
+    # the first run of an install says that it compiles the core, once, and then a rate that means something
+    assert p.stderr.count(runner.COMPILE_NOTE + " done in ") == 1, p.stderr
+    assert re.search(r"eso: simulating 20 s \.\.\. [\d,.]+x real time", p.stderr) and " 0x real time" not in p.stderr, p.stderr
     # the same numbers as the checkout's own run of mission/case_c.toml: the same file, the same code
     here = {r.name: r.metrics for r in runner.execute(mission.load(ROOT / "mission" / "case_c.toml"), tmp_path,
                                                       plots=False, progress=None)}
