@@ -74,6 +74,9 @@ def not_applicable(script: str, why: str) -> Spec:
 
 
 # why an example does not apply to this vehicle (a quadrotor with tilting rotors, no payload, no camera)
+NO_CLIENT_CIRCLE = ("uploads a circle of radius 0 at 0 deg, 0 deg as its 'no circle', which mavsdk_server 4.x refuses "
+                    "itself (INVALID_ARGUMENT) before any MAVLink goes out; the vehicle stores such a circle as PX4 "
+                    "does (tests/sitl/test_px4_checks.py)")
 NO_CAMERA = "needs a MAVLink camera (MAV_COMP_ID_CAMERA); this vehicle carries none"
 NO_GIMBAL = "needs a gimbal (gimbal protocol v2 device); this vehicle carries none"
 NO_GRIPPER = "needs a gripper payload (MAV_CMD_DO_GRIPPER); this airframe has none"
@@ -100,7 +103,8 @@ GRPC_SPECS: tuple[Spec, ...] = (
     Spec("telemetry_is_armed_is_in_air", flight_s=10, runs_forever=True,
          expect=(r"Is_armed: False", r"Is_in_air: False")),
     Spec("telemetry", flight_s=12, runs_forever=True,   # a battery with a charge (MAVSDK says -1 for none)
-         expect=(r"Battery: (?!-1\.0)\d", r"GPS info: ", r"In air: False", r"Position\(")),
+         # mavsdk_grpc prints a position as "Position: [latitude_deg: ...]", the older gRPC "Position(...)"
+         expect=(r"Battery: (?!-1\.0)\d", r"GPS info: ", r"In air: False", r"Position(\(|: \[)")),
     Spec("highres_imu", flight_s=10, runs_forever=True,
          # at rest on the ground the accelerometer reads the ground's reaction: -g on z (FRD)
          expect=(r"Z Acceleration \(m/s\^2\): -9\.[6-9]",)),
@@ -109,7 +113,6 @@ GRPC_SPECS: tuple[Spec, ...] = (
     Spec("send_status_message", flight_s=10, expect=(r"-- Connected to drone!",)),
     Spec("mission_import", flight_s=20, expect=(r"Mission uploaded",)),
     Spec("mission_raw", flight_s=15, expect=(r"-- Done",)),
-    Spec("geofence", flight_s=15, expect=(r"Geofence uploaded!",)),
     Spec("logfile_download", flight_s=20, expect=(r"-- Connected to drone!",)),
     Spec("ftp_list_dir", flight_s=15, expect=(r"directory list",)),
     Spec("upload_params", args=(URL, f"{RUN_DIR}/vehicle.params"), flight_s=30, expect=(r"Params uploaded!",),
@@ -121,7 +124,9 @@ GRPC_SPECS: tuple[Spec, ...] = (
     Spec("do_orbit", flight_s=85, climb_m=8.0, modes=("POSCTL.ORBIT",)),
     Spec("mission", flight_s=120, climb_m=8.0, modes=("MISSION",), lands=True),
     Spec("failure_injection", flight_s=50, climb_m=5.0, expect=(r"-- Disabling failure injection",)),
-    Spec("follow_me_example", flight_s=45, climb_m=5.0, modes=("FOLLOWME",)),
+    # its target flies at 480 m above sea level with FLW_TGT_ALT_M 2 (the target's altitude) and 8 m up: 488 m,
+    # home's altitude; PX4's emergency ascent keeps the vehicle at 1 m above home there, here as on PX4
+    Spec("follow_me_example", flight_s=45, climb_m=2.0, modes=("FOLLOWME",)),
     Spec("manual_control", flight_s=30, runs_forever=True, climb_m=1.0, modes=("POSCTL",)),
     Spec("offboard_attitude", flight_s=20, climb_m=1.0, modes=("OFFBOARD",)),
     Spec("offboard_position_ned", flight_s=55, climb_m=4.0, modes=("OFFBOARD",)),
@@ -141,6 +146,7 @@ GRPC_SPECS: tuple[Spec, ...] = (
     not_applicable("tune", NO_TUNE),
     not_applicable("calibration", NO_CALIBRATION),
     not_applicable("shell", NO_SHELL),
+    not_applicable("geofence", NO_CLIENT_CIRCLE),
     not_applicable("px4_ev_automation", NO_EV),
     not_applicable("px4_ev_automation_keyboard", NO_EV),
     not_applicable("show_debug_output", NO_VEHICLE),

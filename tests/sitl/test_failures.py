@@ -82,7 +82,8 @@ def test_disabled_it_is_denied_aloud_and_changes_nothing():
     ({}, (MOTOR, mavlink.FAILURE_TYPE_GARBAGE, 1), UNSUPPORTED, "Failure motor garbage unsupported: the motor takes "
                                                                 "off, stuck, wrong, ok"),
     ({"SIM_SENS_PRESET": 1}, (VIO, WRONG, 0), UNSUPPORTED, "Failure vio wrong unsupported: the vio takes off, stuck, ok"),
-    ({}, (GPS, OFF, 0), UNSUPPORTED, "Failure GPS off unsupported: no GPS with SIM_SENS_PRESET 0 (no sensor model)"),
+    ({}, (GPS, STUCK, 0), UNSUPPORTED, "Failure GPS stuck unsupported: no GPS with SIM_SENS_PRESET 0 (no sensor "
+                                       "model)"),
     ({"SIM_SENS_PRESET": 1}, (GPS, OFF, 0), UNSUPPORTED, "Failure GPS off unsupported: no GPS with SIM_SENS_PRESET 1 "
                                                          "(motion capture)"),
 ])
@@ -251,6 +252,25 @@ def test_gps_off_the_position_is_lost_after_the_no_aiding_time_and_the_vehicle_d
     assert b.texts()[-1] == "Position fix regained: local position valid" and health(b) & mavlink.MAV_SYS_STATUS_SENSOR_GPS
     b.run(0.5)
     assert b.vehicle.mode == modes.LAND
+
+
+def test_with_ideal_sensors_gps_off_still_loses_the_position_and_descends_exactly_at_px4s_rate():
+    """SIM_SENS_PRESET 0 (the default): the ideal IMU's dead reckoning is exact, so the controllers keep the truth,
+    but the flight logic loses the position after EKF2_NOAID_TOUT as PX4 SITL's default vehicle does (MAVSDK's
+    failure_injection example): Descend, whose true acceleration is then PX4's 0.3 m/s^2 exactly (no bias)."""
+    b = hovering(**ENABLED)
+    assert inject(b, GPS, OFF, 0) == ACCEPTED
+    t_off = b.fleet.t
+    run_until(b, lambda: b.vehicle.mode == modes.LAND, NOAID_TIMEOUT_S + 0.1)
+    assert b.fleet.t - t_off == pytest.approx(NOAID_TIMEOUT_S, abs=0.01)
+    b.run(2.0)
+    t, z = [], []
+    for _ in range(500):
+        b.step()
+        t.append(b.fleet.t)
+        z.append(b.fleet.out[0][OUT.pos_ned_m + 2])
+    assert 2.0 * np.polyfit(t, z, 2)[0] == pytest.approx(DESCEND_ACC_M_S2, abs=0.01)
+    assert not health(b) & mavlink.MAV_SYS_STATUS_SENSOR_GPS
 
 
 def test_a_wrong_gps_fix_is_rejected_as_ekf2_rejects_it_and_the_position_is_lost_as_without_one():

@@ -10,7 +10,7 @@ import pytest
 from mavsdk import ComponentType, Configuration, Mavsdk
 from mavsdk.plugins.action import Action
 from mavsdk.plugins.failure import Failure, FailureError, FailureResult, FailureType, FailureUnit
-from mavsdk.plugins.param import Param, ParamError
+from mavsdk.plugins.param import Param
 from mavsdk.plugins.telemetry import FlightMode, Telemetry
 from sitl_support import Server, free_udp_port
 
@@ -90,18 +90,14 @@ def enabled():
 
 
 def test_injection_off_is_disabled_for_mavsdk(disabled):
-    """SYS_FAILURE_EN 0: MAVSDK reads the parameter as an INT32 and answers DISABLED without sending; while the
-    parameter arrives as a REAL32 (the PARAM protocol's types, another part of issue 19) it cannot, and sends the
-    command, which the vehicle DENIES aloud."""
-    try:
-        as_int = disabled.param.get_param_int("SYS_FAILURE_EN") == 0
-    except ParamError:
-        as_int = False
+    """SYS_FAILURE_EN 0, an INT32 on the wire as PX4 sends it: MAVSDK's Failure plugin reads it when it finds the
+    vehicle (failure_impl.cpp ``enable``) and answers DISABLED without sending. Its read races the plugin's own
+    start: when it has not come back (a loaded machine), the plugin sends the command anyway, and the vehicle
+    DENIES it aloud. Either way nothing is injected."""
+    assert disabled.param.get_param_int("SYS_FAILURE_EN") == 0   # INT32, as PX4: MAVSDK reads it as an int
     result = disabled.inject(FailureUnit.SYSTEM_MOTOR, FailureType.OFF, 1)
-    if as_int:
-        assert result == FailureResult.DISABLED
-    else:
-        assert result == FailureResult.DENIED
+    assert result in (FailureResult.DISABLED, FailureResult.DENIED), result
+    if result == FailureResult.DENIED:
         disabled.until(lambda: disabled.said("Failure injection disabled (SYS_FAILURE_EN 0)"), 5.0, "the refusal")
     assert not disabled.telemetry.armed()
 

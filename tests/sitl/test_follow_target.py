@@ -149,3 +149,47 @@ def test_a_target_that_would_put_it_on_the_ground_gets_px4s_emergency_ascent_ins
     b.run(10.0, each=send)
     assert b.vehicle.armed and b.vehicle.mode == modes.FOLLOW_TARGET
     assert min(heights[len(heights) // 2:]) > 0.7 and max(heights[len(heights) // 2:]) < 1.5
+
+
+def test_the_follow_point_asks_no_more_speed_than_px4s_position_controller_allows():
+    """k (p_d - p) (+ v_ff with CTL_FF_VEL) within MPC_XY_VEL_MAX horizontally, the feed-forward first, and
+    MPC_Z_VEL_MAX_UP / _DN vertically (closed forms: the shortened error is the speed left over the gain)."""
+    here = (0.0, 0.0, -2.5)
+    # 31 m north and 5.5 m up at k 2: 62 m/s and 11 m/s asked; 12 m/s and 3 m/s allowed
+    point, ff = F.within_speed(here, (31.0, 0.0, -8.0), (0.0, 0.0, 0.0), (2.0, 2.0), 12.0, 3.0, 1.5, False)
+    assert np.allclose(point, (6.0, 0.0, -4.0)) and ff == (0.0, 0.0, 0.0)
+    # with the feed-forward flown (CTL_FF_VEL): 5 m/s of it first, 7 m/s left for the error, along it
+    point, _ = F.within_speed(here, (30.0, 40.0, -2.5), (5.0, 0.0, 0.0), (2.0, 2.0), 12.0, 3.0, 1.5, True)
+    assert np.allclose(point, (2.1, 2.8, -2.5))
+    # a feed-forward beyond the limit is cut to it; a point already within reach and a descent within the limit
+    # are left alone
+    _, ff = F.within_speed(here, (1.0, 0.0, -2.0), (30.0, 40.0, 1.0), (2.0, 2.0), 12.0, 3.0, 1.5, True)
+    assert np.allclose(ff, (7.2, 9.6, 1.0))
+    point, _ = F.within_speed(here, (1.0, 2.0, -2.2), (0.0, 0.0, 0.0), (2.0, 2.0), 12.0, 3.0, 1.5, False)
+    assert np.allclose(point, (1.0, 2.0, -2.2))
+    point, _ = F.within_speed(here, (0.0, 0.0, 5.0), (0.0, 0.0, 0.0), (2.0, 2.0), 12.0, 3.0, 1.5, False)
+    assert np.allclose(point, (0.0, 0.0, -1.75))   # 1.5 m/s down at most
+
+
+def test_a_target_far_away_is_flown_to_within_mpc_xy_vel_max_without_saturating():
+    """MAVSDK's follow_me example starts its target about 30 m away: PX4 flies there at its speed limit."""
+    b = Bench(MPC_XY_VEL_MAX=8.0)
+    home = b.autopilot.home
+    b.command(C.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    b.command(C.MAV_CMD_NAV_TAKEOFF)
+    b.run(3.0)
+    b.command(C.MAV_CMD_DO_SET_MODE, 1, modes.MAIN_AUTO, modes.SUB_AUTO_FOLLOW_TARGET)
+    top, saturated, next_s = [0.0], [0.0], [b.fleet.t]
+
+    def send():                                      # 1 Hz, as MAVSDK's FollowMe sends
+        if b.fleet.t >= next_s[0]:
+            b.send(follow_target(home, (40.0, 0.0, 0.0), (0.0, 0.0, 0.0), t_ms=round(b.fleet.t * 1e3)))
+            next_s[0] += 1.0
+        out = b.fleet.out[0]
+        top[0] = max(top[0], math.hypot(*out[OUT.vel_ned_m_s:OUT.vel_ned_m_s + 2]))
+        saturated[0] = max(saturated[0], out[OUT.saturated])
+    b.run(20.0, each=send)
+    # near the limit, never beyond it (not k x 30 m/s); the paper's loops keep a steady lag below v_d = 8 m/s
+    assert 0.75 * 8.0 < top[0] <= 8.0 * 1.02, top[0]
+    assert saturated[0] == 0.0
+    assert abs(b.pos_ned_m[0] - (40.0 - 8.0)) < 0.5 and abs(b.pos_ned_m[2] + 8.0) < 0.3, b.pos_ned_m

@@ -99,6 +99,12 @@ HEALTH_BITS = {GYRO: mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO, ACCEL: mavlink.MAV_S
                MAG: mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG, GPS: mavlink.MAV_SYS_STATUS_SENSOR_GPS,
                VIO: mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION, MOTOR: mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS,
                SERVO: mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS, BATTERY: mavlink.MAV_SYS_STATUS_SENSOR_BATTERY}
+# With no sensor model (SIM_SENS_PRESET 0) the controllers see the truth: an ideal IMU, whose dead reckoning is
+# exact. PX4 SITL's default vehicle has a GPS all the same, and a script that turns it off (MAVSDK's
+# failure_injection example) expects the position to be lost: GPS off (and wrong, which EKF2 rejects as none)
+# then takes the flight logic's position away after EKF2_NOAID_TOUT, as with the sensor model; stuck needs a
+# sensor model (what the filter makes of a frozen fix).
+IDEAL_GPS_TYPES = (OK, OFF, WRONG)
 NOAID_TIMEOUT_S = 5.0               # PX4 EKF2_NOAID_TOUT default (5e6 us): dead reckoning before the position is lost
 DESCEND_ACC_M_S2 = 0.3              # PX4 FlightTaskDescend.cpp: no vertical velocity, descend at 0.3 m/s^2
 # COM_ACT_FAIL_ACT (PX4's values) as the geofence's actions (GF_ACTION values, ``geofence.act``)
@@ -174,7 +180,7 @@ class Failures:
             have = f"{name}s 1-{count}" if count > 1 else f"one {name}"
             return self._refuse(mavlink.MAV_RESULT_DENIED, f"Failure injection denied: no {name} {instance}: "
                                                            f"this vehicle has {have} (0: all)")
-        if unit in CHANNELS:
+        if unit in CHANNELS and not (unit == GPS and int(preset) == sensors.SENS_NONE and type_ in IDEAL_GPS_TYPES):
             needs = CHANNELS[unit][1]
             if int(preset) == sensors.SENS_NONE or (needs is not None and int(preset) != needs):
                 return self._refuse(mavlink.MAV_RESULT_UNSUPPORTED,

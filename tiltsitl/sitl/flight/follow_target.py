@@ -247,6 +247,11 @@ class FollowTarget:
         self.estimate = e
         return e
 
+    def _limited(self, here, point, vel) -> tuple[tuple, tuple]:
+        get = self._params.get
+        return within_speed(here, point, vel, (get("POS_K_X"), get("POS_K_Z")), get("MPC_XY_VEL_MAX"),
+                            get("MPC_Z_VEL_MAX_UP"), get("MPC_Z_VEL_MAX_DN"), bool(get("CTL_FF_VEL")))
+
     def target(self, time_s: float, pos_ned, yaw_rad: float) -> PositionTarget:
         """The position target at ``time_s`` for a vehicle at ``pos_ned`` heading ``yaw_rad``."""
         e = self.update(time_s)
@@ -272,10 +277,36 @@ class FollowTarget:
             return PositionTarget(POS_MODE_VELOCITY, (math.nan,) * 3, (0.0, 0.0, -EMERGENCY_ASCENT_M_S), ZERO3,
                                   self._yaw, 0.0, time_s)
         if abs(point[2] - here[2]) >= ALT_ACCEPTANCE_M:   # the height first, holding the place
-            return PositionTarget(POS_MODE_POSITION, (here[0], here[1], point[2]), ZERO3, ZERO3, self._yaw, 0.0,
-                                  time_s)
+            point, _ = self._limited(here, (here[0], here[1], point[2]), ZERO3)
+            return PositionTarget(POS_MODE_POSITION, point, ZERO3, ZERO3, self._yaw, 0.0, time_s)
         tangential = (-math.sin(self._orbit) * rate * distance, math.cos(self._orbit) * rate * distance)
         vel = (vel_s[0] + tangential[0], vel_s[1] + tangential[1],
                vel_s[2] if int(get("FLW_TGT_ALT_M")) == ALT_MODE_TRACK_TARGET else 0.0)
+        point, vel = self._limited(here, point, vel)
         return PositionTarget(POS_MODE_POSITION, point, vel, ZERO3, self._yaw, 0.0, time_s)
+
+
+def within_speed(here, point, vel_ff, gains, xy_max_m_s: float, up_max_m_s: float, down_max_m_s: float,
+                 feed_forward: bool) -> tuple[tuple, tuple]:
+    """The position target ``point`` (NED, m) and its velocity feed-forward ``vel_ff`` (m/s) moved so that the
+    position loop asks no more speed than PX4's position controller allows (PositionControl::_positionControl:
+    ``gains`` (k_xy, k_z) times the error plus the feed-forward, limited horizontally to MPC_XY_VEL_MAX with the
+    feed-forward first (ControlMath::constrainXY) and vertically to MPC_Z_VEL_MAX_UP / _DN). The paper's loop
+    asks k (p_d - p) (plus v_ff only with CTL_FF_VEL, ``feed_forward``): the error is shortened, along its own
+    direction, to the speed left. A target 30 m away is then flown to at the limit, not at k x 30 m/s."""
+    k_xy, k_z = gains
+    ff = vel_ff
+    ff_xy = math.hypot(ff[0], ff[1])
+    if ff_xy > xy_max_m_s:
+        ff = (ff[0] * xy_max_m_s / ff_xy, ff[1] * xy_max_m_s / ff_xy, ff[2])
+        ff_xy = xy_max_m_s
+    left = xy_max_m_s - (ff_xy if feed_forward else 0.0)
+    e = (point[0] - here[0], point[1] - here[1])
+    e_xy = math.hypot(*e)
+    scale = left / (k_xy * e_xy) if k_xy * e_xy > left and e_xy > 0.0 else 1.0
+    ff_z = ff[2] if feed_forward else 0.0
+    # NED: down is positive; the loop's vertical speed k_z e_z + ff_z within [-up, down]
+    e_z = min(max(point[2] - here[2], (-up_max_m_s - ff_z) / k_z), (down_max_m_s - ff_z) / k_z) if k_z > 0 \
+        else point[2] - here[2]
+    return (here[0] + e[0] * scale, here[1] + e[1] * scale, here[2] + e_z), ff
 
