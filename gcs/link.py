@@ -429,8 +429,8 @@ class Link:
     # --- parameters -------------------------------------------------------------------------------
 
     def fetch_params(self, timeout_s: float = 5.0, rounds: int = PARAM_ATTEMPTS) -> dict[str, float]:
-        """PARAM_REQUEST_LIST, then PARAM_REQUEST_READ for any index that did not arrive; returns
-        name -> value of every parameter. LinkError when the list stays incomplete."""
+        """PARAM_REQUEST_LIST (again when nothing of it came), then PARAM_REQUEST_READ for any index that did
+        not arrive; returns name -> value of every parameter. LinkError when the list stays incomplete."""
         seen: set[int] = set()
         count: list[int | None] = [None]
 
@@ -450,8 +450,11 @@ class Link:
                     self.wait_for(complete, timeout_s if attempt == 0 else PARAM_TIMEOUT_S * 2, "")
                     return dict(self.state.params)
                 except LinkError:
-                    if count[0] is None:
-                        break
+                    if count[0] is None:   # nothing came: the list was lost whole (a full receive buffer,
+                        # one packet a datagram at 10x telemetry): ask for it again, as QGroundControl does
+                        self.send(mavlink.MAVLink_param_request_list_message(self._target_system(),
+                                                                             self.state.component_id))
+                        continue
                 for index in sorted(set(range(count[0])) - seen):
                     self.send(mavlink.MAVLink_param_request_read_message(
                         self._target_system(), self.state.component_id, b"", index))

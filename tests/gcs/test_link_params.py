@@ -88,3 +88,30 @@ def test_silence_until_the_deadline_says_how_many_param_sets_went_unanswered():
     assert silent.value.echoed is None
     assert f"no answer to {relay.param_sets} PARAM_SETs in 1 s" in silent.value.reason
     assert "the vehicle said: Cannot keep up" in silent.value.reason
+
+
+class LosingTheFirstList(Relay):
+    """Drops the client's first PARAM_REQUEST_LIST: the vehicle never sends that list (as when the whole burst
+    of one-packet datagrams meets a full receive buffer). Counts the lists asked for."""
+
+    def __init__(self, client_port: int):
+        super().__init__(client_port)
+        self.lists = 0
+
+    def _relay(self, data: bytes, dest) -> None:
+        if dest == self.vehicle and any(f.msgid == mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST
+                                        for f in split_frames(data)[0]):
+            self.lists += 1
+            if self.lists == 1:
+                return
+        super()._relay(data, dest)
+
+
+def test_a_parameter_list_lost_whole_is_asked_for_again():
+    client_port = free_udp_port()
+    with LosingTheFirstList(client_port) as relay:
+        with Server("--endpoint", f"udpout:127.0.0.1:{relay.vehicle_port}"):
+            with Link.open(f"udpin:127.0.0.1:{client_port}") as link:
+                link.wait_vehicle(VEHICLE_WAIT_S)
+                params = link.fetch_params(timeout_s=1.0)
+    assert relay.lists == 2 and params["MPC_XY_CRUISE"] == pytest.approx(5.0) and len(params) > 150
