@@ -21,6 +21,7 @@ from gcs.fly import Flight, FlyOptions
 from gcs.link import Link, LinkError
 from tiltsitl import runner
 from tiltsitl.analysis import animation
+from tiltsitl.analysis import results as analysis
 from tiltsitl.base.exitcodes import EXIT_FAILURE, EXIT_OK, EXIT_USAGE
 from tiltsitl.base.tomlfile import FileError
 from tiltsitl.launch import HOST, Sitl, SitlError, free_udp_port
@@ -169,7 +170,7 @@ def main(argv: list[str] | None = None) -> int:
                              list(entries.values()))
     rows = [(f"{m.name}/{r.run} {src}", r.metrics[src]) for m in entries.values() for r in m.runs
             for src in report.SOURCES if src in r.metrics]
-    print(runner.summary_table(rows))
+    print(analysis.summary_table(rows))
     if not args.headless_only:
         print("\nflown against headless:\n" + agreement_text(agreement))
     print(f"report: {page} ({wall_total:.0f} s)")

@@ -29,11 +29,10 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs import plan_flight
 from gcs.link import CommandFailed, Link, LinkError, NoVehicle, ParamRefused
-from tiltsitl import core
 from tiltsitl.analysis import results as analysis
 from tiltsitl.base import params as registry
 from tiltsitl.base.exitcodes import EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
-from tiltsitl.base.layout import SETPOINT
+from tiltsitl.base.layout import SETPOINT, hold_setpoint
 from tiltsitl.base.math3d import attitude_error_rad, euler_from_quat
 from tiltsitl.base.params import ParamError
 from tiltsitl.base.tomlfile import FileError
@@ -42,7 +41,7 @@ from tiltsitl.mavlink.signing import Signing, SigningError
 from tiltsitl.mavlink.wire import marker
 from tiltsitl.reference import mission as mission_mod
 from tiltsitl.reference.trajectory import Pose
-from tiltsitl.runner import summary_table
+from tiltsitl.analysis.results import summary_table
 from tiltsitl.telemetry.tlog import TlogWriter
 
 SETPOINT_HZ = 50.0            # setpoint stream rate, on the vehicle's clock (20 Hz or more: docs/mavlink.md)
@@ -184,7 +183,7 @@ def at_pose(state, pose: Pose, position_m: float = AT_POSE_POSITION_M, attitude_
 def approach_row(pose: Pose) -> np.ndarray:
     """Hold setpoint over ``pose``, at least APPROACH_ALT_M above the ground, in its attitude."""
     x, y, z = pose.pos_ned_m
-    return core.hold_setpoint((x, y, min(z, -APPROACH_ALT_M)), pose.quat)
+    return hold_setpoint((x, y, min(z, -APPROACH_ALT_M)), pose.quat)
 
 
 def reset_params(pose: Pose) -> tuple[float, ...]:
@@ -247,7 +246,7 @@ class SetpointStream:
         self.lead_s = 0.0
         self.t0_ms: int | None = None
         self.sent = 0
-        self._initial = core.hold_setpoint(run.initial.pos_ned_m, run.initial.quat)
+        self._initial = hold_setpoint(run.initial.pos_ned_m, run.initial.quat)
         self._fixed = self._initial
         self._next_ms: int | None = None
         self._last_ms: int | None = None
@@ -471,7 +470,7 @@ class Flight:
         there, then set the run's parameters."""
         pose = run.initial
         self.set_params(run_params(None), keep)
-        over, onto = approach_row(pose), core.hold_setpoint(pose.pos_ned_m, pose.quat)
+        over, onto = approach_row(pose), hold_setpoint(pose.pos_ned_m, pose.quat)
         for row in ([over] if np.array_equal(over, onto) else [over, onto]):
             stream.hold(row)
             self._settle(row, keep, run.name)

@@ -22,7 +22,7 @@ from tiltsitl.base.params import ParamError
 from tiltsitl.base.tomlfile import FileError
 from tiltsitl.reference import mission as mission_mod
 from tiltsitl.reference.evaluation import Evaluation
-from tiltsitl.runner import summary_table
+from tiltsitl.analysis.results import summary_table
 
 # (metrics key, column title, format): the columns of the comparison table
 COLUMNS = (

@@ -9,6 +9,8 @@ An AST walk rather than import-linter: no further dependency, and it sees what i
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -168,3 +170,15 @@ def test_the_checks_find_a_planted_cycle_and_a_planted_upward_import():
     assert upward("tiltsitl.core", ["gcs.fly", "tiltsitl.base.math3d"]) == ["gcs.fly"]
     assert upward("tiltsitl.sitl.server", ["tiltsitl.sitl"]) == []
     assert resolve("tiltsitl.sitl.server", False, 2, "base") == "tiltsitl.base"
+
+
+def test_the_ground_station_flies_and_reports_without_loading_the_compiled_core():
+    """A GCS needs the wire layer, not the kernel: flying a mission, reporting, replaying and the mission files
+    load neither the simulation core nor the headless runner, nor the controllers and allocation they compile
+    (a fresh interpreter, so nothing else loaded them first; numba itself comes with the .tlog encoder).
+    gcs.demo runs the headless twins and gcs.fleet takes its port scheme from the swarm: not among these."""
+    code = ("import sys, gcs.fly, gcs.report, gcs.link, gcs.mission, gcs.replay, gcs.plan_flight; "
+            "print(sorted(m for m in ('tiltsitl.core', 'tiltsitl.runner', 'tiltsitl.control', 'tiltsitl.allocation') "
+            "if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]", out

@@ -35,6 +35,7 @@ from tiltsitl.base.layout import (
     POS_MODE_POSITION,
     SETPOINT,
     STATE,
+    hold_setpoint,   # noqa: F401 - the core's callers take it from here too
 )
 from tiltsitl.base.params import (AIRFRAME_COLUMNS, ALLOC_CONSTRAINED, BY_NAME, CTL_PID, DIST_PAPER, NO_HOLD, ROW,
                                   defaults, validated)
@@ -752,14 +753,6 @@ def initial_state(pos_ned_m=(0.0, 0.0, 0.0), quat=(1.0, 0.0, 0.0, 0.0), vel_ned_
     c[CTRL["est_vel_ned_m_s"]] = x[STATE["vel_ned_m_s"]]
     c[CTRL["est_quat"]] = x[STATE["quat"]]
     return x, c
-
-
-def hold_setpoint(pos_ned_m=(0.0, 0.0, 0.0), quat=(1.0, 0.0, 0.0, 0.0)) -> np.ndarray:
-    """A single setpoint row: hold this position and attitude."""
-    s = np.zeros(SETPOINT.size)
-    s[SETPOINT["pos_ned_m"]] = pos_ned_m
-    s[SETPOINT["quat"]] = quat
-    return s
 
 
 @dataclass

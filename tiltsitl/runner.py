@@ -19,6 +19,7 @@ import numpy as np
 
 from tiltsitl import core
 from tiltsitl.analysis import results as analysis
+from tiltsitl.analysis.results import summary_table
 from tiltsitl.analysis.flightlog import FlightData
 from tiltsitl.base.exitcodes import EXIT_OK, EXIT_USAGE
 from tiltsitl.base.params import ROW, ParamError
@@ -133,30 +134,6 @@ def _rate_text(factor: float) -> str:
     if factor == float("inf"):
         return "done"
     return f"{factor:,.0f}x real time" if factor >= 10 else f"{factor:.2g}x real time"
-
-
-SUMMARY_COLUMNS = (
-    ("position_rms_m", "pos rms m", "{:.4f}"), ("position_max_m", "pos max m", "{:.4f}"),
-    ("attitude_rms_deg", "att rms deg", "{:.3f}"), ("attitude_max_deg", "att max deg", "{:.3f}"),
-    ("settling_time_s", "settle s", "{:.2f}"), ("overshoot_pct", "overshoot %", "{:.1f}"),
-    ("motor_speed_max_rad_s", "n max", "{:.0f}"), ("tilt_max_deg", "tilt max", "{:.1f}"),
-    ("saturated_fraction", "sat frac", "{:.3f}"),
-)
-
-
-def summary_table(rows: list[tuple[str, dict]]) -> str:
-    """A plain-text table of metrics, one line per (label, metrics)."""
-    head = ["run"] + [h for _, h, _ in SUMMARY_COLUMNS]
-    body = []
-    for label, m in rows:
-        cells = [label]
-        for key, _, fmt in SUMMARY_COLUMNS:
-            v = m.get(key)
-            cells.append("-" if v is None else fmt.format(v))
-        body.append(cells)
-    widths = [max(len(r[i]) for r in [head] + body) for i in range(len(head))]
-    line = lambda r: "  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths)))
-    return "\n".join([line(head), line(["-" * w for w in widths])] + [line(r) for r in body])
 
 
 def _simulate(args) -> int:

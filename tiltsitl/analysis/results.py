@@ -123,3 +123,27 @@ def overlay(analyses: dict, out_dir: str | Path, title: str) -> list[Path]:
 
     return plots_mod.plot_overlay({name: a.flight for name, a in analyses.items()}, out_dir, title,
                                   channels=OVERLAY_CHANNELS)
+
+
+SUMMARY_COLUMNS = (
+    ("position_rms_m", "pos rms m", "{:.4f}"), ("position_max_m", "pos max m", "{:.4f}"),
+    ("attitude_rms_deg", "att rms deg", "{:.3f}"), ("attitude_max_deg", "att max deg", "{:.3f}"),
+    ("settling_time_s", "settle s", "{:.2f}"), ("overshoot_pct", "overshoot %", "{:.1f}"),
+    ("motor_speed_max_rad_s", "n max", "{:.0f}"), ("tilt_max_deg", "tilt max", "{:.1f}"),
+    ("saturated_fraction", "sat frac", "{:.3f}"),
+)
+
+
+def summary_table(rows: list[tuple[str, dict]]) -> str:
+    """A plain-text table of metrics, one line per (label, metrics)."""
+    head = ["run"] + [h for _, h, _ in SUMMARY_COLUMNS]
+    body = []
+    for label, m in rows:
+        cells = [label]
+        for key, _, fmt in SUMMARY_COLUMNS:
+            v = m.get(key)
+            cells.append("-" if v is None else fmt.format(v))
+        body.append(cells)
+    widths = [max(len(r[i]) for r in [head] + body) for i in range(len(head))]
+    line = lambda r: "  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths)))
+    return "\n".join([line(head), line(["-" * w for w in widths])] + [line(r) for r in body])

@@ -11,6 +11,8 @@ from __future__ import annotations
 import collections
 from types import MappingProxyType
 
+import numpy as np
+
 
 class Layout(tuple):
     """The columns of one array layout: ``LAYOUT.name`` is the field's first column (an int),
@@ -92,6 +94,14 @@ SETPOINT = layout("SETPOINT",
 )
 POS_MODE_POSITION, POS_MODE_VELOCITY, POS_MODE_ACCELERATION, POS_MODE_ALTITUDE = 0, 1, 2, 3
 ATT_MODE_ATTITUDE, ATT_MODE_RATES = 0, 1
+
+
+def hold_setpoint(pos_ned_m=(0.0, 0.0, 0.0), quat=(1.0, 0.0, 0.0, 0.0)) -> np.ndarray:
+    """A single setpoint row: hold this position (NED, m) and attitude (body to NED, [w, x, y, z])."""
+    s = np.zeros(SETPOINT.size)
+    s[SETPOINT["pos_ned_m"]] = pos_ned_m
+    s[SETPOINT["quat"]] = quat
+    return s
 
 # --- one output (telemetry) row: a snapshot of a control step, what the telemetry sends ------
 OUT = layout("OUT",
