@@ -5,6 +5,7 @@ vehicle and its client (``Relay``, ``LossyRelay``: a bad radio)."""
 
 from __future__ import annotations
 
+import asyncio
 import math
 import socket
 import subprocess
@@ -12,6 +13,7 @@ import sys
 import threading
 import time
 
+import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 # re-exported for the tests: the harness is shared with the fuzz driver, the launcher with the demo and the bench
@@ -242,3 +244,34 @@ class Listener:
                 continue
             out += [m for m in self.mav.parse_buffer(data) or [] if m.get_type() != "BAD_DATA"]
         return out
+
+
+def px4_crc32(data: bytes, crc: int) -> int:
+    """PX4's crc32part written out bit by bit (the reflected polynomial 0xEDB88320, no inversions), an
+    independent check of the _HASH_CHECK; QGroundControl's QGC::crc32 is the same function."""
+    for byte in data:
+        crc ^= byte
+        for _ in range(8):
+            crc = (crc >> 1) ^ (0xEDB88320 if crc & 1 else 0)
+    return crc
+
+
+def hovering(**params) -> Bench:
+    """A Bench vehicle armed, taken off (AUTO.TAKEOFF) and holding at MIS_TAKEOFF_ALT (2.5 m)."""
+    b = Bench(**params)
+    b.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    b.command(mavlink.MAV_CMD_NAV_TAKEOFF)
+    b.run(4.5)
+    assert b.vehicle.mode == modes.HOLD and b.pos_ned_m[2] == pytest.approx(-2.5, abs=0.1)
+    return b
+
+
+async def until(predicate, timeout_s: float, what: str, poll_s: float = 0.05) -> None:
+    """Poll the async ``predicate`` every ``poll_s`` (wall s) until true; fail naming ``what`` after timeout_s."""
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout_s
+    while loop.time() < deadline:
+        if await predicate():
+            return
+        await asyncio.sleep(poll_s)
+    raise AssertionError(f"timed out waiting for {what}")

@@ -14,10 +14,10 @@ the servo follows."""
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_support import Bench
+from sitl_support import Bench, hovering
 
 from tiltsitl.base.layout import OUT
-from tiltsitl.mavlink import modes, wire
+from tiltsitl.mavlink import wire
 from tiltsitl.sitl.flight.actuators import MOTOR_REPORT_S, tracking_errors
 
 MOTOR_OUTPUTS = mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
@@ -25,15 +25,6 @@ MOTOR_OUTPUTS = mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
 
 def param_set(name, value):
     return wire.param_set(1, 1, name, value)   # SIM_MOT_FAIL is INT32, bytewise
-
-
-def hovering(**params):
-    b = Bench(**params)
-    b.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    b.command(mavlink.MAV_CMD_NAV_TAKEOFF)
-    b.run(4.5)
-    assert b.vehicle.mode == modes.HOLD and b.pos_ned_m[2] == pytest.approx(-2.5, abs=0.1)
-    return b
 
 
 def motor_outputs_healthy(b) -> bool:

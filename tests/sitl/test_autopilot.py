@@ -6,7 +6,7 @@ import struct
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_support import Bench
+from sitl_support import Bench, px4_crc32
 
 from tiltsitl.base.layout import OUT, STATE
 from tiltsitl.base.params import BY_NAME, PARAMS, ROW
@@ -169,15 +169,6 @@ def test_param_list_has_every_registry_parameter_with_index_count_and_px4_type()
     gf_action = struct.pack("<f", by_name["GF_ACTION"].param_value)
     assert struct.unpack("<i", gf_action) == (int(BY_NAME["GF_ACTION"].default),)
     assert struct.unpack("<i", struct.pack("<f", by_name["CAL_ACC0_ID"].param_value)) == (1310988,)
-
-
-def px4_crc32(data: bytes, crc: int) -> int:
-    """PX4's crc32part written out bit by bit (the reflected polynomial 0xEDB88320, no inversions)."""
-    for byte in data:
-        crc ^= byte
-        for _ in range(8):
-            crc = (crc >> 1) ^ (0xEDB88320 if crc & 1 else 0)
-    return crc
 
 
 def test_hash_check_is_px4s_crc_of_every_name_and_value_and_follows_a_change():

@@ -14,7 +14,7 @@ from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError, ActionResult
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_support import Bench, Server, free_udp_port, offboard_hover
+from sitl_support import Bench, Server, free_udp_port, offboard_hover, until
 
 from tiltsitl.base import airframe
 from tiltsitl.base.layout import OUT
@@ -290,7 +290,6 @@ def test_a_threshold_out_of_range_is_refused_aloud_and_changes_nothing():
 # --- over UDP: MAVSDK ---------------------------------------------------------------------------------
 
 SPEED = "4"
-POLL_S = 0.05
 # a 600 mAh pack under a 2.5 kW hover lasts about 18 s: low and critical (Return) on the way to a point 10 m
 # north, emergency (Land) 25 % of the pack later, while the Return climbs
 FAST_DRAIN = {"BAT1_CAPACITY": 600, "SIM_BAT_MIN_PCT": 0, "COM_LOW_BAT_ACT": 3, "COM_FAIL_ACT_T": 0,
@@ -298,14 +297,6 @@ FAST_DRAIN = {"BAT1_CAPACITY": 600, "SIM_BAT_MIN_PCT": 0, "COM_LOW_BAT_ACT": 3, 
 NORTH_DEG = math.degrees(10.0 / T.EARTH_RADIUS_M)   # 10 m north on the flat-earth map
 
 
-async def until(predicate, timeout_s, what):
-    loop = asyncio.get_running_loop()
-    deadline = loop.time() + timeout_s
-    while loop.time() < deadline:
-        if await predicate():
-            return
-        await asyncio.sleep(POLL_S)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 async def battery_now(telemetry):

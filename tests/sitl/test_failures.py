@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_support import Bench
+from sitl_support import Bench, hovering
 
 from tiltsitl.base.layout import OUT
 from tiltsitl.base.params import ROW
@@ -25,15 +25,6 @@ ACCEPTED, DENIED, UNSUPPORTED = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_
 # the row's failure columns, from motor_removed to the end
 FAILURE_COLUMNS = slice(ROW.motor_removed, ROW.size)
 ENABLED = {"SYS_FAILURE_EN": 1}
-
-
-def hovering(**params) -> Bench:
-    b = Bench(**params)
-    b.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    b.command(mavlink.MAV_CMD_NAV_TAKEOFF)
-    b.run(4.5)
-    assert b.vehicle.mode == modes.HOLD and b.pos_ned_m[2] == pytest.approx(-2.5, abs=0.1)
-    return b
 
 
 def inject(b: Bench, unit, type_, instance) -> int:

@@ -9,12 +9,11 @@ from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync, PositionNedYaw
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
-from sitl_support import Server, free_udp_port
+from sitl_support import Server, free_udp_port, until
 
 from tiltsitl.base.params import BY_NAME
 
 SPEED = "4"
-POLL_S = 0.05
 POSITION_TOL_M = 0.05
 ANGLE_TOL_DEG = 1.0
 
@@ -23,15 +22,6 @@ def angle_deg(a, b):
     return abs((a - b + 180.0) % 360.0 - 180.0)
 
 
-async def until(predicate, timeout_s, what):
-    """Poll the async predicate until true; fail with ``what`` after timeout_s."""
-    loop = asyncio.get_running_loop()
-    deadline = loop.time() + timeout_s
-    while loop.time() < deadline:
-        if await predicate():
-            return
-        await asyncio.sleep(POLL_S)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 class Drone:

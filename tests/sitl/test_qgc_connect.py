@@ -18,7 +18,7 @@ import time
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_support import Gcs, Server, free_udp_port
+from sitl_support import Gcs, Server, free_udp_port, px4_crc32
 
 from tiltsitl.base.params import PARAMS
 from tiltsitl.mavlink import wire
@@ -152,12 +152,3 @@ def test_5_mission_fence_and_rally_download(qgc, mission_type):
     count = qgc.within(PLAN_ACK_MS, "MISSION_COUNT", lambda m: m.mission_type == mission_type)
     assert count.count == 0
     qgc.mav.mission_ack_send(1, mavlink.MAV_COMP_ID_AUTOPILOT1, mavlink.MAV_MISSION_ACCEPTED, mission_type)
-
-
-def px4_crc32(data: bytes, crc: int) -> int:
-    """crc32part, bit by bit (0xEDB88320, no inversions): QGroundControl's QGC::crc32 and PX4's agree."""
-    for byte in data:
-        crc ^= byte
-        for _ in range(8):
-            crc = (crc >> 1) ^ (0xEDB88320 if crc & 1 else 0)
-    return crc
