@@ -1,5 +1,5 @@
 """Seeded, bounded hostile MAVLink traffic for the SITL, and the ground station that holds the vehicle
-hovering while it arrives. Shared by the test suite (``tests/sitl/test_bad_input.py``,
+hovering while it arrives. Shared by the test suite (``tests/sitl/protocol/test_bad_input.py``,
 ``tests/sitl/test_fuzz.py``) and the fuzz driver (``python -m bench.fuzz``, ``make fuzz``).
 
 Two generators, both deterministic for a seed:

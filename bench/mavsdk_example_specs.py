@@ -76,7 +76,7 @@ def not_applicable(script: str, why: str) -> Spec:
 # why an example does not apply to this vehicle (a quadrotor with tilting rotors, no payload, no camera)
 NO_CLIENT_CIRCLE = ("uploads a circle of radius 0 at 0 deg, 0 deg as its 'no circle', which mavsdk_server 4.x refuses "
                     "itself (INVALID_ARGUMENT) before any MAVLink goes out; the vehicle stores such a circle as PX4 "
-                    "does (tests/sitl/test_px4_checks.py)")
+                    "does (tests/sitl/protocol/test_px4_checks.py)")
 NO_CAMERA = "needs a MAVLink camera (MAV_COMP_ID_CAMERA); this vehicle carries none"
 NO_GIMBAL = "needs a gimbal (gimbal protocol v2 device); this vehicle carries none"
 NO_GRIPPER = "needs a gripper payload (MAV_CMD_DO_GRIPPER); this airframe has none"

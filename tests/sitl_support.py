@@ -8,11 +8,13 @@ from __future__ import annotations
 import asyncio
 import math
 import socket
+import struct
 import subprocess
 import sys
 import threading
 import time
 
+import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -275,3 +277,34 @@ async def until(predicate, timeout_s: float, what: str, poll_s: float = 0.05) ->
             return
         await asyncio.sleep(poll_s)
     raise AssertionError(f"timed out waiting for {what}")
+
+
+def read_param_pck(data: bytes) -> dict[str, float]:
+    """QGroundControl's ParameterManager::_parseParamFile: the header, then entries (zero bytes between
+    them are padding), each name completed from the previous one's first ``common`` characters."""
+    magic, count, total = struct.unpack_from("<HHH", data)
+    assert magic in (0x671B, 0x671C) and count == total
+    at, name, out = 6, "", {}
+    while len(out) < count:
+        while data[at] == 0:
+            at += 1
+        kind, flags = data[at] & 0x0F, data[at] >> 4
+        length, common = (data[at + 1] >> 4) + 1, data[at + 1] & 0x0F
+        assert length + common <= 16
+        name = name[:common] + data[at + 2:at + 2 + length].decode()
+        at += 2 + length
+        (value,) = struct.unpack_from({3: "<i", 4: "<f"}[kind], data, at)
+        at += 8 if flags & 1 else 4
+        out[name] = float(value)
+    assert data[at:].strip(b"\0") == b""
+    return out
+
+
+def polyline_distance(p, points):
+    best = math.inf
+    for a, b in zip(points, points[1:]):
+        a, b = np.asarray(a, float), np.asarray(b, float)
+        u = b - a
+        s = np.clip(np.dot(p - a, u) / np.dot(u, u), 0.0, 1.0)
+        best = min(best, float(np.linalg.norm(p - a - s * u)))
+    return best

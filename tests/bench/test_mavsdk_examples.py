@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from bench import mavsdk_examples as mx
-from bench.mavsdk_example_specs import GRPC, NATIVE, GRPC_SPECS, NATIVE_SPECS, Spec, specs_for
+from bench.mavsdk_example_specs import GRPC, GRPC_SPECS, NATIVE, NATIVE_SPECS, Spec, specs_for
 
 URL = "udpin://127.0.0.1:25001"
 

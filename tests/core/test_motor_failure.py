@@ -14,7 +14,7 @@ the servo follows."""
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_support import Bench, hovering
+from sitl_support import hovering
 
 from tiltsitl.base.layout import OUT
 from tiltsitl.mavlink import wire

@@ -22,8 +22,8 @@ from gcs import fleet, report
 from tiltsitl.analysis import flightlog
 from tiltsitl.analysis import results as analysis
 from tiltsitl.analysis.flightlog import FlightData
-from tiltsitl.base.exitcodes import EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 from tiltsitl.base import airframe
+from tiltsitl.base.exitcodes import EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 from tiltsitl.base.math3d import quat_from_euler
 from tiltsitl.mavlink.wire import param_value_of, statustext_text
 from tiltsitl.reference import mission as mission_mod

@@ -37,7 +37,8 @@ import random
 
 import numpy as np
 import pytest
-from sitl_support import LossyRelay, Server, free_udp_port
+from mavsdk_support import lat_lon
+from sitl_support import LossyRelay, Server, free_udp_port, until
 
 from gcs.link import Link, LinkError
 from gcs.mission import MISSION, Item, Transfer
@@ -47,8 +48,6 @@ pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
 from pymavlink.dialects.v20 import common as C  # noqa: E402
-from test_mavsdk import until  # noqa: E402
-from test_mavsdk_mission import lat_lon  # noqa: E402
 
 pytestmark = pytest.mark.slow(45)  # about 45 s on an idle machine: started early in a parallel run
 

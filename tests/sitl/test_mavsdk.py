@@ -6,42 +6,12 @@ import math
 
 # MAVSDK is a test dependency (pyproject.toml, [test]): missing, these tests fail rather than skip
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
-from mavsdk.asyncio.plugins.action import ActionAsync
-from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync, PositionNedYaw
-from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
+from mavsdk.asyncio.plugins.offboard import Attitude, PositionNedYaw
+from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState
+from mavsdk_support import ANGLE_TOL_DEG, SPEED, Drone, _is, angle_deg
 from sitl_support import Server, free_udp_port, until
 
 from tiltsitl.base.params import BY_NAME
-
-SPEED = "4"
-POSITION_TOL_M = 0.05
-ANGLE_TOL_DEG = 1.0
-
-
-def angle_deg(a, b):
-    return abs((a - b + 180.0) % 360.0 - 180.0)
-
-
-
-
-class Drone:
-    def __init__(self, system):
-        self.action, self.offboard, self.telemetry = ActionAsync(system), OffboardAsync(system), TelemetryAsync(system)
-
-    async def position(self):
-        return (await self.telemetry.position_velocity_ned()).position
-
-    async def euler(self):
-        return await self.telemetry.attitude_euler()
-
-    async def at(self, target: PositionNedYaw) -> bool:
-        p, e = await self.position(), await self.euler()
-        dist = math.dist((p.north_m, p.east_m, p.down_m), (target.north_m, target.east_m, target.down_m))
-        return dist < POSITION_TOL_M and angle_deg(e.yaw_deg, target.yaw_deg) < ANGLE_TOL_DEG
-
-    async def fly_to(self, target: PositionNedYaw):
-        await self.offboard.set_position_ned(target)
-        await until(lambda: self.at(target), 15.0, f"position {target}")
 
 
 async def flight(port: int):
@@ -89,10 +59,6 @@ async def flight(port: int):
             texts = srv.console()
         assert srv.returncode == 0
         assert "Landing complete, disarmed after 2 s (COM_DISARM_LAND)" in texts
-
-
-async def _is(getter, value):
-    return await getter() == value
 
 
 async def _not(getter):

@@ -6,10 +6,9 @@ stays above SPEED_SHARE of cruise), then a 90 degree corner is cut by less than 
 import math
 
 import numpy as np
+from mavsdk_support import lat_lon
 from pymavlink.dialects.v20 import common as C
-from sitl_support import Server, free_udp_port
-from test_mavsdk_mission import lat_lon
-from test_path import polyline_distance
+from sitl_support import Server, free_udp_port, polyline_distance
 
 from gcs.link import Link
 from gcs.mission import MISSION, Item, Transfer

@@ -19,6 +19,7 @@ from sitl_support import GCS_COMPONENT, GCS_SYSTEM, Listener, Server
 from tiltsitl.base.exitcodes import EXIT_USAGE
 from tiltsitl.base.params import ROW
 from tiltsitl.sitl import swarm
+from tiltsitl.sitl.swarm import free_port_offset as free_offset
 from tiltsitl.telemetry import messages as T
 
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
@@ -91,9 +92,6 @@ def test_a_spawn_file_with_a_typo_names_the_key(tmp_path):
     assert swarm.configure(args(count=2, spawn=str(f)), {}).spawn_ned_m.tolist() == [[0, 0, 0], [4, 1, 0]]
     with pytest.raises(ValueError, match="2 \\[\\[vehicle\\]\\] poses for --count 3"):
         swarm.configure(args(count=3, spawn=str(f)), {})
-
-
-free_offset = swarm.free_port_offset
 
 
 def test_a_free_port_offset_keeps_every_port_below_the_kernels_ephemeral_range():

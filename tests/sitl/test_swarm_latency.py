@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import pytest
 
-from bench.swarm_figures import latency_trial
 from bench.sitl_figures import TARGET_LATENCY_PERIODS
+from bench.swarm_figures import latency_trial
 
 COUNT = 100
 MEASURED = [0, 33, 66, 99]      # vehicles (0-based) spread over the swarm, the last one included

@@ -6,16 +6,16 @@ import math
 import time
 
 import pytest
-from sitl_support import Server
-from test_mavsdk import Drone, _is, until
-from test_swarm import Listener, free_offset
+from mavsdk_support import Drone, _is
+from sitl_support import Listener, Server, until
 
 mavsdk = pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.offboard import PositionNedYaw  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import FlightMode  # noqa: E402
 
-from tiltsitl.sitl import swarm  # noqa: E402
+from tiltsitl.sitl import swarm
+from tiltsitl.sitl.swarm import free_port_offset as free_offset  # noqa: E402
 
 TARGETS = {0: PositionNedYaw(1.0, 0.0, -1.5, 0.0), 2: PositionNedYaw(0.0, -1.0, -2.0, 30.0)}
 

@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from sitl_support import polyline_distance
 
 from tiltsitl.sitl.flight import path
 from tiltsitl.sitl.flight.path import Leg, Profile
@@ -87,16 +88,6 @@ def blended(points, v=V, a=A, j=J, accept=D_ACC):
         rows.append((t, pos, vel, acc))
     t = np.array([r[0] for r in rows])
     return t, np.array([r[1] for r in rows]), np.array([r[2] for r in rows]), np.array([r[3] for r in rows])
-
-
-def polyline_distance(p, points):
-    best = math.inf
-    for a, b in zip(points, points[1:]):
-        a, b = np.asarray(a, float), np.asarray(b, float)
-        u = b - a
-        s = np.clip(np.dot(p - a, u) / np.dot(u, u), 0.0, 1.0)
-        best = min(best, float(np.linalg.norm(p - a - s * u)))
-    return best
 
 
 def check_smooth(t, pos, vel, acc, a=A, j=J):

@@ -12,7 +12,6 @@ from tiltsitl.base.layout import OUT, STATE
 from tiltsitl.base.params import BY_NAME, PARAMS, ROW
 from tiltsitl.mavlink import wire
 from tiltsitl.mavlink.framing import Parser
-from tiltsitl.sitl.protocol import replies as messages
 from tiltsitl.telemetry import messages as telemetry
 
 NAN = math.nan

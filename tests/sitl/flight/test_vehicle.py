@@ -159,7 +159,7 @@ def test_position_and_attitude_targets_are_tracked_independently(armed):
     assert math.degrees(attitude_error_rad(attitude(armed), q_tilt)) < 0.5  # the position's yaw 1.0 is not used
 
     # the attitude stream alone with THROTTLE_IGNORE: the position target stays in force (without it the
-    # scalar thrust would fly once the positions stop: tests/sitl/test_attitude_offboard.py)
+    # scalar thrust would fly once the positions stop: tests/sitl/flight/test_attitude_offboard.py)
     q_other = quat_from_euler(math.radians(-10), 0.0, 0.0)
     throttle_ignored = ATTITUDE_ONLY | mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
     armed.run(3.0, each=lambda: armed.send(attitude_target(q_other, type_mask=throttle_ignored)))

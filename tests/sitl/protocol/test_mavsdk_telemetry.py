@@ -116,7 +116,7 @@ async def attitude_through_mavlink_direct(direct: MavlinkDirectAsync, count: int
     """MAVSDK's MavlinkDirect (what ``mavlink_direct_receive`` reads) gets ATTITUDE with the reset's yaw.
     (The MAVSDK of the issue's examples kept only the last 280 bytes of a datagram and saw none from a
     batched one; this in-process MAVSDK 4.1 reads batched datagrams too, so here it is a check of the
-    message, and tests/sitl/test_datagrams.py is the check of the wire.)"""
+    message, and tests/sitl/protocol/test_datagrams.py is the check of the wire.)"""
     got = []
 
     async def collect():

@@ -9,10 +9,9 @@ import asyncio
 import math
 
 import pytest
+from mavsdk_support import ned, session, waypoint
 from pymavlink.dialects.v20 import common as C
-from sitl_support import Bench, free_udp_port
-from test_mavsdk import until
-from test_mavsdk_mission import ned, session, waypoint
+from sitl_support import Bench, free_udp_port, until
 
 from tiltsitl.sitl.flight import mission_plan as mp
 from tiltsitl.telemetry import messages as telemetry

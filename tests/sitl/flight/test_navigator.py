@@ -7,60 +7,16 @@ import math
 
 import numpy as np
 import pytest
+from mission_support import ACCEPTED, Client, do, fly, item, numbered, reached, start
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Bench
-from test_mission_transfer import Client, item
 
 from tiltsitl.base import math3d as m3
-from tiltsitl.base.layout import OUT
 from tiltsitl.mavlink import modes
 
 pytestmark = pytest.mark.slow(40)  # about 40 s on an idle machine: started early in a parallel run
 
 C = mavlink
-MISSION_FRAME = C.MAV_FRAME_MISSION
-ACCEPTED = C.MAV_RESULT_ACCEPTED
-
-
-def do(seq, command, *p):
-    """A DO_/CONDITION_ item (no place) in MAVSDK's frame for them."""
-    p = tuple(p) + (0.0,) * (4 - len(p))
-    return item(seq, command, p=p, frame=MISSION_FRAME, x=0, y=0, z=0.0)
-
-
-def numbered(items):
-    for i, it in enumerate(items):
-        it.seq = i
-    return items
-
-
-def start(items, **params):
-    """A vehicle on the ground with ``items`` on board, in AUTO.MISSION, then armed (QGC's PX4 flow)."""
-    b = Bench(**params)
-    ack, _ = Client(b).upload(numbered(items))
-    assert ack.type == C.MAV_MISSION_ACCEPTED, b.texts()
-    assert b.command(C.MAV_CMD_DO_SET_MODE, 1, modes.MAIN_AUTO, modes.SUB_AUTO_MISSION)[0].result == ACCEPTED
-    assert b.command(C.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0].result == ACCEPTED
-    return b
-
-
-def fly(b, max_s, until=lambda b: not b.vehicle.armed):
-    """Step until ``until(b)``; samples of (t, current item, position, velocity, quaternion, saturated)."""
-    o = OUT
-    rows = []
-    end = b.fleet.t + max_s
-    while b.fleet.t < end and not until(b):
-        b.step()
-        out = b.fleet.out[0]
-        rows.append((b.fleet.t, b.vehicle.auto.mission.current, out[o.pos_ned_m:o.pos_ned_m + 3].copy(),
-                     out[o.vel_ned_m_s:o.vel_ned_m_s + 3].copy(), out[o.quat:o.quat + 4].copy(), out[o.saturated]))
-    assert until(b), f"not done in {max_s} s: {b.texts()[-3:]}"
-    return rows
-
-
-def reached(b):
-    b.read()
-    return [m.seq for m in b.inbox if m.get_type() == "MISSION_ITEM_REACHED"]
 
 
 def last_of(rows, current, seconds):

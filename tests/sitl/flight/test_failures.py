@@ -1,6 +1,6 @@
 """MAV_CMD_INJECT_FAILURE through the vehicle's MAVLink side (Bench, no sockets): PX4's answers, what each failure
 does to the simulated vehicle, and PX4's reaction to it (sitl/flight/failures.py). The MAVSDK Failure plugin
-against the real server: tests/sitl/test_failures_mavsdk.py."""
+against the real server: tests/sitl/flight/test_failures_mavsdk.py."""
 
 import math
 
@@ -162,7 +162,7 @@ def test_a_motor_with_a_wrong_esc_report_runs_on_and_is_detected_failed():
     b.run(0.5)
     assert "Motor failure detected: motor 4, the allocation keeps it (CA_FAILURE_MODE 0)" in b.texts()
     assert motor_speeds(b)[3] > 100.0 and math.isnan(b.fleet.row[0, ROW.motor_hold_rad_s + 3])
-    b.store.set("CA_FAILURE_MODE", 1)   # (the PARAM protocol's types are tests/sitl/test_autopilot.py's)
+    b.store.set("CA_FAILURE_MODE", 1)   # (the PARAM protocol's types are tests/sitl/protocol/test_autopilot.py's)
     b.run(0.1)   # the healthy motor 4 is now left out: the allocation stops it
     assert b.fleet.row[0, ROW.motor_removed] == 4 and motor_speeds(b)[3] == 0.0
 

@@ -3,9 +3,9 @@ forbidden zone are refused, and a vehicle that flies out of an inclusion zone ge
 
 import math
 
+from mission_support import Client, fence_plan, item, lat_e7, lon_e7
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import offboard_hover, position_target, velocity_target
-from test_mission_transfer import Client, fence_plan, item, lat_e7, lon_e7
 
 from tiltsitl.mavlink import modes
 from tiltsitl.sitl.flight.plan_fence import Zones, inside_polygon

@@ -8,11 +8,9 @@ import asyncio
 import math
 
 import pytest
+from mission_support import do, fly, item, reached, start
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_support import Bench, Gcs, Server, free_udp_port
-from test_mavsdk import until
-from test_navigator import do, fly, reached, start
-from test_mission_transfer import item
+from sitl_support import Bench, Gcs, Server, free_udp_port, until
 
 from tiltsitl.base.layout import OUT
 from tiltsitl.base.params import ParamError
@@ -127,9 +125,9 @@ def test_pymavlink_sets_an_output_seen_in_servo_output_raw(server):
 
 
 async def mavsdk_set_actuator(port):
-    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk   # noqa: PLC0415 - the client of this test
-    from mavsdk.asyncio.plugins.action import ActionAsync   # noqa: PLC0415
-    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync   # noqa: PLC0415
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: PLC0415 - the client of this test
+    from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: PLC0415
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: PLC0415
     async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as sdk:
         await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
         system = await sdk.first_autopilot(timeout_s=15.0)

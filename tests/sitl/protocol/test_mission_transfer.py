@@ -5,6 +5,7 @@ MAV_MISSION_RESULT and a STATUSTEXT, the old plan intact; timeouts and retries i
 import math
 
 import pytest
+from mission_support import HOME, M_PER_DEG_LAT, NAN, REL, C, Client, fence_plan, item, lat_e7
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import GCS_COMPONENT, GCS_SYSTEM, Bench
 
@@ -14,64 +15,11 @@ from tiltsitl.sitl.flight import mission_plan
 from tiltsitl.sitl.protocol import mission_transfer
 from tiltsitl.telemetry import messages as telemetry
 
-C = mavlink
-HOME = telemetry.Home()
-REL = C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
-NAN = math.nan
-M_PER_DEG_LAT = math.radians(1.0) * telemetry.EARTH_RADIUS_M
-
-
-def lat_e7(north_m):
-    return round((HOME.lat_deg + north_m / M_PER_DEG_LAT) * 1e7)
-
-
-def lon_e7(east_m):
-    return round((HOME.lon_deg + east_m / (M_PER_DEG_LAT * math.cos(math.radians(HOME.lat_deg)))) * 1e7)
-
-
-def item(seq, command=C.MAV_CMD_NAV_WAYPOINT, north=0.0, east=0.0, z=3.0, p=(0.0, 0.0, 0.0, NAN), frame=REL,
-         mission_type=0, x=None, y=None):
-    return C.MAVLink_mission_item_int_message(1, 1, seq, frame, command, 0, 1, *p,
-                                              lat_e7(north) if x is None else x, lon_e7(east) if y is None else y,
-                                              z, mission_type)
-
 
 def plan_a():
     """Takeoff to 3 m, a waypoint 4 m north with a 1 s hold, land there."""
     return [item(0, C.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 3.0), item(1, north=4.0, p=(1.0, 0.3, 0.0, 90.0)),
             item(2, C.MAV_CMD_NAV_LAND, 4.0, 0.0, 0.0)]
-
-
-class Client:
-    """A ground station of its own ids talking to a Bench vehicle."""
-
-    def __init__(self, bench, system=GCS_SYSTEM, component=GCS_COMPONENT):
-        self.b, self.ids = bench, (system, component)
-        self._packer = Packer(system, component)
-
-    def send(self, msg):
-        (decoded,) = Parser().parse(self._packer.encode(msg))
-        self.b.autopilot.handle(decoded, self.b.channel)
-        return [m for m in self.b.read() if m.get_type().startswith("MISSION") and m.get_type() != "MISSION_CURRENT"]
-
-    def upload(self, items, mission_type=0):
-        """The whole upload as a client runs it; returns the final MISSION_ACK and the requests seen."""
-        replies = self.send(C.MAVLink_mission_count_message(1, 1, len(items), mission_type))
-        requests = []
-        while replies and replies[-1].get_type() == "MISSION_REQUEST_INT":
-            req = replies[-1]
-            requests.append(req)
-            assert (req.target_system, req.target_component) == self.ids
-            replies = self.send(items[req.seq])
-        (ack,) = replies
-        assert ack.get_type() == "MISSION_ACK" and (ack.target_system, ack.target_component) == self.ids
-        return ack, requests
-
-    def download(self, mission_type=0, request=C.MAVLink_mission_request_int_message):
-        (count,) = self.send(C.MAVLink_mission_request_list_message(1, 1, mission_type))
-        items = [self.send(request(1, 1, seq, mission_type))[0] for seq in range(count.count)]
-        self.send(C.MAVLink_mission_ack_message(1, 1, C.MAV_MISSION_ACCEPTED, mission_type))
-        return count, items
 
 
 FIELDS = ("seq", "frame", "command", "autocontinue", "param1", "param2", "param3", "param4", "x", "y", "z",
@@ -274,15 +222,6 @@ def test_clear_by_count_zero_and_clear_all_and_requests_beyond_the_plan():
     assert ack.type == C.MAV_MISSION_INVALID_SEQUENCE
     (ack,) = gcs.send(C.MAVLink_mission_count_message(1, 1, 1, 7))
     assert ack.type == C.MAV_MISSION_UNSUPPORTED
-
-
-def fence_plan():
-    """A 20 m square inclusion polygon around home and a 2 m exclusion circle 5 m east."""
-    corners = [(10, 10), (10, -10), (-10, -10), (-10, 10)]
-    poly = [item(i, C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, n, e, 0.0, (4, 0, 0, 0), C.MAV_FRAME_GLOBAL_INT, 1)
-            for i, (n, e) in enumerate(corners)]
-    return poly + [item(4, C.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION, 0.0, 5.0, 0.0, (2.0, 0, 0, 0),
-                        C.MAV_FRAME_GLOBAL_INT, 1)]
 
 
 def test_fence_and_rally_plans_are_their_own_and_checked():

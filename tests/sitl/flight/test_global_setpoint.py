@@ -2,9 +2,9 @@
 same degE7 it was sent (one flat-earth conversion, both ways); bad frames and places refused."""
 
 import numpy as np
+from mission_support import HOME, lat_e7, lon_e7
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import offboard_hover
-from test_mission_transfer import HOME, lat_e7, lon_e7
 
 C = mavlink
 POSITION_YAW = 2552   # position and yaw valid (MAVSDK's set_position_global uses the same mask)

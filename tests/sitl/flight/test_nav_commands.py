@@ -4,10 +4,9 @@ where it goes, how fast, where it looks, what it refuses."""
 import math
 
 import numpy as np
+from mission_support import HOME, fly, lat_e7, lon_e7
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Bench
-from test_mission_transfer import HOME, lat_e7, lon_e7
-from test_navigator import fly
 
 from tiltsitl.base import math3d as m3
 from tiltsitl.mavlink import modes

@@ -8,7 +8,7 @@ import struct
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_support import Bench
+from sitl_support import Bench, read_param_pck
 
 from tiltsitl.base.params import PARAMS
 from tiltsitl.mavlink import wire
@@ -16,27 +16,6 @@ from tiltsitl.sitl.protocol import ftp
 from tiltsitl.sitl.protocol.ftp import Payload
 
 PARAM_PCK = b"@PARAM/param.pck"
-
-
-def read_param_pck(data: bytes) -> dict[str, float]:
-    """QGroundControl's ParameterManager::_parseParamFile: the header, then entries (zero bytes between
-    them are padding), each name completed from the previous one's first ``common`` characters."""
-    magic, count, total = struct.unpack_from("<HHH", data)
-    assert magic in (0x671B, 0x671C) and count == total
-    at, name, out = 6, "", {}
-    while len(out) < count:
-        while data[at] == 0:
-            at += 1
-        kind, flags = data[at] & 0x0F, data[at] >> 4
-        length, common = (data[at + 1] >> 4) + 1, data[at + 1] & 0x0F
-        assert length + common <= 16
-        name = name[:common] + data[at + 2:at + 2 + length].decode()
-        at += 2 + length
-        (value,) = struct.unpack_from({3: "<i", 4: "<f"}[kind], data, at)
-        at += 8 if flags & 1 else 4
-        out[name] = float(value)
-    assert data[at:].strip(b"\0") == b""
-    return out
 
 
 class Client:

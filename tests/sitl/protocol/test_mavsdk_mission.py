@@ -4,18 +4,16 @@ with RTL after it; MissionRaw imports a QGroundControl .plan (mission, fence, ra
 downloads all three, and the mission flown ends at the rally point."""
 
 import asyncio
-import contextlib
 import math
 from pathlib import Path
 
 import pytest
-from sitl_support import Server, free_udp_port
-from test_mavsdk import until
+from mavsdk_support import lat_lon, ned, session, waypoint
+from sitl_support import free_udp_port, until
 
 pytest.importorskip("mavsdk.asyncio")
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
-from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan  # noqa: E402
+from mavsdk.asyncio.plugins.mission import MissionAsync, MissionPlan  # noqa: E402
 from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
 
@@ -23,44 +21,12 @@ from tiltsitl.telemetry import messages as telemetry  # noqa: E402
 
 pytestmark = pytest.mark.slow(30)  # about 30 s on an idle machine: started early in a parallel run
 
-SPEED = "4"
-PLAN = Path(__file__).resolve().parents[1] / "data" / "square.plan"
+PLAN = Path(__file__).resolve().parents[2] / "data" / "square.plan"
 HOME = telemetry.Home()
-M_PER_DEG = math.radians(1.0) * telemetry.EARTH_RADIUS_M
-
-
-def lat_lon(north_m, east_m):
-    return (HOME.lat_deg + north_m / M_PER_DEG,
-            HOME.lon_deg + east_m / (M_PER_DEG * math.cos(math.radians(HOME.lat_deg))))
-
-
-@contextlib.asynccontextmanager
-async def session(port, *server_args):
-    """MAVSDK connected to a fresh ``tiltsitl serve`` that sends to ``port``: (system, server). The
-    server must stop cleanly at the end."""
-    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(config) as sdk:
-        with Server("--endpoint", f"udpout:127.0.0.1:{port}", "--speed", SPEED, *server_args) as srv:
-            await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-            system = await sdk.first_autopilot(timeout_s=15.0)
-            assert system is not None, srv.console()
-            yield system, srv
-        assert srv.returncode == 0
-
-
-async def ned(tel):
-    p = (await tel.position_velocity_ned()).position
-    return p.north_m, p.east_m, p.down_m
 
 
 async def not_armed(tel):
     return not await tel.armed()
-
-
-def waypoint(north_m, east_m, alt_m, **kw):
-    lat, lon = lat_lon(north_m, east_m)
-    return MissionItem(latitude_deg=lat, longitude_deg=lon, relative_altitude_m=alt_m, is_fly_through=False,
-                       speed_m_s=2.0, acceptance_radius_m=0.3, **kw)
 
 
 async def mission_plugin_flight(port):

@@ -10,10 +10,9 @@ import math
 import time
 
 import pytest
+from mission_support import Client, do, fly, item, lat_e7, lon_e7, numbered, reached, start
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Bench, Gcs, Server, free_udp_port
-from test_mission_transfer import Client, item
-from test_navigator import do, fly, numbered, reached, start
 
 pytestmark = pytest.mark.slow(25)  # about 25 s on an idle machine: started early in a parallel run
 
@@ -110,8 +109,7 @@ DELAY_S = 12.0    # s of simulation: MAVSDK leaves and pymavlink listens before 
 
 
 def raw(seq, command, frame, params=(0.0, 0.0, 0.0, 0.0), north=0.0, east=0.0, z=0.0, mission_type=0):
-    from mavsdk.asyncio.plugins.mission_raw import MissionItem   # noqa: PLC0415 - the client of this test
-    from test_mission_transfer import lat_e7, lon_e7   # noqa: PLC0415
+    from mavsdk.asyncio.plugins.mission_raw import MissionItem  # noqa: PLC0415 - the client of this test
     x, y = (0, 0) if frame == C.MAV_FRAME_MISSION else (lat_e7(north), lon_e7(east))
     return MissionItem(seq, frame, command, 1 if seq == 0 else 0, 1, *params, x, y, z, mission_type)
 
@@ -121,9 +119,9 @@ async def start_fast_leg(sdk_port):
     path) and a mission whose DO_CHANGE_SPEED asks FAST_M_S, with a DO_SET_ACTUATOR and a closing
     COMPONENT_ARM_DISARM; arms and starts it, then leaves (NAV_DLL_ACT 0: the mission goes on without a
     ground station)."""
-    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk   # noqa: PLC0415
-    from mavsdk.asyncio.plugins.action import ActionAsync   # noqa: PLC0415
-    from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync   # noqa: PLC0415
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: PLC0415
+    from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: PLC0415
+    from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync  # noqa: PLC0415
     rel, mis = C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, C.MAV_FRAME_MISSION
     async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as sdk:
         await sdk.add_any_connection(f"udpin://127.0.0.1:{sdk_port}")

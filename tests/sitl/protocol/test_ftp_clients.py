@@ -13,8 +13,7 @@ from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.ftp import FtpAsync
 from mavsdk.plugins.ftp import FtpError, FtpResult
 from pymavlink import mavutil
-from sitl_support import Server, free_udp_port
-from test_ftp import read_param_pck
+from sitl_support import Server, free_udp_port, read_param_pck
 
 from tiltsitl.base.params import PARAMS
 from tiltsitl.mavlink import wire
