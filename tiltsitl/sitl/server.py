@@ -37,6 +37,7 @@ from tiltsitl.sitl.lifecycle import READY_LINE, close_links, run_until_signal
 from tiltsitl.sitl.protocol import streams
 from tiltsitl.sitl.protocol.autopilot import Autopilot
 from tiltsitl.sitl.protocol.channel import Channel
+from tiltsitl.sitl.protocol.logs import LogStore, add_arguments as add_log_arguments, store_from
 from tiltsitl.sitl.protocol.params import ParamStore, stability_check
 from tiltsitl.telemetry import messages as telemetry
 from tiltsitl.telemetry.tlog import TlogError, TlogWriter
@@ -65,6 +66,7 @@ class ServeConfig:
     log_path: str | None = None
     signing_key_path: str | None = None
     batch_datagrams: bool = False   # several packets to a UDP datagram (default: one, as PX4)
+    logs: LogStore = field(default_factory=LogStore)   # the log files served over MAVLink (protocol/logs.py)
 
 
 def add_parser(subparsers) -> None:
@@ -101,6 +103,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--log", metavar="FILE.tlog",
                    help="write everything the vehicle sends to a .tlog (flushed twice a second; if it cannot be "
                         "written the vehicle flies on without it and says so)")
+    add_log_arguments(p)
     p.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing: the key file's passphrase (`tiltsitl signing-key FILE` makes one); "
                         "sign everything, drop what is not correctly signed")
@@ -129,7 +132,7 @@ def configure(args: argparse.Namespace) -> ServeConfig:
         params["MAV_SYS_ID"] = args.sysid
     urls = [parse_url(u) for u in (args.endpoint or DEFAULT_ENDPOINTS)]
     return ServeConfig(urls, args.speed, args.airframe, validated(params), args.log,
-                       getattr(args, "signing_key", None), getattr(args, "batch_datagrams", False))
+                       getattr(args, "signing_key", None), getattr(args, "batch_datagrams", False), store_from(args))
 
 
 def parse_assignment(text: str) -> tuple[str, float]:
@@ -193,6 +196,7 @@ def run(args: argparse.Namespace) -> int:
             log_error = str(e)
             print(f"tiltsitl serve: error: {log_error}; flying without a log", file=sys.stderr)
     shell = Shell(fleet, store, endpoints, tlog, cfg.speed, signing=signing, log_error=log_error)
+    shell.autopilot.logs.store = cfg.logs
     shell.print_banner(af.name, cfg.log_path if tlog else None)
     run_until_signal(shell)
     return EXIT_OK

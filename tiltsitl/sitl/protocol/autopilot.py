@@ -124,7 +124,7 @@ class Autopilot:
         self.missions = MissionService(self)   # missions.py: the mission microservice and commands
         self._handlers.update(self.missions.handlers)
         self.payload = PayloadCommands(self)   # payload_commands.py: DO_SET_ACTUATOR, the payload outputs
-        self.logs = LogService()               # logs.py: LOG_REQUEST_LIST and LOG_REQUEST_DATA
+        self.logs = LogService(console=console)   # logs.py: the log files (the shell sets logs.store), their download
         self._handlers.update(self.logs.handlers)
         self._commands: dict[int, Callable[[list, object, Channel], Reply]] = {
             mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
@@ -201,6 +201,7 @@ class Autopilot:
         """After each advance of the core: vehicle logic, then the telemetry due on each channel."""
         self.vehicle.update(self.time_s, self._out)
         self.missions.tick()
+        self.logs.tick()
         self._watch_actuators_and_signing()
         self._check_fence()
         self._sync()
@@ -218,8 +219,8 @@ class Autopilot:
 
     @property
     def at_rest(self) -> bool:
-        """The vehicle at rest (``Vehicle.at_rest``) and no mission transfer to time out."""
-        return self.vehicle.at_rest and self.missions.transfer.idle
+        """The vehicle at rest (``Vehicle.at_rest``), no mission transfer to time out, no log download going on."""
+        return self.vehicle.at_rest and self.missions.transfer.idle and self.logs.idle
 
     def next_logic_s(self, now_s: float, woken: bool = False) -> float:
         """When ``after_step`` must run next, after it ran at ``now_s`` (the OUT row's time), or after a
