@@ -33,6 +33,11 @@ QGC_PARAMS = ("# Onboard parameters for Vehicle 1\n"
               "1\t1\tMPC_XY_CRUISE\t5.000000000000000000\t9\n"
               "1\t1\tNAV_DLL_ACT\t0\t6\n")
 
+# a log for logfile_download.py to list and download: 30 001 bytes, three of MAVSDK's 11 520-byte chunks and
+# not a multiple of LOG_DATA's 90 (any bytes do: the server serves files as they are)
+LOG_NAME = "log/2026-01-02/03_04_05.ulg"
+LOG_FILE = "".join(f"{i:07d} a line of a log file that is not a ULog\n" for i in range(700))[:30_001]
+
 
 @dataclass(frozen=True)
 class Spec:
@@ -49,7 +54,10 @@ class Spec:
     must have been in, named as pymavlink's ``interpret_px4_mode`` names them (a client's naming, not this
     project's: ``FOLLOWME`` is AUTO.FOLLOW_TARGET), and ``POSCTL.ORBIT`` for PX4's orbit. ``lands``: the
     vehicle must be disarmed again within the runner's grace time after the example ends (it landed).
-    ``files``: input files to write into the run directory first (name -> text)."""
+    ``files``: input files to write into the run directory first (name -> text; a name may hold directories).
+    ``server_args``: more arguments for ``tiltsitl serve`` (``{dir}`` the run directory). ``copies``: files
+    the example must have written into the run directory (a glob pattern), each byte-identical to one of
+    ``files`` (pattern -> name)."""
 
     script: str
     applicable: bool = True
@@ -63,6 +71,8 @@ class Spec:
     modes: tuple[str, ...] = ()
     lands: bool = False
     files: dict[str, str] = field(default_factory=dict)
+    server_args: tuple[str, ...] = ()
+    copies: dict[str, str] = field(default_factory=dict)
 
     @property
     def row(self) -> str:
@@ -113,7 +123,12 @@ GRPC_SPECS: tuple[Spec, ...] = (
     Spec("send_status_message", flight_s=10, expect=(r"-- Connected to drone!",)),
     Spec("mission_import", flight_s=20, expect=(r"Mission uploaded",)),
     Spec("mission_raw", flight_s=15, expect=(r"-- Done",)),
-    Spec("logfile_download", flight_s=20, expect=(r"-- Connected to drone!",)),
+    # the server keeps a log as PX4 SITL keeps them (rootfs log/YYYY-MM-DD/HH_MM_SS.ulg); the script lists it and
+    # downloads it into ./log-DATE.ulog, which must be the served file byte for byte (mavsdk_grpc's stream ends
+    # at SUCCESS without a progress of 1: the script's last line is the last chunk's percentage, not 100 %)
+    Spec("logfile_download", flight_s=20, server_args=("--log-dir", f"{RUN_DIR}/log"),
+         files={LOG_NAME: LOG_FILE}, copies={"log-*.ulog": LOG_NAME},
+         expect=(r"-- Connected to drone!", r"Log 0 from \d{4}-\d\d-\d\dT", r"Downloading: log 0 ")),
     Spec("ftp_list_dir", flight_s=15, expect=(r"directory list",)),
     Spec("upload_params", args=(URL, f"{RUN_DIR}/vehicle.params"), flight_s=30, expect=(r"Params uploaded!",),
          files={"vehicle.params": QGC_PARAMS}),

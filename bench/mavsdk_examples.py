@@ -120,8 +120,9 @@ def rewrite(source: str, url: str, grpc_port: int | None = None, grpc_import: bo
     return out, changes
 
 
-def arguments(spec: Spec, url: str, run_dir: Path) -> list[str]:
-    return [a.replace(URL, url).replace(RUN_DIR, str(run_dir)) for a in spec.args]
+def arguments(spec: Spec, url: str, run_dir: Path, args: tuple[str, ...] | None = None) -> list[str]:
+    """The script's arguments (or ``args``, the server's) with the placeholders filled in."""
+    return [a.replace(URL, url).replace(RUN_DIR, str(run_dir)) for a in (spec.args if args is None else args)]
 
 
 # --- judging (pure) ------------------------------------------------------------------------------------
@@ -193,6 +194,18 @@ def judge(spec: Spec, exit_code: int | None, timed_out: bool, stdout: str, stder
     if spec.lands and not landed:
         return FAIL, f"still armed {LAND_GRACE_S:g} s after the example ended" + (f"; {error}" if error else "")
     return PASS, ""
+
+
+def copies_differ(spec: Spec, run_dir: Path) -> str:
+    """Why the files the example wrote are not the copies ``spec.copies`` asks for ("" when they are)."""
+    for pattern, name in spec.copies.items():
+        written = sorted(run_dir.glob(pattern))
+        if not written:
+            return f"wrote no {pattern}"
+        for path in written:
+            if path.read_bytes() != (run_dir / name).read_bytes():
+                return f"{path.name} differs from {name}"
+    return ""
 
 
 # --- the table (pure) ----------------------------------------------------------------------------------
@@ -381,12 +394,14 @@ def run_one(spec: Spec, script: Path, examples: Path, python: str, grpc_import: 
         source, changes = rewrite(script.read_text(), url, grpc_port, grpc_import)
         target.write_text(source)
         for name, text in spec.files.items():
+            (target.parent / name).parent.mkdir(parents=True, exist_ok=True)
             (target.parent / name).write_text(text)
         listener = Listener(listen_port)
         t0 = time.monotonic()
         try:
             with Sitl("--endpoint", f"udpout:{HOST}:{vehicle_port}", "--endpoint", f"udpout:{HOST}:{listen_port}",
-                      "--speed", f"{speed:g}", console_path=scratch / "server.log") as srv:
+                      "--speed", f"{speed:g}", *arguments(spec, url, target.parent, spec.server_args),
+                      console_path=scratch / "server.log") as srv:
                 row = _fly(spec, target, python, url, changes, listener, t0, srv)
         except SitlError as e:
             row = Row(spec.row, True, FAIL, time.monotonic() - t0, f"server: {str(e).splitlines()[0]}", changes)
@@ -442,6 +457,8 @@ def _fly(spec: Spec, target: Path, python: str, url: str, changes: list[str], li
     elapsed = time.monotonic() - t0
     landed = listener.wait_disarmed(LAND_GRACE_S) if spec.lands else False
     result, why = judge(spec, exit_code, timed_out, stdout, stderr, listener.state, landed)
+    if result == PASS and copies_differ(spec, run_dir):
+        result, why = FAIL, copies_differ(spec, run_dir)
     said = listener.state.warnings or server_events(srv.lines)
     if result == FAIL and said:   # what the vehicle refused, in its own words
         why += f" [vehicle: {' | '.join(dict.fromkeys(said[:SHOWN_WARNINGS]))}]"

@@ -98,6 +98,19 @@ def test_a_native_script_changes_only_in_its_connection_url():
 def test_arguments_fill_in_the_url_and_the_run_directory(tmp_path):
     spec = Spec("upload_params", args=("{url}", "{dir}/vehicle.params", "get_all"))
     assert mx.arguments(spec, URL, tmp_path) == [URL, f"{tmp_path}/vehicle.params", "get_all"]
+    served = Spec("logfile_download", server_args=("--log-dir", "{dir}/log"))
+    assert mx.arguments(served, URL, tmp_path, served.server_args) == ["--log-dir", f"{tmp_path}/log"]
+
+
+def test_a_download_must_be_a_copy_of_the_served_file(tmp_path):
+    spec = Spec("logfile_download", files={"log/a.ulg": "x"}, copies={"log-*.ulog": "log/a.ulg"})
+    (tmp_path / "log").mkdir()
+    (tmp_path / "log" / "a.ulg").write_bytes(b"served bytes")
+    assert mx.copies_differ(spec, tmp_path) == "wrote no log-*.ulog"
+    (tmp_path / "log-1.ulog").write_bytes(b"served byte")
+    assert mx.copies_differ(spec, tmp_path) == "log-1.ulog differs from log/a.ulg"
+    (tmp_path / "log-1.ulog").write_bytes(b"served bytes")
+    assert mx.copies_differ(spec, tmp_path) == "" and mx.copies_differ(Spec("x"), tmp_path) == ""
 
 
 TRACEBACK = '''\
