@@ -67,6 +67,17 @@ async def session(port, *server_args):
         assert srv.returncode == 0
 
 
+@contextlib.asynccontextmanager
+async def autopilot_on(port):
+    """MAVSDK connected to a server (already running) that sends to ``port``: its autopilot's system."""
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as sdk:
+        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = await sdk.first_autopilot(timeout_s=15.0)
+        assert system is not None
+        yield system
+
+
 async def ned(tel):
     p = (await tel.position_velocity_ned()).position
     return p.north_m, p.east_m, p.down_m

@@ -13,8 +13,8 @@ import time
 
 import pytest
 from log_support import BIG, BURST_PACKETS, LOGS, assemble, make_log_dir
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.log_files import LogFilesAsync
+from mavsdk_support import autopilot_on
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Gcs, Server, free_udp_port
 
@@ -96,11 +96,7 @@ def download(gcs, log_id: int, size: int) -> list:
 
 
 async def mavsdk_download(port: int, entries_wanted: tuple[int, ...], into):
-    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(config) as sdk:
-        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-        system = await sdk.first_autopilot(timeout_s=15.0)
-        assert system is not None
+    async with autopilot_on(port) as system:
         plugin = LogFilesAsync(system)
         entries = await plugin.get_entries()
         for entry in entries:
