@@ -1,6 +1,6 @@
 """Log files for the log-download tests: a log directory laid out as PX4 SITL's rootfs ``log/`` holding
 known bytes (sizes that are and are not multiples of LOG_DATA's 90 bytes, an empty file, one larger than
-PX4's burst), and LOG_DATA put together again."""
+PX4's burst and one of many bursts), and LOG_DATA put together again."""
 
 from __future__ import annotations
 
@@ -19,8 +19,9 @@ LOGS = (
     ("2026-01-03/05_00_00.ulg", 0, 1_767_416_400),        # empty
     ("2026-01-03/06_00_00.ulg", 90, 1_767_420_000),       # one whole packet
     ("2026-01-04/07_00_00.ulg", BURST_PACKETS * LOG_DATA_BYTES + 1234, 1_767_510_000),   # more than a burst
+    ("2026-01-04/08_00_00.ulg", 8 * BURST_PACKETS * LOG_DATA_BYTES + 17, 1_767_513_600),  # eight bursts and more
 )
-BIG = 4   # the id of the log larger than a burst
+BIG, HUGE = 4, 5   # the ids of the logs of one burst and more, and of eight
 STRAY = "stray.ulg"   # directly in the log directory: PX4 does not list it
 
 

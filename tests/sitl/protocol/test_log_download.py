@@ -1,7 +1,7 @@
 """Log download from the real ``tiltsitl serve --log-dir`` over UDP, one server for the module: MAVSDK's LogFiles
 lists the logs and downloads them byte-identical to the files on disk; pymavlink reads every log whole (the
 last packet short) and meets PX4's answers to what a client gets wrong: an id that does not exist and an
-offset past the end get nothing, LOG_REQUEST_END stops a download after its burst, a request while a download
+offset past the end get nothing, LOG_REQUEST_END stops a download under way, a request while a download
 runs replaces it, a log being written is served as far as it was when listed, and LOG_ERASE empties the
 log directory. Silences are judged on the vehicle's clock (half a simulated second: 25 runs of its logic)."""
 
@@ -12,7 +12,7 @@ import calendar
 import time
 
 import pytest
-from log_support import BIG, BURST_PACKETS, LOGS, assemble, make_log_dir
+from log_support import BIG, HUGE, LOGS, assemble, make_log_dir
 from mavsdk.asyncio.plugins.log_files import LogFilesAsync
 from mavsdk_support import autopilot_on
 from pymavlink.dialects.v20 import common as mavlink
@@ -58,13 +58,14 @@ def vehicle_ms(gcs) -> int:
 
 
 def gather(gcs, until_ms: int, done=lambda got: False) -> list:
-    """The LOG_ENTRY and LOG_DATA that come until the vehicle's clock reads ``until_ms`` (or ``done(got)``)."""
+    """The LOG_ENTRY, LOG_DATA and PING that come, in order, until the vehicle's clock reads ``until_ms``
+    (or ``done(got)``)."""
     got, deadline = [], time.monotonic() + WAIT_S
     while time.monotonic() < deadline:
         m = gcs.pump(0.05)
         if m is None:
             continue
-        if m.get_type() in ("LOG_ENTRY", "LOG_DATA"):
+        if m.get_type() in ("LOG_ENTRY", "LOG_DATA", "PING"):
             got.append(m)
             if done(got):
                 return got
@@ -121,7 +122,7 @@ def test_pymavlink_reads_every_log_whole_the_last_packet_short(vehicle, gcs):
     entries = list_logs(gcs)
     assert [(e.id, e.num_logs, e.last_log_num, e.size) for e in entries] == [
         (i, len(LOGS), len(LOGS), size) for i, (_n, size, _t) in enumerate(LOGS)]
-    for log_id, (_path, blob) in enumerate(files):
+    for log_id, (_path, blob) in enumerate(files[:HUGE]):   # the huge one is longer than a socket's buffer
         if blob:
             got = download(gcs, log_id, len(blob))
             assert assemble(got) == blob and {m.id for m in got} == {log_id}
@@ -139,22 +140,30 @@ def test_an_id_that_does_not_exist_and_an_offset_past_the_end_get_no_answer(vehi
     assert assemble(download(gcs, 1, size)) == vehicle[4][1][1]          # the link still serves
 
 
-def test_request_end_stops_a_download_after_its_first_burst(vehicle, gcs):
+def first_packet(gcs, log_id: int):
+    """Ask for the whole of ``log_id`` and wait for its first LOG_DATA (the vehicle is then sending it)."""
+    ask(gcs, mavlink.MAVLink_log_request_data_message(1, 1, log_id, 0, ALL))
+    return gcs.wait("LOG_DATA", lambda m: m.id == log_id and m.ofs == 0, WAIT_S)
+
+
+def test_request_end_stops_a_download_under_way(vehicle, gcs):
     list_logs(gcs)
-    t = ask(gcs, mavlink.MAVLink_log_request_data_message(1, 1, BIG, 0, ALL),
-            mavlink.MAVLink_log_request_end_message(1, 1))
+    first_packet(gcs, HUGE)   # then END and a PING: what the vehicle sends after the PING's answer came after END
+    t = ask(gcs, mavlink.MAVLink_log_request_end_message(1, 1), mavlink.MAVLink_ping_message(0, 7, 0, 0))
     got = gather(gcs, t + QUIET_MS)
-    assert got and max(m.ofs for m in got) < BURST_PACKETS * LOG_DATA_BYTES <= LOGS[BIG][1]
+    pong = next(i for i, m in enumerate(got) if m.get_type() == "PING" and m.seq == 7)
+    assert [m for m in got[pong:] if m.get_type() == "LOG_DATA"] == []
+    assert sum(m.count for m in got[:pong] if m.get_type() == "LOG_DATA") < LOGS[HUGE][1] / 2   # it was under way
 
 
 def test_a_request_while_a_download_runs_replaces_it(vehicle, gcs):
     files = vehicle[4]
     list_logs(gcs)
-    t = ask(gcs, mavlink.MAVLink_log_request_data_message(1, 1, BIG, 0, ALL),
-            mavlink.MAVLink_log_request_data_message(1, 1, 0, 0, ALL))
-    got = gather(gcs, t + QUIET_MS * 4)
-    big = [m for m in got if m.id == BIG]
-    assert big and max(m.ofs for m in big) < BURST_PACKETS * LOG_DATA_BYTES   # its first burst, then no more
+    first_packet(gcs, HUGE)
+    t = ask(gcs, mavlink.MAVLink_log_request_data_message(1, 1, 0, 0, ALL))
+    got = [m for m in gather(gcs, t + QUIET_MS * 4) if m.get_type() == "LOG_DATA"]
+    first_of_0 = next(i for i, m in enumerate(got) if m.id == 0)
+    assert [m for m in got[first_of_0:] if m.id == HUGE] == []   # the huge one stops where the new one starts
     assert assemble([m for m in got if m.id == 0]) == files[0][1]
 
 
@@ -184,6 +193,7 @@ def test_log_erase_empties_the_log_directory(vehicle, gcs):
         assert list(root.iterdir()) == []
         (entry,) = list_logs(gcs)
         assert (entry.id, entry.num_logs, entry.size) == (0, 0, 0)
-        assert any("LOG_ERASE: 7 log file(s) deleted" in line for line in srv.lines), srv.console()
+        told = f"LOG_ERASE: {len(LOGS) + 2} log file(s) deleted"   # and the stray file and the link
+        assert any(told in line for line in srv.lines), srv.console()
     finally:
         make_log_dir(root)   # as it was, for any test after this one

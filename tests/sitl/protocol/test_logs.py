@@ -60,7 +60,7 @@ def test_the_day_directories_files_are_listed_from_id_0_with_their_size_and_mtim
     assert [(e.id, e.num_logs, e.last_log_num) for e in listed] == [(i, n, n) for i in range(n)]
     assert [(e.size, e.time_utc) for e in listed] == [(size, mtime) for _name, size, mtime in LOGS]
     # from start to the last whatever end says; last_log_num is end when it is not 0xFFFF (PX4's)
-    assert [(e.id, e.last_log_num) for e in listing(b, 2, 3)] == [(2, 3), (3, 3), (4, 3)]
+    assert [(e.id, e.last_log_num) for e in listing(b, 2, 3)] == [(i, 3) for i in range(2, len(LOGS))]
     assert listing(b, n, 0xFFFF) == []
     assert b.autopilot.handler_errors == 0
 
