@@ -75,7 +75,7 @@ def gather(gcs, until_ms: int, done=lambda got: False) -> list:
 
 
 def ask(gcs, *msgs) -> int:
-    """Send ``msgs`` in one datagram (handled one after the other, at one instant); the vehicle's clock then."""
+    """Send ``msgs`` in one datagram (handled in that order); the vehicle's clock just before."""
     t = vehicle_ms(gcs)
     packed = []
     for m in msgs:
