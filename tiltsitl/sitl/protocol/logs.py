@@ -27,7 +27,8 @@ current flight last, so that ids do not move between two listings of the same fi
   logger does; every link's listing is gone with it.
 * Rate: what a request asks is sent at once up to PX4's burst, 256 KiB counted as PX4 counts it (122 bytes
   a LOG_DATA, 14 a LOG_ENTRY: 2149 LOG_DATA, 193 410 bytes of log); the rest one burst per ``tick``, at
-  each run of the vehicle's logic (PX4: one burst per MAVLink loop iteration, 1.5 to 10 ms).
+  each run of the vehicle's logic, every 20 ms of simulated time while a download goes on (PX4's receiver
+  thread calls ``send()`` once more than 10 ms passed since the last, ``mavlink_receiver.cpp``).
 """
 
 from __future__ import annotations
