@@ -2,8 +2,8 @@
 lists the logs and downloads them byte-identical to the files on disk; pymavlink reads every log whole (the
 last packet short) and meets PX4's answers to what a client gets wrong: an id that does not exist and an
 offset past the end get nothing, LOG_REQUEST_END stops a download under way, a request while a download
-runs replaces it, a log being written is served as far as it was when listed, and LOG_ERASE empties the
-log directory. Silences are judged on the vehicle's clock (half a simulated second: 25 runs of its logic)."""
+runs replaces it, a log being written is served as far as it was when listed, and LOG_ERASE (pymavlink's,
+MAVSDK's erase_all_log_files) empties the log directory. Silences are judged on the vehicle's clock (half a simulated second: 25 runs of its logic)."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ import time
 import pytest
 from log_support import BIG, HUGE, LOGS, assemble, make_log_dir
 from mavsdk.asyncio.plugins.log_files import LogFilesAsync
+from mavsdk.plugins.log_files import LogFilesError, LogFilesResult
 from mavsdk_support import autopilot_on
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Gcs, Server, free_udp_port
@@ -197,3 +198,23 @@ def test_log_erase_empties_the_log_directory(vehicle, gcs):
         assert any(told in line for line in srv.lines), srv.console()
     finally:
         make_log_dir(root)   # as it was, for any test after this one
+
+
+async def mavsdk_erase(port: int):
+    async with autopilot_on(port) as system:
+        plugin = LogFilesAsync(system)
+        before = await plugin.get_entries()
+        await plugin.erase_all_log_files()
+        with pytest.raises(LogFilesError) as e:
+            await plugin.get_entries()
+        return before, e.value.result
+
+
+def test_mavsdk_erases_all_log_files_and_then_hears_there_are_none(vehicle):
+    _srv, _gcs_port, sdk_port, root, _files = vehicle
+    try:
+        before, after = asyncio.run(mavsdk_erase(sdk_port))
+        assert len(before) == len(LOGS) and after == LogFilesResult.NO_LOGFILES
+        assert list(root.iterdir()) == []
+    finally:
+        make_log_dir(root)
