@@ -584,14 +584,15 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
         ref = _outer_loops(gains, s, seen)
         ctl_before = ctl
         F_d, M_d, ctl = _inner_loops(gains, model, s, seen, ref, ctl, armed)
-        if gains.constrained:
+        F_d_frd, saturated, F_app_frd, M_app, F_app, n_cmd, tilt_cmd, N_cmd = _allocation(
+            model, pinv_k, seen[2], F_d, M_d, armed)
+        # where the pseudo-inverse's answer fits the limits it is the constrained optimum: CTL_ALLOC = 1 then
+        # flies the paper's allocation bit for bit, and solves the cone program only on a saturated step
+        if gains.constrained and saturated:
             F_d_frd, saturated, F_app_frd, M_app, F_app, n_cmd, tilt_cmd, N_cmd = _allocation_constrained(
                 model, gains, table, seen[2], F_d, M_d, armed, wrench, n_buf, tilt_buf)
             if gains.pid:
                 ctl = _integrators_without_windup(model, ctl, ctl_before, seen, ref, F_d, M_d, F_app, M_app)
-        else:
-            F_d_frd, saturated, F_app_frd, M_app, F_app, n_cmd, tilt_cmd, N_cmd = _allocation(
-                model, pinv_k, seen[2], F_d, M_d, armed)
         ctl = _observers(gains, model, ctl, seen, F_app, M_app, armed)
         if model.holding:   # an injected failure: the held actuators make another wrench than the one applied
             n_cmd, tilt_cmd = _held(n_cmd, model.hold_n), _held(tilt_cmd, model.hold_t)

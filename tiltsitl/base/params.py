@@ -113,8 +113,11 @@ PARAMS: tuple[Param, ...] = tuple(
         Param("SIM_MOT_FAIL", 0, 0, 4, "", "failed motor 1..4 (0: none); allocation re-solves without it", True),
         # The allocation's parameters come last of the core's: adding them moved no other column of the row
         # (numba's cache does not see a column move in another module's compiled code).
-        Param("CTL_ALLOC", ALLOC_LINEAR, 0, 1, "", "allocation: 0 pseudo-inverse with per-rotor clipping (the paper, "
-              "eq. 35), 1 rotor limits as constraints, moment before force (allocation/constrained.py)", True),
+        # 1 by default: where the pseudo-inverse's answer fits the limits, 1 is that answer bit for bit (the core
+        # solves the cone program on a saturated step only), so only a saturating run differs, and there 0 flips
+        # the vehicle (case c at 600 rad/s: 3.08 m, 179 deg with 0; 1.5 mm, 0.65 deg with 1; docs/control.md)
+        Param("CTL_ALLOC", ALLOC_CONSTRAINED, 0, 1, "", "allocation: 0 pseudo-inverse with per-rotor clipping (the "
+              "paper, eq. 35), 1 rotor limits as constraints, moment before force (allocation/constrained.py)", True),
         # Attitude before position: a moment error weighs CTL_ALLOC_WM / CTL_ALLOC_WF times a force error (in
         # N per N m); 100 keeps the moment error of a saturated step under 1 % of the moment asked for.
         Param("CTL_ALLOC_WF", 1.0, 1e-3, 1e3, "1/N", "constrained allocation: weight of the body-force error"),
