@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from tiltsitl import core
+from tiltsitl.analysis import preflight
 from tiltsitl.analysis import results as analysis
 from tiltsitl.analysis.results import summary_table
 from tiltsitl.analysis.flightlog import FlightData
@@ -107,6 +108,7 @@ def execute(mission, out_dir: Path, *, plots: bool = True, only: list[str] | Non
         run_dir = out_dir / run.name if multi else out_dir
         run_dir.mkdir(parents=True, exist_ok=True)
         load_kernel(run, af, progress)
+        short = preflight_warnings(mission.name, run, af, progress)
         print(f"[{i}/{len(runs)}] {mission.name}/{run.name}: simulating {run.duration_s:g} s ...",
               end="", file=progress, flush=True)
         rows, wall, _ = simulate_run(run, af)
@@ -115,7 +117,8 @@ def execute(mission, out_dir: Path, *, plots: bool = True, only: list[str] | Non
         log_time = time.perf_counter() - t0
         info = {"mission": mission.name, "run": run.name, "duration_s": run.duration_s, "params": run.params,
                 "sim_wall_s": wall, "log_write_s": log_time,
-                "realtime_factor": run.duration_s / wall if wall > 0 else None}
+                "realtime_factor": run.duration_s / wall if wall > 0 else None,
+                "preflight": [x.as_dict() for x in short]}
         # the same metrics and figures as a flown log (tilt-gcs fly / report), from the float64 rows the
         # log was written from: the log's float32 quaternions floor the attitude error at ~0.03 deg
         a = analysis.analyse(run_dir / "flight.tlog", run_dir, evaluation=run.evaluation,
@@ -126,7 +129,24 @@ def execute(mission, out_dir: Path, *, plots: bool = True, only: list[str] | Non
         results.append(res)
     if plots and multi and len(results) > 1:
         analysis.overlay({r.name: r for r in results}, out_dir, mission.name)
+    if plots and results:
+        from tiltsitl.analysis import wrench_figure  # matplotlib loads only when figures are drawn
+
+        wrench_figure.plot_wrench_set(runs, af, out_dir / WRENCH_FIGURE, mission.name)
     return results
+
+
+WRENCH_FIGURE = "overlay_wrench_set.png"   # the attainable force set and the runs' wanted forces, per mission
+
+
+def preflight_warnings(mission_name: str, run, af, progress=sys.stderr) -> list:
+    """The pre-flight check of ``run`` (``analysis.preflight``): each shortfall of the attainable wrench set
+    printed as a warning with its time; returns them."""
+    short = preflight.check(run, af)
+    for s in short:
+        print(f"warning: {mission_name}/{run.name}: more than the rotors can make: {s.text()}", file=progress,
+              flush=True)
+    return short
 
 
 def _rate_text(factor: float) -> str:
