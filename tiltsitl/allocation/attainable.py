@@ -28,6 +28,7 @@ import numpy as np
 from scipy.optimize import linprog
 
 from tiltsitl.allocation.effectiveness import allocation_matrix
+from tiltsitl.allocation.linear import pseudo_inverses
 from tiltsitl.base.airframe import ROTORS, Airframe
 from tiltsitl.base.math3d import rotation_matrix
 
@@ -149,8 +150,6 @@ def fit(sets: RotorSets, force_ned_n, moment_frd_nm, quat=(1.0, 0.0, 0.0, 0.0)) 
 def pseudo_inverse_fits(af: Airframe, wrenches_frd: np.ndarray, failed: int = 0) -> np.ndarray:
     """(S,) bool: the minimum-norm rotor forces N = A^+ w (eq. 35) of each body wrench (S, 6) are within
     every working rotor's disc (and tilt range): a cheap sufficient test (True: certainly attainable)."""
-    from tiltsitl.allocation.linear import pseudo_inverses
-
     N = np.asarray(wrenches_frd, float) @ pseudo_inverses(af)[failed].T
     Nl, Nv = N[:, 0::2], N[:, 1::2]
     f = np.hypot(Nl, Nv)
