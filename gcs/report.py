@@ -90,17 +90,20 @@ def comparison_table(runs: list[RunEntry], sources=SOURCES) -> str:
 
 def certificate_table(metrics: dict) -> str:
     """The stability certificate of one run (``metrics["certificate"]``): per bound of Theorems 1-4
-    the bound, what the run reached and whether it held; empty without a certificate."""
+    the theorem's bound, the tight bound of the same error (the discrete error dynamics driven by the log's
+    measured disturbance changes, docs/certificate.md; Theorems 1 and 2), what the run reached and
+    whether each held; empty without a certificate."""
     entries = metrics.get("certificate") or {}
     if not entries:
         return ""
-    rows = ["<tr><th>bound</th><th>theorem</th><th>what</th><th>bound</th><th>measured</th><th>unit</th>"
-            "<th>holds</th></tr>"]
+    rows = ["<tr><th>bound</th><th>theorem</th><th>what</th><th>theorem's bound</th><th>tight bound (measured "
+            "changes)</th><th>measured</th><th>unit</th><th>holds</th><th>tight holds</th></tr>"]
     for name, e in entries.items():
         rows.append(f"<tr><td>{html.escape(name)}</td><td>{html.escape(e['theorem'])}</td>"
                     f"<td>{html.escape(e['what'])}</td><td>{_cell(e['bound'], '{:.4g}')}</td>"
+                    f"<td>{_cell(e.get('tight_bound'), '{:.4g}')}</td>"
                     f"<td>{_cell(e['measured'], '{:.4g}')}</td><td>{html.escape(e['unit'])}</td>"
-                    f"<td>{HOLDS_TEXT[e['holds']]}</td></tr>")
+                    f"<td>{HOLDS_TEXT[e['holds']]}</td><td>{HOLDS_TEXT[e.get('tight_holds')]}</td></tr>")
     return "<table>\n" + "\n".join(rows) + "\n</table>"
 
 

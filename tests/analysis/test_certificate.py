@@ -432,3 +432,58 @@ def test_an_older_log_falls_back_to_the_reconstruction_and_the_report_says_so(ca
                            timeout=300)
     assert quiet.returncode == 0, quiet.stderr
     assert "TDIST" not in quiet.stdout and "Note:" not in (tmp_path / "r_new" / "report.html").read_text()
+
+
+# --- the tight bounds: the discrete error dynamics ------------------------------------------------------
+
+def test_impulse_response_of_a_first_order_recursion_is_geometric():
+    """x_k+1 = a x_k + u_k: h_i = a^i, sum |h_i| = 1 / (1 - a) (the peak-to-peak gain, met by u = sign h)."""
+    a = 0.9
+    h = cert.impulse_response(np.array([[a]]), [1.0], [1.0])
+    np.testing.assert_allclose(h[:50], a ** np.arange(50), rtol=1e-12)
+    assert np.abs(h).sum() == pytest.approx(1.0 / (1.0 - a), rel=1e-12)
+    assert cert.impulse_response(np.array([[1.0]]), [1.0], [1.0]) is None   # not Schur stable: no bound
+    # the worst input of size 1 drives the output to the gain: simulate it
+    x, u = 0.0, np.sign(h[::-1][-400:])
+    for uk in u:
+        x = a * x + uk
+    assert x == pytest.approx(1.0 / (1.0 - a), rel=1e-12)
+    # block weights: the largest |h_i| of each interval of L steps (padded by BLOCK_PAD each side)
+    w = cert.block_weights(h, 10)
+    assert w[0] == 1.0 and w[3] == pytest.approx(a ** (30 - cert.BLOCK_PAD), rel=1e-12)
+
+
+@pytest.mark.parametrize("b1, b2, dt", [(B1, B2, 1e-3), (15.0, 75.0, 1e-3), (300.0, 30000.0, 2e-3)])
+def test_the_discrete_observer_settles_at_the_ramp_error(b1, b2, dt):
+    """A disturbance ramp d_k+1 - d_k = r: the recursion e_k+1 = Phi e_k + [0, 1] r settles at
+    e_1 = r / (dt b2), e_2 = b1 r / (dt b2) (its fixed point), which is r times the sum of h_i (the DC
+    gain): the continuous ramp error b1 h / b2 of the same rate h = r / dt."""
+    phi = cert.discrete_observer(b1, b2, dt)
+    h = cert.impulse_response(phi, [0.0, 1.0], [0.0, 1.0])
+    assert h.sum() == pytest.approx(b1 / (dt * b2), rel=1e-9)
+    assert np.abs(h).sum() >= h.sum() * (1 - 1e-12)
+    e = np.zeros(2)
+    for _ in range(len(h)):
+        e = phi @ e + [0.0, 1.0]
+    assert e[1] == pytest.approx(b1 / (dt * b2), rel=1e-9)
+
+
+@pytest.mark.parametrize("which", ["case_c", "case_d_j150"])
+def test_the_tight_bounds_hold_within_ten_times_what_the_run_did(which, request):
+    """Theorems 1 and 2: the tight bound is above the measured error and within 10x of it, on case c's
+    smooth disturbance and on case d's roll step at 1.5 J (the applied moment, and with it the total
+    disturbance, jumps in one control step: the log's 50 Hz changes bound it, a rate would not)."""
+    run, rows = request.getfixturevalue(which)
+    c = results.certificate_of(FlightData.from_out_rows(rows), run.evaluation, run.params, AF)["certificate"]
+    judged = [name for name in c if name.startswith(("theorem_1", "theorem_2"))]
+    assert len(judged) == 4
+    for name in judged:
+        e = c[name]
+        assert e["tight_holds"] is True and e["holds"] is True, (name, e)
+        assert e["measured"] <= e["tight_bound"] <= 10.0 * e["measured"], (name, e["tight_bound"], e["measured"])
+        assert e["tight_bound"] < 1e-3 * e["bound"]   # the theorem's is loose by more than three orders
+
+
+def test_the_tight_bound_is_none_for_an_unstable_observer():
+    changes = np.ones(10)
+    assert cert.tight_observer_bound(-1.0, 5.0, 1e-3, 20, changes, np.zeros(10), np.ones(10, bool)) is None

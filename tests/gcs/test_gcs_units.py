@@ -132,7 +132,7 @@ def test_certificate_table_shows_each_bound_and_the_verdict():
                                         "measured": 3.2, "holds": False, "constants": {}}}
     table = report.certificate_table({"certificate": cert})
     assert table.count("<tr") == 3 and "0.816" in table and "0.7821" in table
-    assert "holds" in table and "FAILS" in table and "&lt;=" in table
+    assert "holds" in table and "FAILS" in table and "&lt;=" in table and "tight bound" in table
     assert report.certificate_table({}) == ""
     row = report.comparison_table([report.RunEntry("c", "eso", {"headless": {"certificate_holds": False}})])
     assert "FAILS" in row

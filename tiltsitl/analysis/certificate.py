@@ -113,6 +113,148 @@ def position_radius(eps_v: float, p_d_dot_max: float, k) -> float | None:
     return (eps_v + p_d_dot_max) / k_min if k_min > 0 else None
 
 
+# --- the tight bounds: the peak-to-peak gain of the discrete error dynamics -------------------------
+#
+# The observers are forward-Euler at the control period dt (control/inner.py, eso_step), so their errors obey
+# linear recursions driven by the change of the disturbance from one control step to the next; an output is
+# then bounded by the impulse response's weights times the sizes of those changes (the peak-to-peak gain).
+# A log holds one sample every L control steps: the changes between two samples are taken as monotone along
+# one direction (a ramp or a jump, not an oscillation faster than the log), so that their sizes add up to the
+# change between the samples, which the log measures; each block of L steps then weighs with the largest
+# |h_i| in it. docs/certificate.md derives the recursions and states what they assume.
+
+L1_TOL = 1e-15       # impulse responses are summed until what is left is below this share of them
+MAX_STEPS = 5_000_000
+BLOCK_PAD = 2        # steps each block's weight looks beyond it: a change d_j+1 - d_j spans two steps
+
+
+def discrete_observer(b1: float, b2: float, dt: float) -> np.ndarray:
+    """Phi of the observer error [e_1, e_2]_k (one axis): e_k+1 = Phi e_k + [0, 1] (d_k+1 - d_k), with
+    d_k the disturbance the plant applied over step k (eq. 19 integrated by forward Euler)."""
+    return np.array([[1.0 - dt * b1, dt], [-dt * b2, 1.0]])
+
+
+def discrete_inner_loop(kp: float, kd: float, b1: float, b2: float, dt: float) -> np.ndarray:
+    """Phi of [v_e, e_1, e_2]_k (one axis) of the ESO-PD inner loop: v_e,k+1 = (1 - dt k_p / (1 + k_d)) v_e,k
+    - dt e_2,k + u_k (eqs. 16, 20 with the previous step's estimate) beside ``discrete_observer``."""
+    return np.block([[np.array([[1.0 - dt * kp / (1.0 + kd), 0.0, -dt]])],
+                     [np.zeros((2, 1)), discrete_observer(b1, b2, dt)]])
+
+
+def impulse_response(phi: np.ndarray, gamma, c) -> np.ndarray | None:
+    """h_i = c Phi^i gamma, i = 0, 1, ... until the rest of sum |h_i| is below L1_TOL of it; None when Phi is
+    not Schur stable (no bound). By eigendecomposition, checked against the recursion's first steps."""
+    lam, vec = np.linalg.eig(phi)
+    rho = float(np.max(np.abs(lam)))
+    if rho >= 1.0:
+        return None
+    c, gamma = np.asarray(c, float), np.asarray(gamma, float)
+    n = int(min(MAX_STEPS, math.ceil(math.log(L1_TOL * (1.0 - rho)) / math.log(rho)) + 2)) if rho > 0 else 2
+    coef = (c @ vec) * np.linalg.solve(vec, gamma)
+    h = np.real(np.power.outer(lam, np.arange(n)).T @ coef)
+    x = gamma
+    for i in range(min(n, 50)):   # the recursion itself: guards against an ill-conditioned eigenbasis
+        if not math.isclose(float(c @ x), h[i], rel_tol=1e-6, abs_tol=1e-12):
+            h = np.empty(n)
+            x = gamma
+            for j in range(n):
+                h[j], x = float(c @ x), phi @ x
+            return h
+        x = phi @ x
+    return h
+
+
+def block_weights(h: np.ndarray, steps: int) -> np.ndarray:
+    """w_b = max |h_i| over block b = [b L - pad, (b + 1) L + pad) of the impulse response (L = ``steps``,
+    the control steps between two log samples): what a change between two samples b intervals back weighs."""
+    a = np.abs(np.asarray(h, float))
+    blocks = -(-len(a) // steps)
+    return np.array([a[max(0, b * steps - BLOCK_PAD):(b + 1) * steps + BLOCK_PAD].max() for b in range(blocks)])
+
+
+def _axes_response(responses: list[np.ndarray | None]) -> np.ndarray | None:
+    """max over the axes of |h_i| (three per-axis responses on a vector input, by Minkowski's inequality);
+    None when an axis is unstable."""
+    if any(h is None for h in responses):
+        return None
+    n = max(len(h) for h in responses)
+    return np.max([np.pad(np.abs(h), (0, n - len(h))) for h in responses], axis=0)
+
+
+def interval_changes(values: np.ndarray, start: np.ndarray | None = None) -> np.ndarray:
+    """(S,) P[k] = |x_k - x_k-1|, the change over the log interval that ends at sample k; P[0] the jump from
+    ``start`` to x_0 (0 without: no jump). A non-finite change is inf (nothing can be bounded through it)."""
+    x = np.asarray(values, float)
+    first = 0.0 if start is None else float(np.linalg.norm(x[0] - start))
+    p = np.concatenate([[first], np.linalg.norm(np.diff(x, axis=0), axis=1)])
+    return np.where(np.isfinite(p), p, np.inf)
+
+
+def convolve_changes(weights: np.ndarray, changes: np.ndarray) -> np.ndarray:
+    """(S,) sum_b w_b P[k - b]: each row's bound through one impulse response (block weights w) from the
+    measured changes P (``interval_changes``), every row its own (a step weighs once, where it happened)."""
+    finite = np.where(np.isfinite(changes), changes, 0.0)
+    out = np.convolve(finite, weights)[:len(changes)]
+    bad = np.convolve(~np.isfinite(changes), weights > 0)[:len(changes)] > 0
+    return np.where(bad, np.inf, out)
+
+
+def _worst(per_row: np.ndarray, inside: np.ndarray) -> float | None:
+    v = per_row[inside]
+    return float(v.max()) if len(v) and np.all(np.isfinite(v)) else None
+
+
+def observer_rows(b1: float, b2: float, dt: float, steps: int, changes: np.ndarray,
+                  offset: np.ndarray) -> np.ndarray | None:
+    """(S,) the bound on |e_2| at each logged row: the disturbance's changes through the observer
+    (``discrete_observer``: block weights of its impulse response), plus the change over the next interval
+    (the row's total disturbance is taken at the step's start, its estimate after the step's update) and the
+    row's ``offset`` (the rotor force's rotation within a step, which the observer sees and the logged total
+    disturbance does not). None when the observer is unstable."""
+    h = impulse_response(discrete_observer(b1, b2, dt), [0.0, 1.0], [0.0, 1.0])
+    if h is None:
+        return None
+    after = np.concatenate([changes[1:], changes[-1:]])
+    return convolve_changes(block_weights(h, steps), changes) + after + offset
+
+
+def tight_observer_bound(b1: float, b2: float, dt: float, steps: int, changes: np.ndarray, offset: np.ndarray,
+                         inside: np.ndarray) -> dict | None:
+    """The tight bound of Theorem 1's measured error |e_2| over the window (``observer_rows``)."""
+    rows = observer_rows(b1, b2, dt, steps, changes, offset)
+    bound = None if rows is None else _worst(rows, inside)
+    if bound is None:
+        return None
+    h = impulse_response(discrete_observer(b1, b2, dt), [0.0, 1.0], [0.0, 1.0])
+    return {"bound": bound, "l1_gain_s": float(np.abs(h).sum() * dt),
+            "block_gain": float(block_weights(h, steps).sum()), "change_max": float(changes[inside].max()),
+            "rotation_offset_max": float(offset[inside].max()), "log_steps": steps, "dt_s": dt}
+
+
+def tight_inner_bound(kp, kd, b1: float, b2: float, dt: float, steps: int, changes: np.ndarray, offset: np.ndarray,
+                      setpoint_changes: np.ndarray, inside: np.ndarray) -> dict | None:
+    """|[loop error, e_2]| <= sqrt(B_e^2 + B_2^2) at each row, the worst over the window: B_2 the observer's
+    (``observer_rows``), B_e the loop error's from the disturbance's changes (through e_2) and from the
+    setpoint's, u_k = (v_d,k+1 - v_d,k) - dt k_d / (1 + k_d) v_d'_k, which adds up over a log interval to at
+    most (1 + k_d / (1 + k_d)) |Delta v_d| (eq. 16 with the exact derivative v_d' it is given)."""
+    kp, kd = np.broadcast_to(kp, 3), np.broadcast_to(kd, 3)
+    phis = [discrete_inner_loop(float(p), float(d), b1, b2, dt) for p, d in zip(kp, kd)]
+    h_d = _axes_response([impulse_response(ph, [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]) for ph in phis])
+    h_u = _axes_response([impulse_response(ph, [1.0, 0.0, 0.0], [1.0, 0.0, 0.0]) for ph in phis])
+    obs = observer_rows(b1, b2, dt, steps, changes, offset)
+    if h_d is None or h_u is None or obs is None:
+        return None
+    factor = float(np.max(1.0 + kd / (1.0 + kd)))
+    from_d = convolve_changes(block_weights(h_d, steps), changes)
+    from_u = factor * convolve_changes(block_weights(h_u, steps), setpoint_changes)
+    bound = _worst(np.hypot(from_d + from_u, obs), inside)
+    if bound is None:
+        return None
+    return {"bound": bound, "loop_error_bound": float((from_d + from_u)[inside].max()),
+            "observer_bound": float(obs[inside].max()), "setpoint_change_max": float(setpoint_changes[inside].max()),
+            "log_steps": steps, "dt_s": dt}
+
+
 # --- what the run has -----------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -132,6 +274,7 @@ class Gains:
     ff_rate: bool
     mass_scale: float
     inertia_scale: float
+    dt_s: float = 1e-3     # the control period 1 / CTL_RATE_HZ: the observers are forward-Euler at this step
 
     @classmethod
     def from_params(cls, values: dict | None = None) -> "Gains":
@@ -145,7 +288,7 @@ class Gains:
                    eso_f=(bw * si["ESO_F_B1"], bw * bw * si["ESO_F_B2"]),
                    eso_m=(bw * si["ESO_M_B1"], bw * bw * si["ESO_M_B2"]),
                    eso_pd=int(si["CTL_TYPE"]) != CTL_PID, ff_vel=si["CTL_FF_VEL"] != 0, ff_rate=si["CTL_FF_RATE"] != 0,
-                   mass_scale=si["SIM_MASS_SCALE"], inertia_scale=si["SIM_J_SCALE"])
+                   mass_scale=si["SIM_MASS_SCALE"], inertia_scale=si["SIM_J_SCALE"], dt_s=1.0 / si["CTL_RATE_HZ"])
 
 
 @dataclass(frozen=True)
@@ -168,11 +311,16 @@ class Bound:
     measured: float | None
     holds: bool | None = None
     constants: dict = field(default_factory=dict)
+    tight_bound: float | None = None    # the same error's bound from the discrete error dynamics (``tight_*``)
+    tight_holds: bool | None = None
+    tight_constants: dict = field(default_factory=dict)
 
     def __post_init__(self):
+        slack = max(HOLDS_ATOL, RESOLUTION.get(self.unit, 0.0))
         if self.bound is not None and self.measured is not None:
-            slack = max(HOLDS_ATOL, RESOLUTION.get(self.unit, 0.0))
             self.holds = bool(self.measured <= self.bound * (1.0 + HOLDS_RTOL) + slack)
+        if self.tight_bound is not None and self.measured is not None:
+            self.tight_holds = bool(self.measured <= self.tight_bound * (1.0 + HOLDS_RTOL) + slack)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -330,14 +478,19 @@ def certify(flight: FlightData, inside: np.ndarray, af: Airframe, gains: Gains,
         given_h = None if given_rate is None else given_rate / inertia   # |J^-1 dM/dt| <= |dM/dt| / J_min
         h, h_source = _h_max(_rate_max(flight, total, pairs), _rate_max(flight, estimate, pairs), given_h)
         e2 = None if total is None or estimate is None else (total - estimate)
+        tight_in = None if total is None else _tight_inputs(flight, inside, total, name == "force", sp, actual, af,
+                                                             gains)
         if h is not None and e2 is not None:
             r = observer_radius(b1, b2, h)
+            tight = None if tight_in is None else tight_observer_bound(b1, b2, gains.dt_s, tight_in["steps"],
+                                                                      tight_in["changes"], tight_in["offset"], inside)
             entries[f"theorem_1_{name}_observer"] = Bound(
                 "Theorem 1", f"|e_o| of the {name} observer (measured: its disturbance part e_2)", unit,
                 None if r is None else r.rigorous, _max_norm(e2[inside]),
                 constants={"beta1": b1, "beta2": b2, "h_max": h, "h_max_source": h_source, **source,
                            **({} if r is None else {"paper_bound": r.paper, "lambda_max_P": r.lambda_max,
-                                                    "lambda_min_P": r.lambda_min})})
+                                                    "lambda_min_P": r.lambda_min})},
+                tight_bound=None if tight is None else tight["bound"], tight_constants=tight or {})
         if sp is None or actual is None:
             continue
         err = sp - actual
@@ -345,13 +498,19 @@ def certify(flight: FlightData, inside: np.ndarray, af: Airframe, gains: Gains,
         d_dot = _rate_max(flight, sp, pairs)
         if gains.eso_pd and h is not None and e2 is not None and d_dot is not None:
             r = inner_loop_radius(kp, kd, b1, b2, h, d_dot)
+            tight = None if tight_in is None or tight_in["saturated"] else tight_inner_bound(
+                kp, kd, b1, b2, gains.dt_s, tight_in["steps"], tight_in["changes"], tight_in["offset"],
+                tight_in["setpoint_changes"], inside)
             entries[f"theorem_2_{loop}_loop"] = Bound(
                 "Theorem 2", f"|e_cl| of the {loop} loop (measured: |[{loop} error, e_2]|)", f"{sp_unit}, {unit}",
                 None if r is None else r.rigorous, _max_norm(np.hstack([err, e2])[inside]),
                 constants={"kp": kp.tolist(), "kd": kd.tolist(), "h_max": h, "h_max_source": h_source,
                            "d_dot_max": d_dot,
                            **({} if r is None else {"paper_bound": r.paper, "lambda_max_P": r.lambda_max,
-                                                    "lambda_min_P": r.lambda_min})})
+                                                    "lambda_min_P": r.lambda_min})},
+                tight_bound=None if tight is None else tight["bound"],
+                tight_constants=tight or ({"note": "saturated in the window: the linear loop does not apply"}
+                                          if tight_in is not None and tight_in["saturated"] else {}))
 
     if eps.get("rate") is not None and flight.quat_sp is not None and np.isfinite(flight.quat_sp[inside]).any():
         steps = reference_steps(attitude_error_rad(flight.quat_sp[:-1], flight.quat_sp[1:]))
@@ -379,6 +538,31 @@ def certify(flight: FlightData, inside: np.ndarray, af: Airframe, gains: Gains,
             constants={"k": gains.k.tolist(), "eps_v": eps["velocity"], "p_d_dot_max": p_dot, "ball_m": ball,
                        "reset_error_m": start, "reference_steps": int(steps[pairs].sum())})
     return {name: b.as_dict() for name, b in entries.items()}
+
+
+def _tight_inputs(flight: FlightData, inside: np.ndarray, total: np.ndarray, force: bool, sp: np.ndarray | None,
+                  actual: np.ndarray | None, af: Airframe, gains: Gains) -> dict | None:
+    """What the tight bounds measure from the log: the changes of the disturbance D the observer sees (xi_2
+    with, for the force, the rotation of the rotor force within a step, (dt / 2) omega x F / m in the world
+    frame, whose size is each row's ``offset``; the observer starts from no estimate: a jump of D at the
+    first row), the changes of the loop's setpoint (the loop starts from the state: a jump of its first
+    error), the control steps per log interval, and whether the allocation saturated in the window."""
+    t = flight.time_s
+    if len(t) < 2 or not np.any(inside):
+        return None
+    steps = max(1, int(round(float(np.median(np.diff(t))) / gains.dt_s)))
+    values, offset = total, np.zeros(len(t))
+    if force and flight.omega_frd_rad_s is not None and flight.cmd_force_ned_n is not None:
+        rot = np.array([rotation_matrix(q) if np.isfinite(q).all() else np.full((3, 3), np.nan) for q in flight.quat])
+        applied = flight.cmd_force_ned_n - (np.einsum("kij,kj->ki", rot, flight.lost_force_frd_n)
+                                            if flight.lost_force_frd_n is not None else 0.0)
+        turn = 0.5 * gains.dt_s * np.cross(np.einsum("kij,kj->ki", rot, flight.omega_frd_rad_s), applied) / af.mass_kg
+        values = total + turn
+        offset = np.linalg.norm(turn, axis=1)
+    setpoint = None if sp is None or actual is None else interval_changes(sp, actual[0])
+    saturated = bool(flight.saturated is not None and np.any(flight.saturated[inside]))
+    return {"steps": steps, "changes": interval_changes(values, np.zeros(3)), "offset": offset,
+            "setpoint_changes": setpoint, "saturated": saturated}
 
 
 def reference_steps(change: np.ndarray) -> np.ndarray:
