@@ -283,3 +283,26 @@ def test_three_rotors_with_20_ms_servo_lag_fly_a_tilted_hover(alloc, dist):
     assert log[late][:, OUT["motor_rad_s"]][:, 2].min() > 300.0         # rotor 3 carries thrust
     assert pos_m.max() < (0.003 if dist else 0.001) and att_deg.max() < (2.5 if dist else 1.3)
     assert pos_m[late].max() < (0.002 if dist else 1e-4) and att_deg[late].max() < (0.7 if dist else 0.01)
+
+
+@pytest.mark.parametrize("name, run, identical", [("case_d", "j150", True), ("case_c", "eso", True),
+                                                  ("gain_k", "k8", False)])
+def test_the_default_allocation_flies_the_paper_bit_for_bit_where_nothing_saturates(name, run, identical):
+    """CTL_ALLOC = 1 (the default) against 0 over a mission's first 2 s, every control step: the same bits
+    where the pseudo-inverse fits (the core solves the cone program only on a saturated step); gain_k's
+    k = 8 saturates its climb at 1300 rad/s, and there the two differ."""
+    from tiltsitl import runner
+    from tiltsitl.base.params import BY_NAME
+    from tiltsitl.reference import mission
+
+    assert BY_NAME["CTL_ALLOC"].default == 1
+    m = mission.load(f"mission/{name}.toml")
+    r = m.select([run])[0]
+    logs = []
+    for alloc in (0, 1):
+        fleet = core.Fleet.create(m.airframe, {**r.params, "CTL_ALLOC": alloc}, pos_ned_m=r.initial.pos_ned_m,
+                                  quat=r.initial.quat)
+        sp = runner.reference_table(r, 1000.0)
+        logs.append(fleet.advance(2.0, sp, sp_t0=0.0, sp_dt=1e-3, log_hz=1000.0)[0])
+    assert bool(np.array_equal(logs[0], logs[1], equal_nan=True)) is identical
+    assert bool(logs[0][:, OUT.saturated].any()) is (not identical)
