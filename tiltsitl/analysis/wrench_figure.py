@@ -46,7 +46,7 @@ def plot_wrench_set(runs: list, af: Airframe, path: str | Path, title: str, rate
                         label=f"{run.name}: first answer to the jump at {tj:g} s")
         ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)
-        ax.set_title(f"world force slice at {where}")
+        ax.set_title(f"world force slice at {where} (wanted forces projected on it)", fontsize=9)
         ax.set_aspect("equal", adjustable="datalim")
         ax.grid(True, alpha=0.3)
     if axes[1].get_ylim()[0] < axes[1].get_ylim()[1]:
