@@ -19,8 +19,8 @@ from tiltsitl.analysis import preflight  # noqa: E402
 from tiltsitl.base.airframe import Airframe  # noqa: E402
 
 DPI = 120
-FIGURE_VERTICES = 64      # rotor polygon vertices for the figure (the slice moves by < 0.2 %)
-DIRECTIONS = 48           # rays per slice
+FIGURE_VERTICES = 48      # rotor polygon vertices for the figure (the slice moves by < 0.3 %)
+DIRECTIONS = 32           # rays per slice
 SLICES = (((0, 1), "north (N)", "east (N)", "F_D = -m g"), ((0, 2), "north (N)", "down (N)", "F_E = 0"))
 LEVEL = (1.0, 0.0, 0.0, 0.0)
 
