@@ -34,7 +34,7 @@ from gcs.mission import (
 )
 from tiltsitl.base.exitcodes import EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 from tiltsitl.mavlink import modes
-from tiltsitl.telemetry.messages import Home, geodetic_to_ned
+from tiltsitl.base.geodesy import Home, geodetic_to_ned
 from tiltsitl.telemetry.tlog import TlogWriter
 
 C = mavlink

@@ -11,16 +11,16 @@ import math
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import GCS_COMPONENT, GCS_SYSTEM, Bench
 
+from tiltsitl.base import geodesy
 from tiltsitl.base.layout import OUT
 from tiltsitl.mavlink import modes
 from tiltsitl.mavlink.framing import Packer, Parser
-from tiltsitl.telemetry import messages as telemetry
 
 C = mavlink
-HOME = telemetry.Home()
+HOME = geodesy.Home()
 REL = C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
 NAN = math.nan
-M_PER_DEG_LAT = math.radians(1.0) * telemetry.EARTH_RADIUS_M
+M_PER_DEG_LAT = math.radians(1.0) * geodesy.EARTH_RADIUS_M
 
 
 def lat_e7(north_m):

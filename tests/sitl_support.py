@@ -20,6 +20,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 # re-exported for the tests: the harness is shared with the fuzz driver, the launcher with the demo and the bench
 from bench.harness import GCS_COMPONENT, GCS_SYSTEM, Bench, Gcs, joined_statustexts  # noqa: F401
+from tiltsitl.base import geodesy
 from tiltsitl.base.layout import OUT
 from tiltsitl.launch import Sitl as Server  # noqa: F401
 from tiltsitl.launch import free_udp_port  # noqa: F401
@@ -212,7 +213,7 @@ def great_circle(home, lat_deg: float, lon_deg: float) -> tuple[float, float]:
     h = math.sin((p2 - p1) / 2) ** 2 + math.cos(p1) * math.cos(p2) * math.sin(dl / 2) ** 2
     bearing = math.atan2(math.sin(dl) * math.cos(p2),
                          math.cos(p1) * math.sin(p2) - math.sin(p1) * math.cos(p2) * math.cos(dl))
-    return 2 * T.EARTH_RADIUS_M * math.asin(math.sqrt(h)), math.degrees(bearing)
+    return 2 * geodesy.EARTH_RADIUS_M * math.asin(math.sqrt(h)), math.degrees(bearing)
 
 
 class Listener:

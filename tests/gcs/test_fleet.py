@@ -23,12 +23,12 @@ from tiltsitl.analysis import flightlog
 from tiltsitl.analysis import results as analysis
 from tiltsitl.analysis.flightlog import FlightData
 from tiltsitl.base import airframe
+from tiltsitl.base import geodesy
 from tiltsitl.base.exitcodes import EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 from tiltsitl.base.math3d import quat_from_euler
 from tiltsitl.mavlink.wire import param_value_of, statustext_text
 from tiltsitl.reference import mission as mission_mod
 from tiltsitl.sitl import swarm
-from tiltsitl.telemetry import messages as T
 from tiltsitl.telemetry import tlog
 
 pytestmark = pytest.mark.slow(60)  # about 60 s on an idle machine: started early in a parallel run
@@ -252,9 +252,9 @@ def test_three_vehicles_fly_the_mission_with_the_mass_varied_and_one_report_comp
     assert eso_z == pytest.approx([(s - 1.0) * af.mass_kg * af.gravity_m_s2 for s in MASS], abs=0.02), eso_z
     # each climbed to the step's 3 m above its own spawn point: the swarm's 3 m grid, kept in the air
     places = {k: global_place(out / f"v{k}" / RUN / "flight.tlog", k) for k in (1, 2, 3)}
-    east_m = lambda a, b: math.radians((places[b][1] - places[a][1]) / 1e7) * T.EARTH_RADIUS_M * math.cos(  # noqa: E731
+    east_m = lambda a, b: math.radians((places[b][1] - places[a][1]) / 1e7) * geodesy.EARTH_RADIUS_M * math.cos(  # noqa: E731
         math.radians(places[a][0] / 1e7))
-    north_m = lambda a, b: math.radians((places[b][0] - places[a][0]) / 1e7) * T.EARTH_RADIUS_M  # noqa: E731
+    north_m = lambda a, b: math.radians((places[b][0] - places[a][0]) / 1e7) * geodesy.EARTH_RADIUS_M  # noqa: E731
     assert east_m(1, 2) == pytest.approx(3.0, abs=0.05) and north_m(1, 2) == pytest.approx(0.0, abs=0.05)
     assert north_m(1, 3) == pytest.approx(3.0, abs=0.05) and east_m(1, 3) == pytest.approx(0.0, abs=0.05)
     assert all(p[2] == pytest.approx(3000, abs=20) for p in places.values()), places

@@ -16,11 +16,11 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import GCS_COMPONENT, GCS_SYSTEM, Listener, Server
 
+from tiltsitl.base import geodesy
 from tiltsitl.base.exitcodes import EXIT_USAGE
 from tiltsitl.base.params import ROW
 from tiltsitl.sitl import swarm
 from tiltsitl.sitl.swarm import free_port_offset as free_offset
-from tiltsitl.telemetry import messages as T
 
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 
@@ -54,7 +54,7 @@ def test_homes_are_the_spawn_points_so_global_positions_share_one_world():
 
     def haversine_m(i, j):   # an independent distance on the sphere
         a = math.sin((lat[j] - lat[i]) / 2) ** 2 + math.cos(lat[i]) * math.cos(lat[j]) * math.sin((lon[j] - lon[i]) / 2) ** 2
-        return 2 * T.EARTH_RADIUS_M * math.asin(math.sqrt(a))
+        return 2 * geodesy.EARTH_RADIUS_M * math.asin(math.sqrt(a))
 
     assert haversine_m(0, 1) == pytest.approx(5.0, abs=1e-3)        # east neighbour
     assert haversine_m(0, 2) == pytest.approx(5.0, abs=1e-3)        # north neighbour
@@ -148,7 +148,7 @@ def test_a_swarm_sends_every_vehicle_on_the_gcs_port_and_flies_one_while_the_oth
             # the vehicles stand on a 3 m grid: vehicle 2 (index 1) 3 m east of vehicle 1
             g1 = [m for m in by[1] if m.get_type() == "GLOBAL_POSITION_INT"][-1]
             g2 = [m for m in by[2] if m.get_type() == "GLOBAL_POSITION_INT"][-1]
-            east_m = math.radians((g2.lon - g1.lon) / 1e7) * T.EARTH_RADIUS_M * math.cos(math.radians(g1.lat / 1e7))
+            east_m = math.radians((g2.lon - g1.lon) / 1e7) * geodesy.EARTH_RADIUS_M * math.cos(math.radians(g1.lat / 1e7))
             assert east_m == pytest.approx(3.0, abs=0.05) and abs(g2.lat - g1.lat) < 5
 
             # vehicle index 3 (system 4) through its own listening port: arm, take off; the others stay down
@@ -255,7 +255,7 @@ def test_a_client_of_one_vehicle_sees_the_others_as_adsb_traffic_where_they_are(
             assert a.altitude == pytest.approx(g.alt, abs=20)
             assert a.callsign == f"TILT{sysid:03d}" and a.emitter_type == mavlink.ADSB_EMITTER_TYPE_UAV
             assert a.flags & mavlink.ADSB_FLAGS_SIMULATED
-        east_m = math.radians((traffic[2].lon - own[1].lon) / 1e7) * T.EARTH_RADIUS_M * math.cos(math.radians(47.4))
+        east_m = math.radians((traffic[2].lon - own[1].lon) / 1e7) * geodesy.EARTH_RADIUS_M * math.cos(math.radians(47.4))
         assert east_m == pytest.approx(4.0, abs=0.05)
     finally:
         gcs.sock.close()

@@ -9,6 +9,7 @@ from sitl_support import one_row_messages
 
 from tiltsitl import core
 from tiltsitl.base import airframe, math3d
+from tiltsitl.base import geodesy
 from tiltsitl.base.layout import OUT
 from tiltsitl.mavlink import modes, wire
 from tiltsitl.sitl.protocol import replies
@@ -66,7 +67,7 @@ def reference(rows, jobs_spec, mavs, home) -> list[list[bytes]]:
 
 @pytest.mark.parametrize("signed", [False, True])
 def test_packets_equal_pymavlink_packing(rows, signed):
-    home = T.Home(47.0, 8.0, 400.0)
+    home = geodesy.Home(47.0, 8.0, 400.0)
     spec = [(0, 0, be.ROW_STREAMS), (1, 1, ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION")),
             (0, 3, be.ROW_STREAMS), (2, 5, ("GLOBAL_POSITION_INT", "ATTITUDE")),
             (0, 5, ("DEBUG_VECT", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED")), (2, 7, be.ROW_STREAMS)]
@@ -129,9 +130,9 @@ def test_carriable_flags_out_of_range_fields():
 
 def test_rows_of_many_vehicles_each_about_its_own_home(rows):
     """A Home of arrays (one per row): each row's GLOBAL_POSITION_INT as pymavlink packs it about that home."""
-    homes = [T.Home(47.0 + 0.001 * k, 8.0 - 0.002 * k, 400.0 + k) for k in range(4)]
+    homes = [geodesy.Home(47.0 + 0.001 * k, 8.0 - 0.002 * k, 400.0 + k) for k in range(4)]
     mav = links(False)[2]
-    home = T.Home(*(np.array([getattr(h, f) for h in homes]) for f in ("lat_deg", "lon_deg", "alt_m")))
+    home = geodesy.Home(*(np.array([getattr(h, f) for h in homes]) for f in ("lat_deg", "lon_deg", "alt_m")))
     packed = be.pack(rows[:4], [be.Job(mav, k, ("GLOBAL_POSITION_INT",)) for k in range(4)], be.RowContext(home))
     ref = links(False)[2]
     for k in range(4):
@@ -162,9 +163,9 @@ def test_heartbeats_of_many_vehicles_each_show_its_own_state(rows):
     packs that vehicle's."""
     states = [(True, modes.OFFBOARD, mavlink.MAV_STATE_ACTIVE), (False, modes.HOLD, mavlink.MAV_STATE_STANDBY),
               (True, modes.MISSION, mavlink.MAV_STATE_CRITICAL)]
-    homes = [T.Home(47.0 + 0.01 * k, 8.0, 400.0 - k) for k in range(3)]
+    homes = [geodesy.Home(47.0 + 0.01 * k, 8.0, 400.0 - k) for k in range(3)]
     arr = lambda k: np.array([s[k] for s in states])  # noqa: E731
-    context = be.RowContext(T.Home(*(np.array([getattr(h, f) for h in homes]) for f in ("lat_deg", "lon_deg", "alt_m"))),
+    context = be.RowContext(geodesy.Home(*(np.array([getattr(h, f) for h in homes]) for f in ("lat_deg", "lon_deg", "alt_m"))),
                             MOTOR_MAX, armed=arr(0), custom_mode=arr(1), system_status=arr(2))
     mav, ref = links(False)[1], links(False)[1]
     packed = be.pack(rows[:3], [be.Job(mav, k, ("HEARTBEAT", "HOME_POSITION")) for k in range(3)], context)
@@ -197,7 +198,7 @@ def test_status_streams_of_many_vehicles_equal_pymavlink_built_message_by_messag
             "start_unix_us": np.array([1_700_000_000_000_000, 1_700_000_000_500_000, 1_800_000_000_000_000])}
     mavs, ref = links(True), links(True)
     names = ("LOCAL_POSITION_NED", "SYS_STATUS", "EXTENDED_SYS_STATE", "SYSTEM_TIME")
-    context = be.RowContext(T.Home(), MOTOR_MAX, armed=True, custom_mode=modes.HOLD,
+    context = be.RowContext(geodesy.Home(), MOTOR_MAX, armed=True, custom_mode=modes.HOLD,
                             system_status=mavlink.MAV_STATE_ACTIVE, values=vals)
     packed = be.pack(rows[:n], [be.Job(mavs[k], k, names) for k in range(n)], context, replies.BATCHED_STREAMS)
     motors = mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
@@ -206,7 +207,7 @@ def test_status_streams_of_many_vehicles_equal_pymavlink_built_message_by_messag
         health = replies.SENSORS if vals["motor_outputs_healthy"][k] else replies.SENSORS & ~motors
         health &= ~int(vals["unhealthy"][k])   # an injected failure's sensor
         want_msgs = [
-            one_row_messages("LOCAL_POSITION_NED", rows[k], T.Home(), MOTOR_MAX)[0],
+            one_row_messages("LOCAL_POSITION_NED", rows[k], geodesy.Home(), MOTOR_MAX)[0],
             mavlink.MAVLink_sys_status_message(replies.SENSORS, replies.SENSORS, health, 0, 65535, -1, -1,
                                                min(int(vals["drop_rate_comm"][k]), 10000),
                                                min(int(vals["decode_errors"][k]), 65535),
@@ -233,7 +234,7 @@ def test_a_vehicle_asked_no_status_stream_may_leave_its_values_out_of_the_gather
              ("SYS_STATUS", "EXTENDED_SYS_STATE")]
 
     def framed(give_all: bool):
-        contexts = [be.RowContext(T.Home(), MOTOR_MAX, armed=False, custom_mode=modes.HOLD,
+        contexts = [be.RowContext(geodesy.Home(), MOTOR_MAX, armed=False, custom_mode=modes.HOLD,
                                   system_status=mavlink.MAV_STATE_STANDBY,
                                   values=vals[k] if give_all or k != 1 else {}) for k in range(3)]
         mavs = links(False)
@@ -250,7 +251,7 @@ def test_mission_current_of_many_vehicles_with_its_extension_ids_equals_the_mess
     values = [{"seq": k, "total": 3 + k, "mission_state": mavlink.MISSION_STATE_ACTIVE, "mission_mode": k % 2,
                "mission_id": 0x01020304 * k, "fence_id": 7 * k, "rally_points_id": 0} for k in range(3)]
     assert set(replies.STATUS_VALUES) >= set(values[0])
-    contexts = [be.RowContext(T.Home(), MOTOR_MAX, armed=False, custom_mode=modes.HOLD,
+    contexts = [be.RowContext(geodesy.Home(), MOTOR_MAX, armed=False, custom_mode=modes.HOLD,
                               system_status=mavlink.MAV_STATE_STANDBY, values=v) for v in values]
     mavs, ref = links(True), links(True)
     packed = be.pack(rows[:3], [be.Job(mavs[k], k, ("MISSION_CURRENT",)) for k in range(3)],

@@ -11,6 +11,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Bench, great_circle, offboard_hover, position_target, velocity_target
 
+from tiltsitl.base import geodesy
 from tiltsitl.base.layout import OUT
 from tiltsitl.base.params import ROW
 from tiltsitl.mavlink import modes
@@ -22,7 +23,7 @@ from tiltsitl.telemetry import messages as T
 
 G = 9.81            # the airframe's g
 G0 = 9.80665        # the g of a mG (PX4's CONSTANTS_ONE_G)
-HOME = T.Home()
+HOME = geodesy.Home()
 
 
 def ask(b: Bench, name: str, rate_hz: float) -> None:
@@ -165,14 +166,14 @@ def test_with_the_sensor_model_on_ground_truth_stays_the_truth_gps_is_the_sensor
     hil, gps, odo, alt, imu = (requested(b, name) for name in
                                ("HIL_STATE_QUATERNION", "GPS_RAW_INT", "ODOMETRY", "ALTITUDE", "SCALED_IMU"))
     p = out[OUT["pos_ned_m"]]
-    lat, lon, alt_m = T.ned_to_geodetic(p, HOME)
+    lat, lon, alt_m = geodesy.ned_to_geodetic(p, HOME)
     assert (hil.lat, hil.lon, hil.alt) == (round(lat * 1e7), round(lon * 1e7), round(alt_m * 1e3))
     # GPS_RAW_INT: the measurement the sensor model hands the estimator at that step (the kernel's function)
     sens = sensors.sensors_of(row, int(row[ROW.noise_index]))
     sens = sens._replace(key=np.uint64(sens.key))   # numba would type a Python int key as int64 (another stream)
     step = round(out[OUT.time_s] * row[ROW.CTL_RATE_HZ])
     z_p, _ = sensors.external(sens, step, tuple(p), tuple(out[OUT["quat"]]))
-    z_lat, z_lon, z_alt = T.ned_to_geodetic(np.array(z_p), HOME)
+    z_lat, z_lon, z_alt = geodesy.ned_to_geodetic(np.array(z_p), HOME)
     assert (gps.lat, gps.lon, gps.alt) == (round(z_lat * 1e7), round(z_lon * 1e7), round(z_alt * 1e3))
     assert abs(gps.alt - hil.alt) >= 1 or abs(gps.lat - hil.lat) >= 1   # noise of ~7 cm a draw: not the truth
     # ODOMETRY and ALTITUDE: the estimator's, which is not the truth with the sensors on

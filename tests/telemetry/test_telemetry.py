@@ -9,6 +9,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
+from tiltsitl.base import geodesy
 from tiltsitl.base import math3d
 from tiltsitl.base.layout import OUT
 from tiltsitl.mavlink import modes
@@ -155,7 +156,7 @@ def test_debug_vects_names_and_values(row):
         assert_f32([m.x, m.y, m.z], row[OUT[column]])
 
 
-def haversine_m(lat1, lon1, lat2, lon2, radius=T.EARTH_RADIUS_M):
+def haversine_m(lat1, lon1, lat2, lon2, radius=geodesy.EARTH_RADIUS_M):
     p1, p2, dl = math.radians(lat1), math.radians(lat2), math.radians(lon2 - lon1)
     a = math.sin((p2 - p1) / 2) ** 2 + math.cos(p1) * math.cos(p2) * math.sin(dl / 2) ** 2
     return 2 * radius * math.asin(math.sqrt(a))
@@ -163,16 +164,16 @@ def haversine_m(lat1, lon1, lat2, lon2, radius=T.EARTH_RADIUS_M):
 
 @pytest.mark.parametrize("north, east", [(1000.0, 0.0), (0.0, 1000.0), (300.0, -400.0)])
 def test_flat_earth_distances_match_the_great_circle(north, east):
-    home = T.Home(47.397742, 8.545594, 488.0)
-    lat, lon, alt = T.ned_to_geodetic([north, east, -5.0], home)
-    bound_m = abs(north * east) * math.tan(math.radians(home.lat_deg)) / T.EARTH_RADIUS_M + 1e-3  # documented
+    home = geodesy.Home(47.397742, 8.545594, 488.0)
+    lat, lon, alt = geodesy.ned_to_geodetic([north, east, -5.0], home)
+    bound_m = abs(north * east) * math.tan(math.radians(home.lat_deg)) / geodesy.EARTH_RADIUS_M + 1e-3  # documented
     assert haversine_m(home.lat_deg, home.lon_deg, float(lat), float(lon)) == pytest.approx(math.hypot(north, east),
                                                                                           abs=bound_m)
     assert float(alt) == pytest.approx(493.0)
 
 
 def test_global_position_int_and_home(row):
-    home = T.Home(47.0, 8.0, 500.0)
+    home = geodesy.Home(47.0, 8.0, 500.0)
     row[OUT["pos_ned_m"]] = [0.0, 0.0, -3.0]
     row[OUT["vel_ned_m_s"]] = [1.234, -0.5, 0.25]
     row[OUT["quat"]] = math3d.quat_from_euler(0.0, 0.0, math.radians(-90))
@@ -206,13 +207,13 @@ def test_streamed_holds_what_the_logs_need_at_50_hz():
 def test_each_stream_builds_the_message_it_is_named_for(row):
     """The one table of streams: each name is its class's MAVLink name, and one row makes per_row
     messages of it that pymavlink packs (DEBUG_VECT: one per named vector)."""
-    ctx = T.StreamContext(T.Home(), MOTOR_MAX, T.GRAVITY_M_S2, True, modes.OFFBOARD, mavlink.MAV_STATE_ACTIVE)
+    ctx = T.StreamContext(geodesy.Home(), MOTOR_MAX, T.GRAVITY_M_S2, True, modes.OFFBOARD, mavlink.MAV_STATE_ACTIVE)
     for name, spec in T.STREAMS.items():
         msgs = T.stream_messages(name, row, 1234, 1_234_000, ctx)
         assert spec.cls.msgname == name and [m.get_type() for m in msgs] == [name] * spec.per_row
         assert all(wire(m).get_type() == name for m in msgs)
     assert T.STREAMS["DEBUG_VECT"].per_row == len(T.DEBUG_VECTS)
-    headless = T.StreamContext(T.Home(), None, T.GRAVITY_M_S2, True, modes.OFFBOARD, mavlink.MAV_STATE_ACTIVE)
+    headless = T.StreamContext(geodesy.Home(), None, T.GRAVITY_M_S2, True, modes.OFFBOARD, mavlink.MAV_STATE_ACTIVE)
     assert [n for n, s in T.STREAMS.items() if not s.available(headless)] == ["SERVO_OUTPUT_RAW", "VFR_HUD"]
 
 def test_one_row_is_required():

@@ -16,6 +16,7 @@ from sitl_support import one_row_messages
 from tiltsitl import core
 from tiltsitl.analysis.flightlog import FlightData, read_tlog
 from tiltsitl.base import airframe, math3d
+from tiltsitl.base import geodesy
 from tiltsitl.base.layout import OUT
 from tiltsitl.mavlink import modes
 from tiltsitl.telemetry import messages as T
@@ -42,7 +43,7 @@ def reference_bytes(rows: np.ndarray) -> bytes:
     """What a vehicle sending with pymavlink would log: the messages of telemetry's one-row builders,
     each row in STREAMED order, streams due every LOG_HZ / rate rows, one running sequence number."""
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
-    home = T.Home()
+    home = geodesy.Home()
     out = bytearray()
     for i, row in enumerate(rows):
         us = round(row[OUT.time_s] * 1e6)

@@ -215,7 +215,7 @@ PARAMS: tuple[Param, ...] = tuple(
               True, in_row=False),
         Param("SIM_ADSB_RATE", 1.0, 0.0, 50.0, "Hz", "swarm: ADSB_VEHICLE of every other vehicle on this "
               "vehicle's offboard and listening links (0: none)", in_row=False),
-        # home point, the origin of local NED (default PX4 SITL's, as telemetry.Home); float32 on the wire
+        # home point, the origin of local NED (default PX4 SITL's, as geodesy.Home); float32 on the wire
         Param("SIM_HOME_LAT", 47.397742, -90.0, 90.0, "deg", "home latitude (WGS-84)", in_row=False),
         Param("SIM_HOME_LON", 8.545594, -180.0, 180.0, "deg", "home longitude (WGS-84)", in_row=False),
         Param("SIM_HOME_ALT", 488.0, -500.0, 9000.0, "m", "home altitude above mean sea level", in_row=False),

@@ -15,7 +15,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 from scipy.spatial import cKDTree
 
-from tiltsitl.telemetry import messages as telemetry
+from tiltsitl.base.geodesy import Home, ned_to_geodetic
 
 SEPARATION_FACTOR = 1.5
 ADSB_FLAGS = (mavlink.ADSB_FLAGS_VALID_COORDS | mavlink.ADSB_FLAGS_VALID_ALTITUDE | mavlink.ADSB_FLAGS_VALID_HEADING
@@ -66,14 +66,14 @@ class Collisions:
         return new
 
 
-def adsb_fields(world_ned_m, vel_ned_m_s, yaw_rad, origin: telemetry.Home, system_ids) -> dict[str, np.ndarray]:
+def adsb_fields(world_ned_m, vel_ned_m_s, yaw_rad, origin: Home, system_ids) -> dict[str, np.ndarray]:
     """ADSB_VEHICLE of every vehicle (vectorised): ICAO address = its system id, callsign TILTnnn, a UAV;
     position from the shared frame about ``origin`` (flat earth, as GLOBAL_POSITION_INT), geometric
     altitude (mm AMSL), heading = course over ground (cdeg; the yaw when slower than
     COURSE_MIN_SPEED_M_S), horizontal speed (cm/s) and climb rate (cm/s, up)."""
     p, v = np.asarray(world_ned_m, dtype=float), np.asarray(vel_ned_m_s, dtype=float)
     n = len(p)
-    lat, lon, alt = telemetry.ned_to_geodetic(p, origin)
+    lat, lon, alt = ned_to_geodetic(p, origin)
     ground = np.hypot(v[:, 0], v[:, 1])
     course = np.where(ground >= COURSE_MIN_SPEED_M_S, np.arctan2(v[:, 1], v[:, 0]), np.asarray(yaw_rad, dtype=float))
     ids = np.asarray(system_ids, dtype=np.int64)

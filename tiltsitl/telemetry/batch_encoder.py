@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from tiltsitl.base.geodesy import Home
 from tiltsitl.base.layout import OUT
 from tiltsitl.mavlink import wire
 from tiltsitl.telemetry import messages as telemetry
@@ -67,7 +68,7 @@ class RowContext:
     vehicle state the HEARTBEAT shows (``armed``, PX4 ``custom_mode``, MAV_STATE ``system_status``:
     scalars, or arrays of one per row; None: no HEARTBEAT can be built)."""
 
-    home: telemetry.Home = telemetry.Home()
+    home: Home = Home()
     motor_max_rad_s: float | None = None
     gravity_m_s2: float = telemetry.GRAVITY_M_S2
     armed: object = None
@@ -89,7 +90,7 @@ class RowContext:
         column = (lambda get: np.array([get(c) for c in contexts]))   # noqa: E731
         first = contexts[0]
         names = dict.fromkeys(name for c in contexts for name in c.values)
-        home = telemetry.Home(column(lambda c: c.home.lat_deg), column(lambda c: c.home.lon_deg),
+        home = Home(column(lambda c: c.home.lat_deg), column(lambda c: c.home.lon_deg),
                               column(lambda c: c.home.alt_m))
         return cls(home, first.motor_max_rad_s, first.gravity_m_s2, column(lambda c: c.armed),
                    column(lambda c: c.custom_mode), column(lambda c: c.system_status),
@@ -99,7 +100,7 @@ class RowContext:
         """The context of rows ``index`` (its per-row values taken there)."""
         pick = (lambda v: np.asarray(v)[index] if np.ndim(v) > 0 else v)
         h = self.home
-        return RowContext(telemetry.Home(pick(h.lat_deg), pick(h.lon_deg), pick(h.alt_m)), self.motor_max_rad_s,
+        return RowContext(Home(pick(h.lat_deg), pick(h.lon_deg), pick(h.alt_m)), self.motor_max_rad_s,
                           self.gravity_m_s2, pick(self.armed), pick(self.custom_mode), pick(self.system_status),
                           {k: pick(v) for k, v in self.values.items()})
 

@@ -32,6 +32,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.base import noise
+from tiltsitl.base.geodesy import Home, ned_to_geodetic
 from tiltsitl.base.layout import OUT
 from tiltsitl.base.math3d import euler_from_quat
 from tiltsitl.base.params import ROW
@@ -39,7 +40,6 @@ from tiltsitl.mavlink import wire
 from tiltsitl.plant import sensors
 
 GRAVITY_M_S2 = 9.81            # default g of the specific force (docs/frames.md)
-EARTH_RADIUS_M = 6378137.0     # WGS-84 equatorial radius, for the flat-earth geodetic approximation
 MAVLINK_VERSION = 3            # HEARTBEAT.mavlink_version (always 3 for MAVLink 1/2)
 ACTUATOR_COUNT = 8             # motors 1-4, then tilt servos 1-4
 PAYLOAD_OUTPUTS = range(ACTUATOR_COUNT + 1, 17)   # outputs 9-16: payloads (StreamContext.values, payload_key)
@@ -86,15 +86,6 @@ IMU_FIELDS_UPDATED = (mavlink.HIGHRES_IMU_UPDATED_XACC | mavlink.HIGHRES_IMU_UPD
                       | mavlink.HIGHRES_IMU_UPDATED_YGYRO | mavlink.HIGHRES_IMU_UPDATED_ZGYRO)
 
 
-@dataclass(frozen=True)
-class Home:
-    """The home point: origin of the local NED frame, on the ground. Altitude above mean sea level."""
-
-    lat_deg: float = 47.397742   # PX4 SITL's default home (Zurich)
-    lon_deg: float = 8.545594
-    alt_m: float = 488.0
-
-
 # --- conversions ------------------------------------------------------------------------------
 
 def boot_ms_of(time_s) -> np.ndarray:
@@ -105,31 +96,6 @@ def boot_ms_of(time_s) -> np.ndarray:
 def usec_of(time_s) -> np.ndarray:
     """Simulation time (s) -> microseconds since boot, rounded (int64)."""
     return np.rint(np.asarray(time_s, dtype=float) * 1e6).astype(np.int64)
-
-
-def ned_to_geodetic(pos_ned_m, home: Home) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Local NED (..., 3) -> (lat_deg, lon_deg, alt_m above MSL).
-
-    Flat-earth (equirectangular) approximation about the home point on a sphere of radius
-    EARTH_RADIUS_M: lat = lat0 + north / R, lon = lon0 + east / (R cos lat0), alt = alt0 - down.
-    Distances along a meridian or the home parallel come out right to a millimetre within
-    kilometres; off both, the point is misplaced by about |north| |east| tan(lat0) / R (2 cm at
-    300 m north, 400 m east of home at 47 degrees): far below what a ground station displays, and
-    meaningless near the poles. ``home`` may hold arrays (one home per position: a swarm's vehicles)."""
-    p = np.asarray(pos_ned_m, dtype=float)
-    lat = home.lat_deg + np.degrees(p[..., 0] / EARTH_RADIUS_M)
-    lon = home.lon_deg + np.degrees(p[..., 1] / (EARTH_RADIUS_M * np.cos(np.radians(home.lat_deg))))
-    return lat, lon, home.alt_m - p[..., 2]
-
-
-def geodetic_to_ned(lat_deg, lon_deg, alt_m, home: Home) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(lat_deg, lon_deg, alt_m above MSL) -> local NED (north, east, down), the exact inverse of
-    ``ned_to_geodetic`` (the same flat-earth approximation about ``home``), so that a place read from a
-    mission item and sent back in GLOBAL_POSITION_INT is the same place."""
-    north = np.radians(np.asarray(lat_deg, dtype=float) - home.lat_deg) * EARTH_RADIUS_M
-    east = (np.radians(np.asarray(lon_deg, dtype=float) - home.lon_deg)
-            * (EARTH_RADIUS_M * math.cos(math.radians(home.lat_deg))))
-    return north, east, home.alt_m - np.asarray(alt_m, dtype=float)
 
 
 def world_to_body(quat, v_ned) -> np.ndarray:

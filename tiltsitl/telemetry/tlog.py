@@ -24,6 +24,7 @@ import numpy as np
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
+from tiltsitl.base.geodesy import Home
 from tiltsitl.base.layout import OUT
 from tiltsitl.mavlink import modes
 from tiltsitl.mavlink.wire import CHECKSUM_BYTES, V2_HEADER_BYTES
@@ -207,7 +208,7 @@ def due_rows(time_s: np.ndarray, rate_hz: float) -> np.ndarray:
 
 
 def headless_streams(log_rows: np.ndarray, *, rates_hz: dict[str, float] | None = None,
-                     home: telemetry.Home = telemetry.Home(), motor_max_rad_s: float | None = None,
+                     home: Home = Home(), motor_max_rad_s: float | None = None,
                      gravity_m_s2: float = telemetry.GRAVITY_M_S2, armed: bool = True,
                      custom_mode: int = modes.OFFBOARD,
                      system_status: int = mavlink.MAV_STATE_ACTIVE) -> list[Stream]:
@@ -319,7 +320,7 @@ def encode_headless(log_rows: np.ndarray, *, system_id: int = 1, component_id: i
 
 def write_headless(path: str | Path, log_rows: np.ndarray, *, system_id: int = 1,
                    component_id: int = mavlink.MAV_COMP_ID_AUTOPILOT1, start_time_us: int | None = None,
-                   rates_hz: dict[str, float] | None = None, home: telemetry.Home = telemetry.Home(),
+                   rates_hz: dict[str, float] | None = None, home: Home = Home(),
                    motor_max_rad_s: float | None = None, gravity_m_s2: float = telemetry.GRAVITY_M_S2,
                    armed: bool = True, custom_mode: int = modes.OFFBOARD,
                    system_status: int = mavlink.MAV_STATE_ACTIVE) -> int:

@@ -17,6 +17,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Bench, Server, free_udp_port, offboard_hover, until
 
 from tiltsitl.base import airframe
+from tiltsitl.base import geodesy
 from tiltsitl.base.layout import OUT
 from tiltsitl.base.params import PARAMS
 from tiltsitl.mavlink import modes
@@ -164,7 +165,7 @@ def test_a_swarms_battery_status_is_framed_in_one_pass_byte_for_byte_as_pymavlin
     states = [drain(pack(), 3.0, [450.0] * 4)[-1], drain(pack(SIM_BAT_DRAIN=30.0), 3.0, [0.0] * 4)[-1],
               drain(pack(SIM_BAT_ENABLE=0), 1.0, [0.0] * 4)[-1]]
     rows = np.zeros((3, OUT.size))
-    contexts = [be.RowContext(T.Home(), 1300.0, armed=True, custom_mode=modes.HOLD,
+    contexts = [be.RowContext(geodesy.Home(), 1300.0, armed=True, custom_mode=modes.HOLD,
                               system_status=mavlink.MAV_STATE_ACTIVE, values=replies.battery_values(s)) for s in states]
     mavs = [mavlink.MAVLink(None, srcSystem=k + 1, srcComponent=1) for k in range(3)]
     packed = be.pack(rows, [be.Job(mavs[k], k, ("BATTERY_STATUS",)) for k in range(3)],
@@ -294,7 +295,7 @@ SPEED = "4"
 # north, emergency (Land) 25 % of the pack later, while the Return climbs
 FAST_DRAIN = {"BAT1_CAPACITY": 600, "SIM_BAT_MIN_PCT": 0, "COM_LOW_BAT_ACT": 3, "COM_FAIL_ACT_T": 0,
               "BAT_LOW_THR": 0.4, "BAT_CRIT_THR": 0.3}
-NORTH_DEG = math.degrees(10.0 / T.EARTH_RADIUS_M)   # 10 m north on the flat-earth map
+NORTH_DEG = math.degrees(10.0 / geodesy.EARTH_RADIUS_M)   # 10 m north on the flat-earth map
 
 
 

@@ -21,7 +21,7 @@ from mavsdk.plugins.log_files import LogFilesError, LogFilesResult
 from sitl_support import Server, free_udp_port
 
 from tiltsitl.base.params import BY_NAME
-from tiltsitl.telemetry.messages import Home, ned_to_geodetic
+from tiltsitl.base.geodesy import Home, ned_to_geodetic
 
 POLL_S = 0.05
 

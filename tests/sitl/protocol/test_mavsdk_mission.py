@@ -17,12 +17,12 @@ from mavsdk.asyncio.plugins.mission import MissionAsync, MissionPlan  # noqa: E4
 from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
 
-from tiltsitl.telemetry import messages as telemetry  # noqa: E402
+from tiltsitl.base import geodesy  # noqa: E402
 
 pytestmark = pytest.mark.slow(30)  # about 30 s on an idle machine: started early in a parallel run
 
 PLAN = Path(__file__).resolve().parents[2] / "data" / "square.plan"
-HOME = telemetry.Home()
+HOME = geodesy.Home()
 
 
 async def not_armed(tel):

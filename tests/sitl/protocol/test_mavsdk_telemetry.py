@@ -17,12 +17,12 @@ from mavsdk.asyncio.plugins.telemetry import FixType, TelemetryAsync
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Gcs, Server, free_udp_port, great_circle
 
+from tiltsitl.base import geodesy
 from tiltsitl.mavlink.wire import RESET_POSE_COMMAND
-from tiltsitl.telemetry import messages as T
 
 SPEED = "2"
 POLL_S = 0.05
-HOME = T.Home()
+HOME = geodesy.Home()
 NORTH_M, EAST_M, YAW_DEG = 30.0, 40.0, 90.0
 G = 9.81
 

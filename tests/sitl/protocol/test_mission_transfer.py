@@ -9,11 +9,11 @@ from mission_support import HOME, M_PER_DEG_LAT, NAN, REL, C, Client, fence_plan
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import GCS_COMPONENT, GCS_SYSTEM, Bench
 
+from tiltsitl.base import geodesy
 from tiltsitl.mavlink import modes, wire
 from tiltsitl.mavlink.framing import Packer, Parser
 from tiltsitl.sitl.flight import mission_plan
 from tiltsitl.sitl.protocol import mission_transfer
-from tiltsitl.telemetry import messages as telemetry
 
 
 def plan_a():
@@ -284,7 +284,7 @@ def test_places_come_back_through_the_global_position_conversion():
     it = mission_plan.Item.from_int(item(0, north=30.0, east=40.0, z=12.0))
     n, e, d = mission_plan.place_ned(it, HOME)
     assert (n, e, d) == (approx(30.0), approx(40.0), approx(-12.0))
-    lat, lon, alt = telemetry.ned_to_geodetic([n, e, d], HOME)
+    lat, lon, alt = geodesy.ned_to_geodetic([n, e, d], HOME)
     assert (round(float(lat) * 1e7), round(float(lon) * 1e7), float(alt) - HOME.alt_m) == (it.x, it.y, approx(12.0))
     local = mission_plan.Item.from_int(item(0, x=12345, y=-20000, z=-4.0, frame=C.MAV_FRAME_LOCAL_NED))
     assert mission_plan.place_ned(local, HOME) == (1.2345, -2.0, -4.0)

@@ -2,6 +2,7 @@
 
 import pytest
 
+from tiltsitl.base import geodesy
 from tiltsitl.base import params
 from tiltsitl.sitl import clock
 from tiltsitl.sitl.clock import Pacer
@@ -58,7 +59,7 @@ def test_every_data_stream_group_names_known_streams():
 
 
 def test_home_defaults_agree_with_telemetry():
-    home = telemetry.Home()
+    home = geodesy.Home()
     assert (params.BY_NAME["SIM_HOME_LAT"].default, params.BY_NAME["SIM_HOME_LON"].default,
             params.BY_NAME["SIM_HOME_ALT"].default) == (home.lat_deg, home.lon_deg, home.alt_m)
 

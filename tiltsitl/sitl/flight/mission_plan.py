@@ -25,7 +25,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.sitl.flight import geofence
 from tiltsitl.sitl.flight.setpoints import MAX_DISTANCE_M
-from tiltsitl.telemetry.messages import Home, geodetic_to_ned
+from tiltsitl.base.geodesy import Home, geodetic_to_ned
 
 MISSION_MAX = 500            # items per plan (MISSION_COUNT beyond it: MAV_MISSION_NO_SPACE)
 DEG_E7 = 1e7                 # MISSION_ITEM_INT x, y of a global frame: degrees x 1e7

@@ -47,7 +47,7 @@ from tiltsitl.sitl.flight import path
 from tiltsitl.sitl.flight.path import Blend, Leg
 from tiltsitl.sitl.flight.plan_fence import Zones
 from tiltsitl.sitl.flight.setpoints import AttitudeTarget, PositionTarget
-from tiltsitl.telemetry.messages import Home
+from tiltsitl.base.geodesy import Home
 
 C = mavlink
 LAND_BELOW_GROUND_M = 1.0     # a landing aims this far below the ground so that it touches down for sure

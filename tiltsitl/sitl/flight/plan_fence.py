@@ -16,7 +16,7 @@ import math
 from dataclasses import dataclass
 
 from tiltsitl.sitl.flight import mission_plan as mp
-from tiltsitl.telemetry.messages import Home
+from tiltsitl.base.geodesy import Home
 
 
 @dataclass(frozen=True)

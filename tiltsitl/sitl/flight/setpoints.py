@@ -44,7 +44,7 @@ from tiltsitl.base.layout import (
 )
 from tiltsitl.base.math3d import quat_from_euler, rotate
 from tiltsitl.mavlink import wire
-from tiltsitl.telemetry.messages import Home, geodetic_to_ned
+from tiltsitl.base.geodesy import Home, geodetic_to_ned
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]

@@ -19,6 +19,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl import core
 from tiltsitl.base import math3d as m3
+from tiltsitl.base.geodesy import Home
 from tiltsitl.base.layout import CTRL, OUT, STATE
 from tiltsitl.base.params import BY_NAME, ROW
 from tiltsitl.mavlink import checks, modes, wire
@@ -69,7 +70,7 @@ class Autopilot:
                  start_unix_s: float, console: Callable[[str], None] = lambda text: None):
         self.fleet = fleet
         self.params = store
-        self._home: tuple[int, telemetry.Home | None] = (-1, None)   # (store.changes, home) of ``home``
+        self._home: tuple[int, Home | None] = (-1, None)   # (store.changes, home) of ``home``
         self._gnss: tuple[int, dict] = (-1, {})   # (store.changes, telemetry.gnss_values) of ``gnss_values``
         self.vehicle = Vehicle(store)
         af = fleet.airframe
@@ -160,11 +161,11 @@ class Autopilot:
         return int(self.params.get("MAV_SYS_ID"))
 
     @property
-    def home(self) -> telemetry.Home:
+    def home(self) -> Home:
         """SIM_HOME_* (made again only after a parameter changed: telemetry reads it at every row)."""
         if self._home[0] != self.params.changes:
             get = self.params.get
-            self._home = (self.params.changes, telemetry.Home(get("SIM_HOME_LAT"), get("SIM_HOME_LON"),
+            self._home = (self.params.changes, Home(get("SIM_HOME_LAT"), get("SIM_HOME_LON"),
                                                               get("SIM_HOME_ALT")))
         return self._home[1]
 

@@ -28,7 +28,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.sitl.flight import geofence
 from tiltsitl.sitl.flight.setpoints import MAX_DISTANCE_M
-from tiltsitl.telemetry.messages import geodetic_to_ned
+from tiltsitl.base.geodesy import geodetic_to_ned
 
 C = mavlink
 INT32_MAX = 2 ** 31 - 1
