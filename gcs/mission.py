@@ -31,14 +31,11 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.link import Link, LinkError, LinkLost, NoVehicle
 from tiltsitl.base.exitcodes import EXIT_FAILURE, EXIT_OK, EXIT_USAGE
+from tiltsitl.mavlink.plan_item import FENCE, MISSION, RALLY, TYPE_NAMES, PlanItem, scale_of
 
 C = mavlink
-MISSION, FENCE, RALLY = C.MAV_MISSION_TYPE_MISSION, C.MAV_MISSION_TYPE_FENCE, C.MAV_MISSION_TYPE_RALLY
-TYPE_NAMES = {MISSION: "mission", FENCE: "fence", RALLY: "rally"}
 ITEM_TIMEOUT_S = 1.5     # the spec's default per step
 MAX_RETRIES = 5
-DEG_E7, LOCAL_E4 = 1e7, 1e4
-LOCAL_FRAMES = (C.MAV_FRAME_LOCAL_NED, C.MAV_FRAME_LOCAL_ENU, C.MAV_FRAME_LOCAL_OFFSET_NED)
 WPL_HEADER = "QGC WPL 110"
 QGC_FENCE_FRAME = C.MAV_FRAME_GLOBAL
 QGC_RALLY_FRAME = C.MAV_FRAME_GLOBAL_RELATIVE_ALT
@@ -57,33 +54,6 @@ class MissionRefused(LinkError):
         self.result = result
 
 
-@dataclass(frozen=True)
-class Item:
-    """One mission item in MISSION_ITEM_INT's terms (x, y: degE7, or metres x 1e4 in a local frame)."""
-
-    frame: int
-    command: int
-    params: tuple[float, float, float, float]
-    x: int
-    y: int
-    z: float
-    autocontinue: int = 1
-
-    def message(self, seq: int, target: tuple[int, int], mission_type: int):
-        return C.MAVLink_mission_item_int_message(target[0], target[1], seq, self.frame, self.command, 0,
-                                                  self.autocontinue, *self.params, self.x, self.y, self.z,
-                                                  mission_type)
-
-    @classmethod
-    def of(cls, msg) -> Item:
-        return cls(int(msg.frame), int(msg.command), (msg.param1, msg.param2, msg.param3, msg.param4),
-                   int(msg.x), int(msg.y), float(msg.z), int(msg.autocontinue))
-
-    def coordinates(self) -> tuple[float, float]:
-        scale = LOCAL_E4 if self.frame in LOCAL_FRAMES else DEG_E7
-        return self.x / scale, self.y / scale
-
-
 @dataclass
 class Plan:
     mission: list
@@ -100,7 +70,7 @@ class Plan:
 def _scaled(frame: int, value: float, where: str) -> int:
     if value is None or not math.isfinite(value):
         raise PlanError(f"{where}: coordinate {value} is not a number")
-    return round(value * (LOCAL_E4 if frame in LOCAL_FRAMES else DEG_E7))
+    return round(value * scale_of(frame))
 
 
 def _number(v, where: str) -> float:
@@ -145,8 +115,8 @@ def _read_wpl(path: Path, text: str) -> list:
             auto = int(f[11])
         except ValueError:
             raise PlanError(f"{path}:{n}: a field is not a number: {line.strip()!r}") from None
-        items.append(Item(frame, command, p, _scaled(frame, x, f"{path}:{n}"), _scaled(frame, y, f"{path}:{n}"),
-                          z, auto))
+        items.append(PlanItem(frame, command, p, _scaled(frame, x, f"{path}:{n}"), _scaled(frame, y, f"{path}:{n}"),
+                              z, auto))
     return items
 
 
@@ -168,15 +138,15 @@ def _read_mission(path: Path, mission: dict) -> list:
         if "doJumpId" in it:
             ids[int(it["doJumpId"])] = k
         xy = (0, 0) if math.isnan(v[4]) and math.isnan(v[5]) else (_scaled(frame, v[4], where), _scaled(frame, v[5], where))
-        items.append(Item(frame, command, tuple(v[:4]), *xy, 0.0 if math.isnan(v[6]) else v[6],
-                          int(bool(it.get("autoContinue", True)))))
+        items.append(PlanItem(frame, command, tuple(v[:4]), *xy, 0.0 if math.isnan(v[6]) else v[6],
+                              int(bool(it.get("autoContinue", True)))))
     for k, it in enumerate(items):   # QGroundControl's DO_JUMP names its target by doJumpId
         if it.command == C.MAV_CMD_DO_JUMP:
             target = int(it.params[0])
             if target not in ids:
                 raise PlanError(f"{path}: mission item {k + 1}: DO_JUMP to doJumpId {target}, which no item has")
-            items[k] = Item(it.frame, it.command, (float(ids[target]), *it.params[1:]), it.x, it.y, it.z,
-                            it.autocontinue)
+            items[k] = PlanItem(it.frame, it.command, (float(ids[target]), *it.params[1:]), it.x, it.y, it.z,
+                                it.autocontinue)
     return items
 
 
@@ -194,16 +164,16 @@ def _read_fence(path: Path, fence: dict) -> list:
             raise PlanError(f"{path}: fence polygon {k + 1} has {len(vertices)} vertices, at least 3 are needed")
         cmd = (C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION if poly.get("inclusion", True)
                else C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION)
-        items += [Item(QGC_FENCE_FRAME, cmd, (float(len(vertices)), 0.0, 0.0, 0.0),
-                       _scaled(QGC_FENCE_FRAME, a, str(path)), _scaled(QGC_FENCE_FRAME, b, str(path)), 0.0)
+        items += [PlanItem(QGC_FENCE_FRAME, cmd, (float(len(vertices)), 0.0, 0.0, 0.0),
+                           _scaled(QGC_FENCE_FRAME, a, str(path)), _scaled(QGC_FENCE_FRAME, b, str(path)), 0.0)
                   for a, b in vertices]
     for k, circle in enumerate(fence.get("circles", [])):
         c = circle.get("circle", {})
         lat, lon = _point(path, c.get("center"), f"fence circle {k + 1}")
         radius = _number(c.get("radius"), f"{path}: fence circle {k + 1} radius")
         cmd = C.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION if circle.get("inclusion", True) else C.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION
-        items.append(Item(QGC_FENCE_FRAME, cmd, (radius, 0.0, 0.0, 0.0), _scaled(QGC_FENCE_FRAME, lat, str(path)),
-                          _scaled(QGC_FENCE_FRAME, lon, str(path)), 0.0))
+        items.append(PlanItem(QGC_FENCE_FRAME, cmd, (radius, 0.0, 0.0, 0.0), _scaled(QGC_FENCE_FRAME, lat, str(path)),
+                              _scaled(QGC_FENCE_FRAME, lon, str(path)), 0.0))
     return items
 
 
@@ -212,8 +182,8 @@ def _read_rally(path: Path, rally: dict) -> list:
     for k, p in enumerate(rally.get("points", [])):
         lat, lon = _point(path, p, f"rally point {k + 1}")
         alt = _number(p[2], f"rally point {k + 1}") if len(p) > 2 else 0.0
-        items.append(Item(QGC_RALLY_FRAME, C.MAV_CMD_NAV_RALLY_POINT, (0.0, 0.0, 0.0, 0.0),
-                          _scaled(QGC_RALLY_FRAME, lat, str(path)), _scaled(QGC_RALLY_FRAME, lon, str(path)), alt))
+        items.append(PlanItem(QGC_RALLY_FRAME, C.MAV_CMD_NAV_RALLY_POINT, (0.0, 0.0, 0.0, 0.0),
+                              _scaled(QGC_RALLY_FRAME, lat, str(path)), _scaled(QGC_RALLY_FRAME, lon, str(path)), alt))
     return items
 
 
@@ -324,7 +294,7 @@ class Transfer:
                 return
             if not 0 <= msg.seq < len(items):
                 raise LinkError(f"the vehicle asked for item {msg.seq} of {len(items)}")
-            last = items[msg.seq].message(msg.seq, target, mission_type)
+            last = items[msg.seq].to_int(msg.seq, target, mission_type)
 
     def download(self, mission_type: int) -> list:
         self._start()
@@ -343,7 +313,7 @@ class Transfer:
                     raise MissionRefused(mission_type, msg.type, f"while downloading item {seq}")
                 if msg.seq == seq:
                     break   # an earlier item repeated by a slow link: ask again
-            items.append(Item.of(msg))
+            items.append(PlanItem.from_int(msg))
         link.send(C.MAVLink_mission_ack_message(*target, C.MAV_MISSION_ACCEPTED, mission_type))
         return items
 

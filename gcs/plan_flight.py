@@ -21,24 +21,14 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.link import CommandFailed, Link, LinkError, NoVehicle
-from gcs.mission import (
-    LOCAL_E4,
-    LOCAL_FRAMES,
-    MISSION,
-    TYPE_NAMES,
-    MissionRefused,
-    Plan,
-    PlanError,
-    Transfer,
-    read_plan,
-)
+from gcs.mission import MissionRefused, Plan, PlanError, Transfer, read_plan
 from tiltsitl.base.exitcodes import EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
+from tiltsitl.base.geodesy import Home
 from tiltsitl.mavlink import modes
-from tiltsitl.base.geodesy import Home, geodetic_to_ned
+from tiltsitl.mavlink.plan_item import MISSION, PLACE_FRAMES, TYPE_NAMES, PlanItem, command_name, place_ned
 from tiltsitl.telemetry.tlog import TlogWriter
 
 C = mavlink
-GLOBAL_RELATIVE = (C.MAV_FRAME_GLOBAL_RELATIVE_ALT, C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
 FLIGHT_TIMEOUT_S = 900.0   # wall seconds a plan may take to fly
 PLACED = (C.MAV_CMD_NAV_WAYPOINT, C.MAV_CMD_NAV_TAKEOFF, C.MAV_CMD_NAV_LAND, C.MAV_CMD_NAV_LOITER_TIME,
           C.MAV_CMD_NAV_LOITER_UNLIM)
@@ -53,15 +43,12 @@ class ItemReport:
     closest_m: float | None
 
 
-def item_place(item, home: Home) -> tuple[float, float, float] | None:
-    """The NED place of a mission item (None for items without one, or "here" at lat = lon = 0)."""
-    if item.command not in PLACED or (item.frame not in LOCAL_FRAMES and item.x == 0 and item.y == 0):
+def item_place(item: PlanItem, home: Home) -> tuple[float, float, float] | None:
+    """The NED place of a flight plan item (None for items without one, "here" at lat = lon = 0, or a frame
+    ``place_ned`` cannot place: the vehicle refuses those)."""
+    if item.command not in PLACED or item.here or item.frame not in PLACE_FRAMES:
         return None
-    if item.frame in LOCAL_FRAMES:
-        return item.x / LOCAL_E4, item.y / LOCAL_E4, item.z
-    alt = home.alt_m + item.z if item.frame in GLOBAL_RELATIVE else item.z
-    n, e, d = geodetic_to_ned(item.x / 1e7, item.y / 1e7, alt, home)
-    return float(n), float(e), float(d)
+    return place_ned(item, home)
 
 
 def report(items: list, home: Home, path: list, reached: dict) -> dict:
@@ -70,8 +57,7 @@ def report(items: list, home: Home, path: list, reached: dict) -> dict:
     for seq, it in enumerate(items):
         place = item_place(it, home)
         closest = None if place is None or not path else min(math.dist(place, p[1:]) for p in path)
-        entry = C.enums["MAV_CMD"].get(it.command)
-        rows.append(ItemReport(seq, entry.name.removeprefix("MAV_CMD_") if entry else str(it.command),
+        rows.append(ItemReport(seq, command_name(it.command),
                                None if place is None else [round(v, 3) for v in place], reached.get(seq),
                                None if closest is None else round(closest, 3)))
     length = sum(math.dist(a[1:], b[1:]) for a, b in zip(path, path[1:]))

@@ -12,7 +12,8 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Server, free_udp_port
 
-from gcs.mission import FENCE, MISSION, RALLY, Item, Plan, PlanError, read_plan, write_plan
+from gcs.mission import FENCE, MISSION, RALLY, Plan, PlanError, read_plan, write_plan
+from tiltsitl.mavlink.plan_item import PlanItem
 
 pytestmark = pytest.mark.slow(30)  # about 30 s on an idle machine: started early in a parallel run
 
@@ -60,6 +61,19 @@ def test_plan_and_wpl_files_round_trip(tmp_path):
     assert [(i.command, i.x, i.y) for i in wpl.mission] == [(i.command, i.x, i.y) for i in plan.mission]
 
 
+def test_a_local_frame_item_of_a_wpl_file_is_metres_x_1e4_on_the_wire(tmp_path):
+    """Every local MAV_FRAME (LOCAL_FRD, BODY_FRD, as LOCAL_NED) carries metres x 1e4 in MISSION_ITEM_INT
+    (plan_item.LOCAL_FRAMES); a global one degrees x 1e7. Written back, the file says the metres again."""
+    path = tmp_path / "local.waypoints"
+    path.write_text("QGC WPL 110\n0 0 20 16 0 0 0 0 1.5 -2.25 -3 1\n1 0 12 16 0 0 0 0 0.5 4 -3 1\n"
+                    "2 0 3 16 0 0 0 0 47.5 8.5 3 1\n")
+    items = read_plan(path).mission
+    assert [(it.x, it.y) for it in items] == [(15000, -22500), (5000, 40000), (475000000, 85000000)]
+    write_plan(tmp_path / "back.waypoints", read_plan(path))
+    assert [line.split("\t")[8:10] for line in (tmp_path / "back.waypoints").read_text().splitlines()[1:3]] == [
+        ["1.50000000", "-2.25000000"], ["0.50000000", "4.00000000"]]
+
+
 @pytest.mark.parametrize("text, words", [
     ("QGC WPL 110\n0 0 3 16 0 0 0 0 47.1 8.5\n", "expected 12 fields"),
     ("QGC WPL 110\n0 0 3 16 0 0 0 zero 47.1 8.5 3 1\n", "not a number"),
@@ -94,8 +108,8 @@ def test_upload_download_and_clear_against_the_real_server(tmp_path):
         got, sent = read_plan(tmp_path / "got.plan"), read_plan(SQUARE)
         for t in (MISSION, FENCE, RALLY):
             assert [(i.command, i.x, i.y) for i in got.of_type(t)] == [(i.command, i.x, i.y) for i in sent.of_type(t)]
-        bad = Plan([Item(C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, C.MAV_CMD_NAV_SPLINE_WAYPOINT, (0, 0, 0, 0),
-                         473977420, 85455940, 3.0)], [], [], (MISSION,))
+        bad = Plan([PlanItem(C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, C.MAV_CMD_NAV_SPLINE_WAYPOINT, (0, 0, 0, 0),
+                             473977420, 85455940, 3.0)], [], [], (MISSION,))
         write_plan(tmp_path / "bad.waypoints", bad)
         refused = gcs("upload", str(tmp_path / "bad.waypoints"), "--connect", url)
         assert refused.returncode == 2 and "MAV_MISSION_UNSUPPORTED" in refused.stderr

@@ -41,8 +41,9 @@ from mavsdk_support import lat_lon
 from sitl_support import LossyRelay, Server, free_udp_port, until
 
 from gcs.link import Link, LinkError
-from gcs.mission import MISSION, Item, Transfer
+from gcs.mission import MISSION, Transfer
 from tiltsitl.mavlink import modes
+from tiltsitl.mavlink.plan_item import PlanItem
 
 pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
@@ -71,8 +72,8 @@ def mission_items():
     out = []
     for cmd, n, e, z in items:
         lat, lon = lat_lon(n, e)
-        out.append(Item(C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, cmd, (0.0, 0.3 if cmd == 16 else 0.0, 0.0, math.nan),
-                        round(lat * 1e7), round(lon * 1e7), z))
+        out.append(PlanItem(C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, cmd, (0.0, 0.3 if cmd == 16 else 0.0, 0.0, math.nan),
+                            round(lat * 1e7), round(lon * 1e7), z))
     return out
 
 

@@ -11,8 +11,9 @@ from pymavlink.dialects.v20 import common as C
 from sitl_support import Server, free_udp_port, polyline_distance
 
 from gcs.link import Link
-from gcs.mission import MISSION, Item, Transfer
+from gcs.mission import MISSION, Transfer
 from tiltsitl.mavlink import modes
+from tiltsitl.mavlink.plan_item import PlanItem
 
 ACCEPT_M, CRUISE = 2.0, 2.0       # NAV_ACC_RAD (see test_navigator: the vehicle trails its reference), MPC_XY_CRUISE
 ALT_M = 3.0
@@ -22,12 +23,12 @@ SPEED_SHARE = 0.9                 # from 2 m past the first to the fourth waypoi
 
 
 def items():
-    out = [Item(C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, C.MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 0.0, math.nan),
-                *(round(v * 1e7) for v in lat_lon(0.0, 0.0)), ALT_M)]
+    out = [PlanItem(C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, C.MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 0.0, math.nan),
+                    *(round(v * 1e7) for v in lat_lon(0.0, 0.0)), ALT_M)]
     for n, e in ROUTE:
         lat, lon = lat_lon(n, e)
-        out.append(Item(C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, C.MAV_CMD_NAV_WAYPOINT, (0.0, 0.0, 0.0, math.nan),
-                        round(lat * 1e7), round(lon * 1e7), ALT_M))
+        out.append(PlanItem(C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, C.MAV_CMD_NAV_WAYPOINT, (0.0, 0.0, 0.0, math.nan),
+                            round(lat * 1e7), round(lon * 1e7), ALT_M))
     return out
 
 

@@ -14,6 +14,7 @@ from pymavlink.dialects.v20 import common as C
 from sitl_support import Bench, free_udp_port, until
 
 from tiltsitl.base import geodesy
+from tiltsitl.mavlink.plan_item import PlanItem
 from tiltsitl.sitl.flight import mission_plan as mp
 
 pytest.importorskip("mavsdk.asyncio")
@@ -24,9 +25,9 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
 Cam = MissionItem.CameraAction
 
 
-def payload_item(command: int) -> mp.Item:
+def payload_item(command: int) -> PlanItem:
     """A MAV_FRAME_MISSION item (no place), as MAVSDK and QGroundControl write these."""
-    return mp.Item(C.MAV_FRAME_MISSION, command, 1, (0.0, 0.0, 0.0, 0.0), 0, 0, 0.0)
+    return PlanItem(C.MAV_FRAME_MISSION, command, (0.0, 0.0, 0.0, 0.0), 0, 0, 0.0)
 
 
 def test_every_payload_item_px4_takes_is_taken_and_a_command_px4_refuses_stays_refused():

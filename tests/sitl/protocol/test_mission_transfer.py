@@ -12,6 +12,7 @@ from sitl_support import GCS_COMPONENT, GCS_SYSTEM, Bench
 from tiltsitl.base import geodesy
 from tiltsitl.mavlink import modes, wire
 from tiltsitl.mavlink.framing import Packer, Parser
+from tiltsitl.mavlink.plan_item import PlanItem, place_ned
 from tiltsitl.sitl.flight import mission_plan
 from tiltsitl.sitl.protocol import mission_transfer
 
@@ -281,13 +282,13 @@ def test_autopilot_version_advertises_the_int_mission_protocol_with_fence_and_ra
 def test_places_come_back_through_the_global_position_conversion():
     """An item 30 m north, 40 m east, 12 m up: its NED place, sent back by GLOBAL_POSITION_INT's
     conversion, gives the item's own degE7 and relative altitude."""
-    it = mission_plan.Item.from_int(item(0, north=30.0, east=40.0, z=12.0))
-    n, e, d = mission_plan.place_ned(it, HOME)
+    it = PlanItem.from_int(item(0, north=30.0, east=40.0, z=12.0))
+    n, e, d = place_ned(it, HOME)
     assert (n, e, d) == (approx(30.0), approx(40.0), approx(-12.0))
     lat, lon, alt = geodesy.ned_to_geodetic([n, e, d], HOME)
     assert (round(float(lat) * 1e7), round(float(lon) * 1e7), float(alt) - HOME.alt_m) == (it.x, it.y, approx(12.0))
-    local = mission_plan.Item.from_int(item(0, x=12345, y=-20000, z=-4.0, frame=C.MAV_FRAME_LOCAL_NED))
-    assert mission_plan.place_ned(local, HOME) == (1.2345, -2.0, -4.0)
+    local = PlanItem.from_int(item(0, x=12345, y=-20000, z=-4.0, frame=C.MAV_FRAME_LOCAL_NED))
+    assert place_ned(local, HOME) == (1.2345, -2.0, -4.0)
 
 
 def approx(v):
@@ -317,3 +318,15 @@ def test_the_accepting_ack_is_repeated_for_a_client_that_lost_it():
                for _, m in again)
     times = [t0] + [t for t, _ in again]
     assert all(abs(t2 - t1 - mission_transfer.RETRY_S) < 0.003 for t1, t2 in zip(times, times[1:]))
+
+
+def test_a_legacy_item_in_another_local_frame_is_scaled_as_metres_and_refused_for_its_frame():
+    """MISSION_ITEM x of a local frame is metres (x 1e4 in the integer form, plan_item.LOCAL_FRAMES): 300 m in
+    LOCAL_ENU is stored, then refused as the frame it is, not as a coordinate out of range (300 x 1e7 would
+    overflow an int32)."""
+    b = Bench()
+    gcs = Client(b)
+    gcs.send(C.MAVLink_mission_count_message(1, 1, 1, 0))
+    (ack,) = gcs.send(C.MAVLink_mission_item_message(1, 1, 0, C.MAV_FRAME_LOCAL_ENU, 16, 0, 1, 0, 0, 0, NAN,
+                                                      300.0, 0.0, 3.0, 0))
+    assert ack.type == C.MAV_MISSION_UNSUPPORTED_FRAME and "frame LOCAL_ENU unsupported" in b.texts()[-1]

@@ -1,19 +1,16 @@
-"""Mission, fence and rally plans: the items as the wire carries them, what the vehicle can fly, and where.
+"""Mission, fence and rally plans: what the vehicle can fly of a flight plan, and how it reads the items.
 
-An ``Item`` keeps the fields of MISSION_ITEM_INT exactly as they arrived (so a download returns what was
-uploaded, bit for bit); a legacy MISSION_ITEM (float x, y) is stored in the same integer form
-(``from_float``). ``item_refusal`` and ``plan_refusal`` say, as a MAV_MISSION_RESULT and a text naming
-the item and the command, why a plan cannot be taken: the vehicle refuses at upload what it cannot
-fly, it never skips an item in flight. ``place_ned`` turns an item's coordinates into local NED
-about home, with the same flat-earth conversion that GLOBAL_POSITION_INT uses the other way.
+The items are the wire layer's ``PlanItem`` (tiltsitl/mavlink/plan_item.py: the fields as they arrived, the
+frames and their scaling, ``place_ned``). ``item_refusal`` and ``plan_refusal`` say, as a MAV_MISSION_RESULT and
+a text naming the item and the command, why a plan cannot be taken: the vehicle refuses at upload what it cannot
+fly, it never skips an item in flight.
 
-Frames: GLOBAL and GLOBAL_RELATIVE_ALT (and their _INT forms: the integer fields are the same degE7),
-LOCAL_NED (x, y in MISSION_ITEM_INT are metres x 1e4, as PX4 reads them), MISSION (no position).
-Parameters 1-4 may be NaN ("use the default", as QGroundControl sends an unset yaw); infinities and
-values out of range are refused. PX4's numbering: home is not part of the mission, seq 0 is the first
-item.
+Frames taken (``POSITION_FRAMES``): GLOBAL and GLOBAL_RELATIVE_ALT (and their _INT forms), LOCAL_NED (x, y in
+MISSION_ITEM_INT are metres x 1e4, as PX4 reads them), MISSION (no position). Parameters 1-4 may be NaN ("use
+the default", as QGroundControl sends an unset yaw); infinities and values out of range are refused. PX4's
+numbering: home is not part of the mission, seq 0 is the first item.
 
-Pure: items and parameter values in, results and places out.
+Pure: items and parameter values in, results out.
 """
 
 from __future__ import annotations
@@ -23,24 +20,17 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from tiltsitl.base.geodesy import Home
+from tiltsitl.mavlink import plan_item
+from tiltsitl.mavlink.plan_item import (DEG_E7, FENCE, GLOBAL_FRAMES, MISSION, PLACE_FRAMES, RALLY, TYPE_NAMES, PlanItem,
+                                        place_ned)
 from tiltsitl.sitl.flight import geofence
 from tiltsitl.sitl.flight.setpoints import MAX_DISTANCE_M
-from tiltsitl.base.geodesy import Home, geodetic_to_ned
 
 MISSION_MAX = 500            # items per plan (MISSION_COUNT beyond it: MAV_MISSION_NO_SPACE)
-DEG_E7 = 1e7                 # MISSION_ITEM_INT x, y of a global frame: degrees x 1e7
-LOCAL_E4 = 1e4               # MISSION_ITEM_INT x, y of a local frame: metres x 1e4 (PX4's reading)
 MAX_LOITER_S = 3600.0        # longest hold / loiter time taken (s)
 
-MISSION, FENCE, RALLY = (mavlink.MAV_MISSION_TYPE_MISSION, mavlink.MAV_MISSION_TYPE_FENCE,
-                         mavlink.MAV_MISSION_TYPE_RALLY)
-TYPES = (MISSION, FENCE, RALLY)
-TYPE_NAMES = {MISSION: "mission", FENCE: "fence", RALLY: "rally"}
-
-GLOBAL_FRAMES = {mavlink.MAV_FRAME_GLOBAL: False, mavlink.MAV_FRAME_GLOBAL_INT: False,
-                 mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT: True, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: True}
-LOCAL_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED,)
-POSITION_FRAMES = (*GLOBAL_FRAMES, *LOCAL_FRAMES)
+POSITION_FRAMES = PLACE_FRAMES                                      # the frames of an item that names a place
 NO_POSITION_FRAMES = (mavlink.MAV_FRAME_MISSION, *POSITION_FRAMES)   # a DO_ item may come in any of them
 
 C = mavlink
@@ -84,69 +74,8 @@ _PARAM_RESULTS = (C.MAV_MISSION_INVALID_PARAM1, C.MAV_MISSION_INVALID_PARAM2, C.
 
 
 def command_name(command: int) -> str:
-    """MAV_CMD_NAV_WAYPOINT -> "NAV_WAYPOINT" (the number when unknown)."""
-    if command == ATTITUDE_HOLD:
-        return "USER_2 (attitude hold)"
-    entry = mavlink.enums["MAV_CMD"].get(command)
-    return entry.name.removeprefix("MAV_CMD_") if entry is not None and entry.name else f"command {command}"
-
-
-def frame_name(frame: int) -> str:
-    entry = mavlink.enums["MAV_FRAME"].get(frame)
-    return entry.name.removeprefix("MAV_FRAME_") if entry is not None and entry.name else f"frame {frame}"
-
-
-@dataclass(frozen=True)
-class Item:
-    """One stored item, in MISSION_ITEM_INT's terms (x, y integers; see the module's frames)."""
-
-    frame: int
-    command: int
-    autocontinue: int
-    params: tuple[float, float, float, float]
-    x: int
-    y: int
-    z: float
-
-    @classmethod
-    def from_int(cls, msg) -> Item:
-        """From a MISSION_ITEM_INT."""
-        return cls(int(msg.frame), int(msg.command), int(msg.autocontinue),
-                   (float(msg.param1), float(msg.param2), float(msg.param3), float(msg.param4)),
-                   int(msg.x), int(msg.y), float(msg.z))
-
-    @classmethod
-    def from_float(cls, msg) -> Item:
-        """From a legacy MISSION_ITEM (x, y floats: degrees, or metres in a local frame); ValueError
-        when x or y is not finite (they have no integer form)."""
-        scale = LOCAL_E4 if int(msg.frame) in LOCAL_FRAMES else DEG_E7
-        x, y = float(msg.x), float(msg.y)
-        if not (math.isfinite(x) and math.isfinite(y)) or max(abs(x), abs(y)) * scale >= 2 ** 31:
-            raise ValueError(f"x {x:g}, y {y:g} cannot be stored")
-        return cls(int(msg.frame), int(msg.command), int(msg.autocontinue),
-                   (float(msg.param1), float(msg.param2), float(msg.param3), float(msg.param4)),
-                   round(x * scale), round(y * scale), float(msg.z))
-
-    def to_int(self, seq: int, target: tuple[int, int], mission_type: int, current: int = 0):
-        return mavlink.MAVLink_mission_item_int_message(target[0], target[1], seq, self.frame, self.command, current,
-                                                        self.autocontinue, *self.params, self.x, self.y, self.z,
-                                                        mission_type)
-
-    def to_float(self, seq: int, target: tuple[int, int], mission_type: int, current: int = 0):
-        scale = LOCAL_E4 if self.frame in LOCAL_FRAMES else DEG_E7
-        return mavlink.MAVLink_mission_item_message(target[0], target[1], seq, self.frame, self.command, current,
-                                                    self.autocontinue, *self.params, self.x / scale, self.y / scale,
-                                                    self.z, mission_type)
-
-    @property
-    def here(self) -> bool:
-        """A global item at lat = lon = 0: the vehicle's own position (takeoff, land, loiter)."""
-        return self.frame in GLOBAL_FRAMES and self.x == 0 and self.y == 0
-
-    def param(self, i: int, default: float) -> float:
-        """Parameter i (1-4), ``default`` when NaN."""
-        v = self.params[i - 1]
-        return default if math.isnan(v) else v
+    """MAV_CMD_NAV_WAYPOINT -> "NAV_WAYPOINT"; this vehicle's ATTITUDE_HOLD by its meaning."""
+    return "USER_2 (attitude hold)" if command == ATTITUDE_HOLD else plan_item.command_name(command)
 
 
 @dataclass(frozen=True)
@@ -157,47 +86,36 @@ class Refusal:
     text: str
 
 
-def vertex_count(item: Item) -> int | None:
+def vertex_count(item: PlanItem) -> int | None:
     """A fence polygon vertex's param1 as PX4 reads it, (uint16_t)(param1 + 0.5f) (mavlink_mission.cpp): the
     nearest whole number, halves up (2.5 -> 3); None when not finite."""
     v = item.params[0]
     return math.floor(v + 0.5) if math.isfinite(v) else None
 
 
-def roi_location(item: Item) -> bool:
+def roi_location(item: PlanItem) -> bool:
     """A DO_SET_ROI with param1 MAV_ROI_LOCATION: an ROI at the item's place (as DO_SET_ROI_LOCATION)."""
     return item.command == C.MAV_CMD_DO_SET_ROI and item.params[0] == C.MAV_ROI_LOCATION
 
 
-def jump_target(item: Item) -> int:
+def jump_target(item: PlanItem) -> int:
     """DO_JUMP's param1 as PX4 stores it (do_jump_mission_index = param1, a C conversion: towards zero);
     -1 when NaN (no item)."""
     return math.trunc(item.param(1, -1.0))
 
 
-def jump_repeats(item: Item) -> int:
+def jump_repeats(item: PlanItem) -> int:
     """DO_JUMP's param2 as PX4 stores it (do_jump_repeat_count = param2: towards zero); -1 repeats for ever."""
     return math.trunc(item.param(2, 0.0))
 
 
-def command_params(item: Item) -> list[float]:
+def command_params(item: PlanItem) -> list[float]:
     """The seven parameters of an item without a place (MAV_FRAME_MISSION): params 1-4, x, y, z, as PX4
     copies them (mission_item params[0..6], x and y of MISSION_ITEM_INT as the integers they are)."""
     return [*item.params, float(item.x), float(item.y), float(item.z)]
 
 
-def place_ned(item: Item, home: Home) -> tuple[float, float, float]:
-    """The item's place in local NED about ``home`` (m). GLOBAL: z above mean sea level;
-    GLOBAL_RELATIVE_ALT: above home; LOCAL_NED: z down."""
-    if item.frame in LOCAL_FRAMES:
-        return item.x / LOCAL_E4, item.y / LOCAL_E4, float(item.z)
-    relative = GLOBAL_FRAMES[item.frame]
-    alt_amsl = home.alt_m + item.z if relative else item.z
-    n, e, d = geodetic_to_ned(item.x / DEG_E7, item.y / DEG_E7, alt_amsl, home)
-    return float(n), float(e), float(d)
-
-
-def item_refusal(seq: int, item: Item, mission_type: int, params, home: Home) -> Refusal | None:
+def item_refusal(seq: int, item: PlanItem, mission_type: int, params, home: Home) -> Refusal | None:
     """Why item ``seq`` cannot be part of a plan of ``mission_type`` on this vehicle, or None.
     ``params``: ``get(name)`` (the geofence and speed limits)."""
     what = f"{TYPE_NAMES.get(mission_type, 'plan')} item {seq}: {command_name(item.command)}"
@@ -206,7 +124,7 @@ def item_refusal(seq: int, item: Item, mission_type: int, params, home: Home) ->
     placed = item.command in PLACED or roi_location(item)
     frames = POSITION_FRAMES if placed else NO_POSITION_FRAMES
     if item.frame not in frames:
-        return Refusal(C.MAV_MISSION_UNSUPPORTED_FRAME, f"{what}: frame {frame_name(item.frame)} unsupported")
+        return Refusal(C.MAV_MISSION_UNSUPPORTED_FRAME, f"{what}: frame {plan_item.frame_name(item.frame)} unsupported")
     for i, v in enumerate(item.params):
         if math.isinf(v):
             return Refusal(_PARAM_RESULTS[i], f"{what}: param{i + 1} is {v}")
@@ -218,7 +136,7 @@ def item_refusal(seq: int, item: Item, mission_type: int, params, home: Home) ->
     return _place_refusal(what, item, params, home, far_ok=mission_type == FENCE)
 
 
-def plan_refusal(items: list[Item], mission_type: int) -> Refusal | None:
+def plan_refusal(items: list[PlanItem], mission_type: int) -> Refusal | None:
     """Whole-plan checks, once every item is in: DO_JUMP targets, fence polygons complete."""
     if mission_type == MISSION:
         for seq, it in enumerate(items):
@@ -232,7 +150,7 @@ def plan_refusal(items: list[Item], mission_type: int) -> Refusal | None:
     return None
 
 
-def _fence_refusal(items: list[Item]) -> Refusal | None:
+def _fence_refusal(items: list[PlanItem]) -> Refusal | None:
     """PX4's checks of a fence upload (mavlink_mission.cpp, check_fence_item; MavlinkMissionManagerTest.cpp):
     a polygon's vertex count rounded (vertex_count) must be 3 or more and fit in the rest of the upload
     (INVALID_PARAM1), its vertices all say the same count (INVALID_PARAM1); a vertex of the other polygon
@@ -260,7 +178,7 @@ def _fence_refusal(items: list[Item]) -> Refusal | None:
     return None
 
 
-def _param_refusal(item: Item, params) -> tuple[int, str] | None:
+def _param_refusal(item: PlanItem, params) -> tuple[int, str] | None:
     cmd, p = item.command, item.params
     nonneg = {C.MAV_CMD_NAV_WAYPOINT: (0, 1), C.MAV_CMD_NAV_LOITER_TIME: (0,), C.MAV_CMD_NAV_DELAY: (0,)}
     for i in nonneg.get(cmd, ()):
@@ -294,7 +212,7 @@ def _param_refusal(item: Item, params) -> tuple[int, str] | None:
     return None
 
 
-def _place_refusal(what: str, item: Item, params, home: Home, far_ok: bool = False) -> Refusal | None:
+def _place_refusal(what: str, item: PlanItem, params, home: Home, far_ok: bool = False) -> Refusal | None:
     """``far_ok``: a fence zone may lie anywhere on earth, as PX4 stores it (mavlink_mission.cpp checks no
     distance; MAVSDK's geofence example puts a circle at 0 deg, 0 deg): only the flight's places are held
     within MAX_DISTANCE_M of home, where the flat-earth local frame is exact enough to fly."""

@@ -42,6 +42,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from tiltsitl.base.layout import ATT_MODE_ATTITUDE
 from tiltsitl.base.math3d import quat_from_euler
 from tiltsitl.mavlink import modes
+from tiltsitl.mavlink.plan_item import PlanItem, place_ned
 from tiltsitl.sitl.flight import mission_plan as mp
 from tiltsitl.sitl.flight import path
 from tiltsitl.sitl.flight.path import Blend, Leg
@@ -151,7 +152,7 @@ def rtl_places(pos_ned, params, rally_ned: list) -> tuple[list, tuple]:
 
 @dataclass
 class Mission:
-    """AUTO.MISSION over ``items`` (mission_plan.Item) with ``current`` the item being flown."""
+    """AUTO.MISSION over ``items`` (plan_item.PlanItem) with ``current`` the item being flown."""
 
     items: tuple = ()
     current: int = 0
@@ -225,7 +226,7 @@ class Mission:
 
     # --- items ---------------------------------------------------------------------------------------
 
-    def _enter_item(self, it: mp.Item, time_s: float, rally_ned: list) -> bool:
+    def _enter_item(self, it: PlanItem, time_s: float, rally_ned: list) -> bool:
         """Start item ``it``: True when it has steps to fly; False when done at once (DO_ items)."""
         g = self.guidance
         get = g.params.get
@@ -233,7 +234,7 @@ class Mission:
         accept = it.param(2, 0.0) if it.command == C.MAV_CMD_NAV_WAYPOINT else 0.0
         accept = accept if accept > 0.0 else get("NAV_ACC_RAD")
         place = here if it.command in mp.HERE_ALLOWED and it.here else (
-            mp.place_ned(it, g.home) if it.command in mp.PLACED else None)
+            place_ned(it, g.home) if it.command in mp.PLACED else None)
         self.landing = False
         cmd = it.command
         if cmd == C.MAV_CMD_NAV_WAYPOINT:
@@ -268,7 +269,7 @@ class Mission:
         self._begin(time_s)
         return True
 
-    def _do(self, it: mp.Item) -> None:
+    def _do(self, it: PlanItem) -> None:
         g = self.guidance
         cmd = it.command
         if cmd == C.MAV_CMD_DO_JUMP:
@@ -283,7 +284,7 @@ class Mission:
             speed = it.param(2, -1.0)
             g.cruise_m_s = None if speed <= 0.0 else speed
         elif cmd == C.MAV_CMD_DO_SET_ROI_LOCATION or mp.roi_location(it):
-            g.roi_ned = mp.place_ned(it, g.home)
+            g.roi_ned = place_ned(it, g.home)
         elif cmd in (C.MAV_CMD_DO_SET_ROI_NONE, C.MAV_CMD_DO_SET_ROI):   # DO_SET_ROI here: MAV_ROI_NONE
             g.roi_ned = None
         elif cmd in mp.ISSUED:
@@ -311,7 +312,7 @@ class Mission:
         if not self._passes(idx):
             return None
         home = self.guidance.home
-        corner, after = mp.place_ned(self.items[idx], home), mp.place_ned(self.items[idx + 1], home)
+        corner, after = place_ned(self.items[idx], home), place_ned(self.items[idx + 1], home)
         if math.dist(before, corner) < 1e-6 or math.dist(corner, after) < 1e-6:
             return None   # a leg of no length has no direction to blend along
         return path.turn_angle(before, corner, after)
@@ -323,7 +324,7 @@ class Mission:
         scale, home = 1.0, self.guidance.home
         while (turn := self._corner(before, idx)) is not None:
             scale = max(scale, path.limit_scale(turn))
-            before, idx = mp.place_ned(self.items[idx], home), idx + 1
+            before, idx = place_ned(self.items[idx], home), idx + 1
         return scale
 
     def _begin(self, time_s: float) -> None:
@@ -340,7 +341,7 @@ class Mission:
             self.landing = s.land and len(s.places) == 1
             if turn is not None:
                 get = g.params.get
-                second = g.plan(target, mp.place_ned(self.items[self.current + 1], g.home), 0.0, scale=scale)
+                second = g.plan(target, place_ned(self.items[self.current + 1], g.home), 0.0, scale=scale)
                 speed = path.cornering_speed(turn, s.accept_m, get("MPC_ACC_HOR"), get("MPC_XY_TRAJ_P"), g.cruise())
                 s.overlap_s = path.blend_overlap(g.leg.profile, second.profile, turn, speed, s.accept_m)
                 s.scale_out = scale

@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from tiltsitl.mavlink.plan_item import place_ned
 from tiltsitl.sitl.flight import mission_plan as mp
 from tiltsitl.base.geodesy import Home
 
@@ -31,12 +32,12 @@ class Zones:
             it = items[k]
             if it.command in mp.POLYGON_COMMANDS:
                 n = mp.vertex_count(it) or 0   # rounded as PX4 reads it (2.5 -> 3); the upload checked it
-                vertices = tuple(mp.place_ned(v, home)[:2] for v in items[k:k + n])
+                vertices = tuple(place_ned(v, home)[:2] for v in items[k:k + n])
                 polygons.append((mp.POLYGON_COMMANDS[it.command], vertices))
                 k += max(n, 1)
                 continue
             if it.command in mp.CIRCLE_COMMANDS:
-                circles.append((mp.CIRCLE_COMMANDS[it.command], mp.place_ned(it, home)[:2], it.param(1, 0.0)))
+                circles.append((mp.CIRCLE_COMMANDS[it.command], place_ned(it, home)[:2], it.param(1, 0.0)))
             k += 1
         return cls(tuple(polygons), tuple(circles))
 

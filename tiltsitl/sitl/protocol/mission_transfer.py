@@ -46,7 +46,8 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.mavlink import wire
-from tiltsitl.sitl.flight.mission_plan import MISSION_MAX, TYPE_NAMES, TYPES, Item, Refusal
+from tiltsitl.mavlink.plan_item import TYPE_NAMES, TYPES, PlanItem
+from tiltsitl.sitl.flight.mission_plan import MISSION_MAX, Refusal
 
 RETRY_S = 0.25            # PX4's MAVLINK_MISSION_RETRY_TIMEOUT_DEFAULT: ask again for a missing item (client s)
 GIVE_UP_S = 5.0           # PX4's MAVLINK_MISSION_PROTOCOL_TIMEOUT_DEFAULT: no item for this long cancels
@@ -61,7 +62,7 @@ Sender = tuple[int, int]  # (system, component) of a client
 
 @dataclass(frozen=True)
 class Plan:
-    items: tuple[Item, ...] = ()
+    items: tuple[PlanItem, ...] = ()
     opaque_id: int = 0
 
 
@@ -113,7 +114,7 @@ class MissionTransfer:
     ``check_item(seq, item, mission_type) -> Refusal | None`` and ``check_plan(items, mission_type)``
     judge what arrives; ``time_scale()`` is simulation seconds per client second."""
 
-    def __init__(self, check_item: Callable[[int, Item, int], Refusal | None],
+    def __init__(self, check_item: Callable[[int, PlanItem, int], Refusal | None],
                  check_plan: Callable[[list, int], Refusal | None], time_scale: Callable[[], float] = lambda: 1.0):
         self.plans: dict[int, Plan] = {t: Plan() for t in TYPES}
         self._check_item = check_item
@@ -223,7 +224,7 @@ class MissionTransfer:
                               f"{TYPE_NAMES[mission_type]} item {seq} out of order (expected {up.expected}): "
                               "old plan kept")
         try:
-            item = Item.from_int(msg) if msg.get_type() == "MISSION_ITEM_INT" else Item.from_float(msg)
+            item = PlanItem.from_int(msg) if msg.get_type() == "MISSION_ITEM_INT" else PlanItem.from_float(msg)
         except ValueError as e:
             self._upload = None
             return self._fail(up, mavlink.MAV_MISSION_INVALID_PARAM5_X, f"{TYPE_NAMES[mission_type]} item {seq}: {e}")

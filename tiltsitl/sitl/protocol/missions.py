@@ -24,6 +24,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.mavlink import modes, wire
 from tiltsitl.mavlink.checks import is_whole
+from tiltsitl.mavlink.plan_item import FENCE, MISSION, RALLY, PlanItem, place_ned
 from tiltsitl.sitl.flight import mission_plan as mp
 from tiltsitl.sitl.flight.plan_fence import Zones
 from tiltsitl.sitl.protocol.mission_transfer import NOTHING, MissionTransfer, Outcome
@@ -54,11 +55,11 @@ class MissionService:
 
     # --- the transfer --------------------------------------------------------------------------------
 
-    def _check_item(self, seq: int, item: mp.Item, mission_type: int):
+    def _check_item(self, seq: int, item: PlanItem, mission_type: int):
         refusal = mp.item_refusal(seq, item, mission_type, self.ap.params, self.ap.home)
-        if refusal is None and mission_type == mp.MISSION and item.command in mp.PLACED - {C.MAV_CMD_DO_SET_ROI_LOCATION} \
+        if refusal is None and mission_type == MISSION and item.command in mp.PLACED - {C.MAV_CMD_DO_SET_ROI_LOCATION} \
                 and not (item.command in mp.HERE_ALLOWED and item.here):
-            outside = self.ap.vehicle.auto.zone_refusal(mp.place_ned(item, self.ap.home))
+            outside = self.ap.vehicle.auto.zone_refusal(place_ned(item, self.ap.home))
             if outside is not None:
                 return mp.Refusal(C.MAV_MISSION_INVALID_PARAM5_X,
                                   f"mission item {seq}: {mp.command_name(item.command)}: {outside}")
@@ -87,7 +88,7 @@ class MissionService:
             for msg in self.current_messages():
                 self.ap.broadcast(msg)
 
-    def _issue(self, seq: int, item: mp.Item) -> None:
+    def _issue(self, seq: int, item: PlanItem) -> None:
         """Mission item ``seq`` reached: run as its command (mission_plan.ISSUED); a refusal is said, and the
         mission goes on (PX4 does not wait for the answer of an issued command)."""
         result = self.ap.run_command(item.command, mp.command_params(item))
@@ -110,13 +111,13 @@ class MissionService:
         items = self.transfer.plans[mission_type].items
         auto = self.ap.vehicle.auto
         auto.home = self.ap.home
-        if mission_type == mp.MISSION:
+        if mission_type == MISSION:
             self.mission.load(items)
             if self.ap.vehicle.mode == modes.MISSION and self.ap.vehicle.armed:
                 self.ap.vehicle.set_mode(self.ap.time_s, modes.HOLD)   # a new mission is not flown unasked
-        elif mission_type == mp.RALLY:
-            auto.rally_ned = [mp.place_ned(it, self.ap.home) for it in items]
-        elif mission_type == mp.FENCE:
+        elif mission_type == RALLY:
+            auto.rally_ned = [place_ned(it, self.ap.home) for it in items]
+        elif mission_type == FENCE:
             auto.zones = Zones.from_items(items, self.ap.home)
 
     # --- current item ---------------------------------------------------------------------------------
@@ -126,8 +127,8 @@ class MissionService:
         m, plans = self.mission, self.transfer.plans
         return {"seq": min(m.current, max(len(m.items) - 1, 0)), "total": len(m.items), "mission_state": m.state,
                 "mission_mode": 1 if self.ap.vehicle.mode == modes.MISSION else 0,
-                "mission_id": plans[mp.MISSION].opaque_id, "fence_id": plans[mp.FENCE].opaque_id,
-                "rally_points_id": plans[mp.RALLY].opaque_id}
+                "mission_id": plans[MISSION].opaque_id, "fence_id": plans[FENCE].opaque_id,
+                "rally_points_id": plans[RALLY].opaque_id}
 
     def current_messages(self) -> list:
         return [wire.MissionCurrent(**self.current_values())]
