@@ -25,7 +25,7 @@ from bench.report import AT_LEAST, AT_MOST, Measurement, median_of
 from tiltsitl import core, runner
 from tiltsitl.base import airframe
 from tiltsitl.reference import mission
-from tiltsitl.sweep import batch
+from tiltsitl.sweep import batch, variation
 
 MISSION = mission.resolve("sweep_inertia")   # the shipped mission, wherever the package is installed
 TILTSITL = Path(sys.executable).parent / "tiltsitl"
@@ -44,7 +44,7 @@ def _vary(n: int) -> str:
 
 def _vehicles(n: int) -> list[batch.Vehicle]:
     (run,) = mission.load(MISSION).runs
-    return batch.plan([run], batch.grid([batch.parse_variation(_vary(n))]))
+    return batch.plan([run], variation.grid([variation.parse_variation(_vary(n))]))
 
 
 def core_alone_steps_per_s(n: int) -> float:

@@ -2,7 +2,7 @@
 
 The key: a key file holds a passphrase (one line); the 32-byte secret key is SHA-256(passphrase),
 exactly as MAVProxy's signing module makes it (``signing key PASSPHRASE``), so one passphrase serves
-the vehicle, tilt-gcs and MAVProxy. ``tiltsitl signing-key FILE`` writes a new one (mode 0600) and
+the vehicle, tilt-gcs and MAVProxy. ``tiltsitl signing-key FILE`` (``mavlink/cli.py``) writes a new one (mode 0600) and
 prints how to hand it to each.
 
 ``Signing`` is one signing state (pymavlink's ``MAVLinkSigning``) shared by every link of a program:
@@ -30,13 +30,10 @@ import functools
 import hashlib
 import math
 import os
-import secrets
-import sys
 from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from tiltsitl.base.exitcodes import EXIT_FAILURE, EXIT_OK, EXIT_USAGE
 from tiltsitl.mavlink.wire import SIGNATURE_BYTES
 
 UNSIGNED, BAD_SIGNATURE, REPLAYED = "unsigned", "bad signature", "replayed"
@@ -170,50 +167,3 @@ class Signing:
     def describe(self) -> str:
         """'unsigned 3, replayed 1': the drops by reason, reasons without any left out."""
         return ", ".join(f"{reason} {n}" for reason, n in self.dropped.items() if n) or "none"
-
-
-# --- tiltsitl signing-key FILE ------------------------------------------------------------------------
-
-def add_parser(subparsers) -> None:
-    p = subparsers.add_parser(
-        "signing-key", help="write a MAVLink signing key file (a passphrase) for serve, tilt-gcs and MAVProxy",
-        description="Write a new passphrase to FILE (readable by you only). The MAVLink 2 signing key is "
-                    "SHA-256(passphrase), as MAVProxy computes it, so the same passphrase works in "
-                    "`tiltsitl serve --signing-key FILE`, `tilt-gcs fly ... --signing-key FILE` and MAVProxy's "
-                    "`signing key PASSPHRASE`.")
-    p.add_argument("file", metavar="FILE", help="key file to write")
-    p.add_argument("--passphrase", metavar="TEXT", help="use this passphrase (default: a random one)")
-    p.add_argument("--force", action="store_true", help="overwrite FILE if it exists")
-    p.set_defaults(func=run)
-
-
-def run(args) -> int:
-    try:
-        passphrase = check_passphrase(args.passphrase) if args.passphrase is not None \
-            else secrets.token_hex(PASSPHRASE_BYTES)
-        write_key_file(args.file, passphrase, overwrite=args.force)
-    except SigningError as e:
-        print(f"tiltsitl signing-key: {e}", file=sys.stderr)
-        return EXIT_USAGE
-    except FileExistsError:
-        print(f"tiltsitl signing-key: {args.file} exists (--force overwrites it)", file=sys.stderr)
-        return EXIT_FAILURE
-    except OSError as e:
-        print(f"tiltsitl signing-key: cannot write {args.file}: {e.strerror}", file=sys.stderr)
-        return EXIT_FAILURE
-    print(sharing_instructions(args.file, passphrase))
-    return EXIT_OK
-
-
-def sharing_instructions(path: str, passphrase: str) -> str:
-    return "\n".join([
-        f"wrote the signing passphrase to {path} (mode 0600); key = SHA-256(passphrase), as in MAVProxy",
-        f"  vehicle:  tiltsitl serve --signing-key {path} ...",
-        f"  tilt-gcs: tilt-gcs fly MISSION.toml --signing-key {path} ...",
-        "  MAVProxy: once connected, type",
-        f"              signing key {passphrase}",
-        "            (`signing setup` would also send the key to the vehicle, which ignores it), or put the line",
-        f"              127.0.0.1:14550 {passphrase}",
-        "            (the address of its --master) into ~/.mavproxy/signing.keys",
-        "Anyone with the passphrase can command the vehicle: share it as you would a password.",
-    ])

@@ -1,18 +1,8 @@
-"""``tiltsitl sweep``: one mission flown by many vehicles whose parameters vary, as batches of the core,
-here or on a dask.distributed cluster.
+"""One mission flown by many vehicles whose parameters vary, as batches of the core, here or on a dask.distributed
+cluster: the engine of ``tiltsitl sweep`` (its command line: ``sweep/cli.py``; what varies: ``sweep/variation.py``).
 
-    tiltsitl sweep MISSION.toml [--run NAME ...] --vary NAME=START:STOP:COUNT [--vary ...]
-                   [--samples K [--seed S]] --out DIR [--cluster tcp://HOST:PORT | local:W] [--chunk N]
-                   [--yes] [--no-plots] [--max-log-mb M]
-    tiltsitl sweep --resume DIR [--cluster ...] [--no-plots]
-
-Each ``--vary`` names a parameter of the registry (``params.py``: the simulated world ``SIM_*`` and
-the controller, e.g. ESO_M_B1, CTL_RATE_HZ), in the registry's user units. Without ``--samples`` the
-vehicles are the cartesian product of the ranges (``numpy.linspace(START, STOP, COUNT)`` each);
-with ``--samples K`` they are K points drawn uniformly from the ranges (whole numbers for integer
-parameters), point i from counter block i of a Philox generator seeded with ``--seed``, and COUNT may
-be left out. Every selected run of the mission (all of them by default) is flown at every point, with
-the varied values over the run's own parameters. More than MAX_VEHICLES vehicles need ``--yes``.
+Every selected run of the mission is flown at every point of the variations, with
+the varied values over the run's own parameters.
 
 The vehicles of one run and one control rate share a setpoint table; they fly in chunks (one batch
 of the core each: ``--chunk``, or LOCAL_CHUNK here, or sized from the cluster's measured task
@@ -23,21 +13,14 @@ lying on the ground while its reference is in the air (crashed) is marked unstab
 no metrics. Either is a result, not an error. Beside it, each row carries the linear prediction of
 ``control.stability`` (the largest spectral radius of the discrete loops).
 
-Writes ``DIR/sweep.json`` (the plan), ``DIR/parts/`` (a CSV part per chunk, as it finishes: see
-``parts.py``; ``--resume DIR`` flies only the chunks missing there), then ``DIR/results.csv`` (one
-row per vehicle: run, varied values, stability, metrics), ``DIR/summary.json`` (the same bytes
-wherever the chunks flew), ``DIR/timing.json`` and, unless ``--no-plots``, figures (``plots.py``).
-Unknown parameter names, bad ranges and a cluster that cannot take the sweep are errors that name
-what is wrong (exit code 2); vehicles that could not be flown are named and make the exit code 1.
-"""
+``run_sweep`` writes ``DIR/parts/`` (a CSV part per chunk, as it finishes: see ``parts.py``; a resumed sweep
+flies only the chunks missing there); ``write_csv`` and ``summary`` the results (one row per vehicle: run,
+varied values, stability, metrics; the summary the same bytes wherever the chunks flew)."""
 
 from __future__ import annotations
 
-import contextlib
 import itertools
-import json
 import math
-import statistics
 import sys
 import time
 from dataclasses import dataclass
@@ -47,16 +30,14 @@ import numba
 import numpy as np
 
 from tiltsitl import core, runner
-from tiltsitl.base.exitcodes import EXIT_FAILURE, EXIT_OK, EXIT_USAGE
-from tiltsitl.base.jsonsafe import jsonable
 from tiltsitl.base.layout import OUT, STATE
-from tiltsitl.base.params import ROW, ParamError, lookup
-from tiltsitl.base.tomlfile import FileError
+from tiltsitl.base.params import ROW, lookup
 from tiltsitl.control import stability
 from tiltsitl.reference import mission as mission_mod
 from tiltsitl.sweep import cluster as cluster_mod
 from tiltsitl.sweep import inflight, parts
 from tiltsitl.sweep.inflight import InFlight
+from tiltsitl.sweep.variation import Variation
 
 LOG_HZ = 50.0                 # sampling of the logs the metrics are computed from (the telemetry rate)
 DIVERGED_POS_M = 1e3          # |p| beyond this (m), or any NaN, marks a vehicle unstable
@@ -69,114 +50,6 @@ MAX_VEHICLES = 100_000        # a sweep larger than this needs --yes
 WARM_S = 0.05                 # simulated seconds of the small batch that times a cluster worker
 TIMING_NAME = "timing.json"
 CSV_NAME, SUMMARY_NAME = "results.csv", "summary.json"
-
-
-class SweepError(ValueError):
-    """A sweep that cannot be run as asked; the message names the parameter or option."""
-
-
-# --- what varies --------------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class Variation:
-    """One parameter's range, in the registry's user units; ``count`` None for Monte-Carlo."""
-
-    name: str
-    start: float
-    stop: float
-    count: int | None
-    integer: bool = False
-
-    def grid_values(self) -> np.ndarray:
-        values = np.linspace(self.start, self.stop, self.count)
-        if self.integer:
-            if np.any(values != np.round(values)):
-                raise SweepError(f"{self.name} takes whole numbers; {self.start:g}:{self.stop:g}:{self.count} "
-                                 f"gives {', '.join(f'{v:g}' for v in values)}")
-        return values
-
-    def as_dict(self) -> dict:
-        return {"name": self.name, "start": self.start, "stop": self.stop, "count": self.count,
-                "unit": lookup(self.name).unit}
-
-
-def parse_variation(spec: str, monte_carlo: bool = False) -> Variation:
-    """``NAME=START:STOP:COUNT`` (COUNT optional with Monte-Carlo) -> Variation, checked against the
-    registry: the name exists and is simulated by the core, both ends are in its range."""
-    name, sep, rng = spec.partition("=")
-    name = name.strip()
-    if not sep or not name:
-        raise SweepError(f"--vary {spec!r}: expected NAME=START:STOP:COUNT")
-    try:
-        prm = lookup(name)
-    except ParamError as e:
-        raise SweepError(f"--vary {spec!r}: {e}") from None
-    if not prm.in_row:
-        raise SweepError(f"--vary {prm.name}: not a parameter of the simulation core "
-                         f"(it only configures the SITL server), so it cannot vary in a sweep")
-    parts = rng.split(":")
-    if len(parts) not in ((2, 3) if monte_carlo else (3,)):
-        form = "START:STOP[:COUNT]" if monte_carlo else "START:STOP:COUNT"
-        raise SweepError(f"--vary {prm.name}: expected {prm.name}={form}, got {rng!r}")
-    try:
-        start, stop = float(parts[0]), float(parts[1])
-    except ValueError:
-        raise SweepError(f"--vary {prm.name}: START and STOP must be numbers, got {rng!r}") from None
-    for value in (start, stop):
-        try:
-            prm.check(value)
-        except ParamError as e:
-            raise SweepError(f"--vary {e}") from None
-    count = None
-    if len(parts) == 3:
-        try:
-            count = int(parts[2])
-        except ValueError:
-            raise SweepError(f"--vary {prm.name}: COUNT must be a whole number, got {parts[2]!r}") from None
-        if count < 1:
-            raise SweepError(f"--vary {prm.name}: COUNT must be at least 1, got {count}")
-        if count == 1 and start != stop:
-            raise SweepError(f"--vary {prm.name}: COUNT 1 needs START == STOP, got {start:g}:{stop:g}")
-    var = Variation(prm.name, start, stop, None if monte_carlo else count, prm.integer)
-    if not monte_carlo:
-        var.grid_values()  # whole-number check now, with the parameter's name
-    return var
-
-
-def check_distinct(variations: list[Variation]) -> None:
-    seen = set()
-    for v in variations:
-        if v.name in seen:
-            raise SweepError(f"--vary {v.name} given twice")
-        seen.add(v.name)
-
-
-def grid(variations: list[Variation]) -> list[dict[str, float]]:
-    """Cartesian product of the ranges, the last varying fastest."""
-    axes = [v.grid_values() for v in variations]
-    return [{v.name: float(x) for v, x in zip(variations, point)} for point in itertools.product(*axes)]
-
-
-def monte_carlo(variations: list[Variation], samples: int, seed: int, start: int = 0) -> list[dict[str, float]]:
-    """Points ``start`` .. ``samples`` - 1, each parameter uniform in [min, max] of its range (integers:
-    each whole number equally likely). Point i's values come from counter block i of a Philox
-    generator keyed with ``seed`` (one block, four 64-bit words, per four parameters): they depend on
-    the seed and i alone, never on how many points there are or how they are chunked."""
-    blocks = max(1, math.ceil(len(variations) / 4))
-    gen = np.random.Philox(key=seed)
-    gen.advance(start * blocks)
-    n = max(samples - start, 0)
-    words = gen.random_raw(size=n * blocks * 4).reshape(n, blocks * 4)
-    u = (words >> np.uint64(11)).astype(float) * 2.0**-53  # 53 random bits: uniform in [0, 1)
-    columns = {}
-    for j, v in enumerate(variations):
-        lo, hi = min(v.start, v.stop), max(v.start, v.stop)
-        if v.integer:
-            first, last = math.ceil(lo), math.floor(hi)
-            columns[v.name] = np.minimum(first + np.floor(u[:, j] * (last - first + 1)), last)
-        else:
-            columns[v.name] = lo + (hi - lo) * u[:, j]
-    return [{name: float(col[i]) for name, col in columns.items()} for i in range(n)]
 
 
 # --- the vehicles and their batches --------------------------------------------------------------
@@ -522,173 +395,3 @@ class Progress:
         if self.shown < 0 or self.done < self.total:
             self._draw(time.perf_counter())
         print(file=self.stream, flush=True)
-
-
-# --- command line -------------------------------------------------------------------------------
-
-def _selected_runs(mission, names: list[str] | None) -> list:
-    if not names:
-        return list(mission.runs)
-    known = {r.name: r for r in mission.runs}
-    missing = [n for n in names if n not in known]
-    if missing:
-        raise SweepError(f"{mission.path}: no run named {', '.join(missing)}; runs are {', '.join(known)}")
-    return [known[n] for n in dict.fromkeys(names)]
-
-
-def _points(args) -> tuple[list[Variation], list[dict[str, float]]]:
-    if not args.vary:
-        raise SweepError("nothing to vary: give at least one --vary NAME=START:STOP:COUNT")
-    mc = args.samples is not None
-    if mc and args.samples < 1:
-        raise SweepError(f"--samples must be at least 1, got {args.samples}")
-    if not mc and args.seed is not None:
-        raise SweepError("--seed only applies with --samples (Monte-Carlo)")
-    variations = [parse_variation(s, mc) for s in args.vary]
-    check_distinct(variations)
-    seed = 0 if args.seed is None else args.seed
-    return variations, monte_carlo(variations, args.samples, seed) if mc else grid(variations)
-
-
-def _overrides(runs: list, variations: list[Variation]) -> list[str]:
-    """A varied parameter replaces a run's own value of it: say so (ESO against PID runs varied in CTL_TYPE
-    would otherwise silently become the same vehicles)."""
-    return [f"--vary {v.name} replaces run {r.name}'s own {v.name} = {r.params[v.name]:g}"
-            for r in runs for v in variations if v.name in r.params]
-
-
-PLAN_KEYS = ("mission", "run", "vary", "samples", "seed", "max_log_mb", "chunk")
-
-
-def _plan_args(args) -> None:
-    """--resume DIR: the plan's options in ``args`` (given again on the command line: an error)."""
-    if args.out is not None:
-        raise SweepError("--resume DIR writes to DIR: leave --out out")
-    saved = parts.read_plan(Path(args.resume))
-    given = [k for k in PLAN_KEYS if k != "max_log_mb" and getattr(args, k) not in (None, [])]
-    if given:
-        raise SweepError(f"--resume takes the sweep as planned in {args.resume}/{parts.PLAN_NAME}; "
-                         f"leave out {', '.join('--' + k.replace('_', '-') if k != 'mission' else 'MISSION' for k in given)}")
-    for k in PLAN_KEYS:
-        setattr(args, k, saved[k])
-    args.out = args.resume
-
-
-def _cluster_facts(client, af, stream) -> dict:
-    """Check every worker's tiltsitl (ClusterError if one differs), load the compiled core on each
-    (once per worker process), and time the core and an empty task there."""
-    threads = cluster_mod.check_workers(client)
-    rates = client.run(warm_worker, af)
-    facts = {"workers": len(rates), "threads": threads,
-             "vehicle_steps_per_s_per_thread": statistics.median(rates.values()),
-             "task_overhead_s": cluster_mod.task_overhead_s(client)}
-    print(f"cluster {client.scheduler.address}: {len(rates)} worker(s), {threads} thread(s), "
-          f"{facts['vehicle_steps_per_s_per_thread']:,.0f} vehicle-steps/s per thread, "
-          f"{1e3 * facts['task_overhead_s']:.1f} ms per task", file=stream)
-    return facts
-
-
-def _chunk_size(args, facts: dict | None, vehicles: list[Vehicle]) -> int:
-    """--chunk; here LOCAL_CHUNK; on a cluster from its measured overhead; at most what memory allows."""
-    cap = memory_chunk(args.max_log_mb * 2**20)
-    if args.chunk is not None:
-        return args.chunk
-    if facts is None:
-        return min(LOCAL_CHUNK, cap)
-    vehicle_s = vehicle_steps(vehicles) / len(vehicles) / facts["vehicle_steps_per_s_per_thread"]
-    return cluster_mod.chunk_size(facts["task_overhead_s"], vehicle_s, len(vehicles), facts["threads"], cap)
-
-
-def _sweep(args) -> int:
-    stream = sys.stderr
-    try:
-        if args.resume is not None:
-            _plan_args(args)
-        elif args.out is None:
-            raise SweepError("--out DIR is needed (or --resume DIR)")
-        if args.mission is None:
-            raise SweepError("MISSION is needed: the mission file to fly")
-        if args.max_log_mb <= 0:
-            raise SweepError(f"--max-log-mb must be > 0, got {args.max_log_mb:g}")
-        if args.chunk is not None and args.chunk < 1:
-            raise SweepError(f"--chunk must be at least 1, got {args.chunk}")
-        if args.cluster is not None:
-            cluster_mod.parse_address(args.cluster)
-        variations, points = _points(args)
-        mission = mission_mod.load(mission_mod.resolve(args.mission))
-        runs = _selected_runs(mission, args.run)
-        vehicles = plan(runs, points)
-        if len(vehicles) > MAX_VEHICLES and not args.yes and args.resume is None:
-            raise SweepError(f"this sweep makes {len(vehicles):,} vehicles ({len(runs)} run(s) x {len(points):,} "
-                             f"point(s)), more than {MAX_VEHICLES:,}: add --yes to fly them")
-        af = mission.airframe
-    except (SweepError, FileError, ParamError, parts.PartsError, ValueError) as e:
-        print(f"tiltsitl sweep: error: {e}", file=stream)
-        return EXIT_USAGE
-    for note in _overrides(runs, variations):
-        print(f"tiltsitl sweep: note: {note}", file=stream)
-    out = Path(args.out)
-    print(f"sweep {mission.name}: {len(vehicles)} vehicles ({len(runs)} run(s) x {len(points)} point(s))",
-          file=stream)
-    try:
-        with cluster_mod.connect(args.cluster) if args.cluster else contextlib.nullcontext() as client:
-            facts = _cluster_facts(client, af, stream) if client is not None else None
-            args.chunk = _chunk_size(args, facts, vehicles)
-            print(f"{len(vehicles)} vehicles in chunks of {args.chunk}", file=stream)
-            if args.resume is None:
-                parts.clear(out)
-                parts.write_plan(out, {k: (str(Path(args.mission).resolve()) if k == "mission" else getattr(args, k))
-                                       for k in PLAN_KEYS})
-            result = run_sweep(af, chunks(vehicles, args.chunk), out, client, stream)
-    except cluster_mod.ClusterError as e:
-        print(f"tiltsitl sweep: error: {e}", file=stream)
-        return EXIT_USAGE
-    if len(result.rows) < len(vehicles):
-        print(f"tiltsitl sweep: {len(vehicles) - len(result.rows)} of {len(vehicles)} vehicles are missing; "
-              f"--resume {out} flies them", file=stream)
-        return EXIT_FAILURE
-    write_csv(out / CSV_NAME, result, variations)
-    doc = summary(mission, [r.name for r in runs], variations, result, args.samples,
-                  (0 if args.seed is None else args.seed) if args.samples else None, vehicle_steps(vehicles))
-    if not args.no_plots:
-        from tiltsitl.sweep import plots as sweep_plots  # matplotlib loads only when figures are drawn
-
-        doc["figures"] = [p.name for p in sweep_plots.plot_all(result.rows, variations, doc["runs"], out)]
-    (out / SUMMARY_NAME).write_text(json.dumps(jsonable(doc), indent=2) + "\n")
-    rate = result.vehicle_steps / max(result.wall_s, 1e-9)
-    timing = {"wall_s": result.wall_s, "vehicle_steps": result.vehicle_steps, "vehicle_steps_per_s": rate,
-              "vehicles_per_chunk": args.chunk, "chunks": result.chunks_flown, "cluster": args.cluster,
-              **(facts or {})}
-    (out / TIMING_NAME).write_text(json.dumps(jsonable(timing), indent=2) + "\n")
-    print(f"{len(vehicles)} vehicles, {doc['unstable']} unstable, {result.wall_s:.1f} s "
-          f"({rate:,.0f} vehicle-steps/s); results in {out}/")
-    return EXIT_FAILURE if result.failures else EXIT_OK
-
-
-def add_parser(subparsers) -> None:
-    p = subparsers.add_parser(
-        "sweep", help="fly a mission with many vehicles whose parameters vary (grid or Monte-Carlo)",
-        description="Fly a mission with many vehicles at once, varying registry parameters over a grid "
-                    "(the cartesian product of every --vary) or by seeded uniform Monte-Carlo sampling "
-                    "(--samples), here or on a dask cluster (--cluster). Writes results.csv, summary.json, "
-                    "timing.json and figures; finished chunks go to DIR/parts as they arrive (--resume).")
-    p.add_argument("mission", nargs="?", help="mission file (TOML) or a shipped mission's name, e.g. sweep_inertia")
-    p.add_argument("--run", action="append", help="fly only this run of the mission (repeatable; default all)")
-    p.add_argument("--vary", action="append", metavar="NAME=START:STOP:COUNT",
-                   help="a registry parameter and its range in user units (repeatable); with --samples COUNT "
-                        "may be left out and is ignored")
-    p.add_argument("--samples", type=int, metavar="K", help="Monte-Carlo: K uniform random points instead of a grid")
-    p.add_argument("--seed", type=int, metavar="S", help="seed of the Monte-Carlo sampling (default 0)")
-    p.add_argument("--out", metavar="DIR", help="output folder")
-    p.add_argument("--resume", metavar="DIR", help="finish the interrupted sweep in DIR (its chunks not yet written)")
-    p.add_argument("--cluster", metavar="ADDRESS",
-                   help="fly on dask.distributed: tcp://HOST:PORT (a running scheduler) or local:W (W worker "
-                        "processes here); needs the cluster extra")
-    p.add_argument("--chunk", type=int, metavar="N",
-                   help="vehicles per chunk (default: here %d; on a cluster sized from the measured task overhead)"
-                        % LOCAL_CHUNK)
-    p.add_argument("--yes", action="store_true", help=f"fly more than {MAX_VEHICLES:,} vehicles")
-    p.add_argument("--no-plots", action="store_true", help="skip the figures")
-    p.add_argument("--max-log-mb", type=float, default=DEFAULT_MAX_LOG_MB, metavar="M",
-                   help="memory for the slice logs of one chunk of vehicles (default: %(default)g)")
-    p.set_defaults(func=_sweep)
