@@ -16,24 +16,34 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("tiltsitl", "gcs", "bench")
 
-# Lowest first: a module may import only modules of its own layer or a lower one (and never in a circle).
+# Lowest first: a module may import only modules of its own layer or a lower one (and never in a circle). The
+# order is the README's pipeline ("What you get": mission file -> GCS -> SITL: setpoints -> controllers ->
+# allocation -> actuators -> dynamics -> telemetry -> GCS -> log -> plots), each stage above the ones it takes
+# its input from; README_PIPELINE ties the two (test_the_layers_follow_the_pipeline_the_readme_draws).
 LAYERS = (
-    ("tiltsitl.base",),
-    ("tiltsitl.reference",),
-    ("tiltsitl.control",),
-    ("tiltsitl.allocation",),
-    ("tiltsitl.plant",),
-    ("tiltsitl.core",),
-    ("tiltsitl.mavlink",),
-    ("tiltsitl.telemetry",),
-    ("tiltsitl.analysis",),
-    ("tiltsitl.runner", "tiltsitl.sitl"),
-    ("tiltsitl.sweep",),
-    ("tiltsitl.cli", "tiltsitl"),
-    ("gcs",),
+    ("tiltsitl.base",),                       # what every stage shares: layouts, parameters, geodesy, math
+    ("tiltsitl.reference",),                  # the mission file and its reference trajectories
+    ("tiltsitl.control",),                    # the ESO-PD controllers
+    ("tiltsitl.allocation",),                 # control allocation
+    ("tiltsitl.plant",),                      # actuators (tilt servos, motors), rigid-body dynamics, sensors
+    ("tiltsitl.core",),                       # the compiled step: setpoint -> control -> allocation -> physics
+    ("tiltsitl.mavlink",),                    # the wire: framing, messages, flight plan items, signing, ports
+    ("tiltsitl.telemetry",),                  # telemetry from the core's rows, the .tlog log
+    ("tiltsitl.analysis",),                   # metrics, plots, the report's figures
+    ("tiltsitl.runner", "tiltsitl.sitl"),     # headless runs; the SITL: setpoints from MAVLink into the core
+    ("tiltsitl.sweep",),                      # many vehicles at once
+    ("tiltsitl.cli", "tiltsitl"),             # the command line
+    ("gcs",),                                 # the ground station: fly, record, report, replay
     ("bench",),
 )
-
+# The README's pipeline words, in its order, and the package of each stage: along the pipeline from the
+# controllers to the plots the layers rise (a stage imports the ones before it); the mission file lies below
+# the SITL and the GCS that read it, and the GCS above every stage of the simulator.
+README_PIPELINE = (("mission file", "tiltsitl.reference"), ("GCS", "gcs"), ("SITL", "tiltsitl.sitl"),
+                   ("setpoints", "tiltsitl.sitl"), ("controllers", "tiltsitl.control"),
+                   ("allocation", "tiltsitl.allocation"), ("tilt servos + motor speeds", "tiltsitl.plant"),
+                   ("dynamics", "tiltsitl.plant"), ("telemetry", "tiltsitl.telemetry"), ("GCS", "gcs"),
+                   ("`.tlog`", "tiltsitl.telemetry.tlog"), ("plots", "tiltsitl.analysis"))
 
 def module_name(path: Path) -> str:
     parts = list(path.relative_to(ROOT).with_suffix("").parts)
@@ -110,6 +120,23 @@ def graph() -> dict[str, set[str]]:
     return edges
 
 
+def test_the_layers_follow_the_pipeline_the_readme_draws():
+    text = (ROOT / "README.md").read_text()
+    drawn = " ".join(text.split("## What you get", 1)[1].split("\n\n")[1].split())
+    at, positions = 0, []
+    for words, _ in README_PIPELINE:
+        at = drawn.find(words, at)
+        assert at >= 0, f"the README's pipeline no longer says {words!r} after {positions[-1:]}"
+        positions.append(at)
+    stages = [layer_of(pkg) for _, pkg in README_PIPELINE]
+    kernel = stages[README_PIPELINE.index(("controllers", "tiltsitl.control")):]
+    without_gcs = [layer for (_, pkg), layer in zip(README_PIPELINE[4:], kernel) if pkg != "gcs"]
+    assert without_gcs == sorted(without_gcs), "controllers -> allocation -> ... -> plots must rise in LAYERS"
+    assert stages[0] < min(stages[2:]), "the mission file lies below the stages that read it"
+    assert layer_of("gcs") > max(layer for (_, pkg), layer in zip(README_PIPELINE, stages) if pkg != "gcs")
+    assert layer_of("tiltsitl.sitl") > layer_of("tiltsitl.core"), "the SITL drives the compiled step"
+
+
 def test_the_vehicle_side_never_imports_the_ground_station_or_the_bench():
     bad = [(mod, t, line) for mod, path in MODULES.items() if mod.startswith("tiltsitl")
            for t, line, _ in imports(mod, path) if not t.startswith("tiltsitl")]
@@ -172,13 +199,24 @@ def test_the_checks_find_a_planted_cycle_and_a_planted_upward_import():
     assert resolve("tiltsitl.sitl.server", False, 2, "base") == "tiltsitl.base"
 
 
-def test_the_ground_station_flies_and_reports_without_loading_the_compiled_core():
-    """A GCS needs the wire layer, not the kernel: flying a mission, reporting, replaying and the mission files
-    load neither the simulation core nor the headless runner, nor the controllers and allocation they compile
-    (a fresh interpreter, so nothing else loaded them first; numba itself comes with the .tlog encoder).
-    gcs.demo runs the headless twins and gcs.fleet takes its port scheme from the swarm: not among these."""
-    code = ("import sys, gcs.fly, gcs.report, gcs.link, gcs.mission, gcs.replay, gcs.plan_flight; "
-            "print(sorted(m for m in ('tiltsitl.core', 'tiltsitl.runner', 'tiltsitl.control', 'tiltsitl.allocation') "
-            "if m in sys.modules))")
+# gcs modules that load the simulator by design, and why
+GCS_WITH_THE_SIMULATOR = {
+    "gcs.demo": "runs the headless twins of its flights (tiltsitl.runner) and starts the SITL it flies",
+    # the port scheme still lives in sitl/swarm.py on this branch; the `shell` part moves it into the wire layer
+    # (tiltsitl/mavlink/ports.py): then this entry goes
+    "gcs.fleet": "takes the swarm's port scheme from tiltsitl.sitl.swarm",
+}
+COMPILED = ("tiltsitl.core", "tiltsitl.runner", "tiltsitl.control", "tiltsitl.allocation", "tiltsitl.sweep.batch")
+
+
+def test_the_ground_station_loads_no_compiled_simulator_code():
+    """A GCS needs the wire layer, not the kernel: every gcs module (flying, fleets, reporting, replaying, the
+    flight plan files) loads neither the simulation core nor the headless runner, nor the controllers,
+    allocation and sweep engine they compile (a fresh interpreter, so nothing else loaded them first; numba
+    itself comes with the .tlog encoder). The exceptions say why (GCS_WITH_THE_SIMULATOR)."""
+    gcs = sorted(m for m in MODULES if m.split(".")[0] == "gcs" and m not in GCS_WITH_THE_SIMULATOR)
+    assert "gcs.fly" in gcs and "gcs.report" in gcs and "gcs.cli" in gcs
+    code = (f"import sys, {', '.join(gcs)}; "
+            f"print(sorted(m for m in {COMPILED!r} if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]", out
