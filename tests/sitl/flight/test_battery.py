@@ -41,9 +41,7 @@ class Params:
 
 def pack(**params) -> Battery:
     """The paper airframe's pack with the registry's defaults and ``params``."""
-    b = Battery(Params(**params))
-    b.kf_n_s2, b.cd_m = AF.kf_n_s2, AF.cd_m
-    return b
+    return Battery(Params(**params), AF.kf_n_s2, AF.cd_m)
 
 
 def drain(b: Battery, seconds: float, motor_rad_s, armed=True, dt=0.02, t0=0.0):
@@ -180,7 +178,7 @@ def test_a_swarms_battery_status_is_framed_in_one_pass_byte_for_byte_as_pymavlin
 # --- the failsafe and arming --------------------------------------------------------------------------
 
 def flying_vehicle(**params) -> Vehicle:
-    v = Vehicle(Params(**params))
+    v = Vehicle(Params(**params), AF)
     assert v.arm(0.0) == mavlink.MAV_RESULT_ACCEPTED
     v.events.clear()
     return v
@@ -192,6 +190,7 @@ def fly(v: Vehicle, t0: float, t1: float, dt: float = 0.05) -> list[str]:
     row = np.zeros(OUT.size)
     row[OUT["quat"]] = (1.0, 0.0, 0.0, 0.0)
     row[OUT["pos_ned_m"]] = (50.0, 0.0, -10.0)
+    row[OUT["cmd_force_ned_n"]] = (0.0, 0.0, -AF.mass_kg * AF.gravity_m_s2)   # hovering: no ground contact
     texts = []
     for k in range(round((t1 - t0) / dt) + 1):
         v.update(t0 + k * dt, row)
@@ -237,7 +236,7 @@ def test_the_failsafe_waits_com_fail_act_t_in_hold_before_returning():
 def test_arming_is_refused_below_the_critical_level_and_allowed_when_sim_bat_min_pct_lifts_the_charge():
     """The power model keeps its charge on the ground: a 1 mAh pack drained by the avionics alone."""
     params = Params(BAT1_CAPACITY=1.0, SIM_BAT_MIN_PCT=0.0)
-    v = Vehicle(params)
+    v = Vehicle(params, AF)
     row = np.zeros(OUT.size)
     row[OUT["quat"]] = (1.0, 0.0, 0.0, 0.0)
     row[OUT.on_ground] = 1.0

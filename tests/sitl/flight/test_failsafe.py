@@ -13,6 +13,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Bench, Gcs, Server, free_udp_port, position_target, velocity_target
 
+from tiltsitl.base import airframe
 from tiltsitl.base.layout import OUT
 from tiltsitl.base.params import PARAMS
 from tiltsitl.mavlink import modes
@@ -31,10 +32,15 @@ class Params:
         return self.values[name]
 
 
+AF = airframe.load()
+
+
 def airborne_row(z=-2.0):
+    """Hovering at ``z``: the commanded force holds the weight (the land detector sees no ground contact)."""
     row = np.zeros(OUT.size)
     row[OUT["quat"]] = (1.0, 0.0, 0.0, 0.0)
     row[OUT["pos_ned_m"]] = (0.0, 0.0, z)
+    row[OUT["cmd_force_ned_n"]] = (0.0, 0.0, -AF.mass_kg * AF.gravity_m_s2)
     return row
 
 
@@ -43,7 +49,7 @@ class Clock:
 
     def __init__(self, **params):
         self.params = Params(**params)
-        self.v = Vehicle(self.params)
+        self.v = Vehicle(self.params, AF)
         assert self.v.arm(0.0) == mavlink.MAV_RESULT_ACCEPTED
         self.v.events.clear()
         self.t = 0.0

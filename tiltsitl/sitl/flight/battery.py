@@ -115,14 +115,14 @@ class BatteryState:
 
 
 class Battery:
-    """The vehicle's pack. ``params`` has ``get(name)`` (user units); ``kf_n_s2``, ``cd_m`` are the airframe's
-    (set by the MAVLink side, as the vehicle's weight is; 0: the rotors draw nothing)."""
+    """The vehicle's pack. ``params`` has ``get(name)`` (user units); ``kf_n_s2``, ``cd_m``: the airframe's thrust
+    and drag coefficients, which make the rotors' load (``rotor_power_w``)."""
 
-    def __init__(self, params):
+    def __init__(self, params, kf_n_s2: float, cd_m: float):
         self._params = params
         self._values = Derived(params, PARAMS)   # read again only after a PARAM_SET (a swarm updates often)
-        self.kf_n_s2 = 0.0
-        self.cd_m = 0.0
+        self.kf_n_s2 = kf_n_s2
+        self.cd_m = cd_m
         self._last_s: float | None = None
         self._was_armed = False
         self.soc = 1.0                 # the state of charge, 0..1 (SIM_BAT_MIN_PCT applied)

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from tiltsitl.base.airframe import ROTORS, Airframe
 from tiltsitl.base.layout import OUT, SETPOINT
 from tiltsitl.mavlink import modes
 from tiltsitl.sitl.flight import battery, geofence, navigator, setpoints, sticks
@@ -77,9 +78,11 @@ class Event:
 
 
 class Vehicle:
-    """Arming, modes and targets of one vehicle. ``params`` has ``get(name) -> float`` (user units)."""
+    """Arming, modes and targets of one vehicle. ``params`` has ``get(name) -> float`` (user units); ``airframe``
+    (base/airframe.py) gives the weight, gravity and thrust that scale the land detector, thrust setpoints and
+    the battery's rotor load."""
 
-    def __init__(self, params):
+    def __init__(self, params, airframe: Airframe):
         self._params = params
         self.armed = False
         self.mode = modes.HOLD
@@ -98,11 +101,11 @@ class Vehicle:
         self.land_detector = LandDetector(params)
         self.sticks = Sticks(params)              # MANUAL_CONTROL in POSCTL and ALTCTL
         self.follow = FollowTarget(params)        # FOLLOW_TARGET in, AUTO.FOLLOW_TARGET
-        self.weight_n = 0.0                       # m g of the airframe (the land detector's scale)
-        self.gravity_m_s2 = 9.81                  # the airframe's (set with weight_n by the MAVLink side)
-        self.max_thrust_n = 0.0                   # 4 k_f n_max^2: thrust_body's scale
+        self.weight_n = airframe.mass_kg * airframe.gravity_m_s2   # m g (the land detector's scale)
+        self.gravity_m_s2 = airframe.gravity_m_s2
+        self.max_thrust_n = ROTORS * airframe.kf_n_s2 * airframe.motor_max_rad_s ** 2   # thrust_body's scale
         self.failsafes = Failsafes(params, self)
-        self.battery = Battery(params)            # its kf, cd set with weight_n by the MAVLink side
+        self.battery = Battery(params, airframe.kf_n_s2, airframe.cd_m)
         self._touchdown: str | None = None        # what a mode's landing says ("Landing complete"), once down
         self._ground: PositionTarget | None = None   # then: where it sits, pressed GROUND_PUSH_M into the ground
         self._descent: PositionTarget | None = None  # LAND without a position: PX4's Descend (``descend``)

@@ -72,11 +72,8 @@ class Autopilot:
         self.params = store
         self._home: tuple[int, Home | None] = (-1, None)   # (store.changes, home) of ``home``
         self._gnss: tuple[int, dict] = (-1, {})   # (store.changes, telemetry.gnss_values) of ``gnss_values``
-        self.vehicle = Vehicle(store)
         af = fleet.airframe
-        self.vehicle.weight_n, self.vehicle.gravity_m_s2 = af.mass_kg * af.gravity_m_s2, af.gravity_m_s2
-        self.vehicle.max_thrust_n = 4.0 * af.kf_n_s2 * af.motor_max_rad_s ** 2
-        self.vehicle.battery.kf_n_s2, self.vehicle.battery.cd_m = af.kf_n_s2, af.cd_m
+        self.vehicle = Vehicle(store, af)
         self.channels = channels
         self.console = console
         self.start_unix_s = start_unix_s
