@@ -16,7 +16,7 @@ __all__ = ["main"]
 
 # Each module has add_parser(subparsers) that registers its subcommand and sets ``func(args) -> int``
 # (gcs.fleet registers fly: gcs.fly's parser with the options for several vehicles).
-COMMAND_MODULES = ("gcs.fleet", "gcs.report", "gcs.replay", "gcs.mission")
+COMMAND_MODULES = ("gcs.fleet", "gcs.report", "gcs.replay", "gcs.plan")
 
 
 def build_parser() -> argparse.ArgumentParser:

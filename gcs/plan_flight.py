@@ -1,4 +1,4 @@
-"""``tilt-gcs fly FILE.plan`` (or a QGC WPL 110 file): fly a mission plan as QGroundControl does on PX4.
+"""``tilt-gcs fly FILE.plan`` (or a QGC WPL 110 file): fly a flight plan as QGroundControl does on PX4.
 
 Upload the plan (mission, fence, rally points), AUTO.MISSION, arm (QGroundControl's PX4 flow: mode
 first, then arm), record every packet to ``OUT/flight.tlog`` until the vehicle reports the mission
@@ -21,7 +21,7 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.link import CommandFailed, Link, LinkError, NoVehicle
-from gcs.mission import MissionRefused, Plan, PlanError, Transfer, read_plan
+from gcs.plan import MissionRefused, Plan, PlanError, Transfer, read_plan
 from tiltsitl.base.exitcodes import EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 from tiltsitl.base.geodesy import Home
 from tiltsitl.mavlink import modes

@@ -41,7 +41,7 @@ from mavsdk_support import lat_lon
 from sitl_support import LossyRelay, Server, free_udp_port, until
 
 from gcs.link import Link, LinkError
-from gcs.mission import MISSION, Transfer
+from gcs.plan import MISSION, Transfer
 from tiltsitl.mavlink import modes
 from tiltsitl.mavlink.plan_item import PlanItem
 

@@ -11,7 +11,7 @@ from pymavlink.dialects.v20 import common as C
 from sitl_support import Server, free_udp_port, polyline_distance
 
 from gcs.link import Link
-from gcs.mission import MISSION, Transfer
+from gcs.plan import MISSION, Transfer
 from tiltsitl.mavlink import modes
 from tiltsitl.mavlink.plan_item import PlanItem
 

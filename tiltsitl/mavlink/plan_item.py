@@ -1,8 +1,8 @@
 """One flight-plan item as the MAVLink mission protocol carries it, its frames and their scaling, and its place.
 
 The one model of a plan item for both ends of the link: the vehicle stores and checks what a client uploads
-(``sitl/flight/mission_plan.py``, ``sitl/protocol/mission_transfer.py``) and the ground station reads and writes
-plan files and uploads them (``gcs/mission.py``, ``gcs/plan_flight.py``).
+(``sitl/flight/plan.py``, ``sitl/protocol/mission_transfer.py``) and the ground station reads and writes
+plan files and uploads them (``gcs/plan.py``, ``gcs/plan_flight.py``).
 
 A ``PlanItem`` keeps the fields of MISSION_ITEM_INT exactly as they arrived (so a download returns what was
 uploaded, bit for bit); a legacy MISSION_ITEM (float x, y) is held in the same integer form (``from_float``).

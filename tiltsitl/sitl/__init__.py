@@ -1,15 +1,23 @@
 """The SITL: the simulation core behind a MAVLink endpoint (``tiltsitl serve``).
 
 Grouped by what each part is, lowest first (the wire itself, shared with the ground station, is
-``tiltsitl.mavlink``: endpoints, framing, the kinds of bad packets, signing, PX4 modes, wire facts):
+``tiltsitl.mavlink``: endpoints, framing, the kinds of bad packets, signing, PX4 modes, wire facts, the flight
+plan items; home and the geodetic map are ``tiltsitl.base.geodesy``):
 
 * ``flight/``   -- the vehicle's flight logic, without sockets or clocks: arming and modes (``vehicle``),
-  offboard setpoints (``setpoints``), the failsafes on setpoint-stream and GCS-link loss
-  (``failsafes``), the geofence (``geofence``), what the actuators can no longer do (``actuators``)
+  offboard setpoints (``setpoints``), manual control (``sticks``), the land detector (``land_detector``),
+  the failsafes on setpoint-stream, GCS-link and battery loss (``failsafes``), the battery (``battery``),
+  the geofence (``geofence``) and the uploaded fence zones (``plan_fence``), what the vehicle takes of a
+  flight plan (``plan``), AUTO.MISSION and AUTO.RTL (``navigator``) along jerk-limited legs (``path``),
+  AUTO.FOLLOW_TARGET (``follow_target``), payload outputs (``payload``), injected failures (``failures``),
+  what the actuators can no longer do (``actuators``)
 * ``protocol/`` -- the vehicle's MAVLink side: one link's state (``channel``), telemetry schedules
-  (``streams``), the PARAM protocol (``params``), replies that are not built from an OUT row (``replies``),
-  the health of the links (``health``), the throttle of repeated reports (``throttle``), and the
-  dispatcher of decoded messages (``autopilot``)
-* ``clock``, ``server`` -- the imperative shell: pacing against the wall clock, sockets, the loop, the
-  ``serve`` command
+  (``streams``), the PARAM protocol (``params``), the mission protocol's transfer (``mission_transfer``) and
+  its place in the autopilot with the mission commands (``missions``), navigation and payload commands
+  (``nav_commands``, ``payload_commands``), MAVFTP (``ftp``), the log protocol (``logs``), replies that are
+  not built from an OUT row (``replies``), the health of the links (``health``), the throttle of repeated
+  reports (``throttle``), and the dispatcher of decoded messages (``autopilot``)
+* ``world`` -- what vehicles of one process share: collisions and ADSB_VEHICLE traffic
+* ``clock``, ``lifecycle``, ``server``, ``swarm`` -- the imperative shell: pacing against the wall clock,
+  start and stop, sockets, the loop of one vehicle and of a swarm, the ``serve`` command
 """

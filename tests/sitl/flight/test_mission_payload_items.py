@@ -15,7 +15,7 @@ from sitl_support import Bench, free_udp_port, until
 
 from tiltsitl.base import geodesy
 from tiltsitl.mavlink.plan_item import PlanItem
-from tiltsitl.sitl.flight import mission_plan as mp
+from tiltsitl.sitl.flight import plan
 
 pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
@@ -32,10 +32,10 @@ def payload_item(command: int) -> PlanItem:
 
 def test_every_payload_item_px4_takes_is_taken_and_a_command_px4_refuses_stays_refused():
     store = Bench().store
-    for command in sorted(mp.PAYLOAD_COMMANDS):
-        assert mp.item_refusal(1, payload_item(command), mp.MISSION, store, geodesy.Home()) is None, command
+    for command in sorted(plan.PAYLOAD_COMMANDS):
+        assert plan.item_refusal(1, payload_item(command), plan.MISSION, store, geodesy.Home()) is None, command
     # DO_FENCE_ENABLE is not in PX4's mission list either (MAV_MISSION_UNSUPPORTED there too)
-    refusal = mp.item_refusal(1, payload_item(C.MAV_CMD_DO_FENCE_ENABLE), mp.MISSION, store, geodesy.Home())
+    refusal = plan.item_refusal(1, payload_item(C.MAV_CMD_DO_FENCE_ENABLE), plan.MISSION, store, geodesy.Home())
     assert refusal.result == C.MAV_MISSION_UNSUPPORTED and "DO_FENCE_ENABLE" in refusal.text
 
 

@@ -13,7 +13,7 @@ from tiltsitl.base import geodesy
 from tiltsitl.mavlink import modes, wire
 from tiltsitl.mavlink.framing import Packer, Parser
 from tiltsitl.mavlink.plan_item import PlanItem, place_ned
-from tiltsitl.sitl.flight import mission_plan
+from tiltsitl.sitl.flight import plan
 from tiltsitl.sitl.protocol import mission_transfer
 
 
@@ -114,8 +114,8 @@ def test_counts_over_mission_max_a_second_uploader_and_items_out_of_order_are_re
     b = Bench()
     gcs = Client(b)
     gcs.upload(plan_a())
-    (ack,) = gcs.send(C.MAVLink_mission_count_message(1, 1, mission_plan.MISSION_MAX + 1, 0))
-    assert ack.type == C.MAV_MISSION_NO_SPACE and f"at most {mission_plan.MISSION_MAX}" in b.texts()[-1]
+    (ack,) = gcs.send(C.MAVLink_mission_count_message(1, 1, plan.MISSION_MAX + 1, 0))
+    assert ack.type == C.MAV_MISSION_NO_SPACE and f"at most {plan.MISSION_MAX}" in b.texts()[-1]
     # an interleaved upload from another ground station is denied; the first one goes on and succeeds
     other = Client(b, 250, 190)
     (req,) = gcs.send(C.MAVLink_mission_count_message(1, 1, 2, 0))

@@ -1,7 +1,7 @@
 """The navigator: AUTO.MISSION and AUTO.RTL as targets for the position and attitude loops (PX4's
 navigator is the model: one class per mode, the items handled in common).
 
-``Mission`` runs the uploaded items (``mission_plan``) one after another; ``Rtl`` is the return
+``Mission`` runs the uploaded items (``plan``) one after another; ``Rtl`` is the return
 (climb to RTL_RETURN_ALT unless within RTL_MIN_DIST of home, fly to the nearest rally point or home,
 descend, land), which a NAV_RETURN_TO_LAUNCH item also runs. Each step is a ``path.Leg`` (jerk-,
 acceleration- and speed-limited, MPC_JERK_AUTO, MPC_ACC_HOR, MPC_XY_CRUISE, MPC_Z_V_AUTO_UP/DN) or a
@@ -39,16 +39,16 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from tiltsitl.base.geodesy import Home
 from tiltsitl.base.layout import ATT_MODE_ATTITUDE
 from tiltsitl.base.math3d import quat_from_euler
 from tiltsitl.mavlink import modes
 from tiltsitl.mavlink.plan_item import PlanItem, place_ned
-from tiltsitl.sitl.flight import mission_plan as mp
+from tiltsitl.sitl.flight import plan
 from tiltsitl.sitl.flight import path
 from tiltsitl.sitl.flight.path import Blend, Leg
 from tiltsitl.sitl.flight.plan_fence import Zones
 from tiltsitl.sitl.flight.setpoints import AttitudeTarget, PositionTarget
-from tiltsitl.base.geodesy import Home
 
 C = mavlink
 LAND_BELOW_GROUND_M = 1.0     # a landing aims this far below the ground so that it touches down for sure
@@ -158,7 +158,7 @@ class Mission:
     current: int = 0
     state: int = C.MISSION_STATE_NO_MISSION
     reached: list = field(default_factory=list)
-    issued: list = field(default_factory=list)   # (seq, item) of the commands items give (mission_plan.ISSUED)
+    issued: list = field(default_factory=list)   # (seq, item) of the commands items give (plan.ISSUED)
     jumps_done: dict = field(default_factory=dict)
     steps: Steps | None = None
     guidance: Guidance | None = None
@@ -233,8 +233,8 @@ class Mission:
         here = g.hold_ned
         accept = it.param(2, 0.0) if it.command == C.MAV_CMD_NAV_WAYPOINT else 0.0
         accept = accept if accept > 0.0 else get("NAV_ACC_RAD")
-        place = here if it.command in mp.HERE_ALLOWED and it.here else (
-            place_ned(it, g.home) if it.command in mp.PLACED else None)
+        place = here if it.command in plan.HERE_ALLOWED and it.here else (
+            place_ned(it, g.home) if it.command in plan.PLACED else None)
         self.landing = False
         cmd = it.command
         if cmd == C.MAV_CMD_NAV_WAYPOINT:
@@ -273,7 +273,7 @@ class Mission:
         g = self.guidance
         cmd = it.command
         if cmd == C.MAV_CMD_DO_JUMP:
-            target, repeats = mp.jump_target(it), mp.jump_repeats(it)
+            target, repeats = plan.jump_target(it), plan.jump_repeats(it)
             done = self.jumps_done.get(self.current, 0)
             if repeats < 0 or done < repeats:
                 self.jumps_done[self.current] = done + 1
@@ -283,13 +283,13 @@ class Mission:
         elif cmd == C.MAV_CMD_DO_CHANGE_SPEED:
             speed = it.param(2, -1.0)
             g.cruise_m_s = None if speed <= 0.0 else speed
-        elif cmd == C.MAV_CMD_DO_SET_ROI_LOCATION or mp.roi_location(it):
+        elif cmd == C.MAV_CMD_DO_SET_ROI_LOCATION or plan.roi_location(it):
             g.roi_ned = place_ned(it, g.home)
         elif cmd in (C.MAV_CMD_DO_SET_ROI_NONE, C.MAV_CMD_DO_SET_ROI):   # DO_SET_ROI here: MAV_ROI_NONE
             g.roi_ned = None
-        elif cmd in mp.ISSUED:
+        elif cmd in plan.ISSUED:
             self.issued.append((self.current, it))   # the vehicle runs it as the command (PX4: issue_command)
-        elif cmd == mp.ATTITUDE_HOLD:
+        elif cmd == plan.ATTITUDE_HOLD:
             rp = (math.radians(it.param(1, 0.0)), math.radians(it.param(2, 0.0)))
             g.attitude_rp_rad = None if rp == (0.0, 0.0) else rp
         self.reached.append(self.current)
@@ -304,7 +304,7 @@ class Mission:
         if not 0 <= idx < len(self.items) - 1:
             return False
         it, nxt = self.items[idx], self.items[idx + 1]
-        return all(i.command == C.MAV_CMD_NAV_WAYPOINT and not (i.command in mp.HERE_ALLOWED and i.here)
+        return all(i.command == C.MAV_CMD_NAV_WAYPOINT and not (i.command in plan.HERE_ALLOWED and i.here)
                    for i in (it, nxt)) and it.param(1, 0.0) == 0.0
 
     def _corner(self, before, idx: int) -> float | None:

@@ -15,9 +15,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from tiltsitl.mavlink.plan_item import place_ned
-from tiltsitl.sitl.flight import mission_plan as mp
 from tiltsitl.base.geodesy import Home
+from tiltsitl.mavlink.plan_item import place_ned
+from tiltsitl.sitl.flight import plan
 
 
 @dataclass(frozen=True)
@@ -30,14 +30,14 @@ class Zones:
         polygons, circles, k = [], [], 0
         while k < len(items):
             it = items[k]
-            if it.command in mp.POLYGON_COMMANDS:
-                n = mp.vertex_count(it) or 0   # rounded as PX4 reads it (2.5 -> 3); the upload checked it
+            if it.command in plan.POLYGON_COMMANDS:
+                n = plan.vertex_count(it) or 0   # rounded as PX4 reads it (2.5 -> 3); the upload checked it
                 vertices = tuple(place_ned(v, home)[:2] for v in items[k:k + n])
-                polygons.append((mp.POLYGON_COMMANDS[it.command], vertices))
+                polygons.append((plan.POLYGON_COMMANDS[it.command], vertices))
                 k += max(n, 1)
                 continue
-            if it.command in mp.CIRCLE_COMMANDS:
-                circles.append((mp.CIRCLE_COMMANDS[it.command], place_ned(it, home)[:2], it.param(1, 0.0)))
+            if it.command in plan.CIRCLE_COMMANDS:
+                circles.append((plan.CIRCLE_COMMANDS[it.command], place_ned(it, home)[:2], it.param(1, 0.0)))
             k += 1
         return cls(tuple(polygons), tuple(circles))
 

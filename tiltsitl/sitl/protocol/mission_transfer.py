@@ -47,7 +47,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.mavlink import wire
 from tiltsitl.mavlink.plan_item import TYPE_NAMES, TYPES, PlanItem
-from tiltsitl.sitl.flight.mission_plan import MISSION_MAX, Refusal
+from tiltsitl.sitl.flight.plan import MISSION_MAX, Refusal
 
 RETRY_S = 0.25            # PX4's MAVLINK_MISSION_RETRY_TIMEOUT_DEFAULT: ask again for a missing item (client s)
 GIVE_UP_S = 5.0           # PX4's MAVLINK_MISSION_PROTOCOL_TIMEOUT_DEFAULT: no item for this long cancels

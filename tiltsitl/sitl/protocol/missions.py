@@ -25,7 +25,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from tiltsitl.mavlink import modes, wire
 from tiltsitl.mavlink.checks import is_whole
 from tiltsitl.mavlink.plan_item import FENCE, MISSION, RALLY, PlanItem, place_ned
-from tiltsitl.sitl.flight import mission_plan as mp
+from tiltsitl.sitl.flight import plan
 from tiltsitl.sitl.flight.plan_fence import Zones
 from tiltsitl.sitl.protocol.mission_transfer import NOTHING, MissionTransfer, Outcome
 
@@ -37,7 +37,7 @@ class MissionService:
 
     def __init__(self, autopilot):
         self.ap = autopilot
-        self.transfer = MissionTransfer(self._check_item, mp.plan_refusal,
+        self.transfer = MissionTransfer(self._check_item, plan.plan_refusal,
                                         time_scale=lambda: autopilot.vehicle.failsafes.link_time_scale)
         self._last_current: tuple | None = None
         self.handlers = {name: self._on_transfer for name in MissionTransfer.MESSAGES}
@@ -56,13 +56,13 @@ class MissionService:
     # --- the transfer --------------------------------------------------------------------------------
 
     def _check_item(self, seq: int, item: PlanItem, mission_type: int):
-        refusal = mp.item_refusal(seq, item, mission_type, self.ap.params, self.ap.home)
-        if refusal is None and mission_type == MISSION and item.command in mp.PLACED - {C.MAV_CMD_DO_SET_ROI_LOCATION} \
-                and not (item.command in mp.HERE_ALLOWED and item.here):
+        refusal = plan.item_refusal(seq, item, mission_type, self.ap.params, self.ap.home)
+        if refusal is None and mission_type == MISSION and item.command in plan.PLACED - {C.MAV_CMD_DO_SET_ROI_LOCATION} \
+                and not (item.command in plan.HERE_ALLOWED and item.here):
             outside = self.ap.vehicle.auto.zone_refusal(place_ned(item, self.ap.home))
             if outside is not None:
-                return mp.Refusal(C.MAV_MISSION_INVALID_PARAM5_X,
-                                  f"mission item {seq}: {mp.command_name(item.command)}: {outside}")
+                return plan.Refusal(C.MAV_MISSION_INVALID_PARAM5_X,
+                                  f"mission item {seq}: {plan.command_name(item.command)}: {outside}")
         return refusal
 
     def _on_transfer(self, msg, ch) -> None:
@@ -89,13 +89,13 @@ class MissionService:
                 self.ap.broadcast(msg)
 
     def _issue(self, seq: int, item: PlanItem) -> None:
-        """Mission item ``seq`` reached: run as its command (mission_plan.ISSUED); a refusal is said, and the
+        """Mission item ``seq`` reached: run as its command (plan.ISSUED); a refusal is said, and the
         mission goes on (PX4 does not wait for the answer of an issued command)."""
-        result = self.ap.run_command(item.command, mp.command_params(item))
+        result = self.ap.run_command(item.command, plan.command_params(item))
         if result != C.MAV_RESULT_ACCEPTED:
             name = C.enums["MAV_RESULT"][result].name.removeprefix("MAV_RESULT_")
             self.ap.statustext(C.MAV_SEVERITY_WARNING,
-                               f"mission item {seq}: {mp.command_name(item.command)} {name}; the mission goes on")
+                               f"mission item {seq}: {plan.command_name(item.command)} {name}; the mission goes on")
 
     def _apply(self, out: Outcome) -> None:
         # the reason before the answer (as PX4 logs a refusal before its MISSION_ACK): a client that stops

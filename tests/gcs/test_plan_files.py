@@ -1,4 +1,4 @@
-"""``tilt-gcs mission``: QGroundControl .plan and QGC WPL 110 files read and written (pure), and
+"""``tilt-gcs plan``: QGroundControl .plan and QGC WPL 110 files read and written (pure), and
 upload / download / clear against the real ``tiltsitl serve`` over UDP on 127.0.0.1."""
 
 import json
@@ -12,7 +12,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Server, free_udp_port
 
-from gcs.mission import FENCE, MISSION, RALLY, Plan, PlanError, read_plan, write_plan
+from gcs.plan import FENCE, MISSION, RALLY, Plan, PlanError, read_plan, write_plan
 from tiltsitl.mavlink.plan_item import PlanItem
 
 pytestmark = pytest.mark.slow(30)  # about 30 s on an idle machine: started early in a parallel run
@@ -92,7 +92,7 @@ def test_bad_files_are_refused_naming_what_and_where(tmp_path, text, words):
 
 
 def gcs(*args):
-    return subprocess.run([sys.executable, "-m", "gcs.cli", "mission", *args], cwd=ROOT, capture_output=True,
+    return subprocess.run([sys.executable, "-m", "gcs.cli", "plan", *args], cwd=ROOT, capture_output=True,
                           text=True, timeout=120)
 
 

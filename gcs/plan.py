@@ -1,4 +1,4 @@
-"""``tilt-gcs mission upload|download|clear``: plans of QGroundControl (``.plan``) and MAVProxy / QGC WPL
+"""``tilt-gcs plan upload|download|clear``: flight plans of QGroundControl (``.plan``) and MAVProxy / QGC WPL
 110 (``.waypoints``, ``.txt``) files to and from the vehicle over the MAVLink mission protocol.
 
 Files (pure functions, ``read_plan`` / ``write_plan``):
@@ -330,12 +330,12 @@ class Transfer:
 
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
-        "mission", help="upload, download or clear the vehicle's mission, fence and rally points",
-        description="Mission files: QGroundControl .plan (mission, geofence, rally points) or QGC WPL 110 "
+        "plan", help="upload, download or clear the vehicle's flight plan: mission items, fence and rally points",
+        description="Flight plan files: QGroundControl .plan (mission items, geofence, rally points) or QGC WPL 110 "
                     "(.waypoints, MAVProxy's; mission items only, line for line). Exit codes: 0 done, 1 no vehicle "
                     "or the link failed, 2 a bad file or a plan the vehicle refused.")
     p.add_argument("action", choices=("upload", "download", "clear"))
-    p.add_argument("file", nargs="?", help="the plan file (upload: read; download: written, .plan or WPL 110)")
+    p.add_argument("file", nargs="?", help="the flight plan file (upload: read; download: written, .plan or WPL 110)")
     p.add_argument("--connect", default=DEFAULT_URL, metavar="URL", help="MAVLink URL (default: %(default)s)")
     p.add_argument("--timeout", type=float, default=10.0, metavar="S", help="heartbeat wait (default: %(default)g)")
     p.add_argument("--deadline", type=float, default=None, metavar="S",
@@ -346,7 +346,7 @@ def add_parser(subparsers) -> None:
 
 def run_command(args) -> int:
     def fail(code: int, text: str) -> int:
-        print(f"tilt-gcs mission: error: {text}", file=sys.stderr)
+        print(f"tilt-gcs plan: error: {text}", file=sys.stderr)
         return code
 
     if args.action != "clear" and not args.file:
