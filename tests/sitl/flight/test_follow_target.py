@@ -10,10 +10,10 @@ from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Bench
 
 from tiltsitl.base import math3d as m3
+from tiltsitl.base.geodesy import Home, ned_to_geodetic
 from tiltsitl.base.layout import OUT, STATE
 from tiltsitl.mavlink import modes
 from tiltsitl.sitl.flight import follow_target as F
-from tiltsitl.base.geodesy import Home, ned_to_geodetic
 
 C = mavlink
 NAN3 = [math.nan] * 3

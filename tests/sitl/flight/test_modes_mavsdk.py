@@ -20,8 +20,8 @@ from mavsdk.plugins.follow_me import Config, TargetLocation
 from mavsdk.plugins.log_files import LogFilesError, LogFilesResult
 from sitl_support import Server, free_udp_port
 
-from tiltsitl.base.params import BY_NAME
 from tiltsitl.base.geodesy import Home, ned_to_geodetic
+from tiltsitl.base.params import BY_NAME
 
 POLL_S = 0.05
 

@@ -28,9 +28,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
+from tiltsitl.base.geodesy import Home, geodetic_to_ned
 from tiltsitl.base.layout import POS_MODE_POSITION, POS_MODE_VELOCITY
 from tiltsitl.sitl.flight.setpoints import PositionTarget, SetpointError, hold
-from tiltsitl.base.geodesy import Home, geodetic_to_ned
 
 Vec3 = tuple[float, float, float]
 ZERO3: Vec3 = (0.0, 0.0, 0.0)

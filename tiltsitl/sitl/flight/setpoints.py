@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from tiltsitl.base.geodesy import Home, geodetic_to_ned
 from tiltsitl.base.layout import (
     ATT_MODE_ATTITUDE,
     ATT_MODE_RATES,
@@ -44,7 +45,7 @@ from tiltsitl.base.layout import (
 )
 from tiltsitl.base.math3d import quat_from_euler, rotate
 from tiltsitl.mavlink import wire
-from tiltsitl.base.geodesy import Home, geodetic_to_ned
+from tiltsitl.mavlink.plan_item import HOME_OR_MSL_FRAMES
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
@@ -71,10 +72,6 @@ _FRAMES: dict[int, tuple[bool, bool]] = {
     mavlink.MAV_FRAME_BODY_NED: (True, True),
     mavlink.MAV_FRAME_BODY_OFFSET_NED: (True, True),
 }
-
-
-GLOBAL_SETPOINT_FRAMES = {mavlink.MAV_FRAME_GLOBAL_INT: False, mavlink.MAV_FRAME_GLOBAL: False,
-                          mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: True, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT: True}
 
 
 class SetpointError(ValueError):
@@ -186,7 +183,7 @@ def global_as_local(msg, home: Home) -> LocalView:
     """SET_POSITION_TARGET_GLOBAL_INT -> LocalView in LOCAL_NED about ``home``, with the conversion that
     GLOBAL_POSITION_INT uses the other way. Frames GLOBAL(_INT): alt above mean sea level; GLOBAL_RELATIVE_ALT
     (_INT): above home. Raises SetpointError for another frame or a latitude/longitude out of range."""
-    relative = GLOBAL_SETPOINT_FRAMES.get(int(msg.coordinate_frame))
+    relative = HOME_OR_MSL_FRAMES.get(int(msg.coordinate_frame))
     if relative is None:
         raise SetpointError(f"coordinate_frame {msg.coordinate_frame} is not supported (GLOBAL_INT, "
                             "GLOBAL_RELATIVE_ALT_INT are)", "coordinate_frame")

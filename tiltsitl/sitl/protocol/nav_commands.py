@@ -26,14 +26,13 @@ import math
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from tiltsitl.base.geodesy import geodetic_to_ned
+from tiltsitl.mavlink.plan_item import HOME_OR_MSL_FRAMES
 from tiltsitl.sitl.flight import geofence
 from tiltsitl.sitl.flight.setpoints import MAX_DISTANCE_M
-from tiltsitl.base.geodesy import geodetic_to_ned
 
 C = mavlink
 INT32_MAX = 2 ** 31 - 1
-GLOBAL_FRAMES = (C.MAV_FRAME_GLOBAL, C.MAV_FRAME_GLOBAL_INT, C.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                 C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
 MIN_ORBIT_RADIUS_M = 0.5
 
 
@@ -56,7 +55,7 @@ class NavCommands:
         here = [float(v) for v in self.ap.vehicle.pos_ned_m]
         home = self.ap.home
         if msg.get_type() == "COMMAND_INT":
-            if msg.frame not in GLOBAL_FRAMES:
+            if msg.frame not in HOME_OR_MSL_FRAMES:
                 return f"frame {msg.frame} unsupported (GLOBAL, GLOBAL_RELATIVE_ALT and their _INT forms are)"
             lat = None if msg.x == INT32_MAX else msg.x / 1e7
             lon = None if msg.y == INT32_MAX else msg.y / 1e7
