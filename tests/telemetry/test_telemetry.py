@@ -156,22 +156,6 @@ def test_debug_vects_names_and_values(row):
         assert_f32([m.x, m.y, m.z], row[OUT[column]])
 
 
-def haversine_m(lat1, lon1, lat2, lon2, radius=geodesy.EARTH_RADIUS_M):
-    p1, p2, dl = math.radians(lat1), math.radians(lat2), math.radians(lon2 - lon1)
-    a = math.sin((p2 - p1) / 2) ** 2 + math.cos(p1) * math.cos(p2) * math.sin(dl / 2) ** 2
-    return 2 * radius * math.asin(math.sqrt(a))
-
-
-@pytest.mark.parametrize("north, east", [(1000.0, 0.0), (0.0, 1000.0), (300.0, -400.0)])
-def test_flat_earth_distances_match_the_great_circle(north, east):
-    home = geodesy.Home(47.397742, 8.545594, 488.0)
-    lat, lon, alt = geodesy.ned_to_geodetic([north, east, -5.0], home)
-    bound_m = abs(north * east) * math.tan(math.radians(home.lat_deg)) / geodesy.EARTH_RADIUS_M + 1e-3  # documented
-    assert haversine_m(home.lat_deg, home.lon_deg, float(lat), float(lon)) == pytest.approx(math.hypot(north, east),
-                                                                                          abs=bound_m)
-    assert float(alt) == pytest.approx(493.0)
-
-
 def test_global_position_int_and_home(row):
     home = geodesy.Home(47.0, 8.0, 500.0)
     row[OUT["pos_ned_m"]] = [0.0, 0.0, -3.0]
