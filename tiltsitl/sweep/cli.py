@@ -184,8 +184,8 @@ def _sweep(args) -> int:
 
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
-        "sweep", help="fly a mission with many vehicles whose parameters vary (grid or Monte-Carlo)",
-        description="Fly a mission with many vehicles at once, varying registry parameters over a grid "
+        "sweep", help="fly a mission file with many vehicles whose parameters vary (grid or Monte-Carlo)",
+        description="Fly a mission file with many vehicles at once, varying registry parameters over a grid "
                     "(the cartesian product of every --vary) or by seeded uniform Monte-Carlo sampling "
                     "(--samples), here or on a dask cluster (--cluster). Writes results.csv, summary.json, "
                     "timing.json and figures; finished chunks go to DIR/parts as they arrive (--resume).")
