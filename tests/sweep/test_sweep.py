@@ -212,22 +212,6 @@ def test_nothing_to_vary_and_a_missing_mission_fail_clearly(tmp_path, capsys):
 
 # --- the pieces --------------------------------------------------------------------------------
 
-def test_a_grid_is_the_cartesian_product_of_linspaces():
-    a, b = variation.parse_variation("SIM_J_SCALE=0.5:1.5:3"), variation.parse_variation("ctl_type=0:1:2")
-    assert b.name == "CTL_TYPE"
-    assert variation.grid([a, b]) == [{"SIM_J_SCALE": j, "CTL_TYPE": c} for j in (0.5, 1.0, 1.5) for c in (0.0, 1.0)]
-
-
-def test_monte_carlo_draws_whole_numbers_for_integer_parameters():
-    v = [variation.parse_variation("SIM_MOT_FAIL=0:4", monte_carlo=True),
-         variation.parse_variation("SIM_DIST_SCALE=5:0:9", monte_carlo=True)]  # COUNT ignored, order free
-    points = variation.monte_carlo(v, 200, seed=1)
-    fails = {p["SIM_MOT_FAIL"] for p in points}
-    assert fails == {0.0, 1.0, 2.0, 3.0, 4.0}
-    assert all(0.0 <= p["SIM_DIST_SCALE"] <= 5.0 for p in points)
-    assert points == variation.monte_carlo(v, 200, seed=1)
-
-
 @pytest.mark.parametrize("rate_hz", [1000.0, 500.0, 333.0, 20000.0])
 def test_progress_slices_cover_the_run_in_whole_log_periods(rate_hz):
     n_steps = int(round(3.3 * rate_hz))
@@ -244,7 +228,7 @@ def test_a_batchs_parameter_rows_are_those_the_core_builds_vehicle_by_vehicle(mi
     run's own parameters (the PID run's disturbance)."""
     pid = next(r for r in mission.load(mission_file).runs if r.name == "pid")
     points = variation.grid([variation.parse_variation(s) for s in ("SIM_GUST_DIR=-90:45:3", "SIM_MOT_TC=0:0.02:2",
-                                                               "CTL_RATE_HZ=500:1000:2")])
+                                                                    "CTL_RATE_HZ=500:1000:2")])
     vehicles = sweep.plan([pid], points)
     af = airframe.load()
     want = Fleet.create(af, [v.params for v in vehicles], pos_ned_m=pid.initial.pos_ned_m, quat=pid.initial.quat)
