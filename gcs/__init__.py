@@ -1,1 +1,2 @@
-"""tilt-gcs: the ground-station side of tiltsitl (fly missions over MAVLink, record, replay, report)."""
+"""tilt-gcs: the ground-station side of tiltsitl (fly mission files and flight plans over MAVLink, record, replay,
+report)."""
