@@ -1,5 +1,5 @@
 """Reports: ``tilt-gcs report FILE.tlog`` (metrics and figures of any .tlog, ours or one recorded by
-MAVProxy or QGroundControl) and the HTML page of the demo (every paper mission flown and headless).
+MAVProxy or QGroundControl, or of a ULog ``FILE.ulg``) and the HTML page of the demo (every paper mission flown and headless).
 
 The page is plain HTML that links the PNG figures by relative path, so the output folder can be
 moved or zipped as a whole. ``comparison_table`` is pure: metrics in, HTML out.
@@ -267,13 +267,13 @@ def fleet_summary(entries: list[VehicleEntry]) -> str:
 
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
-        "report", help="metrics and figures of any .tlog (ours, MAVProxy's, QGroundControl's)",
-        description="Read a .tlog, write metrics.json, the figures and report.html into --out. With --mission "
+        "report", help="metrics and figures of any .tlog (ours, MAVProxy's, QGroundControl's) or of a ULog (.ulg)",
+        description="Read a .tlog or a ULog (.ulg: tiltsitl serve --ulog, tiltsitl simulate), write metrics.json, the figures and report.html into --out. With --mission "
                     "(and --run for a mission of several runs) the metrics use that run's evaluation window on "
                     "mission time: t = 0 where its reference started, as `tilt-gcs fly` marked it in its log, "
                     "or --start on the vehicle's clock. A log of several vehicles (a swarm's) gets a folder per "
                     "vehicle (--out/v<system id>/) and report.html comparing them; --sysid picks one.")
-    p.add_argument("tlog", help="the log (.tlog)")
+    p.add_argument("tlog", metavar="LOG", help="the log (.tlog, or .ulg: a ULog, told by its first bytes)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--mission", metavar="M.toml", help="judge the flight as this mission's run")
     p.add_argument("--run", metavar="NAME", help="which run of the mission (default: its only run)")
@@ -324,7 +324,11 @@ def run_command(args) -> int:
                      info={"mission": args.mission, "run": run.name if run else None,
                            "params": run.params if run else None},
                      airframe=af, disturbance_bounds=bounds)
-        found = flightlog.vehicles(tlog) if args.sysid is None else {args.sysid: {}}
+        problems = flightlog.log_problems(tlog)   # a ULog cut short or damaged: its readable part is used
+        for problem in problems:
+            print(f"tilt-gcs report: warning: {tlog}: {problem}", file=sys.stderr)
+        judge["info"]["log_problems"] = problems
+        found = flightlog.log_vehicles(tlog) if args.sysid is None else {args.sysid: {}}
         if len(found) > 1:   # a swarm's log: a section per vehicle and their comparison
             if args.animate:
                 raise ValueError(f"--animate draws one vehicle: {tlog} holds systems "
@@ -340,8 +344,10 @@ def run_command(args) -> int:
         return EXIT_USAGE
     entry = RunEntry(label.split("/")[0], run.name if run else "-", {"flown": result.metrics},
                      {"flown": result.figures})
-    intro = (f"<p>{html.escape(str(tlog))}; mission time 0 = vehicle time {start or 0.0:.3f} s; "
-             f"window {json.dumps(result.metrics.get('window_s'))} s</p>")
+    kind = "ULog" if flightlog.is_ulog(tlog) else ".tlog"
+    warnings = "".join(f"<br><b>warning:</b> {html.escape(p)}" for p in problems)
+    intro = (f"<p>read {kind} {html.escape(str(tlog))}; mission time 0 = vehicle time {start or 0.0:.3f} s; "
+             f"window {json.dumps(result.metrics.get('window_s'))} s{warnings}</p>")
     page = out / "report.html"
     page.write_text(html_page(f"tilt-gcs report: {label}", intro,
                               comparison_table([entry], ("flown",)) + disturbance_note(result.metrics)
@@ -353,7 +359,7 @@ def run_command(args) -> int:
           + (f" ({', '.join(failing)})" if failing else ""))
     if disturbance_note(result.metrics):
         print(f"note: {RECONSTRUCTED_NOTE}")
-    print(f"results in {out}/ ({page.name})")
+    print(f"read {kind} {tlog}; results in {out}/ ({page.name})")
     return EXIT_OK
 
 

@@ -3,7 +3,7 @@
 For each run of a mission: build the vehicle from the airframe and the run's parameters,
 check that its loops are stable at the control rate, sample the reference at every control
 step, simulate, and write ``flight.tlog`` (the telemetry the vehicle would have sent over the
-wire), then compute ``metrics.json`` and the figures with the ground station's metrics and plots
+wire) and ``flight.ulg`` (the same flight as PX4 logs it, for Flight Review, PlotJuggler, pyulog), then compute ``metrics.json`` and the figures with the ground station's metrics and plots
 from the float64 rows that log was written from (the log's channels without its float32 rounding).
 Several runs: ``DIR/<run>/...`` plus overlay figures in DIR.
 """
@@ -26,7 +26,7 @@ from tiltsitl.base.params import ROW, ParamError
 from tiltsitl.base.tomlfile import FileError
 from tiltsitl.control import stability
 from tiltsitl.reference import mission as mission_mod
-from tiltsitl.telemetry import tlog
+from tiltsitl.telemetry import tlog, ulog
 
 TELEMETRY_HZ = 50.0  # rate of the streamed messages in a headless log (docs/files.md: >= 50 Hz)
 
@@ -40,7 +40,7 @@ class RunResult:
     metrics: dict
     sim_time_s: float
     wall_time_s: float           # simulation only (not log writing or plotting)
-    log_time_s: float            # writing the .tlog
+    log_time_s: float            # writing the .tlog and the .ulg
     figures: list[Path] = field(default_factory=list)
     flight: FlightData | None = None   # the full-precision flight the metrics came from
 
@@ -112,6 +112,7 @@ def execute(mission, out_dir: Path, *, plots: bool = True, only: list[str] | Non
         rows, wall, _ = simulate_run(run, af)
         t0 = time.perf_counter()
         tlog.write_headless(run_dir / "flight.tlog", rows, motor_max_rad_s=af.motor_max_rad_s)
+        ulog.write_headless(run_dir / "flight.ulg", rows, af, run.params)   # the same flight for PX4's tools
         log_time = time.perf_counter() - t0
         info = {"mission": mission.name, "run": run.name, "duration_s": run.duration_s, "params": run.params,
                 "sim_wall_s": wall, "log_write_s": log_time,

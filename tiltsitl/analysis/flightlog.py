@@ -1,5 +1,5 @@
-"""A flight as aligned arrays, read from a .tlog (ours, MAVProxy's or QGroundControl's) or built
-straight from the simulation core's output rows.
+"""A flight as aligned arrays, read from a .tlog (ours, MAVProxy's or QGroundControl's), from a ULog
+(``.ulg``: ours, through pyulog) or built straight from the simulation core's output rows.
 
 ``FlightData`` holds every channel on one time base: the ``time_boot_ms`` of LOCAL_POSITION_NED.
 The other streams are sampled onto it by holding their latest value (zero-order hold, at most
@@ -23,7 +23,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from tiltsitl.base.layout import OUT
 from tiltsitl.base.math3d import quat_from_euler
 from tiltsitl.mavlink.wire import POS_IGNORE, RATE_IGNORE, VEL_IGNORE, is_parameter, param_value_of, statustext_text
-from tiltsitl.telemetry import tlog
+from tiltsitl.telemetry import tlog, ulog
 from tiltsitl.telemetry.messages import DEBUG_VECTS
 
 MAX_HOLD_S = 1.0              # a held sample older than this is a gap (NaN)
@@ -241,3 +241,135 @@ def read_tlog(path: str | Path, system_id: int = 1,
         motor_rad_s=part(actuators, _MOTORS), tilt_rad=part(actuators, _TILTS),
         **vectors,
     )
+
+
+# --- reading a ULog (.ulg) ------------------------------------------------------------------------------
+
+# DEBUG_VECT name -> (our ULog topic, field) of the same vector (telemetry/ulog.py TOPICS)
+_ULOG_VECTORS = {"ESO_F": ("tiltsitl_eso_estimate", "force_ned_n"), "ESO_M": ("tiltsitl_eso_estimate", "moment_frd_nm"),
+                 "DIST_F": ("tiltsitl_true_disturbance", "force_ned_n"),
+                 "DIST_M": ("tiltsitl_true_disturbance", "moment_frd_nm"),
+                 "CMD_F": ("tiltsitl_wrench_setpoint", "force_ned_n"), "CMD_M": ("tiltsitl_wrench_setpoint", "moment_frd_nm"),
+                 "LOST_F": ("tiltsitl_lost_wrench", "force_frd_n"), "LOST_M": ("tiltsitl_lost_wrench", "moment_frd_nm"),
+                 "TDIST_F": ("tiltsitl_total_disturbance", "force_ned_n"),
+                 "TDIST_M": ("tiltsitl_total_disturbance", "moment_frd_nm")}
+_ULOG_READ = ("vehicle_local_position", "vehicle_local_position_groundtruth", "vehicle_attitude",
+              "vehicle_attitude_groundtruth", "vehicle_angular_velocity", "vehicle_angular_velocity_groundtruth",
+              "vehicle_local_position_setpoint", "vehicle_attitude_setpoint", "vehicle_rates_setpoint",
+              "actuator_outputs", "vehicle_status", *{topic for topic, _ in _ULOG_VECTORS.values()})
+_MOTOR_OUTPUTS, _TILT_OUTPUTS = 0, 1   # the actuator_outputs instances (telemetry/ulog.py)
+
+
+def is_ulog(path: str | Path) -> bool:
+    """A .ulg by its first bytes (ULog's magic), whatever its name."""
+    try:
+        with open(path, "rb") as f:
+            return f.read(len(ulog.MAGIC)) == ulog.MAGIC
+    except OSError:
+        return False
+
+
+def _open_ulog(path: Path, topics=_ULOG_READ):
+    from pyulog import ULog  # noqa: PLC0415 - only a .ulg needs it
+    from pyulog.core import ULogException  # noqa: PLC0415
+
+    if not path.is_file():
+        raise FileNotFoundError(f"no such ULog: {path}")
+    try:
+        return ULog(str(path), list(topics), disable_str_exceptions=True)
+    except ULogException as e:
+        raise ValueError(f"{path}: not a readable ULog ({e})") from None
+
+
+def _ulog_series(u, topic: str, names: list[str], multi_id: int = 0) -> _Series | None:
+    found = [d for d in u.data_list if d.name == topic and d.multi_id == multi_id]
+    if not found or any(n not in found[0].data for n in names):
+        return None
+    d = found[0].data
+    t = d["timestamp"].astype(float)
+    order = np.argsort(t, kind="stable")
+    return _Series(t[order], np.stack([d[n].astype(float) for n in names], axis=1)[order])
+
+
+def _xyz(field: str) -> list[str]:
+    return [f"{field}[{i}]" for i in range(3)]
+
+
+def _ulog_system_id(u) -> int | None:
+    status = [d for d in u.data_list if d.name == "vehicle_status" and "system_id" in d.data]
+    return int(status[0].data["system_id"][0]) if status and len(status[0].data["system_id"]) else None
+
+
+def read_ulog(path: str | Path, system_id: int | None = None) -> FlightData:
+    """The flight in a ULog, on the time base of vehicle_local_position_groundtruth (what LOCAL_POSITION_NED
+    of the .tlog carries; vehicle_local_position where a log has no ground truth, as a real vehicle's).
+    The motor speeds and tilts are actuator_outputs instances 0 and 1 as tiltsitl writes them (rad/s, rad).
+    A ULog holds one vehicle: ``system_id``, when given, must be its vehicle_status.system_id."""
+    path = Path(path)
+    u = _open_ulog(path)
+    own = _ulog_system_id(u)
+    if system_id is not None and own is not None and own != system_id:
+        raise ValueError(f"{path} is the log of system {own}, not {system_id} (a ULog holds one vehicle)")
+    pos = ["x", "y", "z", "vx", "vy", "vz"]
+    local = _ulog_series(u, "vehicle_local_position_groundtruth", pos) or _ulog_series(u, "vehicle_local_position", pos)
+    if local is None:
+        raise ValueError(f"{path}: no vehicle_local_position")
+    quat = [f"q[{i}]" for i in range(4)]
+    att = _ulog_series(u, "vehicle_attitude_groundtruth", quat) or _ulog_series(u, "vehicle_attitude", quat)
+    if att is None:
+        raise ValueError(f"{path}: no vehicle_attitude")
+    rates = (_ulog_series(u, "vehicle_angular_velocity_groundtruth", _xyz("xyz"))
+             or _ulog_series(u, "vehicle_angular_velocity", _xyz("xyz")))
+    base = local.time_us
+    hold = lambda s: _hold(s, base)  # noqa: E731
+    pos_sp = hold(_ulog_series(u, "vehicle_local_position_setpoint", pos))
+    outputs = [f"output[{i}]" for i in range(4)]
+    vectors = {_VECTOR_FIELDS[name]: hold(_ulog_series(u, topic, _xyz(field))) for name, (topic, field) in _ULOG_VECTORS.items()}
+    part = lambda a, s: None if a is None else a[:, s]  # noqa: E731
+    return FlightData(
+        time_s=base / _US_PER_S, pos_ned_m=local.values[:, :3], vel_ned_m_s=local.values[:, 3:],
+        quat=hold(att), omega_frd_rad_s=hold(rates),
+        pos_sp_ned_m=part(pos_sp, slice(0, 3)), vel_sp_ned_m_s=part(pos_sp, slice(3, 6)),
+        quat_sp=hold(_ulog_series(u, "vehicle_attitude_setpoint", [f"q_d[{i}]" for i in range(4)])),
+        omega_sp_frd_rad_s=hold(_ulog_series(u, "vehicle_rates_setpoint", ["roll", "pitch", "yaw"])),
+        motor_rad_s=hold(_ulog_series(u, "actuator_outputs", outputs, _MOTOR_OUTPUTS)),
+        tilt_rad=hold(_ulog_series(u, "actuator_outputs", outputs, _TILT_OUTPUTS)),
+        **vectors,
+    )
+
+
+def ulog_vehicle(path: str | Path) -> dict[int, dict[str, float]]:
+    """The one vehicle of a ULog: its system id (vehicle_status; 1 without) -> its parameters as the log
+    last shows them (the initial ones, then each change)."""
+    u = _open_ulog(Path(path), ("vehicle_status",))
+    params = dict(u.initial_parameters)
+    for _, name, value in u.changed_parameters:
+        params[name] = value
+    return {_ulog_system_id(u) or 1: {k: float(v) for k, v in params.items()}}
+
+
+def ulog_texts(path: str | Path) -> list[str]:
+    """The logged strings of a ULog, in file order."""
+    return [m.message for m in _open_ulog(Path(path), ()).logged_messages]
+
+
+def log_problems(path: str | Path) -> list[str]:
+    """What is wrong with a ULog (cut short, damaged; pyulog's corruption flag): empty for a whole one,
+    and for a .tlog (its reader skips damaged records and reads around them)."""
+    if not is_ulog(path):
+        return []
+    found = ulog.scan(path).problems
+    if not found and _open_ulog(Path(path), ()).file_corruption:
+        found.append("pyulog found damaged data in it (the readable part is used)")
+    return found
+
+
+def read_log(path: str | Path, system_id: int = 1,
+             component_id: int = mavlink.MAV_COMP_ID_AUTOPILOT1) -> FlightData:
+    """``read_ulog`` for a ULog (by its magic), else ``read_tlog``."""
+    return read_ulog(path, system_id) if is_ulog(path) else read_tlog(path, system_id, component_id)
+
+
+def log_vehicles(path: str | Path, component_id: int = mavlink.MAV_COMP_ID_AUTOPILOT1) -> dict[int, dict[str, float]]:
+    """``ulog_vehicle`` for a ULog, else ``vehicles``."""
+    return ulog_vehicle(path) if is_ulog(path) else vehicles(path, component_id)

@@ -56,11 +56,11 @@ def mission_flight(flight: flightlog.FlightData, start_s: float = 0.0,
 def mission_starts(tlog_path: str | Path) -> list[tuple[float, str, bool]]:
     """(vehicle time s, run name, name cut short) of every mission start recorded in a log by ``tilt-gcs fly`` (its
     STATUSTEXT marker, see ``fly.marker``), in log order; empty for a log without any."""
-    found = []
-    for msg in tlog.read_messages(tlog_path):
-        if msg.get_type() == "STATUSTEXT" and (mark := read_marker(statustext_text(msg.text))) is not None:
-            found.append((mark[0] / 1000.0, mark[1], mark[2]))
-    return found
+    if flightlog.is_ulog(tlog_path):   # a ULog's logged strings
+        texts = flightlog.ulog_texts(tlog_path)
+    else:
+        texts = [statustext_text(m.text) for m in tlog.read_messages(tlog_path) if m.get_type() == "STATUSTEXT"]
+    return [(mark[0] / 1000.0, mark[1], mark[2]) for text in texts if (mark := read_marker(text)) is not None]
 
 
 def mission_start_s(tlog_path: str | Path, run_name: str | None = None) -> float | None:
@@ -79,7 +79,7 @@ def analyse(tlog_path: str | Path, out_dir: str | Path, *, evaluation: Evaluatio
             info: dict | None = None, system_id: int = 1,
             flight: flightlog.FlightData | None = None, airframe: airframe_mod.Airframe | None = None,
             disturbance_bounds: certificate_mod.DisturbanceBounds = certificate_mod.DisturbanceBounds()) -> Analysis:
-    """Read ``tlog_path``, cut it to mission time (``mission_flight``), write ``metrics.json`` (with
+    """Read ``tlog_path`` (a .tlog or a ULog), cut it to mission time (``mission_flight``), write ``metrics.json`` (with
     ``run_info`` = ``info``) and, unless ``plots`` is false, the figures into ``out_dir``.
 
     ``flight``: the same flight at full precision (``FlightData.from_out_rows`` of the core's float64
@@ -88,8 +88,9 @@ def analyse(tlog_path: str | Path, out_dir: str | Path, *, evaluation: Evaluatio
     registry's defaults, ``airframe`` (default: the paper's) and ``disturbance_bounds``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    metrics_source = "tlog" if flight is None else "float64 rows"
-    source = flight if flight is not None else flightlog.read_tlog(tlog_path, system_id=system_id)
+    log_format = "ulog" if flightlog.is_ulog(tlog_path) else "tlog"
+    metrics_source = log_format if flight is None else "float64 rows"
+    source = flight if flight is not None else flightlog.read_log(tlog_path, system_id=system_id)
     flight = mission_flight(source, start_s, duration_s)
     result = Analysis(flight, metrics_mod.compute(flight, evaluation))
     af, gains = airframe or airframe_mod.load(), certificate_mod.Gains.from_params((info or {}).get("params"))
@@ -97,7 +98,7 @@ def analyse(tlog_path: str | Path, out_dir: str | Path, *, evaluation: Evaluatio
     # "kernel": the core's own total disturbance; "reconstructed": an older log without it (reports say so)
     dist_source = certificate_mod.total_disturbance_source(flight)
     result.metrics["total_disturbance_source"] = dist_source
-    run_info = {"tlog": str(tlog_path), "mission_start_s": start_s, "metrics_source": metrics_source,
+    run_info = {log_format: str(tlog_path), "mission_start_s": start_s, "metrics_source": metrics_source,
                 **(info or {})}
     (out / "metrics.json").write_text(json.dumps(jsonable({**result.metrics, "run_info": run_info}), indent=2) + "\n")
     if plots:
