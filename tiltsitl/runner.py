@@ -156,8 +156,8 @@ def _simulate(args) -> int:
 
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
-        "simulate", help="run mission files headless and write flight.tlog, metrics.json and figures",
-        description="Run one or more mission files headless. Each run writes flight.tlog, metrics.json "
+        "simulate", help="run mission files headless and write flight.tlog, flight.ulg, metrics.json and figures",
+        description="Run one or more mission files headless. Each run writes flight.tlog, flight.ulg (ULog), metrics.json "
                     "and PNG figures; several runs go to DIR/<run>/ with overlay figures in DIR.")
     p.add_argument("mission", nargs="+", metavar="MISSION",
                    help="mission file(s) (TOML) or shipped missions by name, e.g. case_c or mission/case_c.toml")

@@ -39,6 +39,7 @@ from tiltsitl.sitl.protocol.autopilot import Autopilot
 from tiltsitl.sitl.protocol.channel import Channel
 from tiltsitl.sitl.protocol.params import ParamStore, stability_check
 from tiltsitl.telemetry import messages as telemetry
+from tiltsitl.sitl.ulog_recorder import UlogRecorder
 from tiltsitl.telemetry.tlog import TlogError, TlogWriter
 
 # PX4 SITL's: telemetry to a GCS (QGroundControl) and to the offboard API (MAVSDK), and a listening port
@@ -63,6 +64,7 @@ class ServeConfig:
     airframe_path: str | None = None
     params: dict[str, float] = field(default_factory=dict)
     log_path: str | None = None
+    ulog_path: str | None = None    # the vehicle's ULog (sitl/ulog_recorder.py)
     signing_key_path: str | None = None
     batch_datagrams: bool = False   # several packets to a UDP datagram (default: one, as PX4)
 
@@ -101,6 +103,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--log", metavar="FILE.tlog",
                    help="write everything the vehicle sends to a .tlog (flushed twice a second; if it cannot be "
                         "written the vehicle flies on without it and says so)")
+    p.add_argument("--ulog", metavar="FILE.ulg", help="write the vehicle's ULog (PX4's topics, for Flight Review, "
+                   "PlotJuggler, pyulog; with --count one per vehicle, FILE-<system id>.ulg)")
     p.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing: the key file's passphrase (`tiltsitl signing-key FILE` makes one); "
                         "sign everything, drop what is not correctly signed")
@@ -128,7 +132,7 @@ def configure(args: argparse.Namespace) -> ServeConfig:
     if args.sysid is not None:
         params["MAV_SYS_ID"] = args.sysid
     urls = [parse_url(u) for u in (args.endpoint or DEFAULT_ENDPOINTS)]
-    return ServeConfig(urls, args.speed, args.airframe, validated(params), args.log,
+    return ServeConfig(urls, args.speed, args.airframe, validated(params), args.log, getattr(args, "ulog", None),
                        getattr(args, "signing_key", None), getattr(args, "batch_datagrams", False))
 
 
@@ -192,7 +196,8 @@ def run(args: argparse.Namespace) -> int:
         except TlogError as e:  # the simulation is worth more than its log: fly on, and say so
             log_error = str(e)
             print(f"tiltsitl serve: error: {log_error}; flying without a log", file=sys.stderr)
-    shell = Shell(fleet, store, endpoints, tlog, cfg.speed, signing=signing, log_error=log_error)
+    shell = Shell(fleet, store, endpoints, tlog, cfg.speed, signing=signing, log_error=log_error,
+                  ulog=UlogRecorder(cfg.ulog_path, store, fleet) if cfg.ulog_path else None)
     shell.print_banner(af.name, cfg.log_path if tlog else None)
     run_until_signal(shell)
     return EXIT_OK
@@ -209,7 +214,8 @@ class Shell:
     """Sockets, clock and log around one Autopilot; ``run()`` until ``request_stop``."""
 
     def __init__(self, fleet: core.Fleet, store: ParamStore, endpoints: list[Endpoint], tlog: TlogWriter | None,
-                 speed: float, *, signing: Signing | None = None, log_error: str | None = None):
+                 speed: float, *, signing: Signing | None = None, log_error: str | None = None,
+                 ulog: UlogRecorder | None = None):
         self.fleet = fleet
         self.endpoints = endpoints
         self.tlog = tlog
@@ -218,7 +224,8 @@ class Shell:
         sysid = int(store.get("MAV_SYS_ID"))
         self.channels = [Channel(str(ep.url), streams.link_rates_hz(speed), sysid) for ep in endpoints]
         self.log_channel = Channel("log", streams.DEFAULT_RATE_HZ, sysid) if tlog is not None else None
-        every = self.channels + ([self.log_channel] if self.log_channel else [])
+        self.ulog = ulog
+        every = self.channels + ([self.log_channel] if self.log_channel else []) + ([ulog] if ulog else [])
         self.autopilot = Autopilot(fleet, store, every, start_unix_s=self.start_unix_s, console=self.console)
         # signing: every network link (the .tlog is not a link, and stays unsigned)
         self.signing = signing
@@ -296,6 +303,8 @@ class Shell:
         if t_out + TIME_EPS_S >= min(self._next_logic_s, self.autopilot.next_due_s()):
             self.autopilot.after_step()
             self._next_logic_s = self.autopilot.next_logic_s(t_out)
+        if self.ulog is not None:
+            self.ulog.sample(self.autopilot)
         self._send()
 
     def _receive(self, timeout_s: float) -> None:
@@ -377,6 +386,8 @@ class Shell:
         self.autopilot.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"Logging stopped: {error}; flying on without a log")
 
     def close(self) -> None:
+        if self.ulog is not None:
+            self.ulog.close()
         close_links(self.endpoints, self.tlog)
 
     def summary(self) -> str:

@@ -436,8 +436,12 @@ class UlogWriter:
             raise UlogError(f"ULog {self.path} is closed")
         self._pending += data
 
+    def due(self) -> bool:
+        """The last flush is ``flush_interval_s`` old."""
+        return time.monotonic() - self._last_flush >= self.flush_interval_s
+
     def flush_if_due(self) -> None:
-        if time.monotonic() - self._last_flush >= self.flush_interval_s:
+        if self.due():
             self.flush()
 
     def flush(self) -> None:
