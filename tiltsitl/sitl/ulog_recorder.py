@@ -60,7 +60,7 @@ class UlogRecorder(Channel):
                                                round(fleet.t * 1e6)))
             self.writer.flush()
         except ulog.UlogError as e:
-            self._fail(str(e))
+            self._fail(e)
 
     # --- what every link is told -------------------------------------------------------------------------
 
@@ -85,6 +85,9 @@ class UlogRecorder(Channel):
     def sample(self, autopilot) -> None:
         """Keep the OUT row of ``autopilot``'s vehicle if the log's rate is due; flush when due."""
         if self.failed is not None:
+            if self._autopilot is None:   # it failed before the vehicle could say so: now it can
+                self._autopilot = autopilot
+                self._tell()
             return
         self._autopilot = autopilot
         out = autopilot.fleet.out[0]
@@ -103,7 +106,7 @@ class UlogRecorder(Channel):
                 self.writer.write(ulog.sync())
                 self.writer.flush()
         except ulog.UlogError as e:
-            self._fail(str(e))
+            self._fail(e)
 
     def _state(self, autopilot) -> np.ndarray:
         v = autopilot.vehicle
@@ -124,9 +127,10 @@ class UlogRecorder(Channel):
                                                   self._next_due_s))
             self._n = 0
 
-    def _fail(self, error: str) -> None:
-        """Stop logging, fly on, say so once (console and STATUSTEXT)."""
-        self.failed = error
+    def _fail(self, e: ulog.UlogError) -> None:
+        """Stop logging, fly on, say so once (console and STATUSTEXT: the cause in the 50 characters of one)."""
+        error = self.failed = str(e)
+        self._reason = getattr(e.__cause__, "strerror", None) or error   # the system's words: "No space left on device"
         if self.writer is not None:
             try:
                 self.writer.close()   # what is pending is dropped with the failed flush; the file is whole
@@ -134,7 +138,10 @@ class UlogRecorder(Channel):
                 pass
         print(f"tiltsitl serve: error: {error}; flying on without the ULog", file=sys.stderr, flush=True)
         if self._autopilot is not None:
-            self._autopilot.statustext(mavlink.MAV_SEVERITY_CRITICAL, "ULog stopped: " + error[:120])
+            self._tell()
+
+    def _tell(self) -> None:
+        self._autopilot.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"ULog stopped: {self._reason}")
 
     def close(self) -> None:
         if self.failed is not None or self.writer is None:
@@ -143,4 +150,4 @@ class UlogRecorder(Channel):
             self._encode()
             self.writer.close()
         except ulog.UlogError as e:
-            self._fail(str(e))
+            self._fail(e)

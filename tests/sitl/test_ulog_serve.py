@@ -1,0 +1,81 @@
+"""``tiltsitl serve --ulog FILE.ulg`` (tiltsitl/sitl/ulog_recorder.py) over real UDP: the vehicle's ULog as
+pyulog reads it after a takeoff (the topics at their rates, the arming in vehicle_status, the STATUSTEXTs as
+logged strings with their severity, a parameter set over MAVLink as a change in its own type), and a
+ULog that cannot be written stops the log, not the flight."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+from pyulog import ULog
+
+from tests.sitl_support import Gcs, Server, free_udp_port
+from tiltsitl.mavlink import wire
+from tiltsitl.sitl.ulog_recorder import path_for
+from tiltsitl.telemetry import ulog
+
+ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
+
+
+@pytest.fixture
+def gcs():
+    g = Gcs(free_udp_port())
+    yield g
+    g.close()
+
+
+def fly(gcs, *extra):
+    gcs.connect()
+    gcs.mav.send(wire.param_set(1, 1, "MPC_LAND_SPEED", 0.8))              # a float parameter
+    gcs.wait("PARAM_VALUE", lambda m: m.param_id == "MPC_LAND_SPEED")
+    gcs.mav.send(wire.param_set(1, 1, "NAV_DLL_ACT", 1))                   # an INT32 one
+    gcs.wait("PARAM_VALUE", lambda m: m.param_id == "NAV_DLL_ACT")
+    assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == ACCEPTED
+    assert gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF).result == ACCEPTED
+    gcs.wait("STATUSTEXT", lambda m: "Takeoff complete" in m.text, timeout_s=15)
+
+
+def test_the_vehicles_ulog_holds_its_flight_its_texts_and_its_parameter_changes(tmp_path, gcs):
+    path = tmp_path / "flight.ulg"
+    with Server("--endpoint", f"udpout:127.0.0.1:{gcs.port}", "--speed", "10", "--ulog", str(path),
+                "--param", "MIS_TAKEOFF_ALT=1") as srv:
+        fly(gcs)
+        assert srv.stop() == 0
+    assert ulog.scan(path).problems == []
+    log = ULog(str(path))
+    assert not log.file_corruption
+    names = {d.name for d in log.data_list}
+    assert {"vehicle_local_position", "vehicle_attitude_setpoint", "actuator_motors", "vehicle_status",
+            "battery_status", "tiltsitl_eso_estimate"} <= names                   # the battery exists in serve
+    assert "sensor_combined" not in names                                          # the sensor model is off
+    local = log.get_dataset("vehicle_local_position_groundtruth").data
+    dt_us = np.diff(local["timestamp"])
+    assert dt_us.min() > 0 and np.median(dt_us) == pytest.approx(1e6 / ulog.LOG_RATE_HZ, abs=1)
+    assert local["z"].min() < -0.8                                                 # it climbed to about 1 m
+    arming = log.get_dataset("vehicle_status").list_value_changes("arming_state")
+    assert [v for _, v in arming][:2] == [ulog.ARMING_STATE_DISARMED, ulog.ARMING_STATE_ARMED]
+    texts = {m.message: m.log_level_str() for m in log.logged_messages}
+    takeoff = [t for t in texts if "Takeoff complete" in t]
+    assert takeoff and texts[takeoff[0]] in ("INFO", "NOTICE")
+    changed = {name: value for _, name, value in log.changed_parameters}
+    assert changed["MPC_LAND_SPEED"] == pytest.approx(0.8) and isinstance(changed["MPC_LAND_SPEED"], float)
+    assert changed["NAV_DLL_ACT"] == 1 and isinstance(changed["NAV_DLL_ACT"], int)
+    assert log.initial_parameters["MIS_TAKEOFF_ALT"] == pytest.approx(1.0)
+    assert log.get_dataset("battery_status").data["voltage_v"].min() > 0
+
+
+def test_a_ulog_that_cannot_be_written_stops_the_log_not_the_flight(gcs):
+    with Server("--endpoint", f"udpout:127.0.0.1:{gcs.port}", "--speed", "10", "--ulog", "/dev/full") as srv:
+        gcs.connect()
+        told = gcs.wait("STATUSTEXT", lambda m: m.text.startswith("ULog stopped"), timeout_s=10)
+        assert "No space left" in told.text
+        first = gcs.wait("SYSTEM_TIME").time_boot_ms
+        gcs.wait("SYSTEM_TIME", lambda m: m.time_boot_ms > first + 1000, timeout_s=10)   # it flies on
+        assert srv.stop() == 0
+    assert srv.console().count("flying on without the ULog") == 1 and "cannot write ULog /dev/full" in srv.console()
+
+
+def test_a_swarm_writes_one_file_per_vehicle_named_by_its_system_id(tmp_path):
+    assert path_for(tmp_path / "f.ulg", 3, 1) == tmp_path / "f.ulg"
+    assert path_for(tmp_path / "f.ulg", 3, 4) == tmp_path / "f-3.ulg"
