@@ -12,6 +12,8 @@ from pyulog import ULog
 
 from tests.sitl_support import Gcs, Server, free_udp_port
 from tiltsitl.mavlink import wire
+from tiltsitl.sitl import swarm
+from tiltsitl.sitl.swarm import free_port_offset
 from tiltsitl.sitl.ulog_recorder import path_for
 from tiltsitl.telemetry import ulog
 
@@ -79,3 +81,21 @@ def test_a_ulog_that_cannot_be_written_stops_the_log_not_the_flight(gcs):
 def test_a_swarm_writes_one_file_per_vehicle_named_by_its_system_id(tmp_path):
     assert path_for(tmp_path / "f.ulg", 3, 1) == tmp_path / "f.ulg"
     assert path_for(tmp_path / "f.ulg", 3, 4) == tmp_path / "f-3.ulg"
+    off = free_port_offset(2)
+    watch = Gcs(swarm.GCS_PORT + off)   # the swarm's ground-station port: judge by the vehicles' clock
+    try:
+        with Server("--count", "2", "--port-offset", str(off), "--speed", "10", "--spawn", "grid:5",
+                    "--ulog", str(tmp_path / "swarm.ulg")) as srv:
+            watch.wait("SYSTEM_TIME", lambda m: m.time_boot_ms > 1500, timeout_s=20)
+            assert srv.stop() == 0
+    finally:
+        watch.close()
+    logs = {k: ULog(str(tmp_path / f"swarm-{k}.ulg")) for k in (1, 2)}
+    for k, log in logs.items():
+        assert set(log.get_dataset("vehicle_status").data["system_id"]) == {k}
+        assert log.initial_parameters["MAV_SYS_ID"] == k
+        assert len(log.get_dataset("vehicle_local_position").data["timestamp"]) > 10
+    # each in its own local frame, about its own home: the homes differ by the spawn spacing
+    lat = [log.get_dataset("vehicle_local_position").data["ref_lat"][0] for log in logs.values()]
+    lon = [log.get_dataset("vehicle_local_position").data["ref_lon"][0] for log in logs.values()]
+    assert (lat[0], lon[0]) != (lat[1], lon[1])

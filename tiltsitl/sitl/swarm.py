@@ -50,6 +50,7 @@ from tiltsitl.sitl.protocol.params import ParamStore
 from tiltsitl.sitl.protocol.replies import BATCHED_STREAMS
 from tiltsitl.telemetry import batch_encoder, tlog
 from tiltsitl.telemetry import messages as telemetry
+from tiltsitl.sitl.ulog_recorder import UlogRecorder, path_for
 from tiltsitl.telemetry.tlog import TlogError, TlogWriter
 
 MAX_COUNT = 254                  # MAVLink system ids 1..254 (255 is the ground station's)
@@ -82,6 +83,7 @@ class SwarmConfig:
     signing_key_path: str | None = None
     origin: telemetry.Home = telemetry.Home()    # the shared frame's origin (spawn points are about it)
     log_path: str | None = None                   # one .tlog of every vehicle (read_tlog(path, system_id))
+    ulog_path: str | None = None                  # a ULog per vehicle (ulog_recorder.path_for)
     batch_datagrams: bool = False                 # several packets to a UDP datagram (default: one, as PX4)
 
 
@@ -209,7 +211,7 @@ def configure(args: argparse.Namespace, home_params: dict[str, float]) -> SwarmC
              "SIM_HOME_ALT": home0.alt_m, **own[i]}
         params.append(validated(p))
     return SwarmConfig(n, spawn, params, args.speed, offset, args.airframe, args.signing_key, home0, args.log,
-                       getattr(args, "batch_datagrams", False))
+                       getattr(args, "ulog", None), getattr(args, "batch_datagrams", False))
 
 
 def _default(name: str) -> float:
@@ -253,6 +255,7 @@ class Swarm:
         self.links: list[list[Link]] = []           # per vehicle: offboard, listening
         self.gcs_channels: list[Channel] = []
         self.log_channels: list[Channel] = []
+        self.ulogs: list[UlogRecorder] = []       # per vehicle, with --ulog
         self.tlog, self.log_error = None, None
         if cfg.log_path:
             try:
@@ -272,7 +275,10 @@ class Swarm:
                 log = [Channel(f"log {sysid}", streams.DEFAULT_RATE_HZ, sysid)] if self.tlog is not None else []
                 self.log_channels += log
                 store = ParamStore(fleet.row[i], cfg.params[i])
-                ap = Autopilot(VehicleView(fleet, i), store, [link.channel for link in own] + [gcs] + log,
+                rec = [UlogRecorder(path_for(cfg.ulog_path, sysid, cfg.count), store, VehicleView(fleet, i))
+                       ] if cfg.ulog_path else []
+                self.ulogs += rec
+                ap = Autopilot(VehicleView(fleet, i), store, [link.channel for link in own] + [gcs] + log + rec,
                                start_unix_s=self.start_unix_s, console=self._console_of(sysid))
                 ap.defer_rows = True        # all vehicles' rows are framed together (_flush_rows)
                 ap.vehicle.failsafes.link_time_scale = max(1.0, cfg.speed)  # GCS heartbeats come once a wall second
@@ -385,6 +391,8 @@ class Swarm:
             self._setpoints[i] = self.autopilots[i].vehicle.setpoint_row(t)
         self._dirty[:] = False
         self.fleet.advance_each(n / rate, self._setpoints)
+        for ap, rec in zip(self.autopilots, self.ulogs):
+            rec.sample(ap)
         t_out = self.fleet.t - 1.0 / rate   # the time of the OUT rows: the last step's start
         due = self._next_logic <= t_out + TIME_EPS_S
         world_due = t_out + TIME_EPS_S >= self._next_world
@@ -592,6 +600,8 @@ class Swarm:
             ap.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"Logging stopped: {error}; flying on without a log")
 
     def close(self) -> None:
+        for rec in self.ulogs:
+            rec.close()
         self._poll.close()
         close_links(self.endpoints, self.tlog)
 

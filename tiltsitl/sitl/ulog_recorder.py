@@ -11,6 +11,7 @@ say so once, and the file keeps every message written before.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -123,7 +124,8 @@ class UlogRecorder(Channel):
 
     def _encode(self) -> None:
         if self._n:
-            self.writer.write(ulog.encode_samples(self.topics, self._rows[:self._n], self._status[:self._n], self.ctx,
+            ctx = dataclasses.replace(self.ctx, home=self._autopilot.home)   # the home of now (SIM_HOME_*)
+            self.writer.write(ulog.encode_samples(self.topics, self._rows[:self._n], self._status[:self._n], ctx,
                                                   self._next_due_s))
             self._n = 0
 

@@ -494,7 +494,8 @@ def write_headless(path: str | Path, log_rows: np.ndarray, airframe, params: dic
     if rows.ndim != 2 or rows.shape[1] != OUT.size:
         raise ValueError(f"log rows must be (R, {OUT.size}), got shape {rows.shape}")
     values = {p.name: p.default for p in PARAMS} | dict(params)
-    ctx = Context.of(airframe, sensors=bool(values.get("SIM_SENS_PRESET", 0)) if sensors is None else sensors)
+    home = telemetry.Home(values["SIM_HOME_LAT"], values["SIM_HOME_LON"], values["SIM_HOME_ALT"])
+    ctx = Context.of(airframe, sensors=bool(values.get("SIM_SENS_PRESET", 0)) if sensors is None else sensors, home=home)
     topics = topics_of(ctx)
     data = definitions(topics, default_infos(ctx, airframe.name, start_unix_s), values)
     data += encode_samples(topics, rows, headless_status(len(rows), on_ground=rows[:, OUT.on_ground]), ctx)
