@@ -3,6 +3,10 @@
 Three stages, each in real-time factors (simulated seconds per wall second):
 - simulate only (``runner.simulate_run``: reference table, fleet, the core's 50 Hz log);
 - simulate + write flight.tlog (``tlog.write_headless``: every message of the headless telemetry);
+- simulate + write flight.tlog + flight.ulg (``ulog.write_headless``), side by side with the one before;
+- what writing flight.ulg costs as a share of the whole run without it (``tiltsitl simulate --no-plots``
+  with the .tlog only: the execute stage less the ULog's time of the same repetition; target at most
+  15 %), and as a share of simulate + write the .tlog (no target: the stricter view);
 - the whole run as ``tiltsitl simulate --no-plots`` does it (``runner.execute``: also reading the
   .tlog back and writing metrics.json).
 """
@@ -16,15 +20,16 @@ import tempfile
 import time
 from pathlib import Path
 
-from bench.report import AT_LEAST, Measurement
+from bench.report import AT_LEAST, AT_MOST, Measurement
 from tiltsitl import runner
 from tiltsitl.base import airframe
 from tiltsitl.base.layout import OUT
 from tiltsitl.reference import mission
-from tiltsitl.telemetry import tlog
+from tiltsitl.telemetry import tlog, ulog
 
 MISSION = Path(__file__).resolve().parent.parent / "mission" / "case_c.toml"
 RUN = "eso"
+ULOG_SHARE_MAX_PCT = 15.0   # issue 23: writing the ULog costs at most 15 % of a headless run's time
 QUICK_DURATION_S = 2.0
 
 
@@ -39,16 +44,19 @@ def _case(quick: bool):
 
 
 def _stages(m, run, af, out_dir: Path) -> dict:
-    """Wall seconds of (simulate, simulate + write the tlog, the whole execute) of one repetition, and
-    the simulated time the core's log covers (its last row's time, counted by the core)."""
+    """Wall seconds of (simulate, simulate + write the tlog, the whole execute, simulate + tlog + ulog) of one
+    repetition, and the simulated time the core's log covers (its last row's time, counted by the core)."""
     t0 = time.perf_counter()
     rows, _, _ = runner.simulate_run(run, af)
     t1 = time.perf_counter()
     tlog.write_headless(out_dir / "flight.tlog", rows, motor_max_rad_s=af.motor_max_rad_s)
     t2 = time.perf_counter()
+    ulog.write_headless(out_dir / "flight.ulg", rows, af, run.params)
+    t_ulog = time.perf_counter() - t2
+    t3 = time.perf_counter()
     runner.execute(m, out_dir / "execute", plots=False, progress=io.StringIO())
-    return {"wall_s": [t1 - t0, t2 - t0, time.perf_counter() - t2], "logged_s": float(rows[-1, OUT.time_s]),
-            "rows": len(rows)}
+    return {"wall_s": [t1 - t0, t2 - t0, time.perf_counter() - t3, t2 - t0 + t_ulog], "ulog_s": t_ulog,
+            "logged_s": float(rows[-1, OUT.time_s]), "rows": len(rows)}
 
 
 def headless(reps: int, quick: bool) -> list[Measurement]:
@@ -60,12 +68,22 @@ def headless(reps: int, quick: bool) -> list[Measurement]:
     what = f"case c '{RUN}', {run.duration_s:g} s simulated at 1 kHz"
     figures = (("runner_rtf_no_log", "headless runner: simulate only, real-time factor", what),
                ("runner_rtf_with_tlog", "headless runner: simulate + write flight.tlog", what),
-               ("runner_rtf_execute", "headless runner: whole run (tlog, read back, metrics)",
-                what + ", as `tiltsitl simulate --no-plots`"))
+               ("runner_rtf_execute", "headless runner: whole run (tlog, ulog, read back, metrics)",
+                what + ", as `tiltsitl simulate --no-plots`"),
+               ("runner_rtf_with_tlog_ulog", "headless runner: simulate + write flight.tlog + flight.ulg", what))
     out = []
     for i, (key, label, note) in enumerate(figures):
         rtf = [run.duration_s / t["wall_s"][i] for t in trials]
         stage = [{"sim_s": run.duration_s, "wall_s": t["wall_s"][i], "logged_s": t["logged_s"], "rows": t["rows"]}
                  for t in trials]
         out.append(Measurement(key, label, statistics.median(rtf), "x", rtf, None, AT_LEAST, note, stage))
+    share = [100.0 * t["ulog_s"] / (t["wall_s"][2] - t["ulog_s"]) for t in trials]   # the same repetition's
+    out.append(Measurement("runner_ulog_share_pct", "headless runner: writing flight.ulg, share of a run with the .tlog only",
+                           statistics.median(share), "%", share, ULOG_SHARE_MAX_PCT, AT_MOST,
+                           what + ", the whole run as `tiltsitl simulate --no-plots`",
+                           [{"ulog_s": t["ulog_s"], "run_without_ulog_s": t["wall_s"][2] - t["ulog_s"]} for t in trials]))
+    strict = [100.0 * t["ulog_s"] / t["wall_s"][1] for t in trials]
+    out.append(Measurement("runner_ulog_share_of_sim_tlog_pct", "headless runner: writing flight.ulg, share of "
+                           "simulate + write flight.tlog", statistics.median(strict), "%", strict, None, AT_MOST, what,
+                           [{"ulog_s": t["ulog_s"], "sim_and_tlog_s": t["wall_s"][1]} for t in trials]))
     return out

@@ -21,6 +21,7 @@ type) and its payload, little-endian and packed.
 from __future__ import annotations
 
 import errno
+import functools
 import importlib.metadata
 import os
 import struct
@@ -32,11 +33,10 @@ from pathlib import Path
 import numpy as np
 
 from tiltsitl.base.layout import OUT, layout
-from tiltsitl.base.math3d import euler_from_quat
 from tiltsitl.base.params import BY_NAME, PARAMS
 from tiltsitl.mavlink import modes
 from tiltsitl.telemetry import messages as telemetry
-from tiltsitl.telemetry.tlog import cut_rows, due_rows
+from tiltsitl.telemetry.tlog import due_rows
 
 MAGIC = b"ULog\x01\x12\x35"     # the header's first 7 bytes (dev guide: File Header)
 FILE_VERSION = 1
@@ -118,7 +118,7 @@ class Topic:
     multi_id: int = 0
     available: Callable[[Context], bool] = lambda ctx: True
 
-    @property
+    @functools.cached_property
     def dtype(self) -> np.dtype:
         return np.dtype([(n, NUMPY_TYPE[t], (k,)) if k else (n, NUMPY_TYPE[t]) for t, n, k in self.fields])
 
@@ -133,6 +133,12 @@ def _c(rows: np.ndarray, name: str) -> np.ndarray:
 
 def _s(status: np.ndarray, name: str) -> np.ndarray:
     return status[:, STATUS[name]][:, 0]
+
+
+def _yaw(quat: np.ndarray) -> np.ndarray:
+    """The ZYX Euler yaw of quaternions (scalar first), rad: PX4's heading (matrix/Euler.hpp)."""
+    w, x, y, z = quat.T
+    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 def _padded(values: np.ndarray, width: int) -> np.ndarray:
@@ -150,7 +156,7 @@ def _local_position(pos: str, vel: str, quat: str):
         true = np.ones(len(rows), dtype=bool)
         return {"xy_valid": true, "z_valid": true, "v_xy_valid": true, "v_z_valid": true,
                 "x": p[:, 0], "y": p[:, 1], "z": p[:, 2], "vx": v[:, 0], "vy": v[:, 1], "vz": v[:, 2],
-                "ax": a[:, 0], "ay": a[:, 1], "az": a[:, 2], "heading": euler_from_quat(_c(rows, quat))[:, 2],
+                "ax": a[:, 0], "ay": a[:, 1], "az": a[:, 2], "heading": _yaw(_c(rows, quat)),
                 "xy_global": true, "z_global": true,
                 "ref_lat": np.full(len(rows), ctx.home.lat_deg), "ref_lon": np.full(len(rows), ctx.home.lon_deg),
                 "ref_alt": np.full(len(rows), ctx.home.alt_m)}
@@ -213,7 +219,7 @@ TOPICS: tuple[Topic, ...] = (
           (_T, (_F, "x", 0), (_F, "y", 0), (_F, "z", 0), (_F, "yaw", 0), (_F, "yawspeed", 0),
            (_F, "vx", 0), (_F, "vy", 0), (_F, "vz", 0), (_F, "acceleration", 3), (_F, "jerk", 3), (_F, "thrust", 3)),
           lambda r, s, c: {**dict(zip("xyz", _c(r, "sp_pos_ned_m").T)), **dict(zip(("vx", "vy", "vz"), _c(r, "sp_vel_ned_m_s").T)),
-                           "yaw": euler_from_quat(_c(r, "sp_quat"))[:, 2], "yawspeed": np.full(len(r), np.nan),
+                           "yaw": _yaw(_c(r, "sp_quat")), "yawspeed": np.full(len(r), np.nan),
                            "acceleration": np.full((len(r), 3), np.nan), "jerk": np.full((len(r), 3), np.nan),
                            "thrust": _c(r, "cmd_force_ned_n") / c.max_thrust_n}),
     Topic("actuator_motors", (_T, _TS, ("uint16_t", "reversible_flags", 0), (_F, "control", MOTOR_CONTROLS)),
@@ -316,6 +322,12 @@ def parameter_default(name: str, value: float) -> bytes:
     return message("Q", bytes([DEFAULT_TYPE_SYSTEM]) + _param_payload(name, value))
 
 
+@functools.cache
+def _defaults() -> dict[str, bytes]:
+    """The 'Q' message of every registry parameter (its default), made once."""
+    return {p.name: parameter_default(p.name, p.default) for p in PARAMS}
+
+
 def add_logged(msg_id: int, topic: Topic) -> bytes:
     return message("A", struct.pack("<BH", topic.multi_id, msg_id) + topic.name.encode())
 
@@ -336,11 +348,12 @@ def definitions(topics: list[Topic], infos: dict, params: dict[str, float], star
     parts = [header(start_time_us), flag_bits(), *(message("F", f.encode()) for f in formats),
              *(info(k, v) for k, v in infos.items()),
              *(parameter(n, v) for n, v in params.items()),
-             *(parameter_default(p.name, p.default) for p in PARAMS if p.name in params),
+             *(_defaults()[n] for n in params if n in BY_NAME),
              *(add_logged(i, t) for i, t in enumerate(topics))]
     return b"".join(parts)
 
 
+@functools.cache
 def _version() -> str:
     try:
         return importlib.metadata.version("tiltsitl")
@@ -357,46 +370,60 @@ def default_infos(ctx: Context, airframe_name: str, start_unix_s: float | None =
 
 # --- logged data, many rows at once -------------------------------------------------------------------------
 
+def _due(t: np.ndarray, topic: Topic, k: int, next_due_s: list[float] | None) -> np.ndarray:
+    """The rows at which ``topic`` (the k-th) is logged; moves its ``next_due_s`` on past them."""
+    idx = due_rows(t, topic.rate_hz)
+    if next_due_s is not None and len(idx):
+        idx = idx[t[idx] + 1e-9 >= next_due_s[k]]
+        if len(idx):
+            next_due_s[k] = (np.floor(t[idx[-1]] * topic.rate_hz + 1e-6) + 1.0) / topic.rate_hz
+    return idx
+
+
+@functools.lru_cache(maxsize=64)
+def _message_dtype(topics: tuple[tuple[int, Topic], ...]) -> np.dtype:
+    """The messages of several topics one after the other, as one packed record: per topic its header
+    (uint16 size, uint8 'D'), its msg_id, its fields (named ``k:field``)."""
+    fields = []
+    for k, topic in topics:
+        fields += [(f"{k}:size", "<u2"), (f"{k}:type", "u1"), (f"{k}:msg_id", "<u2")]
+        fields += [(f"{k}:{name}", *spec) for name, *spec in topic.dtype.descr]
+    return np.dtype(fields)
+
+
 def encode_samples(topics: list[Topic], rows: np.ndarray, status: np.ndarray, ctx: Context,
                    next_due_s: list[float] | None = None) -> bytes:
-    """The 'D' messages of every topic at its rate over ``rows`` (R, OUT.size) with ``status`` (R, STATUS.size),
-    in time order (by row, then topic). ``next_due_s`` (per topic, updated): the first time each topic is
-    due at (a recorder that encodes batch after batch keeps each topic's cadence across batches)."""
+    """The 'D' messages of every topic at its rate over ``rows`` (R, OUT.size) with ``status`` (R, STATUS.size)
+    (the k-th topic is msg_id k). ``next_due_s`` (per topic, updated): the first time each topic is due
+    at (a recorder that encodes batch after batch keeps each topic's cadence across batches).
+
+    The topics logged at the same rows form a group; a group is one numpy record per row holding the
+    messages of all its topics side by side, filled field by field for all rows at once, and its bytes
+    are those records one after the other. Each topic's messages are thus in time order (the ULog
+    format asks it per subscription), the groups one after the other within the batch."""
     t = rows[:, OUT.time_s]
     stamps = np.round(t * 1e6).astype(np.uint64)
-    mats, order, widths = [], [], []
+    groups: dict[bytes, tuple[np.ndarray, list]] = {}
     for k, topic in enumerate(topics):
-        idx = due_rows(t, topic.rate_hz)
-        if next_due_s is not None and len(idx):
-            idx = idx[t[idx] + 1e-9 >= next_due_s[k]]
-            if len(idx):
-                next_due_s[k] = (np.floor(t[idx[-1]] * topic.rate_hz + 1e-6) + 1.0) / topic.rate_hz
-        if not len(idx):
-            continue
-        arr = np.zeros(len(idx), dtype=topic.dtype)
-        arr["timestamp"] = stamps[idx]
-        if "timestamp_sample" in arr.dtype.names:
-            arr["timestamp_sample"] = stamps[idx]
-        for name, value in topic.values(rows[idx], status[idx], ctx).items():
-            arr[name] = value
-        size = 2 + arr.dtype.itemsize      # msg_id + the fields
-        m = np.empty((len(idx), MSG_HEADER_BYTES + size), dtype=np.uint8)
-        m[:, :MSG_HEADER_BYTES] = np.frombuffer(struct.pack("<HB", size, TYPE["D"]), dtype=np.uint8)
-        m[:, 3:5] = np.frombuffer(struct.pack("<H", k), dtype=np.uint8)
-        m[:, 5:] = arr.view(np.uint8).reshape(len(idx), arr.dtype.itemsize)
-        mats.append(m)
-        order.append(idx.astype(np.int64) * len(topics) + k)
-        widths.append(np.full(len(idx), m.shape[1]))
-    if not mats:
-        return b""
-    width = max(m.shape[1] for m in mats)
-    frames = np.zeros((sum(len(m) for m in mats), width), dtype=np.uint8)
-    start = 0
-    for m in mats:
-        frames[start:start + len(m), :m.shape[1]] = m
-        start += len(m)
-    send = np.argsort(np.concatenate(order), kind="stable")
-    return cut_rows(frames[send], np.concatenate(widths)[send])
+        idx = _due(t, topic, k, next_due_s)
+        if len(idx):
+            groups.setdefault(idx.tobytes(), (idx, []))[1].append((k, topic))
+    out = []
+    for idx, members in groups.values():
+        every = len(idx) == len(rows)   # at every row: no gathering
+        r, st, ts = (rows, status, stamps) if every else (rows[idx], status[idx], stamps[idx])
+        rec = np.zeros(len(idx), dtype=_message_dtype(tuple(members)))
+        for k, topic in members:
+            rec[f"{k}:size"] = 2 + topic.dtype.itemsize
+            rec[f"{k}:type"] = TYPE["D"]
+            rec[f"{k}:msg_id"] = k
+            rec[f"{k}:timestamp"] = ts
+            if topic.fields[1][1] == "timestamp_sample":
+                rec[f"{k}:timestamp_sample"] = ts
+            for name, value in topic.values(r, st, ctx).items():
+                rec[f"{k}:{name}"] = value
+        out.append(rec.tobytes())
+    return b"".join(out)
 
 
 def headless_status(n: int, armed: bool = True, custom_mode: int = modes.OFFBOARD, on_ground=None) -> np.ndarray:
