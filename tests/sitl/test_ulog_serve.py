@@ -27,12 +27,14 @@ def gcs():
     g.close()
 
 
-def fly(gcs, *extra):
+def fly(gcs):
     gcs.connect()
     gcs.mav.send(wire.param_set(1, 1, "MPC_LAND_SPEED", 0.8))              # a float parameter
     gcs.wait("PARAM_VALUE", lambda m: m.param_id == "MPC_LAND_SPEED")
     gcs.mav.send(wire.param_set(1, 1, "NAV_DLL_ACT", 1))                   # an INT32 one
     gcs.wait("PARAM_VALUE", lambda m: m.param_id == "NAV_DLL_ACT")
+    gcs.mav.send(wire.param_set(1, 1, "MPC_LAND_SPEED", 1000.0))            # refused: a long STATUSTEXT, in chunks
+    gcs.wait("STATUSTEXT", lambda m: "MPC_LAND_SPEED" in m.text)
     assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == ACCEPTED
     assert gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF).result == ACCEPTED
     gcs.wait("STATUSTEXT", lambda m: "Takeoff complete" in m.text, timeout_s=15)
@@ -60,6 +62,8 @@ def test_the_vehicles_ulog_holds_its_flight_its_texts_and_its_parameter_changes(
     texts = {m.message: m.log_level_str() for m in log.logged_messages}
     takeoff = [t for t in texts if "Takeoff complete" in t]
     assert takeoff and texts[takeoff[0]] in ("INFO", "NOTICE")
+    refused = [t for t in gcs.texts if "MPC_LAND_SPEED" in t]
+    assert len(refused[0]) > 50 and texts[refused[0]] == "WARNING"                # the chunks joined again
     changed = {name: value for _, name, value in log.changed_parameters}
     assert changed["MPC_LAND_SPEED"] == pytest.approx(0.8) and isinstance(changed["MPC_LAND_SPEED"], float)
     assert changed["NAV_DLL_ACT"] == 1 and isinstance(changed["NAV_DLL_ACT"], int)

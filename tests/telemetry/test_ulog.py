@@ -20,6 +20,7 @@ from tiltsitl.base.layout import OUT
 from tiltsitl.base.math3d import euler_from_quat, rotation_matrix
 from tiltsitl.base.params import BY_NAME
 from tiltsitl.telemetry import tlog, ulog
+from tiltsitl.telemetry.messages import DEBUG_VECTS
 
 F32 = dict(rtol=1e-6, atol=1e-6)
 
@@ -68,7 +69,8 @@ def test_every_topic_reads_back_equal_to_the_tlog_within_float32(pair, log):
     act = np.array([m.actuator[:8] for m in msgs["ACTUATOR_OUTPUT_STATUS"]])
     np.testing.assert_allclose(vec(data(log, "actuator_outputs", 0), "output", 4), act[:, :4], **F32)
     np.testing.assert_allclose(vec(data(log, "actuator_outputs", 1), "output", 4), act[:, 4:], **F32)
-    for name, (topic, field) in flightlog._ULOG_VECTORS.items():
+    for name, column in DEBUG_VECTS.items():   # every named vector of the .tlog, in our own topics
+        topic, field = ulog.COLUMN_TOPIC[column]
         np.testing.assert_allclose(vec(data(log, topic), field, 3), [[m.x, m.y, m.z] for m in msgs[f"DEBUG_VECT:{name}"]],
                                    **F32, err_msg=name)
     target = msgs["POSITION_TARGET_LOCAL_NED"]

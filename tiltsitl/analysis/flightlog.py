@@ -245,18 +245,10 @@ def read_tlog(path: str | Path, system_id: int = 1,
 
 # --- reading a ULog (.ulg) ------------------------------------------------------------------------------
 
-# DEBUG_VECT name -> (our ULog topic, field) of the same vector (telemetry/ulog.py TOPICS)
-_ULOG_VECTORS = {"ESO_F": ("tiltsitl_eso_estimate", "force_ned_n"), "ESO_M": ("tiltsitl_eso_estimate", "moment_frd_nm"),
-                 "DIST_F": ("tiltsitl_true_disturbance", "force_ned_n"),
-                 "DIST_M": ("tiltsitl_true_disturbance", "moment_frd_nm"),
-                 "CMD_F": ("tiltsitl_wrench_setpoint", "force_ned_n"), "CMD_M": ("tiltsitl_wrench_setpoint", "moment_frd_nm"),
-                 "LOST_F": ("tiltsitl_lost_wrench", "force_frd_n"), "LOST_M": ("tiltsitl_lost_wrench", "moment_frd_nm"),
-                 "TDIST_F": ("tiltsitl_total_disturbance", "force_ned_n"),
-                 "TDIST_M": ("tiltsitl_total_disturbance", "moment_frd_nm")}
 _ULOG_READ = ("vehicle_local_position", "vehicle_local_position_groundtruth", "vehicle_attitude",
               "vehicle_attitude_groundtruth", "vehicle_angular_velocity", "vehicle_angular_velocity_groundtruth",
               "vehicle_local_position_setpoint", "vehicle_attitude_setpoint", "vehicle_rates_setpoint",
-              "actuator_outputs", "vehicle_status", *{topic for topic, _ in _ULOG_VECTORS.values()})
+              "actuator_outputs", "vehicle_status", *ulog.OWN_TOPICS)
 _MOTOR_OUTPUTS, _TILT_OUTPUTS = 0, 1   # the actuator_outputs instances (telemetry/ulog.py)
 
 
@@ -324,7 +316,7 @@ def read_ulog(path: str | Path, system_id: int | None = None) -> FlightData:
     hold = lambda s: _hold(s, base)  # noqa: E731
     pos_sp = hold(_ulog_series(u, "vehicle_local_position_setpoint", pos))
     outputs = [f"output[{i}]" for i in range(4)]
-    vectors = {_VECTOR_FIELDS[name]: hold(_ulog_series(u, topic, _xyz(field))) for name, (topic, field) in _ULOG_VECTORS.items()}
+    vectors = {column: hold(_ulog_series(u, topic, _xyz(field))) for column, (topic, field) in ulog.COLUMN_TOPIC.items()}
     part = lambda a, s: None if a is None else a[:, s]  # noqa: E731
     return FlightData(
         time_s=base / _US_PER_S, pos_ned_m=local.values[:, :3], vel_ned_m_s=local.values[:, 3:],

@@ -20,7 +20,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.base.layout import OUT
 from tiltsitl.base.params import PARAMS
-from tiltsitl.mavlink.wire import statustext_text
+from tiltsitl.mavlink.wire import STATUSTEXT_CHARS, statustext_text
 from tiltsitl.sitl.protocol.channel import Channel
 from tiltsitl.telemetry import ulog
 
@@ -53,6 +53,7 @@ class UlogRecorder(Channel):
         self._next_sample_s = 0.0
         self._params = {p.name: float(store.get(p.name)) for p in PARAMS}
         self._autopilot = None
+        self._open: tuple[int, int, list[str]] | None = None   # a long STATUSTEXT's chunks so far: id, severity, texts
         self.failed: str | None = None
         self.writer: ulog.UlogWriter | None = None
         try:
@@ -70,13 +71,31 @@ class UlogRecorder(Channel):
             return
         kind = msg.get_type()
         if kind == "STATUSTEXT":
-            self.writer.write(ulog.logged_string(msg.severity, self._now_us(), statustext_text(msg.text)))
+            self._statustext(msg)
         elif kind == "PARAM_VALUE":
             name = statustext_text(msg.param_id)
             if name in self._params and float(self.store.get(name)) != self._params[name]:
                 self._params[name] = float(self.store.get(name))
                 self._encode()   # the rows before it: the change carries the time of the last of them (pyulog)
                 self.writer.write(ulog.parameter(name, self._params[name]))
+
+    def _statustext(self, msg) -> None:
+        """One logged string per text: the chunks of a long one (MAVLink 2: one id, sent one after the
+        other) joined, the last being the one shorter than a STATUSTEXT (or the next text, or a flush)."""
+        text = statustext_text(msg.text)
+        if msg.id and self._open is not None and self._open[0] == msg.id:
+            self._open[2].append(text)
+        else:
+            self._close_text()
+            self._open = (msg.id, msg.severity, [text])
+        if not msg.id or len(text) < STATUSTEXT_CHARS:
+            self._close_text()
+
+    def _close_text(self) -> None:
+        if self._open is not None:
+            _, severity, parts = self._open
+            self._open = None
+            self.writer.write(ulog.logged_string(severity, self._now_us(), "".join(parts)))
 
     def _now_us(self) -> int:
         return round(self._autopilot.time_s * 1e6) if self._autopilot is not None else 0
@@ -123,6 +142,7 @@ class UlogRecorder(Channel):
         return s
 
     def _encode(self) -> None:
+        self._close_text()
         if self._n:
             ctx = dataclasses.replace(self.ctx, home=self._autopilot.home)   # the home of now (SIM_HOME_*)
             self.writer.write(ulog.encode_samples(self.topics, self._rows[:self._n], self._status[:self._n], ctx,

@@ -176,12 +176,7 @@ _LOCAL_POSITION_FIELDS = (
     (_F, "x", 0), (_F, "y", 0), (_F, "z", 0), (_F, "vx", 0), (_F, "vy", 0), (_F, "vz", 0),
     (_F, "ax", 0), (_F, "ay", 0), (_F, "az", 0), (_F, "heading", 0), ("bool", "xy_global", 0), ("bool", "z_global", 0),
     ("double", "ref_lat", 0), ("double", "ref_lon", 0), (_F, "ref_alt", 0))
-_WRENCH_NED = (_T, (_F, "force_ned_n", 3), (_F, "moment_frd_nm", 3))
 MOTOR_CONTROLS, SERVO_CONTROLS, OUTPUTS = 12, 8, 16   # PX4's array lengths (ActuatorMotors, ActuatorServos, ActuatorOutputs)
-
-
-def _ned_wrench(force: str, moment: str):
-    return lambda rows, status, ctx: {"force_ned_n": _c(rows, force), "moment_frd_nm": _c(rows, moment)}
 
 
 def _servo_control(rows, ctx):
@@ -196,6 +191,25 @@ def _sensor_combined(rows, status, ctx):
             "accelerometer_timestamp_relative": np.zeros(n),
             "accelerometer_m_s2": telemetry.row_specific_force_frd(rows, ctx.gravity_m_s2),
             "accelerometer_integral_dt": np.full(n, dt_us)}
+
+
+# this vehicle's own topics (tiltsitl_*, no clash with PX4's): field -> the OUT column it holds, each a 3-vector
+# (force in N, moment in N m; the frame in the name): the requested wrench (eqs. 17, 25), what the observers
+# estimate (eqs. 19, 27), the simulated true and total disturbances, what saturation lost
+OWN_TOPICS: dict[str, dict[str, str]] = {
+    "tiltsitl_wrench_setpoint": {"force_ned_n": "cmd_force_ned_n", "moment_frd_nm": "cmd_moment_frd_nm"},
+    "tiltsitl_eso_estimate": {"force_ned_n": "eso_force_ned_n", "moment_frd_nm": "eso_moment_frd_nm"},
+    "tiltsitl_true_disturbance": {"force_ned_n": "dist_force_ned_n", "moment_frd_nm": "dist_moment_frd_nm"},
+    "tiltsitl_total_disturbance": {"force_ned_n": "total_dist_force_ned_n", "moment_frd_nm": "total_dist_moment_frd_nm"},
+    "tiltsitl_lost_wrench": {"force_frd_n": "lost_force_frd_n", "moment_frd_nm": "lost_moment_frd_nm"},
+}
+# OUT column -> (topic, field) of the ULog that holds it
+COLUMN_TOPIC: dict[str, tuple[str, str]] = {col: (topic, field) for topic, fields in OWN_TOPICS.items()
+                                            for field, col in fields.items()}
+
+
+def _vectors(columns: dict[str, str]):
+    return lambda rows, status, ctx: {field: _c(rows, col) for field, col in columns.items()}
 
 
 # msg/versioned/*.msg of PX4-Autopilot: the fields this vehicle has, in PX4's order and types
@@ -258,14 +272,7 @@ TOPICS: tuple[Topic, ...] = (
           (_T, (_F, "gyro_rad", 3), ("uint32_t", "gyro_integral_dt", 0), ("int32_t", "accelerometer_timestamp_relative", 0),
            (_F, "accelerometer_m_s2", 3), ("uint32_t", "accelerometer_integral_dt", 0)),
           _sensor_combined, available=lambda c: c.sensors),
-    # this vehicle's own: the requested wrench, what the observers estimate, the true disturbances, what saturation lost
-    Topic("tiltsitl_wrench_setpoint", _WRENCH_NED, _ned_wrench("cmd_force_ned_n", "cmd_moment_frd_nm")),
-    Topic("tiltsitl_eso_estimate", _WRENCH_NED, _ned_wrench("eso_force_ned_n", "eso_moment_frd_nm")),
-    Topic("tiltsitl_true_disturbance", _WRENCH_NED, _ned_wrench("dist_force_ned_n", "dist_moment_frd_nm")),
-    Topic("tiltsitl_total_disturbance", _WRENCH_NED, _ned_wrench("total_dist_force_ned_n", "total_dist_moment_frd_nm")),
-    Topic("tiltsitl_lost_wrench", (_T, (_F, "force_frd_n", 3), (_F, "moment_frd_nm", 3), ("bool", "saturated", 0)),
-          lambda r, s, c: {"force_frd_n": _c(r, "lost_force_frd_n"), "moment_frd_nm": _c(r, "lost_moment_frd_nm"),
-                           "saturated": _c(r, "saturated")[:, 0] > 0.5}),
+    *(Topic(name, (_T, *((_F, f, 3) for f in columns)), _vectors(columns)) for name, columns in OWN_TOPICS.items()),
 )
 
 
