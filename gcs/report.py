@@ -344,7 +344,7 @@ def run_command(args) -> int:
         return EXIT_USAGE
     entry = RunEntry(label.split("/")[0], run.name if run else "-", {"flown": result.metrics},
                      {"flown": result.figures})
-    kind = "ULog" if flightlog.is_ulog(tlog) else ".tlog"
+    kind = {"ulog": "ULog", "tlog": ".tlog"}[flightlog.log_format(tlog)]
     warnings = "".join(f"<br><b>warning:</b> {html.escape(p)}" for p in problems)
     intro = (f"<p>read {kind} {html.escape(str(tlog))}; mission time 0 = vehicle time {start or 0.0:.3f} s; "
              f"window {json.dumps(result.metrics.get('window_s'))} s{warnings}</p>")

@@ -12,7 +12,7 @@ import pytest
 from gcs import cli
 from tests.ulog_support import headless_pair
 from tiltsitl.analysis import flightlog
-from tiltsitl.base.exitcodes import EXIT_OK
+from tiltsitl.base.exitcodes import EXIT_OK, EXIT_USAGE
 
 
 @pytest.fixture(scope="module")
@@ -69,3 +69,16 @@ def test_report_of_a_cut_ulog_uses_what_it_holds_and_says_so(pair, tmp_path, cap
 def test_report_of_a_ulog_of_another_system_is_refused(pair, tmp_path, capsys):
     assert cli.main(["report", str(pair[3]), "--sysid", "7", "--out", str(tmp_path / "o"), "--no-plots"]) != EXIT_OK
     assert "is the log of system 1, not 7" in capsys.readouterr().err
+
+
+def test_a_ulog_without_data_or_not_a_ulog_at_all_is_named_with_what_is_wrong(pair, tmp_path, capsys):
+    raw = pair[3].read_bytes()
+    cases = {"header.ulg": (raw[:16], "no vehicle_local_position in it"),
+             "definitions.ulg": (raw[:3000], "no vehicle_local_position in it"),
+             "empty.ulg": (b"", "is not a ULog"), "text.ulg": (b"not a log\n" * 40, "is not a ULog")}
+    for name, (data, why) in cases.items():
+        path = tmp_path / name
+        path.write_bytes(data)
+        assert cli.main(["report", str(path), "--out", str(tmp_path / "o"), "--no-plots"]) == EXIT_USAGE, name
+        err = capsys.readouterr().err
+        assert f"tilt-gcs report: error: {path}" in err and why in err, (name, err)

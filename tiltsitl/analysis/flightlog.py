@@ -14,6 +14,8 @@ actuator[4..7] tilt angles (rad).
 
 from __future__ import annotations
 
+import contextlib
+import io
 from dataclasses import dataclass, fields
 from pathlib import Path
 
@@ -268,9 +270,21 @@ def _open_ulog(path: Path, topics=_ULOG_READ):
     if not path.is_file():
         raise FileNotFoundError(f"no such ULog: {path}")
     try:
-        return ULog(str(path), list(topics), disable_str_exceptions=True)
+        with contextlib.redirect_stdout(io.StringIO()):   # pyulog prints what log_problems tells
+            return ULog(str(path), list(topics), disable_str_exceptions=True)
     except ULogException as e:
         raise ValueError(f"{path}: not a readable ULog ({e})") from None
+
+
+def log_format(path: str | Path) -> str:
+    """"ulog" for a ULog (by its magic), else "tlog"; a file named .ulg without the magic is a ValueError
+    (not a .tlog to try)."""
+    if is_ulog(path):
+        return "ulog"
+    if Path(path).suffix.lower() == ".ulg" and Path(path).is_file():
+        raise ValueError(f"{path} is not a ULog: it does not start with the ULog header"
+                         + (" (it is empty)" if Path(path).stat().st_size == 0 else ""))
+    return "tlog"
 
 
 def _ulog_series(u, topic: str, names: list[str], multi_id: int = 0) -> _Series | None:
@@ -305,7 +319,7 @@ def read_ulog(path: str | Path, system_id: int | None = None) -> FlightData:
     pos = ["x", "y", "z", "vx", "vy", "vz"]
     local = _ulog_series(u, "vehicle_local_position_groundtruth", pos) or _ulog_series(u, "vehicle_local_position", pos)
     if local is None:
-        raise ValueError(f"{path}: no vehicle_local_position")
+        raise ValueError(f"{path}: no vehicle_local_position in it (a ULog without data, or cut short before any)")
     quat = [f"q[{i}]" for i in range(4)]
     att = _ulog_series(u, "vehicle_attitude_groundtruth", quat) or _ulog_series(u, "vehicle_attitude", quat)
     if att is None:
@@ -348,7 +362,7 @@ def ulog_texts(path: str | Path) -> list[str]:
 def log_problems(path: str | Path) -> list[str]:
     """What is wrong with a ULog (cut short, damaged; pyulog's corruption flag): empty for a whole one,
     and for a .tlog (its reader skips damaged records and reads around them)."""
-    if not is_ulog(path):
+    if log_format(path) != "ulog":
         return []
     found = ulog.scan(path).problems
     if not found and _open_ulog(Path(path), ()).file_corruption:
@@ -359,9 +373,9 @@ def log_problems(path: str | Path) -> list[str]:
 def read_log(path: str | Path, system_id: int = 1,
              component_id: int = mavlink.MAV_COMP_ID_AUTOPILOT1) -> FlightData:
     """``read_ulog`` for a ULog (by its magic), else ``read_tlog``."""
-    return read_ulog(path, system_id) if is_ulog(path) else read_tlog(path, system_id, component_id)
+    return read_ulog(path, system_id) if log_format(path) == "ulog" else read_tlog(path, system_id, component_id)
 
 
 def log_vehicles(path: str | Path, component_id: int = mavlink.MAV_COMP_ID_AUTOPILOT1) -> dict[int, dict[str, float]]:
     """``ulog_vehicle`` for a ULog, else ``vehicles``."""
-    return ulog_vehicle(path) if is_ulog(path) else vehicles(path, component_id)
+    return ulog_vehicle(path) if log_format(path) == "ulog" else vehicles(path, component_id)

@@ -56,7 +56,7 @@ def mission_flight(flight: flightlog.FlightData, start_s: float = 0.0,
 def mission_starts(tlog_path: str | Path) -> list[tuple[float, str, bool]]:
     """(vehicle time s, run name, name cut short) of every mission start recorded in a log by ``tilt-gcs fly`` (its
     STATUSTEXT marker, see ``fly.marker``), in log order; empty for a log without any."""
-    if flightlog.is_ulog(tlog_path):   # a ULog's logged strings
+    if flightlog.log_format(tlog_path) == "ulog":   # a ULog's logged strings
         texts = flightlog.ulog_texts(tlog_path)
     else:
         texts = [statustext_text(m.text) for m in tlog.read_messages(tlog_path) if m.get_type() == "STATUSTEXT"]
@@ -88,7 +88,7 @@ def analyse(tlog_path: str | Path, out_dir: str | Path, *, evaluation: Evaluatio
     registry's defaults, ``airframe`` (default: the paper's) and ``disturbance_bounds``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    log_format = "ulog" if flightlog.is_ulog(tlog_path) else "tlog"
+    log_format = flightlog.log_format(tlog_path)
     metrics_source = log_format if flight is None else "float64 rows"
     source = flight if flight is not None else flightlog.read_log(tlog_path, system_id=system_id)
     flight = mission_flight(source, start_s, duration_s)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -58,8 +59,8 @@ class UlogRecorder(Channel):
         self.writer: ulog.UlogWriter | None = None
         try:
             self.writer = ulog.UlogWriter(self.path)
-            self.writer.write(ulog.definitions(self.topics, ulog.default_infos(self.ctx, af.name), self._params,
-                                               round(fleet.t * 1e6)))
+            infos = ulog.default_infos(self.ctx, af.name, time.time())   # the wall clock at the start, as PX4's GPS time
+            self.writer.write(ulog.definitions(self.topics, infos, self._params, round(fleet.t * 1e6)))
             self.writer.flush()
         except ulog.UlogError as e:
             self._fail(e)
