@@ -5,6 +5,10 @@ ULog that cannot be written stops the log, not the flight."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
@@ -57,9 +61,12 @@ def test_the_vehicles_ulog_holds_its_flight_its_texts_and_its_parameter_changes(
     dt_us = np.diff(local["timestamp"])
     assert dt_us.min() > 0 and np.median(dt_us) == pytest.approx(1e6 / ulog.LOG_RATE_HZ, abs=1)
     assert local["z"].min() < -0.8                                                 # it climbed to about 1 m
-    arming = log.get_dataset("vehicle_status").list_value_changes("arming_state")
-    assert [v for _, v in arming][:2] == [ulog.ARMING_STATE_DISARMED, ulog.ARMING_STATE_ARMED]
     texts = {m.message: m.log_level_str() for m in log.logged_messages}
+    armed_us = next(m.timestamp for m in log.logged_messages if m.message.startswith("Armed"))
+    status = log.get_dataset("vehicle_status").data   # disarmed before the arming's text, armed after it
+    before, after = status["timestamp"] < armed_us, status["timestamp"] > armed_us + 1e6 / ulog.LOG_RATE_HZ
+    assert after.sum() > 2 and set(status["arming_state"][after]) == {ulog.ARMING_STATE_ARMED}
+    assert set(status["arming_state"][before]) <= {ulog.ARMING_STATE_DISARMED}
     takeoff = [t for t in texts if "Takeoff complete" in t]
     assert takeoff and texts[takeoff[0]] in ("INFO", "NOTICE")
     refused = [t for t in gcs.texts if "MPC_LAND_SPEED" in t]
@@ -69,6 +76,9 @@ def test_the_vehicles_ulog_holds_its_flight_its_texts_and_its_parameter_changes(
     assert changed["NAV_DLL_ACT"] == 1 and isinstance(changed["NAV_DLL_ACT"], int)
     assert log.initial_parameters["MIS_TAKEOFF_ALT"] == pytest.approx(1.0)
     assert log.get_dataset("battery_status").data["voltage_v"].min() > 0
+    tool = Path(sys.executable).parent / "ulog_messages"   # pyulog's command line lists the logged strings
+    listed = subprocess.run([tool, str(path)], capture_output=True, text=True, timeout=60, check=True).stdout
+    assert "Takeoff complete" in listed and "WARNING" in listed
 
 
 def test_a_ulog_that_cannot_be_written_stops_the_log_not_the_flight(gcs):
