@@ -5,8 +5,9 @@ Three stages, each in real-time factors (simulated seconds per wall second):
 - simulate + write flight.tlog (``tlog.write_headless``: every message of the headless telemetry);
 - simulate + write flight.tlog + flight.ulg (``ulog.write_headless``), side by side with the one before;
 - what writing flight.ulg costs as a share of the whole run without it (``tiltsitl simulate --no-plots``
-  with the .tlog only: the execute stage less the ULog's time of the same repetition; target at most
-  15 %), and as a share of simulate + write the .tlog (no target: the stricter view);
+  with the .tlog only: the execute stage less the ULog's time of the same repetition), in CPU time of
+  the process (target at most 15 %), and in wall time as a share of simulate + write the .tlog (no
+  target: the stricter view);
 - the whole run as ``tiltsitl simulate --no-plots`` does it (``runner.execute``: also reading the
   .tlog back and writing metrics.json).
 """
@@ -50,12 +51,13 @@ def _stages(m, run, af, out_dir: Path) -> dict:
     rows, _, _ = runner.simulate_run(run, af)
     t1 = time.perf_counter()
     tlog.write_headless(out_dir / "flight.tlog", rows, motor_max_rad_s=af.motor_max_rad_s)
-    t2 = time.perf_counter()
+    t2, c2 = time.perf_counter(), time.process_time()
     ulog.write_headless(out_dir / "flight.ulg", rows, af, run.params)
-    t_ulog = time.perf_counter() - t2
-    t3 = time.perf_counter()
+    t_ulog, c_ulog = time.perf_counter() - t2, time.process_time() - c2
+    t3, c3 = time.perf_counter(), time.process_time()
     runner.execute(m, out_dir / "execute", plots=False, progress=io.StringIO())
     return {"wall_s": [t1 - t0, t2 - t0, time.perf_counter() - t3, t2 - t0 + t_ulog], "ulog_s": t_ulog,
+            "ulog_cpu_s": c_ulog, "execute_cpu_s": time.process_time() - c3,
             "logged_s": float(rows[-1, OUT.time_s]), "rows": len(rows)}
 
 
@@ -77,11 +79,13 @@ def headless(reps: int, quick: bool) -> list[Measurement]:
         stage = [{"sim_s": run.duration_s, "wall_s": t["wall_s"][i], "logged_s": t["logged_s"], "rows": t["rows"]}
                  for t in trials]
         out.append(Measurement(key, label, statistics.median(rtf), "x", rtf, None, AT_LEAST, note, stage))
-    share = [100.0 * t["ulog_s"] / (t["wall_s"][2] - t["ulog_s"]) for t in trials]   # the same repetition's
-    out.append(Measurement("runner_ulog_share_pct", "headless runner: writing flight.ulg, share of a run with the .tlog only",
-                           statistics.median(share), "%", share, ULOG_SHARE_MAX_PCT, AT_MOST,
-                           what + ", the whole run as `tiltsitl simulate --no-plots`",
-                           [{"ulog_s": t["ulog_s"], "run_without_ulog_s": t["wall_s"][2] - t["ulog_s"]} for t in trials]))
+    # CPU seconds of this process (a loaded machine stretches wall time, not these), the same repetition's
+    share = [100.0 * t["ulog_cpu_s"] / (t["execute_cpu_s"] - t["ulog_cpu_s"]) for t in trials]
+    out.append(Measurement("runner_ulog_share_pct", "headless runner: writing flight.ulg, CPU share of a run with "
+                           "the .tlog only", statistics.median(share), "%", share, ULOG_SHARE_MAX_PCT, AT_MOST,
+                           what + ", the whole run as `tiltsitl simulate --no-plots`, CPU time",
+                           [{"ulog_cpu_s": t["ulog_cpu_s"], "run_without_ulog_cpu_s": t["execute_cpu_s"] - t["ulog_cpu_s"]}
+                            for t in trials]))
     strict = [100.0 * t["ulog_s"] / t["wall_s"][1] for t in trials]
     out.append(Measurement("runner_ulog_share_of_sim_tlog_pct", "headless runner: writing flight.ulg, share of "
                            "simulate + write flight.tlog", statistics.median(strict), "%", strict, None, AT_MOST, what,
