@@ -37,7 +37,7 @@ def path_for(path: str | Path, system_id: int, count: int) -> Path:
 class UlogRecorder(Channel):
     """One vehicle's .ulg (see the module). ``failed``: why it stopped (None while it records)."""
 
-    def __init__(self, path: str | Path, store, fleet, vehicle_index: int = 0):
+    def __init__(self, path: str | Path, store, fleet):
         system_id = int(store.get("MAV_SYS_ID"))
         super().__init__(f"ulog {path}", {}, system_id)
         self.path = Path(path)
