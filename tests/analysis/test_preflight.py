@@ -7,7 +7,6 @@ import json
 import math
 
 import numpy as np
-import pytest
 
 from tiltsitl import core, runner
 from tiltsitl.analysis import preflight

@@ -3,7 +3,7 @@ the datagrams, duplicates 5 % and holds some back to send after the next one (re
 each client's copy of the vehicle's stream with its own fate. A 50-item mission is uploaded, downloaded
 back intact and flown to the end.
 
-Who does what, and why: the transfers and the commands go through our own client (``gcs.mission.Transfer``
+Who does what, and why: the transfers and the commands go through our own client (``gcs.plan.Transfer``
 and ``gcs.link.Link``), which retries every step for as long as a total deadline allows, so that a lost
 datagram costs time, never the run. MAVSDK is on the same relay for what it does reliably there: finding
 the vehicle and following its streamed telemetry (armed, position), state sent again and again. Its

@@ -1,5 +1,5 @@
 """Pass-through waypoints over UDP: the real server, a mission uploaded by our pymavlink client
-(``gcs.mission.Transfer``), flown in AUTO.MISSION and recorded from LOCAL_POSITION_NED. Four collinear
+(``gcs.plan.Transfer``), flown in AUTO.MISSION and recorded from LOCAL_POSITION_NED. Four collinear
 waypoints (and a fifth) are flown without stopping (the ground speed from 2 m past the first to the fourth
 stays above SPEED_SHARE of cruise), then a 90 degree corner is cut by less than the acceptance radius."""
 
