@@ -6,7 +6,7 @@ Sections: core (single vehicle, batches, memory, compile/cache start-up), runner
 ``tiltsitl simulate``), sitl (``tiltsitl serve``: highest sustained --speed, setpoints absorbed,
 setpoint-to-control latency, setpoints lost, cores used), sweep (``tiltsitl sweep`` end to end against
 the core, memory per vehicle in flight, 1 against 2 dask workers, 10^5 vehicles, estimates for 10^6 and
-10^7), swarm (``serve --count N``, N = 1, 10, 100, 254: speed factor, cores, telemetry rate, lost
+10^7), swarm (``serve --count N``, N = 1, 10, 100 (also for a minute), 254: speed factor, cores, telemetry rate, lost
 frames). The core and runner figures are medians of several
 repetitions, each measured in this one run; the serve figures are ladders, one trial (a fresh server)
 per rung, the figure the highest rung passed. Every figure keeps the raw counts of its trials (steps

@@ -293,6 +293,7 @@ def latency_trial(count: int, vehicles: list[int], samples_each: int, speed: flo
 
 TARGET_SPEED = 0.98
 FLEET_PROCESSES, FLEET_EACH, FLEET_TELEMETRY_HZ = 4, 250, 10.0   # N = 1000: four processes (system ids are one byte)
+MINUTE_WINDOW_S = 60.0    # serve --count 100 heard for a whole minute (the suite's no-loss test: 10 s)
 FLYING_WARMUP_S = 6.0     # the climb to MIS_TAKEOFF_ALT (2.5 m) and the hold settled before the window
 
 
@@ -325,6 +326,8 @@ def all_figures(quick: bool) -> list[Measurement]:
     out = []
     for n in counts:
         out += _trial_figures(f"swarm_{n}", f"serve --count {n}", swarm_trial(n, 1.0, window))
+    if not quick:   # a whole minute of N = 100 (the suite's no-loss test flies 10 s of it)
+        out += _trial_figures("swarm_100_minute", "serve --count 100 for 60 s", swarm_trial(100, 1.0, MINUTE_WINDOW_S))
     if not quick:   # PX4's wire (one packet per datagram, the default) beside the opt-in batching, N = 100
         out += _trial_figures("swarm_100_batched", "serve --count 100 --batch-datagrams",
                               swarm_trial(100, 1.0, window, extra=(BATCH_FLAG,)))

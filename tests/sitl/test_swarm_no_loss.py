@@ -1,7 +1,11 @@
-"""100 vehicles for 60 s of simulated time lose no telemetry frame on loopback: every vehicle's
-sequence numbers on the shared GCS port run without a gap, and its LOCAL_POSITION_NED covers the minute
-at 50 Hz of vehicle time. The swarm runs at x1 (the issue's target); on a loaded machine it runs slower
-and the test takes longer, bounded by WALL_DEADLINE_S; the reader is a thread with a large buffer."""
+"""100 vehicles for 10 s of simulated time lose no telemetry frame on loopback: every vehicle's sequence
+numbers on the shared GCS port run without a gap, and its LOCAL_POSITION_NED covers the 10 s at 50 Hz of
+vehicle time (500 positions and about 8,000 frames a vehicle, 800,000 in all). The swarm runs at x1 (the
+issue's target); on a loaded machine it runs slower and the test takes longer, bounded by WALL_DEADLINE_S;
+the reader is a thread with a large buffer. The same count over a whole minute, with the cores it takes, is
+``make bench``'s (``swarm_100_minute_lost``): a loss is a matter of the traffic's rate, which is the same in
+every second of the run, and 10 s already cross the slowest of the server's streams (the 1 Hz ones) ten
+times and every vehicle's one-byte sequence number thirty times."""
 
 from __future__ import annotations
 
@@ -16,10 +20,10 @@ from sitl_support import Server
 from bench.sitl_client import LOCAL_POSITION_NED, headed_frames, time_boot_ms
 from tiltsitl.sitl import swarm
 
-pytestmark = pytest.mark.slow(80)  # about 80 s on an idle machine: started early in a parallel run
+pytestmark = pytest.mark.slow(20)  # about 20 s on an idle machine: started early in a parallel run
 
 COUNT = 100
-SIM_S = 60.0
+SIM_S = 10.0
 RATE_HZ = 50.0
 WALL_DEADLINE_S = 900.0
 SO_RCVBUFFORCE = 33          # Linux: beyond net.core.rmem_max where the process may (else SO_RCVBUF's cap)
@@ -67,7 +71,7 @@ class SequenceReader(threading.Thread):
 
 
 @pytest.mark.timeout(WALL_DEADLINE_S + 300)
-def test_a_hundred_vehicles_for_a_minute_lose_no_telemetry_frame():
+def test_a_hundred_vehicles_for_ten_seconds_lose_no_telemetry_frame():
     off = swarm.free_port_offset(COUNT)
     reader = SequenceReader(swarm.GCS_PORT + off)
     reader.start()
