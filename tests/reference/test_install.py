@@ -1,15 +1,22 @@
 """A plain (non-editable) ``pip install .`` into a fresh venv, used from an empty folder outside the checkout:
 the paper's missions come with the package, and ``tiltsitl simulate case_c`` and the demo find them by name.
 
-One venv for the module (creating it and installing numpy, scipy, numba, matplotlib and pymavlink from pip's
-local indexes takes about a minute). The install is from a copy of the checkout, so the build writes nothing
-into it. The demo runs its first stage (``--headless-only``) on one mission: the whole demo flies every
-paper mission over UDP for minutes; its flights are the fly tests' business, and what the install changes
-is only where the missions are found (every default name is resolved here as well).
+One venv for the module, built the way a user's is but without copying numpy, scipy, numba, matplotlib and
+pymavlink again (that took about a minute of unpacking): the venv sees a folder of links to exactly the
+distributions the package declares and what they in turn require (``declared_dependencies``, read from the
+installed metadata), nothing else of the test environment, so an import the package does not declare still
+fails here, and pip resolves the declared requirements against them with nothing to download (``--no-index``:
+a requirement they do not satisfy fails the install). The package itself is built from a copy of the checkout
+by pip in its usual isolated build (setuptools from pip's local indexes), so the build writes nothing into the
+checkout, and installed plain, not editable. The demo runs its first stage (``--headless-only``) on one
+mission: the whole demo flies every paper mission over UDP for minutes; its flights are the fly tests'
+business, and what the install changes is only where the missions are found (every default name is resolved
+here as well).
 """
 
 from __future__ import annotations
 
+import importlib.metadata as metadata
 import json
 import os
 import re
@@ -19,12 +26,13 @@ import sys
 from pathlib import Path
 
 import pytest
+from packaging.requirements import Requirement
 
 from tiltsitl import runner
 from tiltsitl.base.exitcodes import EXIT_USAGE
 from tiltsitl.reference import mission
 
-pytestmark = pytest.mark.slow(110)  # about 110 s on an idle machine: started early in a parallel run
+pytestmark = pytest.mark.slow(90)  # about 90 s on an idle machine: started early in a parallel run
 
 ROOT = Path(__file__).resolve().parents[2]
 NOT_SOURCE = shutil.ignore_patterns(".git", ".venv", "out", "build", "*.egg-info", "__pycache__", ".pytest_cache",
@@ -50,16 +58,57 @@ class Installed:
         return self.run("python", "-c", code).stdout
 
 
+def declared_dependencies(project: str = "tiltsitl") -> list[metadata.Distribution]:
+    """The installed distributions ``project`` requires (no extras), and theirs, to the end of the chain."""
+    seen: dict[str, metadata.Distribution] = {}
+    todo = [project]
+    while todo:
+        dist = metadata.distribution(todo.pop())
+        for line in dist.requires or []:
+            req = Requirement(line)
+            if req.marker is not None and not req.marker.evaluate({"extra": ""}):
+                continue   # an extra's requirement, or one for another Python
+            key = req.name.lower().replace("_", "-")
+            if key not in seen:
+                seen[key] = metadata.distribution(req.name)
+                todo.append(req.name)
+    return list(seen.values())
+
+
+def link_site(dists: list[metadata.Distribution], site: Path) -> None:
+    """A folder holding links to every top-level file of ``dists`` (packages, modules, bundled libraries, the
+    dist-info pip and importlib read): an importable site of those distributions only."""
+    site.mkdir()
+    for dist in dists:
+        # not bin/ scripts (outside the site), nor the site's shared __pycache__ (the fresh venv writes its own)
+        top = {Path(f).parts[0] for f in dist.files or [] if not str(f).startswith("..")} - {"__pycache__"}
+        for name in top:
+            target = Path(dist.locate_file(name))
+            if target.exists() and not (site / name).exists():
+                (site / name).symlink_to(target)
+
+
+def pip_run(cmd: list[str]) -> None:
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=INSTALL_TIMEOUT_S)
+    assert p.returncode == 0, f"{' '.join(cmd)} -> {p.returncode}\n{p.stdout}\n{p.stderr}"
+
+
 @pytest.fixture(scope="module")
 def installed(tmp_path_factory) -> Installed:
     base = tmp_path_factory.mktemp("install")
     src = base / "src"
     shutil.copytree(ROOT, src, symlinks=True, ignore=NOT_SOURCE)
     venv = base / "venv"
-    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=INSTALL_TIMEOUT_S)
-    p = subprocess.run([str(venv / "bin" / "python"), "-m", "pip", "install", "--quiet", "--disable-pip-version-check",
-                        str(src)], capture_output=True, text=True, timeout=INSTALL_TIMEOUT_S)
-    assert p.returncode == 0, p.stdout + p.stderr
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=INSTALL_TIMEOUT_S)
+    link_site(declared_dependencies(), base / "deps")
+    (site,) = venv.glob("lib/python*/site-packages")
+    (site / "declared-dependencies.pth").write_text(f"{base / 'deps'}\n")
+    pip = [sys.executable, "-m", "pip", "--disable-pip-version-check"]
+    wheels = base / "wheels"
+    pip_run([*pip, "wheel", "--quiet", "--no-deps", "--wheel-dir", str(wheels), str(src)])   # isolated build
+    # the test venv's pip, installing into the fresh venv's interpreter (its own sys.path: the links above)
+    (wheel,) = wheels.glob("tiltsitl-*.whl")
+    pip_run([*pip, "--python", str(venv / "bin" / "python"), "install", "--quiet", "--no-index", str(wheel)])
     shutil.rmtree(src)  # nothing of the source tree is left to be found by accident
     empty = base / "empty"
     empty.mkdir()
@@ -78,8 +127,12 @@ def test_the_package_is_installed_not_linked_and_holds_the_missions(installed):
         assert path.parent == site / "tiltsitl" / "missions" and not path.is_symlink()
         assert path.read_bytes() == (ROOT / "mission" / f"{name}.toml").read_bytes()
     assert (site / "tiltsitl" / "missions" / "README.md").is_file()
+    # the venv holds the declared dependencies only: the test environment's own packages are not there
+    p = installed.run("python", "-c", "import pytest", expect=1)
+    assert "No module named 'pytest'" in p.stderr
 
 
+@pytest.mark.timeout(RUN_TIMEOUT_S + 120)   # the fresh install's cold compile, beyond the suite's 300 s
 def test_simulate_case_c_by_name_from_an_empty_folder(installed, tmp_path):
     out = installed.empty / "X"
     p = installed.run("tiltsitl", "simulate", "case_c", "--out", "X")
