@@ -235,8 +235,9 @@ def all_figures(quick: bool) -> list[Measurement]:
     # PX4's wire (one packet per datagram, the default) beside the opt-in batching it replaced
     batched, batched_trials = (None, []) if quick else highest_speed(speed_ladder, speed_window, bisections,
                                                                      BATCH_FLAG)
-    x1_speed, x1_rate, x1_cores, x1_summary = speed_trial(1.0, speed_window)
-    x1_trial = {"speed": 1.0, "achieved": x1_speed, "telemetry_hz": x1_rate, "cores": x1_cores, "server": x1_summary}
+    # the ladder's first rung is x1 over the same window: the x1 figures are that trial's, not a second server's
+    x1_trial = speed_trials[0]
+    x1_speed, x1_cores = x1_trial["achieved"], x1_trial["cores"]
     fastest = max((t for t in speed_trials if t["achieved"] > 0), key=lambda t: t["achieved"], default=None)
     cpu_per_sim_s = fastest["cores"] / fastest["achieved"] if fastest else None
     rate, rate_trials = highest_setpoint_rate(rate_ladder, rate_window)
