@@ -6,9 +6,11 @@ STAMP  := $(VENV)/.installed-stamp
 
 .PHONY: demo test bench fuzz clean
 
+# --no-compile: no byte-code for the whole of the dependencies at install time (pymavlink's dialects, scipy,
+# matplotlib, dask: most of the install's CPU time); Python writes it for the modules that are imported, once
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[test]'
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-compile -e '.[test]'
 	touch $(STAMP)
 
 demo: $(STAMP)
