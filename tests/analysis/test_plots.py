@@ -9,6 +9,8 @@ from tiltsitl.analysis import plots, results
 from tiltsitl.analysis.flightlog import FlightData
 from tiltsitl.base import math3d
 
+pytestmark = pytest.mark.slow(30)  # about 30 s on an idle machine: started early in a parallel run
+
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 MIN_PNG_BYTES = 5_000
 N = 200

@@ -19,6 +19,8 @@ from tiltsitl.mavlink import modes
 from tiltsitl.sitl.flight import failsafes
 from tiltsitl.sitl.flight.vehicle import Vehicle
 
+pytestmark = pytest.mark.slow(50)  # about 50 s on an idle machine: started early in a parallel run
+
 DT = 0.01
 MOTOR_OUTPUTS = mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
 

@@ -6,6 +6,7 @@ ends FLW_TGT_DST behind a moving target, FLW_TGT_HT up, facing it; bad FOLLOW_TA
 import math
 
 import numpy as np
+import pytest
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Bench
 
@@ -14,6 +15,8 @@ from tiltsitl.base.layout import OUT, STATE
 from tiltsitl.mavlink import modes
 from tiltsitl.sitl.flight import follow_target as F
 from tiltsitl.telemetry.messages import Home, ned_to_geodetic
+
+pytestmark = pytest.mark.slow(25)  # about 25 s on an idle machine: started early in a parallel run
 
 C = mavlink
 NAN3 = [math.nan] * 3

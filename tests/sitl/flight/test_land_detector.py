@@ -11,6 +11,8 @@ from sitl_support import Bench, Gcs, Server, free_udp_port, offboard_hover, posi
 
 from tiltsitl.mavlink import modes
 
+pytestmark = pytest.mark.slow(50)  # about 50 s on an idle machine: started early in a parallel run
+
 C = mavlink
 
 

@@ -23,6 +23,8 @@ from sitl_support import Server, free_udp_port
 from tiltsitl.base.params import BY_NAME
 from tiltsitl.telemetry.messages import Home, ned_to_geodetic
 
+pytestmark = pytest.mark.slow(30)  # about 30 s on an idle machine: started early in a parallel run
+
 POLL_S = 0.05
 
 

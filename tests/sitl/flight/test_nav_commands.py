@@ -4,12 +4,15 @@ where it goes, how fast, where it looks, what it refuses."""
 import math
 
 import numpy as np
+import pytest
 from mission_support import HOME, fly, lat_e7, lon_e7
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Bench
 
 from tiltsitl.base import math3d as m3
 from tiltsitl.mavlink import modes
+
+pytestmark = pytest.mark.slow(60)  # about 60 s on an idle machine: started early in a parallel run
 
 C = mavlink
 REL_INT = C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT

@@ -3,12 +3,15 @@ the sticks are let go, the extra axes s and t tilting the body while the positio
 the sticks, and bad values refused."""
 
 import numpy as np
+import pytest
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Bench
 
 from tiltsitl.base import math3d as m3
 from tiltsitl.base.layout import STATE
 from tiltsitl.mavlink import modes
+
+pytestmark = pytest.mark.slow(30)  # about 30 s on an idle machine: started early in a parallel run
 
 C = mavlink
 
