@@ -5,16 +5,19 @@ ULog that cannot be written stops the log, not the flight."""
 
 from __future__ import annotations
 
+import asyncio
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from mavsdk.asyncio.plugins.log_files import LogFilesAsync
 from pymavlink.dialects.v20 import common as mavlink
 from pyulog import ULog
 
-from tests.sitl_support import Gcs, Server, free_udp_port
+from mavsdk_support import autopilot_on
+from sitl_support import Gcs, Server, free_udp_port
 from tiltsitl.mavlink import wire
 from tiltsitl.sitl import swarm
 from tiltsitl.sitl.swarm import free_port_offset
@@ -113,3 +116,27 @@ def test_a_swarm_writes_one_file_per_vehicle_named_by_its_system_id(tmp_path):
     lat = [log.get_dataset("vehicle_local_position").data["ref_lat"][0] for log in logs.values()]
     lon = [log.get_dataset("vehicle_local_position").data["ref_lon"][0] for log in logs.values()]
     assert (lat[0], lon[0]) != (lat[1], lon[1])
+
+
+def test_the_ulog_being_written_downloads_over_mavsdk_as_the_file_on_disk_and_pyulog_reads_it(tmp_path):
+    """The issue's round trip: the vehicle writes its ULog (``--ulog``) and serves it while it flies (the
+    log protocol, protocol/logs.py); MAVSDK's LogFiles lists it and downloads it; the download is the file on
+    disk as far as it was listed (byte for byte) and, cut at a flush, whole messages that pyulog reads."""
+    path, port = tmp_path / "flight.ulg", free_udp_port()
+
+    async def download():
+        async with autopilot_on(port) as system:
+            plugin = LogFilesAsync(system)
+            (entry,) = await plugin.get_entries()
+            async for _result, _progress in plugin.download_log_file(entry, str(tmp_path / "got.ulg")):
+                pass
+            return entry
+
+    with Server("--endpoint", f"udpout:127.0.0.1:{port}", "--speed", "4", "--ulog", str(path)) as srv:
+        entry = asyncio.run(download())
+        got = (tmp_path / "got.ulg").read_bytes()
+        assert srv.stop() == 0
+    assert entry.id == 0 and entry.size_bytes == len(got) > 0
+    assert got == path.read_bytes()[:len(got)]                  # the file on disk, as far as it was listed
+    assert ulog.scan(tmp_path / "got.ulg").problems == []         # cut at a flush: whole messages only
+    assert "vehicle_local_position" in {d.name for d in ULog(str(tmp_path / "got.ulg")).data_list}
