@@ -1,8 +1,9 @@
 """The demo: every paper mission headless and flown over MAVLink, one HTML report.
 
 ``python -m gcs.demo [--speed 10] [--out out]``: simulates the missions headless (the runner of
-``tiltsitl simulate``), starts ``tiltsitl serve`` in the background at ``--speed``, flies the same
-missions with ``tilt-gcs fly``'s Flight, writes ``OUT/report.html`` (every figure, one table:
+``tiltsitl simulate``), starts ``tiltsitl serve --lockstep`` in the background at ``--speed``, flies the same
+missions with ``tilt-gcs fly --lockstep``'s Flight (each run holds the SITL's clock: it equals its headless
+twin at any load; ``--no-lockstep`` flies on the wall clock), writes ``OUT/report.html`` (every figure, one table:
 ESO-PD against PID, flown against headless) and stops the SITL, also when a step fails or on Ctrl-C.
 ``--headless-only`` stops after the first stage (no SITL, no flights). The missions are the shipped
 ones, by name, so the demo runs from any folder once the package is installed.
@@ -37,14 +38,15 @@ AGREEMENT = (("position_rms_m", "|d pos rms| (m)", "{:.1e}"), ("position_max_m",
              ("settling_time_s", "|d settling| (s)", "{:.3f}"))
 
 
-def sitl(speed: float, port: int, console_path: Path) -> Sitl:
+def sitl(speed: float, port: int, console_path: Path, lockstep: bool = True) -> Sitl:
     """``tiltsitl serve`` sending to udpin:HOST:port, its console to ``console_path`` (the project's
-    launcher: ready before the flights start, stopped by SIGTERM, its exit code checked). Its
-    setpoint-loss failsafe is scaled with the speed (1 s of simulation is 0.1 s of wall clock at x10: a
-    busy machine would trip it)."""
+    launcher: ready before the flights start, stopped by SIGTERM, its exit code checked), with its lockstep
+    clock (each flight holds it: its runs equal their headless twins at any load). Its setpoint-loss
+    failsafe is scaled with the speed (1 s of simulation is 0.1 s of wall clock at x10: a busy machine
+    would trip it, between the runs and without lockstep)."""
     loss_s = max(1.0, OFFBOARD_LOSS_WALL_S * speed)
     return Sitl("--speed", f"{speed:g}", "--endpoint", f"udpout:{HOST}:{port}", "--param", f"COM_OF_LOSS_T={loss_s:g}",
-                console_path=console_path)
+                *(("--lockstep",) if lockstep else ()), console_path=console_path)
 
 
 def headless(missions: list, out: Path) -> dict[str, report.MissionEntry]:
@@ -127,6 +129,9 @@ def main(argv: list[str] | None = None) -> int:
                    help=f"a shipped mission's name or a mission file, repeatable (default: {' '.join(PAPER_MISSIONS)})")
     p.add_argument("--headless-only", action="store_true",
                    help="only the first stage: the headless runs and their report, no SITL and no flights")
+    p.add_argument("--no-lockstep", action="store_true",
+                   help="fly on the wall clock (x --speed) instead of holding the SITL's lockstep clock: the flown "
+                        "runs then depend on the machine's load")
     args = p.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -142,15 +147,17 @@ def main(argv: list[str] | None = None) -> int:
     ok = True
     if not args.headless_only:
         port = args.port or free_udp_port()
-        print(f"== flown: tiltsitl serve --speed {args.speed:g} -> udpin:{HOST}:{port}", file=sys.stderr)
-        server = sitl(args.speed, port, out / "sitl.log")
+        lockstep = not args.no_lockstep
+        print(f"== flown: tiltsitl serve --speed {args.speed:g}{' --lockstep' if lockstep else ''} -> udpin:{HOST}:{port}",
+              file=sys.stderr)
+        server = sitl(args.speed, port, out / "sitl.log", lockstep)
         try:
             server.start()
         except SitlError as e:
             print(f"gcs.demo: error: {e}", file=sys.stderr)
             return EXIT_FAILURE
         try:
-            ok = flown(missions, entries, out, f"udpin:{HOST}:{port}", FlyOptions())
+            ok = flown(missions, entries, out, f"udpin:{HOST}:{port}", FlyOptions(lockstep=lockstep))
         finally:
             server.stop()
         try:
@@ -160,9 +167,10 @@ def main(argv: list[str] | None = None) -> int:
             ok = False
     wall_total = time.monotonic() - wall0
     agreement = agreement_rows(list(entries.values()))
+    how = "" if args.no_lockstep else " --lockstep"
     flown_text = ("" if args.headless_only else
-                  f" Flown: <code>tilt-gcs fly</code> against <code>tiltsitl serve --speed {args.speed:g}</code> over "
-                  f"UDP ({wall_total - wall_headless:.0f} s).")
+                  f" Flown: <code>tilt-gcs fly{how}</code> against <code>tiltsitl serve --speed {args.speed:g}{how}</code>"
+                  f" over UDP ({wall_total - wall_headless:.0f} s).")
     intro = (f"<p>Headless: <code>tiltsitl simulate</code> ({wall_headless:.0f} s).{flown_text} "
              f"Case c compares ESO-PD (eso) with the PID baseline (pid).</p>"
              + ("" if args.headless_only else f"<h2>Agreement: flown against headless</h2>\n{agreement_html(agreement)}"))

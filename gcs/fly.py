@@ -61,6 +61,9 @@ NS_PER_MS = 1_000_000
 LATENCY_PROBES = 10           # TIMESYNC round trips that measure the setpoint latency before a run
 LATENCY_TIMEOUT_S = 3.0
 START_MARGIN_PERIODS = 2      # mission time 0 lies this many setpoint periods (plus the lead) ahead
+# --lockstep: how far ahead of the vehicle's clock (its latest telemetry) the holder names setpoints (the
+# simulation runs on meanwhile, instead of waiting for each round trip)
+LOCKSTEP_WINDOW_MS = 200
 
 # The setpoints: position, velocity and acceleration valid, yaw and yaw rate ignored (the attitude
 # comes from SET_ATTITUDE_TARGET: docs/mavlink.md, "The fully actuated rule").
@@ -78,6 +81,7 @@ class FlyOptions:
     lead_s: float | None = None       # reference sampled this far ahead of the vehicle's clock (None: measured)
     heartbeat_timeout_s: float = 10.0
     plots: bool = True
+    lockstep: bool = False            # hold the vehicle's lockstep clock (serve --lockstep): exact setpoints per step
 
     @property
     def period_ms(self) -> int:
@@ -289,6 +293,70 @@ class SetpointStream:
         self._next_ms = (now // self.period_ms + 1) * self.period_ms
 
 
+class LockstepStream(SetpointStream):
+    """The setpoints of the lockstep clock's holder (docs/mavlink.md, "Lockstep"): exact setpoints
+    (``wire.exact_setpoint``, float64) each naming the vehicle time from which it is in force, sent up to
+    LOCKSTEP_WINDOW_MS ahead of the vehicle's clock; what they name is how far the simulation may run.
+    Before ``start``: the fixed row every period_ms. After ``start(t0_ms)`` (the reset's time): row j of the
+    headless runner's table (``Run.reference_table``) for the control step j at t0 + j periods, every step,
+    so that each step flies the very row its headless twin does; then the last row every period_ms.
+    ``pause`` names nothing more until ``start`` (a reset is under way: what it finds granted is taken back)."""
+
+    def __init__(self, link: Link, run, options: FlyOptions):
+        super().__init__(link, run, options)
+        rate_hz = run_params(run)["CTL_RATE_HZ"]
+        step_ms = MS_PER_S / rate_hz
+        if abs(step_ms - round(step_ms)) > 1e-9:
+            raise ValueError(f"--lockstep names control steps in whole milliseconds (time_boot_ms): "
+                             f"CTL_RATE_HZ {rate_hz:g} has a period of {step_ms:g} ms")
+        self.step_ms = int(round(step_ms))
+        self.table = run.reference_table(rate_hz)
+        self.paused = False
+        self._named_ms: int | None = None    # the next time to name
+        self._last_row: np.ndarray | None = None   # the row named last, and its time
+        self._last_named_ms = 0
+        self._floor_ms = 0
+
+    def clock_at(self, time_boot_ms: int) -> None:
+        """The vehicle's clock is at ``time_boot_ms`` at least (a COMMAND_ACK said so): what the telemetry
+        shows may lag (a backlog, datagrams lost), and names in the vehicle's past would grant nothing."""
+        self._floor_ms = max(self._floor_ms, int(time_boot_ms))
+
+    def pause(self) -> None:
+        self.paused = True
+
+    def start(self, t0_ms: int, lead_s: float = 0.0) -> None:
+        super().start(t0_ms, 0.0)
+        self._named_ms, self.paused, self._last_row = t0_ms, False, None   # the reset took back all named before
+        self.clock_at(t0_ms)
+
+    def row_at(self, time_boot_ms: int) -> np.ndarray:
+        if self.t0_ms is None:
+            return self._fixed
+        j = (time_boot_ms - self.t0_ms) // self.step_ms
+        return self._initial if j < 0 else self.table[min(j, len(self.table) - 1)]
+
+    def pump(self) -> None:
+        now = max(self.link.state.time_boot_ms or 0, self._floor_ms)
+        if self.paused:
+            return
+        if self._named_ms is None or self._named_ms < now:
+            self._named_ms = now
+        target = self.link.state.system_id or 1
+        while self._named_ms <= now + LOCKSTEP_WINDOW_MS:
+            t = self._named_ms
+            row = self.row_at(t)
+            # a row is named when it changes (in force from its step on) and at least every period_ms (the
+            # grant runs on): the steps between fly the row named last, as their headless twins fly it
+            if self._last_row is None or t - self._last_named_ms >= self.period_ms \
+                    or not np.array_equal(row, self._last_row):
+                self.link.send(wire.exact_setpoint(row, t, target))
+                self.sent += 1
+                self._last_row, self._last_named_ms = row, t
+            in_run = self.t0_ms is not None and (t - self.t0_ms) // self.step_ms < len(self.table) - 1
+            self._named_ms = t + (self.step_ms if in_run else self.period_ms)
+
+
 def start_time_ms(last_sample_ms: int, sample_period_ms: int, margin_ms: float) -> int:
     """Mission time 0 on the vehicle's clock: the first telemetry sample time at least ``margin_ms``
     after the latest one (so mission time 0 is a sample, as it is in a headless log)."""
@@ -313,6 +381,7 @@ class Flight:
         self.can_reset = False
         self._offboard = False
         self._log: TlogWriter | None = None
+        self._exact_params: dict[str, float] = {}   # what PARAM_EXT_SET put on the vehicle (lockstep)
 
     def say(self, text: str) -> None:
         print(text, file=self.progress, flush=True)
@@ -348,7 +417,7 @@ class Flight:
         info = {"mission": self.mission.name, "run": run.name, "duration_s": run.duration_s, "params": run.params,
                 "flown": {"url": self.link.url, "wall_s": flown.wall_s, "start": flown.start,
                           "setpoint_hz": self.options.setpoint_hz, "latency_s": flown.latency_s,
-                          "lead_s": flown.lead_s}}
+                          "lead_s": flown.lead_s, "lockstep": self.options.lockstep}}
         flown.analysis = analysis.analyse(run_dir / "flight.tlog", run_dir, evaluation=run.evaluation,
                                           title=f"{self.mission.name} / {run.name} (flown)", start_s=flown.start_s,
                                           duration_s=run.duration_s, plots=self.options.plots, info=info,
@@ -357,11 +426,31 @@ class Flight:
 
     def _fly(self, run, run_dir: Path) -> FlownRun:
         """One run: on the ground and disarmed -> parameters -> arm -> OFFBOARD -> at the initial pose
-        (reset, or flown there) -> the reference -> land -> disarm."""
+        (reset, or flown there) -> the reference -> land -> disarm. With ``lockstep`` the run holds the
+        vehicle's clock from start to end (``LockstepStream`` names the time the vehicle may reach)."""
+        if not self.options.lockstep:
+            return self._fly_run(run, run_dir, SetpointStream(self.link, run, self.options))
+        stream = LockstepStream(self.link, run, self.options)
+        if not self.can_reset:
+            raise FlightAborted("--lockstep needs the vehicle's reset command (wire.RESET_POSE_COMMAND)")
+        try:
+            stream.clock_at(self.link.lockstep(True).result_param2)   # the vehicle's time at the take
+            # from now on every wait grants the vehicle time, whoever waits (not before the clock is ours: what
+            # was named before would grant nothing, and the vehicle would wait for times already named)
+            self.link.ticker = stream.pump
+            return self._fly_run(run, run_dir, stream)
+        finally:   # also after an error: the vehicle then runs on at its --speed (and ``abort`` lands it)
+            self.link.ticker = None
+            try:
+                self.link.lockstep(False, attempts=2)
+            except LinkError as e:
+                self.say(f"could not give the lockstep clock back: {e}")
+
+    def _fly_run(self, run, run_dir: Path, stream: SetpointStream) -> FlownRun:
         link = self.link
+        exact = self.options.lockstep
         self.land_and_disarm(LAND_TIMEOUT_S)
-        self.set_params(run_params(run))
-        stream = SetpointStream(link, run, self.options)
+        self.set_params(run_params(run), exact=exact)
 
         def keep() -> None:
             stream.pump()
@@ -376,13 +465,16 @@ class Flight:
             stream.hold(approach_row(run.initial))
         link.arm(on_poll=keep)
         self.flying = True
-        latency_s = self.measure_latency(keep)
+        latency_s = None if exact else self.measure_latency(keep)   # lockstep: the vehicle waits for the setpoints
         link.set_mode(modes.OFFBOARD, on_poll=keep)
         link.wait_for(lambda m: link.state.custom_mode == modes.OFFBOARD, 3.0,
                       "the HEARTBEAT to show OFFBOARD", on_poll=keep)
         self._offboard = True
-        lead_s = self.options.lead(latency_s)
-        if self.can_reset:
+        lead_s = 0.0 if exact else self.options.lead(latency_s)
+        if exact:
+            stream.pause()   # nothing more named until the reset's time is known (the reset takes back the rest)
+            how, t0_ms = "reset, lockstep", self.reset_to(run.initial, keep)
+        elif self.can_reset:
             how, t0_ms = "reset", self.reset_to(run.initial, keep)
         else:
             how = "at the initial pose" if near else "flown to the initial pose"
@@ -409,10 +501,16 @@ class Flight:
 
     # --- steps --------------------------------------------------------------------------------------
 
-    def set_params(self, wanted: dict[str, float], keep=None) -> None:
-        """Set the parameters that differ on the vehicle; ParamRefused names the first refused."""
-        for name, value in params_to_set(wanted, self.link.state.params).items():
-            self.link.set_param(name, value, on_poll=keep)
+    def set_params(self, wanted: dict[str, float], keep=None, exact: bool = False) -> None:
+        """Set the parameters that differ on the vehicle; ParamRefused names the first refused. ``exact``:
+        unrounded (PARAM_EXT_SET), each one not known to hold its wanted value exactly (the first time, all)."""
+        if not exact:
+            for name, value in params_to_set(wanted, self.link.state.params).items():
+                self.link.set_param(name, value, on_poll=keep)
+            return
+        for name, value in wanted.items():
+            if self._exact_params.get(name) != value:
+                self._exact_params[name] = self.link.set_param_exact(name, value)
 
     def measure_latency(self, keep) -> float | None:
         """The vehicle-time latency of what we send (LatencyProbe); None if the vehicle does not answer
@@ -576,6 +674,10 @@ def add_parser(subparsers):
     p.add_argument("--timeout", type=float, default=10.0, metavar="S",
                    help="seconds to wait for the vehicle's heartbeat (default: %(default)g)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.add_argument("--lockstep", action="store_true",
+                   help="hold the vehicle's clock (`tiltsitl serve --lockstep`): the setpoint of every control step "
+                        "sent exactly, the simulation waiting for them, so that each run equals its headless twin "
+                        "(`tiltsitl simulate`) at any machine load")
     p.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing with the passphrase in FILE (as `tiltsitl serve --signing-key FILE`)")
     p.set_defaults(func=run_command)
@@ -596,7 +698,8 @@ def run_command(args) -> int:
             raise ValueError(f"--setpoint-hz must be positive, got {args.setpoint_hz:g}")
     except (FileError, ParamError, ValueError, OSError) as e:
         return fail(EXIT_USAGE, str(e))
-    options = FlyOptions(setpoint_hz=args.setpoint_hz, heartbeat_timeout_s=args.timeout, plots=not args.no_plots)
+    options = FlyOptions(setpoint_hz=args.setpoint_hz, heartbeat_timeout_s=args.timeout, plots=not args.no_plots,
+                         lockstep=getattr(args, "lockstep", False))
     try:
         signing = Signing.from_file(args.signing_key, time.time()) if getattr(args, "signing_key", None) else None
         link = Link.open(args.connect, signing=signing)

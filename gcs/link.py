@@ -36,7 +36,12 @@ from tiltsitl.mavlink.wire import (
     V1_MAGIC,
     V2_HEADER_BYTES,
     V2_MAGIC,
+    LOCKSTEP_COMMAND,
+    LOCKSTEP_RELEASE,
+    LOCKSTEP_TAKE,
     is_parameter,
+    param_ext_set,
+    param_ext_value,
     param_set,
     param_value_of,
     refused_param,
@@ -64,7 +69,8 @@ RECEIVE_BUFFER_BYTES = 8 << 20                        # UDP socket buffer: room 
 DECODED = frozenset({"HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "POSITION_TARGET_LOCAL_NED",
                      "ATTITUDE_TARGET", "EXTENDED_SYS_STATE", "STATUSTEXT", "PARAM_VALUE", "COMMAND_ACK",
                      "TIMESYNC", "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "MISSION_COUNT",
-                     "MISSION_ITEM_INT", "MISSION_CURRENT", "MISSION_ITEM_REACHED", "HOME_POSITION"})
+                     "MISSION_ITEM_INT", "MISSION_CURRENT", "MISSION_ITEM_REACHED", "HOME_POSITION",
+                     "PARAM_EXT_ACK"})
 
 RESULT_NAMES = {k: e.name for k, e in mavlink.enums["MAV_RESULT"].items()}
 COMMAND_NAMES = {k: e.name for k, e in mavlink.enums["MAV_CMD"].items()}
@@ -242,6 +248,7 @@ class Link:
         self._listeners: list = []
         self.decode_errors = 0
         self.link_lost_s = LINK_LOST_S   # a lossy link may be given longer (each heartbeat lost at random)
+        self.ticker = None   # called at every poll, whoever polls: the lockstep clock's pump (gcs/fly.py)
         self.signing = signing
         if signing is not None:
             signing.attach(self._packer.mav)
@@ -298,6 +305,8 @@ class Link:
         if not got and timeout_s > 0:
             self.conn.select(timeout_s)
             got = self._drain()
+        if self.ticker is not None:
+            self.ticker()
         return got
 
     def add_listener(self, fn) -> None:
@@ -496,6 +505,33 @@ class Link:
             raise ParamRefused(name, value, echoed, said)
         raise ParamRefused(name, value, echoed, f"no answer to {sent} PARAM_SETs in {deadline_s:g} s"
                                                 + (f" (the vehicle said: {said})" if said else ""))
+
+    def set_param_exact(self, name: str, value: float, *, timeout_s: float = PARAM_TIMEOUT_S,
+                        deadline_s: float = PARAM_DEADLINE_S) -> float:
+        """PARAM_EXT_SET with a REAL64 value (``wire.param_ext_set``: no float32 rounding, as a lockstep flight
+        needs to equal its headless twin), re-sent every ``timeout_s`` until its PARAM_EXT_ACK; returns the
+        value in force. ParamRefused (with the vehicle's STATUSTEXT) when the ACK is no PARAM_ACK_ACCEPTED of
+        that value, or after ``deadline_s``."""
+        texts_before = self.state.statustext_count
+        end = self.clock() + deadline_s
+        while self.clock() < end:
+            self.send(param_ext_set(self._target_system(), self.state.component_id, name, value))
+            resend = min(end, self.clock() + timeout_s)
+            while self.clock() < resend:
+                for msg in self.poll(POLL_SLICE_S / 5):
+                    if msg.get_type() != "PARAM_EXT_ACK" or statustext_text(msg.param_id).upper() != name.upper():
+                        continue
+                    got = param_ext_value(msg)
+                    if msg.param_result == mavlink.PARAM_ACK_ACCEPTED and got == value:
+                        return got
+                    raise ParamRefused(name, value, got, self._refusal(texts_before))
+                self.check_alive()
+        raise ParamRefused(name, value, None, f"no PARAM_EXT_ACK in {deadline_s:g} s")
+
+    def lockstep(self, take: bool, hold_ms: float = 0.0, **kw):
+        """Take (or give back) the vehicle's lockstep clock (``wire.LOCKSTEP_COMMAND``; serve --lockstep):
+        its COMMAND_ACK, or CommandFailed (UNSUPPORTED: the vehicle runs without --lockstep)."""
+        return self.command(LOCKSTEP_COMMAND, LOCKSTEP_TAKE if take else LOCKSTEP_RELEASE, hold_ms, **kw)
 
     def _refusal(self, texts_before: int) -> str:
         return self._texts_since(texts_before) or "the vehicle gave no reason"

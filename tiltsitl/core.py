@@ -385,7 +385,7 @@ def _output_row(out, model, t, s, body, ref, cmd, ctl, act, seen):
     zf2, zm2 = ctl[1], ctl[3]
     m_true, m_nom, J_nom, g = model.m_true, model.m_nom, model.J_nom, model.g
     n_act, tilt_act = act
-    dF, dM = disturbance_of(model.dist, t - model.td)
+    dF, dM = disturbance_of(model.dist, _disturbance_time(model, t))
     out[OUT.time_s] = t
     _put(out, OUT.pos_ned_m, p)
     _put(out, OUT.vel_ned_m_s, v)
@@ -520,6 +520,17 @@ def _imu_step(sens, model, step, before, after, est, est_step, buf):
 
 
 @stage
+def _disturbance_time(model, t):
+    """t on the disturbance clock. From zero (a headless run): t itself. After a reset moved its zero
+    (RESET_POSE_COMMAND, ``dist_t0_s``): the whole control steps since then times dt, the very times k dt at
+    which a headless run evaluates it, so that a flown run after a reset meets its headless twin's
+    disturbance bit for bit (t - t0 would differ in the last bits: t is counted from boot)."""
+    if model.td == 0.0:
+        return t
+    return math.floor((t - model.td) / model.dt + 0.5) * model.dt
+
+
+@stage
 def _actuators_and_plant(model, t, body, act, n_cmd, tilt_cmd, F_app_frd, M_app, rot):
     """Hold the commands over ``mult`` RK4 steps: actuator lags, rotor wrench, disturbance, rigid body,
     ground. Returns the body state (p, v, q, w) and the actuators (motor speeds, tilts) at t + dt."""
@@ -527,7 +538,7 @@ def _actuators_and_plant(model, t, body, act, n_cmd, tilt_cmd, F_app_frd, M_app,
     n_act, tilt_act = act
     h = model.h
     for sub in range(model.mult):
-        ts = t + sub * h - model.td  # on the disturbance clock
+        ts = _disturbance_time(model, t) + sub * h  # on the disturbance clock
         n_act, tilt_act = _lag_actuators(model, (n_act, tilt_act), n_cmd, tilt_cmd, h)
         if model.ideal:  # n_act, tilt_act == n_cmd, tilt_cmd: the wrench is the commands' (held ones included)
             F_b, M_b = F_app_frd, M_app

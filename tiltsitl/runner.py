@@ -50,8 +50,8 @@ class RunResult:
 
 
 def reference_table(run, rate_hz: float) -> np.ndarray:
-    """The run's reference sampled at every control step: row j at t = j / rate_hz."""
-    return run.setpoints(np.arange(int(round(run.duration_s * rate_hz)) + 1) / rate_hz)
+    """The run's reference sampled at every control step: row j at t = j / rate_hz (``Run.reference_table``)."""
+    return run.reference_table(rate_hz)
 
 
 def simulate_run(run, af, *, telemetry_hz: float = TELEMETRY_HZ,

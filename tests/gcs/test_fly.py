@@ -1,7 +1,8 @@
-"""tilt-gcs against the real ``tiltsitl serve`` over UDP on 127.0.0.1 (free ports per test): a flown
-case c and its metrics, a pymavlink-recorded log judged the same, and the failures: no vehicle, a
-refused parameter, the link lost mid-flight, Ctrl-C."""
+"""tilt-gcs against the real ``tiltsitl serve`` over UDP on 127.0.0.1 (free ports per test): case c flown
+in lockstep, equal to its headless twin, and its metrics, a pymavlink-recorded log judged the same, and
+the failures: no vehicle, no lockstep on the server, a refused parameter, the link lost mid-flight, Ctrl-C."""
 
+import io
 import json
 import math
 import signal
@@ -16,8 +17,10 @@ import pytest
 from sitl_support import Server, free_udp_port
 
 from gcs.link import LINK_LOST_S
+from tiltsitl import runner
 from tiltsitl.analysis import flightlog, metrics
 from tiltsitl.analysis import results as analysis
+from tiltsitl.reference import mission as mission_mod
 
 pytestmark = pytest.mark.slow(45)  # about 45 s on an idle machine: started early in a parallel run
 
@@ -78,16 +81,22 @@ def numbers(m: dict) -> dict:
     return {k: v for k, v in m.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
 
 
-def test_case_c_flown_meets_the_papers_claims_and_a_pymavlink_log_gives_the_same_metrics(tmp_path):
+def rows_by_time_ms(flight, start_s: float = 0.0) -> dict[int, np.ndarray]:
+    """LOCAL_POSITION_NED positions of a flight by their mission time (ms after ``start_s``)."""
+    ms = np.round((flight.time_s - start_s) * 1e3).astype(int)
+    return dict(zip(ms.tolist(), flight.pos_ned_m))
+
+
+def test_case_c_flown_in_lockstep_equals_its_headless_twin_and_a_pymavlink_log_gives_the_same_metrics(tmp_path):
     gcs_port, log_port = free_udp_port(), free_udp_port()
     foreign = tmp_path / "pymavlink.tlog"
     logger = subprocess.Popen([sys.executable, "-c", LOGGER, f"udpin:127.0.0.1:{log_port}", str(foreign)],
                               stdout=subprocess.PIPE, text=True)
     try:
         assert logger.stdout.readline().strip() == "ready"
-        with Server("--endpoint", f"udpout:127.0.0.1:{gcs_port}", "--endpoint", f"udpout:127.0.0.1:{log_port}",
-                    *SITL_OPTIONS) as srv:
-            rc, out, err = finish(gcs("fly", CASE_C, "--connect", f"udpin:127.0.0.1:{gcs_port}",
+        with Server("--lockstep", "--endpoint", f"udpout:127.0.0.1:{gcs_port}",
+                    "--endpoint", f"udpout:127.0.0.1:{log_port}", *SITL_OPTIONS) as srv:
+            rc, out, err = finish(gcs("fly", CASE_C, "--lockstep", "--connect", f"udpin:127.0.0.1:{gcs_port}",
                                       "--out", str(tmp_path / "flown"), "--no-plots"))
             assert rc == 0, err + srv.console()
     finally:
@@ -95,10 +104,20 @@ def test_case_c_flown_meets_the_papers_claims_and_a_pymavlink_log_gives_the_same
         logger.wait(10)
     assert "case_c/eso" in out and "case_c/pid" in out
 
+    # every LOCAL_POSITION_NED row of the headless twins (tiltsitl simulate) is flown, at its mission time, equal
+    mission = mission_mod.load(CASE_C)
+    runner.execute(mission, tmp_path / "headless", plots=False, progress=io.StringIO())
+    for run in ("eso", "pid"):
+        flight, m = flown_run(tmp_path / "flown" / run)
+        whole = flightlog.read_tlog(tmp_path / "flown" / run / "flight.tlog")
+        flown = rows_by_time_ms(whole, m["run_info"]["mission_start_s"])
+        twin = rows_by_time_ms(flightlog.read_tlog(tmp_path / "headless" / run / "flight.tlog"))
+        assert len(twin) == 1000 and set(twin) <= set(flown), sorted(set(twin) - set(flown))[:5]
+        worst = max(float(np.abs(flown[t] - p).max()) for t, p in twin.items())
+        assert worst <= 1e-12, (run, worst)
+        assert flight.time_s[0] == 0.0   # the reset's sample is mission time 0, as a headless log's first row
     eso, eso_metrics = flown_run(tmp_path / "flown" / "eso")
     pid, _ = flown_run(tmp_path / "flown" / "pid")
-    # the reset restarts the telemetry at mission time 0; a SITL that is behind advances 2 steps at once
-    assert 0.0 <= eso.time_s[0] <= 0.0025 and eso.time_s[-1] == pytest.approx(20.0, abs=0.021)
     eso_pos, eso_att = max_errors_after(eso, SETTLED_S)
     pid_pos, pid_att = max_errors_after(pid, SETTLED_S)
     assert eso_pos < 0.01 and eso_att < 1.0, (eso_pos, eso_att)
@@ -117,6 +136,15 @@ def test_case_c_flown_meets_the_papers_claims_and_a_pymavlink_log_gives_the_same
     assert rc == 0, err
     ours = json.loads((tmp_path / "own" / "metrics.json").read_text())
     assert numbers(ours) == pytest.approx(numbers(eso_metrics), rel=1e-12)
+
+
+def test_fly_lockstep_against_a_server_without_it_says_how_to_get_it_and_exits_1(tmp_path):
+    port = free_udp_port()
+    with Server("--endpoint", f"udpout:127.0.0.1:{port}", *SITL_OPTIONS):
+        rc, _, err = finish(gcs("fly", CASE_C, "--run", "eso", "--lockstep", "--connect", f"udpin:127.0.0.1:{port}",
+                                "--out", str(tmp_path), "--no-plots"))
+    assert rc == 1, err
+    assert "MAV_RESULT_UNSUPPORTED" in err and "start tiltsitl serve with --lockstep" in err, err
 
 
 def test_without_a_vehicle_fly_times_out_with_a_clear_message(tmp_path):

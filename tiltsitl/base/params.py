@@ -375,6 +375,12 @@ PARAMS: tuple[Param, ...] = tuple(
         # commands while disarmed (mixer_module.cpp: armed or prearmed and allowPrearmControl)
         Param("COM_PREARM_MODE", 1, 0, 2, "", "payload outputs while disarmed: 0 disabled, 1 safety button "
               "(none here: off), 2 always (they follow DO_SET_ACTUATOR)", True, in_row=False),
+        # --- lockstep ---
+        # tiltsitl serve --lockstep (sitl/lockstep.py): a clock holder silent this long (wall clock) releases
+        # the clock. PX4 has no such parameter (its lockstep simulator never goes silent); 3 s as tilt-gcs's
+        # link loss (gcs/link.py LINK_LOST_S)
+        Param("SIM_LOCKSTEP_TO", 3.0, 0.1, 600.0, "s", "lockstep: wall seconds without a packet from the clock "
+              "holder before the clock is released (serve --lockstep)", in_row=False),
     ]
 )
 

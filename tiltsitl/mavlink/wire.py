@@ -13,6 +13,7 @@ import struct
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from tiltsitl.base.layout import SETPOINT
 from tiltsitl.base.params import BY_NAME
 
 # The MAVLink packet: magic byte and header (the magic included), payload, checksum, then in MAVLink 2
@@ -289,3 +290,65 @@ class ProtocolVersion(mavlink.MAVLink_message):
         payload = self.unpacker.pack(self.version, self.min_version, self.max_version, *self.spec_version_hash,
                                      *self.library_version_hash)
         return self._pack(mav, self.crc_extra, payload, force_mavlink1)
+
+
+# --- lockstep (tiltsitl serve --lockstep, tilt-gcs fly --lockstep; docs/mavlink.md, "Lockstep") ---
+# Simulator only: take (param1 1) or give back (param1 0) the lockstep clock; param2 the hold (ms, >= 0): how far
+# past the latest time it names each answer of the holder lets the simulation run (0: only to that time)
+LOCKSTEP_COMMAND = mavlink.MAV_CMD_USER_3
+LOCKSTEP_TAKE, LOCKSTEP_RELEASE = 1.0, 0.0
+
+# The exact setpoint: one SETPOINT row (tiltsitl.base.layout: position, velocity, acceleration, attitude,
+# body rates and their derivative, the two modes) in float64 and the time_boot_ms from which it is in force,
+# in a V2_EXTENSION. SET_POSITION_TARGET_LOCAL_NED and SET_ATTITUDE_TARGET carry float32, whose rounding
+# (1e-7 of the value) would keep a flown run from equalling its headless twin; this carries what they would,
+# unrounded. Its message_type lies in MAVLink's range for local experiments (above 32767, common.xml).
+EXACT_SETPOINT_TYPE = 0xA11C
+_EXACT_FORMAT = struct.Struct(f"<I{SETPOINT.size}d")
+V2_EXTENSION_PAYLOAD_BYTES = 249
+
+
+def exact_setpoint(row, time_boot_ms: int, target_system: int,
+                   target_component: int = mavlink.MAV_COMP_ID_AUTOPILOT1) -> mavlink.MAVLink_v2_extension_message:
+    """The V2_EXTENSION carrying SETPOINT ``row`` (float64) in force from ``time_boot_ms``."""
+    data = _EXACT_FORMAT.pack(int(time_boot_ms) % (1 << 32), *(float(v) for v in row))
+    payload = list(data) + [0] * (V2_EXTENSION_PAYLOAD_BYTES - len(data))
+    return mavlink.MAVLink_v2_extension_message(0, target_system, target_component, EXACT_SETPOINT_TYPE, payload)
+
+
+def is_exact_setpoint(msg) -> bool:
+    return msg.get_type() == "V2_EXTENSION" and msg.message_type == EXACT_SETPOINT_TYPE
+
+
+def exact_setpoint_of(msg) -> tuple[int, tuple[float, ...]]:
+    """(time_boot_ms, SETPOINT row) of an ``exact_setpoint`` message (MAVLink 2 cuts the payload's trailing
+    zeros: they are put back)."""
+    data = bytes(msg.payload)[:_EXACT_FORMAT.size]
+    data += bytes(_EXACT_FORMAT.size - len(data))
+    time_boot_ms, *row = _EXACT_FORMAT.unpack(data)
+    return time_boot_ms, tuple(row)
+
+
+# PARAM_EXT_SET with a MAV_PARAM_EXT_TYPE_REAL64 value (its 8 bytes, little-endian, at the start of the
+# char[128] param_value, as MAVLink's extended parameter protocol stores a value): a parameter set without
+# PARAM_SET's float32 rounding (0.2 stays 0.2), which a flown run needs to equal its headless twin. The
+# vehicle answers PARAM_EXT_ACK. pymavlink cuts a char[] field at its first NUL, so the value is read from
+# the raw payload (``param_ext_value``).
+PARAM_EXT_VALUE_OFFSET = 18    # payload bytes before param_value: target_system, target_component, param_id[16]
+
+
+def param_ext_set(target_system: int, target_component: int, name: str,
+                  value: float) -> mavlink.MAVLink_param_ext_set_message:
+    return mavlink.MAVLink_param_ext_set_message(target_system, target_component, name.encode("ascii"),
+                                                 struct.pack("<d", float(value)), mavlink.MAV_PARAM_EXT_TYPE_REAL64)
+
+
+def param_ext_value(msg) -> float:
+    """The REAL64 value of a received PARAM_EXT_SET or PARAM_EXT_ACK (ValueError for another type)."""
+    if msg.param_type != mavlink.MAV_PARAM_EXT_TYPE_REAL64:
+        raise ValueError(f"param_type {msg.param_type}: only MAV_PARAM_EXT_TYPE_REAL64 is taken")
+    offset = PARAM_EXT_VALUE_OFFSET if msg.get_type() == "PARAM_EXT_SET" else PARAM_EXT_VALUE_OFFSET - 2
+    buf = bytes(msg.get_msgbuf())
+    payload = buf[V2_HEADER_BYTES:V2_HEADER_BYTES + buf[1]]   # the packet's payload, trailing zeros cut
+    raw = payload[offset:offset + 8]
+    return struct.unpack("<d", raw + bytes(8 - len(raw)))[0]

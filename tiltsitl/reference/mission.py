@@ -99,6 +99,11 @@ class Run:
         """Setpoint rows (len(t_s), SETPOINT.size) of this run's reference at times ``t_s``."""
         return trajectory.setpoints(self.trajectory, t_s, self.initial)
 
+    def reference_table(self, rate_hz: float) -> np.ndarray:
+        """The reference sampled at every control step: row j at t = j / rate_hz, j = 0 .. duration x rate
+        (what a headless run flies, ``tiltsitl.runner``, and a lockstep flight sends step by step)."""
+        return self.setpoints(np.arange(int(round(self.duration_s * rate_hz)) + 1) / rate_hz)
+
 
 @dataclass(frozen=True)
 class Mission:

@@ -31,7 +31,7 @@ from tiltsitl.base.params import ROW, validated
 from tiltsitl.base.tomlfile import FileError
 from tiltsitl.mavlink.endpoint import Endpoint, EndpointUrl, exposure_warning, parse_url
 from tiltsitl.mavlink.signing import Signing
-from tiltsitl.sitl import clock, swarm
+from tiltsitl.sitl import clock, lockstep, swarm
 from tiltsitl.sitl.clock import Pacer
 from tiltsitl.sitl.lifecycle import READY_LINE, close_links, run_until_signal
 from tiltsitl.sitl.protocol import streams
@@ -65,6 +65,7 @@ class ServeConfig:
     log_path: str | None = None
     signing_key_path: str | None = None
     batch_datagrams: bool = False   # several packets to a UDP datagram (default: one, as PX4)
+    lockstep: bool = False          # the simulation advances only as far as its clock holder answers
 
 
 def add_parser(subparsers) -> None:
@@ -108,6 +109,10 @@ def add_parser(subparsers) -> None:
                    help="pack several MAVLink packets into one UDP datagram (up to 1472 bytes; fewer system calls). "
                         "Default: one packet per datagram, as PX4 sends them (older MAVSDK releases' MavlinkDirect "
                         "read only the last 280 bytes of a datagram)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="a client may hold the clock (LOCKSTEP_COMMAND): the simulation then advances only as far "
+                        "as that client's setpoints name (docs/mavlink.md, Lockstep), as fast as it answers; "
+                        "released after SIM_LOCKSTEP_TO wall seconds of its silence")
     p.add_argument("--count", type=int, metavar="N",
                    help="fly N vehicles in this one process (PX4's multi-vehicle ports: system 1+i sends to "
                         "14540+i, from i = 10 to 14549, and to 14550, and listens on 14580+i)")
@@ -129,7 +134,8 @@ def configure(args: argparse.Namespace) -> ServeConfig:
         params["MAV_SYS_ID"] = args.sysid
     urls = [parse_url(u) for u in (args.endpoint or DEFAULT_ENDPOINTS)]
     return ServeConfig(urls, args.speed, args.airframe, validated(params), args.log,
-                       getattr(args, "signing_key", None), getattr(args, "batch_datagrams", False))
+                       getattr(args, "signing_key", None), getattr(args, "batch_datagrams", False),
+                       getattr(args, "lockstep", False))
 
 
 def parse_assignment(text: str) -> tuple[str, float]:
@@ -153,6 +159,9 @@ def parse_home(text: str) -> dict[str, float]:
 
 def run(args: argparse.Namespace) -> int:
     if getattr(args, "count", None) is not None:
+        if getattr(args, "lockstep", False):
+            print("tiltsitl serve: --lockstep flies one vehicle (not with --count)", file=sys.stderr)
+            return EXIT_USAGE
         try:
             home = parse_home(args.home) if args.home is not None else {}
         except ValueError as e:
@@ -192,7 +201,8 @@ def run(args: argparse.Namespace) -> int:
         except TlogError as e:  # the simulation is worth more than its log: fly on, and say so
             log_error = str(e)
             print(f"tiltsitl serve: error: {log_error}; flying without a log", file=sys.stderr)
-    shell = Shell(fleet, store, endpoints, tlog, cfg.speed, signing=signing, log_error=log_error)
+    shell = Shell(fleet, store, endpoints, tlog, cfg.speed, signing=signing, log_error=log_error,
+                  lockstep_clock=cfg.lockstep)
     shell.print_banner(af.name, cfg.log_path if tlog else None)
     run_until_signal(shell)
     return EXIT_OK
@@ -209,7 +219,8 @@ class Shell:
     """Sockets, clock and log around one Autopilot; ``run()`` until ``request_stop``."""
 
     def __init__(self, fleet: core.Fleet, store: ParamStore, endpoints: list[Endpoint], tlog: TlogWriter | None,
-                 speed: float, *, signing: Signing | None = None, log_error: str | None = None):
+                 speed: float, *, signing: Signing | None = None, log_error: str | None = None,
+                 lockstep_clock: bool = False):
         self.fleet = fleet
         self.endpoints = endpoints
         self.tlog = tlog
@@ -238,6 +249,9 @@ class Shell:
         self.autopilot.defer_rows = speed >= BATCH_MIN_SPEED
         self._rows_flushed = time.monotonic()
         self._next_logic_s = 0.0        # OUT-row time at which the vehicle's logic runs next
+        # --lockstep: the clock gate (None: paced by --speed alone); the autopilot answers LOCKSTEP_COMMAND with it
+        self.lockstep = lockstep.Gate(lambda: store.get("SIM_LOCKSTEP_TO")) if lockstep_clock else None
+        self.autopilot.lockstep = self.lockstep
 
     @property
     def received_packets(self) -> int:
@@ -257,6 +271,8 @@ class Shell:
         lines += [f"  {ep.describe()}" for ep in self.endpoints]
         if log_path:
             lines.append(f"  logging to {log_path}")
+        if self.lockstep is not None:
+            lines.append("  lockstep: a client holding the clock (LOCKSTEP_COMMAND) paces the simulation")
         if self.signing is not None:
             lines.append("  MAVLink 2 signing: everything sent is signed; packets not correctly signed are dropped")
         lines.append(f"  {READY_LINE}")  # the launcher waits for this line
@@ -272,6 +288,9 @@ class Shell:
         row = fleet.row[0]
         while not self._stop:
             now = time.monotonic()
+            if self.lockstep is not None and lockstep.turn(self, now):   # held: the holder's answers pace it
+                continue
+            pacer = self.pacer   # a fresh anchor after the lockstep clock was released
             note = pacer.check(fleet.t, now)
             if note:
                 self.autopilot.statustext(mavlink.MAV_SEVERITY_WARNING if pacer.lagging else mavlink.MAV_SEVERITY_INFO,
@@ -331,8 +350,8 @@ class Shell:
             msg = next(packets, None)
             if msg is None:
                 del self._unfinished[ep]
-            else:
-                self.autopilot.handle(msg, ch)
+            elif self.lockstep is None or not self.lockstep.offer(msg, ch, time.monotonic()):
+                self.autopilot.handle(msg, ch)   # (a timed setpoint of the lockstep holder waits for its time)
             if time.monotonic() >= deadline:
                 break
         return True

@@ -257,6 +257,55 @@ def decode_attitude_target(msg, time_s: float) -> AttitudeTarget:
     return AttitudeTarget(ATT_MODE_ATTITUDE, tuple(v / norm for v in q), rates, time_s)
 
 
+def decode_exact(row, time_s: float) -> tuple[PositionTarget, AttitudeTarget]:
+    """An exact setpoint's SETPOINT row (``wire.exact_setpoint``: float64, as a headless run's reference has
+    it) -> the (PositionTarget, AttitudeTarget) it stands for, its values unrounded and the quaternion not
+    normalised again (a lockstep flight sends one a control step: checked in a few array operations).
+    Checked as the float32 setpoints are: known modes, finite values within the sanity envelope, a unit
+    quaternion in attitude mode. Raises SetpointError."""
+    r = np.asarray(row, dtype=float)
+    if r.shape != (SETPOINT.size,):
+        raise SetpointError(f"an exact setpoint has {SETPOINT.size} values, got {r.size}", "payload")
+    pos_mode, att_mode = r[SETPOINT.pos_mode], r[SETPOINT.att_mode]
+    if pos_mode not in (POS_MODE_POSITION, POS_MODE_VELOCITY, POS_MODE_ACCELERATION):
+        raise SetpointError(f"pos_mode {pos_mode:g} is not 0 (position), 1 (velocity) or 2 (acceleration)", "pos_mode")
+    if att_mode not in (ATT_MODE_ATTITUDE, ATT_MODE_RATES):
+        raise SetpointError(f"att_mode {att_mode:g} is not 0 (attitude) or 1 (rates)", "att_mode")
+    first = 0 if pos_mode == POS_MODE_POSITION else SETPOINT.vel_ned_m_s   # no position in the other modes
+    values = r[first:SETPOINT.pos_mode]
+    if not np.all(np.isfinite(values)):
+        bad = first + int(np.flatnonzero(~np.isfinite(values))[0])
+        raise SetpointError(f"{_EXACT_NAMES[bad]} is {r[bad]}", _EXACT_NAMES[bad])
+    over = first + np.flatnonzero(np.abs(values) > _EXACT_LIMITS[first:])
+    if over.size:
+        i = int(over[0])
+        raise SetpointError(f"{_EXACT_NAMES[i]} {r[i]:g} is beyond the sanity limit {_EXACT_LIMITS[i]:g}", _EXACT_NAMES[i])
+    q = r[SETPOINT["quat"]]
+    norm = math.sqrt(float(q @ q))
+    if att_mode == ATT_MODE_ATTITUDE and abs(norm - 1.0) > MAX_QUAT_NORM_ERROR:
+        raise SetpointError(f"quat has norm {norm:.4g}, not 1 (within {MAX_QUAT_NORM_ERROR:g})", "quat")
+    p, v, a, w = (tuple(r[SETPOINT[k]].tolist()) for k in ("pos_ned_m", "vel_ned_m_s", "acc_ned_m_s2", "omega_frd_rad_s"))
+    qt = tuple(q.tolist())
+    position = PositionTarget(int(pos_mode), p if pos_mode == POS_MODE_POSITION else NAN3, v, a, yaw_of(qt), 0.0, time_s)
+    return position, AttitudeTarget(int(att_mode), qt, w, time_s)
+
+
+def _exact_fields() -> tuple[list[str], np.ndarray]:
+    """Names (``pos_ned_m[0]``, ...) and sanity limits of the SETPOINT columns before pos_mode."""
+    limits = {"pos_ned_m": MAX_DISTANCE_M, "vel_ned_m_s": MAX_SPEED_M_S, "acc_ned_m_s2": MAX_ACCELERATION_M_S2,
+              "quat": np.inf, "omega_frd_rad_s": MAX_RATE_RAD_S, "omega_dot_rad_s2": np.inf}
+    names, lims = [], []
+    for name, limit in limits.items():
+        n = SETPOINT[name].stop - SETPOINT[name].start
+        names += [f"{name}[{i}]" for i in range(n)]
+        lims += [limit] * n
+    assert len(names) == SETPOINT.pos_mode, "the SETPOINT layout changed: name its new columns here"
+    return names, np.array(lims)
+
+
+_EXACT_NAMES, _EXACT_LIMITS = _exact_fields()
+
+
 def level(position: PositionTarget, time_s: float) -> AttitudeTarget:
     """Level attitude with the position target's yaw at ``time_s``, its yaw rate as feed-forward."""
     return AttitudeTarget(ATT_MODE_ATTITUDE, quat_from_euler(0.0, 0.0, position.yaw_at(time_s)),

@@ -85,6 +85,7 @@ class Vehicle:
         self.mode = modes.HOLD
         self.position_target: PositionTarget | None = None   # the latest offboard targets
         self.attitude_target: AttitudeTarget | None = None
+        self._exact: tuple | None = None   # (position, attitude, SETPOINT row) of the latest exact setpoint
         self.events: list[Event] = []
         self._out: np.ndarray | None = None
         self._last_setpoint_s = -math.inf
@@ -361,6 +362,18 @@ class Vehicle:
             self.position_target = force
         self._last_setpoint_s = time_s
 
+    def receive_exact_setpoint(self, row, time_s: float) -> None:
+        """An exact setpoint (``wire.exact_setpoint``): both targets at once, and in OFFBOARD, while they are
+        the targets in force, its SETPOINT row itself (omega_dot included, nothing rounded)."""
+        position, attitude = setpoints.decode_exact(row, time_s)
+        geofence.check_target(position, self._params)
+        outside = self.auto.zone_refusal(position.pos_ned_m) if position.pos_mode == 0 else None
+        if outside is not None:
+            raise setpoints.SetpointError(f"x, y {outside}", "x, y")
+        self.position_target, self.attitude_target = position, attitude
+        self._exact = (position, attitude, np.array(row, dtype=float))
+        self._last_setpoint_s = self._last_position_s = time_s
+
     # --- what the core tracks ---------------------------------------------------------------------
 
     def setpoint_row(self, time_s: float) -> np.ndarray:
@@ -389,6 +402,9 @@ class Vehicle:
             pos, att = self._ground, None
         if self._descent is not None and self.mode == modes.LAND:   # no position to hold on the ground either
             pos, att = self._descent, None
+        exact = self._exact
+        if exact is not None and self.mode == modes.OFFBOARD and pos is exact[0] and att is exact[1]:
+            return exact[2]
         key = (pos, att)
         if key != self._row_key or pos.yaw_rate_rad_s != 0.0:
             setpoints.setpoint_row(pos, att, time_s, self._row)

@@ -30,6 +30,7 @@ from tiltsitl.sitl.flight.failures import Failures
 from tiltsitl.sitl.flight.plan_fence import ZoneMonitor
 from tiltsitl.sitl.flight.setpoints import SetpointError, global_as_local
 from tiltsitl.sitl.flight.vehicle import Vehicle
+from tiltsitl.sitl.lockstep import source as lockstep_holder
 from tiltsitl.sitl.protocol import params as param_protocol
 from tiltsitl.sitl.protocol import replies as messages
 from tiltsitl.sitl.protocol import streams
@@ -96,6 +97,7 @@ class Autopilot:
         self.failures = Failures(store, fleet.row[0], self.vehicle, af.gravity_m_s2)   # MAV_CMD_INJECT_FAILURE
         self._ftp: dict[str, FtpServer] = {}   # MAVFTP servers by channel name
         self.signing = None                  # a signing.Signing when the links are signed (the shell's)
+        self.lockstep = None                 # a lockstep.Gate under serve --lockstep (the shell's)
         # OUT-row telemetry waits here until ``flush_rows`` when the shell batches it over several steps
         self.defer_rows = False
         self._rows: list = []
@@ -120,6 +122,8 @@ class Autopilot:
             "PING": self._on_ping,
             "TIMESYNC": self._on_timesync,
             "FILE_TRANSFER_PROTOCOL": self._on_ftp,
+            "V2_EXTENSION": self._on_extension,   # the exact setpoint (wire.exact_setpoint)
+            "PARAM_EXT_SET": self._on_param_ext_set,
         }
         self.missions = MissionService(self)   # missions.py: the mission microservice and commands
         self._handlers.update(self.missions.handlers)
@@ -140,6 +144,7 @@ class Autopilot:
             mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION: lambda p, msg, ch: self._request(wire.ProtocolVersion.id),
             RESET_POSE_COMMAND: self._cmd_reset_pose,
             mavlink.MAV_CMD_INJECT_FAILURE: self._cmd_inject_failure,
+            wire.LOCKSTEP_COMMAND: self._cmd_lockstep,
             **self.missions.commands,
             **NavCommands(self).commands,
             **self.payload.commands,
@@ -294,7 +299,8 @@ class Autopilot:
     def _command(self, command: int, params: list, msg, ch: Channel) -> None:
         handler = self._commands.get(command)
         result, followups = (mavlink.MAV_RESULT_UNSUPPORTED, []) if handler is None else handler(params, msg, ch)
-        extra = round(self.time_s * 1000.0) if command == RESET_POSE_COMMAND else 0
+        # the reset's and the lockstep clock's ACK: result_param2 the time_boot_ms of the command
+        extra = round(self.time_s * 1000.0) if command in (RESET_POSE_COMMAND, wire.LOCKSTEP_COMMAND) else 0
         ch.send(messages.command_ack(command, result, msg, extra))
         for m in followups:
             try:
@@ -434,6 +440,21 @@ class Autopilot:
         """As the LOCAL_NED target it names, its place turned into local NED about home."""
         self._setpoint(lambda m, t: self.vehicle.receive_position_target(global_as_local(m, self.home), t), msg)
 
+    def _on_extension(self, msg, ch: Channel) -> None:
+        """V2_EXTENSION: the exact setpoint (float64 SETPOINT row) of ``wire.exact_setpoint``; others ignored."""
+        if wire.is_exact_setpoint(msg):
+            self._setpoint(lambda m, t: self.vehicle.receive_exact_setpoint(wire.exact_setpoint_of(m)[1], t), msg)
+
+    def _cmd_lockstep(self, p: list, msg, ch: Channel) -> Reply:
+        """wire.LOCKSTEP_COMMAND: take or give back the lockstep clock (serve --lockstep; lockstep.Gate)."""
+        if self.lockstep is None or msg is None:
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, "Lockstep: off (start tiltsitl serve with --lockstep)")
+            return mavlink.MAV_RESULT_UNSUPPORTED, []
+        result, text = self.lockstep.request(p, lockstep_holder(msg, ch), self.time_s)
+        self.statustext(mavlink.MAV_SEVERITY_INFO if result == mavlink.MAV_RESULT_ACCEPTED
+                        else mavlink.MAV_SEVERITY_WARNING, text)
+        return result, []
+
     def _on_manual_control(self, msg, ch: Channel) -> None:
         if msg.target in (BROADCAST, self.system_id):   # its target field is ``target``, not target_system
             self._setpoint(self.vehicle.sticks.receive, msg)
@@ -519,6 +540,17 @@ class Autopilot:
             return
         ch.send(param_protocol.param_value(self.params, name))
 
+    def _on_param_ext_set(self, msg, ch: Channel) -> None:
+        """PARAM_EXT_SET, REAL64 only (wire.param_ext_set): a value without float32 rounding; PARAM_EXT_ACK."""
+        ack, name, refusal = param_protocol.apply_ext_set(self.params, msg)
+        if refusal is not None:
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, refusal)
+        ch.send(ack)
+        if name is not None:
+            for c in self.channels:
+                c.packer.system_id = self.system_id
+            self.broadcast(param_protocol.param_value(self.params, name))
+
     def _on_param_set(self, msg, ch: Channel) -> None:
         if param_protocol.is_hash_check(msg):   # PX4: QGroundControl's cache is current, stop the list; ours is sent
             return
@@ -544,6 +576,10 @@ class Autopilot:
         v = self.vehicle
         return telemetry.StreamContext(self.home, self._motor_max_rad_s, self._gravity_m_s2, v.armed, v.mode,
                                        v.system_status, {**self._status_values(), **self.gnss_values()})
+
+    def stream_now(self, name: str) -> list:
+        """Stream ``name``'s messages of the OUT row now (the lockstep clock's wall-clock HEARTBEAT)."""
+        return self._build(name)
 
     def _build(self, name: str) -> list:
         """Stream ``name``'s messages of the OUT row now (one asked by REQUEST_MESSAGE)."""

@@ -22,8 +22,8 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl.base.params import ALIASES, BY_NAME, PARAMS, ROW, ParamError, lookup
-from tiltsitl.mavlink.wire import (HASH_CHECK, HASH_CHECK_INDEX, param_field, param_from_field, param_refusal,
-                                   param_type_of)
+from tiltsitl.mavlink.wire import (HASH_CHECK, HASH_CHECK_INDEX, param_ext_value, param_field, param_from_field,
+                                   param_refusal, param_type_of)
 from tiltsitl.plant import sensors
 
 CRC32_MASK = 0xFFFFFFFF
@@ -175,6 +175,26 @@ def apply_set(store: ParamStore, msg) -> tuple[str | None, str | None]:
         return store.set(name, param_from_field(msg.param_value, msg.param_type)), None
     except (ParamError, ValueError) as e:
         return known, param_refusal(name, str(e))
+
+
+def apply_ext_set(store: ParamStore, msg) -> tuple[mavlink.MAVLink_param_ext_ack_message, str | None, str | None]:
+    """PARAM_EXT_SET (MAVLink's extended parameter protocol, REAL64 only: ``wire.param_ext_set``) ->
+    (PARAM_EXT_ACK, the canonical name when the value was taken, the refusal text otherwise). The value is
+    set unrounded, checked as a PARAM_SET's (a known name, in range, a stable loop); the ACK carries the value
+    now in force: PARAM_ACK_ACCEPTED, or PARAM_ACK_VALUE_UNSUPPORTED and nothing changes."""
+    name = param_id(msg)
+    try:
+        canonical = store.set(name, param_ext_value(msg))
+    except (ParamError, ValueError) as e:
+        known = name.upper() if name.upper() in BY_NAME else None
+        value = store.get(known) if known is not None else 0.0
+        return param_ext_ack(name, value, mavlink.PARAM_ACK_VALUE_UNSUPPORTED), None, param_refusal(name, str(e))
+    return param_ext_ack(canonical, store.get(canonical), mavlink.PARAM_ACK_ACCEPTED), canonical, None
+
+
+def param_ext_ack(name: str, value: float, result: int) -> mavlink.MAVLink_param_ext_ack_message:
+    return mavlink.MAVLink_param_ext_ack_message(name.encode("ascii", "replace")[:16], struct.pack("<d", value),
+                                                 mavlink.MAV_PARAM_EXT_TYPE_REAL64, result)
 
 
 def is_hash_check(msg) -> bool:
