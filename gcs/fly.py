@@ -508,9 +508,13 @@ class Flight:
             for name, value in params_to_set(wanted, self.link.state.params).items():
                 self.link.set_param(name, value, on_poll=keep)
             return
-        for name, value in wanted.items():
-            if self._exact_params.get(name) != value:
-                self._exact_params[name] = self.link.set_param_exact(name, value)
+        ticker, self.link.ticker = self.link.ticker, None   # a lockstep vehicle waits meanwhile: no time is spent
+        try:
+            for name, value in wanted.items():
+                if self._exact_params.get(name) != value:
+                    self._exact_params[name] = self.link.set_param_exact(name, value)
+        finally:
+            self.link.ticker = ticker
 
     def measure_latency(self, keep) -> float | None:
         """The vehicle-time latency of what we send (LatencyProbe); None if the vehicle does not answer
