@@ -219,3 +219,13 @@ def test_lockstep_with_a_swarm_is_refused_before_anything_starts():
     done = subprocess.run([sys.executable, "-m", "tiltsitl.cli", "serve", "--lockstep", "--count", "2"],
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2 and "--lockstep flies one vehicle (not with --count)" in done.stderr
+
+
+def test_the_wire_facts_of_lockstep_round_trip_through_pymavlink_bit_for_bit():
+    assert wire.LOCKSTEP_COMMAND == 31012 and mavlink.enums["MAV_CMD"][wire.LOCKSTEP_COMMAND].name == "MAV_CMD_USER_3"
+    assert wire.EXACT_SETPOINT_TYPE > 32767   # common.xml: V2_EXTENSION message types above 32767 are local experiments
+    row = np.array([0.1, -1e-300, 1.0 / 3.0, *range(SETPOINT.size - 3)], dtype=float)
+    t_ms, back = wire.exact_setpoint_of(received(wire.exact_setpoint(row, 4_000_000_123, 1)))
+    assert t_ms == 4_000_000_123 and np.array_equal(back, row)
+    for value in (0.2, 2.0, 0.0, -1e-300, 1.0 + 2.0 ** -52):   # 2.0's bytes start with NULs, pymavlink cuts at them
+        assert wire.param_ext_value(received(wire.param_ext_set(1, 1, "VEL_KD_Z", value))) == value
