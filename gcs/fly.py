@@ -47,6 +47,7 @@ from tiltsitl.telemetry.tlog import TlogWriter
 SETPOINT_HZ = 50.0            # setpoint stream rate, on the vehicle's clock (20 Hz or more: docs/mavlink.md)
 PROGRESS_PERIOD_S = 0.1       # wall seconds between progress lines
 LAND_TIMEOUT_S = 60.0         # wall seconds for the landing to complete
+LOCKSTEP_LAND_TIMEOUT_S = 600.0   # ... in lockstep, where the vehicle flies at the machine's pace (a loaded one: slowly)
 ABORT_LAND_TIMEOUT_S = 10.0   # ... after Ctrl-C
 ON_GROUND = mavlink.MAV_LANDED_STATE_ON_GROUND
 # Without a reset the vehicle flies to a run's initial pose first: over it, at least APPROACH_ALT_M up,
@@ -449,7 +450,8 @@ class Flight:
     def _fly_run(self, run, run_dir: Path, stream: SetpointStream) -> FlownRun:
         link = self.link
         exact = self.options.lockstep
-        self.land_and_disarm(LAND_TIMEOUT_S)
+        land_timeout_s = LOCKSTEP_LAND_TIMEOUT_S if exact else LAND_TIMEOUT_S
+        self.land_and_disarm(land_timeout_s)
         self.set_params(run_params(run), exact=exact)
 
         def keep() -> None:
@@ -485,7 +487,7 @@ class Flight:
         link.send(marker(run.name, t0_ms))
         self._stream(run, stream, run.name, keep)
         self._offboard = False
-        self.land_and_disarm(LAND_TIMEOUT_S, keep)
+        self.land_and_disarm(land_timeout_s, keep)
         return FlownRun(run.name, run_dir, t0_ms / MS_PER_S, how, latency_s, lead_s)
 
     def _start_time_ms(self, lead_s: float, period_ms: int, keep) -> int:

@@ -29,6 +29,7 @@ SITL_OPTIONS = ("--speed", SPEED, "--param", "COM_OF_LOSS_T=5")  # 0.5 s of wall
 ROOT = Path(__file__).resolve().parents[2]
 CASE_C, CASE_A = str(ROOT / "mission" / "case_c.toml"), str(ROOT / "mission" / "case_a.toml")
 SETTLED_S = 5.0
+LOCKSTEP_FLIGHT_S = 900.0   # wall bound of a lockstep flight: it runs at the machine's pace (minutes when it is loaded)
 
 # A passive pymavlink logger writing mavutil's .tlog records (what ``setup_logfile`` makes mavfile.recv_msg
 # write; mavutil's UDP class overrides recv_msg without that step, so the two lines are spelt out here).
@@ -97,7 +98,7 @@ def test_case_c_flown_in_lockstep_equals_its_headless_twin_and_a_pymavlink_log_g
         with Server("--lockstep", "--endpoint", f"udpout:127.0.0.1:{gcs_port}",
                     "--endpoint", f"udpout:127.0.0.1:{log_port}", *SITL_OPTIONS) as srv:
             rc, out, err = finish(gcs("fly", CASE_C, "--lockstep", "--connect", f"udpin:127.0.0.1:{gcs_port}",
-                                      "--out", str(tmp_path / "flown"), "--no-plots"))
+                                      "--out", str(tmp_path / "flown"), "--no-plots"), LOCKSTEP_FLIGHT_S)
             assert rc == 0, err + srv.console()
     finally:
         logger.terminate()
