@@ -41,7 +41,7 @@ import numpy as np
 from tiltsitl.allocation.effectiveness import allocation_matrix
 from tiltsitl.allocation.linear import pseudo_inverses, rotor_commands
 from tiltsitl.base.airframe import Airframe
-from tiltsitl.base.math3d import jit
+from tiltsitl.base.math3d import jit  # compiled on its own, inlined by LLVM (math3d: why)
 
 # Bounded cost: at most MAX_ITER Newton steps of at most LINE_SEARCH + 1 dual evaluations (8x8 Cholesky
 # each). Over 500 saturated wrenches of case c's size at 600 rad/s: 6.3 steps on average, 11 at most.

@@ -14,7 +14,7 @@ import numpy as np
 
 from tiltsitl.allocation.effectiveness import allocation_matrix
 from tiltsitl.base.airframe import Airframe
-from tiltsitl.base.math3d import jit
+from tiltsitl.base.math3d import jit  # compiled on its own, inlined by LLVM (math3d: why)
 
 
 def pseudo_inverses(af: Airframe) -> np.ndarray:

@@ -12,10 +12,16 @@ import math
 import numba as nb
 import numpy as np
 
-# inline="always": numba inlines these small functions into their callers (the core's step), which LLVM
-# does not do on its own across compiled functions; the single-vehicle rate rises by about a fifth.
+# The decorator of the core's arithmetic (here, plant/, control/, allocation/). forceinline=True: numba
+# compiles each function on its own, once per argument types, and marks it alwaysinline, so that LLVM
+# inlines it into every caller (LLVM's own cost model leaves many of them as calls across compiled
+# functions: the single-vehicle rate falls by a seventh). Not inline="always", which inlines in numba's IR:
+# the same machine code, but numba then types and transforms the whole step as one huge function, which made
+# a fresh install's first run four times longer (tiltsitl/core.py, ``stage``).
+# NumPy's error model: a division by zero gives inf or NaN, as in the kernel these are inlined into (a
+# function compiled on its own would otherwise keep the error model of its first caller).
 # No fastmath: the arithmetic stays in the written order, so results do not depend on the inlining.
-jit = nb.njit(cache=True, fastmath=False, nogil=True, inline="always")
+jit = nb.njit(cache=True, fastmath=False, nogil=True, forceinline=True, error_model="numpy")
 
 
 @jit

@@ -15,7 +15,7 @@ import math
 import numba as nb
 import numpy as np
 
-from tiltsitl.base.math3d import jit
+from tiltsitl.base.math3d import jit  # compiled on its own, inlined by LLVM (math3d: why)
 
 # SplitMix64's constants (the golden-ratio increment and the two multipliers of its finaliser)
 _GAMMA = np.uint64(0x9E3779B97F4A7C15)

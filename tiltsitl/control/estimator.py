@@ -16,7 +16,7 @@ at w (EST_POS_W); the attitude error a first-order one at EST_ATT_W. The body ra
 from __future__ import annotations
 
 from tiltsitl.base import math3d as m3
-from tiltsitl.base.math3d import jit
+from tiltsitl.base.math3d import jit  # compiled on its own, inlined by LLVM (math3d: why)
 
 
 @jit

@@ -6,7 +6,7 @@ loops are the same per-axis mathematics; one set of functions serves both.
 from __future__ import annotations
 
 from tiltsitl.base import math3d as m3
-from tiltsitl.base.math3d import jit
+from tiltsitl.base.math3d import jit  # compiled on its own, inlined by LLVM (math3d: why)
 
 # |requested - applied| / |requested| above which a force or moment counts as not delivered; the
 # allocation's own rounding (the constant A of eq. 33 against the exact rotor model) is ~1e-15.

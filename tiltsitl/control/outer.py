@@ -8,7 +8,7 @@ term needs it (docs/control.md).
 from __future__ import annotations
 
 from tiltsitl.base import math3d as m3
-from tiltsitl.base.math3d import jit
+from tiltsitl.base.math3d import jit  # compiled on its own, inlined by LLVM (math3d: why)
 
 
 @jit

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 
-from tiltsitl.base.math3d import jit
+from tiltsitl.base.math3d import jit  # compiled on its own, inlined by LLVM (math3d: why)
 from tiltsitl.base.params import DIST_CONSTANT, DIST_GUST, DIST_PAPER, ROW
 
 _TYPE, _SCALE = ROW.SIM_DIST_TYPE, ROW.SIM_DIST_SCALE

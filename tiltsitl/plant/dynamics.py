@@ -12,7 +12,7 @@ import math
 
 from tiltsitl.base import math3d as m3
 from tiltsitl.base.airframe import ROTOR_AZIMUTH_RAD, ROTOR_SPIN
-from tiltsitl.base.math3d import jit
+from tiltsitl.base.math3d import jit  # compiled on its own, inlined by LLVM (math3d: why)
 from tiltsitl.base.params import ROW
 
 _COS = tuple(math.cos(a) for a in ROTOR_AZIMUTH_RAD)

@@ -21,7 +21,7 @@ import numpy as np
 
 from tiltsitl.base import math3d as m3
 from tiltsitl.base import noise
-from tiltsitl.base.math3d import jit
+from tiltsitl.base.math3d import jit  # compiled on its own, inlined by LLVM (math3d: why)
 from tiltsitl.base.params import ROW, UNSET, ParamError
 
 SENS_NONE, SENS_MOCAP, SENS_GNSS = 0, 1, 2
