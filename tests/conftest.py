@@ -23,7 +23,6 @@ from pathlib import Path
 import numpy as np
 
 from tiltsitl import core
-from tiltsitl.base import airframe as airframes
 from tiltsitl.telemetry import tlog
 
 
@@ -43,36 +42,19 @@ def pytest_sessionstart(session):
 
 
 def _compile_kernels() -> None:
-    """Run every compiled entry point once on a tiny fleet (``_warm``), so numba writes its cache before
-    anyone needs it: the kernel without sensors and the one with them (``SENSOR_WARMUP``: the runs,
-    sweeps and servers of the suite with SIM_SENS_PRESET). The two compile side by side, one process
-    each (on two cores about half the time of one after the other); both write entries into the same
-    cache index files, so a fresh interpreter then loads them all and compiles again whatever a clash
-    of the two writers lost."""
-    other = multiprocessing.get_context("fork").Process(target=_warm, args=(SENSOR_WARMUP,))
+    """Compile every variant of the kernel (``core.VARIANTS``: without sensors, with them, with the
+    constrained allocation) and each entry point once (``core.warm``), so numba writes its cache before
+    anyone needs it. Two processes side by side: this one the variants without sensors, a fork the one with
+    them (each compiles the shared stages itself: on two cores that ends sooner than one after the other).
+    Both write entries into the same cache index files, so a fresh interpreter then loads them all and
+    compiles again whatever a clash of the two writers lost."""
+    other = multiprocessing.get_context("fork").Process(target=core.warm, args=(core.VARIANTS["sensors"],))
     other.start()
-    _warm({})
+    core.warm(core.VARIANTS["plain"])
+    core.warm(core.VARIANTS["constrained"])
+    tlog.crc_many(np.zeros((1, 8), dtype=np.uint8), np.array([8]))
     other.join()
     if other.exitcode != 0:
         raise RuntimeError(f"compiling the kernel with sensors failed (exit code {other.exitcode})")
-    subprocess.run([sys.executable, "-c", "import conftest; conftest._warm({}); "
-                    "conftest._warm(conftest.SENSOR_WARMUP)"], cwd=Path(__file__).parent, check=True)
-
-
-def _warm(params: dict) -> None:
-    """Every compiled entry point once, for a fleet of ``params`` (the argument types its callers use)."""
-    airframe = airframes.load()
-    for n in (1, core.PARALLEL_MIN_VEHICLES):
-        fleet = core.Fleet.create(airframe, params, n=n)
-        hold = core.hold_setpoint()
-        fleet.advance(0.01, hold)
-        fleet.advance(0.01, hold, log_hz=100.0)
-        fleet.advance(0.01, hold, keep_out=False)
-        fleet.advance_each(0.002, np.tile(hold, (n, 1)))
-    big = core.Fleet.create(airframe, params, n=core.PARALLEL_MIN_VEHICLES)
-    steps = core.PARALLEL_MIN_VEHICLE_STEPS / big.n / float(big.row[0, core.ROW.CTL_RATE_HZ])
-    big.advance_each(steps, np.tile(core.hold_setpoint(), (big.n, 1)))   # the threaded path
-    tlog.crc_many(np.zeros((1, 8), dtype=np.uint8), np.array([8]))
-
-
-SENSOR_WARMUP = {"SIM_SENS_PRESET": 1}  # any preset: the kernel with sensors is one for all of them
+    subprocess.run([sys.executable, "-c", "from tiltsitl import core\nfor p in core.VARIANTS.values(): core.warm(p)"],
+                   cwd=Path(__file__).parent, check=True)

@@ -17,6 +17,9 @@ from __future__ import annotations
 
 import collections
 import math
+import os
+import subprocess
+import sys
 from dataclasses import dataclass
 
 import numba as nb
@@ -25,6 +28,7 @@ import numpy as np
 from tiltsitl.allocation import constrained
 from tiltsitl.allocation.linear import rotor_command
 from tiltsitl.base import math3d as m3
+from tiltsitl.base import airframe as airframes
 from tiltsitl.base.airframe import Airframe
 from tiltsitl.base.layout import (
     ATT_MODE_ATTITUDE,
@@ -57,9 +61,19 @@ from tiltsitl.plant.dynamics import (
     rotor_wrench_trig,
 )
 
-# A stage of the step: a small compiled function that numba inlines into ``_advance``, so the loop reads
-# as the pipeline does at no cost per call.
-stage = nb.njit(cache=True, nogil=True, inline="always")
+# A stage of the step: a small compiled function that ends up inlined into ``_advance``, so the loop reads
+# as the pipeline does at no cost per call. forceinline, not numba's inline="always": numba compiles each
+# stage on its own, once per argument types (a small function, quick to type), and marks it alwaysinline for
+# LLVM, which inlines it into ``_advance`` when it optimises the kernel's module: the same machine code,
+# bit for bit the same arithmetic, and as fast (bench core rows). inline="always" instead copied and typed
+# every stage and every helper below it into one function of tens of thousands of IR lines: type inference,
+# SSA and the inlining itself on that one function were nine tenths of a fresh install's first run (53 of
+# 57 s; now about 15 s). NumPy's error model as the kernel's (below): a stage compiled on its own would
+# otherwise take the error model of whichever caller compiled it first.
+stage = nb.njit(cache=True, nogil=True, forceinline=True, error_model="numpy")
+# The one helper numba still inlines in its own IR: it is called with literal indices (0..7), and numba
+# compiles a separate function for each literal argument of a call it does not inline.
+tiny = nb.njit(cache=True, nogil=True, inline="always")
 # The compiled functions the stages are inlined into. NumPy's error model: a float division by zero gives
 # inf or NaN instead of raising ZeroDivisionError, so numba tests no divisor (about forty a step, bit for
 # bit the same quotients). The divisors are validated parameters (rate, mass, inertia, k_f), a thrust
@@ -123,7 +137,7 @@ def _put(a, i, v):
         a[i + j] = v[j]
 
 
-@stage
+@tiny
 def _tup6(a, i, j):
     return (a[i, j, 0], a[i, j, 1], a[i, j, 2], a[i, j, 3], a[i, j, 4], a[i, j, 5])
 
@@ -540,18 +554,21 @@ def _actuators_and_plant(model, t, body, act, n_cmd, tilt_cmd, F_app_frd, M_app,
 
 
 @kernel
-def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log, vehicle, buf):
+def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log, vehicle, buf, work):
     """Advance one vehicle (state x, controller c, parameter row) by ``n_steps`` control periods from
     time t0. Setpoint row j = (t - sp_t0) / sp_dt of ``sp`` (held after the last). Writes the output row
     of the last step into ``out`` and, when log_every > 0, every log_every-th step into ``log``.
     ``vehicle`` (its index) keys its sensor noise; ``buf`` is its measurement delay buffer (rows BUF), or
     None when no vehicle of the call has sensors: numba then prunes every sensor branch (``sensing``)
     before it compiles, so that kernel is the sensor-free arithmetic alone, and the kernel with sensors
-    is a second specialisation of this one source, compiled only when a vehicle needs it.
+    is a second specialisation of this one source, compiled only when a vehicle needs it. ``work`` (the
+    constrained allocation's work arrays: wrench 6, speeds 4, tilts 4) is None in the same way when no vehicle
+    of the call allocates with constraints (CTL_ALLOC): that kernel has no cone solver to compile.
 
     Each step: (sensors -> estimator) -> setpoint -> outer loops -> inner loops -> allocation -> observers
     -> output row -> actuators and plant. Without sensors (SIM_SENS_PRESET 0) the controllers see the truth."""
     sensing = buf is not None  # a compile-time constant: buf's type is None or an array
+    constraining = work is not None  # the same for the constrained allocation
     model, gains = _model(row), _gains(row)
     if sensing:
         sens = sensors.sensors_of(row, vehicle)
@@ -569,10 +586,8 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
     # the paper profile's RK4 rotations (six sines and cosines a call: a swarm's one-step calls feel them)
     rot = rk4_rotations(model.h) if model.dist[0] == DIST_PAPER else NO_ROTATIONS
     table = pinv[model.failed]   # A^+ over A^T for the constrained allocation (read only when it is on)
-    # the constrained allocation's work arrays (wrench 6, speeds 4, tilts 4): views of one allocation,
-    # empty (never touched) when the linear one runs
-    work = np.empty(14 if gains.constrained else 0)
-    wrench, n_buf, tilt_buf = work[0:6], work[6:10], work[10:14]
+    if constraining:
+        wrench, n_buf, tilt_buf = work[0:6], work[6:10], work[10:14]
     for k in range(n_steps):
         t = t0 + k * model.dt
         if sensing and sens.on:
@@ -584,7 +599,7 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
         ref = _outer_loops(gains, s, seen)
         ctl_before = ctl
         F_d, M_d, ctl = _inner_loops(gains, model, s, seen, ref, ctl, armed)
-        if gains.constrained:
+        if constraining and gains.constrained:
             F_d_frd, saturated, F_app_frd, M_app, F_app, n_cmd, tilt_cmd, N_cmd = _allocation_constrained(
                 model, gains, table, seen[2], F_d, M_d, armed, wrench, n_buf, tilt_buf)
             if gains.pid:
@@ -644,55 +659,61 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
 
 
 @nb.njit(cache=True, nogil=True)
-def _advance_serial(x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log, buf):
+def _advance_serial(x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log, buf, work):
     for i in range(x.shape[0]):
-        _advance_one(i, x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log, buf)
+        _advance_one(i, x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log, buf, work)
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _advance_parallel(x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log, buf):
+def _advance_parallel(x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log, buf, work):
     for i in nb.prange(x.shape[0]):
-        _advance_one(i, x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log, buf)
+        _advance_one(i, x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log, buf, work)
 
 
 @nb.njit(cache=True, nogil=True)
-def _advance_each_serial(x, c, row, pinv, sp, t0, duration, out, buf):
+def _advance_each_serial(x, c, row, pinv, sp, t0, duration, out, buf, work):
     log = np.empty((x.shape[0], 0, _OUT_WIDTH))  # no log: one empty allocation a call, a view per vehicle
     for i in range(x.shape[0]):
-        _advance_one(i, x, c, row, pinv, sp[i:i + 1], t0, 1.0, t0, duration, 0.0, out, log, buf)
+        _advance_one(i, x, c, row, pinv, sp[i:i + 1], t0, 1.0, t0, duration, 0.0, out, log, buf, work)
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _advance_each_parallel(x, c, row, pinv, sp, t0, duration, out, buf):
+def _advance_each_parallel(x, c, row, pinv, sp, t0, duration, out, buf, work):
     log = np.empty((x.shape[0], 0, _OUT_WIDTH))
     for i in nb.prange(x.shape[0]):
-        _advance_one(i, x, c, row, pinv, sp[i:i + 1], t0, 1.0, t0, duration, 0.0, out, log, buf)
+        _advance_one(i, x, c, row, pinv, sp[i:i + 1], t0, 1.0, t0, duration, 0.0, out, log, buf, work)
 
 
 @nb.njit(cache=True, nogil=True)
-def _advance_one(i, x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log, buf):
+def _advance_one(i, x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log, buf, work):
     """Vehicle i of a call: ``log`` has a (possibly empty) page per vehicle, ``out`` a row per vehicle or
-    none (keep_out=False: a scratch row), ``buf`` a delay buffer per vehicle or None (sensors compiled out)."""
+    none (keep_out=False: a scratch row), ``buf`` a delay buffer per vehicle or None (sensors compiled out),
+    ``work`` a row of work arrays per vehicle or None (the constrained allocation compiled out)."""
     rate = row[i, ROW.CTL_RATE_HZ]
     n_steps = int(round(duration * rate))
     log_every = int(round(rate / log_hz)) if log_hz > 0.0 else 0
     o = out[i] if out.shape[0] > 0 else np.empty(out.shape[1])
     lg = log[i]
     b = None if buf is None else buf[i]  # pruned at compile time, as in _advance
-    _advance(x[i], c[i], row[i], pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, o, lg, int(row[i, ROW.noise_index]), b)
+    w = None if work is None else work[i]
+    _advance(x[i], c[i], row[i], pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, o, lg, int(row[i, ROW.noise_index]), b,
+             w)
 
 
 @nb.njit(cache=True, nogil=True)
 def _scan_rows(row):
-    """(highest control rate Hz, delay buffer rows, any vehicle with its sensors on) of a fleet's parameter
-    rows: what a call needs to know of them, in one pass (the rows may change between calls)."""
-    rate, rows, sensing = 0.0, 0, False
+    """(highest control rate Hz, delay buffer rows, any vehicle with its sensors on, any vehicle with the
+    constrained allocation) of a fleet's parameter rows: what a call needs to know of them, in one pass (the
+    rows may change between calls)."""
+    rate, rows, sensing, constraining = 0.0, 0, False, False
     for i in range(row.shape[0]):
         rate = max(rate, row[i, ROW.CTL_RATE_HZ])
         if int(row[i, ROW.SIM_SENS_PRESET]) != sensors.SENS_NONE:
             sensing = True
             rows = max(rows, sensors.delay_steps(row[i]))
-    return rate, rows, sensing
+        if int(row[i, ROW.CTL_ALLOC]) == ALLOC_CONSTRAINED:
+            constraining = True
+    return rate, rows, sensing, constraining
 
 
 # ----------------------------------------------------------------------------------------------
@@ -770,11 +791,12 @@ class Fleet:
         self.pinv = constrained.allocation_tables(self.airframe)  # A^+ over A^T, per failed motor
         self.out = np.zeros((self.x.shape[0], OUT.size))
         self.buf = np.empty((self.x.shape[0], 0, BUF.size))
+        self.work = None   # the constrained allocation's work arrays, made when a vehicle needs them
 
     def delay_buffer(self) -> np.ndarray | None:
         """The vehicles' measurement delay buffers (N, rows, BUF.size), or None when no vehicle has its
         sensors on (the kernel compiled without sensors runs)."""
-        _, rows, sensing = _scan_rows(self.row)
+        _, rows, sensing, _ = _scan_rows(self.row)
         return self._delay_buffer(rows, sensing)
 
     def _delay_buffer(self, rows: int, sensing: bool) -> np.ndarray | None:
@@ -786,6 +808,15 @@ class Fleet:
             self.buf = np.zeros((self.n, rows, BUF.size))
             self.buf[:, :, BUF.stamp] = -1.0  # no measurement yet
         return self.buf
+
+    def _work(self, constraining: bool) -> np.ndarray | None:
+        """The constrained allocation's work arrays, or None when no vehicle allocates with constraints (the
+        kernel compiled without that allocator runs: a fresh install's first run does not compile it)."""
+        if not constraining:
+            return None
+        if self.work is None:
+            self.work = np.empty((self.n, 14))   # wrench 6, motor speeds 4, tilts 4 (``_advance``)
+        return self.work
 
     @classmethod
     def create(cls, airframe: Airframe, params: list[dict[str, float]] | dict[str, float] | None = None,
@@ -815,9 +846,11 @@ class Fleet:
         else:
             log = np.empty((self.n, 0, _OUT_WIDTH))
         out = self.out if keep_out else np.empty((0, log.shape[2]))
+        _, rows, sensing, constraining = _scan_rows(self.row)
         fn = _advance_parallel if self.n >= PARALLEL_MIN_VEHICLES else _advance_serial
         fn(self.x, self.c, self.row, self.pinv, sp, float(self.t if sp_t0 is None else sp_t0), float(sp_dt),
-           float(self.t), float(duration_s), float(log_hz), out, log, self.delay_buffer())
+           float(self.t), float(duration_s), float(log_hz), out, log, self._delay_buffer(rows, sensing),
+           self._work(constraining))
         self.t += duration_s
         return log if log_hz > 0 else None
 
@@ -827,14 +860,49 @@ class Fleet:
         sp = np.ascontiguousarray(setpoints, dtype=float)
         if sp.shape != (self.n, SETPOINT.size):
             raise ValueError(f"setpoints need shape ({self.n}, {SETPOINT.size}), got {sp.shape}")
-        rate, rows, sensing = _scan_rows(self.row)
+        rate, rows, sensing, constraining = _scan_rows(self.row)
         work = self.n * duration_s * rate
         fn = _advance_each_parallel if work >= PARALLEL_MIN_VEHICLE_STEPS else _advance_each_serial
         fn(self.x, self.c, self.row, self.pinv, sp, float(self.t), float(duration_s), self.out,
-           self._delay_buffer(rows, sensing))
+           self._delay_buffer(rows, sensing), self._work(constraining))
         self.t += duration_s
 
 
 def _ends_on_sample(duration_s: float, log_hz: float) -> bool:
     """A run of duration T logs samples at 0, 1/f, ... strictly before T (the state at T is the next call's)."""
     return abs(duration_s * log_hz - round(duration_s * log_hz)) < 1e-9
+
+
+# ----------------------------------------------------------------------------------------------
+# Compiling ahead. Each variant of the kernel compiles (or loads from numba's on-disk cache) on the first
+# call that needs it: ``_advance`` with or without the sensors, with or without the constrained allocation,
+# and the entry points around it (one vehicle, a batch on the thread pool, a swarm's advance_each). The
+# first of a fresh install compiles every stage (about 15 s); another variant reuses them (a few seconds).
+
+VARIANTS = {"plain": {}, "sensors": {"SIM_SENS_PRESET": 1}, "constrained": {"CTL_ALLOC": 1}}
+
+
+def warm(params: dict | None = None, parallel: bool = True) -> None:
+    """Compile (or load) every entry point a fleet of ``params`` calls: advance and advance_each on one
+    vehicle and, with ``parallel``, on the thread pool (a batch of PARALLEL_MIN_VEHICLES, and enough
+    vehicle-steps for advance_each to take it)."""
+    airframe, hold = airframes.load(), hold_setpoint()
+    fleet = Fleet.create(airframe, params, n=1)
+    fleet.advance(0.001, hold)
+    fleet.advance_each(0.001, hold[np.newaxis])
+    if parallel:
+        big = Fleet.create(airframe, params, n=PARALLEL_MIN_VEHICLES)
+        big.advance(0.001, hold)
+        steps = PARALLEL_MIN_VEHICLE_STEPS / big.n / float(big.row[0, ROW.CTL_RATE_HZ])
+        big.advance_each(steps, np.tile(hold, (big.n, 1)))
+
+
+def compile_in_background(variants=("sensors", "constrained")) -> subprocess.Popen:
+    """Start a process that ``warm``s the named VARIANTS into numba's on-disk cache, at a low priority (it
+    takes an idle core's time, not this process's), and return it. A call here that needs one of them
+    afterwards loads it from the cache in well under a second instead of compiling it for seconds: a
+    server calls this once its own kernel runs, so that switching SIM_SENS_PRESET or CTL_ALLOC later does
+    not stall its loop. Nothing waits for the process; it ends by itself (exit code 0 when all compiled)."""
+    code = f"from tiltsitl import core\nfor v in {list(variants)!r}: core.warm(core.VARIANTS[v])"
+    return subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, preexec_fn=lambda: os.nice(10))
