@@ -65,11 +65,11 @@ from tiltsitl.plant.dynamics import (
 # as the pipeline does at no cost per call. forceinline, not numba's inline="always": numba compiles each
 # stage on its own, once per argument types (a small function, quick to type), and marks it alwaysinline for
 # LLVM, which inlines it into ``_advance`` when it optimises the kernel's module: the same machine code,
-# bit for bit the same arithmetic, and as fast (bench core rows). inline="always" instead copied and typed
-# every stage and every helper below it into one function of tens of thousands of IR lines: type inference,
-# SSA and the inlining itself on that one function were nine tenths of a fresh install's first run (53 of
-# 57 s; now about 15 s). NumPy's error model as the kernel's (below): a stage compiled on its own would
-# otherwise take the error model of whichever caller compiled it first.
+# bit for bit the same arithmetic, and as fast or faster (README, Speed). inline="always" instead copied
+# and typed every stage and every helper below it into one function of tens of thousands of IR lines: type
+# inference, SSA and the inlining itself on that one function were nine tenths of a fresh install's first
+# run (53 of 57 s; the whole first run now takes about 21 s of CPU). NumPy's error model as the kernel's
+# (below): a stage compiled on its own would otherwise take the error model of its first caller.
 stage = nb.njit(cache=True, nogil=True, forceinline=True, error_model="numpy")
 # The one helper numba still inlines in its own IR: it is called with literal indices (0..7), and numba
 # compiles a separate function for each literal argument of a call it does not inline.

@@ -17,7 +17,7 @@ import numpy as np
 # inlines it into every caller (LLVM's own cost model leaves many of them as calls across compiled
 # functions: the single-vehicle rate falls by a seventh). Not inline="always", which inlines in numba's IR:
 # the same machine code, but numba then types and transforms the whole step as one huge function, which made
-# a fresh install's first run four times longer (tiltsitl/core.py, ``stage``).
+# a fresh install's first run three times longer (tiltsitl/core.py, ``stage``).
 # NumPy's error model: a division by zero gives inf or NaN, as in the kernel these are inlined into (a
 # function compiled on its own would otherwise keep the error model of its first caller).
 # No fastmath: the arithmetic stays in the written order, so results do not depend on the inlining.
