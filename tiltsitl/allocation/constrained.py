@@ -241,15 +241,17 @@ def solve(table, wrench, f_max, failed, w_f, w_m, eps, N, mu):
     return iters
 
 
-@nb.njit(cache=True, nogil=True)
+# forceinline set here, not left to numba: unset, it would take its first caller's (the core's stages are
+# forceinline), so whether the solver is inlined would depend on who compiled it first.
+@nb.njit(cache=True, nogil=True, forceinline=True)
 def allocate(table, wrench, kf, n_min, n_max, tilt_min, tilt_max, failed, w_f, w_m, n_cmd, tilt_cmd):
     """The constrained counterpart of ``linear.allocate``: fill n_cmd, tilt_cmd (4,) for the body
     wrench (6,) with the disc constraints solved (``solve``) and then the lower motor and tilt
     limits clipped; returns True when any limit was active.
 
-    Compiled on its own, not inlined into the core's step: the solve costs far more than the call, and
-    the core's kernels (with and without sensors) then share one compiled solver instead of compiling it
-    into each."""
+    Compiled on its own by numba, then inlined by LLVM (forceinline): the core's kernels (with and without
+    sensors) share one numba compile of the solver, and only a kernel with the constrained allocation
+    (``core._advance``'s ``work``) holds it."""
     N = np.empty(8)
     mu = np.empty(4)
     eps = EPS_REL * min(w_f, w_m) ** 2
