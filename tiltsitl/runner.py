@@ -70,7 +70,7 @@ def simulate_run(run, af, *, telemetry_hz: float = TELEMETRY_HZ,
     return log[0], wall, fleet
 
 
-COMPILE_NOTE = "compiling the simulator core (once per install; about 20 s) ..."
+COMPILE_NOTE = "compiling the simulator core (once per install; about 25 s) ..."
 
 
 def kernel_variant(af, params: dict) -> tuple[bool, bool]:
