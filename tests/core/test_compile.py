@@ -24,8 +24,9 @@ def _log(params: list[dict]) -> np.ndarray:
 
 
 def test_only_the_vehicles_that_ask_for_it_get_the_constrained_allocation():
-    both = _log([{}, {"CTL_ALLOC": 1}])   # one call: the kernel with the constrained allocation
-    alone = [_log([{}]), _log([{"CTL_ALLOC": 1}])]   # the first without it, compiled out
+    paper, constrained = {"CTL_ALLOC": 0}, {"CTL_ALLOC": 1}   # the pseudo-inverse alone; the default
+    both = _log([paper, constrained])   # one call: the kernel with the constrained allocation
+    alone = [_log([paper]), _log([constrained])]   # the first without it, compiled out
     for i in range(2):
         assert np.array_equal(both[i], alone[i][0], equal_nan=True)
     assert not np.array_equal(both[0], both[1], equal_nan=True)   # saturated: the allocations differ
@@ -33,8 +34,8 @@ def test_only_the_vehicles_that_ask_for_it_get_the_constrained_allocation():
 
 def test_the_runner_names_the_variant_a_run_needs_and_finds_it_in_the_cache():
     af = airframe.load()
-    for params, variant in (({}, (False, False)), ({"SIM_SENS_PRESET": 2}, (True, False)),
-                            ({"CTL_ALLOC": 1}, (False, True)), ({"CTL_ALLOC": 1, "SIM_SENS_PRESET": 1}, (True, True))):
+    for params, variant in (({"CTL_ALLOC": 0}, (False, False)), ({"CTL_ALLOC": 0, "SIM_SENS_PRESET": 2}, (True, False)),
+                            ({}, (False, True)), ({"SIM_SENS_PRESET": 1}, (True, True))):   # CTL_ALLOC 1 the default
         assert runner.kernel_variant(af, params) == variant
         runner.simulate_run(_Run(params), af, steps=1)   # compiled or loaded, and written to the cache
         assert variant in runner.cached_kernels()
@@ -52,6 +53,9 @@ class _Run:
 
     def setpoints(self, t: np.ndarray) -> np.ndarray:
         return np.tile(core.hold_setpoint(), (len(t), 1))
+
+    def reference_table(self, rate_hz: float) -> np.ndarray:
+        return self.setpoints(np.arange(int(round(self.duration_s * rate_hz)) + 1) / rate_hz)
 
 
 def test_compile_in_background_runs_niced_and_ends():
