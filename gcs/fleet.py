@@ -171,8 +171,8 @@ class SwarmFlight(Flight):
         super().__init__(*args, **kw)
         self.varied = varied
 
-    def set_params(self, wanted: dict[str, float], keep=None) -> None:
-        super().set_params(wanted, keep)
+    def set_params(self, wanted: dict[str, float], keep=None, exact: bool = False) -> None:
+        super().set_params(wanted, keep, exact=exact)
         for name, value in self.varied.items():
             if wanted.get(name) == value:   # the run's set (an approach first sets the defaults)
                 self.link.set_param(name, value, on_poll=keep)

@@ -36,6 +36,18 @@ def wpl_110(rows) -> str:
     return "\n".join(lines) + "\n"
 
 
+def list_waypoints(mp, after: int, attempts: int = 3) -> int:
+    """``wp list``, typed again as a user would when MAVProxy, still busy with its parameter download over
+    MAVFTP right after connecting, lets the first one go unanswered (seen on a loaded machine)."""
+    for attempt in range(attempts):
+        mp.send("wp list")
+        try:
+            return mp.expect("Requesting 4 waypoints", timeout_s=10.0, after=after)
+        except AssertionError:
+            if attempt == attempts - 1:
+                raise
+
+
 def test_mavproxy_wp_load_wp_list_and_fence_load(tmp_path):
     lat, lon = 47.397742, 8.545594
     rows = [(3, 22, 0, 0, 0, 0, lat, lon, 3.0),             # takeoff to 3 m
@@ -54,8 +66,7 @@ def test_mavproxy_wp_load_wp_list_and_fence_load(tmp_path):
             at = mp.expect("LOITER>")
             mp.send(f"wp load {wp_file}")
             at = mp.expect("Sent all 4 waypoints", after=at)
-            mp.send("wp list")
-            at = mp.expect("Requesting 4 waypoints", after=at)
+            at = list_waypoints(mp, after=at)
             for command, frame, x, y, z in [(22, 3, lat, lon, 3.0), (16, 3, lat + 4e-5, lon, 3.0),
                                             (16, 3, lat + 4e-5, lon + 6e-5, 4.0), (20, 2, 0, 0, 0)]:
                 at = mp.expect(f"{command} {frame} {x:.10f}"[:-3], after=at)   # degE7 shown to 10 places
