@@ -16,7 +16,7 @@ from tiltsitl.base.math3d import attitude_error_rad, quat_from_euler
 from tiltsitl.base.params import PARAMS
 from tiltsitl.mavlink import modes
 from tiltsitl.mavlink.wire import HASH_CHECK, HASH_CHECK_INDEX
-from tiltsitl.sitl import server
+from tiltsitl.sitl import cli
 
 SPEED = "4"                 # the sim runs 4x faster than the wall clock
 STREAM_PERIOD_WALL_S = 0.05  # setpoints at 20 Hz wall, as MAVSDK sends them
@@ -238,8 +238,8 @@ def test_bad_arguments_exit_2_saying_why(args, why):
 
 def test_without_endpoints_it_is_px4_sitl():
     p = argparse.ArgumentParser()
-    server.add_parser(p.add_subparsers())
-    cfg = server.configure(p.parse_args(["serve", "--sysid", "3", "--home", "1,2,3"]))
+    cli.add_parser(p.add_subparsers())
+    cfg = cli.configure(p.parse_args(["serve", "--sysid", "3", "--home", "1,2,3"]))
     assert [str(u) for u in cfg.endpoints] == ["udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540",
                                                "udpin:127.0.0.1:14580"]
-    assert cfg.params == {"MAV_SYS_ID": 3, "SIM_HOME_LAT": 1.0, "SIM_HOME_LON": 2.0, "SIM_HOME_ALT": 3.0}
+    assert cfg.params == [{"MAV_SYS_ID": 3, "SIM_HOME_LAT": 1.0, "SIM_HOME_LON": 2.0, "SIM_HOME_ALT": 3.0}]
