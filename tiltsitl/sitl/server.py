@@ -88,6 +88,19 @@ def cycle_steps(speed: float, control_rate_hz: float) -> int:
     return clock.chunk_steps(speed, control_rate_hz, 1, max(1, int(control_rate_hz * LOGIC_PERIOD_S)), CYCLE_WALL_S)
 
 
+def links(cfg: ServeConfig) -> list[tuple[EndpointUrl, list[int], str]]:
+    """(URL, the vehicles behind it, its channels' name) of every socket: one vehicle's named links, or PX4's
+    ports (``mavlink.ports``): the GCS port shared by all, then each vehicle's offboard and listening port."""
+    if cfg.endpoints:
+        return [(url, [0], str(url)) for url in cfg.endpoints]
+    off, n = cfg.port_offset, cfg.count
+    out = [(EndpointUrl(UDPOUT, DEFAULT_HOST, ports.gcs_port(off)), list(range(n)), "gcs {sysid}")]
+    for i in range(n):
+        out += [(EndpointUrl(UDPOUT, DEFAULT_HOST, ports.offboard_port(i, off)), [i], "offboard {sysid}"),
+                (EndpointUrl(UDPIN, DEFAULT_HOST, ports.listen_port(i, off)), [i], "listen {sysid}")]
+    return out
+
+
 class VehicleView:
     """Vehicle i of a Fleet as a fleet of one (views into its arrays): what one Autopilot flies."""
 
@@ -167,25 +180,14 @@ class Shell:
         self._wall_start = time.monotonic()
 
     def _open_ports(self, cfg: ServeConfig, sysids: list[int], rates: dict) -> None:
-        batch, off, n = cfg.batch_datagrams, cfg.port_offset, cfg.count
-
-        def add(url: EndpointUrl, vehicles: list[int], name: str) -> None:
+        for url, vehicles, name in links(cfg):
             channels = {i: Channel(name.format(sysid=sysids[i]), rates, sysids[i]) for i in vehicles}
             parser = channels[vehicles[0]] if len(vehicles) == 1 else Channel("gcs-in", {}, 0)
             try:
-                endpoint = Endpoint(url, batch)
+                endpoint = Endpoint(url, cfg.batch_datagrams)
             except OSError as e:
                 raise OSError(e.errno, f"{url}: {e.strerror}") from e
             self.ports.append(Port(endpoint, channels, parser))
-
-        if cfg.endpoints:
-            for url in cfg.endpoints:
-                add(url, [0], str(url))
-            return
-        add(EndpointUrl(UDPOUT, DEFAULT_HOST, ports.gcs_port(off)), list(range(n)), "gcs {sysid}")
-        for i in range(n):
-            add(EndpointUrl(UDPOUT, DEFAULT_HOST, ports.offboard_port(i, off)), [i], "offboard {sysid}")
-            add(EndpointUrl(UDPIN, DEFAULT_HOST, ports.listen_port(i, off)), [i], "listen {sysid}")
 
     def _network_channels(self) -> Iterator[Channel]:
         for port in self.ports:
