@@ -269,7 +269,7 @@ class Shell:
         """Advance ``n_steps`` control periods in as few cycles as the vehicles' logic instants allow,
         looking at the sockets between two cycles: behind the wall clock (a loaded machine), what comes
         meanwhile is still used within 2 periods on the vehicle's own clock."""
-        while n_steps > 0:
+        while n_steps > 0 and not self._stop:
             n_steps -= self._cycle(n_steps)
             if n_steps > 0:
                 self._receive(0.0)
@@ -334,9 +334,11 @@ class Shell:
             jobs += [(ch, batch_encoder.Job(job.mav, first + job.row, job.names)) for ch, job in j]
             owners.append((ap, len(j)))
         self._unflushed.clear()
-        self._rows_flushed = time.monotonic()
-        if not jobs:
-            return
+        if jobs:
+            self._pack(rows, jobs, owners, contexts)
+        self._rows_flushed = time.monotonic()   # (after the pass: a slow pass does not shorten the next batch)
+
+    def _pack(self, rows: list, jobs: list, owners: list, contexts: list) -> None:
         packed = batch_encoder.pack(np.stack(rows), [job for _, job in jobs],
                                     batch_encoder.RowContext.of_vehicles(contexts), BATCHED_STREAMS)
         start = 0
@@ -353,8 +355,9 @@ class Shell:
 
     def _receive(self, timeout_s: float) -> None:
         """Handle what the sockets hold, waiting up to timeout_s for the first datagram. Handling goes
-        on, packet by packet, until timeout_s is over or, behind schedule, for INPUT_SHARE of two control
-        periods' wall time: a flood never stalls the loop (the rest of a datagram waits for the next look,
+        on, packet by packet, until timeout_s is over, while the next step is not yet due, or, behind
+        schedule, for INPUT_SHARE of two control periods' wall time (each ready socket has at least one
+        turn): a flood never stalls the loop (the rest of a datagram waits for the next look,
         the socket holds what comes after, and beyond the socket's buffer the kernel drops it, as UDP
         does), and the sockets take turns, so one flooded link does not starve another. The vehicles sent
         something are seen at their next floor instant (a request may move a message closer), their
@@ -366,12 +369,15 @@ class Shell:
         ready = self._poll.poll(0)
         if not (busy or ready):
             return
-        budget_s = INPUT_SHARE * 2.0 / (self.rate_hz * self.speed)
-        deadline = max(start + timeout_s, time.monotonic() + budget_s)
+        now = time.monotonic()
+        step_due = now + self.pacer.ahead_wall_s(self.fleet.t, now) if self.pacer else now   # (ahead: later)
+        deadline = max(start + timeout_s, step_due, now + INPUT_SHARE * 2.0 / (self.rate_hz * self.speed))
         touched: set[int] = set()
         waiting = list(dict.fromkeys(busy + [self._port_of[fd] for fd, _ in ready]))
-        while waiting and time.monotonic() < deadline:
+        turns = 0
+        while waiting and (turns == 0 or time.monotonic() < deadline):   # every socket ready has one turn
             waiting = [port for port in waiting if self._take_turn(port, deadline, touched)]
+            turns += 1
         if touched:
             vehicles = sorted(touched)
             self._dirty[vehicles] = True
