@@ -192,8 +192,8 @@ def test_bad_input_is_exit_2_before_any_vehicle_arms(swarm_server, tmp_path, arg
     before = len(srv.lines)
     rc, _, err = gcs("fly", MISSION, "--run", RUN, "--port-offset", str(off), "--timeout", "2",
                      "--out", str(tmp_path), *args)
-    ports = {f"p{k}": ports.listen_port(k - 1, off) for k in (4, 5)}
-    assert rc == EXIT_USAGE and error.format(**ports) in err, err
+    listening = {f"p{k}": ports.listen_port(k - 1, off) for k in (4, 5)}
+    assert rc == EXIT_USAGE and error.format(**listening) in err, err
     assert not armed_texts(srv, before), srv.lines[before:]
     assert not any(tmp_path.iterdir())                      # nothing flown, nothing written
 
