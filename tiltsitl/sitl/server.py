@@ -58,7 +58,7 @@ TIME_EPS_S = streams.TIME_EPS_S
 # ``_step`` (the first step, tests) goes by cycles of ``cycle_steps``: one control period below x10 at
 # 1 kHz, those of CYCLE_WALL_S of wall time in a fast run, at most one period of the fast telemetry.
 CYCLE_WALL_S = 2e-4
-INPUT_SHARE = 0.5         # behind schedule, a look at the sockets takes at most this share of 2 periods' wall time
+INPUT_SHARE = 0.5         # behind schedule, the sockets' share of the loop's time (a flood takes no more)
 PACKETS_PER_TURN = 8      # packets handled from one socket before the next one's turn
 BATCH_MIN_SPEED = 20.0    # from this --speed on, the OUT rows of PACK_WALL_S of wall time are framed in one
 PACK_WALL_S = 2e-3        # pass (they leave at most that much later); below, at once
@@ -174,6 +174,8 @@ class Shell:
         self._dirty = np.ones(n, dtype=bool)      # whose setpoint row must be made again
         self._next_logic = np.zeros(n)            # OUT-row time at which each vehicle's logic is due
         self._unflushed: set[int] = set()         # vehicles whose OUT rows wait for _flush_rows
+        self._busy: set[Port] = set()             # sockets with a datagram's packets not yet handled
+        self._cycle_wall_s = 0.0                  # the wall time the last cycle took
         self._rows_flushed = time.monotonic()
         self.pacer: Pacer | None = None
         self._stop = False
@@ -246,7 +248,7 @@ class Shell:
                     ap.statustext(mavlink.MAV_SEVERITY_WARNING if pacer.lagging else mavlink.MAV_SEVERITY_INFO, note)
             now = time.monotonic()
             wait_s = self._sleep_s(now)
-            if wait_s > 0.0:
+            if wait_s > 0.0 and not self._busy:   # (packets of a datagram still to handle: no sleep)
                 if self._unflushed and now + wait_s - self._rows_flushed >= PACK_WALL_S:
                     self._send([], flush=True)   # a fast run's rows leave before a wait past PACK_WALL_S
                 select.select([self._poll], [], [], wait_s)
@@ -283,7 +285,7 @@ class Shell:
         """The core advanced by up to ``steps`` control periods (not past the first vehicle whose logic is
         due), each vehicle on its setpoint row (made again only for a vehicle whose logic ran or that was
         sent something); then the shared world and the logic of the vehicles due. Returns the periods."""
-        rate, t = self.rate_hz, self.fleet.t
+        rate, t, started = self.rate_hz, self.fleet.t, time.monotonic()
         # the logic of a vehicle due at time T runs after the step that starts at T (its OUT row's time)
         until_due = 1 + max(0, math.ceil((float(self._next_logic.min()) - t) * rate - 1e-6))
         n = min(steps, until_due)
@@ -311,6 +313,7 @@ class Shell:
                                                                      self.fleet.t)))
         if due_list:
             self._send(due_list)
+        self._cycle_wall_s = time.monotonic() - started
         return n
 
     def _mark_listened(self, i: int) -> None:
@@ -356,14 +359,14 @@ class Shell:
     def _receive(self, timeout_s: float) -> None:
         """Handle what the sockets hold, waiting up to timeout_s for the first datagram. Handling goes
         on, packet by packet, until timeout_s is over, while the next step is not yet due, or, behind
-        schedule, for INPUT_SHARE of two control periods' wall time (each ready socket has at least one
-        turn): a flood never stalls the loop (the rest of a datagram waits for the next look,
+        schedule, for as long as INPUT_SHARE of the loop's time (the last cycle's wall time, at least two
+        control periods' at --speed), each ready socket at least one turn: a flood never stalls the loop (the rest of a datagram waits for the next look,
         the socket holds what comes after, and beyond the socket's buffer the kernel drops it, as UDP
         does), and the sockets take turns, so one flooded link does not starve another. The vehicles sent
         something are seen at their next floor instant (a request may move a message closer), their
         setpoint rows made again before the next step."""
         start = time.monotonic()
-        busy = [port for port in self.ports if port.unfinished is not None]
+        busy = list(self._busy)
         if timeout_s > 0.0 and not busy:
             select.select([self._poll], [], [], timeout_s)
         ready = self._poll.poll(0)
@@ -371,7 +374,8 @@ class Shell:
             return
         now = time.monotonic()
         step_due = now + self.pacer.ahead_wall_s(self.fleet.t, now) if self.pacer else now   # (ahead: later)
-        deadline = max(start + timeout_s, step_due, now + INPUT_SHARE * 2.0 / (self.rate_hz * self.speed))
+        share_s = max(2.0 / (self.rate_hz * self.speed), self._cycle_wall_s / (1.0 - INPUT_SHARE)) * INPUT_SHARE
+        deadline = max(start + timeout_s, step_due, now + share_s)
         touched: set[int] = set()
         waiting = list(dict.fromkeys(busy + [self._port_of[fd] for fd, _ in ready]))
         turns = 0
@@ -396,9 +400,11 @@ class Shell:
                 if not got:
                     return False
                 port.unfinished = self._packets(port, *got[0])
+                self._busy.add(port)
             msg = next(port.unfinished, None)
             if msg is None:
                 port.unfinished = None
+                self._busy.discard(port)
             else:
                 touched.update(self._dispatch(msg, port))
             if time.monotonic() >= deadline:
