@@ -307,14 +307,16 @@ class Shell:
         self._dirty[due_list] = True
         self._unflushed.update(due_list)
         if world_due:
-            clients = [[ch for port in own if (ch := port.channels[i]).active and port.endpoint.heard]
-                       for i, own in enumerate(self._own)]
-            due_list = sorted(set(due_list) | set(self.world.traffic(self.fleet.x, self.autopilots, clients,
+            due_list = sorted(set(due_list) | set(self.world.traffic(self.fleet.x, self.autopilots, self._clients,
                                                                      self.fleet.t)))
         if due_list:
             self._send(due_list)
         self._cycle_wall_s = time.monotonic() - started
         return n
+
+    def _clients(self, i: int) -> list[Channel]:
+        """Vehicle i's channels on its own sockets where a client is (it has sent something there)."""
+        return [ch for port in self._own[i] if (ch := port.channels[i]).active and port.endpoint.heard]
 
     def _mark_listened(self, i: int) -> None:
         """Vehicle i's channels are active while someone listens at the other end of their link."""

@@ -16,6 +16,7 @@ columns, north and east; ``spawn_file`` reads one pose per vehicle (TOML ``[[veh
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -169,17 +170,17 @@ class SharedWorld:
             self._radii = (changes, np.array([ap.params.get("SIM_COL_RADIUS") for ap in autopilots]))
         return self._radii[1]
 
-    def traffic(self, x: np.ndarray, autopilots: list[Autopilot], clients: list[list[Channel]],
+    def traffic(self, x: np.ndarray, autopilots: list[Autopilot], clients: Callable[[int], list[Channel]],
                 t_s: float) -> list[int]:
         """Each vehicle whose SIM_ADSB_RATE is due sends every other vehicle as ADSB_VEHICLE on the
-        ``clients[i]`` channels of its own links where a client is (it has sent something: a udpout port
+        ``clients(i)`` channels of its own links where a client is (it has sent something: a udpout port
         nobody listens on is not worth N - 1 messages), so a client of one vehicle sees the traffic.
         Returns the vehicles that sent."""
         due = []
         for i in np.flatnonzero(t_s + streams.TIME_EPS_S >= self._next_traffic).tolist():   # (a round with no
             rate = autopilots[i].params.get("SIM_ADSB_RATE")                                   # client is skipped too)
             self._next_traffic[i] = t_s + 1.0 / rate if rate > 0 else math.inf
-            if clients[i]:
+            if clients(i):
                 due.append(i)
         n = len(autopilots)
         if not due or n < 2:
@@ -191,6 +192,6 @@ class SharedWorld:
         payloads = tlog.encode_payloads(cls, fields, n)
         for i in due:
             others = np.delete(payloads, i, axis=0)
-            for ch in clients[i]:
+            for ch in clients(i):
                 ch.pending += batch_encoder.pack_payloads(cls, others, ch.packer.mav)
         return due
