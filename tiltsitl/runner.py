@@ -3,7 +3,7 @@
 For each run of a mission: build the vehicle from the airframe and the run's parameters,
 check that its loops are stable at the control rate, sample the reference at every control
 step, simulate, and write ``flight.tlog`` (the telemetry the vehicle would have sent over the
-wire), then compute ``metrics.json`` and the figures with the ground station's metrics and plots
+wire) and ``flight.ulg`` (the same flight as PX4 logs it, for Flight Review, PlotJuggler, pyulog), then compute ``metrics.json`` and the figures with the ground station's metrics and plots
 from the float64 rows that log was written from (the log's channels without its float32 rounding).
 Several runs: ``DIR/<run>/...`` plus overlay figures in DIR.
 """
@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from tiltsitl import core
+from tiltsitl.analysis import preflight
 from tiltsitl.analysis import results as analysis
 from tiltsitl.analysis.results import summary_table
 from tiltsitl.analysis.flightlog import FlightData
@@ -26,7 +27,7 @@ from tiltsitl.base.params import ROW, ParamError
 from tiltsitl.base.tomlfile import FileError
 from tiltsitl.control import stability
 from tiltsitl.reference import mission as mission_mod
-from tiltsitl.telemetry import tlog
+from tiltsitl.telemetry import tlog, ulog
 
 TELEMETRY_HZ = 50.0  # rate of the streamed messages in a headless log (docs/files.md: >= 50 Hz)
 
@@ -40,7 +41,7 @@ class RunResult:
     metrics: dict
     sim_time_s: float
     wall_time_s: float           # simulation only (not log writing or plotting)
-    log_time_s: float            # writing the .tlog
+    log_time_s: float            # writing the .tlog and the .ulg
     figures: list[Path] = field(default_factory=list)
     flight: FlightData | None = None   # the full-precision flight the metrics came from
 
@@ -50,8 +51,8 @@ class RunResult:
 
 
 def reference_table(run, rate_hz: float) -> np.ndarray:
-    """The run's reference sampled at every control step: row j at t = j / rate_hz."""
-    return run.setpoints(np.arange(int(round(run.duration_s * rate_hz)) + 1) / rate_hz)
+    """The run's reference sampled at every control step: row j at t = j / rate_hz (``Run.reference_table``)."""
+    return run.reference_table(rate_hz)
 
 
 def simulate_run(run, af, *, telemetry_hz: float = TELEMETRY_HZ,
@@ -107,15 +108,18 @@ def execute(mission, out_dir: Path, *, plots: bool = True, only: list[str] | Non
         run_dir = out_dir / run.name if multi else out_dir
         run_dir.mkdir(parents=True, exist_ok=True)
         load_kernel(run, af, progress)
+        short = preflight_warnings(mission.name, run, af, progress)
         print(f"[{i}/{len(runs)}] {mission.name}/{run.name}: simulating {run.duration_s:g} s ...",
               end="", file=progress, flush=True)
         rows, wall, _ = simulate_run(run, af)
         t0 = time.perf_counter()
         tlog.write_headless(run_dir / "flight.tlog", rows, motor_max_rad_s=af.motor_max_rad_s)
+        ulog.write_headless(run_dir / "flight.ulg", rows, af, run.params)   # the same flight for PX4's tools
         log_time = time.perf_counter() - t0
         info = {"mission": mission.name, "run": run.name, "duration_s": run.duration_s, "params": run.params,
                 "sim_wall_s": wall, "log_write_s": log_time,
-                "realtime_factor": run.duration_s / wall if wall > 0 else None}
+                "realtime_factor": run.duration_s / wall if wall > 0 else None,
+                "preflight": [x.as_dict() for x in short]}
         # the same metrics and figures as a flown log (tilt-gcs fly / report), from the float64 rows the
         # log was written from: the log's float32 quaternions floor the attitude error at ~0.03 deg
         a = analysis.analyse(run_dir / "flight.tlog", run_dir, evaluation=run.evaluation,
@@ -126,7 +130,24 @@ def execute(mission, out_dir: Path, *, plots: bool = True, only: list[str] | Non
         results.append(res)
     if plots and multi and len(results) > 1:
         analysis.overlay({r.name: r for r in results}, out_dir, mission.name)
+    if plots and results:
+        from tiltsitl.analysis import wrench_figure  # matplotlib loads only when figures are drawn
+
+        wrench_figure.plot_wrench_set(runs, af, out_dir / WRENCH_FIGURE, mission.name)
     return results
+
+
+WRENCH_FIGURE = "overlay_wrench_set.png"   # the attainable force set and the runs' wanted forces, per mission
+
+
+def preflight_warnings(mission_name: str, run, af, progress=sys.stderr) -> list:
+    """The pre-flight check of ``run`` (``analysis.preflight``): each shortfall of the attainable wrench set
+    printed as a warning with its time; returns them."""
+    short = preflight.check(run, af)
+    for s in short:
+        print(f"warning: {mission_name}/{run.name}: more than the rotors can make: {s.text()}", file=progress,
+              flush=True)
+    return short
 
 
 def _rate_text(factor: float) -> str:
@@ -155,8 +176,8 @@ def _simulate(args) -> int:
 
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
-        "simulate", help="run mission files headless and write flight.tlog, metrics.json and figures",
-        description="Run one or more mission files headless. Each run writes flight.tlog, metrics.json "
+        "simulate", help="run mission files headless and write flight.tlog, flight.ulg, metrics.json and figures",
+        description="Run one or more mission files headless. Each run writes flight.tlog, flight.ulg (ULog), metrics.json "
                     "and PNG figures; several runs go to DIR/<run>/ with overlay figures in DIR.")
     p.add_argument("mission", nargs="+", metavar="MISSION",
                    help="mission file(s) (TOML) or shipped missions by name, e.g. case_c or mission/case_c.toml")

@@ -3,7 +3,7 @@ the datagrams, duplicates 5 % and holds some back to send after the next one (re
 each client's copy of the vehicle's stream with its own fate. A 50-item mission is uploaded, downloaded
 back intact and flown to the end.
 
-Who does what, and why: the transfers and the commands go through our own client (``gcs.mission.Transfer``
+Who does what, and why: the transfers and the commands go through our own client (``gcs.plan.Transfer``
 and ``gcs.link.Link``), which retries every step for as long as a total deadline allows, so that a lost
 datagram costs time, never the run. MAVSDK is on the same relay for what it does reliably there: finding
 the vehicle and following its streamed telemetry (armed, position), state sent again and again. Its
@@ -41,8 +41,9 @@ from mavsdk_support import lat_lon
 from sitl_support import LossyRelay, Server, free_udp_port, until
 
 from gcs.link import Link, LinkError
-from gcs.mission import MISSION, Item, Transfer
+from gcs.plan import MISSION, Transfer
 from tiltsitl.mavlink import modes
+from tiltsitl.mavlink.plan_item import PlanItem
 
 pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
@@ -71,8 +72,8 @@ def mission_items():
     out = []
     for cmd, n, e, z in items:
         lat, lon = lat_lon(n, e)
-        out.append(Item(C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, cmd, (0.0, 0.3 if cmd == 16 else 0.0, 0.0, math.nan),
-                        round(lat * 1e7), round(lon * 1e7), z))
+        out.append(PlanItem(C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, cmd, (0.0, 0.3 if cmd == 16 else 0.0, 0.0, math.nan),
+                            round(lat * 1e7), round(lon * 1e7), z))
     return out
 
 

@@ -14,14 +14,14 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_support import GCS_COMPONENT, GCS_SYSTEM, Listener, Server
+from sitl_support import GCS_COMPONENT, GCS_SYSTEM, Gcs, Listener, Server
 
+from tiltsitl.base import geodesy
 from tiltsitl.base.exitcodes import EXIT_USAGE
 from tiltsitl.base.params import ROW
 from tiltsitl.mavlink import ports
 from tiltsitl.mavlink.ports import free_port_offset as free_offset
 from tiltsitl.sitl import cli, server, world
-from tiltsitl.telemetry import messages as T
 
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 
@@ -44,7 +44,7 @@ def test_grid_spawn_is_square_and_spaced():
 
 def args(**kw) -> Namespace:
     base = dict(count=4, endpoint=[], log=None, sysid=None, speed=1.0, port_offset=0, param=[], spawn=None,
-                airframe=None, signing_key=None, home=None)
+                airframe=None, signing_key=None, home=None, ulog=None, log_dir=None)
     return Namespace(**{**base, **kw})
 
 
@@ -55,7 +55,7 @@ def test_homes_are_the_spawn_points_so_global_positions_share_one_world():
 
     def haversine_m(i, j):   # an independent distance on the sphere
         a = math.sin((lat[j] - lat[i]) / 2) ** 2 + math.cos(lat[i]) * math.cos(lat[j]) * math.sin((lon[j] - lon[i]) / 2) ** 2
-        return 2 * T.EARTH_RADIUS_M * math.asin(math.sqrt(a))
+        return 2 * geodesy.EARTH_RADIUS_M * math.asin(math.sqrt(a))
 
     assert haversine_m(0, 1) == pytest.approx(5.0, abs=1e-3)        # east neighbour
     assert haversine_m(0, 2) == pytest.approx(5.0, abs=1e-3)        # north neighbour
@@ -149,7 +149,7 @@ def test_a_swarm_sends_every_vehicle_on_the_gcs_port_and_flies_one_while_the_oth
             # the vehicles stand on a 3 m grid: vehicle 2 (index 1) 3 m east of vehicle 1
             g1 = [m for m in by[1] if m.get_type() == "GLOBAL_POSITION_INT"][-1]
             g2 = [m for m in by[2] if m.get_type() == "GLOBAL_POSITION_INT"][-1]
-            east_m = math.radians((g2.lon - g1.lon) / 1e7) * T.EARTH_RADIUS_M * math.cos(math.radians(g1.lat / 1e7))
+            east_m = math.radians((g2.lon - g1.lon) / 1e7) * geodesy.EARTH_RADIUS_M * math.cos(math.radians(g1.lat / 1e7))
             assert east_m == pytest.approx(3.0, abs=0.05) and abs(g2.lat - g1.lat) < 5
 
             # vehicle index 3 (system 4) through its own listening port: arm, take off; the others stay down
@@ -256,7 +256,7 @@ def test_a_client_of_one_vehicle_sees_the_others_as_adsb_traffic_where_they_are(
             assert a.altitude == pytest.approx(g.alt, abs=20)
             assert a.callsign == f"TILT{sysid:03d}" and a.emitter_type == mavlink.ADSB_EMITTER_TYPE_UAV
             assert a.flags & mavlink.ADSB_FLAGS_SIMULATED
-        east_m = math.radians((traffic[2].lon - own[1].lon) / 1e7) * T.EARTH_RADIUS_M * math.cos(math.radians(47.4))
+        east_m = math.radians((traffic[2].lon - own[1].lon) / 1e7) * geodesy.EARTH_RADIUS_M * math.cos(math.radians(47.4))
         assert east_m == pytest.approx(4.0, abs=0.05)
     finally:
         gcs.sock.close()
@@ -390,3 +390,30 @@ def test_a_fast_swarm_waits_as_many_times_longer_for_heartbeats_and_mission_pack
         assert [ap.missions.transfer._time_scale() for ap in s.autopilots] == [8.0, 8.0]
     finally:
         s.close()
+
+
+def test_each_vehicle_serves_its_own_logs_as_px4_instances_keep_rootfs_n_log(tmp_path):
+    """``--log-dir DIR --count N``: vehicle i lists DIR/i (PX4's instance i: rootfs/i/log) and its own
+    --ulog file, FILE-<system id>.ulg; LOG_REQUEST_LIST on each vehicle's offboard link over real UDP."""
+    assert cli.configure(args(count=1, log_dir=None, ulog=None)).logs[0].log_dir is None
+    kept = tmp_path / "logs" / "1" / "2026-01-01" / "10_00_00.ulg"
+    kept.parent.mkdir(parents=True)
+    kept.write_bytes(bytes(100))
+    cfg = cli.configure(args(count=2, log_dir=str(tmp_path / "logs"), ulog=str(tmp_path / "f.ulg")))
+    assert [store.log_dir for store in cfg.logs] == [str(tmp_path / "logs" / str(i)) for i in (0, 1)]
+    assert [store.files for store in cfg.logs] == [(str(tmp_path / f"f-{k}.ulg"),) for k in (1, 2)]
+    assert (tmp_path / "logs" / "0").is_dir()   # made, as PX4's logger makes its log/
+    off = free_offset(2)
+    links = [Gcs(ports.offboard_port(i, off)) for i in range(2)]
+    try:
+        with Server("--count", "2", "--port-offset", str(off), "--speed", "4", "--log-dir", str(tmp_path / "logs")):
+            sizes = []
+            for i, gcs in enumerate(links):
+                gcs.wait("HEARTBEAT")
+                gcs.link.mav.log_request_list_send(1 + i, mavlink.MAV_COMP_ID_AUTOPILOT1, 0, 0xFFFF)
+                entry = gcs.wait("LOG_ENTRY", lambda m: m.get_srcSystem() == 1 + i)
+                sizes.append((entry.num_logs, entry.size))
+    finally:
+        for gcs in links:
+            gcs.close()
+    assert sizes == [(0, 0), (1, 100)]

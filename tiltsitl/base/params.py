@@ -113,8 +113,11 @@ PARAMS: tuple[Param, ...] = tuple(
         Param("SIM_MOT_FAIL", 0, 0, 4, "", "failed motor 1..4 (0: none); allocation re-solves without it", True),
         # The allocation's parameters come last of the core's: adding them moved no other column of the row
         # (numba's cache does not see a column move in another module's compiled code).
-        Param("CTL_ALLOC", ALLOC_LINEAR, 0, 1, "", "allocation: 0 pseudo-inverse with per-rotor clipping (the paper, "
-              "eq. 35), 1 rotor limits as constraints, moment before force (allocation/constrained.py)", True),
+        # 1 by default: where the pseudo-inverse's answer fits the limits, 1 is that answer bit for bit (the core
+        # solves the cone program on a saturated step only), so only a saturating run differs, and there 0 flips
+        # the vehicle (case c at 600 rad/s: 3.08 m, 179 deg with 0; 1.5 mm, 0.65 deg with 1; docs/control.md)
+        Param("CTL_ALLOC", ALLOC_CONSTRAINED, 0, 1, "", "allocation: 0 pseudo-inverse with per-rotor clipping (the "
+              "paper, eq. 35), 1 rotor limits as constraints, moment before force (allocation/constrained.py)", True),
         # Attitude before position: a moment error weighs CTL_ALLOC_WM / CTL_ALLOC_WF times a force error (in
         # N per N m); 100 keeps the moment error of a saturated step under 1 % of the moment asked for.
         Param("CTL_ALLOC_WF", 1.0, 1e-3, 1e3, "1/N", "constrained allocation: weight of the body-force error"),
@@ -215,7 +218,7 @@ PARAMS: tuple[Param, ...] = tuple(
               True, in_row=False),
         Param("SIM_ADSB_RATE", 1.0, 0.0, 50.0, "Hz", "swarm: ADSB_VEHICLE of every other vehicle on this "
               "vehicle's offboard and listening links (0: none)", in_row=False),
-        # home point, the origin of local NED (default PX4 SITL's, as telemetry.Home); float32 on the wire
+        # home point, the origin of local NED (default PX4 SITL's, as geodesy.Home); float32 on the wire
         Param("SIM_HOME_LAT", 47.397742, -90.0, 90.0, "deg", "home latitude (WGS-84)", in_row=False),
         Param("SIM_HOME_LON", 8.545594, -180.0, 180.0, "deg", "home longitude (WGS-84)", in_row=False),
         Param("SIM_HOME_ALT", 488.0, -500.0, 9000.0, "m", "home altitude above mean sea level", in_row=False),
@@ -375,6 +378,12 @@ PARAMS: tuple[Param, ...] = tuple(
         # commands while disarmed (mixer_module.cpp: armed or prearmed and allowPrearmControl)
         Param("COM_PREARM_MODE", 1, 0, 2, "", "payload outputs while disarmed: 0 disabled, 1 safety button "
               "(none here: off), 2 always (they follow DO_SET_ACTUATOR)", True, in_row=False),
+        # --- lockstep ---
+        # tiltsitl serve --lockstep (sitl/lockstep.py): a clock holder silent this long (wall clock) releases
+        # the clock. PX4 has no such parameter (its lockstep simulator never goes silent); 3 s as tilt-gcs's
+        # link loss (gcs/link.py LINK_LOST_S)
+        Param("SIM_LOCKSTEP_TO", 3.0, 0.1, 600.0, "s", "lockstep: wall seconds without a packet from the clock "
+              "holder before the clock is released (serve --lockstep)", in_row=False),
     ]
 )
 

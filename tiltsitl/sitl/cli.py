@@ -13,11 +13,13 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import time
 
 from tiltsitl import core
 from tiltsitl.base import airframe as airframe_mod
+from tiltsitl.base import geodesy
 from tiltsitl.base.exitcodes import EXIT_FAILURE, EXIT_OK, EXIT_USAGE
 from tiltsitl.base.params import lookup, validated
 from tiltsitl.base.tomlfile import FileError
@@ -26,9 +28,10 @@ from tiltsitl.mavlink.endpoint import exposure_warning, parse_url
 from tiltsitl.mavlink.signing import Signing
 from tiltsitl.sitl import world
 from tiltsitl.sitl.lifecycle import run_until_signal
+from tiltsitl.sitl.protocol.logs import LogStore, add_arguments as add_log_arguments, prepare_log_dir, store_from
 from tiltsitl.sitl.protocol.params import stability_check
 from tiltsitl.sitl.server import ServeConfig, Shell
-from tiltsitl.telemetry import messages as telemetry
+from tiltsitl.sitl.ulog_recorder import path_for
 from tiltsitl.telemetry.tlog import TlogError, TlogWriter
 
 DEFAULT_SPACING_M = 3.0
@@ -68,6 +71,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--log", metavar="FILE.tlog",
                    help="write everything the vehicle sends to a .tlog (flushed twice a second; if it cannot be "
                         "written the vehicle flies on without it and says so)")
+    p.add_argument("--ulog", metavar="FILE.ulg", help="write the vehicle's ULog (PX4's topics, for Flight Review, "
+                   "PlotJuggler, pyulog; with --count one per vehicle, FILE-<system id>.ulg)")
+    add_log_arguments(p)
     p.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing: the key file's passphrase (`tiltsitl signing-key FILE` makes one); "
                         "sign everything, drop what is not correctly signed")
@@ -75,6 +81,10 @@ def add_parser(subparsers) -> None:
                    help="pack several MAVLink packets into one UDP datagram (up to 1472 bytes; fewer system calls). "
                         "Default: one packet per datagram, as PX4 sends them (older MAVSDK releases' MavlinkDirect "
                         "read only the last 280 bytes of a datagram)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="a client may hold the clock (LOCKSTEP_COMMAND): the simulation then advances only as far "
+                        "as that client's setpoints name (docs/mavlink.md, Lockstep), as fast as it answers; "
+                        "released after SIM_LOCKSTEP_TO wall seconds of its silence")
     p.add_argument("--count", type=int, metavar="N",
                    help="fly N vehicles in this one process (PX4's multi-vehicle ports: system 1+i sends to "
                         "14540+i, from i = 10 to 14549, and to 14550, and listens on 14580+i)")
@@ -91,16 +101,20 @@ def configure(args: argparse.Namespace) -> ServeConfig:
     if not (math.isfinite(args.speed) and args.speed > 0.0):
         raise ValueError(f"--speed must be a positive number, got {args.speed}")
     home = parse_home(args.home) if args.home is not None else {}
+    ulog = getattr(args, "ulog", None)
     options = dict(speed=args.speed, airframe_path=args.airframe, signing_key_path=getattr(args, "signing_key", None),
-                   log_path=args.log, batch_datagrams=getattr(args, "batch_datagrams", False))
+                   log_path=args.log, batch_datagrams=getattr(args, "batch_datagrams", False), ulog_path=ulog)
     if getattr(args, "count", None) is None:
         params = dict(parse_assignment(a) for a in args.param)
         params.update(home)
         if args.sysid is not None:
             params["MAV_SYS_ID"] = args.sysid
         urls = tuple(parse_url(u) for u in (args.endpoint or ports.DEFAULT_ENDPOINTS))
-        return ServeConfig([validated(params)], urls, **options)
+        return ServeConfig([validated(params)], urls, logs=(store_from(args),),
+                           lockstep=getattr(args, "lockstep", False), **options)
     n = args.count
+    if getattr(args, "lockstep", False):
+        raise ValueError("--lockstep flies one vehicle (not with --count)")
     if not 1 <= n <= ports.MAX_COUNT:
         raise ValueError(f"--count must be 1..{ports.MAX_COUNT} (MAVLink system ids), got {n}")
     if args.endpoint:
@@ -119,12 +133,21 @@ def configure(args: argparse.Namespace) -> ServeConfig:
     common.update(home)
     spawn = parse_spawn(args.spawn, n)
     base = validated(dict(common))
-    home0 = telemetry.Home(*(base.get(k, float(lookup(k).default)) for k in ("SIM_HOME_LAT", "SIM_HOME_LON",
+    home0 = geodesy.Home(*(base.get(k, float(lookup(k).default)) for k in ("SIM_HOME_LAT", "SIM_HOME_LON",
                                                                                 "SIM_HOME_ALT")))
-    lat, lon, _ = telemetry.ned_to_geodetic(spawn, home0)
+    lat, lon, _ = geodesy.ned_to_geodetic(spawn, home0)
     params = [validated({**common, "MAV_SYS_ID": 1 + i, "SIM_HOME_LAT": float(lat[i]), "SIM_HOME_LON": float(lon[i]),
                          "SIM_HOME_ALT": home0.alt_m, **own[i]}) for i in range(n)]
-    return ServeConfig(params, (), spawn, port_offset=offset, origin=home0, **options)
+    logs = tuple(vehicle_logs(ulog, getattr(args, "log_dir", None), i, n) for i in range(n))
+    return ServeConfig(params, (), spawn, port_offset=offset, origin=home0, logs=logs, **options)
+
+
+def vehicle_logs(ulog: str | None, log_dir: str | None, i: int, count: int) -> LogStore:
+    """Vehicle i's (0-based) logs of a swarm: its own ULog (``path_for``) and its own ``log_dir/i``, as
+    PX4 SITL's instance i keeps ``rootfs/i/log`` (``Tools/simulation/gazebo-classic/sitl_multiple_run.sh``);
+    made if missing, ValueError says what is wrong."""
+    return LogStore(files=(str(path_for(ulog, 1 + i, count)),) if ulog else (),
+                    log_dir=prepare_log_dir(os.path.join(log_dir, str(i))) if log_dir is not None else None)
 
 
 def parse_assignment(text: str) -> tuple[str, float]:

@@ -41,16 +41,18 @@ from tiltsitl.base.params import ROW
 from tiltsitl.mavlink import ports
 from tiltsitl.mavlink.endpoint import DEFAULT_HOST, UDPIN, UDPOUT, Endpoint, EndpointUrl
 from tiltsitl.mavlink.signing import Signing
-from tiltsitl.sitl import clock, world
+from tiltsitl.sitl import clock, lockstep, world
 from tiltsitl.sitl.clock import Pacer
 from tiltsitl.sitl.lifecycle import READY_LINE, close_links
 from tiltsitl.sitl.protocol import streams
 from tiltsitl.sitl.protocol.autopilot import Autopilot
 from tiltsitl.sitl.protocol.channel import Channel
+from tiltsitl.sitl.protocol.logs import LogStore
 from tiltsitl.sitl.protocol.params import ParamStore
 from tiltsitl.sitl.protocol.replies import BATCHED_STREAMS
 from tiltsitl.telemetry import batch_encoder
 from tiltsitl.telemetry import messages as telemetry
+from tiltsitl.sitl.ulog_recorder import UlogRecorder, path_for
 from tiltsitl.telemetry.tlog import TlogError, TlogWriter
 
 LOGIC_PERIOD_S = streams.LOGIC_PERIOD_S
@@ -77,6 +79,9 @@ class ServeConfig:
     origin: telemetry.Home = telemetry.Home()      # the shared frame's origin (spawn points are about it)
     log_path: str | None = None                    # one .tlog of every vehicle (read_tlog(path, system_id))
     batch_datagrams: bool = False                  # several packets to a UDP datagram (default: one, as PX4)
+    ulog_path: str | None = None                   # each vehicle's ULog (ulog_recorder.path_for: FILE-<sysid>.ulg of many)
+    logs: tuple[LogStore, ...] = ()                # per vehicle: the log files served over MAVLink (protocol/logs.py)
+    lockstep: bool = False                         # one vehicle: a client may hold the clock (lockstep.Gate)
 
     @property
     def count(self) -> int:
@@ -145,17 +150,22 @@ class Shell:
             raise
         self.log_channels = [Channel(f"log {sysid}", streams.DEFAULT_RATE_HZ, sysid) if tlog is not None else None
                              for sysid in sysids]
+        views = [VehicleView(fleet, i) for i in range(n)]
+        self.ulogs = [UlogRecorder(path_for(cfg.ulog_path, sysids[i], n), stores[i], views[i]) if cfg.ulog_path else None
+                      for i in range(n)]
         self._own: list[list[Port]] = [[] for _ in range(n)]   # per vehicle: the sockets it alone is behind
         self._shared = [port for port in self.ports if len(port.channels) > 1]
         for port in self.ports:
             if len(port.channels) == 1:
                 self._own[next(iter(port.channels))].append(port)
         self.autopilots = [
-            Autopilot(VehicleView(fleet, i), stores[i],
+            Autopilot(views[i], stores[i],
                       [port.channels[i] for port in self.ports if i in port.channels]
-                      + ([self.log_channels[i]] if tlog is not None else []),
+                      + ([self.log_channels[i]] if tlog is not None else []) + ([self.ulogs[i]] if self.ulogs[i] else []),
                       start_unix_s=self.start_unix_s, console=self._console_of(sysids[i])) for i in range(n)]
-        for ap in self.autopilots:
+        for i, ap in enumerate(self.autopilots):
+            if cfg.logs:
+                ap.logs.store = cfg.logs[i]
             ap.signing = signing
             ap.defer_rows = True        # every vehicle's rows are framed together (_flush_rows)
             ap.vehicle.failsafes.link_time_scale = max(1.0, cfg.speed)   # GCS heartbeats come once a wall second
@@ -178,6 +188,9 @@ class Shell:
         self._cycle_wall_s = 0.0                  # the wall time the last cycle took
         self._rows_flushed = time.monotonic()
         self.pacer: Pacer | None = None
+        # --lockstep: the clock gate (None: paced by --speed alone); the autopilot answers LOCKSTEP_COMMAND with it
+        self.lockstep = lockstep.Gate(lambda: stores[0].get("SIM_LOCKSTEP_TO")) if cfg.lockstep else None
+        self.autopilot.lockstep = self.lockstep
         self._stop = False
         self._wall_start = time.monotonic()
 
@@ -228,6 +241,8 @@ class Shell:
                       f"{DEFAULT_HOST}:{ports.listen_port(0, off)}+i"]
         if self.tlog is not None:
             lines.append(f"  logging {'every vehicle ' if n > 1 else ''}to {self.cfg.log_path}")
+        if self.lockstep is not None:
+            lines.append("  lockstep: a client holding the clock (LOCKSTEP_COMMAND) paces the simulation")
         if self.signing is not None:
             lines.append("  MAVLink 2 signing: everything sent is signed; packets not correctly signed are dropped")
         lines.append(f"  {READY_LINE}")  # the launcher waits for this line
@@ -240,13 +255,15 @@ class Shell:
         self._step(1)   # the OUT rows describe the vehicles from here on (a log failing on it is told by _send)
         if unopened:
             self._log_failed(unopened)
-        self.pacer = pacer = Pacer(self.speed, time.monotonic(), self.fleet.t)
+        self.pacer = Pacer(self.speed, time.monotonic(), self.fleet.t)
         while not self._stop:
-            note = pacer.check(self.fleet.t, time.monotonic())
+            now = time.monotonic()
+            held = self.lockstep is not None and lockstep.turn(self, now)   # (a release re-anchors self.pacer)
+            note = None if held else self.pacer.check(self.fleet.t, now)
             if note:
                 for ap in self.autopilots:
-                    ap.statustext(mavlink.MAV_SEVERITY_WARNING if pacer.lagging else mavlink.MAV_SEVERITY_INFO, note)
-            now = time.monotonic()
+                    ap.statustext(mavlink.MAV_SEVERITY_WARNING if self.pacer.lagging else mavlink.MAV_SEVERITY_INFO,
+                                  note)
             wait_s = self._sleep_s(now)
             if wait_s > 0.0 and not self._busy:   # (packets of a datagram still to handle: no sleep)
                 if self._unflushed and now + wait_s - self._rows_flushed >= PACK_WALL_S:
@@ -254,26 +271,39 @@ class Shell:
                 select.select([self._poll], [], [], wait_s)
             steps = self._steps_allowed(time.monotonic())
             if steps > 0:
-                self._catch_up(steps)
+                self._catch_up(steps, look=not held)
             self._receive(0.0)
 
+    def _held(self) -> bool:
+        return self.lockstep is not None and self.lockstep.held
+
     def _sleep_s(self, now: float) -> float:
-        """Wall seconds until the step that starts at the first logic instant, or the next step, is due."""
+        """Wall seconds until the step that starts at the first logic instant, or the next step, is due;
+        while a lockstep client holds the clock, none while it grants a step, else a wait for its answer
+        (lockstep.WAIT_WALL_S at most: a packet ends it at once)."""
+        if self._held():
+            return 0.0 if self._steps_allowed(now) > 0 else lockstep.WAIT_WALL_S
         return self.pacer.ahead_wall_s(max(self.fleet.t, float(self._next_logic.min())), now)
 
     def _steps_allowed(self, now: float) -> int:
         """How far simulated time may advance now, in control periods: those the wall clock (x --speed)
-        has reached, the one starting now included; 0 while it is ahead."""
+        has reached, the one starting now included; 0 while it is ahead. While a lockstep client holds the
+        clock: those it has granted, up to its next setpoint's time (``lockstep.Gate.steps``)."""
+        if self._held():
+            t = self.fleet.t
+            return self.lockstep.steps(t, self.rate_hz, lockstep.logic_steps(t, self.rate_hz,
+                                                                             float(self._next_logic.min())))
         ahead = self.pacer.ahead_wall_s(self.fleet.t, now)
         return 1 + int(-ahead * self.rate_hz * self.speed) if ahead <= 0.0 else 0
 
-    def _catch_up(self, n_steps: int) -> None:
+    def _catch_up(self, n_steps: int, look: bool = True) -> None:
         """Advance ``n_steps`` control periods in as few cycles as the vehicles' logic instants allow,
-        looking at the sockets between two cycles: behind the wall clock (a loaded machine), what comes
-        meanwhile is still used within 2 periods on the vehicle's own clock."""
+        looking at the sockets between two cycles (``look``): behind the wall clock (a loaded machine), what
+        comes meanwhile is still used within 2 periods on the vehicle's own clock. (Under a lockstep holder
+        no look: the steps granted run as granted, its next setpoints are handled at their time.)"""
         while n_steps > 0 and not self._stop:
             n_steps -= self._cycle(n_steps)
-            if n_steps > 0:
+            if n_steps > 0 and look:
                 self._receive(0.0)
 
     def _step(self, n_steps: int) -> None:
@@ -287,7 +317,7 @@ class Shell:
         sent something); then the shared world and the logic of the vehicles due. Returns the periods."""
         rate, t, started = self.rate_hz, self.fleet.t, time.monotonic()
         # the logic of a vehicle due at time T runs after the step that starts at T (its OUT row's time)
-        until_due = 1 + max(0, math.ceil((float(self._next_logic.min()) - t) * rate - 1e-6))
+        until_due = 1 + max(0, math.ceil((min(float(self._next_logic.min()), self._next_sample_s()) - t) * rate - 1e-6))
         n = min(steps, until_due)
         for i in np.flatnonzero(self._dirty):
             self._setpoints[i] = self.autopilots[i].vehicle.setpoint_row(t)
@@ -311,8 +341,15 @@ class Shell:
                                                                      self.fleet.t)))
         if due_list:
             self._send(due_list)
+        for ap, rec in zip(self.autopilots, self.ulogs):   # (after the send: what it says follows the rows)
+            if rec is not None:
+                rec.sample(ap)
         self._cycle_wall_s = time.monotonic() - started
         return n
+
+    def _next_sample_s(self) -> float:
+        """The OUT-row time at which some vehicle's ULog takes its next row (inf: no ULog)."""
+        return min((rec.next_sample_s for rec in self.ulogs if rec is not None), default=math.inf)
 
     def _clients(self, i: int) -> list[Channel]:
         """Vehicle i's channels on its own sockets where a client is (it has sent something there)."""
@@ -385,13 +422,17 @@ class Shell:
             waiting = [port for port in waiting if self._take_turn(port, deadline, touched)]
             turns += 1
         if touched:
-            vehicles = sorted(touched)
-            self._dirty[vehicles] = True
-            t_out = self.fleet.t - 1.0 / self.rate_hz
-            for i in vehicles:
-                self._mark_listened(i)
-                self._next_logic[i] = min(self._next_logic[i], self.autopilots[i].next_logic_s(t_out, woken=True))
-            self._send(vehicles)
+            self.woken(sorted(touched))
+
+    def woken(self, vehicles: list[int]) -> None:
+        """``vehicles`` were handed something: seen at their next floor instant (a request may move a
+        message closer), their setpoint rows made again before the next step, their replies sent."""
+        self._dirty[vehicles] = True
+        t_out = self.fleet.t - 1.0 / self.rate_hz
+        for i in vehicles:
+            self._mark_listened(i)
+            self._next_logic[i] = min(self._next_logic[i], self.autopilots[i].next_logic_s(t_out, woken=True))
+        self._send(vehicles)
 
     def _take_turn(self, port: Port, deadline: float, touched: set[int]) -> bool:
         """Handle up to PACKETS_PER_TURN packets from ``port`` (before ``deadline``); False once its
@@ -429,8 +470,10 @@ class Shell:
             target = getattr(msg, "target_system", BROADCAST)
             if target != BROADCAST:
                 vehicles = [self.by_sysid[target]] if target in self.by_sysid else []
+        gate = self.lockstep   # (one vehicle): a timed setpoint of the lockstep holder waits for its time
         for i in vehicles:
-            self.autopilots[i].handle(msg, port.channels[i])
+            if gate is None or not gate.offer(msg, port.channels[i], time.monotonic()):
+                self.autopilots[i].handle(msg, port.channels[i])
         return vehicles
 
     def _send(self, vehicles: list[int], flush: bool = False) -> None:
@@ -482,6 +525,9 @@ class Shell:
             ap.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"Logging stopped: {error}; flying on without a log")
 
     def close(self) -> None:
+        for rec in getattr(self, "ulogs", ()):
+            if rec is not None:
+                rec.close()
         if hasattr(self, "_poll"):
             self._poll.close()
         close_links([port.endpoint for port in self.ports], self.tlog)

@@ -24,6 +24,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from scipy.spatial import cKDTree
 
 from tiltsitl.base import tomlfile
+from tiltsitl.base.geodesy import Home, ned_to_geodetic
 from tiltsitl.base.layout import STATE
 from tiltsitl.base.math3d import euler_from_quat
 from tiltsitl.sitl.protocol import streams
@@ -81,14 +82,14 @@ class Collisions:
         return new
 
 
-def adsb_fields(world_ned_m, vel_ned_m_s, yaw_rad, origin: telemetry.Home, system_ids) -> dict[str, np.ndarray]:
+def adsb_fields(world_ned_m, vel_ned_m_s, yaw_rad, origin: Home, system_ids) -> dict[str, np.ndarray]:
     """ADSB_VEHICLE of every vehicle (vectorised): ICAO address = its system id, callsign TILTnnn, a UAV;
     position from the shared frame about ``origin`` (flat earth, as GLOBAL_POSITION_INT), geometric
     altitude (mm AMSL), heading = course over ground (cdeg; the yaw when slower than
     COURSE_MIN_SPEED_M_S), horizontal speed (cm/s) and climb rate (cm/s, up)."""
     p, v = np.asarray(world_ned_m, dtype=float), np.asarray(vel_ned_m_s, dtype=float)
     n = len(p)
-    lat, lon, alt = telemetry.ned_to_geodetic(p, origin)
+    lat, lon, alt = ned_to_geodetic(p, origin)
     ground = np.hypot(v[:, 0], v[:, 1])
     course = np.where(ground >= COURSE_MIN_SPEED_M_S, np.arctan2(v[:, 1], v[:, 0]), np.asarray(yaw_rad, dtype=float))
     ids = np.asarray(system_ids, dtype=np.int64)
@@ -131,7 +132,7 @@ class SharedWorld:
     """Collisions and ADSB traffic among the vehicles of one process, looked at every LOGIC_PERIOD_S
     (``due``) with the logic of any vehicle (vehicles at rest do not move)."""
 
-    def __init__(self, spawn_ned_m: np.ndarray, origin: telemetry.Home):
+    def __init__(self, spawn_ned_m: np.ndarray, origin: Home):
         self.spawn_ned_m = spawn_ned_m
         self.origin = origin
         n = len(spawn_ned_m)

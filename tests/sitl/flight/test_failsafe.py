@@ -13,11 +13,14 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Bench, Gcs, Server, free_udp_port, position_target, velocity_target
 
+from tiltsitl.base import airframe
 from tiltsitl.base.layout import OUT
 from tiltsitl.base.params import PARAMS
 from tiltsitl.mavlink import modes
 from tiltsitl.sitl.flight import failsafes
 from tiltsitl.sitl.flight.vehicle import Vehicle
+
+pytestmark = pytest.mark.slow(50)  # about 50 s on an idle machine: started early in a parallel run
 
 DT = 0.01
 MOTOR_OUTPUTS = mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
@@ -31,10 +34,15 @@ class Params:
         return self.values[name]
 
 
+AF = airframe.load()
+
+
 def airborne_row(z=-2.0):
+    """Hovering at ``z``: the commanded force holds the weight (the land detector sees no ground contact)."""
     row = np.zeros(OUT.size)
     row[OUT["quat"]] = (1.0, 0.0, 0.0, 0.0)
     row[OUT["pos_ned_m"]] = (0.0, 0.0, z)
+    row[OUT["cmd_force_ned_n"]] = (0.0, 0.0, -AF.mass_kg * AF.gravity_m_s2)
     return row
 
 
@@ -43,7 +51,7 @@ class Clock:
 
     def __init__(self, **params):
         self.params = Params(**params)
-        self.v = Vehicle(self.params)
+        self.v = Vehicle(self.params, AF)
         assert self.v.arm(0.0) == mavlink.MAV_RESULT_ACCEPTED
         self.v.events.clear()
         self.t = 0.0

@@ -20,8 +20,10 @@ from mavsdk.plugins.follow_me import Config, TargetLocation
 from mavsdk.plugins.log_files import LogFilesError, LogFilesResult
 from sitl_support import Server, free_udp_port
 
+from tiltsitl.base.geodesy import Home, ned_to_geodetic
 from tiltsitl.base.params import BY_NAME
-from tiltsitl.telemetry.messages import Home, ned_to_geodetic
+
+pytestmark = pytest.mark.slow(30)  # about 30 s on an idle machine: started early in a parallel run
 
 POLL_S = 0.05
 

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from tiltsitl.base.airframe import ROTORS, Airframe
 from tiltsitl.base.layout import OUT, SETPOINT
 from tiltsitl.mavlink import modes
 from tiltsitl.sitl.flight import battery, geofence, navigator, setpoints, sticks
@@ -77,14 +78,17 @@ class Event:
 
 
 class Vehicle:
-    """Arming, modes and targets of one vehicle. ``params`` has ``get(name) -> float`` (user units)."""
+    """Arming, modes and targets of one vehicle. ``params`` has ``get(name) -> float`` (user units); ``airframe``
+    (base/airframe.py) gives the weight, gravity and thrust that scale the land detector, thrust setpoints and
+    the battery's rotor load."""
 
-    def __init__(self, params):
+    def __init__(self, params, airframe: Airframe):
         self._params = params
         self.armed = False
         self.mode = modes.HOLD
         self.position_target: PositionTarget | None = None   # the latest offboard targets
         self.attitude_target: AttitudeTarget | None = None
+        self._exact: tuple | None = None   # (position, attitude, SETPOINT row) of the latest exact setpoint
         self.events: list[Event] = []
         self._out: np.ndarray | None = None
         self._last_setpoint_s = -math.inf
@@ -98,11 +102,11 @@ class Vehicle:
         self.land_detector = LandDetector(params)
         self.sticks = Sticks(params)              # MANUAL_CONTROL in POSCTL and ALTCTL
         self.follow = FollowTarget(params)        # FOLLOW_TARGET in, AUTO.FOLLOW_TARGET
-        self.weight_n = 0.0                       # m g of the airframe (the land detector's scale)
-        self.gravity_m_s2 = 9.81                  # the airframe's (set with weight_n by the MAVLink side)
-        self.max_thrust_n = 0.0                   # 4 k_f n_max^2: thrust_body's scale
+        self.weight_n = airframe.mass_kg * airframe.gravity_m_s2   # m g (the land detector's scale)
+        self.gravity_m_s2 = airframe.gravity_m_s2
+        self.max_thrust_n = ROTORS * airframe.kf_n_s2 * airframe.motor_max_rad_s ** 2   # thrust_body's scale
         self.failsafes = Failsafes(params, self)
-        self.battery = Battery(params)            # its kf, cd set with weight_n by the MAVLink side
+        self.battery = Battery(params, airframe.kf_n_s2, airframe.cd_m)
         self._touchdown: str | None = None        # what a mode's landing says ("Landing complete"), once down
         self._ground: PositionTarget | None = None   # then: where it sits, pressed GROUND_PUSH_M into the ground
         self._descent: PositionTarget | None = None  # LAND without a position: PX4's Descend (``descend``)
@@ -361,6 +365,18 @@ class Vehicle:
             self.position_target = force
         self._last_setpoint_s = time_s
 
+    def receive_exact_setpoint(self, row, time_s: float) -> None:
+        """An exact setpoint (``wire.exact_setpoint``): both targets at once, and in OFFBOARD, while they are
+        the targets in force, its SETPOINT row itself (omega_dot included, nothing rounded)."""
+        position, attitude = setpoints.decode_exact(row, time_s)
+        geofence.check_target(position, self._params)
+        outside = self.auto.zone_refusal(position.pos_ned_m) if position.pos_mode == 0 else None
+        if outside is not None:
+            raise setpoints.SetpointError(f"x, y {outside}", "x, y")
+        self.position_target, self.attitude_target = position, attitude
+        self._exact = (position, attitude, np.array(row, dtype=float))
+        self._last_setpoint_s = self._last_position_s = time_s
+
     # --- what the core tracks ---------------------------------------------------------------------
 
     def setpoint_row(self, time_s: float) -> np.ndarray:
@@ -389,6 +405,9 @@ class Vehicle:
             pos, att = self._ground, None
         if self._descent is not None and self.mode == modes.LAND:   # no position to hold on the ground either
             pos, att = self._descent, None
+        exact = self._exact
+        if exact is not None and self.mode == modes.OFFBOARD and pos is exact[0] and att is exact[1]:
+            return exact[2]
         key = (pos, att)
         if key != self._row_key or pos.yaw_rate_rad_s != 0.0:
             setpoints.setpoint_row(pos, att, time_s, self._row)

@@ -19,6 +19,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl import core
 from tiltsitl.base import math3d as m3
+from tiltsitl.base.geodesy import Home
 from tiltsitl.base.layout import CTRL, OUT, STATE
 from tiltsitl.base.params import BY_NAME, ROW
 from tiltsitl.mavlink import checks, modes, wire
@@ -30,6 +31,7 @@ from tiltsitl.sitl.flight.failures import Failures
 from tiltsitl.sitl.flight.plan_fence import ZoneMonitor
 from tiltsitl.sitl.flight.setpoints import SetpointError, global_as_local
 from tiltsitl.sitl.flight.vehicle import Vehicle
+from tiltsitl.sitl.lockstep import source as lockstep_holder
 from tiltsitl.sitl.protocol import params as param_protocol
 from tiltsitl.sitl.protocol import replies as messages
 from tiltsitl.sitl.protocol import streams
@@ -69,13 +71,10 @@ class Autopilot:
                  start_unix_s: float, console: Callable[[str], None] = lambda text: None):
         self.fleet = fleet
         self.params = store
-        self._home: tuple[int, telemetry.Home | None] = (-1, None)   # (store.changes, home) of ``home``
+        self._home: tuple[int, Home | None] = (-1, None)   # (store.changes, home) of ``home``
         self._gnss: tuple[int, dict] = (-1, {})   # (store.changes, telemetry.gnss_values) of ``gnss_values``
-        self.vehicle = Vehicle(store)
         af = fleet.airframe
-        self.vehicle.weight_n, self.vehicle.gravity_m_s2 = af.mass_kg * af.gravity_m_s2, af.gravity_m_s2
-        self.vehicle.max_thrust_n = 4.0 * af.kf_n_s2 * af.motor_max_rad_s ** 2
-        self.vehicle.battery.kf_n_s2, self.vehicle.battery.cd_m = af.kf_n_s2, af.cd_m
+        self.vehicle = Vehicle(store, af)
         self.channels = channels
         self.console = console
         self.start_unix_s = start_unix_s
@@ -96,6 +95,7 @@ class Autopilot:
         self.failures = Failures(store, fleet.row[0], self.vehicle, af.gravity_m_s2)   # MAV_CMD_INJECT_FAILURE
         self._ftp: dict[str, FtpServer] = {}   # MAVFTP servers by channel name
         self.signing = None                  # a signing.Signing when the links are signed (the shell's)
+        self.lockstep = None                 # a lockstep.Gate under serve --lockstep (the shell's)
         # OUT-row telemetry waits here until ``flush_rows`` when the shell batches it over several steps
         self.defer_rows = False
         self._rows: list = []
@@ -120,11 +120,13 @@ class Autopilot:
             "PING": self._on_ping,
             "TIMESYNC": self._on_timesync,
             "FILE_TRANSFER_PROTOCOL": self._on_ftp,
+            "V2_EXTENSION": self._on_extension,   # the exact setpoint (wire.exact_setpoint)
+            "PARAM_EXT_SET": self._on_param_ext_set,
         }
         self.missions = MissionService(self)   # missions.py: the mission microservice and commands
         self._handlers.update(self.missions.handlers)
         self.payload = PayloadCommands(self)   # payload_commands.py: DO_SET_ACTUATOR, the payload outputs
-        self.logs = LogService()               # logs.py: LOG_REQUEST_LIST and LOG_REQUEST_DATA
+        self.logs = LogService(console=console)   # logs.py: the log files (the shell sets logs.store), their download
         self._handlers.update(self.logs.handlers)
         self._commands: dict[int, Callable[[list, object, Channel], Reply]] = {
             mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
@@ -140,6 +142,7 @@ class Autopilot:
             mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION: lambda p, msg, ch: self._request(wire.ProtocolVersion.id),
             RESET_POSE_COMMAND: self._cmd_reset_pose,
             mavlink.MAV_CMD_INJECT_FAILURE: self._cmd_inject_failure,
+            wire.LOCKSTEP_COMMAND: self._cmd_lockstep,
             **self.missions.commands,
             **NavCommands(self).commands,
             **self.payload.commands,
@@ -160,11 +163,11 @@ class Autopilot:
         return int(self.params.get("MAV_SYS_ID"))
 
     @property
-    def home(self) -> telemetry.Home:
+    def home(self) -> Home:
         """SIM_HOME_* (made again only after a parameter changed: telemetry reads it at every row)."""
         if self._home[0] != self.params.changes:
             get = self.params.get
-            self._home = (self.params.changes, telemetry.Home(get("SIM_HOME_LAT"), get("SIM_HOME_LON"),
+            self._home = (self.params.changes, Home(get("SIM_HOME_LAT"), get("SIM_HOME_LON"),
                                                               get("SIM_HOME_ALT")))
         return self._home[1]
 
@@ -201,6 +204,7 @@ class Autopilot:
         """After each advance of the core: vehicle logic, then the telemetry due on each channel."""
         self.vehicle.update(self.time_s, self._out)
         self.missions.tick()
+        self.logs.tick()
         self._watch_actuators_and_signing()
         self._check_fence()
         self._sync()
@@ -218,8 +222,8 @@ class Autopilot:
 
     @property
     def at_rest(self) -> bool:
-        """The vehicle at rest (``Vehicle.at_rest``) and no mission transfer to time out."""
-        return self.vehicle.at_rest and self.missions.transfer.idle
+        """The vehicle at rest (``Vehicle.at_rest``), no mission transfer to time out, no log download going on."""
+        return self.vehicle.at_rest and self.missions.transfer.idle and self.logs.idle
 
     def next_logic_s(self, now_s: float, woken: bool = False) -> float:
         """When ``after_step`` must run next, after it ran at ``now_s`` (the OUT row's time), or after a
@@ -294,7 +298,8 @@ class Autopilot:
     def _command(self, command: int, params: list, msg, ch: Channel) -> None:
         handler = self._commands.get(command)
         result, followups = (mavlink.MAV_RESULT_UNSUPPORTED, []) if handler is None else handler(params, msg, ch)
-        extra = round(self.time_s * 1000.0) if command == RESET_POSE_COMMAND else 0
+        # the reset's and the lockstep clock's ACK: result_param2 the time_boot_ms of the command
+        extra = round(self.time_s * 1000.0) if command in (RESET_POSE_COMMAND, wire.LOCKSTEP_COMMAND) else 0
         ch.send(messages.command_ack(command, result, msg, extra))
         for m in followups:
             try:
@@ -434,6 +439,21 @@ class Autopilot:
         """As the LOCAL_NED target it names, its place turned into local NED about home."""
         self._setpoint(lambda m, t: self.vehicle.receive_position_target(global_as_local(m, self.home), t), msg)
 
+    def _on_extension(self, msg, ch: Channel) -> None:
+        """V2_EXTENSION: the exact setpoint (float64 SETPOINT row) of ``wire.exact_setpoint``; others ignored."""
+        if wire.is_exact_setpoint(msg):
+            self._setpoint(lambda m, t: self.vehicle.receive_exact_setpoint(wire.exact_setpoint_of(m)[1], t), msg)
+
+    def _cmd_lockstep(self, p: list, msg, ch: Channel) -> Reply:
+        """wire.LOCKSTEP_COMMAND: take or give back the lockstep clock (serve --lockstep; lockstep.Gate)."""
+        if self.lockstep is None or msg is None:
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, "Lockstep: off (start tiltsitl serve with --lockstep)")
+            return mavlink.MAV_RESULT_UNSUPPORTED, []
+        result, text = self.lockstep.request(p, lockstep_holder(msg, ch), self.time_s)
+        self.statustext(mavlink.MAV_SEVERITY_INFO if result == mavlink.MAV_RESULT_ACCEPTED
+                        else mavlink.MAV_SEVERITY_WARNING, text)
+        return result, []
+
     def _on_manual_control(self, msg, ch: Channel) -> None:
         if msg.target in (BROADCAST, self.system_id):   # its target field is ``target``, not target_system
             self._setpoint(self.vehicle.sticks.receive, msg)
@@ -519,6 +539,17 @@ class Autopilot:
             return
         ch.send(param_protocol.param_value(self.params, name))
 
+    def _on_param_ext_set(self, msg, ch: Channel) -> None:
+        """PARAM_EXT_SET, REAL64 only (wire.param_ext_set): a value without float32 rounding; PARAM_EXT_ACK."""
+        ack, name, refusal = param_protocol.apply_ext_set(self.params, msg)
+        if refusal is not None:
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, refusal)
+        ch.send(ack)
+        if name is not None:
+            for c in self.channels:
+                c.packer.system_id = self.system_id
+            self.broadcast(param_protocol.param_value(self.params, name))
+
     def _on_param_set(self, msg, ch: Channel) -> None:
         if param_protocol.is_hash_check(msg):   # PX4: QGroundControl's cache is current, stop the list; ours is sent
             return
@@ -544,6 +575,10 @@ class Autopilot:
         v = self.vehicle
         return telemetry.StreamContext(self.home, self._motor_max_rad_s, self._gravity_m_s2, v.armed, v.mode,
                                        v.system_status, {**self._status_values(), **self.gnss_values()})
+
+    def stream_now(self, name: str) -> list:
+        """Stream ``name``'s messages of the OUT row now (the lockstep clock's wall-clock HEARTBEAT)."""
+        return self._build(name)
 
     def _build(self, name: str) -> list:
         """Stream ``name``'s messages of the OUT row now (one asked by REQUEST_MESSAGE)."""
