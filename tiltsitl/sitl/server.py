@@ -419,7 +419,9 @@ class Shell:
         waiting = list(dict.fromkeys(busy + [self._port_of[fd] for fd, _ in ready]))
         turns = 0
         while waiting and (turns == 0 or time.monotonic() < deadline):   # every socket ready has one turn
-            waiting = [port for port in waiting if self._take_turn(port, deadline, touched)]
+            # a whole first turn (PACKETS_PER_TURN): what came together is handled at one simulated time (a
+            # GCS's burst of SET_MESSAGE_INTERVALs to a swarm gives its streams one phase, not one per packet)
+            waiting = [port for port in waiting if self._take_turn(port, deadline if turns else math.inf, touched)]
             turns += 1
         if touched:
             self.woken(sorted(touched))
