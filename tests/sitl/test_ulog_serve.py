@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import asyncio
 import subprocess
+import time
+from struct import error as struct_error
 import sys
 from pathlib import Path
 
@@ -118,6 +120,14 @@ def test_a_swarm_writes_one_file_per_vehicle_named_by_its_system_id(tmp_path):
     assert (lat[0], lon[0]) != (lat[1], lon[1])
 
 
+def has_rows(path) -> bool:
+    """The ULog on disk holds rows of vehicle_local_position already (as far as it is flushed)."""
+    try:
+        return "vehicle_local_position" in {d.name for d in ULog(str(path)).data_list}
+    except (OSError, ValueError, IndexError, struct_error):
+        return False
+
+
 def test_the_ulog_being_written_downloads_over_mavsdk_as_the_file_on_disk_and_pyulog_reads_it(tmp_path):
     """The issue's round trip: the vehicle writes its ULog (``--ulog``) and serves it while it flies (the
     log protocol, protocol/logs.py); MAVSDK's LogFiles lists it and downloads it; the download is the file on
@@ -133,6 +143,9 @@ def test_the_ulog_being_written_downloads_over_mavsdk_as_the_file_on_disk_and_py
             return entry
 
     with Server("--endpoint", f"udpout:127.0.0.1:{port}", "--speed", "4", "--ulog", str(path)) as srv:
+        deadline = time.monotonic() + 60.0   # the file flushed with rows in it (flushes every 0.5 s wall)
+        while not has_rows(path) and time.monotonic() < deadline:
+            time.sleep(0.2)
         entry = asyncio.run(download())
         got = (tmp_path / "got.ulg").read_bytes()
         assert srv.stop() == 0

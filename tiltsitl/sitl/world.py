@@ -31,7 +31,6 @@ from tiltsitl.sitl.protocol import streams
 from tiltsitl.sitl.protocol.autopilot import Autopilot
 from tiltsitl.sitl.protocol.channel import Channel
 from tiltsitl.telemetry import batch_encoder, tlog
-from tiltsitl.telemetry import messages as telemetry
 
 SEPARATION_FACTOR = 1.5
 ADSB_FLAGS = (mavlink.ADSB_FLAGS_VALID_COORDS | mavlink.ADSB_FLAGS_VALID_ALTITUDE | mavlink.ADSB_FLAGS_VALID_HEADING
