@@ -891,7 +891,10 @@ def _ends_on_sample(duration_s: float, log_hz: float) -> bool:
 # and the entry points around it (one vehicle, a batch on the thread pool, a swarm's advance_each). The
 # first of a fresh install compiles every stage (about 15 s); another variant reuses them (a few seconds).
 
-VARIANTS = {"plain": {}, "sensors": {"SIM_SENS_PRESET": 1}, "constrained": {"CTL_ALLOC": 1}}
+# The parameters that select each variant, written out (CTL_ALLOC's default is 1, the constrained allocation;
+# the paper's pseudo-inverse alone is CTL_ALLOC 0, as mission/gain_k.toml flies it).
+VARIANTS = {"plain": {"CTL_ALLOC": 0}, "sensors": {"SIM_SENS_PRESET": 1, "CTL_ALLOC": 1},
+            "constrained": {"CTL_ALLOC": 1}}
 
 
 def warm(params: dict | None = None, parallel: bool = True) -> None:
@@ -909,7 +912,7 @@ def warm(params: dict | None = None, parallel: bool = True) -> None:
         big.advance_each(steps, np.tile(hold, (big.n, 1)))
 
 
-def compile_in_background(variants=("sensors", "constrained")) -> subprocess.Popen:
+def compile_in_background(variants=("sensors", "plain")) -> subprocess.Popen:
     """Start a process that ``warm``s the named VARIANTS into numba's on-disk cache, at a low priority (it
     takes an idle core's time, not this process's), and return it. A call here that needs one of them
     afterwards loads it from the cache in well under a second instead of compiling it for seconds: a
