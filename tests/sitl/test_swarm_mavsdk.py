@@ -14,8 +14,8 @@ from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.offboard import PositionNedYaw  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import FlightMode  # noqa: E402
 
-from tiltsitl.mavlink import ports
-from tiltsitl.mavlink.ports import free_port_offset as free_offset  # noqa: E402
+from tiltsitl.sitl import swarm
+from tiltsitl.sitl.swarm import free_port_offset as free_offset  # noqa: E402
 
 TARGETS = {0: PositionNedYaw(1.0, 0.0, -1.5, 0.0), 2: PositionNedYaw(0.0, -1.0, -2.0, 30.0)}
 
@@ -23,7 +23,7 @@ TARGETS = {0: PositionNedYaw(1.0, 0.0, -1.5, 0.0), 2: PositionNedYaw(0.0, -1.0, 
 async def fly(index: int, off: int) -> int:
     config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     async with Mavsdk(config) as sdk:
-        await sdk.add_any_connection(f"udpin://127.0.0.1:{ports.offboard_port(index, off)}")
+        await sdk.add_any_connection(f"udpin://127.0.0.1:{swarm.offboard_port(index, off)}")
         system = await sdk.first_autopilot(timeout_s=30.0)
         assert system is not None
         drone = Drone(system)
@@ -42,7 +42,7 @@ async def both(off: int):
 
 def test_two_mavsdk_clients_fly_two_vehicles_while_the_third_holds():
     off = free_offset(3)
-    gcs = Listener(ports.GCS_PORT + off)
+    gcs = Listener(swarm.GCS_PORT + off)
     try:
         with Server("--count", "3", "--port-offset", str(off)) as srv:
             assert asyncio.run(asyncio.wait_for(both(off), timeout=120)) == [0, 2]
