@@ -551,8 +551,9 @@ def _actuators_and_plant(model, t, body, act, n_cmd, tilt_cmd, F_app_frd, M_app,
     p, v, q, w = body
     n_act, tilt_act = act
     h = model.h
+    t_dist = _disturbance_time(model, t)   # the step's start on the disturbance clock (the same for every sub-step)
     for sub in range(model.mult):
-        ts = _disturbance_time(model, t) + sub * h  # on the disturbance clock
+        ts = t_dist + sub * h
         n_act, tilt_act = _lag_actuators(model, (n_act, tilt_act), n_cmd, tilt_cmd, h)
         if model.ideal:  # n_act, tilt_act == n_cmd, tilt_cmd: the wrench is the commands' (held ones included)
             F_b, M_b = F_app_frd, M_app
@@ -912,12 +913,42 @@ def warm(params: dict | None = None, parallel: bool = True) -> None:
         big.advance_each(steps, np.tile(hold, (big.n, 1)))
 
 
+def kernel_variant(row: np.ndarray) -> tuple[bool, bool]:
+    """The variant of the compiled core a fleet of parameter rows (N, ROW.size) needs: (with sensors, with the
+    constrained allocation)."""
+    _, _, sensing, constraining = _scan_rows(row)
+    return bool(sensing), bool(constraining)
+
+
+def cached_variants() -> set[tuple[bool, bool]] | None:
+    """The variants (``kernel_variant``) of the one-vehicle kernel that numba's on-disk cache holds for this
+    install; None when the cache cannot be read (numba's internals moved)."""
+    try:
+        index = _advance_serial._cache._cache_file._load_index()
+        # a key is (argument types, codegen): the last two, the delay buffers and the work arrays, are
+        # None for the kernel compiled without sensors or without the constrained allocation
+        return {(str(key[0][-2]) != "none", str(key[0][-1]) != "none") for key in index}
+    except Exception:   # noqa: BLE001 - a private numba API: without it nothing is known, nothing is said
+        return None
+
+
+def uncached_variants() -> list[str]:
+    """The names of the VARIANTS numba's on-disk cache does not hold yet (none when it cannot tell)."""
+    cached = cached_variants()
+    if cached is None:
+        return []
+    airframe = airframes.load()
+    return [name for name, params in VARIANTS.items()
+            if kernel_variant(parameter_row(airframe, params)[np.newaxis]) not in cached]
+
+
 def compile_in_background(variants=("sensors", "plain")) -> subprocess.Popen:
     """Start a process that ``warm``s the named VARIANTS into numba's on-disk cache, at a low priority (it
     takes an idle core's time, not this process's), and return it. A call here that needs one of them
     afterwards loads it from the cache in well under a second instead of compiling it for seconds: a
-    server calls this once its own kernel runs, so that switching SIM_SENS_PRESET or CTL_ALLOC later does
-    not stall its loop. Nothing waits for the process; it ends by itself (exit code 0 when all compiled)."""
+    server starts it for the variants not yet cached (``sitl.lifecycle.warm_other_kernels``), so that switching
+    SIM_SENS_PRESET or CTL_ALLOC later does not stall its loop. Nothing waits for the process; it ends by
+    itself (exit code 0 when all compiled)."""
     code = f"from tiltsitl import core\nfor v in {list(variants)!r}: core.warm(core.VARIANTS[v])"
     return subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, preexec_fn=lambda: os.nice(10))

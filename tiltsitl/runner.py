@@ -74,30 +74,11 @@ def simulate_run(run, af, *, telemetry_hz: float = TELEMETRY_HZ,
 COMPILE_NOTE = "compiling the simulator core (once per install; about 25 s) ..."
 
 
-def kernel_variant(af, params: dict) -> tuple[bool, bool]:
-    """The variant of the compiled core a vehicle of ``params`` needs: (with sensors, with the constrained
-    allocation)."""
-    _, _, sensing, constraining = core._scan_rows(core.parameter_row(af, params)[np.newaxis])
-    return bool(sensing), bool(constraining)
-
-
-def cached_kernels() -> set[tuple[bool, bool]] | None:
-    """The variants (``kernel_variant``) of the one-vehicle kernel that numba's on-disk cache holds for this
-    install; None when the cache cannot be read (numba's internals moved)."""
-    try:
-        index = core._advance_serial._cache._cache_file._load_index()
-        # a key is (argument types, codegen): the last two, the delay buffers and the work arrays, are
-        # None for the kernel compiled without sensors or without the constrained allocation
-        return {(str(key[0][-2]) != "none", str(key[0][-1]) != "none") for key in index}
-    except Exception:   # noqa: BLE001 - a private numba API: without it the run only says nothing
-        return None
-
-
 def load_kernel(run, af, progress=sys.stderr) -> None:
     """Load the kernel ``run`` needs, or compile it (the first run of an install, or of a variant), before its
     simulation is timed, so that the rate a run reports is the simulation's own; says so when it compiles."""
-    cached = cached_kernels()
-    cold = cached is not None and kernel_variant(af, run.params) not in cached
+    cached = core.cached_variants()
+    cold = cached is not None and core.kernel_variant(core.parameter_row(af, run.params)[np.newaxis]) not in cached
     if cold:
         print(COMPILE_NOTE, end="", file=progress, flush=True)
     start = time.perf_counter()

@@ -6,6 +6,10 @@ variant its vehicles need, the runner names that variant before it says it compi
 from __future__ import annotations
 
 import dataclasses
+import os
+import subprocess
+import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +17,7 @@ import numpy as np
 from tiltsitl import core, runner
 from tiltsitl.base import airframe
 from tiltsitl.base.math3d import quat_from_euler
+from tiltsitl.reference import mission as mission_mod
 
 SATURATED = dataclasses.replace(airframe.load(), motor_max_rad_s=600.0)   # case c's start-up saturates these
 SETPOINT = core.hold_setpoint((0.0, 0.0, -3.0), quat_from_euler(*np.radians([10.0, 15.0, 20.0])))
@@ -32,30 +37,23 @@ def test_only_the_vehicles_that_ask_for_it_get_the_constrained_allocation():
     assert not np.array_equal(both[0], both[1], equal_nan=True)   # saturated: the allocations differ
 
 
-def test_the_runner_names_the_variant_a_run_needs_and_finds_it_in_the_cache():
+def test_the_variant_a_run_needs_is_named_and_found_in_the_cache_after_it_ran():
     af = airframe.load()
+    hover = dataclasses.replace(mission_mod.load(mission_mod.shipped()["case_d"]).runs[0], duration_s=0.01)
     for params, variant in (({"CTL_ALLOC": 0}, (False, False)), ({"CTL_ALLOC": 0, "SIM_SENS_PRESET": 2}, (True, False)),
                             ({}, (False, True)), ({"SIM_SENS_PRESET": 1}, (True, True))):   # CTL_ALLOC 1 the default
-        assert runner.kernel_variant(af, params) == variant
-        runner.simulate_run(_Run(params), af, steps=1)   # compiled or loaded, and written to the cache
-        assert variant in runner.cached_kernels()
+        assert core.kernel_variant(core.parameter_row(af, params)[np.newaxis]) == variant
+        runner.simulate_run(dataclasses.replace(hover, params=params), af, steps=1)   # compiled or loaded, cached
+        assert variant in core.cached_variants()
 
 
-@dataclasses.dataclass
-class _Run:
-    """What simulate_run reads of a mission's run: a short hover."""
-
-    params: dict
-    duration_s: float = 0.01
-
-    class initial:
-        pos_ned_m, quat = (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)
-
-    def setpoints(self, t: np.ndarray) -> np.ndarray:
-        return np.tile(core.hold_setpoint(), (len(t), 1))
-
-    def reference_table(self, rate_hz: float) -> np.ndarray:
-        return self.setpoints(np.arange(int(round(self.duration_s * rate_hz)) + 1) / rate_hz)
+def test_an_empty_cache_holds_no_variant_and_a_server_would_warm_them_all():
+    # a fresh install's cache: numba's index is read from an empty folder (nothing is compiled here)
+    code = "from tiltsitl import core; print(sorted(core.cached_variants()), core.uncached_variants())"
+    env = {**os.environ, "NUMBA_CACHE_DIR": tempfile.mkdtemp()}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120,
+                         check=True).stdout.split("\n")[0]
+    assert out == "[] ['plain', 'sensors', 'constrained']"
 
 
 def test_compile_in_background_runs_niced_and_ends():

@@ -33,7 +33,7 @@ from tiltsitl.mavlink.endpoint import Endpoint, EndpointUrl, exposure_warning, p
 from tiltsitl.mavlink.signing import Signing
 from tiltsitl.sitl import clock, lockstep, swarm
 from tiltsitl.sitl.clock import Pacer
-from tiltsitl.sitl.lifecycle import READY_LINE, close_links, run_until_signal
+from tiltsitl.sitl.lifecycle import READY_LINE, close_links, run_until_signal, warm_other_kernels
 from tiltsitl.sitl.protocol import streams
 from tiltsitl.sitl.protocol.autopilot import Autopilot
 from tiltsitl.sitl.protocol.channel import Channel
@@ -166,9 +166,11 @@ def parse_home(text: str) -> dict[str, float]:
 
 def run(args: argparse.Namespace) -> int:
     if getattr(args, "count", None) is not None:
-        if getattr(args, "lockstep", False):
-            print("tiltsitl serve: --lockstep flies one vehicle (not with --count)", file=sys.stderr)
-            return EXIT_USAGE
+        for option, given in (("--lockstep", getattr(args, "lockstep", False)),
+                              ("--log-dir", getattr(args, "log_dir", None) is not None)):
+            if given:   # one vehicle's: a swarm has neither a clock holder nor a log store per vehicle yet
+                print(f"tiltsitl serve: {option} serves one vehicle (not with --count)", file=sys.stderr)
+                return EXIT_USAGE
         try:
             home = parse_home(args.home) if args.home is not None else {}
         except ValueError as e:
@@ -213,6 +215,7 @@ def run(args: argparse.Namespace) -> int:
                   lockstep_clock=cfg.lockstep)
     shell.autopilot.logs.store = cfg.logs
     shell.print_banner(af.name, cfg.log_path if tlog else None)
+    warm_other_kernels()   # the process ends by itself
     run_until_signal(shell)
     return EXIT_OK
 

@@ -42,7 +42,7 @@ from tiltsitl.mavlink.endpoint import DEFAULT_HOST, UDPIN, UDPOUT, Endpoint, End
 from tiltsitl.mavlink.signing import Signing
 from tiltsitl.sitl import clock, world
 from tiltsitl.sitl.clock import Pacer
-from tiltsitl.sitl.lifecycle import READY_LINE, close_links, run_until_signal
+from tiltsitl.sitl.lifecycle import READY_LINE, close_links, run_until_signal, warm_other_kernels
 from tiltsitl.sitl.protocol import streams
 from tiltsitl.sitl.protocol.autopilot import Autopilot
 from tiltsitl.sitl.protocol.channel import Channel
@@ -631,5 +631,6 @@ def run(args: argparse.Namespace, home_params: dict[str, float]) -> int:
         print(f"tiltsitl serve: cannot open the ports of {cfg.count} vehicles: {e}", file=sys.stderr)
         return EXIT_USAGE
     print(swarm.banner(af.name), flush=True)
+    warm_other_kernels()   # the process ends by itself
     run_until_signal(swarm)
     return EXIT_OK
