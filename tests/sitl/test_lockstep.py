@@ -4,8 +4,6 @@ PARAM_EXT_SET and the lockstep command of a server without --lockstep. The real 
 `tilt-gcs fly --lockstep` over UDP: tests/gcs/test_fly.py."""
 
 import math
-import subprocess
-import sys
 import time
 
 import numpy as np
@@ -213,12 +211,6 @@ def test_over_udp_the_clock_waits_for_its_holder_a_watcher_cannot_take_it_and_si
         finally:
             holder.close()
             watcher.close()
-
-
-def test_lockstep_with_a_swarm_is_refused_before_anything_starts():
-    done = subprocess.run([sys.executable, "-m", "tiltsitl.cli", "serve", "--lockstep", "--count", "2"],
-                          capture_output=True, text=True, timeout=60)
-    assert done.returncode == 2 and "--lockstep flies one vehicle (not with --count)" in done.stderr
 
 
 def test_the_wire_facts_of_lockstep_round_trip_through_pymavlink_bit_for_bit():

@@ -109,6 +109,14 @@ def test_a_free_port_offset_keeps_every_port_below_the_kernels_ephemeral_range()
             assert 1000 <= off and swarm.listen_port(count - 1, off) < low
 
 
+@pytest.mark.parametrize("option", [["--lockstep"], ["--log-dir", "logs"]])
+def test_one_vehicles_options_with_a_swarm_are_refused_before_anything_starts(option, tmp_path):
+    done = subprocess.run([sys.executable, "-m", "tiltsitl.cli", "serve", *option, "--count", "2"],
+                          capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert done.returncode == EXIT_USAGE and f"{option[0]} serves one vehicle (not with --count)" in done.stderr
+    assert not (tmp_path / "logs").exists()   # nothing made
+
+
 def test_taken_ports_are_a_clear_error_before_anything_starts():
     off = free_offset(3)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
