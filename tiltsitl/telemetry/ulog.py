@@ -136,12 +136,6 @@ def _s(status: np.ndarray, name: str) -> np.ndarray:
     return status[:, STATUS[name]][:, 0]
 
 
-def _yaw(quat: np.ndarray) -> np.ndarray:
-    """The ZYX Euler yaw of quaternions (scalar first), rad: PX4's heading (matrix/Euler.hpp)."""
-    w, x, y, z = quat.T
-    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
 def _padded(values: np.ndarray, width: int) -> np.ndarray:
     """(n, k) values in the first k of ``width`` columns, NaN after (PX4: NaN is an unused output)."""
     out = np.full((len(values), width), np.nan)
@@ -157,7 +151,7 @@ def _local_position(pos: str, vel: str, quat: str):
         true = np.ones(len(rows), dtype=bool)
         return {"xy_valid": true, "z_valid": true, "v_xy_valid": true, "v_z_valid": true,
                 "x": p[:, 0], "y": p[:, 1], "z": p[:, 2], "vx": v[:, 0], "vy": v[:, 1], "vz": v[:, 2],
-                "ax": a[:, 0], "ay": a[:, 1], "az": a[:, 2], "heading": _yaw(_c(rows, quat)),
+                "ax": a[:, 0], "ay": a[:, 1], "az": a[:, 2], "heading": telemetry.heading_rad(_c(rows, quat)),
                 "xy_global": true, "z_global": true,
                 "ref_lat": np.full(len(rows), ctx.home.lat_deg), "ref_lon": np.full(len(rows), ctx.home.lon_deg),
                 "ref_alt": np.full(len(rows), ctx.home.alt_m)}
@@ -234,7 +228,7 @@ TOPICS: tuple[Topic, ...] = (
           (_T, (_F, "x", 0), (_F, "y", 0), (_F, "z", 0), (_F, "yaw", 0), (_F, "yawspeed", 0),
            (_F, "vx", 0), (_F, "vy", 0), (_F, "vz", 0), (_F, "acceleration", 3), (_F, "jerk", 3), (_F, "thrust", 3)),
           lambda r, s, c: {**dict(zip("xyz", _c(r, "sp_pos_ned_m").T)), **dict(zip(("vx", "vy", "vz"), _c(r, "sp_vel_ned_m_s").T)),
-                           "yaw": _yaw(_c(r, "sp_quat")), "yawspeed": np.full(len(r), np.nan),
+                           "yaw": telemetry.heading_rad(_c(r, "sp_quat")), "yawspeed": np.full(len(r), np.nan),
                            "acceleration": np.full((len(r), 3), np.nan), "jerk": np.full((len(r), 3), np.nan),
                            "thrust": _c(r, "cmd_force_ned_n") / c.max_thrust_n}),
     Topic("actuator_motors", (_T, _TS, ("uint16_t", "reversible_flags", 0), (_F, "control", MOTOR_CONTROLS)),
