@@ -68,12 +68,12 @@ async def session(port, *server_args):
 
 
 @contextlib.asynccontextmanager
-async def autopilot_on(port):
+async def autopilot_on(port, timeout_s: float = 15.0):
     """MAVSDK connected to a server (already running) that sends to ``port``: its autopilot's system."""
     config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     async with Mavsdk(config) as sdk:
         await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-        system = await sdk.first_autopilot(timeout_s=15.0)
+        system = await sdk.first_autopilot(timeout_s=timeout_s)
         assert system is not None
         yield system
 

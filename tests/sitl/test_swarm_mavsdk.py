@@ -6,11 +6,10 @@ import math
 import time
 
 import pytest
-from mavsdk_support import Drone, _is
+from mavsdk_support import Drone, _is, autopilot_on
 from sitl_support import Listener, Server, until
 
 mavsdk = pytest.importorskip("mavsdk.asyncio")
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.offboard import PositionNedYaw  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import FlightMode  # noqa: E402
 
@@ -21,11 +20,7 @@ TARGETS = {0: PositionNedYaw(1.0, 0.0, -1.5, 0.0), 2: PositionNedYaw(0.0, -1.0, 
 
 
 async def fly(index: int, off: int) -> int:
-    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(config) as sdk:
-        await sdk.add_any_connection(f"udpin://127.0.0.1:{swarm.offboard_port(index, off)}")
-        system = await sdk.first_autopilot(timeout_s=30.0)
-        assert system is not None
+    async with autopilot_on(swarm.offboard_port(index, off), timeout_s=30.0) as system:
         drone = Drone(system)
         await drone.action.arm()
         await until(drone.telemetry.armed, 10.0, "armed")

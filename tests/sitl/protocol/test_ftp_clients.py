@@ -9,9 +9,9 @@ import struct
 import time
 
 import pytest
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.ftp import FtpAsync
 from mavsdk.plugins.ftp import FtpError, FtpResult
+from mavsdk_support import autopilot_on
 from pymavlink import mavutil
 from sitl_support import Server, free_udp_port, read_param_pck
 
@@ -81,11 +81,7 @@ def test_pymavlink_downloads_param_pck_by_burst_and_it_decodes_to_the_parameter_
 
 
 async def mavsdk_ftp(port: int, tmp_path):
-    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(config) as sdk:
-        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-        system = await sdk.first_autopilot(timeout_s=15.0)
-        assert system is not None
+    async with autopilot_on(port) as system:
         client = FtpAsync(system)
         for use_burst, folder in ((True, tmp_path / "burst"), (False, tmp_path / "read")):
             folder.mkdir()
