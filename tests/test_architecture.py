@@ -45,6 +45,7 @@ README_PIPELINE = (("mission file", "tiltsitl.reference"), ("GCS", "gcs"), ("SIT
                    ("dynamics", "tiltsitl.plant"), ("telemetry", "tiltsitl.telemetry"), ("GCS", "gcs"),
                    ("`.tlog`", "tiltsitl.telemetry.tlog"), ("plots", "tiltsitl.analysis"))
 
+
 def module_name(path: Path) -> str:
     parts = list(path.relative_to(ROOT).with_suffix("").parts)
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)

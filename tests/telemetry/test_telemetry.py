@@ -187,7 +187,6 @@ def test_streamed_holds_what_the_logs_need_at_50_hz():
     assert all(T.DEFAULT_RATE_HZ[name] >= 50.0 for name in required - {"HEARTBEAT"})
 
 
-
 def test_each_stream_builds_the_message_it_is_named_for(row):
     """The one table of streams: each name is its class's MAVLink name, and one row makes per_row
     messages of it that pymavlink packs (DEBUG_VECT: one per named vector)."""
@@ -199,6 +198,7 @@ def test_each_stream_builds_the_message_it_is_named_for(row):
     assert T.STREAMS["DEBUG_VECT"].per_row == len(T.DEBUG_VECTS)
     headless = T.StreamContext(geodesy.Home(), None, T.GRAVITY_M_S2, True, modes.OFFBOARD, mavlink.MAV_STATE_ACTIVE)
     assert [n for n, s in T.STREAMS.items() if not s.available(headless)] == ["SERVO_OUTPUT_RAW", "VFR_HUD"]
+
 
 def test_one_row_is_required():
     with pytest.raises(ValueError, match="one OUT row"):

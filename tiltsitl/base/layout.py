@@ -103,6 +103,7 @@ def hold_setpoint(pos_ned_m=(0.0, 0.0, 0.0), quat=(1.0, 0.0, 0.0, 0.0)) -> np.nd
     s[SETPOINT["quat"]] = quat
     return s
 
+
 # --- one output (telemetry) row: a snapshot of a control step, what the telemetry sends ------
 OUT = layout("OUT",
     ("time_s", 1),

@@ -12,6 +12,7 @@ import sys
 from tiltsitl.base.exitcodes import EXIT_FAILURE, EXIT_OK, EXIT_USAGE
 from tiltsitl.mavlink.signing import PASSPHRASE_BYTES, SigningError, check_passphrase, write_key_file
 
+
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
         "signing-key", help="write a MAVLink signing key file (a passphrase) for serve, tilt-gcs and MAVProxy",

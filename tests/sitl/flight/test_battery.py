@@ -297,8 +297,6 @@ FAST_DRAIN = {"BAT1_CAPACITY": 600, "SIM_BAT_MIN_PCT": 0, "COM_LOW_BAT_ACT": 3, 
 NORTH_DEG = math.degrees(10.0 / geodesy.EARTH_RADIUS_M)   # 10 m north on the flat-earth map
 
 
-
-
 async def battery_now(telemetry):
     """The latest battery MAVSDK received, once it has one (a voltage)."""
     async for value in telemetry.subscribe_battery():

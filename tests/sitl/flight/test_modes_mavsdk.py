@@ -201,6 +201,7 @@ def test_mavsdk_follow_me_ends_behind_a_moving_target_at_the_height():
         async def following():
             return await telemetry.flight_mode() == FlightMode.FOLLOW_ME
         await until(following, 5.0, "FOLLOW_ME")
+
         async def vehicle_s():                       # the vehicle's clock: HIGHRES_IMU's time_usec
             return (await telemetry.imu()).timestamp_us * 1e-6
 

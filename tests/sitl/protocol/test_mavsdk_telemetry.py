@@ -80,6 +80,7 @@ async def check(tel: TelemetryAsync):
     # the start once left it 22 m short, by the fixes of before it: tests/sitl/test_reset.py), before the
     # other checks of the estimate
     await tel.set_rate_odometry(10.0)
+
     def settled(o) -> bool:
         p, v = o.position_body, o.velocity_body
         return known(p.x_m) and math.dist((p.x_m, p.y_m, p.z_m), (NORTH_M, EAST_M, 0.0)) < 0.2 and \
