@@ -55,7 +55,7 @@ from bench.sitl_figures import (
     cpu_seconds,
 )
 from tiltsitl.launch import HOST, Sitl
-from tiltsitl.sitl import swarm
+from tiltsitl.mavlink import ports
 from tiltsitl.sitl.protocol import streams
 
 TARGET_CORES_100 = 1.4
@@ -76,10 +76,10 @@ OFFBOARD_LOSS_S = 60.0
 
 def port_offsets(count: int, processes: int, rng=None) -> list[int]:
     """Port offsets for ``processes`` swarms of ``count`` each whose port ranges do not overlap."""
-    span = swarm.LISTEN_PORT - swarm.OFFBOARD_PORT + count + 10
+    span = ports.LISTEN_PORT - ports.OFFBOARD_PORT + count + 10
     offsets: list[int] = []
     while len(offsets) < processes:
-        off = swarm.free_port_offset(count, rng)
+        off = ports.free_port_offset(count, rng)
         if all(abs(off - o) > span for o in offsets):
             offsets.append(off)
     return offsets
@@ -125,7 +125,7 @@ def swarm_trial(count: int, speed: float, window_s: float, warmup_s: float = 1.0
     for off in offsets:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 24)
-        sock.bind((HOST, swarm.GCS_PORT + off))
+        sock.bind((HOST, ports.GCS_PORT + off))
         sock.setblocking(False)
         socks.append(sock)
     # a compiled scan (the listener must not take a core), which also reads LOCAL_POSITION_NED's z
@@ -249,8 +249,8 @@ def latency_trial(count: int, vehicles: list[int], samples_each: int, speed: flo
     """Setpoint-to-control latency (control periods, vehicle clock) of the ``vehicles`` (0-based) of a swarm
     of ``count`` at ``speed``, ``samples_each`` targets each, sent at a random phase, the vehicles in turn."""
     rng = random.Random(seed)
-    off = swarm.free_port_offset(count)
-    links = {i: Link(port=swarm.listen_port(i, off), system=1 + i) for i in vehicles}
+    off = ports.free_port_offset(count)
+    links = {i: Link(port=ports.listen_port(i, off), system=1 + i) for i in vehicles}
     for link in links.values():
         link.sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
     latencies, lost, retaken = defaultdict(list), defaultdict(int), 0

@@ -49,7 +49,7 @@ from tiltsitl.base.params import ParamError
 from tiltsitl.base.tomlfile import FileError
 from tiltsitl.mavlink.endpoint import DEFAULT_HOST
 from tiltsitl.reference import mission as mission_mod
-from tiltsitl.sitl.swarm import MAX_COUNT, listen_port
+from tiltsitl.mavlink.ports import MAX_COUNT, listen_port
 from tiltsitl.sweep.variation import SweepError, check_distinct, parse_variation
 
 HEARTBEAT_POLL_S = 0.01       # per link and round while waiting for every vehicle's first heartbeat

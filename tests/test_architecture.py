@@ -203,9 +203,6 @@ def test_the_checks_find_a_planted_cycle_and_a_planted_upward_import():
 # gcs modules that load the simulator by design, and why
 GCS_WITH_THE_SIMULATOR = {
     "gcs.demo": "runs the headless twins of its flights (tiltsitl.runner) and starts the SITL it flies",
-    # the port scheme still lives in sitl/swarm.py on this branch; the `shell` part moves it into the wire layer
-    # (tiltsitl/mavlink/ports.py): then this entry goes
-    "gcs.fleet": "takes the swarm's port scheme from tiltsitl.sitl.swarm",
 }
 COMPILED = ("tiltsitl.core", "tiltsitl.runner", "tiltsitl.control", "tiltsitl.allocation", "tiltsitl.sweep.batch")
 

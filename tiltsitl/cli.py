@@ -13,7 +13,7 @@ from tiltsitl import __version__
 from tiltsitl.base.exitcodes import EXIT_INTERRUPTED, EXIT_USAGE
 
 # Each module has add_parser(subparsers) that registers its subcommand and sets ``func(args) -> int``.
-COMMAND_MODULES = ("tiltsitl.runner", "tiltsitl.sitl.server", "tiltsitl.sweep.cli", "tiltsitl.mavlink.cli")
+COMMAND_MODULES = ("tiltsitl.runner", "tiltsitl.sitl.cli", "tiltsitl.sweep.cli", "tiltsitl.mavlink.cli")
 
 
 def command_parser(prog: str, description: str, modules: tuple[str, ...]) -> argparse.ArgumentParser:

@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 from tiltsitl.base.exitcodes import EXIT_OK
-from tiltsitl.sitl.server import READY_LINE
+from tiltsitl.sitl.lifecycle import READY_LINE
 
 START_TIMEOUT_S = 60.0   # the first start compiles the core (numba caches it on disk afterwards)
 STOP_TIMEOUT_S = 10.0    # SIGTERM to exit: one loop turn, closing the log, the summary line

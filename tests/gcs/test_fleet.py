@@ -28,7 +28,7 @@ from tiltsitl.base.exitcodes import EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 from tiltsitl.base.math3d import quat_from_euler
 from tiltsitl.mavlink.wire import param_value_of, statustext_text
 from tiltsitl.reference import mission as mission_mod
-from tiltsitl.sitl import swarm
+from tiltsitl.mavlink import ports
 from tiltsitl.telemetry import tlog
 
 pytestmark = pytest.mark.slow(60)  # about 60 s on an idle machine: started early in a parallel run
@@ -142,7 +142,7 @@ def gcs(*args: str, timeout_s: float = 300.0) -> tuple[int, str, str]:
 @pytest.fixture(scope="module")
 def swarm_server():
     """``tiltsitl serve --count 3`` at x4: (server, port offset)."""
-    off = swarm.free_port_offset(COUNT)
+    off = ports.free_port_offset(COUNT)
     with Server("--count", str(COUNT), "--port-offset", str(off), "--speed", SPEED) as srv:
         yield srv, off
 
@@ -159,7 +159,7 @@ def flown(swarm_server, tmp_path_factory):
 
 def read_param(off: int, sysid: int, name: str, timeout_s: float = 10.0) -> float:
     """PARAM_REQUEST_READ to vehicle ``sysid`` on its listening port (pymavlink, not our link): its value."""
-    c = mavutil.mavlink_connection(f"udpout:127.0.0.1:{swarm.listen_port(sysid - 1, off)}",
+    c = mavutil.mavlink_connection(f"udpout:127.0.0.1:{ports.listen_port(sysid - 1, off)}",
                                    source_system=GCS_SYSTEM, source_component=GCS_COMPONENT)
     try:
         deadline = time.monotonic() + timeout_s
@@ -192,8 +192,8 @@ def test_bad_input_is_exit_2_before_any_vehicle_arms(swarm_server, tmp_path, arg
     before = len(srv.lines)
     rc, _, err = gcs("fly", MISSION, "--run", RUN, "--port-offset", str(off), "--timeout", "2",
                      "--out", str(tmp_path), *args)
-    ports = {f"p{k}": swarm.listen_port(k - 1, off) for k in (4, 5)}
-    assert rc == EXIT_USAGE and error.format(**ports) in err, err
+    listening = {f"p{k}": ports.listen_port(k - 1, off) for k in (4, 5)}
+    assert rc == EXIT_USAGE and error.format(**listening) in err, err
     assert not armed_texts(srv, before), srv.lines[before:]
     assert not any(tmp_path.iterdir())                      # nothing flown, nothing written
 
@@ -204,7 +204,7 @@ def test_a_wrong_port_offset_finds_another_system_and_says_so(swarm_server, tmp_
     rc, _, err = gcs("fly", MISSION, "--run", RUN, "--vehicles", "3", "--port-offset", str(off - 1),
                      "--timeout", "5", "--out", str(tmp_path))
     assert rc == EXIT_USAGE
-    assert f"127.0.0.1:{swarm.listen_port(2, off - 1)} is system 2, not 3" in err, err
+    assert f"127.0.0.1:{ports.listen_port(2, off - 1)} is system 2, not 3" in err, err
 
 
 def hover_motor_rad_s(run_dir: Path, sysid: int) -> float:

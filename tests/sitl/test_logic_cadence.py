@@ -13,9 +13,9 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl import core
 from tiltsitl.base import airframe
-from tiltsitl.mavlink.endpoint import Endpoint, parse_url
-from tiltsitl.sitl import server, swarm
-from tiltsitl.sitl.protocol.params import ParamStore
+from tiltsitl.mavlink.endpoint import parse_url
+from tiltsitl.mavlink import ports
+from tiltsitl.sitl import cli, server
 
 STEPS = 1000          # one simulated second at 1 kHz
 
@@ -35,28 +35,28 @@ def test_one_server_runs_its_logic_at_the_telemetry_rate_and_every_period_for_a_
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sink:
         sink.bind(("127.0.0.1", 0))
         fleet = core.Fleet.create(airframe.load(), [{}])
-        ep = Endpoint(parse_url(f"udpout:127.0.0.1:{sink.getsockname()[1]}"))
-        shell = server.Shell(fleet, ParamStore(fleet.row[0], {}), [ep], None, 1.0)
+        shell = server.Shell(server.ServeConfig([{}], (parse_url(f"udpout:127.0.0.1:{sink.getsockname()[1]}"),)),
+                             fleet)
         try:
             times = counted(shell.autopilot)
             for _ in range(STEPS):
                 shell._step(1)
             assert len(times) == STEPS // 20                     # 50 Hz of simulated time
             assert {round(b - a, 6) for a, b in zip(times, times[1:])} == {0.02}
-            shell.channels[0].schedule.set_interval("POSITION_TARGET_LOCAL_NED", 1e-3, fleet.t - 1e-3)
+            shell.ports[0].parser.schedule.set_interval("POSITION_TARGET_LOCAL_NED", 1e-3, fleet.t - 1e-3)
             times.clear()
             for _ in range(100):
                 shell._step(1)
             assert len(times) == 100                              # every period while a link asks for it
         finally:
-            ep.close()
+            shell.close()
 
 
 def test_in_a_swarm_only_the_vehicle_asked_for_a_1_khz_stream_runs_its_logic_every_period():
-    off = swarm.free_port_offset(3)
-    cfg = swarm.configure(Namespace(count=3, endpoint=[], log=None, sysid=None, speed=1.0, port_offset=off, param=[],
-                                    spawn=None, airframe=None, signing_key=None, home=None), {})
-    s = swarm.Swarm(cfg, core.Fleet.create(airframe.load(), cfg.params))
+    off = ports.free_port_offset(3)
+    cfg = cli.configure(Namespace(count=3, endpoint=[], log=None, sysid=None, speed=1.0, port_offset=off, param=[],
+                                    spawn=None, airframe=None, signing_key=None, home=None))
+    s = server.Shell(cfg, core.Fleet.create(airframe.load(), cfg.params))
     try:
         s._step(1)
         times = [counted(ap) for ap in s.autopilots]
@@ -65,7 +65,7 @@ def test_in_a_swarm_only_the_vehicle_asked_for_a_1_khz_stream_runs_its_logic_eve
             mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=mavlink.MAV_COMP_ID_MISSIONPLANNER)
             gcs.sendto(mavlink.MAVLink_command_long_message(
                 2, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
-                1000, 0, 0, 0, 0, 0).pack(mav), ("127.0.0.1", swarm.listen_port(1, off)))
+                1000, 0, 0, 0, 0, 0).pack(mav), ("127.0.0.1", ports.listen_port(1, off)))
             s._receive(10.0)
             reader = mavlink.MAVLink(None)
             ack = [m for m in reader.parse_buffer(gcs.recv(65536)) or [] if m.get_type() == "COMMAND_ACK"]
@@ -77,11 +77,11 @@ def test_in_a_swarm_only_the_vehicle_asked_for_a_1_khz_stream_runs_its_logic_eve
         s.close()
 
 
-def make_swarm(count: int, speed: float) -> swarm.Swarm:
-    cfg = swarm.configure(Namespace(count=count, endpoint=[], log=None, sysid=None, speed=speed,
-                                    port_offset=swarm.free_port_offset(count), param=[], spawn=None, airframe=None,
-                                    signing_key=None, home=None), {})
-    return swarm.Swarm(cfg, core.Fleet.create(airframe.load(), cfg.params))
+def make_swarm(count: int, speed: float) -> server.Shell:
+    cfg = cli.configure(Namespace(count=count, endpoint=[], log=None, sysid=None, speed=speed,
+                                    port_offset=ports.free_port_offset(count), param=[], spawn=None, airframe=None,
+                                    signing_key=None, home=None))
+    return server.Shell(cfg, core.Fleet.create(airframe.load(), cfg.params))
 
 
 @pytest.mark.parametrize("speed, steps", [(1, 1), (5, 1), (9.9, 1), (10, 2), (50, 10), (100, 20), (400, 20)])
@@ -111,7 +111,7 @@ def test_a_swarm_behind_the_wall_clock_catches_up_in_one_cycle_but_not_past_the_
         for ap in s.autopilots:
             ap.vehicle.arm(s.fleet.t, force=True)
         s._next_logic[:] = s.fleet.t   # as a packet that arms it would (Swarm._receive)
-        period = round(s.rate_hz * swarm.LOGIC_PERIOD_S)
+        period = round(s.rate_hz * server.LOGIC_PERIOD_S)
         held = []
         for _ in range(60):
             t0 = s.fleet.t
@@ -119,7 +119,7 @@ def test_a_swarm_behind_the_wall_clock_catches_up_in_one_cycle_but_not_past_the_
             assert round((s.fleet.t - t0) * s.rate_hz, 9) == n
             held.append(n)
             t_out = s.fleet.t - 1.0 / s.rate_hz
-            assert s._next_logic.min() > t_out + swarm.TIME_EPS_S   # every logic due was run
+            assert s._next_logic.min() > t_out + server.TIME_EPS_S   # every logic due was run
         assert max(held) == 7 and min(held) >= 1
         boundaries = np.cumsum([1] + held)   # the steps after which a cycle ended
         # every period, in one phase: the telemetry's grid, or the logic floor's from the arming when
@@ -135,13 +135,13 @@ def test_a_vehicle_at_rest_runs_its_logic_only_for_its_telemetry_and_once_after_
     vehicle 2 (armed, on the ground: its land detector and COM_DISARM_PRFLT timer run) 50 times; a
     packet to vehicle 1 is seen at the next 50 Hz instant; armed over the wire it keeps the 50 Hz floor,
     and its preflight timer disarms it on time (to the floor's 20 ms)."""
-    off = swarm.free_port_offset(2)
-    cfg = swarm.configure(Namespace(count=2, endpoint=[], log=None, sysid=None, speed=1.0, port_offset=off,
+    off = ports.free_port_offset(2)
+    cfg = cli.configure(Namespace(count=2, endpoint=[], log=None, sysid=None, speed=1.0, port_offset=off,
                                     param=["COM_DISARM_PRFLT=1.5"], spawn=None, airframe=None, signing_key=None,
-                                    home=None), {})
+                                    home=None))
     listener = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)    # a ground station on 14550: the one link
-    listener.bind(("127.0.0.1", swarm.GCS_PORT + off))            # someone listens to
-    s = swarm.Swarm(cfg, core.Fleet.create(airframe.load(), cfg.params))
+    listener.bind(("127.0.0.1", ports.GCS_PORT + off))            # someone listens to
+    s = server.Shell(cfg, core.Fleet.create(airframe.load(), cfg.params))
     try:
         s._step(1)
         t = s.fleet.t
@@ -161,7 +161,7 @@ def test_a_vehicle_at_rest_runs_its_logic_only_for_its_telemetry_and_once_after_
             mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=mavlink.MAV_COMP_ID_MISSIONPLANNER)
             ping = mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
                                                         mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
-            gcs.sendto(ping.pack(mav), ("127.0.0.1", swarm.listen_port(0, off)))
+            gcs.sendto(ping.pack(mav), ("127.0.0.1", ports.listen_port(0, off)))
             s._receive(10.0)
             arrived = s.fleet.t
             times[0].clear()
@@ -171,7 +171,7 @@ def test_a_vehicle_at_rest_runs_its_logic_only_for_its_telemetry_and_once_after_
             assert len(times[0]) <= 1 + 3                                        # then at rest: 5 Hz again
             arm = mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
                                                        1, 0, 0, 0, 0, 0, 0)
-            gcs.sendto(arm.pack(mav), ("127.0.0.1", swarm.listen_port(0, off)))
+            gcs.sendto(arm.pack(mav), ("127.0.0.1", ports.listen_port(0, off)))
             s._receive(10.0)
         armed_at = s.fleet.t
         assert s.autopilots[0].vehicle.armed
@@ -197,7 +197,7 @@ def test_a_link_nobody_listens_to_does_not_wake_the_logic():
     try:
         ap = s.autopilots[0]
         s._step(1)
-        gcs_channel = s.gcs_channels[0]
+        gcs_channel = s.ports[0].channels[0]   # the GCS port's (the first)
         for ch in ap.channels:
             ch.active = ch is gcs_channel
         t = s.fleet.t
@@ -208,9 +208,9 @@ def test_a_link_nobody_listens_to_does_not_wake_the_logic():
         # the next message the listener gets is 0.2 s away: the logic floor (20 ms) comes first
         assert ap.next_due_s() > t + 0.1
         assert ap.at_rest and ap.next_logic_s(t) == pytest.approx(ap.next_due_s())   # disarmed on the ground
-        assert ap.next_logic_s(t, woken=True) == pytest.approx(t + swarm.LOGIC_PERIOD_S)
+        assert ap.next_logic_s(t, woken=True) == pytest.approx(t + server.LOGIC_PERIOD_S)
         ap.vehicle.arm(t, force=True)
-        assert ap.next_logic_s(t) == pytest.approx(t + swarm.LOGIC_PERIOD_S)
+        assert ap.next_logic_s(t) == pytest.approx(t + server.LOGIC_PERIOD_S)
         for ch in ap.channels:
             ch.active = True          # someone came to every link: their waiting schedules are due at once
         assert ap.next_due_s() <= t + 1e-9
@@ -221,10 +221,10 @@ def test_a_link_nobody_listens_to_does_not_wake_the_logic():
 def test_a_collision_radius_set_at_run_time_is_used_at_the_next_look_at_the_world():
     """Two vehicles 1.5 m apart, SIM_COL_RADIUS 0.5 m each: no contact; vehicle 1's radius set to 1.2 m
     (PARAM_SET's path, ParamStore.set): the next look at the shared world reports the contact to both."""
-    off = swarm.free_port_offset(2)
-    cfg = swarm.configure(Namespace(count=2, endpoint=[], log=None, sysid=None, speed=1.0, port_offset=off, param=[],
-                                    spawn="grid:1.5", airframe=None, signing_key=None, home=None), {})
-    s = swarm.Swarm(cfg, core.Fleet.create(airframe.load(), cfg.params))
+    off = ports.free_port_offset(2)
+    cfg = cli.configure(Namespace(count=2, endpoint=[], log=None, sysid=None, speed=1.0, port_offset=off, param=[],
+                                    spawn="grid:1.5", airframe=None, signing_key=None, home=None))
+    s = server.Shell(cfg, core.Fleet.create(airframe.load(), cfg.params))
     texts = []
     try:
         for ap in s.autopilots:

@@ -16,7 +16,7 @@ from tiltsitl.base.math3d import attitude_error_rad, quat_from_euler
 from tiltsitl.base.params import PARAMS
 from tiltsitl.mavlink import modes
 from tiltsitl.mavlink.wire import HASH_CHECK, HASH_CHECK_INDEX
-from tiltsitl.sitl import server
+from tiltsitl.sitl import cli, server
 
 SPEED = "4"                 # the sim runs 4x faster than the wall clock
 STREAM_PERIOD_WALL_S = 0.05  # setpoints at 20 Hz wall, as MAVSDK sends them
@@ -236,10 +236,25 @@ def test_bad_arguments_exit_2_saying_why(args, why):
     assert done.returncode == 2 and why in done.stderr
 
 
+def test_one_vehicle_and_a_swarm_of_one_are_the_one_shell_on_px4s_single_vehicle_ports():
+    """``serve`` is the shell with one vehicle on PX4 SITL's three ports; ``serve --count 1`` puts that vehicle
+    on the same three (PX4's multi-vehicle scheme at instance 0), and vehicle 0 of a swarm is there too."""
+    p = argparse.ArgumentParser()
+    cli.add_parser(p.add_subparsers())
+    single = server.links(cli.configure(p.parse_args(["serve"])))
+    px4 = ["udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540", "udpin:127.0.0.1:14580"]
+    assert [(str(url), vehicles) for url, vehicles, _ in single] == [(u, [0]) for u in px4]
+    one = server.links(cli.configure(p.parse_args(["serve", "--count", "1"])))
+    assert [(str(url), vehicles) for url, vehicles, _ in one] == [(u, [0]) for u in px4]
+    three = server.links(cli.configure(p.parse_args(["serve", "--count", "3"])))
+    assert [str(url) for url, vehicles, _ in three if 0 in vehicles] == px4
+    assert three[0][1] == [0, 1, 2] and all(len(v) == 1 for _, v, _ in three[1:])   # one GCS socket for all
+
+
 def test_without_endpoints_it_is_px4_sitl():
     p = argparse.ArgumentParser()
-    server.add_parser(p.add_subparsers())
-    cfg = server.configure(p.parse_args(["serve", "--sysid", "3", "--home", "1,2,3"]))
+    cli.add_parser(p.add_subparsers())
+    cfg = cli.configure(p.parse_args(["serve", "--sysid", "3", "--home", "1,2,3"]))
     assert [str(u) for u in cfg.endpoints] == ["udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540",
                                                "udpin:127.0.0.1:14580"]
-    assert cfg.params == {"MAV_SYS_ID": 3, "SIM_HOME_LAT": 1.0, "SIM_HOME_LON": 2.0, "SIM_HOME_ALT": 3.0}
+    assert cfg.params == [{"MAV_SYS_ID": 3, "SIM_HOME_LAT": 1.0, "SIM_HOME_LON": 2.0, "SIM_HOME_ALT": 3.0}]

@@ -14,26 +14,27 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_support import GCS_COMPONENT, GCS_SYSTEM, Listener, Server
+from sitl_support import GCS_COMPONENT, GCS_SYSTEM, Gcs, Listener, Server
 
 from tiltsitl.base import geodesy
 from tiltsitl.base.exitcodes import EXIT_USAGE
 from tiltsitl.base.params import ROW
-from tiltsitl.sitl import swarm
-from tiltsitl.sitl.swarm import free_port_offset as free_offset
+from tiltsitl.mavlink import ports
+from tiltsitl.mavlink.ports import free_port_offset as free_offset
+from tiltsitl.sitl import cli, server, world
 
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 
 
 def test_ports_follow_px4():
-    assert [swarm.offboard_port(i) for i in (0, 1, 9)] == [14540, 14541, 14549]
-    assert {swarm.offboard_port(i) for i in range(10, 254)} == {14549}       # PX4 past instance 9
-    assert [swarm.listen_port(i) for i in (0, 9, 253)] == [14580, 14589, 14833]
-    assert swarm.offboard_port(3, 100) == 14643 and swarm.listen_port(3, 100) == 14683
+    assert [ports.offboard_port(i) for i in (0, 1, 9)] == [14540, 14541, 14549]
+    assert {ports.offboard_port(i) for i in range(10, 254)} == {14549}       # PX4 past instance 9
+    assert [ports.listen_port(i) for i in (0, 9, 253)] == [14580, 14589, 14833]
+    assert ports.offboard_port(3, 100) == 14643 and ports.listen_port(3, 100) == 14683
 
 
 def test_grid_spawn_is_square_and_spaced():
-    g = swarm.grid(10, 3.0)
+    g = world.grid(10, 3.0)
     assert g.shape == (10, 3) and not g[:, 2].any()
     assert g[:4].tolist() == [[0, 0, 0], [0, 3, 0], [0, 6, 0], [0, 9, 0]]   # 4 columns for 10 vehicles
     assert g[9].tolist() == [6.0, 3.0, 0.0]
@@ -43,12 +44,12 @@ def test_grid_spawn_is_square_and_spaced():
 
 def args(**kw) -> Namespace:
     base = dict(count=4, endpoint=[], log=None, sysid=None, speed=1.0, port_offset=0, param=[], spawn=None,
-                airframe=None, signing_key=None, home=None)
+                airframe=None, signing_key=None, home=None, ulog=None, log_dir=None)
     return Namespace(**{**base, **kw})
 
 
 def test_homes_are_the_spawn_points_so_global_positions_share_one_world():
-    cfg = swarm.configure(args(count=4, spawn="grid:5"), {})
+    cfg = cli.configure(args(count=4, spawn="grid:5"))
     lat = np.radians([p["SIM_HOME_LAT"] for p in cfg.params])
     lon = np.radians([p["SIM_HOME_LON"] for p in cfg.params])
 
@@ -64,7 +65,7 @@ def test_homes_are_the_spawn_points_so_global_positions_share_one_world():
 
 
 def test_per_vehicle_parameters():
-    cfg = swarm.configure(args(count=3, param=["2:SIM_MASS_SCALE=1.2", "COM_OF_LOSS_T=2"]), {})
+    cfg = cli.configure(args(count=3, param=["2:SIM_MASS_SCALE=1.2", "COM_OF_LOSS_T=2"]))
     assert [p.get("SIM_MASS_SCALE", 1.0) for p in cfg.params] == [1.0, 1.0, 1.2]
     assert all(p["COM_OF_LOSS_T"] == 2 for p in cfg.params)
 
@@ -80,18 +81,18 @@ def test_per_vehicle_parameters():
 ])
 def test_bad_arguments_are_refused(kw, error):
     with pytest.raises(ValueError, match=error):
-        swarm.configure(args(**kw), {})
+        cli.configure(args(**kw))
 
 
 def test_a_spawn_file_with_a_typo_names_the_key(tmp_path):
     f = tmp_path / "spawn.toml"
     f.write_text("[[vehicle]]\nnorth_m = 0\neast_m = 0\n[[vehicle]]\nnorth_m = 4\neast = 1\n")
     with pytest.raises(ValueError, match="east"):
-        swarm.configure(args(count=2, spawn=str(f)), {})
+        cli.configure(args(count=2, spawn=str(f)))
     f.write_text("[[vehicle]]\nnorth_m = 0\neast_m = 0\n[[vehicle]]\nnorth_m = 4\neast_m = 1\n")
-    assert swarm.configure(args(count=2, spawn=str(f)), {}).spawn_ned_m.tolist() == [[0, 0, 0], [4, 1, 0]]
+    assert cli.configure(args(count=2, spawn=str(f))).spawn_ned_m.tolist() == [[0, 0, 0], [4, 1, 0]]
     with pytest.raises(ValueError, match="2 \\[\\[vehicle\\]\\] poses for --count 3"):
-        swarm.configure(args(count=3, spawn=str(f)), {})
+        cli.configure(args(count=3, spawn=str(f)))
 
 
 def test_a_free_port_offset_keeps_every_port_below_the_kernels_ephemeral_range():
@@ -99,28 +100,27 @@ def test_a_free_port_offset_keeps_every_port_below_the_kernels_ephemeral_range()
     before the swarm binds it."""
     import random
 
-    low = swarm.ephemeral_low()
+    low = ports.ephemeral_low()
     with open("/proc/sys/net/ipv4/ip_local_port_range") as f:
         assert low == int(f.read().split()[0])
     rng = random.Random(3)
     for count in (1, 100, 254):
         for _ in range(20):
             off = free_offset(count, rng)
-            assert 1000 <= off and swarm.listen_port(count - 1, off) < low
+            assert 1000 <= off and ports.listen_port(count - 1, off) < low
 
 
-@pytest.mark.parametrize("option", [["--lockstep"], ["--log-dir", "logs"]])
-def test_one_vehicles_options_with_a_swarm_are_refused_before_anything_starts(option, tmp_path):
-    done = subprocess.run([sys.executable, "-m", "tiltsitl.cli", "serve", *option, "--count", "2"],
-                          capture_output=True, text=True, timeout=60, cwd=tmp_path)
-    assert done.returncode == EXIT_USAGE and f"{option[0]} serves one vehicle (not with --count)" in done.stderr
+def test_lockstep_with_a_swarm_is_refused_before_anything_starts(tmp_path):
+    done = subprocess.run([sys.executable, "-m", "tiltsitl.cli", "serve", "--lockstep", "--count", "2",
+                           "--log-dir", "logs"], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert done.returncode == EXIT_USAGE and "--lockstep serves one vehicle (not with --count)" in done.stderr
     assert not (tmp_path / "logs").exists()   # nothing made
 
 
 def test_taken_ports_are_a_clear_error_before_anything_starts():
     off = free_offset(3)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", swarm.listen_port(2, off)))
+        s.bind(("127.0.0.1", ports.listen_port(2, off)))
         r = subprocess.run([sys.executable, "-m", "tiltsitl.cli", "serve", "--count", "3", "--port-offset", str(off)],
                            capture_output=True, text=True, timeout=120)
     assert r.returncode == EXIT_USAGE
@@ -131,7 +131,7 @@ def test_taken_ports_are_a_clear_error_before_anything_starts():
 def test_a_swarm_sends_every_vehicle_on_the_gcs_port_and_flies_one_while_the_others_hold():
     n = 5
     off = free_offset(n)
-    gcs = Listener(swarm.GCS_PORT + off)
+    gcs = Listener(ports.GCS_PORT + off)
     try:
         with Server("--count", str(n), "--port-offset", str(off), "--param", "3:MIS_TAKEOFF_ALT=1.5") as srv:
             by = defaultdict(list)
@@ -160,7 +160,7 @@ def test_a_swarm_sends_every_vehicle_on_the_gcs_port_and_flies_one_while_the_oth
             assert east_m == pytest.approx(3.0, abs=0.05) and abs(g2.lat - g1.lat) < 5
 
             # vehicle index 3 (system 4) through its own listening port: arm, take off; the others stay down
-            link = mavutil.mavlink_connection(f"udpout:127.0.0.1:{swarm.listen_port(3, off)}",
+            link = mavutil.mavlink_connection(f"udpout:127.0.0.1:{ports.listen_port(3, off)}",
                                               source_system=GCS_SYSTEM, source_component=GCS_COMPONENT)
             try:
                 acks = {}
@@ -205,9 +205,9 @@ def test_a_collision_is_told_by_both_and_stops_them_if_asked(action):
     from tiltsitl.base.layout import STATE
 
     off = free_offset(3)
-    gcs = Listener(swarm.GCS_PORT + off)
-    cfg = swarm.configure(args(count=3, port_offset=off, param=[f"SIM_COL_ACTION={action}"]), {})
-    s = swarm.Swarm(cfg, core.Fleet.create(airframe.load(), cfg.params))
+    gcs = Listener(ports.GCS_PORT + off)
+    cfg = cli.configure(args(count=3, port_offset=off, param=[f"SIM_COL_ACTION={action}"]))
+    s = server.Shell(cfg, core.Fleet.create(airframe.load(), cfg.params))
     try:
         s._step(1)
         for ap in s.autopilots:
@@ -215,7 +215,7 @@ def test_a_collision_is_told_by_both_and_stops_them_if_asked(action):
         s._step(2)
         # vehicle index 1 spawns 3 m east of index 0: move it 2.6 m west (0.4 m apart; radii 0.5 + 0.5)
         s.fleet.x[1, STATE["pos_ned_m"]] = [0.0, -2.6, -0.0]
-        world_period = round(swarm.LOGIC_PERIOD_S * s.rate_hz)   # the shared world is looked at this often
+        world_period = round(server.LOGIC_PERIOD_S * s.rate_hz)   # the shared world is looked at this often
         s._step(world_period)
         s._step(world_period)
         texts = defaultdict(list)
@@ -237,10 +237,10 @@ def test_a_collision_is_told_by_both_and_stops_them_if_asked(action):
 def test_a_client_of_one_vehicle_sees_the_others_as_adsb_traffic_where_they_are():
     n = 3
     off = free_offset(n)
-    gcs = Listener(swarm.GCS_PORT + off)
+    gcs = Listener(ports.GCS_PORT + off)
     try:
         with Server("--count", str(n), "--port-offset", str(off), "--spawn", "grid:4", "--param", "SIM_ADSB_RATE=2"):
-            link = mavutil.mavlink_connection(f"udpout:127.0.0.1:{swarm.listen_port(0, off)}",
+            link = mavutil.mavlink_connection(f"udpout:127.0.0.1:{ports.listen_port(0, off)}",
                                               source_system=GCS_SYSTEM, source_component=GCS_COMPONENT)
             try:
                 traffic, deadline = {}, time.monotonic() + 20
@@ -274,7 +274,7 @@ def test_bad_input_to_one_vehicle_leaves_the_others_untouched():
     vehicles 1 and 3 count nothing, and all three fly on."""
     n = 3
     off = free_offset(n)
-    gcs = Listener(swarm.GCS_PORT + off)
+    gcs = Listener(ports.GCS_PORT + off)
     try:
         with Server("--count", str(n), "--port-offset", str(off)) as srv:
             gcs.collect(0.5)
@@ -284,8 +284,8 @@ def test_bad_input_to_one_vehicle_leaves_the_others_untouched():
                 0, 2, 1, mavlink.MAV_FRAME_LOCAL_NED, 0, nan, 0, -1, 0, 0, 0, 0, 0, 0, 0, 0).pack(mav)
             with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
                 for k in range(20):
-                    s.sendto(bytes([0xFD, 40, 0, 0, k]) + b"\x01" * 30, ("127.0.0.1", swarm.listen_port(1, off)))
-                    s.sendto(bad_setpoint, ("127.0.0.1", swarm.listen_port(1, off)))
+                    s.sendto(bytes([0xFD, 40, 0, 0, k]) + b"\x01" * 30, ("127.0.0.1", ports.listen_port(1, off)))
+                    s.sendto(bad_setpoint, ("127.0.0.1", ports.listen_port(1, off)))
             errors, texts, clock = {}, defaultdict(list), defaultdict(list)
             deadline = time.monotonic() + 60
             while time.monotonic() < deadline and not (errors.get(2, 0) > 0 and len(errors) == n
@@ -316,7 +316,7 @@ def test_a_signed_swarm_signs_every_vehicles_packets(tmp_path):
     signing.write_key_file(key_file, "swarm-passphrase-1")
     off = free_offset(2)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind(("127.0.0.1", swarm.GCS_PORT + off))
+    sock.bind(("127.0.0.1", ports.GCS_PORT + off))
     sock.settimeout(0.1)
     data = []
     try:
@@ -357,7 +357,7 @@ def test_one_log_of_every_vehicle_read_back_vehicle_by_vehicle(tmp_path):
     path = tmp_path / "swarm.tlog"
     off = free_offset(3)
     with Server("--count", "3", "--port-offset", str(off), "--log", str(path), "--param", "1:MIS_TAKEOFF_ALT=1") as srv:
-        link = mavutil.mavlink_connection(f"udpout:127.0.0.1:{swarm.listen_port(1, off)}",
+        link = mavutil.mavlink_connection(f"udpout:127.0.0.1:{ports.listen_port(1, off)}",
                                           source_system=GCS_SYSTEM, source_component=GCS_COMPONENT)
         try:
             deadline, done = time.monotonic() + 60, False
@@ -390,10 +390,37 @@ def test_a_fast_swarm_waits_as_many_times_longer_for_heartbeats_and_mission_pack
     from tiltsitl.base import airframe
 
     off = free_offset(2)
-    cfg = swarm.configure(args(count=2, port_offset=off, speed=8.0), {})
-    s = swarm.Swarm(cfg, core.Fleet.create(airframe.load(), cfg.params))
+    cfg = cli.configure(args(count=2, port_offset=off, speed=8.0))
+    s = server.Shell(cfg, core.Fleet.create(airframe.load(), cfg.params))
     try:
         assert [ap.vehicle.failsafes.link_time_scale for ap in s.autopilots] == [8.0, 8.0]
         assert [ap.missions.transfer._time_scale() for ap in s.autopilots] == [8.0, 8.0]
     finally:
         s.close()
+
+
+def test_each_vehicle_serves_its_own_logs_as_px4_instances_keep_rootfs_n_log(tmp_path):
+    """``--log-dir DIR --count N``: vehicle i lists DIR/i (PX4's instance i: rootfs/i/log) and its own
+    --ulog file, FILE-<system id>.ulg; LOG_REQUEST_LIST on each vehicle's offboard link over real UDP."""
+    assert cli.configure(args(count=1, log_dir=None, ulog=None)).logs[0].log_dir is None
+    kept = tmp_path / "logs" / "1" / "2026-01-01" / "10_00_00.ulg"
+    kept.parent.mkdir(parents=True)
+    kept.write_bytes(bytes(100))
+    cfg = cli.configure(args(count=2, log_dir=str(tmp_path / "logs"), ulog=str(tmp_path / "f.ulg")))
+    assert [store.log_dir for store in cfg.logs] == [str(tmp_path / "logs" / str(i)) for i in (0, 1)]
+    assert [store.files for store in cfg.logs] == [(str(tmp_path / f"f-{k}.ulg"),) for k in (1, 2)]
+    assert (tmp_path / "logs" / "0").is_dir()   # made, as PX4's logger makes its log/
+    off = free_offset(2)
+    links = [Gcs(ports.offboard_port(i, off)) for i in range(2)]
+    try:
+        with Server("--count", "2", "--port-offset", str(off), "--speed", "4", "--log-dir", str(tmp_path / "logs")):
+            sizes = []
+            for i, gcs in enumerate(links):
+                gcs.wait("HEARTBEAT")
+                gcs.link.mav.log_request_list_send(1 + i, mavlink.MAV_COMP_ID_AUTOPILOT1, 0, 0xFFFF)
+                entry = gcs.wait("LOG_ENTRY", lambda m: m.get_srcSystem() == 1 + i)
+                sizes.append((entry.num_logs, entry.size))
+    finally:
+        for gcs in links:
+            gcs.close()
+    assert sizes == [(0, 0), (1, 100)]

@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Listener, Server
 
 from bench.sitl_client import Link, connect, start_offboard
-from tiltsitl.sitl import swarm
+from tiltsitl.mavlink import ports
 
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 N = 5
@@ -64,13 +64,13 @@ def _command(link: Link, command: int, *params: float) -> int | None:
 
 @pytest.mark.timeout(600)
 def test_a_failsafe_bad_input_and_a_crash_leave_the_other_vehicles_as_they_were():
-    off = swarm.free_port_offset(N)
-    gcs = Listener(swarm.GCS_PORT + off)
+    off = ports.free_port_offset(N)
+    gcs = Listener(ports.GCS_PORT + off)
     crash = CRASH - 1
     # vehicle 4 carries a constant downward force, switched on later by its scale (1000 N x 100: ~4000 g)
     disturbance = ["--param", f"{crash}:SIM_DIST_TYPE=2", "--param", f"{crash}:SIM_DIST_FZ=1000",
                    "--param", f"{crash}:SIM_DIST_SCALE=0"]
-    links = {s: Link(port=swarm.listen_port(s - 1, off), system=s) for s in range(1, N + 1)}
+    links = {s: Link(port=ports.listen_port(s - 1, off), system=s) for s in range(1, N + 1)}
     try:
         with Server("--count", str(N), "--port-offset", str(off), *disturbance) as srv:
             offboard = links[FAILSAFE]
@@ -107,7 +107,7 @@ def test_a_failsafe_bad_input_and_a_crash_leave_the_other_vehicles_as_they_were(
                 0, BAD_INPUT, 1, mavlink.MAV_FRAME_LOCAL_NED, 0, math.nan, 0, -1, 0, 0, 0, 0, 0, 0, 0, 0).pack(mav)
             with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as junk:
                 for k in range(50):
-                    port = swarm.listen_port(BAD_INPUT - 1, off)
+                    port = ports.listen_port(BAD_INPUT - 1, off)
                     junk.sendto(bytes([0xFD, 40, 0, 0, k]) + b"\x01" * 30, ("127.0.0.1", port))
                     junk.sendto(nan_setpoint, ("127.0.0.1", port))
                     junk.sendto(bytes(range(256)) * 4, ("127.0.0.1", port))

@@ -13,14 +13,14 @@ mavsdk = pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio.plugins.offboard import PositionNedYaw  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import FlightMode  # noqa: E402
 
-from tiltsitl.sitl import swarm
-from tiltsitl.sitl.swarm import free_port_offset as free_offset  # noqa: E402
+from tiltsitl.mavlink import ports
+from tiltsitl.mavlink.ports import free_port_offset as free_offset  # noqa: E402
 
 TARGETS = {0: PositionNedYaw(1.0, 0.0, -1.5, 0.0), 2: PositionNedYaw(0.0, -1.0, -2.0, 30.0)}
 
 
 async def fly(index: int, off: int) -> int:
-    async with autopilot_on(swarm.offboard_port(index, off), timeout_s=30.0) as system:
+    async with autopilot_on(ports.offboard_port(index, off), timeout_s=30.0) as system:
         drone = Drone(system)
         await drone.action.arm()
         await until(drone.telemetry.armed, 10.0, "armed")
@@ -37,7 +37,7 @@ async def both(off: int):
 
 def test_two_mavsdk_clients_fly_two_vehicles_while_the_third_holds():
     off = free_offset(3)
-    gcs = Listener(swarm.GCS_PORT + off)
+    gcs = Listener(ports.GCS_PORT + off)
     try:
         with Server("--count", "3", "--port-offset", str(off)) as srv:
             assert asyncio.run(asyncio.wait_for(both(off), timeout=120)) == [0, 2]

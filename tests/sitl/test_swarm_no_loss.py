@@ -18,7 +18,7 @@ import pytest
 from sitl_support import Server
 
 from bench.sitl_client import LOCAL_POSITION_NED, headed_frames, time_boot_ms
-from tiltsitl.sitl import swarm
+from tiltsitl.mavlink import ports
 
 pytestmark = pytest.mark.slow(20)  # about 20 s on an idle machine: started early in a parallel run
 
@@ -72,8 +72,8 @@ class SequenceReader(threading.Thread):
 
 @pytest.mark.timeout(WALL_DEADLINE_S + 300)
 def test_a_hundred_vehicles_for_ten_seconds_lose_no_telemetry_frame():
-    off = swarm.free_port_offset(COUNT)
-    reader = SequenceReader(swarm.GCS_PORT + off)
+    off = ports.free_port_offset(COUNT)
+    reader = SequenceReader(ports.GCS_PORT + off)
     reader.start()
     try:
         with Server("--count", str(COUNT), "--port-offset", str(off), start_timeout_s=120.0) as srv:

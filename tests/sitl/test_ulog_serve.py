@@ -21,8 +21,8 @@ from pyulog import ULog
 from mavsdk_support import autopilot_on
 from sitl_support import Gcs, Server, free_udp_port
 from tiltsitl.mavlink import wire
-from tiltsitl.sitl import swarm
-from tiltsitl.sitl.swarm import free_port_offset
+from tiltsitl.mavlink import ports
+from tiltsitl.mavlink.ports import free_port_offset
 from tiltsitl.sitl.ulog_recorder import path_for
 from tiltsitl.telemetry import ulog
 
@@ -101,7 +101,7 @@ def test_a_swarm_writes_one_file_per_vehicle_named_by_its_system_id(tmp_path):
     assert path_for(tmp_path / "f.ulg", 3, 1) == tmp_path / "f.ulg"
     assert path_for(tmp_path / "f.ulg", 3, 4) == tmp_path / "f-3.ulg"
     off = free_port_offset(2)
-    watch = Gcs(swarm.GCS_PORT + off)   # the swarm's ground-station port: judge by the vehicles' clock
+    watch = Gcs(ports.GCS_PORT + off)   # the swarm's ground-station port: judge by the vehicles' clock
     try:
         with Server("--count", "2", "--port-offset", str(off), "--speed", "10", "--spawn", "grid:5",
                     "--ulog", str(tmp_path / "swarm.ulg")) as srv:

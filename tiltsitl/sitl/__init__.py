@@ -1,8 +1,8 @@
-"""The SITL: the simulation core behind a MAVLink endpoint (``tiltsitl serve``).
+"""The SITL: the simulation core behind a MAVLink endpoint (``tiltsitl serve``), for 1 to 254 vehicles.
 
 Grouped by what each part is, lowest first (the wire itself, shared with the ground station, is
 ``tiltsitl.mavlink``: endpoints, framing, the kinds of bad packets, signing, PX4 modes, wire facts, the flight
-plan items; home and the geodetic map are ``tiltsitl.base.geodesy``):
+plan items, the port scheme ``ports``; home and the geodetic map are ``tiltsitl.base.geodesy``):
 
 * ``flight/``   -- the vehicle's flight logic, without sockets or clocks: arming and modes (``vehicle``),
   offboard setpoints (``setpoints``), manual control (``sticks``), the land detector (``land_detector``),
@@ -17,7 +17,9 @@ plan items; home and the geodetic map are ``tiltsitl.base.geodesy``):
   (``nav_commands``, ``payload_commands``), MAVFTP (``ftp``), the log protocol (``logs``), replies that are
   not built from an OUT row (``replies``), the health of the links (``health``), the throttle of repeated
   reports (``throttle``), and the dispatcher of decoded messages (``autopilot``)
-* ``world`` -- what vehicles of one process share: collisions and ADSB_VEHICLE traffic
-* ``clock``, ``lifecycle``, ``server``, ``swarm`` -- the imperative shell: pacing against the wall clock,
-  start and stop, sockets, the loop of one vehicle and of a swarm, the ``serve`` command
+* ``world``     -- what the vehicles of one process share: one frame, collisions, ADSB traffic, spawn points
+* ``ulog_recorder`` -- a vehicle's ULog, written as it flies (``serve --ulog``)
+* ``clock``, ``lockstep``, ``lifecycle``, ``server``, ``cli`` -- the imperative shell: pacing against the wall
+  clock, the clock held by a lockstep client, running until a signal, the one serving loop (sockets, the core,
+  framing, the log) for one vehicle or many, and the ``serve`` command line
 """

@@ -1,5 +1,5 @@
-"""What a serving process does around its loop, the same for one vehicle (``server``) and a swarm
-(``swarm``): run until a signal asks it to stop, then close its sockets and its log."""
+"""What a serving process does around its loop (``server.Shell``): run until a signal asks it to stop,
+then close its sockets and its log."""
 
 from __future__ import annotations
 

@@ -26,7 +26,6 @@ from typing import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from tiltsitl.base.params import ROW
 from tiltsitl.mavlink import wire
 from tiltsitl.sitl.clock import Pacer
 from tiltsitl.telemetry import messages as telemetry
@@ -191,33 +190,26 @@ def logic_steps(t_s: float, rate_hz: float, logic_s: float) -> int:
 
 
 def turn(shell, wall_s: float) -> bool:
-    """The serve loop's lockstep turn (``shell``: Shell's fleet, autopilot, pacer, speed, chunk_steps,
-    _receive, _step, _send): False when no client holds the clock (the loop paces itself by --speed, from
-    a fresh anchor after a release); else one look at the sockets, the held-back setpoints now due
-    handed to the autopilot, and the steps granted run, or a wait for the holder."""
+    """The serve loop's lockstep turn (``shell``: server.Shell of one vehicle): False when no client holds
+    the clock (the loop paces itself by --speed, from a fresh anchor after a release); else the held-back
+    setpoints now due handed to the vehicle and, once a wall second, a HEARTBEAT. How far the simulation
+    then goes is the gate's (``Shell._steps_allowed``), how long it waits for the holder too (``_sleep_s``)."""
     gate = shell.lockstep
     text = gate.expire(wall_s)
     if text:
         shell.autopilot.statustext(mavlink.MAV_SEVERITY_WARNING, f"{text}; running at x{shell.speed:g}")
-        shell._send()
+        shell._send([0])
     if not gate.held:
         if gate.pop_released():
             shell.pacer = Pacer(shell.speed, wall_s, shell.fleet.t)
         return False
-    shell._receive(0.0)
-    if not gate.held:
-        return True       # given back just now: the next turn re-anchors the pacer
-    fleet = shell.fleet
-    rate = float(fleet.row[0, ROW.CTL_RATE_HZ])
-    for msg, ch in gate.due(fleet.t, rate):
+    due = gate.due(shell.fleet.t, shell.rate_hz)
+    for msg, ch in due:
         shell.autopilot.handle(msg, ch)
-    n = gate.steps(fleet.t, rate, logic_steps(fleet.t, rate, min(shell._next_logic_s, shell.autopilot.next_due_s())))
-    if n == 0:
-        shell._receive(WAIT_WALL_S)
-    else:
-        shell._step(n)
+    if due:
+        shell.woken([0])
     if gate.heartbeat_due(wall_s):   # the watching clients drop a link after ~3 s without one, whatever the pace
         for msg in shell.autopilot.stream_now("HEARTBEAT"):
             shell.autopilot.broadcast(msg)
-        shell._send()
+        shell._send([0])
     return True

@@ -1,427 +1,548 @@
-"""``tiltsitl serve``: the imperative shell around the simulation and its MAVLink side.
+"""The one serving shell around the simulation and its MAVLink side: 1 to 254 vehicles in one process.
 
 It owns what the rest does not touch: sockets (``endpoint``), the wall clock (``clock.Pacer``), the
-.tlog file, signals and the console. The loop: read whatever packets are waiting (never blocking),
-advance the core by one or two control periods with the vehicle's SETPOINT row, let the autopilot
-run its logic and queue the telemetry when the next message is due (at the latest every 20 ms of
-simulated time: its logic is not worth running every control period), send what is waiting; then wait, listening, until the next
-control period is due in wall time x --speed. A setpoint is thus used within MAX_CHUNK_STEPS control
-periods of its arrival (in a fast run, within CHUNK_WALL_S of wall time; see chunk_steps). The OUT-row
-telemetry of all links is framed in one vectorised pass (``telemetry.batch_encoder``); in a fast run
-that pass gathers the rows of several steps. If the machine cannot keep up, the console and a STATUSTEXT say so with
-the speed achieved.
+.tlog file and the console. Each vehicle has its own Autopilot (modes, setpoints, parameters,
+failsafes, its links' sequence numbers) over its own view of one ``core.Fleet``; one
+``Fleet.advance_each`` call steps them all, each on its own setpoint row, and the OUT-row telemetry
+of all of them is framed in one vectorised pass (``telemetry.batch_encoder``).
+
+Links (``Port``): a socket and the vehicles behind it. One vehicle (``serve``): its ``--endpoint``
+URLs, or PX4 SITL's three (``tiltsitl.mavlink.ports``). ``--count N``: PX4's multi-vehicle ports,
+each vehicle its offboard and listening socket, and one GCS socket shared by all, where what comes
+back goes to the vehicle it is addressed to (target_system), or to all when it is addressed to none.
+
+The loop (``run``), event by event: sleep until the wall clock (x --speed) reaches the next instant at
+which some vehicle's logic is due, or a packet comes (``_sleep_s``); advance the core to the wall clock
+(``_steps_allowed``: the one place that decides how far simulated time goes), in as few calls as the
+vehicles' logic instants allow (between two of them nothing reads the state, and a call costs mostly
+per call), looking at the sockets between two calls; then hand what came to its vehicle
+(``_dispatch``: every decoded message passes there), at the time it came: a setpoint is used from the
+next control period. Each vehicle's Python logic (modes, failsafes, the telemetry due) runs when its next
+telemetry message is due, at the latest every LOGIC_PERIOD_S (at rest, REST_PERIOD_S:
+``Autopilot.next_logic_s``); the shared world of several vehicles (``world.SharedWorld``) with the logic of
+any. From BATCH_MIN_SPEED on, the rows of PACK_WALL_S of wall time are framed in one pass. If the
+machine cannot keep up, the console and a STATUSTEXT say so with the speed achieved.
 """
 
 from __future__ import annotations
 
-import argparse
 import math
 import select
-import sys
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from tiltsitl import core
-from tiltsitl.base import airframe as airframe_mod
-from tiltsitl.base.exitcodes import EXIT_FAILURE, EXIT_OK, EXIT_USAGE
-from tiltsitl.base.params import ROW, validated
-from tiltsitl.base.tomlfile import FileError
-from tiltsitl.mavlink.endpoint import Endpoint, EndpointUrl, exposure_warning, parse_url
+from tiltsitl.base.layout import SETPOINT
+from tiltsitl.base.params import ROW
+from tiltsitl.mavlink import ports
+from tiltsitl.mavlink.endpoint import DEFAULT_HOST, UDPIN, UDPOUT, Endpoint, EndpointUrl
 from tiltsitl.mavlink.signing import Signing
-from tiltsitl.sitl import clock, lockstep, swarm
+from tiltsitl.sitl import clock, lockstep, world
 from tiltsitl.sitl.clock import Pacer
-from tiltsitl.sitl.lifecycle import READY_LINE, close_links, run_until_signal, warm_other_kernels
+from tiltsitl.sitl.lifecycle import READY_LINE, close_links
 from tiltsitl.sitl.protocol import streams
 from tiltsitl.sitl.protocol.autopilot import Autopilot
 from tiltsitl.sitl.protocol.channel import Channel
-from tiltsitl.sitl.protocol.logs import LogStore, add_arguments as add_log_arguments, store_from
-from tiltsitl.sitl.protocol.params import ParamStore, stability_check
+from tiltsitl.sitl.protocol.logs import LogStore
+from tiltsitl.sitl.protocol.params import ParamStore
+from tiltsitl.sitl.protocol.replies import BATCHED_STREAMS
+from tiltsitl.telemetry import batch_encoder
 from tiltsitl.telemetry import messages as telemetry
-from tiltsitl.sitl.ulog_recorder import UlogRecorder
+from tiltsitl.sitl.ulog_recorder import UlogRecorder, path_for
 from tiltsitl.telemetry.tlog import TlogError, TlogWriter
 
-# PX4 SITL's: telemetry to a GCS (QGroundControl) and to the offboard API (MAVSDK), and a listening port
-DEFAULT_ENDPOINTS = ("udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540", "udpin:127.0.0.1:14580")
-MAX_CHUNK_STEPS = 2       # control periods advanced between two looks at the sockets
-INPUT_SHARE = 0.5         # behind schedule, a look at the sockets takes at most this share of a chunk's wall time
-PACKETS_PER_TURN = 8      # packets handled from one socket before the next one's turn
-# Fast runs: a chunk may hold as many control periods as take CHUNK_WALL_S of wall time at --speed (a
-# setpoint waits at most that long, in wall time), and from BATCH_MIN_SPEED on the OUT-row telemetry
-# of the steps of PACK_WALL_S is framed in one pass (it leaves at most that much later). Below, a step
-# is as at x1: MAX_CHUNK_STEPS periods, its telemetry sent at once.
-CHUNK_WALL_S = 2e-4
-BATCH_MIN_SPEED = 20.0
-PACK_WALL_S = 2e-3
+LOGIC_PERIOD_S = streams.LOGIC_PERIOD_S
 TIME_EPS_S = streams.TIME_EPS_S
+# ``_step`` (the first step, tests) goes by cycles of ``cycle_steps``: one control period below x10 at
+# 1 kHz, those of CYCLE_WALL_S of wall time in a fast run, at most one period of the fast telemetry.
+CYCLE_WALL_S = 2e-4
+INPUT_SHARE = 0.5         # behind schedule, the sockets' share of the loop's time (a flood takes no more)
+PACKETS_PER_TURN = 8      # packets handled from one socket before the next one's turn
+BATCH_MIN_SPEED = 20.0    # from this --speed on, the OUT rows of PACK_WALL_S of wall time are framed in one
+PACK_WALL_S = 2e-3        # pass (they leave at most that much later); below, at once
+BROADCAST = 0
 
 
-@dataclass
+@dataclass(frozen=True)
 class ServeConfig:
-    endpoints: list[EndpointUrl]
+    params: list[dict[str, float]]                 # per vehicle (MAV_SYS_ID and home included)
+    endpoints: tuple[EndpointUrl, ...] = ()        # one vehicle's links; none: PX4's ports of len(params) vehicles
+    spawn_ned_m: np.ndarray | None = None          # (count, 3): spawn points, world NED about ``origin``
     speed: float = 1.0
+    port_offset: int = 0
     airframe_path: str | None = None
-    params: dict[str, float] = field(default_factory=dict)
-    log_path: str | None = None
-    ulog_path: str | None = None    # the vehicle's ULog (sitl/ulog_recorder.py)
     signing_key_path: str | None = None
-    batch_datagrams: bool = False   # several packets to a UDP datagram (default: one, as PX4)
-    logs: LogStore = field(default_factory=LogStore)   # the log files served over MAVLink (protocol/logs.py)
-    lockstep: bool = False          # the simulation advances only as far as its clock holder answers
+    origin: telemetry.Home = telemetry.Home()      # the shared frame's origin (spawn points are about it)
+    log_path: str | None = None                    # one .tlog of every vehicle (read_tlog(path, system_id))
+    batch_datagrams: bool = False                  # several packets to a UDP datagram (default: one, as PX4)
+    ulog_path: str | None = None                   # each vehicle's ULog (ulog_recorder.path_for: FILE-<sysid>.ulg of many)
+    logs: tuple[LogStore, ...] = ()                # per vehicle: the log files served over MAVLink (protocol/logs.py)
+    lockstep: bool = False                         # one vehicle: a client may hold the clock (lockstep.Gate)
+
+    @property
+    def count(self) -> int:
+        return len(self.params)
 
 
-def add_parser(subparsers) -> None:
-    p = subparsers.add_parser(
-        "serve", help="run the vehicle as a MAVLink SITL (PX4-like: MAVSDK, MAVProxy, QGroundControl)",
-        description="Simulate the vehicle in real time (x --speed) behind MAVLink endpoints. Without --endpoint: "
-                    + ", ".join(DEFAULT_ENDPOINTS) + " (as PX4 SITL).",
-        epilog="Modes (PX4 custom modes): HOLD (AUTO.LOITER, at start), OFFBOARD, AUTO.TAKEOFF, AUTO.LAND, "
-               "AUTO.MISSION (uploaded missions, MISSION_ITEM_INT), AUTO.RTL (RTL_RETURN_ALT, rally points), POSCTL "
-               "(MANUAL_CONTROL; its s and t axes tilt the body), ALTCTL (MANUAL_CONTROL, PX4's altitude mode), "
-               "POSCTL.ORBIT (DO_ORBIT), AUTO.FOLLOW_TARGET (FOLLOW_TARGET, FLW_TGT_*); DO_REPOSITION holds at a "
-               "new place. A landing in any mode disarms after COM_DISARM_LAND. "
-               "In OFFBOARD while positions stream the vehicle is fully actuated: SET_POSITION_TARGET_LOCAL_NED "
-               "drives the position loop until replaced, SET_ATTITUDE_TARGET the attitude loop while it streams "
-               "(else level with the position target's yaw) and its thrust is ignored; SET_ATTITUDE_TARGET alone "
-               "flies its thrust as PX4's multicopter attitude offboard (MPC_THR_HOVER carries the weight). "
-               "Failsafes: no setpoint for COM_OF_LOSS_T seconds in OFFBOARD, or no GCS "
-               "heartbeat for COM_DL_LOSS_T while armed: HOLD, then after COM_FAIL_ACT_T the action "
-               "COM_OBL_RC_ACT (default LAND) or NAV_DLL_ACT (default off, as in PX4). With --signing-key every packet sent is signed "
-               "and only correctly signed packets are taken (make a key with `tiltsitl signing-key FILE`). "
-               "Geofence around home: GF_MAX_HOR_DIST, GF_MAX_VER_DIST (100 m, 50 m; 0: off); setpoints, takeoffs "
-               "and resets beyond it are refused, a vehicle that leaves it gets GF_ACTION (2 HOLD; 0: no fence). "
-               "Bad packets are dropped and counted (SYS_STATUS errors_comm, drop_rate_comm, a console summary); "
-               "bad setpoints are refused with a STATUSTEXT naming the field, the last good one kept.")
-    p.add_argument("--endpoint", action="append", metavar="URL", default=[],
-                   help="udpin:HOST:PORT (listen, reply to senders) or udpout:HOST:PORT (send to); repeatable; "
-                        "also udpin://HOST:PORT")
-    p.add_argument("--sysid", type=int, metavar="N", help="MAVLink system id (parameter MAV_SYS_ID, default 1)")
-    p.add_argument("--speed", type=float, default=1.0, metavar="X", help="simulation time per wall time (default 1)")
-    p.add_argument("--airframe", metavar="FILE", help="airframe TOML file (default: the paper's vehicle)")
-    p.add_argument("--param", action="append", metavar="NAME=VALUE", default=[],
-                   help="set a parameter at start (repeatable); see the PARAM list for names")
-    p.add_argument("--home", metavar="LAT,LON,ALT", help="home point, degrees and metres above sea level")
-    p.add_argument("--log", metavar="FILE.tlog",
-                   help="write everything the vehicle sends to a .tlog (flushed twice a second; if it cannot be "
-                        "written the vehicle flies on without it and says so)")
-    p.add_argument("--ulog", metavar="FILE.ulg", help="write the vehicle's ULog (PX4's topics, for Flight Review, "
-                   "PlotJuggler, pyulog; with --count one per vehicle, FILE-<system id>.ulg)")
-    add_log_arguments(p)
-    p.add_argument("--signing-key", metavar="FILE",
-                   help="MAVLink 2 signing: the key file's passphrase (`tiltsitl signing-key FILE` makes one); "
-                        "sign everything, drop what is not correctly signed")
-    p.add_argument("--batch-datagrams", action="store_true",
-                   help="pack several MAVLink packets into one UDP datagram (up to 1472 bytes; fewer system calls). "
-                        "Default: one packet per datagram, as PX4 sends them (older MAVSDK releases' MavlinkDirect "
-                        "read only the last 280 bytes of a datagram)")
-    p.add_argument("--lockstep", action="store_true",
-                   help="a client may hold the clock (LOCKSTEP_COMMAND): the simulation then advances only as far "
-                        "as that client's setpoints name (docs/mavlink.md, Lockstep), as fast as it answers; "
-                        "released after SIM_LOCKSTEP_TO wall seconds of its silence")
-    p.add_argument("--count", type=int, metavar="N",
-                   help="fly N vehicles in this one process (PX4's multi-vehicle ports: system 1+i sends to "
-                        "14540+i, from i = 10 to 14549, and to 14550, and listens on 14580+i)")
-    p.add_argument("--spawn", metavar="grid:SPACING_M|FILE",
-                   help="with --count: where the vehicles start (default grid:3; FILE: TOML [[vehicle]] north_m, east_m)")
-    p.add_argument("--port-offset", type=int, default=0, metavar="K",
-                   help="with --count: add K to every port (several swarms on one machine)")
-    p.set_defaults(func=run)
+def cycle_steps(speed: float, control_rate_hz: float) -> int:
+    """Control periods a cycle of ``_step`` may hold (see CYCLE_WALL_S)."""
+    return clock.chunk_steps(speed, control_rate_hz, 1, max(1, int(control_rate_hz * LOGIC_PERIOD_S)), CYCLE_WALL_S)
 
 
-def configure(args: argparse.Namespace) -> ServeConfig:
-    """Command-line arguments -> ServeConfig; ValueError (EndpointError, ParamError) says what is wrong."""
-    if not (math.isfinite(args.speed) and args.speed > 0.0):
-        raise ValueError(f"--speed must be a positive number, got {args.speed}")
-    params = dict(parse_assignment(a) for a in args.param)
-    if args.home is not None:
-        params.update(parse_home(args.home))
-    if args.sysid is not None:
-        params["MAV_SYS_ID"] = args.sysid
-    urls = [parse_url(u) for u in (args.endpoint or DEFAULT_ENDPOINTS)]
-    return ServeConfig(urls, args.speed, args.airframe, validated(params), args.log, getattr(args, "ulog", None),
-                       getattr(args, "signing_key", None), getattr(args, "batch_datagrams", False),
-                       store_from(args), getattr(args, "lockstep", False))
+def links(cfg: ServeConfig) -> list[tuple[EndpointUrl, list[int], str]]:
+    """(URL, the vehicles behind it, its channels' name) of every socket: one vehicle's named links, or PX4's
+    ports (``mavlink.ports``): the GCS port shared by all, then each vehicle's offboard and listening port."""
+    if cfg.endpoints:
+        return [(url, [0], str(url)) for url in cfg.endpoints]
+    off, n = cfg.port_offset, cfg.count
+    out = [(EndpointUrl(UDPOUT, DEFAULT_HOST, ports.gcs_port(off)), list(range(n)), "gcs {sysid}")]
+    for i in range(n):
+        out += [(EndpointUrl(UDPOUT, DEFAULT_HOST, ports.offboard_port(i, off)), [i], "offboard {sysid}"),
+                (EndpointUrl(UDPIN, DEFAULT_HOST, ports.listen_port(i, off)), [i], "listen {sysid}")]
+    return out
 
 
-def parse_assignment(text: str) -> tuple[str, float]:
-    name, sep, value = text.partition("=")
-    if not sep or not name.strip():
-        raise ValueError(f"--param expects NAME=VALUE, got {text!r}")
-    try:
-        return name.strip(), float(value)
-    except ValueError:
-        raise ValueError(f"--param {name.strip()}: expected a number, got {value!r}") from None
+class VehicleView:
+    """Vehicle i of a Fleet as a fleet of one (views into its arrays): what one Autopilot flies."""
+
+    def __init__(self, fleet: core.Fleet, i: int):
+        self._fleet = fleet
+        self.airframe = fleet.airframe
+        self.x, self.c, self.row, self.out = (a[i:i + 1] for a in (fleet.x, fleet.c, fleet.row, fleet.out))
+
+    @property
+    def t(self) -> float:
+        return self._fleet.t
 
 
-def parse_home(text: str) -> dict[str, float]:
-    parts = text.split(",")
-    try:
-        lat, lon, alt = (float(p) for p in parts)
-    except ValueError:
-        raise ValueError(f"--home expects LAT,LON,ALT (degrees, degrees, metres), got {text!r}") from None
-    return {"SIM_HOME_LAT": lat, "SIM_HOME_LON": lon, "SIM_HOME_ALT": alt}
-
-
-def run(args: argparse.Namespace) -> int:
-    if getattr(args, "count", None) is not None:
-        for option, given in (("--lockstep", getattr(args, "lockstep", False)),
-                              ("--log-dir", getattr(args, "log_dir", None) is not None)):
-            if given:   # one vehicle's: a swarm has neither a clock holder nor a log store per vehicle yet
-                print(f"tiltsitl serve: {option} serves one vehicle (not with --count)", file=sys.stderr)
-                return EXIT_USAGE
-        try:
-            home = parse_home(args.home) if args.home is not None else {}
-        except ValueError as e:
-            print(f"tiltsitl serve: {e}", file=sys.stderr)
-            return EXIT_USAGE
-        return swarm.run(args, home)
-    try:
-        cfg = configure(args)
-        af = airframe_mod.load(cfg.airframe_path)
-        fleet = core.Fleet.create(af, cfg.params)
-        check = stability_check()
-        if check is not None:
-            check(fleet.row[0])
-        signing = Signing.from_file(cfg.signing_key_path, time.time()) if cfg.signing_key_path else None
-    except (ValueError, FileError) as e:  # ParamError, EndpointError and SigningError are ValueErrors
-        print(f"tiltsitl serve: {e}", file=sys.stderr)
-        return EXIT_USAGE
-    if signing is None:
-        for url in cfg.endpoints:
-            warning = exposure_warning(url)
-            if warning:
-                print(f"tiltsitl serve: warning: {warning}; sign the link with --signing-key FILE", file=sys.stderr)
-    store = ParamStore(fleet.row[0], cfg.params)
-    endpoints: list[Endpoint] = []
-    try:
-        for url in cfg.endpoints:
-            endpoints.append(Endpoint(url, cfg.batch_datagrams))
-    except OSError as e:
-        print(f"tiltsitl serve: cannot open {cfg.endpoints[len(endpoints)]}: {e}", file=sys.stderr)
-        for ep in endpoints:
-            ep.close()
-        return EXIT_FAILURE
-    tlog, log_error = None, None
-    if cfg.log_path:
-        try:
-            tlog = TlogWriter(cfg.log_path)
-        except TlogError as e:  # the simulation is worth more than its log: fly on, and say so
-            log_error = str(e)
-            print(f"tiltsitl serve: error: {log_error}; flying without a log", file=sys.stderr)
-    shell = Shell(fleet, store, endpoints, tlog, cfg.speed, signing=signing, log_error=log_error,
-                  ulog=UlogRecorder(cfg.ulog_path, store, fleet) if cfg.ulog_path else None,
-                  lockstep_clock=cfg.lockstep)
-    shell.autopilot.logs.store = cfg.logs
-    shell.print_banner(af.name, cfg.log_path if tlog else None)
-    warm_other_kernels()   # the process ends by itself
-    run_until_signal(shell)
-    return EXIT_OK
-
-
-def chunk_steps(speed: float, control_rate_hz: float) -> int:
-    """Control periods a chunk may hold: MAX_CHUNK_STEPS, or those of CHUNK_WALL_S at ``speed``, but
-    never more than one period of the fast telemetry (its OUT rows are those at the ends of chunks)."""
-    fast = max(MAX_CHUNK_STEPS, int(control_rate_hz / telemetry.FAST_RATE_HZ))
-    return clock.chunk_steps(speed, control_rate_hz, MAX_CHUNK_STEPS, fast, CHUNK_WALL_S)
+@dataclass(eq=False)   # a socket is itself: hashed by identity
+class Port:
+    """One socket and the vehicles behind it, each with its channel there. What arrives is parsed by
+    ``parser``: the one vehicle's own channel, or, on a socket that several share, one of its own whose
+    packets go by target_system."""
+    endpoint: Endpoint
+    channels: dict[int, Channel]     # vehicle index -> its channel on this socket
+    parser: Channel
+    unfinished: Iterator | None = field(default=None, repr=False)   # a datagram's packets not yet handled
 
 
 class Shell:
-    """Sockets, clock and log around one Autopilot; ``run()`` until ``request_stop``."""
+    """Autopilots over one Fleet, their sockets, log and pacing; ``run()`` until ``request_stop``."""
 
-    def __init__(self, fleet: core.Fleet, store: ParamStore, endpoints: list[Endpoint], tlog: TlogWriter | None,
-                 speed: float, *, signing: Signing | None = None, log_error: str | None = None,
-                 ulog: UlogRecorder | None = None, lockstep_clock: bool = False):
-        self.fleet = fleet
-        self.endpoints = endpoints
-        self.tlog = tlog
-        self.speed = speed
+    def __init__(self, cfg: ServeConfig, fleet: core.Fleet, signing: Signing | None = None,
+                 tlog: TlogWriter | None = None, log_error: str | None = None):
+        self.cfg, self.fleet, self.signing, self.tlog = cfg, fleet, signing, tlog
+        self.log_error = log_error    # why the .tlog stopped (or never started), told once the vehicles have a state
+        self.speed = cfg.speed
         self.start_unix_s = time.time()
-        sysid = int(store.get("MAV_SYS_ID"))
-        self.channels = [Channel(str(ep.url), streams.link_rates_hz(speed), sysid) for ep in endpoints]
-        self.log_channel = Channel("log", streams.DEFAULT_RATE_HZ, sysid) if tlog is not None else None
-        self.ulog = ulog
-        every = self.channels + ([self.log_channel] if self.log_channel else []) + ([ulog] if ulog else [])
-        self.autopilot = Autopilot(fleet, store, every, start_unix_s=self.start_unix_s, console=self.console)
-        # signing: every network link (the .tlog is not a link, and stays unsigned)
-        self.signing = signing
-        self.autopilot.signing = signing
-        if signing is not None:
-            for ch in self.channels:
+        n = cfg.count
+        stores = [ParamStore(fleet.row[i], cfg.params[i]) for i in range(n)]
+        sysids = [int(store.get("MAV_SYS_ID")) for store in stores]
+        self.ports: list[Port] = []
+        try:
+            self._open_ports(cfg, sysids, streams.link_rates_hz(cfg.speed))
+        except OSError:
+            self.close()
+            raise
+        self.log_channels = [Channel(f"log {sysid}", streams.DEFAULT_RATE_HZ, sysid) if tlog is not None else None
+                             for sysid in sysids]
+        views = [VehicleView(fleet, i) for i in range(n)]
+        self.ulogs = [UlogRecorder(path_for(cfg.ulog_path, sysids[i], n), stores[i], views[i]) if cfg.ulog_path else None
+                      for i in range(n)]
+        self._own: list[list[Port]] = [[] for _ in range(n)]   # per vehicle: the sockets it alone is behind
+        self._shared = [port for port in self.ports if len(port.channels) > 1]
+        for port in self.ports:
+            if len(port.channels) == 1:
+                self._own[next(iter(port.channels))].append(port)
+        self.autopilots = [
+            Autopilot(views[i], stores[i],
+                      [port.channels[i] for port in self.ports if i in port.channels]
+                      + ([self.log_channels[i]] if tlog is not None else []) + ([self.ulogs[i]] if self.ulogs[i] else []),
+                      start_unix_s=self.start_unix_s, console=self._console_of(sysids[i])) for i in range(n)]
+        for i, ap in enumerate(self.autopilots):
+            if cfg.logs:
+                ap.logs.store = cfg.logs[i]
+            ap.signing = signing
+            ap.defer_rows = True        # every vehicle's rows are framed together (_flush_rows)
+            ap.vehicle.failsafes.link_time_scale = max(1.0, cfg.speed)   # GCS heartbeats come once a wall second
+        if signing is not None:        # every network link (the .tlog is not a link, and stays unsigned)
+            for ch in self._network_channels():
                 ch.use_signing(signing)
-        self.autopilot.vehicle.failsafes.link_time_scale = max(1.0, speed)  # GCS heartbeats come once a wall second
-        self.log_error = log_error   # why the .tlog stopped (or never started), told once
-        self._channel_of = dict(zip(self.endpoints, self.channels))
+        self.by_sysid = {ap.system_id: i for i, ap in enumerate(self.autopilots)}
+        self._port_of = {port.endpoint.fileno(): port for port in self.ports}
+        self._poll = select.epoll()     # every socket: one select on it waits for all (microsecond timeouts)
+        for fd in self._port_of:
+            self._poll.register(fd, select.EPOLLIN)
+        self.rate_hz = float(fleet.row[0, ROW.CTL_RATE_HZ])
+        self.cycle_steps = cycle_steps(cfg.speed, self.rate_hz)
+        self.world = world.SharedWorld(cfg.spawn_ned_m, cfg.origin) if n > 1 else None
+        self._setpoints = np.zeros((n, SETPOINT.size))
+        self._dirty = np.ones(n, dtype=bool)      # whose setpoint row must be made again
+        self._next_logic = np.zeros(n)            # OUT-row time at which each vehicle's logic is due
+        self._unflushed: set[int] = set()         # vehicles whose OUT rows wait for _flush_rows
+        self._busy: set[Port] = set()             # sockets with a datagram's packets not yet handled
+        self._cycle_wall_s = 0.0                  # the wall time the last cycle took
+        self._rows_flushed = time.monotonic()
         self.pacer: Pacer | None = None
-        self._unfinished: dict[Endpoint, Iterator] = {}   # a datagram's packets not yet handled, per endpoint
+        # --lockstep: the clock gate (None: paced by --speed alone); the autopilot answers LOCKSTEP_COMMAND with it
+        self.lockstep = lockstep.Gate(lambda: stores[0].get("SIM_LOCKSTEP_TO")) if cfg.lockstep else None
+        self.autopilot.lockstep = self.lockstep
         self._stop = False
         self._wall_start = time.monotonic()
-        self._rate_col = ROW.CTL_RATE_HZ
-        self.chunk_steps = chunk_steps(speed, float(fleet.row[0, self._rate_col]))
-        self.autopilot.defer_rows = speed >= BATCH_MIN_SPEED
-        self._rows_flushed = time.monotonic()
-        self._next_logic_s = 0.0        # OUT-row time at which the vehicle's logic runs next
-        # --lockstep: the clock gate (None: paced by --speed alone); the autopilot answers LOCKSTEP_COMMAND with it
-        self.lockstep = lockstep.Gate(lambda: store.get("SIM_LOCKSTEP_TO")) if lockstep_clock else None
-        self.autopilot.lockstep = self.lockstep
+
+    def _open_ports(self, cfg: ServeConfig, sysids: list[int], rates: dict) -> None:
+        for url, vehicles, name in links(cfg):
+            channels = {i: Channel(name.format(sysid=sysids[i]), rates, sysids[i]) for i in vehicles}
+            parser = channels[vehicles[0]] if len(vehicles) == 1 else Channel("gcs-in", {}, 0)
+            try:
+                endpoint = Endpoint(url, cfg.batch_datagrams)
+            except OSError as e:
+                raise OSError(e.errno, f"{url}: {e.strerror}") from e
+            self.ports.append(Port(endpoint, channels, parser))
+
+    def _network_channels(self) -> Iterator[Channel]:
+        for port in self.ports:
+            yield from port.channels.values()
+            if len(port.channels) > 1:
+                yield port.parser
+
+    def _console_of(self, sysid: int):
+        who = f"vehicle {sysid}: " if self.cfg.count > 1 else ""
+        return lambda text: print(f"[{self.fleet.t:10.3f}] {who}{text}", flush=True)
+
+    @property
+    def autopilot(self) -> Autopilot:
+        """The first vehicle (the only one of a single ``serve``)."""
+        return self.autopilots[0]
 
     @property
     def received_packets(self) -> int:
         """Good packets received on the links (each channel counts them, dropped parsers' included)."""
-        return sum(ch.good_packets for ch in self.channels)
+        return sum(ch.good_packets for ch in self._network_channels())
 
     def request_stop(self, *_signal) -> None:
         self._stop = True
 
-    def console(self, text: str) -> None:
-        print(f"[{self.fleet.t:10.3f}] {text}", flush=True)
-
-    def print_banner(self, airframe_name: str, log_path: str | None) -> None:
-        rate = self.fleet.row[0, self._rate_col]
-        lines = [f"tiltsitl serve: system {self.autopilot.system_id}, "
-                 f"airframe {airframe_name!r}, control {rate:g} Hz, speed x{self.speed:g}"]
-        lines += [f"  {ep.describe()}" for ep in self.endpoints]
-        if log_path:
-            lines.append(f"  logging to {log_path}")
+    def banner(self, airframe_name: str) -> str:
+        n, off, ap = self.cfg.count, self.cfg.port_offset, self.autopilot
+        who = f"system {ap.system_id}" if n == 1 else f"{n} vehicles (systems 1..{n})"
+        lines = [f"tiltsitl serve: {who}, airframe {airframe_name!r}, control {self.rate_hz:g} Hz, speed x{self.speed:g}"]
+        if self.cfg.endpoints:
+            lines += [f"  {port.endpoint.describe()}" for port in self.ports]
+        else:
+            lines += [f"  every vehicle sends to udpout:{DEFAULT_HOST}:{ports.gcs_port(off)} (one socket; replies by "
+                      "target system)",
+                      f"  vehicle i (0-based) sends to {DEFAULT_HOST}:{ports.offboard_port(0, off)}+i (from i = "
+                      f"{ports.PX4_SHARED_FROM}: {ports.offboard_port(ports.PX4_SHARED_FROM, off)}) and listens on "
+                      f"{DEFAULT_HOST}:{ports.listen_port(0, off)}+i"]
+        if self.tlog is not None:
+            lines.append(f"  logging {'every vehicle ' if n > 1 else ''}to {self.cfg.log_path}")
         if self.lockstep is not None:
             lines.append("  lockstep: a client holding the clock (LOCKSTEP_COMMAND) paces the simulation")
         if self.signing is not None:
             lines.append("  MAVLink 2 signing: everything sent is signed; packets not correctly signed are dropped")
         lines.append(f"  {READY_LINE}")  # the launcher waits for this line
-        print("\n".join(lines), flush=True)
+        return "\n".join(lines)
+
+    # --- the loop ---------------------------------------------------------------------------------
 
     def run(self) -> None:
-        fleet = self.fleet
-        unopened = self.log_error   # a log that could not be opened: told once the vehicle has a state
-        self._step(1)  # the OUT row describes the vehicle from here on (a log failing on it is told by _send)
+        unopened = self.log_error   # a log that could not be opened: told once the vehicles have a state
+        self._step(1)   # the OUT rows describe the vehicles from here on (a log failing on it is told by _send)
         if unopened:
             self._log_failed(unopened)
-        self.pacer = pacer = Pacer(self.speed, time.monotonic(), fleet.t)
-        row = fleet.row[0]
+        self.pacer = Pacer(self.speed, time.monotonic(), self.fleet.t)
         while not self._stop:
             now = time.monotonic()
-            if self.lockstep is not None and lockstep.turn(self, now):   # held: the holder's answers pace it
-                continue
-            pacer = self.pacer   # a fresh anchor after the lockstep clock was released
-            note = pacer.check(fleet.t, now)
+            held = self.lockstep is not None and lockstep.turn(self, now)   # (a release re-anchors self.pacer)
+            note = None if held else self.pacer.check(self.fleet.t, now)
             if note:
-                self.autopilot.statustext(mavlink.MAV_SEVERITY_WARNING if pacer.lagging else mavlink.MAV_SEVERITY_INFO,
-                                          note)
-            ahead = pacer.ahead_wall_s(fleet.t, now)
-            if ahead > 0.0:
-                self._receive(ahead)
-                continue
+                for ap in self.autopilots:
+                    ap.statustext(mavlink.MAV_SEVERITY_WARNING if self.pacer.lagging else mavlink.MAV_SEVERITY_INFO,
+                                  note)
+            wait_s = self._sleep_s(now)
+            if wait_s > 0.0 and not self._busy:   # (packets of a datagram still to handle: no sleep)
+                if self._unflushed and now + wait_s - self._rows_flushed >= PACK_WALL_S:
+                    self._send([], flush=True)   # a fast run's rows leave before a wait past PACK_WALL_S
+                select.select([self._poll], [], [], wait_s)
+            steps = self._steps_allowed(time.monotonic())
+            if steps > 0:
+                self._catch_up(steps, look=not held)
             self._receive(0.0)
-            behind_steps = int(-ahead * self.speed * row[self._rate_col])
-            self._step(min(self.chunk_steps, 1 + behind_steps))
+
+    def _held(self) -> bool:
+        return self.lockstep is not None and self.lockstep.held
+
+    def _sleep_s(self, now: float) -> float:
+        """Wall seconds until the step that starts at the first logic instant, or the next step, is due;
+        while a lockstep client holds the clock, none while it grants a step, else a wait for its answer
+        (lockstep.WAIT_WALL_S at most: a packet ends it at once)."""
+        if self._held():
+            return 0.0 if self._steps_allowed(now) > 0 else lockstep.WAIT_WALL_S
+        return self.pacer.ahead_wall_s(max(self.fleet.t, float(self._next_logic.min())), now)
+
+    def _steps_allowed(self, now: float) -> int:
+        """How far simulated time may advance now, in control periods: those the wall clock (x --speed)
+        has reached, the one starting now included; 0 while it is ahead. While a lockstep client holds the
+        clock: those it has granted, up to its next setpoint's time (``lockstep.Gate.steps``)."""
+        if self._held():
+            t = self.fleet.t
+            return self.lockstep.steps(t, self.rate_hz, lockstep.logic_steps(t, self.rate_hz,
+                                                                             float(self._next_logic.min())))
+        ahead = self.pacer.ahead_wall_s(self.fleet.t, now)
+        return 1 + int(-ahead * self.rate_hz * self.speed) if ahead <= 0.0 else 0
+
+    def _catch_up(self, n_steps: int, look: bool = True) -> None:
+        """Advance ``n_steps`` control periods in as few cycles as the vehicles' logic instants allow,
+        looking at the sockets between two cycles (``look``): behind the wall clock (a loaded machine), what
+        comes meanwhile is still used within 2 periods on the vehicle's own clock. (Under a lockstep holder
+        no look: the steps granted run as granted, its next setpoints are handled at their time.)"""
+        while n_steps > 0 and not self._stop:
+            n_steps -= self._cycle(n_steps)
+            if n_steps > 0 and look:
+                self._receive(0.0)
 
     def _step(self, n_steps: int) -> None:
-        fleet = self.fleet
-        for ep, ch in zip(self.endpoints, self.channels):
-            ch.active = ep.active
-        setpoint = self.autopilot.vehicle.setpoint_row(fleet.t)
-        rate = fleet.row[0, self._rate_col]
-        fleet.advance(n_steps / rate, setpoint)
-        t_out = fleet.t - 1.0 / rate     # the OUT row's time: the last step's start
-        # the logic when due, not every control period (or sooner, when a request moved a message closer)
-        if t_out + TIME_EPS_S >= min(self._next_logic_s, self.autopilot.next_due_s()):
-            self.autopilot.after_step()
-            self._next_logic_s = self.autopilot.next_logic_s(t_out)
-        if self.ulog is not None:
-            self.ulog.sample(self.autopilot)
-        self._send()
+        """Advance ``n_steps`` control periods, cycle by cycle, each vehicle's logic when it is due."""
+        while n_steps > 0:
+            n_steps -= self._cycle(min(n_steps, self.cycle_steps))
+
+    def _cycle(self, steps: int) -> int:
+        """The core advanced by up to ``steps`` control periods (not past the first vehicle whose logic is
+        due), each vehicle on its setpoint row (made again only for a vehicle whose logic ran or that was
+        sent something); then the shared world and the logic of the vehicles due. Returns the periods."""
+        rate, t, started = self.rate_hz, self.fleet.t, time.monotonic()
+        # the logic of a vehicle due at time T runs after the step that starts at T (its OUT row's time)
+        until_due = 1 + max(0, math.ceil((min(float(self._next_logic.min()), self._next_sample_s()) - t) * rate - 1e-6))
+        n = min(steps, until_due)
+        for i in np.flatnonzero(self._dirty):
+            self._setpoints[i] = self.autopilots[i].vehicle.setpoint_row(t)
+        self._dirty[:] = False
+        self.fleet.advance_each(n / rate, self._setpoints)
+        t_out = self.fleet.t - 1.0 / rate   # the time of the OUT rows: the last step's start
+        due = self._next_logic <= t_out + TIME_EPS_S
+        world_due = self.world is not None and self.world.due(t_out)
+        if world_due:   # before the vehicles' logic, which passes a stop on to the core
+            due[self.world.contacts(self.fleet.x, self.autopilots, self.fleet.t)] = True
+        due_list = np.flatnonzero(due).tolist()
+        for i in due_list:   # modes, failsafes, the telemetry due; when each is due next
+            self._mark_listened(i)
+            ap = self.autopilots[i]
+            ap.after_step()
+            self._next_logic[i] = ap.next_logic_s(t_out)
+        self._dirty[due_list] = True
+        self._unflushed.update(due_list)
+        if world_due:
+            due_list = sorted(set(due_list) | set(self.world.traffic(self.fleet.x, self.autopilots, self._clients,
+                                                                     self.fleet.t)))
+        if due_list:
+            self._send(due_list)
+        for ap, rec in zip(self.autopilots, self.ulogs):   # (after the send: what it says follows the rows)
+            if rec is not None:
+                rec.sample(ap)
+        self._cycle_wall_s = time.monotonic() - started
+        return n
+
+    def _next_sample_s(self) -> float:
+        """The OUT-row time at which some vehicle's ULog takes its next row (inf: no ULog)."""
+        return min((rec.next_sample_s for rec in self.ulogs if rec is not None), default=math.inf)
+
+    def _clients(self, i: int) -> list[Channel]:
+        """Vehicle i's channels on its own sockets where a client is (it has sent something there)."""
+        return [ch for port in self._own[i] if (ch := port.channels[i]).active and port.endpoint.heard]
+
+    def _mark_listened(self, i: int) -> None:
+        """Vehicle i's channels are active while someone listens at the other end of their link."""
+        for port in self._own[i]:
+            port.channels[i].active = port.endpoint.active
+        for port in self._shared:
+            port.channels[i].active = port.endpoint.active
+
+    def _flush_rows(self) -> None:
+        """The OUT-row telemetry waiting, of every vehicle, in one vectorised pass (each about its home)."""
+        rows, jobs, owners, contexts = [], [], [], []
+        for i in sorted(self._unflushed):
+            ap = self.autopilots[i]
+            r, j, context = ap.take_rows()
+            if not j:
+                continue
+            first = len(rows)
+            rows += r
+            contexts += [context] * len(r)
+            jobs += [(ch, batch_encoder.Job(job.mav, first + job.row, job.names)) for ch, job in j]
+            owners.append((ap, len(j)))
+        self._unflushed.clear()
+        if jobs:
+            self._pack(rows, jobs, owners, contexts)
+        self._rows_flushed = time.monotonic()   # (after the pass: a slow pass does not shorten the next batch)
+
+    def _pack(self, rows: list, jobs: list, owners: list, contexts: list) -> None:
+        packed = batch_encoder.pack(np.stack(rows), [job for _, job in jobs],
+                                    batch_encoder.RowContext.of_vehicles(contexts), BATCHED_STREAMS)
+        start = 0
+        for ap, k in owners:   # each vehicle's share (what failed is counted on the vehicle when it is the only one)
+            ap.rows_sent(batch_encoder.Packed(packed.packets[start:start + k], packed.failed if len(owners) == 1 else {}),
+                         jobs[start:start + k])
+            start += k
+        if len(owners) > 1:
+            for name, n in packed.failed.items():
+                print(f"[{self.fleet.t:10.3f}] cannot send {name} for {n} rows: beyond what the message can carry",
+                      flush=True)
+
+    # --- the sockets --------------------------------------------------------------------------------
 
     def _receive(self, timeout_s: float) -> None:
         """Handle what the sockets hold, waiting up to timeout_s for the first datagram. Handling goes
-        on, packet by packet, until timeout_s is over or, behind schedule, for INPUT_SHARE of a chunk's
-        wall time: a flood never stalls the loop (the rest of a datagram waits for the next look, the
-        socket holds what comes after, and beyond the socket's buffer the kernel drops it, as UDP
-        does), and the sockets take turns, so one flooded link does not starve another."""
+        on, packet by packet, until timeout_s is over, while the next step is not yet due, or, behind
+        schedule, for as long as INPUT_SHARE of the loop's time (the last cycle's wall time, at least two
+        control periods' at --speed), each ready socket at least one turn: a flood never stalls the loop (the rest of a datagram waits for the next look,
+        the socket holds what comes after, and beyond the socket's buffer the kernel drops it, as UDP
+        does), and the sockets take turns, so one flooded link does not starve another. The vehicles sent
+        something are seen at their next floor instant (a request may move a message closer), their
+        setpoint rows made again before the next step."""
         start = time.monotonic()
-        busy = [ep for ep in self.endpoints if ep in self._unfinished]
-        ready, _, _ = select.select(self.endpoints, [], [], 0.0 if busy else timeout_s)
-        budget_s = INPUT_SHARE * MAX_CHUNK_STEPS / (self.fleet.row[0, self._rate_col] * self.speed)
-        deadline = max(start + timeout_s, time.monotonic() + budget_s)
-        waiting = list(dict.fromkeys(busy + ready))
-        while waiting and time.monotonic() < deadline:
-            waiting = [ep for ep in waiting if self._take_turn(ep, deadline)]
-        if busy or ready:   # what came is seen at the next floor instant (Autopilot.next_logic_s)
-            t_out = self.fleet.t - 1.0 / self.fleet.row[0, self._rate_col]
-            self._next_logic_s = min(self._next_logic_s, self.autopilot.next_logic_s(t_out, woken=True))
-            self._send()
+        busy = list(self._busy)
+        if timeout_s > 0.0 and not busy:
+            select.select([self._poll], [], [], timeout_s)
+        ready = self._poll.poll(0)
+        if not (busy or ready):
+            return
+        now = time.monotonic()
+        step_due = now + self.pacer.ahead_wall_s(self.fleet.t, now) if self.pacer else now   # (ahead: later)
+        share_s = max(2.0 / (self.rate_hz * self.speed), self._cycle_wall_s / (1.0 - INPUT_SHARE)) * INPUT_SHARE
+        deadline = max(start + timeout_s, step_due, now + share_s)
+        touched: set[int] = set()
+        waiting = list(dict.fromkeys(busy + [self._port_of[fd] for fd, _ in ready]))
+        turns = 0
+        while waiting and (turns == 0 or time.monotonic() < deadline):   # every socket ready has one turn
+            # a whole first turn (PACKETS_PER_TURN): what came together is handled at one simulated time (a
+            # GCS's burst of SET_MESSAGE_INTERVALs to a swarm gives its streams one phase, not one per packet)
+            waiting = [port for port in waiting if self._take_turn(port, deadline if turns else math.inf, touched)]
+            turns += 1
+        if touched:
+            self.woken(sorted(touched))
 
-    def _take_turn(self, ep: Endpoint, deadline: float) -> bool:
-        """Handle up to PACKETS_PER_TURN packets from ``ep`` (before ``deadline``); False once its
+    def woken(self, vehicles: list[int]) -> None:
+        """``vehicles`` were handed something: seen at their next floor instant (a request may move a
+        message closer), their setpoint rows made again before the next step, their replies sent."""
+        self._dirty[vehicles] = True
+        t_out = self.fleet.t - 1.0 / self.rate_hz
+        for i in vehicles:
+            self._mark_listened(i)
+            self._next_logic[i] = min(self._next_logic[i], self.autopilots[i].next_logic_s(t_out, woken=True))
+        self._send(vehicles)
+
+    def _take_turn(self, port: Port, deadline: float, touched: set[int]) -> bool:
+        """Handle up to PACKETS_PER_TURN packets from ``port`` (before ``deadline``); False once its
         socket is empty."""
-        ch = self._channel_of[ep]
         for _ in range(PACKETS_PER_TURN):
-            packets = self._unfinished.get(ep)
-            if packets is None:
-                got = ep.receive(1)
+            if port.unfinished is None:
+                got = port.endpoint.receive(1)
                 if not got:
                     return False
-                packets = self._unfinished[ep] = self._packets(ep, ch, *got[0])
-            msg = next(packets, None)
+                port.unfinished = self._packets(port, *got[0])
+                self._busy.add(port)
+            msg = next(port.unfinished, None)
             if msg is None:
-                del self._unfinished[ep]
-            elif self.lockstep is None or not self.lockstep.offer(msg, ch, time.monotonic()):
-                self.autopilot.handle(msg, ch)   # (a timed setpoint of the lockstep holder waits for its time)
+                port.unfinished = None
+                self._busy.discard(port)
+            else:
+                touched.update(self._dispatch(msg, port))
             if time.monotonic() >= deadline:
                 break
         return True
 
-    def _packets(self, ep: Endpoint, ch: Channel, data: bytes, peer) -> Iterator:
+    @staticmethod
+    def _packets(port: Port, data: bytes, peer) -> Iterator:
         """The good packets of one datagram; a peer that sends one is answered from then on."""
-        for k, msg in enumerate(ch.messages(data, peer)):
+        for k, msg in enumerate(port.parser.messages(data, peer)):
             if k == 0:
-                ep.add_peer(peer)
+                port.endpoint.add_peer(peer)
             yield msg
 
-    def _send(self) -> None:
+    def _dispatch(self, msg, port: Port) -> list[int]:
+        """Every decoded message comes through here: to the one vehicle behind its socket, or on a shared
+        socket to the vehicle it addresses (target_system), to all when it addresses none. Returns them."""
+        vehicles = list(port.channels)
+        if len(vehicles) > 1:
+            target = getattr(msg, "target_system", BROADCAST)
+            if target != BROADCAST:
+                vehicles = [self.by_sysid[target]] if target in self.by_sysid else []
+        gate = self.lockstep   # (one vehicle): a timed setpoint of the lockstep holder waits for its time
+        for i in vehicles:
+            if gate is None or not gate.offer(msg, port.channels[i], time.monotonic()):
+                self.autopilots[i].handle(msg, port.channels[i])
+        return vehicles
+
+    def _send(self, vehicles: list[int], flush: bool = False) -> None:
+        """What ``vehicles`` have waiting: their OUT rows framed (below BATCH_MIN_SPEED at once, else every
+        PACK_WALL_S, or ``flush``), then on their links (a shared socket's in one call), into the .tlog."""
         if self.signing is not None:
             self.signing.tick(time.time())
-        if self.autopilot.defer_rows and time.monotonic() - self._rows_flushed >= PACK_WALL_S:
-            self.autopilot.flush_rows()
-            self._rows_flushed = time.monotonic()
-        for ep, ch in zip(self.endpoints, self.channels):
-            if ch.pending:
-                ep.send(ch.take())
-        if self.log_channel is not None and self.log_channel.pending:
-            time_us = round((self.start_unix_s + self.fleet.t) * 1e6)
-            try:
-                for packet in self.log_channel.take():
+        if self._unflushed and (flush or self.speed < BATCH_MIN_SPEED
+                                or time.monotonic() - self._rows_flushed >= PACK_WALL_S):
+            vehicles = sorted(set(vehicles) | self._unflushed)
+            self._flush_rows()
+        for i in vehicles:
+            for port in self._own[i]:
+                if port.channels[i].pending:
+                    port.endpoint.send(port.channels[i].take())
+        for port in self._shared:
+            packets = [p for i in vehicles if (ch := port.channels[i]).pending for p in ch.take()]
+            if packets:
+                port.endpoint.send(packets)
+        self._write_logs(vehicles)
+
+    def _write_logs(self, vehicles: list[int]) -> None:
+        """Each vehicle's log channel into the .tlog (the one place a vehicle's log is written)."""
+        if self.tlog is None:
+            return
+        time_us = round((self.start_unix_s + self.fleet.t) * 1e6)
+        try:
+            for i in vehicles:
+                for packet in self.log_channels[i].take():
                     self.tlog.write(packet, time_us)
-            except TlogError as e:
-                self._log_failed(str(e))
+        except TlogError as e:
+            self._log_failed(str(e))
 
     def _log_failed(self, error: str) -> None:
         """The .tlog cannot be written (a full disk, a path that cannot be created): stop logging, fly on,
-        and say so once (console and STATUSTEXT)."""
+        and say so once (console and STATUSTEXT, every vehicle)."""
         self.log_error = error
-        if self.log_channel in self.autopilot.channels:
-            self.autopilot.channels.remove(self.log_channel)
-        self.log_channel = None
+        for ap, log in zip(self.autopilots, self.log_channels):
+            if log in ap.channels:
+                ap.channels.remove(log)
+        self.log_channels = [None] * self.cfg.count
         tlog, self.tlog = self.tlog, None
         if tlog is not None:
             try:
                 tlog.close()
             except TlogError:
                 pass  # the data it still held is what could not be written
-        self.autopilot.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"Logging stopped: {error}; flying on without a log")
+        for ap in self.autopilots:
+            ap.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"Logging stopped: {error}; flying on without a log")
 
     def close(self) -> None:
-        if self.ulog is not None:
-            self.ulog.close()
-        close_links(self.endpoints, self.tlog)
+        for rec in getattr(self, "ulogs", ()):
+            if rec is not None:
+                rec.close()
+        if hasattr(self, "_poll"):
+            self._poll.close()
+        close_links([port.endpoint for port in self.ports], self.tlog)
 
     def summary(self) -> str:
         wall = time.monotonic() - self._wall_start
         achieved = self.pacer.achieved(self.fleet.t, time.monotonic()) if self.pacer else 0.0
-        sent = sum(ep.sent_datagrams for ep in self.endpoints)
-        return (f"tiltsitl serve: stopped at t = {self.fleet.t:.3f} s after {wall:.1f} s wall, speed x{achieved:.2f} "
-                f"(asked x{self.speed:g}); {self.received_packets} packets received, "
-                f"{self.autopilot.decode_errors} decode errors, {sent} datagrams sent"
+        sent = sum(port.endpoint.sent_datagrams for port in self.ports)
+        errors = sum(ap.decode_errors for ap in self.autopilots)
+        who = f"{self.cfg.count} vehicles " if self.cfg.count > 1 else ""
+        return (f"tiltsitl serve: {who}stopped at t = {self.fleet.t:.3f} s after {wall:.1f} s wall, speed x{achieved:.2f} "
+                f"(asked x{self.speed:g}); {self.received_packets} packets received, {errors} decode errors, "
+                f"{sent} datagrams sent"
                 + (f"; signing dropped {self.signing.total_dropped} packets ({self.signing.describe()})"
                    if self.signing else "")
                 + (f"; log stopped: {self.log_error}" if self.log_error else ""))

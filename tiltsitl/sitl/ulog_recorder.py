@@ -12,6 +12,7 @@ say so once, and the file keeps every message written before.
 from __future__ import annotations
 
 import dataclasses
+import math
 import sys
 import time
 from pathlib import Path
@@ -102,6 +103,12 @@ class UlogRecorder(Channel):
         return round(self._autopilot.time_s * 1e6) if self._autopilot is not None else 0
 
     # --- the serve loop's hook ---------------------------------------------------------------------------
+
+    @property
+    def next_sample_s(self) -> float:
+        """The OUT-row time of the next row the log keeps (the serve loop steps no further before it;
+        inf once the log stopped)."""
+        return math.inf if self.failed is not None else self._next_sample_s
 
     def sample(self, autopilot) -> None:
         """Keep the OUT row of ``autopilot``'s vehicle if the log's rate is due; flush when due."""

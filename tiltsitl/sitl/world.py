@@ -1,21 +1,36 @@
-"""The shared world of a swarm: every vehicle in one frame, and who touches whom.
+"""The shared world of a swarm: every vehicle in one frame, who touches whom, and who sees whom.
 
 Each vehicle's local NED frame starts at its spawn point (its home), so its place in the world is
 spawn + local position. A vehicle is a sphere of radius SIM_COL_RADIUS; two touch when their centres
 are closer than the sum of their radii. A touch is reported once (``Collisions.update`` returns it)
 and again only after the two have been apart by more than SEPARATION_FACTOR times that distance, so
-a pair resting against each other does not flood the log.
+a pair resting against each other does not flood the log. ``SharedWorld`` is what the serving shell
+does with it: both vehicles of a contact told (and stopped, SIM_COL_ACTION 1), and every other
+vehicle sent as ADSB_VEHICLE traffic (SIM_ADSB_RATE) to the clients of each.
+
+Spawn: ``grid(N, SPACING_M)`` puts vehicle i at row i // C, column i % C of a grid of C = ceil(sqrt(N))
+columns, north and east; ``spawn_file`` reads one pose per vehicle (TOML ``[[vehicle]]`` tables with
+``north_m``, ``east_m``).
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 from scipy.spatial import cKDTree
 
+from tiltsitl.base import tomlfile
 from tiltsitl.base.geodesy import Home, ned_to_geodetic
+from tiltsitl.base.layout import STATE
+from tiltsitl.base.math3d import euler_from_quat
+from tiltsitl.sitl.protocol import streams
+from tiltsitl.sitl.protocol.autopilot import Autopilot
+from tiltsitl.sitl.protocol.channel import Channel
+from tiltsitl.telemetry import batch_encoder, tlog
 
 SEPARATION_FACTOR = 1.5
 ADSB_FLAGS = (mavlink.ADSB_FLAGS_VALID_COORDS | mavlink.ADSB_FLAGS_VALID_ALTITUDE | mavlink.ADSB_FLAGS_VALID_HEADING
@@ -88,3 +103,95 @@ def adsb_fields(world_ned_m, vel_ned_m_s, yaw_rad, origin: Home, system_ids) -> 
         "emitter_type": np.full(n, mavlink.ADSB_EMITTER_TYPE_UAV), "tslc": np.zeros(n, dtype=np.int64),
         "flags": np.full(n, ADSB_FLAGS), "squawk": np.zeros(n, dtype=np.int64),
     }
+
+
+def grid(count: int, spacing_m: float) -> np.ndarray:
+    """(count, 3) spawn points on a square-ish grid, north and east, on the ground."""
+    cols = math.ceil(math.sqrt(count))
+    i = np.arange(count)
+    return np.stack([(i // cols) * spacing_m, (i % cols) * spacing_m, np.zeros(count)], axis=1)
+
+
+def spawn_file(path: str, count: int) -> np.ndarray:
+    """(count, 3) spawn points from a TOML file of [[vehicle]] north_m, east_m (one per vehicle);
+    ValueError (tomlfile.FileError) names what is wrong."""
+    table = tomlfile.load(path)
+    vehicles = table.tables("vehicle")
+    if len(vehicles) != count:
+        raise ValueError(f"{path}: {len(vehicles)} [[vehicle]] poses for --count {count}")
+    points = []
+    for v in vehicles:
+        points.append((v.number("north_m"), v.number("east_m"), 0.0))
+        v.done()
+    table.done()
+    return np.array(points, dtype=float)
+
+
+class SharedWorld:
+    """Collisions and ADSB traffic among the vehicles of one process, looked at every LOGIC_PERIOD_S
+    (``due``) with the logic of any vehicle (vehicles at rest do not move)."""
+
+    def __init__(self, spawn_ned_m: np.ndarray, origin: Home):
+        self.spawn_ned_m = spawn_ned_m
+        self.origin = origin
+        n = len(spawn_ned_m)
+        self.collisions = Collisions()
+        self._radii: tuple[int, np.ndarray] = (-1, np.zeros(n))   # (parameter changes, radii)
+        self._next_traffic = np.zeros(n)   # sim time of each vehicle's next ADSB_VEHICLE round
+        self._next_look_s = 0.0
+
+    def due(self, t_s: float) -> bool:
+        if t_s + streams.TIME_EPS_S < self._next_look_s:
+            return False
+        self._next_look_s = t_s + streams.LOGIC_PERIOD_S
+        return True
+
+    def contacts(self, x: np.ndarray, autopilots: list[Autopilot], t_s: float) -> list[int]:
+        """New contacts: both vehicles say so (STATUSTEXT, console) and each does its SIM_COL_ACTION
+        (1: motors off). Returns the vehicles in a new contact (their logic runs now)."""
+        touched = []
+        where = world_positions(self.spawn_ned_m, x[:, STATE["pos_ned_m"]])
+        for c in self.collisions.update(where, self._collision_radii(autopilots)):
+            for me, other in ((c.a, c.b), (c.b, c.a)):
+                ap = autopilots[me]
+                stop = int(ap.params.get("SIM_COL_ACTION")) == 1 and ap.vehicle.armed
+                ap.statustext(mavlink.MAV_SEVERITY_CRITICAL,
+                              f"Collision with system {other + 1}, {c.distance_m:.2f} m apart"
+                              + ("; motors off" if stop else ""))
+                if stop:
+                    ap.vehicle.disarm(t_s, force=True)
+                touched.append(me)
+        return touched
+
+    def _collision_radii(self, autopilots: list[Autopilot]) -> np.ndarray:
+        """Each vehicle's SIM_COL_RADIUS (read again only after a parameter of some vehicle changed)."""
+        changes = sum(ap.params.changes for ap in autopilots)
+        if changes != self._radii[0]:
+            self._radii = (changes, np.array([ap.params.get("SIM_COL_RADIUS") for ap in autopilots]))
+        return self._radii[1]
+
+    def traffic(self, x: np.ndarray, autopilots: list[Autopilot], clients: Callable[[int], list[Channel]],
+                t_s: float) -> list[int]:
+        """Each vehicle whose SIM_ADSB_RATE is due sends every other vehicle as ADSB_VEHICLE on the
+        ``clients(i)`` channels of its own links where a client is (it has sent something: a udpout port
+        nobody listens on is not worth N - 1 messages), so a client of one vehicle sees the traffic.
+        Returns the vehicles that sent."""
+        due = []
+        for i in np.flatnonzero(t_s + streams.TIME_EPS_S >= self._next_traffic).tolist():   # (a round with no
+            rate = autopilots[i].params.get("SIM_ADSB_RATE")                                   # client is skipped too)
+            self._next_traffic[i] = t_s + 1.0 / rate if rate > 0 else math.inf
+            if clients(i):
+                due.append(i)
+        n = len(autopilots)
+        if not due or n < 2:
+            return []
+        yaw = euler_from_quat(x[:, STATE["quat"]])[:, 2]
+        fields = adsb_fields(world_positions(self.spawn_ned_m, x[:, STATE["pos_ned_m"]]), x[:, STATE["vel_ned_m_s"]],
+                             yaw, self.origin, np.arange(1, n + 1))
+        cls = mavlink.MAVLink_adsb_vehicle_message
+        payloads = tlog.encode_payloads(cls, fields, n)
+        for i in due:
+            others = np.delete(payloads, i, axis=0)
+            for ch in clients(i):
+                ch.pending += batch_encoder.pack_payloads(cls, others, ch.packer.mav)
+        return due

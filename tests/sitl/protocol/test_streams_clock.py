@@ -100,12 +100,12 @@ def test_pacer_rejects_a_speed_that_is_not_positive():
 
 
 def test_a_fast_run_chunks_within_one_telemetry_period():
-    """x1..x10 step MAX_CHUNK_STEPS at a time, as always; faster runs hold more control periods per
-    chunk (0.2 ms of wall time), but never beyond one fast-telemetry period (50 Hz: 20 ms at 1 kHz)."""
+    """Below x10 a cycle is one control period; faster runs hold more control periods per cycle (0.2 ms
+    of wall time), but never beyond one fast-telemetry period (50 Hz: 20 ms at 1 kHz)."""
     from tiltsitl.sitl import server
 
-    assert [server.chunk_steps(s, 1000.0) for s in (1, 10, 20, 50, 100, 200, 1000)] == [2, 2, 4, 10, 20, 20, 20]
-    assert server.chunk_steps(100, 250.0) == 5
+    assert [server.cycle_steps(s, 1000.0) for s in (1, 10, 20, 50, 100, 200, 1000)] == [1, 2, 4, 10, 20, 20, 20]
+    assert server.cycle_steps(100, 250.0) == 5
 
 
 def test_a_schedule_not_looked_at_resumes_on_its_own_grid():
