@@ -384,6 +384,33 @@ PARAMS: tuple[Param, ...] = tuple(
         # link loss (gcs/link.py LINK_LOST_S)
         Param("SIM_LOCKSTEP_TO", 3.0, 0.1, 600.0, "s", "lockstep: wall seconds without a packet from the clock "
               "holder before the clock is released (serve --lockstep)", in_row=False),
+        # --- motorfail ---
+        # Flying on after a motor failure (sitl/flight/motor_failure.py, docs/control.md "Three rotors").
+        # The failure detector's ESC check, PX4 src/modules/commander/failure_detector/failure_detector_params.c
+        # (FailureDetector::updateMotorStatus): a motor asked for more than FD_ACT_MOT_THR of its thrust whose ESC
+        # draws less than throttle x FD_ACT_MOT_C2T amperes for FD_ACT_MOT_TOUT ms has failed. PX4's FD_ACT_EN 1 and
+        # FD_ACT_MOT_TOUT 100 ms as they are; PX4's FD_ACT_MOT_THR 0.2 and FD_ACT_MOT_C2T 2 A are for a vehicle that
+        # hovers near half thrust on small currents: this airframe hovers at 0.107 of full thrust (n_max = 1300 rad/s
+        # is 9.4 x hover thrust) and its rotors' drag (c_d = 0.181 m) draws about 25 A per ESC there (6 cells), so the check
+        # would never arm at 0.2, and at 2 A a wrong ESC report (current x 0.1) would pass for a healthy one.
+        Param("FD_ACT_EN", 1, 0, 1, "", "failure detector: 1 the ESC check finds failed motors (under-current), 0 off",
+              True, in_row=False),
+        Param("FD_ACT_MOT_THR", 0.05, 0.0, 1.0, "norm", "failure detector: the ESC check arms only above this "
+              "throttle (the motor's share of its full thrust)", in_row=False),
+        Param("FD_ACT_MOT_C2T", 100.0, 0.0, 1000.0, "A", "failure detector: a motor drawing less than throttle x "
+              "this current (A per unit throttle) is failing", in_row=False),
+        Param("FD_ACT_MOT_TOUT", 100, 10, 10000, "ms", "failure detector: how long throttle and current must be "
+              "off before the motor is declared failed", True, in_row=False),
+        # PX4 has nothing for a fully actuated vehicle that loses a rotor (it keeps the attitude and lets
+        # COM_ACT_FAIL_ACT act). Here the attitude target moves to where the three rotors left share the load
+        # (allocation/weight_sharing.py), at CA_MOTFAIL_RATE: the tilt servos (SIM_SRV_TC 20 ms) then lag by
+        # about rate x time constant, 1.2 deg at 60 deg/s; the vehicle departs from a level hover on three rotors
+        # about 0.9 s after the failure, so the 20 deg tilt (0.33 s at 60 deg/s) comes in time.
+        Param("CA_MOTFAIL_TILT", 1, 0, 1, "", "after a detected motor failure: 1 the attitude target moves to the "
+              "attitude at which the three rotors left share the load (fly on), 0 it stays level (PX4)", True,
+              in_row=False),
+        Param("CA_MOTFAIL_RATE", 60.0, 1.0, 1000.0, "deg/s", "after a detected motor failure: the rate at which the "
+              "attitude target turns to the weight-sharing attitude", in_row=False),
     ]
 )
 

@@ -94,15 +94,16 @@ def test_motor_off_detected_removed_from_the_allocation_then_land_as_com_act_fai
     assert inject(b, MOTOR, OFF, 1) == ACCEPTED
     b.run(0.9)   # the failsafe's HOLD of COM_FAIL_ACT_T: three rotors hold the pose as four did
     texts = b.texts()
-    assert texts[-3:] == ["Failure injected: motor 1 off",
+    assert texts[-4:] == ["Failure injected: motor 1 off",
                           "Motor failure detected: motor 1, the allocation does without it (CA_FAILURE_MODE 1)",
+                          "Motor 1 out: flying on 3 rotors, tilting to roll 14.0, pitch 13.6 deg (CA_MOTFAIL_TILT)",
                           "Failsafe: motor 1 failed: HOLD, LAND in 1 s (COM_ACT_FAIL_ACT)"]
     assert b.fleet.row[0, ROW.motor_removed] == 1 and motor_speeds(b)[0] == 0.0
     np.testing.assert_allclose(b.pos_ned_m, here, atol=1e-3)
     assert not health(b) & mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
     run_until(b, lambda: b.vehicle.mode == modes.LAND, 0.2)
     run_until(b, lambda: not b.vehicle.armed, 8.0)
-    assert "Landing complete, disarmed after 2 s (COM_DISARM_LAND)" in b.texts()
+    assert "Touchdown on 3 rotors (motor 1 out): disarmed" in b.texts()   # sitl/flight/motor_failure.py
     assert inject(b, MOTOR, OK, 0) == ACCEPTED
     b.run(0.6)   # and the touchdown's saturation episode over (actuators.SAT_CLEAR_S)
     assert b.fleet.row[0, ROW.motor_removed] == 0 and health(b) & mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS

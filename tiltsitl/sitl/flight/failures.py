@@ -286,6 +286,16 @@ class Failures:
             self._descent = None   # the pilot took over, or the descent ended
         return events
 
+    def motor_detected(self, k: int, time_s: float) -> list[Event]:
+        """Motor ``k`` found failed by the failure detector's ESC check (``motor_failure.EscCheck``: a SIM_MOT_FAIL
+        motor, or an injected failure before the injection said so): PX4's reaction, as for an injected one."""
+        events: list[Event] = []
+        if k not in self.detected:
+            self.detected.append(k)
+            self._motor_failure(k, time_s, events)
+            self._remove_motor()
+        return events
+
     def _motor_failure(self, k: int, time_s: float, events: list[Event]) -> None:
         _, mode, action, _ = self._derived.values()
         if int(mode) == 0:

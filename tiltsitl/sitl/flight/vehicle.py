@@ -110,6 +110,7 @@ class Vehicle:
         self._touchdown: str | None = None        # what a mode's landing says ("Landing complete"), once down
         self._ground: PositionTarget | None = None   # then: where it sits, pressed GROUND_PUSH_M into the ground
         self._descent: PositionTarget | None = None  # LAND without a position: PX4's Descend (``descend``)
+        self.fly_on = None   # a motor_failure.FlyOn (the Autopilot's): the attitude on three rotors, when active
 
     # --- the state, as the core last reported it ----------------------------------------------
 
@@ -405,6 +406,8 @@ class Vehicle:
             pos, att = self._ground, None
         if self._descent is not None and self.mode == modes.LAND:   # no position to hold on the ground either
             pos, att = self._descent, None
+        if att is None and self.fly_on is not None and self.fly_on.active:   # a motor out: not level (motor_failure)
+            att = self.fly_on.attitude(pos, time_s)
         exact = self._exact
         if exact is not None and self.mode == modes.OFFBOARD and pos is exact[0] and att is exact[1]:
             return exact[2]

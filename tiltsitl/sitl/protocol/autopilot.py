@@ -28,6 +28,7 @@ from tiltsitl.mavlink.wire import RESET_POSE_COMMAND
 from tiltsitl.sitl.flight import geofence
 from tiltsitl.sitl.flight.actuators import ActuatorMonitor
 from tiltsitl.sitl.flight.failures import Failures
+from tiltsitl.sitl.flight.motor_failure import FlyOn
 from tiltsitl.sitl.flight.plan_fence import ZoneMonitor
 from tiltsitl.sitl.flight.setpoints import SetpointError, global_as_local
 from tiltsitl.sitl.flight.vehicle import Vehicle
@@ -93,6 +94,7 @@ class Autopilot:
         self._zones = ZoneMonitor()
         self.actuators = ActuatorMonitor()   # saturation and a failed motor, told
         self.failures = Failures(store, fleet.row[0], self.vehicle, af.gravity_m_s2)   # MAV_CMD_INJECT_FAILURE
+        self.vehicle.fly_on = FlyOn(store, af, self.vehicle)   # a failed motor detected, flown on three rotors
         self._ftp: dict[str, FtpServer] = {}   # MAVFTP servers by channel name
         self.signing = None                  # a signing.Signing when the links are signed (the shell's)
         self.lockstep = None                 # a lockstep.Gate under serve --lockstep (the shell's)
@@ -275,6 +277,8 @@ class Autopilot:
         for e in self.actuators.update(self.time_s, self._out, int(self.params.get("SIM_MOT_FAIL"))):
             self.statustext(e.severity, e.text)
         for e in self.failures.update(self.time_s):
+            self.statustext(e.severity, e.text)
+        for e in self.vehicle.fly_on.update(self.time_s, self._out, self.failures):
             self.statustext(e.severity, e.text)
         text = self.signing.report(self.time_s) if self.signing is not None else None
         if text:

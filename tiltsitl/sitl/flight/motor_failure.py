@@ -1,0 +1,236 @@
+"""Flying on after a motor fails: the failure detector's ESC check, then the attitude that lets three rotors fly.
+
+What the vehicle knows, not the simulator's ground truth: a real flight controller learns of a failed motor
+from its ESC telemetry (PX4 src/modules/commander/failure_detector/FailureDetector.cpp, updateMotorStatus). So
+does this one. ``EscCheck`` is PX4's under-current check: a motor asked for more than FD_ACT_MOT_THR of its full
+thrust whose ESC draws less than throttle x FD_ACT_MOT_C2T amperes for FD_ACT_MOT_TOUT ms has failed (latched
+while armed, as PX4's mask). Its inputs are what the vehicle has: the throttle it asks of each motor (the
+allocation, eq. 35, of the wrench its controller commands: on four rotors, PX4's actuator_motors, until a
+failure is found, then without that motor), and the current each ESC reports (``esc_currents_a``: the rotor's drag power
+k_m n^3 at the speed the ESC measures, over SIM_BAT_EFF, at the pack's voltage; a wrong report, FAILURE_TYPE_WRONG,
+x 0.1 as PX4 SITL's FailureInjector::manipulateEscStatus). A motor stopped by SIM_MOT_FAIL (the core stops it and,
+its own shortcut, allocates on the other three at once) or by MAV_CMD_INJECT_FAILURE OFF draws nothing while it
+is still asked for thrust, and is found FD_ACT_MOT_TOUT later; an injected OFF or WRONG is also reported by the
+failure injection itself at once (``failures.Failures``), which counts as the same detection.
+
+Then (``FlyOn``): with CA_MOTFAIL_TILT 1 the attitude target of every mode that flies level (HOLD, TAKEOFF,
+LAND, MISSION, RTL, OFFBOARD positions without an attitude target) turns, at CA_MOTFAIL_RATE, to the attitude at
+which the three rotors left share the load equally (``allocation.weight_sharing``): the wanted force is the
+weight less the observer's disturbance force (OUT ``eso_force_ned_n``), the wanted moment cancels its disturbance
+moment (``eso_moment_frd_nm``), so the attitude follows what the rotors must carry, not only the weight. The mode
+goes on (the position loop is untouched: the vehicle is fully actuated). The reaction PX4 has, COM_ACT_FAIL_ACT
+(2 Land, 4 Terminate, ...), acts on the same detection (``failures.Failures.motor_detected``); landing, the
+tilted attitude is kept down to the ground, and the touchdown disarms at once: three rotors cannot hold
+the body level on the ground (the loops press against it and saturate), and PX4's land detector would wait
+COM_DISARM_LAND for low thrust that never comes. A target the client sends itself (SET_ATTITUDE_TARGET, the sticks'
+POSCTL) is its own business and is left alone.
+
+Plain Python, simulation time; ``update`` runs after each step of the core, ``attitude`` when the vehicle makes
+its SETPOINT row.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from tiltsitl.allocation import weight_sharing
+from tiltsitl.allocation.linear import pseudo_inverses
+from tiltsitl.base.airframe import ROTORS, Airframe
+from tiltsitl.base.layout import ATT_MODE_ATTITUDE, OUT
+from tiltsitl.base.math3d import euler_from_quat, quat_from_euler, rotate_inv
+from tiltsitl.base.params import Derived
+from tiltsitl.sitl.flight import battery
+from tiltsitl.sitl.flight.setpoints import AttitudeTarget, PositionTarget
+from tiltsitl.telemetry.messages import FAST_RATE_HZ
+from tiltsitl.sitl.flight.vehicle import Event
+
+# the goal is found again at most this often (s): the flight logic's period on serve (streams.LOGIC_PERIOD_S),
+# however often ``update`` is called (a Bench calls it every 2 ms)
+GOAL_PERIOD_S = 1.0 / FAST_RATE_HZ
+WRONG_CURRENT_SCALE = 0.1   # PX4 FailureInjector::manipulateEscStatus: a wrong ESC report's current x 0.1
+PARAMS = ("FD_ACT_EN", "FD_ACT_MOT_THR", "FD_ACT_MOT_C2T", "FD_ACT_MOT_TOUT", "CA_MOTFAIL_TILT", "CA_MOTFAIL_RATE",
+          "SIM_BAT_EFF", "BAT1_N_CELLS", "BAT1_V_CHARGED")
+_CMD_F, _CMD_M, _EST_Q = OUT["cmd_force_ned_n"], OUT["cmd_moment_frd_nm"], OUT["est_quat"]
+_MOTORS, _ESO_F, _ESO_M = OUT["motor_rad_s"], OUT["eso_force_ned_n"], OUT["eso_moment_frd_nm"]
+
+
+# --- what the ESCs and the allocation say: pure functions ---------------------------------------------
+
+def motor_throttles(pinv: np.ndarray, out: np.ndarray, f_max_n: float) -> np.ndarray:
+    """(4,) each motor's share of its full thrust in the allocation ``pinv`` (eq. 35: A^+ on four rotors, or
+    without a failed one) of the wrench the controller commands in an OUT row: |N_k| / f_max with
+    N = A^+ [R^T F_d; M_d] (R the attitude it saw)."""
+    q = tuple(float(c) for c in out[_EST_Q])
+    f = rotate_inv(q, tuple(float(c) for c in out[_CMD_F]))
+    N = pinv @ np.concatenate([np.asarray(f, dtype=float), out[_CMD_M]])
+    return np.hypot(N[0::2], N[1::2]) / f_max_n
+
+
+def esc_currents_a(motor_rad_s, kf_n_s2: float, cd_m: float, efficiency: float, voltage_v: float,
+                   wrong=()) -> np.ndarray:
+    """(4,) the current each ESC reports (A): its rotor's drag power k_m |n|^3 (k_m = c_d k_f, the battery's
+    model, ``battery.rotor_power_w``) over the motor and ESC efficiency, at the pack voltage; motors in ``wrong``
+    (1..4) report WRONG_CURRENT_SCALE of it."""
+    n = np.abs(np.asarray(motor_rad_s, dtype=float))
+    current = cd_m * kf_n_s2 * n ** 3 / (efficiency * voltage_v)
+    for k in wrong:
+        current[k - 1] *= WRONG_CURRENT_SCALE
+    return current
+
+
+def turn_towards(q_from, q_to, max_angle_rad: float) -> tuple[float, float, float, float]:
+    """The attitude ``max_angle_rad`` from ``q_from`` along the shortest turn to ``q_to`` (``q_to`` itself when
+    nearer): a rate-limited step of the attitude target (spherical interpolation)."""
+    a, b = np.asarray(q_from, dtype=float), np.asarray(q_to, dtype=float)
+    if a @ b < 0.0:
+        b = -b
+    half = math.acos(min(1.0, float(a @ b)))
+    if 2.0 * half <= max_angle_rad or half < 1e-12:
+        return tuple(float(c) for c in b)
+    s = max_angle_rad / (2.0 * half)
+    q = (math.sin((1.0 - s) * half) * a + math.sin(s * half) * b) / math.sin(half)
+    return tuple(float(c) for c in q / np.linalg.norm(q))
+
+
+class EscCheck:
+    """PX4's under-current check (FailureDetector::updateMotorStatus) over four ESCs: ``update`` takes the
+    throttles and the reported currents of one instant and returns the motors (1..4) found failed now."""
+
+    def __init__(self):
+        self._low_since: list[float | None] = [None] * ROTORS
+        self.failed: list[int] = []
+
+    def reset(self) -> None:
+        """Disarmed: PX4 clears the under-current timers and mask."""
+        self._low_since = [None] * ROTORS
+        self.failed = []
+
+    def restart(self) -> None:
+        """The allocation changed (a motor left out): the timers start again, the motors found stay found."""
+        self._low_since = [None] * ROTORS
+
+    def update(self, time_s: float, throttle, current_a, throttle_min: float, amps_per_throttle: float,
+               timeout_s: float) -> list[int]:
+        found = []
+        for k in range(ROTORS):
+            low = throttle[k] > throttle_min and current_a[k] < throttle[k] * amps_per_throttle
+            if not low:
+                self._low_since[k] = None
+                continue
+            if self._low_since[k] is None:
+                self._low_since[k] = time_s
+            if time_s - self._low_since[k] > timeout_s and k + 1 not in self.failed:
+                self.failed.append(k + 1)   # never cleared while armed: the stopped motor is asked for nothing
+                found.append(k + 1)
+        return found
+
+
+class FlyOn:
+    """One vehicle's motor-failure watch and weight-sharing attitude. ``params``: its parameter store;
+    ``airframe``: the rotors' geometry and coefficients; ``vehicle``: its ``vehicle.Vehicle`` (armed, landed,
+    battery)."""
+
+    def __init__(self, params, airframe: Airframe, vehicle):
+        self._params, self._af, self._vehicle = params, airframe, vehicle
+        self._derived = Derived(params, PARAMS)
+        self._pinv = pseudo_inverses(airframe)   # A^+ on four rotors, and without each (the throttles asked)
+        self._f_max_n = airframe.kf_n_s2 * airframe.motor_max_rad_s ** 2
+        self.esc = EscCheck()
+        self.failed = 0                  # the motor flown without, 1..4 (the first detected), 0 none
+        self._inv: np.ndarray | None = None
+        self._tilt: tuple[float, float] | None = None   # (roll, pitch) of the equal share last found
+        self._goal: tuple | None = None   # the weight-sharing attitude at yaw 0 (its tilt; the heading is the mode's)
+        self._quat: tuple | None = None   # the attitude target in force (turning towards the goal)
+        self._time_s: float | None = None
+        self._goal_s: float | None = None   # when the goal was found
+        self._airborne = False              # in the air with a motor out (a touchdown then disarms)
+
+    # --- after each step of the core -------------------------------------------------------------------
+
+    def update(self, time_s: float, out: np.ndarray, failures) -> list[Event]:
+        """Detection (the ESC check and the failure injection's ``failures.detected``), then the goal attitude
+        from the observer's estimates in the OUT row. Returns what to say."""
+        v = self._vehicle
+        if not v.armed:
+            if self.failed or self.esc.failed:
+                self.esc.reset()
+                self.failed, self._quat, self._time_s = 0, None, None
+            return []
+        fd_on, thr_min, c2t, tout_ms, tilt_on, _, eff, cells, v_full = self._derived.values()
+        events: list[Event] = []
+        if fd_on and not v.landed:
+            volts = v.battery.state.voltage_v or battery.open_circuit_v(1.0, int(cells), v_full, v_full)
+            wrong = [k for k, s in failures.motors.items() if s == mavlink.FAILURE_TYPE_WRONG]
+            current = esc_currents_a(out[_MOTORS], self._af.kf_n_s2, self._af.cd_m, eff, volts, wrong)
+            throttle = motor_throttles(self._pinv[self.failed], out, self._f_max_n)
+            found = [k for k in self.esc.update(time_s, throttle, current, thr_min, c2t, tout_ms * 1e-3)
+                     if k not in failures.detected]
+            if found:   # the one drawing the least for its throttle: on three rotors, the one opposite the
+                # failed motor is asked for little and may lag its four-rotor throttle for as long
+                k = min(found, key=lambda j: current[j - 1] / throttle[j - 1])
+                events += failures.motor_detected(k, time_s)
+                self.esc.restart()   # the allocation now does without it: the throttles change
+        if not self.failed and failures.detected:
+            self.failed = failures.detected[0]
+            self._inv, self._tilt = weight_sharing.inverse_map(self._af, self.failed), None
+            if tilt_on:
+                r, p = weight_sharing.sharing_tilt(self._af, self.failed)
+                events.append(Event(mavlink.MAV_SEVERITY_CRITICAL,
+                                    f"Motor {self.failed} out: flying on 3 rotors, tilting to roll {math.degrees(r):.1f}, "
+                                    f"pitch {math.degrees(p):.1f} deg (CA_MOTFAIL_TILT)"))
+        if self.failed and v.landed and self._airborne:
+            self._airborne = False   # touched down on three rotors: they cannot sit it level (module docstring)
+            v.disarm(time_s, force=True)
+            events.append(Event(mavlink.MAV_SEVERITY_INFO, f"Touchdown on 3 rotors (motor {self.failed} out): "
+                                                           f"disarmed"))
+            return events
+        self._airborne = bool(self.failed) and not v.landed
+        if self.failed and tilt_on and (self._goal_s is None or time_s - self._goal_s >= GOAL_PERIOD_S - 1e-9):
+            self._goal, self._goal_s = self._sharing(out), time_s
+        return events
+
+    def _sharing(self, out: np.ndarray):
+        """(roll, pitch, the force direction's world tilt) of the weight-sharing attitude for the wrench the
+        rotors must make now: the weight less the observed disturbance force, the observed moment cancelled."""
+        weight = self._af.mass_kg * self._af.gravity_m_s2
+        force_ned = np.array([0.0, 0.0, -weight]) - out[_ESO_F]
+        moment_frd = -out[_ESO_M]
+        size = float(np.linalg.norm(force_ned))
+        start = self._tilt or weight_sharing.sharing_tilt(self._af, self.failed)
+        tilt = weight_sharing.equal_share(self._inv, size, moment_frd, start) if size > 0.0 else None
+        self._tilt = tilt or start
+        return weight_sharing.direction_of(*self._tilt), force_ned
+
+    # --- when the vehicle makes its SETPOINT row -----------------------------------------------------------
+
+    @property
+    def active(self) -> bool:
+        """A motor is out and the attitude flies on it (CA_MOTFAIL_TILT 1), armed."""
+        v = self._vehicle
+        if self._goal is None or not v.armed or v.landed:   # down, the ground holds it level
+            self._quat = None
+            return False
+        return int(self._derived.values()[4]) == 1
+
+    def attitude(self, position: PositionTarget, time_s: float) -> AttitudeTarget:
+        """The attitude target in place of level at the position target's heading: turned by at most
+        CA_MOTFAIL_RATE since the last call towards the weight-sharing attitude with that heading."""
+        direction, force_ned = self._goal
+        goal = weight_sharing.sharing_attitude(direction, force_ned, position.yaw_at(time_s))
+        if self._quat is None:   # from the attitude the vehicle flies now (level, at its heading)
+            self._quat = quat_from_euler(0.0, 0.0, position.yaw_at(time_s))
+            self._time_s = time_s
+        rate = math.radians(self._derived.values()[5])
+        self._quat = turn_towards(self._quat, goal, rate * max(time_s - self._time_s, 0.0))
+        self._time_s = time_s
+        return AttitudeTarget(ATT_MODE_ATTITUDE, self._quat, (0.0, 0.0, position.yaw_rate_rad_s), time_s)
+
+    def tilt_deg(self) -> tuple[float, float] | None:
+        """(roll, pitch) deg of the attitude target in force, None while none is flown."""
+        if self._quat is None:
+            return None
+        e = euler_from_quat(self._quat)
+        return math.degrees(e[0]), math.degrees(e[1])
