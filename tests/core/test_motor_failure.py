@@ -21,6 +21,9 @@ from tiltsitl.mavlink import wire
 from tiltsitl.sitl.flight.actuators import MOTOR_REPORT_S, tracking_errors
 
 MOTOR_OUTPUTS = mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+# the allocation's part alone: the attitude target kept level (CA_MOTFAIL_TILT 0), not turned to where three
+# rotors share the load (sitl/flight/motor_failure.py; its tests: tests/sitl/flight/test_motor_failure_fly_on.py)
+KEEP = {"CA_MOTFAIL_TILT": 0}
 
 
 def param_set(name, value):
@@ -45,7 +48,7 @@ def peak_errors(b, seconds):
 
 @pytest.mark.parametrize("motor", [1, 2, 3, 4])
 def test_a_motor_failed_in_flight_is_named_and_three_ideal_rotors_hold_the_pose(motor):
-    b = hovering()
+    b = hovering(**KEEP)
     here = b.pos_ned_m.copy()
     assert motor_outputs_healthy(b)
     b.send(param_set("SIM_MOT_FAIL", motor))
@@ -66,7 +69,7 @@ def test_a_motor_failed_in_flight_is_named_and_three_ideal_rotors_hold_the_pose(
 
 
 def test_under_the_paper_disturbance_three_rotors_hold_as_well_as_four():
-    b = hovering(SIM_DIST_TYPE=1)
+    b = hovering(SIM_DIST_TYPE=1, **KEEP)
     four = peak_errors(b, 4.0)
     b.send(param_set("SIM_MOT_FAIL", 1))
     three = peak_errors(b, 4.0)
@@ -75,7 +78,7 @@ def test_under_the_paper_disturbance_three_rotors_hold_as_well_as_four():
 
 
 def test_a_motor_lag_costs_a_millimetre_of_transient():
-    b = hovering(SIM_MOT_TC=0.02)
+    b = hovering(SIM_MOT_TC=0.02, **KEEP)
     b.send(param_set("SIM_MOT_FAIL", 1))
     pos_m, att_deg = peak_errors(b, 3.0)
     assert pos_m < 0.005 and att_deg < 1.0
@@ -83,7 +86,7 @@ def test_a_motor_lag_costs_a_millimetre_of_transient():
 
 
 def test_with_servo_lag_three_rotors_cannot_hold_and_say_what_is_lost():
-    b = hovering(SIM_SRV_TC=0.05)
+    b = hovering(SIM_SRV_TC=0.05, **KEEP)
     b.send(param_set("SIM_MOT_FAIL", 1))
     b.run(MOTOR_REPORT_S + 0.5)
     report = [t for t in b.texts() if t.startswith("Motor 1 out")]

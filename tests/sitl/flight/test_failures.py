@@ -96,7 +96,7 @@ def test_motor_off_detected_removed_from_the_allocation_then_land_as_com_act_fai
     texts = b.texts()
     assert texts[-4:] == ["Failure injected: motor 1 off",
                           "Motor failure detected: motor 1, the allocation does without it (CA_FAILURE_MODE 1)",
-                          "Motor 1 out: flying on 3 rotors, tilting to roll 14.0, pitch 13.6 deg (CA_MOTFAIL_TILT)",
+                          "Flying on 3 rotors without motor 1: tilting to roll 14.0, pitch 13.6 deg (CA_MOTFAIL_TILT)",
                           "Failsafe: motor 1 failed: HOLD, LAND in 1 s (COM_ACT_FAIL_ACT)"]
     assert b.fleet.row[0, ROW.motor_removed] == 1 and motor_speeds(b)[0] == 0.0
     np.testing.assert_allclose(b.pos_ned_m, here, atol=1e-3)

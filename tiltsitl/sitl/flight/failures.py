@@ -296,6 +296,13 @@ class Failures:
             self._remove_motor()
         return events
 
+    def motor_restored(self, k: int) -> None:
+        """Motor ``k``, found failed by the ESC check, runs again (SIM_MOT_FAIL back to 0: the simulator's repair,
+        as FAILURE_TYPE_OK is the injection's): no longer failed, back in the allocation."""
+        if k in self.detected and k not in self.motors:
+            self.detected.remove(k)
+            self._remove_motor()
+
     def _motor_failure(self, k: int, time_s: float, events: list[Event]) -> None:
         _, mode, action, _ = self._derived.values()
         if int(mode) == 0:

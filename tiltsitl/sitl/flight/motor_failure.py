@@ -52,7 +52,7 @@ from tiltsitl.sitl.flight.vehicle import Event
 GOAL_PERIOD_S = 1.0 / FAST_RATE_HZ
 WRONG_CURRENT_SCALE = 0.1   # PX4 FailureInjector::manipulateEscStatus: a wrong ESC report's current x 0.1
 PARAMS = ("FD_ACT_EN", "FD_ACT_MOT_THR", "FD_ACT_MOT_C2T", "FD_ACT_MOT_TOUT", "CA_MOTFAIL_TILT", "CA_MOTFAIL_RATE",
-          "SIM_BAT_EFF", "BAT1_N_CELLS", "BAT1_V_CHARGED")
+          "SIM_BAT_EFF", "BAT1_N_CELLS", "BAT1_V_CHARGED", "SIM_MOT_FAIL")
 _CMD_F, _CMD_M, _EST_Q = OUT["cmd_force_ned_n"], OUT["cmd_moment_frd_nm"], OUT["est_quat"]
 _MOTORS, _ESO_F, _ESO_M = OUT["motor_rad_s"], OUT["eso_force_ned_n"], OUT["eso_moment_frd_nm"]
 
@@ -147,6 +147,7 @@ class FlyOn:
         self._time_s: float | None = None
         self._goal_s: float | None = None   # when the goal was found
         self._airborne = False              # in the air with a motor out (a touchdown then disarms)
+        self._sim_fail = 0                  # SIM_MOT_FAIL as last seen (its return to 0 repairs the motor)
 
     # --- after each step of the core -------------------------------------------------------------------
 
@@ -154,12 +155,16 @@ class FlyOn:
         """Detection (the ESC check and the failure injection's ``failures.detected``), then the goal attitude
         from the observer's estimates in the OUT row. Returns what to say."""
         v = self._vehicle
+        fd_on, thr_min, c2t, tout_ms, tilt_on, _, eff, cells, v_full, sim_fail = self._derived.values()
+        if self._sim_fail and int(sim_fail) != self._sim_fail:   # the simulator repaired the motor it stopped
+            failures.motor_restored(self._sim_fail)
+            if self.failed == self._sim_fail:
+                self._clear()
+        self._sim_fail = int(sim_fail)
         if not v.armed:
             if self.failed or self.esc.failed:
-                self.esc.reset()
-                self.failed, self._quat, self._time_s = 0, None, None
+                self._clear()
             return []
-        fd_on, thr_min, c2t, tout_ms, tilt_on, _, eff, cells, v_full = self._derived.values()
         events: list[Event] = []
         if fd_on and not v.landed:
             volts = v.battery.state.voltage_v or battery.open_circuit_v(1.0, int(cells), v_full, v_full)
@@ -179,7 +184,7 @@ class FlyOn:
             if tilt_on:
                 r, p = weight_sharing.sharing_tilt(self._af, self.failed)
                 events.append(Event(mavlink.MAV_SEVERITY_CRITICAL,
-                                    f"Motor {self.failed} out: flying on 3 rotors, tilting to roll {math.degrees(r):.1f}, "
+                                    f"Flying on 3 rotors without motor {self.failed}: tilting to roll {math.degrees(r):.1f}, "
                                     f"pitch {math.degrees(p):.1f} deg (CA_MOTFAIL_TILT)"))
         if self.failed and v.landed and self._airborne:
             self._airborne = False   # touched down on three rotors: they cannot sit it level (module docstring)
@@ -191,6 +196,11 @@ class FlyOn:
         if self.failed and tilt_on and (self._goal_s is None or time_s - self._goal_s >= GOAL_PERIOD_S - 1e-9):
             self._goal, self._goal_s = self._sharing(out), time_s
         return events
+
+    def _clear(self) -> None:
+        """No motor flown without (disarmed, or the failed motor repaired): level again, the ESC check afresh."""
+        self.esc.reset()
+        self.failed, self._quat, self._time_s, self._goal, self._goal_s = 0, None, None, None, None
 
     def _sharing(self, out: np.ndarray):
         """(roll, pitch, the force direction's world tilt) of the weight-sharing attitude for the wrench the
@@ -213,7 +223,7 @@ class FlyOn:
         if self._goal is None or not v.armed or v.landed:   # down, the ground holds it level
             self._quat = None
             return False
-        return int(self._derived.values()[4]) == 1
+        return int(self._derived.values()[4]) == 1   # CA_MOTFAIL_TILT
 
     def attitude(self, position: PositionTarget, time_s: float) -> AttitudeTarget:
         """The attitude target in place of level at the position target's heading: turned by at most

@@ -55,7 +55,7 @@ def test_a_motor_failing_in_hover_is_found_by_its_esc_and_the_vehicle_tilts_and_
     if not tilt_on:
         assert tilt.max() > 90.0
         return
-    assert "Motor 1 out: flying on 3 rotors, tilting to roll 14.0, pitch 13.6 deg (CA_MOTFAIL_TILT)" in texts
+    assert "Flying on 3 rotors without motor 1: tilting to roll 14.0, pitch 13.6 deg (CA_MOTFAIL_TILT)" in texts
     err = log[:, OUT["pos_ned_m"]] - (0.0, 0.0, -2.5)
     assert np.abs(err[:, 2]).max() < 0.003 and np.abs(err[:, :2]).max() < 1e-4
     assert tilt.max() < 21.0                                         # no overshoot past the target's 19.4 deg
@@ -80,7 +80,7 @@ def test_a_motor_failing_on_a_mission_leg_and_the_mission_flies_on():
         assert b.fleet.t < 15.0, b.texts()
     log, known_s = fail_and_fly(b, 3.5, motor=2)
     assert known_s is not None and known_s < 0.15
-    assert "Motor 2 out: flying on 3 rotors, tilting to roll 14.0, pitch -13.6 deg (CA_MOTFAIL_TILT)" in b.texts()
+    assert "Flying on 3 rotors without motor 2: tilting to roll 14.0, pitch -13.6 deg (CA_MOTFAIL_TILT)" in b.texts()
     z_err = log[:, OUT["pos_ned_m"]][:, 2] - log[:, OUT["sp_pos_ned_m"]][:, 2]
     assert np.abs(z_err).max() < 0.005 and tilt_deg(log[:, OUT["quat"]]).max() < 20.0
     assert b.vehicle.mode == modes.MISSION and 1 in reached(b) and b.vehicle.auto.mission.current == 2   # way back
