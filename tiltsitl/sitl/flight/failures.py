@@ -296,6 +296,11 @@ class Failures:
             self._remove_motor()
         return events
 
+    @property
+    def removed(self) -> int:
+        """The motor (1..4) the allocation does without (CA_FAILURE_MODE 1), 0 none."""
+        return int(self._row[ROW.motor_removed])
+
     def motor_restored(self, k: int) -> None:
         """Motor ``k``, found failed by the ESC check, runs again (SIM_MOT_FAIL back to 0: the simulator's repair,
         as FAILURE_TYPE_OK is the injection's): no longer failed, back in the allocation."""

@@ -158,9 +158,9 @@ class FlyOn:
         fd_on, thr_min, c2t, tout_ms, tilt_on, _, eff, cells, v_full, sim_fail = self._derived.values()
         if self._sim_fail and int(sim_fail) != self._sim_fail:   # the simulator repaired the motor it stopped
             failures.motor_restored(self._sim_fail)
-            if self.failed == self._sim_fail:
-                self._clear()
         self._sim_fail = int(sim_fail)
+        if self.failed and self.failed not in failures.detected:   # restored (FAILURE_TYPE_OK, the repair above)
+            self._clear()
         if not v.armed:
             if self.failed or self.esc.failed:
                 self._clear()
@@ -170,7 +170,10 @@ class FlyOn:
             volts = v.battery.state.voltage_v or battery.open_circuit_v(1.0, int(cells), v_full, v_full)
             wrong = [k for k, s in failures.motors.items() if s == mavlink.FAILURE_TYPE_WRONG]
             current = esc_currents_a(out[_MOTORS], self._af.kf_n_s2, self._af.cd_m, eff, volts, wrong)
-            throttle = motor_throttles(self._pinv[self.failed], out, self._f_max_n)
+            # the allocation in force as the vehicle knows it: without the motor CA_FAILURE_MODE removed, or
+            # without the one it found (SIM_MOT_FAIL's core does without it from the start), else on four
+            alloc = failures.removed or (self.failed if int(sim_fail) == self.failed else 0)
+            throttle = motor_throttles(self._pinv[alloc], out, self._f_max_n)
             found = [k for k in self.esc.update(time_s, throttle, current, thr_min, c2t, tout_ms * 1e-3)
                      if k not in failures.detected]
             if found:   # the one drawing the least for its throttle: on three rotors, the one opposite the
@@ -181,7 +184,7 @@ class FlyOn:
         if not self.failed and failures.detected:
             self.failed = failures.detected[0]
             self._inv, self._tilt = weight_sharing.inverse_map(self._af, self.failed), None
-            if tilt_on:
+            if tilt_on and self.failed in (failures.removed, int(sim_fail)):
                 r, p = weight_sharing.sharing_tilt(self._af, self.failed)
                 events.append(Event(mavlink.MAV_SEVERITY_CRITICAL,
                                     f"Flying on 3 rotors without motor {self.failed}: tilting to roll {math.degrees(r):.1f}, "
@@ -193,7 +196,11 @@ class FlyOn:
                                                            f"disarmed"))
             return events
         self._airborne = bool(self.failed) and not v.landed
-        if self.failed and tilt_on and (self._goal_s is None or time_s - self._goal_s >= GOAL_PERIOD_S - 1e-9):
+        # the weight-sharing attitude is that of three rotors: only while the allocation does without the motor
+        # (CA_FAILURE_MODE 0 keeps allocating on four, the observer carrying the loss: level is better there)
+        if self.failed and self.failed not in (failures.removed, int(sim_fail)):
+            self._goal = None
+        elif self.failed and tilt_on and (self._goal_s is None or time_s - self._goal_s >= GOAL_PERIOD_S - 1e-9):
             self._goal, self._goal_s = self._sharing(out), time_s
         return events
 
