@@ -40,7 +40,7 @@ from tiltsitl.allocation import weight_sharing
 from tiltsitl.allocation.linear import pseudo_inverses
 from tiltsitl.base.airframe import ROTORS, Airframe
 from tiltsitl.base.layout import ATT_MODE_ATTITUDE, OUT
-from tiltsitl.base.math3d import euler_from_quat, quat_from_euler, rotate_inv
+from tiltsitl.base.math3d import euler_from_quat, quat_from_euler
 from tiltsitl.base.params import Derived
 from tiltsitl.sitl.flight import battery
 from tiltsitl.sitl.flight.setpoints import AttitudeTarget, PositionTarget
@@ -59,25 +59,30 @@ _MOTORS, _ESO_F, _ESO_M = OUT["motor_rad_s"], OUT["eso_force_ned_n"], OUT["eso_m
 
 # --- what the ESCs and the allocation say: pure functions ---------------------------------------------
 
-def motor_throttles(pinv: np.ndarray, out: np.ndarray, f_max_n: float) -> np.ndarray:
-    """(4,) each motor's share of its full thrust in the allocation ``pinv`` (eq. 35: A^+ on four rotors, or
+def motor_throttles(pinv: np.ndarray, out: np.ndarray, f_max_n: float) -> list[float]:
+    """Each motor's share of its full thrust in the allocation ``pinv`` (eq. 35: A^+ on four rotors, or
     without a failed one) of the wrench the controller commands in an OUT row: |N_k| / f_max with
-    N = A^+ [R^T F_d; M_d] (R the attitude it saw)."""
-    q = tuple(float(c) for c in out[_EST_Q])
-    f = rotate_inv(q, tuple(float(c) for c in out[_CMD_F]))
-    N = pinv @ np.concatenate([np.asarray(f, dtype=float), out[_CMD_M]])
-    return np.hypot(N[0::2], N[1::2]) / f_max_n
+    N = A^+ [R^T F_d; M_d] (R the attitude it saw). Plain floats for the rotation: it runs for every vehicle
+    at every logic step."""
+    qw, qx, qy, qz = out[_EST_Q].tolist()
+    fx, fy, fz = out[_CMD_F].tolist()
+    # R^T f = f + 2 w (f x u) + 2 u x (u x f) with u = (x, y, z): the conjugate's Euler-Rodrigues formula
+    tx, ty, tz = 2.0 * (qz * fy - qy * fz), 2.0 * (qx * fz - qz * fx), 2.0 * (qy * fx - qx * fy)
+    wrench = [fx + qw * tx - (qy * tz - qz * ty), fy + qw * ty - (qz * tx - qx * tz),
+              fz + qw * tz - (qx * ty - qy * tx), *out[_CMD_M].tolist()]
+    N = (pinv @ np.array(wrench)).tolist()
+    return [math.hypot(N[2 * k], N[2 * k + 1]) / f_max_n for k in range(ROTORS)]
 
 
 def esc_currents_a(motor_rad_s, kf_n_s2: float, cd_m: float, efficiency: float, voltage_v: float,
-                   wrong=()) -> np.ndarray:
-    """(4,) the current each ESC reports (A): its rotor's drag power k_m |n|^3 (k_m = c_d k_f, the battery's
-    model, ``battery.rotor_power_w``) over the motor and ESC efficiency, at the pack voltage; motors in ``wrong``
+                   wrong=()) -> list[float]:
+    """The current each ESC reports (A): its rotor's drag power k_m |n|^3 (k_m = c_d k_f, the battery's model,
+    ``battery.rotor_power_w``) over the motor and ESC efficiency, at the pack voltage; motors in ``wrong``
     (1..4) report WRONG_CURRENT_SCALE of it."""
-    n = np.abs(np.asarray(motor_rad_s, dtype=float))
-    current = cd_m * kf_n_s2 * n ** 3 / (efficiency * voltage_v)
-    for k in wrong:
-        current[k - 1] *= WRONG_CURRENT_SCALE
+    k = cd_m * kf_n_s2 / (efficiency * voltage_v)
+    current = [k * abs(n) ** 3 for n in np.asarray(motor_rad_s, dtype=float).tolist()]
+    for m in wrong:
+        current[m - 1] *= WRONG_CURRENT_SCALE
     return current
 
 
@@ -137,6 +142,9 @@ class FlyOn:
         self._params, self._af, self._vehicle = params, airframe, vehicle
         self._derived = Derived(params, PARAMS)
         self._pinv = pseudo_inverses(airframe)   # A^+ on four rotors, and without each (the throttles asked)
+        self._row_norms = [[(float(np.linalg.norm(P[2 * k: 2 * k + 2, :3], 2)),
+                             float(np.linalg.norm(P[2 * k: 2 * k + 2, 3:], 2))) for k in range(ROTORS)]
+                           for P in self._pinv]
         self._f_max_n = airframe.kf_n_s2 * airframe.motor_max_rad_s ** 2
         self.esc = EscCheck()
         self.failed = 0                  # the motor flown without, 1..4 (the first detected), 0 none
@@ -173,9 +181,13 @@ class FlyOn:
             # the allocation in force as the vehicle knows it: without the motor CA_FAILURE_MODE removed, or
             # without the one it found (SIM_MOT_FAIL's core does without it from the start), else on four
             alloc = failures.removed or (self.failed if int(sim_fail) == self.failed else 0)
-            throttle = motor_throttles(self._pinv[alloc], out, self._f_max_n)
-            found = [k for k in self.esc.update(time_s, throttle, current, thr_min, c2t, tout_ms * 1e-3)
-                     if k not in failures.detected]
+            found = []
+            if self._suspect(alloc, out, current, c2t):
+                throttle = motor_throttles(self._pinv[alloc], out, self._f_max_n)
+                found = [k for k in self.esc.update(time_s, throttle, current, thr_min, c2t, tout_ms * 1e-3)
+                         if k not in failures.detected]
+            else:
+                self.esc.restart()   # no motor draws too little for any throttle the wrench can ask of it
             if found:   # the one drawing the least for its throttle: on three rotors, the one opposite the
                 # failed motor is asked for little and may lag its four-rotor throttle for as long
                 k = min(found, key=lambda j: current[j - 1] / throttle[j - 1])
@@ -203,6 +215,16 @@ class FlyOn:
         elif self.failed and tilt_on and (self._goal_s is None or time_s - self._goal_s >= GOAL_PERIOD_S - 1e-9):
             self._goal, self._goal_s = self._sharing(out), time_s
         return events
+
+    def _suspect(self, alloc: int, out: np.ndarray, current, c2t: float) -> bool:
+        """Some motor might draw less than its throttle x FD_ACT_MOT_C2T: its current below c2t times the
+        most the commanded wrench can ask of it, (||P_k^F|| |F_d| + ||P_k^M|| |M_d|) / f_max with P_k its two
+        rows of A^+ (2-norms of their force and moment columns): a few float operations instead of the
+        allocation, which the check runs for every vehicle at every logic step."""
+        f = math.sqrt(sum(v * v for v in out[_CMD_F].tolist()))
+        m = math.sqrt(sum(v * v for v in out[_CMD_M].tolist()))
+        c = c2t / self._f_max_n
+        return any(current[k] < c * (nf * f + nm * m) for k, (nf, nm) in enumerate(self._row_norms[alloc]))
 
     def _clear(self) -> None:
         """No motor flown without (disarmed, or the failed motor repaired): level again, the ESC check afresh."""
