@@ -1,7 +1,8 @@
 """Flying on after a motor fails (sitl/flight/motor_failure.py) through the vehicle's MAVLink side (Bench, no
 sockets), every run with 20 ms tilt-servo lag (SIM_SRV_TC): the failure detector's ESC check finds the motor, the
 attitude target turns to where three rotors share the load, and the mode flies on; COM_ACT_FAIL_ACT's Land and
-Terminate instead. The same over UDP with pymavlink: tests/sitl/flight/test_motor_failure_udp.py."""
+Terminate instead. The same over UDP through MAVSDK: tests/sitl/flight/test_failures_mavsdk.py
+(test_a_motor_failing_with_servo_lag_the_vehicle_flies_on_at_the_weight_sharing_attitude)."""
 
 import math
 
@@ -14,6 +15,7 @@ from sitl_support import hovering
 from tiltsitl.allocation import weight_sharing
 from tiltsitl.base import airframe
 from tiltsitl.base.layout import OUT
+from tiltsitl.base.math3d import euler_from_quat
 from tiltsitl.mavlink import modes
 from tiltsitl.sitl.flight.motor_failure import EscCheck, esc_currents_a, turn_towards
 
@@ -59,10 +61,7 @@ def test_a_motor_failing_in_hover_is_found_by_its_esc_and_the_vehicle_tilts_and_
     err = log[:, OUT["pos_ned_m"]] - (0.0, 0.0, -2.5)
     assert np.abs(err[:, 2]).max() < 0.003 and np.abs(err[:, :2]).max() < 1e-4
     assert tilt.max() < 21.0                                         # no overshoot past the target's 19.4 deg
-    q = log[-1, OUT["quat"]]
-    roll, pitch = np.degrees([math.atan2(2 * (q[0] * q[1] + q[2] * q[3]), 1 - 2 * (q[1] ** 2 + q[2] ** 2)),
-                              math.asin(2 * (q[0] * q[2] - q[3] * q[1]))])
-    np.testing.assert_allclose((roll, pitch), SHARE_DEG, atol=0.05)
+    np.testing.assert_allclose(np.degrees(euler_from_quat(log[-1, OUT["quat"]]))[:2], SHARE_DEG, atol=0.05)
     assert b.vehicle.mode == modes.HOLD and b.vehicle.armed
     assert log[-1, OUT["motor_rad_s"]][2] > 300.0                    # rotor 3 (opposite) carries its share
 
@@ -88,13 +87,15 @@ def test_a_motor_failing_on_a_mission_leg_and_the_mission_flies_on():
 
 def test_a_motor_failing_under_case_c_disturbances_and_the_vehicle_holds():
     """Case c's force and moment (eqs. 55-56, SIM_DIST_TYPE 1); rotor 1 stops at t = 5.0 s. Measured: the target
-    follows the observer's disturbance estimates (tilt 20-25 deg, moving with them); altitude within 2 mm."""
+    follows the observer's disturbance estimates (tilt up to 24 deg, moving with them); within 1.1 mm. (At most
+    other moments of the disturbance's cycle the failure's first 0.1 s turn the vehicle over, tilted or level:
+    docs/control.md, "Flying on after a motor fails".)"""
     b = hovering(SIM_DIST_TYPE=1, **LAG)
     b.run(5.0 - b.fleet.t)
     log, known_s = fail_and_fly(b, 3.0)
     assert known_s == pytest.approx(0.1, abs=0.01)
     err = log[:, OUT["pos_ned_m"]] - (0.0, 0.0, -2.5)
-    assert np.abs(err).max() < 0.01 and tilt_deg(log[:, OUT["quat"]]).max() < 30.0
+    assert np.abs(err).max() < 0.003 and tilt_deg(log[:, OUT["quat"]]).max() < 30.0
     assert b.vehicle.mode == modes.HOLD and b.vehicle.armed
 
 
