@@ -390,9 +390,9 @@ PARAMS: tuple[Param, ...] = tuple(
         # (FailureDetector::updateMotorStatus): a motor asked for more than FD_ACT_MOT_THR of its thrust whose ESC
         # draws less than throttle x FD_ACT_MOT_C2T amperes for FD_ACT_MOT_TOUT ms has failed. PX4's FD_ACT_EN 1 and
         # FD_ACT_MOT_TOUT 100 ms as they are; PX4's FD_ACT_MOT_THR 0.2 and FD_ACT_MOT_C2T 2 A are for a vehicle that
-        # hovers near half thrust on small currents: this airframe hovers at 0.107 of full thrust (n_max = 1300 rad/s
-        # is 9.4 x hover thrust) and its rotors' drag (c_d = 0.181 m) draws about 25 A per ESC there (6 cells), so the check
-        # would never arm at 0.2, and at 2 A a wrong ESC report (current x 0.1) would pass for a healthy one.
+        # hovers near half thrust on small currents: this airframe hovers at 0.107 of full thrust (n_max = 1300
+        # rad/s is 9.4 x hover thrust) and its rotors' drag (c_d = 0.181 m) draws about 25 A per ESC there (6 cells),
+        # so the check would never arm at 0.2, and at 2 A a wrong ESC report (current x 0.1) would pass for healthy.
         Param("FD_ACT_EN", 1, 0, 1, "", "failure detector: 1 the ESC check finds failed motors (under-current), 0 off",
               True, in_row=False),
         Param("FD_ACT_MOT_THR", 0.05, 0.0, 1.0, "norm", "failure detector: the ESC check arms only above this "

@@ -6,12 +6,13 @@ does this one. ``EscCheck`` is PX4's under-current check: a motor asked for more
 thrust whose ESC draws less than throttle x FD_ACT_MOT_C2T amperes for FD_ACT_MOT_TOUT ms has failed (latched
 while armed, as PX4's mask). Its inputs are what the vehicle has: the throttle it asks of each motor (the
 allocation, eq. 35, of the wrench its controller commands: on four rotors, PX4's actuator_motors, until a
-failure is found, then without that motor), and the current each ESC reports (``esc_currents_a``: the rotor's drag power
-k_m n^3 at the speed the ESC measures, over SIM_BAT_EFF, at the pack's voltage; a wrong report, FAILURE_TYPE_WRONG,
-x 0.1 as PX4 SITL's FailureInjector::manipulateEscStatus). A motor stopped by SIM_MOT_FAIL (the core stops it and,
-its own shortcut, allocates on the other three at once) or by MAV_CMD_INJECT_FAILURE OFF draws nothing while it
-is still asked for thrust, and is found FD_ACT_MOT_TOUT later; an injected OFF or WRONG is also reported by the
-failure injection itself at once (``failures.Failures``), which counts as the same detection.
+failure is found, then without that motor), and the current each ESC reports (``esc_currents_a``: the
+rotor's drag power k_m n^3 at the speed the ESC measures, over SIM_BAT_EFF, at the pack's voltage; a wrong
+report, FAILURE_TYPE_WRONG, x 0.1 as PX4 SITL's FailureInjector::manipulateEscStatus). A motor stopped by
+SIM_MOT_FAIL (the core stops it and, its own shortcut, allocates on the other three at once) or by
+MAV_CMD_INJECT_FAILURE OFF draws nothing while it is still asked for thrust, and is found FD_ACT_MOT_TOUT
+later; an injected OFF or WRONG is also reported by the failure injection itself at once
+(``failures.Failures``), which counts as the same detection.
 
 Then (``FlyOn``): with CA_MOTFAIL_TILT 1 the attitude target of every mode that flies level (HOLD, TAKEOFF,
 LAND, MISSION, RTL, OFFBOARD positions without an attitude target) turns, at CA_MOTFAIL_RATE, to the attitude at
@@ -22,8 +23,9 @@ goes on (the position loop is untouched: the vehicle is fully actuated). The rea
 (2 Land, 4 Terminate, ...), acts on the same detection (``failures.Failures.motor_detected``); landing, the
 tilted attitude is kept down to the ground, and the touchdown disarms at once: three rotors cannot hold
 the body level on the ground (the loops press against it and saturate), and PX4's land detector would wait
-COM_DISARM_LAND for low thrust that never comes. A target the client sends itself (SET_ATTITUDE_TARGET, the sticks'
-POSCTL) is its own business and is left alone.
+COM_DISARM_LAND for low thrust that never comes. A target the client sends itself (SET_ATTITUDE_TARGET, the
+sticks' POSCTL) is its own business and is left alone. Only while the allocation does without the motor
+(SIM_MOT_FAIL, CA_FAILURE_MODE 1): with CA_FAILURE_MODE 0 it allocates on four and the attitude stays level.
 
 Plain Python, simulation time; ``update`` runs after each step of the core, ``attitude`` when the vehicle makes
 its SETPOINT row.
@@ -40,7 +42,7 @@ from tiltsitl.allocation import weight_sharing
 from tiltsitl.allocation.linear import pseudo_inverses
 from tiltsitl.base.airframe import ROTORS, Airframe
 from tiltsitl.base.layout import ATT_MODE_ATTITUDE, OUT
-from tiltsitl.base.math3d import euler_from_quat, quat_from_euler
+from tiltsitl.base.math3d import quat_from_euler
 from tiltsitl.base.params import Derived
 from tiltsitl.sitl.flight import battery
 from tiltsitl.sitl.flight.setpoints import AttitudeTarget, PositionTarget
@@ -150,7 +152,7 @@ class FlyOn:
         self.failed = 0                  # the motor flown without, 1..4 (the first detected), 0 none
         self._inv: np.ndarray | None = None
         self._tilt: tuple[float, float] | None = None   # (roll, pitch) of the equal share last found
-        self._goal: tuple | None = None   # the weight-sharing attitude at yaw 0 (its tilt; the heading is the mode's)
+        self._goal: tuple | None = None   # (body direction, world force) of the weight-sharing attitude
         self._quat: tuple | None = None   # the attitude target in force (turning towards the goal)
         self._time_s: float | None = None
         self._goal_s: float | None = None   # when the goal was found
@@ -199,8 +201,8 @@ class FlyOn:
             if tilt_on and self.failed in (failures.removed, int(sim_fail)):
                 r, p = weight_sharing.sharing_tilt(self._af, self.failed)
                 events.append(Event(mavlink.MAV_SEVERITY_CRITICAL,
-                                    f"Flying on 3 rotors without motor {self.failed}: tilting to roll {math.degrees(r):.1f}, "
-                                    f"pitch {math.degrees(p):.1f} deg (CA_MOTFAIL_TILT)"))
+                                    f"Flying on 3 rotors without motor {self.failed}: tilting to roll "
+                                    f"{math.degrees(r):.1f}, pitch {math.degrees(p):.1f} deg (CA_MOTFAIL_TILT)"))
         if self.failed and v.landed and self._airborne:
             self._airborne = False   # touched down on three rotors: they cannot sit it level (module docstring)
             v.disarm(time_s, force=True)
@@ -232,8 +234,9 @@ class FlyOn:
         self.failed, self._quat, self._time_s, self._goal, self._goal_s = 0, None, None, None, None
 
     def _sharing(self, out: np.ndarray):
-        """(roll, pitch, the force direction's world tilt) of the weight-sharing attitude for the wrench the
-        rotors must make now: the weight less the observed disturbance force, the observed moment cancelled."""
+        """(body direction, world force) of the weight-sharing attitude for the wrench the rotors must make now:
+        the weight less the observed disturbance force, the observed moment cancelled; the equal share solved
+        from the last one found (a continuation: the nearest to level at the failure)."""
         weight = self._af.mass_kg * self._af.gravity_m_s2
         force_ned = np.array([0.0, 0.0, -weight]) - out[_ESO_F]
         moment_frd = -out[_ESO_M]
@@ -266,10 +269,3 @@ class FlyOn:
         self._quat = turn_towards(self._quat, goal, rate * max(time_s - self._time_s, 0.0))
         self._time_s = time_s
         return AttitudeTarget(ATT_MODE_ATTITUDE, self._quat, (0.0, 0.0, position.yaw_rate_rad_s), time_s)
-
-    def tilt_deg(self) -> tuple[float, float] | None:
-        """(roll, pitch) deg of the attitude target in force, None while none is flown."""
-        if self._quat is None:
-            return None
-        e = euler_from_quat(self._quat)
-        return math.degrees(e[0]), math.degrees(e[1])
