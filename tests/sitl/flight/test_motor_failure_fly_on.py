@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from mission_support import item, reached, start
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_support import hovering
+from sitl_support import hovering, offboard_hover, position_target
 
 from tiltsitl.allocation import weight_sharing
 from tiltsitl.base import airframe
@@ -30,12 +30,14 @@ def tilt_deg(quat) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2), -1.0, 1.0)))
 
 
-def fail_and_fly(b, seconds: float, motor: int = 1):
-    """SIM_MOT_FAIL = ``motor`` now; the OUT rows of the next ``seconds`` and when the vehicle knew (s after)."""
+def fail_and_fly(b, seconds: float, motor: int = 1, also=lambda: None):
+    """SIM_MOT_FAIL = ``motor`` now; the OUT rows of the next ``seconds`` and when the vehicle knew (s after);
+    ``also()`` before every step (a setpoint stream)."""
     t0, rows, known = b.fleet.t, [], []
     b.store.set("SIM_MOT_FAIL", motor)
 
     def each():
+        also()
         rows.append(b.fleet.out[0].copy())
         if b.vehicle.fly_on.failed and not known:
             known.append(b.fleet.t - t0)
@@ -64,6 +66,17 @@ def test_a_motor_failing_in_hover_is_found_by_its_esc_and_the_vehicle_tilts_and_
     np.testing.assert_allclose(np.degrees(euler_from_quat(log[-1, OUT["quat"]]))[:2], SHARE_DEG, atol=0.05)
     assert b.vehicle.mode == modes.HOLD and b.vehicle.armed
     assert log[-1, OUT["motor_rad_s"]][2] > 300.0                    # rotor 3 (opposite) carries its share
+
+
+def test_a_motor_failing_in_offboard_the_position_stream_is_flown_on():
+    """OFFBOARD on SET_POSITION_TARGET_LOCAL_NED (MAVSDK's set_position_ned) at 2 m; rotor 4 stops. Measured:
+    found after 0.10 s, held within 2.3 mm (0.003 mm across), at roll -13.9, pitch 13.6 deg, still in OFFBOARD."""
+    b = offboard_hover(3.0, z=-2.0, **LAG)
+    log, known_s = fail_and_fly(b, 2.5, motor=4, also=lambda: b.send(position_target(0.0, 0.0, -2.0)))
+    assert known_s == pytest.approx(0.1, abs=0.01)
+    assert "Flying on 3 rotors without motor 4: tilting to roll -14.0, pitch 13.6 deg (CA_MOTFAIL_TILT)" in b.texts()
+    assert np.abs(log[:, OUT["pos_ned_m"]] - (0.0, 0.0, -2.0)).max() < 0.003
+    assert tilt_deg(log[:, OUT["quat"]]).max() < 21.0 and b.vehicle.mode == modes.OFFBOARD
 
 
 def test_a_motor_failing_on_a_mission_leg_and_the_mission_flies_on():
