@@ -16,10 +16,12 @@ The core holds no sockets, clocks or files: arrays in, arrays out (layouts in ``
 from __future__ import annotations
 
 import collections
+import contextlib
 import math
 import os
 import subprocess
 import sys
+import warnings
 from dataclasses import dataclass
 
 import numba as nb
@@ -34,18 +36,14 @@ from tiltsitl.base.layout import (
     ATT_MODE_ATTITUDE,
     CTRL,
     OUT,
-    POS_MODE_ACCELERATION,
-    POS_MODE_ALTITUDE,
     POS_MODE_POSITION,
     SETPOINT,
     STATE,
     hold_setpoint,   # noqa: F401 - the core's callers take it from here too
 )
-from tiltsitl.base.params import (AIRFRAME_COLUMNS, ALLOC_CONSTRAINED, BY_NAME, CTL_PID, DIST_PAPER, NO_HOLD, ROW,
-                                  defaults, validated)
-from tiltsitl.control import estimator
-from tiltsitl.control.inner import eso_step, integrate_unless_lost, pd_law
-from tiltsitl.control.outer import attitude_loop, position_loop
+from tiltsitl.base.params import (AIRFRAME_COLUMNS, ALLOC_CONSTRAINED, BY_NAME, CTL_PARAM_SLOTS, DIST_PAPER, NO_HOLD,
+                                  ROW, ParamError, defaults, validated)
+from tiltsitl.control import cascade, eso_pd, estimator, pid
 from tiltsitl.plant import sensors
 from tiltsitl.plant.disturbance import disturbance_of, disturbance_rk4, profile, rk4_rotations
 from tiltsitl.plant.sensors import BUF
@@ -83,6 +81,9 @@ kernel = nb.njit(cache=True, nogil=True, error_model="numpy")
 ZERO3 = (0.0, 0.0, 0.0)
 _OUT_WIDTH = OUT.size   # an int for compiled code (a layout's .size is a Python-side attribute)
 ZERO4, ONE4 = (0.0, 0.0, 0.0, 0.0), (1.0, 1.0, 1.0, 1.0)
+_AIRFRAME_WIDTH = sum(width for _, width in AIRFRAME_COLUMNS)   # the row's first columns: the airframe's
+_MEM_WIDTH = CTRL["ctl_mem"].stop - CTRL["ctl_mem"].start       # a user controller's memory
+_SP_WIDTH = SETPOINT.size
 
 # What ``_advance`` reads from a parameter row once per call, named (numba builds these in compiled code).
 # The step then passes tuples, never arrays: an array handed to a function costs a reference-count
@@ -108,15 +109,6 @@ Model = collections.namedtuple("Model", [
 # would cost a reference-count update on the shared setpoint table, from every thread).
 Setpoint = collections.namedtuple("Setpoint", ["pos_mode", "att_mode", "pos_ned_m", "vel_ned_m_s", "acc_ned_m_s2",
                                                "quat", "omega_frd_rad_s", "omega_dot_rad_s2"])
-Gains = collections.namedtuple("Gains", [
-    "pid", "ff_vel", "ff_rate",   # baseline PID instead of ESO-PD; velocity and rate feed-forward
-    "K", "k_q",                   # outer loops (eqs. 15, 23)
-    "kvp", "kvd", "kwp", "kwd",   # inner PD loops (eqs. 16, 24)
-    "fb1", "fb2", "mb1", "mb2",   # observer gains (eqs. 19, 27)
-    "ki_v", "ki_w",               # the PID's integral gains
-    "constrained",                # CTL_ALLOC: the rotor limits as constraints (allocation.constrained)
-    "w_f", "w_m",                 # its weights on force and moment errors (CTL_ALLOC_WF, CTL_ALLOC_WM)
-])
 UNUSED_N = ((0.0, 1.0), (0.0, 1.0), (0.0, 1.0), (0.0, 1.0))   # (N_l, N_v) of tilts that are no NaN
 NO_ROTATIONS = ((1.0, 0.0), (1.0, 0.0), (1.0, 0.0), (1.0, 0.0))  # rk4_rotations where no profile reads them
 
@@ -221,17 +213,6 @@ def _model(row):
 
 
 @stage
-def _gains(row):
-    bw = row[ROW.ESO_BW_SCALE]  # 1.0 by default: the products are the gains themselves, bit for bit
-    return Gains(int(row[ROW.CTL_TYPE]) == CTL_PID, row[ROW.CTL_FF_VEL] != 0.0, row[ROW.CTL_FF_RATE] != 0.0,
-                 _tup3(row, ROW.POS_K_X), row[ROW.ATT_K_Q],
-                 _tup3(row, ROW.VEL_KP_X), _tup3(row, ROW.VEL_KD_X), _tup3(row, ROW.RATE_KP_X), _tup3(row, ROW.RATE_KD_X),
-                 bw * row[ROW.ESO_F_B1], bw * bw * row[ROW.ESO_F_B2], bw * row[ROW.ESO_M_B1], bw * bw * row[ROW.ESO_M_B2],
-                 row[ROW.PID_VEL_KI], row[ROW.PID_RATE_KI],
-                 int(row[ROW.CTL_ALLOC]) == ALLOC_CONSTRAINED, row[ROW.CTL_ALLOC_WF], row[ROW.CTL_ALLOC_WM])
-
-
-@stage
 def _setpoint(sp, t, sp_t0, sp_dt):
     """The setpoint row in force at t: row j = (t - sp_t0) / sp_dt, held after the last (a table of one
     row, as a hold or a swarm's vehicle has: that row, with no division a step)."""
@@ -252,58 +233,49 @@ def _setpoint(sp, t, sp_t0, sp_dt):
 
 
 @stage
-def _outer_loops(gains, s, body):
-    """(v_d, v_d_dot, omega_d, omega_d_dot) from the setpoint's modes (eqs. 15, 22-23)."""
-    p, v, q, w = body
-    v_ref, a_ref = s.vel_ned_m_s, s.acc_ned_m_s2
-    w_ref, w_ref_dot = s.omega_frd_rad_s, s.omega_dot_rad_s2
-    if s.pos_mode == POS_MODE_POSITION:
-        v_d, v_d_dot = position_loop(gains.K, s.pos_ned_m, v_ref, a_ref, p, v, gains.ff_vel)
-    elif s.pos_mode == POS_MODE_ALTITUDE:
-        # the position loop on z only: horizontally nothing is asked of the velocity (its error is zero)
-        v_z, v_z_dot = position_loop(gains.K, s.pos_ned_m, v_ref, a_ref, p, v, gains.ff_vel)
-        v_d, v_d_dot = (v[0], v[1], v_z[2]), (a_ref[0], a_ref[1], v_z_dot[2])
-    else:
-        v_d, v_d_dot = v_ref, a_ref
-    if s.att_mode == ATT_MODE_ATTITUDE:
-        w_d, w_d_dot = attitude_loop(gains.k_q, s.quat, w_ref, w_ref_dot, q, w, gains.ff_rate)
-    else:
-        w_d, w_d_dot = w_ref, w_ref_dot
-    return v_d, v_d_dot, w_d, w_d_dot
+def _controller(gains, model, s, body, mem, armed):
+    """The built-in controller the row names (CTL_TYPE), through the contract (docs/controllers.md):
+    (F_d world NED N, M_d body FRD N m, its memory, the loops' targets the telemetry row shows)."""
+    if gains.pid:
+        return pid.wrench(gains, model, s, body, mem, armed)
+    return eso_pd.wrench(gains, model, s, body, mem, armed)
 
 
 @stage
-def _inner_loops(gains, model, s, body, ref, ctl, armed):
-    """(F_d world, M_d body, controller state with the PID's integrators advanced): the PD laws
-    (eqs. 16, 24) compensated by the observers' estimates (eqs. 17/20, 25/28) or, for the baseline,
-    by the integrals of the errors. Zero wrench when disarmed."""
-    v, w = body[1], body[3]
-    v_d, v_d_dot, w_d, w_d_dot = ref
-    zf1, zf2, zm1, zm2, iv, iw = ctl
-    m_nom, J_nom, g, dt = model.m_nom, model.J_nom, model.g, model.dt
-    v_e, w_e = m3.sub(v_d, v), m3.sub(w_d, w)
-    if s.pos_mode == POS_MODE_ACCELERATION:
-        F0 = s.acc_ned_m_s2
-    elif s.pos_mode == POS_MODE_ALTITUDE:
-        F0z = pd_law(gains.kvp, gains.kvd, v_e, v_d_dot)
-        F0 = (s.acc_ned_m_s2[0], s.acc_ned_m_s2[1], F0z[2])
-    else:
-        F0 = pd_law(gains.kvp, gains.kvd, v_e, v_d_dot)
-    M0 = pd_law(gains.kwp, gains.kwd, w_e, w_d_dot)
-    if gains.pid:
-        ki_v, ki_w = gains.ki_v, gains.ki_w
-        F_d = (m_nom * (F0[0] + ki_v * iv[0]), m_nom * (F0[1] + ki_v * iv[1]),
-               m_nom * (F0[2] + ki_v * iv[2] - g))
-        M_d = (J_nom[0] * (M0[0] + ki_w * iw[0]), J_nom[1] * (M0[1] + ki_w * iw[1]),
-               J_nom[2] * (M0[2] + ki_w * iw[2]))
-        iv = m3.add(iv, m3.scale(dt, v_e))
-        iw = m3.add(iw, m3.scale(dt, w_e))
-    else:
-        F_d = (m_nom * (F0[0] - zf2[0]), m_nom * (F0[1] - zf2[1]), m_nom * (F0[2] - g - zf2[2]))
-        M_d = (J_nom[0] * (M0[0] - zm2[0]), J_nom[1] * (M0[1] - zm2[1]), J_nom[2] * (M0[2] - zm2[2]))
-    if not armed:
-        F_d, M_d = ZERO3, ZERO3
-    return F_d, M_d, (zf1, zf2, zm1, zm2, iv, iw)
+def _user_wrench(fn, t, s, body, dt, airframe, prm, mem, state, ref, w, armed, fault):
+    """A user controller's wanted wrench (control/user.py: the contract's array form) and whether it faulted:
+    a NaN or inf in it stops the vehicle's motors for good (the caller reports it). Disarmed, or faulted, it is
+    not called: zero wrench, its memory zero (as the built-in observers and integrators start anew)."""
+    if not armed or fault:
+        for i in range(mem.shape[0]):
+            mem[i] = 0.0
+        return ZERO3, ZERO3, fault
+    _put(state, 0, body[0])
+    _put(state, 3, body[1])
+    _put(state, 6, body[2])
+    _put(state, 10, body[3])
+    _put(ref, SETPOINT.pos_ned_m, s.pos_ned_m)
+    _put(ref, SETPOINT.vel_ned_m_s, s.vel_ned_m_s)
+    _put(ref, SETPOINT.acc_ned_m_s2, s.acc_ned_m_s2)
+    _put(ref, SETPOINT.quat, s.quat)
+    _put(ref, SETPOINT.omega_frd_rad_s, s.omega_frd_rad_s)
+    _put(ref, SETPOINT.omega_dot_rad_s2, s.omega_dot_rad_s2)
+    ref[SETPOINT.pos_mode] = s.pos_mode
+    ref[SETPOINT.att_mode] = s.att_mode
+    fn(t, state, ref, dt, airframe, prm, mem, w)
+    for i in range(6):
+        if not math.isfinite(w[i]):
+            return ZERO3, ZERO3, True
+    return (w[0], w[1], w[2]), (w[3], w[4], w[5]), False
+
+
+@stage
+def _user_observe(fn, t, body, dt, airframe, prm, mem, state, applied, F_app, M_app):
+    """A user controller's observe call with the wrench the rotors were commanded to make (its state array
+    still holds this step's state)."""
+    _put(applied, 0, F_app)
+    _put(applied, 3, M_app)
+    fn(t, state, dt, airframe, prm, mem, applied)
 
 
 @stage
@@ -351,17 +323,6 @@ def _allocation_constrained(model, gains, table, q, F_d, M_d, armed, wrench, n_b
 
 
 @stage
-def _integrators_without_windup(model, ctl, ctl_before, body, ref, F_d, M_d, F_app, M_app):
-    """The PID's integrators of this step again, from ``ctl_before``, but held on an axis where the
-    constrained allocation delivered less than asked in the direction they would push (conditional
-    integration: no wind-up while saturated)."""
-    v_e, w_e = m3.sub(ref[0], body[1]), m3.sub(ref[2], body[3])
-    iv = integrate_unless_lost(ctl_before[4], v_e, model.dt, F_d, F_app, True)
-    iw = integrate_unless_lost(ctl_before[5], w_e, model.dt, M_d, M_app, True)
-    return ctl[0], ctl[1], ctl[2], ctl[3], iv, iw
-
-
-@stage
 def _tilt(tilt, N):
     """A lazily allocated tilt: atan2(N_l, N_v) where ``_allocation`` left it NaN."""
     return math.atan2(N[0], N[1]) if math.isnan(tilt) else tilt
@@ -370,22 +331,6 @@ def _tilt(tilt, N):
 @stage
 def _tilts(tilt, N):
     return (_tilt(tilt[0], N[0]), _tilt(tilt[1], N[1]), _tilt(tilt[2], N[2]), _tilt(tilt[3], N[3]))
-
-
-@stage
-def _observers(gains, model, ctl, body, F_app, M_app, armed):
-    """The ESOs (eqs. 19, 27) fed with the applied wrench, so that saturation does not wind them up.
-    Disarmed: observers track the state with no disturbance, integrators empty."""
-    v, w = body[1], body[3]
-    zf1, zf2, zm1, zm2, iv, iw = ctl
-    if not armed:
-        return v, ZERO3, w, ZERO3, ZERO3, ZERO3
-    m_nom, J_nom, g, dt = model.m_nom, model.J_nom, model.g, model.dt
-    zf1, zf2 = eso_step(zf1, zf2, v, (F_app[0] / m_nom, F_app[1] / m_nom, g + F_app[2] / m_nom),
-                        gains.fb1, gains.fb2, dt)
-    zm1, zm2 = eso_step(zm1, zm2, w, (M_app[0] / J_nom[0], M_app[1] / J_nom[1], M_app[2] / J_nom[2]),
-                        gains.mb1, gains.mb2, dt)
-    return zf1, zf2, zm1, zm2, iv, iw
 
 
 # Compiled on its own, not inlined: it runs once a call (or a logged step), so the call costs nothing
@@ -566,7 +511,7 @@ def _actuators_and_plant(model, t, body, act, n_cmd, tilt_cmd, F_app_frd, M_app,
 
 
 @kernel
-def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log, vehicle, buf, work):
+def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log, vehicle, buf, work, user):
     """Advance one vehicle (state x, controller c, parameter row) by ``n_steps`` control periods from
     time t0. Setpoint row j = (t - sp_t0) / sp_dt of ``sp`` (held after the last). Writes the output row
     of the last step into ``out`` and, when log_every > 0, every log_every-th step into ``log``.
@@ -575,13 +520,23 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
     before it compiles, so that kernel is the sensor-free arithmetic alone, and the kernel with sensors
     is a second specialisation of this one source, compiled only when a vehicle needs it. ``work`` (the
     constrained allocation's work arrays: wrench 6, speeds 4, tilts 4) is None in the same way when no vehicle
-    of the call allocates with constraints (CTL_ALLOC): that kernel has no cone solver to compile.
+    of the call allocates with constraints (CTL_ALLOC): that kernel has no cone solver to compile. ``user``
+    is None (the built-in controllers, inlined) or a user controller's two compiled functions (control/user.py),
+    called through their function type: one kernel serves every user controller, compiled once.
 
-    Each step: (sensors -> estimator) -> setpoint -> outer loops -> inner loops -> allocation -> observers
-    -> output row -> actuators and plant. Without sensors (SIM_SENS_PRESET 0) the controllers see the truth."""
+    Each step: (sensors -> estimator) -> setpoint -> controller (its wanted wrench) -> allocation -> the
+    controller's observe (the wrench applied) -> output row -> actuators and plant. Without sensors
+    (SIM_SENS_PRESET 0) the controllers see the truth."""
     sensing = buf is not None  # a compile-time constant: buf's type is None or an array
     constraining = work is not None  # the same for the constrained allocation
-    model, gains = _model(row), _gains(row)
+    builtin = user is None  # the same for a user controller
+    model, gains = _model(row), cascade.gains(row)
+    if not builtin:
+        u_wrench, u_observe = user
+        u_airframe, u_prm = row[0:_AIRFRAME_WIDTH], row[ROW.ctl_param:ROW.ctl_param + CTL_PARAM_SLOTS]
+        u_mem = c[CTRL.ctl_mem:CTRL.ctl_mem + _MEM_WIDTH]
+        u_state, u_ref, u_w, u_applied = np.empty(13), np.empty(_SP_WIDTH), np.empty(6), np.empty(6)
+        fault = c[CTRL.ctl_fault] != 0.0
     if sensing:
         sens = sensors.sensors_of(row, vehicle)
         est = (_tup3(c, CTRL.est_pos_ned_m), _tup3(c, CTRL.est_vel_ned_m_s), _tup4(c, CTRL.est_quat))
@@ -608,19 +563,28 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
         else:
             seen = body
         s = _setpoint(sp, t, sp_t0, sp_dt)
-        ref = _outer_loops(gains, s, seen)
         ctl_before = ctl
-        F_d, M_d, ctl = _inner_loops(gains, model, s, seen, ref, ctl, armed)
+        if builtin:
+            F_d, M_d, ctl, ref = _controller(gains, model, s, seen, ctl, armed)
+            on = armed
+        else:
+            F_d, M_d, fault = _user_wrench(u_wrench, t, s, seen, model.dt, u_airframe, u_prm, u_mem, u_state, u_ref,
+                                           u_w, armed, fault)
+            ref = (s.vel_ned_m_s, s.acc_ned_m_s2, s.omega_frd_rad_s, s.omega_dot_rad_s2)
+            on = armed and not fault   # a faulted controller's vehicle: motors stopped
         F_d_frd, saturated, F_app_frd, M_app, F_app, n_cmd, tilt_cmd, N_cmd = _allocation(
-            model, pinv_k, seen[2], F_d, M_d, armed)
+            model, pinv_k, seen[2], F_d, M_d, on)
         # where the pseudo-inverse's answer fits the limits it is the constrained optimum: CTL_ALLOC = 1 then
         # flies the paper's allocation bit for bit, and solves the cone program only on a saturated step
         if constraining and gains.constrained and saturated:
             F_d_frd, saturated, F_app_frd, M_app, F_app, n_cmd, tilt_cmd, N_cmd = _allocation_constrained(
-                model, gains, table, seen[2], F_d, M_d, armed, wrench, n_buf, tilt_buf)
-            if gains.pid:
-                ctl = _integrators_without_windup(model, ctl, ctl_before, seen, ref, F_d, M_d, F_app, M_app)
-        ctl = _observers(gains, model, ctl, seen, F_app, M_app, armed)
+                model, gains, table, seen[2], F_d, M_d, on, wrench, n_buf, tilt_buf)
+            if builtin and gains.pid:
+                ctl = pid.integrators_without_windup(model, ctl, ctl_before, seen, ref, F_d, M_d, F_app, M_app)
+        if builtin:
+            ctl = eso_pd.observe(gains, model, ctl, seen, F_app, M_app, armed)   # the PID's too (pid.py)
+        elif on:
+            _user_observe(u_observe, t, seen, model.dt, u_airframe, u_prm, u_mem, u_state, u_applied, F_app, M_app)
         if model.holding:   # an injected failure: the held actuators make another wrench than the one applied
             n_cmd, tilt_cmd = _held(n_cmd, model.hold_n), _held(tilt_cmd, model.hold_t)
             F_plant, M_plant = rotor_wrench_at(model.geometry, n_cmd, tilt_cmd)
@@ -666,39 +630,41 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
     if not (sensing and sens.on):  # the estimator, when turned on, starts from the state
         est, est_step = (p, v, q), int(round((t0 + n_steps * model.dt) * rate))
     c[CTRL.est_step] = est_step
+    if not builtin:
+        c[CTRL.ctl_fault] = 1.0 if fault else 0.0
     _put(c, CTRL.est_pos_ned_m, est[0])
     _put(c, CTRL.est_vel_ned_m_s, est[1])
     _put(c, CTRL.est_quat, est[2])
 
 
 @nb.njit(cache=True, nogil=True)
-def _advance_serial(x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log, buf, work):
+def _advance_serial(x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log, buf, work, user):
     for i in range(x.shape[0]):
-        _advance_one(i, x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log, buf, work)
+        _advance_one(i, x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log, buf, work, user)
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _advance_parallel(x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log, buf, work):
+def _advance_parallel(x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log, buf, work, user):
     for i in nb.prange(x.shape[0]):
-        _advance_one(i, x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log, buf, work)
+        _advance_one(i, x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log, buf, work, user)
 
 
 @nb.njit(cache=True, nogil=True)
-def _advance_each_serial(x, c, row, pinv, sp, t0, duration, out, buf, work):
+def _advance_each_serial(x, c, row, pinv, sp, t0, duration, out, buf, work, user):
     log = np.empty((x.shape[0], 0, _OUT_WIDTH))  # no log: one empty allocation a call, a view per vehicle
     for i in range(x.shape[0]):
-        _advance_one(i, x, c, row, pinv, sp[i:i + 1], t0, 1.0, t0, duration, 0.0, out, log, buf, work)
+        _advance_one(i, x, c, row, pinv, sp[i:i + 1], t0, 1.0, t0, duration, 0.0, out, log, buf, work, user)
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _advance_each_parallel(x, c, row, pinv, sp, t0, duration, out, buf, work):
+def _advance_each_parallel(x, c, row, pinv, sp, t0, duration, out, buf, work, user):
     log = np.empty((x.shape[0], 0, _OUT_WIDTH))
     for i in nb.prange(x.shape[0]):
-        _advance_one(i, x, c, row, pinv, sp[i:i + 1], t0, 1.0, t0, duration, 0.0, out, log, buf, work)
+        _advance_one(i, x, c, row, pinv, sp[i:i + 1], t0, 1.0, t0, duration, 0.0, out, log, buf, work, user)
 
 
 @nb.njit(cache=True, nogil=True)
-def _advance_one(i, x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log, buf, work):
+def _advance_one(i, x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out, log, buf, work, user):
     """Vehicle i of a call: ``log`` has a (possibly empty) page per vehicle, ``out`` a row per vehicle or
     none (keep_out=False: a scratch row), ``buf`` a delay buffer per vehicle or None (sensors compiled out),
     ``work`` a row of work arrays per vehicle or None (the constrained allocation compiled out)."""
@@ -710,7 +676,7 @@ def _advance_one(i, x, c, row, pinv, sp, sp_t0, sp_dt, t0, duration, log_hz, out
     b = None if buf is None else buf[i]  # pruned at compile time, as in _advance
     w = None if work is None else work[i]
     _advance(x[i], c[i], row[i], pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, o, lg, int(row[i, ROW.noise_index]), b,
-             w)
+             w, user)
 
 
 @nb.njit(cache=True, nogil=True)
@@ -738,21 +704,32 @@ PARALLEL_MIN_VEHICLES = 8  # below this the thread pool's start-up costs more th
 PARALLEL_MIN_VEHICLE_STEPS = 20000
 
 
-def parameter_row(airframe: Airframe, params: dict[str, float] | None = None) -> np.ndarray:
+def parameter_row(airframe: Airframe, params: dict[str, float] | None = None, controller=None) -> np.ndarray:
     """The core's parameter row for one vehicle: the airframe, then every parameter (user units
-    converted by their scale), then the armed flag (1). Unknown names and bad values raise ParamError."""
+    converted by their scale), then the armed flag (1), then the user ``controller``'s parameters (its
+    defaults under the given ones). Unknown names, bad values and another controller's parameters raise
+    ParamError."""
+    given = validated(params or {})
     values = defaults()
     values["SIM_MOT_TC"] = airframe.motor_time_constant_s
     values["SIM_SRV_TC"] = airframe.servo_time_constant_s
-    values.update(validated(params or {}))
+    values.update(given)
     row = np.empty(ROW.size)
     for name, _ in AIRFRAME_COLUMNS:  # named as the Airframe's fields
         row[ROW[name]] = getattr(airframe, name)
 
     for name, value in values.items():
         prm = BY_NAME[name]
-        if prm.in_row:
+        if prm.in_row and prm.slot < 0:
             row[ROW[name]] = value * prm.scale
+    row[ROW["ctl_param"]] = 0.0
+    own = set() if controller is None else {p.name for p in controller.params}
+    for name in given:
+        if BY_NAME[name].slot >= 0 and name not in own:
+            which = "no user controller" if controller is None else f"controller {controller.name}"
+            raise ParamError(f"{name} is a user controller's parameter, and this vehicle flies {which}")
+    for p in () if controller is None else controller.params:
+        row[ROW.ctl_param + p.slot] = values[p.name] * p.scale
     row[ROW.armed] = 1.0
     row[ROW.dist_t0_s] = 0.0
     row[ROW.noise_index] = 0.0
@@ -800,6 +777,8 @@ class Fleet:
     row: np.ndarray
     t: float = 0.0
 
+    controller: object = None   # a user controller (control/user.py), None: the built-in one CTL_TYPE names
+
     def __post_init__(self):
         self.pinv = constrained.allocation_tables(self.airframe)  # A^+ over A^T, per failed motor
         self.out = np.zeros((self.x.shape[0], OUT.size))
@@ -831,15 +810,25 @@ class Fleet:
             self.work = np.empty((self.n, 14))   # wrench 6, motor speeds 4, tilts 4 (``_advance``)
         return self.work
 
+    def _user(self):
+        """The kernel's ``user`` argument: the user controller's compiled functions, or None."""
+        return None if self.controller is None else self.controller.functions
+
+    def faulted(self) -> np.ndarray:
+        """(N,) bool: the vehicles whose user controller gave a NaN or inf wrench (motors stopped since)."""
+        return self.c[:, CTRL.ctl_fault] != 0.0
+
     @classmethod
     def create(cls, airframe: Airframe, params: list[dict[str, float]] | dict[str, float] | None = None,
-               n: int | None = None, pos_ned_m=(0.0, 0.0, 0.0), quat=(1.0, 0.0, 0.0, 0.0)) -> "Fleet":
-        """``params``: one dict for every vehicle (with ``n``), or one dict per vehicle."""
+               n: int | None = None, pos_ned_m=(0.0, 0.0, 0.0), quat=(1.0, 0.0, 0.0, 0.0),
+               controller=None) -> "Fleet":
+        """``params``: one dict for every vehicle (with ``n``), or one dict per vehicle. ``controller``: a user
+        controller (control/user.py) flying every vehicle, None for the built-in one."""
         plist = params if isinstance(params, list) else [params or {}] * (n or 1)
-        rows = np.stack([parameter_row(airframe, p) for p in plist])
+        rows = np.stack([parameter_row(airframe, p, controller) for p in plist])
         rows[:, ROW.noise_index] = np.arange(len(plist))
         x0, c0 = initial_state(pos_ned_m, quat)
-        return cls(airframe, np.tile(x0, (len(plist), 1)), np.tile(c0, (len(plist), 1)), rows)
+        return cls(airframe, np.tile(x0, (len(plist), 1)), np.tile(c0, (len(plist), 1)), rows, controller=controller)
 
     @property
     def n(self) -> int:
@@ -861,9 +850,10 @@ class Fleet:
         out = self.out if keep_out else np.empty((0, log.shape[2]))
         _, rows, sensing, constraining = _scan_rows(self.row)
         fn = _advance_parallel if self.n >= PARALLEL_MIN_VEHICLES else _advance_serial
-        fn(self.x, self.c, self.row, self.pinv, sp, float(self.t if sp_t0 is None else sp_t0), float(sp_dt),
-           float(self.t), float(duration_s), float(log_hz), out, log, self._delay_buffer(rows, sensing),
-           self._work(constraining))
+        with _quiet(self.controller):
+            fn(self.x, self.c, self.row, self.pinv, sp, float(self.t if sp_t0 is None else sp_t0), float(sp_dt),
+               float(self.t), float(duration_s), float(log_hz), out, log, self._delay_buffer(rows, sensing),
+               self._work(constraining), self._user())
         self.t += duration_s
         return log if log_hz > 0 else None
 
@@ -876,9 +866,23 @@ class Fleet:
         rate, rows, sensing, constraining = _scan_rows(self.row)
         work = self.n * duration_s * rate
         fn = _advance_each_parallel if work >= PARALLEL_MIN_VEHICLE_STEPS else _advance_each_serial
-        fn(self.x, self.c, self.row, self.pinv, sp, float(self.t), float(duration_s), self.out,
-           self._delay_buffer(rows, sensing), self._work(constraining))
+        with _quiet(self.controller):
+            fn(self.x, self.c, self.row, self.pinv, sp, float(self.t), float(duration_s), self.out,
+               self._delay_buffer(rows, sensing), self._work(constraining), self._user())
         self.t += duration_s
+
+
+@contextlib.contextmanager
+def _quiet(controller):
+    """Around a kernel call with a user controller: numba calls its first-class function types experimental
+    and says so at each compile; the kernel's use of them is tested (tests/control/test_user.py), so the
+    warning would only alarm the user. Without one, the warnings' state is not touched."""
+    if controller is None:
+        yield
+        return
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", nb.NumbaExperimentalFeatureWarning)
+        yield
 
 
 def _ends_on_sample(duration_s: float, log_hz: float) -> bool:
@@ -925,9 +929,10 @@ def cached_variants() -> set[tuple[bool, bool]] | None:
     install; None when the cache cannot be read (numba's internals moved)."""
     try:
         index = _advance_serial._cache._cache_file._load_index()
-        # a key is (argument types, codegen): the last two, the delay buffers and the work arrays, are
-        # None for the kernel compiled without sensors or without the constrained allocation
-        return {(str(key[0][-2]) != "none", str(key[0][-1]) != "none") for key in index}
+        # a key is (argument types, codegen): the delay buffers and the work arrays (before the user
+        # controller) are None for the kernel compiled without sensors or without the constrained allocation
+        return {(str(key[0][-3]) != "none", str(key[0][-2]) != "none") for key in index
+                if str(key[0][-1]) == "none"}
     except Exception:   # noqa: BLE001 - a private numba API: without it nothing is known, nothing is said
         return None
 

@@ -10,7 +10,7 @@ import pytest
 from tiltsitl import core
 from tiltsitl.base import airframe
 from tiltsitl.base.layout import CTRL, OUT, SETPOINT, STATE, layout
-from tiltsitl.base.params import AIRFRAME_COLUMNS, PARAMS, ROW, RUNTIME_COLUMNS
+from tiltsitl.base.params import AIRFRAME_COLUMNS, CONTROLLER_COLUMNS, PARAMS, ROW, RUNTIME_COLUMNS
 
 LAYOUTS = (STATE, CTRL, SETPOINT, OUT, ROW)
 
@@ -47,12 +47,13 @@ def test_compiled_code_reads_the_same_columns():
                                    ROW["dist_t0_s"].start, STATE["tilt_rad"].start)
 
 
-def test_parameter_row_order_airframe_parameters_runtime():
+def test_parameter_row_order_airframe_parameters_runtime_user_controller():
     names = ROW.names()
-    n_air, n_par = len(AIRFRAME_COLUMNS), sum(p.in_row for p in PARAMS)
+    builtin = [p for p in PARAMS if p.in_row and p.slot < 0]   # a loaded user controller's have slots
+    n_air, n_par = len(AIRFRAME_COLUMNS), len(builtin)
     assert names[:n_air] == [n for n, _ in AIRFRAME_COLUMNS]
-    assert names[n_air:n_air + n_par] == [p.name for p in PARAMS if p.in_row]
-    assert names[n_air + n_par:] == [n for n, _ in RUNTIME_COLUMNS]
+    assert names[n_air:n_air + n_par] == [p.name for p in builtin]
+    assert names[n_air + n_par:] == [n for n, _ in RUNTIME_COLUMNS] + [n for n, _ in CONTROLLER_COLUMNS]
     assert names[n_air + n_par:n_air + n_par + 3] == ["armed", "dist_t0_s", "noise_index"]
 
 

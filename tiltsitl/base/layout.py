@@ -75,6 +75,10 @@ CTRL = layout("CTRL",
     ("est_vel_ned_m_s", 3),
     ("est_quat", 4),
     ("est_step", 1),   # the control step (time x rate) that prediction is for
+    # a user controller's own memory (control/user.py: the contract's ``memory``), zero at the start and
+    # while disarmed; appended so that no column of the built-in controllers moves
+    ("ctl_mem", 32),
+    ("ctl_fault", 1),  # 1: the user controller gave a NaN or inf wrench; the vehicle's motors are stopped
 )
 
 # --- one setpoint row: what the vehicle is asked to track at one control step --------------

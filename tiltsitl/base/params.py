@@ -35,6 +35,7 @@ class Param:
     scale: float = 1.0          # internal SI value = user value * scale
     in_row: bool = True         # lives in the core's parameter row
     unset: bool = False         # UNSET (-1) is allowed besides the range: "the preset's value" (SIM_SENS_PRESET)
+    slot: int = -1              # a user controller's parameter: its place in the row's ctl_param block
 
     def check(self, value: float) -> float:
         """Return ``value`` as float, or raise ParamError saying what was expected."""
@@ -71,7 +72,8 @@ DIST_NONE, DIST_PAPER, DIST_CONSTANT, DIST_GUST = 0, 1, 2, 3
 CTL_ESO_PD, CTL_PID = 0, 1
 ALLOC_LINEAR, ALLOC_CONSTRAINED = 0, 1
 
-PARAMS: tuple[Param, ...] = tuple(
+# A list, not a tuple: a user controller's parameters are appended to it when its file is loaded (``register``).
+PARAMS: list[Param] = list(
     _axes("POS_K", 2.0, 0.0, 50.0, "1/s", "position loop gain k (eq. 15)")
     + [Param("ATT_K_Q", 3.8, 0.0, 50.0, "rad/s", "attitude loop gain k_q (eq. 23)")]
     + _axes("VEL_KP", 8.0, 0.0, 500.0, "1/s", "velocity loop proportional gain K_v,p (eq. 16)")
@@ -416,8 +418,34 @@ RUNTIME_COLUMNS = (
     ("held_quat", 4),          # the attitude a stuck external attitude keeps giving
 )
 NO_HOLD = math.nan  # motor_hold_rad_s, tilt_hold_rad: the actuator follows its command
+# A user controller's parameters (control/user.py), in the order its file declares them: the contract's
+# ``params``. After the runtime columns, so that no built-in column moves (the paper cases stay bit-identical).
+CTL_PARAM_SLOTS = 16
+CONTROLLER_COLUMNS = (("ctl_param", CTL_PARAM_SLOTS),)
 
-ROW = layout("ROW", *AIRFRAME_COLUMNS, *((p.name, 1) for p in PARAMS if p.in_row), *RUNTIME_COLUMNS)
+ROW = layout("ROW", *AIRFRAME_COLUMNS, *((p.name, 1) for p in PARAMS if p.in_row), *RUNTIME_COLUMNS,
+             *CONTROLLER_COLUMNS)
+
+
+def column(p: Param) -> int:
+    """The parameter row's column of an in-row parameter: its own, or a user controller's slot."""
+    return ROW.ctl_param + p.slot if p.slot >= 0 else getattr(ROW, p.name)
+
+
+def register(declared: list[Param]) -> None:
+    """Add a user controller's parameters (control/user.py) to the registry, each in the row slot its
+    ``slot`` names, so that the PARAM protocol, --param, --vary and mission [params] know them as they know
+    the built-in ones. A name the registry holds already (a built-in, or another controller's with a
+    different meaning) is refused; registering the same parameters again changes nothing."""
+    for p in declared:
+        old = BY_NAME.get(p.name)
+        if old is not None and old != p:
+            what = "a built-in parameter" if old.slot < 0 else "another controller's parameter"
+            raise ParamError(f"controller parameter {p.name}: the name is taken by {what} ({old.description})")
+    for p in declared:
+        if p.name not in BY_NAME:
+            PARAMS.append(p)
+            BY_NAME[p.name] = p
 
 
 def lookup(name: str) -> Param:
