@@ -235,10 +235,13 @@ def _setpoint(sp, t, sp_t0, sp_dt):
 @stage
 def _controller(gains, model, s, body, mem, armed):
     """The built-in controller the row names (CTL_TYPE), through the contract (docs/controllers.md):
-    (F_d world NED N, M_d body FRD N m, its memory, the loops' targets the telemetry row shows)."""
+    (F_d world NED N, M_d body FRD N m, its memory, the loops' targets the telemetry row shows). Their
+    shared cascade once, then the compensation of the one the row names (``wrench`` of either, split: with
+    the whole cascade in each branch the step ran 5 % slower)."""
+    terms = cascade.loops(gains, s, body)
     if gains.pid:
-        return pid.wrench(gains, model, s, body, mem, armed)
-    return eso_pd.wrench(gains, model, s, body, mem, armed)
+        return pid.compensated(gains, model, mem, armed, terms)
+    return eso_pd.compensated(gains, model, mem, armed, terms)
 
 
 @stage
@@ -568,8 +571,11 @@ def _advance(x, c, row, pinv, sp, sp_t0, sp_dt, t0, n_steps, log_every, out, log
             F_d, M_d, ctl, ref = _controller(gains, model, s, seen, ctl, armed)
             on = armed
         else:
-            F_d, M_d, fault = _user_wrench(u_wrench, t, s, seen, model.dt, u_airframe, u_prm, u_mem, u_state, u_ref,
-                                           u_w, armed, fault)
+            F_d, M_d, now = _user_wrench(u_wrench, t, s, seen, model.dt, u_airframe, u_prm, u_mem, u_state, u_ref,
+                                         u_w, armed, fault)
+            if now and not fault:
+                c[CTRL.ctl_fault_s] = t   # the time the controller first gave a NaN or inf (what is reported)
+            fault = now
             ref = (s.vel_ned_m_s, s.acc_ned_m_s2, s.omega_frd_rad_s, s.omega_dot_rad_s2)
             on = armed and not fault   # a faulted controller's vehicle: motors stopped
         F_d_frd, saturated, F_app_frd, M_app, F_app, n_cmd, tilt_cmd, N_cmd = _allocation(
@@ -707,8 +713,8 @@ PARALLEL_MIN_VEHICLE_STEPS = 20000
 def parameter_row(airframe: Airframe, params: dict[str, float] | None = None, controller=None) -> np.ndarray:
     """The core's parameter row for one vehicle: the airframe, then every parameter (user units
     converted by their scale), then the armed flag (1), then the user ``controller``'s parameters (its
-    defaults under the given ones). Unknown names, bad values and another controller's parameters raise
-    ParamError."""
+    defaults under the given ones). Unknown names, bad values and another user controller's parameters
+    raise ParamError."""
     given = validated(params or {})
     values = defaults()
     values["SIM_MOT_TC"] = airframe.motor_time_constant_s
@@ -723,13 +729,13 @@ def parameter_row(airframe: Airframe, params: dict[str, float] | None = None, co
         if prm.in_row and prm.slot < 0:
             row[ROW[name]] = value * prm.scale
     row[ROW["ctl_param"]] = 0.0
-    own = set() if controller is None else {p.name for p in controller.params}
-    for name in given:
-        if BY_NAME[name].slot >= 0 and name not in own:
-            which = "no user controller" if controller is None else f"controller {controller.name}"
-            raise ParamError(f"{name} is a user controller's parameter, and this vehicle flies {which}")
-    for p in () if controller is None else controller.params:
-        row[ROW.ctl_param + p.slot] = values[p.name] * p.scale
+    if controller is not None:   # (without one, a user controller's parameters are not the core's: ignored)
+        own = {p.name for p in controller.params}
+        for name in given:
+            if BY_NAME[name].slot >= 0 and name not in own:
+                raise ParamError(f"{name} is a parameter of another user controller than {controller.name}")
+        for p in controller.params:
+            row[ROW.ctl_param + p.slot] = values[p.name] * p.scale
     row[ROW.armed] = 1.0
     row[ROW.dist_t0_s] = 0.0
     row[ROW.noise_index] = 0.0
@@ -817,6 +823,29 @@ class Fleet:
     def faulted(self) -> np.ndarray:
         """(N,) bool: the vehicles whose user controller gave a NaN or inf wrench (motors stopped since)."""
         return self.c[:, CTRL.ctl_fault] != 0.0
+
+    def stepper(self, setpoints: np.ndarray, sp_dt: float):
+        """A function that advances every vehicle by one control period a call, its arguments made once (the
+        setpoint table from time 0, as ``advance`` with sp_t0 = 0): the Python path's loop
+        (``runner.simulate_python``) calls it at the control rate, where ``advance``'s checks would cost
+        more than the step."""
+        sp = np.ascontiguousarray(np.atleast_2d(setpoints), dtype=float)
+        _, rows, sensing, constraining = _scan_rows(self.row)
+        buf, work, user, row = self._delay_buffer(rows, sensing), self._work(constraining), self._user(), self.row
+        log, dt = np.empty((self.n, 0, _OUT_WIDTH)), 1.0 / float(self.row[0, ROW.CTL_RATE_HZ])
+        args = (self.x, self.c, row, self.pinv, sp, 0.0, sp_dt, 0.0, dt, 0.0, self.out, log, buf, work, user)
+        with _quiet(self.controller):   # compiled (or loaded) now, not in the loop
+            _advance_serial(self.x[:0], self.c[:0], row[:0], self.pinv, sp, 0.0, sp_dt, self.t, dt, 0.0, self.out[:0],
+                            log[:0], None if buf is None else buf[:0], None if work is None else work[:0], user)
+            # the compiled function itself: the dispatcher would type the arguments again each call, and a user
+            # controller's function types take it 55 us (the compiled call 12 us; the step itself under 1 us)
+            compiled = _advance_serial.overloads.get(tuple(nb.typeof(a) for a in args))
+        fn = _advance_serial if compiled is None else compiled.entry_point
+
+        def step() -> None:
+            fn(self.x, self.c, row, self.pinv, sp, 0.0, sp_dt, self.t, dt, 0.0, self.out, log, buf, work, user)
+            self.t += dt
+        return step
 
     @classmethod
     def create(cls, airframe: Airframe, params: list[dict[str, float]] | dict[str, float] | None = None,

@@ -79,6 +79,7 @@ CTRL = layout("CTRL",
     # while disarmed; appended so that no column of the built-in controllers moves
     ("ctl_mem", 32),
     ("ctl_fault", 1),  # 1: the user controller gave a NaN or inf wrench; the vehicle's motors are stopped
+    ("ctl_fault_s", 1),  # s, when it did
 )
 
 # --- one setpoint row: what the vehicle is asked to track at one control step --------------

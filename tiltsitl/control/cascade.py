@@ -42,7 +42,8 @@ def gains(row):
                  _row3(row, ROW.POS_K_X), row[ROW.ATT_K_Q],
                  _row3(row, ROW.VEL_KP_X), _row3(row, ROW.VEL_KD_X), _row3(row, ROW.RATE_KP_X),
                  _row3(row, ROW.RATE_KD_X),
-                 bw * row[ROW.ESO_F_B1], bw * bw * row[ROW.ESO_F_B2], bw * row[ROW.ESO_M_B1], bw * bw * row[ROW.ESO_M_B2],
+                 bw * row[ROW.ESO_F_B1], bw * bw * row[ROW.ESO_F_B2],
+                 bw * row[ROW.ESO_M_B1], bw * bw * row[ROW.ESO_M_B2],
                  row[ROW.PID_VEL_KI], row[ROW.PID_RATE_KI],
                  int(row[ROW.CTL_ALLOC]) == ALLOC_CONSTRAINED, row[ROW.CTL_ALLOC_WF], row[ROW.CTL_ALLOC_WM])
 
@@ -66,6 +67,15 @@ def outer_loops(gains, s, body):
     else:
         w_d, w_d_dot = w_ref, w_ref_dot
     return v_d, v_d_dot, w_d, w_d_dot
+
+
+@jit
+def loops(gains, s, body):
+    """(the outer loops' targets (v_d, v_d_dot, omega_d, omega_d_dot), v_e, w_e, F0, M0): what both of the
+    paper's controllers compute before their compensations."""
+    ref = outer_loops(gains, s, body)
+    v_e, w_e, F0, M0 = pd_terms(gains, s, body, ref)
+    return ref, v_e, w_e, F0, M0
 
 
 @jit

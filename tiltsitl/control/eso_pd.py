@@ -12,7 +12,7 @@ rotors were commanded to make. One implementation of the controller contract (do
 from __future__ import annotations
 
 from tiltsitl.base.math3d import jit  # compiled on its own, inlined by LLVM (math3d: why)
-from tiltsitl.control.cascade import outer_loops, pd_terms
+from tiltsitl.control.cascade import loops
 from tiltsitl.control.inner import eso_step
 
 ZERO3 = (0.0, 0.0, 0.0)
@@ -21,8 +21,13 @@ ZERO3 = (0.0, 0.0, 0.0)
 @jit
 def wrench(gains, model, s, body, mem, armed):
     """F_d = m (F0 - g e3 - z_f2) (eqs. 17, 20), M_d = J (M0 - z_m2) (eqs. 25, 28); zero when disarmed."""
-    ref = outer_loops(gains, s, body)
-    _, _, F0, M0 = pd_terms(gains, s, body, ref)
+    return compensated(gains, model, mem, armed, loops(gains, s, body))
+
+
+@jit
+def compensated(gains, model, mem, armed, cascade_terms):
+    """``wrench`` from the cascade's terms (cascade.loops), which the core computes once for either built-in."""
+    ref, _, _, F0, M0 = cascade_terms
     zf2, zm2 = mem[1], mem[3]
     m_nom, J_nom, g = model.m_nom, model.J_nom, model.g
     F_d = (m_nom * (F0[0] - zf2[0]), m_nom * (F0[1] - zf2[1]), m_nom * (F0[2] - g - zf2[2]))

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from tiltsitl.base import math3d as m3
 from tiltsitl.base.math3d import jit  # compiled on its own, inlined by LLVM (math3d: why)
-from tiltsitl.control.cascade import outer_loops, pd_terms
+from tiltsitl.control.cascade import loops
 from tiltsitl.control.eso_pd import ZERO3
 from tiltsitl.control.eso_pd import observe as observe   # noqa: PLC0414 - the contract's second call
 from tiltsitl.control.inner import integrate_unless_lost
@@ -18,8 +18,13 @@ from tiltsitl.control.inner import integrate_unless_lost
 def wrench(gains, model, s, body, mem, armed):
     """F_d = m (F0 + k_i,v i_v - g e3), M_d = J (M0 + k_i,w i_w), the integrals then advanced by dt times the
     errors; zero wrench when disarmed."""
-    ref = outer_loops(gains, s, body)
-    v_e, w_e, F0, M0 = pd_terms(gains, s, body, ref)
+    return compensated(gains, model, mem, armed, loops(gains, s, body))
+
+
+@jit
+def compensated(gains, model, mem, armed, cascade_terms):
+    """``wrench`` from the cascade's terms (cascade.loops), which the core computes once for either built-in."""
+    ref, v_e, w_e, F0, M0 = cascade_terms
     zf1, zf2, zm1, zm2, iv, iw = mem
     m_nom, J_nom, g, dt = model.m_nom, model.J_nom, model.g, model.dt
     ki_v, ki_w = gains.ki_v, gains.ki_w

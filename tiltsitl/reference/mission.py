@@ -18,6 +18,8 @@ Schema (mission/README.md has the same with examples)::
     [airframe.limits]               # ... or a table over the paper's vehicle: any section and key of
     motor_max_rad_s = 600.0         # data/paper_airframe.toml (a vehicle that cannot hover is refused)
     duration_s = 20.0               # > 0 (required here or in every run)
+    controller = "my_law.py"        # optional, here or per run: a user controller (docs/controllers.md), a
+                                    # file relative to this one (``file.py:NAME``) or ``module:NAME``
 
     [params]                        # parameter registry names (params.py) -> values, for every run
     SIM_DIST_TYPE = 1
@@ -38,6 +40,7 @@ Schema (mission/README.md has the same with examples)::
 
     [[run]]                         # optional, repeatable
     name = "pid"                    # [a-z0-9_-]+, unique: the run's folder name
+    controller = "se3.py"           # optional: this run's user controller (over the top level's)
     params = { CTL_TYPE = 1 }       # merged over [params]
     duration_s = 30.0               # optional overrides ...
     [run.trajectory]                # ... of trajectory / initial / evaluation: keys merged over the
@@ -57,9 +60,11 @@ table is then read under ``run[i].<table>``.
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import math
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -94,6 +99,7 @@ class Run:
     trajectory: trajectory.TrajectorySpec
     initial: Pose
     evaluation: Evaluation
+    controller: str | None = None   # a user controller's spec (file paths absolute), None: the built-in one
 
     def setpoints(self, t_s: np.ndarray) -> np.ndarray:
         """Setpoint rows (len(t_s), SETPOINT.size) of this run's reference at times ``t_s``."""
@@ -113,6 +119,13 @@ class Mission:
     airframe_path: Path | None   # the airframe file; None: the paper's airframe (maybe with overrides)
     airframe: airframe_mod.Airframe   # what every run flies: the file's, or the paper's with the overrides
     runs: list[Run]
+
+    def flown_by(self, controller: str | None) -> "Mission":
+        """This mission with every run flown by ``controller`` (a resolved spec, ``--controller``); itself
+        when None."""
+        if controller is None:
+            return self
+        return dataclasses.replace(self, runs=[dataclasses.replace(r, controller=controller) for r in self.runs])
 
     def select(self, names: list[str] | None) -> list[Run]:
         """The runs named in ``names``, in mission order (every run when None or empty); a name that
@@ -148,24 +161,29 @@ def resolve(spec: str | Path) -> Path:
     raise FileError(f"{spec}: {what}{hint} (shipped missions: {', '.join(found)})")
 
 
-def load(path: str | Path) -> Mission:
-    """Read and validate a mission file (schema in this module's docstring)."""
+def load(path: str | Path, controllers: Callable[[str, Path], object] | None = None) -> Mission:
+    """Read and validate a mission file (schema in this module's docstring). ``controllers`` loads a user
+    controller by its spec (``control.user.load``: it registers the controller's parameters, so that
+    [params] knows them) and raises ValueError for one that cannot fly; without it a mission naming a
+    controller is refused. (The controllers lie below the mission file's readers, not below this module.)"""
     path = Path(path)
     top = tomlfile.load(path)
     name = _name(top, "name")
     description = top.string("description", "")
     airframe_path, af = _airframe(top, path)
     shared = {key: top.table(key) if _present(top, key) else None for key in OVERRIDABLE}
+    shared_controller = _controller(top, path, controllers)
     shared_params = _params(top.table("params", {}))
     shared_duration = _positive(top, "duration_s") if _present(top, "duration_s") else None
     run_tables = top.tables("run")
     top.done()
     _sections(shared, shared_duration)  # the shared tables on their own, so their errors name their keys
     if run_tables:
-        runs = [_run(_name(rt, "name"), rt, shared, shared_params, shared_duration) for rt in run_tables]
+        runs = [_run(_name(rt, "name"), rt, shared, shared_params, shared_duration,
+                     _controller(rt, path, controllers) or shared_controller) for rt in run_tables]
         _check_unique(run_tables, runs)
     else:  # the mission itself is the one run: an empty run table at the top level
-        runs = [_run(name, Table({}, top.file, ""), shared, shared_params, shared_duration)]
+        runs = [_run(name, Table({}, top.file, ""), shared, shared_params, shared_duration, shared_controller)]
     for run in runs:
         _check_hover(top, af, run)
     return Mission(name, description, path, airframe_path, af, runs)
@@ -174,7 +192,7 @@ def load(path: str | Path) -> Mission:
 # --- one run ----------------------------------------------------------------------------------
 
 def _run(name: str, rt: Table, shared: dict[str, Table | None], shared_params: dict[str, float],
-         shared_duration: float | None) -> Run:
+         shared_duration: float | None, controller: str | None = None) -> Run:
     """Build the run of [[run]] table ``rt`` over the shared values."""
     if _present(rt, "duration_s"):
         duration = _positive(rt, "duration_s")
@@ -188,7 +206,22 @@ def _run(name: str, rt: Table, shared: dict[str, Table | None], shared_params: d
     if traj is None:
         raise rt.error("trajectory", "missing (required at the top level or in the run)")
     rt.done()
-    return Run(name, duration, registry.validated({**shared_params, **own_params}), traj, initial.pose, evaluation)
+    return Run(name, duration, registry.validated({**shared_params, **own_params}), traj, initial.pose, evaluation,
+               controller)
+
+
+def _controller(t: Table, mission_path: Path, load: Callable[[str, Path], object] | None) -> str | None:
+    """The table's ``controller``, loaded (its parameters registered; a file relative to the mission file):
+    its spec as the loader resolved it (a file's path absolute). None when the table names none."""
+    if not _present(t, "controller"):
+        return None
+    spec = t.string("controller")
+    if load is None:
+        raise t.error("controller", "this program flies the built-in controllers only")
+    try:
+        return load(spec, mission_path.parent).spec
+    except ValueError as e:
+        raise t.error("controller", str(e)) from None
 
 
 def _merged(shared: Table | None, rt: Table, key: str) -> Table | None:

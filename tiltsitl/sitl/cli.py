@@ -23,6 +23,7 @@ from tiltsitl.base import geodesy
 from tiltsitl.base.exitcodes import EXIT_FAILURE, EXIT_OK, EXIT_USAGE
 from tiltsitl.base.params import lookup, validated
 from tiltsitl.base.tomlfile import FileError
+from tiltsitl.control import user
 from tiltsitl.mavlink import ports
 from tiltsitl.mavlink.endpoint import exposure_warning, parse_url
 from tiltsitl.mavlink.signing import Signing
@@ -68,6 +69,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--param", action="append", metavar="NAME=VALUE", default=[],
                    help="set a parameter at start (repeatable); see the PARAM list for names")
     p.add_argument("--home", metavar="LAT,LON,ALT", help="home point, degrees and metres above sea level")
+    user.add_argument(p)
     p.add_argument("--log", metavar="FILE.tlog",
                    help="write everything the vehicle sends to a .tlog (flushed twice a second; if it cannot be "
                         "written the vehicle flies on without it and says so)")
@@ -201,9 +203,13 @@ def parse_spawn(text: str | None, count: int):
 def run(args: argparse.Namespace) -> int:
     """``tiltsitl serve``: every check (arguments, files, ports) before anything flies."""
     try:
+        controller = user.for_many(args, "tiltsitl serve")   # its parameters registered before --param names them
+        controller = user.load(controller) if controller else None
         cfg = configure(args)
         af = airframe_mod.load(cfg.airframe_path)
-        fleet = core.Fleet.create(af, cfg.params)
+        fleet = core.Fleet.create(af, cfg.params, controller=controller)
+        if controller is not None:   # its kernel compiled (or loaded) before anything listens, not in the loop
+            core.Fleet.create(af, cfg.params[0], controller=controller).advance_each(0.001, core.hold_setpoint()[None])
         check = stability_check()
         if check is not None:
             check(fleet.row[0])

@@ -31,8 +31,8 @@ import numpy as np
 
 from tiltsitl import core, runner
 from tiltsitl.base.layout import OUT, STATE
-from tiltsitl.base.params import ROW, lookup
-from tiltsitl.control import stability
+from tiltsitl.base.params import ROW, column, lookup
+from tiltsitl.control import stability, user
 from tiltsitl.reference import mission as mission_mod
 from tiltsitl.sweep import cluster as cluster_mod
 from tiltsitl.sweep import inflight, parts
@@ -147,11 +147,12 @@ def parameter_rows(af, batch: list[Vehicle]) -> np.ndarray:
     parameters, with each varied column set for all at once (a row is every parameter times its scale,
     so the rows are those of parameter_row per vehicle; the values were checked by parse_variation)."""
     run = batch[0].run
-    rows = np.tile(core.parameter_row(af, run.params), (len(batch), 1))
+    # the run's user controller (loaded on a worker too: its parameters registered before they are looked up)
+    rows = np.tile(core.parameter_row(af, run.params, user.of_run(run)), (len(batch), 1))
     for name in dict.fromkeys(k for v in batch for k in v.varied):
         prm = lookup(name)
         which = [i for i, v in enumerate(batch) if name in v.varied]  # the others keep the run's value
-        rows[which, getattr(ROW, prm.name)] = np.array([batch[i].varied[name] for i in which], dtype=float) * prm.scale
+        rows[which, column(prm)] = np.array([batch[i].varied[name] for i in which], dtype=float) * prm.scale
     rows[:, ROW.noise_index] = [v.index for v in batch]   # its sensor noise, whatever the chunk
     return rows
 
@@ -161,7 +162,8 @@ def fleet_of(af, batch: list[Vehicle]) -> core.Fleet:
     run = batch[0].run
     x0, c0 = core.initial_state(run.initial.pos_ned_m, run.initial.quat)
     n = len(batch)
-    return core.Fleet(af, np.tile(x0, (n, 1)), np.tile(c0, (n, 1)), parameter_rows(af, batch))
+    return core.Fleet(af, np.tile(x0, (n, 1)), np.tile(c0, (n, 1)), parameter_rows(af, batch),
+                      controller=user.of_run(run))
 
 
 def diverged_log(log: np.ndarray) -> np.ndarray:

@@ -34,6 +34,7 @@ from tiltsitl.base.exitcodes import EXIT_FAILURE, EXIT_OK, EXIT_USAGE
 from tiltsitl.base.jsonsafe import jsonable
 from tiltsitl.base.params import ParamError
 from tiltsitl.base.tomlfile import FileError
+from tiltsitl.control import user
 from tiltsitl.reference import mission as mission_mod
 from tiltsitl.sweep import cluster as cluster_mod
 from tiltsitl.sweep import parts
@@ -131,8 +132,9 @@ def _sweep(args) -> int:
             raise SweepError(f"--chunk must be at least 1, got {args.chunk}")
         if args.cluster is not None:
             cluster_mod.parse_address(args.cluster)
+        controller = user.for_many(args, "a sweep")   # before --vary names its parameters
         variations, points = _points(args)
-        mission = mission_mod.load(mission_mod.resolve(args.mission))
+        mission = mission_mod.load(mission_mod.resolve(args.mission), controllers=user.load).flown_by(controller)
         runs = _selected_runs(mission, args.run)
         vehicles = plan(runs, points)
         if len(vehicles) > MAX_VEHICLES and not args.yes and args.resume is None:
@@ -206,6 +208,7 @@ def add_parser(subparsers) -> None:
                         % LOCAL_CHUNK)
     p.add_argument("--yes", action="store_true", help=f"fly more than {MAX_VEHICLES:,} vehicles")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    user.add_argument(p)
     p.add_argument("--max-log-mb", type=float, default=DEFAULT_MAX_LOG_MB, metavar="M",
                    help="memory for the slice logs of one chunk of vehicles (default: %(default)g)")
     p.set_defaults(func=_sweep)

@@ -271,9 +271,16 @@ class Autopilot:
         self.statustext(mavlink.MAV_SEVERITY_WARNING,
                         "SETUP_SIGNING ignored: the vehicle's key is set by tiltsitl serve --signing-key FILE")
 
+    _controller_fault_said = False   # the user controller's NaN/inf has been said (a reset clears the fault)
+
     def _watch_actuators_and_signing(self) -> None:
         for e in self.actuators.update(self.time_s, self._out, int(self.params.get("SIM_MOT_FAIL"))):
             self.statustext(e.severity, e.text)
+        fault = self.fleet.c[0, CTRL.ctl_fault] != 0.0   # the core stopped the motors (control/user.py)
+        if fault and not self._controller_fault_said:
+            self.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"Controller NaN/inf at "
+                            f"{self.fleet.c[0, CTRL.ctl_fault_s]:.3f} s: motors stopped")
+        self._controller_fault_said = fault
         for e in self.failures.update(self.time_s):
             self.statustext(e.severity, e.text)
         text = self.signing.report(self.time_s) if self.signing is not None else None

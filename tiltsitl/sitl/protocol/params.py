@@ -21,7 +21,7 @@ import zlib
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from tiltsitl.base.params import ALIASES, BY_NAME, PARAMS, ROW, ParamError, lookup
+from tiltsitl.base.params import ALIASES, BY_NAME, PARAMS, ParamError, column, lookup
 from tiltsitl.mavlink.wire import (HASH_CHECK, HASH_CHECK_INDEX, param_ext_value, param_field, param_from_field,
                                    param_refusal, param_type_of)
 from tiltsitl.plant import sensors
@@ -49,7 +49,7 @@ class ParamStore:
         self.index_of = {name: i for i, name in enumerate(self.names)}
         self.shell = {p.name: float(p.default) for p in PARAMS if not p.in_row}
         # the row's parameters: name -> (column, scale); ``get`` runs many times a step, in every vehicle
-        self._in_row = {p.name: (getattr(ROW, p.name), p.scale) for p in PARAMS if p.in_row}
+        self._in_row = {p.name: (column(p), p.scale) for p in PARAMS if p.in_row}
         self.changes = 0   # ``set`` calls that took effect (what is derived from the values is made again)
         for name, value in (overrides or {}).items():
             p = lookup(name)
@@ -84,7 +84,7 @@ class ParamStore:
             self.shell[p.name] = v
             self.changes += 1
             return p.name
-        col = getattr(ROW, p.name)
+        col = column(p)
         candidate = self.row.copy()
         candidate[col] = v * p.scale
         check = stability_check()
