@@ -294,7 +294,9 @@ def _compile(spec: str, fn: Callable, signature, role: str):
         lines = [f"{m.group(1)}, line {m.group(2)}" for m in _LINE_RE.finditer(text)]
         code = getattr(fn, "__code__", None)
         where = lines[0] if lines else (f"{code.co_filename}, line {code.co_firstlineno}" if code else "?")
-        first = next((ln.strip() for ln in text.splitlines() if ln.strip() and not ln.startswith("\x1b")), text)
+        # numba's own words after its "Failed in ... pipeline" lines: what did not type, and with which types
+        said = [ln.strip() for ln in text.splitlines() if ln.strip() and not ln.startswith("Failed in")]
+        first = " ".join(said[:3]) if said else text
         raise ControllerError(f"controller {spec}: numba cannot compile {role} function "
                               f"{getattr(fn, '__name__', '?')} ({where}): {first}") from None
 
