@@ -24,7 +24,7 @@ from pathlib import Path
 from bench import core_figures, report
 from tiltsitl.base.exitcodes import EXIT_OK  # noqa: E402
 
-SECTIONS = ("core", "runner", "sitl", "sweep", "swarm")
+SECTIONS = ("core", "controllers", "runner", "sitl", "sweep", "swarm")
 BUSY_LOAD = 0.5  # 1-minute load average above which the machine is not idle
 
 
@@ -42,6 +42,12 @@ def _core(quick: bool) -> list[report.Measurement]:
             + core_figures.memory_per_vehicle()
             + core_figures.allocation_cost(reps=5, calls=1_000_000)
             + core_figures.start_up(reps=3, cold=True))
+
+
+def _controllers(quick: bool) -> list[report.Measurement]:
+    from bench import controller_figures  # the user controllers compile only when this section runs
+
+    return controller_figures.all_figures(quick=quick)
 
 
 def _runner(quick: bool) -> list[report.Measurement]:
@@ -68,7 +74,7 @@ def _swarm(quick: bool) -> list[report.Measurement]:
     return swarm_figures.all_figures(quick=quick)
 
 
-MEASURE = {"core": _core, "runner": _runner, "sitl": _sitl, "sweep": _sweep, "swarm": _swarm}
+MEASURE = {"core": _core, "controllers": _controllers, "runner": _runner, "sitl": _sitl, "sweep": _sweep, "swarm": _swarm}
 
 
 def main(argv: list[str] | None = None) -> int:
