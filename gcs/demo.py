@@ -17,7 +17,7 @@ import sys
 import time
 from pathlib import Path
 
-from gcs import report
+from gcs import compare, report
 from gcs.fly import Flight, FlyOptions
 from gcs.link import Link, LinkError
 from tiltsitl import runner
@@ -28,6 +28,9 @@ from tiltsitl.base.tomlfile import FileError
 from tiltsitl.launch import HOST, Sitl, SitlError, free_udp_port
 from tiltsitl.reference import mission as mission_mod
 
+# the example controllers compared with the built-in ones (docs/controllers.md), where the source tree has them
+EXAMPLE_CONTROLLERS = [str(p) for p in (Path(__file__).resolve().parent.parent / "examples" / "controllers" / n
+                                        for n in ("se3.py", "lqr.py")) if p.is_file()]
 PAPER_MISSIONS = ("gain_k", "gain_kp", "gain_kd", "case_a", "case_b", "case_c", "case_d")   # shipped, by name
 DEFAULT_SPEED = 10.0
 OFFBOARD_LOSS_WALL_S = 0.5   # the SITL's setpoint-loss failsafe (COM_OF_LOSS_T), in wall seconds at any speed
@@ -129,6 +132,9 @@ def main(argv: list[str] | None = None) -> int:
                    help=f"a shipped mission's name or a mission file, repeatable (default: {' '.join(PAPER_MISSIONS)})")
     p.add_argument("--headless-only", action="store_true",
                    help="only the first stage: the headless runs and their report, no SITL and no flights")
+    p.add_argument("--controller", action="append", metavar="SPEC",
+                   help="a user controller to compare with ESO-PD and PID on the paper's cases, repeatable "
+                        "(default: the examples' SE(3) and LQR laws)")
     p.add_argument("--no-lockstep", action="store_true",
                    help="fly on the wall clock (x --speed) instead of holding the SITL's lockstep clock: the flown "
                         "runs then depend on the machine's load")
@@ -171,9 +177,16 @@ def main(argv: list[str] | None = None) -> int:
     flown_text = ("" if args.headless_only else
                   f" Flown: <code>tilt-gcs fly{how}</code> against <code>tiltsitl serve --speed {args.speed:g}{how}</code>"
                   f" over UDP ({wall_total - wall_headless:.0f} s).")
+    try:
+        tables = compare.compare([c for c in compare.SCENARIOS if c in (args.mission or PAPER_MISSIONS)],
+                                 args.controller or EXAMPLE_CONTROLLERS)
+    except ValueError as e:   # a controller that cannot fly: the report goes without the comparison
+        print(f"gcs.demo: error: {e}", file=sys.stderr)
+        tables, ok = {}, False
     intro = (f"<p>Headless: <code>tiltsitl simulate</code> ({wall_headless:.0f} s).{flown_text} "
              f"Case c compares ESO-PD (eso) with the PID baseline (pid).</p>"
-             + ("" if args.headless_only else f"<h2>Agreement: flown against headless</h2>\n{agreement_html(agreement)}"))
+             + ("" if args.headless_only else f"<h2>Agreement: flown against headless</h2>\n{agreement_html(agreement)}")
+             + (f"<h2>Controllers (docs/controllers.md), headless</h2>\n{compare.html(tables)}" if tables else ""))
     page = report.write_page(out / "report.html", "tiltsitl demo: the paper's missions, headless and flown", intro,
                              list(entries.values()))
     rows = [(f"{m.name}/{r.run} {src}", r.metrics[src]) for m in entries.values() for r in m.runs
@@ -181,6 +194,8 @@ def main(argv: list[str] | None = None) -> int:
     print(analysis.summary_table(rows))
     if not args.headless_only:
         print("\nflown against headless:\n" + agreement_text(agreement))
+    if tables:
+        print("\ncontrollers, headless:\n" + compare.markdown(tables))
     print(f"report: {page} ({wall_total:.0f} s)")
     return EXIT_OK if ok else EXIT_FAILURE
 

@@ -203,6 +203,7 @@ def test_the_checks_find_a_planted_cycle_and_a_planted_upward_import():
 # gcs modules that load the simulator by design, and why
 GCS_WITH_THE_SIMULATOR = {
     "gcs.demo": "runs the headless twins of its flights (tiltsitl.runner) and starts the SITL it flies",
+    "gcs.compare": "flies the paper's cases headless with each controller for the demo report (tiltsitl.runner)",
 }
 COMPILED = ("tiltsitl.core", "tiltsitl.runner", "tiltsitl.control", "tiltsitl.allocation", "tiltsitl.sweep.batch")
 
