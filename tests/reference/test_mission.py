@@ -411,3 +411,40 @@ def test_the_papers_vehicle_hovers_on_three_rotors_at_five_times_its_mass():
     airframe.check_hover(PAPER, 3, 5.0)
     with pytest.raises(ValueError, match="cannot hover on 3 rotors"):
         airframe.check_hover(dataclasses.replace(PAPER, motor_max_rad_s=0.5 * 1300.0), 3, 5.0)
+
+
+CONTROLLED = """name = "ctl"
+duration_s = 1.0
+controller = "laws/pd.py"
+[params]
+TPL_KP = 5.0
+[trajectory]
+kind = "hold"
+[[run]]
+name = "pd"
+[[run]]
+name = "geo"
+controller = "laws/se3.py"
+params = { GEO_KX = 3.0 }
+"""
+
+
+def test_a_mission_names_its_controller_at_the_top_and_per_run_relative_to_itself(tmp_path):
+    from tiltsitl.control import user   # the controllers' loader, given to the mission as its readers give it
+
+    examples = Path(__file__).resolve().parents[2] / "examples" / "controllers"
+    (tmp_path / "laws").mkdir()
+    shutil.copy(examples / "template.py", tmp_path / "laws" / "pd.py")
+    shutil.copy(examples / "se3.py", tmp_path / "laws" / "se3.py")
+    m = mission.load(write(tmp_path, CONTROLLED), controllers=user.load)
+    pd, geo = m.runs
+    assert pd.controller == f"{tmp_path / 'laws' / 'pd.py'}:CONTROLLER" and pd.params["TPL_KP"] == 5.0
+    assert geo.controller == f"{tmp_path / 'laws' / 'se3.py'}:CONTROLLER" and geo.params["GEO_KX"] == 3.0
+    assert m.flown_by(None) is m and {r.controller for r in m.flown_by(geo.controller).runs} == {geo.controller}
+    with pytest.raises(FileError, match=r"m\.toml: controller: .*no such file: .*laws/none\.py"):
+        mission.load(write(tmp_path, CONTROLLED.replace("laws/pd.py", "laws/none.py")), controllers=user.load)
+
+
+def test_a_reader_of_built_in_controllers_only_refuses_a_mission_that_names_one(tmp_path):
+    with pytest.raises(FileError, match="controller.*built-in controllers only"):
+        mission.load(write(tmp_path, CONTROLLED))

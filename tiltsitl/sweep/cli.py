@@ -132,9 +132,10 @@ def _sweep(args) -> int:
             raise SweepError(f"--chunk must be at least 1, got {args.chunk}")
         if args.cluster is not None:
             cluster_mod.parse_address(args.cluster)
-        controller = user.for_many(args, "a sweep")   # before --vary names its parameters
-        variations, points = _points(args)
+        # the controllers (--controller, the mission's own) loaded before --vary names their parameters
+        controller = user.for_many(args, "a sweep")
         mission = mission_mod.load(mission_mod.resolve(args.mission), controllers=user.load).flown_by(controller)
+        variations, points = _points(args)
         runs = _selected_runs(mission, args.run)
         vehicles = plan(runs, points)
         if len(vehicles) > MAX_VEHICLES and not args.yes and args.resume is None:
