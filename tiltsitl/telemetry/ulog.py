@@ -330,6 +330,13 @@ def _defaults() -> dict[str, bytes]:
     return {p.name: parameter_default(p.name, p.default) for p in PARAMS}
 
 
+def _default_of(name: str) -> bytes:
+    """The 'Q' message of ``name``: made once for the registry's own, anew for a user controller's parameter
+    registered after the first log (control/user.py)."""
+    made = _defaults().get(name)
+    return made if made is not None else parameter_default(name, BY_NAME[name].default)
+
+
 def add_logged(msg_id: int, topic: Topic) -> bytes:
     return message("A", struct.pack("<BH", topic.multi_id, msg_id) + topic.name.encode())
 
@@ -350,7 +357,7 @@ def definitions(topics: list[Topic], infos: dict, params: dict[str, float], star
     parts = [header(start_time_us), flag_bits(), *(message("F", f.encode()) for f in formats),
              *(info(k, v) for k, v in infos.items()),
              *(parameter(n, v) for n, v in params.items()),
-             *(_defaults()[n] for n in params if n in BY_NAME),
+             *(_default_of(n) for n in params if n in BY_NAME),
              *(add_logged(i, t) for i, t in enumerate(topics))]
     return b"".join(parts)
 
