@@ -74,7 +74,8 @@ def _swarm(quick: bool) -> list[report.Measurement]:
     return swarm_figures.all_figures(quick=quick)
 
 
-MEASURE = {"core": _core, "controllers": _controllers, "runner": _runner, "sitl": _sitl, "sweep": _sweep, "swarm": _swarm}
+MEASURE = {"core": _core, "controllers": _controllers, "runner": _runner, "sitl": _sitl, "sweep": _sweep,
+           "swarm": _swarm}
 
 
 def main(argv: list[str] | None = None) -> int:
