@@ -5,6 +5,8 @@ through the same contract (control/eso_pd.py, control/pid.py)."""
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -154,3 +156,22 @@ def test_the_built_in_eso_pd_through_the_contract_is_the_closed_form_law():
     F_off, M_off, _, _ = eso_pd.wrench(gains, model, s, body, z, False)
     assert F_off == (0.0, 0.0, 0.0) and M_off == (0.0, 0.0, 0.0)
     assert math.isfinite(M_d[0])
+
+
+def test_a_controller_file_moved_with_its_cache_loads_in_a_new_process(tmp_path):
+    """numba keeps the compiled controller in __pycache__ beside the file, naming its module: a name from
+    the file's bytes, not its path, so a folder moved or copied whole (its cache inside) still loads."""
+    first, second = tmp_path / "first", tmp_path / "second"
+    first.mkdir()
+    (first / "template.py").write_text((EXAMPLES / "template.py").read_text())
+    code = ("import sys\nfrom tiltsitl import core\nfrom tiltsitl.base import airframe\n"
+            "from tiltsitl.base.layout import hold_setpoint\nfrom tiltsitl.control import user\n"
+            "fleet = core.Fleet.create(airframe.load(), {}, controller=user.load(sys.argv[1]))\n"
+            "fleet.advance(0.01, hold_setpoint((0.0, 0.0, -1.0)))\nprint('loaded')")
+    for folder in (first, second):
+        if folder is second:
+            assert any((first / "__pycache__").iterdir())   # compiled into the folder's own cache
+            first.rename(second)
+        done = subprocess.run([sys.executable, "-c", code, str(folder / "template.py")], capture_output=True,
+                              text=True, timeout=120)
+        assert done.returncode == 0 and "loaded" in done.stdout, done.stderr

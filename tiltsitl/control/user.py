@@ -219,8 +219,9 @@ def _import(text: str, base: Path | None, spec: str):
         path = Path(_resolved(text, base))
         if not path.is_file():
             raise ControllerError(f"controller {spec}: no such file: {path}")
-        # a name that is the same in every process: numba's on-disk cache finds the module by it
-        name = f"tiltsitl_user_controller_{hashlib.sha1(str(path).encode()).hexdigest()[:12]}"
+        # a name that is the same in every process, and for the same file moved or copied elsewhere (its
+        # __pycache__ goes with it): numba's on-disk cache finds the module by it
+        name = f"tiltsitl_user_controller_{hashlib.sha1(path.read_bytes()).hexdigest()[:12]}"
         loader_spec = importlib.util.spec_from_file_location(name, path)
         module = importlib.util.module_from_spec(loader_spec)
         sys.modules[name] = module   # numba's cache and pickling find the module by name
