@@ -26,6 +26,7 @@ machine cannot keep up, the console and a STATUSTEXT say so with the speed achie
 
 from __future__ import annotations
 
+import itertools
 import math
 import select
 import time
@@ -43,6 +44,7 @@ from tiltsitl.mavlink.endpoint import DEFAULT_HOST, UDPIN, UDPOUT, Endpoint, End
 from tiltsitl.mavlink.signing import Signing
 from tiltsitl.sitl import clock, lockstep, world
 from tiltsitl.sitl.clock import Pacer
+from tiltsitl.sitl.flight.fleet_logic import FleetLogic
 from tiltsitl.sitl.lifecycle import READY_LINE, close_links
 from tiltsitl.sitl.protocol import streams
 from tiltsitl.sitl.protocol.autopilot import Autopilot
@@ -65,6 +67,7 @@ PACKETS_PER_TURN = 8      # packets handled from one socket before the next one'
 BATCH_MIN_SPEED = 20.0    # from this --speed on, the OUT rows of PACK_WALL_S of wall time are framed in one
 PACK_WALL_S = 2e-3        # pass (they leave at most that much later); below, at once
 BROADCAST = 0
+FLEET_LOGIC_FROM = 2      # from this many vehicles on, the logic's checks run as arrays (flight/fleet_logic.py)
 
 
 @dataclass(frozen=True)
@@ -82,6 +85,7 @@ class ServeConfig:
     ulog_path: str | None = None                   # each vehicle's ULog (ulog_recorder.path_for: FILE-<sysid>.ulg of many)
     logs: tuple[LogStore, ...] = ()                # per vehicle: the log files served over MAVLink (protocol/logs.py)
     lockstep: bool = False                         # one vehicle: a client may hold the clock (lockstep.Gate)
+    fleet_logic: bool = True                       # a swarm's checks as arrays (False: per vehicle, as one vehicle's)
 
     @property
     def count(self) -> int:
@@ -180,6 +184,7 @@ class Shell:
         self.rate_hz = float(fleet.row[0, ROW.CTL_RATE_HZ])
         self.cycle_steps = cycle_steps(cfg.speed, self.rate_hz)
         self.world = world.SharedWorld(cfg.spawn_ned_m, cfg.origin) if n > 1 else None
+        self.logic = FleetLogic(self.autopilots, fleet.out) if n >= FLEET_LOGIC_FROM and cfg.fleet_logic else None
         self._setpoints = np.zeros((n, SETPOINT.size))
         self._dirty = np.ones(n, dtype=bool)      # whose setpoint row must be made again
         self._next_logic = np.zeros(n)            # OUT-row time at which each vehicle's logic is due
@@ -327,12 +332,22 @@ class Shell:
         due = self._next_logic <= t_out + TIME_EPS_S
         world_due = self.world is not None and self.world.due(t_out)
         if world_due:   # before the vehicles' logic, which passes a stop on to the core
-            due[self.world.contacts(self.fleet.x, self.autopilots, self.fleet.t)] = True
+            touched = self.world.contacts(self.fleet.x, self.autopilots, self.fleet.t)
+            due[touched] = True
+            if self.logic:
+                self.logic.stale[touched] = True
         due_list = np.flatnonzero(due).tolist()
-        for i in due_list:   # modes, failsafes, the telemetry due; when each is due next
+        # the fleet's checks as arrays (flight/fleet_logic.py): a quiet vehicle's logic is its telemetry alone
+        quiet = self.logic.quiet(np.array(due_list, dtype=int), self.fleet.t).tolist() if self.logic else ()
+        for i, q in itertools.zip_longest(due_list, quiet):   # modes, failsafes, the telemetry due; next due
             self._mark_listened(i)
             ap = self.autopilots[i]
-            ap.after_step()
+            if q:
+                ap.after_quiet_step()
+            else:
+                ap.after_step()
+                if self.logic:
+                    self.logic.refresh(i)
             self._next_logic[i] = ap.next_logic_s(t_out)
         self._dirty[due_list] = True
         self._unflushed.update(due_list)
@@ -430,6 +445,8 @@ class Shell:
         """``vehicles`` were handed something: seen at their next floor instant (a request may move a
         message closer), their setpoint rows made again before the next step, their replies sent."""
         self._dirty[vehicles] = True
+        if self.logic:   # what it was handed may change anything of its logic: its per-vehicle path next
+            self.logic.stale[vehicles] = True
         t_out = self.fleet.t - 1.0 / self.rate_hz
         for i in vehicles:
             self._mark_listened(i)

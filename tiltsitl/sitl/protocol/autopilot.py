@@ -211,6 +211,11 @@ class Autopilot:
         self._check_link_health()
         self._send_telemetry()
 
+    def after_quiet_step(self) -> None:
+        """After an advance in which the fleet's checks found nothing for this vehicle to do (its battery
+        integrated with theirs: ``flight.fleet_logic``): only the telemetry due."""
+        self._send_telemetry()
+
     def next_due_s(self) -> float:
         """When the next telemetry message is due on some channel that someone listens to (a request may
         have moved it closer); a link nobody listens to does not wake the logic (its schedule waits)."""
