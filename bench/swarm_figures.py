@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import random
 import select
 import socket
@@ -55,7 +56,7 @@ from bench.sitl_figures import (
     cpu_seconds,
 )
 from tiltsitl.launch import HOST, Sitl
-from tiltsitl.mavlink import ports
+from tiltsitl.mavlink import modes, ports
 from tiltsitl.sitl.protocol import streams
 
 TARGET_CORES_100 = 1.4
@@ -72,6 +73,7 @@ COMMAND_TIMEOUT_S = 30.0  # a swarm on a loaded machine answers slowly
 # the measured vehicles are put into OFFBOARD one after the other, each through its own handshake: the
 # first ones must not fail safe to HOLD meanwhile (the figure is the latency, not the failsafe)
 OFFBOARD_LOSS_S = 60.0
+PACE_PACKETS, PACE_WALL_S = 16, 0.004   # what a swarm is sent: this many packets per socket, this often
 
 
 def port_offsets(count: int, processes: int, rng=None) -> list[int]:
@@ -85,19 +87,55 @@ def port_offsets(count: int, processes: int, rng=None) -> list[int]:
     return offsets
 
 
-def telemetry_requests(rate_hz: float, every_stream: bool) -> list[bytes]:
-    """What a ground station sends once on a swarm's GCS port (target system 0: every vehicle) to have
-    its telemetry at ``rate_hz``: every stream (REQUEST_DATA_STREAM of MAV_DATA_STREAM_ALL, as MAVProxy's
-    ``set streamrate`` does; the 1 Hz status messages rise to that rate too), or only the streams that
-    run faster by default (one SET_MESSAGE_INTERVAL each; the status messages stay at 1 Hz)."""
-    mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=mavlink.MAV_COMP_ID_MISSIONPLANNER)
+def _gcs_mav():
+    return mavlink.MAVLink(None, srcSystem=255, srcComponent=mavlink.MAV_COMP_ID_MISSIONPLANNER)
+
+
+def telemetry_requests(rate_hz: float, every_stream: bool, targets=(0,)) -> list[bytes]:
+    """What a ground station sends once on a swarm's GCS port to have its telemetry at ``rate_hz``, to each
+    of ``targets`` (0: every vehicle in one ask; system ids: one ask per vehicle, as MAVSDK and
+    QGroundControl ask, one vehicle after the other): every stream (REQUEST_DATA_STREAM of
+    MAV_DATA_STREAM_ALL, as MAVProxy's ``set streamrate`` does; the 1 Hz status messages rise to that rate
+    too), or only the streams that run faster by default (one SET_MESSAGE_INTERVAL each; the status
+    messages stay at 1 Hz)."""
+    mav = _gcs_mav()
     if every_stream:
-        return [mavlink.MAVLink_request_data_stream_message(0, 0, mavlink.MAV_DATA_STREAM_ALL, round(rate_hz),
-                                                            1).pack(mav)]
+        return [mavlink.MAVLink_request_data_stream_message(s, 0, mavlink.MAV_DATA_STREAM_ALL, round(rate_hz),
+                                                            1).pack(mav) for s in targets]
     rates = streams.link_rates_hz(1.0)
-    return [mavlink.MAVLink_command_long_message(0, 0, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, streams.ID_OF[name],
+    return [mavlink.MAVLink_command_long_message(s, 0, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, streams.ID_OF[name],
                                                  1e6 / rate_hz, 0, 0, 0, 0, 0).pack(mav)
-            for name in streams.NAMES if rates.get(name, 0.0) > rate_hz]
+            for s in targets for name in streams.NAMES if rates.get(name, 0.0) > rate_hz]
+
+
+SQUARE_NE_M = ((5.0, 0.0), (5.0, 5.0), (0.0, 5.0), (0.0, 0.0))   # the 4 waypoints, about each vehicle's home
+SQUARE_ALT_M = 3.0
+
+
+def mission_requests(sysid: int) -> list[bytes]:
+    """A 4-waypoint square about the vehicle's own home (MAV_FRAME_LOCAL_NED, 3 m up) flown for ever (a DO_JUMP
+    back to the first), uploaded item after item (each vehicle asks for the next as the one before arrives:
+    in order on one socket, none is early), then AUTO.MISSION (from the ground: it takes off when armed)."""
+    mav, nan = _gcs_mav(), math.nan
+    items = [mavlink.MAVLink_mission_item_int_message(sysid, 0, k, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_CMD_NAV_WAYPOINT,
+                                                      0, 1, 0.0, 0.0, 0.0, nan, round(n * 1e4), round(e * 1e4),
+                                                      -SQUARE_ALT_M, 0) for k, (n, e) in enumerate(SQUARE_NE_M)]
+    items.append(mavlink.MAVLink_mission_item_int_message(sysid, 0, len(items), mavlink.MAV_FRAME_MISSION,
+                                                          mavlink.MAV_CMD_DO_JUMP, 0, 1, 0, -1, 0, 0, 0, 0, 0.0, 0))
+    return ([mavlink.MAVLink_mission_count_message(sysid, 0, len(items), 0).pack(mav)] + [it.pack(mav) for it in items]
+            + [mavlink.MAVLink_command_long_message(sysid, 0, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, modes.MAIN_AUTO,
+                                                    modes.SUB_AUTO_MISSION, 0, 0, 0, 0).pack(mav)])
+
+
+def fleet_requests(count: int) -> list[bytes]:
+    """Half the vehicles (even system ids) on ``mission_requests``, all armed at once, the other half taken off
+    one by one to MIS_TAKEOFF_ALT, where they hold."""
+    mav, nan = _gcs_mav(), math.nan
+    missions = [p for s in range(2, count + 1, 2) for p in mission_requests(s)]
+    arm = mavlink.MAVLink_command_long_message(0, 0, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    takeoffs = [mavlink.MAVLink_command_long_message(s, 0, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, nan, nan, nan,
+                                                     nan).pack(mav) for s in range(1, count + 1, 2)]
+    return missions + [arm.pack(mav)] + takeoffs
 
 
 def takeoff_requests() -> list[bytes]:
@@ -110,15 +148,35 @@ def takeoff_requests() -> list[bytes]:
                                                  nan).pack(mav)]
 
 
+@contextlib.contextmanager
+def _python_path(path: str | None):
+    """Servers started meanwhile run the tiltsitl of ``path`` (None: this one): old and new side by side."""
+    before = os.environ.get("PYTHONPATH")
+    if path is not None:
+        os.environ["PYTHONPATH"] = path
+    try:
+        yield
+    finally:
+        if path is not None:
+            if before is None:
+                os.environ.pop("PYTHONPATH", None)
+            else:
+                os.environ["PYTHONPATH"] = before
+
+
 def swarm_trial(count: int, speed: float, window_s: float, warmup_s: float = 1.0, processes: int = 1,
                 telemetry_hz: float | None = None, every_stream: bool = True, flying: bool = False,
-                extra: tuple[str, ...] = ()) -> dict:
+                extra: tuple[str, ...] = (), fleet: bool = False, per_vehicle: bool = False,
+                tree: str | None = None) -> dict:
     """``processes`` swarms of ``count`` each at ``speed`` (each on its own port range, as PX4 runs one
     process per vehicle), heard on their GCS ports for ``warmup_s`` + ``window_s`` of wall time once all
     have started. ``telemetry_hz``: the telemetry asked at that rate on each swarm's GCS port
     (``telemetry_requests``: every stream, or the fast ones only), the default rates otherwise; ``flying``:
-    every vehicle armed and taken off (``takeoff_requests``; warmup_s must cover the climb); ``extra``: more
-    ``serve`` arguments (``--batch-datagrams``). Speed and
+    every vehicle armed and taken off (``takeoff_requests``; warmup_s must cover the climb); ``fleet``: half of
+    them on a mission instead (``fleet_requests``); ``per_vehicle``: the telemetry asked of each vehicle by its
+    system id; ``extra``: more ``serve`` arguments (``--batch-datagrams``); ``tree``: the servers run the
+    tiltsitl of that directory (PYTHONPATH). What a swarm is sent goes PACE_PACKETS at a time per
+    PACE_WALL_S (a burst beyond its socket's buffer would be dropped by the kernel). Speed and
     telemetry rate are the slowest vehicle's; cores: the processes' CPU seconds together per wall second."""
     offsets = port_offsets(count, processes)
     socks = []
@@ -132,19 +190,22 @@ def swarm_trial(count: int, speed: float, window_s: float, warmup_s: float = 1.0
     receiver = Receiver(socks, LOCAL_POSITION_NED, value_offset=LPN_Z_OFFSET)
     samples = []                   # per drain while measuring: (process, sysid, time_boot_ms, wall, z) arrays
     lost, frames_in = 0, 0
-    requests = telemetry_requests(telemetry_hz, every_stream) if telemetry_hz is not None else []
-    requests += takeoff_requests() if flying else []
+    targets = range(1, count + 1) if per_vehicle else (0,)
+    requests = telemetry_requests(telemetry_hz, every_stream, targets) if telemetry_hz is not None else []
+    requests += fleet_requests(count) if fleet else takeoff_requests() if flying else []
+    outbox: dict[int, list[bytes]] = {}
     servers = [Sitl("--count", str(count), "--port-offset", str(off), "--speed", f"{speed:g}", *extra,
                     start_timeout_s=START_TIMEOUT_S * processes, stop_timeout_s=STOP_TIMEOUT_S) for off in offsets]
     try:
-        with contextlib.ExitStack() as stack:
+        with contextlib.ExitStack() as stack, _python_path(tree):
             for srv in servers:
                 stack.enter_context(srv)
             pids = [srv.proc.pid for srv in servers]
             asked: set[int] = set()
+            paced: dict[int, float] = {}
             deadline, start, cpu0 = time.monotonic() + START_TIMEOUT_S * processes, None, None
             while time.monotonic() < deadline:
-                ready, _, _ = select.select(socks, [], [], 0.05)
+                ready, _, _ = select.select(socks, [], [], PACE_WALL_S if any(outbox.values()) else 0.05)
                 wall = time.monotonic()
                 if start is None and len(receiver.peers) == processes:
                     start, deadline = wall, wall + warmup_s + window_s
@@ -154,9 +215,13 @@ def swarm_trial(count: int, speed: float, window_s: float, warmup_s: float = 1.0
                 frames, gaps, source, sysid, boot_ms, z = receiver.drain(ready)
                 for k, peer in receiver.peers.items():
                     if k not in asked:
-                        for request in requests:
-                            socks[k].sendto(request, peer)
+                        outbox[k] = list(requests)
                         asked.add(k)
+                    if outbox.get(k) and time.monotonic() >= paced.get(k, 0.0):
+                        for request in outbox[k][:PACE_PACKETS]:
+                            socks[k].sendto(request, peer)
+                        del outbox[k][:PACE_PACKETS]
+                        paced[k] = time.monotonic() + PACE_WALL_S
                 if measuring:
                     lost += gaps
                     frames_in += frames
@@ -178,7 +243,8 @@ def swarm_trial(count: int, speed: float, window_s: float, warmup_s: float = 1.0
                 rates.append((len(mine) - 1) / ((t1 - t0) / 1e3))
             airborne += bool(z[mine[-1]] < -AIRBORNE_M)
     seen = len(senders) if samples else 0
-    return {"count": count * processes, "processes": processes, "speed": speed, "vehicles_seen": seen, "flying": flying,
+    return {"count": count * processes, "processes": processes, "speed": speed, "vehicles_seen": seen,
+            "flying": flying or fleet, "asks": "per vehicle" if per_vehicle else "broadcast", "tree": tree or "this",
             "airborne": airborne,
             "achieved": min(speeds) if speeds else 0.0, "telemetry_hz": min(rates) if rates else 0.0,
             "asked_telemetry_hz": telemetry_hz or TELEMETRY_HZ,
@@ -337,12 +403,12 @@ def all_figures(quick: bool) -> list[Measurement]:
     processes, each = fleet
     key, label = f"swarm_{processes * each}", f"{processes} x serve --count {each} {BATCH_FLAG}, 10 Hz"
     kinds = [("", "fast streams", {"every_stream": False}),
-             ("_all", "every stream", {"every_stream": True}),
-             ("_flying", "fast streams, all flying", {"every_stream": False, "flying": True})]
-    for suffix, what, kwargs in (kinds[::2] if quick else kinds):
-        t = swarm_trial(each, 1.0, window, warmup_s=FLYING_WARMUP_S if kwargs.get("flying") else 1.0,
-                        processes=processes, telemetry_hz=FLEET_TELEMETRY_HZ, extra=(BATCH_FLAG,), **kwargs)
+             ("_all", "every stream", {"every_stream": True})]
+    for suffix, what, kwargs in (kinds[:1] if quick else kinds):
+        t = swarm_trial(each, 1.0, window, processes=processes, telemetry_hz=FLEET_TELEMETRY_HZ, extra=(BATCH_FLAG,),
+                        **kwargs)
         out += _trial_figures(key + suffix, f"{label} ({what})", t)
+    out += flying_figures(quick)
     count, vehicles, samples_each = latency
     lat = latency_trial(count, vehicles, samples_each)
     note = (f"{len(lat['samples'])} setpoints to vehicles {lat['vehicles']} of {count} at x1, {lat['lost']} lost "
@@ -354,3 +420,49 @@ def all_figures(quick: bool) -> list[Measurement]:
             Measurement(f"swarm_{count}_latency_lost", f"serve --count {count}: setpoints lost", lat["lost"],
                         "setpoints", [lat["lost"]], 0, AT_MOST, note, [lat])]
     return out
+
+
+def flying_trial(processes: int, each: int, telemetry_hz: float | None, per_vehicle: bool, window_s: float,
+                 tree: str | None = None) -> dict:
+    """``processes`` x ``each`` vehicles all flying (``fleet_requests``: half holding, half on a 4-waypoint
+    mission), the fast streams asked at ``telemetry_hz`` (None: the default rates, 50 Hz), per vehicle or
+    broadcast."""
+    return swarm_trial(each, 1.0, window_s, warmup_s=FLYING_WARMUP_S, processes=processes, telemetry_hz=telemetry_hz,
+                       every_stream=False, fleet=True, per_vehicle=per_vehicle, extra=(BATCH_FLAG,), tree=tree)
+
+
+def flying_figures(quick: bool, old_tree: str | None = None) -> list[Measurement]:
+    """Every vehicle flying (half holding, half a mission): FLEET_PROCESSES x FLEET_EACH at 10 Hz, asked per
+    vehicle and broadcast, and 254 in one process at the default 50 Hz; with ``old_tree`` each trial also
+    runs on the servers of that tiltsitl, just before (old and new side by side in one run)."""
+    processes, each, window = (2, 2, 0.5) if quick else (FLEET_PROCESSES, FLEET_EACH, 10.0)
+    single = 2 if quick else ports.MAX_COUNT
+    trials = [(f"swarm_{processes * each}_flying", f"{processes} x serve --count {each} {BATCH_FLAG}, 10 Hz, all flying",
+               processes, each, FLEET_TELEMETRY_HZ),
+              (f"swarm_{single}_flying", f"serve --count {single} {BATCH_FLAG}, 50 Hz, all flying", 1, single, None)]
+    out = []
+    for key, label, p, n, hz in trials:
+        for per_vehicle in (True, False):
+            how = "per-vehicle asks" if per_vehicle else "broadcast asks"
+            for tree, tag in ([(old_tree, "_old")] if old_tree else []) + [(None, "")]:
+                t = flying_trial(p, n, hz, per_vehicle, window, tree)
+                out += _trial_figures(f"{key}_{'per_vehicle' if per_vehicle else 'broadcast'}{tag}",
+                                      f"{label}, {how}" + (f" ({tree})" if tree else ""), t)
+    return out
+
+
+if __name__ == "__main__":   # python -m bench.swarm_figures [--old TREE]: the flying rows alone
+    import argparse
+    from pathlib import Path
+
+    from bench.report import load_average, table, write_json
+
+    ap = argparse.ArgumentParser(description="the swarm's flying rows, old and new side by side")
+    ap.add_argument("--old", metavar="TREE", help="a tiltsitl checkout whose servers run each trial first")
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--out", default="bench-flying.json")
+    args = ap.parse_args()
+    load = load_average()
+    rows = flying_figures(args.quick, args.old)
+    print(table(rows))
+    write_json(Path(args.out), rows, args.quick, {"before": load, "after": load_average()})
