@@ -21,6 +21,7 @@ not come LOST_PERIODS after t_seen (vehicle time) is lost, a failure.
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import math
 import os
@@ -30,12 +31,13 @@ import socket
 import struct
 import time
 from collections import defaultdict
+from pathlib import Path
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from bench.frame_scan import Receiver
-from bench.report import AT_LEAST, AT_MOST, Measurement
+from bench.report import AT_LEAST, AT_MOST, Measurement, load_average, table, write_json
 from bench.sitl_client import (
     LOCAL_POSITION_NED,
     POSITION_TARGET_LOCAL_NED,
@@ -452,11 +454,6 @@ def flying_figures(quick: bool, old_tree: str | None = None) -> list[Measurement
 
 
 if __name__ == "__main__":   # python -m bench.swarm_figures [--old TREE]: the flying rows alone
-    import argparse
-    from pathlib import Path
-
-    from bench.report import load_average, table, write_json
-
     ap = argparse.ArgumentParser(description="the swarm's flying rows, old and new side by side")
     ap.add_argument("--old", metavar="TREE", help="a tiltsitl checkout whose servers run each trial first")
     ap.add_argument("--quick", action="store_true")

@@ -44,7 +44,7 @@ from tiltsitl.mavlink.endpoint import DEFAULT_HOST, UDPIN, UDPOUT, Endpoint, End
 from tiltsitl.mavlink.signing import Signing
 from tiltsitl.sitl import clock, lockstep, world
 from tiltsitl.sitl.clock import Pacer
-from tiltsitl.sitl.flight.fleet_logic import FleetLogic
+from tiltsitl.sitl.flight.fleet_logic import IDLE, FleetLogic
 from tiltsitl.sitl.lifecycle import READY_LINE, close_links
 from tiltsitl.sitl.protocol import streams
 from tiltsitl.sitl.protocol.autopilot import Autopilot
@@ -341,16 +341,19 @@ class Shell:
                 self.logic.stale[touched] = True
         due_list = np.flatnonzero(due).tolist()
         # the fleet's checks as arrays (flight/fleet_logic.py): a quiet vehicle's logic is its telemetry alone
-        quiet = self.logic.quiet(np.array(due_list, dtype=int), self.fleet.t).tolist() if self.logic else ()
+        quiet = self.logic.quiet(np.array(due_list, dtype=int), self.fleet.t, t_out).tolist() if self.logic else ()
         for i, q in itertools.zip_longest(due_list, quiet):   # modes, failsafes, the telemetry due; next due
+            if q == IDLE:   # quiet, and no telemetry due: nothing to run until the next instant
+                self._next_logic[i] = self.logic.next_logic_s(i, t_out)
+                continue
             self._mark_listened(i)
             ap = self.autopilots[i]
             if q:
                 ap.after_quiet_step()
             else:
                 ap.after_step()
-                if self.logic:
-                    self.logic.refresh(i)
+            if self.logic:
+                self.logic.ran(i, full=not q)
             self._next_logic[i] = ap.next_logic_s(t_out)
         self._dirty[due_list] = True
         self._unflushed.update(due_list)

@@ -42,7 +42,9 @@ from tiltsitl.mavlink import modes
 from tiltsitl.sitl.flight import battery
 from tiltsitl.sitl.flight.battery import MAH_PER_COULOMB, BatteryState
 from tiltsitl.sitl.flight.geofence import NONE as FENCE_OFF
+from tiltsitl.sitl.protocol.streams import LOGIC_PERIOD_S, TIME_EPS_S
 
+FULL, QUIET, IDLE = 0, 1, 2   # what a due vehicle runs (FleetLogic.quiet)
 FENCE_MARGIN = 1e-9   # relative: this close to the fence (or beyond) the per-vehicle path decides
 INF = math.inf
 _VD, _FD = OUT.vel_ned_m_s + 2, OUT.cmd_force_ned_n + 2
@@ -174,8 +176,20 @@ class FleetLogic:
         self.powered = np.zeros(n, dtype=bool)          # its battery is enabled (else nothing integrates)
         self.snap = np.zeros((n, len(SNAP)))
         self.bat = np.zeros((n, len(BAT)))
+        self.telemetry_due = np.zeros(n)                # each vehicle's next telemetry message (Autopilot.next_due_s)
         self.quiet_runs = 0                             # counts, for the bench and the console
         self.full_runs = 0
+
+    def ran(self, i: int, full: bool) -> None:
+        """Vehicle i's logic ran (``full``: its per-vehicle path, else its telemetry alone): when its next
+        telemetry message is due, and after a full run its snapshot again."""
+        if full:
+            self.refresh(i)
+        self.telemetry_due[i] = self.autopilots[i].next_due_s()
+
+    def next_logic_s(self, i: int, now_s: float) -> float:
+        """``Autopilot.next_logic_s`` of a quiet vehicle (armed: never at rest) whose telemetry is not due."""
+        return min(now_s + LOGIC_PERIOD_S, float(self.telemetry_due[i]))
 
     def refresh(self, i: int) -> None:
         """Vehicle i's per-vehicle path ran: its snapshot again."""
@@ -186,11 +200,13 @@ class FleetLogic:
             self.bat[i] = bat
             self.powered[i] = bat[_B["enabled"]] != 0.0
 
-    def quiet(self, due: np.ndarray, t: float) -> np.ndarray:
-        """Of the vehicles ``due`` (indices), which need not run their per-vehicle path at time ``t``; the
-        battery of those is integrated to t (``battery_step``, written back)."""
+    def quiet(self, due: np.ndarray, t: float, t_out: float) -> np.ndarray:
+        """Of the vehicles ``due`` (indices), FULL: those that must run their per-vehicle path at time ``t``;
+        QUIET: those that need not (their battery integrated to t here, ``battery_step``, written back), whose
+        telemetry is due at the OUT rows' time ``t_out``; IDLE: quiet, and no telemetry due either (nothing
+        of theirs runs: their links' listeners are looked at again with their next message)."""
         if due.size == 0:
-            return np.zeros(0, dtype=bool)
+            return np.zeros(0, dtype=np.int8)
         s = self.snap[due]
         out = self.out[due]
         col = {name: s[:, k] for name, k in _S.items()}
@@ -218,7 +234,7 @@ class FleetLogic:
             self.autopilots[i].vehicle.battery._last_s = t   # (a pack switched off only keeps the time)
         self.quiet_runs += int(ok.sum())
         self.full_runs += int(ok.size - ok.sum())
-        return ok
+        return np.where(ok, np.where(self.telemetry_due[due] > t_out + TIME_EPS_S, IDLE, QUIET), FULL).astype(np.int8)
 
     def _write_battery(self, rows: np.ndarray, t: float, new: dict[str, np.ndarray]) -> None:
         b = self.bat
