@@ -57,7 +57,7 @@ from bench.sitl_figures import (
     TELEMETRY_HZ,
     cpu_seconds,
 )
-from tiltsitl.launch import HOST, Sitl
+from tiltsitl.launch import HOST, Sitl, SitlError
 from tiltsitl.mavlink import modes, ports
 from tiltsitl.sitl.protocol import streams
 
@@ -447,10 +447,24 @@ def flying_figures(quick: bool, old_tree: str | None = None) -> list[Measurement
         for per_vehicle in (True, False):
             how = "per-vehicle asks" if per_vehicle else "broadcast asks"
             for tree, tag in ([(old_tree, "_old")] if old_tree else []) + [(None, "")]:
-                t = flying_trial(p, n, hz, per_vehicle, window, tree)
-                out += _trial_figures(f"{key}_{'per_vehicle' if per_vehicle else 'broadcast'}{tag}",
+                t = _retried(lambda: flying_trial(p, n, hz, per_vehicle, window, tree))
+                rows = _trial_figures(f"{key}_{'per_vehicle' if per_vehicle else 'broadcast'}{tag}",
                                       f"{label}, {how}" + (f" ({tree})" if tree else ""), t)
+                print(table(rows), flush=True)   # as each trial ends (a long run that fails later keeps these)
+                out += rows
     return out
+
+
+def _retried(trial, attempts: int = 3) -> dict:
+    """``trial()``, again on new ports when another program took one of them between their choice and the
+    servers' start (a shared machine)."""
+    for k in range(attempts):
+        try:
+            return trial()
+        except SitlError as e:
+            if "Address already in use" not in str(e) or k == attempts - 1:
+                raise
+    raise AssertionError("unreachable")
 
 
 if __name__ == "__main__":   # python -m bench.swarm_figures [--old TREE]: the flying rows alone
@@ -461,5 +475,4 @@ if __name__ == "__main__":   # python -m bench.swarm_figures [--old TREE]: the f
     args = ap.parse_args()
     load = load_average()
     rows = flying_figures(args.quick, args.old)
-    print(table(rows))
     write_json(Path(args.out), rows, args.quick, {"before": load, "after": load_average()})
