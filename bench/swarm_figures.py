@@ -169,14 +169,16 @@ def _python_path(path: str | None):
 def swarm_trial(count: int, speed: float, window_s: float, warmup_s: float = 1.0, processes: int = 1,
                 telemetry_hz: float | None = None, every_stream: bool = True, flying: bool = False,
                 extra: tuple[str, ...] = (), fleet: bool = False, per_vehicle: bool = False,
-                tree: str | None = None) -> dict:
+                tree: str | None = None, warm_vehicle_s: float | None = None) -> dict:
     """``processes`` swarms of ``count`` each at ``speed`` (each on its own port range, as PX4 runs one
     process per vehicle), heard on their GCS ports for ``warmup_s`` + ``window_s`` of wall time once all
     have started. ``telemetry_hz``: the telemetry asked at that rate on each swarm's GCS port
     (``telemetry_requests``: every stream, or the fast ones only), the default rates otherwise; ``flying``:
     every vehicle armed and taken off (``takeoff_requests``; warmup_s must cover the climb); ``fleet``: half of
     them on a mission instead (``fleet_requests``); ``per_vehicle``: the telemetry asked of each vehicle by its
-    system id; ``extra``: more ``serve`` arguments (``--batch-datagrams``); ``tree``: the servers run the
+    system id; ``warm_vehicle_s``: the window begins once every vehicle's clock has run that long since its swarm
+    was sent the last of its requests (a loaded machine slows the climb down in wall time; warmup_s is then
+    not waited); ``extra``: more ``serve`` arguments (``--batch-datagrams``); ``tree``: the servers run the
     tiltsitl of that directory (PYTHONPATH). What a swarm is sent goes PACE_PACKETS at a time per
     PACE_WALL_S (a burst beyond its socket's buffer would be dropped by the kernel). Speed and
     telemetry rate are the slowest vehicle's; cores: the processes' CPU seconds together per wall second."""
@@ -205,16 +207,29 @@ def swarm_trial(count: int, speed: float, window_s: float, warmup_s: float = 1.0
             pids = [srv.proc.pid for srv in servers]
             asked: set[int] = set()
             paced: dict[int, float] = {}
+            clocks_ms = np.full(processes * 256, -1.0)   # each vehicle's latest time_boot_ms (warm_vehicle_s)
+            sent_ms: dict[int, float] = {}
             deadline, start, cpu0 = time.monotonic() + START_TIMEOUT_S * processes, None, None
             while time.monotonic() < deadline:
                 ready, _, _ = select.select(socks, [], [], PACE_WALL_S if any(outbox.values()) else 0.05)
                 wall = time.monotonic()
                 if start is None and len(receiver.peers) == processes:
                     start, deadline = wall, wall + warmup_s + window_s
+                    if warm_vehicle_s is not None:   # the window begins when the vehicles' clocks say so
+                        start, deadline = math.inf, wall + START_TIMEOUT_S * processes
                 measuring = start is not None and wall >= start + warmup_s
                 if measuring and cpu0 is None:
                     cpu0 = (wall, sum(cpu_seconds(pid) for pid in pids))
                 frames, gaps, source, sysid, boot_ms, z = receiver.drain(ready)
+                if warm_vehicle_s is not None and start == math.inf and len(boot_ms):
+                    np.maximum.at(clocks_ms, source * 256 + sysid, boot_ms)
+                    for k in range(processes):   # each swarm's clock when the last of what it is sent left
+                        if k in asked and not outbox.get(k) and k not in sent_ms:
+                            sent_ms[k] = clocks_ms[k * 256:(k + 1) * 256].max()
+                    mine = [clocks_ms[k * 256 + 1:k * 256 + 1 + count] for k in range(processes)]
+                    if len(sent_ms) == processes and all(c.min() >= sent_ms[k] + warm_vehicle_s * 1e3
+                                                         for k, c in enumerate(mine)):
+                        start, deadline = wall - warmup_s, wall + window_s
                 for k, peer in receiver.peers.items():
                     if k not in asked:
                         outbox[k] = list(requests)
@@ -429,8 +444,9 @@ def flying_trial(processes: int, each: int, telemetry_hz: float | None, per_vehi
     """``processes`` x ``each`` vehicles all flying (``fleet_requests``: half holding, half on a 4-waypoint
     mission), the fast streams asked at ``telemetry_hz`` (None: the default rates, 50 Hz), per vehicle or
     broadcast."""
-    return swarm_trial(each, 1.0, window_s, warmup_s=FLYING_WARMUP_S, processes=processes, telemetry_hz=telemetry_hz,
-                       every_stream=False, fleet=True, per_vehicle=per_vehicle, extra=(BATCH_FLAG,), tree=tree)
+    return swarm_trial(each, 1.0, window_s, warmup_s=0.0, processes=processes, telemetry_hz=telemetry_hz,
+                       every_stream=False, fleet=True, per_vehicle=per_vehicle, extra=(BATCH_FLAG,), tree=tree,
+                       warm_vehicle_s=FLYING_WARMUP_S)
 
 
 def flying_figures(quick: bool, old_tree: str | None = None) -> list[Measurement]:
