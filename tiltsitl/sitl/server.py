@@ -174,8 +174,9 @@ class Shell:
             ap.defer_rows = True        # every vehicle's rows are framed together (_flush_rows)
             ap.vehicle.failsafes.link_time_scale = max(1.0, cfg.speed)   # GCS heartbeats come once a wall second
         if n >= FLEET_LOGIC_FROM:      # streams asked vehicle by vehicle share one phase (streams.Schedule)
+            grid = streams.PhaseGrid()
             for ch in self._network_channels():
-                ch.schedule.common_grid = True
+                ch.schedule.grid = grid
         if signing is not None:        # every network link (the .tlog is not a link, and stays unsigned)
             for ch in self._network_channels():
                 ch.use_signing(signing)

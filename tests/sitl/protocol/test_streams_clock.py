@@ -137,20 +137,22 @@ def test_the_next_due_time_is_the_soonest_slot_of_the_streams_on_after_any_look(
 
 
 def test_on_a_common_grid_streams_asked_at_different_times_share_one_phase_after_their_first_message():
-    """A swarm's links (Schedule.common_grid): each vehicle's stream asked at its own time sends at once, then
-    at the slots k x interval of the link's epoch, the same for all; without it each keeps its own phase."""
-    def slots(common: bool, asked_s: float) -> list[float]:
+    """A swarm's links (one streams.PhaseGrid): each vehicle's stream asked at its own time sends at once, then at
+    the slots k x interval of the first ask on any of them, the same for all; without a grid each keeps its own
+    phase; a reset leaves the grid."""
+    def slots(grid, asked_s: float) -> list[float]:
         s = streams.Schedule({})
-        s.common_grid = common
+        s.grid = grid
         s.set_interval("LOCAL_POSITION_NED", 0.1, asked_s)
         return [k / 1000 for k in range(round(asked_s * 1000), 1000) if "LOCAL_POSITION_NED" in s.due(k / 1000)]
 
-    a, b = slots(True, 0.013), slots(True, 0.071)
-    assert a[0] == 0.013 and b[0] == 0.071                      # the first at once
-    assert a[1:] == b[1:] == [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9]
-    assert slots(False, 0.013)[1:3] == [0.113, 0.213]         # one vehicle: from its ask, as before
+    grid = streams.PhaseGrid()
+    a, b = slots(grid, 0.013), slots(grid, 0.071)
+    assert grid.epoch_s == 0.013 and a[0] == 0.013 and b[0] == 0.071          # the first at once
+    assert a[1:] == b[1:] and a[1:3] == [0.113, 0.213] and len(a) == 10       # then the first ask's phase
+    assert slots(None, 0.071)[1:3] == [0.171, 0.271]                          # one vehicle: from its ask
     s = streams.Schedule({})
-    s.common_grid = True
-    s.restart(0.005)                                           # a reset moves the epoch
+    s.grid = grid
+    s.restart(0.005)
     s.set_interval("LOCAL_POSITION_NED", 0.1, 0.05)
-    assert s.due(0.05) == ["LOCAL_POSITION_NED"] and s.next_due_s == pytest.approx(0.105)
+    assert s.grid is None and s.due(0.05) == ["LOCAL_POSITION_NED"] and s.next_due_s == pytest.approx(0.15)

@@ -10,6 +10,7 @@ them to an offboard link. SET_MESSAGE_INTERVAL changes one message, REQUEST_DATA
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -69,27 +70,34 @@ def link_rates_hz(speed: float) -> dict[str, float]:
     return rates
 
 
+@dataclass
+class PhaseGrid:
+    """One phase for the streams asked on many links (a swarm's, ``Schedule.grid``): its epoch is the instant
+    of the first ask on any of them (None: none yet)."""
+
+    epoch_s: float | None = None
+
+
 class Schedule:
     """Next due time of each message on one link. Intervals in simulation seconds; None = off.
     ``due(t)`` returns the names due at t (in NAMES order) and moves each to its next slot; a link
     that fell behind (or was not looked at while nobody listened) skips the missed slots instead of
     bursting, and keeps its phase: the next slot is the first of its grid after t.
 
-    A stream asked for (``set_interval``) sends at once, then every interval from there; with
-    ``common_grid`` (a swarm's links) it goes on from its first message at the slots k x interval of the
-    link's start (its epoch: 0, or the last ``restart``), so that streams asked at different times, one
-    vehicle after the other as MAVSDK and QGroundControl ask, share one phase across the vehicles (their
-    rows are framed in one pass, and the core stops once per instant for all of them, not once per
-    vehicle)."""
+    A stream asked for (``set_interval``) sends at once, then every interval from there; on a ``grid``
+    (``PhaseGrid``, shared by a swarm's links) it goes on from its first message at the slots k x interval
+    of the grid's epoch, the instant of the first ask on any of them, so that streams asked at different
+    times, one vehicle after the other as MAVSDK and QGroundControl ask, share one phase across the
+    vehicles (their rows are framed in one pass, and the core stops once per instant for all of them, not
+    once per vehicle). A ``restart`` leaves the grid: the link's phase is then its own again."""
 
     def __init__(self, rates_hz: dict[str, float]):
         self.defaults = {name: _interval(rates_hz.get(name, 0.0)) for name in NAMES}
         self.interval_s: dict[str, float | None] = dict(self.defaults)
         self._next: dict[str, float] = {name: 0.0 for name in NAMES}
         self.next_due_s = 0.0
-        self.common_grid = False
-        self._epoch_s = 0.0
-        self._align: set[str] = set()   # streams asked for whose next slot goes onto the epoch's grid
+        self.grid: PhaseGrid | None = None
+        self._align: set[str] = set()   # streams asked for whose next slot goes onto the grid
         self._update_next_due()
 
     def due(self, t: float) -> list[str]:
@@ -104,9 +112,10 @@ class Schedule:
             nxt = nexts[name]
             if now >= nxt:
                 names.append(name)
-                if align and name in align:   # its first message sent: on to the epoch's grid
+                if align and name in align:   # its first message sent: on to the grid's slots
                     align.discard(name)
-                    nxt = self._epoch_s + (math.floor((now - self._epoch_s) / iv) + 1) * iv
+                    epoch = self.grid.epoch_s
+                    nxt = epoch + (math.floor((now - epoch) / iv) + 1) * iv
                 else:
                     nxt += iv
                 if nxt <= now:   # behind: on to the first slot of the grid after t
@@ -121,7 +130,9 @@ class Schedule:
         """Stream ``name`` every interval_s (None: stop), the first one at once."""
         self.interval_s[name] = interval_s
         self._next[name] = now_s
-        if self.common_grid and interval_s is not None:
+        if self.grid is not None and interval_s is not None:
+            if self.grid.epoch_s is None:
+                self.grid.epoch_s = now_s
             self._align.add(name)
         self._update_next_due()
 
@@ -129,7 +140,7 @@ class Schedule:
         """Every stream due at now_s, its phase starting there (after a reset of the simulated vehicle, so
         that a flown run is sampled at the instants its headless twin is)."""
         self._next = {name: now_s for name in NAMES}
-        self._epoch_s = now_s
+        self.grid = None
         self._align.clear()
         self._update_next_due()
 
