@@ -454,10 +454,11 @@ def flying_figures(quick: bool, old_tree: str | None = None) -> list[Measurement
     vehicle and broadcast, and 254 in one process at the default 50 Hz; with ``old_tree`` each trial also
     runs on the servers of that tiltsitl, just before (old and new side by side in one run)."""
     processes, each, window = (2, 2, 0.5) if quick else (FLEET_PROCESSES, FLEET_EACH, 10.0)
-    single = 2 if quick else ports.MAX_COUNT
+    single = ports.MAX_COUNT
     trials = [(f"swarm_{processes * each}_flying", f"{processes} x serve --count {each} {BATCH_FLAG}, 10 Hz, all flying",
                processes, each, FLEET_TELEMETRY_HZ),
               (f"swarm_{single}_flying", f"serve --count {single} {BATCH_FLAG}, 50 Hz, all flying", 1, single, None)]
+    trials = trials[:1] if quick else trials   # (quick: the fleet's stand-in alone)
     out = []
     for key, label, p, n, hz in trials:
         for per_vehicle in (True, False):

@@ -29,7 +29,8 @@ EXPECTED_KEYS = {
     "sweep_bytes_in_flight_n64",
     "swarm_1_speed", "swarm_1_cores", "swarm_1_telemetry_hz", "swarm_1_lost",
     "swarm_4_speed", "swarm_4_cores", "swarm_4_telemetry_hz", "swarm_4_lost",   # quick: 2 processes of 2
-    "swarm_4_flying_speed", "swarm_4_flying_cores", "swarm_4_flying_telemetry_hz", "swarm_4_flying_lost",
+    *(f"swarm_4_flying_{asks}_{figure}" for asks in ("per_vehicle", "broadcast")   # half of them on a mission
+      for figure in ("speed", "cores", "telemetry_hz", "lost")),
     "swarm_2_latency_max_periods", "swarm_2_latency_lost",                      # quick: 3 setpoints, a swarm of 2
 }
 FIELDS = {"key", "label", "value", "unit", "samples", "target", "direction", "note", "trials", "best", "ratio", "met"}
@@ -159,15 +160,15 @@ def test_the_table_names_every_figure_and_its_ratio(bench):
 
 def test_the_swarm_figures_agree_with_their_trials(bench):
     """Quick stand-ins: two processes of two at 10 Hz (the fast streams asked by SET_MESSAGE_INTERVAL to
-    every vehicle), on the ground and all flying, and three setpoints to vehicle 2 of a swarm of two; a lost
-    setpoint leaves no maximum."""
+    every vehicle at once, or to each by its system id), on the ground and all flying, and three setpoints to
+    vehicle 2 of a swarm of two; a lost setpoint leaves no maximum."""
     m = bench[0]["measurements"]
-    for key, airborne in (("swarm_4", 0), ("swarm_4_flying", 4)):
+    for key, airborne in (("swarm_4", 0), ("swarm_4_flying_per_vehicle", 4), ("swarm_4_flying_broadcast", 4)):
         (fleet,) = m[f"{key}_telemetry_hz"]["trials"]
         assert fleet["processes"] == 2 and fleet["count"] == 4 and fleet["vehicles_seen"] == 4
         assert fleet["telemetry_hz"] == pytest.approx(10.0, rel=0.05)  # vehicle time: the rate asked, not the default 50
         assert m[f"{key}_lost"]["value"] == fleet["lost"]
-        assert fleet["airborne"] == airborne                           # broadcast arm and takeoff: all of them up
+        assert fleet["airborne"] == airborne                           # armed, taken off or on their mission: all up
     (lat,) = m["swarm_2_latency_max_periods"]["trials"]
     assert lat["vehicles"] == [2] and len(lat["samples"]) + lat["lost"] == 3
     assert m["swarm_2_latency_lost"]["value"] == lat["lost"]
