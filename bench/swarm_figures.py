@@ -75,7 +75,7 @@ COMMAND_TIMEOUT_S = 30.0  # a swarm on a loaded machine answers slowly
 # the measured vehicles are put into OFFBOARD one after the other, each through its own handshake: the
 # first ones must not fail safe to HOLD meanwhile (the figure is the latency, not the failsafe)
 OFFBOARD_LOSS_S = 60.0
-PACE_PACKETS, PACE_WALL_S = 16, 0.004   # what a swarm is sent: this many packets per socket, this often
+PACE_PACKETS, PACE_WALL_S = 16, 0.02    # what a swarm is sent: this many packets per socket, this often
 
 
 def port_offsets(count: int, processes: int, rng=None) -> list[int]:
