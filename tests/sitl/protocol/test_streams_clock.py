@@ -134,3 +134,25 @@ def test_the_next_due_time_is_the_soonest_slot_of_the_streams_on_after_any_look(
         on = [sched._next[n] for n in streams.NAMES if sched.interval_s[n] is not None]
         assert sched.next_due_s == min(on)
         assert sched.due(sched.next_due_s - 1e-6) == []
+
+
+def test_on_a_common_grid_streams_asked_at_different_times_share_one_phase_after_their_first_message():
+    """A swarm's links (one streams.PhaseGrid): each vehicle's stream asked at its own time sends at once, then at
+    the slots k x interval of the first ask on any of them, the same for all; without a grid each keeps its own
+    phase; a reset leaves the grid."""
+    def slots(grid, asked_s: float) -> list[float]:
+        s = streams.Schedule({})
+        s.grid = grid
+        s.set_interval("LOCAL_POSITION_NED", 0.1, asked_s)
+        return [k / 1000 for k in range(round(asked_s * 1000), 1000) if "LOCAL_POSITION_NED" in s.due(k / 1000)]
+
+    grid = streams.PhaseGrid()
+    a, b = slots(grid, 0.013), slots(grid, 0.071)
+    assert grid.epoch_s == 0.013 and a[0] == 0.013 and b[0] == 0.071          # the first at once
+    assert a[1:] == b[1:] and a[1:3] == [0.113, 0.213] and len(a) == 10       # then the first ask's phase
+    assert slots(None, 0.071)[1:3] == [0.171, 0.271]                          # one vehicle: from its ask
+    s = streams.Schedule({})
+    s.grid = grid
+    s.restart(0.005)
+    s.set_interval("LOCAL_POSITION_NED", 0.1, 0.05)
+    assert s.grid is None and s.due(0.05) == ["LOCAL_POSITION_NED"] and s.next_due_s == pytest.approx(0.15)
