@@ -24,6 +24,7 @@ from tiltsitl.base import airframe
 from tiltsitl.base.layout import OUT
 from tiltsitl.mavlink import modes, ports
 from tiltsitl.mavlink.framing import Packer, Parser
+from tiltsitl.mavlink.wire import param_field
 from tiltsitl.sitl import cli, server
 from tiltsitl.sitl.flight import fleet_logic
 from tiltsitl.sitl.flight.battery import PARAMS as BATTERY_PARAMS
@@ -31,6 +32,7 @@ from tiltsitl.sitl.flight.battery import Battery
 
 NAN = math.nan
 KINDS = ("takeoff", "mission", "offboard", "drift")   # drift: an offboard velocity, out of the fence
+MOTOR_FAIL_S = 7.0   # a holding ("takeoff") vehicle's motor stops: the ESC check must find it on either path
 AF = airframe.load()
 
 
@@ -183,6 +185,9 @@ def _fly(params, plans, fleet_logic_on: bool, duration_s: float):
             for i, plan in enumerate(plans):
                 if k % 20 == 0 and t < plan["heartbeats_until_s"]:
                     d.send(hb, i)
+                if plan["kind"] == "takeoff" and k == round(MOTOR_FAIL_S / tick_s):   # a motor stops while it holds
+                    d.send(C.MAVLink_param_set_message(1 + i, 1, b"SIM_MOT_FAIL", param_field(1 + i % 4, C.MAV_PARAM_TYPE_INT32),
+                                                       C.MAV_PARAM_TYPE_INT32))
                 start, stop = plan["offboard_s"]
                 if plan["kind"] in ("offboard", "drift") and start <= t < stop:
                     x, y, z = plan["places"][0]
@@ -225,7 +230,7 @@ def test_random_fleets_say_the_same_at_the_same_times_with_the_checks_as_arrays(
     texts_b, states_b, out_b, x_b, none, heard_b = _fly(params, plans, False, 12.0)
     assert none == 0 and quiet > 1000       # the per-vehicle run had no array path; the other used it
     said = " ".join(text for _, _, text in texts_b)
-    for kind in ("Takeoff complete", "Geofence breached", "battery level", "Failsafe"):
+    for kind in ("Takeoff complete", "Geofence breached", "battery level", "Failsafe", "Motor failure detected"):
         assert kind in said                 # the fleets went through transitions, failsafes and breaches
     assert texts_a == texts_b
     assert len(heard_a) > 100 and _said(heard_a) == _said(heard_b)   # the telemetry too, field for field

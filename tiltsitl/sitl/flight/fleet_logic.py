@@ -18,7 +18,7 @@ Quiet means, for vehicle i at time t (the time ``after_step`` passes the vehicle
 * the snapshot: armed, off the ground since arming, in HOLD, OFFBOARD, AUTO.TAKEOFF or AUTO.MISSION flying a
   leg; the land detector with no stage begun; no sticks, no orbit; no pending failsafe action, or one due
   after t; no mission transfer, log download, injected failure, failed motor or saturation episode going
-  on; no uploaded fence zones; no signing; a power-model battery (or none);
+  on; the motor-failure watch with nothing to find or turn (``motor_failure.FlyOn.quiet``); no uploaded fence zones; no signing; a power-model battery (or none);
 * the land detector (``land_detector``): off the ground and no ground contact (|v_d| >= LNDMC_Z_VEL_MAX or
   the upward force asked >= LNDMC_THR_FRAC m g);
 * the link-loss timer: t - (last GCS heartbeat) <= COM_DL_LOSS_T x link_time_scale (or no link watch);
@@ -88,7 +88,7 @@ def snapshot(ap) -> tuple[bool, list[float], list[float] | None]:
           and v._out is ap._out and v.auto.orbit is None and not v.auto.zones and ap.signing is None
           and ap.missions.transfer.idle and ap.logs.idle and not ap.missions.mission.reached
           and not ap.missions.mission.issued and ap.actuators._episode is None and ap.actuators._watch is None
-          and ap.actuators.failed_motor == int(ap.params.get("SIM_MOT_FAIL"))
+          and ap.actuators.failed_motor == int(ap.params.get("SIM_MOT_FAIL")) and (v.fly_on is None or v.fly_on.quiet)
           and ap._zones.outside is False and ap._fence.outside is False and not v.events
           and not (ap.failures.motors or ap.failures.sensors or ap.failures._events or ap.failures.position_lost
                    or ap.failures._descent))

@@ -218,6 +218,14 @@ class FlyOn:
             self._goal, self._goal_s = self._sharing(out), time_s
         return events
 
+    @property
+    def quiet(self) -> bool:
+        """Nothing for ``update`` to find or turn: no motor stopped by the simulator (SIM_MOT_FAIL 0) or flown
+        without, no ESC under-current timer running. A swarm's array pass (``fleet_logic``) may skip the
+        vehicle's logic only then."""
+        return (not self.failed and not self.esc.failed and self._sim_fail == 0
+                and int(self._params.get("SIM_MOT_FAIL")) == 0 and all(s is None for s in self.esc._low_since))
+
     def _suspect(self, alloc: int, out: np.ndarray, current, c2t: float) -> bool:
         """Some motor might draw less than its throttle x FD_ACT_MOT_C2T: its current below c2t times the
         most the commanded wrench can ask of it, (||P_k^F|| |F_d| + ||P_k^M|| |M_d|) / f_max with P_k its two
