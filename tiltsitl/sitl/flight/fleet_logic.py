@@ -18,7 +18,8 @@ Quiet means, for vehicle i at time t (the time ``after_step`` passes the vehicle
 * the snapshot: armed, off the ground since arming, in HOLD, OFFBOARD, AUTO.TAKEOFF or AUTO.MISSION flying a
   leg; the land detector with no stage begun; no sticks, no orbit; no pending failsafe action, or one due
   after t; no mission transfer, log download, injected failure, failed motor or saturation episode going
-  on; the motor-failure watch with nothing to find or turn (``motor_failure.FlyOn.quiet``); no uploaded fence zones; no signing; a power-model battery (or none);
+  on; the motor-failure watch with nothing to find or turn (``motor_failure.FlyOn.quiet``); no uploaded
+  fence zones; no signing; a power-model battery (or none);
 * the land detector (``land_detector``): off the ground and no ground contact (|v_d| >= LNDMC_Z_VEL_MAX or
   the upward force asked >= LNDMC_THR_FRAC m g);
 * the link-loss timer: t - (last GCS heartbeat) <= COM_DL_LOSS_T x link_time_scale (or no link watch);
