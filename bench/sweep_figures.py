@@ -12,6 +12,7 @@ same vehicles over the same setpoint table without logs. Memory is the process's
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
 import os
@@ -26,6 +27,7 @@ from tiltsitl import core, runner
 from tiltsitl.base import airframe
 from tiltsitl.reference import mission
 from tiltsitl.sweep import batch, variation
+from tiltsitl.sweep import cluster as cluster_mod
 
 MISSION = mission.resolve("sweep_inertia")   # the shipped mission, wherever the package is installed
 TILTSITL = Path(sys.executable).parent / "tiltsitl"
@@ -133,15 +135,13 @@ def cluster_scaling(n: int) -> tuple[list[Measurement], dict]:
 def estimates(cost: dict, cores_per_node: int) -> list[Measurement]:
     """Wall time of 10^6 and 10^7 case-c vehicles on N such nodes: per-vehicle cost scaled to case c's
     steps, divided among N x cores workers, plus the task overhead of chunks sized by the sweep's rule."""
-    from tiltsitl.sweep import cluster  # bench's only use of the cluster module: its chunk-size rule
-
     per_step = cost["vehicle_s"] / cost["steps_per_vehicle"]
     vehicle_s = per_step * CASE_C_STEPS
     out = []
     for v in ESTIMATE_VEHICLES:
         for nodes in ESTIMATE_NODES:
             threads = nodes * cores_per_node
-            chunk = cluster.chunk_size(cost["overhead_s"], vehicle_s, v, threads, batch.memory_chunk(256 * 2**20))
+            chunk = cluster_mod.chunk_size(cost["overhead_s"], vehicle_s, v, threads, batch.memory_chunk(256 * 2**20))
             chunks = math.ceil(v / chunk)
             wall = (v * vehicle_s + chunks * cost["overhead_s"]) / threads
             out.append(Measurement(f"sweep_estimate_{v:.0e}_case_c_{nodes}_nodes_h".replace("+0", ""),
@@ -170,11 +170,30 @@ def large(n: int, duration_s: float) -> list[Measurement]:
     ]
 
 
-def all_figures(quick: bool) -> list[Measurement]:
+CLUSTER_MODULES = ("dask", "distributed")   # the cluster extra (tiltsitl sweep --cluster)
+
+
+def cluster_installed() -> bool:
+    """Whether the cluster extra can be imported here, asked without importing it (seconds otherwise)."""
+    try:
+        return all(importlib.util.find_spec(name) is not None for name in CLUSTER_MODULES)
+    except (ImportError, ValueError):  # a module present in sys.modules as None, or a broken parent
+        return False
+
+
+def cluster_figures(quick: bool) -> list[Measurement]:
+    """The dask rows (2 workers over 1, the estimates from them, 10^5 vehicles on local:2), or none and one
+    line that says why: a plain ``pip install .`` has no dask, and the bench must still finish."""
+    if not cluster_installed():
+        print(f"bench: sweep: no cluster rows: {' and '.join(CLUSTER_MODULES)} are not installed "
+              f"({cluster_mod.INSTALL_HINT})", file=sys.stderr, flush=True)
+        return []
     if quick:  # the code paths, not the numbers: no cluster (its start alone is seconds)
-        return end_to_end(64, reps=1)
-    out = end_to_end(16384, reps=1)  # minutes each on a shared machine: one repetition
+        return []
     scaling, cost = cluster_scaling(4096)
-    out += scaling + estimates(cost, os.cpu_count() or 1)
-    out += large(100_000, duration_s=2.0)
-    return out
+    return scaling + estimates(cost, os.cpu_count() or 1) + large(100_000, duration_s=2.0)
+
+
+def all_figures(quick: bool) -> list[Measurement]:
+    out = end_to_end(64, reps=1) if quick else end_to_end(16384, reps=1)  # minutes on a shared machine: once
+    return out + cluster_figures(quick)
