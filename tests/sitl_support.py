@@ -44,6 +44,19 @@ def velocity_target(vx: float, vy: float, vz: float):
         0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, VELOCITY_MASK, nan, nan, nan, vx, vy, vz, 0, 0, 0, 0, 0)
 
 
+def heartbeats_every(gcs, period_s: float):
+    """An ``each`` callable for ``Gcs.wait``/``command``: a GCS HEARTBEAT every ``period_s`` wall seconds, the
+    wall time of the latest in ``.last_s`` (a link-loss test stops calling it)."""
+
+    def beat():
+        if time.monotonic() - beat.last_s >= period_s:
+            beat.last_s = time.monotonic()
+            gcs.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+
+    beat.last_s = 0.0
+    return beat
+
+
 def offboard_hover(settle_s: float, z: float = -1.0, **params) -> Bench:
     """A Bench vehicle armed in OFFBOARD, streaming a hold at [0, 0, z] for ``settle_s`` simulated seconds."""
     b = Bench(**params)

@@ -384,6 +384,12 @@ PARAMS: tuple[Param, ...] = tuple(
         # link loss (gcs/link.py LINK_LOST_S)
         Param("SIM_LOCKSTEP_TO", 3.0, 0.1, 600.0, "s", "lockstep: wall seconds without a packet from the clock "
               "holder before the clock is released (serve --lockstep)", in_row=False),
+        # --- edges ---
+        # PX4's COM_HOME_EN (src/modules/commander/commander_params.c, default 1): 0 never sets a home (and
+        # refuses DO_SET_HOME), so Return cannot run (HealthAndArmingChecks/checks/homePositionCheck.cpp:
+        # home_position_invalid, a mode requirement of AUTO_RTL) and a failsafe's Return lands where it is
+        Param("COM_HOME_EN", 1, 0, 1, "", "home position: 1 set automatically (from the first fix, SIM_HOME_*), "
+              "0 none (Return refused; a failsafe's Return lands where it is)", True, in_row=False),
     ]
 )
 

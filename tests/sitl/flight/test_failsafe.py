@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_support import Bench, Gcs, Server, free_udp_port, position_target, velocity_target
+from sitl_support import Bench, Gcs, Server, free_udp_port, heartbeats_every, position_target, velocity_target
 
 from tiltsitl.base import airframe
 from tiltsitl.base.layout import OUT
@@ -271,18 +271,12 @@ def test_gcs_heartbeat_loss_on_the_server_holds_then_lands_and_disarms():
         with Server("--endpoint", f"udpout:127.0.0.1:{port}", "--speed", "4", "--param", "COM_DL_LOSS_T=1", "--param", "NAV_DLL_ACT=3",
                     "--param", "COM_FAIL_ACT_T=2", "--param", "MIS_TAKEOFF_ALT=1.5") as srv:
             gcs.connect()
-            beat = [0.0]
-
-            def heartbeats():
-                if time.monotonic() - beat[0] >= 0.5:
-                    beat[0] = time.monotonic()
-                    gcs.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-
+            heartbeats = heartbeats_every(gcs, 0.5)
             assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, each=heartbeats).result == 0
             assert gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, each=heartbeats).result == 0
             gcs.wait("STATUSTEXT", lambda m: "Takeoff complete" in m.text, each=heartbeats)
             hb = gcs.wait("HEARTBEAT", lambda m: m.system_status == mavlink.MAV_STATE_CRITICAL, timeout_s=5)
-            assert hb.custom_mode == modes.HOLD and time.monotonic() - beat[0] >= 0.9  # 1 s of the link, not 1/4
+            assert hb.custom_mode == modes.HOLD and time.monotonic() - heartbeats.last_s >= 0.9  # 1 s of the link, not 1/4
             gcs.wait("HEARTBEAT", lambda m: m.custom_mode == modes.LAND, timeout_s=5)
             gcs.wait("HEARTBEAT", lambda m: not m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED, timeout_s=10)
             assert srv.stop() == 0

@@ -10,8 +10,10 @@ heartbeat shows MAV_STATE_CRITICAL while one is in force):
   second: the vehicle waits ``link_time_scale`` (the shell's --speed, when above 1) times longer in
   its own time. A heartbeat again cancels the pending action (the vehicle stays in HOLD).
 * Return is AUTO.RTL (``Vehicle.return_to_launch``: climb to RTL_RETURN_ALT, fly to the nearest rally
-  point or home, descend, land; the land detector disarms after COM_DISARM_LAND). Home is always known
-  here (the origin of local NED, SIM_HOME_*), so PX4's fallback to Land for want of a home cannot arise.
+  point or home, descend, land; the land detector disarms after COM_DISARM_LAND). Home is the origin of
+  local NED (SIM_HOME_*) unless COM_HOME_EN is 0: then, as PX4's failsafe framework falls through from a
+  Return that cannot run to Land (commander/failsafe/framework.cpp getSelectedAction), every failsafe's
+  Return is a LAND where the vehicle is, and its text says so.
 * Low battery (``battery``): after PX4's commander (failsafe/failsafe.cpp, fromBatteryWarningActParam) with
   COM_LOW_BAT_ACT (0 warning, 1 Return, 2 Land, 3 Return at critical and Land at emergency): the low level
   only warns; critical and emergency take the action (after COM_FAIL_ACT_T of HOLD, as every failsafe here).
@@ -174,6 +176,8 @@ class Failsafes:
         self.in_force = cause
         severity = mavlink.MAV_SEVERITY_CRITICAL
         lands = lands if v.armed else None  # disarmed: nothing to land
+        if lands == RETURN and not v.has_home:  # PX4 picks the fallback when it selects the action
+            lands, param = LAND, f"{param}; no home to return to: COM_HOME_EN 0"
         if v.mode == modes.LAND or v.auto.landing(v.mode):
             v.tell(severity, f"Failsafe: {what}: landing goes on")
             return

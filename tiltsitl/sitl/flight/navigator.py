@@ -19,7 +19,8 @@ feed-forward) and, when the body attitude is commanded, an AttitudeTarget:
 Items: NAV_WAYPOINT (param1 hold s, param2 acceptance radius m, 0: NAV_ACC_RAD, param4 yaw deg, NaN:
 keep), NAV_TAKEOFF (climb at the place to its altitude; "here" when lat = lon = 0), NAV_LAND (fly
 there at the current height, descend at MPC_LAND_SPEED to the ground), NAV_LOITER_TIME (param1 s),
-NAV_LOITER_UNLIM (hold until the pilot moves on), NAV_DELAY (param1 s where it is), NAV_RETURN_TO_LAUNCH, DO_CHANGE_SPEED (param2 m/s,
+NAV_LOITER_UNLIM (hold until the pilot moves on), NAV_DELAY (param1 s where it is), NAV_RETURN_TO_LAUNCH
+(without a home, COM_HOME_EN 0: land where it is), DO_CHANGE_SPEED (param2 m/s,
 -1 back to MPC_XY_CRUISE), DO_JUMP (param1 item, param2 repeats, -1 for ever), CONDITION_YAW (param1
 deg, param4 1 relative; done within MIS_YAW_ERR), DO_SET_ROI_LOCATION / DO_SET_ROI_NONE, and the items the
 vehicle runs as the command of that name when reached (``issued``: COMPONENT_ARM_DISARM, DO_SET_ACTUATOR,
@@ -135,6 +136,14 @@ class Guidance:
             return AttitudeTarget(ATT_MODE_ATTITUDE, quat_from_euler(roll, pitch, position.yaw_rad), ZERO3,
                                   position.time_s)
         return None
+
+
+def has_home(params) -> bool:
+    """Whether the vehicle has a valid home. PX4 sets it on its own (from the first fix, again at arming)
+    unless COM_HOME_EN is 0; here it is SIM_HOME_*, the origin of local NED. Without it AUTO_RTL cannot run
+    (PX4 HealthAndArmingChecks/checks/homePositionCheck.cpp: home_position_invalid; commander/failsafe/
+    framework.cpp getSelectedAction: a Return that cannot run falls through to Land)."""
+    return int(params.get("COM_HOME_EN")) != 0
 
 
 def rtl_places(pos_ned, params, rally_ned: list) -> tuple[list, tuple]:
@@ -255,6 +264,8 @@ class Mission:
             self.steps = Steps([(x, y, here[2]), (x, y, LAND_BELOW_GROUND_M)], accept, land=True)
         elif cmd == C.MAV_CMD_NAV_DELAY:
             self.steps = Steps([], accept, hold_s=it.param(1, 0.0))
+        elif cmd == C.MAV_CMD_NAV_RETURN_TO_LAUNCH and not has_home(g.params):  # nowhere to return: land here
+            self.steps = Steps([here, (here[0], here[1], LAND_BELOW_GROUND_M)], accept, land=True)
         elif cmd == C.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             air, ground = rtl_places(here, g.params, rally_ned)
             self.steps = Steps(air + [ground], accept, land=True)

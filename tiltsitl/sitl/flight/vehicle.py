@@ -55,6 +55,7 @@ SUPPORTED_MODES = (modes.HOLD, modes.OFFBOARD, modes.TAKEOFF, modes.LAND, modes.
                    modes.ALTCTL, modes.FOLLOW_TARGET)
 STICK_MODES = (modes.POSCTL, modes.ALTCTL)   # flown on MANUAL_CONTROL
 AUTO_MODES = (modes.MISSION, modes.RTL)
+NO_HOME_LAND = "Failsafe activated: switching to Land (no home to return to: COM_HOME_EN 0)"  # PX4's framework.cpp
 TAKEOFF_ACCEPT_M = 0.1             # takeoff is complete this close to its altitude
 LAND_TARGET_BELOW_GROUND_M = 1.0   # the descent aims below the ground so that it touches down for sure
 # Down, a landing mode holds where it touched, this far into the ground (the descent itself aims
@@ -257,6 +258,10 @@ class Vehicle:
                                 f"{what} mode rejected: no MANUAL_CONTROL (sticks) received")
         if mode == modes.RTL and not self.armed:
             return self._refuse(mavlink.MAV_RESULT_TEMPORARILY_REJECTED, "Return rejected: not armed")
+        if mode == modes.RTL and not self.has_home:
+            # PX4 Commander.cpp (VEHICLE_CMD_NAV_RETURN_TO_LAUNCH, printRejectMode): AUTO_RTL cannot run
+            return self._refuse(mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
+                                "Switching to AUTO_RTL is currently not available (no home: COM_HOME_EN 0)")
         if mode == modes.FOLLOW_TARGET and not self.armed:
             return self._refuse(mavlink.MAV_RESULT_TEMPORARILY_REJECTED, "Follow target rejected: not armed")
         self.failsafes.pilot_took_over(mode)
@@ -293,11 +298,22 @@ class Vehicle:
         self.switch(modes.LAND, time_s)
         self._descent = target
 
+    @property
+    def has_home(self) -> bool:
+        """A valid home to return to (``navigator.has_home``)."""
+        return navigator.has_home(self._params)
+
     def return_to_launch(self, time_s: float) -> None:
-        """A failsafe's or the geofence's Return: AUTO.RTL from here (armed only; nothing is said, the
-        caller says why). Unlike ``set_mode`` the failsafe in force stays in force."""
-        if self.armed:
+        """A failsafe's or the geofence's Return: AUTO.RTL from here (armed only; the caller says why).
+        Unlike ``set_mode`` the failsafe in force stays in force. Without a home, LAND where it is, as PX4's
+        failsafe does with a Return that cannot run (commander/failsafe/framework.cpp getSelectedAction)."""
+        if not self.armed:
+            return
+        if self.has_home:
             self.switch(modes.RTL, time_s)
+        else:
+            self.switch(modes.LAND, time_s)
+            self.tell(mavlink.MAV_SEVERITY_CRITICAL, NO_HOME_LAND)
 
     def reposition(self, time_s: float, target_ned, speed_m_s: float | None, yaw_rad: float | None) -> int:
         """DO_REPOSITION: HOLD, flying from the hold point (or from here) to ``target_ned``."""
