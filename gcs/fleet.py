@@ -1,5 +1,11 @@
-"""``tilt-gcs fly MISSION --vehicles 1-3,7 [--vary NAME=START:STOP]``: one mission flown by several
-vehicles of a running swarm (``tiltsitl serve --count N``) at once, and one report comparing them.
+"""``tilt-gcs fly MISSION --vehicles 1-3,7 [--vary NAME=START:STOP] [--signing-key FILE]``: one mission flown by
+several vehicles of a running swarm (``tiltsitl serve --count N``) at once, and one report comparing them; or
+``tilt-gcs fly PLAN.plan --vehicles 1-50``: a QGroundControl flight plan uploaded to and flown by each vehicle
+(``plan_flight.fly_plan`` on a thread per vehicle), each relative to its own home (``plan.moved``: the plan as
+laid out about its plannedHomePosition, or the first vehicle's home, placed about each vehicle's HOME_POSITION),
+and the items each reached (``DIR/fleet_plan.json``, ``DIR/v<id>/plan_report.json``). A vehicle that refuses
+the plan is named with its reason; the others fly. With ``--signing-key`` every link is signed (a link id per
+vehicle), as ``tiltsitl serve --count N --signing-key FILE`` expects.
 
 Where each vehicle flies: the mission's poses are in each vehicle's own local NED frame, whose origin
 is its spawn point (as PX4's multi-vehicle SITL and ``tiltsitl serve --count`` set it up), so the
@@ -31,6 +37,7 @@ splits by system id.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import sys
 import threading
@@ -40,16 +47,17 @@ from pathlib import Path
 
 import numpy as np
 
-from gcs import report
-from gcs import fly
+from gcs import fly, plan_flight, report
 from gcs.fly import PLAN_SUFFIXES, PROGRESS_PERIOD_S, Flight, FlownRun, FlyOptions
-from gcs.link import Link, LinkError, ParamRefused
+from gcs.link import CommandFailed, Link, LinkError, ParamRefused
+from gcs.plan import MissionRefused, Plan, PlanError, moved, read_plan
 from tiltsitl.base.exitcodes import EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 from tiltsitl.base.params import ParamError
 from tiltsitl.base.tomlfile import FileError
 from tiltsitl.mavlink.endpoint import DEFAULT_HOST
 from tiltsitl.reference import mission as mission_mod
 from tiltsitl.mavlink.ports import MAX_COUNT, listen_port
+from tiltsitl.mavlink.signing import Signing, SigningError
 from tiltsitl.sweep.variation import SweepError, check_distinct, parse_variation
 
 HEARTBEAT_POLL_S = 0.01       # per link and round while waiting for every vehicle's first heartbeat
@@ -188,6 +196,10 @@ class VehicleFlight:
     error: BaseException | None = None
     thread: threading.Thread | None = None
 
+    @property
+    def progress(self) -> Progress:
+        return self.flight.progress
+
     def run(self, only: list[str] | None) -> None:
         try:
             self.results = self.flight.fly(only)
@@ -195,11 +207,35 @@ class VehicleFlight:
             self.error = e
 
 
-def open_links(ids: list[int], port_offset: int) -> dict[int, FleetLink]:
+@dataclass
+class PlanVehicle:
+    """One vehicle flying a flight plan (``plan_flight.fly_plan``) already laid out about its home."""
+    system_id: int
+    link: FleetLink
+    plan: Plan
+    out: Path
+    timeout_s: float
+    progress: Progress
+    report: dict | None = None
+    error: BaseException | None = None
+    thread: threading.Thread | None = None
+
+    def run(self, only: list[str] | None) -> None:
+        try:
+            self.report = plan_flight.fly_plan(self.link, self.plan, self.out, heartbeat_timeout_s=self.timeout_s,
+                                               flight_timeout_s=plan_flight.FLIGHT_TIMEOUT_S, progress=self.progress)
+        except BaseException as e:  # noqa: BLE001 - handed to the main thread, which reports it
+            self.error = e
+
+
+def open_links(ids: list[int], port_offset: int, signing_key: str | None = None) -> dict[int, FleetLink]:
+    """A link per vehicle; with ``signing_key`` each signed with a link id of its own (MAVLink 2 signing keeps a
+    timestamp per link id, sender system and component: one GCS with many links would replay otherwise)."""
     links: dict[int, FleetLink] = {}
     try:
         for k in ids:
-            links[k] = FleetLink.open(vehicle_url(k, port_offset))
+            signing = Signing.from_file(signing_key, time.time(), link_id=k % 256) if signing_key else None
+            links[k] = FleetLink.open(vehicle_url(k, port_offset), signing=signing)
     except LinkError:
         close_links(links.values())
         raise
@@ -242,7 +278,7 @@ def fly_fleet(vehicles: list[VehicleFlight], only: list[str] | None, progress=sy
         v.link.stop = stop
         v.thread = threading.Thread(target=v.run, args=(only,), name=f"vehicle {v.system_id}", daemon=True)
         v.thread.start()
-    board = Board(progress, vehicles[0].flight.progress.lines, vehicles[0].flight.progress.lock)
+    board = Board(progress, vehicles[0].progress.lines, vehicles[0].progress.lock)
     try:
         while any(v.thread.is_alive() for v in vehicles):
             for v in vehicles:
@@ -344,14 +380,14 @@ def run_command(args) -> int:
         return code
 
     out = Path(args.out)
+    signing_key = getattr(args, "signing_key", None)
     try:
-        if getattr(args, "signing_key", None):
-            raise FleetError("--signing-key flies one vehicle; with --vehicles the links are not signed yet")
         ids = parse_vehicles(args.vehicles)
         values = vary_values(args.vary or [], len(ids))
         if Path(args.mission).suffix in PLAN_SUFFIXES:
-            raise FleetError("--vehicles flies mission files (TOML); a .plan's waypoints are global positions, "
-                             "the same for every vehicle: fly a plan with one vehicle")
+            if values:
+                raise FleetError("--vary sets a mission file's parameters; a flight plan has none")
+            return fly_plans(args, ids, read_plan(Path(args.mission)), out, signing_key)
         mission = mission_mod.load(mission_mod.resolve(args.mission))
         mission.select(args.run)
         if not args.setpoint_hz > 0:
@@ -361,8 +397,8 @@ def run_command(args) -> int:
                 if name in run.params:
                     print(f"tilt-gcs fly: --vary {name} replaces run {run.name}'s own {name} = {run.params[name]:g}",
                           file=sys.stderr)
-        links = open_links(ids, args.port_offset)
-    except (FileError, ParamError, ValueError, OSError, LinkError) as e:
+        links = open_links(ids, args.port_offset, signing_key)
+    except (FileError, ParamError, ValueError, OSError, LinkError, SigningError, PlanError) as e:
         return fail(EXIT_USAGE, str(e))
     options = FlyOptions(setpoint_hz=args.setpoint_hz, heartbeat_timeout_s=args.timeout, plots=not args.no_plots)
     try:
@@ -392,5 +428,69 @@ def run_command(args) -> int:
     for v in failed:
         print(f"tilt-gcs fly: error: vehicle {v.system_id}: {v.error}", file=sys.stderr)
     if any(isinstance(v.error, ParamRefused) for v in failed):
+        return EXIT_USAGE
+    return EXIT_FAILURE if failed else EXIT_OK
+
+
+# --- a flight plan on every vehicle ----------------------------------------------------------------
+
+PLAN_SUMMARY = "fleet_plan.json"
+
+
+def plan_lines(vehicles: list[PlanVehicle]) -> list[str]:
+    """Per vehicle: the items it reached, or why it did not fly."""
+    out = []
+    for v in vehicles:
+        if v.report is not None:
+            r = v.report
+            out.append(f"vehicle {v.system_id:>3}: {r['items_reached']} of {r['items_total']} items reached; path "
+                       f"{r['path_length_m']:.1f} m in {r['duration_s']:.1f} s")
+        else:
+            out.append(f"vehicle {v.system_id:>3}: not flown: {v.error}")
+    return out
+
+
+def fly_plans(args, ids: list[int], plan: Plan, out: Path, signing_key: str | None) -> int:
+    """``tilt-gcs fly PLAN --vehicles LIST``: the plan on every vehicle at once, each relative to its own home
+    (the plan as laid out about its plannedHomePosition, or, without one, about the first vehicle's home);
+    a vehicle that refuses it is named with its reason while the others fly."""
+    def fail(code: int, text: str) -> int:
+        print(f"\ntilt-gcs fly: error: {text}", file=sys.stderr)
+        return code
+
+    try:
+        links = open_links(ids, args.port_offset, signing_key)
+    except (OSError, LinkError, SigningError) as e:
+        return fail(EXIT_USAGE, str(e))
+    try:
+        try:
+            wait_for_vehicles(links, args.timeout, args.port_offset)
+            homes = {k: plan_flight.home_of(links[k], args.timeout) for k in ids}
+        except (FleetError, LinkError) as e:
+            return fail(EXIT_USAGE, str(e))
+        reference = plan.planned_home or homes[ids[0]]
+        lines: dict[int, str] = {k: "connected" for k in ids}
+        lock = threading.Lock()
+        vehicles = [PlanVehicle(k, links[k], moved(plan, reference, homes[k]), out / f"v{k}", args.timeout,
+                                Progress(k, lines, lock)) for k in ids]
+        print(f"flying {Path(args.mission).name} on vehicles {', '.join(map(str, ids))}, each about its own home",
+              file=sys.stderr)
+        try:
+            fly_fleet(vehicles, None)
+        except KeyboardInterrupt:
+            print("\ntilt-gcs fly: interrupted (the logs so far are kept)", file=sys.stderr)
+            return EXIT_INTERRUPTED
+    finally:
+        close_links(links.values())
+    out.mkdir(parents=True, exist_ok=True)
+    summary = {str(v.system_id): ({"items_reached": v.report["items_reached"], "items_total": v.report["items_total"]}
+                                  if v.report is not None else {"error": str(v.error)}) for v in vehicles}
+    (out / PLAN_SUMMARY).write_text(json.dumps(summary, indent=2) + "\n")
+    print("\n".join(plan_lines(vehicles)))
+    print(f"results in {out}/ ({PLAN_SUMMARY}, v<system id>/flight.tlog, plan_report.json)")
+    failed = [v for v in vehicles if v.error is not None]
+    for v in failed:
+        print(f"tilt-gcs fly: error: vehicle {v.system_id}: {v.error}", file=sys.stderr)
+    if any(isinstance(v.error, (MissionRefused, CommandFailed)) for v in failed):
         return EXIT_USAGE
     return EXIT_FAILURE if failed else EXIT_OK

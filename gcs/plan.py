@@ -20,6 +20,7 @@ makes a transfer slower, not a failure (the failure chance then falls geometrica
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import sys
@@ -27,11 +28,14 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.link import Link, LinkError, LinkLost, NoVehicle
 from tiltsitl.base.exitcodes import EXIT_FAILURE, EXIT_OK, EXIT_USAGE
-from tiltsitl.mavlink.plan_item import FENCE, MISSION, RALLY, TYPE_NAMES, PlanItem, scale_of
+from tiltsitl.base.geodesy import Home, geodetic_to_ned, ned_to_geodetic
+from tiltsitl.mavlink.plan_item import (AMSL, DEG_E7, FENCE, GLOBAL_FRAMES, MISSION, RALLY, TYPE_NAMES, PlanItem,
+                                        scale_of)
 
 C = mavlink
 ITEM_TIMEOUT_S = 1.5     # the spec's default per step
@@ -60,9 +64,31 @@ class Plan:
     fence: list
     rally: list
     types: tuple = (MISSION, FENCE, RALLY)   # the plans the file holds (a WPL file: the mission only)
+    planned_home: Home | None = None         # a .plan's plannedHomePosition: where it was laid out
 
     def of_type(self, mission_type: int) -> list:
         return {MISSION: self.mission, FENCE: self.fence, RALLY: self.rally}[mission_type]
+
+
+def moved_item(item: PlanItem, home_from: Home, home_to: Home) -> PlanItem:
+    """``item`` placed about ``home_to`` as it is about ``home_from``: a global place keeps its north and east
+    offsets (the flat-earth map GLOBAL_POSITION_INT uses, ``geodesy``) and, above mean sea level, its height above
+    home; "here" items (lat = lon = 0: no place) and local frames stay as they are."""
+    if item.frame not in GLOBAL_FRAMES or item.here:
+        return item
+    north, east, _ = geodetic_to_ned(item.x / DEG_E7, item.y / DEG_E7, home_from.alt_m, home_from)
+    lat, lon, _ = ned_to_geodetic(np.array([north, east, 0.0]), home_to)
+    z = item.z + (home_to.alt_m - home_from.alt_m) if GLOBAL_FRAMES[item.frame] == AMSL else item.z
+    return dataclasses.replace(item, x=round(float(lat) * DEG_E7), y=round(float(lon) * DEG_E7), z=z)
+
+
+def moved(plan: Plan, home_from: Home, home_to: Home) -> Plan:
+    """The whole plan (mission, fence, rally points) laid out about ``home_to`` as it is about ``home_from``:
+    one plan flown by several vehicles, each relative to its own home (``tilt-gcs fly PLAN --vehicles``)."""
+    def move(items: list) -> list:
+        return [moved_item(it, home_from, home_to) for it in items]
+    return dataclasses.replace(plan, mission=move(plan.mission), fence=move(plan.fence), rally=move(plan.rally),
+                               planned_home=home_to)
 
 
 # --- files --------------------------------------------------------------------------------------------
@@ -95,8 +121,22 @@ def read_plan(path: Path) -> Plan:
         raise PlanError(f"{path}: neither a QGroundControl .plan (JSON: {e}) nor a {WPL_HEADER} file") from None
     if not isinstance(doc, dict) or doc.get("fileType") != "Plan":
         raise PlanError(f'{path}: not a QGroundControl plan (no "fileType": "Plan")')
-    return Plan(_read_mission(path, doc.get("mission", {})), _read_fence(path, doc.get("geoFence", {})),
-                _read_rally(path, doc.get("rallyPoints", {})))
+    mission = doc.get("mission", {})
+    return Plan(_read_mission(path, mission), _read_fence(path, doc.get("geoFence", {})),
+                _read_rally(path, doc.get("rallyPoints", {})), planned_home=_planned_home(path, mission))
+
+
+def _planned_home(path: Path, mission: dict) -> Home | None:
+    """The mission's plannedHomePosition [lat, lon, alt AMSL], None when the file has none."""
+    home = mission.get("plannedHomePosition") if isinstance(mission, dict) else None
+    if home is None:
+        return None
+    if not (isinstance(home, list) and len(home) == 3):
+        raise PlanError(f"{path}: plannedHomePosition: expected [latitude, longitude, altitude]")
+    lat, lon, alt = (_number(v, f"{path}: plannedHomePosition") for v in home)
+    if not all(map(math.isfinite, (lat, lon, alt))):
+        raise PlanError(f"{path}: plannedHomePosition: {home} is not a place")
+    return Home(lat, lon, alt)
 
 
 def _read_wpl(path: Path, text: str) -> list:
@@ -229,7 +269,8 @@ def _plan_json(plan: Plan) -> dict:
     rally = [[*it.coordinates(), it.z] for it in plan.rally]
     return {"fileType": "Plan", "version": 1, "groundStation": "tilt-gcs",
             "mission": {"version": 2, "firmwareType": C.MAV_AUTOPILOT_PX4, "vehicleType": C.MAV_TYPE_QUADROTOR,
-                        "items": items},
+                        "items": items, **({} if plan.planned_home is None else {"plannedHomePosition": [
+                            plan.planned_home.lat_deg, plan.planned_home.lon_deg, plan.planned_home.alt_m]})},
             "geoFence": {"version": 2, "polygons": polygons, "circles": circles},
             "rallyPoints": {"version": 2, "points": rally}}
 

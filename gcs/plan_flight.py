@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -25,6 +26,7 @@ from gcs.plan import MissionRefused, Plan, PlanError, Transfer, read_plan
 from tiltsitl.base.exitcodes import EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 from tiltsitl.base.geodesy import Home
 from tiltsitl.mavlink import modes
+from tiltsitl.mavlink.signing import Signing, SigningError
 from tiltsitl.mavlink.plan_item import MISSION, PLACE_FRAMES, TYPE_NAMES, PlanItem, command_name, place_ned
 from tiltsitl.telemetry.tlog import TlogWriter
 
@@ -76,13 +78,35 @@ def table(rep: dict) -> str:
     return "\n".join(lines)
 
 
-def fly_plan(link: Link, plan: Plan, out: Path, *, heartbeat_timeout_s: float, flight_timeout_s: float) -> dict:
+def home_from(msg) -> Home:
+    """HOME_POSITION -> Home."""
+    return Home(msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1e3)
+
+
+def home_of(link: Link, timeout_s: float) -> Home:
+    """The vehicle's home, asked for (REQUEST_MESSAGE HOME_POSITION) and waited for."""
+    got: list = []
+
+    def note(msg) -> None:
+        if msg.get_type() == "HOME_POSITION":
+            got[:] = [home_from(msg)]
+    link.add_listener(note)
+    try:
+        link.command(C.MAV_CMD_REQUEST_MESSAGE, C.MAVLINK_MSG_ID_HOME_POSITION)
+        link.wait_for(lambda m: bool(got), timeout_s, "HOME_POSITION")
+    finally:
+        link.remove_listener(note)
+    return got[0]
+
+
+def fly_plan(link: Link, plan: Plan, out: Path, *, heartbeat_timeout_s: float, flight_timeout_s: float,
+             progress=sys.stdout) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     state = link.wait_vehicle(heartbeat_timeout_s)
     transfer = Transfer(link)
     for mission_type in plan.types:
         transfer.upload(plan.of_type(mission_type), mission_type)
-        print(f"{TYPE_NAMES[mission_type]}: {len(plan.of_type(mission_type))} items uploaded")
+        print(f"{TYPE_NAMES[mission_type]}: {len(plan.of_type(mission_type))} items uploaded", file=progress)
     home: list = []
     path: list = []
     reached: dict = {}
@@ -91,7 +115,7 @@ def fly_plan(link: Link, plan: Plan, out: Path, *, heartbeat_timeout_s: float, f
     def note(msg) -> None:
         kind = msg.get_type()
         if kind == "HOME_POSITION":
-            home[:] = [Home(msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1e3)]
+            home[:] = [home_from(msg)]
         elif kind == "LOCAL_POSITION_NED":
             path.append((msg.time_boot_ms / 1e3, msg.x, msg.y, msg.z))
         elif kind == "MISSION_ITEM_REACHED":
@@ -126,8 +150,9 @@ def run_command(args) -> int:
 
     try:
         plan = read_plan(Path(args.mission))
-        link = Link.open(args.connect)
-    except (PlanError, LinkError) as e:
+        signing = Signing.from_file(args.signing_key, time.time()) if getattr(args, "signing_key", None) else None
+        link = Link.open(args.connect, signing=signing)
+    except (PlanError, LinkError, SigningError) as e:
         return fail(EXIT_USAGE, str(e))
     try:
         rep = fly_plan(link, plan, Path(args.out), heartbeat_timeout_s=args.timeout, flight_timeout_s=FLIGHT_TIMEOUT_S)

@@ -18,7 +18,7 @@ import pytest
 from pymavlink import mavutil
 from sitl_support import GCS_COMPONENT, GCS_SYSTEM, Server
 
-from gcs import fleet, report
+from gcs import fleet, plan_flight, report
 from tiltsitl.analysis import flightlog
 from tiltsitl.analysis import results as analysis
 from tiltsitl.analysis.flightlog import FlightData
@@ -184,7 +184,7 @@ def armed_texts(srv, after: int) -> list[str]:
     (("--vehicles", "1-3", "--vary", "SIM_MAS_SCALE=1:1.3"), "unknown parameter 'SIM_MAS_SCALE'"),
     (("--vehicles", "1-3", "--vary", "SIM_MASS_SCALE=1:9"), "9 is out of range [0.2, 5]"),
     (("--vary", "SIM_MASS_SCALE=1:1.3"), "--vary needs --vehicles"),
-    (("--vehicles", "1-3", "--signing-key", "key.txt"), "with --vehicles the links are not signed yet"),
+    (("--vehicles", "1-3", "--signing-key", "no-such.key"), "signing key no-such.key: No such file or directory"),
     (("--vehicles", "1-3", "--run", "k9"), "no run named k9"),
 ])
 def test_bad_input_is_exit_2_before_any_vehicle_arms(swarm_server, tmp_path, args, error):
@@ -339,3 +339,46 @@ def test_ctrl_c_lands_every_vehicle_and_exits_130(swarm_server, flown, tmp_path)
     for k in (1, 2, 3):                                     # each vehicle's log kept, readable, up to the landing
         f = flightlog.read_tlog(out / f"v{k}" / RUN / "flight.tlog", system_id=k)
         assert f.pos_ned_m[:, 2].min() < -0.5 and f.pos_ned_m[-1, 2] == pytest.approx(0.0, abs=0.01)
+
+
+# --- a QGroundControl plan on every vehicle, signed -------------------------------------------------
+
+SQUARE = ROOT / "tests" / "data" / "square.plan"
+PASSPHRASE = "fleet-plan-passphrase"
+SHORT_FENCE_M = 3.0   # vehicle 2's GF_MAX_HOR_DIST: the square's waypoints lie 5 m from home, beyond it
+
+
+@pytest.fixture(scope="module")
+def signed_plan_flight(tmp_path_factory):
+    """``serve --count 3 --signing-key`` (vehicle 2 with a 3 m geofence) and ``tilt-gcs fly square.plan
+    --vehicles 1-3 --signing-key``: (rc, stdout, stderr, out, server console)."""
+    from tiltsitl.mavlink import signing
+
+    d = tmp_path_factory.mktemp("signed")
+    key = d / "key.txt"
+    signing.write_key_file(key, PASSPHRASE)
+    off = ports.free_port_offset(COUNT)
+    with Server("--count", str(COUNT), "--port-offset", str(off), "--speed", SPEED, "--signing-key", str(key),
+                "--param", f"1:GF_MAX_HOR_DIST={SHORT_FENCE_M:g}", "--param", "RTL_RETURN_ALT=4") as srv:
+        rc, stdout, err = gcs("fly", str(SQUARE), "--vehicles", f"1-{COUNT}", "--port-offset", str(off),
+                              "--signing-key", str(key), "--out", str(d / "out"))
+    return rc, stdout, err, d / "out", srv.console()
+
+
+def test_a_plan_flies_on_each_vehicle_about_its_own_home_signed_and_a_refusal_names_the_vehicle(signed_plan_flight):
+    rc, stdout, err, out, console = signed_plan_flight
+    assert rc == EXIT_USAGE, err                                   # one vehicle refused: a usage error ...
+    summary = json.loads((out / fleet.PLAN_SUMMARY).read_text())
+    assert "vehicle 2: the vehicle refused the mission upload: MAV_MISSION_INVALID_PARAM5_X" in err, err
+    assert f"beyond GF_MAX_HOR_DIST {SHORT_FENCE_M:g} m" in summary["2"]["error"]
+    plan = fleet.read_plan(SQUARE)
+    expected = [None if (p := plan_flight.item_place(it, plan.planned_home)) is None else pytest.approx(p, abs=0.01)
+                for it in plan.mission]
+    for k in (1, 3):                                               # ... while the others flew the whole plan
+        assert summary[str(k)] == {"items_reached": len(plan.mission), "items_total": len(plan.mission)}
+        assert f"vehicle   {k}: {len(plan.mission)} of {len(plan.mission)} items reached" in stdout
+        rep = json.loads((out / f"v{k}" / "plan_report.json").read_text())
+        # each vehicle's places about its own home (its HOME_POSITION) are the plan's about its planned home
+        assert [r["place_ned_m"] for r in rep["items"]] == expected
+        assert all(r["closest_m"] < 0.3 for r in rep["items"] if r["closest_m"] is not None), rep
+    assert "Signing: dropped" not in console                       # every packet of the GCS was signed right

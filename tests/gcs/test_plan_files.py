@@ -12,8 +12,9 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Server, free_udp_port
 
-from gcs.plan import FENCE, MISSION, RALLY, Plan, PlanError, read_plan, write_plan
-from tiltsitl.mavlink.plan_item import PlanItem
+from gcs.plan import FENCE, MISSION, RALLY, Plan, PlanError, moved, read_plan, write_plan
+from tiltsitl.base.geodesy import Home
+from tiltsitl.mavlink.plan_item import PLACE_FRAMES, PlanItem, place_ned
 
 pytestmark = pytest.mark.slow(30)  # about 30 s on an idle machine: started early in a parallel run
 
@@ -147,3 +148,35 @@ def test_fly_a_plan_uploads_it_flies_it_in_auto_mission_and_reports_the_items(tm
         assert r["closest_m"] < 0.15, r
     assert (out / "flight.tlog").stat().st_size > 0
     assert "5 of 5 items reached" in run.stdout and "Mission complete: landed, disarmed" in console
+
+
+def test_a_plan_keeps_its_planned_home_and_writes_it_back(tmp_path):
+    plan = read_plan(SQUARE)
+    assert plan.planned_home == Home(*json.loads(SQUARE.read_text())["mission"]["plannedHomePosition"])
+    write_plan(tmp_path / "b.plan", plan)
+    assert read_plan(tmp_path / "b.plan").planned_home == plan.planned_home
+
+
+def test_a_moved_plan_has_every_place_at_the_same_offset_from_the_new_home():
+    """One plan for several vehicles: each item's local NED about the new home (``place_ned``, the vehicle's own
+    map) equals the original's about the planned home; AMSL heights follow the homes' altitude; "here" stays."""
+    plan = read_plan(SQUARE)
+    home = plan.planned_home
+    there = Home(home.lat_deg + 0.0003, home.lon_deg - 0.0004, home.alt_m + 12.0)   # about 33 m N, 30 m W, 12 m up
+    amsl = PlanItem(C.MAV_FRAME_GLOBAL_INT, C.MAV_CMD_NAV_WAYPOINT, (0, 0, 0, 0), plan.mission[1].x, plan.mission[1].y,
+                    home.alt_m + 5.0)
+    here = PlanItem(C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, C.MAV_CMD_NAV_LAND, (0, 0, 0, 0), 0, 0, 0.0)
+    original = Plan(plan.mission + [amsl, here], plan.fence, plan.rally, planned_home=home)
+    moved_plan = moved(original, home, there)
+    assert moved_plan.planned_home == there
+    for a, b in zip(original.mission + original.fence + original.rally,
+                    moved_plan.mission + moved_plan.fence + moved_plan.rally, strict=True):
+        if a.here or a.frame not in PLACE_FRAMES:
+            assert b == a
+            continue
+        assert (a.x, a.y) != (b.x, b.y)
+        assert place_ned(b, there) == pytest.approx(place_ned(a, home), abs=0.01)   # 1 cm: the 1e-7 deg grid
+    # and back: the round trip lands on the same integers
+    back = moved(moved_plan, there, home)
+    for a, b in zip(back.mission, original.mission, strict=True):
+        assert abs(a.x - b.x) <= 1 and abs(a.y - b.y) <= 1 and a.z == pytest.approx(b.z, abs=1e-9)
