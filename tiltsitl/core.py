@@ -920,21 +920,37 @@ def kernel_variant(row: np.ndarray) -> tuple[bool, bool]:
     return bool(sensing), bool(constraining)
 
 
-def cached_variants() -> set[tuple[bool, bool]] | None:
-    """The variants (``kernel_variant``) of the one-vehicle kernel that numba's on-disk cache holds for this
-    install; None when the cache cannot be read (numba's internals moved)."""
+def cached_variants(entries=None) -> set[tuple[bool, bool]] | None:
+    """The variants (``kernel_variant``) that numba's on-disk cache holds for this install for every one of
+    ``entries`` (the compiled entry points; default the one-vehicle kernel, ``advance`` on one vehicle); None
+    when the cache cannot be read (numba's internals moved)."""
+    held = None
     try:
-        index = _advance_serial._cache._cache_file._load_index()
-        # a key is (argument types, codegen): the last two, the delay buffers and the work arrays, are
-        # None for the kernel compiled without sensors or without the constrained allocation
-        return {(str(key[0][-2]) != "none", str(key[0][-1]) != "none") for key in index}
+        for entry in entries or (_advance_serial,):
+            index = entry._cache._cache_file._load_index()
+            # a key is (argument types, codegen): the last two, the delay buffers and the work arrays, are
+            # None for the kernel compiled without sensors or without the constrained allocation
+            found = {(str(key[0][-2]) != "none", str(key[0][-1]) != "none") for key in index}
+            held = found if held is None else held & found
     except Exception:   # noqa: BLE001 - a private numba API: without it nothing is known, nothing is said
         return None
+    return held
+
+
+# what ``warm`` compiles: every entry point a fleet of one variant may call (a swarm's advance_each among them)
+WARM_ENTRIES = (_advance_serial, _advance_parallel, _advance_each_serial, _advance_each_parallel)
+
+
+def variant_params(variant: tuple[bool, bool]) -> dict[str, int]:
+    """Parameters that select ``variant`` (with sensors, with the constrained allocation), for ``warm``."""
+    sensing, constraining = variant
+    return {"SIM_SENS_PRESET": 1 if sensing else 0, "CTL_ALLOC": ALLOC_CONSTRAINED if constraining else 0}
 
 
 def uncached_variants() -> list[str]:
-    """The names of the VARIANTS numba's on-disk cache does not hold yet (none when it cannot tell)."""
-    cached = cached_variants()
+    """The names of the VARIANTS numba's on-disk cache does not hold yet for every entry point ``warm``
+    compiles (none when it cannot tell)."""
+    cached = cached_variants(WARM_ENTRIES)
     if cached is None:
         return []
     airframe = airframes.load()
@@ -942,13 +958,14 @@ def uncached_variants() -> list[str]:
             if kernel_variant(parameter_row(airframe, params)[np.newaxis]) not in cached]
 
 
-def compile_in_background(variants=("sensors", "plain")) -> subprocess.Popen:
-    """Start a process that ``warm``s the named VARIANTS into numba's on-disk cache, at a low priority (it
-    takes an idle core's time, not this process's), and return it. A call here that needs one of them
+def compile_in_background(variants=("sensors", "plain"), nice: int = 10) -> subprocess.Popen:
+    """Start a process that ``warm``s the named VARIANTS (or parameter dicts) into numba's cache, ``nice``d (by
+    default a low priority: it takes an idle core's time, not this process's), and return it. A call here that needs one of them
     afterwards loads it from the cache in well under a second instead of compiling it for seconds: a
-    server starts it for the variants not yet cached (``sitl.lifecycle.warm_other_kernels``), so that switching
-    SIM_SENS_PRESET or CTL_ALLOC later does not stall its loop. Nothing waits for the process; it ends by
+    server starts it for the variants not yet cached, and for a variant a runtime change needs
+    (``sitl.kernel_switch``), so that switching SIM_SENS_PRESET or CTL_ALLOC does not stall its loop. Nothing waits for the process; it ends by
     itself (exit code 0 when all compiled)."""
-    code = f"from tiltsitl import core\nfor v in {list(variants)!r}: core.warm(core.VARIANTS[v])"
+    params = [VARIANTS[v] if isinstance(v, str) else dict(v) for v in variants]
+    code = f"from tiltsitl import core\nfor p in {params!r}: core.warm(p)"
     return subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, preexec_fn=lambda: os.nice(10))
+                            stderr=subprocess.DEVNULL, preexec_fn=lambda: os.nice(nice))

@@ -236,3 +236,43 @@ def test_a_collision_radius_set_at_run_time_is_used_at_the_next_look_at_the_worl
         assert sum("Collision with system" in t for t in texts) == 2
     finally:
         s.close()
+
+
+def console_time(line: str) -> float:
+    """The vehicle time of a console line ('[    12.345] text')."""
+    return float(line.split("]", 1)[0].strip("[ "))
+
+
+def test_a_resting_vehicles_timed_text_leaves_on_time_with_slow_telemetry():
+    """The real server, disarmed on the ground, every stream asked at 1 Hz (so its logic need run only once a
+    second for its telemetry): a GPS turned off (SIM_SENS_PRESET 2) is said lost after EKF2's no-aiding time to
+    the logic period (20 ms) on the vehicle's own clock, not at the next telemetry message (up to 1 s late)."""
+    from sitl_support import Gcs, Server, free_udp_port
+
+    from tiltsitl.sitl.flight.failures import NOAID_TIMEOUT_S
+    from tiltsitl.sitl.protocol import streams
+    from tiltsitl.sitl.protocol.streams import LOGIC_PERIOD_S
+
+    SLOW_INTERVAL_US = 1e6
+
+    port = free_udp_port()
+    gcs = Gcs(port)
+    try:
+        with Server("--endpoint", f"udpout:127.0.0.1:{port}", "--param", "SIM_SENS_PRESET=2",
+                    "--param", "SYS_FAILURE_EN=1") as srv:
+            gcs.connect()
+            for msg_id in streams.ID_OF.values():   # every stream at most once a second (as a slow radio asks)
+                rate = gcs.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, SLOW_INTERVAL_US)
+                assert rate.result == mavlink.MAV_RESULT_ACCEPTED
+            ack = gcs.command(mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SENSOR_GPS,
+                              mavlink.FAILURE_TYPE_OFF, 0)
+            assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+            gcs.wait("STATUSTEXT", lambda m: "Local position lost" in gcs.texts[-1], timeout_s=NOAID_TIMEOUT_S + 10)
+            assert srv.stop() == 0
+        lines = srv.lines
+        injected = console_time(next(line for line in lines if "Failure injected: GPS" in line))
+        lost = console_time(next(line for line in lines if "Local position lost" in line))
+        # the fix's timer starts at the first logic pass after the command (woken: one period at most)
+        assert NOAID_TIMEOUT_S <= lost - injected <= NOAID_TIMEOUT_S + 2 * LOGIC_PERIOD_S + 1e-6, (injected, lost)
+    finally:
+        gcs.close()

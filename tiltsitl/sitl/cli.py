@@ -27,7 +27,7 @@ from tiltsitl.mavlink import ports
 from tiltsitl.mavlink.endpoint import exposure_warning, parse_url
 from tiltsitl.mavlink.signing import Signing
 from tiltsitl.sitl import world
-from tiltsitl.sitl.lifecycle import run_until_signal, warm_other_kernels
+from tiltsitl.sitl.lifecycle import run_until_signal
 from tiltsitl.sitl.protocol.logs import LogStore, add_arguments as add_log_arguments, prepare_log_dir, store_from
 from tiltsitl.sitl.protocol.params import stability_check
 from tiltsitl.sitl.server import ServeConfig, Shell
@@ -232,6 +232,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"tiltsitl serve: cannot open the ports of {cfg.count} vehicles: {e}", file=sys.stderr)
         return EXIT_USAGE
     print(shell.banner(af.name), flush=True)
-    warm_other_kernels()
+    shell.kernels.warm_others()   # the variants a runtime change may need, compiled while it flies
     run_until_signal(shell)
     return EXIT_OK

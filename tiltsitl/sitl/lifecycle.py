@@ -33,16 +33,6 @@ def run_until_signal(loop: Loop) -> None:
         print(loop.summary(), flush=True)
 
 
-def warm_other_kernels():
-    """Start compiling the kernel variants numba's on-disk cache does not hold yet, at a low priority in a
-    process of its own (``core.compile_in_background``; None when every one is cached, as after the first
-    serve of an install): a parameter set at runtime that needs another variant (SIM_SENS_PRESET, CTL_ALLOC)
-    then loads it from the cache instead of stopping the loop for the seconds its compile takes."""
-    from tiltsitl import core   # here: the launcher takes READY_LINE from this module without loading the core
-    missing = core.uncached_variants()
-    return core.compile_in_background(missing) if missing else None
-
-
 def close_links(endpoints: list[Endpoint], tlog: TlogWriter | None) -> None:
     """Close every socket, then the log (a log that cannot be finished says so on stderr)."""
     for ep in endpoints:

@@ -43,6 +43,7 @@ from tiltsitl.mavlink.endpoint import DEFAULT_HOST, UDPIN, UDPOUT, Endpoint, End
 from tiltsitl.mavlink.signing import Signing
 from tiltsitl.sitl import clock, lockstep, world
 from tiltsitl.sitl.clock import Pacer
+from tiltsitl.sitl.kernel_switch import Kernels
 from tiltsitl.sitl.lifecycle import READY_LINE, close_links
 from tiltsitl.sitl.protocol import streams
 from tiltsitl.sitl.protocol.autopilot import Autopilot
@@ -140,7 +141,8 @@ class Shell:
         self.speed = cfg.speed
         self.start_unix_s = time.time()
         n = cfg.count
-        stores = [ParamStore(fleet.row[i], cfg.params[i]) for i in range(n)]
+        self.kernels = Kernels(fleet.row)   # a runtime change that needs another compiled core waits for it
+        stores = [ParamStore(fleet.row[i], cfg.params[i], self.kernels) for i in range(n)]
         sysids = [int(store.get("MAV_SYS_ID")) for store in stores]
         self.ports: list[Port] = []
         try:
@@ -264,6 +266,7 @@ class Shell:
                 for ap in self.autopilots:
                     ap.statustext(mavlink.MAV_SEVERITY_WARNING if self.pacer.lagging else mavlink.MAV_SEVERITY_INFO,
                                   note)
+                self._send(list(range(len(self.autopilots))))   # now, not at each vehicle's next logic instant
             wait_s = self._sleep_s(now)
             if wait_s > 0.0 and not self._busy:   # (packets of a datagram still to handle: no sleep)
                 if self._unflushed and now + wait_s - self._rows_flushed >= PACK_WALL_S:

@@ -270,6 +270,12 @@ class Failures:
 
     # --- after each step ----------------------------------------------------------------------------
 
+    @property
+    def timing(self) -> bool:
+        """A timer of its own runs (a position fix off, the position not yet lost): what it will say is due at
+        a time of its own, so the vehicle is not at rest (``Autopilot.at_rest``)."""
+        return self._fix_lost_s is not None and not self.position_lost
+
     def update(self, time_s: float) -> list[Event]:
         """The failure detector and the position estimate after a step: PX4's reactions, and what to say."""
         if not (self.motors or self.sensors or self._events or self.position_lost or self._descent):

@@ -203,6 +203,8 @@ class Autopilot:
     def after_step(self) -> None:
         """After each advance of the core: vehicle logic, then the telemetry due on each channel."""
         self.vehicle.update(self.time_s, self._out)
+        for text in self.params.switch_kernel():   # kernel_switch: a change that waited for its compiled core
+            self.statustext(mavlink.MAV_SEVERITY_INFO, text)
         self.missions.tick()
         self.logs.tick()
         self._watch_actuators_and_signing()
@@ -222,8 +224,11 @@ class Autopilot:
 
     @property
     def at_rest(self) -> bool:
-        """The vehicle at rest (``Vehicle.at_rest``), no mission transfer to time out, no log download going on."""
-        return self.vehicle.at_rest and self.missions.transfer.idle and self.logs.idle
+        """The vehicle at rest (``Vehicle.at_rest``), no mission transfer to time out, no log download going on,
+        no timer of an injected failure running and no parameter waiting for its kernel (what those say must
+        leave within LOGIC_PERIOD_S of its time, not of the next telemetry message)."""
+        return (self.vehicle.at_rest and self.missions.transfer.idle and self.logs.idle and not self.failures.timing
+                and not self.params.deferred)
 
     def next_logic_s(self, now_s: float, woken: bool = False) -> float:
         """When ``after_step`` must run next, after it ran at ``now_s`` (the OUT row's time), or after a

@@ -25,6 +25,8 @@ from tiltsitl.base.params import ALIASES, BY_NAME, PARAMS, ROW, ParamError, look
 from tiltsitl.mavlink.wire import (HASH_CHECK, HASH_CHECK_INDEX, param_ext_value, param_field, param_from_field,
                                    param_refusal, param_type_of)
 from tiltsitl.plant import sensors
+from tiltsitl.sitl import kernel_switch
+from tiltsitl.sitl.kernel_switch import KERNEL_PARAMS
 
 CRC32_MASK = 0xFFFFFFFF
 
@@ -43,8 +45,13 @@ class ParamStore:
     """Current values (user units) of every parameter: ``row`` is the core's parameter row of the
     vehicle (written in place), ``shell`` the values of the parameters that are not in it."""
 
-    def __init__(self, row: np.ndarray, overrides: dict[str, float] | None = None):
+    def __init__(self, row: np.ndarray, overrides: dict[str, float] | None = None, kernels=None):
         self.row = row
+        # ``kernel_switch.Kernels`` (a server's): a change that needs a kernel not compiled yet waits in
+        # ``deferred`` (name -> value) while it compiles in the background; None: every change at once
+        self.kernels = kernels
+        self.deferred: dict[str, float] = {}
+        self._announce: str | None = None   # what the next ``switch_kernel`` says of a change it defers
         self.names = [p.name for p in PARAMS]
         self.index_of = {name: i for i, name in enumerate(self.names)}
         self.shell = {p.name: float(p.default) for p in PARAMS if not p.in_row}
@@ -62,6 +69,8 @@ class ParamStore:
         if col is None:
             targets = ALIASES.get(name)
             return self.get(targets[0]) if targets else self.shell[name]
+        if self.deferred and name in self.deferred:   # set, not yet in the row: what was set is what it reads
+            return self.deferred[name]
         return float(self.row[col[0]]) / col[1]
 
     def set(self, name: str, value: float) -> str:
@@ -85,15 +94,57 @@ class ParamStore:
             self.changes += 1
             return p.name
         col = getattr(ROW, p.name)
-        candidate = self.row.copy()
+        candidate = self._row_with(self.deferred)
         candidate[col] = v * p.scale
         check = stability_check()
         if check is not None:
             check(candidate)
         sensors.check(candidate)  # a delay the buffer cannot hold, an estimator gain that overshoots
-        self.row[col] = candidate[col]
         self.changes += 1
+        if self.kernels is not None and p.name in KERNEL_PARAMS:
+            self.deferred.pop(p.name, None)
+            variant = self.kernels.needed(self.row, candidate)
+            if self.kernels.ready(variant, force_check=True):
+                self.deferred.clear()
+                self.row[:] = candidate       # this value and any that waited: the row's kernel columns
+                self.kernels.switched(variant)
+            else:
+                self.deferred[p.name] = v
+                self._announce = f"compiling {kernel_switch.describe(variant)} in the background"
+                self.kernels.prepare(variant)
+            return p.name
+        self.row[col] = candidate[col]
         return p.name
+
+    def _row_with(self, values: dict[str, float]) -> np.ndarray:
+        """A copy of the row with ``values`` (user units) written in."""
+        row = self.row.copy()
+        for name, value in values.items():
+            column, scale = self._in_row[name]
+            row[column] = value * scale
+        return row
+
+    def switch_kernel(self) -> list[str]:
+        """Called between two calls of the core (a logic pass): the deferred values go into the row once the
+        kernel they need is ready (loaded or cached), or are dropped if its compile failed. The texts to say."""
+        if not self.deferred:
+            return []
+        candidate = self._row_with(self.deferred)
+        variant = self.kernels.needed(self.row, candidate)
+        what = ", ".join(f"{name} {value:g}" for name, value in self.deferred.items())
+        said, self._announce = ([f"{what}: {self._announce}; flying on the kernel it has until then"]
+                                if self._announce else []), None
+        if self.kernels.ready(variant):
+            self.deferred.clear()
+            self.row[:] = candidate
+            self.kernels.switched(variant)
+            return said + [f"{what} in effect: {kernel_switch.describe(variant)} is loaded"]
+        code = self.kernels.failed(variant)
+        if code is None:
+            return said
+        self.deferred.clear()
+        self.changes += 1
+        return said + [f"{what} not applied: compiling {kernel_switch.describe(variant)} failed (exit code {code})"]
 
 
 def param_type(name: str) -> int:
