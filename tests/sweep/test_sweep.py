@@ -110,6 +110,22 @@ def test_chunking_does_not_change_the_numbers(mission_file, tmp_path):
     assert not list((tmp_path / "a").glob("*.png"))
 
 
+def test_a_batch_flown_in_two_groups_is_the_batch_flown_as_one_to_the_bit(mission_file):
+    """The pipelined flight (two fleets in turn, each one's slice folded in while the other flies) against one
+    fleet: every vehicle's outcome and metrics equal, bit for bit; noisy sensors keyed by the vehicle's number."""
+    (run,) = mission.load(mission_file).select(["eso"])
+    run = dataclasses.replace(run, params={**run.params, "SIM_SENS_PRESET": 2})
+    vehicles = sweep.plan([run], variation.grid([variation.parse_variation("SIM_J_SCALE=0.5:2:7")]))
+    af = airframe.load()
+    rows_1, outcomes_1, one = sweep.fly(af, vehicles, groups=1)
+    rows_2, outcomes_2, two = sweep.fly(af, vehicles, groups=2)
+    assert np.array_equal(rows_1, rows_2, equal_nan=True) and outcomes_1 == outcomes_2
+    for k in range(len(vehicles)):
+        assert json.dumps(one.metrics_of(k)) == json.dumps(two.metrics_of(k)), k   # NaN, None and floats alike
+    assert len({one.metrics_of(k)["attitude_rms_deg"] for k in range(len(vehicles))}) == len(vehicles)
+    assert sweep.groups_of(sweep.PIPELINE_MIN_VEHICLES) == 2 and sweep.groups_of(sweep.PIPELINE_MIN_VEHICLES - 1) == 1
+
+
 def test_chunking_does_not_change_the_sensor_noise(tmp_path):
     """With noisy sensors (the GNSS preset) each vehicle's draws are keyed by its number in the sweep, not
     by its place in a chunk: three vehicles alike but for their number fly three different noises, and one

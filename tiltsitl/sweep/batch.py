@@ -23,6 +23,7 @@ import itertools
 import math
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -46,6 +47,8 @@ OK, CRASHED, DIVERGED, FAILED = "ok", "crashed", "diverged", "failed"  # FAILED:
 FLIGHT_SLICE_S = 0.1          # simulated seconds per core call: the log held at once is 5 rows per vehicle
 DEFAULT_MAX_LOG_MB = 256.0    # bound on the 50 Hz slice logs held at once (one chunk of vehicles)
 LOCAL_CHUNK = 16384           # vehicles per chunk here: one batch for the numba threads, a part every ~20 s
+PIPELINE_GROUPS = 2           # a batch this large flies as two fleets in turn: one's fold beside the other's flight
+PIPELINE_MIN_VEHICLES = 256   # below, the fold is short against a thread's hand-over
 MAX_VEHICLES = 100_000        # a sweep larger than this needs --yes
 WARM_S = 0.05                 # simulated seconds of the small batch that times a cluster worker
 TIMING_NAME = "timing.json"
@@ -114,32 +117,78 @@ def slices(n_steps: int, rate_hz: float) -> list[float]:
     return [k / rate_hz for k in steps]
 
 
-def fly(af, batch: list[Vehicle], progress=None, on_slice=None) -> tuple[core.Fleet, list[str], InFlight]:
+class _Group:
+    """Vehicles of a batch flown as one fleet, with their in-flight metrics and what marks them unstable."""
+
+    def __init__(self, af, vehicles: list[Vehicle], schedule: inflight.Schedule):
+        self.fleet = fleet_of(af, vehicles)
+        self.acc = InFlight(vehicles[0].run.evaluation, schedule, self.fleet.n)
+        self.bad = np.zeros(self.fleet.n, dtype=bool)
+        self.last: np.ndarray | None = None
+
+    def fold(self, log: np.ndarray) -> None:
+        self.bad |= diverged_log(log)
+        self.acc.fold(log)
+        self.last = log[:, -1].copy()
+
+    def outcomes(self) -> list[str]:
+        div, cr = self.bad | diverged_state(self.fleet.x), crashed_last(self.last)
+        return [DIVERGED if d else CRASHED if c else OK for d, c in zip(div, cr)]
+
+
+class Folded:
+    """The in-flight metrics of a batch flown in groups: vehicle k's (``metrics_of``), whichever group it was in."""
+
+    def __init__(self, groups: list[_Group]):
+        self._where = [(g.acc, k) for g in groups for k in range(g.fleet.n)]
+        self.schedule = groups[0].acc.schedule
+
+    def metrics_of(self, k: int) -> dict:
+        acc, j = self._where[k]
+        return acc.metrics_of(j)
+
+
+def groups_of(n: int) -> int:
+    """How many groups a batch of n vehicles flies in: PIPELINE_GROUPS from PIPELINE_MIN_VEHICLES on (the core
+    of one group runs on the numba threads while the metrics of the other's last slice are folded in on
+    another thread: the fold, numpy on one core, no longer leaves the second core idle), else one."""
+    return PIPELINE_GROUPS if n >= PIPELINE_MIN_VEHICLES else 1
+
+
+def fly(af, batch: list[Vehicle], progress=None, on_slice=None,
+        groups: int | None = None) -> tuple[np.ndarray, list[str], Folded]:
     """Fly one batch (one run, one control rate) in slices of about FLIGHT_SLICE_S, folding each slice's
-    log into the in-flight metrics and dropping it; returns (the fleet at the end, outcomes, metrics).
-    ``progress(vehicle_seconds)`` is called after every slice, ``on_slice(log)`` sees every slice."""
+    log into the in-flight metrics and dropping it; returns (the parameter rows, outcomes, metrics).
+    ``groups`` (default ``groups_of``): the batch flies as that many fleets in turn, each one's slice folded in
+    while the next one's flies, so that at any time one slice log per vehicle is held, as with one group.
+    Each vehicle's arithmetic is its own (its row, its noise index), so the results are the same to the bit.
+    ``progress(vehicle_seconds)`` is called after every slice, ``on_slice(log)`` sees every slice (one group)."""
     run, rate = batch[0].run, batch[0].control_rate_hz
-    fleet = fleet_of(af, batch)
     sp = runner.reference_table(run, rate)
     durations = slices(int(round(run.duration_s * rate)), rate)
     times = inflight.call_times(durations, rate, LOG_HZ)
-    acc = InFlight(run.evaluation, inflight.Schedule.of(run.evaluation, np.concatenate(times), sp, 1.0 / rate),
-                   fleet.n)
-    bad, last = np.zeros(fleet.n, dtype=bool), None
-    for duration, t in zip(durations, times):
-        log = fleet.advance(duration, sp, sp_t0=0.0, sp_dt=1.0 / rate, log_hz=LOG_HZ, keep_out=False)
-        log = log[:, :len(t)]  # rows past a call's last sample stay NaN when the rate is not a multiple of LOG_HZ
-        bad |= diverged_log(log)
-        acc.fold(log)
-        last = log[:, -1].copy()
-        if on_slice is not None:
-            on_slice(log)
-        del log  # before the next slice's log is allocated: one slice in memory at a time
-        if progress is not None:
-            progress(len(batch) * duration)
-    div = bad | diverged_state(fleet.x)
-    cr = crashed_last(last)
-    return fleet, [DIVERGED if d else CRASHED if c else OK for d, c in zip(div, cr)], acc
+    schedule = inflight.Schedule.of(run.evaluation, np.concatenate(times), sp, 1.0 / rate)
+    n_groups = groups_of(len(batch)) if groups is None or on_slice is not None else max(1, min(groups, len(batch)))
+    bounds = np.linspace(0, len(batch), n_groups + 1).round().astype(int)
+    flights = [_Group(af, batch[a:b], schedule) for a, b in zip(bounds[:-1], bounds[1:])]
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="sweep-fold") as folder:
+        folding = None   # the fold of the slice flown last (another group's)
+        for duration, t in zip(durations, times):
+            for g in flights:
+                log = g.fleet.advance(duration, sp, sp_t0=0.0, sp_dt=1.0 / rate, log_hz=LOG_HZ, keep_out=False)
+                log = log[:, :len(t)]  # rows past a call's last sample stay NaN when the rate is not a multiple of LOG_HZ
+                if folding is not None:
+                    folding.result()   # (raises what the fold raised) its log is dropped before this one is folded
+                if on_slice is not None:
+                    on_slice(log)
+                folding = folder.submit(g.fold, log)
+                del log
+            if progress is not None:
+                progress(len(batch) * duration)
+        if folding is not None:
+            folding.result()
+    outcomes = [o for g in flights for o in g.outcomes()]
+    return np.concatenate([g.fleet.row for g in flights]), outcomes, Folded(flights)
 
 
 def parameter_rows(af, batch: list[Vehicle]) -> np.ndarray:
@@ -223,8 +272,8 @@ def vehicle_steps(vehicles) -> int:
 
 def fly_rows(af, vehicles: list[Vehicle], progress=None) -> list[dict]:
     """Fly vehicles of one run and rate as one batch: one result row each."""
-    fleet, results, acc = fly(af, vehicles, progress)
-    rho = stability.worst_spectral_radii(fleet.row)
+    rows, results, acc = fly(af, vehicles, progress)
+    rho = stability.worst_spectral_radii(rows)
     return [{"vehicle": v.index, "run": v.run.name, **v.varied, "outcome": result, "stable": int(result == OK),
              "predicted_spectral_radius": float(rho[k]),
              **({} if result == DIVERGED else _scalars(acc.metrics_of(k)))}
