@@ -31,7 +31,6 @@ from tiltsitl.mavlink.wire import param_field, param_type_of
 
 ROOT = Path(__file__).resolve().parents[1]
 SWITCH_START_TIMEOUT_S = 600.0   # a cold cache compiles the default kernel first (minutes on a loaded machine)
-ENTRY_POINTS = ("_advance_serial", "_advance_parallel", "_advance_each_serial", "_advance_each_parallel")
 
 
 def copy_cache(dest: Path) -> None:
@@ -48,12 +47,12 @@ def copy_cache(dest: Path) -> None:
                 shutil.copy2(f, sub / f.name)
 
 
-def forget_variant(cache_dir: Path, sensing: bool, entries=ENTRY_POINTS) -> None:
-    """Drop every variant with (or without) the sensors from the index of core's ``entries`` in the cache at
-    ``cache_dir``: those compile again, the stages they call still load."""
+def forget_variant(cache_dir: Path, sensing: bool) -> None:
+    """Drop every variant with (or without) the sensors from the index of core's entry points (``WARM_ENTRIES``)
+    in the cache at ``cache_dir``: those compile again, the stages they call still load."""
     code = ("from tiltsitl import core\n"
-            f"for name in {list(entries)!r}:\n"
-            "    f = getattr(core, name)._cache._cache_file\n"
+            "for entry in core.WARM_ENTRIES:\n"
+            "    f = entry._cache._cache_file\n"
             "    index = f._load_index()\n"
             f"    f._save_index({{k: v for k, v in index.items() if (str(k[0][-2]) != 'none') != {sensing!r}}})\n")
     subprocess.run([sys.executable, "-c", code], env={**os.environ, "NUMBA_CACHE_DIR": str(cache_dir)}, check=True,
