@@ -31,7 +31,8 @@ from tiltsitl.sweep import cluster as cluster_mod
 
 MISSION = mission.resolve("sweep_inertia")   # the shipped mission, wherever the package is installed
 TILTSITL = Path(sys.executable).parent / "tiltsitl"
-TARGET_RATIO = 0.8                  # end to end / core alone
+TARGET_RATIO = 0.85                 # end to end / core alone (issue 22)
+TARGET_CORES = 1.9                  # CPU seconds per wall second of the sweep process: both cores busy
 TARGET_BYTES_IN_FLIGHT = 10 * 1024  # per vehicle in flight
 TARGET_SPEEDUP = 1.8                # two single-threaded workers against one
 BASE_VEHICLES = 8
@@ -65,7 +66,8 @@ def core_alone_steps_per_s(n: int) -> float:
 
 
 def sweep_process(n: int, *extra: str, mission_path: Path = MISSION) -> tuple[float, float, dict]:
-    """(wall s from process start to exit, peak resident bytes, timing.json) of one ``tiltsitl sweep``."""
+    """(wall s from process start to exit, peak resident bytes, timing.json) of one ``tiltsitl sweep``; its CPU
+    seconds (user and system, ``wait4``) go into the timing as ``process_cpu_s``."""
     with tempfile.TemporaryDirectory(prefix="tiltsitl-bench-sweep-") as d:
         argv = [str(TILTSITL), "sweep", str(mission_path), "--vary", _vary(n), "--no-plots", "--out", d, "--yes",
                 *extra]
@@ -79,6 +81,7 @@ def sweep_process(n: int, *extra: str, mission_path: Path = MISSION) -> tuple[fl
         if proc.returncode != 0:
             raise RuntimeError(f"{' '.join(argv)} exited {proc.returncode}: {err[-2000:]}")
         timing = json.loads((Path(d) / batch.TIMING_NAME).read_text())
+    timing["process_cpu_s"] = usage.ru_utime + usage.ru_stime
     return wall, usage.ru_maxrss * 1024.0, timing
 
 
@@ -88,6 +91,7 @@ def end_to_end(n: int, reps: int) -> list[Measurement]:
     runs = [sweep_process(n) for _ in range(reps)]
     e2e = sorted(steps / w for w, _, _ in runs)
     e2e_rate = e2e[len(e2e) // 2]
+    cores = sorted(t["process_cpu_s"] / w for w, _, t in runs)
     _, base_rss, _ = sweep_process(BASE_VEHICLES)
     in_flight = min(n, batch.LOCAL_CHUNK)
     per_vehicle = [(rss - base_rss) / in_flight for _, rss, _ in runs]
@@ -99,6 +103,8 @@ def end_to_end(n: int, reps: int) -> list[Measurement]:
                     e2e, None, AT_LEAST, what),
         Measurement(f"sweep_e2e_over_core_n{n}", f"sweep N={n}: end to end / core alone", e2e_rate / core_rate, "x",
                     [r / core_rate for r in e2e], TARGET_RATIO, AT_LEAST, "process start to exit against the core"),
+        Measurement(f"sweep_cores_n{n}", f"sweep N={n}: cores busy, end to end", cores[len(cores) // 2], "cores",
+                    cores, TARGET_CORES, AT_LEAST, "CPU s (user + system) over wall s of the process"),
         Measurement(f"sweep_rss_mb_n{n}", f"sweep N={n}: peak resident memory", max(r for _, r, _ in runs) / 2**20,
                     "MB", [r / 2**20 for _, r, _ in runs], None, AT_MOST, f"{BASE_VEHICLES} vehicles: "
                     f"{base_rss / 2**20:.0f} MB"),

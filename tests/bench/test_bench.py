@@ -26,7 +26,7 @@ EXPECTED_KEYS = {
     "serve_max_speed", "serve_setpoints_per_s", "serve_latency_median_periods", "serve_latency_p95_periods",
     "serve_latency_max_periods", "serve_latency_lost", "serve_cores_x1", "serve_cpu_per_sim_s",
     "sweep_core_steps_per_s_n64", "sweep_e2e_steps_per_s_n64", "sweep_e2e_over_core_n64", "sweep_rss_mb_n64",
-    "sweep_bytes_in_flight_n64",
+    "sweep_bytes_in_flight_n64", "sweep_cores_n64",
     "swarm_1_speed", "swarm_1_cores", "swarm_1_telemetry_hz", "swarm_1_lost",
     "swarm_4_speed", "swarm_4_cores", "swarm_4_telemetry_hz", "swarm_4_lost",   # quick: 2 processes of 2
     "swarm_4_flying_speed", "swarm_4_flying_cores", "swarm_4_flying_telemetry_hz", "swarm_4_flying_lost",
@@ -175,3 +175,11 @@ def test_the_swarm_figures_agree_with_their_trials(bench):
         assert m["swarm_2_latency_max_periods"]["value"] is None and m["swarm_2_latency_max_periods"]["met"] is False
     else:
         assert m["swarm_2_latency_max_periods"]["value"] == max(lat["samples"])
+
+
+def test_the_sweeps_cores_are_its_cpu_over_its_wall_time_within_the_machine(bench):
+    """CPU seconds over wall seconds of the ``tiltsitl sweep`` process: more than nothing, at most every core."""
+    import os
+
+    fig = bench[0]["measurements"]["sweep_cores_n64"]
+    assert 0.0 < fig["value"] <= (os.cpu_count() or 1) * 1.05 and fig["target"] == 1.9
