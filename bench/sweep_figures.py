@@ -12,6 +12,7 @@ same vehicles over the same setpoint table without logs. Memory is the process's
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
 import os
@@ -26,10 +27,12 @@ from tiltsitl import core, runner
 from tiltsitl.base import airframe
 from tiltsitl.reference import mission
 from tiltsitl.sweep import batch, variation
+from tiltsitl.sweep import cluster as cluster_mod
 
 MISSION = mission.resolve("sweep_inertia")   # the shipped mission, wherever the package is installed
 TILTSITL = Path(sys.executable).parent / "tiltsitl"
-TARGET_RATIO = 0.8                  # end to end / core alone
+TARGET_RATIO = 0.85                 # end to end / core alone (issue 22)
+TARGET_CORES = 1.9                  # CPU seconds per wall second of the sweep process: both cores busy
 TARGET_BYTES_IN_FLIGHT = 10 * 1024  # per vehicle in flight
 TARGET_SPEEDUP = 1.8                # two single-threaded workers against one
 BASE_VEHICLES = 8
@@ -63,7 +66,8 @@ def core_alone_steps_per_s(n: int) -> float:
 
 
 def sweep_process(n: int, *extra: str, mission_path: Path = MISSION) -> tuple[float, float, dict]:
-    """(wall s from process start to exit, peak resident bytes, timing.json) of one ``tiltsitl sweep``."""
+    """(wall s from process start to exit, peak resident bytes, timing.json) of one ``tiltsitl sweep``; its CPU
+    seconds (user and system, ``wait4``) go into the timing as ``process_cpu_s``."""
     with tempfile.TemporaryDirectory(prefix="tiltsitl-bench-sweep-") as d:
         argv = [str(TILTSITL), "sweep", str(mission_path), "--vary", _vary(n), "--no-plots", "--out", d, "--yes",
                 *extra]
@@ -77,6 +81,7 @@ def sweep_process(n: int, *extra: str, mission_path: Path = MISSION) -> tuple[fl
         if proc.returncode != 0:
             raise RuntimeError(f"{' '.join(argv)} exited {proc.returncode}: {err[-2000:]}")
         timing = json.loads((Path(d) / batch.TIMING_NAME).read_text())
+    timing["process_cpu_s"] = usage.ru_utime + usage.ru_stime
     return wall, usage.ru_maxrss * 1024.0, timing
 
 
@@ -86,6 +91,7 @@ def end_to_end(n: int, reps: int) -> list[Measurement]:
     runs = [sweep_process(n) for _ in range(reps)]
     e2e = sorted(steps / w for w, _, _ in runs)
     e2e_rate = e2e[len(e2e) // 2]
+    cores = sorted(t["process_cpu_s"] / w for w, _, t in runs)
     _, base_rss, _ = sweep_process(BASE_VEHICLES)
     in_flight = min(n, batch.LOCAL_CHUNK)
     per_vehicle = [(rss - base_rss) / in_flight for _, rss, _ in runs]
@@ -97,6 +103,8 @@ def end_to_end(n: int, reps: int) -> list[Measurement]:
                     e2e, None, AT_LEAST, what),
         Measurement(f"sweep_e2e_over_core_n{n}", f"sweep N={n}: end to end / core alone", e2e_rate / core_rate, "x",
                     [r / core_rate for r in e2e], TARGET_RATIO, AT_LEAST, "process start to exit against the core"),
+        Measurement(f"sweep_cores_n{n}", f"sweep N={n}: cores busy, end to end", cores[len(cores) // 2], "cores",
+                    cores, TARGET_CORES, AT_LEAST, "CPU s (user + system) over wall s of the process"),
         Measurement(f"sweep_rss_mb_n{n}", f"sweep N={n}: peak resident memory", max(r for _, r, _ in runs) / 2**20,
                     "MB", [r / 2**20 for _, r, _ in runs], None, AT_MOST, f"{BASE_VEHICLES} vehicles: "
                     f"{base_rss / 2**20:.0f} MB"),
@@ -133,15 +141,13 @@ def cluster_scaling(n: int) -> tuple[list[Measurement], dict]:
 def estimates(cost: dict, cores_per_node: int) -> list[Measurement]:
     """Wall time of 10^6 and 10^7 case-c vehicles on N such nodes: per-vehicle cost scaled to case c's
     steps, divided among N x cores workers, plus the task overhead of chunks sized by the sweep's rule."""
-    from tiltsitl.sweep import cluster  # bench's only use of the cluster module: its chunk-size rule
-
     per_step = cost["vehicle_s"] / cost["steps_per_vehicle"]
     vehicle_s = per_step * CASE_C_STEPS
     out = []
     for v in ESTIMATE_VEHICLES:
         for nodes in ESTIMATE_NODES:
             threads = nodes * cores_per_node
-            chunk = cluster.chunk_size(cost["overhead_s"], vehicle_s, v, threads, batch.memory_chunk(256 * 2**20))
+            chunk = cluster_mod.chunk_size(cost["overhead_s"], vehicle_s, v, threads, batch.memory_chunk(256 * 2**20))
             chunks = math.ceil(v / chunk)
             wall = (v * vehicle_s + chunks * cost["overhead_s"]) / threads
             out.append(Measurement(f"sweep_estimate_{v:.0e}_case_c_{nodes}_nodes_h".replace("+0", ""),
@@ -170,11 +176,30 @@ def large(n: int, duration_s: float) -> list[Measurement]:
     ]
 
 
-def all_figures(quick: bool) -> list[Measurement]:
+CLUSTER_MODULES = ("dask", "distributed")   # the cluster extra (tiltsitl sweep --cluster)
+
+
+def cluster_installed() -> bool:
+    """Whether the cluster extra can be imported here, asked without importing it (seconds otherwise)."""
+    try:
+        return all(importlib.util.find_spec(name) is not None for name in CLUSTER_MODULES)
+    except (ImportError, ValueError):  # a module present in sys.modules as None, or a broken parent
+        return False
+
+
+def cluster_figures(quick: bool) -> list[Measurement]:
+    """The dask rows (2 workers over 1, the estimates from them, 10^5 vehicles on local:2), or none and one
+    line that says why: a plain ``pip install .`` has no dask, and the bench must still finish."""
+    if not cluster_installed():
+        print(f"bench: sweep: no cluster rows: {' and '.join(CLUSTER_MODULES)} are not installed "
+              f"({cluster_mod.INSTALL_HINT})", file=sys.stderr, flush=True)
+        return []
     if quick:  # the code paths, not the numbers: no cluster (its start alone is seconds)
-        return end_to_end(64, reps=1)
-    out = end_to_end(16384, reps=1)  # minutes each on a shared machine: one repetition
+        return []
     scaling, cost = cluster_scaling(4096)
-    out += scaling + estimates(cost, os.cpu_count() or 1)
-    out += large(100_000, duration_s=2.0)
-    return out
+    return scaling + estimates(cost, os.cpu_count() or 1) + large(100_000, duration_s=2.0)
+
+
+def all_figures(quick: bool) -> list[Measurement]:
+    out = end_to_end(64, reps=1) if quick else end_to_end(16384, reps=1)  # minutes on a shared machine: once
+    return out + cluster_figures(quick)

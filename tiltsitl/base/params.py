@@ -413,6 +413,12 @@ PARAMS: list[Param] = list(
               in_row=False),
         Param("CA_MOTFAIL_RATE", 60.0, 1.0, 1000.0, "deg/s", "after a detected motor failure: the rate at which the "
               "attitude target turns to the weight-sharing attitude", in_row=False),
+        # --- edges ---
+        # PX4's COM_HOME_EN (src/modules/commander/commander_params.c, default 1): 0 never sets a home (and
+        # refuses DO_SET_HOME), so Return cannot run (HealthAndArmingChecks/checks/homePositionCheck.cpp:
+        # home_position_invalid, a mode requirement of AUTO_RTL) and a failsafe's Return lands where it is
+        Param("COM_HOME_EN", 1, 0, 1, "", "home position: 1 set automatically (from the first fix, SIM_HOME_*), "
+              "0 none (Return refused; a failsafe's Return lands where it is)", True, in_row=False),
     ]
 )
 
