@@ -221,3 +221,31 @@ def test_the_wire_facts_of_lockstep_round_trip_through_pymavlink_bit_for_bit():
     assert t_ms == 4_000_000_123 and np.array_equal(back, row)
     for value in (0.2, 2.0, 0.0, -1e-300, 1.0 + 2.0 ** -52):   # 2.0's bytes start with NULs, pymavlink cuts at them
         assert wire.param_ext_value(received(wire.param_ext_set(1, 1, "VEL_KD_Z", value))) == value
+
+
+def test_a_take_that_comes_while_the_shell_catches_up_stops_the_clock_at_the_take():
+    # At x1000 the loop is always behind the wall clock: the take arrives while it catches up (0.2 s of wall,
+    # 200 simulated seconds, a look at the sockets between cycles). From the take on, only the holder's grants
+    # move the clock: the rest of that catch-up must not run (it once ran on for up to LAG_LIMIT_WALL_S x speed,
+    # so that a lockstep run's set_mode came before its first setpoint was due: "stream setpoints first").
+    holder_port, watcher_port = free_udp_port(), free_udp_port()
+    with Server("--lockstep", "--speed", "1000", "--endpoint", f"udpout:127.0.0.1:{holder_port}",
+                "--endpoint", f"udpout:127.0.0.1:{watcher_port}"):
+        holder, watcher = Gcs(holder_port), Gcs(watcher_port)
+        try:
+            holder.connect()
+            watcher.connect()
+            alive = lambda: holder.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)  # noqa: E731
+            ack = holder.command(wire.LOCKSTEP_COMMAND, wire.LOCKSTEP_TAKE, 0.0)
+            assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+            t_take_ms = ack.result_param2
+            newest, end = 0, time.monotonic() + 1.0   # (at x1000 a second of wall: 1000 s the clock must not run)
+            while time.monotonic() < end:
+                alive()
+                m = watcher.pump(0.02)
+                if m is not None and m.get_type() == "LOCAL_POSITION_NED":
+                    newest = max(newest, m.time_boot_ms)
+            assert 0 < newest <= t_take_ms, (newest, t_take_ms)
+        finally:
+            holder.close()
+            watcher.close()

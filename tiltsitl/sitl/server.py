@@ -300,11 +300,15 @@ class Shell:
         """Advance ``n_steps`` control periods in as few cycles as the vehicles' logic instants allow,
         looking at the sockets between two cycles (``look``): behind the wall clock (a loaded machine), what
         comes meanwhile is still used within 2 periods on the vehicle's own clock. (Under a lockstep holder
-        no look: the steps granted run as granted, its next setpoints are handled at their time.)"""
+        no look: the steps granted run as granted, its next setpoints are handled at their time.) A look that
+        hands the clock to a lockstep client ends the catch-up: from the take on only its grants move the
+        clock (run on, the vehicle would leave the take's time, that its ACK names, behind unanswered)."""
         while n_steps > 0 and not self._stop:
             n_steps -= self._cycle(n_steps)
             if n_steps > 0 and look:
                 self._receive(0.0)
+                if self._held():
+                    return
 
     def _step(self, n_steps: int) -> None:
         """Advance ``n_steps`` control periods, cycle by cycle, each vehicle's logic when it is due."""
