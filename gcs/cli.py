@@ -10,6 +10,7 @@ import argparse
 import signal
 import sys
 
+from tiltsitl.base.exitcodes import EXIT_INTERRUPTED
 from tiltsitl.cli import command_parser, dispatch
 
 __all__ = ["main"]
@@ -26,24 +27,40 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    previous = _on_sigterm(_interrupt)  # SIGTERM ends a flight as Ctrl-C does (land, close the log)
+    previous = _install(INTERRUPTS)
     try:
         return dispatch(build_parser(), argv)
+    except KeyboardInterrupt:   # while the commands' modules load (once a command runs, dispatch answers it)
+        print("\ntilt-gcs: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
     finally:
-        if previous is not None:
-            _on_sigterm(previous)
+        _install(previous)
 
 
 def _interrupt(signum, frame) -> None:
     raise KeyboardInterrupt
 
 
-def _on_sigterm(handler):
-    """Install ``handler`` for SIGTERM (only the main thread can); returns the previous one."""
-    try:
-        return signal.signal(signal.SIGTERM, handler)
-    except ValueError:  # not the main thread: leave it
-        return None
+# Ctrl-C (SIGINT) and SIGTERM end a flight alike: KeyboardInterrupt, so the vehicle lands, the log is closed and
+# the exit code is 130. SIGINT's handler is installed here and not left to the interpreter: a process started as
+# a background job of a non-interactive shell (a script's `&`, a CI runner, `make test` started so) inherits
+# SIGINT ignored, Python then installs none, and a SIGINT sent to the flight did nothing (it flew on to the end
+# and exited 0). ``tiltsitl serve`` installs its own handlers as well (tiltsitl/sitl/lifecycle.py).
+INTERRUPTS = {signal.SIGINT: signal.default_int_handler, signal.SIGTERM: _interrupt}
+
+
+def _install(handlers: dict) -> dict:
+    """Install ``handlers`` (signal -> handler) where possible (only the main thread can); returns the
+    previous handlers of those installed."""
+    previous = {}
+    for signum, handler in handlers.items():
+        try:
+            old = signal.signal(signum, handler)
+        except ValueError:  # not the main thread: leave it
+            continue
+        if old is not None:   # (None: a handler not set from Python, which cannot be put back)
+            previous[signum] = old
+    return previous
 
 
 if __name__ == "__main__":

@@ -28,6 +28,10 @@ from tiltsitl.mavlink import modes
 from tiltsitl.telemetry import messages as T
 
 POSITION_YAW_MASK = 2552  # MAVSDK's set_position_ned: position and yaw valid
+# ``[*SIGINT_IGNORED, ARGS...]`` runs ``python ARGS`` with SIGINT ignored, as a background job of a non-interactive
+# shell (a script's `&`, a CI runner, `make test` started so) inherits it: an ignored disposition survives exec
+SIGINT_IGNORED = (sys.executable, "-c", "import os, signal, sys; signal.signal(signal.SIGINT, signal.SIG_IGN); "
+                  "os.execv(sys.executable, [sys.executable, *sys.argv[1:]])")
 VELOCITY_MASK = 2503      # MAVSDK's set_velocity_ned: velocity valid
 
 

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from pymavlink import mavutil
-from sitl_support import GCS_COMPONENT, GCS_SYSTEM, Server
+from sitl_support import GCS_COMPONENT, GCS_SYSTEM, SIGINT_IGNORED, Server
 
 from gcs import fleet, report
 from tiltsitl.analysis import flightlog
@@ -314,7 +314,8 @@ def test_ctrl_c_lands_every_vehicle_and_exits_130(swarm_server, flown, tmp_path)
     assert "duration_s = 8.0" in text
     long.write_text(text.replace("duration_s = 8.0", "duration_s = 120.0", 1))
     out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "gcs.cli", "fly", str(long), "--run", RUN, "--vehicles",
+    # started with SIGINT ignored, as a script's background job is (once it then flew on): tilt-gcs takes it back
+    proc = subprocess.Popen([*SIGINT_IGNORED, "-m", "gcs.cli", "fly", str(long), "--run", RUN, "--vehicles",
                              f"1-{COUNT}", "--port-offset", str(off), "--out", str(out), "--no-plots"],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     seen: list[str] = []

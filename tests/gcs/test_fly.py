@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from sitl_support import Server, free_udp_port
+from sitl_support import SIGINT_IGNORED, Server, free_udp_port
 
 from gcs.link import LINK_LOST_S
 from tiltsitl import runner
@@ -53,8 +53,8 @@ while True:
 """
 
 
-def gcs(*args: str, **kw) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "gcs.cli", *args], cwd=ROOT, stdout=subprocess.PIPE,
+def gcs(*args: str, python=(sys.executable,), **kw) -> subprocess.Popen:
+    return subprocess.Popen([*python, "-m", "gcs.cli", *args], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, **kw)
 
 
@@ -167,10 +167,10 @@ def test_a_refused_parameter_is_named_with_the_vehicles_reason_and_exits_2(tmp_p
     assert "parameter CTL_RATE_HZ = 50 refused" in err and "param set refused" in err, err
 
 
-def _fly_until_airborne(port: int, out: Path) -> subprocess.Popen:
+def _fly_until_airborne(port: int, out: Path, python=(sys.executable,)) -> subprocess.Popen:
     """tilt-gcs flying case a's first run; returns once its progress line shows mission time past 1 s."""
     proc = gcs("fly", CASE_A, "--run", "paper", "--connect", f"udpin:127.0.0.1:{port}", "--out", str(out),
-               "--no-plots")
+               "--no-plots", python=python)
     seen = []
     reader = threading.Thread(target=lambda: seen.extend(iter(lambda: proc.stderr.read(1), "")), daemon=True)
     reader.start()
@@ -206,9 +206,11 @@ def test_a_link_lost_mid_flight_aborts_keeps_a_readable_log_and_exits_1(tmp_path
 
 
 def test_ctrl_c_lands_closes_the_log_and_exits_130(tmp_path):
+    # started as a script's background job starts it, with SIGINT ignored (that once made it fly on to the end
+    # and exit 0): tilt-gcs installs its handler whatever it inherits, so this covers the usual start too
     port = free_udp_port()
     with Server("--endpoint", f"udpout:127.0.0.1:{port}", *SITL_OPTIONS) as srv:
-        proc = _fly_until_airborne(port, tmp_path)
+        proc = _fly_until_airborne(port, tmp_path, python=SIGINT_IGNORED)
         proc.send_signal(signal.SIGINT)
         proc.wait(30)
         assert proc.returncode == 130, _stderr(proc)
@@ -217,3 +219,23 @@ def test_ctrl_c_lands_closes_the_log_and_exits_130(tmp_path):
     assert "interrupted" in _stderr(proc)
     flight = flightlog.read_tlog(tmp_path / "paper" / "flight.tlog")
     assert flight.pos_ned_m[:, 2].min() < -0.5 and flight.pos_ned_m[-1, 2] == pytest.approx(0.0, abs=0.01)
+
+
+def _udp_bound(port: int) -> bool:
+    """Some socket of this machine is bound to 127.0.0.1:``port`` (/proc/net/udp: local address in hex)."""
+    return any(line.split()[1] == f"0100007F:{port:04X}" for line in Path("/proc/net/udp").read_text().splitlines()[1:])
+
+
+@pytest.mark.parametrize("python", [(sys.executable,), SIGINT_IGNORED], ids=["sigint-default", "sigint-ignored"])
+def test_ctrl_c_while_waiting_for_the_vehicle_exits_130_however_sigint_was_inherited(tmp_path, python):
+    # SIGINT once tilt-gcs listens for the vehicle; with SIGINT inherited ignored it once waited its --timeout
+    port = free_udp_port()
+    proc = gcs("fly", CASE_C, "--connect", f"udpin:127.0.0.1:{port}", "--timeout", "5", "--out", str(tmp_path),
+               python=python)
+    deadline = time.monotonic() + 30.0
+    while not _udp_bound(port):
+        assert proc.poll() is None and time.monotonic() < deadline, finish(proc)
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGINT)
+    rc, _, err = finish(proc, 20.0)
+    assert rc == 130 and "interrupted" in err, (rc, err)
