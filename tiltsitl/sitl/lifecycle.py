@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import signal
 import sys
-from typing import Protocol
+from typing import Callable, Protocol
 
 from tiltsitl.mavlink.endpoint import Endpoint
 from tiltsitl.telemetry.tlog import TlogError, TlogWriter
@@ -20,11 +20,14 @@ class Loop(Protocol):
     def summary(self) -> str: ...
 
 
-def run_until_signal(loop: Loop) -> None:
+def run_until_signal(loop: Loop, ready: Callable[[], None] = lambda: None) -> None:
     """``loop.run()`` until SIGINT or SIGTERM asks it to stop (the handlers are put back after), then
-    ``loop.close()`` and its summary on the console, however it ended."""
+    ``loop.close()`` and its summary on the console, however it ended. ``ready()`` (the banner, whose last
+    line is READY_LINE) runs once the handlers are in place: a launcher signals as soon as it reads that line,
+    and a SIGTERM before them ended the process by the default action (exit -15, no summary)."""
     previous = {s: signal.signal(s, loop.request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
+        ready()
         loop.run()
     finally:
         for s, h in previous.items():
