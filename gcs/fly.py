@@ -48,8 +48,6 @@ SETPOINT_HZ = 50.0            # setpoint stream rate, on the vehicle's clock (20
 PROGRESS_PERIOD_S = 0.1       # wall seconds between progress lines
 LAND_TIMEOUT_S = 60.0         # wall seconds for the landing to complete
 LOCKSTEP_LAND_TIMEOUT_S = 600.0   # ... in lockstep, where the vehicle flies at the machine's pace (a loaded one: slowly)
-ABORT_LAND_TIMEOUT_S = 10.0   # ... after Ctrl-C
-ON_GROUND = mavlink.MAV_LANDED_STATE_ON_GROUND
 # Without a reset the vehicle flies to a run's initial pose first: over it, at least APPROACH_ALT_M up,
 # then onto it, and the run starts once it has rested there for SETTLE_S (vehicle time) within:
 AT_POSE_POSITION_M, AT_POSE_ATTITUDE_DEG = 0.02, 0.5        # close enough to start without flying there
@@ -620,28 +618,14 @@ class Flight:
 
     def land_and_disarm(self, timeout_s: float, keep=None) -> None:
         """LAND if in the air, wait until on the ground, disarm."""
-        link = self.link
-        state = link.state
-        link.wait_for(lambda m: state.landed_state != mavlink.MAV_LANDED_STATE_UNDEFINED, 5.0,
-                      "EXTENDED_SYS_STATE (landed state)")
-        if state.landed_state != ON_GROUND:
-            link.command(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan, on_poll=keep)
-            link.wait_for(lambda m: state.landed_state == ON_GROUND, timeout_s, "the vehicle to land")
-        if state.armed:
-            link.disarm()
-            link.wait_for(lambda m: not state.armed, 5.0, "the vehicle to disarm")
+        self.link.land_and_disarm(timeout_s, keep)
         self.flying = False
 
     def abort(self) -> None:
         """After Ctrl-C or an error while flying: land (briefly), keep the log."""
         self._offboard = False
-        if not self.flying:
-            return
-        try:
-            self.say("\naborting: landing")
-            self.land_and_disarm(ABORT_LAND_TIMEOUT_S)
-        except (LinkError, KeyboardInterrupt) as e:
-            self.say(f"could not land: {e}")
+        if self.flying and self.link.abort_landing(self.say):
+            self.flying = False
 
     def _open_log(self, path: Path) -> None:
         self._log = TlogWriter(path)

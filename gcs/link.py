@@ -52,6 +52,7 @@ GCS_SYSTEM_ID = 255                                   # QGroundControl's and MAV
 GCS_COMPONENT_ID = mavlink.MAV_COMP_ID_MISSIONPLANNER
 HEARTBEAT_PERIOD_S = 1.0                              # our own HEARTBEAT, wall clock
 LINK_LOST_S = 3.0                                     # no vehicle HEARTBEAT for this long: the link is lost
+ABORT_LAND_TIMEOUT_S = 10.0                           # wall seconds for the landing after Ctrl-C or an error
 COMMAND_TIMEOUT_S = 0.5                               # per attempt (MAVSDK: 0.5 s ...)
 COMMAND_ATTEMPTS = 5                                  # ... and 4 repeats
 PARAM_TIMEOUT_S = 0.5                                 # PARAM_SET re-sent after this long without its echo ...
@@ -428,6 +429,30 @@ class Link:
 
     def disarm(self, **kw) -> None:
         self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, **kw)
+
+    def land_and_disarm(self, timeout_s: float, on_poll=None) -> None:
+        """LAND if in the air, wait (``timeout_s``) until on the ground, disarm."""
+        state = self.state
+        self.wait_for(lambda m: state.landed_state != mavlink.MAV_LANDED_STATE_UNDEFINED, 5.0,
+                      "EXTENDED_SYS_STATE (landed state)")
+        if state.landed_state != mavlink.MAV_LANDED_STATE_ON_GROUND:
+            self.command(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan, on_poll=on_poll)
+            self.wait_for(lambda m: state.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND, timeout_s,
+                          "the vehicle to land")
+        if state.armed:
+            self.disarm()
+            self.wait_for(lambda m: not state.armed, 5.0, "the vehicle to disarm")
+
+    def abort_landing(self, say) -> bool:
+        """After Ctrl-C or an error in the air: land and disarm (within ABORT_LAND_TIMEOUT_S); True once done.
+        A failure, or a second Ctrl-C, is said (``say(text)``), not raised: what ended the flight goes on."""
+        try:
+            say("\naborting: landing")
+            self.land_and_disarm(ABORT_LAND_TIMEOUT_S)
+            return True
+        except (LinkError, KeyboardInterrupt) as e:
+            say(f"could not land: {e}")
+            return False
 
     def set_mode(self, custom_mode: int, **kw) -> None:
         """DO_SET_MODE with a PX4 custom mode (tiltsitl.mavlink.modes), as MAVSDK sends it."""

@@ -2,7 +2,7 @@
 
 Upload the plan (mission, fence, rally points), AUTO.MISSION, arm (QGroundControl's PX4 flow: mode
 first, then arm), record every packet to ``OUT/flight.tlog`` until the vehicle reports the mission
-COMPLETE (MISSION_CURRENT.mission_state) and is disarmed or holds, then ``OUT/plan_report.json`` and a
+COMPLETE (MISSION_CURRENT.mission_state) and is disarmed or holds (Ctrl-C: it lands and disarms), then ``OUT/plan_report.json`` and a
 table: per item its place (local NED about HOME_POSITION), when it was reached (MISSION_ITEM_REACHED,
 vehicle time) and how close the flown path came to it; the path's length and duration.
 
@@ -108,6 +108,10 @@ def fly_plan(link: Link, plan: Plan, out: Path, *, heartbeat_timeout_s: float, f
             link.wait_for(lambda m: complete[0], flight_timeout_s, "the mission to complete")
             link.wait_for(lambda m: not state.armed or state.landed_state != C.MAV_LANDED_STATE_LANDING, 60.0,
                           "the vehicle to settle")
+        except KeyboardInterrupt:   # Ctrl-C: land, as a mission file's flight does (logged, the log then closed)
+            if state.armed:
+                link.abort_landing(lambda text: print(text, file=sys.stderr, flush=True))
+            raise
         finally:
             link.remove_listener(note)
             link.log = None

@@ -3,6 +3,7 @@ upload / download / clear against the real ``tiltsitl serve`` over UDP on 127.0.
 
 import json
 import math
+import signal
 import subprocess
 import sys
 import time
@@ -10,9 +11,10 @@ from pathlib import Path
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_support import Server, free_udp_port
+from sitl_support import SIGINT_IGNORED, Gcs, Server, free_udp_port
 
 from gcs.plan import FENCE, MISSION, RALLY, Plan, PlanError, read_plan, write_plan
+from tiltsitl.analysis import flightlog
 from tiltsitl.mavlink.plan_item import PlanItem
 
 pytestmark = pytest.mark.slow(30)  # about 30 s on an idle machine: started early in a parallel run
@@ -147,3 +149,29 @@ def test_fly_a_plan_uploads_it_flies_it_in_auto_mission_and_reports_the_items(tm
         assert r["closest_m"] < 0.15, r
     assert (out / "flight.tlog").stat().st_size > 0
     assert "5 of 5 items reached" in run.stdout and "Mission complete: landed, disarmed" in console
+
+
+def test_ctrl_c_while_a_plan_flies_lands_disarms_keeps_the_log_and_exits_130(tmp_path):
+    # started with SIGINT ignored, as a script's background job is (tilt-gcs takes SIGINT back: gcs/cli.py)
+    port, watch_port = free_udp_port(), free_udp_port()
+    out = tmp_path / "flown"
+    with Server("--endpoint", f"udpout:127.0.0.1:{port}", "--endpoint", f"udpout:127.0.0.1:{watch_port}",
+                "--speed", "10") as srv:
+        watcher = Gcs(watch_port)
+        try:
+            proc = subprocess.Popen([*SIGINT_IGNORED, "-m", "gcs.cli", "fly", str(SQUARE), "--connect",
+                                     f"udpin:127.0.0.1:{port}", "--out", str(out)], cwd=ROOT, stdout=subprocess.PIPE,
+                                    stderr=subprocess.PIPE, text=True)
+            watcher.connect()
+            watcher.wait("LOCAL_POSITION_NED", lambda m: m.z < -1.0, timeout_s=60.0)   # airborne, flying the plan
+            proc.send_signal(signal.SIGINT)
+            _, err = proc.communicate(timeout=60)
+        finally:
+            watcher.close()
+        console = srv.console()
+    assert proc.returncode == 130 and "aborting: landing" in err and "interrupted" in err, err
+    assert "Landing complete" in console and console.index("Landing complete") < console.rindex("] Disarmed"), console
+    assert "Mission complete" not in console and not (out / "plan_report.json").exists()
+    flight = flightlog.read_tlog(out / "flight.tlog")   # the log: up, then down on the ground
+    assert flight.pos_ned_m[:, 2].min() < -1.0 and flight.pos_ned_m[-1, 2] == pytest.approx(0.0, abs=0.05)
+
