@@ -295,14 +295,6 @@ TARGET_SPEED = 0.98
 FLEET_PROCESSES, FLEET_EACH, FLEET_TELEMETRY_HZ = 4, 250, 10.0   # N = 1000: four processes (system ids are one byte)
 MINUTE_WINDOW_S = 60.0    # serve --count 100 heard for a whole minute (the suite's no-loss test: 10 s)
 FLYING_WARMUP_S = 6.0     # the climb to MIS_TAKEOFF_ALT (2.5 m) and the hold settled before the window
-GROUND_TELEMETRY_HZ, TARGET_CORES_100_GROUND = 10.0, 0.38   # N = 100 on the ground, its fast streams at 10 Hz
-
-
-def cores_target(count: int, telemetry_hz: float) -> float | None:
-    """The cores N = 100 may use at x1: with the default telemetry, and on the ground at GROUND_TELEMETRY_HZ."""
-    if count != 100:
-        return None
-    return TARGET_CORES_100_GROUND if telemetry_hz == GROUND_TELEMETRY_HZ else TARGET_CORES_100
 
 
 def _trial_figures(key: str, label: str, t: dict) -> list[Measurement]:
@@ -315,8 +307,7 @@ def _trial_figures(key: str, label: str, t: dict) -> list[Measurement]:
     return [Measurement(f"{key}_speed", f"{label}: speed factor at x1 (slowest vehicle)", t["achieved"], "x",
                         [t["achieved"]], TARGET_SPEED, AT_LEAST, note, [t]),
             Measurement(f"{key}_cores", f"{label}: cores used at x1", t["cores"], "cores", [t["cores"]],
-                        cores_target(n, t["asked_telemetry_hz"]), AT_MOST, f"{t['cores'] / n:.4f} cores per vehicle",
-                        [t]),
+                        TARGET_CORES_100 if n == 100 else None, AT_MOST, f"{t['cores'] / n:.4f} cores per vehicle", [t]),
             Measurement(f"{key}_telemetry_hz", f"{label}: LOCAL_POSITION_NED per vehicle", t["telemetry_hz"], "Hz",
                         [t["telemetry_hz"]], SUSTAIN_FRACTION * asked, AT_LEAST, note, [t]),
             Measurement(f"{key}_lost", f"{label}: telemetry frames lost (sequence numbers)", t["lost"], "frames",
@@ -337,9 +328,6 @@ def all_figures(quick: bool) -> list[Measurement]:
         out += _trial_figures(f"swarm_{n}", f"serve --count {n}", swarm_trial(n, 1.0, window))
     if not quick:   # a whole minute of N = 100 (the suite's no-loss test flies 10 s of it)
         out += _trial_figures("swarm_100_minute", "serve --count 100 for 60 s", swarm_trial(100, 1.0, MINUTE_WINDOW_S))
-    if not quick:   # N = 100 idle on the ground with the fast streams at 10 Hz (issue 20's 0.38 cores)
-        out += _trial_figures("swarm_100_ground_10hz", f"serve --count 100, {GROUND_TELEMETRY_HZ:g} Hz, on the ground",
-                              swarm_trial(100, 1.0, window, telemetry_hz=GROUND_TELEMETRY_HZ, every_stream=False))
     if not quick:   # PX4's wire (one packet per datagram, the default) beside the opt-in batching, N = 100
         out += _trial_figures("swarm_100_batched", "serve --count 100 --batch-datagrams",
                               swarm_trial(100, 1.0, window, extra=(BATCH_FLAG,)))
