@@ -40,6 +40,11 @@ def position(time_ms: int, who: Holder = GCS):
         time_ms, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0, 1.0, 2.0, -3.0, 0, 0, 0, 0, 0, 0, 0, 0), who)
 
 
+def heartbeat(gcs: Gcs) -> None:
+    """A ground station's HEARTBEAT from ``gcs``: a holder that says it is alive (and names no time)."""
+    gcs.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+
+
 def taken(hold_ms: float = 0.0, t_s: float = 1.0) -> Gate:
     gate = Gate(lambda: 2.0)
     result, _ = gate.request([wire.LOCKSTEP_TAKE, hold_ms], GCS, t_s)
@@ -194,13 +199,12 @@ def test_over_udp_the_clock_waits_for_its_holder_a_watcher_cannot_take_it_and_si
             assert ack.result == mavlink.MAV_RESULT_ACCEPTED
             t0 = ack.result_param2
             holder.mav.send(wire.exact_setpoint(ROW, t0 + 300, 1))   # grants the steps up to t0 + 300 ms
-            alive = lambda: holder.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)  # noqa: E731
-            assert watcher.command(wire.LOCKSTEP_COMMAND, wire.LOCKSTEP_TAKE, 0.0, each=alive).result == \
-                mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+            refused = watcher.command(wire.LOCKSTEP_COMMAND, wire.LOCKSTEP_TAKE, 0.0, each=lambda: heartbeat(holder))
+            assert refused.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
             newest = 0
             end = time.monotonic() + 1.0   # the holder alive: held at the steps it granted
             while time.monotonic() < end:
-                alive()
+                heartbeat(holder)
                 m = watcher.pump(0.02)
                 newest = max(newest, getattr(m, "time_boot_ms", 0) if m is not None else 0)
             assert t0 + 250 <= newest <= t0 + 300, (newest, t0)   # the 50 Hz streams' last sample up to t0 + 300
@@ -235,13 +239,12 @@ def test_a_take_that_comes_while_the_shell_catches_up_stops_the_clock_at_the_tak
         try:
             holder.connect()
             watcher.connect()
-            alive = lambda: holder.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)  # noqa: E731
             ack = holder.command(wire.LOCKSTEP_COMMAND, wire.LOCKSTEP_TAKE, 0.0)
             assert ack.result == mavlink.MAV_RESULT_ACCEPTED
             t_take_ms = ack.result_param2
             newest, end = 0, time.monotonic() + 1.0   # (at x1000 a second of wall: 1000 s the clock must not run)
             while time.monotonic() < end:
-                alive()
+                heartbeat(holder)
                 m = watcher.pump(0.02)
                 if m is not None and m.get_type() == "LOCAL_POSITION_NED":
                     newest = max(newest, m.time_boot_ms)
