@@ -3,8 +3,9 @@
 Upload the plan (mission, fence, rally points), AUTO.MISSION, arm (QGroundControl's PX4 flow: mode
 first, then arm), record every packet to ``OUT/flight.tlog`` until the vehicle reports the mission
 COMPLETE (MISSION_CURRENT.mission_state) and is disarmed or holds (Ctrl-C: it lands and disarms), then
-``OUT/plan_report.json`` and a table: per item its place (local NED about HOME_POSITION), when it was reached (MISSION_ITEM_REACHED,
-vehicle time) and how close the flown path came to it; the path's length and duration.
+``OUT/plan_report.json`` and a table: per item its place (local NED about HOME_POSITION), when it was
+reached (MISSION_ITEM_REACHED, vehicle time) and how close the flown path came to it; the path's length
+and duration.
 
 The report reads the flight from the link as it happened (the vehicle's LOCAL_POSITION_NED and
 MISSION_ITEM_REACHED), the .tlog is the record for ``tilt-gcs report`` and other tools.

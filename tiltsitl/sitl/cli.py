@@ -231,6 +231,7 @@ def run(args: argparse.Namespace) -> int:
             return EXIT_FAILURE
         print(f"tiltsitl serve: cannot open the ports of {cfg.count} vehicles: {e}", file=sys.stderr)
         return EXIT_USAGE
+
     def ready() -> None:
         print(shell.banner(af.name), flush=True)
         warm_other_kernels()
