@@ -131,8 +131,9 @@ def test_a_swarm_behind_the_wall_clock_catches_up_in_one_cycle_but_not_past_the_
 
 
 def test_a_vehicle_at_rest_runs_its_logic_only_for_its_telemetry_and_once_after_a_packet():
-    """Every link at 5 Hz: vehicle 1 (disarmed on the ground) runs its logic 5 times a simulated second,
-    vehicle 2 (armed, on the ground: its land detector and COM_DISARM_PRFLT timer run) 50 times; a
+    """Every link at 5 Hz: vehicle 1 (disarmed on the ground) runs its logic 5 times a simulated second (after
+    the first message of each stream at once), vehicle 2 (armed, on the ground: its land detector and
+    COM_DISARM_PRFLT timer run) 50 times; a
     packet to vehicle 1 is seen at the next 50 Hz instant; armed over the wire it keeps the 50 Hz floor,
     and its preflight timer disarms it on time (to the floor's 20 ms)."""
     off = ports.free_port_offset(2)
@@ -154,9 +155,11 @@ def test_a_vehicle_at_rest_runs_its_logic_only_for_its_telemetry_and_once_after_
         s._next_logic[:] = t
         times = [counted(ap) for ap in s.autopilots]
         s._step(STEPS)
-        assert [len(x) for x in times] == [5, STEPS // 20]
+        # the streams asked at t: sent at once, then on the 0.2 s grid from 0 (streams.Schedule.set_interval),
+        # which moves vehicle 2's 20 ms floor onto that grid once
+        assert [len(x) for x in times] == [1 + 5, STEPS // 20 + 1]
         assert s.autopilots[0].at_rest and not s.autopilots[1].at_rest
-        assert {round(b - a, 6) for a, b in zip(times[0], times[0][1:])} == {0.2}
+        assert {round(b - a, 6) for a, b in zip(times[0][1:], times[0][2:])} == {0.2}
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as gcs:
             mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=mavlink.MAV_COMP_ID_MISSIONPLANNER)
             ping = mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,

@@ -197,7 +197,8 @@ def test_set_message_interval_streams_ground_truth_at_the_rate_asked_by_the_vehi
             b.step(1)
         stamps = np.array([m.time_usec for m in b.read() if m.get_type() == "HIL_STATE_QUATERNION"])
         assert len(stamps) == pytest.approx(0.5 * rate_hz, abs=1)
-        assert np.all(np.diff(stamps) == round(1e6 / rate_hz))
+        # (the first at once, at the request's step; then on the interval's grid from time 0)
+        assert np.all(np.diff(stamps[1:]) == round(1e6 / rate_hz)) and stamps[1] % round(1e6 / rate_hz) == 0
     ack, _ = b.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, -1)
     assert ack.result == mavlink.MAV_RESULT_ACCEPTED
     b.read()

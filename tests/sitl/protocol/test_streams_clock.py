@@ -39,11 +39,28 @@ def test_set_interval_starts_at_once_and_none_stops():
     s = streams.Schedule(streams.DEFAULT_RATE_HZ)
     s.due(0.0)
     s.set_interval("HEARTBEAT", 0.5, 0.1)
-    assert "HEARTBEAT" in s.due(0.1) and "HEARTBEAT" not in s.due(0.5) and "HEARTBEAT" in s.due(0.6)
+    assert "HEARTBEAT" in s.due(0.1) and "HEARTBEAT" not in s.due(0.4)   # at once, then on the 0.5 s grid from 0
+    assert "HEARTBEAT" in s.due(0.5) and "HEARTBEAT" not in s.due(0.9) and "HEARTBEAT" in s.due(1.0)
     s.set_interval("HEARTBEAT", None, 0.6)
     assert all("HEARTBEAT" not in s.due(t / 10) for t in range(6, 40))
     s.reset("HEARTBEAT", 4.0)
     assert s.interval_s["HEARTBEAT"] == 1.0
+
+
+def test_streams_asked_at_different_steps_share_the_instants_of_their_interval_after_the_first():
+    # a GCS's burst of SET_MESSAGE_INTERVALs (10 Hz) handled over three control steps: after the first message of
+    # each (at once), every one is due at the multiples of 0.1 s, so the vehicle's logic runs 10 times a second
+    s = streams.Schedule({})
+    for name, t in (("LOCAL_POSITION_NED", 2.501), ("ATTITUDE", 2.503), ("ALTITUDE", 2.504)):
+        s.set_interval(name, 0.1, t)
+        assert s.due(t) == [name]
+    instants = {}
+    for k in range(2505, 3301):   # every control step of 1 kHz up to 3.3 s
+        for name in s.due(k / 1000):
+            instants.setdefault(k, []).append(name)
+    assert sorted(instants) == list(range(2600, 3301, 100))
+    assert all(len(names) == 3 for names in instants.values())
+
 
 
 def test_a_late_schedule_skips_instead_of_bursting():

@@ -79,6 +79,7 @@ class Schedule:
         self.defaults = {name: _interval(rates_hz.get(name, 0.0)) for name in NAMES}
         self.interval_s: dict[str, float | None] = dict(self.defaults)
         self._next: dict[str, float] = {name: 0.0 for name in NAMES}
+        self._to_grid: set[str] = set()   # sent once at a request's time: their next slot is on the grid from 0
         self.next_due_s = 0.0
         self._update_next_due()
 
@@ -93,7 +94,11 @@ class Schedule:
             nxt = nexts[name]
             if now >= nxt:
                 names.append(name)
-                nxt += iv
+                if name in self._to_grid:
+                    self._to_grid.discard(name)
+                    nxt = (math.floor(now / iv) + 1) * iv
+                else:
+                    nxt += iv
                 if nxt <= now:   # behind: on to the first slot of the grid after t
                     nxt += (math.floor((now - nxt) / iv) + 1) * iv
                 nexts[name] = nxt
@@ -103,15 +108,21 @@ class Schedule:
         return names
 
     def set_interval(self, name: str, interval_s: float | None, now_s: float) -> None:
-        """Stream ``name`` every interval_s (None: stop), the first one at once."""
+        """Stream ``name`` every interval_s (None: stop), the first one at once, the next ones on the grid
+        of that interval from time 0, as the default streams are: whenever each request came, streams of
+        one interval share their instants. (Phased at each request's time, a GCS's burst of
+        SET_MESSAGE_INTERVALs that arrives over a few control steps gave the 10 Hz streams of each vehicle
+        of a swarm three phases, each a pass of its logic: 30 passes a second instead of 10.)"""
         self.interval_s[name] = interval_s
         self._next[name] = now_s
+        self._to_grid.add(name)
         self._update_next_due()
 
     def restart(self, now_s: float) -> None:
         """Every stream due at now_s, its phase starting there (after a reset of the simulated vehicle, so
         that a flown run is sampled at the instants its headless twin is)."""
         self._next = {name: now_s for name in NAMES}
+        self._to_grid.clear()
         self._update_next_due()
 
     def reset(self, name: str, now_s: float) -> None:
