@@ -3,6 +3,7 @@ holder's setpoints let the simulation run, the timeout; and through the vehicle 
 PARAM_EXT_SET and the lockstep command of a server without --lockstep. The real server and the real
 `tilt-gcs fly --lockstep` over UDP: tests/gcs/test_fly.py."""
 
+import contextlib
 import math
 import time
 
@@ -43,6 +44,27 @@ def position(time_ms: int, who: Holder = GCS):
 def heartbeat(gcs: Gcs) -> None:
     """A ground station's HEARTBEAT from ``gcs``: a holder that says it is alive (and names no time)."""
     gcs.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+
+
+@contextlib.contextmanager
+def holder_and_watcher(*serve_args: str):
+    """A real ``serve --lockstep`` (``serve_args`` more) sending to two ground stations with the same ids
+    (255, 190), each its own link: (holder, watcher), both connected; the holder has taken the clock: its
+    ACK's time_boot_ms is ``holder.taken_ms``."""
+    holder_port, watcher_port = free_udp_port(), free_udp_port()
+    with Server("--lockstep", "--endpoint", f"udpout:127.0.0.1:{holder_port}",
+                "--endpoint", f"udpout:127.0.0.1:{watcher_port}", *serve_args):
+        holder, watcher = Gcs(holder_port), Gcs(watcher_port)
+        try:
+            holder.connect()
+            watcher.connect()
+            ack = holder.command(wire.LOCKSTEP_COMMAND, wire.LOCKSTEP_TAKE, 0.0)
+            assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+            holder.taken_ms = ack.result_param2
+            yield holder, watcher
+        finally:
+            holder.close()
+            watcher.close()
 
 
 def taken(hold_ms: float = 0.0, t_s: float = 1.0) -> Gate:
@@ -188,33 +210,22 @@ def test_logic_steps_end_a_chunk_at_the_step_where_telemetry_is_due():
 
 
 def test_over_udp_the_clock_waits_for_its_holder_a_watcher_cannot_take_it_and_silence_releases_it():
-    holder_port, watcher_port = free_udp_port(), free_udp_port()
-    with Server("--lockstep", "--speed", "5", "--endpoint", f"udpout:127.0.0.1:{holder_port}",
-                "--endpoint", f"udpout:127.0.0.1:{watcher_port}", "--param", "SIM_LOCKSTEP_TO=1"):
-        holder, watcher = Gcs(holder_port), Gcs(watcher_port)   # the same ids (255, 190), each its own link
-        try:
-            holder.connect()
-            watcher.connect()
-            ack = holder.command(wire.LOCKSTEP_COMMAND, wire.LOCKSTEP_TAKE, 0.0)
-            assert ack.result == mavlink.MAV_RESULT_ACCEPTED
-            t0 = ack.result_param2
-            holder.mav.send(wire.exact_setpoint(ROW, t0 + 300, 1))   # grants the steps up to t0 + 300 ms
-            refused = watcher.command(wire.LOCKSTEP_COMMAND, wire.LOCKSTEP_TAKE, 0.0, each=lambda: heartbeat(holder))
-            assert refused.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
-            newest = 0
-            end = time.monotonic() + 1.0   # the holder alive: held at the steps it granted
-            while time.monotonic() < end:
-                heartbeat(holder)
-                m = watcher.pump(0.02)
-                newest = max(newest, getattr(m, "time_boot_ms", 0) if m is not None else 0)
-            assert t0 + 250 <= newest <= t0 + 300, (newest, t0)   # the 50 Hz streams' last sample up to t0 + 300
-            watcher.wait("LOCAL_POSITION_NED", lambda m: m.time_boot_ms > t0 + 1300, timeout_s=10.0)   # at --speed
-            said = [t for t in watcher.texts if "clock released" in t]
-            assert len(said) == 1 and said[0].startswith("Lockstep: system 255 component 190 silent for"), said
-            assert said[0].endswith("(SIM_LOCKSTEP_TO 1 s): clock released; running at x5"), said
-        finally:
-            holder.close()
-            watcher.close()
+    with holder_and_watcher("--speed", "5", "--param", "SIM_LOCKSTEP_TO=1") as (holder, watcher):
+        t0 = holder.taken_ms
+        holder.mav.send(wire.exact_setpoint(ROW, t0 + 300, 1))   # grants the steps up to t0 + 300 ms
+        refused = watcher.command(wire.LOCKSTEP_COMMAND, wire.LOCKSTEP_TAKE, 0.0, each=lambda: heartbeat(holder))
+        assert refused.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+        newest = 0
+        end = time.monotonic() + 1.0   # the holder alive: held at the steps it granted
+        while time.monotonic() < end:
+            heartbeat(holder)
+            m = watcher.pump(0.02)
+            newest = max(newest, getattr(m, "time_boot_ms", 0) if m is not None else 0)
+        assert t0 + 250 <= newest <= t0 + 300, (newest, t0)   # the 50 Hz streams' last sample up to t0 + 300
+        watcher.wait("LOCAL_POSITION_NED", lambda m: m.time_boot_ms > t0 + 1300, timeout_s=10.0)   # at --speed
+        said = [t for t in watcher.texts if "clock released" in t]
+        assert len(said) == 1 and said[0].startswith("Lockstep: system 255 component 190 silent for"), said
+        assert said[0].endswith("(SIM_LOCKSTEP_TO 1 s): clock released; running at x5"), said
 
 
 def test_the_wire_facts_of_lockstep_round_trip_through_pymavlink_bit_for_bit():
@@ -232,23 +243,11 @@ def test_a_take_that_comes_while_the_shell_catches_up_stops_the_clock_at_the_tak
     # 200 simulated seconds, a look at the sockets between cycles). From the take on, only the holder's grants
     # move the clock: the rest of that catch-up must not run (it once ran on for up to LAG_LIMIT_WALL_S x speed,
     # so that a lockstep run's set_mode came before its first setpoint was due: "stream setpoints first").
-    holder_port, watcher_port = free_udp_port(), free_udp_port()
-    with Server("--lockstep", "--speed", "1000", "--endpoint", f"udpout:127.0.0.1:{holder_port}",
-                "--endpoint", f"udpout:127.0.0.1:{watcher_port}"):
-        holder, watcher = Gcs(holder_port), Gcs(watcher_port)
-        try:
-            holder.connect()
-            watcher.connect()
-            ack = holder.command(wire.LOCKSTEP_COMMAND, wire.LOCKSTEP_TAKE, 0.0)
-            assert ack.result == mavlink.MAV_RESULT_ACCEPTED
-            t_take_ms = ack.result_param2
-            newest, end = 0, time.monotonic() + 1.0   # (at x1000 a second of wall: 1000 s the clock must not run)
-            while time.monotonic() < end:
-                heartbeat(holder)
-                m = watcher.pump(0.02)
-                if m is not None and m.get_type() == "LOCAL_POSITION_NED":
-                    newest = max(newest, m.time_boot_ms)
-            assert 0 < newest <= t_take_ms, (newest, t_take_ms)
-        finally:
-            holder.close()
-            watcher.close()
+    with holder_and_watcher("--speed", "1000") as (holder, watcher):
+        newest, end = 0, time.monotonic() + 1.0   # (at x1000 a second of wall: 1000 s the clock must not run)
+        while time.monotonic() < end:
+            heartbeat(holder)
+            m = watcher.pump(0.02)
+            if m is not None and m.get_type() == "LOCAL_POSITION_NED":
+                newest = max(newest, m.time_boot_ms)
+        assert 0 < newest <= holder.taken_ms, (newest, holder.taken_ms)
