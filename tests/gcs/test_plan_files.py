@@ -3,6 +3,7 @@ upload / download / clear against the real ``tiltsitl serve`` over UDP on 127.0.
 
 import json
 import math
+import signal
 import subprocess
 import sys
 import time
@@ -10,9 +11,10 @@ from pathlib import Path
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_support import Server, free_udp_port
+from sitl_support import SIGINT_IGNORED, Gcs, Server, free_udp_port
 
 from gcs.plan import FENCE, MISSION, RALLY, Plan, PlanError, moved, read_plan, write_plan
+from tiltsitl.analysis import flightlog
 from tiltsitl.base.geodesy import Home
 from tiltsitl.mavlink.plan_item import PLACE_FRAMES, PlanItem, place_ned
 
@@ -180,3 +182,28 @@ def test_a_moved_plan_has_every_place_at_the_same_offset_from_the_new_home():
     back = moved(moved_plan, there, home)
     for a, b in zip(back.mission, original.mission, strict=True):
         assert abs(a.x - b.x) <= 1 and abs(a.y - b.y) <= 1 and a.z == pytest.approx(b.z, abs=1e-9)
+
+def test_ctrl_c_while_a_plan_flies_lands_disarms_keeps_the_log_and_exits_130(tmp_path):
+    # started with SIGINT ignored, as a script's background job is (tilt-gcs takes SIGINT back: gcs/cli.py)
+    port, watch_port = free_udp_port(), free_udp_port()
+    out = tmp_path / "flown"
+    with Server("--endpoint", f"udpout:127.0.0.1:{port}", "--endpoint", f"udpout:127.0.0.1:{watch_port}",
+                "--speed", "10") as srv:
+        watcher = Gcs(watch_port)
+        try:
+            proc = subprocess.Popen([*SIGINT_IGNORED, "-m", "gcs.cli", "fly", str(SQUARE), "--connect",
+                                     f"udpin:127.0.0.1:{port}", "--out", str(out)], cwd=ROOT, stdout=subprocess.PIPE,
+                                    stderr=subprocess.PIPE, text=True)
+            watcher.connect()
+            watcher.wait("LOCAL_POSITION_NED", lambda m: m.z < -1.0, timeout_s=60.0)   # airborne, flying the plan
+            proc.send_signal(signal.SIGINT)
+            _, err = proc.communicate(timeout=60)
+        finally:
+            watcher.close()
+        console = srv.console()
+    assert proc.returncode == 130 and "aborting: landing" in err and "interrupted" in err, err
+    assert "Landing complete" in console and console.index("Landing complete") < console.rindex("] Disarmed"), console
+    assert "Mission complete" not in console and not (out / "plan_report.json").exists()
+    flight = flightlog.read_tlog(out / "flight.tlog")   # the log: up, then down on the ground
+    assert flight.pos_ned_m[:, 2].min() < -1.0 and flight.pos_ned_m[-1, 2] == pytest.approx(0.0, abs=0.05)
+

@@ -12,7 +12,6 @@ import sys
 import time
 
 import pytest
-from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Gcs, Server, free_udp_port
 
 from bench.kernel_switch import copy_cache, forget_variant, set_param
