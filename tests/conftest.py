@@ -2,12 +2,15 @@
 for every test below it (its default 'prepend' import mode), so each test folder mirrors the package
 tree without being a package itself.
 
-``make test`` runs the suite on every core (pytest-xdist, one test file per worker at a time). Two hooks
-make that pay off:
+The suite comes in two parts that together are the whole of it. ``make test`` is the quick one: every
+test not marked ``slow``, on every core (pytest-xdist, one test file per worker at a time), in under four
+minutes of pytest on a 2-core machine. ``make test-slow`` runs the tests marked ``slow(SECONDS)``: flights of
+many simulated seconds, MAVSDK and MAVProxy sessions, a fresh install, a dask cluster (SECONDS: the test's,
+or with ``pytestmark`` the module's, time on an idle machine). CI runs both (``.ci/run``). A test is marked
+slow for its time alone, never because it is flaky; it is tested as hard in either part. Two hooks:
 
-- modules marked ``slow(SECONDS)`` (a fresh install, a dask cluster, long flights; SECONDS is the module's
-  time on an idle machine) are handed out first, longest first, so the long poles start at once and the
-  workers finish together instead of one waiting on the last of them;
+- the slow tests are handed out first, longest first, so the long poles start at once and the workers
+  finish together instead of one waiting on the last of them;
 - before the workers start, the controller compiles the numba kernels once into their on-disk cache.
   Otherwise every worker, and every ``tiltsitl serve`` the first tests start, compiles the same kernels
   at the same time (tens of seconds each) and the first servers miss their start-up deadline.

@@ -17,7 +17,10 @@ def test_mavproxy_names_the_mode_arms_and_disarms():
         with Server("--endpoint", f"udpout:127.0.0.1:{port}", "--speed", SPEED) as srv:
             mp.expect("Detected vehicle 1:1")
             mp.expect("Mode LOITER")            # PX4's AUTO.LOITER, which it knows by the autopilot type
-            mp.expect(f"Received {len(PARAMS)} parameters (ftp)")  # @PARAM/param.pck by MAVFTP, as it tries first
+            # @PARAM/param.pck by MAVFTP, as it tries first. MAVProxy runs up to 5 FTP sessions at once (an
+            # ArduPilot habit); this vehicle has PX4's one, so the others wait for a NAK and a retry (MAVProxy:
+            # "FTP: no sessions available, waiting to retry"), which on a loaded machine takes seconds
+            mp.expect(f"Received {len(PARAMS)} parameters (ftp)", timeout_s=45.0)
             at = mp.expect("LOITER>")
             mp.send("arm throttle")
             at = mp.expect("ARMED", after=at)
