@@ -24,9 +24,23 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from tiltsitl import core
+from tiltsitl.base import params
 from tiltsitl.telemetry import tlog
+
+
+@pytest.fixture(autouse=True)
+def _parameter_registry():
+    """The parameter registry as it was before each test: a user controller a test loads registers its
+    parameters in this process (``params.register``), and a later test in the same worker would otherwise
+    expect them of a server, which has none."""
+    kept, by_name = list(params.PARAMS), dict(params.BY_NAME)
+    yield
+    params.PARAMS[:] = kept
+    params.BY_NAME.clear()
+    params.BY_NAME.update(by_name)
 
 
 def pytest_collection_modifyitems(config, items):

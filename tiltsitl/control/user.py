@@ -130,6 +130,7 @@ def load(spec: str | Path, base: str | Path | None = None, compiled: bool = True
     attr = attr or "CONTROLLER"
     key = f"{_resolved(path_text, base)}:{attr}"   # the spec resolved: the same from wherever it is named
     if (key, compiled) in _LOADED:
+        register(list(_LOADED[key, compiled].params))   # (again: the same parameters change nothing)
         return _LOADED[key, compiled]
     module = _import(path_text, base, spec)
     decl = getattr(module, attr, None)
