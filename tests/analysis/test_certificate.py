@@ -245,6 +245,7 @@ def test_a_disturbance_faster_than_assumed_fails_assumption_1(case_c):
     assert broken["theorem_1_force_observer"]["constants"]["h_max_source"] == "given"
 
 
+@pytest.mark.slow(10)   # seconds on an idle machine: make test-slow
 def test_report_command_prints_the_verdict_and_animates(case_c, tmp_path):
     """The real ``tilt-gcs report`` on a log of the run: the certificate in metrics.json and the page,
     the GIF with --animate, and the broken assumption named when the given bound is too small."""

@@ -8,6 +8,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from bench import sweep_figures
 
 HIDE_DASK = "import sys\nfor m in ('dask', 'distributed'): sys.modules[m] = None\n"
@@ -24,6 +26,7 @@ def test_the_test_environment_has_dask_so_that_hiding_it_means_something():
     assert sweep_figures.cluster_installed()
 
 
+@pytest.mark.slow(10)   # seconds on an idle machine: make test-slow
 def test_the_sweep_section_without_dask_leaves_the_cluster_rows_out_and_says_so(tmp_path):
     out = tmp_path / "bench.json"
     skip = [a for s in ("core", "runner", "sitl", "swarm") for a in ("--skip", s)]

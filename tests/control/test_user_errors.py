@@ -37,6 +37,7 @@ CASES = {
 }
 
 
+@pytest.mark.slow(12)   # seconds on an idle machine: make test-slow
 @pytest.mark.parametrize("case", list(CASES))
 def test_a_controller_that_cannot_fly_is_refused_before_the_run_with_its_reason(tmp_path, case):
     source, params, expected = CASES[case]

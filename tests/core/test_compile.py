@@ -13,6 +13,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from tiltsitl import core, runner
 from tiltsitl.base import airframe
@@ -37,6 +38,7 @@ def test_only_the_vehicles_that_ask_for_it_get_the_constrained_allocation():
     assert not np.array_equal(both[0], both[1], equal_nan=True)   # saturated: the allocations differ
 
 
+@pytest.mark.slow(5)   # seconds on an idle machine: make test-slow
 def test_the_variant_a_run_needs_is_named_and_found_in_the_cache_after_it_ran():
     af = airframe.load()
     hover = dataclasses.replace(mission_mod.load(mission_mod.shipped()["case_d"]).runs[0], duration_s=0.01)

@@ -46,6 +46,7 @@ def peak_errors(b, seconds):
     return tuple(peaks)
 
 
+@pytest.mark.slow(6)   # seconds on an idle machine: make test-slow
 @pytest.mark.parametrize("motor", [1, 2, 3, 4])
 def test_a_motor_failed_in_flight_is_named_and_three_ideal_rotors_hold_the_pose(motor):
     b = hovering(**KEEP)

@@ -187,6 +187,7 @@ class SentLog:
         pass
 
 
+@pytest.mark.slow(5)   # seconds on an idle machine: make test-slow
 def test_a_keyed_ground_station_flies_and_nothing_unsigned_forged_or_replayed_is_taken(tmp_path):
     key = tmp_path / "key"
     key.write_text(PASSPHRASE + "\n")
@@ -279,6 +280,7 @@ def test_tilt_gcs_fly_refuses_an_unusable_key_file(tmp_path):
     assert done.returncode == 2 and "signing key" in done.stderr and "empty" in done.stderr
 
 
+@pytest.mark.slow(10)   # seconds on an idle machine: make test-slow
 def test_mavproxy_with_the_passphrase_arms_the_vehicle_and_without_it_cannot(tmp_path):
     key = tmp_path / "key"
     key.write_text(PASSPHRASE + "\n")

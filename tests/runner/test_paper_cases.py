@@ -84,6 +84,7 @@ def test_metrics_json_written(results):
     assert (results["case_c/eso"].out_dir / "flight.tlog").stat().st_size > 100_000
 
 
+@pytest.mark.slow(8)   # seconds on an idle machine: make test-slow
 def test_simulate_cli_writes_figures_and_names_a_typo(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text((MISSION_DIR / "case_d.toml").read_text().replace("duration_s = 6.0", "duraton_s = 6.0"))

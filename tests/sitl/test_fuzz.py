@@ -13,6 +13,7 @@ blast is a speed, measured by ``make fuzz``."""
 import random
 import time
 
+import pytest
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Gcs, Server, free_udp_port
 
@@ -33,6 +34,7 @@ FLOOD_DATAGRAMS, FLOOD_RATE_HZ = 2400, 1600.0   # 1.5 s of datagrams packed with
 COUNT_DEADLINE_S = 60.0     # wall seconds for SYS_STATUS to count everything (it stops waiting once it has)
 
 
+@pytest.mark.slow(12)   # seconds on an idle machine: make test-slow
 def test_a_hovering_vehicle_keeps_flying_through_a_seeded_blast_and_counts_it():
     mix = malformed_mix(random.Random(SEED), DATAGRAMS)
     expected_bad = sum(d.bad for d in mix)

@@ -243,6 +243,7 @@ def console_time(line: str) -> float:
     return float(line.split("]", 1)[0].strip("[ "))
 
 
+@pytest.mark.slow(8)   # seconds on an idle machine: make test-slow
 def test_a_resting_vehicles_timed_text_leaves_on_time_with_slow_telemetry():
     """The real server, disarmed on the ground, every stream asked at 1 Hz (so its logic need run only once a
     second for its telemetry): a GPS turned off (SIM_SENS_PRESET 2) is said lost after EKF2's no-aiding time to

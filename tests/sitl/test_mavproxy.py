@@ -3,6 +3,7 @@
 import time
 
 import MAVProxy  # noqa: F401  a test dependency (pyproject.toml, [test]): missing, these tests fail, not skip
+import pytest
 from sitl_support import MavProxy, Server, free_udp_port
 
 from tiltsitl.base.params import PARAMS
@@ -10,6 +11,7 @@ from tiltsitl.base.params import PARAMS
 SPEED = "2"
 
 
+@pytest.mark.slow(23)   # seconds on an idle machine: make test-slow
 def test_mavproxy_names_the_mode_arms_and_disarms():
     port = free_udp_port()
     mp = MavProxy(port)
@@ -51,6 +53,7 @@ def list_waypoints(mp, after: int, attempts: int = 3) -> int:
                 raise
 
 
+@pytest.mark.slow(8)   # seconds on an idle machine: make test-slow
 def test_mavproxy_wp_load_wp_list_and_fence_load(tmp_path):
     lat, lon = 47.397742, 8.545594
     rows = [(3, 22, 0, 0, 0, 0, lat, lon, 3.0),             # takeoff to 3 m

@@ -6,6 +6,7 @@ stays above SPEED_SHARE of cruise), then a 90 degree corner is cut by less than 
 import math
 
 import numpy as np
+import pytest
 from mavsdk_support import lat_lon
 from pymavlink.dialects.v20 import common as C
 from sitl_support import Server, free_udp_port, polyline_distance
@@ -32,6 +33,7 @@ def items():
     return out
 
 
+@pytest.mark.slow(8)   # seconds on an idle machine: make test-slow
 def test_over_udp_collinear_waypoints_are_flown_through_and_a_corner_is_cut_within_the_acceptance_radius(capsys):
     port = free_udp_port()
     with Server("--endpoint", f"udpout:127.0.0.1:{port}", "--speed", "4", "--param", f"NAV_ACC_RAD={ACCEPT_M:g}",

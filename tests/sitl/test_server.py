@@ -80,6 +80,7 @@ def attitude_error_deg(m, q):
     return math.degrees(attitude_error_rad([m.q1, m.q2, m.q3, m.q4], q))
 
 
+@pytest.mark.slow(13)   # seconds on an idle machine: make test-slow
 def test_position_and_attitude_are_tracked_independently_and_a_gain_takes_effect(flight):
     _, gcs = flight
     stream = Stream(gcs)

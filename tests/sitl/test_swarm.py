@@ -128,6 +128,7 @@ def test_taken_ports_are_a_clear_error_before_anything_starts():
     assert "Ctrl-C" not in r.stdout
 
 
+@pytest.mark.slow(7)   # seconds on an idle machine: make test-slow
 def test_a_swarm_sends_every_vehicle_on_the_gcs_port_and_flies_one_while_the_others_hold():
     n = 5
     off = free_offset(n)

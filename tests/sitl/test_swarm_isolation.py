@@ -62,6 +62,7 @@ def _command(link: Link, command: int, *params: float) -> int | None:
     return link.ack(link.command(command, *params), timeout_s=30.0)
 
 
+@pytest.mark.slow(11)   # seconds on an idle machine: make test-slow
 @pytest.mark.timeout(600)
 def test_a_failsafe_bad_input_and_a_crash_leave_the_other_vehicles_as_they_were():
     off = ports.free_port_offset(N)

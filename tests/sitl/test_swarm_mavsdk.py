@@ -35,6 +35,7 @@ async def both(off: int):
     return await asyncio.gather(fly(0, off), fly(2, off))
 
 
+@pytest.mark.slow(5)   # seconds on an idle machine: make test-slow
 def test_two_mavsdk_clients_fly_two_vehicles_while_the_third_holds():
     off = free_offset(3)
     gcs = Listener(ports.GCS_PORT + off)

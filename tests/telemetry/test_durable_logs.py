@@ -84,6 +84,7 @@ def test_after_kill_9_the_log_is_a_parseable_prefix_missing_at_most_the_last_sec
     assert logged_ms >= heard_ms - 1000, (logged_ms, heard_ms)   # speed 1: simulation ms = wall ms
 
 
+@pytest.mark.slow(7)   # seconds on an idle machine: make test-slow
 @pytest.mark.parametrize("how", [signal.SIGINT, signal.SIGTERM])
 def test_sigint_and_sigterm_leave_a_whole_log_and_a_clean_exit(tmp_path, gcs, how):
     path = tmp_path / "flight.tlog"
@@ -99,6 +100,7 @@ def test_sigint_and_sigterm_leave_a_whole_log_and_a_clean_exit(tmp_path, gcs, ho
     assert logged_ms >= heard_ms                           # everything up to the stop is in it
 
 
+@pytest.mark.slow(6)   # seconds on an idle machine: make test-slow
 @pytest.mark.parametrize("where", ["/dev/full", "missing/dir/flight.tlog"])
 def test_a_log_that_cannot_be_written_stops_logging_not_the_flight(tmp_path, gcs, where):
     if where == "/dev/full" and not os.path.exists("/dev/full"):

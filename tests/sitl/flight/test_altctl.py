@@ -149,6 +149,7 @@ def test_the_tilt_points_the_thrust_along_the_force_it_must_make(fwd, right):
     np.testing.assert_allclose(thrust_dir, force / np.linalg.norm(force), atol=1e-12)
 
 
+@pytest.mark.slow(8)   # seconds on an idle machine: make test-slow
 def test_over_udp_pymavlink_sticks_climb_at_mpc_z_vel_max_up_and_centred_hold_by_the_vehicle_clock():
     port = free_udp_port()
     with Server("--endpoint", f"udpout:127.0.0.1:{port}", "--speed", "4") as srv:

@@ -361,6 +361,7 @@ async def _not(value) -> bool:
     return not await value()
 
 
+@pytest.mark.slow(11)   # seconds on an idle machine: make test-slow
 def test_mavsdk_reads_the_battery_draining_into_return_then_land_and_arming_refused():
     texts: list[str] = []
     asyncio.run(asyncio.wait_for(battery_flight(free_udp_port(), texts), 150.0))

@@ -159,6 +159,7 @@ def lagging():
     drone.close()
 
 
+@pytest.mark.slow(10)   # seconds on an idle machine: make test-slow
 def test_a_motor_failing_with_servo_lag_the_vehicle_flies_on_at_the_weight_sharing_attitude(lagging):
     """SIM_MOT_FAIL set by MAVSDK's Param plugin in hover, 20 ms tilt-servo lag, CA_MOTFAIL_TILT 1 (the default):
     MAVSDK's telemetry shows the attitude at which the three rotors share the load (roll 14.0, pitch 13.6 deg:

@@ -119,6 +119,7 @@ def test_a_setpoint_beyond_the_fence_is_refused_on_the_vehicle_and_accepted_with
     (geofence.TERMINATE, modes.OFFBOARD, False),
     (geofence.LAND, modes.LAND, True),
 ])
+@pytest.mark.slow(8)   # seconds on an idle machine: make test-slow
 def test_a_vehicle_flown_out_by_velocity_gets_gf_action_once(action, mode, armed):
     b = offboard_hover(2.0, GF_MAX_HOR_DIST=3.0, GF_ACTION=action)
     b.read()

@@ -64,5 +64,6 @@ async def camera_mission_flight(port):
         assert math.dist((n, e), (0.0, 3.0)) < 0.5 and abs(d + 3.0) < 0.5, (n, e, d, srv.console())
 
 
+@pytest.mark.slow(5)   # seconds on an idle machine: make test-slow
 def test_mavsdk_mission_with_camera_actions_and_gimbal_angles_uploads_round_trips_and_flies():
     asyncio.run(asyncio.wait_for(camera_mission_flight(free_udp_port()), 90.0))

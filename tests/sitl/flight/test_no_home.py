@@ -60,6 +60,7 @@ class Away:
         assert math.hypot(x - AWAY_M, y) < ON_SPOT_M and abs(z) < 0.05   # down where it was, not at home
 
 
+@pytest.mark.slow(6)   # seconds on an idle machine: make test-slow
 @pytest.mark.parametrize("lose, param", [("heartbeats", "NAV_DLL_ACT"), ("setpoints", "COM_OBL_RC_ACT")])
 def test_a_return_failsafe_without_a_home_holds_then_lands_where_it_is(lose, param):
     a = Away(COM_HOME_EN=0, NAV_DLL_ACT=2, COM_OBL_RC_ACT=3, COM_DL_LOSS_T=1.0, COM_OF_LOSS_T=1.0,
@@ -109,6 +110,7 @@ def test_a_missions_rtl_item_without_a_home_lands_where_it_is():
     assert math.hypot(x - AWAY_M, y) < ON_SPOT_M and abs(z) < 0.05
 
 
+@pytest.mark.slow(5)   # seconds on an idle machine: make test-slow
 def test_on_the_server_a_link_loss_return_without_a_home_lands_where_it_is():
     port = free_udp_port()
     gcs = Gcs(port)

@@ -49,6 +49,7 @@ def read_for(sock: socket.socket, seconds: float) -> list[bytes]:
     return got
 
 
+@pytest.mark.slow(7)   # seconds on an idle machine: make test-slow
 @pytest.mark.timeout(60)
 def test_every_datagram_holds_exactly_one_mavlink_packet_and_the_opt_in_batches_them():
     with listener() as one_sock, listener() as batch_sock:

@@ -50,6 +50,7 @@ def ftp_exchange(c, seq: int, opcode: int, data: bytes = b"", offset: int = 0, s
     raise AssertionError(f"no answer to MAVFTP opcode {opcode} within {WAIT_S} s")
 
 
+@pytest.mark.slow(13)   # seconds on an idle machine: make test-slow
 def test_pymavlink_downloads_param_pck_by_burst_and_it_decodes_to_the_parameter_list(vehicle):
     srv, port = vehicle
     c = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
