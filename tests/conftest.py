@@ -31,11 +31,11 @@ from tiltsitl.base import params
 from tiltsitl.telemetry import tlog
 
 
-@pytest.fixture(autouse=True)
+@pytest.fixture(autouse=True, scope="module")
 def _parameter_registry():
-    """The parameter registry as it was before each test: a user controller a test loads registers its
-    parameters in this process (``params.register``), and a later test in the same worker would otherwise
-    expect them of a server, which has none."""
+    """The parameter registry as it was before each test module: a user controller a test (or a module's
+    fixture) loads registers its parameters in this process (``params.register``), and a later module in the
+    same worker would otherwise expect them of a server, which has none."""
     kept, by_name = list(params.PARAMS), dict(params.BY_NAME)
     yield
     params.PARAMS[:] = kept
