@@ -410,6 +410,7 @@ def older_log(path, out):
     return out
 
 
+@pytest.mark.slow(5)   # seconds on an idle machine: make test-slow
 def test_an_older_log_falls_back_to_the_reconstruction_and_the_report_says_so(case_c, tmp_path):
     run, rows = case_c
     new = tmp_path / "new.tlog"

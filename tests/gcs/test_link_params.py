@@ -49,6 +49,7 @@ def lossy_vehicle():
                 yield link, relay
 
 
+@pytest.mark.slow(4)   # seconds on an idle machine: make test-slow
 def test_a_parameter_is_set_through_lost_param_sets_and_unrelated_statustexts(lossy_vehicle):
     link, relay = lossy_vehicle
     assert CANNOT_KEEP_UP.startswith("Cannot keep up with speed x8")
@@ -60,6 +61,7 @@ def test_a_parameter_is_set_through_lost_param_sets_and_unrelated_statustexts(lo
     assert link.set_param("NAV_DLL_ACT", 2) == 2 and link.state.params["NAV_DLL_ACT"] == 2
 
 
+@pytest.mark.slow(5)   # seconds on an idle machine: make test-slow
 def test_a_refusal_ends_the_wait_with_the_vehicles_reason(lossy_vehicle):
     link, relay = lossy_vehicle
     kept = link.set_param("MPC_LAND_SPEED", 0.7)                  # through the 4 lost PARAM_SETs first
@@ -107,6 +109,7 @@ class LosingTheFirstList(Relay):
         super()._relay(data, dest)
 
 
+@pytest.mark.slow(3)   # seconds on an idle machine: make test-slow
 def test_a_parameter_list_lost_whole_is_asked_for_again():
     client_port = free_udp_port()
     with LosingTheFirstList(client_port) as relay:

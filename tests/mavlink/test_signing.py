@@ -62,6 +62,7 @@ def test_the_key_is_sha256_of_the_passphrase_as_mavproxy_makes_it():
     assert len(signing.passphrase_to_key(PASSPHRASE)) == 32
 
 
+@pytest.mark.slow(5)   # seconds on an idle machine: make test-slow
 def test_signing_key_command_writes_a_private_file_and_says_how_to_share_it(tmp_path):
     path = tmp_path / "key"
     run = lambda *a: subprocess.run([sys.executable, "-m", "tiltsitl.cli", "signing-key", str(path), *a],  # noqa

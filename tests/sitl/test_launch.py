@@ -38,6 +38,7 @@ def test_a_sitl_that_cannot_start_is_an_error_naming_its_exit_code_and_why():
         Sitl("--param", "POS_KX=1").start()
 
 
+@pytest.mark.slow(4)   # seconds on an idle machine: make test-slow
 def test_an_unexpected_exit_code_fails_the_with_block():
     with pytest.raises(SitlError, match="exited with -9, expected 0"):
         with Sitl("--endpoint", f"udpout:127.0.0.1:{free_udp_port()}") as sitl:

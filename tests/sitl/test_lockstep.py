@@ -8,6 +8,7 @@ import math
 import time
 
 import numpy as np
+import pytest
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import Bench, Gcs, Server, free_udp_port
 
@@ -209,6 +210,7 @@ def test_logic_steps_end_a_chunk_at_the_step_where_telemetry_is_due():
     assert lockstep.logic_steps(1.0, RATE_HZ, math.inf) == 20
 
 
+@pytest.mark.slow(5)   # seconds on an idle machine: make test-slow
 def test_over_udp_the_clock_waits_for_its_holder_a_watcher_cannot_take_it_and_silence_releases_it():
     with holder_and_watcher("--speed", "5", "--param", "SIM_LOCKSTEP_TO=1") as (holder, watcher):
         t0 = holder.taken_ms

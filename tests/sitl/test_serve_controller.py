@@ -67,6 +67,7 @@ def param(gcs, name: str, value: float | None = None, each=None):
     return gcs.wait("PARAM_VALUE", lambda m: m.param_id == name, each=each)
 
 
+@pytest.mark.slow(4)   # seconds on an idle machine: make test-slow
 def test_its_parameters_are_read_and_set_over_the_param_protocol(served):
     _, gcs = served
     assert param(gcs, "UTEST_KP").param_value == 7.0   # --param at start

@@ -160,6 +160,7 @@ def test_offboard_needs_setpoints_and_their_loss_fails_safe_to_hold(flight):
     assert held.z == pytest.approx(-2.0, abs=0.1)   # holding in the air
 
 
+@pytest.mark.slow(4)   # seconds on an idle machine: make test-slow
 def test_serve_never_runs_ahead_of_its_speed_and_stops_cleanly_on_sigterm_with_its_log_closed(tmp_path):
     """What holds on any machine: the vehicle's clock never runs ahead of --speed x the wall clock (a loaded
     machine only falls behind; how fast it can go is ``make bench``'s serve_max_speed), it stops on

@@ -235,6 +235,7 @@ def test_a_collision_is_told_by_both_and_stops_them_if_asked(action):
         gcs.sock.close()
 
 
+@pytest.mark.slow(3)   # seconds on an idle machine: make test-slow
 def test_a_client_of_one_vehicle_sees_the_others_as_adsb_traffic_where_they_are():
     n = 3
     off = free_offset(n)
@@ -270,6 +271,7 @@ def test_a_client_of_one_vehicle_sees_the_others_as_adsb_traffic_where_they_are(
         gcs.sock.close()
 
 
+@pytest.mark.slow(4)   # seconds on an idle machine: make test-slow
 def test_bad_input_to_one_vehicle_leaves_the_others_untouched():
     """Junk and a refused setpoint sent to vehicle 2's port: vehicle 2 counts them (SYS_STATUS), says so;
     vehicles 1 and 3 count nothing, and all three fly on."""
@@ -350,6 +352,7 @@ def test_a_signed_swarm_signs_every_vehicles_packets(tmp_path):
             assert not taken and refused > 40
 
 
+@pytest.mark.slow(4)   # seconds on an idle machine: make test-slow
 def test_one_log_of_every_vehicle_read_back_vehicle_by_vehicle(tmp_path):
     """--log with --count: one .tlog; pymavlink reads every system id from it, and read_tlog(path, k)
     gives vehicle k's flight (vehicle 2 taken off through its port, the others on the ground)."""

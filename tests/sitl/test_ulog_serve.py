@@ -128,6 +128,7 @@ def has_rows(path) -> bool:
         return False
 
 
+@pytest.mark.slow(3)   # seconds on an idle machine: make test-slow
 def test_the_ulog_being_written_downloads_over_mavsdk_as_the_file_on_disk_and_pyulog_reads_it(tmp_path):
     """The issue's round trip: the vehicle writes its ULog (``--ulog``) and serves it while it flies (the
     log protocol, protocol/logs.py); MAVSDK's LogFiles lists it and downloads it; the download is the file on

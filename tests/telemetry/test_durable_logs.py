@@ -72,6 +72,7 @@ def gcs():
     g.close()
 
 
+@pytest.mark.slow(4)   # seconds on an idle machine: make test-slow
 def test_after_kill_9_the_log_is_a_parseable_prefix_missing_at_most_the_last_second(tmp_path, gcs):
     path = tmp_path / "flight.tlog"
     with Server("--endpoint", f"udpout:127.0.0.1:{gcs.port}", "--speed", "1", "--log", str(path),

@@ -66,6 +66,7 @@ def test_altctl_needs_sticks():
     assert ack.result == C.MAV_RESULT_TEMPORARILY_REJECTED and "Altitude mode rejected" in b.texts()[-1]
 
 
+@pytest.mark.slow(3)   # seconds on an idle machine: make test-slow
 def test_centred_throttle_holds_and_full_stick_climbs_and_descends_at_the_px4_limits(flying):
     b = flying
     z0 = float(b.pos_ned_m[2])

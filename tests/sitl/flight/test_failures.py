@@ -246,6 +246,7 @@ def test_gps_off_the_position_is_lost_after_the_no_aiding_time_and_the_vehicle_d
     assert b.vehicle.mode == modes.LAND
 
 
+@pytest.mark.slow(4)   # seconds on an idle machine: make test-slow
 def test_with_ideal_sensors_gps_off_still_loses_the_position_and_descends_exactly_at_px4s_rate():
     """SIM_SENS_PRESET 0 (the default): the ideal IMU's dead reckoning is exact, so the controllers keep the truth,
     but the flight logic loses the position after EKF2_NOAID_TOUT as PX4 SITL's default vehicle does (MAVSDK's

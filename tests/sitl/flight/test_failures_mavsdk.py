@@ -114,6 +114,7 @@ def test_a_motor_the_vehicle_lacks_is_denied_with_a_statustext(enabled):
                   5.0, "the refusal")
 
 
+@pytest.mark.slow(5)   # seconds on an idle machine: make test-slow
 def test_a_stuck_tilt_servo_in_hover_the_vehicle_holds_its_place(enabled):
     enabled.take_off()
     start = enabled.telemetry.position_velocity_ned().position
@@ -138,6 +139,7 @@ def test_motor_off_in_hover_is_detected_and_the_vehicle_lands(enabled):
     assert enabled.inject(FailureUnit.SYSTEM_MOTOR, FailureType.OK, 0) == FailureResult.SUCCESS
 
 
+@pytest.mark.slow(5)   # seconds on an idle machine: make test-slow
 def test_gps_off_with_the_gnss_preset_the_position_failsafe_descends_and_lands(enabled):
     enabled.take_off()
     assert enabled.telemetry.health().is_global_position_ok

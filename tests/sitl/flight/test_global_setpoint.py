@@ -2,6 +2,7 @@
 same degE7 it was sent (one flat-earth conversion, both ways); bad frames and places refused."""
 
 import numpy as np
+import pytest
 from mission_support import HOME, lat_e7, lon_e7
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import offboard_hover
@@ -16,6 +17,7 @@ def global_target(north, east, alt, frame=C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, l
         0.0, 0.0)
 
 
+@pytest.mark.slow(4)   # seconds on an idle machine: make test-slow
 def test_a_global_target_is_flown_and_read_back_in_the_same_degrees():
     b = offboard_hover(1.0, z=-2.0)
     b.run(10.0, each=lambda: b.send(global_target(3.0, -2.0, 4.0)))

@@ -3,6 +3,7 @@ forbidden zone are refused, and a vehicle that flies out of an inclusion zone ge
 
 import math
 
+import pytest
 from mission_support import Client, fence_plan, item, lat_e7, lon_e7
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import offboard_hover, position_target, velocity_target
@@ -49,6 +50,7 @@ def test_targets_and_items_in_a_forbidden_zone_are_refused():
     assert ack.result == C.MAV_RESULT_DENIED
 
 
+@pytest.mark.slow(4)   # seconds on an idle machine: make test-slow
 def test_flying_out_of_the_inclusion_polygon_takes_gf_action():
     b = fenced_hover()
     b.run(12.0, each=lambda: b.send(velocity_target(2.0, 0.0, 0.0)) if b.vehicle.mode == modes.OFFBOARD else None)

@@ -149,6 +149,7 @@ def test_com_of_loss_t_is_read_at_run_time(armed):
     assert armed.vehicle.mode == modes.HOLD
 
 
+@pytest.mark.slow(5)   # seconds on an idle machine: make test-slow
 def test_position_and_attitude_targets_are_tracked_independently(armed):
     q_tilt = quat_from_euler(math.radians(10), math.radians(15), math.radians(30))
     both = lambda: (armed.send(position_target(1, -1, -2, yaw=1.0)), armed.send(attitude_target(q_tilt)))  # noqa

@@ -4,6 +4,7 @@ AUTOPILOT_VERSION declares), the rest REAL32; ``set_param_int`` / ``get_param_in
 
 import asyncio
 
+import pytest
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.plugins.param import ParamError, ParamResult
@@ -53,6 +54,7 @@ def test_mavsdk_param_plugin_sets_and_reads_int32_and_float_parameters():
     assert "MPC_XY_CRUISE: type mismatch: sent as INT32, the parameter is REAL32" in srv.console()
 
 
+@pytest.mark.slow(4)   # seconds on an idle machine: make test-slow
 def test_pymavlink_reads_int32_bytewise_and_a_wrong_type_is_refused_without_param_value():
     port = free_udp_port()
     with Server("--endpoint", f"udpout:127.0.0.1:{port}", "--speed", SPEED) as srv:
