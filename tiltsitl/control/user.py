@@ -37,6 +37,7 @@ from __future__ import annotations
 import hashlib
 import importlib
 import importlib.util
+import os
 import re
 import sys
 import traceback
@@ -293,7 +294,8 @@ def _compile(spec: str, fn: Callable, signature, role: str):
             return nb.cfunc(signature, cache=False, error_model="numpy")(fn)
     except Exception as e:  # noqa: BLE001 - numba's TypingError, LoweringError, UnsupportedError...
         text = str(e)
-        lines = [f"{m.group(1)}, line {m.group(2)}" for m in _LINE_RE.finditer(text)]
+        # (numba names a file relative to the working directory: the absolute path says which file it is)
+        lines = [f"{os.path.abspath(m.group(1))}, line {m.group(2)}" for m in _LINE_RE.finditer(text)]
         code = getattr(fn, "__code__", None)
         where = lines[0] if lines else (f"{code.co_filename}, line {code.co_firstlineno}" if code else "?")
         # numba's own words after its "Failed in ... pipeline" lines: what did not type, and with which types
