@@ -46,7 +46,8 @@ def test_a_controller_that_cannot_fly_is_refused_before_the_run_with_its_reason(
         path.write_text(source)
     mission.write_text(MISSION + params)
     r = subprocess.run([sys.executable, "-m", "tiltsitl.cli", "simulate", str(mission), "--out", str(tmp_path / "out"),
-                        "--no-plots", "--controller", str(path)], capture_output=True, text=True, timeout=120)
+                        "--no-plots", "--controller", str(path)], capture_output=True, text=True, timeout=120,
+                       cwd=tmp_path)   # (numba names files relative to here: the error must still say which)
     assert r.returncode == EXIT_USAGE, r.stderr
     assert expected in r.stderr, r.stderr
     assert "simulating" not in r.stderr and not (tmp_path / "out").exists()   # nothing flew
