@@ -33,7 +33,7 @@ def control(t, state, reference, dt, airframe, params, memory, wrench):
     e_W = m3.sub(W, W_d_body)
     J = ul.vec3(airframe, ul.INERTIA)
     gyro = ul.gyroscopic(airframe, W)
-    ff = m3.sub(ul.cross(W, W_d_body), m3.rotate_inv(q_e, W_d_dot))   # W^ R^T R_d W_d - R^T R_d W_d'
+    ff = m3.sub(m3.cross(W, W_d_body), m3.rotate_inv(q_e, W_d_dot))   # W^ R^T R_d W_d - R^T R_d W_d'
     for i in range(3):
         wrench[3 + i] = J[i] * (-kR * e_R[i] - kW * e_W[i] - ff[i]) + gyro[i]
 

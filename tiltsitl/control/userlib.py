@@ -66,12 +66,7 @@ def attitude_reference(state, reference):
 
 
 @jit
-def cross(a, b):
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
-@jit
 def gyroscopic(airframe, w):
     """omega x J omega (body FRD, N m) with the nominal diagonal inertia."""
     J = vec3(airframe, INERTIA)
-    return cross(w, (J[0] * w[0], J[1] * w[1], J[2] * w[2]))
+    return m3.cross(w, (J[0] * w[0], J[1] * w[1], J[2] * w[2]))
