@@ -158,20 +158,25 @@ def test_the_built_in_eso_pd_through_the_contract_is_the_closed_form_law():
     assert math.isfinite(M_d[0])
 
 
-def test_a_controller_file_moved_with_its_cache_loads_in_a_new_process(tmp_path):
+def test_a_controller_file_moved_with_its_cache_loads_from_that_cache_in_a_new_process(tmp_path):
     """numba keeps the compiled controller in __pycache__ beside the file, naming its module: a name from
-    the file's bytes, not its path, so a folder moved or copied whole (its cache inside) still loads."""
+    the file's bytes, not its path, so a folder moved or copied whole (its cache inside) loads its compiled
+    functions from that cache (a name from the path missed it: every function compiled again)."""
     first, second = tmp_path / "first", tmp_path / "second"
     first.mkdir()
     (first / "template.py").write_text((EXAMPLES / "template.py").read_text())
     code = ("import sys\nfrom tiltsitl import core\nfrom tiltsitl.base import airframe\n"
             "from tiltsitl.base.layout import hold_setpoint\nfrom tiltsitl.control import user\n"
-            "fleet = core.Fleet.create(airframe.load(), {}, controller=user.load(sys.argv[1]))\n"
-            "fleet.advance(0.01, hold_setpoint((0.0, 0.0, -1.0)))\nprint('loaded')")
+            "c = user.load(sys.argv[1])\n"
+            "fleet = core.Fleet.create(airframe.load(), {}, controller=c)\n"
+            "fleet.advance(0.01, hold_setpoint((0.0, 0.0, -1.0)))\n"
+            "print('cache hits', min(f.cache_hits for f in c.functions))")
+    hits = []
     for folder in (first, second):
         if folder is second:
-            assert any((first / "__pycache__").iterdir())   # compiled into the folder's own cache
             first.rename(second)
         done = subprocess.run([sys.executable, "-c", code, str(folder / "template.py")], capture_output=True,
                               text=True, timeout=120)
-        assert done.returncode == 0 and "loaded" in done.stdout, done.stderr
+        assert done.returncode == 0, done.stderr
+        hits.append(int(done.stdout.split("cache hits")[-1]))
+    assert hits == [0, 1]   # compiled where it was written, then found in the cache it moved with
